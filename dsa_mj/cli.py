@@ -1,0 +1,80 @@
+"""The ``dsa-mj`` command line: run, reproduce, design, view, export, rig.
+
+Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
+
+    p = argparse.ArgumentParser(prog="dsa-mj", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="run one experiment (a paper figure or table)")
+    r.add_argument("name", choices=EXPERIMENTS)
+    add_run_arguments(r)
+
+    rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")
+    add_run_arguments(rp)
+    rp.add_argument("--seeds", type=int, nargs="+", default=None,
+                    help="seeds for the dynamic experiments' spread (default: --seed only)")
+
+    d = sub.add_parser("design", help="print the controller design")
+    d.add_argument("--json", action="store_true", help="machine-readable JSON")
+
+    v = sub.add_parser("view", help="open a run folder's recording in the rerun viewer")
+    v.add_argument("run", type=Path)
+
+    e = sub.add_parser("export", help="read a run's recording back into arrays")
+    e.add_argument("run", type=Path)
+    e.add_argument("--format", choices=("npz", "csv"), default="npz")
+    e.add_argument("--output", type=Path, default=None)
+
+    rig = sub.add_parser("rig", help="lab-rig tools")
+    rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)
+    em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
+    em.add_argument("--host", default="127.0.0.1")
+    em.add_argument("--port", type=int, default=9870)
+    em.add_argument("--mode", choices=("lockstep", "wallclock"), default="lockstep")
+    em.add_argument("--seed", type=int, default=0)
+
+    a = p.parse_args(argv)
+    if a.cmd == "run":
+        from experiments.common import run_experiment
+
+        run_experiment(a.name, options_from_args(a))
+        return 0
+    if a.cmd == "reproduce":
+        from experiments.reproduce import reproduce
+
+        return reproduce(options_from_args(a), seeds=a.seeds)
+    if a.cmd == "design":
+        from dsa_mj.design import print_design
+
+        print_design(as_json=a.json)
+        return 0
+    if a.cmd == "view":
+        from dsa_mj.record import view
+
+        return view(a.run)
+    if a.cmd == "export":
+        from dsa_mj.record import export
+
+        export(a.run, fmt=a.format, output=a.output)
+        return 0
+    if a.cmd == "rig" and a.rig_cmd == "emulate":
+        from hw.emulator import serve_forever
+
+        return serve_forever(host=a.host, port=a.port, mode=a.mode, seed=a.seed)
+    p.error("unknown command")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

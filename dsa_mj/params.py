@@ -1,0 +1,357 @@
+"""Rig parameters and controller design parameters, in SI units.
+
+Two kinds of numbers live here:
+
+* :class:`RigParams` -- the physics of the simulated rig. Their defaults are *read* from
+  ``models/dsa.xml`` (the single source of truth, with the paper section beside each value);
+  nothing physical is typed in twice. A TOML file may override any field; it is validated
+  against the allowed range of each field, and a bad file raises :class:`ConfigError` naming
+  the key, the value and the range.
+* :class:`DesignParams` -- the paper's control design choices (Sec. 4): the tamed PID (12),
+  the Kalman noise (11), the LPF (16), the sliding surface (22), alpha and the lead-lag target.
+  The controller's *model* of the plant (:class:`PlantModel`, Table 1) is taken from the rig's
+  nominal values, since Table 1 is what the paper identified on the rig.
+
+This module never imports mujoco: controllers and the hardware path use it as well.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of its allowed range."""
+
+
+def _p(xml: tuple[str, str, str], lo: float, hi: float, unit: str, doc: str = ""):
+    """A rig parameter: where it lives in the MJCF (element kind, name, attribute), its range."""
+    return field(metadata={"xml": xml, "range": (lo, hi), "unit": unit, "doc": doc})
+
+
+# --------------------------------------------------------------------------------------------
+# Rig physics (defaults from models/dsa.xml)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FineParams:
+    """Fine actuator: wire-suspended voice-coil lens (Sec. 2, 3.1, Table 1)."""
+
+    m_lens_kg: float = _p(("body", "lens", "mass"), 1e-5, 1e-2, "kg")
+    m_appendage_kg: float = _p(("body", "appendage", "mass"), 1e-7, 1e-3, "kg")
+    k_N_per_m: float = _p(("joint", "fine", "stiffness"), 0.0, 1e4, "N/m")
+    c_N_s_per_m: float = _p(("joint", "fine", "damping"), 0.0, 10.0, "N s/m")
+    k_flex_N_per_m: float = _p(("joint", "lens_flex", "stiffness"), 1e2, 1e8, "N/m")
+    c_flex_N_s_per_m: float = _p(("joint", "lens_flex", "damping"), 0.0, 10.0, "N s/m")
+    K_af_N_per_V: float = _p(("actuator", "fine_coil", "gainprm"), 1e-4, 1.0, "N/V")
+    tau_coil_s: float = _p(("actuator", "fine_coil", "dynprm"), 1e-7, 1e-3, "s")
+    stroke_m: float = _p(("joint", "fine", "range"), 1e-5, 1e-2, "m")
+    u_max_V: float = _p(("actuator", "fine_coil", "ctrlrange"), 0.1, 10.0, "V")
+
+    @property
+    def m_f_kg(self) -> float:
+        """Moving mass of the fine actuator m_f (Sec. 3.1)."""
+        return self.m_lens_kg + self.m_appendage_kg
+
+    @property
+    def mode2_hz(self) -> float:
+        """Second resonance of the mover (Sec. 3.2), Hz: sqrt(k_flex (1/m_lens + 1/m_app))."""
+        w2 = self.k_flex_N_per_m * (1 / self.m_lens_kg + 1 / self.m_appendage_kg)
+        return math.sqrt(w2) / (2 * math.pi)
+
+
+@dataclass(frozen=True)
+class CoarseParams:
+    """Coarse actuator: linear motor carriage on roller bearings (Sec. 2, 3.1, 3.4, Table 1)."""
+
+    m_carriage_kg: float = _p(("body", "carriage", "mass"), 0.1, 100.0, "kg")
+    m_bristle_kg: float = _p(("body", "bristle", "mass"), 1e-3, 10.0, "kg")
+    k_presliding_N_per_m: float = _p(("joint", "bearing_presliding", "stiffness"), 1e4, 1e9, "N/m")
+    c_presliding_N_s_per_m: float = _p(("joint", "bearing_presliding", "damping"), 0.0, 1e6, "N s/m")
+    K_ac_N_per_V: float = _p(("actuator", "coarse_motor", "gainprm"), 1.0, 1e3, "N/V")
+    F_max_N: float = _p(("actuator", "coarse_motor", "forcerange"), 1.0, 1e4, "N")
+    u_max_V: float = _p(("actuator", "coarse_motor", "ctrlrange"), 0.1, 10.0, "V")
+
+    @property
+    def m_c_kg(self) -> float:
+        """Total coarse moving mass m_c incl. the fine stator (Sec. 3.1)."""
+        return self.m_carriage_kg + self.m_bristle_kg
+
+
+@dataclass(frozen=True)
+class FrameParams:
+    """Machine frame carrying the motor stator and the interferometer heads (Sec. 3.2, 5.3)."""
+
+    m_kg: float = _p(("body", "frame", "mass"), 0.1, 1e4, "kg", "modal mass (calibrated)")
+    k_N_per_m: float = _p(("joint", "frame_x", "stiffness"), 1e3, 1e12, "N/m")
+    c_N_s_per_m: float = _p(("joint", "frame_x", "damping"), 0.0, 1e7, "N s/m")
+
+    @property
+    def mode_hz(self) -> float:
+        """Frame resonance (the ~240 Hz mode of Fig. 4(d)), Hz."""
+        return math.sqrt(self.k_N_per_m / self.m_kg) / (2 * math.pi)
+
+    @property
+    def zeta(self) -> float:
+        """Damping ratio of the frame mode (-)."""
+        return self.c_N_s_per_m / (2 * math.sqrt(self.k_N_per_m * self.m_kg))
+
+
+@dataclass(frozen=True)
+class FrictionParams:
+    """Breakaway friction of the roller bearings along the rail (Sec. 3.4, Fig. 6)."""
+
+    min_N: float = _p(("numeric", "friction_min_N", "data"), 0.0, 1e3, "N")
+    max_N: float = _p(("numeric", "friction_max_N", "data"), 0.0, 1e3, "N")
+    mean_N: float = _p(("numeric", "friction_mean_N", "data"), 0.0, 1e3, "N")
+    std_N: float = _p(("numeric", "friction_std_N", "data"), 0.0, 1e3, "N")
+    rail_min_m: float = _p(("numeric", "friction_rail_min_m", "data"), -1.0, 1.0, "m")
+    rail_max_m: float = _p(("numeric", "friction_rail_max_m", "data"), -1.0, 1.0, "m")
+    knots: int = _p(("numeric", "friction_knots", "data"), 2, 100000, "-")
+    correlation_m: float = _p(("numeric", "friction_correlation_m", "data"), 0.0, 1.0, "m")
+
+
+@dataclass(frozen=True)
+class FloorParams:
+    """Floor vibration entering through the frame support (Sec. 3.3, Fig. 5)."""
+
+    mode_hz: float = _p(("numeric", "floor_mode_hz", "data"), 0.1, 1e3, "Hz")
+    zeta: float = _p(("numeric", "floor_zeta", "data"), 1e-3, 10.0, "-")
+    highpass_hz: float = _p(("numeric", "floor_highpass_hz", "data"), 0.01, 100.0, "Hz")
+    rms_m: float = _p(("numeric", "floor_rms_m", "data"), 0.0, 1e-3, "m", "calibrated to Fig. 5")
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Laser interferometers on x_f (control) and x_c (evaluation only) (Sec. 2)."""
+
+    resolution_m: float = _p(("numeric", "interferometer_resolution_m", "data"), 1e-12, 1e-6, "m")
+    noise_std_m: float = _p(("numeric", "interferometer_noise_std_m", "data"), 0.0, 1e-6, "m")
+    v_max_m_per_s: float = _p(("numeric", "interferometer_v_max_m_per_s", "data"), 1e-3, 10.0, "m/s")
+
+
+@dataclass(frozen=True)
+class DacParams:
+    """DACs in front of the voltage amplifier and the servo driver (Sec. 2)."""
+
+    bits: int = _p(("numeric", "dac_bits", "data"), 4, 32, "-")
+    range_V: float = _p(("numeric", "dac_range_V", "data"), 0.1, 100.0, "V")
+
+    @property
+    def lsb_V(self) -> float:
+        """One DAC step, V (bipolar range +-range_V over 2**bits codes)."""
+        return 2 * self.range_V / 2**self.bits
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """Everything the simulated rig is made of. ``RigParams.default()`` reads models/dsa.xml."""
+
+    fs_hz: float = _p(("numeric", "sample_rate_hz", "data"), 100.0, 1e6, "Hz")
+    substeps: int = _p(("option", "", "timestep"), 1, 64, "-", "physics steps per control tick")
+    fine: FineParams = field(default_factory=FineParams)
+    coarse: CoarseParams = field(default_factory=CoarseParams)
+    frame: FrameParams = field(default_factory=FrameParams)
+    friction: FrictionParams = field(default_factory=FrictionParams)
+    floor: FloorParams = field(default_factory=FloorParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
+    dac: DacParams = field(default_factory=DacParams)
+
+    @property
+    def ts_s(self) -> float:
+        """Control sampling period Ts = 1/fs, s."""
+        return 1.0 / self.fs_hz
+
+    @property
+    def timestep_s(self) -> float:
+        """Physics timestep Ts/substeps, s."""
+        return self.ts_s / self.substeps
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def default(cls) -> RigParams:
+        """The nominal rig, read from models/dsa.xml."""
+        return cls.from_xml(MODEL_PATH)
+
+    @classmethod
+    def from_xml(cls, path: str | Path) -> RigParams:
+        """Read every field from the MJCF file (see each field's ``xml`` metadata)."""
+        root = ET.parse(path).getroot()
+        fs = _read_xml(root, ("numeric", "sample_rate_hz", "data"))
+        timestep = _read_xml(root, ("option", "", "timestep"))
+        values: dict[str, Any] = {"fs_hz": fs, "substeps": round(1.0 / (fs * timestep))}
+        for f in fields(cls):
+            if f.name in values:
+                continue
+            group_cls = f.default_factory  # type: ignore[misc]
+            kwargs = {}
+            for g in fields(group_cls):
+                v = _read_xml(root, g.metadata["xml"])
+                kwargs[g.name] = int(round(v)) if g.type in ("int", int) else v
+            values[f.name] = group_cls(**kwargs)
+        return cls(**values)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, base: RigParams | None = None) -> RigParams:
+        """Overrides from a TOML file (tables [fine], [coarse], ... and top-level keys)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError as e:
+            raise ConfigError(f"config file not found: {path}") from e
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        return (base or cls.default()).updated(data.get("rig", data), source=str(path))
+
+    def updated(self, data: dict[str, Any], source: str = "config") -> RigParams:
+        """A copy with the values in ``data`` (nested dicts per group), each validated."""
+        return _update(self, data, prefix="", source=source)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict of every field (what ``to_toml`` writes)."""
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        """TOML text that ``from_toml`` reads back to an equal object."""
+        return dict_to_toml(self.to_dict())
+
+
+def _read_xml(root: ET.Element, where: tuple[str, str, str]) -> float:
+    """One number from the MJCF tree; for a symmetric range attribute, its upper limit."""
+    kind, name, attr = where
+    path = {
+        "option": "option",
+        "body": f".//body[@name='{name}']/inertial",
+        "joint": f".//joint[@name='{name}']",
+        "actuator": f".//actuator/*[@name='{name}']",
+        "numeric": f".//custom/numeric[@name='{name}']",
+    }[kind]
+    el = root.find(path)
+    text = None if el is None else el.get(attr)
+    if text is None:
+        raise ConfigError(f"models/dsa.xml has no {kind} '{name}' with attribute '{attr}'")
+    numbers = [float(t) for t in text.split()]
+    return numbers[-1]
+
+
+def _update(obj: Any, data: dict[str, Any], prefix: str, source: str) -> Any:
+    known = {f.name: f for f in fields(obj)}
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in known:
+            raise ConfigError(f"{source}: unknown key '{name}'; allowed: {', '.join(sorted(known))}")
+        f = known[key]
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: '{name}' must be a table of {type(current).__name__}")
+            changes[key] = _update(current, value, prefix=f"{name}.", source=source)
+            continue
+        lo, hi = f.metadata.get("range", (-math.inf, math.inf))
+        unit = f.metadata.get("unit", "")
+        want_int = isinstance(current, int) and not isinstance(current, bool)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: '{name}' must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+        if want_int and value != int(value):
+            raise ConfigError(f"{source}: '{name}' must be an integer in [{lo:g}, {hi:g}], got {value!r}")
+        if not (lo <= value <= hi) or not math.isfinite(value):
+            raise ConfigError(f"{source}: '{name}' = {value!r} is outside the allowed range [{lo:g}, {hi:g}] {unit}")
+        changes[key] = int(value) if want_int else float(value)
+    return replace(obj, **changes)
+
+
+def dict_to_toml(d: dict[str, Any]) -> str:
+    """Write a nested dict of numbers, strings, bools and lists as TOML (tables for sub-dicts)."""
+    def fmt(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return repr(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return str(v)
+
+    lines: list[str] = []
+
+    def emit(table: dict[str, Any], path: list[str]) -> None:
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        tables = {k: v for k, v in table.items() if isinstance(v, dict)}
+        if path and scalars:
+            lines.append(f"[{'.'.join(path)}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {fmt(v)}")
+        if scalars:
+            lines.append("")
+        for k, v in tables.items():
+            emit(v, [*path, k])
+
+    emit(d, [])
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# Controller design (Sec. 4)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """The controller's model of the plant, (2), (7), (9): the values of Table 1 and Sec. 3.1.
+
+    Units: m_f, m_c in kg; k in N/m; c in N s/m; K_af, K_ac in N/V.
+    """
+
+    m_f: float
+    k: float
+    c: float
+    K_af: float
+    m_c: float
+    K_ac: float
+
+    @classmethod
+    def from_rig(cls, rig: RigParams) -> PlantModel:
+        """The nominal rig's parameters: the rig was built to Table 1."""
+        return cls(
+            m_f=rig.fine.m_f_kg,
+            k=rig.fine.k_N_per_m,
+            c=rig.fine.c_N_s_per_m,
+            K_af=rig.fine.K_af_N_per_V,
+            m_c=rig.coarse.m_c_kg,
+            K_ac=rig.coarse.K_ac_N_per_V,
+        )
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    """The paper's control design choices (Sec. 4). Units in each comment."""
+
+    # (12) tamed PID: gain (V/m), zeros and pole in Hz
+    pid_gain: float = 3.2e6
+    pid_zeros_hz: tuple[float, float] = (100.0, 333.0)
+    pid_pole_hz: float = 3000.0
+    # (11) Kalman noise: q1, q2 in V^2 (injected at u_f, u_c), n in m^2
+    kalman_q1_V2: float = 1.53e-6
+    kalman_q2_V2: float = 0.465
+    kalman_n_m2: float = 1e-18
+    # (16) LPF of the SMC, in state-space form
+    lpf_A: tuple[tuple[float, float], tuple[float, float]] = ((-284.0, -370.0), (370.0, 0.0))
+    lpf_B: tuple[float, float] = (440.0, 0.0)
+    lpf_C: tuple[float, float] = (0.0, 0.596)
+    # (22) sliding surface S over [e_i, x_c, xdot_c, x_lpf1, x_lpf2]
+    S: tuple[float, float, float, float, float] = (-1.70e6, 2.28e4, 225.0, 1.91, 2.71)
+    # Sec. 4.4 reference blending
+    alpha: float = 0.5
+    # Sec. 4.5 lead-lag benchmark open-loop crossover, Hz
+    leadlag_crossover_hz: float = 15.0

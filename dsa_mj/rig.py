@@ -1,0 +1,78 @@
+"""The rig interface shared by the MuJoCo plant and the lab-rig driver.
+
+Timing contract (the same for every rig): the tick counter n is an integer; the measurement
+y[n] is sampled at t = n*Ts; ``step(u_f, u_c)`` applies the command u[n] (zero-order hold over
+[n*Ts, (n+1)*Ts)) and returns y[n+1]. Time is ``tick * Ts``, never an accumulated float.
+
+Units: metres, volts, seconds, newtons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(slots=True)
+class Measurement:
+    """What the rig's sensors report at tick n (Sec. 2).
+
+    x_f: control interferometer, fine position measured from the frame, m (1.25 nm steps).
+    x_c: evaluation interferometer on the carriage, m. Never used by a controller.
+    lock_f, lock_c: interferometer lock; once lost it stays lost until ``rehome``.
+    The object is reused by a rig from tick to tick: copy what you keep.
+    """
+
+    tick: int = 0
+    x_f: float = 0.0
+    x_c: float = 0.0
+    lock_f: bool = True
+    lock_c: bool = True
+
+
+@dataclass(slots=True)
+class Truth:
+    """Ground truth of the simulated rig at tick n, for evaluation only (SI units).
+
+    x_f, x_c: fine and coarse positions measured from the frame (what ideal heads would read), m.
+    v_f, v_c: their velocities, m/s.  F_f: coil force after the electrical lag, N.
+    F_c: motor force after the force limit, N.  d_c: bearing friction force on the carriage, N.
+    x_frame: frame displacement w.r.t. the floor datum, m.  x_floor: floor displacement, m.
+    u_f, u_c: the DAC outputs actually applied over the last tick, V.
+    """
+
+    tick: int = 0
+    x_f: float = 0.0
+    x_c: float = 0.0
+    v_f: float = 0.0
+    v_c: float = 0.0
+    F_f: float = 0.0
+    F_c: float = 0.0
+    d_c: float = 0.0
+    x_frame: float = 0.0
+    x_floor: float = 0.0
+    u_f: float = 0.0
+    u_c: float = 0.0
+
+
+class Rig(Protocol):
+    """A 20 kHz rig: the MuJoCo plant (:mod:`dsa_mj.plant`) or the lab-rig driver (:mod:`hw`)."""
+
+    fs: float  #: sampling frequency, Hz
+    tick: int  #: current tick n
+
+    def reset(self, x_c0: float = 0.0) -> Measurement:
+        """Put the rig at rest with the carriage at x_c0 (m); tick = 0; return y[0]."""
+        ...
+
+    def step(self, u_f: float, u_c: float) -> Measurement:
+        """Apply u[n] = (u_f, u_c) in volts over one tick; return y[n+1]."""
+        ...
+
+    def rehome(self) -> None:
+        """Re-establish interferometer lock (counts restart from the current true position)."""
+        ...
+
+    def close(self) -> None:
+        """Release the rig (zero outputs)."""
+        ...

@@ -1,0 +1,126 @@
+<!--
+  dsa-mj: the low-stiffness dual stage actuator (DSA) of the paper as an MJCF rig.
+
+  This file is the single source of truth for the rig's physics: every mass, stiffness, damping,
+  gain and limit is here, in SI units, and dsa_mj/params.py reads its defaults from it.
+  Section numbers refer to the paper (shared/seed), "Table 1" to its identified parameters.
+  A value marked "calibrated" is not in the paper; the comment says what it was fitted to.
+
+  Kinematic tree (all joints are slides along x; gravity is along z and irrelevant):
+    world
+    └ frame        machine frame: motor stator + interferometer heads; 240 Hz mode to the floor
+      └ bristle    rolling elements of the roller bearings: carry the Coulomb friction
+        └ carriage coarse carriage on the elastic pre-sliding contact of the bearings
+          └ lens   fine mover (coil former + cube-corner retroreflector) on the wire suspension
+            └ appendage  a small flexible part of the mover: the ~6 kHz second mode
+
+  x_c (what the evaluation interferometer sees) = bearing_slip + bearing_presliding, measured from
+  the frame; x_f (what the control interferometer sees) = x_c + fine, also measured from the frame.
+  The motor acts on the tendon coarse_travel (= x_c), so its reaction force acts on the frame.
+-->
+<mujoco model="dsa">
+  <!-- timestep = Ts / 4 = 1/(20 kHz) / 4: the substep count is chosen by tests/test_fidelity.py.
+       noslip removes the soft-constraint creep of MuJoCo's dry friction (stick must be stick). -->
+  <option timestep="1.25e-05" integrator="implicitfast" gravity="0 0 0"
+          noslip_iterations="10" noslip_tolerance="1e-10"/>
+
+  <custom>
+    <!-- Sec. 2: rapid-prototyping target, fs = 20 kHz -->
+    <numeric name="sample_rate_hz" data="20000"/>
+    <!-- Sec. 2 (DS2102): 16-bit DACs over +-10 V drive the voltage amplifier and the servo driver -->
+    <numeric name="dac_bits" data="16"/>
+    <numeric name="dac_range_V" data="10"/>
+    <!-- Sec. 2: interferometer resolution 1.25 nm, lock lost above 0.40 m/s.
+         noise: calibrated, 0.3 nm rms electronic noise before quantisation; with it the static
+         error stays in +-2 LSB (Sec. 5.2). The Kalman design's n = 1 nm^2 (11) is a design bound. -->
+    <numeric name="interferometer_resolution_m" data="1.25e-09"/>
+    <numeric name="interferometer_noise_std_m" data="3.0e-10"/>
+    <numeric name="interferometer_v_max_m_per_s" data="0.40"/>
+    <!-- Sec. 3.4, Fig. 6: breakaway friction of the roller bearings over 200 positions.
+         The friction map along the rail is a seeded random field whose knot values are the
+         quantiles of a Beta law with exactly these bounds, mean and std (dsa_mj/friction.py). -->
+    <numeric name="friction_min_N" data="7.7"/>
+    <numeric name="friction_max_N" data="40.2"/>
+    <numeric name="friction_mean_N" data="19.0"/>
+    <numeric name="friction_std_N" data="6.1"/>
+    <!-- rail covered by the map, knot count and spatial correlation length (assumed) -->
+    <numeric name="friction_rail_min_m" data="-0.01"/>
+    <numeric name="friction_rail_max_m" data="0.11"/>
+    <numeric name="friction_knots" data="200"/>
+    <numeric name="friction_correlation_m" data="0.002"/>
+    <!-- Sec. 3.3, Fig. 5: floor vibration. Floor displacement x_g = white noise shaped by a
+         resonant low-pass (building floor mode) and a high-pass (no drift). Its rms is calibrated
+         so that, with both actuators off, x_f stays within about +-130 nm (2 s record, Fig. 5). -->
+    <numeric name="floor_mode_hz" data="20"/>
+    <numeric name="floor_zeta" data="0.3"/>
+    <numeric name="floor_highpass_hz" data="2"/>
+    <numeric name="floor_rms_m" data="3.0e-08"/>
+  </custom>
+
+  <default>
+    <joint type="slide" axis="1 0 0" armature="0"/>
+  </default>
+
+  <worldbody>
+    <!-- Machine frame (Sec. 3.2, 5.3): carries the motor stator and the interferometer heads.
+         Its lightly damped mode at ~240 Hz is the resonance of Fig. 4(d), excited by the motor's
+         reaction force; floor vibration enters through its support.
+         mass: calibrated (modal mass, issue 4); stiffness = mass (2 pi 240 Hz)^2;
+         damping: calibrated (damping ratio 0.01 until issue 4's fit). -->
+    <body name="frame">
+      <joint name="frame_x" stiffness="5.6849e+07" damping="753.98"/>
+      <inertial pos="0 0 0" mass="25" diaginertia="1 1 1"/>
+
+      <!-- Rolling elements of the roller bearings (Sec. 3.4). Coulomb friction acts here; its
+           breakaway force is rewritten every tick from the position-dependent friction map.
+           mass: a numerical device of the elasto-plastic friction model, part of m_c. -->
+      <body name="bristle">
+        <joint name="bearing_slip" frictionloss="19.0"/>
+        <inertial pos="0 0 0" mass="0.2" diaginertia="1e-3 1e-3 1e-3"/>
+
+        <!-- Coarse carriage (Sec. 3.1): m_c = 8.5 kg in all = this body + the bristle (0.2 kg).
+             Elastic pre-sliding of the bearing contact (assumed): 2 um at the mean breakaway
+             force, stiffness 19.0 N / 2 um = 9.5e6 N/m, damping ratio 0.2 on m_c. -->
+        <body name="carriage">
+          <joint name="bearing_presliding" stiffness="9.5e+06" damping="3594.4"/>
+          <inertial pos="0 0 0" mass="8.3" diaginertia="0.1 0.1 0.1"/>
+
+          <!-- Fine mover (Sec. 2, 3.1, Table 1): m_f = 0.7 g = lens + appendage, wire suspension
+               k = 42 N/m, c = 3.5e-2 N s/m, stroke +-1 mm with a hard end stop. -->
+          <body name="lens">
+            <joint name="fine" stiffness="42" damping="0.035" limited="true" range="-0.001 0.001"
+                   solreflimit="5e-05 1" solimplimit="0.99 0.999 1e-06 0.5 2"/>
+            <inertial pos="0 0 0" mass="6.5411e-04" diaginertia="1e-8 1e-8 1e-8"/>
+
+            <!-- Second mode of the fine mover (Sec. 3.2, Fig. 4(a)): resonance 6.0 kHz with an
+                 anti-resonance at 5.8 kHz, damping ratio 0.03 (assumed: the paper gives only
+                 "around 6 kHz"). mass = 0.7 g (1 - 1/(6.0/5.8)^2); stiffness = mass (2 pi 5.8 kHz)^2. -->
+            <body name="appendage">
+              <joint name="lens_flex" stiffness="6.0943e+04" damping="0.10034"/>
+              <inertial pos="0 0 0" mass="4.5889e-05" diaginertia="1e-10 1e-10 1e-10"/>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+
+  <tendon>
+    <!-- x_c: carriage position measured from the frame -->
+    <fixed name="coarse_travel">
+      <joint joint="bearing_slip" coef="1"/>
+      <joint joint="bearing_presliding" coef="1"/>
+    </fixed>
+  </tendon>
+
+  <actuator>
+    <!-- Fine actuator (Sec. 2, Table 1): voltage amplifier into the coil, F_f = K_af u_f (1),
+         K_af = 2.59e-2 N/V, electrical lag tau = L/R = 71 uH / 4.8 ohm = 1.479e-5 s. -->
+    <general name="fine_coil" joint="fine" dyntype="filterexact" dynprm="1.4792e-05"
+             gainprm="0.0259" ctrllimited="true" ctrlrange="-10 10"/>
+    <!-- Coarse actuator (Sec. 2, Table 1): servo driver in force mode, F_c = K_ac u_c (1),
+         K_ac = 51 N/V, force limited to +-250 N by software. -->
+    <general name="coarse_motor" tendon="coarse_travel" gainprm="51" ctrllimited="true"
+             ctrlrange="-10 10" forcelimited="true" forcerange="-250 250"/>
+  </actuator>
+</mujoco>
