@@ -196,7 +196,7 @@ class RigParams:
             kwargs = {}
             for g in fields(group_cls):
                 v = _read_xml(root, g.metadata["xml"])
-                kwargs[g.name] = int(round(v)) if g.type in ("int", int) else v
+                kwargs[g.name] = round(v) if g.type in ("int", int) else v
             values[f.name] = group_cls(**kwargs)
         return cls(**values)
 
@@ -261,11 +261,14 @@ def _update(obj: Any, data: dict[str, Any], prefix: str, source: str) -> Any:
         unit = f.metadata.get("unit", "")
         want_int = isinstance(current, int) and not isinstance(current, bool)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: '{name}' must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+            raise ConfigError(
+                f"{source}: '{name}' must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}")
         if want_int and value != int(value):
-            raise ConfigError(f"{source}: '{name}' must be an integer in [{lo:g}, {hi:g}], got {value!r}")
+            raise ConfigError(
+                f"{source}: '{name}' must be an integer in [{lo:g}, {hi:g}], got {value!r}")
         if not (lo <= value <= hi) or not math.isfinite(value):
-            raise ConfigError(f"{source}: '{name}' = {value!r} is outside the allowed range [{lo:g}, {hi:g}] {unit}")
+            raise ConfigError(
+                f"{source}: '{name}' = {value!r} is outside the allowed range [{lo:g}, {hi:g}] {unit}")
         changes[key] = int(value) if want_int else float(value)
     return replace(obj, **changes)
 

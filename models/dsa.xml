@@ -19,9 +19,11 @@
   The motor acts on the tendon coarse_travel (= x_c), so its reaction force acts on the frame.
 -->
 <mujoco model="dsa">
-  <!-- timestep = Ts / 4 = 1/(20 kHz) / 4: the substep count is chosen by tests/test_fidelity.py.
+  <!-- timestep = Ts / 2 = 1/(20 kHz) / 2: the substep count is chosen by the fidelity test
+       (tests/test_plant.py, benchmarks/bench_fidelity.py: 2 substeps hold u_f -> x_f within
+       0.06 dB / 2.5 deg of the exact sampled-data model to 2 kHz; 1 substep does not).
        noslip removes the soft-constraint creep of MuJoCo's dry friction (stick must be stick). -->
-  <option timestep="1.25e-05" integrator="implicitfast" gravity="0 0 0"
+  <option timestep="2.5e-05" integrator="implicitfast" gravity="0 0 0"
           noslip_iterations="10" noslip_tolerance="1e-10"/>
 
   <custom>
@@ -75,7 +77,7 @@
            breakaway force is rewritten every tick from the position-dependent friction map.
            mass: a numerical device of the elasto-plastic friction model, part of m_c. -->
       <body name="bristle">
-        <joint name="bearing_slip" frictionloss="19.0"/>
+        <joint name="bearing_slip" frictionloss="19.0" solreffriction="5e-05 1" solimpfriction="0.99 0.999 1e-06 0.5 2"/>
         <inertial pos="0 0 0" mass="0.2" diaginertia="1e-3 1e-3 1e-3"/>
 
         <!-- Coarse carriage (Sec. 3.1): m_c = 8.5 kg in all = this body + the bristle (0.2 kg).

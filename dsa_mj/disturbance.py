@@ -1,0 +1,96 @@
+"""Seeded random processes of the rig: floor vibration (Sec. 3.3, Fig. 5) and sensor noise.
+
+Both are generated in blocks (one simulated second by default) from their own
+``numpy.random.Generator`` so a run is reproducible tick for tick from its seed, and the 20 kHz
+loop only indexes a prepared array.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+from dsa_mj.params import FloorParams
+
+
+def floor_filter(p: FloorParams, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete shaping filter (b, a) from unit white noise to floor displacement shape.
+
+    Continuous prototype: a resonant low-pass (building floor mode, ``mode_hz``, ``zeta``) times a
+    2nd-order Butterworth high-pass at ``highpass_hz`` (no drift), mapped by the bilinear rule.
+    Its output is scaled by :class:`FloorVibration` to the rms ``rms_m``.
+    """
+    wb = 2 * np.pi * p.mode_hz
+    wh = 2 * np.pi * p.highpass_hz
+    num = np.polymul([wb**2], [1.0, 0.0, 0.0])
+    den = np.polymul([1.0, 2 * p.zeta * wb, wb**2], [1.0, np.sqrt(2) * wh, wh**2])
+    b, a = signal.bilinear(num, den, fs=fs)
+    return b, a
+
+
+class FloorVibration:
+    """Floor displacement x_g (m) and velocity v_g (m/s) at every tick, stationary, seeded.
+
+    The filter starts from its stationary state (a warm-up block is discarded), so there is no
+    start-up transient in a short test.
+    """
+
+    def __init__(self, p: FloorParams, fs: float, rng: np.random.Generator, block: int = 20000):
+        self.fs = fs
+        self.block = block
+        self._rng = rng
+        self._b, self._a = floor_filter(p, fs)
+        # output variance per unit-variance input: (2/fs) * integral_0^{fs/2} |H(e^jw)|^2 df
+        f = np.geomspace(1e-3, fs / 2, 20000)
+        _, h = signal.freqz(self._b, self._a, worN=f, fs=fs)
+        gain_rms = float(np.sqrt(2.0 / fs * np.trapezoid(np.abs(h) ** 2, f)))
+        self._scale = p.rms_m / gain_rms if gain_rms > 0 else 0.0
+        self._zi = np.zeros(max(len(self._a), len(self._b)) - 1)
+        # start stationary: run the filter over a warm-up of 25 time constants of its slowest pole
+        warm = int(25 * fs / (2 * np.pi * min(p.highpass_hz, p.mode_hz * p.zeta)))
+        self._filter(self._rng.standard_normal(warm))
+        self._prev = 0.0
+        self._x: list[float] = []
+        self._v: list[float] = []
+        self._i = 0
+        self._refill()
+
+    def _filter(self, w: np.ndarray) -> np.ndarray:
+        """Shape the white-noise block w, continuing the filter state."""
+        y, self._zi = signal.lfilter(self._b, self._a, w, zi=self._zi)
+        return y * self._scale
+
+    def _refill(self) -> None:
+        x = self._filter(self._rng.standard_normal(self.block))
+        xp = np.concatenate(([self._prev], x))
+        self._prev = float(x[-1])
+        self._x = x.tolist()
+        self._v = (np.diff(xp) * self.fs).tolist()  # backward difference: causal, O(Ts) lag only
+        self._i = 0
+
+    def next(self) -> tuple[float, float]:
+        """(x_g, v_g) for the next tick."""
+        if self._i >= self.block:
+            self._refill()
+        i = self._i
+        self._i = i + 1
+        return self._x[i], self._v[i]
+
+
+class GaussianNoise:
+    """Block-generated N(0, std^2) samples, one per call (std in the caller's units)."""
+
+    def __init__(self, std: float, rng: np.random.Generator, block: int = 20000):
+        self.std = std
+        self.block = block
+        self._rng = rng
+        self._buf: list[float] = []
+        self._i = block
+
+    def next(self) -> float:
+        if self._i >= self.block:
+            self._buf = (self._rng.standard_normal(self.block) * self.std).tolist()
+            self._i = 0
+        i = self._i
+        self._i = i + 1
+        return self._buf[i]

@@ -1,0 +1,106 @@
+"""Steady-state frequency responses of the simulated rig, as a network analyser measures them.
+
+A periodic multisine (lines on the FFT grid of one period, Schroeder phases) drives one input;
+after the transient has died, the DFT of whole periods gives the response at each line with no
+leakage. Inputs are held over each tick (the DAC's zero-order hold) and outputs sampled at the
+ticks, so the answer is the sampled-data response from u[n] to y[n].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dsa_mj.plant import Plant
+
+INPUTS = ("u_f", "u_c")
+OUTPUTS = ("x_f", "x_c")
+
+
+def schroeder_multisine(n: int, lines: np.ndarray, amplitude: float) -> np.ndarray:
+    """One period (n samples) of sum_k amplitude cos(2 pi l_k i / n + phi_k), Schroeder phases."""
+    k = np.arange(1, len(lines) + 1)
+    phi = -np.pi * k * (k - 1) / len(lines)
+    i = np.arange(n)
+    return amplitude * np.cos(2 * np.pi * np.outer(i, lines) / n + phi).sum(axis=1)
+
+
+def steady_state_frf(
+    plant: Plant,
+    input_name: str,
+    output_name: str,
+    freqs_hz: np.ndarray,
+    period_s: float,
+    amplitude: float,
+    settle_periods: int = 2,
+    average_periods: int = 1,
+    bias_V: float = 0.0,
+    detrend: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Response (output / input, m/V) at the FFT lines nearest ``freqs_hz``.
+
+    plant: reset by the caller (the initial state is where the measurement starts).
+    period_s: multisine period; lines are multiples of 1/period_s. amplitude: V per line.
+    bias_V: constant added to the excited input. detrend: remove a linear trend per period
+    (for a free mass whose mean velocity is not zero). Returns (f_lines, H).
+    Ground truth (not the quantised measurement) is used: this is a model-fidelity tool.
+    """
+    if input_name not in INPUTS or output_name not in OUTPUTS:
+        raise ValueError(f"input in {INPUTS}, output in {OUTPUTS}")
+    n = round(period_s * plant.fs)
+    lines = np.unique(np.clip(np.round(np.asarray(freqs_hz) * n / plant.fs).astype(int), 1, n // 2 - 1))
+    u = schroeder_multisine(n, lines, amplitude)
+    total = (settle_periods + average_periods) * n + 1  # +1: the tick that closes the last period
+    y = np.empty(total)
+    fine = input_name == "u_f"
+    for i in range(total):
+        v = u[i % n] + bias_V
+        plant.step(v, 0.0) if fine else plant.step(0.0, v)
+        t = plant.truth
+        y[i] = t.x_f if output_name == "x_f" else t.x_c
+    # y[i] is the output at tick i+1 while u[i] acted over tick i: y at tick j is y[j-1]
+    start = settle_periods * n
+    y_ticks = y[start - 1: total - 1]  # ticks start .. start + average_periods*n
+    seg = y_ticks[:-1].reshape(average_periods, n)
+    if detrend:
+        # a free mass drifts at constant speed; the drift over a whole period is exactly
+        # y[j+n] - y[j] (the periodic part cancels), so remove it without touching the rest
+        idx = np.arange(n)
+        ends = y_ticks[n::n]
+        slope = (ends - seg[:, 0]) / n
+        seg = seg - slope[:, None] * idx[None, :]
+    Y = np.fft.rfft(seg, axis=1).mean(axis=0)[lines]
+    U = np.fft.rfft(u)[lines]
+    return lines * plant.fs / n, Y / U
+
+
+def breakaway_force(
+    plant: Plant,
+    x_c0: float,
+    rate_N_per_s: float = 400.0,
+    v_threshold_m_per_s: float = 2e-5,
+    f_limit_N: float = 100.0,
+) -> float:
+    """The paper's push test (Sec. 3.4): motor off, a force ramp on the carriage at x_c0 (m),
+    the force (N) at the moment the carriage starts sliding.
+
+    Sliding starts when the bearing's rolling elements (the friction dof, not the elastic
+    pre-sliding contact) exceed ``v_threshold_m_per_s``. A gauge with that threshold reads high by
+    about sqrt(2 m_c v_threshold rate) (0.8 % of 19 N at the defaults). Returns nan if the carriage
+    has not slid by ``f_limit_N``.
+    """
+    plant.reset(x_c0=x_c0)
+    dF = rate_N_per_s / plant.fs
+    i_slip = plant._i_slip
+    qvel = plant.data.qvel
+    n = 0
+    try:
+        while n * dF < f_limit_N:
+            force = n * dF
+            plant.push(force)
+            plant.step(0.0, 0.0)
+            if abs(qvel[i_slip]) > v_threshold_m_per_s:
+                return force
+            n += 1
+        return float("nan")
+    finally:
+        plant.push(0.0)

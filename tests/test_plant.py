@@ -1,0 +1,233 @@
+"""The simulated rig against closed-form physics (short horizons, fixed seeds)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import control as ct
+import numpy as np
+import pytest
+
+from dsa_mj.identify import breakaway_force, steady_state_frf
+from dsa_mj.params import ConfigError, PlantModel, RigParams
+from dsa_mj.plant import Plant, PlantOptions
+
+RIG = RigParams.default()
+IDEAL = PlantOptions(floor=False, sensor_noise=False, quantise=False)
+
+
+def run(plant: Plant, n: int, u_f: float = 0.0, u_c: float = 0.0) -> np.ndarray:
+    """x_f measured over n ticks."""
+    return np.array([plant.step(u_f, u_c).x_f for _ in range(n)])
+
+
+def test_model_compiles_and_steps_without_warnings():
+    p = Plant(seed=1)
+    run(p, 400, u_f=0.01, u_c=0.05)  # 20 ms
+    p.check_healthy()
+    assert p.warnings() == {}
+    assert p.tick == 400
+
+
+def test_identical_seeds_identical_traces_and_different_seeds_differ():
+    a, b, c = Plant(seed=7), Plant(seed=7), Plant(seed=8)
+    xa, xb, xc = run(a, 400), run(b, 400), run(c, 400)
+    np.testing.assert_array_equal(xa, xb)
+    assert not np.array_equal(xa, xc)
+    np.testing.assert_array_equal(a.friction_map.F_knots, b.friction_map.F_knots)
+    a.reset()
+    np.testing.assert_array_equal(run(a, 400), xb)  # reset replays the same seeded processes
+
+
+def test_default_substeps_and_mjcf_match_the_paper():
+    """The MJCF holds the paper's values (Table 1, Sec. 2, 3.1); derived modes where they belong."""
+    assert RIG.fs_hz == 20000.0
+    assert RIG.fine.m_f_kg == pytest.approx(0.7e-3, rel=1e-4)
+    assert RIG.fine.k_N_per_m == 42.0 and RIG.fine.c_N_s_per_m == pytest.approx(3.5e-2)
+    assert RIG.fine.K_af_N_per_V == pytest.approx(2.59e-2)
+    assert RIG.coarse.K_ac_N_per_V == 51.0 and RIG.coarse.F_max_N == 250.0
+    assert RIG.coarse.m_c_kg == pytest.approx(8.5)
+    assert RIG.fine.stroke_m == 1e-3
+    assert RIG.frame.mode_hz == pytest.approx(240.0, rel=0.01)
+    assert RIG.fine.mode2_hz == pytest.approx(6000.0, rel=0.02)
+
+
+def test_coil_lag_is_L_over_R():
+    """Voltage amplifier into the coil: F_f(t) = K_af u (1 - exp(-t/tau)), tau = 71 uH / 4.8 ohm."""
+    tau_paper = 71e-6 / 4.8
+    assert RIG.fine.tau_coil_s == pytest.approx(tau_paper, rel=1e-3)
+    p = Plant(options=IDEAL)
+    u = 1.0
+    forces = []
+    for _ in range(3):
+        p.step(u, 0.0)
+        forces.append(p.truth.F_f)
+    t = np.arange(1, 4) * p.ts
+    expected = RIG.fine.K_af_N_per_V * u * (1 - np.exp(-t / tau_paper))
+    np.testing.assert_allclose(forces, expected, rtol=2e-3)
+
+
+def test_fine_frf_matches_model_to_2khz():
+    """u_f -> x_f against K_af P_f(s) (4) with the coil lag, sampled by the DAC's ZOH (exact
+    sampled-data model); magnitude also against the bare K_af P_f(s)."""
+    pm = PlantModel.from_rig(RIG)
+    s = ct.tf("s")
+    kpf = pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k)
+    sampled = ct.c2d(kpf / (1 + RIG.fine.tau_coil_s * s), RIG.ts_s, "zoh")
+    p = Plant(options=replace(IDEAL, floor=False))
+    f, H = steady_state_frf(p, "u_f", "x_f", np.geomspace(20, 2000, 14), period_s=0.05,
+                            amplitude=0.02, settle_periods=10)
+    Hd = np.array([sampled(np.exp(2j * np.pi * fi * RIG.ts_s)) for fi in f])
+    Hc = np.array([kpf(2j * np.pi * fi) for fi in f])
+    assert np.max(np.abs(20 * np.log10(np.abs(H / Hd)))) < 0.5
+    assert np.max(np.abs(np.degrees(np.angle(H / Hd)))) < 5.0
+    assert np.max(np.abs(20 * np.log10(np.abs(H / Hc)))) < 0.5
+
+
+def test_coarse_frf_is_a_mass_line_below_100hz():
+    """u_c -> x_c against K_ac P_c(s) = K_ac/(m_c s^2) (5), (7), friction off (it is tested below)."""
+    p = Plant(options=replace(IDEAL, friction=False))
+    f, H = steady_state_frf(p, "u_c", "x_c", np.geomspace(10, 100, 8), period_s=0.1,
+                            amplitude=0.02, settle_periods=5, detrend=True)
+    model = RIG.coarse.K_ac_N_per_V / (RIG.coarse.m_c_kg * (2j * np.pi * f) ** 2)
+    assert np.max(np.abs(20 * np.log10(np.abs(H / model)))) < 1.0
+    assert np.max(np.abs(np.degrees(np.angle(H / model)))) < 5.0
+
+
+def test_friction_sticks_below_breakaway_without_creep():
+    p = Plant(seed=3, options=IDEAL)
+    x0 = 0.02
+    F_s = p.friction_map.breakaway_N(x0)
+    p.reset(x_c0=x0)
+    for n in range(400):  # ramp to half the breakaway force in 20 ms, then hold
+        p.push(0.5 * F_s * min(1.0, n / 200))
+        p.step(0.0, 0.0)
+    run(p, 600)  # let the pre-sliding transient die (30 ms)
+    x_start = p.truth.x_c
+    run(p, 1000)  # 50 ms at half the breakaway force
+    assert abs(p.truth.x_c - x_start) < 1e-9  # no creep: < 1 nm in 50 ms
+
+
+def test_friction_slips_at_breakaway_within_5_percent():
+    p = Plant(seed=3, options=IDEAL)
+    for x0 in (-0.005, 0.031, 0.077):
+        measured = breakaway_force(p, x0)
+        assert measured == pytest.approx(p.friction_map.breakaway_N(x0), rel=0.05)
+
+
+def test_friction_has_elastic_micrometre_presliding():
+    """Below breakaway the carriage deflects elastically (~um) and springs back on release."""
+    p = Plant(seed=3, options=IDEAL)
+    x0 = 0.05
+    F = 0.5 * p.friction_map.breakaway_N(x0)
+    p.reset(x_c0=x0)
+    for n in range(1000):
+        p.push(F * min(1.0, n / 200))
+        p.step(0.0, 0.0)
+    deflection = p.truth.x_c - x0
+    assert deflection == pytest.approx(F / RIG.coarse.k_presliding_N_per_m, rel=0.05)
+    assert 1e-7 < deflection < 1e-5
+    for n in range(1000):
+        p.push(F * max(0.0, 1 - n / 200))
+        p.step(0.0, 0.0)
+    assert abs(p.truth.x_c - x0) < 0.02 * deflection  # elastic: it returns
+
+
+def test_end_stop_holds():
+    p = Plant(options=IDEAL)
+    run(p, 600, u_f=RIG.fine.u_max_V)  # full force against the stop for 30 ms
+    rel = p.truth.x_f - p.truth.x_c
+    assert RIG.fine.stroke_m * 0.999 < rel < RIG.fine.stroke_m + 1e-6
+    assert p.fine_at_end_stop
+    assert p.warnings() == {}
+
+
+def test_lock_loss_above_max_speed_and_rehome():
+    p = Plant(options=IDEAL)
+    i_fine = p._i_fine
+    p.data.qvel[i_fine] = 0.39
+    assert p.step(0.0, 0.0).lock_f
+    p.reset()
+    p.data.qvel[i_fine] = 0.41
+    y = p.step(0.0, 0.0)
+    assert not y.lock_f
+    frozen = y.x_f
+    for _ in range(20):
+        y = p.step(0.0, 0.0)
+    assert not y.lock_f and y.x_f == frozen  # stays down, count frozen, until re-homed
+    p.rehome()
+    assert p.step(0.0, 0.0).lock_f
+
+
+def test_interferometer_quantisation_is_1_25_nm():
+    p = Plant(options=PlantOptions(floor=False, sensor_noise=False, quantise=True))
+    res = RIG.sensor.resolution_m
+    assert res == 1.25e-9
+    xs = run(p, 200, u_f=1e-3)  # a slow drift of the lens through many counts
+    counts = xs / res
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    truth_err = abs(p.truth.x_f - xs[-1])
+    assert truth_err <= res / 2 + 1e-15
+    assert len(np.unique(xs)) > 3
+
+
+def test_dac_quantises_commands():
+    p = Plant(options=PlantOptions(floor=False, sensor_noise=False, quantise=True))
+    lsb = 20.0 / 2**16
+    p.step(0.123456, -0.0001)
+    t = p.truth
+    assert t.u_f / lsb == pytest.approx(round(t.u_f / lsb), abs=1e-9)
+    assert abs(t.u_f - 0.123456) <= lsb / 2
+    assert t.u_c == 0.0  # below half an LSB
+
+
+def test_coarse_force_is_limited_to_250_N():
+    p = Plant(options=replace(IDEAL, friction=False))
+    p.step(0.0, 9.0)  # 9 V * 51 N/V = 459 N asked
+    assert p.truth.F_c == pytest.approx(RIG.coarse.F_max_N)
+
+
+def test_config_round_trip_and_clear_errors(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text(RIG.to_toml())
+    assert RigParams.from_toml(path) == RIG
+    path.write_text("[frame]\nm_kg = 50.0\n")
+    changed = RigParams.from_toml(path)
+    assert changed.frame.m_kg == 50.0 and changed.fine == RIG.fine
+    path.write_text("[fine]\nk_N_per_m = -3.0\n")
+    with pytest.raises(ConfigError, match=r"fine\.k_N_per_m.*allowed range \[0, 10000\]"):
+        RigParams.from_toml(path)
+    path.write_text("[fine]\nstiffness = 3.0\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'fine\.stiffness'"):
+        RigParams.from_toml(path)
+    path.write_text("substeps = 2.5\n")
+    with pytest.raises(ConfigError, match="integer"):
+        RigParams.from_toml(path)
+    path.write_text("[fine\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        RigParams.from_toml(path)
+
+
+def test_config_override_reaches_the_physics():
+    stiff = RIG.updated({"fine": {"k_N_per_m": 84.0}})
+    p = Plant(stiff, options=IDEAL)
+    assert p.model.jnt_stiffness[p.model.joint("fine").id] == 84.0
+    u = 0.1
+    run(p, 4000, u_f=u)  # 0.2 s: the 55 Hz, zeta 0.07 suspension settles
+    assert p.truth.x_f - p.truth.x_c == pytest.approx(RIG.fine.K_af_N_per_V * u / 84.0, rel=0.02)
+
+
+def test_floor_vibration_is_seeded_and_low_frequency():
+    from dsa_mj.disturbance import FloorVibration
+
+    a = FloorVibration(RIG.floor, RIG.fs_hz, np.random.default_rng(1))
+    b = FloorVibration(RIG.floor, RIG.fs_hz, np.random.default_rng(1))
+    xa = np.array([a.next()[0] for _ in range(40000)])
+    xb = np.array([b.next()[0] for _ in range(40000)])
+    np.testing.assert_array_equal(xa, xb)
+    assert np.std(xa) == pytest.approx(RIG.floor.rms_m, rel=0.35)  # 2 s of a ~20 Hz process
+    spectrum = np.abs(np.fft.rfft(xa)) ** 2
+    f = np.fft.rfftfreq(len(xa), 1 / RIG.fs_hz)
+    assert spectrum[f < 80].sum() / spectrum.sum() > 0.95
+    assert math.isfinite(xa.sum())
