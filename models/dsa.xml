@@ -52,11 +52,12 @@
     <numeric name="friction_correlation_m" data="0.002"/>
     <!-- Sec. 3.3, Fig. 5: floor vibration. Floor displacement x_g = white noise shaped by a
          resonant low-pass (building floor mode) and a high-pass (no drift). Its rms is calibrated
-         so that, with both actuators off, x_f stays within about +-130 nm (2 s record, Fig. 5). -->
+         so that, with both actuators off, x_f stays within about +-130 nm (Fig. 5): the half range of
+         a 4 s record averages 131 nm over seeds 0-7 (spread 115-151 nm). -->
     <numeric name="floor_mode_hz" data="20"/>
     <numeric name="floor_zeta" data="0.3"/>
     <numeric name="floor_highpass_hz" data="2"/>
-    <numeric name="floor_rms_m" data="3.0e-08"/>
+    <numeric name="floor_rms_m" data="4.1e-08"/>
   </custom>
 
   <default>

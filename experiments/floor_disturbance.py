@@ -1,0 +1,86 @@
+"""Fig. 5: the fine position x_f with both actuators off, in time and as a power spectrum.
+
+Floor vibration enters through the machine frame's support; the lens hangs on its soft wire
+suspension (39 Hz) and the control interferometer on the frame sees the lens move relative to
+the frame. The paper (Sec. 3.3) reports x_f within about +-130 nm with its major content below
+80 Hz; the floor's rms (models/dsa.xml, floor_rms_m) is calibrated to that.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dsa_mj import metrics
+from dsa_mj.plant import Plant
+from experiments.common import Check, Result, RunContext, main_for, within_rel
+
+PAPER = "Fig. 5"
+DESCRIPTION = "Fine position x_f with both actuators off: floor vibration through the frame"
+
+PAPER_HALF_RANGE_M = 130e-9  # "x_f fluctuates between +-130 nm" (Sec. 5.2)
+PAPER_BAND_HZ = 80.0  # "major frequency components ... below 80 Hz" (Sec. 3.3)
+RECORD_S = 4.0
+
+
+def record_open_loop(plant: Plant, n: int) -> np.ndarray:
+    """x_f measured over n ticks with u_f = u_c = 0, m."""
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = plant.step(0.0, 0.0).x_f
+    return x
+
+
+def run(ctx: RunContext) -> Result:
+    plant = Plant(ctx.rig, seed=ctx.seed)
+    plant.reset(x_c0=0.05)
+    duration = RECORD_S if not ctx.smoke else 0.25
+    ctx.progress(f"recording {duration:.2f} s with both actuators off")
+    x_f = record_open_loop(plant, round(duration * plant.fs))
+    x = x_f - x_f.mean()
+    pp = metrics.peak_to_peak(x)
+    half_range = 0.5 * pp
+    fraction = metrics.power_fraction_below(x, plant.fs, PAPER_BAND_HZ, nperseg=min(len(x), 16384))
+    f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
+    checks = [
+        Check("x_f half range (+-)", PAPER_HALF_RANGE_M, half_range, "m", "20 %",
+              within_rel(half_range, PAPER_HALF_RANGE_M, 0.20)),
+        Check("power fraction below 80 Hz", "> 0.9 ('major')", fraction, "-", "> 0.9", fraction > 0.9),
+    ]
+    _figure(ctx, x, plant.fs, f, P)
+    sim = {
+        "x_f_pp_m": pp,
+        "x_f_half_range_m": half_range,
+        "x_f_rms_m": float(np.std(x)),
+        "power_fraction_below_80hz": fraction,
+        "record_s": duration,
+        "peak_hz": float(f[np.argmax(P)]),
+    }
+    notes = [] if not ctx.smoke else ["smoke mode: a 0.25 s record, shorter than the paper's"]
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _figure(ctx: RunContext, x: np.ndarray, fs: float, f: np.ndarray, P: np.ndarray) -> None:
+    t = np.arange(len(x)) / fs
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6))
+    a.plot(t, x * 1e9, "b-", lw=0.6)
+    a.set_xlabel("time (s)")
+    a.set_ylabel("x_f (nm)")
+    a.set_title("Fig. 5: x_f with both actuators off")
+    a.grid(alpha=0.3)
+    b.loglog(f[1:], P[1:], "b-")
+    b.axvline(PAPER_BAND_HZ, color="r", ls="--", label="80 Hz")
+    b.set_xlabel("frequency (Hz)")
+    b.set_ylabel("PSD of x_f (m$^2$/Hz)")
+    b.legend()
+    b.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig5_floor_disturbance.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main_for("floor_disturbance")

@@ -1,0 +1,205 @@
+"""Fig. 4 and Table 1: the four frequency responses of the simulated rig and the fitted model.
+
+Measured as a network analyser would, on the full rig (floor vibration, friction, 1.25 nm
+interferometers, 16-bit DACs), from the quantised measurements only:
+
+* u_f -> x_f, x_c (Fig. 4(a)(b)): carriage at rest (held by its bearing friction), periodic
+  multisines on u_f, in two bands: 0.25 V peak from 5 Hz to 1.2 kHz (around the 39 Hz suspension
+  resonance) and 9 V peak from 1 kHz to 9.5 kHz (the response falls as 1/f^2 and must stay above
+  the 1.25 nm quantisation). Response by whole-period DFTs (no leakage), averaged over periods.
+* u_c -> x_c, x_f (Fig. 4(c)(d)): the carriage must slide, or its bearings' pre-sliding
+  stiffness would be measured instead of its mass. So a slow PD loop on the evaluation
+  interferometer drives it at constant speed along the rail while a multisine (amplitude rising
+  with frequency: constant velocity per line, so the velocity never reverses) is added to u_c.
+  Friction then stays in the Coulomb regime, and the closed-loop data are unbiased by the loop
+  with the indirect estimate H = S_ey / S_eu.
+
+Fits, like the paper's (Sec. 3.2): K_af, k, c of (2)/(4) to u_f -> x_f up to 2 kHz with m_f known
+(the DAC hold Ts/2 and the coil lag L/R of Sec. 2 removed as a known delay first), and K_ac of (7)
+to the mass line 8-60 Hz with m_c known. The ~240 Hz and ~6 kHz modes are located as peaks of
+|H| (2 pi f)^2.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dsa_mj import metrics
+from dsa_mj.params import PlantModel
+from dsa_mj.plant import Plant
+from experiments.common import Check, Result, RunContext, main_for, within_rel
+
+PAPER = "Fig. 4, Table 1"
+DESCRIPTION = "Frequency responses u_f, u_c -> x_f, x_c measured on the simulated rig; model fit"
+
+TABLE1 = {"k_N_per_m": 42.0, "c_N_s_per_m": 3.5e-2, "K_af_N_per_V": 2.59e-2, "K_ac_N_per_V": 51.0}
+PAPER_COARSE_MODE_HZ = 240.0  # Sec. 3.2
+PAPER_FINE_MODE2_HZ = 6000.0  # Sec. 3.2
+
+
+def shaped_multisine(n: int, lines: np.ndarray, amplitudes: np.ndarray) -> np.ndarray:
+    """One period (n samples) with the given line indices and per-line amplitudes, Schroeder phases."""
+    k = np.arange(1, len(lines) + 1)
+    X = np.zeros(n // 2 + 1, dtype=complex)
+    X[lines] = amplitudes * np.exp(-1j * np.pi * k * (k - 1) / len(lines)) * n / 2
+    return np.fft.irfft(X, n)
+
+
+def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, periods: int,
+              lines_per_octave: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u_f multisine with the carriage at rest; returns (f, H_xf, H_xc) from the measurements."""
+    u, f = metrics.multisine(plant.fs, n, f_lo, f_hi, peak_V, lines_per_octave=lines_per_octave)
+    y = plant.reset(x_c0=0.05)
+    skip = 2
+    total = (skip + periods) * n
+    uu = np.tile(u, skip + periods)
+    x_f = np.empty(total)
+    x_c = np.empty(total)
+    for i in range(total):
+        x_f[i], x_c[i] = y.x_f, y.x_c  # y[i], sampled before u[i] is applied
+        y = plant.step(uu[i], 0.0)
+    H_f, _ = metrics.frf_periodic(uu, x_f, plant.fs, n, f, skip_periods=skip)
+    H_c, _ = metrics.frf_periodic(uu, x_c, plant.fs, n, f, skip_periods=skip)
+    return f, H_f, H_c
+
+
+def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float,
+                 v_line_m_per_s: float, f_min_N: float, f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """u_c multisine on a carriage driven at constant speed; returns (f, H_xc, H_xf, coherence)."""
+    fs = plant.fs
+    m_c, K_ac = plant.rig.coarse.m_c_kg, plant.rig.coarse.K_ac_N_per_V
+    f_all = np.fft.rfftfreq(n, 1 / fs)
+    # log-spaced lines, plus every grid line around the ~240 Hz mode to resolve its peak
+    grid = np.concatenate((np.geomspace(8, 1000, 60), np.arange(150.0, 400.0, fs / n)))
+    lines = np.unique(np.round(grid * n / fs).astype(int))
+    # a constant velocity amplitude per line, F = m_c (2 pi f) v_line, kept within
+    # [f_min_N, f_max_N]: above the friction's fluctuation at low frequency, below the force limit
+    amps = np.clip(m_c * 2 * np.pi * f_all[lines] * v_line_m_per_s, f_min_N, f_max_N) / K_ac
+    e = shaped_multisine(n, lines, amps)
+    # identification loop: PD on the evaluation interferometer, ~8 Hz, tracking a ramp
+    w = 2 * np.pi * 8.0
+    kp, kd = m_c * w**2 / K_ac, 2 * 0.7 * w * m_c / K_ac
+    x0 = 0.0
+    y = plant.reset(x_c0=x0)
+    skip = 2
+    total = (skip + periods) * n
+    x_c = np.empty(total)
+    x_f = np.empty(total)
+    u_c = np.empty(total)
+    ex = np.tile(e, skip + periods)
+    ramp = x0 + speed_m_per_s * np.arange(total) / fs
+    prev = y.x_c
+    for i in range(total):
+        err = ramp[i] - y.x_c
+        v = (y.x_c - prev) * fs
+        prev = y.x_c
+        u = kp * err - kd * (v - speed_m_per_s) + ex[i]
+        x_c[i], x_f[i], u_c[i] = y.x_c, y.x_f, u
+        y = plant.step(0.0, u)
+    sl = slice(skip * n, total)
+    # remove the known ramp: what is left is stationary, and the excitation lines are periodic
+    f, H_c, coh = metrics.frf_from_excitation(ex[sl], u_c[sl], x_c[sl] - ramp[sl], fs, nperseg=n,
+                                              window="boxcar", noverlap=0)
+    _, H_f, _ = metrics.frf_from_excitation(ex[sl], u_c[sl], x_f[sl] - ramp[sl], fs, nperseg=n,
+                                            window="boxcar", noverlap=0)
+    return f[lines], H_c[lines], H_f[lines], coh[lines]
+
+
+def run(ctx: RunContext) -> Result:
+    rig = ctx.rig
+    model = PlantModel.from_rig(rig)
+    plant = Plant(rig, seed=ctx.seed)
+    fs = plant.fs
+    smoke = ctx.smoke
+    n = 4000 if not smoke else 2000  # 5 Hz (10 Hz in smoke mode) frequency grid
+
+    ctx.progress("u_f -> x_f, low band")
+    fl, Hl, Hcl = fine_band(plant, n, 5.0, 1200.0, 0.25, periods=4 if not smoke else 2, lines_per_octave=10)
+    ctx.progress("u_f -> x_f, high band")
+    fh, Hh, Hch = fine_band(plant, n, 1000.0, 9500.0, 9.0, periods=20 if not smoke else 4,
+                            lines_per_octave=12)
+    keep = fh > fl[-1]
+    f_fine = np.concatenate((fl, fh[keep]))
+    H_ff = np.concatenate((Hl, Hh[keep]))
+    H_fc = np.concatenate((Hcl, Hch[keep]))
+
+    ctx.progress("u_c -> x_c, x_f on a carriage moving at constant speed")
+    f_coarse, H_cc, H_cf, coh = coarse_sweep(plant, n, periods=12 if not smoke else 3,
+                                             speed_m_per_s=0.03, v_line_m_per_s=1.0e-3,
+                                             f_min_N=4.0, f_max_N=10.0)
+
+    # -- fits (Sec. 3.2) --------------------------------------------------------------------
+    delay = 0.5 / fs + rig.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
+    k, c, K_af = metrics.fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay, f_range=(5.0, 2000.0))
+    K_ac = metrics.fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0),
+                                 weights=coh)
+    w_c = 2 * np.pi * f_coarse
+    coarse_mode = metrics.resonance_frequency(f_coarse, np.abs(H_cc) * w_c**2, 150.0, 400.0)
+    w_f = 2 * np.pi * f_fine
+    fine_mode2 = metrics.resonance_frequency(f_fine, np.abs(H_ff) * w_f**2, 4000.0, 9500.0)
+    fit = {"k_N_per_m": k, "c_N_s_per_m": c, "K_af_N_per_V": K_af, "K_ac_N_per_V": K_ac}
+
+    checks = [
+        Check(f"fit {name}", TABLE1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
+              "5 %", within_rel(fit[name], TABLE1[name], 0.05))
+        for name in TABLE1
+    ]
+    checks.append(Check("coarse mode in u_c -> x_c", PAPER_COARSE_MODE_HZ, coarse_mode, "Hz", "5 %",
+                        within_rel(coarse_mode, PAPER_COARSE_MODE_HZ, 0.05)))
+    checks.append(Check("fine second mode in u_f -> x_f", PAPER_FINE_MODE2_HZ, fine_mode2, "Hz", "10 %",
+                        within_rel(fine_mode2, PAPER_FINE_MODE2_HZ, 0.10)))
+    notes = ["The u_c -> x_c response is measured while the carriage slides at 30 mm/s: at rest the "
+             "bearings' elastic pre-sliding contact (a ~170 Hz spring-mass) would be measured instead."]
+    if smoke:
+        notes.append("smoke mode: fewer periods and a coarser grid; numbers are indicative only")
+
+    _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit)
+    sim = {
+        "fit": fit,
+        "fit_error_rel": {name: fit[name] / TABLE1[name] - 1 for name in TABLE1},
+        "coarse_mode_hz": coarse_mode,
+        "fine_mode2_hz": fine_mode2,
+        "max_u_f_to_x_c_m_per_V": float(np.max(np.abs(H_fc[f_fine < 2000]))),
+    }
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit) -> None:
+    s_f = 2j * np.pi * f_fine
+    s_c = 2j * np.pi * f_coarse
+    Pf = 1 / (model.m_f * s_f**2 + fit["c_N_s_per_m"] * s_f + fit["k_N_per_m"])
+    Pf_c = 1 / (model.m_f * s_c**2 + fit["c_N_s_per_m"] * s_c + fit["k_N_per_m"])
+    Pc = 1 / (model.m_c * s_c**2)
+    Pd = fit["c_N_s_per_m"] * s_c + fit["k_N_per_m"]
+    models = {
+        "(a) u_f -> x_f": (f_fine, H_ff, fit["K_af_N_per_V"] * Pf),
+        "(b) u_f -> x_c": (f_fine, H_fc, None),  # (7): no path in the simplified model
+        "(c) u_c -> x_f": (f_coarse, H_cf, Pf_c * Pd * fit["K_ac_N_per_V"] * Pc),  # (2) with (7)
+        "(d) u_c -> x_c": (f_coarse, H_cc, fit["K_ac_N_per_V"] * Pc),
+    }
+    fig, axes = plt.subplots(2, 4, figsize=(16, 6), sharex="col")
+    for col, (title, (f, H, M)) in enumerate(models.items()):
+        ax_m, ax_p = axes[0, col], axes[1, col]
+        ax_m.loglog(f, np.abs(H), "b-", label="simulated rig")
+        ax_p.semilogx(f, np.degrees(np.unwrap(np.angle(H))), "b-")
+        if M is not None:
+            ax_m.loglog(f, np.abs(M), "r--", label="fitted model")
+            ax_p.semilogx(f, np.degrees(np.unwrap(np.angle(M))), "r--")
+        ax_m.set_title(title)
+        ax_m.set_ylabel("magnitude (m/V)")
+        ax_p.set_ylabel("phase (deg)")
+        ax_p.set_xlabel("frequency (Hz)")
+        ax_m.grid(True, which="both", alpha=0.3)
+        ax_p.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend()
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig4_frequency_response.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main_for("frequency_response")

@@ -1,0 +1,338 @@
+"""Metrics on synthetic signals whose answers are known in closed form."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from dsa_mj.metrics import (
+    band_power,
+    fit_mass_line,
+    fit_second_order_fine,
+    frf_estimate,
+    frf_from_excitation,
+    frf_periodic,
+    max_abs,
+    multisine,
+    peak_to_peak,
+    positioning_time,
+    power_fraction_below,
+    psd,
+    resonance_frequency,
+    settling_time,
+    sine_sweep,
+)
+
+FS = 20_000.0  # Hz, the rig's sample rate (any rate would do for these checks)
+TS = 1 / FS
+
+
+def complex_noise(rng, n, rel):
+    """Relative complex noise of rms ``rel``."""
+    return rel * (rng.standard_normal(n) + 1j * rng.standard_normal(n)) / math.sqrt(2)
+
+
+# -- settling and positioning time --------------------------------------------------------------
+
+
+def test_settling_of_an_exponential_decay():
+    tau, e0, band, t_arr = 5e-3, 1e-6, 10e-9, 0.02
+    t = np.arange(round(0.12 * FS)) * TS
+    e = np.where(t < t_arr, 5 * e0, e0 * np.exp(-(t - t_arr) / tau))
+    exact = tau * math.log(e0 / band)  # |e| = band at t_arr + tau ln(e0/band) = 23.0 ms after arrival
+    ts = settling_time(t, e, band, t_arr)
+    assert exact <= ts <= exact + TS  # first sample inside, never optimistic
+    # negative errors settle the same way (|e|)
+    assert settling_time(t, -e, band, t_arr) == ts
+    # travel time plus settling
+    assert positioning_time(t, e, band, t_start=0.005, t_arrival=t_arr) == pytest.approx(t_arr - 0.005 + ts)
+
+
+def test_settling_counts_the_final_entry_when_the_signal_reenters_the_band():
+    band, t_arr = 30e-9, 0.01
+    t = np.arange(round(0.1 * FS)) * TS
+    e = np.full(t.size, 5e-9)
+    e[(t >= 0.03) & (t < 0.04)] = 50e-9  # leaves the band for 10 ms, comes back at 40 ms
+    e[(t >= 0.05) & (t < 0.052)] = -31e-9  # and briefly once more, until 52 ms
+    assert settling_time(t, e, band, t_arr) == pytest.approx(0.052 - t_arr, abs=1e-12)
+    e[np.argmin(np.abs(t - 0.07))] = np.nan  # a lost sample counts as outside
+    assert settling_time(t, e, band, t_arr) == pytest.approx(0.07 + TS - t_arr, abs=1e-12)
+
+
+def test_settling_inside_at_arrival_and_never_settling():
+    t = np.arange(1000) * TS
+    e = np.where(t < 0.02, 1e-6, 1e-9)  # outside only before arrival
+    assert settling_time(t, e, 10e-9, t_arrival=0.025) == 0.0
+    assert settling_time(t, e, 10e-9, t_arrival=0.02) == 0.0  # the sample at t_arrival is inside
+    e[-1] = 20e-9
+    assert math.isnan(settling_time(t, e, 10e-9, t_arrival=0.025))
+    assert math.isnan(positioning_time(t, e, 10e-9, 0.0, 0.025))
+    # on a band boundary counts as inside
+    assert settling_time(t, np.full(t.size, 10e-9), 10e-9, 0.0) == 0.0
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        ((np.arange(5.0), np.zeros(4), 1.0, 1.0), "same length"),
+        ((np.arange(5.0), np.zeros(5), 0.0, 1.0), "band"),
+        ((np.arange(5.0), np.zeros(5), 1.0, 7.0), "outside the record"),
+        ((np.array([0.0, 1.0, 1.0]), np.zeros(3), 1.0, 0.5), "strictly increasing"),
+        ((np.arange(5.0), np.array([0, 0, np.inf, 0, 0]), 1.0, 0.5), "inf"),
+        ((np.zeros((2, 2)), np.zeros((2, 2)), 1.0, 0.0), "1-D"),
+    ],
+)
+def test_settling_rejects_bad_input(args, match):
+    with pytest.raises(ValueError, match=match):
+        settling_time(*args)
+
+
+def test_positioning_time_rejects_arrival_before_start():
+    with pytest.raises(ValueError, match="before t_start"):
+        positioning_time(np.arange(5.0), np.zeros(5), 1.0, t_start=2.0, t_arrival=1.0)
+
+
+# -- peak values ---------------------------------------------------------------------------------
+
+
+def test_peak_to_peak_and_max_abs_of_a_sine():
+    A, f = 1.25e-9, 50.0  # the period is 400 samples: the peaks fall on samples
+    t = np.arange(round(0.1 * FS)) * TS
+    x = 3e-9 + A * np.sin(2 * np.pi * f * t)
+    assert peak_to_peak(x) == pytest.approx(2 * A, rel=1e-9)
+    assert max_abs(x - 3e-9) == pytest.approx(A, rel=1e-9)
+    assert max_abs(-x) == pytest.approx(3e-9 + A, rel=1e-9)
+    with pytest.raises(ValueError, match="nan"):
+        peak_to_peak(np.array([0.0, np.nan]))
+    with pytest.raises(ValueError, match="at least 1"):
+        max_abs(np.array([]))
+
+
+# -- spectra -------------------------------------------------------------------------------------
+
+
+def test_psd_band_power_of_sines_in_noise_obeys_parseval():
+    rng = np.random.default_rng(0)
+    t = np.arange(round(4.0 * FS)) * TS
+    A1, A2, sigma = 100e-9, 30e-9, 5e-9
+    x = A1 * np.sin(2 * np.pi * 50 * t) + A2 * np.sin(2 * np.pi * 300 * t + 1.0)
+    x += sigma * rng.standard_normal(t.size)
+    f, pxx = psd(x, FS, nperseg=8192)
+    assert f[1] - f[0] == pytest.approx(FS / 8192) and f[-1] == pytest.approx(FS / 2)
+    white = sigma**2 / (FS / 2)  # one-sided density of the noise, m^2/Hz
+    assert band_power(f, pxx, 40, 60) == pytest.approx(A1**2 / 2 + 20 * white, rel=0.01)
+    assert band_power(f, pxx, 290, 310) == pytest.approx(A2**2 / 2 + 20 * white, rel=0.01)
+    assert band_power(f, pxx, 1000, 9000) == pytest.approx(8000 * white, rel=0.02)
+    assert band_power(f, pxx, 0, math.inf) == pytest.approx(A1**2 / 2 + A2**2 / 2 + sigma**2, rel=0.01)
+
+
+def test_psd_sums_exactly_to_the_mean_square_for_a_single_rectangular_segment():
+    x = np.random.default_rng(1).standard_normal(1000)
+    f, pxx = psd(x, FS, nperseg=1000, window="boxcar")
+    assert band_power(f, pxx, 0, math.inf) == pytest.approx(np.var(x), rel=1e-12)
+
+
+def test_power_fraction_below_a_cut():
+    t = np.arange(round(2.0 * FS)) * TS
+    A1, A2 = 2.0, 1.0
+    x = A1 * np.sin(2 * np.pi * 20 * t) + A2 * np.sin(2 * np.pi * 200 * t)
+    expected = A1**2 / (A1**2 + A2**2)  # 0.8
+    assert power_fraction_below(x, FS, 80.0) == pytest.approx(expected, abs=1e-3)
+    assert power_fraction_below(x, FS, 1000.0) == pytest.approx(1.0, abs=1e-6)
+    with pytest.raises(ValueError, match="no power"):
+        power_fraction_below(np.ones(1000), FS, 80.0)
+
+
+def test_band_power_rejects_bad_grids():
+    with pytest.raises(ValueError, match="uniformly spaced"):
+        band_power(np.array([0.0, 1.0, 3.0]), np.ones(3), 0, 2)
+    with pytest.raises(ValueError, match="below f_lo"):
+        band_power(np.arange(3.0), np.ones(3), 2, 1)
+    with pytest.raises(ValueError, match="exceeds the record"):
+        psd(np.ones(10), FS, nperseg=11)
+
+
+# -- frequency responses -------------------------------------------------------------------------
+
+# a lightly damped discrete second-order system: poles at 0.98 exp(+-0.1 j), ~320 Hz at 20 kHz
+B_RES = np.array([0.0, 0.02, 0.01])
+A_RES = np.poly([0.98 * np.exp(0.1j), 0.98 * np.exp(-0.1j)]).real
+
+
+def test_h1_estimate_recovers_an_lfilter_system():
+    rng = np.random.default_rng(2)
+    u = rng.standard_normal(2**17)
+    y = signal.lfilter(B_RES, A_RES, u)
+    f, H, coh = frf_estimate(u, y, FS, nperseg=4096)
+    _, H_true = signal.freqz(B_RES, A_RES, worN=f, fs=FS)
+    band = (f > 10) & (f < 9000)
+    # near the resonance, output of input from outside a segment leaks in: ~ decay time / nperseg
+    decay = 1 / (1 - 0.98)  # samples
+    assert np.max(np.abs(H / H_true - 1)[band]) < 2 * decay / 4096
+    assert np.median(np.abs(H / H_true - 1)[band]) < 1e-3
+    assert coh[band].min() > 0.99  # noise-free: the output is all explained by the input
+
+
+def test_indirect_estimate_is_unbiased_in_closed_loop_where_h1_is_not():
+    rng = np.random.default_rng(2)
+    b_g, a_g, k_c = np.array([0.0, 0.1, 0.05]), np.array([1.0, -1.6, 0.7]), 2.0  # plant G, gain C
+    n = 2**17
+    e = rng.standard_normal(n)  # excitation added to u
+    v = 0.2 * rng.standard_normal(n)  # output noise, fed back through C
+    den = a_g + k_c * b_g  # 1 + C G
+    u = signal.lfilter(a_g, den, e - k_c * v)  # u = S (e - C v)
+    y = signal.lfilter(b_g, den, e) + signal.lfilter(a_g, den, v)  # y = G S e + S v
+    assert np.allclose(y, signal.lfilter(b_g, a_g, u) + v)  # the loop really is y = G u + v
+    f, H, coh = frf_from_excitation(e, u, y, FS, nperseg=512)
+    _, G = signal.freqz(b_g, a_g, worN=f, fs=FS)
+    band = (f > 50) & (f < 2000)
+    assert np.max(np.abs(H / G - 1)[band]) < 0.06  # ~4 standard errors at this coherence
+    assert coh[band].min() > 0.8
+    _, H1, _ = frf_estimate(u, y, FS, nperseg=512)
+    assert np.median(np.abs(H1 / G - 1)[band]) > 0.1  # the direct estimate is pulled towards -1/C
+
+
+def test_multisine_is_flat_on_its_lines_with_the_requested_peak():
+    n = 4000  # 5 Hz grid
+    x, f_lines = multisine(FS, n, 20.0, 2000.0, amplitude=0.5)
+    assert x.shape == (n,) and np.max(np.abs(x)) == pytest.approx(0.5, rel=1e-12)
+    assert f_lines[0] == 20.0 and f_lines[-1] == 2000.0 and np.allclose(np.diff(f_lines), FS / n)
+    X = np.abs(np.fft.rfft(x))
+    k = np.rint(f_lines * n / FS).astype(int)
+    assert np.ptp(X[k]) <= 1e-9 * X[k].max()
+    off = np.ones(X.size, bool)
+    off[k] = False
+    assert X[off].max() <= 1e-9 * X[k].max()
+    crest = np.max(np.abs(x)) / np.sqrt(np.mean(x**2))
+    xr, _ = multisine(FS, n, 20.0, 2000.0, amplitude=0.5, phases="random", seed=3)
+    assert crest < 2.0 < np.max(np.abs(xr)) / np.sqrt(np.mean(xr**2))  # Schroeder beats random phases
+    assert np.array_equal(xr, multisine(FS, n, 20.0, 2000.0, amplitude=0.5, phases="random", seed=3)[0])
+
+
+def test_multisine_log_spaced_lines():
+    n = 200_000  # 0.1 Hz grid
+    _, f_lines = multisine(FS, n, 1.0, 1024.0, amplitude=1.0, lines_per_octave=8)
+    assert f_lines[0] == pytest.approx(1.0) and f_lines[-1] == pytest.approx(1024.0)
+    ratios = f_lines[1:] / f_lines[:-1]
+    assert ratios[-20:] == pytest.approx(2 ** (1 / 8), rel=1e-3)  # where the grid is fine enough
+    assert f_lines.size <= 10 * 8 + 1 and np.all(ratios > 1)
+    assert np.allclose(f_lines * n / FS, np.rint(f_lines * n / FS))
+
+
+def test_periodic_multisine_gives_the_exact_response_at_its_lines():
+    n = 4096
+    x, f_lines = multisine(FS, n, 10.0, 9000.0, amplitude=1.0, lines_per_octave=12)
+    u = np.tile(x, 4)
+    y = signal.lfilter(B_RES, A_RES, u)
+    _, H_true = signal.freqz(B_RES, A_RES, worN=f_lines, fs=FS)
+    H, se = frf_periodic(u, y, FS, n, f_lines, skip_periods=1)  # transient 0.98^4096 ~ 1e-36
+    assert np.max(np.abs(H / H_true - 1)) < 1e-9
+    assert np.max(np.abs(se / H_true)) < 1e-9  # steady state: every period agrees
+    # the Welch path with a rectangular window of one period agrees on the lines
+    _, H_w, _ = frf_estimate(u[n:], y[n:], FS, nperseg=n, window="boxcar", noverlap=0)
+    k = np.rint(f_lines * n / FS).astype(int)
+    assert np.max(np.abs(H_w[k] / H_true - 1)) < 1e-9
+    with pytest.raises(ValueError, match="grid"):
+        frf_periodic(u, y, FS, n, f_lines + 0.3)
+    with pytest.raises(ValueError, match="periods"):
+        frf_periodic(u, y, FS, n, f_lines, skip_periods=4)
+
+
+def test_multisine_and_sweep_reject_bad_input():
+    with pytest.raises(ValueError, match="no FFT line"):
+        multisine(FS, 100, 10.0, 20.0, 1.0)  # 200 Hz grid
+    with pytest.raises(ValueError, match="amplitude"):
+        multisine(FS, 100, 10.0, 2000.0, 0.0)
+    with pytest.raises(ValueError, match="phases"):
+        multisine(FS, 100, 10.0, 2000.0, 1.0, phases="zero")
+    with pytest.raises(ValueError, match="Nyquist"):
+        sine_sweep(FS, 1.0, 10.0, 20_000.0, 1.0)
+
+
+def test_sine_sweep_instantaneous_frequency():
+    x = sine_sweep(FS, 2.0, 10.0, 1000.0, amplitude=0.3)
+    assert x.size == 40_000 and x[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.max(np.abs(x)) == pytest.approx(0.3, rel=1e-3)
+    # log sweep: f(t) = f0 (f1/f0)^(t/T), so the zero crossings in the first 0.1 s ~ 2 * cycles
+    t1 = 0.1
+    T = (x.size - 1) / FS
+    cycles = 10.0 * T / math.log(100.0) * ((100.0) ** (t1 / T) - 1)
+    crossings = np.count_nonzero(np.diff(np.signbit(x[: round(t1 * FS)])))
+    assert abs(crossings - 2 * cycles) <= 2
+
+
+# -- fits -------------------------------------------------------------------------------------------
+
+M_F, K, C, K_AF = 0.7e-3, 42.0, 3.5e-2, 2.59e-2  # Table 1 and Sec. 3.1, typed here independently
+M_C, K_AC = 8.5, 51.0
+
+
+def fine_frf(f):
+    s = 2j * np.pi * f
+    return K_AF / (M_F * s**2 + C * s + K)  # (2)
+
+
+def test_fit_second_order_fine_exact_and_noisy():
+    f = np.geomspace(1.0, 2000.0, 200)
+    H = fine_frf(f)
+    k, c, K_af = fit_second_order_fine(f, H, M_F)
+    assert (k, c, K_af) == pytest.approx((K, C, K_AF), rel=1e-9)
+    # 1 % complex noise: tolerances are ~4 standard deviations of the estimator (0.05 %, 0.27 %, 0.06 %)
+    Hn = H * (1 + complex_noise(np.random.default_rng(4), f.size, 0.01))
+    k, c, K_af = fit_second_order_fine(f, Hn, M_F)
+    assert k == pytest.approx(K, rel=2e-3)
+    assert c == pytest.approx(C, rel=1.2e-2)
+    assert K_af == pytest.approx(K_AF, rel=2.5e-3)
+
+
+def test_fit_second_order_fine_removes_a_known_delay_and_ignores_out_of_range_points():
+    f = np.geomspace(1.0, 8000.0, 300)
+    tau = 25e-6  # half a sample at 20 kHz
+    H = fine_frf(f) * np.exp(-2j * np.pi * f * tau)
+    H[f > 4000] *= 3.0  # a "second mode" the fit must not see
+    k, c, K_af = fit_second_order_fine(f, H, M_F, delay_s=tau, f_range=(1.0, 2000.0))
+    assert (k, c, K_af) == pytest.approx((K, C, K_AF), rel=1e-9)
+    _, c_biased, _ = fit_second_order_fine(f, H, M_F, f_range=(1.0, 2000.0))
+    assert abs(c_biased / C - 1) > 0.01  # without the delay, damping is misread
+
+
+def test_fit_mass_line():
+    f = np.geomspace(5.0, 100.0, 50)
+    s = 2j * np.pi * f
+    H = K_AC / (M_C * s**2)  # (7)
+    assert fit_mass_line(f, H, M_C) == pytest.approx(K_AC, rel=1e-12)
+    Hn = H * (1 + complex_noise(np.random.default_rng(5), f.size, 0.01))
+    assert fit_mass_line(f, Hn, M_C) == pytest.approx(K_AC, rel=4e-3)  # ~4 sigma (0.1 %)
+    # a weighted-out point does not count
+    Hw = H.copy()
+    Hw[10] *= 10
+    w = np.ones(f.size)
+    w[10] = 0
+    assert fit_mass_line(f, Hw, M_C, weights=w) == pytest.approx(K_AC, rel=1e-12)
+
+
+def test_fits_reject_bad_input():
+    f = np.geomspace(1.0, 100.0, 10)
+    H = fine_frf(f)
+    with pytest.raises(ValueError, match="m_f"):
+        fit_second_order_fine(f, H, 0.0)
+    with pytest.raises(ValueError, match="same length"):
+        fit_second_order_fine(f, H[:-1], M_F)
+    with pytest.raises(ValueError, match="> 0 Hz"):
+        fit_second_order_fine(np.r_[0.0, f], np.r_[H[0], H], M_F)
+    with pytest.raises(ValueError, match="at least 3"):
+        fit_mass_line(f, H, M_C, f_range=(1.0, 2.0))
+    with pytest.raises(ValueError, match="nan"):
+        fit_mass_line(f, np.where(f > 50, np.nan, H), M_C)
+
+
+def test_resonance_frequency_of_a_mode():
+    fn, zeta = 240.0, 0.02
+    f = np.arange(1.0, 1000.0, 1.0)
+    s = 2j * np.pi * f
+    wn = 2 * np.pi * fn
+    H = wn**2 / (s**2 + 2 * zeta * wn * s + wn**2)
+    f_peak = fn * math.sqrt(1 - 2 * zeta**2)  # peak of |H| of a second-order system
+    assert resonance_frequency(f, np.abs(H), 100, 400) == pytest.approx(f_peak, abs=0.05)
+    assert math.isnan(resonance_frequency(f, np.abs(H), 300, 900))  # monotone there: no peak
