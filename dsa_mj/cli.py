@@ -11,6 +11,17 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``dsa-mj`` console script; returns the exit code."""
+    from dsa_mj.params import ConfigError
+
+    try:
+        return _main(argv)
+    except ConfigError as e:  # a bad --config file: say which key, not a traceback
+        print(f"dsa-mj: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(argv: list[str] | None) -> int:
     from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
 
     p = argparse.ArgumentParser(prog="dsa-mj", description=__doc__)

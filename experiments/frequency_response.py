@@ -134,7 +134,8 @@ def run(ctx: RunContext) -> Result:
 
     # -- fits (Sec. 3.2) --------------------------------------------------------------------
     delay = 0.5 / fs + rig.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
-    k, c, K_af = metrics.fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay, f_range=(5.0, 2000.0))
+    k, c, K_af = metrics.fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay,
+                                               f_range=(5.0, 2000.0))
     K_ac = metrics.fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0),
                                  weights=coh)
     w_c = 2 * np.pi * f_coarse
