@@ -67,8 +67,8 @@ def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, per
     return f, H_f, H_c
 
 
-def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float,
-                 v_line_m_per_s: float, f_min_N: float, f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float, v_line_m_per_s: float,
+                 f_min_N: float, f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """u_c multisine on a carriage driven at constant speed; returns (f, H_xc, H_xf, coherence)."""
     fs = plant.fs
     m_c, K_ac = plant.rig.coarse.m_c_kg, plant.rig.coarse.K_ac_N_per_V
