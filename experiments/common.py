@@ -59,6 +59,8 @@ class RunContext:
     rig: RigParams
     folder: Path
     figures: Path
+    paper: str = ""
+    description: str = ""
 
     @property
     def seed(self) -> int:
@@ -67,6 +69,15 @@ class RunContext:
     @property
     def smoke(self) -> bool:
         return self.options.smoke
+
+    def recorder(self, runs: tuple[str, ...] | None = None):
+        """The run's rerun recording (``--rerun off|save|spawn``) as a context manager:
+        ``with ctx.recorder() as rec: ...`` leaves FOLDER/recording.rrd even if the run fails."""
+        from dsa_mj.record import Recorder
+
+        return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
+                        description=self.description, metadata={"rig": self.rig.to_dict()},
+                        seed=self.seed, runs=runs, fs=self.rig.fs_hz, versions=versions())
 
     def progress(self, message: str) -> None:
         """One line of progress on stderr (long runs must show they are alive)."""
@@ -153,7 +164,8 @@ def run_experiment(name: str, options: RunOptions) -> dict[str, Any]:
     folder = Path(options.out) / name
     figures = folder / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    ctx = RunContext(name=name, options=options, rig=rig, folder=folder, figures=figures)
+    ctx = RunContext(name=name, options=options, rig=rig, folder=folder, figures=figures,
+                     paper=getattr(module, "PAPER", ""), description=getattr(module, "DESCRIPTION", ""))
     t0 = time.perf_counter()
     result: Result = module.run(ctx)
     wall = time.perf_counter() - t0

@@ -26,25 +26,33 @@ PAPER_BAND_HZ = 80.0  # "major frequency components ... below 80 Hz" (Sec. 3.3)
 RECORD_S = 4.0
 
 
-def record_open_loop(plant: Plant, n: int) -> np.ndarray:
-    """x_f measured over n ticks with u_f = u_c = 0, m."""
+def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
+    """x_f measured over n ticks from rest at x_c0 with u_f = u_c = 0, m; ticks appended to ``rec``."""
     x = np.empty(n)
+    nan = float("nan")
+    y = plant.reset(x_c0=x_c0)
     for i in range(n):
-        x[i] = plant.step(0.0, 0.0).x_f
+        x[i] = y.x_f
+        if rec is not None:
+            t = plant.truth
+            rec.append(i, (0.0, nan, y.x_f, t.x_f, t.x_c, nan, -y.x_f, t.x_f - t.x_c, 0.0, 0.0, nan,
+                           1.0 if y.lock_f else 0.0, 1.0))
+        y = plant.step(0.0, 0.0)
     return x
 
 
 def run(ctx: RunContext) -> Result:
     plant = Plant(ctx.rig, seed=ctx.seed)
-    plant.reset(x_c0=0.05)
     duration = RECORD_S if not ctx.smoke else 0.25
     ctx.progress(f"recording {duration:.2f} s with both actuators off")
-    x_f = record_open_loop(plant, round(duration * plant.fs))
-    x = x_f - x_f.mean()
+    with ctx.recorder() as rec:
+        x_f = record_open_loop(plant, round(duration * plant.fs), 0.05, rec)
+        x = x_f - x_f.mean()
+        f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
+        rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
     pp = metrics.peak_to_peak(x)
     half_range = 0.5 * pp
     fraction = metrics.power_fraction_below(x, plant.fs, PAPER_BAND_HZ, nperseg=min(len(x), 16384))
-    f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
     checks = [
         Check("x_f half range (+-)", PAPER_HALF_RANGE_M, half_range, "m", "20 %",
               within_rel(half_range, PAPER_HALF_RANGE_M, 0.20)),

@@ -159,6 +159,11 @@ def run(ctx: RunContext) -> Result:
         notes.append("smoke mode: fewer periods and a coarser grid; numbers are indicative only")
 
     _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit)
+    with ctx.recorder() as rec:
+        for name, f, H in (("frf_uf_xf", f_fine, H_ff), ("frf_uf_xc", f_fine, H_fc),
+                           ("frf_uc_xf", f_coarse, H_cf), ("frf_uc_xc", f_coarse, H_cc)):
+            rec.log_series(name, f, np.column_stack((np.abs(H), np.degrees(np.angle(H)))),
+                           ("magnitude", "phase_deg"), x_label="f", x_unit="Hz", y_unit="m/V")
     sim = {
         "fit": fit,
         "fit_error_rel": {name: fit[name] / TABLE1[name] - 1 for name in TABLE1},

@@ -52,6 +52,12 @@ def run(ctx: RunContext) -> Result:
         checks.append(Check(f"breakaway {key[:-2]}", PAPER_STATS[key], stats[key], "N", "5 %",
                             within_rel(stats[key], PAPER_STATS[key], 0.05)))
     _figure(ctx, measured, positions)
+    with ctx.recorder() as rec:
+        counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))
+        rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
+                       x_unit="N", y_unit="-")
+        rec.log_series("breakaway_map", positions, np.column_stack((measured, mapped)),
+                       ("measured", "map"), x_label="x_c", x_unit="m", y_unit="N")
     sim = dict(stats)
     sim["gauge_error_vs_map_max_rel"] = float(np.max(np.abs(rel_err)))
     sim["gauge_error_vs_map_mean_rel"] = float(np.mean(rel_err))

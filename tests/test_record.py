@@ -1,0 +1,340 @@
+"""Rerun recordings: round trip tick for tick, blueprints, faults, mode off, bounded memory."""
+
+from __future__ import annotations
+
+import json
+import sys
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from dsa_mj import record
+from dsa_mj.record import CHANNELS, Recorder, blueprint_for, read_events, read_recording
+
+FS = 20000.0  # explicit so the expected times below do not come from the code under test
+
+
+@pytest.fixture(autouse=True)
+def strict_rerun():
+    """A wrong rerun call raises instead of dropping data with a warning."""
+    before = rr.strict_mode()
+    rr.set_strict_mode(True)
+    yield
+    rr.set_strict_mode(before)
+
+
+def rows(n: int, k: int = len(CHANNELS), seed: int = 0) -> list[tuple[float, ...]]:
+    data = np.random.default_rng(seed).standard_normal((n, k)) * np.logspace(-9, 2, k)
+    return [tuple(r) for r in data.tolist()]
+
+
+def expected_ns(ticks, fs: float) -> np.ndarray:
+    """tick / fs in nanoseconds, rounded to nearest, in exact rational arithmetic."""
+    f = Fraction(fs)
+    return np.array([round(Fraction(int(t)) * 10**9 / f) for t in ticks], dtype=np.int64)
+
+
+def make(tmp_path, **kw) -> Recorder:
+    kw.setdefault("experiment", "fine_loop")
+    kw.setdefault("fs", FS)
+    return Recorder(tmp_path / "run", **kw)
+
+
+def entity_values(path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(ticks, values) of one entity, read straight from the file (independent of read_recording)."""
+    ticks, values = [], []
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            rb = chunk.to_record_batch()
+            ticks += rb.column("tick").to_pylist()
+            values += rb.column("Scalars:scalars").to_pylist()
+    order = np.argsort(ticks)
+    return np.array(ticks)[order], np.array(values)[order]
+
+
+def test_round_trip_across_flushes_and_a_partial_block(tmp_path):
+    block, start = 64, 5
+    data = rows(3 * block + 17)
+    data[10] = (float("nan"), float("inf"), *data[10][2:])
+    with make(tmp_path, flush_every=block) as rec:
+        for i, row in enumerate(data):
+            rec.append(start + i, row)
+    out = read_recording(tmp_path / "run")
+    ticks = np.arange(start, start + len(data))
+    np.testing.assert_array_equal(out["tick"], ticks)
+    np.testing.assert_array_equal(out["sim_time_ns"], expected_ns(ticks, FS))
+    want = np.array(data)
+    for j, name in enumerate(CHANNELS):
+        assert np.array_equal(out[name], want[:, j], equal_nan=True), name
+    # the derived Fig. 15 entity holds xhat_c - x_c for every tick
+    t, v = entity_values(rec.path, "/signals/estimate_error")
+    np.testing.assert_array_equal(t, ticks)
+    i_hat, i_c = CHANNELS.index("xhat_c"), CHANNELS.index("x_c")
+    np.testing.assert_array_equal(v[:, 0], want[:, i_hat] - want[:, i_c])
+
+
+def test_time_is_integer_nanoseconds_when_fs_does_not_divide_1e9(tmp_path):
+    fs = 30000.0  # 33 333.3 ns per tick
+    ticks = np.array([0, 1, 2, 3, 299_999, 3_000_001])
+    with make(tmp_path, fs=fs, channels=("x_f",)) as rec:
+        for t in ticks:
+            rec.append(int(t), (float(t),))
+    out = read_recording(rec.path)
+    np.testing.assert_array_equal(out["sim_time_ns"], expected_ns(ticks, fs))
+
+
+def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
+    with make(tmp_path, experiment="control_comparison") as rec:
+        rec.run("smc").append(0, rows(1)[0])
+    reader = rr.chunk.RrdReader(rec.path)
+    assert len(reader.blueprints()) == 1
+    views = record.read_blueprint_views(rec.path)
+    for name in ("Fig. 13(a) reference r [m] (SMC)", "Fig. 13(b) position error r - x_f [m] (SMC)",
+                 "Fig. 13(c) position error r - x_f [m] (lead-lag)",
+                 "Fig. 13(d) x_f - x_c (two interferometers) [m]"):
+        assert name in views
+    # Fig. 13(a) shows only r of the position entity
+    masks = []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        if "SeriesLines:visible_series" in rb.schema.names:
+            masks += rb.column("SeriesLines:visible_series").to_pylist()
+    position = record.GROUPS["signals/position"]
+    assert [c == "r" for c in position] in masks
+
+
+@pytest.mark.parametrize("experiment", [*record.BLUEPRINT_EXPERIMENTS, "some_script"])
+def test_every_blueprint_builds_in_strict_mode(experiment):
+    bp = blueprint_for(experiment)
+    assert isinstance(bp, rr.blueprint.Blueprint)
+
+
+def test_fig14_blueprint_has_both_columns(tmp_path):
+    with make(tmp_path, experiment="fast_positioning"):
+        pass
+    views = record.read_blueprint_views(tmp_path / "run")
+    for letter, run in zip("abcdefghijkl", ["Tr1", "Tr2"] * 6, strict=True):
+        assert any(v.startswith(f"Fig. 14({letter})") and v.endswith(f"({run})") for v in views), letter
+    assert "Fig. 16 PSD of r - x_f, 1.1-1.8 s" in views
+
+
+def test_recorder_calls_rerun_strictly_even_when_global_strict_is_off():
+    rr.set_strict_mode(False)
+    with pytest.raises(Exception), record._strict():  # noqa: B017 - rerun raises its own types
+        rr.Scalars.columns(scalars=[["not a number"]])
+
+
+@pytest.mark.parametrize("fault", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_interrupted_run_leaves_every_tick_and_the_fault(tmp_path, fault):
+    k, block = 150, 64  # not a multiple of the block
+    data = rows(k)
+    with pytest.raises(type(fault)), make(tmp_path, flush_every=block) as rec:
+        for t, row in enumerate(data):
+            rec.append(t, row)
+        raise fault
+    out = read_recording(rec.path)
+    np.testing.assert_array_equal(out["tick"], np.arange(k))
+    np.testing.assert_array_equal(out["e"], np.array(data)[:, CHANNELS.index("e")])
+    last = read_events(rec.path)[-1]
+    assert last.tick == k - 1
+    assert last.text.startswith(type(fault).__name__)
+    assert last.level == ("WARN" if isinstance(fault, KeyboardInterrupt) else "CRITICAL")
+    assert "boom" in last.text or isinstance(fault, KeyboardInterrupt)
+
+
+def test_events_are_recorded_at_their_tick(tmp_path):
+    with make(tmp_path) as rec:
+        for t, row in enumerate(rows(10)):
+            rec.append(t, row)
+        rec.log_event(3, "end stop", "error")
+        rec.log_event(7, "lock loss", "WARN")
+    ev = read_events(rec.path)
+    assert [(e.tick, e.level, e.text) for e in ev] == [(3, "ERROR", "end stop"), (7, "WARN", "lock loss")]
+    assert ev[0].sim_time_s == pytest.approx(3 / FS, abs=1e-12)
+
+
+def test_mode_off_writes_nothing(tmp_path):
+    rec = Recorder(tmp_path / "run", "off", experiment="fine_loop")
+    with rec:
+        for t, row in enumerate(rows(500)):
+            rec.append(t, row)
+        rec.log_event(3, "end stop", "ERROR")
+        rec.log_series("psd", [1.0, 2.0], [3.0, 4.0])
+        rec.run("other").append(0, rows(1)[0])
+    assert list(tmp_path.iterdir()) == []
+    assert rec.path is None and rec.buffered == 0
+
+
+class CountedRow(tuple):
+    """A row that counts how many of its kind are alive (CPython frees it when the last ref goes)."""
+
+    alive = 0
+
+    def __new__(cls, values):
+        CountedRow.alive += 1
+        return super().__new__(cls, values)
+
+    def __del__(self):
+        CountedRow.alive -= 1
+
+
+def test_buffer_and_memory_stay_bounded(tmp_path):
+    block, n = 100, 20 * 100 + 37
+    rng = np.random.default_rng(1)
+    peak = 0
+    with make(tmp_path, flush_every=block) as rec:
+        for t in range(n):  # a new row every tick, dropped by the caller, like the loop does
+            rec.append(t, CountedRow(rng.standard_normal(len(CHANNELS)).tolist()))
+            assert rec.buffered <= block
+            peak = max(peak, CountedRow.alive)
+    assert peak <= block  # the recorder holds at most one block of rows, however long the run
+    assert CountedRow.alive == 0
+    assert len(read_recording(rec.path)["tick"]) == n
+
+
+def test_several_runs_in_one_recording(tmp_path):
+    a, b = rows(70, seed=1), rows(40, seed=2)
+    with make(tmp_path, experiment="control_comparison", flush_every=32) as rec:
+        smc, ll = rec.run("smc"), rec.run("leadlag")
+        for t, row in enumerate(a):
+            smc.append(t, row)
+        for t, row in enumerate(b):
+            ll.append(t, row)
+        smc.log_event(5, "NaN", "ERROR")
+    out = read_recording(rec.path)
+    assert "tick" not in out  # the unused root run writes nothing
+    np.testing.assert_array_equal(out["smc/rel"], np.array(a)[:, CHANNELS.index("rel")])
+    np.testing.assert_array_equal(out["leadlag/tick"], np.arange(len(b)))
+    assert [(e.run, e.tick) for e in read_events(rec.path)] == [("smc", 5)]
+
+
+def test_series_round_trip(tmp_path):
+    f = np.linspace(1.0, 500.0, 33)
+    psd = np.column_stack([f**-2, 2 * f**-2])
+    counts = np.array([1.0, 4.0, 9.0])
+    with make(tmp_path) as rec:
+        rec.log_series("psd", f, psd, names=("tr1", "tr2"), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
+        rec.log_series("breakaway", [10.0, 20.0, 30.0], counts)
+    out = read_recording(rec.path)
+    np.testing.assert_array_equal(out["series/psd/x"], f)
+    np.testing.assert_array_equal(out["series/psd/tr2"], psd[:, 1])
+    np.testing.assert_array_equal(out["series/breakaway/y"], counts)
+
+
+def test_metadata_is_stored_once(tmp_path):
+    params = {"fine": {"k_N_per_m": 42.0}, "alpha": 0.5}
+    with make(tmp_path, paper_figure="Figs. 7, 8", description="tamed PID", metadata=params, seed=7):
+        pass
+    meta = record.read_metadata(tmp_path / "run")
+    assert meta["experiment"] == "fine_loop" and meta["paper_figure"] == "Figs. 7, 8"
+    assert meta["seed"] == 7 and meta["metadata"] == params
+    assert meta["versions"]["rerun-sdk"] == rr.__version__
+
+
+def test_export_npz_and_csv_round_trip(tmp_path):
+    data = rows(90)
+    with make(tmp_path, flush_every=50) as rec:
+        for t, row in enumerate(data):
+            rec.append(t, row)
+        rec.log_event(2, "end stop", "ERROR")
+    out = read_recording(rec.path)
+    [npz] = record.export(tmp_path / "run", "npz")
+    with np.load(npz) as z:
+        for key, value in out.items():
+            np.testing.assert_array_equal(z[key], value)
+        assert list(z["events/text"]) == ["end stop"]
+        assert json.loads(str(z["metadata"]))["experiment"] == "fine_loop"
+    written = record.export(tmp_path / "run", "csv", output=tmp_path / "x.csv")
+    table = np.genfromtxt(written[0], delimiter=",", names=True, comments="#")
+    np.testing.assert_array_equal(table["tick"], np.arange(90))
+    for j, name in enumerate(CHANNELS):
+        np.testing.assert_array_equal(table[name], np.array(data)[:, j])
+
+
+@pytest.mark.parametrize("bad, error", [
+    (lambda r: r.append(0, (1.0,)), ValueError),
+    (lambda r: r.append(0, list(rows(1)[0])), TypeError),
+    (lambda r: r.log_event(0, "x", "LOUD"), ValueError),
+    (lambda r: r.log_series("psd", [1.0, 2.0], [1.0, 2.0, 3.0]), ValueError),
+    (lambda r: r.run("not declared"), ValueError),
+])
+def test_bad_calls_fail_clearly(tmp_path, bad, error):
+    with make(tmp_path) as rec:
+        with pytest.raises(error):
+            bad(rec)
+
+
+def test_a_closed_recorder_refuses_ticks(tmp_path):
+    rec = make(tmp_path)
+    rec.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        rec.append(0, rows(1)[0])
+
+
+def test_ticks_must_increase(tmp_path):
+    with make(tmp_path, flush_every=4) as rec:
+        rec.append(5, rows(1)[0])
+        rec.append(6, rows(1)[0])
+        with pytest.raises(ValueError, match="tick 6 follows 6"):
+            for _ in range(2):
+                rec.append(6, rows(1)[0])
+    assert any("recording error" in e.text for e in read_events(rec.path))
+
+
+def test_a_non_number_is_named_at_flush(tmp_path):
+    with make(tmp_path, channels=("r", "e")) as rec:
+        rec.append(0, (1.0, 2.0))
+        rec.append(1, (None, 2.0))
+        with pytest.raises(TypeError, match="tick 1: channel r = None"):
+            rec.flush()
+
+
+def test_loop_signals_are_the_recorders_channels():
+    from dsa_mj.loop import SIGNALS
+
+    assert SIGNALS == CHANNELS
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"mode": "live"}, "mode"),
+    ({"channels": ("r", "r")}, "duplicate"),
+    ({"channels": ("x-f",)}, "identifier"),
+    ({"fs": 0.0}, "fs"),
+    ({"flush_every": 0}, "flush_every"),
+])
+def test_bad_construction_fails_clearly(tmp_path, kw, match):
+    with pytest.raises(ValueError, match=match):
+        make(tmp_path, **kw)
+
+
+def test_spawn_without_a_display_fails_clearly(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="display"):
+        make(tmp_path, mode="spawn")
+
+
+def test_view_runs_the_viewer_on_the_recording(tmp_path, monkeypatch):
+    with make(tmp_path):
+        pass
+    fake = tmp_path / "fake_rerun"
+    args_file = tmp_path / "args.json"
+    fake.write_text(f"#!{sys.executable}\nimport json, sys\n"
+                    f"json.dump(sys.argv[1:], open({str(args_file)!r}, 'w'))\nsys.exit(3)\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert record.view(tmp_path / "run", executable=fake) == 3
+    assert json.loads(args_file.read_text()) == [str(tmp_path / "run" / "recording.rrd")]
+    with pytest.raises(FileNotFoundError, match="no recording"):
+        record.view(tmp_path / "missing", executable=fake)
+    monkeypatch.delenv("DISPLAY")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert record.view(tmp_path / "run", executable=fake) == 2
+
+
+def test_viewer_ships_with_the_wheel():
+    assert record.viewer_executable().is_file()
