@@ -16,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return _main(argv)
-    except ConfigError as e:  # a bad --config file: say which key, not a traceback
+    except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
         print(f"dsa-mj: {e}", file=sys.stderr)
         return 2
 
