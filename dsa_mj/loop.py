@@ -143,7 +143,7 @@ def run_loop(
     done = 0  # ticks already moved into ``out``
     y = rig.reset(x_c0=start)
     controller.reset(x_f0=y.x_f)
-    truth_of = getattr(type(rig), "truth", None)
+    true_positions = getattr(rig, "true_positions", None)  # simulated rigs only
     at_end_stop = getattr(type(rig), "fine_at_end_stop", None)
     sat_limit = limits.F_max_N / limits.K_ac_N_per_V
     sat_ticks_max = round(limits.saturation_s * fs)
@@ -173,14 +173,14 @@ def run_loop(
                 u_f, u_c = sup_filter(n, y, u_f, u_c)
                 if supervisor.tripped:
                     ok = 0.0
-            if truth_of is not None:
-                tr = truth_of.fget(rig)
-                x_f, x_c = tr.x_f, tr.x_c
-            else:
+            if true_positions is not None:
+                x_f, x_c = true_positions()
+                rel = x_f - x_c
+            else:  # a lab rig: the evaluation interferometer is the truth there is
                 x_f, x_c = math.nan, y.x_c
-            row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas,
-                   (x_f if truth_of is not None else x_f_meas) - x_c, u_f, u_c, controller.sigma,
-                   1.0 if y.lock_f else 0.0, ok)
+                rel = x_f_meas - x_c
+            row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
+                   controller.sigma, 1.0 if y.lock_f else 0.0, ok)
             rows.append(row)
             if append is not None:
                 append(n, row)

@@ -99,6 +99,7 @@ class Plant:
         self._a_coarse = int(m.actuator("coarse_motor").id)
         self._substeps = self.rig.substeps
         self._K_af = self.rig.fine.K_af_N_per_V
+        self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
@@ -180,7 +181,7 @@ class Plant:
         x_f = x_c + q_fine
         v_c = v_slip + v_ps
         v_f = v_c + v_fine
-        self._x_c = x_c
+        self._x_c, self._x_f, self._q_fine = x_c, x_f, q_fine
         meas.tick = self.tick
         if abs(v_f) > self._v_max:
             meas.lock_f = False
@@ -193,16 +194,19 @@ class Plant:
             y = x_c + self._noise_c.next()
             meas.x_c = round(y / res) * res if res else y
 
+    def true_positions(self) -> tuple[float, float]:
+        """(x_f, x_c) true at the current tick, m: the cheap part of ``truth`` for the loop."""
+        return self._x_f, self._x_c
+
     @property
     def truth(self) -> Truth:
         """Ground truth at the current tick (the object is reused)."""
         d, t = self.data, self._truth
         qpos, qvel = self._qpos, self._qvel
         t.tick = self.tick
-        t.x_c = qpos[self._i_slip] + qpos[self._i_ps]
-        t.x_f = t.x_c + qpos[self._i_fine]
-        t.v_c = qvel[self._i_slip] + qvel[self._i_ps]
-        t.v_f = t.v_c + qvel[self._i_fine]
+        t.x_c, t.x_f = self._x_c, self._x_f
+        t.v_c = float(qvel[self._i_slip] + qvel[self._i_ps])
+        t.v_f = t.v_c + float(qvel[self._i_fine])
         t.F_f = self._K_af * float(d.act[self._act_fine])  # coil force now (lag state)
         t.F_c = float(d.actuator_force[self._a_coarse])
         t.d_c = float(d.qfrc_constraint[self._i_slip])
@@ -215,7 +219,7 @@ class Plant:
     @property
     def fine_at_end_stop(self) -> bool:
         """The lens touches its +-stroke end stop (Sec. 2)."""
-        return abs(self._qpos[self._i_fine]) >= self.rig.fine.stroke_m * (1 - 1e-6)
+        return abs(self._q_fine) >= self._stroke_touch
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised so far (name -> count); empty when all is well."""
