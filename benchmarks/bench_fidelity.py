@@ -1,0 +1,54 @@
+"""Fidelity vs cost of the physics substep count (why models/dsa.xml uses 2 substeps per tick).
+
+Run: ``python -m benchmarks.bench_fidelity``. For 1, 2, 4, 8 substeps per 50 us tick it prints
+the largest deviation of the simulated u_f -> x_f response from the exact sampled-data model
+K_af P_f(s) / (1 + s L/R) with the DAC's zero-order hold, up to 2 kHz (magnitude dB, phase deg),
+where the ~6 kHz second mode appears, and the cost of one tick of physics (us).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import control as ct
+import mujoco
+import numpy as np
+
+from dsa_mj.identify import steady_state_frf
+from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.plant import Plant, PlantOptions
+
+
+def main() -> None:
+    rig0 = RigParams.default()
+    pm = PlantModel.from_rig(rig0)
+    s = ct.tf("s")
+    sampled = ct.c2d(pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k) / (1 + rig0.fine.tau_coil_s * s),
+                     rig0.ts_s, "zoh")
+    ideal = PlantOptions(floor=False, sensor_noise=False, quantise=False)
+    print("substeps  max|dB|<=2kHz  max|deg|<=2kHz  mode2 peak (Hz)  physics us/tick")
+    for sub in (1, 2, 4, 8):
+        rig = replace(rig0, substeps=sub)
+        p = Plant(rig, options=ideal)
+        f, H = steady_state_frf(p, "u_f", "x_f", np.geomspace(20, 2000, 30), period_s=0.05,
+                                amplitude=0.02, settle_periods=10)
+        Hd = np.array([sampled(np.exp(2j * np.pi * fi * rig.ts_s)) for fi in f])
+        dm = np.max(np.abs(20 * np.log10(np.abs(H / Hd))))
+        dp = np.max(np.abs(np.degrees(np.angle(H / Hd))))
+        p = Plant(rig, options=ideal)
+        fh, Hh = steady_state_frf(p, "u_f", "x_f", np.arange(4000.0, 8000.0, 50.0), period_s=0.02,
+                                  amplitude=0.02, settle_periods=25)
+        peak = fh[np.argmax(np.abs(Hh) * fh**2)]
+        p = Plant(rig)
+        m, d = p.model, p.data
+        n = 20000
+        t0 = time.perf_counter()
+        for _ in range(n):
+            mujoco.mj_step(m, d, nstep=sub)
+        cost = (time.perf_counter() - t0) / n * 1e6
+        print(f"{sub:8d}  {dm:13.3f}  {dp:14.2f}  {peak:15.0f}  {cost:15.1f}")
+
+
+if __name__ == "__main__":
+    main()
