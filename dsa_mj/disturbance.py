@@ -37,7 +37,7 @@ class FloorVibration:
 
     def __init__(self, p: FloorParams, fs: float, rng: np.random.Generator, block: int = 20000):
         self.fs = fs
-        self.block = block
+        self.block_size = block
         self._rng = rng
         self._b, self._a = floor_filter(p, fs)
         # output variance per unit-variance input: (2/fs) * integral_0^{fs/2} |H(e^jw)|^2 df
@@ -53,44 +53,37 @@ class FloorVibration:
         self._x: list[float] = []
         self._v: list[float] = []
         self._i = 0
-        self._refill()
 
     def _filter(self, w: np.ndarray) -> np.ndarray:
         """Shape the white-noise block w, continuing the filter state."""
         y, self._zi = signal.lfilter(self._b, self._a, w, zi=self._zi)
         return y * self._scale
 
-    def _refill(self) -> None:
-        x = self._filter(self._rng.standard_normal(self.block))
+    def block(self) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``block_size`` ticks of (x_g in m, v_g in m/s), continuing the process."""
+        x = self._filter(self._rng.standard_normal(self.block_size))
         xp = np.concatenate(([self._prev], x))
         self._prev = float(x[-1])
-        self._x = x.tolist()
-        self._v = (np.diff(xp) * self.fs).tolist()  # backward difference: causal, O(Ts) lag only
-        self._i = 0
+        return x, np.diff(xp) * self.fs  # backward difference: causal, O(Ts) lag only
 
     def next(self) -> tuple[float, float]:
-        """(x_g, v_g) for the next tick."""
-        if self._i >= self.block:
-            self._refill()
+        """(x_g, v_g) for the next tick (convenience; the plant uses whole blocks)."""
+        if self._i >= len(self._x):
+            x, v = self.block()
+            self._x, self._v, self._i = x.tolist(), v.tolist(), 0
         i = self._i
         self._i = i + 1
         return self._x[i], self._v[i]
 
 
 class GaussianNoise:
-    """Block-generated N(0, std^2) samples, one per call (std in the caller's units)."""
+    """N(0, std^2) samples in blocks (std in the caller's units)."""
 
     def __init__(self, std: float, rng: np.random.Generator, block: int = 20000):
         self.std = std
-        self.block = block
+        self.block_size = block
         self._rng = rng
-        self._buf: list[float] = []
-        self._i = block
 
-    def next(self) -> float:
-        if self._i >= self.block:
-            self._buf = (self._rng.standard_normal(self.block) * self.std).tolist()
-            self._i = 0
-        i = self._i
-        self._i = i + 1
-        return self._buf[i]
+    def block(self) -> np.ndarray:
+        """The next ``block_size`` samples."""
+        return self._rng.standard_normal(self.block_size) * self.std

@@ -44,6 +44,9 @@ class PlantOptions:
     quantise: bool = True
 
 
+BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s)
+
+
 class PlantError(RuntimeError):
     """The simulation reached a state it cannot continue from (MuJoCo warning, instability)."""
 
@@ -100,6 +103,7 @@ class Plant:
         self._substeps = self.rig.substeps
         self._K_af = self.rig.fine.K_af_N_per_V
         self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
+        self._friction_on = self.options.friction
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
@@ -124,10 +128,12 @@ class Plant:
         ss = np.random.SeedSequence(self.seed)
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
         self.friction_map = FrictionMap(self.rig.friction, rng_friction)
-        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor) if self.options.floor else None
+        self._breakaway = self.friction_map.breakaway_N
+        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if self.options.floor else None
         std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
-        self._noise_f = GaussianNoise(std, rng_noise)
-        self._noise_c = GaussianNoise(std, rng_noise)
+        self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
+        self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
+        self._refill()
         mujoco.mj_resetData(self.model, self.data)
         self._qpos[self._i_slip] = x_c0
         self._frictionloss[self._i_slip] = (
@@ -140,24 +146,40 @@ class Plant:
         self._sample()
         return self._meas
 
+    def _refill(self) -> None:
+        """The next BLOCK ticks of floor force on the frame and of interferometer noise."""
+        if self._floor is not None:
+            x_g, v_g = self._floor.block()
+            self._blk_x_floor = x_g.tolist()
+            # the floor drives the frame through its support: k (x_g - x_fr) + c (v_g - v_fr)
+            self._blk_force = (self._k_frame * x_g + self._c_frame * v_g).tolist()
+        self._blk_noise_f = self._noise_f.block().tolist()
+        self._blk_noise_c = self._noise_c.block().tolist()
+        self._bi = 0
+
     def step(self, u_f: float, u_c: float) -> Measurement:
         """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused)."""
         lsb, vmax = self._dac_lsb, self._dac_max
         if lsb:
             u_f = round(u_f / lsb) * lsb
             u_c = round(u_c / lsb) * lsb
+        # the DAC range; the MJCF ctrlrange adds the drivers' own limits
         ctrl = self._ctrl
-        ctrl[self._a_fine] = min(max(u_f, -vmax), vmax)  # the MJCF ctrlrange adds the driver limit
-        ctrl[self._a_coarse] = min(max(u_c, -vmax), vmax)
+        ctrl[self._a_fine] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
+        ctrl[self._a_coarse] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
+        i = self._bi  # tick n's slot in the current block
         if self._floor is not None:
-            x_g, v_g = self._floor.next()
-            self._x_floor = x_g
-            # floor drives the frame through its support: k (x_g - x_fr) + c (v_g - v_fr)
-            self._qfrc_applied[self._i_frame] = self._k_frame * x_g + self._c_frame * v_g
-        if self.options.friction:
-            self._frictionloss[self._i_slip] = self.friction_map.breakaway_N(self._x_c)
+            self._x_floor = self._blk_x_floor[i]
+            self._qfrc_applied[self._i_frame] = self._blk_force[i]
+        if self._friction_on:
+            self._frictionloss[self._i_slip] = self._breakaway(self._x_c)
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         self.tick += 1
+        i += 1
+        if i == BLOCK:
+            self._refill()
+        else:
+            self._bi = i
         self._sample()
         return self._meas
 
@@ -187,11 +209,12 @@ class Plant:
             meas.lock_f = False
         if abs(v_c) > self._v_max:
             meas.lock_c = False
+        i = self._bi
         if meas.lock_f:  # a head that lost lock keeps its last count
-            y = x_f + self._noise_f.next()
+            y = x_f + self._blk_noise_f[i]
             meas.x_f = round(y / res) * res if res else y
         if meas.lock_c:
-            y = x_c + self._noise_c.next()
+            y = x_c + self._blk_noise_c[i]
             meas.x_c = round(y / res) * res if res else y
 
     def true_positions(self) -> tuple[float, float]:
