@@ -129,7 +129,8 @@ class Plant:
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
         self.friction_map = FrictionMap(self.rig.friction, rng_friction)
         self._breakaway = self.friction_map.breakaway_N
-        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if self.options.floor else None
+        floor_on = self.options.floor
+        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if floor_on else None
         std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
