@@ -68,8 +68,20 @@
     <!-- Machine frame (Sec. 3.2, 5.3): carries the motor stator and the interferometer heads.
          Its lightly damped mode at ~240 Hz is the resonance of Fig. 4(d), excited by the motor's
          reaction force; floor vibration enters through its support.
-         mass: calibrated (modal mass, issue 4); stiffness = mass (2 pi 240 Hz)^2;
-         damping: calibrated (damping ratio 0.01 until issue 4's fit). -->
+         stiffness = mass (2 pi 240 Hz)^2 (Sec. 3.2); damping = 2 zeta sqrt(k m).
+         mass 25 kg, zeta 0.01: calibrated (issue 4; neither is in the paper). Target: Table 2 and
+         Fig. 14 (Tr1 slow to +-10 nm, Tr2 in +-30 nm on arrival, errors in motion ~500 nm).
+         Procedure: experiments.fast_positioning over m = 3-25 kg, zeta = 0.0013-0.05, seeds 0-4,
+         under the limits: frequency_response's K_ac fit within 5 % (15 kg: -3.8 %), a stable loop
+         at rest, tests/test_plant.py's no-creep test. Findings: zeta and the frequency (234-252 Hz)
+         hardly change the settling times (the loop, not the frame's damping, sets the decay);
+         from 15 to 25 kg the errors in motion are the same (Tr1 30-50 nm, Tr1 +-10 nm settling
+         20-55 ms); below ~12 kg the frame, the stuck carriage (pre-sliding) and the SMC/Kalman
+         loop limit-cycle at rest (110-135 Hz, 30-250 nm pp: static precision lost) before the
+         errors reach ~100 nm (3 kg: ~270 nm); 20 kg already lengthens the pre-sliding transient
+         past the no-creep test's 30 ms. The paper's pattern is not reached with this mode: 25 kg
+         keeps every margin at the same dynamic result as any stable lighter frame; zeta 1 %, a
+         bolted steel frame. -->
     <body name="frame">
       <joint name="frame_x" stiffness="5.6849e+07" damping="753.98"/>
       <inertial pos="0 0 0" mass="25" diaginertia="1 1 1"/>

@@ -96,6 +96,8 @@ def test_coarse_frf_is_a_mass_line_below_100hz():
 
 
 def test_friction_sticks_below_breakaway_without_creep():
+    """Half the breakaway force, held: the rolling elements (the dry-friction dof) do not move, and
+    once the elastic pre-sliding transient has died the carriage does not creep either."""
     p = Plant(seed=3, options=IDEAL)
     x0 = 0.02
     F_s = p.friction_map.breakaway_N(x0)
@@ -103,10 +105,12 @@ def test_friction_sticks_below_breakaway_without_creep():
     for n in range(400):  # ramp to half the breakaway force in 20 ms, then hold
         p.push(0.5 * F_s * min(1.0, n / 200))
         p.step(0.0, 0.0)
-    run(p, 600)  # let the pre-sliding transient die (30 ms)
+    run(p, 1200)  # 60 ms: the pre-sliding contact and the frame settle
+    slip = p.data.qpos[p._i_slip]
     x_start = p.truth.x_c
     run(p, 1000)  # 50 ms at half the breakaway force
-    assert abs(p.truth.x_c - x_start) < 1e-9  # no creep: < 1 nm in 50 ms
+    assert abs(p.data.qpos[p._i_slip] - slip) < 1e-10  # the bearing sticks: < 0.1 nm
+    assert abs(p.truth.x_c - x_start) < 1e-9  # no creep of the carriage: < 1 nm in 50 ms
 
 
 def test_friction_slips_at_breakaway_within_5_percent():

@@ -1,0 +1,129 @@
+"""Fig. 13: slow positioning (Tr3, 100 mm minimum jerk in 5 s), the proposed control against the benchmark.
+
+Both controllers share the fine part (tamed PID, feedforward, decoupling); the coarse actuator is
+driven by the SMC (Fig. 12(a), :class:`DSAController`) or by the master-slave lead-lag with
+feedforward (Fig. 12(b), :class:`BenchmarkController`). The paper (Sec. 5.2) finds r - x_f below
++-100 nm for both, and x_f - x_c almost 80 % smaller with the SMC, the lead-lag's close to the
++-1 mm stroke. r - x_f is what the control interferometer measures; x_f - x_c is the difference of
+the two interferometers (the simulation's true positions, both measured from the frame).
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from dsa_mj import metrics
+from dsa_mj.control.dsa import BenchmarkController, DSAController
+from dsa_mj.design import make_design
+from dsa_mj.loop import LoopLimits, LoopResult, run_loop
+from dsa_mj.plant import Plant
+from dsa_mj.record import Recorder
+from dsa_mj.trajectory import Trajectory, tr3
+from experiments.common import Check, Result, RunContext, main_for
+
+PAPER = "Fig. 13"
+DESCRIPTION = "Tr3 (100 mm, 5 s minimum jerk): SMC (proposed) vs lead-lag (benchmark) on the coarse actuator"
+
+PAPER_ERROR_BOUND_M = 100e-9  # "less than +-100 nm even during motion" (Sec. 5.2)
+PAPER_REL_REDUCTION = 0.80  # "reduced by almost 80 %"
+REL_REDUCTION_MIN = 0.70  # DESIGN section 6
+LEADLAG_REL_MIN_M = 0.5e-3  # DESIGN section 6: the lead-lag's x_f - x_c "close to the stroke limit"
+
+T0_S = 0.5  # the move starts after 0.5 s at rest
+TAIL_S = 0.5  # and the record goes on 0.5 s after arrival
+SMOKE_T0_S = 0.02
+SMOKE_DURATION_S = 0.2
+CONTROLLERS = {"smc": DSAController, "leadlag": BenchmarkController}
+LABELS = {"smc": "SMC (proposed)", "leadlag": "lead-lag (benchmark)"}
+
+
+def check_simulation_only(ctx: RunContext) -> None:
+    """The experiment drives the MuJoCo plant; refuse a lab-rig request rather than ignore it."""
+    if ctx.options.rig:
+        raise SystemExit(f"{ctx.name}: hardware mode (--rig) is not supported by this experiment yet; "
+                         "run it on the simulated rig (omit --rig)")
+
+
+def simulate(ctx: RunContext, controller_cls, trajectory: Trajectory, duration_s: float,
+             recorder=None) -> LoopResult:
+    """One closed-loop run on a fresh seeded plant, carriage starting at the trajectory's start."""
+    plant = Plant(ctx.rig, seed=ctx.seed)
+    design = make_design(rig=ctx.rig)
+    return run_loop(plant, controller_cls(design), trajectory, duration_s, LoopLimits.from_rig(ctx.rig),
+                    recorder=recorder, progress=ctx.progress)
+
+
+def summarise(res: LoopResult) -> dict:
+    """{max_abs_error_m, max_abs_rel_m} over the whole record (m), and how the run ended."""
+    return {"max_abs_error_m": metrics.max_abs(res["e"]), "max_abs_rel_m": metrics.max_abs(res["rel"]),
+            "stop": res.reason.value, "duration_s": res.ticks / res.fs}
+
+
+def run(ctx: RunContext) -> Result:
+    check_simulation_only(ctx)
+    t0 = SMOKE_T0_S if ctx.smoke else T0_S
+    traj = tr3(t0_s=t0)
+    duration = SMOKE_DURATION_S if ctx.smoke else traj.t_end_s + TAIL_S
+    runs: dict[str, LoopResult] = {}
+    with Recorder(ctx.folder, mode=ctx.options.rerun, experiment=ctx.name, paper_figure=PAPER,
+                  description=DESCRIPTION, seed=ctx.seed, runs=tuple(CONTROLLERS),
+                  metadata={"rig": ctx.rig.to_dict(), "trajectory": traj.name, "t0_s": t0,
+                            "duration_s": duration}) as rec:
+        for name, cls in CONTROLLERS.items():
+            ctx.progress(f"{LABELS[name]}: {traj.name}, {duration:.2f} s")
+            runs[name] = simulate(ctx, cls, traj, duration, recorder=rec.run(name))
+    sim: dict = {name: summarise(res) for name, res in runs.items()}
+    sim["rel_reduction"] = 1.0 - sim["smc"]["max_abs_rel_m"] / sim["leadlag"]["max_abs_rel_m"]
+    sim["t0_s"], sim["duration_s"] = t0, duration
+
+    checks = [Check(f"Tr3 error in motion, {LABELS[n]}", f"< {PAPER_ERROR_BOUND_M:g}",
+                    sim[n]["max_abs_error_m"], "m", f"< {PAPER_ERROR_BOUND_M:g}",
+                    sim[n]["max_abs_error_m"] < PAPER_ERROR_BOUND_M) for n in CONTROLLERS]
+    checks.append(Check("Tr3 x_f - x_c reduction by the SMC", PAPER_REL_REDUCTION, sim["rel_reduction"], "-",
+                        f">= {REL_REDUCTION_MIN:g}", sim["rel_reduction"] >= REL_REDUCTION_MIN))
+    checks.append(Check("Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)", "~1e-3",
+                        sim["leadlag"]["max_abs_rel_m"], "m", f">= {LEADLAG_REL_MIN_M:g}",
+                        sim["leadlag"]["max_abs_rel_m"] >= LEADLAG_REL_MIN_M))
+    for n, res in runs.items():
+        checks.append(Check(f"Tr3 run completes, {LABELS[n]}", "completed", res.reason.value, "-",
+                            "no stop", res.completed, note=res.message))
+    notes = []
+    if ctx.smoke:
+        notes.append(f"smoke mode: {duration:.2f} s of a 5 s move; the checks are for the full run only")
+    _figure(ctx, runs, traj)
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _figure(ctx: RunContext, runs: dict[str, LoopResult], traj: Trajectory) -> None:
+    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    smc = runs["smc"]
+    axes[0].plot(smc.t, smc["r"] * 1e3, "k-")
+    axes[0].set_ylabel("r (mm)")
+    axes[0].set_title(f"Fig. 13: {traj.name}, 100 mm minimum jerk in {traj.duration_s:g} s")
+    for ax, (name, res) in zip(axes[1:3], runs.items(), strict=True):
+        ax.plot(res.t, res["e"] * 1e9, "b-" if name == "smc" else "r-", lw=0.5)
+        ax.axhline(PAPER_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
+        ax.axhline(-PAPER_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
+        ax.set_ylabel("r - x_f (nm)")
+        ax.set_title(f"({'bc'[list(runs).index(name)]}) {LABELS[name]}", fontsize=9)
+    for name, res in runs.items():
+        axes[3].plot(res.t, res["rel"] * 1e3, "b-" if name == "smc" else "r--", label=LABELS[name])
+    stroke_mm = ctx.rig.fine.stroke_m * 1e3
+    axes[3].axhline(stroke_mm, color="k", ls=":", lw=0.8)
+    axes[3].axhline(-stroke_mm, color="k", ls=":", lw=0.8, label="fine stroke")
+    axes[3].set_ylabel("x_f - x_c (mm)")
+    axes[3].set_title("(d) relative distance, two interferometers", fontsize=9)
+    axes[3].legend(fontsize=8)
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig13_control_comparison.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main_for("control_comparison")

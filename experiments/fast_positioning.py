@@ -1,0 +1,299 @@
+"""Figs. 14-16 and Table 2: fast 100 mm positioning with the proposed control (tamed PID + SMC).
+
+Tr1 (linear acceleration, 400 ms) and Tr2 (minimum jerk, 550 ms) on 2.5 s records with the move
+starting at 0.5 s, as in Fig. 14. Per trajectory: the settling and positioning times of Table 2
+in +-30 nm and +-10 nm (``dsa_mj.metrics``, on the measured r - x_f), the static precision and the
+coarse input at rest (last second of the record), the error in motion, x_f - x_c, the Kalman
+filter's error on x_c (Fig. 15), the peak speed and force, and the PSD of r - x_f between 1.1 s
+and 1.8 s (Fig. 16).
+
+Windows (s, absolute record time): motion = [t0, t_arrival]; rest = the last ``REST_S`` of the
+record (the paper's "after the repositioning (1.2-2.5 s)" once the +-10 nm band is reached).
+"""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dsa_mj import metrics
+from dsa_mj.control.dsa import DSAController
+from dsa_mj.loop import LoopResult, StopReason
+from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M, Recorder
+from dsa_mj.trajectory import Trajectory, tr1, tr2
+from experiments.common import Check, Result, RunContext, main_for
+from experiments.control_comparison import check_simulation_only, simulate
+from experiments.floor_disturbance import PAPER_HALF_RANGE_M
+
+PAPER = "Figs. 14, 15, 16, Table 2"
+DESCRIPTION = "Tr1 (linear acceleration) and Tr2 (minimum jerk) over 100 mm with tamed PID + SMC"
+
+T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
+RECORD_S = 2.5  # Fig. 14's record length
+REST_S = 1.0  # the last second of the record is "at rest"
+PSD_WINDOW_S = (1.1, 1.8)  # Fig. 16
+PSD_NPERSEG = 4096  # ~4.9 Hz resolution, 5 averages (50 % overlap) over the 0.7 s window
+HIGH_BAND_HZ = 100.0  # Sec. 5.3: "higher PSD after 100 Hz" with Tr1
+BANDS_M = {"30nm": 30e-9, "10nm": 10e-9}  # Table 2's error bands
+SMOKE_T0_S = 0.05
+SMOKE_RECORD_S = 0.3
+TRAJECTORIES = {"tr1": tr1, "tr2": tr2}
+
+# Table 2 (s) and Sec. 5.2
+TABLE2 = {
+    "tr1": {"settling_30nm_s": 11e-3, "positioning_30nm_s": 411e-3, "settling_10nm_s": 571e-3,
+            "positioning_10nm_s": 971e-3, "max_speed_m_per_s": 0.33},
+    "tr2": {"settling_30nm_s": 0.0, "positioning_30nm_s": 550e-3, "settling_10nm_s": 45e-3,
+            "positioning_10nm_s": 595e-3, "max_speed_m_per_s": 0.34},
+}
+PAPER_STATIC_PP_M = 5e-9  # "+-2.5 nm_pp" (Sec. 5.2): within +-2.5 nm
+PAPER_ERROR_MOTION_M = 500e-9  # "up to about +-500 nm even during motion"
+PAPER_DISTURBANCE_REDUCTION = 0.98
+PAPER_KF_STATIC_M = 1e-6  # "(sub) micrometer accuracy" at rest (Sec. 5.2)
+REL_MAX_M = 0.5e-3  # DESIGN section 6: x_f - x_c well inside the +-1 mm stroke
+MUCH_LONGER_S = 0.1  # "much longer": Tr1's +-10 nm settling exceeds Tr2's by >= 100 ms and 3 x
+MUCH_LONGER_FACTOR = 3.0
+ORDER_OF_MAGNITUDE = 10**0.5  # "same order": within a factor sqrt(10) either way
+# u_c "flat" at rest: its pp over the last REST_S below this fraction of the mean breakaway
+# friction (expressed in volts); hunting = an oscillation: the total variation of u_c (5 ms
+# averages) exceeds HUNTING_TV_RATIO times its pp (a monotone settle has ratio 1).
+U_C_FLAT_FRACTION = 0.05
+HUNTING_TV_RATIO = 3.0
+SMOOTH_S = 5e-3
+
+
+def _window(t: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return (t >= lo) & (t <= hi)
+
+
+def _max_abs(x: np.ndarray) -> float:
+    return metrics.max_abs(x) if x.size else math.nan
+
+
+def _smoothed(x: np.ndarray, n: int) -> np.ndarray:
+    n = max(1, min(n, x.size))
+    return x[: x.size // n * n].reshape(-1, n).mean(axis=1)
+
+
+def evaluate(res: LoopResult, traj: Trajectory, K_ac_N_per_V: float) -> dict:
+    """The keys of DESIGN section 5 for one run (SI units), nan where the record does not reach.
+
+    res: the loop's result (measured e = r - x_f; true x_f, x_c; Kalman xhat_c). traj: its
+    reference (t0_s, t_end_s). K_ac_N_per_V: to turn u_c into the coarse force.
+    """
+    t, e = res.t, res["e"]
+    t_end = t[-1] if t.size else 0.0
+    arrived = res.completed and traj.t_end_s <= t_end
+    out: dict = {}
+    for band, width in BANDS_M.items():
+        s = metrics.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
+        out[f"settling_{band}_s"] = s
+        out[f"positioning_{band}_s"] = (traj.t_end_s - traj.t0_s) + s
+    motion = _window(t, traj.t0_s, traj.t_end_s)
+    rest = t >= t_end - REST_S if arrived and t_end - traj.t_end_s >= REST_S else t < traj.t0_s
+    kf_err = res["xhat_c"] - res["x_c"]
+    out["static_pp_m"] = metrics.peak_to_peak(e[rest]) if rest.any() else math.nan
+    out["max_abs_error_motion_m"] = _max_abs(e[motion])
+    out["max_abs_rel_m"] = _max_abs(res["rel"])
+    out["kf_error_static_m"] = _max_abs(kf_err[rest])
+    out["kf_error_motion_m"] = _max_abs(kf_err[motion])
+    v_f = np.diff(res["x_f"]) * res.fs  # true x_f: the speed the interferometer sees
+    out["max_speed_m_per_s"] = _max_abs(v_f)
+    out["max_force_N"] = _max_abs(res["u_c"]) * K_ac_N_per_V
+    u_rest = res["u_c"][rest]
+    out["u_c_pp_rest_V"] = metrics.peak_to_peak(u_rest) if u_rest.size else math.nan
+    u_s = _smoothed(u_rest, round(SMOOTH_S * res.fs)) if u_rest.size else u_rest
+    out["u_c_total_variation_rest_V"] = float(np.abs(np.diff(u_s)).sum()) if u_s.size > 1 else math.nan
+    out["rest_window_s"] = [float(t[rest][0]), float(t[rest][-1])] if rest.any() else None
+    out["stop"] = res.reason.value
+    out["end_stop"] = res.reason is StopReason.END_STOP
+    return out
+
+
+def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
+    """Welch PSD of r - x_f over PSD_WINDOW_S (Fig. 16): (f in Hz, m^2/Hz), or None if not recorded."""
+    sel = _window(res.t, *PSD_WINDOW_S)
+    if not res.completed or res.t[-1] < PSD_WINDOW_S[1] or sel.sum() < PSD_NPERSEG:
+        return None
+    return metrics.psd(res["e"][sel], res.fs, nperseg=PSD_NPERSEG)
+
+
+def run(ctx: RunContext) -> Result:
+    check_simulation_only(ctx)
+    t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
+    trajs = {name: make(t0_s=t0) for name, make in TRAJECTORIES.items()}
+    runs: dict[str, LoopResult] = {}
+    psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+    with Recorder(ctx.folder, mode=ctx.options.rerun, experiment=ctx.name, paper_figure=PAPER,
+                  description=DESCRIPTION, seed=ctx.seed, runs=tuple(trajs),
+                  metadata={"rig": ctx.rig.to_dict(), "t0_s": t0, "record_s": record}) as rec:
+        for name, traj in trajs.items():
+            ctx.progress(f"{traj.name}: {record:.2f} s record, move from {t0:g} s")
+            run_rec = rec.run(name)
+            runs[name] = simulate(ctx, DSAController, traj, record, recorder=run_rec)
+            psds[name] = error_psd(runs[name])
+            if psds[name] is not None:
+                run_rec.log_series("psd", *psds[name], names=("r_minus_x_f",), x_label="f", x_unit="Hz",
+                                   y_unit="m^2/Hz")
+    K_ac = ctx.rig.coarse.K_ac_N_per_V
+    sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
+    for name, p in psds.items():
+        sim[name]["psd_power_above_100hz_m2"] = (metrics.band_power(*p, HIGH_BAND_HZ, math.inf)
+                                                 if p is not None else math.nan)
+    sim["t0_s"], sim["record_s"] = t0, record
+    sim["table2_paper"] = TABLE2
+    checks = _checks(ctx, sim, trajs)
+    notes = [_table2_text(sim)]
+    if ctx.smoke:
+        notes.append(f"smoke mode: {record:.2f} s records; the moves do not arrive, so the settling "
+                     "times are nan and the checks are for the full run only")
+    _fig14(ctx, runs, trajs)
+    _fig15(ctx, runs, trajs)
+    _fig16(ctx, psds)
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
+    tr_1, tr_2 = sim["tr1"], sim["tr2"]
+    flat_V = U_C_FLAT_FRACTION * ctx.rig.friction.mean_N / ctx.rig.coarse.K_ac_N_per_V
+    v_lock = ctx.rig.sensor.v_max_m_per_s
+    checks = []
+    for name, s in (("tr1", tr_1), ("tr2", tr_2)):
+        label = trajs[name].name
+        checks += [
+            Check(f"{label} static precision r - x_f (pp)", PAPER_STATIC_PP_M, s["static_pp_m"], "m",
+                  f"<= {PAPER_STATIC_PP_M:g}", s["static_pp_m"] <= PAPER_STATIC_PP_M),
+            Check(f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V", f"<= {flat_V:.3g}",
+                  s["u_c_pp_rest_V"] <= flat_V),
+            Check(f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",
+                  s["u_c_total_variation_rest_V"] / max(s["u_c_pp_rest_V"], 1e-12), "-",
+                  f"<= {HUNTING_TV_RATIO:g} or pp <= {flat_V:.3g} V",
+                  s["u_c_pp_rest_V"] <= flat_V
+                  or s["u_c_total_variation_rest_V"] <= HUNTING_TV_RATIO * s["u_c_pp_rest_V"]),
+            Check(f"{label} x_f - x_c", "well inside +-1e-3", s["max_abs_rel_m"], "m", f"< {REL_MAX_M:g}",
+                  s["max_abs_rel_m"] < REL_MAX_M),
+            Check(f"{label} no end-stop contact, run completes", "completed", s["stop"], "-", "no stop",
+                  s["stop"] == StopReason.COMPLETED.value),
+            Check(f"{label} Kalman error on x_c at rest", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"],
+                  "m", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"] < PAPER_KF_STATIC_M),
+            Check(f"{label} max speed of x_f (lock limit {v_lock:g})", TABLE2[name]["max_speed_m_per_s"],
+                  s["max_speed_m_per_s"], "m/s", f"< {v_lock:g}", s["max_speed_m_per_s"] < v_lock),
+            Check(f"{label} error in motion", PAPER_ERROR_MOTION_M, s["max_abs_error_motion_m"], "m",
+                  f"factor {ORDER_OF_MAGNITUDE:.3g}",
+                  PAPER_ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
+                  <= PAPER_ERROR_MOTION_M * ORDER_OF_MAGNITUDE),
+        ]
+    worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
+    reduction = 1.0 - 0.5 * worst_pp / PAPER_HALF_RANGE_M
+    sim["disturbance_reduction"] = reduction
+    s10_1, s10_2 = tr_1["settling_10nm_s"], tr_2["settling_10nm_s"]
+    checks += [
+        Check("disturbance reduction vs open-loop +-130 nm", PAPER_DISTURBANCE_REDUCTION, reduction, "-",
+              f">= {PAPER_DISTURBANCE_REDUCTION:g}", reduction >= PAPER_DISTURBANCE_REDUCTION),
+        Check("Table 2: Tr2 in +-30 nm on arrival (settling)", TABLE2["tr2"]["settling_30nm_s"],
+              tr_2["settling_30nm_s"], "s", "0", tr_2["settling_30nm_s"] == 0.0),
+        Check("Table 2: Tr1 +-10 nm settling much longer than Tr2's", TABLE2["tr1"]["settling_10nm_s"], s10_1,
+              "s", f">= {MUCH_LONGER_FACTOR:g} x and >= {MUCH_LONGER_S:g} s more than Tr2's",
+              s10_1 >= MUCH_LONGER_FACTOR * s10_2 and s10_1 - s10_2 >= MUCH_LONGER_S,
+              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {TABLE2['tr2']['settling_10nm_s'] * 1e3:.0f} ms)"),
+        Check("Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
+              tr_1["psd_power_above_100hz_m2"] / tr_2["psd_power_above_100hz_m2"], "-", "> 1",
+              tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"]),
+    ]
+    return checks
+
+
+def _table2_text(sim: dict) -> str:
+    rows = ["Table 2 (paper | simulated), ms:"]
+    for key in ("settling_30nm_s", "positioning_30nm_s", "settling_10nm_s", "positioning_10nm_s"):
+        cells = [f"{n} {TABLE2[n][key] * 1e3:.0f} | {sim[n][key] * 1e3:.1f}" for n in TRAJECTORIES]
+        rows.append(f"  {key}: " + ";  ".join(cells))
+    return "\n".join(rows)
+
+
+def _style(ax, ylabel: str) -> None:
+    ax.set_ylabel(ylabel, fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=7)
+
+
+def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
+    zooms_m = (4 * ERROR_ZOOM_M, ERROR_ZOOM_M, ERROR_FINE_ZOOM_M)
+    fig, axes = plt.subplots(7, 2, figsize=(11, 15), sharex=True)
+    letters = "abcdefghijklmn"
+    stroke_mm = ctx.rig.fine.stroke_m * 1e3
+    for col, name in enumerate(trajs):
+        res, traj = runs[name], trajs[name]
+        t = res.t
+        rows = [(res["r"] * 1e3, "r (mm)"), (res["e"] * 1e6, "r - x_f (um)")]
+        rows += [(res["e"] * 1e9, "r - x_f (nm)") for _ in zooms_m]
+        rows += [(res["rel"] * 1e3, "x_f - x_c (mm)"), (res["u_c"], "u_c (V)")]
+        for row, (y, label) in enumerate(rows):
+            ax = axes[row, col]
+            ax.plot(t, y, "b-" if name == "tr1" else "r-", lw=0.5)
+            _style(ax, label)
+            ax.set_title(f"({letters[2 * row + col]}) {traj.name}", fontsize=8)
+        for row, z in enumerate(zooms_m, start=2):
+            axes[row, col].set_ylim(-z * 1e9, z * 1e9)
+        for band in BANDS_M.values():
+            for sign in (1, -1):
+                axes[3, col].axhline(sign * band * 1e9, color="k", ls=":", lw=0.6)
+        axes[5, col].set_ylim(-stroke_mm, stroke_mm)
+        axes[6, col].set_xlabel("time (s)")
+    fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)")
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig14_fast_positioning.png", dpi=100)
+    plt.close(fig)
+
+
+def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    letters = "abcdef"
+    for col, name in enumerate(trajs):
+        res = runs[name]
+        err_um = (res["xhat_c"] - res["x_c"]) * 1e6
+        axes[0, col].plot(res.t, res["x_c"] * 1e3, "k-", label="x_c (interferometer)")
+        axes[0, col].plot(res.t, res["xhat_c"] * 1e3, "b--", label="xhat_c (Kalman)")
+        axes[0, col].legend(fontsize=7)
+        _style(axes[0, col], "position (mm)")
+        axes[1, col].plot(res.t, err_um, "b-", lw=0.5)
+        _style(axes[1, col], "xhat_c - x_c (um)")
+        axes[2, col].plot(res.t, err_um, "b-", lw=0.5)
+        axes[2, col].set_ylim(-ESTIMATE_ZOOM_M * 1e6, ESTIMATE_ZOOM_M * 1e6)
+        _style(axes[2, col], "xhat_c - x_c (um)")
+        axes[2, col].set_xlabel("time (s)")
+        for row in range(3):
+            axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}", fontsize=8)
+    fig.suptitle("Fig. 15: Kalman estimate of the coarse position")
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig15_kalman_estimate.png", dpi=100)
+    plt.close(fig)
+
+
+def _fig16(ctx: RunContext, psds: dict[str, tuple[np.ndarray, np.ndarray] | None]) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    styles = {"tr1": ("b-", "Tr1 (linear acceleration)"), "tr2": ("r--", "Tr2 (minimum jerk)")}
+    for name, p in psds.items():
+        if p is not None:
+            ax.loglog(p[0][1:], p[1][1:], styles[name][0], label=styles[name][1])
+    ax.axvline(HIGH_BAND_HZ, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("PSD of r - x_f (m$^2$/Hz)")
+    ax.set_title(f"Fig. 16: PSD of r - x_f, {PSD_WINDOW_S[0]:g}-{PSD_WINDOW_S[1]:g} s")
+    if any(p is not None for p in psds.values()):
+        ax.legend()
+    else:
+        ax.text(0.5, 0.5, "record too short for the PSD window", ha="center", transform=ax.transAxes)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig16_error_psd.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main_for("fast_positioning")

@@ -1,0 +1,286 @@
+"""Figs. 7 and 8: the fine loop -- tamed PID (12) on K_af P_f -- designed, sampled and measured.
+
+Design (Sec. 4.2): open-loop crossover and phase margin of C_PID K_af P_f (Fig. 7) and the
+sensitivity S = 1/(1 + C_PID K_af P_f) at 40 and 80 Hz (Fig. 8, "simulated"), continuous and
+sampled-data (Tustin PID, ZOH plant with the coil lag; dsa_mj.design.PIDDesign says why).
+
+Measurement (Fig. 8, "measured"): on the simulated rig (MuJoCo plant, floor vibration, sensor
+noise and quantisation on), the fine loop closed with the 20 kHz tamed PID and the decoupling
+on the Kalman estimates (coarse actuator off, held by its bearings), and a multisine d added to
+the measured x_f (an output disturbance). The controller sees y = x_f + d, so y = S d: S is
+estimated from the cross- and auto-spectra of d and y (scipy.signal.csd/welch, rectangular
+window one multisine period long, so every line falls on a bin and leakage is zero).
+
+The loop the rig closes is not quite the paper's 1/(1 + C K_af P_f): the decoupling acts on
+Kalman estimates that respond to x_f, a second feedback path (dsa_mj.design.DecouplingDesign).
+The measurement is compared with the paper's bounds and with that implemented loop's model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import control as ct
+import matplotlib.pyplot as plt
+import numpy as np
+import scipy.signal as sps
+
+from dsa_mj import design as D
+from dsa_mj.control.kalman import SteadyStateKalman
+from dsa_mj.control.pid import TamedPID
+from experiments.common import Check, Result, RunContext, main_for
+
+PAPER = "Figs. 7, 8"
+DESCRIPTION = "Fine loop: tamed PID crossover, phase margin and sensitivity (designed and measured)"
+
+PAPER_CROSSOVER_HZ = 1000.0  # Sec. 4.2
+PAPER_PHASE_MARGIN_DEG = 48.0  # Sec. 4.2
+PAPER_SENSITIVITY_DB = {40.0: -60.0, 80.0: -40.0}  # "more than 60 dB up to 40 Hz, 40 dB up to 80 Hz"
+
+# Injection: one period of the multisine (ticks), settling before the first analysed period, and
+# the lines. 4000 ticks = 0.2 s -> 5 Hz grid; 40 and 80 Hz are on it.
+PERIOD_TICKS = 4000
+SETTLE_PERIODS = 1
+PERIODS, PERIODS_SMOKE = 8, 2
+LINES_HZ = (5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 120.0, 200.0, 300.0, 500.0, 700.0, 1000.0, 1500.0,
+            2000.0, 3000.0)
+# amplitude of each line: at most this fine motion, and at most this much u_f (model-predicted)
+LINE_MAX_X_F_M = 5e-6
+LINE_MAX_U_F_V = 0.2
+AGREEMENT_DB = 1.0  # measured vs the implemented loop's model, on lines 10x above the noise
+
+
+class FineLoopController:
+    """The fine loop alone, as the DSA controller runs it, with the coarse actuator off (u_c = 0 V).
+
+    Kalman filter, tamed PID on e = r - y, feedforward + decoupling (m_f r'' + LPF[P_d (r - xhat_c)])
+    / K_af for the constant r = x0. ``step(y)``: the x_f the controller sees (m) -> (u_f, u_c) in V.
+    """
+
+    def __init__(self, design: D.Design):
+        m = design.model
+        self.kalman = SteadyStateKalman(design.kalman)
+        self.pid = TamedPID(design.pid)
+        self._k_af, self._k, self._c = m.K_af, m.k, m.c
+        self._a = design.decoupling.pole
+        self._u_f_max = design.u_f_max
+        self.u_f = self._f_dec = self._x0 = 0.0
+
+    def reset(self, x0: float) -> None:
+        self.kalman.reset(x0)
+        self.pid.reset()
+        self.u_f = self._f_dec = 0.0
+        self._x0 = x0
+
+    def step(self, y: float) -> tuple[float, float]:
+        kal = self.kalman
+        kal.step(y, self.u_f, 0.0)
+        u = self.pid.step(self._x0 - y)  # (12) on e = r - y, r = x0 (the lens at rest, centred)
+        f_rel = self._k * (self._x0 - kal.xc) - self._c * kal.vc  # P_d (r - xhat_c), r' = 0
+        self._f_dec = self._a * self._f_dec + (1.0 - self._a) * f_rel
+        self.u_f = min(max(u + self._f_dec / self._k_af, -self._u_f_max), self._u_f_max)
+        return self.u_f, 0.0
+
+
+def multisine(design: D.Design, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """d[n] (m) for n ticks and the line amplitudes (m): random phases (seeded), amplitudes from the
+    PID loop model, faded in over the settling period (the analysed periods are exactly periodic)."""
+    C, P = D.tamed_pid_tf(design.params), D.fine_plant_tf(design.model)
+    f = np.array(LINES_HZ)
+    L = D.freq_response(C * P, f)
+    S, T = 1 / (1 + L), L / (1 + L)
+    CS = D.freq_response(C, f) * S
+    amp = np.minimum(LINE_MAX_X_F_M / np.abs(T), LINE_MAX_U_F_V / np.abs(CS))
+    phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, size=f.size)
+    t = np.arange(n) * design.ts
+    d = (amp[:, None] * np.sin(2 * np.pi * f[:, None] * t[None, :] + phase[:, None])).sum(axis=0)
+    # fade in over the settling period (a step in y would kick u_f into its limit)
+    ramp = np.minimum(np.arange(n) / (SETTLE_PERIODS * PERIOD_TICKS), 1.0)
+    return d * 0.5 * (1 - np.cos(np.pi * ramp)), amp
+
+
+def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict[str, np.ndarray]:
+    """Closed-loop injection on the MuJoCo plant; S at LINES_HZ (complex) and the time records."""
+    from dsa_mj.plant import Plant  # MuJoCo only here: the design part runs without it
+
+    plant = Plant(ctx.rig, seed=ctx.seed)
+    n = (SETTLE_PERIODS + periods) * PERIOD_TICKS
+    d, amp = multisine(design, n, ctx.seed)
+    ctrl = FineLoopController(design)
+    x0 = 0.05  # mid-travel, as in Sec. 5.2
+    meas = plant.reset(x_c0=x0)
+    ctrl.reset(meas.x_f)
+    y = np.empty(n)
+    u_f = np.empty(n)
+    d_list = d.tolist()
+    ctx.progress(f"multisine injection: {n / plant.fs:.2f} s, {len(LINES_HZ)} lines")
+    for i in range(n):
+        y[i] = yi = meas.x_f + d_list[i]
+        u_f[i], u_c = ctrl.step(yi)
+        meas = plant.step(u_f[i], u_c)
+        if not meas.lock_f or plant.fine_at_end_stop:
+            raise RuntimeError(f"fine loop injection failed at tick {i}: lock or end stop")
+    plant.check_healthy()
+    skip = SETTLE_PERIODS * PERIOD_TICKS
+    dd, yy = d[skip:] - d[skip:].mean(), y[skip:] - y[skip:].mean()
+    kw = {"fs": plant.fs, "window": "boxcar", "nperseg": PERIOD_TICKS, "noverlap": 0, "detrend": False}
+    freq, P_dy = sps.csd(dd, yy, **kw)
+    _, P_dd = sps.welch(dd, **kw)
+    _, P_yy = sps.welch(yy, **kw)
+    idx = np.array([int(np.argmin(np.abs(freq - f))) for f in LINES_HZ])
+    S = P_dy[idx] / P_dd[idx]
+    # noise floor: y's power on the bins between the lines (no excitation), as an amplitude
+    free = np.ones(freq.size, bool)
+    free[idx] = False
+    free[0] = False
+    noise = np.sqrt(np.interp(freq[idx], freq[free], P_yy[free]) / P_dd[idx])
+    return {"S": S, "noise_S": noise, "amp": amp, "t": np.arange(n) * design.ts, "d": d, "y": y, "u_f": u_f}
+
+
+def run(ctx: RunContext) -> Result:
+    design = D.make_design(rig=ctx.rig)
+    p = design.pid
+    sim = {
+        "crossover_hz": p.crossover_hz,
+        "phase_margin_deg": p.phase_margin_deg,
+        "sensitivity_db_40hz": p.sensitivity_db_40hz,
+        "sensitivity_db_80hz": p.sensitivity_db_80hz,
+        "peak_sensitivity_db": p.peak_sensitivity_db,
+        "crossover_sampled_hz": p.crossover_sampled_hz,
+        "phase_margin_sampled_deg": p.phase_margin_sampled_deg,
+        "phase_margin_sampled_no_coil_deg": p.phase_margin_sampled_no_coil_deg,
+        "gain_margin_sampled_db": p.gain_margin_sampled_db,
+        "peak_sensitivity_sampled_db": p.peak_sensitivity_sampled_db,
+        "sensitivity_sampled_db_40hz": p.sensitivity_sampled_db_40hz,
+        "sensitivity_sampled_db_80hz": p.sensitivity_sampled_db_80hz,
+        "pid_discrete": {"method": p.method, "prewarp_hz": p.prewarp_hz, "b": p.b, "a": p.a},
+    }
+    checks = [
+        Check("crossover (designed)", PAPER_CROSSOVER_HZ, p.crossover_hz, "Hz", "2 %",
+              abs(p.crossover_hz / PAPER_CROSSOVER_HZ - 1) <= 0.02),
+        Check("phase margin (designed)", PAPER_PHASE_MARGIN_DEG, p.phase_margin_deg, "deg", "+-1 deg",
+              abs(p.phase_margin_deg - PAPER_PHASE_MARGIN_DEG) <= 1.0),
+    ]
+    for f, bound in PAPER_SENSITIVITY_DB.items():
+        v = getattr(p, f"sensitivity_db_{f:.0f}hz")
+        checks.append(Check(f"|S| at {f:.0f} Hz (designed)", f"< {bound:g}", v, "dB", "below", v < bound))
+
+    dc = design.decoupling
+    sim.update({
+        "decoupling_lpf_hz": dc.lpf_hz,
+        "implemented_peak_sensitivity_db": dc.peak_sensitivity_db,
+        "implemented_sensitivity_db_40hz": dc.sensitivity_db_40hz,
+        "implemented_sensitivity_db_80hz": dc.sensitivity_db_80hz,
+        "implemented_peak_sensitivity_unfiltered_db": dc.peak_sensitivity_unfiltered_db,
+    })
+    meas = measure_sensitivity(ctx, design, PERIODS_SMOKE if ctx.smoke else PERIODS)
+    S_meas = meas["S"]
+    S_impl = D.implemented_fine_sensitivity(design.model, design.pid, design.kalman, dc.lpf_hz, design.ts)
+    S_design = D.freq_response(S_impl, np.array(LINES_HZ))
+    for f, bound in PAPER_SENSITIVITY_DB.items():
+        v = float(20 * np.log10(abs(S_meas[LINES_HZ.index(f)])))
+        sim[f"measured_sensitivity_db_{f:.0f}hz"] = v
+        checks.append(Check(f"|S| at {f:.0f} Hz (measured on the rig)", f"< {bound:g}", v, "dB", "below",
+                            v < bound))
+    snr_ok = np.abs(S_meas) > 10 * meas["noise_S"]
+    dev = np.abs(20 * np.log10(np.abs(S_meas) / np.abs(S_design)))
+    worst = float(np.max(dev[snr_ok])) if snr_ok.any() else math.nan
+    checks.append(Check("measured vs implemented-loop |S| (lines above noise)", "Fig. 8: overlap", worst,
+                        "dB", f"<= {AGREEMENT_DB:g} dB", math.isfinite(worst) and worst <= AGREEMENT_DB))
+    sim["measured_lines_hz"] = list(LINES_HZ)
+    sim["measured_sensitivity_db"] = (20 * np.log10(np.abs(S_meas))).tolist()
+    sim["measured_sensitivity_deg"] = np.degrees(np.angle(S_meas)).tolist()
+    sim["measured_noise_floor_db"] = (20 * np.log10(meas["noise_S"])).tolist()
+    sim["implemented_sensitivity_db_at_lines"] = (20 * np.log10(np.abs(S_design))).tolist()
+    sim["measured_vs_design_max_dev_db"] = worst
+    sim["injection_max_abs_u_f_V"] = float(np.max(np.abs(meas["u_f"])))
+
+    curves = _curves(design, S_impl)
+    _fig7(ctx, curves)
+    _fig8(ctx, curves, S_meas, meas["noise_S"])
+    with ctx.recorder() as rec:
+        rec.log_series("open_loop", curves["f"], np.column_stack(
+            (curves["L_db"], curves["L_deg"], curves["Ld_db"], curves["Ld_deg"])),
+            ("L_db", "L_deg", "L_sampled_db", "L_sampled_deg"), x_label="f", x_unit="Hz", y_unit="dB | deg")
+        rec.log_series("sensitivity", curves["f"], np.column_stack((curves["S_db"], curves["Sd_db"],
+                                                                    curves["Si_db"])),
+                       ("designed_db", "sampled_db", "implemented_db"), x_label="f", x_unit="Hz", y_unit="dB")
+        rec.log_series("sensitivity_measured", np.array(LINES_HZ), np.column_stack(
+            (20 * np.log10(np.abs(S_meas)), 20 * np.log10(meas["noise_S"]))), ("measured_db", "noise_db"),
+            x_label="f", x_unit="Hz", y_unit="dB")
+    notes = [
+        f"PID discretised by {p.method} prewarped at {p.prewarp_hz:.1f} Hz; the sampled-data margin "
+        f"({p.phase_margin_sampled_deg:.1f} deg) is the continuous {p.phase_margin_deg:.1f} deg less the "
+        f"DAC hold (Ts/2 delay: {360 * p.crossover_hz * design.ts / 2:.1f} deg) and the coil lag "
+        f"({p.phase_margin_sampled_no_coil_deg - p.phase_margin_sampled_deg:.1f} deg); the paper gives "
+        "only the continuous design.",
+        "Measured S: output multisine injection (y = x_f + d) with the Kalman filter and the decoupling "
+        "in the loop, coarse actuator off. The decoupling acts on estimates that respond to x_f, so the "
+        f"loop differs from 1/(1 + C K_af P_f): more rejection at low frequency (|S| "
+        f"{dc.sensitivity_db_40hz:.1f} dB at 40 Hz) and a peak of {dc.peak_sensitivity_db:.1f} dB; with "
+        f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) the peak would be "
+        f"{dc.peak_sensitivity_unfiltered_db:.1f} dB.",
+    ]
+    if ctx.smoke:
+        notes.append(f"smoke mode: {PERIODS_SMOKE} analysed periods instead of {PERIODS}")
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _curves(design: D.Design, S_impl: ct.StateSpace) -> dict[str, np.ndarray]:
+    f = np.logspace(0, math.log10(0.49 * design.fs), 800)
+    C, P = D.tamed_pid_tf(design.params), D.fine_plant_tf(design.model)
+    L = D.freq_response(C * P, f)
+    Cd = D.pid_discrete_tf(design.pid, design.ts)
+    Pd = ct.sample_system(D.fine_plant_tf(design.model, design.pid.tau_coil_s), design.ts, "zoh")
+    Ld = D.freq_response(Cd * Pd, f)
+    return {"f": f, "L_db": 20 * np.log10(np.abs(L)), "L_deg": np.degrees(np.unwrap(np.angle(L))),
+            "Ld_db": 20 * np.log10(np.abs(Ld)), "Ld_deg": np.degrees(np.unwrap(np.angle(Ld))),
+            "S_db": -20 * np.log10(np.abs(1 + L)), "Sd_db": -20 * np.log10(np.abs(1 + Ld)),
+            "Si_db": 20 * np.log10(np.abs(D.freq_response(S_impl, f)))}
+
+
+def _fig7(ctx: RunContext, c: dict[str, np.ndarray]) -> None:
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a.semilogx(c["f"], c["L_db"], "b-", label="C_PID K_af P_f (continuous)")
+    a.semilogx(c["f"], c["Ld_db"], "r--", label="sampled-data (Tustin PID, ZOH, coil lag)")
+    a.axhline(0, color="k", lw=0.5)
+    a.set_ylabel("magnitude (dB)")
+    a.legend(fontsize=8)
+    a.set_title("Fig. 7: open loop of the fine actuation")
+    b.semilogx(c["f"], c["L_deg"], "b-")
+    b.semilogx(c["f"], c["Ld_deg"], "r--")
+    b.axhline(-180, color="k", lw=0.5)
+    b.set_ylim(-360, 0)
+    b.set_ylabel("phase (deg)")
+    b.set_xlabel("frequency (Hz)")
+    for ax in (a, b):
+        ax.grid(True, which="both", lw=0.3)
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig7_open_loop.png", dpi=120)
+    plt.close(fig)
+
+
+def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: np.ndarray) -> None:
+    fig, a = plt.subplots(figsize=(7, 4.5))
+    a.semilogx(c["f"], c["S_db"], "r--", label="simulated (continuous design)")
+    a.semilogx(c["f"], c["Sd_db"], "m:", label="sampled-data PID loop")
+    a.semilogx(c["f"], c["Si_db"], "g-", lw=0.8, label="implemented loop (PID + Kalman decoupling)")
+    a.semilogx(LINES_HZ, 20 * np.log10(np.abs(S_meas)), "bo-", ms=4, label="measured on the simulated rig")
+    a.semilogx(LINES_HZ, 20 * np.log10(noise), "k.", ms=3, label="measurement noise floor")
+    for f, bound in PAPER_SENSITIVITY_DB.items():
+        a.plot([c["f"][0], f], [bound, bound], color="0.6", lw=0.8)
+    a.set_xlabel("frequency (Hz)")
+    a.set_ylabel("|S| (dB)")
+    a.set_title("Fig. 8: sensitivity of the fine actuation")
+    a.grid(True, which="both", lw=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(ctx.figures / "fig8_sensitivity.png", dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main_for("fine_loop")
