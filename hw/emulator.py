@@ -1,0 +1,720 @@
+"""The rig emulator: serves a Rig behind the frame protocol of hw/PROTOCOL.md, as the lab rig's
+real-time target would, so that every hardware path (driver, supervisor, loop) is tested here.
+
+* **lockstep** mode waits for the command of each tick before advancing the rig: deterministic,
+  for tests. A host that stays silent for ``link_timeout_s`` of wall time gets the outputs zeroed
+  (simulated time does not advance meanwhile).
+* **wallclock** mode runs the tick clock at fs in real time (busy-waiting): y[n] leaves at
+  t0 + n Ts; a command arriving later than ``deadline_s`` after it is a miss (the previous
+  command is held); ``miss_limit`` consecutive misses zero the outputs (Status.WATCHDOG). The
+  clock starts with the host's first command after RESET. A session nobody answers for
+  ``session_timeout_s`` ends.
+
+In both, the command u[n] is applied over [n Ts, (n+1) Ts) (the timing contract of dsa_mj/rig.py):
+the emulated target has no intra-tick actuation delay. Fault injection (:class:`Fault`) drops,
+delays, duplicates, reorders or corrupts sensor frames, loses lock, freezes the x_f count,
+silences the link or raises an amplifier fault, at given ticks.
+
+The rig served is the MuJoCo plant (:class:`dsa_mj.plant.Plant`, the default) or any Rig, e.g.
+:class:`LinearRig`, the light two-mass model used for protocol tests and timing runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import json
+import math
+import random
+import select
+import signal
+import socket
+import sys
+import threading
+from dataclasses import dataclass, field
+from time import perf_counter, perf_counter_ns
+
+import numpy as np
+from scipy.signal import cont2discrete
+
+from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.rig import Measurement, Truth
+from hw.driver import _check_specific, resolve
+from hw.protocol import (
+    DEFAULT_MISS_LIMIT,
+    CommandFlag,
+    FrameDecoder,
+    FrameEncoder,
+    FrameType,
+    Mode,
+    Reject,
+    Status,
+)
+
+#: default wait for the command after y[n] in wallclock mode, as a fraction of Ts: the rest of
+#: the tick is the emulator's own budget (plant step, encode, send)
+DEADLINE_FRACTION = 0.5
+DEFAULT_LINK_TIMEOUT_S = 1.0
+DEFAULT_SESSION_TIMEOUT_S = 1.0
+#: reply latencies kept in wallclock mode (52 s at 20 kHz)
+LATENCY_CAPACITY = 1 << 20
+_RING = 64  # sensor frames whose send time is kept, to time late answers too
+_IDLE_POLL_MS = 50
+
+_ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
+_LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.LOCK_C),
+                                                 int(Status.STROKE_SWITCH), int(Status.AMP_FAULT))
+_ARMED, _ZEROED, _CMD_MISSED, _WATCHDOG = (int(Status.ARMED), int(Status.OUTPUTS_ZEROED),
+                                           int(Status.CMD_MISSED), int(Status.WATCHDOG))
+
+
+# --------------------------------------------------------------------------------------------
+# Fault injection
+# --------------------------------------------------------------------------------------------
+class FaultKind(enum.Enum):
+    """What goes wrong at the target or on the link."""
+
+    DROP = "drop"  #: y[n] is not sent
+    LATE = "late"  #: y[n] leaves so late that its answer misses the deadline
+    DUPLICATE = "duplicate"  #: y[n] is sent twice
+    REORDER = "reorder"  #: y[n-1] is delivered again after y[n]
+    CORRUPT = "corrupt"  #: one bit of y[n] is flipped on the wire
+    LOCK_LOSS = "lock_loss"  #: the x_f interferometer loses lock at n (until REHOME)
+    STUCK_SENSOR = "stuck_sensor"  #: the x_f count freezes (lock still reported)
+    SILENT = "silent"  #: the link goes silent both ways at n (until the next RESET)
+    AMP_FAULT = "amp_fault"  #: the amplifier faults: outputs forced to 0 V, ARM refused
+
+
+_EVENTS = (FaultKind.LOCK_LOSS, FaultKind.SILENT)  # start at ``tick`` and persist
+
+
+@dataclass(frozen=True)
+class Fault:
+    """``kind`` over the ticks [tick, tick + ticks) of every session (ticks = 0: to its end).
+    LOCK_LOSS and SILENT start at ``tick`` and persist (until REHOME / RESET)."""
+
+    kind: FaultKind
+    tick: int
+    ticks: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kind, FaultKind):
+            object.__setattr__(self, "kind", FaultKind(self.kind))
+        if self.tick < 1:
+            raise ValueError(f"Fault.tick = {self.tick}: faults start at tick >= 1 (tick 0 answers RESET)")
+        if self.ticks < 0:
+            raise ValueError(f"Fault.ticks = {self.ticks} must be >= 0 (0: to the end of the session)")
+
+    def active(self, n: int) -> bool:
+        """True at tick n."""
+        if self.kind in _EVENTS or self.ticks == 0:
+            return n >= self.tick
+        return self.tick <= n < self.tick + self.ticks
+
+
+# --------------------------------------------------------------------------------------------
+# A light rig: the linear two-mass model of Table 1
+# --------------------------------------------------------------------------------------------
+class LinearRig:
+    """The rigid two-mass DSA of (2)-(6) with Table 1's values, exactly discretised (ZOH) at fs.
+
+    m_f x_f'' = K_af u_f - k (x_f - x_c) - c (x_f' - x_c')                       (2), (4), (6)
+    m_c x_c'' = F_c + k (x_f - x_c) + c (x_f' - x_c') - K_af u_f                 (3), the fine's reaction
+    F_c = clip(K_ac u_c, +-F_max)                                                (1)
+
+    No friction, frame mode, floor vibration or DAC quantisation; the fine end stop is inelastic.
+    Sensors as on the rig: noise, 1.25 nm quantisation, lock lost above v_max. Units: m, V, s.
+    Implements :class:`dsa_mj.rig.Rig`; ~3 us per step (for wallclock emulation and tests).
+    """
+
+    def __init__(self, rig: RigParams | None = None, seed: int = 0, *, noise: bool = True):
+        self.rig = rig or RigParams.default()
+        self.seed = seed
+        self.fs = self.rig.fs_hz
+        p = PlantModel.from_rig(self.rig)
+        m_f, m_c, k, c = p.m_f, p.m_c, p.k, p.c
+        A = [[0.0, 1.0, 0.0, 0.0],
+             [-k / m_f, -c / m_f, k / m_f, c / m_f],
+             [0.0, 0.0, 0.0, 1.0],
+             [k / m_c, c / m_c, -k / m_c, -c / m_c]]
+        B = [[0.0, 0.0], [p.K_af / m_f, 0.0], [0.0, 0.0], [-p.K_af / m_c, 1.0 / m_c]]  # u_f (V), F_c (N)
+        sys_c = (np.array(A), np.array(B), np.eye(4), np.zeros((4, 2)))
+        Ad, Bd, *_ = cont2discrete(sys_c, self.rig.ts_s, "zoh")
+        self._Ad = tuple(tuple(float(v) for v in row) for row in Ad)
+        self._Bd = tuple(tuple(float(v) for v in row) for row in Bd)
+        self._K_ac = p.K_ac
+        f, co, s = self.rig.fine, self.rig.coarse, self.rig.sensor
+        self._uf_max, self._uc_max, self._F_max = f.u_max_V, co.u_max_V, co.F_max_N
+        self._stroke = f.stroke_m
+        self._res, self._v_max = s.resolution_m, s.v_max_m_per_s
+        self._std = s.noise_std_m if noise else 0.0
+        self._meas = Measurement()
+        self._truth = Truth()
+        self.reset()
+
+    def reset(self, x_c0: float = 0.0) -> Measurement:
+        """At rest, carriage at x_c0 (m), lens centred, tick 0, noise stream restarted; y[0]."""
+        self._x = [x_c0, 0.0, x_c0, 0.0]  # x_f, v_f, x_c, v_c
+        self._u_f = self._F_c = 0.0
+        self._rng = random.Random(self.seed)
+        self.tick = 0
+        self._meas.lock_f = self._meas.lock_c = True
+        self._sample()
+        return self._meas
+
+    def step(self, u_f: float, u_c: float) -> Measurement:
+        """Apply u[n] (V) over one tick; return y[n+1] (the object is reused)."""
+        u_f = min(max(u_f, -self._uf_max), self._uf_max)
+        F_c = min(max(self._K_ac * min(max(u_c, -self._uc_max), self._uc_max), -self._F_max), self._F_max)
+        self._u_f, self._F_c = u_f, F_c
+        x = self._x
+        self._x = [a0 * x[0] + a1 * x[1] + a2 * x[2] + a3 * x[3] + b0 * u_f + b1 * F_c
+                   for (a0, a1, a2, a3), (b0, b1) in zip(self._Ad, self._Bd, strict=True)]
+        x = self._x
+        d = x[0] - x[2]
+        if abs(d) > self._stroke:  # inelastic end stop
+            x[0] = x[2] + math.copysign(self._stroke, d)
+            x[1] = x[3]
+        self.tick += 1
+        self._sample()
+        return self._meas
+
+    def rehome(self) -> None:
+        """Re-establish lock; the counts read the true positions again."""
+        self._meas.lock_f = self._meas.lock_c = True
+        self._sample()
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def _sample(self) -> None:
+        m, x, res, std = self._meas, self._x, self._res, self._std
+        m.tick = self.tick
+        if abs(x[1]) > self._v_max:
+            m.lock_f = False
+        if abs(x[3]) > self._v_max:
+            m.lock_c = False
+        if m.lock_f:
+            m.x_f = round((x[0] + (self._rng.gauss(0.0, std) if std else 0.0)) / res) * res
+        if m.lock_c:
+            m.x_c = round((x[2] + (self._rng.gauss(0.0, std) if std else 0.0)) / res) * res
+
+    @property
+    def fine_at_end_stop(self) -> bool:
+        """The lens touches its +-stroke end stop."""
+        return abs(self._x[0] - self._x[2]) >= self._stroke * (1 - 1e-9)
+
+    @property
+    def truth(self) -> Truth:
+        """Ground truth at the current tick (the object is reused)."""
+        t, x = self._truth, self._x
+        t.tick, t.x_f, t.v_f, t.x_c, t.v_c = self.tick, x[0], x[1], x[2], x[3]
+        t.F_f = self.rig.fine.K_af_N_per_V * self._u_f
+        t.F_c = self._F_c
+        t.u_f, t.u_c = self._u_f, self._F_c / self._K_ac
+        return t
+
+
+# --------------------------------------------------------------------------------------------
+# The emulator
+# --------------------------------------------------------------------------------------------
+@dataclass
+class EmulatorStats:
+    """Counters of the target's side (over all sessions)."""
+
+    sessions: int = 0  #: RESETs served
+    ticks: int = 0  #: rig steps
+    commands: int = 0  #: commands applied on time
+    missed: int = 0  #: ticks whose command missed (held or zero)
+    stale: int = 0  #: commands for another tick, or late ones (discarded)
+    foreign: int = 0  #: valid frames from another peer or session (ignored)
+    rejected: dict[Reject, int] = field(default_factory=dict)  #: malformed datagrams per reason
+    overruns: int = 0  #: wallclock: ticks that started more than a whole tick late
+    link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
+
+
+_CMD, _LATE, _BAD, _RESET = "cmd", "late", "bad", "reset"
+
+
+class Emulator:
+    """Serves ``rig`` (default: the MuJoCo plant with RigParams.default() and ``seed``) on
+    ``host:port`` (port 0: any free port, see ``address``) in ``mode`` 'lockstep' or 'wallclock'.
+
+    Threaded use (tests)::
+
+        with Emulator(LinearRig(), host="127.0.0.1", port=0) as em:
+            rig = UdpRig(*em.address, allow_arm=True)
+
+    Blocking use: ``em.serve(stop_event)``. The socket is bound at construction, to ``host`` only
+    (a wildcard address is refused). ``applied``/``armed``/``status`` show the target's state.
+    """
+
+    def __init__(self, rig=None, host: str = "127.0.0.1", port: int = 0, mode: str | Mode = "lockstep",
+                 faults: tuple[Fault, ...] | list[Fault] = (), *, seed: int = 0,
+                 miss_limit: int = DEFAULT_MISS_LIMIT, deadline_s: float | None = None,
+                 link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
+                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S):
+        self.mode = Mode.parse(mode)
+        if miss_limit < 1:
+            raise ValueError(f"miss_limit = {miss_limit} must be >= 1")
+        for name, v in (("link_timeout_s", link_timeout_s), ("session_timeout_s", session_timeout_s)):
+            if not 0 < v < math.inf:
+                raise ValueError(f"{name} = {v!r} s must be a positive number")
+        self.faults = tuple(faults)
+        for f in self.faults:
+            if not isinstance(f, Fault):
+                raise TypeError(f"faults must be Fault objects, got {f!r}")
+        if rig is None:
+            from dsa_mj.plant import Plant  # the only place hw/ touches MuJoCo
+
+            rig = Plant(RigParams.default(), seed=seed)
+        self.rig = rig
+        params: RigParams = getattr(rig, "rig", None) or RigParams.default()
+        self.params = params
+        self.fs = float(rig.fs)
+        self._ts_ns = round(1e9 / self.fs)
+        self.deadline_s = DEADLINE_FRACTION / self.fs if deadline_s is None else float(deadline_s)
+        if not 0 < self.deadline_s < 1 / self.fs:
+            raise ValueError(f"deadline_s = {self.deadline_s!r} s must be in (0, Ts = {1 / self.fs:g} s)")
+        self._deadline_ns = round(self.deadline_s * 1e9)
+        self.miss_limit = miss_limit
+        self.link_timeout_s, self.session_timeout_s = link_timeout_s, session_timeout_s
+        self._res = params.sensor.resolution_m
+        self._dac_max = params.dac.range_V
+        self._has_end_stop = hasattr(type(rig), "fine_at_end_stop")
+        self._rng = random.Random(seed)
+
+        family, addr = resolve(host, port)
+        _check_specific(addr[0], "emulator address")
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(addr)
+        except OSError as e:
+            self._sock.close()
+            raise OSError(e.errno, f"cannot bind the emulator to {host}:{port}: {e.strerror}") from e
+        self._sock.setblocking(False)
+        self._poll = select.poll()
+        self._poll.register(self._sock, select.POLLIN)
+        self.address: tuple[str, int] = self._sock.getsockname()[:2]
+
+        self._enc = FrameEncoder()
+        self._dec = FrameDecoder(accept=(FrameType.COMMAND, FrameType.RESET))
+        self._rx = bytearray(2048)
+        self._rxv = memoryview(self._rx)
+        self.stats = EmulatorStats(rejected=self._dec.rejects)
+        self._latency = np.zeros(LATENCY_CAPACITY if self.mode is Mode.WALLCLOCK else 0, dtype=np.int64)
+        self._n_latency = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self._session: int | None = None
+        self._peer = None
+        self._dec_cmd = None
+        self._t0 = 0
+        self._t_sent = [0] * _RING  # send time of the last _RING sensor frames, ns
+        self._new_session_state()
+
+    def _new_session_state(self) -> None:
+        self.tick = 0
+        self._armed = False
+        self._watchdog = False
+        self._u_f = self._u_c = 0.0  # the DAC outputs (held between commands)
+        self._missed_run = self._missed_total = self._rejected_total = 0
+        self._cmd_missed = False
+        self._awaiting = False  # y[tick] sent, its command not yet in
+        self._running = False  # wallclock: the clock runs (after the first command)
+        self._lock_lost = False
+        self._stuck: int | None = None
+        self._silent = False
+        self._amp_fault = False
+        self._counts_f = self._counts_c = 0
+        self._prev: bytes | None = None
+        self._dropped = False
+        self._late = False
+        self._status = 0
+        self._last_heard = perf_counter()
+        self._sent_tick = self._lat_tick = -1
+
+    # -- state for tests and operators -----------------------------------------------------
+    @property
+    def applied(self) -> tuple[float, float]:
+        """(u_f, u_c) the target outputs now, V."""
+        return self._u_f, self._u_c
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    @property
+    def status(self) -> Status:
+        """Status bits of the last sensor frame built."""
+        return Status(self._status)
+
+    def latencies_s(self) -> np.ndarray:
+        """Wallclock: round trip y[n] sent -> its command u[n] received (on time or late), s."""
+        return self._latency[: self._n_latency] * 1e-9
+
+    # -- threaded form ---------------------------------------------------------------------
+    def start(self) -> Emulator:
+        """Serve in a daemon thread until :meth:`stop`."""
+        if self._thread is not None:
+            raise RuntimeError("the emulator is already running")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve_guarded, name="dsa-mj-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def _serve_guarded(self) -> None:
+        try:
+            self.serve(self._stop)
+        except BaseException as e:  # reported by stop(): a test must see the emulator fail
+            self.error = e
+
+    def close(self) -> None:
+        """Release the socket (the served rig is the caller's)."""
+        self._sock.close()
+
+    def stop(self) -> None:
+        """Stop the thread, close the socket; re-raise an error of the serving thread."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.close()
+        if self.error is not None:
+            raise RuntimeError(f"the emulator failed: {self.error!r}") from self.error
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- serving ---------------------------------------------------------------------------
+    def serve(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        """Serve until ``stop`` is set or ``duration_s`` of wall time has passed."""
+        stop = stop or self._stop
+        t_end = math.inf if duration_s is None else perf_counter() + duration_s
+        while not stop.is_set() and perf_counter() < t_end:
+            if self._running:
+                self._wallclock_tick(stop)
+            else:
+                self._wait_event()
+
+    def _wait_event(self) -> None:
+        """Blocking wait (idle, lockstep, or wallclock before its first command)."""
+        if not self._poll.poll(_IDLE_POLL_MS):
+            if self._session is not None and perf_counter() - self._last_heard > (
+                    self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
+                self._host_gone()
+            return
+        r = self._receive()
+        if r is None or self._session is None:
+            return
+        if r is _CMD:
+            if self.mode is Mode.WALLCLOCK:  # the clock starts with the first command
+                self._t0 = perf_counter_ns() - self.tick * self._ts_ns
+                self._running = True
+            self._advance(self._dec_cmd)
+        elif self.mode is Mode.LOCKSTEP and (r is _LATE or (r is _BAD and self._awaiting)):
+            self._advance(None)  # the answer to this tick came late or garbled: a miss
+        if self.mode is Mode.LOCKSTEP:  # nobody can answer a lost frame: a miss, at most miss_limit
+            for _ in range(self.miss_limit):  # in a row (the watchdog has zeroed the outputs by then)
+                if not self._dropped or self._session is None:
+                    break
+                self._advance(None)
+
+    def _host_gone(self) -> None:
+        if self.mode is Mode.LOCKSTEP:
+            if self._armed or self._u_f or self._u_c:
+                self._disarm()
+                self._watchdog = True
+                self.stats.link_watchdog += 1
+            self._last_heard = perf_counter()
+        else:
+            self._disarm()
+            self._session = None
+            self._running = False
+
+    def _wallclock_tick(self, stop: threading.Event) -> None:
+        """One tick: y[n] at t0 + n Ts, wait for u[n] until the deadline, advance."""
+        n = self.tick
+        t_sched = self._t0 + n * self._ts_ns
+        t_send = t_sched + (self._deadline_ns if self._late else 0)
+        while perf_counter_ns() < t_send:
+            if self._poll.poll(0):
+                self._receive()
+                if not self._running:
+                    return
+        now = perf_counter_ns()
+        if now - t_send > self._ts_ns:  # a whole tick late: re-anchor the clock
+            self.stats.overruns += 1
+            self._t0 += now - t_send
+            t_sched += now - t_send
+        self._transmit()
+        deadline = t_sched + self._deadline_ns
+        cmd = None
+        while perf_counter_ns() < deadline:
+            if self._poll.poll(0):
+                r = self._receive()
+                if not self._running:
+                    return
+                if r is _CMD:
+                    cmd = self._dec_cmd
+                    break
+        self._advance(cmd)
+        if perf_counter() - self._last_heard > self.session_timeout_s or stop.is_set():
+            self._host_gone()
+
+    def _receive(self) -> str | None:
+        """Read and handle one datagram. Returns _CMD (the command for this tick is in
+        self._dec_cmd), _LATE (it came too late), _BAD (malformed, from the peer), _RESET or None."""
+        try:
+            n, addr = self._sock.recvfrom_into(self._rx)
+        except (BlockingIOError, ConnectionRefusedError):
+            return None
+        f = self._dec.try_decode(self._rxv, n)
+        if f is None:
+            if addr == self._peer and not self._silent:
+                self._rejected_total += 1
+                self._last_heard = perf_counter()
+                return _BAD
+            return None
+        if f.TYPE is FrameType.RESET:
+            self._start_session(f.session, f.x_c0_m, addr)
+            return _RESET
+        if self._silent:
+            return None
+        if addr != self._peer or f.session != self._session:
+            self.stats.foreign += 1
+            return None
+        self._last_heard = perf_counter()
+        if self._running and self._lat_tick < f.tick <= self._sent_tick < f.tick + _RING:
+            # wallclock: round trip of the frame this command answers, on time or not (once per tick)
+            self._lat_tick = f.tick
+            k = self._n_latency
+            if k < len(self._latency):
+                self._latency[k] = perf_counter_ns() - self._t_sent[f.tick % _RING]
+                self._n_latency = k + 1
+        if f.flags & _DISARM:  # honoured whatever tick it carries
+            self._disarm()
+        if f.tick != self.tick or not self._awaiting:
+            self.stats.stale += 1
+            return None
+        self._awaiting = False
+        if self._late:
+            self.stats.stale += 1
+            return _LATE
+        self._dec_cmd = f
+        return _CMD
+
+    def _start_session(self, session: int, x_c0: float, addr) -> None:
+        self._session, self._peer = session, addr
+        self._new_session_state()
+        self.stats.sessions += 1
+        meas = self.rig.reset(x_c0)
+        self._send(self._enc.info(session, self.fs, self._res, self.deadline_s, self.miss_limit,
+                                  int(self.mode)), addr)
+        self._apply_faults(0)
+        self._build(meas)
+        self._transmit()
+
+    def _disarm(self) -> None:
+        self._armed = False
+        self._u_f = self._u_c = 0.0
+
+    def _advance(self, cmd) -> None:
+        """Apply u[n] (``cmd``, or a miss), step the rig to n+1, build and send y[n+1]."""
+        self._awaiting = False
+        if cmd is not None:
+            fl = cmd.flags
+            if fl & _DISARM:
+                self._disarm()
+            elif fl & _ARM and not self._amp_fault:
+                self._armed = True
+                self._watchdog = False
+            if fl & _REHOME:
+                self.rig.rehome()
+                self._lock_lost = False
+            if self._armed:
+                r = self._dac_max
+                self._u_f = min(max(cmd.u_f, -r), r)
+                self._u_c = min(max(cmd.u_c, -r), r)
+            self._missed_run = 0
+            self._cmd_missed = False
+            self.stats.commands += 1
+        else:
+            self._missed_run += 1
+            self._missed_total += 1
+            self._cmd_missed = True
+            self.stats.missed += 1
+            if self._armed and self._missed_run >= self.miss_limit:
+                self._disarm()
+                self._watchdog = True
+        n = self.tick + 1
+        self._apply_faults(n)
+        if self._amp_fault or not self._armed:
+            self._u_f = self._u_c = 0.0
+        meas = self.rig.step(self._u_f, self._u_c)
+        self.tick = n
+        self.stats.ticks += 1
+        self._build(meas)
+        if self.mode is Mode.LOCKSTEP:
+            self._transmit()
+
+    def _apply_faults(self, n: int) -> None:
+        """Fault state at tick n."""
+        self._late = self._dropped = False
+        if not self.faults:
+            return
+        amp = stuck = False
+        for f in self.faults:
+            if not f.active(n):
+                continue
+            k = f.kind
+            if k is FaultKind.LOCK_LOSS and n == f.tick:
+                self._lock_lost = True
+            elif k is FaultKind.SILENT and n == f.tick:
+                self._silent = True
+            elif k is FaultKind.AMP_FAULT:
+                amp = True
+            elif k is FaultKind.STUCK_SENSOR:
+                stuck = True
+            elif k is FaultKind.LATE:
+                self._late = True
+        if amp and not self._amp_fault:
+            self._disarm()
+        self._amp_fault = amp
+        if stuck and self._stuck is None:
+            self._stuck = self._counts_f
+        elif not stuck:
+            self._stuck = None
+
+    def _counts(self, x: float, last: int) -> int:
+        try:
+            return round(x / self._res)
+        except (ValueError, OverflowError):  # a non-finite position: the head keeps its count
+            return last
+
+    def _build(self, meas: Measurement) -> None:
+        """Encode y[tick] from the rig's measurement and the target's state."""
+        lock_f = meas.lock_f and not self._lock_lost
+        if lock_f:
+            self._counts_f = self._counts(meas.x_f, self._counts_f)
+        if meas.lock_c:
+            self._counts_c = self._counts(meas.x_c, self._counts_c)
+        st = (_LOCK_F if lock_f else 0) | (_LOCK_C if meas.lock_c else 0)
+        st |= _ARMED if self._armed else _ZEROED
+        if self._has_end_stop and self.rig.fine_at_end_stop:
+            st |= _STROKE_SWITCH
+        if self._amp_fault:
+            st |= _AMP_FAULT
+        if self._cmd_missed:
+            st |= _CMD_MISSED
+        if self._watchdog:
+            st |= _WATCHDOG
+        self._status = st
+        self._frame = self._enc.sensor(self._session, self.tick,
+                                       self._counts_f if self._stuck is None else self._stuck,
+                                       self._counts_c, self._u_f, self._u_c, st, self._missed_run,
+                                       self._missed_total, self._rejected_total)
+
+    def _transmit(self) -> None:
+        """Send y[tick] as the injected faults allow; from now on its command is awaited."""
+        self._awaiting = True
+        if self._silent:
+            return
+        self._sent_tick = self.tick
+        self._t_sent[self.tick % _RING] = perf_counter_ns()
+        buf, peer, n = self._frame, self._peer, self.tick
+        if self.faults:
+            kinds = {f.kind for f in self.faults if f.active(n)}
+            prev, self._prev = self._prev, bytes(buf)
+            if FaultKind.DROP in kinds:
+                self._dropped = True
+                return
+            if FaultKind.CORRUPT in kinds:
+                bad = bytearray(buf)
+                bad[self._rng.randrange(len(bad))] ^= 1 << self._rng.randrange(8)
+                self._send(bad, peer)
+            else:
+                self._send(buf, peer)
+            if FaultKind.DUPLICATE in kinds:
+                self._send(buf, peer)
+            if FaultKind.REORDER in kinds and prev is not None:
+                self._send(prev, peer)
+            return
+        self._send(buf, peer)
+
+    def _send(self, buf, peer) -> None:
+        try:
+            self._sock.sendto(buf, peer)
+        except OSError:  # the host went away; its silence is handled by the timeouts
+            pass
+
+
+# --------------------------------------------------------------------------------------------
+# Command line: ``dsa-mj rig emulate`` and ``python -m hw.emulator``
+# --------------------------------------------------------------------------------------------
+def serve_forever(host: str = "127.0.0.1", port: int = 9870, mode: str = "lockstep", seed: int = 0, *,
+                  plant: str = "mujoco", duration_s: float | None = None, deadline_s: float | None = None,
+                  miss_limit: int = DEFAULT_MISS_LIMIT, stats_json: bool = False) -> int:
+    """Serve the simulated rig until interrupted (SIGINT/SIGTERM) or ``duration_s``; exit code.
+
+    ``plant``: 'mujoco' (dsa_mj.plant.Plant, default) or 'linear' (:class:`LinearRig`). Prints the
+    bound address on the first line of stdout; with ``stats_json`` a JSON summary at the end.
+    """
+    try:
+        if plant not in ("mujoco", "linear"):
+            raise ValueError(f"unknown plant {plant!r}; choose 'mujoco' or 'linear'")
+        rig = LinearRig(RigParams.default(), seed) if plant == "linear" else None
+        em = Emulator(rig, host, port, mode, seed=seed, deadline_s=deadline_s, miss_limit=miss_limit)
+    except (OSError, ValueError) as e:
+        print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    h, p = em.address
+    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant, fs = {em.fs:g} Hz, "
+          f"listening on {h}:{p}", flush=True)
+    try:
+        em.serve(stop, duration_s)
+    finally:
+        em.close()
+    if stats_json:
+        lat = em.latencies_s()
+        st = em.stats
+        out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
+               "stale": st.stale, "overruns": st.overruns,
+               "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
+        if len(lat):
+            out.update({f"latency_{k}_s": float(np.quantile(lat, q))
+                        for k, q in (("median", 0.5), ("p99", 0.99), ("p999", 0.999))})
+            out["latency_max_s"] = float(lat.max())
+        print(json.dumps(out), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hw.emulator``: the options of ``dsa-mj rig emulate`` and a few for timing runs."""
+    p = argparse.ArgumentParser(prog="python -m hw.emulator", description=__doc__.split("\n\n")[0])
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=9870, help="0: any free port (printed)")
+    p.add_argument("--mode", choices=("lockstep", "wallclock"), default="lockstep")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plant", choices=("mujoco", "linear"), default="mujoco")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--deadline-us", type=float, default=None,
+                   help=f"command deadline after y[n], us (default {DEADLINE_FRACTION:g} Ts)")
+    p.add_argument("--miss-limit", type=int, default=DEFAULT_MISS_LIMIT)
+    p.add_argument("--stats-json", action="store_true", help="print a JSON summary at exit")
+    a = p.parse_args(argv)
+    return serve_forever(a.host, a.port, a.mode, a.seed, plant=a.plant, duration_s=a.duration,
+                         deadline_s=None if a.deadline_us is None else a.deadline_us * 1e-6,
+                         miss_limit=a.miss_limit, stats_json=a.stats_json)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

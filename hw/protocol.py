@@ -1,0 +1,426 @@
+"""The binary frame protocol between the host and the rig's real-time target (hw/PROTOCOL.md).
+
+Version 1, **little-endian**, one frame per UDP datagram:
+
+    header  magic b"DSAF" | version u8 | type u8 | length u16 | session u32      (12 bytes)
+    body    per type (below)
+    crc     u32 = zlib.crc32(every byte before it)                               (4 bytes)
+
+    SENSOR  (target -> host, every tick, 72 B): tick u64, counts_f i64, counts_c i64,
+            u_f f64, u_c f64 (V, the DAC outputs applied over the last tick), status u32,
+            missed_run u32, missed_total u32, rejected_total u32
+    COMMAND (host -> target, answers one SENSOR frame, 44 B): tick u64, u_f f64, u_c f64, flags u32
+    RESET   (host -> target, starts a session, 24 B): x_c0 f64 (m)
+    INFO    (target -> host, answers RESET, 48 B): fs f64 (Hz), resolution f64 (m/count),
+            deadline f64 (s), miss_limit u32, mode u32
+
+Voltages are IEEE-754 float64: a 53-bit mantissa, i.e. < 2e-15 V of rounding at 10 V, nine
+orders below one 16-bit DAC step (0.3 mV), so the link never limits the command precision and a
+command crosses it bit-exactly. Positions are interferometer counts (int64, 1 count =
+``RigParams.sensor.resolution_m``); the driver converts them to metres.
+
+:class:`FrameEncoder` packs into buffers it owns (no per-tick allocation); :class:`FrameDecoder`
+rejects every malformed datagram with a :class:`FrameError` naming a :class:`Reject` reason and
+counts the rejects per reason; it never raises anything else for any input bytes.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+import zlib
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import ClassVar
+
+MAGIC = b"DSAF"
+VERSION = 1
+
+#: consecutive missed commands after which the target zeroes its outputs (the default of the
+#: emulator; a real target reports its own value in the INFO frame)
+DEFAULT_MISS_LIMIT = 20
+
+_INF = math.inf
+
+
+class FrameType(enum.IntEnum):
+    """The ``type`` byte of the header."""
+
+    SENSOR = 1  #: target -> host, one per tick
+    COMMAND = 2  #: host -> target, answers the SENSOR frame of the same tick
+    RESET = 3  #: host -> target, (re)starts a session
+    INFO = 4  #: target -> host, answers RESET before the first SENSOR frame
+
+
+class Status(enum.IntFlag):
+    """Status bits of a SENSOR frame (the target's state at that tick)."""
+
+    LOCK_F = 1 << 0  #: control interferometer (x_f) locked
+    LOCK_C = 1 << 1  #: evaluation interferometer (x_c) locked
+    STROKE_SWITCH = 1 << 2  #: fine mover at its +-stroke end stop
+    AMP_FAULT = 1 << 3  #: amplifier or servo driver reports a fault (outputs forced to 0 V)
+    ARMED = 1 << 4  #: the target applies commands
+    OUTPUTS_ZEROED = 1 << 5  #: both DACs held at exactly 0 V (disarmed, watchdog or fault)
+    CMD_MISSED = 1 << 6  #: the command for the previous tick missed its deadline
+    WATCHDOG = 1 << 7  #: outputs zeroed after ``miss_limit`` consecutive misses (until ARM)
+
+
+class CommandFlag(enum.IntFlag):
+    """Flag bits of a COMMAND frame."""
+
+    ARM = 1 << 0  #: start applying commands (from this one on)
+    DISARM = 1 << 1  #: zero the outputs now; honoured whatever tick the frame carries
+    REHOME = 1 << 2  #: re-establish interferometer lock before this tick is applied
+
+
+class Mode(enum.IntEnum):
+    """How the target's clock runs (reported in INFO)."""
+
+    LOCKSTEP = 0  #: waits for each command (deterministic; simulation only)
+    WALLCLOCK = 1  #: free-running at fs; a command later than the deadline is a miss
+
+    @classmethod
+    def parse(cls, value: str | int | Mode) -> Mode:
+        """'lockstep' / 'wallclock' (or the enum / its int) -> Mode; ValueError otherwise."""
+        if isinstance(value, str):
+            try:
+                return cls[value.upper()]
+            except KeyError:
+                raise ValueError(f"unknown mode {value!r}; choose 'lockstep' or 'wallclock'") from None
+        return cls(value)
+
+
+class Reject(enum.Enum):
+    """Why a datagram was rejected, in the order the decoder checks."""
+
+    LENGTH = "length"  #: shorter than a header, or size != the length field != the type's size
+    MAGIC = "magic"  #: not b"DSAF"
+    VERSION = "version"  #: not VERSION
+    TYPE = "type"  #: unknown type, or a type not accepted at this end of the link
+    CRC = "crc"  #: CRC32 mismatch
+    FLAGS = "flags"  #: reserved status or command bits set
+    VALUE = "value"  #: a non-finite voltage or position, or an invalid INFO field
+
+
+class FrameError(ValueError):
+    """A malformed frame. ``reason`` is a :class:`Reject`."""
+
+    def __init__(self, reason: Reject, message: str):
+        super().__init__(f"{reason.value}: {message}")
+        self.reason = reason
+
+
+# -- layout ------------------------------------------------------------------------------------
+_HEADER_FMT = "<4sBBHI"
+HEADER = struct.Struct(_HEADER_FMT)
+CRC = struct.Struct("<I")
+_BODY_FMT = {
+    FrameType.SENSOR: "QqqddIIII",
+    FrameType.COMMAND: "QddI",
+    FrameType.RESET: "d",
+    FrameType.INFO: "dddII",
+}
+_FULL = {t: struct.Struct(_HEADER_FMT + f) for t, f in _BODY_FMT.items()}  # header + body
+_BODY = {t: struct.Struct("<" + f) for t, f in _BODY_FMT.items()}
+#: total frame size in bytes per type (header + body + CRC)
+SIZE = {t: s.size + CRC.size for t, s in _FULL.items()}
+MIN_SIZE = min(SIZE.values())
+
+_STATUS_MASK = 0
+for _s in Status:
+    _STATUS_MASK |= int(_s)
+_FLAGS_MASK = 0
+for _f in CommandFlag:
+    _FLAGS_MASK |= int(_f)
+del _s, _f
+_MODES = frozenset(int(m) for m in Mode)
+_U32_MAX = 2**32 - 1
+
+
+# -- frames (mutable: a decoder reuses one object per type) ---------------------------------------
+@dataclass(slots=True)
+class SensorFrame:
+    """y[tick] from the target. counts in interferometer counts; u_f, u_c in V (applied over
+    [tick-1, tick)); status: :class:`Status` bits; missed_run / missed_total: consecutive / total
+    commands that missed their tick; rejected_total: malformed frames the target received."""
+
+    TYPE: ClassVar[FrameType] = FrameType.SENSOR
+    session: int = 0
+    tick: int = 0
+    counts_f: int = 0
+    counts_c: int = 0
+    u_f: float = 0.0
+    u_c: float = 0.0
+    status: int = 0
+    missed_run: int = 0
+    missed_total: int = 0
+    rejected_total: int = 0
+
+
+@dataclass(slots=True)
+class CommandFrame:
+    """u[tick] from the host, in V, with :class:`CommandFlag` bits."""
+
+    TYPE: ClassVar[FrameType] = FrameType.COMMAND
+    session: int = 0
+    tick: int = 0
+    u_f: float = 0.0
+    u_c: float = 0.0
+    flags: int = 0
+
+
+@dataclass(slots=True)
+class ResetFrame:
+    """Start a session: carriage to x_c0 (m), tick 0, disarmed."""
+
+    TYPE: ClassVar[FrameType] = FrameType.RESET
+    session: int = 0
+    x_c0_m: float = 0.0
+
+
+@dataclass(slots=True)
+class InfoFrame:
+    """What the target is: fs (Hz), count resolution (m), command deadline after the sensor
+    frame (s), miss limit of its watchdog, and its clock :class:`Mode`."""
+
+    TYPE: ClassVar[FrameType] = FrameType.INFO
+    session: int = 0
+    fs_hz: float = 0.0
+    resolution_m: float = 0.0
+    deadline_s: float = 0.0
+    miss_limit: int = 0
+    mode: int = 0
+
+
+Frame = SensorFrame | CommandFrame | ResetFrame | InfoFrame
+
+
+# -- encoding ----------------------------------------------------------------------------------
+class _Packer:
+    """One frame type's buffer, its header+body Struct and the view the CRC covers."""
+
+    __slots__ = ("buf", "crc_at", "head", "pack", "size", "type")
+
+    def __init__(self, t: FrameType):
+        self.type, self.size = int(t), SIZE[t]
+        self.buf = bytearray(self.size)
+        self.crc_at = self.size - CRC.size
+        self.head = memoryview(self.buf)[: self.crc_at]
+        self.pack = _FULL[t].pack_into
+
+
+_CRC_PACK = CRC.pack_into
+
+
+class FrameEncoder:
+    """Packs frames into one buffer per type that it owns and reuses: send each result before
+    the next call of the same kind. Raises ValueError for values the format cannot carry."""
+
+    def __init__(self) -> None:
+        self._p = {t: _Packer(t) for t in FrameType}
+        self._sensor, self._command = self._p[FrameType.SENSOR], self._p[FrameType.COMMAND]
+
+    def _pack(self, p: _Packer, session: int, *body) -> bytearray:
+        try:
+            p.pack(p.buf, 0, MAGIC, VERSION, p.type, p.size, session, *body)
+        except struct.error as e:
+            raise _which_field(FrameType(p.type), session, body, e) from e
+        _CRC_PACK(p.buf, p.crc_at, zlib.crc32(p.head))
+        return p.buf
+
+    def sensor(self, session: int, tick: int, counts_f: int, counts_c: int, u_f: float, u_c: float,
+               status: int, missed_run: int, missed_total: int, rejected_total: int) -> bytearray:
+        """A SENSOR frame (see :class:`SensorFrame` for the fields)."""
+        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
+            raise ValueError(f"applied voltage u_f = {u_f!r}, u_c = {u_c!r} is not finite")
+        if status & ~_STATUS_MASK:
+            raise ValueError(f"status {status:#x} has reserved bits set")
+        return self._pack(self._sensor, session, tick, counts_f, counts_c, u_f, u_c, status,
+                          min(missed_run, _U32_MAX), min(missed_total, _U32_MAX),
+                          min(rejected_total, _U32_MAX))
+
+    def command(self, session: int, tick: int, u_f: float, u_c: float, flags: int = 0) -> bytearray:
+        """A COMMAND frame answering ``tick``: u_f, u_c in V, :class:`CommandFlag` bits."""
+        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
+            raise ValueError(f"command u_f = {u_f!r} V, u_c = {u_c!r} V is not finite")
+        if flags & ~_FLAGS_MASK:
+            raise ValueError(f"command flags {flags:#x} have reserved bits set")
+        return self._pack(self._command, session, tick, u_f, u_c, flags)
+
+    def reset(self, session: int, x_c0_m: float) -> bytearray:
+        """A RESET frame: new session, carriage to x_c0 (m)."""
+        if not -_INF < x_c0_m < _INF:
+            raise ValueError(f"x_c0 = {x_c0_m!r} m is not finite")
+        return self._pack(self._p[FrameType.RESET], session, x_c0_m)
+
+    def info(self, session: int, fs_hz: float, resolution_m: float, deadline_s: float,
+             miss_limit: int, mode: int) -> bytearray:
+        """An INFO frame describing the target."""
+        _check_info(fs_hz, resolution_m, deadline_s, miss_limit, mode, ValueError)
+        return self._pack(self._p[FrameType.INFO], session, fs_hz, resolution_m, deadline_s, miss_limit, mode)
+
+
+def _which_field(t: FrameType, session: int, body: tuple, e: struct.error) -> ValueError:
+    """Name the field that does not fit its format."""
+    for name, fmt, v in zip(("session", *_FIELDS[t]), "I" + _BODY_FMT[t], (session, *body), strict=True):
+        try:
+            struct.pack("<" + fmt, v)
+        except struct.error:
+            return ValueError(f"{t.name} frame: {name} = {v!r} does not fit '{fmt}'")
+    return ValueError(f"{t.name} frame: {e}")
+
+
+_FIELDS = {
+    FrameType.SENSOR: ("tick", "counts_f", "counts_c", "u_f", "u_c", "status", "missed_run",
+                       "missed_total", "rejected_total"),
+    FrameType.COMMAND: ("tick", "u_f", "u_c", "flags"),
+    FrameType.RESET: ("x_c0_m",),
+    FrameType.INFO: ("fs_hz", "resolution_m", "deadline_s", "miss_limit", "mode"),
+}
+
+
+def _check_info(fs, res, deadline, miss_limit, mode, error) -> None:
+    def bad(msg: str):
+        return error(Reject.VALUE, msg) if error is FrameError else error(msg)
+
+    if not (0 < fs < _INF):
+        raise bad(f"INFO fs = {fs!r} Hz is not a positive number")
+    if not (0 < res < _INF):
+        raise bad(f"INFO resolution = {res!r} m is not a positive number")
+    if not (0 <= deadline < _INF):
+        raise bad(f"INFO deadline = {deadline!r} s is not a non-negative number")
+    if miss_limit < 1:
+        raise bad(f"INFO miss_limit = {miss_limit} must be >= 1")
+    if mode not in _MODES:
+        raise bad(f"INFO mode = {mode} is not one of {sorted(_MODES)}")
+
+
+def encode(frame: Frame) -> bytes:
+    """Bytes of one frame object (convenience; hot paths use :class:`FrameEncoder`)."""
+    enc = FrameEncoder()
+    if isinstance(frame, SensorFrame):
+        b = enc.sensor(frame.session, frame.tick, frame.counts_f, frame.counts_c, frame.u_f, frame.u_c,
+                       frame.status, frame.missed_run, frame.missed_total, frame.rejected_total)
+    elif isinstance(frame, CommandFrame):
+        b = enc.command(frame.session, frame.tick, frame.u_f, frame.u_c, frame.flags)
+    elif isinstance(frame, ResetFrame):
+        b = enc.reset(frame.session, frame.x_c0_m)
+    elif isinstance(frame, InfoFrame):
+        b = enc.info(frame.session, frame.fs_hz, frame.resolution_m, frame.deadline_s, frame.miss_limit,
+                     frame.mode)
+    else:
+        raise TypeError(f"not a frame: {frame!r}")
+    return bytes(b)
+
+
+# -- decoding ----------------------------------------------------------------------------------
+_KNOWN = {int(t): t for t in FrameType}
+# int-keyed tables for the hot path (hashing an IntEnum member runs Python code)
+_SIZE_I = {int(t): n for t, n in SIZE.items()}
+_BODY_I = {int(t): s.unpack_from for t, s in _BODY.items()}
+_SENSOR_I, _COMMAND_I, _RESET_I = int(FrameType.SENSOR), int(FrameType.COMMAND), int(FrameType.RESET)
+_HEADER_UNPACK, _CRC_UNPACK = HEADER.unpack_from, CRC.unpack_from
+_HEADER_N, _CRC_N = HEADER.size, CRC.size
+
+
+class FrameDecoder:
+    """Validates and unpacks datagrams; counts accepted frames and rejects per :class:`Reject`.
+
+    ``accept``: the frame types valid at this end (the host takes SENSOR and INFO, the target
+    COMMAND and RESET); any other type is a ``Reject.TYPE``. With ``reuse`` (default) the decoder
+    fills one frame object per type and returns it: copy what you keep before the next decode.
+    """
+
+    def __init__(self, accept: Iterable[FrameType] = tuple(FrameType), *, reuse: bool = True):
+        self.accept = frozenset(FrameType(t) for t in accept)
+        if not self.accept:
+            raise ValueError("a decoder must accept at least one frame type")
+        self._accept = frozenset(int(t) for t in self.accept)
+        self.reuse = reuse
+        self.accepted = 0
+        self.rejects: dict[Reject, int] = dict.fromkeys(Reject, 0)
+        self._frames = {int(FrameType.SENSOR): SensorFrame(), int(FrameType.COMMAND): CommandFrame(),
+                        int(FrameType.RESET): ResetFrame(), int(FrameType.INFO): InfoFrame()}
+
+    @property
+    def rejected(self) -> int:
+        """Total rejected datagrams."""
+        return sum(self.rejects.values())
+
+    def decode(self, data: bytes | bytearray | memoryview, nbytes: int | None = None) -> Frame:
+        """The frame in ``data[:nbytes]`` (all of it by default); FrameError if malformed."""
+        try:
+            frame = self._decode(data, nbytes)
+        except FrameError as e:
+            self.rejects[e.reason] += 1
+            raise
+        self.accepted += 1
+        return frame
+
+    def try_decode(self, data: bytes | bytearray | memoryview, nbytes: int | None = None) -> Frame | None:
+        """Like :meth:`decode` but returns None for a malformed frame (still counted)."""
+        try:
+            return self.decode(data, nbytes)
+        except FrameError:
+            return None
+
+    def _decode(self, data, nbytes):
+        mv = data if isinstance(data, memoryview) else memoryview(data)
+        if mv.ndim != 1 or mv.itemsize != 1:
+            mv = mv.cast("B")
+        n = len(mv) if nbytes is None else nbytes
+        if not 0 <= n <= len(mv):
+            raise ValueError(f"nbytes = {nbytes} outside the buffer of {len(mv)} bytes")
+        if n < MIN_SIZE:
+            raise FrameError(Reject.LENGTH, f"{n} bytes, shorter than the smallest frame ({MIN_SIZE})")
+        magic, version, ftype, length, session = _HEADER_UNPACK(mv)
+        if magic != MAGIC:
+            raise FrameError(Reject.MAGIC, f"magic {bytes(magic)!r}, expected {MAGIC!r}")
+        if version != VERSION:
+            raise FrameError(Reject.VERSION, f"protocol version {version}, this end speaks {VERSION}")
+        if ftype not in self._accept:
+            t = _KNOWN.get(ftype)
+            what = f"unknown frame type {ftype}" if t is None else f"a {t.name} frame is not accepted here"
+            raise FrameError(Reject.TYPE, what)
+        size = _SIZE_I[ftype]
+        if length != size or n != size:
+            name = _KNOWN[ftype].name
+            what = f"length field {length}" if length != size else f"datagram of {n} bytes"
+            raise FrameError(Reject.LENGTH, f"{what}, a {name} frame has {size} bytes")
+        (crc,) = _CRC_UNPACK(mv, size - _CRC_N)
+        if zlib.crc32(mv[: size - _CRC_N]) != crc:
+            raise FrameError(Reject.CRC, f"CRC32 mismatch in a {_KNOWN[ftype].name} frame")
+        body = _BODY_I[ftype](mv, _HEADER_N)
+        f = self._frames[ftype] if self.reuse else type(self._frames[ftype])()
+        f.session = session
+        if ftype == _SENSOR_I:
+            tick, cf, cc, u_f, u_c, status, run, total, rej = body
+            if status & ~_STATUS_MASK:
+                raise FrameError(Reject.FLAGS, f"status {status:#x} has reserved bits set")
+            if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
+                raise FrameError(Reject.VALUE, f"non-finite applied voltage u_f={u_f!r}, u_c={u_c!r}")
+            f.tick, f.counts_f, f.counts_c, f.u_f, f.u_c = tick, cf, cc, u_f, u_c
+            f.status, f.missed_run, f.missed_total, f.rejected_total = status, run, total, rej
+        elif ftype == _COMMAND_I:
+            tick, u_f, u_c, flags = body
+            if flags & ~_FLAGS_MASK:
+                raise FrameError(Reject.FLAGS, f"command flags {flags:#x} have reserved bits set")
+            if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
+                raise FrameError(Reject.VALUE, f"non-finite command u_f={u_f!r}, u_c={u_c!r}")
+            f.tick, f.u_f, f.u_c, f.flags = tick, u_f, u_c, flags
+        elif ftype == _RESET_I:
+            (x,) = body
+            if not -_INF < x < _INF:
+                raise FrameError(Reject.VALUE, f"non-finite x_c0 = {x!r}")
+            f.x_c0_m = x
+        else:
+            fs, res, deadline, miss_limit, mode = body
+            _check_info(fs, res, deadline, miss_limit, mode, FrameError)
+            f.fs_hz, f.resolution_m, f.deadline_s, f.miss_limit, f.mode = fs, res, deadline, miss_limit, mode
+        return f
+
+
+def decode(data: bytes | bytearray | memoryview) -> Frame:
+    """One frame of any type, as a fresh object; FrameError if malformed."""
+    return FrameDecoder(reuse=False).decode(data)
