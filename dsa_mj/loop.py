@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from dsa_mj.rig import Rig
+from dsa_mj.rig import Rig, RigStopped
 from dsa_mj.trajectory import Trajectory
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays
@@ -120,6 +120,7 @@ def run_loop(
     supervisor: Any = None,
     progress: Any = None,
     progress_every_s: float = 0.5,
+    arm: bool = False,
 ) -> LoopResult:
     """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
 
@@ -128,6 +129,8 @@ def run_loop(
     the trajectory's start). recorder: a dsa_mj.record run recorder (``append(tick, row)`` in
     the order of :data:`SIGNALS`) or None. supervisor: hw.safety.Supervisor or None.
     progress: callable(str) for a line every ``progress_every_s`` of simulated time.
+    arm: after the reset, arm a rig that has the notion (hw.safety.SupervisedRig: nothing moves
+    unless armed); a simulated plant needs no arming.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
@@ -142,6 +145,8 @@ def run_loop(
     rows: list[tuple] = []  # moved into ``out`` every CHUNK ticks: bounded Python-object memory
     done = 0  # ticks already moved into ``out``
     y = rig.reset(x_c0=start)
+    if arm and hasattr(rig, "arm"):
+        rig.arm()
     controller.reset(x_f0=y.x_f)
     true_positions = getattr(rig, "true_positions", None)  # simulated rigs only
     at_end_stop = getattr(type(rig), "fine_at_end_stop", None)
@@ -176,9 +181,9 @@ def run_loop(
             if true_positions is not None:
                 x_f, x_c = true_positions()
                 rel = x_f - x_c
-            else:  # a lab rig: the evaluation interferometer is the truth there is
-                x_f, x_c = math.nan, y.x_c
-                rel = x_f_meas - x_c
+            else:  # a lab rig: the two interferometers are the truth there is
+                x_f, x_c = x_f_meas, y.x_c
+                rel = x_f - x_c
             row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
                    controller.sigma, 1.0 if y.lock_f else 0.0, ok)
             rows.append(row)
@@ -207,6 +212,8 @@ def run_loop(
                 break
             if progress is not None and (n + 1) % every == 0:
                 progress(f"t = {(n + 1) / fs:.2f} / {duration_s:.2f} s")
+    except RigStopped as e:  # the rig's own supervisor tripped (hardware mode)
+        reason, message = StopReason.SUPERVISOR_TRIP, str(e)
     except KeyboardInterrupt:
         reason, message = StopReason.INTERRUPTED, f"interrupted at tick {done + len(rows)}"
     finally:

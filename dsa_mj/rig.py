@@ -55,6 +55,13 @@ class Truth:
     u_c: float = 0.0
 
 
+class RigStopped(RuntimeError):
+    """The rig refused to go on (e.g. its safety supervisor tripped); the message says why.
+
+    The 20 kHz loop ends the run cleanly on it, with every tick up to the stop kept.
+    """
+
+
 class Rig(Protocol):
     """A 20 kHz rig: the MuJoCo plant (:mod:`dsa_mj.plant`) or the lab-rig driver (:mod:`hw`)."""
 

@@ -79,6 +79,28 @@ class RunContext:
                         description=self.description, metadata={"rig": self.rig.to_dict()},
                         seed=self.seed, runs=runs, fs=self.rig.fs_hz, versions=versions())
 
+    def make_rig(self):
+        """The rig this run drives: the seeded MuJoCo plant, or with ``--rig HOST:PORT`` the lab
+        rig over UDP behind the safety supervisor (it moves only with ``--arm``)."""
+        if not self.options.rig:
+            from dsa_mj.plant import Plant
+
+            return Plant(self.rig, seed=self.seed)
+        from hw.driver import UdpRig
+        from hw.safety import SupervisedRig
+
+        host, sep, port = self.options.rig.rpartition(":")
+        if not sep or not host or not port.isdigit():
+            raise SystemExit(f"--rig must be HOST:PORT, got {self.options.rig!r}")
+        return SupervisedRig(UdpRig(host.strip("[]"), int(port), rig=self.rig, allow_arm=self.options.arm))
+
+    def require_simulation(self) -> None:
+        """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
+        the push test, a free carriage), rather than ignore it."""
+        if self.options.rig:
+            raise SystemExit(f"{self.name}: identifies the simulated rig and has no hardware mode; "
+                             "run control_comparison or fast_positioning against a lab rig")
+
     def progress(self, message: str) -> None:
         """One line of progress on stderr (long runs must show they are alive)."""
         if not self.options.quiet:

@@ -19,7 +19,6 @@ from dsa_mj import metrics
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, LoopResult, run_loop
-from dsa_mj.plant import Plant
 from dsa_mj.record import Recorder
 from dsa_mj.trajectory import Trajectory, tr3
 from experiments.common import Check, Result, RunContext, main_for
@@ -40,20 +39,17 @@ CONTROLLERS = {"smc": DSAController, "leadlag": BenchmarkController}
 LABELS = {"smc": "SMC (proposed)", "leadlag": "lead-lag (benchmark)"}
 
 
-def check_simulation_only(ctx: RunContext) -> None:
-    """The experiment drives the MuJoCo plant; refuse a lab-rig request rather than ignore it."""
-    if ctx.options.rig:
-        raise SystemExit(f"{ctx.name}: hardware mode (--rig) is not supported by this experiment yet; "
-                         "run it on the simulated rig (omit --rig)")
-
-
 def simulate(ctx: RunContext, controller_cls, trajectory: Trajectory, duration_s: float,
              recorder=None) -> LoopResult:
-    """One closed-loop run on a fresh seeded plant, carriage starting at the trajectory's start."""
-    plant = Plant(ctx.rig, seed=ctx.seed)
+    """One closed-loop run from rest at the trajectory's start: on a fresh seeded plant, or on the
+    lab rig given with --rig (armed only with --arm)."""
+    rig = ctx.make_rig()
     design = make_design(rig=ctx.rig)
-    return run_loop(plant, controller_cls(design), trajectory, duration_s, LoopLimits.from_rig(ctx.rig),
-                    recorder=recorder, progress=ctx.progress)
+    try:
+        return run_loop(rig, controller_cls(design), trajectory, duration_s, LoopLimits.from_rig(ctx.rig),
+                        recorder=recorder, progress=ctx.progress, arm=ctx.options.arm)
+    finally:
+        rig.close()
 
 
 def summarise(res: LoopResult) -> dict:
@@ -63,7 +59,6 @@ def summarise(res: LoopResult) -> dict:
 
 
 def run(ctx: RunContext) -> Result:
-    check_simulation_only(ctx)
     t0 = SMOKE_T0_S if ctx.smoke else T0_S
     traj = tr3(t0_s=t0)
     duration = SMOKE_DURATION_S if ctx.smoke else traj.t_end_s + TAIL_S

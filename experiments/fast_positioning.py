@@ -27,7 +27,7 @@ from dsa_mj.loop import LoopResult, StopReason
 from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M, Recorder
 from dsa_mj.trajectory import Trajectory, tr1, tr2
 from experiments.common import Check, Result, RunContext, main_for
-from experiments.control_comparison import check_simulation_only, simulate
+from experiments.control_comparison import simulate
 from experiments.floor_disturbance import PAPER_HALF_RANGE_M
 
 PAPER = "Figs. 14, 15, 16, Table 2"
@@ -124,7 +124,6 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def run(ctx: RunContext) -> Result:
-    check_simulation_only(ctx)
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
     trajs = {name: make(t0_s=t0) for name, make in TRAJECTORIES.items()}
     runs: dict[str, LoopResult] = {}

@@ -141,6 +141,7 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
 
 
 def run(ctx: RunContext) -> Result:
+    ctx.require_simulation()
     design = D.make_design(rig=ctx.rig)
     p = design.pid
     sim = {

@@ -42,6 +42,7 @@ def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
 
 
 def run(ctx: RunContext) -> Result:
+    ctx.require_simulation()
     plant = Plant(ctx.rig, seed=ctx.seed)
     duration = RECORD_S if not ctx.smoke else 0.25
     ctx.progress(f"recording {duration:.2f} s with both actuators off")

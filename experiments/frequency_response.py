@@ -110,6 +110,7 @@ def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float, v_lin
 
 
 def run(ctx: RunContext) -> Result:
+    ctx.require_simulation()
     rig = ctx.rig
     model = PlantModel.from_rig(rig)
     plant = Plant(rig, seed=ctx.seed)

@@ -27,6 +27,7 @@ PAPER_STATS = {"n": 200, "min_N": 7.7, "max_N": 40.2, "mean_N": 19.0, "std_N": 6
 
 
 def run(ctx: RunContext) -> Result:
+    ctx.require_simulation()
     plant = Plant(ctx.rig, seed=ctx.seed)
     positions = plant.friction_map.x_knots
     if ctx.smoke:

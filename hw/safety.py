@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass, fields
 
 from dsa_mj.params import RigParams
-from dsa_mj.rig import Measurement
+from dsa_mj.rig import Measurement, RigStopped
 from hw.protocol import DEFAULT_MISS_LIMIT, Status
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
@@ -83,7 +83,7 @@ class RigFault(RuntimeError):
         self.tick = tick
 
 
-class TripError(RuntimeError):
+class TripError(RigStopped):
     """The supervisor tripped; ``trip`` says why. Raised by :class:`SupervisedRig`."""
 
     def __init__(self, trip: Trip):

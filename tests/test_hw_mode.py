@@ -1,0 +1,65 @@
+"""Hardware mode end to end: an experiment through the UDP driver and the safety supervisor
+against the rig emulator (a separate process serving the MuJoCo plant in lock-step, loopback)."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dsa_mj.record import read_recording
+from experiments.common import RunOptions, run_experiment
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def emulator():
+    port = _free_udp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--host", "127.0.0.1",
+                             "--port", str(port), "--mode", "lockstep", "--seed", "0"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(1.5)  # imports and the plant's construction
+    assert proc.poll() is None, proc.stderr.read().decode()
+    yield f"127.0.0.1:{port}"
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def _run(tmp_path, rig: str, arm: bool) -> dict:
+    return run_experiment("fast_positioning", RunOptions(seed=0, smoke=True, out=tmp_path, rerun="save",
+                                                         quiet=True, rig=rig, arm=arm))
+
+
+def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):
+    out = _run(tmp_path, emulator, arm=True)
+    rec = read_recording(tmp_path / "fast_positioning" / "recording.rrd")
+    for run in ("tr1", "tr2"):
+        e = rec[f"{run}/e"]
+        assert len(e) > 1000 and np.all(np.isfinite(e))
+        assert np.max(np.abs(e)) < 1e-6  # the move is tracked to below a micrometre
+        assert np.ptp(rec[f"{run}/x_c"]) > 1e-4  # and the carriage moved
+        assert np.all(rec[f"{run}/supervisor_ok"] == 1.0)
+    assert out["sim"]["tr2"]["max_abs_rel_m"] < 1e-3
+
+
+def test_nothing_moves_without_arm(tmp_path, emulator):
+    _run(tmp_path, emulator, arm=False)
+    rec = read_recording(tmp_path / "fast_positioning" / "recording.rrd")
+    x_c = rec["tr1/x_c"]
+    assert np.ptp(x_c) < 1e-6  # the carriage stays where it is (floor vibration only)
+    assert np.max(np.abs(rec["tr1/u_c"])) > 0.01  # the controller still commands the move ...
+    assert np.max(np.abs(rec["tr1/r"] - rec["tr1/x_f_meas"])) > 1e-4  # ... but the rig does not follow
+
+
+def test_identification_experiments_refuse_a_lab_rig(tmp_path):
+    with pytest.raises(SystemExit, match="no hardware mode"):
+        run_experiment("friction", RunOptions(out=tmp_path, quiet=True, rig="127.0.0.1:9", smoke=True))
