@@ -53,11 +53,11 @@
     <!-- Sec. 3.3, Fig. 5: floor vibration. Floor displacement x_g = white noise shaped by a
          resonant low-pass (building floor mode) and a high-pass (no drift). Its rms is calibrated
          so that, with both actuators off, x_f stays within about +-130 nm (Fig. 5): the half range of
-         a 4 s record averages 131 nm over seeds 0-7 (spread 115-151 nm). -->
+         a 4 s record averages 131 nm over seeds 0-7 (spread 111-153 nm). -->
     <numeric name="floor_mode_hz" data="20"/>
     <numeric name="floor_zeta" data="0.3"/>
     <numeric name="floor_highpass_hz" data="2"/>
-    <numeric name="floor_rms_m" data="4.1e-08"/>
+    <numeric name="floor_rms_m" data="2.4e-08"/>
   </custom>
 
   <default>
@@ -94,10 +94,13 @@
         <inertial pos="0 0 0" mass="0.2" diaginertia="1e-3 1e-3 1e-3"/>
 
         <!-- Coarse carriage (Sec. 3.1): m_c = 8.5 kg in all = this body + the bristle (0.2 kg).
-             Elastic pre-sliding of the bearing contact (assumed): 2 um at the mean breakaway
-             force, stiffness 19.0 N / 2 um = 9.5e6 N/m, damping ratio 0.2 on m_c. -->
+             Elastic pre-sliding (pre-rolling) of the bearing contact: calibrated to Fig. 14(k)(l),
+             u_c flat at rest: 20 um at the mean breakaway force, stiffness 19.0 N / 20 um =
+             9.5e5 N/m, damping ratio 0.2 on m_c. Rolling-element guides pre-roll over tens of um;
+             with a stiffer 2 um contact the carriage stops 10-20 um short of r_c, cannot close the
+             gap elastically, and the SMC's integral ramps u_c by 0.1-0.3 V per second at rest. -->
         <body name="carriage">
-          <joint name="bearing_presliding" stiffness="9.5e+06" damping="3594.4"/>
+          <joint name="bearing_presliding" stiffness="9.5e+05" damping="1136.7"/>
           <inertial pos="0 0 0" mass="8.3" diaginertia="0.1 0.1 0.1"/>
 
           <!-- Fine mover (Sec. 2, 3.1, Table 1): m_f = 0.7 g = lens + appendage, wire suspension

@@ -102,10 +102,10 @@ def test_friction_sticks_below_breakaway_without_creep():
     x0 = 0.02
     F_s = p.friction_map.breakaway_N(x0)
     p.reset(x_c0=x0)
-    for n in range(400):  # ramp to half the breakaway force in 20 ms, then hold
-        p.push(0.5 * F_s * min(1.0, n / 200))
+    for n in range(4000):  # ramp to half the breakaway force in 200 ms (slow for the ~17 Hz
+        p.push(0.5 * F_s * min(1.0, n / 4000))  # pre-sliding mode), then hold
         p.step(0.0, 0.0)
-    run(p, 1200)  # 60 ms: the pre-sliding contact and the frame settle
+    run(p, 8000)  # 0.4 s: the pre-sliding contact (zeta 0.2 at ~17 Hz) and the frame settle
     slip = p.data.qpos[p._i_slip]
     x_start = p.truth.x_c
     run(p, 1000)  # 50 ms at half the breakaway force
