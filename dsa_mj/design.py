@@ -36,33 +36,6 @@ import scipy.signal as sps
 
 from dsa_mj.params import DesignParams, PlantModel, RigParams
 
-# --------------------------------------------------------------------------------------------
-# Design choices the paper leaves open. Not in params.py yet (asked of the lead); kept here, once.
-# --------------------------------------------------------------------------------------------
-#: (24) smoothing: k_sw1 = SMC_SWITCH_MARGIN x bound (26), i.e. 50 % above the friction bound.
-SMC_SWITCH_MARGIN = 1.5
-#: (24) slope of u_sw at sigma = 0: inside the boundary layer sigma decays at this rate (Hz).
-#: Below the LPF's 70 Hz cutoff; on the simulated rig 200 Hz chatters (a limit cycle through the
-#: carriage's ~170 Hz pre-sliding mode, which the design model lacks), 50 Hz keeps a factor 4.
-SMC_LAYER_BANDWIDTH_HZ = 50.0
-#: (24) the linear term k_sw2: far from the surface sigma decays at least at this rate (Hz).
-SMC_REACHING_HZ = 5.0
-#: G_ffc: order m of the low-pass (1 + s/w_f)^m that makes the inverse proper; T G_ffc = 1 + O(s^(m+1)).
-GFFC_ORDER = 3
-#: G_ffc: its poles (Hz), 4x the fastest sliding-mode pole (~50 Hz), below the 240 Hz frame mode.
-GFFC_POLE_HZ = 200.0
-#: lead-lag (Sec. 4.5): lead pole/zero ratio (10 -> 55 deg of lead at the crossover).
-LEADLAG_LEAD_RATIO = 10.0
-#: lead-lag: lag zero one decade below the crossover, lag pole another decade below (DC boost 10).
-LEADLAG_LAG_ZERO_RATIO = 10.0
-LEADLAG_LAG_BOOST = 10.0
-#: Decoupling (Sec. 4.4): one-pole low-pass (Hz) on the estimated coupling force P_d (r - xhat_c).
-#: With the raw Kalman estimates the decoupling is a second feedback path from y = x_f to u_f
-#: (the filter reads unexplained x_f motion as carriage motion, and k xhat_c + c xhatdot_c then
-#: acts like m_f s^2 x_f): the loop seen at x_f gets a peak |S| of 10.1 dB instead of the PID's 5.8.
-#: 200 Hz brings it to 6.2 dB at the cost of ~15 nm more tracking error on Tr1 (100 Hz: 5.9 dB,
-#: ~25 nm); filtering the *relative* force keeps the lag off the large k r (14 N/s on Tr1).
-DECOUPLING_LPF_HZ = 200.0
 #: frequencies at which the paper states the fine-loop sensitivity (Sec. 4.2, Fig. 8), Hz.
 SENSITIVITY_CHECK_HZ = (40.0, 80.0)
 #: upper end of the band where G_ffc must invert the sliding dynamics (Sec. 4.3: ~15 Hz), Hz.
@@ -451,11 +424,12 @@ def implemented_fine_sensitivity(model: PlantModel, pid: PIDDesign, kd: KalmanDe
     return ct.feedback(1, -K * P)
 
 
-def design_decoupling(model: PlantModel, pid: PIDDesign, kd: KalmanDesign, ts: float) -> DecouplingDesign:
+def design_decoupling(model: PlantModel, params: DesignParams, pid: PIDDesign, kd: KalmanDesign,
+                      ts: float) -> DecouplingDesign:
     """Peak and low-frequency sensitivity of the implemented fine loop, with and without the low-pass."""
     f = np.logspace(0, math.log10(0.499 / ts), 1500)
     out = {}
-    for tag, lpf in (("", DECOUPLING_LPF_HZ), ("_unfiltered", None)):
+    for tag, lpf in (("", params.decoupling_lpf_hz), ("_unfiltered", None)):
         S = implemented_fine_sensitivity(model, pid, kd, lpf, ts)
         if np.max(np.abs(ct.poles(S))) >= 1.0:
             raise ValueError(f"the fine loop with decoupling{tag or ''} is unstable")
@@ -466,7 +440,8 @@ def design_decoupling(model: PlantModel, pid: PIDDesign, kd: KalmanDesign, ts: f
             out["peak_sensitivity_hz"] = float(f[i])
         for fc in SENSITIVITY_CHECK_HZ:
             out[f"sensitivity{tag}_db_{fc:.0f}hz"] = float(_db(freq_response(S, fc))[0])
-    return DecouplingDesign(lpf_hz=DECOUPLING_LPF_HZ, pole=decoupling_pole(DECOUPLING_LPF_HZ, ts), **out)
+    lpf_hz = params.decoupling_lpf_hz
+    return DecouplingDesign(lpf_hz=lpf_hz, pole=decoupling_pole(lpf_hz, ts), **out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -597,11 +572,11 @@ def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: fl
     bound = abs(SBd / SBu) * abs(d_c_max_N)  # (26)
     # (24): relay k_sw1 above the bound; slope at sigma = 0 sets the in-layer decay rate of sigma:
     # sigma' = -(S B_au)(k_sw1/eps + k_sw2) sigma there, so the slope is 2 pi f / (S B_au).
-    k_sw1 = SMC_SWITCH_MARGIN * bound
-    k_sw2 = TWO_PI * SMC_REACHING_HZ / abs(SBu)
-    slope = TWO_PI * SMC_LAYER_BANDWIDTH_HZ / abs(SBu)
+    k_sw1 = params.smc_switch_margin * bound
+    k_sw2 = TWO_PI * params.smc_reaching_hz / abs(SBu)
+    slope = TWO_PI * params.smc_layer_bandwidth_hz / abs(SBu)
     if slope <= k_sw2:
-        raise ValueError("SMC_LAYER_BANDWIDTH_HZ must exceed SMC_REACHING_HZ")
+        raise ValueError("smc_layer_bandwidth_hz must exceed smc_reaching_hz")
     eps = k_sw1 / (slope - k_sw2)
     # boundary layer: k_sw1 x/(x + eps) + k_sw2 x = bound, solved as a quadratic in x > 0
     bq = k_sw1 + k_sw2 * eps - bound
@@ -624,7 +599,7 @@ def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: fl
     return SMCDesign(
         ts=ts, S=_vec(S), SB_au=SBu, SB_ad=SBd, ueq_x=_vec(ueq_x), ueq_r=ueq_r, d_c_max_N=d_c_max_N,
         bound_V=bound, k_sw1_V=k_sw1, k_sw2=k_sw2, eps=eps, boundary_layer=layer,
-        layer_bandwidth_hz=SMC_LAYER_BANDWIDTH_HZ,
+        layer_bandwidth_hz=params.smc_layer_bandwidth_hz,
         lpf_Phi=_mat(lpf.A), lpf_Gamma=_vec(lpf.B), lpf_C=_vec(aug.C_lpf),  # type: ignore[arg-type]
         poles_hz=_poles_hz(np.linalg.eigvals(A_r)), sliding_den=_vec(sliding_den),
         peak_db=float(_db(mag[i_pk])), peak_hz=float(f[i_pk]), unity_gain_hz=unity,
@@ -667,7 +642,8 @@ class ShapingDesign:
     hf_gain: float
 
 
-def shaping_tf(smc: SMCDesign, order: int = GFFC_ORDER, pole_hz: float = GFFC_POLE_HZ) -> ct.TransferFunction:
+def shaping_tf(smc: SMCDesign, order: int = DesignParams.gffc_order,
+               pole_hz: float = DesignParams.gffc_pole_hz) -> ct.TransferFunction:
     """G_ffc(s) of :class:`ShapingDesign` from the sliding dynamics' 1/T(s) = D(s)."""
     tau = 1.0 / (TWO_PI * pole_hz)
     D = np.array(smc.sliding_den)  # ascending
@@ -676,9 +652,9 @@ def shaping_tf(smc: SMCDesign, order: int = GFFC_ORDER, pole_hz: float = GFFC_PO
     return ct.tf(N[::-1].tolist(), F[::-1].tolist())
 
 
-def design_shaping(smc: SMCDesign, ts: float) -> ShapingDesign:
+def design_shaping(smc: SMCDesign, params: DesignParams, ts: float) -> ShapingDesign:
     """G_ffc, its discretisation and how close r_c -> x_c times G_ffc is to 1 up to ~15 Hz."""
-    G = shaping_tf(smc)
+    G = shaping_tf(smc, params.gffc_order, params.gffc_pole_hz)
     num_s, den_s = _tf_coeffs(G)
     Gd = ct.sample_system(G, ts, "tustin")
     num_z, den_z = _tf_coeffs(Gd)
@@ -690,7 +666,8 @@ def design_shaping(smc: SMCDesign, ts: float) -> ShapingDesign:
     f = np.linspace(0.01, GFFC_CHECK_BAND_HZ, 500)
     TG = freq_response(T * G, f)
     return ShapingDesign(
-        order=GFFC_ORDER, pole_hz=GFFC_POLE_HZ, num_s=num_s, den_s=den_s, num_z=num_z, den_z=den_z,
+        order=params.gffc_order, pole_hz=params.gffc_pole_hz, num_s=num_s, den_s=den_s, num_z=num_z,
+        den_z=den_z,
         sos_z=_mat(sos), band_hz=GFFC_CHECK_BAND_HZ, max_error_to_band=float(np.max(np.abs(1 - TG))),
         max_error_db_to_band=float(np.max(np.abs(_db(TG)))),
         max_phase_deg_to_band=float(np.max(np.abs(np.angle(TG, deg=True)))),
@@ -709,7 +686,7 @@ class LeadLagDesign:
 
     Designed on K_ac P_c(s) = K_ac/(m_c s^2) for the crossover f_c = DesignParams.leadlag_crossover_hz:
     the lead's zero and pole sit at f_c/sqrt(r) and f_c sqrt(r) (maximum lead at f_c), the lag's zero
-    a decade below f_c and its pole LEADLAG_LAG_BOOST lower (static stiffness against friction);
+    a decade below f_c and its pole leadlag_lag_boost lower (static stiffness against friction);
     K makes |L(j 2 pi f_c)| = 1. Second order, as the paper states. Discretised by Tustin
     prewarped at f_c. zeros_hz/poles_hz are the (positive) corner frequencies.
     """
@@ -738,10 +715,10 @@ def design_leadlag(model: PlantModel, params: DesignParams, ts: float) -> LeadLa
     """The lead-lag benchmark (Sec. 4.5) on K_ac P_c(s) for a crossover of leadlag_crossover_hz."""
     fc = params.leadlag_crossover_hz
     wc = TWO_PI * fc
-    r = math.sqrt(LEADLAG_LEAD_RATIO)
+    r = math.sqrt(params.leadlag_lead_ratio)
     z_lead, p_lead = wc / r, wc * r
-    z_lag = wc / LEADLAG_LAG_ZERO_RATIO
-    p_lag = z_lag / LEADLAG_LAG_BOOST
+    z_lag = wc / params.leadlag_lag_zero_ratio
+    p_lag = z_lag / params.leadlag_lag_boost
     s = ct.tf("s")
     shape = (s + z_lead) * (s + z_lag) / ((s + p_lead) * (s + p_lag))
     P = coarse_plant_tf(model)
@@ -848,9 +825,9 @@ def _make_design_cached(model: PlantModel | None, design: DesignParams | None, f
         observability_det=observability_determinant(model),
         pid=pid,
         kalman=kalman,
-        decoupling=design_decoupling(model, pid, kalman, ts),
+        decoupling=design_decoupling(model, params, pid, kalman, ts),
         smc=smc,
-        gffc=design_shaping(smc, ts),
+        gffc=design_shaping(smc, params, ts),
         leadlag=design_leadlag(model, params, ts),
     )
 

@@ -358,3 +358,25 @@ class DesignParams:
     alpha: float = 0.5
     # Sec. 4.5 lead-lag benchmark open-loop crossover, Hz
     leadlag_crossover_hz: float = 15.0
+
+    # -- choices the paper leaves open (tuned on the simulated rig; see dsa_mj/design.py) --------
+    # (24) switching gain k_sw1 = margin x the bound (26): 50 % above the friction bound
+    smc_switch_margin: float = 1.5
+    # (24) slope of the sigmoid at sigma = 0: inside the boundary layer sigma decays at this rate,
+    # Hz; below the LPF's cutoff (16); 200 Hz chattered on the rig through the bearing's pre-sliding
+    smc_layer_bandwidth_hz: float = 50.0
+    # (24) the linear term k_sw2: far from the surface sigma decays at least at this rate, Hz
+    smc_reaching_hz: float = 5.0
+    # G_ffc: order m of the low-pass (1 + s/w_f)^m that makes the inverse of (21) proper, T G = 1 + O(s^(m+1))
+    gffc_order: int = 3
+    # G_ffc: its poles, Hz: 4x the fastest sliding-mode pole (~50 Hz), below the 240 Hz frame mode
+    gffc_pole_hz: float = 200.0
+    # lead-lag (Sec. 4.5): lead pole/zero ratio (10 -> 55 deg of lead at the crossover)
+    leadlag_lead_ratio: float = 10.0
+    # lead-lag: lag zero a decade below the crossover, its pole this factor lower (DC boost)
+    leadlag_lag_zero_ratio: float = 10.0
+    leadlag_lag_boost: float = 10.0
+    # Decoupling (Sec. 4.4): one-pole low-pass on the estimated coupling force P_d (r - xhat_c), Hz.
+    # On the raw Kalman estimates the decoupling is a second feedback path from x_f to u_f that
+    # raises the fine loop's peak |S| from 5.8 to 10.1 dB; 200 Hz brings it to 6.2 dB.
+    decoupling_lpf_hz: float = 200.0

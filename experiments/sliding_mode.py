@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import design as D
+from dsa_mj.params import DesignParams
 from experiments.common import Check, Result, RunContext, main_for, within_rel
 
 PAPER = "Figs. 10, 11"
@@ -111,10 +112,11 @@ def run(ctx: RunContext) -> Result:
                        y_unit="dB")
         rec.log_series("switching", sigma, np.column_stack((u_relay, u_smooth)), ("relay_V", "smoothed_V"),
                        x_label="sigma", x_unit="-", y_unit="V")
+    dp = DesignParams()
     notes = [
-        f"k_sw1 = {D.SMC_SWITCH_MARGIN:g} x the bound (26); the sigmoid sigma/(|sigma| + eps) and k_sw2 "
+        f"k_sw1 = {dp.smc_switch_margin:g} x the bound (26); the sigmoid sigma/(|sigma| + eps) and k_sw2 "
         f"set sigma's decay to {smc.layer_bandwidth_hz:g} Hz inside the boundary layer (|sigma| < "
-        f"{smc.boundary_layer:.3g}) and {D.SMC_REACHING_HZ:g} Hz far from it; the paper tuned these on "
+        f"{smc.boundary_layer:.3g}) and {dp.smc_reaching_hz:g} Hz far from it; the paper tuned these on "
         "the rig and gives no numbers.",
         f"G_ffc = N(s)/(1 + s/(2 pi {g.pole_hz:g} Hz))^{g.order} with N the truncated inverse of the "
         f"sliding dynamics: |1 - T G_ffc| <= {g.max_error_to_band:.3f} up to {g.band_hz:g} Hz "
