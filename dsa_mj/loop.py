@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from dsa_mj.rig import Rig, RigStopped
+from dsa_mj.rig import COARSE_SATURATION_S, Rig, RigStopped
 from dsa_mj.trajectory import Trajectory
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays
@@ -101,10 +101,10 @@ class LoopLimits:
     F_max_N: float
     K_ac_N_per_V: float
     stroke_m: float
-    saturation_s: float = 0.05
+    saturation_s: float = COARSE_SATURATION_S
 
     @classmethod
-    def from_rig(cls, rig_params, saturation_s: float = 0.05) -> LoopLimits:
+    def from_rig(cls, rig_params, saturation_s: float = COARSE_SATURATION_S) -> LoopLimits:
         return cls(F_max_N=rig_params.coarse.F_max_N, K_ac_N_per_V=rig_params.coarse.K_ac_N_per_V,
                    stroke_m=rig_params.fine.stroke_m, saturation_s=saturation_s)
 

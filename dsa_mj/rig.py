@@ -55,6 +55,11 @@ class Truth:
     u_c: float = 0.0
 
 
+#: How long (s) the coarse force may sit at its limit before a run stops (the loop) or trips (the
+#: hardware supervisor): Tr1 needs ~60 N of 250 N, so a saturated motor means something is wrong.
+COARSE_SATURATION_S = 0.05
+
+
 class RigStopped(RuntimeError):
     """The rig refused to go on (e.g. its safety supervisor tripped); the message says why.
 

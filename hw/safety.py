@@ -22,16 +22,17 @@ import math
 from dataclasses import dataclass, fields
 
 from dsa_mj.params import RigParams
-from dsa_mj.rig import Measurement, RigStopped
+from dsa_mj.rig import COARSE_SATURATION_S, Measurement, RigStopped
 from hw.protocol import DEFAULT_MISS_LIMIT, Status
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
 #: trip when |x_f - x_c| exceeds this fraction of the fine stroke below the end stop: 0.1 mm
 #: before the +-1 mm stop, ~0.3 ms of travel at the paper's 0.33 m/s (Sec. 5.3)
 STROKE_MARGIN_FRACTION = 0.1
-#: coarse force commanded beyond +-F_max for longer than this trips (s). Tr1 needs ~30 N to
-#: accelerate 8.5 kg at 3.3 m/s^2 plus <= 40 N of friction: far below F_max = 250 N (Sec. 2).
-SATURATION_TIME_S = 0.05
+#: coarse force commanded at (or beyond) +-F_max for longer than this trips (s): the same bound
+#: as the loop's own stop (dsa_mj.rig). Tr1 needs ~30 N to accelerate 8.5 kg at 3.3 m/s^2 plus
+#: <= 40 N of friction: far below F_max = 250 N (Sec. 2).
+SATURATION_TIME_S = COARSE_SATURATION_S
 #: consecutive missed commands that trip (5); a quarter of the target's watchdog limit, so that
 #: the host names the reason before the target zeroes its outputs on its own
 MAX_MISSED_RUN = DEFAULT_MISS_LIMIT // 4
@@ -268,11 +269,11 @@ class Supervisor:
         elif u_f < -lim:
             u_f = -lim
         lim = self._lim_c
-        if u_c > lim or u_c < -lim:
+        if u_c >= lim or u_c <= -lim:  # at the limit counts: controllers clamp to it themselves
             self._sat += 1
             if self._sat > self._sat_ticks:
                 self._trip(TripReason.SATURATION, tick,
-                           f"coarse command beyond +-{lim:.4g} V (force limit) for {self._sat} ticks")
+                           f"coarse command at +-{lim:.4g} V (force limit) for {self._sat} ticks")
                 return 0.0, 0.0
             u_c = lim if u_c > 0 else -lim
         else:

@@ -124,6 +124,26 @@ def test_coarse_saturation_trips_after_its_time_exactly():
     assert sup.trip.reason is TripReason.SATURATION and sup.trip.tick == n_ok
 
 
+def test_a_controller_pinned_at_its_own_clamp_trips_saturation():
+    """The paper's controllers clamp u_c to F_max/K_ac themselves: a command sitting exactly at
+    the limit is saturation too, or the trip could never fire in hardware mode."""
+    from dsa_mj.control.dsa import DSAController
+    from dsa_mj.design import make_design
+
+    ctrl = DSAController(make_design(rig=RIG))
+    ctrl.reset(0.0)
+    sup = _armed()
+    pinned = 0
+    for n in range(4 * LIM.saturation_ticks):  # a 50 mm step in r: the SMC asks for full force
+        u_f, u_c = ctrl.step(0.0, 0.05, 0.0, 0.0)
+        pinned = pinned + 1 if abs(u_c) >= LIM.u_c_max_V else 0
+        sup.filter(n, _meas(n), u_f, u_c)
+        if sup.tripped:
+            break
+    assert sup.tripped and sup.trip.reason is TripReason.SATURATION
+    assert pinned == LIM.saturation_ticks + 1  # it trips once the command has sat at the clamp too long
+
+
 def test_saturation_count_restarts_when_the_command_comes_back():
     sup = _armed()
     for n in range(3 * LIM.saturation_ticks):
