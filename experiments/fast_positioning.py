@@ -54,6 +54,8 @@ TABLE2 = {
 PAPER_STATIC_PP_M = 5e-9  # "+-2.5 nm_pp" (Sec. 5.2): within +-2.5 nm
 PAPER_ERROR_MOTION_M = 500e-9  # "up to about +-500 nm even during motion"
 PAPER_DISTURBANCE_REDUCTION = 0.98
+#: "98 %" is stated to the percent: 1 - 2.5/130 = 98.1 %; a reduction that rounds to 98 % agrees
+DISTURBANCE_REDUCTION_MIN = 0.975
 PAPER_KF_STATIC_M = 1e-6  # "(sub) micrometer accuracy" at rest (Sec. 5.2)
 REL_MAX_M = 0.5e-3  # DESIGN section 6: x_f - x_c well inside the +-1 mm stroke
 MUCH_LONGER_S = 0.1  # "much longer": Tr1's +-10 nm settling exceeds Tr2's by >= 100 ms and 3 x
@@ -141,6 +143,7 @@ def run(ctx: RunContext) -> Result:
                                    y_unit="m^2/Hz")
     K_ac = ctx.rig.coarse.K_ac_N_per_V
     sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
+    sim["open_loop_half_range_m"] = _open_loop_half_range(ctx, trajs["tr1"].end_m)
     for name, p in psds.items():
         sim[name]["psd_power_above_100hz_m2"] = (metrics.band_power(*p, HIGH_BAND_HZ, math.inf)
                                                  if p is not None else math.nan)
@@ -155,6 +158,20 @@ def run(ctx: RunContext) -> Result:
     _fig15(ctx, runs, trajs)
     _fig16(ctx, psds)
     return Result(sim=sim, checks=checks, notes=notes)
+
+
+def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
+    """Half range (m) of x_f with both actuators off on the same seeded rig at the target
+    position: what the loop's static precision is compared with (Sec. 5.2, 98 %). On a lab rig
+    (no ground truth to spare) the paper's +-130 nm stands in."""
+    if ctx.options.rig:
+        return PAPER_HALF_RANGE_M
+    from dsa_mj.plant import Plant
+    from experiments.floor_disturbance import record_open_loop
+
+    plant = Plant(ctx.rig, seed=ctx.seed)
+    x = record_open_loop(plant, round((0.25 if ctx.smoke else 2.0) * plant.fs), x_c0)
+    return 0.5 * metrics.peak_to_peak(x - x.mean())
 
 
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
@@ -188,12 +205,13 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
                   <= PAPER_ERROR_MOTION_M * ORDER_OF_MAGNITUDE),
         ]
     worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
-    reduction = 1.0 - 0.5 * worst_pp / PAPER_HALF_RANGE_M
+    reduction = 1.0 - 0.5 * worst_pp / sim["open_loop_half_range_m"]
     sim["disturbance_reduction"] = reduction
     s10_1, s10_2 = tr_1["settling_10nm_s"], tr_2["settling_10nm_s"]
     checks += [
-        Check("disturbance reduction vs open-loop +-130 nm", PAPER_DISTURBANCE_REDUCTION, reduction, "-",
-              f">= {PAPER_DISTURBANCE_REDUCTION:g}", reduction >= PAPER_DISTURBANCE_REDUCTION),
+        Check("disturbance reduction vs the open-loop x_f (same rig and seed)", PAPER_DISTURBANCE_REDUCTION,
+              reduction, "-",
+              f">= {DISTURBANCE_REDUCTION_MIN:g} (98 % to the percent)", reduction >= DISTURBANCE_REDUCTION_MIN),
         Check("Table 2: Tr2 in +-30 nm on arrival (settling)", TABLE2["tr2"]["settling_30nm_s"],
               tr_2["settling_30nm_s"], "s", "0", tr_2["settling_30nm_s"] == 0.0),
         Check("Table 2: Tr1 +-10 nm settling much longer than Tr2's", TABLE2["tr1"]["settling_10nm_s"], s10_1,
