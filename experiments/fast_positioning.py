@@ -211,7 +211,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
     checks += [
         Check("disturbance reduction vs the open-loop x_f (same rig and seed)", PAPER_DISTURBANCE_REDUCTION,
               reduction, "-",
-              f">= {DISTURBANCE_REDUCTION_MIN:g} (98 % to the percent)", reduction >= DISTURBANCE_REDUCTION_MIN),
+              f">= {DISTURBANCE_REDUCTION_MIN:g} (98 % to the percent)",
+              reduction >= DISTURBANCE_REDUCTION_MIN),
         Check("Table 2: Tr2 in +-30 nm on arrival (settling)", TABLE2["tr2"]["settling_30nm_s"],
               tr_2["settling_30nm_s"], "s", "0", tr_2["settling_30nm_s"] == 0.0),
         Check("Table 2: Tr1 +-10 nm settling much longer than Tr2's", TABLE2["tr1"]["settling_10nm_s"], s10_1,
