@@ -93,11 +93,11 @@ class Plant:
         self.model = build_model(self.rig)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        dof = {name: int(m.joint(name).dofadr[0]) for name in
-               ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")}
-        self._dof = dof
-        self._i_frame, self._i_slip, self._i_ps, self._i_fine = (
-            dof["frame_x"], dof["bearing_slip"], dof["bearing_presliding"], dof["fine"])
+        # _sample unpacks qpos/qvel in one call: it relies on this order of the five slides
+        order = ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")
+        if m.nq != len(order) or [int(m.joint(n).qposadr[0]) for n in order] != list(range(len(order))):
+            raise PlantError(f"models/dsa.xml must hold exactly the slides {order}, in this order")
+        self._i_frame, self._i_slip, self._i_ps, self._i_fine = range(4)  # qpos = qvel address
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
         self._substeps = self.rig.substeps

@@ -155,7 +155,7 @@ def run(ctx: RunContext) -> Result:
     checks.append(Check("fine second mode in u_f -> x_f", PAPER_FINE_MODE2_HZ, fine_mode2, "Hz", "10 %",
                         within_rel(fine_mode2, PAPER_FINE_MODE2_HZ, 0.10)))
     notes = ["The u_c -> x_c response is measured while the carriage slides at 30 mm/s: at rest the "
-             "bearings' elastic pre-sliding contact (a ~170 Hz spring-mass) would be measured instead."]
+             "bearings' elastic pre-rolling contact (a ~50 Hz spring-mass) would be measured instead."]
     if smoke:
         notes.append("smoke mode: fewer periods and a coarser grid; numbers are indicative only")
 

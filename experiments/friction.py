@@ -49,9 +49,14 @@ def run(ctx: RunContext) -> Result:
     }
     rel_err = measured / mapped - 1
     checks = [Check("tests", PAPER_STATS["n"], stats["n"], "-", "equal", stats["n"] == PAPER_STATS["n"])]
+    built_in = ("the map's knot values are the quantiles of a Beta law with the paper's bounds, mean and "
+                "std: this row checks that the push test reads them back, not the statistics themselves")
     for key in ("min_N", "max_N", "mean_N", "std_N"):
         checks.append(Check(f"breakaway {key[:-2]}", PAPER_STATS[key], stats[key], "N", "5 %",
-                            within_rel(stats[key], PAPER_STATS[key], 0.05)))
+                            within_rel(stats[key], PAPER_STATS[key], 0.05), note=built_in))
+    checks.append(Check("push test reads the mapped breakaway force", "the force at slip onset",
+                        float(np.max(np.abs(rel_err))), "-", "< 5 % at every position",
+                        bool(np.max(np.abs(rel_err)) < 0.05)))
     _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
         counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))

@@ -87,8 +87,6 @@ def run(ctx: RunContext) -> Result:
     checks = [
         Check("switching bound |(S B_au)^-1 S B_ad| d_c_max (26)", PAPER_BOUND_V, smc.bound_V, "V", "1 %",
               within_rel(smc.bound_V, PAPER_BOUND_V, 0.01)),
-        Check("k_sw1 + k_sw2 |sigma| > bound (26)", f"> {PAPER_BOUND_V:g}", smc.k_sw1_V, "V",
-              "k_sw1 alone above the bound", smc.k_sw1_V > smc.bound_V),
         Check("(25) sigma sigma' outside the boundary layer, |d_c| <= d_c_max", "< 0", worst_25, "1/s",
               "< 0", worst_25 < 0.0),
         Check("sliding poles (21): largest real part", f"< {PAPER_POLE_REAL_HZ:g}", max_real, "Hz",

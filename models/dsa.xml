@@ -78,19 +78,23 @@
          from 15 to 25 kg the errors in motion are the same (Tr1 30-50 nm, Tr1 +-10 nm settling
          20-55 ms); below ~12 kg the frame, the stuck carriage (pre-sliding) and the SMC/Kalman
          loop limit-cycle at rest (110-135 Hz, 30-250 nm pp: static precision lost) before the
-         errors reach ~100 nm (3 kg: ~270 nm); 20 kg already lengthens the pre-sliding transient
-         past the no-creep test's 30 ms. The paper's pattern is not reached with this mode: 25 kg
-         keeps every margin at the same dynamic result as any stable lighter frame; zeta 1 %, a
-         bolted steel frame. -->
+         errors reach ~100 nm (3 kg: ~270 nm). These sweeps used a stiff 2 um pre-sliding contact;
+         with the calibrated 20 um pre-rolling below, 5-8 kg (zeta 0.002) are stable but still give
+         Tr1 +-10 nm settling of ~30 ms and 60-75 nm errors in motion, and 3 kg oscillates
+         (~2 um). The paper's pattern is not reached with this mode: 25 kg keeps every margin
+         (K_ac fit, stability at rest) at the same dynamic result as any stable lighter frame;
+         zeta 1 %, a bolted steel frame. -->
     <body name="frame">
       <joint name="frame_x" stiffness="5.6849e+07" damping="753.98"/>
       <inertial pos="0 0 0" mass="25" diaginertia="1 1 1"/>
 
       <!-- Rolling elements of the roller bearings (Sec. 3.4). Coulomb friction acts here; its
-           breakaway force is rewritten every tick from the position-dependent friction map.
+           breakaway force (frictionloss, 0 here) is written every tick from the position-dependent
+           friction map (dsa_mj/friction.py, from the statistics in <custom> above).
            mass: a numerical device of the elasto-plastic friction model, part of m_c. -->
       <body name="bristle">
-        <joint name="bearing_slip" frictionloss="19.0" solreffriction="5e-05 1" solimpfriction="0.99 0.999 1e-06 0.5 2"/>
+        <joint name="bearing_slip" frictionloss="0" solreffriction="5e-05 1"
+               solimpfriction="0.99 0.999 1e-06 0.5 2"/>
         <inertial pos="0 0 0" mass="0.2" diaginertia="1e-3 1e-3 1e-3"/>
 
         <!-- Coarse carriage (Sec. 3.1): m_c = 8.5 kg in all = this body + the bristle (0.2 kg).

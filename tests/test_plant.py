@@ -68,21 +68,36 @@ def test_coil_lag_is_L_over_R():
     np.testing.assert_allclose(forces, expected, rtol=2e-3)
 
 
-def test_fine_frf_matches_model_to_2khz():
-    """u_f -> x_f against K_af P_f(s) (4) with the coil lag, sampled by the DAC's ZOH (exact
-    sampled-data model); magnitude also against the bare K_af P_f(s)."""
+def _fine_frf_deviation(substeps: int) -> tuple[float, float, float]:
+    """Largest deviation up to 2 kHz of the simulated u_f -> x_f from K_af P_f(s) (4) with the coil
+    lag, sampled by the DAC's ZOH (the exact sampled-data model): (dB, deg, dB vs bare K_af P_f)."""
     pm = PlantModel.from_rig(RIG)
     s = ct.tf("s")
     kpf = pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k)
     sampled = ct.c2d(kpf / (1 + RIG.fine.tau_coil_s * s), RIG.ts_s, "zoh")
-    p = Plant(options=replace(IDEAL, floor=False))
+    p = Plant(replace(RIG, substeps=substeps), options=IDEAL)
     f, H = steady_state_frf(p, "u_f", "x_f", np.geomspace(20, 2000, 14), period_s=0.05,
                             amplitude=0.02, settle_periods=10)
     Hd = np.array([sampled(np.exp(2j * np.pi * fi * RIG.ts_s)) for fi in f])
     Hc = np.array([kpf(2j * np.pi * fi) for fi in f])
-    assert np.max(np.abs(20 * np.log10(np.abs(H / Hd)))) < 0.5
-    assert np.max(np.abs(np.degrees(np.angle(H / Hd)))) < 5.0
-    assert np.max(np.abs(20 * np.log10(np.abs(H / Hc)))) < 0.5
+    return (float(np.max(np.abs(20 * np.log10(np.abs(H / Hd))))),
+            float(np.max(np.abs(np.degrees(np.angle(H / Hd))))),
+            float(np.max(np.abs(20 * np.log10(np.abs(H / Hc))))))
+
+
+def test_fine_frf_matches_model_to_2khz():
+    """The issue's bound is 0.5 dB / 5 deg; the default substeps reach 0.06 dB / 2.5 deg, so hold
+    them to 0.15 dB / 3.5 deg, and the bare model's magnitude to 0.5 dB."""
+    db, deg, db_bare = _fine_frf_deviation(RIG.substeps)
+    assert db < 0.15 and deg < 3.5
+    assert db_bare < 0.5
+
+
+def test_one_substep_is_not_enough():
+    """Why the MJCF uses 2 substeps: at 1 the response is 8.6 deg off by 2 kHz."""
+    assert RIG.substeps >= 2
+    _, deg, _ = _fine_frf_deviation(1)
+    assert deg > 5.0
 
 
 def test_coarse_frf_is_a_mass_line_below_100hz():
@@ -102,10 +117,10 @@ def test_friction_sticks_below_breakaway_without_creep():
     x0 = 0.02
     F_s = p.friction_map.breakaway_N(x0)
     p.reset(x_c0=x0)
-    for n in range(4000):  # ramp to half the breakaway force in 200 ms (slow for the ~17 Hz
+    for n in range(4000):  # ramp to half the breakaway force in 200 ms (slow for the ~50 Hz
         p.push(0.5 * F_s * min(1.0, n / 4000))  # pre-sliding mode), then hold
         p.step(0.0, 0.0)
-    run(p, 8000)  # 0.4 s: the pre-sliding contact (zeta 0.2 at ~17 Hz) and the frame settle
+    run(p, 8000)  # 0.4 s: the pre-sliding contact (zeta 0.2 at ~50 Hz) and the frame settle
     slip = p.data.qpos[p._i_slip]
     x_start = p.truth.x_c
     run(p, 1000)  # 50 ms at half the breakaway force
@@ -120,20 +135,22 @@ def test_friction_slips_at_breakaway_within_5_percent():
         assert measured == pytest.approx(p.friction_map.breakaway_N(x0), rel=0.05)
 
 
-def test_friction_has_elastic_micrometre_presliding():
-    """Below breakaway the carriage deflects elastically (~um) and springs back on release."""
-    p = Plant(seed=3, options=IDEAL)
-    x0 = 0.05
+@pytest.mark.parametrize("seed, x0", [(3, 0.05), (5, 0.012), (8, 0.093)])
+def test_friction_has_elastic_micrometre_presliding(seed, x0):
+    """Below breakaway the carriage deflects elastically (um scale) and springs back on release."""
+    p = Plant(seed=seed, options=IDEAL)
     F = 0.5 * p.friction_map.breakaway_N(x0)
     p.reset(x_c0=x0)
-    for n in range(1000):
-        p.push(F * min(1.0, n / 200))
+    for n in range(4000):  # 0.2 s ramp to half the breakaway force, then 0.2 s hold
+        p.push(F * min(1.0, n / 2000))
         p.step(0.0, 0.0)
     deflection = p.truth.x_c - x0
-    assert deflection == pytest.approx(F / RIG.coarse.k_presliding_N_per_m, rel=0.05)
-    assert 1e-7 < deflection < 1e-5
-    for n in range(1000):
-        p.push(F * max(0.0, 1 - n / 200))
+    k_ps = RIG.coarse.k_presliding_N_per_m
+    assert deflection == pytest.approx(F / k_ps, rel=0.05)
+    # micrometre scale: between 0.1 um and the pre-rolling range at the largest breakaway force
+    assert 1e-7 < deflection <= RIG.friction.max_N / k_ps
+    for n in range(4000):
+        p.push(F * max(0.0, 1 - n / 2000))
         p.step(0.0, 0.0)
     assert abs(p.truth.x_c - x0) < 0.02 * deflection  # elastic: it returns
 
