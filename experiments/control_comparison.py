@@ -81,7 +81,9 @@ def run(ctx: RunContext) -> Result:
                         f">= {REL_REDUCTION_MIN:g}", sim["rel_reduction"] >= REL_REDUCTION_MIN))
     checks.append(Check("Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)", "~1e-3",
                         sim["leadlag"]["max_abs_rel_m"], "m", f">= {LEADLAG_REL_MIN_M:g}",
-                        sim["leadlag"]["max_abs_rel_m"] >= LEADLAG_REL_MIN_M))
+                        sim["leadlag"]["max_abs_rel_m"] >= LEADLAG_REL_MIN_M,
+                        note="the benchmark lead-lag here (15 Hz crossover, 50 deg margin, lag boost 10 "
+                             "against friction) tracks better than the paper's, which sat near the stroke"))
     for n, res in runs.items():
         checks.append(Check(f"Tr3 run completes, {LABELS[n]}", "completed", res.reason.value, "-",
                             "no stop", res.completed, note=res.message))

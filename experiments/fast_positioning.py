@@ -174,6 +174,13 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
     return 0.5 * metrics.peak_to_peak(x - x.mean())
 
 
+#: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
+QUIET_RIG_NOTE = ("the simulated rig is quieter in motion than the paper's: no plausible calibration of the "
+                  "240 Hz frame mode gives a slow Tr1 tail or ~500 nm errors (the Kalman/SMC loop damps the "
+                  "mode; light frames limit-cycle at rest); the real rig's disturbances in motion are "
+                  "unknown")
+
+
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
     flat_V = U_C_FLAT_FRACTION * ctx.rig.friction.mean_N / ctx.rig.coarse.K_ac_N_per_V
@@ -202,7 +209,7 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
             Check(f"{label} error in motion", PAPER_ERROR_MOTION_M, s["max_abs_error_motion_m"], "m",
                   f"factor {ORDER_OF_MAGNITUDE:.3g}",
                   PAPER_ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
-                  <= PAPER_ERROR_MOTION_M * ORDER_OF_MAGNITUDE),
+                  <= PAPER_ERROR_MOTION_M * ORDER_OF_MAGNITUDE, note=QUIET_RIG_NOTE),
         ]
     worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
     reduction = 1.0 - 0.5 * worst_pp / sim["open_loop_half_range_m"]
@@ -218,10 +225,12 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
         Check("Table 2: Tr1 +-10 nm settling much longer than Tr2's", TABLE2["tr1"]["settling_10nm_s"], s10_1,
               "s", f">= {MUCH_LONGER_FACTOR:g} x and >= {MUCH_LONGER_S:g} s more than Tr2's",
               s10_1 >= MUCH_LONGER_FACTOR * s10_2 and s10_1 - s10_2 >= MUCH_LONGER_S,
-              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {TABLE2['tr2']['settling_10nm_s'] * 1e3:.0f} ms)"),
+              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {TABLE2['tr2']['settling_10nm_s'] * 1e3:.0f} ms). "
+                   + QUIET_RIG_NOTE),
         Check("Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
               tr_1["psd_power_above_100hz_m2"] / tr_2["psd_power_above_100hz_m2"], "-", "> 1",
-              tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"]),
+              tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"],
+              note="at rest both errors are the interferometer's quantisation: " + QUIET_RIG_NOTE),
     ]
     return checks
 
