@@ -29,8 +29,7 @@ import numpy as np
 import scipy.signal as sps
 
 from dsa_mj import design as D
-from dsa_mj.control.kalman import SteadyStateKalman
-from dsa_mj.control.pid import TamedPID
+from dsa_mj.control.reference import FineOnlyController
 from experiments.common import Check, Result, RunContext, main_for
 
 PAPER = "Figs. 7, 8"
@@ -51,38 +50,6 @@ LINES_HZ = (5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 120.0, 200.0, 300.0, 500.0, 700.0
 LINE_MAX_X_F_M = 5e-6
 LINE_MAX_U_F_V = 0.2
 AGREEMENT_DB = 1.0  # measured vs the implemented loop's model, on lines 10x above the noise
-
-
-class FineLoopController:
-    """The fine loop alone, as the DSA controller runs it, with the coarse actuator off (u_c = 0 V).
-
-    Kalman filter, tamed PID on e = r - y, feedforward + decoupling (m_f r'' + LPF[P_d (r - xhat_c)])
-    / K_af for the constant r = x0. ``step(y)``: the x_f the controller sees (m) -> (u_f, u_c) in V.
-    """
-
-    def __init__(self, design: D.Design):
-        m = design.model
-        self.kalman = SteadyStateKalman(design.kalman)
-        self.pid = TamedPID(design.pid)
-        self._k_af, self._k, self._c = m.K_af, m.k, m.c
-        self._a = design.decoupling.pole
-        self._u_f_max = design.u_f_max
-        self.u_f = self._f_dec = self._x0 = 0.0
-
-    def reset(self, x0: float) -> None:
-        self.kalman.reset(x0)
-        self.pid.reset()
-        self.u_f = self._f_dec = 0.0
-        self._x0 = x0
-
-    def step(self, y: float) -> tuple[float, float]:
-        kal = self.kalman
-        kal.step(y, self.u_f, 0.0)
-        u = self.pid.step(self._x0 - y)  # (12) on e = r - y, r = x0 (the lens at rest, centred)
-        f_rel = self._k * (self._x0 - kal.xc) - self._c * kal.vc  # P_d (r - xhat_c), r' = 0
-        self._f_dec = self._a * self._f_dec + (1.0 - self._a) * f_rel
-        self.u_f = min(max(u + self._f_dec / self._k_af, -self._u_f_max), self._u_f_max)
-        return self.u_f, 0.0
 
 
 def multisine(design: D.Design, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +76,7 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
     plant = Plant(ctx.rig, seed=ctx.seed)
     n = (SETTLE_PERIODS + periods) * PERIOD_TICKS
     d, amp = multisine(design, n, ctx.seed)
-    ctrl = FineLoopController(design)
+    ctrl = FineOnlyController(design)
     x0 = 0.05  # mid-travel, as in Sec. 5.2
     meas = plant.reset(x_c0=x0)
     ctrl.reset(meas.x_f)

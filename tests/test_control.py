@@ -17,7 +17,7 @@ from dsa_mj.control.iir import IIRFilter
 from dsa_mj.control.kalman import SteadyStateKalman
 from dsa_mj.control.leadlag import LeadLag
 from dsa_mj.control.pid import TamedPID
-from dsa_mj.control.reference import ReferenceBenchmarkController, ReferenceDSAController
+from dsa_mj.control.reference import FineOnlyController, ReferenceBenchmarkController, ReferenceDSAController
 from dsa_mj.control.shaping import ShapingFilter
 from dsa_mj.control.smc import SlidingModeController
 
@@ -304,21 +304,16 @@ def test_closed_loop_on_the_linear_model_tracks_and_holds(d, plant, cls, max_rel
 
 def test_implemented_fine_loop_model_is_the_runtime(d):
     # the state-space model of the fine part used for the loop analysis (design.DecouplingDesign)
-    # gives the same u_f as the blocks run as the controller does (r = 0, u_c = 0)
+    # gives the same u_f as the runtime's fine part (r = 0, u_c = 0); the fused DSAController
+    # agrees with the same blocks tick by tick (test_fused_controller_agrees_with_the_block_reference)
     K = D.implemented_fine_controller(d.model, d.pid, d.kalman, d.decoupling.lpf_hz, d.ts)
     rng = np.random.default_rng(11)
     y = rng.normal(size=600) * 1e-9
     _, u_model = ct.forced_response(K, np.arange(y.size) * d.ts, y)
-    kf, pid = SteadyStateKalman(d.kalman), TamedPID(d.pid)
-    a, m = d.decoupling.pole, d.model
-    u_prev = q = 0.0
-    u_blocks = []
-    for yn in y:
-        kf.step(float(yn), u_prev, 0.0)
-        q = a * q + (1 - a) * (-(m.k * kf.xc + m.c * kf.vc))
-        u_prev = pid.step(-float(yn)) + q / m.K_af
-        u_blocks.append(u_prev)
-    np.testing.assert_allclose(u_blocks, np.ravel(u_model), rtol=1e-7, atol=1e-9 * np.abs(u_blocks).max())
+    fine = FineOnlyController(d)
+    fine.reset(0.0)
+    u_runtime = [fine.step(float(yn))[0] for yn in y]
+    np.testing.assert_allclose(u_runtime, np.ravel(u_model), rtol=1e-7, atol=1e-9 * np.abs(u_runtime).max())
 
 
 def test_decoupling_low_pass_restores_the_pid_margin(d):

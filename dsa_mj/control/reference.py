@@ -98,6 +98,23 @@ class _FinePart:
         return u_f, u_c
 
 
+class FineOnlyController(_FinePart):
+    """The fine part of Fig. 12(a) alone (coarse actuator off, u_c = 0 V), holding r = x0 (m):
+    Kalman filter, tamed PID, feedforward and decoupling exactly as the DSA controller runs them.
+    For the fine loop's sensitivity measured on the rig (Fig. 8). ``step(y)``: x_f seen (m) ->
+    (u_f, u_c) in V."""
+
+    def reset(self, x_f0: float = 0.0) -> None:
+        self._reset_fine(x_f0)
+        self._x0 = float(x_f0)
+
+    def step(self, x_f: float) -> tuple[float, float]:
+        if x_f - x_f != 0.0:
+            raise _bad_input(self.n, x_f, self._x0, 0.0, 0.0)
+        self.n += 1
+        return self._limit(self._fine(x_f, self._x0, 0.0, 0.0), 0.0)
+
+
 class ReferenceDSAController(_FinePart):
     """Fig. 12(a): tamed PID + feedforward + decoupling on the fine actuator, SMC on the coarse one.
 
