@@ -7,12 +7,15 @@ loop only indexes a prepared array.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import signal
 
 from dsa_mj.params import FloorParams
 
 
+@functools.lru_cache(maxsize=8)
 def floor_filter(p: FloorParams, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Discrete shaping filter (b, a) from unit white noise to floor displacement shape.
 
@@ -28,6 +31,15 @@ def floor_filter(p: FloorParams, fs: float) -> tuple[np.ndarray, np.ndarray]:
     return b, a
 
 
+@functools.lru_cache(maxsize=8)
+def _filter_rms(p: FloorParams, fs: float) -> float:
+    """Output rms of ``floor_filter`` per unit-variance input: sqrt((2/fs) int_0^{fs/2} |H|^2 df)."""
+    b, a = floor_filter(p, fs)
+    f = np.geomspace(1e-3, fs / 2, 20000)
+    _, h = signal.freqz(b, a, worN=f, fs=fs)
+    return float(np.sqrt(2.0 / fs * np.trapezoid(np.abs(h) ** 2, f)))
+
+
 class FloorVibration:
     """Floor displacement x_g (m) and velocity v_g (m/s) at every tick, stationary, seeded.
 
@@ -40,10 +52,7 @@ class FloorVibration:
         self.block_size = block
         self._rng = rng
         self._b, self._a = floor_filter(p, fs)
-        # output variance per unit-variance input: (2/fs) * integral_0^{fs/2} |H(e^jw)|^2 df
-        f = np.geomspace(1e-3, fs / 2, 20000)
-        _, h = signal.freqz(self._b, self._a, worN=f, fs=fs)
-        gain_rms = float(np.sqrt(2.0 / fs * np.trapezoid(np.abs(h) ** 2, f)))
+        gain_rms = _filter_rms(p, fs)
         self._scale = p.rms_m / gain_rms if gain_rms > 0 else 0.0
         self._zi = np.zeros(max(len(self._a), len(self._b)) - 1)
         # start stationary: run the filter over a warm-up of 25 time constants of its slowest pole

@@ -16,6 +16,8 @@ The plant writes ``breakaway_N(x_c)`` into MuJoCo's dry friction of the bearing 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import stats
 from scipy.ndimage import gaussian_filter1d
@@ -37,6 +39,14 @@ def beta_law(p: FrictionParams) -> stats.rv_continuous:
     return stats.beta(m * common, (1 - m) * common, loc=p.min_N, scale=width)
 
 
+@functools.lru_cache(maxsize=8)
+def _knot_values(p: FrictionParams) -> np.ndarray:
+    """The law's quantiles at the plotting positions i/(knots-1), N (read-only)."""
+    q = beta_law(p).ppf(np.linspace(0.0, 1.0, p.knots))
+    q.setflags(write=False)
+    return q
+
+
 class FrictionMap:
     """Breakaway force F_s(x_c) along the rail, N. Outside the rail the end values hold."""
 
@@ -46,7 +56,7 @@ class FrictionMap:
         n = p.knots
         self.x_knots = np.linspace(p.rail_min_m, p.rail_max_m, n)
         self.dx = float(self.x_knots[1] - self.x_knots[0])
-        quantiles = beta_law(p).ppf(np.linspace(0.0, 1.0, n))
+        quantiles = _knot_values(p)
         field = rng.standard_normal(n)
         if p.correlation_m > 0:
             field = gaussian_filter1d(field, sigma=p.correlation_m / self.dx, mode="reflect")
