@@ -81,7 +81,11 @@
          errors reach ~100 nm (3 kg: ~270 nm). These sweeps used a stiff 2 um pre-sliding contact;
          with the calibrated 20 um pre-rolling below, 5-8 kg (zeta 0.002) are stable but still give
          Tr1 +-10 nm settling of ~30 ms and 60-75 nm errors in motion, and 3 kg oscillates
-         (~2 um). The paper's pattern is not reached with this mode: 25 kg keeps every margin
+         (~2 um). The frame's own damping never limited: the pre-rolling damper below sets zeta
+         ~0.017 with the controller off, and the Kalman/SMC loop adds ~0.025 (heads' motion enters
+         xhat_c amplified by m_f w^2/k ~ 38 at 240 Hz; a study of other mode locations - fine
+         stator mount, motor forcer mount - gave the same or limit cycles, /tmp study, session 1).
+         The paper's pattern is not reached with this mode: 25 kg keeps every margin
          (K_ac fit, stability at rest) at the same dynamic result as any stable lighter frame;
          zeta 1 %, a bolted steel frame. -->
     <body name="frame">
