@@ -84,7 +84,7 @@
          (~2 um). The frame's own damping never limited: the pre-rolling damper below sets zeta
          ~0.017 with the controller off, and the Kalman/SMC loop adds ~0.025 (heads' motion enters
          xhat_c amplified by m_f w^2/k ~ 38 at 240 Hz; a study of other mode locations - fine
-         stator mount, motor forcer mount - gave the same or limit cycles, /tmp study, session 1).
+         stator mount, motor forcer mount - gave the same, or limit cycles at rest).
          The paper's pattern is not reached with this mode: 25 kg keeps every margin
          (K_ac fit, stability at rest) at the same dynamic result as any stable lighter frame;
          zeta 1 %, a bolted steel frame. -->
