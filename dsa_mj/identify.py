@@ -16,12 +16,15 @@ INPUTS = ("u_f", "u_c")
 OUTPUTS = ("x_f", "x_c")
 
 
-def schroeder_multisine(n: int, lines: np.ndarray, amplitude: float) -> np.ndarray:
-    """One period (n samples) of sum_k amplitude cos(2 pi l_k i / n + phi_k), Schroeder phases."""
+def schroeder_multisine(n: int, lines: np.ndarray, amplitude: float | np.ndarray) -> np.ndarray:
+    """One period (n samples) of sum_k a_k cos(2 pi l_k i / n + phi_k), Schroeder phases.
+
+    lines: FFT line indices (K,); amplitude: a_k, one value or one per line (units of the input).
+    """
     k = np.arange(1, len(lines) + 1)
-    phi = -np.pi * k * (k - 1) / len(lines)
-    i = np.arange(n)
-    return amplitude * np.cos(2 * np.pi * np.outer(i, lines) / n + phi).sum(axis=1)
+    X = np.zeros(n // 2 + 1, dtype=complex)
+    X[lines] = np.broadcast_to(amplitude, (len(lines),)) * np.exp(-1j * np.pi * k * (k - 1) / len(lines))
+    return np.fft.irfft(X * n / 2, n)
 
 
 def steady_state_frf(

@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import metrics
+from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
 from experiments.common import Check, Result, RunContext, main_for, within_rel
@@ -39,14 +40,6 @@ DESCRIPTION = "Frequency responses u_f, u_c -> x_f, x_c measured on the simulate
 TABLE1 = {"k_N_per_m": 42.0, "c_N_s_per_m": 3.5e-2, "K_af_N_per_V": 2.59e-2, "K_ac_N_per_V": 51.0}
 PAPER_COARSE_MODE_HZ = 240.0  # Sec. 3.2
 PAPER_FINE_MODE2_HZ = 6000.0  # Sec. 3.2
-
-
-def shaped_multisine(n: int, lines: np.ndarray, amplitudes: np.ndarray) -> np.ndarray:
-    """One period (n samples) with the given line indices and per-line amplitudes, Schroeder phases."""
-    k = np.arange(1, len(lines) + 1)
-    X = np.zeros(n // 2 + 1, dtype=complex)
-    X[lines] = amplitudes * np.exp(-1j * np.pi * k * (k - 1) / len(lines)) * n / 2
-    return np.fft.irfft(X, n)
 
 
 def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, periods: int,
@@ -79,7 +72,7 @@ def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float, v_lin
     # a constant velocity amplitude per line, F = m_c (2 pi f) v_line, kept within
     # [f_min_N, f_max_N]: above the friction's fluctuation at low frequency, below the force limit
     amps = np.clip(m_c * 2 * np.pi * f_all[lines] * v_line_m_per_s, f_min_N, f_max_N) / K_ac
-    e = shaped_multisine(n, lines, amps)
+    e = schroeder_multisine(n, lines, amps)
     # identification loop: PD on the evaluation interferometer, ~8 Hz, tracking a ramp
     w = 2 * np.pi * 8.0
     kp, kd = m_c * w**2 / K_ac, 2 * 0.7 * w * m_c / K_ac
