@@ -47,6 +47,7 @@ class RunOptions:
     config: Path | None = None
     rig: str | None = None  # HOST:PORT of a lab rig (hardware mode) or None for the simulation
     arm: bool = False
+    rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
 
 
@@ -92,7 +93,8 @@ class RunContext:
         host, sep, port = self.options.rig.rpartition(":")
         if not sep or not host or not port.isdigit():
             raise SystemExit(f"--rig must be HOST:PORT, got {self.options.rig!r}")
-        return SupervisedRig(UdpRig(host.strip("[]"), int(port), rig=self.rig, allow_arm=self.options.arm))
+        return SupervisedRig(UdpRig(host.strip("[]"), int(port), rig=self.rig, allow_arm=self.options.arm,
+                                    timeout_s=self.options.rig_timeout_s))
 
     def require_simulation(self) -> None:
         """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
@@ -242,12 +244,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, help="TOML file overriding rig parameters")
     p.add_argument("--rig", default=None, metavar="HOST:PORT", help="run against a lab rig")
     p.add_argument("--arm", action="store_true", help="allow the lab rig to move (with --rig)")
+    p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
+                   help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
-                      rig=a.rig, arm=a.arm, quiet=a.quiet)
+                      rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

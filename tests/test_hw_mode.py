@@ -26,9 +26,12 @@ def emulator():
     port = _free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--host", "127.0.0.1",
                              "--port", str(port), "--mode", "lockstep", "--seed", "0"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    time.sleep(1.5)  # imports and the plant's construction
-    assert proc.poll() is None, proc.stderr.read().decode()
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120.0  # imports and the plant's construction, on a busy machine
+    line = ""
+    while "listening" not in line:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        line = proc.stdout.readline()
     yield f"127.0.0.1:{port}"
     proc.terminate()
     proc.wait(timeout=10)
@@ -36,7 +39,7 @@ def emulator():
 
 def _run(tmp_path, rig: str, arm: bool) -> dict:
     return run_experiment("fast_positioning", RunOptions(seed=0, smoke=True, out=tmp_path, rerun="save",
-                                                         quiet=True, rig=rig, arm=arm))
+                                                         quiet=True, rig=rig, arm=arm, rig_timeout_s=5.0))
 
 
 def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):
