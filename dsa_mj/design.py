@@ -619,7 +619,9 @@ class ShapingDesign:
     T(s) = 1/D(s) is all-pole (order 4). The exact inverse D(s) would need a 4th-order low-pass and
     a gain of ~1e7 at high frequency to stay proper with a small lag. Instead N(s) is D(s)(1+s/w_f)^m
     truncated after s^m, so that T(s) G_ffc(s) = 1 + O(s^(m+1)): x_c follows r_c's ramps,
-    parabolas (and cubics for m = 3) without a steady lag, and |G_ffc| at high frequency is modest.
+    parabolas (and cubics for m = 3) without a steady lag. |G_ffc| at high frequency (``hf_gain``,
+    ~1.6e3 for the defaults) is far below D(s)'s but not small: alpha x_f's quantisation reaches r_c
+    amplified ~800x; the SMC's LPF (16) and its boundary layer keep that out of u_c.
     num_s/den_s descending powers of s; num_z/den_z the Tustin discretisation (no prewarp: the
     response matters below 20 Hz, 1000x below fs), input (1 - alpha) r + alpha x_f (m), output r_c (m).
     sos_z: the same as second-order sections (b0, b1, b2, 1, a1, a2), DC gain exactly 1; the runtime
