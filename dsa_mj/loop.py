@@ -155,7 +155,11 @@ def run_loop(
     sat_ticks = 0
     every = max(1, round(progress_every_s * fs))
     reason, message = StopReason.COMPLETED, ""
-    append = recorder.append if recorder is not None else None
+    # a recorder that takes whole blocks gets the loop's own per-CHUNK array (one conversion for
+    # both); any other gets every tick
+    block_rec = (recorder if recorder is not None and hasattr(recorder, "append_block")
+                 and tuple(getattr(recorder, "channels", ())) == SIGNALS else None)
+    append = recorder.append if recorder is not None and block_rec is None else None
     sup_filter = supervisor.filter if supervisor is not None else None
     ctrl_step = controller.step
     rig_step = rig.step
@@ -190,9 +194,12 @@ def run_loop(
             if append is not None:
                 append(n, row)
             if len(rows) == CHUNK:
-                out[:, done:done + CHUNK] = np.array(rows).T
-                done += CHUNK
+                block = np.array(rows)
                 rows.clear()
+                out[:, done:done + CHUNK] = block.T
+                if block_rec is not None:
+                    block_rec.append_block(done, block)
+                done += CHUNK
             if ok == 0.0:
                 rig_step(u_f, u_c)  # the zeroed command reaches the rig
                 reason, message = StopReason.SUPERVISOR_TRIP, str(getattr(supervisor, "trip", ""))
@@ -216,12 +223,17 @@ def run_loop(
         reason, message = StopReason.SUPERVISOR_TRIP, str(e)
     except KeyboardInterrupt:
         reason, message = StopReason.INTERRUPTED, f"interrupted at tick {done + len(rows)}"
-    finally:
+    finally:  # whatever stopped the run (an unexpected error too), keep every tick up to it
         if gc_was_enabled:
             gc.enable()
-    if rows:
-        out[:, done:done + len(rows)] = np.array(rows).T
-    ticks = done + len(rows)
+        if rows:
+            block = np.array(rows)
+            out[:, done:done + len(rows)] = block.T
+            if block_rec is not None:
+                block_rec.append_block(done, block)
+            done += len(rows)
+            rows.clear()
+    ticks = done
     if recorder is not None and reason is not StopReason.COMPLETED and hasattr(recorder, "log_event"):
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: out[i, :ticks] for i, name in enumerate(SIGNALS)}

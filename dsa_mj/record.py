@@ -341,6 +341,32 @@ class RunRecorder:
         self.last_tick = int(ticks[-1])
         self.ticks_recorded += n
 
+    def append_block(self, tick0: int, values: np.ndarray) -> None:
+        """Record ticks tick0 .. tick0 + N - 1 at once: ``values`` (N, k) in the order of ``channels``.
+
+        For a caller that already holds its ticks as an array (the 20 kHz loop converts its rows
+        once per block for its own result): the same recording as N ``append`` calls, without a
+        second conversion. Rows appended before are flushed first.
+        """
+        if self._stream is None:
+            return
+        values = np.asarray(values, dtype=np.float64)
+        if values.ndim != 2 or values.shape[1] != self._k:
+            raise ValueError(f"append_block: values must have shape (N, {self._k}), got {values.shape}")
+        if not len(values):
+            return
+        self.flush()
+        ticks = np.arange(tick0, tick0 + len(values), dtype=np.int64)
+        if self.last_tick is not None and ticks[0] <= self.last_tick:
+            raise ValueError(f"ticks must increase: tick {ticks[0]} follows {self.last_tick}")
+        self._log_static()
+        indexes = _time_columns(ticks, self.clock.ns(ticks))
+        sends = [(path, values[:, cols]) for path, cols in self._columns]
+        sends += [(path, values[:, a] - values[:, b]) for path, a, b in self._derived]
+        self._send_all(sends, indexes)
+        self.last_tick = int(ticks[-1])
+        self.ticks_recorded += len(values)
+
     def _convert(self, rows: list[tuple[float, ...]], tick_list: list[int]) -> tuple[np.ndarray, np.ndarray]:
         ticks = np.array(tick_list)
         if ticks.dtype.kind not in "iu":
