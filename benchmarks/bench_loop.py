@@ -46,12 +46,13 @@ def bare_physics_us(rig: RigParams, ticks: int) -> float:
     k, c = plant._k_frame, plant._c_frame
     nstep = rig.substeps
     qfrc, fl = d.qfrc_applied, m.dof_frictionloss
+    step = mujoco.mj_step
     t0 = time.perf_counter()
     for _ in range(ticks):
         x_g, v_g = floor.next()
         qfrc[i_frame] = k * x_g + c * v_g
         fl[i_slip] = fm.breakaway_N(0.0)
-        mujoco.mj_step(m, d, nstep=nstep)
+        step(m, d, nstep)
     return (time.perf_counter() - t0) / ticks * 1e6
 
 

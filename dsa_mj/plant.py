@@ -101,6 +101,7 @@ class Plant:
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
         self._substeps = self.rig.substeps
+        self._mj_step = mujoco.mj_step
         self._K_af = self.rig.fine.K_af_N_per_V
         self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
         self._friction_on = self.options.friction
@@ -174,7 +175,7 @@ class Plant:
             self._qfrc_applied[self._i_frame] = self._blk_force[i]
         if self._friction_on:
             self._frictionloss[self._i_slip] = self._breakaway(self._x_c)
-        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        self._mj_step(self.model, self.data, self._substeps)  # positional: pybind11 keywords cost 0.5 us
         self.tick += 1
         i += 1
         if i == BLOCK:
