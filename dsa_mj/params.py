@@ -118,6 +118,10 @@ class FrictionParams:
     rail_max_m: float = _p(("numeric", "friction_rail_max_m", "data"), -1.0, 1.0, "m")
     knots: int = _p(("numeric", "friction_knots", "data"), 2, 100000, "-")
     correlation_m: float = _p(("numeric", "friction_correlation_m", "data"), 0.0, 1.0, "m")
+    coulomb_ratio: float = _p(("numeric", "friction_coulomb_ratio", "data"), 0.0, 1.0, "-",
+                              "sliding friction / breakaway friction")
+    stribeck_velocity_m_per_s: float = _p(("numeric", "friction_stribeck_velocity_m_per_s", "data"),
+                                          1e-7, 1.0, "m/s")
 
 
 @dataclass(frozen=True)

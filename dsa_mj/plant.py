@@ -18,6 +18,7 @@ The plant knows nothing about controllers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,6 +106,9 @@ class Plant:
         self._K_af = self.rig.fine.K_af_N_per_V
         self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
         self._friction_on = self.options.friction
+        fr = self.rig.friction
+        self._coulomb, self._static_excess = fr.coulomb_ratio, 1.0 - fr.coulomb_ratio
+        self._inv_v_stribeck = 1.0 / fr.stribeck_velocity_m_per_s
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
@@ -174,7 +178,10 @@ class Plant:
             self._x_floor = self._blk_x_floor[i]
             self._qfrc_applied[self._i_frame] = self._blk_force[i]
         if self._friction_on:
-            self._frictionloss[self._i_slip] = self._breakaway(self._x_c)
+            # static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
+            w = self._v_slip * self._inv_v_stribeck
+            self._frictionloss[self._i_slip] = self._breakaway(self._x_c) * (
+                self._coulomb + self._static_excess * math.exp(-w * w))
         self._mj_step(self.model, self.data, self._substeps)  # positional: pybind11 keywords cost 0.5 us
         self.tick += 1
         i += 1
@@ -205,7 +212,7 @@ class Plant:
         x_f = x_c + q_fine
         v_c = v_slip + v_ps
         v_f = v_c + v_fine
-        self._x_c, self._x_f, self._q_fine = x_c, x_f, q_fine
+        self._x_c, self._x_f, self._q_fine, self._v_slip = x_c, x_f, q_fine, v_slip
         meas.tick = self.tick
         if abs(v_f) > self._v_max:
             meas.lock_f = False

@@ -50,6 +50,15 @@
     <numeric name="friction_rail_max_m" data="0.11"/>
     <numeric name="friction_knots" data="200"/>
     <numeric name="friction_correlation_m" data="0.002"/>
+    <!-- Sec. 3.4 models friction as "static, Coulomb and viscous" (viscous not dominant): the
+         sliding (Coulomb) level is this fraction of the breakaway (static) force, reached above
+         the Stribeck velocity: F = F_s (r + (1 - r) exp(-(v/v_s)^2)). The paper gives no ratio;
+         1 (pure Coulomb) is the default. Tried r = 0.8, v_s = 0.3 mm/s (seeds 0-4): Tr1's
+         +-10 nm settling 23-371 ms (stick-slip micro-events after its hard stop on 1 seed of 5,
+         Tr2 never), but u_c not flat on that seed and the lead-lag's x_f - x_c 0.33-0.45 mm
+         (less friction lag): not adopted; set it in a config file to explore. -->
+    <numeric name="friction_coulomb_ratio" data="1.0"/>
+    <numeric name="friction_stribeck_velocity_m_per_s" data="3e-4"/>
     <!-- Sec. 3.3, Fig. 5: floor vibration. Floor displacement x_g = white noise shaped by a
          resonant low-pass (building floor mode) and a high-pass (no drift). Its rms is calibrated
          so that, with both actuators off, x_f stays within about +-130 nm (Fig. 5): the half range of

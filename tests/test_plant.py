@@ -128,11 +128,29 @@ def test_friction_sticks_below_breakaway_without_creep():
     assert abs(p.truth.x_c - x_start) < 1e-9  # no creep of the carriage: < 1 nm in 50 ms
 
 
-def test_friction_slips_at_breakaway_within_5_percent():
-    p = Plant(seed=3, options=IDEAL)
+@pytest.mark.parametrize("ratio", [1.0, 0.8])
+def test_friction_slips_at_breakaway_within_5_percent(ratio):
+    p = Plant(RIG.updated({"friction": {"coulomb_ratio": ratio}}), seed=3, options=IDEAL)
     for x0 in (-0.005, 0.031, 0.077):
         measured = breakaway_force(p, x0)
         assert measured == pytest.approx(p.friction_map.breakaway_N(x0), rel=0.05)
+
+
+@pytest.mark.parametrize("ratio", [1.0, 0.8])
+def test_sliding_friction_is_the_coulomb_level(ratio):
+    """Sec. 3.4's static + Coulomb model: sliding well above the Stribeck velocity, the bearing
+    resists with coulomb_ratio x the breakaway force, against the motion."""
+    rig = RIG.updated({"friction": {"coulomb_ratio": ratio}})
+    p = Plant(rig, seed=4, options=IDEAL)
+    x0 = 0.04
+    push = 1.3 * p.friction_map.breakaway_N(x0)
+    p.reset(x_c0=x0)
+    p.push(push)
+    run(p, 600)  # 30 ms: broken away and sliding at ~10 mm/s, ~30 Stribeck velocities
+    t = p.truth
+    expected = ratio * p.friction_map.breakaway_N(t.x_c)
+    assert t.v_c > 20 * rig.friction.stribeck_velocity_m_per_s
+    assert t.d_c == pytest.approx(-expected, rel=0.02)
 
 
 @pytest.mark.parametrize("seed, x0", [(3, 0.05), (5, 0.012), (8, 0.093)])
