@@ -25,6 +25,9 @@ from typing import Any
 
 from dsa_mj.params import RigParams
 
+#: carriage position for the measurements at rest, m: the middle of the paper's 100 mm travel
+MID_TRAVEL_M = 0.05
+
 EXPERIMENTS = (
     "frequency_response",
     "floor_disturbance",

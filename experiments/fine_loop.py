@@ -30,7 +30,7 @@ import scipy.signal as sps
 
 from dsa_mj import design as D
 from dsa_mj.control.reference import FineOnlyController
-from experiments.common import Check, Result, RunContext, main_for
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
 
 PAPER = "Figs. 7, 8"
 DESCRIPTION = "Fine loop: tamed PID crossover, phase margin and sensitivity (designed and measured)"
@@ -77,7 +77,7 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
     n = (SETTLE_PERIODS + periods) * PERIOD_TICKS
     d, amp = multisine(design, n, ctx.seed)
     ctrl = FineOnlyController(design)
-    x0 = 0.05  # mid-travel, as in Sec. 5.2
+    x0 = MID_TRAVEL_M
     meas = plant.reset(x_c0=x0)
     ctrl.reset(meas.x_f)
     y = np.empty(n)

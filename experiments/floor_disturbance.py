@@ -16,7 +16,7 @@ import numpy as np
 
 from dsa_mj import metrics
 from dsa_mj.plant import Plant
-from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
 
 PAPER = "Fig. 5"
 DESCRIPTION = "Fine position x_f with both actuators off: floor vibration through the frame"
@@ -47,7 +47,7 @@ def run(ctx: RunContext) -> Result:
     duration = RECORD_S if not ctx.smoke else 0.25
     ctx.progress(f"recording {duration:.2f} s with both actuators off")
     with ctx.recorder() as rec:
-        x_f = record_open_loop(plant, round(duration * plant.fs), 0.05, rec)
+        x_f = record_open_loop(plant, round(duration * plant.fs), MID_TRAVEL_M, rec)
         x = x_f - x_f.mean()
         f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
         rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz")

@@ -32,7 +32,7 @@ from dsa_mj import metrics
 from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
-from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
 
 PAPER = "Fig. 4, Table 1"
 DESCRIPTION = "Frequency responses u_f, u_c -> x_f, x_c measured on the simulated rig; model fit"
@@ -46,7 +46,7 @@ def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, per
               lines_per_octave: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """u_f multisine with the carriage at rest; returns (f, H_xf, H_xc) from the measurements."""
     u, f = metrics.multisine(plant.fs, n, f_lo, f_hi, peak_V, lines_per_octave=lines_per_octave)
-    y = plant.reset(x_c0=0.05)
+    y = plant.reset(x_c0=MID_TRAVEL_M)
     skip = 2
     total = (skip + periods) * n
     uu = np.tile(u, skip + periods)
