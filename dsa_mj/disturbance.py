@@ -1,6 +1,6 @@
 """Seeded random processes of the rig: floor vibration (Sec. 3.3, Fig. 5) and sensor noise.
 
-Both are generated in blocks (one simulated second by default) from their own
+Both are generated in blocks (20000 samples: one second at 20 kHz) from their own
 ``numpy.random.Generator`` so a run is reproducible tick for tick from its seed, and the 20 kHz
 loop only indexes a prepared array.
 """

@@ -45,7 +45,7 @@ class PlantOptions:
     quantise: bool = True
 
 
-BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s)
+BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s at 20 kHz)
 
 
 class PlantError(RuntimeError):
