@@ -272,7 +272,9 @@ class Plant:
     def push(self, force_N: float) -> None:
         """An external force on the carriage (the paper's push test with the motor off), N.
 
-        Held until changed; acts between carriage and frame like the motor but bypasses it.
+        Held until changed. It is the generalised force on both bearing dofs (the tendon x_c): the
+        dofs are relative coordinates, so it pushes the carriage and reacts on the frame, like the
+        motor, but bypasses the motor's gain and limit.
         """
         self._qfrc_applied[self._i_slip] = force_N
         self._qfrc_applied[self._i_ps] = force_N
