@@ -6,6 +6,7 @@ Each sub-command imports its implementation lazily, so ``dsa-mj design`` does no
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -19,12 +20,17 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
         print(f"dsa-mj: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _main(argv: list[str] | None) -> int:
     from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
 
-    p = argparse.ArgumentParser(prog="dsa-mj", description=__doc__)
+    p = argparse.ArgumentParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
+                                "actuator: run the paper's experiments, print the controller design, "
+                                "open recordings, drive or emulate the lab rig.")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="run one experiment (a paper figure or table)")
