@@ -73,7 +73,14 @@ class _FinePart:
         self.u_dec = -self.u_ff
 
     def _fine(self, x_f: float, r: float, r_d: float, r_dd: float) -> float:
-        """Kalman update, then u_f = PID + feedforward + decoupling (unlimited), tick n."""
+        """Kalman update, then u_f = PID + feedforward + decoupling (unlimited), tick n.
+
+        Raises ValueError on a non-finite input (before any state changes) and counts the step.
+        """
+        s = x_f + r + r_d + r_dd
+        if s - s != 0.0:  # nan or inf anywhere
+            raise _bad_input(self.n, x_f, r, r_d, r_dd)
+        self.n += 1
         kal = self.kalman
         kal.step(x_f, self.u_f, self.u_c)  # u[n-1]: the commands applied over the last tick
         self.xhat_f, self.xhat_c, self.xhatdot_c = kal.xf, kal.xc, kal.vc
@@ -109,9 +116,6 @@ class FineOnlyController(_FinePart):
         self._x0 = float(x_f0)
 
     def step(self, x_f: float) -> tuple[float, float]:
-        if x_f - x_f != 0.0:
-            raise _bad_input(self.n, x_f, self._x0, 0.0, 0.0)
-        self.n += 1
         return self._limit(self._fine(x_f, self._x0, 0.0, 0.0), 0.0)
 
 
@@ -138,10 +142,6 @@ class ReferenceDSAController(_FinePart):
 
     def step(self, x_f: float, r: float, r_d: float, r_dd: float) -> tuple[float, float]:
         """Tick n: measured x_f (m), reference r, r', r'' (m, m/s, m/s^2) -> (u_f, u_c) in V."""
-        s = x_f + r + r_d + r_dd
-        if s - s != 0.0:
-            raise _bad_input(self.n, x_f, r, r_d, r_dd)
-        self.n += 1
         u_f = self._fine(x_f, r, r_d, r_dd)
         a = self._alpha
         self.r_c = r_c = self.gffc.step((1.0 - a) * r + a * x_f)  # blend first, shape after
@@ -174,10 +174,6 @@ class ReferenceBenchmarkController(_FinePart):
 
     def step(self, x_f: float, r: float, r_d: float, r_dd: float) -> tuple[float, float]:
         """Tick n: measured x_f (m), reference r, r', r'' (m, m/s, m/s^2) -> (u_f, u_c) in V."""
-        s = x_f + r + r_d + r_dd
-        if s - s != 0.0:
-            raise _bad_input(self.n, x_f, r, r_d, r_dd)
-        self.n += 1
         u_f = self._fine(x_f, r, r_d, r_dd)
         self.r_c = x_f  # alpha = 1: the coarse actuator follows the fine one
         self.u_ll = u_ll = self.leadlag.step(x_f - self.xhat_c)
