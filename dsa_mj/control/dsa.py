@@ -49,8 +49,20 @@ import math
 from typing import TYPE_CHECKING
 
 from dsa_mj.control import fused
-from dsa_mj.control.fused import (BAD_INPUT, D, N_STEPS, R_C, SIGMA, U_C_PREV, U_DEC, U_F_PREV, U_FF,
-                                  U_PID, VC, XC)
+from dsa_mj.control.fused import (
+    BAD_INPUT,
+    N_STEPS,
+    R_C,
+    SIGMA,
+    U_C_PREV,
+    U_DEC,
+    U_F_PREV,
+    U_FF,
+    U_PID,
+    VC,
+    XC,
+    D,
+)
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
     from dsa_mj.design import Design
