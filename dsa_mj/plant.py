@@ -13,18 +13,23 @@ Measured positions are relative to the frame, where the interferometer heads sit
 x_c = bearing_slip + bearing_presliding, x_f = x_c + fine. Ground truth for evaluation is in
 ``Plant.truth`` (never used by a controller).
 
+Steps 1-5 are one compiled kernel, :func:`plant_step` (numba, MuJoCo's C ``mj_step`` called
+directly): ``Plant.step`` calls it for the per-tick loop, and dsa_mj/fastloop.py calls it inline.
+Its parameters and state live in float arrays (slots below), the Plant's attributes read them.
+
 The plant knows nothing about controllers.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
+from numba import njit
 
+from dsa_mj import mjc
 from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
 from dsa_mj.params import MODEL_PATH, RigParams
@@ -46,6 +51,92 @@ class PlantOptions:
 
 
 BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s at 20 kHz)
+
+# qpos / qvel addresses of the five slides (Plant.__init__ checks models/dsa.xml against them)
+SLIDES = ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")
+Q_FRAME, Q_SLIP, Q_PS, Q_FINE = range(4)
+# integer parameters of the kernel
+(I_MODEL, I_DATA, I_SUBSTEPS, I_FLOOR, I_FRICTION, I_A_FINE, I_A_COARSE, N_IPARAM) = range(8)
+# float parameters: DAC LSB (0: no quantisation) and range, V; friction: Coulomb ratio, 1 - ratio,
+# 1 / Stribeck velocity (s/m), the map's first knot (m) and spacing (m); interferometer resolution
+# (0: none), m, and lock speed, m/s
+(P_DAC_LSB, P_DAC_MAX, P_COULOMB, P_STATIC_EXCESS, P_INV_V_STRIBECK, P_KNOT_X0, P_KNOT_DX, P_RES,
+ P_V_MAX, N_PARAM) = range(10)
+# state: the tick's slot in the current block; x_floor (m); true x_c, x_f, fine deflection (m), slip
+# speed (m/s) at the last sample; lock flags (1/0); the measured x_f, x_c (m)
+(S_BLOCK_INDEX, S_X_FLOOR, S_X_C, S_X_F, S_Q_FINE, S_V_SLIP, S_LOCK_F, S_LOCK_C, S_Y_F, S_Y_C,
+ N_STATE) = range(11)
+# rows of the per-block arrays: floor displacement (m), floor force on the frame (N), noise (m)
+B_X_FLOOR, B_FORCE, B_NOISE_F, B_NOISE_C = range(4)
+
+
+@njit(cache=True)
+def breakaway(fp, knots, x_c):
+    """F_s(x_c) of the friction map (N): linear between knots, end values beyond the rail."""
+    t = (x_c - fp[P_KNOT_X0]) / fp[P_KNOT_DX]
+    last = knots.size - 1
+    if t <= 0.0:
+        return knots[0]
+    i = int(t)
+    if i >= last:
+        return knots[last]
+    w = t - i
+    return knots[i] * (1.0 - w) + knots[i + 1] * w
+
+
+@njit(cache=True)
+def sample(fp, st, blk, qpos, qvel):
+    """Step 5: the interferometers at the current state (Sec. 2): noise, quantisation, lock."""
+    x_c = qpos[Q_SLIP] + qpos[Q_PS]
+    x_f = x_c + qpos[Q_FINE]
+    v_c = qvel[Q_SLIP] + qvel[Q_PS]
+    v_f = v_c + qvel[Q_FINE]
+    st[S_X_C], st[S_X_F], st[S_Q_FINE], st[S_V_SLIP] = x_c, x_f, qpos[Q_FINE], qvel[Q_SLIP]
+    v_max, res = fp[P_V_MAX], fp[P_RES]
+    if abs(v_f) > v_max:
+        st[S_LOCK_F] = 0.0
+    if abs(v_c) > v_max:
+        st[S_LOCK_C] = 0.0
+    i = int(st[S_BLOCK_INDEX])
+    if st[S_LOCK_F] != 0.0:  # a head that lost lock keeps its last count
+        y = x_f + blk[B_NOISE_F, i]
+        st[S_Y_F] = np.rint(y / res) * res if res != 0.0 else y
+    if st[S_LOCK_C] != 0.0:
+        y = x_c + blk[B_NOISE_C, i]
+        st[S_Y_C] = np.rint(y / res) * res if res != 0.0 else y
+
+
+@njit(cache=True)
+def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
+    """Steps 1-4 of one tick (u_f, u_c in V), then 5 unless the block is used up.
+
+    Returns True when the per-block arrays are used up: the caller refills them (next BLOCK
+    ticks, slot 0) and then calls :func:`sample`.
+    """
+    lsb, vmax = fp[P_DAC_LSB], fp[P_DAC_MAX]
+    if lsb != 0.0:  # 1. the 16-bit DACs (round half to even, as Python's round)
+        u_f = np.rint(u_f / lsb) * lsb
+        u_c = np.rint(u_c / lsb) * lsb
+    # the DAC range; the MJCF ctrlrange adds the drivers' own limits
+    ctrl[ip[I_A_FINE]] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
+    ctrl[ip[I_A_COARSE]] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
+    i = int(st[S_BLOCK_INDEX])  # tick n's slot in the current block
+    if ip[I_FLOOR]:  # 2. the floor drives the frame through its support
+        st[S_X_FLOOR] = blk[B_X_FLOOR, i]
+        qfrc_applied[Q_FRAME] = blk[B_FORCE, i]
+    if ip[I_FRICTION]:
+        # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
+        w = st[S_V_SLIP] * fp[P_INV_V_STRIBECK]
+        frictionloss[Q_SLIP] = breakaway(fp, knots, st[S_X_C]) * (
+            fp[P_COULOMB] + fp[P_STATIC_EXCESS] * np.exp(-w * w))
+    for _ in range(ip[I_SUBSTEPS]):  # 4. MuJoCo
+        mjc.mj_step(ip[I_MODEL], ip[I_DATA])
+    i += 1
+    st[S_BLOCK_INDEX] = i
+    if i == blk.shape[1]:
+        return True
+    sample(fp, st, blk, qpos, qvel)  # 5.
+    return False
 
 
 class PlantError(RuntimeError):
@@ -93,32 +184,36 @@ class Plant:
         self.ts = self.rig.ts_s
         self.model = build_model(self.rig)
         self.data = mujoco.MjData(self.model)
+        mjc.disable_profiler_clock()  # MjData() installed it; the rig reads no timer durations
         m = self.model
-        # _sample unpacks qpos/qvel in one call: it relies on this order of the five slides
-        order = ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")
-        if m.nq != len(order) or [int(m.joint(n).qposadr[0]) for n in order] != list(range(len(order))):
-            raise PlantError(f"models/dsa.xml must hold exactly the slides {order}, in this order")
-        self._i_frame, self._i_slip, self._i_ps, self._i_fine = range(4)  # qpos = qvel address
+        if m.nq != len(SLIDES) or [int(m.joint(n).qposadr[0]) for n in SLIDES] != list(range(len(SLIDES))):
+            raise PlantError(f"models/dsa.xml must hold exactly the slides {SLIDES}, in this order")
+        self._i_frame, self._i_slip, self._i_ps, self._i_fine = Q_FRAME, Q_SLIP, Q_PS, Q_FINE
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
-        self._substeps = self.rig.substeps
-        self._mj_step = mujoco.mj_step
         self._K_af = self.rig.fine.K_af_N_per_V
         self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
-        self._friction_on = self.options.friction
-        fr = self.rig.friction
-        self._coulomb, self._static_excess = fr.coulomb_ratio, 1.0 - fr.coulomb_ratio
-        self._inv_v_stribeck = 1.0 / fr.stribeck_velocity_m_per_s
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
-        dac = self.rig.dac
-        self._dac_lsb = dac.lsb_V if self.options.quantise else 0.0
-        self._dac_max = dac.range_V
-        s = self.rig.sensor
-        self._res = s.resolution_m if self.options.quantise else 0.0
-        self._v_max = s.v_max_m_per_s
-        # views into MuJoCo's arrays, resolved once (no name look-ups per tick)
+        # the kernel's parameters, resolved once (no name look-ups per tick)
+        ip = np.zeros(N_IPARAM, dtype=np.int64)
+        ip[I_MODEL], ip[I_DATA] = m._address, self.data._address
+        ip[I_SUBSTEPS] = self.rig.substeps
+        ip[I_FLOOR], ip[I_FRICTION] = self.options.floor, self.options.friction
+        ip[I_A_FINE], ip[I_A_COARSE] = self._a_fine, self._a_coarse
+        fp = np.zeros(N_PARAM)
+        fr = self.rig.friction
+        fp[P_COULOMB], fp[P_STATIC_EXCESS] = fr.coulomb_ratio, 1.0 - fr.coulomb_ratio
+        fp[P_INV_V_STRIBECK] = 1.0 / fr.stribeck_velocity_m_per_s
+        fp[P_DAC_LSB] = self.rig.dac.lsb_V if self.options.quantise else 0.0
+        fp[P_DAC_MAX] = self.rig.dac.range_V
+        fp[P_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
+        fp[P_V_MAX] = self.rig.sensor.v_max_m_per_s
+        self._ip, self._fp = ip, fp
+        self._st = np.zeros(N_STATE)
+        self._blk = np.zeros((4, BLOCK))
+        # views into MuJoCo's arrays (the kernel writes through them)
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
         self._frictionloss = m.dof_frictionloss
@@ -133,12 +228,15 @@ class Plant:
         ss = np.random.SeedSequence(self.seed)
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
         self.friction_map = FrictionMap(self.rig.friction, rng_friction)
-        self._breakaway = self.friction_map.breakaway_N
+        self._knots = np.ascontiguousarray(self.friction_map.F_knots, dtype=float)
+        self._fp[P_KNOT_X0] = self.friction_map.x_knots[0]
+        self._fp[P_KNOT_DX] = self.friction_map.dx
         floor_on = self.options.floor
         self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if floor_on else None
         std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
+        self._st[:] = 0.0
         self._refill()
         mujoco.mj_resetData(self.model, self.data)
         self._qpos[self._i_slip] = x_c0
@@ -146,104 +244,78 @@ class Plant:
             self.friction_map.breakaway_N(x_c0) if self.options.friction else 0.0)
         mujoco.mj_forward(self.model, self.data)
         self.tick = 0
-        self._x_floor = 0.0
-        self._meas.lock_f = True
-        self._meas.lock_c = True
-        self._sample()
+        self.rehome()
         return self._meas
 
     def _refill(self) -> None:
         """The next BLOCK ticks of floor force on the frame and of interferometer noise."""
+        blk = self._blk
         if self._floor is not None:
             x_g, v_g = self._floor.block()
-            self._blk_x_floor = x_g.tolist()
+            blk[B_X_FLOOR] = x_g
             # the floor drives the frame through its support: k (x_g - x_fr) + c (v_g - v_fr)
-            self._blk_force = (self._k_frame * x_g + self._c_frame * v_g).tolist()
-        self._blk_noise_f = self._noise_f.block().tolist()
-        self._blk_noise_c = self._noise_c.block().tolist()
-        self._bi = 0
+            blk[B_FORCE] = self._k_frame * x_g + self._c_frame * v_g
+        blk[B_NOISE_F] = self._noise_f.block()
+        blk[B_NOISE_C] = self._noise_c.block()
+        self._st[S_BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
         """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused)."""
-        lsb, vmax = self._dac_lsb, self._dac_max
-        if lsb:
-            u_f = round(u_f / lsb) * lsb
-            u_c = round(u_c / lsb) * lsb
-        # the DAC range; the MJCF ctrlrange adds the drivers' own limits
-        ctrl = self._ctrl
-        ctrl[self._a_fine] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
-        ctrl[self._a_coarse] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
-        i = self._bi  # tick n's slot in the current block
-        if self._floor is not None:
-            self._x_floor = self._blk_x_floor[i]
-            self._qfrc_applied[self._i_frame] = self._blk_force[i]
-        if self._friction_on:
-            # static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
-            w = self._v_slip * self._inv_v_stribeck
-            self._frictionloss[self._i_slip] = self._breakaway(self._x_c) * (
-                self._coulomb + self._static_excess * math.exp(-w * w))
-        self._mj_step(self.model, self.data, self._substeps)  # positional: pybind11 keywords cost 0.5 us
-        self.tick += 1
-        i += 1
-        if i == BLOCK:
+        if plant_step(self._ip, self._fp, self._st, self._blk, self._knots, self._qpos, self._qvel,
+                      self._ctrl, self._qfrc_applied, self._frictionloss, u_f, u_c):
             self._refill()
-        else:
-            self._bi = i
-        self._sample()
-        return self._meas
+            sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
+        self.tick += 1
+        return self._measurement()
+
+    def _measurement(self) -> Measurement:
+        """Copy the kernel's last sample into the Measurement object (reused)."""
+        meas, st = self._meas, self._st
+        meas.tick = self.tick
+        meas.x_f, meas.x_c = st.item(S_Y_F), st.item(S_Y_C)
+        meas.lock_f, meas.lock_c = st.item(S_LOCK_F) != 0.0, st.item(S_LOCK_C) != 0.0
+        return meas
 
     def rehome(self) -> None:
         """Re-establish interferometer lock; counts restart from the true positions."""
-        self._meas.lock_f = True
-        self._meas.lock_c = True
-        self._sample()
+        self._st[S_LOCK_F] = self._st[S_LOCK_C] = 1.0
+        sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
+        self._measurement()
 
     def close(self) -> None:
         """Zero the outputs."""
         self._ctrl[:] = 0.0
 
-    # -- sensors and truth ------------------------------------------------------------------
-    def _sample(self) -> None:
-        """Interferometers at the current tick (Sec. 2): noise, quantisation, lock (|v| <= v_max)."""
-        meas, res = self._meas, self._res
-        _, q_slip, q_ps, q_fine, _ = self._qpos.tolist()  # Python floats: cheap arithmetic below
-        _, v_slip, v_ps, v_fine, _ = self._qvel.tolist()
-        x_c = q_slip + q_ps
-        x_f = x_c + q_fine
-        v_c = v_slip + v_ps
-        v_f = v_c + v_fine
-        self._x_c, self._x_f, self._q_fine, self._v_slip = x_c, x_f, q_fine, v_slip
-        meas.tick = self.tick
-        if abs(v_f) > self._v_max:
-            meas.lock_f = False
-        if abs(v_c) > self._v_max:
-            meas.lock_c = False
-        i = self._bi
-        if meas.lock_f:  # a head that lost lock keeps its last count
-            y = x_f + self._blk_noise_f[i]
-            meas.x_f = round(y / res) * res if res else y
-        if meas.lock_c:
-            y = x_c + self._blk_noise_c[i]
-            meas.x_c = round(y / res) * res if res else y
+    # -- kernel access (dsa_mj/fastloop.py) --------------------------------------------------
+    def kernel_args(self) -> tuple:
+        """The arrays :func:`plant_step` runs on, in its argument order (after them: u_f, u_c)."""
+        return (self._ip, self._fp, self._st, self._blk, self._knots, self._qpos, self._qvel, self._ctrl,
+                self._qfrc_applied, self._frictionloss)
 
+    def refill_and_sample(self) -> None:
+        """What the caller of :func:`plant_step` does when it returns True."""
+        self._refill()
+        sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
+
+    # -- sensors and truth ------------------------------------------------------------------
     def true_positions(self) -> tuple[float, float]:
         """(x_f, x_c) true at the current tick, m: the cheap part of ``truth`` for the loop."""
-        return self._x_f, self._x_c
+        return self._st.item(S_X_F), self._st.item(S_X_C)
 
     @property
     def truth(self) -> Truth:
         """Ground truth at the current tick (the object is reused)."""
-        d, t = self.data, self._truth
+        d, t, st = self.data, self._truth, self._st
         qpos, qvel = self._qpos, self._qvel
         t.tick = self.tick
-        t.x_c, t.x_f = self._x_c, self._x_f
+        t.x_c, t.x_f = st.item(S_X_C), st.item(S_X_F)
         t.v_c = float(qvel[self._i_slip] + qvel[self._i_ps])
         t.v_f = t.v_c + float(qvel[self._i_fine])
         t.F_f = self._K_af * float(d.act[self._act_fine])  # coil force now (lag state)
         t.F_c = float(d.actuator_force[self._a_coarse])
         t.d_c = float(d.qfrc_constraint[self._i_slip])
         t.x_frame = float(qpos[self._i_frame])
-        t.x_floor = self._x_floor
+        t.x_floor = st.item(S_X_FLOOR)
         t.u_f = float(self._ctrl[self._a_fine])
         t.u_c = float(self._ctrl[self._a_coarse])
         return t
@@ -251,7 +323,7 @@ class Plant:
     @property
     def fine_at_end_stop(self) -> bool:
         """The lens touches its +-stroke end stop (Sec. 2)."""
-        return abs(self._q_fine) >= self._stroke_touch
+        return abs(self._st.item(S_Q_FINE)) >= self._stroke_touch
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised so far (name -> count); empty when all is well."""
