@@ -34,6 +34,7 @@ from dsa_mj.rig import COARSE_SATURATION_S, Rig, RigStopped
 from dsa_mj.trajectory import Trajectory
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays
+ENGINES = ("auto", "python", "compiled")
 
 #: Signals kept for every tick (SI units): the recorder's default channels, in this order.
 SIGNALS = ("r", "r_c", "x_f_meas", "x_f", "x_c", "xhat_c", "e", "rel", "u_f", "u_c", "sigma",
@@ -121,6 +122,7 @@ def run_loop(
     progress: Any = None,
     progress_every_s: float = 0.5,
     arm: bool = False,
+    engine: str = "auto",
 ) -> LoopResult:
     """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
 
@@ -131,9 +133,15 @@ def run_loop(
     progress: callable(str) for a line every ``progress_every_s`` of simulated time.
     arm: after the reset, arm a rig that has the notion (hw.safety.SupervisedRig: nothing moves
     unless armed); a simulated plant needs no arming.
+    engine: "auto" runs the compiled loop (dsa_mj/fastloop.py, same results bit for bit, ~10x
+    less overhead) when the rig is the simulated Plant, the controller is a fused one of
+    dsa_mj/control/dsa.py and there is no supervisor or per-tick recorder, else this Python loop;
+    "python" always this loop; "compiled" the compiled loop or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     fs = rig.fs
     n_ticks = round(duration_s * fs)
     t = np.arange(n_ticks) / fs  # t = n Ts from the integer tick
@@ -163,62 +171,86 @@ def run_loop(
     sup_filter = supervisor.filter if supervisor is not None else None
     ctrl_step = controller.step
     rig_step = rig.step
+    compiled = False
+    if engine != "python":
+        from dsa_mj import fastloop  # numba kernels: loaded on first use
+
+        compiled = fastloop.eligible(rig, controller, supervisor, append)
+        if engine == "compiled" and not compiled:
+            raise ValueError("engine='compiled' needs the simulated Plant, a controller of "
+                             "dsa_mj.control.dsa, no supervisor and a block recorder (or none)")
     gc_was_enabled = gc.isenabled()
     gc.disable()  # no collector pauses inside the 20 kHz loop
     try:
-        for n in range(n_ticks):
-            if not y.lock_f:
-                reason, message = StopReason.LOCK_LOSS, f"control interferometer lost lock at tick {n}"
-                break
-            r = r_list[n]
-            x_f_meas = y.x_f
-            try:
-                u_f, u_c = ctrl_step(x_f_meas, r, rd_list[n], rdd_list[n])
-            except ValueError as e:
-                reason, message = StopReason.NON_FINITE, str(e)
-                break
-            ok = 1.0
-            if sup_filter is not None:
-                u_f, u_c = sup_filter(n, y, u_f, u_c)
-                if supervisor.tripped:
-                    ok = 0.0
-            if true_positions is not None:
-                x_f, x_c = true_positions()
-                rel = x_f - x_c
-            else:  # a lab rig: the two interferometers are the truth there is
-                x_f, x_c = x_f_meas, y.x_c
-                rel = x_f - x_c
-            row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
-                   controller.sigma, 1.0 if y.lock_f else 0.0, ok)
-            rows.append(row)
-            if append is not None:
-                append(n, row)
-            if len(rows) == CHUNK:
-                block = np.array(rows)
-                rows.clear()
-                out[:, done:done + CHUNK] = block.T
-                if block_rec is not None:
-                    block_rec.append_block(done, block)
-                done += CHUNK
-            if ok == 0.0:
-                rig_step(u_f, u_c)  # the zeroed command reaches the rig
-                reason, message = StopReason.SUPERVISOR_TRIP, str(getattr(supervisor, "trip", ""))
-                break
-            if abs(u_c) >= sat_limit:
-                sat_ticks += 1
-                if sat_ticks > sat_ticks_max:
-                    reason = StopReason.FORCE_SATURATION
-                    message = f"|F_c| at {limits.F_max_N:g} N for {sat_ticks / fs * 1e3:.1f} ms at tick {n}"
+        if compiled:
+            def on_segment(a: int, b: int) -> None:
+                nonlocal done
+                if block_rec is not None and b > a:
+                    block_rec.append_block(a, out[:, a:b].T)
+                done = b
+                if progress is not None and b % every == 0 and b > 0:
+                    progress(f"t = {b / fs:.2f} / {duration_s:.2f} s")
+
+            code, n, u_f, u_c = fastloop.run(
+                rig, controller, (r_arr, rd_arr, rdd_arr), out, stroke_touch=rig._stroke_touch,
+                sat_limit=sat_limit, sat_ticks_max=sat_ticks_max, segment_ticks=every, on_segment=on_segment)
+            reason, message = _compiled_stop(code, n, (u_f, u_c), rig, controller,
+                                             (r_list, rd_list, rdd_list), limits, fs, sat_ticks_max)
+        else:
+            for n in range(n_ticks):
+                if not y.lock_f:
+                    reason, message = StopReason.LOCK_LOSS, f"control interferometer lost lock at tick {n}"
                     break
-            else:
-                sat_ticks = 0
-            y = rig_step(u_f, u_c)
-            hit = at_end_stop.fget(rig) if at_end_stop is not None else abs(y.x_f - y.x_c) >= limits.stroke_m
-            if hit:
-                reason, message = StopReason.END_STOP, f"fine actuator at its end stop at tick {n + 1}"
-                break
-            if progress is not None and (n + 1) % every == 0:
-                progress(f"t = {(n + 1) / fs:.2f} / {duration_s:.2f} s")
+                r = r_list[n]
+                x_f_meas = y.x_f
+                try:
+                    u_f, u_c = ctrl_step(x_f_meas, r, rd_list[n], rdd_list[n])
+                except ValueError as e:
+                    reason, message = StopReason.NON_FINITE, str(e)
+                    break
+                ok = 1.0
+                if sup_filter is not None:
+                    u_f, u_c = sup_filter(n, y, u_f, u_c)
+                    if supervisor.tripped:
+                        ok = 0.0
+                if true_positions is not None:
+                    x_f, x_c = true_positions()
+                    rel = x_f - x_c
+                else:  # a lab rig: the two interferometers are the truth there is
+                    x_f, x_c = x_f_meas, y.x_c
+                    rel = x_f - x_c
+                row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
+                       controller.sigma, 1.0 if y.lock_f else 0.0, ok)
+                rows.append(row)
+                if append is not None:
+                    append(n, row)
+                if len(rows) == CHUNK:
+                    block = np.array(rows)
+                    rows.clear()
+                    out[:, done:done + CHUNK] = block.T
+                    if block_rec is not None:
+                        block_rec.append_block(done, block)
+                    done += CHUNK
+                if ok == 0.0:
+                    rig_step(u_f, u_c)  # the zeroed command reaches the rig
+                    reason, message = StopReason.SUPERVISOR_TRIP, str(getattr(supervisor, "trip", ""))
+                    break
+                if abs(u_c) >= sat_limit:
+                    sat_ticks += 1
+                    if sat_ticks > sat_ticks_max:
+                        reason = StopReason.FORCE_SATURATION
+                        held_ms = sat_ticks / fs * 1e3
+                        message = f"|F_c| at {limits.F_max_N:g} N for {held_ms:.1f} ms at tick {n}"
+                        break
+                else:
+                    sat_ticks = 0
+                y = rig_step(u_f, u_c)
+                if (at_end_stop.fget(rig) if at_end_stop is not None
+                        else abs(y.x_f - y.x_c) >= limits.stroke_m):
+                    reason, message = StopReason.END_STOP, f"fine actuator at its end stop at tick {n + 1}"
+                    break
+                if progress is not None and (n + 1) % every == 0:
+                    progress(f"t = {(n + 1) / fs:.2f} / {duration_s:.2f} s")
     except RigStopped as e:  # the rig's own supervisor tripped (hardware mode)
         reason, message = StopReason.SUPERVISOR_TRIP, str(e)
     except KeyboardInterrupt:
@@ -238,3 +270,27 @@ def run_loop(
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: out[i, :ticks] for i, name in enumerate(SIGNALS)}
     return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals)
+
+
+def _compiled_stop(code: int, n: int, u: tuple[float, float], rig: Any, controller: Any,
+                   refs: tuple[list, ...], limits: LoopLimits, fs: float,
+                   sat_ticks_max: int) -> tuple[StopReason, str]:
+    """The stop reason and message of the compiled loop at tick n, worded as the Python loop's."""
+    from dsa_mj import fastloop
+    from dsa_mj.control.dsa import _bad_input, _bad_output
+
+    if code == fastloop.SEGMENT_DONE:
+        return StopReason.COMPLETED, ""
+    if code == fastloop.END_STOP:
+        return StopReason.END_STOP, f"fine actuator at its end stop at tick {n}"
+    if code == fastloop.LOCK_LOSS:
+        return StopReason.LOCK_LOSS, f"control interferometer lost lock at tick {n}"
+    if code == fastloop.FORCE_SATURATION:
+        return StopReason.FORCE_SATURATION, (
+            f"|F_c| at {limits.F_max_N:g} N for {(sat_ticks_max + 1) / fs * 1e3:.1f} ms at tick {n}")
+    if code == fastloop.BAD_INPUT:
+        r, r_d, r_dd = (ref[n] for ref in refs)
+        return StopReason.NON_FINITE, str(_bad_input(controller.n, rig.measurement().x_f, r, r_d, r_dd))
+    if code == fastloop.BAD_OUTPUT:
+        return StopReason.NON_FINITE, str(_bad_output(controller.n, *u))
+    raise AssertionError(f"unknown compiled-loop code {code}")

@@ -266,10 +266,10 @@ class Plant:
             self._refill()
             sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
         self.tick += 1
-        return self._measurement()
+        return self.measurement()
 
-    def _measurement(self) -> Measurement:
-        """Copy the kernel's last sample into the Measurement object (reused)."""
+    def measurement(self) -> Measurement:
+        """y at the current tick: the kernel's last sample in the Measurement object (reused)."""
         meas, st = self._meas, self._st
         meas.tick = self.tick
         meas.x_f, meas.x_c = st.item(S_Y_F), st.item(S_Y_C)
@@ -280,7 +280,7 @@ class Plant:
         """Re-establish interferometer lock; counts restart from the true positions."""
         self._st[S_LOCK_F] = self._st[S_LOCK_C] = 1.0
         sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
-        self._measurement()
+        self.measurement()
 
     def close(self) -> None:
         """Zero the outputs."""

@@ -1,0 +1,123 @@
+"""The 20 kHz loop of dsa_mj/loop.py compiled (numba), for the simulated plant and the fused controllers.
+
+``run_loop`` uses it on its own when it can (``engine="auto"``): the rig is a
+:class:`dsa_mj.plant.Plant`, the controller is one of dsa_mj/control/dsa.py (it carries the
+fused ``coef`` / ``state`` arrays), and there is no supervisor and no per-tick recorder. Everything
+else (the hardware, custom Python controllers) runs the Python loop. Both loops run the same
+kernels (the plant's :func:`~dsa_mj.plant.plant_step`, the controllers' :func:`~dsa_mj.control.fused.step`)
+in the same order with the same stop rules, so their results agree bit for bit
+(tests/test_fastloop.py); this file only moves the per-tick bookkeeping out of the interpreter.
+
+Per tick n, as the timing contract of dsa_mj/loop.py: stop if the lens touched its end stop in
+the last step or the interferometer lost lock; u[n] = controller(y[n], r[n]); the row of
+:data:`dsa_mj.loop.SIGNALS` for tick n; stop on a too long coarse saturation; apply u[n], y[n+1].
+The compiled part returns to Python at the end of every segment (progress, recording) and when
+the plant's per-block noise and floor arrays are used up (the plant refills them in Python).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dsa_mj.control import fused
+from dsa_mj.loop import SIGNALS
+from dsa_mj.plant import S_LOCK_F, S_Q_FINE, S_X_C, S_X_F, S_Y_F, plant_step
+
+# what a segment returns
+SEGMENT_DONE, REFILL, END_STOP, LOCK_LOSS, BAD_INPUT, BAD_OUTPUT, FORCE_SATURATION = range(7)
+# loop state carried across segments
+L_SAT_TICKS, N_LOOP_STATE = range(2)
+
+(R_R, R_R_C, R_X_F_MEAS, R_X_F, R_X_C, R_XHAT_C, R_E, R_REL, R_U_F, R_U_C, R_SIGMA, R_LOCK_F,
+ R_SUPERVISOR_OK) = (SIGNALS.index(name) for name in (
+    "r", "r_c", "x_f_meas", "x_f", "x_c", "xhat_c", "e", "rel", "u_f", "u_c", "sigma", "lock_f",
+    "supervisor_ok"))
+
+
+@njit(cache=True)
+def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss,
+                r_arr, rd_arr, rdd_arr, out, ls, n0, n1, stroke_touch, sat_limit, sat_ticks_max):
+    """Ticks n0 <= n < n1 of the closed loop; returns (code, n, u_f, u_c).
+
+    coef, cst: the controller's coefficients and state; ip ... frictionloss: the plant's kernel
+    arrays (Plant.kernel_args()); r_arr, rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2);
+    out: (len(SIGNALS), ticks) rows written for every tick run; ls: loop state.
+    code SEGMENT_DONE (n = n1) or REFILL (n = the next tick: the plant must refill, then sample):
+    continue from n. Any other code stops the run at tick n; ticks < n are in ``out``, except for
+    FORCE_SATURATION, where tick n is too (as in the Python loop). u_f, u_c: the command of the
+    stopping tick, for the message of BAD_OUTPUT.
+    """
+    for n in range(n0, n1):
+        if n > 0 and abs(st[S_Q_FINE]) >= stroke_touch:  # the last step touched the end stop
+            return END_STOP, n, 0.0, 0.0
+        if st[S_LOCK_F] == 0.0:
+            return LOCK_LOSS, n, 0.0, 0.0
+        x_f_meas = st[S_Y_F]
+        r = r_arr[n]
+        status, u_f, u_c = fused.step(coef, cst, x_f_meas, r, rd_arr[n], rdd_arr[n])
+        if status == fused.BAD_INPUT:
+            return BAD_INPUT, n, 0.0, 0.0
+        if status == fused.BAD_OUTPUT:
+            return BAD_OUTPUT, n, u_f, u_c
+        x_f, x_c = st[S_X_F], st[S_X_C]
+        out[R_R, n] = r
+        out[R_R_C, n] = cst[fused.R_C]
+        out[R_X_F_MEAS, n] = x_f_meas
+        out[R_X_F, n] = x_f
+        out[R_X_C, n] = x_c
+        out[R_XHAT_C, n] = cst[fused.XC]
+        out[R_E, n] = r - x_f_meas
+        out[R_REL, n] = x_f - x_c
+        out[R_U_F, n] = u_f
+        out[R_U_C, n] = u_c
+        out[R_SIGMA, n] = cst[fused.SIGMA]
+        out[R_LOCK_F, n] = 1.0
+        out[R_SUPERVISOR_OK, n] = 1.0
+        if abs(u_c) >= sat_limit:
+            ls[L_SAT_TICKS] += 1.0
+            if ls[L_SAT_TICKS] > sat_ticks_max:
+                return FORCE_SATURATION, n, u_f, u_c
+        else:
+            ls[L_SAT_TICKS] = 0.0
+        if plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
+            return REFILL, n + 1, u_f, u_c
+    return SEGMENT_DONE, n1, 0.0, 0.0
+
+
+def eligible(rig, controller, supervisor, per_tick_recorder) -> bool:
+    """Can the compiled loop run this? (a Plant, a fused controller, no supervisor or per-tick recorder)"""
+    return (hasattr(rig, "kernel_args") and hasattr(controller, "coef") and hasattr(controller, "state")
+            and supervisor is None and per_tick_recorder is None)
+
+
+def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat_ticks_max: int,
+        segment_ticks: int, on_segment) -> tuple[int, int, float, float]:
+    """The whole run in compiled segments of at most ``segment_ticks``; returns (code, n, u_f, u_c).
+
+    plant: a reset Plant; controller: a reset fused controller; refs: (r, r', r'') per tick as
+    contiguous float arrays; out: (len(SIGNALS), ticks). ``on_segment(a, b)`` is called after
+    every segment with the ticks [a, b) it completed (recording, progress); it may raise
+    KeyboardInterrupt. Codes as :func:`run_segment`; SEGMENT_DONE at the end means completed.
+    """
+    r_arr, rd_arr, rdd_arr = refs
+    n_ticks = r_arr.shape[0]
+    ls = np.zeros(N_LOOP_STATE)
+    args = plant.kernel_args()
+    n = 0
+    while n < n_ticks:
+        n1 = min(n + segment_ticks, n_ticks)
+        code, n_next, u_f, u_c = run_segment(controller.coef, controller.state, *args, r_arr, rd_arr, rdd_arr,
+                                             out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
+        done = n_next + 1 if code == FORCE_SATURATION else n_next
+        if code == REFILL:
+            plant.refill_and_sample()
+        plant.tick = n_next  # the plant stepped every tick before n_next
+        plant.measurement()  # its Measurement object shows y[n_next], as after Plant.step
+        on_segment(n, done)
+        if code not in (SEGMENT_DONE, REFILL):
+            return code, n_next, u_f, u_c
+        n = n_next
+    if n_ticks and plant.fine_at_end_stop:  # the last step touched the end stop
+        return END_STOP, n_ticks, 0.0, 0.0
+    return SEGMENT_DONE, n_ticks, 0.0, 0.0
