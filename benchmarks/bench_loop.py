@@ -1,17 +1,22 @@
 """Speed of the full DSA closed loop against the physics it steps (issue: speed).
 
-Run: ``python -m benchmarks.bench_loop [--reps 5] [--seconds 2.5] [--memory]``.
+Run: ``python -m benchmarks.bench_loop [--reps 5] [--seconds 2.5] [--memory] [--substeps]``.
 
 For the full loop (SMC + Kalman + PID + feedforward, friction, floor vibration, frame mode, sensor
 models) on Tr2 for ``--seconds`` of rig time it prints, as median and spread (min-max) over
 ``--reps`` repetitions measured in this one run (the machine is shared and noisy, so compare
 ratios, not absolute numbers across runs):
 
-* bare physics: us per tick of ``mj_step`` alone, same model and substeps, driven by the same
-  floor forcing and friction (the work MuJoCo does in the loop);
-* controller step alone; the full loop without and with recording;
-* real-time factor (simulated s per wall s) and the overhead ratio full loop / bare physics;
-* with ``--memory``: peak resident memory of a 60 s run with recording (in a child process).
+* bare physics: us per tick of ``mj_step`` alone (the rig's substeps), called from compiled code
+  (the floor force rewritten each tick, as the loop does), and from Python through the bindings;
+* the controller step called from Python; the full loop in the Python engine (what a custom
+  controller or the lab rig runs) and in the compiled engine (dsa_mj/fastloop.py, the default for
+  the simulated rig), without and with recording;
+* real-time factor (simulated s per wall s) and the overhead ratio full loop / bare physics
+  (compiled engine with recording over compiled ``mj_step``);
+* with ``--memory``: peak resident memory of a 60 s run with recording (in a child process);
+* with ``--substeps``: the trade-off for 1, 2, 4 substeps per tick: fidelity of u_f -> x_f
+  (benchmarks/bench_fidelity.py) beside the speed of the physics and of the full loop.
 """
 
 from __future__ import annotations
@@ -22,36 +27,51 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
 import numpy as np
+from numba import njit
 
+from dsa_mj import mjc
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant
+from dsa_mj.plant import B_FORCE, I_DATA, I_MODEL, I_SUBSTEPS, Q_FRAME, Plant
 from dsa_mj.record import Recorder
 from dsa_mj.trajectory import tr2
 
 
+@njit(cache=True)
+def _step_only(ip, blk, qfrc_applied, ticks):
+    for n in range(ticks):
+        qfrc_applied[Q_FRAME] = blk[B_FORCE, n % blk.shape[1]]
+        for _ in range(ip[I_SUBSTEPS]):
+            mjc.mj_step(ip[I_MODEL], ip[I_DATA])
+
+
 def bare_physics_us(rig: RigParams, ticks: int) -> float:
-    """mj_step (the rig's substeps) per tick, with the floor force and friction rewritten each tick."""
+    """mj_step (the rig's substeps) per tick from compiled code, with the floor force each tick."""
     plant = Plant(rig, seed=0)
-    m, d = plant.model, plant.data
-    floor = plant._floor
-    fm = plant.friction_map
-    i_frame, i_slip = plant._i_frame, plant._i_slip
-    k, c = plant._k_frame, plant._c_frame
-    nstep = rig.substeps
-    qfrc, fl = d.qfrc_applied, m.dof_frictionloss
+    ip, _, _, blk = plant.kernel_args()[:4]
+    _step_only(ip, blk, plant.data.qfrc_applied, 1)  # compiled (or loaded) before timing
+    t0 = time.perf_counter()
+    _step_only(ip, blk, plant.data.qfrc_applied, ticks)
+    return (time.perf_counter() - t0) / ticks * 1e6
+
+
+def bare_physics_python_us(rig: RigParams, ticks: int) -> float:
+    """mujoco.mj_step(m, d, substeps) per tick through the Python bindings, same floor forcing."""
+    plant = Plant(rig, seed=0)
+    m, d, nstep = plant.model, plant.data, rig.substeps
+    force = plant.kernel_args()[3][B_FORCE].tolist()
+    qfrc = d.qfrc_applied
     step = mujoco.mj_step
     t0 = time.perf_counter()
-    for _ in range(ticks):
-        x_g, v_g = floor.next()
-        qfrc[i_frame] = k * x_g + c * v_g
-        fl[i_slip] = fm.breakaway_N(0.0)
+    for n in range(ticks):
+        qfrc[Q_FRAME] = force[n % len(force)]
         step(m, d, nstep)
     return (time.perf_counter() - t0) / ticks * 1e6
 
@@ -67,19 +87,21 @@ def controller_us(ticks: int) -> float:
     return (time.perf_counter() - t0) / ticks * 1e6
 
 
-def loop_us(rig: RigParams, seconds: float, record_dir: Path | None) -> float:
+def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str = "compiled") -> float:
+    """Full closed loop on Tr2 per tick, us (``engine`` of run_loop; recording to ``record_dir``)."""
     plant = Plant(rig, seed=0)
     ctrl = DSAController(make_design())
     traj = tr2(t0_s=0.2)
     limits = LoopLimits.from_rig(rig)
     ticks = round(seconds * rig.fs_hz)
+    run_loop(plant, ctrl, traj, 0.01, limits, engine=engine)  # kernels compiled (or loaded) first
     if record_dir is None:
         t0 = time.perf_counter()
-        run_loop(plant, ctrl, traj, seconds, limits)
+        run_loop(plant, ctrl, traj, seconds, limits, engine=engine)
         return (time.perf_counter() - t0) / ticks * 1e6
     t0 = time.perf_counter()
     with Recorder(record_dir, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
-        run_loop(plant, ctrl, traj, seconds, limits, recorder=rec.run("tr2"))
+        run_loop(plant, ctrl, traj, seconds, limits, recorder=rec.run("tr2"), engine=engine)
     return (time.perf_counter() - t0) / ticks * 1e6
 
 
@@ -98,37 +120,65 @@ def _fmt(values: list[float]) -> str:
     return f"{statistics.median(values):8.2f}  ({min(values):.2f} - {max(values):.2f})"
 
 
+def substep_tradeoff(seconds: float) -> None:
+    """Fidelity and speed for 1, 2, 4 substeps per tick (one repetition each)."""
+    from benchmarks.bench_fidelity import fidelity
+
+    rig0 = RigParams.default()
+    ts_us = 1e6 / rig0.fs_hz
+    print("\nsubsteps trade-off (fidelity test: <= 0.15 dB, <= 3.5 deg to 2 kHz; one repetition)")
+    print("substeps  max|dB|  max|deg|  physics us/tick  loop+rec us/tick  RTF   ratio")
+    with tempfile.TemporaryDirectory() as tmp:
+        for sub in (1, 2, 4):
+            rig = replace(rig0, substeps=sub)
+            dm, dp, _ = fidelity(sub)
+            bare = bare_physics_us(rig, round(seconds * rig.fs_hz))
+            loop = loop_us(rig, seconds, Path(tmp) / f"s{sub}")
+            print(f"{sub:8d}  {dm:7.3f}  {dp:8.2f}  {bare:15.2f}  {loop:16.2f}  {ts_us / loop:4.2f}  "
+                  f"{loop / bare:5.2f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--seconds", type=float, default=2.5, help="rig time per repetition, s")
     p.add_argument("--memory", action="store_true", help="also measure a 60 s run's peak memory")
+    p.add_argument("--substeps", action="store_true", help="also show the substep trade-off")
     a = p.parse_args(argv)
+    if a.reps < 1 or not a.seconds > 0:
+        p.error("--reps must be >= 1 and --seconds > 0")
     rig = RigParams.default()
     ticks = round(a.seconds * rig.fs_hz)
-    rows: dict[str, list[float]] = {k: [] for k in ("bare", "ctrl", "loop", "loop_rec")}
+    names = ("bare", "bare_py", "ctrl", "loop_py", "loop", "loop_rec")
+    rows: dict[str, list[float]] = {k: [] for k in names}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(a.reps):
             rows["bare"].append(bare_physics_us(rig, ticks))
+            rows["bare_py"].append(bare_physics_python_us(rig, ticks))
             rows["ctrl"].append(controller_us(ticks))
+            rows["loop_py"].append(loop_us(rig, a.seconds, None, engine="python"))
             rows["loop"].append(loop_us(rig, a.seconds, None))
             rows["loop_rec"].append(loop_us(rig, a.seconds, Path(tmp) / f"r{i}"))
     ts_us = 1e6 / rig.fs_hz
     print(f"full DSA loop on Tr2, {a.seconds:g} s of rig time, {rig.substeps} substeps, {a.reps} repetitions")
-    print("                                   median   (min - max)")
-    print(f"bare physics (mj_step) us/tick   {_fmt(rows['bare'])}")
-    print(f"controller step us/tick          {_fmt(rows['ctrl'])}")
-    print(f"full loop, no recording us/tick  {_fmt(rows['loop'])}")
-    print(f"full loop, recording us/tick     {_fmt(rows['loop_rec'])}")
+    print("                                        median   (min - max)")
+    print(f"bare physics, compiled mj_step us/tick {_fmt(rows['bare'])}")
+    print(f"bare physics, Python mj_step us/tick   {_fmt(rows['bare_py'])}")
+    print(f"controller step from Python us/tick    {_fmt(rows['ctrl'])}")
+    print(f"full loop, Python engine us/tick       {_fmt(rows['loop_py'])}")
+    print(f"full loop, compiled us/tick            {_fmt(rows['loop'])}")
+    print(f"full loop, compiled + recording        {_fmt(rows['loop_rec'])}")
     rtf = [ts_us / x for x in rows["loop_rec"]]
     ratio = [loop / bare for loop, bare in zip(rows["loop_rec"], rows["bare"], strict=True)]
     rec_cost = [r / n - 1 for r, n in zip(rows["loop_rec"], rows["loop"], strict=True)]
-    print(f"real-time factor (with rec.)     {_fmt(rtf)}   target >= 5")
-    print(f"overhead ratio loop/physics      {_fmt(ratio)}   target <= 1.5")
-    print(f"recording cost (fraction)        {_fmt(rec_cost)}   target <= 0.10")
-    print(f"physics alone caps the RTF at    {ts_us / statistics.median(rows['bare']):8.2f}")
+    print(f"real-time factor (compiled + rec.)     {_fmt(rtf)}   target >= 5")
+    print(f"overhead ratio loop+rec / physics      {_fmt(ratio)}   target <= 1.5")
+    print(f"recording cost (fraction)              {_fmt(rec_cost)}   target <= 0.10")
+    print(f"physics alone caps the RTF at          {ts_us / statistics.median(rows['bare']):8.2f}")
     if a.memory:
-        print(f"peak memory, 60 s with recording {peak_memory_mib(60.0):8.1f} MiB   target < 1024")
+        print(f"peak memory, 60 s with recording       {peak_memory_mib(60.0):8.1f} MiB   target < 1024")
+    if a.substeps:
+        substep_tradeoff(a.seconds)
 
 
 if __name__ == "__main__":

@@ -21,8 +21,9 @@ import numpy as np
 from numba import njit
 
 from dsa_mj.control import fused
+from dsa_mj.control.dsa import FusedController
 from dsa_mj.loop import SIGNALS
-from dsa_mj.plant import S_LOCK_F, S_Q_FINE, S_X_C, S_X_F, S_Y_F, plant_step
+from dsa_mj.plant import S_LOCK_F, S_Q_FINE, S_X_C, S_X_F, S_Y_F, Plant, plant_step
 
 # what a segment returns
 SEGMENT_DONE, REFILL, END_STOP, LOCK_LOSS, BAD_INPUT, BAD_OUTPUT, FORCE_SATURATION = range(7)
@@ -86,9 +87,14 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
 
 
 def eligible(rig, controller, supervisor, per_tick_recorder) -> bool:
-    """Can the compiled loop run this? (a Plant, a fused controller, no supervisor or per-tick recorder)"""
-    return (hasattr(rig, "kernel_args") and hasattr(controller, "coef") and hasattr(controller, "state")
-            and supervisor is None and per_tick_recorder is None)
+    """Can the compiled loop run this exactly as the Python loop would?
+
+    Only the simulated Plant and the fused controllers with their own, unpatched step (a subclass
+    or wrapper that changes either runs in the Python loop), no supervisor, no per-tick recorder.
+    """
+    plant_ok = isinstance(rig, Plant) and type(rig).step is Plant.step
+    ctrl_ok = isinstance(controller, FusedController) and getattr(controller.step, "fused", False)
+    return plant_ok and ctrl_ok and supervisor is None and per_tick_recorder is None
 
 
 def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat_ticks_max: int,

@@ -185,15 +185,22 @@ def run_loop(
         if compiled:
             def on_segment(a: int, b: int) -> None:
                 nonlocal done
-                if block_rec is not None and b > a:
-                    block_rec.append_block(a, out[:, a:b].T)
-                done = b
+                done = b  # ticks in ``out``; the recorder gets them in blocks of CHUNK
                 if progress is not None and b % every == 0 and b > 0:
                     progress(f"t = {b / fs:.2f} / {duration_s:.2f} s")
+                if block_rec is not None and b - recorded[0] >= CHUNK:
+                    block_rec.append_block(recorded[0], out[:, recorded[0]:b].T)
+                    recorded[0] = b
 
-            code, n, u_f, u_c = fastloop.run(
-                rig, controller, (r_arr, rd_arr, rdd_arr), out, stroke_touch=rig._stroke_touch,
-                sat_limit=sat_limit, sat_ticks_max=sat_ticks_max, segment_ticks=every, on_segment=on_segment)
+            recorded = [0]  # ticks already handed to the recorder
+            try:
+                code, n, u_f, u_c = fastloop.run(
+                    rig, controller, (r_arr, rd_arr, rdd_arr), out, stroke_touch=rig._stroke_touch,
+                    sat_limit=sat_limit, sat_ticks_max=sat_ticks_max,
+                    segment_ticks=CHUNK if progress is None else min(every, CHUNK), on_segment=on_segment)
+            finally:  # whatever stopped it, the recorder gets every tick in ``out``
+                if block_rec is not None and done > recorded[0]:
+                    block_rec.append_block(recorded[0], out[:, recorded[0]:done].T)
             reason, message = _compiled_stop(code, n, (u_f, u_c), rig, controller,
                                              (r_list, rd_list, rdd_list), limits, fs, sat_ticks_max)
         else:

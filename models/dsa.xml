@@ -24,7 +24,12 @@
        0.06 dB / 2.5 deg of the exact sampled-data model to 2 kHz; 1 substep does not).
        noslip removes the soft-constraint creep of MuJoCo's dry friction (stick must be stick). -->
   <option timestep="2.5e-05" integrator="implicitfast" gravity="0 0 0"
-          noslip_iterations="10" noslip_tolerance="1e-10"/>
+          noslip_iterations="10" noslip_tolerance="1e-10">
+    <!-- speed only (benchmarks/bench_loop.py), results bit-identical: the rig has no geoms (no
+         collisions to detect) and one constraint (the bearing's dry friction; the end stop when
+         touched), so island discovery is pure cost: 5.1 -> 4.5 us per mj_step -->
+    <flag contact="disable" island="disable"/>
+  </option>
 
   <custom>
     <!-- Sec. 2: rapid-prototyping target, fs = 20 kHz -->

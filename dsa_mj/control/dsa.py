@@ -86,7 +86,7 @@ def _check_x0(x_f0: float) -> float:
     return x_f0
 
 
-class _Controller:
+class FusedController:
     """Common interface: ``reset(x_f0)``, ``step(x_f, r, r_d, r_dd) -> (u_f, u_c)``, recorded floats.
 
     ``coef`` (the folded design) and ``state`` (float arrays, slots of dsa_mj.control.fused) are
@@ -108,6 +108,7 @@ class _Controller:
                 raise _bad_input(n, x_f, r, r_d, r_dd) if status == BAD_INPUT else _bad_output(n, u_f, u_c)
             return u_f, u_c
 
+        step.fused = True  # the compiled loop may run the kernel in its place (dsa_mj/fastloop.py)
         self.step = step  # instance attribute: no method binding per tick
 
     def reset(self, x_f0: float = 0.0) -> None:
@@ -128,7 +129,7 @@ class _Controller:
     u_c = property(lambda self: self.state.item(U_C_PREV), doc="coarse command applied, V")
 
 
-class DSAController(_Controller):
+class DSAController(FusedController):
     """Fig. 12(a): tamed PID + feedforward + decoupling on the fine actuator, SMC on the coarse one.
 
     ``step(x_f, r, r_d, r_dd)``: measured x_f (m), reference r, r', r'' (m, m/s, m/s^2) at tick n
@@ -138,7 +139,7 @@ class DSAController(_Controller):
     _sliding_mode = True
 
 
-class BenchmarkController(_Controller):
+class BenchmarkController(FusedController):
     """Fig. 12(b): the same fine part; master-slave lead-lag with feedforward on the coarse actuator.
 
     ``step(x_f, r, r_d, r_dd)`` as :class:`DSAController`; ``sigma`` stays 0 (no sliding surface).
