@@ -17,6 +17,8 @@ the plant's per-block noise and floor arrays are used up (the plant refills them
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
+
 import numpy as np
 from numba import njit
 
@@ -36,7 +38,7 @@ L_SAT_TICKS, N_LOOP_STATE = range(2)
     "supervisor_ok"))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: the recorder's thread works meanwhile
 def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss,
                 r_arr, rd_arr, rdd_arr, out, ls, n0, n1, stroke_touch, sat_limit, sat_ticks_max):
     """Ticks n0 <= n < n1 of the closed loop; returns (code, n, u_f, u_c).
@@ -84,6 +86,47 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
         if plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
             return REFILL, n + 1, u_f, u_c
     return SEGMENT_DONE, n1, 0.0, 0.0
+
+
+class RecorderHandoff:
+    """Hands the loop's finished ticks to a block recorder (``append_block``) in a worker thread.
+
+    The compiled segments release the GIL, so the recorder converts and sends block k while the
+    loop computes block k+1 (on a second core). One block at a time, in tick order; an error of
+    the recorder is raised in the loop's thread at the next hand-over or at ``finish``.
+    ``recorder`` None: does nothing.
+    """
+
+    def __init__(self, recorder, out: np.ndarray, chunk: int):
+        self.recorder, self.out, self.chunk = recorder, out, chunk
+        self.handed = 0  # ticks handed over so far
+        self._pending: Future | None = None
+        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="dsa-mj-record")
+                      if recorder is not None else None)
+
+    def _hand(self, done: int) -> None:
+        if self._pending is not None:
+            self._pending.result()  # in order, and the recorder's error surfaces here
+            self._pending = None
+        a, self.handed = self.handed, done
+        self._pending = self._pool.submit(self.recorder.append_block, a, self.out[:, a:done].T)
+
+    def offer(self, done: int) -> None:
+        """Ticks < ``done`` are final; hand them over once a chunk has gathered."""
+        if self._pool is not None and done - self.handed >= self.chunk:
+            self._hand(done)
+
+    def finish(self, done: int) -> None:
+        """Hand over the rest and wait until the recorder has every tick < ``done``."""
+        if self._pool is None:
+            return
+        try:
+            if done > self.handed:
+                self._hand(done)
+            if self._pending is not None:
+                self._pending.result()
+        finally:
+            self._pool.shutdown(wait=True)
 
 
 def eligible(rig, controller, supervisor, per_tick_recorder) -> bool:

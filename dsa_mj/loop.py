@@ -183,24 +183,22 @@ def run_loop(
     gc.disable()  # no collector pauses inside the 20 kHz loop
     try:
         if compiled:
+            handoff = fastloop.RecorderHandoff(block_rec, out, CHUNK)
+
             def on_segment(a: int, b: int) -> None:
                 nonlocal done
-                done = b  # ticks in ``out``; the recorder gets them in blocks of CHUNK
+                done = b  # ticks in ``out``
+                handoff.offer(b)
                 if progress is not None and b % every == 0 and b > 0:
                     progress(f"t = {b / fs:.2f} / {duration_s:.2f} s")
-                if block_rec is not None and b - recorded[0] >= CHUNK:
-                    block_rec.append_block(recorded[0], out[:, recorded[0]:b].T)
-                    recorded[0] = b
 
-            recorded = [0]  # ticks already handed to the recorder
             try:
                 code, n, u_f, u_c = fastloop.run(
                     rig, controller, (r_arr, rd_arr, rdd_arr), out, stroke_touch=rig._stroke_touch,
                     sat_limit=sat_limit, sat_ticks_max=sat_ticks_max,
                     segment_ticks=CHUNK if progress is None else min(every, CHUNK), on_segment=on_segment)
             finally:  # whatever stopped it, the recorder gets every tick in ``out``
-                if block_rec is not None and done > recorded[0]:
-                    block_rec.append_block(recorded[0], out[:, recorded[0]:done].T)
+                handoff.finish(done)
             reason, message = _compiled_stop(code, n, (u_f, u_c), rig, controller,
                                              (r_list, rd_list, rdd_list), limits, fs, sat_ticks_max)
         else:
