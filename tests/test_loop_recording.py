@@ -55,3 +55,23 @@ def test_a_run_that_raises_keeps_every_tick_and_the_fault(tmp_path, monkeypatch)
     data = read_recording(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(data["tr2/tick"], np.arange(777))
     assert any("controller bug" in str(e) for e in read_events(tmp_path / "recording.rrd"))
+
+
+def test_an_interrupted_compiled_run_records_every_tick_it_kept(tmp_path, monkeypatch):
+    monkeypatch.setattr(loop, "CHUNK", 300)
+    calls = []
+
+    def progress(line):  # Ctrl-C arrives during the third progress report
+        calls.append(line)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+
+    with Recorder(tmp_path, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
+        res = run_loop(Plant(RIG, seed=2), DSAController(make_design(rig=RIG)), tr2(t0_s=0.0), 0.1,
+                       LoopLimits.from_rig(RIG), recorder=rec.run("tr2"), progress=progress,
+                       progress_every_s=0.01, engine="compiled")
+    assert res.reason is loop.StopReason.INTERRUPTED and res.ticks == 3 * 200
+    data = read_recording(tmp_path / "recording.rrd")
+    np.testing.assert_array_equal(data["tr2/tick"], np.arange(res.ticks))
+    for name in SIGNALS:
+        np.testing.assert_array_equal(data[f"tr2/{name}"], res[name], err_msg=name)
