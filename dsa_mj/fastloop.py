@@ -17,7 +17,9 @@ the plant's per-block noise and floor arrays are used up (the plant refills them
 
 from __future__ import annotations
 
+import hashlib
 from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -86,6 +88,32 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
         if plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
             return REFILL, n + 1, u_f, u_c
     return SEGMENT_DONE, n1, 0.0, 0.0
+
+
+def _flush_stale_cache() -> None:
+    """Recompile ``run_segment`` when a file it inlines changed (numba checks only this file).
+
+    numba's on-disk cache is keyed to the source of the file that defines a function; the kernels
+    and slot constants that ``run_segment`` inlines live in other files. A digest of all of them
+    is kept beside the cache: when it differs, the cached machine code is discarded.
+    """
+    here = Path(__file__).resolve().parent
+    sources = [here / name for name in ("fastloop.py", "plant.py", "mjc.py", "loop.py", "control/fused.py")]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
+    cache = getattr(run_segment, "_cache", None)
+    stamp = Path(getattr(cache, "_cache_path", here / "__pycache__")) / "fastloop.inlined.sha256"
+    try:
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        if cache is not None:
+            cache.flush()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # a read-only install: its sources do not change either
+        pass
+
+
+_flush_stale_cache()
 
 
 class RecorderHandoff:
