@@ -23,11 +23,17 @@
        (tests/test_plant.py, benchmarks/bench_fidelity.py: 2 substeps hold u_f -> x_f within
        0.06 dB / 2.5 deg of the exact sampled-data model to 2 kHz; 1 substep does not).
        noslip removes the soft-constraint creep of MuJoCo's dry friction (stick must be stick). -->
-  <option timestep="2.5e-05" integrator="implicitfast" gravity="0 0 0"
+  <!-- Speed (benchmarks/bench_loop.py), checked against the previous settings over 2.5 s Tr1/Tr2
+       closed-loop runs, seeds 0-1, both controllers:
+       * Euler (with MuJoCo's implicit joint damping) instead of implicitfast: bit-identical here
+         (all damping is diagonal joint damping and no actuator depends on velocity), 0.5 us/tick less;
+       * PGS instead of Newton: the same constraint solution for the one or two scalar constraints
+         (the bearing's dry friction, the end stop when touched): true positions within 4e-16 m,
+         every measured signal bit-identical; 1.7 us/tick less;
+       * no geoms, so no collision detection, and no island discovery for one constraint chain:
+         bit-identical, 5.1 -> 4.5 us per mj_step. -->
+  <option timestep="2.5e-05" integrator="Euler" solver="PGS" gravity="0 0 0"
           noslip_iterations="10" noslip_tolerance="1e-10">
-    <!-- speed only (benchmarks/bench_loop.py), results bit-identical: the rig has no geoms (no
-         collisions to detect) and one constraint (the bearing's dry friction; the end stop when
-         touched), so island discovery is pure cost: 5.1 -> 4.5 us per mj_step -->
     <flag contact="disable" island="disable"/>
   </option>
 
