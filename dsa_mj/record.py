@@ -34,6 +34,7 @@ This module never imports mujoco.
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import importlib.util
 import itertools
@@ -524,13 +525,18 @@ class RunRecorder:
 
 
 def _versions() -> dict[str, str]:
+    return dict(_installed_versions())
+
+
+@functools.cache  # importlib.metadata reads every installed distribution: ~30 ms a call
+def _installed_versions() -> tuple[tuple[str, str], ...]:
     out = {"python": platform.python_version()}
     for dist in ("rerun-sdk", "numpy", "mujoco", "scipy", "control", "filterpy"):
         try:
             out[dist] = importlib.metadata.version(dist)
         except importlib.metadata.PackageNotFoundError:
             out[dist] = "missing"
-    return out
+    return tuple(out.items())
 
 
 def _has_display() -> bool:
@@ -539,6 +545,7 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+@functools.cache  # parses models/dsa.xml
 def _default_fs() -> float:
     from dsa_mj.params import RigParams
 
