@@ -80,6 +80,9 @@ class CoarseParams:
     K_ac_N_per_V: float = _p(("actuator", "coarse_motor", "gainprm"), 1.0, 1e3, "N/V")
     F_max_N: float = _p(("actuator", "coarse_motor", "forcerange"), 1.0, 1e4, "N")
     u_max_V: float = _p(("actuator", "coarse_motor", "ctrlrange"), 0.1, 10.0, "V")
+    cogging_N: float = _p(("numeric", "cogging_N", "data"), 0.0, 250.0, "N",
+                          "amplitude of the motor's cogging force (0: none)")
+    cogging_pitch_m: float = _p(("numeric", "cogging_pitch_m", "data"), 1e-4, 1.0, "m")
 
     @property
     def m_c_kg(self) -> float:

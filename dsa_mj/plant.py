@@ -22,6 +22,7 @@ The plant knows nothing about controllers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,13 +60,13 @@ Q_FRAME, Q_SLIP, Q_PS, Q_FINE = range(4)
 (I_MODEL, I_DATA, I_SUBSTEPS, I_FLOOR, I_FRICTION, I_A_FINE, I_A_COARSE, N_IPARAM) = range(8)
 # float parameters: DAC LSB (0: no quantisation) and range, V; friction: Coulomb ratio, 1 - ratio,
 # 1 / Stribeck velocity (s/m), the map's first knot (m) and spacing (m); interferometer resolution
-# (0: none), m, and lock speed, m/s
+# (0: none), m, and lock speed, m/s; cogging amplitude (N) and 2 pi / pitch (1/m)
 (P_DAC_LSB, P_DAC_MAX, P_COULOMB, P_STATIC_EXCESS, P_INV_V_STRIBECK, P_KNOT_X0, P_KNOT_DX, P_RES,
- P_V_MAX, N_PARAM) = range(10)
+ P_V_MAX, P_COGGING_N, P_COGGING_WAVENUMBER, N_PARAM) = range(12)
 # state: the tick's slot in the current block; x_floor (m); true x_c, x_f, fine deflection (m), slip
-# speed (m/s) at the last sample; lock flags (1/0); the measured x_f, x_c (m)
+# speed (m/s) at the last sample; lock flags (1/0); the measured x_f, x_c (m); the push force (N)
 (S_BLOCK_INDEX, S_X_FLOOR, S_X_C, S_X_F, S_Q_FINE, S_V_SLIP, S_LOCK_F, S_LOCK_C, S_Y_F, S_Y_C,
- N_STATE) = range(11)
+ S_PUSH, N_STATE) = range(12)
 # rows of the per-block arrays: floor displacement (m), floor force on the frame (N), noise (m)
 B_X_FLOOR, B_FORCE, B_NOISE_F, B_NOISE_C = range(4)
 
@@ -129,6 +130,11 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
         w = st[S_V_SLIP] * fp[P_INV_V_STRIBECK]
         frictionloss[Q_SLIP] = breakaway(fp, knots, st[S_X_C]) * (
             fp[P_COULOMB] + fp[P_STATIC_EXCESS] * np.exp(-w * w))
+    if fp[P_COGGING_N] != 0.0:
+        # the motor's cogging between forcer and magnet track: a force on x_c reacting on the frame
+        f = st[S_PUSH] + fp[P_COGGING_N] * np.sin(fp[P_COGGING_WAVENUMBER] * st[S_X_C])
+        qfrc_applied[Q_SLIP] = f
+        qfrc_applied[Q_PS] = f
     for _ in range(ip[I_SUBSTEPS]):  # 4. MuJoCo
         mjc.mj_step(ip[I_MODEL], ip[I_DATA])
     i += 1
@@ -210,6 +216,8 @@ class Plant:
         fp[P_DAC_MAX] = self.rig.dac.range_V
         fp[P_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
         fp[P_V_MAX] = self.rig.sensor.v_max_m_per_s
+        fp[P_COGGING_N] = self.rig.coarse.cogging_N
+        fp[P_COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
         self._ip, self._fp = ip, fp
         self._st = np.zeros(N_STATE)
         self._blk = np.zeros((4, BLOCK))
@@ -348,5 +356,6 @@ class Plant:
         dofs are relative coordinates, so it pushes the carriage and reacts on the frame, like the
         motor, but bypasses the motor's gain and limit.
         """
+        self._st[S_PUSH] = force_N  # the kernel adds the cogging force to it, when there is one
         self._qfrc_applied[self._i_slip] = force_N
         self._qfrc_applied[self._i_ps] = force_N

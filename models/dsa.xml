@@ -69,6 +69,16 @@
          Tr2 never), but u_c not flat on that seed and the lead-lag's x_f - x_c 0.33-0.45 mm
          (less friction lag): not adopted; set it in a config file to explore. -->
     <numeric name="friction_coulomb_ratio" data="1.0"/>
+    <!-- Sec. 4.1 names "friction and cogging force" as the coarse disturbances (q2 = 0.465 V^2).
+         Cogging of the linear motor, F = A sin(2 pi x_c / pitch) between forcer and magnet track,
+         0 (off) by default. Tried (seeds 0-4, pitch 10 mm): A = 14 N puts the lead-lag's Tr3
+         x_f - x_c at 0.67-0.94 mm (Fig. 13: "close to the stroke limit"; 0.41-0.53 mm without),
+         SMC reduction 86-91 %, errors in motion Tr1 33-51 nm (28 without), u_c flat and static
+         precision kept; Table 2 unchanged (Tr1 +-10 nm 16-28 ms). 20 N sends the lead-lag into its
+         end stop. Not the default: a push test with the motor off would then read friction plus
+         cogging, and Fig. 6's statistics (the friction map) are the paper's push tests. -->
+    <numeric name="cogging_N" data="0"/>
+    <numeric name="cogging_pitch_m" data="0.01"/>
     <numeric name="friction_stribeck_velocity_m_per_s" data="3e-4"/>
     <!-- Sec. 3.3, Fig. 5: floor vibration. Floor displacement x_g = white noise shaped by a
          resonant low-pass (building floor mode) and a high-pass (no drift). Its rms is calibrated

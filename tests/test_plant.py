@@ -270,3 +270,27 @@ def test_floor_vibration_is_seeded_and_low_frequency():
     f = np.fft.rfftfreq(len(xa), 1 / RIG.fs_hz)
     assert spectrum[f < 80].sum() / spectrum.sum() > 0.95
     assert math.isfinite(xa.sum())
+
+
+@pytest.mark.parametrize("cycles, sign", [(5.25, 1.0), (5.75, -1.0)])
+def test_cogging_force_accelerates_the_free_carriage_as_its_law_says(cycles, sign):
+    pitch, amplitude = 0.01, 10.0
+    rig = replace(RIG, coarse=replace(RIG.coarse, cogging_N=amplitude, cogging_pitch_m=pitch))
+    p = Plant(rig, options=replace(IDEAL, friction=False))
+    x0 = cycles * pitch  # sin(2 pi x0 / pitch) = sign: the force is +-A there
+    p.reset(x_c0=x0)
+    ticks = 200  # 10 ms: the carriage moves ~60 um, the force changes by < 0.1 %
+    for _ in range(ticks):
+        p.step(0.0, 0.0)
+    t = ticks / p.fs
+    expected = 0.5 * sign * amplitude / (rig.coarse.m_c_kg + rig.fine.m_f_kg) * t**2
+    assert p.truth.x_c - x0 == pytest.approx(expected, rel=0.01)
+
+
+def test_no_cogging_by_default():
+    assert RIG.coarse.cogging_N == 0.0
+    p = Plant(options=replace(IDEAL, friction=False))
+    p.reset(x_c0=0.0525)
+    for _ in range(200):
+        p.step(0.0, 0.0)
+    assert abs(p.truth.x_c - 0.0525) < 1e-12
