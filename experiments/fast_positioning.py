@@ -175,11 +175,12 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
 
 
 #: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
-QUIET_RIG_NOTE = ("the simulated rig is quieter in motion than the paper's: no plausible mechanism tried "
-                  "gives a slow Tr1 tail or ~500 nm errors (frame mode 3-25 kg, rail on the ground, head mount, "
-                  "mount modes, rocking, Stribeck, suspension creep/hysteresis, model mismatch: the "
-                  "Kalman/SMC loop damps or destabilises every mode x_f sees; README, Reproduction); the "
-                  "real rig's disturbances in motion are unknown")
+QUIET_RIG_NOTE = (
+    "the simulated rig is quieter in motion than the paper's: no plausible mechanism tried gives a slow "
+    "Tr1 tail or ~500 nm errors (frame mode 3-25 kg, rail on the ground, head mount, mount modes, "
+    "rocking, Stribeck, suspension creep/hysteresis, model mismatch: the Kalman/SMC loop damps or "
+    "destabilises every mode x_f sees; README, Reproduction); the real rig's disturbances in motion "
+    "are unknown")
 
 
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
