@@ -75,8 +75,10 @@
          x_f - x_c at 0.67-0.94 mm (Fig. 13: "close to the stroke limit"; 0.41-0.53 mm without),
          SMC reduction 86-91 %, errors in motion Tr1 33-51 nm (28 without), u_c flat and static
          precision kept; Table 2 unchanged (Tr1 +-10 nm 16-28 ms). 20 N sends the lead-lag into its
-         end stop. Not the default: a push test with the motor off would then read friction plus
-         cogging, and Fig. 6's statistics (the friction map) are the paper's push tests. -->
+         end stop. Not the default: Sec. 3.4's push tests (motor off) read friction plus cogging, so
+         Fig. 6's std of 6.1 N bounds the amplitude to 6.1 sqrt(2) = 8.6 N even with no friction
+         variation at all (10 N: 0.58-0.83 mm, u_c not flat on seed 0); q2's 0.465 V^2 (~35 N rms)
+         is not a static force ripple then. -->
     <numeric name="cogging_N" data="0"/>
     <numeric name="cogging_pitch_m" data="0.01"/>
     <numeric name="friction_stribeck_velocity_m_per_s" data="3e-4"/>
