@@ -183,7 +183,7 @@ def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat
     args = plant.kernel_args()
     n = 0
     while n < n_ticks:
-        n1 = min(n + segment_ticks, n_ticks)
+        n1 = min((n // segment_ticks + 1) * segment_ticks, n_ticks)  # ends on multiples: progress
         code, n_next, u_f, u_c = run_segment(controller.coef, controller.state, *args, r_arr, rd_arr, rdd_arr,
                                              out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
         done = n_next + 1 if code == FORCE_SATURATION else n_next

@@ -145,3 +145,12 @@ def test_auto_runs_the_compiled_loop_only_where_it_is_exact(monkeypatch):
         run_loop(NoisyPlant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
     with pytest.raises(ValueError, match="engine must be one of"):
         run_loop(Plant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="fast")
+
+
+def test_progress_lines_are_the_python_loops_across_refills():
+    lines = {}
+    for engine in ("python", "compiled"):
+        got = lines[engine] = []
+        run_loop(Plant(RIG, seed=1), DSAController(DESIGN), tr1(), 0.02, LIMITS, engine=engine,
+                 progress=got.append, progress_every_s=0.003)  # 60 ticks; blocks of 97 cut segments
+    assert lines["python"] == lines["compiled"] and len(lines["python"]) == 6
