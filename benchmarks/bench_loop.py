@@ -44,7 +44,7 @@ from dsa_mj.record import Recorder
 from dsa_mj.trajectory import tr2
 
 
-@njit(cache=True)
+@njit  # not cached: it inlines plant.py's slot constants, which numba's cache would not track
 def _step_only(ip, blk, qfrc_applied, ticks):
     for n in range(ticks):
         qfrc_applied[Q_FRAME] = blk[B_FORCE, n % blk.shape[1]]
@@ -87,8 +87,13 @@ def controller_us(ticks: int) -> float:
     return (time.perf_counter() - t0) / ticks * 1e6
 
 
-def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str = "compiled") -> float:
-    """Full closed loop on Tr2 per tick, us (``engine`` of run_loop; recording to ``record_dir``)."""
+def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str = "compiled",
+            fixed: list[float] | None = None) -> float:
+    """Full closed loop on Tr2 per tick, us (``engine`` of run_loop; recording to ``record_dir``).
+
+    Only ``run_loop`` is timed; with recording, the recorder's one-off cost of opening and closing
+    the file (ms) is appended to ``fixed``.
+    """
     plant = Plant(rig, seed=0)
     ctrl = DSAController(make_design())
     traj = tr2(t0_s=0.2)
@@ -99,10 +104,16 @@ def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str
         t0 = time.perf_counter()
         run_loop(plant, ctrl, traj, seconds, limits, engine=engine)
         return (time.perf_counter() - t0) / ticks * 1e6
+    t_open = time.perf_counter()
+    rec = Recorder(record_dir, "save", experiment="fast_positioning", runs=("tr2",))
+    run = rec.run("tr2")
     t0 = time.perf_counter()
-    with Recorder(record_dir, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
-        run_loop(plant, ctrl, traj, seconds, limits, recorder=rec.run("tr2"), engine=engine)
-    return (time.perf_counter() - t0) / ticks * 1e6
+    run_loop(plant, ctrl, traj, seconds, limits, recorder=run, engine=engine)
+    t1 = time.perf_counter()
+    rec.close()
+    if fixed is not None:
+        fixed.append((t0 - t_open + time.perf_counter() - t1) * 1e3)
+    return (t1 - t0) / ticks * 1e6
 
 
 def peak_memory_mib(seconds: float) -> float:
@@ -149,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--reps must be >= 1 and --seconds > 0")
     rig = RigParams.default()
     ticks = round(a.seconds * rig.fs_hz)
-    names = ("bare", "bare_py", "ctrl", "loop_py", "loop", "loop_rec")
+    names = ("bare", "bare_py", "ctrl", "loop_py", "loop", "loop_rec", "rec_fixed_ms")
     rows: dict[str, list[float]] = {k: [] for k in names}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(a.reps):
@@ -158,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
             rows["ctrl"].append(controller_us(ticks))
             rows["loop_py"].append(loop_us(rig, a.seconds, None, engine="python"))
             rows["loop"].append(loop_us(rig, a.seconds, None))
-            rows["loop_rec"].append(loop_us(rig, a.seconds, Path(tmp) / f"r{i}"))
+            rows["loop_rec"].append(loop_us(rig, a.seconds, Path(tmp) / f"r{i}", fixed=rows["rec_fixed_ms"]))
     ts_us = 1e6 / rig.fs_hz
     print(f"full DSA loop on Tr2, {a.seconds:g} s of rig time, {rig.substeps} substeps, {a.reps} repetitions")
     print("                                        median   (min - max)")
@@ -172,8 +183,12 @@ def main(argv: list[str] | None = None) -> None:
     ratio = [loop / bare for loop, bare in zip(rows["loop_rec"], rows["bare"], strict=True)]
     rec_cost = [r / n - 1 for r, n in zip(rows["loop_rec"], rows["loop"], strict=True)]
     print(f"real-time factor (compiled + rec.)     {_fmt(rtf)}   target >= 5")
+    rtf_all = [ts_us / (x + f * 1e3 / ticks)
+               for x, f in zip(rows["loop_rec"], rows["rec_fixed_ms"], strict=True)]
+    print(f"  the same with opening/closing the file {_fmt(rtf_all)}")
     print(f"overhead ratio loop+rec / physics      {_fmt(ratio)}   target <= 1.5")
     print(f"recording cost (fraction)              {_fmt(rec_cost)}   target <= 0.10")
+    print(f"recording open + close, once, ms       {_fmt(rows['rec_fixed_ms'])}   (not in the above)")
     print(f"physics alone caps the RTF at          {ts_us / statistics.median(rows['bare']):8.2f}")
     if a.memory:
         print(f"peak memory, 60 s with recording       {peak_memory_mib(60.0):8.1f} MiB   target < 1024")

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from dsa_mj.control import fused
-from dsa_mj.control.dsa import FusedController
+from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import SIGNALS
 from dsa_mj.plant import S_LOCK_F, S_Q_FINE, S_X_C, S_X_F, S_Y_F, Plant, plant_step
 
@@ -160,22 +160,27 @@ class RecorderHandoff:
 def eligible(rig, controller, supervisor, per_tick_recorder) -> bool:
     """Can the compiled loop run this exactly as the Python loop would?
 
-    Only the simulated Plant and the fused controllers with their own, unpatched step (a subclass
-    or wrapper that changes either runs in the Python loop), no supervisor, no per-tick recorder.
+    Only an unpatched :class:`Plant` (not a subclass; no method replaced on the class or the
+    instance) and an unpatched DSAController / BenchmarkController (not a subclass; ``step`` the
+    one it made, on its own coefficient and state arrays), no supervisor, no per-tick recorder.
     """
-    plant_ok = isinstance(rig, Plant) and type(rig).step is Plant.step
-    ctrl_ok = isinstance(controller, FusedController) and getattr(controller.step, "fused", False)
+    patched = {"step", "true_positions", "measurement"} & vars(rig).keys()
+    plant_ok = type(rig) is Plant and Plant.is_original() and not patched
+    ctrl_ok = type(controller) in (DSAController, BenchmarkController) and controller.runs_fused_step()
     return plant_ok and ctrl_ok and supervisor is None and per_tick_recorder is None
 
 
 def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat_ticks_max: int,
-        segment_ticks: int, on_segment) -> tuple[int, int, float, float]:
-    """The whole run in compiled segments of at most ``segment_ticks``; returns (code, n, u_f, u_c).
+        progress_every: int, max_segment: int, on_segment) -> tuple[int, int, float, float]:
+    """The whole run in compiled segments; returns (code, n, u_f, u_c).
 
     plant: a reset Plant; controller: a reset fused controller; refs: (r, r', r'') per tick as
-    contiguous float arrays; out: (len(SIGNALS), ticks). ``on_segment(a, b)`` is called after
-    every segment with the ticks [a, b) it completed (recording, progress); it may raise
-    KeyboardInterrupt. Codes as :func:`run_segment`; SEGMENT_DONE at the end means completed.
+    contiguous float arrays; out: (len(SIGNALS), ticks). Segments are at most ``max_segment``
+    ticks and end on multiples of ``progress_every`` (0: no progress). After every segment
+    ``on_segment(done, progress_tick)`` is called: ``done`` ticks are final in ``out``;
+    ``progress_tick`` is the tick count after which the Python loop would print a progress line
+    (after the step of tick progress_tick - 1, unless it touched the end stop), else None. It
+    may raise KeyboardInterrupt. Codes as :func:`run_segment`; SEGMENT_DONE at the end means completed.
     """
     r_arr, rd_arr, rdd_arr = refs
     n_ticks = r_arr.shape[0]
@@ -183,7 +188,10 @@ def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat
     args = plant.kernel_args()
     n = 0
     while n < n_ticks:
-        n1 = min((n // segment_ticks + 1) * segment_ticks, n_ticks)  # ends on multiples: progress
+        n1 = min(n + max_segment, n_ticks)
+        if progress_every:
+            n1 = min(n1, (n // progress_every + 1) * progress_every)
+        plant.ensure_sampled()
         code, n_next, u_f, u_c = run_segment(controller.coef, controller.state, *args, r_arr, rd_arr, rdd_arr,
                                              out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
         done = n_next + 1 if code == FORCE_SATURATION else n_next
@@ -191,7 +199,9 @@ def run(plant, controller, refs, out, stroke_touch: float, sat_limit: float, sat
             plant.refill_and_sample()
         plant.tick = n_next  # the plant stepped every tick before n_next
         plant.measurement()  # its Measurement object shows y[n_next], as after Plant.step
-        on_segment(n, done)
+        due = (progress_every and n_next > n and n_next % progress_every == 0 and code != END_STOP
+               and not plant.fine_at_end_stop)
+        on_segment(done, n_next if due else None)
         if code not in (SEGMENT_DONE, REFILL):
             return code, n_next, u_f, u_c
         n = n_next

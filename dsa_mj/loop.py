@@ -104,6 +104,13 @@ class LoopLimits:
     stroke_m: float
     saturation_s: float = COARSE_SATURATION_S
 
+    def __post_init__(self) -> None:
+        for name in ("F_max_N", "K_ac_N_per_V", "stroke_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"LoopLimits.{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.saturation_s >= 0:
+            raise ValueError(f"LoopLimits.saturation_s must be >= 0 s, got {self.saturation_s!r}")
+
     @classmethod
     def from_rig(cls, rig_params, saturation_s: float = COARSE_SATURATION_S) -> LoopLimits:
         return cls(F_max_N=rig_params.coarse.F_max_N, K_ac_N_per_V=rig_params.coarse.K_ac_N_per_V,
@@ -146,9 +153,25 @@ def run_loop(
     n_ticks = round(duration_s * fs)
     t = np.arange(n_ticks) / fs  # t = n Ts from the integer tick
     r_arr, rd_arr, rdd_arr = (np.ascontiguousarray(a, dtype=float) for a in trajectory.evaluate(t))
-    r_list, rd_list, rdd_list = r_arr.tolist(), rd_arr.tolist(), rdd_arr.tolist()
-    start = r_list[0] if x_c0 is None else x_c0
+    start = float(r_arr[0]) if x_c0 is None else x_c0
 
+    # a recorder that takes whole blocks gets the loop's own per-CHUNK array (one conversion for
+    # both); any other gets every tick
+    block_rec = (recorder if recorder is not None and hasattr(recorder, "append_block")
+                 and tuple(getattr(recorder, "channels", ())) == SIGNALS else None)
+    append = recorder.append if recorder is not None and block_rec is None else None
+    compiled = False
+    if engine != "python":
+        from dsa_mj import fastloop  # numba kernels: loaded on first use
+
+        compiled = fastloop.eligible(rig, controller, supervisor, append)
+        if engine == "compiled" and not compiled:
+            raise ValueError("engine='compiled' needs an unpatched dsa_mj.plant.Plant and DSAController or "
+                             "BenchmarkController, no supervisor, and no recorder or one with append_block "
+                             "and the channels of SIGNALS")
+    # the Python loop reads the reference as Python floats (cheap per-tick arithmetic)
+    r_list, rd_list, rdd_list = (([], [], []) if compiled
+                                 else (r_arr.tolist(), rd_arr.tolist(), rdd_arr.tolist()))
     out = np.full((len(SIGNALS), n_ticks), np.nan)
     rows: list[tuple] = []  # moved into ``out`` every CHUNK ticks: bounded Python-object memory
     done = 0  # ticks already moved into ``out``
@@ -163,44 +186,32 @@ def run_loop(
     sat_ticks = 0
     every = max(1, round(progress_every_s * fs))
     reason, message = StopReason.COMPLETED, ""
-    # a recorder that takes whole blocks gets the loop's own per-CHUNK array (one conversion for
-    # both); any other gets every tick
-    block_rec = (recorder if recorder is not None and hasattr(recorder, "append_block")
-                 and tuple(getattr(recorder, "channels", ())) == SIGNALS else None)
-    append = recorder.append if recorder is not None and block_rec is None else None
     sup_filter = supervisor.filter if supervisor is not None else None
     ctrl_step = controller.step
     rig_step = rig.step
-    compiled = False
-    if engine != "python":
-        from dsa_mj import fastloop  # numba kernels: loaded on first use
-
-        compiled = fastloop.eligible(rig, controller, supervisor, append)
-        if engine == "compiled" and not compiled:
-            raise ValueError("engine='compiled' needs the simulated Plant, a controller of "
-                             "dsa_mj.control.dsa, no supervisor and a block recorder (or none)")
     gc_was_enabled = gc.isenabled()
     gc.disable()  # no collector pauses inside the 20 kHz loop
     try:
         if compiled:
             handoff = fastloop.RecorderHandoff(block_rec, out, CHUNK)
 
-            def on_segment(a: int, b: int) -> None:
+            def on_segment(b: int, progress_tick: int | None) -> None:
                 nonlocal done
                 done = b  # ticks in ``out``
                 handoff.offer(b)
-                if progress is not None and b % every == 0 and b > 0:
-                    progress(f"t = {b / fs:.2f} / {duration_s:.2f} s")
+                if progress_tick is not None and progress is not None:
+                    progress(f"t = {progress_tick / fs:.2f} / {duration_s:.2f} s")
 
             try:
                 code, n, u_f, u_c = fastloop.run(
                     rig, controller, (r_arr, rd_arr, rdd_arr), out, stroke_touch=rig._stroke_touch,
                     sat_limit=sat_limit, sat_ticks_max=sat_ticks_max,
-                    segment_ticks=CHUNK if progress is None else min(every, CHUNK), on_segment=on_segment)
+                    progress_every=every if progress is not None else 0, max_segment=CHUNK,
+                    on_segment=on_segment)
             finally:  # whatever stopped it, the recorder gets every tick in ``out``
                 handoff.finish(done)
             reason, message = _compiled_stop(code, n, (u_f, u_c), rig, controller,
-                                             (r_list, rd_list, rdd_list), limits, fs, sat_ticks_max)
+                                             (r_arr, rd_arr, rdd_arr), limits, fs, sat_ticks_max)
         else:
             for n in range(n_ticks):
                 if not y.lock_f:
@@ -278,7 +289,7 @@ def run_loop(
 
 
 def _compiled_stop(code: int, n: int, u: tuple[float, float], rig: Any, controller: Any,
-                   refs: tuple[list, ...], limits: LoopLimits, fs: float,
+                   refs: tuple[np.ndarray, ...], limits: LoopLimits, fs: float,
                    sat_ticks_max: int) -> tuple[StopReason, str]:
     """The stop reason and message of the compiled loop at tick n, worded as the Python loop's."""
     from dsa_mj import fastloop
@@ -294,7 +305,7 @@ def _compiled_stop(code: int, n: int, u: tuple[float, float], rig: Any, controll
         return StopReason.FORCE_SATURATION, (
             f"|F_c| at {limits.F_max_N:g} N for {(sat_ticks_max + 1) / fs * 1e3:.1f} ms at tick {n}")
     if code == fastloop.BAD_INPUT:
-        r, r_d, r_dd = (ref[n] for ref in refs)
+        r, r_d, r_dd = (float(ref[n]) for ref in refs)
         return StopReason.NON_FINITE, str(_bad_input(controller.n, rig.measurement().x_f, r, r_d, r_dd))
     if code == fastloop.BAD_OUTPUT:
         return StopReason.NON_FINITE, str(_bad_output(controller.n, *u))

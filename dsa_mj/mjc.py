@@ -1,7 +1,7 @@
 """MuJoCo's C library for compiled (numba) code: ``mj_step`` callable from a jitted kernel.
 
 The Python bindings cost about 1 us per ``mujoco.mj_step`` call; the compiled plant kernel
-(dsa_mj/plant_kernel.py) calls the C function directly, on the addresses of the same
+(``plant_step`` in dsa_mj/plant.py) calls the C function directly, on the addresses of the same
 ``MjModel`` / ``MjData`` the bindings own (``model._address``, ``data._address``), so the Python
 objects and the kernel always see one state.
 
@@ -37,12 +37,11 @@ mj_step = types.ExternalFunction("mj_step", types.void(types.uintp, types.uintp)
 
 
 def disable_profiler_clock() -> None:
-    """Clear ``mjcb_time``, MuJoCo's profiler clock callback.
+    """Clear ``mjcb_time``, MuJoCo's profiler clock callback, for the whole process.
 
-    The bindings install a clock callback whenever an ``MjData`` is created (so that
-    ``data.timer`` accumulates durations); MuJoCo then reads the clock ~20 times per ``mj_step``,
-    about 0.85 us of a 5 us step for this model (measured with perf). The rig never reads
-    ``data.timer`` durations (their counts stay valid). Call after creating an ``MjData``:
-    a later ``MjData`` anywhere in the process installs the callback again.
+    The bindings install a clock callback when they load (so that ``data.timer`` accumulates
+    durations); MuJoCo then reads the clock ~20 times per ``mj_step``, about 0.9 us of a 5.2 us
+    step for this model (measured with perf). Nothing in dsa-mj reads ``data.timer`` durations
+    (their counts stay valid); a new ``MjData`` does not install it again.
     """
     ctypes.c_void_p.in_dll(_lib, "mjcb_time").value = None

@@ -101,10 +101,10 @@ def sample(fp, st, blk, qpos, qvel):
     i = int(st[S_BLOCK_INDEX])
     if st[S_LOCK_F] != 0.0:  # a head that lost lock keeps its last count
         y = x_f + blk[B_NOISE_F, i]
-        st[S_Y_F] = np.rint(y / res) * res if res != 0.0 else y
+        st[S_Y_F] = np.rint(y / res) * res + 0.0 if res != 0.0 else y  # + 0.0: no -0.0
     if st[S_LOCK_C] != 0.0:
         y = x_c + blk[B_NOISE_C, i]
-        st[S_Y_C] = np.rint(y / res) * res if res != 0.0 else y
+        st[S_Y_C] = np.rint(y / res) * res + 0.0 if res != 0.0 else y
 
 
 @njit(cache=True)
@@ -115,9 +115,9 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     ticks, slot 0) and then calls :func:`sample`.
     """
     lsb, vmax = fp[P_DAC_LSB], fp[P_DAC_MAX]
-    if lsb != 0.0:  # 1. the 16-bit DACs (round half to even, as Python's round)
-        u_f = np.rint(u_f / lsb) * lsb
-        u_c = np.rint(u_c / lsb) * lsb
+    if lsb != 0.0:  # 1. the 16-bit DACs (round half to even, as Python's round; + 0.0: no -0.0)
+        u_f = np.rint(u_f / lsb) * lsb + 0.0
+        u_c = np.rint(u_c / lsb) * lsb + 0.0
     # the DAC range; the MJCF ctrlrange adds the drivers' own limits
     ctrl[ip[I_A_FINE]] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
     ctrl[ip[I_A_COARSE]] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
@@ -268,7 +268,13 @@ class Plant:
         self._st[S_BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
-        """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused)."""
+        """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused).
+
+        Raises ValueError for a non-finite command (a DAC has no code for it).
+        """
+        if not (math.isfinite(u_f) and math.isfinite(u_c)):
+            raise ValueError(f"plant command at tick {self.tick} is not finite: u_f={u_f!r}, u_c={u_c!r}")
+        self.ensure_sampled()
         if plant_step(self._ip, self._fp, self._st, self._blk, self._knots, self._qpos, self._qvel,
                       self._ctrl, self._qfrc_applied, self._frictionloss, u_f, u_c):
             self._refill()
@@ -305,6 +311,11 @@ class Plant:
         self._refill()
         sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
 
+    def ensure_sampled(self) -> None:
+        """Finish a refill that an interrupt (Ctrl-C) cut short, before the kernel indexes the block."""
+        if self._st[S_BLOCK_INDEX] >= self._blk.shape[1]:
+            self.refill_and_sample()
+
     # -- sensors and truth ------------------------------------------------------------------
     def true_positions(self) -> tuple[float, float]:
         """(x_f, x_c) true at the current tick, m: the cheap part of ``truth`` for the loop."""
@@ -327,6 +338,11 @@ class Plant:
         t.u_f = float(self._ctrl[self._a_fine])
         t.u_c = float(self._ctrl[self._a_coarse])
         return t
+
+    @classmethod
+    def is_original(cls) -> bool:
+        """The methods the compiled loop bypasses are the ones defined here (none monkeypatched)."""
+        return all(getattr(cls, name) is original for name, original in _ORIGINAL_METHODS.items())
 
     @property
     def fine_at_end_stop(self) -> bool:
@@ -359,3 +375,8 @@ class Plant:
         self._st[S_PUSH] = force_N  # the kernel adds the cogging force to it, when there is one
         self._qfrc_applied[self._i_slip] = force_N
         self._qfrc_applied[self._i_ps] = force_N
+
+
+#: what the compiled loop (dsa_mj/fastloop.py) does in place of these methods
+_ORIGINAL_METHODS = {name: vars(Plant)[name] for name in ("step", "true_positions", "measurement",
+                                                          "fine_at_end_stop", "refill_and_sample")}

@@ -7,6 +7,7 @@ The plant's per-block arrays are shortened so that the refills inside a run are 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -128,29 +129,70 @@ def test_auto_runs_the_compiled_loop_only_where_it_is_exact(monkeypatch):
     calls = []
     real_run = fastloop.run
     monkeypatch.setattr(fastloop, "run", lambda *a, **k: calls.append(1) or real_run(*a, **k))
-    run_loop(Plant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS)
-    assert calls == [1]
+
+    def runs_compiled(plant, ctrl) -> bool:
+        before = len(calls)
+        run_loop(plant, ctrl, tr1(), 0.002, LIMITS)
+        return len(calls) > before
+
+    assert runs_compiled(Plant(RIG), DSAController(DESIGN))
 
     class NoisyPlant(Plant):  # a plant that changes the step must run in the Python loop
         def step(self, u_f, u_c):
             return super().step(u_f, u_c)
 
-    run_loop(NoisyPlant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS)
+    assert not runs_compiled(NoisyPlant(RIG), DSAController(DESIGN))
+    patched = Plant(RIG)
+    inner_step = patched.step
+    patched.step = lambda u_f, u_c: inner_step(u_f, u_c)  # an instance patch, likewise
+    assert not runs_compiled(patched, DSAController(DESIGN))
     ctrl = DSAController(DESIGN)
     inner = ctrl.step
-    ctrl.step = lambda *a: inner(*a)  # a patched controller step, likewise
-    run_loop(Plant(RIG), ctrl, tr1(), 0.005, LIMITS)
-    assert calls == [1]
+    ctrl.step = functools.wraps(inner)(lambda *a: inner(*a))  # a wrapped controller step, likewise
+    assert not runs_compiled(Plant(RIG), ctrl)
+
+    class MyController(DSAController):
+        pass
+
+    assert not runs_compiled(Plant(RIG), MyController(DESIGN))
+    with pytest.raises(AttributeError):
+        DSAController(DESIGN).coef = np.zeros(3)  # the arrays the step closes over stay its own
+    with monkeypatch.context() as m:  # a method replaced on the class
+        m.setattr(Plant, "true_positions", lambda self: (0.0, 0.0))
+        assert not runs_compiled(Plant(RIG), DSAController(DESIGN))
     with pytest.raises(ValueError, match="engine='compiled' needs"):
         run_loop(NoisyPlant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
     with pytest.raises(ValueError, match="engine must be one of"):
         run_loop(Plant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="fast")
 
 
-def test_progress_lines_are_the_python_loops_across_refills():
+def _progress_lines(make_controller, trajectory, duration_s, every_s, limits=LIMITS, tweak=None):
     lines = {}
     for engine in ("python", "compiled"):
         got = lines[engine] = []
-        run_loop(Plant(RIG, seed=1), DSAController(DESIGN), tr1(), 0.02, LIMITS, engine=engine,
-                 progress=got.append, progress_every_s=0.003)  # 60 ticks; blocks of 97 cut segments
-    assert lines["python"] == lines["compiled"] and len(lines["python"]) == 6
+        ctrl = make_controller()
+        if tweak is not None:
+            tweak(ctrl)
+        run_loop(Plant(RIG, seed=1), ctrl, trajectory, duration_s, limits, x_c0=0.0, engine=engine,
+                 progress=got.append, progress_every_s=every_s)
+    return lines["python"], lines["compiled"]
+
+
+@pytest.mark.parametrize("every_s", [0.003, 0.0123])  # 60 ticks (refills cut segments), 246 ticks
+def test_progress_lines_are_the_python_loops(every_s):
+    py, cc = _progress_lines(lambda: DSAController(DESIGN), tr1(), 0.03, every_s)
+    assert py == cc and len(py) == int(0.03 / every_s)
+
+
+def test_progress_lines_at_stops_are_the_python_loops():
+    def coarse_off(ctrl):
+        ctrl.coef[fused.U_C_MAX] = 0.0
+
+    ramp = Profile(lambda t: (0.1 * t, 0.1, 0.0))
+    for every_s in (0.0005, 0.001):  # the end stop falls on a progress tick or between two
+        py, cc = _progress_lines(lambda: DSAController(DESIGN), ramp, 0.05, every_s, tweak=coarse_off)
+        assert py == cc and py
+    push = Profile(lambda t: (0.0, 0.0, 1e3))
+    limits = LoopLimits.from_rig(RIG, saturation_s=0.5e-3)
+    py, cc = _progress_lines(lambda: BenchmarkController(DESIGN), push, 0.02, 0.0005, limits=limits)
+    assert py == cc

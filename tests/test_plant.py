@@ -294,3 +294,34 @@ def test_no_cogging_by_default():
     for _ in range(200):
         p.step(0.0, 0.0)
     assert abs(p.truth.x_c - 0.0525) < 1e-12
+
+
+def test_quantised_signals_have_no_negative_zero():
+    # 0.3 nm noise against a 1.25 nm LSB: about half the samples at rest round to zero from below
+    p = Plant(RIG, seed=0, options=PlantOptions(floor=False, friction=True))
+    x = np.array([p.step(-1e-9, 0.0).x_f for _ in range(400)])  # a DAC code rounding to -0 too
+    zeros = x[x == 0.0]
+    assert zeros.size > 50
+    assert not np.signbit(zeros).any()
+    assert p.truth.u_f == 0.0 and not np.signbit(p.truth.u_f)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_command_is_refused(bad):
+    p = Plant(RIG, options=IDEAL)
+    with pytest.raises(ValueError, match="not finite"):
+        p.step(bad, 0.0)
+    with pytest.raises(ValueError, match="not finite"):
+        p.step(0.0, bad)
+    assert p.tick == 0 and p.warnings() == {}
+
+
+def test_a_refill_cut_short_is_finished_before_the_next_step():
+    from dsa_mj.plant import S_BLOCK_INDEX
+
+    p = Plant(RIG, seed=5)
+    for _ in range(3):
+        p.step(0.0, 0.0)
+    p._st[S_BLOCK_INDEX] = p._blk.shape[1]  # as if Ctrl-C hit between the step and its refill
+    y = p.step(0.0, 0.0)
+    assert 0 <= p._st[S_BLOCK_INDEX] < p._blk.shape[1] and math.isfinite(y.x_f)

@@ -97,9 +97,9 @@ class FusedController:
 
     def __init__(self, design: Design):
         self.design = design
-        self.coef = fused.coefficients(design, self._sliding_mode)
-        self.state = fused.initial_state(self.coef, 0.0)
-        coef, state, kernel = self.coef, self.state, fused.step
+        self._coef = fused.coefficients(design, self._sliding_mode)
+        self._state = fused.initial_state(self._coef, 0.0)
+        coef, state, kernel = self._coef, self._state, fused.step
 
         def step(x_f: float, r: float, r_d: float, r_dd: float) -> tuple[float, float]:
             status, u_f, u_c = kernel(coef, state, x_f, r, r_d, r_dd)
@@ -108,8 +108,15 @@ class FusedController:
                 raise _bad_input(n, x_f, r, r_d, r_dd) if status == BAD_INPUT else _bad_output(n, u_f, u_c)
             return u_f, u_c
 
-        step.fused = True  # the compiled loop may run the kernel in its place (dsa_mj/fastloop.py)
+        self._fused_step = step
         self.step = step  # instance attribute: no method binding per tick
+
+    coef = property(lambda self: self._coef, doc="the folded design (slots of dsa_mj.control.fused)")
+    state = property(lambda self: self._state, doc="the state after the last step (fused's slots)")
+
+    def runs_fused_step(self) -> bool:
+        """``step`` is still the kernel wrapper made here (the compiled loop may then run the kernel)."""
+        return self.step is self._fused_step
 
     def reset(self, x_f0: float = 0.0) -> None:
         """At rest with x_f = x_c = r = x_f0 (m): every state consistent, commands zero."""
