@@ -1,9 +1,10 @@
 """The 20 kHz loop of dsa_mj/loop.py compiled (numba), for the simulated plant and the fused controllers.
 
-``run_loop`` uses it on its own when it can (``engine="auto"``): the rig is a
-:class:`dsa_mj.plant.Plant`, the controller is one of dsa_mj/control/dsa.py (it carries the
-fused ``coef`` / ``state`` arrays), and there is no supervisor and no per-tick recorder. Everything
-else (the hardware, custom Python controllers) runs the Python loop. Both loops run the same
+``run_loop`` uses it on its own when it can (``engine="auto"``, :func:`eligible`): the rig is an
+unpatched :class:`dsa_mj.plant.Plant`, the controller an unpatched DSAController or
+BenchmarkController (their fused ``coef`` / ``state`` arrays), and there is no supervisor and no
+per-tick recorder. Everything else (the hardware, subclasses, custom Python controllers) runs the
+Python loop. Both loops run the same
 kernels (the plant's :func:`~dsa_mj.plant.plant_step`, the controllers' :func:`~dsa_mj.control.fused.step`)
 in the same order with the same stop rules, so their results agree bit for bit
 (tests/test_fastloop.py); this file only moves the per-tick bookkeeping out of the interpreter.

@@ -141,8 +141,9 @@ def run_loop(
     arm: after the reset, arm a rig that has the notion (hw.safety.SupervisedRig: nothing moves
     unless armed); a simulated plant needs no arming.
     engine: "auto" runs the compiled loop (dsa_mj/fastloop.py, same results bit for bit, ~10x
-    less overhead) when the rig is the simulated Plant, the controller is a fused one of
-    dsa_mj/control/dsa.py and there is no supervisor or per-tick recorder, else this Python loop;
+    less overhead) when the rig is an unpatched dsa_mj.plant.Plant, the controller an unpatched
+    DSAController or BenchmarkController, and there is no supervisor or per-tick recorder
+    (fastloop.eligible), else this Python loop;
     "python" always this loop; "compiled" the compiled loop or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):

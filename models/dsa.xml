@@ -28,7 +28,7 @@
        * Euler (with MuJoCo's implicit joint damping) instead of implicitfast: bit-identical here
          (all damping is diagonal joint damping and no actuator depends on velocity), 0.5 us/tick less;
        * PGS instead of Newton: the same constraint solution for the one or two scalar constraints
-         (the bearing's dry friction, the end stop when touched): true positions within 4e-16 m,
+         (the bearing's dry friction, the end stop when touched): true positions within 1e-14 m,
          every measured signal bit-identical; 1.7 us/tick less;
        * no geoms, so no collision detection, and no island discovery for one constraint chain:
          bit-identical, 5.1 -> 4.5 us per mj_step. -->
