@@ -165,7 +165,7 @@ def eligible(rig, controller, supervisor, per_tick_recorder) -> bool:
     instance) and an unpatched DSAController / BenchmarkController (not a subclass; ``step`` the
     one it made, on its own coefficient and state arrays), no supervisor, no per-tick recorder.
     """
-    patched = {"step", "true_positions", "measurement"} & vars(rig).keys()
+    patched = {"step", "true_positions"} & vars(rig).keys()
     plant_ok = type(rig) is Plant and Plant.is_original() and not patched
     ctrl_ok = type(controller) in (DSAController, BenchmarkController) and controller.runs_fused_step()
     return plant_ok and ctrl_ok and supervisor is None and per_tick_recorder is None

@@ -377,6 +377,5 @@ class Plant:
         self._qfrc_applied[self._i_ps] = force_N
 
 
-#: what the compiled loop (dsa_mj/fastloop.py) does in place of these methods
-_ORIGINAL_METHODS = {name: vars(Plant)[name] for name in ("step", "true_positions", "measurement",
-                                                          "fine_at_end_stop", "refill_and_sample")}
+#: what the compiled loop (dsa_mj/fastloop.py) does in place of these methods (it reads the state)
+_ORIGINAL_METHODS = {name: vars(Plant)[name] for name in ("step", "true_positions", "fine_at_end_stop")}

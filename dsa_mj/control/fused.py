@@ -30,7 +30,7 @@ OK, BAD_INPUT, BAD_OUTPUT = 0, 1, 2  #: ``step`` status
  PB0, PB1, PB2, PA1, PA2,
  GB0, GB1, GB2, GA1, GA2, HB0, HB1, HB2, HA1, HA2,
  S0, S1, S2, S3, S4, Q2, Q3, Q4, QR, K_SW1, K_SW2, EPS, F11, F12, F21, F22, H1, H2, C1, C2, TS,
- LB0, LB1, LB2, LA1, LA2, SLIDING, K_OVER_KAF, N_COEF) = range(72)
+ LB0, LB1, LB2, LA1, LA2, SLIDING, N_COEF) = range(71)
 
 # ---- state slots -------------------------------------------------------------------------------
 # Kalman z[n|n] = [d, dv, xc, vc] with d = x_f - x_c, dv = xdot_f - xdot_c (xhat_c = XC,
@@ -76,7 +76,6 @@ def coefficients(design: Design, sliding_mode: bool) -> np.ndarray:
     c = np.zeros(N_COEF)
     m = design.model
     c[MK], c[CK], c[KK] = m.m_f / m.K_af, m.c / m.K_af, m.k / m.K_af  # K_af^-1 folded in
-    c[K_OVER_KAF] = m.k / m.K_af
     a_dec = design.decoupling.pole  # one-pole low-pass of the estimated coupling force
     c[A_DEC], c[KB], c[CB] = a_dec, (1.0 - a_dec) * c[KK], (1.0 - a_dec) * c[CK]
     c[FF_COARSE] = m.m_c / m.K_ac
@@ -140,7 +139,7 @@ def initial_state(c: np.ndarray, x_f0: float) -> np.ndarray:
     s[HS1] = (c[HB1] - c[HA1] * h_dc) * x1 + s[HS2]
     s[E_I] = -c[S1] * x_f0 / c[S0]  # sigma = 0 at rest
     s[R_C] = x_f0
-    s[U_FF] = c[K_OVER_KAF] * x_f0  # (k r)/K_af, cancelled by the decoupling
+    s[U_FF] = c[KK] * x_f0  # (k r)/K_af, cancelled by the decoupling
     s[U_DEC] = -s[U_FF]
     return s
 
