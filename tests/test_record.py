@@ -122,7 +122,7 @@ def test_fig14_blueprint_has_both_columns(tmp_path):
 
 def test_recorder_calls_rerun_strictly_even_when_global_strict_is_off():
     rr.set_strict_mode(False)
-    with pytest.raises(Exception), record._strict():  # noqa: B017 - rerun raises its own types
+    with pytest.raises(Exception), record.strict_rerun():  # noqa: B017 - rerun raises its own types
         rr.Scalars.columns(scalars=[["not a number"]])
 
 

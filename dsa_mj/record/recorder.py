@@ -1,0 +1,246 @@
+"""The recorder of one experiment run: a rerun recording stream, its runs, metadata and blueprint.
+
+:class:`Recorder` opens the stream ("save" to RUN/recording.rrd, "spawn" to a live viewer, or
+"off"), embeds the viewer blueprint (:mod:`dsa_mj.record.blueprints`, by layout name), logs the
+run's metadata once (/meta/info, /meta/metadata) and hands out one
+:class:`dsa_mj.record.writer.RunRecorder` per run prefix (:meth:`Recorder.run`). It is itself
+the writer of the single run at the root. On closing (or leaving its ``with`` block) every run
+is flushed and an exception is logged as the last event.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import json
+import platform
+import sys
+import traceback
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from dsa_mj.record import blueprints
+from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout, legacy_layout
+from dsa_mj.record.channels import (
+    APPLICATION_PREFIX,
+    CHANNEL_INFO,
+    CHANNELS,
+    MODES,
+    RECORDING_NAME,
+    Layout,
+    check_name,
+    normalise_prefix,
+)
+from dsa_mj.record.viewer import has_display
+from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
+
+
+# The two below move to dsa_mj/provenance.py at merge (issue 11, part B); private to this module.
+def _versions() -> dict[str, str]:
+    return dict(_installed_versions())
+
+
+@functools.cache  # importlib.metadata reads every installed distribution: ~30 ms a call
+def _installed_versions() -> tuple[tuple[str, str], ...]:
+    out = {"python": platform.python_version()}
+    for dist in ("rerun-sdk", "numpy", "mujoco", "scipy", "control", "filterpy"):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = "missing"
+    return tuple(out.items())
+
+
+@functools.cache  # parses models/dsa.xml
+def default_fs() -> float:
+    """The rig's sampling frequency, Hz (models/dsa.xml)."""
+    from dsa_mj.params import RigParams
+
+    return RigParams.default().fs_hz
+
+
+class Recorder(RunRecorder):
+    """A rerun recording of one experiment run (and, with :meth:`run`, of several runs).
+
+    path: the run folder (the recording is ``path/recording.rrd``) or an ``.rrd`` file.
+    mode: "save" (write the file), "spawn" (stream to a live viewer, and save if ``path`` is
+        given) or "off" (same API, records nothing, costs a no-op call per tick).
+    experiment, paper_figure, description, metadata, seed, versions: logged once as static
+        metadata (``metadata`` is a JSON-able dict, e.g. the rig and design parameters).
+    channels: the row layout of ``append`` (default :data:`CHANNELS`, SI units).
+    fs: sampling frequency, Hz (default: the rig's, models/dsa.xml).
+    flush_every: ticks per ``send_columns`` block (default: one simulated second).
+    blueprint: the viewer layout by name (:data:`dsa_mj.record.blueprints.LAYOUTS`, or "generic").
+        None: for now the experiment's layout from the deprecated legacy table (generic if the
+        experiment is not in it); the experiment registry passes its declared layout.
+    runs: run prefixes this recording will hold; the blueprint lays them out side by side.
+        Default: none (a single run at the root) when ``blueprint`` is given, else the
+        experiment's runs from the legacy table.
+
+    Use it as a context manager: on leaving, everything is flushed and an exception (including
+    KeyboardInterrupt) is logged as the last event, so a run that fails half way still leaves a
+    valid recording holding every tick up to the fault.
+    """
+
+    def __init__(self, path: Path | str | None, mode: str = "save", *, experiment: str,
+                 paper_figure: str = "", description: str = "", metadata: Mapping[str, Any] | None = None,
+                 channels: Sequence[str] = CHANNELS, fs: float | None = None, flush_every: int | None = None,
+                 seed: int | None = None, runs: Sequence[str] | None = None,
+                 groups: Mapping[str, Sequence[str]] | None = None, versions: Mapping[str, str] | None = None,
+                 viewer_port: int = 9876, blueprint: str | None = None):
+        if mode not in MODES:
+            raise ValueError(f"mode {mode!r} must be one of {', '.join(MODES)}")
+        check_name("experiment", experiment)
+        legacy = blueprint is None  # deprecated lookup by experiment name, removed at merge (issue 11)
+        layout_name, default_runs = legacy_layout(experiment) if legacy else (check_layout(blueprint), ())
+        if mode == "save" and path is None:
+            raise ValueError("mode 'save' needs a path (a run folder or an .rrd file)")
+        clock = TickClock(default_fs() if fs is None else fs)
+        flush_every = round(clock.fs) if flush_every is None else flush_every
+        layout = Layout.of(channels, groups)
+        self.mode = mode
+        self.experiment = experiment
+        self.runs = tuple(normalise_prefix(p) for p in (default_runs if runs is None else runs))
+        if layout_name in SINGLE_RUN_LAYOUTS and len(self.runs) > 1:
+            if not legacy:
+                raise ValueError(f"blueprint layout {layout_name!r} lays out one run, got {len(self.runs)}: "
+                                 f"{', '.join(r.strip('/') for r in self.runs)}")
+            layout_name = None
+        self.blueprint = layout_name  #: the viewer layout's name (None: generic)
+        self.path: Path | None = None
+        self._groups = groups
+        self._children: dict[str, RunRecorder] = {}
+        self._closed_all = False
+        stream = None
+        if mode != "off":
+            if mode == "spawn" and not has_display():
+                raise RuntimeError("mode 'spawn' needs a display (DISPLAY / WAYLAND_DISPLAY unset): use "
+                                   "mode 'save' and open the file with `dsa-mj view RUN` or "
+                                   "`rerun --serve-web RUN/recording.rrd`")
+            if path is not None:
+                path = Path(path)
+                self.path = path if path.suffix == ".rrd" else path / RECORDING_NAME
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            stream = rr.RecordingStream(f"{APPLICATION_PREFIX}-{experiment}", recording_id=uuid.uuid4())
+            if not stream.is_enabled():
+                raise RuntimeError("rerun logging is disabled (RERUN environment variable); "
+                                   "unset it or use mode 'off'")
+            view = blueprints.blueprint(layout_name, self.runs, layout.channels, groups)
+            with strict_rerun():
+                if mode == "save":
+                    stream.save(self.path, default_blueprint=view)
+                else:
+                    rr.spawn(port=viewer_port, connect=False, recording=stream)
+                    sinks = [rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy")]
+                    if self.path is not None:
+                        sinks.append(rr.FileSink(self.path))
+                    stream.set_sinks(*sinks, default_blueprint=view)
+                stream.send_recording_name(experiment)
+        super().__init__(stream, "", layout, clock, flush_every, eager_static=not self.runs)
+        if stream is not None:
+            self._log_info(paper_figure, description, dict(metadata or {}), seed,
+                           dict(versions) if versions is not None else _versions())
+
+    def _log_info(self, paper_figure: str, description: str, metadata: dict[str, Any], seed: int | None,
+                  versions: dict[str, str]) -> None:
+        info = {"experiment": self.experiment, "paper_figure": paper_figure, "description": description,
+                "seed": seed, "fs_hz": self.clock.fs, "runs": [p.strip("/") for p in self.runs],
+                "versions": versions, "metadata": metadata}
+        units = "\n".join(f"| {c} | {CHANNEL_INFO[c].unit if c in CHANNEL_INFO else ''} | "
+                          f"{CHANNEL_INFO[c].doc if c in CHANNEL_INFO else ''} |" for c in self.channels)
+        text = (f"# {self.experiment}\n\n**Reproduces:** {paper_figure or '-'}\n\n{description}\n\n"
+                f"seed: {seed}, fs: {self.clock.fs:g} Hz, time: `sim_time` = tick / fs\n\n"
+                f"| channel | unit | meaning |\n|---|---|---|\n{units}\n\n"
+                "## Versions and parameters\n\n```json\n"
+                f"{json.dumps(info, indent=2, default=_json_default)}\n```\n")
+        with strict_rerun():
+            self._stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
+            self._stream.log("/meta/metadata", rr.TextDocument(json.dumps(info, default=_json_default),
+                                                               media_type="text/plain"), static=True)
+
+    def run(self, prefix: str, channels: Sequence[str] | None = None) -> RunRecorder:
+        """The writer of the run ``prefix`` (e.g. "smc"): the same API, entities under /prefix/."""
+        p = normalise_prefix(prefix)
+        if not p:
+            return self
+        if p in self._children:
+            return self._children[p]
+        if self._stream is not None and p not in self.runs:
+            declared = ", ".join(r.strip("/") for r in self.runs) or "none"
+            raise ValueError(f"run '{prefix}' is not declared for {self.experiment} (declared: {declared}); "
+                             "pass runs=(...) to Recorder so the blueprint lays it out")
+        layout = self.layout if channels is None else Layout.of(channels, self._groups)
+        child = RunRecorder(self._stream, p, layout, self.clock, self.flush_every)
+        self._children[p] = child
+        return child
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Flush every run; log ``error`` (if any) as the last event; finish the file."""
+        if self._closed_all:
+            return
+        self._closed_all = True
+        if self._stream is None:
+            self.closed = True
+            return
+        runs: list[RunRecorder] = [self, *self._children.values()]
+        open_runs = [r for r in runs if not r.closed]
+        failure: BaseException | None = None
+        for r in open_runs:
+            try:
+                RunRecorder.close(r)
+            except BaseException as e:  # keep closing the others; report the first
+                failure = failure or e
+        try:
+            if error is not None:
+                text = describe_error(error)
+                level = "WARN" if isinstance(error, KeyboardInterrupt) else "CRITICAL"
+                targets = [r for r in open_runs if r.last_tick is not None] or [self]
+                for r in targets:
+                    r.log_event(r.last_tick if r.last_tick is not None else 0, text, level)
+            try:
+                with strict_rerun():
+                    self._stream.flush()
+            except RuntimeError as e:  # a live viewer that went away must not fail the run
+                if self.mode != "spawn":
+                    raise
+                print(f"rerun: live viewer unreachable ({e}); the saved file is unaffected", file=sys.stderr)
+        finally:
+            self._stream.disconnect()
+        if failure is not None and error is None:
+            raise failure
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        self.close(exc)
+        return False
+
+
+def describe_error(error: BaseException) -> str:
+    """'Type: message (at file:line)' of an exception, for the event log."""
+    text = "".join(traceback.format_exception_only(type(error), error)).strip()
+    frames = traceback.extract_tb(error.__traceback__) if error.__traceback__ else []
+    if frames:
+        f = frames[-1]
+        text += f" (at {Path(f.filename).name}:{f.lineno} in {f.name})"
+    return text
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    if hasattr(x, "__dataclass_fields__"):
+        import dataclasses
+
+        return dataclasses.asdict(x)
+    return repr(x)
