@@ -111,6 +111,45 @@ def test_every_blueprint_builds_in_strict_mode(experiment):
     assert isinstance(bp, rr.blueprint.Blueprint)
 
 
+@pytest.mark.parametrize("layout", [*record.LAYOUTS, None, record.GENERIC])
+@pytest.mark.parametrize("runs", [(), ("a",), ("a", "b")])
+def test_every_layout_builds_by_name_in_strict_mode(layout, runs):
+    if layout in record.blueprints.SINGLE_RUN_LAYOUTS and len(runs) > 1:
+        with pytest.raises(ValueError, match="one run"):
+            record.blueprint(layout, runs)
+    else:
+        assert isinstance(record.blueprint(layout, runs), rr.blueprint.Blueprint)
+
+
+def test_unknown_layout_fails_clearly(tmp_path):
+    with pytest.raises(ValueError, match="unknown blueprint layout 'fig99'"):
+        record.blueprint("fig99", ())
+    with pytest.raises(ValueError, match="unknown blueprint layout"):
+        make(tmp_path, blueprint="fig99", mode="off")
+    with pytest.raises(ValueError, match="lays out one run"):
+        make(tmp_path, blueprint="fig4", runs=("a", "b"), mode="off")
+
+
+def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
+    """blueprint="fig13" with the runs declared lays out Fig. 13 exactly as the experiment's own
+    recording does, under any experiment name; without runs the recording holds one root run."""
+    with make(tmp_path / "legacy", experiment="control_comparison") as rec:
+        rec.run("smc").append(0, rows(1)[0])
+    with make(tmp_path / "named", experiment="my_comparison", blueprint="fig13",
+              runs=("smc", "leadlag")) as rec:
+        assert rec.blueprint == "fig13"
+        rec.run("smc").append(0, rows(1)[0])
+    legacy = record.read_blueprint_views(tmp_path / "legacy" / "run")
+    assert "Fig. 13(c) position error r - x_f [m] (lead-lag)" in legacy
+    assert sorted(record.read_blueprint_views(tmp_path / "named" / "run")) == sorted(legacy)
+    with make(tmp_path / "single", experiment="control_comparison", blueprint="fig6") as rec:
+        assert rec.runs == ()
+        with pytest.raises(ValueError, match="not declared"):
+            rec.run("smc")
+        rec.append(0, rows(1)[0])
+    assert "Fig. 6 breakaway friction histogram" in record.read_blueprint_views(tmp_path / "single" / "run")
+
+
 def test_fig14_blueprint_has_both_columns(tmp_path):
     with make(tmp_path, experiment="fast_positioning"):
         pass
