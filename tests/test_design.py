@@ -1,4 +1,4 @@
-"""Design checks against closed forms and independent computations (dsa_mj/design.py)."""
+"""Design checks against closed forms and independent computations (dsa_mj/design/)."""
 
 from __future__ import annotations
 

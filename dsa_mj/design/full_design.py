@@ -1,0 +1,105 @@
+"""The whole design: :func:`make_design` runs every part and collects the discrete-time
+coefficients the 20 kHz blocks need into one frozen :class:`Design`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from dsa_mj.design.decoupling import DecouplingDesign, design_decoupling
+from dsa_mj.design.kalman import KalmanDesign, design_kalman
+from dsa_mj.design.leadlag import LeadLagDesign, design_leadlag
+from dsa_mj.design.lti import observability_determinant
+from dsa_mj.design.pid import PIDDesign, design_pid
+from dsa_mj.design.shaping import ShapingDesign, design_shaping
+from dsa_mj.design.smc import SMCDesign, design_smc
+from dsa_mj.params import DesignParams, PlantModel, RigParams
+
+
+@dataclass(frozen=True)
+class Design:
+    """Everything the 20 kHz blocks need, plus the design's figures of merit (SI units).
+
+    fs (Hz), ts = 1/fs (s); alpha: coarse reference blend (Sec. 4.4); u_f_max, u_c_max (V): the
+    commands the rig can apply (fine amplifier range; coarse range and force limit F_max/K_ac).
+    """
+
+    model: PlantModel
+    params: DesignParams
+    fs: float
+    ts: float
+    alpha: float
+    u_f_max: float
+    u_c_max: float
+    observability_det: float
+    pid: PIDDesign
+    kalman: KalmanDesign
+    decoupling: DecouplingDesign
+    smc: SMCDesign
+    gffc: ShapingDesign
+    leadlag: LeadLagDesign
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict (JSON-safe: tuples become lists, inf becomes None)."""
+        return _json_safe(dataclasses.asdict(self))
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def make_design(model: PlantModel | None = None, design: DesignParams | None = None,
+                fs: float | None = None, rig: RigParams | None = None) -> Design:
+    """The full design. Defaults: the nominal rig (models/dsa.xml), Table 1, the paper's Sec. 4.
+
+    model: the controller's plant model (default ``PlantModel.from_rig(rig)``); design: the paper's
+    design constants; fs: control rate in Hz (default rig.fs_hz); rig: supplies the coil lag, the
+    friction bound d_c_max (= rig.friction.max_N) and the actuator limits. Cached per argument set.
+    """
+    return _make_design_cached(model, design, fs, rig)
+
+
+@lru_cache(maxsize=16)
+def _make_design_cached(model: PlantModel | None, design: DesignParams | None, fs: float | None,
+                        rig: RigParams | None) -> Design:
+    rig = rig or RigParams.default()
+    model = model or PlantModel.from_rig(rig)
+    params = design or DesignParams()
+    fs = float(fs if fs is not None else rig.fs_hz)
+    if not (math.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs must be a positive number of Hz, got {fs!r}")
+    for name in ("m_f", "m_c", "K_af", "K_ac"):
+        if not getattr(model, name) > 0:
+            raise ValueError(f"PlantModel.{name} must be > 0, got {getattr(model, name)!r}")
+    if not 0.0 <= params.alpha <= 1.0:
+        raise ValueError(f"DesignParams.alpha must be in [0, 1], got {params.alpha!r}")
+    ts = 1.0 / fs
+    smc = design_smc(model, params, ts, rig.friction.max_N)
+    pid = design_pid(model, params, ts, rig.fine.tau_coil_s)
+    kalman = design_kalman(model, params, ts)
+    return Design(
+        model=model, params=params, fs=fs, ts=ts, alpha=params.alpha,
+        u_f_max=rig.fine.u_max_V,
+        u_c_max=min(rig.coarse.u_max_V, rig.coarse.F_max_N / rig.coarse.K_ac_N_per_V),
+        observability_det=observability_determinant(model),
+        pid=pid,
+        kalman=kalman,
+        decoupling=design_decoupling(model, params, pid, kalman, ts),
+        smc=smc,
+        gffc=design_shaping(smc, params, ts),
+        leadlag=design_leadlag(model, params, ts),
+    )

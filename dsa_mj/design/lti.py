@@ -1,0 +1,129 @@
+"""LTI helpers of the design and the controller's plant model (2)-(10).
+
+Frequency responses, loop margins and coefficient conversion (SISO python-control systems,
+continuous or discrete), then the plant model the controllers are designed on: K_af P_f (4),
+K_ac P_c (5), the state space (8)-(9) and the observability determinant (10). SI units.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import control as ct
+import numpy as np
+
+from dsa_mj.params import PlantModel
+
+TWO_PI = 2.0 * math.pi
+
+
+# --------------------------------------------------------------------------------------------
+# Small helpers
+# --------------------------------------------------------------------------------------------
+
+
+def tf_coeffs(sys: ct.TransferFunction) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(num, den) of a SISO transfer function, descending powers, normalised to den[0] = 1."""
+    num = np.atleast_1d(np.asarray(sys.num[0][0], dtype=float))
+    den = np.atleast_1d(np.asarray(sys.den[0][0], dtype=float))
+    num, den = num / den[0], den / den[0]
+    num = np.concatenate([np.zeros(len(den) - len(num)), num])  # same length (proper systems)
+    return tuple(float(v) for v in num), tuple(float(v) for v in den)
+
+
+def freq_response(sys: ct.LTI, f_hz: float | np.ndarray) -> np.ndarray:
+    """Complex frequency response of a SISO system at f_hz (Hz), continuous or discrete; shape (N,)."""
+    w = TWO_PI * np.atleast_1d(np.asarray(f_hz, dtype=float))
+    return np.asarray(sys(np.exp(1j * w * sys.dt) if sys.isdtime() else 1j * w)).reshape(-1)
+
+
+def db(x: complex | np.ndarray) -> float | np.ndarray:
+    """20 log10 |x|, dB."""
+    return 20.0 * np.log10(np.abs(x))
+
+
+def margins(L: ct.LTI) -> dict[str, float]:
+    """Crossover (Hz), phase margin (deg), gain margins (dB) and peak |S| (dB) of a loop gain L.
+
+    gain_margin_up_db: how much the gain may rise before instability (inf if never);
+    gain_margin_down_db: how much it may fall (these loops are conditionally stable: the fine
+    plant's resonance takes the phase through -180 deg below the crossover), inf if never.
+    """
+    with warnings.catch_warnings():
+        # 'best' falls back from the ill-conditioned 'poly' root finding to 'frd' and says so
+        warnings.filterwarnings("ignore", message="stability_margins: Falling back")
+        gm, pm, _sm, _wpc, wgc, _wms = ct.stability_margins(L, returnall=True)
+    gm = np.atleast_1d(np.asarray(gm, dtype=float))
+    pm, wgc = np.atleast_1d(pm), np.atleast_1d(wgc)
+    if wgc.size == 0:
+        raise ValueError("loop gain has no crossover")
+    i = int(np.argmax(wgc))  # the (last) crossover, where |L| falls through 1 for good
+    up, down = gm[gm > 1.0], gm[gm < 1.0]
+    nyquist_hz = 0.5 / L.dt if L.isdtime() else 1e6
+    f = np.logspace(-1, math.log10(nyquist_hz * 0.999), 4000)
+    ms = float(np.max(db(1.0 / (1.0 + freq_response(L, f)))))
+    return {
+        "crossover_hz": float(wgc[i]) / TWO_PI,
+        "phase_margin_deg": float(pm[i]),
+        "gain_margin_up_db": float(20 * np.log10(up.min())) if up.size else math.inf,
+        "gain_margin_down_db": float(-20 * np.log10(down.max())) if down.size else math.inf,
+        "peak_sensitivity_db": ms,
+    }
+
+
+def as_matrix(a: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """A 2-D array as a tuple of tuples of floats (for the frozen design records)."""
+    return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(a))
+
+
+def as_vector(a: np.ndarray) -> tuple[float, ...]:
+    """An array, flattened, as a tuple of floats (for the frozen design records)."""
+    return tuple(float(v) for v in np.asarray(a, dtype=float).reshape(-1))
+
+
+def poles_in_hz(p: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """Poles (rad/s) as (real, imag) pairs in Hz, sorted by real part then imaginary part."""
+    p = sorted(np.asarray(p, dtype=complex) / TWO_PI, key=lambda z: (z.real, z.imag))
+    return tuple((float(z.real), float(z.imag)) for z in p)
+
+
+# --------------------------------------------------------------------------------------------
+# Plant model (2)-(9)
+# --------------------------------------------------------------------------------------------
+
+
+def fine_plant_tf(model: PlantModel, tau_coil_s: float = 0.0) -> ct.TransferFunction:
+    """K_af P_f(s) = K_af / (m_f s^2 + c s + k) (4), u_f (V) -> x_f (m); optional coil lag 1/(tau s + 1)."""
+    s = ct.tf("s")
+    P = model.K_af / (model.m_f * s**2 + model.c * s + model.k)
+    return P / (tau_coil_s * s + 1) if tau_coil_s > 0 else P
+
+
+def coarse_plant_tf(model: PlantModel) -> ct.TransferFunction:
+    """K_ac P_c(s) = K_ac / (m_c s^2) (5), u_c (V) -> x_c (m)."""
+    s = ct.tf("s")
+    return model.K_ac / (model.m_c * s**2)
+
+
+def dsa_state_space(model: PlantModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of (8)-(9): x_ss = [x_f, xdot_f, x_c, xdot_c] (m, m/s), u_ss = [u_f, u_c] (V), y = x_f.
+
+    Shapes (4, 4), (4, 2), (1, 4).
+    """
+    m_f, k, c = model.m_f, model.k, model.c
+    A = np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [-k / m_f, -c / m_f, k / m_f, c / m_f],
+        [0.0, 0.0, 0.0, 1.0],
+        [0.0, 0.0, 0.0, 0.0],
+    ])
+    B = np.array([[0.0, 0.0], [model.K_af / m_f, 0.0], [0.0, 0.0], [0.0, model.K_ac / model.m_c]])
+    C = np.array([[1.0, 0.0, 0.0, 0.0]])
+    return A, B, C
+
+
+def observability_determinant(model: PlantModel) -> float:
+    """|U_o| = det [C; CA; CA^2; CA^3] of (10) for model (9); equals k^2/m_f^2 (1/s^4)."""
+    A, _, C = dsa_state_space(model)
+    return float(np.linalg.det(ct.obsv(A, C)))
