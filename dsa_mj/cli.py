@@ -27,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
+    from hw.emulator_options import add_emulator_arguments
 
     p = argparse.ArgumentParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
                                 "actuator: run the paper's experiments, print the controller design, "
@@ -56,10 +57,7 @@ def _main(argv: list[str] | None) -> int:
     rig = sub.add_parser("rig", help="lab-rig tools")
     rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
-    em.add_argument("--host", default="127.0.0.1")
-    em.add_argument("--port", type=int, default=9870)
-    em.add_argument("--mode", choices=("lockstep", "wallclock"), default="lockstep")
-    em.add_argument("--seed", type=int, default=0)
+    add_emulator_arguments(em)  # the same options as `python -m hw.emulator`
 
     a = p.parse_args(argv)
     if a.cmd == "run":
@@ -86,9 +84,9 @@ def _main(argv: list[str] | None) -> int:
         export(a.run, fmt=a.format, output=a.output)
         return 0
     if a.cmd == "rig" and a.rig_cmd == "emulate":
-        from hw.emulator import serve_forever
+        from hw.emulator import serve_from_args
 
-        return serve_forever(host=a.host, port=a.port, mode=a.mode, seed=a.seed)
+        return serve_from_args(a)
     p.error("unknown command")
     return 2
 

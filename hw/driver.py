@@ -72,7 +72,7 @@ class LinkStats:
     target_rejected: int = 0  #: our frames the target reported as malformed
 
 
-def _check_specific(addr: str, what: str) -> None:
+def check_specific_address(addr: str, what: str) -> None:
     """Refuse a wildcard address: this driver binds and talks to one interface only."""
     try:
         ip = ipaddress.ip_address(addr.split("%")[0])
@@ -126,7 +126,7 @@ class UdpRig:
         self.allow_arm, self.strict, self.spin = allow_arm, strict, spin
 
         family, target = resolve(host, port)
-        _check_specific(target[0], "target address")
+        check_specific_address(target[0], "target address")
         if local_host is None:  # the address the kernel would route from: specific, not a wildcard
             probe = socket.socket(family, socket.SOCK_DGRAM)
             try:
@@ -134,7 +134,7 @@ class UdpRig:
                 local_host = probe.getsockname()[0]
             finally:
                 probe.close()
-        _check_specific(local_host, "local address")
+        check_specific_address(local_host, "local address")
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             self._sock.bind((local_host, 0) if family == socket.AF_INET else (local_host, 0, 0, 0))

@@ -11,21 +11,21 @@ real-time target would, so that every hardware path (driver, supervisor, loop) i
   ``session_timeout_s`` ends.
 
 In both, the command u[n] is applied over [n Ts, (n+1) Ts) (the timing contract of dsa_mj/rig.py):
-the emulated target has no intra-tick actuation delay. Fault injection (:class:`Fault`) drops,
-delays, duplicates, reorders or corrupts sensor frames, loses lock, freezes the x_f count,
+the emulated target has no intra-tick actuation delay. Fault injection (:class:`hw.faults.Fault`)
+drops, delays, duplicates, reorders or corrupts sensor frames, loses lock, freezes the x_f count,
 silences the link or raises an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (:class:`dsa_mj.plant.Plant`, the default) or any Rig, e.g.
-:class:`LinearRig`, the light two-mass model used for protocol tests and timing runs.
+:class:`dsa_mj.linear_rig.LinearRig`, the light two-mass model used for protocol tests and timing
+runs. Command line: ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the same options
+(:mod:`hw.emulator_options`) and serve through :func:`serve_from_args`.
 """
 
 from __future__ import annotations
 
 import argparse
-import enum
 import json
 import math
-import random
 import select
 import signal
 import socket
@@ -35,11 +35,19 @@ from dataclasses import dataclass, field
 from time import perf_counter, perf_counter_ns
 
 import numpy as np
-from scipy.signal import cont2discrete
 
-from dsa_mj.params import PlantModel, RigParams
-from dsa_mj.rig import Measurement, Truth
-from hw.driver import _check_specific, resolve
+from dsa_mj.linear_rig import LinearRig
+from dsa_mj.params import RigParams
+from dsa_mj.rig import Measurement
+from hw.driver import check_specific_address, resolve
+from hw.emulator_options import (
+    DEADLINE_FRACTION,
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    PLANT_CHOICES,
+    add_emulator_arguments,
+)
+from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
     DEFAULT_MISS_LIMIT,
     CommandFlag,
@@ -51,9 +59,10 @@ from hw.protocol import (
     Status,
 )
 
-#: default wait for the command after y[n] in wallclock mode, as a fraction of Ts: the rest of
-#: the tick is the emulator's own budget (plant step, encode, send)
-DEADLINE_FRACTION = 0.5
+# Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.linear_rig) are importable from here too.
+__all__ = ["DEADLINE_FRACTION", "Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig", "main",
+           "serve_forever", "serve_from_args"]
+
 DEFAULT_LINK_TIMEOUT_S = 1.0
 DEFAULT_SESSION_TIMEOUT_S = 1.0
 #: reply latencies kept in wallclock mode (52 s at 20 kHz)
@@ -66,153 +75,6 @@ _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.L
                                                  int(Status.STROKE_SWITCH), int(Status.AMP_FAULT))
 _ARMED, _ZEROED, _CMD_MISSED, _WATCHDOG = (int(Status.ARMED), int(Status.OUTPUTS_ZEROED),
                                            int(Status.CMD_MISSED), int(Status.WATCHDOG))
-
-
-# --------------------------------------------------------------------------------------------
-# Fault injection
-# --------------------------------------------------------------------------------------------
-class FaultKind(enum.Enum):
-    """What goes wrong at the target or on the link."""
-
-    DROP = "drop"  #: y[n] is not sent
-    LATE = "late"  #: y[n] leaves so late that its answer misses the deadline
-    DUPLICATE = "duplicate"  #: y[n] is sent twice
-    REORDER = "reorder"  #: y[n-1] is delivered again after y[n]
-    CORRUPT = "corrupt"  #: one bit of y[n] is flipped on the wire
-    LOCK_LOSS = "lock_loss"  #: the x_f interferometer loses lock at n (until REHOME)
-    STUCK_SENSOR = "stuck_sensor"  #: the x_f count freezes (lock still reported)
-    SILENT = "silent"  #: the link goes silent both ways at n (until the next RESET)
-    AMP_FAULT = "amp_fault"  #: the amplifier faults: outputs forced to 0 V, ARM refused
-
-
-_EVENTS = (FaultKind.LOCK_LOSS, FaultKind.SILENT)  # start at ``tick`` and persist
-
-
-@dataclass(frozen=True)
-class Fault:
-    """``kind`` over the ticks [tick, tick + ticks) of every session (ticks = 0: to its end).
-    LOCK_LOSS and SILENT start at ``tick`` and persist (until REHOME / RESET)."""
-
-    kind: FaultKind
-    tick: int
-    ticks: int = 1
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.kind, FaultKind):
-            object.__setattr__(self, "kind", FaultKind(self.kind))
-        if self.tick < 1:
-            raise ValueError(f"Fault.tick = {self.tick}: faults start at tick >= 1 (tick 0 answers RESET)")
-        if self.ticks < 0:
-            raise ValueError(f"Fault.ticks = {self.ticks} must be >= 0 (0: to the end of the session)")
-
-    def active(self, n: int) -> bool:
-        """True at tick n."""
-        if self.kind in _EVENTS or self.ticks == 0:
-            return n >= self.tick
-        return self.tick <= n < self.tick + self.ticks
-
-
-# --------------------------------------------------------------------------------------------
-# A light rig: the linear two-mass model of Table 1
-# --------------------------------------------------------------------------------------------
-class LinearRig:
-    """The rigid two-mass DSA of (2)-(6) with Table 1's values, exactly discretised (ZOH) at fs.
-
-    m_f x_f'' = K_af u_f - k (x_f - x_c) - c (x_f' - x_c')                       (2), (4), (6)
-    m_c x_c'' = F_c + k (x_f - x_c) + c (x_f' - x_c') - K_af u_f                 (3), the fine's reaction
-    F_c = clip(K_ac u_c, +-F_max)                                                (1)
-
-    No friction, frame mode, floor vibration or DAC quantisation; the fine end stop is inelastic.
-    Sensors as on the rig: noise, 1.25 nm quantisation, lock lost above v_max. Units: m, V, s.
-    Implements :class:`dsa_mj.rig.Rig`; ~3 us per step (for wallclock emulation and tests).
-    """
-
-    def __init__(self, rig: RigParams | None = None, seed: int = 0, *, noise: bool = True):
-        self.rig = rig or RigParams.default()
-        self.seed = seed
-        self.fs = self.rig.fs_hz
-        p = PlantModel.from_rig(self.rig)
-        m_f, m_c, k, c = p.m_f, p.m_c, p.k, p.c
-        A = [[0.0, 1.0, 0.0, 0.0],
-             [-k / m_f, -c / m_f, k / m_f, c / m_f],
-             [0.0, 0.0, 0.0, 1.0],
-             [k / m_c, c / m_c, -k / m_c, -c / m_c]]
-        B = [[0.0, 0.0], [p.K_af / m_f, 0.0], [0.0, 0.0], [-p.K_af / m_c, 1.0 / m_c]]  # u_f (V), F_c (N)
-        sys_c = (np.array(A), np.array(B), np.eye(4), np.zeros((4, 2)))
-        Ad, Bd, *_ = cont2discrete(sys_c, self.rig.ts_s, "zoh")
-        self._Ad = tuple(tuple(float(v) for v in row) for row in Ad)
-        self._Bd = tuple(tuple(float(v) for v in row) for row in Bd)
-        self._K_ac = p.K_ac
-        f, co, s = self.rig.fine, self.rig.coarse, self.rig.sensor
-        self._uf_max, self._uc_max, self._F_max = f.u_max_V, co.u_max_V, co.F_max_N
-        self._stroke = f.stroke_m
-        self._res, self._v_max = s.resolution_m, s.v_max_m_per_s
-        self._std = s.noise_std_m if noise else 0.0
-        self._meas = Measurement()
-        self._truth = Truth()
-        self.reset()
-
-    def reset(self, x_c0: float = 0.0) -> Measurement:
-        """At rest, carriage at x_c0 (m), lens centred, tick 0, noise stream restarted; y[0]."""
-        self._x = [x_c0, 0.0, x_c0, 0.0]  # x_f, v_f, x_c, v_c
-        self._u_f = self._F_c = 0.0
-        self._rng = random.Random(self.seed)
-        self.tick = 0
-        self._meas.lock_f = self._meas.lock_c = True
-        self._sample()
-        return self._meas
-
-    def step(self, u_f: float, u_c: float) -> Measurement:
-        """Apply u[n] (V) over one tick; return y[n+1] (the object is reused)."""
-        u_f = min(max(u_f, -self._uf_max), self._uf_max)
-        F_c = min(max(self._K_ac * min(max(u_c, -self._uc_max), self._uc_max), -self._F_max), self._F_max)
-        self._u_f, self._F_c = u_f, F_c
-        x = self._x
-        self._x = [a0 * x[0] + a1 * x[1] + a2 * x[2] + a3 * x[3] + b0 * u_f + b1 * F_c
-                   for (a0, a1, a2, a3), (b0, b1) in zip(self._Ad, self._Bd, strict=True)]
-        x = self._x
-        d = x[0] - x[2]
-        if abs(d) > self._stroke:  # inelastic end stop
-            x[0] = x[2] + math.copysign(self._stroke, d)
-            x[1] = x[3]
-        self.tick += 1
-        self._sample()
-        return self._meas
-
-    def rehome(self) -> None:
-        """Re-establish lock; the counts read the true positions again."""
-        self._meas.lock_f = self._meas.lock_c = True
-        self._sample()
-
-    def close(self) -> None:
-        """Nothing to release."""
-
-    def _sample(self) -> None:
-        m, x, res, std = self._meas, self._x, self._res, self._std
-        m.tick = self.tick
-        if abs(x[1]) > self._v_max:
-            m.lock_f = False
-        if abs(x[3]) > self._v_max:
-            m.lock_c = False
-        if m.lock_f:
-            m.x_f = round((x[0] + (self._rng.gauss(0.0, std) if std else 0.0)) / res) * res
-        if m.lock_c:
-            m.x_c = round((x[2] + (self._rng.gauss(0.0, std) if std else 0.0)) / res) * res
-
-    @property
-    def fine_at_end_stop(self) -> bool:
-        """The lens touches its +-stroke end stop."""
-        return abs(self._x[0] - self._x[2]) >= self._stroke * (1 - 1e-9)
-
-    @property
-    def truth(self) -> Truth:
-        """Ground truth at the current tick (the object is reused)."""
-        t, x = self._truth, self._x
-        t.tick, t.x_f, t.v_f, t.x_c, t.v_c = self.tick, x[0], x[1], x[2], x[3]
-        t.F_f = self.rig.fine.K_af_N_per_V * self._u_f
-        t.F_c = self._F_c
-        t.u_f, t.u_c = self._u_f, self._F_c / self._K_ac
-        return t
 
 
 # --------------------------------------------------------------------------------------------
@@ -260,10 +122,8 @@ class Emulator:
         for name, v in (("link_timeout_s", link_timeout_s), ("session_timeout_s", session_timeout_s)):
             if not 0 < v < math.inf:
                 raise ValueError(f"{name} = {v!r} s must be a positive number")
-        self.faults = tuple(faults)
-        for f in self.faults:
-            if not isinstance(f, Fault):
-                raise TypeError(f"faults must be Fault objects, got {f!r}")
+        self._injector = FaultInjector(faults, seed)
+        self.faults: tuple[Fault, ...] = self._injector.faults
         if rig is None:
             from dsa_mj.plant import Plant  # the only place hw/ touches MuJoCo
 
@@ -282,10 +142,9 @@ class Emulator:
         self._res = params.sensor.resolution_m
         self._dac_max = params.dac.range_V
         self._has_end_stop = hasattr(type(rig), "fine_at_end_stop")
-        self._rng = random.Random(seed)
 
         family, addr = resolve(host, port)
-        _check_specific(addr[0], "emulator address")
+        check_specific_address(addr[0], "emulator address")
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             self._sock.bind(addr)
@@ -328,7 +187,7 @@ class Emulator:
         self._silent = False
         self._amp_fault = False
         self._counts_f = self._counts_c = 0
-        self._prev: bytes | None = None
+        self._injector.new_session()
         self._dropped = False
         self._late = False
         self._status = 0
@@ -563,31 +422,22 @@ class Emulator:
             self._transmit()
 
     def _apply_faults(self, n: int) -> None:
-        """Fault state at tick n."""
+        """Fault state at tick n (:meth:`hw.faults.FaultInjector.at`)."""
         self._late = self._dropped = False
         if not self.faults:
             return
-        amp = stuck = False
-        for f in self.faults:
-            if not f.active(n):
-                continue
-            k = f.kind
-            if k is FaultKind.LOCK_LOSS and n == f.tick:
-                self._lock_lost = True
-            elif k is FaultKind.SILENT and n == f.tick:
-                self._silent = True
-            elif k is FaultKind.AMP_FAULT:
-                amp = True
-            elif k is FaultKind.STUCK_SENSOR:
-                stuck = True
-            elif k is FaultKind.LATE:
-                self._late = True
-        if amp and not self._amp_fault:
+        now = self._injector.at(n)
+        if now.lock_loss:
+            self._lock_lost = True
+        if now.silent:
+            self._silent = True
+        self._late = now.late
+        if now.amp_fault and not self._amp_fault:
             self._disarm()
-        self._amp_fault = amp
-        if stuck and self._stuck is None:
+        self._amp_fault = now.amp_fault
+        if now.stuck_sensor and self._stuck is None:
             self._stuck = self._counts_f
-        elif not stuck:
+        elif not now.stuck_sensor:
             self._stuck = None
 
     def _counts(self, x: float, last: int) -> int:
@@ -628,21 +478,11 @@ class Emulator:
         self._t_sent[self.tick % _RING] = perf_counter_ns()
         buf, peer, n = self._frame, self._peer, self.tick
         if self.faults:
-            kinds = {f.kind for f in self.faults if f.active(n)}
-            prev, self._prev = self._prev, bytes(buf)
-            if FaultKind.DROP in kinds:
+            datagrams = self._injector.wire(n, buf)
+            if not datagrams:
                 self._dropped = True
-                return
-            if FaultKind.CORRUPT in kinds:
-                bad = bytearray(buf)
-                bad[self._rng.randrange(len(bad))] ^= 1 << self._rng.randrange(8)
-                self._send(bad, peer)
-            else:
-                self._send(buf, peer)
-            if FaultKind.DUPLICATE in kinds:
-                self._send(buf, peer)
-            if FaultKind.REORDER in kinds and prev is not None:
-                self._send(prev, peer)
+            for d in datagrams:
+                self._send(d, peer)
             return
         self._send(buf, peer)
 
@@ -656,8 +496,8 @@ class Emulator:
 # --------------------------------------------------------------------------------------------
 # Command line: ``dsa-mj rig emulate`` and ``python -m hw.emulator``
 # --------------------------------------------------------------------------------------------
-def serve_forever(host: str = "127.0.0.1", port: int = 9870, mode: str = "lockstep", seed: int = 0, *,
-                  plant: str = "mujoco", duration_s: float | None = None, deadline_s: float | None = None,
+def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str = "lockstep", seed: int = 0,
+                  *, plant: str = "mujoco", duration_s: float | None = None, deadline_s: float | None = None,
                   miss_limit: int = DEFAULT_MISS_LIMIT, stats_json: bool = False) -> int:
     """Serve the simulated rig until interrupted (SIGINT/SIGTERM) or ``duration_s``; exit code.
 
@@ -665,8 +505,8 @@ def serve_forever(host: str = "127.0.0.1", port: int = 9870, mode: str = "lockst
     bound address on the first line of stdout; with ``stats_json`` a JSON summary at the end.
     """
     try:
-        if plant not in ("mujoco", "linear"):
-            raise ValueError(f"unknown plant {plant!r}; choose 'mujoco' or 'linear'")
+        if plant not in PLANT_CHOICES:
+            raise ValueError(f"unknown plant {plant!r}; choose {' or '.join(map(repr, PLANT_CHOICES))}")
         rig = LinearRig(RigParams.default(), seed) if plant == "linear" else None
         em = Emulator(rig, host, port, mode, seed=seed, deadline_s=deadline_s, miss_limit=miss_limit)
     except (OSError, ValueError) as e:
@@ -697,23 +537,18 @@ def serve_forever(host: str = "127.0.0.1", port: int = 9870, mode: str = "lockst
     return 0
 
 
+def serve_from_args(args: argparse.Namespace) -> int:
+    """Serve with the options of :func:`hw.emulator_options.add_emulator_arguments`; exit code."""
+    return serve_forever(args.host, args.port, args.mode, args.seed, plant=args.plant,
+                         duration_s=args.duration,
+                         deadline_s=None if args.deadline_us is None else args.deadline_us * 1e-6,
+                         miss_limit=args.miss_limit, stats_json=args.stats_json)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hw.emulator``: the options of ``dsa-mj rig emulate`` and a few for timing runs."""
+    """``python -m hw.emulator``: the same options as ``dsa-mj rig emulate``."""
     p = argparse.ArgumentParser(prog="python -m hw.emulator", description=__doc__.split("\n\n")[0])
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=9870, help="0: any free port (printed)")
-    p.add_argument("--mode", choices=("lockstep", "wallclock"), default="lockstep")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plant", choices=("mujoco", "linear"), default="mujoco")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--deadline-us", type=float, default=None,
-                   help=f"command deadline after y[n], us (default {DEADLINE_FRACTION:g} Ts)")
-    p.add_argument("--miss-limit", type=int, default=DEFAULT_MISS_LIMIT)
-    p.add_argument("--stats-json", action="store_true", help="print a JSON summary at exit")
-    a = p.parse_args(argv)
-    return serve_forever(a.host, a.port, a.mode, a.seed, plant=a.plant, duration_s=a.duration,
-                         deadline_s=None if a.deadline_us is None else a.deadline_us * 1e-6,
-                         miss_limit=a.miss_limit, stats_json=a.stats_json)
+    return serve_from_args(add_emulator_arguments(p).parse_args(argv))
 
 
 if __name__ == "__main__":

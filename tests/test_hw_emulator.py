@@ -9,9 +9,11 @@ from time import perf_counter, sleep
 
 import pytest
 
+from dsa_mj.linear_rig import LinearRig
 from dsa_mj.params import ConfigError, PlantModel, RigParams
 from hw.driver import UdpRig
-from hw.emulator import Emulator, Fault, FaultKind, LinearRig
+from hw.emulator import Emulator
+from hw.faults import Fault, FaultKind
 from hw.protocol import DEFAULT_MISS_LIMIT, CommandFlag, FrameDecoder, FrameEncoder, FrameType, Mode, Status
 from hw.safety import RigFault, SafetyLimits, SupervisedRig, TripError, TripReason
 
