@@ -159,8 +159,8 @@ class Recorder(RunRecorder):
                 "## Versions and parameters\n\n```json\n"
                 f"{json.dumps(info, indent=2, default=_json_default)}\n```\n")
         with strict_rerun():
-            self._stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
-            self._stream.log("/meta/metadata", rr.TextDocument(json.dumps(info, default=_json_default),
+            self.stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
+            self.stream.log("/meta/metadata", rr.TextDocument(json.dumps(info, default=_json_default),
                                                                media_type="text/plain"), static=True)
 
     def run(self, prefix: str, channels: Sequence[str] | None = None) -> RunRecorder:
@@ -170,12 +170,12 @@ class Recorder(RunRecorder):
             return self
         if p in self._children:
             return self._children[p]
-        if self._stream is not None and p not in self.runs:
+        if self.stream is not None and p not in self.runs:
             declared = ", ".join(r.strip("/") for r in self.runs) or "none"
             raise ValueError(f"run '{prefix}' is not declared for {self.experiment} (declared: {declared}); "
                              "pass runs=(...) to Recorder so the blueprint lays it out")
         layout = self.layout if channels is None else Layout.of(channels, self._groups)
-        child = RunRecorder(self._stream, p, layout, self.clock, self.flush_every)
+        child = RunRecorder(self.stream, p, layout, self.clock, self.flush_every)
         self._children[p] = child
         return child
 
@@ -184,7 +184,7 @@ class Recorder(RunRecorder):
         if self._closed_all:
             return
         self._closed_all = True
-        if self._stream is None:
+        if self.stream is None:
             self.closed = True
             return
         runs: list[RunRecorder] = [self, *self._children.values()]
@@ -204,13 +204,13 @@ class Recorder(RunRecorder):
                     r.log_event(r.last_tick if r.last_tick is not None else 0, text, level)
             try:
                 with strict_rerun():
-                    self._stream.flush()
+                    self.stream.flush()
             except RuntimeError as e:  # a live viewer that went away must not fail the run
                 if self.mode != "spawn":
                     raise
                 print(f"rerun: live viewer unreachable ({e}); the saved file is unaffected", file=sys.stderr)
         finally:
-            self._stream.disconnect()
+            self.stream.disconnect()
         if failure is not None and error is None:
             raise failure
 

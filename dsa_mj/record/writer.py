@@ -143,6 +143,11 @@ class RunRecorder:
         return ValueError(f"row has {len(row)} values, expected {self._k}: {', '.join(self.channels)}")
 
     @property
+    def stream(self) -> rr.RecordingStream | None:
+        """The rerun recording stream this run writes to (None for a recorder in mode "off")."""
+        return self._stream
+
+    @property
     def buffered(self) -> int:
         """Ticks held in the buffer, not yet sent (at most ``flush_every``)."""
         return len(self._ticks)
