@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dsa_mj.record import blueprints
 from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout, legacy_layout
+from dsa_mj.record.blueprints import blueprint as build_blueprint
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
     CHANNEL_INFO,
@@ -130,7 +130,7 @@ class Recorder(RunRecorder):
             if not stream.is_enabled():
                 raise RuntimeError("rerun logging is disabled (RERUN environment variable); "
                                    "unset it or use mode 'off'")
-            view = blueprints.blueprint(layout_name, self.runs, layout.channels, groups)
+            view = build_blueprint(layout_name, self.runs, layout.channels, groups)
             with strict_rerun():
                 if mode == "save":
                     stream.save(self.path, default_blueprint=view)
