@@ -151,7 +151,7 @@ def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
 
 
 def test_fig14_blueprint_has_both_columns(tmp_path):
-    with make(tmp_path, experiment="fast_positioning"):
+    with make(tmp_path, experiment="fast_positioning", blueprint="fig14_16", runs=("tr1", "tr2")):
         pass
     views = record.read_blueprint_views(tmp_path / "run")
     for letter, run in zip("abcdefghijkl", ["Tr1", "Tr2"] * 6, strict=True):
