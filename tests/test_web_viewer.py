@@ -135,6 +135,20 @@ def test_bind_address_takes_ips_and_resolves_names():
     assert wv.connect_address("0.0.0.0") == "127.0.0.1" and wv.connect_address("::") == "::1"
 
 
+def test_instructions_name_the_url_and_how_to_reach_it_from_elsewhere():
+    local = wv.WebViewer(port=9000)
+    assert local.grpc_port == 9001 and local.bind == "127.0.0.1"
+    text = local.instructions()
+    assert text.startswith(f"rerun web viewer: open {wv.viewer_url('127.0.0.1', 9000, 9001)}\n")
+    assert "ssh -L 9000:127.0.0.1:9000 -L 9001:127.0.0.1:9001 " in text and "Ctrl-C" in text
+    every = wv.WebViewer(port=9000, grpc_port=9100, host="0.0.0.0")
+    assert every.url == wv.viewer_url("127.0.0.1", 9000, 9100)  # this machine reaches it on the loopback
+    assert every.grpc_url == "rerun+http://127.0.0.1:9100/proxy"
+    host = wv.public_address("0.0.0.0")
+    assert f"from another machine: {wv.viewer_url(host, 9000, 9100)}" in every.instructions()
+    assert "ports 9000 and 9100 must be reachable" in every.instructions()
+
+
 def test_refuses_missing_file_bad_ports_and_ports_in_use(tmp_path):
     with pytest.raises(FileNotFoundError, match="no recording"):
         wv.WebViewer(tmp_path / "missing.rrd")
