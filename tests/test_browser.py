@@ -19,7 +19,9 @@ What "drawn" means here, from two independent sides:
 
 No console error is allowed except the failed fetches of the outside requests this test blocks
 (rerun's telemetry and release check: tests stay off the network). Software rendering
-(SwiftShader) is slow: the test polls, with deadlines, and takes 20-60 s on 2 shared cores.
+(SwiftShader) is slow: the test polls within one deadline (2 min with the smoke run; 60-105 s
+seen on 2 cores shared with other simulations, the viewer loading in 25-40 s and settling 10-25
+s later).
 docs/viewer.png is this test's screenshot, quantised to 256 colours.
 """
 
@@ -42,7 +44,7 @@ FLAGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--no-first-run", "--disable-quic"]
 VIEWPORT = {"width": 1280, "height": 800}
-DEADLINE_S = 95.0  # page opened -> every tick loaded and the panels drawn (20-60 s seen on 2 busy cores)
+BUDGET_S = 115.0  # the smoke run started -> every tick loaded and the panels drawn (< 2 min)
 HIDDEN_PANELS = ("blueprint", "selection", "time")  # the viewport fills the window
 EXPERIMENT = "fast_positioning"
 LOCAL = re.compile(r"^(https?|wss?)://(127\.0\.0\.1|\[::1\]|localhost)[:/]")
@@ -190,13 +192,15 @@ def test_pixel_criterion():
 
 
 @pytest.fixture(scope="module")
-def smoke_recording(tmp_path_factory) -> Path:
+def smoke_recording(tmp_path_factory) -> tuple[Path, float]:
+    """The smoke recording of fast_positioning, and when making it started (time.monotonic)."""
+    t0 = time.monotonic()
     out = tmp_path_factory.mktemp("browser")
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     subprocess.run([sys.executable, "-m", "dsa_mj.cli", "run", EXPERIMENT, "--smoke", "--quiet",
-                    "--out", str(out)], check=True, env=env, cwd=out, timeout=120)
-    return out / EXPERIMENT / "recording.rrd"
+                    "--out", str(out)], check=True, env=env, cwd=out, timeout=BUDGET_S)
+    return out / EXPERIMENT / "recording.rrd", t0
 
 
 def _last_sim_time_ns(path: Path) -> int:
@@ -228,7 +232,8 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
     from dsa_mj.record import read_blueprint_views
     from dsa_mj.web_viewer import WebViewer, free_port
 
-    t_start = time.monotonic()
+    smoke_recording, t_start = smoke_recording
+    deadline = t_start + BUDGET_S
     blueprint_views = set(read_blueprint_views(smoke_recording))
     last_ns = _last_sim_time_ns(smoke_recording)
     assert len(blueprint_views) > 12 and last_ns > 0
@@ -248,7 +253,8 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
             t_open = time.monotonic()
             page.goto(viewer.url + "&hide_welcome_screen&persist=0&renderer=webgl")
             before = _png(page.screenshot())  # the page before the viewer starts
-            page.wait_for_function("window._handle !== undefined", timeout=DEADLINE_S * 1000)
+            page.wait_for_function("window._handle !== undefined",
+                                   timeout=max(1.0, deadline - time.monotonic()) * 1000)
             for panel in HIDDEN_PANELS:
                 page.evaluate(f"window._handle.override_panel_state('{panel}', 'hidden')")
 
@@ -264,8 +270,8 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
                         and {v["name"] for v in s["views"]} == blueprint_views)
                 return s if done else None
 
-            state = _until(t_open + DEADLINE_S, loaded, f"the viewer did not load the recording within "
-                           f"{DEADLINE_S:g} s")
+            state = _until(deadline, loaded, f"the viewer did not load the recording within {BUDGET_S:g} s "
+                           "of starting the smoke run")
             t_loaded = time.monotonic()
             views = state["views"]
             assert all(v["visible"] for v in views), views  # none hidden ("visible" is the view's eye toggle)
@@ -280,7 +286,7 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
                 drawn.last = f"{drawn_cells(shots[-1]):.2f} of the cells hold line pixels, settled: {settled}"
                 return settled and drawn_cells(shots[-1]) > DRAWN
 
-            _until(t_open + DEADLINE_S, drawn, "the panels were not drawn", every_s=1.5)
+            _until(deadline, drawn, f"the panels were not drawn within {BUDGET_S:g} s", every_s=1.5)
             t_drawn = time.monotonic()
             _save_png(shots[-1], tmp_path / "viewer.png")
             assert drawn_cells(before) < 0.1  # the criterion tells the page before the viewer apart
