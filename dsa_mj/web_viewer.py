@@ -158,9 +158,12 @@ def _parent_death_signal() -> Callable[[], None] | None:
         return None
     pr_set_pdeathsig, sigterm = 1, int(signal.SIGTERM)
     prctl.argtypes = (ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong)
+    parent = os.getpid()
 
     def preexec() -> None:
         prctl(pr_set_pdeathsig, sigterm, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before the request took effect
+            os._exit(1)
 
     return preexec
 
