@@ -96,11 +96,35 @@ def connect_address(address: str) -> str:
     return address
 
 
+def _is_loopback_name(name: str) -> bool:
+    try:
+        infos = socket.getaddrinfo(name, None, type=socket.SOCK_STREAM)
+    except OSError:
+        return True  # a name that does not resolve is no use to another machine either
+    return all(ipaddress.ip_address(str(i[4][0]).split("%")[0]).is_loopback for i in infos)
+
+
+def _outbound_ip() -> str | None:
+    """This machine's address on its default route (a UDP connect sends nothing), or None."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))  # TEST-NET-1: only the route is looked up
+            ip = str(s.getsockname()[0])
+    except OSError:
+        return None
+    return None if ipaddress.ip_address(ip).is_loopback or ipaddress.ip_address(ip).is_unspecified else ip
+
+
 def public_address(address: str) -> str:
-    """The host name other machines should use for a server bound to ``address``."""
-    if _is_any(address):
-        return socket.getfqdn() or socket.gethostname()
-    return address
+    """The host name (or address) other machines should use for a server bound to ``address``:
+    for 0.0.0.0 / :: this machine's name if it resolves beyond the loopback, else its address on
+    the default route."""
+    if not _is_any(address):
+        return address
+    name = socket.getfqdn()
+    if name and not _is_loopback_name(name):
+        return name
+    return _outbound_ip() or socket.gethostname()
 
 
 def _url_host(host: str) -> str:

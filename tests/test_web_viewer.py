@@ -144,7 +144,9 @@ def test_instructions_name_the_url_and_how_to_reach_it_from_elsewhere():
     every = wv.WebViewer(port=9000, grpc_port=9100, host="0.0.0.0")
     assert every.url == wv.viewer_url("127.0.0.1", 9000, 9100)  # this machine reaches it on the loopback
     assert every.grpc_url == "rerun+http://127.0.0.1:9100/proxy"
-    host = wv.public_address("0.0.0.0")
+    host = wv.public_address("0.0.0.0")  # a name or address another machine can use
+    assert host not in ("0.0.0.0", "localhost") and not host.startswith("127.")
+    assert wv.public_address("10.1.2.3") == "10.1.2.3"
     assert f"from another machine: {wv.viewer_url(host, 9000, 9100)}" in every.instructions()
     assert "ports 9000 and 9100 must be reachable" in every.instructions()
 
