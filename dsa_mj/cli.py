@@ -1,6 +1,7 @@
 """The ``dsa-mj`` command line: run, reproduce, design, view, export, rig.
 
-Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo.
+Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo; the
+experiments' names come from the registry (experiments/registry.py) without importing them.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
+    from experiments.common import add_run_arguments, options_from_args
+    from experiments.registry import SUITE
 
     p = argparse.ArgumentParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
                                 "actuator: run the paper's experiments, print the controller design, "
@@ -34,7 +36,7 @@ def _main(argv: list[str] | None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="run one experiment (a paper figure or table)")
-    r.add_argument("name", choices=EXPERIMENTS)
+    r.add_argument("name", choices=SUITE.names())
     add_run_arguments(r)
 
     rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")

@@ -1,9 +1,14 @@
-"""Steady-state frequency responses of the simulated rig, as a network analyser measures them.
+"""Identification on the simulated rig: open-loop records, frequency responses, the push test.
 
-A periodic multisine (lines on the FFT grid of one period, Schroeder phases) drives one input;
-after the transient has died, the DFT of whole periods gives the response at each line with no
-leakage. Inputs are held over each tick (the DAC's zero-order hold) and outputs sampled at the
-ticks, so the answer is the sampled-data response from u[n] to y[n].
+Open loop (Fig. 5): :func:`record_open_loop` records x_f with both actuators off.
+
+Frequency responses, as a network analyser measures them (:func:`steady_state_frf`): a periodic
+multisine (lines on the FFT grid of one period, Schroeder phases) drives one input; after the
+transient has died, the DFT of whole periods gives the response at each line with no leakage.
+Inputs are held over each tick (the DAC's zero-order hold) and outputs sampled at the ticks, so
+the answer is the sampled-data response from u[n] to y[n].
+
+The push test (Sec. 3.4, Fig. 6): :func:`breakaway_force`.
 """
 
 from __future__ import annotations
@@ -14,6 +19,26 @@ from dsa_mj.plant import Plant
 
 INPUTS = ("u_f", "u_c")
 OUTPUTS = ("x_f", "x_c")
+
+
+def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
+    """x_f measured over n ticks from rest at x_c0 (m) with u_f = u_c = 0, m, shape (n,).
+
+    rec: a recorder (``dsa_mj.record.RunRecorder``) or None; each tick is appended as a row of the
+    loop's signals (dsa_mj.loop.SIGNALS: r, r_c, x_f_meas, x_f, x_c, xhat_c, e, rel, u_f, u_c,
+    sigma, lock_f, supervisor_ok), with nan for what has no meaning without a controller.
+    """
+    x = np.empty(n)
+    nan = float("nan")
+    y = plant.reset(x_c0=x_c0)
+    for i in range(n):
+        x[i] = y.x_f
+        if rec is not None:
+            t = plant.truth
+            rec.append(i, (0.0, nan, y.x_f, t.x_f, t.x_c, nan, -y.x_f, t.x_f - t.x_c, 0.0, 0.0, nan,
+                           1.0 if y.lock_f else 0.0, 1.0))
+        y = plant.step(0.0, 0.0)
+    return x
 
 
 def schroeder_multisine(n: int, lines: np.ndarray, amplitude: float | np.ndarray) -> np.ndarray:

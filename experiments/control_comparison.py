@@ -15,19 +15,25 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from dsa_mj import metrics
+from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import BenchmarkController, DSAController
-from dsa_mj.design import make_design
-from dsa_mj.loop import LoopLimits, LoopResult, run_loop
-from dsa_mj.record import Recorder
+from dsa_mj.loop import LoopResult
 from dsa_mj.trajectory import Trajectory, tr3
 from experiments.common import Check, Result, RunContext, main_for
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Fig. 13"
-DESCRIPTION = "Tr3 (100 mm, 5 s minimum jerk): SMC (proposed) vs lead-lag (benchmark) on the coarse actuator"
+EXPERIMENT = SUITE.add(Experiment(
+    name="control_comparison",
+    paper="Fig. 13",
+    description="Tr3 (100 mm, 5 s minimum jerk): SMC (proposed) vs lead-lag (benchmark) on the coarse "
+                "actuator",
+    runs=("smc", "leadlag"),
+    dynamic=True,
+    blueprint="fig13",
+    rows=(Row("tr3_error_in_motion", "Tr3 error in motion", "< +-100 nm, both"),
+          Row("tr3_relative", "Tr3 x_f - x_c", "SMC ~80 % smaller; lead-lag near +-1 mm")),
+))
 
-PAPER_ERROR_BOUND_M = 100e-9  # "less than +-100 nm even during motion" (Sec. 5.2)
-PAPER_REL_REDUCTION = 0.80  # "reduced by almost 80 %"
 REL_REDUCTION_MIN = 0.70  # DESIGN section 6
 LEADLAG_REL_MIN_M = 0.5e-3  # DESIGN section 6: the lead-lag's x_f - x_c "close to the stroke limit"
 
@@ -35,21 +41,8 @@ T0_S = 0.5  # the move starts after 0.5 s at rest
 TAIL_S = 0.5  # and the record goes on 0.5 s after arrival
 SMOKE_T0_S = 0.02
 SMOKE_DURATION_S = 0.2
-CONTROLLERS = {"smc": DSAController, "leadlag": BenchmarkController}
+CONTROLLERS = {"smc": DSAController, "leadlag": BenchmarkController}  # one per declared run
 LABELS = {"smc": "SMC (proposed)", "leadlag": "lead-lag (benchmark)"}
-
-
-def simulate(ctx: RunContext, controller_cls, trajectory: Trajectory, duration_s: float,
-             recorder=None) -> LoopResult:
-    """One closed-loop run from rest at the trajectory's start: on a fresh seeded plant, or on the
-    lab rig given with --rig (armed only with --arm)."""
-    rig = ctx.make_rig()
-    design = make_design(rig=ctx.rig)
-    try:
-        return run_loop(rig, controller_cls(design), trajectory, duration_s, LoopLimits.from_rig(ctx.rig),
-                        recorder=recorder, progress=ctx.progress, arm=ctx.options.arm)
-    finally:
-        rig.close()
 
 
 def summarise(res: LoopResult) -> dict:
@@ -63,30 +56,29 @@ def run(ctx: RunContext) -> Result:
     traj = tr3(t0_s=t0)
     duration = SMOKE_DURATION_S if ctx.smoke else traj.t_end_s + TAIL_S
     runs: dict[str, LoopResult] = {}
-    with Recorder(ctx.folder, mode=ctx.options.rerun, experiment=ctx.name, paper_figure=PAPER,
-                  description=DESCRIPTION, seed=ctx.seed, runs=tuple(CONTROLLERS),
-                  metadata={"rig": ctx.rig.to_dict(), "trajectory": traj.name, "t0_s": t0,
-                            "duration_s": duration}) as rec:
-        for name, cls in CONTROLLERS.items():
+    with ctx.recorder(trajectory=traj.name, t0_s=t0, duration_s=duration) as rec:
+        for name in EXPERIMENT.runs:
             ctx.progress(f"{LABELS[name]}: {traj.name}, {duration:.2f} s")
-            runs[name] = simulate(ctx, cls, traj, duration, recorder=rec.run(name))
+            runs[name] = ctx.simulate(CONTROLLERS[name], traj, duration, recorder=rec.run(name))
     sim: dict = {name: summarise(res) for name, res in runs.items()}
     sim["rel_reduction"] = 1.0 - sim["smc"]["max_abs_rel_m"] / sim["leadlag"]["max_abs_rel_m"]
     sim["t0_s"], sim["duration_s"] = t0, duration
 
-    checks = [Check(f"Tr3 error in motion, {LABELS[n]}", f"< {PAPER_ERROR_BOUND_M:g}",
-                    sim[n]["max_abs_error_m"], "m", f"< {PAPER_ERROR_BOUND_M:g}",
-                    sim[n]["max_abs_error_m"] < PAPER_ERROR_BOUND_M) for n in CONTROLLERS]
-    checks.append(Check("Tr3 x_f - x_c reduction by the SMC", PAPER_REL_REDUCTION, sim["rel_reduction"], "-",
-                        f">= {REL_REDUCTION_MIN:g}", sim["rel_reduction"] >= REL_REDUCTION_MIN))
-    checks.append(Check("Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)", "~1e-3",
+    bound = paper.TR3_ERROR_BOUND_M
+    checks = [Check("tr3_error_in_motion", f"Tr3 error in motion, {LABELS[n]}", f"< {bound:g}",
+                    sim[n]["max_abs_error_m"], "m", f"< {bound:g}", sim[n]["max_abs_error_m"] < bound)
+              for n in runs]
+    checks.append(Check("tr3_relative", "Tr3 x_f - x_c reduction by the SMC", paper.TR3_REL_REDUCTION,
+                        sim["rel_reduction"], "-", f">= {REL_REDUCTION_MIN:g}",
+                        sim["rel_reduction"] >= REL_REDUCTION_MIN))
+    checks.append(Check("tr3_relative", "Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)", "~1e-3",
                         sim["leadlag"]["max_abs_rel_m"], "m", f">= {LEADLAG_REL_MIN_M:g}",
                         sim["leadlag"]["max_abs_rel_m"] >= LEADLAG_REL_MIN_M,
                         note="the benchmark lead-lag here (15 Hz crossover, 50 deg margin, lag boost 10 "
                              "against friction) tracks better than the paper's, which sat near the stroke"))
     for n, res in runs.items():
-        checks.append(Check(f"Tr3 run completes, {LABELS[n]}", "completed", res.reason.value, "-",
-                            "no stop", res.completed, note=res.message))
+        checks.append(Check("tr3_relative", f"Tr3 run completes, {LABELS[n]}", "completed", res.reason.value,
+                            "-", "no stop", res.completed, note=res.message))
     notes = []
     if ctx.smoke:
         notes.append(f"smoke mode: {duration:.2f} s of a 5 s move; the checks are for the full run only")
@@ -102,13 +94,13 @@ def _figure(ctx: RunContext, runs: dict[str, LoopResult], traj: Trajectory) -> N
     axes[0].set_title(f"Fig. 13: {traj.name}, 100 mm minimum jerk in {traj.duration_s:g} s")
     for ax, (name, res) in zip(axes[1:3], runs.items(), strict=True):
         ax.plot(res.t, res["e"] * 1e9, "b-" if name == "smc" else "r-", lw=0.5)
-        ax.axhline(PAPER_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
-        ax.axhline(-PAPER_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
+        ax.axhline(paper.TR3_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
+        ax.axhline(-paper.TR3_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
         ax.set_ylabel("r - x_f (nm)")
         ax.set_title(f"({'bc'[list(runs).index(name)]}) {LABELS[name]}", fontsize=9)
     for name, res in runs.items():
         axes[3].plot(res.t, res["rel"] * 1e3, "b-" if name == "smc" else "r--", label=LABELS[name])
-    stroke_mm = ctx.rig.fine.stroke_m * 1e3
+    stroke_mm = ctx.params.fine.stroke_m * 1e3
     axes[3].axhline(stroke_mm, color="k", ls=":", lw=0.8)
     axes[3].axhline(-stroke_mm, color="k", ls=":", lw=0.8, label="fine stroke")
     axes[3].set_ylabel("x_f - x_c (mm)")

@@ -21,17 +21,30 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics
+from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import DSAController
+from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
-from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M, Recorder
+from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
 from experiments.common import Check, Result, RunContext, main_for
-from experiments.control_comparison import simulate
-from experiments.floor_disturbance import PAPER_HALF_RANGE_M
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Figs. 14, 15, 16, Table 2"
-DESCRIPTION = "Tr1 (linear acceleration) and Tr2 (minimum jerk) over 100 mm with tamed PID + SMC"
+EXPERIMENT = SUITE.add(Experiment(
+    name="fast_positioning",
+    paper="Figs. 14, 15, 16, Table 2",
+    description="Tr1 (linear acceleration) and Tr2 (minimum jerk) over 100 mm with tamed PID + SMC",
+    runs=("tr1", "tr2"),
+    dynamic=True,
+    blueprint="fig14_16",
+    rows=(Row("static_precision", "static precision", "+-2.5 nm pp; u_c flat at rest"),
+          Row("disturbance_reduction", "disturbance reduction", "98 %"),
+          Row("tr12_relative", "Tr1/Tr2 x_f - x_c", "well inside +-1 mm, no end-stop contact"),
+          Row("table2", "Table 2", "Tr1 11 / 571 ms, Tr2 0 / 45 ms"),
+          Row("error_in_motion", "error in motion", "~+-500 nm"),
+          Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
+          Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
+))
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
 RECORD_S = 2.5  # Fig. 14's record length
@@ -42,21 +55,10 @@ HIGH_BAND_HZ = 100.0  # Sec. 5.3: "higher PSD after 100 Hz" with Tr1
 BANDS_M = {"30nm": 30e-9, "10nm": 10e-9}  # Table 2's error bands
 SMOKE_T0_S = 0.05
 SMOKE_RECORD_S = 0.3
-TRAJECTORIES = {"tr1": tr1, "tr2": tr2}
+TRAJECTORIES = {"tr1": tr1, "tr2": tr2}  # one per declared run
 
-# Table 2 (s) and Sec. 5.2
-TABLE2 = {
-    "tr1": {"settling_30nm_s": 11e-3, "positioning_30nm_s": 411e-3, "settling_10nm_s": 571e-3,
-            "positioning_10nm_s": 971e-3, "max_speed_m_per_s": 0.33},
-    "tr2": {"settling_30nm_s": 0.0, "positioning_30nm_s": 550e-3, "settling_10nm_s": 45e-3,
-            "positioning_10nm_s": 595e-3, "max_speed_m_per_s": 0.34},
-}
-PAPER_STATIC_PP_M = 5e-9  # "+-2.5 nm_pp" (Sec. 5.2): within +-2.5 nm
-PAPER_ERROR_MOTION_M = 500e-9  # "up to about +-500 nm even during motion"
-PAPER_DISTURBANCE_REDUCTION = 0.98
 #: "98 %" is stated to the percent: 1 - 2.5/130 = 98.1 %; a reduction that rounds to 98 % agrees
 DISTURBANCE_REDUCTION_MIN = 0.975
-PAPER_KF_STATIC_M = 1e-6  # "(sub) micrometer accuracy" at rest (Sec. 5.2)
 REL_MAX_M = 0.5e-3  # DESIGN section 6: x_f - x_c well inside the +-1 mm stroke
 MUCH_LONGER_S = 0.1  # "much longer": Tr1's +-10 nm settling exceeds Tr2's by >= 100 ms and 3 x
 MUCH_LONGER_FACTOR = 3.0
@@ -127,28 +129,26 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
-    trajs = {name: make(t0_s=t0) for name, make in TRAJECTORIES.items()}
+    trajs = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
     runs: dict[str, LoopResult] = {}
     psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
-    with Recorder(ctx.folder, mode=ctx.options.rerun, experiment=ctx.name, paper_figure=PAPER,
-                  description=DESCRIPTION, seed=ctx.seed, runs=tuple(trajs),
-                  metadata={"rig": ctx.rig.to_dict(), "t0_s": t0, "record_s": record}) as rec:
+    with ctx.recorder(t0_s=t0, record_s=record) as rec:
         for name, traj in trajs.items():
             ctx.progress(f"{traj.name}: {record:.2f} s record, move from {t0:g} s")
             run_rec = rec.run(name)
-            runs[name] = simulate(ctx, DSAController, traj, record, recorder=run_rec)
+            runs[name] = ctx.simulate(DSAController, traj, record, recorder=run_rec)
             psds[name] = error_psd(runs[name])
             if psds[name] is not None:
                 run_rec.log_series("psd", *psds[name], names=("r_minus_x_f",), x_label="f", x_unit="Hz",
                                    y_unit="m^2/Hz")
-    K_ac = ctx.rig.coarse.K_ac_N_per_V
+    K_ac = ctx.params.coarse.K_ac_N_per_V
     sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
     sim["open_loop_half_range_m"] = _open_loop_half_range(ctx, trajs["tr1"].end_m)
     for name, p in psds.items():
         sim[name]["psd_power_above_100hz_m2"] = (metrics.band_power(*p, HIGH_BAND_HZ, math.inf)
                                                  if p is not None else math.nan)
     sim["t0_s"], sim["record_s"] = t0, record
-    sim["table2_paper"] = TABLE2
+    sim["table2_paper"] = paper.TABLE2
     checks = _checks(ctx, sim, trajs)
     notes = [_table2_text(sim)]
     if ctx.smoke:
@@ -165,11 +165,8 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
     position: what the loop's static precision is compared with (Sec. 5.2, 98 %). On a lab rig
     (no ground truth to spare) the paper's +-130 nm stands in."""
     if ctx.options.rig:
-        return PAPER_HALF_RANGE_M
-    from dsa_mj.plant import Plant
-    from experiments.floor_disturbance import record_open_loop
-
-    plant = Plant(ctx.rig, seed=ctx.seed)
+        return paper.OPEN_LOOP_HALF_RANGE_M
+    plant = ctx.make_plant()
     x = record_open_loop(plant, round((0.25 if ctx.smoke else 2.0) * plant.fs), x_c0)
     return 0.5 * metrics.peak_to_peak(x - x.mean())
 
@@ -185,51 +182,56 @@ QUIET_RIG_NOTE = (
 
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
-    flat_V = U_C_FLAT_FRACTION * ctx.rig.friction.mean_N / ctx.rig.coarse.K_ac_N_per_V
-    v_lock = ctx.rig.sensor.v_max_m_per_s
+    params = ctx.params
+    flat_V = U_C_FLAT_FRACTION * params.friction.mean_N / params.coarse.K_ac_N_per_V
+    v_lock = params.sensor.v_max_m_per_s
+    table2 = paper.TABLE2
     checks = []
     for name, s in (("tr1", tr_1), ("tr2", tr_2)):
         label = trajs[name].name
         checks += [
-            Check(f"{label} static precision r - x_f (pp)", PAPER_STATIC_PP_M, s["static_pp_m"], "m",
-                  f"<= {PAPER_STATIC_PP_M:g}", s["static_pp_m"] <= PAPER_STATIC_PP_M),
-            Check(f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V", f"<= {flat_V:.3g}",
-                  s["u_c_pp_rest_V"] <= flat_V),
-            Check(f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",
+            Check("static_precision", f"{label} static precision r - x_f (pp)", paper.STATIC_PP_M,
+                  s["static_pp_m"], "m", f"<= {paper.STATIC_PP_M:g}", s["static_pp_m"] <= paper.STATIC_PP_M),
+            Check("static_precision", f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V",
+                  f"<= {flat_V:.3g}", s["u_c_pp_rest_V"] <= flat_V),
+            Check("static_precision", f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",
                   s["u_c_total_variation_rest_V"] / max(s["u_c_pp_rest_V"], 1e-12), "-",
                   f"<= {HUNTING_TV_RATIO:g} or pp <= {flat_V:.3g} V",
                   s["u_c_pp_rest_V"] <= flat_V
                   or s["u_c_total_variation_rest_V"] <= HUNTING_TV_RATIO * s["u_c_pp_rest_V"]),
-            Check(f"{label} x_f - x_c", "well inside +-1e-3", s["max_abs_rel_m"], "m", f"< {REL_MAX_M:g}",
-                  s["max_abs_rel_m"] < REL_MAX_M),
-            Check(f"{label} no end-stop contact, run completes", "completed", s["stop"], "-", "no stop",
-                  s["stop"] == StopReason.COMPLETED.value),
-            Check(f"{label} Kalman error on x_c at rest", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"],
-                  "m", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"] < PAPER_KF_STATIC_M),
-            Check(f"{label} max speed of x_f (lock limit {v_lock:g})", TABLE2[name]["max_speed_m_per_s"],
-                  s["max_speed_m_per_s"], "m/s", f"< {v_lock:g}", s["max_speed_m_per_s"] < v_lock),
-            Check(f"{label} error in motion", PAPER_ERROR_MOTION_M, s["max_abs_error_motion_m"], "m",
-                  f"factor {ORDER_OF_MAGNITUDE:.3g}",
-                  PAPER_ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
-                  <= PAPER_ERROR_MOTION_M * ORDER_OF_MAGNITUDE, note=QUIET_RIG_NOTE),
+            Check("tr12_relative", f"{label} x_f - x_c", "well inside +-1e-3", s["max_abs_rel_m"], "m",
+                  f"< {REL_MAX_M:g}", s["max_abs_rel_m"] < REL_MAX_M),
+            Check("tr12_relative", f"{label} no end-stop contact, run completes", "completed", s["stop"], "-",
+                  "no stop", s["stop"] == StopReason.COMPLETED.value),
+            Check("kalman_error", f"{label} Kalman error on x_c at rest", f"< {paper.KF_STATIC_M:g}",
+                  s["kf_error_static_m"], "m", f"< {paper.KF_STATIC_M:g}",
+                  s["kf_error_static_m"] < paper.KF_STATIC_M),
+            Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
+                  table2[name]["max_speed_m_per_s"], s["max_speed_m_per_s"], "m/s", f"< {v_lock:g}",
+                  s["max_speed_m_per_s"] < v_lock),
+            Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
+                  s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
+                  paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
+                  <= paper.ERROR_MOTION_M * ORDER_OF_MAGNITUDE, note=QUIET_RIG_NOTE),
         ]
     worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
     reduction = 1.0 - 0.5 * worst_pp / sim["open_loop_half_range_m"]
     sim["disturbance_reduction"] = reduction
     s10_1, s10_2 = tr_1["settling_10nm_s"], tr_2["settling_10nm_s"]
     checks += [
-        Check("disturbance reduction vs the open-loop x_f (same rig and seed)", PAPER_DISTURBANCE_REDUCTION,
-              reduction, "-",
+        Check("disturbance_reduction", "disturbance reduction vs the open-loop x_f (same rig and seed)",
+              paper.DISTURBANCE_REDUCTION, reduction, "-",
               f">= {DISTURBANCE_REDUCTION_MIN:g} (98 % to the percent)",
               reduction >= DISTURBANCE_REDUCTION_MIN),
-        Check("Table 2: Tr2 in +-30 nm on arrival (settling)", TABLE2["tr2"]["settling_30nm_s"],
+        Check("table2", "Table 2: Tr2 in +-30 nm on arrival (settling)", table2["tr2"]["settling_30nm_s"],
               tr_2["settling_30nm_s"], "s", "0", tr_2["settling_30nm_s"] == 0.0),
-        Check("Table 2: Tr1 +-10 nm settling much longer than Tr2's", TABLE2["tr1"]["settling_10nm_s"], s10_1,
-              "s", f">= {MUCH_LONGER_FACTOR:g} x and >= {MUCH_LONGER_S:g} s more than Tr2's",
+        Check("table2", "Table 2: Tr1 +-10 nm settling much longer than Tr2's",
+              table2["tr1"]["settling_10nm_s"], s10_1, "s",
+              f">= {MUCH_LONGER_FACTOR:g} x and >= {MUCH_LONGER_S:g} s more than Tr2's",
               s10_1 >= MUCH_LONGER_FACTOR * s10_2 and s10_1 - s10_2 >= MUCH_LONGER_S,
-              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {TABLE2['tr2']['settling_10nm_s'] * 1e3:.0f} ms). "
+              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {table2['tr2']['settling_10nm_s'] * 1e3:.0f} ms). "
                    + QUIET_RIG_NOTE),
-        Check("Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
+        Check("table2", "Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
               tr_1["psd_power_above_100hz_m2"] / tr_2["psd_power_above_100hz_m2"], "-", "> 1",
               tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"],
               note="at rest both errors are the interferometer's quantisation: " + QUIET_RIG_NOTE),
@@ -240,7 +242,7 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
 def _table2_text(sim: dict) -> str:
     rows = ["Table 2 (paper | simulated), ms:"]
     for key in ("settling_30nm_s", "positioning_30nm_s", "settling_10nm_s", "positioning_10nm_s"):
-        cells = [f"{n} {TABLE2[n][key] * 1e3:.0f} | {sim[n][key] * 1e3:.1f}" for n in TRAJECTORIES]
+        cells = [f"{n} {paper.TABLE2[n][key] * 1e3:.0f} | {sim[n][key] * 1e3:.1f}" for n in TRAJECTORIES]
         rows.append(f"  {key}: " + ";  ".join(cells))
     return "\n".join(rows)
 
@@ -255,7 +257,7 @@ def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
     zooms_m = (4 * ERROR_ZOOM_M, ERROR_ZOOM_M, ERROR_FINE_ZOOM_M)
     fig, axes = plt.subplots(7, 2, figsize=(11, 15), sharex=True)
     letters = "abcdefghijklmn"
-    stroke_mm = ctx.rig.fine.stroke_m * 1e3
+    stroke_mm = ctx.params.fine.stroke_m * 1e3
     for col, name in enumerate(trajs):
         res, traj = runs[name], trajs[name]
         t = res.t

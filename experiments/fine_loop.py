@@ -29,15 +29,19 @@ import numpy as np
 import scipy.signal as sps
 
 from dsa_mj import design as D
+from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Figs. 7, 8"
-DESCRIPTION = "Fine loop: tamed PID crossover, phase margin and sensitivity (designed and measured)"
-
-PAPER_CROSSOVER_HZ = 1000.0  # Sec. 4.2
-PAPER_PHASE_MARGIN_DEG = 48.0  # Sec. 4.2
-PAPER_SENSITIVITY_DB = {40.0: -60.0, 80.0: -40.0}  # "more than 60 dB up to 40 Hz, 40 dB up to 80 Hz"
+EXPERIMENT = SUITE.add(Experiment(
+    name="fine_loop",
+    paper="Figs. 7, 8",
+    description="Fine loop: tamed PID crossover, phase margin and sensitivity (designed and measured)",
+    blueprint="fig7_8",
+    rows=(Row("fine_loop_margins", "fine loop crossover, phase margin", "1 kHz, 48 deg"),
+          Row("sensitivity", "sensitivity", "< -60 dB to 40 Hz, < -40 dB to 80 Hz")),
+))
 
 # Injection: one period of the multisine (ticks), settling before the first analysed period, and
 # the lines. 4000 ticks = 0.2 s -> 5 Hz grid; 40 and 80 Hz are on it.
@@ -71,9 +75,7 @@ def multisine(design: D.Design, n: int, seed: int) -> tuple[np.ndarray, np.ndarr
 
 def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict[str, np.ndarray]:
     """Closed-loop injection on the MuJoCo plant; S at LINES_HZ (complex) and the time records."""
-    from dsa_mj.plant import Plant  # MuJoCo only here: the design part runs without it
-
-    plant = Plant(ctx.rig, seed=ctx.seed)
+    plant = ctx.make_plant()  # MuJoCo only here: the design part runs without it
     n = (SETTLE_PERIODS + periods) * PERIOD_TICKS
     d, amp = multisine(design, n, ctx.seed)
     ctrl = FineOnlyController(design)
@@ -109,7 +111,7 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
 
 def run(ctx: RunContext) -> Result:
     ctx.require_simulation()
-    design = D.make_design(rig=ctx.rig)
+    design = ctx.make_design()
     p = design.pid
     sim = {
         "crossover_hz": p.crossover_hz,
@@ -127,14 +129,15 @@ def run(ctx: RunContext) -> Result:
         "pid_discrete": {"method": p.method, "prewarp_hz": p.prewarp_hz, "b": p.b, "a": p.a},
     }
     checks = [
-        Check("crossover (designed)", PAPER_CROSSOVER_HZ, p.crossover_hz, "Hz", "2 %",
-              abs(p.crossover_hz / PAPER_CROSSOVER_HZ - 1) <= 0.02),
-        Check("phase margin (designed)", PAPER_PHASE_MARGIN_DEG, p.phase_margin_deg, "deg", "+-1 deg",
-              abs(p.phase_margin_deg - PAPER_PHASE_MARGIN_DEG) <= 1.0),
+        Check("fine_loop_margins", "crossover (designed)", paper.CROSSOVER_HZ, p.crossover_hz, "Hz", "2 %",
+              abs(p.crossover_hz / paper.CROSSOVER_HZ - 1) <= 0.02),
+        Check("fine_loop_margins", "phase margin (designed)", paper.PHASE_MARGIN_DEG, p.phase_margin_deg,
+              "deg", "+-1 deg", abs(p.phase_margin_deg - paper.PHASE_MARGIN_DEG) <= 1.0),
     ]
-    for f, bound in PAPER_SENSITIVITY_DB.items():
+    for f, bound in paper.SENSITIVITY_DB.items():
         v = getattr(p, f"sensitivity_db_{f:.0f}hz")
-        checks.append(Check(f"|S| at {f:.0f} Hz (designed)", f"< {bound:g}", v, "dB", "below", v < bound))
+        checks.append(Check("sensitivity", f"|S| at {f:.0f} Hz (designed)", f"< {bound:g}", v, "dB", "below",
+                            v < bound))
 
     dc = design.decoupling
     sim.update({
@@ -148,16 +151,17 @@ def run(ctx: RunContext) -> Result:
     S_meas = meas["S"]
     S_impl = D.implemented_fine_sensitivity(design.model, design.pid, design.kalman, dc.lpf_hz, design.ts)
     S_design = D.freq_response(S_impl, np.array(LINES_HZ))
-    for f, bound in PAPER_SENSITIVITY_DB.items():
+    for f, bound in paper.SENSITIVITY_DB.items():
         v = float(20 * np.log10(abs(S_meas[LINES_HZ.index(f)])))
         sim[f"measured_sensitivity_db_{f:.0f}hz"] = v
-        checks.append(Check(f"|S| at {f:.0f} Hz (measured on the rig)", f"< {bound:g}", v, "dB", "below",
-                            v < bound))
+        checks.append(Check("sensitivity", f"|S| at {f:.0f} Hz (measured on the rig)", f"< {bound:g}", v,
+                            "dB", "below", v < bound))
     snr_ok = np.abs(S_meas) > 10 * meas["noise_S"]
     dev = np.abs(20 * np.log10(np.abs(S_meas) / np.abs(S_design)))
     worst = float(np.max(dev[snr_ok])) if snr_ok.any() else math.nan
-    checks.append(Check("measured vs implemented-loop |S| (lines above noise)", "Fig. 8: overlap", worst,
-                        "dB", f"<= {AGREEMENT_DB:g} dB", math.isfinite(worst) and worst <= AGREEMENT_DB))
+    checks.append(Check("sensitivity", "measured vs implemented-loop |S| (lines above noise)",
+                        "Fig. 8: overlap", worst, "dB", f"<= {AGREEMENT_DB:g} dB",
+                        math.isfinite(worst) and worst <= AGREEMENT_DB))
     sim["measured_lines_hz"] = list(LINES_HZ)
     sim["measured_sensitivity_db"] = (20 * np.log10(np.abs(S_meas))).tolist()
     sim["measured_sensitivity_deg"] = np.degrees(np.angle(S_meas)).tolist()
@@ -238,7 +242,7 @@ def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: 
     a.semilogx(c["f"], c["Si_db"], "g-", lw=0.8, label="implemented loop (PID + Kalman decoupling)")
     a.semilogx(LINES_HZ, 20 * np.log10(np.abs(S_meas)), "bo-", ms=4, label="measured on the simulated rig")
     a.semilogx(LINES_HZ, 20 * np.log10(noise), "k.", ms=3, label="measurement noise floor")
-    for f, bound in PAPER_SENSITIVITY_DB.items():
+    for f, bound in paper.SENSITIVITY_DB.items():
         a.plot([c["f"][0], f], [bound, bound], color="0.6", lw=0.8)
     a.set_xlabel("frequency (Hz)")
     a.set_ylabel("|S| (dB)")

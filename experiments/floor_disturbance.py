@@ -14,36 +14,25 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics
-from dsa_mj.plant import Plant
+from dsa_mj import metrics, paper
+from dsa_mj.identify import record_open_loop
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Fig. 5"
-DESCRIPTION = "Fine position x_f with both actuators off: floor vibration through the frame"
+EXPERIMENT = SUITE.add(Experiment(
+    name="floor_disturbance",
+    paper="Fig. 5",
+    description="Fine position x_f with both actuators off: floor vibration through the frame",
+    blueprint="fig5",
+    rows=(Row("open_loop_x_f", "open-loop x_f", "+-130 nm, < 80 Hz"),),
+))
 
-PAPER_HALF_RANGE_M = 130e-9  # "x_f fluctuates between +-130 nm" (Sec. 5.2)
-PAPER_BAND_HZ = 80.0  # "major frequency components ... below 80 Hz" (Sec. 3.3)
 RECORD_S = 4.0
-
-
-def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
-    """x_f measured over n ticks from rest at x_c0 with u_f = u_c = 0, m; ticks appended to ``rec``."""
-    x = np.empty(n)
-    nan = float("nan")
-    y = plant.reset(x_c0=x_c0)
-    for i in range(n):
-        x[i] = y.x_f
-        if rec is not None:
-            t = plant.truth
-            rec.append(i, (0.0, nan, y.x_f, t.x_f, t.x_c, nan, -y.x_f, t.x_f - t.x_c, 0.0, 0.0, nan,
-                           1.0 if y.lock_f else 0.0, 1.0))
-        y = plant.step(0.0, 0.0)
-    return x
 
 
 def run(ctx: RunContext) -> Result:
     ctx.require_simulation()
-    plant = Plant(ctx.rig, seed=ctx.seed)
+    plant = ctx.make_plant()
     duration = RECORD_S if not ctx.smoke else 0.25
     ctx.progress(f"recording {duration:.2f} s with both actuators off")
     with ctx.recorder() as rec:
@@ -53,11 +42,12 @@ def run(ctx: RunContext) -> Result:
         rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
     pp = metrics.peak_to_peak(x)
     half_range = 0.5 * pp
-    fraction = metrics.power_fraction_below(x, plant.fs, PAPER_BAND_HZ, nperseg=min(len(x), 16384))
+    fraction = metrics.power_fraction_below(x, plant.fs, paper.OPEN_LOOP_BAND_HZ, nperseg=min(len(x), 16384))
     checks = [
-        Check("x_f half range (+-)", PAPER_HALF_RANGE_M, half_range, "m", "20 %",
-              within_rel(half_range, PAPER_HALF_RANGE_M, 0.20)),
-        Check("power fraction below 80 Hz", "> 0.9 ('major')", fraction, "-", "> 0.9", fraction > 0.9),
+        Check("open_loop_x_f", "x_f half range (+-)", paper.OPEN_LOOP_HALF_RANGE_M, half_range, "m", "20 %",
+              within_rel(half_range, paper.OPEN_LOOP_HALF_RANGE_M, 0.20)),
+        Check("open_loop_x_f", "power fraction below 80 Hz", "> 0.9 ('major')", fraction, "-", "> 0.9",
+              fraction > 0.9),
     ]
     _figure(ctx, x, plant.fs, f, P)
     sim = {
@@ -81,7 +71,7 @@ def _figure(ctx: RunContext, x: np.ndarray, fs: float, f: np.ndarray, P: np.ndar
     a.set_title("Fig. 5: x_f with both actuators off")
     a.grid(alpha=0.3)
     b.loglog(f[1:], P[1:], "b-")
-    b.axvline(PAPER_BAND_HZ, color="r", ls="--", label="80 Hz")
+    b.axvline(paper.OPEN_LOOP_BAND_HZ, color="r", ls="--", label="80 Hz")
     b.set_xlabel("frequency (Hz)")
     b.set_ylabel("PSD of x_f (m$^2$/Hz)")
     b.legend()

@@ -18,6 +18,10 @@ Fits, like the paper's (Sec. 3.2): K_af, k, c of (2)/(4) to u_f -> x_f up to 2 k
 (the DAC hold Ts/2 and the coil lag L/R of Sec. 2 removed as a known delay first), and K_ac of (7)
 to the mass line 8-60 Hz with m_c known. The ~240 Hz and ~6 kHz modes are located as peaks of
 |H| (2 pi f)^2.
+
+What is taken as known (m_f, m_c, K_ac for the identification loop and its excitation, the coil
+lag) is the model the controllers are designed from (``ctx.design_params``; the rig's own values
+unless ``--design-config`` says otherwise); the rig measured is ``ctx.params``.
 """
 
 from __future__ import annotations
@@ -28,18 +32,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics
+from dsa_mj import metrics, paper
 from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Fig. 4, Table 1"
-DESCRIPTION = "Frequency responses u_f, u_c -> x_f, x_c measured on the simulated rig; model fit"
-
-TABLE1 = {"k_N_per_m": 42.0, "c_N_s_per_m": 3.5e-2, "K_af_N_per_V": 2.59e-2, "K_ac_N_per_V": 51.0}
-PAPER_COARSE_MODE_HZ = 240.0  # Sec. 3.2
-PAPER_FINE_MODE2_HZ = 6000.0  # Sec. 3.2
+EXPERIMENT = SUITE.add(Experiment(
+    name="frequency_response",
+    paper="Fig. 4, Table 1",
+    description="Frequency responses u_f, u_c -> x_f, x_c measured on the simulated rig; model fit",
+    blueprint="fig4",
+    rows=(Row("frf_fit", "FRF fit", "Table 1; 240 Hz and ~6 kHz modes"),),
+))
 
 
 def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, periods: int,
@@ -60,11 +66,15 @@ def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, per
     return f, H_f, H_c
 
 
-def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float, v_line_m_per_s: float,
-                 f_min_N: float, f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """u_c multisine on a carriage driven at constant speed; returns (f, H_xc, H_xf, coherence)."""
+def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_per_s: float,
+                 v_line_m_per_s: float, f_min_N: float,
+                 f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """u_c multisine on a carriage driven at constant speed; returns (f, H_xc, H_xf, coherence).
+
+    model: the known m_c (kg) and K_ac (N/V) that set the identification loop and the excitation.
+    """
     fs = plant.fs
-    m_c, K_ac = plant.rig.coarse.m_c_kg, plant.rig.coarse.K_ac_N_per_V
+    m_c, K_ac = model.m_c, model.K_ac
     f_all = np.fft.rfftfreq(n, 1 / fs)
     # log-spaced lines, plus every grid line around the ~240 Hz mode to resolve its peak
     grid = np.concatenate((np.geomspace(8, 1000, 60), np.arange(150.0, 400.0, fs / n)))
@@ -104,9 +114,9 @@ def coarse_sweep(plant: Plant, n: int, periods: int, speed_m_per_s: float, v_lin
 
 def run(ctx: RunContext) -> Result:
     ctx.require_simulation()
-    rig = ctx.rig
-    model = PlantModel.from_rig(rig)
-    plant = Plant(rig, seed=ctx.seed)
+    known = ctx.design_params  # what the experimenter takes as known
+    model = PlantModel.from_rig(known)
+    plant = ctx.make_plant()
     fs = plant.fs
     smoke = ctx.smoke
     n = 4000 if not smoke else 2000  # 5 Hz (10 Hz in smoke mode) frequency grid
@@ -122,12 +132,12 @@ def run(ctx: RunContext) -> Result:
     H_fc = np.concatenate((Hcl, Hch[keep]))
 
     ctx.progress("u_c -> x_c, x_f on a carriage moving at constant speed")
-    f_coarse, H_cc, H_cf, coh = coarse_sweep(plant, n, periods=12 if not smoke else 3,
+    f_coarse, H_cc, H_cf, coh = coarse_sweep(plant, model, n, periods=12 if not smoke else 3,
                                              speed_m_per_s=0.03, v_line_m_per_s=1.0e-3,
                                              f_min_N=4.0, f_max_N=10.0)
 
     # -- fits (Sec. 3.2) --------------------------------------------------------------------
-    delay = 0.5 / fs + rig.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
+    delay = 0.5 / fs + known.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
     k, c, K_af = metrics.fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay,
                                                f_range=(5.0, 2000.0))
     K_ac = metrics.fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0),
@@ -138,15 +148,16 @@ def run(ctx: RunContext) -> Result:
     fine_mode2 = metrics.resonance_frequency(f_fine, np.abs(H_ff) * w_f**2, 4000.0, 9500.0)
     fit = {"k_N_per_m": k, "c_N_s_per_m": c, "K_af_N_per_V": K_af, "K_ac_N_per_V": K_ac}
 
+    table1 = paper.TABLE1
     checks = [
-        Check(f"fit {name}", TABLE1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
-              "5 %", within_rel(fit[name], TABLE1[name], 0.05))
-        for name in TABLE1
+        Check("frf_fit", f"fit {name}", table1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
+              "5 %", within_rel(fit[name], table1[name], 0.05))
+        for name in table1
     ]
-    checks.append(Check("coarse mode in u_c -> x_c", PAPER_COARSE_MODE_HZ, coarse_mode, "Hz", "5 %",
-                        within_rel(coarse_mode, PAPER_COARSE_MODE_HZ, 0.05)))
-    checks.append(Check("fine second mode in u_f -> x_f", PAPER_FINE_MODE2_HZ, fine_mode2, "Hz", "10 %",
-                        within_rel(fine_mode2, PAPER_FINE_MODE2_HZ, 0.10)))
+    checks.append(Check("frf_fit", "coarse mode in u_c -> x_c", paper.COARSE_MODE_HZ, coarse_mode, "Hz",
+                        "5 %", within_rel(coarse_mode, paper.COARSE_MODE_HZ, 0.05)))
+    checks.append(Check("frf_fit", "fine second mode in u_f -> x_f", paper.FINE_MODE2_HZ, fine_mode2, "Hz",
+                        "10 %", within_rel(fine_mode2, paper.FINE_MODE2_HZ, 0.10)))
     notes = ["The u_c -> x_c response is measured while the carriage slides at 30 mm/s: at rest the "
              "bearings' elastic pre-rolling contact (a ~50 Hz spring-mass) would be measured instead."]
     if smoke:
@@ -160,7 +171,7 @@ def run(ctx: RunContext) -> Result:
                            ("magnitude", "phase_deg"), x_label="f", x_unit="Hz", y_unit="m/V")
     sim = {
         "fit": fit,
-        "fit_error_rel": {name: fit[name] / TABLE1[name] - 1 for name in TABLE1},
+        "fit_error_rel": {name: fit[name] / table1[name] - 1 for name in table1},
         "coarse_mode_hz": coarse_mode,
         "fine_mode2_hz": fine_mode2,
         "max_u_f_to_x_c_m_per_V": float(np.max(np.abs(H_fc[f_fine < 2000]))),

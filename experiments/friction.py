@@ -16,19 +16,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from dsa_mj import paper
 from dsa_mj.identify import breakaway_force
-from dsa_mj.plant import Plant
 from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.registry import SUITE, Experiment, Row
 
-PAPER = "Fig. 6"
-DESCRIPTION = "Breakaway friction of the coarse roller bearings from 200 push tests"
-
-PAPER_STATS = {"n": 200, "min_N": 7.7, "max_N": 40.2, "mean_N": 19.0, "std_N": 6.1}  # Sec. 3.4
+EXPERIMENT = SUITE.add(Experiment(
+    name="friction",
+    paper="Fig. 6",
+    description="Breakaway friction of the coarse roller bearings from 200 push tests",
+    blueprint="fig6",
+    rows=(Row("friction_histogram", "friction histogram", "7.7-40.2 N, 19.0, 6.1 N"),),
+))
 
 
 def run(ctx: RunContext) -> Result:
     ctx.require_simulation()
-    plant = Plant(ctx.rig, seed=ctx.seed)
+    plant = ctx.make_plant()
     positions = plant.friction_map.x_knots
     if ctx.smoke:
         positions = positions[:: max(1, len(positions) // 20)]
@@ -48,15 +52,17 @@ def run(ctx: RunContext) -> Result:
         "std_N": float(measured.std(ddof=1)),
     }
     rel_err = measured / mapped - 1
-    checks = [Check("tests", PAPER_STATS["n"], stats["n"], "-", "equal", stats["n"] == PAPER_STATS["n"])]
+    target = paper.FRICTION_STATS
+    checks = [Check("friction_histogram", "tests", target["n"], stats["n"], "-", "equal",
+                    stats["n"] == target["n"])]
     built_in = ("the map's knot values are the quantiles of a Beta law with the paper's bounds, mean and "
                 "std: this row checks that the push test reads them back, not the statistics themselves")
     for key in ("min_N", "max_N", "mean_N", "std_N"):
-        checks.append(Check(f"breakaway {key[:-2]}", PAPER_STATS[key], stats[key], "N", "5 %",
-                            within_rel(stats[key], PAPER_STATS[key], 0.05), note=built_in))
-    checks.append(Check("push test reads the mapped breakaway force", "the force at slip onset",
-                        float(np.max(np.abs(rel_err))), "-", "< 5 % at every position",
-                        bool(np.max(np.abs(rel_err)) < 0.05)))
+        checks.append(Check("friction_histogram", f"breakaway {key[:-2]}", target[key], stats[key], "N",
+                            "5 %", within_rel(stats[key], target[key], 0.05), note=built_in))
+    checks.append(Check("friction_histogram", "push test reads the mapped breakaway force",
+                        "the force at slip onset", float(np.max(np.abs(rel_err))), "-",
+                        "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05)))
     _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
         counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))

@@ -14,7 +14,6 @@ as missing.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import statistics
@@ -26,33 +25,52 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from experiments.common import EXPERIMENTS, RunOptions, run_experiment
+from dsa_mj import paper
+from experiments.common import ExperimentRun, RunOptions, execute_experiment
+from experiments.registry import SUITE, Experiment, Row
 
-DYNAMIC = ("control_comparison", "fast_positioning")
 WORKERS = 2  # the machine's cores
 
-# One row per line of DESIGN section 6: (quantity, paper, experiment, check-name substrings).
-ROWS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
-    ("fine loop crossover, phase margin", "1 kHz, 48 deg", "fine_loop", ("crossover", "phase margin")),
-    ("sensitivity", "< -60 dB to 40 Hz, < -40 dB to 80 Hz", "fine_loop", ("sensitivity", "|s|")),
-    ("observability (10)", "det = k^2/m_f^2", "design", ("observab",)),
-    ("FRF fit", "Table 1; 240 Hz and ~6 kHz modes", "frequency_response", ("fit ", "mode")),
-    ("friction histogram", "7.7-40.2 N, 19.0, 6.1 N", "friction", ("",)),
-    ("open-loop x_f", "+-130 nm, < 80 Hz", "floor_disturbance", ("",)),
-    ("static precision", "+-2.5 nm pp; u_c flat at rest", "fast_positioning",
-     ("static precision", "u_c flat", "hunting")),
-    ("disturbance reduction", "98 %", "fast_positioning", ("disturbance reduction",)),
-    ("Tr3 error in motion", "< +-100 nm, both", "control_comparison", ("error in motion",)),
-    ("Tr3 x_f - x_c", "SMC ~80 % smaller; lead-lag near +-1 mm", "control_comparison",
-     ("reduction", "lead-lag (near", "run completes")),
-    ("Tr1/Tr2 x_f - x_c", "well inside +-1 mm, no end-stop contact", "fast_positioning",
-     ("x_f - x_c", "end-stop")),
-    ("Table 2", "Tr1 11 / 571 ms, Tr2 0 / 45 ms", "fast_positioning", ("table 2", "fig. 16")),
-    ("error in motion", "~+-500 nm", "fast_positioning", ("error in motion",)),
-    ("Kalman error on x_c", "sub-um static, tens of um in motion", "fast_positioning", ("kalman",)),
-    ("speed limit", "0.33 / 0.34 m/s < 0.40 m/s", "fast_positioning", ("max speed",)),
-)
+#: the report's row computed here, not by an experiment: (10) is a property of the design
+DESIGN = "design"
+DESIGN_ROWS = (Row("observability", "observability (10)", "det = k^2/m_f^2"),)
+#: the order of DESIGN section 6's table; the rows of experiments added since follow, in registry order
+REPORT_ORDER = ("fine_loop_margins", "sensitivity", "observability", "frf_fit", "friction_histogram",
+                "open_loop_x_f", "static_precision", "disturbance_reduction", "tr3_error_in_motion",
+                "tr3_relative", "tr12_relative", "table2", "error_in_motion", "kalman_error", "speed_limit")
 TABLE2_KEYS = ("settling_30nm_s", "positioning_30nm_s", "settling_10nm_s", "positioning_10nm_s")
+
+
+def _error_text(e: BaseException) -> str:
+    return traceback.format_exception_only(type(e), e)[-1].strip()
+
+
+def declarations() -> tuple[list[Experiment], dict[str, str]]:
+    """The registered experiments that can run, and why the others cannot: {name: "missing: ..."
+    or "error: ..."} (a module not written yet, or one that fails to import)."""
+    found: list[Experiment] = []
+    problems: dict[str, str] = {}
+    for name in SUITE.names():
+        if not SUITE.available(name):
+            problems[name] = f"missing: experiments/{name}.py is not written yet"
+            continue
+        try:
+            found.append(SUITE[name])
+        except Exception as e:  # reported like a failed experiment; the others go on
+            problems[name] = f"error: {_error_text(e)}"
+    return found, problems
+
+
+def report_rows(experiments: list[Experiment]) -> list[tuple[str, Row]]:
+    """(experiment name, row) for every row of the report: the experiments' declared rows and the
+    design's, in :data:`REPORT_ORDER` (rows it does not name follow in registry order)."""
+    rows = [(DESIGN, r) for r in DESIGN_ROWS] + [(e.name, r) for e in experiments for r in e.rows]
+    ids = [r.id for _, r in rows]
+    repeated = sorted({i for i in ids if ids.count(i) > 1})
+    if repeated:
+        raise ValueError(f"report row ids declared twice: {', '.join(repeated)}")
+    rank = {row_id: i for i, row_id in enumerate(REPORT_ORDER)}
+    return sorted(rows, key=lambda er: rank.get(er[1].id, len(rank)))  # stable: registry order after
 
 
 @dataclass(frozen=True)
@@ -70,26 +88,20 @@ class Job:
 @dataclass
 class Outcome:
     job: Job
-    result: dict | None = None
+    run: ExperimentRun | None = None
     error: str | None = None
     wall_s: float = 0.0
 
 
-def available(name: str) -> bool:
-    """Does experiments/<name>.py exist?"""
-    return importlib.util.find_spec(f"experiments.{name}") is not None
-
-
-def plan(options: RunOptions, seeds: list[int]) -> list[Job]:
+def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -> list[Job]:
     """The jobs: static experiments once, dynamic ones once per seed (the first one recorded)."""
     out = Path(options.out)
-    static = [n for n in EXPERIMENTS if n not in DYNAMIC and available(n)]
-    jobs = [Job(n, options.seed, out, options.rerun) for n in static]
+    jobs = [Job(e.name, options.seed, out, options.rerun) for e in experiments if not e.dynamic]
     for i, seed in enumerate(seeds):
-        for n in DYNAMIC:
-            if available(n):
-                jobs.append(Job(n, seed, out, options.rerun) if i == 0
-                            else Job(n, seed, out / "seeds" / f"seed_{seed}", "off"))
+        for e in experiments:
+            if e.dynamic:
+                jobs.append(Job(e.name, seed, out, options.rerun) if i == 0
+                            else Job(e.name, seed, out / "seeds" / f"seed_{seed}", "off"))
     return jobs
 
 
@@ -97,12 +109,11 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
     t0 = time.perf_counter()
     opts = replace(options, seed=job.seed, out=job.out, rerun=job.rerun, quiet=True)
     try:
-        return Outcome(job, result=run_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
+        return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
     except BaseException as e:  # reported, and the exit code says so; the other jobs go on
         if isinstance(e, KeyboardInterrupt):
             raise
-        tb = traceback.format_exception_only(type(e), e)[-1].strip()
-        return Outcome(job, error=tb, wall_s=time.perf_counter() - t0)
+        return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
@@ -161,50 +172,49 @@ def spread(values: list[Any]) -> str:
     return ", ".join(_fmt(v) for v in values)
 
 
-def observability_checks(rig=None) -> dict:
+def observability_checks(params=None) -> ExperimentRun:
     """(10) on the controller's model: det U_o = k^2/m_f^2 (to 1e-9), and 0 for zero stiffness.
 
     No experiment writes it (it is a property of the design), so it is computed here, as a
-    result dict with the experiments' ``checks`` layout.
+    result with the experiments' ``checks`` layout, for the row "observability".
+    params: the RigParams the model is taken from (default: the nominal rig).
     """
     from dsa_mj.design import observability_determinant
     from dsa_mj.params import PlantModel, RigParams
 
-    model = PlantModel.from_rig(rig or RigParams.default())
+    model = PlantModel.from_rig(params or RigParams.default())
     det, closed = observability_determinant(model), model.k**2 / model.m_f**2
     det0 = observability_determinant(replace(model, k=0.0))
-    return {"checks": [
+    checks = [
         {"name": "observability det U_o (10)", "paper": closed, "sim": det, "unit": "1/s^4",
          "tolerance": "1e-9 rel", "pass": math.isclose(det, closed, rel_tol=1e-9)},
         {"name": "observability det U_o, zero stiffness", "paper": 0.0, "sim": det0, "unit": "1/s^4",
          "tolerance": "1e-9 of k^2/m_f^2", "pass": abs(det0) <= 1e-9 * closed},
-    ]}
+    ]
+    return ExperimentRun(result={"checks": checks}, rows=("observability",) * len(checks))
 
 
-def _matches(check_name: str, keys: tuple[str, ...]) -> bool:
-    name = check_name.lower()
-    return any(k in name for k in keys)
+def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRun]],
+               problems: dict[str, str]) -> list[dict]:
+    """The report's rows: {quantity, paper, experiment, sim, status, passed}, one per ``rows`` entry
+    (:func:`report_rows`), then one for each experiment in ``problems`` that declared none.
 
-
-def build_rows(results: dict[str, list[dict]], problems: dict[str, str]) -> list[dict]:
-    """The report's rows: {quantity, paper, sim, status, passed} per line of DESIGN section 6.
-
-    results: experiment -> its result dicts (one per seed). problems: experiment -> why it has no
-    result ("missing: ..." or "error: ...").
+    results: experiment -> its runs (one per seed); each check feeds the row its id names.
+    problems: experiment -> why it has no result ("missing: ..." or "error: ...").
     """
-    rows = []
-    for quantity, paper, exp, keys in ROWS:
-        row = {"quantity": quantity, "paper": paper, "experiment": exp}
+    out = []
+    for exp, r in rows:
+        row = {"quantity": r.quantity, "paper": r.paper, "experiment": exp}
         if exp in problems:
-            rows.append({**row, "sim": "-", "status": problems[exp], "passed": None})
+            out.append({**row, "sim": "-", "status": problems[exp], "passed": None})
             continue
         per_check: dict[str, list[dict]] = {}
-        for res in results.get(exp, []):
-            for c in res["checks"]:
-                if _matches(c["name"], keys):
+        for run in results.get(exp, []):
+            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
+                if row_id == r.id:
                     per_check.setdefault(c["name"], []).append(c)
         if not per_check:
-            rows.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None})
+            out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None})
             continue
         sims, failing = [], []
         n_seeds = len(results[exp])
@@ -219,26 +229,34 @@ def build_rows(results: dict[str, list[dict]], problems: dict[str, str]) -> list
                 failing.append(f"{name} (tolerance {cs[0]['tolerance']}, "
                                f"fails on {len(cs) - n_pass}/{len(cs)} seeds{why})")
         status = "pass" if not failing else "differs: " + "; ".join(failing)
-        rows.append({**row, "sim": "<br>".join(sims), "status": status, "passed": not failing})
-    return rows
+        out.append({**row, "sim": "<br>".join(sims), "status": status, "passed": not failing})
+    with_rows = {exp for exp, _ in rows}
+    for exp, why in problems.items():
+        if exp not in with_rows:  # no declaration to take its rows from
+            out.append({"quantity": exp, "paper": "-", "experiment": exp, "sim": "-", "status": why,
+                        "passed": None})
+    return out
 
 
-def _table2(results: list[dict]) -> list[str]:
+def _table2(runs: list[ExperimentRun]) -> list[str]:
+    """Table 2 beside the paper's, from fast_positioning's runs (one per seed)."""
+    results = [run.result for run in runs]
     if not results:
         return []
-    paper = results[0]["sim"].get("table2_paper", {})
     lines = ["## Table 2", "", f"Simulated: median (min..max) over {len(results)} seed(s), ms.", "",
              "| quantity | Tr1 paper | Tr1 simulated | Tr2 paper | Tr2 simulated |", "|---|---|---|---|---|"]
     for key in TABLE2_KEYS:
         cells = []
         for tr in ("tr1", "tr2"):
             vals = [r["sim"][tr][key] * 1e3 if r["sim"][tr][key] is not None else math.nan for r in results]
-            p = paper.get(tr, {}).get(key)
+            p = paper.TABLE2[tr].get(key)
             cells += [_fmt(p * 1e3) if p is not None else "-", spread(vals)]
         lines.append(f"| {key.replace('_', ' ')} | " + " | ".join(cells) + " |")
-    extra = (("max_abs_error_motion_m", "nm", 1e9, ("~500", "~500")), ("kf_error_motion_m", "um", 1e6,
+    error_nm = f"~{paper.ERROR_MOTION_M * 1e9:g}"
+    speeds = tuple(f"{paper.TABLE2[tr]['max_speed_m_per_s']:g}" for tr in ("tr1", "tr2"))
+    extra = (("max_abs_error_motion_m", "nm", 1e9, (error_nm, error_nm)), ("kf_error_motion_m", "um", 1e6,
              ("tens", "tens")), ("max_abs_rel_m", "mm", 1e3, ("< 1", "< 1")),
-             ("max_speed_m_per_s", "m/s", 1.0, ("0.33", "0.34")), ("max_force_N", "N", 1.0, ("", "")))
+             ("max_speed_m_per_s", "m/s", 1.0, speeds), ("max_force_N", "N", 1.0, ("", "")))
     for key, unit, scale, paper_cells in extra:
         cells = []
         for tr, p in zip(("tr1", "tr2"), paper_cells, strict=True):
@@ -248,7 +266,7 @@ def _table2(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-def write_report(out: Path, rows: list[dict], results: dict[str, list[dict]], seeds: list[int],
+def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
                  wall_s: float) -> str:
     """Write OUT/report.md (and report.json); return the markdown."""
     lines = ["# dsa-mj: paper vs simulation", "",
@@ -260,7 +278,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[dict]], se
     lines.append("")
     lines += _table2(results.get("fast_positioning", []))
     lines += ["## Figures", ""]
-    for name in EXPERIMENTS:
+    for name in SUITE.names():
         for png in sorted((out / name / "figures").glob("*.png")):
             lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
     lines.append("")
@@ -280,23 +298,23 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     t0 = time.perf_counter()
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
-    problems = {n: f"missing: experiments/{n}.py is not written yet" for n in EXPERIMENTS if not available(n)}
-    outcomes = run_jobs(plan(options, seeds), options)
-    results: dict[str, list[dict]] = {}
-    errors = []
+    experiments, problems = declarations()
+    errors = [f"{name}: {why}" for name, why in problems.items() if why.startswith("error")]
+    outcomes = run_jobs(plan(options, seeds, experiments), options)
+    results: dict[str, list[ExperimentRun]] = {}
     order = {s: i for i, s in enumerate(seeds)}
     for o in sorted(outcomes, key=lambda o: (o.job.name, order.get(o.job.seed, -1))):
         if o.error is not None:
             errors.append(f"{o.job.label}: {o.error}")
             problems.setdefault(o.job.name, f"error: {o.error}")
         else:
-            results.setdefault(o.job.name, []).append(o.result)
+            results.setdefault(o.job.name, []).append(o.run)
     try:
-        results["design"] = [observability_checks()]
+        results[DESIGN] = [observability_checks()]
     except Exception as e:  # reported like a failed experiment
-        errors.append(f"design: {e}")
-        problems["design"] = f"error: {e}"
-    rows = build_rows(results, problems)
+        errors.append(f"{DESIGN}: {e}")
+        problems[DESIGN] = f"error: {e}"
+    rows = build_rows(report_rows(experiments), results, problems)
     text = write_report(out, rows, results, seeds, time.perf_counter() - t0)
     if not options.quiet:
         print(text)

@@ -20,15 +20,18 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import design as D
-from dsa_mj.params import DesignParams
+from dsa_mj import paper
 from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.registry import SUITE, Experiment
 
-PAPER = "Figs. 10, 11"
-DESCRIPTION = "Sliding mode control: sliding dynamics vs the lead-lag benchmark, smoothed switching law"
+EXPERIMENT = SUITE.add(Experiment(
+    name="sliding_mode",
+    paper="Figs. 10, 11",
+    description="Sliding mode control: sliding dynamics vs the lead-lag benchmark, smoothed switching law",
+    blueprint="fig10_11",
+    rows=(),  # DESIGN section 6 holds no line for Figs. 10 and 11: the checks are in result.json only
+))
 
-PAPER_BOUND_V = 1.27  # (26) with d_c_max = 40.2 N for the paper's S (DESIGN section 3)
-PAPER_POLE_REAL_HZ = -10.0  # "real parts smaller than -2 pi 10" (Sec. 4.3)
-PAPER_ATTENUATION_HZ = 15.0  # "starts to attenuate at around 15 Hz" (Sec. 4.3)
 ATTENUATION_BAND_HZ = (10.0, 20.0)  # what "around 15 Hz" is taken to mean
 SIMILAR_TO_LEADLAG = 0.2  # Fig. 10: 0 dB frequencies of the two responses within 20 %
 
@@ -42,7 +45,7 @@ def _unity_gain_hz(sys: ct.LTI, f: np.ndarray) -> float:
 
 
 def run(ctx: RunContext) -> Result:
-    design = D.make_design(rig=ctx.rig)
+    design = ctx.make_design()
     smc, ll, g = design.smc, design.leadlag, design.gffc
     f = np.logspace(-1, 2.5, 1200)
     T_s = ct.tf([1.0], list(smc.sliding_den[::-1]))  # r_c -> x_c on sigma = 0, (21)
@@ -85,20 +88,21 @@ def run(ctx: RunContext) -> Result:
         "gffc_max_phase_deg_to_15hz": g.max_phase_deg_to_band,
     }
     checks = [
-        Check("switching bound |(S B_au)^-1 S B_ad| d_c_max (26)", PAPER_BOUND_V, smc.bound_V, "V", "1 %",
-              within_rel(smc.bound_V, PAPER_BOUND_V, 0.01)),
-        Check("(25) sigma sigma' outside the boundary layer, |d_c| <= d_c_max", "< 0", worst_25, "1/s",
+        Check(None, "switching bound |(S B_au)^-1 S B_ad| d_c_max (26)", paper.SWITCHING_BOUND_V, smc.bound_V,
+              "V", "1 %", within_rel(smc.bound_V, paper.SWITCHING_BOUND_V, 0.01)),
+        Check(None, "(25) sigma sigma' outside the boundary layer, |d_c| <= d_c_max", "< 0", worst_25, "1/s",
               "< 0", worst_25 < 0.0),
-        Check("sliding poles (21): largest real part", f"< {PAPER_POLE_REAL_HZ:g}", max_real, "Hz",
-              "below", max_real < PAPER_POLE_REAL_HZ,
+        Check(None, "sliding poles (21): largest real part", f"< {paper.SLIDING_POLE_REAL_HZ:g}", max_real,
+              "Hz", "below", max_real < paper.SLIDING_POLE_REAL_HZ,
               note="the paper states the region for its Riccati step, before S was tuned by hand; "
                    "its final S (22) puts the slow pair at -8.8 Hz (-8.7 to -8.9 Hz over the rounding "
                    "of S's printed digits)"),
-        Check("sliding r_c -> x_c starts to attenuate (|T| < 1 after its peak)", PAPER_ATTENUATION_HZ,
-              smc.unity_gain_hz, "Hz", f"{ATTENUATION_BAND_HZ[0]:g}-{ATTENUATION_BAND_HZ[1]:g} Hz",
+        Check(None, "sliding r_c -> x_c starts to attenuate (|T| < 1 after its peak)",
+              paper.SLIDING_ATTENUATION_HZ, smc.unity_gain_hz, "Hz",
+              f"{ATTENUATION_BAND_HZ[0]:g}-{ATTENUATION_BAND_HZ[1]:g} Hz",
               ATTENUATION_BAND_HZ[0] <= smc.unity_gain_hz <= ATTENUATION_BAND_HZ[1]),
-        Check("sliding response vs lead-lag T (Fig. 10): 0 dB frequency", ll_unity, smc.unity_gain_hz, "Hz",
-              f"{SIMILAR_TO_LEADLAG:.0%}", within_rel(smc.unity_gain_hz, ll_unity, SIMILAR_TO_LEADLAG)),
+        Check(None, "sliding response vs lead-lag T (Fig. 10): 0 dB frequency", ll_unity, smc.unity_gain_hz,
+              "Hz", f"{SIMILAR_TO_LEADLAG:.0%}", within_rel(smc.unity_gain_hz, ll_unity, SIMILAR_TO_LEADLAG)),
     ]
     _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll)
     _fig11(ctx, sigma, u_relay, u_smooth, smc)
@@ -110,7 +114,7 @@ def run(ctx: RunContext) -> Result:
                        y_unit="dB")
         rec.log_series("switching", sigma, np.column_stack((u_relay, u_smooth)), ("relay_V", "smoothed_V"),
                        x_label="sigma", x_unit="-", y_unit="V")
-    dp = DesignParams()
+    dp = design.params
     notes = [
         f"k_sw1 = {dp.smc_switch_margin:g} x the bound (26); the sigmoid sigma/(|sigma| + eps) and k_sw2 "
         f"set sigma's decay to {smc.layer_bandwidth_hz:g} Hz inside the boundary layer (|sigma| < "
@@ -129,7 +133,7 @@ def _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll) -> None:
     a.semilogx(f, 20 * np.log10(np.abs(H_ll)), "r--",
                label=f"lead-lag T ({ll.crossover_hz:.0f} Hz crossover)")
     a.semilogx(f, 20 * np.log10(np.abs(H_sg)), "g:", label="sliding mode x G_ffc")
-    a.axvline(PAPER_ATTENUATION_HZ, color="0.6", lw=0.8)
+    a.axvline(paper.SLIDING_ATTENUATION_HZ, color="0.6", lw=0.8)
     a.set_ylim(-60, 10)
     a.set_ylabel("magnitude (dB)")
     a.legend(fontsize=8)

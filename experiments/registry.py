@@ -1,0 +1,165 @@
+"""The experiments, each declared once (dm_control's ``SUITE.add``); everything else derives from it.
+
+An experiment module ``experiments/<name>.py`` declares itself at its top::
+
+    EXPERIMENT = SUITE.add(Experiment(
+        name="control_comparison", paper="Fig. 13", description="Tr3: SMC vs lead-lag ...",
+        runs=("smc", "leadlag"), dynamic=True, blueprint="fig13",
+        rows=(Row("tr3_error_in_motion", "Tr3 error in motion", "< +-100 nm, both"), ...)))
+
+and defines ``run(ctx: RunContext) -> Result`` (experiments/common.py). From the declarations come
+the choices of ``dsa-mj run``, what ``dsa-mj reproduce`` runs (once, or once per seed if
+``dynamic``) and the rows of its paper-vs-simulation table (each ``Check`` names its row), and the
+runs and layout of the experiment's recording.
+
+:data:`SUITE` knows the experiments' names without importing them (an experiment module loads
+MuJoCo, matplotlib and the controllers: seconds); a declaration is loaded, by importing its
+module, the first time it is asked for. This module imports nothing of the project.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+PACKAGE = "experiments"  # where the experiment modules live
+_IDENTIFIER = re.compile(r"^[a-z_][a-z0-9_]*$")
+
+
+def _require_identifier(kind: str, value: str) -> None:
+    if not isinstance(value, str) or not _IDENTIFIER.match(value):
+        raise ValueError(f"{kind} {value!r} must be a lower-case identifier (letters, digits, '_')")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of reproduce's paper-vs-simulation table (DESIGN section 6).
+
+    id: what the experiment's checks name (``Check(row=id, ...)``); quantity: the table's first
+    column; paper: what the paper says, as the table prints it.
+    """
+
+    id: str
+    quantity: str
+    paper: str
+
+    def __post_init__(self) -> None:
+        _require_identifier("row id", self.id)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """The declaration of one experiment.
+
+    name: the module ``experiments/<name>.py`` and the ``dsa-mj run NAME`` choice.
+    paper: the figures / tables it reproduces ("Fig. 13"); description: one line.
+    runs: the runs one recording holds, side by side (e.g. ("smc", "leadlag")); () for one run.
+    dynamic: run once per seed of ``reproduce --seeds`` (its checks depend on the random
+        processes); otherwise once, with ``--seed``.
+    blueprint: the name of its recording's layout, a function of dsa_mj/record/blueprints.py
+        (e.g. "fig14_16"); None for the generic layout.
+    rows: the report rows its checks feed.
+    """
+
+    name: str
+    paper: str
+    description: str
+    runs: tuple[str, ...] = ()
+    dynamic: bool = False
+    blueprint: str | None = None
+    rows: tuple[Row, ...] = ()
+
+    def __post_init__(self) -> None:
+        _require_identifier("experiment name", self.name)
+        for run in self.runs:
+            _require_identifier(f"{self.name}: run", run)
+        if len(set(self.runs)) != len(self.runs):
+            raise ValueError(f"{self.name}: runs {self.runs} repeat a name")
+        if self.blueprint is not None:
+            _require_identifier(f"{self.name}: blueprint", self.blueprint)
+        ids = [r.id for r in self.rows]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"{self.name}: row ids {ids} repeat an id")
+
+    @property
+    def module(self) -> str:
+        """The module that implements it (and defines ``run``)."""
+        return f"{PACKAGE}.{self.name}"
+
+    @property
+    def row_ids(self) -> tuple[str, ...]:
+        return tuple(r.id for r in self.rows)
+
+
+
+class Suite:
+    """The registry: the experiments' names in order, and their declarations, loaded on demand.
+
+    names: every experiment module, in the paper's order (Fig. 4 to Fig. 16): the order of
+        ``dsa-mj run``'s choices, of reproduce's runs and of its figure list.
+    """
+
+    def __init__(self, names: tuple[str, ...]):
+        for name in names:
+            _require_identifier("experiment name", name)
+        if len(set(names)) != len(names):
+            raise ValueError(f"experiment names {names} repeat a name")
+        self._names = tuple(names)
+        self._declared: dict[str, Experiment] = {}
+
+    def add(self, experiment: Experiment) -> Experiment:
+        """Register ``experiment`` (called once, by its own module); returns it.
+
+        A module imported twice (``python -m experiments.NAME`` runs it as ``__main__`` too)
+        declares the same thing twice: the first declaration is kept. Two different declarations
+        of one name are an error, as is a name missing from :meth:`names`.
+        """
+        name = experiment.name
+        if name not in self._names:
+            raise ValueError(f"experiment '{name}' is not in the registry's list of names: add it to "
+                             f"SUITE in {__name__} ({', '.join(self._names)})")
+        known = self._declared.get(name)
+        if known is not None and known != experiment:
+            raise ValueError(f"experiment '{name}' is declared twice, differently")
+        return self._declared.setdefault(name, experiment)
+
+    def names(self) -> tuple[str, ...]:
+        """Every experiment's name, in order (no module is imported)."""
+        return self._names
+
+    def available(self, name: str) -> bool:
+        """Does its module exist (without importing it)?"""
+        return name in self._names and importlib.util.find_spec(f"{PACKAGE}.{name}") is not None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names
+
+    def __getitem__(self, name: str) -> Experiment:
+        """The declaration of ``name``; imports its module the first time. KeyError if unknown."""
+        if name not in self._names:
+            raise KeyError(name)
+        if name not in self._declared:
+            importlib.import_module(f"{PACKAGE}.{name}")
+            if name not in self._declared:
+                raise LookupError(f"experiments/{name}.py does not declare itself: it must call "
+                                  f"SUITE.add(Experiment(name='{name}', ...))")
+        return self._declared[name]
+
+    def __iter__(self) -> Iterator[Experiment]:
+        """Every declaration, in order (imports every experiment module)."""
+        return (self[name] for name in self._names)
+
+
+#: every experiment of the paper, in its figures' order
+SUITE = Suite((
+    "frequency_response",
+    "floor_disturbance",
+    "friction",
+    "fine_loop",
+    "sliding_mode",
+    "control_comparison",
+    "fast_positioning",
+))
