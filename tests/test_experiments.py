@@ -1,0 +1,197 @@
+"""Every registered experiment in smoke mode, the list taken from the registry (as dm_control's tests
+run every task of its suite): the result-file contract, the report rows its checks name, and the
+physics each one measures, sane even on a short record. Then what the run layer guarantees: the
+recordings tick at the rig's sampling rate, and a design configuration changes the controllers,
+not the plant."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dsa_mj.loop import StopReason
+from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.record import read_recording
+from experiments import fast_positioning as fp
+from experiments.common import RunOptions, execute_experiment, run_experiment
+from experiments.registry import SUITE
+
+RIG = RigParams.default()
+RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "versions", "wall_time_s",
+               "sim", "checks", "notes"}
+CHECK_KEYS = {"name", "paper", "sim", "unit", "tolerance", "pass"}
+TABLE2_KEYS = ("settling_30nm_s", "settling_10nm_s", "positioning_30nm_s", "positioning_10nm_s",
+               "static_pp_m", "max_abs_error_motion_m", "max_abs_rel_m", "kf_error_static_m",
+               "kf_error_motion_m", "max_speed_m_per_s", "max_force_N")
+DYNAMIC = [e.name for e in SUITE if e.dynamic]
+
+
+def _options(out, **kw) -> RunOptions:
+    return RunOptions(seed=0, smoke=True, out=out, rerun="off", quiet=True, **kw)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """smoke(name) -> (out folder, ExperimentRun): each experiment's smoke run, once per module."""
+    runs = {}
+
+    def get(name: str):
+        if name not in runs:
+            out = tmp_path_factory.mktemp(name)
+            runs[name] = (out, execute_experiment(name, _options(out)))
+        return runs[name]
+
+    return get
+
+
+# -- every experiment -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", SUITE.names())
+def test_every_experiment_writes_the_result_contract(smoke, name):
+    out, run = smoke(name)
+    result = run.result
+    assert json.loads((out / name / "result.json").read_text()) == result
+    assert set(result) == RESULT_KEYS
+    declared = SUITE[name]
+    assert result["experiment"] == name and result["paper"] == declared.paper
+    assert result["description"] == declared.description
+    assert result["smoke"] is True and result["seed"] == 0 and result["design"] == "rig"
+    assert result["checks"]
+    for c in result["checks"]:
+        assert CHECK_KEYS <= set(c) <= CHECK_KEYS | {"note"} and isinstance(c["pass"], bool)
+    assert list((out / name / "figures").glob("*.png"))
+
+
+@pytest.mark.parametrize("name", SUITE.names())
+def test_every_check_names_a_report_row_its_experiment_declares(smoke, name):
+    _, run = smoke(name)
+    declared = SUITE[name].row_ids
+    assert len(run.rows) == len(run.result["checks"])
+    if declared:
+        unknown = {r for r in run.rows if r not in declared}
+        assert not unknown, f"{name}: checks name undeclared rows {unknown}"
+        assert set(run.rows) == set(declared), f"{name}: rows fed by no check {set(declared) - set(run.rows)}"
+    else:  # an experiment outside DESIGN section 6's table: its checks are in result.json only
+        assert all(r is None for r in run.rows)
+
+
+# -- what each one measures -------------------------------------------------------------------------
+
+def test_frequency_response_identifies_table1(smoke):
+    sim = smoke("frequency_response")[1].result["sim"]
+    fit = sim["fit"]
+    # even the short smoke measurement identifies the rig's Table 1 values to 10 %
+    assert fit["k_N_per_m"] == pytest.approx(RIG.fine.k_N_per_m, rel=0.1)
+    assert fit["K_af_N_per_V"] == pytest.approx(RIG.fine.K_af_N_per_V, rel=0.1)
+    assert fit["K_ac_N_per_V"] == pytest.approx(RIG.coarse.K_ac_N_per_V, rel=0.1)
+    assert 200.0 < sim["coarse_mode_hz"] < 280.0
+
+
+def test_floor_disturbance_is_tens_of_nanometres_below_80_hz(smoke):
+    sim = smoke("floor_disturbance")[1].result["sim"]
+    assert 20e-9 < sim["x_f_half_range_m"] < 300e-9
+    assert sim["power_fraction_below_80hz"] > 0.9
+
+
+def test_friction_push_tests_read_the_map(smoke):
+    sim = smoke("friction")[1].result["sim"]
+    assert sim["n"] == 20
+    lo, hi = RIG.friction.min_N, RIG.friction.max_N
+    assert lo * 0.99 <= sim["min_N"] <= sim["mean_N"] <= sim["max_N"] <= hi * 1.05
+    assert sim["gauge_error_vs_map_max_rel"] < 0.05
+
+
+def test_control_comparison_tracks_the_start_of_tr3(smoke):
+    sim = smoke("control_comparison")[1].result["sim"]
+    for name in SUITE["control_comparison"].runs:
+        s = sim[name]
+        assert s["stop"] == StopReason.COMPLETED.value
+        # the first 0.2 s of a slow move: nanometre errors, the carriage follows within the stroke
+        assert 0 < s["max_abs_error_m"] < 1e-6
+        assert 0 < s["max_abs_rel_m"] < RIG.fine.stroke_m
+    ratio = sim["smc"]["max_abs_rel_m"] / sim["leadlag"]["max_abs_rel_m"]
+    assert sim["rel_reduction"] == pytest.approx(1 - ratio)
+
+
+def test_fast_positioning_reports_table2_keys(smoke):
+    run = smoke("fast_positioning")[1]
+    sim = run.result["sim"]
+    for name in SUITE["fast_positioning"].runs:
+        s = sim[name]
+        assert set(TABLE2_KEYS) <= set(s)
+        assert s["stop"] == StopReason.COMPLETED.value and s["end_stop"] is False
+        for key in ("settling_30nm_s", "settling_10nm_s"):
+            assert s[key] is None  # the smoke record ends before arrival: nan in JSON
+        traj = fp.TRAJECTORIES[name](t0_s=sim["t0_s"])
+        # the record (0.3 s, move from 0.05 s) covers Tr1's acceleration and most of Tr2's
+        assert 0.5 * traj.v_max_m_per_s < s["max_speed_m_per_s"] < RIG.sensor.v_max_m_per_s
+        assert 0 < s["max_force_N"] <= RIG.coarse.F_max_N
+        assert 0 < s["max_abs_rel_m"] < RIG.fine.stroke_m
+        assert 0 < s["max_abs_error_motion_m"] < 1e-6
+        assert 0 <= s["static_pp_m"] < 20e-9  # before the move: the loop at rest
+        assert 0 <= s["kf_error_static_m"] < 1e-6
+        assert math.isfinite(s["kf_error_motion_m"])
+    assert {"table2", "static_precision"} <= set(run.rows)
+
+
+# -- the run layer ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", DYNAMIC)
+def test_recordings_tick_at_the_rigs_sampling_rate(tmp_path, name):
+    # half the rig's 20 kHz: a recording timed at models/dsa.xml's rate would be off by a factor 2
+    fs = 10_000
+    assert fs != RIG.fs_hz
+    config = tmp_path / "fs.toml"
+    config.write_text(f"fs_hz = {float(fs)!r}\n")
+    run_experiment(name, RunOptions(seed=0, smoke=True, out=tmp_path, rerun="save", quiet=True,
+                                    config=config))
+    rec = read_recording(tmp_path / name / "recording.rrd")
+    for run in SUITE[name].runs:
+        tick = rec[f"{run}/tick"]
+        assert tick.size > 1000 and np.array_equal(tick, np.arange(tick.size))
+        np.testing.assert_array_equal(rec[f"{run}/sim_time_ns"], tick * (10**9 // fs))
+
+
+def test_a_design_config_equal_to_the_rigs_changes_nothing(smoke, tmp_path):
+    name = "control_comparison"
+    config = tmp_path / "design.toml"
+    config.write_text(RIG.to_toml())
+    run = execute_experiment(name, _options(tmp_path, design_config=config))
+    nominal = smoke(name)[1]
+    assert run.result["design"] == str(config)
+    assert run.result["sim"] == nominal.result["sim"]  # bit for bit
+    assert run.result["checks"] == nominal.result["checks"]
+
+
+def test_a_design_config_changes_the_controllers_not_the_plant(smoke, tmp_path):
+    name = "fast_positioning"
+    mismatch = 1.15  # the suspension stiffness k taken 15 % too stiff in the design
+    config = tmp_path / "design.toml"
+    config.write_text(f"[fine]\nk_N_per_m = {RIG.fine.k_N_per_m * mismatch!r}\n")
+    run = execute_experiment(name, _options(tmp_path, design_config=config))
+    sim, nominal = run.result["sim"], smoke(name)[1].result["sim"]
+    assert run.result["design"] == str(config)
+    # the plant: the same seeded rig, so its record with both actuators off is the same, bit for bit
+    assert sim["open_loop_half_range_m"] == nominal["open_loop_half_range_m"]
+    # the controllers: the Kalman filter reads the true spring force as carriage motion, an error
+    # e_c = (k_true / k - 1)(x_f - x_c) (README, Reproduction), several times the matched design's
+    for tr in SUITE[name].runs:
+        predicted = abs(1 / mismatch - 1) * sim[tr]["max_abs_rel_m"]
+        assert 0.5 * predicted < sim[tr]["kf_error_motion_m"] < 2 * predicted
+        assert sim[tr]["kf_error_motion_m"] > 3 * nominal[tr]["kf_error_motion_m"]
+
+
+def test_unknown_experiment_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="unknown experiment 'nope'"):
+        run_experiment("nope", RunOptions(out=tmp_path, quiet=True))
+
+
+@pytest.mark.parametrize("option", ["config", "design_config"])
+def test_bad_config_is_a_clear_error(tmp_path, option):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[frame]\nm_kg = -1\n")
+    with pytest.raises(ConfigError, match=r"frame\.m_kg"):
+        run_experiment("friction", RunOptions(out=tmp_path, quiet=True, smoke=True, **{option: bad}))

@@ -1,0 +1,84 @@
+"""The experiment registry: one declaration per experiment module, everything else derived from it,
+and cheap enough that the CLI lists the experiments without loading MuJoCo."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import experiments
+from dsa_mj import cli
+from experiments.registry import SUITE, Experiment, Row, Suite
+
+#: the modules of experiments/ that are not an experiment
+INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce"}
+HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
+
+
+def test_every_experiment_module_is_registered_under_its_own_name():
+    modules = {p.stem for p in Path(experiments.__file__).parent.glob("*.py")} - INFRASTRUCTURE
+    assert modules == set(SUITE.names())
+    for name in SUITE.names():
+        declared = SUITE[name]
+        assert declared.name == name and declared.module == f"experiments.{name}"
+        assert declared.paper and declared.description
+        assert sys.modules[declared.module].EXPERIMENT is declared
+
+
+def test_a_declaration_is_checked_when_it_is_added():
+    suite = Suite(("alpha", "beta"))
+    first = suite.add(Experiment(name="alpha", paper="Fig. 1", description="one"))
+    assert suite.add(Experiment(name="alpha", paper="Fig. 1", description="one")) is first  # re-import
+    with pytest.raises(ValueError, match="declared twice, differently"):
+        suite.add(Experiment(name="alpha", paper="Fig. 2", description="one"))
+    with pytest.raises(ValueError, match="not in the registry's list"):
+        suite.add(Experiment(name="gamma", paper="", description=""))
+    with pytest.raises(KeyError):
+        suite["gamma"]
+    assert "beta" in suite and "gamma" not in suite and suite.names() == ("alpha", "beta")
+
+
+@pytest.mark.parametrize("bad", [
+    {"name": "Not-an-id"},
+    {"runs": ("smc", "smc")},
+    {"runs": ("tr 1",)},
+    {"rows": (Row("a", "q", "p"), Row("a", "q2", "p2"))},
+    {"blueprint": "fig 4"},
+])
+def test_a_malformed_declaration_is_refused(bad):
+    with pytest.raises(ValueError):
+        Experiment(**{"name": "x", "paper": "", "description": "", **bad})
+
+
+def test_a_row_id_must_be_an_identifier():
+    with pytest.raises(ValueError, match="row id"):
+        Row("static precision", "static precision", "+-2.5 nm pp")
+
+
+def test_the_cli_offers_exactly_the_registered_experiments():
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    assert "{" + ",".join(SUITE.names()) + "}" in out.getvalue()
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["reproduce", "--help"]])
+def test_listing_the_experiments_loads_nothing_heavy(argv):
+    code = ("import contextlib, io, sys\nfrom dsa_mj import cli\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            f"    try: cli.main({argv!r})\n    except SystemExit: pass\n"
+            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_each_declared_blueprint_is_a_layout_of_the_recorder():
+    blueprints = pytest.importorskip("dsa_mj.record.blueprints")  # the layouts' module (record split)
+    for e in SUITE:
+        if e.blueprint is not None:
+            assert callable(getattr(blueprints, e.blueprint, None)), (e.name, e.blueprint)
