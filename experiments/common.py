@@ -1,7 +1,8 @@
 """The run layer and the result-file contract shared by every experiment (DESIGN section 5).
 
-An experiment module ``experiments/<name>.py`` declares itself once in the registry
-(experiments/registry.py: name, paper figure, runs, report rows, ...), defines
+An experiment module ``experiments/<name>.py`` declares itself once, at its top, with
+``SUITE.add(Experiment(...))`` (experiments/registry.py: name, paper figure, runs, report rows, ...),
+defines
 
     def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures
 

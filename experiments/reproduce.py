@@ -1,11 +1,13 @@
 """``dsa-mj reproduce``: every experiment, then the paper-vs-simulation table (DESIGN section 6).
 
-The static experiments run once with ``options.seed``; the dynamic ones (control_comparison,
-fast_positioning) run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
+The experiments and their rows come from the registry (experiments/registry.py). The static ones
+run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
+run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
 recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
 feed the spread). Jobs run in at most two processes (the machine has two cores).
 
-``OUT/report.md`` has one row per line of DESIGN section 6: the paper's value, the simulated value
+``OUT/report.md`` has one row per declared report row (DESIGN section 6's, in its order; each check
+names the row it feeds): the paper's value, the simulated value
 (median and range over the seeds), and pass or why it differs; then Table 2 beside the paper's
 and links to the figures. A physical mismatch is a result, not an error: the exit code is
 non-zero only if an experiment raised. An experiment whose module is not written yet is reported
