@@ -4,7 +4,7 @@ Every file the project writes (``result.json``, ``report.json``, a recording's m
 design's JSON) goes through :func:`to_jsonable`, and records :func:`versions`.
 
 This module imports no project module and nothing heavy (numpy only when it meets an array,
-importlib.metadata only when the versions are first asked for).
+importlib.metadata and platform only when the versions are first asked for).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ import dataclasses
 import enum
 import functools
 import math
-import platform
 from pathlib import PurePath
 from typing import Any
 
@@ -37,7 +36,8 @@ def versions() -> dict[str, str]:
 
 @functools.cache  # importlib.metadata scans the installed distributions: ~30 ms a call
 def _installed_versions() -> tuple[tuple[str, str], ...]:
-    import importlib.metadata  # ~60 ms to import: only when a result is written
+    import importlib.metadata  # ~60 ms to import (platform ~15 ms): only when a result is written
+    import platform
 
     out = {"python": platform.python_version()}
     for key, dist in LIBRARIES.items():

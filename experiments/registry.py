@@ -20,7 +20,6 @@ module, the first time it is asked for. This module imports nothing of the proje
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -132,6 +131,8 @@ class Suite:
 
     def available(self, name: str) -> bool:
         """Does its module exist (without importing it)?"""
+        import importlib.util
+
         return name in self._names and importlib.util.find_spec(f"{PACKAGE}.{name}") is not None
 
     def __contains__(self, name: object) -> bool:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from dsa_mj import paper
+from dsa_mj.provenance import to_jsonable
 from experiments.common import ExperimentRun, RunOptions, execute_experiment
 from experiments.registry import SUITE, Experiment, Row
 
@@ -286,7 +287,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
     lines.append("")
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
-    (out / "report.json").write_text(json.dumps({"seeds": seeds, "rows": rows}, indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
     return text
 
 

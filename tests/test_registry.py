@@ -67,12 +67,15 @@ def test_the_cli_offers_exactly_the_registered_experiments():
     assert "{" + ",".join(SUITE.names()) + "}" in out.getvalue()
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["reproduce", "--help"]])
-def test_listing_the_experiments_loads_nothing_heavy(argv):
+@pytest.mark.parametrize(("argv", "forbidden"), [
+    (["--help"], HEAVY), (["run", "--help"], HEAVY), (["reproduce", "--help"], HEAVY),
+    (["design"], ("mujoco", "rerun", "numba")),  # the design needs python-control, not the rig
+])
+def test_listing_the_experiments_loads_nothing_heavy(argv, forbidden):
     code = ("import contextlib, io, sys\nfrom dsa_mj import cli\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             f"    try: cli.main({argv!r})\n    except SystemExit: pass\n"
-            f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))")
+            f"print(sorted(m for m in {forbidden!r} if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
