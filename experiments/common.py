@@ -110,7 +110,9 @@ class RunContext:
         ``with ctx.recorder() as rec: ...`` leaves FOLDER/recording.rrd even if the run fails.
 
         It holds the experiment's declared runs (``rec.run(name)``), ticks at the rig's sampling
-        rate, and logs the rig's parameters, where the design came from and ``metadata``.
+        rate, and logs the rig's parameters, where the design came from and ``metadata``. Its
+        layout is the one the declaration names (``experiment.blueprint``); the recorder finds it
+        from the experiment's name.
         """
         from dsa_mj.record import Recorder
 

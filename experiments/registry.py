@@ -13,8 +13,10 @@ the choices of ``dsa-mj run``, what ``dsa-mj reproduce`` runs (once, or once per
 runs and layout of the experiment's recording.
 
 :data:`SUITE` knows the experiments' names without importing them (an experiment module loads
-MuJoCo, matplotlib and the controllers: seconds); a declaration is loaded, by importing its
-module, the first time it is asked for. This module imports nothing of the project.
+MuJoCo, matplotlib and the controllers: seconds), from its list at the bottom of this module (the
+paper's order; a new experiment adds its name there, as dm_control's suite lists its domains); a
+declaration is loaded, by importing its module, the first time it is asked for. This module
+imports nothing of the project.
 """
 
 from __future__ import annotations
