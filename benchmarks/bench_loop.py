@@ -105,7 +105,7 @@ def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str
         run_loop(plant, ctrl, traj, seconds, limits, engine=engine)
         return (time.perf_counter() - t0) / ticks * 1e6
     t_open = time.perf_counter()
-    rec = Recorder(record_dir, "save", experiment="fast_positioning", runs=("tr2",))
+    rec = Recorder(record_dir, "save", experiment="fast_positioning", blueprint="fig14_16", runs=("tr2",))
     run = rec.run("tr2")
     t0 = time.perf_counter()
     run_loop(plant, ctrl, traj, seconds, limits, recorder=run, engine=engine)

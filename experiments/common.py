@@ -111,8 +111,7 @@ class RunContext:
 
         It holds the experiment's declared runs (``rec.run(name)``), ticks at the rig's sampling
         rate, and logs the rig's parameters, where the design came from and ``metadata``. Its
-        layout is the one the declaration names (``experiment.blueprint``); the recorder finds it
-        from the experiment's name.
+        layout is the one the declaration names (``experiment.blueprint``).
         """
         from dsa_mj.record import Recorder
 
@@ -121,7 +120,8 @@ class RunContext:
             info["design_rig"] = self.design_params.to_dict()
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
-                        runs=self.experiment.runs, fs=self.params.fs_hz, versions=versions())
+                        runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
+                        versions=versions())
 
     def make_design(self) -> Design:
         """The controllers' design (Sec. 4), from ``design_params``."""

@@ -11,7 +11,8 @@ import pytest
 import rerun as rr
 
 from dsa_mj import record
-from dsa_mj.record import CHANNELS, Recorder, blueprint_for, read_events, read_recording
+from dsa_mj.record import CHANNELS, Recorder, read_events, read_recording
+from experiments.registry import SUITE
 
 FS = 20000.0  # explicit so the expected times below do not come from the code under test
 
@@ -86,7 +87,7 @@ def test_time_is_integer_nanoseconds_when_fs_does_not_divide_1e9(tmp_path):
 
 
 def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
-    with make(tmp_path, experiment="control_comparison") as rec:
+    with make(tmp_path, experiment="control_comparison", blueprint="fig13", runs=("smc", "leadlag")) as rec:
         rec.run("smc").append(0, rows(1)[0])
     reader = rr.chunk.RrdReader(rec.path)
     assert len(reader.blueprints()) == 1
@@ -105,9 +106,10 @@ def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
     assert [c == "r" for c in position] in masks
 
 
-@pytest.mark.parametrize("experiment", [*record.BLUEPRINT_EXPERIMENTS, "some_script"])
-def test_every_blueprint_builds_in_strict_mode(experiment):
-    bp = blueprint_for(experiment)
+@pytest.mark.parametrize("name", SUITE.names())
+def test_every_experiments_declared_blueprint_builds_in_strict_mode(name):
+    spec = SUITE[name]
+    bp = record.blueprint(spec.blueprint, spec.runs)
     assert isinstance(bp, rr.blueprint.Blueprint)
 
 
@@ -133,7 +135,9 @@ def test_unknown_layout_fails_clearly(tmp_path):
 def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
     """blueprint="fig13" with the runs declared lays out Fig. 13 exactly as the experiment's own
     recording does, under any experiment name; without runs the recording holds one root run."""
-    with make(tmp_path / "legacy", experiment="control_comparison") as rec:
+    declared = SUITE["control_comparison"]
+    with make(tmp_path / "legacy", experiment="control_comparison", blueprint=declared.blueprint,
+              runs=declared.runs) as rec:
         rec.run("smc").append(0, rows(1)[0])
     with make(tmp_path / "named", experiment="my_comparison", blueprint="fig13",
               runs=("smc", "leadlag")) as rec:
@@ -235,7 +239,7 @@ def test_buffer_and_memory_stay_bounded(tmp_path):
 
 def test_several_runs_in_one_recording(tmp_path):
     a, b = rows(70, seed=1), rows(40, seed=2)
-    with make(tmp_path, experiment="control_comparison", flush_every=32) as rec:
+    with make(tmp_path, experiment="control_comparison", runs=("smc", "leadlag"), flush_every=32) as rec:
         smc, ll = rec.run("smc"), rec.run("leadlag")
         for t, row in enumerate(a):
             smc.append(t, row)
@@ -269,7 +273,7 @@ def test_metadata_is_stored_once(tmp_path):
     meta = record.read_metadata(tmp_path / "run")
     assert meta["experiment"] == "fine_loop" and meta["paper_figure"] == "Figs. 7, 8"
     assert meta["seed"] == 7 and meta["metadata"] == params
-    assert meta["versions"]["rerun-sdk"] == rr.__version__
+    assert meta["versions"]["rerun"] == rr.__version__
 
 
 def test_export_npz_and_csv_round_trip(tmp_path):

@@ -33,6 +33,7 @@ KNOWN_FOREIGN_ATTRIBUTES = {
 THIRD_PARTY_PRIVATE = {
     ("dsa_mj/plant.py", "m._address"),  # MuJoCo: MjModel/MjData buffer address (zero-copy views)
     ("dsa_mj/plant.py", "self.data._address"),
+    ("dsa_mj/web_viewer.py", "os._exit"),  # the standard library's exit without cleanup, in a forked child
 }
 
 

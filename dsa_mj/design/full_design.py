@@ -9,8 +9,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-import numpy as np
-
 from dsa_mj.design.decoupling import DecouplingDesign, design_decoupling
 from dsa_mj.design.kalman import KalmanDesign, design_kalman
 from dsa_mj.design.leadlag import LeadLagDesign, design_leadlag
@@ -19,6 +17,7 @@ from dsa_mj.design.pid import PIDDesign, design_pid
 from dsa_mj.design.shaping import ShapingDesign, design_shaping
 from dsa_mj.design.smc import SMCDesign, design_smc
 from dsa_mj.params import DesignParams, PlantModel, RigParams
+from dsa_mj.provenance import to_jsonable
 
 
 @dataclass(frozen=True)
@@ -46,20 +45,7 @@ class Design:
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict (JSON-safe: tuples become lists, inf becomes None)."""
-        return _json_safe(dataclasses.asdict(self))
-
-
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
+        return to_jsonable(dataclasses.asdict(self))
 
 
 def make_design(model: PlantModel | None = None, design: DesignParams | None = None,

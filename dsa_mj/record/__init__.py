@@ -39,7 +39,6 @@ This package never imports mujoco.
 """
 
 from dsa_mj.record.blueprints import (
-    BLUEPRINT_EXPERIMENTS,
     ERROR_FINE_ZOOM_M,
     ERROR_ZOOM_M,
     ESTIMATE_ZOOM_M,
@@ -47,7 +46,6 @@ from dsa_mj.record.blueprints import (
     LAYOUTS,
     Panels,
     blueprint,
-    blueprint_for,
 )
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
@@ -79,7 +77,6 @@ from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
 
 __all__ = [
     "APPLICATION_PREFIX",
-    "BLUEPRINT_EXPERIMENTS",
     "CHANNELS",
     "CHANNEL_INFO",
     "DERIVED",
@@ -103,7 +100,6 @@ __all__ = [
     "RunRecorder",
     "TickClock",
     "blueprint",
-    "blueprint_for",
     "export",
     "read_blueprint_views",
     "read_events",

@@ -10,10 +10,7 @@ is flushed and an exception is logged as the last event.
 
 from __future__ import annotations
 
-import functools
-import importlib.metadata
 import json
-import platform
 import sys
 import traceback
 import uuid
@@ -21,10 +18,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rerun as rr
 
-from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout, legacy_layout
+from dsa_mj.provenance import to_jsonable
+from dsa_mj.provenance import versions as installed_versions
+from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout
 from dsa_mj.record.blueprints import blueprint as build_blueprint
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
@@ -41,22 +39,6 @@ from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
 
 
 # The two below move to dsa_mj/provenance.py at merge (issue 11, part B); private to this module.
-def _versions() -> dict[str, str]:
-    return dict(_installed_versions())
-
-
-@functools.cache  # importlib.metadata reads every installed distribution: ~30 ms a call
-def _installed_versions() -> tuple[tuple[str, str], ...]:
-    out = {"python": platform.python_version()}
-    for dist in ("rerun-sdk", "numpy", "mujoco", "scipy", "control", "filterpy"):
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "missing"
-    return tuple(out.items())
-
-
-@functools.cache  # parses models/dsa.xml
 def default_fs() -> float:
     """The rig's sampling frequency, Hz (models/dsa.xml)."""
     from dsa_mj.params import RigParams
@@ -96,8 +78,7 @@ class Recorder(RunRecorder):
         if mode not in MODES:
             raise ValueError(f"mode {mode!r} must be one of {', '.join(MODES)}")
         check_name("experiment", experiment)
-        legacy = blueprint is None  # deprecated lookup by experiment name, removed at merge (issue 11)
-        layout_name, default_runs = legacy_layout(experiment) if legacy else (check_layout(blueprint), ())
+        layout_name = None if blueprint is None else check_layout(blueprint)
         if mode == "save" and path is None:
             raise ValueError("mode 'save' needs a path (a run folder or an .rrd file)")
         clock = TickClock(default_fs() if fs is None else fs)
@@ -105,12 +86,10 @@ class Recorder(RunRecorder):
         layout = Layout.of(channels, groups)
         self.mode = mode
         self.experiment = experiment
-        self.runs = tuple(normalise_prefix(p) for p in (default_runs if runs is None else runs))
+        self.runs = tuple(normalise_prefix(p) for p in (runs or ()))
         if layout_name in SINGLE_RUN_LAYOUTS and len(self.runs) > 1:
-            if not legacy:
-                raise ValueError(f"blueprint layout {layout_name!r} lays out one run, got {len(self.runs)}: "
-                                 f"{', '.join(r.strip('/') for r in self.runs)}")
-            layout_name = None
+            raise ValueError(f"blueprint layout {layout_name!r} lays out one run, got {len(self.runs)}: "
+                             f"{', '.join(r.strip('/') for r in self.runs)}")
         self.blueprint = layout_name  #: the viewer layout's name (None: generic)
         self.path: Path | None = None
         self._groups = groups
@@ -144,7 +123,7 @@ class Recorder(RunRecorder):
         super().__init__(stream, "", layout, clock, flush_every, eager_static=not self.runs)
         if stream is not None:
             self._log_info(paper_figure, description, dict(metadata or {}), seed,
-                           dict(versions) if versions is not None else _versions())
+                           dict(versions) if versions is not None else installed_versions())
 
     def _log_info(self, paper_figure: str, description: str, metadata: dict[str, Any], seed: int | None,
                   versions: dict[str, str]) -> None:
@@ -157,10 +136,10 @@ class Recorder(RunRecorder):
                 f"seed: {seed}, fs: {self.clock.fs:g} Hz, time: `sim_time` = tick / fs\n\n"
                 f"| channel | unit | meaning |\n|---|---|---|\n{units}\n\n"
                 "## Versions and parameters\n\n```json\n"
-                f"{json.dumps(info, indent=2, default=_json_default)}\n```\n")
+                f"{json.dumps(to_jsonable(info), indent=2)}\n```\n")
         with strict_rerun():
             self.stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
-            self.stream.log("/meta/metadata", rr.TextDocument(json.dumps(info, default=_json_default),
+            self.stream.log("/meta/metadata", rr.TextDocument(json.dumps(to_jsonable(info)),
                                                                media_type="text/plain"), static=True)
 
     def run(self, prefix: str, channels: Sequence[str] | None = None) -> RunRecorder:
@@ -230,17 +209,3 @@ def describe_error(error: BaseException) -> str:
         f = frames[-1]
         text += f" (at {Path(f.filename).name}:{f.lineno} in {f.name})"
     return text
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    if hasattr(x, "__dataclass_fields__"):
-        import dataclasses
-
-        return dataclasses.asdict(x)
-    return repr(x)
