@@ -10,7 +10,7 @@ ratios, not absolute numbers across runs):
 * bare physics: us per tick of ``mj_step`` alone (the rig's substeps), called from compiled code
   (the floor force rewritten each tick, as the loop does), and from Python through the bindings;
 * the controller step called from Python; the full loop in the Python engine (what a custom
-  controller or the lab rig runs) and in the compiled engine (dsa_mj/fastloop.py, the default for
+  controller or the lab rig runs) and in the compiled engine (dsa_mj/loop/compiled.py, the default for
   the simulated rig), without and with recording;
 * real-time factor (simulated s per wall s) and the overhead ratio full loop / bare physics
   (compiled engine with recording over compiled ``mj_step``);
@@ -39,23 +39,23 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import B_FORCE, I_DATA, I_MODEL, I_SUBSTEPS, Q_FRAME, Plant
+from dsa_mj.plant import Dof, Plant, PlantBlockRow, PlantIntParam
 from dsa_mj.record import Recorder
 from dsa_mj.trajectory import tr2
 
 
-@njit  # not cached: it inlines plant.py's slot constants, which numba's cache would not track
+@njit  # not cached: it inlines plant.py's slot layouts, which numba's cache would not track
 def _step_only(ip, blk, qfrc_applied, ticks):
     for n in range(ticks):
-        qfrc_applied[Q_FRAME] = blk[B_FORCE, n % blk.shape[1]]
-        for _ in range(ip[I_SUBSTEPS]):
-            mjc.mj_step(ip[I_MODEL], ip[I_DATA])
+        qfrc_applied[Dof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, n % blk.shape[1]]
+        for _ in range(ip[PlantIntParam.SUBSTEPS]):
+            mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
 
 
 def bare_physics_us(rig: RigParams, ticks: int) -> float:
     """mj_step (the rig's substeps) per tick from compiled code, with the floor force each tick."""
     plant = Plant(rig, seed=0)
-    ip, _, _, blk = plant.kernel_args()[:4]
+    ip, _, _, blk = plant.kernel_arrays()[:4]
     _step_only(ip, blk, plant.data.qfrc_applied, 1)  # compiled (or loaded) before timing
     t0 = time.perf_counter()
     _step_only(ip, blk, plant.data.qfrc_applied, ticks)
@@ -66,12 +66,12 @@ def bare_physics_python_us(rig: RigParams, ticks: int) -> float:
     """mujoco.mj_step(m, d, substeps) per tick through the Python bindings, same floor forcing."""
     plant = Plant(rig, seed=0)
     m, d, nstep = plant.model, plant.data, rig.substeps
-    force = plant.kernel_args()[3][B_FORCE].tolist()
-    qfrc = d.qfrc_applied
+    force = plant.kernel_arrays()[3][PlantBlockRow.FLOOR_FORCE].tolist()
+    qfrc, frame = d.qfrc_applied, int(Dof.FRAME_X)
     step = mujoco.mj_step
     t0 = time.perf_counter()
     for n in range(ticks):
-        qfrc[Q_FRAME] = force[n % len(force)]
+        qfrc[frame] = force[n % len(force)]
         step(m, d, nstep)
     return (time.perf_counter() - t0) / ticks * 1e6
 

@@ -93,7 +93,7 @@ def breakaway_force(
     """
     plant.reset(x_c0=x_c0)
     dF = rate_N_per_s / plant.fs
-    i_slip = plant._i_slip
+    i_slip = plant.slip_dof
     qvel = plant.data.qvel
     n = 0
     try:

@@ -14,8 +14,17 @@ x_c = bearing_slip + bearing_presliding, x_f = x_c + fine. Ground truth for eval
 ``Plant.truth`` (never used by a controller).
 
 Steps 1-5 are one compiled kernel, :func:`plant_step` (numba, MuJoCo's C ``mj_step`` called
-directly): ``Plant.step`` calls it for the per-tick loop, and dsa_mj/fastloop.py calls it inline.
-Its parameters and state live in float arrays (slots below), the Plant's attributes read them.
+directly): ``Plant.step`` calls it for the per-tick loop, and the compiled loop
+(dsa_mj/loop/compiled.py) calls it inline. Its parameters and state live in float arrays whose
+slots are the layouts below (:mod:`dsa_mj.slots`); the Plant's attributes read them.
+
+Compiled-loop contract: :meth:`Plant.kernel_arrays` declares that the compiled loop may run this
+plant's kernel in place of the methods in :data:`Plant.COMPILED_LOOP_BYPASSES`. A subclass that
+changes any of them (say, adds a disturbance in ``step``) must declare what the compiled loop may
+do: define ``kernel_arrays`` returning None (it then runs on the Python engine), or returning
+``super().kernel_arrays()`` if the compiled loop may ignore the change. Defining such a subclass
+without that declaration raises TypeError. Replacing one of those methods on an instance or on the
+class at run time is not seen by the compiled loop: run ``engine="python"`` then.
 
 The plant knows nothing about controllers.
 """
@@ -35,6 +44,7 @@ from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
 from dsa_mj.params import MODEL_PATH, RigParams
 from dsa_mj.rig import Measurement, Truth
+from dsa_mj.slots import Slots
 
 
 @dataclass(frozen=True)
@@ -53,28 +63,84 @@ class PlantOptions:
 
 BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s at 20 kHz)
 
-# qpos / qvel addresses of the five slides (Plant.__init__ checks models/dsa.xml against them)
-SLIDES = ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")
-Q_FRAME, Q_SLIP, Q_PS, Q_FINE = range(4)
-# integer parameters of the kernel
-(I_MODEL, I_DATA, I_SUBSTEPS, I_FLOOR, I_FRICTION, I_A_FINE, I_A_COARSE, N_IPARAM) = range(8)
-# float parameters: DAC LSB (0: no quantisation) and range, V; friction: Coulomb ratio, 1 - ratio,
-# 1 / Stribeck velocity (s/m), the map's first knot (m) and spacing (m); interferometer resolution
-# (0: none), m, and lock speed, m/s; cogging amplitude (N) and 2 pi / pitch (1/m)
-(P_DAC_LSB, P_DAC_MAX, P_COULOMB, P_STATIC_EXCESS, P_INV_V_STRIBECK, P_KNOT_X0, P_KNOT_DX, P_RES,
- P_V_MAX, P_COGGING_N, P_COGGING_WAVENUMBER, N_PARAM) = range(12)
-# state: the tick's slot in the current block; x_floor (m); true x_c, x_f, fine deflection (m), slip
-# speed (m/s) at the last sample; lock flags (1/0); the measured x_f, x_c (m); the push force (N)
-(S_BLOCK_INDEX, S_X_FLOOR, S_X_C, S_X_F, S_Q_FINE, S_V_SLIP, S_LOCK_F, S_LOCK_C, S_Y_F, S_Y_C,
- S_PUSH, N_STATE) = range(12)
-# rows of the per-block arrays: floor displacement (m), floor force on the frame (N), noise (m)
-B_X_FLOOR, B_FORCE, B_NOISE_F, B_NOISE_C = range(4)
+
+
+class Dof(Slots):
+    """qpos / qvel addresses of the five slides (Plant.__init__ checks models/dsa.xml against them)."""
+
+    FRAME_X = "the machine frame on its floor support, m"
+    BEARING_SLIP = "the bearing's rolling (slip) motion, the friction dof, m"
+    BEARING_PRESLIDING = "the bearing's elastic pre-sliding contact, m"
+    FINE = "the lens on its wire suspension relative to the carriage (+-stroke end stop), m"
+    LENS_FLEX = "the lens's second mode (~6 kHz), m"
+
+
+SLIDES = tuple(d.name.lower() for d in Dof)  #: the MJCF joint names, in qpos order
+
+
+class PlantIntParam(Slots):
+    """``ip``: the kernel's integer parameters."""
+
+    MODEL = "address of the mjModel"
+    DATA = "address of the mjData"
+    SUBSTEPS = "mj_step calls per tick"
+    FLOOR_ON = "floor vibration on (1) or off (0)"
+    FRICTION_ON = "bearing friction on (1) or off (0)"
+    ACT_FINE = "actuator index of the fine coil"
+    ACT_COARSE = "actuator index of the coarse motor"
+
+
+class PlantParam(Slots):
+    """``fp``: the kernel's float parameters."""
+
+    DAC_LSB = "DAC step, V (0: no quantisation)"
+    DAC_MAX = "DAC range, +-V"
+    FRICTION_COULOMB = "Coulomb / static friction ratio r"
+    FRICTION_STATIC_EXCESS = "1 - r"
+    FRICTION_INV_V_STRIBECK = "1 / Stribeck velocity, s/m"
+    MAP_X0 = "the friction map's first knot, m"
+    MAP_DX = "the friction map's knot spacing, m"
+    SENSOR_RES = "interferometer resolution, m (0: no quantisation)"
+    SENSOR_V_MAX = "interferometer lock speed, m/s"
+    COGGING_N = "motor cogging amplitude, N"
+    COGGING_WAVENUMBER = "2 pi / cogging pitch, 1/m"
+
+
+class PlantState(Slots):
+    """``st``: the kernel's state (true values at the last sample, then the sensors' outputs)."""
+
+    BLOCK_INDEX = "the tick's slot in the current per-block arrays"
+    X_FLOOR = "floor displacement x_g, m"
+    X_C = "true x_c, m"
+    X_F = "true x_f, m"
+    Q_FINE = "true fine deflection x_f - x_c, m"
+    V_SLIP = "bearing slip speed, m/s"
+    LOCK_F = "x_f interferometer locked (1) or not (0)"
+    LOCK_C = "x_c interferometer locked (1) or not (0)"
+    Y_F = "measured x_f, m"
+    Y_C = "measured x_c, m"
+    PUSH_N = "external push force on the carriage, N"
+
+
+class PlantBlockRow(Slots):
+    """``blk``: rows of the per-block arrays (BLOCK ticks each)."""
+
+    FLOOR_X = "floor displacement, m"
+    FLOOR_FORCE = "floor force on the frame through its support, N"
+    NOISE_F = "x_f interferometer noise, m"
+    NOISE_C = "x_c interferometer noise, m"
+
+
+# the slots interpreted code reads every tick, as plain ints (see dsa_mj.slots)
+_BLOCK_INDEX, _X_FLOOR, _X_C, _X_F, _Q_FINE, _LOCK_F, _LOCK_C, _Y_F, _Y_C = (int(s) for s in (
+    PlantState.BLOCK_INDEX, PlantState.X_FLOOR, PlantState.X_C, PlantState.X_F, PlantState.Q_FINE,
+    PlantState.LOCK_F, PlantState.LOCK_C, PlantState.Y_F, PlantState.Y_C))
 
 
 @njit(cache=True)
 def breakaway(fp, knots, x_c):
     """F_s(x_c) of the friction map (N): linear between knots, end values beyond the rail."""
-    t = (x_c - fp[P_KNOT_X0]) / fp[P_KNOT_DX]
+    t = (x_c - fp[PlantParam.MAP_X0]) / fp[PlantParam.MAP_DX]
     last = knots.size - 1
     if t <= 0.0:
         return knots[0]
@@ -88,23 +154,24 @@ def breakaway(fp, knots, x_c):
 @njit(cache=True)
 def sample(fp, st, blk, qpos, qvel):
     """Step 5: the interferometers at the current state (Sec. 2): noise, quantisation, lock."""
-    x_c = qpos[Q_SLIP] + qpos[Q_PS]
-    x_f = x_c + qpos[Q_FINE]
-    v_c = qvel[Q_SLIP] + qvel[Q_PS]
-    v_f = v_c + qvel[Q_FINE]
-    st[S_X_C], st[S_X_F], st[S_Q_FINE], st[S_V_SLIP] = x_c, x_f, qpos[Q_FINE], qvel[Q_SLIP]
-    v_max, res = fp[P_V_MAX], fp[P_RES]
+    x_c = qpos[Dof.BEARING_SLIP] + qpos[Dof.BEARING_PRESLIDING]
+    x_f = x_c + qpos[Dof.FINE]
+    v_c = qvel[Dof.BEARING_SLIP] + qvel[Dof.BEARING_PRESLIDING]
+    v_f = v_c + qvel[Dof.FINE]
+    st[PlantState.X_C], st[PlantState.X_F] = x_c, x_f
+    st[PlantState.Q_FINE], st[PlantState.V_SLIP] = qpos[Dof.FINE], qvel[Dof.BEARING_SLIP]
+    v_max, res = fp[PlantParam.SENSOR_V_MAX], fp[PlantParam.SENSOR_RES]
     if abs(v_f) > v_max:
-        st[S_LOCK_F] = 0.0
+        st[PlantState.LOCK_F] = 0.0
     if abs(v_c) > v_max:
-        st[S_LOCK_C] = 0.0
-    i = int(st[S_BLOCK_INDEX])
-    if st[S_LOCK_F] != 0.0:  # a head that lost lock keeps its last count
-        y = x_f + blk[B_NOISE_F, i]
-        st[S_Y_F] = np.rint(y / res) * res + 0.0 if res != 0.0 else y  # + 0.0: no -0.0
-    if st[S_LOCK_C] != 0.0:
-        y = x_c + blk[B_NOISE_C, i]
-        st[S_Y_C] = np.rint(y / res) * res + 0.0 if res != 0.0 else y
+        st[PlantState.LOCK_C] = 0.0
+    i = int(st[PlantState.BLOCK_INDEX])
+    if st[PlantState.LOCK_F] != 0.0:  # a head that lost lock keeps its last count
+        y = x_f + blk[PlantBlockRow.NOISE_F, i]
+        st[PlantState.Y_F] = np.rint(y / res) * res + 0.0 if res != 0.0 else y  # + 0.0: no -0.0
+    if st[PlantState.LOCK_C] != 0.0:
+        y = x_c + blk[PlantBlockRow.NOISE_C, i]
+        st[PlantState.Y_C] = np.rint(y / res) * res + 0.0 if res != 0.0 else y
 
 
 @njit(cache=True)
@@ -114,31 +181,32 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     Returns True when the per-block arrays are used up: the caller refills them (next BLOCK
     ticks, slot 0) and then calls :func:`sample`.
     """
-    lsb, vmax = fp[P_DAC_LSB], fp[P_DAC_MAX]
+    lsb, vmax = fp[PlantParam.DAC_LSB], fp[PlantParam.DAC_MAX]
     if lsb != 0.0:  # 1. the 16-bit DACs (round half to even, as Python's round; + 0.0: no -0.0)
         u_f = np.rint(u_f / lsb) * lsb + 0.0
         u_c = np.rint(u_c / lsb) * lsb + 0.0
     # the DAC range; the MJCF ctrlrange adds the drivers' own limits
-    ctrl[ip[I_A_FINE]] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
-    ctrl[ip[I_A_COARSE]] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
-    i = int(st[S_BLOCK_INDEX])  # tick n's slot in the current block
-    if ip[I_FLOOR]:  # 2. the floor drives the frame through its support
-        st[S_X_FLOOR] = blk[B_X_FLOOR, i]
-        qfrc_applied[Q_FRAME] = blk[B_FORCE, i]
-    if ip[I_FRICTION]:
+    ctrl[ip[PlantIntParam.ACT_FINE]] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
+    ctrl[ip[PlantIntParam.ACT_COARSE]] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
+    i = int(st[PlantState.BLOCK_INDEX])  # tick n's slot in the current block
+    if ip[PlantIntParam.FLOOR_ON]:  # 2. the floor drives the frame through its support
+        st[PlantState.X_FLOOR] = blk[PlantBlockRow.FLOOR_X, i]
+        qfrc_applied[Dof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, i]
+    if ip[PlantIntParam.FRICTION_ON]:
         # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
-        w = st[S_V_SLIP] * fp[P_INV_V_STRIBECK]
-        frictionloss[Q_SLIP] = breakaway(fp, knots, st[S_X_C]) * (
-            fp[P_COULOMB] + fp[P_STATIC_EXCESS] * np.exp(-w * w))
-    if fp[P_COGGING_N] != 0.0:
+        w = st[PlantState.V_SLIP] * fp[PlantParam.FRICTION_INV_V_STRIBECK]
+        frictionloss[Dof.BEARING_SLIP] = breakaway(fp, knots, st[PlantState.X_C]) * (
+            fp[PlantParam.FRICTION_COULOMB] + fp[PlantParam.FRICTION_STATIC_EXCESS] * np.exp(-w * w))
+    if fp[PlantParam.COGGING_N] != 0.0:
         # the motor's cogging between forcer and magnet track: a force on x_c reacting on the frame
-        f = st[S_PUSH] + fp[P_COGGING_N] * np.sin(fp[P_COGGING_WAVENUMBER] * st[S_X_C])
-        qfrc_applied[Q_SLIP] = f
-        qfrc_applied[Q_PS] = f
-    for _ in range(ip[I_SUBSTEPS]):  # 4. MuJoCo
-        mjc.mj_step(ip[I_MODEL], ip[I_DATA])
+        f = st[PlantState.PUSH_N] + fp[PlantParam.COGGING_N] * np.sin(
+            fp[PlantParam.COGGING_WAVENUMBER] * st[PlantState.X_C])
+        qfrc_applied[Dof.BEARING_SLIP] = f
+        qfrc_applied[Dof.BEARING_PRESLIDING] = f
+    for _ in range(ip[PlantIntParam.SUBSTEPS]):  # 4. MuJoCo
+        mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
     i += 1
-    st[S_BLOCK_INDEX] = i
+    st[PlantState.BLOCK_INDEX] = i
     if i == blk.shape[1]:
         return True
     sample(fp, st, blk, qpos, qvel)  # 5.
@@ -180,7 +248,25 @@ class Plant:
 
     ``Plant(rig, seed)``: ``rig`` defaults to models/dsa.xml; ``seed`` fixes the friction map, the
     floor vibration and the sensor noise (three independent streams).
+
+    Implements :class:`dsa_mj.rig.SimulatedRig` (ground truth, the end-stop flag) and the
+    compiled loop's kernel (:meth:`kernel_arrays`; see the module docstring for the contract).
+    ``slip_dof``: the qpos / qvel index of the bearing's slip dof (``Dof.BEARING_SLIP``).
+    ``stroke_touch_m``: the |fine deflection| at which the lens touches its end stop, m.
     """
+
+    #: the per-tick methods the compiled loop does not call: it does their work on the kernel state
+    COMPILED_LOOP_BYPASSES = ("step", "measurement", "true_positions", "fine_at_end_stop")
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        """A subclass that changes a bypassed method must declare ``kernel_arrays`` itself."""
+        super().__init_subclass__(**kwargs)
+        changed = [name for name in Plant.COMPILED_LOOP_BYPASSES if name in vars(cls)]
+        if changed and "kernel_arrays" not in vars(cls):
+            raise TypeError(f"{cls.__name__} overrides {', '.join(changed)}, "
+                            "which the compiled loop bypasses: "
+                            "define kernel_arrays() too (return None to run on the Python engine, or "
+                            "super().kernel_arrays() if the compiled loop may ignore the change)")
 
     def __init__(self, rig: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
         self.rig = rig or RigParams.default()
@@ -194,33 +280,36 @@ class Plant:
         m = self.model
         if m.nq != len(SLIDES) or [int(m.joint(n).qposadr[0]) for n in SLIDES] != list(range(len(SLIDES))):
             raise PlantError(f"models/dsa.xml must hold exactly the slides {SLIDES}, in this order")
-        self._i_frame, self._i_slip, self._i_ps, self._i_fine = Q_FRAME, Q_SLIP, Q_PS, Q_FINE
+        self._i_frame, self._i_ps, self._i_fine = int(Dof.FRAME_X), int(Dof.BEARING_PRESLIDING), int(Dof.FINE)
+        self.slip_dof = self._i_slip = int(Dof.BEARING_SLIP)
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
         self._K_af = self.rig.fine.K_af_N_per_V
-        self._stroke_touch = self.rig.fine.stroke_m * (1 - 1e-6)
+        self.stroke_touch_m = self.rig.fine.stroke_m * (1 - 1e-6)
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
         # the kernel's parameters, resolved once (no name look-ups per tick)
-        ip = np.zeros(N_IPARAM, dtype=np.int64)
-        ip[I_MODEL], ip[I_DATA] = m._address, self.data._address
-        ip[I_SUBSTEPS] = self.rig.substeps
-        ip[I_FLOOR], ip[I_FRICTION] = self.options.floor, self.options.friction
-        ip[I_A_FINE], ip[I_A_COARSE] = self._a_fine, self._a_coarse
-        fp = np.zeros(N_PARAM)
+        ip = np.zeros(len(PlantIntParam), dtype=np.int64)
+        ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA] = m._address, self.data._address
+        ip[PlantIntParam.SUBSTEPS] = self.rig.substeps
+        ip[PlantIntParam.FLOOR_ON] = self.options.floor
+        ip[PlantIntParam.FRICTION_ON] = self.options.friction
+        ip[PlantIntParam.ACT_FINE], ip[PlantIntParam.ACT_COARSE] = self._a_fine, self._a_coarse
+        fp = np.zeros(len(PlantParam))
         fr = self.rig.friction
-        fp[P_COULOMB], fp[P_STATIC_EXCESS] = fr.coulomb_ratio, 1.0 - fr.coulomb_ratio
-        fp[P_INV_V_STRIBECK] = 1.0 / fr.stribeck_velocity_m_per_s
-        fp[P_DAC_LSB] = self.rig.dac.lsb_V if self.options.quantise else 0.0
-        fp[P_DAC_MAX] = self.rig.dac.range_V
-        fp[P_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
-        fp[P_V_MAX] = self.rig.sensor.v_max_m_per_s
-        fp[P_COGGING_N] = self.rig.coarse.cogging_N
-        fp[P_COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
+        fp[PlantParam.FRICTION_COULOMB] = fr.coulomb_ratio
+        fp[PlantParam.FRICTION_STATIC_EXCESS] = 1.0 - fr.coulomb_ratio
+        fp[PlantParam.FRICTION_INV_V_STRIBECK] = 1.0 / fr.stribeck_velocity_m_per_s
+        fp[PlantParam.DAC_LSB] = self.rig.dac.lsb_V if self.options.quantise else 0.0
+        fp[PlantParam.DAC_MAX] = self.rig.dac.range_V
+        fp[PlantParam.SENSOR_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
+        fp[PlantParam.SENSOR_V_MAX] = self.rig.sensor.v_max_m_per_s
+        fp[PlantParam.COGGING_N] = self.rig.coarse.cogging_N
+        fp[PlantParam.COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
         self._ip, self._fp = ip, fp
-        self._st = np.zeros(N_STATE)
-        self._blk = np.zeros((4, BLOCK))
+        self._st = np.zeros(len(PlantState))
+        self._blk = np.zeros((len(PlantBlockRow), BLOCK))
         # views into MuJoCo's arrays (the kernel writes through them)
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
@@ -237,8 +326,8 @@ class Plant:
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
         self.friction_map = FrictionMap(self.rig.friction, rng_friction)
         self._knots = np.ascontiguousarray(self.friction_map.F_knots, dtype=float)
-        self._fp[P_KNOT_X0] = self.friction_map.x_knots[0]
-        self._fp[P_KNOT_DX] = self.friction_map.dx
+        self._fp[PlantParam.MAP_X0] = self.friction_map.x_knots[0]
+        self._fp[PlantParam.MAP_DX] = self.friction_map.dx
         floor_on = self.options.floor
         self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if floor_on else None
         std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
@@ -260,12 +349,12 @@ class Plant:
         blk = self._blk
         if self._floor is not None:
             x_g, v_g = self._floor.block()
-            blk[B_X_FLOOR] = x_g
+            blk[PlantBlockRow.FLOOR_X] = x_g
             # the floor drives the frame through its support: k (x_g - x_fr) + c (v_g - v_fr)
-            blk[B_FORCE] = self._k_frame * x_g + self._c_frame * v_g
-        blk[B_NOISE_F] = self._noise_f.block()
-        blk[B_NOISE_C] = self._noise_c.block()
-        self._st[S_BLOCK_INDEX] = 0.0
+            blk[PlantBlockRow.FLOOR_FORCE] = self._k_frame * x_g + self._c_frame * v_g
+        blk[PlantBlockRow.NOISE_F] = self._noise_f.block()
+        blk[PlantBlockRow.NOISE_C] = self._noise_c.block()
+        self._st[PlantState.BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
         """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused).
@@ -286,13 +375,13 @@ class Plant:
         """y at the current tick: the kernel's last sample in the Measurement object (reused)."""
         meas, st = self._meas, self._st
         meas.tick = self.tick
-        meas.x_f, meas.x_c = st.item(S_Y_F), st.item(S_Y_C)
-        meas.lock_f, meas.lock_c = st.item(S_LOCK_F) != 0.0, st.item(S_LOCK_C) != 0.0
+        meas.x_f, meas.x_c = st.item(_Y_F), st.item(_Y_C)
+        meas.lock_f, meas.lock_c = st.item(_LOCK_F) != 0.0, st.item(_LOCK_C) != 0.0
         return meas
 
     def rehome(self) -> None:
         """Re-establish interferometer lock; counts restart from the true positions."""
-        self._st[S_LOCK_F] = self._st[S_LOCK_C] = 1.0
+        self._st[PlantState.LOCK_F] = self._st[PlantState.LOCK_C] = 1.0
         sample(self._fp, self._st, self._blk, self._qpos, self._qvel)
         self.measurement()
 
@@ -300,9 +389,13 @@ class Plant:
         """Zero the outputs."""
         self._ctrl[:] = 0.0
 
-    # -- kernel access (dsa_mj/fastloop.py) --------------------------------------------------
-    def kernel_args(self) -> tuple:
-        """The arrays :func:`plant_step` runs on, in its argument order (after them: u_f, u_c)."""
+    # -- the compiled loop's kernel (dsa_mj/loop/compiled.py) --------------------------------
+    def kernel_arrays(self) -> tuple[np.ndarray, ...] | None:
+        """The arrays :func:`plant_step` runs on, in its argument order (after them: u_f, u_c).
+
+        The plant's declaration that the compiled loop may run :func:`plant_step` on them in place
+        of :data:`COMPILED_LOOP_BYPASSES`; a subclass returns None when it must not (module docstring).
+        """
         return (self._ip, self._fp, self._st, self._blk, self._knots, self._qpos, self._qvel, self._ctrl,
                 self._qfrc_applied, self._frictionloss)
 
@@ -313,13 +406,13 @@ class Plant:
 
     def ensure_sampled(self) -> None:
         """Finish a refill that an interrupt (Ctrl-C) cut short, before the kernel indexes the block."""
-        if self._st[S_BLOCK_INDEX] >= self._blk.shape[1]:
+        if self._st.item(_BLOCK_INDEX) >= self._blk.shape[1]:
             self.refill_and_sample()
 
     # -- sensors and truth ------------------------------------------------------------------
     def true_positions(self) -> tuple[float, float]:
         """(x_f, x_c) true at the current tick, m: the cheap part of ``truth`` for the loop."""
-        return self._st.item(S_X_F), self._st.item(S_X_C)
+        return self._st.item(_X_F), self._st.item(_X_C)
 
     @property
     def truth(self) -> Truth:
@@ -327,27 +420,22 @@ class Plant:
         d, t, st = self.data, self._truth, self._st
         qpos, qvel = self._qpos, self._qvel
         t.tick = self.tick
-        t.x_c, t.x_f = st.item(S_X_C), st.item(S_X_F)
+        t.x_c, t.x_f = st.item(_X_C), st.item(_X_F)
         t.v_c = float(qvel[self._i_slip] + qvel[self._i_ps])
         t.v_f = t.v_c + float(qvel[self._i_fine])
         t.F_f = self._K_af * float(d.act[self._act_fine])  # coil force now (lag state)
         t.F_c = float(d.actuator_force[self._a_coarse])
         t.d_c = float(d.qfrc_constraint[self._i_slip])
         t.x_frame = float(qpos[self._i_frame])
-        t.x_floor = st.item(S_X_FLOOR)
+        t.x_floor = st.item(_X_FLOOR)
         t.u_f = float(self._ctrl[self._a_fine])
         t.u_c = float(self._ctrl[self._a_coarse])
         return t
 
-    @classmethod
-    def is_original(cls) -> bool:
-        """The methods the compiled loop bypasses are the ones defined here (none monkeypatched)."""
-        return all(getattr(cls, name) is original for name, original in _ORIGINAL_METHODS.items())
-
     @property
     def fine_at_end_stop(self) -> bool:
         """The lens touches its +-stroke end stop (Sec. 2)."""
-        return abs(self._st.item(S_Q_FINE)) >= self._stroke_touch
+        return abs(self._st.item(_Q_FINE)) >= self.stroke_touch_m
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised so far (name -> count); empty when all is well."""
@@ -372,10 +460,7 @@ class Plant:
         dofs are relative coordinates, so it pushes the carriage and reacts on the frame, like the
         motor, but bypasses the motor's gain and limit.
         """
-        self._st[S_PUSH] = force_N  # the kernel adds the cogging force to it, when there is one
+        self._st[PlantState.PUSH_N] = force_N  # the kernel adds the cogging force to it, if any
         self._qfrc_applied[self._i_slip] = force_N
         self._qfrc_applied[self._i_ps] = force_N
 
-
-#: what the compiled loop (dsa_mj/fastloop.py) does in place of these methods (it reads the state)
-_ORIGINAL_METHODS = {name: vars(Plant)[name] for name in ("step", "true_positions", "fine_at_end_stop")}

@@ -4,13 +4,21 @@ Timing contract (the same for every rig): the tick counter n is an integer; the 
 y[n] is sampled at t = n*Ts; ``step(u_f, u_c)`` applies the command u[n] (zero-order hold over
 [n*Ts, (n+1)*Ts)) and returns y[n+1]. Time is ``tick * Ts``, never an accumulated float.
 
+:class:`Rig` is what every rig implements. What some rigs offer beyond it is a protocol of its
+own, which the loop and the supervisor check once (``isinstance``), never by probing attributes:
+:class:`EndStopRig` (a flag for the fine end stop), :class:`SimulatedRig` (also the ground truth),
+:class:`ArmableRig` (nothing moves unless armed), :class:`ParametrisedRig` (its RigParams).
+
 Units: metres, volts, seconds, newtons.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from dsa_mj.params import RigParams
 
 
 @dataclass(slots=True)
@@ -55,11 +63,6 @@ class Truth:
     u_c: float = 0.0
 
 
-#: How long (s) the coarse force may sit at its limit before a run stops (the loop) or trips (the
-#: hardware supervisor): Tr1 needs ~60 N of 250 N, so a saturated motor means something is wrong.
-COARSE_SATURATION_S = 0.05
-
-
 class RigStopped(RuntimeError):
     """The rig refused to go on (e.g. its safety supervisor tripped); the message says why.
 
@@ -88,3 +91,43 @@ class Rig(Protocol):
     def close(self) -> None:
         """Release the rig (zero outputs)."""
         ...
+
+
+@runtime_checkable
+class EndStopRig(Rig, Protocol):
+    """A rig that knows when the lens touches its +-stroke end stop (Sec. 2): the loop stops on
+    this flag (after a step), else on the measured |x_f - x_c| >= stroke."""
+
+    @property
+    def fine_at_end_stop(self) -> bool:
+        """The lens is at its end stop now (after the last step)."""
+        ...
+
+
+@runtime_checkable
+class SimulatedRig(EndStopRig, Protocol):
+    """A simulated rig (:class:`dsa_mj.plant.Plant`): its ground truth, which the loop records as
+    x_f, x_c (a lab rig records what its interferometers measured)."""
+
+    stroke_touch_m: float  #: |fine deflection| at which the lens touches the end stop, m
+
+    def true_positions(self) -> tuple[float, float]:
+        """(x_f, x_c) true at the current tick, m."""
+        ...
+
+
+@runtime_checkable
+class ArmableRig(Protocol):
+    """A rig on which nothing moves unless armed (hw.safety.SupervisedRig, hw.driver.UdpRig)."""
+
+    def arm(self) -> None:
+        """Let commands through from the next step on."""
+        ...
+
+
+@runtime_checkable
+class ParametrisedRig(Protocol):
+    """A rig that carries the RigParams it is built to (the plant, the UDP driver, the emulator's
+    LinearRig): limits and resolutions derive from it."""
+
+    rig: RigParams

@@ -20,9 +20,11 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
+from typing import Protocol, runtime_checkable
 
+from dsa_mj.loop.signals import COARSE_SATURATION_S
 from dsa_mj.params import RigParams
-from dsa_mj.rig import COARSE_SATURATION_S, Measurement, RigStopped
+from dsa_mj.rig import Measurement, ParametrisedRig, Rig, RigStopped
 from hw.protocol import DEFAULT_MISS_LIMIT, Status
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
@@ -30,7 +32,7 @@ from hw.protocol import DEFAULT_MISS_LIMIT, Status
 #: before the +-1 mm stop, ~0.3 ms of travel at the paper's 0.33 m/s (Sec. 5.3)
 STROKE_MARGIN_FRACTION = 0.1
 #: coarse force commanded at (or beyond) +-F_max for longer than this trips (s): the same bound
-#: as the loop's own stop (dsa_mj.rig). Tr1 needs ~30 N to accelerate 8.5 kg at 3.3 m/s^2 plus
+#: as the loop's own stop (dsa_mj.loop.signals). Tr1 needs ~30 N to accelerate 8.5 kg at 3.3 m/s^2 plus
 #: <= 40 N of friction: far below F_max = 250 N (Sec. 2).
 SATURATION_TIME_S = COARSE_SATURATION_S
 #: consecutive missed commands that trip (5); a quarter of the target's watchdog limit, so that
@@ -300,23 +302,49 @@ class Supervisor:
             self._trip(TripReason.TARGET_FAULT, tick, "the target disarmed itself")
 
 
+@runtime_checkable
+class TargetRig(Rig, Protocol):
+    """A rig with a target that arms, reports and can be zeroed at once (:class:`hw.driver.UdpRig`).
+
+    After each ``step``: ``status`` (:class:`hw.protocol.Status` bits of y[n]) and ``missed_run``
+    (the target's consecutive missed commands). ``arm``/``disarm`` take effect with the next step;
+    ``zero_outputs`` asks for 0 V now, outside the tick sequence (best effort: False if not sent).
+    """
+
+    status: int
+    missed_run: int
+
+    def arm(self) -> None: ...
+
+    def disarm(self) -> None: ...
+
+    def zero_outputs(self) -> bool: ...
+
+
 class SupervisedRig:
     """``inner`` behind a :class:`Supervisor`: a Rig the loop uses unchanged (hardware mode).
 
     Each ``step`` filters the command against y[n]; a tripped supervisor sends 0 V (and tells a
     hardware rig to disarm) and, with ``raise_on_trip`` (default), raises :class:`TripError`
     after that zero command went out. A :class:`RigFault` from ``inner`` trips the supervisor,
-    asks the rig to zero its outputs and raises :class:`TripError`. Other attributes (``truth``,
-    ``stats``, ...) are those of ``inner``.
+    asks the rig to zero its outputs and raises :class:`TripError`.
+
+    What it uses of ``inner`` beyond :class:`dsa_mj.rig.Rig` is explicit: a :class:`TargetRig`
+    (the UDP driver) has its target's reports checked every tick and is armed, disarmed and zeroed
+    with the supervisor; a :class:`dsa_mj.rig.ParametrisedRig` gives the limits (else
+    RigParams.default()). Other attributes (``truth``, ``stats``, ...) are those of ``inner``, so
+    a supervised rig offers what ``inner`` offers (the ground truth of a simulated rig, say); it is
+    never run by the compiled loop (dsa_mj.loop.compiled), which drives only a Plant itself.
     """
 
-    def __init__(self, inner, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True):
+    def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True):
         self.inner = inner
-        self.rig: RigParams = getattr(inner, "rig", None) or RigParams.default()
+        params = inner.rig if isinstance(inner, ParametrisedRig) else None
+        self.rig: RigParams = params or RigParams.default()
         self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.rig))
         self.raise_on_trip = raise_on_trip
         self.fs = inner.fs
-        self._has_target = hasattr(inner, "status") and hasattr(inner, "missed_run")
+        self._target: TargetRig | None = inner if isinstance(inner, TargetRig) else None
         self._inner_armed = False
         self._meas: Measurement | None = None
         self.tick = 0
@@ -332,9 +360,8 @@ class SupervisedRig:
         """Arm the supervisor and (if it has the notion) the rig's target. After :meth:`reset`."""
         if self._meas is None:
             raise RuntimeError("SupervisedRig.arm() before reset(): reset disarms")
-        arm = getattr(self.inner, "arm", None)
-        if arm is not None:
-            arm()
+        if self._target is not None:
+            self._target.arm()
             self._inner_armed = True
         self.supervisor.arm()
 
@@ -345,16 +372,14 @@ class SupervisedRig:
 
     def _disarm_inner(self) -> None:
         if self._inner_armed:
-            disarm = getattr(self.inner, "disarm", None)
-            if disarm is not None:
-                disarm()
+            if self._target is not None:
+                self._target.disarm()
             self._inner_armed = False
 
     def _zero_inner_now(self) -> None:
-        zero = getattr(self.inner, "zero_outputs", None)
-        if zero is not None:
+        if self._target is not None:
             try:
-                zero()
+                self._target.zero_outputs()
             except OSError:  # the link is gone: the target's own watchdog zeroes its outputs
                 pass
         self._inner_armed = False
@@ -374,9 +399,9 @@ class SupervisedRig:
         if meas is None:
             raise RuntimeError("SupervisedRig.step() before reset()")
         sup, n = self.supervisor, self.tick
-        if self._has_target:
-            inner = self.inner
-            sup.observe_target(n, inner.status, inner.missed_run)
+        target = self._target
+        if target is not None:
+            sup.observe_target(n, target.status, target.missed_run)
         u_f, u_c = sup.filter(n, meas, u_f, u_c)
         if self._inner_armed and not sup.armed:
             self._disarm_inner()  # the DISARM flag goes out with this (zero) command

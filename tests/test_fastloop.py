@@ -1,4 +1,4 @@
-"""The compiled loop (dsa_mj/fastloop.py) against the Python loop: the same run, tick for tick.
+"""The compiled engine (dsa_mj/loop/compiled.py) against the Python engine: the same run, tick for tick.
 
 Both loops call the same plant and controller kernels, so everything must agree exactly: every
 signal of every tick, the stop reason, its message and the tick it names, for each way a run ends.
@@ -9,17 +9,17 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 import dsa_mj.plant as plant_module
-from dsa_mj import fastloop
-from dsa_mj.control import fused
 from dsa_mj.control.dsa import BenchmarkController, DSAController
+from dsa_mj.control.fused import CtrlCoef
 from dsa_mj.design import make_design
-from dsa_mj.loop import SIGNALS, LoopLimits, StopReason, run_loop
+from dsa_mj.loop import SIGNALS, LoopLimits, StopReason, compiled, run_loop, signals
 from dsa_mj.params import RigParams
 from dsa_mj.plant import Plant
 from dsa_mj.trajectory import tr1, tr2
@@ -86,7 +86,7 @@ def test_a_long_minimum_jerk_run_agrees(monkeypatch):
 
 def test_end_stop_agrees():
     def coarse_off(ctrl):  # u_c limited to 0 V: the carriage stays, the lens alone follows r
-        ctrl.coef[fused.U_C_MAX] = 0.0
+        ctrl.coef[CtrlCoef.U_C_MAX] = 0.0
 
     ramp = Profile(lambda t: (0.1 * t, 0.1, 0.0))  # past the +-1 mm stroke after 10 ms, at 0.1 m/s
     py, cc = _both(lambda: DSAController(DESIGN), ramp, 0.05, tweak=coarse_off)
@@ -118,52 +118,113 @@ def test_non_finite_reference_agrees():
 
 def test_non_finite_command_agrees():
     def corrupt(ctrl):  # an infinite switching gain: 0 * inf = NaN in (23) at rest
-        ctrl.coef[fused.K_SW1] = math.inf
+        ctrl.coef[CtrlCoef.SMC_K_SW1] = math.inf
 
     py, cc = _both(lambda: DSAController(DESIGN), tr1(), 0.01, tweak=corrupt)
     assert py[0].reason is StopReason.NON_FINITE and "non-finite command" in py[0].message
     _assert_same(py, cc)
 
 
-def test_auto_runs_the_compiled_loop_only_where_it_is_exact(monkeypatch):
+def _runs_compiled(monkeypatch, plant, ctrl, **kw) -> bool:
     calls = []
-    real_run = fastloop.run
-    monkeypatch.setattr(fastloop, "run", lambda *a, **k: calls.append(1) or real_run(*a, **k))
+    real_run = compiled.run
+    with monkeypatch.context() as m:
+        m.setattr(compiled, "run", lambda *a, **k: calls.append(1) or real_run(*a, **k))
+        run_loop(plant, ctrl, tr1(), 0.002, LIMITS, **kw)
+    return bool(calls)
 
-    def runs_compiled(plant, ctrl) -> bool:
-        before = len(calls)
-        run_loop(plant, ctrl, tr1(), 0.002, LIMITS)
-        return len(calls) > before
 
-    assert runs_compiled(Plant(RIG), DSAController(DESIGN))
+class OwnStepPlant(Plant):
+    """A plant that changes the step (here: only counts) and declares that it has no compiled kernel."""
 
-    class NoisyPlant(Plant):  # a plant that changes the step must run in the Python loop
-        def step(self, u_f, u_c):
-            return super().step(u_f, u_c)
+    steps = 0
 
-    assert not runs_compiled(NoisyPlant(RIG), DSAController(DESIGN))
-    patched = Plant(RIG)
-    inner_step = patched.step
-    patched.step = lambda u_f, u_c: inner_step(u_f, u_c)  # an instance patch, likewise
-    assert not runs_compiled(patched, DSAController(DESIGN))
-    ctrl = DSAController(DESIGN)
-    inner = ctrl.step
-    ctrl.step = functools.wraps(inner)(lambda *a: inner(*a))  # a wrapped controller step, likewise
-    assert not runs_compiled(Plant(RIG), ctrl)
+    def step(self, u_f, u_c):
+        self.steps += 1
+        return super().step(u_f, u_c)
 
-    class MyController(DSAController):
+    def kernel_arrays(self):
+        return None
+
+
+def test_auto_runs_compiled_where_plant_and_controller_declare_their_kernels(monkeypatch):
+    assert _runs_compiled(monkeypatch, Plant(RIG), DSAController(DESIGN))
+    assert _runs_compiled(monkeypatch, Plant(RIG), BenchmarkController(DESIGN))
+
+    class MyController(DSAController):  # the same kernel, declared by inheritance
         pass
 
-    assert not runs_compiled(Plant(RIG), MyController(DESIGN))
-    with pytest.raises(AttributeError):
-        DSAController(DESIGN).coef = np.zeros(3)  # the arrays the step closes over stay its own
-    with monkeypatch.context() as m:  # a method replaced on the class
-        m.setattr(Plant, "true_positions", lambda self: (0.0, 0.0))
-        assert not runs_compiled(Plant(RIG), DSAController(DESIGN))
-    with pytest.raises(ValueError, match="engine='compiled' needs"):
-        run_loop(NoisyPlant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
+    assert _runs_compiled(monkeypatch, Plant(RIG), MyController(DESIGN))
     with pytest.raises(ValueError, match="engine must be one of"):
         run_loop(Plant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="fast")
+
+
+def test_a_plant_that_declares_no_kernel_runs_on_the_python_engine(monkeypatch):
+    plant = OwnStepPlant(RIG)
+    assert not _runs_compiled(monkeypatch, plant, DSAController(DESIGN))
+    assert plant.steps == round(0.002 * RIG.fs_hz)  # its own step ran every tick
+    with pytest.raises(ValueError, match=re.escape("engine='compiled' cannot run this loop: "
+                                                   "OwnStepPlant.kernel_arrays() is None")):
+        run_loop(OwnStepPlant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
+
+
+def test_a_controller_that_declares_no_kernel_runs_on_the_python_engine(monkeypatch):
+    class Offset(DSAController):  # a changed step, declared
+        def step(self, x_f, r, r_d, r_dd):
+            return self._step(x_f, r + 1e-9, r_d, r_dd)
+
+        def kernel_arrays(self):
+            return None
+
+    assert not _runs_compiled(monkeypatch, Plant(RIG), Offset(DESIGN))
+    with pytest.raises(ValueError, match=re.escape("Offset.kernel_arrays() is None")):
+        run_loop(Plant(RIG), Offset(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
+
+
+def test_an_undeclared_override_of_what_the_compiled_loop_bypasses_is_refused():
+    for base, name in [(Plant, "step"), (Plant, "measurement"), (Plant, "true_positions"),
+                       (DSAController, "step"), (DSAController, "r_c")]:
+        with pytest.raises(TypeError, match=f"overrides {name}, which the compiled loop bypasses"):
+            type("Changed", (base,), {name: lambda self, *a: None})
+    ctrl = DSAController(DESIGN)
+    with pytest.raises(AttributeError):
+        ctrl.step = functools.wraps(ctrl.step)(lambda *a: (0.0, 0.0))  # not on an instance either
+    with pytest.raises(AttributeError):
+        DSAController(DESIGN).coef = np.zeros(3)  # the arrays the step closes over stay its own
+
+
+@pytest.mark.parametrize(("make", "why"), [
+    (lambda: dict(supervisor=object()), "a supervisor filters every command"),
+    (lambda: dict(recorder=[]), "the recorder takes rows one tick at a time"),
+])
+def test_compiled_says_why_not(make, why):
+    with pytest.raises(ValueError, match=why):
+        run_loop(Plant(RIG), DSAController(DESIGN), tr1(), 0.005, LIMITS, engine="compiled", **make())
+
+
+def test_compiled_refuses_rigs_and_controllers_without_its_kernels():
+    from dsa_mj.control.reference import ReferenceDSAController
+    from hw.safety import SupervisedRig
+
+    for rig, ctrl, why in [
+            (SupervisedRig(Plant(RIG)), DSAController(DESIGN), "the rig (SupervisedRig) is not"),
+            (Plant(RIG), ReferenceDSAController(DESIGN), "the controller (ReferenceDSAController) is not")]:
+        with pytest.raises(ValueError, match=re.escape(why)):
+            run_loop(rig, ctrl, tr1(), 0.005, LIMITS, engine="compiled")
+
+
+def test_both_engines_word_their_stops_with_the_one_writer(monkeypatch):
+    """Replace the writer: every stop message of both engines changes with it."""
+    def writer(reason, tick, detail="", **kw):
+        return f"<{reason.name} {tick}>"
+
+    monkeypatch.setattr(signals, "stop_message", writer)
+    ramp = Profile(lambda t: (0.6 * t, 0.6, 0.0))  # lock loss
+    py, cc = _both(lambda: DSAController(DESIGN), ramp, 0.05)
+    assert py[0].message == cc[0].message == f"<LOCK_LOSS {py[0].ticks}>"
+    push = Profile(lambda t: (0.0, 0.0, 1e3))
+    py, cc = _both(lambda: BenchmarkController(DESIGN), push, 0.02, limits=LoopLimits.from_rig(RIG, 0.5e-3))
+    assert py[0].message == cc[0].message == f"<FORCE_SATURATION {py[0].ticks - 1}>"
 
 
 def _progress_lines(make_controller, trajectory, duration_s, every_s, limits=LIMITS, tweak=None):
@@ -186,7 +247,7 @@ def test_progress_lines_are_the_python_loops(every_s):
 
 def test_progress_lines_at_stops_are_the_python_loops():
     def coarse_off(ctrl):
-        ctrl.coef[fused.U_C_MAX] = 0.0
+        ctrl.coef[CtrlCoef.U_C_MAX] = 0.0
 
     ramp = Profile(lambda t: (0.1 * t, 0.1, 0.0))
     for every_s in (0.0005, 0.001):  # the end stop falls on a progress tick or between two

@@ -121,10 +121,10 @@ def test_friction_sticks_below_breakaway_without_creep():
         p.push(0.5 * F_s * min(1.0, n / 4000))  # pre-sliding mode), then hold
         p.step(0.0, 0.0)
     run(p, 8000)  # 0.4 s: the pre-sliding contact (zeta 0.2 at ~50 Hz) and the frame settle
-    slip = p.data.qpos[p._i_slip]
+    slip = p.data.qpos[p.slip_dof]
     x_start = p.truth.x_c
     run(p, 1000)  # 50 ms at half the breakaway force
-    assert abs(p.data.qpos[p._i_slip] - slip) < 1e-10  # the bearing sticks: < 0.1 nm
+    assert abs(p.data.qpos[p.slip_dof] - slip) < 1e-10  # the bearing sticks: < 0.1 nm
     assert abs(p.truth.x_c - x_start) < 1e-9  # no creep of the carriage: < 1 nm in 50 ms
 
 
@@ -317,11 +317,12 @@ def test_non_finite_command_is_refused(bad):
 
 
 def test_a_refill_cut_short_is_finished_before_the_next_step():
-    from dsa_mj.plant import S_BLOCK_INDEX
+    from dsa_mj.plant import PlantState
 
     p = Plant(RIG, seed=5)
     for _ in range(3):
         p.step(0.0, 0.0)
-    p._st[S_BLOCK_INDEX] = p._blk.shape[1]  # as if Ctrl-C hit between the step and its refill
+    _, _, st, blk, *_ = p.kernel_arrays()
+    st[PlantState.BLOCK_INDEX] = blk.shape[1]  # as if Ctrl-C hit between the step and its refill
     y = p.step(0.0, 0.0)
-    assert 0 <= p._st[S_BLOCK_INDEX] < p._blk.shape[1] and math.isfinite(y.x_f)
+    assert 0 <= st[PlantState.BLOCK_INDEX] < blk.shape[1] and math.isfinite(y.x_f)

@@ -38,7 +38,7 @@ no non-finite command is ever returned.
 
 Speed: the difference equations of the blocks in :mod:`dsa_mj.control` (kalman, pid, shaping,
 smc, leadlag) are fused into one compiled step, :mod:`dsa_mj.control.fused`, which the compiled
-closed loop (dsa_mj/fastloop.py) calls too; these classes wrap it for per-tick use.
+closed loop (dsa_mj/loop/compiled.py) calls too; these classes wrap it for per-tick use.
 :mod:`dsa_mj.control.reference` composes the same blocks readably; tests check that both agree tick
 by tick.
 """
@@ -49,34 +49,13 @@ import math
 from typing import TYPE_CHECKING
 
 from dsa_mj.control import fused
-from dsa_mj.control.fused import (
-    BAD_INPUT,
-    N_STEPS,
-    R_C,
-    SIGMA,
-    U_C_PREV,
-    U_DEC,
-    U_F_PREV,
-    U_FF,
-    U_PID,
-    VC,
-    XC,
-    D,
-)
+from dsa_mj.control.errors import non_finite_command, non_finite_input
+from dsa_mj.control.fused import CtrlState
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
+    import numpy as np
+
     from dsa_mj.design import Design
-
-
-def _bad_input(n: int, x_f: float, r: float, r_d: float, r_dd: float) -> ValueError:
-    bad = [f"{k}={v!r}" for k, v in (("x_f", x_f), ("r", r), ("r_d", r_d), ("r_dd", r_dd))
-           if not math.isfinite(v)]
-    return ValueError(f"controller input at step {n} is not finite: {', '.join(bad)}")
-
-
-def _bad_output(n: int, u_f: float, u_c: float) -> ValueError:
-    return ValueError(f"controller produced a non-finite command at step {n} (u_f={u_f!r}, u_c={u_c!r}); "
-                      "its state is corrupt: reset() it")
 
 
 def _check_x0(x_f0: float) -> float:
@@ -86,54 +65,91 @@ def _check_x0(x_f0: float) -> float:
     return x_f0
 
 
+def _slot(slot: CtrlState, doc: str) -> property:
+    """A read-only float attribute: the state's slot after the last step (a plain-int index: see
+    dsa_mj.slots on IntEnum look-ups in per-tick code)."""
+    i = int(slot)
+    return property(lambda self: self._state.item(i), doc=doc)
+
+
 class FusedController:
     """Common interface: ``reset(x_f0)``, ``step(x_f, r, r_d, r_dd) -> (u_f, u_c)``, recorded floats.
 
-    ``coef`` (the folded design) and ``state`` (float arrays, slots of dsa_mj.control.fused) are
-    what the compiled loop runs on; the attributes below read the state after the last step.
+    ``coef`` (the folded design, layout :class:`~dsa_mj.control.fused.CtrlCoef`) and ``state``
+    (layout :class:`~dsa_mj.control.fused.CtrlState`) are what the compiled loop runs on
+    (:meth:`kernel_arrays`); the attributes below read the state after the last step.
+
+    Compiled-loop contract: the compiled loop runs :func:`dsa_mj.control.fused.step` on
+    :meth:`kernel_arrays` in place of the members in :data:`COMPILED_LOOP_BYPASSES`. A subclass that
+    changes any of them must also define ``kernel_arrays`` (None: run on the Python engine);
+    defining one without it raises TypeError. ``step`` cannot be replaced on an instance (it is a
+    read-only attribute); wrap the controller instead, as any custom controller runs on the Python
+    engine.
     """
 
+    #: what the compiled loop does not call or read: it works on the coefficient and state arrays
+    COMPILED_LOOP_BYPASSES = ("step", "r_c", "sigma", "xhat_c")
+
     _sliding_mode: bool
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        """A subclass that changes a bypassed member must declare ``kernel_arrays`` itself."""
+        super().__init_subclass__(**kwargs)
+        changed = [name for name in FusedController.COMPILED_LOOP_BYPASSES if name in vars(cls)]
+        if changed and "kernel_arrays" not in vars(cls):
+            raise TypeError(f"{cls.__name__} overrides {', '.join(changed)}, "
+                            "which the compiled loop bypasses: "
+                            "define kernel_arrays() too (return None to run on the Python engine)")
 
     def __init__(self, design: Design):
         self.design = design
         self._coef = fused.coefficients(design, self._sliding_mode)
         self._state = fused.initial_state(self._coef, 0.0)
-        coef, state, kernel = self._coef, self._state, fused.step
+        coef, state, kernel, n_steps = self._coef, self._state, fused.step, int(CtrlState.N_STEPS)
 
         def step(x_f: float, r: float, r_d: float, r_dd: float) -> tuple[float, float]:
             status, u_f, u_c = kernel(coef, state, x_f, r, r_d, r_dd)
             if status:
-                n = int(state[N_STEPS])
-                raise _bad_input(n, x_f, r, r_d, r_dd) if status == BAD_INPUT else _bad_output(n, u_f, u_c)
+                n = int(state[n_steps])
+                if status == fused.CtrlStatus.BAD_INPUT:
+                    raise non_finite_input(n, x_f, r, r_d, r_dd)
+                raise non_finite_command(n, u_f, u_c)
             return u_f, u_c
 
-        self._fused_step = step
-        self.step = step  # instance attribute: no method binding per tick
+        self._step = step
 
-    coef = property(lambda self: self._coef, doc="the folded design (slots of dsa_mj.control.fused)")
-    state = property(lambda self: self._state, doc="the state after the last step (fused's slots)")
+    step = property(lambda self: self._step, doc="""``step(x_f, r, r_d, r_dd) -> (u_f, u_c)``: tick n.
 
-    def runs_fused_step(self) -> bool:
-        """``step`` is still the kernel wrapper made here (the compiled loop may then run the kernel)."""
-        return self.step is self._fused_step
+    Measured x_f (m), reference r, r', r'' (m, m/s, m/s^2) -> the command in V, held over the next
+    tick. Raises ValueError for a non-finite input (nothing changes) or command. (A closure over the
+    arrays: no attribute look-ups per call.)""")
+    coef = property(lambda self: self._coef, doc="the folded design (layout fused.CtrlCoef)")
+    state = property(lambda self: self._state, doc="the state after the last step (layout fused.CtrlState)")
+
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(coef, state): the controller's declaration that the compiled loop may run
+        :func:`dsa_mj.control.fused.step` on them in place of :data:`COMPILED_LOOP_BYPASSES`."""
+        return self._coef, self._state
 
     def reset(self, x_f0: float = 0.0) -> None:
         """At rest with x_f = x_c = r = x_f0 (m): every state consistent, commands zero."""
-        self.state[:] = fused.initial_state(self.coef, _check_x0(x_f0))
+        self._state[:] = fused.initial_state(self._coef, _check_x0(x_f0))
 
     # the signals of the last step (SI units), read from the state
-    n = property(lambda self: int(self.state[N_STEPS]), doc="steps since reset")
-    r_c = property(lambda self: self.state.item(R_C), doc="coarse reference r_c, m")
-    sigma = property(lambda self: self.state.item(SIGMA), doc="sliding variable (19)")
-    xhat_f = property(lambda self: self.state.item(D) + self.state.item(XC), doc="Kalman x_f, m")
-    xhat_c = property(lambda self: self.state.item(XC), doc="Kalman x_c, m")
-    xhatdot_c = property(lambda self: self.state.item(VC), doc="Kalman xdot_c, m/s")
-    u_ff = property(lambda self: self.state.item(U_FF), doc="fine feedforward, V")
-    u_pid = property(lambda self: self.state.item(U_PID), doc="tamed PID output, V")
-    u_dec = property(lambda self: self.state.item(U_DEC), doc="decoupling, V")
-    u_f = property(lambda self: self.state.item(U_F_PREV), doc="fine command applied, V")
-    u_c = property(lambda self: self.state.item(U_C_PREV), doc="coarse command applied, V")
+    n = property(lambda self: int(self._state[CtrlState.N_STEPS]), doc="steps since reset")
+    r_c = _slot(CtrlState.R_C, "coarse reference r_c, m")
+    sigma = _slot(CtrlState.SIGMA, "sliding variable (19)")
+    xhat_f = property(lambda self: self._state.item(_KF_D) + self._state.item(_KF_XC), doc="Kalman x_f, m")
+    xhat_c = _slot(CtrlState.KF_XC, "Kalman x_c, m")
+    xhatdot_c = _slot(CtrlState.KF_VC, "Kalman xdot_c, m/s")
+    u_ff = _slot(CtrlState.U_FF, "fine feedforward, V")
+    u_pid = _slot(CtrlState.U_PID, "tamed PID output, V")
+    u_dec = _slot(CtrlState.U_DEC, "decoupling, V")
+    u_f = _slot(CtrlState.U_F_PREV, "fine command applied, V")
+    u_c = _slot(CtrlState.U_C_PREV, "coarse command applied, V")
+
+
+_KF_D, _KF_XC = int(CtrlState.KF_D), int(CtrlState.KF_XC)
 
 
 class DSAController(FusedController):

@@ -1,12 +1,14 @@
 """The controllers of Fig. 12 as one compiled difference equation per tick (numba).
 
 The blocks of :mod:`dsa_mj.control` (kalman, pid, shaping, smc, leadlag) fused into one step:
-``coefficients(design, sliding_mode)`` folds a Design into a float array (slot names below),
-``initial_state(coef, x_f0)`` is the rest state, and the jitted ``step(coef, state, x_f, r, r_d,
-r_dd) -> (status, u_f, u_c)`` advances one tick. The same kernel serves the per-tick Python
-controllers of dsa_mj/control/dsa.py (through numba's dispatcher, ~1 us a call) and the compiled
-closed loop of dsa_mj/fastloop.py (called inline); :mod:`dsa_mj.control.reference` composes the
-blocks readably and tests check that both agree tick by tick.
+``coefficients(design, sliding_mode)`` folds a Design into a float array (layout
+:class:`CtrlCoef`), ``initial_state(coef, x_f0)`` is the rest state (layout :class:`CtrlState`),
+and the jitted ``step(coef, state, x_f, r, r_d, r_dd) -> (status, u_f, u_c)`` advances one tick
+(status :class:`CtrlStatus`). The same kernel serves the per-tick Python controllers of
+dsa_mj/control/dsa.py (through numba's dispatcher, ~1 us a call) and the compiled closed loop of
+dsa_mj/loop/compiled.py (called inline); :mod:`dsa_mj.control.reference` composes the blocks
+readably and tests check that both agree tick by tick. ``CtrlCoef.describe(coef)`` prints an
+array slot by slot (:mod:`dsa_mj.slots`).
 
 Units: the state holds m, m/s and V; the coefficients are the discrete-time gains of the design.
 """
@@ -19,25 +21,124 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from dsa_mj.slots import Slots
+
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
     from dsa_mj.design import Design
 
-OK, BAD_INPUT, BAD_OUTPUT = 0, 1, 2  #: ``step`` status
 
-# ---- coefficient slots -------------------------------------------------------------------------
-(MK, CK, KK, A_DEC, KB, CB, FF_COARSE, U_F_MAX, U_C_MAX, ALPHA, BETA,
- Z00, Z01, Z10, Z11, Z22, Z23, Z33, ZB00, ZB01, ZB10, ZB11, ZB21, ZB31, MZ0, MZ1, MZ2, MZ3,
- PB0, PB1, PB2, PA1, PA2,
- GB0, GB1, GB2, GA1, GA2, HB0, HB1, HB2, HA1, HA2,
- S0, S1, S2, S3, S4, Q2, Q3, Q4, QR, K_SW1, K_SW2, EPS, F11, F12, F21, F22, H1, H2, C1, C2, TS,
- LB0, LB1, LB2, LA1, LA2, SLIDING, N_COEF) = range(71)
+class CtrlStatus(Slots):
+    """What :func:`step` returns first."""
 
-# ---- state slots -------------------------------------------------------------------------------
-# Kalman z[n|n] = [d, dv, xc, vc] with d = x_f - x_c, dv = xdot_f - xdot_c (xhat_c = XC,
-# xhatdot_c = VC); u[n-1] (= the last u_f, u_c); PID; decoupling low-pass; G_ffc's two sections;
-# SMC integral and LPF; lead-lag; then the signals kept for recording.
-(N_STEPS, D, DV, XC, VC, U_F_PREV, U_C_PREV, PS1, PS2, F_DEC, GS1, GS2, HS1, HS2, E_I, L1, L2,
- LS1, LS2, R_C, SIGMA, U_FF, U_PID, U_DEC, N_STATE) = range(25)
+    OK = "the command is valid"
+    BAD_INPUT = "a non-finite measurement or reference: nothing changed"
+    BAD_OUTPUT = "a non-finite command: the state is corrupt"
+
+
+class CtrlCoef(Slots):
+    """``coef``: every gain of Fig. 12(a) / (b) (:func:`coefficients`); a, b of IIR sections are
+    divided by a0; "(2x2)" entries are row, column."""
+
+    FF_M = "fine feedforward m_f / K_af, V s^2/m"
+    FF_C = "fine feedforward c / K_af, V s/m"
+    FF_K = "fine feedforward k / K_af, V/m"
+    DEC_A = "decoupling low-pass pole a"
+    DEC_K = "decoupling (1 - a) k / K_af, V/m"
+    DEC_C = "decoupling (1 - a) c / K_af, V s/m"
+    FF_COARSE = "coarse feedforward m_c / K_ac (benchmark), V s^2/m"
+    U_F_MAX = "fine command limit, V"
+    U_C_MAX = "coarse command limit, V"
+    ALPHA = "blend alpha of r_c = G_ffc((1 - alpha) r + alpha x_f)"
+    BETA = "1 - alpha"
+    KF_A00 = "Kalman Az (relative coordinates) d <- d"
+    KF_A01 = "Kalman Az d <- dv"
+    KF_A10 = "Kalman Az dv <- d"
+    KF_A11 = "Kalman Az dv <- dv"
+    KF_A22 = "Kalman Az x_c <- x_c"
+    KF_A23 = "Kalman Az x_c <- v_c"
+    KF_A33 = "Kalman Az v_c <- v_c"
+    KF_B00 = "Kalman Bz d <- u_f"
+    KF_B01 = "Kalman Bz d <- u_c"
+    KF_B10 = "Kalman Bz dv <- u_f"
+    KF_B11 = "Kalman Bz dv <- u_c"
+    KF_B21 = "Kalman Bz x_c <- u_c"
+    KF_B31 = "Kalman Bz v_c <- u_c"
+    KF_M0 = "Kalman gain Mz, d"
+    KF_M1 = "Kalman gain Mz, dv"
+    KF_M2 = "Kalman gain Mz, x_c"
+    KF_M3 = "Kalman gain Mz, v_c"
+    PID_B0 = "tamed PID (12) b0"
+    PID_B1 = "tamed PID b1"
+    PID_B2 = "tamed PID b2"
+    PID_A1 = "tamed PID a1"
+    PID_A2 = "tamed PID a2"
+    GFFC1_B0 = "G_ffc first section b0"
+    GFFC1_B1 = "G_ffc first section b1"
+    GFFC1_B2 = "G_ffc first section b2"
+    GFFC1_A1 = "G_ffc first section a1"
+    GFFC1_A2 = "G_ffc first section a2"
+    GFFC2_B0 = "G_ffc second section b0 (identity if order <= 2)"
+    GFFC2_B1 = "G_ffc second section b1"
+    GFFC2_B2 = "G_ffc second section b2"
+    GFFC2_A1 = "G_ffc second section a1"
+    GFFC2_A2 = "G_ffc second section a2"
+    SMC_S0 = "sliding surface (19) S, e_i"
+    SMC_S1 = "sliding surface S, xhat_c"
+    SMC_S2 = "sliding surface S, xhatdot_c"
+    SMC_S3 = "sliding surface S, x_lpf1"
+    SMC_S4 = "sliding surface S, x_lpf2"
+    SMC_Q2 = "u_eq (20) gain on xhatdot_c"
+    SMC_Q3 = "u_eq gain on x_lpf1"
+    SMC_Q4 = "u_eq gain on x_lpf2"
+    SMC_QR = "u_eq gain on r_c - xhat_c"
+    SMC_K_SW1 = "switching gain k_sw1 (23), V"
+    SMC_K_SW2 = "linear switching gain k_sw2 (24)"
+    SMC_EPS = "boundary layer eps of the smoothed sign"
+    SMC_TS = "integration step Ts of e_i, s"
+    LPF_PHI11 = "SMC low-pass (15) Phi (2x2) 1,1"
+    LPF_PHI12 = "SMC low-pass Phi 1,2"
+    LPF_PHI21 = "SMC low-pass Phi 2,1"
+    LPF_PHI22 = "SMC low-pass Phi 2,2"
+    LPF_GAMMA1 = "SMC low-pass Gamma 1"
+    LPF_GAMMA2 = "SMC low-pass Gamma 2"
+    LPF_C1 = "SMC low-pass output C 1"
+    LPF_C2 = "SMC low-pass output C 2"
+    LL_B0 = "lead-lag (benchmark) b0"
+    LL_B1 = "lead-lag b1"
+    LL_B2 = "lead-lag b2"
+    LL_A1 = "lead-lag a1"
+    LL_A2 = "lead-lag a2"
+    SLIDING = "1: Fig. 12(a) (SMC); 0: Fig. 12(b) (lead-lag)"
+
+
+class CtrlState(Slots):
+    """``state``: Kalman z[n|n] = [d, dv, x_c, v_c] with d = x_f - x_c, dv = xdot_f - xdot_c;
+    u[n-1]; the filters' states (transposed direct form II); then the signals kept for recording."""
+
+    N_STEPS = "steps since reset"
+    KF_D = "Kalman d = x_f - x_c, m"
+    KF_DV = "Kalman dv = xdot_f - xdot_c, m/s"
+    KF_XC = "Kalman xhat_c, m"
+    KF_VC = "Kalman xhatdot_c, m/s"
+    U_F_PREV = "u_f[n-1] applied, V"
+    U_C_PREV = "u_c[n-1] applied, V"
+    PID_S1 = "tamed PID state 1"
+    PID_S2 = "tamed PID state 2"
+    DEC_F = "decoupling low-pass output, V"
+    GFFC1_S1 = "G_ffc first section state 1"
+    GFFC1_S2 = "G_ffc first section state 2"
+    GFFC2_S1 = "G_ffc second section state 1"
+    GFFC2_S2 = "G_ffc second section state 2"
+    SMC_E_I = "SMC integral of r_c - xhat_c, m s"
+    LPF_X1 = "SMC low-pass state x_lpf1"
+    LPF_X2 = "SMC low-pass state x_lpf2"
+    LL_S1 = "lead-lag state 1"
+    LL_S2 = "lead-lag state 2"
+    R_C = "coarse reference r_c, m (recorded)"
+    SIGMA = "sliding variable (19) (recorded)"
+    U_FF = "fine feedforward, V (recorded)"
+    U_PID = "tamed PID output, V (recorded)"
+    U_DEC = "decoupling, V (recorded)"
 
 
 def relative_kalman(design: Design) -> tuple[list[list[float]], list[list[float]], list[float]]:
@@ -72,51 +173,57 @@ def relative_kalman(design: Design) -> tuple[list[list[float]], list[list[float]
 
 
 def coefficients(design: Design, sliding_mode: bool) -> np.ndarray:
-    """Every gain of Fig. 12(a) (``sliding_mode``) or Fig. 12(b) in one array (slots above)."""
-    c = np.zeros(N_COEF)
+    """Every gain of Fig. 12(a) (``sliding_mode``) or Fig. 12(b) in one array (:class:`CtrlCoef`)."""
+    c = np.zeros(len(CtrlCoef))
     m = design.model
-    c[MK], c[CK], c[KK] = m.m_f / m.K_af, m.c / m.K_af, m.k / m.K_af  # K_af^-1 folded in
+    # K_af^-1 folded in
+    c[CtrlCoef.FF_M], c[CtrlCoef.FF_C], c[CtrlCoef.FF_K] = m.m_f / m.K_af, m.c / m.K_af, m.k / m.K_af
     a_dec = design.decoupling.pole  # one-pole low-pass of the estimated coupling force
-    c[A_DEC], c[KB], c[CB] = a_dec, (1.0 - a_dec) * c[KK], (1.0 - a_dec) * c[CK]
-    c[FF_COARSE] = m.m_c / m.K_ac
-    c[U_F_MAX], c[U_C_MAX] = design.u_f_max, design.u_c_max
-    c[ALPHA], c[BETA] = design.alpha, 1.0 - design.alpha
+    c[CtrlCoef.DEC_A] = a_dec
+    c[CtrlCoef.DEC_K], c[CtrlCoef.DEC_C] = (1.0 - a_dec) * c[CtrlCoef.FF_K], (1.0 - a_dec) * c[CtrlCoef.FF_C]
+    c[CtrlCoef.FF_COARSE] = m.m_c / m.K_ac
+    c[CtrlCoef.U_F_MAX], c[CtrlCoef.U_C_MAX] = design.u_f_max, design.u_c_max
+    c[CtrlCoef.ALPHA], c[CtrlCoef.BETA] = design.alpha, 1.0 - design.alpha
     Az, Bz, Mz = relative_kalman(design)
-    c[Z00], c[Z01], c[Z10], c[Z11] = Az[0][0], Az[0][1], Az[1][0], Az[1][1]
-    c[Z22], c[Z23], c[Z33] = Az[2][2], Az[2][3], Az[3][3]
-    c[ZB00], c[ZB01], c[ZB10], c[ZB11] = Bz[0][0], Bz[0][1], Bz[1][0], Bz[1][1]
-    c[ZB21], c[ZB31] = Bz[2][1], Bz[3][1]
-    c[MZ0:MZ3 + 1] = Mz
+    for slot, (i, j) in ((CtrlCoef.KF_A00, (0, 0)), (CtrlCoef.KF_A01, (0, 1)), (CtrlCoef.KF_A10, (1, 0)),
+                         (CtrlCoef.KF_A11, (1, 1)), (CtrlCoef.KF_A22, (2, 2)), (CtrlCoef.KF_A23, (2, 3)),
+                         (CtrlCoef.KF_A33, (3, 3))):
+        c[slot] = Az[i][j]
+    for slot, (i, j) in ((CtrlCoef.KF_B00, (0, 0)), (CtrlCoef.KF_B01, (0, 1)), (CtrlCoef.KF_B10, (1, 0)),
+                         (CtrlCoef.KF_B11, (1, 1)), (CtrlCoef.KF_B21, (2, 1)), (CtrlCoef.KF_B31, (3, 1))):
+        c[slot] = Bz[i][j]
+    c[CtrlCoef.KF_M0:CtrlCoef.KF_M3 + 1] = Mz
     # tamed PID (12), Tustin, transposed direct form II
     a0 = design.pid.a[0]
-    c[PB0:PB2 + 1] = [v / a0 for v in design.pid.b]
-    c[PA1], c[PA2] = design.pid.a[1] / a0, design.pid.a[2] / a0
+    c[CtrlCoef.PID_B0:CtrlCoef.PID_B2 + 1] = [v / a0 for v in design.pid.b]
+    c[CtrlCoef.PID_A1], c[CtrlCoef.PID_A2] = design.pid.a[1] / a0, design.pid.a[2] / a0
     # G_ffc (Tustin) as two second-order sections (order <= 4; a missing section is the identity)
     sos = [tuple(sec) for sec in design.gffc.sos_z]
     if len(sos) > 2:
         raise ValueError(f"fused G_ffc supports order <= 4, got {len(sos)} sections")
     sos += [(1.0, 0.0, 0.0, 1.0, 0.0, 0.0)] * (2 - len(sos))
     (gb0, gb1, gb2, ga0, ga1, ga2), (hb0, hb1, hb2, ha0, ha1, ha2) = sos
-    c[GB0:GA2 + 1] = [v / ga0 for v in (gb0, gb1, gb2, ga1, ga2)]
-    c[HB0:HA2 + 1] = [v / ha0 for v in (hb0, hb1, hb2, ha1, ha2)]
+    c[CtrlCoef.GFFC1_B0:CtrlCoef.GFFC1_A2 + 1] = [v / ga0 for v in (gb0, gb1, gb2, ga1, ga2)]
+    c[CtrlCoef.GFFC2_B0:CtrlCoef.GFFC2_A2 + 1] = [v / ha0 for v in (hb0, hb1, hb2, ha1, ha2)]
     # SMC (15)-(24); (20) has no e_i term and u_eq's x_c and r_c gains are opposite (both come
     # from e_c' = r_c - x_c), so u_eq = qr (r_c - x_c) + ...: one product less, no cancellation
     sd = design.smc
-    c[S0:S4 + 1] = sd.S
+    c[CtrlCoef.SMC_S0:CtrlCoef.SMC_S4 + 1] = sd.S
     q0, q1, q2, q3, q4 = sd.ueq_x
     if q0 != 0.0 or not math.isclose(q1, -sd.ueq_r, rel_tol=1e-12):
         raise ValueError(f"u_eq (20) gains {sd.ueq_x}, {sd.ueq_r} do not have the structure of (17)-(18)")
-    c[Q2], c[Q3], c[Q4], c[QR] = q2, q3, q4, sd.ueq_r
-    c[K_SW1], c[K_SW2], c[EPS] = sd.k_sw1_V, sd.k_sw2, sd.eps
-    (c[F11], c[F12]), (c[F21], c[F22]) = sd.lpf_Phi
-    c[H1], c[H2] = sd.lpf_Gamma
-    c[C1], c[C2] = sd.lpf_C
-    c[TS] = sd.ts
+    c[CtrlCoef.SMC_Q2], c[CtrlCoef.SMC_Q3], c[CtrlCoef.SMC_Q4], c[CtrlCoef.SMC_QR] = q2, q3, q4, sd.ueq_r
+    c[CtrlCoef.SMC_K_SW1], c[CtrlCoef.SMC_K_SW2], c[CtrlCoef.SMC_EPS] = sd.k_sw1_V, sd.k_sw2, sd.eps
+    (c[CtrlCoef.LPF_PHI11], c[CtrlCoef.LPF_PHI12]), (c[CtrlCoef.LPF_PHI21], c[CtrlCoef.LPF_PHI22]) = (
+        sd.lpf_Phi)
+    c[CtrlCoef.LPF_GAMMA1], c[CtrlCoef.LPF_GAMMA2] = sd.lpf_Gamma
+    c[CtrlCoef.LPF_C1], c[CtrlCoef.LPF_C2] = sd.lpf_C
+    c[CtrlCoef.SMC_TS] = sd.ts
     # lead-lag (benchmark), Tustin
     l0 = design.leadlag.den_z[0]
-    c[LB0:LB2 + 1] = [v / l0 for v in design.leadlag.num_z]
-    c[LA1], c[LA2] = design.leadlag.den_z[1] / l0, design.leadlag.den_z[2] / l0
-    c[SLIDING] = 1.0 if sliding_mode else 0.0
+    c[CtrlCoef.LL_B0:CtrlCoef.LL_B2 + 1] = [v / l0 for v in design.leadlag.num_z]
+    c[CtrlCoef.LL_A1], c[CtrlCoef.LL_A2] = design.leadlag.den_z[1] / l0, design.leadlag.den_z[2] / l0
+    c[CtrlCoef.SLIDING] = 1.0 if sliding_mode else 0.0
     return c
 
 
@@ -128,19 +235,21 @@ def _section_dc(c: np.ndarray, b0: int) -> float:
 
 def initial_state(c: np.ndarray, x_f0: float) -> np.ndarray:
     """At rest with x_f = x_c = r = x_f0 (m), lens centred, commands zero: every state consistent."""
-    s = np.zeros(N_STATE)
-    s[XC] = x_f0  # d = dv = vc = 0: an equilibrium of (8) with u = 0
+    s = np.zeros(len(CtrlState))
+    s[CtrlState.KF_XC] = x_f0  # d = dv = vc = 0: an equilibrium of (8) with u = 0
     # G_ffc's sections at steady state for the constant input x_f0 (DC gain 1): output x_f0
-    g_dc, h_dc = _section_dc(c, GB0), _section_dc(c, HB0)
-    s[GS2] = (c[GB2] - c[GA2] * g_dc) * x_f0
-    s[GS1] = (c[GB1] - c[GA1] * g_dc) * x_f0 + s[GS2]
+    g_dc, h_dc = _section_dc(c, CtrlCoef.GFFC1_B0), _section_dc(c, CtrlCoef.GFFC2_B0)
+    s[CtrlState.GFFC1_S2] = (c[CtrlCoef.GFFC1_B2] - c[CtrlCoef.GFFC1_A2] * g_dc) * x_f0
+    s[CtrlState.GFFC1_S1] = ((c[CtrlCoef.GFFC1_B1] - c[CtrlCoef.GFFC1_A1] * g_dc) * x_f0
+                             + s[CtrlState.GFFC1_S2])
     x1 = g_dc * x_f0
-    s[HS2] = (c[HB2] - c[HA2] * h_dc) * x1
-    s[HS1] = (c[HB1] - c[HA1] * h_dc) * x1 + s[HS2]
-    s[E_I] = -c[S1] * x_f0 / c[S0]  # sigma = 0 at rest
-    s[R_C] = x_f0
-    s[U_FF] = c[KK] * x_f0  # (k r)/K_af, cancelled by the decoupling
-    s[U_DEC] = -s[U_FF]
+    s[CtrlState.GFFC2_S2] = (c[CtrlCoef.GFFC2_B2] - c[CtrlCoef.GFFC2_A2] * h_dc) * x1
+    s[CtrlState.GFFC2_S1] = ((c[CtrlCoef.GFFC2_B1] - c[CtrlCoef.GFFC2_A1] * h_dc) * x1
+                             + s[CtrlState.GFFC2_S2])
+    s[CtrlState.SMC_E_I] = -c[CtrlCoef.SMC_S1] * x_f0 / c[CtrlCoef.SMC_S0]  # sigma = 0 at rest
+    s[CtrlState.R_C] = x_f0
+    s[CtrlState.U_FF] = c[CtrlCoef.FF_K] * x_f0  # (k r)/K_af, cancelled by the decoupling
+    s[CtrlState.U_DEC] = -s[CtrlState.U_FF]
     return s
 
 
@@ -154,66 +263,77 @@ def step(c, s, x_f, r, r_d, r_dd):
     """
     t = x_f + r + r_d + r_dd
     if t - t != 0.0:  # nan or inf in any input
-        return BAD_INPUT, 0.0, 0.0
-    d, dv, xc, vc = s[D], s[DV], s[XC], s[VC]
-    u_f_prev, u_c_prev = s[U_F_PREV], s[U_C_PREV]
-    s[N_STEPS] += 1.0
+        return CtrlStatus.BAD_INPUT, 0.0, 0.0
+    d, dv, xc, vc = s[CtrlState.KF_D], s[CtrlState.KF_DV], s[CtrlState.KF_XC], s[CtrlState.KF_VC]
+    u_f_prev, u_c_prev = s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV]
+    s[CtrlState.N_STEPS] += 1.0
     # -- Kalman (Sec. 4.1), relative coordinates: z[n|n-1] = Az z[n-1|n-1] + Bz u[n-1]
-    pd = c[Z00] * d + c[Z01] * dv + c[ZB00] * u_f_prev + c[ZB01] * u_c_prev
-    pdv = c[Z10] * d + c[Z11] * dv + c[ZB10] * u_f_prev + c[ZB11] * u_c_prev
-    pc = c[Z22] * xc + c[Z23] * vc + c[ZB21] * u_c_prev
-    pw = c[Z33] * vc + c[ZB31] * u_c_prev
+    pd = (c[CtrlCoef.KF_A00] * d + c[CtrlCoef.KF_A01] * dv + c[CtrlCoef.KF_B00] * u_f_prev
+          + c[CtrlCoef.KF_B01] * u_c_prev)
+    pdv = (c[CtrlCoef.KF_A10] * d + c[CtrlCoef.KF_A11] * dv + c[CtrlCoef.KF_B10] * u_f_prev
+           + c[CtrlCoef.KF_B11] * u_c_prev)
+    pc = c[CtrlCoef.KF_A22] * xc + c[CtrlCoef.KF_A23] * vc + c[CtrlCoef.KF_B21] * u_c_prev
+    pw = c[CtrlCoef.KF_A33] * vc + c[CtrlCoef.KF_B31] * u_c_prev
     # (9) z[n|n] = z[n|n-1] + Mz (y[n] - x_f[n|n-1]), x_f = d + x_c: the control uses x[n|n]
     inn = x_f - pd - pc
-    d = pd + c[MZ0] * inn
-    dv = pdv + c[MZ1] * inn
-    xc = pc + c[MZ2] * inn
-    vc = pw + c[MZ3] * inn
+    d = pd + c[CtrlCoef.KF_M0] * inn
+    dv = pdv + c[CtrlCoef.KF_M1] * inn
+    xc = pc + c[CtrlCoef.KF_M2] * inn
+    vc = pw + c[CtrlCoef.KF_M3] * inn
     # -- tamed PID (12) on e = r - x_f, transposed direct form II
     e = r - x_f
-    u_pid = c[PB0] * e + s[PS1]
-    s[PS1] = c[PB1] * e - c[PA1] * u_pid + s[PS2]
-    s[PS2] = c[PB2] * e - c[PA2] * u_pid
+    u_pid = c[CtrlCoef.PID_B0] * e + s[CtrlState.PID_S1]
+    s[CtrlState.PID_S1] = c[CtrlCoef.PID_B1] * e - c[CtrlCoef.PID_A1] * u_pid + s[CtrlState.PID_S2]
+    s[CtrlState.PID_S2] = c[CtrlCoef.PID_B2] * e - c[CtrlCoef.PID_A2] * u_pid
     # -- fine feedforward K_af^-1 P_f^-1 (4) and decoupling K_af^-1 P_d (6) on the estimates:
     # u_ff + u_dec = (m_f r'' + LPF[k (r - xhat_c) + c (r' - xhatdot_c)]) / K_af
-    f_dec = c[A_DEC] * s[F_DEC] + c[KB] * (r - xc) + c[CB] * (r_d - vc)
-    s[F_DEC] = f_dec
-    u_m = c[MK] * r_dd
+    f_dec = (c[CtrlCoef.DEC_A] * s[CtrlState.DEC_F] + c[CtrlCoef.DEC_K] * (r - xc)
+             + c[CtrlCoef.DEC_C] * (r_d - vc))
+    s[CtrlState.DEC_F] = f_dec
+    u_m = c[CtrlCoef.FF_M] * r_dd
     u_f = u_pid + u_m + f_dec
-    u_ff = u_m + c[CK] * r_d + c[KK] * r  # for the record: (m_f r'' + c r' + k r)/K_af
-    s[U_DEC] = f_dec - u_ff + u_m  # and -(k xhat_c + c xhatdot_c)/K_af, low-passed
-    s[U_FF] = u_ff
-    s[U_PID] = u_pid
-    if c[SLIDING] != 0.0:
+    u_ff = u_m + c[CtrlCoef.FF_C] * r_d + c[CtrlCoef.FF_K] * r  # recorded: (m_f r'' + c r' + k r)/K_af
+    s[CtrlState.U_DEC] = f_dec - u_ff + u_m  # and -(k xhat_c + c xhatdot_c)/K_af, low-passed
+    s[CtrlState.U_FF] = u_ff
+    s[CtrlState.U_PID] = u_pid
+    if c[CtrlCoef.SLIDING] != 0.0:
         # -- coarse reference: blend first, shape after: r_c = G_ffc((1 - alpha) r + alpha x_f)
-        v = c[BETA] * r + c[ALPHA] * x_f
-        w = c[GB0] * v + s[GS1]
-        s[GS1] = c[GB1] * v - c[GA1] * w + s[GS2]
-        s[GS2] = c[GB2] * v - c[GA2] * w
-        r_c = c[HB0] * w + s[HS1]
-        s[HS1] = c[HB1] * w - c[HA1] * r_c + s[HS2]
-        s[HS2] = c[HB2] * w - c[HA2] * r_c
+        v = c[CtrlCoef.BETA] * r + c[CtrlCoef.ALPHA] * x_f
+        w = c[CtrlCoef.GFFC1_B0] * v + s[CtrlState.GFFC1_S1]
+        s[CtrlState.GFFC1_S1] = (c[CtrlCoef.GFFC1_B1] * v - c[CtrlCoef.GFFC1_A1] * w
+                                 + s[CtrlState.GFFC1_S2])
+        s[CtrlState.GFFC1_S2] = c[CtrlCoef.GFFC1_B2] * v - c[CtrlCoef.GFFC1_A2] * w
+        r_c = c[CtrlCoef.GFFC2_B0] * w + s[CtrlState.GFFC2_S1]
+        s[CtrlState.GFFC2_S1] = (c[CtrlCoef.GFFC2_B1] * w - c[CtrlCoef.GFFC2_A1] * r_c
+                                 + s[CtrlState.GFFC2_S2])
+        s[CtrlState.GFFC2_S2] = c[CtrlCoef.GFFC2_B2] * w - c[CtrlCoef.GFFC2_A2] * r_c
         # -- SMC (Sec. 4.3) on x_a = [e_i, xhat_c, xhatdot_c, x_lpf1, x_lpf2]
-        l1, l2 = s[L1], s[L2]
-        u_c = c[C1] * l1 + c[C2] * l2  # (15)
-        sigma = c[S0] * s[E_I] + c[S1] * xc + c[S2] * vc + c[S3] * l1 + c[S4] * l2  # (19)
-        u_eq = c[QR] * (r_c - xc) + c[Q2] * vc + c[Q3] * l1 + c[Q4] * l2  # (20)
+        l1, l2 = s[CtrlState.LPF_X1], s[CtrlState.LPF_X2]
+        u_c = c[CtrlCoef.LPF_C1] * l1 + c[CtrlCoef.LPF_C2] * l2  # (15)
+        sigma = (c[CtrlCoef.SMC_S0] * s[CtrlState.SMC_E_I] + c[CtrlCoef.SMC_S1] * xc  # (19)
+                 + c[CtrlCoef.SMC_S2] * vc + c[CtrlCoef.SMC_S3] * l1 + c[CtrlCoef.SMC_S4] * l2)
+        u_eq = (c[CtrlCoef.SMC_QR] * (r_c - xc) + c[CtrlCoef.SMC_Q2] * vc  # (20)
+                + c[CtrlCoef.SMC_Q3] * l1 + c[CtrlCoef.SMC_Q4] * l2)
         abs_sigma = sigma if sigma >= 0.0 else -sigma
-        u_a = u_eq - c[K_SW1] * sigma / (abs_sigma + c[EPS]) - c[K_SW2] * sigma  # (23), (24) smoothed
-        s[L1] = c[F11] * l1 + c[F12] * l2 + c[H1] * u_a  # (15), ZOH
-        s[L2] = c[F21] * l1 + c[F22] * l2 + c[H2] * u_a
-        s[E_I] += c[TS] * (r_c - xc)
+        u_a = (u_eq - c[CtrlCoef.SMC_K_SW1] * sigma / (abs_sigma + c[CtrlCoef.SMC_EPS])  # (23), (24) smoothed
+               - c[CtrlCoef.SMC_K_SW2] * sigma)
+        # (15), ZOH
+        s[CtrlState.LPF_X1] = (c[CtrlCoef.LPF_PHI11] * l1 + c[CtrlCoef.LPF_PHI12] * l2
+                               + c[CtrlCoef.LPF_GAMMA1] * u_a)
+        s[CtrlState.LPF_X2] = (c[CtrlCoef.LPF_PHI21] * l1 + c[CtrlCoef.LPF_PHI22] * l2
+                               + c[CtrlCoef.LPF_GAMMA2] * u_a)
+        s[CtrlState.SMC_E_I] += c[CtrlCoef.SMC_TS] * (r_c - xc)
     else:
         # -- benchmark: master-slave r_c = x_f, lead-lag on e_c = r_c - xhat_c + feedforward
         r_c = x_f
         sigma = 0.0
         e_c = r_c - xc
-        u_ll = c[LB0] * e_c + s[LS1]
-        s[LS1] = c[LB1] * e_c - c[LA1] * u_ll + s[LS2]
-        s[LS2] = c[LB2] * e_c - c[LA2] * u_ll
-        u_c = u_ll + c[FF_COARSE] * r_dd
+        u_ll = c[CtrlCoef.LL_B0] * e_c + s[CtrlState.LL_S1]
+        s[CtrlState.LL_S1] = c[CtrlCoef.LL_B1] * e_c - c[CtrlCoef.LL_A1] * u_ll + s[CtrlState.LL_S2]
+        s[CtrlState.LL_S2] = c[CtrlCoef.LL_B2] * e_c - c[CtrlCoef.LL_A2] * u_ll
+        u_c = u_ll + c[CtrlCoef.FF_COARSE] * r_dd
     # -- limits of the rig; the Kalman filter is fed what is applied
-    u_f_max, u_c_max = c[U_F_MAX], c[U_C_MAX]
+    u_f_max, u_c_max = c[CtrlCoef.U_F_MAX], c[CtrlCoef.U_C_MAX]
     if u_f > u_f_max:
         u_f = u_f_max
     elif u_f < -u_f_max:
@@ -222,9 +342,9 @@ def step(c, s, x_f, r, r_d, r_dd):
         u_c = u_c_max
     elif u_c < -u_c_max:
         u_c = -u_c_max
-    s[D], s[DV], s[XC], s[VC] = d, dv, xc, vc
-    s[R_C], s[SIGMA] = r_c, sigma
+    s[CtrlState.KF_D], s[CtrlState.KF_DV], s[CtrlState.KF_XC], s[CtrlState.KF_VC] = d, dv, xc, vc
+    s[CtrlState.R_C], s[CtrlState.SIGMA] = r_c, sigma
     if u_f != u_f or u_c != u_c:  # NaN passes the comparisons above (inf does not)
-        return BAD_OUTPUT, u_f, u_c
-    s[U_F_PREV], s[U_C_PREV] = u_f, u_c
-    return OK, u_f, u_c
+        return CtrlStatus.BAD_OUTPUT, u_f, u_c
+    s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV] = u_f, u_c
+    return CtrlStatus.OK, u_f, u_c

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from dsa_mj.control.dsa import _bad_input, _bad_output
+from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.kalman import SteadyStateKalman
 from dsa_mj.control.leadlag import LeadLag
 from dsa_mj.control.pid import TamedPID
@@ -79,7 +79,7 @@ class _FinePart:
         """
         s = x_f + r + r_d + r_dd
         if s - s != 0.0:  # nan or inf anywhere
-            raise _bad_input(self.n, x_f, r, r_d, r_dd)
+            raise non_finite_input(self.n, x_f, r, r_d, r_dd)
         self.n += 1
         kal = self.kalman
         kal.step(x_f, self.u_f, self.u_c)  # u[n-1]: the commands applied over the last tick
@@ -100,7 +100,7 @@ class _FinePart:
         u_f = lf if u_f > lf else (-lf if u_f < -lf else u_f)
         u_c = lc if u_c > lc else (-lc if u_c < -lc else u_c)
         if u_f - u_f != 0.0 or u_c - u_c != 0.0:  # nan/inf: comparisons above let NaN through
-            raise _bad_output(self.n, u_f, u_c)
+            raise non_finite_command(self.n, u_f, u_c)
         self.u_f, self.u_c = u_f, u_c
         return u_f, u_c
 

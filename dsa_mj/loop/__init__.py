@@ -1,0 +1,142 @@
+"""The one 20 kHz loop: rig + controller + trajectory (+ supervisor, recorder).
+
+It serves the MuJoCo plant and the lab-rig driver alike (both implement dsa_mj.rig.Rig).
+
+Timing contract
+---------------
+Time is the integer tick n; t = n * Ts with Ts = 1/fs, never an accumulated float.
+At tick n the loop
+
+1. takes the measurement y[n], sampled at t = n Ts (the rig returned it from the last step);
+2. evaluates the reference r(n Ts) and its derivatives;
+3. computes the command u[n] = controller.step(y[n], r[n], ...) (and lets the supervisor clamp
+   or zero it);
+4. records tick n (y[n], u[n], the controller's internal signals, the rig's ground truth at n Ts);
+5. applies u[n], which the rig holds over [n Ts, (n+1) Ts), and receives y[n+1].
+
+The loop stops cleanly, with the reason in the result, when the fine actuator reaches its end
+stop, the interferometer loses lock, the coarse force stays saturated longer than a bound, the
+supervisor trips, the controller rejects a non-finite input, or the user interrupts (Ctrl-C).
+Every tick up to the stop is kept (arrays and recording).
+
+Layout
+------
+``signals``: the per-tick row (:data:`SIGNALS`), stop reasons and their one message writer,
+results, limits, and the protocols of controller, supervisor and recorder (no project imports).
+``python``: the engine for any rig and controller. ``compiled``: the same loop in numba for the
+simulated plant and the fused controllers, bit-identical, chosen by the capability they declare
+(``kernel_arrays()``; see :mod:`dsa_mj.loop.compiled`). :func:`run_loop` sets a run up and
+picks the engine.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dsa_mj.loop import python
+from dsa_mj.loop.signals import (
+    COARSE_SATURATION_S,
+    SIGNALS,
+    BlockRecorder,
+    Controller,
+    LoopJob,
+    LoopLimits,
+    LoopResult,
+    Signal,
+    StopReason,
+    Supervisor,
+    TickRecorder,
+    stop_message,
+)
+from dsa_mj.rig import ArmableRig, Rig
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from dsa_mj.trajectory import Trajectory
+
+__all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller", "LoopLimits",
+           "LoopResult", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop", "stop_message"]
+
+CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays (and recorder blocks)
+ENGINES = ("auto", "python", "compiled")
+
+
+def run_loop(
+    rig: Rig,
+    controller: Controller,
+    trajectory: Trajectory,
+    duration_s: float,
+    limits: LoopLimits,
+    x_c0: float | None = None,
+    recorder: TickRecorder | BlockRecorder | None = None,
+    supervisor: Supervisor | None = None,
+    progress: Callable[[str], None] | None = None,
+    progress_every_s: float = 0.5,
+    arm: bool = False,
+    engine: str = "auto",
+) -> LoopResult:
+    """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
+
+    rig: a Rig (the plant or the lab-rig driver). controller: see :class:`Controller`.
+    trajectory: the reference r(t) with exact derivatives. x_c0: the carriage's start (default:
+    the trajectory's start). recorder: a :class:`TickRecorder` (``append(tick, row)`` in the order
+    of :data:`SIGNALS`), or a :class:`BlockRecorder` (dsa_mj.record's run: whole blocks, and the
+    stop as an event), or None. supervisor: a :class:`Supervisor` (hw.safety.Supervisor) or None.
+    progress: callable(str) for a line every ``progress_every_s`` of simulated time.
+    arm: after the reset, arm a rig that has the notion (:class:`dsa_mj.rig.ArmableRig`, e.g.
+    hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
+    engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for
+    bit, ~10x less overhead) when the rig and the controller declare their kernels (a Plant and a
+    DSAController / BenchmarkController) and there is no supervisor or per-tick recorder, else the
+    Python engine; "python" always the Python engine; "compiled" the compiled one or a ValueError
+    saying why not.
+    """
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    fs = rig.fs
+    n_ticks = round(duration_s * fs)
+    t = np.arange(n_ticks) / fs  # t = n Ts from the integer tick
+    refs = tuple(np.ascontiguousarray(a, dtype=float) for a in trajectory.evaluate(t))
+    start = float(refs[0][0]) if x_c0 is None else x_c0
+    # a recorder that takes whole blocks of SIGNALS gets the loop's own per-CHUNK arrays (one
+    # conversion for both); any other gets every tick
+    block_rec = (recorder if isinstance(recorder, BlockRecorder) and tuple(recorder.channels) == SIGNALS
+                 else None)
+    tick_rec = recorder if block_rec is None else None
+    kernels = None
+    if engine != "python":
+        from dsa_mj.loop import compiled  # numba kernels: loaded on first use
+
+        kernels = compiled.capability(rig, controller, supervisor, tick_rec)
+        if isinstance(kernels, str):
+            if engine == "compiled":
+                raise ValueError(f"engine='compiled' cannot run this loop: {kernels}")
+            kernels = None
+    job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
+                  limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
+                  chunk=CHUNK, block_recorder=block_rec)
+    y = rig.reset(x_c0=start)
+    if arm and isinstance(rig, ArmableRig):
+        rig.arm()
+    controller.reset(x_f0=y.x_f)
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # no collector pauses inside the 20 kHz loop
+    try:
+        if kernels is not None:
+            reason, message, ticks = compiled.run(job, kernels)
+        else:
+            reason, message, ticks = python.run(job, rig, controller, y, supervisor, tick_rec)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    if reason is not StopReason.COMPLETED and isinstance(recorder, BlockRecorder):
+        recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
+    signals = {name: job.out[i, :ticks] for i, name in enumerate(SIGNALS)}
+    return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals)
