@@ -42,6 +42,7 @@ from numba import njit
 from dsa_mj import mjc
 from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
+from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.params import MODEL_PATH, RigParams
 from dsa_mj.rig import Measurement, Truth
 from dsa_mj.slots import Slots
@@ -211,6 +212,10 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
         return True
     sample(fp, st, blk, qpos, qvel)  # 5.
     return False
+
+
+# the kernels above compile in mjc.py's mj_step and slots.py's numbering (dsa_mj.kernel_cache)
+flush_if_stale([breakaway, sample, plant_step], ("plant.py", "mjc.py", "slots.py"), "plant.inlined.sha256")
 
 
 class PlantError(RuntimeError):

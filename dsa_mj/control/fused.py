@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.slots import Slots
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
@@ -348,3 +349,7 @@ def step(c, s, x_f, r, r_d, r_dd):
         return CtrlStatus.BAD_OUTPUT, u_f, u_c
     s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV] = u_f, u_c
     return CtrlStatus.OK, u_f, u_c
+
+
+# ``step`` compiles in slots.py's numbering (dsa_mj.kernel_cache)
+flush_if_stale([step], ("control/fused.py", "slots.py"), "fused.inlined.sha256")

@@ -22,10 +22,8 @@ hw.safety.SupervisedRig around a Plant, say) still runs on the Python engine.
 
 from __future__ import annotations
 
-import hashlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -34,6 +32,7 @@ from dsa_mj.control import fused
 from dsa_mj.control.dsa import FusedController
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.fused import CtrlState, CtrlStatus
+from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
 from dsa_mj.plant import Plant, PlantState, plant_step
 from dsa_mj.slots import Slots
@@ -110,33 +109,7 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
 #: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one)
 INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "plant.py", "mjc.py", "slots.py",
                    "control/fused.py")
-
-
-def _flush_stale_cache() -> None:
-    """Recompile ``run_segment`` when a file it inlines changed (numba checks only this file).
-
-    numba's on-disk cache is keyed to the source of the file that defines a function; the kernels
-    and slot layouts that ``run_segment`` inlines live in other files (:data:`INLINED_SOURCES`). A
-    digest of all of them is kept beside the cache: when it differs, the cached machine code is
-    discarded.
-    """
-    package = Path(__file__).resolve().parent.parent
-    digest = hashlib.sha256(b"".join((package / name).read_bytes() for name in INLINED_SOURCES)).hexdigest()
-    cache = getattr(run_segment, "_cache", None)  # numba's dispatcher internals (absent: no caching)
-    cache_dir = Path(getattr(cache, "_cache_path", Path(__file__).parent / "__pycache__"))
-    stamp = cache_dir / "compiled.inlined.sha256"
-    try:
-        if stamp.exists() and stamp.read_text() == digest:
-            return
-        if cache is not None:
-            cache.flush()
-        stamp.parent.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest)
-    except OSError:  # a read-only install: its sources do not change either
-        pass
-
-
-_flush_stale_cache()
+flush_if_stale([run_segment], INLINED_SOURCES, "compiled.inlined.sha256")
 
 
 @dataclass(frozen=True)
