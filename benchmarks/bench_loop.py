@@ -39,7 +39,7 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Dof, Plant, PlantBlockRow, PlantIntParam
+from dsa_mj.plant import Plant, PlantBlockRow, PlantDof, PlantIntParam
 from dsa_mj.record import Recorder
 from dsa_mj.trajectory import tr2
 
@@ -47,7 +47,7 @@ from dsa_mj.trajectory import tr2
 @njit  # not cached: it inlines plant.py's slot layouts, which numba's cache would not track
 def _step_only(ip, blk, qfrc_applied, ticks):
     for n in range(ticks):
-        qfrc_applied[Dof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, n % blk.shape[1]]
+        qfrc_applied[PlantDof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, n % blk.shape[1]]
         for _ in range(ip[PlantIntParam.SUBSTEPS]):
             mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
 
@@ -67,7 +67,7 @@ def bare_physics_python_us(rig: RigParams, ticks: int) -> float:
     plant = Plant(rig, seed=0)
     m, d, nstep = plant.model, plant.data, rig.substeps
     force = plant.kernel_arrays()[3][PlantBlockRow.FLOOR_FORCE].tolist()
-    qfrc, frame = d.qfrc_applied, int(Dof.FRAME_X)
+    qfrc, frame = d.qfrc_applied, int(PlantDof.FRAME_X)
     step = mujoco.mj_step
     t0 = time.perf_counter()
     for n in range(ticks):

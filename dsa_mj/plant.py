@@ -65,8 +65,7 @@ class PlantOptions:
 BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time (1 s at 20 kHz)
 
 
-
-class Dof(Slots):
+class PlantDof(Slots):
     """qpos / qvel addresses of the five slides (Plant.__init__ checks models/dsa.xml against them)."""
 
     FRAME_X = "the machine frame on its floor support, m"
@@ -76,7 +75,7 @@ class Dof(Slots):
     LENS_FLEX = "the lens's second mode (~6 kHz), m"
 
 
-SLIDES = tuple(d.name.lower() for d in Dof)  #: the MJCF joint names, in qpos order
+SLIDES = tuple(d.name.lower() for d in PlantDof)  #: the MJCF joint names, in qpos order
 
 
 class PlantIntParam(Slots):
@@ -155,12 +154,12 @@ def breakaway(fp, knots, x_c):
 @njit(cache=True)
 def sample(fp, st, blk, qpos, qvel):
     """Step 5: the interferometers at the current state (Sec. 2): noise, quantisation, lock."""
-    x_c = qpos[Dof.BEARING_SLIP] + qpos[Dof.BEARING_PRESLIDING]
-    x_f = x_c + qpos[Dof.FINE]
-    v_c = qvel[Dof.BEARING_SLIP] + qvel[Dof.BEARING_PRESLIDING]
-    v_f = v_c + qvel[Dof.FINE]
+    x_c = qpos[PlantDof.BEARING_SLIP] + qpos[PlantDof.BEARING_PRESLIDING]
+    x_f = x_c + qpos[PlantDof.FINE]
+    v_c = qvel[PlantDof.BEARING_SLIP] + qvel[PlantDof.BEARING_PRESLIDING]
+    v_f = v_c + qvel[PlantDof.FINE]
     st[PlantState.X_C], st[PlantState.X_F] = x_c, x_f
-    st[PlantState.Q_FINE], st[PlantState.V_SLIP] = qpos[Dof.FINE], qvel[Dof.BEARING_SLIP]
+    st[PlantState.Q_FINE], st[PlantState.V_SLIP] = qpos[PlantDof.FINE], qvel[PlantDof.BEARING_SLIP]
     v_max, res = fp[PlantParam.SENSOR_V_MAX], fp[PlantParam.SENSOR_RES]
     if abs(v_f) > v_max:
         st[PlantState.LOCK_F] = 0.0
@@ -192,18 +191,18 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     i = int(st[PlantState.BLOCK_INDEX])  # tick n's slot in the current block
     if ip[PlantIntParam.FLOOR_ON]:  # 2. the floor drives the frame through its support
         st[PlantState.X_FLOOR] = blk[PlantBlockRow.FLOOR_X, i]
-        qfrc_applied[Dof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, i]
+        qfrc_applied[PlantDof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, i]
     if ip[PlantIntParam.FRICTION_ON]:
         # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
         w = st[PlantState.V_SLIP] * fp[PlantParam.FRICTION_INV_V_STRIBECK]
-        frictionloss[Dof.BEARING_SLIP] = breakaway(fp, knots, st[PlantState.X_C]) * (
+        frictionloss[PlantDof.BEARING_SLIP] = breakaway(fp, knots, st[PlantState.X_C]) * (
             fp[PlantParam.FRICTION_COULOMB] + fp[PlantParam.FRICTION_STATIC_EXCESS] * np.exp(-w * w))
     if fp[PlantParam.COGGING_N] != 0.0:
         # the motor's cogging between forcer and magnet track: a force on x_c reacting on the frame
         f = st[PlantState.PUSH_N] + fp[PlantParam.COGGING_N] * np.sin(
             fp[PlantParam.COGGING_WAVENUMBER] * st[PlantState.X_C])
-        qfrc_applied[Dof.BEARING_SLIP] = f
-        qfrc_applied[Dof.BEARING_PRESLIDING] = f
+        qfrc_applied[PlantDof.BEARING_SLIP] = f
+        qfrc_applied[PlantDof.BEARING_PRESLIDING] = f
     for _ in range(ip[PlantIntParam.SUBSTEPS]):  # 4. MuJoCo
         mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
     i += 1
@@ -256,7 +255,7 @@ class Plant:
 
     Implements :class:`dsa_mj.rig.SimulatedRig` (ground truth, the end-stop flag) and the
     compiled loop's kernel (:meth:`kernel_arrays`; see the module docstring for the contract).
-    ``slip_dof``: the qpos / qvel index of the bearing's slip dof (``Dof.BEARING_SLIP``).
+    ``slip_dof``: the qpos / qvel index of the bearing's slip dof (``PlantDof.BEARING_SLIP``).
     ``stroke_touch_m``: the |fine deflection| at which the lens touches its end stop, m.
     """
 
@@ -285,8 +284,9 @@ class Plant:
         m = self.model
         if m.nq != len(SLIDES) or [int(m.joint(n).qposadr[0]) for n in SLIDES] != list(range(len(SLIDES))):
             raise PlantError(f"models/dsa.xml must hold exactly the slides {SLIDES}, in this order")
-        self._i_frame, self._i_ps, self._i_fine = int(Dof.FRAME_X), int(Dof.BEARING_PRESLIDING), int(Dof.FINE)
-        self.slip_dof = self._i_slip = int(Dof.BEARING_SLIP)
+        self._i_frame, self._i_fine = int(PlantDof.FRAME_X), int(PlantDof.FINE)
+        self._i_ps = int(PlantDof.BEARING_PRESLIDING)
+        self.slip_dof = self._i_slip = int(PlantDof.BEARING_SLIP)
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
         self._K_af = self.rig.fine.K_af_N_per_V

@@ -84,6 +84,12 @@ def test_a_long_minimum_jerk_run_agrees(monkeypatch):
     _assert_same(py, cc)
 
 
+def test_a_run_that_ends_on_a_refill_agrees():
+    py, cc = _both(lambda: DSAController(DESIGN), tr1(t0_s=0.0), 3 * 97 / RIG.fs_hz)  # 3 blocks exactly
+    assert py[0].completed and py[0].ticks == 3 * 97
+    _assert_same(py, cc)
+
+
 def test_end_stop_agrees():
     def coarse_off(ctrl):  # u_c limited to 0 V: the carriage stays, the lens alone follows r
         ctrl.coef[CtrlCoef.U_C_MAX] = 0.0

@@ -222,7 +222,8 @@ def run(job: LoopJob, k: Kernels) -> tuple[StopReason, str, int]:
             n = n_next
             if end not in (SegmentEnd.DONE, SegmentEnd.REFILL):
                 break
-        else:
+        else:  # every tick ran (the last segment may have ended on a refill)
+            end = SegmentEnd.DONE
             if n_ticks and plant.fine_at_end_stop:  # the last step touched the end stop
                 end, n = SegmentEnd.END_STOP, n_ticks
     except KeyboardInterrupt:
