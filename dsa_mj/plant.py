@@ -158,8 +158,8 @@ def sample(fp, st, blk, qpos, qvel):
     x_f = x_c + qpos[PlantDof.FINE]
     v_c = qvel[PlantDof.BEARING_SLIP] + qvel[PlantDof.BEARING_PRESLIDING]
     v_f = v_c + qvel[PlantDof.FINE]
-    st[PlantState.X_C], st[PlantState.X_F] = x_c, x_f
-    st[PlantState.Q_FINE], st[PlantState.V_SLIP] = qpos[PlantDof.FINE], qvel[PlantDof.BEARING_SLIP]
+    (st[PlantState.X_C], st[PlantState.X_F], st[PlantState.Q_FINE],
+     st[PlantState.V_SLIP]) = x_c, x_f, qpos[PlantDof.FINE], qvel[PlantDof.BEARING_SLIP]
     v_max, res = fp[PlantParam.SENSOR_V_MAX], fp[PlantParam.SENSOR_RES]
     if abs(v_f) > v_max:
         st[PlantState.LOCK_F] = 0.0

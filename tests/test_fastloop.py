@@ -177,7 +177,7 @@ def test_a_plant_that_declares_no_kernel_runs_on_the_python_engine(monkeypatch):
 def test_a_controller_that_declares_no_kernel_runs_on_the_python_engine(monkeypatch):
     class Offset(DSAController):  # a changed step, declared
         def step(self, x_f, r, r_d, r_dd):
-            return self._step(x_f, r + 1e-9, r_d, r_dd)
+            return super().step(x_f, r + 1e-9, r_d, r_dd)
 
         def kernel_arrays(self):
             return None
