@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from dsa_mj.loop.signals import Controller, LoopJob, StopReason, Supervisor, TickRecorder
-from dsa_mj.rig import EndStopRig, Rig, RigStopped, SimulatedRig
+from dsa_mj.rig import EndStopRig, Measurement, Rig, RigStopped, SimulatedRig
 
 
-def run(job: LoopJob, rig: Rig, controller: Controller, y, supervisor: Supervisor | None,
+def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervisor: Supervisor | None,
         tick_recorder: TickRecorder | None) -> tuple[StopReason, str, int]:
     """Run ``job`` from y[0] = ``y`` (rig and controller reset); returns (reason, message, ticks).
 
