@@ -11,7 +11,7 @@ import pytest
 
 from dsa_mj.identify import breakaway_force, steady_state_frf
 from dsa_mj.params import ConfigError, PlantModel, RigParams
-from dsa_mj.plant import Plant, PlantOptions
+from dsa_mj.plant import Plant, PlantDof, PlantOptions
 
 RIG = RigParams.default()
 IDEAL = PlantOptions(floor=False, sensor_noise=False, quantise=False)
@@ -184,7 +184,7 @@ def test_end_stop_holds():
 
 def test_lock_loss_above_max_speed_and_rehome():
     p = Plant(options=IDEAL)
-    i_fine = p._i_fine
+    i_fine = int(PlantDof.FINE)
     p.data.qvel[i_fine] = 0.39
     assert p.step(0.0, 0.0).lock_f
     p.reset()

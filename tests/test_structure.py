@@ -13,22 +13,9 @@ MAX_LINES = 600
 SIZED = ("dsa_mj", "hw", "experiments")  # where no module may exceed MAX_LINES
 PROJECT = ("dsa_mj", "hw", "experiments", "benchmarks", "tests")  # the project's top-level packages
 
-# Known violations that other work of issue 11 removes (part A: protocols instead of private reads;
-# part B: dsa_mj/identify.py). REMOVE AT MERGE: an entry that no longer occurs fails the test.
-KNOWN_PRIVATE_IMPORTS = {
-    ("dsa_mj/control/reference.py", "dsa_mj.control.dsa._bad_input"),
-    ("dsa_mj/control/reference.py", "dsa_mj.control.dsa._bad_output"),
-    ("dsa_mj/loop.py", "dsa_mj.control.dsa._bad_input"),
-    ("dsa_mj/loop.py", "dsa_mj.control.dsa._bad_output"),
-}
-KNOWN_FOREIGN_ATTRIBUTES = {
-    ("dsa_mj/identify.py", "plant._i_slip"),
-    ("dsa_mj/loop.py", "rig._stroke_touch"),
-    ("tests/test_plant.py", "p._i_slip"),
-    ("tests/test_plant.py", "p._i_fine"),
-    ("tests/test_plant.py", "p._st"),
-    ("tests/test_plant.py", "p._blk"),
-}
+# Known violations still to remove (an entry that no longer occurs fails the test).
+KNOWN_PRIVATE_IMPORTS: set[tuple[str, str]] = set()
+KNOWN_FOREIGN_ATTRIBUTES: set[tuple[str, str]] = set()
 # Private attributes of third-party objects the project reads on purpose (not project names).
 THIRD_PARTY_PRIVATE = {
     ("dsa_mj/plant.py", "m._address"),  # MuJoCo: MjModel/MjData buffer address (zero-copy views)
