@@ -95,7 +95,7 @@ def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: b
 
 def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool) -> dict:
     """The timed loop. Returns latencies (ns), counters and trips."""
-    udp = UdpRig(host, port, rig=rig, allow_arm=True, strict=False, spin=spin, timeout_s=0.5)
+    udp = UdpRig(host, port, params=rig, allow_arm=True, strict=False, spin=spin, timeout_s=0.5)
     srig = SupervisedRig(udp, raise_on_trip=False)
     sup = srig.supervisor
     n_ticks = int(seconds * rig.fs_hz)

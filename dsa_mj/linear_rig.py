@@ -30,11 +30,11 @@ class LinearRig:
     Implements :class:`dsa_mj.rig.Rig`; ~3 us per step (for wallclock emulation and tests).
     """
 
-    def __init__(self, rig: RigParams | None = None, seed: int = 0, *, noise: bool = True):
-        self.rig = rig or RigParams.default()
+    def __init__(self, params: RigParams | None = None, seed: int = 0, *, noise: bool = True):
+        self.params = params or RigParams.default()
         self.seed = seed
-        self.fs = self.rig.fs_hz
-        p = PlantModel.from_rig(self.rig)
+        self.fs = self.params.fs_hz
+        p = PlantModel.from_rig(self.params)
         m_f, m_c, k, c = p.m_f, p.m_c, p.k, p.c
         A = [[0.0, 1.0, 0.0, 0.0],
              [-k / m_f, -c / m_f, k / m_f, c / m_f],
@@ -42,11 +42,11 @@ class LinearRig:
              [k / m_c, c / m_c, -k / m_c, -c / m_c]]
         B = [[0.0, 0.0], [p.K_af / m_f, 0.0], [0.0, 0.0], [-p.K_af / m_c, 1.0 / m_c]]  # u_f (V), F_c (N)
         sys_c = (np.array(A), np.array(B), np.eye(4), np.zeros((4, 2)))
-        Ad, Bd, *_ = cont2discrete(sys_c, self.rig.ts_s, "zoh")
+        Ad, Bd, *_ = cont2discrete(sys_c, self.params.ts_s, "zoh")
         self._Ad = tuple(tuple(float(v) for v in row) for row in Ad)
         self._Bd = tuple(tuple(float(v) for v in row) for row in Bd)
         self._K_ac = p.K_ac
-        f, co, s = self.rig.fine, self.rig.coarse, self.rig.sensor
+        f, co, s = self.params.fine, self.params.coarse, self.params.sensor
         self._uf_max, self._uc_max, self._F_max = f.u_max_V, co.u_max_V, co.F_max_N
         self._stroke = f.stroke_m
         self._res, self._v_max = s.resolution_m, s.v_max_m_per_s
@@ -112,7 +112,7 @@ class LinearRig:
         """Ground truth at the current tick (the object is reused)."""
         t, x = self._truth, self._x
         t.tick, t.x_f, t.v_f, t.x_c, t.v_c = self.tick, x[0], x[1], x[2], x[3]
-        t.F_f = self.rig.fine.K_af_N_per_V * self._u_f
+        t.F_f = self.params.fine.K_af_N_per_V * self._u_f
         t.F_c = self._F_c
         t.u_f, t.u_c = self._u_f, self._F_c / self._K_ac
         return t

@@ -331,15 +331,15 @@ class PlantModel:
     K_ac: float
 
     @classmethod
-    def from_rig(cls, rig: RigParams) -> PlantModel:
+    def from_rig(cls, params: RigParams) -> PlantModel:
         """The nominal rig's parameters: the rig was built to Table 1."""
         return cls(
-            m_f=rig.fine.m_f_kg,
-            k=rig.fine.k_N_per_m,
-            c=rig.fine.c_N_s_per_m,
-            K_af=rig.fine.K_af_N_per_V,
-            m_c=rig.coarse.m_c_kg,
-            K_ac=rig.coarse.K_ac_N_per_V,
+            m_f=params.fine.m_f_kg,
+            k=params.fine.k_N_per_m,
+            c=params.fine.c_N_s_per_m,
+            K_af=params.fine.K_af_N_per_V,
+            m_c=params.coarse.m_c_kg,
+            K_ac=params.coarse.K_ac_N_per_V,
         )
 
 

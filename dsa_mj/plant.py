@@ -221,11 +221,11 @@ class PlantError(RuntimeError):
     """The simulation reached a state it cannot continue from (MuJoCo warning, instability)."""
 
 
-def build_model(rig: RigParams, path: Path = MODEL_PATH) -> mujoco.MjModel:
-    """Compile the MJCF and write ``rig`` into it (so TOML overrides reach the physics)."""
+def build_model(params: RigParams, path: Path = MODEL_PATH) -> mujoco.MjModel:
+    """Compile the MJCF and write ``params`` into it (so TOML overrides reach the physics)."""
     m = mujoco.MjModel.from_xml_path(str(path))
-    m.opt.timestep = rig.timestep_s
-    f, c, fr = rig.fine, rig.coarse, rig.frame
+    m.opt.timestep = params.timestep_s
+    f, c, fr = params.fine, params.coarse, params.frame
     for body, mass in (("frame", fr.m_kg), ("bristle", c.m_bristle_kg), ("carriage", c.m_carriage_kg),
                        ("lens", f.m_lens_kg), ("appendage", f.m_appendage_kg)):
         m.body_mass[m.body(body).id] = mass
@@ -272,13 +272,13 @@ class Plant:
                             "define kernel_arrays() too (return None to run on the Python engine, or "
                             "super().kernel_arrays() if the compiled loop may ignore the change)")
 
-    def __init__(self, rig: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
-        self.rig = rig or RigParams.default()
+    def __init__(self, params: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
+        self.params = params or RigParams.default()
         self.seed = seed
         self.options = options or PlantOptions()
-        self.fs = self.rig.fs_hz
-        self.ts = self.rig.ts_s
-        self.model = build_model(self.rig)
+        self.fs = self.params.fs_hz
+        self.ts = self.params.ts_s
+        self.model = build_model(self.params)
         self.data = mujoco.MjData(self.model)
         mjc.disable_profiler_clock()  # MjData() installed it; the rig reads no timer durations
         m = self.model
@@ -289,29 +289,29 @@ class Plant:
         self.slip_dof = self._i_slip = int(PlantDof.BEARING_SLIP)
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
-        self._K_af = self.rig.fine.K_af_N_per_V
-        self.stroke_touch_m = self.rig.fine.stroke_m * (1 - 1e-6)
+        self._K_af = self.params.fine.K_af_N_per_V
+        self.stroke_touch_m = self.params.fine.stroke_m * (1 - 1e-6)
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
         # the kernel's parameters, resolved once (no name look-ups per tick)
         ip = np.zeros(len(PlantIntParam), dtype=np.int64)
         ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA] = m._address, self.data._address
-        ip[PlantIntParam.SUBSTEPS] = self.rig.substeps
+        ip[PlantIntParam.SUBSTEPS] = self.params.substeps
         ip[PlantIntParam.FLOOR_ON] = self.options.floor
         ip[PlantIntParam.FRICTION_ON] = self.options.friction
         ip[PlantIntParam.ACT_FINE], ip[PlantIntParam.ACT_COARSE] = self._a_fine, self._a_coarse
         fp = np.zeros(len(PlantParam))
-        fr = self.rig.friction
+        fr = self.params.friction
         fp[PlantParam.FRICTION_COULOMB] = fr.coulomb_ratio
         fp[PlantParam.FRICTION_STATIC_EXCESS] = 1.0 - fr.coulomb_ratio
         fp[PlantParam.FRICTION_INV_V_STRIBECK] = 1.0 / fr.stribeck_velocity_m_per_s
-        fp[PlantParam.DAC_LSB] = self.rig.dac.lsb_V if self.options.quantise else 0.0
-        fp[PlantParam.DAC_MAX] = self.rig.dac.range_V
-        fp[PlantParam.SENSOR_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
-        fp[PlantParam.SENSOR_V_MAX] = self.rig.sensor.v_max_m_per_s
-        fp[PlantParam.COGGING_N] = self.rig.coarse.cogging_N
-        fp[PlantParam.COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
+        fp[PlantParam.DAC_LSB] = self.params.dac.lsb_V if self.options.quantise else 0.0
+        fp[PlantParam.DAC_MAX] = self.params.dac.range_V
+        fp[PlantParam.SENSOR_RES] = self.params.sensor.resolution_m if self.options.quantise else 0.0
+        fp[PlantParam.SENSOR_V_MAX] = self.params.sensor.v_max_m_per_s
+        fp[PlantParam.COGGING_N] = self.params.coarse.cogging_N
+        fp[PlantParam.COGGING_WAVENUMBER] = 2 * math.pi / self.params.coarse.cogging_pitch_m
         self._ip, self._fp = ip, fp
         self._st = np.zeros(len(PlantState))
         self._blk = np.zeros((len(PlantBlockRow), BLOCK))
@@ -329,13 +329,13 @@ class Plant:
         """At rest, carriage at x_c0 (m), lens centred, tick 0; new seeded processes; y[0]."""
         ss = np.random.SeedSequence(self.seed)
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
-        self.friction_map = FrictionMap(self.rig.friction, rng_friction)
+        self.friction_map = FrictionMap(self.params.friction, rng_friction)
         self._knots = np.ascontiguousarray(self.friction_map.F_knots, dtype=float)
         self._fp[PlantParam.MAP_X0] = self.friction_map.x_knots[0]
         self._fp[PlantParam.MAP_DX] = self.friction_map.dx
         floor_on = self.options.floor
-        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if floor_on else None
-        std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
+        self._floor = FloorVibration(self.params.floor, self.fs, rng_floor, BLOCK) if floor_on else None
+        std = self.params.sensor.noise_std_m if self.options.sensor_noise else 0.0
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
         self._st[:] = 0.0

@@ -130,4 +130,4 @@ class ParametrisedRig(Protocol):
     """A rig that carries the RigParams it is built to (the plant, the UDP driver, the emulator's
     LinearRig): limits and resolutions derive from it."""
 
-    rig: RigParams
+    params: RigParams

@@ -127,7 +127,7 @@ class RunContext:
         """The controllers' design (Sec. 4), from ``design_params``."""
         from dsa_mj.design import make_design
 
-        return make_design(rig=self.design_params)
+        return make_design(params=self.design_params)
 
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
@@ -146,8 +146,8 @@ class RunContext:
         host, sep, port = self.options.rig.rpartition(":")
         if not sep or not host or not port.isdigit():
             raise SystemExit(f"--rig must be HOST:PORT, got {self.options.rig!r}")
-        return SupervisedRig(UdpRig(host.strip("[]"), int(port), rig=self.params, allow_arm=self.options.arm,
-                                    timeout_s=self.options.rig_timeout_s))
+        return SupervisedRig(UdpRig(host.strip("[]"), int(port), params=self.params,
+                                    allow_arm=self.options.arm, timeout_s=self.options.rig_timeout_s))
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,
                  recorder: RunRecorder | None = None) -> LoopResult:

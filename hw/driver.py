@@ -108,7 +108,8 @@ class UdpRig:
     tick, V), ``t_rx_ns`` / ``t_tx_ns`` (perf_counter_ns when y[n] arrived and u[n] left).
     """
 
-    def __init__(self, host: str, port: int, *, rig: RigParams | None = None, local_host: str | None = None,
+    def __init__(self, host: str, port: int, *, params: RigParams | None = None,
+                 local_host: str | None = None,
                  timeout_s: float = DEFAULT_TIMEOUT_S, reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
                  reset_attempts: int = DEFAULT_RESET_ATTEMPTS, allow_arm: bool = False,
                  strict: bool = True, spin: bool = False):
@@ -119,9 +120,9 @@ class UdpRig:
             raise ValueError(f"reset_attempts = {reset_attempts} must be >= 1")
         if port == 0:
             raise ValueError("the target's port must be given (not 0)")
-        self.rig = rig or RigParams.default()
-        self.fs = self.rig.fs_hz
-        self._res = self.rig.sensor.resolution_m
+        self.params = params or RigParams.default()
+        self.fs = self.params.fs_hz
+        self._res = self.params.sensor.resolution_m
         self.timeout_s, self.reset_timeout_s, self.reset_attempts = timeout_s, reset_timeout_s, reset_attempts
         self.allow_arm, self.strict, self.spin = allow_arm, strict, spin
 

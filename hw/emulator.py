@@ -38,7 +38,7 @@ import numpy as np
 
 from dsa_mj.linear_rig import LinearRig
 from dsa_mj.params import RigParams
-from dsa_mj.rig import Measurement
+from dsa_mj.rig import Measurement, ParametrisedRig
 from hw.driver import check_specific_address, resolve
 from hw.emulator_options import (
     DEADLINE_FRACTION,
@@ -129,7 +129,7 @@ class Emulator:
 
             rig = Plant(RigParams.default(), seed=seed)
         self.rig = rig
-        params: RigParams = getattr(rig, "rig", None) or RigParams.default()
+        params: RigParams = (rig.params if isinstance(rig, ParametrisedRig) else None) or RigParams.default()
         self.params = params
         self.fs = float(rig.fs)
         self._ts_ns = round(1e9 / self.fs)

@@ -339,9 +339,9 @@ class SupervisedRig:
 
     def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True):
         self.inner = inner
-        params = inner.rig if isinstance(inner, ParametrisedRig) else None
-        self.rig: RigParams = params or RigParams.default()
-        self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.rig))
+        params = inner.params if isinstance(inner, ParametrisedRig) else None
+        self.params: RigParams = params or RigParams.default()
+        self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.params))
         self.raise_on_trip = raise_on_trip
         self.fs = inner.fs
         self._target: TargetRig | None = inner if isinstance(inner, TargetRig) else None

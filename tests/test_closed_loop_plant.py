@@ -20,7 +20,7 @@ RIG = RigParams.default()
 def test_static_precision_at_rest_on_the_plant(seed):
     # the reference sits at 20 mm (its move starts long after the record ends)
     hold = minimum_jerk(distance_m=0.01, duration_s=0.5, t0_s=10.0, start_m=0.02)
-    res = run_loop(Plant(RIG, seed=seed), DSAController(make_design(rig=RIG)), hold, 0.08,
+    res = run_loop(Plant(RIG, seed=seed), DSAController(make_design(params=RIG)), hold, 0.08,
                    LoopLimits.from_rig(RIG))
     assert res.completed
     settled = slice(int(0.02 * RIG.fs_hz), None)  # 20 ms for the loops to settle from reset

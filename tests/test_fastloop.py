@@ -26,7 +26,7 @@ from dsa_mj.trajectory import tr1, tr2
 
 RIG = RigParams.default()
 LIMITS = LoopLimits.from_rig(RIG)
-DESIGN = make_design(rig=RIG)
+DESIGN = make_design(params=RIG)
 
 
 @dataclass

@@ -130,7 +130,7 @@ def test_a_controller_pinned_at_its_own_clamp_trips_saturation():
     from dsa_mj.control.dsa import DSAController
     from dsa_mj.design import make_design
 
-    ctrl = DSAController(make_design(rig=RIG))
+    ctrl = DSAController(make_design(params=RIG))
     ctrl.reset(0.0)
     sup = _armed()
     pinned = 0

@@ -38,7 +38,7 @@ class FailingController:
 def test_recording_equals_the_result_across_blocks(tmp_path, monkeypatch):
     monkeypatch.setattr(loop, "CHUNK", 300)  # several blocks and a partial last one in 1000 ticks
     with Recorder(tmp_path, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
-        res = run_loop(Plant(RIG, seed=2), DSAController(make_design(rig=RIG)), tr2(t0_s=0.0), 0.05,
+        res = run_loop(Plant(RIG, seed=2), DSAController(make_design(params=RIG)), tr2(t0_s=0.0), 0.05,
                        LoopLimits.from_rig(RIG), recorder=rec.run("tr2"))
     data = read_recording(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(data["tr2/tick"], np.arange(res.ticks))
@@ -50,8 +50,8 @@ def test_a_run_that_raises_keeps_every_tick_and_the_fault(tmp_path, monkeypatch)
     monkeypatch.setattr(loop, "CHUNK", 300)
     with pytest.raises(RuntimeError, match="controller bug"):
         with Recorder(tmp_path, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
-            run_loop(Plant(RIG, seed=2), FailingController(make_design(rig=RIG), fail_at=777), tr2(t0_s=0.0),
-                     0.05, LoopLimits.from_rig(RIG), recorder=rec.run("tr2"))
+            run_loop(Plant(RIG, seed=2), FailingController(make_design(params=RIG), fail_at=777),
+                     tr2(t0_s=0.0), 0.05, LoopLimits.from_rig(RIG), recorder=rec.run("tr2"))
     data = read_recording(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(data["tr2/tick"], np.arange(777))
     assert any("controller bug" in str(e) for e in read_events(tmp_path / "recording.rrd"))
@@ -67,7 +67,7 @@ def test_an_interrupted_compiled_run_records_every_tick_it_kept(tmp_path, monkey
             raise KeyboardInterrupt
 
     with Recorder(tmp_path, "save", experiment="fast_positioning", runs=("tr2",)) as rec:
-        res = run_loop(Plant(RIG, seed=2), DSAController(make_design(rig=RIG)), tr2(t0_s=0.0), 0.1,
+        res = run_loop(Plant(RIG, seed=2), DSAController(make_design(params=RIG)), tr2(t0_s=0.0), 0.1,
                        LoopLimits.from_rig(RIG), recorder=rec.run("tr2"), progress=progress,
                        progress_every_s=0.01, engine="compiled")
     assert res.reason is loop.StopReason.INTERRUPTED and res.ticks == 3 * 200

@@ -49,20 +49,21 @@ class Design:
 
 
 def make_design(model: PlantModel | None = None, design: DesignParams | None = None,
-                fs: float | None = None, rig: RigParams | None = None) -> Design:
+                fs: float | None = None, params: RigParams | None = None) -> Design:
     """The full design. Defaults: the nominal rig (models/dsa.xml), Table 1, the paper's Sec. 4.
 
-    model: the controller's plant model (default ``PlantModel.from_rig(rig)``); design: the paper's
-    design constants; fs: control rate in Hz (default rig.fs_hz); rig: supplies the coil lag, the
-    friction bound d_c_max (= rig.friction.max_N) and the actuator limits. Cached per argument set.
+    model: the controller's plant model (default ``PlantModel.from_rig(params)``); design: the paper's
+    design constants; fs: control rate in Hz (default params.fs_hz); params: the rig's parameters,
+    which supply the coil lag, the friction bound d_c_max (= params.friction.max_N) and the actuator
+    limits. Cached per argument set.
     """
-    return _make_design_cached(model, design, fs, rig)
+    return _make_design_cached(model, design, fs, params)
 
 
 @lru_cache(maxsize=16)
 def _make_design_cached(model: PlantModel | None, design: DesignParams | None, fs: float | None,
-                        rig: RigParams | None) -> Design:
-    rig = rig or RigParams.default()
+                        rig_params: RigParams | None) -> Design:
+    rig = rig_params or RigParams.default()
     model = model or PlantModel.from_rig(rig)
     params = design or DesignParams()
     fs = float(fs if fs is not None else rig.fs_hz)

@@ -133,10 +133,10 @@ class LoopLimits:
             raise ValueError(f"LoopLimits.saturation_s must be >= 0 s, got {self.saturation_s!r}")
 
     @classmethod
-    def from_rig(cls, rig_params, saturation_s: float = COARSE_SATURATION_S) -> LoopLimits:
+    def from_rig(cls, params, saturation_s: float = COARSE_SATURATION_S) -> LoopLimits:
         """The limits of a dsa_mj.params.RigParams (its coarse force and fine stroke)."""
-        return cls(F_max_N=rig_params.coarse.F_max_N, K_ac_N_per_V=rig_params.coarse.K_ac_N_per_V,
-                   stroke_m=rig_params.fine.stroke_m, saturation_s=saturation_s)
+        return cls(F_max_N=params.coarse.F_max_N, K_ac_N_per_V=params.coarse.K_ac_N_per_V,
+                   stroke_m=params.fine.stroke_m, saturation_s=saturation_s)
 
 
 # ---- what the loop needs of the objects it is given --------------------------------------------
