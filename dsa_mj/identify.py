@@ -26,7 +26,8 @@ def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
 
     rec: a recorder (``dsa_mj.record.RunRecorder``) or None; each tick is appended as a row of the
     loop's signals (dsa_mj.loop.SIGNALS: r, r_c, x_f_meas, x_f, x_c, xhat_c, e, rel, u_f, u_c,
-    sigma, lock_f, supervisor_ok), with nan for what has no meaning without a controller.
+    sigma, lock_f, supervisor_ok), with nan for what has no meaning without a controller; r is the
+    rest position x_c0 the stage starts at, so e = r - x_f is x_f's excursion from it (Fig. 5(a)).
     """
     x = np.empty(n)
     nan = float("nan")
@@ -35,7 +36,7 @@ def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
         x[i] = y.x_f
         if rec is not None:
             t = plant.truth
-            rec.append(i, (0.0, nan, y.x_f, t.x_f, t.x_c, nan, -y.x_f, t.x_f - t.x_c, 0.0, 0.0, nan,
+            rec.append(i, (x_c0, nan, y.x_f, t.x_f, t.x_c, nan, x_c0 - y.x_f, t.x_f - t.x_c, 0.0, 0.0, nan,
                            1.0 if y.lock_f else 0.0, 1.0))
         y = plant.step(0.0, 0.0)
     return x

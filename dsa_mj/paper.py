@@ -8,6 +8,9 @@ simulation is held to (DESIGN section 6) beside the checks that apply them.
 
 from __future__ import annotations
 
+# -- Sec. 2: the setup -------------------------------------------------------------------------
+FINE_STROKE_M = 1e-3  # "the actuation range of the fine actuator is limited to approximately +-1 mm"
+
 # -- Sec. 3.2, Fig. 4, Table 1: the identified plant -------------------------------------------
 #: Table 1: the parameters fitted to the measured frequency responses
 TABLE1: dict[str, float] = {"k_N_per_m": 42.0, "c_N_s_per_m": 3.5e-2, "K_af_N_per_V": 2.59e-2,

@@ -7,6 +7,7 @@
     quantity(0.9661, "percent")           -> "96.6 %"      (a ratio shown in percent)
     value_range([12e-9, 33e-9], "error")  -> "12-33 nm"    (a spread over seeds, one prefix)
     axis_scale("error")                   -> (1e9, "nm")   (fixed display unit: plots, table columns)
+    psd_scale("error")                    -> (1e18, "nm^2/Hz")  (a power spectral density of it)
 
 A *kind* says which prefixes people expect for a quantity (:data:`KINDS`): position errors in nm
 (um beyond 1000 nm), x_f - x_c in um or mm, positions in mm, times in ms (us, s at the ends),
@@ -187,3 +188,9 @@ def axis_scale(kind: str | Kind) -> tuple[float, str]:
     """(factor, unit) of the kind's fixed display unit: value x factor is in that unit."""
     k = _kind(kind)
     return k.scale * 10.0 ** -EXPONENTS[k.axis], f"{k.axis}{k.unit}"
+
+
+def psd_scale(kind: str | Kind) -> tuple[float, str]:
+    """(factor, unit) of a power spectral density of the kind: the square of its display unit per Hz."""
+    factor, unit = axis_scale(kind)
+    return factor * factor, f"{unit}^2/Hz"

@@ -18,8 +18,11 @@ import matplotlib.pyplot as plt
 from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
+from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr3
+from dsa_mj.units import axis_scale
 from experiments.common import Check, Result, RunContext, main_for
+from experiments.plotting import plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -87,28 +90,25 @@ def run(ctx: RunContext) -> Result:
 
 
 def _figure(ctx: RunContext, runs: dict[str, LoopResult], traj: Trajectory) -> None:
+    """Fig. 13: (a) r, (b)(c) r - x_f at the paper's +-100 nm (wider if a run exceeds it), (d) x_f -
+    x_c against the +-1 mm stroke."""
     fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
     smc = runs["smc"]
-    axes[0].plot(smc.t, smc["r"] * 1e3, "k-")
-    axes[0].set_ylabel("r (mm)")
+    plot_signal(axes[0], smc.t, smc["r"], "position", "r", "k-")
     axes[0].set_title(f"Fig. 13: {traj.name}, 100 mm minimum jerk in {traj.duration_s:g} s")
     for ax, (name, res) in zip(axes[1:3], runs.items(), strict=True):
-        ax.plot(res.t, res["e"] * 1e9, "b-" if name == "smc" else "r-", lw=0.5)
-        ax.axhline(paper.TR3_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
-        ax.axhline(-paper.TR3_ERROR_BOUND_M * 1e9, color="k", ls=":", lw=0.8)
-        ax.set_ylabel("r - x_f (nm)")
+        plot_signal(ax, res.t, res["e"], "error", "r - x_f", "b-" if name == "smc" else "r-", lw=0.5,
+                    range_m=FIG13_ERROR_RANGE_M, clip=False, bands_m=(paper.TR3_ERROR_BOUND_M,))
         ax.set_title(f"({'bc'[list(runs).index(name)]}) {LABELS[name]}", fontsize=9)
     for name, res in runs.items():
-        axes[3].plot(res.t, res["rel"] * 1e3, "b-" if name == "smc" else "r--", label=LABELS[name])
-    stroke_mm = ctx.params.fine.stroke_m * 1e3
-    axes[3].axhline(stroke_mm, color="k", ls=":", lw=0.8)
-    axes[3].axhline(-stroke_mm, color="k", ls=":", lw=0.8, label="fine stroke")
-    axes[3].set_ylabel("x_f - x_c (mm)")
+        plot_signal(axes[3], res.t, res["rel"], "relative", "x_f - x_c", "b-" if name == "smc" else "r--",
+                    label=LABELS[name], range_m=STROKE_RANGE_M, clip=False)
+    stroke = ctx.params.fine.stroke_m * axis_scale("relative")[0]
+    axes[3].axhline(stroke, color="k", ls=":", lw=0.8)
+    axes[3].axhline(-stroke, color="k", ls=":", lw=0.8, label="fine stroke")
     axes[3].set_title("(d) relative distance, two interferometers", fontsize=9)
     axes[3].legend(fontsize=8)
-    axes[3].set_xlabel("time (s)")
-    for ax in axes:
-        ax.grid(alpha=0.3)
+    set_time_axis(axes[3])
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig13_control_comparison.png", dpi=110)
     plt.close(fig)

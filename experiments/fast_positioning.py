@@ -25,9 +25,11 @@ from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
-from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M
+from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIMATE_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
+from dsa_mj.units import psd_scale
 from experiments.common import Check, Result, RunContext, main_for
+from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -140,7 +142,7 @@ def run(ctx: RunContext) -> Result:
             psds[name] = error_psd(runs[name])
             if psds[name] is not None:
                 run_rec.log_series("psd", *psds[name], names=("r_minus_x_f",), x_label="f", x_unit="Hz",
-                                   y_unit="m^2/Hz")
+                                   y_unit="m^2/Hz", y_display=psd_scale("error"))
     K_ac = ctx.params.coarse.K_ac_N_per_V
     sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
     sim["open_loop_half_range_m"] = _open_loop_half_range(ctx, trajs["tr1"].end_m)
@@ -247,35 +249,26 @@ def _table2_text(sim: dict) -> str:
     return "\n".join(rows)
 
 
-def _style(ax, ylabel: str) -> None:
-    ax.set_ylabel(ylabel, fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.tick_params(labelsize=7)
-
-
 def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
-    zooms_m = (4 * ERROR_ZOOM_M, ERROR_ZOOM_M, ERROR_FINE_ZOOM_M)
-    fig, axes = plt.subplots(7, 2, figsize=(11, 15), sharex=True)
-    letters = "abcdefghijklmn"
-    stroke_mm = ctx.params.fine.stroke_m * 1e3
+    """Fig. 14 as the paper lays it out: Tr1 left, Tr2 right; (a)(b) r, (c)(d) r - x_f, (e)-(h) r -
+    x_f magnified (Table 2's bands; the static precision), (i)(j) x_f - x_c on the stroke, (k)(l) u_c."""
+    fig, axes = plt.subplots(6, 2, figsize=(11, 13), sharex=True)
+    letters = "abcdefghijkl"
     for col, name in enumerate(trajs):
         res, traj = runs[name], trajs[name]
-        t = res.t
-        rows = [(res["r"] * 1e3, "r (mm)"), (res["e"] * 1e6, "r - x_f (um)")]
-        rows += [(res["e"] * 1e9, "r - x_f (nm)") for _ in zooms_m]
-        rows += [(res["rel"] * 1e3, "x_f - x_c (mm)"), (res["u_c"], "u_c (V)")]
-        for row, (y, label) in enumerate(rows):
-            ax = axes[row, col]
-            ax.plot(t, y, "b-" if name == "tr1" else "r-", lw=0.5)
-            _style(ax, label)
-            ax.set_title(f"({letters[2 * row + col]}) {traj.name}", fontsize=8)
-        for row, z in enumerate(zooms_m, start=2):
-            axes[row, col].set_ylim(-z * 1e9, z * 1e9)
-        for band in BANDS_M.values():
-            for sign in (1, -1):
-                axes[3, col].axhline(sign * band * 1e9, color="k", ls=":", lw=0.6)
-        axes[5, col].set_ylim(-stroke_mm, stroke_mm)
-        axes[6, col].set_xlabel("time (s)")
+        t, style = res.t, ("b-" if name == "tr1" else "r-")
+        plot_signal(axes[0, col], t, res["r"], "position", "r", "k-")
+        plot_signal(axes[1, col], t, res["e"], "error", "r - x_f", style, lw=0.5)
+        plot_signal(axes[2, col], t, res["e"], "error", "r - x_f", style, lw=0.5,
+                    range_m=FIG14_ERROR_RANGE_M, bands_m=tuple(BANDS_M.values()))
+        plot_signal(axes[3, col], t, res["e"], "error", "r - x_f", style, lw=0.5,
+                    range_m=FIG14_STATIC_RANGE_M)
+        plot_signal(axes[4, col], t, res["rel"], "relative", "x_f - x_c", style, lw=0.5,
+                    range_m=STROKE_RANGE_M, clip=False)
+        plot_signal(axes[5, col], t, res["u_c"], "voltage", "u_c", style, lw=0.5)
+        for row in range(6):
+            axes[row, col].set_title(f"({letters[2 * row + col]}) {traj.name}", fontsize=8)
+        set_time_axis(axes[5, col])
     fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)")
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig14_fast_positioning.png", dpi=100)
@@ -287,17 +280,15 @@ def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
     letters = "abcdef"
     for col, name in enumerate(trajs):
         res = runs[name]
-        err_um = (res["xhat_c"] - res["x_c"]) * 1e6
-        axes[0, col].plot(res.t, res["x_c"] * 1e3, "k-", label="x_c (interferometer)")
-        axes[0, col].plot(res.t, res["xhat_c"] * 1e3, "b--", label="xhat_c (Kalman)")
+        err = res["xhat_c"] - res["x_c"]
+        top = axes[0, col]
+        plot_signal(top, res.t, res["x_c"], "position", "position", "k-", label="x_c (interferometer)")
+        plot_signal(top, res.t, res["xhat_c"], "position", "position", "b--", label="xhat_c (Kalman)")
         axes[0, col].legend(fontsize=7)
-        _style(axes[0, col], "position (mm)")
-        axes[1, col].plot(res.t, err_um, "b-", lw=0.5)
-        _style(axes[1, col], "xhat_c - x_c (um)")
-        axes[2, col].plot(res.t, err_um, "b-", lw=0.5)
-        axes[2, col].set_ylim(-ESTIMATE_ZOOM_M * 1e6, ESTIMATE_ZOOM_M * 1e6)
-        _style(axes[2, col], "xhat_c - x_c (um)")
-        axes[2, col].set_xlabel("time (s)")
+        plot_signal(axes[1, col], res.t, err, "relative", "xhat_c - x_c", "b-", lw=0.5)
+        plot_signal(axes[2, col], res.t, err, "relative", "xhat_c - x_c", "b-", lw=0.5,
+                    range_m=FIG15_ESTIMATE_RANGE_M)
+        set_time_axis(axes[2, col])
         for row in range(3):
             axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}", fontsize=8)
     fig.suptitle("Fig. 15: Kalman estimate of the coarse position")
@@ -311,16 +302,14 @@ def _fig16(ctx: RunContext, psds: dict[str, tuple[np.ndarray, np.ndarray] | None
     styles = {"tr1": ("b-", "Tr1 (linear acceleration)"), "tr2": ("r--", "Tr2 (minimum jerk)")}
     for name, p in psds.items():
         if p is not None:
-            ax.loglog(p[0][1:], p[1][1:], styles[name][0], label=styles[name][1])
+            style, label = styles[name]
+            plot_psd(ax, p[0][1:], p[1][1:], "error", "PSD of r - x_f", style, label=label)
     ax.axvline(HIGH_BAND_HZ, color="k", ls=":", lw=0.8)
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("PSD of r - x_f (m$^2$/Hz)")
     ax.set_title(f"Fig. 16: PSD of r - x_f, {PSD_WINDOW_S[0]:g}-{PSD_WINDOW_S[1]:g} s")
     if any(p is not None for p in psds.values()):
         ax.legend()
     else:
         ax.text(0.5, 0.5, "record too short for the PSD window", ha="center", transform=ax.transAxes)
-    ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig16_error_psd.png", dpi=110)
     plt.close(fig)

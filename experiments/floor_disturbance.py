@@ -16,7 +16,9 @@ import numpy as np
 
 from dsa_mj import metrics, paper
 from dsa_mj.identify import record_open_loop
+from dsa_mj.units import psd_scale
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -39,7 +41,8 @@ def run(ctx: RunContext) -> Result:
         x_f = record_open_loop(plant, round(duration * plant.fs), MID_TRAVEL_M, rec)
         x = x_f - x_f.mean()
         f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
-        rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
+        rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz",
+                       y_display=psd_scale("error"))
     pp = metrics.peak_to_peak(x)
     half_range = 0.5 * pp
     fraction = metrics.power_fraction_below(x, plant.fs, paper.OPEN_LOOP_BAND_HZ, nperseg=min(len(x), 16384))
@@ -65,17 +68,12 @@ def run(ctx: RunContext) -> Result:
 def _figure(ctx: RunContext, x: np.ndarray, fs: float, f: np.ndarray, P: np.ndarray) -> None:
     t = np.arange(len(x)) / fs
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6))
-    a.plot(t, x * 1e9, "b-", lw=0.6)
-    a.set_xlabel("time (s)")
-    a.set_ylabel("x_f (nm)")
+    plot_signal(a, t, x, "error", "x_f - mean", "b-", lw=0.6)
+    set_time_axis(a)
     a.set_title("Fig. 5: x_f with both actuators off")
-    a.grid(alpha=0.3)
-    b.loglog(f[1:], P[1:], "b-")
+    plot_psd(b, f[1:], P[1:], "error", "PSD of x_f", "b-")
     b.axvline(paper.OPEN_LOOP_BAND_HZ, color="r", ls="--", label="80 Hz")
-    b.set_xlabel("frequency (Hz)")
-    b.set_ylabel("PSD of x_f (m$^2$/Hz)")
     b.legend()
-    b.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig5_floor_disturbance.png", dpi=110)
     plt.close(fig)

@@ -18,6 +18,7 @@ import numpy as np
 
 from dsa_mj import paper
 from dsa_mj.identify import breakaway_force
+from dsa_mj.units import axis_scale
 from experiments.common import Check, Result, RunContext, main_for, within_rel
 from experiments.registry import SUITE, Experiment, Row
 
@@ -69,7 +70,8 @@ def run(ctx: RunContext) -> Result:
         rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
                        x_unit="N", y_unit="-")
         rec.log_series("breakaway_map", positions, np.column_stack((measured, mapped)),
-                       ("measured", "map"), x_label="x_c", x_unit="m", y_unit="N")
+                       ("measured", "map"), x_label="x_c", x_unit="m", y_unit="N",
+                       x_display=axis_scale("position"))
     sim = dict(stats)
     sim["gauge_error_vs_map_max_rel"] = float(np.max(np.abs(rel_err)))
     sim["gauge_error_vs_map_mean_rel"] = float(np.mean(rel_err))
@@ -84,12 +86,13 @@ def run(ctx: RunContext) -> Result:
 def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray) -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     a.hist(measured, bins=np.arange(5.0, 45.0, 2.5), color="tab:blue", edgecolor="k")
-    a.set_xlabel("breakaway friction (N)")
+    a.set_xlabel("breakaway friction [N]")
     a.set_ylabel("count")
     a.set_title(f"Fig. 6: {len(measured)} push tests")
-    b.plot(positions * 1e3, measured, "b.-", lw=0.5)
-    b.set_xlabel("carriage position x_c (mm)")
-    b.set_ylabel("breakaway friction (N)")
+    scale, unit = axis_scale("position")
+    b.plot(positions * scale, measured, "b.-", lw=0.5)
+    b.set_xlabel(f"carriage position x_c [{unit}]")
+    b.set_ylabel("breakaway friction [N]")
     b.set_title("friction map along the rail (seeded)")
     for ax in (a, b):
         ax.grid(alpha=0.3)

@@ -16,6 +16,15 @@ from dsa_mj.record import Recorder, read_events, read_recording
 from dsa_mj.trajectory import tr2
 
 RIG = RigParams.default()
+# the recording holds display units (nm, um, mm: SI x an exact power of ten); read back in SI it is
+# the result to the rounding of that multiplication and the division back (tests/test_record.py)
+ROUND_TRIP_REL = 1e-15
+
+
+def assert_recorded(data: dict, prefix: str, res) -> None:
+    for name in SIGNALS:
+        np.testing.assert_allclose(data[f"{prefix}/{name}"], res[name], rtol=ROUND_TRIP_REL, atol=0,
+                                   equal_nan=True, err_msg=name)
 
 
 class FailingController:
@@ -42,8 +51,7 @@ def test_recording_equals_the_result_across_blocks(tmp_path, monkeypatch):
                        LoopLimits.from_rig(RIG), recorder=rec.run("tr2"))
     data = read_recording(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(data["tr2/tick"], np.arange(res.ticks))
-    for name in SIGNALS:
-        np.testing.assert_array_equal(data[f"tr2/{name}"], res[name], err_msg=name)
+    assert_recorded(data, "tr2", res)
 
 
 def test_a_run_that_raises_keeps_every_tick_and_the_fault(tmp_path, monkeypatch):
@@ -73,5 +81,4 @@ def test_an_interrupted_compiled_run_records_every_tick_it_kept(tmp_path, monkey
     assert res.reason is loop.StopReason.INTERRUPTED and res.ticks == 3 * 200
     data = read_recording(tmp_path / "recording.rrd")
     np.testing.assert_array_equal(data["tr2/tick"], np.arange(res.ticks))
-    for name in SIGNALS:
-        np.testing.assert_array_equal(data[f"tr2/{name}"], res[name], err_msg=name)
+    assert_recorded(data, "tr2", res)

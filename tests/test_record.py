@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from fractions import Fraction
 
@@ -37,6 +38,16 @@ def expected_ns(ticks, fs: float) -> np.ndarray:
     return np.array([round(Fraction(int(t)) * 10**9 / f) for t in ticks], dtype=np.int64)
 
 
+# read-back of a value v recorded as v x scale (scale 1e9, 1e6, 1e3: exact floats): one
+# multiplication and one division, each rounded to half an ulp
+ROUND_TRIP_REL = 1e-15
+
+
+def assert_si(got, want, err_msg=""):
+    """The read-back SI values equal what was appended, to the rounding of the display scale."""
+    np.testing.assert_allclose(got, want, rtol=ROUND_TRIP_REL, atol=0, equal_nan=True, err_msg=err_msg)
+
+
 def make(tmp_path, **kw) -> Recorder:
     kw.setdefault("experiment", "fine_loop")
     kw.setdefault("fs", FS)
@@ -55,6 +66,20 @@ def entity_values(path, entity: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(ticks)[order], np.array(values)[order]
 
 
+def view_ranges(path) -> dict[str, tuple[float, float] | None]:
+    """{view name: its fixed y range, None if auto-ranged}, read from the embedded blueprint."""
+    reader = rr.chunk.RrdReader(path)
+    names, ranges = {}, {}
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names[str(chunk.entity_path)] = rb.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "ScalarAxis:range" in rb.schema.names:
+            lo, hi = rb.column("ScalarAxis:range").to_pylist()[-1][0]
+            ranges[str(chunk.entity_path).rsplit("/", 1)[0]] = (lo, hi)
+    return {name: ranges.get(view) for view, name in names.items()}
+
+
 def test_round_trip_across_flushes_and_a_partial_block(tmp_path):
     block, start = 64, 5
     data = rows(3 * block + 17)
@@ -68,12 +93,43 @@ def test_round_trip_across_flushes_and_a_partial_block(tmp_path):
     np.testing.assert_array_equal(out["sim_time_ns"], expected_ns(ticks, FS))
     want = np.array(data)
     for j, name in enumerate(CHANNELS):
-        assert np.array_equal(out[name], want[:, j], equal_nan=True), name
-    # the derived Fig. 15 entity holds xhat_c - x_c for every tick
+        assert_si(out[name], want[:, j], name)
+    # the file holds display units: r - x_f in nm, x_f - x_c in um, positions in mm, volts as is
+    i_e, i_rel, i_r, i_u = (CHANNELS.index(c) for c in ("e", "rel", "r", "u_c"))
+    np.testing.assert_array_equal(entity_values(rec.path, "/signals/error")[1][:, 0], want[:, i_e] * 1e9)
+    np.testing.assert_array_equal(entity_values(rec.path, "/signals/relative")[1][:, 0], want[:, i_rel] * 1e6)
+    np.testing.assert_array_equal(entity_values(rec.path, "/signals/position")[1][:, 0], want[:, i_r] * 1e3)
+    np.testing.assert_array_equal(entity_values(rec.path, "/signals/inputs")[1][:, 1], want[:, i_u])
+    # the derived Fig. 15 entity holds xhat_c - x_c for every tick, in um
     t, v = entity_values(rec.path, "/signals/estimate_error")
     np.testing.assert_array_equal(t, ticks)
     i_hat, i_c = CHANNELS.index("xhat_c"), CHANNELS.index("x_c")
-    np.testing.assert_array_equal(v[:, 0], want[:, i_hat] - want[:, i_c])
+    np.testing.assert_array_equal(v[:, 0], (want[:, i_hat] - want[:, i_c]) * 1e6)
+
+
+def test_the_round_trip_error_is_within_the_bound_for_every_magnitude(tmp_path):
+    """Values over 40 decades through the nm scale come back within two roundings (2 x 2^-53 relative,
+    below ROUND_TRIP_REL), and some do round (hence a tolerance, not equality)."""
+    rng = np.random.default_rng(3)
+    v = rng.uniform(1, 10, 20000) * 10.0 ** rng.integers(-25, 15, 20000) * rng.choice([-1, 1], 20000)
+    with make(tmp_path, channels=("e",), flush_every=5000) as rec:
+        rec.append_block(0, v[:, None])
+    got = read_recording(rec.path)["e"]
+    assert np.max(np.abs(got - v) / np.abs(v)) <= 2 * 2.0**-53 < ROUND_TRIP_REL
+    assert not np.array_equal(got, v)
+
+
+def test_layout_document_names_each_channels_display_unit(tmp_path):
+    with make(tmp_path) as rec:
+        rec.append(0, rows(1)[0])
+    [doc] = [json.loads(c.to_record_batch().column("TextDocument:text").to_pylist()[-1][0])
+             for c in rr.chunk.RrdReader(rec.path).stream() if c.entity_path == "/meta/layout"]
+    assert doc["format"] == record.LAYOUT_FORMAT == 2
+    assert doc["units"]["e"] == "m" and doc["display"]["e"] == {"unit": "nm", "scale": 1e9}
+    assert doc["display"]["rel"] == {"unit": "um", "scale": 1e6}
+    assert doc["display"]["x_c"] == {"unit": "mm", "scale": 1e3}
+    assert doc["display"]["u_f"] == {"unit": "V", "scale": 1.0}
+    assert doc["derived_display"]["signals/estimate_error"] == {"unit": "um", "scale": 1e6}
 
 
 def test_time_is_integer_nanoseconds_when_fs_does_not_divide_1e9(tmp_path):
@@ -92,10 +148,16 @@ def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
     reader = rr.chunk.RrdReader(rec.path)
     assert len(reader.blueprints()) == 1
     views = record.read_blueprint_views(rec.path)
-    for name in ("Fig. 13(a) reference r [m] (SMC)", "Fig. 13(b) position error r - x_f [m] (SMC)",
-                 "Fig. 13(c) position error r - x_f [m] (lead-lag)",
-                 "Fig. 13(d) x_f - x_c (two interferometers) [m]"):
+    for name in ("Fig. 13(a) reference r [mm] (SMC)", "Fig. 13(b) position error r - x_f [nm] (SMC)",
+                 "Fig. 13(c) position error r - x_f [nm] (lead-lag)",
+                 "Fig. 13(b)(c) r - x_f, full range [nm]", "Fig. 13(d) x_f - x_c (two interferometers) [um]"):
         assert name in views
+    # the paper's ranges (Sec. 5.1: +-100 nm, the +-1 mm stroke), in the views' units; the full range auto
+    ranges = view_ranges(rec.path)
+    assert ranges["Fig. 13(b) position error r - x_f [nm] (SMC)"] == (-100.0, 100.0)
+    assert ranges["Fig. 13(c) position error r - x_f [nm] (lead-lag)"] == (-100.0, 100.0)
+    assert ranges["Fig. 13(d) x_f - x_c (two interferometers) [um]"] == (-1000.0, 1000.0)
+    assert ranges["Fig. 13(b)(c) r - x_f, full range [nm]"] is None
     # Fig. 13(a) shows only r of the position entity
     masks = []
     for chunk in reader.stream(store=reader.blueprints()[0]):
@@ -144,7 +206,7 @@ def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
         assert rec.blueprint == "fig13"
         rec.run("smc").append(0, rows(1)[0])
     legacy = record.read_blueprint_views(tmp_path / "legacy" / "run")
-    assert "Fig. 13(c) position error r - x_f [m] (lead-lag)" in legacy
+    assert "Fig. 13(c) position error r - x_f [nm] (lead-lag)" in legacy
     assert sorted(record.read_blueprint_views(tmp_path / "named" / "run")) == sorted(legacy)
     with make(tmp_path / "single", experiment="control_comparison", blueprint="fig6") as rec:
         assert rec.runs == ()
@@ -160,7 +222,22 @@ def test_fig14_blueprint_has_both_columns(tmp_path):
     views = record.read_blueprint_views(tmp_path / "run")
     for letter, run in zip("abcdefghijkl", ["Tr1", "Tr2"] * 6, strict=True):
         assert any(v.startswith(f"Fig. 14({letter})") and v.endswith(f"({run})") for v in views), letter
-    assert "Fig. 16 PSD of r - x_f, 1.1-1.8 s" in views
+    assert "Fig. 16 PSD of r - x_f, 1.1-1.8 s [nm^2/Hz]" in views
+    # the paper's panels (Secs. 5.2, 5.3): (c)(d) auto-ranged, (e)(f) Table 2's bands, (g)(h) the
+    # +-2.5 nm_pp precision, (i)(j) the +-1 mm stroke; Fig. 15(e)(f) the sub-um static estimate
+    ranges = view_ranges(tmp_path / "run" / "recording.rrd")
+    for run in ("Tr1", "Tr2"):
+        c, e, g, i = ("cegi" if run == "Tr1" else "dfhj")
+        assert ranges[f"Fig. 14({c}) r - x_f [nm] ({run})"] is None
+        assert ranges[f"Fig. 14({e}) r - x_f, magnified [nm] ({run})"] == (-40.0, 40.0)
+        assert ranges[f"Fig. 14({g}) r - x_f, magnified [nm] ({run})"] == (-5.0, 5.0)
+        assert ranges[f"Fig. 14({i}) x_f - x_c [um] ({run})"] == (-1000.0, 1000.0)
+        f15 = "e" if run == "Tr1" else "f"
+        assert ranges[f"Fig. 15({f15}) xhat_c - x_c, magnified [um] ({run})"] == (-2.0, 2.0)
+    # every time-series view names its unit
+    for name in views:
+        if name.startswith(("Fig. 14(", "Fig. 15(")):
+            assert re.search(r"\[(nm|um|mm|V)\]", name), name
 
 
 def test_recorder_calls_rerun_strictly_even_when_global_strict_is_off():
@@ -179,7 +256,7 @@ def test_interrupted_run_leaves_every_tick_and_the_fault(tmp_path, fault):
         raise fault
     out = read_recording(rec.path)
     np.testing.assert_array_equal(out["tick"], np.arange(k))
-    np.testing.assert_array_equal(out["e"], np.array(data)[:, CHANNELS.index("e")])
+    assert_si(out["e"], np.array(data)[:, CHANNELS.index("e")])
     last = read_events(rec.path)[-1]
     assert last.tick == k - 1
     assert last.text.startswith(type(fault).__name__)
@@ -248,7 +325,7 @@ def test_several_runs_in_one_recording(tmp_path):
         smc.log_event(5, "NaN", "ERROR")
     out = read_recording(rec.path)
     assert "tick" not in out  # the unused root run writes nothing
-    np.testing.assert_array_equal(out["smc/rel"], np.array(a)[:, CHANNELS.index("rel")])
+    assert_si(out["smc/rel"], np.array(a)[:, CHANNELS.index("rel")])
     np.testing.assert_array_equal(out["leadlag/tick"], np.arange(len(b)))
     assert [(e.run, e.tick) for e in read_events(rec.path)] == [("smc", 5)]
 
@@ -264,6 +341,23 @@ def test_series_round_trip(tmp_path):
     np.testing.assert_array_equal(out["series/psd/x"], f)
     np.testing.assert_array_equal(out["series/psd/tr2"], psd[:, 1])
     np.testing.assert_array_equal(out["series/breakaway/y"], counts)
+
+
+def test_series_shown_in_display_units_read_back_in_si(tmp_path):
+    f = np.linspace(1.0, 500.0, 33)
+    psd = 1e-20 * f**-1
+    x_c = np.array([0.01, 0.05, 0.09])
+    with make(tmp_path) as rec:
+        rec.log_series("psd", f, psd, names=("e",), x_unit="Hz", y_unit="m^2/Hz", y_display=(1e18, "nm^2/Hz"))
+        rec.log_series("breakaway_map", x_c, [20.0, 21.0, 19.0], x_label="x_c", x_unit="m",
+                       x_display=(1e3, "mm"))
+    out = read_recording(rec.path)
+    assert_si(out["series/psd/e"], psd)
+    np.testing.assert_array_equal(out["series/psd/x"], f)
+    assert_si(out["series/breakaway_map/x"], x_c)
+    raw = [c.to_record_batch().column("BarChart:values").to_pylist()[-1][0]["buffer"]
+           for c in rr.chunk.RrdReader(rec.path).stream() if c.entity_path == "/series/psd/e"]
+    np.testing.assert_array_equal(raw[0], psd * 1e18)  # shown in nm^2/Hz
 
 
 def test_metadata_is_stored_once(tmp_path):
@@ -293,7 +387,11 @@ def test_export_npz_and_csv_round_trip(tmp_path):
     table = np.genfromtxt(written[0], delimiter=",", names=True, comments="#")
     np.testing.assert_array_equal(table["tick"], np.arange(90))
     for j, name in enumerate(CHANNELS):
-        np.testing.assert_array_equal(table[name], np.array(data)[:, j])
+        np.testing.assert_array_equal(table[name], out[name])  # 17 digits: exactly what read_recording gives
+        assert_si(table[name], np.array(data)[:, j])  # in SI units
+    header = written[0].read_text().splitlines()[1:8]
+    assert any(line.startswith("# values in SI units") for line in header), header
+    assert "e [m]" in next(line for line in header if line.startswith("# units:"))
 
 
 @pytest.mark.parametrize("bad, error", [

@@ -22,28 +22,34 @@ integer tick: the ``tick`` sequence column and ``sim_time`` = tick / fs as integ
 Entity layout of one run (``prefix`` "" for a single run, e.g. "/smc" and "/leadlag" when one
 recording holds several runs, see :meth:`Recorder.run`)::
 
-    {prefix}/signals/position        r, r_c, x_f_meas, x_f, x_c, xhat_c   (m)
-    {prefix}/signals/error           e = r - x_f_meas                      (m)
-    {prefix}/signals/relative        rel = x_f - x_c                       (m)
+    {prefix}/signals/position        r, r_c, x_f_meas, x_f, x_c, xhat_c   (mm)
+    {prefix}/signals/error           e = r - x_f_meas                      (nm)
+    {prefix}/signals/relative        rel = x_f - x_c                       (um)
     {prefix}/signals/inputs          u_f, u_c                              (V)
     {prefix}/signals/smc             sigma                                 (S x_a, see CHANNEL_INFO)
-    {prefix}/signals/estimate_error  xhat_c - x_c (derived at flush)       (m)
+    {prefix}/signals/estimate_error  xhat_c - x_c (derived at flush)       (um)
     {prefix}/status                  lock_f, supervisor_ok                 (1 = true)
     {prefix}/events                  TextLog: faults ("end stop", "lock loss", "NaN", exceptions)
     {prefix}/series/NAME/COLUMN      BarChart of non-time arrays (PSD, histogram, FRF)
     {prefix}/meta/layout             JSON: channels, units, entities, series (what read-back uses)
     /meta/info                       Markdown: experiment, paper figure, seed, versions, parameters
 
+The recording holds the values in these display units (rerun cannot rescale an axis): SI x the
+channel's scale (:data:`CHANNEL_INFO`); :func:`read_recording` and :func:`export` give SI again.
+
 The series names the figure layouts expect are listed in :mod:`dsa_mj.record.blueprints`.
 This package never imports mujoco.
 """
 
 from dsa_mj.record.blueprints import (
-    ERROR_FINE_ZOOM_M,
-    ERROR_ZOOM_M,
-    ESTIMATE_ZOOM_M,
+    FIG13_ERROR_RANGE_M,
+    FIG14_ERROR_RANGE_M,
+    FIG14_STATIC_RANGE_M,
+    FIG15_ESTIMATE_RANGE_M,
     GENERIC,
     LAYOUTS,
+    PSD_UNIT,
+    STROKE_RANGE_M,
     Panels,
     blueprint,
 )
@@ -80,18 +86,21 @@ __all__ = [
     "CHANNELS",
     "CHANNEL_INFO",
     "DERIVED",
-    "ERROR_FINE_ZOOM_M",
-    "ERROR_ZOOM_M",
-    "ESTIMATE_ZOOM_M",
+    "FIG13_ERROR_RANGE_M",
+    "FIG14_ERROR_RANGE_M",
+    "FIG14_STATIC_RANGE_M",
+    "FIG15_ESTIMATE_RANGE_M",
     "GENERIC",
     "GROUPS",
     "LAYOUTS",
     "LAYOUT_FORMAT",
     "LEVELS",
     "MODES",
+    "PSD_UNIT",
     "RECORDING_NAME",
     "RUN_LABELS",
     "STEP_ENTITIES",
+    "STROKE_RANGE_M",
     "ChannelInfo",
     "Event",
     "Layout",

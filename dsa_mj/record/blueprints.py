@@ -9,6 +9,14 @@ prefixes. The experiments declare which layout and runs they use; this module kn
 experiment by name, except the deprecated :data:`LEGACY_EXPERIMENT_LAYOUTS` table behind
 :func:`blueprint_for`.
 
+Units and ranges: every time-series view shows its channels in their display units
+(:mod:`dsa_mj.record.channels`: r - x_f in nm, x_f - x_c in um, positions in mm, inputs in V),
+named in the view's title ("... r - x_f [nm]"); the y ranges of the paper's magnified panels are
+fixed (:data:`FIG13_ERROR_RANGE_M` ...; the constants are SI, converted to the view's unit here).
+A fixed range clips what exceeds it, so each one has an auto-ranged view of the same signal beside
+it in its figure: Fig. 14(c)(d) for (e)-(h), Fig. 15(c)(d) for (e)(f), an extra "full range" view
+for Fig. 13(b)(c). x_f - x_c cannot exceed the +-1 mm stroke (the loop stops at the end stop).
+
 Series names the layouts expect (experiments log them with
 :meth:`dsa_mj.record.writer.RunRecorder.log_series`): ``frf_uf_xf``, ``frf_uf_xc``,
 ``frf_uc_xf``, ``frf_uc_xc`` (Fig. 4 (a)-(d)); ``psd`` (Figs. 5, 16); ``breakaway`` (Fig. 6);
@@ -25,16 +33,33 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dsa_mj.record.channels import CHANNELS, Layout, normalise_prefix, run_label
+from dsa_mj import paper
+from dsa_mj.record.channels import (
+    CHANNELS,
+    ChannelInfo,
+    Layout,
+    channel_info,
+    derived_info,
+    normalise_prefix,
+    run_label,
+)
 
-# Magnified y ranges of the paper's panels, m (view settings only, the user can zoom out):
-# Fig. 14(e)(f) show the approach to Table 2's +-30 / +-10 nm bands, (g)(h) the +-2.5 nm pp static
-# error, Fig. 15(e)(f) the (sub-)micrometre static estimation error.
-ERROR_ZOOM_M = 50e-9
-ERROR_FINE_ZOOM_M = 5e-9
-ESTIMATE_ZOOM_M = 2e-6
+# Fixed y ranges (+-, m) of the paper's panels, from its text (view settings: the user can zoom out).
+#: Fig. 13(b)(c): r - x_f "less than +-100 nm even during motion" (Sec. 5.1)
+FIG13_ERROR_RANGE_M = paper.TR3_ERROR_BOUND_M
+#: Fig. 13(d), Fig. 14(i)(j): x_f - x_c against the fine stroke, "+-1 mm" (Secs. 2, 5.1, 5.2)
+STROKE_RANGE_M = paper.FINE_STROKE_M
+#: Fig. 14(e)(f): the convergence into Table 2's +-30 and +-10 nm bands (Sec. 5.3)
+FIG14_ERROR_RANGE_M = 40e-9
+#: Fig. 14(g)(h): the +-2.5 nm_pp static precision (Sec. 5.2)
+FIG14_STATIC_RANGE_M = 5e-9
+#: Fig. 15(e)(f): the "(sub) micrometer" estimation error at rest (Sec. 5.2)
+FIG15_ESTIMATE_RANGE_M = 2e-6
+#: the PSDs (Figs. 5, 16) are shown in nm^2/Hz
+PSD_UNIT = "nm^2/Hz"
 
 GENERIC = "generic"  #: the layout name of the generic layout (same as None)
+UNITLESS = ("", "-", "1")
 
 
 class Panels:
@@ -49,27 +74,47 @@ class Panels:
         """A view title, with the run's label for a named run."""
         return f"{text} ({self.run})" if self.run else text
 
+    def shown(self, entity: str, show: Sequence[str] | None = None) -> list[ChannelInfo]:
+        """How the channels a view of ``entity`` shows are displayed (none if it is not recorded)."""
+        if entity in self.layout.derived:
+            return [derived_info(entity)]
+        return [channel_info(c) for c in self.layout.entities.get(entity, ()) if show is None or c in show]
+
+    def unit(self, entity: str, show: Sequence[str] | None = None) -> str:
+        """The display unit of the shown channels, "-" if they differ."""
+        units = {i.display_unit for i in self.shown(entity, show)}
+        return units.pop() if len(units) == 1 else "-"
+
+    def axis(self, entity: str, show: Sequence[str] | None, range_m: float | None) -> rrb.ScalarAxis | None:
+        """The y axis +-range_m (SI) in the shown channels' display unit; None: auto-ranged."""
+        if not range_m:
+            return None
+        scales = {i.scale for i in self.shown(entity, show)} or {1.0}
+        if len(scales) != 1:
+            raise ValueError(f"{entity}: one y range for channels in different display units")
+        scale = scales.pop()
+        return rrb.ScalarAxis(range=(-range_m * scale, range_m * scale))
+
     def ts(self, entity: str, name: str, show: Sequence[str] | None = None,
-           zoom: float | None = None) -> rrb.TimeSeriesView:
-        """Time series of ``entity``; ``show``: only these of its channels; ``zoom``: y range +-zoom."""
+           range_m: float | None = None) -> rrb.TimeSeriesView:
+        """Time series of ``entity`` titled "name [unit]"; ``show``: only these of its channels;
+        ``range_m``: y range +-range_m (SI), shown in the display unit."""
         origin = f"{self.p}/{entity}"
         overrides = None
         if show is not None:
             mask = self.layout.visible_mask(entity, show)
             if mask is not None and not all(mask):
                 overrides = {origin: rr.SeriesLines.from_fields(visible_series=mask).visualizer()}
-        axis = rrb.ScalarAxis(range=(-zoom, zoom)) if zoom else None
-        return rrb.TimeSeriesView(origin=origin, name=self.title(name), overrides=overrides, axis_y=axis)
+        return rrb.TimeSeriesView(origin=origin, name=self.title(with_unit(name, self.unit(entity, show))),
+                                  overrides=overrides, axis_y=self.axis(entity, show, range_m))
 
     def bars(self, series: str, name: str) -> rrb.BarChartView:
         """Bar chart of the series ``series`` (logged with ``log_series``)."""
         return rrb.BarChartView(origin=f"{self.p}/series/{series}", name=self.title(name))
 
     def signals(self) -> rrb.Vertical:
-        """Every time signal of the run, one panel per entity."""
-        views = [self.ts(e, f"{e.split('/')[-1]} [{self.layout.entity_unit(e)}]")
-                 for e in self.layout.entities]
-        views += [self.ts(e, f"{e.split('/')[-1]} [m]") for e in self.layout.derived]
+        """Every time signal of the run, one panel per entity, auto-ranged."""
+        views = [self.ts(e, e.split("/")[-1]) for e in (*self.layout.entities, *self.layout.derived)]
         return rrb.Vertical(*views, name=self.title("signals"))
 
 
@@ -78,20 +123,36 @@ def _info(prefixes: Sequence[str]) -> rrb.Horizontal:
     return rrb.Horizontal(rrb.TextDocumentView(origin="/meta/info", name="run info"), events, name="info")
 
 
+def with_unit(name: str, unit: str) -> str:
+    """"name [unit]", or the name alone for a unitless signal."""
+    return name if unit in UNITLESS else f"{name} [{unit}]"
+
+
+def _together(panels: list[Panels], entity: str, name: str,
+              range_m: float | None = None) -> rrb.TimeSeriesView:
+    """One view of ``entity`` of every run (each line named by its run)."""
+    first = panels[0]
+    return rrb.TimeSeriesView(origin="/", contents=[f"{p.p}/{entity}" for p in panels],
+                              name=with_unit(name, first.unit(entity)),
+                              axis_y=first.axis(entity, None, range_m))
+
+
 # --------------------------------------------------------------------------------------------
 # Several runs side by side
 # --------------------------------------------------------------------------------------------
 
 
 def fig13(panels: list[Panels]) -> list[Any]:
-    """Fig. 13: reference, the error of each run side by side, x_f - x_c of all runs."""
+    """Fig. 13: (a) reference, (b)(c) the error of each run side by side at the paper's +-100 nm
+    (and both runs auto-ranged below), (d) x_f - x_c of all runs against the +-1 mm stroke."""
     a = panels[0]
-    err = [p.ts("signals/error", f"Fig. 13({'bc'[i] if i < 2 else '-'}) position error r - x_f [m]")
-           for i, p in enumerate(panels)]
-    rel = rrb.TimeSeriesView(origin="/", contents=[f"{p.p}/signals/relative" for p in panels],
-                             name="Fig. 13(d) x_f - x_c (two interferometers) [m]")
-    fig = rrb.Vertical(a.ts("signals/position", "Fig. 13(a) reference r [m]", show=("r",)),
-                       rrb.Horizontal(*err), rel, name="Fig. 13")
+    err = [p.ts("signals/error", f"Fig. 13({'bc'[i] if i < 2 else '-'}) position error r - x_f",
+                range_m=FIG13_ERROR_RANGE_M) for i, p in enumerate(panels)]
+    full = _together(panels, "signals/error", "Fig. 13(b)(c) r - x_f, full range")
+    rel = _together(panels, "signals/relative", "Fig. 13(d) x_f - x_c (two interferometers)",
+                    range_m=STROKE_RANGE_M)
+    fig = rrb.Vertical(a.ts("signals/position", "Fig. 13(a) reference r", show=("r",)),
+                       rrb.Horizontal(*err), full, rel, name="Fig. 13")
     return [fig]
 
 
@@ -106,21 +167,21 @@ def fig14_16(panels: list[Panels]) -> list[Any]:
     cols14, cols15 = [], []
     for c, p in enumerate(panels):
         cols14.append(rrb.Vertical(
-            p.ts("signals/position", f"{tag(14, 0, c)} reference r [m]", show=("r",)),
-            p.ts("signals/error", f"{tag(14, 1, c)} r - x_f [m]"),
-            p.ts("signals/error", f"{tag(14, 2, c)} r - x_f, magnified [m]", zoom=ERROR_ZOOM_M),
-            p.ts("signals/error", f"{tag(14, 3, c)} r - x_f, magnified [m]", zoom=ERROR_FINE_ZOOM_M),
-            p.ts("signals/relative", f"{tag(14, 4, c)} x_f - x_c [m]"),
-            p.ts("signals/inputs", f"{tag(14, 5, c)} coarse input u_c [V]", show=("u_c",)),
+            p.ts("signals/position", f"{tag(14, 0, c)} reference r", show=("r",)),
+            p.ts("signals/error", f"{tag(14, 1, c)} r - x_f"),
+            p.ts("signals/error", f"{tag(14, 2, c)} r - x_f, magnified", range_m=FIG14_ERROR_RANGE_M),
+            p.ts("signals/error", f"{tag(14, 3, c)} r - x_f, magnified", range_m=FIG14_STATIC_RANGE_M),
+            p.ts("signals/relative", f"{tag(14, 4, c)} x_f - x_c", range_m=STROKE_RANGE_M),
+            p.ts("signals/inputs", f"{tag(14, 5, c)} coarse input u_c", show=("u_c",)),
             name=p.run or "run"))
         cols15.append(rrb.Vertical(
-            p.ts("signals/position", f"{tag(15, 0, c)} xhat_c and x_c [m]", show=("x_c", "xhat_c")),
-            p.ts("signals/estimate_error", f"{tag(15, 1, c)} xhat_c - x_c [m]"),
-            p.ts("signals/estimate_error", f"{tag(15, 2, c)} xhat_c - x_c, magnified [m]",
-                 zoom=ESTIMATE_ZOOM_M),
+            p.ts("signals/position", f"{tag(15, 0, c)} xhat_c and x_c", show=("x_c", "xhat_c")),
+            p.ts("signals/estimate_error", f"{tag(15, 1, c)} xhat_c - x_c"),
+            p.ts("signals/estimate_error", f"{tag(15, 2, c)} xhat_c - x_c, magnified",
+                 range_m=FIG15_ESTIMATE_RANGE_M),
             name=p.run or "run"))
     psd = rrb.BarChartView(origin="/", contents=[f"{p.p}/series/psd/**" for p in panels],
-                           name="Fig. 16 PSD of r - x_f, 1.1-1.8 s")
+                           name=f"Fig. 16 PSD of r - x_f, 1.1-1.8 s [{PSD_UNIT}]")
     return [rrb.Horizontal(*cols14, name="Fig. 14"), rrb.Horizontal(*cols15, name="Fig. 15"), psd]
 
 
@@ -139,8 +200,9 @@ def fig4(p: Panels) -> list[Any]:
 
 def fig5(p: Panels) -> list[Any]:
     """Fig. 5: x_f with the actuators off and its PSD."""
-    x_f = p.ts("signals/position", "Fig. 5(a) x_f, actuators off [m]", show=("x_f_meas", "x_f"))
-    return [rrb.Vertical(x_f, p.bars("psd", "Fig. 5(b) PSD of x_f"), name="Fig. 5"), p.signals()]
+    x_f = p.ts("signals/error", "Fig. 5(a) x_f about its rest position r, actuators off: r - x_f")
+    psd = p.bars("psd", f"Fig. 5(b) PSD of x_f [{PSD_UNIT}]")
+    return [rrb.Vertical(x_f, psd, name="Fig. 5"), p.signals()]
 
 
 def fig6(p: Panels) -> list[Any]:
@@ -153,8 +215,8 @@ def fig7_8(p: Panels) -> list[Any]:
     return [rrb.Horizontal(p.bars("open_loop", "Fig. 7 open loop of the fine actuation"),
                            p.bars("sensitivity", "Fig. 8 sensitivity of the fine actuation"),
                            name="Figs. 7, 8"),
-            rrb.Vertical(p.ts("signals/error", "position error r - x_f [m]"),
-                         p.ts("signals/inputs", "fine input u_f [V]", show=("u_f",)), name="time domain"),
+            rrb.Vertical(p.ts("signals/error", "position error r - x_f"),
+                         p.ts("signals/inputs", "fine input u_f", show=("u_f",)), name="time domain"),
             p.signals()]
 
 
@@ -162,9 +224,9 @@ def fig10_11(p: Panels) -> list[Any]:
     """Figs. 10, 11: response in the sliding mode and the switching law, with r_c, x_c, sigma, u_c."""
     return [rrb.Horizontal(p.bars("sliding_response", "Fig. 10 response in the sliding mode"),
                            p.bars("switching", "Fig. 11 switching control u_sw(sigma)"), name="Figs. 10, 11"),
-            rrb.Vertical(p.ts("signals/position", "r_c and x_c [m]", show=("r_c", "x_c")),
+            rrb.Vertical(p.ts("signals/position", "r_c and x_c", show=("r_c", "x_c")),
                          p.ts("signals/smc", "sliding variable sigma"),
-                         p.ts("signals/inputs", "coarse input u_c [V]", show=("u_c",)), name="time domain"),
+                         p.ts("signals/inputs", "coarse input u_c", show=("u_c",)), name="time domain"),
             p.signals()]
 
 

@@ -5,6 +5,15 @@
 The file-format constants (the recording's file name, the layout document's format number) live
 here too, so that the writer and the reader agree on them. See :mod:`dsa_mj.record` for the
 entity layout of one run.
+
+Display units, declared once here: each channel has a *kind* of :mod:`dsa_mj.units` (errors in
+nm, x_f - x_c in um, positions in mm, voltages in V) and so a display unit and a scale
+(:attr:`ChannelInfo.display_unit`, :attr:`ChannelInfo.scale`: SI value x scale = displayed
+value). The rerun viewer (0.41) cannot rescale an axis, so the recording holds the displayed
+values: the writer multiplies by the scale when it sends a block, the layout document stores each
+channel's unit and scale, and the reader divides by it, so :func:`dsa_mj.record.read_recording`
+and ``dsa-mj export`` give SI values again (to the rounding of one multiplication and one
+division: within 2.3e-16 relative; ticks and times exact).
 """
 
 from __future__ import annotations
@@ -16,36 +25,61 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsa_mj.loop import SIGNALS
+from dsa_mj.units import axis_scale
 
 RECORDING_NAME = "recording.rrd"  #: the recording's file name in a run folder
-MODES = ("save", "spawn", "off")  #: recorder modes (``--rerun``)
+MODES = ("save", "spawn", "web", "off")  #: recorder modes (``--rerun``)
 LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")  #: event log levels
-LAYOUT_FORMAT = 1  #: version of the ``meta/layout`` document
+LAYOUT_FORMAT = 2  #: version of the ``meta/layout`` document (2: display units and scales)
+READABLE_FORMATS = (1, 2)  #: layout formats the reader reads (1: SI values, no scales)
 APPLICATION_PREFIX = "dsa-mj"  #: rerun application id: "dsa-mj-EXPERIMENT"
 
 
 @dataclass(frozen=True)
 class ChannelInfo:
-    """How a channel is shown and what it means."""
+    """How a channel is shown and what it means.
+
+    unit: its SI unit (what the code and the exports hold). kind: a kind of :mod:`dsa_mj.units`
+    ("error", "relative", "position", "voltage") that fixes the display unit, or None to show the
+    SI value as is.
+    """
 
     unit: str
     label: str
     doc: str
+    kind: str | None = None
+
+    @property
+    def scale(self) -> float:
+        """SI value x scale = the value shown (and recorded), e.g. 1e9 for nm."""
+        return axis_scale(self.kind)[0] if self.kind else 1.0
+
+    @property
+    def display_unit(self) -> str:
+        """The unit shown (and recorded), e.g. "nm"."""
+        return axis_scale(self.kind)[1] if self.kind else self.unit
+
+    @property
+    def title(self) -> str:
+        """'label [display unit]', e.g. "r - x_f [nm]"."""
+        return f"{self.label} [{self.display_unit}]"
 
 
 CHANNELS = SIGNALS  # what the 20 kHz loop produces per tick (dsa_mj.loop), in its order
 
 CHANNEL_INFO: dict[str, ChannelInfo] = {
-    "r": ChannelInfo("m", "r", "reference of the DSA position"),
-    "r_c": ChannelInfo("m", "r_c", "coarse reference, Sec. 4.4"),
-    "x_f_meas": ChannelInfo("m", "x_f (interferometer)", "control interferometer reading of x_f, Sec. 2"),
-    "x_f": ChannelInfo("m", "x_f (true)", "true fine position (simulation truth)"),
-    "x_c": ChannelInfo("m", "x_c", "coarse position, evaluation interferometer"),
-    "xhat_c": ChannelInfo("m", "xhat_c", "Kalman estimate of x_c, Sec. 4.1"),
-    "e": ChannelInfo("m", "r - x_f", "DSA position error, measured"),
-    "rel": ChannelInfo("m", "x_f - x_c", "relative distance between the actuators (two interferometers)"),
-    "u_f": ChannelInfo("V", "u_f", "fine input held over the tick"),
-    "u_c": ChannelInfo("V", "u_c", "coarse input held over the tick"),
+    "r": ChannelInfo("m", "r", "reference of the DSA position", "position"),
+    "r_c": ChannelInfo("m", "r_c", "coarse reference, Sec. 4.4", "position"),
+    "x_f_meas": ChannelInfo("m", "x_f (interferometer)", "control interferometer reading of x_f, Sec. 2",
+                            "position"),
+    "x_f": ChannelInfo("m", "x_f (true)", "true fine position (simulation truth)", "position"),
+    "x_c": ChannelInfo("m", "x_c", "coarse position, evaluation interferometer", "position"),
+    "xhat_c": ChannelInfo("m", "xhat_c", "Kalman estimate of x_c, Sec. 4.1", "position"),
+    "e": ChannelInfo("m", "r - x_f", "DSA position error, measured", "error"),
+    "rel": ChannelInfo("m", "x_f - x_c", "relative distance between the actuators (two interferometers)",
+                       "relative"),
+    "u_f": ChannelInfo("V", "u_f", "fine input held over the tick", "voltage"),
+    "u_c": ChannelInfo("V", "u_c", "coarse input held over the tick", "voltage"),
     "sigma": ChannelInfo("-", "sigma", "sliding variable S x_a of (19); k_sw2 sigma is in V, (24)"),
     "lock_f": ChannelInfo("1", "lock_f", "control interferometer locked (1) or lost (0)"),
     "supervisor_ok": ChannelInfo("1", "supervisor_ok", "safety supervisor not tripped (1)"),
@@ -62,6 +96,11 @@ GROUPS: dict[str, tuple[str, ...]] = {
 }
 # Derived entities: the difference a - b of two channels, computed at flush (Fig. 15(c)-(f)).
 DERIVED: dict[str, tuple[str, str]] = {"signals/estimate_error": ("xhat_c", "x_c")}
+#: how each derived entity is shown (its unit, label and display unit)
+DERIVED_INFO: dict[str, ChannelInfo] = {
+    "signals/estimate_error": ChannelInfo("m", "xhat_c - x_c", "Kalman estimation error on x_c, "
+                                          "Fig. 15(c)-(f)", "relative"),
+}
 # Held (zero-order hold) or boolean signals are drawn as steps.
 STEP_ENTITIES = ("signals/inputs", "status")
 
@@ -122,10 +161,23 @@ class Layout:
             return None
         return [c in show for c in members]
 
-    def entity_unit(self, entity: str) -> str:
-        """The unit shared by an entity's channels, "-" if they differ or are unknown."""
-        units = {CHANNEL_INFO[c].unit for c in self.entities[entity] if c in CHANNEL_INFO}
-        return units.pop() if len(units) == 1 else "-"
+    def scales(self, entity: str) -> np.ndarray:
+        """Display scale of each of an entity's channels (SI x scale = recorded), shape (k,)."""
+        return np.array([channel_info(c).scale for c in self.entities[entity]], dtype=np.float64)
+
+
+def channel_info(channel: str) -> ChannelInfo:
+    """How ``channel`` is shown: its :data:`CHANNEL_INFO` entry, or its name, no unit, scale 1."""
+    return CHANNEL_INFO.get(channel) or ChannelInfo("", channel, "")
+
+
+def derived_info(entity: str) -> ChannelInfo:
+    """How the derived ``entity`` is shown (:data:`DERIVED_INFO`; a - b in a's unit otherwise)."""
+    if entity in DERIVED_INFO:
+        return DERIVED_INFO[entity]
+    a, b = DERIVED[entity]
+    info = channel_info(a)
+    return ChannelInfo(info.unit, f"{info.label} - {channel_info(b).label}", "", info.kind)
 
 
 def channel_unit(channel: str) -> str:
@@ -140,9 +192,15 @@ def channel_units(channels: Sequence[str]) -> dict[str, str]:
 
 
 def channel_label(channel: str) -> str:
-    """'label [unit]' of a channel, the bare name for one not in :data:`CHANNEL_INFO`."""
+    """'label [display unit]' of a channel ("r - x_f [nm]"), the bare name for one not in
+    :data:`CHANNEL_INFO`."""
     info = CHANNEL_INFO.get(channel)
-    return f"{info.label} [{info.unit}]" if info else channel
+    return info.title if info else channel
+
+
+def display_units(channels: Sequence[str]) -> dict[str, dict[str, float | str]]:
+    """{channel: {"unit": display unit, "scale": SI x scale = recorded}} (the layout document's)."""
+    return {c: {"unit": channel_info(c).display_unit, "scale": channel_info(c).scale} for c in channels}
 
 
 def run_label(prefix: str) -> str:

@@ -2,9 +2,12 @@
 ``dsa-mj export`` (:func:`export`: the arrays as npz or csv).
 
 Works from the file alone: the ``meta/layout`` document each run writes (format
-:data:`dsa_mj.record.channels.LAYOUT_FORMAT`) says which entity holds which channels, so a
-recording made with other channels or groups reads back the same way. Independent of the writer
-(it shares only the file-format constants of :mod:`dsa_mj.record.channels`).
+:data:`dsa_mj.record.channels.LAYOUT_FORMAT`) says which entity holds which channels and in which
+display unit (the recording holds r - x_f in nm, positions in mm ...: SI x scale), so a
+recording made with other channels or groups reads back the same way, and every array comes back
+in SI units (recorded value / scale). Format 1 recordings (SI values, no scales) read as well.
+Independent of the writer (it shares only the file-format constants of
+:mod:`dsa_mj.record.channels`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from dsa_mj.record.channels import LAYOUT_FORMAT, RECORDING_NAME, channel_units, run_key
+from dsa_mj.record.channels import READABLE_FORMATS, RECORDING_NAME, channel_units, run_key
 
 
 def recording_path(run: Path | str) -> Path:
@@ -64,8 +67,9 @@ def _layouts(static: dict[str, pa.RecordBatch]) -> list[dict[str, Any]]:
     for entity, rb in static.items():
         if entity.endswith("/meta/layout"):
             doc = json.loads(_text(rb))
-            if doc.get("format") != LAYOUT_FORMAT:
-                raise ValueError(f"{entity}: layout format {doc.get('format')} is not {LAYOUT_FORMAT}")
+            if doc.get("format") not in READABLE_FORMATS:
+                raise ValueError(f"{entity}: layout format {doc.get('format')} is not one of "
+                                 f"{', '.join(map(str, READABLE_FORMATS))} (a newer dsa-mj wrote it?)")
             out.append(doc)
     if not out and "/meta/metadata" not in static:
         raise ValueError("not a dsa-mj recording (no /meta/metadata or meta/layout entity)")
@@ -97,12 +101,15 @@ def read_recording(path: Path | str) -> dict[str, np.ndarray]:
 
     Keys (with "RUN/" in front for a run prefix, e.g. "smc/e"): ``tick`` (int64),
     ``sim_time_ns`` (int64), ``sim_time`` (s, float64), one float64 array per channel, shape (N,);
-    and ``series/NAME/x``, ``series/NAME/COLUMN`` for arrays logged with ``log_series``.
+    and ``series/NAME/x``, ``series/NAME/COLUMN`` for arrays logged with ``log_series``. Every
+    value in SI units (the channel's unit in :data:`dsa_mj.record.CHANNEL_INFO`): the recorded
+    display value divided by the scale the layout document gives.
     """
     static, temporal = _scan(recording_path(path))
     out: dict[str, np.ndarray] = {}
     for doc in _layouts(static):
         p = doc["prefix"]
+        display = doc.get("display", {})  # format 1: SI values, no scales
         columns: dict[str, np.ndarray] = {}
         ref: tuple[np.ndarray, np.ndarray] | None = None
         for entity, members in doc["entities"].items():
@@ -117,7 +124,8 @@ def read_recording(path: Path | str) -> dict[str, np.ndarray]:
             elif not np.array_equal(ref[0], ticks):
                 raise ValueError(f"{p}/{entity}: ticks differ from the run's other entities")
             for j, c in enumerate(members):
-                columns[c] = values[:, j]
+                scale = display.get(c, {}).get("scale", 1.0)
+                columns[c] = values[:, j] if scale == 1.0 else values[:, j] / scale
         assert ref is not None  # a layout has at least one entity
         out[run_key(p, "tick")] = ref[0]
         out[run_key(p, "sim_time_ns")] = ref[1]
@@ -125,13 +133,14 @@ def read_recording(path: Path | str) -> dict[str, np.ndarray]:
         for c in doc["channels"]:
             out[run_key(p, c)] = columns[c]
         for name, info in doc["series"].items():
+            x_scale, y_scale = info.get("x_scale", 1.0), info.get("y_scale", 1.0)
             for j, col in enumerate(info["names"]):
                 rb = static[f"{p}/series/{name}/{col}"]
                 if j == 0:
-                    out[run_key(p, f"series/{name}/x")] = np.asarray(
-                        rb.column("BarChart:abscissa").to_pylist()[-1][0]["buffer"], dtype=np.float64)
-                out[run_key(p, f"series/{name}/{col}")] = np.asarray(
-                    rb.column("BarChart:values").to_pylist()[-1][0]["buffer"], dtype=np.float64)
+                    x = rb.column("BarChart:abscissa").to_pylist()[-1][0]["buffer"]
+                    out[run_key(p, f"series/{name}/x")] = np.asarray(x, dtype=np.float64) / x_scale
+                y = rb.column("BarChart:values").to_pylist()[-1][0]["buffer"]
+                out[run_key(p, f"series/{name}/{col}")] = np.asarray(y, dtype=np.float64) / y_scale
     return out
 
 
@@ -175,8 +184,9 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     npz holds every key of :func:`read_recording`, the events (``events/tick``, ``events/level``,
     ``events/text``, per run) and ``metadata`` (JSON). csv: a row of column names, ``# key: value``
     lines (experiment, seed, units), then one row per tick, floats with 17 significant digits
-    (exact round trip); ``np.genfromtxt(f, delimiter=",", names=True)`` and
-    ``pandas.read_csv(f, comment="#")`` both read it.
+    (exact round trip of what :func:`read_recording` gives); ``np.genfromtxt(f, delimiter=",",
+    names=True)`` and ``pandas.read_csv(f, comment="#")`` both read it. Both hold SI units (m, V,
+    s), not the viewer's nm / um / mm: the csv header and the npz key ``units`` say so.
     Default output: next to the recording (recording.npz / recording.csv). Returns the paths.
     """
     if fmt not in ("npz", "csv"):
@@ -195,6 +205,7 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
             arrays[run_key(run_name, "events/level")] = np.array([e.level for e in ev])
             arrays[run_key(run_name, "events/text")] = np.array([e.text for e in ev])
         arrays["metadata"] = np.array(json.dumps(meta))
+        arrays["units"] = np.array(json.dumps(_units_note(data)))
         np.savez(out, **arrays)
         written = [out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")]
     else:
@@ -204,10 +215,25 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     return written
 
 
+TIME_UNITS = {"tick": "1", "sim_time_ns": "ns", "sim_time": "s"}
+SI_NOTE = "values in SI units (m, V, s; the viewer shows nm, um, mm): dsa-mj export converts back"
+
+
+def _units_note(data: dict[str, np.ndarray]) -> dict[str, str]:
+    """{key: SI unit} of the exported time arrays, with the note that every array is SI."""
+    units = {"note": SI_NOTE}
+    for key in data:
+        if "series/" in key:
+            continue
+        name = key.rpartition("/")[2]
+        units[key] = TIME_UNITS.get(name) or channel_units([name])[name]
+    return units
+
+
 def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[Event],
                 out: Path) -> list[Path]:
     header = [f"# experiment: {meta['experiment']}", f"# paper_figure: {meta['paper_figure']}",
-              f"# seed: {meta['seed']}", f"# fs_hz: {meta['fs_hz']}"]
+              f"# seed: {meta['seed']}", f"# fs_hz: {meta['fs_hz']}", f"# {SI_NOTE}"]
     stem = out.with_suffix("")
     groups: dict[str, list[str]] = {}
     for key in data:
@@ -220,7 +246,7 @@ def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[
         target = out if not run_name else Path(f"{stem}.{run_name}.csv")
         channels = [n for n in names if n not in ("tick", "sim_time_ns", "sim_time")]
         cols = ["tick", "sim_time_ns", "sim_time", *channels]
-        units = {"tick": "1", "sim_time_ns": "ns", "sim_time": "s"}
+        units = dict(TIME_UNITS)
         units.update(channel_units(channels))
         table = np.column_stack([data[run_key(run_name, c)].astype(np.float64) for c in cols])
         fmt = ["%d", "%d"] + ["%.17g"] * (len(cols) - 2)

@@ -26,11 +26,11 @@ from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout
 from dsa_mj.record.blueprints import blueprint as build_blueprint
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
-    CHANNEL_INFO,
     CHANNELS,
     MODES,
     RECORDING_NAME,
     Layout,
+    channel_info,
     check_name,
     normalise_prefix,
 )
@@ -130,11 +130,12 @@ class Recorder(RunRecorder):
         info = {"experiment": self.experiment, "paper_figure": paper_figure, "description": description,
                 "seed": seed, "fs_hz": self.clock.fs, "runs": [p.strip("/") for p in self.runs],
                 "versions": versions, "metadata": metadata}
-        units = "\n".join(f"| {c} | {CHANNEL_INFO[c].unit if c in CHANNEL_INFO else ''} | "
-                          f"{CHANNEL_INFO[c].doc if c in CHANNEL_INFO else ''} |" for c in self.channels)
+        units = "\n".join(f"| {c} | {channel_info(c).display_unit} | {channel_info(c).unit} | "
+                          f"{channel_info(c).doc} |" for c in self.channels)
         text = (f"# {self.experiment}\n\n**Reproduces:** {paper_figure or '-'}\n\n{description}\n\n"
                 f"seed: {seed}, fs: {self.clock.fs:g} Hz, time: `sim_time` = tick / fs\n\n"
-                f"| channel | unit | meaning |\n|---|---|---|\n{units}\n\n"
+                "Shown in the units below; `dsa-mj export` gives SI values.\n\n"
+                f"| channel | shown in | SI unit | meaning |\n|---|---|---|---|\n{units}\n\n"
                 "## Versions and parameters\n\n```json\n"
                 f"{json.dumps(to_jsonable(info), indent=2)}\n```\n")
         with strict_rerun():

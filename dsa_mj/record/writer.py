@@ -6,7 +6,9 @@ reference to the row tuple (about 0.25 us, see benchmarks/bench_record.py); ever
 one entity per group of channels (:class:`dsa_mj.record.channels.Layout`), so the memory held is
 bounded by one block however long the run. Time is the integer tick: the ``tick`` sequence column
 and ``sim_time`` = tick / fs as integer nanoseconds (:class:`TickClock`; never an accumulated or
-rounded float).
+rounded float). Values go in SI and are sent in their display units (x the channel's scale,
+:mod:`dsa_mj.record.channels`: r - x_f in nm, positions in mm ...), which the layout document
+records so that the reader converts back.
 
 :class:`RunRecorder` writes one run (entity prefix) into a stream it is given;
 :class:`dsa_mj.record.recorder.Recorder` owns the stream, its runs, metadata and blueprint.
@@ -25,7 +27,6 @@ import rerun as rr
 from rerun.error_utils import catch_and_log_exceptions
 
 from dsa_mj.record.channels import (
-    CHANNEL_INFO,
     LAYOUT_FORMAT,
     LEVELS,
     STEP_ENTITIES,
@@ -33,8 +34,15 @@ from dsa_mj.record.channels import (
     channel_label,
     channel_units,
     check_name,
+    derived_info,
+    display_units,
     run_label,
 )
+
+
+def _scales_or_none(scales: np.ndarray) -> np.ndarray | None:
+    """The scales, or None when all are 1 (nothing to multiply)."""
+    return None if bool(np.all(scales == 1.0)) else scales
 
 
 def strict_rerun():
@@ -108,9 +116,12 @@ class RunRecorder:
         self._ticks: list[int] = []
         self._rows_append = self._rows.append
         self._ticks_append = self._ticks.append
-        self._columns = [(f"{prefix}/{e}", layout.columns(e)) for e in layout.entities]
+        # (path, columns, display scales or None for all 1) of each entity, and of each derived one
+        self._columns = [(f"{prefix}/{e}", layout.columns(e), _scales_or_none(layout.scales(e)))
+                         for e in layout.entities]
         ch = layout.channels
-        self._derived = [(f"{prefix}/{e}", ch.index(a), ch.index(b)) for e, (a, b) in layout.derived.items()]
+        self._derived = [(f"{prefix}/{e}", ch.index(a), ch.index(b), derived_info(e).scale)
+                         for e, (a, b) in layout.derived.items()]
         self._series: dict[str, dict[str, Any]] = {}
         self.last_tick: int | None = None  #: last tick sent to the recording
         self.ticks_recorded = 0  #: ticks sent to the recording so far
@@ -175,10 +186,7 @@ class RunRecorder:
             self.log_event(tick_list[0] if isinstance(tick_list[0], int) else 0,
                            f"recording error, {n} ticks dropped: {err}", "ERROR")
             raise
-        indexes = time_columns(ticks, self.clock.ns(ticks))
-        sends = [(path, values[:, cols]) for path, cols in self._columns]
-        sends += [(path, values[:, a] - values[:, b]) for path, a, b in self._derived]
-        self._send_all(sends, indexes)
+        self._send_all(self._blocks(values), time_columns(ticks, self.clock.ns(ticks)))
         self.last_tick = int(ticks[-1])
         self.ticks_recorded += n
 
@@ -201,12 +209,16 @@ class RunRecorder:
         if self.last_tick is not None and ticks[0] <= self.last_tick:
             raise ValueError(f"ticks must increase: tick {ticks[0]} follows {self.last_tick}")
         self._log_static()
-        indexes = time_columns(ticks, self.clock.ns(ticks))
-        sends = [(path, values[:, cols]) for path, cols in self._columns]
-        sends += [(path, values[:, a] - values[:, b]) for path, a, b in self._derived]
-        self._send_all(sends, indexes)
+        self._send_all(self._blocks(values), time_columns(ticks, self.clock.ns(ticks)))
         self.last_tick = int(ticks[-1])
         self.ticks_recorded += len(values)
+
+    def _blocks(self, values: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """(entity path, block in display units) of every entity, from SI ``values`` (N, k)."""
+        sends = [(path, values[:, cols] if scales is None else values[:, cols] * scales)
+                 for path, cols, scales in self._columns]
+        sends += [(path, (values[:, a] - values[:, b]) * scale) for path, a, b, scale in self._derived]
+        return sends
 
     def _convert(self, rows: list[tuple[float, ...]], tick_list: list[int]) -> tuple[np.ndarray, np.ndarray]:
         ticks = np.array(tick_list)
@@ -274,8 +286,8 @@ class RunRecorder:
                 names = [f"{run}: {channel_label(c)}" if run else channel_label(c) for c in members]
                 style = {"interpolation_mode": "StepAfter"} if entity in STEP_ENTITIES else {}
                 self._stream.log(f"{self.prefix}/{entity}", rr.SeriesLines(names=names, **style), static=True)
-            for entity, (a, b) in self.layout.derived.items():
-                label = f"{CHANNEL_INFO[a].label} - {CHANNEL_INFO[b].label} [{CHANNEL_INFO[a].unit}]"
+            for entity in self.layout.derived:
+                label = derived_info(entity).title
                 self._stream.log(f"{self.prefix}/{entity}",
                                  rr.SeriesLines(names=[f"{run}: {label}" if run else label]), static=True)
         self._log_layout()
@@ -286,9 +298,12 @@ class RunRecorder:
             "prefix": self.prefix,
             "fs_hz": self.clock.fs,
             "channels": list(self.channels),
-            "units": channel_units(self.channels),
+            "units": channel_units(self.channels),  # SI
+            "display": display_units(self.channels),  # recorded value = SI x scale
             "entities": {e: list(m) for e, m in self.layout.entities.items()},
             "derived": {e: list(ab) for e, ab in self.layout.derived.items()},
+            "derived_display": {e: {"unit": derived_info(e).display_unit, "scale": derived_info(e).scale}
+                                for e in self.layout.derived},
             "series": self._series,
         }
         with strict_rerun():
@@ -313,11 +328,15 @@ class RunRecorder:
                                       columns=rr.TextLog.columns(text=[str(text)], level=[level]))
 
     def log_series(self, name: str, x: Any, y: Any, names: Sequence[str] | None = None, *,
-                   x_label: str = "x", x_unit: str = "", y_unit: str = "") -> None:
+                   x_label: str = "x", x_unit: str = "", y_unit: str = "",
+                   x_display: tuple[float, str] | None = None,
+                   y_display: tuple[float, str] | None = None) -> None:
         """Log non-time arrays (a PSD, a histogram, an FRF) as bar charts under series/NAME.
 
-        x: shape (N,), the abscissa (e.g. Hz, N); y: shape (N,) or (N, m), one column per name.
-        Read back by :func:`read_recording` as ``series/NAME/x`` and ``series/NAME/<name>``.
+        x: shape (N,), the abscissa (e.g. Hz, N); y: shape (N,) or (N, m), one column per name; both
+        SI, in ``x_unit`` and ``y_unit``. x_display, y_display: (scale, unit) they are shown in,
+        e.g. ``dsa_mj.units.psd_scale("error")`` = (1e18, "nm^2/Hz"); default: as given.
+        Read back by :func:`read_recording` as ``series/NAME/x`` and ``series/NAME/<name>`` (SI).
         """
         check_name("series", name)
         x = np.asarray(x, dtype=np.float64)
@@ -338,13 +357,18 @@ class RunRecorder:
         if self._stream is None:
             return
         self._log_static()
+        x_scale, x_shown = x_display if x_display is not None else (1.0, x_unit)
+        y_scale, y_shown = y_display if y_display is not None else (1.0, y_unit)
+        x = x * x_scale
         steps = np.diff(x)
         widths = np.append(steps, steps[-1]) if steps.size and steps.min() > 0 else None
         with strict_rerun():
             for j, col in enumerate(names):
                 self._stream.log(f"{self.prefix}/series/{name}/{col}",
-                                 rr.BarChart(y[:, j], abscissa=x, widths=widths), static=True)
-        self._series[name] = {"names": list(names), "x_label": x_label, "x_unit": x_unit, "y_unit": y_unit}
+                                 rr.BarChart(y[:, j] * y_scale, abscissa=x, widths=widths), static=True)
+        self._series[name] = {"names": list(names), "x_label": x_label, "x_unit": x_unit, "y_unit": y_unit,
+                              "x_scale": float(x_scale), "y_scale": float(y_scale),
+                              "x_display_unit": x_shown, "y_display_unit": y_shown}
         self._log_layout()
 
     def close(self) -> None:
