@@ -21,6 +21,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
         print(f"dsa-mj: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # a web viewer that cannot start (port in use, bad --web-host): one line
+        from dsa_mj.record.web import WebViewerError  # loaded only here: `design` loads no rerun
+
+        if not isinstance(e, WebViewerError):
+            raise
+        print(f"dsa-mj: {e}", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -48,8 +55,16 @@ def _main(argv: list[str] | None) -> int:
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
 
-    v = sub.add_parser("view", help="open a run folder's recording in the rerun viewer")
-    v.add_argument("run", type=Path)
+    v = sub.add_parser("view", help="open a run folder's recording in the rerun viewer (--web: in a browser)")
+    v.add_argument("run", type=Path, help="a run folder (RUN/recording.rrd) or an .rrd file")
+    v.add_argument("--web", action="store_true",
+                   help="serve the web viewer and print the URL to open (for a machine without a display); "
+                        "runs until Ctrl-C")
+    v.add_argument("--port", type=int, default=9090, metavar="P",
+                   help="with --web: the viewer page's port (default 9090; its data on P + 1)")
+    v.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                   help="with --web: bind address (default 127.0.0.1, this machine: reach it over ssh -L; "
+                        "0.0.0.0 for every interface)")
 
     e = sub.add_parser("export", help="read a run's recording back into arrays")
     e.add_argument("run", type=Path)
@@ -79,7 +94,13 @@ def _main(argv: list[str] | None) -> int:
     if a.cmd == "view":
         from dsa_mj.record import view
 
-        return view(a.run)
+        if not a.web and (a.port != 9090 or a.host != "127.0.0.1"):
+            p.error("--port and --host go with --web")
+        try:
+            return view(a.run, web=a.web, port=a.port, host=a.host)
+        except ValueError as e:  # a bad host or port
+            print(f"dsa-mj view: {e}", file=sys.stderr)
+            return 2
     if a.cmd == "export":
         from dsa_mj.record import export
 

@@ -18,12 +18,13 @@ recording (``ctx.recorder``, with the experiment's runs and the rig's sampling r
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,7 +33,7 @@ from dsa_mj.provenance import to_jsonable, versions
 from experiments.registry import SUITE, Experiment
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
+    from collections.abc import Callable, Iterator
 
     from dsa_mj.design import Design
     from dsa_mj.loop import LoopResult
@@ -56,13 +57,17 @@ class RunOptions:
     seed: int = 0
     smoke: bool = False
     out: Path = Path("runs")
-    rerun: str = "save"  # off | save | spawn
+    rerun: str = "save"  # off | save | spawn | web
     config: Path | None = None
     rig: str | None = None  # HOST:PORT of a lab rig (hardware mode) or None for the simulation
     arm: bool = False
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
+    web_port: int = 9090  # --rerun web: the viewer page's port (its data on the next one)
+    web_host: str = "127.0.0.1"  # --rerun web: bind address (0.0.0.0: every interface)
+    keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
+    web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
 
 
 @dataclass
@@ -121,7 +126,7 @@ class RunContext:
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
                         runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
-                        versions=versions())
+                        versions=versions(), web_url=self.options.web_url)
 
     def make_design(self) -> Design:
         """The controllers' design (Sec. 4), from ``design_params``."""
@@ -240,8 +245,27 @@ def run_experiment(name: str, options: RunOptions, params: RigParams | None = No
     params: the rig's parameters (default: ``options.config`` over models/dsa.xml).
     design_params: what the controllers are designed from (default: ``options.design_config``
     if given, else ``params`` itself).
+    With ``options.rerun == "web"`` (and no viewer given in ``options.web_url``) the run streams to
+    a web viewer served here while it goes on (:func:`live_viewer`).
     """
-    return execute_experiment(name, options, params, design_params).result
+    with live_viewer(options, Path(options.out) / name) as options:
+        return execute_experiment(name, options, params, design_params).result
+
+
+@contextlib.contextmanager
+def live_viewer(options: RunOptions, saved: Path) -> Iterator[RunOptions]:
+    """``--rerun web``: serve a web viewer for the run(s) within (URL printed on stderr), and yield the
+    options naming it (``web_url``); stopped after them, or kept up until Ctrl-C with
+    ``keep_serving``. saved: where the recordings go (named in the last line). Other modes, or a
+    viewer already named: the options as they are."""
+    if options.rerun != "web" or options.web_url:
+        yield options
+        return
+    from dsa_mj.record import LiveViewer
+
+    with LiveViewer(port=options.web_port, host=options.web_host, keep_serving=options.keep_serving,
+                    saved=saved) as live:
+        yield replace(options, web_url=live.grpc_url)
 
 
 def execute_experiment(name: str, options: RunOptions, params: RigParams | None = None,
@@ -314,8 +338,16 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
     p.add_argument("--smoke", action="store_true", help="short horizon, for tests")
     p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default runs/)")
-    p.add_argument("--rerun", choices=("off", "save", "spawn"), default="save",
-                   help="rerun recording: save (default), spawn a live viewer, or off")
+    p.add_argument("--rerun", choices=("off", "save", "spawn", "web"), default="save",
+                   help="rerun recording: save (default), spawn a live native viewer, web (serve a live "
+                        "web viewer to a browser; the URL is printed), or off")
+    p.add_argument("--web-port", type=int, default=9090, metavar="P",
+                   help="with --rerun web: the viewer page's port (default 9090; its data on P + 1)")
+    p.add_argument("--web-host", default="127.0.0.1", metavar="ADDR",
+                   help="with --rerun web: bind address (default 127.0.0.1, this machine: reach it over "
+                        "ssh -L; 0.0.0.0 for every interface)")
+    p.add_argument("--keep-serving", action="store_true",
+                   help="with --rerun web: keep the viewer up after the run until Ctrl-C")
     p.add_argument("--config", type=Path, default=None, help="TOML file overriding rig parameters")
     p.add_argument("--design-config", type=Path, default=None, metavar="FILE",
                    help="design the controllers from this configuration instead of the rig's own "
@@ -330,7 +362,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
                       rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
-                      design_config=a.design_config)
+                      design_config=a.design_config, web_port=a.web_port, web_host=a.web_host,
+                      keep_serving=a.keep_serving)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

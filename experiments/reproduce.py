@@ -29,7 +29,7 @@ from typing import Any
 
 from dsa_mj import paper
 from dsa_mj.provenance import to_jsonable
-from experiments.common import ExperimentRun, RunOptions, execute_experiment
+from experiments.common import ExperimentRun, RunOptions, execute_experiment, live_viewer
 from experiments.registry import SUITE, Experiment, Row
 
 WORKERS = 2  # the machine's cores
@@ -294,10 +294,16 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised, else 0.
 
-    options: the common run options (out, rerun, seed of the static experiments, ...).
+    options: the common run options (out, rerun, seed of the static experiments, ...); with
+        ``rerun="web"`` the first seed's runs stream to one web viewer served here (URL printed).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
     """
-    seeds = list(dict.fromkeys(seeds if seeds else [options.seed]))
+    with live_viewer(options, Path(options.out) / "NAME") as options:  # --rerun web: one viewer for all
+        return reproduce_all(options, list(dict.fromkeys(seeds if seeds else [options.seed])))
+
+
+def reproduce_all(options: RunOptions, seeds: list[int]) -> int:
+    """:func:`reproduce` with its viewer (if any) running and the seeds deduplicated."""
     t0 = time.perf_counter()
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)

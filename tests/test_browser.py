@@ -230,7 +230,7 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
     from playwright.sync_api import sync_playwright
 
     from dsa_mj.record import read_blueprint_views
-    from dsa_mj.web_viewer import WebViewer, free_port
+    from dsa_mj.record.web import WebViewer, free_port
 
     smoke_recording, t_start = smoke_recording
     deadline = t_start + BUDGET_S

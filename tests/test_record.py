@@ -474,8 +474,46 @@ def test_view_runs_the_viewer_on_the_recording(tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY")
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(sys, "platform", "linux")
+    args_file.unlink()
     assert record.view(tmp_path / "run", executable=fake) == 2
+    assert not args_file.exists()  # no display: the native viewer is not started
+
+
+def test_view_without_a_display_says_in_one_line_to_use_web(tmp_path, monkeypatch, capsys):
+    with make(tmp_path):
+        pass
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    from dsa_mj.cli import main
+
+    assert main(["view", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"dsa-mj view --web {tmp_path / 'run'}" in err, err
+
+
+def test_mode_web_needs_the_viewers_address(tmp_path):
+    with pytest.raises(ValueError, match="mode 'web' needs web_url"):
+        make(tmp_path, mode="web")
 
 
 def test_viewer_ships_with_the_wheel():
     assert record.viewer_executable().is_file()
+
+
+def test_a_format_1_recording_reads_back_as_it_was_written(tmp_path):
+    """Recordings made before display units (layout format 1: SI values, no scales) read unchanged."""
+    path = tmp_path / "old.rrd"
+    stream = rr.RecordingStream("dsa-mj-old", recording_id="old")
+    stream.save(path)
+    doc = {"format": 1, "prefix": "", "fs_hz": FS, "channels": ["e"], "units": {"e": "m"},
+           "entities": {"signals/error": ["e"]}, "derived": {}, "series": {}}
+    stream.log("/meta/metadata", rr.TextDocument(json.dumps({"experiment": "x"})), static=True)
+    stream.log("/meta/layout", rr.TextDocument(json.dumps(doc)), static=True)
+    e = np.array([1.5e-9, -2.5e-9, 3e-9])
+    ticks = np.arange(3)
+    stream.send_columns("/signals/error", indexes=record.writer.time_columns(ticks, ticks * 50_000),
+                        columns=rr.Scalars.columns(scalars=e))
+    stream.flush()
+    stream.disconnect()
+    np.testing.assert_array_equal(read_recording(path)["e"], e)

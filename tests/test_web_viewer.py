@@ -1,4 +1,4 @@
-"""dsa_mj.web_viewer: the rerun web viewer as a managed child process, saved and live recordings.
+"""dsa_mj.record.web: the rerun web viewer as a managed child process, saved and live recordings.
 
 The browser itself is in tests/test_browser.py; here the servers are checked from the outside:
 ports, the page, what the gRPC proxy hands out (read back by ``rerun download``, an independent
@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import textwrap
 import time
 import urllib.parse
 import urllib.request
@@ -23,10 +22,11 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from dsa_mj import web_viewer as wv
+from dsa_mj.record import web as wv
 
 ROOT = Path(__file__).resolve().parents[1]
 FS = 20_000.0
+DSA_MJ = (sys.executable, "-m", "dsa_mj.cli")  # the command line, with this interpreter
 
 
 def _env() -> dict[str, str]:
@@ -53,15 +53,16 @@ def _send(stream: rr.RecordingStream, values: np.ndarray, tick0: int = 0) -> Non
                         columns=rr.Scalars.columns(scalars=values))
 
 
-def _scalars(path: Path) -> np.ndarray:
-    """(tick, value) rows of /signals/x in a recording, sorted by tick (a file without footer too)."""
+def _scalars(path: Path, entity: str = "/signals/x") -> np.ndarray:
+    """(tick, value) rows of a one-column entity in a recording, sorted by tick (a file without
+    footer too)."""
     rows = []
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a streamed download has no footer: rerun warns, reads it anyway
         for chunk in rr.chunk.RrdReader(path).stream():
-            if str(chunk.entity_path) != "/signals/x":
+            if str(chunk.entity_path) != entity or chunk.is_static:
                 continue
             rb = chunk.to_record_batch()
             ticks = rb.column("tick").to_numpy()
@@ -214,9 +215,9 @@ def test_serves_a_recording_on_both_ports_and_stops_cleanly(tmp_path):
     assert wv.port_in_use("127.0.0.1", viewer.grpc_port) is False
 
 
-def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0) -> Path:
+def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0, entity: str = "/signals/x") -> Path:
     """Pull what the proxy holds with ``rerun download`` (it streams forever: stop it once the
-    file holds ``rows`` rows of /signals/x, or at the timeout)."""
+    file holds ``rows`` rows of ``entity``, or at the timeout)."""
     folder.mkdir()
     proc = subprocess.Popen([str(wv.viewer_executable()), "download", url, "-o", str(folder)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -227,7 +228,7 @@ def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0) -> Pat
             time.sleep(0.2)
             if out.is_file() and out.stat().st_size > 0:
                 try:
-                    if len(_scalars(out)) >= rows:
+                    if len(_scalars(out, entity)) >= rows:
                         break
                 except Exception:  # caught mid-write: try again
                     continue
@@ -258,16 +259,10 @@ def test_live_run_streams_to_the_web_viewer_and_still_saves_the_file(tmp_path):
 # ---------------------------------------------------------------- serve_web, signals, orphans
 
 
-SERVE = textwrap.dedent("""
-    import sys
-    from dsa_mj.web_viewer import serve_web
-    sys.exit(serve_web(sys.argv[1], port=int(sys.argv[2])))
-""")
-
-
 def _start_serve_web(rrd: Path) -> tuple[subprocess.Popen, int, str]:
+    """``dsa-mj view --web RRD --port P`` as a user starts it; (process, its rerun child, the URL)."""
     port = wv.free_port()
-    proc = subprocess.Popen([sys.executable, "-c", SERVE, str(rrd), str(port)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*DSA_MJ, "view", "--web", str(rrd), "--port", str(port)], stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True, env=_env())
     line = proc.stdout.readline()  # the first line names the URL, once both ports answer
     assert line.startswith("rerun web viewer: open http://127.0.0.1:"), line
@@ -278,7 +273,7 @@ def _start_serve_web(rrd: Path) -> tuple[subprocess.Popen, int, str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_serve_web_prints_the_url_and_stops_the_viewer_on_ctrl_c_and_sigterm(tmp_path, sig):
+def test_view_web_prints_the_url_and_stops_the_viewer_on_ctrl_c_and_sigterm(tmp_path, sig):
     rrd = tmp_path / "rec.rrd"
     _write_rrd(rrd)
     proc, child, url = _start_serve_web(rrd)
@@ -289,7 +284,7 @@ def test_serve_web_prints_the_url_and_stops_the_viewer_on_ctrl_c_and_sigterm(tmp
             assert page.status == 200
         proc.send_signal(sig)
         assert proc.wait(timeout=15) == 0
-        assert _wait_gone(child, 5), "the rerun child outlived serve_web"
+        assert _wait_gone(child, 5), "the rerun child outlived dsa-mj view --web"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -303,3 +298,51 @@ def test_no_orphan_viewer_when_the_parent_is_killed(tmp_path):
     proc.kill()  # SIGKILL: no Python cleanup runs
     proc.wait(timeout=10)
     assert _wait_gone(child, 10), "the rerun child outlived a killed parent"
+
+
+def test_view_web_refuses_a_port_in_use_in_one_line(tmp_path):
+    rrd = tmp_path / "rec.rrd"
+    _write_rrd(rrd)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        done = subprocess.run([*DSA_MJ, "view", "--web", str(rrd), "--port", str(port)], capture_output=True,
+                              text=True, env=_env(), timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"dsa-mj: viewer port {port} on 127.0.0.1 is in use (another viewer?): " \
+                                  "choose another port", done.stderr
+
+
+# ---------------------------------------------------------------- --rerun web: a live run
+
+
+def test_a_run_with_rerun_web_streams_to_the_viewer_it_serves_and_saves_the_recording(tmp_path):
+    """`dsa-mj run --rerun web --keep-serving`: the URL first, the run, then the viewer stays up with
+    what the run sent (read from its proxy by an independent client) until Ctrl-C; the file is saved."""
+    from dsa_mj.record import read_recording
+
+    port = wv.free_port()
+    proc = subprocess.Popen([*DSA_MJ, "run", "floor_disturbance", "--smoke", "--quiet", "--rerun", "web",
+                             "--keep-serving", "--web-port", str(port), "--out", str(tmp_path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        lines = [proc.stderr.readline()]
+        url = wv.viewer_url("127.0.0.1", port, port + 1)
+        assert lines[0].startswith(f"rerun web viewer: open {url}"), lines
+        while "stays up at" not in lines[-1]:  # the run ends; the viewer stays
+            lines.append(proc.stderr.readline())
+            assert lines[-1], lines  # stderr closed: the process ended early
+        assert proc.poll() is None and lines[-1].strip().endswith("until Ctrl-C"), lines
+        saved = tmp_path / "floor_disturbance" / "recording.rrd"
+        ticks = read_recording(saved)["tick"]
+        assert len(ticks) == 5000  # 0.25 s at 20 kHz
+        got = _download(wv.grpc_url("127.0.0.1", port + 1), tmp_path / "download", rows=len(ticks),
+                        entity="/signals/error")
+        # the viewer holds every tick the file holds, as the file holds them (r - x_f in nm)
+        np.testing.assert_array_equal(_scalars(got, "/signals/error"), _scalars(saved, "/signals/error"))
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

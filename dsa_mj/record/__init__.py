@@ -12,7 +12,10 @@ The package, by job:
   (:func:`blueprint`);
 * :mod:`~dsa_mj.record.reader`: :func:`read_recording`, :func:`read_events`,
   :func:`read_metadata`, :func:`read_blueprint_views` and :func:`export` (npz / csv);
-* :mod:`~dsa_mj.record.viewer`: :func:`view` opens a recording in the rerun viewer.
+* :mod:`~dsa_mj.record.viewer`: :func:`view` opens a recording in the rerun viewer (native, or
+  served to a browser);
+* :mod:`~dsa_mj.record.web`: the web viewer as a child process (:class:`WebViewer`), serving a
+  file (:func:`serve_web`) or live runs (:class:`LiveViewer`, ``--rerun web``).
 
 The loop calls ``rec.append(tick, row)`` once per controller tick; the block is sent every
 ``flush_every`` ticks with ``send_columns``, one entity per group of channels. Time is the
@@ -78,7 +81,8 @@ from dsa_mj.record.reader import (
     recording_path,
 )
 from dsa_mj.record.recorder import Recorder
-from dsa_mj.record.viewer import view, viewer_executable
+from dsa_mj.record.viewer import view
+from dsa_mj.record.web import LiveViewer, WebViewer, WebViewerError, serve_web, viewer_executable
 from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
 
 __all__ = [
@@ -104,10 +108,13 @@ __all__ = [
     "ChannelInfo",
     "Event",
     "Layout",
+    "LiveViewer",
     "Panels",
     "Recorder",
     "RunRecorder",
     "TickClock",
+    "WebViewer",
+    "WebViewerError",
     "blueprint",
     "export",
     "read_blueprint_views",
@@ -115,6 +122,7 @@ __all__ = [
     "read_metadata",
     "read_recording",
     "recording_path",
+    "serve_web",
     "strict_rerun",
     "view",
     "viewer_executable",

@@ -35,6 +35,7 @@ from dsa_mj.record.channels import (
     normalise_prefix,
 )
 from dsa_mj.record.viewer import has_display
+from dsa_mj.record.web import live_sinks
 from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
 
 
@@ -50,8 +51,10 @@ class Recorder(RunRecorder):
     """A rerun recording of one experiment run (and, with :meth:`run`, of several runs).
 
     path: the run folder (the recording is ``path/recording.rrd``) or an ``.rrd`` file.
-    mode: "save" (write the file), "spawn" (stream to a live viewer, and save if ``path`` is
-        given) or "off" (same API, records nothing, costs a no-op call per tick).
+    mode: "save" (write the file), "spawn" (stream to a live native viewer, and save if ``path``
+        is given), "web" (stream to the web viewer's proxy at ``web_url``, e.g. a
+        :class:`dsa_mj.record.web.LiveViewer`'s, and save if ``path`` is given) or "off" (same
+        API, records nothing, costs a no-op call per tick).
     experiment, paper_figure, description, metadata, seed, versions: logged once as static
         metadata (``metadata`` is a JSON-able dict, e.g. the rig and design parameters).
     channels: the row layout of ``append`` (default :data:`CHANNELS`, SI units).
@@ -74,13 +77,16 @@ class Recorder(RunRecorder):
                  channels: Sequence[str] = CHANNELS, fs: float | None = None, flush_every: int | None = None,
                  seed: int | None = None, runs: Sequence[str] | None = None,
                  groups: Mapping[str, Sequence[str]] | None = None, versions: Mapping[str, str] | None = None,
-                 viewer_port: int = 9876, blueprint: str | None = None):
+                 viewer_port: int = 9876, blueprint: str | None = None, web_url: str | None = None):
         if mode not in MODES:
             raise ValueError(f"mode {mode!r} must be one of {', '.join(MODES)}")
         check_name("experiment", experiment)
         layout_name = None if blueprint is None else check_layout(blueprint)
         if mode == "save" and path is None:
             raise ValueError("mode 'save' needs a path (a run folder or an .rrd file)")
+        if mode == "web" and not web_url:
+            raise ValueError("mode 'web' needs web_url, the web viewer's gRPC proxy "
+                             "(rerun+http://HOST:PORT/proxy; dsa_mj.record.web.LiveViewer starts one)")
         clock = TickClock(default_fs() if fs is None else fs)
         flush_every = round(clock.fs) if flush_every is None else flush_every
         layout = Layout.of(channels, groups)
@@ -113,6 +119,8 @@ class Recorder(RunRecorder):
             with strict_rerun():
                 if mode == "save":
                     stream.save(self.path, default_blueprint=view)
+                elif mode == "web":
+                    stream.set_sinks(*live_sinks(web_url, self.path), default_blueprint=view)
                 else:
                     rr.spawn(port=viewer_port, connect=False, recording=stream)
                     sinks = [rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy")]
@@ -186,7 +194,7 @@ class Recorder(RunRecorder):
                 with strict_rerun():
                     self.stream.flush()
             except RuntimeError as e:  # a live viewer that went away must not fail the run
-                if self.mode != "spawn":
+                if self.mode not in ("spawn", "web"):
                     raise
                 print(f"rerun: live viewer unreachable ({e}); the saved file is unaffected", file=sys.stderr)
         finally:

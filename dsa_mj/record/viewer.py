@@ -1,14 +1,16 @@
-"""``dsa-mj view``: the rerun viewer shipped in the rerun-sdk wheel, on a run's recording."""
+"""``dsa-mj view``: a run's recording in the rerun viewer shipped in the rerun-sdk wheel: the
+native window, or with ``--web`` served to a browser (:mod:`dsa_mj.record.web`) for a machine
+without a display (the lab rig's host, reached over ssh)."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 from dsa_mj.record.reader import recording_path
+from dsa_mj.record.web import DEFAULT_WEB_PORT, serve_web, viewer_executable
 
 
 def has_display() -> bool:
@@ -18,35 +20,23 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def viewer_executable() -> Path:
-    """The rerun viewer shipped in the rerun-sdk wheel (or $RERUN_CLI_PATH)."""
-    override = os.environ.get("RERUN_CLI_PATH")
-    if override:
-        path = Path(override)
-    else:
-        spec = importlib.util.find_spec("rerun_cli")
-        if spec is None or not spec.submodule_search_locations:
-            raise FileNotFoundError("the rerun viewer is missing: pip install 'rerun-sdk>=0.41,<0.42'")
-        exe = "rerun.exe" if os.name == "nt" else "rerun"
-        path = Path(next(iter(spec.submodule_search_locations))) / exe
-    if not path.is_file():
-        raise FileNotFoundError(f"the rerun viewer is missing at {path}: reinstall rerun-sdk")
-    return path
-
-
-def view(run: Path | str, *, web: bool = False, executable: Path | str | None = None) -> int:
+def view(run: Path | str, *, web: bool = False, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1",
+         executable: Path | str | None = None) -> int:
     """Open RUN/recording.rrd (or the given .rrd) in the rerun viewer; return its exit code.
 
-    web: serve the web viewer instead (``rerun --serve-web``; for machines without a display).
+    web: serve the web viewer instead, on ``host``:``port`` (and ``port`` + 1 for its data), until
+        Ctrl-C (:func:`dsa_mj.record.web.serve_web`; the URL to open is printed).
+    Without ``web`` on a machine with no display: one line saying to use ``--web``, exit code 2.
     """
     path = recording_path(run)
-    exe = Path(executable) if executable is not None else viewer_executable()
-    if not web and not has_display():
-        print(f"no display (DISPLAY / WAYLAND_DISPLAY unset): on this machine use "
-              f"`{exe} --serve-web {path}` and open the printed URL", file=sys.stderr)
+    if web:
+        return serve_web(path, port=port, host=host, executable=executable)
+    if not has_display():
+        print(f"dsa-mj view: no display here (DISPLAY / WAYLAND_DISPLAY unset): use "
+              f"`dsa-mj view --web {run}` and open the printed URL in a browser", file=sys.stderr)
         return 2
-    args = [str(exe), *(["--serve-web"] if web else []), str(path)]
+    exe = Path(executable) if executable is not None else viewer_executable()
     try:
-        return subprocess.call(args)
+        return subprocess.call([str(exe), str(path)])
     except KeyboardInterrupt:
         return 130

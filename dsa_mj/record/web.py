@@ -22,6 +22,9 @@ terminal reaches only this process, which stops it in order; on Linux it also ge
 this process dies without cleaning up (``PR_SET_PDEATHSIG``), so no viewer is left behind.
 :func:`serve_web` is ``dsa-mj view --web``: serve one recording until Ctrl-C or SIGTERM.
 
+:class:`LiveViewer` is ``--rerun web`` of the long commands: a viewer the run streams to while it
+goes on, optionally kept up after it ends.
+
 This module never imports mujoco; it imports rerun's SDK only in :func:`live_sinks`.
 """
 
@@ -457,3 +460,58 @@ def live_sinks(grpc_url: str, rrd_path: Path | str | None) -> list[Any]:
     if rrd_path is not None:
         sinks.append(rr.FileSink(Path(rrd_path)))
     return sinks
+
+
+class LiveViewer:
+    """``--rerun web``: a web viewer that runs stream to while they go on (a context manager).
+
+    Entering starts the viewer (no file: its proxy waits for live recordings; see
+    :class:`WebViewer` for port, host, executable) and prints where to open it; recorders send to
+    :attr:`grpc_url` (``Recorder(mode="web", web_url=...)``) besides saving their file. Leaving
+    after the run: with ``keep_serving`` the viewer stays up, with everything the runs sent, until
+    Ctrl-C / SIGTERM (said on one line); otherwise it stops and a line names how to serve the
+    saved recording (``saved``: the run folder) again. A Ctrl-C during the run stops it at once
+    either way.
+    """
+
+    def __init__(self, *, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1", keep_serving: bool = False,
+                 grpc_port: int | None = None, executable: Path | str | None = None,
+                 out: TextIO | None = None, log: TextIO | None = None, saved: Path | str = "RUN"):
+        try:
+            self.viewer = WebViewer(port=port, grpc_port=grpc_port, host=host, executable=executable, log=log)
+        except ValueError as e:  # a bad host or port: one line, like a viewer that fails to start
+            raise WebViewerError(str(e)) from None
+        self.keep_serving = keep_serving
+        self.saved = str(saved)
+        self.out = out
+        self.exit_code: int | None = None  #: the viewer's code after serving on (0 after Ctrl-C)
+
+    @property
+    def grpc_url(self) -> str:
+        """Where live recordings send their data (``rr.GrpcSink``)."""
+        return self.viewer.grpc_url
+
+    def _say(self, text: str) -> None:
+        print(text, file=self.out if self.out is not None else sys.stderr, flush=True)
+
+    def __enter__(self) -> LiveViewer:
+        with stop_signals():
+            self.viewer.start()
+        lines = self.viewer.instructions().splitlines()
+        after = ("stays up after the run until Ctrl-C" if self.keep_serving
+                 else "stops when the run ends (--keep-serving: stays up until Ctrl-C)")
+        lines[-1] = f"  live while the run goes on (the recording is saved too); the viewer {after}"
+        self._say("\n".join(lines))
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self.keep_serving and not (exc_type is not None and issubclass(exc_type, KeyboardInterrupt)):
+            how = "failed" if exc_type else "ended"
+            self._say(f"rerun web viewer: the run {how}; the viewer stays up at {self.viewer.url} "
+                      "until Ctrl-C")
+            self.exit_code = self.viewer.serve_until_interrupted()
+        else:
+            self.viewer.stop()
+            self._say(f"rerun web viewer stopped; `dsa-mj view --web {self.saved}` serves the saved "
+                      "recording again")
+        return False
