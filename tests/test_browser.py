@@ -1,6 +1,7 @@
-"""The served web viewer in a real browser: headless Chromium (Debian's `chromium`, driven by
-playwright; no browser download) opens a smoke recording of fast_positioning and draws its
-blueprint.
+"""The served web viewer in a real browser: ``dsa-mj view --web`` serves a smoke recording of
+fast_positioning, as a user starts it (a subprocess; the URL read from its output), and headless
+Chromium (Debian's `chromium`, driven by playwright; no browser download) opens that URL and draws
+the recording's blueprint; Ctrl-C then stops the command and its viewer.
 
 What "drawn" means here, from two independent sides:
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -196,10 +198,8 @@ def smoke_recording(tmp_path_factory) -> tuple[Path, float]:
     """The smoke recording of fast_positioning, and when making it started (time.monotonic)."""
     t0 = time.monotonic()
     out = tmp_path_factory.mktemp("browser")
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     subprocess.run([sys.executable, "-m", "dsa_mj.cli", "run", EXPERIMENT, "--smoke", "--quiet",
-                    "--out", str(out)], check=True, env=env, cwd=out, timeout=BUDGET_S)
+                    "--out", str(out)], check=True, env=_env(), cwd=out, timeout=BUDGET_S)
     return out / EXPERIMENT / "recording.rrd", t0
 
 
@@ -227,10 +227,8 @@ def _until(deadline: float, check, what: str, every_s: float = 0.5):
 
 
 def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording, tmp_path):
-    from playwright.sync_api import sync_playwright
-
     from dsa_mj.record import read_blueprint_views
-    from dsa_mj.record.web import WebViewer, free_port
+    from dsa_mj.record.web import free_port
 
     smoke_recording, t_start = smoke_recording
     deadline = t_start + BUDGET_S
@@ -239,8 +237,47 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
     assert len(blueprint_views) > 12 and last_ns > 0
 
     console, failed = [], []
-    with WebViewer(smoke_recording, port=free_port(), log=open(os.devnull, "w")) as viewer, \
-            sync_playwright() as pw:
+    command = [sys.executable, "-m", "dsa_mj.cli", "view", "--web", str(smoke_recording),
+               "--port", str(free_port())]
+    served = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                              env=_env())
+    try:
+        first = served.stdout.readline()  # "rerun web viewer: open URL", once both ports answer
+        assert first.startswith("rerun web viewer: open http://127.0.0.1:"), first
+        url = first.split("open ", 1)[1].strip()
+        logs, t_open, t_loaded, t_drawn = _browse(url, blueprint_views, last_ns, deadline, tmp_path, console,
+                                                  failed)
+        assert served.poll() is None  # served throughout
+        served.send_signal(signal.SIGINT)  # Ctrl-C
+        assert served.wait(timeout=15) == 0
+    finally:
+        if served.poll() is None:
+            served.kill()
+
+    errors = [text for kind, text in console if kind in ("error", "pageerror")]
+    local_failures = [u for u in failed if LOCAL.match(u)]
+    assert not local_failures, local_failures
+    assert not [e for e in errors if not FETCH_FAILURES.match(e)], errors
+    assert len(errors) <= 2 * len(failed)  # each blocked outside fetch: "Failed to load", "Failed to fetch"
+    assert not [m for level, m in logs if level == "ERROR"], logs
+    print(f"browser test: loaded {t_loaded - t_open:.1f} s after opening the page, drawn "
+          f"{t_drawn - t_loaded:.1f} s later ({time.monotonic() - t_start:.1f} s in all); "
+          f"screenshot {tmp_path / 'viewer.png'}")
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def _browse(url: str, blueprint_views: set[str], last_ns: int, deadline: float, tmp_path: Path,
+            console: list, failed: list) -> tuple:
+    """Open ``url`` in headless Chromium and wait until the viewer has loaded the recording and drawn
+    the blueprint's panels; (the viewer's logs, when the page opened, loaded, was drawn)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
         browser = pw.chromium.launch_persistent_context(
             str(tmp_path / "profile"), executable_path=CHROMIUM, headless=True, args=FLAGS,
             viewport=VIEWPORT)
@@ -251,7 +288,7 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
             page.on("pageerror", lambda e: console.append(("pageerror", str(e))))
             page.on("requestfailed", lambda r: failed.append(r.url))
             t_open = time.monotonic()
-            page.goto(viewer.url + "&hide_welcome_screen&persist=0&renderer=webgl")
+            page.goto(url + "&hide_welcome_screen&persist=0&renderer=webgl")
             before = _png(page.screenshot())  # the page before the viewer starts
             page.wait_for_function("window._handle !== undefined",
                                    timeout=max(1.0, deadline - time.monotonic()) * 1000)
@@ -275,7 +312,9 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
             t_loaded = time.monotonic()
             views = state["views"]
             assert all(v["visible"] for v in views), views  # none hidden ("visible" is the view's eye toggle)
-            assert sum(v["class"] == "TimeSeries" and v["name"].startswith("Fig. 14(") for v in views) == 12
+            fig14 = [v["name"] for v in views
+                     if v["class"] == "TimeSeries" and v["name"].startswith("Fig. 14(")]
+            assert len(fig14) == 12 and all(re.search(r"\[(nm|um|mm|V)\]", n) for n in fig14), fig14
             assert not [v for v in views if any(sev == "error" for sev, _ in v["reports"])], views
 
             shots = []
@@ -296,14 +335,4 @@ def test_the_web_viewer_draws_the_blueprint_in_headless_chromium(smoke_recording
             assert not page.evaluate("window._handle.has_panicked()")
         finally:
             browser.close()
-        assert viewer.running()  # served throughout
-
-    errors = [text for kind, text in console if kind in ("error", "pageerror")]
-    local_failures = [u for u in failed if LOCAL.match(u)]
-    assert not local_failures, local_failures
-    assert not [e for e in errors if not FETCH_FAILURES.match(e)], errors
-    assert len(errors) <= 2 * len(failed)  # each blocked outside fetch: "Failed to load", "Failed to fetch"
-    assert not [m for level, m in logs if level == "ERROR"], logs
-    print(f"browser test: loaded {t_loaded - t_open:.1f} s after opening the page, drawn "
-          f"{t_drawn - t_loaded:.1f} s later ({time.monotonic() - t_start:.1f} s in all); "
-          f"screenshot {tmp_path / 'viewer.png'}")
+    return logs, t_open, t_loaded, t_drawn
