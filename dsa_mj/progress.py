@@ -33,11 +33,13 @@ class Progress:
         ``file.isatty()`` (None). quiet: print nothing.
     plain_every: on a pipe, print a line only when the count passes a multiple of this (and at the
         end); None prints one per update.
+    plain_counts: on a pipe, print the counts at all (False: only the :meth:`line` messages, for a
+        command whose own lines already say how far it is).
     """
 
     def __init__(self, total: float, unit: str = "s", *, name: str = "", label: str = "t", decimals: int = 2,
                  file: TextIO | None = None, tty: bool | None = None, quiet: bool = False,
-                 plain_every: float | None = None):
+                 plain_every: float | None = None, plain_counts: bool = True):
         if not (math.isfinite(total) and total > 0):
             raise ValueError(f"total must be a positive number, got {total!r}")
         if plain_every is not None and not plain_every > 0:
@@ -50,6 +52,7 @@ class Progress:
         self.file = sys.stderr if file is None else file
         self.quiet = quiet
         self.plain_every = plain_every
+        self.plain_counts = plain_counts
         self.tty = (not quiet) and (_isatty(self.file) if tty is None else bool(tty))
         self.done = 0.0
         self._printed_step = 0  # plain_every multiples already printed
@@ -74,6 +77,8 @@ class Progress:
             return
         if self._bar is not None:
             self._bar.update(self.done - self._bar.n)
+            return
+        if not self.plain_counts:
             return
         if self.plain_every is not None:
             step = math.floor(self.done / self.plain_every + 1e-9)

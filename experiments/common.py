@@ -38,6 +38,7 @@ if TYPE_CHECKING:
     from dsa_mj.design import Design
     from dsa_mj.loop import LoopResult
     from dsa_mj.plant import Plant
+    from dsa_mj.progress import Progress
     from dsa_mj.record import Recorder, RunRecorder
     from dsa_mj.trajectory import Trajectory
 
@@ -89,6 +90,7 @@ class RunContext:
     folder: Path
     figures: Path
     design: str = DESIGN_FROM_RIG
+    bar: Progress | None = field(default=None, repr=False)  #: the progress bar of the loop running now
 
     @property
     def name(self) -> str:
@@ -163,9 +165,10 @@ class RunContext:
         rig = self.make_rig()
         design = self.make_design()
         try:
-            return run_loop(rig, controller_cls(design), trajectory, duration_s,
-                            LoopLimits.from_rig(self.params), recorder=recorder, progress=self.progress,
-                            arm=self.options.arm)
+            with self.progress_bar(duration_s) as bar:
+                return run_loop(rig, controller_cls(design), trajectory, duration_s,
+                                LoopLimits.from_rig(self.params), recorder=recorder, progress=bar,
+                                arm=self.options.arm)
         finally:
             rig.close()
 
@@ -177,9 +180,25 @@ class RunContext:
                              "run control_comparison or fast_positioning against a lab rig")
 
     def progress(self, message: str) -> None:
-        """One line of progress on stderr (long runs must show they are alive)."""
-        if not self.options.quiet:
+        """One line of progress on stderr, "[NAME] message" (long runs must show they are alive);
+        above the bar of a loop that is running (:meth:`progress_bar`)."""
+        if self.bar is not None:
+            self.bar.line(message)
+        elif not self.options.quiet:
             print(f"[{self.name}] {message}", file=sys.stderr, flush=True)
+
+    @contextlib.contextmanager
+    def progress_bar(self, total_s: float) -> Iterator[Progress]:
+        """The progress of ``total_s`` simulated seconds on stderr: a bar with ETA on a terminal,
+        the lines "[NAME] t = 0.50 / 2.50 s" on a pipe (:class:`dsa_mj.progress.Progress`)."""
+        from dsa_mj.progress import Progress
+
+        with Progress(total_s, "s", name=self.name, quiet=self.options.quiet) as bar:
+            self.bar = bar
+            try:
+                yield bar
+            finally:
+                self.bar = None
 
 
 @dataclass

@@ -120,32 +120,35 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
-    """Run the jobs (at most ``workers`` processes), printing a line as each one ends."""
-    def say(s: str) -> None:
-        if not options.quiet:
-            print(f"[reproduce] {s}", file=sys.stderr, flush=True)
+    """Run the jobs (at most ``workers`` processes): a bar over the runs with ETA on a terminal, and
+    a line as each one ends (on a pipe, only the lines)."""
+    from dsa_mj.progress import Progress
 
     t_start = time.perf_counter()
     outcomes: list[Outcome] = []
+    bar = Progress(max(1, len(jobs)), "runs", name="reproduce", label="", decimals=0, quiet=options.quiet,
+                   plain_counts=False)
 
     def done(o: Outcome) -> None:
         outcomes.append(o)
         status = "ok" if o.error is None else f"ERROR {o.error}"
-        say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {status} ({o.wall_s:.1f} s, "
-            f"{time.perf_counter() - t_start:.0f} s total)")
+        bar.line(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {status} ({o.wall_s:.1f} s, "
+                 f"{time.perf_counter() - t_start:.0f} s total)")
+        bar.update(1)
 
     local = [j for j in jobs if j.rerun == "spawn"]  # a live viewer is spawned from this process
     pooled = [j for j in jobs if j.rerun != "spawn"]
-    say(f"{len(jobs)} runs in {workers} processes")
-    if pooled:
-        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(pooled)))) as pool:
-            pending: set[Future] = {pool.submit(_execute, j, options) for j in pooled}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    done(f.result())
-    for j in local:
-        done(_execute(j, options))
+    with bar:
+        bar.line(f"{len(jobs)} runs in {workers} processes")
+        if pooled:
+            with ProcessPoolExecutor(max_workers=max(1, min(workers, len(pooled)))) as pool:
+                pending: set[Future] = {pool.submit(_execute, j, options) for j in pooled}
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        done(f.result())
+        for j in local:
+            done(_execute(j, options))
     return outcomes
 
 

@@ -263,3 +263,36 @@ def test_progress_lines_at_stops_are_the_python_loops():
     limits = LoopLimits.from_rig(RIG, saturation_s=0.5e-3)
     py, cc = _progress_lines(lambda: BenchmarkController(DESIGN), push, 0.02, 0.0005, limits=limits)
     assert py == cc
+
+
+def _bar_lines(make_controller, trajectory, duration_s, every_s, engine, tweak=None):
+    """The plain lines a Progress on a pipe prints when the loop drives it (dsa-mj run on a pipe)."""
+    import io
+
+    from dsa_mj.progress import Progress
+
+    out = io.StringIO()
+    ctrl = make_controller()
+    if tweak is not None:
+        tweak(ctrl)
+    with Progress(duration_s, "s", name="x", file=out, tty=False) as bar:
+        run_loop(Plant(RIG, seed=1), ctrl, trajectory, duration_s, LIMITS, x_c0=0.0, engine=engine,
+                 progress=bar, progress_every_s=every_s)
+    return out.getvalue().splitlines()
+
+
+@pytest.mark.parametrize("engine", ["python", "compiled"])
+def test_a_progress_bar_on_a_pipe_prints_the_loops_own_lines(engine):
+    """Driven by either engine, a Progress on a pipe prints exactly the lines the callable gets
+    ("[name] t = ... / ... s"), also when the run stops at the end stop between two of them."""
+    py, _ = _progress_lines(lambda: DSAController(DESIGN), tr1(), 0.03, 0.003)
+    got = _bar_lines(lambda: DSAController(DESIGN), tr1(), 0.03, 0.003, engine)
+    assert got == [f"[x] {line}" for line in py] and len(py) == 10
+
+    def coarse_off(ctrl):
+        ctrl.coef[CtrlCoef.U_C_MAX] = 0.0
+
+    ramp = Profile(lambda t: (0.1 * t, 0.1, 0.0))
+    py, _ = _progress_lines(lambda: DSAController(DESIGN), ramp, 0.05, 0.001, tweak=coarse_off)
+    got = _bar_lines(lambda: DSAController(DESIGN), ramp, 0.05, 0.001, engine, tweak=coarse_off)
+    assert got == [f"[x] {line}" for line in py] and py

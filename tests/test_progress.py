@@ -101,3 +101,39 @@ def test_bad_totals_are_refused():
             Progress(total)
     with pytest.raises(ValueError, match="plain_every"):
         Progress(1.0, plain_every=0)
+
+
+def test_plain_counts_off_prints_only_the_messages_on_a_pipe_and_still_draws_the_bar():
+    out = io.StringIO()
+    with Progress(2, "runs", name="reproduce", label="", decimals=0, file=out, plain_counts=False) as p:
+        p.line("2 runs in 2 processes")
+        p.update(1)
+        p.line("1/2 friction (seed 0): ok")
+        p.update(1)
+    assert out.getvalue().splitlines() == ["[reproduce] 2 runs in 2 processes",
+                                           "[reproduce] 1/2 friction (seed 0): ok"]
+    term = FakeTerminal()
+    with Progress(2, "runs", name="reproduce", label="", decimals=0, file=term, plain_counts=False) as p:
+        p.update(2)
+    assert "| 2/2 runs [" in term.getvalue().rsplit("\r", 1)[-1]
+
+
+def test_a_run_context_prints_its_messages_above_the_loops_bar(tmp_path):
+    """ctx.progress goes through the bar of the loop running now (on a pipe: today's lines)."""
+    from experiments.common import RunContext, RunOptions
+    from experiments.registry import SUITE
+
+    ctx = RunContext(experiment=SUITE["fast_positioning"], options=RunOptions(), params=None,
+                     design_params=None, folder=tmp_path, figures=tmp_path)
+    out = io.StringIO()
+    import contextlib
+
+    with contextlib.redirect_stderr(out):
+        ctx.progress("before")
+        with ctx.progress_bar(1.0) as bar:
+            assert ctx.bar is bar and not bar.tty
+            ctx.progress("during")
+            bar.update_to(0.5)
+        assert ctx.bar is None
+    assert out.getvalue().splitlines() == ["[fast_positioning] before", "[fast_positioning] during",
+                                           "[fast_positioning] t = 0.50 / 1.00 s"]

@@ -46,6 +46,7 @@ from dsa_mj.loop.signals import (
     LoopJob,
     LoopLimits,
     LoopResult,
+    ProgressBar,
     Signal,
     StopReason,
     Supervisor,
@@ -60,7 +61,8 @@ if TYPE_CHECKING:
     from dsa_mj.trajectory import Trajectory
 
 __all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller", "LoopLimits",
-           "LoopResult", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop", "stop_message"]
+           "LoopResult", "ProgressBar", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop",
+           "stop_message"]
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays (and recorder blocks)
 ENGINES = ("auto", "python", "compiled")
@@ -75,7 +77,7 @@ def run_loop(
     x_c0: float | None = None,
     recorder: TickRecorder | BlockRecorder | None = None,
     supervisor: Supervisor | None = None,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | ProgressBar | None = None,
     progress_every_s: float = 0.5,
     arm: bool = False,
     engine: str = "auto",
@@ -87,7 +89,9 @@ def run_loop(
     the trajectory's start). recorder: a :class:`TickRecorder` (``append(tick, row)`` in the order
     of :data:`SIGNALS`), or a :class:`BlockRecorder` (dsa_mj.record's run: whole blocks, and the
     stop as an event), or None. supervisor: a :class:`Supervisor` (hw.safety.Supervisor) or None.
-    progress: callable(str) for a line every ``progress_every_s`` of simulated time.
+    progress: callable(str) for a line every ``progress_every_s`` of simulated time ("t = 0.50 /
+    2.50 s"), or a :class:`ProgressBar` (``update_to(simulated s)``, e.g. dsa_mj.progress.Progress
+    with total ``duration_s``: a bar with ETA on a terminal, the same lines on a pipe).
     arm: after the reset, arm a rig that has the notion (:class:`dsa_mj.rig.ArmableRig`, e.g.
     hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
     engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for

@@ -218,7 +218,7 @@ def run(job: LoopJob, k: Kernels) -> tuple[StopReason, str, int]:
             handoff.offer(done)
             if (every and n_next > n and n_next % every == 0 and end != SegmentEnd.END_STOP
                     and not plant.fine_at_end_stop):
-                job.progress(job.progress_line(n_next))
+                job.report_progress(n_next)
             n = n_next
             if end not in (SegmentEnd.DONE, SegmentEnd.REFILL):
                 break

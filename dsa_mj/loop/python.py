@@ -94,7 +94,7 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
                 reason, message = job.stop(StopReason.END_STOP, n + 1)
                 break
             if progress is not None and (n + 1) % every == 0:
-                progress(job.progress_line(n + 1))
+                job.report_progress(n + 1)
     except RigStopped as e:  # the rig's own supervisor tripped (hardware mode)
         reason, message = job.stop(StopReason.SUPERVISOR_TRIP, done + len(rows), str(e))
     except KeyboardInterrupt:

@@ -193,14 +193,23 @@ class BlockRecorder(Protocol):
     def log_event(self, tick: int, text: str, level: str = "WARN") -> None: ...
 
 
+@runtime_checkable
+class ProgressBar(Protocol):
+    """A progress report the loop moves to the simulated time done, s (dsa_mj.progress.Progress: a
+    bar with ETA on a terminal, the loop's plain lines on a pipe)."""
+
+    def update_to(self, done: float) -> None: ...
+
+
 # ---- one run as the engines see it ---------------------------------------------------------------
 @dataclass
 class LoopJob:
     """One run, set up by ``run_loop`` for either engine.
 
     refs: r, r', r'' per tick (m, m/s, m/s^2; contiguous float arrays). out: (len(SIGNALS), ticks),
-    NaN until a tick is written. progress: callable(str) or None, a line every ``progress_every``
-    ticks. chunk: ticks per block moved into ``out`` / handed to ``block_recorder``.
+    NaN until a tick is written. progress: callable(str) for a line every ``progress_every`` ticks,
+    a :class:`ProgressBar` moved to the simulated time then, or None. chunk: ticks per block moved
+    into ``out`` / handed to ``block_recorder``.
     """
 
     fs: float
@@ -208,7 +217,7 @@ class LoopJob:
     refs: tuple[np.ndarray, np.ndarray, np.ndarray]
     out: np.ndarray
     limits: LoopLimits
-    progress: Callable[[str], None] | None
+    progress: Callable[[str], None] | ProgressBar | None
     progress_every: int
     chunk: int
     block_recorder: BlockRecorder | None
@@ -229,6 +238,14 @@ class LoopJob:
 
     def progress_line(self, ticks_done: int) -> str:
         return f"t = {ticks_done / self.fs:.2f} / {self.duration_s:.2f} s"
+
+    def report_progress(self, ticks_done: int) -> None:
+        """After ``ticks_done`` ticks: the line "t = 0.50 / 2.50 s" to a callable, or the simulated
+        time done (s) to a :class:`ProgressBar`."""
+        if isinstance(self.progress, ProgressBar):
+            self.progress.update_to(ticks_done / self.fs)
+        else:
+            self.progress(self.progress_line(ticks_done))
 
     def stop(self, reason: StopReason, tick: int, detail: str = "") -> tuple[StopReason, str]:
         """(reason, :func:`stop_message`) for a stop at tick n (a saturation held the allowed
