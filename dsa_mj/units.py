@@ -8,6 +8,12 @@
     value_range([12e-9, 33e-9], "error")  -> "12-33 nm"    (a spread over seeds, one prefix)
     axis_scale("error")                   -> (1e9, "nm")   (fixed display unit: plots, table columns)
     psd_scale("error")                    -> (1e18, "nm^2/Hz")  (a power spectral density of it)
+    reading(2.583e-08, "m")               -> "25.8 nm"     (a value with its SI unit, as reports show it)
+    spread([2.25e-8, 2.92e-8, 2.6e-8], "m") -> "26.0 nm (22.5-29.2 nm)"  (median, range over seeds)
+
+:func:`reading` and :func:`spread` write a value given only its SI unit (as result.json holds
+checks): metres take n, u or m, a known unit its kind's prefixes (s: ms ..., V, N, Hz, dB),
+others none; no exponent notation except for values beyond 1e6 in a unit without prefixes.
 
 A *kind* says which prefixes people expect for a quantity (:data:`KINDS`): position errors in nm
 (um beyond 1000 nm), x_f - x_c in um or mm, positions in mm, times in ms (us, s at the ends),
@@ -19,6 +25,7 @@ in the rest of the docs). This module imports nothing of dsa_mj.
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -194,3 +201,74 @@ def psd_scale(kind: str | Kind) -> tuple[float, str]:
     """(factor, unit) of a power spectral density of the kind: the square of its display unit per Hz."""
     factor, unit = axis_scale(kind)
     return factor * factor, f"{unit}^2/Hz"
+
+
+#: how a value is written from its SI unit alone (:func:`reading`): metres in n, u or m
+UNIT_KINDS: dict[str, Kind] = {
+    "m": Kind("m", ("n", "u", "m"), axis="n", zero="n"),
+    "s": KINDS["time"], "Hz": KINDS["frequency"], "dB": KINDS["gain"], "deg": KINDS["phase"],
+    "V": KINDS["voltage"], "N": KINDS["force"], "m/s": KINDS["velocity"], "%": KINDS["percent"],
+}
+PLAIN_MAX = 1e6  #: beyond this, a value in a unit without prefixes is written 3.60e9
+
+
+def kind_of(unit: str, kind: str | Kind | None = None) -> Kind:
+    """The kind a value in ``unit`` is written as: ``kind`` if given, else :data:`UNIT_KINDS`'s, else
+    the unit without prefixes."""
+    if kind is not None:
+        return _kind(kind)
+    return UNIT_KINDS.get(unit) or Kind("" if unit in ("-", "1") else unit)
+
+
+def _plain(value: float, k: Kind, digits: int) -> str:
+    """A value in a kind without prefixes: fixed point, or 3.60e9 beyond :data:`PLAIN_MAX`."""
+    if abs(value) >= PLAIN_MAX:
+        mantissa, exponent = f"{value:.{digits - 1}e}".split("e")
+        return _join(f"{mantissa}e{int(exponent)}", k.unit)
+    return quantity(value, k, digits=digits)
+
+
+def reading(value, unit: str, kind: str | Kind | None = None, *, digits: int = 3) -> str:
+    """``value`` (SI, in ``unit``) as a report shows it: numbers with the prefix of their kind
+    (:func:`kind_of`), ints as they are, None "-", text as it is, lists item by item."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool) or isinstance(value, str):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return ", ".join(reading(v, unit, kind, digits=digits) for v in value)
+    k = kind_of(unit, kind)
+    if isinstance(value, int):
+        return _join(str(value), k.unit) if k.unit not in ("-", "1") else str(value)
+    value = float(value)
+    if not math.isfinite(value):
+        return "nan" if math.isnan(value) else str(value)
+    if not k.prefixes and k.decimals is None:
+        return _plain(value, k, digits)
+    return quantity(value, k, digits=digits)
+
+
+def spread(values: Sequence, unit: str, kind: str | Kind | None = None) -> str:
+    """Values over seeds: one as :func:`reading` writes it; several numbers as "median (range)" with
+    the range in one prefix ("26.0 nm (22.5-29.2 nm)"; the median alone if they are all equal; ", 1
+    nan" for the non-finite ones); all None "-"; several others one after another."""
+    if len(values) == 1:
+        return reading(values[0], unit, kind)
+    if all(v is None for v in values):
+        return "-"
+    nums = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if len(nums) != len(values):
+        return ", ".join(reading(v, unit, kind) for v in values)
+    finite = [v for v in nums if math.isfinite(v)]
+    if not finite:
+        return "nan"
+    nan = f"{len(nums) - len(finite)} nan" if len(finite) < len(nums) else ""
+    median = reading(statistics.median(finite), unit, kind)
+    if reading(min(finite), unit, kind) == reading(max(finite), unit, kind):  # no spread to show
+        return f"{median} ({nan})" if nan else median
+    k = kind_of(unit, kind)
+    if not k.prefixes and k.decimals is None and max(abs(v) for v in finite) >= PLAIN_MAX:
+        span = f"{_plain(min(finite), k, 3)} to {_plain(max(finite), k, 3)}"
+    else:
+        span = value_range(finite, k, digits=3)
+    return f"{median} ({span}{', ' + nan if nan else ''})"

@@ -206,7 +206,9 @@ class Check:
     """One line of the paper-vs-simulation comparison.
 
     row: the id of the report row it feeds (one of its experiment's declared ``rows``), or None
-    for a check that is in result.json only. The other fields are what result.json holds.
+    for a check that is in result.json only. The other fields are what result.json holds; kind:
+    how the values are shown to people (a :data:`dsa_mj.units.KINDS` name, e.g. "percent" for a
+    ratio; default: from the unit, :func:`dsa_mj.units.reading`).
     """
 
     row: str | None
@@ -217,6 +219,7 @@ class Check:
     tolerance: str
     passed: bool
     note: str = ""
+    kind: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The check as result.json writes it (the row id is not written: reproduce gets it from
@@ -231,6 +234,8 @@ class Check:
         }
         if self.note:
             d["note"] = self.note
+        if self.kind:
+            d["kind"] = self.kind
         return d
 
 
@@ -331,24 +336,20 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     return ExperimentRun(result=out, rows=tuple(c.row for c in result.checks))
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
-
-
 def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
-    """A plain-text table of checks."""
-    rows = [("check", "paper", "sim", "unit", "tolerance", "pass")]
+    """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
+    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI)."""
+    from dsa_mj.units import reading
+
+    rows = [("check", "paper", "simulated", "tolerance", "pass")]
     for c in checks:
-        rows.append((c["name"], _fmt(c["paper"]), _fmt(c["sim"]), c["unit"], c["tolerance"],
-                     "PASS" if c["pass"] else "FAIL"))
+        kind = c.get("kind")
+        rows.append((c["name"], reading(c["paper"], c["unit"], kind), reading(c["sim"], c["unit"], kind),
+                     c["tolerance"], "PASS" if c["pass"] else "FAIL"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [f"== {name} =="]
     for r in rows:
-        lines.append("  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)))
+        lines.append("  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
     return "\n".join(lines)
 
 

@@ -20,7 +20,7 @@ from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
 from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr3
-from dsa_mj.units import axis_scale
+from dsa_mj.units import axis_scale, quantity
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.plotting import plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
@@ -68,14 +68,17 @@ def run(ctx: RunContext) -> Result:
     sim["t0_s"], sim["duration_s"] = t0, duration
 
     bound = paper.TR3_ERROR_BOUND_M
-    checks = [Check("tr3_error_in_motion", f"Tr3 error in motion, {LABELS[n]}", f"< {bound:g}",
-                    sim[n]["max_abs_error_m"], "m", f"< {bound:g}", sim[n]["max_abs_error_m"] < bound)
+    below = f"< {quantity(bound, 'error')}"
+    checks = [Check("tr3_error_in_motion", f"Tr3 error in motion, {LABELS[n]}", below,
+                    sim[n]["max_abs_error_m"], "m", below,
+                    sim[n]["max_abs_error_m"] < bound)
               for n in runs]
     checks.append(Check("tr3_relative", "Tr3 x_f - x_c reduction by the SMC", paper.TR3_REL_REDUCTION,
-                        sim["rel_reduction"], "-", f">= {REL_REDUCTION_MIN:g}",
-                        sim["rel_reduction"] >= REL_REDUCTION_MIN))
-    checks.append(Check("tr3_relative", "Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)", "~1e-3",
-                        sim["leadlag"]["max_abs_rel_m"], "m", f">= {LEADLAG_REL_MIN_M:g}",
+                        sim["rel_reduction"], "-", f">= {quantity(REL_REDUCTION_MIN, 'percent')}",
+                        sim["rel_reduction"] >= REL_REDUCTION_MIN, kind="percent"))
+    checks.append(Check("tr3_relative", "Tr3 x_f - x_c, lead-lag (near the +-1 mm stroke)",
+                        f"~{quantity(paper.FINE_STROKE_M, 'relative')}", sim["leadlag"]["max_abs_rel_m"], "m",
+                        f">= {quantity(LEADLAG_REL_MIN_M, 'relative')}",
                         sim["leadlag"]["max_abs_rel_m"] >= LEADLAG_REL_MIN_M,
                         note="the benchmark lead-lag here (15 Hz crossover, 50 deg margin, lag boost 10 "
                              "against friction) tracks better than the paper's, which sat near the stroke"))

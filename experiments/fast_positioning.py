@@ -27,10 +27,18 @@ from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
 from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIMATE_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
-from dsa_mj.units import psd_scale
+from dsa_mj.units import psd_scale, quantity
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
+
+#: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
+QUIET_RIG_NOTE = (
+    "the simulated rig is quieter in motion than the paper's: no plausible mechanism tried gives a slow "
+    "Tr1 tail or ~500 nm errors (frame mode 3-25 kg, rail on the ground, head mount, mount modes, "
+    "rocking, Stribeck, suspension creep/hysteresis, model mismatch: the Kalman/SMC loop damps or "
+    "destabilises every mode x_f sees; README, Reproduction); the real rig's disturbances in motion "
+    "are unknown")
 
 EXPERIMENT = SUITE.add(Experiment(
     name="fast_positioning",
@@ -42,8 +50,8 @@ EXPERIMENT = SUITE.add(Experiment(
     rows=(Row("static_precision", "static precision", "+-2.5 nm pp; u_c flat at rest"),
           Row("disturbance_reduction", "disturbance reduction", "98 %"),
           Row("tr12_relative", "Tr1/Tr2 x_f - x_c", "well inside +-1 mm, no end-stop contact"),
-          Row("table2", "Table 2", "Tr1 11 / 571 ms, Tr2 0 / 45 ms"),
-          Row("error_in_motion", "error in motion", "~+-500 nm"),
+          Row("table2", "Table 2", "Tr1 11 / 571 ms, Tr2 0 / 45 ms", reason=QUIET_RIG_NOTE),
+          Row("error_in_motion", "error in motion", "~+-500 nm", reason=QUIET_RIG_NOTE),
           Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
           Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
 ))
@@ -173,70 +181,64 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
     return 0.5 * metrics.peak_to_peak(x - x.mean())
 
 
-#: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
-QUIET_RIG_NOTE = (
-    "the simulated rig is quieter in motion than the paper's: no plausible mechanism tried gives a slow "
-    "Tr1 tail or ~500 nm errors (frame mode 3-25 kg, rail on the ground, head mount, mount modes, "
-    "rocking, Stribeck, suspension creep/hysteresis, model mismatch: the Kalman/SMC loop damps or "
-    "destabilises every mode x_f sees; README, Reproduction); the real rig's disturbances in motion "
-    "are unknown")
-
-
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
     params = ctx.params
     flat_V = U_C_FLAT_FRACTION * params.friction.mean_N / params.coarse.K_ac_N_per_V
     v_lock = params.sensor.v_max_m_per_s
     table2 = paper.TABLE2
+    stroke, rel_max = quantity(paper.FINE_STROKE_M, "relative"), quantity(REL_MAX_M, "relative")
+    kf_max = quantity(paper.KF_STATIC_M, "error")
     checks = []
     for name, s in (("tr1", tr_1), ("tr2", tr_2)):
         label = trajs[name].name
         checks += [
             Check("static_precision", f"{label} static precision r - x_f (pp)", paper.STATIC_PP_M,
-                  s["static_pp_m"], "m", f"<= {paper.STATIC_PP_M:g}", s["static_pp_m"] <= paper.STATIC_PP_M),
+                  s["static_pp_m"], "m", f"<= {quantity(paper.STATIC_PP_M, 'error')}",
+                  s["static_pp_m"] <= paper.STATIC_PP_M),
             Check("static_precision", f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V",
-                  f"<= {flat_V:.3g}", s["u_c_pp_rest_V"] <= flat_V),
+                  f"<= {quantity(flat_V, 'voltage')}", s["u_c_pp_rest_V"] <= flat_V),
             Check("static_precision", f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",
                   s["u_c_total_variation_rest_V"] / max(s["u_c_pp_rest_V"], 1e-12), "-",
-                  f"<= {HUNTING_TV_RATIO:g} or pp <= {flat_V:.3g} V",
+                  f"<= {HUNTING_TV_RATIO:g} or pp <= {quantity(flat_V, 'voltage')}",
                   s["u_c_pp_rest_V"] <= flat_V
                   or s["u_c_total_variation_rest_V"] <= HUNTING_TV_RATIO * s["u_c_pp_rest_V"]),
-            Check("tr12_relative", f"{label} x_f - x_c", "well inside +-1e-3", s["max_abs_rel_m"], "m",
-                  f"< {REL_MAX_M:g}", s["max_abs_rel_m"] < REL_MAX_M),
+            Check("tr12_relative", f"{label} x_f - x_c", f"well inside +-{stroke}", s["max_abs_rel_m"], "m",
+                  f"< {rel_max}", s["max_abs_rel_m"] < REL_MAX_M),
             Check("tr12_relative", f"{label} no end-stop contact, run completes", "completed", s["stop"], "-",
                   "no stop", s["stop"] == StopReason.COMPLETED.value),
-            Check("kalman_error", f"{label} Kalman error on x_c at rest", f"< {paper.KF_STATIC_M:g}",
-                  s["kf_error_static_m"], "m", f"< {paper.KF_STATIC_M:g}",
+            Check("kalman_error", f"{label} Kalman error on x_c at rest", f"< {kf_max}",
+                  s["kf_error_static_m"], "m", f"< {kf_max}",
                   s["kf_error_static_m"] < paper.KF_STATIC_M),
             Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
-                  table2[name]["max_speed_m_per_s"], s["max_speed_m_per_s"], "m/s", f"< {v_lock:g}",
+                  table2[name]["max_speed_m_per_s"], s["max_speed_m_per_s"], "m/s", f"< {v_lock:g} m/s",
                   s["max_speed_m_per_s"] < v_lock),
             Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
                   s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
                   paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
-                  <= paper.ERROR_MOTION_M * ORDER_OF_MAGNITUDE, note=QUIET_RIG_NOTE),
+                  <= paper.ERROR_MOTION_M * ORDER_OF_MAGNITUDE),
         ]
     worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
     reduction = 1.0 - 0.5 * worst_pp / sim["open_loop_half_range_m"]
     sim["disturbance_reduction"] = reduction
     s10_1, s10_2 = tr_1["settling_10nm_s"], tr_2["settling_10nm_s"]
+    paper_s10_2 = table2["tr2"]["settling_10nm_s"]
     checks += [
         Check("disturbance_reduction", "disturbance reduction vs the open-loop x_f (same rig and seed)",
               paper.DISTURBANCE_REDUCTION, reduction, "-",
-              f">= {DISTURBANCE_REDUCTION_MIN:g} (98 % to the percent)",
-              reduction >= DISTURBANCE_REDUCTION_MIN),
+              f">= {quantity(DISTURBANCE_REDUCTION_MIN, 'percent')} (98 % to the percent)",
+              reduction >= DISTURBANCE_REDUCTION_MIN, kind="percent"),
         Check("table2", "Table 2: Tr2 in +-30 nm on arrival (settling)", table2["tr2"]["settling_30nm_s"],
-              tr_2["settling_30nm_s"], "s", "0", tr_2["settling_30nm_s"] == 0.0),
+              tr_2["settling_30nm_s"], "s", "0 ms", tr_2["settling_30nm_s"] == 0.0),
         Check("table2", "Table 2: Tr1 +-10 nm settling much longer than Tr2's",
               table2["tr1"]["settling_10nm_s"], s10_1, "s",
-              f">= {MUCH_LONGER_FACTOR:g} x and >= {MUCH_LONGER_S:g} s more than Tr2's",
+              f">= {MUCH_LONGER_FACTOR:g} x and >= {quantity(MUCH_LONGER_S, 'time')} more than Tr2's",
               s10_1 >= MUCH_LONGER_FACTOR * s10_2 and s10_1 - s10_2 >= MUCH_LONGER_S,
-              note=f"Tr2: {s10_2 * 1e3:.1f} ms (paper {table2['tr2']['settling_10nm_s'] * 1e3:.0f} ms). "
-                   + QUIET_RIG_NOTE),
+              note=f"Tr2: {quantity(s10_2, 'time')} (paper {quantity(paper_s10_2, 'time')})"),
         Check("table2", "Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
               tr_1["psd_power_above_100hz_m2"] / tr_2["psd_power_above_100hz_m2"], "-", "> 1",
               tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"],
-              note="at rest both errors are the interferometer's quantisation: " + QUIET_RIG_NOTE),
+              note="at rest both errors are the interferometer's quantisation"),
     ]
     return checks
 

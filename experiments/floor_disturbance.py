@@ -49,8 +49,8 @@ def run(ctx: RunContext) -> Result:
     checks = [
         Check("open_loop_x_f", "x_f half range (+-)", paper.OPEN_LOOP_HALF_RANGE_M, half_range, "m", "20 %",
               within_rel(half_range, paper.OPEN_LOOP_HALF_RANGE_M, 0.20)),
-        Check("open_loop_x_f", "power fraction below 80 Hz", "> 0.9 ('major')", fraction, "-", "> 0.9",
-              fraction > 0.9),
+        Check("open_loop_x_f", "power fraction below 80 Hz", "> 90 % ('major')", fraction, "-", "> 90 %",
+              fraction > 0.9, kind="percent"),
     ]
     _figure(ctx, x, plant.fs, f, P)
     sim = {

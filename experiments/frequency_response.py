@@ -47,6 +47,9 @@ EXPERIMENT = SUITE.add(Experiment(
     rows=(Row("frf_fit", "FRF fit", "Table 1; 240 Hz and ~6 kHz modes"),),
 ))
 
+#: the SI unit of each fitted parameter of Table 1 (the key names end in it)
+FIT_UNITS = {"k_N_per_m": "N/m", "c_N_s_per_m": "N s/m", "K_af_N_per_V": "N/V", "K_ac_N_per_V": "N/V"}
+
 
 def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, periods: int,
               lines_per_octave: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -150,7 +153,7 @@ def run(ctx: RunContext) -> Result:
 
     table1 = paper.TABLE1
     checks = [
-        Check("frf_fit", f"fit {name}", table1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
+        Check("frf_fit", f"fit {name.split('_N')[0]} (Table 1)", table1[name], fit[name], FIT_UNITS[name],
               "5 %", within_rel(fit[name], table1[name], 0.05))
         for name in table1
     ]

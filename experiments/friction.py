@@ -63,7 +63,7 @@ def run(ctx: RunContext) -> Result:
                             "5 %", within_rel(stats[key], target[key], 0.05), note=built_in))
     checks.append(Check("friction_histogram", "push test reads the mapped breakaway force",
                         "the force at slip onset", float(np.max(np.abs(rel_err))), "-",
-                        "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05)))
+                        "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05), kind="percent"))
     _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
         counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))

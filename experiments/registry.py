@@ -40,12 +40,15 @@ class Row:
     """One line of reproduce's paper-vs-simulation table (DESIGN section 6).
 
     id: what the experiment's checks name (``Check(row=id, ...)``); quantity: the table's first
-    column; paper: what the paper says, as the table prints it.
+    column; paper: what the paper says, as the table prints it. reason: why the simulation is known
+    to differ here (DESIGN section 6: a reported difference), stated once in the report if it does;
+    what is particular to one check stays in its note.
     """
 
     id: str
     quantity: str
     paper: str
+    reason: str = ""
 
     def __post_init__(self) -> None:
         _require_identifier("row id", self.id)

@@ -6,31 +6,27 @@ run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
 recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
 feed the spread). Jobs run in at most two processes (the machine has two cores).
 
-``OUT/report.md`` has one row per declared report row (DESIGN section 6's, in its order; each check
-names the row it feeds): the paper's value, the simulated value
-(median and range over the seeds), and pass or why it differs; then Table 2 beside the paper's
-and links to the figures. A physical mismatch is a result, not an error: the exit code is
-non-zero only if an experiment raised. An experiment whose module is not written yet is reported
-as missing.
+``OUT/report.md`` (experiments/report.py) has one row per declared report row (DESIGN section 6's,
+in its order; each check names the row it feeds): the paper's value, the simulated value (median
+and range over the seeds) in human units, and whether it agrees, with a summary line on top and
+each differing row's reasons once below; then Table 2 beside the paper's and the figures. A
+physical mismatch is a result, not an error: the exit code is non-zero only if an experiment
+raised. An experiment whose module is not written yet is reported as missing.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import statistics
 import sys
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
-from dsa_mj import paper
-from dsa_mj.provenance import to_jsonable
 from experiments.common import ExperimentRun, RunOptions, execute_experiment, live_viewer
 from experiments.registry import SUITE, Experiment, Row
+from experiments.report import build_rows, write_report
 
 WORKERS = 2  # the machine's cores
 
@@ -154,30 +150,6 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
 
 # -- the report ------------------------------------------------------------------------------
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool) or v is None:
-        return str(v)
-    if isinstance(v, (int, float)):
-        return f"{v:.4g}" if math.isfinite(v) else "nan"
-    if isinstance(v, list):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
-
-
-def spread(values: list[Any]) -> str:
-    """One value as is; several numbers as 'median (min..max)'; several others as a list."""
-    if len(values) == 1:
-        return _fmt(values[0])
-    nums = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
-    if len(nums) == len(values):
-        finite = [v for v in nums if math.isfinite(v)]
-        if not finite:
-            return "nan"
-        tail = f", {len(nums) - len(finite)} nan" if len(finite) < len(nums) else ""
-        return f"{_fmt(statistics.median(finite))} ({_fmt(min(finite))}..{_fmt(max(finite))}{tail})"
-    return ", ".join(_fmt(v) for v in values)
-
-
 def observability_checks(params=None) -> ExperimentRun:
     """(10) on the controller's model: det U_o = k^2/m_f^2 (to 1e-9), and 0 for zero stiffness.
 
@@ -198,100 +170,6 @@ def observability_checks(params=None) -> ExperimentRun:
          "tolerance": "1e-9 of k^2/m_f^2", "pass": abs(det0) <= 1e-9 * closed},
     ]
     return ExperimentRun(result={"checks": checks}, rows=("observability",) * len(checks))
-
-
-def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRun]],
-               problems: dict[str, str]) -> list[dict]:
-    """The report's rows: {quantity, paper, experiment, sim, status, passed}, one per ``rows`` entry
-    (:func:`report_rows`), then one for each experiment in ``problems`` that declared none.
-
-    results: experiment -> its runs (one per seed); each check feeds the row its id names.
-    problems: experiment -> why it has no result ("missing: ..." or "error: ...").
-    """
-    out = []
-    for exp, r in rows:
-        row = {"quantity": r.quantity, "paper": r.paper, "experiment": exp}
-        if exp in problems:
-            out.append({**row, "sim": "-", "status": problems[exp], "passed": None})
-            continue
-        per_check: dict[str, list[dict]] = {}
-        for run in results.get(exp, []):
-            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
-                if row_id == r.id:
-                    per_check.setdefault(c["name"], []).append(c)
-        if not per_check:
-            out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None})
-            continue
-        sims, failing = [], []
-        n_seeds = len(results[exp])
-        for name, cs in per_check.items():
-            unit = cs[0]["unit"]
-            n_pass = sum(bool(c["pass"]) for c in cs)
-            sims.append(f"{name}: {spread([c['sim'] for c in cs])} {unit}"
-                        + (f" [{n_pass}/{len(cs)} pass]" if n_seeds > 1 else ""))
-            if n_pass < len(cs):
-                notes = {c.get("note", "") for c in cs if not c["pass"] and c.get("note")}
-                why = "; " + "; ".join(sorted(notes)) if notes else ""
-                failing.append(f"{name} (tolerance {cs[0]['tolerance']}, "
-                               f"fails on {len(cs) - n_pass}/{len(cs)} seeds{why})")
-        status = "pass" if not failing else "differs: " + "; ".join(failing)
-        out.append({**row, "sim": "<br>".join(sims), "status": status, "passed": not failing})
-    with_rows = {exp for exp, _ in rows}
-    for exp, why in problems.items():
-        if exp not in with_rows:  # no declaration to take its rows from
-            out.append({"quantity": exp, "paper": "-", "experiment": exp, "sim": "-", "status": why,
-                        "passed": None})
-    return out
-
-
-def _table2(runs: list[ExperimentRun]) -> list[str]:
-    """Table 2 beside the paper's, from fast_positioning's runs (one per seed)."""
-    results = [run.result for run in runs]
-    if not results:
-        return []
-    lines = ["## Table 2", "", f"Simulated: median (min..max) over {len(results)} seed(s), ms.", "",
-             "| quantity | Tr1 paper | Tr1 simulated | Tr2 paper | Tr2 simulated |", "|---|---|---|---|---|"]
-    for key in TABLE2_KEYS:
-        cells = []
-        for tr in ("tr1", "tr2"):
-            vals = [r["sim"][tr][key] * 1e3 if r["sim"][tr][key] is not None else math.nan for r in results]
-            p = paper.TABLE2[tr].get(key)
-            cells += [_fmt(p * 1e3) if p is not None else "-", spread(vals)]
-        lines.append(f"| {key.replace('_', ' ')} | " + " | ".join(cells) + " |")
-    error_nm = f"~{paper.ERROR_MOTION_M * 1e9:g}"
-    speeds = tuple(f"{paper.TABLE2[tr]['max_speed_m_per_s']:g}" for tr in ("tr1", "tr2"))
-    extra = (("max_abs_error_motion_m", "nm", 1e9, (error_nm, error_nm)), ("kf_error_motion_m", "um", 1e6,
-             ("tens", "tens")), ("max_abs_rel_m", "mm", 1e3, ("< 1", "< 1")),
-             ("max_speed_m_per_s", "m/s", 1.0, speeds), ("max_force_N", "N", 1.0, ("", "")))
-    for key, unit, scale, paper_cells in extra:
-        cells = []
-        for tr, p in zip(("tr1", "tr2"), paper_cells, strict=True):
-            vals = [r["sim"][tr][key] * scale if r["sim"][tr][key] is not None else math.nan for r in results]
-            cells += [p, spread(vals)]
-        lines.append(f"| {key} ({unit}) | " + " | ".join(cells) + " |")
-    return [*lines, ""]
-
-
-def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
-                 wall_s: float) -> str:
-    """Write OUT/report.md (and report.json); return the markdown."""
-    lines = ["# dsa-mj: paper vs simulation", "",
-             f"Seeds of the dynamic experiments: {', '.join(map(str, seeds))}; "
-             f"wall time {wall_s:.0f} s. Simulated values: median (min..max) over the seeds.", "",
-             "| quantity | paper | simulated | status |", "|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['quantity']} | {r['paper']} | {r['sim']} | {r['status']} |")
-    lines.append("")
-    lines += _table2(results.get("fast_positioning", []))
-    lines += ["## Figures", ""]
-    for name in SUITE.names():
-        for png in sorted((out / name / "figures").glob("*.png")):
-            lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
-    lines.append("")
-    text = "\n".join(lines)
-    (out / "report.md").write_text(text)
-    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
-    return text
 
 
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:

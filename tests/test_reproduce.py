@@ -5,10 +5,11 @@ an error (exit code 0)."""
 from __future__ import annotations
 
 import json
-import math
+import re
 
 import pytest
 
+from experiments import report as report_module
 from experiments import reproduce as rp
 from experiments.common import ExperimentRun, RunOptions
 from experiments.registry import SUITE
@@ -43,28 +44,32 @@ def _check(name: str, passed: bool, sim=1.0, note: str = "") -> dict:
             **({"note": note} if note else {})}
 
 
-def test_spread_formats_one_value_or_the_median_and_range():
-    assert rp.spread([2.0]) == "2"
-    assert rp.spread([1.0, 3.0, 2.0]) == "2 (1..3)"
-    assert rp.spread([1.0, math.nan]) == "1 (1..1, 1 nan)"
-
-
 def test_rows_take_the_checks_that_name_them_and_mark_missing_and_failing():
     experiments, problems = rp.declarations()
     assert not problems
     rows = rp.report_rows(experiments)
     checks = [_check("Tr1 error in motion", False, 1e-8, note="quiet rig"),
+              _check("Tr2 error in motion", False, 3e-8, note="quiet rig"),
               _check("Tr1 max speed", True, 0.33), _check("Tr1 x_f - x_c", True)]
-    run = ExperimentRun({"checks": checks, "sim": {}}, ("error_in_motion", "speed_limit", None))
-    built = rp.build_rows(rows, {"fast_positioning": [run, run]}, {"fine_loop": "missing: not yet"})
+    ids = ("error_in_motion", "error_in_motion", "speed_limit", None)
+    run = ExperimentRun({"checks": checks, "sim": {}}, ids)
+    other = ExperimentRun({"checks": [{**c, "sim": 2 * c["sim"]} for c in checks], "sim": {}}, run.rows)
+    built = rp.build_rows(rows, {"fast_positioning": [run, other]}, {"fine_loop": "missing: not yet"})
     by_quantity = {r["quantity"]: r for r in built}
     assert by_quantity["fine loop crossover, phase margin"]["status"] == "missing: not yet"
     assert by_quantity["sensitivity"]["status"] == "missing: not yet"
     motion = by_quantity["error in motion"]
-    assert motion["passed"] is False and "fails on 2/2 seeds; quiet rig" in motion["status"]
-    assert motion["sim"] == "Tr1 error in motion: 1e-08 (1e-08..1e-08) m [0/2 pass]"
+    assert motion["passed"] is False and motion["status"] == "differs (1)"  # the first row that differs
+    assert motion["sim"] == ("Tr1 error in motion: 15.0 nm (10.0-20.0 nm) [0/2 pass]<br>"
+                             "Tr2 error in motion: 45.0 nm (30.0-60.0 nm) [0/2 pass]")
+    # the checks that differ, with their tolerance; the row's declared reason, then the checks' shared
+    # note, each stated once
+    [reason] = [r.reason for r in SUITE["fast_positioning"].rows if r.id == "error_in_motion"]
+    assert motion["why"] == ("Tr1 error in motion (x, fails on 2/2 seeds); "
+                             f"Tr2 error in motion (x, fails on 2/2 seeds). Why: {reason}; quiet rig")
     speed = by_quantity["speed limit"]
-    assert speed["passed"] is True and speed["sim"] == "Tr1 max speed: 0.33 (0.33..0.33) m [2/2 pass]"
+    assert speed["passed"] is True and speed["status"] == "agrees" and speed["why"] == ""
+    assert speed["sim"] == "Tr1 max speed: 495 mm (330-660 mm) [2/2 pass]"  # metres: n, u or m
     # the check with no row id feeds no row; rows whose experiment gave no result say so
     assert by_quantity["Tr1/Tr2 x_f - x_c"]["passed"] is None
     assert by_quantity["FRF fit"]["passed"] is None
@@ -87,7 +92,7 @@ def test_an_experiment_without_a_declaration_is_reported_as_missing(monkeypatch)
     assert problems == {"fine_loop": "missing: experiments/fine_loop.py is not written yet"}
     built = rp.build_rows(rp.report_rows(experiments), {}, problems)
     assert built[-1] == {"quantity": "fine_loop", "paper": "-", "experiment": "fine_loop", "sim": "-",
-                         "status": problems["fine_loop"], "passed": None}
+                         "status": problems["fine_loop"], "passed": None, "why": ""}
 
 
 def test_plan_runs_dynamic_experiments_per_seed(tmp_path):
@@ -144,6 +149,62 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert data["rows"] == expected
     assert all(r["passed"] is not None for r in expected)  # every row found its checks
     report = (tmp_path / "report.md").read_text()
-    table = [line for line in report.split("## Table 2")[0].splitlines() if line.startswith("| ")][1:]
-    assert table == [f"| {r['quantity']} | {r['paper']} | {r['sim']} | {r['status']} |" for r in expected]
+    main = report.split("## Why rows differ")[0]
+    table = [line for line in main.splitlines() if line.startswith("| ")][1:]
+    assert table == [report_module.table_line(r) for r in expected]
     assert "## Table 2" in report and "## Figures" in report
+    check_report_format(report, expected)
+
+
+def check_report_format(report: str, rows: list[dict]) -> None:
+    """What a reader scans: the summary line counts the rows, each differing row has its numbered
+    reasons once below, values in human units (no exponents), the figures inline, two screens."""
+    lines = report.splitlines()
+    assert len(lines) <= 100, len(lines)
+    differ = [r["quantity"] for r in rows if r["passed"] is False]
+    agree = [r for r in rows if r["passed"] is True]
+    assert lines[2] == f"**{len(agree)} rows agree, {len(differ)} differ: {', '.join(differ)}.**", lines[2]
+    whys = [line for line in lines if re.match(r"^\d+\. \*\*", line)]
+    assert [re.match(r"^\d+\. \*\*(.*?)\*\*", w).group(1) for w in whys] == differ
+    for k, r in enumerate([r for r in rows if r["passed"] is False], start=1):
+        assert r["status"] == f"differs ({k})" and whys[k - 1].startswith(f"{k}. **{r['quantity']}**: ")
+    for text in {c for r in rows for c in re.findall(r"Why: (.*)$", r["why"])}:
+        for reason in text.split("; "):
+            n = report.count(reason)
+            assert n == sum(reason in r["why"] for r in rows), reason  # once per row it explains
+    for r in rows:  # each row's reasons once in its own line, and never in its status cell
+        for reason in re.findall(r"Why: (.*)$", r["why"]):
+            assert r["why"].count(reason) == 1 and reason not in r["status"]
+    cells = value_cells(report)
+    assert cells and not [c for c in cells if re.search(r"\de[-+]?0", c) or re.search(r"\d{7,}", c)], cells
+    assert re.search(r" nm\b", report) and re.search(r" um\b", report) and re.search(r" ms\b", report)
+    assert re.search(r"!\[Fig\. 14: [^]]*\]\(fast_positioning/figures/fig14_fast_positioning\.png\)", report)
+
+
+def value_cells(report: str) -> list[str]:
+    """The simulated values of the main table and Table 2."""
+    main = report.split("## Why rows differ")[0]
+    cells = [line.split(" | ")[2] for line in main.splitlines() if line.startswith("| ")][1:]
+    t2 = report.split("## Table 2", 1)[1].split("## Figures", 1)[0]
+    for line in t2.splitlines():
+        if line.startswith("| ") and not line.startswith(("| quantity", "|---")):
+            parts = [c.strip() for c in line.strip("|").split("|")]
+            cells += [parts[2], parts[4]]
+    return [c for cell in cells for c in cell.split("<br>")]
+
+
+def test_the_terminal_table_shows_human_units():
+    from experiments.common import format_checks
+
+    checks = [{"name": "Tr1 error in motion", "paper": 5e-7, "sim": 2.583e-8, "unit": "m",
+               "tolerance": "factor 3.16", "pass": False},
+              {"name": "disturbance reduction", "paper": 0.98, "sim": 0.9695, "unit": "-",
+               "tolerance": ">= 97.5 %", "pass": False, "kind": "percent"},
+              {"name": "settling", "paper": 0.571, "sim": None, "unit": "s", "tolerance": "-", "pass": True}]
+    lines = format_checks("fast_positioning", checks).splitlines()
+    assert lines[0] == "== fast_positioning =="
+    assert lines[1].split() == ["check", "paper", "simulated", "tolerance", "pass"]
+    assert lines[2].startswith("Tr1 error in motion ") and " 500 nm " in lines[2] and " 25.8 nm " in lines[2]
+    assert " 98.0 % " in lines[3] and " 97.0 % " in lines[3] and lines[3].endswith("FAIL")
+    assert " 571 ms " in lines[4] and lines[4].endswith("PASS")
+    assert not re.search(r"\de-0", "\n".join(lines))

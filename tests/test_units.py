@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from dsa_mj.units import KINDS, PREFIXES, axis_scale, quantity, si, value_range
+from dsa_mj.units import KINDS, PREFIXES, axis_scale, quantity, reading, si, spread, value_range
 
 
 @pytest.mark.parametrize("value, unit, text", [
@@ -101,3 +101,47 @@ def test_every_kind_is_consistent():
         assert not k.prefixes or k.zero in k.prefixes, name
     with pytest.raises(ValueError, match="unknown kind"):
         quantity(1.0, "lengthish")
+
+
+@pytest.mark.parametrize("value, unit, text", [
+    (2.583e-08, "m", "25.8 nm"),  # metres take n, u or m
+    (1.134e-4, "m", "113 um"),
+    (0.05, "m", "50.0 mm"),
+    (0.0, "m", "0 nm"),
+    (0.00725, "s", "7.25 ms"),  # a known unit takes its kind's prefixes
+    (0.0, "s", "0 ms"),
+    (0.00318, "V", "3.18 mV"),
+    (6468.0, "Hz", "6468 Hz"),
+    (-68.78, "dB", "-68.8 dB"),
+    (0.3334, "m/s", "0.333 m/s"),
+    (19.18, "N", "19.2 N"),
+    (41.98, "N/m", "42.0 N/m"),  # other units: none
+    (0.03459, "N s/m", "0.0346 N s/m"),
+    (3.6e9, "1/s^4", "3.60e9 1/s^4"),  # beyond 1e6 without a prefix
+    (0.6601, "-", "0.660"),
+    (20, "-", "20"),  # ints as they are
+    ("completed", "-", "completed"),
+    (None, "m", "-"),
+    (math.nan, "s", "nan"),
+])
+def test_a_reading_from_the_si_unit_alone(value, unit, text):
+    assert reading(value, unit) == text
+
+
+def test_a_reading_of_a_kind_overrides_the_unit():
+    assert reading(0.9695, "-", "percent") == "97.0 %"
+    assert reading(0.05, "m", "relative") == "50.0 mm"
+    assert reading([1e-9, 2e-9], "m") == "1.00 nm, 2.00 nm"
+
+
+def test_a_spread_over_seeds_is_the_median_and_the_range_in_one_prefix():
+    assert spread([2.25e-8, 2.917e-8, 2.6e-8], "m") == "26.0 nm (22.5-29.2 nm)"
+    assert spread([0.0072, 0.0081], "s") == "7.65 ms (7.20-8.10 ms)"  # the median of two: their mean
+    assert spread([0.9661, 0.973], "-", "percent") == "97.0 % (96.6-97.3 %)"
+    assert spread([4.193e-5, 4.1931e-5], "m") == "41.9 um"  # equal as written: no range
+    assert spread([1e-9, math.nan], "m") == "1.00 nm (1 nan)"
+    assert spread([1e-9, 3e-9, math.nan], "m") == "2.00 nm (1.00-3.00 nm, 1 nan)"
+    assert spread([math.nan, math.nan], "m") == "nan"
+    assert spread([None, None], "s") == "-"
+    assert spread(["completed", "end_stop"], "-") == "completed, end_stop"
+    assert spread([2e-9], "m") == "2.00 nm"

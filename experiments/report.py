@@ -1,0 +1,191 @@
+"""``OUT/report.md``: the paper-vs-simulation report of ``dsa-mj reproduce``, written to be scanned.
+
+From the top: one summary line ("12 rows agree, 3 differ: a, b, c"), the table (one row per
+declared report row: the paper's value, the simulated values in the units people read, agrees or
+differs), then for each differing row, numbered as its status cell, the checks that differ and
+why, each reason stated once; Table 2 beside the paper's; the figures inline. Values are SI in
+result.json and report.json; here they are written with :func:`dsa_mj.units.reading` (nm, um, mm,
+ms, Hz, dB, %), several seeds as "median (range)".
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+from dsa_mj import paper
+from dsa_mj.provenance import to_jsonable
+from dsa_mj.units import quantity, spread
+from experiments.common import ExperimentRun
+from experiments.registry import SUITE, Row
+
+AGREES = "agrees"
+FIGURES_PER_ROW = 3
+#: Table 2's rows: (label, key of fast_positioning's sim)
+TABLE2_TIMES = (("settling time, +-30 nm", "settling_30nm_s"),
+                ("positioning time, +-30 nm", "positioning_30nm_s"),
+                ("settling time, +-10 nm", "settling_10nm_s"),
+                ("positioning time, +-10 nm", "positioning_10nm_s"))
+#: ... and the move's other figures beside what the paper says of them (Secs. 5.2, 5.3): (label,
+#: key, kind, the paper's words; None: its Table 2 value)
+TABLE2_OTHERS = (("error in motion", "max_abs_error_motion_m", "error",
+                  f"~{quantity(paper.ERROR_MOTION_M, 'error')}"),
+                 ("Kalman error in motion", "kf_error_motion_m", "error", "tens of um"),
+                 ("x_f - x_c", "max_abs_rel_m", "relative", f"< {quantity(paper.FINE_STROKE_M, 'relative')}"),
+                 ("max speed", "max_speed_m_per_s", "velocity", None),
+                 ("max coarse force", "max_force_N", "force", "-"))
+
+
+def _check_cells(cs: list[dict], n_seeds: int) -> tuple[str, int]:
+    """"name: value(s)" of one check over the seeds, and how many seeds it passed on."""
+    n_pass = sum(bool(c["pass"]) for c in cs)
+    value = spread([c["sim"] for c in cs], cs[0]["unit"], cs[0].get("kind"))
+    return f"{cs[0]['name']}: {value}" + (f" [{n_pass}/{len(cs)} pass]" if n_seeds > 1 else ""), n_pass
+
+
+def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRun]],
+               problems: dict[str, str]) -> list[dict]:
+    """The report's rows: {quantity, paper, experiment, sim, status, passed, why}, one per ``rows``
+    entry (the reproduce's ``report_rows``), then one for each experiment in ``problems`` that
+    declared none.
+
+    results: experiment -> its runs (one per seed); each check feeds the row its id names.
+    problems: experiment -> why it has no result ("missing: ..." or "error: ...").
+    status: "agrees", "differs (k)" (k: its number among the differing rows) or the problem;
+    why: for a differing row, the checks that differ with their tolerance, and the reasons (the
+    row's declared reason, then the distinct notes of those checks), each once; "" otherwise.
+    """
+    out = []
+    differing = 0
+    for exp, r in rows:
+        row = {"quantity": r.quantity, "paper": r.paper, "experiment": exp}
+        if exp in problems:
+            out.append({**row, "sim": "-", "status": problems[exp], "passed": None, "why": ""})
+            continue
+        per_check: dict[str, list[dict]] = {}
+        for run in results.get(exp, []):
+            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
+                if row_id == r.id:
+                    per_check.setdefault(c["name"], []).append(c)
+        if not per_check:
+            out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None,
+                        "why": ""})
+            continue
+        cells, failing, notes = [], [], [r.reason] if r.reason else []
+        n_seeds = len(results[exp])
+        for name, cs in per_check.items():
+            cell, n_pass = _check_cells(cs, n_seeds)
+            cells.append(cell)
+            if n_pass < len(cs):
+                seeds = f", fails on {len(cs) - n_pass}/{len(cs)} seeds" if n_seeds > 1 else ""
+                failing.append(f"{name} ({cs[0]['tolerance']}{seeds})")
+                for c in cs:
+                    if not c["pass"] and c.get("note") and c["note"] not in notes:
+                        notes.append(c["note"])
+        if failing:
+            differing += 1
+            why = "; ".join(failing) + (". Why: " + "; ".join(notes) if notes else "")
+            status = f"differs ({differing})"
+        else:
+            why, status = "", AGREES
+        out.append({**row, "sim": "<br>".join(cells), "status": status, "passed": not failing, "why": why})
+    with_rows = {exp for exp, _ in rows}
+    for exp, why in problems.items():
+        if exp not in with_rows:  # no declaration to take its rows from
+            out.append({"quantity": exp, "paper": "-", "experiment": exp, "sim": "-", "status": why,
+                        "passed": None, "why": ""})
+    return out
+
+
+def summary(rows: list[dict]) -> str:
+    """"N rows agree, M differ: a, b, c" (and "K not run: x" for rows without a result)."""
+    agree = [r["quantity"] for r in rows if r["passed"] is True]
+    differ = [r["quantity"] for r in rows if r["passed"] is False]
+    missing = [r["quantity"] for r in rows if r["passed"] is None]
+    text = f"{len(agree)} rows agree, {len(differ)} differ" + (f": {', '.join(differ)}" if differ else "")
+    if missing:
+        text += f"; {len(missing)} not run: {', '.join(missing)}"
+    return text
+
+
+def _values(runs: list[dict], tr: str, key: str) -> list[float]:
+    return [r["sim"][tr][key] if r["sim"][tr][key] is not None else math.nan for r in runs]
+
+
+def table2(runs: list[ExperimentRun]) -> list[str]:
+    """Table 2 beside the paper's, and the move's other figures, from fast_positioning's runs."""
+    results = [run.result for run in runs]
+    if not results:
+        return []
+    lines = ["## Table 2", "", f"Simulated: median (range) over {len(results)} seed(s).", "",
+             "| quantity | Tr1 paper | Tr1 simulated | Tr2 paper | Tr2 simulated |", "|---|---|---|---|---|"]
+    for label, key in TABLE2_TIMES:
+        cells = []
+        for tr in ("tr1", "tr2"):
+            p = paper.TABLE2[tr].get(key)
+            simulated = spread(_values(results, tr, key), "s", "time")
+            cells += [quantity(p, "time") if p is not None else "-", simulated]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for label, key, kind, paper_text in TABLE2_OTHERS:
+        cells = []
+        for tr in ("tr1", "tr2"):
+            p = paper_text if paper_text is not None else quantity(paper.TABLE2[tr][key], kind)
+            cells += [p, spread(_values(results, tr, key), "", kind)]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _caption(png: Path) -> str:
+    """"Fig. 14: fast positioning" for fig14_fast_positioning.png."""
+    m = re.match(r"fig(\d+)_(.*)", png.stem)
+    return f"Fig. {m.group(1)}: {m.group(2).replace('_', ' ')}" if m else png.stem.replace("_", " ")
+
+
+def figures(out: Path) -> list[str]:
+    """The experiments' figures inline, :data:`FIGURES_PER_ROW` to a table row."""
+    pngs = [png for name in SUITE.names() for png in sorted((out / name / "figures").glob("*.png"))]
+    if not pngs:
+        return []
+    cells = [f"![{_caption(p)}]({p.relative_to(out).as_posix()})<br>{_caption(p)}" for p in pngs]
+    lines = ["## Figures", "", "|" + " |" * FIGURES_PER_ROW, "|" + "---|" * FIGURES_PER_ROW]
+    for i in range(0, len(cells), FIGURES_PER_ROW):
+        group = cells[i:i + FIGURES_PER_ROW]
+        lines.append("| " + " | ".join(group + [""] * (FIGURES_PER_ROW - len(group))) + " |")
+    return [*lines, ""]
+
+
+def cell(text: str) -> str:
+    """Text for a markdown table cell: its pipes escaped ("|S| at 40 Hz")."""
+    return str(text).replace("|", "\\|")
+
+
+def table_line(row: dict) -> str:
+    """The row's line of the report's table."""
+    return "| " + " | ".join(cell(row[k]) for k in ("quantity", "paper", "sim", "status")) + " |"
+
+
+def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
+                 wall_s: float) -> str:
+    """Write OUT/report.md (and report.json, the rows as data); return the markdown."""
+    smoke = any(run.result.get("smoke") for runs in results.values() for run in runs)
+    lines = ["# dsa-mj: paper vs simulation", "", f"**{summary(rows)}.**", "",
+             f"Seeds of the dynamic experiments: {', '.join(map(str, seeds))} (simulated: median (range) "
+             f"over them); wall time {wall_s:.0f} s."
+             + (" Smoke run: short records, the numbers are indicative only." if smoke else ""), "",
+             "| quantity | paper | simulated | status |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(table_line(r))
+    lines.append("")
+    why = [r for r in rows if r["why"]]
+    if why:
+        lines += ["## Why rows differ", ""]
+        lines += [f"{k}. **{r['quantity']}**: {r['why']}" for k, r in enumerate(why, start=1)]
+        lines.append("")
+    lines += table2(results.get("fast_positioning", []))
+    lines += figures(out)
+    text = "\n".join(lines)
+    (out / "report.md").write_text(text)
+    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
+    return text
