@@ -15,6 +15,7 @@ import pytest
 from dsa_mj.loop import StopReason
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.record import read_recording
+from dsa_mj.units import KINDS
 from experiments import fast_positioning as fp
 from experiments.common import RunOptions, execute_experiment, run_experiment
 from experiments.registry import SUITE
@@ -61,7 +62,8 @@ def test_every_experiment_writes_the_result_contract(smoke, name):
     assert result["smoke"] is True and result["seed"] == 0 and result["design"] == "rig"
     assert result["checks"]
     for c in result["checks"]:
-        assert CHECK_KEYS <= set(c) <= CHECK_KEYS | {"note"} and isinstance(c["pass"], bool)
+        assert CHECK_KEYS <= set(c) <= CHECK_KEYS | {"note", "kind"} and isinstance(c["pass"], bool)
+        assert c.get("kind", "ratio") in KINDS  # how the report shows it (dsa_mj.units)
     assert list((out / name / "figures").glob("*.png"))
 
 

@@ -330,6 +330,8 @@ def test_a_run_with_rerun_web_streams_to_the_viewer_it_serves_and_saves_the_reco
         lines = [proc.stderr.readline()]
         url = wv.viewer_url("127.0.0.1", port, port + 1)
         assert lines[0].startswith(f"rerun web viewer: open {url}"), lines
+        lines.append(proc.stderr.readline())  # how to reach it from elsewhere: run's own option
+        assert "ssh -L" in lines[1] and "--web-host 0.0.0.0" in lines[1], lines
         while "stays up at" not in lines[-1]:  # the run ends; the viewer stays
             lines.append(proc.stderr.readline())
             assert lines[-1], lines  # stderr closed: the process ended early

@@ -376,14 +376,15 @@ class WebViewer:
         return False
 
     # ---------------------------------------------------------------- serving
-    def instructions(self) -> str:
-        """What to tell the user: the URL to open, and how to reach it from another machine."""
+    def instructions(self, host_option: str = "--host") -> str:
+        """What to tell the user: the URL to open, and how to reach it from another machine
+        (``host_option``: the command's option that binds every interface)."""
         lines = [f"rerun web viewer: open {self.url}"]
         if ipaddress.ip_address(self.bind).is_loopback:
             target = _url_host(self.local_host)
             lines.append(f"  from another machine: ssh -L {self.port}:{target}:{self.port} "
                          f"-L {self.grpc_port}:{target}:{self.grpc_port} {socket.gethostname()}, "
-                         "then open the same URL there (or serve with --host 0.0.0.0)")
+                         f"then open the same URL there (or serve with {host_option} 0.0.0.0)")
         elif self.public_url != self.url:
             lines.append(f"  from another machine: {self.public_url} (ports {self.port} and "
                          f"{self.grpc_port} must be reachable)")
@@ -497,7 +498,7 @@ class LiveViewer:
     def __enter__(self) -> LiveViewer:
         with stop_signals():
             self.viewer.start()
-        lines = self.viewer.instructions().splitlines()
+        lines = self.viewer.instructions(host_option="--web-host").splitlines()
         after = ("stays up after the run until Ctrl-C" if self.keep_serving
                  else "stops when the run ends (--keep-serving: stays up until Ctrl-C)")
         lines[-1] = f"  live while the run goes on (the recording is saved too); the viewer {after}"
