@@ -20,7 +20,7 @@ from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
 from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr3
-from dsa_mj.units import axis_scale, quantity
+from dsa_mj.units import quantity
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.plotting import plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
@@ -106,10 +106,8 @@ def _figure(ctx: RunContext, runs: dict[str, LoopResult], traj: Trajectory) -> N
     for name, res in runs.items():
         plot_signal(axes[3], res.t, res["rel"], "relative", "x_f - x_c", "b-" if name == "smc" else "r--",
                     label=LABELS[name], range_m=STROKE_RANGE_M, clip=False)
-    stroke = ctx.params.fine.stroke_m * axis_scale("relative")[0]
-    axes[3].axhline(stroke, color="k", ls=":", lw=0.8)
-    axes[3].axhline(-stroke, color="k", ls=":", lw=0.8, label="fine stroke")
-    axes[3].set_title("(d) relative distance, two interferometers", fontsize=9)
+    axes[3].set_title("(d) relative distance, two interferometers (the axis spans the +-1 mm stroke)",
+                      fontsize=9)
     axes[3].legend(fontsize=8)
     set_time_axis(axes[3])
     fig.tight_layout()
