@@ -251,14 +251,15 @@ def reading(value, unit: str, kind: str | Kind | None = None, *, digits: int = 3
 def spread(values: Sequence, unit: str, kind: str | Kind | None = None) -> str:
     """Values over seeds: one as :func:`reading` writes it; several numbers as "median (range)" with
     the range in one prefix ("26.0 nm (22.5-29.2 nm)"; the median alone if they are all equal; ", 1
-    nan" for the non-finite ones); all None "-"; several others one after another."""
+    nan" for the non-finite ones); all None "-"; several others one after another (once if equal)."""
     if len(values) == 1:
         return reading(values[0], unit, kind)
     if all(v is None for v in values):
         return "-"
     nums = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
     if len(nums) != len(values):
-        return ", ".join(reading(v, unit, kind) for v in values)
+        texts = [reading(v, unit, kind) for v in values]
+        return texts[0] if len(set(texts)) == 1 else ", ".join(texts)
     finite = [v for v in nums if math.isfinite(v)]
     if not finite:
         return "nan"

@@ -234,7 +234,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
               table2["tr1"]["settling_10nm_s"], s10_1, "s",
               f">= {MUCH_LONGER_FACTOR:g} x and >= {quantity(MUCH_LONGER_S, 'time')} more than Tr2's",
               s10_1 >= MUCH_LONGER_FACTOR * s10_2 and s10_1 - s10_2 >= MUCH_LONGER_S,
-              note=f"Tr2: {quantity(s10_2, 'time')} (paper {quantity(paper_s10_2, 'time')})"),
+              note=f"Tr2 settles to +-10 nm in {quantity(s10_2, 'time')} "
+                   f"(paper {quantity(paper_s10_2, 'time')})"),
         Check("table2", "Fig. 16: Tr1 PSD above 100 Hz higher than Tr2's (ratio)", "> 1",
               tr_1["psd_power_above_100hz_m2"] / tr_2["psd_power_above_100hz_m2"], "-", "> 1",
               tr_1["psd_power_above_100hz_m2"] > tr_2["psd_power_above_100hz_m2"],

@@ -144,4 +144,5 @@ def test_a_spread_over_seeds_is_the_median_and_the_range_in_one_prefix():
     assert spread([math.nan, math.nan], "m") == "nan"
     assert spread([None, None], "s") == "-"
     assert spread(["completed", "end_stop"], "-") == "completed, end_stop"
+    assert spread(["completed"] * 5, "-") == "completed"
     assert spread([2e-9], "m") == "2.00 nm"
