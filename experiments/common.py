@@ -48,6 +48,7 @@ class RunOptions:
     out: Path = Path("runs")
     rerun: str = "save"  # off | save | spawn
     config: Path | None = None
+    design_config: Path | None = None  # TOML of the rig the controllers are designed from (default: config)
     rig: str | None = None  # HOST:PORT of a lab rig (hardware mode) or None for the simulation
     arm: bool = False
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
@@ -65,6 +66,7 @@ class RunContext:
     figures: Path
     paper: str = ""
     description: str = ""
+    design_rig: RigParams | None = None  # what the controllers are designed from (None: ``rig``)
 
     @property
     def seed(self) -> int:
@@ -182,17 +184,26 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def run_experiment(name: str, options: RunOptions) -> dict[str, Any]:
-    """Run one experiment and write ``OUT/NAME/result.json``; return the result dict."""
+def run_experiment(name: str, options: RunOptions, params: RigParams | None = None,
+                   design_params: RigParams | None = None) -> dict[str, Any]:
+    """Run one experiment and write ``OUT/NAME/result.json``; return the result dict.
+
+    params: the rig's parameters (default: ``options.config``, else the nominal rig);
+    design_params: the rig the controllers are designed from (default: ``options.design_config``,
+    else ``params``): a design from other parameters than the rig's is a model mismatch.
+    """
     if name not in EXPERIMENTS:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(EXPERIMENTS)}")
     module = importlib.import_module(f"experiments.{name}")
-    rig = RigParams.from_toml(options.config) if options.config else RigParams.default()
+    rig = params or (RigParams.from_toml(options.config) if options.config else RigParams.default())
+    if design_params is None and options.design_config:
+        design_params = RigParams.from_toml(options.design_config)
     folder = Path(options.out) / name
     figures = folder / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     ctx = RunContext(name=name, options=options, rig=rig, folder=folder, figures=figures,
-                     paper=getattr(module, "PAPER", ""), description=getattr(module, "DESCRIPTION", ""))
+                     paper=getattr(module, "PAPER", ""), description=getattr(module, "DESCRIPTION", ""),
+                     design_rig=design_params or rig)
     t0 = time.perf_counter()
     result: Result = module.run(ctx)
     wall = time.perf_counter() - t0
@@ -245,6 +256,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun", choices=("off", "save", "spawn"), default="save",
                    help="rerun recording: save (default), spawn a live viewer, or off")
     p.add_argument("--config", type=Path, default=None, help="TOML file overriding rig parameters")
+    p.add_argument("--design-config", type=Path, default=None, metavar="FILE",
+                   help="TOML file of the rig the controllers are designed from (default: the rig's own)")
     p.add_argument("--rig", default=None, metavar="HOST:PORT", help="run against a lab rig")
     p.add_argument("--arm", action="store_true", help="allow the lab rig to move (with --rig)")
     p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
@@ -254,7 +267,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
-                      rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet)
+                      design_config=a.design_config, rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

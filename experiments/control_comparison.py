@@ -44,7 +44,7 @@ def simulate(ctx: RunContext, controller_cls, trajectory: Trajectory, duration_s
     """One closed-loop run from rest at the trajectory's start: on a fresh seeded plant, or on the
     lab rig given with --rig (armed only with --arm)."""
     rig = ctx.make_rig()
-    design = make_design(rig=ctx.rig)
+    design = make_design(rig=ctx.design_rig or ctx.rig)
     try:
         return run_loop(rig, controller_cls(design), trajectory, duration_s, LoopLimits.from_rig(ctx.rig),
                         recorder=recorder, progress=ctx.progress, arm=ctx.options.arm)
