@@ -1,4 +1,4 @@
-"""The ``dsa-mj`` command line: run, reproduce, design, view, export, rig.
+"""The ``dsa-mj`` command line: run, reproduce, sweep, design, view, export, rig.
 
 Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo.
 """
@@ -42,6 +42,14 @@ def _main(argv: list[str] | None) -> int:
     rp.add_argument("--seeds", type=int, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
+    sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")
+    sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep_spec.py)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a running dask scheduler")
+    sw.add_argument("--out", type=Path, default=None, help="results folder (default runs/sweeps/SPEC_STEM)")
+    sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
+
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
 
@@ -71,6 +79,12 @@ def _main(argv: list[str] | None) -> int:
         from experiments.reproduce import reproduce
 
         return reproduce(options_from_args(a), seeds=a.seeds)
+    if a.cmd == "sweep":
+        from dsa_mj.sweep import run_sweep
+
+        if a.workers is not None and a.workers < 1:
+            p.error(f"--workers must be >= 1, got {a.workers}")
+        return run_sweep(a.spec, out=a.out, workers=a.workers, scheduler=a.scheduler, retry_failed=a.retry_failed)
     if a.cmd == "design":
         from dsa_mj.design import print_design
 

@@ -1,0 +1,143 @@
+"""``dsa-mj sweep SPEC.toml``: many runs of one experiment over seeds and rig parameters, on dask.
+
+A task is one experiment run (``experiments.common.run_experiment``) with a task's rig parameters,
+the rig its controllers are designed from and a seed, without a recording unless the spec asks
+(dsa_mj/sweep_spec.py). Tasks run on dask.distributed workers (dsa_mj/cluster.py): a local cluster
+of process workers by default, or a running scheduler. Each finished task's row goes to its own
+parquet part at once (dsa_mj/sweep_store.py), so rerunning the same command runs only the missing
+tasks, and a killed sweep loses at most the tasks in flight. At the end the parts are consolidated
+into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py).
+
+A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
+as in the spec), ``status`` ("ok" / "failed"), ``error``, ``wall_s`` (the task's time in its
+worker), ``worker``, then the experiment's ``sim`` figures flattened with dots
+(``tr1.settling_10nm_s``, SI units) and one ``check.<name>`` column (pass: true/false) per check.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from dsa_mj import cluster, sweep_store
+from dsa_mj.sweep_spec import SweepSpec, Task, load_spec
+
+#: where a sweep's results go without --out: runs/sweeps/<spec file's stem>
+DEFAULT_ROOT = Path("runs") / "sweeps"
+
+
+def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
+    """Run one task (in a worker) and return its row. A failing run is a row with status "failed"
+    and its error; nothing raises. keep_dir: keep the run folder (with a recording) there, under the
+    task's id; None: a temporary folder, deleted."""
+    from experiments.common import RunOptions, run_experiment
+    from dsa_mj.sweep_store import flatten
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed,
+                           "smoke": task.smoke, "design": task.design, **dict(task.values),
+                           "status": "failed", "error": None, "wall_s": None,
+                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    with tempfile.TemporaryDirectory(prefix="dsa-mj-task-") as tmp:
+        out = Path(keep_dir) / task.task_id if keep_dir else Path(tmp)
+        options = RunOptions(seed=task.seed, smoke=task.smoke, out=out, rerun="save" if keep_dir else "off",
+                             quiet=True)
+        try:
+            result = run_experiment(task.experiment, options, params=task.rig, design_params=task.design_rig)
+        except (Exception, SystemExit) as e:  # recorded; the sweep goes on
+            row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [""])[0]
+        else:
+            row["status"] = "ok"
+            row.update(flatten(result["sim"]))
+            row.update({f"check.{c['name']}": bool(c["pass"]) for c in result["checks"]})
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def failed_row(task: Task, error: str) -> dict[str, Any]:
+    """The row of a task that could not run at all (its worker died, ...)."""
+    return {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed, "smoke": task.smoke,
+            "design": task.design, **dict(task.values), "status": "failed", "error": error, "wall_s": None}
+
+
+def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = None,
+                progress: cluster.Progress | None = None, rows: list | None = None) -> list[dict[str, Any]]:
+    """Run the tasks on the client's cluster, storing each row as it arrives; return the rows
+    (appended to ``rows`` as they arrive, if given: an interrupted caller still has them)."""
+    rows = [] if rows is None else rows
+
+    def done(task: Task, row: dict[str, Any] | None, error: str | None) -> None:
+        row = row if row is not None else failed_row(task, error or "no result")
+        sweep_store.write_row(out, row)
+        rows.append(row)
+        if progress is not None:
+            wall = f" ({row['wall_s']:.1f} s)" if row.get("wall_s") is not None else ""
+            why = f": {row['error'][:100]}" if row["status"] != "ok" else ""
+            progress.update(f"{task.label()}: {row['status']}{wall}{why}")
+
+    cluster.run_tasks(client, execute_task, tasks, lambda t: f"{t.experiment}-{t.task_id}", done, keep_dir)
+    return rows
+
+
+def plan(spec: SweepSpec, out: Path, retry_failed: bool = False) -> tuple[list[Task], list[Task]]:
+    """(all tasks, those to run now): a task stored earlier is not run again (nor a failed one,
+    unless ``retry_failed``)."""
+    tasks = spec.tasks()
+    stored = sweep_store.read_rows(out)
+    todo = [t for t in tasks if t.task_id not in stored
+            or (retry_failed and stored[t.task_id].get("status") != "ok")]
+    return tasks, todo
+
+
+def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = None, scheduler: str | None = None,
+              retry_failed: bool = False, report: bool = True) -> int:
+    """The ``dsa-mj sweep`` command; returns the exit code: 0, 1 if a task failed, 128 + signal
+    if interrupted (SIGINT 130, SIGTERM 143). A bad spec raises ConfigError before anything runs."""
+    def say(s: str) -> None:
+        print(f"sweep: {s}", file=sys.stderr, flush=True)
+
+    spec = load_spec(spec_path)
+    out = Path(out) if out else DEFAULT_ROOT / Path(spec_path).stem
+    tasks, todo = plan(spec, out, retry_failed)  # validates every task's rig before anything runs
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "spec.toml").write_text(spec.text)
+    say(f"{len(tasks)} tasks: {len(tasks) - len(todo)} done earlier, {len(todo)} run now -> {out}")
+    t0 = time.perf_counter()
+    ran: list[dict[str, Any]] = []
+    try:
+        with cluster.interruptible():
+            if todo:
+                preload = ("dsa_mj.sweep", "dsa_mj.fastloop", f"experiments.{spec.experiment}")
+                with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:
+                    n = cluster.n_workers(client)
+                    say(f"{n} worker{'s' * (n != 1)} ({scheduler or 'local processes'})")
+                    progress = cluster.Progress(len(todo), "sweep")
+                    try:
+                        keep = str((out / "runs").resolve()) if spec.record else None
+                        execute_all(client, todo, out, keep_dir=keep, progress=progress, rows=ran)
+                    finally:
+                        progress.close()
+            table = sweep_store.consolidate(out)
+            rows = sweep_store.read_table(out, [t.task_id for t in tasks])
+            if report:
+                from dsa_mj.sweep_report import write_report
+
+                write_report(out, spec, rows)
+    except cluster.Interrupted as e:
+        say(f"interrupted by {e}: {len(ran)} of {len(todo)} tasks ran; results kept in {out}; "
+            "rerun the same command to finish")
+        return e.exit_code
+    except cluster.EngineError as e:
+        say(str(e))
+        return 2
+    status = rows.column("status").to_pylist() if rows.num_rows else []
+    n_failed = sum(s != "ok" for s in status)
+    wall = time.perf_counter() - t0
+    say(f"{len(tasks)} tasks, {len(ran)} run now in {wall:.1f} s: {len(status) - n_failed} ok, {n_failed} failed; "
+        f"{out / sweep_store.TABLE} ({table.num_rows} rows)" + (f", {out / 'report.md'}" if report else ""))
+    return 1 if n_failed else 0

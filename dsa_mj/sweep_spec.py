@@ -1,0 +1,346 @@
+"""A sweep's specification (TOML) and the tasks it stands for; everything validated before a run.
+
+    experiment = "fast_positioning"   # a registered experiment
+    smoke = false                     # the experiment's short smoke run (tests)
+    seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
+    design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
+    record = false                    # true: keep each task's run folder (recording, figures, result.json)
+    config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
+
+    [grid]                            # every combination of these values, for every seed
+    "fine.k_N_per_m" = [36.0, 48.0]                  # absolute values
+    "coarse.K_ac_N_per_V" = { scale = [0.9, 1.1] }   # factors on the nominal value
+
+    [random]                          # one draw per seed (the same for every grid point of that seed)
+    "frame.m_kg" = { uniform = [5.0, 50.0] }         # absolute, uniform
+    "fine.c_N_s_per_m" = { loguniform = [0.01, 0.1] }
+    "fine.K_af_N_per_V" = { scale = [0.9, 1.1] }     # factor on the nominal value, uniform
+    "friction.*_N" = { logscale = [0.5, 2.0] }       # one factor, log-uniform, on every matching key
+
+Keys are the TOML paths of ``--config`` (``RigParams.default().to_toml()`` lists them). A key with
+``*``, ``?`` or ``[`` is a pattern over those paths (``friction.*_N``: min, max, mean and std of the
+breakaway friction); it takes only ``scale``/``logscale`` (one factor for all its keys). A task's
+column for a swept key holds the number drawn or listed: the absolute value, or for ``scale`` and
+``logscale`` the factor. The draws of a key depend only on the seed and the key (numpy's
+SeedSequence of both), not on the other keys, so adding a key leaves the others' draws as they were.
+
+Unknown keys, values outside a parameter's allowed range (checked at every grid value and at both
+ends of every random range, with RigParams' own validation), unknown experiments and malformed
+entries raise :class:`dsa_mj.params.ConfigError` naming the key and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fnmatch
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dsa_mj.params import ConfigError, RigParams
+
+TOP_LEVEL = ("experiment", "smoke", "seeds", "design", "record", "config", "grid", "random")
+DESIGNS = ("nominal", "rig")
+ABSOLUTE = ("uniform", "loguniform")
+RELATIVE = ("scale", "logscale")
+DISTRIBUTIONS = ABSOLUTE + RELATIVE
+
+
+def known_experiments() -> tuple[str, ...]:
+    """The experiments ``run_experiment`` accepts."""
+    from experiments.common import EXPERIMENTS
+
+    return tuple(EXPERIMENTS)
+
+
+def rig_paths(rig: RigParams) -> dict[str, dataclasses.Field]:
+    """Every numeric rig parameter by its TOML path ("fs_hz", "fine.k_N_per_m", ...)."""
+    out: dict[str, dataclasses.Field] = {}
+    for f in dataclasses.fields(rig):
+        value = getattr(rig, f.name)
+        if dataclasses.is_dataclass(value):
+            for g in dataclasses.fields(value):
+                out[f"{f.name}.{g.name}"] = g
+        else:
+            out[f.name] = f
+    return out
+
+
+def rig_value(rig: RigParams, path: str) -> float:
+    """The value at a TOML path of ``rig``."""
+    obj: Any = rig
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def nested(flat: dict[str, float]) -> dict[str, Any]:
+    """{"fine.k_N_per_m": v} -> {"fine": {"k_N_per_m": v}} (what ``RigParams.updated`` takes)."""
+    out: dict[str, Any] = {}
+    for path, v in flat.items():
+        *groups, name = path.split(".")
+        d = out
+        for g in groups:
+            d = d.setdefault(g, {})
+        d[name] = v
+    return out
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept key: its spec name, the rig paths it sets, and its values or distribution.
+
+    kind: "grid", or one of DISTRIBUTIONS; values: the grid's numbers, or (low, high);
+    relative: the numbers are factors on the nominal value of each path.
+    """
+
+    key: str
+    paths: tuple[str, ...]
+    kind: str
+    values: tuple[float, ...]
+    relative: bool
+
+    def describe(self) -> str:
+        """The spec entry in words, e.g. 'x[0.8, 1.2] uniform' or '[36, 48]'."""
+        nums = ", ".join(f"{v:g}" for v in self.values)
+        if self.kind == "grid":
+            return f"{'x' if self.relative else ''}[{nums}] (grid)"
+        law = "log-uniform" if self.kind.startswith("log") else "uniform"
+        return f"{'x' if self.relative else ''}[{nums}] {law}"
+
+    def draw(self, seed: int) -> float:
+        """The random axis' number for ``seed`` (depends on the seed and the key only)."""
+        rng = np.random.default_rng([seed, zlib.crc32(self.key.encode())])
+        lo, hi = self.values
+        if self.kind in ("loguniform", "logscale"):
+            return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+        return float(rng.uniform(lo, hi))
+
+    def overrides(self, number: float, nominal: RigParams) -> dict[str, float]:
+        """The rig values this axis sets for one of its numbers."""
+        return {p: number * rig_value(nominal, p) if self.relative else number for p in self.paths}
+
+
+@dataclass(frozen=True)
+class Task:
+    """One experiment run of a sweep. ``values``: the swept keys' numbers, in spec order."""
+
+    task_id: str
+    experiment: str
+    seed: int
+    smoke: bool
+    design: str
+    values: tuple[tuple[str, float], ...]
+    rig: RigParams
+    design_rig: RigParams
+
+    def label(self) -> str:
+        return f"{self.task_id[:8]} seed {self.seed}"
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed, validated sweep specification (see the module docstring)."""
+
+    name: str
+    experiment: str
+    smoke: bool
+    seeds: tuple[int, ...]
+    design: str
+    record: bool
+    nominal: RigParams
+    grid: tuple[Axis, ...]
+    random: tuple[Axis, ...]
+    text: str = ""
+
+    @property
+    def axes(self) -> tuple[Axis, ...]:
+        return self.grid + self.random
+
+    def tasks(self) -> list[Task]:
+        """Every task: seed-major, then the grid's combinations in spec order."""
+        out = []
+        combos = list(itertools.product(*(a.values for a in self.grid)))
+        for seed in self.seeds:
+            draws = [(a, a.draw(seed)) for a in self.random]
+            for combo in combos:
+                chosen = [*zip(self.grid, combo, strict=True), *draws]
+                flat: dict[str, float] = {}
+                for axis, number in chosen:
+                    flat.update(axis.overrides(number, self.nominal))
+                rig = self.nominal.updated(nested(flat), source=f"{self.name}: seed {seed}")
+                design_rig = self.nominal if self.design == "nominal" else rig
+                values = tuple((a.key, float(v)) for a, v in chosen)
+                out.append(Task(task_identity(self.experiment, seed, self.smoke, self.design, values, rig,
+                                              design_rig),
+                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig))
+        return out
+
+
+def task_identity(experiment: str, seed: int, smoke: bool, design: str, values: tuple[tuple[str, float], ...],
+                  rig: RigParams, design_rig: RigParams) -> str:
+    """A task's id: a digest of everything that decides its result (stable across reruns)."""
+    blob = json.dumps({"experiment": experiment, "seed": seed, "smoke": smoke, "design": design,
+                       "values": [[k, repr(v)] for k, v in values], "rig": rig.to_dict(),
+                       "design_rig": design_rig.to_dict()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec file (raises ConfigError with the key and the allowed range)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError as e:
+        raise ConfigError(f"sweep spec not found: {path}") from e
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    return parse_spec(data, name=path.name, base_dir=path.parent, text=text)
+
+
+def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None = None, text: str = "") -> SweepSpec:
+    """Validate a spec given as a dict (the TOML's content); see :func:`load_spec`."""
+    unknown = sorted(set(data) - set(TOP_LEVEL))
+    if unknown:
+        raise ConfigError(f"{name}: unknown key '{unknown[0]}'; allowed: {', '.join(TOP_LEVEL)}")
+    experiments = known_experiments()
+    experiment = data.get("experiment")
+    if experiment not in experiments:
+        raise ConfigError(f"{name}: 'experiment' = {experiment!r} is not an experiment; choose one of: "
+                          + ", ".join(experiments))
+    smoke, record = (_bool(data, k, name) for k in ("smoke", "record"))
+    design = data.get("design", "nominal")
+    if design not in DESIGNS:
+        raise ConfigError(f"{name}: 'design' = {design!r}; choose one of: {', '.join(DESIGNS)}")
+    seeds = _seeds(data.get("seeds", [0]), name)
+    nominal = RigParams.default()
+    if "config" in data:
+        if not isinstance(data["config"], str):
+            raise ConfigError(f"{name}: 'config' must be the path of a --config TOML file")
+        nominal = RigParams.from_toml((base_dir or Path()) / data["config"])
+    paths = rig_paths(nominal)
+    grid = tuple(_axis(name, "grid", k, v, nominal, paths) for k, v in _flat(data.get("grid", {}), name, "grid"))
+    random = tuple(_axis(name, "random", k, v, nominal, paths)
+                   for k, v in _flat(data.get("random", {}), name, "random"))
+    seen: dict[str, str] = {}
+    for axis in grid + random:
+        for p in axis.paths:
+            if p in seen:
+                raise ConfigError(f"{name}: '{p}' is swept twice (by '{seen[p]}' and '{axis.key}')")
+            seen[p] = axis.key
+    return SweepSpec(name=name, experiment=experiment, smoke=smoke, seeds=seeds, design=design, record=record,
+                     nominal=nominal, grid=grid, random=random, text=text)
+
+
+def _bool(data: dict[str, Any], key: str, name: str) -> bool:
+    v = data.get(key, False)
+    if not isinstance(v, bool):
+        raise ConfigError(f"{name}: '{key}' must be true or false, got {v!r}")
+    return v
+
+
+def _int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _seeds(v: Any, name: str) -> tuple[int, ...]:
+    if isinstance(v, dict):
+        if set(v) != {"start", "stop"} or not (_int(v["start"]) and _int(v["stop"])) or v["stop"] <= v["start"]:
+            raise ConfigError(f"{name}: 'seeds' as a table must be {{ start = A, stop = B }} with integers "
+                              f"A < B (seeds A .. B-1), got {v!r}")
+        seeds = tuple(range(v["start"], v["stop"]))
+    elif isinstance(v, list) and v and all(_int(s) for s in v):
+        seeds = tuple(v)
+        if len(set(seeds)) < len(seeds):
+            raise ConfigError(f"{name}: 'seeds' lists a seed twice: {v!r}")
+    else:
+        raise ConfigError(f"{name}: 'seeds' must be a non-empty list of integers or {{ start = A, stop = B }}, "
+                          f"got {v!r}")
+    if min(seeds) < 0:
+        raise ConfigError(f"{name}: seeds must be >= 0, got {min(seeds)}")
+    return seeds
+
+
+def _flat(table: Any, name: str, section: str, prefix: str = "") -> list[tuple[str, Any]]:
+    """[grid] / [random] entries as (dotted key, value); unquoted dotted keys arrive nested."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{name}: [{section}] must be a table of keys")
+    out = []
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and not set(v) & set(DISTRIBUTIONS):
+            out += _flat(v, name, section, prefix=f"{key}.")
+        else:
+            out.append((key, v))
+    return out
+
+
+def _numbers(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+
+
+def _axis(name: str, section: str, key: str, v: Any, nominal: RigParams,
+          paths: dict[str, dataclasses.Field]) -> Axis:
+    src = f"{name}: [{section}] '{key}'"
+    matched = _match(src, key, paths)
+    pattern = len(matched) > 1 or key not in paths
+    if section == "grid":
+        if _numbers(v):
+            kind, numbers, relative = "grid", tuple(v), False
+        elif isinstance(v, dict) and set(v) == {"scale"} and _numbers(v["scale"]):
+            kind, numbers, relative = "grid", tuple(v["scale"]), True
+        else:
+            raise ConfigError(f"{src}: expected a list of numbers or {{ scale = [factors] }}, got {v!r}")
+    else:
+        laws = set(v) & set(DISTRIBUTIONS) if isinstance(v, dict) else set()
+        if len(laws) != 1 or len(v) != 1 or not _numbers(v[next(iter(laws))]) or len(v[next(iter(laws))]) != 2:
+            raise ConfigError(f"{src}: expected one of {{ {' | '.join(DISTRIBUTIONS)} = [low, high] }}, got {v!r}")
+        kind = next(iter(laws))
+        numbers, relative = tuple(float(x) for x in v[kind]), kind in RELATIVE
+        if numbers[0] > numbers[1]:
+            raise ConfigError(f"{src}: low {numbers[0]:g} > high {numbers[1]:g}")
+        if kind.startswith("log") and numbers[0] <= 0:
+            raise ConfigError(f"{src}: a log-uniform range needs low > 0, got {numbers[0]:g}")
+        ints = [p for p in matched if paths[p].type in ("int", int)]
+        if ints:
+            raise ConfigError(f"{src}: '{ints[0]}' is an integer parameter; sweep it in [grid] with a list")
+    if pattern and not relative:
+        raise ConfigError(f"{src}: a pattern matches {', '.join(matched)}; it takes only "
+                          "{ scale = ... } or { logscale = ... } (one factor for all)")
+    if relative:
+        ints = [p for p in matched if paths[p].type in ("int", int)]
+        if ints:
+            raise ConfigError(f"{src}: '{ints[0]}' is an integer parameter; give absolute values")
+    axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative)
+    for number in numbers:  # every grid value, both ends of a range: RigParams' own range checks
+        nominal.updated(nested(axis.overrides(number, nominal)),
+                        source=f"{src} = {number:g}" + (" x nominal" if relative else ""))
+    return axis
+
+
+def _match(src: str, key: str, paths: dict[str, dataclasses.Field]) -> tuple[str, ...]:
+    if any(c in key for c in "*?["):
+        matched = tuple(p for p in paths if fnmatch.fnmatchcase(p, key))
+        if not matched:
+            raise ConfigError(f"{src}: the pattern matches no rig parameter")
+        return matched
+    if key in paths:
+        return (key,)
+    group = key.rpartition(".")[0]
+    siblings = [p for p in paths if p.rpartition(".")[0] == group]
+    if siblings:
+        raise ConfigError(f"{src}: unknown rig parameter; allowed: {', '.join(siblings)}")
+    groups = sorted({p.partition(".")[0] for p in paths if "." in p})
+    raise ConfigError(f"{src}: unknown rig parameter; keys are GROUP.NAME with GROUP one of "
+                      f"{', '.join(groups)} (or fs_hz, substeps)")
