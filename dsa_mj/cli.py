@@ -45,8 +45,10 @@ def _main(argv: list[str] | None) -> int:
     sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")
     sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep_spec.py)")
     where = sw.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a running dask scheduler")
+    where.add_argument("--workers", type=int, default=None,
+                       help="local worker processes (default: one per core)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="a running dask scheduler")
     sw.add_argument("--out", type=Path, default=None, help="results folder (default runs/sweeps/SPEC_STEM)")
     sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
 
@@ -84,7 +86,8 @@ def _main(argv: list[str] | None) -> int:
 
         if a.workers is not None and a.workers < 1:
             p.error(f"--workers must be >= 1, got {a.workers}")
-        return run_sweep(a.spec, out=a.out, workers=a.workers, scheduler=a.scheduler, retry_failed=a.retry_failed)
+        return run_sweep(a.spec, out=a.out, workers=a.workers, scheduler=a.scheduler,
+                         retry_failed=a.retry_failed)
     if a.cmd == "design":
         from dsa_mj.design import print_design
 

@@ -35,8 +35,8 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     """Run one task (in a worker) and return its row. A failing run is a row with status "failed"
     and its error; nothing raises. keep_dir: keep the run folder (with a recording) there, under the
     task's id; None: a temporary folder, deleted."""
-    from experiments.common import RunOptions, run_experiment
     from dsa_mj.sweep_store import flatten
+    from experiments.common import RunOptions, run_experiment
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed,
@@ -94,8 +94,8 @@ def plan(spec: SweepSpec, out: Path, retry_failed: bool = False) -> tuple[list[T
     return tasks, todo
 
 
-def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = None, scheduler: str | None = None,
-              retry_failed: bool = False, report: bool = True) -> int:
+def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = None,
+              scheduler: str | None = None, retry_failed: bool = False, report: bool = True) -> int:
     """The ``dsa-mj sweep`` command; returns the exit code: 0, 1 if a task failed, 128 + signal
     if interrupted (SIGINT 130, SIGTERM 143). A bad spec raises ConfigError before anything runs."""
     def say(s: str) -> None:
@@ -138,6 +138,7 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     status = rows.column("status").to_pylist() if rows.num_rows else []
     n_failed = sum(s != "ok" for s in status)
     wall = time.perf_counter() - t0
-    say(f"{len(tasks)} tasks, {len(ran)} run now in {wall:.1f} s: {len(status) - n_failed} ok, {n_failed} failed; "
-        f"{out / sweep_store.TABLE} ({table.num_rows} rows)" + (f", {out / 'report.md'}" if report else ""))
+    say(f"{len(tasks)} tasks, {len(ran)} run now in {wall:.1f} s: {len(status) - n_failed} ok, "
+        f"{n_failed} failed; {out / sweep_store.TABLE} ({table.num_rows} rows)"
+        + (f", {out / 'report.md'}" if report else ""))
     return 1 if n_failed else 0

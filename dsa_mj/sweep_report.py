@@ -34,7 +34,7 @@ P_MARK = 0.01
 
 # (column, label, unit) per experiment
 HEADLINES: dict[str, tuple[tuple[str, str, str], ...]] = {
-    "fast_positioning": tuple(
+    "fast_positioning": (*(
         (f"{tr}.{key}", f"{tr.capitalize()} {label}", unit) for tr in ("tr1", "tr2") for key, label, unit in (
             ("positioning_30nm_s", "positioning to +-30 nm", "ms"),
             ("settling_30nm_s", "settling to +-30 nm", "ms"),
@@ -45,7 +45,7 @@ HEADLINES: dict[str, tuple[tuple[str, str, str], ...]] = {
             ("kf_error_motion_m", "Kalman error on x_c in motion", "um"),
             ("max_speed_m_per_s", "max speed", "m/s"),
             ("max_force_N", "max coarse force", "N"),
-        )) + (("disturbance_reduction", "disturbance reduction", "%"),),
+        )), ("disturbance_reduction", "disturbance reduction", "%")),
     "control_comparison": (
         ("smc.max_abs_error_m", "SMC max |r - x_f|", "nm"),
         ("leadlag.max_abs_error_m", "lead-lag max |r - x_f|", "nm"),
@@ -96,7 +96,8 @@ def headlines(table: pa.Table, spec: SweepSpec) -> list[tuple[str, str, str]]:
     meta = {"task_id", "seed", "wall_s", *(a.key for a in spec.axes)}
     out = []
     for name in table.column_names:
-        if name in meta or name.startswith("check.") or not pa.types.is_floating(table.schema.field(name).type):
+        floating = pa.types.is_floating(table.schema.field(name).type)
+        if name in meta or name.startswith("check.") or not floating:
             continue
         x = column(table, name)
         if np.isfinite(x).sum() > 1 and np.nanmax(x) > np.nanmin(x):
@@ -124,14 +125,15 @@ def claims(table: pa.Table, spec: SweepSpec) -> list[dict[str, Any]]:
         met_all &= met
         out.append({"claim": label, "met": int(met.sum()), "of": table.num_rows, "source": source})
     if len(out) > 1:
-        out.append({"claim": "all of the above", "met": int(met_all.sum()), "of": table.num_rows, "source": ""})
+        out.append({"claim": "all of the above", "met": int(met_all.sum()), "of": table.num_rows,
+                    "source": ""})
     return out
 
 
 def check_fractions(table: pa.Table) -> list[dict[str, Any]]:
     """Every check of the experiment: how many tasks pass it."""
-    return [{"check": c.removeprefix("check."), "passed": int(_bool_column(table, c).sum()), "of": table.num_rows}
-            for c in table.column_names if c.startswith("check.")]
+    return [{"check": c.removeprefix("check."), "passed": int(_bool_column(table, c).sum()),
+             "of": table.num_rows} for c in table.column_names if c.startswith("check.")]
 
 
 def distribution(x: np.ndarray) -> dict[str, float]:
@@ -171,7 +173,8 @@ def _g(v: float) -> str:
 
 
 def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
-    """Write DIR/report.md, DIR/report.json and DIR/figures/{distributions,sensitivity}.png; return the markdown."""
+    """Write DIR/report.md, DIR/report.json and DIR/figures/{distributions,sensitivity}.png; return
+    the markdown."""
     out = Path(out)
     figures_dir = out / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
@@ -203,7 +206,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     if figs:
         lines += ["## Distributions", "", f"Over the {ok_rows.num_rows} tasks that ran; nan: the figure does "
                   "not exist for that task (e.g. a move that never settled).", "",
-                  "| figure | unit | median | 5 % | 95 % | min | max | nan |", "|---|---|---|---|---|---|---|---|"]
+                  "| figure | unit | median | 5 % | 95 % | min | max | nan |", "|---" * 8 + "|"]
         for name, label, unit in figs:
             d = dists[name]
             lines.append(f"| {label} (`{name}`) | {unit} | " + " | ".join(
@@ -231,7 +234,8 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines.append("")
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
-    report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed, "claims": claim_rows,
+    report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed,
+              "claims": claim_rows,
               "distributions": {name: {"unit": unit, **dists[name]} for name, _, unit in figs},
               "sensitivity": {f: {k: {"rho": v[0], "p": v[1], "n": v[2]} for k, v in d.items()}
                               for f, d in sens.items()},

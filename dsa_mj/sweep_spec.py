@@ -52,6 +52,8 @@ DESIGNS = ("nominal", "rig")
 ABSOLUTE = ("uniform", "loguniform")
 RELATIVE = ("scale", "logscale")
 DISTRIBUTIONS = ABSOLUTE + RELATIVE
+#: the tables of a --config file ([fine], [coarse], ...): unquoted dotted keys arrive nested in them
+GROUPS = tuple(f.name for f in dataclasses.fields(RigParams) if f.name not in ("fs_hz", "substeps"))
 
 
 def known_experiments() -> tuple[str, ...]:
@@ -208,7 +210,8 @@ def load_spec(path: str | Path) -> SweepSpec:
     return parse_spec(data, name=path.name, base_dir=path.parent, text=text)
 
 
-def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None = None, text: str = "") -> SweepSpec:
+def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None = None,
+               text: str = "") -> SweepSpec:
     """Validate a spec given as a dict (the TOML's content); see :func:`load_spec`."""
     unknown = sorted(set(data) - set(TOP_LEVEL))
     if unknown:
@@ -229,9 +232,9 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
             raise ConfigError(f"{name}: 'config' must be the path of a --config TOML file")
         nominal = RigParams.from_toml((base_dir or Path()) / data["config"])
     paths = rig_paths(nominal)
-    grid = tuple(_axis(name, "grid", k, v, nominal, paths) for k, v in _flat(data.get("grid", {}), name, "grid"))
-    random = tuple(_axis(name, "random", k, v, nominal, paths)
-                   for k, v in _flat(data.get("random", {}), name, "random"))
+    grid, random = (tuple(_axis(name, section, k, v, nominal, paths)
+                          for k, v in _flat(data.get(section, {}), name, section))
+                    for section in ("grid", "random"))
     seen: dict[str, str] = {}
     for axis in grid + random:
         for p in axis.paths:
@@ -255,7 +258,8 @@ def _int(v: Any) -> bool:
 
 def _seeds(v: Any, name: str) -> tuple[int, ...]:
     if isinstance(v, dict):
-        if set(v) != {"start", "stop"} or not (_int(v["start"]) and _int(v["stop"])) or v["stop"] <= v["start"]:
+        ok = set(v) == {"start", "stop"} and _int(v["start"]) and _int(v["stop"]) and v["stop"] > v["start"]
+        if not ok:
             raise ConfigError(f"{name}: 'seeds' as a table must be {{ start = A, stop = B }} with integers "
                               f"A < B (seeds A .. B-1), got {v!r}")
         seeds = tuple(range(v["start"], v["stop"]))
@@ -264,8 +268,8 @@ def _seeds(v: Any, name: str) -> tuple[int, ...]:
         if len(set(seeds)) < len(seeds):
             raise ConfigError(f"{name}: 'seeds' lists a seed twice: {v!r}")
     else:
-        raise ConfigError(f"{name}: 'seeds' must be a non-empty list of integers or {{ start = A, stop = B }}, "
-                          f"got {v!r}")
+        raise ConfigError(f"{name}: 'seeds' must be a non-empty list of integers or "
+                          f"{{ start = A, stop = B }}, got {v!r}")
     if min(seeds) < 0:
         raise ConfigError(f"{name}: seeds must be >= 0, got {min(seeds)}")
     return seeds
@@ -278,7 +282,7 @@ def _flat(table: Any, name: str, section: str, prefix: str = "") -> list[tuple[s
     out = []
     for k, v in table.items():
         key = f"{prefix}{k}"
-        if isinstance(v, dict) and not set(v) & set(DISTRIBUTIONS):
+        if not prefix and k in GROUPS and isinstance(v, dict) and not set(v) & set(DISTRIBUTIONS):
             out += _flat(v, name, section, prefix=f"{key}.")
         else:
             out.append((key, v))
@@ -303,10 +307,11 @@ def _axis(name: str, section: str, key: str, v: Any, nominal: RigParams,
         else:
             raise ConfigError(f"{src}: expected a list of numbers or {{ scale = [factors] }}, got {v!r}")
     else:
-        laws = set(v) & set(DISTRIBUTIONS) if isinstance(v, dict) else set()
-        if len(laws) != 1 or len(v) != 1 or not _numbers(v[next(iter(laws))]) or len(v[next(iter(laws))]) != 2:
-            raise ConfigError(f"{src}: expected one of {{ {' | '.join(DISTRIBUTIONS)} = [low, high] }}, got {v!r}")
-        kind = next(iter(laws))
+        laws = sorted(set(v) & set(DISTRIBUTIONS)) if isinstance(v, dict) else []
+        if len(laws) != 1 or len(v) != 1 or not _numbers(v[laws[0]]) or len(v[laws[0]]) != 2:
+            raise ConfigError(f"{src}: expected one of {{ {' | '.join(DISTRIBUTIONS)} = [low, high] }}, "
+                              f"got {v!r}")
+        kind = laws[0]
         numbers, relative = tuple(float(x) for x in v[kind]), kind in RELATIVE
         if numbers[0] > numbers[1]:
             raise ConfigError(f"{src}: low {numbers[0]:g} > high {numbers[1]:g}")

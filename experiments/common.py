@@ -267,7 +267,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
-                      design_config=a.design_config, rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet)
+                      design_config=a.design_config, rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout,
+                      quiet=a.quiet)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

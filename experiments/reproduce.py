@@ -3,7 +3,8 @@
 The static experiments run once with ``options.seed``; the dynamic ones (control_comparison,
 fast_positioning) run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
 recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
-feed the spread). Jobs run in at most two processes (the machine has two cores).
+feed the spread). Jobs run on the sweep's engine (dsa_mj/cluster.py): a local dask cluster of at
+most two worker processes (the machine has two cores).
 
 ``OUT/report.md`` has one row per line of DESIGN section 6: the paper's value, the simulated value
 (median and range over the seeds), and pass or why it differs; then Table 2 beside the paper's
@@ -21,11 +22,11 @@ import statistics
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from dsa_mj import cluster
 from experiments.common import EXPERIMENTS, RunOptions, run_experiment
 
 DYNAMIC = ("control_comparison", "fast_positioning")
@@ -124,12 +125,10 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
     pooled = [j for j in jobs if j.rerun != "spawn"]
     say(f"{len(jobs)} runs in {workers} processes")
     if pooled:
-        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(pooled)))) as pool:
-            pending: set[Future] = {pool.submit(_execute, j, options) for j in pooled}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    done(f.result())
+        with cluster.open_client(workers=max(1, min(workers, len(pooled)))) as client:
+            cluster.run_tasks(client, _execute, pooled, lambda j: f"{j.name}-seed{j.seed}",
+                              lambda j, o, error: done(o if error is None else Outcome(j, error=error)),
+                              options)
     for j in local:
         done(_execute(j, options))
     return outcomes
@@ -281,7 +280,12 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     problems = {n: f"missing: experiments/{n}.py is not written yet" for n in EXPERIMENTS if not available(n)}
-    outcomes = run_jobs(plan(options, seeds), options)
+    try:
+        with cluster.interruptible():
+            outcomes = run_jobs(plan(options, seeds), options)
+    except cluster.Interrupted as e:
+        print(f"reproduce: interrupted by {e}; no report written", file=sys.stderr)
+        return e.exit_code
     results: dict[str, list[dict]] = {}
     errors = []
     order = {s: i for i, s in enumerate(seeds)}

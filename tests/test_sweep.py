@@ -1,0 +1,284 @@
+"""`dsa-mj sweep`: the spec is validated before anything runs, tasks are seeded and stable, results
+survive interruptions, runs on dask give the figures of sequential runs, a cluster of separate
+scheduler and worker processes works. Smoke runs, a handful of tasks."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pyarrow.parquet as pq
+import pytest
+
+from dsa_mj import cluster, sweep_store
+from dsa_mj.cli import main
+from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.sweep import plan, run_sweep
+from dsa_mj.sweep_report import claims
+from dsa_mj.sweep_spec import load_spec, parse_spec
+from experiments.common import RunOptions, run_experiment
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+TIMEOUT_S = 60.0  # any one wait for a subprocess; far above what they take
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+BASE = {"experiment": "floor_disturbance", "smoke": True, "seeds": [0]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"seed": 1}, "unknown key 'seed'"),
+    ({"experiment": "fast"}, "'experiment' = 'fast' is not an experiment; choose one of: "),
+    ({"grid": {"fine.k": [1.0]}}, "[grid] 'fine.k': unknown rig parameter; allowed: fine.m_lens_kg"),
+    ({"grid": {"fine": {"k_N_per_m": [36.0, 1e5]}}},
+     "[grid] 'fine.k_N_per_m' = 100000: 'fine.k_N_per_m' = 100000.0 is outside the allowed range [0, 10000] "
+     "N/m"),
+    ({"random": {"floor.rms_m": {"logscale": [0.5, 1e6]}}},
+     "'floor.rms_m' = 1e+06 x nominal: 'floor.rms_m' = 0.024 is outside the allowed range [0, 0.001] m"),
+    ({"random": {"fine.k_N_per_m": {"normal": [1.0, 2.0]}}}, "expected one of { uniform | loguniform"),
+    ({"random": {"fine.k_N_per_m": {"uniform": [2.0, 1.0]}}}, "low 2 > high 1"),
+    ({"random": {"friction.*_N": {"uniform": [1.0, 2.0]}}}, "takes only { scale = ... }"),
+    ({"random": {"friction.knots": {"uniform": [2, 10]}}}, "'friction.knots' is an integer parameter"),
+    ({"grid": {"frame.m_kg": [5.0]}, "random": {"frame.*": {"scale": [1.0, 2.0]}}},
+     "'frame.m_kg' is swept twice"),
+    ({"seeds": {"start": 5, "stop": 5}}, "{ start = A, stop = B }"),
+    ({"seeds": [1, 1]}, "lists a seed twice"),
+    ({"design": "both"}, "'design' = 'both'; choose one of: nominal, rig"),
+])
+def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
+    with pytest.raises(ConfigError) as e:
+        parse_spec({**BASE, **change}, name="s.toml")
+    assert message in str(e.value)
+
+
+def test_cli_refuses_a_bad_spec_before_anything_runs(tmp_path, capsys):
+    spec = write(tmp_path / "bad.toml", 'experiment = "fast_positioning"\nseeds = [0]\n[grid]\n'
+                 '"frame.m_kg" = [5.0, 2e4]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dsa-mj: bad.toml: [grid] 'frame.m_kg' = 20000: 'frame.m_kg' = 20000.0 is outside the "
+                   "allowed range [0.1, 10000] kg"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_tasks_are_seeded_stable_and_set_the_rig():
+    data = {"experiment": "fast_positioning", "seeds": [3, 4], "grid": {"fine.k_N_per_m": [36.0, 48.0]},
+            "random": {"friction.*_N": {"logscale": [0.5, 2.0]}, "frame.m_kg": {"uniform": [5.0, 50.0]}}}
+    tasks = parse_spec(data).tasks()
+    assert len(tasks) == 4 and len({t.task_id for t in tasks}) == 4
+    assert [t.task_id for t in parse_spec(data).tasks()] == [t.task_id for t in tasks]  # stable
+    nominal = RigParams.default()
+    for t in tasks:
+        v = dict(t.values)
+        assert t.rig.fine.k_N_per_m == v["fine.k_N_per_m"]
+        assert t.rig.frame.m_kg == v["frame.m_kg"] and 5.0 <= v["frame.m_kg"] <= 50.0
+        f = v["friction.*_N"]
+        assert 0.5 <= f <= 2.0
+        for name in ("min_N", "max_N", "mean_N", "std_N"):
+            assert getattr(t.rig.friction, name) == f * getattr(nominal.friction, name)
+        assert t.design_rig == nominal  # design = "nominal" by default
+    # one draw per seed, shared by the grid points; independent of the other random keys
+    by_seed = {}
+    for t in tasks:
+        by_seed.setdefault(t.seed, set()).add(dict(t.values)["frame.m_kg"])
+    assert all(len(s) == 1 for s in by_seed.values()) and by_seed[3] != by_seed[4]
+    alone = parse_spec({**data, "random": {"frame.m_kg": {"uniform": [5.0, 50.0]}}}).tasks()
+    assert [dict(t.values)["frame.m_kg"] for t in alone] == [dict(t.values)["frame.m_kg"] for t in tasks]
+    rig_design = parse_spec({**data, "design": "rig"}).tasks()
+    assert all(t.design_rig == t.rig for t in rig_design)
+    assert {t.task_id for t in rig_design}.isdisjoint(t.task_id for t in tasks)
+
+
+def test_logscale_is_log_uniform_and_scale_uniform():
+    """P(factor < 1) over [0.5, 2]: 1/2 log-uniform, 1/3 uniform; 400 seeds, within 4 sigma."""
+    n = 400
+    for law, p in (("logscale", 0.5), ("scale", 1 / 3)):
+        spec = parse_spec({**BASE, "seeds": {"start": 0, "stop": n},
+                           "random": {"floor.rms_m": {law: [0.5, 2.0]}}})
+        below = sum(dict(t.values)["floor.rms_m"] < 1.0 for t in spec.tasks())
+        assert abs(below - n * p) <= 4 * math.sqrt(n * p * (1 - p)), (law, below)
+
+
+def test_store_unites_parts_and_table(tmp_path):
+    sweep_store.write_row(tmp_path, {"task_id": "a", "status": "ok", "x.y": 1.5, "s": "completed"})
+    sweep_store.write_row(tmp_path, {"task_id": "b", "status": "failed", "error": "ValueError: no"})
+    (tmp_path / "parts" / ".c.parquet.1.tmp").write_bytes(b"half a file")  # a write cut short
+    (tmp_path / "parts" / "d.parquet").write_bytes(b"PAR1 broken")
+    t = sweep_store.read_table(tmp_path)
+    assert t.column("task_id").to_pylist() == ["a", "b"]
+    assert t.column("x.y").to_pylist() == [1.5, None]
+    assert t.column("error").to_pylist() == [None, "ValueError: no"]
+    table = sweep_store.consolidate(tmp_path)
+    assert table.num_rows == 2 and (tmp_path / "results.parquet").exists()
+    assert not list((tmp_path / "parts").glob("[ab].parquet"))
+    sweep_store.write_row(tmp_path, {"task_id": "b", "status": "ok", "x.y": 2.0})  # a retried task wins
+    assert sweep_store.read_table(tmp_path, ["b", "a", "zz"]).column("x.y").to_pylist() == [2.0, 1.5]
+    flat = sweep_store.flatten({"tr1": {"w": [1.0, 2.0], "nan": math.nan}})
+    assert flat == {"tr1.w.0": 1.0, "tr1.w.1": 2.0, "tr1.nan": None}
+
+
+def test_sigterm_and_sigint_become_exit_codes():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    for sig, code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
+        with pytest.raises(cluster.Interrupted) as e, cluster.interruptible():
+            os.kill(os.getpid(), sig)
+            time.sleep(5)
+        assert e.value.exit_code == code
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_progress_bar_on_a_terminal_and_lines_otherwise(capsys):
+    class Tty:
+        def __init__(self):
+            self.text = ""
+
+        def isatty(self):
+            return True
+
+        def write(self, s):
+            self.text += s
+
+        def flush(self):
+            pass
+
+    tty = Tty()
+    p = cluster.Progress(2, "sweep", stream=tty)
+    p.update("a: ok")
+    p.close()
+    assert "1/2" in tty.text and "<" in tty.text  # tqdm's elapsed<remaining
+    p = cluster.Progress(2, "sweep")  # stderr, captured: not a terminal
+    p.update("a: ok")
+    err = capsys.readouterr().err
+    assert err.startswith("[sweep] 1/2 a: ok; ") and "ETA" in err
+
+
+def test_local_sweep_records_failures_and_resumes(tmp_path, capsys):
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
+                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
+    out = tmp_path / "out"
+    assert run_sweep(spec, out=out, workers=2) == 1  # a task failed
+    err = capsys.readouterr().err
+    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
+    t = pq.read_table(out / "results.parquet")
+    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
+                                                           (1, 500.0): "failed"}
+    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
+    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["check.power fraction below 80 Hz"] in (
+        True, False)
+    assert (out / "report.md").exists() and (out / "figures" / "distributions.png").exists()
+    more = write(tmp_path / "s.toml", spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
+    assert run_sweep(more, out=out, workers=1, report=False) == 1
+    assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
+    assert pq.read_table(out / "results.parquet").num_rows == 6
+
+
+def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > t_end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
+                 "seeds = { start = 0, stop = 12 }\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "sweep", str(spec), "--out", str(out),
+                             "--workers", str(workers)], env=ENV, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for(lambda: any((out / "parts").glob("*.parquet")) or proc.poll() is not None, "a finished task")
+    return proc, spec, out
+
+
+def test_ctrl_c_stops_the_sweep_cleanly(tmp_path):
+    """SIGINT to the whole process group (a Ctrl-C): exit 130, one line, no worker tracebacks."""
+    proc, spec, out = _start_sweep(tmp_path, workers=2)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("sweep: interrupted by SIGINT: ")
+    tasks, todo = plan(load_spec(spec), out)
+    assert len(tasks) - len(todo) >= 1  # what finished before the signal is kept
+
+
+def test_sigkill_loses_only_the_tasks_in_flight(tmp_path):
+    proc, spec, out = _start_sweep(tmp_path, workers=1)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    stored = {p.stem for p in (out / "parts").glob("*.parquet")}
+    proc.kill()
+    proc.communicate(timeout=TIMEOUT_S)
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive  # the worker processes do not outlive the sweep
+    tasks, todo = plan(load_spec(spec), out)
+    assert stored <= {t.task_id for t in tasks} - {t.task_id for t in todo}
+
+
+def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(tmp_path, capsys):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (free ports); a 3-task smoke
+    sweep of fast_positioning with model mismatch; every figure equal to a sequential run's."""
+    scheduler_file = tmp_path / "scheduler.json"
+    log = open(tmp_path / "dask.log", "w")  # closed in finally
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+                              env=ENV, cwd=tmp_path, stdout=log, stderr=log)]
+    try:
+        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0, "the scheduler")
+        address = json.loads(scheduler_file.read_text())["address"]
+        for _ in range(2):
+            worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1",
+                      "--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "30"]
+            procs.append(subprocess.Popen(worker, env=ENV, cwd=tmp_path, stdout=log, stderr=log))
+        spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nsmoke = true\nseeds = [0, 1, 2]\n'
+                     '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
+        _wait_for_workers(address, 2)
+        out = tmp_path / "out"
+        assert main(["sweep", str(spec), "--scheduler", address, "--out", str(out)]) == 0
+        assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+    table = pq.read_table(out / "results.parquet")
+    rows = {r["task_id"]: r for r in table.to_pylist()}
+    tasks = load_spec(spec).tasks()
+    task = tasks[1]
+    seq = run_experiment("fast_positioning", RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq",
+                                                        rerun="off", quiet=True),
+                         params=task.rig, design_params=task.design_rig)
+    figures = sweep_store.flatten(seq["sim"])
+    assert figures and all(rows[task.task_id][k] == v for k, v in figures.items())
+    options = RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq", rerun="off", quiet=True)
+    redesigned = run_experiment("fast_positioning", options, params=task.rig)
+    assert sweep_store.flatten(redesigned["sim"]) != figures  # the design's model matters: a real mismatch
+    report = json.loads((out / "report.json").read_text())
+    static = [c for c in table.column_names if "static precision" in c]
+    expected = sum(all(r[c] for c in static) for r in rows.values())
+    assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
+    assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
+
+
+def _wait_for_workers(address: str, n: int) -> None:
+    from distributed import Client
+
+    with Client(address, timeout=TIMEOUT_S) as c:
+        c.wait_for_workers(n, timeout=TIMEOUT_S)
