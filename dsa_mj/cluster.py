@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -125,6 +126,7 @@ def _local_cluster(n: int) -> LocalCluster:
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            scheduler_kwargs={"dashboard_address": ":0"},  # its HTTP server on a free port
                             silence_logs=logging.ERROR)
     finally:
         if main:
@@ -168,7 +170,9 @@ class Progress:
         if self.stream.isatty() and total:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit="task", desc=label, file=self.stream, dynamic_ncols=True)
+            size = shutil.get_terminal_size()  # 80 x 24 where the terminal does not say (tqdm would not draw)
+            self.bar = tqdm(total=total, unit="task", desc=label, file=self.stream, ncols=size.columns,
+                            nrows=size.lines)
 
     def update(self, message: str) -> None:
         """One task ended: ``message`` says which and how."""
