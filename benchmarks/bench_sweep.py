@@ -81,6 +81,12 @@ def worker_memory() -> dict[str, float]:
             "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+def cpu_seconds() -> float:
+    """CPU time this worker process has used, s."""
+    c = psutil.Process().cpu_times()
+    return c.user + c.system
+
+
 def warm_up() -> float:
     """One untimed run in this worker (imports, numba kernels, the design cache); its wall time, s."""
     task = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [10_000]}).tasks()[0]
@@ -113,15 +119,17 @@ def main(argv: list[str] | None = None) -> None:
     print(f"sequential, in this process: {t_task:.2f} s per task ({min(walls):.2f}-{max(walls):.2f}), "
           f"{60 / t_task:.1f} tasks/min; {m_seq.describe()}")
 
-    rate = {}
+    rate, cpu = {}, {}
     for n in (1, 2):
         with cluster.open_client(workers=n, preload=("dsa_mj.sweep", "dsa_mj.fastloop",
                                                      "experiments.fast_positioning")) as client:
             t0 = time.perf_counter()
             warm = client.run(warm_up)
             t_warm = time.perf_counter() - t0
+            cpu0 = client.run(cpu_seconds)
             with CpuMeter() as m, tempfile.TemporaryDirectory() as out:
                 rows = execute_all(client, tasks, Path(out))
+            cpu[n] = sum(client.run(cpu_seconds).values()) - sum(cpu0.values())
             memory = client.run(worker_memory)
         in_tasks = sum(r["wall_s"] for r in rows)
         rate[n] = len(tasks) / m.wall * 60
@@ -130,12 +138,15 @@ def main(argv: list[str] | None = None) -> None:
             "check.")} == seq[r["task_id"]] for r in rows)
         mem = ", ".join(f"{v['rss_mib']:.0f} MiB (peak {v['peak_mib']:.0f})" for v in memory.values())
         print(f"{n} worker{'s' * (n > 1)}: {rate[n]:.1f} tasks/min ({m.wall:.1f} s for {len(tasks)}); "
-              f"task time in the workers {in_tasks / len(tasks):.2f} s; engine overhead per task "
+              f"task time in the workers {in_tasks / len(tasks):.2f} s; "
+              f"{'engine overhead' if n == 1 else 'engine overhead and idle tail'} per task "
               f"{overhead * 1e3:.0f} ms = {100 * overhead / (in_tasks / len(tasks)):.1f} % of a task; "
               f"warm-up {max(warm.values()):.1f} s per worker ({t_warm:.1f} s wall); "
-              f"memory per worker: {mem}; "
+              f"CPU per task {cpu[n] / len(tasks):.2f} s; memory per worker: {mem}; "
               f"figures identical to the sequential runs: {same}; {m.describe()}")
-    print(f"speed-up, 2 workers vs 1: {rate[2] / rate[1]:.2f}x (target >= 1.7 on an idle machine)")
+    print(f"speed-up, 2 workers vs 1: {rate[2] / rate[1]:.2f}x (target >= 1.7 on an idle machine); "
+          f"CPU time per task, 2 vs 1 workers: {cpu[2] / cpu[1]:.2f} (1.00: the workers do not slow each "
+          f"other down); projected for two idle cores: {2 * cpu[1] / cpu[2]:.2f}x")
 
 
 if __name__ == "__main__":

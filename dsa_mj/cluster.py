@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import dask
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
@@ -125,9 +126,13 @@ def _local_cluster(n: int) -> LocalCluster:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                            scheduler_kwargs={"dashboard_address": ":0"},  # its HTTP server on a free port
-                            silence_logs=logging.ERROR)
+        # no statistical profiler thread sampling the task every 10 ms in each worker (the nannies
+        # hand this process's dask config to their workers); worker logs only if critical (a task's
+        # error is in its row; heartbeats racing the shutdown are not news)
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                scheduler_kwargs={"dashboard_address": ":0"},  # HTTP server: a free port
+                                silence_logs=logging.CRITICAL)
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)

@@ -179,10 +179,14 @@ def test_local_sweep_records_failures_and_resumes(tmp_path, capsys):
     assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["check.power fraction below 80 Hz"] in (
         True, False)
     assert (out / "report.md").exists() and (out / "figures" / "distributions.png").exists()
-    more = write(tmp_path / "s.toml", spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
+    # one more seed, and its runs recorded (recording does not change a task's id)
+    more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
     assert run_sweep(more, out=out, workers=1, report=False) == 1
     assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
-    assert pq.read_table(out / "results.parquet").num_rows == 6
+    table = pq.read_table(out / "results.parquet")
+    assert table.num_rows == 6
+    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
+    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
 
 
 def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
