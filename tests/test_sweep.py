@@ -164,31 +164,6 @@ def test_progress_bar_on_a_terminal_and_lines_otherwise(capsys):
     assert err.startswith("[sweep] 1/2 a: ok; ") and "ETA" in err
 
 
-def test_local_sweep_records_failures_and_resumes(tmp_path, capsys):
-    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
-                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
-    out = tmp_path / "out"
-    assert run_sweep(spec, out=out, workers=2) == 1  # a task failed
-    err = capsys.readouterr().err
-    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
-    t = pq.read_table(out / "results.parquet")
-    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
-    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
-                                                           (1, 500.0): "failed"}
-    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
-    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["check.power fraction below 80 Hz"] in (
-        True, False)
-    assert (out / "report.md").exists() and (out / "figures" / "distributions.png").exists()
-    # one more seed, and its runs recorded (recording does not change a task's id)
-    more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
-    assert run_sweep(more, out=out, workers=1, report=False) == 1
-    assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
-    table = pq.read_table(out / "results.parquet")
-    assert table.num_rows == 6
-    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
-    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
-
-
 def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
     t_end = time.monotonic() + timeout_s
     while not predicate():
@@ -197,7 +172,93 @@ def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
         time.sleep(0.1)
 
 
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (ports chosen by the OS; the
+    scheduler writes its address to a file); its address. Shut down after the module's tests."""
+    from distributed import Client
+
+    folder = tmp_path_factory.mktemp("dask")
+    scheduler_file = folder / "scheduler.json"
+    log = open(folder / "dask.log", "w")  # closed in finally
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+                              env=ENV, cwd=folder, stdout=log, stderr=log)]
+    try:
+        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0, "the scheduler")
+        address = json.loads(scheduler_file.read_text())["address"]
+        for _ in range(2):
+            worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1",
+                      "--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "30"]
+            procs.append(subprocess.Popen(worker, env=ENV, cwd=folder, stdout=log, stderr=log))
+        with Client(address, timeout=TIMEOUT_S) as c:
+            c.wait_for_workers(2, timeout=TIMEOUT_S)
+        yield address
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+
+
+def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(scheduler, tmp_path, capsys):
+    """A 2-task smoke sweep of fast_positioning with model mismatch on the separate processes:
+    every figure equal to a sequential run's; the report's claims counted from the table."""
+    spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nsmoke = true\nseeds = [0, 1]\n'
+                 '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--scheduler", scheduler, "--out", str(out)]) == 0
+    assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
+    table = pq.read_table(out / "results.parquet")
+    rows = {r["task_id"]: r for r in table.to_pylist()}
+    task = load_spec(spec).tasks()[1]
+    options = RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq", rerun="off", quiet=True)
+    seq = run_experiment("fast_positioning", options, params=task.rig, design_params=task.design_rig)
+    figures = sweep_store.flatten(seq["sim"])
+    assert figures and all(rows[task.task_id][k] == v for k, v in figures.items())
+    redesigned = run_experiment("fast_positioning", options, params=task.rig)  # designed from the rig
+    assert sweep_store.flatten(redesigned["sim"]) != figures  # so the design's model is the nominal one
+    report = json.loads((out / "report.json").read_text())
+    static = [c for c in table.column_names if "static precision" in c]
+    expected = sum(all(r[c] for c in static) for r in rows.values())
+    assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
+    assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
+    assert (out / "report.md").exists() and (out / "figures" / "sensitivity.png").exists()
+
+
+def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
+                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
+    out = tmp_path / "out"
+    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
+    err = capsys.readouterr().err
+    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
+    t = pq.read_table(out / "results.parquet")
+    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
+                                                           (1, 500.0): "failed"}
+    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
+    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["wall_s"] > 0
+    assert isinstance(rows[(0, 6.1)]["check.power fraction below 80 Hz"], bool)
+    # one more seed, and its runs recorded (recording does not change a task's id)
+    more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1
+    assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
+    table = pq.read_table(out / "results.parquet")
+    assert table.num_rows == 6
+    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
+    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
+    assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
+
+
 def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:
+    """`dsa-mj sweep` of 12 smoke tasks on a local cluster, in its own session; returns once the
+    first task is stored."""
     spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
                  "seeds = { start = 0, stop = 12 }\n")
     out = tmp_path / "out"
@@ -208,16 +269,18 @@ def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, 
     return proc, spec, out
 
 
-def test_ctrl_c_stops_the_sweep_cleanly(tmp_path):
-    """SIGINT to the whole process group (a Ctrl-C): exit 130, one line, no worker tracebacks."""
+def test_ctrl_c_stops_a_local_sweep_cleanly(tmp_path):
+    """SIGINT to the whole process group (a Ctrl-C): exit 130, one line, no worker tracebacks,
+    the finished tasks kept."""
     proc, spec, out = _start_sweep(tmp_path, workers=2)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=TIMEOUT_S)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1].startswith("sweep: interrupted by SIGINT: ")
+    assert "2 workers (local processes)" in err
     tasks, todo = plan(load_spec(spec), out)
-    assert len(tasks) - len(todo) >= 1  # what finished before the signal is kept
+    assert len(tasks) - len(todo) >= 1
 
 
 def test_sigkill_loses_only_the_tasks_in_flight(tmp_path):
@@ -229,60 +292,4 @@ def test_sigkill_loses_only_the_tasks_in_flight(tmp_path):
     _, alive = psutil.wait_procs(children, timeout=30)
     assert not alive  # the worker processes do not outlive the sweep
     tasks, todo = plan(load_spec(spec), out)
-    assert stored <= {t.task_id for t in tasks} - {t.task_id for t in todo}
-
-
-def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(tmp_path, capsys):
-    """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (free ports); a 3-task smoke
-    sweep of fast_positioning with model mismatch; every figure equal to a sequential run's."""
-    scheduler_file = tmp_path / "scheduler.json"
-    log = open(tmp_path / "dask.log", "w")  # closed in finally
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
-                              env=ENV, cwd=tmp_path, stdout=log, stderr=log)]
-    try:
-        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0, "the scheduler")
-        address = json.loads(scheduler_file.read_text())["address"]
-        for _ in range(2):
-            worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1",
-                      "--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "30"]
-            procs.append(subprocess.Popen(worker, env=ENV, cwd=tmp_path, stdout=log, stderr=log))
-        spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nsmoke = true\nseeds = [0, 1, 2]\n'
-                     '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
-        _wait_for_workers(address, 2)
-        out = tmp_path / "out"
-        assert main(["sweep", str(spec), "--scheduler", address, "--out", str(out)]) == 0
-        assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        log.close()
-    table = pq.read_table(out / "results.parquet")
-    rows = {r["task_id"]: r for r in table.to_pylist()}
-    tasks = load_spec(spec).tasks()
-    task = tasks[1]
-    seq = run_experiment("fast_positioning", RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq",
-                                                        rerun="off", quiet=True),
-                         params=task.rig, design_params=task.design_rig)
-    figures = sweep_store.flatten(seq["sim"])
-    assert figures and all(rows[task.task_id][k] == v for k, v in figures.items())
-    options = RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq", rerun="off", quiet=True)
-    redesigned = run_experiment("fast_positioning", options, params=task.rig)
-    assert sweep_store.flatten(redesigned["sim"]) != figures  # the design's model matters: a real mismatch
-    report = json.loads((out / "report.json").read_text())
-    static = [c for c in table.column_names if "static precision" in c]
-    expected = sum(all(r[c] for c in static) for r in rows.values())
-    assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
-    assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
-
-
-def _wait_for_workers(address: str, n: int) -> None:
-    from distributed import Client
-
-    with Client(address, timeout=TIMEOUT_S) as c:
-        c.wait_for_workers(n, timeout=TIMEOUT_S)
+    assert stored and stored <= {t.task_id for t in tasks} - {t.task_id for t in todo}
