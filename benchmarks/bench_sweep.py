@@ -81,6 +81,29 @@ def worker_memory() -> dict[str, float]:
             "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+def spin(n: int) -> float:
+    """A CPU-bound pure-Python loop; its wall time, s."""
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(n):
+        total += i * i
+    return time.perf_counter() - t0
+
+
+def machine_parallelism(n: int = 20_000_000) -> float:
+    """Throughput of two CPU-bound processes at once over one alone, on this machine now (2.0: two
+    idle cores). What any engine can reach with 2 workers at best."""
+    import multiprocessing
+
+    alone = spin(n)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(spin, [1000, 1000])  # started
+        t0 = time.perf_counter()
+        pool.map(spin, [n, n])
+        both = time.perf_counter() - t0
+    return 2 * alone / both
+
+
 def cpu_seconds() -> float:
     """CPU time this worker process has used, s."""
     c = psutil.Process().cpu_times()
@@ -120,6 +143,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{60 / t_task:.1f} tasks/min; {m_seq.describe()}")
 
     rate, cpu = {}, {}
+    capacity = [machine_parallelism()]
     for n in (1, 2):
         with cluster.open_client(workers=n, preload=("dsa_mj.sweep", "dsa_mj.fastloop",
                                                      "experiments.fast_positioning")) as client:
@@ -144,6 +168,9 @@ def main(argv: list[str] | None = None) -> None:
               f"warm-up {max(warm.values()):.1f} s per worker ({t_warm:.1f} s wall); "
               f"CPU per task {cpu[n] / len(tasks):.2f} s; memory per worker: {mem}; "
               f"figures identical to the sequential runs: {same}; {m.describe()}")
+    capacity.append(machine_parallelism())
+    print(f"the machine now: two CPU-bound processes get {capacity[0]:.2f}x / {capacity[1]:.2f}x (before / "
+          "after) the throughput of one (2.00 on two idle cores)")
     print(f"speed-up, 2 workers vs 1: {rate[2] / rate[1]:.2f}x (target >= 1.7 on an idle machine); "
           f"CPU time per task, 2 vs 1 workers: {cpu[2] / cpu[1]:.2f} (1.00: the workers do not slow each "
           f"other down); projected for two idle cores: {2 * cpu[1] / cpu[2]:.2f}x")
