@@ -7,8 +7,9 @@ callback as each one ends, and turns SIGINT / SIGTERM into an exception the call
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
   are CPU-bound and hold numba/MuJoCo state per process), or a client of a running scheduler
   (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
-  imports the given modules once when it starts (:class:`ImportModules`), so numba's compiled
-  kernels and MuJoCo are loaded once per worker, not once per task.
+  imports the given modules when it starts (:class:`ImportModules`) and then serves many tasks, so
+  MuJoCo, numba's compiled kernels (loaded from numba's cache at the first run) and the controller
+  design cache are loaded once per worker, not once per task.
 * :func:`run_tasks` -- submit, then call back in completion order; on an interruption it cancels
   what has not finished and re-raises.
 * :func:`interruptible` -- SIGINT and SIGTERM raise :class:`Interrupted` (exit code 128 + signal).
@@ -78,7 +79,7 @@ def default_workers() -> int:
 
 
 class ImportModules(WorkerPlugin):
-    """Imports modules in each worker process as it starts (and so loads their compiled kernels)."""
+    """Imports modules in each worker process as it starts."""
 
     def __init__(self, modules: tuple[str, ...]):
         self.modules = tuple(modules)
@@ -101,7 +102,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
             try:
                 client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
                 client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
-            except (OSError, TimeoutError) as e:
+            except (OSError, TimeoutError, ValueError) as e:  # unreachable, no workers, bad address
                 raise EngineError(f"scheduler {scheduler}: {type(e).__name__}: {e}".rstrip(": ")) from e
         else:
             n = workers or default_workers()

@@ -250,6 +250,7 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
     table = pq.read_table(out / "results.parquet")
     assert table.num_rows == 6
+    assert len({r["worker"] for r in table.to_pylist()}) <= 2  # the worker processes serve many tasks
     new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
     assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
     assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
