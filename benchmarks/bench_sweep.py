@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     rate, cpu = {}, {}
     capacity = [machine_parallelism()]
     for n in (1, 2):
-        with cluster.open_client(workers=n, preload=("dsa_mj.sweep", "dsa_mj.fastloop",
+        with cluster.open_client(workers=n, preload=("dsa_mj.sweep", "dsa_mj.loop.compiled",
                                                      "experiments.fast_positioning")) as client:
             t0 = time.perf_counter()
             warm = client.run(warm_up)

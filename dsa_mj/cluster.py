@@ -20,11 +20,8 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import shutil
 import signal
-import sys
 import threading
-import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -163,35 +160,3 @@ def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key:
     finally:
         if futures:
             client.cancel(list(futures), force=True)
-
-
-class Progress:
-    """Progress of ``total`` tasks: a tqdm bar with ETA on a terminal, else one line per task."""
-
-    def __init__(self, total: int, label: str, stream=None):
-        self.total, self.label, self.n = total, label, 0
-        self.stream = stream or sys.stderr
-        self.t0 = time.perf_counter()
-        self.bar = None
-        if self.stream.isatty() and total:
-            from tqdm import tqdm
-
-            size = shutil.get_terminal_size()  # 80 x 24 where the terminal does not say (tqdm would not draw)
-            self.bar = tqdm(total=total, unit="task", desc=label, file=self.stream, ncols=size.columns,
-                            nrows=size.lines)
-
-    def update(self, message: str) -> None:
-        """One task ended: ``message`` says which and how."""
-        self.n += 1
-        if self.bar is not None:
-            self.bar.set_postfix_str(message, refresh=False)
-            self.bar.update(1)
-            return
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / self.n * (self.total - self.n)
-        print(f"[{self.label}] {self.n}/{self.total} {message}; {elapsed:.0f} s, ETA {eta:.0f} s",
-              file=self.stream, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from dsa_mj import cluster, sweep_store
+from dsa_mj.progress import Progress
 from dsa_mj.sweep_spec import SweepSpec, Task, load_spec
 
 #: where a sweep's results go without --out: runs/sweeps/<spec file's stem>
@@ -66,10 +67,12 @@ def failed_row(task: Task, error: str) -> dict[str, Any]:
 
 
 def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = None,
-                progress: cluster.Progress | None = None, rows: list | None = None) -> list[dict[str, Any]]:
+                progress: Progress | None = None, rows: list | None = None) -> list[dict[str, Any]]:
     """Run the tasks on the client's cluster, storing each row as it arrives; return the rows
-    (appended to ``rows`` as they arrive, if given: an interrupted caller still has them)."""
+    (appended to ``rows`` as they arrive, if given: an interrupted caller still has them).
+    progress: a line per task (with the ETA) and the count (a bar on a terminal)."""
     rows = [] if rows is None else rows
+    t0 = time.perf_counter()
 
     def done(task: Task, row: dict[str, Any] | None, error: str | None) -> None:
         row = row if row is not None else failed_row(task, error or "no result")
@@ -78,7 +81,11 @@ def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = Non
         if progress is not None:
             wall = f" ({row['wall_s']:.1f} s)" if row.get("wall_s") is not None else ""
             why = f": {row['error'][:100]}" if row["status"] != "ok" else ""
-            progress.update(f"{task.label()}: {row['status']}{wall}{why}")
+            elapsed = time.perf_counter() - t0
+            eta = elapsed / len(rows) * (len(tasks) - len(rows))
+            progress.line(f"{len(rows)}/{len(tasks)} {task.label()}: {row['status']}{wall}{why}; "
+                          f"{elapsed:.0f} s, ETA {eta:.0f} s")
+            progress.update(1)
 
     cluster.run_tasks(client, execute_task, tasks, lambda t: f"{t.experiment}-{t.task_id}", done, keep_dir)
     return rows
@@ -112,16 +119,14 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     try:
         with cluster.interruptible():
             if todo:
-                preload = ("dsa_mj.sweep", "dsa_mj.fastloop", f"experiments.{spec.experiment}")
+                preload = ("dsa_mj.sweep", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
                 with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:
                     n = cluster.n_workers(client)
                     say(f"{n} worker{'s' * (n != 1)} ({scheduler or 'local processes'})")
-                    progress = cluster.Progress(len(todo), "sweep")
-                    try:
+                    with Progress(len(todo), "tasks", name="sweep", label="", decimals=0,
+                                  plain_every=len(todo)) as progress:
                         keep = str((out / "runs").resolve()) if spec.record else None
                         execute_all(client, todo, out, keep_dir=keep, progress=progress, rows=ran)
-                    finally:
-                        progress.close()
             table = sweep_store.consolidate(out)
             rows = sweep_store.read_table(out, [t.task_id for t in tasks])
             if report:

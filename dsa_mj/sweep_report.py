@@ -23,35 +23,37 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from dsa_mj import paper
 from dsa_mj.sweep_spec import SweepSpec
+from dsa_mj.units import axis_scale
 
-#: scale from SI to the unit people read
-UNITS = {"nm": 1e9, "um": 1e6, "mm": 1e3, "ms": 1e3, "m/s": 1.0, "%": 100.0, "-": 1.0, "V": 1.0, "N": 1.0}
-#: Table 2 (411 ms) and issue 15: "+-30 nm in 420 ms"
+#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
 TR1_POSITIONING_30NM_CLAIM_S = 0.420
 #: rank correlations with p below this are marked in the report
 P_MARK = 0.01
 
-# (column, label, unit) per experiment
+#: a reported figure: (column, label, factor from SI to its display unit, display unit)
+Figure = tuple[str, str, float, str]
+# (column, label, kind of quantity: its display unit, dsa_mj/units.py) per experiment
 HEADLINES: dict[str, tuple[tuple[str, str, str], ...]] = {
     "fast_positioning": (*(
         (f"{tr}.{key}", f"{tr.capitalize()} {label}", unit) for tr in ("tr1", "tr2") for key, label, unit in (
-            ("positioning_30nm_s", "positioning to +-30 nm", "ms"),
-            ("settling_30nm_s", "settling to +-30 nm", "ms"),
-            ("settling_10nm_s", "settling to +-10 nm", "ms"),
-            ("static_pp_m", "static precision (pp)", "nm"),
-            ("max_abs_error_motion_m", "max |r - x_f| in motion", "nm"),
-            ("max_abs_rel_m", "max |x_f - x_c|", "mm"),
-            ("kf_error_motion_m", "Kalman error on x_c in motion", "um"),
-            ("max_speed_m_per_s", "max speed", "m/s"),
-            ("max_force_N", "max coarse force", "N"),
-        )), ("disturbance_reduction", "disturbance reduction", "%")),
+            ("positioning_30nm_s", "positioning to +-30 nm", "time"),
+            ("settling_30nm_s", "settling to +-30 nm", "time"),
+            ("settling_10nm_s", "settling to +-10 nm", "time"),
+            ("static_pp_m", "static precision (pp)", "error"),
+            ("max_abs_error_motion_m", "max |r - x_f| in motion", "error"),
+            ("max_abs_rel_m", "max |x_f - x_c|", "relative"),
+            ("kf_error_motion_m", "Kalman error on x_c in motion", "relative"),  # tens of um
+            ("max_speed_m_per_s", "max speed", "velocity"),
+            ("max_force_N", "max coarse force", "force"),
+        )), ("disturbance_reduction", "disturbance reduction", "percent")),
     "control_comparison": (
-        ("smc.max_abs_error_m", "SMC max |r - x_f|", "nm"),
-        ("leadlag.max_abs_error_m", "lead-lag max |r - x_f|", "nm"),
-        ("smc.max_abs_rel_m", "SMC max |x_f - x_c|", "mm"),
-        ("leadlag.max_abs_rel_m", "lead-lag max |x_f - x_c|", "mm"),
-        ("rel_reduction", "x_f - x_c reduction by the SMC", "%"),
+        ("smc.max_abs_error_m", "SMC max |r - x_f|", "error"),
+        ("leadlag.max_abs_error_m", "lead-lag max |r - x_f|", "error"),
+        ("smc.max_abs_rel_m", "SMC max |x_f - x_c|", "relative"),
+        ("leadlag.max_abs_rel_m", "lead-lag max |x_f - x_c|", "relative"),
+        ("rel_reduction", "x_f - x_c reduction by the SMC", "percent"),
     ),
 }
 
@@ -59,7 +61,8 @@ HEADLINES: dict[str, tuple[tuple[str, str, str], ...]] = {
 CLAIMS: dict[str, tuple[tuple[str, str, Any], ...]] = {
     "fast_positioning": (
         ("static precision within +-2.5 nm (Tr1 and Tr2)", "checks", "static precision"),
-        ("Tr1 in +-30 nm within 420 ms of its start (Table 2: 411 ms)", "at_most",
+        (f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
+         f"{paper.TABLE2['tr1']['positioning_30nm_s'] * 1e3:.0f} ms)", "at_most",
          ("tr1.positioning_30nm_s", TR1_POSITIONING_30NM_CLAIM_S)),
         ("x_f - x_c < 0.5 mm (Tr1 and Tr2)", "checks", "x_f - x_c"),
         ("speed < 0.40 m/s, the interferometer's limit (Tr1 and Tr2)", "checks", "max speed"),
@@ -82,15 +85,22 @@ def _bool_column(table: pa.Table, name: str) -> np.ndarray:
     return np.array([v is True for v in table.column(name).to_pylist()], dtype=bool)
 
 
-def _unit_of(name: str) -> str:
-    for suffix, unit in (("_m_per_s", "m/s"), ("_s", "ms"), ("_m", "um"), ("_V", "V"), ("_N", "N")):
+def _kind_of(name: str) -> str:
+    """The kind of a figure from its SI suffix (lengths as errors: nm)."""
+    for suffix, kind in (("_m_per_s", "velocity"), ("_s", "time"), ("_m", "error"), ("_V", "voltage"),
+                         ("_N", "force"), ("_hz", "frequency")):
         if name.endswith(suffix):
-            return unit
-    return "-"
+            return kind
+    return "ratio"
 
 
-def headlines(table: pa.Table, spec: SweepSpec) -> list[tuple[str, str, str]]:
-    """The figures to report: the experiment's list, or every numeric figure that varies."""
+def headlines(table: pa.Table, spec: SweepSpec) -> list[Figure]:
+    """The figures to report, (column, label, SI-to-display factor, display unit): the
+    experiment's list, or every numeric figure that varies."""
+    return [(name, label, *axis_scale(kind)) for name, label, kind in _headline_kinds(table, spec)]
+
+
+def _headline_kinds(table: pa.Table, spec: SweepSpec) -> list[tuple[str, str, str]]:
     if spec.experiment in HEADLINES:
         return [h for h in HEADLINES[spec.experiment] if h[0] in table.column_names]
     meta = {"task_id", "seed", "wall_s", *(a.key for a in spec.axes)}
@@ -101,7 +111,7 @@ def headlines(table: pa.Table, spec: SweepSpec) -> list[tuple[str, str, str]]:
             continue
         x = column(table, name)
         if np.isfinite(x).sum() > 1 and np.nanmax(x) > np.nanmin(x):
-            out.append((name, name, _unit_of(name)))
+            out.append((name, name, _kind_of(name)))
     return out
 
 
@@ -147,12 +157,12 @@ def distribution(x: np.ndarray) -> dict[str, float]:
     return stats
 
 
-def sensitivity(table: pa.Table, spec: SweepSpec, figures: list[tuple[str, str, str]]) -> dict[str, dict]:
+def sensitivity(table: pa.Table, spec: SweepSpec, figures: list[Figure]) -> dict[str, dict]:
     """{figure: {key: (rho, p, n)}}: Spearman's rank correlation over the tasks with finite values."""
     from scipy.stats import spearmanr
 
     out: dict[str, dict] = {}
-    for name, _, _ in figures:
+    for name, *_ in figures:
         y = column(table, name)
         out[name] = {}
         for axis in spec.axes:
@@ -182,7 +192,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     ok_rows = table.filter(pa.array([s == "ok" for s in status], type=pa.bool_())) if status else table
     n_failed = table.num_rows - ok_rows.num_rows
     figs = headlines(ok_rows, spec) if ok_rows.num_rows else []
-    dists = {name: distribution(column(ok_rows, name) * UNITS[unit]) for name, _, unit in figs}
+    dists = {name: distribution(column(ok_rows, name) * factor) for name, _, factor, _ in figs}
     sens = sensitivity(ok_rows, spec, figs) if spec.axes else {}
     claim_rows = claims(table, spec) if table.num_rows else []
     wall = column(table, "wall_s")
@@ -207,7 +217,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines += ["## Distributions", "", f"Over the {ok_rows.num_rows} tasks that ran; nan: the figure does "
                   "not exist for that task (e.g. a move that never settled).", "",
                   "| figure | unit | median | 5 % | 95 % | min | max | nan |", "|---" * 8 + "|"]
-        for name, label, unit in figs:
+        for name, label, _, unit in figs:
             d = dists[name]
             lines.append(f"| {label} (`{name}`) | {unit} | " + " | ".join(
                 _g(d.get(k, math.nan)) for k in ("median", "p5", "p95", "min", "max")) + f" | {d['nan']} |")
@@ -217,7 +227,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines += ["## Sensitivity", "", f"Spearman's rank correlation of each figure with each swept key "
                   f"(* p < {P_MARK:g}).", "", "| figure | " + " | ".join(f"`{k}`" for k in keys) + " |",
                   "|---|" + "---|" * len(keys)]
-        for name, label, _ in figs:
+        for name, label, *_ in figs:
             cells = [_g(rho) + ("*" if p < P_MARK else "") for rho, p, _ in (sens[name][k] for k in keys)]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines += ["", "![sensitivity](figures/sensitivity.png)", ""]
@@ -236,7 +246,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     (out / "report.md").write_text(text)
     report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed,
               "claims": claim_rows,
-              "distributions": {name: {"unit": unit, **dists[name]} for name, _, unit in figs},
+              "distributions": {name: {"unit": unit, **dists[name]} for name, _, _, unit in figs},
               "sensitivity": {f: {k: {"rho": v[0], "p": v[1], "n": v[2]} for k, v in d.items()}
                               for f, d in sens.items()},
               "checks": fractions}
@@ -248,7 +258,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     return text
 
 
-def _plot_distributions(path: Path, table: pa.Table, figs: list[tuple[str, str, str]]) -> None:
+def _plot_distributions(path: Path, table: pa.Table, figs: list[Figure]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -257,8 +267,8 @@ def _plot_distributions(path: Path, table: pa.Table, figs: list[tuple[str, str, 
     ncols = 4
     nrows = math.ceil(len(figs) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.4 * nrows), squeeze=False)
-    for ax, (name, label, unit) in zip(axes.flat, figs, strict=False):
-        x = column(table, name) * UNITS[unit]
+    for ax, (name, label, factor, unit) in zip(axes.flat, figs, strict=False):
+        x = column(table, name) * factor
         finite = x[np.isfinite(x)]
         if finite.size:
             ax.hist(finite, bins=min(30, max(5, finite.size // 3)), color="tab:blue", alpha=0.8)
@@ -275,7 +285,7 @@ def _plot_distributions(path: Path, table: pa.Table, figs: list[tuple[str, str, 
     plt.close(fig)
 
 
-def _plot_sensitivity(path: Path, table: pa.Table, spec: SweepSpec, figs: list[tuple[str, str, str]],
+def _plot_sensitivity(path: Path, table: pa.Table, spec: SweepSpec, figs: list[Figure],
                       sens: dict[str, dict]) -> None:
     import matplotlib
 
@@ -285,8 +295,8 @@ def _plot_sensitivity(path: Path, table: pa.Table, spec: SweepSpec, figs: list[t
     axes_spec = spec.axes
     fig, axes = plt.subplots(len(figs), len(axes_spec), figsize=(2.2 * len(axes_spec), 1.7 * len(figs)),
                              squeeze=False, sharex="col")
-    for i, (name, label, unit) in enumerate(figs):
-        y = column(table, name) * UNITS[unit]
+    for i, (name, label, factor, unit) in enumerate(figs):
+        y = column(table, name) * factor
         for j, axis in enumerate(axes_spec):
             ax = axes[i, j]
             ax.plot(column(table, axis.key), y, ".", ms=3, color="tab:blue")

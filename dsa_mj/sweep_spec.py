@@ -57,10 +57,10 @@ GROUPS = tuple(f.name for f in dataclasses.fields(RigParams) if f.name not in ("
 
 
 def known_experiments() -> tuple[str, ...]:
-    """The experiments ``run_experiment`` accepts."""
-    from experiments.common import EXPERIMENTS
+    """The experiments ``run_experiment`` accepts (the registry's names; no experiment imported)."""
+    from experiments.registry import SUITE
 
-    return tuple(EXPERIMENTS)
+    return SUITE.names()
 
 
 def rig_paths(rig: RigParams) -> dict[str, dataclasses.Field]:

@@ -11,7 +11,8 @@ import pytest
 import rerun as rr
 
 from dsa_mj import record
-from dsa_mj.record import CHANNELS, Recorder, blueprint_for, read_events, read_recording
+from dsa_mj.record import CHANNELS, Recorder, read_events, read_recording
+from experiments.registry import SUITE
 
 FS = 20000.0  # explicit so the expected times below do not come from the code under test
 
@@ -86,7 +87,7 @@ def test_time_is_integer_nanoseconds_when_fs_does_not_divide_1e9(tmp_path):
 
 
 def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
-    with make(tmp_path, experiment="control_comparison") as rec:
+    with make(tmp_path, experiment="control_comparison", blueprint="fig13", runs=("smc", "leadlag")) as rec:
         rec.run("smc").append(0, rows(1)[0])
     reader = rr.chunk.RrdReader(rec.path)
     assert len(reader.blueprints()) == 1
@@ -105,14 +106,56 @@ def test_blueprint_is_embedded_and_laid_out_like_fig13(tmp_path):
     assert [c == "r" for c in position] in masks
 
 
-@pytest.mark.parametrize("experiment", [*record.BLUEPRINT_EXPERIMENTS, "some_script"])
-def test_every_blueprint_builds_in_strict_mode(experiment):
-    bp = blueprint_for(experiment)
+@pytest.mark.parametrize("name", SUITE.names())
+def test_every_experiments_declared_blueprint_builds_in_strict_mode(name):
+    spec = SUITE[name]
+    bp = record.blueprint(spec.blueprint, spec.runs)
     assert isinstance(bp, rr.blueprint.Blueprint)
 
 
+@pytest.mark.parametrize("layout", [*record.LAYOUTS, None, record.GENERIC])
+@pytest.mark.parametrize("runs", [(), ("a",), ("a", "b")])
+def test_every_layout_builds_by_name_in_strict_mode(layout, runs):
+    if layout in record.blueprints.SINGLE_RUN_LAYOUTS and len(runs) > 1:
+        with pytest.raises(ValueError, match="one run"):
+            record.blueprint(layout, runs)
+    else:
+        assert isinstance(record.blueprint(layout, runs), rr.blueprint.Blueprint)
+
+
+def test_unknown_layout_fails_clearly(tmp_path):
+    with pytest.raises(ValueError, match="unknown blueprint layout 'fig99'"):
+        record.blueprint("fig99", ())
+    with pytest.raises(ValueError, match="unknown blueprint layout"):
+        make(tmp_path, blueprint="fig99", mode="off")
+    with pytest.raises(ValueError, match="lays out one run"):
+        make(tmp_path, blueprint="fig4", runs=("a", "b"), mode="off")
+
+
+def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
+    """blueprint="fig13" with the runs declared lays out Fig. 13 exactly as the experiment's own
+    recording does, under any experiment name; without runs the recording holds one root run."""
+    declared = SUITE["control_comparison"]
+    with make(tmp_path / "legacy", experiment="control_comparison", blueprint=declared.blueprint,
+              runs=declared.runs) as rec:
+        rec.run("smc").append(0, rows(1)[0])
+    with make(tmp_path / "named", experiment="my_comparison", blueprint="fig13",
+              runs=("smc", "leadlag")) as rec:
+        assert rec.blueprint == "fig13"
+        rec.run("smc").append(0, rows(1)[0])
+    legacy = record.read_blueprint_views(tmp_path / "legacy" / "run")
+    assert "Fig. 13(c) position error r - x_f [m] (lead-lag)" in legacy
+    assert sorted(record.read_blueprint_views(tmp_path / "named" / "run")) == sorted(legacy)
+    with make(tmp_path / "single", experiment="control_comparison", blueprint="fig6") as rec:
+        assert rec.runs == ()
+        with pytest.raises(ValueError, match="not declared"):
+            rec.run("smc")
+        rec.append(0, rows(1)[0])
+    assert "Fig. 6 breakaway friction histogram" in record.read_blueprint_views(tmp_path / "single" / "run")
+
+
 def test_fig14_blueprint_has_both_columns(tmp_path):
-    with make(tmp_path, experiment="fast_positioning"):
+    with make(tmp_path, experiment="fast_positioning", blueprint="fig14_16", runs=("tr1", "tr2")):
         pass
     views = record.read_blueprint_views(tmp_path / "run")
     for letter, run in zip("abcdefghijkl", ["Tr1", "Tr2"] * 6, strict=True):
@@ -122,7 +165,7 @@ def test_fig14_blueprint_has_both_columns(tmp_path):
 
 def test_recorder_calls_rerun_strictly_even_when_global_strict_is_off():
     rr.set_strict_mode(False)
-    with pytest.raises(Exception), record._strict():  # noqa: B017 - rerun raises its own types
+    with pytest.raises(Exception), record.strict_rerun():  # noqa: B017 - rerun raises its own types
         rr.Scalars.columns(scalars=[["not a number"]])
 
 
@@ -196,7 +239,7 @@ def test_buffer_and_memory_stay_bounded(tmp_path):
 
 def test_several_runs_in_one_recording(tmp_path):
     a, b = rows(70, seed=1), rows(40, seed=2)
-    with make(tmp_path, experiment="control_comparison", flush_every=32) as rec:
+    with make(tmp_path, experiment="control_comparison", runs=("smc", "leadlag"), flush_every=32) as rec:
         smc, ll = rec.run("smc"), rec.run("leadlag")
         for t, row in enumerate(a):
             smc.append(t, row)
@@ -230,7 +273,7 @@ def test_metadata_is_stored_once(tmp_path):
     meta = record.read_metadata(tmp_path / "run")
     assert meta["experiment"] == "fine_loop" and meta["paper_figure"] == "Figs. 7, 8"
     assert meta["seed"] == 7 and meta["metadata"] == params
-    assert meta["versions"]["rerun-sdk"] == rr.__version__
+    assert meta["versions"]["rerun"] == rr.__version__
 
 
 def test_export_npz_and_csv_round_trip(tmp_path):

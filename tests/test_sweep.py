@@ -139,31 +139,6 @@ def test_sigterm_and_sigint_become_exit_codes():
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
-def test_progress_bar_on_a_terminal_and_lines_otherwise(capsys):
-    class Tty:
-        def __init__(self):
-            self.text = ""
-
-        def isatty(self):
-            return True
-
-        def write(self, s):
-            self.text += s
-
-        def flush(self):
-            pass
-
-    tty = Tty()
-    p = cluster.Progress(2, "sweep", stream=tty)
-    p.update("a: ok")
-    p.close()
-    assert "1/2" in tty.text and "<" in tty.text  # tqdm's elapsed<remaining
-    p = cluster.Progress(2, "sweep")  # stderr, captured: not a terminal
-    p.update("a: ok")
-    err = capsys.readouterr().err
-    assert err.startswith("[sweep] 1/2 a: ok; ") and "ETA" in err
-
-
 def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
     t_end = time.monotonic() + timeout_s
     while not predicate():
@@ -194,14 +169,16 @@ def scheduler(tmp_path_factory):
         with Client(address, timeout=TIMEOUT_S) as c:
             c.wait_for_workers(2, timeout=TIMEOUT_S)
         yield address
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    finally:  # the workers first (they say goodbye to the scheduler), then the scheduler
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         log.close()
 
 
@@ -237,6 +214,7 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
     err = capsys.readouterr().err
     assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
+    assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
     t = pq.read_table(out / "results.parquet")
     rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
     assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
