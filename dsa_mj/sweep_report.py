@@ -178,6 +178,11 @@ def sensitivity(table: pa.Table, spec: SweepSpec, figures: list[Figure]) -> dict
     return out
 
 
+def _cell(text: str) -> str:
+    """Text for a markdown table cell ("|" escaped)."""
+    return text.replace("|", "\\|")
+
+
 def _g(v: float) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.3g}"
 
@@ -210,8 +215,8 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines += ["", "x[...]: factors on the nominal value; one draw per seed for random keys.", ""]
     if claim_rows:
         lines += ["## The paper's claims", "", "| claim | tasks meeting it | from |", "|---|---|---|"]
-        lines += [f"| {c['claim']} | {c['met']}/{c['of']} ({100 * c['met'] / max(c['of'], 1):.0f} %) | "
-                  f"{c['source']} |" for c in claim_rows]
+        lines += [f"| {_cell(c['claim'])} | {c['met']}/{c['of']} ({100 * c['met'] / max(c['of'], 1):.0f} %)"
+                  f" | {c['source']} |" for c in claim_rows]
         lines += ["", "Failed tasks count as not meeting a claim.", ""]
     if figs:
         lines += ["## Distributions", "", f"Over the {ok_rows.num_rows} tasks that ran; nan: the figure does "
@@ -219,7 +224,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
                   "| figure | unit | median | 5 % | 95 % | min | max | nan |", "|---" * 8 + "|"]
         for name, label, _, unit in figs:
             d = dists[name]
-            lines.append(f"| {label} (`{name}`) | {unit} | " + " | ".join(
+            lines.append(f"| {_cell(label)} (`{name}`) | {unit} | " + " | ".join(
                 _g(d.get(k, math.nan)) for k in ("median", "p5", "p95", "min", "max")) + f" | {d['nan']} |")
         lines += ["", "![distributions](figures/distributions.png)", ""]
     if sens:
@@ -229,18 +234,18 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
                   "|---|" + "---|" * len(keys)]
         for name, label, *_ in figs:
             cells = [_g(rho) + ("*" if p < P_MARK else "") for rho, p, _ in (sens[name][k] for k in keys)]
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {_cell(label)} | " + " | ".join(cells) + " |")
         lines += ["", "![sensitivity](figures/sensitivity.png)", ""]
     fractions = check_fractions(table) if table.num_rows else []
     if fractions:
         lines += [f"## Every check of {spec.experiment}", "", "| check | tasks passing |", "|---|---|"]
-        lines += [f"| {c['check']} | {c['passed']}/{c['of']} |" for c in fractions]
+        lines += [f"| {_cell(c['check'])} | {c['passed']}/{c['of']} |" for c in fractions]
         lines.append("")
     if n_failed:
         failed = table.filter(pa.array([s != "ok" for s in status], type=pa.bool_()))
         lines += ["## Failed tasks", "", "| task | seed | error |", "|---|---|---|"]
         for r in failed.select(["task_id", "seed", "error"]).to_pylist()[:50]:
-            lines.append(f"| {r['task_id']} | {r['seed']} | {(r['error'] or '').replace('|', '/')} |")
+            lines.append(f"| {r['task_id']} | {r['seed']} | {_cell(r['error'] or '')} |")
         lines.append("")
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
