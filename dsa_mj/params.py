@@ -160,6 +160,17 @@ class DacParams:
 
 
 @dataclass(frozen=True)
+class DisturbanceParams:
+    """A recorded force on the lens that the plant replays tick by tick (dsa_mj/replay.py), e.g. the
+    part of a lab rig's r - x_f its calibrated twin does not explain (dsa_mj/twin.py). Not in the
+    MJCF: the nominal rig has none (file = "")."""
+
+    file: str = field(default="", metadata={"doc": "replay file (.npz); relative to the TOML file's folder"})
+    scale: float = field(default=1.0, metadata={"range": (-1e3, 1e3), "unit": "-",
+                                                "doc": "factor on the replayed force"})
+
+
+@dataclass(frozen=True)
 class RigParams:
     """Everything the simulated rig is made of. ``RigParams.default()`` reads models/dsa.xml."""
 
@@ -172,6 +183,7 @@ class RigParams:
     floor: FloorParams = field(default_factory=FloorParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     dac: DacParams = field(default_factory=DacParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
 
     @property
     def ts_s(self) -> float:
@@ -202,6 +214,8 @@ class RigParams:
             group_cls = f.default_factory  # type: ignore[misc]
             kwargs = {}
             for g in fields(group_cls):
+                if "xml" not in g.metadata:  # not a physical constant of the MJCF: its default
+                    continue
                 v = _read_xml(root, g.metadata["xml"])
                 kwargs[g.name] = round(v) if g.type in ("int", int) else v
             values[f.name] = group_cls(**kwargs)
@@ -217,7 +231,12 @@ class RigParams:
             raise ConfigError(f"config file not found: {path}") from e
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML: {e}") from e
-        return (base or cls.default()).updated(data.get("rig", data), source=str(path))
+        params = (base or cls.default()).updated(data.get("rig", data), source=str(path))
+        replay = params.disturbance.file
+        if replay and not Path(replay).is_absolute():  # relative to the TOML file's folder
+            params = replace(params, disturbance=replace(params.disturbance,
+                                                         file=str((path.parent / replay).resolve())))
+        return params
 
     def updated(self, data: dict[str, Any], source: str = "config") -> RigParams:
         """A copy with the values in ``data`` (nested dicts per group), each validated."""
@@ -263,6 +282,11 @@ def _update(obj: Any, data: dict[str, Any], prefix: str, source: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: '{name}' must be a table of {type(current).__name__}")
             changes[key] = _update(current, value, prefix=f"{name}.", source=source)
+            continue
+        if isinstance(current, str):
+            if not isinstance(value, str):
+                raise ConfigError(f"{source}: '{name}' must be a string, got {value!r}")
+            changes[key] = value
             continue
         lo, hi = f.metadata.get("range", (-math.inf, math.inf))
         unit = f.metadata.get("unit", "")

@@ -4,7 +4,8 @@ Per tick n -> n+1 (the timing contract of dsa_mj/rig.py):
 
 1. the commands u_f, u_c (V) pass the 16-bit DACs (quantised, +-range) and the drivers' limits
    (fine amplifier +-u_max; coarse servo force +-F_max, in the MJCF);
-2. the floor displacement x_g[n] drives the frame through its support spring and damper;
+2. the floor displacement x_g[n] drives the frame through its support spring and damper (and a
+   configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/replay.py);
 3. the bearing's breakaway force is set from the friction map at the carriage position;
 4. MuJoCo advances ``substeps`` physics steps (one batched ``mj_step`` call);
 5. the interferometers sample x_f and x_c (noise, 1.25 nm quantisation, lock check).
@@ -34,6 +35,7 @@ from dsa_mj import mjc
 from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
 from dsa_mj.params import MODEL_PATH, RigParams
+from dsa_mj.replay import load_lens_force
 from dsa_mj.rig import Measurement, Truth
 
 
@@ -57,7 +59,7 @@ BLOCK = 20000  #: ticks of floor vibration and sensor noise generated at a time 
 SLIDES = ("frame_x", "bearing_slip", "bearing_presliding", "fine", "lens_flex")
 Q_FRAME, Q_SLIP, Q_PS, Q_FINE = range(4)
 # integer parameters of the kernel
-(I_MODEL, I_DATA, I_SUBSTEPS, I_FLOOR, I_FRICTION, I_A_FINE, I_A_COARSE, N_IPARAM) = range(8)
+(I_MODEL, I_DATA, I_SUBSTEPS, I_FLOOR, I_FRICTION, I_A_FINE, I_A_COARSE, I_LENS_FORCE, N_IPARAM) = range(9)
 # float parameters: DAC LSB (0: no quantisation) and range, V; friction: Coulomb ratio, 1 - ratio,
 # 1 / Stribeck velocity (s/m), the map's first knot (m) and spacing (m); interferometer resolution
 # (0: none), m, and lock speed, m/s; cogging amplitude (N) and 2 pi / pitch (1/m)
@@ -67,8 +69,9 @@ Q_FRAME, Q_SLIP, Q_PS, Q_FINE = range(4)
 # speed (m/s) at the last sample; lock flags (1/0); the measured x_f, x_c (m); the push force (N)
 (S_BLOCK_INDEX, S_X_FLOOR, S_X_C, S_X_F, S_Q_FINE, S_V_SLIP, S_LOCK_F, S_LOCK_C, S_Y_F, S_Y_C,
  S_PUSH, N_STATE) = range(12)
-# rows of the per-block arrays: floor displacement (m), floor force on the frame (N), noise (m)
-B_X_FLOOR, B_FORCE, B_NOISE_F, B_NOISE_C = range(4)
+# rows of the per-block arrays: floor displacement (m), floor force on the frame (N), noise (m),
+# the replayed force on the lens (N)
+B_X_FLOOR, B_FORCE, B_NOISE_F, B_NOISE_C, B_LENS_FORCE = range(5)
 
 
 @njit(cache=True)
@@ -125,6 +128,8 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     if ip[I_FLOOR]:  # 2. the floor drives the frame through its support
         st[S_X_FLOOR] = blk[B_X_FLOOR, i]
         qfrc_applied[Q_FRAME] = blk[B_FORCE, i]
+    if ip[I_LENS_FORCE]:  # a replayed disturbance force on the lens (between lens and carriage)
+        qfrc_applied[Q_FINE] = blk[B_LENS_FORCE, i]
     if ip[I_FRICTION]:
         # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
         w = st[S_V_SLIP] * fp[P_INV_V_STRIBECK]
@@ -208,6 +213,9 @@ class Plant:
         ip[I_SUBSTEPS] = self.rig.substeps
         ip[I_FLOOR], ip[I_FRICTION] = self.options.floor, self.options.friction
         ip[I_A_FINE], ip[I_A_COARSE] = self._a_fine, self._a_coarse
+        self._lens_force = load_lens_force(self.rig.disturbance, self.fs)  # None: no replay
+        ip[I_LENS_FORCE] = self._lens_force is not None
+        self._lens_force_at = 0  # the tick the next block of the replay starts at
         fp = np.zeros(N_PARAM)
         fr = self.rig.friction
         fp[P_COULOMB], fp[P_STATIC_EXCESS] = fr.coulomb_ratio, 1.0 - fr.coulomb_ratio
@@ -220,7 +228,7 @@ class Plant:
         fp[P_COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
         self._ip, self._fp = ip, fp
         self._st = np.zeros(N_STATE)
-        self._blk = np.zeros((4, BLOCK))
+        self._blk = np.zeros((5, BLOCK))
         # views into MuJoCo's arrays (the kernel writes through them)
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
@@ -245,6 +253,7 @@ class Plant:
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
         self._st[:] = 0.0
+        self._lens_force_at = 0
         self._refill()
         mujoco.mj_resetData(self.model, self.data)
         self._qpos[self._i_slip] = x_c0
@@ -265,6 +274,11 @@ class Plant:
             blk[B_FORCE] = self._k_frame * x_g + self._c_frame * v_g
         blk[B_NOISE_F] = self._noise_f.block()
         blk[B_NOISE_C] = self._noise_c.block()
+        if self._lens_force is not None:  # the replay from tick _lens_force_at on, 0 N after its end
+            part = self._lens_force[self._lens_force_at:self._lens_force_at + BLOCK]
+            blk[B_LENS_FORCE, :part.size] = part
+            blk[B_LENS_FORCE, part.size:] = 0.0
+            self._lens_force_at += BLOCK
         self._st[S_BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
