@@ -1,0 +1,210 @@
+"""The fine actuator u_f -> x_f measured in closed loop (Sec. 3.2, Fig. 4(a)) and its fit; the fine
+loop's sensitivity by injection (Sec. 4.2, Fig. 8).
+
+**Why closed loop.** The lens hangs on a 42 N/m suspension: with the actuators off it drifts with
+the floor by ~+-130 nm (Fig. 5) and slowly with any force offset. So the fine loop (the DSA
+controller's fine part, designed from the prior: :class:`~dsa_mj.identification.controllers.FineHold`)
+holds it at the centre while a periodic multisine e is added at the plant input, u_f = C(-x_f) + e.
+The plain H1 = S_uy/S_uu would then be biased towards -1/C wherever the loop gain is large (the
+floor's x_f noise reaches u_f through C); the ratio of the cross spectra with the injected signal,
+H = S_ex / S_eu, is not (:func:`~dsa_mj.identification.spectra.line_response`). The same record
+gives the loop's input sensitivity u_f / e = S (the loop is SISO, so this is also its output
+sensitivity); :func:`measure_sensitivity` measures S the way Fig. 8 is defined, with the multisine
+added to the x_f the controller sees (y = x_f + d, S = S_dy / S_dd): two independent paths.
+
+**Fit** (as the paper's Table 1, with m_f given, Sec. 3.1): k, c and K_af of (2), (4) in
+H(s) = K_af / ((1 + s L/R)(m_f s^2 + c s + k)) behind the DAC's zero-order hold, sampled at the
+ticks (:func:`~dsa_mj.identification.spectra.zoh_response`). The coil lag L/R (Sec. 2's 71 uH and
+4.8 ohm, the prior's tau_coil_s) and the hold are *in the model*, not fitted (a free lag would trade
+against c in the phase); what the rig adds to them is fitted as a pure delay (``delay``: the
+simulated rig's 2-substep integration lags the exact sampled-data model by ~3.5 us, 2.5 deg at
+2 kHz; a lab rig adds its computation and I/O). The fit band stops at 2 kHz (the paper's "good fit up to about 2 kHz"),
+below the ~6 kHz second mode that the model leaves out (it moves |H| by < 1 % at 2 kHz).
+Weighted by each line's standard error; standard errors of k, c, K_af from the fit's covariance.
+
+**Amplitudes.** Below the 1 kHz crossover the loop cancels e (its output is -T e, T ~ 1) and the
+lens moves by |P S| e: micrometres at 100-500 Hz, where k, c and K_af show, but ~1 nm near the 39 Hz
+resonance, where |S| is -60 dB (those lines carry little weight; the fit says so in its errors).
+Each line gets the same e, scaled so that the prior model's predicted peaks of the controller's
+output, of u_f and of the lens motion stay inside ``FinePlan``'s bounds.
+
+Units: m, V, s, N, Hz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsa_mj import design as D
+from dsa_mj.identification.controllers import FineHold
+from dsa_mj.identification.fitting import Estimate, FitResult, fit_frf
+from dsa_mj.identification.session import Session
+from dsa_mj.identification.spectra import line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.trajectory import minimum_jerk
+
+#: where the lens is held during the fine measurements: the middle of the travel, m
+HOLD_X_C_M = 0.05
+#: the paper's lines of Fig. 8 (measured sensitivity), Hz: 40 and 80 Hz are on a 5 Hz grid
+SENSITIVITY_LINES_HZ = (5.0, 10.0, 20.0, 40.0, 60.0, 80.0, 120.0, 200.0, 300.0, 500.0, 700.0, 1000.0,
+                        1500.0, 2000.0, 3000.0)
+
+
+@dataclass(frozen=True)
+class FinePlan:
+    """The closed-loop fine FRF measurement.
+
+    period: ticks per multisine period (4000: a 5 Hz grid); periods: analysed periods (one more,
+    faded in, is discarded); band_hz, per_octave: the excited lines; line_V: e per line before
+    scaling; u_peak_V, x_peak_m: bounds on the predicted peaks of the controller's output / u_f and
+    of the lens motion; fit_band_hz: the lines fitted; seed: the multisine's phases.
+    """
+
+    period: int = 4000
+    periods: int = 8
+    band_hz: tuple[float, float] = (10.0, 2000.0)
+    per_octave: float = 10.0
+    line_V: float = 0.4
+    u_peak_V: float = 4.0
+    x_peak_m: float = 20e-6
+    fit_band_hz: tuple[float, float] = (10.0, 2000.0)
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class FineResult:
+    """u_f -> x_f at the lines (complex H, m/V, and its std error), the loop's S there (u_f / e),
+    the fit (k, c, K_af with m_f and tau_coil_s as given)."""
+
+    f_hz: np.ndarray
+    H: np.ndarray
+    H_std: np.ndarray
+    S: np.ndarray
+    S_std: np.ndarray
+    fit: FitResult
+    m_f_kg: float
+    tau_coil_s: float
+
+    @property
+    def k(self) -> Estimate:
+        return self.fit.estimate("k", "N/m")
+
+    @property
+    def c(self) -> Estimate:
+        return self.fit.estimate("c", "N s/m")
+
+    @property
+    def K_af(self) -> Estimate:
+        return self.fit.estimate("K_af", "N/V")
+
+    def model(self, f_hz: np.ndarray, fs: float) -> np.ndarray:
+        """The fitted sampled-data response at f_hz (m/V)."""
+        v = self.fit.values
+        return fine_model(v["k"], v["c"], v["K_af"], self.m_f_kg, self.tau_coil_s, f_hz, fs, v["delay"])
+
+
+def fine_model(k: float, c: float, K_af: float, m_f: float, tau: float, f_hz: np.ndarray, fs: float,
+               delay_s: float = 0.0) -> np.ndarray:
+    """K_af e^{-s delay} / ((1 + s tau)(m_f s^2 + c s + k)) behind the zero-order hold, u[n] -> x_f[n]
+    (m/V); delay_s: what the rig adds to the hold (computation, I/O, the integrator's lag)."""
+    # states: lens deflection x (m), its velocity (m/s), the coil force F (N): tau F' = K_af u - F
+    A = [[0.0, 1.0, 0.0], [-k / m_f, -c / m_f, 1.0 / m_f], [0.0, 0.0, -1.0 / tau]]
+    H = zoh_response(A, [0.0, 0.0, K_af / tau], [1.0, 0.0, 0.0], f_hz, fs)
+    return H * np.exp(-2j * np.pi * np.asarray(f_hz) * delay_s) if delay_s else H
+
+
+def _prior_loop(prior: RigParams, f_hz: np.ndarray) -> tuple[D.Design, np.ndarray, np.ndarray]:
+    """The prior's design, its fine plant and its implemented-loop sensitivity at f_hz."""
+    design = D.make_design(rig=prior)
+    m = PlantModel.from_rig(prior)
+    P = fine_model(m.k, m.c, m.K_af, m.m_f, prior.fine.tau_coil_s, f_hz, prior.fs_hz)
+    S = D.freq_response(D.implemented_fine_sensitivity(design.model, design.pid, design.kalman,
+                                                       design.decoupling.lpf_hz, design.ts), f_hz)
+    return design, P, S
+
+
+def _peak(n: int, lines: np.ndarray, phasors: np.ndarray) -> float:
+    X = np.zeros(n // 2 + 1, dtype=complex)
+    X[lines] = phasors * n / 2
+    return float(np.abs(np.fft.irfft(X, n)).max())
+
+
+def excitation(prior: RigParams, plan: FinePlan) -> tuple[np.ndarray, np.ndarray]:
+    """One period of e (V) and its lines (FFT indices), scaled to the plan's bounds on the prior."""
+    fs, n = prior.fs_hz, plan.period
+    lines = log_lines(fs, n, *plan.band_hz, plan.per_octave)
+    f = lines * fs / n
+    _, P, S = _prior_loop(prior, f)
+    e1 = multisine(n, lines, plan.line_V, plan.seed)
+    E = np.fft.rfft(e1)[lines] * 2 / n  # the line phasors of e
+    peaks = {"controller": _peak(n, lines, E * (1 - S)), "u_f": _peak(n, lines, E * S),
+             "x_f": _peak(n, lines, E * S * P)}
+    scale = min(1.0, plan.u_peak_V / peaks["controller"], plan.u_peak_V / peaks["u_f"],
+                plan.x_peak_m / peaks["x_f"])
+    return e1 * scale, lines
+
+
+def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float | None = None) -> FineResult:
+    """Measure u_f -> x_f in closed loop on the session's rig and fit k, c, K_af (m_f given).
+
+    m_f_kg: the fine moving mass the user supplies (default the prior's, Sec. 3.1: 0.7 g).
+    """
+    plan = plan or FinePlan()
+    prior, fs, n = session.prior, session.fs, plan.period
+    m_f = prior.fine.m_f_kg if m_f_kg is None else m_f_kg
+    e1, lines = excitation(prior, plan)
+    e = tiled(e1, plan.periods + 1)
+    duration = e.size / fs
+    design = D.make_design(rig=prior)
+    rec = session.move("fine FRF (closed loop)", FineHold(design, e_f=e),
+                       minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
+    f = lines * fs / n
+    H, H_std = line_response(rec["e_f"], rec["u_f"], rec["x_f"], n, lines)
+    S, S_std = line_response(rec["e_f"], rec["e_f"], rec["u_f"], n, lines)
+    tau = prior.fine.tau_coil_s
+    band = (f >= plan.fit_band_hz[0]) & (f <= plan.fit_band_hz[1])
+    m0 = PlantModel.from_rig(prior)
+
+    def model(p: dict[str, float], ff: np.ndarray) -> np.ndarray:
+        return fine_model(p["k"], p["c"], p["K_af"], m_f, tau, ff, fs, p["delay"])
+
+    fit = fit_frf(model, {"k": m0.k, "c": m0.c, "K_af": m0.K_af, "delay": 0.0}, f[band], H[band],
+                  H_std[band], positive=("k", "c", "K_af"), scales={"delay": 1e-6})
+    return FineResult(f_hz=f, H=H, H_std=H_std, S=S, S_std=S_std, fit=fit, m_f_kg=m_f, tau_coil_s=tau)
+
+
+@dataclass(frozen=True)
+class SensitivityResult:
+    """The fine loop's S = y / d at the lines (output injection, Fig. 8), its std error, and the
+    noise floor (|S| a line would show with no excitation): lines below ~10x it are unreliable."""
+
+    f_hz: np.ndarray
+    S: np.ndarray
+    S_std: np.ndarray
+
+    def db_at(self, f_hz: float) -> float:
+        """20 log10 |S| at the line nearest f_hz."""
+        return float(20 * np.log10(np.abs(self.S[int(np.argmin(np.abs(self.f_hz - f_hz)))])))
+
+
+def measure_sensitivity(session: Session, periods: int = 6, period: int = 4000,
+                        line_x_m: float = 5e-6, line_u_V: float = 0.2, seed: int = 2) -> SensitivityResult:
+    """S of the fine loop (the DSA controller's fine part, prior design) with a multisine d added to
+    the measured x_f: y = x_f + d, S = S_dy / S_dd. Line amplitudes: at most ``line_x_m`` of lens
+    motion and ``line_u_V`` of u_f each, on the prior's model (as experiments/fine_loop.py)."""
+    prior, fs = session.prior, session.fs
+    lines = np.unique(np.rint(np.array(SENSITIVITY_LINES_HZ) * period / fs).astype(int))
+    f = lines * fs / period
+    design, P, S0 = _prior_loop(prior, f)
+    T = 1 - S0
+    CS = -np.where(np.abs(P) > 0, T / P, 0.0)  # d -> u_f is -C S = -T / P
+    amp = np.minimum(line_x_m / np.abs(T), line_u_V / np.abs(CS))
+    d = tiled(multisine(period, lines, amp, seed), periods + 1)
+    duration = d.size / fs
+    rec = session.move("fine-loop sensitivity (output injection)", FineHold(design, d_f=d),
+                       minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
+    y = rec["x_f"] + rec["d_f"]
+    S, S_std = line_response(rec["d_f"], rec["d_f"], y, period, lines)
+    return SensitivityResult(f_hz=f, S=S, S_std=S_std)
