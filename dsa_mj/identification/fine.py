@@ -41,7 +41,7 @@ from dsa_mj import design as D
 from dsa_mj.identification.controllers import FineHold
 from dsa_mj.identification.fitting import Estimate, FitResult, fit_frf
 from dsa_mj.identification.session import Session
-from dsa_mj.identification.spectra import line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.identification.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
 from dsa_mj.params import PlantModel, RigParams
 from dsa_mj.trajectory import minimum_jerk
 
@@ -146,25 +146,29 @@ def excitation(prior: RigParams, plan: FinePlan) -> tuple[np.ndarray, np.ndarray
     return e1 * scale, lines
 
 
-def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float | None = None) -> FineResult:
-    """Measure u_f -> x_f in closed loop on the session's rig and fit k, c, K_af (m_f given).
-
-    m_f_kg: the fine moving mass the user supplies (default the prior's, Sec. 3.1: 0.7 g).
-    """
+def measure_fine(session: Session, plan: FinePlan | None = None) -> tuple[Frf, np.ndarray, np.ndarray]:
+    """The closed-loop injection: (u_f -> x_f at the lines, S = u_f / e there, its std error)."""
     plan = plan or FinePlan()
     prior, fs, n = session.prior, session.fs, plan.period
-    m_f = prior.fine.m_f_kg if m_f_kg is None else m_f_kg
     e1, lines = excitation(prior, plan)
     e = tiled(e1, plan.periods + 1)
     duration = e.size / fs
     design = D.make_design(rig=prior)
     rec = session.move("fine FRF (closed loop)", FineHold(design, e_f=e),
                        minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
-    f = lines * fs / n
     H, H_std = line_response(rec["e_f"], rec["u_f"], rec["x_f"], n, lines)
     S, S_std = line_response(rec["e_f"], rec["e_f"], rec["u_f"], n, lines)
+    return Frf(lines * fs / n, H, H_std), S, S_std
+
+
+def fit_fine(prior: RigParams, frf: Frf, S: np.ndarray, S_std: np.ndarray, m_f_kg: float | None = None,
+             fit_band_hz: tuple[float, float] = FinePlan.fit_band_hz) -> FineResult:
+    """k, c, K_af (and the rig's extra delay) fitted to the measured u_f -> x_f, m_f given."""
+    fs = prior.fs_hz
+    m_f = prior.fine.m_f_kg if m_f_kg is None else m_f_kg
     tau = prior.fine.tau_coil_s
-    band = (f >= plan.fit_band_hz[0]) & (f <= plan.fit_band_hz[1])
+    f, H, H_std = frf.f_hz, frf.H, frf.H_std
+    band = (f >= fit_band_hz[0]) & (f <= fit_band_hz[1])
     m0 = PlantModel.from_rig(prior)
 
     def model(p: dict[str, float], ff: np.ndarray) -> np.ndarray:
@@ -173,6 +177,16 @@ def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float 
     fit = fit_frf(model, {"k": m0.k, "c": m0.c, "K_af": m0.K_af, "delay": 0.0}, f[band], H[band],
                   H_std[band], positive=("k", "c", "K_af"), scales={"delay": 1e-6})
     return FineResult(f_hz=f, H=H, H_std=H_std, S=S, S_std=S_std, fit=fit, m_f_kg=m_f, tau_coil_s=tau)
+
+
+def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float | None = None) -> FineResult:
+    """Measure u_f -> x_f in closed loop on the session's rig and fit k, c, K_af (m_f given).
+
+    m_f_kg: the fine moving mass the user supplies (default the prior's, Sec. 3.1: 0.7 g).
+    """
+    plan = plan or FinePlan()
+    frf, S, S_std = measure_fine(session, plan)
+    return fit_fine(session.prior, frf, S, S_std, m_f_kg, plan.fit_band_hz)
 
 
 @dataclass(frozen=True)
