@@ -1,0 +1,253 @@
+"""The twin check (DESIGN section 9): one validation move on the rig and on its calibrated twin, the
+same controller on both, and the part of r - x_f the twin does not explain as a replayable force.
+
+**Like with like.** The controller is the paper's DSA controller designed from the *calibrated*
+parameters (:func:`dsa_mj.design.make_design`), on the rig through the Rig interface only (a
+:class:`~dsa_mj.identification.session.Session`: measured x_f and x_c, the lab rig's supervisor) and
+on the twin (a seeded :class:`dsa_mj.plant.Plant` with the calibrated RigParams). Both records are
+the interferometers' readings.
+
+**What the twin does not explain.** de = e_rig - e_twin, e = r - x_f. Part of it is only that the
+two floors, noises and friction maps are different random draws of the same statistics: that part
+has the spectrum of e_twin(seed a) - e_twin(seed b), P_n. The rest is what the model lacks. A force
+d on the lens moves x_f through the loop's process sensitivity x_f = PS d (lens force -> x_f, closed
+loop, in motion), so the equivalent force is
+
+    D(f) = -G(f) dE(f) / PS(f),  G = max(0, 1 - P_n / P_de)   (Wiener gain: what rises above P_n)
+
+in the band ``band_hz`` (cosine tapers at its edges; outside it the force is 0: below ~10 Hz the
+loop rejects a lens force by 80 dB and more, and what is left there would take newtons).
+PS is measured on the twin, not modelled: the move runs twice on a noise-free copy of the twin
+(no quantisation, no sensor noise, no floor; same seed), once with a white probe force on the lens
+through the plant's replay hook (``[disturbance]``), and PS = S_{p,dx} / S_{pp} (Welch) from the
+difference of the two x_f: exact where the loop is linear, and it includes the coarse loop's part.
+
+The force is saved per tick (dsa_mj/replay.py) and replayed by a configuration's ``[disturbance]``
+table: :func:`replay_check` runs the twin with it and reports how much of de it explains.
+
+Units: m, N, s, Hz.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+from dsa_mj import metrics
+from dsa_mj.control.dsa import DSAController
+from dsa_mj.design import make_design
+from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session
+from dsa_mj.loop import LoopLimits, run_loop
+from dsa_mj.params import DisturbanceParams, RigParams
+from dsa_mj.replay import save_lens_force
+from dsa_mj.trajectory import Trajectory
+
+#: what a validation move may do: the paper's moves (0.34 m/s) inside its travel and limits
+VALIDATION_ENVELOPE = Envelope(v_max_m_per_s=0.4, rel_max_m=0.9e-3, F_c_max_N=240.0, u_f_max_V=10.0,
+                               max_move_s=30.0)
+PROBE_RMS_N = 1e-3  #: white probe force on the lens for PS, N rms (noise-free twin: any size is linear)
+WELCH_NPERSEG = 4096  #: Welch segment for PS, P_de, P_n (0.2 s: a 4.9 Hz grid)
+
+
+@dataclass(frozen=True)
+class MoveSummary:
+    """One validation move: max |r - x_f| in motion, max |x_f - x_c|, static pp after arrival (m),
+    the +-30 / +-10 nm settling times (s, nan if not settled)."""
+
+    max_abs_error_motion_m: float
+    max_abs_rel_m: float
+    static_pp_m: float
+    settling_30nm_s: float
+    settling_10nm_s: float
+
+    def to_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+def summarise(e: np.ndarray, rel: np.ndarray, traj: Trajectory, fs: float, rest_s: float = 0.2) -> MoveSummary:
+    """The summary of a move from its measured r - x_f and x_f - x_c (per tick)."""
+    t = np.arange(e.size) / fs
+    motion = (t >= traj.t0_s) & (t <= traj.t_end_s)
+    rest = t >= max(traj.t_end_s, t[-1] - rest_s)
+    arrived = t[-1] > traj.t_end_s
+    return MoveSummary(
+        max_abs_error_motion_m=float(np.max(np.abs(e[motion]))) if motion.any() else math.nan,
+        max_abs_rel_m=float(np.max(np.abs(rel))),
+        static_pp_m=metrics.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan,
+        settling_30nm_s=metrics.settling_time(t, e, 30e-9, traj.t_end_s) if arrived else math.nan,
+        settling_10nm_s=metrics.settling_time(t, e, 10e-9, traj.t_end_s) if arrived else math.nan)
+
+
+def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, arm: bool = False,
+               progress=None) -> MoveRecord:
+    """The validation move on a rig through its interface (measured signals; its supervisor), the
+    DSA controller designed from ``params``. Raises SequenceStopped if the move did not complete."""
+    session = Session(rig, params, VALIDATION_ENVELOPE, arm=arm, progress=progress)
+    try:
+        return session.move(f"validation {traj.name or 'move'}", DSAController(make_design(rig=params)), traj,
+                            duration_s)
+    finally:
+        session.close()
+
+
+def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: int, *, ideal: bool = False,
+                design_params: RigParams | None = None) -> dict[str, np.ndarray]:
+    """The move on the twin (compiled loop): measured e = r - x_f, x_f, and x_f - x_c (m per tick).
+
+    ideal: no quantisation, sensor noise or floor (for the probe runs). design_params: the RigParams
+    the controller is designed from (default ``params``)."""
+    from dsa_mj.plant import Plant, PlantOptions  # MuJoCo only here
+
+    opts = PlantOptions(floor=False, sensor_noise=False, quantise=False) if ideal else None
+    plant = Plant(params, seed=seed, options=opts)
+    design = make_design(rig=design_params or params)
+    res = run_loop(plant, DSAController(design), traj, duration_s, LoopLimits.from_rig(params))
+    if not res.completed:
+        raise SequenceStopped(f"twin {traj.name}: {res.reason.value}: {res.message}")
+    return {"e": res["e"], "x_f": res["x_f_meas"], "rel": res["rel"], "u_f": res["u_f"], "u_c": res["u_c"]}
+
+
+def _welch(x: np.ndarray, y: np.ndarray | None, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    n = min(WELCH_NPERSEG, x.size)
+    if y is None:
+        return signal.welch(x, fs=fs, nperseg=n)
+    return signal.csd(x, y, fs=fs, nperseg=n)
+
+
+def process_sensitivity(params: RigParams, traj: Trajectory, duration_s: float, seed: int = 0,
+                        probe_rms_N: float = PROBE_RMS_N) -> tuple[np.ndarray, np.ndarray]:
+    """PS(f) = x_f / (lens force) of the twin's closed loop during the move (f in Hz, m/N complex)."""
+    fs = params.fs_hz
+    n = round(duration_s * fs)
+    probe = np.random.default_rng(seed + 7919).standard_normal(n) * probe_rms_N
+    base = run_on_twin(params, traj, duration_s, seed, ideal=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_lens_force(Path(tmp) / "probe.npz", probe, fs, "white probe force for PS")
+        probed_params = replace(params, disturbance=DisturbanceParams(file=str(path), scale=1.0))
+        probed = run_on_twin(probed_params, traj, duration_s, seed, ideal=True, design_params=params)
+    dx = probed["x_f"] - base["x_f"]
+    f, s_px = _welch(probe, dx, fs)
+    _, s_pp = _welch(probe, None, fs)
+    return f, s_px / s_pp
+
+
+def _on_grid(f_src: np.ndarray, H: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Complex H interpolated onto f: log-magnitude and unwrapped phase, linearly."""
+    ok = np.isfinite(H) & (np.abs(H) > 0) & (f_src > 0)
+    fs_, Hs = f_src[ok], H[ok]
+    mag = np.exp(np.interp(f, fs_, np.log(np.abs(Hs))))
+    ph = np.interp(f, fs_, np.unwrap(np.angle(Hs)))
+    return mag * np.exp(1j * ph)
+
+
+def _band_taper(f: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:
+    """1 inside the band, raised-cosine over a third of an octave outside each edge, 0 beyond."""
+    lo, hi = band_hz
+    w = np.zeros_like(f)
+    r = 2 ** (1 / 3)
+    w[(f >= lo) & (f <= hi)] = 1.0
+    low = (f >= lo / r) & (f < lo)
+    w[low] = 0.5 * (1 - np.cos(np.pi * np.log(f[low] * r / lo) / np.log(r)))
+    high = (f > hi) & (f <= hi * r)
+    w[high] = 0.5 * (1 + np.cos(np.pi * np.log(f[high] / hi) / np.log(r)))
+    return w
+
+
+@dataclass(frozen=True)
+class Unexplained:
+    """The unexplained part of one validation move.
+
+    de: e_rig - e_twin (m per tick); force_N: the equivalent lens force (N per tick); f_hz, PS: the
+    process sensitivity used; gain: the Wiener gain on the FFT grid of the force (0..1);
+    de_rms_m, noise_rms_m: rms of de and of the twin's own seed-to-seed difference (what a perfect
+    twin would still leave); band_hz."""
+
+    de: np.ndarray
+    force_N: np.ndarray
+    f_hz: np.ndarray
+    PS: np.ndarray
+    gain: np.ndarray
+    de_rms_m: float
+    noise_rms_m: float
+    band_hz: tuple[float, float]
+
+
+def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.ndarray, f_ps: np.ndarray,
+                      PS: np.ndarray, fs: float, band_hz: tuple[float, float] = (10.0, 2000.0)) -> Unexplained:
+    """The equivalent lens force of e_rig - e_twin (see the module docstring); all arrays per tick,
+    e_twin_other: the twin's same move with another seed."""
+    n = min(e_rig.size, e_twin.size, e_twin_other.size)
+    de = e_rig[:n] - e_twin[:n]
+    dn = e_twin_other[:n] - e_twin[:n]
+    f_w, P_de = _welch(de, None, fs)
+    _, P_n = _welch(dn, None, fs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_w = np.clip(1.0 - P_n / P_de, 0.0, 1.0)
+    g_w[~np.isfinite(g_w)] = 0.0
+    m = 2 * n  # zero-padded: the loop's response to the force's end does not wrap onto its start
+    f = np.fft.rfftfreq(m, 1 / fs)
+    gain = np.interp(f, f_w, g_w) * _band_taper(f, band_hz)
+    ps = _on_grid(f_ps, PS, np.maximum(f, f_ps[1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        D = np.where(gain > 0, -gain * np.fft.rfft(de, m) / ps, 0.0)
+    force = np.fft.irfft(D, m)[:n]
+    return Unexplained(de=de, force_N=force, f_hz=f_ps, PS=PS, gain=gain, de_rms_m=float(np.std(de)),
+                       noise_rms_m=float(np.std(dn)), band_hz=band_hz)
+
+
+@dataclass(frozen=True)
+class TwinCheck:
+    """One trajectory on the rig and on the twin: summaries, the unexplained part, its replay file
+    and what the replay leaves (``replay_rms_m``: rms of e_rig - e_twin with the force replayed)."""
+
+    name: str
+    rig: MoveSummary
+    twin: MoveSummary
+    unexplained: Unexplained
+    file: Path | None
+    replay: MoveSummary | None
+    replay_rms_m: float
+
+    def table_rows(self) -> list[tuple[str, float, float, float]]:
+        """(quantity, rig, twin, twin with the replay) in SI units."""
+        rows = []
+        for key in ("max_abs_error_motion_m", "max_abs_rel_m", "static_pp_m", "settling_30nm_s", "settling_10nm_s"):
+            rows.append((key, getattr(self.rig, key), getattr(self.twin, key),
+                         getattr(self.replay, key) if self.replay else math.nan))
+        rows.append(("unexplained_rms_m", self.unexplained.de_rms_m, self.unexplained.noise_rms_m, self.replay_rms_m))
+        return rows
+
+
+def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_dir: str | Path | None = None,
+               *, seed: int = 0, arm: bool = False, band_hz: tuple[float, float] = (10.0, 2000.0),
+               replay: bool = True, progress=None) -> TwinCheck:
+    """Run ``traj`` on ``rig`` and on the twin ``params``; the equivalent force of what the twin misses,
+    saved as ``out_dir/unexplained_<name>.npz`` (if out_dir), and (``replay``) the twin rerun with it."""
+    fs = params.fs_hz
+    rec = run_on_rig(rig, params, traj, duration_s, arm=arm, progress=progress)
+    e_rig, rel_rig = rec["r"] - rec["x_f"], rec["x_f"] - rec["x_c"]
+    tw = run_on_twin(params, traj, duration_s, seed)
+    tw2 = run_on_twin(params, traj, duration_s, seed + 1)
+    f_ps, PS = process_sensitivity(params, traj, duration_s, seed)
+    un = unexplained_force(e_rig, tw["e"], tw2["e"], f_ps, PS, fs, band_hz)
+    name = (traj.name or "move").lower()
+    path = None
+    if out_dir is not None:
+        path = save_lens_force(Path(out_dir) / f"unexplained_{name}.npz", un.force_N, fs,
+                               f"unexplained lens force of {traj.name} (twin check, band {band_hz} Hz)")
+    rep_summary, rep_rms = None, math.nan
+    if replay:
+        with tempfile.TemporaryDirectory() as tmp:
+            p = path or save_lens_force(Path(tmp) / "f.npz", un.force_N, fs, "")
+            replayed = run_on_twin(replace(params, disturbance=DisturbanceParams(file=str(p))), traj, duration_s,
+                                   seed, design_params=params)
+        n = min(e_rig.size, replayed["e"].size)
+        rep_summary = summarise(replayed["e"], replayed["rel"], traj, fs)
+        rep_rms = float(np.std(e_rig[:n] - replayed["e"][:n]))
+    return TwinCheck(name=name, rig=summarise(e_rig, rel_rig, traj, fs), twin=summarise(tw["e"], tw["rel"], traj, fs),
+                     unexplained=un, file=path, replay=rep_summary, replay_rms_m=rep_rms)
