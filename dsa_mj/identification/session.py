@@ -149,12 +149,16 @@ class RigView:
         """Disarm a rig that has the notion and send one 0 V command (it goes out with the DISARM);
         best effort: a rig that is gone already is left to its own watchdog."""
         disarm = getattr(self._rig, "disarm", None)
-        try:
-            if disarm is not None:
-                disarm(reason)
-            self._rig.step(0.0, 0.0)
-        except (RigStopped, RuntimeError, OSError):
-            pass
+        for _ in range(2):  # a second Ctrl-C while parking: try once more, then give up quietly
+            try:
+                if disarm is not None:
+                    disarm(reason)
+                self._rig.step(0.0, 0.0)
+                return
+            except (RigStopped, RuntimeError, OSError):
+                return
+            except KeyboardInterrupt:
+                continue
 
     def _stop(self, message: str) -> None:
         self.guard_message = f"identification guard: {message}"
