@@ -220,15 +220,19 @@ class Session:
         """One bounded move: ``controller`` (a dsa_mj.loop Controller with an ``injected`` dict of
         per-tick arrays) on ``trajectory`` (the carriage reference) for ``duration_s`` from rest at
         ``x_c0`` (default the trajectory's start). Returns its record; raises SequenceStopped (after
-        keeping the record) if it did not complete, ValueError if it would leave the envelope."""
+        keeping the record) if it did not complete, or before it starts if it would leave the envelope."""
         env = self.envelope
         x0 = trajectory.start_m if x_c0 is None else x_c0
         lo, hi = env.travel_m
         if not lo <= x0 <= hi:
-            raise ValueError(f"{name}: start x_c0 = {x0 * 1e3:.2f} mm is outside the travel")
-        env.check_trajectory(name, trajectory)
+            raise SequenceStopped(f"{name}: start x_c0 = {x0 * 1e3:.2f} mm is outside the travel")
+        try:
+            env.check_trajectory(name, trajectory)
+        except ValueError as e:
+            raise SequenceStopped(str(e)) from None
         if duration_s > env.max_move_s:
-            raise ValueError(f"{name}: {duration_s:g} s exceeds the longest move allowed ({env.max_move_s:g} s)")
+            raise SequenceStopped(f"{name}: {duration_s:g} s exceeds the longest move allowed "
+                                  f"({env.max_move_s:g} s)")
         if self.rig_time_s + duration_s > env.max_total_s:
             raise SequenceStopped(f"{name}: the session's rig-time budget ({env.max_total_s:g} s) is used up")
         self.progress(f"{name}: {duration_s:.2f} s at x_c = {x0 * 1e3:.1f} mm")
