@@ -13,10 +13,14 @@ has the spectrum of e_twin(seed a) - e_twin(seed b), P_n. The rest is what the m
 d on the lens moves x_f through the loop's process sensitivity x_f = PS d (lens force -> x_f, closed
 loop, in motion), so the equivalent force is
 
-    D(f) = -G(f) dE(f) / PS(f),  G = max(0, 1 - P_n / P_de)   (Wiener gain: what rises above P_n)
+    D(f) = -G(f) dE(f) / PS(f),  G = max(0, 1 - a P_n / P_de)   (a Wiener gain, over-subtracting)
 
-in the band ``band_hz`` (cosine tapers at its edges; outside it the force is 0: below ~10 Hz the
-loop rejects a lens force by 80 dB and more, and what is left there would take newtons).
+with both spectra smoothed over a sixth of an octave and a = ``OVER_SUBTRACTION``: only what rises
+clearly above the twin's own randomness is kept (a Welch ratio of two noisy spectra exceeds 1 by
+chance, and 1/PS at low frequency turns a nanometre of chance into tens of millinewtons),
+
+in the band ``band_hz`` (cosine tapers at its edges; outside it the force is 0: see DEFAULT_BAND_HZ
+for why it starts at 30 Hz).
 PS is measured on the twin, not modelled: the move runs twice on a noise-free copy of the twin
 (no quantisation, no sensor noise, no floor; same seed), once with a white probe force on the lens
 through the plant's replay hook (``[disturbance]``), and PS = S_{p,dx} / S_{pp} (Welch) from the
@@ -52,6 +56,13 @@ VALIDATION_ENVELOPE = Envelope(v_max_m_per_s=0.4, rel_max_m=0.9e-3, F_c_max_N=24
                                max_move_s=30.0)
 PROBE_RMS_N = 1e-3  #: white probe force on the lens for PS, N rms (noise-free twin: any size is linear)
 WELCH_NPERSEG = 4096  #: Welch segment for PS, P_de, P_n (0.2 s: a 4.9 Hz grid)
+#: the equivalent force's band, Hz. Below ~30 Hz a lens force held for longer than the carriage
+#: loop's time constant does something the rig's unexplained errors need not do: the coil cancels it,
+#: the Kalman filter reads that effort as carriage motion F/k, the sliding-mode loop moves the carriage
+#: (a 5 nm, 15 Hz mismatch of r - x_f "explained" this way moved the twin's x_f - x_c by 0.5 mm).
+#: What lies below the band stays unexplained and is reported (``Unexplained.below_band_rms_m``).
+DEFAULT_BAND_HZ = (30.0, 2000.0)
+OVER_SUBTRACTION = 2.0  #: a in the gain: P_de must exceed a P_n before any of it is kept
 
 
 @dataclass(frozen=True)
@@ -145,6 +156,15 @@ def _on_grid(f_src: np.ndarray, H: np.ndarray, f: np.ndarray) -> np.ndarray:
     return mag * np.exp(1j * ph)
 
 
+def _octave_smooth(f: np.ndarray, P: np.ndarray, fraction: float = 1 / 6) -> np.ndarray:
+    """P averaged over [f 2^-fraction/2, f 2^fraction/2] at every f (at least the bin itself)."""
+    c = np.concatenate(([0.0], np.cumsum(P)))
+    r = 2 ** (fraction / 2)
+    lo = np.searchsorted(f, f / r, side="left")
+    hi = np.maximum(np.searchsorted(f, f * r, side="right"), lo + 1)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
 def _band_taper(f: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:
     """1 inside the band, raised-cosine over a third of an octave outside each edge, 0 beyond."""
     lo, hi = band_hz
@@ -165,7 +185,8 @@ class Unexplained:
     de: e_rig - e_twin (m per tick); force_N: the equivalent lens force (N per tick); f_hz, PS: the
     process sensitivity used; gain: the Wiener gain on the FFT grid of the force (0..1);
     de_rms_m, noise_rms_m: rms of de and of the twin's own seed-to-seed difference (what a perfect
-    twin would still leave); band_hz."""
+    twin would still leave); below_band_rms_m, in_band_rms_m: rms of de below the band and in it;
+    band_hz."""
 
     de: np.ndarray
     force_N: np.ndarray
@@ -174,11 +195,13 @@ class Unexplained:
     gain: np.ndarray
     de_rms_m: float
     noise_rms_m: float
+    below_band_rms_m: float
+    in_band_rms_m: float
     band_hz: tuple[float, float]
 
 
 def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.ndarray, f_ps: np.ndarray,
-                      PS: np.ndarray, fs: float, band_hz: tuple[float, float] = (10.0, 2000.0)) -> Unexplained:
+                      PS: np.ndarray, fs: float, band_hz: tuple[float, float] = DEFAULT_BAND_HZ) -> Unexplained:
     """The equivalent lens force of e_rig - e_twin (see the module docstring); all arrays per tick,
     e_twin_other: the twin's same move with another seed."""
     n = min(e_rig.size, e_twin.size, e_twin_other.size)
@@ -186,8 +209,9 @@ def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.nd
     dn = e_twin_other[:n] - e_twin[:n]
     f_w, P_de = _welch(de, None, fs)
     _, P_n = _welch(dn, None, fs)
+    P_de, P_n = _octave_smooth(f_w, P_de), _octave_smooth(f_w, P_n)
     with np.errstate(divide="ignore", invalid="ignore"):
-        g_w = np.clip(1.0 - P_n / P_de, 0.0, 1.0)
+        g_w = np.clip(1.0 - OVER_SUBTRACTION * P_n / P_de, 0.0, 1.0)
     g_w[~np.isfinite(g_w)] = 0.0
     m = 2 * n  # zero-padded: the loop's response to the force's end does not wrap onto its start
     f = np.fft.rfftfreq(m, 1 / fs)
@@ -196,8 +220,15 @@ def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.nd
     with np.errstate(divide="ignore", invalid="ignore"):
         D = np.where(gain > 0, -gain * np.fft.rfft(de, m) / ps, 0.0)
     force = np.fft.irfft(D, m)[:n]
+    E = np.fft.rfft(de - de.mean())
+    fe = np.fft.rfftfreq(n, 1 / fs)
+
+    def rms(mask: np.ndarray) -> float:
+        return float(np.std(np.fft.irfft(np.where(mask, E, 0.0), n)))
+
     return Unexplained(de=de, force_N=force, f_hz=f_ps, PS=PS, gain=gain, de_rms_m=float(np.std(de)),
-                       noise_rms_m=float(np.std(dn)), band_hz=band_hz)
+                       noise_rms_m=float(np.std(dn)), below_band_rms_m=rms(fe < band_hz[0]),
+                       in_band_rms_m=rms((fe >= band_hz[0]) & (fe <= band_hz[1])), band_hz=band_hz)
 
 
 @dataclass(frozen=True)
@@ -224,7 +255,7 @@ class TwinCheck:
 
 
 def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_dir: str | Path | None = None,
-               *, seed: int = 0, arm: bool = False, band_hz: tuple[float, float] = (10.0, 2000.0),
+               *, seed: int = 0, arm: bool = False, band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
                replay: bool = True, progress=None) -> TwinCheck:
     """Run ``traj`` on ``rig`` and on the twin ``params``; the equivalent force of what the twin misses,
     saved as ``out_dir/unexplained_<name>.npz`` (if out_dir), and (``replay``) the twin rerun with it."""
