@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                              progress=lambda m: print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr))
         t_ident = time.perf_counter() - t0
         cal = calibrate(ident)
+        toml = cal.write(a.out, f"benchmarks/bench_calibrate.py: emulated rig, seed {a.seed}, plan {a.plan}")
         t_cal = time.perf_counter() - t0
         checks = []
         if not a.no_twin and ident.completed:
@@ -82,9 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                 checks.append(twin_check(rig, cal.params, traj, traj.t_end_s + 1.0, a.out, seed=a.seed + 100,
                                          arm=True))
         t_all = time.perf_counter() - t0
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "calibrated.toml").write_text(cal.to_toml("benchmarks/bench_calibrate.py: emulated rig, seed "
-                                                        f"{a.seed}, plan {a.plan}"))
+    print(f"wrote {toml} and the friction map it names")
     print(f"identification ({a.plan} plan) through the emulator in lock-step: {t_ident:.1f} s wall for "
           f"{ident.rig_time_s:.1f} s of rig time ({len(ident.records)} moves); stopped: {ident.stopped}")
     print(f"calibration {t_cal - t_ident:.2f} s; twin check {t_all - t_cal:.1f} s; total {t_all:.1f} s "

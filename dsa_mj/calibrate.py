@@ -35,11 +35,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dsa_mj.friction import beta_law
+from dsa_mj.friction import beta_law, save_friction_map
 from dsa_mj.identification.fitting import Estimate
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.params import RigParams
@@ -69,6 +70,7 @@ NOT_IDENTIFIED = {
     "friction.rail_max_m": "the twin's map is a seeded random field with the measured statistics",
     "friction.knots": "the twin's map is a seeded random field with the measured statistics",
     "friction.correlation_m": "the map's correlation length is not fitted",
+    "friction.map_file": "no measured map written (Calibration.write writes one)",
     "friction.stribeck_velocity_m_per_s": "the Stribeck speed is not resolved by the starts",
     "floor.highpass_hz": "below what a seconds-long record shows through the 39 Hz suspension",
     "sensor.resolution_m": "the interferometer's specification",
@@ -89,9 +91,28 @@ class Calibration:
     estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
     kept: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    friction_map: tuple[np.ndarray, np.ndarray] | None = None  #: measured (x_m, breakaway N), for map_file
 
-    def to_toml(self, header: str = "") -> str:
-        """TOML text ``RigParams.from_toml`` reads back to ``params``; every line says where it comes from."""
+    def write(self, folder: str | Path, header: str = "", name: str = "calibrated.toml") -> Path:
+        """Write ``folder/name`` and, with a measured friction map, ``folder/friction_map.npz`` (named
+        by ``[friction] map_file``, so the twin rides on the rig's own friction profile; ``params``
+        then names it too). Returns the TOML's path."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        if self.friction_map is not None:
+            path = save_friction_map(folder / "friction_map.npz", *self.friction_map,
+                                     "breakaway friction along the rail measured by dsa-mj's identification")
+            self.params = replace(self.params, friction=replace(self.params.friction, map_file=str(path.resolve())))
+            self.kept.pop("friction.map_file", None)
+        out = folder / name
+        out.write_text(self.to_toml(header, relative_to=folder))
+        return out
+
+    def to_toml(self, header: str = "", relative_to: str | Path | None = None) -> str:
+        """TOML text ``RigParams.from_toml`` reads back to ``params``; every line says where it comes from.
+
+        relative_to: the folder the file will sit in; file names under it are written relative."""
+        base = Path(relative_to).resolve() if relative_to is not None else None
         lines = [f"# {h}" for h in header.splitlines()] if header else []
         lines += ["# dsa-mj calibration: 'identified' lines come from the identification (estimate +- std),",
                   "# 'prior' lines keep the prior's value (the reason follows)."]
@@ -102,7 +123,11 @@ class Calibration:
                 lines += ["", f"[{name}]"]
                 continue
             key = name.rsplit(".", 1)[-1]
-            if name in self.estimates:
+            if isinstance(value, str) and value and base is not None and Path(value).is_relative_to(base):
+                value = str(Path(value).relative_to(base))
+            if name == "friction.map_file" and value:
+                tag = "identified: the friction measured along the rail (breakaway = sliding / coulomb_ratio)"
+            elif name in self.estimates:
                 e = self.estimates[name]
                 tag = f"identified: {e['estimate']:.6g} +- {e['std']:.2g} {e['unit']}"
             else:
@@ -278,3 +303,6 @@ def _friction(ident: Identification, put, changes: dict[str, float], cal: Calibr
         cal.estimates["friction.breakaway_to_sliding"] = {"estimate": m, "std": s, "prior": 1.0, "unit": "-"}
         if m > 1 + STRIBECK_MIN_EXCESS and m - 1 > 3 * s:
             put("friction.coulomb_ratio", Estimate(1.0 / m, s / m**2, "-"))
+    # the measured profile itself, as breakaway forces (the plant's map; sliding = coulomb_ratio x it)
+    ratio_cal = changes.get("friction.coulomb_ratio", ident.prior.friction.coulomb_ratio)
+    cal.friction_map = (fr.x_m.copy(), fr.friction_N / ratio_cal)

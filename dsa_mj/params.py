@@ -125,6 +125,9 @@ class FrictionParams:
                               "sliding friction / breakaway friction")
     stribeck_velocity_m_per_s: float = _p(("numeric", "friction_stribeck_velocity_m_per_s", "data"),
                                           1e-7, 1.0, "m/s")
+    map_file: str = field(default="", metadata={"doc": "a measured breakaway map (.npz, dsa_mj/friction.py) "
+                                                       "in place of the seeded random field; relative to "
+                                                       "the TOML file's folder"})
 
 
 @dataclass(frozen=True)
@@ -232,10 +235,11 @@ class RigParams:
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML: {e}") from e
         params = (base or cls.default()).updated(data.get("rig", data), source=str(path))
-        replay = params.disturbance.file
-        if replay and not Path(replay).is_absolute():  # relative to the TOML file's folder
-            params = replace(params, disturbance=replace(params.disturbance,
-                                                         file=str((path.parent / replay).resolve())))
+        for group, key in (("disturbance", "file"), ("friction", "map_file")):  # files named in the TOML:
+            g = getattr(params, group)
+            name = getattr(g, key)
+            if name and not Path(name).is_absolute():  # relative to the TOML file's folder
+                params = replace(params, **{group: replace(g, **{key: str((path.parent / name).resolve())})})
         return params
 
     def updated(self, data: dict[str, Any], source: str = "config") -> RigParams:

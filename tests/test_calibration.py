@@ -182,3 +182,21 @@ def test_replay_carries_a_disturbance_the_model_lacks_into_the_twin(cal_d, tmp_p
     m = chk.unexplained.force_N.size
     est, true = signal.filtfilt(*band, chk.unexplained.force_N), signal.filtfilt(*band, hidden[:m])
     assert np.corrcoef(est, true)[0, 1] > 0.9
+
+
+def test_the_twin_rides_on_the_friction_measured_along_the_rail(cal_d, tmp_path):
+    """Calibration.write names the measured map in [friction] map_file; the twin's plant then has
+    the rig's own friction profile (not a random field with its statistics) wherever it was measured."""
+    toml = cal_d.write(tmp_path / "twin", "test")
+    params = RigParams.from_toml(toml)
+    assert params == cal_d.params and params.friction.map_file.endswith("friction_map.npz")
+    x, F = cal_d.friction_map
+    twin = Plant(params, seed=99).friction_map  # another seed: the map does not depend on it
+    rig = Plant(RIG_D, seed=21).friction_map
+    np.testing.assert_allclose([twin.breakaway_N(v) for v in x[::10]], F[::10], rtol=1e-9)
+    true = np.array([rig.breakaway_N(v) for v in x])
+    assert np.sqrt(np.mean((F - true) ** 2)) < 0.05 * RIG_D.friction.mean_N
+    with pytest.raises(ConfigError, match="uniformly"):
+        from dsa_mj.friction import save_friction_map
+
+        save_friction_map(tmp_path / "bad.npz", np.array([0.0, 1.0, 3.0]), np.ones(3))
