@@ -66,8 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with Emulator(served) as em:
         rig = SupervisedRig(UdpRig(*em.address, rig=PRIOR, allow_arm=True, timeout_s=5.0))
-        ident = identify_rig(rig, PRIOR, plan, arm=True,
-                             progress=lambda m: print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr))
+        def progress(m: str) -> None:
+            print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr)
+
+        ident = identify_rig(rig, PRIOR, plan, arm=True, progress=progress)
         t_ident = time.perf_counter() - t0
         cal = calibrate(ident)
         toml = cal.write(a.out, f"benchmarks/bench_calibrate.py: emulated rig, seed {a.seed}, plan {a.plan}")
@@ -104,9 +106,11 @@ def main(argv: list[str] | None = None) -> int:
                 scale, unit = 1e6, "um"
             print(f"  {name:26s} {r * scale:10.2f} {t * scale:10.2f} {rp * scale:10.2f} {unit}")
         u = c.unexplained
-        print(f"  rms of r - x_f, rig less twin: {u.de_rms_m * 1e9:.2f} nm ({u.below_band_rms_m * 1e9:.2f} nm below "
-              f"{u.band_hz[0]:g} Hz, {u.in_band_rms_m * 1e9:.2f} nm in the band); the twin's own seed-to-seed "
-              f"difference: {u.noise_rms_m * 1e9:.2f} nm; rig less twin with the replay: {c.replay_rms_m * 1e9:.2f} nm")
+        print(f"  rms of r - x_f, rig less twin: {u.de_rms_m * 1e9:.2f} nm "
+              f"({u.below_band_rms_m * 1e9:.2f} nm "
+              f"below {u.band_hz[0]:g} Hz, {u.in_band_rms_m * 1e9:.2f} nm in the band); the twin's own "
+              f"seed-to-seed difference: {u.noise_rms_m * 1e9:.2f} nm; rig less twin with the replay: "
+              f"{c.replay_rms_m * 1e9:.2f} nm")
         print(f"  replay file: {c.file}")
     return 0
 

@@ -102,7 +102,8 @@ class Calibration:
         if self.friction_map is not None:
             path = save_friction_map(folder / "friction_map.npz", *self.friction_map,
                                      "breakaway friction along the rail measured by dsa-mj's identification")
-            self.params = replace(self.params, friction=replace(self.params.friction, map_file=str(path.resolve())))
+            friction = replace(self.params.friction, map_file=str(path.resolve()))
+            self.params = replace(self.params, friction=friction)
             self.kept.pop("friction.map_file", None)
         out = folder / name
         out.write_text(self.to_toml(header, relative_to=folder))
@@ -189,10 +190,12 @@ def calibrate(ident: Identification) -> Calibration:
 
     if ident.m_f_kg != prior.fine.m_f_kg:
         changes["fine.m_lens_kg"] = ident.m_f_kg - prior.fine.m_appendage_kg
-        cal.notes.append(f"m_f = {ident.m_f_kg:g} kg as supplied: fine.m_lens_kg = m_f - the prior's appendage")
+        cal.notes.append(f"m_f = {ident.m_f_kg:g} kg as supplied: fine.m_lens_kg = m_f - the prior's "
+                         "appendage")
     if ident.m_c_kg != prior.coarse.m_c_kg:
         changes["coarse.m_carriage_kg"] = ident.m_c_kg - prior.coarse.m_bristle_kg
-        cal.notes.append(f"m_c = {ident.m_c_kg:g} kg as supplied: coarse.m_carriage_kg = m_c - the rolling elements")
+        cal.notes.append(f"m_c = {ident.m_c_kg:g} kg as supplied: coarse.m_carriage_kg = m_c - the rolling "
+                         "elements")
     if ident.fine is not None:
         put("fine.k_N_per_m", ident.fine.k)
         put("fine.c_N_s_per_m", ident.fine.c)
@@ -230,15 +233,16 @@ def _missing_reasons(ident: Identification) -> dict[str, str]:
     if ident.fine is None:
         out.update({p: why for p in ("fine.k_N_per_m", "fine.c_N_s_per_m", "fine.K_af_N_per_V")})
     if ident.coarse is None:
-        out.update({p: why for p in ("coarse.K_ac_N_per_V", "frame.m_kg", "frame.k_N_per_m", "frame.c_N_s_per_m",
-                                     "coarse.k_presliding_N_per_m", "coarse.c_presliding_N_s_per_m")})
+        out.update(dict.fromkeys(("coarse.K_ac_N_per_V", "frame.m_kg", "frame.k_N_per_m", "frame.c_N_s_per_m",
+                                  "coarse.k_presliding_N_per_m", "coarse.c_presliding_N_s_per_m"), why))
     elif ident.coarse.rest is None:
         out.update({p: "the at-rest FRF was not measured (" + why + ")"
                     for p in ("coarse.k_presliding_N_per_m", "coarse.c_presliding_N_s_per_m")})
     if ident.floor is None:
         out.update({p: why for p in ("floor.rms_m", "floor.mode_hz", "floor.zeta", "sensor.noise_std_m")})
     if ident.friction is None:
-        out.update({p: why for p in ("friction.mean_N", "friction.std_N", "friction.min_N", "friction.max_N")})
+        out.update(dict.fromkeys(("friction.mean_N", "friction.std_N", "friction.min_N", "friction.max_N"),
+                                 why))
     out.setdefault("friction.coulomb_ratio", "breakaway starts not above the sliding friction (pure Coulomb)")
     out.setdefault("fine.m_lens_kg", "m_f is given (Sec. 3.1), the prior's")
     out.setdefault("coarse.m_carriage_kg", "m_c is given (Sec. 3.1), the prior's")
@@ -260,8 +264,8 @@ def _coarse(ident: Identification, put, changes: dict[str, float], cal: Calibrat
         mass = M.value
     else:
         mass = ident.prior.frame.m_kg
-        cal.notes.append(f"frame modal mass not determined ({M.value:.3g} +- {M.std:.2g} kg): prior mass kept, "
-                         "k and c moved to the measured frequency and damping")
+        cal.notes.append(f"frame modal mass not determined ({M.value:.3g} +- {M.std:.2g} kg): prior mass "
+                         "kept, k and c moved to the measured frequency and damping")
     w = 2 * math.pi * f.value
     k = mass * w * w
     c = 2 * z.value * mass * w
@@ -280,16 +284,17 @@ def _friction(ident: Identification, put, changes: dict[str, float], cal: Calibr
     p0 = ident.prior.friction
     lo, hi = fr.min_N, fr.max_N
     for widen in (0.0, 0.02, 0.05, 0.1):
-        cand = replace(p0, mean_N=fr.mean_N, std_N=fr.std_N, min_N=lo - widen * (hi - lo), max_N=hi + widen * (hi - lo))
+        span = widen * (hi - lo)
+        cand = replace(p0, mean_N=fr.mean_N, std_N=fr.std_N, min_N=lo - span, max_N=hi + span)
         try:
             beta_law(cand)
         except ValueError:
             continue
         if widen:
-            cal.notes.append(f"friction min/max widened by {100 * widen:g} % of their span to make a bounded law")
-        for key, (v, s) in stats.items():
-            value = getattr(cand, key)
-            put(f"friction.{key}", Estimate(float(value), float(s), "N"))
+            cal.notes.append(f"friction min/max widened by {100 * widen:g} % of their span to make a "
+                             "bounded law")
+        for key, (_, s) in stats.items():
+            put(f"friction.{key}", Estimate(float(getattr(cand, key)), float(s), "N"))
         break
     else:
         put("friction.mean_N", Estimate(fr.mean_N, sem, "N"))

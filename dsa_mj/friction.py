@@ -65,7 +65,8 @@ def save_friction_map(path: str | Path, x_m: np.ndarray, F_N: np.ndarray, descri
 
 def _check_map(x: np.ndarray, F: np.ndarray, where: str) -> None:
     if x.ndim != 1 or x.shape != F.shape or x.size < 2 or not (np.isfinite(x).all() and np.isfinite(F).all()):
-        raise ConfigError(f"{where}: a friction map needs x_m and F_N, equal 1-D arrays of >= 2 finite values")
+        raise ConfigError(f"{where}: a friction map needs x_m and F_N, equal 1-D arrays of >= 2 finite "
+                          "values")
     dx = np.diff(x)
     if not (dx[0] > 0 and np.allclose(dx, dx[0], rtol=1e-6, atol=0.0)) or (F < 0).any():
         raise ConfigError(f"{where}: a friction map needs uniformly increasing x_m and F_N >= 0")

@@ -60,7 +60,8 @@ def load_lens_force(p: DisturbanceParams, fs_hz: float) -> np.ndarray | None:
     if force.ndim != 1 or not np.isfinite(force).all():
         raise ConfigError(f"disturbance.file {path}: force_N must be a 1-D array of finite forces")
     if fs_file != fs_hz:
-        raise ConfigError(f"disturbance.file {path} was recorded at {fs_file:g} Hz; the rig runs at {fs_hz:g} Hz")
+        raise ConfigError(f"disturbance.file {path} was recorded at {fs_file:g} Hz; the rig runs at "
+                          f"{fs_hz:g} Hz")
     return force * p.scale
 
 

@@ -80,7 +80,8 @@ class MoveSummary:
         return dict(self.__dict__)
 
 
-def summarise(e: np.ndarray, rel: np.ndarray, traj: Trajectory, fs: float, rest_s: float = 0.2) -> MoveSummary:
+def summarise(e: np.ndarray, rel: np.ndarray, traj: Trajectory, fs: float,
+              rest_s: float = 0.2) -> MoveSummary:
     """The summary of a move from its measured r - x_f and x_f - x_c (per tick)."""
     t = np.arange(e.size) / fs
     motion = (t >= traj.t0_s) & (t <= traj.t_end_s)
@@ -201,7 +202,8 @@ class Unexplained:
 
 
 def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.ndarray, f_ps: np.ndarray,
-                      PS: np.ndarray, fs: float, band_hz: tuple[float, float] = DEFAULT_BAND_HZ) -> Unexplained:
+                      PS: np.ndarray, fs: float,
+                      band_hz: tuple[float, float] = DEFAULT_BAND_HZ) -> Unexplained:
     """The equivalent lens force of e_rig - e_twin (see the module docstring); all arrays per tick,
     e_twin_other: the twin's same move with another seed."""
     n = min(e_rig.size, e_twin.size, e_twin_other.size)
@@ -247,10 +249,12 @@ class TwinCheck:
     def table_rows(self) -> list[tuple[str, float, float, float]]:
         """(quantity, rig, twin, twin with the replay) in SI units."""
         rows = []
-        for key in ("max_abs_error_motion_m", "max_abs_rel_m", "static_pp_m", "settling_30nm_s", "settling_10nm_s"):
+        for key in ("max_abs_error_motion_m", "max_abs_rel_m", "static_pp_m", "settling_30nm_s",
+                    "settling_10nm_s"):
             rows.append((key, getattr(self.rig, key), getattr(self.twin, key),
                          getattr(self.replay, key) if self.replay else math.nan))
-        rows.append(("unexplained_rms_m", self.unexplained.de_rms_m, self.unexplained.noise_rms_m, self.replay_rms_m))
+        u = self.unexplained
+        rows.append(("unexplained_rms_m", u.de_rms_m, u.noise_rms_m, self.replay_rms_m))
         return rows
 
 
@@ -275,10 +279,11 @@ def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_
     if replay:
         with tempfile.TemporaryDirectory() as tmp:
             p = path or save_lens_force(Path(tmp) / "f.npz", un.force_N, fs, "")
-            replayed = run_on_twin(replace(params, disturbance=DisturbanceParams(file=str(p))), traj, duration_s,
-                                   seed, design_params=params)
+            replayed = run_on_twin(replace(params, disturbance=DisturbanceParams(file=str(p))), traj,
+                                   duration_s, seed, design_params=params)
         n = min(e_rig.size, replayed["e"].size)
         rep_summary = summarise(replayed["e"], replayed["rel"], traj, fs)
         rep_rms = float(np.std(e_rig[:n] - replayed["e"][:n]))
-    return TwinCheck(name=name, rig=summarise(e_rig, rel_rig, traj, fs), twin=summarise(tw["e"], tw["rel"], traj, fs),
-                     unexplained=un, file=path, replay=rep_summary, replay_rms_m=rep_rms)
+    return TwinCheck(name=name, rig=summarise(e_rig, rel_rig, traj, fs),
+                     twin=summarise(tw["e"], tw["rel"], traj, fs), unexplained=un, file=path,
+                     replay=rep_summary, replay_rms_m=rep_rms)

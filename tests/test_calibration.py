@@ -35,9 +35,9 @@ RIG_D = PRIOR.updated({
     "floor": {"rms_m": PRIOR.floor.rms_m * 1.15},
     "friction": {k: getattr(PRIOR.friction, k) * 0.9 for k in ("mean_N", "min_N", "max_N", "std_N")},
 })
-REQUIRED = ("fine.k_N_per_m", "fine.c_N_s_per_m", "fine.K_af_N_per_V", "coarse.K_ac_N_per_V", "friction.mean_N",
-            "friction.std_N", "friction.min_N", "friction.max_N", "floor.rms_m", "sensor.noise_std_m",
-            "frame.mode_hz", "frame.zeta")
+REQUIRED = ("fine.k_N_per_m", "fine.c_N_s_per_m", "fine.K_af_N_per_V", "coarse.K_ac_N_per_V",
+            "friction.mean_N", "friction.std_N", "friction.min_N", "friction.max_N", "floor.rms_m",
+            "sensor.noise_std_m", "frame.mode_hz", "frame.zeta")
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,8 @@ def test_calibrated_toml_reads_back_and_says_where_each_value_comes_from(cal_d, 
     assert all("# identified:" in ln or "# prior:" in ln for ln in lines)
     for key in REQUIRED:
         e = cal_d.estimates[key]
-        assert set(e) == {"estimate", "std", "prior", "unit"} and math.isfinite(e["estimate"]) and e["std"] > 0
+        assert set(e) == {"estimate", "std", "prior", "unit"}
+        assert math.isfinite(e["estimate"]) and e["std"] > 0
     assert cal_d.estimates["fine.k_N_per_m"]["prior"] == PRIOR.fine.k_N_per_m
     assert "fine.tau_coil_s" in cal_d.kept and "floor.highpass_hz" in cal_d.kept
     assert not set(cal_d.kept) & {"fine.k_N_per_m", "coarse.K_ac_N_per_V", "frame.k_N_per_m", "floor.rms_m"}
@@ -124,7 +125,8 @@ def test_calibrated_params_are_the_rig(cal_d):
 
 
 def test_a_stopped_sequence_calibrates_what_it_measured_and_says_why_the_rest_is_prior():
-    plan = IdentificationPlan(fine=FinePlan(periods=2), sensitivity_periods=2, steps=("fine", "sensitivity", "coarse"))
+    plan = IdentificationPlan(fine=FinePlan(periods=2), sensitivity_periods=2,
+                              steps=("fine", "sensitivity", "coarse"))
     ident = identify_rig(Plant(RIG_D, seed=3), PRIOR, plan, envelope=Envelope(max_move_s=1.0))
     assert ident.stopped is not None and ident.fine is not None and ident.coarse is None
     cal = calibrate(ident)

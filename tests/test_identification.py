@@ -31,7 +31,8 @@ FS = PRIOR.fs_hz
 
 def _scaled(p: RigParams, **factors: dict[str, float]) -> RigParams:
     """p with group.field multiplied: _scaled(p, fine={"k_N_per_m": 1.15}, ...)."""
-    return p.updated({g: {k: getattr(getattr(p, g), k) * v for k, v in fs.items()} for g, fs in factors.items()})
+    return p.updated({g: {k: getattr(getattr(p, g), k) * v for k, v in fs.items()}
+                      for g, fs in factors.items()})
 
 
 FRICTION = ("mean_N", "min_N", "max_N", "std_N")
@@ -96,7 +97,7 @@ def test_line_response_is_the_cross_spectra_ratio_and_unbiased_in_closed_loop():
     true = pb * zi / (1 - pa * zi)
     assert np.all(np.abs(H - true) < 4 * std) and np.all(std < 0.05 * np.abs(true))
     sl = slice(n, (periods + 1) * n)
-    f, s_ey = signal.csd(e[sl], y[sl], fs=FS, window="boxcar", nperseg=n, noverlap=0, detrend=False)
+    _, s_ey = signal.csd(e[sl], y[sl], fs=FS, window="boxcar", nperseg=n, noverlap=0, detrend=False)
     _, s_eu = signal.csd(e[sl], u[sl], fs=FS, window="boxcar", nperseg=n, noverlap=0, detrend=False)
     np.testing.assert_allclose(H, (s_ey / s_eu)[lines], rtol=1e-9)
 
@@ -293,7 +294,8 @@ class _DriftingHeads:
 
 def test_the_guard_stops_a_move_that_leaves_the_travel():
     rig = _DriftingHeads(Plant(PRIOR, seed=3))
-    ident = identify_rig(rig, PRIOR, SHORT, envelope=Envelope(travel_m=(0.0499, 0.0501), travel_margin_m=1e-4))
+    envelope = Envelope(travel_m=(0.0499, 0.0501), travel_margin_m=1e-4)
+    ident = identify_rig(rig, PRIOR, SHORT, envelope=envelope)
     assert "left the travel" in ident.stopped and "\n" not in ident.stopped
     assert rig.commands[-1] == (0.0, 0.0)  # parked at 0 V
     assert 190 < ident.records[0].ticks < 210  # 0.2 mm at 1 um per tick
@@ -301,4 +303,5 @@ def test_the_guard_stops_a_move_that_leaves_the_travel():
 
 def test_a_plan_beyond_the_envelope_is_refused_before_any_move():
     with pytest.raises(ValueError, match="rig time"):
-        identify_rig(Plant(PRIOR), PRIOR, IdentificationPlan.full(), envelope=replace(Envelope(), max_total_s=5.0))
+        identify_rig(Plant(PRIOR), PRIOR, IdentificationPlan.full(),
+                     envelope=replace(Envelope(), max_total_s=5.0))

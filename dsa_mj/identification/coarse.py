@@ -106,8 +106,8 @@ class CoarsePlan:
     periods: analysed periods (one more is faded in); speed_m_per_s: the cruise speed; v_line_m_per_s:
     the starting velocity amplitude per line, lowered until the prior's predicted peak velocity
     ripple is at most ripple_fraction of the cruise speed (and, in the dense band, each line's
-    resonant ringing of the frame at most frame_ripple_fraction of it); F_line_min_N, F_line_max_N: each line's
-    force, the upper bound lowered until the multisine's peak force is at most F_peak_N; band_hz,
+    resonant ringing of the frame at most frame_ripple_fraction of it); F_line_min_N, F_line_max_N:
+    each line's force, the upper bound lowered until the multisine's peak force is at most F_peak_N; band_hz,
     per_octave: log lines; dense_hz, dense_step: every dense_step-th grid line in this band too (the
     frame mode); bandwidth_hz: the tracking PID's; rest_periods, rest_period, rest_force_fraction,
     rest_band_hz: the measurement at rest (peak force = rest_force_fraction x the prior's smallest
@@ -309,7 +309,7 @@ def _mode_start(frf: Frf, m_c: float, K0: float, fs: float, band_hz: tuple[float
     A = np.column_stack((np.ones_like(s), s, s * s, -G * s, -G * s * s)) * wgt[:, None]
     b = G * wgt
     theta, *_ = np.linalg.lstsq(np.vstack((A.real, A.imag)), np.concatenate((b.real, b.imag)), rcond=None)
-    n0, n1, n2, d1, d2 = theta
+    n0, _, n2, d1, d2 = theta
     if not (n0 > 0 and n2 > 0 and d2 > 0 and d1 > 0):
         return {}
     wp, wz = 1 / math.sqrt(d2), math.sqrt(n0 / n2)

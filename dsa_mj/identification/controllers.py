@@ -85,9 +85,9 @@ class CarriageTracker(_Injecting):
     """u_c = (m_c r'' + PID(r - x_c) + d_c)/K_ac + e_c, with the prior m_c, K_ac; u_f = e_f.
 
     PID: a double integrator m_c s^2 closed at ``bandwidth_hz`` with damping ratio 0.7, the
-    integral a fifth of the bandwidth (removes the friction offset); 0 Hz: no feedback at all; the velocity is the backward
-    difference of x_c low-passed at ``velocity_lpf_hz``. ``friction_ff_N``: a constant force in the
-    direction of the reference velocity (the expected Coulomb level), optional.
+    integral a fifth of the bandwidth (removes the friction offset); 0 Hz: no feedback at all; the
+    velocity is the backward difference of x_c low-passed at ``velocity_lpf_hz``. ``friction_ff_N``:
+    a constant force in the direction of the reference velocity (the expected Coulomb level), optional.
     """
 
     def __init__(self, m_c_kg: float, K_ac_N_per_V: float, fs: float, bandwidth_hz: float = 20.0,

@@ -18,8 +18,8 @@ ticks (:func:`~dsa_mj.identification.spectra.zoh_response`). The coil lag L/R (S
 4.8 ohm, the prior's tau_coil_s) and the hold are *in the model*, not fitted (a free lag would trade
 against c in the phase); what the rig adds to them is fitted as a pure delay (``delay``: the
 simulated rig's 2-substep integration lags the exact sampled-data model by ~3.5 us, 2.5 deg at
-2 kHz; a lab rig adds its computation and I/O). The fit band stops at 2 kHz (the paper's "good fit up to about 2 kHz"),
-below the ~6 kHz second mode that the model leaves out (it moves |H| by < 1 % at 2 kHz).
+2 kHz; a lab rig adds its computation and I/O). The fit band stops at 2 kHz (the paper's "good fit
+up to about 2 kHz"), below the ~6 kHz second mode that the model leaves out (it moves |H| by < 1 % at 2 kHz).
 Weighted by each line's standard error; standard errors of k, c, K_af from the fit's covariance.
 
 **Amplitudes.** Below the 1 kHz crossover the loop cancels e (its output is -T e, T ~ 1) and the

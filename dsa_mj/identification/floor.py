@@ -179,7 +179,7 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
         return np.concatenate((yf - mf, yc - mc))
 
     z0 = np.log([prior.rms_m, prior.mode_hz, prior.zeta])
-    sol = least_squares(residual, z0, method="lm", diff_step=1e-4)  # the bilinear floor filter is noisy at 1e-8
+    sol = least_squares(residual, z0, method="lm", diff_step=1e-4)  # the floor filter is noisy at 1e-8
     # each log-PSD bin has std ~ 1/sqrt(K) (chi-square with 2K dof); the covariance from the
     # Jacobian, scaled by the reduced chi-square when that is larger (model error)
     dof = max(1, sol.fun.size - 3)
@@ -193,7 +193,8 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
     return FloorResult(
         record_s=xf.size / fs, x_f_rms_m=float(np.std(xf)), x_f_half_range_m=0.5 * metrics.peak_to_peak(xf),
         x_f_power_below_80hz=metrics.power_fraction_below(xf, fs, 80.0, nperseg=nper),
-        rms=Estimate(float(rms), float(rms * sd[0]), "m"), mode_hz=Estimate(float(mode), float(mode * sd[1]), "Hz"),
+        rms=Estimate(float(rms), float(rms * sd[0]), "m"),
+        mode_hz=Estimate(float(mode), float(mode * sd[1]), "Hz"),
         zeta=Estimate(float(zeta), float(zeta * sd[2]), "-"), highpass_hz=prior.highpass_hz,
         noise_std=Estimate(sigma, sigma_std, "m"), noise_std_f_m=sig[0], noise_std_c_m=sig[1],
         f_hz=f, psd_f=Pf, psd_c=Pc, fit_chi2_red=chi2)

@@ -99,7 +99,8 @@ class FrictionResult:
         return float(np.mean(self.breakaway_N[ok] / self.sliding_at_starts_N[ok])) if ok.any() else math.nan
 
 
-def force_balance(rec: MoveRecord, K_ac: float, m_c: float, fs: float, lpf_hz: float = FORCE_LPF_HZ) -> np.ndarray:
+def force_balance(rec: MoveRecord, K_ac: float, m_c: float, fs: float,
+                  lpf_hz: float = FORCE_LPF_HZ) -> np.ndarray:
     """d(t) = LPF[K_ac u_c - m_c x_c''] (N) per tick of a move (zero-phase 2nd-order Butterworth)."""
     x = rec["x_c"]
     a = np.zeros_like(x)
@@ -114,7 +115,8 @@ def _cruise(rec: MoveRecord, traj, fs: float, settle_s: float) -> slice:
     return slice(round(t0 * fs), min(rec.ticks, round(t1 * fs)))
 
 
-def _start(session: Session, x0: float, plan: FrictionPlan, K_ac: float, m_c: float, index: int) -> tuple[float, float]:
+def _start(session: Session, x0: float, plan: FrictionPlan, K_ac: float, m_c: float,
+           index: int) -> tuple[float, float]:
     """One start at x0: (breakaway force N, position where it broke away m)."""
     fs = session.fs
     t_acc = 0.02
@@ -164,7 +166,8 @@ def friction_map(session: Session, K_ac_N_per_V: float, m_c_kg: float | None = N
                           speed_m_per_s=plan.speed_m_per_s)
 
 
-def breakaway_starts(session: Session, fmap: FrictionResult, plan: FrictionPlan | None = None) -> FrictionResult:
+def breakaway_starts(session: Session, fmap: FrictionResult,
+                     plan: FrictionPlan | None = None) -> FrictionResult:
     """``plan.starts`` starts spread over the mapped stretch; ``fmap`` with their breakaway forces.
 
     A start that does not complete raises SequenceStopped (the map stays the caller's)."""

@@ -61,8 +61,9 @@ class IdentificationPlan:
 
     @classmethod
     def short(cls) -> IdentificationPlan:
-        return cls(fine=FinePlan(periods=4), sensitivity_periods=3, coarse=CoarsePlan(periods=3, rest_periods=3),
-                   floor_s=3.0, friction=FrictionPlan(speed_m_per_s=0.05, starts=4))
+        return cls(fine=FinePlan(periods=4), sensitivity_periods=3,
+                   coarse=CoarsePlan(periods=3, rest_periods=3), floor_s=3.0,
+                   friction=FrictionPlan(speed_m_per_s=0.05, starts=4))
 
     def rig_time_s(self, envelope: Envelope, fs: float) -> float:
         """Upper bound of the rig time the plan takes (s), to refuse one beyond the envelope up front."""
@@ -127,8 +128,9 @@ class Identification:
 
     def save_records(self, path: str | Path) -> Path:
         """Every move's raw record in one ``.npz`` (arrays ``<move index>/<signal>``, names in ``moves``)."""
-        arrays: dict[str, np.ndarray] = {"moves": np.array([r.name for r in self.records]),
-                                         "reasons": np.array([f"{r.reason}: {r.message}" for r in self.records])}
+        arrays: dict[str, np.ndarray] = {
+            "moves": np.array([r.name for r in self.records]),
+            "reasons": np.array([f"{r.reason}: {r.message}" for r in self.records])}
         for i, r in enumerate(self.records):
             for k, v in {**r.signals, **r.injected}.items():
                 arrays[f"{i}/{k}"] = v
@@ -139,8 +141,9 @@ class Identification:
         return path
 
 
-def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, *, m_f_kg: float | None = None,
-                 m_c_kg: float | None = None, envelope: Envelope | None = None, arm: bool = False,
+def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, *,
+                 m_f_kg: float | None = None, m_c_kg: float | None = None, envelope: Envelope | None = None,
+                 arm: bool = False,
                  progress: Callable[[str], None] | None = None) -> Identification:
     """Run the sequence on ``rig`` (see the module docstring). m_f_kg, m_c_kg: the masses the user
     supplies (default: the prior's, Sec. 3.1). arm: arm a lab rig for each move (it moves only then).

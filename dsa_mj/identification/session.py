@@ -128,8 +128,8 @@ class RigView:
         if not y.lock_c:
             self._stop(f"the x_c interferometer lost lock at tick {y.tick}")
         if not self._x_lo <= y.x_c <= self._x_hi:
-            self._stop(f"x_c = {y.x_c * 1e3:.3f} mm left the travel [{self._x_lo * 1e3:g}, {self._x_hi * 1e3:g}] mm "
-                       f"at tick {y.tick}")
+            self._stop(f"x_c = {y.x_c * 1e3:.3f} mm left the travel [{self._x_lo * 1e3:g}, "
+                       f"{self._x_hi * 1e3:g}] mm at tick {y.tick}")
         if abs(y.x_f - y.x_c) > env.rel_max_m:
             self._stop(f"|x_f - x_c| = {abs(y.x_f - y.x_c) * 1e3:.3f} mm beyond {env.rel_max_m * 1e3:g} mm "
                        f"at tick {y.tick}")

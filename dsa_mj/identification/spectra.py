@@ -134,7 +134,8 @@ def zoh_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, f_hz: np.ndarray, 
     E = expm(M / fs)
     Ad, Bd = E[:n, :n], E[:n, n]
     z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) / fs)
-    X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None], np.broadcast_to(Bd, (z.size, n))[..., None])
+    rhs = np.broadcast_to(Bd, (z.size, n))[..., None]
+    X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None], rhs)
     return (C.reshape(1, n) @ X)[:, 0, 0]
 
 
