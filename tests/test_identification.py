@@ -207,7 +207,8 @@ SHORT = IdentificationPlan(fine=FinePlan(periods=2), sensitivity_periods=2, step
 
 def test_a_rig_that_trips_mid_sequence_stops_it_and_keeps_the_records():
     from hw.driver import UdpRig
-    from hw.emulator import Emulator, Fault, FaultKind
+    from hw.emulator import Emulator
+    from hw.faults import Fault, FaultKind
     from hw.safety import SupervisedRig
 
     served = Plant(PRIOR, seed=1)
@@ -253,6 +254,9 @@ class _InterruptedPlant(Plant):
     def reset(self, x_c0=0.0):
         self.sessions = getattr(self, "sessions", 0) + 1
         return super().reset(x_c0)
+
+    def kernel_arrays(self):
+        return None  # its step must run: the Python engine only
 
     def step(self, u_f, u_c):
         if self.sessions == 3 and self.tick == self.at and not getattr(self, "fired", False):
