@@ -164,3 +164,59 @@ def test_the_checks_see_what_they_must(tmp_path, monkeypatch):
     found, foreign = _private_uses(pkg / "b.py")
     assert found == {"dsa_mj.a._x", "dsa_mj.a._u", "dsa_mj.a._v", "dsa_mj.a.A._y", "dsa_mj.a._w"}
     assert foreign == {"obj._z"}
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module -> the project modules it imports, anywhere in its body (lazy imports included)."""
+    modules = {_module_name(p): p for p in _modules(SIZED)}
+
+    def owner(name: str) -> str | None:  # the module a dotted name lives in
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets: set[str | None] = set()
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                targets.update(owner(a.name) for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                module = _absolute(node, path)
+                targets.update(owner(f"{module}.{a.name}") for a in node.names)
+        graph[name] = {t for t in targets if t is not None and t != name}
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import cycle of ``graph`` (as a path that ends where it starts), or []."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(m: str) -> list[str]:
+        state[m] = 1
+        path.append(m)
+        for t in sorted(graph[m]):
+            if state.get(t) == 1:
+                return [*path[path.index(t):], t]
+            if t not in state and (found := visit(t)):
+                return found
+        state[m] = 2
+        path.pop()
+        return []
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return []
+
+
+def test_no_import_cycle_among_the_projects_modules():
+    """Arrows point one way (DESIGN section 2): no module imports, even lazily, one that imports it back."""
+    cycle = _cycle(_import_graph())
+    assert not cycle, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) == []
