@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     served = Plant(RIG, seed=a.seed)
     t0 = time.perf_counter()
     with Emulator(served) as em:
-        rig = SupervisedRig(UdpRig(*em.address, rig=PRIOR, allow_arm=True, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
         def progress(m: str) -> None:
             print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr)
 
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
             for make in (tr1, tr2):
                 traj = make(0.5)
-                rig = SupervisedRig(UdpRig(*em.address, rig=cal.params, allow_arm=True, timeout_s=5.0))
+                rig = SupervisedRig(UdpRig(*em.address, params=cal.params, allow_arm=True, timeout_s=5.0))
                 # the twin's own random draws (floor, noise, friction map) are not the rig's
                 checks.append(twin_check(rig, cal.params, traj, traj.t_end_s + 1.0, a.out, seed=a.seed + 100,
                                          arm=True))

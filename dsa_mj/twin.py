@@ -101,8 +101,8 @@ def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, a
     DSA controller designed from ``params``. Raises SequenceStopped if the move did not complete."""
     session = Session(rig, params, VALIDATION_ENVELOPE, arm=arm, progress=progress)
     try:
-        return session.move(f"validation {traj.name or 'move'}", DSAController(make_design(rig=params)), traj,
-                            duration_s)
+        ctrl = DSAController(make_design(params=params))
+        return session.move(f"validation {traj.name or 'move'}", ctrl, traj, duration_s)
     finally:
         session.close()
 
@@ -117,7 +117,7 @@ def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: in
 
     opts = PlantOptions(floor=False, sensor_noise=False, quantise=False) if ideal else None
     plant = Plant(params, seed=seed, options=opts)
-    design = make_design(rig=design_params or params)
+    design = make_design(params=design_params or params)
     res = run_loop(plant, DSAController(design), traj, duration_s, LoopLimits.from_rig(params))
     if not res.completed:
         raise SequenceStopped(f"twin {traj.name}: {res.reason.value}: {res.message}")

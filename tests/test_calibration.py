@@ -50,7 +50,7 @@ def cal_d():
 # -- the replay hook -------------------------------------------------------------------------------
 def _run(params: RigParams, seconds: float = 0.1, seed: int = 4):
     traj = minimum_jerk(distance_m=1e-3, duration_s=0.05, t0_s=0.01, start_m=0.03)
-    return run_loop(Plant(params, seed=seed), DSAController(make_design(rig=PRIOR)), traj, seconds,
+    return run_loop(Plant(params, seed=seed), DSAController(make_design(params=PRIOR)), traj, seconds,
                     LoopLimits.from_rig(PRIOR))
 
 

@@ -120,7 +120,7 @@ def test_fit_frf_recovers_the_fine_model_within_its_standard_errors():
 @pytest.mark.parametrize("which", ["a", "b"])
 def test_identification_meets_the_targets(which, ident_a, ident_b):
     ident, plant = ident_a if which == "a" else ident_b
-    rig = plant.rig
+    rig = plant.params
     assert ident.completed, ident.stopped
     fi, co, fl, fr = ident.fine, ident.coarse, ident.floor, ident.friction
     assert _rel(fi.k.value, rig.fine.k_N_per_m) < 0.05
@@ -159,7 +159,7 @@ def test_breakaway_from_starts_agrees_with_the_push_test(ident_a):
     same positions, and so does the sliding map there (static = sliding)."""
     ident, plant = ident_a
     fr = ident.friction
-    push = np.array([breakaway_force(Plant(plant.rig, seed=plant.seed), float(x)) for x in fr.start_x_m])
+    push = np.array([breakaway_force(Plant(plant.params, seed=plant.seed), float(x)) for x in fr.start_x_m])
     assert np.all(np.abs(fr.breakaway_N / push - 1) < 0.06)
     assert np.all(np.abs(fr.sliding_at_starts_N / push - 1) < 0.06)
 
@@ -190,7 +190,7 @@ def test_identification_through_the_emulator_in_lockstep():
                               steps=("fine", "coarse", "rest"))
     served = Plant(RIG_C, seed=13)
     with Emulator(served) as em:
-        rig = SupervisedRig(UdpRig(*em.address, rig=PRIOR, allow_arm=True, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, plan, arm=True)
         assert not em.armed and em.applied == (0.0, 0.0)  # left disarmed at 0 V
     assert ident.completed, ident.stopped
@@ -213,7 +213,7 @@ def test_a_rig_that_trips_mid_sequence_stops_it_and_keeps_the_records():
 
     served = Plant(PRIOR, seed=1)
     with Emulator(served, faults=[Fault(FaultKind.AMP_FAULT, 3000, 0)]) as em:
-        rig = SupervisedRig(UdpRig(*em.address, rig=PRIOR, allow_arm=True, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, SHORT, arm=True)
         assert not em.armed and em.applied == (0.0, 0.0)
     assert ident.stopped is not None and "\n" not in ident.stopped
@@ -230,7 +230,7 @@ def test_a_rig_that_does_not_answer_stops_with_one_line():
     with __import__("socket").socket(__import__("socket").AF_INET, __import__("socket").SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rig = SupervisedRig(UdpRig("127.0.0.1", port, rig=PRIOR, allow_arm=True, reset_timeout_s=0.3))
+    rig = SupervisedRig(UdpRig("127.0.0.1", port, params=PRIOR, allow_arm=True, reset_timeout_s=0.3))
     ident = identify_rig(rig, PRIOR, SHORT, arm=True)
     assert ident.stopped is not None and "\n" not in ident.stopped and "RESET" in ident.stopped
 
@@ -241,7 +241,7 @@ def test_a_rig_that_may_not_arm_stops_with_one_line():
     from hw.safety import SupervisedRig
 
     with Emulator(Plant(PRIOR, seed=1)) as em:
-        rig = SupervisedRig(UdpRig(*em.address, rig=PRIOR, allow_arm=False, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=False, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, SHORT, arm=True)
     assert ident.stopped is not None and "--arm" in ident.stopped and "\n" not in ident.stopped
 

@@ -117,7 +117,7 @@ def fine_model(k: float, c: float, K_af: float, m_f: float, tau: float, f_hz: np
 
 def _prior_loop(prior: RigParams, f_hz: np.ndarray) -> tuple[D.Design, np.ndarray, np.ndarray]:
     """The prior's design, its fine plant and its implemented-loop sensitivity at f_hz."""
-    design = D.make_design(rig=prior)
+    design = D.make_design(params=prior)
     m = PlantModel.from_rig(prior)
     P = fine_model(m.k, m.c, m.K_af, m.m_f, prior.fine.tau_coil_s, f_hz, prior.fs_hz)
     S = D.freq_response(D.implemented_fine_sensitivity(design.model, design.pid, design.kalman,
@@ -153,7 +153,7 @@ def measure_fine(session: Session, plan: FinePlan | None = None) -> tuple[Frf, n
     e1, lines = excitation(prior, plan)
     e = tiled(e1, plan.periods + 1)
     duration = e.size / fs
-    design = D.make_design(rig=prior)
+    design = D.make_design(params=prior)
     rec = session.move("fine FRF (closed loop)", FineHold(design, e_f=e),
                        minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
     H, H_std = line_response(rec["e_f"], rec["u_f"], rec["x_f"], n, lines)
