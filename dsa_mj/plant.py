@@ -4,7 +4,8 @@ Per tick n -> n+1 (the timing contract of dsa_mj/rig.py):
 
 1. the commands u_f, u_c (V) pass the 16-bit DACs (quantised, +-range) and the drivers' limits
    (fine amplifier +-u_max; coarse servo force +-F_max, in the MJCF);
-2. the floor displacement x_g[n] drives the frame through its support spring and damper;
+2. the floor displacement x_g[n] drives the frame through its support spring and damper (and a
+   configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/replay.py);
 3. the bearing's breakaway force is set from the friction map at the carriage position;
 4. MuJoCo advances ``substeps`` physics steps (one batched ``mj_step`` call);
 5. the interferometers sample x_f and x_c (noise, 1.25 nm quantisation, lock check).
@@ -44,6 +45,7 @@ from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
 from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.params import MODEL_PATH, RigParams
+from dsa_mj.replay import load_lens_force
 from dsa_mj.rig import Measurement, Truth
 from dsa_mj.slots import Slots
 
@@ -88,6 +90,7 @@ class PlantIntParam(Slots):
     FRICTION_ON = "bearing friction on (1) or off (0)"
     ACT_FINE = "actuator index of the fine coil"
     ACT_COARSE = "actuator index of the coarse motor"
+    LENS_FORCE_ON = "a replayed force on the lens ([disturbance], dsa_mj/replay.py) on (1) or off (0)"
 
 
 class PlantParam(Slots):
@@ -129,6 +132,7 @@ class PlantBlockRow(Slots):
     FLOOR_FORCE = "floor force on the frame through its support, N"
     NOISE_F = "x_f interferometer noise, m"
     NOISE_C = "x_c interferometer noise, m"
+    LENS_FORCE = "the replayed force on the lens, N (0 without a [disturbance])"
 
 
 # the slots interpreted code reads every tick, as plain ints (see dsa_mj.slots)
@@ -192,6 +196,8 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     if ip[PlantIntParam.FLOOR_ON]:  # 2. the floor drives the frame through its support
         st[PlantState.X_FLOOR] = blk[PlantBlockRow.FLOOR_X, i]
         qfrc_applied[PlantDof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, i]
+    if ip[PlantIntParam.LENS_FORCE_ON]:  # a replayed disturbance force on the lens (lens - carriage)
+        qfrc_applied[PlantDof.FINE] = blk[PlantBlockRow.LENS_FORCE, i]
     if ip[PlantIntParam.FRICTION_ON]:
         # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
         w = st[PlantState.V_SLIP] * fp[PlantParam.FRICTION_INV_V_STRIBECK]
@@ -221,11 +227,11 @@ class PlantError(RuntimeError):
     """The simulation reached a state it cannot continue from (MuJoCo warning, instability)."""
 
 
-def build_model(rig: RigParams, path: Path = MODEL_PATH) -> mujoco.MjModel:
-    """Compile the MJCF and write ``rig`` into it (so TOML overrides reach the physics)."""
+def build_model(params: RigParams, path: Path = MODEL_PATH) -> mujoco.MjModel:
+    """Compile the MJCF and write ``params`` into it (so TOML overrides reach the physics)."""
     m = mujoco.MjModel.from_xml_path(str(path))
-    m.opt.timestep = rig.timestep_s
-    f, c, fr = rig.fine, rig.coarse, rig.frame
+    m.opt.timestep = params.timestep_s
+    f, c, fr = params.fine, params.coarse, params.frame
     for body, mass in (("frame", fr.m_kg), ("bristle", c.m_bristle_kg), ("carriage", c.m_carriage_kg),
                        ("lens", f.m_lens_kg), ("appendage", f.m_appendage_kg)):
         m.body_mass[m.body(body).id] = mass
@@ -272,13 +278,13 @@ class Plant:
                             "define kernel_arrays() too (return None to run on the Python engine, or "
                             "super().kernel_arrays() if the compiled loop may ignore the change)")
 
-    def __init__(self, rig: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
-        self.rig = rig or RigParams.default()
+    def __init__(self, params: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
+        self.params = params or RigParams.default()
         self.seed = seed
         self.options = options or PlantOptions()
-        self.fs = self.rig.fs_hz
-        self.ts = self.rig.ts_s
-        self.model = build_model(self.rig)
+        self.fs = self.params.fs_hz
+        self.ts = self.params.ts_s
+        self.model = build_model(self.params)
         self.data = mujoco.MjData(self.model)
         mjc.disable_profiler_clock()  # MjData() installed it; the rig reads no timer durations
         m = self.model
@@ -289,29 +295,32 @@ class Plant:
         self.slip_dof = self._i_slip = int(PlantDof.BEARING_SLIP)
         self._a_fine = int(m.actuator("fine_coil").id)
         self._a_coarse = int(m.actuator("coarse_motor").id)
-        self._K_af = self.rig.fine.K_af_N_per_V
-        self.stroke_touch_m = self.rig.fine.stroke_m * (1 - 1e-6)
+        self._K_af = self.params.fine.K_af_N_per_V
+        self.stroke_touch_m = self.params.fine.stroke_m * (1 - 1e-6)
         self._act_fine = int(m.actuator_actadr[self._a_fine])
         self._k_frame = float(m.jnt_stiffness[m.joint("frame_x").id])
         self._c_frame = float(m.dof_damping[self._i_frame])
         # the kernel's parameters, resolved once (no name look-ups per tick)
         ip = np.zeros(len(PlantIntParam), dtype=np.int64)
         ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA] = m._address, self.data._address
-        ip[PlantIntParam.SUBSTEPS] = self.rig.substeps
+        ip[PlantIntParam.SUBSTEPS] = self.params.substeps
         ip[PlantIntParam.FLOOR_ON] = self.options.floor
         ip[PlantIntParam.FRICTION_ON] = self.options.friction
         ip[PlantIntParam.ACT_FINE], ip[PlantIntParam.ACT_COARSE] = self._a_fine, self._a_coarse
+        self._lens_force = load_lens_force(self.params.disturbance, self.fs)  # None: no replay
+        ip[PlantIntParam.LENS_FORCE_ON] = self._lens_force is not None
+        self._lens_force_at = 0  # the tick the next block of the replay starts at
         fp = np.zeros(len(PlantParam))
-        fr = self.rig.friction
+        fr = self.params.friction
         fp[PlantParam.FRICTION_COULOMB] = fr.coulomb_ratio
         fp[PlantParam.FRICTION_STATIC_EXCESS] = 1.0 - fr.coulomb_ratio
         fp[PlantParam.FRICTION_INV_V_STRIBECK] = 1.0 / fr.stribeck_velocity_m_per_s
-        fp[PlantParam.DAC_LSB] = self.rig.dac.lsb_V if self.options.quantise else 0.0
-        fp[PlantParam.DAC_MAX] = self.rig.dac.range_V
-        fp[PlantParam.SENSOR_RES] = self.rig.sensor.resolution_m if self.options.quantise else 0.0
-        fp[PlantParam.SENSOR_V_MAX] = self.rig.sensor.v_max_m_per_s
-        fp[PlantParam.COGGING_N] = self.rig.coarse.cogging_N
-        fp[PlantParam.COGGING_WAVENUMBER] = 2 * math.pi / self.rig.coarse.cogging_pitch_m
+        fp[PlantParam.DAC_LSB] = self.params.dac.lsb_V if self.options.quantise else 0.0
+        fp[PlantParam.DAC_MAX] = self.params.dac.range_V
+        fp[PlantParam.SENSOR_RES] = self.params.sensor.resolution_m if self.options.quantise else 0.0
+        fp[PlantParam.SENSOR_V_MAX] = self.params.sensor.v_max_m_per_s
+        fp[PlantParam.COGGING_N] = self.params.coarse.cogging_N
+        fp[PlantParam.COGGING_WAVENUMBER] = 2 * math.pi / self.params.coarse.cogging_pitch_m
         self._ip, self._fp = ip, fp
         self._st = np.zeros(len(PlantState))
         self._blk = np.zeros((len(PlantBlockRow), BLOCK))
@@ -329,16 +338,17 @@ class Plant:
         """At rest, carriage at x_c0 (m), lens centred, tick 0; new seeded processes; y[0]."""
         ss = np.random.SeedSequence(self.seed)
         rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
-        self.friction_map = FrictionMap(self.rig.friction, rng_friction)
+        self.friction_map = FrictionMap(self.params.friction, rng_friction)
         self._knots = np.ascontiguousarray(self.friction_map.F_knots, dtype=float)
         self._fp[PlantParam.MAP_X0] = self.friction_map.x_knots[0]
         self._fp[PlantParam.MAP_DX] = self.friction_map.dx
         floor_on = self.options.floor
-        self._floor = FloorVibration(self.rig.floor, self.fs, rng_floor, BLOCK) if floor_on else None
-        std = self.rig.sensor.noise_std_m if self.options.sensor_noise else 0.0
+        self._floor = FloorVibration(self.params.floor, self.fs, rng_floor, BLOCK) if floor_on else None
+        std = self.params.sensor.noise_std_m if self.options.sensor_noise else 0.0
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
         self._st[:] = 0.0
+        self._lens_force_at = 0
         self._refill()
         mujoco.mj_resetData(self.model, self.data)
         self._qpos[self._i_slip] = x_c0
@@ -359,6 +369,11 @@ class Plant:
             blk[PlantBlockRow.FLOOR_FORCE] = self._k_frame * x_g + self._c_frame * v_g
         blk[PlantBlockRow.NOISE_F] = self._noise_f.block()
         blk[PlantBlockRow.NOISE_C] = self._noise_c.block()
+        if self._lens_force is not None:  # the replay from tick _lens_force_at on, 0 N after its end
+            part = self._lens_force[self._lens_force_at:self._lens_force_at + BLOCK]
+            blk[PlantBlockRow.LENS_FORCE, :part.size] = part
+            blk[PlantBlockRow.LENS_FORCE, part.size:] = 0.0
+            self._lens_force_at += BLOCK
         self._st[PlantState.BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
