@@ -846,7 +846,7 @@ def _fig10_11(p: _Panels) -> list[Any]:
 
 _SINGLE = {"frequency_response": _fig4, "floor_disturbance": _fig5, "friction": _fig6, "fine_loop": _fig7_8,
            "sliding_mode": _fig10_11}
-_MULTI = {"control_comparison": _fig13, "fast_positioning": _fig14_16}
+_MULTI = {"control_comparison": _fig13, "fast_positioning": _fig14_16, "fastest_move": _fig14_16}
 BLUEPRINT_EXPERIMENTS = (*_SINGLE, *_MULTI)
 
 

@@ -36,6 +36,7 @@ EXPERIMENTS = (
     "sliding_mode",
     "control_comparison",
     "fast_positioning",
+    "fastest_move",
 )
 
 
@@ -52,6 +53,7 @@ class RunOptions:
     arm: bool = False
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
+    trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal) for fast_positioning
 
 
 @dataclass
@@ -250,11 +252,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
+    p.add_argument("--trajectory", type=Path, default=None, metavar="FILE",
+                   help="fast_positioning: also run this move file (e.g. fastest_move's best_move.toml)")
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
-                      rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet)
+                      rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
+                      trajectory=a.trajectory)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

@@ -7,6 +7,9 @@ coarse input at rest (last second of the record), the error in motion, x_f - x_c
 filter's error on x_c (Fig. 15), the peak speed and force, and the PSD of r - x_f between 1.1 s
 and 1.8 s (Fig. 16).
 
+``--trajectory FILE`` adds a third run: the move of a move file (``dsa_mj.trajectory_optimal``,
+e.g. fastest_move's best_move.toml), measured and checked like Tr1 and Tr2 (key ``move``).
+
 Windows (s, absolute record time): motion = [t0, t_arrival]; rest = the last ``REST_S`` of the
 record (the paper's "after the repositioning (1.2-2.5 s)" once the +-10 nm band is reached).
 """
@@ -26,6 +29,7 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.loop import LoopResult, StopReason
 from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M, Recorder
 from dsa_mj.trajectory import Trajectory, tr1, tr2
+from dsa_mj.trajectory_optimal import load_move
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.control_comparison import simulate
 from experiments.floor_disturbance import PAPER_HALF_RANGE_M
@@ -128,6 +132,11 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
 def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
     trajs = {name: make(t0_s=t0) for name, make in TRAJECTORIES.items()}
+    if ctx.options.trajectory is not None:
+        try:
+            trajs["move"] = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"{ctx.name}: --trajectory: {e}") from None
     runs: dict[str, LoopResult] = {}
     psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
     with Recorder(ctx.folder, mode=ctx.options.rerun, experiment=ctx.name, paper_figure=PAPER,
@@ -188,7 +197,7 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
     flat_V = U_C_FLAT_FRACTION * ctx.rig.friction.mean_N / ctx.rig.coarse.K_ac_N_per_V
     v_lock = ctx.rig.sensor.v_max_m_per_s
     checks = []
-    for name, s in (("tr1", tr_1), ("tr2", tr_2)):
+    for name, s in ((n, sim[n]) for n in trajs):
         label = trajs[name].name
         checks += [
             Check(f"{label} static precision r - x_f (pp)", PAPER_STATIC_PP_M, s["static_pp_m"], "m",
@@ -206,7 +215,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
                   s["stop"] == StopReason.COMPLETED.value),
             Check(f"{label} Kalman error on x_c at rest", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"],
                   "m", f"< {PAPER_KF_STATIC_M:g}", s["kf_error_static_m"] < PAPER_KF_STATIC_M),
-            Check(f"{label} max speed of x_f (lock limit {v_lock:g})", TABLE2[name]["max_speed_m_per_s"],
+            Check(f"{label} max speed of x_f (lock limit {v_lock:g})",
+                  TABLE2.get(name, {}).get("max_speed_m_per_s", f"< {v_lock:g}"),
                   s["max_speed_m_per_s"], "m/s", f"< {v_lock:g}", s["max_speed_m_per_s"] < v_lock),
             Check(f"{label} error in motion", PAPER_ERROR_MOTION_M, s["max_abs_error_motion_m"], "m",
                   f"factor {ORDER_OF_MAGNITUDE:.3g}",
@@ -253,8 +263,8 @@ def _style(ax, ylabel: str) -> None:
 
 def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
     zooms_m = (4 * ERROR_ZOOM_M, ERROR_ZOOM_M, ERROR_FINE_ZOOM_M)
-    fig, axes = plt.subplots(7, 2, figsize=(11, 15), sharex=True)
-    letters = "abcdefghijklmn"
+    fig, axes = plt.subplots(7, len(trajs), figsize=(5.5 * len(trajs), 15), sharex=True)
+    letters = "abcdefghijklmn"  # the paper's panels (two columns); a move file's column has none
     stroke_mm = ctx.rig.fine.stroke_m * 1e3
     for col, name in enumerate(trajs):
         res, traj = runs[name], trajs[name]
@@ -264,9 +274,9 @@ def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
         rows += [(res["rel"] * 1e3, "x_f - x_c (mm)"), (res["u_c"], "u_c (V)")]
         for row, (y, label) in enumerate(rows):
             ax = axes[row, col]
-            ax.plot(t, y, "b-" if name == "tr1" else "r-", lw=0.5)
+            ax.plot(t, y, {"tr1": "b-", "tr2": "r-"}.get(name, "g-"), lw=0.5)
             _style(ax, label)
-            ax.set_title(f"({letters[2 * row + col]}) {traj.name}", fontsize=8)
+            ax.set_title(f"({letters[2 * row + col]}) {traj.name}" if col < 2 else traj.name, fontsize=8)
         for row, z in enumerate(zooms_m, start=2):
             axes[row, col].set_ylim(-z * 1e9, z * 1e9)
         for band in BANDS_M.values():
@@ -274,14 +284,14 @@ def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
                 axes[3, col].axhline(sign * band * 1e9, color="k", ls=":", lw=0.6)
         axes[5, col].set_ylim(-stroke_mm, stroke_mm)
         axes[6, col].set_xlabel("time (s)")
-    fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)")
+    fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)" + (", move file" if len(trajs) > 2 else ""))
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig14_fast_positioning.png", dpi=100)
     plt.close(fig)
 
 
 def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    fig, axes = plt.subplots(3, len(trajs), figsize=(5.5 * len(trajs), 8), sharex=True)
     letters = "abcdef"
     for col, name in enumerate(trajs):
         res = runs[name]
@@ -297,7 +307,8 @@ def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
         _style(axes[2, col], "xhat_c - x_c (um)")
         axes[2, col].set_xlabel("time (s)")
         for row in range(3):
-            axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}", fontsize=8)
+            axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}" if col < 2
+                                     else trajs[name].name, fontsize=8)
     fig.suptitle("Fig. 15: Kalman estimate of the coarse position")
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig15_kalman_estimate.png", dpi=100)
@@ -309,7 +320,8 @@ def _fig16(ctx: RunContext, psds: dict[str, tuple[np.ndarray, np.ndarray] | None
     styles = {"tr1": ("b-", "Tr1 (linear acceleration)"), "tr2": ("r--", "Tr2 (minimum jerk)")}
     for name, p in psds.items():
         if p is not None:
-            ax.loglog(p[0][1:], p[1][1:], styles[name][0], label=styles[name][1])
+            style, label = styles.get(name, ("g-.", "move file"))
+            ax.loglog(p[0][1:], p[1][1:], style, label=label)
     ax.axvline(HIGH_BAND_HZ, color="k", ls=":", lw=0.8)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("PSD of r - x_f (m$^2$/Hz)")

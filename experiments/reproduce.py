@@ -29,6 +29,7 @@ from typing import Any
 from experiments.common import EXPERIMENTS, RunOptions, run_experiment
 
 DYNAMIC = ("control_comparison", "fast_positioning")
+STUDIES = ("fastest_move",)  # studies of their own (dsa-mj run NAME), not part of the reproduction
 WORKERS = 2  # the machine's cores
 
 # One row per line of DESIGN section 6: (quantity, paper, experiment, check-name substrings).
@@ -83,7 +84,7 @@ def available(name: str) -> bool:
 def plan(options: RunOptions, seeds: list[int]) -> list[Job]:
     """The jobs: static experiments once, dynamic ones once per seed (the first one recorded)."""
     out = Path(options.out)
-    static = [n for n in EXPERIMENTS if n not in DYNAMIC and available(n)]
+    static = [n for n in EXPERIMENTS if n not in DYNAMIC + STUDIES and available(n)]
     jobs = [Job(n, options.seed, out, options.rerun) for n in static]
     for i, seed in enumerate(seeds):
         for n in DYNAMIC:

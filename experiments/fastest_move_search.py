@@ -1,0 +1,363 @@
+"""The search behind ``fastest_move``: ruckig limits -> closed-loop runs -> feasible or rejected.
+
+A candidate is a set of :class:`~dsa_mj.trajectory_optimal.JerkLimits` (speed, acceleration while
+speeding up and while braking, jerk). It runs 100 mm on the simulated rig with the paper's
+controllers (tamed PID + SMC, compiled loop) on each tuning seed, on a short record: the move,
+then :attr:`Horizon.rest_from_s` for settling, then :attr:`Horizon.rest_s` at rest, where the
+static precision is read. It is FEASIBLE only if on every tuning seed the run completes (no end
+stop, no lock loss, no force-saturation stop), the error settles into +-10 nm within the record,
+and the measured peaks keep their margins (:class:`Margins`): speed of x_f, coarse force, x_f - x_c
+and the static r - x_f. Otherwise it is REJECTED with the binding limit and the seed; a rejected
+candidate gets no objective value at all. The seeds run in turn, and a candidate stops early once
+one seed rejects it, or once one seed alone puts it behind the best feasible candidate so far
+(PRUNED: the objective is a worst case over the seeds, so it cannot win; exact, not a heuristic).
+
+The objective of a feasible candidate is the worst tuning seed's +-10 nm positioning time, with the
+worst +-30 nm positioning time as a tie-break (weight :data:`TIE_BREAK_30NM`): minimise into
++-10 nm, then into +-30 nm.
+
+Optimiser: scipy's differential evolution over (v, a, a_brake, log10 j) within bounds scaled to the
+rig's limits. Why: the objective is a settling time, piecewise constant and jumping by half a
+period of the 240 Hz frame ring when the last excursion of the error drops into the band, so
+there is no gradient to follow; DE needs none, searches globally, is reproducible from its seed,
+and treats the constraints by Lampinen's feasibility rules (``constraints=``): a feasible candidate
+always beats an infeasible one, two infeasible ones compare by violation only, so the limits are
+never traded against time (no penalty). Every evaluation is recorded (:class:`Candidate`); the
+answer is the best feasible one among them.
+
+This module runs the simulation only (never the lab rig).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import NonlinearConstraint, differential_evolution
+
+from dsa_mj import metrics
+from dsa_mj.control.dsa import DSAController
+from dsa_mj.design import make_design
+from dsa_mj.loop import LoopLimits, LoopResult, StopReason, run_loop
+from dsa_mj.params import DesignParams, RigParams
+from dsa_mj.plant import Plant
+from dsa_mj.trajectory import TRAVEL_DISTANCE_M
+from dsa_mj.trajectory_optimal import JerkLimits, time_optimal
+
+#: the search's own seeds: fixed, and never an evaluation seed
+TUNING_SEEDS = (1000, 1001, 1002)
+N_EVALUATION_SEEDS = 5
+BANDS_M = {"30nm": 30e-9, "10nm": 10e-9}  # Table 2's error bands
+TIE_BREAK_30NM = 0.01  # objective = worst p10 + this x worst p30 (s): p30 only breaks ties
+
+# Margins to the rig's limits (fractions of them), fixed before any search:
+SPEED_FRACTION = 0.95  # x_f below 95 % of the interferometer's lock limit (0.38 of 0.40 m/s)
+FORCE_FRACTION = 0.90  # peak coarse force below 90 % of the motor's cap (225 of 250 N)
+STROKE_FRACTION = 0.5  # |x_f - x_c| below half the fine stroke (DESIGN section 6: < 0.5 mm)
+STATIC_PP_M = 5e-9  # static r - x_f within +-2.5 nm (Sec. 5.2), peak to peak
+
+# Search bounds, relative to the rig: speed, accelerations (of the force cap on the coarse mass),
+# jerk (per unit of that acceleration, 1/s: the jerk phase a/j runs 100 ms .. 0.5 ms)
+V_RANGE = (0.5, 1.0)  # x the speed margin
+A_RANGE = (0.2, 1.0)  # x F_max / m_c
+J_PER_A_RANGE_HZ = (10.0, 2000.0)
+PARAMETERS = ("v_max_m_per_s", "a_max_m_per_s2", "a_brake_max_m_per_s2", "log10_j_max_m_per_s3")
+
+
+@dataclass(frozen=True)
+class Margins:
+    """The limits a candidate must keep on every seed, SI units."""
+
+    speed_m_per_s: float
+    force_N: float
+    rel_m: float
+    static_pp_m: float
+    resolution_m: float  # the interferometer's count: pp of a quantised record is a whole number of counts
+
+    @classmethod
+    def from_rig(cls, rig: RigParams) -> Margins:
+        return cls(speed_m_per_s=SPEED_FRACTION * rig.sensor.v_max_m_per_s,
+                   force_N=FORCE_FRACTION * rig.coarse.F_max_N, rel_m=STROKE_FRACTION * rig.fine.stroke_m,
+                   static_pp_m=STATIC_PP_M, resolution_m=rig.sensor.resolution_m)
+
+    def static_ok(self, pp_m: float) -> bool:
+        """pp within the static bound, counted in interferometer counts (a pp of 4 counts reads
+        5.000000001 nm or 4.999999999 nm in floats, depending on the rounding of r - x_f)."""
+        return math.isfinite(pp_m) and round(pp_m / self.resolution_m) <= round(self.static_pp_m /
+                                                                                  self.resolution_m)
+
+    def to_dict(self) -> dict[str, float]:
+        return {"speed_m_per_s": self.speed_m_per_s, "force_N": self.force_N, "rel_m": self.rel_m,
+                "static_pp_m": self.static_pp_m}
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """Record layout of a search run, s: start the move at t0_s; after arrival, rest_from_s to
+    settle, then rest_s at rest (the static window)."""
+
+    t0_s: float
+    rest_from_s: float
+    rest_s: float
+
+    def record_s(self, move_s: float) -> float:
+        return self.t0_s + move_s + self.rest_from_s + self.rest_s
+
+
+SEARCH_HORIZON = Horizon(t0_s=0.1, rest_from_s=0.1, rest_s=0.2)
+SMOKE_HORIZON = Horizon(t0_s=0.02, rest_from_s=0.03, rest_s=0.03)
+
+
+def evaluation_seeds(seed: int) -> tuple[int, ...]:
+    """The evaluation seeds seed .. seed+4; ValueError if they meet the tuning seeds."""
+    seeds = tuple(range(seed, seed + N_EVALUATION_SEEDS))
+    shared = sorted(set(seeds) & set(TUNING_SEEDS))
+    if shared:
+        raise ValueError(f"--seed {seed} gives evaluation seeds {seeds[0]}..{seeds[-1]}, which include the "
+                         f"tuning seed(s) {shared}; choose --seed < {min(TUNING_SEEDS) - N_EVALUATION_SEEDS + 1}"
+                         f" or > {max(TUNING_SEEDS)}")
+    return seeds
+
+
+def run_move(rig: RigParams, traj, seed: int, duration_s: float, design: DesignParams | None = None,
+             recorder=None) -> LoopResult:
+    """One closed-loop run of ``traj`` on a fresh seeded plant with the paper's controllers (the
+    compiled loop, unless a per-tick recorder forces otherwise)."""
+    ctrl = DSAController(make_design(rig=rig, design=design))
+    return run_loop(Plant(rig, seed=seed), ctrl, traj, duration_s, LoopLimits.from_rig(rig), recorder=recorder)
+
+
+def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> dict:
+    """Per-run figures of a search run (SI): settling/positioning in each band (nan if not settled
+    or not arrived), peaks (speed of x_f, coarse force, |x_f - x_c|), static pp over the record
+    from rest_from_s after arrival, and the stop reason."""
+    t, e = res.t, res["e"]
+    arrived = res.completed and t.size > 0 and traj.t_end_s <= t[-1]
+    out: dict = {}
+    for band, width in BANDS_M.items():
+        s = metrics.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
+        out[f"settling_{band}_s"] = s
+        out[f"positioning_{band}_s"] = traj.duration_s + s
+    rest = t >= traj.t_end_s + rest_from_s
+    out["static_pp_m"] = metrics.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan
+    out["max_speed_m_per_s"] = float(np.abs(np.diff(res["x_f"])).max() * res.fs) if res.ticks > 1 else 0.0
+    out["max_force_N"] = metrics.max_abs(res["u_c"]) * K_ac_N_per_V if res.ticks else 0.0
+    out["max_abs_rel_m"] = metrics.max_abs(res["rel"]) if res.ticks else 0.0
+    out["stop"] = res.reason.value
+    return out
+
+
+def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
+    """(the violated limit or "", the ratios measured / margin) of one run's figures."""
+    ratios = {"speed": run["max_speed_m_per_s"] / margins.speed_m_per_s,
+              "force": run["max_force_N"] / margins.force_N,
+              "stroke": run["max_abs_rel_m"] / margins.rel_m,
+              "static": run["static_pp_m"] / margins.static_pp_m if math.isfinite(run["static_pp_m"]) else math.inf}
+    if run["stop"] != StopReason.COMPLETED.value:
+        return f"run stopped: {run['stop']}", ratios
+    for name in ("speed", "force", "stroke"):
+        if not ratios[name] <= 1.0:
+            return name, ratios
+    if not margins.static_ok(run["static_pp_m"]):
+        return "static", ratios
+    if not math.isfinite(run["positioning_10nm_s"]):
+        return "not settled into +-10 nm within the record", ratios
+    return "", ratios
+
+
+@dataclass
+class Candidate:
+    """One evaluated set of limits: the figures per tuning seed run and the verdict."""
+
+    limits: JerkLimits
+    move_s: float
+    seeds: list[int] = field(default_factory=list)
+    runs: list[dict] = field(default_factory=list)
+    rejected: str = ""  # the binding limit and seed of a rejected candidate; "" if feasible
+    pruned: str = ""  # why a candidate stopped early behind the best (feasible so far, not complete)
+    nearest: str = ""  # of a feasible one: the limit nearest its margin (highest ratio)
+    ratios: dict[str, float] = field(default_factory=dict)  # worst over the seeds run
+
+    @property
+    def feasible(self) -> bool:
+        """Run on every seed and kept every limit."""
+        return not self.rejected and not self.pruned
+
+    @property
+    def status(self) -> str:
+        return "rejected" if self.rejected else "pruned" if self.pruned else "feasible"
+
+    def worst(self, key: str) -> float:
+        return max(r[key] for r in self.runs)
+
+    def median(self, key: str) -> float:
+        return statistics.median(r[key] for r in self.runs)
+
+    @property
+    def objective_s(self) -> float:
+        """Worst +-10 nm positioning time + TIE_BREAK_30NM x worst +-30 nm (s) over the seeds run (a
+        lower bound of a pruned candidate's); inf if rejected."""
+        if self.rejected:
+            return math.inf
+        return self.worst("positioning_10nm_s") + TIE_BREAK_30NM * self.worst("positioning_30nm_s")
+
+    def to_dict(self) -> dict:
+        keys = ("positioning_10nm_s", "positioning_30nm_s", "settling_10nm_s", "settling_30nm_s",
+                "max_speed_m_per_s", "max_force_N", "max_abs_rel_m", "static_pp_m")
+        d = {"limits": self.limits.to_dict(), "move_s": self.move_s, "status": self.status,
+             "rejected": self.rejected, "pruned": self.pruned, "nearest_limit": self.nearest, "ratios_to_margin": self.ratios,
+             "seeds": self.seeds, "stop": [r["stop"] for r in self.runs]}
+        for k in keys:
+            d[k] = [r[k] for r in self.runs]
+        return d
+
+
+def evaluate_candidate(rig: RigParams, limits: JerkLimits, seeds: Sequence[int], horizon: Horizon,
+                       margins: Margins, design: DesignParams | None = None, beat_s: float = math.inf,
+                       resume: Candidate | None = None) -> Candidate:
+    """Run ``limits`` on each seed in turn and judge it; stop at the first seed that rejects it, or
+    whose objective alone reaches ``beat_s`` (the best so far, s: then it is pruned).
+    resume: a pruned candidate of the same limits to finish (the seeds it ran are not run again)."""
+    traj = time_optimal(0.0, TRAVEL_DISTANCE_M, limits, t0_s=horizon.t0_s, name="candidate")
+    cand = resume if resume is not None else Candidate(limits=limits, move_s=traj.duration_s)
+    cand.pruned = ""
+    worst = dict(cand.ratios)
+    todo = [s for s in seeds if s not in cand.seeds]
+    for seed in todo:
+        res = run_move(rig, traj, seed, horizon.record_s(traj.duration_s), design=design)
+        run = measure(res, traj, rig.coarse.K_ac_N_per_V, horizon.rest_from_s)
+        cand.seeds.append(seed)
+        cand.runs.append(run)
+        why, ratios = judge(run, margins)
+        worst = {k: max(v, worst.get(k, -math.inf)) for k, v in ratios.items()}
+        if why:
+            cand.rejected = f"{why} (seed {seed})"
+            break
+        if cand.objective_s >= beat_s and seed != todo[-1]:
+            cand.pruned = f"behind the best after seed {seed}"
+            break
+    cand.ratios = worst
+    if not cand.rejected:
+        cand.nearest = max(worst, key=worst.get)
+    return cand
+
+
+def bounds_for(rig: RigParams, margins: Margins) -> list[tuple[float, float]]:
+    """Search bounds of (v, a, a_brake, log10 j), SI, from the rig's limits."""
+    a_cap = rig.coarse.F_max_N / rig.coarse.m_c_kg
+    a_lo, a_hi = A_RANGE[0] * a_cap, A_RANGE[1] * a_cap
+    return [(V_RANGE[0] * margins.speed_m_per_s, V_RANGE[1] * margins.speed_m_per_s), (a_lo, a_hi), (a_lo, a_hi),
+            (math.log10(J_PER_A_RANGE_HZ[0] * a_lo), math.log10(J_PER_A_RANGE_HZ[1] * a_hi))]
+
+
+def limits_of(x: Sequence[float]) -> JerkLimits:
+    v, a, a_brake, log_j = (float(xi) for xi in x)
+    return JerkLimits(v_max_m_per_s=v, a_max_m_per_s2=a, a_brake_max_m_per_s2=a_brake, j_max_m_per_s3=10.0**log_j)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Differential evolution's size: popsize x 4 members, maxiter generations after the first."""
+
+    popsize: int
+    maxiter: int
+    rng_seed: int = 0
+
+
+SEARCH_BUDGET = Budget(popsize=7, maxiter=5)
+SMOKE_BUDGET = Budget(popsize=1, maxiter=0)
+
+
+@dataclass
+class SearchResult:
+    candidates: list[Candidate]
+    best: Candidate | None
+    message: str
+    bounds: list[tuple[float, float]]
+
+    @property
+    def feasible(self) -> list[Candidate]:
+        return [c for c in self.candidates if c.feasible]
+
+
+def search(rig: RigParams, margins: Margins, horizon: Horizon, budget: Budget,
+           seeds: Sequence[int] = TUNING_SEEDS, progress: Callable[[str], None] | None = None) -> SearchResult:
+    """Differential evolution over the limits on the tuning seeds; every candidate kept."""
+    bounds = bounds_for(rig, margins)
+    cache: dict[tuple[float, ...], Candidate] = {}
+    order: list[Candidate] = []
+
+    def best_so_far() -> Candidate | None:
+        feas = [c for c in order if c.feasible]
+        return min(feas, key=lambda c: c.objective_s) if feas else None
+
+    def candidate(x) -> Candidate:
+        key = tuple(float(xi) for xi in x)
+        if key not in cache:
+            best = best_so_far()
+            cache[key] = evaluate_candidate(rig, limits_of(key), seeds, horizon, margins,
+                                            beat_s=best.objective_s if best is not None else math.inf)
+            order.append(cache[key])
+        return cache[key]
+
+    def violation(x) -> np.ndarray:
+        c = candidate(x)
+        r = c.ratios
+        # one entry per limit (excess > 0 when violated): scipy compares infeasible candidates by these
+        other = 1.0 if c.rejected and not c.rejected.startswith(("speed", "force", "stroke", "static")) else 0.0
+        return np.array([r["speed"] - 1.0, r["force"] - 1.0, r["stroke"] - 1.0,
+                         min(r["static"], 1e3) - 1.0 if c.rejected.startswith("static") else -1.0, other - 0.5])
+
+    generation = [0]
+
+    def report(intermediate_result) -> None:
+        generation[0] += 1
+        if progress is not None:
+            best = best_so_far()
+            n = {s: sum(c.status == s for c in order) for s in ("feasible", "rejected", "pruned")}
+            head = f"generation {generation[0]}: {len(order)} candidates ({n['feasible']} feasible, " \
+                   f"{n['rejected']} rejected, {n['pruned']} pruned)"
+            progress(f"{head}, best: worst-seed +-10 nm positioning {best.worst('positioning_10nm_s') * 1e3:.1f} ms"
+                     if best else f"{head}, none feasible yet")
+
+    res = differential_evolution(
+        lambda x: candidate(x).objective_s, bounds, popsize=budget.popsize, maxiter=budget.maxiter,
+        rng=np.random.default_rng(budget.rng_seed), polish=False, init="latinhypercube",
+        constraints=NonlinearConstraint(violation, -np.inf, 0.0), callback=report)
+    return SearchResult(candidates=order, best=best_so_far(), message=str(res.message), bounds=bounds)
+
+
+def pareto_front(cands: Sequence[Candidate], cost: Callable[[Candidate], float]) -> list[Candidate]:
+    """The candidates (feasible or pruned) that no other beats in both the objective and ``cost``,
+    sorted by cost (e.g. peak coarse force). A pruned candidate's figures are lower bounds."""
+    pts = sorted((c for c in cands if not c.rejected), key=lambda c: (cost(c), c.objective_s))
+    front, best = [], math.inf
+    for c in pts:
+        if c.objective_s < best:
+            front.append(c)
+            best = c.objective_s
+    return front
+
+
+def complete_fronts(result: SearchResult, costs: Sequence[Callable[[Candidate], float]], rig: RigParams,
+                    margins: Margins, horizon: Horizon, seeds: Sequence[int] = TUNING_SEEDS,
+                    progress: Callable[[str], None] | None = None) -> dict[int, list[Candidate]]:
+    """The Pareto fronts (one per cost) of fully evaluated feasible candidates: pruned candidates on a
+    front are finished on the remaining seeds until every front holds complete ones only. Exact:
+    finishing only raises a pruned candidate's worst-seed figures, so one that lower bounds show
+    dominated stays dominated. Returns {index of the cost: front}."""
+    finished = 0
+    while True:
+        fronts = {i: pareto_front(result.candidates, cost) for i, cost in enumerate(costs)}
+        todo = {id(c): c for f in fronts.values() for c in f if c.pruned}
+        if not todo:
+            break
+        for c in todo.values():
+            evaluate_candidate(rig, c.limits, seeds, horizon, margins, resume=c)
+            finished += 1
+    if progress is not None:
+        progress(f"Pareto fronts: {finished} pruned candidates finished on the remaining seeds")
+    return fronts
