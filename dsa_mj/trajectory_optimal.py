@@ -82,8 +82,12 @@ class JerkLimits:
         object.__setattr__(self, "a_brake_max_m_per_s2", _limit("a_brake_max_m_per_s2", brake))
 
     def to_dict(self) -> dict[str, float]:
-        return {"v_max_m_per_s": self.v_max_m_per_s, "a_max_m_per_s2": self.a_max_m_per_s2,
-                "a_brake_max_m_per_s2": self.a_brake_max_m_per_s2, "j_max_m_per_s3": self.j_max_m_per_s3}
+        return {
+            "v_max_m_per_s": self.v_max_m_per_s,
+            "a_max_m_per_s2": self.a_max_m_per_s2,
+            "a_brake_max_m_per_s2": self.a_brake_max_m_per_s2,
+            "j_max_m_per_s3": self.j_max_m_per_s3,
+        }
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,8 +135,9 @@ class JerkLimitedTrajectory(Trajectory):
     def v_max_m_per_s(self) -> float:
         """Peak speed max |r'|, m/s (at a phase start or where r'' crosses zero inside a phase)."""
         peak = max(abs(v) for v in (*self._v0, 0.0))
-        for tk, jk, vk, ak in zip(self.phase_durations_s, self.phase_jerks_m_per_s3, self._v0, self._a0,
-                                  strict=True):
+        for tk, jk, vk, ak in zip(
+            self.phase_durations_s, self.phase_jerks_m_per_s3, self._v0, self._a0, strict=True
+        ):
             s = -ak / jk if jk != 0.0 else math.nan  # where r'' = 0
             if 0.0 < s < tk:
                 peak = max(peak, abs(vk + s * (ak + s * jk / 2.0)))
@@ -142,15 +147,23 @@ class JerkLimitedTrajectory(Trajectory):
     @property
     def a_max_m_per_s2(self) -> float:
         """Peak acceleration max |r''|, m/s^2 (piecewise linear: at a phase boundary)."""
-        ends = (a + t * j for a, t, j in zip(self._a0, self.phase_durations_s, self.phase_jerks_m_per_s3,
-                                             strict=True))
+        ends = (
+            a + t * j
+            for a, t, j in zip(self._a0, self.phase_durations_s, self.phase_jerks_m_per_s3, strict=True)
+        )
         return max(abs(a) for a in (*self._a0, *ends))
 
     @property
     def j_max_m_per_s3(self) -> float:
         """Peak jerk max |r'''| over the phases of non-zero length, m/s^3."""
-        return max((abs(j) for j, t in zip(self.phase_jerks_m_per_s3, self.phase_durations_s, strict=True)
-                    if t > 0.0), default=0.0)
+        return max(
+            (
+                abs(j)
+                for j, t in zip(self.phase_jerks_m_per_s3, self.phase_durations_s, strict=True)
+                if t > 0.0
+            ),
+            default=0.0,
+        )
 
     def _profile(self, dt, clip, select):
         tau = clip(dt, 0.0, self.duration_s)  # before t0 phase 0 at s = 0: rest at the start
@@ -163,8 +176,11 @@ class JerkLimitedTrajectory(Trajectory):
             v.append(vk + s * (ak + s * (0.5 * jk)))
             a.append(ak + s * jk)
         # from the end on: exactly at the target, at rest
-        return (select(conditions, d, self.distance_m), select(conditions, v, 0.0),
-                select(conditions, a, 0.0))
+        return (
+            select(conditions, d, self.distance_m),
+            select(conditions, v, 0.0),
+            select(conditions, a, 0.0),
+        )
 
 
 def _ruckig_profile(start_m: float, distance_m: float, limits: JerkLimits):
@@ -191,14 +207,20 @@ def _ruckig_profile(start_m: float, distance_m: float, limits: JerkLimits):
     return profile
 
 
-def time_optimal(start_m: float, target_m: float, limits: JerkLimits, t0_s: float = 0.0,
-                 name: str = "") -> JerkLimitedTrajectory:
+def time_optimal(
+    start_m: float, target_m: float, limits: JerkLimits, t0_s: float = 0.0, name: str = ""
+) -> JerkLimitedTrajectory:
     """The time-optimal jerk-limited move from start_m to target_m (m) under ``limits``, from t0_s (s)."""
     for label, x in (("start_m", start_m), ("target_m", target_m)):
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise ValueError(f"{label} must be a finite number of metres, got {x!r}")
-    return JerkLimitedTrajectory(distance_m=float(target_m) - float(start_m), start_m=float(start_m),
-                                 limits=limits, t0_s=t0_s, name=name)
+    return JerkLimitedTrajectory(
+        distance_m=float(target_m) - float(start_m),
+        start_m=float(start_m),
+        limits=limits,
+        t0_s=t0_s,
+        name=name,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,8 +247,9 @@ def move_to_dict(traj: JerkLimitedTrajectory, extra: dict[str, Any] | None = Non
     return d
 
 
-def save_move(path: Path | str, traj: JerkLimitedTrajectory, extra: dict[str, Any] | None = None,
-              comment: str = "") -> Path:
+def save_move(
+    path: Path | str, traj: JerkLimitedTrajectory, extra: dict[str, Any] | None = None, comment: str = ""
+) -> Path:
     """Write ``traj`` as a TOML move file (floats written exactly); return the path."""
     path = Path(path)
     head = "".join(f"# {line}\n" for line in comment.splitlines()) if comment else ""
@@ -246,9 +269,12 @@ def load_move(path: Path | str, t0_s: float = 0.0, name: str = "") -> JerkLimite
         raise ValueError(f"{path}: not a move file (format = {data.get('format')!r}, want {MOVE_FORMAT!r})")
     try:
         move, lim, rk = data["move"], data["limits"], data["ruckig"]
-        limits = JerkLimits(v_max_m_per_s=lim["v_max_m_per_s"], a_max_m_per_s2=lim["a_max_m_per_s2"],
-                            j_max_m_per_s3=lim["j_max_m_per_s3"],
-                            a_brake_max_m_per_s2=lim.get("a_brake_max_m_per_s2"))
+        limits = JerkLimits(
+            v_max_m_per_s=lim["v_max_m_per_s"],
+            a_max_m_per_s2=lim["a_max_m_per_s2"],
+            j_max_m_per_s3=lim["j_max_m_per_s3"],
+            a_brake_max_m_per_s2=lim.get("a_brake_max_m_per_s2"),
+        )
         start, target, duration, made_by = move["start_m"], move["target_m"], rk["duration_s"], rk["version"]
     except KeyError as e:
         raise ValueError(f"{path}: missing key {e}") from None
@@ -256,6 +282,8 @@ def load_move(path: Path | str, t0_s: float = 0.0, name: str = "") -> JerkLimite
         raise ValueError(f"{path}: {e}") from None
     traj = time_optimal(start, target, limits, t0_s=t0_s, name=name)
     if not abs(traj.duration_s - float(duration)) <= DURATION_MATCH_S:
-        raise ValueError(f"{path}: ruckig {ruckig_version()} computes a {traj.duration_s!r} s move, the file "
-                         f"(ruckig {made_by}) says {duration!r} s")
+        raise ValueError(
+            f"{path}: ruckig {ruckig_version()} computes a {traj.duration_s!r} s move, the file "
+            f"(ruckig {made_by}) says {duration!r} s"
+        )
     return traj

@@ -284,7 +284,8 @@ def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
                 axes[3, col].axhline(sign * band * 1e9, color="k", ls=":", lw=0.6)
         axes[5, col].set_ylim(-stroke_mm, stroke_mm)
         axes[6, col].set_xlabel("time (s)")
-    fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)" + (", move file" if len(trajs) > 2 else ""))
+    extra = ", move file" if len(trajs) > 2 else ""
+    fig.suptitle(f"Fig. 14: fast positioning, Tr1 (left) and Tr2 (right){extra}")
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig14_fast_positioning.png", dpi=100)
     plt.close(fig)

@@ -33,8 +33,10 @@ from experiments import fastest_move_search as fs
 from experiments.common import Check, Result, RunContext, main_for
 
 PAPER = "beyond Table 2"
-DESCRIPTION = ("the fastest 100 mm move into +-10 nm within the rig's limits: ruckig limits searched on tuning "
-               "seeds, measured with Tr1 and Tr2 on evaluation seeds")
+DESCRIPTION = (
+    "the fastest 100 mm move into +-10 nm within the rig's limits: ruckig limits searched on tuning "
+    "seeds, measured with Tr1 and Tr2 on evaluation seeds"
+)
 
 # Targets (issue 14), s
 TARGET_10NM_MEDIAN_S = 0.300
@@ -43,11 +45,23 @@ TARGET_30NM_MEDIAN_S = 0.290
 WALL_TIME_MAX_S = 180.0
 MOVE_FILE = "best_move.toml"
 RUNS = ("best", "tr1", "tr2")
-KEYS = ("positioning_10nm_s", "positioning_30nm_s", "settling_10nm_s", "settling_30nm_s", "max_speed_m_per_s",
-        "max_force_N", "max_abs_rel_m", "static_pp_m")
+KEYS = (
+    "positioning_10nm_s",
+    "positioning_30nm_s",
+    "settling_10nm_s",
+    "settling_30nm_s",
+    "max_speed_m_per_s",
+    "max_force_N",
+    "max_abs_rel_m",
+    "static_pp_m",
+)
 # Coarse reference shaping tried with the best limits (DesignParams: alpha 0.5, G_ffc poles 200 Hz)
-SHAPING_VARIANTS = {"alpha 0.25": {"alpha": 0.25}, "alpha 0.75": {"alpha": 0.75},
-                    "G_ffc poles 150 Hz": {"gffc_pole_hz": 150.0}, "G_ffc poles 300 Hz": {"gffc_pole_hz": 300.0}}
+SHAPING_VARIANTS = {
+    "alpha 0.25": {"alpha": 0.25},
+    "alpha 0.75": {"alpha": 0.75},
+    "G_ffc poles 150 Hz": {"gffc_pole_hz": 150.0},
+    "G_ffc poles 300 Hz": {"gffc_pole_hz": 300.0},
+}
 #: shaping "pays" if it lowers the objective by more than this, s: half a period of the 240 Hz
 #: frame ring, by which a settling time jumps when one excursion more or less leaves the band
 SHAPING_PAYS_S = 2e-3
@@ -62,14 +76,26 @@ def run(ctx: RunContext) -> Result:
         raise SystemExit(f"{ctx.name}: {e}") from None
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     margins = fs.Margins.from_rig(ctx.rig)
-    horizon, budget = (fs.SMOKE_HORIZON, fs.SMOKE_BUDGET) if ctx.smoke else (fs.SEARCH_HORIZON, fs.SEARCH_BUDGET)
-    ctx.progress(f"search: differential evolution, {budget.popsize * len(fs.PARAMETERS)} members x "
-                 f"{budget.maxiter + 1} generations at most, tuning seeds {list(fs.TUNING_SEEDS)}")
+    horizon, budget = (
+        (fs.SMOKE_HORIZON, fs.SMOKE_BUDGET) if ctx.smoke else (fs.SEARCH_HORIZON, fs.SEARCH_BUDGET)
+    )
+    ctx.progress(
+        f"search: differential evolution, {budget.popsize * len(fs.PARAMETERS)} members x "
+        f"{budget.maxiter + 1} generations at most, tuning seeds {list(fs.TUNING_SEEDS)}"
+    )
+    laps: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        laps[name] = time.perf_counter() - started - sum(laps.values())
+
     found = fs.search(ctx.rig, margins, horizon, budget, progress=ctx.progress)
-    fronts = fs.complete_fronts(found, (_force, _jerk), ctx.rig, margins, horizon, progress=ctx.progress)
     search_s = time.perf_counter() - started
+    lap("search")
+    fronts = fs.complete_fronts(found, (_force, _jerk), ctx.rig, margins, horizon, progress=ctx.progress)
+    lap("pareto_fronts")
     best = found.best
     shaping = _shaping(ctx, best, margins, horizon) if best is not None and not ctx.smoke else None
+    lap("shaping_check")
 
     t0, record = (fp.SMOKE_T0_S, fp.SMOKE_RECORD_S) if ctx.smoke else (fp.T0_S, fp.RECORD_S)
     trajs = {"tr1": tr1(t0_s=t0), "tr2": tr2(t0_s=t0)}
@@ -80,7 +106,9 @@ def run(ctx: RunContext) -> Result:
     K_ac = ctx.rig.coarse.K_ac_N_per_V
     with ctx.recorder(runs=tuple(trajs)) as rec:
         for i, seed in enumerate(eval_seeds):
-            ctx.progress(f"evaluation seed {seed}: {', '.join(t.name for t in trajs.values())}, {record:g} s each")
+            ctx.progress(
+                f"evaluation seed {seed}: {', '.join(t.name for t in trajs.values())}, {record:g} s each"
+            )
             for name, traj in trajs.items():
                 run_rec = rec.run(name) if i == 0 else None
                 res = fs.run_move(ctx.rig, traj, seed, record, recorder=run_rec)
@@ -89,29 +117,42 @@ def run(ctx: RunContext) -> Result:
                     first[name] = res
                     psd = fp.error_psd(res)
                     if psd is not None:
-                        run_rec.log_series("psd", *psd, names=("r_minus_x_f",), x_label="f", x_unit="Hz",
-                                           y_unit="m^2/Hz")
+                        run_rec.log_series(
+                            "psd", *psd, names=("r_minus_x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz"
+                        )
 
+    lap("evaluation")
     sim: dict = {name: _summary(per_seed[name], eval_seeds, trajs[name]) for name in trajs}
     sim["best"] = sim.get("best")
     sim["evaluation_seeds"], sim["tuning_seeds"] = list(eval_seeds), list(fs.TUNING_SEEDS)
     sim["t0_s"], sim["record_s"] = t0, record
     sim["margins"] = margins.to_dict()
     sim["search"] = _search_summary(found, budget, horizon, search_s)
-    sim["pareto"] = {"force": [_front_point(c) for c in fronts[0]], "jerk": [_front_point(c) for c in fronts[1]]}
+    sim["pareto"] = {
+        "force": [_front_point(c) for c in fronts[0]],
+        "jerk": [_front_point(c) for c in fronts[1]],
+    }
     sim["shaping"] = shaping
     if best is not None:
         sim["best_tuning"] = best.to_dict()
-        sim["where_the_time_goes"] = _where_the_time_goes(ctx, sim["best"], best, trajs["best"], margins, horizon,
-                                                          eval_seeds)
-        path = save_move(ctx.folder / MOVE_FILE, trajs["best"], extra={"found": _provenance(ctx, sim)},
-                         comment=f"dsa-mj fastest_move (seed {ctx.seed}): the fastest 100 mm move into +-10 nm "
-                                 "found on the simulated rig.\nRun it: dsa-mj run fast_positioning --trajectory "
-                                 f"{MOVE_FILE} [--rig HOST:PORT --arm]")
+        sim["where_the_time_goes"] = _where_the_time_goes(
+            ctx, sim["best"], best, found, trajs["best"], margins, horizon, eval_seeds
+        )
+        lap("what_if")
+        path = save_move(
+            ctx.folder / MOVE_FILE,
+            trajs["best"],
+            extra={"found": _provenance(ctx, sim)},
+            comment=f"dsa-mj fastest_move (seed {ctx.seed}): the fastest 100 mm move into +-10 nm "
+            "found on the simulated rig.\nRun it: dsa-mj run fast_positioning --trajectory "
+            f"{MOVE_FILE} [--rig HOST:PORT --arm]",
+        )
         sim["move_file"] = path.name
     figures.fig14(ctx, first, trajs)
     figures.pareto(ctx, found, fronts, best)
+    lap("figures")
     sim["wall_time_s"] = time.perf_counter() - started
+    sim["wall_time_parts_s"] = laps
     sim["load_average_1min"] = [load_before, os.getloadavg()[0]]
     checks = _checks(ctx, sim, margins)
     notes = _notes(ctx, sim, found)
@@ -127,8 +168,13 @@ def _jerk(c: fs.Candidate) -> float:
 
 
 def _front_point(c: fs.Candidate) -> dict:
-    return {"positioning_10nm_s": c.worst("positioning_10nm_s"), "positioning_30nm_s": c.worst("positioning_30nm_s"),
-            "max_force_N": c.worst("max_force_N"), "limits": c.limits.to_dict(), "move_s": c.move_s}
+    return {
+        "positioning_10nm_s": c.worst("positioning_10nm_s"),
+        "positioning_30nm_s": c.worst("positioning_30nm_s"),
+        "max_force_N": c.worst("max_force_N"),
+        "limits": c.limits.to_dict(),
+        "move_s": c.move_s,
+    }
 
 
 def _summary(runs: list[dict], seeds, traj) -> dict:
@@ -152,13 +198,21 @@ def _search_summary(found: fs.SearchResult, budget: fs.Budget, horizon: fs.Horiz
     reasons = Counter(c.rejected.split(" (seed")[0] for c in found.candidates if c.rejected)
     return {
         "optimiser": "scipy.optimize.differential_evolution (best1bin, Latin hypercube start, no polish), "
-                     "constraints by feasibility rules",
-        "parameters": list(fs.PARAMETERS), "bounds": [list(b) for b in found.bounds],
-        "popsize": budget.popsize, "maxiter": budget.maxiter, "rng_seed": budget.rng_seed,
+        "constraints by feasibility rules",
+        "parameters": list(fs.PARAMETERS),
+        "bounds": [list(b) for b in found.bounds],
+        "popsize": budget.popsize,
+        "maxiter": budget.maxiter,
+        "rng_seed": budget.rng_seed,
         "horizon_s": {"t0": horizon.t0_s, "rest_from": horizon.rest_from_s, "rest": horizon.rest_s},
-        "objective": f"worst tuning seed's +-10 nm positioning time + {fs.TIE_BREAK_30NM:g} x its +-30 nm one",
-        "candidates": len(found.candidates), "feasible": status["feasible"], "rejected": status["rejected"],
-        "pruned": status["pruned"], "rejected_by": dict(reasons), "message": found.message, "wall_time_s": wall_s,
+        "objective": f"worst tuning seed's +-10 nm positioning time + {fs.TIE_BREAK_30NM:g} x its +-30 nm",
+        "candidates": len(found.candidates),
+        "feasible": status["feasible"],
+        "rejected": status["rejected"],
+        "pruned": status["pruned"],
+        "rejected_by": dict(reasons),
+        "message": found.message,
+        "wall_time_s": wall_s,
         "record": [c.to_dict() for c in found.candidates],
     }
 
@@ -168,50 +222,101 @@ def _shaping(ctx: RunContext, best: fs.Candidate, margins: fs.Margins, horizon: 
     variants = {}
     for label, change in SHAPING_VARIANTS.items():
         ctx.progress(f"shaping check: {label}")
-        c = fs.evaluate_candidate(ctx.rig, best.limits, fs.TUNING_SEEDS, horizon, margins,
-                                  design=replace(DesignParams(), **change))
-        variants[label] = {"objective_s": c.objective_s if c.feasible else math.nan, "status": c.status,
-                           "rejected": c.rejected, "change": change,
-                           "positioning_10nm_s": [r["positioning_10nm_s"] for r in c.runs]}
+        c = fs.evaluate_candidate(
+            ctx.rig, best.limits, fs.TUNING_SEEDS, horizon, margins, design=replace(DesignParams(), **change)
+        )
+        variants[label] = {
+            "objective_s": c.objective_s if c.feasible else math.nan,
+            "status": c.status,
+            "rejected": c.rejected,
+            "change": change,
+            "positioning_10nm_s": [r["positioning_10nm_s"] for r in c.runs],
+        }
     feasible = [v["objective_s"] for v in variants.values() if math.isfinite(v["objective_s"])]
     gain = best.objective_s - min(feasible) if feasible else math.nan
-    return {"paper_objective_s": best.objective_s, "variants": variants, "best_gain_s": gain,
-            "pays": bool(math.isfinite(gain) and gain > SHAPING_PAYS_S), "threshold_s": SHAPING_PAYS_S}
+    return {
+        "paper_objective_s": best.objective_s,
+        "variants": variants,
+        "best_gain_s": gain,
+        "pays": bool(math.isfinite(gain) and gain > SHAPING_PAYS_S),
+        "threshold_s": SHAPING_PAYS_S,
+    }
 
 
-def _where_the_time_goes(ctx: RunContext, best_eval: dict, best: fs.Candidate, traj, margins: fs.Margins,
-                         horizon: fs.Horizon, seeds) -> dict:
-    """The move and the settling of the best, the bounds the limits alone set, the limit nearest its
-    margin, and the settling on a what-if rig whose frame mode is out of the way."""
+def _where_the_time_goes(
+    ctx: RunContext,
+    best_eval: dict,
+    best: fs.Candidate,
+    found: fs.SearchResult,
+    traj,
+    margins: fs.Margins,
+    horizon: fs.Horizon,
+    seeds,
+) -> dict:
+    """The move and the settling of the best; the bounds the limits alone set; the kinematic limit
+    nearest its margin; the shortest feasible move of the search (finished on every tuning seed if
+    it was pruned) and its settling, also on a what-if rig whose frame mode is out of the way
+    (evaluation seeds, search records)."""
     rig = ctx.rig
     v = margins.speed_m_per_s
     a_net = (margins.force_N - rig.friction.max_N) / rig.coarse.m_c_kg  # speeding up against friction
-    stiff = replace(rig, frame=replace(rig.frame, k_N_per_m=FRAME_STIFFNESS_FACTOR * rig.frame.k_N_per_m))
-    what_if = [] if ctx.smoke else [fs.measure(fs.run_move(stiff, replace(traj, t0_s=horizon.t0_s), s,
-                                                           horizon.record_s(traj.duration_s)),
-                                               replace(traj, t0_s=horizon.t0_s), rig.coarse.K_ac_N_per_V,
-                                               horizon.rest_from_s) for s in seeds]
-    return {
+    out = {
         "move_s": traj.duration_s,
-        "settling_10nm_s": best_eval["settling_10nm_s"], "settling_30nm_s": best_eval["settling_30nm_s"],
+        "settling_10nm_s": best_eval["settling_10nm_s"],
+        "settling_30nm_s": best_eval["settling_30nm_s"],
         "bound_speed_only_s": TRAVEL_DISTANCE_M / v,
         "bound_speed_and_force_s": TRAVEL_DISTANCE_M / v + v / a_net,
         "move_s_per_0p01_m_per_s": TRAVEL_DISTANCE_M / v**2 * 0.01,  # -dT/dv of the cruise, x 0.01 m/s
-        "nearest_limit": best.nearest, "ratios_to_margin": best.ratios,
+        "nearest_limit": best.nearest,
+        "ratios_to_margin": best.ratios,
         "frame_mode_hz": rig.frame.mode_hz,
-        "stiff_frame": {"frame_mode_hz": stiff.frame.mode_hz,
-                        "settling_10nm_s": [r["settling_10nm_s"] for r in what_if],
-                        "settling_30nm_s": [r["settling_30nm_s"] for r in what_if]},
     }
+    while True:  # the shortest move not rejected, finished on every tuning seed if it was pruned
+        short = min((c for c in found.candidates if not c.rejected), key=lambda c: c.move_s)
+        if not short.pruned:
+            break
+        fs.evaluate_candidate(rig, short.limits, fs.TUNING_SEEDS, horizon, margins, resume=short)
+    stiff = replace(rig, frame=replace(rig.frame, k_N_per_m=FRAME_STIFFNESS_FACTOR * rig.frame.k_N_per_m))
+    fast = time_optimal(0.0, TRAVEL_DISTANCE_M, short.limits, t0_s=horizon.t0_s)
+    what_if = (
+        []
+        if ctx.smoke
+        else [
+            fs.measure(
+                fs.run_move(stiff, fast, s, horizon.record_s(fast.duration_s)),
+                fast,
+                rig.coarse.K_ac_N_per_V,
+                horizon.rest_from_s,
+            )
+            for s in seeds
+        ]
+    )
+    out["shortest_move"] = {
+        **short.to_dict(),
+        "stiff_frame": {
+            "frame_mode_hz": stiff.frame.mode_hz,
+            "seeds": list(seeds),
+            "settling_10nm_s": [r["settling_10nm_s"] for r in what_if],
+            "settling_30nm_s": [r["settling_30nm_s"] for r in what_if],
+            "stop": [r["stop"] for r in what_if],
+        },
+    }
+    return out
 
 
 def _provenance(ctx: RunContext, sim: dict) -> dict:
     b = sim["best"]
-    return {"experiment": ctx.name, "seed": ctx.seed, "smoke": ctx.smoke,
-            "config": str(ctx.options.config) if ctx.options.config else "default rig",
-            "tuning_seeds": sim["tuning_seeds"], "evaluation_seeds": sim["evaluation_seeds"],
-            "positioning_10nm_s_median": b["positioning_10nm_s"], "positioning_30nm_s_median": b["positioning_30nm_s"],
-            "max_force_N_median": b["max_force_N"]}
+    return {
+        "experiment": ctx.name,
+        "seed": ctx.seed,
+        "smoke": ctx.smoke,
+        "config": str(ctx.options.config) if ctx.options.config else "default rig",
+        "tuning_seeds": sim["tuning_seeds"],
+        "evaluation_seeds": sim["evaluation_seeds"],
+        "positioning_10nm_s_median": b["positioning_10nm_s"],
+        "positioning_30nm_s_median": b["positioning_30nm_s"],
+        "max_force_N_median": b["max_force_N"],
+    }
 
 
 def _worst(s: dict | None, key: str) -> float:
@@ -226,35 +331,92 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
     checks = [
-        Check("best: +-10 nm positioning, median", f"<= {TARGET_10NM_MEDIAN_S:g} (issue 14)",
-              med("positioning_10nm_s"), "s", f"<= {TARGET_10NM_MEDIAN_S:g}",
-              med("positioning_10nm_s") <= TARGET_10NM_MEDIAN_S),
-        Check(f"best: +-10 nm positioning, every evaluation seed ({n})", f"<= {TARGET_10NM_EVERY_S:g}",
-              _worst(b, "positioning_10nm_s"), "s", f"max <= {TARGET_10NM_EVERY_S:g}",
-              _worst(b, "positioning_10nm_s") <= TARGET_10NM_EVERY_S),
-        Check("best: +-30 nm positioning, median", f"<= {TARGET_30NM_MEDIAN_S:g}", med("positioning_30nm_s"), "s",
-              f"<= {TARGET_30NM_MEDIAN_S:g}", med("positioning_30nm_s") <= TARGET_30NM_MEDIAN_S),
-        Check("best: static r - x_f (pp), every seed", fp.PAPER_STATIC_PP_M, max(pp) if pp else math.nan, "m",
-              f"<= {margins.static_pp_m:g} (in counts of {margins.resolution_m:g} m)",
-              bool(pp) and all(margins.static_ok(p) for p in pp)),
-        Check("best: speed of x_f, every seed (lock at 0.40)", f"< {ctx.rig.sensor.v_max_m_per_s:g}",
-              _worst(b, "max_speed_m_per_s"), "m/s", f"<= {margins.speed_m_per_s:g} (margin)",
-              _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s),
-        Check("best: peak coarse force, every seed", f"<= {ctx.rig.coarse.F_max_N:g}", _worst(b, "max_force_N"), "N",
-              f"<= {margins.force_N:g} (margin)", _worst(b, "max_force_N") <= margins.force_N),
-        Check("best: x_f - x_c, every seed", f"within +-{ctx.rig.fine.stroke_m:g}", _worst(b, "max_abs_rel_m"), "m",
-              f"<= {margins.rel_m:g} (margin)", _worst(b, "max_abs_rel_m") <= margins.rel_m),
-        Check("best: no end-stop contact, every run completes", "completed", stops, "-", "all completed",
-              all(s == "completed" for s in stops)),
-        Check(f"{ctx.name} wall time on this machine", f"< {WALL_TIME_MAX_S:g}", sim["wall_time_s"], "s",
-              f"< {WALL_TIME_MAX_S:g}", sim["wall_time_s"] < WALL_TIME_MAX_S,
-              note=f"1-min load average {sim['load_average_1min'][0]:.1f} -> {sim['load_average_1min'][1]:.1f} "
-                   f"on {os.cpu_count()} cores"),
+        Check(
+            "best: +-10 nm positioning, median",
+            f"<= {TARGET_10NM_MEDIAN_S:g} (issue 14)",
+            med("positioning_10nm_s"),
+            "s",
+            f"<= {TARGET_10NM_MEDIAN_S:g}",
+            med("positioning_10nm_s") <= TARGET_10NM_MEDIAN_S,
+        ),
+        Check(
+            f"best: +-10 nm positioning, every evaluation seed ({n})",
+            f"<= {TARGET_10NM_EVERY_S:g}",
+            _worst(b, "positioning_10nm_s"),
+            "s",
+            f"max <= {TARGET_10NM_EVERY_S:g}",
+            _worst(b, "positioning_10nm_s") <= TARGET_10NM_EVERY_S,
+        ),
+        Check(
+            "best: +-30 nm positioning, median",
+            f"<= {TARGET_30NM_MEDIAN_S:g}",
+            med("positioning_30nm_s"),
+            "s",
+            f"<= {TARGET_30NM_MEDIAN_S:g}",
+            med("positioning_30nm_s") <= TARGET_30NM_MEDIAN_S,
+        ),
+        Check(
+            "best: static r - x_f (pp), every seed",
+            fp.PAPER_STATIC_PP_M,
+            max(pp) if pp else math.nan,
+            "m",
+            f"<= {margins.static_pp_m:g} (in counts of {margins.resolution_m:g} m)",
+            bool(pp) and all(margins.static_ok(p) for p in pp),
+        ),
+        Check(
+            "best: speed of x_f, every seed (lock at 0.40)",
+            f"< {ctx.rig.sensor.v_max_m_per_s:g}",
+            _worst(b, "max_speed_m_per_s"),
+            "m/s",
+            f"<= {margins.speed_m_per_s:g} (margin)",
+            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s,
+        ),
+        Check(
+            "best: peak coarse force, every seed",
+            f"<= {ctx.rig.coarse.F_max_N:g}",
+            _worst(b, "max_force_N"),
+            "N",
+            f"<= {margins.force_N:g} (margin)",
+            _worst(b, "max_force_N") <= margins.force_N,
+        ),
+        Check(
+            "best: x_f - x_c, every seed",
+            f"within +-{ctx.rig.fine.stroke_m:g}",
+            _worst(b, "max_abs_rel_m"),
+            "m",
+            f"<= {margins.rel_m:g} (margin)",
+            _worst(b, "max_abs_rel_m") <= margins.rel_m,
+        ),
+        Check(
+            "best: no end-stop contact, every run completes",
+            "completed",
+            stops,
+            "-",
+            "all completed",
+            all(s == "completed" for s in stops),
+        ),
+        Check(
+            f"{ctx.name} wall time on this machine",
+            f"< {WALL_TIME_MAX_S:g}",
+            sim["wall_time_s"],
+            "s",
+            f"< {WALL_TIME_MAX_S:g}",
+            sim["wall_time_s"] < WALL_TIME_MAX_S,
+            note=f"1-min load average {sim['load_average_1min'][0]:.1f} -> {sim['load_average_1min'][1]:.1f} "
+            f"on {os.cpu_count()} cores",
+        ),
     ]
     for name in ("tr1", "tr2"):
-        checks.append(Check(f"best faster into +-10 nm than {name.capitalize()} (medians)", "faster",
-                            [med("positioning_10nm_s"), sim[name]["positioning_10nm_s"]], "s", "best < Tr",
-                            med("positioning_10nm_s") < sim[name]["positioning_10nm_s"]))
+        checks.append(
+            Check(
+                f"best faster into +-10 nm than {name.capitalize()} (medians)",
+                "faster",
+                [med("positioning_10nm_s"), sim[name]["positioning_10nm_s"]],
+                "s",
+                "best < Tr",
+                med("positioning_10nm_s") < sim[name]["positioning_10nm_s"],
+            )
+        )
     return checks
 
 
@@ -264,56 +426,95 @@ def _ms(x: float) -> str:
 
 def table(sim: dict) -> list[str]:
     """The table of the README: paper, Tr1, Tr2, best (ms), medians with the evaluation seeds' range."""
-    rows = ["| | +-30 nm positioning | +-10 nm positioning | +-30 nm settling | +-10 nm settling |",
-            "|---|---|---|---|---|"]
+    rows = [
+        "| | +-30 nm positioning | +-10 nm positioning | +-30 nm settling | +-10 nm settling |",
+        "|---|---|---|---|---|",
+    ]
     keys = ("positioning_30nm_s", "positioning_10nm_s", "settling_30nm_s", "settling_10nm_s")
     for name in ("tr1", "tr2"):
-        rows.append(f"| paper {name.capitalize()} | " + " | ".join(_ms(fp.TABLE2[name][k]) for k in keys) + " |")
+        rows.append(
+            f"| paper {name.capitalize()} | " + " | ".join(_ms(fp.TABLE2[name][k]) for k in keys) + " |"
+        )
     for name in ("tr1", "tr2", "best"):
         s = sim.get(name)
         if s:
             cells = [f"{_ms(s[k])} ({_ms(min(s['per_seed'][k]))}-{_ms(max(s['per_seed'][k]))})" for k in keys]
-            rows.append(f"| sim {name if name == 'best' else name.capitalize()} | " + " | ".join(cells) + " |")
+            rows.append(
+                f"| sim {name if name == 'best' else name.capitalize()} | " + " | ".join(cells) + " |"
+            )
     return rows
+
+
+def _time_note(w: dict) -> str:
+    """Where the time goes, in words, from sim.where_the_time_goes."""
+    sm = w["shortest_move"]
+    complete = sm["status"] == "feasible"
+
+    def worst(key: str) -> float:
+        return max(sm[key]) if complete else math.nan
+
+    stiff = "/".join(_ms(x) for x in sm["stiff_frame"]["settling_10nm_s"])
+    return " ".join([
+        f"where the time goes: the best is a move of {_ms(w['move_s'])} ms + {_ms(w['settling_10nm_s'])} ms",
+        f"settling into +-10 nm (median); the limits alone allow {_ms(w['bound_speed_only_s'])} ms (speed",
+        f"margin) or {_ms(w['bound_speed_and_force_s'])} ms (speed and force margins, infinite jerk).",
+        f"Faster moves pay in settling: the shortest feasible one of the search ({_ms(sm['move_s'])} ms,",
+        f"j {sm['limits']['j_max_m_per_s3']:.0f} m/s^3, {worst('max_force_N'):.0f} N peak force) needs",
+        f"{_ms(worst('settling_10nm_s'))} ms more into +-10 nm and {_ms(worst('settling_30nm_s'))} ms into",
+        f"+-30 nm (worst tuning seed): r - x_f rings at the {w['frame_mode_hz']:.0f} Hz frame mode that the",
+        "motor's reaction excites, then a slower transient of the coarse loop at the stop. With the frame",
+        f"mode at {sm['stiff_frame']['frame_mode_hz']:.0f} Hz (what-if rig, evaluation seeds) it settles",
+        f"into +-10 nm in {stiff} ms. Each 0.01 m/s of speed margin is worth",
+        f"~{_ms(w['move_s_per_0p01_m_per_s'])} ms of move.",
+    ])
 
 
 def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:
     seeds = sim["evaluation_seeds"]
-    notes = [f"ms, medians over evaluation seeds {seeds[0]}..{seeds[-1]} (range); tuning seeds "
-             f"{sim['tuning_seeds']}:\n" + "\n".join(table(sim))]
+    notes = [
+        f"ms, medians over evaluation seeds {seeds[0]}..{seeds[-1]} (range); tuning seeds "
+        f"{sim['tuning_seeds']}:\n" + "\n".join(table(sim))
+    ]
     s = sim["search"]
-    notes.append(f"search: {s['candidates']} candidates ({s['feasible']} feasible, {s['rejected']} rejected: "
-                 f"{s['rejected_by']}, {s['pruned']} pruned behind the best) in {s['wall_time_s']:.0f} s")
+    notes.append(
+        f"search: {s['candidates']} candidates ({s['feasible']} feasible, {s['rejected']} rejected: "
+        f"{s['rejected_by']}, {s['pruned']} pruned behind the best) in {s['wall_time_s']:.0f} s"
+    )
     b, w = sim.get("best"), sim.get("where_the_time_goes")
     if b is None:
         notes.append("no feasible candidate: every one broke a limit (see search.rejected_by)")
         return notes
     lim = b["limits"]
-    notes.append(f"best limits: v {lim['v_max_m_per_s']:.4f} m/s, a {lim['a_max_m_per_s2']:.2f} m/s^2 up / "
-                 f"{lim['a_brake_max_m_per_s2']:.2f} braking, j {lim['j_max_m_per_s3']:.0f} m/s^3; "
-                 f"move {b['move_s'] * 1e3:.1f} ms; nearest its margin: {w['nearest_limit']}")
+    notes.append(
+        f"best limits: v {lim['v_max_m_per_s']:.4f} m/s, a {lim['a_max_m_per_s2']:.2f} m/s^2 up / "
+        f"{lim['a_brake_max_m_per_s2']:.2f} braking, j {lim['j_max_m_per_s3']:.0f} m/s^3; "
+        f"move {b['move_s'] * 1e3:.1f} ms; nearest its margin: {w['nearest_limit']}"
+    )
     if not ctx.smoke:
-        stiff = w["stiff_frame"]["settling_10nm_s"]
-        notes.append(
-            f"where the time goes: move {_ms(w['move_s'])} ms (speed limit alone {_ms(w['bound_speed_only_s'])} ms, "
-            f"with the force margin {_ms(w['bound_speed_and_force_s'])} ms) + settling into +-10 nm "
-            f"{_ms(w['settling_10nm_s'])} ms. After a fast stop r - x_f rings at the {w['frame_mode_hz']:.0f} Hz frame "
-            "mode (excited by the motor's reaction) and shows a ~40 Hz transient of the Kalman estimate "
-            "(friction vanishing at the stop is a force its model lacks, read through the decoupling); soft jerk "
-            "avoids both but lengthens the move. With the frame mode moved to "
-            f"{w['stiff_frame']['frame_mode_hz']:.0f} Hz the same move settles into +-10 nm in "
-            f"{'/'.join(_ms(x) for x in stiff)} ms (evaluation seeds, search records). Each 0.01 m/s more of "
-            f"speed margin would buy ~{_ms(w['move_s_per_0p01_m_per_s'])} ms of move.")
+        notes.append(_time_note(w))
         sh = sim["shaping"]
-        notes.append(f"coarse reference shaping with the best limits (tuning seeds): best gain "
-                     f"{_ms(sh['best_gain_s'])} ms over the paper's alpha 0.5 / G_ffc 200 Hz: "
-                     + ("PAYS: consider DesignParams " + str(min(
-                         sh["variants"].items(), key=lambda kv: kv[1]["objective_s"]
-                         if math.isfinite(kv[1]["objective_s"]) else math.inf)[0]) if sh["pays"] else
-                        f"does not pay (< {SHAPING_PAYS_S * 1e3:g} ms); the paper's controller is kept"))
+        notes.append(
+            f"coarse reference shaping with the best limits (tuning seeds): best gain "
+            f"{_ms(sh['best_gain_s'])} ms over the paper's alpha 0.5 / G_ffc 200 Hz: "
+            + (
+                "PAYS: consider DesignParams "
+                + str(
+                    min(
+                        sh["variants"].items(),
+                        key=lambda kv: (
+                            kv[1]["objective_s"] if math.isfinite(kv[1]["objective_s"]) else math.inf
+                        ),
+                    )[0]
+                )
+                if sh["pays"]
+                else f"does not pay (< {SHAPING_PAYS_S * 1e3:g} ms); the paper's controller is kept"
+            )
+        )
     else:
-        notes.append(f"smoke mode: a {len(found.candidates)}-candidate search on {fs.SMOKE_HORIZON} and "
-                     f"{sim['record_s']:g} s evaluation records (the moves do not arrive): not a result")
+        notes.append(
+            f"smoke mode: a {len(found.candidates)}-candidate search on {fs.SMOKE_HORIZON} and "
+            f"{sim['record_s']:g} s evaluation records (the moves do not arrive): not a result"
+        )
     return notes
 
 

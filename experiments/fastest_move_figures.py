@@ -13,7 +13,14 @@ from experiments.common import RunContext
 from experiments.fast_positioning import BANDS_M
 
 COLOURS = {"best": "g", "tr1": "b", "tr2": "r"}
-REJECTED_MARKERS = {"force": "v", "speed": ">", "stroke": "^", "static": "s", "run stopped": "x", "not settled": "d"}
+REJECTED_MARKERS = {
+    "force": "v",
+    "speed": ">",
+    "stroke": "^",
+    "static": "s",
+    "run stopped": "x",
+    "not settled": "d",
+}
 
 
 def fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict) -> None:
@@ -54,22 +61,51 @@ def pareto(ctx: RunContext, found, fronts: dict, best) -> None:
     """Worst-tuning-seed +-10 nm positioning time against peak coarse force and against jerk: every
     candidate (rejected ones by the limit that bound), the Pareto fronts, the best."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), sharey=True)
-    costs = (("max_force_N", "peak coarse force, worst tuning seed (N)", False),
-             (None, "jerk limit (m/s$^3$)", True))
+    costs = (
+        ("max_force_N", "peak coarse force, worst tuning seed (N)", False),
+        (None, "jerk limit (m/s$^3$)", True),
+    )
     for ax, (key, label, logx), front in zip(axes, costs, (fronts[0], fronts[1]), strict=True):
+
         def x(c, key=key):
             return c.worst(key) if key else c.limits.j_max_m_per_s3
 
         feas = [c for c in found.candidates if c.feasible]
-        ax.plot([x(c) for c in feas], [c.worst("positioning_10nm_s") * 1e3 for c in feas], "o", color="0.5",
-                ms=3, label="feasible")
+        ax.plot(
+            [x(c) for c in feas],
+            [c.worst("positioning_10nm_s") * 1e3 for c in feas],
+            "o",
+            color="0.4",
+            ms=3,
+            label="feasible",
+        )
+        pruned = [c for c in found.candidates if c.pruned]
+        ax.plot(
+            [x(c) for c in pruned],
+            [c.worst("positioning_10nm_s") * 1e3 for c in pruned],
+            ".",
+            color="0.75",
+            ms=3,
+            label="pruned behind the best (lower bounds)",
+        )
         for why, marker in REJECTED_MARKERS.items():
             rej = [c for c in found.candidates if c.rejected.startswith(why)]
             if rej:
-                ax.plot([x(c) for c in rej], [c.move_s * 1e3 for c in rej], marker, mfc="none", color="m", ms=4,
-                        label=f"rejected: {why} (move time)")
-        ax.plot([x(c) for c in front], [c.worst("positioning_10nm_s") * 1e3 for c in front], "b.-",
-                label="Pareto front")
+                ax.plot(
+                    [x(c) for c in rej],
+                    [c.move_s * 1e3 for c in rej],
+                    marker,
+                    mfc="none",
+                    color="m",
+                    ms=4,
+                    label=f"rejected: {why} (move time)",
+                )
+        ax.plot(
+            [x(c) for c in front],
+            [c.worst("positioning_10nm_s") * 1e3 for c in front],
+            "b.-",
+            label="Pareto front",
+        )
         if best is not None:
             ax.plot([x(best)], [best.worst("positioning_10nm_s") * 1e3], "r*", ms=12, label="best")
         if key == "max_force_N":

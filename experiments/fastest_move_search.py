@@ -60,10 +60,11 @@ STROKE_FRACTION = 0.5  # |x_f - x_c| below half the fine stroke (DESIGN section 
 STATIC_PP_M = 5e-9  # static r - x_f within +-2.5 nm (Sec. 5.2), peak to peak
 
 # Search bounds, relative to the rig: speed, accelerations (of the force cap on the coarse mass),
-# jerk (per unit of that acceleration, 1/s: the jerk phase a/j runs 100 ms .. 0.5 ms)
+# jerk (per unit of that acceleration, 1/s)
 V_RANGE = (0.5, 1.0)  # x the speed margin
 A_RANGE = (0.2, 1.0)  # x F_max / m_c
-J_PER_A_RANGE_HZ = (10.0, 2000.0)
+J_PER_A_RANGE_HZ = (10.0, 1000.0)  # a jerk phase of 100 ms .. 1 ms (the 240 Hz frame mode: ~4 ms)
+KINEMATIC = ("speed", "force", "stroke")  # the limits a faster move runs into (static: the noise floor)
 PARAMETERS = ("v_max_m_per_s", "a_max_m_per_s2", "a_brake_max_m_per_s2", "log10_j_max_m_per_s3")
 
 
@@ -79,19 +80,31 @@ class Margins:
 
     @classmethod
     def from_rig(cls, rig: RigParams) -> Margins:
-        return cls(speed_m_per_s=SPEED_FRACTION * rig.sensor.v_max_m_per_s,
-                   force_N=FORCE_FRACTION * rig.coarse.F_max_N, rel_m=STROKE_FRACTION * rig.fine.stroke_m,
-                   static_pp_m=STATIC_PP_M, resolution_m=rig.sensor.resolution_m)
+        return cls(
+            speed_m_per_s=SPEED_FRACTION * rig.sensor.v_max_m_per_s,
+            force_N=FORCE_FRACTION * rig.coarse.F_max_N,
+            rel_m=STROKE_FRACTION * rig.fine.stroke_m,
+            static_pp_m=STATIC_PP_M,
+            resolution_m=rig.sensor.resolution_m,
+        )
+
+    def static_ratio(self, pp_m: float) -> float:
+        """Static pp / its bound, both in whole interferometer counts (a pp of 4 counts reads
+        5.000000001 nm or 4.999999999 nm in floats, depending on the rounding of r - x_f); inf if nan."""
+        if not math.isfinite(pp_m):
+            return math.inf
+        return round(pp_m / self.resolution_m) / round(self.static_pp_m / self.resolution_m)
 
     def static_ok(self, pp_m: float) -> bool:
-        """pp within the static bound, counted in interferometer counts (a pp of 4 counts reads
-        5.000000001 nm or 4.999999999 nm in floats, depending on the rounding of r - x_f)."""
-        return math.isfinite(pp_m) and round(pp_m / self.resolution_m) <= round(self.static_pp_m /
-                                                                                  self.resolution_m)
+        return self.static_ratio(pp_m) <= 1.0
 
     def to_dict(self) -> dict[str, float]:
-        return {"speed_m_per_s": self.speed_m_per_s, "force_N": self.force_N, "rel_m": self.rel_m,
-                "static_pp_m": self.static_pp_m}
+        return {
+            "speed_m_per_s": self.speed_m_per_s,
+            "force_N": self.force_N,
+            "rel_m": self.rel_m,
+            "static_pp_m": self.static_pp_m,
+        }
 
 
 @dataclass(frozen=True)
@@ -107,7 +120,7 @@ class Horizon:
         return self.t0_s + move_s + self.rest_from_s + self.rest_s
 
 
-SEARCH_HORIZON = Horizon(t0_s=0.1, rest_from_s=0.1, rest_s=0.2)
+SEARCH_HORIZON = Horizon(t0_s=0.05, rest_from_s=0.1, rest_s=0.15)
 SMOKE_HORIZON = Horizon(t0_s=0.02, rest_from_s=0.03, rest_s=0.03)
 
 
@@ -116,18 +129,23 @@ def evaluation_seeds(seed: int) -> tuple[int, ...]:
     seeds = tuple(range(seed, seed + N_EVALUATION_SEEDS))
     shared = sorted(set(seeds) & set(TUNING_SEEDS))
     if shared:
-        raise ValueError(f"--seed {seed} gives evaluation seeds {seeds[0]}..{seeds[-1]}, which include the "
-                         f"tuning seed(s) {shared}; choose --seed < {min(TUNING_SEEDS) - N_EVALUATION_SEEDS + 1}"
-                         f" or > {max(TUNING_SEEDS)}")
+        raise ValueError(
+            f"--seed {seed} gives evaluation seeds {seeds[0]}..{seeds[-1]}, which include the "
+            f"tuning seed(s) {shared}; choose --seed < {min(TUNING_SEEDS) - N_EVALUATION_SEEDS + 1}"
+            f" or > {max(TUNING_SEEDS)}"
+        )
     return seeds
 
 
-def run_move(rig: RigParams, traj, seed: int, duration_s: float, design: DesignParams | None = None,
-             recorder=None) -> LoopResult:
+def run_move(
+    rig: RigParams, traj, seed: int, duration_s: float, design: DesignParams | None = None, recorder=None
+) -> LoopResult:
     """One closed-loop run of ``traj`` on a fresh seeded plant with the paper's controllers (the
     compiled loop, unless a per-tick recorder forces otherwise)."""
     ctrl = DSAController(make_design(rig=rig, design=design))
-    return run_loop(Plant(rig, seed=seed), ctrl, traj, duration_s, LoopLimits.from_rig(rig), recorder=recorder)
+    return run_loop(
+        Plant(rig, seed=seed), ctrl, traj, duration_s, LoopLimits.from_rig(rig), recorder=recorder
+    )
 
 
 def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> dict:
@@ -151,16 +169,18 @@ def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> d
 
 
 def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
-    """(the violated limit or "", the ratios measured / margin) of one run's figures."""
-    ratios = {"speed": run["max_speed_m_per_s"] / margins.speed_m_per_s,
-              "force": run["max_force_N"] / margins.force_N,
-              "stroke": run["max_abs_rel_m"] / margins.rel_m,
-              "static": run["static_pp_m"] / margins.static_pp_m if math.isfinite(run["static_pp_m"]) else math.inf}
+    """(the violated limits or "", the ratios measured / margin) of one run's figures."""
+    ratios = {
+        "speed": run["max_speed_m_per_s"] / margins.speed_m_per_s,
+        "force": run["max_force_N"] / margins.force_N,
+        "stroke": run["max_abs_rel_m"] / margins.rel_m,
+        "static": margins.static_ratio(run["static_pp_m"]),
+    }
     if run["stop"] != StopReason.COMPLETED.value:
         return f"run stopped: {run['stop']}", ratios
-    for name in ("speed", "force", "stroke"):
-        if not ratios[name] <= 1.0:
-            return name, ratios
+    broken = sorted((k for k in KINEMATIC if not ratios[k] <= 1.0), key=lambda k: -ratios[k])
+    if broken:  # every limit broken, the worst first
+        return " + ".join(broken), ratios
     if not margins.static_ok(run["static_pp_m"]):
         return "static", ratios
     if not math.isfinite(run["positioning_10nm_s"]):
@@ -178,7 +198,7 @@ class Candidate:
     runs: list[dict] = field(default_factory=list)
     rejected: str = ""  # the binding limit and seed of a rejected candidate; "" if feasible
     pruned: str = ""  # why a candidate stopped early behind the best (feasible so far, not complete)
-    nearest: str = ""  # of a feasible one: the limit nearest its margin (highest ratio)
+    nearest: str = ""  # not rejected: the kinematic limit (speed, force, stroke) nearest its margin
     ratios: dict[str, float] = field(default_factory=dict)  # worst over the seeds run
 
     @property
@@ -205,19 +225,42 @@ class Candidate:
         return self.worst("positioning_10nm_s") + TIE_BREAK_30NM * self.worst("positioning_30nm_s")
 
     def to_dict(self) -> dict:
-        keys = ("positioning_10nm_s", "positioning_30nm_s", "settling_10nm_s", "settling_30nm_s",
-                "max_speed_m_per_s", "max_force_N", "max_abs_rel_m", "static_pp_m")
-        d = {"limits": self.limits.to_dict(), "move_s": self.move_s, "status": self.status,
-             "rejected": self.rejected, "pruned": self.pruned, "nearest_limit": self.nearest, "ratios_to_margin": self.ratios,
-             "seeds": self.seeds, "stop": [r["stop"] for r in self.runs]}
+        keys = (
+            "positioning_10nm_s",
+            "positioning_30nm_s",
+            "settling_10nm_s",
+            "settling_30nm_s",
+            "max_speed_m_per_s",
+            "max_force_N",
+            "max_abs_rel_m",
+            "static_pp_m",
+        )
+        d = {
+            "limits": self.limits.to_dict(),
+            "move_s": self.move_s,
+            "status": self.status,
+            "rejected": self.rejected,
+            "pruned": self.pruned,
+            "nearest_limit": self.nearest,
+            "ratios_to_margin": self.ratios,
+            "seeds": self.seeds,
+            "stop": [r["stop"] for r in self.runs],
+        }
         for k in keys:
             d[k] = [r[k] for r in self.runs]
         return d
 
 
-def evaluate_candidate(rig: RigParams, limits: JerkLimits, seeds: Sequence[int], horizon: Horizon,
-                       margins: Margins, design: DesignParams | None = None, beat_s: float = math.inf,
-                       resume: Candidate | None = None) -> Candidate:
+def evaluate_candidate(
+    rig: RigParams,
+    limits: JerkLimits,
+    seeds: Sequence[int],
+    horizon: Horizon,
+    margins: Margins,
+    design: DesignParams | None = None,
+    beat_s: float = math.inf,
+    resume: Candidate | None = None,
+) -> Candidate:
     """Run ``limits`` on each seed in turn and judge it; stop at the first seed that rejects it, or
     whose objective alone reaches ``beat_s`` (the best so far, s: then it is pruned).
     resume: a pruned candidate of the same limits to finish (the seeds it ran are not run again)."""
@@ -241,7 +284,7 @@ def evaluate_candidate(rig: RigParams, limits: JerkLimits, seeds: Sequence[int],
             break
     cand.ratios = worst
     if not cand.rejected:
-        cand.nearest = max(worst, key=worst.get)
+        cand.nearest = max(KINEMATIC, key=worst.get)
     return cand
 
 
@@ -249,13 +292,19 @@ def bounds_for(rig: RigParams, margins: Margins) -> list[tuple[float, float]]:
     """Search bounds of (v, a, a_brake, log10 j), SI, from the rig's limits."""
     a_cap = rig.coarse.F_max_N / rig.coarse.m_c_kg
     a_lo, a_hi = A_RANGE[0] * a_cap, A_RANGE[1] * a_cap
-    return [(V_RANGE[0] * margins.speed_m_per_s, V_RANGE[1] * margins.speed_m_per_s), (a_lo, a_hi), (a_lo, a_hi),
-            (math.log10(J_PER_A_RANGE_HZ[0] * a_lo), math.log10(J_PER_A_RANGE_HZ[1] * a_hi))]
+    return [
+        (V_RANGE[0] * margins.speed_m_per_s, V_RANGE[1] * margins.speed_m_per_s),
+        (a_lo, a_hi),
+        (a_lo, a_hi),
+        (math.log10(J_PER_A_RANGE_HZ[0] * a_lo), math.log10(J_PER_A_RANGE_HZ[1] * a_hi)),
+    ]
 
 
 def limits_of(x: Sequence[float]) -> JerkLimits:
     v, a, a_brake, log_j = (float(xi) for xi in x)
-    return JerkLimits(v_max_m_per_s=v, a_max_m_per_s2=a, a_brake_max_m_per_s2=a_brake, j_max_m_per_s3=10.0**log_j)
+    return JerkLimits(
+        v_max_m_per_s=v, a_max_m_per_s2=a, a_brake_max_m_per_s2=a_brake, j_max_m_per_s3=10.0**log_j
+    )
 
 
 @dataclass(frozen=True)
@@ -267,7 +316,7 @@ class Budget:
     rng_seed: int = 0
 
 
-SEARCH_BUDGET = Budget(popsize=7, maxiter=5)
+SEARCH_BUDGET = Budget(popsize=4, maxiter=10)
 SMOKE_BUDGET = Budget(popsize=1, maxiter=0)
 
 
@@ -283,8 +332,14 @@ class SearchResult:
         return [c for c in self.candidates if c.feasible]
 
 
-def search(rig: RigParams, margins: Margins, horizon: Horizon, budget: Budget,
-           seeds: Sequence[int] = TUNING_SEEDS, progress: Callable[[str], None] | None = None) -> SearchResult:
+def search(
+    rig: RigParams,
+    margins: Margins,
+    horizon: Horizon,
+    budget: Budget,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    progress: Callable[[str], None] | None = None,
+) -> SearchResult:
     """Differential evolution over the limits on the tuning seeds; every candidate kept."""
     bounds = bounds_for(rig, margins)
     cache: dict[tuple[float, ...], Candidate] = {}
@@ -298,8 +353,14 @@ def search(rig: RigParams, margins: Margins, horizon: Horizon, budget: Budget,
         key = tuple(float(xi) for xi in x)
         if key not in cache:
             best = best_so_far()
-            cache[key] = evaluate_candidate(rig, limits_of(key), seeds, horizon, margins,
-                                            beat_s=best.objective_s if best is not None else math.inf)
+            cache[key] = evaluate_candidate(
+                rig,
+                limits_of(key),
+                seeds,
+                horizon,
+                margins,
+                beat_s=best.objective_s if best is not None else math.inf,
+            )
             order.append(cache[key])
         return cache[key]
 
@@ -307,9 +368,18 @@ def search(rig: RigParams, margins: Margins, horizon: Horizon, budget: Budget,
         c = candidate(x)
         r = c.ratios
         # one entry per limit (excess > 0 when violated): scipy compares infeasible candidates by these
-        other = 1.0 if c.rejected and not c.rejected.startswith(("speed", "force", "stroke", "static")) else 0.0
-        return np.array([r["speed"] - 1.0, r["force"] - 1.0, r["stroke"] - 1.0,
-                         min(r["static"], 1e3) - 1.0 if c.rejected.startswith("static") else -1.0, other - 0.5])
+        other = (
+            1.0 if c.rejected and not c.rejected.startswith(("speed", "force", "stroke", "static")) else 0.0
+        )
+        return np.array(
+            [
+                r["speed"] - 1.0,
+                r["force"] - 1.0,
+                r["stroke"] - 1.0,
+                min(r["static"], 1e3) - 1.0 if c.rejected.startswith("static") else -1.0,
+                other - 0.5,
+            ]
+        )
 
     generation = [0]
 
@@ -318,15 +388,28 @@ def search(rig: RigParams, margins: Margins, horizon: Horizon, budget: Budget,
         if progress is not None:
             best = best_so_far()
             n = {s: sum(c.status == s for c in order) for s in ("feasible", "rejected", "pruned")}
-            head = f"generation {generation[0]}: {len(order)} candidates ({n['feasible']} feasible, " \
-                   f"{n['rejected']} rejected, {n['pruned']} pruned)"
-            progress(f"{head}, best: worst-seed +-10 nm positioning {best.worst('positioning_10nm_s') * 1e3:.1f} ms"
-                     if best else f"{head}, none feasible yet")
+            head = (
+                f"generation {generation[0]}: {len(order)} candidates ({n['feasible']} feasible, "
+                f"{n['rejected']} rejected, {n['pruned']} pruned)"
+            )
+            progress(
+                f"{head}, best: worst-seed +-10 nm positioning {best.worst('positioning_10nm_s') * 1e3:.1f}"
+                " ms"
+                if best
+                else f"{head}, none feasible yet"
+            )
 
     res = differential_evolution(
-        lambda x: candidate(x).objective_s, bounds, popsize=budget.popsize, maxiter=budget.maxiter,
-        rng=np.random.default_rng(budget.rng_seed), polish=False, init="latinhypercube",
-        constraints=NonlinearConstraint(violation, -np.inf, 0.0), callback=report)
+        lambda x: candidate(x).objective_s,
+        bounds,
+        popsize=budget.popsize,
+        maxiter=budget.maxiter,
+        rng=np.random.default_rng(budget.rng_seed),
+        polish=False,
+        init="latinhypercube",
+        constraints=NonlinearConstraint(violation, -np.inf, 0.0),
+        callback=report,
+    )
     return SearchResult(candidates=order, best=best_so_far(), message=str(res.message), bounds=bounds)
 
 
@@ -342,9 +425,15 @@ def pareto_front(cands: Sequence[Candidate], cost: Callable[[Candidate], float])
     return front
 
 
-def complete_fronts(result: SearchResult, costs: Sequence[Callable[[Candidate], float]], rig: RigParams,
-                    margins: Margins, horizon: Horizon, seeds: Sequence[int] = TUNING_SEEDS,
-                    progress: Callable[[str], None] | None = None) -> dict[int, list[Candidate]]:
+def complete_fronts(
+    result: SearchResult,
+    costs: Sequence[Callable[[Candidate], float]],
+    rig: RigParams,
+    margins: Margins,
+    horizon: Horizon,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    progress: Callable[[str], None] | None = None,
+) -> dict[int, list[Candidate]]:
     """The Pareto fronts (one per cost) of fully evaluated feasible candidates: pruned candidates on a
     front are finished on the remaining seeds until every front holds complete ones only. Exact:
     finishing only raises a pruned candidate's worst-seed figures, so one that lower bounds show

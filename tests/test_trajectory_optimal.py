@@ -47,8 +47,15 @@ def closed_form_duration(dist, v, a, a_brake, j):
     return dist / v + 0.5 * (t_u + t_b)
 
 
-@pytest.mark.parametrize(("v", "a", "brake", "j"), [(0.38, 24.0, 24.0, 2000.0), (0.38, 24.0, 24.0, 20000.0),
-                                                    (0.3, 12.0, 20.0, 5000.0), (0.2, 5.0, 9.0, 800.0)])
+@pytest.mark.parametrize(
+    ("v", "a", "brake", "j"),
+    [
+        (0.38, 24.0, 24.0, 2000.0),
+        (0.38, 24.0, 24.0, 20000.0),
+        (0.3, 12.0, 20.0, 5000.0),
+        (0.2, 5.0, 9.0, 800.0),
+    ],
+)
 def test_duration_matches_the_closed_form_when_every_limit_is_reached(v, a, brake, j):
     tr = time_optimal(0.0, L, limits(v, a, j, brake=brake))
     assert tr.duration_s == pytest.approx(closed_form_duration(L, v, a, brake, j), abs=1e-12)

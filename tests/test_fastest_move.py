@@ -1,0 +1,271 @@
+"""fastest_move: seeds, the verdict on candidates, the Pareto front, and the smoke run end to end
+(result contract, the move file reproducing the recorded r(t), the move on fast_positioning, also
+through the lab-rig driver against the emulator)."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dsa_mj.loop import StopReason
+from dsa_mj.params import RigParams
+from dsa_mj.record import read_recording
+from dsa_mj.trajectory_optimal import JerkLimits, load_move, time_optimal
+from experiments import fastest_move as fm
+from experiments import fastest_move_search as fs
+from experiments.common import RunOptions, run_experiment
+
+RIG = RigParams.default()
+MARGINS = fs.Margins.from_rig(RIG)
+COUNT = RIG.sensor.resolution_m
+SOFT = JerkLimits(v_max_m_per_s=0.3, a_max_m_per_s2=10.0, j_max_m_per_s3=300.0)
+
+
+def test_evaluation_seeds_never_meet_the_tuning_seeds():
+    assert fs.evaluation_seeds(0) == (0, 1, 2, 3, 4)
+    for seed in range(min(fs.TUNING_SEEDS) - fs.N_EVALUATION_SEEDS + 1, max(fs.TUNING_SEEDS) + 1):
+        with pytest.raises(ValueError, match="tuning seed"):
+            fs.evaluation_seeds(seed)
+    for seed in (min(fs.TUNING_SEEDS) - fs.N_EVALUATION_SEEDS, max(fs.TUNING_SEEDS) + 1):
+        assert not set(fs.evaluation_seeds(seed)) & set(fs.TUNING_SEEDS)
+
+
+def test_the_experiment_refuses_overlapping_seeds(tmp_path):
+    with pytest.raises(SystemExit, match="include the tuning seed"):
+        run_experiment(
+            "fastest_move", RunOptions(seed=999, smoke=True, out=tmp_path, rerun="off", quiet=True)
+        )
+
+
+def test_margins_are_inside_the_rigs_limits():
+    assert MARGINS.speed_m_per_s < RIG.sensor.v_max_m_per_s
+    assert MARGINS.force_N < RIG.coarse.F_max_N
+    assert MARGINS.rel_m < RIG.fine.stroke_m
+
+
+def _run(**kw) -> dict:
+    base = {
+        "positioning_10nm_s": 0.33,
+        "positioning_30nm_s": 0.32,
+        "settling_10nm_s": 0.0,
+        "settling_30nm_s": 0.0,
+        "static_pp_m": 4 * COUNT,
+        "max_speed_m_per_s": 0.3,
+        "max_force_N": 100.0,
+        "max_abs_rel_m": 1e-4,
+        "stop": StopReason.COMPLETED.value,
+    }
+    return {**base, **kw}
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        ({"max_speed_m_per_s": 0.381}, "speed"),
+        ({"max_force_N": 226.0}, "force"),
+        ({"max_abs_rel_m": 0.6e-3}, "stroke"),
+        ({"static_pp_m": 5 * COUNT}, "static"),
+        ({"positioning_10nm_s": math.nan}, "not settled"),
+        ({"max_force_N": 250.0, "max_speed_m_per_s": 0.39}, "force + speed"),
+        (
+            {"stop": StopReason.END_STOP.value, "max_force_N": 300.0},
+            "run stopped: fine actuator at its end stop",
+        ),
+    ],
+)
+def test_judge_names_the_binding_limit(change, why):
+    assert fs.judge(_run(), MARGINS)[0] == ""
+    assert fs.judge(_run(**change), MARGINS)[0].startswith(why)
+
+
+def test_static_precision_is_judged_in_interferometer_counts():
+    # 4 counts of 1.25 nm is 5 nm whichever way r - x_f rounds; 5 counts is not
+    assert MARGINS.static_ok(4 * COUNT * (1 + 1e-9)) and MARGINS.static_ok(4 * COUNT * (1 - 1e-9))
+    assert not MARGINS.static_ok(5 * COUNT) and not MARGINS.static_ok(math.nan)
+
+
+def test_infeasible_candidates_are_rejected_with_their_reason_and_no_objective():
+    # DESIGN section 9's fact: 24 m/s^2 on 8.5 kg saturates the 250 N motor (the margin is 225 N)
+    hard = JerkLimits(v_max_m_per_s=0.37, a_max_m_per_s2=24.0, j_max_m_per_s3=2000.0)
+    c = fs.evaluate_candidate(RIG, hard, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
+    assert c.status == "rejected" and c.rejected == f"force (seed {fs.TUNING_SEEDS[0]})"
+    assert c.seeds == [fs.TUNING_SEEDS[0]]  # the other seeds are not run
+    assert c.ratios["force"] > 1.0 and c.objective_s == math.inf
+    # harder still: the lens hits its end stop, and the run's stop is the reason
+    harder = JerkLimits(v_max_m_per_s=0.38, a_max_m_per_s2=29.0, j_max_m_per_s3=50000.0)
+    c = fs.evaluate_candidate(RIG, harder, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
+    assert c.rejected == f"run stopped: {StopReason.END_STOP.value} (seed {fs.TUNING_SEEDS[0]})"
+    slow_margin = replace(MARGINS, speed_m_per_s=0.25)
+    c = fs.evaluate_candidate(RIG, SOFT, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, slow_margin)
+    assert c.rejected.startswith("speed") and c.objective_s == math.inf
+
+
+def test_a_feasible_candidate_keeps_every_margin_on_every_seed():
+    c = fs.evaluate_candidate(RIG, SOFT, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
+    assert c.status == "feasible" and c.seeds == list(fs.TUNING_SEEDS)
+    assert all(r["stop"] == StopReason.COMPLETED.value for r in c.runs)
+    assert c.worst("max_speed_m_per_s") <= MARGINS.speed_m_per_s and c.worst("max_force_N") <= MARGINS.force_N
+    traj = time_optimal(0.0, 0.1, SOFT)
+    # soft enough to arrive within +-10 nm: positioning = the move
+    assert c.worst("positioning_10nm_s") == pytest.approx(traj.duration_s, abs=1e-12)
+    # pruned once one seed alone cannot beat the best so far; finishing it gives the complete figures
+    p = fs.evaluate_candidate(RIG, SOFT, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS, beat_s=0.1)
+    assert p.status == "pruned" and p.seeds == [fs.TUNING_SEEDS[0]]
+    fs.evaluate_candidate(RIG, SOFT, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS, resume=p)
+    assert p.status == "feasible" and p.runs == c.runs
+
+
+def _cand(p10: float, force: float, status: str = "feasible") -> fs.Candidate:
+    c = fs.Candidate(
+        limits=SOFT,
+        move_s=p10,
+        seeds=[1],
+        runs=[_run(positioning_10nm_s=p10, positioning_30nm_s=p10, max_force_N=force)],
+    )
+    c.rejected = "force (seed 1)" if status == "rejected" else ""
+    c.pruned = "behind" if status == "pruned" else ""
+    return c
+
+
+def test_pareto_front_keeps_the_non_dominated_feasible_candidates():
+    a, b, c, d, e = (
+        _cand(0.40, 50),
+        _cand(0.35, 80),
+        _cand(0.36, 90),
+        _cand(0.33, 120),
+        _cand(0.30, 200, "rejected"),
+    )
+    front = fs.pareto_front([c, e, a, d, b], lambda x: x.worst("max_force_N"))
+    assert front == [a, b, d]  # c is beaten by b on both counts; e broke a limit
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out_dir = tmp_path_factory.mktemp("fastest")
+    out = run_experiment(
+        "fastest_move", RunOptions(seed=0, smoke=True, out=out_dir, rerun="save", quiet=True)
+    )
+    return out, out_dir / "fastest_move"
+
+
+def test_smoke_run_writes_the_contract(smoke):
+    out, folder = smoke
+    assert json.loads((folder / "result.json").read_text()) == out
+    sim = out["sim"]
+    assert sim["evaluation_seeds"] == [0, 1, 2, 3, 4] and sim["tuning_seeds"] == list(fs.TUNING_SEEDS)
+    for name in ("best", "tr1", "tr2"):
+        s = sim[name]
+        assert set(fm.KEYS) | {"stop", "per_seed"} <= set(s)
+        assert s["per_seed"]["seed"] == sim["evaluation_seeds"]
+        assert all(len(s["per_seed"][k]) == 5 for k in fm.KEYS)
+        assert s["max_speed_m_per_s"] == pytest.approx(float(np.median(s["per_seed"]["max_speed_m_per_s"])))
+    assert set(sim["best"]["limits"]) == {
+        "v_max_m_per_s",
+        "a_max_m_per_s2",
+        "a_brake_max_m_per_s2",
+        "j_max_m_per_s3",
+    }
+    record = sim["search"]["record"]
+    assert len(record) == sim["search"]["candidates"] >= 4
+    assert sim["best_tuning"]["status"] == "feasible"  # the chosen candidate ran every tuning seed in margin
+    assert all(r["rejected"] for r in record if r["status"] == "rejected")
+    assert sim["pareto"]["force"] and sim["pareto"]["jerk"]
+    assert {"fig14_fastest_vs_tr1_tr2.png", "pareto.png"} <= {
+        p.name for p in (folder / "figures").glob("*.png")
+    }
+    names = [c["name"] for c in out["checks"]]
+    assert any("every evaluation seed" in n for n in names) and any("static" in n for n in names)
+
+
+def test_the_move_file_reproduces_the_recorded_reference_bit_for_bit(smoke):
+    out, folder = smoke
+    rec = read_recording(folder / "recording.rrd")
+    assert {"best/r", "tr1/r", "tr2/r"} <= set(rec)
+    traj = load_move(folder / fm.MOVE_FILE, t0_s=out["sim"]["t0_s"])
+    assert traj.limits.to_dict() == out["sim"]["best"]["limits"]
+    r, _, _ = traj.evaluate(rec["best/tick"] / RIG.fs_hz)
+    assert np.array_equal(r, rec["best/r"])
+
+
+def test_fast_positioning_runs_the_move_file(smoke, tmp_path):
+    _, folder = smoke
+    out = run_experiment(
+        "fast_positioning",
+        RunOptions(
+            seed=0, smoke=True, out=tmp_path, rerun="off", quiet=True, trajectory=folder / fm.MOVE_FILE
+        ),
+    )
+    s = out["sim"]["move"]
+    assert s["stop"] == StopReason.COMPLETED.value and 0 < s["max_speed_m_per_s"] < MARGINS.speed_m_per_s
+    assert any(c["name"].startswith("move file") for c in out["checks"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text("format = 'nope'\n")
+    with pytest.raises(SystemExit, match=r"--trajectory: .*not a move file"):
+        run_experiment(
+            "fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True, trajectory=bad)
+        )
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
+    _, folder = smoke
+    port = _free_udp_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dsa_mj.cli",
+            "rig",
+            "emulate",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--mode",
+            "lockstep",
+            "--seed",
+            "0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline, line = time.monotonic() + 120.0, ""
+        while "listening" not in line:
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            line = proc.stdout.readline()
+        out = run_experiment(
+            "fast_positioning",
+            RunOptions(
+                seed=0,
+                smoke=True,
+                out=tmp_path,
+                rerun="save",
+                quiet=True,
+                rig=f"127.0.0.1:{port}",
+                arm=True,
+                rig_timeout_s=5.0,
+                trajectory=folder / fm.MOVE_FILE,
+            ),
+        )
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    rec = read_recording(tmp_path / "fast_positioning" / "recording.rrd")
+    assert np.all(rec["move/supervisor_ok"] == 1.0) and np.ptp(rec["move/x_c"]) > 1e-4  # armed: it moved
+    assert np.max(np.abs(rec["move/e"])) < 1e-6
+    assert out["sim"]["move"]["stop"] == StopReason.COMPLETED.value
