@@ -278,29 +278,28 @@ def _where_the_time_goes(
         fs.evaluate_candidate(rig, short.limits, fs.TUNING_SEEDS, horizon, margins, resume=short)
     stiff = replace(rig, frame=replace(rig.frame, k_N_per_m=FRAME_STIFFNESS_FACTOR * rig.frame.k_N_per_m))
     fast = time_optimal(0.0, TRAVEL_DISTANCE_M, short.limits, t0_s=horizon.t0_s)
-    what_if = (
-        []
-        if ctx.smoke
-        else [
-            fs.measure(
-                fs.run_move(stiff, fast, s, horizon.record_s(fast.duration_s)),
-                fast,
-                rig.coarse.K_ac_N_per_V,
-                horizon.rest_from_s,
-            )
-            for s in seeds
-        ]
-    )
-    out["shortest_move"] = {
-        **short.to_dict(),
-        "stiff_frame": {
-            "frame_mode_hz": stiff.frame.mode_hz,
+
+    def settle(params) -> dict:  # the shortest move on the evaluation seeds (search records)
+        runs = (
+            []
+            if ctx.smoke
+            else [
+                fs.measure(
+                    fs.run_move(params, fast, s, horizon.record_s(fast.duration_s)),
+                    fast,
+                    rig.coarse.K_ac_N_per_V,
+                    horizon.rest_from_s,
+                )
+                for s in seeds
+            ]
+        )
+        return {
+            "frame_mode_hz": params.frame.mode_hz,
             "seeds": list(seeds),
-            "settling_10nm_s": [r["settling_10nm_s"] for r in what_if],
-            "settling_30nm_s": [r["settling_30nm_s"] for r in what_if],
-            "stop": [r["stop"] for r in what_if],
-        },
-    }
+            **{k: [r[k] for r in runs] for k in ("settling_10nm_s", "settling_30nm_s", "stop")},
+        }
+
+    out["shortest_move"] = {**short.to_dict(), "this_rig": settle(rig), "stiff_frame": settle(stiff)}
     return out
 
 
@@ -453,20 +452,23 @@ def _time_note(w: dict) -> str:
     def worst(key: str) -> float:
         return max(sm[key]) if complete else math.nan
 
+    here = "/".join(_ms(x) for x in sm["this_rig"]["settling_10nm_s"])
     stiff = "/".join(_ms(x) for x in sm["stiff_frame"]["settling_10nm_s"])
-    return " ".join([
-        f"where the time goes: the best is a move of {_ms(w['move_s'])} ms + {_ms(w['settling_10nm_s'])} ms",
-        f"settling into +-10 nm (median); the limits alone allow {_ms(w['bound_speed_only_s'])} ms (speed",
-        f"margin) or {_ms(w['bound_speed_and_force_s'])} ms (speed and force margins, infinite jerk).",
+    w_ms = {k: _ms(v) for k, v in w.items() if isinstance(v, float)}
+    parts = [
+        f"where the time goes: the best is a move of {w_ms['move_s']} ms + {w_ms['settling_10nm_s']} ms",
+        f"settling into +-10 nm (median); the limits alone allow {w_ms['bound_speed_only_s']} ms (speed",
+        f"margin) or {w_ms['bound_speed_and_force_s']} ms (speed and force margins, infinite jerk).",
         f"Faster moves pay in settling: the shortest feasible one of the search ({_ms(sm['move_s'])} ms,",
         f"j {sm['limits']['j_max_m_per_s3']:.0f} m/s^3, {worst('max_force_N'):.0f} N peak force) needs",
-        f"{_ms(worst('settling_10nm_s'))} ms more into +-10 nm and {_ms(worst('settling_30nm_s'))} ms into",
-        f"+-30 nm (worst tuning seed): r - x_f rings at the {w['frame_mode_hz']:.0f} Hz frame mode that the",
-        "motor's reaction excites, then a slower transient of the coarse loop at the stop. With the frame",
-        f"mode at {sm['stiff_frame']['frame_mode_hz']:.0f} Hz (what-if rig, evaluation seeds) it settles",
-        f"into +-10 nm in {stiff} ms. Each 0.01 m/s of speed margin is worth",
-        f"~{_ms(w['move_s_per_0p01_m_per_s'])} ms of move.",
-    ])
+        f"{_ms(worst('settling_10nm_s'))} ms more into +-10 nm and {_ms(worst('settling_30nm_s'))} ms",
+        f"into +-30 nm (worst tuning seed): r - x_f rings at the {w['frame_mode_hz']:.0f} Hz frame mode",
+        "that the motor's reaction excites, then a slower transient of the coarse loop at the stop. On",
+        f"the evaluation seeds it settles into +-10 nm in {here} ms, with the frame mode moved to",
+        f"{sm['stiff_frame']['frame_mode_hz']:.0f} Hz (what-if rig) in {stiff} ms. Each 0.01 m/s of",
+        f"speed margin is worth ~{w_ms['move_s_per_0p01_m_per_s']} ms of move.",
+    ]
+    return " ".join(parts)
 
 
 def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:

@@ -191,3 +191,16 @@ def test_move_file_problems_are_named(tmp_path):
     bad.write_text("not = [toml")
     with pytest.raises(ValueError, match="not a TOML move file"):
         load_move(bad)
+
+
+def test_readme_move_example_runs(tmp_path, monkeypatch, capsys):
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    (block,) = [b for b in readme.split("```py\n")[1:] if "time_optimal" in b]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block.split("```")[0], "README.md", "exec"), {})
+    # 100 mm at 0.38 m/s with both accelerations and the jerk reached: closed form of the duration
+    want_ms = 1e3 * closed_form_duration(L, 0.38, 20.0, 24.0, 2000.0)
+    assert capsys.readouterr().out.strip() == f"{want_ms:.1f} ms, peak 0.38 m/s, 24.0 m/s^2"
+    assert (tmp_path / "move.toml").is_file()
