@@ -514,7 +514,8 @@ def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:
         )
     else:
         notes.append(
-            f"smoke mode: a {len(found.candidates)}-candidate search on {fs.SMOKE_HORIZON} and "
+            f"smoke mode: a {len(found.candidates)}-candidate search on records of "
+            f"{fs.SMOKE_HORIZON.rest_from_s + fs.SMOKE_HORIZON.rest_s:g} s after arrival and "
             f"{sim['record_s']:g} s evaluation records (the moves do not arrive): not a result"
         )
     return notes
