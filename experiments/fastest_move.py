@@ -127,7 +127,6 @@ def run(ctx: RunContext) -> Result:
     sim["evaluation_seeds"], sim["tuning_seeds"] = list(eval_seeds), list(fs.TUNING_SEEDS)
     sim["t0_s"], sim["record_s"] = t0, record
     sim["margins"] = margins.to_dict()
-    sim["search"] = _search_summary(found, budget, horizon, search_s)
     sim["pareto"] = {
         "force": [_front_point(c) for c in fronts[0]],
         "jerk": [_front_point(c) for c in fronts[1]],
@@ -148,6 +147,7 @@ def run(ctx: RunContext) -> Result:
             f"{MOVE_FILE} [--rig HOST:PORT --arm]",
         )
         sim["move_file"] = path.name
+    sim["search"] = _search_summary(found, budget, horizon, search_s)  # after the what-if finished one
     figures.fig14(ctx, first, trajs)
     figures.pareto(ctx, found, fronts, best)
     lap("figures")
