@@ -63,6 +63,7 @@ class RunOptions:
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
+    trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
 
 
 @dataclass
@@ -98,6 +99,13 @@ class RunContext:
         return self.experiment.description
 
     @property
+    def runs(self) -> tuple[str, ...]:
+        """The runs of this run's recording: the declared ``runs``, then the declared
+        ``trajectory_run`` if a move file is given (``--trajectory``)."""
+        extra = (self.experiment.trajectory_run,) if self.options.trajectory is not None else ()
+        return (*self.experiment.runs, *extra)
+
+    @property
     def seed(self) -> int:
         return self.options.seed
 
@@ -109,7 +117,7 @@ class RunContext:
         """The run's rerun recording (``--rerun off|save|spawn``) as a context manager:
         ``with ctx.recorder() as rec: ...`` leaves FOLDER/recording.rrd even if the run fails.
 
-        It holds the experiment's declared runs (``rec.run(name)``), ticks at the rig's sampling
+        It holds the runs :attr:`runs` (``rec.run(name)``), ticks at the rig's sampling
         rate, and logs the rig's parameters, where the design came from and ``metadata``. Its
         layout is the one the declaration names (``experiment.blueprint``).
         """
@@ -120,7 +128,7 @@ class RunContext:
             info["design_rig"] = self.design_params.to_dict()
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
-                        runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
+                        runs=self.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
                         versions=versions())
 
     def make_design(self) -> Design:
@@ -250,6 +258,9 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     if name not in SUITE:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
     experiment = SUITE[name]
+    if options.trajectory is not None and experiment.trajectory_run is None:
+        takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
+        raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
     module = importlib.import_module(experiment.module)
     if params is None:
         params = RigParams.from_toml(options.config) if options.config else RigParams.default()
@@ -325,12 +336,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
+    p.add_argument("--trajectory", type=Path, default=None, metavar="FILE",
+                   help="also run this move file, e.g. fastest_move's best_move.toml (fast_positioning)")
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
                       rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
-                      design_config=a.design_config)
+                      design_config=a.design_config, trajectory=a.trajectory)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

@@ -9,8 +9,8 @@ An experiment module ``experiments/<name>.py`` declares itself at its top::
 
 and defines ``run(ctx: RunContext) -> Result`` (experiments/common.py). From the declarations come
 the choices of ``dsa-mj run``, what ``dsa-mj reproduce`` runs (once, or once per seed if
-``dynamic``) and the rows of its paper-vs-simulation table (each ``Check`` names its row), and the
-runs and layout of the experiment's recording.
+``dynamic``; never a ``study``) and the rows of its paper-vs-simulation table (each ``Check``
+names its row), and the runs and layout of the experiment's recording.
 
 :data:`SUITE` knows the experiments' names without importing them (an experiment module loads
 MuJoCo, matplotlib and the controllers: seconds), from its list at the bottom of this module (the
@@ -63,6 +63,11 @@ class Experiment:
     blueprint: the name of its recording's layout, a function of dsa_mj/record/blueprints.py
         (e.g. "fig14_16"); None for the generic layout.
     rows: the report rows its checks feed.
+    study: a study beyond the paper's figures (e.g. fastest_move), run with ``dsa-mj run NAME``
+        only: ``dsa-mj reproduce`` neither runs nor reports it, so it is not ``dynamic`` and feeds
+        no report row (its checks are in its result.json only: ``Check(row=None, ...)``).
+    trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory_optimal),
+        after ``runs``; None: the experiment takes no move file.
     """
 
     name: str
@@ -72,6 +77,8 @@ class Experiment:
     dynamic: bool = False
     blueprint: str | None = None
     rows: tuple[Row, ...] = ()
+    study: bool = False
+    trajectory_run: str | None = None
 
     def __post_init__(self) -> None:
         _require_identifier("experiment name", self.name)
@@ -84,6 +91,13 @@ class Experiment:
         ids = [r.id for r in self.rows]
         if len(set(ids)) != len(ids):
             raise ValueError(f"{self.name}: row ids {ids} repeat an id")
+        if self.study and (self.dynamic or self.rows):
+            raise ValueError(f"{self.name}: a study is not reproduced, so it is neither dynamic nor "
+                             "feeds report rows")
+        if self.trajectory_run is not None:
+            _require_identifier(f"{self.name}: trajectory run", self.trajectory_run)
+            if self.trajectory_run in self.runs:
+                raise ValueError(f"{self.name}: trajectory run '{self.trajectory_run}' is one of its runs")
 
     @property
     def module(self) -> str:
@@ -99,8 +113,8 @@ class Experiment:
 class Suite:
     """The registry: the experiments' names in order, and their declarations, loaded on demand.
 
-    names: every experiment module, in the paper's order (Fig. 4 to Fig. 16): the order of
-        ``dsa-mj run``'s choices, of reproduce's runs and of its figure list.
+    names: every experiment module, in the paper's order (Fig. 4 to Fig. 16), then the studies:
+        the order of ``dsa-mj run``'s choices, of reproduce's runs and of its figure list.
     """
 
     def __init__(self, names: tuple[str, ...]):
@@ -156,7 +170,7 @@ class Suite:
         return (self[name] for name in self._names)
 
 
-#: every experiment of the paper, in its figures' order
+#: every experiment of the paper, in its figures' order; then the studies beyond it
 SUITE = Suite((
     "frequency_response",
     "floor_disturbance",
@@ -165,4 +179,5 @@ SUITE = Suite((
     "sliding_mode",
     "control_comparison",
     "fast_positioning",
+    "fastest_move",
 ))

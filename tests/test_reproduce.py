@@ -90,8 +90,21 @@ def test_an_experiment_without_a_declaration_is_reported_as_missing(monkeypatch)
                          "status": problems["fine_loop"], "passed": None}
 
 
+def test_studies_are_not_part_of_the_reproduction():
+    studies = [e.name for e in SUITE if e.study]
+    assert studies  # fastest_move
+    experiments, problems = rp.declarations()
+    assert not problems and not set(studies) & {e.name for e in experiments}
+    assert [e.name for e in experiments] == [n for n in SUITE.names() if n not in studies]
+
+
+def test_reproduce_refuses_a_move_file(tmp_path):
+    with pytest.raises(SystemExit, match="--trajectory FILE"):
+        rp.reproduce(RunOptions(smoke=True, out=tmp_path, quiet=True, trajectory=tmp_path / "m.toml"), [0])
+
+
 def test_plan_runs_dynamic_experiments_per_seed(tmp_path):
-    experiments = [e for e in SUITE if e.name != "fine_loop"]
+    experiments = [e for e in rp.declarations()[0] if e.name != "fine_loop"]
     jobs = rp.plan(RunOptions(seed=0, out=tmp_path, rerun="save"), [0, 3], experiments)
     names = [(j.name, j.seed) for j in jobs]
     assert ("fine_loop", 0) not in names
@@ -136,11 +149,13 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert data["seeds"] == seeds
     # the same rows, with the same content, as the substring rules give from the results on disk
     results = {rp.DESIGN: [rp.observability_checks()]}
-    for e in SUITE:
+    experiments, _ = rp.declarations()
+    for e in experiments:
         folders = [tmp_path] + ([tmp_path / "seeds" / f"seed_{s}" for s in seeds[1:]] if e.dynamic else [])
         results[e.name] = [_legacy_runs(json.loads((f / e.name / "result.json").read_text()), e.name)
                            for f in folders]
-    expected = rp.build_rows(rp.report_rows(list(SUITE)), results, {})
+    expected = rp.build_rows(rp.report_rows(experiments), results, {})
+    assert not any((tmp_path / e.name).exists() for e in SUITE if e.study)  # studies are not run
     assert data["rows"] == expected
     assert all(r["passed"] is not None for r in expected)  # every row found its checks
     report = (tmp_path / "report.md").read_text()
