@@ -1,6 +1,7 @@
 """Metrics of a run and frequency-domain measurement tools, all in SI units.
 
-Time-domain: settling and positioning time (Table 2), peak-to-peak and peak values.
+Time-domain: settling and positioning time (Table 2), peak-to-peak and peak values, and
+:func:`within` for holding a quantised measurement to a band (see :data:`BAND_REL_TOL`).
 Spectra: one-sided Welch PSD (units^2/Hz), band power, fraction of power below a frequency (Fig. 5,
 Fig. 16). Frequency responses: the H1 estimator from input/output records, the indirect estimator
 for closed-loop records, and a leakage-free estimator for periodic excitation; a multisine (the
@@ -61,9 +62,25 @@ def _same_length(**arrays: np.ndarray) -> None:
 # time domain
 # --------------------------------------------------------------------------------------------
 
+#: Relative tolerance of a comparison with a band (|e| <= band, pp <= bound). The measured error
+#: r - x_f is a whole number of interferometer counts (1.25 nm), so it can lie exactly on a band
+#: (8 counts = 10 nm; a pp of 4 counts = 5 nm), but as a difference of two positions near 0.1 m it
+#: carries their rounding, ~1e-17 m (up to ~2e-16 m at 1 m): 0.1 - 79999992 x 1.25e-9 reads
+#: 1.00000000086e-8 m, outside a plain ``<= 10e-9``. 1e-6 of the band (1e-14 m on 10 nm) is far
+#: above that rounding and far below one count (1e-5 of it), so the count decides. (1e-9 of the
+#: band would not do: that 8-count error is 0.86e-9 of it at 0.1 m, 1.6e-8 at 1 m.)
+BAND_REL_TOL = 1e-6
+
+
+def within(value, bound: float):
+    """value <= bound, up to :data:`BAND_REL_TOL` of bound: a quantised value lying on the bound
+    is within it. Works elementwise on arrays; nan is never within."""
+    return value <= bound * (1.0 + BAND_REL_TOL)
+
 
 def settling_time(t, e, band: float, t_arrival: float) -> float:
-    """Time after ``t_arrival`` from which |e| <= band for the rest of the record, s (Table 2).
+    """Time after ``t_arrival`` from which |e| <= band (:func:`within`) for the rest of the record,
+    s (Table 2).
 
     t: sample times, s, strictly increasing, shape (N,).  e: error samples (e.g. r - x_f), m, (N,).
     band: half-width of the error band, m (e.g. 10e-9 for +-10 nm).  t_arrival: the time the
@@ -84,7 +101,7 @@ def settling_time(t, e, band: float, t_arrival: float) -> float:
     if not t[0] <= t_arrival <= t[-1]:
         raise ValueError(f"t_arrival = {t_arrival!r} s is outside the record [{t[0]!r}, {t[-1]!r}] s")
     after = t >= t_arrival
-    outside = ~(np.abs(e) <= band) & after  # nan compares False: outside
+    outside = ~within(np.abs(e), band) & after  # nan compares False: outside
     if not outside.any():
         return 0.0
     last = int(np.flatnonzero(outside)[-1])

@@ -201,7 +201,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
         s, label = sim[name], trajs[name].name
         checks += [
             Check("static_precision", f"{label} static precision r - x_f (pp)", paper.STATIC_PP_M,
-                  s["static_pp_m"], "m", f"<= {paper.STATIC_PP_M:g}", s["static_pp_m"] <= paper.STATIC_PP_M),
+                  s["static_pp_m"], "m", f"<= {paper.STATIC_PP_M:g}",
+                  bool(metrics.within(s["static_pp_m"], paper.STATIC_PP_M))),
             Check("static_precision", f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V",
                   f"<= {flat_V:.3g}", s["u_c_pp_rest_V"] <= flat_V),
             Check("static_precision", f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",

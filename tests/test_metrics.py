@@ -22,6 +22,7 @@ from dsa_mj.metrics import (
     resonance_frequency,
     settling_time,
     sine_sweep,
+    within,
 )
 
 FS = 20_000.0  # Hz, the rig's sample rate (any rate would do for these checks)
@@ -70,6 +71,48 @@ def test_settling_inside_at_arrival_and_never_settling():
     assert math.isnan(positioning_time(t, e, 10e-9, 0.0, 0.025))
     # on a band boundary counts as inside
     assert settling_time(t, np.full(t.size, 10e-9), 10e-9, 0.0) == 0.0
+
+
+COUNT_M = 1.25e-9  # the interferometer's resolution (models/dsa.xml)
+
+
+def _measured_error(r_m: float, counts: np.ndarray) -> np.ndarray:
+    """r - x_f with x_f = r - counts x COUNT_M measured like the plant (whole counts: rint(x/res) res)."""
+    return r_m - np.rint((r_m - counts * COUNT_M) / COUNT_M) * COUNT_M
+
+
+def test_a_quantised_error_exactly_on_the_band_is_inside_it():
+    # fastest_move, evaluation seed 4: one sample of exactly 8 counts (10 nm) after arrival at 100 mm
+    # read 1.0000000009e-8 m and cost 15.8 ms of +-10 nm settling; it is on the band, so inside
+    counts = np.zeros(400)
+    counts[:40] = 30  # in motion, outside
+    counts[100] = 8
+    e = _measured_error(0.1, counts)
+    t = np.arange(counts.size) * TS
+    assert e[100] > 10e-9  # a plain |e| <= 10e-9 would put it outside: the float rounding
+    t_arr = t[40]
+    assert settling_time(t, e, 10e-9, t_arr) == 0.0
+    assert positioning_time(t, e, 10e-9, 0.0, t_arr) == t_arr
+    for n in (-8, 8, 24):  # either sign, other positions along the travel, the +-30 nm band (24 counts)
+        for r in (0.0, 0.05, 0.1, 0.3):
+            c = counts.copy()
+            c[100] = n
+            band = 30e-9 if abs(n) == 24 else 10e-9
+            assert settling_time(t, _measured_error(r, c), band, t_arr) == 0.0, (n, r)
+    counts[100] = 9  # one count more is outside: settled from the next sample
+    assert settling_time(t, _measured_error(0.1, counts), 10e-9, t_arr) == pytest.approx(t[101] - t_arr)
+
+
+def test_within_takes_a_quantised_value_on_the_bound_and_not_one_count_more():
+    x = 0.1 - np.rint((0.1 - np.arange(-2, 3) * COUNT_M) / COUNT_M) * COUNT_M  # 4 counts pp
+    assert peak_to_peak(x) != 5e-9 and within(peak_to_peak(x), 5e-9)  # 5 nm pp (Sec. 5.2), rounded
+    assert not within(5 * COUNT_M, 5e-9) and not within(math.nan, 5e-9)
+    assert within(np.array([9.99e-9, 1e-8, 1.25e-8]), 1e-8).tolist() == [True, True, False]
+    # 8 counts (10 nm) anywhere on a 1 m travel (whole counts): the rounding reaches 1.6e-8 of the band
+    r = np.linspace(0.0, 1.0, 20001)
+    for n in (8, -8):
+        assert within(np.abs(_measured_error(r, n)), 10e-9).all()
+        assert not within(np.abs(_measured_error(r, n + np.sign(n))), 10e-9).any()
 
 
 @pytest.mark.parametrize(

@@ -371,7 +371,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             paper.STATIC_PP_M,
             max(pp) if pp else math.nan,
             "m",
-            f"<= {margins.static_pp_m:g} (in counts of {margins.resolution_m:g} m)",
+            f"<= {margins.static_pp_m:g}",
             bool(pp) and all(margins.static_ok(p) for p in pp),
         ),
         Check(

@@ -75,7 +75,6 @@ class Margins:
     force_N: float
     rel_m: float
     static_pp_m: float
-    resolution_m: float  # the interferometer's count: pp of a quantised record is a whole number of counts
 
     @classmethod
     def from_rig(cls, params: RigParams) -> Margins:
@@ -84,18 +83,16 @@ class Margins:
             force_N=FORCE_FRACTION * params.coarse.F_max_N,
             rel_m=STROKE_FRACTION * params.fine.stroke_m,
             static_pp_m=paper.STATIC_PP_M,  # static r - x_f within +-2.5 nm (Sec. 5.2), peak to peak
-            resolution_m=params.sensor.resolution_m,
         )
 
     def static_ratio(self, pp_m: float) -> float:
-        """Static pp / its bound, both in whole interferometer counts (a pp of 4 counts reads
-        5.000000001 nm or 4.999999999 nm in floats, depending on the rounding of r - x_f); inf if nan."""
-        if not math.isfinite(pp_m):
-            return math.inf
-        return round(pp_m / self.resolution_m) / round(self.static_pp_m / self.resolution_m)
+        """Static pp / its bound; inf if nan."""
+        return pp_m / self.static_pp_m if math.isfinite(pp_m) else math.inf
 
     def static_ok(self, pp_m: float) -> bool:
-        return self.static_ratio(pp_m) <= 1.0
+        """Within the bound (``metrics.within``: a pp of exactly 4 counts is 5 nm, whichever way
+        r - x_f rounds)."""
+        return bool(metrics.within(pp_m, self.static_pp_m))
 
     def to_dict(self) -> dict[str, float]:
         return {
