@@ -2,10 +2,11 @@
 
 The experiments and their rows come from the registry (experiments/registry.py). The static ones
 run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
-run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
-recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
-feed the spread). Jobs run on the sweep's engine (dsa_mj/cluster.py): a local dask cluster of at
-most two worker processes (the machine has two cores).
+run once per seed; a ``study`` (fastest_move) is not part of the reproduction and is not run.
+The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; further seeds go to
+``OUT/seeds/seed_N/NAME/`` without recordings (they only feed the spread). Jobs run on the sweep's
+engine (dsa_mj/cluster.py): a local dask cluster of at most two worker processes (the machine has
+two cores).
 
 ``OUT/report.md`` has one row per declared report row (DESIGN section 6's, in its order; each check
 names the row it feeds): the paper's value, the simulated value
@@ -49,8 +50,9 @@ def _error_text(e: BaseException) -> str:
 
 
 def declarations() -> tuple[list[Experiment], dict[str, str]]:
-    """The registered experiments that can run, and why the others cannot: {name: "missing: ..."
-    or "error: ..."} (a module not written yet, or one that fails to import)."""
+    """The registered experiments that reproduce runs (every one but the studies), and why the
+    others cannot run: {name: "missing: ..." or "error: ..."} (a module not written yet, or one
+    that fails to import)."""
     found: list[Experiment] = []
     problems: dict[str, str] = {}
     for name in SUITE.names():
@@ -58,9 +60,12 @@ def declarations() -> tuple[list[Experiment], dict[str, str]]:
             problems[name] = f"missing: experiments/{name}.py is not written yet"
             continue
         try:
-            found.append(SUITE[name])
+            declared = SUITE[name]
         except Exception as e:  # reported like a failed experiment; the others go on
             problems[name] = f"error: {_error_text(e)}"
+            continue
+        if not declared.study:
+            found.append(declared)
     return found, problems
 
 
@@ -279,7 +284,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
     lines.append("")
     lines += _table2(results.get("fast_positioning", []))
     lines += ["## Figures", ""]
-    for name in SUITE.names():
+    for name in (n for n in SUITE.names() if n in results):
         for png in sorted((out / name / "figures").glob("*.png")):
             lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
     lines.append("")
@@ -295,6 +300,9 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     options: the common run options (out, rerun, seed of the static experiments, ...).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
     """
+    if options.trajectory is not None:
+        raise SystemExit("reproduce runs the paper's trajectories; run a move file with "
+                         "`dsa-mj run fast_positioning --trajectory FILE`")
     seeds = list(dict.fromkeys(seeds if seeds else [options.seed]))
     t0 = time.perf_counter()
     out = Path(options.out)
