@@ -23,8 +23,9 @@ from dsa_mj.control.smc import SlidingModeController
 
 
 @pytest.fixture(scope="module")
-def d() -> D.Design:
-    return D.make_design()
+def d(design) -> D.Design:
+    """The nominal design (tests/conftest.py), under this file's short name."""
+    return design
 
 
 @pytest.fixture(scope="module")

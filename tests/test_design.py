@@ -19,13 +19,15 @@ TWO_PI = 2 * math.pi
 
 
 @pytest.fixture(scope="module")
-def rig() -> RigParams:
-    return RigParams.default()
+def rig(params) -> RigParams:
+    """The nominal rig's parameters (tests/conftest.py)."""
+    return params
 
 
 @pytest.fixture(scope="module")
-def d() -> D.Design:
-    return D.make_design()
+def d(design) -> D.Design:
+    """The nominal design (tests/conftest.py)."""
+    return design
 
 
 def _polyval_tf(num, den, s):

@@ -1,0 +1,38 @@
+"""Fixtures shared by the test files: the nominal rig's parameters, its controller design and loop
+limits (built once per session; all three are immutable), and a free UDP port on the loopback."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from dsa_mj.design import Design, make_design
+from dsa_mj.loop import LoopLimits
+from dsa_mj.params import RigParams
+
+
+@pytest.fixture(scope="session")
+def params() -> RigParams:
+    """The nominal rig (models/dsa.xml)."""
+    return RigParams.default()
+
+
+@pytest.fixture(scope="session")
+def design(params) -> Design:
+    """The paper's controller design (Sec. 4) for the nominal rig."""
+    return make_design(params=params)
+
+
+@pytest.fixture(scope="session")
+def limits(params) -> LoopLimits:
+    """The loop's stop limits for the nominal rig."""
+    return LoopLimits.from_rig(params)
+
+
+@pytest.fixture
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to (the OS's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
