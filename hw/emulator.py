@@ -18,7 +18,8 @@ silences the link or raises an amplifier fault, at given ticks.
 The rig served is the MuJoCo plant (:class:`dsa_mj.plant.Plant`, the default) or any Rig, e.g.
 :class:`dsa_mj.linear_rig.LinearRig`, the light two-mass model used for protocol tests and timing
 runs. Command line: ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the same options
-(:mod:`hw.emulator_options`) and serve through :func:`serve_from_args`.
+(:mod:`hw.emulator_options`) and serve through :func:`serve_from_args`; ``--config FILE`` serves the
+rig a configuration describes (a rig the host does not know, for calibration tests).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import socket
 import sys
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 from time import perf_counter, perf_counter_ns
 
 import numpy as np
@@ -498,18 +500,26 @@ class Emulator:
 # --------------------------------------------------------------------------------------------
 def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str = "lockstep", seed: int = 0,
                   *, plant: str = "mujoco", duration_s: float | None = None, deadline_s: float | None = None,
-                  miss_limit: int = DEFAULT_MISS_LIMIT, stats_json: bool = False) -> int:
+                  miss_limit: int = DEFAULT_MISS_LIMIT, stats_json: bool = False,
+                  config: str | Path | None = None) -> int:
     """Serve the simulated rig until interrupted (SIGINT/SIGTERM) or ``duration_s``; exit code.
 
-    ``plant``: 'mujoco' (dsa_mj.plant.Plant, default) or 'linear' (:class:`LinearRig`). Prints the
+    ``plant``: 'mujoco' (dsa_mj.plant.Plant, default) or 'linear' (:class:`LinearRig`), built from
+    ``config`` (a TOML file read by ``RigParams.from_toml``; default models/dsa.xml). Prints the
     bound address on the first line of stdout; with ``stats_json`` a JSON summary at the end.
     """
     try:
         if plant not in PLANT_CHOICES:
             raise ValueError(f"unknown plant {plant!r}; choose {' or '.join(map(repr, PLANT_CHOICES))}")
-        rig = LinearRig(RigParams.default(), seed) if plant == "linear" else None
+        params = RigParams.from_toml(config) if config is not None else RigParams.default()
+        if plant == "linear":
+            rig = LinearRig(params, seed)
+        else:
+            from dsa_mj.plant import Plant  # the only place hw/ touches MuJoCo
+
+            rig = Plant(params, seed=seed)
         em = Emulator(rig, host, port, mode, seed=seed, deadline_s=deadline_s, miss_limit=miss_limit)
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
         print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()
@@ -517,7 +527,8 @@ def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     h, p = em.address
-    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant, fs = {em.fs:g} Hz, "
+    source = f" from {config}" if config is not None else ""
+    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
           f"listening on {h}:{p}", flush=True)
     try:
         em.serve(stop, duration_s)
@@ -542,7 +553,7 @@ def serve_from_args(args: argparse.Namespace) -> int:
     return serve_forever(args.host, args.port, args.mode, args.seed, plant=args.plant,
                          duration_s=args.duration,
                          deadline_s=None if args.deadline_us is None else args.deadline_us * 1e-6,
-                         miss_limit=args.miss_limit, stats_json=args.stats_json)
+                         miss_limit=args.miss_limit, stats_json=args.stats_json, config=args.config)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,7 @@ imports nothing heavy (building the ``dsa-mj`` parser must stay fast).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from hw.protocol import DEFAULT_MISS_LIMIT
 
@@ -33,6 +34,9 @@ def add_emulator_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
     parser.add_argument("--plant", choices=PLANT_CHOICES, default="mujoco",
                         help="rig served: the MuJoCo plant or the light linear two-mass model")
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
+                        help="serve the rig this TOML configuration describes (read like dsa-mj run's "
+                             "--config; default: models/dsa.xml): a rig the host does not know")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     parser.add_argument("--deadline-us", type=float, default=None,
                         help=f"command deadline after y[n], us (default {DEADLINE_FRACTION:g} Ts)")

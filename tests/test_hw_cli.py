@@ -12,9 +12,11 @@ import pytest
 import hw.emulator
 from dsa_mj import cli
 
-# every option with a value that is not its default
+# every option with a value that is not its default (the config file, relative: run where it is)
+CONFIG_NAME = "served.toml"
 ARGV = ["--host", "127.0.0.1", "--port", "0", "--mode", "wallclock", "--seed", "3", "--plant", "linear",
-        "--duration", "0.25", "--deadline-us", "20", "--miss-limit", "7", "--stats-json"]
+        "--config", CONFIG_NAME, "--duration", "0.25", "--deadline-us", "20", "--miss-limit", "7",
+        "--stats-json"]
 
 
 def _flags(help_text: str) -> set[str]:
@@ -45,12 +47,13 @@ def test_both_entry_points_parse_the_same_options(monkeypatch):
     assert ours["deadline_us"] == 20.0 and ours["miss_limit"] == 7 and ours["stats_json"] is True
 
 
-def test_rig_emulate_serves_with_every_option_and_reports_them():
+def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
+    (tmp_path / CONFIG_NAME).write_text("[fine]\nk_N_per_m = 47.0\n")
     out = subprocess.run([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", *ARGV],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     first, last = out.stdout.strip().splitlines()
-    assert re.fullmatch(r"dsa-mj rig emulator: wallclock mode, linear plant, fs = \S+ Hz, "
+    assert re.fullmatch(r"dsa-mj rig emulator: wallclock mode, linear plant from served\.toml, fs = \S+ Hz, "
                         r"listening on 127\.0\.0\.1:\d+", first), first
     stats = json.loads(last)
     assert stats["sessions"] == 0 and stats["ticks"] == 0  # nobody connected within --duration
@@ -58,8 +61,22 @@ def test_rig_emulate_serves_with_every_option_and_reports_them():
 
 @pytest.mark.parametrize("bad, match", [(["--miss-limit", "0"], "miss_limit"),
                                         (["--deadline-us", "80"], "deadline_s"),
-                                        (["--host", "0.0.0.0"], "wildcard")])
+                                        (["--host", "0.0.0.0"], "wildcard"),
+                                        (["--config", "no-such-rig.toml"], "not found")])
 def test_bad_options_fail_in_one_line(bad, match, capsys):
     assert hw.emulator.main(["--plant", "linear", "--port", "0", *bad]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err and err.startswith("dsa-mj rig emulate:")
+
+
+def test_the_emulator_serves_the_configured_rig(tmp_path, monkeypatch):
+    """--config FILE: the served rig has FILE's parameters (the MuJoCo plant and the linear one)."""
+    (tmp_path / "rig.toml").write_text("[fine]\nk_N_per_m = 47.5\n[coarse]\nK_ac_N_per_V = 44.0\n")
+    served = []
+    monkeypatch.setattr(hw.emulator.Emulator, "serve", lambda self, stop, duration: served.append(self.rig))
+    monkeypatch.setattr(hw.emulator.signal, "signal", lambda *args: None)  # keep pytest's handlers
+    config = str(tmp_path / "rig.toml")
+    for plant in ("linear", "mujoco"):
+        assert hw.emulator.main(["--plant", plant, "--port", "0", "--config", config]) == 0
+    for rig in served:
+        assert rig.params.fine.k_N_per_m == 47.5 and rig.params.coarse.K_ac_N_per_V == 44.0
