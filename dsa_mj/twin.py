@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -109,7 +109,8 @@ def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, a
 
 def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: int, *, ideal: bool = False,
                 design_params: RigParams | None = None) -> dict[str, np.ndarray]:
-    """The move on the twin (compiled loop): measured e = r - x_f, x_f, and x_f - x_c (m per tick).
+    """The move on the twin (compiled loop): measured e = r - x_f, x_f, x_f - x_c, the reference r and
+    x_c (m per tick), the commands u_f, u_c (V).
 
     ideal: no quantisation, sensor noise or floor (for the probe runs). design_params: the RigParams
     the controller is designed from (default ``params``)."""
@@ -121,7 +122,8 @@ def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: in
     res = run_loop(plant, DSAController(design), traj, duration_s, LoopLimits.from_rig(params))
     if not res.completed:
         raise SequenceStopped(f"twin {traj.name}: {res.reason.value}: {res.message}")
-    return {"e": res["e"], "x_f": res["x_f_meas"], "rel": res["rel"], "u_f": res["u_f"], "u_c": res["u_c"]}
+    return {"e": res["e"], "x_f": res["x_f_meas"], "rel": res["rel"], "u_f": res["u_f"], "u_c": res["u_c"],
+            "r": res["r"], "x_c": res["x_c"]}
 
 
 def _welch(x: np.ndarray, y: np.ndarray | None, fs: float) -> tuple[np.ndarray, np.ndarray]:
@@ -233,10 +235,26 @@ def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.nd
                        in_band_rms_m=rms((fe >= band_hz[0]) & (fe <= band_hz[1])), band_hz=band_hz)
 
 
+#: the per-tick signals :attr:`TwinCheck.signals` keeps of each run (a subset of dsa_mj.loop.SIGNALS)
+RUN_SIGNALS = ("r", "x_f_meas", "x_c", "e", "rel", "u_f", "u_c")
+
+
+def _run_signals(r: np.ndarray, x_f: np.ndarray, x_c: np.ndarray, u_f: np.ndarray,
+                 u_c: np.ndarray) -> dict[str, np.ndarray]:
+    """:data:`RUN_SIGNALS` of one run from its measured positions (m) and commands (V), per tick."""
+    n = min(r.size, x_f.size, x_c.size, u_f.size, u_c.size)
+    r, x_f, x_c = r[:n], x_f[:n], x_c[:n]
+    return {"r": r, "x_f_meas": x_f, "x_c": x_c, "e": r - x_f, "rel": x_f - x_c, "u_f": u_f[:n],
+            "u_c": u_c[:n]}
+
+
 @dataclass(frozen=True)
 class TwinCheck:
     """One trajectory on the rig and on the twin: summaries, the unexplained part, its replay file
-    and what the replay leaves (``replay_rms_m``: rms of e_rig - e_twin with the force replayed)."""
+    and what the replay leaves (``replay_rms_m``: rms of e_rig - e_twin with the force replayed).
+
+    signals: each run's measured signals per tick (:data:`RUN_SIGNALS`), by run: "rig", "twin" and,
+    with the replay, "replay" (for a recording of the runs side by side)."""
 
     name: str
     rig: MoveSummary
@@ -245,6 +263,7 @@ class TwinCheck:
     file: Path | None
     replay: MoveSummary | None
     replay_rms_m: float
+    signals: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def table_rows(self) -> list[tuple[str, float, float, float]]:
         """(quantity, rig, twin, twin with the replay) in SI units."""
@@ -275,6 +294,8 @@ def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_
     if out_dir is not None:
         path = save_lens_force(Path(out_dir) / f"unexplained_{name}.npz", un.force_N, fs,
                                f"unexplained lens force of {traj.name} (twin check, band {band_hz} Hz)")
+    signals = {"rig": _run_signals(rec["r"], rec["x_f"], rec["x_c"], rec["u_f"], rec["u_c"]),
+               "twin": _run_signals(tw["r"], tw["x_f"], tw["x_c"], tw["u_f"], tw["u_c"])}
     rep_summary, rep_rms = None, math.nan
     if replay:
         with tempfile.TemporaryDirectory() as tmp:
@@ -284,6 +305,8 @@ def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_
         n = min(e_rig.size, replayed["e"].size)
         rep_summary = summarise(replayed["e"], replayed["rel"], traj, fs)
         rep_rms = float(np.std(e_rig[:n] - replayed["e"][:n]))
+        signals["replay"] = _run_signals(replayed["r"], replayed["x_f"], replayed["x_c"], replayed["u_f"],
+                                         replayed["u_c"])
     return TwinCheck(name=name, rig=summarise(e_rig, rel_rig, traj, fs),
                      twin=summarise(tw["e"], tw["rel"], traj, fs), unexplained=un, file=path,
-                     replay=rep_summary, replay_rms_m=rep_rms)
+                     replay=rep_summary, replay_rms_m=rep_rms, signals=signals)

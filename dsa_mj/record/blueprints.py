@@ -2,8 +2,9 @@
 
 Each figure is a public function returning the viewer tabs of its figure:
 :func:`fig4`, :func:`fig5`, :func:`fig6`, :func:`fig7_8`, :func:`fig10_11` lay out one run
-(a :class:`Panels`), :func:`fig13` and :func:`fig14_16` several runs side by side (a list of
-:class:`Panels`). :func:`blueprint` builds the whole blueprint from a layout NAME
+(a :class:`Panels`), :func:`fig13`, :func:`fig14_16` and :func:`twin_check` (the calibration's rig
+vs twin runs, not a paper figure) several runs side by side (a list of :class:`Panels`).
+:func:`blueprint` builds the whole blueprint from a layout NAME
 (:data:`LAYOUTS`; None or "generic": every signal, series, events and run info) and the run
 prefixes. The experiments declare which layout and runs they use; this module knows no
 experiment by name, except the deprecated :data:`LEGACY_EXPERIMENT_LAYOUTS` table behind
@@ -25,7 +26,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dsa_mj.record.channels import CHANNELS, Layout, normalise_prefix, run_label
+from dsa_mj.record.channels import CHANNELS, RUN_LABELS, Layout, normalise_prefix, run_label
 
 # Magnified y ranges of the paper's panels, m (view settings only, the user can zoom out):
 # Fig. 14(e)(f) show the approach to Table 2's +-30 / +-10 nm bands, (g)(h) the +-2.5 nm pp static
@@ -124,6 +125,33 @@ def fig14_16(panels: list[Panels]) -> list[Any]:
     return [rrb.Horizontal(*cols14, name="Fig. 14"), rrb.Horizontal(*cols15, name="Fig. 15"), psd]
 
 
+def _overlay(group: list[Panels], entity: str, name: str, zoom: float | None = None) -> rrb.TimeSeriesView:
+    """One time-series view of ``entity`` of every run in ``group``; ``zoom``: y range +-zoom."""
+    axis = rrb.ScalarAxis(range=(-zoom, zoom)) if zoom else None
+    return rrb.TimeSeriesView(origin="/", contents=[f"{p.p}/{entity}" for p in group], name=name, axis_y=axis)
+
+
+def twin_check(panels: list[Panels]) -> list[Any]:
+    """The twin check (``dsa-mj calibrate``): each validation move on the lab rig and on its
+    calibrated twin, runs named MOVE_SIDE (e.g. tr1_rig, tr1_twin, tr1_replay). One tab per move:
+    r - x_f (whole and magnified) and x_f - x_c of its runs overlaid, then u_c of each run."""
+    moves: dict[str, list[Panels]] = {}
+    for p in panels:
+        run = p.p.strip("/")
+        moves.setdefault(run.rpartition("_")[0] or run, []).append(p)
+    tabs = []
+    for move, group in moves.items():
+        label = RUN_LABELS.get(move, move) or "run"
+        sides = ", ".join(p.p.strip("/").rpartition("_")[2] or "run" for p in group)
+        inputs = [p.ts("signals/inputs", "coarse input u_c [V]", show=("u_c",)) for p in group]
+        tabs.append(rrb.Vertical(
+            _overlay(group, "signals/error", f"{label} r - x_f [m] ({sides})"),
+            _overlay(group, "signals/error", f"{label} r - x_f, magnified [m] ({sides})", ERROR_ZOOM_M),
+            _overlay(group, "signals/relative", f"{label} x_f - x_c [m] ({sides})"),
+            rrb.Horizontal(*inputs), name=f"{label}: rig and twin"))
+    return tabs
+
+
 # --------------------------------------------------------------------------------------------
 # One run
 # --------------------------------------------------------------------------------------------
@@ -172,7 +200,8 @@ def fig10_11(p: Panels) -> list[Any]:
 SINGLE_RUN_LAYOUTS: dict[str, Callable[[Panels], list[Any]]] = {
     "fig4": fig4, "fig5": fig5, "fig6": fig6, "fig7_8": fig7_8, "fig10_11": fig10_11}
 #: layouts of several runs side by side, by name
-MULTI_RUN_LAYOUTS: dict[str, Callable[[list[Panels]], list[Any]]] = {"fig13": fig13, "fig14_16": fig14_16}
+MULTI_RUN_LAYOUTS: dict[str, Callable[[list[Panels]], list[Any]]] = {"fig13": fig13, "fig14_16": fig14_16,
+                                                                    "twin_check": twin_check}
 #: every layout name :func:`blueprint` accepts besides None / :data:`GENERIC`
 LAYOUTS = (*SINGLE_RUN_LAYOUTS, *MULTI_RUN_LAYOUTS)
 
