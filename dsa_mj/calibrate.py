@@ -22,11 +22,15 @@ What moves and why:
   M is not determined (its standard error above ``FRAME_MASS_MAX_REL``), the prior's mass is kept
   and only k and c move: frequency and damping are still right, the antiresonance is not.
 * floor.rms_m, mode_hz, zeta: the 0 V records' PSD fit; sensor.noise_std_m: their high band.
-* friction.mean_N, std_N, min_N, max_N: the friction map along the rail (sliding friction). The twin
-  builds its map as a seeded random field with these statistics (dsa_mj/friction.py), not the
-  measured profile. If the four do not make a bounded (Beta) law, min and max are widened a little
-  (say so) or, failing that, the prior's are kept. friction.coulomb_ratio: moved only if the
-  breakaway starts exceed the sliding friction significantly (> 5 % and > 3 standard errors).
+* friction.mean_N, std_N, min_N, max_N: the statistics of the friction map along the rail (sliding
+  friction; standard errors from the map's effective number of independent samples). The measured
+  profile itself goes to friction_map.npz (``Calibration.write``), which the TOML's
+  ``[friction] map_file`` names: the twin rides on it, the end values holding beyond the measured
+  stretch; without the file a twin builds a seeded random field with the statistics
+  (dsa_mj/friction.py). If the four do not make a bounded (Beta) law, min and max are widened a
+  little (say so) or, failing that, the prior's are kept. friction.coulomb_ratio: moved only if the
+  breakaway starts exceed the sliding friction significantly (> 10 % and > 3 standard errors:
+  ``STRIBECK_MIN_EXCESS``).
 
 This module never imports mujoco.
 """
@@ -47,8 +51,11 @@ from dsa_mj.params import RigParams
 
 #: above this relative standard error the frame's modal mass is not trusted (prior kept)
 FRAME_MASS_MAX_REL = 0.2
-#: a breakaway / sliding ratio above 1 + this, and 3 standard errors, moves friction.coulomb_ratio
-STRIBECK_MIN_EXCESS = 0.05
+#: a breakaway / sliding ratio above 1 + this, and 3 standard errors, moves friction.coulomb_ratio.
+#: On a pure-Coulomb rig the starts read the breakaway up to ~6 % above the push test and the sliding
+#: friction (tests/test_identification.py; 1.025-1.054 seen with 4-8 starts): a smaller excess is the
+#: method's own bias, not a Stribeck drop
+STRIBECK_MIN_EXCESS = 0.10
 
 #: why a parameter is never identified here (TOML path -> reason)
 NOT_IDENTIFIED = {
@@ -275,9 +282,23 @@ def _coarse(ident: Identification, put, changes: dict[str, float], cal: Calibrat
     put("frame.c_N_s_per_m", Estimate(c, c * rel_c, "N s/m"))
 
 
+def effective_samples(x: np.ndarray) -> float:
+    """The number of independent samples in the correlated profile x (a map on a uniform grid):
+    its size over the integral correlation length in grid steps, 1 + 2 sum rho_k up to rho's first
+    zero (a 0.1 mm grid over a friction profile correlated over millimetres is not 900 samples)."""
+    x = np.asarray(x, dtype=float) - np.mean(x)
+    n = x.size
+    if n < 3 or not np.any(x):
+        return float(max(1, n))
+    acf = np.correlate(x, x, mode="full")[n - 1:] / (x @ x)
+    first_zero = int(np.argmax(acf <= 0)) if np.any(acf <= 0) else n
+    length = max(1.0, 1.0 + 2.0 * float(np.sum(acf[1:first_zero])))
+    return n / length
+
+
 def _friction(ident: Identification, put, changes: dict[str, float], cal: Calibration) -> None:
     fr = ident.friction
-    n = fr.friction_N.size
+    n = effective_samples(fr.friction_N)
     sem = fr.std_N / math.sqrt(max(1, n))
     stats = {"mean_N": (fr.mean_N, sem), "std_N": (fr.std_N, fr.std_N / math.sqrt(2 * max(1, n - 1))),
              "min_N": (fr.min_N, fr.std_N / 4), "max_N": (fr.max_N, fr.std_N / 4)}

@@ -1,4 +1,4 @@
-"""The ``dsa-mj`` command line: run, reproduce, design, view, export, rig.
+"""The ``dsa-mj`` command line: run, reproduce, design, view, export, calibrate, rig.
 
 Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo; the
 experiments' names come from the registry (experiments/registry.py) without importing them.
@@ -20,6 +20,11 @@ def main(argv: list[str] | None = None) -> int:
         return _main(argv)
     except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
         print(f"dsa-mj: {e}", file=sys.stderr)
+        return 2
+    except SystemExit as e:  # raise SystemExit("why"): a refusal (e.g. --rig without --arm), one line
+        if not isinstance(e.code, str):
+            raise
+        print(f"dsa-mj: {e.code}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -61,6 +66,12 @@ def _main(argv: list[str] | None) -> int:
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
     add_emulator_arguments(em)  # the same options as `python -m hw.emulator`
 
+    cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
+                         "the twin on Tr1 and Tr2")
+    from experiments.calibrate_cmd import add_calibrate_arguments
+
+    add_calibrate_arguments(cal)
+
     a = p.parse_args(argv)
     if a.cmd == "run":
         from experiments.common import run_experiment
@@ -85,6 +96,11 @@ def _main(argv: list[str] | None) -> int:
 
         export(a.run, fmt=a.format, output=a.output)
         return 0
+    if a.cmd == "calibrate":
+        from experiments.calibrate_cmd import options_from_args as calibrate_options
+        from experiments.calibrate_cmd import run_calibration
+
+        return run_calibration(calibrate_options(a))
     if a.cmd == "rig" and a.rig_cmd == "emulate":
         from hw.emulator import serve_from_args
 

@@ -164,13 +164,6 @@ class RunContext:
         finally:
             rig.close()
 
-    def require_simulation(self) -> None:
-        """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
-        the push test, a free carriage), rather than ignore it."""
-        if self.options.rig:
-            raise SystemExit(f"{self.name}: identifies the simulated rig and has no hardware mode; "
-                             "run control_comparison or fast_positioning against a lab rig")
-
     def progress(self, message: str) -> None:
         """One line of progress on stderr (long runs must show they are alive)."""
         if not self.options.quiet:
@@ -182,7 +175,9 @@ class Check:
     """One line of the paper-vs-simulation comparison.
 
     row: the id of the report row it feeds (one of its experiment's declared ``rows``), or None
-    for a check that is in result.json only. The other fields are what result.json holds.
+    for a check that is in result.json only. passed: None for a check not evaluated (on a lab rig,
+    one that needs the simulation's ground truth; ``note`` says why). The other fields are what
+    result.json holds.
     """
 
     row: str | None
@@ -191,7 +186,7 @@ class Check:
     sim: Any
     unit: str
     tolerance: str
-    passed: bool
+    passed: bool | None
     note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
@@ -203,7 +198,7 @@ class Check:
             "sim": self.sim,
             "unit": self.unit,
             "tolerance": self.tolerance,
-            "pass": bool(self.passed),
+            "pass": None if self.passed is None else bool(self.passed),
         }
         if self.note:
             d["note"] = self.note
@@ -301,7 +296,7 @@ def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
     rows = [("check", "paper", "sim", "unit", "tolerance", "pass")]
     for c in checks:
         rows.append((c["name"], _fmt(c["paper"]), _fmt(c["sim"]), c["unit"], c["tolerance"],
-                     "PASS" if c["pass"] else "FAIL"))
+                     "n/e" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [f"== {name} =="]
     for r in rows:

@@ -14,6 +14,10 @@ window one multisine period long, so every line falls on a bin and leakage is ze
 The loop the rig closes is not quite the paper's 1/(1 + C K_af P_f): the decoupling acts on
 Kalman estimates that respond to x_f, a second feedback path (dsa_mj.design.DecouplingDesign).
 The measurement is compared with the paper's bounds and with that implemented loop's model.
+
+On a lab rig (``--rig HOST:PORT --arm``): the design rows are the same (from ``ctx.design_params``:
+``--config``); the measurement is the same injection through the rig interface only
+(:func:`measure_sensitivity_on_rig`), analysed the same way.
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ import scipy.signal as sps
 from dsa_mj import design as D
 from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
+from dsa_mj.identification.fine import measure_sensitivity as injection_on_rig
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
+from experiments.on_rig import find_record, identification_session, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -93,9 +99,35 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
         if not meas.lock_f or plant.fine_at_end_stop:
             raise RuntimeError(f"fine loop injection failed at tick {i}: lock or end stop")
     plant.check_healthy()
+    S, noise = sensitivity_from_injection(d, y, plant.fs)
+    return {"S": S, "noise_S": noise, "amp": amp, "t": np.arange(n) * design.ts, "d": d, "y": y, "u_f": u_f}
+
+
+def measure_sensitivity_on_rig(ctx: RunContext, periods: int) -> dict[str, np.ndarray]:
+    """The same injection on a lab rig through its interface (experiments/on_rig.py): the fine loop
+    of the design (dsa_mj.identification.fine.measure_sensitivity, its lines LINES_HZ, at most
+    LINE_MAX_X_F_M of lens motion and LINE_MAX_U_F_V of u_f each on the design's model), analysed
+    as on the simulated rig."""
+    with identification_session(ctx) as session:
+        ctx.progress(f"multisine injection on the rig: {(periods + 1) * PERIOD_TICKS / session.fs:.2f} s, "
+                     f"{len(LINES_HZ)} lines")
+        injection_on_rig(session, periods=periods, period=PERIOD_TICKS, line_x_m=LINE_MAX_X_F_M,
+                         line_u_V=LINE_MAX_U_F_V, seed=ctx.seed)
+        rec = find_record(session, "fine-loop sensitivity")
+    d = rec["d_f"]
+    y = rec["x_f"] + d
+    S, noise = sensitivity_from_injection(d, y, session.fs)
+    return {"S": S, "noise_S": noise, "t": np.arange(d.size) / session.fs, "d": d, "y": y, "u_f": rec["u_f"],
+            "rig_time_s": session.rig_time_s}
+
+
+def sensitivity_from_injection(d: np.ndarray, y: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """S = P_dy / P_dd at LINES_HZ from the injected d and the y = x_f + d the controller saw (m per
+    tick, the first SETTLE_PERIODS periods skipped), and the noise floor there (|S| a line would show
+    with no excitation: y's power on the bins between the lines)."""
     skip = SETTLE_PERIODS * PERIOD_TICKS
     dd, yy = d[skip:] - d[skip:].mean(), y[skip:] - y[skip:].mean()
-    kw = {"fs": plant.fs, "window": "boxcar", "nperseg": PERIOD_TICKS, "noverlap": 0, "detrend": False}
+    kw = {"fs": fs, "window": "boxcar", "nperseg": PERIOD_TICKS, "noverlap": 0, "detrend": False}
     freq, P_dy = sps.csd(dd, yy, **kw)
     _, P_dd = sps.welch(dd, **kw)
     _, P_yy = sps.welch(yy, **kw)
@@ -106,11 +138,10 @@ def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict
     free[idx] = False
     free[0] = False
     noise = np.sqrt(np.interp(freq[idx], freq[free], P_yy[free]) / P_dd[idx])
-    return {"S": S, "noise_S": noise, "amp": amp, "t": np.arange(n) * design.ts, "d": d, "y": y, "u_f": u_f}
+    return S, noise
 
 
 def run(ctx: RunContext) -> Result:
-    ctx.require_simulation()
     design = ctx.make_design()
     p = design.pid
     sim = {
@@ -147,7 +178,9 @@ def run(ctx: RunContext) -> Result:
         "implemented_sensitivity_db_80hz": dc.sensitivity_db_80hz,
         "implemented_peak_sensitivity_unfiltered_db": dc.peak_sensitivity_unfiltered_db,
     })
-    meas = measure_sensitivity(ctx, design, PERIODS_SMOKE if ctx.smoke else PERIODS)
+    periods = PERIODS_SMOKE if ctx.smoke else PERIODS
+    rig = on_rig(ctx)
+    meas = measure_sensitivity_on_rig(ctx, periods) if rig else measure_sensitivity(ctx, design, periods)
     S_meas = meas["S"]
     S_impl = D.implemented_fine_sensitivity(design.model, design.pid, design.kalman, dc.lpf_hz, design.ts)
     S_design = D.freq_response(S_impl, np.array(LINES_HZ))
@@ -169,6 +202,10 @@ def run(ctx: RunContext) -> Result:
     sim["implemented_sensitivity_db_at_lines"] = (20 * np.log10(np.abs(S_design))).tolist()
     sim["measured_vs_design_max_dev_db"] = worst
     sim["injection_max_abs_u_f_V"] = float(np.max(np.abs(meas["u_f"])))
+    if rig:
+        sim["rig_time_s"] = meas["rig_time_s"]
+        for c in checks[-3:]:
+            c.note = "on a lab rig: the rig's fine loop, measured; the design rows are the design's own"
 
     curves = _curves(design, S_impl)
     _fig7(ctx, curves)
@@ -196,6 +233,10 @@ def run(ctx: RunContext) -> Result:
         f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) the peak would be "
         f"{dc.peak_sensitivity_unfiltered_db:.1f} dB.",
     ]
+    if rig:
+        notes.append(rig_note(ctx, "the fine loop of the design (tamed PID, Kalman filter, decoupling; "
+                                   "coarse actuator off) holding the lens with a multisine added to the x_f "
+                                   "the controller sees, S = P_dy / P_dd"))
     if ctx.smoke:
         notes.append(f"smoke mode: {PERIODS_SMOKE} analysed periods instead of {PERIODS}")
     return Result(sim=sim, checks=checks, notes=notes)
@@ -240,7 +281,8 @@ def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: 
     a.semilogx(c["f"], c["S_db"], "r--", label="simulated (continuous design)")
     a.semilogx(c["f"], c["Sd_db"], "m:", label="sampled-data PID loop")
     a.semilogx(c["f"], c["Si_db"], "g-", lw=0.8, label="implemented loop (PID + Kalman decoupling)")
-    a.semilogx(LINES_HZ, 20 * np.log10(np.abs(S_meas)), "bo-", ms=4, label="measured on the simulated rig")
+    where = "the lab rig" if on_rig(ctx) else "the simulated rig"
+    a.semilogx(LINES_HZ, 20 * np.log10(np.abs(S_meas)), "bo-", ms=4, label=f"measured on {where}")
     a.semilogx(LINES_HZ, 20 * np.log10(noise), "k.", ms=3, label="measurement noise floor")
     for f, bound in paper.SENSITIVITY_DB.items():
         a.plot([c["f"][0], f], [bound, bound], color="0.6", lw=0.8)

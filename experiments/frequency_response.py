@@ -22,6 +22,12 @@ to the mass line 8-60 Hz with m_c known. The ~240 Hz and ~6 kHz modes are locate
 What is taken as known (m_f, m_c, K_ac for the identification loop and its excitation, the coil
 lag) is the model the controllers are designed from (``ctx.design_params``; the rig's own values
 unless ``--design-config`` says otherwise); the rig measured is ``ctx.params``.
+
+**On a lab rig** (``--rig HOST:PORT --arm``, :func:`run_on_rig`): the open-loop fine sweep above is
+impossible there (the lens drifts with the floor on its 42 N/m suspension), so the rig path uses
+the identification moves of dsa_mj.identification through the rig interface only: u_f -> x_f with
+the lens held by the fine loop (10 Hz-2 kHz), u_c -> x_c sliding and at rest, and their fits with
+standard errors; u_c -> x_f and the ~6 kHz mode are not measured there (their entries say so).
 """
 
 from __future__ import annotations
@@ -33,10 +39,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import metrics, paper
+from dsa_mj.identification.coarse import CoarsePlan, identify_coarse
+from dsa_mj.identification.fine import FinePlan, identify_fine
+from dsa_mj.identification.spectra import line_response
 from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.on_rig import find_record, identification_session, not_evaluated, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -113,7 +123,8 @@ def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_
 
 
 def run(ctx: RunContext) -> Result:
-    ctx.require_simulation()
+    if on_rig(ctx):
+        return run_on_rig(ctx)
     known = ctx.design_params  # what the experimenter takes as known
     model = PlantModel.from_rig(known)
     plant = ctx.make_plant()
@@ -149,15 +160,7 @@ def run(ctx: RunContext) -> Result:
     fit = {"k_N_per_m": k, "c_N_s_per_m": c, "K_af_N_per_V": K_af, "K_ac_N_per_V": K_ac}
 
     table1 = paper.TABLE1
-    checks = [
-        Check("frf_fit", f"fit {name}", table1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
-              "5 %", within_rel(fit[name], table1[name], 0.05))
-        for name in table1
-    ]
-    checks.append(Check("frf_fit", "coarse mode in u_c -> x_c", paper.COARSE_MODE_HZ, coarse_mode, "Hz",
-                        "5 %", within_rel(coarse_mode, paper.COARSE_MODE_HZ, 0.05)))
-    checks.append(Check("frf_fit", "fine second mode in u_f -> x_f", paper.FINE_MODE2_HZ, fine_mode2, "Hz",
-                        "10 %", within_rel(fine_mode2, paper.FINE_MODE2_HZ, 0.10)))
+    checks = _checks(fit, coarse_mode, fine_mode2)
     notes = ["The u_c -> x_c response is measured while the carriage slides at 30 mm/s: at rest the "
              "bearings' elastic pre-rolling contact (a ~50 Hz spring-mass) would be measured instead."]
     if smoke:
@@ -179,6 +182,79 @@ def run(ctx: RunContext) -> Result:
     return Result(sim=sim, checks=checks, notes=notes)
 
 
+def _checks(fit: dict[str, float], coarse_mode: float, fine_mode2: float | None) -> list[Check]:
+    table1 = paper.TABLE1
+    checks = [
+        Check("frf_fit", f"fit {name}", table1[name], fit[name], name.split("_", 1)[1].replace("_per_", "/"),
+              "5 %", within_rel(fit[name], table1[name], 0.05))
+        for name in table1
+    ]
+    checks.append(Check("frf_fit", "coarse mode in u_c -> x_c", paper.COARSE_MODE_HZ, coarse_mode, "Hz",
+                        "5 %", within_rel(coarse_mode, paper.COARSE_MODE_HZ, 0.05)))
+    checks.append(Check("frf_fit", "fine second mode in u_f -> x_f", paper.FINE_MODE2_HZ, fine_mode2, "Hz",
+                        "10 %", fine_mode2 is not None and within_rel(fine_mode2, paper.FINE_MODE2_HZ, 0.10)))
+    return checks
+
+
+def run_on_rig(ctx: RunContext) -> Result:
+    """Fig. 4 and Table 1 on a lab rig, through its interface (experiments/on_rig.py): u_f -> x_f (and
+    x_c) with the lens held by the fine loop, u_c -> x_c while sliding and at rest; the fits of
+    dsa_mj.identification (m_f, m_c given), each with its standard error."""
+    known = ctx.design_params
+    model = PlantModel.from_rig(known)
+    smoke = ctx.smoke
+    fine_plan = FinePlan(periods=2) if smoke else FinePlan()
+    coarse_plan = CoarsePlan(periods=2, rest_periods=2) if smoke else CoarsePlan()
+    with identification_session(ctx) as session:
+        fine = identify_fine(session, fine_plan, m_f_kg=model.m_f)
+        coarse = identify_coarse(session, coarse_plan, m_c_kg=model.m_c)
+        hold = find_record(session, "fine FRF")
+    fs, n = session.fs, fine_plan.period
+    lines = np.rint(fine.f_hz * n / fs).astype(int)
+    H_fc, _ = line_response(hold["e_f"], hold["u_f"], hold["x_c"], n, lines)
+    ests = {"k_N_per_m": fine.k, "c_N_s_per_m": fine.c, "K_af_N_per_V": fine.K_af,
+            "K_ac_N_per_V": coarse.K_ac}
+    fit = {name: e.value for name, e in ests.items()}
+    coarse_mode = coarse.mode_hz.value
+    checks = _checks(fit, coarse_mode, None)
+    for c in checks[:-1]:
+        c.note = "on a lab rig: the rig compared with the paper's Table 1 (not the identification's accuracy)"
+    not_evaluated(checks[-1], f"not measured on a lab rig: the closed-loop u_f -> x_f stops at "
+                              f"{fine_plan.band_hz[1]:g} Hz, below the ~6 kHz mode")
+    f_c, H_cc = coarse.sliding.f_hz, coarse.sliding.H
+    _figure(ctx, model, fine.f_hz, fine.H, H_fc, f_c, H_cc, None, fit)
+    with ctx.recorder() as rec:
+        series = [("frf_uf_xf", fine.f_hz, fine.H), ("frf_uf_xc", fine.f_hz, H_fc), ("frf_uc_xc", f_c, H_cc)]
+        if coarse.rest is not None:
+            series.append(("frf_uc_xc_rest", coarse.rest.f_hz, coarse.rest.H))
+        for name, f, H in series:
+            rec.log_series(name, f, np.column_stack((np.abs(H), np.degrees(np.angle(H)))),
+                           ("magnitude", "phase_deg"), x_label="f", x_unit="Hz", y_unit="m/V")
+    sim = {
+        "fit": fit,
+        "fit_std": {name: e.std for name, e in ests.items()},
+        "fit_error_rel": {name: fit[name] / paper.TABLE1[name] - 1 for name in paper.TABLE1},
+        "coarse_mode_hz": coarse_mode,
+        "coarse_mode_zeta": coarse.zeta.value,
+        "frame_modal_mass_kg": coarse.frame_mass.value,
+        "fine_mode2_hz": None,
+        "max_u_f_to_x_c_m_per_V": float(np.max(np.abs(H_fc[fine.f_hz < 2000]))),
+        "fit_chi2_red": {"fine": fine.fit.chi2_red, "coarse": coarse.fit.chi2_red},
+        "rig_delay_s": {"fine": fine.fit.values["delay"], "coarse": coarse.value("delay")},
+        "known": {"m_f_kg": model.m_f, "m_c_kg": model.m_c, "tau_coil_s": known.fine.tau_coil_s},
+        "rig_time_s": session.rig_time_s,
+    }
+    notes = [rig_note(ctx, f"u_f -> x_f, x_c with the lens held by the fine loop and a multisine added to "
+                           f"u_f ({fine_plan.band_hz[0]:g}-{fine_plan.band_hz[1]:g} Hz, H = S_ex / S_eu); "
+                           f"u_c -> x_c with the carriage sliding at {coarse_plan.speed_m_per_s * 1e3:g} "
+                           "mm/s under a PID on x_c, and at rest on its bearings; u_c -> x_f not measured. "
+                           "Fits: k, c, K_af of (2)/(4) with m_f given and the coil lag in the model; "
+                           "K_ac, the frame mode and the bearings' contact jointly, with m_c given")]
+    if smoke:
+        notes.append("smoke mode: fewer periods; numbers are indicative only")
+    return Result(sim=sim, checks=checks, notes=notes)
+
+
 def _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit) -> None:
     s_f = 2j * np.pi * f_fine
     s_c = 2j * np.pi * f_coarse
@@ -195,7 +271,10 @@ def _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit) -> None:
     fig, axes = plt.subplots(2, 4, figsize=(16, 6), sharex="col")
     for col, (title, (f, H, M)) in enumerate(models.items()):
         ax_m, ax_p = axes[0, col], axes[1, col]
-        ax_m.loglog(f, np.abs(H), "b-", label="simulated rig")
+        if H is None:  # on a lab rig, u_c -> x_f is not measured
+            ax_m.set_title(f"{title}: not measured")
+            continue
+        ax_m.loglog(f, np.abs(H), "b-", label="lab rig" if on_rig(ctx) else "simulated rig")
         ax_p.semilogx(f, np.degrees(np.unwrap(np.angle(H))), "b-")
         if M is not None:
             ax_m.loglog(f, np.abs(M), "r--", label="fitted model")

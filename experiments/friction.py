@@ -6,6 +6,11 @@ force ramp on the simulated carriage (dsa_mj.identify.breakaway_force) at the 20
 seeded friction map, on the full rig (floor vibration on). The map's knot values are built to
 have the paper's statistics (dsa_mj/friction.py); what this experiment measures is that the
 simulated bearing breaks away at them: stick, elastic pre-sliding, then slip.
+
+On a lab rig (``--rig HOST:PORT --arm``, :func:`run_on_rig`) there is no force gauge: the friction
+along the rail is read from the motor's own force in slow moves out and back, the breakaway from
+starts (dsa_mj.identification.friction says how this differs from the push test; the two are
+checked against each other on the simulated rig in tests/test_identification.py).
 """
 
 from __future__ import annotations
@@ -17,8 +22,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import paper
+from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, friction_map
+from dsa_mj.identification.session import Envelope
 from dsa_mj.identify import breakaway_force
 from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.on_rig import identification_session, not_evaluated, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -29,9 +37,73 @@ EXPERIMENT = SUITE.add(Experiment(
     rows=(Row("friction_histogram", "friction histogram", "7.7-40.2 N, 19.0, 6.1 N"),),
 ))
 
+#: the stretch of the travel a smoke run maps on a lab rig, m
+SMOKE_TRAVEL_M = (0.03, 0.07)
+
+
+def _stat_checks(stats: dict[str, float], note: str) -> list[Check]:
+    target = paper.FRICTION_STATS
+    return [Check("friction_histogram", f"breakaway {key[:-2]}", target[key], stats[key], "N", "5 %",
+                  within_rel(stats[key], target[key], 0.05), note=note)
+            for key in ("min_N", "max_N", "mean_N", "std_N")]
+
+
+def run_on_rig(ctx: RunContext) -> Result:
+    """Fig. 6 on a lab rig, through its interface (experiments/on_rig.py): no force gauge there, so
+    the friction along the rail comes from the motor's own force in slow constant-velocity moves out
+    and back (dsa_mj.identification.friction: K_ac u_c - m_c x_c'', the direction-independent part
+    removed), and the breakaway from starts at a few positions. K_ac and m_c are the known model's."""
+    known = ctx.design_params
+    K_ac, m_c = known.coarse.K_ac_N_per_V, known.coarse.m_c_kg
+    plan = FrictionPlan(speed_m_per_s=0.05, starts=2) if ctx.smoke else FrictionPlan()
+    envelope = Envelope(travel_m=SMOKE_TRAVEL_M) if ctx.smoke else Envelope()
+    with identification_session(ctx, envelope) as session:
+        fmap = breakaway_starts(session, friction_map(session, K_ac, m_c, plan), plan)
+    stats = {"n": int(fmap.friction_N.size), "min_N": fmap.min_N, "max_N": fmap.max_N, "mean_N": fmap.mean_N,
+             "std_N": fmap.std_N}
+    target = paper.FRICTION_STATS
+    tests = Check("friction_histogram", "tests", target["n"], stats["n"], "-", "equal", False)
+    checks = [not_evaluated(tests, "not evaluated on a lab rig: its friction is mapped along the rail "
+                                   f"({stats['n']} positions {plan.grid_m * 1e3:g} mm apart), not pushed")]
+    checks += _stat_checks(stats, "on a lab rig: the sliding friction along the rail from the motor force "
+                                  "(not the push test's breakaway) compared with Fig. 6")
+    gauge = Check("friction_histogram", "push test reads the mapped breakaway force",
+                  "the force at slip onset", None, "-", "< 5 % at every position", False)
+    checks.append(not_evaluated(gauge))
+    _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
+    with ctx.recorder() as rec:
+        counts, edges = np.histogram(fmap.friction_N, bins=np.arange(5.0, 45.0, 2.5))
+        rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
+                       x_unit="N", y_unit="-")
+        rec.log_series("friction_map", fmap.x_m, np.column_stack((fmap.friction_N, fmap.g_N)),
+                       ("friction", "direction_independent"), x_label="x_c", x_unit="m", y_unit="N")
+    sim = dict(stats)
+    sim.update({
+        "map": {"x_m": fmap.x_m, "friction_N": fmap.friction_N, "g_N": fmap.g_N},
+        "g_rms_N": float(np.sqrt(np.mean(fmap.g_N**2))),
+        "starts": {"x_m": fmap.start_x_m, "breakaway_N": fmap.breakaway_N,
+                   "sliding_there_N": fmap.sliding_at_starts_N},
+        "breakaway_to_sliding": fmap.breakaway_to_sliding,
+        "speed_m_per_s": plan.speed_m_per_s,
+        "known": {"K_ac_N_per_V": K_ac, "m_c_kg": m_c},
+        "rig_time_s": session.rig_time_s,
+    })
+    notes = [rig_note(ctx, f"the carriage driven out and back over {fmap.x_m[0] * 1e3:.0f}-"
+                           f"{fmap.x_m[-1] * 1e3:.0f} mm at {plan.speed_m_per_s * 1e3:g} mm/s by a PID on "
+                           "x_c; friction(x) = half the difference of K_ac u_c - m_c x_c'' out and back "
+                           f"(the sliding, Coulomb, level), and the breakaway at {plan.starts} starts from "
+                           "rest. Unlike the paper's push test (motor off, a force gauge, the static "
+                           "breakaway), this reads the sliding friction through K_ac (a K_ac error scales "
+                           "it): on a rig with a Stribeck drop breakaway_to_sliding exceeds 1")]
+    if ctx.smoke:
+        notes.append(f"smoke mode: {SMOKE_TRAVEL_M[0] * 1e3:g}-{SMOKE_TRAVEL_M[1] * 1e3:g} mm of the travel, "
+                     f"{plan.starts} starts")
+    return Result(sim=sim, checks=checks, notes=notes)
+
 
 def run(ctx: RunContext) -> Result:
-    ctx.require_simulation()
+    if on_rig(ctx):
+        return run_on_rig(ctx)
     plant = ctx.make_plant()
     positions = plant.friction_map.x_knots
     if ctx.smoke:
@@ -57,9 +129,7 @@ def run(ctx: RunContext) -> Result:
                     stats["n"] == target["n"])]
     built_in = ("the map's knot values are the quantiles of a Beta law with the paper's bounds, mean and "
                 "std: this row checks that the push test reads them back, not the statistics themselves")
-    for key in ("min_N", "max_N", "mean_N", "std_N"):
-        checks.append(Check("friction_histogram", f"breakaway {key[:-2]}", target[key], stats[key], "N",
-                            "5 %", within_rel(stats[key], target[key], 0.05), note=built_in))
+    checks += _stat_checks(stats, built_in)
     checks.append(Check("friction_histogram", "push test reads the mapped breakaway force",
                         "the force at slip onset", float(np.max(np.abs(rel_err))), "-",
                         "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05)))
@@ -81,16 +151,16 @@ def run(ctx: RunContext) -> Result:
     return Result(sim=sim, checks=checks, notes=notes)
 
 
-def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray) -> None:
+def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: str = "") -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     a.hist(measured, bins=np.arange(5.0, 45.0, 2.5), color="tab:blue", edgecolor="k")
-    a.set_xlabel("breakaway friction (N)")
+    a.set_xlabel(f"{what or 'breakaway friction'} (N)")
     a.set_ylabel("count")
-    a.set_title(f"Fig. 6: {len(measured)} push tests")
+    a.set_title(f"Fig. 6: {len(measured)} " + ("positions along the rail" if what else "push tests"))
     b.plot(positions * 1e3, measured, "b.-", lw=0.5)
     b.set_xlabel("carriage position x_c (mm)")
-    b.set_ylabel("breakaway friction (N)")
-    b.set_title("friction map along the rail (seeded)")
+    b.set_ylabel(f"{what or 'breakaway friction'} (N)")
+    b.set_title("measured on the lab rig" if what else "friction map along the rail (seeded)")
     for ax in (a, b):
         ax.grid(alpha=0.3)
     fig.tight_layout()

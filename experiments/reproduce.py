@@ -221,7 +221,11 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             continue
         sims, failing = [], []
         n_seeds = len(results[exp])
-        for name, cs in per_check.items():
+        for name, checks in per_check.items():
+            cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
+            if not cs:
+                sims.append(f"{name}: not evaluated")
+                continue
             unit = cs[0]["unit"]
             n_pass = sum(bool(c["pass"]) for c in cs)
             sims.append(f"{name}: {spread([c['sim'] for c in cs])} {unit}"

@@ -1,5 +1,6 @@
 """Hardware mode end to end: an experiment through the UDP driver and the safety supervisor
-against the rig emulator (a separate process serving the MuJoCo plant in lock-step, loopback)."""
+against the rig emulator (a separate process serving the MuJoCo plant in lock-step, loopback).
+The identification experiments and ``dsa-mj calibrate`` on a rig: tests/test_calibrate_cmd.py."""
 
 from __future__ import annotations
 
@@ -62,7 +63,3 @@ def test_nothing_moves_without_arm(tmp_path, emulator):
     assert np.max(np.abs(rec["tr1/u_c"])) > 0.01  # the controller still commands the move ...
     assert np.max(np.abs(rec["tr1/r"] - rec["tr1/x_f_meas"])) > 1e-4  # ... but the rig does not follow
 
-
-def test_identification_experiments_refuse_a_lab_rig(tmp_path):
-    with pytest.raises(SystemExit, match="no hardware mode"):
-        run_experiment("friction", RunOptions(out=tmp_path, quiet=True, rig="127.0.0.1:9", smoke=True))

@@ -9,9 +9,15 @@ evaluation interferometer). The force balance on the carriage, (3) and (7),
 holds at every instant, whatever the controller does; d_c is the friction (it changes sign with
 the direction of motion), g a force that does not (the motor's cogging, a tilt of the rail, a cable).
 So the estimate d = LPF[K_ac u_c - m_c x_c''] (the same zero-phase low-pass on both terms; x_c'' from
-the evaluation interferometer) is mapped onto positions for each direction, and
+the evaluation interferometer) is mapped onto positions for each direction wherever the carriage
+slides at half the cruise speed or more (the tracking loop's transients included: the balance holds
+whatever the controller does), and
 
-    friction(x) = (d_out(x) - d_back(x)) / 2,     g(x) = (d_out(x) + d_back(x)) / 2.
+    friction(x) = (d_out(x) - d_back(x)) / 2,     g(x) = (d_out(x) + d_back(x)) / 2;
+
+at the two ends, where only one direction slid, that one with g held at its nearest value. The
+moves span the travel but a millimetre at each end: the twin's validation moves (Tr1, Tr2) start
+and stop there, and its friction beyond the map is the map's end value.
 
 K_ac comes from the coarse FRF (dsa_mj.identification.coarse), m_c is given.
 
@@ -41,11 +47,15 @@ import numpy as np
 from scipy import signal
 
 from dsa_mj.identification.controllers import CarriageTracker
-from dsa_mj.identification.session import MoveRecord, Session
+from dsa_mj.identification.session import MoveRecord, SequenceStopped, Session
 from dsa_mj.trajectory import linear_acceleration
 
-#: zero-phase low-pass on the force balance along the rail, Hz (its spatial smoothing is v / LPF)
-FORCE_LPF_HZ = 30.0
+#: zero-phase low-pass on the force balance along the rail, Hz: its spatial smoothing is v / LPF,
+#: 0.25 mm at 50 mm/s. The twin's error in motion at 0.33 m/s depends on the friction's detail at that
+#: scale: the simulated rig's map is piecewise linear between knots 0.6 mm apart, and a map smoothed
+#: over 1.7 mm (30 Hz) gave a twin with half the rig's Tr2 error in motion; the quantisation noise of
+#: x_c'' rises as f^2.5 and is still ~0.01 N on m_c x_c'' at 200 Hz
+FORCE_LPF_HZ = 200.0
 #: the same at a start: a static-to-sliding drop lasts ~1 ms (the carriage reaches the Stribeck
 #: speed that fast) and reaches the carriage through its ~350 Hz contact; x_c'' from 1.25 nm counts
 #: low-passed at 1 kHz is still ~0.04 N of noise on m_c x_c''
@@ -55,15 +65,17 @@ START_LPF_HZ = 1000.0
 @dataclass(frozen=True)
 class FrictionPlan:
     """speed_m_per_s: cruise speed of the out-and-back moves; margin_m: kept from the travel's ends;
-    t_acc_s: their acceleration time; bandwidth_hz: the tracking PID's; grid_m: the position grid of
-    the map; starts: breakaway starts (spread over the travel); start_speed_m_per_s, start_move_m: the
-    ramp of each start; slip_m: travel after which a start has broken away."""
+    t_acc_s: their acceleration time; bandwidth_hz: the tracking PID's; lpf_hz: the low-pass on the
+    force balance (FORCE_LPF_HZ); grid_m: the position grid of the map (finer than speed / lpf_hz);
+    starts: breakaway starts (spread over the travel); start_speed_m_per_s, start_move_m: the ramp of
+    each start; slip_m: travel after which a start has broken away."""
 
     speed_m_per_s: float = 0.02
-    margin_m: float = 5e-3
+    margin_m: float = 1e-3
     t_acc_s: float = 0.1
     bandwidth_hz: float = 20.0
-    grid_m: float = 0.5e-3
+    lpf_hz: float = FORCE_LPF_HZ
+    grid_m: float = 0.1e-3
     starts: int = 8
     start_speed_m_per_s: float = 0.005
     start_move_m: float = 1.0e-3
@@ -109,10 +121,22 @@ def force_balance(rec: MoveRecord, K_ac: float, m_c: float, fs: float,
     return signal.filtfilt(b, aa, K_ac * rec["u_c"] - m_c * a)
 
 
-def _cruise(rec: MoveRecord, traj, fs: float, settle_s: float) -> slice:
-    t0 = traj.t0_s + traj.t_acc_s + settle_s
-    t1 = traj.t0_s + traj.duration_s - traj.t_acc_s
-    return slice(round(t0 * fs), min(rec.ticks, round(t1 * fs)))
+def sliding_ticks(rec: MoveRecord, direction: float, speed_m_per_s: float, fs: float,
+                  lpf_hz: float = FORCE_LPF_HZ) -> slice:
+    """The ticks of a move where the carriage slides in ``direction`` (+1, -1) at half the cruise
+    speed or more (x_c' low-passed as the force balance): the longest such run. The force balance
+    holds whatever the tracking loop does, so its transients after the acceleration count; the start
+    (the bearings' elastic pre-rolling, no sliding yet) and the stop do not. Empty if none."""
+    x = rec["x_c"]
+    v = np.gradient(x) * fs
+    b, a = signal.butter(2, lpf_hz, fs=fs)
+    fast = direction * signal.filtfilt(b, a, v) >= 0.5 * speed_m_per_s
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], fast.astype(np.int8), [0]))))
+    if edges.size == 0:
+        return slice(0, 0)
+    starts, ends = edges[0::2], edges[1::2]
+    k = int(np.argmax(ends - starts))
+    return slice(int(starts[k]), int(ends[k]))
 
 
 def _start(session: Session, x0: float, plan: FrictionPlan, K_ac: float, m_c: float,
@@ -143,27 +167,45 @@ def friction_map(session: Session, K_ac_N_per_V: float, m_c_kg: float | None = N
     a, b = lo + plan.margin_m, hi - plan.margin_m
     L = b - a
     t_const = L / plan.speed_m_per_s - plan.t_acc_s
-    settle_s = 3.0 / plan.bandwidth_hz
     maps = []
     for name, start, dist in (("out", a, L), ("back", b, -L)):
         traj = linear_acceleration(dist, plan.t_acc_s, t_const, t0_s=0.05, start_m=start)
         ctrl = CarriageTracker(m_c, prior.coarse.K_ac_N_per_V, fs, plan.bandwidth_hz)
         rec = session.move(f"friction along the rail, {name}", ctrl, traj, traj.t_end_s + 0.05)
-        d = force_balance(rec, K_ac_N_per_V, m_c, fs)
-        sl = _cruise(rec, traj, fs, settle_s)
+        d = force_balance(rec, K_ac_N_per_V, m_c, fs, plan.lpf_hz)
+        sl = sliding_ticks(rec, math.copysign(1.0, dist), plan.speed_m_per_s, fs, plan.lpf_hz)
         x, dd = rec["x_c"][sl], d[sl]
+        if x.size < 2:
+            raise SequenceStopped(f"friction along the rail, {name}: the carriage never slid at "
+                                  f"{0.5 * plan.speed_m_per_s * 1e3:g} mm/s")
         order = np.argsort(x, kind="stable")
         maps.append((x[order], dd[order]))
-    (x_o, d_o), (x_b, d_b) = maps
-    grid = np.arange(max(x_o[0], x_b[0]), min(x_o[-1], x_b[-1]), plan.grid_m)
-    F_o, F_b = np.interp(grid, x_o, d_o), np.interp(grid, x_b, d_b)
-    friction, g = 0.5 * (F_o - F_b), 0.5 * (F_o + F_b)
+    friction, g, grid = _combine(maps, plan.grid_m)
     empty = np.zeros(0)
     return FrictionResult(x_m=grid, friction_N=friction, g_N=g, mean_N=float(friction.mean()),
                           std_N=float(friction.std(ddof=1)), min_N=float(friction.min()),
                           max_N=float(friction.max()), start_x_m=empty, breakaway_N=empty,
                           sliding_at_starts_N=empty, K_ac_N_per_V=K_ac_N_per_V, m_c_kg=m_c,
                           speed_m_per_s=plan.speed_m_per_s)
+
+
+def _combine(maps: list[tuple[np.ndarray, np.ndarray]],
+             grid_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(friction, g, grid) from the out and back force balances (x sorted, N). Where both moves
+    slid, friction = (d_out - d_back) / 2 and g = (d_out + d_back) / 2; where only one did (the
+    ends: each direction starts sliding a little later than the other stops), that one with g held
+    at its nearest value from both."""
+    (x_o, d_o), (x_b, d_b) = maps
+    lo, hi = max(x_o[0], x_b[0]), min(x_o[-1], x_b[-1])
+    grid = np.arange(min(x_o[0], x_b[0]), max(x_o[-1], x_b[-1]), grid_m)
+    both = (grid >= lo) & (grid <= hi)
+    if np.count_nonzero(both) < 2:
+        raise SequenceStopped("friction along the rail: the out and back moves slid over no common stretch")
+    F_o, F_b = np.interp(grid, x_o, d_o), np.interp(grid, x_b, d_b)
+    g = np.interp(grid, grid[both], 0.5 * (F_o + F_b)[both])  # the end values beyond the common stretch
+    friction = np.where(grid < lo, np.where(x_o[0] > x_b[0], g - F_b, F_o - g),
+                        np.where(grid > hi, np.where(x_o[-1] > x_b[-1], F_o - g, g - F_b), 0.5 * (F_o - F_b)))
+    return friction, g, grid
 
 
 def breakaway_starts(session: Session, fmap: FrictionResult,

@@ -39,7 +39,7 @@ from dsa_mj.identification.fine import (
 )
 from dsa_mj.identification.floor import Chain, FloorResult, analyse_floor, record_at_rest
 from dsa_mj.identification.friction import FrictionPlan, FrictionResult, breakaway_starts, friction_map
-from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session
+from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session, save_records
 from dsa_mj.params import RigParams
 
 
@@ -127,18 +127,8 @@ class Identification:
                      k_fr=k_fr, c_fr=c_fr)
 
     def save_records(self, path: str | Path) -> Path:
-        """Every move's raw record in one ``.npz`` (arrays ``<move index>/<signal>``, names in ``moves``)."""
-        arrays: dict[str, np.ndarray] = {
-            "moves": np.array([r.name for r in self.records]),
-            "reasons": np.array([f"{r.reason}: {r.message}" for r in self.records])}
-        for i, r in enumerate(self.records):
-            for k, v in {**r.signals, **r.injected}.items():
-                arrays[f"{i}/{k}"] = v
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        return path
+        """Every move's raw record in one ``.npz`` (:func:`~dsa_mj.identification.session.save_records`)."""
+        return save_records(self.records, path)
 
 
 def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, *,

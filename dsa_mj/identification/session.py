@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -264,3 +265,19 @@ class Session:
         """Leave the rig at 0 V, disarmed, released."""
         self.view.park("identification finished")
         self.view.close()
+
+
+def save_records(records: list[MoveRecord], path: str | Path) -> Path:
+    """Every move's raw record in one ``.npz``: arrays ``<move index>/<signal>`` (m, V per tick: x_f,
+    x_c, u_f, u_c, r and the injected signals), the moves' names in ``moves``, how each ended in
+    ``reasons``. Returns the path."""
+    arrays: dict[str, np.ndarray] = {"moves": np.array([r.name for r in records]),
+                                     "reasons": np.array([f"{r.reason}: {r.message}" for r in records])}
+    for i, r in enumerate(records):
+        for k, v in {**r.signals, **r.injected}.items():
+            arrays[f"{i}/{k}"] = v
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return path

@@ -1,0 +1,309 @@
+"""``dsa-mj calibrate``: identify a rig through its interface, fit its digital twin, check the twin.
+
+    dsa-mj calibrate --rig HOST:PORT --arm [--out DIR] [--plan short|full] [--m-f-kg M] [--seed N]
+    dsa-mj calibrate --config FILE [...]     # no rig: a simulated rig built from FILE (the "unknown rig")
+
+It is a command, not a paper experiment; the arrows point one way: calibrate -> identification ->
+loop. In order, with progress lines on stderr:
+
+1. **Identification** (:func:`dsa_mj.identification.sequence.identify_rig`): the closed-loop fine
+   FRF, the fine loop's sensitivity, the coarse FRF sliding and at rest, both actuators at 0 V, the
+   friction out and back along the rail, breakaway starts. Bounded: the plan's rig time is checked
+   against the envelope before the first move; every move inside the envelope's travel (the paper's
+   0-100 mm), speed (0.06 m/s), force (120 N) and |x_f - x_c| (0.5 mm), guarded while it runs, the
+   rig supervised (hw.safety) and left disarmed at 0 V. Ctrl-C ends it keeping every measurement.
+2. **Fit** (:func:`dsa_mj.calibrate.calibrate`): ``calibrated.toml`` (every line "identified" or
+   "prior: why"; ``--config`` reads it) and ``friction_map.npz`` (the friction measured along the
+   rail, named by the TOML). A sequence that stopped writes ``partial.toml`` instead.
+3. **Twin check** (:func:`dsa_mj.twin.twin_check`): Tr1 and Tr2 on the rig and on the calibrated
+   twin with the same DSA controller designed from the calibrated parameters; one table (printed and
+   in result.json), one recording with the runs side by side (layout "twin_check"), and the part of
+   r - x_f the twin does not reproduce as a lens force ``unexplained_tr1.npz``, ``unexplained_tr2.npz``
+   that a configuration's ``[disturbance]`` table replays.
+
+Everything lands in ``DIR/calibrate/`` (see :data:`FILES`), ``result.json`` last, whatever ended
+the command. Exit codes: 0 done; 1 the rig stopped it (did not answer, did not arm, tripped, hit a
+limit): the reason in one line, every measurement so far kept; 2 the command line is wrong (no
+``--arm`` with ``--rig``, a bad ``--config``/``--prior``, a plan beyond the envelope): one line,
+nothing sent; 130 interrupted (Ctrl-C), everything so far kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: what DIR/calibrate/ holds, by key of result.json's ``files``
+FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
+         "friction_map": "friction_map.npz", "records": "records.npz", "recording": "recording.rrd"}
+#: the twin's own random draws (floor, noise) are not the rig's: its seed is the command's plus this
+TWIN_SEED_OFFSET = 100
+#: the twin check's record per plan: (start of the move t0, record after the move's end), s
+TWIN_HORIZON_S = {"full": (0.5, 1.0), "short": (0.05, 0.25)}
+EXIT_OK, EXIT_STOPPED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+@dataclass
+class CalibrateOptions:
+    """The command's options (SI units)."""
+
+    rig: str | None = None  #: HOST:PORT of a lab rig, or None: a simulated rig from ``config``
+    arm: bool = False
+    config: Path | None = None  #: the simulated rig (no ``rig``); default models/dsa.xml
+    prior: Path | None = None  #: what the host assumes of the rig; default models/dsa.xml
+    out: Path = Path("runs")
+    seed: int = 0
+    m_f_kg: float | None = None
+    m_c_kg: float | None = None
+    plan: str = "full"
+    rig_timeout_s: float = 0.05
+    twin: bool = True
+    rerun: str = "save"
+    quiet: bool = False
+
+
+def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``dsa-mj calibrate``."""
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--rig", default=None, metavar="HOST:PORT", help="calibrate this lab rig (with --arm)")
+    which.add_argument("--config", type=Path, default=None, metavar="FILE",
+                       help="no lab rig: calibrate a simulated rig built from this configuration")
+    p.add_argument("--arm", action="store_true", help="allow the lab rig to move (required with --rig)")
+    p.add_argument("--prior", type=Path, default=None, metavar="FILE",
+                   help="what the host assumes of the rig: limits, masses, start values "
+                        "(default models/dsa.xml)")
+    p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
+                   help="output folder (default runs/): everything goes to DIR/calibrate/")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig and the twin (default 0)")
+    p.add_argument("--m-f-kg", type=float, default=None, metavar="M",
+                   help="the fine moving mass m_f, kg (default the prior's, 0.7 g; the FRF shows only "
+                        "k/m_f, K_af/m_f)")
+    p.add_argument("--m-c-kg", type=float, default=None, metavar="M",
+                   help="the coarse moving mass m_c, kg (default the prior's, 8.5 kg)")
+    p.add_argument("--plan", choices=("short", "full"), default="full",
+                   help="full (default, ~25 s of rig time) or short (~13 s, fewer periods, for tests)")
+    p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
+                   help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
+    p.add_argument("--no-twin", action="store_true", help="skip the Tr1/Tr2 twin check")
+    p.add_argument("--rerun", choices=("off", "save"), default="save", help="the twin check's recording")
+    p.add_argument("--quiet", action="store_true", help="no progress or tables")
+    return p
+
+
+def options_from_args(a: argparse.Namespace) -> CalibrateOptions:
+    return CalibrateOptions(rig=a.rig, arm=a.arm, config=a.config, prior=a.prior, out=a.out, seed=a.seed,
+                            m_f_kg=a.m_f_kg, m_c_kg=a.m_c_kg, plan=a.plan, rig_timeout_s=a.rig_timeout,
+                            twin=not a.no_twin, rerun=a.rerun, quiet=a.quiet)
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise SystemExit(f"--rig must be HOST:PORT, got {address!r}")
+    return host.strip("[]"), int(port)
+
+
+class Target:
+    """The rig calibrated: a fresh connection per use (``make()``), and what it is (``description``).
+
+    A lab rig is ``hw.driver.UdpRig`` behind ``hw.safety.SupervisedRig`` with the prior as the host's
+    assumptions; the simulated one a seeded ``Plant`` of ``--config`` (the host reads only its
+    interface: dsa_mj.identification.session.RigView)."""
+
+    def __init__(self, opts: CalibrateOptions, prior):
+        from dsa_mj.params import RigParams
+
+        self.prior = prior
+        self.opts = opts
+        if opts.rig:
+            self.address = _host_port(opts.rig)
+            self.description = f"lab rig at {opts.rig}"
+            self.params = None
+        else:
+            self.address = None
+            self.params = RigParams.from_toml(opts.config) if opts.config else RigParams.default()
+            self.description = (f"simulated rig from {opts.config}" if opts.config else
+                                "simulated rig (models/dsa.xml)") + f", seed {opts.seed}"
+
+    def make(self):
+        if self.address is None:
+            from dsa_mj.plant import Plant
+
+            return Plant(self.params, seed=self.opts.seed)
+        from hw.driver import UdpRig
+        from hw.safety import SupervisedRig
+
+        return SupervisedRig(UdpRig(*self.address, params=self.prior, allow_arm=True,
+                                    timeout_s=self.opts.rig_timeout_s))
+
+
+@dataclass
+class CalibrationRun:
+    """One command's state, written to result.json whatever ended it."""
+
+    opts: CalibrateOptions
+    folder: Path
+    target: Target
+    t0: float = field(default_factory=time.perf_counter)
+    ident: Any = None
+    cal: Any = None
+    checks: dict[str, Any] = field(default_factory=dict)
+    stopped: str | None = None
+    interrupted: bool = False
+    files: dict[str, str] = field(default_factory=dict)
+
+    def progress(self, message: str) -> None:
+        if not self.opts.quiet:
+            print(f"[calibrate {time.perf_counter() - self.t0:6.1f} s] {message}", file=sys.stderr,
+                  flush=True)
+
+    def say(self, text: str) -> None:
+        if not self.opts.quiet:
+            print(text, flush=True)
+
+
+def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int:
+    """The command (module docstring); returns its exit code. ``target``: the rig (default from opts)."""
+    from dsa_mj.params import RigParams
+
+    if opts.rig and not opts.arm:
+        raise SystemExit(f"calibrate: identifying a lab rig moves it; add --arm to allow that "
+                         f"(nothing was sent to {opts.rig})")
+    prior = RigParams.from_toml(opts.prior) if opts.prior else RigParams.default()
+    target = target or Target(opts, prior)
+    folder = Path(opts.out) / "calibrate"
+    folder.mkdir(parents=True, exist_ok=True)
+    run = CalibrationRun(opts, folder, target)
+    try:
+        _identify(run, prior)
+        if run.stopped is None and opts.twin:
+            _twin(run)
+    except KeyboardInterrupt:
+        run.interrupted, run.stopped = True, run.stopped or "interrupted"
+    finally:
+        _finish(run)
+    if run.interrupted:
+        return EXIT_INTERRUPTED
+    if run.stopped:
+        print(f"dsa-mj calibrate: stopped: {run.stopped} (every measurement so far is in {folder})",
+              file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK
+
+
+def _identify(run: CalibrationRun, prior) -> None:
+    from dsa_mj.calibrate import calibrate
+    from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
+    from dsa_mj.loop import StopReason
+    from experiments.calibrate_report import format_estimates
+
+    opts = run.opts
+    plan = IdentificationPlan.short() if opts.plan == "short" else IdentificationPlan.full()
+    run.progress(f"identifying the {run.target.description} ({opts.plan} plan)")
+    try:
+        ident = identify_rig(run.target.make(), prior, plan, m_f_kg=opts.m_f_kg, m_c_kg=opts.m_c_kg, arm=True,
+                             progress=run.progress)
+    except ValueError as e:  # a plan beyond the envelope: refused before any move
+        raise SystemExit(f"calibrate: {e}") from None
+    run.ident = ident
+    run.files["records"] = ident.save_records(run.folder / FILES["records"]).name
+    run.stopped = ident.stopped
+    run.interrupted = any(r.reason == StopReason.INTERRUPTED.value for r in ident.records) or (
+        ident.stopped == StopReason.INTERRUPTED.value)
+    run.cal = cal = calibrate(ident)
+    header = (f"dsa-mj calibrate: {run.target.description}; {opts.plan} plan; "
+              f"{ident.rig_time_s:.1f} s of rig time in {len(ident.records)} moves")
+    if ident.stopped:
+        note = f"{header}\nPARTIAL: the sequence stopped: {ident.stopped}"
+        run.files["partial"] = cal.write(run.folder, note, FILES["partial"]).name
+    else:
+        run.files["calibrated"] = cal.write(run.folder, header, FILES["calibrated"]).name
+    if cal.friction_map is not None:
+        run.files["friction_map"] = FILES["friction_map"]
+    run.say(format_estimates(cal))
+
+
+def _twin(run: CalibrationRun) -> None:
+    from dsa_mj.identification.session import SequenceStopped
+    from dsa_mj.loop import StopReason
+    from dsa_mj.trajectory import tr1, tr2
+    from dsa_mj.twin import twin_check
+    from experiments.calibrate_report import format_twin_table
+
+    t0, rest = TWIN_HORIZON_S[run.opts.plan]
+    for name, make in (("tr1", tr1), ("tr2", tr2)):
+        traj = make(t0)
+        run.progress(f"twin check {traj.name}: on the rig, then on the twin (measured process sensitivity, "
+                     "replay)")
+        try:
+            run.checks[name] = twin_check(run.target.make(), run.cal.params, traj, traj.t_end_s + rest,
+                                          run.folder, seed=run.opts.seed + TWIN_SEED_OFFSET, arm=True,
+                                          progress=run.progress)
+        except SequenceStopped as e:  # the rig stopped the move, or Ctrl-C ("<move>: interrupted")
+            run.stopped = f"twin check: {e}"
+            run.interrupted = f": {StopReason.INTERRUPTED.value}" in str(e)
+            return
+        run.files[f"unexplained_{name}"] = f"unexplained_{name}.npz"
+    run.say(format_twin_table(run.checks))
+
+
+def _recording(run: CalibrationRun) -> None:
+    """The twin check's runs side by side (MOVE_rig, MOVE_twin, MOVE_replay) in recording.rrd."""
+    import numpy as np
+
+    from dsa_mj.provenance import versions
+    from dsa_mj.record import Recorder
+    from dsa_mj.twin import RUN_SIGNALS
+
+    runs = {f"{move}_{side}": sig for move, chk in run.checks.items() for side, sig in chk.signals.items()}
+    if not runs or run.opts.rerun == "off":
+        return
+    meta = {"rig": run.target.description, "calibrated": run.cal.params.to_dict()}
+    with Recorder(run.folder, "save", experiment="calibrate", paper_figure="-",
+                  description="twin check: Tr1 and Tr2 on the rig and on its calibrated twin", metadata=meta,
+                  channels=RUN_SIGNALS, fs=run.cal.params.fs_hz, seed=run.opts.seed, runs=tuple(runs),
+                  blueprint="twin_check", versions=versions()) as rec:
+        for name, sig in runs.items():
+            rec.run(name).append_block(0, np.column_stack([sig[c] for c in RUN_SIGNALS]))
+    run.files["recording"] = FILES["recording"]
+
+
+def _finish(run: CalibrationRun) -> None:
+    """Write the recording and result.json (last), whatever ended the command."""
+    from dsa_mj.provenance import to_jsonable, versions
+    from experiments import calibrate_report as report
+
+    try:
+        _recording(run)
+    except KeyboardInterrupt:
+        run.interrupted = True
+    ident, cal, opts = run.ident, run.cal, run.opts
+    status = "interrupted" if run.interrupted else "stopped" if run.stopped else "completed"
+    out = {
+        "command": "calibrate",
+        "rig": run.target.description,
+        "prior": str(opts.prior) if opts.prior else "models/dsa.xml",
+        "plan": opts.plan, "seed": opts.seed, "twin_seed": opts.seed + TWIN_SEED_OFFSET,
+        "status": status, "stopped": run.stopped,
+        "versions": versions(),
+        "wall_time_s": time.perf_counter() - run.t0,
+        "rig_time_s": ident.rig_time_s if ident is not None else 0.0,
+        "sim": {
+            "estimates": cal.estimates if cal is not None else {},
+            "kept": cal.kept if cal is not None else {},
+            "notes": cal.notes if cal is not None else [],
+            "identification": report.identification_summary(ident) if ident is not None else None,
+            "twin": {"table": report.twin_rows(run.checks), "agreement": report.twin_agreement(run.checks),
+                     **{m: report.twin_summary(c) for m, c in run.checks.items()}},
+        },
+        "records": {"file": run.files.get("records"),
+                    "moves": report.records_summary(ident) if ident is not None else []},
+        "files": run.files,
+    }
+    (run.folder / FILES["result"]).write_text(json.dumps(to_jsonable(out), indent=2) + "\n")
+    run.say(f"wrote {run.folder / FILES['result']} ({status}; {out['wall_time_s']:.1f} s)")
