@@ -1,26 +1,30 @@
-"""The full identification sequence through the rig emulator in lock-step, the calibration, and the
-twin check on Tr1 and Tr2: wall time (target < 5 minutes) and every estimate's error.
+"""The whole ``dsa-mj calibrate --rig HOST:PORT --arm`` through the rig emulator in lock-step: the
+identification sequence, the fit and the twin check on Tr1 and Tr2. Wall time (target: under 5
+minutes for the full plan on this machine) and every estimate's error against the hidden rig.
 
     python -m benchmarks.bench_calibrate [--seed N] [--plan full|short] [--no-twin] [--out DIR]
 
-The emulated rig differs from the prior (models/dsa.xml) by 10-20 % in every identified parameter
-(the host does not know it); the host talks to it through hw.driver.UdpRig behind the safety
-supervisor, armed, exactly as to a lab rig. The emulator serves the MuJoCo plant in a thread of
-this process (lock-step: every tick waits for its command).
+The emulated rig differs from the prior (models/dsa.xml) by 10-20 % in every identified parameter;
+it is served by ``dsa-mj rig emulate --config OUT/hidden.toml`` in a separate process, and the host
+(``dsa-mj calibrate``, run here in-process and timed) does not know it: it talks to it through
+hw.driver.UdpRig behind the safety supervisor, armed, exactly as to a lab rig.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-from dsa_mj.calibrate import calibrate
-from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
+import numpy as np
+
+from dsa_mj import cli
 from dsa_mj.params import RigParams
-from dsa_mj.trajectory import tr1, tr2
 
 PRIOR = RigParams.default()
 F = PRIOR.friction
@@ -48,71 +52,66 @@ def _truth(path: str) -> float:
     return float(obj) if isinstance(obj, (int, float)) else math.nan
 
 
+def _serve(config: Path, seed: int) -> tuple[subprocess.Popen, str]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--config", str(config),
+                             "--port", str(port), "--seed", str(seed)], stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if "listening" not in line:
+        raise RuntimeError(f"the emulator did not start: {line!r}")
+    return proc, f"127.0.0.1:{port}"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_calibrate")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the emulated rig (the twin's: +100)")
     p.add_argument("--plan", choices=("full", "short"), default="full")
     p.add_argument("--no-twin", action="store_true", help="skip the Tr1/Tr2 twin check")
     p.add_argument("--out", type=Path, default=Path("runs/bench_calibrate"))
     a = p.parse_args(argv)
 
-    from dsa_mj.plant import Plant
-    from hw.driver import UdpRig
-    from hw.emulator import Emulator
-    from hw.safety import SupervisedRig
-
-    plan = IdentificationPlan.full() if a.plan == "full" else IdentificationPlan.short()
-    served = Plant(RIG, seed=a.seed)
-    t0 = time.perf_counter()
-    with Emulator(served) as em:
-        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
-        def progress(m: str) -> None:
-            print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr)
-
-        ident = identify_rig(rig, PRIOR, plan, arm=True, progress=progress)
-        t_ident = time.perf_counter() - t0
-        cal = calibrate(ident)
-        toml = cal.write(a.out, f"benchmarks/bench_calibrate.py: emulated rig, seed {a.seed}, plan {a.plan}")
-        t_cal = time.perf_counter() - t0
-        checks = []
-        if not a.no_twin and ident.completed:
-            from dsa_mj.twin import twin_check
-
-            for make in (tr1, tr2):
-                traj = make(0.5)
-                rig = SupervisedRig(UdpRig(*em.address, params=cal.params, allow_arm=True, timeout_s=5.0))
-                # the twin's own random draws (floor, noise, friction map) are not the rig's
-                checks.append(twin_check(rig, cal.params, traj, traj.t_end_s + 1.0, a.out, seed=a.seed + 100,
-                                         arm=True))
-        t_all = time.perf_counter() - t0
-    print(f"wrote {toml} and the friction map it names")
-    print(f"identification ({a.plan} plan) through the emulator in lock-step: {t_ident:.1f} s wall for "
-          f"{ident.rig_time_s:.1f} s of rig time ({len(ident.records)} moves); stopped: {ident.stopped}")
-    print(f"calibration {t_cal - t_ident:.2f} s; twin check {t_all - t_cal:.1f} s; total {t_all:.1f} s "
-          f"(target < 300 s)")
+    a.out.mkdir(parents=True, exist_ok=True)
+    hidden = a.out / "hidden.toml"
+    hidden.write_text(RIG.to_toml())
+    proc, address = _serve(hidden, a.seed)
+    try:
+        t0 = time.perf_counter()
+        code = cli.main(["calibrate", "--rig", address, "--arm", "--plan", a.plan, "--out", str(a.out),
+                         "--seed", str(a.seed), "--rig-timeout", "5", *(["--no-twin"] if a.no_twin else [])])
+        wall = time.perf_counter() - t0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    folder = a.out / "calibrate"
+    result = json.loads((folder / "result.json").read_text())
+    ident = result["sim"]["identification"]
+    moves = len(result["records"]["moves"])
+    print(f"\ndsa-mj calibrate --plan {a.plan} through the emulator in lock-step: exit {code}, {wall:.1f} s "
+          f"wall (target < 300 s) for {result['rig_time_s']:.1f} s of rig time in {moves} moves; "
+          f"identification {ident['wall_time_s']:.1f} s wall; status {result['status']}")
     print(f"\n{'estimate':34s} {'value':>12s} {'std':>9s} {'truth':>12s} {'error':>8s}")
-    for path, e in cal.estimates.items():
+    for path, e in result["sim"]["estimates"].items():
         t = _truth(path)
         err = e["estimate"] / t - 1 if t and math.isfinite(t) else math.nan
-        print(f"{path:34s} {e['estimate']:12.5g} {e['std']:9.2g} {t:12.5g} {100 * err:+7.2f}%")
-    if ident.friction is not None:
-        truth = [served.friction_map.breakaway_N(x) for x in ident.friction.x_m]
-        print(f"friction map over the measured stretch (truth): mean {sum(truth) / len(truth):.3f} N")
-    for c in checks:
-        print(f"\n{c.name}: rig | twin | twin + replayed unexplained force")
-        for name, r, t, rp in c.table_rows()[:-1]:
-            scale, unit = (1e9, "nm") if name.endswith("_m") else (1e3, "ms")
-            if name == "max_abs_rel_m":
-                scale, unit = 1e6, "um"
-            print(f"  {name:26s} {r * scale:10.2f} {t * scale:10.2f} {rp * scale:10.2f} {unit}")
-        u = c.unexplained
-        print(f"  rms of r - x_f, rig less twin: {u.de_rms_m * 1e9:.2f} nm "
-              f"({u.below_band_rms_m * 1e9:.2f} nm "
-              f"below {u.band_hz[0]:g} Hz, {u.in_band_rms_m * 1e9:.2f} nm in the band); the twin's own "
-              f"seed-to-seed difference: {u.noise_rms_m * 1e9:.2f} nm; rig less twin with the replay: "
-              f"{c.replay_rms_m * 1e9:.2f} nm")
-        print(f"  replay file: {c.file}")
-    return 0
+        std = e["std"] if e["std"] is not None else math.nan
+        print(f"{path:34s} {e['estimate']:12.5g} {std:9.2g} {t:12.5g} {100 * err:+7.2f}%")
+    fr = ident.get("friction")
+    if fr is not None:
+        from dsa_mj.plant import Plant
+
+        served = Plant(RIG, seed=a.seed).friction_map
+        x = np.asarray(fr["map"]["x_m"])
+        truth = np.array([served.breakaway_N(v) for v in x])
+        rms = np.sqrt(np.mean((np.asarray(fr["map"]["friction_N"]) - truth) ** 2))
+        err = 100 * (fr["mean_N"] / truth.mean() - 1)
+        print(f"friction over the mapped {x[0] * 1e3:.1f}-{x[-1] * 1e3:.1f} mm: measured mean "
+              f"{fr['mean_N']:.3f} N, truth {truth.mean():.3f} N ({err:+.2f} %); map rms error {rms:.3f} N")
+    for row in result["sim"]["twin"]["agreement"]:
+        print(f"twin {row['move']} {row['quantity']:24s} rig {row['rig']:.4g} twin {row['twin']:.4g} "
+              f"({100 * row['rel_error']:+.1f} %, target +-{100 * row['tolerance']:g} %)")
+    return code
 
 
 if __name__ == "__main__":

@@ -224,8 +224,8 @@ def test_a_rig_that_does_not_answer_stops_the_calibration_in_one_line(tmp_path, 
     assert "RESET" in err and result["stopped"] in err and result["sim"]["estimates"] == {}
 
 
-@pytest.mark.parametrize("tick, where, why", [(3000, "fine FRF", "amplifier fault"),
-                                              (0, "fine FRF", "")])
+@pytest.mark.parametrize("tick, where, why", [(3000, "fine FRF", "amplifier fault"),  # trips mid-move
+                                              (1, "fine FRF", "")])  # its amplifier faults as it arms
 def test_a_rig_that_trips_or_refuses_to_arm_stops_it_keeping_the_measurements(tmp_path, capsys, tick, where,
                                                                                why):
     from hw.emulator import Emulator
@@ -238,7 +238,7 @@ def test_a_rig_that_trips_or_refuses_to_arm_stops_it_keeping_the_measurements(tm
     assert where in err and why in err
     first = result["records"]["moves"][0]
     assert first["move"].startswith(where) and first["reason"] != "completed"
-    if tick:
+    if tick > 1:
         assert tick - 100 < first["ticks"] < tick + 100
         with np.load(tmp_path / "calibrate" / "records.npz") as z:
             assert np.all(np.isfinite(z["0/x_f"])) and z["0/x_f"].size == first["ticks"]
