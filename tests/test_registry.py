@@ -16,7 +16,7 @@ from dsa_mj import cli
 from experiments.registry import SUITE, Experiment, Row, Suite
 
 #: the modules of experiments/ that are not an experiment
-INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce"}
+INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce", "on_rig", "calibrate_cmd", "calibrate_report"}
 HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
 
 
