@@ -16,7 +16,8 @@ from dsa_mj import cli
 from experiments.registry import SUITE, Experiment, Row, Suite
 
 #: the modules of experiments/ that are not an experiment
-INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce", "on_rig", "calibrate_cmd", "calibrate_report"}
+INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce", "on_rig",  # the run layer
+                  "calibrate_cmd", "calibrate_report"}  # dsa-mj calibrate: a command, not an experiment
 HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
 
 
