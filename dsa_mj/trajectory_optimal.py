@@ -37,7 +37,7 @@ from typing import Any
 
 import ruckig
 
-from dsa_mj.params import dict_to_toml
+from dsa_mj.params import ConfigError, RigParams, dict_to_toml
 from dsa_mj.trajectory import Trajectory
 
 #: the format tag of a move file (first key of the file)
@@ -154,6 +154,18 @@ class JerkLimitedTrajectory(Trajectory):
         return max(abs(a) for a in (*self._a0, *ends))
 
     @property
+    def peak_accelerations_m_per_s2(self) -> tuple[float, float]:
+        """(peak |r''| speeding up, peak |r''| braking), m/s^2: r'' along the move and against it
+        (piecewise linear: at a phase boundary); what ``limits.a_max`` and ``a_brake_max`` bound."""
+        sign = 1.0 if self.distance_m > 0.0 else -1.0
+        ends = (
+            a + t * j
+            for a, t, j in zip(self._a0, self.phase_durations_s, self.phase_jerks_m_per_s3, strict=True)
+        )
+        values = [sign * a for a in (*self._a0, *ends)]
+        return max(0.0, *values), max(0.0, *(-a for a in values))
+
+    @property
     def j_max_m_per_s3(self) -> float:
         """Peak jerk max |r'''| over the phases of non-zero length, m/s^3."""
         return max(
@@ -258,15 +270,16 @@ def save_move(
 
 
 def load_move(path: Path | str, t0_s: float = 0.0, name: str = "") -> JerkLimitedTrajectory:
-    """The move of a move file, starting at t0_s (s). ValueError naming the problem if the file is
-    not a move file, a key is missing or wrong, or the installed ruckig computes another duration."""
+    """The move of a move file, starting at t0_s (s). ConfigError (a ValueError) naming the file
+    and the problem if it is not a move file, a key is missing or wrong, or the installed ruckig
+    computes another duration."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not a TOML move file ({e})") from None
+        raise ConfigError(f"{path}: not a TOML move file ({e})") from None
     if data.get("format") != MOVE_FORMAT:
-        raise ValueError(f"{path}: not a move file (format = {data.get('format')!r}, want {MOVE_FORMAT!r})")
+        raise ConfigError(f"{path}: not a move file (format = {data.get('format')!r}, want {MOVE_FORMAT!r})")
     try:
         move, lim, rk = data["move"], data["limits"], data["ruckig"]
         limits = JerkLimits(
@@ -275,15 +288,56 @@ def load_move(path: Path | str, t0_s: float = 0.0, name: str = "") -> JerkLimite
             j_max_m_per_s3=lim["j_max_m_per_s3"],
             a_brake_max_m_per_s2=lim.get("a_brake_max_m_per_s2"),
         )
-        start, target, duration, made_by = move["start_m"], move["target_m"], rk["duration_s"], rk["version"]
+        start, target, made_by = move["start_m"], move["target_m"], rk["version"]
+        duration = float(rk["duration_s"])
+        traj = time_optimal(start, target, limits, t0_s=t0_s, name=name)
     except KeyError as e:
-        raise ValueError(f"{path}: missing key {e}") from None
+        raise ConfigError(f"{path}: missing key {e}") from None
+    except TypeError as e:  # e.g. `move = 5`: a table that is not a table
+        raise ConfigError(f"{path}: a move file's table or value of the wrong type ({e})") from None
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
-    traj = time_optimal(start, target, limits, t0_s=t0_s, name=name)
-    if not abs(traj.duration_s - float(duration)) <= DURATION_MATCH_S:
-        raise ValueError(
+        raise ConfigError(f"{path}: {e}") from None
+    if not abs(traj.duration_s - duration) <= DURATION_MATCH_S:
+        raise ConfigError(
             f"{path}: ruckig {ruckig_version()} computes a {traj.duration_s!r} s move, the file "
             f"(ruckig {made_by}) says {duration!r} s"
         )
     return traj
+
+
+def check_move_fits_rig(traj: JerkLimitedTrajectory, params: RigParams) -> None:
+    """Refuse (ConfigError, one line: the key, its value, the allowed range) a move the rig cannot
+    drive: a peak speed of the reference at or above the interferometer's lock limit
+    (sensor.v_max_m_per_s), a peak coarse force m_c |r''| + friction.max_N above the motor's cap
+    (coarse.F_max_N; friction counted against the motor while braking too, the safe side), or a
+    start or target off the rail (friction.rail_min_m .. rail_max_m).
+
+    The peaks are those the move reaches (``v_max_m_per_s``, ``peak_accelerations_m_per_s2``): a
+    limit a short or soft move never reaches demands nothing of the rig.
+    """
+    lim, v_lock = traj.limits, params.sensor.v_max_m_per_s
+    if not traj.v_max_m_per_s < v_lock:
+        raise ConfigError(
+            f"limits.v_max_m_per_s = {lim.v_max_m_per_s!r} m/s (the move reaches {traj.v_max_m_per_s:.6g}): "
+            f"allowed < sensor.v_max_m_per_s = {v_lock:g} m/s (the interferometer's lock limit)"
+        )
+    m_c, friction_N, F_max = params.coarse.m_c_kg, params.friction.max_N, params.coarse.F_max_N
+    up, brake = traj.peak_accelerations_m_per_s2
+    for key, limit, reached in (
+        ("a_max_m_per_s2", lim.a_max_m_per_s2, up),
+        ("a_brake_max_m_per_s2", lim.a_brake_max_m_per_s2, brake),
+    ):
+        force = m_c * reached + friction_N
+        if not force <= F_max:
+            raise ConfigError(
+                f"limits.{key} = {limit!r} m/s^2 (the move reaches {reached:.6g}): peak coarse force "
+                f"m_c a + friction.max_N = {force:.6g} N, allowed <= coarse.F_max_N = {F_max:g} N "
+                f"(a <= {(F_max - friction_N) / m_c:.6g} m/s^2)"
+            )
+    lo, hi = params.friction.rail_min_m, params.friction.rail_max_m
+    for key, x in (("start_m", traj.start_m), ("target_m", traj.end_m)):
+        if not lo <= x <= hi:
+            raise ConfigError(
+                f"move.{key} = {x!r} m is off the rail: allowed friction.rail_min_m .. rail_max_m = "
+                f"{lo:g} .. {hi:g} m"
+            )

@@ -28,9 +28,10 @@ from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
+from dsa_mj.params import ConfigError
 from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
-from dsa_mj.trajectory_optimal import load_move
+from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.registry import SUITE, Experiment, Row
 
@@ -136,10 +137,17 @@ def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
     trajs: dict[str, Trajectory] = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
     if ctx.options.trajectory is not None:
+        # before any run, on the simulation and the lab rig alike; the CLI prints a ConfigError
+        # on one line and exits 2
         try:
-            trajs[EXPERIMENT.trajectory_run] = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
+            move = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
         except (OSError, ValueError) as e:
-            raise SystemExit(f"{ctx.name}: --trajectory: {e}") from None
+            raise ConfigError(f"{ctx.name}: --trajectory: {e}") from None
+        try:
+            check_move_fits_rig(move, ctx.params)
+        except ConfigError as e:
+            raise ConfigError(f"{ctx.name}: --trajectory: {ctx.options.trajectory}: {e}") from None
+        trajs[EXPERIMENT.trajectory_run] = move
     runs: dict[str, LoopResult] = {}
     psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
     with ctx.recorder(t0_s=t0, record_s=record) as rec:

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from dsa_mj.loop import StopReason
-from dsa_mj.params import RigParams
+from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.record import read_recording
-from dsa_mj.trajectory_optimal import JerkLimits, load_move, time_optimal
+from dsa_mj.trajectory_optimal import JerkLimits, load_move, save_move, time_optimal
 from experiments import fastest_move as fm
 from experiments.common import RunOptions, run_experiment
 from experiments.fastest_move import search as fs
@@ -28,6 +28,7 @@ BENCH = fs.Bench.of(RIG)
 MARGINS = fs.Margins.from_rig(RIG)
 COUNT = RIG.sensor.resolution_m
 SOFT = JerkLimits(v_max_m_per_s=0.3, a_max_m_per_s2=10.0, j_max_m_per_s3=300.0)
+SOFT_MOVE = time_optimal(0.0, 0.1, SOFT)
 
 
 def test_evaluation_seeds_never_meet_the_tuning_seeds():
@@ -209,10 +210,37 @@ def test_fast_positioning_runs_the_move_file(smoke, tmp_path):
     assert any(c["name"].startswith("move file") for c in out["checks"])
     bad = tmp_path / "bad.toml"
     bad.write_text("format = 'nope'\n")
-    with pytest.raises(SystemExit, match=r"--trajectory: .*not a move file"):
+    with pytest.raises(ConfigError, match=r"--trajectory: .*not a move file"):
         run_experiment(
             "fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True, trajectory=bad)
         )
+
+
+@pytest.mark.parametrize(
+    ("move", "key"),
+    [
+        (time_optimal(0.0, 0.1, replace(SOFT, v_max_m_per_s=RIG.sensor.v_max_m_per_s)),
+         "limits.v_max_m_per_s"),
+        (time_optimal(0.0, 0.1, replace(SOFT, a_max_m_per_s2=RIG.coarse.F_max_N / RIG.coarse.m_c_kg,
+                                        j_max_m_per_s3=1e5)), "limits.a_max_m_per_s2"),
+        (time_optimal(0.0, RIG.friction.rail_max_m + 0.01, SOFT), "move.target_m"),
+        (None, "wrong type"),
+    ],
+)
+def test_fast_positioning_refuses_a_move_beyond_the_rig_before_any_run(tmp_path, capsys, move, key):
+    from dsa_mj import cli
+
+    path = tmp_path / "move.toml"
+    if move is None:  # a table that is not a table
+        path.write_text(save_move(path, SOFT_MOVE).read_text().replace("[move]\n", "move = 5\n[unused]\n"))
+    else:
+        save_move(path, move)
+    argv = ["run", "fast_positioning", "--smoke", "--quiet", "--rerun", "save",
+            "--out", str(tmp_path / "out"), "--trajectory", str(path)]
+    assert cli.main(argv) == 2  # a user error: one line, no traceback
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("dsa-mj: fast_positioning: --trajectory: ") and str(path) in line and key in line
+    assert not (tmp_path / "out" / "fast_positioning" / "recording.rrd").exists()  # nothing ran
 
 
 def _free_udp_port() -> int:

@@ -1,15 +1,18 @@
 """ruckig's time-optimal jerk-limited moves: closed forms, ruckig's own evaluation, limits, move files."""
 
 import math
+import re
 
 import numpy as np
 import pytest
 import ruckig
 from scipy.integrate import cumulative_trapezoid
 
+from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.trajectory_optimal import (
     JerkLimitedTrajectory,
     JerkLimits,
+    check_move_fits_rig,
     load_move,
     ruckig_version,
     save_move,
@@ -191,6 +194,55 @@ def test_move_file_problems_are_named(tmp_path):
     bad.write_text("not = [toml")
     with pytest.raises(ValueError, match="not a TOML move file"):
         load_move(bad)
+    bad.write_text(text.replace("[move]\n", "move = 5\n[unused]\n"))  # a table that is not a table
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(bad))}: .*wrong type"):
+        load_move(bad)
+    bad.write_text(text.replace(f"duration_s = {tr.duration_s!r}", 'duration_s = "long"'))
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(bad))}: .*'long'"):
+        load_move(bad)
+    bad.write_text(text.replace(f"duration_s = {tr.duration_s!r}", "duration_s = [1.0]"))
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(bad))}: "):
+        load_move(bad)
+
+
+RIG = RigParams.default()
+
+
+def test_peak_accelerations_split_speeding_up_and_braking():
+    for tr in CASES.values():  # against the sampled r'' (sign of r' r''), and the overall peak
+        _, v, a = tr.evaluate(ticks(tr))
+        up, brake = tr.peak_accelerations_m_per_s2
+        assert max(up, brake) == tr.a_max_m_per_s2
+        step = tr.limits.j_max_m_per_s3 / FS  # how far r'' moves between two samples
+        for exact, sampled in ((up, np.abs(a[v * a > 0]).max()), (brake, np.abs(a[v * a < 0]).max())):
+            assert sampled <= exact * (1 + 1e-12) and exact - sampled <= step
+
+
+def test_a_move_beyond_the_rigs_limits_is_refused_naming_the_key():
+    cap = (RIG.coarse.F_max_N - RIG.friction.max_N) / RIG.coarse.m_c_kg  # |r''| the motor can give
+    v_lock = RIG.sensor.v_max_m_per_s
+    lo, hi = RIG.friction.rail_min_m, RIG.friction.rail_max_m
+    ok = limits(0.95 * v_lock, 0.95 * cap, 2000.0)
+    check_move_fits_rig(time_optimal(lo, hi, ok), RIG)  # the whole rail, just inside every limit
+    # limits a move never reaches demand nothing: README's best move (a 28.9 > cap, peaks at 12 m/s^2)
+    check_move_fits_rig(time_optimal(0.0, L, limits(0.3793, 28.94, 384.0, brake=16.05)), RIG)
+    refused = {
+        "limits.v_max_m_per_s": time_optimal(0.0, L, limits(v_lock, 0.95 * cap, 2000.0)),
+        "limits.a_max_m_per_s2": time_optimal(0.0, L, limits(0.3, 1.05 * cap, 1e5, brake=0.5 * cap)),
+        "limits.a_brake_max_m_per_s2": time_optimal(L, 0.0, limits(0.3, 0.5 * cap, 1e5, brake=1.05 * cap)),
+        "move.start_m": time_optimal(lo - 1e-3, L, ok),
+        "move.target_m": time_optimal(0.0, hi + 1e-3, ok),
+    }
+    ranges = {"limits.v_max_m_per_s": f"< sensor.v_max_m_per_s = {v_lock:g}",
+              "limits.a_max_m_per_s2": f"<= coarse.F_max_N = {RIG.coarse.F_max_N:g}",
+              "limits.a_brake_max_m_per_s2": f"<= coarse.F_max_N = {RIG.coarse.F_max_N:g}",
+              "move.start_m": f"rail_max_m = {lo:g} .. {hi:g} m",
+              "move.target_m": f"rail_max_m = {lo:g} .. {hi:g} m"}
+    for key, tr in refused.items():
+        with pytest.raises(ConfigError) as e:
+            check_move_fits_rig(tr, RIG)
+        msg = str(e.value)
+        assert msg.startswith(f"{key} = ") and ranges[key] in msg and "\n" not in msg, msg
 
 
 def test_readme_move_example_runs(tmp_path, monkeypatch, capsys):
