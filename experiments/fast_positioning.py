@@ -198,6 +198,24 @@ QUIET_RIG_NOTE = (
     "are unknown")
 
 
+#: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/plant.py, sample)
+LOCK_LOSS_NOTE = (
+    "the run stopped on lock loss (StopReason.LOCK_LOSS): an interferometer head's instantaneous speed "
+    "exceeded the lock limit on the tick that tripped, which is not recorded, so the recorded peak "
+    "speed of x_f understates it")
+
+
+def lost_lock(stop: str) -> bool:
+    """Did a run stop on lock loss? stop: its stop reason's value (``evaluate``'s "stop")."""
+    return stop == StopReason.LOCK_LOSS.value
+
+
+def speed_within_lock(run: dict, limit_m_per_s: float) -> bool:
+    """The recorded peak speed of x_f below ``limit_m_per_s`` and no lock lost: the lock trips on
+    the heads' instantaneous speed at a tick the record does not hold (``LOCK_LOSS_NOTE``)."""
+    return not lost_lock(run["stop"]) and run["max_speed_m_per_s"] < limit_m_per_s
+
+
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
     params = ctx.params
@@ -227,7 +245,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
                   s["kf_error_static_m"] < paper.KF_STATIC_M),
             Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
                   table2.get(name, {}).get("max_speed_m_per_s", f"< {v_lock:g}"), s["max_speed_m_per_s"],
-                  "m/s", f"< {v_lock:g}", s["max_speed_m_per_s"] < v_lock),
+                  "m/s", f"< {v_lock:g}", speed_within_lock(s, v_lock),
+                  note=LOCK_LOSS_NOTE if lost_lock(s["stop"]) else ""),
             Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
                   s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
                   paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]

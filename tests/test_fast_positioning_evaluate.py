@@ -58,3 +58,22 @@ def test_evaluate_record_ending_before_arrival_gives_nan_settling():
     s = fp.evaluate(res, traj, K_ac_N_per_V=RIG.coarse.K_ac_N_per_V)
     assert math.isnan(s["settling_30nm_s"]) and math.isnan(s["positioning_10nm_s"])
     assert s["static_pp_m"] == 0.0  # the rest window falls back to before the move
+
+
+def test_a_run_that_lost_lock_fails_the_speed_check(tmp_path):
+    """The lock trips on the heads' instantaneous speed (dsa_mj/plant.py), on a tick the record does
+    not hold: with a lock limit of 0.1 m/s both moves stop on lock loss with a recorded peak of x_f
+    just below it, and the speed check must fail anyway, saying why."""
+    from dataclasses import replace
+
+    from experiments.common import RunOptions, run_experiment
+
+    slow_lock = replace(RIG, sensor=replace(RIG.sensor, v_max_m_per_s=0.1))
+    out = run_experiment("fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True),
+                         params=slow_lock)
+    speed = [c for c in out["checks"] if "max speed of x_f" in c["name"]]
+    assert len(speed) == 2
+    for name, check in zip(("tr1", "tr2"), speed, strict=True):
+        assert out["sim"][name]["stop"] == StopReason.LOCK_LOSS.value
+        assert check["pass"] is False and check["note"] == fp.LOCK_LOSS_NOTE
+    assert fp.speed_within_lock({"stop": StopReason.COMPLETED.value, "max_speed_m_per_s": 0.09}, 0.1)

@@ -81,6 +81,8 @@ def _run(**kw) -> dict:
             {"stop": StopReason.END_STOP.value, "max_force_N": 300.0},
             "run stopped: fine actuator at its end stop",
         ),
+        # the lock trips on a tick the record does not hold: a recorded peak inside the margin
+        ({"stop": StopReason.LOCK_LOSS.value, "max_speed_m_per_s": 0.3}, "speed (run stopped: "),
     ],
 )
 def test_judge_names_the_binding_limit(change, why):

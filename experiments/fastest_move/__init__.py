@@ -337,6 +337,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     n = len(sim["evaluation_seeds"])
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
+    lock_lost = any(fp.lost_lock(s) for s in stops)
     checks = [
         Check(
             None,
@@ -381,7 +382,8 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             _worst(b, "max_speed_m_per_s"),
             "m/s",
             f"<= {margins.speed_m_per_s:g} (margin)",
-            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s,
+            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s and not lock_lost,
+            note=fp.LOCK_LOSS_NOTE if lock_lost else "",
         ),
         Check(
             None,

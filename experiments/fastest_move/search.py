@@ -46,7 +46,7 @@ from dsa_mj.params import DesignParams, RigParams
 from dsa_mj.plant import Plant
 from dsa_mj.trajectory import TRAVEL_DISTANCE_M
 from dsa_mj.trajectory_optimal import JerkLimits, time_optimal
-from experiments.fast_positioning import BANDS_M
+from experiments.fast_positioning import BANDS_M, lost_lock
 
 #: the search's own seeds: fixed, and never an evaluation seed
 TUNING_SEEDS = (1000, 1001, 1002)
@@ -189,6 +189,8 @@ def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
         "stroke": run["max_abs_rel_m"] / margins.rel_m,
         "static": margins.static_ratio(run["static_pp_m"]),
     }
+    if lost_lock(run["stop"]):  # tripped on a tick the record does not hold (fast_positioning.LOCK_LOSS_NOTE)
+        return f"speed (run stopped: {run['stop']}; the recorded peak understates it)", ratios
     if run["stop"] != StopReason.COMPLETED.value:
         return f"run stopped: {run['stop']}", ratios
     broken = sorted((k for k in KINEMATIC if not ratios[k] <= 1.0), key=lambda k: -ratios[k])
