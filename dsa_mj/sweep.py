@@ -11,7 +11,8 @@ into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py).
 A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
 as in the spec), ``status`` ("ok" / "failed"), ``error``, ``wall_s`` (the task's time in its
 worker), ``worker``, then the experiment's ``sim`` figures flattened with dots
-(``tr1.settling_10nm_s``, SI units) and one ``check.<name>`` column (pass: true/false) per check.
+(``tr1.settling_10nm_s``, SI units), one ``check.<name>`` column (pass: true/false) per check and
+one ``row.<id>`` column per report row the checks feed (all of its checks pass: what a claim selects).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     """Run one task (in a worker) and return its row. A failing run is a row with status "failed"
     and its error; nothing raises. keep_dir: keep the run folder (with a recording) there, under the
     task's id; None: a temporary folder, deleted."""
-    from dsa_mj.sweep_store import flatten
+    from dsa_mj.sweep_store import flatten, row_columns
     from experiments.common import RunOptions, run_experiment
 
     t0 = time.perf_counter()
@@ -56,6 +57,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
             row["status"] = "ok"
             row.update(flatten(result["sim"]))
             row.update({f"check.{c['name']}": bool(c["pass"]) for c in result["checks"]})
+            row.update(row_columns(result["checks"]))
     row["wall_s"] = time.perf_counter() - t0
     return row
 

@@ -1,8 +1,9 @@
 """A sweep's report: DIR/report.md, DIR/report.json and DIR/figures/*.png.
 
-* the fraction of tasks that meet each of the paper's claims (for fast_positioning: static precision
-  +-2.5 nm, Tr1 in +-30 nm within 420 ms, x_f - x_c < 0.5 mm, speed < 0.40 m/s), taken from the
-  experiment's own checks where it has one, and the pass fraction of every check;
+* the fraction of tasks that meet each of the paper's claims the experiment declares
+  (``Experiment.claims``: all the checks of its report rows, by their row ids, or a figure's
+  bound; for fast_positioning: static precision, Tr1 in +-30 nm within 420 ms, x_f - x_c, speed),
+  and the pass fraction of every check;
 * the distribution of each headline figure (median, 5 % and 95 % quantiles, min, max) in human
   units, with histograms;
 * its sensitivity to each swept key: Spearman's rank correlation (scipy.stats.spearmanr) over the
@@ -23,12 +24,10 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from dsa_mj import paper
+from dsa_mj import sweep_store
 from dsa_mj.sweep_spec import SweepSpec
 from dsa_mj.units import axis_scale
 
-#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
-TR1_POSITIONING_30NM_CLAIM_S = 0.420
 #: rank correlations with p below this are marked in the report
 P_MARK = 0.01
 
@@ -56,23 +55,6 @@ HEADLINES: dict[str, tuple[tuple[str, str, str], ...]] = {
         ("rel_reduction", "x_f - x_c reduction by the SMC", "percent"),
     ),
 }
-
-# (label, "checks", substring of the check names: all must pass) or (label, "at_most", (column, limit))
-CLAIMS: dict[str, tuple[tuple[str, str, Any], ...]] = {
-    "fast_positioning": (
-        ("static precision within +-2.5 nm (Tr1 and Tr2)", "checks", "static precision"),
-        (f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
-         f"{paper.TABLE2['tr1']['positioning_30nm_s'] * 1e3:.0f} ms)", "at_most",
-         ("tr1.positioning_30nm_s", TR1_POSITIONING_30NM_CLAIM_S)),
-        ("x_f - x_c < 0.5 mm (Tr1 and Tr2)", "checks", "x_f - x_c"),
-        ("speed < 0.40 m/s, the interferometer's limit (Tr1 and Tr2)", "checks", "max speed"),
-    ),
-    "control_comparison": (
-        ("Tr3 error in motion < +-100 nm (both controllers)", "checks", "error in motion"),
-        ("x_f - x_c ~80 % smaller with the SMC (>= 70 %)", "checks", "reduction"),
-    ),
-}
-
 
 def column(table: pa.Table, name: str) -> np.ndarray:
     """A column as floats (nan for null or missing)."""
@@ -116,24 +98,31 @@ def _headline_kinds(table: pa.Table, spec: SweepSpec) -> list[tuple[str, str, st
 
 
 def claims(table: pa.Table, spec: SweepSpec) -> list[dict[str, Any]]:
-    """Per claim: its label, how many tasks meet it, of how many."""
-    checks = [c for c in table.column_names if c.startswith("check.")]
+    """Per claim of the experiment's declaration (``Experiment.claims``, experiments/registry.py):
+    its label, how many tasks meet it, of how many. A claim by report rows reads the ``row.<id>``
+    columns (all the checks of that row pass; a failed task's is null: not met); ValueError if a
+    claim selects no column of a table that has a task that ran."""
+    from experiments.registry import SUITE
+
+    ran = "status" in table.column_names and "ok" in table.column("status").to_pylist()
     out = []
     met_all = np.ones(table.num_rows, dtype=bool)
-    for label, kind, arg in CLAIMS.get(spec.experiment, ()):
-        if kind == "checks":
-            names = [c for c in checks if arg in c.lower()]
-            if not names:
-                continue
-            met = np.logical_and.reduce([_bool_column(table, c) for c in names])
-            source = "checks: " + "; ".join(c.removeprefix("check.") for c in names)
+    for claim in SUITE[spec.experiment].claims:
+        if claim.rows:
+            names = [f"{sweep_store.ROW_PREFIX}{r}" for r in claim.rows]
+            missing = [n for n in names if n not in table.column_names]
+            if missing and ran:
+                raise ValueError(f"{spec.experiment}: claim {claim.label!r} selects no check column "
+                                 f"{missing}: no check of the tasks that ran feeds those report rows")
+            met = np.logical_and.reduce([_bool_column(table, n) if n in table.column_names
+                                         else np.zeros(table.num_rows, dtype=bool) for n in names])
+            source = "checks of row " + ", ".join(f"`{r}`" for r in claim.rows)
         else:
-            col, limit = arg
             with np.errstate(invalid="ignore"):
-                met = column(table, col) <= limit
-            source = f"{col} <= {limit:g}"
+                met = column(table, claim.column) <= claim.at_most
+            source = f"{claim.column} <= {claim.at_most:g}"
         met_all &= met
-        out.append({"claim": label, "met": int(met.sum()), "of": table.num_rows, "source": source})
+        out.append({"claim": claim.label, "met": int(met.sum()), "of": table.num_rows, "source": source})
     if len(out) > 1:
         out.append({"claim": "all of the above", "met": int(met_all.sum()), "of": table.num_rows,
                     "source": ""})

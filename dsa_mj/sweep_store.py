@@ -22,6 +22,8 @@ import pyarrow.parquet as pq
 PARTS = "parts"
 TABLE = "results.parquet"
 ID = "task_id"
+#: the prefix of a row's column per report row of its checks (``row.static_precision``: all pass)
+ROW_PREFIX = "row."
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -37,6 +39,16 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             out[key] = None
         else:
             out[key] = v
+    return out
+
+
+def row_columns(checks: list[dict[str, Any]]) -> dict[str, bool]:
+    """``row.<id>`` per report row the checks (result.json's) feed: do all of its checks pass?"""
+    out: dict[str, bool] = {}
+    for c in checks:
+        if c["row"] is not None:
+            key = f"{ROW_PREFIX}{c['row']}"
+            out[key] = out.get(key, True) and bool(c["pass"])
     return out
 
 

@@ -203,9 +203,9 @@ class Check:
     note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        """The check as result.json writes it (the row id is not written: reproduce gets it from
-        :class:`ExperimentRun`)."""
+        """The check as result.json writes it (with its row id: what a sweep's claims select)."""
         d = {
+            "row": self.row,
             "name": self.name,
             "paper": self.paper,
             "sim": self.sim,

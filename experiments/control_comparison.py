@@ -20,7 +20,7 @@ from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
 from dsa_mj.trajectory import Trajectory, tr3
 from experiments.common import Check, Result, RunContext, main_for
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import SUITE, Claim, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
     name="control_comparison",
@@ -32,6 +32,9 @@ EXPERIMENT = SUITE.add(Experiment(
     blueprint="fig13",
     rows=(Row("tr3_error_in_motion", "Tr3 error in motion", "< +-100 nm, both"),
           Row("tr3_relative", "Tr3 x_f - x_c", "SMC ~80 % smaller; lead-lag near +-1 mm")),
+    claims=(Claim("Tr3 error in motion < +-100 nm (both controllers)", rows=("tr3_error_in_motion",)),
+            Claim("x_f - x_c ~80 % smaller with the SMC (>= 70 %), lead-lag near +-1 mm, both runs complete",
+                  rows=("tr3_relative",))),
 ))
 
 REL_REDUCTION_MIN = 0.70  # DESIGN section 6

@@ -33,7 +33,10 @@ from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
 from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
 from experiments.common import Check, Result, RunContext, main_for
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import SUITE, Claim, Experiment, Row
+
+#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
+TR1_POSITIONING_30NM_CLAIM_S = 0.420
 
 EXPERIMENT = SUITE.add(Experiment(
     name="fast_positioning",
@@ -50,6 +53,12 @@ EXPERIMENT = SUITE.add(Experiment(
           Row("error_in_motion", "error in motion", "~+-500 nm"),
           Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
           Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
+    claims=(Claim("static precision within +-2.5 nm, u_c flat at rest", rows=("static_precision",)),
+            Claim(f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
+                  f"{paper.TABLE2['tr1']['positioning_30nm_s'] * 1e3:.0f} ms)",
+                  column="tr1.positioning_30nm_s", at_most=TR1_POSITIONING_30NM_CLAIM_S),
+            Claim("x_f - x_c < 0.5 mm, no end-stop contact", rows=("tr12_relative",)),
+            Claim("speed < 0.40 m/s, the interferometer's limit, no lock loss", rows=("speed_limit",))),
 ))
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move

@@ -52,6 +52,26 @@ class Row:
 
 
 @dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims a sweep counts the tasks meeting (dsa_mj/sweep_report.py).
+
+    label: the claim, as the sweep's report prints it. Met either when every check feeding the
+    report rows ``rows`` passes (the checks' own row ids: ``Check(row=id, ...)``), or when the
+    sweep column ``column`` (a ``sim`` figure, flattened with dots, SI units) is at most ``at_most``.
+    """
+
+    label: str
+    rows: tuple[str, ...] = ()
+    column: str | None = None
+    at_most: float | None = None
+
+    def __post_init__(self) -> None:
+        by_rows, by_column = bool(self.rows), self.column is not None or self.at_most is not None
+        if by_rows == by_column or (by_column and (not self.column or self.at_most is None)):
+            raise ValueError(f"claim {self.label!r}: give either rows or both column and at_most")
+
+
+@dataclass(frozen=True)
 class Experiment:
     """The declaration of one experiment.
 
@@ -68,6 +88,7 @@ class Experiment:
         no report row (its checks are in its result.json only: ``Check(row=None, ...)``).
     trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory_optimal),
         after ``runs``; None: the experiment takes no move file.
+    claims: the paper's claims a sweep of it counts (:class:`Claim`), by its own report rows.
     """
 
     name: str
@@ -79,6 +100,7 @@ class Experiment:
     rows: tuple[Row, ...] = ()
     study: bool = False
     trajectory_run: str | None = None
+    claims: tuple[Claim, ...] = ()
 
     def __post_init__(self) -> None:
         _require_identifier("experiment name", self.name)
@@ -98,6 +120,11 @@ class Experiment:
             _require_identifier(f"{self.name}: trajectory run", self.trajectory_run)
             if self.trajectory_run in self.runs:
                 raise ValueError(f"{self.name}: trajectory run '{self.trajectory_run}' is one of its runs")
+        for claim in self.claims:
+            unknown = [r for r in claim.rows if r not in ids]
+            if unknown:
+                raise ValueError(f"{self.name}: claim {claim.label!r} names rows {unknown}, not among its "
+                                 f"rows {ids}")
 
     @property
     def module(self) -> str:

@@ -22,7 +22,7 @@ from experiments.registry import SUITE
 RIG = RigParams.default()
 RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "versions", "wall_time_s",
                "sim", "checks", "notes"}
-CHECK_KEYS = {"name", "paper", "sim", "unit", "tolerance", "pass"}
+CHECK_KEYS = {"row", "name", "paper", "sim", "unit", "tolerance", "pass"}
 TABLE2_KEYS = ("settling_30nm_s", "settling_10nm_s", "positioning_30nm_s", "positioning_10nm_s",
                "static_pp_m", "max_abs_error_motion_m", "max_abs_rel_m", "kf_error_static_m",
                "kf_error_motion_m", "max_speed_m_per_s", "max_force_N")
@@ -70,6 +70,7 @@ def test_every_check_names_a_report_row_its_experiment_declares(smoke, name):
     _, run = smoke(name)
     declared = SUITE[name].row_ids
     assert len(run.rows) == len(run.result["checks"])
+    assert tuple(c["row"] for c in run.result["checks"]) == run.rows  # result.json carries them
     if declared:
         unknown = {r for r in run.rows if r not in declared}
         assert not unknown, f"{name}: checks name undeclared rows {unknown}"

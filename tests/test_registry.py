@@ -13,7 +13,7 @@ import pytest
 
 import experiments
 from dsa_mj import cli
-from experiments.registry import SUITE, Experiment, Row, Suite
+from experiments.registry import SUITE, Claim, Experiment, Row, Suite
 
 #: the modules of experiments/ that are not an experiment
 INFRASTRUCTURE = {"__init__", "common", "registry", "reproduce"}
@@ -55,6 +55,7 @@ def test_a_declaration_is_checked_when_it_is_added():
     {"study": True, "rows": (Row("a", "q", "p"),)},
     {"trajectory_run": "move file"},
     {"runs": ("tr1", "move"), "trajectory_run": "move"},
+    {"rows": (Row("a", "q", "p"),), "claims": (Claim("claim", rows=("b",)),)},  # not one of its rows
 ])
 def test_a_malformed_declaration_is_refused(bad):
     with pytest.raises(ValueError):
@@ -108,3 +109,22 @@ def test_a_move_file_adds_the_declared_trajectory_run_and_only_there(tmp_path):
     with pytest.raises(SystemExit, match=f"{refuses} takes no move file.*{takers[0]}"):
         run_experiment(refuses, RunOptions(out=tmp_path, trajectory=tmp_path / "move.toml", quiet=True))
     assert not (tmp_path / refuses).exists()  # refused before anything ran
+
+
+@pytest.mark.parametrize("bad", [
+    {},
+    {"rows": ("a",), "column": "tr1.x_s", "at_most": 1.0},
+    {"column": "tr1.x_s"},
+    {"at_most": 1.0},
+])
+def test_a_claim_selects_rows_or_bounds_one_column(bad):
+    with pytest.raises(ValueError, match="either rows or both column and at_most"):
+        Claim("claim", **bad)
+
+
+def test_every_declared_claim_names_its_experiments_rows():
+    for experiment in SUITE:
+        for claim in experiment.claims:
+            assert set(claim.rows) <= set(experiment.row_ids), (experiment.name, claim.label)
+    assert [c.rows for c in SUITE["fast_positioning"].claims] == [
+        ("static_precision",), (), ("tr12_relative",), ("speed_limit",)]

@@ -24,6 +24,7 @@ from dsa_mj.sweep import plan, run_sweep
 from dsa_mj.sweep_report import claims
 from dsa_mj.sweep_spec import load_spec, parse_spec
 from experiments.common import RunOptions, run_experiment
+from experiments.registry import SUITE
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
@@ -200,11 +201,55 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     redesigned = run_experiment("fast_positioning", options, params=task.rig)  # designed from the rig
     assert sweep_store.flatten(redesigned["sim"]) != figures  # so the design's model is the nominal one
     report = json.loads((out / "report.json").read_text())
-    static = [c for c in table.column_names if "static precision" in c]
+    # the static-precision claim is every check of its report row: +-2.5 nm and u_c flat, no hunting
+    static = [c for c in table.column_names if "static precision" in c or "u_c" in c]
+    assert len(static) == 6
     expected = sum(all(r[c] for c in static) for r in rows.values())
     assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
     assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
     assert (out / "report.md").exists() and (out / "figures" / "sensitivity.png").exists()
+
+
+def test_claims_select_the_checks_by_their_row_ids_and_refuse_a_claim_that_selects_nothing():
+    spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0, 1, 2]}, "s.toml")
+    ok = {"status": "ok", "tr1.positioning_30nm_s": 0.41, "row.static_precision": True,
+          "row.tr12_relative": True, "row.speed_limit": True}
+    table = sweep_store.table_of([
+        ok,
+        {**ok, "row.speed_limit": False, "tr1.positioning_30nm_s": 0.43},
+        {"status": "failed"},  # a failed task meets no claim
+    ])
+    got = {c["claim"]: c["met"] for c in claims(table, spec)}
+    assert list(got.values()) == [2, 1, 2, 1, 1] and all(c["of"] == 3 for c in claims(table, spec))
+    assert "no lock loss" in list(got)[3]
+    nothing = r"claim .speed < 0.40 m/s.* selects no check column \['row.speed_limit'\]"
+    with pytest.raises(ValueError, match=nothing):
+        claims(table.drop_columns(["row.speed_limit"]), spec)
+    only_failed = sweep_store.table_of([{"status": "failed"}, {"status": "failed"}])
+    assert [c["met"] for c in claims(only_failed, spec)] == [0] * 5
+
+
+def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_loss(tmp_path):
+    """result.json's checks carry their row ids; the task's row has one ``row.<id>`` column per report
+    row (all of its checks pass). With a lock limit of 0.1 m/s both moves stop on lock loss: the speed
+    claim is not met, though the recorded peak speed of x_f stays below the limit."""
+    from dsa_mj.sweep import execute_task
+
+    spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0],
+                       "grid": {"sensor.v_max_m_per_s": [0.1]}}, "s.toml")
+    (task,) = spec.tasks()
+    row = execute_task(task, keep_dir=str(tmp_path))
+    assert row["status"] == "ok", row["error"]
+    result = json.loads(next(tmp_path.glob("*/fast_positioning/result.json")).read_text())
+    by_row: dict = {}
+    for c in result["checks"]:
+        by_row.setdefault(c["row"], []).append(c["pass"])
+    assert set(by_row) - {None} == set(SUITE["fast_positioning"].row_ids)
+    assert {f"row.{r}": all(v) for r, v in by_row.items() if r is not None} == {
+        k: v for k, v in row.items() if k.startswith("row.")}
+    assert row["tr1.max_speed_m_per_s"] < 0.1 and row["tr1.stop"] == "interferometer lost lock"
+    speed = [c for c in claims(sweep_store.table_of([row]), spec) if "speed" in c["claim"]]
+    assert row["row.speed_limit"] is False and speed[0]["met"] == 0
 
 
 def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
