@@ -202,7 +202,8 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     assert sweep_store.flatten(redesigned["sim"]) != figures  # so the design's model is the nominal one
     report = json.loads((out / "report.json").read_text())
     # the static-precision claim is every check of its report row: +-2.5 nm and u_c flat, no hunting
-    static = [c for c in table.column_names if "static precision" in c or "u_c" in c]
+    static = [c for c in table.column_names
+              if c.startswith("check.") and ("static precision" in c or "u_c" in c)]
     assert len(static) == 6
     expected = sum(all(r[c] for c in static) for r in rows.values())
     assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
