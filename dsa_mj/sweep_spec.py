@@ -25,8 +25,9 @@ column for a swept key holds the number drawn or listed: the absolute value, or 
 SeedSequence of both), not on the other keys, so adding a key leaves the others' draws as they were.
 
 Unknown keys, values outside a parameter's allowed range (checked at every grid value and at both
-ends of every random range, with RigParams' own validation), unknown experiments and malformed
-entries raise :class:`dsa_mj.params.ConfigError` naming the key and the allowed range.
+ends of every random range, with RigParams' own validation), unknown experiments, studies
+(``Experiment.study``: fastest_move) and malformed entries raise :class:`dsa_mj.params.ConfigError`
+naming the key and the allowed range.
 """
 
 from __future__ import annotations
@@ -210,6 +211,13 @@ def load_spec(path: str | Path) -> SweepSpec:
     return parse_spec(data, name=path.name, base_dir=path.parent, text=text)
 
 
+def is_study(experiment: str) -> bool:
+    """Is ``experiment`` declared a study (``Experiment.study``)? Imports its module."""
+    from experiments.registry import SUITE
+
+    return SUITE[experiment].study
+
+
 def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None = None,
                text: str = "") -> SweepSpec:
     """Validate a spec given as a dict (the TOML's content); see :func:`load_spec`."""
@@ -221,6 +229,10 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
     if experiment not in experiments:
         raise ConfigError(f"{name}: 'experiment' = {experiment!r} is not an experiment; choose one of: "
                           + ", ".join(experiments))
+    if is_study(experiment):
+        raise ConfigError(f"{name}: {experiment} is a study, not an experiment a sweep runs (a long search "
+                          "with seeds of its own, which a sweep's seeds could overlap); run it with "
+                          f"`dsa-mj run {experiment}`")
     smoke, record = (_bool(data, k, name) for k in ("smoke", "record"))
     design = data.get("design", "nominal")
     if design not in DESIGNS:

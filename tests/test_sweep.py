@@ -64,6 +64,14 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
     assert message in str(e.value)
 
 
+def test_a_study_is_refused_before_anything_runs(tmp_path, capsys):
+    spec = write(tmp_path / "study.toml", 'experiment = "fastest_move"\nsmoke = true\nseeds = [0, 1]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("dsa-mj: study.toml: fastest_move is a study, not an experiment a sweep runs")
+    assert not (tmp_path / "out").exists()
+
+
 def test_cli_refuses_a_bad_spec_before_anything_runs(tmp_path, capsys):
     spec = write(tmp_path / "bad.toml", 'experiment = "fast_positioning"\nseeds = [0]\n[grid]\n'
                  '"frame.m_kg" = [5.0, 2e4]\n')
