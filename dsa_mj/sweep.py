@@ -41,10 +41,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     from experiments.common import RunOptions, run_experiment
 
     t0 = time.perf_counter()
-    row: dict[str, Any] = {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed,
-                           "smoke": task.smoke, "design": task.design, **dict(task.values),
-                           "status": "failed", "error": None, "wall_s": None,
-                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    row = task_row(task, worker=f"{socket.gethostname()}:{os.getpid()}")
     with tempfile.TemporaryDirectory(prefix="dsa-mj-task-") as tmp:
         out = Path(keep_dir) / task.task_id if keep_dir else Path(tmp)
         options = RunOptions(seed=task.seed, smoke=task.smoke, out=out, rerun="save" if keep_dir else "off",
@@ -62,10 +59,17 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     return row
 
 
-def failed_row(task: Task, error: str) -> dict[str, Any]:
-    """The row of a task that could not run at all (its worker died, ...)."""
+def task_row(task: Task, error: str | None = None, worker: str | None = None) -> dict[str, Any]:
+    """The columns every row of a task has, before its figures and checks: a failed row's (status
+    "failed"; ``execute_task`` sets "ok", ``wall_s`` and the rest once the run is done)."""
     return {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed, "smoke": task.smoke,
-            "design": task.design, **dict(task.values), "status": "failed", "error": error, "wall_s": None}
+            "design": task.design, **dict(task.values), "status": "failed", "error": error, "wall_s": None,
+            "worker": worker}
+
+
+def failed_row(task: Task, error: str) -> dict[str, Any]:
+    """The row of a task that could not run at all (its worker died, ...): no worker to name."""
+    return task_row(task, error=error)
 
 
 def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = None,

@@ -64,6 +64,23 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
     assert message in str(e.value)
 
 
+def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
+    """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
+    columns in the same order, the ok row then adds the run's figures, checks and report rows."""
+    from dsa_mj.sweep import execute_task, failed_row
+
+    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 500.0]}}, "s.toml")  # 500 N: the run raises
+    good, bad = spec.tasks()
+    ok, raised, lost = execute_task(good, keep_dir=str(tmp_path)), execute_task(bad), failed_row(bad, "died")
+    assert ok["status"] == "ok" and raised["status"] == "failed" and lost["status"] == "failed"
+    assert list(lost) == list(raised) == list(ok)[: len(lost)]
+    assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
+    result = json.loads((tmp_path / good.task_id / "floor_disturbance" / "result.json").read_text())
+    rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
+            *sweep_store.row_columns(result["checks"])]
+    assert list(ok)[len(lost):] == rest
+
+
 def test_a_study_is_refused_before_anything_runs(tmp_path, capsys):
     spec = write(tmp_path / "study.toml", 'experiment = "fastest_move"\nsmoke = true\nseeds = [0, 1]\n')
     assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
