@@ -300,3 +300,14 @@ def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
     assert np.all(rec["move/supervisor_ok"] == 1.0) and np.ptp(rec["move/x_c"]) > 1e-4  # armed: it moved
     assert np.max(np.abs(rec["move/e"])) < 1e-6
     assert out["sim"]["move"]["stop"] == StopReason.COMPLETED.value
+
+
+def test_a_shaping_variant_keeps_the_benchs_own_design_constants():
+    from dsa_mj.params import DesignParams
+
+    ((label, change),) = list(fm.SHAPING_VARIANTS.items())[:1]
+    own = replace(BENCH, design=replace(DesignParams(), pid_gain=0.5 * DesignParams().pid_gain))
+    shaped = own.with_design_changes(**change)
+    assert shaped.design == replace(own.design, **change) and shaped.design.pid_gain == own.design.pid_gain
+    assert shaped.params == own.params and shaped.design_params == own.design_params
+    assert BENCH.with_design_changes(**change).design == replace(DesignParams(), **change), label

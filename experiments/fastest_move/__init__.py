@@ -25,7 +25,6 @@ from collections import Counter
 from dataclasses import replace
 
 from dsa_mj import paper
-from dsa_mj.params import DesignParams
 from dsa_mj.trajectory import TRAVEL_DISTANCE_M, tr1, tr2
 from dsa_mj.trajectory_optimal import JerkLimitedTrajectory, save_move, time_optimal
 from experiments import fast_positioning as fp
@@ -230,8 +229,7 @@ def _shaping(ctx: RunContext, bench: fs.Bench, best: fs.Candidate, margins: fs.M
     for label, change in SHAPING_VARIANTS.items():
         ctx.progress(f"shaping check: {label}")
         c = fs.evaluate_candidate(
-            replace(bench, design=replace(DesignParams(), **change)), best.limits, fs.TUNING_SEEDS, horizon,
-            margins)
+            bench.with_design_changes(**change), best.limits, fs.TUNING_SEEDS, horizon, margins)
         variants[label] = {
             "objective_s": c.objective_s if c.feasible else math.nan,
             "status": c.status,

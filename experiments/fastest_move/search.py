@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import NonlinearConstraint, differential_evolution
@@ -152,6 +152,11 @@ class Bench:
         their own (model mismatch stays mismatch)."""
         own = self.design_params == self.params
         return Bench(params=params, design_params=params if own else self.design_params, design=self.design)
+
+    def with_design_changes(self, **change) -> Bench:
+        """The same bench with some design constants changed (DesignParams field names), the others
+        kept: this bench's own, or the paper's if it has none."""
+        return replace(self, design=replace(self.design or DesignParams(), **change))
 
     def run(self, traj, seed: int, duration_s: float, recorder=None) -> LoopResult:
         """One closed-loop run of ``traj`` on a fresh plant seeded ``seed`` with the paper's
