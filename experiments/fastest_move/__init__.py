@@ -25,7 +25,6 @@ from collections import Counter
 from dataclasses import replace
 
 from dsa_mj import paper
-from dsa_mj.params import DesignParams
 from dsa_mj.trajectory import TRAVEL_DISTANCE_M, tr1, tr2
 from dsa_mj.trajectory_optimal import JerkLimitedTrajectory, save_move, time_optimal
 from experiments import fast_positioning as fp
@@ -230,8 +229,7 @@ def _shaping(ctx: RunContext, bench: fs.Bench, best: fs.Candidate, margins: fs.M
     for label, change in SHAPING_VARIANTS.items():
         ctx.progress(f"shaping check: {label}")
         c = fs.evaluate_candidate(
-            replace(bench, design=replace(DesignParams(), **change)), best.limits, fs.TUNING_SEEDS, horizon,
-            margins)
+            bench.with_design_changes(**change), best.limits, fs.TUNING_SEEDS, horizon, margins)
         variants[label] = {
             "objective_s": c.objective_s if c.feasible else math.nan,
             "status": c.status,
@@ -337,6 +335,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     n = len(sim["evaluation_seeds"])
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
+    lock_lost = any(fp.lost_lock(s) for s in stops)
     checks = [
         Check(
             None,
@@ -381,7 +380,8 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             _worst(b, "max_speed_m_per_s"),
             "m/s",
             f"<= {margins.speed_m_per_s:g} (margin)",
-            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s,
+            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s and not lock_lost,
+            note=fp.LOCK_LOSS_NOTE if lock_lost else "",
         ),
         Check(
             None,
