@@ -1,4 +1,4 @@
-"""The ``dsa-mj`` command line: run, reproduce, design, view, export, rig.
+"""The ``dsa-mj`` command line: run, reproduce, sweep, design, view, export, calibrate, rig.
 
 Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo; the
 experiments' names come from the registry (experiments/registry.py) without importing them.
@@ -28,6 +28,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"dsa-mj: {e}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # raise SystemExit("why"): a refusal (e.g. --rig without --arm), one line
+        if not isinstance(e.code, str):
+            raise
+        print(f"dsa-mj: {e.code}", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -51,6 +56,16 @@ def _main(argv: list[str] | None) -> int:
     add_run_arguments(rp)
     rp.add_argument("--seeds", type=int, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
+
+    sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")
+    sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep_spec.py)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="local worker processes (default: one per core)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="a running dask scheduler")
+    sw.add_argument("--out", type=Path, default=None, help="results folder (default runs/sweeps/SPEC_STEM)")
+    sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
 
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
@@ -76,6 +91,12 @@ def _main(argv: list[str] | None) -> int:
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
     add_emulator_arguments(em)  # the same options as `python -m hw.emulator`
 
+    cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
+                         "the twin on Tr1 and Tr2")
+    from experiments.calibrate_cmd import add_calibrate_arguments
+
+    add_calibrate_arguments(cal)
+
     a = p.parse_args(argv)
     if a.cmd == "run":
         from experiments.common import run_experiment
@@ -86,6 +107,13 @@ def _main(argv: list[str] | None) -> int:
         from experiments.reproduce import reproduce
 
         return reproduce(options_from_args(a), seeds=a.seeds)
+    if a.cmd == "sweep":
+        from dsa_mj.sweep import run_sweep
+
+        if a.workers is not None and a.workers < 1:
+            p.error(f"--workers must be >= 1, got {a.workers}")
+        return run_sweep(a.spec, out=a.out, workers=a.workers, scheduler=a.scheduler,
+                         retry_failed=a.retry_failed)
     if a.cmd == "design":
         from dsa_mj.design import print_design
 
@@ -106,6 +134,11 @@ def _main(argv: list[str] | None) -> int:
 
         export(a.run, fmt=a.format, output=a.output)
         return 0
+    if a.cmd == "calibrate":
+        from experiments.calibrate_cmd import options_from_args as calibrate_options
+        from experiments.calibrate_cmd import run_calibration
+
+        return run_calibration(calibrate_options(a))
     if a.cmd == "rig" and a.rig_cmd == "emulate":
         from hw.emulator import serve_from_args
 

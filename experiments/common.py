@@ -69,6 +69,7 @@ class RunOptions:
     web_host: str = "127.0.0.1"  # --rerun web: bind address (0.0.0.0: every interface)
     keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
     web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
+    trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
 
 
 @dataclass
@@ -105,6 +106,13 @@ class RunContext:
         return self.experiment.description
 
     @property
+    def runs(self) -> tuple[str, ...]:
+        """The runs of this run's recording: the declared ``runs``, then the declared
+        ``trajectory_run`` if a move file is given (``--trajectory``)."""
+        extra = (self.experiment.trajectory_run,) if self.options.trajectory is not None else ()
+        return (*self.experiment.runs, *extra)
+
+    @property
     def seed(self) -> int:
         return self.options.seed
 
@@ -116,7 +124,7 @@ class RunContext:
         """The run's rerun recording (``--rerun off|save|spawn``) as a context manager:
         ``with ctx.recorder() as rec: ...`` leaves FOLDER/recording.rrd even if the run fails.
 
-        It holds the experiment's declared runs (``rec.run(name)``), ticks at the rig's sampling
+        It holds the runs :attr:`runs` (``rec.run(name)``), ticks at the rig's sampling
         rate, and logs the rig's parameters, where the design came from and ``metadata``. Its
         layout is the one the declaration names (``experiment.blueprint``).
         """
@@ -127,7 +135,7 @@ class RunContext:
             info["design_rig"] = self.design_params.to_dict()
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
-                        runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
+                        runs=self.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
                         versions=versions(), web_url=self.options.web_url)
 
     def make_design(self) -> Design:
@@ -172,13 +180,6 @@ class RunContext:
         finally:
             rig.close()
 
-    def require_simulation(self) -> None:
-        """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
-        the push test, a free carriage), rather than ignore it."""
-        if self.options.rig:
-            raise SystemExit(f"{self.name}: identifies the simulated rig and has no hardware mode; "
-                             "run control_comparison or fast_positioning against a lab rig")
-
     def progress(self, message: str) -> None:
         """One line of progress on stderr, "[NAME] message" (long runs must show they are alive);
         above the bar of a loop that is running (:meth:`progress_bar`)."""
@@ -206,9 +207,10 @@ class Check:
     """One line of the paper-vs-simulation comparison.
 
     row: the id of the report row it feeds (one of its experiment's declared ``rows``), or None
-    for a check that is in result.json only. The other fields are what result.json holds; kind:
-    how the values are shown to people (a :data:`dsa_mj.units.KINDS` name, e.g. "percent" for a
-    ratio; default: from the unit, :func:`dsa_mj.units.reading`).
+    for a check that is in result.json only. passed: None for a check not evaluated (on a lab rig,
+    one that needs the simulation's ground truth; ``note`` says why). kind: how the values are shown
+    to people (a :data:`dsa_mj.units.KINDS` name, e.g. "percent" for a ratio; default: from the unit,
+    :func:`dsa_mj.units.reading`). The other fields are what result.json holds.
     """
 
     row: str | None
@@ -217,20 +219,20 @@ class Check:
     sim: Any
     unit: str
     tolerance: str
-    passed: bool
+    passed: bool | None
     note: str = ""
     kind: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The check as result.json writes it (the row id is not written: reproduce gets it from
-        :class:`ExperimentRun`)."""
+        """The check as result.json writes it (with its row id: what a sweep's claims select)."""
         d = {
+            "row": self.row,
             "name": self.name,
             "paper": self.paper,
             "sim": self.sim,
             "unit": self.unit,
             "tolerance": self.tolerance,
-            "pass": bool(self.passed),
+            "pass": None if self.passed is None else bool(self.passed),
         }
         if self.note:
             d["note"] = self.note
@@ -298,6 +300,9 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     if name not in SUITE:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
     experiment = SUITE[name]
+    if options.trajectory is not None and experiment.trajectory_run is None:
+        takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
+        raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
     module = importlib.import_module(experiment.module)
     if params is None:
         params = RigParams.from_toml(options.config) if options.config else RigParams.default()
@@ -345,7 +350,7 @@ def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
     for c in checks:
         kind = c.get("kind")
         rows.append((c["name"], reading(c["paper"], c["unit"], kind), reading(c["sim"], c["unit"], kind),
-                     c["tolerance"], "PASS" if c["pass"] else "FAIL"))
+                     c["tolerance"], "n/e" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [f"== {name} =="]
     for r in rows:
@@ -377,13 +382,15 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
+    p.add_argument("--trajectory", type=Path, default=None, metavar="FILE",
+                   help="also run this move file, e.g. fastest_move's best_move.toml (fast_positioning)")
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
                       rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
                       design_config=a.design_config, web_port=a.web_port, web_host=a.web_host,
-                      keep_serving=a.keep_serving)
+                      keep_serving=a.keep_serving, trajectory=a.trajectory)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

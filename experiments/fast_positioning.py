@@ -7,6 +7,9 @@ coarse input at rest (last second of the record), the error in motion, x_f - x_c
 filter's error on x_c (Fig. 15), the peak speed and force, and the PSD of r - x_f between 1.1 s
 and 1.8 s (Fig. 16).
 
+``--trajectory FILE`` adds a third run: the move of a move file (``dsa_mj.trajectory_optimal``,
+e.g. fastest_move's best_move.toml), measured and checked like Tr1 and Tr2 (run ``move``).
+
 Windows (s, absolute record time): motion = [t0, t_arrival]; rest = the last ``REST_S`` of the
 record (the paper's "after the repositioning (1.2-2.5 s)" once the +-10 nm band is reached).
 """
@@ -25,12 +28,17 @@ from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
+from dsa_mj.params import ConfigError
 from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIMATE_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
+from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
 from dsa_mj.units import psd_scale, quantity
 from experiments.common import Check, Result, RunContext, main_for
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import SUITE, Claim, Experiment, Row
+
+#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
+TR1_POSITIONING_30NM_CLAIM_S = 0.420
 
 #: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
 QUIET_RIG_NOTE = (
@@ -47,6 +55,7 @@ EXPERIMENT = SUITE.add(Experiment(
     runs=("tr1", "tr2"),
     dynamic=True,
     blueprint="fig14_16",
+    trajectory_run="move",
     rows=(Row("static_precision", "static precision", "+-2.5 nm pp; u_c flat at rest"),
           Row("disturbance_reduction", "disturbance reduction", "98 %"),
           Row("tr12_relative", "Tr1/Tr2 x_f - x_c", "well inside +-1 mm, no end-stop contact"),
@@ -54,6 +63,12 @@ EXPERIMENT = SUITE.add(Experiment(
           Row("error_in_motion", "error in motion", "~+-500 nm", reason=QUIET_RIG_NOTE),
           Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
           Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
+    claims=(Claim("static precision within +-2.5 nm, u_c flat at rest", rows=("static_precision",)),
+            Claim(f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
+                  f"{paper.TABLE2['tr1']['positioning_30nm_s'] * 1e3:.0f} ms)",
+                  column="tr1.positioning_30nm_s", at_most=TR1_POSITIONING_30NM_CLAIM_S),
+            Claim("x_f - x_c < 0.5 mm, no end-stop contact", rows=("tr12_relative",)),
+            Claim("speed < 0.40 m/s, the interferometer's limit, no lock loss", rows=("speed_limit",))),
 ))
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
@@ -139,7 +154,19 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
-    trajs = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
+    trajs: dict[str, Trajectory] = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
+    if ctx.options.trajectory is not None:
+        # before any run, on the simulation and the lab rig alike; the CLI prints a ConfigError
+        # on one line and exits 2
+        try:
+            move = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{ctx.name}: --trajectory: {e}") from None
+        try:
+            check_move_fits_rig(move, ctx.params)
+        except ConfigError as e:
+            raise ConfigError(f"{ctx.name}: --trajectory: {ctx.options.trajectory}: {e}") from None
+        trajs[EXPERIMENT.trajectory_run] = move
     runs: dict[str, LoopResult] = {}
     psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
     with ctx.recorder(t0_s=t0, record_s=record) as rec:
@@ -181,6 +208,24 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
     return 0.5 * metrics.peak_to_peak(x - x.mean())
 
 
+#: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/plant.py, sample)
+LOCK_LOSS_NOTE = (
+    "the run stopped on lock loss (StopReason.LOCK_LOSS): an interferometer head's instantaneous speed "
+    "exceeded the lock limit on the tick that tripped, which is not recorded, so the recorded peak "
+    "speed of x_f understates it")
+
+
+def lost_lock(stop: str) -> bool:
+    """Did a run stop on lock loss? stop: its stop reason's value (``evaluate``'s "stop")."""
+    return stop == StopReason.LOCK_LOSS.value
+
+
+def speed_within_lock(run: dict, limit_m_per_s: float) -> bool:
+    """The recorded peak speed of x_f below ``limit_m_per_s`` and no lock lost: the lock trips on
+    the heads' instantaneous speed at a tick the record does not hold (``LOCK_LOSS_NOTE``)."""
+    return not lost_lock(run["stop"]) and run["max_speed_m_per_s"] < limit_m_per_s
+
+
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
     params = ctx.params
@@ -190,12 +235,12 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
     stroke, rel_max = quantity(paper.FINE_STROKE_M, "relative"), quantity(REL_MAX_M, "relative")
     kf_max = quantity(paper.KF_STATIC_M, "error")
     checks = []
-    for name, s in (("tr1", tr_1), ("tr2", tr_2)):
-        label = trajs[name].name
+    for name in trajs:
+        s, label = sim[name], trajs[name].name
         checks += [
             Check("static_precision", f"{label} static precision r - x_f (pp)", paper.STATIC_PP_M,
                   s["static_pp_m"], "m", f"<= {quantity(paper.STATIC_PP_M, 'error')}",
-                  s["static_pp_m"] <= paper.STATIC_PP_M),
+                  bool(metrics.within(s["static_pp_m"], paper.STATIC_PP_M))),
             Check("static_precision", f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V",
                   f"<= {quantity(flat_V, 'voltage')}", s["u_c_pp_rest_V"] <= flat_V),
             Check("static_precision", f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",
@@ -211,8 +256,9 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
                   s["kf_error_static_m"], "m", f"< {kf_max}",
                   s["kf_error_static_m"] < paper.KF_STATIC_M),
             Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
-                  table2[name]["max_speed_m_per_s"], s["max_speed_m_per_s"], "m/s", f"< {v_lock:g} m/s",
-                  s["max_speed_m_per_s"] < v_lock),
+                  table2.get(name, {}).get("max_speed_m_per_s", f"< {v_lock:g} m/s"), s["max_speed_m_per_s"],
+                  "m/s", f"< {v_lock:g} m/s", speed_within_lock(s, v_lock),
+                  note=LOCK_LOSS_NOTE if lost_lock(s["stop"]) else ""),
             Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
                   s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
                   paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
@@ -253,13 +299,14 @@ def _table2_text(sim: dict) -> str:
 
 
 def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
-    """Fig. 14 as the paper lays it out: Tr1 left, Tr2 right; (a)(b) r, (c)(d) r - x_f, (e)-(h) r -
-    x_f magnified (Table 2's bands; the static precision), (i)(j) x_f - x_c on the stroke, (k)(l) u_c."""
-    fig, axes = plt.subplots(6, 2, figsize=(11, 13), sharex=True)
-    letters = "abcdefghijkl"
+    """Fig. 14 as the paper lays it out: Tr1 left, Tr2 right (a move file's run, if any, a third
+    column); (a)(b) r, (c)(d) r - x_f, (e)-(h) r - x_f magnified (Table 2's bands; the static
+    precision), (i)(j) x_f - x_c on the stroke, (k)(l) u_c."""
+    fig, axes = plt.subplots(6, len(trajs), figsize=(5.5 * len(trajs), 13), sharex=True, squeeze=False)
+    letters = "abcdefghijkl"  # the paper's panels (two columns); a move file's column has none
     for col, name in enumerate(trajs):
         res, traj = runs[name], trajs[name]
-        t, style = res.t, ("b-" if name == "tr1" else "r-")
+        t, style = res.t, {"tr1": "b-", "tr2": "r-"}.get(name, "g-")
         plot_signal(axes[0, col], t, res["r"], "position", "r", "k-")
         plot_signal(axes[1, col], t, res["e"], "error", "r - x_f", style, lw=0.5)
         plot_signal(axes[2, col], t, res["e"], "error", "r - x_f", style, lw=0.5,
@@ -270,16 +317,18 @@ def _fig14(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
                     range_m=STROKE_RANGE_M, clip=False)
         plot_signal(axes[5, col], t, res["u_c"], "voltage", "u_c", style, lw=0.5)
         for row in range(6):
-            axes[row, col].set_title(f"({letters[2 * row + col]}) {traj.name}", fontsize=8)
+            axes[row, col].set_title(f"({letters[2 * row + col]}) {traj.name}" if col < 2 else traj.name,
+                                     fontsize=8)
         set_time_axis(axes[5, col])
-    fig.suptitle("Fig. 14: fast positioning, Tr1 (left) and Tr2 (right)")
+    extra = ", move file" if len(trajs) > 2 else ""
+    fig.suptitle(f"Fig. 14: fast positioning, Tr1 (left) and Tr2 (right){extra}")
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig14_fast_positioning.png", dpi=100)
     plt.close(fig)
 
 
 def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajectory]) -> None:
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    fig, axes = plt.subplots(3, len(trajs), figsize=(5.5 * len(trajs), 8), sharex=True)
     letters = "abcdef"
     for col, name in enumerate(trajs):
         res = runs[name]
@@ -293,7 +342,8 @@ def _fig15(ctx: RunContext, runs: dict[str, LoopResult], trajs: dict[str, Trajec
                     range_m=FIG15_ESTIMATE_RANGE_M)
         set_time_axis(axes[2, col])
         for row in range(3):
-            axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}", fontsize=8)
+            axes[row, col].set_title(f"({letters[2 * row + col]}) {trajs[name].name}" if col < 2
+                                     else trajs[name].name, fontsize=8)
     fig.suptitle("Fig. 15: Kalman estimate of the coarse position")
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig15_kalman_estimate.png", dpi=100)
@@ -305,7 +355,7 @@ def _fig16(ctx: RunContext, psds: dict[str, tuple[np.ndarray, np.ndarray] | None
     styles = {"tr1": ("b-", "Tr1 (linear acceleration)"), "tr2": ("r--", "Tr2 (minimum jerk)")}
     for name, p in psds.items():
         if p is not None:
-            style, label = styles[name]
+            style, label = styles.get(name, ("g-.", "move file"))
             plot_psd(ax, p[0][1:], p[1][1:], "error", "PSD of r - x_f", style, label=label)
     ax.axvline(HIGH_BAND_HZ, color="k", ls=":", lw=0.8)
     ax.set_title(f"Fig. 16: PSD of r - x_f, {PSD_WINDOW_S[0]:g}-{PSD_WINDOW_S[1]:g} s")

@@ -9,8 +9,8 @@ An experiment module ``experiments/<name>.py`` declares itself at its top::
 
 and defines ``run(ctx: RunContext) -> Result`` (experiments/common.py). From the declarations come
 the choices of ``dsa-mj run``, what ``dsa-mj reproduce`` runs (once, or once per seed if
-``dynamic``) and the rows of its paper-vs-simulation table (each ``Check`` names its row), and the
-runs and layout of the experiment's recording.
+``dynamic``; never a ``study``) and the rows of its paper-vs-simulation table (each ``Check``
+names its row), and the runs and layout of the experiment's recording.
 
 :data:`SUITE` knows the experiments' names without importing them (an experiment module loads
 MuJoCo, matplotlib and the controllers: seconds), from its list at the bottom of this module (the
@@ -55,6 +55,26 @@ class Row:
 
 
 @dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims a sweep counts the tasks meeting (dsa_mj/sweep_report.py).
+
+    label: the claim, as the sweep's report prints it. Met either when every check feeding the
+    report rows ``rows`` passes (the checks' own row ids: ``Check(row=id, ...)``), or when the
+    sweep column ``column`` (a ``sim`` figure, flattened with dots, SI units) is at most ``at_most``.
+    """
+
+    label: str
+    rows: tuple[str, ...] = ()
+    column: str | None = None
+    at_most: float | None = None
+
+    def __post_init__(self) -> None:
+        by_rows, by_column = bool(self.rows), self.column is not None or self.at_most is not None
+        if by_rows == by_column or (by_column and (not self.column or self.at_most is None)):
+            raise ValueError(f"claim {self.label!r}: give either rows or both column and at_most")
+
+
+@dataclass(frozen=True)
 class Experiment:
     """The declaration of one experiment.
 
@@ -66,6 +86,12 @@ class Experiment:
     blueprint: the name of its recording's layout, a function of dsa_mj/record/blueprints.py
         (e.g. "fig14_16"); None for the generic layout.
     rows: the report rows its checks feed.
+    study: a study beyond the paper's figures (e.g. fastest_move), run with ``dsa-mj run NAME``
+        only: ``dsa-mj reproduce`` neither runs nor reports it, so it is not ``dynamic`` and feeds
+        no report row (its checks are in its result.json only: ``Check(row=None, ...)``).
+    trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory_optimal),
+        after ``runs``; None: the experiment takes no move file.
+    claims: the paper's claims a sweep of it counts (:class:`Claim`), by its own report rows.
     """
 
     name: str
@@ -75,6 +101,9 @@ class Experiment:
     dynamic: bool = False
     blueprint: str | None = None
     rows: tuple[Row, ...] = ()
+    study: bool = False
+    trajectory_run: str | None = None
+    claims: tuple[Claim, ...] = ()
 
     def __post_init__(self) -> None:
         _require_identifier("experiment name", self.name)
@@ -87,6 +116,18 @@ class Experiment:
         ids = [r.id for r in self.rows]
         if len(set(ids)) != len(ids):
             raise ValueError(f"{self.name}: row ids {ids} repeat an id")
+        if self.study and (self.dynamic or self.rows):
+            raise ValueError(f"{self.name}: a study is not reproduced, so it is neither dynamic nor "
+                             "feeds report rows")
+        if self.trajectory_run is not None:
+            _require_identifier(f"{self.name}: trajectory run", self.trajectory_run)
+            if self.trajectory_run in self.runs:
+                raise ValueError(f"{self.name}: trajectory run '{self.trajectory_run}' is one of its runs")
+        for claim in self.claims:
+            unknown = [r for r in claim.rows if r not in ids]
+            if unknown:
+                raise ValueError(f"{self.name}: claim {claim.label!r} names rows {unknown}, not among its "
+                                 f"rows {ids}")
 
     @property
     def module(self) -> str:
@@ -102,8 +143,8 @@ class Experiment:
 class Suite:
     """The registry: the experiments' names in order, and their declarations, loaded on demand.
 
-    names: every experiment module, in the paper's order (Fig. 4 to Fig. 16): the order of
-        ``dsa-mj run``'s choices, of reproduce's runs and of its figure list.
+    names: every experiment module, in the paper's order (Fig. 4 to Fig. 16), then the studies:
+        the order of ``dsa-mj run``'s choices, of reproduce's runs and of its figure list.
     """
 
     def __init__(self, names: tuple[str, ...]):
@@ -159,7 +200,7 @@ class Suite:
         return (self[name] for name in self._names)
 
 
-#: every experiment of the paper, in its figures' order
+#: every experiment of the paper, in its figures' order; then the studies beyond it
 SUITE = Suite((
     "frequency_response",
     "floor_disturbance",
@@ -168,4 +209,5 @@ SUITE = Suite((
     "sliding_mode",
     "control_comparison",
     "fast_positioning",
+    "fastest_move",
 ))

@@ -22,6 +22,7 @@ from experiments.common import ExperimentRun
 from experiments.registry import SUITE, Row
 
 AGREES = "agrees"
+NOT_EVALUATED = "not evaluated"  #: a check with pass None (on a lab rig: needs the ground truth)
 FIGURES_PER_ROW = 3
 #: Table 2's rows: (label, key of fast_positioning's sim)
 TABLE2_TIMES = (("settling time, +-30 nm", "settling_30nm_s"),
@@ -75,7 +76,13 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             continue
         cells, failing, notes = [], [], [r.reason] if r.reason else []
         n_seeds = len(results[exp])
-        for name, cs in per_check.items():
+        evaluated = 0
+        for name, checks in per_check.items():
+            cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
+            if not cs:
+                cells.append(f"{name}: {NOT_EVALUATED}")
+                continue
+            evaluated += 1
             cell, n_pass = _check_cells(cs, n_seeds)
             cells.append(cell)
             if n_pass < len(cs):
@@ -84,6 +91,9 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
                 for c in cs:
                     if not c["pass"] and c.get("note") and c["note"] not in notes:
                         notes.append(c["note"])
+        if not evaluated:
+            out.append({**row, "sim": "<br>".join(cells), "status": NOT_EVALUATED, "passed": None, "why": ""})
+            continue
         if failing:
             differing += 1
             why = "; ".join(failing) + (". Why: " + "; ".join(notes) if notes else "")
@@ -100,11 +110,15 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
 
 
 def summary(rows: list[dict]) -> str:
-    """"N rows agree, M differ: a, b, c" (and "K not run: x" for rows without a result)."""
+    """"N rows agree, M differ: a, b, c" (and "J not evaluated: y" for rows whose checks all were
+    not evaluated, "K not run: x" for rows without a result)."""
     agree = [r["quantity"] for r in rows if r["passed"] is True]
     differ = [r["quantity"] for r in rows if r["passed"] is False]
-    missing = [r["quantity"] for r in rows if r["passed"] is None]
+    unevaluated = [r["quantity"] for r in rows if r["passed"] is None and r["status"] == NOT_EVALUATED]
+    missing = [r["quantity"] for r in rows if r["passed"] is None and r["status"] != NOT_EVALUATED]
     text = f"{len(agree)} rows agree, {len(differ)} differ" + (f": {', '.join(differ)}" if differ else "")
+    if unevaluated:
+        text += f"; {len(unevaluated)} {NOT_EVALUATED}: {', '.join(unevaluated)}"
     if missing:
         text += f"; {len(missing)} not run: {', '.join(missing)}"
     return text

@@ -2,9 +2,11 @@
 
 The experiments and their rows come from the registry (experiments/registry.py). The static ones
 run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
-run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
-recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
-feed the spread). Jobs run in at most two processes (the machine has two cores).
+run once per seed; a ``study`` (fastest_move) is not part of the reproduction and is not run.
+The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; further seeds go to
+``OUT/seeds/seed_N/NAME/`` without recordings (they only feed the spread). Jobs run on the sweep's
+engine (dsa_mj/cluster.py): a local dask cluster of at most two worker processes (the machine has
+two cores).
 
 ``OUT/report.md`` (experiments/report.py) has one row per declared report row (DESIGN section 6's,
 in its order; each check names the row it feeds): the paper's value, the simulated value (median
@@ -20,10 +22,10 @@ import math
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from dsa_mj import cluster
 from experiments.common import ExperimentRun, RunOptions, execute_experiment, live_viewer
 from experiments.registry import SUITE, Experiment, Row
 from experiments.report import build_rows, write_report
@@ -45,8 +47,9 @@ def _error_text(e: BaseException) -> str:
 
 
 def declarations() -> tuple[list[Experiment], dict[str, str]]:
-    """The registered experiments that can run, and why the others cannot: {name: "missing: ..."
-    or "error: ..."} (a module not written yet, or one that fails to import)."""
+    """The registered experiments that reproduce runs (every one but the studies), and why the
+    others cannot run: {name: "missing: ..." or "error: ..."} (a module not written yet, or one
+    that fails to import)."""
     found: list[Experiment] = []
     problems: dict[str, str] = {}
     for name in SUITE.names():
@@ -54,9 +57,12 @@ def declarations() -> tuple[list[Experiment], dict[str, str]]:
             problems[name] = f"missing: experiments/{name}.py is not written yet"
             continue
         try:
-            found.append(SUITE[name])
+            declared = SUITE[name]
         except Exception as e:  # reported like a failed experiment; the others go on
             problems[name] = f"error: {_error_text(e)}"
+            continue
+        if not declared.study:
+            found.append(declared)
     return found, problems
 
 
@@ -137,12 +143,10 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
     with bar:
         bar.line(f"{len(jobs)} runs in {workers} processes")
         if pooled:
-            with ProcessPoolExecutor(max_workers=max(1, min(workers, len(pooled)))) as pool:
-                pending: set[Future] = {pool.submit(_execute, j, options) for j in pooled}
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        done(f.result())
+            with cluster.open_client(workers=max(1, min(workers, len(pooled)))) as client:
+                cluster.run_tasks(client, _execute, pooled, lambda j: f"{j.name}-seed{j.seed}",
+                                  lambda j, o, error: done(o if error is None else Outcome(j, error=error)),
+                                  options)
         for j in local:
             done(_execute(j, options))
     return outcomes
@@ -179,6 +183,9 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
         ``rerun="web"`` the first seed's runs stream to one web viewer served here (URL printed).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
     """
+    if options.trajectory is not None:
+        raise SystemExit("reproduce runs the paper's trajectories; run a move file with "
+                         "`dsa-mj run fast_positioning --trajectory FILE`")
     with live_viewer(options, Path(options.out) / "NAME") as options:  # --rerun web: one viewer for all
         return reproduce_all(options, list(dict.fromkeys(seeds if seeds else [options.seed])))
 
@@ -190,7 +197,12 @@ def reproduce_all(options: RunOptions, seeds: list[int]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     experiments, problems = declarations()
     errors = [f"{name}: {why}" for name, why in problems.items() if why.startswith("error")]
-    outcomes = run_jobs(plan(options, seeds, experiments), options)
+    try:
+        with cluster.interruptible():
+            outcomes = run_jobs(plan(options, seeds, experiments), options)
+    except cluster.Interrupted as e:
+        print(f"reproduce: interrupted by {e}; no report written", file=sys.stderr)
+        return e.exit_code
     results: dict[str, list[ExperimentRun]] = {}
     order = {s: i for i, s in enumerate(seeds)}
     for o in sorted(outcomes, key=lambda o: (o.job.name, order.get(o.job.seed, -1))):

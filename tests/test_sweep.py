@@ -1,0 +1,345 @@
+"""`dsa-mj sweep`: the spec is validated before anything runs, tasks are seeded and stable, results
+survive interruptions, runs on dask give the figures of sequential runs, a cluster of separate
+scheduler and worker processes works. Smoke runs, a handful of tasks."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pyarrow.parquet as pq
+import pytest
+
+from dsa_mj import cluster, sweep_store
+from dsa_mj.cli import main
+from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.sweep import plan, run_sweep
+from dsa_mj.sweep_report import claims
+from dsa_mj.sweep_spec import load_spec, parse_spec
+from experiments.common import RunOptions, run_experiment
+from experiments.registry import SUITE
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+TIMEOUT_S = 60.0  # any one wait for a subprocess; far above what they take
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+BASE = {"experiment": "floor_disturbance", "smoke": True, "seeds": [0]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"seed": 1}, "unknown key 'seed'"),
+    ({"experiment": "fast"}, "'experiment' = 'fast' is not an experiment; choose one of: "),
+    ({"grid": {"fine.k": [1.0]}}, "[grid] 'fine.k': unknown rig parameter; allowed: fine.m_lens_kg"),
+    ({"grid": {"fine": {"k_N_per_m": [36.0, 1e5]}}},
+     "[grid] 'fine.k_N_per_m' = 100000: 'fine.k_N_per_m' = 100000.0 is outside the allowed range [0, 10000] "
+     "N/m"),
+    ({"random": {"floor.rms_m": {"logscale": [0.5, 1e6]}}},
+     "'floor.rms_m' = 1e+06 x nominal: 'floor.rms_m' = 0.024 is outside the allowed range [0, 0.001] m"),
+    ({"random": {"fine.k_N_per_m": {"normal": [1.0, 2.0]}}}, "expected one of { uniform | loguniform"),
+    ({"random": {"fine.k_N_per_m": {"uniform": [2.0, 1.0]}}}, "low 2 > high 1"),
+    ({"random": {"friction.*_N": {"uniform": [1.0, 2.0]}}}, "takes only { scale = ... }"),
+    ({"random": {"friction.knots": {"uniform": [2, 10]}}}, "'friction.knots' is an integer parameter"),
+    ({"grid": {"frame.m_kg": [5.0]}, "random": {"frame.*": {"scale": [1.0, 2.0]}}},
+     "'frame.m_kg' is swept twice"),
+    ({"seeds": {"start": 5, "stop": 5}}, "{ start = A, stop = B }"),
+    ({"seeds": [1, 1]}, "lists a seed twice"),
+    ({"design": "both"}, "'design' = 'both'; choose one of: nominal, rig"),
+])
+def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
+    with pytest.raises(ConfigError) as e:
+        parse_spec({**BASE, **change}, name="s.toml")
+    assert message in str(e.value)
+
+
+def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
+    """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
+    columns in the same order, the ok row then adds the run's figures, checks and report rows."""
+    from dsa_mj.sweep import execute_task, failed_row
+
+    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 500.0]}}, "s.toml")  # 500 N: the run raises
+    good, bad = spec.tasks()
+    ok, raised, lost = execute_task(good, keep_dir=str(tmp_path)), execute_task(bad), failed_row(bad, "died")
+    assert ok["status"] == "ok" and raised["status"] == "failed" and lost["status"] == "failed"
+    assert list(lost) == list(raised) == list(ok)[: len(lost)]
+    assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
+    result = json.loads((tmp_path / good.task_id / "floor_disturbance" / "result.json").read_text())
+    rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
+            *sweep_store.row_columns(result["checks"])]
+    assert list(ok)[len(lost):] == rest
+
+
+def test_a_study_is_refused_before_anything_runs(tmp_path, capsys):
+    spec = write(tmp_path / "study.toml", 'experiment = "fastest_move"\nsmoke = true\nseeds = [0, 1]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("dsa-mj: study.toml: fastest_move is a study, not an experiment a sweep runs")
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_refuses_a_bad_spec_before_anything_runs(tmp_path, capsys):
+    spec = write(tmp_path / "bad.toml", 'experiment = "fast_positioning"\nseeds = [0]\n[grid]\n'
+                 '"frame.m_kg" = [5.0, 2e4]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dsa-mj: bad.toml: [grid] 'frame.m_kg' = 20000: 'frame.m_kg' = 20000.0 is outside the "
+                   "allowed range [0.1, 10000] kg"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_tasks_are_seeded_stable_and_set_the_rig():
+    data = {"experiment": "fast_positioning", "seeds": [3, 4], "grid": {"fine.k_N_per_m": [36.0, 48.0]},
+            "random": {"friction.*_N": {"logscale": [0.5, 2.0]}, "frame.m_kg": {"uniform": [5.0, 50.0]}}}
+    tasks = parse_spec(data).tasks()
+    assert len(tasks) == 4 and len({t.task_id for t in tasks}) == 4
+    assert [t.task_id for t in parse_spec(data).tasks()] == [t.task_id for t in tasks]  # stable
+    nominal = RigParams.default()
+    for t in tasks:
+        v = dict(t.values)
+        assert t.rig.fine.k_N_per_m == v["fine.k_N_per_m"]
+        assert t.rig.frame.m_kg == v["frame.m_kg"] and 5.0 <= v["frame.m_kg"] <= 50.0
+        f = v["friction.*_N"]
+        assert 0.5 <= f <= 2.0
+        for name in ("min_N", "max_N", "mean_N", "std_N"):
+            assert getattr(t.rig.friction, name) == f * getattr(nominal.friction, name)
+        assert t.design_rig == nominal  # design = "nominal" by default
+    # one draw per seed, shared by the grid points; independent of the other random keys
+    by_seed = {}
+    for t in tasks:
+        by_seed.setdefault(t.seed, set()).add(dict(t.values)["frame.m_kg"])
+    assert all(len(s) == 1 for s in by_seed.values()) and by_seed[3] != by_seed[4]
+    alone = parse_spec({**data, "random": {"frame.m_kg": {"uniform": [5.0, 50.0]}}}).tasks()
+    assert [dict(t.values)["frame.m_kg"] for t in alone] == [dict(t.values)["frame.m_kg"] for t in tasks]
+    rig_design = parse_spec({**data, "design": "rig"}).tasks()
+    assert all(t.design_rig == t.rig for t in rig_design)
+    assert {t.task_id for t in rig_design}.isdisjoint(t.task_id for t in tasks)
+
+
+def test_logscale_is_log_uniform_and_scale_uniform():
+    """P(factor < 1) over [0.5, 2]: 1/2 log-uniform, 1/3 uniform; 400 seeds, within 4 sigma."""
+    n = 400
+    for law, p in (("logscale", 0.5), ("scale", 1 / 3)):
+        spec = parse_spec({**BASE, "seeds": {"start": 0, "stop": n},
+                           "random": {"floor.rms_m": {law: [0.5, 2.0]}}})
+        below = sum(dict(t.values)["floor.rms_m"] < 1.0 for t in spec.tasks())
+        assert abs(below - n * p) <= 4 * math.sqrt(n * p * (1 - p)), (law, below)
+
+
+def test_store_unites_parts_and_table(tmp_path):
+    sweep_store.write_row(tmp_path, {"task_id": "a", "status": "ok", "x.y": 1.5, "s": "completed"})
+    sweep_store.write_row(tmp_path, {"task_id": "b", "status": "failed", "error": "ValueError: no"})
+    (tmp_path / "parts" / ".c.parquet.1.tmp").write_bytes(b"half a file")  # a write cut short
+    (tmp_path / "parts" / "d.parquet").write_bytes(b"PAR1 broken")
+    t = sweep_store.read_table(tmp_path)
+    assert t.column("task_id").to_pylist() == ["a", "b"]
+    assert t.column("x.y").to_pylist() == [1.5, None]
+    assert t.column("error").to_pylist() == [None, "ValueError: no"]
+    table = sweep_store.consolidate(tmp_path)
+    assert table.num_rows == 2 and (tmp_path / "results.parquet").exists()
+    assert not list((tmp_path / "parts").glob("[ab].parquet"))
+    sweep_store.write_row(tmp_path, {"task_id": "b", "status": "ok", "x.y": 2.0})  # a retried task wins
+    assert sweep_store.read_table(tmp_path, ["b", "a", "zz"]).column("x.y").to_pylist() == [2.0, 1.5]
+    flat = sweep_store.flatten({"tr1": {"w": [1.0, 2.0], "nan": math.nan}})
+    assert flat == {"tr1.w.0": 1.0, "tr1.w.1": 2.0, "tr1.nan": None}
+
+
+def test_sigterm_and_sigint_become_exit_codes():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    for sig, code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
+        with pytest.raises(cluster.Interrupted) as e, cluster.interruptible():
+            os.kill(os.getpid(), sig)
+            time.sleep(5)
+        assert e.value.exit_code == code
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > t_end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (ports chosen by the OS; the
+    scheduler writes its address to a file); its address. Shut down after the module's tests."""
+    from distributed import Client
+
+    folder = tmp_path_factory.mktemp("dask")
+    scheduler_file = folder / "scheduler.json"
+    log = open(folder / "dask.log", "w")  # closed in finally
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+                              env=ENV, cwd=folder, stdout=log, stderr=log)]
+    try:
+        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0, "the scheduler")
+        address = json.loads(scheduler_file.read_text())["address"]
+        for _ in range(2):
+            worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1",
+                      "--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "30"]
+            procs.append(subprocess.Popen(worker, env=ENV, cwd=folder, stdout=log, stderr=log))
+        with Client(address, timeout=TIMEOUT_S) as c:
+            c.wait_for_workers(2, timeout=TIMEOUT_S)
+        yield address
+    finally:  # the workers first (they say goodbye to the scheduler), then the scheduler
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        log.close()
+
+
+def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(scheduler, tmp_path, capsys):
+    """A 2-task smoke sweep of fast_positioning with model mismatch on the separate processes:
+    every figure equal to a sequential run's; the report's claims counted from the table."""
+    spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nsmoke = true\nseeds = [0, 1]\n'
+                 '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--scheduler", scheduler, "--out", str(out)]) == 0
+    assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
+    table = pq.read_table(out / "results.parquet")
+    rows = {r["task_id"]: r for r in table.to_pylist()}
+    task = load_spec(spec).tasks()[1]
+    options = RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq", rerun="off", quiet=True)
+    seq = run_experiment("fast_positioning", options, params=task.rig, design_params=task.design_rig)
+    figures = sweep_store.flatten(seq["sim"])
+    assert figures and all(rows[task.task_id][k] == v for k, v in figures.items())
+    redesigned = run_experiment("fast_positioning", options, params=task.rig)  # designed from the rig
+    assert sweep_store.flatten(redesigned["sim"]) != figures  # so the design's model is the nominal one
+    report = json.loads((out / "report.json").read_text())
+    # the static-precision claim is every check of its report row: +-2.5 nm and u_c flat, no hunting
+    static = [c for c in table.column_names
+              if c.startswith("check.") and ("static precision" in c or "u_c" in c)]
+    assert len(static) == 6
+    expected = sum(all(r[c] for c in static) for r in rows.values())
+    assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
+    assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
+    assert (out / "report.md").exists() and (out / "figures" / "sensitivity.png").exists()
+
+
+def test_claims_select_the_checks_by_their_row_ids_and_refuse_a_claim_that_selects_nothing():
+    spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0, 1, 2]}, "s.toml")
+    ok = {"status": "ok", "tr1.positioning_30nm_s": 0.41, "row.static_precision": True,
+          "row.tr12_relative": True, "row.speed_limit": True}
+    table = sweep_store.table_of([
+        ok,
+        {**ok, "row.speed_limit": False, "tr1.positioning_30nm_s": 0.43},
+        {"status": "failed"},  # a failed task meets no claim
+    ])
+    got = {c["claim"]: c["met"] for c in claims(table, spec)}
+    assert list(got.values()) == [2, 1, 2, 1, 1] and all(c["of"] == 3 for c in claims(table, spec))
+    assert "no lock loss" in list(got)[3]
+    nothing = r"claim .speed < 0.40 m/s.* selects no check column \['row.speed_limit'\]"
+    with pytest.raises(ValueError, match=nothing):
+        claims(table.drop_columns(["row.speed_limit"]), spec)
+    only_failed = sweep_store.table_of([{"status": "failed"}, {"status": "failed"}])
+    assert [c["met"] for c in claims(only_failed, spec)] == [0] * 5
+
+
+def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_loss(tmp_path):
+    """result.json's checks carry their row ids; the task's row has one ``row.<id>`` column per report
+    row (all of its checks pass). With a lock limit of 0.1 m/s both moves stop on lock loss: the speed
+    claim is not met, though the recorded peak speed of x_f stays below the limit."""
+    from dsa_mj.sweep import execute_task
+
+    spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0],
+                       "grid": {"sensor.v_max_m_per_s": [0.1]}}, "s.toml")
+    (task,) = spec.tasks()
+    row = execute_task(task, keep_dir=str(tmp_path))
+    assert row["status"] == "ok", row["error"]
+    result = json.loads(next(tmp_path.glob("*/fast_positioning/result.json")).read_text())
+    by_row: dict = {}
+    for c in result["checks"]:
+        by_row.setdefault(c["row"], []).append(c["pass"])
+    assert set(by_row) - {None} == set(SUITE["fast_positioning"].row_ids)
+    assert {f"row.{r}": all(v) for r, v in by_row.items() if r is not None} == {
+        k: v for k, v in row.items() if k.startswith("row.")}
+    assert row["tr1.max_speed_m_per_s"] < 0.1 and row["tr1.stop"] == "interferometer lost lock"
+    speed = [c for c in claims(sweep_store.table_of([row]), spec) if "speed" in c["claim"]]
+    assert row["row.speed_limit"] is False and speed[0]["met"] == 0
+
+
+def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
+                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
+    out = tmp_path / "out"
+    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
+    err = capsys.readouterr().err
+    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
+    assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
+    t = pq.read_table(out / "results.parquet")
+    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
+                                                           (1, 500.0): "failed"}
+    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
+    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["wall_s"] > 0
+    assert isinstance(rows[(0, 6.1)]["check.power fraction below 80 Hz"], bool)
+    # one more seed, and its runs recorded (recording does not change a task's id)
+    more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1
+    assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
+    table = pq.read_table(out / "results.parquet")
+    assert table.num_rows == 6
+    assert len({r["worker"] for r in table.to_pylist()}) <= 2  # the worker processes serve many tasks
+    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
+    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
+    assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
+
+
+def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:
+    """`dsa-mj sweep` of 12 smoke tasks on a local cluster, in its own session; returns once the
+    first task is stored."""
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
+                 "seeds = { start = 0, stop = 12 }\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "sweep", str(spec), "--out", str(out),
+                             "--workers", str(workers)], env=ENV, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for(lambda: any((out / "parts").glob("*.parquet")) or proc.poll() is not None, "a finished task")
+    return proc, spec, out
+
+
+def test_ctrl_c_stops_a_local_sweep_cleanly(tmp_path):
+    """SIGINT to the whole process group (a Ctrl-C): exit 130, one line, no worker tracebacks,
+    the finished tasks kept."""
+    proc, spec, out = _start_sweep(tmp_path, workers=2)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("sweep: interrupted by SIGINT: ")
+    assert "2 workers (local processes)" in err
+    tasks, todo = plan(load_spec(spec), out)
+    assert len(tasks) - len(todo) >= 1
+
+
+def test_sigkill_loses_only_the_tasks_in_flight(tmp_path):
+    proc, spec, out = _start_sweep(tmp_path, workers=1)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    stored = {p.stem for p in (out / "parts").glob("*.parquet")}
+    proc.kill()
+    proc.communicate(timeout=TIMEOUT_S)
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive  # the worker processes do not outlive the sweep
+    tasks, todo = plan(load_spec(spec), out)
+    assert stored and stored <= {t.task_id for t in tasks} - {t.task_id for t in todo}
