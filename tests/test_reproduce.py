@@ -76,6 +76,27 @@ def test_rows_take_the_checks_that_name_them_and_mark_missing_and_failing():
     assert len(built) == len(rows)
 
 
+def test_not_evaluated_checks_show_as_such_in_the_report_and_the_terminal_table():
+    from experiments.common import format_checks
+
+    experiments, _ = rp.declarations()
+    rows = rp.report_rows(experiments)
+    checks = [_check("Tr1 error in motion", None), _check("Tr1 max speed", None, 0.33),
+              _check("Tr2 max speed", True, 0.34)]
+    run = ExperimentRun({"checks": checks, "sim": {}}, ("error_in_motion", "speed_limit", "speed_limit"))
+    by_quantity = {r["quantity"]: r for r in rp.build_rows(rows, {"fast_positioning": [run]}, {})}
+    motion, speed = by_quantity["error in motion"], by_quantity["speed limit"]
+    # every check of the row not evaluated: neither agrees nor differs
+    assert motion["passed"] is None and motion["status"] == "not evaluated"
+    assert motion["sim"] == "Tr1 error in motion: not evaluated"
+    # a row with one evaluated check is judged on it alone
+    assert speed["passed"] is True and speed["status"] == "agrees"
+    assert speed["sim"] == "Tr1 max speed: not evaluated<br>Tr2 max speed: 340 mm"
+    assert "1 not evaluated: error in motion" in report_module.summary([motion, speed])
+    table = format_checks("fast_positioning", checks)
+    assert [line.split()[-1] for line in table.splitlines()[2:]] == ["n/e", "n/e", "PASS"]
+
+
 def test_report_rows_follow_design_section_6_and_each_id_is_declared_once():
     experiments, _ = rp.declarations()
     rows = rp.report_rows(experiments)
