@@ -148,7 +148,7 @@ def test_the_twin_reproduces_the_rig_and_the_recording_holds_both(calibrated):
     for run in ("tr1_rig", "tr1_twin", "tr1_replay", "tr2_rig", "tr2_twin", "tr2_replay"):
         assert rec[f"{run}/e"].size > 1000 and np.all(np.isfinite(rec[f"{run}/rel"]))
     np.testing.assert_allclose(np.max(np.abs(rec["tr1_rig/rel"])), agreement["tr1", "max_abs_rel_m"]["rig"])
-    assert "Tr1 r - x_f [m] (rig, twin, replay)" in read_blueprint_views(folder)
+    assert "Tr1 r - x_f (rig, twin, replay) [nm]" in read_blueprint_views(folder)  # display units
 
 
 def test_a_run_on_the_rig_designs_its_controllers_from_the_config(calibrated, hidden_rig, tmp_path):
