@@ -189,14 +189,16 @@ def test_smoke_run_writes_the_contract(smoke):
     assert any("every evaluation seed" in n for n in names) and any("static" in n for n in names)
 
 
-def test_the_move_file_reproduces_the_recorded_reference_bit_for_bit(smoke):
+def test_the_move_file_reproduces_the_recorded_reference(smoke):
     out, folder = smoke
     rec = read_recording(folder / "recording.rrd")
     assert {"best/r", "tr1/r", "tr2/r"} <= set(rec)
     traj = load_move(folder / fm.MOVE_FILE, t0_s=out["sim"]["t0_s"])
     assert traj.limits.to_dict() == out["sim"]["best"]["limits"]
     r, _, _ = traj.evaluate(rec["best/tick"] / RIG.fs_hz)
-    assert np.array_equal(r, rec["best/r"])
+    # exact but for the recording's display scale (r is stored in mm and read back in m: one
+    # multiplication and one division by 1e3, each rounded to half an ulp; tests/test_record.py)
+    np.testing.assert_allclose(r, rec["best/r"], rtol=1e-15, atol=0)
 
 
 def test_fast_positioning_runs_the_move_file(smoke, tmp_path):
