@@ -73,7 +73,9 @@ FRAME_STIFFNESS_FACTOR = 100.0  # the what-if rig: frame mode 10x higher (240 Hz
 
 
 def run(ctx: RunContext) -> Result:
-    ctx.require_simulation()
+    if ctx.options.rig:  # the search runs hundreds of candidate moves: the simulated rig only
+        raise SystemExit(f"{ctx.name}: searches on the simulated rig (--config); run the best move on a "
+                         "lab rig with `dsa-mj run fast_positioning --trajectory FILE --rig HOST:PORT --arm`")
     try:
         eval_seeds = fs.evaluation_seeds(ctx.seed)
     except ValueError as e:
