@@ -8,11 +8,19 @@ loop only indexes a prepared array.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from scipy import signal
 
-from dsa_mj.params import FloorParams
+from dsa_mj.params import ConfigError, FloorParams
+
+#: the warm-up is filtered in chunks of this many samples (bit-identical to one call), so that a
+#: numerically unstable filter is refused as soon as it shows
+WARM_UP_CHUNK = 1 << 20
+#: the rms of a stable filter's output over one block stays below this many times its stationary
+#: rms (for a Gaussian process, beyond all practical probability); above it the filter diverges
+DIVERGENCE_FACTOR = 10.0
 
 
 @functools.lru_cache(maxsize=8)
@@ -44,7 +52,10 @@ class FloorVibration:
     """Floor displacement x_g (m) and velocity v_g (m/s) at every tick, stationary, seeded.
 
     The filter starts from its stationary state (a warm-up block is discarded), so there is no
-    start-up transient in a short test.
+    start-up transient in a short test. A filter that its transfer-function coefficients make
+    numerically unstable (its poles crowd z = 1 when the high-pass or the damped mode is slow
+    against fs) is refused with a one-line :class:`ConfigError` during the warm-up, instead of
+    filling the run with 1e100 or NaN floor motion.
     """
 
     def __init__(self, p: FloorParams, fs: float, rng: np.random.Generator, block: int = 20000):
@@ -57,7 +68,17 @@ class FloorVibration:
         self._zi = np.zeros(max(len(self._a), len(self._b)) - 1)
         # start stationary: run the filter over a warm-up of 25 time constants of its slowest pole
         warm = int(25 * fs / (2 * np.pi * min(p.highpass_hz, p.mode_hz * p.zeta)))
-        self._filter(self._rng.standard_normal(warm))
+        bound = DIVERGENCE_FACTOR * gain_rms
+        for start in range(0, warm, WARM_UP_CHUNK):
+            w = self._rng.standard_normal(min(WARM_UP_CHUNK, warm - start))
+            y, self._zi = signal.lfilter(self._b, self._a, w, zi=self._zi)  # unscaled: checked below
+            tail = y[-block:]
+            if not (np.all(np.isfinite(tail)) and math.sqrt(float(np.mean(tail * tail))) <= bound):
+                raise ConfigError(
+                    f"floor vibration: the shaping filter (floor.mode_hz = {p.mode_hz:g} Hz, "
+                    f"zeta = {p.zeta:g}, "
+                    f"highpass_hz = {p.highpass_hz:g} Hz) is numerically unstable at fs_hz = {fs:g} Hz "
+                    f"(its output grows without bound); raise highpass_hz or mode_hz * zeta, or lower fs_hz")
         self._prev = 0.0
         self._x: list[float] = []
         self._v: list[float] = []

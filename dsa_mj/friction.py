@@ -22,21 +22,16 @@ import numpy as np
 from scipy import stats
 from scipy.ndimage import gaussian_filter1d
 
-from dsa_mj.params import FrictionParams
+from dsa_mj.params import FrictionParams, beta_shape
 
 
 def beta_law(p: FrictionParams) -> stats.rv_continuous:
-    """The Beta law on [min_N, max_N] with mean mean_N and standard deviation std_N (N)."""
-    width = p.max_N - p.min_N
-    m = (p.mean_N - p.min_N) / width
-    v = (p.std_N / width) ** 2
-    if not (0 < m < 1) or v <= 0 or v >= m * (1 - m):
-        raise ValueError(
-            f"friction statistics not realisable by a bounded law: min {p.min_N}, max {p.max_N}, "
-            f"mean {p.mean_N}, std {p.std_N} N"
-        )
-    common = m * (1 - m) / v - 1
-    return stats.beta(m * common, (1 - m) * common, loc=p.min_N, scale=width)
+    """The Beta law on [min_N, max_N] with mean mean_N and standard deviation std_N (N).
+
+    Its shape parameters come from :func:`dsa_mj.params.beta_shape` (method of moments), which
+    refuses statistics no such law has with a ConfigError (also when the config is loaded)."""
+    a, b = beta_shape(p)
+    return stats.beta(a, b, loc=p.min_N, scale=p.max_N - p.min_N)
 
 
 @functools.lru_cache(maxsize=8)

@@ -18,6 +18,7 @@ This module never imports mujoco: controllers and the hardware path use it as we
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import tomllib
 import xml.etree.ElementTree as ET
@@ -25,11 +26,17 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
 
 
 class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of its allowed range."""
+
+
+class InconsistentConfig(ConfigError):
+    """Values each in range that contradict each other (see :func:`check_consistency`)."""
 
 
 def _p(xml: tuple[str, str, str], lo: float, hi: float, unit: str, doc: str = ""):
@@ -173,6 +180,9 @@ class RigParams:
     sensor: SensorParams = field(default_factory=SensorParams)
     dac: DacParams = field(default_factory=DacParams)
 
+    def __post_init__(self) -> None:
+        check_consistency(self)
+
     @property
     def ts_s(self) -> float:
         """Control sampling period Ts = 1/fs, s."""
@@ -205,23 +215,26 @@ class RigParams:
                 v = _read_xml(root, g.metadata["xml"])
                 kwargs[g.name] = round(v) if g.type in ("int", int) else v
             values[f.name] = group_cls(**kwargs)
-        return cls(**values)
+        try:
+            return cls(**values)
+        except InconsistentConfig as e:
+            raise InconsistentConfig(f"{path}: {e}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path, base: RigParams | None = None) -> RigParams:
-        """Overrides from a TOML file (tables [fine], [coarse], ... and top-level keys)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError as e:
-            raise ConfigError(f"config file not found: {path}") from e
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from e
-        return (base or cls.default()).updated(data.get("rig", data), source=str(path))
+        """Overrides from a TOML file: tables [fine], [coarse], ... and top-level keys, or all of
+        them inside one [rig] table (not both). ConfigError (one line) for anything wrong."""
+        return load_rig_config(path, base).params
 
     def updated(self, data: dict[str, Any], source: str = "config") -> RigParams:
-        """A copy with the values in ``data`` (nested dicts per group), each validated."""
-        return _update(self, data, prefix="", source=source)
+        """A copy with the values in ``data`` (nested dicts per group), each validated, then the
+        whole checked for values that contradict each other (:func:`check_consistency`)."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: the rig parameters must be a table, got {data!r}")
+        try:
+            return _update(self, data, prefix="", source=source)
+        except InconsistentConfig as e:
+            raise InconsistentConfig(f"{source}: {e}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict of every field (what ``to_toml`` writes)."""
@@ -278,6 +291,197 @@ def _update(obj: Any, data: dict[str, Any], prefix: str, source: str) -> Any:
                 f"{source}: '{name}' = {value!r} is outside the allowed range [{lo:g}, {hi:g}] {unit}")
         changes[key] = int(value) if want_int else float(value)
     return replace(obj, **changes)
+
+
+# --------------------------------------------------------------------------------------------
+# Values that contradict each other (each is in its own range; together they cannot work)
+# --------------------------------------------------------------------------------------------
+#: MuJoCo's Euler step (implicit damping, explicit stiffness) keeps an undamped mode of angular
+#: frequency w bounded only if w dt < 2 (symplectic Euler: p(-1) = 4 - (w dt)^2 > 0)
+EULER_STABILITY_LIMIT = 2.0
+
+
+def check_consistency(rig: RigParams) -> None:
+    """Raise :class:`InconsistentConfig` (one line naming the keys and values) when values that
+    are each in range contradict each other, i.e. would give NaN, a traceback or a rig that
+    cannot work later:
+
+    * friction: a Beta law with the bounds, mean and std exists (:func:`beta_shape`; otherwise an
+      all-NaN friction map, a ZeroDivisionError or a ValueError when the plant is built);
+    * friction: rail_min_m < rail_max_m (the map's knots need a rail);
+    * the motor can break the carriage away everywhere: friction max_N + coarse cogging_N below
+      the force it can deliver, min(F_max_N, K_ac_N_per_V min(u_max_V, dac.range_V));
+    * the DAC can reach each amplifier's input limit: fine/coarse u_max_V <= dac.range_V (else
+      the supervisor's clamp and the loop's saturation check watch a limit never reached);
+    * floor: highpass_hz < mode_hz (the high-pass removes drift below the floor's mode);
+    * the physics timestep 1 / (fs_hz substeps) resolves the rig's fastest mechanical mode:
+      2 pi f_max dt < 2 (beyond, MuJoCo's Euler step diverges: BADQACC and a reset state).
+    """
+    fr = rig.friction
+    beta_shape(fr)
+    if not fr.rail_min_m < fr.rail_max_m:
+        raise InconsistentConfig(
+            f"friction needs rail_min_m < rail_max_m, got rail_min_m = {fr.rail_min_m:g} m, "
+            f"rail_max_m = {fr.rail_max_m:g} m")
+    f, c, dac = rig.fine, rig.coarse, rig.dac
+    for name, u_max in (("fine", f.u_max_V), ("coarse", c.u_max_V)):
+        if u_max > dac.range_V:
+            raise InconsistentConfig(
+                f"{name}.u_max_V = {u_max:g} V exceeds dac.range_V = {dac.range_V:g} V: the DAC cannot reach "
+                f"the amplifier's input limit that the supervisor and the loop watch")
+    F_motor = min(c.F_max_N, c.K_ac_N_per_V * c.u_max_V)
+    hi = fr.max_N
+    if hi + c.cogging_N >= F_motor:
+        raise InconsistentConfig(
+            f"friction max_N = {hi:g} N + coarse.cogging_N = {c.cogging_N:g} N is not below the motor's "
+            f"force min(coarse.F_max_N = {c.F_max_N:g} N, coarse.K_ac_N_per_V x u_max_V = "
+            f"{c.K_ac_N_per_V * c.u_max_V:g} N): the carriage could not break away")
+    fl = rig.floor
+    if not fl.highpass_hz < fl.mode_hz:
+        raise InconsistentConfig(f"floor.highpass_hz = {fl.highpass_hz:g} Hz must be below floor.mode_hz = "
+                                 f"{fl.mode_hz:g} Hz (the high-pass removes drift below the floor's mode)")
+    f_max, keys = fastest_mode(rig)
+    dt = rig.timestep_s
+    if 2 * math.pi * f_max * dt >= EULER_STABILITY_LIMIT:
+        need = math.floor(2 * math.pi * f_max * rig.ts_s / EULER_STABILITY_LIMIT) + 1
+        raise InconsistentConfig(
+            f"fs_hz = {rig.fs_hz:g} Hz with substeps = {rig.substeps} (physics step {dt:.3g} s) cannot "
+            f"integrate the rig's fastest mode, {f_max:.4g} Hz ({keys}): 2 pi f dt = "
+            f"{2 * math.pi * f_max * dt:.3g} must be < {EULER_STABILITY_LIMIT:g}; substeps >= {need} would")
+
+
+#: the smallest friction std_N, as a fraction of max_N - min_N: below it the Beta law's shape
+#: parameters pass ~1e11 and, by 1e16, scipy's quantile function returns NaN
+BETA_MIN_RELATIVE_STD = 1e-6
+
+
+def beta_shape(fr: FrictionParams) -> tuple[float, float]:
+    """Shape parameters (a, b) of the Beta law on [min_N, max_N] with mean mean_N and standard
+    deviation std_N, by the method of moments (dsa_mj/friction.py builds the map from it).
+
+    With m = (mean - min)/w, v = (std/w)^2, w = max - min: a = m c, b = (1 - m) c, c = m(1 - m)/v - 1.
+    Both are > 0 exactly when min < mean < max and 0 < std^2 < (mean - min)(max - mean) (no law on
+    [min, max] has a larger variance: Bhatia-Davis). InconsistentConfig otherwise, or when std is
+    below BETA_MIN_RELATIVE_STD of the width (a numerically degenerate law)."""
+    lo, mean, hi, std = fr.min_N, fr.mean_N, fr.max_N, fr.std_N
+    if not lo < mean < hi:
+        raise InconsistentConfig(
+            f"friction needs min_N < mean_N < max_N, got min_N = {lo:g}, mean_N = {mean:g}, max_N = {hi:g} N")
+    width = hi - lo
+    m = (mean - lo) / width
+    v = (std / width) ** 2
+    std_max = math.sqrt((mean - lo) * (hi - mean))
+    if not (0 < m < 1 and 0 < v < m * (1 - m)):
+        raise InconsistentConfig(
+            f"friction std_N = {std:g} N: no law on [min_N, max_N] = [{lo:g}, {hi:g}] N with "
+            f"mean_N = {mean:g} N "
+            f"has it; it must be in (0, sqrt((mean_N - min_N)(max_N - mean_N)) = {std_max:.4g}) N")
+    if std < BETA_MIN_RELATIVE_STD * width:
+        raise InconsistentConfig(
+            f"friction std_N = {std:g} N is below {BETA_MIN_RELATIVE_STD:g} (max_N - min_N) = "
+            f"{BETA_MIN_RELATIVE_STD * width:.3g} N: the Beta law degenerates numerically")
+    common = m * (1 - m) / v - 1
+    return m * common, (1 - m) * common
+
+
+def fastest_mode(rig: RigParams) -> tuple[float, str]:
+    """The highest undamped natural frequency of the rig's mechanics (Hz), and the keys of the
+    spring that carries most of its strain energy. Absolute coordinates along x: frame (on the
+    floor spring), rolling elements, carriage, lens, appendage; the rolling elements either stuck
+    to the frame or sliding freely (the higher of the two counts)."""
+    f, c, fr = rig.fine, rig.coarse, rig.frame
+    springs = (("frame.k_N_per_m, frame.m_kg", fr.k_N_per_m),
+               ("coarse.k_presliding_N_per_m, coarse.m_bristle_kg", c.k_presliding_N_per_m),
+               ("fine.k_N_per_m", f.k_N_per_m),
+               ("fine.k_flex_N_per_m, fine.m_appendage_kg", f.k_flex_N_per_m))
+    best, best_keys = 0.0, ""
+    for stuck in (True, False):
+        # bodies, and for each spring the two bodies it joins (-1: the ground)
+        if stuck:
+            masses = [fr.m_kg + c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
+            ends = ((-1, 0), (0, 1), (1, 2), (2, 3))
+        else:
+            masses = [fr.m_kg, c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
+            ends = ((-1, 0), (1, 2), (2, 3), (3, 4))
+        n = len(masses)
+        K = np.zeros((n, n))
+        for (_, k), (a, b) in zip(springs, ends, strict=True):
+            for i, j, s in ((a, a, 1.0), (b, b, 1.0), (a, b, -1.0), (b, a, -1.0)):
+                if i >= 0 and j >= 0:
+                    K[i, j] += s * k
+        m_isqrt = 1.0 / np.sqrt(masses)
+        w2, vec = np.linalg.eigh(K * np.outer(m_isqrt, m_isqrt))
+        if w2[-1] > best:
+            x = vec[:, -1] * m_isqrt  # the mode shape in displacements
+            energy = [k * ((x[b] if b >= 0 else 0.0) - (x[a] if a >= 0 else 0.0)) ** 2
+                      for (_, k), (a, b) in zip(springs, ends, strict=True)]
+            best, best_keys = float(w2[-1]), springs[int(np.argmax(energy))][0]
+    return math.sqrt(best) / (2 * math.pi), best_keys
+
+
+# --------------------------------------------------------------------------------------------
+# Loading a config file, and what a result records about it
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RigConfig:
+    """The parameters a run uses and where they came from: ``path`` (absolute; None for the
+    defaults) and the sha256 of the bytes that were parsed."""
+
+    params: RigParams
+    path: Path | None = None
+    sha256: str | None = None
+
+    def provenance(self, design: DesignParams | None = None) -> dict[str, Any]:
+        """What ``result.json`` records: the config file's path and hash (None without one), the
+        MJCF the defaults came from and its hash, and the full parameters (rig, and design if given)."""
+        out: dict[str, Any] = {
+            "config_path": None if self.path is None else str(self.path),
+            "config_sha256": self.sha256,
+            "model_path": str(MODEL_PATH),
+            "model_sha256": file_sha256(MODEL_PATH),
+            "rig": self.params.to_dict(),
+        }
+        if design is not None:
+            out["design"] = dataclasses.asdict(design)
+        return out
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> RigConfig:
+    """The rig parameters of a TOML file (None: the defaults), with their provenance.
+
+    Every problem is a one-line :class:`ConfigError`: a missing file, a folder, unreadable or
+    binary content, invalid TOML, a ``[rig]`` table beside top-level keys or tables, unknown keys,
+    values out of range, values that contradict each other."""
+    base = base or RigParams.default()
+    if path is None:
+        return RigConfig(base)
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config {path} is a folder, not a TOML file") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config {path}: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (UTF-8 TOML) file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    if "rig" in data:
+        others = sorted(k for k in data if k != "rig")
+        if others:
+            raise ConfigError(f"{path}: a [rig] table beside top-level keys or tables ({', '.join(others)}): "
+                              "put every parameter inside [rig] or none")
+        data = data["rig"]
+    return RigConfig(base.updated(data, source=str(path)), path.resolve(), hashlib.sha256(raw).hexdigest())
 
 
 def dict_to_toml(d: dict[str, Any]) -> str:
