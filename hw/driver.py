@@ -36,6 +36,7 @@ from hw.protocol import (
     FrameDecoder,
     FrameEncoder,
     FrameError,
+    FrameLimits,
     FrameType,
     InfoFrame,
     Mode,
@@ -148,8 +149,9 @@ class UdpRig:
         self.address = target
         self.local_address = self._sock.getsockname()
 
-        self._enc = FrameEncoder()
-        self._dec = FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO))
+        limits = FrameLimits.from_rig(self.rig)  # counts off the rail, volts beyond the DAC: `value`
+        self._enc = FrameEncoder(limits)
+        self._dec = FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO), limits=limits)
         self._rx = bytearray(2048)
         self._rxv = memoryview(self._rx)
         self.stats = LinkStats()
@@ -223,7 +225,7 @@ class UdpRig:
         """Start a new session: the target puts the carriage at x_c0 (m), tick 0, disarmed; y[0]."""
         self._check_open()
         session = int.from_bytes(os.urandom(4), "little") or 1
-        buf = self._enc.reset(session, x_c0)  # ValueError for a non-finite x_c0
+        buf = self._enc.reset(session, x_c0)  # ValueError for an x_c0 not finite or off the rail
         per_attempt = self.reset_timeout_s / self.reset_attempts
         refused = False
         for _ in range(self.reset_attempts):
@@ -235,7 +237,9 @@ class UdpRig:
                 if e.reason is not TripReason.LINK_LOST:
                     raise
                 refused = refused or "refused" in str(e)
-        hint = " (the datagrams were refused: nothing listens there)" if refused else ""
+        hint = (" (the datagrams were refused: nothing listens there)" if refused else
+                " (nothing answers there, or the target serves another host's live session: it refuses a "
+                "RESET from a second address until that host disarms or falls silent)")
         raise RigFault(TripReason.LINK_LOST, 0,
                        f"no answer to RESET from the target at {self.address[0]}:{self.address[1]} after "
                        f"{self.reset_attempts} attempts in {self.reset_timeout_s:g} s{hint}")

@@ -45,6 +45,7 @@ from hw.protocol import (
     CommandFlag,
     FrameDecoder,
     FrameEncoder,
+    FrameLimits,
     FrameType,
     Mode,
     Reject,
@@ -231,6 +232,8 @@ class EmulatorStats:
     rejected: dict[Reject, int] = field(default_factory=dict)  #: malformed datagrams per reason
     overruns: int = 0  #: wallclock: ticks that started more than a whole tick late
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
+    reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
+    out_of_range: int = 0  #: positions no count could report (off the frames' range): lock lost
 
 
 _CMD, _LATE, _BAD, _RESET = "cmd", "late", "bad", "reset"
@@ -297,8 +300,9 @@ class Emulator:
         self._poll.register(self._sock, select.POLLIN)
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
 
-        self._enc = FrameEncoder()
-        self._dec = FrameDecoder(accept=(FrameType.COMMAND, FrameType.RESET))
+        self._limits = FrameLimits.from_rig(params)  # a RESET off the rail is a `value` reject
+        self._enc = FrameEncoder(self._limits)
+        self._dec = FrameDecoder(accept=(FrameType.COMMAND, FrameType.RESET), limits=self._limits)
         self._rx = bytearray(2048)
         self._rxv = memoryview(self._rx)
         self.stats = EmulatorStats(rejected=self._dec.rejects)
@@ -323,7 +327,8 @@ class Emulator:
         self._cmd_missed = False
         self._awaiting = False  # y[tick] sent, its command not yet in
         self._running = False  # wallclock: the clock runs (after the first command)
-        self._lock_lost = False
+        self._lock_lost = self._lock_lost_c = False
+        self._released = False  # the peer's last frame was a DISARM: another host may take over
         self._stuck: int | None = None
         self._silent = False
         self._amp_fault = False
@@ -431,6 +436,7 @@ class Emulator:
                 self._watchdog = True
                 self.stats.link_watchdog += 1
             self._last_heard = perf_counter()
+            self._released = True  # another host may take over (this one may still resume)
         else:
             self._disarm()
             self._session = None
@@ -481,6 +487,9 @@ class Emulator:
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:
+            if addr != self._peer and self._session_live():
+                self.stats.reset_refused += 1  # no takeover of another host's session
+                return None
             self._start_session(f.session, f.x_c0_m, addr)
             return _RESET
         if self._silent:
@@ -496,7 +505,8 @@ class Emulator:
             if k < len(self._latency):
                 self._latency[k] = perf_counter_ns() - self._t_sent[f.tick % _RING]
                 self._n_latency = k + 1
-        if f.flags & _DISARM:  # honoured whatever tick it carries
+        self._released = bool(f.flags & _DISARM)
+        if self._released:  # honoured whatever tick it carries
             self._disarm()
         if f.tick != self.tick or not self._awaiting:
             self.stats.stale += 1
@@ -507,6 +517,14 @@ class Emulator:
             return _LATE
         self._dec_cmd = f
         return _CMD
+
+    def _session_live(self) -> bool:
+        """A session whose peer may still be driving the rig: not released by a DISARM as its last
+        frame, and heard from within the link (lockstep) or session (wallclock) timeout."""
+        if self._session is None or self._released:
+            return False
+        timeout = self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s
+        return perf_counter() - self._last_heard <= timeout
 
     def _start_session(self, session: int, x_c0: float, addr) -> None:
         self._session, self._peer = session, addr
@@ -535,7 +553,7 @@ class Emulator:
                 self._watchdog = False
             if fl & _REHOME:
                 self.rig.rehome()
-                self._lock_lost = False
+                self._lock_lost = self._lock_lost_c = False
             if self._armed:
                 r = self._dac_max
                 self._u_f = min(max(cmd.u_f, -r), r)
@@ -590,20 +608,35 @@ class Emulator:
         elif not stuck:
             self._stuck = None
 
-    def _counts(self, x: float, last: int) -> int:
+    def _counts(self, x: float) -> int | None:
+        """x (m) in counts; None if no count can report it (not finite, or beyond the frames' range):
+        the head then loses lock and keeps its last count, until REHOME."""
         try:
-            return round(x / self._res)
-        except (ValueError, OverflowError):  # a non-finite position: the head keeps its count
-            return last
+            c = round(x / self._res)
+        except (ValueError, OverflowError):
+            c = None
+        if c is None or not self._limits.counts_in_range(c):
+            self.stats.out_of_range += 1
+            return None
+        return c
 
     def _build(self, meas: Measurement) -> None:
         """Encode y[tick] from the rig's measurement and the target's state."""
         lock_f = meas.lock_f and not self._lock_lost
         if lock_f:
-            self._counts_f = self._counts(meas.x_f, self._counts_f)
-        if meas.lock_c:
-            self._counts_c = self._counts(meas.x_c, self._counts_c)
-        st = (_LOCK_F if lock_f else 0) | (_LOCK_C if meas.lock_c else 0)
+            c = self._counts(meas.x_f)
+            if c is None:
+                lock_f, self._lock_lost = False, True
+            else:
+                self._counts_f = c
+        lock_c = meas.lock_c and not self._lock_lost_c
+        if lock_c:
+            c = self._counts(meas.x_c)
+            if c is None:
+                lock_c, self._lock_lost_c = False, True
+            else:
+                self._counts_c = c
+        st = (_LOCK_F if lock_f else 0) | (_LOCK_C if lock_c else 0)
         st |= _ARMED if self._armed else _ZEROED
         if self._has_end_stop and self.rig.fine_at_end_stop:
             st |= _STROKE_SWITCH
@@ -687,7 +720,9 @@ def serve_forever(host: str = "127.0.0.1", port: int = 9870, mode: str = "lockst
         lat = em.latencies_s()
         st = em.stats
         out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
-               "stale": st.stale, "overruns": st.overruns,
+               "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
+               "reset_refused": st.reset_refused, "out_of_range": st.out_of_range,
+               "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
                "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
         if len(lat):
             out.update({f"latency_{k}_s": float(np.quantile(lat, q))

@@ -21,7 +21,10 @@ command crosses it bit-exactly. Positions are interferometer counts (int64, 1 co
 
 :class:`FrameEncoder` packs into buffers it owns (no per-tick allocation); :class:`FrameDecoder`
 rejects every malformed datagram with a :class:`FrameError` naming a :class:`Reject` reason and
-counts the rejects per reason; it never raises anything else for any input bytes.
+counts the rejects per reason; it never raises anything else for any input bytes. Both check every
+field against the same rules (:func:`check_sensor` ...): what its type carries, and with
+:class:`FrameLimits` the rig's physical ranges (the rail, the DAC range), so the encoder never
+builds a frame the decoder would reject.
 """
 
 from __future__ import annotations
@@ -91,6 +94,12 @@ class Mode(enum.IntEnum):
         return cls(value)
 
 
+#: the largest tick a frame may carry, so that a tick fits a signed 64-bit integer at either end
+#: (2^63 ticks at 20 kHz are 14 million years: anything larger is garbage)
+TICK_MAX = 2**63 - 1
+I64_MIN, I64_MAX = -(2**63), 2**63 - 1
+
+
 class Reject(enum.Enum):
     """Why a datagram was rejected, in the order the decoder checks."""
 
@@ -100,7 +109,7 @@ class Reject(enum.Enum):
     TYPE = "type"  #: unknown type, or a type not accepted at this end of the link
     CRC = "crc"  #: CRC32 mismatch
     FLAGS = "flags"  #: reserved status or command bits set
-    VALUE = "value"  #: a non-finite voltage or position, or an invalid INFO field
+    VALUE = "value"  #: a field outside its range (see :func:`check_sensor` and the other checks)
 
 
 class FrameError(ValueError):
@@ -196,6 +205,111 @@ class InfoFrame:
 Frame = SensorFrame | CommandFrame | ResetFrame | InfoFrame
 
 
+# -- field ranges ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrameLimits:
+    """Physical ranges of the fields, beyond what their types carry (default: none).
+
+    x_c0_min_m, x_c0_max_m: a RESET's carriage start (m): the rail. counts_min, counts_max: a
+    SENSOR frame's interferometer counts: the rail widened by the fine stroke, in counts (the
+    target reports lock lost rather than a count outside it). voltage_max_V: |u_f|, |u_c| a SENSOR
+    frame reports applied (V): the DAC range. A COMMAND's finite voltages are not limited: the
+    target clips them to the DAC range (PROTOCOL.md, Behaviour).
+    """
+
+    x_c0_min_m: float = -_INF
+    x_c0_max_m: float = _INF
+    counts_min: int = I64_MIN
+    counts_max: int = I64_MAX
+    voltage_max_V: float = _INF
+
+    def __post_init__(self) -> None:
+        if not self.x_c0_min_m < self.x_c0_max_m:
+            raise ValueError(f"FrameLimits: x_c0_min_m = {self.x_c0_min_m!r} must be < x_c0_max_m = "
+                             f"{self.x_c0_max_m!r}")
+        if not I64_MIN <= self.counts_min < self.counts_max <= I64_MAX:
+            raise ValueError(f"FrameLimits: counts [{self.counts_min}, {self.counts_max}] must be an "
+                             f"increasing range within int64")
+        if not self.voltage_max_V > 0:
+            raise ValueError(f"FrameLimits: voltage_max_V = {self.voltage_max_V!r} must be > 0")
+
+    @classmethod
+    def from_rig(cls, rig) -> FrameLimits:
+        """The ranges of a rig (a dsa_mj.params.RigParams): its rail (friction.rail_min_m,
+        rail_max_m), fine stroke, count resolution and DAC range."""
+        fr, res, stroke = rig.friction, rig.sensor.resolution_m, rig.fine.stroke_m
+        return cls(x_c0_min_m=fr.rail_min_m, x_c0_max_m=fr.rail_max_m,
+                   counts_min=math.floor((fr.rail_min_m - stroke) / res),
+                   counts_max=math.ceil((fr.rail_max_m + stroke) / res), voltage_max_V=rig.dac.range_V)
+
+    def counts_in_range(self, counts: int) -> bool:
+        """A count the frames may carry."""
+        return self.counts_min <= counts <= self.counts_max
+
+
+UNLIMITED = FrameLimits()
+
+
+def _value(msg: str) -> FrameError:
+    return FrameError(Reject.VALUE, msg)
+
+
+def _check_tick(what: str, tick: int) -> None:
+    if not 0 <= tick <= TICK_MAX:
+        raise _value(f"{what} tick = {tick} outside [0, 2^63 - 1]")
+
+
+def check_sensor(lim: FrameLimits, tick: int, counts_f: int, counts_c: int, u_f: float, u_c: float,
+                 status: int, missed_run: int, missed_total: int) -> None:
+    """The SENSOR rules: FrameError(FLAGS) for reserved status bits; FrameError(VALUE) for a tick
+    beyond TICK_MAX, counts outside the limits, an applied voltage that is not finite or beyond
+    the DAC range, or more consecutive misses than misses in all (missed_run > missed_total)."""
+    if status & ~_STATUS_MASK:
+        raise FrameError(Reject.FLAGS, f"status {status:#x} has reserved bits set")
+    _check_tick("SENSOR", tick)
+    lo, hi = lim.counts_min, lim.counts_max
+    if not (lo <= counts_f <= hi and lo <= counts_c <= hi):
+        raise _value(f"SENSOR counts_f = {counts_f}, counts_c = {counts_c} outside [{lo}, {hi}]")
+    v = lim.voltage_max_V
+    if not (-v <= u_f <= v and -v <= u_c <= v and -_INF < u_f < _INF and -_INF < u_c < _INF):
+        raise _value(f"SENSOR applied voltage u_f = {u_f!r}, u_c = {u_c!r} V is not finite or beyond "
+                     f"+-{v:g} V")
+    if missed_run > missed_total:
+        raise _value(f"SENSOR missed_run = {missed_run} exceeds missed_total = {missed_total}")
+
+
+def check_command(lim: FrameLimits, tick: int, u_f: float, u_c: float, flags: int) -> None:
+    """The COMMAND rules: FrameError(FLAGS) for reserved flag bits; FrameError(VALUE) for a tick
+    beyond TICK_MAX or a voltage that is not finite (finite ones are clipped by the target)."""
+    if flags & ~_FLAGS_MASK:
+        raise FrameError(Reject.FLAGS, f"command flags {flags:#x} have reserved bits set")
+    _check_tick("COMMAND", tick)
+    if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
+        raise _value(f"COMMAND u_f = {u_f!r} V, u_c = {u_c!r} V is not finite")
+
+
+def check_reset(lim: FrameLimits, x_c0_m: float) -> None:
+    """The RESET rule: FrameError(VALUE) unless x_c0 is finite and on the rail."""
+    if not lim.x_c0_min_m <= x_c0_m <= lim.x_c0_max_m or not -_INF < x_c0_m < _INF:
+        raise _value(f"RESET x_c0 = {x_c0_m!r} m is not finite or off the rail "
+                     f"[{lim.x_c0_min_m:g}, {lim.x_c0_max_m:g}] m")
+
+
+def check_info(fs: float, res: float, deadline: float, miss_limit: int, mode: int) -> None:
+    """The INFO rules: FrameError(VALUE) unless fs and the resolution are positive numbers, the
+    deadline a number in [0, 1/fs), miss_limit >= 1 and the mode known."""
+    if not (0 < fs < _INF):
+        raise _value(f"INFO fs = {fs!r} Hz is not a positive number")
+    if not (0 < res < _INF):
+        raise _value(f"INFO resolution = {res!r} m is not a positive number")
+    if not (0 <= deadline < 1.0 / fs):
+        raise _value(f"INFO deadline = {deadline!r} s is not in [0, 1/fs = {1.0 / fs:g} s)")
+    if miss_limit < 1:
+        raise _value(f"INFO miss_limit = {miss_limit} must be >= 1")
+    if mode not in _MODES:
+        raise _value(f"INFO mode = {mode} is not one of {sorted(_MODES)}")
+
+
 # -- encoding ----------------------------------------------------------------------------------
 class _Packer:
     """One frame type's buffer, its header+body Struct and the view the CRC covers."""
@@ -215,9 +329,11 @@ _CRC_PACK = CRC.pack_into
 
 class FrameEncoder:
     """Packs frames into one buffer per type that it owns and reuses: send each result before
-    the next call of the same kind. Raises ValueError for values the format cannot carry."""
+    the next call of the same kind. Raises ValueError (a :class:`FrameError`, or naming the field
+    that does not fit its type) for any value the decoder would reject under the same ``limits``."""
 
-    def __init__(self) -> None:
+    def __init__(self, limits: FrameLimits = UNLIMITED) -> None:
+        self.limits = limits
         self._p = {t: _Packer(t) for t in FrameType}
         self._sensor, self._command = self._p[FrameType.SENSOR], self._p[FrameType.COMMAND]
 
@@ -231,33 +347,26 @@ class FrameEncoder:
 
     def sensor(self, session: int, tick: int, counts_f: int, counts_c: int, u_f: float, u_c: float,
                status: int, missed_run: int, missed_total: int, rejected_total: int) -> bytearray:
-        """A SENSOR frame (see :class:`SensorFrame` for the fields)."""
-        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-            raise ValueError(f"applied voltage u_f = {u_f!r}, u_c = {u_c!r} is not finite")
-        if status & ~_STATUS_MASK:
-            raise ValueError(f"status {status:#x} has reserved bits set")
+        """A SENSOR frame (see :class:`SensorFrame` for the fields; counters saturate at 2^32 - 1)."""
+        missed_run, missed_total = min(missed_run, _U32_MAX), min(missed_total, _U32_MAX)
+        check_sensor(self.limits, tick, counts_f, counts_c, u_f, u_c, status, missed_run, missed_total)
         return self._pack(self._sensor, session, tick, counts_f, counts_c, u_f, u_c, status,
-                          min(missed_run, _U32_MAX), min(missed_total, _U32_MAX),
-                          min(rejected_total, _U32_MAX))
+                          missed_run, missed_total, min(rejected_total, _U32_MAX))
 
     def command(self, session: int, tick: int, u_f: float, u_c: float, flags: int = 0) -> bytearray:
         """A COMMAND frame answering ``tick``: u_f, u_c in V, :class:`CommandFlag` bits."""
-        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-            raise ValueError(f"command u_f = {u_f!r} V, u_c = {u_c!r} V is not finite")
-        if flags & ~_FLAGS_MASK:
-            raise ValueError(f"command flags {flags:#x} have reserved bits set")
+        check_command(self.limits, tick, u_f, u_c, flags)
         return self._pack(self._command, session, tick, u_f, u_c, flags)
 
     def reset(self, session: int, x_c0_m: float) -> bytearray:
         """A RESET frame: new session, carriage to x_c0 (m)."""
-        if not -_INF < x_c0_m < _INF:
-            raise ValueError(f"x_c0 = {x_c0_m!r} m is not finite")
+        check_reset(self.limits, x_c0_m)
         return self._pack(self._p[FrameType.RESET], session, x_c0_m)
 
     def info(self, session: int, fs_hz: float, resolution_m: float, deadline_s: float,
              miss_limit: int, mode: int) -> bytearray:
         """An INFO frame describing the target."""
-        _check_info(fs_hz, resolution_m, deadline_s, miss_limit, mode, ValueError)
+        check_info(fs_hz, resolution_m, deadline_s, miss_limit, mode)
         return self._pack(self._p[FrameType.INFO], session, fs_hz, resolution_m, deadline_s, miss_limit, mode)
 
 
@@ -278,22 +387,6 @@ _FIELDS = {
     FrameType.RESET: ("x_c0_m",),
     FrameType.INFO: ("fs_hz", "resolution_m", "deadline_s", "miss_limit", "mode"),
 }
-
-
-def _check_info(fs, res, deadline, miss_limit, mode, error) -> None:
-    def bad(msg: str):
-        return error(Reject.VALUE, msg) if error is FrameError else error(msg)
-
-    if not (0 < fs < _INF):
-        raise bad(f"INFO fs = {fs!r} Hz is not a positive number")
-    if not (0 < res < _INF):
-        raise bad(f"INFO resolution = {res!r} m is not a positive number")
-    if not (0 <= deadline < _INF):
-        raise bad(f"INFO deadline = {deadline!r} s is not a non-negative number")
-    if miss_limit < 1:
-        raise bad(f"INFO miss_limit = {miss_limit} must be >= 1")
-    if mode not in _MODES:
-        raise bad(f"INFO mode = {mode} is not one of {sorted(_MODES)}")
 
 
 def encode(frame: Frame) -> bytes:
@@ -330,9 +423,13 @@ class FrameDecoder:
     ``accept``: the frame types valid at this end (the host takes SENSOR and INFO, the target
     COMMAND and RESET); any other type is a ``Reject.TYPE``. With ``reuse`` (default) the decoder
     fills one frame object per type and returns it: copy what you keep before the next decode.
+    ``limits``: the physical ranges the fields must lie in (:class:`FrameLimits`; a field outside
+    is a ``Reject.VALUE``).
     """
 
-    def __init__(self, accept: Iterable[FrameType] = tuple(FrameType), *, reuse: bool = True):
+    def __init__(self, accept: Iterable[FrameType] = tuple(FrameType), *, reuse: bool = True,
+                 limits: FrameLimits = UNLIMITED):
+        self.limits = limits
         self.accept = frozenset(FrameType(t) for t in accept)
         if not self.accept:
             raise ValueError("a decoder must accept at least one frame type")
@@ -396,27 +493,20 @@ class FrameDecoder:
         f.session = session
         if ftype == _SENSOR_I:
             tick, cf, cc, u_f, u_c, status, run, total, rej = body
-            if status & ~_STATUS_MASK:
-                raise FrameError(Reject.FLAGS, f"status {status:#x} has reserved bits set")
-            if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-                raise FrameError(Reject.VALUE, f"non-finite applied voltage u_f={u_f!r}, u_c={u_c!r}")
+            check_sensor(self.limits, tick, cf, cc, u_f, u_c, status, run, total)
             f.tick, f.counts_f, f.counts_c, f.u_f, f.u_c = tick, cf, cc, u_f, u_c
             f.status, f.missed_run, f.missed_total, f.rejected_total = status, run, total, rej
         elif ftype == _COMMAND_I:
             tick, u_f, u_c, flags = body
-            if flags & ~_FLAGS_MASK:
-                raise FrameError(Reject.FLAGS, f"command flags {flags:#x} have reserved bits set")
-            if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-                raise FrameError(Reject.VALUE, f"non-finite command u_f={u_f!r}, u_c={u_c!r}")
+            check_command(self.limits, tick, u_f, u_c, flags)
             f.tick, f.u_f, f.u_c, f.flags = tick, u_f, u_c, flags
         elif ftype == _RESET_I:
             (x,) = body
-            if not -_INF < x < _INF:
-                raise FrameError(Reject.VALUE, f"non-finite x_c0 = {x!r}")
+            check_reset(self.limits, x)
             f.x_c0_m = x
         else:
             fs, res, deadline, miss_limit, mode = body
-            _check_info(fs, res, deadline, miss_limit, mode, FrameError)
+            check_info(fs, res, deadline, miss_limit, mode)
             f.fs_hz, f.resolution_m, f.deadline_s, f.miss_limit, f.mode = fs, res, deadline, miss_limit, mode
         return f
 

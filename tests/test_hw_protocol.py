@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dsa_mj.params import RigParams
 from hw.protocol import (
     MAGIC,
     SIZE,
@@ -17,6 +18,7 @@ from hw.protocol import (
     FrameDecoder,
     FrameEncoder,
     FrameError,
+    FrameLimits,
     FrameType,
     InfoFrame,
     Mode,
@@ -35,17 +37,30 @@ finite = st.floats(allow_nan=False, allow_infinity=False)
 status_bits = st.integers(0, int(max(Status)) * 2 - 1)
 command_bits = st.integers(0, int(max(CommandFlag)) * 2 - 1)
 
-sensor_frames = st.builds(SensorFrame, session=u32, tick=u64, counts_f=i64, counts_c=i64, u_f=finite,
-                          u_c=finite, status=status_bits, missed_run=u32, missed_total=u32,
-                          rejected_total=u32)
-command_frames = st.builds(CommandFrame, session=u32, tick=u64, u_f=finite, u_c=finite, flags=command_bits)
+def _sensor(session, tick, counts_f, counts_c, u_f, u_c, status, run, extra, rejected):
+    return SensorFrame(session, tick, counts_f, counts_c, u_f, u_c, status, run, min(run + extra, 2**32 - 1),
+                       rejected)
+
+
+tick = st.integers(0, 2**63 - 1)  # ticks fit int64 (TICK_MAX)
+sensor_frames = st.builds(_sensor, session=u32, tick=tick, counts_f=i64, counts_c=i64, u_f=finite,
+                          u_c=finite, status=status_bits, run=u32, extra=u32,  # missed_run <= missed_total
+                          rejected=u32)
+command_frames = st.builds(CommandFrame, session=u32, tick=tick, u_f=finite, u_c=finite, flags=command_bits)
 reset_frames = st.builds(ResetFrame, session=u32, x_c0_m=finite)
-info_frames = st.builds(InfoFrame, session=u32,
-                        fs_hz=st.floats(min_value=1e-3, max_value=1e9),
-                        resolution_m=st.floats(min_value=1e-15, max_value=1.0),
-                        deadline_s=st.floats(min_value=0.0, max_value=10.0),
-                        miss_limit=st.integers(1, 2**32 - 1), mode=st.sampled_from([int(m) for m in Mode]))
-any_frame = st.one_of(sensor_frames, command_frames, reset_frames, info_frames)
+
+
+@st.composite
+def info_frames(draw):
+    fs = draw(st.floats(min_value=1e-3, max_value=1e9))
+    deadline = draw(st.floats(min_value=0.0, max_value=1.0, exclude_max=True)) / fs  # in [0, 1/fs)
+    if not deadline < 1.0 / fs:  # the division rounded up to 1/fs
+        deadline = 0.0
+    return InfoFrame(draw(u32), fs, draw(st.floats(min_value=1e-15, max_value=1.0)), deadline,
+                     draw(st.integers(1, 2**32 - 1)), draw(st.sampled_from([int(m) for m in Mode])))
+
+
+any_frame = st.one_of(sensor_frames, command_frames, reset_frames, info_frames())
 
 
 def _same(a, b) -> bool:
@@ -255,3 +270,81 @@ def test_mode_parse():
     assert Mode.parse("wallclock") is Mode.WALLCLOCK and Mode.parse(0) is Mode.LOCKSTEP
     with pytest.raises(ValueError, match="lockstep"):
         Mode.parse("fast")
+
+
+# -- every field checked for range (issue 12, item 4) ---------------------------------------------
+RIG_LIMITS = FrameLimits.from_rig(RigParams.default())
+_FMT = {FrameType.SENSOR: "QqqddIIII", FrameType.COMMAND: "QddI", FrameType.RESET: "d",
+        FrameType.INFO: "dddII"}  # the body layouts of PROTOCOL.md section 3
+
+
+def _raw(ftype: FrameType, *fields, session: int = 1) -> bytes:
+    """A frame with a valid CRC packed straight from PROTOCOL.md (no encoder checks)."""
+    size = 12 + struct.calcsize("<" + _FMT[ftype]) + 4
+    return _resealed(struct.pack("<4sBBHI", MAGIC, VERSION, int(ftype), size, session)
+                     + struct.pack("<" + _FMT[ftype], *fields))
+
+
+_GOOD = {FrameType.SENSOR: (5, 0, 0, 0.0, 0.0, int(Status.LOCK_F), 0, 0, 0),
+         FrameType.COMMAND: (5, 0.0, 0.0, 0), FrameType.RESET: (0.05,),
+         FrameType.INFO: (20000.0, 1.25e-9, 2.5e-5, 20, 0)}
+
+
+def _with(ftype: FrameType, index: int, value):
+    fields = list(_GOOD[ftype])
+    fields[index] = value
+    return _raw(ftype, *fields)
+
+
+OUT_OF_RANGE = [
+    # (frame type, field index, value, what): each decoded without complaint before
+    (FrameType.SENSOR, 0, 2**63, "tick beyond int64"),
+    (FrameType.SENSOR, 0, 2**64 - 1, "tick 2^64 - 1"),
+    (FrameType.SENSOR, 1, RIG_LIMITS.counts_max + 1, "x_f counts off the rail"),
+    (FrameType.SENSOR, 2, -(2**63), "x_c counts at the int64 minimum"),
+    (FrameType.SENSOR, 3, 10.5, "applied u_f beyond the DAC range"),
+    (FrameType.SENSOR, 4, -1e308, "applied u_c beyond the DAC range"),
+    (FrameType.SENSOR, 6, 3, "missed_run > missed_total"),
+    (FrameType.COMMAND, 0, 2**64 - 1, "command tick 2^64 - 1"),
+    (FrameType.RESET, 0, 1e11, "x_c0 = 1e11 m (finite, far off the rail)"),
+    (FrameType.RESET, 0, -0.02, "x_c0 just off the rail"),
+    (FrameType.INFO, 2, 5e-5, "deadline of a whole tick"),
+    (FrameType.INFO, 2, 10.0, "deadline of 10 s"),
+]
+
+
+@pytest.mark.parametrize(("ftype", "index", "value", "what"), OUT_OF_RANGE, ids=[c[3] for c in OUT_OF_RANGE])
+def test_fields_out_of_range_are_value_rejects_and_counted(ftype, index, value, what):
+    """Before: only non-finite voltages / x_c0 and a few INFO fields were checked; each of these
+    decoded as a valid frame (the x_c0 = 1e11 RESET then killed the emulator)."""
+    dec = FrameDecoder(limits=RIG_LIMITS)
+    assert dec.try_decode(_raw(ftype, *_GOOD[ftype])) is not None  # the frame itself is fine
+    with pytest.raises(FrameError) as e:
+        dec.decode(_with(ftype, index, value))
+    assert e.value.reason is Reject.VALUE, str(e.value)
+    assert dec.rejects[Reject.VALUE] == 1 and dec.accepted == 1
+
+
+@pytest.mark.parametrize(("ftype", "index", "value", "what"), OUT_OF_RANGE, ids=[c[3] for c in OUT_OF_RANGE])
+def test_the_encoder_refuses_what_the_decoder_rejects(ftype, index, value, what):
+    """Before: the encoder built these frames (or, for counts beyond int64, raised only at
+    struct.pack, which is what killed the emulator). Now it refuses them by the same rules."""
+    enc = FrameEncoder(RIG_LIMITS)
+    fields = list(_GOOD[ftype])
+    fields[index] = value
+    build = {FrameType.SENSOR: lambda f: enc.sensor(1, *f), FrameType.COMMAND: lambda f: enc.command(1, *f),
+             FrameType.RESET: lambda f: enc.reset(1, *f), FrameType.INFO: lambda f: enc.info(1, *f)}[ftype]
+    build(_GOOD[ftype])
+    with pytest.raises(ValueError):
+        build(fields)
+
+
+def test_limits_of_the_rig_are_its_rail_stroke_and_dac():
+    rig = RigParams.default()
+    lim = FrameLimits.from_rig(rig)
+    res = rig.sensor.resolution_m
+    assert (lim.x_c0_min_m, lim.x_c0_max_m) == (rig.friction.rail_min_m, rig.friction.rail_max_m)
+    assert lim.counts_max * res == pytest.approx(rig.friction.rail_max_m + rig.fine.stroke_m, abs=res)
+    assert lim.counts_min * res == pytest.approx(rig.friction.rail_min_m - rig.fine.stroke_m, abs=res)
+    assert lim.voltage_max_V == rig.dac.range_V
+    assert lim.counts_in_range(lim.counts_max) and not lim.counts_in_range(lim.counts_max + 1)
