@@ -1,0 +1,185 @@
+"""SIGINT and SIGTERM end the whole command, the same way.
+
+Python turns SIGINT (Ctrl-C) into a KeyboardInterrupt in the main thread; SIGTERM (``kill``, a job
+scheduler, ``timeout``) kills the process outright, with no cleanup: an armed rig keeps its last
+command until the target's watchdog fires, a recording loses its end. Inside :class:`Interrupts`
+both raise :class:`Interrupted` (a KeyboardInterrupt: every ``except KeyboardInterrupt`` path, such
+as the loop's "interrupted" stop, treats them alike), and the first signal is remembered so that a
+long command can ask :func:`interrupt_requested` before it starts another run, and exit with
+130 (SIGINT) or 143 (SIGTERM), the shell's 128 + signal number::
+
+    with Interrupts() as interrupts:
+        for job in jobs:
+            if interrupts.requested:        # a run caught the interrupt and ended cleanly
+                break                       # no further run starts
+            run(job)
+    return interrupts.exit_code or 0
+
+or all of it at once for a command line: ``sys.exit(run_command(main, argv))``.
+
+Cleanup that must not be cut short (disarming a rig, closing a recording) runs in
+``with shielded():``: a first interrupt arriving inside is held and raised when the block ends;
+a further one (the command is stopping already, e.g. the cleanup of the first) is only counted.
+Outside shielded blocks every signal raises, so a second Ctrl-C still ends a stuck command. The
+exit code is always the first signal's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from types import FrameType
+from typing import Any
+
+#: the signals that end a command, and the exit code each gives (128 + signal number)
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``signum`` says which, ``exit_code`` is 130 or 143."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        return exit_code_for(self.signum)
+
+
+def exit_code_for(signum: int) -> int:
+    """The exit code of a command ended by signal ``signum``: 128 + its number."""
+    return 128 + int(signum)
+
+
+_active: Interrupts | None = None
+
+
+class Interrupts:
+    """Within the block, SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (held
+    inside :func:`shielded` blocks); the previous handlers come back at its end. Install it in
+    the main thread only (Python runs signal handlers there). Nested blocks share one state.
+
+    ``signum``: the first signal received (None before), ``requested``: any received, ``count``:
+    how many, ``exit_code``: 130 / 143 once requested, else None.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.count = 0
+        self._shield = 0
+        self._pending: int | None = None
+        self._previous: dict[int, Any] = {}
+        self._outer: Interrupts | None = None
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int | None:
+        return None if self.signum is None else exit_code_for(self.signum)
+
+    def check(self) -> None:
+        """Raise :class:`Interrupted` if an interrupt was requested (a caller that caught it
+        asks again before starting more work)."""
+        if self.signum is not None:
+            raise Interrupted(self.signum)
+
+    def __enter__(self) -> Interrupts:
+        global _active
+        if threading.current_thread() is not threading.main_thread():
+            raise RuntimeError("Interrupts must be installed in the main thread (signal handlers run there)")
+        if _active is not None:  # nested: share the outer state
+            self._outer = _active
+            return _active
+        self._previous = {s: signal.signal(s, self._handle) for s in SIGNALS}
+        _active = self
+        return self
+
+    def __exit__(self, *exc) -> None:
+        global _active
+        if self._outer is not None:
+            self._outer = None
+            return
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        self._previous = {}
+        _active = None
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.count += 1
+        first = self.signum is None
+        if first:
+            self.signum = signum
+        if self._shield:  # held; raised at the block's end if it is the command's first interrupt
+            if first:
+                self._pending = signum
+            return
+        raise Interrupted(signum)
+
+    @contextlib.contextmanager
+    def shield(self) -> Iterator[None]:
+        """Hold signals during the block; raise the first one held when it ends (also when the
+        block raised something else: the interrupt wins, chained to it)."""
+        self._shield += 1
+        try:
+            yield
+        except BaseException as e:
+            self._shield -= 1
+            if self._shield == 0 and self._pending is not None and not isinstance(e, KeyboardInterrupt):
+                signum, self._pending = self._pending, None
+                raise Interrupted(signum) from e
+            raise
+        self._shield -= 1
+        if self._shield == 0 and self._pending is not None:
+            signum, self._pending = self._pending, None
+            raise Interrupted(signum)
+
+
+def active() -> Interrupts | None:
+    """The :class:`Interrupts` block in force in this process, if any."""
+    return _active
+
+
+def interrupt_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived inside an :class:`Interrupts` block."""
+    return _active is not None and _active.requested
+
+
+@contextlib.contextmanager
+def shielded() -> Iterator[None]:
+    """Cleanup that a signal must not cut short: SIGINT / SIGTERM arriving inside are held and
+    raised (as :class:`Interrupted`) when the block ends. Inside an :class:`Interrupts` block it
+    uses that block's state; elsewhere (main thread only; in other threads no signal arrives
+    anyway) it installs holding handlers for the block."""
+    if _active is not None:
+        with _active.shield():
+            yield
+        return
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    with Interrupts() as interrupts, interrupts.shield():
+        yield
+
+
+def run_command(main: Callable[..., int | None], *args: Any, prog: str = "dsa-mj") -> int:
+    """``main(*args)`` inside :class:`Interrupts`; its exit code, or after SIGINT / SIGTERM one line
+    on stderr and 130 / 143 (also when ``main`` caught the interrupt and returned normally)."""
+    with Interrupts() as interrupts:
+        try:
+            code = main(*args)
+        except KeyboardInterrupt as e:
+            signum = interrupts.signum or getattr(e, "signum", None) or signal.SIGINT  # the first one
+            print(f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr, flush=True)
+            return exit_code_for(signum)
+        if interrupts.requested:
+            print(f"{prog}: interrupted by {signal.Signals(interrupts.signum).name}", file=sys.stderr,
+                  flush=True)
+            return interrupts.exit_code
+        return 0 if code is None else int(code)

@@ -1,0 +1,132 @@
+"""SIGINT and SIGTERM end the whole command (issue 12, item 1), with real signals sent to child
+processes.
+
+Before: SIGTERM killed a command outright (no cleanup: exit status -15, an armed rig left holding
+its command); SIGINT ended only the run in progress, because the loop catches KeyboardInterrupt
+as an "interrupted" stop, and the next run started (control_comparison, fast_positioning --rig).
+dsa_mj.interrupts did not exist, so these tests fail there."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from dsa_mj.interrupts import (
+    EXIT_CODES,
+    Interrupted,
+    Interrupts,
+    exit_code_for,
+    interrupt_requested,
+    shielded,
+)
+
+# A long command of several runs. Each run works until interrupted, catches the KeyboardInterrupt
+# itself (as run_loop does: "interrupted" is a stop reason) and returns; the command asks
+# interrupt_requested() before starting the next one.
+COMMAND = r"""
+import sys, time
+from dsa_mj.interrupts import interrupt_requested, run_command, shielded
+
+def one_run(k):
+    try:
+        print(f"run {k} started", flush=True)
+        t_end = time.monotonic() + 20.0
+        while time.monotonic() < t_end:
+            sum(range(1000))  # busy, in the interpreter
+        return "completed"
+    except KeyboardInterrupt:
+        with shielded():  # cleanup that must not be cut short (disarm, close the recording)
+            print(f"run {k} cleanup", flush=True)
+            time.sleep(float(sys.argv[1]))
+            print(f"run {k} cleanup done", flush=True)
+        return "interrupted"
+
+def main():
+    for k in range(3):
+        if interrupt_requested():
+            print("no further run", flush=True)
+            break
+        print(f"run {k}: {one_run(k)}", flush=True)
+    return 0
+
+sys.exit(run_command(main))
+"""
+
+
+def _command(cleanup_s: float = 0.0) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", COMMAND, str(cleanup_s)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_the_whole_command_with_its_exit_code(sig):
+    p = _command()
+    assert p.stdout.readline().strip() == "run 0 started"
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == EXIT_CODES[sig] == 128 + sig  # 130 / 143, an exit status, not a kill
+    assert out.splitlines() == ["run 0 cleanup", "run 0 cleanup done", "run 0: interrupted", "no further run"]
+    assert err == f"dsa-mj: interrupted by {signal.Signals(sig).name}\n"  # one line, no traceback
+
+
+def test_a_second_signal_does_not_cut_the_cleanup_short():
+    """SIGTERM during the shielded cleanup of a SIGINT: the cleanup finishes and the run ends as
+    interrupted (the command is stopping already); the exit code is the first signal's."""
+    p = _command(cleanup_s=0.5)
+    assert p.stdout.readline().strip() == "run 0 started"
+    p.send_signal(signal.SIGINT)
+    assert p.stdout.readline().strip() == "run 0 cleanup"
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=30)
+    assert out.splitlines() == ["run 0 cleanup done", "run 0: interrupted", "no further run"]
+    assert p.returncode == 130 and "Traceback" not in err
+
+
+def test_sigterm_without_the_handlers_kills_outright():
+    """The behaviour the module changes, shown on the same command without it: no cleanup line."""
+    code = COMMAND.replace("sys.exit(run_command(main))", "sys.exit(main())").replace(
+        "with shielded():", "if True:")
+    p = subprocess.Popen([sys.executable, "-c", code, "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=os.environ.copy())
+    assert p.stdout.readline().strip() == "run 0 started"
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == -signal.SIGTERM and out == ""
+
+
+def test_handlers_are_restored_and_state_is_shared_by_nested_blocks():
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    with Interrupts() as outer:
+        assert not outer.requested and outer.exit_code is None and not interrupt_requested()
+        with Interrupts() as inner:
+            assert inner is outer
+            with pytest.raises(Interrupted) as e:
+                signal.raise_signal(signal.SIGTERM)
+            assert e.value.signum == signal.SIGTERM and e.value.exit_code == 143
+        assert outer.requested and interrupt_requested() and outer.exit_code == 143
+        with pytest.raises(Interrupted, match="SIGTERM"):
+            outer.check()
+        assert signal.getsignal(signal.SIGINT) is not before[signal.SIGINT]  # still installed
+    assert {s: signal.getsignal(s) for s in before} == before and not interrupt_requested()
+    assert exit_code_for(signal.SIGINT) == 130
+
+
+def test_shielded_holds_a_signal_outside_an_interrupts_block_too():
+    ran = []
+    with pytest.raises(Interrupted) as e:
+        with shielded():
+            signal.raise_signal(signal.SIGINT)
+            ran.append("after the signal")
+    assert ran == ["after the signal"] and e.value.signum == signal.SIGINT
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_interrupt_held_during_a_failing_cleanup_still_wins():
+    with Interrupts(), pytest.raises(Interrupted) as e, shielded():
+        signal.raise_signal(signal.SIGTERM)
+        raise OSError("the link is gone")
+    assert isinstance(e.value.__cause__, OSError)
