@@ -5,7 +5,6 @@ Each sub-command imports its implementation lazily, so ``dsa-mj design`` does no
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -14,10 +13,11 @@ from pathlib import Path
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dsa-mj`` console script; returns the exit code."""
     from dsa_mj.params import ConfigError
+    from hw.safety import RigFault
 
     try:
         return _main(argv)
-    except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
+    except (ConfigError, FileNotFoundError, RigFault) as e:  # bad --config, run folder, no rig: one line
         print(f"dsa-mj: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
@@ -26,9 +26,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    from dsa_mj.argtypes import OneLineParser, port, seed
     from experiments.common import EXPERIMENTS, add_run_arguments, options_from_args
 
-    p = argparse.ArgumentParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
+    p = OneLineParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
                                 "actuator: run the paper's experiments, print the controller design, "
                                 "open recordings, drive or emulate the lab rig.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -39,7 +40,7 @@ def _main(argv: list[str] | None) -> int:
 
     rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")
     add_run_arguments(rp)
-    rp.add_argument("--seeds", type=int, nargs="+", default=None,
+    rp.add_argument("--seeds", type=seed, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
     d = sub.add_parser("design", help="print the controller design")
@@ -57,9 +58,9 @@ def _main(argv: list[str] | None) -> int:
     rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
     em.add_argument("--host", default="127.0.0.1")
-    em.add_argument("--port", type=int, default=9870)
+    em.add_argument("--port", type=port, default=9870)
     em.add_argument("--mode", choices=("lockstep", "wallclock"), default="lockstep")
-    em.add_argument("--seed", type=int, default=0)
+    em.add_argument("--seed", type=seed, default=0)
 
     a = p.parse_args(argv)
     if a.cmd == "run":

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dsa_mj.argtypes import OneLineParser, config_file, output_folder, positive_seconds, rig_address, seed
 from dsa_mj.params import RigParams
 
 #: carriage position for the measurements at rest, m: the middle of the paper's 100 mm travel
@@ -239,15 +240,15 @@ def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``dsa-mj run`` (and of ``python -m experiments.NAME``)."""
-    p.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of every random process (default 0)")
     p.add_argument("--smoke", action="store_true", help="short horizon, for tests")
-    p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default runs/)")
+    p.add_argument("--out", type=output_folder, default=Path("runs"), help="output folder (default runs/)")
     p.add_argument("--rerun", choices=("off", "save", "spawn"), default="save",
                    help="rerun recording: save (default), spawn a live viewer, or off")
-    p.add_argument("--config", type=Path, default=None, help="TOML file overriding rig parameters")
-    p.add_argument("--rig", default=None, metavar="HOST:PORT", help="run against a lab rig")
+    p.add_argument("--config", type=config_file, default=None, help="TOML file overriding rig parameters")
+    p.add_argument("--rig", type=rig_address, default=None, metavar="HOST:PORT", help="run against a lab rig")
     p.add_argument("--arm", action="store_true", help="allow the lab rig to move (with --rig)")
-    p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
+    p.add_argument("--rig-timeout", type=positive_seconds, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
 
@@ -259,6 +260,6 @@ def options_from_args(a: argparse.Namespace) -> RunOptions:
 
 def main_for(name: str, argv: list[str] | None = None) -> None:
     """Entry point of ``python -m experiments.NAME``."""
-    p = argparse.ArgumentParser(prog=f"python -m experiments.{name}")
+    p = OneLineParser(prog=f"python -m experiments.{name}")
     add_run_arguments(p)
     run_experiment(name, options_from_args(p.parse_args(argv)))

@@ -1,0 +1,132 @@
+"""Command-line values checked where they are parsed: argparse ``type=`` functions that turn bad
+input into one line and exit code 2, before any work starts.
+
+    p.add_argument("--seed", type=seed)            # an integer >= 0
+    p.add_argument("--config", type=config_file)   # an existing UTF-8 TOML file
+    p.add_argument("--out", type=output_folder)    # a folder that is (or can be made) writable
+    p.add_argument("--rig", type=rig_address)      # HOST:PORT, port 1..65535
+    p.add_argument("--rig-timeout", type=positive_seconds)
+
+Each raises ``argparse.ArgumentTypeError`` with the reason; :class:`OneLineParser` prints it as a
+single line ``PROG: error: argument --seed: ...`` (argparse's own ``error`` adds the usage line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tomllib
+from pathlib import Path
+from typing import NoReturn
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (exit code 2), without the usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message.splitlines()[0] if message else 'bad arguments'}\n")
+
+
+def seed(text: str) -> int:
+    """A seed: an integer >= 0 (numpy's SeedSequence refuses negative ones)."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed must be >= 0, got {value}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """A duration in seconds: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
+    return value
+
+
+def config_file(text: str) -> Path:
+    """An existing, readable UTF-8 TOML file (its keys and values are checked when it is loaded,
+    dsa_mj.params.load_rig_config)."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"config file not found: {path}")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a folder, not a TOML file")
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise argparse.ArgumentTypeError(f"cannot read {path}: {e.strerror or e}") from None
+    try:
+        tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise argparse.ArgumentTypeError(f"{path} is not a text (UTF-8 TOML) file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise argparse.ArgumentTypeError(f"{path} is not valid TOML: {e}") from None
+    return path
+
+
+def output_folder(text: str) -> Path:
+    """A folder the run can write into: an existing writable folder, or a path whose nearest
+    existing parent is a writable folder (it is made when the run starts)."""
+    if not text:
+        raise argparse.ArgumentTypeError("the output folder must not be empty")
+    path = Path(text)
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        what = "is a file" if probe == path else f"is inside {probe}, which is a file"
+        raise argparse.ArgumentTypeError(f"output folder {path} {what}")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        where = "" if probe == path else f" ({probe} is not)"
+        raise argparse.ArgumentTypeError(f"output folder {path} is not writable{where}")
+    return path
+
+
+def parse_rig_address(text: str) -> tuple[str, int]:
+    """(host, port) of ``HOST:PORT`` (IPv6 hosts in brackets, ``[::1]:9870``); ValueError with the
+    reason for anything else, a port outside 1..65535 included."""
+    host, sep, port = text.strip().rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"a rig address is HOST:PORT (e.g. 127.0.0.1:9870), got {text!r}")
+    number = int(port)
+    if not 1 <= number <= 65535:
+        raise ValueError(f"the rig's port must be in 1..65535, got {number} in {text!r}")
+    return host, number
+
+
+def rig_address(text: str) -> str:
+    """A ``HOST:PORT`` rig address (:func:`parse_rig_address`), returned as given."""
+    try:
+        parse_rig_address(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def port(text: str) -> int:
+    """A UDP port to listen on: 0 (any free port) .. 65535."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be an integer in 0..65535, got {text!r}")
+    return value
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    """Print ``PROG: MESSAGE`` as one line on stderr and exit with code 2 (a user error)."""
+    print(f"{prog}: {message.splitlines()[0] if message else 'error'}", file=sys.stderr, flush=True)
+    raise SystemExit(2)

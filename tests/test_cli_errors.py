@@ -1,0 +1,153 @@
+"""User errors are one line on stderr and exit code 2, no traceback (issue 12, item 6): the
+argparse types of dsa_mj/argtypes.py, and each case driven through the real command line.
+
+Before (measured on the same commands): a negative seed, a binary or folder --config, an --out that
+is a file, --rig localhost:0, a negative --rig-timeout and an unreachable rig each ended in a
+traceback with exit code 1; --rig :99999 printed one line but exited 1."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dsa_mj.argtypes import (
+    OneLineParser,
+    config_file,
+    output_folder,
+    parse_rig_address,
+    port,
+    positive_seconds,
+    rig_address,
+    seed,
+)
+
+
+def _unwritable_folder(tmp_path: Path) -> Path:
+    """A folder this process cannot write into (root writes through mode bits, not into /proc/1)."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    if not os.access(d, os.W_OK):
+        return d
+    if Path("/proc/1").is_dir() and not os.access("/proc/1", os.W_OK):
+        return Path("/proc/1")
+    pytest.skip("no folder here is unwritable for this user")
+
+
+# -- the types, one by one ---------------------------------------------------------------------------
+def test_seed():
+    assert seed("0") == 0 and seed("12345678901234567890") == 12345678901234567890
+    for bad in ("-1", "1.5", "x", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="seed"):
+            seed(bad)
+
+
+def test_positive_seconds():
+    assert positive_seconds("0.5") == 0.5
+    for bad in ("0", "-1", "nan", "inf", "soon"):
+        with pytest.raises(argparse.ArgumentTypeError, match="seconds"):
+            positive_seconds(bad)
+
+
+def test_config_file(tmp_path):
+    good = tmp_path / "rig.toml"
+    good.write_text("[frame]\nm_kg = 50.0\n")
+    assert config_file(str(good)) == good
+    binary = tmp_path / "rig.bin"
+    binary.write_bytes(b"\xff\x00\xfe")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[frame\n")
+    for path, why in ((tmp_path / "missing.toml", "not found"), (tmp_path, "is a folder"),
+                      (binary, "not a text"), (broken, "not valid TOML")):
+        with pytest.raises(argparse.ArgumentTypeError, match=why):
+            config_file(str(path))
+
+
+def test_output_folder(tmp_path):
+    assert output_folder(str(tmp_path)) == tmp_path
+    assert output_folder(str(tmp_path / "new" / "deeper")) == tmp_path / "new" / "deeper"  # made later
+    f = tmp_path / "file"
+    f.write_text("")
+    with pytest.raises(argparse.ArgumentTypeError, match="is a file"):
+        output_folder(str(f))
+    with pytest.raises(argparse.ArgumentTypeError, match="which is a file"):
+        output_folder(str(f / "runs"))
+    with pytest.raises(argparse.ArgumentTypeError, match="not writable"):
+        output_folder(str(_unwritable_folder(tmp_path) / "runs"))
+    with pytest.raises(argparse.ArgumentTypeError, match="empty"):
+        output_folder("")
+
+
+def test_rig_address():
+    assert parse_rig_address("127.0.0.1:9870") == ("127.0.0.1", 9870)
+    assert parse_rig_address("[::1]:1") == ("::1", 1)
+    assert parse_rig_address("rig.lab:65535") == ("rig.lab", 65535)
+    assert rig_address("localhost:9870") == "localhost:9870"
+    for bad, why in (("localhost:0", "1..65535"), (":99999", "HOST:PORT"), ("host:65536", "1..65535"),
+                     ("localhost", "HOST:PORT"), ("localhost:", "HOST:PORT"), ("a:b", "HOST:PORT"),
+                     ("[]:9870", "HOST:PORT")):
+        with pytest.raises(argparse.ArgumentTypeError, match=re.escape(why)):
+            rig_address(bad)
+
+
+def test_port():
+    assert port("0") == 0 and port("65535") == 65535
+    for bad in ("-1", "65536", "http"):
+        with pytest.raises(argparse.ArgumentTypeError, match=r"0\.\.65535"):
+            port(bad)
+
+
+def test_one_line_parser(capsys):
+    p = OneLineParser(prog="dsa-mj")
+    p.add_argument("--seed", type=seed)
+    with pytest.raises(SystemExit) as e:
+        p.parse_args(["--seed", "-3"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err == "dsa-mj: error: argument --seed: seed must be >= 0, got -3\n"
+
+
+# -- through the command line -------------------------------------------------------------------------
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cases(tmp_path: Path) -> list[tuple[list[str], str]]:
+    binary = tmp_path / "rig.toml"
+    binary.write_bytes(b"\xff\xfe\x00binary")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    nobody = f"127.0.0.1:{_free_udp_port()}"  # nothing listens: the kernel refuses the datagrams
+    return [
+        (["run", "friction", "--seed", "-1"], "seed must be >= 0"),
+        (["reproduce", "--seeds", "0", "-2"], "seed must be >= 0"),
+        (["run", "friction", "--config", str(binary)], "not a text"),
+        (["run", "friction", "--config", str(tmp_path)], "is a folder"),
+        (["run", "friction", "--out", str(a_file)], "is a file"),
+        (["run", "friction", "--out", str(_unwritable_folder(tmp_path) / "runs")], "not writable"),
+        (["run", "fast_positioning", "--rig", "localhost:0"], "1..65535"),
+        (["run", "fast_positioning", "--rig", ":99999"], "HOST:PORT"),
+        (["run", "fast_positioning", "--rig", nobody, "--rig-timeout", "-1"], "seconds > 0"),
+        (["rig", "emulate", "--port", "70000"], "0..65535"),
+        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off"], "no answer to RESET"),
+    ]
+
+
+def test_every_user_error_is_one_line_and_exit_2(tmp_path):
+    out = tmp_path / "out"
+    for argv, needle in _cases(tmp_path):
+        if argv[0] != "rig":
+            argv = [*argv, "--quiet"] + ([] if "--out" in argv else ["--out", str(out)])
+        p = subprocess.run([sys.executable, "-m", "dsa_mj.cli", *argv], capture_output=True, text=True,
+                           timeout=300, env=os.environ.copy(), cwd=tmp_path)
+        assert p.returncode == 2, (argv, p.returncode, p.stderr[-500:])
+        assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, (argv, p.stderr)
+        assert needle in p.stderr, (argv, p.stderr)
