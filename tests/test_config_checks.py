@@ -193,8 +193,11 @@ def test_the_cli_reports_a_bad_config_in_one_line_with_exit_2(tmp_path, capsys, 
         path.write_bytes(b"\xff\xfe\x00binary")
     else:
         path.write_text(text)
-    code = cli.main(["run", "friction", "--smoke", "--quiet", "--rerun", "off", "--out", str(tmp_path / "o"),
-                     "--config", str(path)])
+    try:  # the file's form is refused by argparse (SystemExit), its content when loaded
+        code = cli.main(["run", "friction", "--smoke", "--quiet", "--rerun", "off",
+                         "--out", str(tmp_path / "o"), "--config", str(path)])
+    except SystemExit as e:
+        code = e.code
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and needle in err and err.count("\n") == 1, err
     assert not (tmp_path / "o" / "friction" / "result.json").exists()
