@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from dsa_mj.argtypes import port, positive_seconds, seed
 from hw.protocol import DEFAULT_MISS_LIMIT
 
 DEFAULT_HOST = "127.0.0.1"
@@ -25,15 +26,16 @@ def add_emulator_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     """Add the emulator's options to ``parser`` (returned); :func:`hw.emulator.serve_from_args` serves."""
     parser.add_argument("--host", default=DEFAULT_HOST,
                         help=f"address to bind, a specific interface (default {DEFAULT_HOST})")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+    parser.add_argument("--port", type=port, default=DEFAULT_PORT,
                         help=f"UDP port (default {DEFAULT_PORT}); 0: any free port (printed)")
     parser.add_argument("--mode", choices=MODE_CHOICES, default="lockstep",
                         help="lockstep: each tick waits for its command (deterministic); "
                              "wallclock: the tick clock runs at fs in real time")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig")
     parser.add_argument("--plant", choices=PLANT_CHOICES, default="mujoco",
                         help="rig served: the MuJoCo plant or the light linear two-mass model")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--duration", type=positive_seconds, default=None,
+                        help="stop after this many seconds")
     parser.add_argument("--deadline-us", type=float, default=None,
                         help=f"command deadline after y[n], us (default {DEADLINE_FRACTION:g} Ts)")
     parser.add_argument("--miss-limit", type=int, default=DEFAULT_MISS_LIMIT,
