@@ -27,6 +27,7 @@ exit code is always the first signal's.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -63,12 +64,15 @@ class Interrupts:
     """Within the block, SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (held
     inside :func:`shielded` blocks); the previous handlers come back at its end. Install it in
     the main thread only (Python runs signal handlers there). Nested blocks share one state.
+    ``signals``: the signals it handles (default both; a worker process whose parent forwards
+    one signal to it handles that one only, see experiments/reproduce.py).
 
     ``signum``: the first signal received (None before), ``requested``: any received, ``count``:
     how many, ``exit_code``: 130 / 143 once requested, else None.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, signals: tuple[int, ...] = SIGNALS) -> None:
+        self.signals = tuple(signals)
         self.signum: int | None = None
         self.count = 0
         self._shield = 0
@@ -97,7 +101,7 @@ class Interrupts:
         if _active is not None:  # nested: share the outer state
             self._outer = _active
             return _active
-        self._previous = {s: signal.signal(s, self._handle) for s in SIGNALS}
+        self._previous = {s: signal.signal(s, self._handle) for s in self.signals}
         _active = self
         return self
 
@@ -151,6 +155,29 @@ def interrupt_requested() -> bool:
     return _active is not None and _active.requested
 
 
+def requested_signal() -> int | None:
+    """The first signal received inside the :class:`Interrupts` block in force, or None."""
+    return None if _active is None else _active.signum
+
+
+def check_interrupt() -> None:
+    """Raise :class:`Interrupted` if SIGINT or SIGTERM arrived: call it before starting a run
+    (a run that caught the interrupt ended cleanly; nothing further may start)."""
+    if _active is not None:
+        _active.check()
+
+
+def signal_name(signum: int) -> str:
+    """'SIGINT', 'SIGTERM', ..."""
+    return signal.Signals(signum).name
+
+
+def interruption(error: BaseException) -> int:
+    """The signal behind a KeyboardInterrupt: the first one the :class:`Interrupts` block in
+    force received, the one an :class:`Interrupted` carries, else SIGINT (Python's own Ctrl-C)."""
+    return requested_signal() or getattr(error, "signum", None) or signal.SIGINT
+
+
 @contextlib.contextmanager
 def shielded() -> Iterator[None]:
     """Cleanup that a signal must not cut short: SIGINT / SIGTERM arriving inside are held and
@@ -168,6 +195,31 @@ def shielded() -> Iterator[None]:
         yield
 
 
+def worker_init() -> None:
+    """The initializer of a worker process that a command starts (a process pool's): it takes
+    signals from its parent only. Its own process group keeps a Ctrl-C in the terminal from
+    reaching it (the parent forwards the signal once, so each run sees one); between jobs it
+    ignores SIGINT / SIGTERM (a job runs inside :class:`Interrupts`); it forgets the parent's
+    :class:`Interrupts` block (a forked child inherits it); and on Linux it gets SIGTERM if the
+    parent dies (``PR_SET_PDEATHSIG``), so a killed command leaves no run going on."""
+    global _active
+    _active = None
+    for s in SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    os.setpgid(0, 0)
+    parent = os.getppid()
+    try:
+        import ctypes
+
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+        prctl.argtypes = (ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong)
+        prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the pool's own pipes end an orphaned worker
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
 def run_command(main: Callable[..., int | None], *args: Any, prog: str = "dsa-mj") -> int:
     """``main(*args)`` inside :class:`Interrupts`; its exit code, or after SIGINT / SIGTERM one line
     on stderr and 130 / 143 (also when ``main`` caught the interrupt and returned normally)."""
@@ -175,7 +227,7 @@ def run_command(main: Callable[..., int | None], *args: Any, prog: str = "dsa-mj
         try:
             code = main(*args)
         except KeyboardInterrupt as e:
-            signum = interrupts.signum or getattr(e, "signum", None) or signal.SIGINT  # the first one
+            signum = interruption(e)  # the first one
             print(f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr, flush=True)
             return exit_code_for(signum)
         if interrupts.requested:

@@ -124,6 +124,12 @@ class ArmableRig(Protocol):
         """Let commands through from the next step on."""
         ...
 
+    def disarm_now(self) -> None:
+        """Zero the outputs and disarm at once, outside the tick sequence (no further step is
+        needed). Best effort: a rig whose link is gone relies on its target's watchdog. The loop
+        calls it on every way out of a run it armed (completed, stopped, error, interrupt)."""
+        ...
+
 
 @runtime_checkable
 class ParametrisedRig(Protocol):

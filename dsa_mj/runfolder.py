@@ -5,9 +5,11 @@
         folder.write_json("result.json", result)  # temporary file + os.replace
         folder.commit()                         # OUT/NAME is now this run
 
-Without ``commit()`` (an exception, an interrupt the caller does not commit) the previous
-complete run stays in ``OUT/NAME`` and this run's files stay in its staging folder, marked by a
-``PARTIAL`` file, until the next run of NAME starts (which removes it).
+Without ``commit()`` (an exception, a kill) the previous complete run stays in ``OUT/NAME`` and
+this run's files stay in its staging folder, marked by a ``PARTIAL`` file, until the next run of
+NAME starts (which removes it). An interrupted run that the caller keeps, ``set_aside("interrupted",
+note)``, becomes ``OUT/NAME.interrupted`` (still marked ``PARTIAL``), beside the untouched
+``OUT/NAME``.
 
 **Lock.** ``OUT/NAME.lock`` is held with ``fcntl.flock`` for the whole run and holds the pid, host
 and start time; a second run into the same folder (another process, or this one) is refused with
@@ -101,8 +103,10 @@ def _holder(lock_path: Path) -> str:
             f"started {info.get('started', '?')})")
 
 
-class _Lock:
-    """An exclusive flock on ``path`` holding who took it; the file is removed on release."""
+class FolderLock:
+    """An exclusive flock on ``path`` holding who took it (pid, host, start); the file is removed
+    on release. ``what`` names the thing locked in the one-line :class:`RunFolderBusy` message.
+    Also a context manager (reproduce holds one on its output folder)."""
 
     def __init__(self, path: Path, what: str):
         self.path, self.what = path, what
@@ -142,6 +146,16 @@ class _Lock:
             os.close(self.fd)  # releases the flock
             self.fd = None
 
+    def __enter__(self) -> FolderLock:
+        try:
+            self.acquire()
+        except OSError as e:
+            raise RunFolderError(f"cannot lock {self.path}: {e.strerror or e}") from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
 
 def _fsync_tree(root: Path) -> None:
     for folder, _dirs, files in os.walk(root):
@@ -154,17 +168,22 @@ def _fsync_tree(root: Path) -> None:
         _fsync_dir(Path(folder))
 
 
+def _replace(out: Path, target: Path, new: Path, aside: Path) -> None:
+    """``new`` becomes ``target``: an existing ``target`` is renamed to ``aside`` first, then
+    deleted (steps 2-4 of the module docstring)."""
+    moved = False
+    if target.exists() or target.is_symlink():
+        os.rename(target, aside)
+        moved = True
+    os.rename(new, target)
+    _fsync_dir(out)
+    if moved:
+        shutil.rmtree(aside, ignore_errors=True)
+
+
 def _promote(out: Path, name: str, complete: Path) -> None:
     """Steps 2-4: the complete staging folder ``complete`` becomes ``out/name``."""
-    target = out / name
-    aside = None
-    if target.exists() or target.is_symlink():
-        aside = out / complete.name.replace(_COMPLETE_INFIX, _OLD_INFIX, 1)
-        os.rename(target, aside)
-    os.rename(complete, target)
-    _fsync_dir(out)
-    if aside is not None:
-        shutil.rmtree(aside, ignore_errors=True)
+    _replace(out, out / name, complete, out / complete.name.replace(_COMPLETE_INFIX, _OLD_INFIX, 1))
 
 
 def recover(out: str | Path, name: str) -> None:
@@ -196,13 +215,16 @@ class RunFolder:
         self.target = self.out / name
         self.staging: Path | None = None
         self.committed = False
-        self._lock = _Lock(self.out / f"{name}.lock", str(self.target))
+        self.kept: Path | None = None  #: where :meth:`set_aside` put an unfinished run
+        self._lock = FolderLock(self.out / f"{name}.lock", str(self.target))
 
     @property
     def path(self) -> Path:
         """Where the run's files go now."""
         if self.committed:
             return self.target
+        if self.kept is not None:
+            return self.kept
         if self.staging is None:
             raise RuntimeError("RunFolder.path outside its `with` block")
         return self.staging
@@ -243,6 +265,28 @@ class RunFolder:
         p = self.path / relative
         atomic_write_json(p, obj)
         return p
+
+    def set_aside(self, suffix: str, note: str) -> Path:
+        """Keep this unfinished run (interrupted: it holds every tick up to the interrupt) as
+        ``OUT/NAME.SUFFIX``, replacing an earlier one, and leave ``target`` (the previous complete
+        run) untouched. Its ``PARTIAL`` marker stays, with ``note`` saying why; the folder's path."""
+        if self.committed:
+            raise RuntimeError("RunFolder.set_aside() after commit()")
+        if self.staging is None or self._lock.fd is None:
+            raise RuntimeError("RunFolder.set_aside() outside its `with` block")
+        if not suffix or "/" in suffix:
+            raise ValueError(f"suffix {suffix!r} must be a plain name")
+        staging, kept = self.staging, self.out / f"{self.name}.{suffix}"
+        try:
+            marker = json.loads((staging / PARTIAL_MARKER).read_text())
+            atomic_write_json(staging / PARTIAL_MARKER, {**marker, "note": note})
+            _fsync_tree(staging)
+            _replace(self.out, kept, staging, self.out / staging.name.replace(_PARTIAL_INFIX, _OLD_INFIX, 1))
+        except OSError as e:
+            raise RunFolderError(f"cannot keep the unfinished run as {kept}: {e.strerror or e}") from None
+        self.staging = None
+        self.kept = kept
+        return kept
 
     def commit(self) -> Path:
         """Replace ``target`` with this run (steps 1-4 of the module docstring); ``target``."""

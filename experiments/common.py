@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import math
 import sys
 import time
@@ -27,9 +26,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dsa_mj.argtypes import OneLineParser, config_file, output_folder, positive_seconds, rig_address, seed
-from dsa_mj.params import RigParams
+from dsa_mj.argtypes import (
+    OneLineParser,
+    config_file,
+    output_folder,
+    parse_rig_address,
+    positive_seconds,
+    rig_address,
+    seed,
+)
+from dsa_mj.interrupts import (
+    Interrupted,
+    check_interrupt,
+    interruption,
+    requested_signal,
+    shielded,
+    signal_name,
+)
+from dsa_mj.params import ConfigError, DesignParams, RigConfig, RigParams, load_rig_config
 from dsa_mj.provenance import to_jsonable, versions
+from dsa_mj.runfolder import RunFolder
 from experiments.registry import SUITE, Experiment
 
 if TYPE_CHECKING:
@@ -76,6 +92,11 @@ class RunContext:
     design_params: what the controllers are designed from (``--design-config``; by default the
         very same ``params``). design: where they came from, as result.json records it ("rig",
         the design config's path, or "custom").
+    folder: where the run writes (the staging folder of dsa_mj/runfolder.py: it becomes
+        ``OUT/NAME`` once the run is complete). provenance: what result.json and the recording
+        record of the parameters (:func:`run_provenance`).
+    runs: how each loop run ended so far, {run: "completed" | a stop reason | "interrupted"}
+        (:meth:`simulate` fills it; result.json's ``runs``).
     """
 
     experiment: Experiment
@@ -85,6 +106,8 @@ class RunContext:
     folder: Path
     figures: Path
     design: str = DESIGN_FROM_RIG
+    provenance: dict[str, Any] = field(default_factory=dict)
+    runs: dict[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -119,16 +142,25 @@ class RunContext:
         info: dict[str, Any] = {"rig": self.params.to_dict(), "design": self.design}
         if self.design_params != self.params:
             info["design_rig"] = self.design_params.to_dict()
+        if self.provenance:  # where the parameters came from (paths, hashes), as result.json has it
+            info["provenance"] = self.provenance
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
                         runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
                         versions=versions())
 
     def make_design(self) -> Design:
-        """The controllers' design (Sec. 4), from ``design_params``."""
+        """The controllers' design (Sec. 4), from ``design_params``. Parameters no design can be
+        made from (e.g. a fine loop that decoupling makes unstable) are a ConfigError, one line."""
         from dsa_mj.design import make_design
 
-        return make_design(params=self.design_params)
+        try:
+            return make_design(params=self.design_params)
+        except ValueError as e:
+            source = {DESIGN_FROM_RIG: str(self.options.config or "models/dsa.xml"),
+                      DESIGN_FROM_ARGUMENT: "the design parameters given"}.get(self.design, self.design)
+            raise ConfigError(f"{source}: the controllers cannot be designed from these parameters: "
+                              f"{e}") from e
 
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
@@ -144,26 +176,44 @@ class RunContext:
         from hw.driver import UdpRig
         from hw.safety import SupervisedRig
 
-        host, sep, port = self.options.rig.rpartition(":")
-        if not sep or not host or not port.isdigit():
-            raise SystemExit(f"--rig must be HOST:PORT, got {self.options.rig!r}")
-        return SupervisedRig(UdpRig(host.strip("[]"), int(port), params=self.params,
-                                    allow_arm=self.options.arm, timeout_s=self.options.rig_timeout_s))
+        try:
+            host, port = parse_rig_address(self.options.rig)
+        except ValueError as e:
+            raise SystemExit(f"--rig: {e}") from None
+        return SupervisedRig(UdpRig(host, port, params=self.params, allow_arm=self.options.arm,
+                                    timeout_s=self.options.rig_timeout_s))
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,
-                 recorder: RunRecorder | None = None) -> LoopResult:
+                 recorder: RunRecorder | None = None, run: str | None = None) -> LoopResult:
         """One closed-loop run from rest at the trajectory's start: ``controller_cls(design)`` on a
-        fresh rig (:meth:`make_rig`), the design from :meth:`make_design`; the rig is closed after."""
-        from dsa_mj.loop import LoopLimits, run_loop
+        fresh rig (:meth:`make_rig`), the design from :meth:`make_design`; the rig is closed after.
 
-        rig = self.make_rig()
+        run: its name in result.json's ``runs`` (default: the recorder's run prefix, else the
+        experiment's name). After SIGINT / SIGTERM no run starts (Interrupted), and a run the
+        interrupt stopped raises Interrupted once its rig is closed: the experiment ends there
+        (its recording keeps every tick up to the interrupt; result.json marks it)."""
+        from dsa_mj.loop import LoopLimits, StopReason, run_loop
+
+        name = run or (getattr(recorder, "prefix", "") or "").strip("/") or self.name
+        check_interrupt()  # no further run starts after an interrupt
         design = self.make_design()
+        rig = self.make_rig()
         try:
-            return run_loop(rig, controller_cls(design), trajectory, duration_s,
-                            LoopLimits.from_rig(self.params), recorder=recorder, progress=self.progress,
-                            arm=self.options.arm)
+            self.runs[name] = "running"
+            res = run_loop(rig, controller_cls(design), trajectory, duration_s,
+                           LoopLimits.from_rig(self.params), recorder=recorder, progress=self.progress,
+                           arm=self.options.arm)
+        except KeyboardInterrupt:
+            self.runs[name] = "interrupted"
+            raise
         finally:
+            if self.runs.get(name) == "running":  # an error: the run did not end by itself
+                self.runs[name] = "failed"
             rig.close()
+        self.runs[name] = "interrupted" if res.reason is StopReason.INTERRUPTED else res.reason.value
+        if res.reason is StopReason.INTERRUPTED:
+            raise Interrupted(interruption(KeyboardInterrupt()))
+        return res
 
     def require_simulation(self) -> None:
         """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
@@ -234,6 +284,52 @@ def within_rel(sim: float, paper: float, rel: float) -> bool:
     return math.isfinite(sim) and abs(sim - paper) <= rel * abs(paper)
 
 
+class RunInterrupted(Interrupted):
+    """SIGINT / SIGTERM ended an experiment; its result (marked "interrupted") is written.
+
+    run: the :class:`ExperimentRun` (result.json's content); folder: where the unfinished run
+    was kept (``OUT/NAME.interrupted``; ``OUT/NAME`` still holds the previous complete run)."""
+
+    def __init__(self, signum: int, run: ExperimentRun, folder: Path):
+        super().__init__(signum)
+        self.run = run
+        self.folder = folder
+
+
+#: result.json's ``status``, and each check's
+COMPLETE, INTERRUPTED = "complete", "interrupted"
+PASS, FAIL, NOT_EVALUATED = "pass", "fail", "not evaluated"
+#: the name an unfinished, interrupted run is kept under: OUT/NAME.interrupted
+INTERRUPTED_SUFFIX = "interrupted"
+
+
+def unevaluated_checks(experiment: Experiment, note: str = "") -> list[dict[str, Any]]:
+    """One check per declared report row, not evaluated (``pass`` null): the checks of a run that
+    an interrupt ended before the experiment could evaluate its own."""
+    return [{"name": row.quantity, "paper": row.paper, "sim": None, "unit": "", "tolerance": "", "pass": None,
+             "status": NOT_EVALUATED, **({"note": note} if note else {})} for row in experiment.rows]
+
+
+def unevaluated_run(experiment: Experiment, why: str) -> ExperimentRun:
+    """A run that never gave a result (e.g. interrupted before it started: reproduce's report)."""
+    checks = unevaluated_checks(experiment, why)
+    result = {"experiment": experiment.name, "status": INTERRUPTED, "sim": {}, "checks": checks}
+    return ExperimentRun(result=result, rows=tuple(r.id for r in experiment.rows))
+
+
+def run_provenance(rig: RigConfig, design_rig: RigConfig) -> dict[str, Any]:
+    """What result.json (``provenance``) and the recording record of a run's parameters: the rig's
+    config file (path and sha256; None for the defaults of models/dsa.xml, whose path and hash
+    are there too), every rig parameter (``rig``), the paper's design constants (``design``),
+    and the config and every parameter the controllers were designed from (``design_config_path``,
+    ``design_config_sha256``, ``design_rig``)."""
+    out = rig.provenance(DesignParams())
+    out["design_config_path"] = None if design_rig.path is None else str(design_rig.path)
+    out["design_config_sha256"] = design_rig.sha256
+    out["design_rig"] = design_rig.params.to_dict()
+    return out
+
+
 def run_experiment(name: str, options: RunOptions, params: RigParams | None = None,
                    design_params: RigParams | None = None) -> dict[str, Any]:
     """Run one experiment and write ``OUT/NAME/result.json``; return the result dict.
@@ -247,46 +343,110 @@ def run_experiment(name: str, options: RunOptions, params: RigParams | None = No
 
 def execute_experiment(name: str, options: RunOptions, params: RigParams | None = None,
                        design_params: RigParams | None = None) -> ExperimentRun:
-    """:func:`run_experiment`, returning the report row of each check too."""
+    """:func:`run_experiment`, returning the report row of each check too.
+
+    The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runfolder.py: locked, so a
+    second run into the same folder is refused in one line) and replaces ``OUT/NAME`` only when
+    it is complete: result.json written atomically after the recording is closed. A run that
+    fails leaves the previous complete run in place. SIGINT / SIGTERM: the run in progress stops,
+    no further run starts, result.json says which runs were interrupted and marks every check
+    "not evaluated"; the unfinished run is kept as ``OUT/NAME.interrupted`` (``OUT/NAME`` keeps
+    the previous complete run) and :class:`RunInterrupted` is raised.
+    """
     if name not in SUITE:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
     experiment = SUITE[name]
     module = importlib.import_module(experiment.module)
-    if params is None:
-        params = RigParams.from_toml(options.config) if options.config else RigParams.default()
+    rig = RigConfig(params) if params is not None else load_rig_config(options.config)
     if design_params is not None:
-        design = DESIGN_FROM_ARGUMENT
+        design_rig, design = RigConfig(design_params), DESIGN_FROM_ARGUMENT
     elif options.design_config is not None:
-        design_params, design = RigParams.from_toml(options.design_config), str(options.design_config)
+        design_rig, design = load_rig_config(options.design_config), str(options.design_config)
     else:
-        design_params, design = params, DESIGN_FROM_RIG
-    folder = Path(options.out) / name
-    figures = folder / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    ctx = RunContext(experiment=experiment, options=options, params=params, design_params=design_params,
-                     folder=folder, figures=figures, design=design)
-    t0 = time.perf_counter()
-    result: Result = module.run(ctx)
-    wall = time.perf_counter() - t0
-    out = {
-        "experiment": name,
-        "paper": experiment.paper,
-        "description": experiment.description,
-        "seed": options.seed,
-        "smoke": options.smoke,
-        "design": design,
-        "versions": versions(),
-        "wall_time_s": wall,
-        "sim": result.sim,
-        "checks": [c.to_dict() for c in result.checks],
-        "notes": result.notes,
-    }
-    out = to_jsonable(out)
-    (folder / "result.json").write_text(json.dumps(out, indent=2) + "\n")
+        design_rig, design = rig, DESIGN_FROM_RIG
+    provenance = run_provenance(rig, design_rig)
+    check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
+    with RunFolder(options.out, name) as folder:
+        figures = folder.path / "figures"
+        figures.mkdir()
+        ctx = RunContext(experiment=experiment, options=options, params=rig.params,
+                         design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
+                         provenance=provenance)
+        t0 = time.perf_counter()
+        result: Result | None = None
+        signum: int | None = None
+        try:
+            result = module.run(ctx)
+        except KeyboardInterrupt as e:  # SIGINT / SIGTERM (dsa_mj/interrupts.py), or a bare Ctrl-C
+            signum = interruption(e)
+        if signum is None:
+            signum = requested_signal()  # caught on the way (e.g. during a figure): not complete either
+        wall = time.perf_counter() - t0
+        out = _result_json(ctx, result, signum, wall)
+        rows = (tuple(c.row for c in result.checks) if result is not None
+                else tuple(r.id for r in experiment.rows))
+        run = ExperimentRun(result=out, rows=rows)
+        with shielded():  # a further signal must not cut the result or the commit short
+            folder.write_json("result.json", out)
+            if signum is None:
+                folder.commit()
+            else:
+                note = (f"interrupted by {signal_name(signum)}: this run never replaced {folder.target}, "
+                        "which holds the previous complete run")
+                kept = folder.set_aside(INTERRUPTED_SUFFIX, note)
+    if signum is not None:
+        if not options.quiet:
+            during = ", ".join(r for r, st in out["runs"].items() if st == INTERRUPTED) or "the run"
+            print(f"[{name}] interrupted by {signal_name(signum)} during {during}: the unfinished run is in "
+                  f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
+        raise RunInterrupted(signum, run, kept)
     if not options.quiet:
         print(format_checks(name, out["checks"]))
-        print(f"wrote {folder / 'result.json'} ({wall:.1f} s)")
-    return ExperimentRun(result=out, rows=tuple(c.row for c in result.checks))
+        print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
+    return run
+
+
+def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wall_s: float) -> dict[str, Any]:
+    """result.json's content (DESIGN section 5): a complete run's checks pass or fail; an
+    interrupted run's (its own if it got that far, else one per declared report row) are not
+    evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
+    experiment = ctx.experiment
+    runs = dict(ctx.runs)
+    if signum is not None:
+        for r in experiment.runs:
+            runs.setdefault(r, "not started")
+        if not experiment.runs and not runs:
+            runs[experiment.name] = INTERRUPTED
+        for r, status in runs.items():
+            if status == "running":
+                runs[r] = INTERRUPTED
+    checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
+    for c in checks:
+        if signum is None:
+            c["status"] = PASS if c["pass"] else FAIL
+        else:
+            c["pass"], c["status"] = None, NOT_EVALUATED
+    out: dict[str, Any] = {
+        "experiment": experiment.name,
+        "paper": experiment.paper,
+        "description": experiment.description,
+        "seed": ctx.seed,
+        "smoke": ctx.smoke,
+        "design": ctx.design,
+        "status": COMPLETE if signum is None else INTERRUPTED,
+        "versions": versions(),
+        "wall_time_s": wall_s,
+        "runs": runs,
+        "sim": result.sim if result is not None else {},
+        "checks": checks,
+        "notes": result.notes if result is not None else [],
+        "provenance": ctx.provenance,
+    }
+    if signum is not None:
+        out["interrupted"] = {"signal": signal_name(signum),
+                              "runs": [r for r, status in runs.items() if status == INTERRUPTED]}
+        out["notes"] = [*out["notes"], f"interrupted by {signal_name(signum)}: the checks were not evaluated"]
+    return to_jsonable(out)
 
 
 def _fmt(v: Any) -> str:
@@ -301,8 +461,8 @@ def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
     """A plain-text table of checks."""
     rows = [("check", "paper", "sim", "unit", "tolerance", "pass")]
     for c in checks:
-        rows.append((c["name"], _fmt(c["paper"]), _fmt(c["sim"]), c["unit"], c["tolerance"],
-                     "PASS" if c["pass"] else "FAIL"))
+        verdict = "not evaluated" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"
+        rows.append((c["name"], _fmt(c["paper"]), _fmt(c["sim"]), c["unit"], c["tolerance"], verdict))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [f"== {name} =="]
     for r in rows:

@@ -12,24 +12,49 @@ names the row it feeds): the paper's value, the simulated value
 and links to the figures. A physical mismatch is a result, not an error: the exit code is
 non-zero only if an experiment raised. An experiment whose module is not written yet is reported
 as missing.
+
+Stopping: reproduce holds ``OUT/reproduce.lock`` (a second reproduce into OUT is refused in one
+line); every job writes its run folder atomically (dsa_mj/runfolder.py) and the report is written
+atomically. After SIGINT / SIGTERM no further job starts (jobs are handed to the workers one at
+a time); the signal is forwarded to the workers, whose runs stop as ``dsa-mj run`` does (each
+keeps ``OUT/NAME.interrupted``, marked); the report is still written, every check of an
+interrupted or unstarted job "not evaluated"; the exit code is 130 / 143.
 """
 
 from __future__ import annotations
 
-import json
 import math
+import multiprocessing
+import os
 import statistics
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from dsa_mj import paper
+from dsa_mj.interrupts import (
+    Interrupts,
+    interrupt_requested,
+    interruption,
+    shielded,
+    signal_name,
+    worker_init,
+)
 from dsa_mj.provenance import to_jsonable
-from experiments.common import ExperimentRun, RunOptions, execute_experiment
+from dsa_mj.runfolder import FolderLock, atomic_write_json, atomic_write_text
+from experiments.common import (
+    NOT_EVALUATED,
+    ExperimentRun,
+    RunInterrupted,
+    RunOptions,
+    execute_experiment,
+    unevaluated_run,
+)
 from experiments.registry import SUITE, Experiment, Row
 
 WORKERS = 2  # the machine's cores
@@ -90,10 +115,24 @@ class Job:
 
 @dataclass
 class Outcome:
+    """How a job ended: ``run`` (its result; an interrupted one's checks are not evaluated),
+    ``error`` (it raised), ``interrupted`` (the signal's name, if one stopped it or kept it from
+    starting: then ``started`` says which)."""
+
     job: Job
     run: ExperimentRun | None = None
     error: str | None = None
     wall_s: float = 0.0
+    interrupted: str | None = None
+    started: bool = True
+
+    @property
+    def status(self) -> str:
+        if self.error is not None:
+            return f"ERROR {self.error}"
+        if self.interrupted is not None:
+            return f"interrupted ({self.interrupted})" if self.started else "not started"
+        return "ok"
 
 
 def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -> list[Job]:
@@ -109,18 +148,38 @@ def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -
 
 
 def _execute(job: Job, options: RunOptions) -> Outcome:
+    """One job, in a worker process (or in this one for ``--rerun spawn``): SIGINT / SIGTERM stop
+    its run as they stop ``dsa-mj run`` and come back as an interrupted outcome."""
     t0 = time.perf_counter()
     opts = replace(options, seed=job.seed, out=job.out, rerun=job.rerun, quiet=True)
-    try:
-        return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
-    except BaseException as e:  # reported, and the exit code says so; the other jobs go on
-        if isinstance(e, KeyboardInterrupt):
-            raise
-        return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
+    with Interrupts():  # a worker ignores signals between jobs (worker_init); here they stop the run
+        try:
+            return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
+        except RunInterrupted as e:  # its result.json is written, marked
+            return Outcome(job, run=e.run, interrupted=signal_name(e.signum), wall_s=time.perf_counter() - t0)
+        except KeyboardInterrupt as e:  # before it started (or before its result could be written)
+            return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
+                           wall_s=time.perf_counter() - t0)
+        except Exception as e:  # reported, and the exit code says so; the other jobs go on
+            return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
+
+
+def _forward(signum: int) -> None:
+    """Send ``signum`` to this process's worker processes (they run in their own process group,
+    so a Ctrl-C in the terminal reaches this process only, and each worker gets it once)."""
+    for child in multiprocessing.active_children():
+        try:
+            os.kill(child.pid, signum)
+        except (ProcessLookupError, TypeError):  # gone already, or not started
+            pass
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
-    """Run the jobs (at most ``workers`` processes), printing a line as each one ends."""
+    """Run the jobs (at most ``workers`` processes), printing a line as each one ends.
+
+    Jobs are handed out one at a time, so after SIGINT / SIGTERM none starts: the signal goes to
+    the workers (:func:`_forward`), their runs come back interrupted, and the jobs not started are
+    outcomes too (``started=False``). A second signal while waiting for them kills the workers."""
     def say(s: str) -> None:
         if not options.quiet:
             print(f"[reproduce] {s}", file=sys.stderr, flush=True)
@@ -130,23 +189,56 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
 
     def done(o: Outcome) -> None:
         outcomes.append(o)
-        status = "ok" if o.error is None else f"ERROR {o.error}"
-        say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {status} ({o.wall_s:.1f} s, "
+        say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {o.status} ({o.wall_s:.1f} s, "
             f"{time.perf_counter() - t_start:.0f} s total)")
 
     local = [j for j in jobs if j.rerun == "spawn"]  # a live viewer is spawned from this process
-    pooled = [j for j in jobs if j.rerun != "spawn"]
+    queue = deque(j for j in jobs if j.rerun != "spawn")
     say(f"{len(jobs)} runs in {workers} processes")
-    if pooled:
-        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(pooled)))) as pool:
-            pending: set[Future] = {pool.submit(_execute, j, options) for j in pooled}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    done(f.result())
+    if queue:
+        n_workers = max(1, min(workers, len(queue)))
+        with ProcessPoolExecutor(max_workers=n_workers, initializer=worker_init) as pool:
+            pending: dict[Future, Job] = {}
+            try:
+                while queue or pending:
+                    while queue and len(pending) < workers and not interrupt_requested():
+                        job = queue.popleft()
+                        pending[pool.submit(_execute, job, options)] = job
+                    if not pending:
+                        break
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        done(_outcome(f, pending.pop(f)))
+            except KeyboardInterrupt as e:
+                signum = interruption(e)
+                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
+                    f"{len(queue)} not started")
+                _forward(signum)
+                try:
+                    for f in as_completed(pending):  # their runs stop and write their results
+                        done(_outcome(f, pending[f]))
+                except KeyboardInterrupt:  # a second signal: stop now
+                    for child in multiprocessing.active_children():
+                        child.kill()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     for j in local:
+        if interrupt_requested() or any(o.interrupted for o in outcomes):
+            break
         done(_execute(j, options))
+    ran = {o.job for o in outcomes}  # (workers send back copies: compared by value)
+    signal_text = next((o.interrupted for o in outcomes if o.interrupted), None)
+    for j in jobs:  # interrupted before they started
+        if j not in ran:
+            outcomes.append(Outcome(j, interrupted=signal_text or "interrupt", started=False))
     return outcomes
+
+
+def _outcome(f: Future, job: Job) -> Outcome:
+    try:
+        return f.result()
+    except Exception as e:  # the worker process died (killed, out of memory)
+        return Outcome(job, error=_error_text(e))
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -212,15 +304,23 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             out.append({**row, "sim": "-", "status": problems[exp], "passed": None})
             continue
         per_check: dict[str, list[dict]] = {}
+        unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted)
         for run in results.get(exp, []):
-            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
-                if row_id == r.id:
-                    per_check.setdefault(c["name"], []).append(c)
+            mine = [c for c, row_id in zip(run.result["checks"], run.rows, strict=True) if row_id == r.id]
+            if any(c.get("status") == NOT_EVALUATED or c["pass"] is None for c in mine):
+                unevaluated += 1
+                continue
+            for c in mine:
+                per_check.setdefault(c["name"], []).append(c)
+        n_runs = len(results.get(exp, []))
+        if not per_check and unevaluated:
+            out.append({**row, "sim": "-", "status": f"{NOT_EVALUATED} (interrupted)", "passed": None})
+            continue
         if not per_check:
             out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None})
             continue
         sims, failing = [], []
-        n_seeds = len(results[exp])
+        n_seeds = n_runs - unevaluated
         for name, cs in per_check.items():
             unit = cs[0]["unit"]
             n_pass = sum(bool(c["pass"]) for c in cs)
@@ -232,6 +332,8 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
                 failing.append(f"{name} (tolerance {cs[0]['tolerance']}, "
                                f"fails on {len(cs) - n_pass}/{len(cs)} seeds{why})")
         status = "pass" if not failing else "differs: " + "; ".join(failing)
+        if unevaluated:
+            status += f"; {NOT_EVALUATED} on {unevaluated}/{n_runs} seeds (interrupted)"
         out.append({**row, "sim": "<br>".join(sims), "status": status, "passed": not failing})
     with_rows = {exp for exp, _ in rows}
     for exp, why in problems.items():
@@ -243,7 +345,7 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
 
 def _table2(runs: list[ExperimentRun]) -> list[str]:
     """Table 2 beside the paper's, from fast_positioning's runs (one per seed)."""
-    results = [run.result for run in runs]
+    results = [run.result for run in runs if run.result.get("status", "complete") == "complete"]
     if not results:
         return []
     lines = ["## Table 2", "", f"Simulated: median (min..max) over {len(results)} seed(s), ms.", "",
@@ -286,8 +388,9 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
             lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
     lines.append("")
     text = "\n".join(lines)
-    (out / "report.md").write_text(text)
-    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
+    with shielded():  # each file is the old one or the new one, never a part
+        atomic_write_text(out / "report.md", text)
+        atomic_write_json(out / "report.json", to_jsonable({"seeds": seeds, "rows": rows}))
     return text
 
 
@@ -301,6 +404,11 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     t0 = time.perf_counter()
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out / "reproduce.lock", f"{out} (reproduce)"):
+        return _reproduce(options, seeds, out, t0)
+
+
+def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> int:
     experiments, problems = declarations()
     errors = [f"{name}: {why}" for name, why in problems.items() if why.startswith("error")]
     outcomes = run_jobs(plan(options, seeds, experiments), options)
@@ -310,8 +418,10 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
         if o.error is not None:
             errors.append(f"{o.job.label}: {o.error}")
             problems.setdefault(o.job.name, f"error: {o.error}")
-        else:
+        elif o.run is not None:
             results.setdefault(o.job.name, []).append(o.run)
+        else:  # interrupted before it started, or before its result was written
+            results.setdefault(o.job.name, []).append(unevaluated_run(SUITE[o.job.name], o.status))
     try:
         results[DESIGN] = [observability_checks()]
     except Exception as e:  # reported like a failed experiment

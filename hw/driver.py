@@ -208,6 +208,10 @@ class UdpRig:
         """Ask the target to zero its outputs with the next ``step``."""
         self._pending = (self._pending | _DISARM) & ~_ARM
 
+    def disarm_now(self) -> None:
+        """Zero the target's outputs and disarm it now (:meth:`zero_outputs`; best effort)."""
+        self.zero_outputs()
+
     def zero_outputs(self) -> bool:
         """Send a DISARM now, outside the tick sequence (the target honours it whatever its tick).
         Best effort: False if it could not be sent."""

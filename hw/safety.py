@@ -370,6 +370,11 @@ class SupervisedRig:
         self.supervisor.disarm(reason)
         self._disarm_inner()
 
+    def disarm_now(self, reason: str = "end of run") -> None:
+        """Disarm and zero the target's outputs at once (a DISARM outside the tick sequence)."""
+        self.supervisor.disarm(reason)
+        self._zero_inner_now()
+
     def _disarm_inner(self) -> None:
         if self._inner_armed:
             if self._target is not None:

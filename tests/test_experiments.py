@@ -21,8 +21,8 @@ from experiments.registry import SUITE
 
 RIG = RigParams.default()
 RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "versions", "wall_time_s",
-               "sim", "checks", "notes"}
-CHECK_KEYS = {"name", "paper", "sim", "unit", "tolerance", "pass"}
+               "sim", "checks", "notes", "status", "runs", "provenance"}
+CHECK_KEYS = {"name", "paper", "sim", "unit", "tolerance", "pass", "status"}
 TABLE2_KEYS = ("settling_30nm_s", "settling_10nm_s", "positioning_30nm_s", "positioning_10nm_s",
                "static_pp_m", "max_abs_error_motion_m", "max_abs_rel_m", "kf_error_static_m",
                "kf_error_motion_m", "max_speed_m_per_s", "max_force_N")
@@ -59,9 +59,12 @@ def test_every_experiment_writes_the_result_contract(smoke, name):
     assert result["experiment"] == name and result["paper"] == declared.paper
     assert result["description"] == declared.description
     assert result["smoke"] is True and result["seed"] == 0 and result["design"] == "rig"
+    assert result["status"] == "complete" and not (out / f"{name}.interrupted").exists()
+    assert set(result["runs"]) == set(declared.runs)  # each declared run, and how it ended
     assert result["checks"]
     for c in result["checks"]:
         assert CHECK_KEYS <= set(c) <= CHECK_KEYS | {"note"} and isinstance(c["pass"], bool)
+        assert c["status"] == ("pass" if c["pass"] else "fail")
     assert list((out / name / "figures").glob("*.png"))
 
 

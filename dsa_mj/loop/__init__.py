@@ -16,8 +16,12 @@ At tick n the loop
 
 The loop stops cleanly, with the reason in the result, when the fine actuator reaches its end
 stop, the interferometer loses lock, the coarse force stays saturated longer than a bound, the
-supervisor trips, the controller rejects a non-finite input, or the user interrupts (Ctrl-C).
-Every tick up to the stop is kept (arrays and recording).
+supervisor trips, the controller rejects a non-finite input, or the user interrupts (SIGINT or
+SIGTERM: "interrupted"). Every tick up to the stop is kept (arrays and recording). On every way
+out, an error included, a rig the loop armed (``arm=True``, :class:`dsa_mj.rig.ArmableRig`) is
+disarmed at 0 V at once, in a block no signal cuts short (:func:`dsa_mj.interrupts.shielded`).
+After an interrupt no further run starts: ``run_loop`` raises
+:class:`dsa_mj.interrupts.Interrupted` instead of resetting the rig.
 
 Layout
 ------
@@ -37,6 +41,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dsa_mj.interrupts import check_interrupt, shielded
 from dsa_mj.loop import python
 from dsa_mj.loop.signals import (
     COARSE_SATURATION_S,
@@ -122,20 +127,25 @@ def run_loop(
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
                   chunk=CHUNK, block_recorder=block_rec)
+    check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/interrupts.py)
     y = rig.reset(x_c0=start)
-    if arm and isinstance(rig, ArmableRig):
-        rig.arm()
-    controller.reset(x_f0=y.x_f)
+    armed = arm and isinstance(rig, ArmableRig)
     gc_was_enabled = gc.isenabled()
-    gc.disable()  # no collector pauses inside the 20 kHz loop
     try:
+        if armed:
+            rig.arm()
+        controller.reset(x_f0=y.x_f)
+        gc.disable()  # no collector pauses inside the 20 kHz loop
         if kernels is not None:
             reason, message, ticks = compiled.run(job, kernels)
         else:
             reason, message, ticks = python.run(job, rig, controller, y, supervisor, tick_rec)
-    finally:
+    finally:  # every way out (stop, error, interrupt): what the loop armed is disarmed at 0 V
         if gc_was_enabled:
             gc.enable()
+        if armed:
+            with shielded():  # a signal must not cut this short; it is raised when it is done
+                rig.disarm_now()
     if reason is not StopReason.COMPLETED and isinstance(recorder, BlockRecorder):
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: job.out[i, :ticks] for i, name in enumerate(SIGNALS)}

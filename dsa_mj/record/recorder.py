@@ -20,6 +20,7 @@ from typing import Any
 
 import rerun as rr
 
+from dsa_mj.interrupts import shielded
 from dsa_mj.provenance import to_jsonable
 from dsa_mj.provenance import versions as installed_versions
 from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout
@@ -197,7 +198,8 @@ class Recorder(RunRecorder):
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        self.close(exc)
+        with shielded():  # SIGINT / SIGTERM must not cut the flush short: every tick stays
+            self.close(exc)
         return False
 
 
