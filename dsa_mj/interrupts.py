@@ -126,6 +126,10 @@ class Interrupts:
             return
         raise Interrupted(signum)
 
+    def take(self) -> None:
+        """The caller stops for the held signal itself: it is not raised at the shield's end."""
+        self._pending = None
+
     @contextlib.contextmanager
     def shield(self) -> Iterator[None]:
         """Hold signals during the block; raise the first one held when it ends (also when the
@@ -167,6 +171,18 @@ def check_interrupt() -> None:
         _active.check()
 
 
+def stop_requested() -> bool:
+    """For a loop that runs inside :func:`shielded` and stops itself at a safe point (the 20 kHz
+    loop: between ticks, between compiled segments, never inside numba's dispatcher, where an
+    exception raised by a signal handler becomes a SystemError): True once SIGINT or SIGTERM
+    arrived. The caller then takes charge of stopping: the held signal is not raised again at
+    the end of the shielded block (:func:`interrupt_requested` stays True)."""
+    if _active is None or _active.signum is None:
+        return False
+    _active.take()
+    return True
+
+
 def signal_name(signum: int) -> str:
     """'SIGINT', 'SIGTERM', ..."""
     return signal.Signals(signum).name
@@ -176,6 +192,20 @@ def interruption(error: BaseException) -> int:
     """The signal behind a KeyboardInterrupt: the first one the :class:`Interrupts` block in
     force received, the one an :class:`Interrupted` carries, else SIGINT (Python's own Ctrl-C)."""
     return requested_signal() or getattr(error, "signum", None) or signal.SIGINT
+
+
+def interrupt_behind(error: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt that ``error`` is or that caused it (its __cause__ / __context__
+    chain), else None. A signal handler that raises inside a C extension's call back into Python
+    (numba's dispatcher) surfaces as a SystemError caused by the interrupt: still an interrupt."""
+    seen: set[int] = set()
+    e: BaseException | None = error
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
 
 
 @contextlib.contextmanager
@@ -226,8 +256,11 @@ def run_command(main: Callable[..., int | None], *args: Any, prog: str = "dsa-mj
     with Interrupts() as interrupts:
         try:
             code = main(*args)
-        except KeyboardInterrupt as e:
-            signum = interruption(e)  # the first one
+        except BaseException as e:
+            cause = interrupt_behind(e) if not isinstance(e, SystemExit) else None
+            if cause is None:
+                raise
+            signum = interruption(cause)  # the first one
             print(f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr, flush=True)
             return exit_code_for(signum)
         if interrupts.requested:

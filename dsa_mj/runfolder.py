@@ -73,12 +73,20 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file beside it and ``os.replace``: a reader
-    (or a kill) sees the old content or the new one, never a part. The file is fsynced."""
+    (or a kill) sees the old content or the new one, never a part. The file is fsynced; its mode
+    is a plain file's (0666 less the umask), not the temporary file's 0600."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()
@@ -244,6 +252,7 @@ class RunFolder:
             recover(self.out, self.name)
             pid = os.getpid()
             self.staging = Path(tempfile.mkdtemp(prefix=f".{self.name}{_PARTIAL_INFIX}{pid}-", dir=self.out))
+            self.staging.chmod(0o777 & ~_umask())  # a plain folder's mode once it is OUT/NAME
             info = {"run": self.name, "pid": pid, "host": socket.gethostname(),
                     "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
                     "note": f"an incomplete run of {self.name}: it never replaced {self.target}; the next "

@@ -38,6 +38,8 @@ from dsa_mj.argtypes import (
 from dsa_mj.interrupts import (
     Interrupted,
     check_interrupt,
+    interrupt_behind,
+    interrupt_requested,
     interruption,
     requested_signal,
     shielded,
@@ -204,15 +206,15 @@ class RunContext:
                            LoopLimits.from_rig(self.params), recorder=recorder, progress=self.progress,
                            arm=self.options.arm)
         except KeyboardInterrupt:
-            self.runs[name] = "interrupted"
+            self.runs[name] = INTERRUPTED
             raise
         finally:
             if self.runs.get(name) == "running":  # an error: the run did not end by itself
                 self.runs[name] = "failed"
             rig.close()
-        self.runs[name] = "interrupted" if res.reason is StopReason.INTERRUPTED else res.reason.value
-        if res.reason is StopReason.INTERRUPTED:
-            raise Interrupted(interruption(KeyboardInterrupt()))
+        self.runs[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
+        if res.reason is StopReason.INTERRUPTED or interrupt_requested():
+            raise Interrupted(interruption(KeyboardInterrupt()))  # the experiment ends here
         return res
 
     def require_simulation(self) -> None:
@@ -377,8 +379,11 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
         signum: int | None = None
         try:
             result = module.run(ctx)
-        except KeyboardInterrupt as e:  # SIGINT / SIGTERM (dsa_mj/interrupts.py), or a bare Ctrl-C
-            signum = interruption(e)
+        except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/interrupts.py), or a bare Ctrl-C
+            cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
+            if cause is None:  # an error: the previous complete run stays, this one stays partial
+                raise
+            signum = interruption(cause)
         if signum is None:
             signum = requested_signal()  # caught on the way (e.g. during a figure): not complete either
         wall = time.perf_counter() - t0

@@ -39,6 +39,7 @@ from typing import Any
 from dsa_mj import paper
 from dsa_mj.interrupts import (
     Interrupts,
+    interrupt_behind,
     interrupt_requested,
     interruption,
     shielded,
@@ -161,6 +162,10 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
             return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
                            wall_s=time.perf_counter() - t0)
         except Exception as e:  # reported, and the exit code says so; the other jobs go on
+            cause = interrupt_behind(e)  # a signal that surfaced through a C extension (numba)
+            if cause is not None:
+                return Outcome(job, interrupted=signal_name(interruption(cause)), started=False,
+                               wall_s=time.perf_counter() - t0)
             return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
 
 

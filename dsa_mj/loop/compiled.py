@@ -32,6 +32,7 @@ from dsa_mj.control import fused
 from dsa_mj.control.dsa import FusedController
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.fused import CtrlState, CtrlStatus
+from dsa_mj.interrupts import shielded, stop_requested
 from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
 from dsa_mj.plant import Plant, PlantState, plant_step
@@ -192,45 +193,71 @@ def run(job: LoopJob, k: Kernels) -> tuple[StopReason, str, int]:
     there is a progress callback), so that the progress lines are the Python engine's: after the
     step of tick m - 1 for every multiple m, unless that step touched the end stop. Every tick up
     to the stop is in ``job.out`` and with the block recorder when this returns or raises.
+
+    SIGINT / SIGTERM are held while it runs (a handler raising inside numba's dispatcher would
+    surface as a SystemError) and asked for before each segment: "interrupted" at the tick the
+    next segment would have started with. One that arrives during the last segment leaves the
+    run whole (its stop reason as it ended) and stays requested
+    (:func:`dsa_mj.interrupts.interrupt_requested`) for the caller.
     """
+    progress = _Progress()
+    handoff = RecorderHandoff(job.block_recorder, job.out, job.chunk)
+    try:
+        with shielded():  # held here, asked for between segments (stop_requested)
+            end, n, u_f, u_c = _segments(job, k, handoff, progress)
+            stop_requested()  # one held during the last segment: the run is whole; the caller sees it
+    except KeyboardInterrupt:  # not from a signal held here (e.g. raised by the recorder's thread)
+        end = None
+    finally:  # whatever stopped it, the recorder gets every tick in ``out``
+        handoff.finish(progress.done)
+    if end is None:
+        return (*job.stop(StopReason.INTERRUPTED, progress.done), progress.done)
+    return (*_stop(job, k, end, n, u_f, u_c), progress.done)
+
+
+@dataclass
+class _Progress:
+    """``done``: the ticks final in ``job.out`` so far."""
+
+    done: int = 0
+
+
+def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
+              progress: _Progress) -> tuple[SegmentEnd | None, int, float, float]:
+    """The segments of :func:`run`: how the last one ended (None: an interrupt stopped the run
+    before the next one), its tick n and the last command (u_f, u_c)."""
     plant = k.plant
     r_arr, rd_arr, rdd_arr = job.refs
     n_ticks, out = job.n_ticks, job.out
     every = job.progress_every if job.progress is not None else 0
     stroke_touch, sat_limit, sat_ticks_max = plant.stroke_touch_m, job.sat_limit_V, job.sat_ticks_max
     ls = np.zeros(len(LoopState))
-    handoff = RecorderHandoff(job.block_recorder, out, job.chunk)
-    done = 0  # ticks final in ``out``
     end, n, u_f, u_c = SegmentEnd.DONE, 0, 0.0, 0.0
-    try:
-        while n < n_ticks:
-            n1 = min(n + job.chunk, n_ticks)
-            if every:
-                n1 = min(n1, (n // every + 1) * every)
-            plant.ensure_sampled()
-            end, n_next, u_f, u_c = run_segment(k.coef, k.state, *k.plant_arrays, r_arr, rd_arr, rdd_arr,
-                                                out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
-            done = n_next + 1 if end == SegmentEnd.FORCE_SATURATION else n_next
-            if end == SegmentEnd.REFILL:
-                plant.refill_and_sample()
-            plant.tick = n_next  # the plant stepped every tick before n_next
-            plant.measurement()  # its Measurement object shows y[n_next], as after Plant.step
-            handoff.offer(done)
-            if (every and n_next > n and n_next % every == 0 and end != SegmentEnd.END_STOP
-                    and not plant.fine_at_end_stop):
-                job.progress(job.progress_line(n_next))
-            n = n_next
-            if end not in (SegmentEnd.DONE, SegmentEnd.REFILL):
-                break
-        else:  # every tick ran (the last segment may have ended on a refill)
-            end = SegmentEnd.DONE
-            if n_ticks and plant.fine_at_end_stop:  # the last step touched the end stop
-                end, n = SegmentEnd.END_STOP, n_ticks
-    except KeyboardInterrupt:
-        return (*job.stop(StopReason.INTERRUPTED, done), done)
-    finally:  # whatever stopped it, the recorder gets every tick in ``out``
-        handoff.finish(done)
-    return (*_stop(job, k, end, n, u_f, u_c), done)
+    while n < n_ticks:
+        if stop_requested():
+            return None, n, u_f, u_c
+        n1 = min(n + job.chunk, n_ticks)
+        if every:
+            n1 = min(n1, (n // every + 1) * every)
+        plant.ensure_sampled()
+        end, n_next, u_f, u_c = run_segment(k.coef, k.state, *k.plant_arrays, r_arr, rd_arr, rdd_arr,
+                                            out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
+        progress.done = n_next + 1 if end == SegmentEnd.FORCE_SATURATION else n_next
+        if end == SegmentEnd.REFILL:
+            plant.refill_and_sample()
+        plant.tick = n_next  # the plant stepped every tick before n_next
+        plant.measurement()  # its Measurement object shows y[n_next], as after Plant.step
+        handoff.offer(progress.done)
+        if (every and n_next > n and n_next % every == 0 and end != SegmentEnd.END_STOP
+                and not plant.fine_at_end_stop):
+            job.progress(job.progress_line(n_next))
+        n = n_next
+        if end not in (SegmentEnd.DONE, SegmentEnd.REFILL):
+            return end, n, u_f, u_c
+    # every tick ran (the last segment may have ended on a refill)
+    if n_ticks and plant.fine_at_end_stop:  # the last step touched the end stop
+        return SegmentEnd.END_STOP, n_ticks, u_f, u_c
+    return SegmentEnd.DONE, n, u_f, u_c
 
 
 def _stop(job: LoopJob, k: Kernels, end: SegmentEnd, n: int, u_f: float,

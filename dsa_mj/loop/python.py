@@ -6,7 +6,9 @@ the supervisor may clamp or zero it; the row of :data:`~dsa_mj.loop.signals.SIGN
 a tripped supervisor's zero command is applied and the run stops; stop on a coarse force held at
 its limit for more than the allowed ticks; apply u[n] and receive y[n+1]; stop if the fine actuator
 is at its end stop (the rig's flag, :class:`dsa_mj.rig.EndStopRig`, else the measured
-|x_f - x_c| >= stroke); a progress line every ``progress_every`` ticks.
+|x_f - x_c| >= stroke); a progress line every ``progress_every`` ticks. SIGINT / SIGTERM are held
+while it runs and asked for before each tick (:func:`dsa_mj.interrupts.stop_requested`): the run
+stops "interrupted" between two ticks, never between a command and its record.
 
 What the rig offers is read from its protocols (:mod:`dsa_mj.rig`), once per run: a
 :class:`~dsa_mj.rig.SimulatedRig` gives the true positions for the record, an
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dsa_mj.interrupts import shielded, stop_requested
 from dsa_mj.loop.signals import Controller, LoopJob, StopReason, Supervisor, TickRecorder
 from dsa_mj.rig import EndStopRig, Measurement, Rig, RigStopped, SimulatedRig
 
@@ -44,57 +47,62 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
     ctrl_step = controller.step
     rig_step = rig.step
     try:
-        for n in range(job.n_ticks):
-            if not y.lock_f:
-                reason, message = job.stop(StopReason.LOCK_LOSS, n)
-                break
-            r = r_list[n]
-            x_f_meas = y.x_f
-            try:
-                u_f, u_c = ctrl_step(x_f_meas, r, rd_list[n], rdd_list[n])
-            except ValueError as e:
-                reason, message = job.stop(StopReason.NON_FINITE, n, str(e))
-                break
-            ok = 1.0
-            if sup_filter is not None:
-                u_f, u_c = sup_filter(n, y, u_f, u_c)
-                if supervisor.tripped:
-                    ok = 0.0
-            if true_positions is not None:
-                x_f, x_c = true_positions()
-            else:  # a lab rig: the two interferometers are the truth there is
-                x_f, x_c = x_f_meas, y.x_c
-            rel = x_f - x_c
-            # the row in the order of signals.Signal
-            row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
-                   controller.sigma, 1.0 if y.lock_f else 0.0, ok)
-            rows.append(row)
-            if append is not None:
-                append(n, row)
-            if len(rows) == chunk:
-                block = np.array(rows)
-                rows.clear()
-                out[:, done:done + chunk] = block.T
-                if block_rec is not None:
-                    block_rec.append_block(done, block)
-                done += chunk
-            if ok == 0.0:
-                rig_step(u_f, u_c)  # the zeroed command reaches the rig
-                reason, message = job.stop(StopReason.SUPERVISOR_TRIP, n, str(supervisor.trip))
-                break
-            if abs(u_c) >= sat_limit:
-                sat_ticks += 1
-                if sat_ticks > sat_ticks_max:
-                    reason, message = job.stop(StopReason.FORCE_SATURATION, n)
+        with shielded():  # SIGINT / SIGTERM held, and asked for before each tick (stop_requested)
+            for n in range(job.n_ticks):
+                if stop_requested():
+                    reason, message = job.stop(StopReason.INTERRUPTED, n)
                     break
-            else:
-                sat_ticks = 0
-            y = rig_step(u_f, u_c)
-            if (rig.fine_at_end_stop if end_stop_flag else abs(y.x_f - y.x_c) >= stroke):
-                reason, message = job.stop(StopReason.END_STOP, n + 1)
-                break
-            if progress is not None and (n + 1) % every == 0:
-                progress(job.progress_line(n + 1))
+                if not y.lock_f:
+                    reason, message = job.stop(StopReason.LOCK_LOSS, n)
+                    break
+                r = r_list[n]
+                x_f_meas = y.x_f
+                try:
+                    u_f, u_c = ctrl_step(x_f_meas, r, rd_list[n], rdd_list[n])
+                except ValueError as e:
+                    reason, message = job.stop(StopReason.NON_FINITE, n, str(e))
+                    break
+                ok = 1.0
+                if sup_filter is not None:
+                    u_f, u_c = sup_filter(n, y, u_f, u_c)
+                    if supervisor.tripped:
+                        ok = 0.0
+                if true_positions is not None:
+                    x_f, x_c = true_positions()
+                else:  # a lab rig: the two interferometers are the truth there is
+                    x_f, x_c = x_f_meas, y.x_c
+                rel = x_f - x_c
+                # the row in the order of signals.Signal
+                row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
+                       controller.sigma, 1.0 if y.lock_f else 0.0, ok)
+                rows.append(row)
+                if append is not None:
+                    append(n, row)
+                if len(rows) == chunk:
+                    block = np.array(rows)
+                    rows.clear()
+                    out[:, done:done + chunk] = block.T
+                    if block_rec is not None:
+                        block_rec.append_block(done, block)
+                    done += chunk
+                if ok == 0.0:
+                    rig_step(u_f, u_c)  # the zeroed command reaches the rig
+                    reason, message = job.stop(StopReason.SUPERVISOR_TRIP, n, str(supervisor.trip))
+                    break
+                if abs(u_c) >= sat_limit:
+                    sat_ticks += 1
+                    if sat_ticks > sat_ticks_max:
+                        reason, message = job.stop(StopReason.FORCE_SATURATION, n)
+                        break
+                else:
+                    sat_ticks = 0
+                y = rig_step(u_f, u_c)
+                if (rig.fine_at_end_stop if end_stop_flag else abs(y.x_f - y.x_c) >= stroke):
+                    reason, message = job.stop(StopReason.END_STOP, n + 1)
+                    break
+                if progress is not None and (n + 1) % every == 0:
+                    progress(job.progress_line(n + 1))
+            stop_requested()  # one held during the last tick: the run is whole; the caller sees it
     except RigStopped as e:  # the rig's own supervisor tripped (hardware mode)
         reason, message = job.stop(StopReason.SUPERVISOR_TRIP, done + len(rows), str(e))
     except KeyboardInterrupt:
