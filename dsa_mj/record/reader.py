@@ -5,13 +5,18 @@ Works from the file alone: the ``meta/layout`` document each run writes (format
 :data:`dsa_mj.record.channels.LAYOUT_FORMAT`) says which entity holds which channels, so a
 recording made with other channels or groups reads back the same way. Independent of the writer
 (it shares only the file-format constants of :mod:`dsa_mj.record.channels`).
+
+Damaged files (:mod:`dsa_mj.record.salvage`): the readers refuse one that lost data
+(:class:`DamagedRecording`, one line); ``salvage=True`` reads what decodes instead, a channel's
+ticks that did not survive being NaN. :func:`export` salvages and says in one line what is
+missing; a recording without its footer (a killed run) exports with a one-line warning.
 """
 
 from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +25,11 @@ import pyarrow as pa
 import rerun as rr
 
 from dsa_mj.record.channels import LAYOUT_FORMAT, RECORDING_NAME, channel_units, run_key
+from dsa_mj.record.salvage import FileCheck, read_chunks
+
+
+class DamagedRecording(ValueError):
+    """A recording file that lost data (cut off, garbled, undecodable messages); one line."""
 
 
 def recording_path(run: Path | str) -> Path:
@@ -42,17 +52,34 @@ class Event:
     text: str
 
 
-def _scan(path: Path) -> tuple[dict[str, pa.RecordBatch], dict[str, list[pa.RecordBatch]]]:
-    """Static chunks (the last one per entity wins) and temporal chunks, by entity path."""
+@dataclass
+class Scan:
+    """A recording file read once: static chunks (the last one per entity wins) and temporal
+    chunks by entity path, and how the file fared (:class:`~dsa_mj.record.salvage.FileCheck`)."""
+
+    static: dict[str, pa.RecordBatch]
+    temporal: dict[str, list[pa.RecordBatch]]
+    check: FileCheck
+    #: run -> (entity, ticks it lacks) for the entities that lack some of the run's ticks
+    #: (salvaged; filled in by read-back)
+    holed: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
+
+
+def scan(path: Path | str, salvage: bool = False) -> Scan:
+    """Read a recording (a run folder or an .rrd file). A file that lost data raises
+    :class:`DamagedRecording` unless ``salvage`` (then what decodes is read)."""
+    chunks, check = read_chunks(recording_path(path))
+    if check.damaged and not salvage:
+        raise DamagedRecording(f"damaged recording {check.summary()}; `dsa-mj export` keeps what decodes")
     static: dict[str, pa.RecordBatch] = {}
     temporal: dict[str, list[pa.RecordBatch]] = {}
-    for chunk in rr.chunk.RrdReader(path).stream():
+    for chunk in chunks:
         rb = chunk.to_record_batch()
         if chunk.is_static:
             static[chunk.entity_path] = rb
         else:
             temporal.setdefault(chunk.entity_path, []).append(rb)
-    return static, temporal
+    return Scan(static, temporal, check)
 
 
 def _text(rb: pa.RecordBatch) -> str:
@@ -60,7 +87,7 @@ def _text(rb: pa.RecordBatch) -> str:
 
 
 def _layouts(static: dict[str, pa.RecordBatch]) -> list[dict[str, Any]]:
-    out = []
+    out: list[dict[str, Any]] = []
     for entity, rb in static.items():
         if entity.endswith("/meta/layout"):
             doc = json.loads(_text(rb))
@@ -68,7 +95,8 @@ def _layouts(static: dict[str, pa.RecordBatch]) -> list[dict[str, Any]]:
                 raise ValueError(f"{entity}: layout format {doc.get('format')} is not {LAYOUT_FORMAT}")
             out.append(doc)
     if not out and "/meta/metadata" not in static:
-        raise ValueError("not a dsa-mj recording (no /meta/metadata or meta/layout entity)")
+        raise DamagedRecording("not a dsa-mj recording, or its metadata did not survive (no /meta/metadata "
+                               "or meta/layout entity)")
     return sorted(out, key=lambda d: d["prefix"])
 
 
@@ -92,41 +120,55 @@ def _read_entity(batches: list[pa.RecordBatch], width: int, entity: str) -> tupl
     return ticks, ns, values
 
 
-def read_recording(path: Path | str) -> dict[str, np.ndarray]:
+def read_recording(path: Path | str, salvage: bool = False) -> dict[str, np.ndarray]:
     """Every run's arrays from a recording (a run folder or an .rrd file).
 
     Keys (with "RUN/" in front for a run prefix, e.g. "smc/e"): ``tick`` (int64),
     ``sim_time_ns`` (int64), ``sim_time`` (s, float64), one float64 array per channel, shape (N,);
     and ``series/NAME/x``, ``series/NAME/COLUMN`` for arrays logged with ``log_series``.
+    salvage: read a damaged file's surviving chunks (see :func:`scan`).
     """
-    static, temporal = _scan(recording_path(path))
+    return _arrays(scan(path, salvage))
+
+
+def _arrays(sc: Scan) -> dict[str, np.ndarray]:
+    static, temporal = sc.static, sc.temporal
     out: dict[str, np.ndarray] = {}
     for doc in _layouts(static):
         p = doc["prefix"]
-        columns: dict[str, np.ndarray] = {}
-        ref: tuple[np.ndarray, np.ndarray] | None = None
+        read = {}
         for entity, members in doc["entities"].items():
             batches = temporal.get(f"{p}/{entity}", [])
             if batches:
-                ticks, ns, values = _read_entity(batches, len(members), f"{p}/{entity}")
+                read[entity] = _read_entity(batches, len(members), f"{p}/{entity}")
             else:
-                ticks, ns, values = (np.zeros(0, np.int64), np.zeros(0, np.int64),
-                                     np.zeros((0, len(members))))
-            if ref is None:
-                ref = (ticks, ns)
-            elif not np.array_equal(ref[0], ticks):
-                raise ValueError(f"{p}/{entity}: ticks differ from the run's other entities")
+                read[entity] = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, len(members))))
+        assert read  # a layout has at least one entity
+        ticks, ns = next(iter(read.values()))[:2]
+        if any(not np.array_equal(ticks, t) for t, _, _ in read.values()):
+            if not sc.check.damaged:
+                raise ValueError(f"{p}: ticks differ between the run's entities")
+            ticks, ns = _union(read.values())  # salvaged: a channel's lost ticks are NaN
+            sc.holed[p.strip("/")] = [(e, ticks.size - t.size) for e, (t, _, _) in read.items()
+                                      if t.size < ticks.size]
+        columns: dict[str, np.ndarray] = {}
+        for entity, members in doc["entities"].items():
+            t, _, values = read[entity]
+            at = np.searchsorted(ticks, t)
             for j, c in enumerate(members):
-                columns[c] = values[:, j]
-        assert ref is not None  # a layout has at least one entity
-        out[run_key(p, "tick")] = ref[0]
-        out[run_key(p, "sim_time_ns")] = ref[1]
-        out[run_key(p, "sim_time")] = ref[1] * 1e-9
+                col = np.full(ticks.size, np.nan)
+                col[at] = values[:, j]
+                columns[c] = col
+        out[run_key(p, "tick")] = ticks
+        out[run_key(p, "sim_time_ns")] = ns
+        out[run_key(p, "sim_time")] = ns * 1e-9
         for c in doc["channels"]:
             out[run_key(p, c)] = columns[c]
         for name, info in doc["series"].items():
             for j, col in enumerate(info["names"]):
-                rb = static[f"{p}/series/{name}/{col}"]
+                rb = static.get(f"{p}/series/{name}/{col}")
+                if rb is None:  # lost with a damaged message
+                    continue
                 if j == 0:
                     out[run_key(p, f"series/{name}/x")] = np.asarray(
                         rb.column("BarChart:abscissa").to_pylist()[-1][0]["buffer"], dtype=np.float64)
@@ -135,9 +177,21 @@ def read_recording(path: Path | str) -> dict[str, np.ndarray]:
     return out
 
 
-def read_events(path: Path | str) -> list[Event]:
+def _union(entities) -> tuple[np.ndarray, np.ndarray]:
+    """The sorted union of the entities' ticks, with their sim_time (ns)."""
+    ticks = np.concatenate([t for t, _, _ in entities])
+    ns = np.concatenate([n for _, n, _ in entities])
+    ticks, first = np.unique(ticks, return_index=True)
+    return ticks, ns[first]
+
+
+def read_events(path: Path | str, salvage: bool = False) -> list[Event]:
     """Every run's event log, ordered by run and tick."""
-    static, temporal = _scan(recording_path(path))
+    return _events(scan(path, salvage))
+
+
+def _events(sc: Scan) -> list[Event]:
+    static, temporal = sc.static, sc.temporal
     events = []
     for doc in _layouts(static):
         p = doc["prefix"]
@@ -149,12 +203,16 @@ def read_events(path: Path | str) -> list[Event]:
     return sorted(events, key=lambda e: (e.run, e.tick))
 
 
-def read_metadata(path: Path | str) -> dict[str, Any]:
+def read_metadata(path: Path | str, salvage: bool = False) -> dict[str, Any]:
     """The static metadata (experiment, paper figure, seed, versions, parameters)."""
-    static, _ = _scan(recording_path(path))
-    if "/meta/metadata" not in static:
-        raise ValueError("not a dsa-mj recording (no /meta/metadata entity)")
-    return json.loads(_text(static["/meta/metadata"]))
+    return _metadata(scan(path, salvage))
+
+
+def _metadata(sc: Scan) -> dict[str, Any]:
+    if "/meta/metadata" not in sc.static:
+        raise DamagedRecording("not a dsa-mj recording, or its metadata did not survive (no /meta/metadata "
+                               "entity)")
+    return json.loads(_text(sc.static["/meta/metadata"]))
 
 
 def read_blueprint_views(path: Path | str) -> list[str]:
@@ -178,13 +236,18 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     (exact round trip); ``np.genfromtxt(f, delimiter=",", names=True)`` and
     ``pandas.read_csv(f, comment="#")`` both read it.
     Default output: next to the recording (recording.npz / recording.csv). Returns the paths.
+    A damaged recording is salvaged (the chunks that decode; a channel's lost ticks are NaN) and
+    one line on stderr says what is missing (:func:`loss_report`); so does a recording without its
+    footer (a killed run), whose content is otherwise whole.
     """
     if fmt not in ("npz", "csv"):
         raise ValueError(f"format {fmt!r} must be 'npz' or 'csv'")
     src = recording_path(run)
-    data = read_recording(src)
-    meta = read_metadata(src)
-    events = read_events(src)
+    sc = scan(src, salvage=True)
+    data, events = _arrays(sc), _events(sc)
+    meta = _metadata(sc)
+    if not sc.check.whole:  # damaged, or without its footer: one line of what survived
+        print(f"export: warning: {loss_report(sc, data)}", file=sys.stderr)
     out = Path(output) if output is not None else src.with_suffix(f".{fmt}")
     out.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "npz":
@@ -202,6 +265,30 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     for w in written:
         print(f"wrote {w}", file=sys.stderr)
     return written
+
+
+def loss_report(sc: Scan, data: dict[str, np.ndarray]) -> str:
+    """One line: the file's problems, and per run the ticks kept, the ticks missing between them
+    and the entities that lost some of the run's ticks (their channels NaN there)."""
+    runs = []
+    for key in sorted(k for k in data if k == "tick" or k.endswith("/tick")):
+        prefix = key[:-len("tick")]
+        ticks = data[key]
+        label = prefix.rstrip("/") or "run"
+        if not ticks.size:
+            runs.append(f"{label}: no ticks")
+            continue
+        breaks = np.flatnonzero(np.diff(ticks) > 1)
+        starts, ends = np.r_[ticks[0], ticks[breaks + 1]], np.r_[ticks[breaks], ticks[-1]]
+        text = f"{label}: ticks " + ", ".join(f"{a}-{b}" for a, b in zip(starts.tolist(), ends.tolist(),
+                                                                           strict=True)) + " kept"
+        if breaks.size:
+            text += f" ({int((starts[1:] - ends[:-1] - 1).sum())} missing between)"
+        for entity, lost in sc.holed.get(prefix.rstrip("/"), []):
+            text += f", {entity} lost at {lost} of them (NaN)"
+        runs.append(text)
+    tail = " and anything after it" if sc.check.cut_at is not None else ""
+    return "; ".join(sc.check.problems()) + tail + " -- " + ("; ".join(runs) if runs else "no run survived")
 
 
 def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[Event],

@@ -8,7 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dsa_mj.record.reader import recording_path
+from dsa_mj.record.reader import DamagedRecording, recording_path
+from dsa_mj.record.salvage import read_chunks
 
 
 def has_display() -> bool:
@@ -38,8 +39,17 @@ def view(run: Path | str, *, web: bool = False, executable: Path | str | None = 
     """Open RUN/recording.rrd (or the given .rrd) in the rerun viewer; return its exit code.
 
     web: serve the web viewer instead (``rerun --serve-web``; for machines without a display).
+    The file is checked first: a missing or damaged one is refused in one line
+    (FileNotFoundError, :class:`DamagedRecording`; ``dsa-mj export`` salvages a damaged one), one
+    without its footer (a killed run) opens with a one-line warning.
     """
     path = recording_path(run)
+    _, check = read_chunks(path)
+    if check.damaged:
+        raise DamagedRecording(f"damaged recording {check.summary()}; `dsa-mj export {run}` keeps what "
+                               "decodes")
+    if not check.whole:
+        print(f"view: warning: {check.summary()}", file=sys.stderr)
     exe = Path(executable) if executable is not None else viewer_executable()
     if not web and not has_display():
         print(f"no display (DISPLAY / WAYLAND_DISPLAY unset): on this machine use "
