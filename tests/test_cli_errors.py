@@ -151,3 +151,67 @@ def test_every_user_error_is_one_line_and_exit_2(tmp_path):
         assert p.returncode == 2, (argv, p.returncode, p.stderr[-500:])
         assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, (argv, p.stderr)
         assert needle in p.stderr, (argv, p.stderr)
+
+
+# -- phase 2: what only shows once a run starts (issue 12, items 3, 5, 6, 7) ---------------------------
+def _write(path: Path, text: str | bytes) -> Path:
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text)
+    return path
+
+
+def _one_line_exit_2(argv: list[str], needle: str, cwd: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "dsa_mj.cli", *map(str, argv)], capture_output=True, text=True,
+                       timeout=300, env=os.environ.copy(), cwd=cwd)
+    assert p.returncode == 2, (argv, p.returncode, p.stderr[-800:])
+    assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, (argv, p.stderr)
+    assert needle in p.stderr, (argv, p.stderr)
+
+
+def test_content_design_folder_and_recording_errors_are_one_line_and_exit_2(tmp_path):
+    """Before: a design the parameters cannot give (`[fine] K_af_N_per_V = 1.0`) raised
+    ValueError("the fine loop with decoupling is unstable") as a traceback, also through
+    --design-config; `export` / `view` of a file that is not a recording, or a damaged one,
+    raised RuntimeError tracebacks from rerun's reader (view started the viewer on it)."""
+    out = tmp_path / "out"
+    run = ["run", "sliding_mode", "--smoke", "--quiet", "--rerun", "off", "--out", out]
+    unstable = _write(tmp_path / "unstable.toml", "[fine]\nK_af_N_per_V = 1.0\n")
+    not_a_recording = _write(tmp_path / "junk.rrd", b"a text file named .rrd")
+    empty = _write(tmp_path / "empty.rrd", b"RRF2 and nothing after it")
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    _write(damaged / "recording.rrd", b"RRF2\x00)\x00\x00\x01\x02\x00\x00" + bytes(16) + b"\x02" + bytes(40))
+    cases = [
+        ([*run, "--config", _write(tmp_path / "bad.toml", "[fine\nk = 1\n")], "not valid TOML"),
+        ([*run, "--config", _write(tmp_path / "unknown.toml", "[fine]\nstiffness = 1.0\n")], "stiffness"),
+        ([*run, "--config", _write(tmp_path / "range.toml", "[fine]\nk_N_per_m = -5.0\n")], "k_N_per_m"),
+        ([*run, "--config", _write(tmp_path / "min.toml", "[friction]\nmin_N = 41.0\n")], "min_N"),
+        ([*run, "--config", _write(tmp_path / "mix.toml", "[rig.fine]\nk_N_per_m = 4.0\n[frame]")], "[rig]"),
+        ([*run, "--config", unstable], "cannot be designed"),
+        ([*run, "--design-config", unstable], "cannot be designed"),
+        (["export", tmp_path / "nowhere"], "no recording"),
+        (["export", not_a_recording], "not a rerun recording"),
+        (["export", empty], "nothing of the run survived"),
+        (["view", damaged], "damaged recording"),
+        (["view", tmp_path / "nowhere"], "no recording"),
+    ]
+    for argv, needle in cases:
+        _one_line_exit_2(argv, needle, tmp_path)
+    assert not (out / "sliding_mode").exists() and not (out / "sliding_mode.lock").exists()
+
+
+def test_a_run_folder_in_use_is_refused_in_one_line(tmp_path):
+    """Before: a second run into the same folder silently overwrote the first one's files."""
+    from dsa_mj.runfolder import FolderLock
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with FolderLock(out / "sliding_mode.lock", str(out / "sliding_mode")):  # held by "another run"
+        _one_line_exit_2(["run", "sliding_mode", "--smoke", "--quiet", "--rerun", "off", "--out", out],
+                         f"is in use by another run (pid {os.getpid()}", tmp_path)
+    with FolderLock(out / "reproduce.lock", f"{out} (reproduce)"):
+        _one_line_exit_2(["reproduce", "--smoke", "--quiet", "--rerun", "off", "--out", out], "in use by",
+                         tmp_path)
+    assert not (out / "sliding_mode").exists()

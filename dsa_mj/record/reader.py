@@ -244,8 +244,14 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
         raise ValueError(f"format {fmt!r} must be 'npz' or 'csv'")
     src = recording_path(run)
     sc = scan(src, salvage=True)
-    data, events = _arrays(sc), _events(sc)
-    meta = _metadata(sc)
+    try:
+        data, events = _arrays(sc), _events(sc)
+        meta = _metadata(sc)
+    except DamagedRecording:
+        if not sc.check.damaged:
+            raise
+        raise DamagedRecording(f"damaged recording {sc.check.summary()}; nothing of the run survived") \
+            from None
     if not sc.check.whole:  # damaged, or without its footer: one line of what survived
         print(f"export: warning: {loss_report(sc, data)}", file=sys.stderr)
     out = Path(output) if output is not None else src.with_suffix(f".{fmt}")
