@@ -142,6 +142,7 @@ class Recorder(RunRecorder):
             self.stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
             self.stream.log("/meta/metadata", rr.TextDocument(json.dumps(to_jsonable(info)),
                                                                media_type="text/plain"), static=True)
+        self.stream.flush(timeout_sec=0.0)  # to the file first (see RunRecorder._log_static)
 
     def run(self, prefix: str, channels: Sequence[str] | None = None) -> RunRecorder:
         """The writer of the run ``prefix`` (e.g. "smc"): the same API, entities under /prefix/."""

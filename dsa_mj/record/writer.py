@@ -279,6 +279,9 @@ class RunRecorder:
                 self._stream.log(f"{self.prefix}/{entity}",
                                  rr.SeriesLines(names=[f"{run}: {label}" if run else label]), static=True)
         self._log_layout()
+        # Out of the batcher now, ahead of the run's data: left there, static chunks reach the file
+        # last, and a recording cut short (a killed run) would hold blocks nothing says how to read.
+        self._stream.flush(timeout_sec=0.0)
 
     def _log_layout(self) -> None:
         doc = {
