@@ -27,7 +27,6 @@ exit code is always the first signal's.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import sys
 import threading
@@ -149,6 +148,13 @@ class Interrupts:
             raise Interrupted(signum)
 
 
+def forget() -> None:
+    """Drop the :class:`Interrupts` block in force without restoring anything: for a forked child
+    (dsa_mj/workers.py), which inherits the parent's block but not its place in the stack."""
+    global _active
+    _active = None
+
+
 def active() -> Interrupts | None:
     """The :class:`Interrupts` block in force in this process, if any."""
     return _active
@@ -223,31 +229,6 @@ def shielded() -> Iterator[None]:
         return
     with Interrupts() as interrupts, interrupts.shield():
         yield
-
-
-def worker_init() -> None:
-    """The initializer of a worker process that a command starts (a process pool's): it takes
-    signals from its parent only. Its own process group keeps a Ctrl-C in the terminal from
-    reaching it (the parent forwards the signal once, so each run sees one); between jobs it
-    ignores SIGINT / SIGTERM (a job runs inside :class:`Interrupts`); it forgets the parent's
-    :class:`Interrupts` block (a forked child inherits it); and on Linux it gets SIGTERM if the
-    parent dies (``PR_SET_PDEATHSIG``), so a killed command leaves no run going on."""
-    global _active
-    _active = None
-    for s in SIGNALS:
-        signal.signal(s, signal.SIG_IGN)
-    os.setpgid(0, 0)
-    parent = os.getppid()
-    try:
-        import ctypes
-
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-        prctl.argtypes = (ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong)
-        prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the pool's own pipes end an orphaned worker
-        return
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
 
 
 def run_command(main: Callable[..., int | None], *args: Any, prog: str = "dsa-mj") -> int:

@@ -44,10 +44,10 @@ from dsa_mj.interrupts import (
     interruption,
     shielded,
     signal_name,
-    worker_init,
 )
 from dsa_mj.provenance import to_jsonable
 from dsa_mj.runfolder import FolderLock, atomic_write_json, atomic_write_text
+from dsa_mj.workers import worker_init, worker_job
 from experiments.common import (
     NOT_EVALUATED,
     ExperimentRun,
@@ -153,7 +153,7 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
     its run as they stop ``dsa-mj run`` and come back as an interrupted outcome."""
     t0 = time.perf_counter()
     opts = replace(options, seed=job.seed, out=job.out, rerun=job.rerun, quiet=True)
-    with Interrupts():  # a worker ignores signals between jobs (worker_init); here they stop the run
+    with worker_job(), Interrupts():  # a worker ignores signals between jobs; here they stop its run
         try:
             return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
         except RunInterrupted as e:  # its result.json is written, marked

@@ -58,8 +58,11 @@ class Command:
         """Wait for the exit; the exit code (all output is then in ``lines``)."""
         code = self.proc.wait(timeout=timeout_s)
         for name, q in self._queues.items():
-            while True:
-                line = q.get(timeout=10.0)
+            while True:  # to the end of the pipe (a child it left may hold it open: then 10 s)
+                try:
+                    line = q.get(timeout=10.0)
+                except queue.Empty:
+                    break
                 if line is None:
                     break
                 self.lines[name].append(line)

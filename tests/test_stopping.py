@@ -191,3 +191,22 @@ def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path)
             assert row["status"] == "not evaluated (interrupted)" and row["passed"] is None, row
     assert "not evaluated (interrupted)" in (out / "report.md").read_text()
     assert not (out / "reproduce.lock").exists()
+
+
+def test_a_killed_reproduce_leaves_no_worker_running(tmp_path):
+    """SIGKILL of reproduce: its workers get SIGTERM (PR_SET_PDEATHSIG), stop their runs (kept as
+    NAME.interrupted) and exit; none waits for a next job that cannot come. Before: the workers
+    went on with their jobs as orphans (and then waited forever on the pool's pipes)."""
+    out = tmp_path / "repro"
+    cmd = Command("dsa_mj.cli", "reproduce", "--smoke", "--rerun", "off", "--out", out)
+    cmd.wait_for("runs in 2 processes")
+    time.sleep(1.0)
+    workers = _children(cmd.proc.pid)
+    cmd.signal(signal.SIGKILL)
+    assert cmd.proc.wait(timeout=30) == -signal.SIGKILL
+    assert workers and all(_gone(pid, timeout_s=20.0) for pid in workers)
+    interrupted = [p for p in out.iterdir() if p.name.endswith(".interrupted")]
+    assert interrupted  # the runs in progress stopped and wrote their results, marked
+    for p in interrupted:
+        result = json.loads((p / "result.json").read_text())
+        assert result["status"] == "interrupted" and result["interrupted"]["signal"] == "SIGTERM"

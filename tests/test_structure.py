@@ -21,7 +21,7 @@ THIRD_PARTY_PRIVATE = {
     ("dsa_mj/plant.py", "m._address"),  # MuJoCo: MjModel/MjData buffer address (zero-copy views)
     ("dsa_mj/plant.py", "self.data._address"),
     ("dsa_mj/web_viewer.py", "os._exit"),  # the standard library's exit without cleanup, in a forked child
-    ("dsa_mj/interrupts.py", "os._exit"),  # the same, in a pool worker whose parent died at its start
+    ("dsa_mj/workers.py", "os._exit"),  # the same, in a pool worker whose parent died
 }
 
 
