@@ -275,6 +275,13 @@ class RunFolder:
         atomic_write_json(p, obj)
         return p
 
+    def discard(self) -> None:
+        """Delete this unfinished run's staging folder (a run refused for bad input: nothing in it
+        is worth keeping); ``target`` is untouched."""
+        if self.staging is not None and not self.committed:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+
     def set_aside(self, suffix: str, note: str) -> Path:
         """Keep this unfinished run (interrupted: it holds every tick up to the interrupt) as
         ``OUT/NAME.SUFFIX``, replacing an earlier one, and leave ``target`` (the previous complete

@@ -48,6 +48,7 @@ from dsa_mj.interrupts import (
 from dsa_mj.params import ConfigError, DesignParams, RigConfig, RigParams, load_rig_config
 from dsa_mj.provenance import to_jsonable, versions
 from dsa_mj.runfolder import RunFolder
+from dsa_mj.usererrors import is_user_error
 from experiments.registry import SUITE, Experiment
 
 if TYPE_CHECKING:
@@ -357,9 +358,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     """
     if name not in SUITE:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
-    experiment = SUITE[name]
-    module = importlib.import_module(experiment.module)
-    rig = RigConfig(params) if params is not None else load_rig_config(options.config)
+    rig = RigConfig(params) if params is not None else load_rig_config(options.config)  # bad input first
     if design_params is not None:
         design_rig, design = RigConfig(design_params), DESIGN_FROM_ARGUMENT
     elif options.design_config is not None:
@@ -367,6 +366,8 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     else:
         design_rig, design = rig, DESIGN_FROM_RIG
     provenance = run_provenance(rig, design_rig)
+    experiment = SUITE[name]
+    module = importlib.import_module(experiment.module)
     check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
     with RunFolder(options.out, name) as folder:
         figures = folder.path / "figures"
@@ -381,7 +382,9 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
             result = module.run(ctx)
         except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/interrupts.py), or a bare Ctrl-C
             cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
-            if cause is None:  # an error: the previous complete run stays, this one stays partial
+            if cause is None:  # an error: the previous complete run stays, this one stays partial ...
+                if isinstance(e, SystemExit) or is_user_error(e):
+                    folder.discard()  # ... unless the input was refused: then nothing is worth keeping
                 raise
             signum = interruption(cause)
         if signum is None:

@@ -200,6 +200,7 @@ def test_content_design_folder_and_recording_errors_are_one_line_and_exit_2(tmp_
     for argv, needle in cases:
         _one_line_exit_2(argv, needle, tmp_path)
     assert not (out / "sliding_mode").exists() and not (out / "sliding_mode.lock").exists()
+    assert not (list(out.iterdir()) if out.exists() else [])  # a refused run leaves no staging folder either
 
 
 def test_a_run_folder_in_use_is_refused_in_one_line(tmp_path):
