@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -215,7 +216,7 @@ class RunContext:
             rig.close()
         self.runs[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
-            raise Interrupted(interruption(KeyboardInterrupt()))  # the experiment ends here
+            raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here
         return res
 
     def require_simulation(self) -> None:
@@ -387,14 +388,14 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                     folder.discard()  # ... unless the input was refused: then nothing is worth keeping
                 raise
             signum = interruption(cause)
-        if signum is None:
-            signum = requested_signal()  # caught on the way (e.g. during a figure): not complete either
         wall = time.perf_counter() - t0
-        out = _result_json(ctx, result, signum, wall)
-        rows = (tuple(c.row for c in result.checks) if result is not None
-                else tuple(r.id for r in experiment.rows))
-        run = ExperimentRun(result=out, rows=rows)
-        with shielded():  # a further signal must not cut the result or the commit short
+        with shielded():  # a signal from here on must not cut the result or the commit short
+            if signum is None:
+                signum = requested_signal()  # caught on the way (e.g. by the loop): not complete either
+            out = _result_json(ctx, result, signum, wall)
+            rows = (tuple(c.row for c in result.checks) if result is not None
+                    else tuple(r.id for r in experiment.rows))
+            run = ExperimentRun(result=out, rows=rows)
             folder.write_json("result.json", out)
             if signum is None:
                 folder.commit()

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import signal
 import statistics
 import sys
 import time
@@ -38,10 +39,12 @@ from typing import Any
 
 from dsa_mj import paper
 from dsa_mj.interrupts import (
+    Interrupted,
     Interrupts,
     interrupt_behind,
     interrupt_requested,
     interruption,
+    requested_signal,
     shielded,
     signal_name,
 )
@@ -197,6 +200,7 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
         say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {o.status} ({o.wall_s:.1f} s, "
             f"{time.perf_counter() - t_start:.0f} s total)")
 
+    stop_signal: int | None = None
     local = [j for j in jobs if j.rerun == "spawn"]  # a live viewer is spawned from this process
     queue = deque(j for j in jobs if j.rerun != "spawn")
     say(f"{len(jobs)} runs in {workers} processes")
@@ -215,7 +219,7 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
                     for f in finished:
                         done(_outcome(f, pending.pop(f)))
             except KeyboardInterrupt as e:
-                signum = interruption(e)
+                signum = stop_signal = interruption(e)
                 say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
                     f"{len(queue)} not started")
                 _forward(signum)
@@ -232,10 +236,12 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
             break
         done(_execute(j, options))
     ran = {o.job for o in outcomes}  # (workers send back copies: compared by value)
-    signal_text = next((o.interrupted for o in outcomes if o.interrupted), None)
+    stop_signal = stop_signal or requested_signal()
+    signal_text = (signal_name(stop_signal) if stop_signal else
+                   next((o.interrupted for o in outcomes if o.interrupted), "SIGINT"))
     for j in jobs:  # interrupted before they started
         if j not in ran:
-            outcomes.append(Outcome(j, interrupted=signal_text or "interrupt", started=False))
+            outcomes.append(Outcome(j, interrupted=signal_text, started=False))
     return outcomes
 
 
@@ -401,6 +407,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
 
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised, else 0.
+    After SIGINT / SIGTERM the report is written and :class:`dsa_mj.interrupts.Interrupted` raised.
 
     options: the common run options (out, rerun, seed of the static experiments, ...).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
@@ -439,4 +446,7 @@ def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> i
         print(f"wrote {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     for e in errors:
         print(f"reproduce: {e}", file=sys.stderr)
+    stopped = next((o.interrupted for o in outcomes if o.interrupted in signal.Signals.__members__), None)
+    if stopped is not None:  # the report is written; the command ends as interrupted (130 / 143)
+        raise Interrupted(signal.Signals[stopped])
     return 1 if errors else 0
