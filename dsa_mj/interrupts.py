@@ -57,6 +57,7 @@ def exit_code_for(signum: int) -> int:
 
 
 _active: Interrupts | None = None
+_requested: int | None = None  # a stop requested without a signal (request_stop)
 
 
 class Interrupts:
@@ -138,9 +139,10 @@ class Interrupts:
             yield
         except BaseException as e:
             self._shield -= 1
-            if self._shield == 0 and self._pending is not None and not isinstance(e, KeyboardInterrupt):
+            if self._shield == 0 and self._pending is not None:
                 signum, self._pending = self._pending, None
-                raise Interrupted(signum) from e
+                if not isinstance(e, KeyboardInterrupt):  # an interrupt on its way already is it
+                    raise Interrupted(signum) from e
             raise
         self._shield -= 1
         if self._shield == 0 and self._pending is not None:
@@ -160,21 +162,36 @@ def active() -> Interrupts | None:
     return _active
 
 
+def request_stop(signum: int) -> None:
+    """Stop this process's runs as if ``signum`` had arrived, from any thread: for code no signal
+    reaches (a dask worker runs its task in a thread of its own; reproduce calls this in each
+    worker with ``client.run``). :func:`interrupt_requested`, :func:`requested_signal`,
+    :func:`check_interrupt` and :func:`stop_requested` honour it, in every thread."""
+    global _requested
+    _requested = int(signum)
+
+
 def interrupt_requested() -> bool:
-    """True once SIGINT or SIGTERM arrived inside an :class:`Interrupts` block."""
-    return _active is not None and _active.requested
+    """True once SIGINT or SIGTERM arrived inside an :class:`Interrupts` block (or a stop was
+    requested, :func:`request_stop`)."""
+    return _requested is not None or (_active is not None and _active.requested)
 
 
 def requested_signal() -> int | None:
-    """The first signal received inside the :class:`Interrupts` block in force, or None."""
-    return None if _active is None else _active.signum
+    """The first signal received inside the :class:`Interrupts` block in force (or the one a
+    stop was requested for), or None."""
+    if _active is not None and _active.signum is not None:
+        return _active.signum
+    return _requested
 
 
 def check_interrupt() -> None:
-    """Raise :class:`Interrupted` if SIGINT or SIGTERM arrived: call it before starting a run
-    (a run that caught the interrupt ended cleanly; nothing further may start)."""
-    if _active is not None:
-        _active.check()
+    """Raise :class:`Interrupted` if SIGINT or SIGTERM arrived (or a stop was requested): call it
+    before starting a run (a run that caught the interrupt ended cleanly; nothing further may
+    start)."""
+    signum = requested_signal()
+    if signum is not None:
+        raise Interrupted(signum)
 
 
 def stop_requested() -> bool:
@@ -183,10 +200,10 @@ def stop_requested() -> bool:
     exception raised by a signal handler becomes a SystemError): True once SIGINT or SIGTERM
     arrived. The caller then takes charge of stopping: the held signal is not raised again at
     the end of the shielded block (:func:`interrupt_requested` stays True)."""
-    if _active is None or _active.signum is None:
-        return False
-    _active.take()
-    return True
+    if _active is not None and _active.signum is not None:
+        _active.take()
+        return True
+    return _requested is not None
 
 
 def signal_name(signum: int) -> str:

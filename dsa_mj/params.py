@@ -26,6 +26,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from dsa_mj.rig_modes import fastest_mode  # also imported from here by other modules
+from dsa_mj.toml_text import dict_to_toml  # also imported from here by other modules
+
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
 
 
@@ -130,6 +133,9 @@ class FrictionParams:
                               "sliding friction / breakaway friction")
     stribeck_velocity_m_per_s: float = _p(("numeric", "friction_stribeck_velocity_m_per_s", "data"),
                                           1e-7, 1.0, "m/s")
+    map_file: str = field(default="", metadata={"doc": "a measured breakaway map (.npz, dsa_mj/friction.py) "
+                                                       "in place of the seeded random field; relative to "
+                                                       "the TOML file's folder"})
 
 
 @dataclass(frozen=True)
@@ -165,6 +171,17 @@ class DacParams:
 
 
 @dataclass(frozen=True)
+class DisturbanceParams:
+    """A recorded force on the lens that the plant replays tick by tick (dsa_mj/replay.py), e.g. the
+    part of a lab rig's r - x_f its calibrated twin does not explain (dsa_mj/twin.py). Not in the
+    MJCF: the nominal rig has none (file = "")."""
+
+    file: str = field(default="", metadata={"doc": "replay file (.npz); relative to the TOML file's folder"})
+    scale: float = field(default=1.0, metadata={"range": (-1e3, 1e3), "unit": "-",
+                                                "doc": "factor on the replayed force"})
+
+
+@dataclass(frozen=True)
 class RigParams:
     """Everything the simulated rig is made of. ``RigParams.default()`` reads models/dsa.xml."""
 
@@ -177,6 +194,7 @@ class RigParams:
     floor: FloorParams = field(default_factory=FloorParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     dac: DacParams = field(default_factory=DacParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
 
     def __post_init__(self) -> None:
         check_consistency(self)
@@ -210,6 +228,8 @@ class RigParams:
             group_cls = f.default_factory  # type: ignore[misc]
             kwargs = {}
             for g in fields(group_cls):
+                if "xml" not in g.metadata:  # not a physical constant of the MJCF: its default
+                    continue
                 v = _read_xml(root, g.metadata["xml"])
                 kwargs[g.name] = round(v) if g.type in ("int", int) else v
             values[f.name] = group_cls(**kwargs)
@@ -221,7 +241,8 @@ class RigParams:
     @classmethod
     def from_toml(cls, path: str | Path, base: RigParams | None = None) -> RigParams:
         """Overrides from a TOML file: tables [fine], [coarse], ... and top-level keys, or all of
-        them inside one [rig] table (not both). ConfigError (one line) for anything wrong."""
+        them inside one [rig] table (not both); files it names (disturbance.file,
+        friction.map_file) relative to its folder. ConfigError (one line) for anything wrong."""
         return load_rig_config(path, base).params
 
     def updated(self, data: dict[str, Any], source: str = "config") -> RigParams:
@@ -274,6 +295,11 @@ def _update(obj: Any, data: dict[str, Any], prefix: str, source: str) -> Any:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: '{name}' must be a table of {type(current).__name__}")
             changes[key] = _update(current, value, prefix=f"{name}.", source=source)
+            continue
+        if isinstance(current, str):
+            if not isinstance(value, str):
+                raise ConfigError(f"{source}: '{name}' must be a string, got {value!r}")
+            changes[key] = value
             continue
         lo, hi = f.metadata.get("range", (-math.inf, math.inf))
         unit = f.metadata.get("unit", "")
@@ -382,43 +408,6 @@ def beta_shape(fr: FrictionParams) -> tuple[float, float]:
     return m * common, (1 - m) * common
 
 
-def fastest_mode(rig: RigParams) -> tuple[float, str]:
-    """The highest undamped natural frequency of the rig's mechanics (Hz), and the keys of the
-    spring that carries most of its strain energy. Absolute coordinates along x: frame (on the
-    floor spring), rolling elements, carriage, lens, appendage; the rolling elements either stuck
-    to the frame or sliding freely (the higher of the two counts)."""
-    import numpy as np  # here, not at the top: `dsa-mj --help` loads this module and no numpy
-
-    f, c, fr = rig.fine, rig.coarse, rig.frame
-    springs = (("frame.k_N_per_m, frame.m_kg", fr.k_N_per_m),
-               ("coarse.k_presliding_N_per_m, coarse.m_bristle_kg", c.k_presliding_N_per_m),
-               ("fine.k_N_per_m", f.k_N_per_m),
-               ("fine.k_flex_N_per_m, fine.m_appendage_kg", f.k_flex_N_per_m))
-    best, best_keys = 0.0, ""
-    for stuck in (True, False):
-        # bodies, and for each spring the two bodies it joins (-1: the ground)
-        if stuck:
-            masses = [fr.m_kg + c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
-            ends = ((-1, 0), (0, 1), (1, 2), (2, 3))
-        else:
-            masses = [fr.m_kg, c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
-            ends = ((-1, 0), (1, 2), (2, 3), (3, 4))
-        n = len(masses)
-        K = np.zeros((n, n))
-        for (_, k), (a, b) in zip(springs, ends, strict=True):
-            for i, j, s in ((a, a, 1.0), (b, b, 1.0), (a, b, -1.0), (b, a, -1.0)):
-                if i >= 0 and j >= 0:
-                    K[i, j] += s * k
-        m_isqrt = 1.0 / np.sqrt(masses)
-        w2, vec = np.linalg.eigh(K * np.outer(m_isqrt, m_isqrt))
-        if w2[-1] > best:
-            x = vec[:, -1] * m_isqrt  # the mode shape in displacements
-            energy = [k * ((x[b] if b >= 0 else 0.0) - (x[a] if a >= 0 else 0.0)) ** 2
-                      for (_, k), (a, b) in zip(springs, ends, strict=True)]
-            best, best_keys = float(w2[-1]), springs[int(np.argmax(energy))][0]
-    return math.sqrt(best) / (2 * math.pi), best_keys
-
-
 # --------------------------------------------------------------------------------------------
 # Loading a config file, and what a result records about it
 # --------------------------------------------------------------------------------------------
@@ -481,38 +470,13 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
             raise ConfigError(f"{path}: a [rig] table beside top-level keys or tables ({', '.join(others)}): "
                               "put every parameter inside [rig] or none")
         data = data["rig"]
-    return RigConfig(base.updated(data, source=str(path)), path.resolve(), hashlib.sha256(raw).hexdigest())
-
-
-def dict_to_toml(d: dict[str, Any]) -> str:
-    """Write a nested dict of numbers, strings, bools and lists as TOML (tables for sub-dicts)."""
-    def fmt(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, float):
-            return repr(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(fmt(x) for x in v) + "]"
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        return str(v)
-
-    lines: list[str] = []
-
-    def emit(table: dict[str, Any], path: list[str]) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
-        tables = {k: v for k, v in table.items() if isinstance(v, dict)}
-        if path and scalars:
-            lines.append(f"[{'.'.join(path)}]")
-        for k, v in scalars.items():
-            lines.append(f"{k} = {fmt(v)}")
-        if scalars:
-            lines.append("")
-        for k, v in tables.items():
-            emit(v, [*path, k])
-
-    emit(d, [])
-    return "\n".join(lines)
+    params = base.updated(data, source=str(path))
+    for group, key in (("disturbance", "file"), ("friction", "map_file")):  # files named in the TOML:
+        g = getattr(params, group)
+        name = getattr(g, key)
+        if name and not Path(name).is_absolute():  # relative to the TOML file's folder
+            params = replace(params, **{group: replace(g, **{key: str((path.parent / name).resolve())})})
+    return RigConfig(params, path.resolve(), hashlib.sha256(raw).hexdigest())
 
 
 # --------------------------------------------------------------------------------------------

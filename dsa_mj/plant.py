@@ -4,7 +4,8 @@ Per tick n -> n+1 (the timing contract of dsa_mj/rig.py):
 
 1. the commands u_f, u_c (V) pass the 16-bit DACs (quantised, +-range) and the drivers' limits
    (fine amplifier +-u_max; coarse servo force +-F_max, in the MJCF);
-2. the floor displacement x_g[n] drives the frame through its support spring and damper;
+2. the floor displacement x_g[n] drives the frame through its support spring and damper (and a
+   configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/replay.py);
 3. the bearing's breakaway force is set from the friction map at the carriage position;
 4. MuJoCo advances ``substeps`` physics steps (one batched ``mj_step`` call);
 5. the interferometers sample x_f and x_c (noise, 1.25 nm quantisation, lock check).
@@ -44,6 +45,7 @@ from dsa_mj.disturbance import FloorVibration, GaussianNoise
 from dsa_mj.friction import FrictionMap
 from dsa_mj.kernel_cache import flush_if_stale
 from dsa_mj.params import MODEL_PATH, RigParams
+from dsa_mj.replay import load_lens_force
 from dsa_mj.rig import Measurement, Truth
 from dsa_mj.slots import Slots
 
@@ -88,6 +90,7 @@ class PlantIntParam(Slots):
     FRICTION_ON = "bearing friction on (1) or off (0)"
     ACT_FINE = "actuator index of the fine coil"
     ACT_COARSE = "actuator index of the coarse motor"
+    LENS_FORCE_ON = "a replayed force on the lens ([disturbance], dsa_mj/replay.py) on (1) or off (0)"
 
 
 class PlantParam(Slots):
@@ -129,6 +132,7 @@ class PlantBlockRow(Slots):
     FLOOR_FORCE = "floor force on the frame through its support, N"
     NOISE_F = "x_f interferometer noise, m"
     NOISE_C = "x_c interferometer noise, m"
+    LENS_FORCE = "the replayed force on the lens, N (0 without a [disturbance])"
 
 
 # the slots interpreted code reads every tick, as plain ints (see dsa_mj.slots)
@@ -192,6 +196,8 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     if ip[PlantIntParam.FLOOR_ON]:  # 2. the floor drives the frame through its support
         st[PlantState.X_FLOOR] = blk[PlantBlockRow.FLOOR_X, i]
         qfrc_applied[PlantDof.FRAME_X] = blk[PlantBlockRow.FLOOR_FORCE, i]
+    if ip[PlantIntParam.LENS_FORCE_ON]:  # a replayed disturbance force on the lens (lens - carriage)
+        qfrc_applied[PlantDof.FINE] = blk[PlantBlockRow.LENS_FORCE, i]
     if ip[PlantIntParam.FRICTION_ON]:
         # 3. static -> Coulomb (Sec. 3.4): F_s (r + (1 - r) exp(-(v/v_s)^2)) at the slip speed v
         w = st[PlantState.V_SLIP] * fp[PlantParam.FRICTION_INV_V_STRIBECK]
@@ -301,6 +307,9 @@ class Plant:
         ip[PlantIntParam.FLOOR_ON] = self.options.floor
         ip[PlantIntParam.FRICTION_ON] = self.options.friction
         ip[PlantIntParam.ACT_FINE], ip[PlantIntParam.ACT_COARSE] = self._a_fine, self._a_coarse
+        self._lens_force = load_lens_force(self.params.disturbance, self.fs)  # None: no replay
+        ip[PlantIntParam.LENS_FORCE_ON] = self._lens_force is not None
+        self._lens_force_at = 0  # the tick the next block of the replay starts at
         fp = np.zeros(len(PlantParam))
         fr = self.params.friction
         fp[PlantParam.FRICTION_COULOMB] = fr.coulomb_ratio
@@ -339,6 +348,7 @@ class Plant:
         self._noise_f = GaussianNoise(std, rng_noise, BLOCK)
         self._noise_c = GaussianNoise(std, rng_noise, BLOCK)
         self._st[:] = 0.0
+        self._lens_force_at = 0
         self._refill()
         mujoco.mj_resetData(self.model, self.data)
         self._qpos[self._i_slip] = x_c0
@@ -359,6 +369,11 @@ class Plant:
             blk[PlantBlockRow.FLOOR_FORCE] = self._k_frame * x_g + self._c_frame * v_g
         blk[PlantBlockRow.NOISE_F] = self._noise_f.block()
         blk[PlantBlockRow.NOISE_C] = self._noise_c.block()
+        if self._lens_force is not None:  # the replay from tick _lens_force_at on, 0 N after its end
+            part = self._lens_force[self._lens_force_at:self._lens_force_at + BLOCK]
+            blk[PlantBlockRow.LENS_FORCE, :part.size] = part
+            blk[PlantBlockRow.LENS_FORCE, part.size:] = 0.0
+            self._lens_force_at += BLOCK
         self._st[PlantState.BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:

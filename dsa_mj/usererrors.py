@@ -4,6 +4,7 @@ A bad ``--config`` (:class:`dsa_mj.params.ConfigError`, also for parameters the 
 cannot be designed from), a rig nobody serves (:class:`hw.safety.RigFault` before a run starts),
 a run folder in use or one that cannot be made (:class:`dsa_mj.runfolder.RunFolderError`), a
 missing or damaged recording (``FileNotFoundError``, :class:`dsa_mj.record.reader.DamagedRecording`),
+a dask scheduler that cannot be reached (:class:`dsa_mj.cluster.EngineError`),
 and an experiment that refuses an option (``SystemExit`` with a message) are the user's; anything
 else is a bug and keeps its traceback.
 
@@ -22,6 +23,7 @@ USER_ERRORS = (
     ("dsa_mj.runfolder", "RunFolderError"),
     ("dsa_mj.record.reader", "DamagedRecording"),
     ("hw.safety", "RigFault"),
+    ("dsa_mj.cluster", "EngineError"),
 )
 
 

@@ -84,6 +84,7 @@ class RunOptions:
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
+    trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
 
 
 @dataclass
@@ -99,8 +100,8 @@ class RunContext:
     folder: where the run writes (the staging folder of dsa_mj/runfolder.py: it becomes
         ``OUT/NAME`` once the run is complete). provenance: what result.json and the recording
         record of the parameters (:func:`run_provenance`).
-    runs: how each loop run ended so far, {run: "completed" | a stop reason | "interrupted"}
-        (:meth:`simulate` fills it; result.json's ``runs``).
+    run_status: how each loop run ended so far, {run: "completed" | a stop reason |
+        "interrupted"} (:meth:`simulate` fills it; result.json's ``runs``).
     """
 
     experiment: Experiment
@@ -111,7 +112,7 @@ class RunContext:
     figures: Path
     design: str = DESIGN_FROM_RIG
     provenance: dict[str, Any] = field(default_factory=dict)
-    runs: dict[str, str] = field(default_factory=dict)
+    run_status: dict[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -126,6 +127,13 @@ class RunContext:
         return self.experiment.description
 
     @property
+    def runs(self) -> tuple[str, ...]:
+        """The runs of this run's recording: the declared ``runs``, then the declared
+        ``trajectory_run`` if a move file is given (``--trajectory``)."""
+        extra = (self.experiment.trajectory_run,) if self.options.trajectory is not None else ()
+        return (*self.experiment.runs, *extra)
+
+    @property
     def seed(self) -> int:
         return self.options.seed
 
@@ -137,7 +145,7 @@ class RunContext:
         """The run's rerun recording (``--rerun off|save|spawn``) as a context manager:
         ``with ctx.recorder() as rec: ...`` leaves FOLDER/recording.rrd even if the run fails.
 
-        It holds the experiment's declared runs (``rec.run(name)``), ticks at the rig's sampling
+        It holds the runs :attr:`runs` (``rec.run(name)``), ticks at the rig's sampling
         rate, and logs the rig's parameters, where the design came from and ``metadata``. Its
         layout is the one the declaration names (``experiment.blueprint``).
         """
@@ -150,7 +158,7 @@ class RunContext:
             info["provenance"] = self.provenance
         return Recorder(self.folder, self.options.rerun, experiment=self.name, paper_figure=self.paper,
                         description=self.description, metadata={**info, **metadata}, seed=self.seed,
-                        runs=self.experiment.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
+                        runs=self.runs, blueprint=self.experiment.blueprint, fs=self.params.fs_hz,
                         versions=versions())
 
     def make_design(self) -> Design:
@@ -203,18 +211,18 @@ class RunContext:
         design = self.make_design()
         rig = self.make_rig()
         try:
-            self.runs[name] = "running"
+            self.run_status[name] = "running"
             res = run_loop(rig, controller_cls(design), trajectory, duration_s,
                            LoopLimits.from_rig(self.params), recorder=recorder, progress=self.progress,
                            arm=self.options.arm)
         except KeyboardInterrupt:
-            self.runs[name] = INTERRUPTED
+            self.run_status[name] = INTERRUPTED
             raise
         finally:
-            if self.runs.get(name) == "running":  # an error: the run did not end by itself
-                self.runs[name] = "failed"
+            if self.run_status.get(name) == "running":  # an error: the run did not end by itself
+                self.run_status[name] = "failed"
             rig.close()
-        self.runs[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
+        self.run_status[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
             raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here
         return res
@@ -227,7 +235,9 @@ class RunContext:
                              "run control_comparison or fast_positioning against a lab rig")
 
     def progress(self, message: str) -> None:
-        """One line of progress on stderr (long runs must show they are alive)."""
+        """One line of progress on stderr (long runs must show they are alive). Also where a run
+        that no signal reaches (a worker's, dsa_mj.interrupts.request_stop) stops: Interrupted."""
+        check_interrupt()
         if not self.options.quiet:
             print(f"[{self.name}] {message}", file=sys.stderr, flush=True)
 
@@ -368,6 +378,9 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
         design_rig, design = rig, DESIGN_FROM_RIG
     provenance = run_provenance(rig, design_rig)
     experiment = SUITE[name]
+    if options.trajectory is not None and experiment.trajectory_run is None:
+        takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
+        raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
     module = importlib.import_module(experiment.module)
     check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
     with RunFolder(options.out, name) as folder:
@@ -420,11 +433,11 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
     interrupted run's (its own if it got that far, else one per declared report row) are not
     evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
     experiment = ctx.experiment
-    runs = dict(ctx.runs)
+    runs = dict(ctx.run_status)
     if signum is not None:
-        for r in experiment.runs:
+        for r in ctx.runs:
             runs.setdefault(r, "not started")
-        if not experiment.runs and not runs:
+        if not ctx.runs and not runs:
             runs[experiment.name] = INTERRUPTED
         for r, status in runs.items():
             if status == "running":
@@ -495,12 +508,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig-timeout", type=positive_seconds, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--quiet", action="store_true", help="no progress or table output")
+    p.add_argument("--trajectory", type=Path, default=None, metavar="FILE",
+                   help="also run this move file, e.g. fastest_move's best_move.toml (fast_positioning)")
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
                       rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
-                      design_config=a.design_config)
+                      design_config=a.design_config, trajectory=a.trajectory)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

@@ -2,9 +2,11 @@
 
 The experiments and their rows come from the registry (experiments/registry.py). The static ones
 run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
-run once per seed. The first seed's runs go to ``OUT/NAME/`` with the chosen
-recording mode; further seeds go to ``OUT/seeds/seed_N/NAME/`` without recordings (they only
-feed the spread). Jobs run in at most two processes (the machine has two cores).
+run once per seed; a ``study`` (fastest_move) is not part of the reproduction and is not run.
+The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; further seeds go to
+``OUT/seeds/seed_N/NAME/`` without recordings (they only feed the spread). Jobs run on the sweep's
+engine (dsa_mj/cluster.py): a local dask cluster of at most two worker processes (the machine has
+two cores).
 
 ``OUT/report.md`` has one row per declared report row (DESIGN section 6's, in its order; each check
 names the row it feeds): the paper's value, the simulated value
@@ -15,42 +17,39 @@ as missing.
 
 Stopping: reproduce holds ``OUT/reproduce.lock`` (a second reproduce into OUT is refused in one
 line); every job writes its run folder atomically (dsa_mj/runfolder.py) and the report is written
-atomically. After SIGINT / SIGTERM no further job starts (jobs are handed to the workers one at
-a time); the signal is forwarded to the workers, whose runs stop as ``dsa-mj run`` does (each
-keeps ``OUT/NAME.interrupted``, marked); the report is still written, every check of an
-interrupted or unstarted job "not evaluated"; the exit code is 130 / 143.
+atomically. After SIGINT / SIGTERM no further job starts (jobs are handed to the workers one per
+free worker); each worker is asked to stop (no signal reaches a dask task: the request is a flag
+its run polls) and its run stops as ``dsa-mj run``'s does (kept as ``OUT/NAME.interrupted``,
+marked); the report is still written, every check of an interrupted or unstarted job "not
+evaluated"; the exit code is 130 / 143.
 """
 
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 import signal
 import statistics
 import sys
 import time
 import traceback
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from dsa_mj import paper
+from dsa_mj import cluster, paper
 from dsa_mj.interrupts import (
     Interrupted,
-    Interrupts,
     interrupt_behind,
     interrupt_requested,
     interruption,
+    request_stop,
     requested_signal,
     shielded,
     signal_name,
 )
 from dsa_mj.provenance import to_jsonable
 from dsa_mj.runfolder import FolderLock, atomic_write_json, atomic_write_text
-from dsa_mj.workers import worker_init, worker_job
 from experiments.common import (
     NOT_EVALUATED,
     ExperimentRun,
@@ -78,8 +77,9 @@ def _error_text(e: BaseException) -> str:
 
 
 def declarations() -> tuple[list[Experiment], dict[str, str]]:
-    """The registered experiments that can run, and why the others cannot: {name: "missing: ..."
-    or "error: ..."} (a module not written yet, or one that fails to import)."""
+    """The registered experiments that reproduce runs (every one but the studies), and why the
+    others cannot run: {name: "missing: ..." or "error: ..."} (a module not written yet, or one
+    that fails to import)."""
     found: list[Experiment] = []
     problems: dict[str, str] = {}
     for name in SUITE.names():
@@ -87,9 +87,12 @@ def declarations() -> tuple[list[Experiment], dict[str, str]]:
             problems[name] = f"missing: experiments/{name}.py is not written yet"
             continue
         try:
-            found.append(SUITE[name])
+            declared = SUITE[name]
         except Exception as e:  # reported like a failed experiment; the others go on
             problems[name] = f"error: {_error_text(e)}"
+            continue
+        if not declared.study:
+            found.append(declared)
     return found, problems
 
 
@@ -152,42 +155,35 @@ def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -
 
 
 def _execute(job: Job, options: RunOptions) -> Outcome:
-    """One job, in a worker process (or in this one for ``--rerun spawn``): SIGINT / SIGTERM stop
-    its run as they stop ``dsa-mj run`` and come back as an interrupted outcome."""
+    """One job, on a worker of the cluster (or in this process for ``--rerun spawn``). An
+    interrupt (a signal here; in a worker, the stop this process requests there: no signal
+    reaches a dask task's thread) stops its run as it stops ``dsa-mj run``: an interrupted outcome."""
     t0 = time.perf_counter()
     opts = replace(options, seed=job.seed, out=job.out, rerun=job.rerun, quiet=True)
-    with worker_job(), Interrupts():  # a worker ignores signals between jobs; here they stop its run
-        try:
-            return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
-        except RunInterrupted as e:  # its result.json is written, marked
-            return Outcome(job, run=e.run, interrupted=signal_name(e.signum), wall_s=time.perf_counter() - t0)
-        except KeyboardInterrupt as e:  # before it started (or before its result could be written)
-            return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
+    try:
+        return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
+    except RunInterrupted as e:  # its result.json is written, marked
+        return Outcome(job, run=e.run, interrupted=signal_name(e.signum), wall_s=time.perf_counter() - t0)
+    except KeyboardInterrupt as e:  # before it started (or before its result could be written)
+        return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
+                       wall_s=time.perf_counter() - t0)
+    except Exception as e:  # reported, and the exit code says so; the other jobs go on
+        cause = interrupt_behind(e)  # a signal that surfaced through a C extension (numba)
+        if cause is not None:
+            return Outcome(job, interrupted=signal_name(interruption(cause)), started=False,
                            wall_s=time.perf_counter() - t0)
-        except Exception as e:  # reported, and the exit code says so; the other jobs go on
-            cause = interrupt_behind(e)  # a signal that surfaced through a C extension (numba)
-            if cause is not None:
-                return Outcome(job, interrupted=signal_name(interruption(cause)), started=False,
-                               wall_s=time.perf_counter() - t0)
-            return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
-
-
-def _forward(signum: int) -> None:
-    """Send ``signum`` to this process's worker processes (they run in their own process group,
-    so a Ctrl-C in the terminal reaches this process only, and each worker gets it once)."""
-    for child in multiprocessing.active_children():
-        try:
-            os.kill(child.pid, signum)
-        except (ProcessLookupError, TypeError):  # gone already, or not started
-            pass
+        return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
-    """Run the jobs (at most ``workers`` processes), printing a line as each one ends.
+    """Run the jobs on a local cluster of at most ``workers`` processes (dsa_mj/cluster.py),
+    printing a line as each one ends.
 
-    Jobs are handed out one at a time, so after SIGINT / SIGTERM none starts: the signal goes to
-    the workers (:func:`_forward`), their runs come back interrupted, and the jobs not started are
-    outcomes too (``started=False``). A second signal while waiting for them kills the workers."""
+    Jobs are handed out one per free worker, so after SIGINT / SIGTERM none starts: this process
+    asks each worker to stop (:func:`dsa_mj.interrupts.request_stop`; its run stops at the next
+    tick, or at the experiment's next progress line), their outcomes come back interrupted, and
+    the jobs not started are outcomes too (``started=False``). A second signal while waiting for
+    them cancels them (the cluster's shutdown ends their processes)."""
     def say(s: str) -> None:
         if not options.quiet:
             print(f"[reproduce] {s}", file=sys.stderr, flush=True)
@@ -205,31 +201,32 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
     queue = deque(j for j in jobs if j.rerun != "spawn")
     say(f"{len(jobs)} runs in {workers} processes")
     if queue:
-        n_workers = max(1, min(workers, len(queue)))
-        with ProcessPoolExecutor(max_workers=n_workers, initializer=worker_init) as pool:
-            pending: dict[Future, Job] = {}
+        from distributed import as_completed, wait
+
+        n = max(1, min(workers, len(queue)))
+        with cluster.open_client(workers=n) as client:
+            pending: dict = {}  # future -> job
             try:
                 while queue or pending:
-                    while queue and len(pending) < workers and not interrupt_requested():
+                    while queue and len(pending) < n and not interrupt_requested():
                         job = queue.popleft()
-                        pending[pool.submit(_execute, job, options)] = job
+                        pending[client.submit(_execute, job, options, key=f"{job.name}-seed{job.seed}",
+                                              pure=False)] = job
                     if not pending:
                         break
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    finished, _ = wait(list(pending), return_when="FIRST_COMPLETED")
                     for f in finished:
                         done(_outcome(f, pending.pop(f)))
             except KeyboardInterrupt as e:
                 signum = stop_signal = interruption(e)
                 say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
                     f"{len(queue)} not started")
-                _forward(signum)
                 try:
-                    for f in as_completed(pending):  # their runs stop and write their results
-                        done(_outcome(f, pending[f]))
+                    client.run(request_stop, signum)  # in each worker: its run stops, writes its result
+                    for f in as_completed(list(pending)):
+                        done(_outcome(f, pending.pop(f)))
                 except KeyboardInterrupt:  # a second signal: stop now
-                    for child in multiprocessing.active_children():
-                        child.kill()
-                    pool.shutdown(wait=False, cancel_futures=True)
+                    client.cancel(list(pending), force=True)
                     raise
     for j in local:
         if interrupt_requested() or any(o.interrupted for o in outcomes):
@@ -245,11 +242,12 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
     return outcomes
 
 
-def _outcome(f: Future, job: Job) -> Outcome:
-    try:
-        return f.result()
-    except Exception as e:  # the worker process died (killed, out of memory)
-        return Outcome(job, error=_error_text(e))
+def _outcome(future, job: Job) -> Outcome:
+    """The outcome a finished task returned, or the error that kept it from returning one."""
+    if future.status == "finished":
+        return future.result()
+    e = future.exception()  # the task could not run (its worker died, say)
+    return Outcome(job, error=f"{type(e).__name__}: {e}".splitlines()[0])
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -394,7 +392,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
     lines.append("")
     lines += _table2(results.get("fast_positioning", []))
     lines += ["## Figures", ""]
-    for name in SUITE.names():
+    for name in (n for n in SUITE.names() if n in results):
         for png in sorted((out / name / "figures").glob("*.png")):
             lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
     lines.append("")
@@ -412,6 +410,9 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     options: the common run options (out, rerun, seed of the static experiments, ...).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
     """
+    if options.trajectory is not None:
+        raise SystemExit("reproduce runs the paper's trajectories; run a move file with "
+                         "`dsa-mj run fast_positioning --trajectory FILE`")
     seeds = list(dict.fromkeys(seeds if seeds else [options.seed]))
     t0 = time.perf_counter()
     out = Path(options.out)

@@ -21,7 +21,9 @@ HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
 
 
 def test_every_experiment_module_is_registered_under_its_own_name():
-    modules = {p.stem for p in Path(experiments.__file__).parent.glob("*.py")} - INFRASTRUCTURE
+    here = Path(experiments.__file__).parent  # a module experiments/NAME.py or a package experiments/NAME/
+    modules = {p.stem for p in here.glob("*.py")} | {p.parent.name for p in here.glob("*/__init__.py")}
+    modules -= INFRASTRUCTURE
     assert modules == set(SUITE.names())
     for name in SUITE.names():
         declared = SUITE[name]
@@ -49,6 +51,10 @@ def test_a_declaration_is_checked_when_it_is_added():
     {"runs": ("tr 1",)},
     {"rows": (Row("a", "q", "p"), Row("a", "q2", "p2"))},
     {"blueprint": "fig 4"},
+    {"study": True, "dynamic": True},
+    {"study": True, "rows": (Row("a", "q", "p"),)},
+    {"trajectory_run": "move file"},
+    {"runs": ("tr1", "move"), "trajectory_run": "move"},
 ])
 def test_a_malformed_declaration_is_refused(bad):
     with pytest.raises(ValueError):
@@ -85,3 +91,20 @@ def test_each_declared_blueprint_is_a_layout_of_the_recorder():
     for e in SUITE:
         if e.blueprint is not None:
             assert callable(getattr(blueprints, e.blueprint, None)), (e.name, e.blueprint)
+
+
+def test_a_move_file_adds_the_declared_trajectory_run_and_only_there(tmp_path):
+    from experiments.common import RunContext, RunOptions, run_experiment
+
+    declared = SUITE["fast_positioning"]
+    assert declared.trajectory_run is not None
+    ctx = RunContext(experiment=declared, options=RunOptions(trajectory=tmp_path / "move.toml"), params=None,
+                     design_params=None, folder=tmp_path, figures=tmp_path)
+    assert ctx.runs == (*declared.runs, declared.trajectory_run)
+    assert RunContext(experiment=declared, options=RunOptions(), params=None, design_params=None,
+                      folder=tmp_path, figures=tmp_path).runs == declared.runs
+    takers = [e.name for e in SUITE if e.trajectory_run is not None]
+    refuses = next(e.name for e in SUITE if e.trajectory_run is None)
+    with pytest.raises(SystemExit, match=f"{refuses} takes no move file.*{takers[0]}"):
+        run_experiment(refuses, RunOptions(out=tmp_path, trajectory=tmp_path / "move.toml", quiet=True))
+    assert not (tmp_path / refuses).exists()  # refused before anything ran

@@ -162,12 +162,21 @@ def _gone(pid: int, timeout_s: float = 10.0) -> bool:
     return False
 
 
+def _running_job(out: Path, timeout_s: float = 120.0) -> None:
+    """Wait until a job's run has started on a worker (its staging folder is there)."""
+    t_end = time.monotonic() + timeout_s
+    while not (out.is_dir() and any(".partial-" in p.name for p in out.iterdir())):
+        assert time.monotonic() < t_end, "no job started"
+        time.sleep(0.05)
+    time.sleep(0.3)  # into its run
+
+
 def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path):
     out = tmp_path / "repro"
     cmd = Command("dsa_mj.cli", "reproduce", "--smoke", "--rerun", "off", "--out", out)
     line = cmd.wait_for("runs in 2 processes")
     n_jobs = int(line.split("]")[1].split()[0])
-    time.sleep(1.0)  # the first jobs are running in the workers
+    _running_job(out)
     workers = _children(cmd.proc.pid)
     cmd.signal(signal.SIGTERM)
     code = cmd.finish()
@@ -194,19 +203,19 @@ def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path)
 
 
 def test_a_killed_reproduce_leaves_no_worker_running(tmp_path):
-    """SIGKILL of reproduce: its workers get SIGTERM (PR_SET_PDEATHSIG), stop their runs (kept as
-    NAME.interrupted) and exit; none waits for a next job that cannot come. Before: the workers
-    went on with their jobs as orphans (and then waited forever on the pool's pipes)."""
+    """SIGKILL of reproduce: its worker processes lose their scheduler (in the killed process)
+    and exit; their runs are left as staging folders marked PARTIAL (no cleanup ran), never as a
+    complete-looking OUT/NAME. Before: nothing marked a run folder partial."""
     out = tmp_path / "repro"
     cmd = Command("dsa_mj.cli", "reproduce", "--smoke", "--rerun", "off", "--out", out)
     cmd.wait_for("runs in 2 processes")
-    time.sleep(1.0)
+    _running_job(out)
     workers = _children(cmd.proc.pid)
     cmd.signal(signal.SIGKILL)
     assert cmd.proc.wait(timeout=30) == -signal.SIGKILL
-    assert workers and all(_gone(pid, timeout_s=20.0) for pid in workers)
-    interrupted = [p for p in out.iterdir() if p.name.endswith(".interrupted")]
-    assert interrupted  # the runs in progress stopped and wrote their results, marked
-    for p in interrupted:
-        result = json.loads((p / "result.json").read_text())
-        assert result["status"] == "interrupted" and result["interrupted"]["signal"] == "SIGTERM"
+    assert workers and all(_gone(pid, timeout_s=30.0) for pid in workers)
+    partial = [p for p in out.iterdir() if ".partial-" in p.name]
+    assert partial and all((p / "PARTIAL").is_file() and not (p / "result.json").exists() for p in partial)
+    for p in out.iterdir():  # whatever is complete finished before the kill
+        if p.is_dir() and not p.name.startswith("."):
+            assert json.loads((p / "result.json").read_text())["status"] == "complete"

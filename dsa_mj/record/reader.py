@@ -60,6 +60,7 @@ class Scan:
     static: dict[str, pa.RecordBatch]
     temporal: dict[str, list[pa.RecordBatch]]
     check: FileCheck
+    salvage: bool = False  #: read for salvage: entities that lack some of a run's ticks are NaN there
     #: run -> (entity, ticks it lacks) for the entities that lack some of the run's ticks
     #: (salvaged; filled in by read-back)
     holed: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
@@ -79,7 +80,7 @@ def scan(path: Path | str, salvage: bool = False) -> Scan:
             static[chunk.entity_path] = rb
         else:
             temporal.setdefault(chunk.entity_path, []).append(rb)
-    return Scan(static, temporal, check)
+    return Scan(static, temporal, check, salvage)
 
 
 def _text(rb: pa.RecordBatch) -> str:
@@ -146,8 +147,11 @@ def _arrays(sc: Scan) -> dict[str, np.ndarray]:
         assert read  # a layout has at least one entity
         ticks, ns = next(iter(read.values()))[:2]
         if any(not np.array_equal(ticks, t) for t, _, _ in read.values()):
-            if not sc.check.damaged:
+            if sc.check.whole:
                 raise ValueError(f"{p}: ticks differ between the run's entities")
+            if not sc.salvage:  # e.g. a killed run: its last block reached some entities only
+                raise DamagedRecording(f"{sc.check.summary()}; the entities of run {p} end at different "
+                                       "ticks: `dsa-mj export` keeps what each has")
             ticks, ns = _union(read.values())  # salvaged: a channel's lost ticks are NaN
             sc.holed[p.strip("/")] = [(e, ticks.size - t.size) for e, (t, _, _) in read.items()
                                       if t.size < ticks.size]
@@ -290,7 +294,7 @@ def loss_report(sc: Scan, data: dict[str, np.ndarray]) -> str:
                                                                            strict=True)) + " kept"
         if breaks.size:
             text += f" ({int((starts[1:] - ends[:-1] - 1).sum())} missing between)"
-        for entity, lost in sc.holed.get(prefix.rstrip("/"), []):
+        for entity, lost in sc.holed.get(prefix.strip("/"), []):
             text += f", {entity} lost at {lost} of them (NaN)"
         runs.append(text)
     tail = " and anything after it" if sc.check.cut_at is not None else ""
