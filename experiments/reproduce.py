@@ -14,23 +14,50 @@ names the row it feeds): the paper's value, the simulated value
 and links to the figures. A physical mismatch is a result, not an error: the exit code is
 non-zero only if an experiment raised. An experiment whose module is not written yet is reported
 as missing.
+
+Stopping: reproduce holds ``OUT/reproduce.lock`` (a second reproduce into OUT is refused in one
+line); every job writes its run folder atomically (dsa_mj/runfolder.py) and the report is written
+atomically. After SIGINT / SIGTERM no further job starts (jobs are handed to the workers one per
+free worker); each worker is asked to stop (no signal reaches a dask task: the request is a flag
+its run polls) and its run stops as ``dsa-mj run``'s does (kept as ``OUT/NAME.interrupted``,
+marked); the report is still written, every check of an interrupted or unstarted job "not
+evaluated"; the exit code is 130 / 143.
 """
 
 from __future__ import annotations
 
-import json
 import math
+import signal
 import statistics
 import sys
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from dsa_mj import cluster, paper
+from dsa_mj.interrupts import (
+    Interrupted,
+    interrupt_behind,
+    interrupt_requested,
+    interruption,
+    request_stop,
+    requested_signal,
+    shielded,
+    signal_name,
+)
 from dsa_mj.provenance import to_jsonable
-from experiments.common import ExperimentRun, RunOptions, execute_experiment
+from dsa_mj.runfolder import FolderLock, atomic_write_json, atomic_write_text
+from experiments.common import (
+    NOT_EVALUATED,
+    ExperimentRun,
+    RunInterrupted,
+    RunOptions,
+    execute_experiment,
+    unevaluated_run,
+)
 from experiments.registry import SUITE, Experiment, Row
 
 WORKERS = 2  # the machine's cores
@@ -95,10 +122,24 @@ class Job:
 
 @dataclass
 class Outcome:
+    """How a job ended: ``run`` (its result; an interrupted one's checks are not evaluated),
+    ``error`` (it raised), ``interrupted`` (the signal's name, if one stopped it or kept it from
+    starting: then ``started`` says which)."""
+
     job: Job
     run: ExperimentRun | None = None
     error: str | None = None
     wall_s: float = 0.0
+    interrupted: str | None = None
+    started: bool = True
+
+    @property
+    def status(self) -> str:
+        if self.error is not None:
+            return f"ERROR {self.error}"
+        if self.interrupted is not None:
+            return f"interrupted ({self.interrupted})" if self.started else "not started"
+        return "ok"
 
 
 def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -> list[Job]:
@@ -114,18 +155,35 @@ def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -
 
 
 def _execute(job: Job, options: RunOptions) -> Outcome:
+    """One job, on a worker of the cluster (or in this process for ``--rerun spawn``). An
+    interrupt (a signal here; in a worker, the stop this process requests there: no signal
+    reaches a dask task's thread) stops its run as it stops ``dsa-mj run``: an interrupted outcome."""
     t0 = time.perf_counter()
     opts = replace(options, seed=job.seed, out=job.out, rerun=job.rerun, quiet=True)
     try:
         return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
-    except BaseException as e:  # reported, and the exit code says so; the other jobs go on
-        if isinstance(e, KeyboardInterrupt):
-            raise
+    except RunInterrupted as e:  # its result.json is written, marked
+        return Outcome(job, run=e.run, interrupted=signal_name(e.signum), wall_s=time.perf_counter() - t0)
+    except KeyboardInterrupt as e:  # before it started (or before its result could be written)
+        return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
+                       wall_s=time.perf_counter() - t0)
+    except Exception as e:  # reported, and the exit code says so; the other jobs go on
+        cause = interrupt_behind(e)  # a signal that surfaced through a C extension (numba)
+        if cause is not None:
+            return Outcome(job, interrupted=signal_name(interruption(cause)), started=False,
+                           wall_s=time.perf_counter() - t0)
         return Outcome(job, error=_error_text(e), wall_s=time.perf_counter() - t0)
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
-    """Run the jobs (at most ``workers`` processes), printing a line as each one ends."""
+    """Run the jobs on a local cluster of at most ``workers`` processes (dsa_mj/cluster.py),
+    printing a line as each one ends.
+
+    Jobs are handed out one per free worker, so after SIGINT / SIGTERM none starts: this process
+    asks each worker to stop (:func:`dsa_mj.interrupts.request_stop`; its run stops at the next
+    tick, or at the experiment's next progress line), their outcomes come back interrupted, and
+    the jobs not started are outcomes too (``started=False``). A second signal while waiting for
+    them cancels them (the cluster's shutdown ends their processes)."""
     def say(s: str) -> None:
         if not options.quiet:
             print(f"[reproduce] {s}", file=sys.stderr, flush=True)
@@ -135,21 +193,61 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
 
     def done(o: Outcome) -> None:
         outcomes.append(o)
-        status = "ok" if o.error is None else f"ERROR {o.error}"
-        say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {status} ({o.wall_s:.1f} s, "
+        say(f"{len(outcomes)}/{len(jobs)} {o.job.label}: {o.status} ({o.wall_s:.1f} s, "
             f"{time.perf_counter() - t_start:.0f} s total)")
 
+    stop_signal: int | None = None
     local = [j for j in jobs if j.rerun == "spawn"]  # a live viewer is spawned from this process
-    pooled = [j for j in jobs if j.rerun != "spawn"]
+    queue = deque(j for j in jobs if j.rerun != "spawn")
     say(f"{len(jobs)} runs in {workers} processes")
-    if pooled:
-        with cluster.open_client(workers=max(1, min(workers, len(pooled)))) as client:
-            cluster.run_tasks(client, _execute, pooled, lambda j: f"{j.name}-seed{j.seed}",
-                              lambda j, o, error: done(o if error is None else Outcome(j, error=error)),
-                              options)
+    if queue:
+        from distributed import as_completed, wait
+
+        n = max(1, min(workers, len(queue)))
+        with cluster.open_client(workers=n) as client:
+            pending: dict = {}  # future -> job
+            try:
+                while queue or pending:
+                    while queue and len(pending) < n and not interrupt_requested():
+                        job = queue.popleft()
+                        pending[client.submit(_execute, job, options, key=f"{job.name}-seed{job.seed}",
+                                              pure=False)] = job
+                    if not pending:
+                        break
+                    finished, _ = wait(list(pending), return_when="FIRST_COMPLETED")
+                    for f in finished:
+                        done(_outcome(f, pending.pop(f)))
+            except KeyboardInterrupt as e:
+                signum = stop_signal = interruption(e)
+                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
+                    f"{len(queue)} not started")
+                try:
+                    client.run(request_stop, signum)  # in each worker: its run stops, writes its result
+                    for f in as_completed(list(pending)):
+                        done(_outcome(f, pending.pop(f)))
+                except KeyboardInterrupt:  # a second signal: stop now
+                    client.cancel(list(pending), force=True)
+                    raise
     for j in local:
+        if interrupt_requested() or any(o.interrupted for o in outcomes):
+            break
         done(_execute(j, options))
+    ran = {o.job for o in outcomes}  # (workers send back copies: compared by value)
+    stop_signal = stop_signal or requested_signal()
+    signal_text = (signal_name(stop_signal) if stop_signal else
+                   next((o.interrupted for o in outcomes if o.interrupted), "SIGINT"))
+    for j in jobs:  # interrupted before they started
+        if j not in ran:
+            outcomes.append(Outcome(j, interrupted=signal_text, started=False))
     return outcomes
+
+
+def _outcome(future, job: Job) -> Outcome:
+    """The outcome a finished task returned, or the error that kept it from returning one."""
+    if future.status == "finished":
+        return future.result()
+    e = future.exception()  # the task could not run (its worker died, say)
+    return Outcome(job, error=f"{type(e).__name__}: {e}".splitlines()[0])
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -215,15 +313,23 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             out.append({**row, "sim": "-", "status": problems[exp], "passed": None})
             continue
         per_check: dict[str, list[dict]] = {}
+        unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted)
         for run in results.get(exp, []):
-            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
-                if row_id == r.id:
-                    per_check.setdefault(c["name"], []).append(c)
+            mine = [c for c, row_id in zip(run.result["checks"], run.rows, strict=True) if row_id == r.id]
+            if any(c.get("status") == NOT_EVALUATED for c in mine):  # the run was interrupted
+                unevaluated += 1
+                continue
+            for c in mine:
+                per_check.setdefault(c["name"], []).append(c)
+        n_runs = len(results.get(exp, []))
+        if not per_check and unevaluated:
+            out.append({**row, "sim": "-", "status": f"{NOT_EVALUATED} (interrupted)", "passed": None})
+            continue
         if not per_check:
             out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None})
             continue
         sims, failing = [], []
-        n_seeds = len(results[exp])
+        n_seeds = n_runs - unevaluated
         for name, checks in per_check.items():
             cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
             if not cs:
@@ -239,6 +345,8 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
                 failing.append(f"{name} (tolerance {cs[0]['tolerance']}, "
                                f"fails on {len(cs) - n_pass}/{len(cs)} seeds{why})")
         status = "pass" if not failing else "differs: " + "; ".join(failing)
+        if unevaluated:
+            status += f"; {NOT_EVALUATED} on {unevaluated}/{n_runs} seeds (interrupted)"
         out.append({**row, "sim": "<br>".join(sims), "status": status, "passed": not failing})
     with_rows = {exp for exp, _ in rows}
     for exp, why in problems.items():
@@ -250,7 +358,7 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
 
 def _table2(runs: list[ExperimentRun]) -> list[str]:
     """Table 2 beside the paper's, from fast_positioning's runs (one per seed)."""
-    results = [run.result for run in runs]
+    results = [run.result for run in runs if run.result.get("status", "complete") == "complete"]
     if not results:
         return []
     lines = ["## Table 2", "", f"Simulated: median (min..max) over {len(results)} seed(s), ms.", "",
@@ -293,13 +401,15 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
             lines.append(f"- {name}: [{png.name}]({png.relative_to(out).as_posix()})")
     lines.append("")
     text = "\n".join(lines)
-    (out / "report.md").write_text(text)
-    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
+    with shielded():  # each file is the old one or the new one, never a part
+        atomic_write_text(out / "report.md", text)
+        atomic_write_json(out / "report.json", to_jsonable({"seeds": seeds, "rows": rows}))
     return text
 
 
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised, else 0.
+    After SIGINT / SIGTERM the report is written and :class:`dsa_mj.interrupts.Interrupted` raised.
 
     options: the common run options (out, rerun, seed of the static experiments, ...).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
@@ -311,22 +421,24 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     t0 = time.perf_counter()
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out / "reproduce.lock", f"{out} (reproduce)"):
+        return _reproduce(options, seeds, out, t0)
+
+
+def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> int:
     experiments, problems = declarations()
     errors = [f"{name}: {why}" for name, why in problems.items() if why.startswith("error")]
-    try:
-        with cluster.interruptible():
-            outcomes = run_jobs(plan(options, seeds, experiments), options)
-    except cluster.Interrupted as e:
-        print(f"reproduce: interrupted by {e}; no report written", file=sys.stderr)
-        return e.exit_code
+    outcomes = run_jobs(plan(options, seeds, experiments), options)
     results: dict[str, list[ExperimentRun]] = {}
     order = {s: i for i, s in enumerate(seeds)}
     for o in sorted(outcomes, key=lambda o: (o.job.name, order.get(o.job.seed, -1))):
         if o.error is not None:
             errors.append(f"{o.job.label}: {o.error}")
             problems.setdefault(o.job.name, f"error: {o.error}")
-        else:
+        elif o.run is not None:
             results.setdefault(o.job.name, []).append(o.run)
+        else:  # interrupted before it started, or before its result was written
+            results.setdefault(o.job.name, []).append(unevaluated_run(SUITE[o.job.name], o.status))
     try:
         results[DESIGN] = [observability_checks()]
     except Exception as e:  # reported like a failed experiment
@@ -339,4 +451,7 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
         print(f"wrote {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     for e in errors:
         print(f"reproduce: {e}", file=sys.stderr)
+    stopped = next((o.interrupted for o in outcomes if o.interrupted in signal.Signals.__members__), None)
+    if stopped is not None:  # the report is written; the command ends as interrupted (130 / 143)
+        raise Interrupted(signal.Signals[stopped])
     return 1 if errors else 0
