@@ -119,6 +119,13 @@ class RigView:
             arm()
             self._armed_at = self.tick
 
+    def disarm_now(self) -> None:
+        """Zero and disarm the rig at once (:class:`dsa_mj.rig.ArmableRig`: the loop calls it at the end
+        of every move it armed)."""
+        disarm_now = getattr(self._rig, "disarm_now", None)
+        if disarm_now is not None:
+            disarm_now()
+
     def step(self, u_f: float, u_c: float) -> Measurement:
         env = self.envelope
         if not (abs(u_f) <= env.u_f_max_V and abs(u_c) <= self._u_c_max):
