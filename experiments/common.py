@@ -439,8 +439,8 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
                 runs[r] = INTERRUPTED
     checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
     for c in checks:
-        if signum is None:
-            c["status"] = PASS if c["pass"] else FAIL
+        if signum is None:  # pass None: not measurable here (e.g. ground truth on a lab rig)
+            c["status"] = NOT_EVALUATED if c["pass"] is None else PASS if c["pass"] else FAIL
         else:
             c["pass"], c["status"] = None, NOT_EVALUATED
     out: dict[str, Any] = {

@@ -122,6 +122,7 @@ def run(ctx: RunContext) -> Result:
                 per_seed[name].append(fp.evaluate(res, traj, K_ac))
                 if i == 0:
                     first[name] = res
+                    ctx.run_status[name] = res.reason.value  # result.json's "runs": how each ended
                     psd = fp.error_psd(res)
                     if psd is not None:
                         run_rec.log_series(
