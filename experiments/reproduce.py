@@ -219,8 +219,8 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
                         done(_outcome(f, pending.pop(f)))
             except KeyboardInterrupt as e:
                 signum = stop_signal = interruption(e)
-                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
-                    f"{len(queue)} not started")
+                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) handed to the "
+                    f"workers, {len(queue)} not started")
                 try:
                     client.run(request_stop, signum)  # in each worker: its run stops, writes its result
                     for f in as_completed(list(pending)):

@@ -183,13 +183,17 @@ def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path)
     err = cmd.text()
     assert code == 143 and "Traceback" not in err, err[-3000:]
     assert workers and all(_gone(pid) for pid in workers)  # no run goes on
-    stop = re.search(r"interrupted by SIGTERM: stopping (\d+) run\(s\) in progress, (\d+) not started", err)
-    running, not_started = int(stop[1]), int(stop[2])
+    stop = re.search(r"interrupted by SIGTERM: stopping (\d+) run\(s\) handed to the workers, "
+                     r"(\d+) not started", err)
+    handed, not_started = int(stop[1]), int(stop[2])
     ended = dict(re.findall(r"\d+/\d+ (\w+) \(seed 0\): (.*) \(", err))  # job -> how it ended
     interrupted = {name for name, how in ended.items() if how == "interrupted (SIGTERM)"}
     done = {name for name, how in ended.items() if how == "ok"}  # finished before the signal
-    assert 1 <= len(interrupted) == running <= 2 and len(ended) == len(interrupted | done)
-    assert len(done) + running + not_started == n_jobs  # after the signal no job started
+    # a job handed to a worker that had not begun it yet ends "not started" (it never ran)
+    unstarted = {name for name, how in ended.items() if how == "not started"}
+    assert 1 <= len(interrupted) and len(interrupted | unstarted) == handed <= 2
+    assert len(ended) == len(interrupted | done | unstarted)
+    assert len(done) + handed + not_started == n_jobs  # after the signal no job started
     folders = {p.name for p in out.iterdir() if p.is_dir()}
     assert folders == done | {f"{name}.interrupted" for name in interrupted}
     report = json.loads((out / "report.json").read_text())
