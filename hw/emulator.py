@@ -15,11 +15,10 @@ the emulated target has no intra-tick actuation delay. Fault injection (:class:`
 drops, delays, duplicates, reorders or corrupts sensor frames, loses lock, freezes the x_f count,
 silences the link or raises an amplifier fault, at given ticks.
 
-The rig served is the MuJoCo plant (:class:`dsa_mj.plant.Plant`, the default) or any Rig, e.g.
-:class:`dsa_mj.linear_rig.LinearRig`, the light two-mass model used for protocol tests and timing
-runs. Command line: ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the same options
-(:mod:`hw.emulator_options`) and serve through :func:`serve_from_args`; ``--config FILE`` serves the
-rig a configuration describes (a rig the host does not know, for calibration tests).
+The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
+:class:`dsa_mj.linear_rig.LinearRig`. ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the
+same options (:mod:`hw.emulator_options`); ``--config FILE`` serves the rig a configuration
+describes (a rig the host does not know, for calibration tests).
 """
 
 from __future__ import annotations
