@@ -10,8 +10,7 @@ real-time target would, so that every hardware path (driver, supervisor, loop) i
   clock starts with the host's first command after RESET. A session nobody answers for
   ``session_timeout_s`` ends.
 
-In both, the command u[n] is applied over [n Ts, (n+1) Ts) (the timing contract of dsa_mj/rig.py):
-the emulated target has no intra-tick actuation delay. Fault injection (:class:`hw.faults.Fault`)
+In both, u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no intra-tick delay. Fault injection (:class:`hw.faults.Fault`)
 drops, delays, duplicates, reorders or corrupts sensor frames, loses lock, freezes the x_f count,
 silences the link or raises an amplifier fault, at given ticks.
 
