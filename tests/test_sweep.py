@@ -64,14 +64,21 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
     assert message in str(e.value)
 
 
-def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
+def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path, monkeypatch):
     """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
     columns in the same order, the ok row then adds the run's figures, checks and report rows."""
+    import experiments.floor_disturbance as experiment
     from dsa_mj.sweep import execute_task, failed_row
 
-    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 500.0]}}, "s.toml")  # 500 N: the run raises
+    def broken_run(ctx):
+        raise RuntimeError("the experiment failed")
+
+    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 6.0]}}, "s.toml")
     good, bad = spec.tasks()
-    ok, raised, lost = execute_task(good, keep_dir=str(tmp_path)), execute_task(bad), failed_row(bad, "died")
+    ok = execute_task(good, keep_dir=str(tmp_path))
+    monkeypatch.setattr(experiment, "run", broken_run)  # the second task's run raises (in this process)
+    raised, lost = execute_task(bad), failed_row(bad, "died")
+    assert "the experiment failed" in raised["error"]
     assert ok["status"] == "ok" and raised["status"] == "failed" and lost["status"] == "failed"
     assert list(lost) == list(raised) == list(ok)[: len(lost)]
     assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
