@@ -285,31 +285,34 @@ def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_
     assert row["row.speed_limit"] is False and speed[0]["met"] == 0
 
 
-def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
+def test_sweep_on_a_scheduler_resumes(scheduler, tmp_path, capsys):
+    """Tasks on the scheduler's workers, then a rerun with one seed more computes only the new ones.
+    (A task that fails is recorded and the sweep goes on: test_a_failed_rows_columns_are_an_ok_rows...;
+    a value no run could survive, e.g. friction std_N = 500 N, is now refused when the spec is read.)"""
     spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
-                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
+                 '[grid]\n"friction.std_N" = [6.1, 5.0]\n')
     out = tmp_path / "out"
-    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
+    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 0
     err = capsys.readouterr().err
-    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
+    assert "4 tasks: 0 done earlier, 4 run now" in err and "4 ok" in err
     assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
     t = pq.read_table(out / "results.parquet")
     rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
-    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
-                                                           (1, 500.0): "failed"}
-    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 5.0): "ok",
+                                                           (1, 5.0): "ok"}
     assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["wall_s"] > 0
     assert isinstance(rows[(0, 6.1)]["check.power fraction below 80 Hz"], bool)
     # one more seed, and its runs recorded (recording does not change a task's id)
     more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
-    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 0
     assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
     table = pq.read_table(out / "results.parquet")
     assert table.num_rows == 6
     assert len({r["worker"] for r in table.to_pylist()}) <= 2  # the worker processes serve many tasks
-    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
-    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
-    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
+    new = sorted(r["task_id"] for r in table.to_pylist() if r["seed"] == 2)
+    recorded = (out / "runs").glob("*/floor_disturbance/recording.rrd")
+    assert sorted(p.parent.parent.name for p in recorded) == new
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 0  # nothing to run: no cluster
     assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
 
 
