@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import importlib.util
 import ipaddress
 import os
 import signal
@@ -43,27 +42,13 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+from dsa_mj.record.viewer import viewer_executable  # the one lookup of the rerun binary
+
 DEFAULT_WEB_PORT = 9090  # rerun's default --web-viewer-port
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 LOG_TAIL_LINES = 40
 LOCAL_HOSTS = ("127.0.0.1", "::1")
-
-
-def viewer_executable() -> Path:
-    """The rerun viewer shipped in the rerun-sdk wheel (or $RERUN_CLI_PATH)."""
-    override = os.environ.get("RERUN_CLI_PATH")
-    if override:
-        path = Path(override)
-    else:
-        spec = importlib.util.find_spec("rerun_cli")
-        if spec is None or not spec.submodule_search_locations:
-            raise FileNotFoundError("the rerun viewer is missing: pip install 'rerun-sdk>=0.41,<0.42'")
-        exe = "rerun.exe" if os.name == "nt" else "rerun"
-        path = Path(next(iter(spec.submodule_search_locations))) / exe
-    if not path.is_file():
-        raise FileNotFoundError(f"the rerun viewer is missing at {path}: reinstall rerun-sdk")
-    return path
 
 
 def bind_address(host: str) -> str:
