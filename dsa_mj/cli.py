@@ -6,44 +6,33 @@ experiments' names come from the registry (experiments/registry.py) without impo
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``dsa-mj`` console script; returns the exit code."""
-    from dsa_mj.params import ConfigError
+    """Entry point of the ``dsa-mj`` console script; returns the exit code.
+
+    User errors are one line on stderr and exit code 2 (dsa_mj/usererrors.py); SIGINT and
+    SIGTERM end the whole command with 130 / 143 (dsa_mj/interrupts.py)."""
+    from dsa_mj.interrupts import run_command
+    from dsa_mj.usererrors import guarded
 
     try:
-        return _main(argv)
-    except (ConfigError, FileNotFoundError) as e:  # bad --config or run folder: say so, no traceback
-        print(f"dsa-mj: {e}", file=sys.stderr)
-        return 2
-    except Exception as e:  # a web viewer that cannot start (port in use, bad --web-host): one line
-        from dsa_mj.record.web import WebViewerError  # loaded only here: `design` loads no rerun
-
-        if not isinstance(e, WebViewerError):
-            raise
-        print(f"dsa-mj: {e}", file=sys.stderr)
-        return 2
-    except SystemExit as e:  # raise SystemExit("why"): a refusal (e.g. --rig without --arm), one line
-        if not isinstance(e.code, str):
-            raise
-        print(f"dsa-mj: {e.code}", file=sys.stderr)
-        return 2
+        return run_command(guarded, "dsa-mj", _main, argv)
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 
 
 def _main(argv: list[str] | None) -> int:
+    from dsa_mj.argtypes import OneLineParser, seed
     from experiments.common import add_run_arguments, options_from_args
     from experiments.registry import SUITE
     from hw.emulator_options import add_emulator_arguments
 
-    p = argparse.ArgumentParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
+    p = OneLineParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
                                 "actuator: run the paper's experiments, print the controller design, "
                                 "open recordings, drive or emulate the lab rig.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -54,7 +43,7 @@ def _main(argv: list[str] | None) -> int:
 
     rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")
     add_run_arguments(rp)
-    rp.add_argument("--seeds", type=int, nargs="+", default=None,
+    rp.add_argument("--seeds", type=seed, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
     sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")

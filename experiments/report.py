@@ -10,19 +10,19 @@ ms, Hz, dB, %), several seeds as "median (range)".
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
 
 from dsa_mj import paper
+from dsa_mj.interrupts import shielded
 from dsa_mj.provenance import to_jsonable
+from dsa_mj.runfolder import atomic_write_json, atomic_write_text
 from dsa_mj.units import quantity, spread
-from experiments.common import ExperimentRun
+from experiments.common import COMPLETE, NOT_EVALUATED, ExperimentRun
 from experiments.registry import SUITE, Row
 
 AGREES = "agrees"
-NOT_EVALUATED = "not evaluated"  #: a check with pass None (on a lab rig: needs the ground truth)
 FIGURES_PER_ROW = 3
 #: Table 2's rows: (label, key of fast_positioning's sim)
 TABLE2_TIMES = (("settling time, +-30 nm", "settling_30nm_s"),
@@ -66,16 +66,25 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             out.append({**row, "sim": "-", "status": problems[exp], "passed": None, "why": ""})
             continue
         per_check: dict[str, list[dict]] = {}
+        unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted)
         for run in results.get(exp, []):
-            for c, row_id in zip(run.result["checks"], run.rows, strict=True):
-                if row_id == r.id:
-                    per_check.setdefault(c["name"], []).append(c)
+            mine = [c for c, row_id in zip(run.result["checks"], run.rows, strict=True) if row_id == r.id]
+            if any(c.get("status") == NOT_EVALUATED for c in mine):  # the run was interrupted
+                unevaluated += 1
+                continue
+            for c in mine:
+                per_check.setdefault(c["name"], []).append(c)
+        n_runs = len(results.get(exp, []))
+        if not per_check and unevaluated:
+            out.append({**row, "sim": "-", "status": f"{NOT_EVALUATED} (interrupted)", "passed": None,
+                        "why": ""})
+            continue
         if not per_check:
             out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None,
                         "why": ""})
             continue
         cells, failing, notes = [], [], [r.reason] if r.reason else []
-        n_seeds = len(results[exp])
+        n_seeds = n_runs - unevaluated
         evaluated = 0
         for name, checks in per_check.items():
             cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
@@ -100,6 +109,8 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             status = f"differs ({differing})"
         else:
             why, status = "", AGREES
+        if unevaluated:
+            status += f"; {NOT_EVALUATED} on {unevaluated}/{n_runs} seeds (interrupted)"
         out.append({**row, "sim": "<br>".join(cells), "status": status, "passed": not failing, "why": why})
     with_rows = {exp for exp, _ in rows}
     for exp, why in problems.items():
@@ -114,8 +125,9 @@ def summary(rows: list[dict]) -> str:
     not evaluated, "K not run: x" for rows without a result)."""
     agree = [r["quantity"] for r in rows if r["passed"] is True]
     differ = [r["quantity"] for r in rows if r["passed"] is False]
-    unevaluated = [r["quantity"] for r in rows if r["passed"] is None and r["status"] == NOT_EVALUATED]
-    missing = [r["quantity"] for r in rows if r["passed"] is None and r["status"] != NOT_EVALUATED]
+    blank = [r for r in rows if r["passed"] is None]
+    unevaluated = [r["quantity"] for r in blank if r["status"].startswith(NOT_EVALUATED)]
+    missing = [r["quantity"] for r in blank if not r["status"].startswith(NOT_EVALUATED)]
     text = f"{len(agree)} rows agree, {len(differ)} differ" + (f": {', '.join(differ)}" if differ else "")
     if unevaluated:
         text += f"; {len(unevaluated)} {NOT_EVALUATED}: {', '.join(unevaluated)}"
@@ -130,7 +142,7 @@ def _values(runs: list[dict], tr: str, key: str) -> list[float]:
 
 def table2(runs: list[ExperimentRun]) -> list[str]:
     """Table 2 beside the paper's, and the move's other figures, from fast_positioning's runs."""
-    results = [run.result for run in runs]
+    results = [run.result for run in runs if run.result.get("status", COMPLETE) == COMPLETE]
     if not results:
         return []
     lines = ["## Table 2", "", f"Simulated: median (range) over {len(results)} seed(s).", "",
@@ -200,6 +212,7 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
     lines += table2(results.get("fast_positioning", []))
     lines += figures(out)
     text = "\n".join(lines)
-    (out / "report.md").write_text(text)
-    (out / "report.json").write_text(json.dumps(to_jsonable({"seeds": seeds, "rows": rows}), indent=2) + "\n")
+    with shielded():  # each file is the old one or the new one, never a part
+        atomic_write_text(out / "report.md", text)
+        atomic_write_json(out / "report.json", to_jsonable({"seeds": seeds, "rows": rows}))
     return text

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from record_checks import assert_si
 
 import dsa_mj.loop as loop
 from dsa_mj.control.dsa import DSAController
@@ -16,15 +17,11 @@ from dsa_mj.record import Recorder, read_events, read_recording
 from dsa_mj.trajectory import tr2
 
 RIG = RigParams.default()
-# the recording holds display units (nm, um, mm: SI x an exact power of ten); read back in SI it is
-# the result to the rounding of that multiplication and the division back (tests/test_record.py)
-ROUND_TRIP_REL = 1e-15
 
 
 def assert_recorded(data: dict, prefix: str, res) -> None:
     for name in SIGNALS:
-        np.testing.assert_allclose(data[f"{prefix}/{name}"], res[name], rtol=ROUND_TRIP_REL, atol=0,
-                                   equal_nan=True, err_msg=name)
+        assert_si(data[f"{prefix}/{name}"], res[name], err_msg=name)
 
 
 class FailingController:

@@ -10,6 +10,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import rerun as rr
+from record_checks import ROUND_TRIP_REL, assert_si
 
 from dsa_mj import record
 from dsa_mj.record import CHANNELS, Recorder, read_events, read_recording
@@ -37,15 +38,6 @@ def expected_ns(ticks, fs: float) -> np.ndarray:
     f = Fraction(fs)
     return np.array([round(Fraction(int(t)) * 10**9 / f) for t in ticks], dtype=np.int64)
 
-
-# read-back of a value v recorded as v x scale (scale 1e9, 1e6, 1e3: exact floats): one
-# multiplication and one division, each rounded to half an ulp
-ROUND_TRIP_REL = 1e-15
-
-
-def assert_si(got, want, err_msg=""):
-    """The read-back SI values equal what was appended, to the rounding of the display scale."""
-    np.testing.assert_allclose(got, want, rtol=ROUND_TRIP_REL, atol=0, equal_nan=True, err_msg=err_msg)
 
 
 def make(tmp_path, **kw) -> Recorder:

@@ -94,7 +94,8 @@ def test_not_evaluated_checks_show_as_such_in_the_report_and_the_terminal_table(
     assert speed["sim"] == "Tr1 max speed: not evaluated<br>Tr2 max speed: 340 mm"
     assert "1 not evaluated: error in motion" in report_module.summary([motion, speed])
     table = format_checks("fast_positioning", checks)
-    assert [line.split()[-1] for line in table.splitlines()[2:]] == ["n/e", "n/e", "PASS"]
+    verdicts = [line.rsplit("  ", 1)[-1].strip() for line in table.splitlines()[2:]]
+    assert verdicts == ["not evaluated", "not evaluated", "PASS"]
 
 
 def test_report_rows_follow_design_section_6_and_each_id_is_declared_once():

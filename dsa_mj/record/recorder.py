@@ -20,6 +20,7 @@ from typing import Any
 
 import rerun as rr
 
+from dsa_mj.interrupts import shielded
 from dsa_mj.provenance import to_jsonable
 from dsa_mj.provenance import versions as installed_versions
 from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout
@@ -150,6 +151,7 @@ class Recorder(RunRecorder):
             self.stream.log("/meta/info", rr.TextDocument(text, media_type="text/markdown"), static=True)
             self.stream.log("/meta/metadata", rr.TextDocument(json.dumps(to_jsonable(info)),
                                                                media_type="text/plain"), static=True)
+        self.stream.flush(timeout_sec=0.0)  # to the file first (see RunRecorder._log_static)
 
     def run(self, prefix: str, channels: Sequence[str] | None = None) -> RunRecorder:
         """The writer of the run ``prefix`` (e.g. "smc"): the same API, entities under /prefix/."""
@@ -206,7 +208,8 @@ class Recorder(RunRecorder):
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        self.close(exc)
+        with shielded():  # SIGINT / SIGTERM must not cut the flush short: every tick stays
+            self.close(exc)
         return False
 
 

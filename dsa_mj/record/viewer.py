@@ -9,7 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dsa_mj.record.reader import recording_path
+from dsa_mj.record.reader import DamagedRecording, recording_path
+from dsa_mj.record.salvage import read_chunks
 from dsa_mj.record.web import DEFAULT_WEB_PORT, serve_web, viewer_executable
 
 
@@ -27,8 +28,17 @@ def view(run: Path | str, *, web: bool = False, port: int = DEFAULT_WEB_PORT, ho
     web: serve the web viewer instead, on ``host``:``port`` (and ``port`` + 1 for its data), until
         Ctrl-C (:func:`dsa_mj.record.web.serve_web`; the URL to open is printed).
     Without ``web`` on a machine with no display: one line saying to use ``--web``, exit code 2.
+    The file is checked first: a missing or damaged one is refused in one line
+    (FileNotFoundError, :class:`DamagedRecording`; ``dsa-mj export`` salvages a damaged one), one
+    without its footer (a killed run) opens with a one-line warning.
     """
     path = recording_path(run)
+    _, check = read_chunks(path)
+    if check.damaged:
+        raise DamagedRecording(f"damaged recording {check.summary()}; `dsa-mj export {run}` keeps what "
+                               "decodes")
+    if not check.whole:
+        print(f"view: warning: {check.summary()}", file=sys.stderr)
     if web:
         return serve_web(path, port=port, host=host, executable=executable)
     if not has_display():

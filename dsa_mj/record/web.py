@@ -31,7 +31,6 @@ This module never imports mujoco; it imports rerun's SDK only in :func:`live_sin
 from __future__ import annotations
 
 import collections
-import contextlib
 import importlib.util
 import ipaddress
 import os
@@ -42,9 +41,11 @@ import sys
 import threading
 import time
 import urllib.parse
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
+
+from dsa_mj.interrupts import Interrupts, accept_interrupt
 
 DEFAULT_WEB_PORT = 9090  # rerun's default --web-viewer-port
 STARTUP_TIMEOUT_S = 30.0
@@ -392,9 +393,9 @@ class WebViewer:
         return "\n".join(lines)
 
     def serve_until_interrupted(self) -> int:
-        """Block until Ctrl-C, SIGTERM or SIGHUP (then stop the child: 0), or until the child ends by
+        """Block until Ctrl-C or SIGTERM (then stop the child: 0), or until the child ends by
         itself (its exit code, with its last output on stderr)."""
-        with stop_signals():
+        with Interrupts():
             try:
                 while True:
                     code = self.wait(timeout_s=0.5)
@@ -404,29 +405,10 @@ class WebViewer:
                               file=sys.stderr)
                         return code if code != 0 else 1
             except KeyboardInterrupt:
+                accept_interrupt()  # Ctrl-C is how serving ends: the command exits 0
                 return 0
             finally:
                 self.stop()
-
-
-@contextlib.contextmanager
-def stop_signals() -> Iterator[None]:
-    """Within: SIGTERM and SIGHUP raise KeyboardInterrupt like Ctrl-C (main thread only), so the
-    same cleanup runs for all three."""
-    saved: dict[int, Any] = {}
-
-    def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-            if sig is not None:
-                saved[sig] = signal.signal(sig, interrupt)
-    try:
-        yield
-    finally:
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
 
 
 def serve_web(rrd_path: Path | str, *, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1",
@@ -439,11 +421,12 @@ def serve_web(rrd_path: Path | str, *, port: int = DEFAULT_WEB_PORT, host: str =
     (ports in use, the viewer failed to start) with one-line messages.
     """
     out = sys.stdout if out is None else out
-    with stop_signals():
+    with Interrupts():
         try:
             viewer = WebViewer(rrd_path, port=port, grpc_port=grpc_port, host=host, executable=executable)
             viewer.start()
         except KeyboardInterrupt:  # interrupted while starting: start() already stopped the child
+            accept_interrupt()
             return 0
     print(viewer.instructions(), file=out, flush=True)
     return viewer.serve_until_interrupted()
@@ -496,7 +479,7 @@ class LiveViewer:
         print(text, file=self.out if self.out is not None else sys.stderr, flush=True)
 
     def __enter__(self) -> LiveViewer:
-        with stop_signals():
+        with Interrupts():  # an interrupt while it starts: start() stops the child
             self.viewer.start()
         lines = self.viewer.instructions(host_option="--web-host").splitlines()
         after = ("stays up after the run until Ctrl-C" if self.keep_serving
