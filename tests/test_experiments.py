@@ -60,7 +60,9 @@ def test_every_experiment_writes_the_result_contract(smoke, name):
     assert result["description"] == declared.description
     assert result["smoke"] is True and result["seed"] == 0 and result["design"] == "rig"
     assert result["status"] == "complete" and not (out / f"{name}.interrupted").exists()
-    assert set(result["runs"]) == set(declared.runs)  # each declared run, and how it ended
+    assert set(result["runs"]) <= set(declared.runs)  # how each loop run (ctx.simulate) ended
+    if name in ("control_comparison", "fast_positioning"):  # theirs all go through ctx.simulate
+        assert set(result["runs"]) == set(declared.runs)
     assert result["checks"]
     for c in result["checks"]:
         assert CHECK_KEYS <= set(c) <= CHECK_KEYS | {"note"} and isinstance(c["pass"], bool)
