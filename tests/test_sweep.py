@@ -208,20 +208,23 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
 
 
 def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
-    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
-                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law; the run raises
+    # K_af = 1 V/N is in range and consistent with the rest, but no fine loop can be designed
+    # from it: the task's run raises (friction statistics no Beta law has, as used here before,
+    # are refused when the spec is loaded since issue 12's config cross-checks)
+    spec = write(tmp_path / "s.toml", 'experiment = "sliding_mode"\nsmoke = true\nseeds = [0, 1]\n'
+                 'design = "rig"\n[grid]\n"fine.K_af_N_per_V" = [0.0259, 1.0]\n')  # designed from each rig
     out = tmp_path / "out"
     assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
     err = capsys.readouterr().err
     assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
     assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
     t = pq.read_table(out / "results.parquet")
-    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
-    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 500.0): "failed",
-                                                           (1, 500.0): "failed"}
-    assert "friction statistics not realisable" in rows[(0, 500.0)]["error"]
-    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["wall_s"] > 0
-    assert isinstance(rows[(0, 6.1)]["check.power fraction below 80 Hz"], bool)
+    rows = {(r["seed"], r["fine.K_af_N_per_V"]): r for r in t.to_pylist()}
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 0.0259): "ok", (1, 0.0259): "ok",
+                                                           (0, 1.0): "failed", (1, 1.0): "failed"}
+    assert "the controllers cannot be designed" in rows[(0, 1.0)]["error"]
+    assert rows[(0, 0.0259)]["k_sw_bound_V"] > 0 and rows[(0, 0.0259)]["wall_s"] > 0
+    assert isinstance(rows[(0, 0.0259)]["check.sliding poles (21): largest real part"], bool)
     # one more seed, and its runs recorded (recording does not change a task's id)
     more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
     assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1
@@ -230,9 +233,17 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     assert table.num_rows == 6
     assert len({r["worker"] for r in table.to_pylist()}) <= 2  # the worker processes serve many tasks
     new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
-    assert [p.parent.parent.name for p in (out / "runs").glob("*/floor_disturbance/recording.rrd")] == new
+    assert [p.parent.parent.name for p in (out / "runs").glob("*/sliding_mode/recording.rrd")] == new
     assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
     assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
+
+
+def test_a_grid_value_the_rig_cannot_have_is_refused_when_the_spec_is_loaded(tmp_path):
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
+                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law on [7.7, 40.2] N
+    with pytest.raises(ConfigError, match="std_N = 500") as e:
+        load_spec(spec)
+    assert "\n" not in str(e.value)
 
 
 def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:

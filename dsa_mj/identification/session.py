@@ -28,7 +28,7 @@ import numpy as np
 
 from dsa_mj.loop import LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.rig import Measurement, RigStopped
+from dsa_mj.rig import ArmableRig, Measurement, RigStopped
 from dsa_mj.trajectory import Trajectory
 
 #: ticks after arming by which a lab rig must report that it armed
@@ -117,6 +117,13 @@ class RigView:
         if arm is not None:
             arm()
             self._armed_at = self.tick
+
+    def disarm_now(self) -> None:
+        """Zero the outputs and disarm at once (dsa_mj.rig.ArmableRig: the loop calls it at the end
+        of every move it armed); a rig without the notion has nothing to disarm."""
+        self._armed_at = None
+        if isinstance(self._rig, ArmableRig):
+            self._rig.disarm_now()
 
     def step(self, u_f: float, u_c: float) -> Measurement:
         env = self.envelope
