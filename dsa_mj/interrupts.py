@@ -162,13 +162,14 @@ def active() -> Interrupts | None:
     return _active
 
 
-def request_stop(signum: int) -> None:
+def request_stop(signum: int | None) -> None:
     """Stop this process's runs as if ``signum`` had arrived, from any thread: for code no signal
     reaches (a dask worker runs its task in a thread of its own; reproduce calls this in each
     worker with ``client.run``). :func:`interrupt_requested`, :func:`requested_signal`,
-    :func:`check_interrupt` and :func:`stop_requested` honour it, in every thread."""
+    :func:`check_interrupt` and :func:`stop_requested` honour it, in every thread. None withdraws
+    the request."""
     global _requested
-    _requested = int(signum)
+    _requested = None if signum is None else int(signum)
 
 
 def interrupt_requested() -> bool:

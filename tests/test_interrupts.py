@@ -130,3 +130,50 @@ def test_an_interrupt_held_during_a_failing_cleanup_still_wins():
         signal.raise_signal(signal.SIGTERM)
         raise OSError("the link is gone")
     assert isinstance(e.value.__cause__, OSError)
+
+
+def test_a_stop_requested_without_a_signal_stops_a_loop_in_another_thread():
+    """What reproduce does in a dask worker, whose task runs in a thread no signal reaches: the
+    loop polls the request before each tick and stops "interrupted"; nothing further starts."""
+    import threading
+
+    from dsa_mj.interrupts import check_interrupt, request_stop
+    from dsa_mj.loop import LoopLimits, StopReason, run_loop
+    from dsa_mj.params import RigParams
+    from dsa_mj.plant import Plant
+    from dsa_mj.trajectory import tr2
+
+    rig = RigParams.default()
+
+    class Holding:
+        r_c = sigma = xhat_c = 0.0
+        n = 0
+
+        def reset(self, x_f0=0.0):
+            self.n = 0
+
+        def step(self, x_f, r, r_d, r_dd):
+            self.n += 1
+            if self.n == 100:
+                request_stop(signal.SIGTERM)
+            return 0.0, 0.0
+
+    out = {}
+
+    def work():
+        out["result"] = run_loop(Plant(rig, seed=0), Holding(), tr2(t0_s=1.0), 0.02, LoopLimits.from_rig(rig),
+                                 engine="python")
+        try:
+            check_interrupt()
+        except Interrupted as e:
+            out["next"] = e.signum
+
+    try:
+        t = threading.Thread(target=work)
+        t.start()
+        t.join(timeout=60)
+        assert out["result"].reason is StopReason.INTERRUPTED and out["result"].ticks == 100
+        assert out["next"] == signal.SIGTERM and interrupt_requested()
+    finally:
+        request_stop(None)
+    assert not interrupt_requested()

@@ -188,10 +188,14 @@ def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path)
     ended = dict(re.findall(r"\d+/\d+ (\w+) \(seed 0\): (.*) \(", err))  # job -> how it ended
     interrupted = {name for name, how in ended.items() if how == "interrupted (SIGTERM)"}
     done = {name for name, how in ended.items() if how == "ok"}  # finished before the signal
-    assert 1 <= len(interrupted) == running <= 2 and len(ended) == len(interrupted | done)
-    assert len(done) + running + not_started == n_jobs  # after the signal no job started
+    assert 1 <= running <= 2 and len(ended) == len(interrupted | done)
+    assert len(interrupted) <= running  # a run in flight stops (or ends, if it gets no chance to look)
+    assert len(done) + len(interrupted) == len(ended) and len(ended) + not_started == n_jobs  # no new job
     folders = {p.name for p in out.iterdir() if p.is_dir()}
     assert folders == done | {f"{name}.interrupted" for name in interrupted}
+    for name in interrupted:
+        result = json.loads((out / f"{name}.interrupted" / "result.json").read_text())
+        assert result["status"] == "interrupted"
     report = json.loads((out / "report.json").read_text())
     for row in report["rows"]:
         if row["experiment"] == "design":
