@@ -227,13 +227,6 @@ class RunContext:
             raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here
         return res
 
-    def require_simulation(self) -> None:
-        """Refuse ``--rig`` for an experiment that needs the simulation's internals (ground truth,
-        the push test, a free carriage), rather than ignore it."""
-        if self.options.rig:
-            raise SystemExit(f"{self.name}: identifies the simulated rig and has no hardware mode; "
-                             "run control_comparison or fast_positioning against a lab rig")
-
     def progress(self, message: str) -> None:
         """One line of progress on stderr (long runs must show they are alive). Also where a run
         that no signal reaches (a worker's, dsa_mj.interrupts.request_stop) stops: Interrupted."""
@@ -247,7 +240,9 @@ class Check:
     """One line of the paper-vs-simulation comparison.
 
     row: the id of the report row it feeds (one of its experiment's declared ``rows``), or None
-    for a check that is in result.json only. The other fields are what result.json holds.
+    for a check that is in result.json only. passed: None for a check not evaluated (on a lab rig,
+    one that needs the simulation's ground truth; ``note`` says why). The other fields are what
+    result.json holds.
     """
 
     row: str | None
@@ -256,19 +251,19 @@ class Check:
     sim: Any
     unit: str
     tolerance: str
-    passed: bool
+    passed: bool | None
     note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        """The check as result.json writes it (the row id is not written: reproduce gets it from
-        :class:`ExperimentRun`)."""
+        """The check as result.json writes it (with its row id: what a sweep's claims select)."""
         d = {
+            "row": self.row,
             "name": self.name,
             "paper": self.paper,
             "sim": self.sim,
             "unit": self.unit,
             "tolerance": self.tolerance,
-            "pass": bool(self.passed),
+            "pass": None if self.passed is None else bool(self.passed),
         }
         if self.note:
             d["note"] = self.note
@@ -444,8 +439,8 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
                 runs[r] = INTERRUPTED
     checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
     for c in checks:
-        if signum is None:
-            c["status"] = PASS if c["pass"] else FAIL
+        if signum is None:  # pass None: not measurable here (e.g. ground truth on a lab rig)
+            c["status"] = NOT_EVALUATED if c["pass"] is None else PASS if c["pass"] else FAIL
         else:
             c["pass"], c["status"] = None, NOT_EVALUATED
     out: dict[str, Any] = {

@@ -28,11 +28,15 @@ from dsa_mj import metrics, paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.identify import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
+from dsa_mj.params import ConfigError
 from dsa_mj.record import ERROR_FINE_ZOOM_M, ERROR_ZOOM_M, ESTIMATE_ZOOM_M
 from dsa_mj.trajectory import Trajectory, tr1, tr2
-from dsa_mj.trajectory_optimal import load_move
+from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
 from experiments.common import Check, Result, RunContext, main_for
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import SUITE, Claim, Experiment, Row
+
+#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
+TR1_POSITIONING_30NM_CLAIM_S = 0.420
 
 EXPERIMENT = SUITE.add(Experiment(
     name="fast_positioning",
@@ -49,6 +53,12 @@ EXPERIMENT = SUITE.add(Experiment(
           Row("error_in_motion", "error in motion", "~+-500 nm"),
           Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
           Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
+    claims=(Claim("static precision within +-2.5 nm, u_c flat at rest", rows=("static_precision",)),
+            Claim(f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
+                  f"{paper.TABLE2['tr1']['positioning_30nm_s'] * 1e3:.0f} ms)",
+                  column="tr1.positioning_30nm_s", at_most=TR1_POSITIONING_30NM_CLAIM_S),
+            Claim("x_f - x_c < 0.5 mm, no end-stop contact", rows=("tr12_relative",)),
+            Claim("speed < 0.40 m/s, the interferometer's limit, no lock loss", rows=("speed_limit",))),
 ))
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
@@ -136,10 +146,17 @@ def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
     trajs: dict[str, Trajectory] = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
     if ctx.options.trajectory is not None:
+        # before any run, on the simulation and the lab rig alike; the CLI prints a ConfigError
+        # on one line and exits 2
         try:
-            trajs[EXPERIMENT.trajectory_run] = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
+            move = load_move(ctx.options.trajectory, t0_s=t0, name="move file")
         except (OSError, ValueError) as e:
-            raise SystemExit(f"{ctx.name}: --trajectory: {e}") from None
+            raise ConfigError(f"{ctx.name}: --trajectory: {e}") from None
+        try:
+            check_move_fits_rig(move, ctx.params)
+        except ConfigError as e:
+            raise ConfigError(f"{ctx.name}: --trajectory: {ctx.options.trajectory}: {e}") from None
+        trajs[EXPERIMENT.trajectory_run] = move
     runs: dict[str, LoopResult] = {}
     psds: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
     with ctx.recorder(t0_s=t0, record_s=record) as rec:
@@ -190,6 +207,24 @@ QUIET_RIG_NOTE = (
     "are unknown")
 
 
+#: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/plant.py, sample)
+LOCK_LOSS_NOTE = (
+    "the run stopped on lock loss (StopReason.LOCK_LOSS): an interferometer head's instantaneous speed "
+    "exceeded the lock limit on the tick that tripped, which is not recorded, so the recorded peak "
+    "speed of x_f understates it")
+
+
+def lost_lock(stop: str) -> bool:
+    """Did a run stop on lock loss? stop: its stop reason's value (``evaluate``'s "stop")."""
+    return stop == StopReason.LOCK_LOSS.value
+
+
+def speed_within_lock(run: dict, limit_m_per_s: float) -> bool:
+    """The recorded peak speed of x_f below ``limit_m_per_s`` and no lock lost: the lock trips on
+    the heads' instantaneous speed at a tick the record does not hold (``LOCK_LOSS_NOTE``)."""
+    return not lost_lock(run["stop"]) and run["max_speed_m_per_s"] < limit_m_per_s
+
+
 def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Check]:
     tr_1, tr_2 = sim["tr1"], sim["tr2"]
     params = ctx.params
@@ -219,7 +254,8 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
                   s["kf_error_static_m"] < paper.KF_STATIC_M),
             Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
                   table2.get(name, {}).get("max_speed_m_per_s", f"< {v_lock:g}"), s["max_speed_m_per_s"],
-                  "m/s", f"< {v_lock:g}", s["max_speed_m_per_s"] < v_lock),
+                  "m/s", f"< {v_lock:g}", speed_within_lock(s, v_lock),
+                  note=LOCK_LOSS_NOTE if lost_lock(s["stop"]) else ""),
             Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
                   s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
                   paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]

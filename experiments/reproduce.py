@@ -219,8 +219,8 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
                         done(_outcome(f, pending.pop(f)))
             except KeyboardInterrupt as e:
                 signum = stop_signal = interruption(e)
-                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) in progress, "
-                    f"{len(queue)} not started")
+                say(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) handed to the "
+                    f"workers, {len(queue)} not started")
                 try:
                     client.run(request_stop, signum)  # in each worker: its run stops, writes its result
                     for f in as_completed(list(pending)):
@@ -316,7 +316,7 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
         unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted)
         for run in results.get(exp, []):
             mine = [c for c, row_id in zip(run.result["checks"], run.rows, strict=True) if row_id == r.id]
-            if any(c.get("status") == NOT_EVALUATED or c["pass"] is None for c in mine):
+            if any(c.get("status") == NOT_EVALUATED for c in mine):  # the run was interrupted
                 unevaluated += 1
                 continue
             for c in mine:
@@ -330,7 +330,11 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             continue
         sims, failing = [], []
         n_seeds = n_runs - unevaluated
-        for name, cs in per_check.items():
+        for name, checks in per_check.items():
+            cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
+            if not cs:
+                sims.append(f"{name}: not evaluated")
+                continue
             unit = cs[0]["unit"]
             n_pass = sum(bool(c["pass"]) for c in cs)
             sims.append(f"{name}: {spread([c['sim'] for c in cs])} {unit}"

@@ -9,6 +9,7 @@ imports nothing heavy (building the ``dsa-mj`` parser must stay fast).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from dsa_mj.argtypes import port, positive_seconds, seed
 from hw.protocol import DEFAULT_MISS_LIMIT
@@ -34,6 +35,9 @@ def add_emulator_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig")
     parser.add_argument("--plant", choices=PLANT_CHOICES, default="mujoco",
                         help="rig served: the MuJoCo plant or the light linear two-mass model")
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
+                        help="serve the rig this TOML configuration describes (read like dsa-mj run's "
+                             "--config; default: models/dsa.xml): a rig the host does not know")
     parser.add_argument("--duration", type=positive_seconds, default=None,
                         help="stop after this many seconds")
     parser.add_argument("--deadline-us", type=float, default=None,

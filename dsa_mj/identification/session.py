@@ -23,12 +23,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from dsa_mj.loop import LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.rig import ArmableRig, Measurement, RigStopped
+from dsa_mj.rig import Measurement, RigStopped
 from dsa_mj.trajectory import Trajectory
 
 #: ticks after arming by which a lab rig must report that it armed
@@ -119,11 +120,11 @@ class RigView:
             self._armed_at = self.tick
 
     def disarm_now(self) -> None:
-        """Zero the outputs and disarm at once (dsa_mj.rig.ArmableRig: the loop calls it at the end
-        of every move it armed); a rig without the notion has nothing to disarm."""
-        self._armed_at = None
-        if isinstance(self._rig, ArmableRig):
-            self._rig.disarm_now()
+        """Zero and disarm the rig at once (:class:`dsa_mj.rig.ArmableRig`: the loop calls it at the end
+        of every move it armed)."""
+        disarm_now = getattr(self._rig, "disarm_now", None)
+        if disarm_now is not None:
+            disarm_now()
 
     def step(self, u_f: float, u_c: float) -> Measurement:
         env = self.envelope
@@ -271,3 +272,19 @@ class Session:
         """Leave the rig at 0 V, disarmed, released."""
         self.view.park("identification finished")
         self.view.close()
+
+
+def save_records(records: list[MoveRecord], path: str | Path) -> Path:
+    """Every move's raw record in one ``.npz``: arrays ``<move index>/<signal>`` (m, V per tick: x_f,
+    x_c, u_f, u_c, r and the injected signals), the moves' names in ``moves``, how each ended in
+    ``reasons``. Returns the path."""
+    arrays: dict[str, np.ndarray] = {"moves": np.array([r.name for r in records]),
+                                     "reasons": np.array([f"{r.reason}: {r.message}" for r in records])}
+    for i, r in enumerate(records):
+        for k, v in {**r.signals, **r.injected}.items():
+            arrays[f"{i}/{k}"] = v
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return path

@@ -25,7 +25,6 @@ from collections import Counter
 from dataclasses import replace
 
 from dsa_mj import paper
-from dsa_mj.params import DesignParams
 from dsa_mj.trajectory import TRAVEL_DISTANCE_M, tr1, tr2
 from dsa_mj.trajectory_optimal import JerkLimitedTrajectory, save_move, time_optimal
 from experiments import fast_positioning as fp
@@ -74,7 +73,9 @@ FRAME_STIFFNESS_FACTOR = 100.0  # the what-if rig: frame mode 10x higher (240 Hz
 
 
 def run(ctx: RunContext) -> Result:
-    ctx.require_simulation()
+    if ctx.options.rig:  # the search runs hundreds of candidate moves: the simulated rig only
+        raise SystemExit(f"{ctx.name}: searches on the simulated rig (--config); run the best move on a "
+                         "lab rig with `dsa-mj run fast_positioning --trajectory FILE --rig HOST:PORT --arm`")
     try:
         eval_seeds = fs.evaluation_seeds(ctx.seed)
     except ValueError as e:
@@ -121,6 +122,7 @@ def run(ctx: RunContext) -> Result:
                 per_seed[name].append(fp.evaluate(res, traj, K_ac))
                 if i == 0:
                     first[name] = res
+                    ctx.run_status[name] = res.reason.value  # result.json's "runs": how each ended
                     psd = fp.error_psd(res)
                     if psd is not None:
                         run_rec.log_series(
@@ -230,8 +232,7 @@ def _shaping(ctx: RunContext, bench: fs.Bench, best: fs.Candidate, margins: fs.M
     for label, change in SHAPING_VARIANTS.items():
         ctx.progress(f"shaping check: {label}")
         c = fs.evaluate_candidate(
-            replace(bench, design=replace(DesignParams(), **change)), best.limits, fs.TUNING_SEEDS, horizon,
-            margins)
+            bench.with_design_changes(**change), best.limits, fs.TUNING_SEEDS, horizon, margins)
         variants[label] = {
             "objective_s": c.objective_s if c.feasible else math.nan,
             "status": c.status,
@@ -337,6 +338,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     n = len(sim["evaluation_seeds"])
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
+    lock_lost = any(fp.lost_lock(s) for s in stops)
     checks = [
         Check(
             None,
@@ -381,7 +383,8 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             _worst(b, "max_speed_m_per_s"),
             "m/s",
             f"<= {margins.speed_m_per_s:g} (margin)",
-            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s,
+            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s and not lock_lost,
+            note=fp.LOCK_LOSS_NOTE if lock_lost else "",
         ),
         Check(
             None,

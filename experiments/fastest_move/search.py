@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import NonlinearConstraint, differential_evolution
@@ -46,7 +46,7 @@ from dsa_mj.params import DesignParams, RigParams
 from dsa_mj.plant import Plant
 from dsa_mj.trajectory import TRAVEL_DISTANCE_M
 from dsa_mj.trajectory_optimal import JerkLimits, time_optimal
-from experiments.fast_positioning import BANDS_M
+from experiments.fast_positioning import BANDS_M, lost_lock
 
 #: the search's own seeds: fixed, and never an evaluation seed
 TUNING_SEEDS = (1000, 1001, 1002)
@@ -153,6 +153,11 @@ class Bench:
         own = self.design_params == self.params
         return Bench(params=params, design_params=params if own else self.design_params, design=self.design)
 
+    def with_design_changes(self, **change) -> Bench:
+        """The same bench with some design constants changed (DesignParams field names), the others
+        kept: this bench's own, or the paper's if it has none."""
+        return replace(self, design=replace(self.design or DesignParams(), **change))
+
     def run(self, traj, seed: int, duration_s: float, recorder=None) -> LoopResult:
         """One closed-loop run of ``traj`` on a fresh plant seeded ``seed`` with the paper's
         controllers (the compiled loop, unless a per-tick recorder forces otherwise)."""
@@ -189,6 +194,8 @@ def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
         "stroke": run["max_abs_rel_m"] / margins.rel_m,
         "static": margins.static_ratio(run["static_pp_m"]),
     }
+    if lost_lock(run["stop"]):  # tripped on a tick the record does not hold (fast_positioning.LOCK_LOSS_NOTE)
+        return f"speed (run stopped: {run['stop']}; the recorded peak understates it)", ratios
     if run["stop"] != StopReason.COMPLETED.value:
         return f"run stopped: {run['stop']}", ratios
     broken = sorted((k for k in KINEMATIC if not ratios[k] <= 1.0), key=lambda k: -ratios[k])
