@@ -69,13 +69,16 @@ def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_pat
     columns in the same order, the ok row then adds the run's figures, checks and report rows."""
     from dsa_mj.sweep import execute_task, failed_row
 
-    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 500.0]}}, "s.toml")  # 500 N: the run raises
+    # K_af = 1 V/N: a rig no fine loop can be designed for, so the run raises (an unrealisable
+    # friction law, used here before, is refused when the spec is loaded)
+    spec = parse_spec({**BASE, "experiment": "sliding_mode", "design": "rig",
+                       "grid": {"fine.K_af_N_per_V": [0.0259, 1.0]}}, "s.toml")
     good, bad = spec.tasks()
     ok, raised, lost = execute_task(good, keep_dir=str(tmp_path)), execute_task(bad), failed_row(bad, "died")
     assert ok["status"] == "ok" and raised["status"] == "failed" and lost["status"] == "failed"
     assert list(lost) == list(raised) == list(ok)[: len(lost)]
     assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
-    result = json.loads((tmp_path / good.task_id / "floor_disturbance" / "result.json").read_text())
+    result = json.loads((tmp_path / good.task_id / "sliding_mode" / "result.json").read_text())
     rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
             *sweep_store.row_columns(result["checks"])]
     assert list(ok)[len(lost):] == rest
