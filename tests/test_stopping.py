@@ -196,6 +196,9 @@ def test_sigterm_stops_reproduce_its_workers_and_every_job_not_started(tmp_path)
     assert len(done) + handed + not_started == n_jobs  # after the signal no job started
     folders = {p.name for p in out.iterdir() if p.is_dir()}
     assert folders == done | {f"{name}.interrupted" for name in interrupted}
+    for name in interrupted:
+        result = json.loads((out / f"{name}.interrupted" / "result.json").read_text())
+        assert result["status"] == "interrupted"
     report = json.loads((out / "report.json").read_text())
     for row in report["rows"]:
         if row["experiment"] == "design":

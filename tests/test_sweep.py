@@ -64,25 +64,21 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
     assert message in str(e.value)
 
 
-def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path, monkeypatch):
+def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
     """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
     columns in the same order, the ok row then adds the run's figures, checks and report rows."""
-    import experiments.floor_disturbance as experiment
     from dsa_mj.sweep import execute_task, failed_row
 
-    def broken_run(ctx):
-        raise RuntimeError("the experiment failed")
-
-    spec = parse_spec({**BASE, "grid": {"friction.std_N": [6.1, 6.0]}}, "s.toml")
+    # K_af = 1 V/N: a rig no fine loop can be designed for, so the run raises (an unrealisable
+    # friction law, used here before, is refused when the spec is loaded)
+    spec = parse_spec({**BASE, "experiment": "sliding_mode", "design": "rig",
+                       "grid": {"fine.K_af_N_per_V": [0.0259, 1.0]}}, "s.toml")
     good, bad = spec.tasks()
-    ok = execute_task(good, keep_dir=str(tmp_path))
-    monkeypatch.setattr(experiment, "run", broken_run)  # the second task's run raises (in this process)
-    raised, lost = execute_task(bad), failed_row(bad, "died")
-    assert "the experiment failed" in raised["error"]
+    ok, raised, lost = execute_task(good, keep_dir=str(tmp_path)), execute_task(bad), failed_row(bad, "died")
     assert ok["status"] == "ok" and raised["status"] == "failed" and lost["status"] == "failed"
     assert list(lost) == list(raised) == list(ok)[: len(lost)]
     assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
-    result = json.loads((tmp_path / good.task_id / "floor_disturbance" / "result.json").read_text())
+    result = json.loads((tmp_path / good.task_id / "sliding_mode" / "result.json").read_text())
     rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
             *sweep_store.row_columns(result["checks"])]
     assert list(ok)[len(lost):] == rest
@@ -285,35 +281,43 @@ def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_
     assert row["row.speed_limit"] is False and speed[0]["met"] == 0
 
 
-def test_sweep_on_a_scheduler_resumes(scheduler, tmp_path, capsys):
-    """Tasks on the scheduler's workers, then a rerun with one seed more computes only the new ones.
-    (A task that fails is recorded and the sweep goes on: test_a_failed_rows_columns_are_an_ok_rows...;
-    a value no run could survive, e.g. friction std_N = 500 N, is now refused when the spec is read.)"""
-    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0, 1]\n'
-                 '[grid]\n"friction.std_N" = [6.1, 5.0]\n')
+def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
+    # K_af = 1 V/N is in range and consistent with the rest, but no fine loop can be designed
+    # from it: the task's run raises (friction statistics no Beta law has, as used here before,
+    # are refused when the spec is loaded since issue 12's config cross-checks)
+    spec = write(tmp_path / "s.toml", 'experiment = "sliding_mode"\nsmoke = true\nseeds = [0, 1]\n'
+                 'design = "rig"\n[grid]\n"fine.K_af_N_per_V" = [0.0259, 1.0]\n')  # designed from each rig
     out = tmp_path / "out"
-    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 0
+    assert run_sweep(spec, out=out, scheduler=scheduler, report=False) == 1  # a task failed
     err = capsys.readouterr().err
-    assert "4 tasks: 0 done earlier, 4 run now" in err and "4 ok" in err
+    assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
     assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
     t = pq.read_table(out / "results.parquet")
-    rows = {(r["seed"], r["friction.std_N"]): r for r in t.to_pylist()}
-    assert {k: r["status"] for k, r in rows.items()} == {(0, 6.1): "ok", (1, 6.1): "ok", (0, 5.0): "ok",
-                                                           (1, 5.0): "ok"}
-    assert rows[(0, 6.1)]["x_f_half_range_m"] > 0 and rows[(0, 6.1)]["wall_s"] > 0
-    assert isinstance(rows[(0, 6.1)]["check.power fraction below 80 Hz"], bool)
+    rows = {(r["seed"], r["fine.K_af_N_per_V"]): r for r in t.to_pylist()}
+    assert {k: r["status"] for k, r in rows.items()} == {(0, 0.0259): "ok", (1, 0.0259): "ok",
+                                                           (0, 1.0): "failed", (1, 1.0): "failed"}
+    assert "the controllers cannot be designed" in rows[(0, 1.0)]["error"]
+    assert rows[(0, 0.0259)]["k_sw_bound_V"] > 0 and rows[(0, 0.0259)]["wall_s"] > 0
+    assert isinstance(rows[(0, 0.0259)]["check.sliding poles (21): largest real part"], bool)
     # one more seed, and its runs recorded (recording does not change a task's id)
     more = write(tmp_path / "s.toml", "record = true\n" + spec.read_text().replace("[0, 1]", "[0, 1, 2]"))
-    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 0
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1
     assert "6 tasks: 4 done earlier, 2 run now" in capsys.readouterr().err
     table = pq.read_table(out / "results.parquet")
     assert table.num_rows == 6
     assert len({r["worker"] for r in table.to_pylist()}) <= 2  # the worker processes serve many tasks
-    new = sorted(r["task_id"] for r in table.to_pylist() if r["seed"] == 2)
-    recorded = (out / "runs").glob("*/floor_disturbance/recording.rrd")
-    assert sorted(p.parent.parent.name for p in recorded) == new
-    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 0  # nothing to run: no cluster
+    new = [r["task_id"] for r in table.to_pylist() if r["seed"] == 2 and r["status"] == "ok"]
+    assert [p.parent.parent.name for p in (out / "runs").glob("*/sliding_mode/recording.rrd")] == new
+    assert run_sweep(more, out=out, scheduler=scheduler, report=False) == 1  # nothing to run: no cluster
     assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
+
+
+def test_a_grid_value_the_rig_cannot_have_is_refused_when_the_spec_is_loaded(tmp_path):
+    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
+                 '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law on [7.7, 40.2] N
+    with pytest.raises(ConfigError, match="std_N = 500") as e:
+        load_spec(spec)
+    assert "\n" not in str(e.value)
 
 
 def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:
