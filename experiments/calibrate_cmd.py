@@ -156,11 +156,28 @@ class CalibrationRun:
     stopped: str | None = None
     interrupted: bool = False
     files: dict[str, str] = field(default_factory=dict)
+    bar: Any = None  #: a dsa_mj.progress.Progress over the rig time, while the moves run
 
     def progress(self, message: str) -> None:
-        if not self.opts.quiet:
-            print(f"[calibrate {time.perf_counter() - self.t0:6.1f} s] {message}", file=sys.stderr,
-                  flush=True)
+        """A line on stderr, "[calibrate  12.3 s] message" (above the bar on a terminal)."""
+        text = f"[calibrate {time.perf_counter() - self.t0:6.1f} s] {message}"
+        if self.bar is not None:
+            self.bar.line(text)
+        elif not self.opts.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    def start_bar(self, total_s: float) -> None:
+        """The bar over ``total_s`` of rig time (a terminal only: on a pipe the lines are as
+        before); closed by :meth:`close_bar`."""
+        from dsa_mj.progress import Progress
+
+        self.bar = Progress(total_s, "s of rig time", label="rig time", quiet=self.opts.quiet,
+                            plain_counts=False)
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
     def say(self, text: str) -> None:
         if not self.opts.quiet:
@@ -186,6 +203,7 @@ def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int
     except KeyboardInterrupt:
         run.interrupted, run.stopped = True, run.stopped or "interrupted"
     finally:
+        run.close_bar()
         _finish(run)
     if run.interrupted:
         return EXIT_INTERRUPTED
@@ -199,17 +217,27 @@ def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int
 def _identify(run: CalibrationRun, prior) -> None:
     from dsa_mj.calibrate import calibrate
     from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
+    from dsa_mj.identification.session import Envelope
     from dsa_mj.loop import StopReason
     from experiments.calibrate_report import format_estimates
 
     opts = run.opts
     plan = IdentificationPlan.short() if opts.plan == "short" else IdentificationPlan.full()
     run.progress(f"identifying the {run.target.description} ({opts.plan} plan)")
+    rig = run.target.make()
+    ident_s = plan.rig_time_s(Envelope(), rig.fs)  # an upper bound: the bar may end a little short
+    if opts.twin:
+        t0, rest = TWIN_HORIZON_S[opts.plan]
+        twin_s = sum(traj.t_end_s + rest for traj in _twin_trajectories(t0))
+    else:
+        twin_s = 0.0
+    run.start_bar(ident_s + twin_s)
     try:
-        ident = identify_rig(run.target.make(), prior, plan, m_f_kg=opts.m_f_kg, m_c_kg=opts.m_c_kg, arm=True,
-                             progress=run.progress)
+        ident = identify_rig(rig, prior, plan, m_f_kg=opts.m_f_kg, m_c_kg=opts.m_c_kg, arm=True,
+                             progress=run.progress, on_move=run.bar.update_to)
     except ValueError as e:  # a plan beyond the envelope: refused before any move
         raise SystemExit(f"calibrate: {e}") from None
+    run.bar.update_to(ident_s)
     run.ident = ident
     run.files["records"] = ident.save_records(run.folder / FILES["records"]).name
     run.stopped = ident.stopped
@@ -228,16 +256,22 @@ def _identify(run: CalibrationRun, prior) -> None:
     run.say(format_estimates(cal))
 
 
+def _twin_trajectories(t0_s: float) -> tuple:
+    """The twin check's moves: Tr1 and Tr2 starting at ``t0_s``."""
+    from dsa_mj.trajectory import tr1, tr2
+
+    return tr1(t0_s), tr2(t0_s)
+
+
 def _twin(run: CalibrationRun) -> None:
     from dsa_mj.identification.session import SequenceStopped
     from dsa_mj.loop import StopReason
-    from dsa_mj.trajectory import tr1, tr2
     from dsa_mj.twin import twin_check
     from experiments.calibrate_report import format_twin_table
 
     t0, rest = TWIN_HORIZON_S[run.opts.plan]
-    for name, make in (("tr1", tr1), ("tr2", tr2)):
-        traj = make(t0)
+    for traj in _twin_trajectories(t0):
+        name = traj.name.lower()
         run.progress(f"twin check {traj.name}: on the rig, then on the twin (measured process sensitivity, "
                      "replay)")
         try:
@@ -249,6 +283,9 @@ def _twin(run: CalibrationRun) -> None:
             run.interrupted = f": {StopReason.INTERRUPTED.value}" in str(e)
             return
         run.files[f"unexplained_{name}"] = f"unexplained_{name}.npz"
+        if run.bar is not None:
+            run.bar.update(traj.t_end_s + rest)
+    run.close_bar()  # the table follows on stdout
     run.say(format_twin_table(run.checks))
 
 

@@ -246,12 +246,14 @@ class RunContext:
             print(f"[{self.name}] {message}", file=sys.stderr, flush=True)
 
     @contextlib.contextmanager
-    def progress_bar(self, total_s: float) -> Iterator[Progress]:
-        """The progress of ``total_s`` simulated seconds on stderr: a bar with ETA on a terminal,
-        the lines "[NAME] t = 0.50 / 2.50 s" on a pipe (:class:`dsa_mj.progress.Progress`)."""
+    def progress_bar(self, total: float, unit: str = "s", **how: Any) -> Iterator[Progress]:
+        """The progress of ``total`` ``unit`` (default: simulated seconds) on stderr: a bar with ETA
+        on a terminal, the lines "[NAME] t = 0.50 / 2.50 s" on a pipe; :meth:`progress` lines go
+        above the bar meanwhile. ``how``: :class:`dsa_mj.progress.Progress`'s label, decimals,
+        plain_counts (e.g. generations of a search: ``label="generation", decimals=0``)."""
         from dsa_mj.progress import Progress
 
-        with Progress(total_s, "s", name=self.name, quiet=self.options.quiet) as bar:
+        with Progress(total, unit, name=self.name, quiet=self.options.quiet, **how) as bar:
             self.bar = bar
             try:
                 yield bar

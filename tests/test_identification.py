@@ -62,10 +62,23 @@ def ident_a():
     return identify_rig(plant, PRIOR, IdentificationPlan.short(), envelope=RAIL_ENVELOPE), plant
 
 
+RIG_TIMES_B: list[float] = []  # what ident_b's on_move was called with (a progress bar's counts)
+
+
 @pytest.fixture(scope="module")
 def ident_b():
     plant = Plant(RIG_B, seed=12)
-    return identify_rig(plant, PRIOR, IdentificationPlan.short()), plant
+    return identify_rig(plant, PRIOR, IdentificationPlan.short(), on_move=RIG_TIMES_B.append), plant
+
+
+def test_the_progress_count_is_the_rig_time_after_each_move_within_the_plans_bound(ident_b):
+    """`dsa-mj calibrate`'s bar: after every move the rig time so far, which never passes the
+    plan's upper bound (the bar's total)."""
+    ident, plant = ident_b
+    moves = [r.ticks / ident.records[0].fs for r in ident.records]
+    np.testing.assert_allclose(RIG_TIMES_B, np.cumsum(moves), rtol=1e-12)
+    assert len(RIG_TIMES_B) == len(ident.records) > 5 and RIG_TIMES_B[-1] == ident.rig_time_s
+    assert ident.rig_time_s <= IdentificationPlan.short().rig_time_s(Envelope(), plant.fs)
 
 
 # -- closed forms and independent paths (no MuJoCo) ---------------------------------------------

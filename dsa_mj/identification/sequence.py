@@ -134,10 +134,13 @@ class Identification:
 def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, *,
                  m_f_kg: float | None = None, m_c_kg: float | None = None, envelope: Envelope | None = None,
                  arm: bool = False,
-                 progress: Callable[[str], None] | None = None) -> Identification:
+                 progress: Callable[[str], None] | None = None,
+                 on_move: Callable[[float], None] | None = None) -> Identification:
     """Run the sequence on ``rig`` (see the module docstring). m_f_kg, m_c_kg: the masses the user
     supplies (default: the prior's, Sec. 3.1). arm: arm a lab rig for each move (it moves only then).
-    The rig is closed (0 V, disarmed) at the end."""
+    progress: callable(str), a line per move; on_move: called with the rig time so far (s) after
+    each move (at most ``plan.rig_time_s``: a progress bar's count). The rig is closed (0 V,
+    disarmed) at the end."""
     plan = plan or IdentificationPlan()
     envelope = envelope or Envelope()
     t_wall = time.perf_counter()
@@ -145,7 +148,7 @@ def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, 
     if need > envelope.max_total_s:
         raise ValueError(f"the identification plan needs ~{need:.0f} s of rig time, more than the envelope's "
                          f"{envelope.max_total_s:g} s")
-    session = Session(rig, prior, envelope, arm=arm, progress=progress)
+    session = Session(rig, prior, envelope, arm=arm, progress=progress, on_move=on_move)
     out = Identification(prior=prior, m_f_kg=prior.fine.m_f_kg if m_f_kg is None else m_f_kg,
                          m_c_kg=prior.coarse.m_c_kg if m_c_kg is None else m_c_kg, records=session.records)
     steps = plan.steps

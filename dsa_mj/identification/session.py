@@ -204,11 +204,13 @@ class Session:
     """Runs identification moves on ``rig`` (a simulated Plant or a lab rig), keeping every record.
 
     prior: the RigParams the host assumes (limits, prior K_ac for the force cap); envelope: what the
-    moves may do; arm: arm a lab rig after each reset (it moves only then); progress: callable(str).
+    moves may do; arm: arm a lab rig after each reset (it moves only then); progress: callable(str);
+    on_move: called with the session's rig time so far (s) after each move (a progress bar's count).
     """
 
     def __init__(self, rig, prior: RigParams, envelope: Envelope | None = None, *, arm: bool = False,
-                 progress: Callable[[str], None] | None = None):
+                 progress: Callable[[str], None] | None = None,
+                 on_move: Callable[[float], None] | None = None):
         self.prior = prior
         self.envelope = envelope or Envelope()
         self.view = RigView(rig, self.envelope, prior.coarse.K_ac_N_per_V)
@@ -218,6 +220,7 @@ class Session:
         self.records: list[MoveRecord] = []
         self.rig_time_s = 0.0
         self._progress = progress
+        self._on_move = on_move
 
     def progress(self, message: str) -> None:
         if self._progress is not None:
@@ -258,6 +261,8 @@ class Session:
         finally:
             self.view.park()
         self.rig_time_s += ticks / self.fs
+        if self._on_move is not None:
+            self._on_move(self.rig_time_s)
         keep = ("x_f_meas", "x_c", "u_f", "u_c", "r")
         sig = {("x_f" if k == "x_f_meas" else k): np.asarray(signals[k]) for k in keep if k in signals}
         inj = {k: np.asarray(v[:ticks], dtype=float) for k, v in getattr(controller, "injected", {}).items()}

@@ -95,7 +95,9 @@ def run(ctx: RunContext) -> Result:
     def lap(name: str) -> None:
         laps[name] = time.perf_counter() - started - sum(laps.values())
 
-    found = fs.search(bench, margins, horizon, budget, progress=ctx.progress)
+    with ctx.progress_bar(budget.maxiter + 1, "generations", label="generation", decimals=0,
+                          plain_counts=False) as bar:  # on a pipe: the generation lines only
+        found = fs.search(bench, margins, horizon, budget, progress=ctx.progress, on_generation=bar.update_to)
     search_s = time.perf_counter() - started
     lap("search")
     fronts = fs.complete_fronts(found, (_force, _jerk), bench, margins, horizon, progress=ctx.progress)
@@ -111,7 +113,9 @@ def run(ctx: RunContext) -> Result:
     per_seed: dict[str, list[dict]] = {name: [] for name in trajs}
     first: dict = {}
     K_ac = ctx.params.coarse.K_ac_N_per_V
-    with ctx.recorder(evaluation_seed=eval_seeds[0], t0_s=t0, record_s=record) as rec:
+    n_runs = len(eval_seeds) * len(trajs)
+    with (ctx.recorder(evaluation_seed=eval_seeds[0], t0_s=t0, record_s=record) as rec,
+          ctx.progress_bar(n_runs, "runs", label="", decimals=0, plain_counts=False) as bar):
         for i, seed in enumerate(eval_seeds):
             ctx.progress(
                 f"evaluation seed {seed}: {', '.join(t.name for t in trajs.values())}, {record:g} s each"
@@ -119,6 +123,7 @@ def run(ctx: RunContext) -> Result:
             for name, traj in trajs.items():
                 run_rec = rec.run(name) if i == 0 else None
                 res = bench.run(traj, seed, record, recorder=run_rec)
+                bar.update(1)
                 per_seed[name].append(fp.evaluate(res, traj, K_ac))
                 if i == 0:
                     first[name] = res

@@ -358,8 +358,11 @@ def search(
     budget: Budget,
     seeds: Sequence[int] = TUNING_SEEDS,
     progress: Callable[[str], None] | None = None,
+    on_generation: Callable[[int], None] | None = None,
 ) -> SearchResult:
-    """Differential evolution over the limits on the tuning seeds; every candidate kept."""
+    """Differential evolution over the limits on the tuning seeds; every candidate kept.
+    progress: a line per generation; on_generation: called with the number of generations done
+    (a progress bar's count: at most ``budget.maxiter + 1``, fewer if the population converges)."""
     bounds = bounds_for(bench.params, margins)
     cache: dict[tuple[float, ...], Candidate] = {}
     order: list[Candidate] = []
@@ -404,6 +407,8 @@ def search(
 
     def report(intermediate_result) -> None:
         generation[0] += 1
+        if on_generation is not None:
+            on_generation(generation[0])
         if progress is not None:
             best = best_so_far()
             n = {s: sum(c.status == s for c in order) for s in ("feasible", "rejected", "pruned")}
