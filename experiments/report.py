@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import re
+import textwrap
 from pathlib import Path
 
 from dsa_mj import paper
@@ -56,10 +57,12 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
     problems: experiment -> why it has no result ("missing: ..." or "error: ...").
     status: "agrees", "differs (k)" (k: its number among the differing rows) or the problem;
     why: for a differing row, the checks that differ with their tolerance, and the reasons (the
-    row's declared reason, then the distinct notes of those checks), each once; "" otherwise.
+    row's declared reason, then the distinct notes of those checks), each stated once in the
+    report: a reason an earlier row gave reads "as in (k)"; "" for other rows.
     """
     out = []
     differing = 0
+    given: dict[str, int] = {}  # reason -> the differing row that stated it first
     for exp, r in rows:
         row = {"quantity": r.quantity, "paper": r.paper, "experiment": exp}
         if exp in problems:
@@ -105,7 +108,10 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             continue
         if failing:
             differing += 1
-            why = "; ".join(failing) + (". Why: " + "; ".join(notes) if notes else "")
+            said = list(dict.fromkeys(f"as in ({given[n]})" if n in given else n for n in notes))
+            for n in notes:
+                given.setdefault(n, differing)
+            why = "; ".join(failing) + (". Why: " + "; ".join(said) if said else "")
             status = f"differs ({differing})"
         else:
             why, status = "", AGREES
@@ -128,7 +134,9 @@ def summary(rows: list[dict]) -> str:
     blank = [r for r in rows if r["passed"] is None]
     unevaluated = [r["quantity"] for r in blank if r["status"].startswith(NOT_EVALUATED)]
     missing = [r["quantity"] for r in blank if not r["status"].startswith(NOT_EVALUATED)]
-    text = f"{len(agree)} rows agree, {len(differ)} differ" + (f": {', '.join(differ)}" if differ else "")
+    text = (f"{len(agree)} row agrees" if len(agree) == 1 else f"{len(agree)} rows agree") + (
+        f", {len(differ)} differs" if len(differ) == 1 else f", {len(differ)} differ") + (
+        f": {', '.join(differ)}" if differ else "")
     if unevaluated:
         text += f"; {len(unevaluated)} {NOT_EVALUATED}: {', '.join(unevaluated)}"
     if missing:
@@ -140,26 +148,38 @@ def _values(runs: list[dict], tr: str, key: str) -> list[float]:
     return [r["sim"][tr][key] if r["sim"][tr][key] is not None else math.nan for r in runs]
 
 
-def table2(runs: list[ExperimentRun]) -> list[str]:
-    """Table 2 beside the paper's, and the move's other figures, from fast_positioning's runs."""
+TABLE2_HEADER = ("quantity", "Tr1 paper", "Tr1 simulated", "Tr2 paper", "Tr2 simulated")
+
+
+def table2_rows(runs: list[ExperimentRun]) -> tuple[int, list[tuple[str, ...]]]:
+    """Table 2 beside the paper's, and the move's other figures, from fast_positioning's complete
+    runs: (how many seeds, rows of :data:`TABLE2_HEADER`'s columns, human units); (0, []) if none."""
     results = [run.result for run in runs if run.result.get("status", COMPLETE) == COMPLETE]
-    if not results:
-        return []
-    lines = ["## Table 2", "", f"Simulated: median (range) over {len(results)} seed(s).", "",
-             "| quantity | Tr1 paper | Tr1 simulated | Tr2 paper | Tr2 simulated |", "|---|---|---|---|---|"]
-    for label, key in TABLE2_TIMES:
-        cells = []
+    rows = []
+    for label, key in TABLE2_TIMES if results else ():
+        cells = [label]
         for tr in ("tr1", "tr2"):
             p = paper.TABLE2[tr].get(key)
             simulated = spread(_values(results, tr, key), "s", "time")
             cells += [quantity(p, "time") if p is not None else "-", simulated]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    for label, key, kind, paper_text in TABLE2_OTHERS:
-        cells = []
+        rows.append(tuple(cells))
+    for label, key, kind, paper_text in TABLE2_OTHERS if results else ():
+        cells = [label]
         for tr in ("tr1", "tr2"):
             p = paper_text if paper_text is not None else quantity(paper.TABLE2[tr][key], kind)
             cells += [p, spread(_values(results, tr, key), "", kind)]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        rows.append(tuple(cells))
+    return len(results), rows
+
+
+def table2(runs: list[ExperimentRun]) -> list[str]:
+    """The report's Table 2 section (markdown lines; none without a complete fast_positioning run)."""
+    n, rows = table2_rows(runs)
+    if not rows:
+        return []
+    lines = ["## Table 2", "", f"Simulated: median (range) over {n} seed(s).", "",
+             "| " + " | ".join(TABLE2_HEADER) + " |", "|---|---|---|---|---|"]
+    lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
     return [*lines, ""]
 
 
@@ -192,14 +212,19 @@ def table_line(row: dict) -> str:
     return "| " + " | ".join(cell(row[k]) for k in ("quantity", "paper", "sim", "status")) + " |"
 
 
+def _context(results: dict[str, list[ExperimentRun]], seeds: list[int], wall_s: float) -> str:
+    """The line under the summary: the seeds, the wall time, and whether it was a smoke run."""
+    smoke = any(run.result.get("smoke") for runs in results.values() for run in runs)
+    return (f"Seeds of the dynamic experiments: {', '.join(map(str, seeds))} (simulated: median (range) "
+            f"over them); wall time {wall_s:.0f} s."
+            + (" Smoke run: short records, the numbers are indicative only." if smoke else ""))
+
+
 def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
                  wall_s: float) -> str:
     """Write OUT/report.md (and report.json, the rows as data); return the markdown."""
-    smoke = any(run.result.get("smoke") for runs in results.values() for run in runs)
     lines = ["# dsa-mj: paper vs simulation", "", f"**{summary(rows)}.**", "",
-             f"Seeds of the dynamic experiments: {', '.join(map(str, seeds))} (simulated: median (range) "
-             f"over them); wall time {wall_s:.0f} s."
-             + (" Smoke run: short records, the numbers are indicative only." if smoke else ""), "",
+             _context(results, seeds, wall_s), "",
              "| quantity | paper | simulated | status |", "|---|---|---|---|"]
     for r in rows:
         lines.append(table_line(r))
@@ -216,3 +241,44 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
         atomic_write_text(out / "report.md", text)
         atomic_write_json(out / "report.json", to_jsonable({"seeds": seeds, "rows": rows}))
     return text
+
+
+# ---- the same on a terminal ----------------------------------------------------------------------
+TERMINAL_WIDTH = 100  #: the reasons are wrapped to this width
+
+
+def plain_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    """Aligned text columns; a cell holding "<br>" continues on the lines below, in its column."""
+    split = [[c.split("<br>") for c in r] for r in [header, *rows]]
+    widths = [max(len(part) for r in split for part in r[i]) for i in range(len(header))]
+    lines = []
+    for k, r in enumerate(split):
+        for j in range(max(len(c) for c in r)):
+            parts = [c[j] if j < len(c) else "" for c in r]
+            lines.append("  ".join(p.ljust(w) for p, w in zip(parts, widths, strict=True)).rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return lines
+
+
+def terminal_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
+                    wall_s: float) -> str:
+    """The report as ``dsa-mj reproduce`` prints it: the summary line first, the rows in aligned
+    columns (status before the simulated values, which may run long), the reasons wrapped, Table 2,
+    and where the figures are (OUT/report.md shows them inline)."""
+    lines = [f"dsa-mj: paper vs simulation: {summary(rows)}.", _context(results, seeds, wall_s), ""]
+    lines += plain_table(("quantity", "paper", "status", "simulated"),
+                         [(r["quantity"], r["paper"], r["status"], r["sim"]) for r in rows])
+    why = [r for r in rows if r["why"]]
+    if why:
+        lines += ["", "Why rows differ:"]
+        for k, r in enumerate(why, start=1):
+            lines += textwrap.wrap(f"{k}. {r['quantity']}: {r['why']}", TERMINAL_WIDTH,
+                                   subsequent_indent=" " * (len(str(k)) + 2), break_on_hyphens=False)
+    n, t2 = table2_rows(results.get("fast_positioning", []))
+    if t2:
+        lines += ["", f"Table 2 (simulated: median (range) over {n} seed(s)):"]
+        lines += plain_table(TABLE2_HEADER, t2)
+    n_figs = sum(1 for name in SUITE.names() for _ in (out / name / "figures").glob("*.png"))
+    lines += ["", f"{n_figs} figures in {out}/*/figures; {out / 'report.md'} shows them inline."]
+    return "\n".join(lines)

@@ -55,7 +55,7 @@ from experiments.common import (
     unevaluated_run,
 )
 from experiments.registry import SUITE, Experiment, Row
-from experiments.report import build_rows, write_report
+from experiments.report import build_rows, terminal_report, write_report
 
 WORKERS = 2  # the machine's cores
 
@@ -316,9 +316,10 @@ def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> i
         errors.append(f"{DESIGN}: {e}")
         problems[DESIGN] = f"error: {e}"
     rows = build_rows(report_rows(experiments), results, problems)
-    text = write_report(out, rows, results, seeds, time.perf_counter() - t0)
+    wall_s = time.perf_counter() - t0
+    write_report(out, rows, results, seeds, wall_s)
     if not options.quiet:
-        print(text)
+        print(terminal_report(out, rows, results, seeds, wall_s))
         print(f"wrote {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     for e in errors:
         print(f"reproduce: {e}", file=sys.stderr)

@@ -76,6 +76,36 @@ def test_rows_take_the_checks_that_name_them_and_mark_missing_and_failing():
     assert len(built) == len(rows)
 
 
+def test_a_reason_two_rows_share_is_stated_once_and_the_terminal_report_leads_with_the_summary(tmp_path):
+    """Table 2's and the error-in-motion row share their declared reason: the second row refers to
+    the first ("as in (1)"); a check's note that repeats is said once too. On the terminal: the
+    summary line first, each row's values one per line in its column, the reasons numbered."""
+    experiments, _ = rp.declarations()
+    rows = rp.report_rows(experiments)
+    checks = [_check("Table 2: Tr1 +-10 nm settling", False, 7e-3, note="quiet rig"),
+              _check("Tr1 error in motion", False, 3e-8, note="quiet rig"),
+              _check("Tr2 error in motion", False, 2e-8, note="quiet rig"),
+              _check("Tr1 max speed", True, 0.33)]
+    run = ExperimentRun({"checks": checks, "sim": {}}, ("table2", "error_in_motion", "error_in_motion",
+                                                        "speed_limit"))
+    by_quantity = {r["quantity"]: r for r in rp.build_rows(rows, {"fast_positioning": [run]}, {})}
+    table2, motion = by_quantity["Table 2"], by_quantity["error in motion"]
+    [reason] = {r.reason for r in SUITE["fast_positioning"].rows if r.id in ("table2", "error_in_motion")}
+    assert table2["status"] == "differs (1)" and motion["status"] == "differs (2)"
+    assert table2["why"].endswith(f"Why: {reason}; quiet rig")
+    assert motion["why"] == "Tr1 error in motion (x); Tr2 error in motion (x). Why: as in (1)"
+    built = [table2, motion, by_quantity["speed limit"]]
+    text = report_module.terminal_report(tmp_path, built, {}, [0], 1.0).splitlines()
+    assert text[0] == "dsa-mj: paper vs simulation: 1 row agrees, 2 differ: Table 2, error in motion."
+    header = next(i for i, line in enumerate(text) if line.startswith("quantity"))
+    column = text[header].index("simulated")
+    assert text[header + 3][column:] == "Tr1 error in motion: 30.0 nm"  # its row's first value
+    assert text[header + 4] == " " * column + "Tr2 error in motion: 20.0 nm"  # the next, in the column
+    why = text.index("Why rows differ:")
+    assert text[why + 1].startswith("1. Table 2: ") and "2. error in motion: " in "\n".join(text[why:])
+    assert sum(reason[:40] in line for line in text) == 1  # the long reason once
+
+
 def test_not_evaluated_checks_show_as_such_in_the_report_and_the_terminal_table():
     from experiments.common import format_checks
 
