@@ -6,6 +6,8 @@ input into one line and exit code 2, before any work starts.
     p.add_argument("--out", type=output_folder)    # a folder that is (or can be made) writable
     p.add_argument("--rig", type=rig_address)      # HOST:PORT, port 1..65535
     p.add_argument("--rig-timeout", type=positive_seconds)
+    p.add_argument("--port", type=web_port)        # a web viewer's page port, 1..65534
+    add_web_arguments(p)                           # --web-port, --web-host, --keep-serving
 
 Each raises ``argparse.ArgumentTypeError`` with the reason; :class:`OneLineParser` prints it as a
 single line ``PROG: error: argument --seed: ...`` (argparse's own ``error`` adds the usage line).
@@ -124,6 +126,30 @@ def port(text: str) -> int:
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"port must be an integer in 0..65535, got {text!r}")
     return value
+
+
+def web_port(text: str) -> int:
+    """The web viewer's page port P (its data on P + 1): 1 .. 65534."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = -1
+    if not 1 <= value <= 65534:
+        raise argparse.ArgumentTypeError(f"must be an integer in 1..65534 (the data port is P + 1), "
+                                         f"got {text!r}")
+    return value
+
+
+def add_web_arguments(p: argparse.ArgumentParser) -> None:
+    """``--web-port P``, ``--web-host ADDR``, ``--keep-serving``: where a ``--rerun web`` viewer
+    serves (``run``, ``reproduce``, ``calibrate``)."""
+    p.add_argument("--web-port", type=web_port, default=9090, metavar="P",
+                   help="with --rerun web: the viewer page's port (default 9090; its data on P + 1)")
+    p.add_argument("--web-host", default="127.0.0.1", metavar="ADDR",
+                   help="with --rerun web: bind address (default 127.0.0.1, this machine: reach it over "
+                        "ssh -L; 0.0.0.0 for every interface)")
+    p.add_argument("--keep-serving", action="store_true",
+                   help="with --rerun web: keep the viewer up after the run until Ctrl-C")
 
 
 def fail(prog: str, message: str) -> NoReturn:

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.argtypes import OneLineParser, seed
+    from dsa_mj.argtypes import OneLineParser, seed, web_port
     from experiments.common import add_run_arguments, options_from_args
     from experiments.registry import SUITE
     from hw.emulator_options import add_emulator_arguments
@@ -64,7 +64,7 @@ def _main(argv: list[str] | None) -> int:
     v.add_argument("--web", action="store_true",
                    help="serve the web viewer and print the URL to open (for a machine without a display); "
                         "runs until Ctrl-C")
-    v.add_argument("--port", type=int, default=9090, metavar="P",
+    v.add_argument("--port", type=web_port, default=9090, metavar="P",
                    help="with --web: the viewer page's port (default 9090; its data on P + 1)")
     v.add_argument("--host", default="127.0.0.1", metavar="ADDR",
                    help="with --web: bind address (default 127.0.0.1, this machine: reach it over ssh -L; "

@@ -1,6 +1,7 @@
 """``dsa-mj calibrate``: identify a rig through its interface, fit its digital twin, check the twin.
 
     dsa-mj calibrate --rig HOST:PORT --arm [--out DIR] [--plan short|full] [--m-f-kg M] [--seed N]
+                     [--rerun off|save|web [--web-port P] [--web-host ADDR] [--keep-serving]]
     dsa-mj calibrate --config FILE [...]     # no rig: a simulated rig built from FILE (the "unknown rig")
 
 It is a command, not a paper experiment; the arrows point one way: calibrate -> identification ->
@@ -31,12 +32,23 @@ nothing sent; 130 interrupted (Ctrl-C), everything so far kept.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from dsa_mj.argtypes import (
+    add_web_arguments,
+    config_file,
+    output_folder,
+    parse_rig_address,
+    positive_seconds,
+    rig_address,
+    seed,
+)
 
 #: what DIR/calibrate/ holds, by key of result.json's ``files``
 FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
@@ -46,6 +58,7 @@ TWIN_SEED_OFFSET = 100
 #: the twin check's record per plan: (start of the move t0, record after the move's end), s
 TWIN_HORIZON_S = {"full": (0.5, 1.0), "short": (0.05, 0.25)}
 EXIT_OK, EXIT_STOPPED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+TWIN_SIDES = ("rig", "twin", "replay")  #: the runs of each twin-check move (dsa_mj.twin.twin_check)
 
 
 @dataclass
@@ -64,22 +77,26 @@ class CalibrateOptions:
     rig_timeout_s: float = 0.05
     twin: bool = True
     rerun: str = "save"
+    web_port: int = 9090
+    web_host: str = "127.0.0.1"
+    keep_serving: bool = False
     quiet: bool = False
 
 
 def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``dsa-mj calibrate``."""
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--rig", default=None, metavar="HOST:PORT", help="calibrate this lab rig (with --arm)")
-    which.add_argument("--config", type=Path, default=None, metavar="FILE",
+    which.add_argument("--rig", type=rig_address, default=None, metavar="HOST:PORT",
+                       help="calibrate this lab rig (with --arm)")
+    which.add_argument("--config", type=config_file, default=None, metavar="FILE",
                        help="no lab rig: calibrate a simulated rig built from this configuration")
     p.add_argument("--arm", action="store_true", help="allow the lab rig to move (required with --rig)")
-    p.add_argument("--prior", type=Path, default=None, metavar="FILE",
+    p.add_argument("--prior", type=config_file, default=None, metavar="FILE",
                    help="what the host assumes of the rig: limits, masses, start values "
                         "(default models/dsa.xml)")
-    p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
+    p.add_argument("--out", type=output_folder, default=Path("runs"), metavar="DIR",
                    help="output folder (default runs/): everything goes to DIR/calibrate/")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig and the twin (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig and the twin (default 0)")
     p.add_argument("--m-f-kg", type=float, default=None, metavar="M",
                    help="the fine moving mass m_f, kg (default the prior's, 0.7 g; the FRF shows only "
                         "k/m_f, K_af/m_f)")
@@ -87,10 +104,13 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
                    help="the coarse moving mass m_c, kg (default the prior's, 8.5 kg)")
     p.add_argument("--plan", choices=("short", "full"), default="full",
                    help="full (default, ~25 s of rig time) or short (~13 s, fewer periods, for tests)")
-    p.add_argument("--rig-timeout", type=float, default=0.05, metavar="S",
+    p.add_argument("--rig-timeout", type=positive_seconds, default=0.05, metavar="S",
                    help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
     p.add_argument("--no-twin", action="store_true", help="skip the Tr1/Tr2 twin check")
-    p.add_argument("--rerun", choices=("off", "save"), default="save", help="the twin check's recording")
+    p.add_argument("--rerun", choices=("off", "save", "web"), default="save",
+                   help="the twin check's recording: save (default), web (also streamed to a web viewer "
+                        "served while the command runs; the URL is printed), or off")
+    add_web_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress or tables")
     return p
 
@@ -98,14 +118,8 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
 def options_from_args(a: argparse.Namespace) -> CalibrateOptions:
     return CalibrateOptions(rig=a.rig, arm=a.arm, config=a.config, prior=a.prior, out=a.out, seed=a.seed,
                             m_f_kg=a.m_f_kg, m_c_kg=a.m_c_kg, plan=a.plan, rig_timeout_s=a.rig_timeout,
-                            twin=not a.no_twin, rerun=a.rerun, quiet=a.quiet)
-
-
-def _host_port(address: str) -> tuple[str, int]:
-    host, sep, port = address.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise SystemExit(f"--rig must be HOST:PORT, got {address!r}")
-    return host.strip("[]"), int(port)
+                            twin=not a.no_twin, rerun=a.rerun, web_port=a.web_port, web_host=a.web_host,
+                            keep_serving=a.keep_serving, quiet=a.quiet)
 
 
 class Target:
@@ -121,7 +135,7 @@ class Target:
         self.prior = prior
         self.opts = opts
         if opts.rig:
-            self.address = _host_port(opts.rig)
+            self.address = parse_rig_address(opts.rig)
             self.description = f"lab rig at {opts.rig}"
             self.params = None
         else:
@@ -157,6 +171,7 @@ class CalibrationRun:
     interrupted: bool = False
     files: dict[str, str] = field(default_factory=dict)
     bar: Any = None  #: a dsa_mj.progress.Progress over the rig time, while the moves run
+    web_url: str | None = None  #: --rerun web: the live viewer the recording streams to
 
     def progress(self, message: str) -> None:
         """A line on stderr, "[calibrate  12.3 s] message" (above the bar on a terminal)."""
@@ -196,15 +211,22 @@ def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int
     folder = Path(opts.out) / "calibrate"
     folder.mkdir(parents=True, exist_ok=True)
     run = CalibrationRun(opts, folder, target)
-    try:
-        _identify(run, prior)
-        if run.stopped is None and opts.twin:
-            _twin(run)
-    except KeyboardInterrupt:
-        run.interrupted, run.stopped = True, run.stopped or "interrupted"
-    finally:
-        run.close_bar()
-        _finish(run)
+    with contextlib.ExitStack() as stack:
+        if opts.rerun == "web":  # up from the start: the twin check's runs appear as each one ends
+            from dsa_mj.record import LiveViewer
+
+            run.web_url = stack.enter_context(LiveViewer(port=opts.web_port, host=opts.web_host,
+                                                         keep_serving=opts.keep_serving,
+                                                         saved=folder)).grpc_url
+        try:
+            _identify(run, prior)
+            if run.stopped is None and opts.twin:
+                _twin(run)
+        except KeyboardInterrupt:
+            run.interrupted, run.stopped = True, run.stopped or "interrupted"
+        finally:
+            run.close_bar()
+            _finish(run)
     if run.interrupted:
         return EXIT_INTERRUPTED
     if run.stopped:
@@ -264,12 +286,28 @@ def _twin_trajectories(t0_s: float) -> tuple:
 
 
 def _twin(run: CalibrationRun) -> None:
-    from dsa_mj.identification.session import SequenceStopped
-    from dsa_mj.loop import StopReason
-    from dsa_mj.twin import twin_check
     from experiments.calibrate_report import format_twin_table
 
     t0, rest = TWIN_HORIZON_S[run.opts.plan]
+    try:
+        with _twin_recorder(run) as rec:
+            _twin_moves(run, rec, t0, rest)
+    finally:  # also after Ctrl-C: the recording holds the moves checked so far
+        if run.opts.rerun != "off" and run.checks:
+            run.files["recording"] = FILES["recording"]
+    run.close_bar()  # the table follows on stdout
+    run.say(format_twin_table(run.checks))
+
+
+def _twin_moves(run: CalibrationRun, rec, t0: float, rest: float) -> None:
+    """Tr1 then Tr2: each on the rig, on the twin and replayed; its runs into ``rec`` (a Recorder
+    or None) as soon as the check is done."""
+    import numpy as np
+
+    from dsa_mj.identification.session import SequenceStopped
+    from dsa_mj.loop import StopReason
+    from dsa_mj.twin import RUN_SIGNALS, twin_check
+
     for traj in _twin_trajectories(t0):
         name = traj.name.lower()
         run.progress(f"twin check {traj.name}: on the rig, then on the twin (measured process sensitivity, "
@@ -283,31 +321,32 @@ def _twin(run: CalibrationRun) -> None:
             run.interrupted = f": {StopReason.INTERRUPTED.value}" in str(e)
             return
         run.files[f"unexplained_{name}"] = f"unexplained_{name}.npz"
+        if rec is not None:
+            for side, sig in run.checks[name].signals.items():
+                rec.run(f"{name}_{side}").append_block(0, np.column_stack([sig[c] for c in RUN_SIGNALS]))
         if run.bar is not None:
             run.bar.update(traj.t_end_s + rest)
-    run.close_bar()  # the table follows on stdout
-    run.say(format_twin_table(run.checks))
 
 
-def _recording(run: CalibrationRun) -> None:
-    """The twin check's runs side by side (MOVE_rig, MOVE_twin, MOVE_replay) in recording.rrd."""
-    import numpy as np
-
+@contextlib.contextmanager
+def _twin_recorder(run: CalibrationRun):
+    """The twin check's recording (recording.rrd; with --rerun web streamed to the live viewer too):
+    runs MOVE_rig, MOVE_twin, MOVE_replay side by side (layout "twin_check"); None with --rerun off."""
+    if run.opts.rerun == "off":
+        yield None
+        return
     from dsa_mj.provenance import versions
     from dsa_mj.record import Recorder
     from dsa_mj.twin import RUN_SIGNALS
 
-    runs = {f"{move}_{side}": sig for move, chk in run.checks.items() for side, sig in chk.signals.items()}
-    if not runs or run.opts.rerun == "off":
-        return
+    runs = tuple(f"{traj.name.lower()}_{side}" for traj in _twin_trajectories(0.0) for side in TWIN_SIDES)
     meta = {"rig": run.target.description, "calibrated": run.cal.params.to_dict()}
-    with Recorder(run.folder, "save", experiment="calibrate", paper_figure="-",
+    mode = "web" if run.opts.rerun == "web" else "save"
+    with Recorder(run.folder, mode, experiment="calibrate", paper_figure="-", web_url=run.web_url,
                   description="twin check: Tr1 and Tr2 on the rig and on its calibrated twin", metadata=meta,
-                  channels=RUN_SIGNALS, fs=run.cal.params.fs_hz, seed=run.opts.seed, runs=tuple(runs),
+                  channels=RUN_SIGNALS, fs=run.cal.params.fs_hz, seed=run.opts.seed, runs=runs,
                   blueprint="twin_check", versions=versions()) as rec:
-        for name, sig in runs.items():
-            rec.run(name).append_block(0, np.column_stack([sig[c] for c in RUN_SIGNALS]))
-    run.files["recording"] = FILES["recording"]
+        yield rec
 
 
 def _finish(run: CalibrationRun) -> None:
@@ -315,10 +354,6 @@ def _finish(run: CalibrationRun) -> None:
     from dsa_mj.provenance import to_jsonable, versions
     from experiments import calibrate_report as report
 
-    try:
-        _recording(run)
-    except KeyboardInterrupt:
-        run.interrupted = True
     ident, cal, opts = run.ident, run.cal, run.opts
     status = "interrupted" if run.interrupted else "stopped" if run.stopped else "completed"
     out = {

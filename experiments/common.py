@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 from dsa_mj.argtypes import (
     OneLineParser,
+    add_web_arguments,
     config_file,
     output_folder,
     parse_rig_address,
@@ -541,13 +542,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun", choices=("off", "save", "spawn", "web"), default="save",
                    help="rerun recording: save (default), spawn a live native viewer, web (serve a live "
                         "web viewer to a browser; the URL is printed), or off")
-    p.add_argument("--web-port", type=int, default=9090, metavar="P",
-                   help="with --rerun web: the viewer page's port (default 9090; its data on P + 1)")
-    p.add_argument("--web-host", default="127.0.0.1", metavar="ADDR",
-                   help="with --rerun web: bind address (default 127.0.0.1, this machine: reach it over "
-                        "ssh -L; 0.0.0.0 for every interface)")
-    p.add_argument("--keep-serving", action="store_true",
-                   help="with --rerun web: keep the viewer up after the run until Ctrl-C")
+    add_web_arguments(p)
     p.add_argument("--config", type=config_file, default=None, help="TOML file overriding rig parameters")
     p.add_argument("--design-config", type=config_file, default=None, metavar="FILE",
                    help="design the controllers from this configuration instead of the rig's own "

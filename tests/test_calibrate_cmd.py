@@ -203,8 +203,14 @@ def test_calibrate_refuses_a_rig_without_arm_and_bad_arguments(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--arm" in err and "nothing was sent" in err
     assert not (tmp_path / "calibrate").exists()
-    assert cli.main(["calibrate", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
-    assert "not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused as the command line is read (dsa_mj/argtypes.py)
+        cli.main(["calibrate", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path)])
+    assert e.value.code == 2 and "not found" in capsys.readouterr().err
+    for bad in (["--seed", "-1"], ["--rig-timeout", "0"], ["--web-port", "65535"]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(["calibrate", *bad, "--out", str(tmp_path)])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1 and bad[0] in err, err
     with pytest.raises(SystemExit) as e:  # argparse: one or the other
         cli.main(["calibrate", "--rig", "127.0.0.1:9", "--config", str(tmp_path / "x.toml")])
     assert e.value.code == 2

@@ -215,9 +215,10 @@ def test_serves_a_recording_on_both_ports_and_stops_cleanly(tmp_path):
     assert wv.port_in_use("127.0.0.1", viewer.grpc_port) is False
 
 
-def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0, entity: str = "/signals/x") -> Path:
+def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0, entity: str = "/signals/x",
+              done=None) -> Path:
     """Pull what the proxy holds with ``rerun download`` (it streams forever: stop it once the
-    file holds ``rows`` rows of ``entity``, or at the timeout)."""
+    file holds ``rows`` rows of ``entity``, or ``done(file)`` is true, or at the timeout)."""
     folder.mkdir()
     proc = subprocess.Popen([str(wv.viewer_executable()), "download", url, "-o", str(folder)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -228,7 +229,7 @@ def _download(url: str, folder: Path, rows: int, timeout_s: float = 30.0, entity
             time.sleep(0.2)
             if out.is_file() and out.stat().st_size > 0:
                 try:
-                    if len(_scalars(out, entity)) >= rows:
+                    if done(out) if done is not None else len(_scalars(out, entity)) >= rows:
                         break
                 except Exception:  # caught mid-write: try again
                     continue
@@ -254,6 +255,38 @@ def test_live_run_streams_to_the_web_viewer_and_still_saves_the_file(tmp_path):
     expected = np.column_stack([np.arange(300), np.concatenate(blocks)])
     np.testing.assert_array_equal(_scalars(got), expected)  # what a browser gets from the proxy
     np.testing.assert_array_equal(_scalars(saved), expected)  # the saved recording is complete
+
+
+def test_calibrate_streams_its_twin_check_to_a_web_viewer_kept_up_until_ctrl_c(tmp_path):
+    """`dsa-mj calibrate --rerun web --keep-serving` (simulated rig, short plan): the viewer is up
+    from the start, the twin check's six runs reach it, the file is saved too, and Ctrl-C after the
+    command's work ends the serving with exit 0 (serving's normal end)."""
+    from dsa_mj.record import read_recording
+
+    port = wv.free_port()
+    command = [*DSA_MJ, "calibrate", "--plan", "short", "--rerun", "web", "--web-port", str(port),
+               "--keep-serving", "--out", str(tmp_path)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        first = proc.stderr.readline()  # before the first move
+        assert first.startswith(f"rerun web viewer: open http://127.0.0.1:{port}/"), first
+        for line in proc.stderr:
+            if "the viewer stays up at" in line:
+                break
+        saved = read_recording(tmp_path / "calibrate")
+        runs = sorted(k[:-len("/tick")] for k in saved if k.endswith("/tick"))
+        assert runs == sorted(f"{m}_{s}" for m in ("tr1", "tr2") for s in ("rig", "twin", "replay"))
+        n = saved["tr2_replay/tick"].size  # the last run's ticks: everything has arrived
+        got = _download(f"rerun+http://127.0.0.1:{port + 1}/proxy", tmp_path / "download", rows=0,
+                        done=lambda f: read_recording(f)["tr2_replay/tick"].size == n)
+        streamed = read_recording(got)
+        for key, value in saved.items():
+            np.testing.assert_array_equal(streamed[key], value, err_msg=key)  # what a browser gets
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
 
 
 # ---------------------------------------------------------------- serve_web, signals, orphans
