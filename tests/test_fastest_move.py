@@ -167,9 +167,9 @@ def test_smoke_run_writes_the_contract(smoke):
     assert sim["evaluation_seeds"] == [0, 1, 2, 3, 4] and sim["tuning_seeds"] == list(fs.TUNING_SEEDS)
     for name in ("best", "tr1", "tr2"):
         s = sim[name]
-        assert set(fm.KEYS) | {"stop", "per_seed"} <= set(s)
+        assert set(fs.RUN_FIGURES) | {"stop", "per_seed"} <= set(s)
         assert s["per_seed"]["seed"] == sim["evaluation_seeds"]
-        assert all(len(s["per_seed"][k]) == 5 for k in fm.KEYS)
+        assert all(len(s["per_seed"][k]) == 5 for k in fs.RUN_FIGURES)
         assert s["max_speed_m_per_s"] == pytest.approx(float(np.median(s["per_seed"]["max_speed_m_per_s"])))
     assert set(sim["best"]["limits"]) == {
         "v_max_m_per_s",

@@ -49,16 +49,6 @@ TARGET_10NM_EVERY_S = 0.320
 TARGET_30NM_MEDIAN_S = 0.290
 WALL_TIME_MAX_S = 180.0
 MOVE_FILE = "best_move.toml"
-KEYS = (
-    "positioning_10nm_s",
-    "positioning_30nm_s",
-    "settling_10nm_s",
-    "settling_30nm_s",
-    "max_speed_m_per_s",
-    "max_force_N",
-    "max_abs_rel_m",
-    "static_pp_m",
-)
 # Coarse reference shaping tried with the best limits (DesignParams: alpha 0.5, G_ffc poles 200 Hz)
 SHAPING_VARIANTS = {
     "alpha 0.25": {"alpha": 0.25},
@@ -193,14 +183,14 @@ def _front_point(c: fs.Candidate) -> dict:
 def _summary(runs: list[dict], seeds, traj) -> dict:
     """Medians over the evaluation seeds of the Table 2 keys, the per-seed values beside."""
     out: dict = {}
-    for key in KEYS:
+    for key in fs.RUN_FIGURES:
         vals = [r[key] for r in runs]
         out[key] = statistics.median(vals) if all(math.isfinite(v) for v in vals) else math.nan
     stops = [r["stop"] for r in runs]
     out["stop"] = next((s for s in stops if s != "completed"), "completed")
     out["end_stop"] = any(r["end_stop"] for r in runs)
     out["move_s"] = traj.duration_s
-    out["per_seed"] = {"seed": list(seeds), **{k: [r[k] for r in runs] for k in (*KEYS, "stop")}}
+    out["per_seed"] = {"seed": list(seeds), **{k: [r[k] for r in runs] for k in (*fs.RUN_FIGURES, "stop")}}
     if isinstance(traj, JerkLimitedTrajectory):
         out["limits"] = traj.limits.to_dict()
     return out

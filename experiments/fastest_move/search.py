@@ -64,6 +64,17 @@ V_RANGE = (0.5, 1.0)  # x the speed margin
 A_RANGE = (0.2, 1.0)  # x F_max / m_c
 J_PER_A_RANGE_HZ = (10.0, 1000.0)  # a jerk phase of 100 ms .. 1 ms (the 240 Hz frame mode: ~4 ms)
 KINEMATIC = ("speed", "force", "stroke")  # the limits a faster move runs into (static: the noise floor)
+#: the figures of one evaluated run that candidates and the study's summary report (s, m/s, N, m)
+RUN_FIGURES = (
+    "positioning_10nm_s",
+    "positioning_30nm_s",
+    "settling_10nm_s",
+    "settling_30nm_s",
+    "max_speed_m_per_s",
+    "max_force_N",
+    "max_abs_rel_m",
+    "static_pp_m",
+)
 PARAMETERS = ("v_max_m_per_s", "a_max_m_per_s2", "a_brake_max_m_per_s2", "log10_j_max_m_per_s3")
 
 
@@ -245,16 +256,6 @@ class Candidate:
         return self.worst("positioning_10nm_s") + TIE_BREAK_30NM * self.worst("positioning_30nm_s")
 
     def to_dict(self) -> dict:
-        keys = (
-            "positioning_10nm_s",
-            "positioning_30nm_s",
-            "settling_10nm_s",
-            "settling_30nm_s",
-            "max_speed_m_per_s",
-            "max_force_N",
-            "max_abs_rel_m",
-            "static_pp_m",
-        )
         d = {
             "limits": self.limits.to_dict(),
             "move_s": self.move_s,
@@ -266,7 +267,7 @@ class Candidate:
             "seeds": self.seeds,
             "stop": [r["stop"] for r in self.runs],
         }
-        for k in keys:
+        for k in RUN_FIGURES:
             d[k] = [r[k] for r in self.runs]
         return d
 
