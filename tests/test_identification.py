@@ -15,12 +15,12 @@ import pytest
 from scipy import signal
 
 from dsa_mj.identification.coarse import CoarsePlan
-from dsa_mj.identification.fine import FinePlan, fine_model
+from dsa_mj.identification.fine import TWIN_FIT, FinePlan, SecondMode, fine_model, fit_fine, measure_fine
 from dsa_mj.identification.fitting import fit_frf
 from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, friction_map
 from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
-from dsa_mj.identification.session import Envelope
-from dsa_mj.identification.spectra import line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.identification.session import Envelope, Session
+from dsa_mj.identification.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
 from dsa_mj.identify import breakaway_force
 from dsa_mj.params import RigParams
 from dsa_mj.plant import Plant
@@ -127,6 +127,55 @@ def test_fit_frf_recovers_the_fine_model_within_its_standard_errors():
     for name, true in (("k", k), ("c", c), ("K_af", K)):
         assert abs(fit.values[name] - true) < 4 * fit.std[name]
     assert 0.5 < fit.chi2_red < 2.0
+
+
+def test_the_second_mode_is_the_two_mass_mover_of_models_dsa_xml():
+    """The model with the mode held, sampled fast (1 MHz: the hold barely acts), against the
+    continuous two-mass transfer function written out: force on the lens m_l (suspension k, c to
+    the carriage), the part m_a on k_flex, c_flex; x_f the lens. Also the rigid mover's response at
+    low frequency."""
+    mode, fi = SecondMode.of(PRIOR), PRIOR.fine
+    args = (fi.k_N_per_m, fi.c_N_s_per_m, fi.K_af_N_per_V, fi.m_f_kg, fi.tau_coil_s)
+    low = np.array([10.0, 40.0, 100.0])
+    np.testing.assert_allclose(fine_model(*args, low, FS, mode=mode), fine_model(*args, low, FS), rtol=1e-4)
+    f = np.geomspace(10.0, 8000.0, 200)
+    s = 2j * np.pi * f
+    m_l, m_a, k2, c2 = fi.m_f_kg - mode.m_kg, mode.m_kg, mode.k_N_per_m, mode.c_N_s_per_m
+    part = m_a * s**2 + c2 * s + k2
+    H = fi.K_af_N_per_V * part / ((1 + s * fi.tau_coil_s) * (
+        (m_l * s**2 + (fi.c_N_s_per_m + c2) * s + fi.k_N_per_m + k2) * part - (c2 * s + k2) ** 2))
+    hold = np.exp(-1j * np.pi * f / 1e6)  # half a sample at 1 MHz
+    np.testing.assert_allclose(fine_model(*args, f, 1e6, mode=mode), H * hold, rtol=2e-3)
+
+
+def test_the_calibrations_fine_fit_holds_the_second_mode():
+    """A noise-free u_f -> x_f of the two-mass mover at the measurement's lines: the calibration's
+    fit (TWIN_FIT: the mode held, lines to 500 Hz) returns k, c, K_af exactly."""
+    plan = FinePlan()
+    f = log_lines(FS, plan.period, *plan.band_hz, plan.per_octave) * FS / plan.period
+    fi = RIG_A.fine
+    H = fine_model(fi.k_N_per_m, fi.c_N_s_per_m, fi.K_af_N_per_V, fi.m_f_kg, fi.tau_coil_s, f, FS,
+                   mode=SecondMode.of(RIG_A))
+    twin = fit_fine(RIG_A, Frf(f, H, 1e-3 * np.abs(H)), np.zeros(f.size), np.zeros(f.size), **TWIN_FIT)
+    for est, true in ((twin.k, fi.k_N_per_m), (twin.c, fi.c_N_s_per_m), (twin.K_af, fi.K_af_N_per_V)):
+        assert _rel(est.value, true) < 1e-6
+
+
+def test_on_an_accurately_integrated_rig_the_calibrations_fit_reads_k_and_the_papers_does_not():
+    """The same closed-loop measurement (rig C integrated at 10 substeps, so its 6 kHz mode is the
+    physics', not the 2-substep integrator's; seed 13, not one the fit was chosen on) fitted both
+    ways: the paper's fit (2) to 2 kHz reads k > 1 % high, the calibration's (TWIN_FIT) within 0.5 %
+    (measured on seeds 1-2 of the default rig: +1.4 % and -0.05..-0.17 %)."""
+    rig = replace(RIG_C, substeps=10)
+    session = Session(Plant(rig, seed=13), PRIOR, Envelope(travel_m=(0.02, 0.08)))
+    try:
+        frf, S, S_std = measure_fine(session, FinePlan(periods=4))
+    finally:
+        session.close()
+    paper = fit_fine(PRIOR, frf, S, S_std)
+    twin = fit_fine(PRIOR, frf, S, S_std, **TWIN_FIT)
+    assert _rel(paper.k.value, rig.fine.k_N_per_m) > 0.01
+    assert _rel(twin.k.value, rig.fine.k_N_per_m) < 0.005
 
 
 # -- the targets on two rigs, plant as the rig ---------------------------------------------------

@@ -19,7 +19,8 @@ ticks (:func:`~dsa_mj.identification.spectra.zoh_response`). The coil lag L/R (S
 against c in the phase); what the rig adds to them is fitted as a pure delay (``delay``: the
 simulated rig's 2-substep integration lags the exact sampled-data model by ~3.5 us, 2.5 deg at
 2 kHz; a lab rig adds its computation and I/O). The fit band stops at 2 kHz (the paper's "good fit
-up to about 2 kHz"), below the ~6 kHz second mode that the model leaves out (it moves |H| by < 1 % at 2 kHz).
+up to about 2 kHz"), below the ~6 kHz second mode that the model leaves out (it moves |H| by < 1 % at 2 kHz);
+the calibration's fit (:data:`TWIN_FIT`) holds the mode and fits to 500 Hz.
 Weighted by each line's standard error; standard errors of k, c, K_af from the fit's covariance.
 
 **Amplitudes.** Below the 1 kHz crossover the loop cancels e (its output is -T e, T ~ 1) and the
@@ -59,7 +60,10 @@ class FinePlan:
     period: ticks per multisine period (4000: a 5 Hz grid); periods: analysed periods (one more,
     faded in, is discarded); band_hz, per_octave: the excited lines; line_V: e per line before
     scaling; u_peak_V, x_peak_m: bounds on the predicted peaks of the controller's output / u_f and
-    of the lens motion; fit_band_hz: the lines fitted; seed: the multisine's phases.
+    of the lens motion; fit_band_hz: the lines fitted; second_mode: hold the prior's second mode
+    (:class:`SecondMode`) in the fitted model instead of the rigid mover of (2); seed: the
+    multisine's phases. The default is the paper's fit (Fig. 4(a): (2) up to 2 kHz);
+    :data:`TWIN_FIT` is the calibration's.
     """
 
     period: int = 4000
@@ -70,7 +74,19 @@ class FinePlan:
     u_peak_V: float = 4.0
     x_peak_m: float = 20e-6
     fit_band_hz: tuple[float, float] = (10.0, 2000.0)
+    second_mode: bool = False
     seed: int = 1
+
+
+#: The calibration's fine fit (dsa-mj calibrate, the twin): the prior's second mode held in the model
+#: and the lines to 500 Hz, which fix k (the 39 Hz resonance), c and K_af (the mass line); above, the
+#: response is the mode's, the coil lag's and the hold's, which the model holds and does not fit.
+#: Measured (short plan, rigs default/A/B/C of tests/test_identification.py, seeds 11-12): k -0.1 to
+#: -0.6 % (the paper's fit: -1.2 to -2.2 %), c -0.1 to +0.4 %, K_af -0.03 % (+0.12 %). With the
+#: plant integrated at 10 substeps both fits with the mode read k within 0.2 %: what remains at the
+#: default 2 substeps is the integration's error on the 6 kHz mode (models/dsa.xml: 0.06 dB / 2.5 deg
+#: at 2 kHz).
+TWIN_FIT = {"fit_band_hz": (10.0, 500.0), "second_mode": True}
 
 
 @dataclass(frozen=True)
@@ -86,6 +102,7 @@ class FineResult:
     fit: FitResult
     m_f_kg: float
     tau_coil_s: float
+    mode: SecondMode | None = None  #: the second mode held in the fitted model
 
     @property
     def k(self) -> Estimate:
@@ -102,16 +119,45 @@ class FineResult:
     def model(self, f_hz: np.ndarray, fs: float) -> np.ndarray:
         """The fitted sampled-data response at f_hz (m/V)."""
         v = self.fit.values
-        return fine_model(v["k"], v["c"], v["K_af"], self.m_f_kg, self.tau_coil_s, f_hz, fs, v["delay"])
+        return fine_model(v["k"], v["c"], v["K_af"], self.m_f_kg, self.tau_coil_s, f_hz, fs, v["delay"],
+                          self.mode)
+
+
+@dataclass(frozen=True)
+class SecondMode:
+    """The fine mover's second mode (Sec. 3.2, ~6 kHz), held in the fitted model as the prior has
+    it: a part m_kg of m_f on a spring k_N_per_m with damper c_N_s_per_m (models/dsa.xml's
+    appendage). Above the fitted band, so not fitted (:data:`TWIN_FIT` holds it)."""
+
+    m_kg: float
+    k_N_per_m: float
+    c_N_s_per_m: float
+
+    @classmethod
+    def of(cls, prior: RigParams) -> SecondMode:
+        f = prior.fine
+        return cls(f.m_appendage_kg, f.k_flex_N_per_m, f.c_flex_N_s_per_m)
 
 
 def fine_model(k: float, c: float, K_af: float, m_f: float, tau: float, f_hz: np.ndarray, fs: float,
-               delay_s: float = 0.0) -> np.ndarray:
+               delay_s: float = 0.0, mode: SecondMode | None = None) -> np.ndarray:
     """K_af e^{-s delay} / ((1 + s tau)(m_f s^2 + c s + k)) behind the zero-order hold, u[n] -> x_f[n]
-    (m/V); delay_s: what the rig adds to the hold (computation, I/O, the integrator's lag)."""
-    # states: lens deflection x (m), its velocity (m/s), the coil force F (N): tau F' = K_af u - F
-    A = [[0.0, 1.0, 0.0], [-k / m_f, -c / m_f, 1.0 / m_f], [0.0, 0.0, -1.0 / tau]]
-    H = zoh_response(A, [0.0, 0.0, K_af / tau], [1.0, 0.0, 0.0], f_hz, fs)
+    (m/V), (2) with the coil lag; delay_s: what the rig adds to the hold (computation, I/O, the
+    integrator's lag). mode: the second mode held in the model (the lens m_f - m, the part m on its
+    spring; x_f is the lens), None for the rigid mover of (2)."""
+    if mode is None:
+        # states: lens deflection x (m), its velocity (m/s), the coil force F (N): tau F' = K_af u - F
+        A = [[0.0, 1.0, 0.0], [-k / m_f, -c / m_f, 1.0 / m_f], [0.0, 0.0, -1.0 / tau]]
+        H = zoh_response(A, [0.0, 0.0, K_af / tau], [1.0, 0.0, 0.0], f_hz, fs)
+    else:
+        m_l, m_a, k2, c2 = m_f - mode.m_kg, mode.m_kg, mode.k_N_per_m, mode.c_N_s_per_m
+        # states: lens x, x', the part's x_a, x_a' (m, m/s), the coil force F (N) on the lens
+        A = [[0.0, 1.0, 0.0, 0.0, 0.0],
+             [-(k + k2) / m_l, -(c + c2) / m_l, k2 / m_l, c2 / m_l, 1.0 / m_l],
+             [0.0, 0.0, 0.0, 1.0, 0.0],
+             [k2 / m_a, c2 / m_a, -k2 / m_a, -c2 / m_a, 0.0],
+             [0.0, 0.0, 0.0, 0.0, -1.0 / tau]]
+        H = zoh_response(A, [0.0, 0.0, 0.0, 0.0, K_af / tau], [1.0, 0.0, 0.0, 0.0, 0.0], f_hz, fs)
     return H * np.exp(-2j * np.pi * np.asarray(f_hz) * delay_s) if delay_s else H
 
 
@@ -162,21 +208,25 @@ def measure_fine(session: Session, plan: FinePlan | None = None) -> tuple[Frf, n
 
 
 def fit_fine(prior: RigParams, frf: Frf, S: np.ndarray, S_std: np.ndarray, m_f_kg: float | None = None,
-             fit_band_hz: tuple[float, float] = FinePlan.fit_band_hz) -> FineResult:
-    """k, c, K_af (and the rig's extra delay) fitted to the measured u_f -> x_f, m_f given."""
+             fit_band_hz: tuple[float, float] = FinePlan.fit_band_hz,
+             second_mode: bool = False) -> FineResult:
+    """k, c, K_af (and the rig's extra delay) fitted to the measured u_f -> x_f, m_f given;
+    second_mode: with the prior's second mode held in the model (:class:`SecondMode`)."""
     fs = prior.fs_hz
     m_f = prior.fine.m_f_kg if m_f_kg is None else m_f_kg
     tau = prior.fine.tau_coil_s
+    mode = SecondMode.of(prior) if second_mode else None
     f, H, H_std = frf.f_hz, frf.H, frf.H_std
     band = (f >= fit_band_hz[0]) & (f <= fit_band_hz[1])
     m0 = PlantModel.from_rig(prior)
 
     def model(p: dict[str, float], ff: np.ndarray) -> np.ndarray:
-        return fine_model(p["k"], p["c"], p["K_af"], m_f, tau, ff, fs, p["delay"])
+        return fine_model(p["k"], p["c"], p["K_af"], m_f, tau, ff, fs, p["delay"], mode)
 
     fit = fit_frf(model, {"k": m0.k, "c": m0.c, "K_af": m0.K_af, "delay": 0.0}, f[band], H[band],
                   H_std[band], positive=("k", "c", "K_af"), scales={"delay": 1e-6})
-    return FineResult(f_hz=f, H=H, H_std=H_std, S=S, S_std=S_std, fit=fit, m_f_kg=m_f, tau_coil_s=tau)
+    return FineResult(f_hz=f, H=H, H_std=H_std, S=S, S_std=S_std, fit=fit, m_f_kg=m_f, tau_coil_s=tau,
+                      mode=mode)
 
 
 def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float | None = None) -> FineResult:
@@ -186,7 +236,7 @@ def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float 
     """
     plan = plan or FinePlan()
     frf, S, S_std = measure_fine(session, plan)
-    return fit_fine(session.prior, frf, S, S_std, m_f_kg, plan.fit_band_hz)
+    return fit_fine(session.prior, frf, S, S_std, m_f_kg, plan.fit_band_hz, plan.second_mode)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import numpy as np
 
 from dsa_mj.identification.coarse import CoarsePlan, CoarseResult, fit_coarse, measure_rest, measure_sliding
 from dsa_mj.identification.fine import (
+    TWIN_FIT,
     FinePlan,
     FineResult,
     SensitivityResult,
@@ -48,7 +49,7 @@ class IdentificationPlan:
     """What the sequence measures and for how long. ``full()`` for a calibration, ``short()`` for
     tests (fewer periods, a shorter floor record, faster friction moves, fewer starts)."""
 
-    fine: FinePlan = field(default_factory=FinePlan)
+    fine: FinePlan = field(default_factory=lambda: FinePlan(**TWIN_FIT))
     sensitivity_periods: int = 6
     coarse: CoarsePlan = field(default_factory=CoarsePlan)
     floor_s: float = 4.0
@@ -61,7 +62,7 @@ class IdentificationPlan:
 
     @classmethod
     def short(cls) -> IdentificationPlan:
-        return cls(fine=FinePlan(periods=4), sensitivity_periods=3,
+        return cls(fine=FinePlan(periods=4, **TWIN_FIT), sensitivity_periods=3,
                    coarse=CoarsePlan(periods=3, rest_periods=3), floor_s=3.0,
                    friction=FrictionPlan(speed_m_per_s=0.05, starts=4))
 
@@ -156,7 +157,8 @@ def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, 
     try:
         if "fine" in steps:
             frf, S, S_std = measure_fine(session, plan.fine)
-            out.fine = fit_fine(prior, frf, S, S_std, out.m_f_kg, plan.fine.fit_band_hz)
+            out.fine = fit_fine(prior, frf, S, S_std, out.m_f_kg, plan.fine.fit_band_hz,
+                                plan.fine.second_mode)
         if "sensitivity" in steps:
             out.sensitivity = measure_sensitivity(session, periods=plan.sensitivity_periods,
                                                   period=plan.fine.period)
