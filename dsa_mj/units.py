@@ -8,6 +8,7 @@
     value_range([12e-9, 33e-9], "error")  -> "12-33 nm"    (a spread over seeds, one prefix)
     axis_scale("error")                   -> (1e9, "nm")   (fixed display unit: plots, table columns)
     psd_scale("error")                    -> (1e18, "nm^2/Hz")  (a power spectral density of it)
+    db_unit("m/V")                        -> "dB re 1 m/V" (a Bode magnitude in dB: 20 log10(|H| / 1 m/V))
     reading(2.583e-08, "m")               -> "25.8 nm"     (a value with its SI unit, as reports show it)
     spread([2.25e-8, 2.92e-8, 2.6e-8], "m") -> "26.0 nm (22.5-29.2 nm)"  (median, range over seeds)
 
@@ -201,6 +202,12 @@ def psd_scale(kind: str | Kind) -> tuple[float, str]:
     """(factor, unit) of a power spectral density of the kind: the square of its display unit per Hz."""
     factor, unit = axis_scale(kind)
     return factor * factor, f"{unit}^2/Hz"
+
+
+def db_unit(unit: str) -> str:
+    """The unit of a magnitude in ``unit`` shown in decibels, 20 log10(|value| / 1 unit): "dB re 1 m/V";
+    "dB" for a ratio (unit "", "-" or "1": an open loop, a sensitivity)."""
+    return "dB" if unit in ("", "-", "1") else f"dB re 1 {unit}"
 
 
 #: how a value is written from its SI unit alone (:func:`reading`): metres in n, u or m

@@ -152,6 +152,12 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
     return metrics.psd(res["e"][sel], res.fs, nperseg=PSD_NPERSEG)
 
 
+def log_error_psd(rec, f: np.ndarray, P: np.ndarray) -> None:
+    """Fig. 16's PSD of r - x_f (f in Hz, P in m^2/Hz) as the series ``psd``, shown in nm^2/Hz."""
+    rec.log_series("psd", f, P, names=("r_minus_x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz",
+                   y_display=psd_scale("error"))
+
+
 def run(ctx: RunContext) -> Result:
     t0, record = (SMOKE_T0_S, SMOKE_RECORD_S) if ctx.smoke else (T0_S, RECORD_S)
     trajs: dict[str, Trajectory] = {name: TRAJECTORIES[name](t0_s=t0) for name in EXPERIMENT.runs}
@@ -176,8 +182,7 @@ def run(ctx: RunContext) -> Result:
             runs[name] = ctx.simulate(DSAController, traj, record, recorder=run_rec)
             psds[name] = error_psd(runs[name])
             if psds[name] is not None:
-                run_rec.log_series("psd", *psds[name], names=("r_minus_x_f",), x_label="f", x_unit="Hz",
-                                   y_unit="m^2/Hz", y_display=psd_scale("error"))
+                log_error_psd(run_rec, *psds[name])
     K_ac = ctx.params.coarse.K_ac_N_per_V
     sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
     sim["open_loop_half_range_m"] = _open_loop_half_range(ctx, trajs["tr1"].end_m)

@@ -36,8 +36,10 @@ from dsa_mj import design as D
 from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
 from dsa_mj.identification.fine import measure_sensitivity as injection_on_rig
+from dsa_mj.record import DB_DISPLAY
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
 from experiments.on_rig import find_record, identification_session, on_rig, rig_note
+from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -211,15 +213,17 @@ def run(ctx: RunContext) -> Result:
     _fig7(ctx, curves)
     _fig8(ctx, curves, S_meas, meas["noise_S"])
     with ctx.recorder() as rec:
-        rec.log_series("open_loop", curves["f"], np.column_stack(
-            (curves["L_db"], curves["L_deg"], curves["Ld_db"], curves["Ld_deg"])),
-            ("L_db", "L_deg", "L_sampled_db", "L_sampled_deg"), x_label="f", x_unit="Hz", y_unit="dB | deg")
-        rec.log_series("sensitivity", curves["f"], np.column_stack((curves["S_db"], curves["Sd_db"],
-                                                                    curves["Si_db"])),
-                       ("designed_db", "sampled_db", "implemented_db"), x_label="f", x_unit="Hz", y_unit="dB")
-        rec.log_series("sensitivity_measured", np.array(LINES_HZ), np.column_stack(
-            (20 * np.log10(np.abs(S_meas)), 20 * np.log10(meas["noise_S"]))), ("measured_db", "noise_db"),
-            x_label="f", x_unit="Hz", y_unit="dB")
+        f = curves["f"]
+        rec.log_series("open_loop_magnitude", f, np.abs(np.column_stack((curves["L"], curves["Ld"]))),
+                       ("continuous", "sampled"), x_label="f", x_unit="Hz", y_unit="1", y_display=DB_DISPLAY)
+        rec.log_series("open_loop_phase", f, np.column_stack([phase_deg(curves[k]) for k in ("L", "Ld")]),
+                       ("continuous", "sampled"), x_label="f", x_unit="Hz", y_unit="deg")
+        rec.log_series("sensitivity", f, np.abs(np.column_stack((curves["S"], curves["Sd"], curves["Si"]))),
+                       ("designed", "sampled", "implemented"), x_label="f", x_unit="Hz", y_unit="1",
+                       y_display=DB_DISPLAY)
+        rec.log_series("sensitivity_measured", np.array(LINES_HZ),
+                       np.column_stack((np.abs(S_meas), meas["noise_S"])), ("measured", "noise_floor"),
+                       x_label="f", x_unit="Hz", y_unit="1", y_display=DB_DISPLAY)
     notes = [
         f"PID discretised by {p.method} prewarped at {p.prewarp_hz:.1f} Hz; the sampled-data margin "
         f"({p.phase_margin_sampled_deg:.1f} deg) is the continuous {p.phase_margin_deg:.1f} deg less the "
@@ -243,34 +247,29 @@ def run(ctx: RunContext) -> Result:
 
 
 def _curves(design: D.Design, S_impl: ct.StateSpace) -> dict[str, np.ndarray]:
+    """Fig. 7's open loops L (continuous design) and Ld (sampled data), Fig. 8's sensitivities 1/(1 + L),
+    1/(1 + Ld) and the implemented loop's Si, complex, on the grid f (Hz)."""
     f = np.logspace(0, math.log10(0.49 * design.fs), 800)
     C, P = D.tamed_pid_tf(design.params), D.fine_plant_tf(design.model)
     L = D.freq_response(C * P, f)
     Cd = D.pid_discrete_tf(design.pid, design.ts)
     Pd = ct.sample_system(D.fine_plant_tf(design.model, design.pid.tau_coil_s), design.ts, "zoh")
     Ld = D.freq_response(Cd * Pd, f)
-    return {"f": f, "L_db": 20 * np.log10(np.abs(L)), "L_deg": np.degrees(np.unwrap(np.angle(L))),
-            "Ld_db": 20 * np.log10(np.abs(Ld)), "Ld_deg": np.degrees(np.unwrap(np.angle(Ld))),
-            "S_db": -20 * np.log10(np.abs(1 + L)), "Sd_db": -20 * np.log10(np.abs(1 + Ld)),
-            "Si_db": 20 * np.log10(np.abs(D.freq_response(S_impl, f)))}
+    return {"f": f, "L": L, "Ld": Ld, "S": 1 / (1 + L), "Sd": 1 / (1 + Ld), "Si": D.freq_response(S_impl, f)}
 
 
 def _fig7(ctx: RunContext, c: dict[str, np.ndarray]) -> None:
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    a.semilogx(c["f"], c["L_db"], "b-", label="C_PID K_af P_f (continuous)")
-    a.semilogx(c["f"], c["Ld_db"], "r--", label="sampled-data (Tustin PID, ZOH, coil lag)")
+    plot_magnitude_db(a, c["f"], c["L"], "1", "|L|", "b-", label="C_PID K_af P_f (continuous)")
+    plot_magnitude_db(a, c["f"], c["Ld"], "1", "|L|", "r--", label="sampled-data (Tustin PID, ZOH, coil lag)")
     a.axhline(0, color="k", lw=0.5)
-    a.set_ylabel("magnitude (dB)")
     a.legend(fontsize=8)
     a.set_title("Fig. 7: open loop of the fine actuation")
-    b.semilogx(c["f"], c["L_deg"], "b-")
-    b.semilogx(c["f"], c["Ld_deg"], "r--")
+    plot_phase(b, c["f"], phase_deg(c["L"]), "phase of L", "b-")
+    plot_phase(b, c["f"], phase_deg(c["Ld"]), "phase of L", "r--")
     b.axhline(-180, color="k", lw=0.5)
     b.set_ylim(-360, 0)
-    b.set_ylabel("phase (deg)")
-    b.set_xlabel("frequency (Hz)")
-    for ax in (a, b):
-        ax.grid(True, which="both", lw=0.3)
+    set_frequency_axis(b)
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig7_open_loop.png", dpi=120)
     plt.close(fig)
@@ -278,18 +277,17 @@ def _fig7(ctx: RunContext, c: dict[str, np.ndarray]) -> None:
 
 def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: np.ndarray) -> None:
     fig, a = plt.subplots(figsize=(7, 4.5))
-    a.semilogx(c["f"], c["S_db"], "r--", label="simulated (continuous design)")
-    a.semilogx(c["f"], c["Sd_db"], "m:", label="sampled-data PID loop")
-    a.semilogx(c["f"], c["Si_db"], "g-", lw=0.8, label="implemented loop (PID + Kalman decoupling)")
+    plot_magnitude_db(a, c["f"], c["S"], "1", "|S|", "r--", label="simulated (continuous design)")
+    plot_magnitude_db(a, c["f"], c["Sd"], "1", "|S|", "m:", label="sampled-data PID loop")
+    plot_magnitude_db(a, c["f"], c["Si"], "1", "|S|", "g-", lw=0.8,
+                      label="implemented loop (PID + Kalman decoupling)")
     where = "the lab rig" if on_rig(ctx) else "the simulated rig"
-    a.semilogx(LINES_HZ, 20 * np.log10(np.abs(S_meas)), "bo-", ms=4, label=f"measured on {where}")
-    a.semilogx(LINES_HZ, 20 * np.log10(noise), "k.", ms=3, label="measurement noise floor")
+    plot_magnitude_db(a, LINES_HZ, S_meas, "1", "|S|", "bo-", ms=4, label=f"measured on {where}")
+    plot_magnitude_db(a, LINES_HZ, noise, "1", "|S|", "k.", ms=3, label="measurement noise floor")
     for f, bound in paper.SENSITIVITY_DB.items():
         a.plot([c["f"][0], f], [bound, bound], color="0.6", lw=0.8)
-    a.set_xlabel("frequency (Hz)")
-    a.set_ylabel("|S| (dB)")
+    set_frequency_axis(a)
     a.set_title("Fig. 8: sensitivity of the fine actuation")
-    a.grid(True, which="both", lw=0.3)
     a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig8_sensitivity.png", dpi=120)

@@ -68,7 +68,8 @@ def run_on_rig(ctx: RunContext) -> Result:
         c.note = "on a lab rig: the rig's floor compared with the paper's Fig. 5"
     with ctx.recorder() as rec:
         rec.log_series("psd", floor.f_hz[1:], np.column_stack((floor.psd_f[1:], floor.psd_c[1:])),
-                       ("x_f", "x_c"), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
+                       ("x_f", "x_c"), x_label="f", x_unit="Hz", y_unit="m^2/Hz",
+                       y_display=psd_scale("error"))
     _figure(ctx, x, fs, floor.f_hz, floor.psd_f)
     sim = {
         "x_f_pp_m": pp,

@@ -45,8 +45,10 @@ from dsa_mj.identification.spectra import line_response
 from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
+from dsa_mj.record import DB_DISPLAY
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
 from experiments.on_rig import find_record, identification_session, not_evaluated, on_rig, rig_note
+from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
 from experiments.registry import SUITE, Experiment, Row
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -173,8 +175,7 @@ def run(ctx: RunContext) -> Result:
     with ctx.recorder() as rec:
         for name, f, H in (("frf_uf_xf", f_fine, H_ff), ("frf_uf_xc", f_fine, H_fc),
                            ("frf_uc_xf", f_coarse, H_cf), ("frf_uc_xc", f_coarse, H_cc)):
-            rec.log_series(name, f, np.column_stack((np.abs(H), np.degrees(np.angle(H)))),
-                           ("magnitude", "phase_deg"), x_label="f", x_unit="Hz", y_unit="m/V")
+            log_frf(rec, name, f, H)
     sim = {
         "fit": fit,
         "fit_error_rel": {name: fit[name] / table1[name] - 1 for name in table1},
@@ -183,6 +184,14 @@ def run(ctx: RunContext) -> Result:
         "max_u_f_to_x_c_m_per_V": float(np.max(np.abs(H_fc[f_fine < 2000]))),
     }
     return Result(sim=sim, checks=checks, notes=notes)
+
+
+def log_frf(rec, name: str, f: np.ndarray, H: np.ndarray) -> None:
+    """One FRF (f in Hz, H in m/V) as two series of one unit each, as Fig. 4 shows it: NAME_magnitude
+    (|H| in m/V, shown in dB re 1 m/V) and NAME_phase (deg, unwrapped as the figure draws it)."""
+    rec.log_series(f"{name}_magnitude", f, np.abs(H), ("measured",), x_label="f", x_unit="Hz", y_unit="m/V",
+                   y_display=DB_DISPLAY)
+    rec.log_series(f"{name}_phase", f, phase_deg(H), ("measured",), x_label="f", x_unit="Hz", y_unit="deg")
 
 
 def _checks(fit: dict[str, float], coarse_mode: float, fine_mode2: float | None) -> list[Check]:
@@ -231,8 +240,7 @@ def run_on_rig(ctx: RunContext) -> Result:
         if coarse.rest is not None:
             series.append(("frf_uc_xc_rest", coarse.rest.f_hz, coarse.rest.H))
         for name, f, H in series:
-            rec.log_series(name, f, np.column_stack((np.abs(H), np.degrees(np.angle(H)))),
-                           ("magnitude", "phase_deg"), x_label="f", x_unit="Hz", y_unit="m/V")
+            log_frf(rec, name, f, H)
     sim = {
         "fit": fit,
         "fit_std": {name: e.std for name, e in ests.items()},
@@ -277,17 +285,14 @@ def _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit) -> None:
         if H is None:  # on a lab rig, u_c -> x_f is not measured
             ax_m.set_title(f"{title}: not measured")
             continue
-        ax_m.loglog(f, np.abs(H), "b-", label="lab rig" if on_rig(ctx) else "simulated rig")
-        ax_p.semilogx(f, np.degrees(np.unwrap(np.angle(H))), "b-")
+        where = "lab rig" if on_rig(ctx) else "simulated rig"
+        plot_magnitude_db(ax_m, f, H, "m/V", "magnitude", "b-", label=where)
+        plot_phase(ax_p, f, phase_deg(H), "phase", "b-")
         if M is not None:
-            ax_m.loglog(f, np.abs(M), "r--", label="fitted model")
-            ax_p.semilogx(f, np.degrees(np.unwrap(np.angle(M))), "r--")
+            plot_magnitude_db(ax_m, f, M, "m/V", "magnitude", "r--", label="fitted model")
+            plot_phase(ax_p, f, phase_deg(M), "phase", "r--")
         ax_m.set_title(title)
-        ax_m.set_ylabel("magnitude (m/V)")
-        ax_p.set_ylabel("phase (deg)")
-        ax_p.set_xlabel("frequency (Hz)")
-        ax_m.grid(True, which="both", alpha=0.3)
-        ax_p.grid(True, which="both", alpha=0.3)
+        set_frequency_axis(ax_p)
     axes[0, 0].legend()
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig4_frequency_response.png", dpi=110)

@@ -40,6 +40,16 @@ EXPERIMENT = SUITE.add(Experiment(
 
 #: the stretch of the travel a smoke run maps on a lab rig, m
 SMOKE_TRAVEL_M = (0.03, 0.07)
+#: Fig. 6's histogram bins, N (2.5 N wide)
+HISTOGRAM_BINS_N = np.arange(5.0, 45.0, 2.5)
+
+
+def log_histogram(rec, forces_N: np.ndarray) -> None:
+    """Fig. 6's histogram as the series ``breakaway``: the count of forces in each 2.5 N bin of
+    :data:`HISTOGRAM_BINS_N` against the bin's centre (N)."""
+    counts, edges = np.histogram(forces_N, bins=HISTOGRAM_BINS_N)
+    rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
+                   x_unit="N", y_unit="count")
 
 
 def _stat_checks(stats: dict[str, float], note: str) -> list[Check]:
@@ -73,11 +83,10 @@ def run_on_rig(ctx: RunContext) -> Result:
     checks.append(not_evaluated(gauge))
     _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
     with ctx.recorder() as rec:
-        counts, edges = np.histogram(fmap.friction_N, bins=np.arange(5.0, 45.0, 2.5))
-        rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
-                       x_unit="N", y_unit="-")
+        log_histogram(rec, fmap.friction_N)
         rec.log_series("friction_map", fmap.x_m, np.column_stack((fmap.friction_N, fmap.g_N)),
-                       ("friction", "direction_independent"), x_label="x_c", x_unit="m", y_unit="N")
+                       ("friction", "direction_independent"), x_label="x_c", x_unit="m", y_unit="N",
+                       x_display=axis_scale("position"))
     sim = dict(stats)
     sim.update({
         "map": {"x_m": fmap.x_m, "friction_N": fmap.friction_N, "g_N": fmap.g_N},
@@ -136,9 +145,7 @@ def run(ctx: RunContext) -> Result:
                         "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05), kind="percent"))
     _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
-        counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))
-        rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
-                       x_unit="N", y_unit="-")
+        log_histogram(rec, measured)
         rec.log_series("breakaway_map", positions, np.column_stack((measured, mapped)),
                        ("measured", "map"), x_label="x_c", x_unit="m", y_unit="N",
                        x_display=axis_scale("position"))
@@ -155,7 +162,7 @@ def run(ctx: RunContext) -> Result:
 
 def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: str = "") -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    a.hist(measured, bins=np.arange(5.0, 45.0, 2.5), color="tab:blue", edgecolor="k")
+    a.hist(measured, bins=HISTOGRAM_BINS_N, color="tab:blue", edgecolor="k")
     a.set_xlabel(f"{what or 'breakaway friction'} [N]")
     a.set_ylabel("count")
     a.set_title(f"Fig. 6: {len(measured)} " + ("positions along the rail" if what else "push tests"))

@@ -1,8 +1,11 @@
 """The experiments' matplotlib panels in the units people read, the recordings' own (dsa_mj.units):
-r - x_f in nm, x_f - x_c in um, positions in mm, inputs in V, PSDs in nm^2/Hz.
+r - x_f in nm, x_f - x_c in um, positions in mm, inputs in V, PSDs in nm^2/Hz, Bode magnitudes in
+dB ("dB re 1 m/V" for an FRF in m/V), phases in deg, frequencies in Hz.
 
     plot_signal(ax, res.t, res["e"], "error", "r - x_f", "b-", range_m=40e-9, bands_m=(30e-9, 10e-9))
     plot_psd(ax, f, P, "error", "PSD of r - x_f", "b-")
+    plot_magnitude_db(ax, f, H, "m/V", "magnitude", "b-")   # ylabel "magnitude [dB re 1 m/V]"
+    plot_phase(ax, f, phase_deg(H), "phase", "b-")           # ylabel "phase [deg]"
 
 Values go in SI; the axis label says the unit ("r - x_f [nm]"). ``range_m`` fixes the y range at
 +-range_m (SI) as the paper's magnified panels do; with ``clip=False`` an axis whose data exceed it
@@ -16,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from dsa_mj.units import axis_scale, psd_scale
+from dsa_mj.record.channels import to_db
+from dsa_mj.units import axis_scale, db_unit, psd_scale
 
 BAND_STYLE = {"color": "k", "ls": ":", "lw": 0.7}
 
@@ -57,6 +61,37 @@ def plot_psd(ax: Any, f: np.ndarray, p_si: np.ndarray, kind: str, quantity: str,
     ax.set_ylabel(f"{quantity} [{unit}]")
     ax.grid(True, which="both", alpha=0.3)
     return lines
+
+
+def phase_deg(H: np.ndarray) -> np.ndarray:
+    """The phase of a frequency response in deg, unwrapped along the frequency grid (as the figures
+    and the recordings show it)."""
+    return np.degrees(np.unwrap(np.angle(H)))
+
+
+def plot_magnitude_db(ax: Any, f: np.ndarray, magnitude: np.ndarray, unit: str, quantity: str, *fmt: str,
+                      **kwargs: Any) -> list[Any]:
+    """A Bode magnitude: |magnitude| (SI, in ``unit``; a complex response is taken its modulus) in
+    dB re 1 unit against the frequency f (Hz, log axis); ylabel "quantity [dB re 1 m/V]" ("[dB]"
+    for a ratio, unit "" or "1")."""
+    lines = ax.semilogx(f, to_db(np.abs(magnitude)), *fmt, **kwargs)
+    ax.set_ylabel(f"{quantity} [{db_unit(unit)}]")
+    ax.grid(True, which="both", lw=0.3)
+    return lines
+
+
+def plot_phase(ax: Any, f: np.ndarray, phase: np.ndarray, quantity: str, *fmt: str,
+               **kwargs: Any) -> list[Any]:
+    """A phase (deg, e.g. :func:`phase_deg`) against the frequency f (Hz, log axis)."""
+    lines = ax.semilogx(f, phase, *fmt, **kwargs)
+    ax.set_ylabel(f"{quantity} [deg]")
+    ax.grid(True, which="both", lw=0.3)
+    return lines
+
+
+def set_frequency_axis(ax: Any) -> None:
+    """The x label of a frequency axis."""
+    ax.set_xlabel("frequency [Hz]")
 
 
 def set_time_axis(ax: Any) -> None:

@@ -21,7 +21,9 @@ import numpy as np
 
 from dsa_mj import design as D
 from dsa_mj import paper
+from dsa_mj.record import DB_DISPLAY
 from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
 from experiments.registry import SUITE, Experiment
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -107,12 +109,12 @@ def run(ctx: RunContext) -> Result:
     _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll)
     _fig11(ctx, sigma, u_relay, u_smooth, smc)
     with ctx.recorder() as rec:
-        rec.log_series("sliding_response", f, np.column_stack((20 * np.log10(np.abs(H_s)),
-                                                               20 * np.log10(np.abs(H_ll)),
-                                                               20 * np.log10(np.abs(H_sg)))),
-                       ("sliding_db", "leadlag_T_db", "sliding_times_gffc_db"), x_label="f", x_unit="Hz",
-                       y_unit="dB")
-        rec.log_series("switching", sigma, np.column_stack((u_relay, u_smooth)), ("relay_V", "smoothed_V"),
+        responses = ("sliding", "leadlag_T", "sliding_times_gffc")
+        rec.log_series("sliding_response_magnitude", f, np.abs(np.column_stack((H_s, H_ll, H_sg))), responses,
+                       x_label="f", x_unit="Hz", y_unit="1", y_display=DB_DISPLAY)
+        phases = np.column_stack([phase_deg(H) for H in (H_s, H_ll, H_sg)])
+        rec.log_series("sliding_response_phase", f, phases, responses, x_label="f", x_unit="Hz", y_unit="deg")
+        rec.log_series("switching", sigma, np.column_stack((u_relay, u_smooth)), ("relay", "smoothed"),
                        x_label="sigma", x_unit="-", y_unit="V")
     dp = design.params
     notes = [
@@ -129,22 +131,17 @@ def run(ctx: RunContext) -> Result:
 
 def _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll) -> None:
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    a.semilogx(f, 20 * np.log10(np.abs(H_s)), "b-", label="r_c -> x_c in the sliding mode (21)")
-    a.semilogx(f, 20 * np.log10(np.abs(H_ll)), "r--",
-               label=f"lead-lag T ({ll.crossover_hz:.0f} Hz crossover)")
-    a.semilogx(f, 20 * np.log10(np.abs(H_sg)), "g:", label="sliding mode x G_ffc")
+    plot_magnitude_db(a, f, H_s, "1", "|T|", "b-", label="r_c -> x_c in the sliding mode (21)")
+    plot_magnitude_db(a, f, H_ll, "1", "|T|", "r--", label=f"lead-lag T ({ll.crossover_hz:.0f} Hz crossover)")
+    plot_magnitude_db(a, f, H_sg, "1", "|T|", "g:", label="sliding mode x G_ffc")
     a.axvline(paper.SLIDING_ATTENUATION_HZ, color="0.6", lw=0.8)
     a.set_ylim(-60, 10)
-    a.set_ylabel("magnitude (dB)")
     a.legend(fontsize=8)
     a.set_title("Fig. 10: coarse actuation r_c -> x_c")
-    b.semilogx(f, np.degrees(np.unwrap(np.angle(H_s))), "b-")
-    b.semilogx(f, np.degrees(np.unwrap(np.angle(H_ll))), "r--")
-    b.semilogx(f, np.degrees(np.unwrap(np.angle(H_sg))), "g:")
-    b.set_ylabel("phase (deg)")
-    b.set_xlabel("frequency (Hz)")
-    for ax in (a, b):
-        ax.grid(True, which="both", lw=0.3)
+    plot_phase(b, f, phase_deg(H_s), "phase of T", "b-")
+    plot_phase(b, f, phase_deg(H_ll), "phase of T", "r--")
+    plot_phase(b, f, phase_deg(H_sg), "phase of T", "g:")
+    set_frequency_axis(b)
     fig.tight_layout()
     fig.savefig(ctx.figures / "fig10_sliding_response.png", dpi=120)
     plt.close(fig)
@@ -158,7 +155,7 @@ def _fig11(ctx, sigma, u_relay, u_smooth, smc) -> None:
         a.axvline(s * smc.boundary_layer, color="0.6", lw=0.8)
         a.axhline(s * smc.bound_V, color="0.6", lw=0.8, ls=":")
     a.set_xlabel("sigma (distance to the sliding surface)")
-    a.set_ylabel("u_sw (V)")
+    a.set_ylabel("u_sw [V]")
     a.set_title("Fig. 11: switching control; bound (26) dotted, boundary layer grey")
     a.grid(True, lw=0.3)
     a.legend(fontsize=8)

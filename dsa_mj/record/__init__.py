@@ -33,14 +33,17 @@ recording holds several runs, see :meth:`Recorder.run`)::
     {prefix}/signals/estimate_error  xhat_c - x_c (derived at flush)       (um)
     {prefix}/status                  lock_f, supervisor_ok                 (1 = true)
     {prefix}/events                  TextLog: faults ("end stop", "lock loss", "NaN", exceptions)
-    {prefix}/series/NAME/COLUMN      BarChart of non-time arrays (PSD, histogram, FRF)
+    {prefix}/series/NAME/COLUMN      BarChart of non-time arrays (PSD, histogram, FRF magnitude, phase)
     {prefix}/meta/layout             JSON: channels, units, entities, series (what read-back uses)
     /meta/info                       Markdown: experiment, paper figure, seed, versions, parameters
 
 The recording holds the values in these display units (rerun cannot rescale an axis): SI x the
 channel's scale (:data:`CHANNEL_INFO`); :func:`read_recording` and :func:`export` give SI again.
 
-The series names the figure layouts expect are listed in :mod:`dsa_mj.record.blueprints`.
+A series holds one quantity, shown in its own unit (PSDs in nm^2/Hz, positions in mm; Bode
+magnitudes in dB, ``log_series(..., y_display=DB_DISPLAY)``: the recording holds 20 log10 of the
+SI magnitude and the reader takes it back). The series names the figure layouts expect are listed
+in :mod:`dsa_mj.record.blueprints`.
 This package never imports mujoco.
 """
 
@@ -49,17 +52,23 @@ from dsa_mj.record.blueprints import (
     FIG14_ERROR_RANGE_M,
     FIG14_STATIC_RANGE_M,
     FIG15_ESTIMATE_RANGE_M,
+    FRF_MAGNITUDE_UNIT,
     GENERIC,
     LAYOUTS,
+    PHASE_UNIT,
     PSD_UNIT,
+    RATIO_DB_UNIT,
     STROKE_RANGE_M,
     Panels,
     blueprint,
+    series_title,
+    unshown_series,
 )
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
     CHANNEL_INFO,
     CHANNELS,
+    DB_DISPLAY,
     DERIVED,
     GROUPS,
     LAYOUT_FORMAT,
@@ -72,12 +81,16 @@ from dsa_mj.record.channels import (
     Layout,
 )
 from dsa_mj.record.reader import (
+    BlueprintView,
     Event,
+    SeriesUnits,
     export,
+    read_blueprint,
     read_blueprint_views,
     read_events,
     read_metadata,
     read_recording,
+    read_series_units,
     recording_path,
 )
 from dsa_mj.record.recorder import Recorder
@@ -89,22 +102,27 @@ __all__ = [
     "APPLICATION_PREFIX",
     "CHANNELS",
     "CHANNEL_INFO",
+    "DB_DISPLAY",
     "DERIVED",
     "FIG13_ERROR_RANGE_M",
     "FIG14_ERROR_RANGE_M",
     "FIG14_STATIC_RANGE_M",
     "FIG15_ESTIMATE_RANGE_M",
+    "FRF_MAGNITUDE_UNIT",
     "GENERIC",
     "GROUPS",
     "LAYOUTS",
     "LAYOUT_FORMAT",
     "LEVELS",
     "MODES",
+    "PHASE_UNIT",
     "PSD_UNIT",
+    "RATIO_DB_UNIT",
     "RECORDING_NAME",
     "RUN_LABELS",
     "STEP_ENTITIES",
     "STROKE_RANGE_M",
+    "BlueprintView",
     "ChannelInfo",
     "Event",
     "Layout",
@@ -112,18 +130,23 @@ __all__ = [
     "Panels",
     "Recorder",
     "RunRecorder",
+    "SeriesUnits",
     "TickClock",
     "WebViewer",
     "WebViewerError",
     "blueprint",
     "export",
+    "read_blueprint",
     "read_blueprint_views",
     "read_events",
     "read_metadata",
     "read_recording",
+    "read_series_units",
     "recording_path",
+    "series_title",
     "serve_web",
     "strict_rerun",
+    "unshown_series",
     "view",
     "viewer_executable",
 ]

@@ -5,10 +5,9 @@ Each figure is a public function returning the viewer tabs of its figure:
 (a :class:`Panels`), :func:`fig13`, :func:`fig14_16` and :func:`twin_check` (the calibration's rig
 vs twin runs, not a paper figure) several runs side by side (a list of :class:`Panels`).
 :func:`blueprint` builds the whole blueprint from a layout NAME
-(:data:`LAYOUTS`; None or "generic": every signal, series, events and run info) and the run
+(:data:`LAYOUTS`; None or "generic": every signal, events and run info) and the run
 prefixes. The experiments declare which layout and runs they use; this module knows no
-experiment by name, except the deprecated :data:`LEGACY_EXPERIMENT_LAYOUTS` table behind
-:func:`blueprint_for`.
+experiment by name.
 
 Units and ranges: every time-series view shows its channels in their display units
 (:mod:`dsa_mj.record.channels`: r - x_f in nm, x_f - x_c in um, positions in mm, inputs in V),
@@ -18,12 +17,28 @@ A fixed range clips what exceeds it, so each one has an auto-ranged view of the 
 it in its figure: Fig. 14(c)(d) for (e)-(h), Fig. 15(c)(d) for (e)(f), an extra "full range" view
 for Fig. 13(b)(c). x_f - x_c cannot exceed the +-1 mm stroke (the loop stops at the end stop).
 
-Series names the layouts expect (experiments log them with
-:meth:`dsa_mj.record.writer.RunRecorder.log_series`): ``frf_uf_xf``, ``frf_uf_xc``,
-``frf_uc_xf``, ``frf_uc_xc`` (Fig. 4 (a)-(d)); ``psd`` (Figs. 5, 16); ``breakaway`` (Fig. 6);
-``open_loop`` (Fig. 7); ``sensitivity`` (Fig. 8); ``sliding_response`` (Fig. 10); ``switching``
-(Fig. 11). Rerun 0.41 has no x-y line view, so these show as bar charts with the abscissa in x
-units; the matplotlib figures stay the reference for those panels.
+Series (non-time arrays, logged with :meth:`dsa_mj.record.writer.RunRecorder.log_series`): one
+quantity per series and per view, titled "quantity [y unit] vs x [x unit]" ("Fig. 4(a) u_f ->
+x_f, magnitude [dB re 1 m/V] vs f [Hz]"), in the paper's units: Bode magnitudes in dB
+(:data:`FRF_MAGNITUDE_UNIT`, :data:`RATIO_DB_UNIT`), phases in deg, frequencies in Hz, PSDs in
+nm^2/Hz, forces in N, positions in mm, voltages in V. The names the layouts expect (and the
+display the experiments log them in; tests/test_experiments.py checks that every recording's
+series are shown in the unit their view names):
+
+- Fig. 4 (a)-(d): ``frf_uf_xf_magnitude``, ``frf_uf_xf_phase`` (and ``frf_uf_xc_``, ``frf_uc_xf_``,
+  ``frf_uc_xc_``; on a lab rig ``frf_uc_xc_rest_`` besides (d)): |H| in m/V shown in dB re 1 m/V,
+  phase in deg;
+- Figs. 5, 16: ``psd`` (m^2/Hz shown in nm^2/Hz); Fig. 6: ``breakaway`` (count per 2.5 N bin),
+  ``breakaway_map`` / ``friction_map`` (N along x_c in mm);
+- Fig. 7: ``open_loop_magnitude`` (|L| shown in dB), ``open_loop_phase`` (deg); Fig. 8:
+  ``sensitivity``, ``sensitivity_measured`` (|S| shown in dB);
+- Fig. 10: ``sliding_response_magnitude`` (dB), ``sliding_response_phase`` (deg); Fig. 11:
+  ``switching`` (V against sigma).
+
+A series no view of the layout shows (every series of the generic layout) gets a view of its own,
+titled with its units, in a "series" tab of the blueprint the recorder sends again as it closes
+(:func:`unshown_series`). Rerun 0.41 has no x-y line view, so series show as bar charts with the
+abscissa in x units; the matplotlib figures (the same units) stay the reference for those panels.
 """
 
 from __future__ import annotations
@@ -45,6 +60,7 @@ from dsa_mj.record.channels import (
     normalise_prefix,
     run_label,
 )
+from dsa_mj.units import axis_scale, db_unit, psd_scale
 
 # Fixed y ranges (+-, m) of the paper's panels, from its text (view settings: the user can zoom out).
 #: Fig. 13(b)(c): r - x_f "less than +-100 nm even during motion" (Sec. 5.1)
@@ -58,7 +74,14 @@ FIG14_STATIC_RANGE_M = 5e-9
 #: Fig. 15(e)(f): the "(sub) micrometer" estimation error at rest (Sec. 5.2)
 FIG15_ESTIMATE_RANGE_M = 2e-6
 #: the PSDs (Figs. 5, 16) are shown in nm^2/Hz
-PSD_UNIT = "nm^2/Hz"
+PSD_UNIT = psd_scale("error")[1]
+#: Fig. 4's Bode magnitudes: |H| in m/V shown as 20 log10(|H| / 1 m/V)
+FRF_MAGNITUDE_UNIT = db_unit("m/V")
+#: the magnitudes of ratios (open loop, sensitivity, r_c -> x_c) in dB
+RATIO_DB_UNIT = db_unit("")
+PHASE_UNIT = "deg"  #: phases (Figs. 4, 7, 10)
+FREQUENCY_UNIT = "Hz"  #: the abscissa of the frequency responses and PSDs
+POSITION_UNIT = axis_scale("position")[1]  #: positions along the rail (Fig. 6's map), mm
 
 GENERIC = "generic"  #: the layout name of the generic layout (same as None)
 UNITLESS = ("", "-", "1")
@@ -71,6 +94,7 @@ class Panels:
         self.p = prefix
         self.layout = layout
         self.run = run_label(prefix)
+        self.shown_series: set[str] = set()  #: the series the views made so far show
 
     def title(self, text: str) -> str:
         """A view title, with the run's label for a named run."""
@@ -110,9 +134,24 @@ class Panels:
         return rrb.TimeSeriesView(origin=origin, name=self.title(with_unit(name, self.unit(entity, show))),
                                   overrides=overrides, axis_y=self.axis(entity, show, range_m))
 
-    def bars(self, series: str, name: str) -> rrb.BarChartView:
-        """Bar chart of the series ``series`` (logged with ``log_series``)."""
-        return rrb.BarChartView(origin=f"{self.p}/series/{series}", name=self.title(name))
+    def bars(self, series: str | Sequence[str], name: str, unit: str, x_label: str = "f",
+             x_unit: str = FREQUENCY_UNIT) -> rrb.BarChartView:
+        """Bar chart of the series ``series`` (one name, or several in the same units), titled
+        "name [unit] vs x_label [x_unit]" (:func:`series_title`)."""
+        names = (series,) if isinstance(series, str) else tuple(series)
+        self.shown_series.update(names)
+        title = self.title(series_title(name, unit, x_label, x_unit))
+        if len(names) == 1:
+            return rrb.BarChartView(origin=f"{self.p}/series/{names[0]}", name=title)
+        return rrb.BarChartView(origin=f"{self.p}/series", name=title,
+                                contents=[f"{self.p}/series/{n}/**" for n in names])
+
+    def series_views(self, series: Mapping[str, Mapping[str, Any]]) -> list[rrb.BarChartView]:
+        """A view of each series of ``series`` ({name: its layout document entry}) not shown yet,
+        titled with its display units."""
+        return [self.bars(name, name, info.get("y_display_unit", info.get("y_unit", "")),
+                          info.get("x_label", "x"), info.get("x_display_unit", info.get("x_unit", "")))
+                for name, info in series.items() if name not in self.shown_series]
 
     def signals(self) -> rrb.Vertical:
         """Every time signal of the run, one panel per entity, auto-ranged."""
@@ -128,6 +167,12 @@ def _info(prefixes: Sequence[str]) -> rrb.Horizontal:
 def with_unit(name: str, unit: str) -> str:
     """"name [unit]", or the name alone for a unitless signal."""
     return name if unit in UNITLESS else f"{name} [{unit}]"
+
+
+def series_title(name: str, unit: str, x_label: str = "f", x_unit: str = FREQUENCY_UNIT) -> str:
+    """The title of a series view: "name [unit] vs x_label [x_unit]" (no brackets for a unitless
+    one), e.g. "Fig. 4(a) u_f -> x_f, magnitude [dB re 1 m/V] vs f [Hz]"."""
+    return f"{with_unit(name, unit)} {with_unit(f'vs {x_label}', x_unit)}"
 
 
 def _together(panels: list[Panels], entity: str, name: str,
@@ -182,8 +227,10 @@ def fig14_16(panels: list[Panels]) -> list[Any]:
             p.ts("signals/estimate_error", f"{tag(15, 2, c)} xhat_c - x_c, magnified",
                  range_m=FIG15_ESTIMATE_RANGE_M),
             name=p.run or "run"))
+    for p in panels:
+        p.shown_series.add("psd")
     psd = rrb.BarChartView(origin="/", contents=[f"{p.p}/series/psd/**" for p in panels],
-                           name=f"Fig. 16 PSD of r - x_f, 1.1-1.8 s [{PSD_UNIT}]")
+                           name=series_title("Fig. 16 PSD of r - x_f, 1.1-1.8 s", PSD_UNIT))
     return [rrb.Horizontal(*cols14, name="Fig. 14"), rrb.Horizontal(*cols15, name="Fig. 15"), psd]
 
 
@@ -214,40 +261,59 @@ def twin_check(panels: list[Panels]) -> list[Any]:
 # --------------------------------------------------------------------------------------------
 
 
+FIG4_PANELS = (("a", "frf_uf_xf", "u_f -> x_f"), ("b", "frf_uf_xc", "u_f -> x_c"),
+               ("c", "frf_uc_xf", "u_c -> x_f"), ("d", "frf_uc_xc", "u_c -> x_c"))
+
+
 def fig4(p: Panels) -> list[Any]:
-    """Fig. 4 (a)-(d): the four FRFs u_f, u_c -> x_f, x_c."""
-    grid = rrb.Grid(p.bars("frf_uf_xf", "Fig. 4(a) u_f -> x_f"), p.bars("frf_uf_xc", "Fig. 4(b) u_f -> x_c"),
-                    p.bars("frf_uc_xf", "Fig. 4(c) u_c -> x_f"), p.bars("frf_uc_xc", "Fig. 4(d) u_c -> x_c"),
-                    grid_columns=2, name="Fig. 4")
-    return [grid, p.signals()]
+    """Fig. 4 (a)-(d): the four FRFs u_f, u_c -> x_f, x_c, magnitudes (dB re 1 m/V) above phases (deg);
+    (d) also shows u_c -> x_c at rest where a lab rig measured it."""
+
+    def shown(series: str, part: str) -> list[str]:
+        rest = [f"{series}_rest_{part}"] if series == "frf_uc_xc" else []
+        return [f"{series}_{part}", *rest]
+
+    magnitudes = [p.bars(shown(s, "magnitude"), f"Fig. 4({k}) {io}, magnitude", FRF_MAGNITUDE_UNIT)
+                  for k, s, io in FIG4_PANELS]
+    phases = [p.bars(shown(s, "phase"), f"Fig. 4({k}) {io}, phase", PHASE_UNIT) for k, s, io in FIG4_PANELS]
+    return [rrb.Grid(*magnitudes, *phases, grid_columns=4, name="Fig. 4"), p.signals()]
 
 
 def fig5(p: Panels) -> list[Any]:
     """Fig. 5: x_f with the actuators off and its PSD."""
     x_f = p.ts("signals/error", "Fig. 5(a) x_f about its rest position r, actuators off: r - x_f")
-    psd = p.bars("psd", f"Fig. 5(b) PSD of x_f [{PSD_UNIT}]")
+    psd = p.bars("psd", "Fig. 5(b) PSD of x_f (and x_c on a lab rig)", PSD_UNIT)
     return [rrb.Vertical(x_f, psd, name="Fig. 5"), p.signals()]
 
 
 def fig6(p: Panels) -> list[Any]:
-    """Fig. 6: the breakaway friction histogram."""
-    return [p.bars("breakaway", "Fig. 6 breakaway friction histogram"), p.signals()]
+    """Fig. 6: the breakaway friction histogram, and the friction along the rail."""
+    histogram = p.bars("breakaway", "Fig. 6 breakaway friction histogram", "count", "F", "N")
+    along = p.bars(("breakaway_map", "friction_map"), "friction along the rail", "N", "x_c", POSITION_UNIT)
+    return [rrb.Vertical(histogram, along, name="Fig. 6"), p.signals()]
 
 
 def fig7_8(p: Panels) -> list[Any]:
-    """Figs. 7, 8: open loop and sensitivity of the fine actuation, with the time signals."""
-    return [rrb.Horizontal(p.bars("open_loop", "Fig. 7 open loop of the fine actuation"),
-                           p.bars("sensitivity", "Fig. 8 sensitivity of the fine actuation"),
-                           name="Figs. 7, 8"),
+    """Figs. 7, 8: open loop (magnitude in dB, phase) and sensitivity (designed and measured, dB) of
+    the fine actuation, with the time signals."""
+    fig7 = rrb.Vertical(p.bars("open_loop_magnitude", "Fig. 7 open loop L, magnitude", RATIO_DB_UNIT),
+                        p.bars("open_loop_phase", "Fig. 7 open loop L, phase", PHASE_UNIT), name="Fig. 7")
+    fig8 = p.bars(("sensitivity", "sensitivity_measured"), "Fig. 8 sensitivity |S| of the fine actuation",
+                  RATIO_DB_UNIT)
+    return [rrb.Horizontal(fig7, fig8, name="Figs. 7, 8"),
             rrb.Vertical(p.ts("signals/error", "position error r - x_f"),
                          p.ts("signals/inputs", "fine input u_f", show=("u_f",)), name="time domain"),
             p.signals()]
 
 
 def fig10_11(p: Panels) -> list[Any]:
-    """Figs. 10, 11: response in the sliding mode and the switching law, with r_c, x_c, sigma, u_c."""
-    return [rrb.Horizontal(p.bars("sliding_response", "Fig. 10 response in the sliding mode"),
-                           p.bars("switching", "Fig. 11 switching control u_sw(sigma)"), name="Figs. 10, 11"),
+    """Figs. 10, 11: response in the sliding mode (magnitude in dB, phase) and the switching law (V),
+    with r_c, x_c, sigma, u_c."""
+    what = "Fig. 10 r_c -> x_c in the sliding mode"
+    fig10 = rrb.Vertical(p.bars("sliding_response_magnitude", f"{what}, magnitude", RATIO_DB_UNIT),
+                         p.bars("sliding_response_phase", f"{what}, phase", PHASE_UNIT), name="Fig. 10")
+    fig11 = p.bars("switching", "Fig. 11 switching control u_sw(sigma)", "V", "sigma", "-")
+    return [rrb.Horizontal(fig10, fig11, name="Figs. 10, 11"),
             rrb.Vertical(p.ts("signals/position", "r_c and x_c", show=("r_c", "x_c")),
                          p.ts("signals/smc", "sliding variable sigma"),
                          p.ts("signals/inputs", "coarse input u_c", show=("u_c",)), name="time domain"),
@@ -272,17 +338,8 @@ def check_layout(layout: str | None) -> str | None:
     return layout
 
 
-def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[str] = CHANNELS,
-              groups: Mapping[str, Sequence[str]] | None = None) -> rrb.Blueprint:
-    """The viewer blueprint of the layout named ``layout`` for the runs ``runs``.
-
-    layout: a name of :data:`LAYOUTS`, or None / :data:`GENERIC` for the generic layout (every
-        signal, series, events, run info). A one-run layout (:data:`SINGLE_RUN_LAYOUTS`) takes
-        at most one run.
-    runs: run prefixes (e.g. ("smc", "leadlag")); none: a single run at the root.
-    channels, groups: the channels recorded and their grouping (see :class:`Layout`).
-    Every layout ends with a "signals" tab and an "info" tab (run info and events).
-    """
+def _tabs(layout: str | None, runs: Sequence[str], channels: Sequence[str],
+          groups: Mapping[str, Sequence[str]] | None) -> tuple[list[Any], list[Panels]]:
     check_layout(layout)
     grouped = Layout.of(channels, groups)
     prefixes = [normalise_prefix(r) for r in runs] or [""]
@@ -296,7 +353,43 @@ def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[s
                              f"{', '.join(runs)}")
         tabs = SINGLE_RUN_LAYOUTS[layout](panels[0])
     else:
-        tabs = [rrb.Horizontal(*[p.signals() for p in panels], name="signals"),
-                rrb.BarChartView(origin="/", contents=[f"{p.p}/series/**" for p in panels], name="series")]
-    tabs.append(_info(prefixes))
+        tabs = [rrb.Horizontal(*[p.signals() for p in panels], name="signals")]
+    return tabs, panels
+
+
+def unshown_series(layout: str | None, runs: Sequence[str], series: Mapping[str, Mapping[str, Any]],
+                   channels: Sequence[str] = CHANNELS,
+                   groups: Mapping[str, Sequence[str]] | None = None) -> dict[str, list[str]]:
+    """{run prefix: names} of the logged ``series`` ({prefix: {name: layout document entry}}) that no
+    view of the layout shows (all of them for the generic layout)."""
+    _, panels = _tabs(layout, runs, channels, groups)
+    shown = {p.p: p.shown_series for p in panels}
+    out = {}
+    for prefix, logged in series.items():
+        missing = [n for n in logged if n not in shown.get(normalise_prefix(prefix), set())]
+        if missing:
+            out[normalise_prefix(prefix)] = missing
+    return out
+
+
+def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[str] = CHANNELS,
+              groups: Mapping[str, Sequence[str]] | None = None,
+              series: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None) -> rrb.Blueprint:
+    """The viewer blueprint of the layout named ``layout`` for the runs ``runs``.
+
+    layout: a name of :data:`LAYOUTS`, or None / :data:`GENERIC` for the generic layout (every
+        signal, events, run info). A one-run layout (:data:`SINGLE_RUN_LAYOUTS`) takes
+        at most one run.
+    runs: run prefixes (e.g. ("smc", "leadlag")); none: a single run at the root.
+    channels, groups: the channels recorded and their grouping (see :class:`Layout`).
+    series: {run prefix: {name: layout document entry}} of series logged (``RunRecorder.series``):
+        those the layout does not show get a view each, with their units, in a "series" tab.
+    Every layout ends with a "signals" tab and an "info" tab (run info and events).
+    """
+    tabs, panels = _tabs(layout, runs, channels, groups)
+    logged = {normalise_prefix(k): v for k, v in (series or {}).items()}
+    extra = [view for p in panels for view in p.series_views(logged.get(p.p, {}))]
+    if extra:
+        tabs.append(rrb.Grid(*extra, name="series"))
+    tabs.append(_info([p.p for p in panels]))
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="sim_time"), collapse_panels=False)

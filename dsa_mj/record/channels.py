@@ -30,8 +30,10 @@ from dsa_mj.units import axis_scale
 RECORDING_NAME = "recording.rrd"  #: the recording's file name in a run folder
 MODES = ("save", "spawn", "web", "off")  #: recorder modes (``--rerun``)
 LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")  #: event log levels
-LAYOUT_FORMAT = 2  #: version of the ``meta/layout`` document (2: display units and scales)
-READABLE_FORMATS = (1, 2)  #: layout formats the reader reads (1: SI values, no scales)
+#: version of the ``meta/layout`` document (2: display units and scales; 3: a series may be shown in dB,
+#: its "y_map" :data:`DB_MAP`)
+LAYOUT_FORMAT = 3
+READABLE_FORMATS = (1, 2, 3)  #: layout formats the reader reads (1: SI values, no scales)
 APPLICATION_PREFIX = "dsa-mj"  #: rerun application id: "dsa-mj-EXPERIMENT"
 
 
@@ -106,6 +108,25 @@ STEP_ENTITIES = ("signals/inputs", "status")
 
 # How run prefixes are named in series names and view titles (others: the prefix itself).
 RUN_LABELS = {"smc": "SMC", "leadlag": "lead-lag", "tr1": "Tr1", "tr2": "Tr2"}
+
+# Series (``log_series``) shown in decibels: the viewer cannot take a logarithm, so the recording
+# holds 20 log10(|y| / 1 y_unit) and the reader takes it back.
+DB_DISPLAY = "dB"  #: ``log_series(..., y_display=DB_DISPLAY)``: magnitudes shown in dB re 1 y_unit
+SCALE_MAP = "scale"  #: a series' "y_map" in the layout document: shown = SI x y_scale
+DB_MAP = "dB20"  #: a series' "y_map" in the layout document: shown = 20 log10(SI / 1 y_unit)
+
+
+def to_db(magnitude: np.ndarray) -> np.ndarray:
+    """20 log10(magnitude): what a series shown in dB records (magnitude >= 0, in its SI unit)."""
+    return 20.0 * np.log10(magnitude)
+
+
+def from_db(db: np.ndarray) -> np.ndarray:
+    """The magnitude (SI) of a value recorded in dB: 10^(dB / 20). Back from :func:`to_db` within
+    eps (1 + 2 ln(10) |log10 magnitude|) relative: log10, x 20, / 20 each round to half an ulp of the
+    exponent, whose error 10^x multiplies by ln(10), and 10^x adds its own ulp (2.9e-15 at 1e-6 m/V)."""
+    return 10.0 ** (db / 20.0)
+
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 

@@ -27,7 +27,15 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from dsa_mj.record.channels import READABLE_FORMATS, RECORDING_NAME, channel_units, run_key
+from dsa_mj.record.channels import (
+    DB_MAP,
+    READABLE_FORMATS,
+    RECORDING_NAME,
+    SCALE_MAP,
+    channel_units,
+    from_db,
+    run_key,
+)
 from dsa_mj.record.salvage import FileCheck, read_chunks
 
 
@@ -178,6 +186,10 @@ def _arrays(sc: Scan) -> dict[str, np.ndarray]:
             out[run_key(p, c)] = columns[c]
         for name, info in doc["series"].items():
             x_scale, y_scale = info.get("x_scale", 1.0), info.get("y_scale", 1.0)
+            y_map = info.get("y_map", SCALE_MAP)  # formats 1, 2: scaled (or SI) values
+            if y_map not in (SCALE_MAP, DB_MAP):
+                raise ValueError(f"{p}/series/{name}: y_map {y_map!r} is not {SCALE_MAP!r} or {DB_MAP!r} "
+                                 "(a newer dsa-mj wrote it?)")
             for j, col in enumerate(info["names"]):
                 rb = static.get(f"{p}/series/{name}/{col}")
                 if rb is None:  # lost with a damaged message
@@ -185,9 +197,37 @@ def _arrays(sc: Scan) -> dict[str, np.ndarray]:
                 if j == 0:
                     x = rb.column("BarChart:abscissa").to_pylist()[-1][0]["buffer"]
                     out[run_key(p, f"series/{name}/x")] = np.asarray(x, dtype=np.float64) / x_scale
-                y = rb.column("BarChart:values").to_pylist()[-1][0]["buffer"]
-                out[run_key(p, f"series/{name}/{col}")] = np.asarray(y, dtype=np.float64) / y_scale
+                y = np.asarray(rb.column("BarChart:values").to_pylist()[-1][0]["buffer"], dtype=np.float64)
+                out[run_key(p, f"series/{name}/{col}")] = from_db(y) if y_map == DB_MAP else y / y_scale
     return out
+
+
+@dataclass(frozen=True)
+class SeriesUnits:
+    """The units of one array of a series: ``unit`` SI (what :func:`read_recording` gives),
+    ``shown`` what the viewer shows ("dB re 1 m/V" for a magnitude in m/V shown in dB)."""
+
+    unit: str
+    shown: str
+
+
+def read_series_units(path: Path | str, salvage: bool = False) -> dict[str, SeriesUnits]:
+    """The units of every series array, by :func:`read_recording`'s key ("RUN/series/NAME/x",
+    "series/NAME/COLUMN")."""
+    return _series_units(scan(path, salvage).static)
+
+
+def _series_units(static: dict[str, pa.RecordBatch]) -> dict[str, SeriesUnits]:
+    units: dict[str, SeriesUnits] = {}
+    for doc in _layouts(static):
+        p = doc["prefix"]
+        for name, info in doc["series"].items():
+            x_unit, y_unit = info.get("x_unit", ""), info.get("y_unit", "")
+            units[run_key(p, f"series/{name}/x")] = SeriesUnits(x_unit, info.get("x_display_unit", x_unit))
+            for col in info["names"]:
+                units[run_key(p, f"series/{name}/{col}")] = SeriesUnits(y_unit,
+                                                                        info.get("y_display_unit", y_unit))
+    return units
 
 
 def _union(entities) -> tuple[np.ndarray, np.ndarray]:
@@ -228,16 +268,57 @@ def _metadata(sc: Scan) -> dict[str, Any]:
     return json.loads(_text(sc.static["/meta/metadata"]))
 
 
-def read_blueprint_views(path: Path | str) -> list[str]:
-    """Names of the views of the blueprint embedded in a recording (empty if there is none)."""
+#: the blueprint components :func:`read_blueprint` reads, and the :class:`BlueprintView` field of each
+VIEW_FIELDS = (("ViewBlueprint:display_name", "name"), ("ViewBlueprint:class_identifier", "kind"),
+               ("ViewBlueprint:space_origin", "origin"), ("ViewContents:query", "contents"))
+
+
+@dataclass(frozen=True)
+class BlueprintView:
+    """One view of a recording's blueprint: its title, its class ("TimeSeries", "BarChart" ...), its
+    origin and what it shows (entity path queries, "$origin" replaced by the origin)."""
+
+    name: str
+    kind: str
+    origin: str
+    contents: tuple[str, ...]
+
+
+def read_blueprint(path: Path | str) -> list[BlueprintView]:
+    """The views of the blueprint a viewer shows for a recording: the last one sent (a recording
+    whose series no view of its layout shows gets a second blueprint as it closes,
+    :meth:`dsa_mj.record.Recorder.close`); empty if there is none."""
     reader = rr.chunk.RrdReader(recording_path(path))
-    names = []
+    last: tuple[int, list[BlueprintView]] | None = None
     for store in reader.blueprints():
+        fields: dict[str, dict[str, Any]] = {}
+        sent = 0
         for chunk in reader.stream(store=store):
             rb = chunk.to_record_batch()
-            if "ViewBlueprint:display_name" in rb.schema.names:
-                names += [v[0] for v in rb.column("ViewBlueprint:display_name").to_pylist() if v]
-    return names
+            if "log_time" in rb.schema.names and rb.num_rows:
+                sent = max(sent, int(rb.column("log_time").cast(pa.int64()).to_numpy().max()))
+            entity = chunk.entity_path
+            view = entity.removesuffix("/ViewContents")
+            for column, key in VIEW_FIELDS:
+                if column in rb.schema.names:
+                    values = [v for v in rb.column(column).to_pylist() if v]
+                    if values:
+                        fields.setdefault(view, {})[key] = values[-1]
+        views = []
+        for f in fields.values():
+            if "name" not in f:
+                continue
+            origin = f.get("origin", ["/"])[0]
+            contents = tuple(q.replace("$origin", origin.rstrip("/") or "") for q in f.get("contents", []))
+            views.append(BlueprintView(f["name"][0], f.get("kind", [""])[0], origin, contents))
+        if last is None or sent >= last[0]:
+            last = (sent, views)
+    return last[1] if last is not None else []
+
+
+def read_blueprint_views(path: Path | str) -> list[str]:
+    """Names of the views of the blueprint a viewer shows for a recording (:func:`read_blueprint`)."""
+    return [v.name for v in read_blueprint(path)]
 
 
 def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) -> list[Path]:
@@ -260,7 +341,7 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     sc = scan(src, salvage=True)
     try:
         data, events = _arrays(sc), _events(sc)
-        meta = _metadata(sc)
+        meta, series_units = _metadata(sc), _series_units(sc.static)
     except DamagedRecording:
         if not sc.check.damaged:
             raise
@@ -278,25 +359,28 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
             arrays[run_key(run_name, "events/level")] = np.array([e.level for e in ev])
             arrays[run_key(run_name, "events/text")] = np.array([e.text for e in ev])
         arrays["metadata"] = np.array(json.dumps(meta))
-        arrays["units"] = np.array(json.dumps(_units_note(data)))
+        arrays["units"] = np.array(json.dumps(_units_note(data, series_units)))
         np.savez(out, **arrays)
         written = [out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")]
     else:
-        written = _export_csv(data, meta, events, out)
+        written = _export_csv(data, meta, events, out, series_units)
     for w in written:
         print(f"wrote {w}", file=sys.stderr)
     return written
 
 
 TIME_UNITS = {"tick": "1", "sim_time_ns": "ns", "sim_time": "s"}
-SI_NOTE = "values in SI units (m, V, s; the viewer shows nm, um, mm): dsa-mj export converts back"
+SI_NOTE = ("values in SI units (m, V, s; the viewer shows nm, um, mm, magnitudes in dB): dsa-mj export "
+           "converts back")
 
 
-def _units_note(data: dict[str, np.ndarray]) -> dict[str, str]:
-    """{key: SI unit} of the exported time arrays, with the note that every array is SI."""
+def _units_note(data: dict[str, np.ndarray], series_units: dict[str, SeriesUnits]) -> dict[str, str]:
+    """{key: SI unit} of the exported arrays, with the note that every array is SI."""
     units = {"note": SI_NOTE}
     for key in data:
         if "series/" in key:
+            if key in series_units:
+                units[key] = series_units[key].unit
             continue
         name = key.rpartition("/")[2]
         units[key] = TIME_UNITS.get(name) or channel_units([name])[name]
@@ -328,7 +412,7 @@ def loss_report(sc: Scan, data: dict[str, np.ndarray]) -> str:
 
 
 def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[Event],
-                out: Path) -> list[Path]:
+                out: Path, series_units: dict[str, SeriesUnits]) -> list[Path]:
     header = [f"# experiment: {meta['experiment']}", f"# paper_figure: {meta['paper_figure']}",
               f"# seed: {meta['seed']}", f"# fs_hz: {meta['fs_hz']}", f"# {SI_NOTE}"]
     stem = out.with_suffix("")
@@ -358,8 +442,14 @@ def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[
         cols = [k for k in data if k.startswith(s + "/")]
         names = [k.rsplit("/", 1)[1] for k in cols]
         target = Path(f"{stem}.{s.replace('/', '.')}.csv")
+        lines = list(header)
+        if all(k in series_units for k in cols):
+            pairs = list(zip(names, cols, strict=True))
+            lines.append("# units: " + "; ".join(f"{n} [{series_units[k].unit or '1'}]" for n, k in pairs))
+            lines.append("# shown in the viewer: " + "; ".join(f"{n} [{series_units[k].shown or '1'}]"
+                                                                for n, k in pairs))
         with open(target, "w") as f:
-            f.write(",".join(names) + "\n" + "\n".join(header) + "\n")
+            f.write(",".join(names) + "\n" + "\n".join(lines) + "\n")
             np.savetxt(f, np.column_stack([data[k] for k in cols]), fmt="%.17g", delimiter=",")
         written.append(target)
     if events:

@@ -5,7 +5,8 @@
 run's metadata once (/meta/info, /meta/metadata) and hands out one
 :class:`dsa_mj.record.writer.RunRecorder` per run prefix (:meth:`Recorder.run`). It is itself
 the writer of the single run at the root. On closing (or leaving its ``with`` block) every run
-is flushed and an exception is logged as the last event.
+is flushed and an exception is logged as the last event; if a run logged series its layout does
+not show, the blueprint is sent again with a view of each (:func:`dsa_mj.record.blueprints.unshown_series`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import rerun as rr
 from dsa_mj.interrupts import shielded
 from dsa_mj.provenance import to_jsonable
 from dsa_mj.provenance import versions as installed_versions
-from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout
+from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout, unshown_series
 from dsa_mj.record.blueprints import blueprint as build_blueprint
 from dsa_mj.record.channels import (
     APPLICATION_PREFIX,
@@ -62,11 +63,9 @@ class Recorder(RunRecorder):
     fs: sampling frequency, Hz (default: the rig's, models/dsa.xml).
     flush_every: ticks per ``send_columns`` block (default: one simulated second).
     blueprint: the viewer layout by name (:data:`dsa_mj.record.blueprints.LAYOUTS`, or "generic").
-        None: for now the experiment's layout from the deprecated legacy table (generic if the
-        experiment is not in it); the experiment registry passes its declared layout.
+        None: the generic layout; the experiment registry passes its declared layout.
     runs: run prefixes this recording will hold; the blueprint lays them out side by side.
-        Default: none (a single run at the root) when ``blueprint`` is given, else the
-        experiment's runs from the legacy table.
+        Default: none (a single run at the root).
 
     Use it as a context manager: on leaving, everything is flushed and an exception (including
     KeyboardInterrupt) is logged as the last event, so a run that fails half way still leaves a
@@ -186,6 +185,7 @@ class Recorder(RunRecorder):
             except BaseException as e:  # keep closing the others; report the first
                 failure = failure or e
         try:
+            self._lay_out_unshown_series(runs)
             if error is not None:
                 text = describe_error(error)
                 level = "WARN" if isinstance(error, KeyboardInterrupt) else "CRITICAL"
@@ -203,6 +203,17 @@ class Recorder(RunRecorder):
             self.stream.disconnect()
         if failure is not None and error is None:
             raise failure
+
+    def _lay_out_unshown_series(self, runs: list[RunRecorder]) -> None:
+        """Send the blueprint again, with a view per series (titled with its units) for the series
+        logged that no view of the layout shows (every series of the generic layout)."""
+        logged = {r.prefix: r.series for r in runs if r.series}
+        channels = self.layout.channels
+        if not logged or not unshown_series(self.blueprint, self.runs, logged, channels, self._groups):
+            return
+        view = build_blueprint(self.blueprint, self.runs, channels, self._groups, series=logged)
+        with strict_rerun():
+            self.stream.send_blueprint(view, make_active=True, make_default=True)
 
     def __enter__(self) -> Recorder:
         return self

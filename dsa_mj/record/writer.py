@@ -27,8 +27,11 @@ import rerun as rr
 from rerun.error_utils import catch_and_log_exceptions
 
 from dsa_mj.record.channels import (
+    DB_DISPLAY,
+    DB_MAP,
     LAYOUT_FORMAT,
     LEVELS,
+    SCALE_MAP,
     STEP_ENTITIES,
     Layout,
     channel_label,
@@ -37,7 +40,9 @@ from dsa_mj.record.channels import (
     derived_info,
     display_units,
     run_label,
+    to_db,
 )
+from dsa_mj.units import db_unit
 
 
 def _scales_or_none(scales: np.ndarray) -> np.ndarray | None:
@@ -333,12 +338,15 @@ class RunRecorder:
     def log_series(self, name: str, x: Any, y: Any, names: Sequence[str] | None = None, *,
                    x_label: str = "x", x_unit: str = "", y_unit: str = "",
                    x_display: tuple[float, str] | None = None,
-                   y_display: tuple[float, str] | None = None) -> None:
+                   y_display: tuple[float, str] | str | None = None) -> None:
         """Log non-time arrays (a PSD, a histogram, an FRF) as bar charts under series/NAME.
 
         x: shape (N,), the abscissa (e.g. Hz, N); y: shape (N,) or (N, m), one column per name; both
-        SI, in ``x_unit`` and ``y_unit``. x_display, y_display: (scale, unit) they are shown in,
-        e.g. ``dsa_mj.units.psd_scale("error")`` = (1e18, "nm^2/Hz"); default: as given.
+        SI, in ``x_unit`` and ``y_unit``: one quantity per series (a magnitude and a phase are two
+        series, so that each panel shows one unit). x_display, y_display: (scale, unit) they are
+        shown in, e.g. ``dsa_mj.units.psd_scale("error")`` = (1e18, "nm^2/Hz"); default: as given.
+        ``y_display=DB_DISPLAY`` ("dB"): magnitudes (>= 0) shown as 20 log10(|y| / 1 y_unit), in
+        "dB re 1 y_unit" (:func:`dsa_mj.units.db_unit`; "dB" for a ratio), as Bode plots are.
         Read back by :func:`read_recording` as ``series/NAME/x`` and ``series/NAME/<name>`` (SI).
         """
         check_name("series", name)
@@ -357,22 +365,38 @@ class RunRecorder:
             raise ValueError(f"series '{name}': {len(names)} names for {y.shape[1]} columns")
         for n in (*names, x_label):
             check_name(f"series '{name}' column", n)
+        x_scale, x_shown = x_display if x_display is not None else (1.0, x_unit)
+        if isinstance(y_display, str):
+            if y_display != DB_DISPLAY:
+                raise ValueError(f"series '{name}': y_display must be (scale, unit) or {DB_DISPLAY!r}, "
+                                 f"got {y_display!r}")
+            if (y < 0).any():
+                raise ValueError(f"series '{name}': shown in dB, y must be magnitudes >= 0, got "
+                                 f"{float(np.nanmin(y))!r}")
+            y_map, y_scale, y_shown = DB_MAP, 1.0, db_unit(y_unit)
+        else:
+            y_map = SCALE_MAP
+            y_scale, y_shown = y_display if y_display is not None else (1.0, y_unit)
         if self._stream is None:
             return
         self._log_static()
-        x_scale, x_shown = x_display if x_display is not None else (1.0, x_unit)
-        y_scale, y_shown = y_display if y_display is not None else (1.0, y_unit)
+        shown = to_db(y) if y_map == DB_MAP else y * y_scale
         x = x * x_scale
         steps = np.diff(x)
         widths = np.append(steps, steps[-1]) if steps.size and steps.min() > 0 else None
         with strict_rerun():
             for j, col in enumerate(names):
                 self._stream.log(f"{self.prefix}/series/{name}/{col}",
-                                 rr.BarChart(y[:, j] * y_scale, abscissa=x, widths=widths), static=True)
+                                 rr.BarChart(shown[:, j], abscissa=x, widths=widths), static=True)
         self._series[name] = {"names": list(names), "x_label": x_label, "x_unit": x_unit, "y_unit": y_unit,
-                              "x_scale": float(x_scale), "y_scale": float(y_scale),
+                              "x_scale": float(x_scale), "y_scale": float(y_scale), "y_map": y_map,
                               "x_display_unit": x_shown, "y_display_unit": y_shown}
         self._log_layout()
+
+    @property
+    def series(self) -> dict[str, dict[str, Any]]:
+        """The series logged so far: {name: how it is recorded} (the layout document's "series")."""
+        return {name: dict(info) for name, info in self._series.items()}
 
     def close(self) -> None:
         """Flush what is buffered; the run accepts no more ticks."""

@@ -130,9 +130,7 @@ def run(ctx: RunContext) -> Result:
                     ctx.run_status[name] = res.reason.value  # result.json's "runs": how each ended
                     psd = fp.error_psd(res)
                     if psd is not None:
-                        run_rec.log_series(
-                            "psd", *psd, names=("r_minus_x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz"
-                        )
+                        fp.log_error_psd(run_rec, *psd)
 
     lap("evaluation")
     sim: dict = {name: _summary(per_seed[name], eval_seeds, trajs[name]) for name in trajs}
