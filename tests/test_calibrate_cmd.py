@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import pytest
+from record_checks import assert_series_views_name_their_units
 
 from dsa_mj import cli
 from dsa_mj.calibrate import calibrate, effective_samples
@@ -180,6 +181,8 @@ def test_the_identification_experiments_measure_the_rig_through_its_interface(hi
     for name, r in runs.items():
         assert any("measured on the lab rig" in n for n in r["notes"]), name
         assert (tmp_path / name / "records.npz").exists() and (tmp_path / name / "recording.rrd").exists()
+        # the rig paths' series (both heads' PSDs, the friction map, u_c -> x_c at rest) in their views' units
+        assert_series_views_name_their_units(tmp_path / name / "recording.rrd")
         for c in r["checks"]:
             assert c["pass"] in (True, False, None) and (c["pass"] is not None or "not" in c["note"])
     # the checks that need the simulation's ground truth are kept, not evaluated

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from record_checks import assert_db_si, assert_series_views_name_their_units, assert_si
 
 from dsa_mj.loop import StopReason
 from dsa_mj.params import ConfigError, RigParams
@@ -31,12 +32,13 @@ DYNAMIC = [e.name for e in SUITE if e.dynamic]
 
 
 def _options(out, **kw) -> RunOptions:
-    return RunOptions(seed=0, smoke=True, out=out, rerun="off", quiet=True, **kw)
+    return RunOptions(seed=0, smoke=True, out=out, rerun="save", quiet=True, **kw)
 
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
-    """smoke(name) -> (out folder, ExperimentRun): each experiment's smoke run, once per module."""
+    """smoke(name) -> (out folder, ExperimentRun): each experiment's smoke run, once per module, with
+    its recording (OUT/NAME/recording.rrd)."""
     runs = {}
 
     def get(name: str):
@@ -84,6 +86,62 @@ def test_every_check_names_a_report_row_its_experiment_declares(smoke, name):
         assert set(run.rows) == set(declared), f"{name}: rows fed by no check {set(declared) - set(run.rows)}"
     else:  # an experiment outside DESIGN section 6's table: its checks are in result.json only
         assert all(r is None for r in run.rows)
+
+
+@pytest.mark.parametrize("name", SUITE.names())
+def test_every_series_panel_of_the_recording_names_its_unit_and_shows_one(smoke, name):
+    """Issue 16: each bar-chart view (FRFs, PSDs, histograms) names its unit in brackets, the series it
+    shows are in that unit and no other, and every series recorded has a view (the blueprint is read
+    from the .rrd)."""
+    out, _ = smoke(name)
+    assert_series_views_name_their_units(out / name / "recording.rrd")
+
+
+def recording(smoke, name: str) -> tuple[dict[str, np.ndarray], dict]:
+    """The smoke run's recording read back (SI) and its result's sim."""
+    out, run = smoke(name)
+    return read_recording(out / name / "recording.rrd"), run.result["sim"]
+
+
+def test_the_recorded_frequency_responses_read_back_as_measured(smoke):
+    """Magnitudes are recorded in dB re 1 m/V, read back in m/V: the largest |u_f -> x_c| below 2 kHz
+    is result.json's, to the rounding of the dB round trip; the phase shares the grid (Hz)."""
+    rec, sim = recording(smoke, "frequency_response")
+    f, mag = rec["series/frf_uf_xc_magnitude/x"], rec["series/frf_uf_xc_magnitude/measured"]
+    assert_db_si(np.max(mag[f < 2000]), sim["max_u_f_to_x_c_m_per_V"])
+    assert 5.0 <= f[0] < 20.0 and 9000.0 < f[-1] <= 9500.0  # the fine sweep's band, Hz
+    for io in ("uf_xf", "uf_xc", "uc_xf", "uc_xc"):
+        np.testing.assert_array_equal(rec[f"series/frf_{io}_phase/x"], rec[f"series/frf_{io}_magnitude/x"])
+
+
+def test_the_recorded_sensitivity_reads_back_as_measured(smoke):
+    rec, sim = recording(smoke, "fine_loop")
+    np.testing.assert_array_equal(rec["series/sensitivity_measured/x"], sim["measured_lines_hz"])
+    assert_db_si(rec["series/sensitivity_measured/measured"],
+                 10.0 ** (np.array(sim["measured_sensitivity_db"]) / 20))
+
+
+def test_the_recorded_sliding_response_crosses_0_db_where_the_experiment_found(smoke):
+    rec, sim = recording(smoke, "sliding_mode")
+    f, T = rec["series/sliding_response_magnitude/x"], rec["series/sliding_response_magnitude/leadlag_T"]
+    i = int(np.argmax(T))
+    assert f[i + np.flatnonzero(T[i:] < 1.0)[0]] == sim["leadlag_unity_gain_hz"]
+
+
+def test_the_recorded_psd_and_histogram_are_in_hz_and_newtons(smoke):
+    rec, sim = recording(smoke, "floor_disturbance")
+    f, P = rec["series/psd/x"], rec["series/psd/x_f"]
+    assert f[np.argmax(P)] == sim["peak_hz"]
+    rec, sim = recording(smoke, "friction")
+    centres, counts = rec["series/breakaway/x"], rec["series/breakaway/count"]
+    assert counts.sum() == sim["n"]
+    filled = centres[counts > 0]  # 2.5 N bins: the extreme forces lie in the outer filled ones
+    assert filled[0] - 1.25 <= sim["min_N"] < filled[0] + 1.25
+    assert filled[-1] - 1.25 <= sim["max_N"] < filled[-1] + 1.25
+    assert rec["series/breakaway_map/measured"].max() == sim["max_N"]
+    x_c = rec["series/breakaway_map/x"]  # m (shown in mm): the map's first knot, then along the rail
+    assert_si(x_c[0], RIG.friction.rail_min_m)
+    assert np.all(np.diff(x_c) > 0) and x_c[-1] < RIG.friction.rail_max_m
 
 
 # -- what each one measures -------------------------------------------------------------------------

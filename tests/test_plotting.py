@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dsa_mj.units import psd_scale
-from experiments.plotting import plot_psd, plot_signal
+from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, plot_psd, plot_signal
 
 
 @pytest.fixture
@@ -49,3 +49,20 @@ def test_a_psd_is_drawn_in_the_unit_squared_per_hz(ax):
     [line] = plot_psd(ax, np.array([1.0, 10.0]), np.array([1e-20, 4e-22]), "error", "PSD of r - x_f")
     np.testing.assert_allclose(line.get_ydata(), [1e-2, 4e-4], rtol=1e-15)
     assert ax.get_ylabel() == "PSD of r - x_f [nm^2/Hz]" and ax.get_yscale() == "log"
+
+
+def test_a_bode_magnitude_is_drawn_in_db_re_1_unit_and_its_phase_in_deg(ax):
+    f = np.array([1.0, 10.0, 100.0])
+    H = np.array([1e-3, -1e-5j, -1e-7])  # m/V: -60, -100, -140 dB re 1 m/V; phase 0, -90, -180 deg
+    [line] = plot_magnitude_db(ax, f, H, "m/V", "magnitude", "b-")
+    np.testing.assert_allclose(line.get_ydata(), [-60.0, -100.0, -140.0], rtol=1e-14)
+    assert ax.get_ylabel() == "magnitude [dB re 1 m/V]" and ax.get_xscale() == "log"
+    ax.clear()
+    plot_magnitude_db(ax, f, np.array([10.0, 1.0, 0.1]), "1", "|S|")  # a ratio: plain dB
+    assert ax.get_ylabel() == "|S| [dB]"
+    ax.clear()
+    [line] = plot_phase(ax, f, phase_deg(H), "phase")
+    np.testing.assert_allclose(line.get_ydata(), [0.0, -90.0, -180.0], atol=1e-12)
+    assert ax.get_ylabel() == "phase [deg]"
+    # unwrapped along the grid: -170 deg then +170 deg is a 20 deg step down, not 340 up
+    np.testing.assert_allclose(phase_deg(np.exp(1j * np.radians([-170.0, 170.0]))), [-170.0, -190.0])

@@ -116,7 +116,7 @@ def test_layout_document_names_each_channels_display_unit(tmp_path):
         rec.append(0, rows(1)[0])
     [doc] = [json.loads(c.to_record_batch().column("TextDocument:text").to_pylist()[-1][0])
              for c in rr.chunk.RrdReader(rec.path).stream() if c.entity_path == "/meta/layout"]
-    assert doc["format"] == record.LAYOUT_FORMAT == 2
+    assert doc["format"] == record.LAYOUT_FORMAT == 3
     assert doc["units"]["e"] == "m" and doc["display"]["e"] == {"unit": "nm", "scale": 1e9}
     assert doc["display"]["rel"] == {"unit": "um", "scale": 1e6}
     assert doc["display"]["x_c"] == {"unit": "mm", "scale": 1e3}
@@ -205,7 +205,8 @@ def test_recorder_takes_the_layout_by_name_whatever_the_experiment(tmp_path):
         with pytest.raises(ValueError, match="not declared"):
             rec.run("smc")
         rec.append(0, rows(1)[0])
-    assert "Fig. 6 breakaway friction histogram" in record.read_blueprint_views(tmp_path / "single" / "run")
+    assert "Fig. 6 breakaway friction histogram [count] vs F [N]" in record.read_blueprint_views(
+        tmp_path / "single" / "run")
 
 
 def test_fig14_blueprint_has_both_columns(tmp_path):
@@ -214,7 +215,7 @@ def test_fig14_blueprint_has_both_columns(tmp_path):
     views = record.read_blueprint_views(tmp_path / "run")
     for letter, run in zip("abcdefghijkl", ["Tr1", "Tr2"] * 6, strict=True):
         assert any(v.startswith(f"Fig. 14({letter})") and v.endswith(f"({run})") for v in views), letter
-    assert "Fig. 16 PSD of r - x_f, 1.1-1.8 s [nm^2/Hz]" in views
+    assert "Fig. 16 PSD of r - x_f, 1.1-1.8 s [nm^2/Hz] vs f [Hz]" in views
     # the paper's panels (Secs. 5.2, 5.3): (c)(d) auto-ranged, (e)(f) Table 2's bands, (g)(h) the
     # +-2.5 nm_pp precision, (i)(j) the +-1 mm stroke; Fig. 15(e)(f) the sub-um static estimate
     ranges = view_ranges(tmp_path / "run" / "recording.rrd")

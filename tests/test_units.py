@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from dsa_mj.units import KINDS, PREFIXES, axis_scale, quantity, reading, si, spread, value_range
+from dsa_mj.units import KINDS, PREFIXES, axis_scale, db_unit, quantity, reading, si, spread, value_range
 
 
 @pytest.mark.parametrize("value, unit, text", [
@@ -91,6 +91,11 @@ def test_axis_scales_multiply_si_values_into_the_display_unit():
     assert axis_scale("percent") == (100.0, "%")
     factor, unit = axis_scale("error")
     assert quantity(3.75e-9, "error") == f"{3.75e-9 * factor:.2f} {unit}"
+
+
+def test_a_magnitude_in_decibels_names_its_reference():
+    assert db_unit("m/V") == "dB re 1 m/V"  # 20 log10(|H| / 1 m/V), as Fig. 4 is drawn
+    assert db_unit("1") == db_unit("") == db_unit("-") == "dB"  # a ratio (open loop, sensitivity)
 
 
 def test_every_kind_is_consistent():
