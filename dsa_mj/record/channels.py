@@ -124,7 +124,7 @@ def to_db(magnitude: np.ndarray) -> np.ndarray:
 def from_db(db: np.ndarray) -> np.ndarray:
     """The magnitude (SI) of a value recorded in dB: 10^(dB / 20). Back from :func:`to_db` within
     eps (1 + 2 ln(10) |log10 magnitude|) relative: log10, x 20, / 20 each round to half an ulp of the
-    exponent, whose error 10^x multiplies by ln(10), and 10^x adds its own ulp (2.9e-15 at 1e-6 m/V)."""
+    exponent, whose error 10^x multiplies by ln(10), and 10^x adds its own ulp (6.4e-15 at 1e-6 m/V)."""
     return 10.0 ** (db / 20.0)
 
 
