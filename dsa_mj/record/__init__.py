@@ -11,7 +11,8 @@ The package, by job:
 * :mod:`~dsa_mj.record.blueprints`: viewer layouts laid out like the paper's figures, by name
   (:func:`blueprint`);
 * :mod:`~dsa_mj.record.reader`: :func:`read_recording`, :func:`read_events`,
-  :func:`read_metadata`, :func:`read_blueprint_views` and :func:`export` (npz / csv);
+  :func:`read_metadata`, :func:`read_series_units`, :func:`read_blueprint` (the views a viewer
+  shows: title, class, origin, contents), :func:`read_blueprint_views` and :func:`export` (npz / csv);
 * :mod:`~dsa_mj.record.viewer`: :func:`view` opens a recording in the rerun viewer (native, or
   served to a browser);
 * :mod:`~dsa_mj.record.web`: the web viewer as a child process (:class:`WebViewer`), serving a
