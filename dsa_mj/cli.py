@@ -6,7 +6,6 @@ experiments' names come from the registry (experiments/registry.py) without impo
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -15,19 +14,15 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dsa-mj`` console script; returns the exit code.
 
     User errors are one line on stderr and exit code 2 (dsa_mj/usererrors.py); SIGINT and
-    SIGTERM end the whole command with 130 / 143 (dsa_mj/interrupts.py)."""
-    from dsa_mj.interrupts import run_command
-    from dsa_mj.usererrors import guarded
+    SIGTERM end the whole command with 130 / 143 (dsa_mj/interrupts.py); a closed output pipe
+    ends it quietly (dsa_mj/command.py, shared with ``python -m experiments.NAME``)."""
+    from dsa_mj.command import run_as_command
 
-    try:
-        return run_command(guarded, "dsa-mj", _main, argv)
-    except BrokenPipeError:  # output piped into `head` and the like: stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    return run_as_command("dsa-mj", _main, argv)
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.argtypes import OneLineParser, seed
+    from dsa_mj.argtypes import OneLineParser, config_file, seed
     from experiments.common import add_run_arguments, options_from_args
     from experiments.registry import SUITE
     from hw.emulator_options import add_emulator_arguments
@@ -58,6 +53,8 @@ def _main(argv: list[str] | None) -> int:
 
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
+    d.add_argument("--config", type=config_file, default=None, metavar="FILE",
+                   help="design from this rig configuration (TOML, as for run) instead of models/dsa.xml")
 
     v = sub.add_parser("view", help="open a run folder's recording in the rerun viewer (--web: in a browser)")
     v.add_argument("run", type=Path, help="a run folder (RUN/recording.rrd) or an .rrd file")
@@ -105,8 +102,10 @@ def _main(argv: list[str] | None) -> int:
                          retry_failed=a.retry_failed)
     if a.cmd == "design":
         from dsa_mj.design import print_design
+        from dsa_mj.params import load_rig_config
 
-        print_design(as_json=a.json)
+        print_design(as_json=a.json, params=load_rig_config(a.config).params,
+                     source=None if a.config is None else str(a.config))
         return 0
     if a.cmd == "view":
         from dsa_mj.record import view

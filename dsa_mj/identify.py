@@ -107,7 +107,7 @@ def breakaway_force(
     x_c0: float,
     rate_N_per_s: float = 400.0,
     v_threshold_m_per_s: float = 2e-5,
-    f_limit_N: float = 100.0,
+    f_limit_N: float | None = None,
 ) -> float:
     """The paper's push test (Sec. 3.4): motor off, a force ramp on the carriage at x_c0 (m),
     the force (N) at the moment the carriage starts sliding.
@@ -115,8 +115,11 @@ def breakaway_force(
     Sliding starts when the bearing's rolling elements (the friction dof, not the elastic
     pre-sliding contact) exceed ``v_threshold_m_per_s``. A gauge with that threshold reads high by
     about sqrt(2 m_c v_threshold rate) (0.8 % of 19 N at the defaults). Returns nan if the carriage
-    has not slid by ``f_limit_N``.
+    has not slid by ``f_limit_N`` (default: the force the rig's motor can deliver,
+    ``RigParams.coarse_force_N``, which every breakaway plus cogging is below: check_consistency).
     """
+    if f_limit_N is None:
+        f_limit_N = plant.params.coarse_force_N
     plant.reset(x_c0=x_c0)
     dF = rate_N_per_s / plant.fs
     i_slip = plant.slip_dof

@@ -209,6 +209,13 @@ class RigParams:
         """Physics timestep Ts/substeps, s."""
         return self.ts_s / self.substeps
 
+    @property
+    def coarse_force_N(self) -> float:
+        """The largest force the coarse motor can deliver, N: min(F_max_N, K_ac_N_per_V min(u_max_V,
+        dac.range_V)) ((1): F_c = K_ac u_c, u_c limited by the driver's input and the DAC)."""
+        c = self.coarse
+        return min(c.F_max_N, c.K_ac_N_per_V * min(c.u_max_V, self.dac.range_V))
+
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def default(cls) -> RigParams:
@@ -353,7 +360,7 @@ def check_consistency(rig: RigParams) -> None:
             raise InconsistentConfig(
                 f"{name}.u_max_V = {u_max:g} V exceeds dac.range_V = {dac.range_V:g} V: the DAC cannot reach "
                 f"the amplifier's input limit that the supervisor and the loop watch")
-    F_motor = min(c.F_max_N, c.K_ac_N_per_V * c.u_max_V)
+    F_motor = rig.coarse_force_N  # = min(F_max_N, K_ac u_max_V): u_max_V <= dac.range_V, checked above
     hi = fr.max_N
     if hi + c.cogging_N >= F_motor:
         raise InconsistentConfig(

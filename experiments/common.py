@@ -47,7 +47,7 @@ from dsa_mj.interrupts import (
     shielded,
     signal_name,
 )
-from dsa_mj.params import ConfigError, DesignParams, RigConfig, RigParams, load_rig_config
+from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
 from dsa_mj.provenance import to_jsonable, versions
 from dsa_mj.runfolder import RunFolder
 from dsa_mj.usererrors import is_user_error
@@ -169,17 +169,17 @@ class RunContext:
                         versions=versions(), web_url=self.options.web_url)
 
     def make_design(self) -> Design:
-        """The controllers' design (Sec. 4), from ``design_params``. Parameters no design can be
-        made from (e.g. a fine loop that decoupling makes unstable) are a ConfigError, one line."""
-        from dsa_mj.design import make_design
+        """The controllers' design (Sec. 4), from ``design_params``. Parameters no design can be made
+        from (e.g. a fine loop that decoupling makes unstable) are a DesignError (a ConfigError): one
+        line, after the file they came from."""
+        from dsa_mj.design import DesignError, make_design
 
         try:
             return make_design(params=self.design_params)
-        except ValueError as e:
+        except DesignError as e:
             source = {DESIGN_FROM_RIG: str(self.options.config or "models/dsa.xml"),
-                      DESIGN_FROM_ARGUMENT: "the design parameters given"}.get(self.design, self.design)
-            raise ConfigError(f"{source}: the controllers cannot be designed from these parameters: "
-                              f"{e}") from e
+                      DESIGN_FROM_ARGUMENT: None}.get(self.design, self.design)
+            raise DesignError(f"{source}: {e}" if source else str(e)) from None
 
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
@@ -569,10 +569,10 @@ def options_from_args(a: argparse.Namespace) -> RunOptions:
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:
-    """Entry point of ``python -m experiments.NAME``: runs it and exits with the command's code
-    (2 for a user error, in one line; 130 / 143 after SIGINT / SIGTERM)."""
-    from dsa_mj.interrupts import run_command
-    from dsa_mj.usererrors import guarded
+    """Entry point of ``python -m experiments.NAME``: runs it and exits with the command's code, as
+    ``dsa-mj run NAME`` does (dsa_mj/command.py: 2 for a user error, in one line; 130 / 143 after
+    SIGINT / SIGTERM; 0 quietly when the output pipe is closed)."""
+    from dsa_mj.command import run_as_command
 
     prog = f"python -m experiments.{name}"
 
@@ -582,4 +582,4 @@ def main_for(name: str, argv: list[str] | None = None) -> None:
         run_experiment(name, options_from_args(p.parse_args(argv)))
         return 0
 
-    sys.exit(run_command(guarded, prog, command, prog=prog))
+    sys.exit(run_as_command(prog, command))

@@ -230,8 +230,9 @@ def run(ctx: RunContext) -> Result:
         "in the loop, coarse actuator off. The decoupling acts on estimates that respond to x_f, so the "
         f"loop differs from 1/(1 + C K_af P_f): more rejection at low frequency (|S| "
         f"{dc.sensitivity_db_40hz:.1f} dB at 40 Hz) and a peak of {dc.peak_sensitivity_db:.1f} dB; with "
-        f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) the peak would be "
-        f"{dc.peak_sensitivity_unfiltered_db:.1f} dB.",
+        f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) "
+        + (f"the peak would be {dc.peak_sensitivity_unfiltered_db:.1f} dB."
+           if math.isfinite(dc.peak_sensitivity_unfiltered_db) else "the loop would be unstable."),
     ]
     if rig:
         notes.append(rig_note(ctx, "the fine loop of the design (tamed PID, Kalman filter, decoupling; "

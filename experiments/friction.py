@@ -15,6 +15,8 @@ checked against each other on the simulated rig in tests/test_identification.py)
 
 from __future__ import annotations
 
+import math
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -40,6 +42,19 @@ EXPERIMENT = SUITE.add(Experiment(
 
 #: the stretch of the travel a smoke run maps on a lab rig, m
 SMOKE_TRAVEL_M = (0.03, 0.07)
+#: the histogram's bins for Fig. 6's range (7.7-40.2 N), N: edges 5, 7.5, ..., 42.5
+FIG6_BINS_N = np.arange(5.0, 45.0, 2.5)
+
+
+def histogram_bins(forces_N: np.ndarray) -> np.ndarray:
+    """Fig. 6's bins (FIG6_BINS_N) if they hold every force, else bins of 2.5 N x an integer that
+    cover them all (a rig with another friction range, e.g. 100-250 N: 15 N wide)."""
+    lo, hi = float(np.min(forces_N)), float(np.max(forces_N))
+    if FIG6_BINS_N[0] <= lo and hi < FIG6_BINS_N[-1]:
+        return FIG6_BINS_N
+    width = 2.5 * math.ceil((hi - lo) / (FIG6_BINS_N[-1] - FIG6_BINS_N[0]) + 1e-12)
+    start = width * math.floor(lo / width)
+    return start + width * np.arange(math.floor((hi - start) / width) + 2)
 
 
 def _stat_checks(stats: dict[str, float], note: str) -> list[Check]:
@@ -73,7 +88,7 @@ def run_on_rig(ctx: RunContext) -> Result:
     checks.append(not_evaluated(gauge))
     _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
     with ctx.recorder() as rec:
-        counts, edges = np.histogram(fmap.friction_N, bins=np.arange(5.0, 45.0, 2.5))
+        counts, edges = np.histogram(fmap.friction_N, bins=histogram_bins(fmap.friction_N))
         rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
                        x_unit="N", y_unit="-")
         rec.log_series("friction_map", fmap.x_m, np.column_stack((fmap.friction_N, fmap.g_N)),
@@ -111,12 +126,14 @@ def run(ctx: RunContext) -> Result:
         positions = positions[:: max(1, len(positions) // 20)]
     mapped = np.array([plant.friction_map.breakaway_N(x) for x in positions])
     measured = np.empty(len(positions))
+    push_limit_N = ctx.params.coarse_force_N  # the gauge pushes up to the force the motor could
     for i, x in enumerate(positions):
         if i % 50 == 0:
             ctx.progress(f"push test {i + 1}/{len(positions)} at x_c = {x * 1e3:.1f} mm")
-        measured[i] = breakaway_force(plant, float(x))
+        measured[i] = breakaway_force(plant, float(x), f_limit_N=push_limit_N)
     if not np.all(np.isfinite(measured)):
-        raise RuntimeError("a push test did not break the carriage away by 100 N")
+        raise RuntimeError(f"a push test did not break the carriage away by {push_limit_N:g} N, the motor's "
+                           "force (check_consistency keeps every breakaway below it)")
     stats = {
         "n": len(measured),
         "min_N": float(measured.min()),
@@ -136,7 +153,7 @@ def run(ctx: RunContext) -> Result:
                         "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05), kind="percent"))
     _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
-        counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))
+        counts, edges = np.histogram(measured, bins=histogram_bins(measured))
         rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
                        x_unit="N", y_unit="-")
         rec.log_series("breakaway_map", positions, np.column_stack((measured, mapped)),
@@ -155,7 +172,7 @@ def run(ctx: RunContext) -> Result:
 
 def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: str = "") -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    a.hist(measured, bins=np.arange(5.0, 45.0, 2.5), color="tab:blue", edgecolor="k")
+    a.hist(measured, bins=histogram_bins(measured), color="tab:blue", edgecolor="k")
     a.set_xlabel(f"{what or 'breakaway friction'} [N]")
     a.set_ylabel("count")
     a.set_title(f"Fig. 6: {len(measured)} " + ("positions along the rail" if what else "push tests"))

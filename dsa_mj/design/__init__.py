@@ -23,8 +23,9 @@ The package, by job: :mod:`~dsa_mj.design.lti` (frequency responses, margins, th
 :mod:`~dsa_mj.design.decoupling` (the fine loop as implemented, Sec. 4.4),
 :mod:`~dsa_mj.design.smc` (sliding mode, (13)-(26)), :mod:`~dsa_mj.design.shaping` (G_ffc),
 :mod:`~dsa_mj.design.leadlag` (the benchmark, Sec. 4.5), :mod:`~dsa_mj.design.full_design`
-(:func:`make_design`) and :mod:`~dsa_mj.design.report` (:func:`print_design`). Every public name
-is importable from :mod:`dsa_mj.design`.
+(:func:`make_design`), :mod:`~dsa_mj.design.failure` (:class:`DesignError`: parameters no design
+can be made from, one line naming them) and :mod:`~dsa_mj.design.report` (:func:`print_design`).
+Every public name is importable from :mod:`dsa_mj.design`.
 """
 
 from dsa_mj.design.decoupling import (
@@ -33,6 +34,9 @@ from dsa_mj.design.decoupling import (
     design_decoupling,
     implemented_fine_controller,
     implemented_fine_sensitivity,
+)
+from dsa_mj.design.failure import (
+    DesignError,
 )
 from dsa_mj.design.full_design import (
     Design,
@@ -91,6 +95,7 @@ __all__ = [
     "AugmentedModel",
     "DecouplingDesign",
     "Design",
+    "DesignError",
     "KalmanDesign",
     "LeadLagDesign",
     "PIDDesign",

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from dsa_mj.design.failure import DesignError
 from dsa_mj.design.kalman import KalmanDesign
 from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response
 from dsa_mj.design.pid import SENSITIVITY_CHECK_HZ, PIDDesign, pid_discrete_tf
@@ -69,7 +70,8 @@ class DecouplingDesign:
     fine feedforward (m_f r'' + c r' + k r)/K_af plus the decoupling -(k xhat_c + c xhatdot_c)/K_af,
     with the estimated coupling force low-passed (lpf_hz; pole a). The loop seen at x_f
     (:func:`implemented_fine_controller` with the ZOH plant and coil lag) has peak |S| and |S| at
-    40/80 Hz below; *_unfiltered the same for the literal structure (no low-pass), for comparison.
+    40/80 Hz below; *_unfiltered the same for the literal structure (no low-pass), for comparison
+    (inf if that loop is unstable: a comparison, not the loop that runs).
     """
 
     lpf_hz: float
@@ -98,8 +100,14 @@ def design_decoupling(model: PlantModel, params: DesignParams, pid: PIDDesign, k
     out = {}
     for tag, lpf in (("", params.decoupling_lpf_hz), ("_unfiltered", None)):
         S = implemented_fine_sensitivity(model, pid, kd, lpf, ts)
-        if np.max(np.abs(ct.poles(S))) >= 1.0:
-            raise ValueError(f"the fine loop with decoupling{tag or ''} is unstable")
+        pole = float(np.max(np.abs(ct.poles(S))))
+        if pole >= 1.0 and not tag:
+            raise DesignError(f"the fine loop with the decoupling (PID (12) + Sec. 4.4, sampled, with the "
+                              f"coil lag) is unstable: a closed-loop pole at |z| = {pole:.4g}")
+        if pole >= 1.0:  # the literal structure, a comparison only: no finite sensitivity to report
+            out.update({f"peak_sensitivity{tag}_db": math.inf,
+                        **{f"sensitivity{tag}_db_{fc:.0f}hz": math.inf for fc in SENSITIVITY_CHECK_HZ}})
+            continue
         mag = np.abs(freq_response(S, f))
         i = int(np.argmax(mag))
         out[f"peak_sensitivity{tag}_db"] = float(db(mag[i]))

@@ -10,6 +10,7 @@ from functools import lru_cache
 from typing import Any
 
 from dsa_mj.design.decoupling import DecouplingDesign, design_decoupling
+from dsa_mj.design.failure import DesignError, design_failure
 from dsa_mj.design.kalman import KalmanDesign, design_kalman
 from dsa_mj.design.leadlag import LeadLagDesign, design_leadlag
 from dsa_mj.design.lti import observability_determinant
@@ -56,15 +57,21 @@ def make_design(model: PlantModel | None = None, design: DesignParams | None = N
     design constants; fs: control rate in Hz (default params.fs_hz); params: the rig's parameters,
     which supply the coil lag, the friction bound d_c_max (= params.friction.max_N) and the actuator
     limits. Cached per argument set.
+
+    Parameters no design can be made from (e.g. a fine loop the decoupling makes unstable, a
+    stiffness k = 0 the Kalman filter cannot see x_c through) raise :class:`DesignError`, a
+    one-line ConfigError: "the controllers cannot be designed from fine.k_N_per_m = 0 N/m (nominal
+    ...): why", naming the inputs of the failing part that differ from the nominal rig's and the
+    paper's. Arguments that are not parameters at all (fs <= 0, a mass <= 0) raise ValueError.
     """
     return _make_design_cached(model, design, fs, params)
 
 
 @lru_cache(maxsize=16)
-def _make_design_cached(model: PlantModel | None, design: DesignParams | None, fs: float | None,
+def _make_design_cached(model_arg: PlantModel | None, design: DesignParams | None, fs: float | None,
                         rig_params: RigParams | None) -> Design:
     rig = rig_params or RigParams.default()
-    model = model or PlantModel.from_rig(rig)
+    model = model_arg or PlantModel.from_rig(rig)
     params = design or DesignParams()
     fs = float(fs if fs is not None else rig.fs_hz)
     if not (math.isfinite(fs) and fs > 0):
@@ -75,9 +82,16 @@ def _make_design_cached(model: PlantModel | None, design: DesignParams | None, f
     if not 0.0 <= params.alpha <= 1.0:
         raise ValueError(f"DesignParams.alpha must be in [0, 1], got {params.alpha!r}")
     ts = 1.0 / fs
-    smc = design_smc(model, params, ts, rig.friction.max_N)
-    pid = design_pid(model, params, ts, rig.fine.tau_coil_s)
-    kalman = design_kalman(model, params, ts)
+
+    def part(name: str, build, *args):  # one part of the design; its DesignError names its inputs
+        try:
+            return build(*args)
+        except DesignError as e:
+            raise design_failure(name, e, rig, model_arg, params, fs) from None
+
+    smc = part("sliding mode", design_smc, model, params, ts, rig.friction.max_N)
+    pid = part("fine loop", design_pid, model, params, ts, rig.fine.tau_coil_s)
+    kalman = part("Kalman filter", design_kalman, model, params, ts)
     return Design(
         model=model, params=params, fs=fs, ts=ts, alpha=params.alpha,
         u_f_max=rig.fine.u_max_V,
@@ -85,8 +99,8 @@ def _make_design_cached(model: PlantModel | None, design: DesignParams | None, f
         observability_det=observability_determinant(model),
         pid=pid,
         kalman=kalman,
-        decoupling=design_decoupling(model, params, pid, kalman, ts),
+        decoupling=part("decoupling", design_decoupling, model, params, pid, kalman, ts),
         smc=smc,
-        gffc=design_shaping(smc, params, ts),
-        leadlag=design_leadlag(model, params, ts),
+        gffc=part("shaping filter", design_shaping, smc, params, ts),
+        leadlag=part("lead-lag", design_leadlag, model, params, ts),
     )

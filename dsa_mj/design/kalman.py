@@ -8,7 +8,8 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from dsa_mj.design.lti import as_matrix, as_vector, dsa_state_space, poles_in_hz
+from dsa_mj.design.failure import DesignError
+from dsa_mj.design.lti import as_matrix, as_vector, dsa_state_space, observability_determinant, poles_in_hz
 from dsa_mj.params import DesignParams, PlantModel
 
 
@@ -76,6 +77,14 @@ def _polish_riccati(P: np.ndarray, Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray
     return P
 
 
+def _no_filter(model: PlantModel, why: str) -> str:
+    """Why no Kalman filter exists, in one line (the DARE failed: the model is not detectable)."""
+    det = observability_determinant(model)
+    return (f"the Kalman filter (11) has no steady state ({why.rstrip('.')}): x_c reaches the measured x_f "
+            f"only through the fine stage's stiffness k, and the observability determinant (10) is "
+            f"k^2/m_f^2 = {det:.3g} 1/s^4")
+
+
 def design_kalman(model: PlantModel, params: DesignParams, ts: float) -> KalmanDesign:
     """kalmd for (8)-(9), (11) at sampling period ts (s)."""
     A, B, C = dsa_state_space(model)
@@ -84,7 +93,13 @@ def design_kalman(model: PlantModel, params: DesignParams, ts: float) -> KalmanD
     sysd = ct.sample_system(ct.ss(A, B, C, 0), ts, "zoh")
     Bd = np.asarray(sysd.B)
     Rd = params.kalman_n_m2 / ts
-    P = _polish_riccati(sla.solve_discrete_are(Ad.T, C.T, Qd, np.array([[Rd]])), Ad, C, Qd, Rd)
+    try:
+        P = sla.solve_discrete_are(Ad.T, C.T, Qd, np.array([[Rd]]))
+    except (np.linalg.LinAlgError, ValueError) as e:  # no stabilising solution (or NaN on the way to it)
+        raise DesignError(_no_filter(model, str(e))) from None
+    P = _polish_riccati(P, Ad, C, Qd, Rd)
+    if not np.all(np.isfinite(P)):
+        raise DesignError(_no_filter(model, "the Riccati recursion diverged"))
     M = (P @ C.T).reshape(-1) / ((C @ P @ C.T).item() + Rd)
     IMC = np.eye(4) - np.outer(M, C)
     z = np.linalg.eigvals(IMC @ Ad).astype(complex)

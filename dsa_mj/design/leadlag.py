@@ -55,11 +55,11 @@ def design_leadlag(model: PlantModel, params: DesignParams, ts: float) -> LeadLa
     P = coarse_plant_tf(model)
     K = 1.0 / abs(freq_response(shape * P, fc)[0])
     C = K * shape
-    m = margins(C * P)
+    m = margins(C * P, "the lead-lag loop (continuous)")
     num_s, den_s = tf_coeffs(C)
     Cd = ct.sample_system(C, ts, "tustin", prewarp_frequency=wc)
     num_z, den_z = tf_coeffs(Cd)
-    md = margins(Cd * ct.sample_system(P, ts, "zoh"))
+    md = margins(Cd * ct.sample_system(P, ts, "zoh"), "the lead-lag loop (sampled)")
     return LeadLagDesign(
         gain=K, zeros_hz=(z_lead / TWO_PI, z_lag / TWO_PI), poles_hz=(p_lead / TWO_PI, p_lag / TWO_PI),
         num_s=num_s, den_s=den_s, num_z=num_z, den_z=den_z,

@@ -12,7 +12,9 @@ import warnings
 
 import control as ct
 import numpy as np
+from scipy.optimize import brentq
 
+from dsa_mj.design.failure import DesignError
 from dsa_mj.params import PlantModel
 
 TWO_PI = 2.0 * math.pi
@@ -43,21 +45,92 @@ def db(x: complex | np.ndarray) -> float | np.ndarray:
     return 20.0 * np.log10(np.abs(x))
 
 
-def margins(L: ct.LTI) -> dict[str, float]:
+#: the band in which :func:`grid_crossings` looks for the crossings of a loop gain, Hz: from 1e-4 Hz
+#: (an integrator's |L| is far above 1 there for any loop these designs meet) to the Nyquist
+#: frequency of a discrete loop, or 1 MHz for a continuous one
+CROSSING_SEARCH_HZ = (1e-4, 1e6)
+#: python-control's gain crossovers are kept if |L| is within this of 1 at each of them (at the
+#: nominal rig's loops it is within 1e-7); otherwise none of its crossings are
+CROSSING_TOL = 1e-6
+
+
+def crossing_band_hz(L: ct.LTI) -> tuple[float, float]:
+    """(low, high) of the search band of :func:`grid_crossings` for L, Hz."""
+    lo, hi = CROSSING_SEARCH_HZ
+    return lo, (0.5 / L.dt * 0.999 if L.isdtime() else hi)
+
+
+def grid_crossings(L: ct.LTI) -> tuple[np.ndarray, np.ndarray]:
+    """(wgc, wpc) in rad/s: where |L| = 1 and where L crosses the negative real axis, on a log grid of
+    the band :func:`crossing_band_hz` refined by root finding (brentq on log |L| and on Im L).
+
+    The check behind :func:`margins`: python-control's polynomial method loses crossings that are
+    there, or returns some that are not, when L has a pole at z ~ 0 (the ZOH of a coil lag tau << Ts:
+    e^{-Ts/tau} ~ 1e-218 for tau_coil_s = 1e-7 s at 20 kHz; at 1e-6 s it returned |L| = 2.3 at a
+    "crossover")."""
+    lo, hi = crossing_band_hz(L)
+    log_f = np.linspace(math.log(lo), math.log(hi), 8000)
+    resp = freq_response(L, np.exp(log_f))
+
+    def log_gain(lf: float) -> float:  # log |L|: 0 at a gain crossover
+        return math.log(abs(freq_response(L, math.exp(lf))[0]))
+
+    def phase(lf: float) -> float:  # arg(-L), rad: 0 where L crosses the negative real axis
+        return float(np.angle(-freq_response(L, math.exp(lf))[0]))
+
+    def roots(values: np.ndarray, fun) -> list[float]:
+        """Roots of fun between grid points where ``values`` (fun on the grid) change sign; a sign
+        change fun itself does not confirm at the two points (rounding on a plateau) is none."""
+        out = []
+        for i in np.nonzero(values[:-1] * values[1:] < 0)[0]:
+            a, b = log_f[i], log_f[i + 1]
+            if fun(a) * fun(b) < 0:
+                out.append(math.exp(brentq(fun, a, b)))
+        return out
+
+    wgc = roots(np.log(np.abs(resp)), log_gain)
+    arg = np.angle(-resp)
+    arg[np.abs(arg) > 0.5 * math.pi] = np.nan  # the jump where L crosses the positive real axis: none
+    wpc = roots(arg, phase)
+    return TWO_PI * np.array(wgc), TWO_PI * np.array(wpc)
+
+
+def _trusted(L: ct.LTI, wgc: np.ndarray) -> bool:
+    """Are python-control's gain crossovers crossovers (|L| = 1 at each, within CROSSING_TOL)?"""
+    if wgc.size == 0:
+        return False
+    return bool(np.all(np.abs(np.abs(freq_response(L, wgc / TWO_PI)) - 1.0) < CROSSING_TOL))
+
+
+def margins(L: ct.LTI, name: str = "the loop") -> dict[str, float]:
     """Crossover (Hz), phase margin (deg), gain margins (dB) and peak |S| (dB) of a loop gain L.
 
     gain_margin_up_db: how much the gain may rise before instability (inf if never);
     gain_margin_down_db: how much it may fall (these loops are conditionally stable: the fine
     plant's resonance takes the phase through -180 deg below the crossover), inf if never.
+    The crossings are python-control's (``stability_margins``) if it finds a gain crossover and
+    |L| = 1 at each (CROSSING_TOL); otherwise :func:`grid_crossings`', with its
+    conventions (pm = arg L + 180 deg in [-180, 180), gm = 1/|L| at a phase crossover).
+    DesignError, naming the loop (``name``), if |L| does not cross 1 in the band.
     """
     with warnings.catch_warnings():
         # 'best' falls back from the ill-conditioned 'poly' root finding to 'frd' and says so
         warnings.filterwarnings("ignore", message="stability_margins: Falling back")
-        gm, pm, _sm, _wpc, wgc, _wms = ct.stability_margins(L, returnall=True)
+        gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(L, returnall=True)
     gm = np.atleast_1d(np.asarray(gm, dtype=float))
-    pm, wgc = np.atleast_1d(pm), np.atleast_1d(wgc)
-    if wgc.size == 0:
-        raise ValueError("loop gain has no crossover")
+    pm, wgc, wpc = np.atleast_1d(pm), np.atleast_1d(wgc), np.atleast_1d(wpc)
+    if not _trusted(L, wgc.astype(float)):
+        wgc, wpc = grid_crossings(L)
+        if wgc.size == 0:
+            lo, hi = crossing_band_hz(L)
+            if abs(freq_response(L, hi)[0]) > 1.0:
+                where = f"above 1 up to the Nyquist frequency, {hi / 0.999:.4g} Hz" if L.isdtime() \
+                    else f"above 1 up to {hi:g} Hz"
+            else:
+                where = f"below 1 down to {lo:g} Hz"
+            raise DesignError(f"{name}'s gain |L| stays {where}: no crossover")
+        pm = np.remainder(np.angle(freq_response(L, wgc / TWO_PI), deg=True), 360.0) - 180.0
+        gm = 1.0 / np.abs(freq_response(L, wpc / TWO_PI)) if wpc.size else np.zeros(0)
     i = int(np.argmax(wgc))  # the (last) crossover, where |L| falls through 1 for good
     up, down = gm[gm > 1.0], gm[gm < 1.0]
     nyquist_hz = 0.5 / L.dt if L.isdtime() else 1e6

@@ -62,7 +62,7 @@ def design_pid(model: PlantModel, params: DesignParams, ts: float, tau_coil_s: f
     """The tamed PID (12), its Tustin discretisation and the margins (continuous and sampled-data)."""
     C = tamed_pid_tf(params)
     P = fine_plant_tf(model)
-    cont = margins(C * P)
+    cont = margins(C * P, "the fine loop (continuous)")
     S = ct.feedback(1, C * P)
     s40, s80 = (float(db(freq_response(S, f))[0]) for f in SENSITIVITY_CHECK_HZ)
     w_pre = TWO_PI * cont["crossover_hz"]
@@ -70,8 +70,8 @@ def design_pid(model: PlantModel, params: DesignParams, ts: float, tau_coil_s: f
     b, a = tf_coeffs(Cd)
     Pd = ct.sample_system(fine_plant_tf(model, tau_coil_s), ts, "zoh")
     Pd0 = ct.sample_system(P, ts, "zoh")
-    sd = margins(Cd * Pd)
-    sd0 = margins(Cd * Pd0)
+    sd = margins(Cd * Pd, "the fine loop (sampled, with the coil lag)")
+    sd0 = margins(Cd * Pd0, "the fine loop (sampled, without the coil lag)")
     Sd = ct.feedback(1, Cd * Pd)
     sd40, sd80 = (float(db(freq_response(Sd, f))[0]) for f in SENSITIVITY_CHECK_HZ)
     return PIDDesign(

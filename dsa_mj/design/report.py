@@ -1,4 +1,4 @@
-"""``dsa-mj design [--json]``: every quantity of the nominal design, as a table or JSON."""
+"""``dsa-mj design [--json] [--config FILE]``: every quantity of the design, as a table or JSON."""
 
 from __future__ import annotations
 
@@ -6,12 +6,19 @@ import json
 import math
 from typing import Any
 
+from dsa_mj.design.failure import DesignError
 from dsa_mj.design.full_design import make_design
+from dsa_mj.params import RigParams
 
 
-def print_design(as_json: bool = False) -> None:
-    """``dsa-mj design [--json]``: every design quantity of the nominal design."""
-    d = make_design()
+def print_design(as_json: bool = False, params: RigParams | None = None, source: str | None = None) -> None:
+    """``dsa-mj design [--json] [--config FILE]``: every design quantity of the design from ``params``
+    (default: the nominal rig). Parameters no design can be made from: DesignError, one line,
+    after ``source`` (where they came from, e.g. the config file) if given."""
+    try:
+        d = make_design(params=params)
+    except DesignError as e:
+        raise DesignError(f"{source}: {e}" if source else str(e)) from None
     if as_json:
         print(json.dumps(d.to_dict(), indent=2))
         return
@@ -53,7 +60,8 @@ def print_design(as_json: bool = False) -> None:
     row("fine loop as implemented: peak |S|",
         f"{dc.peak_sensitivity_db:.2f} dB at {dc.peak_sensitivity_hz:.0f} Hz")
     row("  |S| at 40, 80 Hz", f"{dc.sensitivity_db_40hz:.1f} dB, {dc.sensitivity_db_80hz:.1f} dB")
-    row("  without the low-pass: peak |S|", f"{dc.peak_sensitivity_unfiltered_db:.2f} dB")
+    row("  without the low-pass: peak |S|", f"{dc.peak_sensitivity_unfiltered_db:.2f} dB"
+        if math.isfinite(dc.peak_sensitivity_unfiltered_db) else "unstable")
     print("coarse loop: SMC (17)-(26)")
     row("S (22)", nums(s.S))
     row("S B_au, S B_ad", f"{s.SB_au:.6g}, {s.SB_ad:.6g} 1/N")

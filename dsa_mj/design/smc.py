@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from dsa_mj.design.failure import DesignError
 from dsa_mj.design.lti import TWO_PI, as_matrix, as_vector, db, freq_response, poles_in_hz
 from dsa_mj.params import DesignParams, PlantModel
 
@@ -129,7 +130,7 @@ def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: fl
     S = np.array(params.S, dtype=float).reshape(1, 5)
     SBu = (S @ aug.B_au).item()
     if SBu == 0.0:
-        raise ValueError("S B_au = 0: the sliding surface (22) cannot be reached through u_a")
+        raise DesignError("S B_au = 0: the sliding surface (22) cannot be reached through u_a")
     SBd = (S @ aug.B_ad).item()
     ueq_x = -(S @ aug.A_a).reshape(-1) / SBu  # (20)
     ueq_r = -(S @ aug.B_ar).item() / SBu
@@ -140,7 +141,7 @@ def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: fl
     k_sw2 = TWO_PI * params.smc_reaching_hz / abs(SBu)
     slope = TWO_PI * params.smc_layer_bandwidth_hz / abs(SBu)
     if slope <= k_sw2:
-        raise ValueError("smc_layer_bandwidth_hz must exceed smc_reaching_hz")
+        raise DesignError("smc_layer_bandwidth_hz must exceed smc_reaching_hz")
     eps = k_sw1 / (slope - k_sw2)
     # boundary layer: k_sw1 x/(x + eps) + k_sw2 x = bound, solved as a quadratic in x > 0
     bq = k_sw1 + k_sw2 * eps - bound
@@ -152,7 +153,7 @@ def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: fl
     den_desc = np.real(np.poly(np.linalg.eigvals(A_r)))
     dc = float(np.real(ct.dcgain(T)))
     if not math.isclose(dc, 1.0, rel_tol=1e-6):
-        raise ValueError(f"sliding dynamics (21) have DC gain {dc}, expected 1 (integral action)")
+        raise DesignError(f"sliding dynamics (21) have DC gain {dc}, expected 1 (integral action)")
     b0 = den_desc[-1] * dc  # all-pole (relative degree 4: r_c reaches x_c through four integrators)
     sliding_den = den_desc[::-1] / b0
     f = np.logspace(-1, 3, 20000)
