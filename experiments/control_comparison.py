@@ -10,6 +10,11 @@ the two interferometers (the simulation's true positions, both measured from the
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.control_comparison: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("control_comparison")  # imports this module under the guard, runs it and exits
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -21,7 +26,7 @@ from dsa_mj.loop import LoopResult
 from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory import Trajectory, tr3
 from dsa_mj.units import quantity
-from experiments.common import Check, Result, RunContext, main_for
+from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_signal, set_time_axis
 from experiments.registry import SUITE, Claim, Experiment, Row
 
@@ -117,6 +122,3 @@ def _figure(ctx: RunContext, runs: dict[str, LoopResult], traj: Trajectory) -> N
     fig.savefig(ctx.figures / "fig13_control_comparison.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("control_comparison")

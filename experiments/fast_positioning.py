@@ -16,6 +16,11 @@ record (the paper's "after the repositioning (1.2-2.5 s)" once the +-10 nm band 
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.fast_positioning: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("fast_positioning")  # imports this module under the guard, runs it and exits
+
 import math
 
 import matplotlib
@@ -33,7 +38,7 @@ from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIM
 from dsa_mj.trajectory import Trajectory, tr1, tr2
 from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
 from dsa_mj.units import psd_scale, quantity
-from experiments.common import Check, Result, RunContext, main_for
+from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import SUITE, Claim, Experiment, Row
 
@@ -367,6 +372,3 @@ def _fig16(ctx: RunContext, psds: dict[str, tuple[np.ndarray, np.ndarray] | None
     fig.savefig(ctx.figures / "fig16_error_psd.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("fast_positioning")

@@ -22,6 +22,11 @@ On a lab rig (``--rig HOST:PORT --arm``): the design rows are the same (from ``c
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.fine_loop: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("fine_loop")  # imports this module under the guard, runs it and exits
+
 import math
 
 import matplotlib
@@ -36,7 +41,7 @@ from dsa_mj import design as D
 from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
 from dsa_mj.identification.fine import measure_sensitivity as injection_on_rig
-from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext
 from experiments.on_rig import find_record, identification_session, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
@@ -296,6 +301,3 @@ def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: 
     fig.savefig(ctx.figures / "fig8_sensitivity.png", dpi=120)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("fine_loop")

@@ -12,6 +12,11 @@ plus the floor model and the interferometers' noise that dsa_mj.identification.f
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.floor_disturbance: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("floor_disturbance")  # imports this module under the guard, runs it and exits
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -23,7 +28,7 @@ from dsa_mj.identification.floor import SETTLE_S, analyse_floor, record_at_rest
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.identify import record_open_loop
 from dsa_mj.units import psd_scale
-from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, on_rig, rig_note
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import SUITE, Experiment, Row
@@ -135,6 +140,3 @@ def _figure(ctx: RunContext, x: np.ndarray, fs: float, f: np.ndarray, P: np.ndar
     fig.savefig(ctx.figures / "fig5_floor_disturbance.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("floor_disturbance")

@@ -32,6 +32,11 @@ standard errors; u_c -> x_f and the ~6 kHz mode are not measured there (their en
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.frequency_response: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("frequency_response")  # imports this module under the guard, runs it and exits
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -45,7 +50,7 @@ from dsa_mj.identification.spectra import line_response
 from dsa_mj.identify import schroeder_multisine
 from dsa_mj.params import PlantModel
 from dsa_mj.plant import Plant
-from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for, within_rel
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import find_record, identification_session, not_evaluated, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
@@ -293,6 +298,3 @@ def _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit) -> None:
     fig.savefig(ctx.figures / "fig4_frequency_response.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("frequency_response")

@@ -15,6 +15,11 @@ checked against each other on the simulated rig in tests/test_identification.py)
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.friction: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("friction")  # imports this module under the guard, runs it and exits
+
 import math
 
 import matplotlib
@@ -28,7 +33,7 @@ from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, frict
 from dsa_mj.identification.session import Envelope
 from dsa_mj.identify import breakaway_force
 from dsa_mj.units import axis_scale
-from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.common import Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, not_evaluated, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
@@ -187,6 +192,3 @@ def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: 
     fig.savefig(ctx.figures / "fig6_friction.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("friction")

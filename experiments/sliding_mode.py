@@ -10,6 +10,11 @@ experiment needs no simulation.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.sliding_mode: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("sliding_mode")  # imports this module under the guard, runs it and exits
+
 import math
 
 import matplotlib
@@ -21,7 +26,7 @@ import numpy as np
 
 from dsa_mj import design as D
 from dsa_mj import paper
-from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.common import Check, Result, RunContext, within_rel
 from experiments.registry import SUITE, Experiment
 
 EXPERIMENT = SUITE.add(Experiment(
@@ -166,6 +171,3 @@ def _fig11(ctx, sigma, u_relay, u_smooth, smc) -> None:
     fig.savefig(ctx.figures / "fig11_switching.png", dpi=120)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("sliding_mode")

@@ -8,6 +8,7 @@ traceback with exit code 1; --rig :99999 printed one line but exited 1."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import socket
@@ -216,3 +217,77 @@ def test_a_run_folder_in_use_is_refused_in_one_line(tmp_path):
         _one_line_exit_2(["reproduce", "--smoke", "--quiet", "--rerun", "off", "--out", out], "in use by",
                          tmp_path)
     assert not (out / "sliding_mode").exists()
+
+
+# -- parameters the controllers cannot be designed from (dsa_mj/design/failure.py) ----------------------
+def test_design_failures_name_the_parameter_in_one_line(tmp_path):
+    """Before: `dsa-mj design` took no --config; `run --config` said "loop gain has no crossover" or
+    "Failed to find a finite solution." without naming a parameter, and fastest_move (which designs
+    through make_design, not the run context) raised a traceback."""
+    k0 = _write(tmp_path / "k0.toml", "[fine]\nk_N_per_m = 0.0\n")
+    fast = _write(tmp_path / "fast.toml", "[fine]\nm_lens_kg = 2.35e-5\nK_af_N_per_V = 1.0\n")
+    run = ["--smoke", "--quiet", "--rerun", "off", "--out", tmp_path / "out"]
+    cannot = "the controllers cannot be designed from"
+    cases = [
+        (["design", "--config", k0],
+         f"dsa-mj: {k0}: {cannot} fine.k_N_per_m = 0 N/m (nominal 42 N/m): the Kalman filter (11)"),
+        (["run", "fine_loop", *run, "--config", fast], f"dsa-mj: {fast}: {cannot} fine.m_lens_kg"),
+        (["run", "fine_loop", *run, "--design-config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
+        (["run", "fastest_move", *run, "--config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
+    ]
+    for argv, needle in cases:
+        _one_line_exit_2(argv, needle, tmp_path)
+    tau = _write(tmp_path / "tau.toml", "[fine]\ntau_coil_s = 1e-7\n")  # was "no crossover": designs now
+    p = subprocess.run([sys.executable, "-m", "dsa_mj.cli", "design", "--config", str(tau), "--json"],
+                       capture_output=True, text=True, timeout=300, env=os.environ.copy(), cwd=tmp_path)
+    assert p.returncode == 0 and json.loads(p.stdout)["pid"]["tau_coil_s"] == 1e-7, p.stderr[-800:]
+
+
+# -- python -m experiments.NAME: the same guard as dsa-mj run (dsa_mj/command.py) ---------------------
+#: runs experiments.friction as `python -m` does, with a Ctrl-C the moment its imports reach matplotlib
+INTERRUPT_AT_IMPORT = r"""
+import runpy, signal, sys
+
+class InterruptAtImport:
+    def find_spec(self, name, path=None, target=None):
+        if name == "matplotlib":
+            sys.meta_path.remove(self)
+            signal.raise_signal(signal.SIGINT)
+        return None
+
+sys.meta_path.insert(0, InterruptAtImport())
+sys.argv = ["experiments.friction", "--smoke", "--quiet", "--rerun", "off", "--out", sys.argv[1]]
+runpy.run_module("experiments.friction", run_name="__main__", alter_sys=True)
+"""
+
+
+def test_python_m_experiment_is_guarded_from_its_first_import(tmp_path):
+    """Before: the module ran its own imports (matplotlib, MuJoCo, ...: seconds) before main_for
+    installed the guard, so a Ctrl-C then printed a KeyboardInterrupt traceback (and SIGTERM
+    killed it); `dsa-mj run` imports everything under the guard."""
+    p = subprocess.run([sys.executable, "-c", INTERRUPT_AT_IMPORT, str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300, env=os.environ.copy(), cwd=tmp_path)
+    assert p.returncode == 130 and p.stderr == "python -m experiments.friction: interrupted by SIGINT\n", \
+        (p.returncode, p.stderr[-800:])
+
+
+def test_python_m_experiment_user_error_is_one_line(tmp_path):
+    k0 = _write(tmp_path / "k0.toml", "[fine]\nk_N_per_m = 0.0\n")
+    p = subprocess.run([sys.executable, "-m", "experiments.fine_loop", "--smoke", "--quiet", "--rerun", "off",
+                        "--out", str(tmp_path / "out"), "--config", str(k0)],
+                       capture_output=True, text=True, timeout=300, env=os.environ.copy(), cwd=tmp_path)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, (p.returncode, p.stderr[-800:])
+    assert p.stderr.startswith(f"python -m experiments.fine_loop: {k0}: the controllers cannot be designed "
+                               "from fine.k_N_per_m = 0 N/m"), p.stderr
+
+
+def test_output_into_a_closed_pipe_ends_a_command_quietly():
+    """`python -m experiments.NAME | head` raised BrokenPipeError with a traceback when the table was
+    printed (exit 1); `dsa-mj` ended quietly with 0. Both run through run_as_command now."""
+    code = ("import sys\nfrom dsa_mj.command import run_as_command\n"
+            "sys.exit(run_as_command('prog', lambda: print('x' * 100000, flush=True)))\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env=os.environ.copy())
+    p.stdout.close()  # the reader is gone before the command writes
+    err = p.stderr.read()
+    assert p.wait(timeout=60) == 0 and err == b"", err

@@ -78,10 +78,18 @@ def test_any_rig_table_loads_and_designs_or_is_one_config_error(tmp_path, data):
 
 @pytest.mark.parametrize(("table", "why"), [
     ({"fine": {"K_af_N_per_V": 1.0}}, "unstable"),
-    ({"fine": {"tau_coil_s": 1e-7}}, "no crossover"),
+    ({"fine": {"m_lens_kg": 2.35e-5, "K_af_N_per_V": 1.0}}, "no crossover"),
+    ({"fine": {"k_N_per_m": 0.0}}, "no steady state"),
 ])
 def test_parameters_no_design_can_be_made_from_are_a_config_error(tmp_path, table, why):
     params = RIG.updated(table)  # each value in range, and consistent with the others
     with pytest.raises(ConfigError, match=why) as e:
         _context(params, tmp_path).make_design()
-    assert "the controllers cannot be designed" in str(e.value) and "\n" not in str(e.value)
+    assert str(e.value).startswith("models/dsa.xml: the controllers cannot be designed from fine.")
+    assert "\n" not in str(e.value)
+
+
+def test_a_fast_coil_lag_is_designed_from():
+    """tau_coil_s = 1e-7 s was refused here as "no crossover": python-control lost the 1 kHz
+    crossover its loop has (tests/test_design_failures.py)."""
+    _context(RIG.updated({"fine": {"tau_coil_s": 1e-7}}), None).make_design()

@@ -80,6 +80,7 @@ def run(ctx: RunContext) -> Result:
         eval_seeds = fs.evaluation_seeds(ctx.seed)
     except ValueError as e:
         raise SystemExit(f"{ctx.name}: {e}") from None
+    ctx.make_design()  # a rig no controller can be designed from: refused now, naming its config file
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     bench = fs.Bench.of(ctx.params, ctx.design_params)
     margins = fs.Margins.from_rig(ctx.params)
