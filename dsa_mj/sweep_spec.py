@@ -28,6 +28,14 @@ Unknown keys, values outside a parameter's allowed range (checked at every grid 
 ends of every random range, with RigParams' own validation), unknown experiments, studies
 (``Experiment.study``: fastest_move) and malformed entries raise :class:`dsa_mj.params.ConfigError`
 naming the key and the allowed range.
+
+A value the controllers cannot be designed from (``design = "rig"``) is not refused here: whether
+a design exists depends on the whole rig of a task (every swept key, the random draws), not on one
+value set alone on the nominal rig, and finding out costs a full design per rig. Such a task
+fails, and its row's ``error`` is the one line of :class:`dsa_mj.design.DesignError` naming the
+parameters (e.g. "the controllers cannot be designed from fine.K_af_N_per_V = 1 N/V (nominal
+0.0259 N/V): the fine loop ... is unstable"); the other tasks run, and where the design stops
+existing is one of the sweep's results.
 """
 
 from __future__ import annotations

@@ -6,8 +6,9 @@ defines
 
     def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures
 
-and ends with ``if __name__ == "__main__": main_for("<name>")``. ``run_experiment`` makes the
-run folder ``OUT/NAME/``, calls ``run``, writes ``result.json`` and prints the checks.
+and, before its imports, ``if __name__ == "__main__": main_for("<name>")`` (``python -m
+experiments.<name>`` then imports the module under dsa-mj run's guard). ``run_experiment`` makes
+the run folder ``OUT/NAME/``, calls ``run``, writes ``result.json`` and prints the checks.
 
 The run context builds what an experiment needs: the plant from ``ctx.params`` (the rig), the
 controllers' design from ``ctx.design_params`` (the rig's own parameters unless

@@ -112,6 +112,19 @@ def test_friction_push_tests_read_the_map(smoke):
     assert sim["gauge_error_vs_map_max_rel"] < 0.05
 
 
+def test_friction_histogram_holds_every_force():
+    """Fig. 6's bins (5-42.5 N) for the paper's range; a rig with stronger (or weaker) bearings
+    gets bins that hold all of its forces (they were dropped from the histogram before)."""
+    from experiments.friction import FIG6_BINS_N, histogram_bins
+
+    assert histogram_bins(np.array([7.7, 19.0, 40.2])) is FIG6_BINS_N
+    for forces in ([73.8, 149.0, 224.0], [0.5, 3.0], [7.7, 42.5]):
+        bins = histogram_bins(np.array(forces))
+        counts, _ = np.histogram(forces, bins=bins)
+        assert counts.sum() == len(forces) and len(bins) <= len(FIG6_BINS_N) + 1
+        assert np.allclose(np.diff(bins), bins[1] - bins[0]) and (bins[1] - bins[0]) % 2.5 == 0
+
+
 def test_control_comparison_tracks_the_start_of_tr3(smoke):
     sim = smoke("control_comparison")[1].result["sim"]
     for name in SUITE["control_comparison"].runs:

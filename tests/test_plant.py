@@ -136,6 +136,29 @@ def test_friction_slips_at_breakaway_within_5_percent(ratio):
         assert measured == pytest.approx(p.friction_map.breakaway_N(x0), rel=0.05)
 
 
+#: a rig whose bearings break away at 100-250 N (Fig. 6's law scaled): below its motor's 250 N
+STRONG_FRICTION = {"friction": {"min_N": 50.0, "mean_N": 150.0, "max_N": 240.0, "std_N": 40.0}}
+
+
+def test_push_test_goes_up_to_the_motor_force():
+    """Before: the push gave up at 100 N (nan), so `dsa-mj run friction` raised RuntimeError for any
+    rig with a breakaway above it, though within the motor's force (check_consistency's bound)."""
+    rig = RIG.updated(STRONG_FRICTION)
+    c = rig.coarse
+    assert rig.coarse_force_N == min(c.F_max_N, c.K_ac_N_per_V * min(c.u_max_V, rig.dac.range_V)) == 250.0
+    assert RIG.updated({"coarse": {"K_ac_N_per_V": 20.0}}).coarse_force_N == 200.0  # the driver's range
+    p = Plant(rig, seed=3, options=IDEAL)
+    k_ps = c.k_presliding_N_per_m
+    x0 = max(p.friction_map.x_knots[:60], key=p.friction_map.breakaway_N)  # the strongest of 60 knots
+    measured = breakaway_force(p, float(x0))
+    # the carriage slips where the pre-sliding contact has carried it, F / k_presliding further
+    # (0.2 mm at 200 N: the map varies over that), and the gauge reads high by ~sqrt(2 m_c v rate)
+    # = 0.4 N (breakaway_force)
+    assert 100.0 < measured < rig.coarse_force_N
+    assert measured == pytest.approx(p.friction_map.breakaway_N(x0 + measured / k_ps), rel=0.01)
+    assert math.isnan(breakaway_force(p, float(x0), f_limit_N=100.0))  # the old cap: not slid by then
+
+
 @pytest.mark.parametrize("ratio", [1.0, 0.8])
 def test_sliding_friction_is_the_coulomb_level(ratio):
     """Sec. 3.4's static + Coulomb model: sliding well above the Stribeck velocity, the bearing

@@ -283,7 +283,8 @@ def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_
 
 def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     # K_af = 1 V/N is in range and consistent with the rest, but no fine loop can be designed
-    # from it: the task's run raises (friction statistics no Beta law has, as used here before,
+    # from it: the spec loads (dsa_mj/sweep_spec.py says why) and the task fails, its error the
+    # one line naming the parameter (friction statistics no Beta law has, as used here before,
     # are refused when the spec is loaded since issue 12's config cross-checks)
     spec = write(tmp_path / "s.toml", 'experiment = "sliding_mode"\nsmoke = true\nseeds = [0, 1]\n'
                  'design = "rig"\n[grid]\n"fine.K_af_N_per_V" = [0.0259, 1.0]\n')  # designed from each rig
@@ -292,11 +293,13 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "4 tasks: 0 done earlier, 4 run now" in err and "2 ok, 2 failed" in err
     assert "[sweep] 4/4 " in err and ", ETA 0 s" in err  # a line per task on a pipe
+    assert "failed (" in err and "cannot be designed from fine.K_af_N_per_V = 1 N/V" in err  # ... saying why
     t = pq.read_table(out / "results.parquet")
     rows = {(r["seed"], r["fine.K_af_N_per_V"]): r for r in t.to_pylist()}
     assert {k: r["status"] for k, r in rows.items()} == {(0, 0.0259): "ok", (1, 0.0259): "ok",
                                                            (0, 1.0): "failed", (1, 1.0): "failed"}
-    assert "the controllers cannot be designed" in rows[(0, 1.0)]["error"]
+    assert rows[(0, 1.0)]["error"].startswith("DesignError: the controllers cannot be designed from "
+                                               "fine.K_af_N_per_V = 1 N/V (nominal 0.0259 N/V): ")
     assert rows[(0, 0.0259)]["k_sw_bound_V"] > 0 and rows[(0, 0.0259)]["wall_s"] > 0
     assert isinstance(rows[(0, 0.0259)]["check.sliding poles (21): largest real part"], bool)
     # one more seed, and its runs recorded (recording does not change a task's id)

@@ -62,7 +62,7 @@ def crossing_band_hz(L: ct.LTI) -> tuple[float, float]:
 
 def grid_crossings(L: ct.LTI) -> tuple[np.ndarray, np.ndarray]:
     """(wgc, wpc) in rad/s: where |L| = 1 and where L crosses the negative real axis, on a log grid of
-    the band :func:`crossing_band_hz` refined by root finding (brentq on log |L| and on Im L).
+    the band :func:`crossing_band_hz` refined by root finding (brentq on log |L| and on arg(-L)).
 
     The check behind :func:`margins`: python-control's polynomial method loses crossings that are
     there, or returns some that are not, when L has a pole at z ~ 0 (the ZOH of a coil lag tau << Ts:
