@@ -22,6 +22,11 @@ On a lab rig (``--rig HOST:PORT --arm``): the design rows are the same (from ``c
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.fine_loop: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("fine_loop")  # imports this module under the guard, runs it and exits
+
 import math
 
 import matplotlib
@@ -37,7 +42,7 @@ from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
 from dsa_mj.identification.fine import measure_sensitivity as injection_on_rig
 from dsa_mj.record import DB_DISPLAY
-from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, main_for
+from experiments.common import MID_TRAVEL_M, Check, Result, RunContext
 from experiments.on_rig import find_record, identification_session, on_rig, rig_note
 from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
 from experiments.registry import SUITE, Experiment, Row
@@ -234,8 +239,9 @@ def run(ctx: RunContext) -> Result:
         "in the loop, coarse actuator off. The decoupling acts on estimates that respond to x_f, so the "
         f"loop differs from 1/(1 + C K_af P_f): more rejection at low frequency (|S| "
         f"{dc.sensitivity_db_40hz:.1f} dB at 40 Hz) and a peak of {dc.peak_sensitivity_db:.1f} dB; with "
-        f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) the peak would be "
-        f"{dc.peak_sensitivity_unfiltered_db:.1f} dB.",
+        f"the raw estimates (no {dc.lpf_hz:g} Hz low-pass on the coupling force) "
+        + (f"the peak would be {dc.peak_sensitivity_unfiltered_db:.1f} dB."
+           if math.isfinite(dc.peak_sensitivity_unfiltered_db) else "the loop would be unstable."),
     ]
     if rig:
         notes.append(rig_note(ctx, "the fine loop of the design (tamed PID, Kalman filter, decoupling; "
@@ -293,6 +299,3 @@ def _fig8(ctx: RunContext, c: dict[str, np.ndarray], S_meas: np.ndarray, noise: 
     fig.savefig(ctx.figures / "fig8_sensitivity.png", dpi=120)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("fine_loop")

@@ -15,6 +15,13 @@ checked against each other on the simulated rig in tests/test_identification.py)
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # python -m experiments.friction: before the imports below, so that
+    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
+
+    main_for("friction")  # imports this module under the guard, runs it and exits
+
+import math
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -26,7 +33,7 @@ from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, frict
 from dsa_mj.identification.session import Envelope
 from dsa_mj.identify import breakaway_force
 from dsa_mj.units import axis_scale
-from experiments.common import Check, Result, RunContext, main_for, within_rel
+from experiments.common import Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, not_evaluated, on_rig, rig_note
 from experiments.registry import SUITE, Experiment, Row
 
@@ -40,14 +47,25 @@ EXPERIMENT = SUITE.add(Experiment(
 
 #: the stretch of the travel a smoke run maps on a lab rig, m
 SMOKE_TRAVEL_M = (0.03, 0.07)
-#: Fig. 6's histogram bins, N (2.5 N wide)
-HISTOGRAM_BINS_N = np.arange(5.0, 45.0, 2.5)
+#: the histogram's bins for Fig. 6's range (7.7-40.2 N), N: edges 5, 7.5, ..., 42.5
+FIG6_BINS_N = np.arange(5.0, 45.0, 2.5)
+
+
+def histogram_bins(forces_N: np.ndarray) -> np.ndarray:
+    """Fig. 6's bins (FIG6_BINS_N) if they hold every force, else bins of 2.5 N x an integer that
+    cover them all (a rig with another friction range, e.g. 100-250 N: 15 N wide)."""
+    lo, hi = float(np.min(forces_N)), float(np.max(forces_N))
+    if FIG6_BINS_N[0] <= lo and hi < FIG6_BINS_N[-1]:
+        return FIG6_BINS_N
+    width = 2.5 * math.ceil((hi - lo) / (FIG6_BINS_N[-1] - FIG6_BINS_N[0]) + 1e-12)
+    start = width * math.floor(lo / width)
+    return start + width * np.arange(math.floor((hi - start) / width) + 2)
 
 
 def log_histogram(rec, forces_N: np.ndarray) -> None:
-    """Fig. 6's histogram as the series ``breakaway``: the count of forces in each 2.5 N bin of
-    :data:`HISTOGRAM_BINS_N` against the bin's centre (N)."""
-    counts, edges = np.histogram(forces_N, bins=HISTOGRAM_BINS_N)
+    """Fig. 6's histogram as the series ``breakaway``: the count of forces in each bin of
+    :func:`histogram_bins` against the bin's centre (N)."""
+    counts, edges = np.histogram(forces_N, bins=histogram_bins(forces_N))
     rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
                    x_unit="N", y_unit="count")
 
@@ -120,12 +138,14 @@ def run(ctx: RunContext) -> Result:
         positions = positions[:: max(1, len(positions) // 20)]
     mapped = np.array([plant.friction_map.breakaway_N(x) for x in positions])
     measured = np.empty(len(positions))
+    push_limit_N = ctx.params.coarse_force_N  # the gauge pushes up to the force the motor could
     for i, x in enumerate(positions):
         if i % 50 == 0:
             ctx.progress(f"push test {i + 1}/{len(positions)} at x_c = {x * 1e3:.1f} mm")
-        measured[i] = breakaway_force(plant, float(x))
+        measured[i] = breakaway_force(plant, float(x), f_limit_N=push_limit_N)
     if not np.all(np.isfinite(measured)):
-        raise RuntimeError("a push test did not break the carriage away by 100 N")
+        raise RuntimeError(f"a push test did not break the carriage away by {push_limit_N:g} N, the motor's "
+                           "force (check_consistency keeps every breakaway below it)")
     stats = {
         "n": len(measured),
         "min_N": float(measured.min()),
@@ -162,7 +182,7 @@ def run(ctx: RunContext) -> Result:
 
 def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: str = "") -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    a.hist(measured, bins=HISTOGRAM_BINS_N, color="tab:blue", edgecolor="k")
+    a.hist(measured, bins=histogram_bins(measured), color="tab:blue", edgecolor="k")
     a.set_xlabel(f"{what or 'breakaway friction'} [N]")
     a.set_ylabel("count")
     a.set_title(f"Fig. 6: {len(measured)} " + ("positions along the rail" if what else "push tests"))
@@ -177,6 +197,3 @@ def _figure(ctx: RunContext, measured: np.ndarray, positions: np.ndarray, what: 
     fig.savefig(ctx.figures / "fig6_friction.png", dpi=110)
     plt.close(fig)
 
-
-if __name__ == "__main__":
-    main_for("friction")
