@@ -1,18 +1,23 @@
 """Many independent runs on dask.distributed: a local cluster of process workers, or a scheduler.
 
-Used by ``dsa-mj sweep`` (dsa_mj/sweep.py) and ``dsa-mj reproduce --seeds`` (experiments/reproduce.py).
-This module knows nothing about experiments: it opens a client, runs a function over items with a
-callback as each one ends, and turns SIGINT / SIGTERM into an exception the caller can act on.
+Used by ``dsa-mj sweep`` (dsa_mj/sweep.py) and ``dsa-mj reproduce`` (experiments/reproduce.py).
+This module knows nothing about experiments: it opens a client and runs a function over items with a
+callback as each one ends. SIGINT and SIGTERM are the project's one mechanism (dsa_mj/interrupts.py:
+inside ``dsa-mj`` they raise :class:`dsa_mj.interrupts.Interrupted` in the main thread); no signal
+reaches a dask task, so a stop is passed to the workers as a request their runs poll.
 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
   are CPU-bound and hold numba/MuJoCo state per process), or a client of a running scheduler
   (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
   imports the given modules when it starts (:class:`ImportModules`) and then serves many tasks, so
   MuJoCo, numba's compiled kernels (loaded from numba's cache at the first run) and the controller
-  design cache are loaded once per worker, not once per task.
-* :func:`run_tasks` -- submit, then call back in completion order; on an interruption it cancels
-  what has not finished and re-raises.
-* :func:`interruptible` -- SIGINT and SIGTERM raise :class:`Interrupted` (exit code 128 + signal).
+  design cache are loaded once per worker, not once per task. The local cluster's threads and worker
+  processes block SIGINT (:data:`WORKER_BLOCKED`): a Ctrl-C on the terminal reaches the whole
+  process group, and only this process's main thread decides what it means.
+* :func:`run_tasks` -- hand the items out one per free worker, call back as each ends; after SIGINT /
+  SIGTERM no further task starts, the workers are asked to stop their runs
+  (:func:`dsa_mj.interrupts.request_stop`) and the tasks in flight are waited for; a second signal
+  cancels them.
 """
 
 from __future__ import annotations
@@ -22,52 +27,30 @@ import logging
 import os
 import signal
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from multiprocessing import resource_tracker
 from typing import Any
 
 import dask
-from distributed import Client, LocalCluster, as_completed
+from distributed import Client, LocalCluster, as_completed, wait
 from distributed.diagnostics.plugin import WorkerPlugin
+
+from dsa_mj.interrupts import interruption, request_stop, requested_signal, shielded
 
 #: seconds to wait for a scheduler and for its first worker
 CONNECT_TIMEOUT_S = 30.0
-
-
-class Interrupted(Exception):
-    """SIGINT or SIGTERM arrived; ``exit_code`` is 128 + the signal number (130, 143)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-        self.exit_code = 128 + signum
+#: the signals the local cluster's threads, and so its worker processes, block (a blocked signal
+#: stays blocked in the threads a thread starts and across fork and exec): a Ctrl-C on the terminal
+#: reaches the whole process group, and only this process's main thread acts on it, by asking the
+#: workers' runs to stop (:func:`run_tasks`). SIGTERM stays open: multiprocessing ends a worker
+#: that outlives its cluster with it, and ``kill PID`` reaches this process alone anyway
+WORKER_BLOCKED = frozenset({signal.SIGINT})
 
 
 class EngineError(RuntimeError):
     """The cluster could not be reached or has no workers (a one-line message for the user)."""
-
-
-@contextmanager
-def interruptible() -> Iterator[None]:
-    """Within the block, SIGINT and SIGTERM raise :class:`Interrupted` once; a second signal gets
-    the default action (so a hung shutdown can still be stopped). A no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum, frame):
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        raise Interrupted(signum)
-
-    for s in previous:
-        signal.signal(s, handler)
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def default_workers() -> int:
@@ -118,22 +101,49 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
 
 
 def _local_cluster(n: int) -> LocalCluster:
-    """n single-threaded worker processes that ignore SIGINT: a Ctrl-C on the terminal reaches the
-    whole process group, and the sweep (not each worker) decides what to do about it. The worker
-    processes inherit SIG_IGN from this one while they are spawned."""
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    """n single-threaded worker processes that block SIGINT (:data:`WORKER_BLOCKED`).
+
+    The cluster is built in a thread of its own that blocks SIGINT: the threads dask starts from it
+    (the IO loop, those that spawn the worker processes) block it too, and so do the worker
+    processes. The main thread meanwhile waits for it with every signal open, so SIGINT / SIGTERM
+    during the start (seconds) raise at once: the cluster is then shut down as soon as it is up (a
+    further signal leaves that to the end of this process; the workers end with it).
+
+    (Before, SIGINT was ignored in the whole process while the cluster started, for the worker
+    processes to inherit SIG_IGN: a Ctrl-C in the first seconds of a sweep was lost.)"""
+    built: dict[str, Any] = {}
+    ready = threading.Event()  # (an interrupted Thread.join would mark the thread finished: 3.11)
+
+    def build() -> None:
+        # multiprocessing's resource tracker, started by the first spawn, unblocks SIGINT and SIGTERM
+        # in the spawning thread once it is up (bpo-33613): started first, it leaves the mask alone
+        resource_tracker.ensure_running()
+        signal.pthread_sigmask(signal.SIG_BLOCK, WORKER_BLOCKED)  # this thread only, and what it starts
+        try:
+            # no statistical profiler thread sampling the task every 10 ms in each worker (the nannies
+            # hand this process's dask config to their workers); worker logs only if critical (a
+            # task's error is in its row; heartbeats racing the shutdown are not news)
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                built["cluster"] = LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                    scheduler_kwargs={"dashboard_address": ":0"},  # HTTP server: a free port
+                    silence_logs=logging.CRITICAL)
+        except BaseException as e:  # raised in the caller's thread
+            built["error"] = e
+        finally:
+            ready.set()
+
+    threading.Thread(target=build, name="dsa-mj local cluster start", daemon=True).start()
     try:
-        # no statistical profiler thread sampling the task every 10 ms in each worker (the nannies
-        # hand this process's dask config to their workers); worker logs only if critical (a task's
-        # error is in its row; heartbeats racing the shutdown are not news)
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
-            return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                scheduler_kwargs={"dashboard_address": ":0"},  # HTTP server: a free port
-                                silence_logs=logging.CRITICAL)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+        ready.wait()  # SIGINT / SIGTERM raise here (dsa_mj/interrupts.py)
+    except KeyboardInterrupt:
+        ready.wait()
+        if "cluster" in built:
+            built["cluster"].close()
+        raise
+    if "error" in built:
+        raise built["error"]
+    return built["cluster"]
 
 
 def n_workers(client: Client) -> int:
@@ -142,21 +152,64 @@ def n_workers(client: Client) -> int:
 
 
 def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key: Callable[[Any], str],
-              on_done: Callable[[Any, Any, str | None], None], *args: Any) -> None:
-    """Run ``fn(item, *args)`` for every item on the cluster; ``on_done(item, result, error)`` as each
-    ends, in completion order (``error``: a one-line message if the task itself could not run, e.g.
-    its worker died; then ``result`` is None). ``key(item)``: the task's unique dask key.
-    On an exception (an :class:`Interrupted` included) the unfinished tasks are cancelled."""
-    items = list(items)
-    futures = {client.submit(fn, item, *args, key=key(item), pure=False): item for item in items}
+              on_done: Callable[[Any, Any, str | None], None], *args: Any,
+              slots: int | None = None, on_stop: Callable[[int, int, int], None] | None = None) -> int | None:
+    """Run ``fn(item, *args)`` for every item on the cluster; return None, or the signal that stopped
+    them. ``on_done(item, result, error)`` as each ends, in completion order (``error``: a one-line
+    message if the task itself could not run, e.g. its worker died; then ``result`` is None), in a
+    :func:`dsa_mj.interrupts.shielded` block (what it stores is not cut short). ``key(item)``: the
+    task's unique dask key.
+
+    Items are handed out one per free worker (``slots`` at a time; default: the worker threads the
+    scheduler has, asked again as tasks end), so after SIGINT / SIGTERM (an
+    :class:`dsa_mj.interrupts.Interrupted`, or any KeyboardInterrupt, in this thread) no further
+    task starts: ``on_stop(signum, in flight, not started)`` is called, every worker is asked to
+    stop its run (``client.run(request_stop, signum)``: no signal reaches a dask task; its run polls
+    the request), the tasks in flight are waited for (``on_done`` for each: what a stopped run
+    returns is ``fn``'s business) and the request is withdrawn (a scheduler's workers serve later
+    clients). A second signal meanwhile cancels them and raises."""
+    queue = deque(items)
+    pending: dict[Any, Any] = {}  # future -> item
+
+    def finish(future) -> None:
+        item = pending[future]  # popped once on_done returns: an interrupt before that leaves it pending
+        if future.status == "finished":
+            result, error = future.result(), None
+        else:
+            e = future.exception()
+            result, error = None, f"{type(e).__name__}: {e}".splitlines()[0]
+        with shielded():
+            on_done(item, result, error)
+            del pending[future]
+
+    signum: int | None = None
     try:
-        for future in as_completed(futures):
-            item = futures.pop(future)
-            if future.status == "finished":
-                on_done(item, future.result(), None)
-            else:
-                e = future.exception()
-                on_done(item, None, f"{type(e).__name__}: {e}".splitlines()[0])
+        while (queue or pending) and requested_signal() is None:
+            if queue:  # as many as there are free worker threads (a scheduler's may come and go)
+                free = (slots or max(1, sum(client.nthreads().values()))) - len(pending)
+                for _ in range(min(free, len(queue))):
+                    item = queue.popleft()
+                    pending[client.submit(fn, item, *args, key=key(item), pure=False)] = item
+            if not pending:
+                break
+            finished, _ = wait(list(pending), return_when="FIRST_COMPLETED")
+            for future in finished:
+                finish(future)
+    except KeyboardInterrupt as e:
+        signum = interruption(e)
+    signum = signum or requested_signal()
+    if signum is None:
+        return None
+    if on_stop is not None:
+        on_stop(signum, len(pending), len(queue))
+    try:
+        if pending:
+            client.run(request_stop, signum, on_error="ignore")  # in each worker: its run stops
+            for future in as_completed(list(pending)):
+                finish(future)
+    except KeyboardInterrupt:  # a second signal: stop now
+        client.cancel(list(pending), force=True)
+        raise
     finally:
-        if futures:
-            client.cancel(list(futures), force=True)
+        client.run(request_stop, None, on_error="ignore")
+    return signum

@@ -6,7 +6,14 @@ the rig its controllers are designed from and a seed, without a recording unless
 of process workers by default, or a running scheduler. Each finished task's row goes to its own
 parquet part at once (dsa_mj/sweep_store.py), so rerunning the same command runs only the missing
 tasks, and a killed sweep loses at most the tasks in flight. At the end the parts are consolidated
-into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py).
+into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py). A task draws no
+figures (``RunOptions.figures``: a sweep never looks at them; every value is the same).
+
+SIGINT / SIGTERM (dsa_mj/interrupts.py, as for every ``dsa-mj`` command): no further task starts,
+the workers are asked to stop their runs (dsa_mj/cluster.py: :func:`~dsa_mj.cluster.run_tasks`), the
+tasks in flight come back stopped (status "interrupted": not stored, so the rerun runs them) or
+finished (stored), then the command ends with 130 / 143. The local workers block SIGINT, so a
+Ctrl-C on the terminal (the whole process group) reaches only the sweep, also while they start.
 
 A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
 as in the spec), ``status`` ("ok" / "failed"), ``error``, ``wall_s`` (the task's time in its
@@ -26,17 +33,22 @@ from pathlib import Path
 from typing import Any
 
 from dsa_mj import cluster, sweep_store
+from dsa_mj.interrupts import Interrupted, interrupt_behind, interrupt_requested, interruption, signal_name
 from dsa_mj.progress import Progress
 from dsa_mj.sweep_spec import SweepSpec, Task, load_spec
 
 #: where a sweep's results go without --out: runs/sweeps/<spec file's stem>
 DEFAULT_ROOT = Path("runs") / "sweeps"
+#: the status of a task whose run the sweep's stop ended: it is not done, never stored
+INTERRUPTED = "interrupted"
 
 
 def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
-    """Run one task (in a worker) and return its row. A failing run is a row with status "failed"
-    and its error; nothing raises. keep_dir: keep the run folder (with a recording) there, under the
-    task's id; None: a temporary folder, deleted."""
+    """Run one task (in a worker) and return its row, without figures. A failing run is a row with
+    status "failed" and its error; a run that the sweep's stop ended (SIGINT / SIGTERM here, or in a
+    worker the request of :func:`dsa_mj.interrupts.request_stop`) one with status
+    :data:`INTERRUPTED`; nothing raises. keep_dir: keep the run folder (with a recording) there,
+    under the task's id; None: a temporary folder, deleted."""
     from dsa_mj.sweep_store import flatten, row_columns
     from experiments.common import RunOptions, run_experiment
 
@@ -45,11 +57,16 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="dsa-mj-task-") as tmp:
         out = Path(keep_dir) / task.task_id if keep_dir else Path(tmp)
         options = RunOptions(seed=task.seed, smoke=task.smoke, out=out, rerun="save" if keep_dir else "off",
-                             quiet=True)
+                             quiet=True, figures=False)
         try:
             result = run_experiment(task.experiment, options, params=task.rig, design_params=task.design_rig)
-        except (Exception, SystemExit) as e:  # recorded; the sweep goes on
-            row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [""])[0]
+        except (Exception, KeyboardInterrupt, SystemExit) as e:  # recorded; the sweep goes on
+            cause = None if isinstance(e, SystemExit) else interrupt_behind(e)  # (numba: a SystemError)
+            if cause is not None:  # not done: the rerun runs it
+                row["status"] = INTERRUPTED
+                row["error"] = f"interrupted by {signal_name(interruption(cause))}"
+            else:
+                row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [""])[0]
         else:
             row["status"] = "ok"
             row.update(flatten(result["sim"]))
@@ -75,25 +92,48 @@ def failed_row(task: Task, error: str) -> dict[str, Any]:
 def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = None,
                 progress: Progress | None = None, rows: list | None = None) -> list[dict[str, Any]]:
     """Run the tasks on the client's cluster, storing each row as it arrives; return the rows
-    (appended to ``rows`` as they arrive, if given: an interrupted caller still has them).
-    progress: a line per task (with the ETA) and the count (a bar on a terminal)."""
+    (appended to ``rows`` as they arrive, if given). progress: a line per task (with the ETA) and
+    the count (a bar on a terminal).
+
+    After SIGINT / SIGTERM no further task starts and the workers' runs are asked to stop
+    (:func:`dsa_mj.cluster.run_tasks`); the tasks in flight are stored if they finished, not if the
+    stop ended them (nor if they came back without a row meanwhile); then :class:`Interrupted` is
+    raised (the stored rows are in ``rows``). A second signal raises at once."""
     rows = [] if rows is None else rows
     t0 = time.perf_counter()
+    ended = 0
+
+    def line(text: str) -> None:
+        if progress is not None:
+            progress.line(text)
 
     def done(task: Task, row: dict[str, Any] | None, error: str | None) -> None:
+        nonlocal ended
+        ended += 1
+        lost = row is None and interrupt_requested()  # e.g. cancelled by the stop: not done either
         row = row if row is not None else failed_row(task, error or "no result")
-        sweep_store.write_row(out, row)
-        rows.append(row)
-        if progress is not None:
-            wall = f" ({row['wall_s']:.1f} s)" if row.get("wall_s") is not None else ""
+        wall = f" ({row['wall_s']:.1f} s)" if row.get("wall_s") is not None else ""
+        if row["status"] == INTERRUPTED or lost:
+            line(f"{ended}/{len(tasks)} {task.label()}: stopped{wall}, not stored ({row['error'] or error})")
+        else:
+            sweep_store.write_row(out, row)
+            rows.append(row)
             why = f": {row['error'][:100]}" if row["status"] != "ok" else ""
             elapsed = time.perf_counter() - t0
-            eta = elapsed / len(rows) * (len(tasks) - len(rows))
-            progress.line(f"{len(rows)}/{len(tasks)} {task.label()}: {row['status']}{wall}{why}; "
-                          f"{elapsed:.0f} s, ETA {eta:.0f} s")
+            eta = elapsed / ended * (len(tasks) - ended)
+            line(f"{ended}/{len(tasks)} {task.label()}: {row['status']}{wall}{why}; "
+                 f"{elapsed:.0f} s, ETA {eta:.0f} s")
+        if progress is not None:
             progress.update(1)
 
-    cluster.run_tasks(client, execute_task, tasks, lambda t: f"{t.experiment}-{t.task_id}", done, keep_dir)
+    def stopping(signum: int, running: int, queued: int) -> None:
+        line(f"interrupted by {signal_name(signum)}: stopping {running} task(s) in flight, "
+             f"{queued} not started")
+
+    signum = cluster.run_tasks(client, execute_task, tasks, lambda t: f"{t.experiment}-{t.task_id}", done,
+                               keep_dir, on_stop=stopping)
+    if signum is not None:
+        raise Interrupted(signum)
     return rows
 
 
@@ -109,8 +149,9 @@ def plan(spec: SweepSpec, out: Path, retry_failed: bool = False) -> tuple[list[T
 
 def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = None,
               scheduler: str | None = None, retry_failed: bool = False, report: bool = True) -> int:
-    """The ``dsa-mj sweep`` command; returns the exit code: 0, 1 if a task failed, 128 + signal
-    if interrupted (SIGINT 130, SIGTERM 143). A bad spec raises ConfigError before anything runs."""
+    """The ``dsa-mj sweep`` command; returns the exit code: 0, or 1 if a task failed. A bad spec
+    raises ConfigError before anything runs. After SIGINT / SIGTERM (also while the cluster starts)
+    it says what is stored and raises the interrupt (``dsa-mj`` exits 130 / 143)."""
     def say(s: str) -> None:
         print(f"sweep: {s}", file=sys.stderr, flush=True)
 
@@ -123,26 +164,25 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     t0 = time.perf_counter()
     ran: list[dict[str, Any]] = []
     try:
-        with cluster.interruptible():
-            if todo:
-                preload = ("dsa_mj.sweep", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
-                with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:
-                    n = cluster.n_workers(client)
-                    say(f"{n} worker{'s' * (n != 1)} ({scheduler or 'local processes'})")
-                    with Progress(len(todo), "tasks", name="sweep", label="", decimals=0,
-                                  plain_every=len(todo)) as progress:
-                        keep = str((out / "runs").resolve()) if spec.record else None
-                        execute_all(client, todo, out, keep_dir=keep, progress=progress, rows=ran)
-            table = sweep_store.consolidate(out)
-            rows = sweep_store.read_table(out, [t.task_id for t in tasks])
-            if report:
-                from dsa_mj.sweep_report import write_report
+        if todo:
+            preload = ("dsa_mj.sweep", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
+            with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:
+                n = cluster.n_workers(client)
+                say(f"{n} worker{'s' * (n != 1)} ({scheduler or 'local processes'})")
+                with Progress(len(todo), "tasks", name="sweep", label="", decimals=0,
+                              plain_every=len(todo)) as progress:
+                    keep = str((out / "runs").resolve()) if spec.record else None
+                    execute_all(client, todo, out, keep_dir=keep, progress=progress, rows=ran)
+        table = sweep_store.consolidate(out)
+        rows = sweep_store.read_table(out, [t.task_id for t in tasks])
+        if report:
+            from dsa_mj.sweep_report import write_report
 
-                write_report(out, spec, rows)
-    except cluster.Interrupted as e:
-        say(f"interrupted by {e}: {len(ran)} of {len(todo)} tasks ran; results kept in {out}; "
-            "rerun the same command to finish")
-        return e.exit_code
+            write_report(out, spec, rows)
+    except KeyboardInterrupt as e:
+        say(f"interrupted by {signal_name(interruption(e))}: {len(ran)} of {len(todo)} tasks ran and are "
+            f"stored in {out}; rerun the same command to run the other {len(todo) - len(ran)}")
+        raise
     except cluster.EngineError as e:
         say(str(e))
         return 2

@@ -4,7 +4,7 @@ An experiment module ``experiments/<name>.py`` declares itself once, at its top,
 ``SUITE.add(Experiment(...))`` (experiments/registry.py: name, paper figure, runs, report rows, ...),
 defines
 
-    def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures
+    def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures if ctx.draws_figures
 
 and ends with ``if __name__ == "__main__": main_for("<name>")``. ``run_experiment`` makes the
 run folder ``OUT/NAME/``, calls ``run``, writes ``result.json`` and prints the checks.
@@ -91,6 +91,10 @@ class RunOptions:
     keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
     web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
+    #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
+    #: none is drawn and there is no figures/ folder; result.json and the recording are the same
+    #: (a sweep's tasks: a sweep never looks at them, and they take about half of a short run)
+    figures: bool = True
 
 
 @dataclass
@@ -104,7 +108,8 @@ class RunContext:
         very same ``params``). design: where they came from, as result.json records it ("rig",
         the design config's path, or "custom").
     folder: where the run writes (the staging folder of dsa_mj/runfolder.py: it becomes
-        ``OUT/NAME`` once the run is complete). provenance: what result.json and the recording
+        ``OUT/NAME`` once the run is complete). figures: where its figures go (FOLDER/figures, made
+        only if :attr:`draws_figures`). provenance: what result.json and the recording
         record of the parameters (:func:`run_provenance`).
     run_status: how each loop run ended so far, {run: "completed" | a stop reason |
         "interrupted"} (:meth:`simulate` fills it; result.json's ``runs``).
@@ -143,6 +148,12 @@ class RunContext:
     @property
     def seed(self) -> int:
         return self.options.seed
+
+    @property
+    def draws_figures(self) -> bool:
+        """Draw the matplotlib figures (``RunOptions.figures``)? An experiment draws each one only
+        if so, and computes nothing that result.json or the recording holds in its figures' code."""
+        return self.options.figures
 
     @property
     def smoke(self) -> bool:
@@ -429,7 +440,8 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
     with RunFolder(options.out, name) as folder:
         figures = folder.path / "figures"
-        figures.mkdir()
+        if options.figures:
+            figures.mkdir()
         ctx = RunContext(experiment=experiment, options=options, params=rig.params,
                          design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
                          provenance=provenance)

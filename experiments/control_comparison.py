@@ -91,7 +91,8 @@ def run(ctx: RunContext) -> Result:
     notes = []
     if ctx.smoke:
         notes.append(f"smoke mode: {duration:.2f} s of a 5 s move; the checks are for the full run only")
-    _figure(ctx, runs, traj)
+    if ctx.draws_figures:
+        _figure(ctx, runs, traj)
     return Result(sim=sim, checks=checks, notes=notes)
 
 

@@ -191,9 +191,10 @@ def run(ctx: RunContext) -> Result:
     if ctx.smoke:
         notes.append(f"smoke mode: {record:.2f} s records; the moves do not arrive, so the settling "
                      "times are nan and the checks are for the full run only")
-    _fig14(ctx, runs, trajs)
-    _fig15(ctx, runs, trajs)
-    _fig16(ctx, psds)
+    if ctx.draws_figures:
+        _fig14(ctx, runs, trajs)
+        _fig15(ctx, runs, trajs)
+        _fig16(ctx, psds)
     return Result(sim=sim, checks=checks, notes=notes)
 
 

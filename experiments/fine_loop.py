@@ -208,8 +208,9 @@ def run(ctx: RunContext) -> Result:
             c.note = "on a lab rig: the rig's fine loop, measured; the design rows are the design's own"
 
     curves = _curves(design, S_impl)
-    _fig7(ctx, curves)
-    _fig8(ctx, curves, S_meas, meas["noise_S"])
+    if ctx.draws_figures:
+        _fig7(ctx, curves)
+        _fig8(ctx, curves, S_meas, meas["noise_S"])
     with ctx.recorder() as rec:
         rec.log_series("open_loop", curves["f"], np.column_stack(
             (curves["L_db"], curves["L_deg"], curves["Ld_db"], curves["Ld_deg"])),

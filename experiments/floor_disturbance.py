@@ -69,7 +69,8 @@ def run_on_rig(ctx: RunContext) -> Result:
     with ctx.recorder() as rec:
         rec.log_series("psd", floor.f_hz[1:], np.column_stack((floor.psd_f[1:], floor.psd_c[1:])),
                        ("x_f", "x_c"), x_label="f", x_unit="Hz", y_unit="m^2/Hz")
-    _figure(ctx, x, fs, floor.f_hz, floor.psd_f)
+    if ctx.draws_figures:
+        _figure(ctx, x, fs, floor.f_hz, floor.psd_f)
     sim = {
         "x_f_pp_m": pp,
         "x_f_half_range_m": 0.5 * pp,
@@ -109,7 +110,8 @@ def run(ctx: RunContext) -> Result:
     half_range = 0.5 * pp
     fraction = metrics.power_fraction_below(x, plant.fs, paper.OPEN_LOOP_BAND_HZ, nperseg=min(len(x), 16384))
     checks = _checks(half_range, fraction)
-    _figure(ctx, x, plant.fs, f, P)
+    if ctx.draws_figures:
+        _figure(ctx, x, plant.fs, f, P)
     sim = {
         "x_f_pp_m": pp,
         "x_f_half_range_m": half_range,

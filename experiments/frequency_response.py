@@ -169,7 +169,8 @@ def run(ctx: RunContext) -> Result:
     if smoke:
         notes.append("smoke mode: fewer periods and a coarser grid; numbers are indicative only")
 
-    _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit)
+    if ctx.draws_figures:
+        _figure(ctx, model, f_fine, H_ff, H_fc, f_coarse, H_cc, H_cf, fit)
     with ctx.recorder() as rec:
         for name, f, H in (("frf_uf_xf", f_fine, H_ff), ("frf_uf_xc", f_fine, H_fc),
                            ("frf_uc_xf", f_coarse, H_cf), ("frf_uc_xc", f_coarse, H_cc)):
@@ -225,7 +226,8 @@ def run_on_rig(ctx: RunContext) -> Result:
     not_evaluated(checks[-1], f"not measured on a lab rig: the closed-loop u_f -> x_f stops at "
                               f"{fine_plan.band_hz[1]:g} Hz, below the ~6 kHz mode")
     f_c, H_cc = coarse.sliding.f_hz, coarse.sliding.H
-    _figure(ctx, model, fine.f_hz, fine.H, H_fc, f_c, H_cc, None, fit)
+    if ctx.draws_figures:
+        _figure(ctx, model, fine.f_hz, fine.H, H_fc, f_c, H_cc, None, fit)
     with ctx.recorder() as rec:
         series = [("frf_uf_xf", fine.f_hz, fine.H), ("frf_uf_xc", fine.f_hz, H_fc), ("frf_uc_xc", f_c, H_cc)]
         if coarse.rest is not None:

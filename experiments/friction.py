@@ -71,7 +71,8 @@ def run_on_rig(ctx: RunContext) -> Result:
     gauge = Check("friction_histogram", "push test reads the mapped breakaway force",
                   "the force at slip onset", None, "-", "< 5 % at every position", False)
     checks.append(not_evaluated(gauge))
-    _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
+    if ctx.draws_figures:
+        _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
     with ctx.recorder() as rec:
         counts, edges = np.histogram(fmap.friction_N, bins=np.arange(5.0, 45.0, 2.5))
         rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",
@@ -134,7 +135,8 @@ def run(ctx: RunContext) -> Result:
     checks.append(Check("friction_histogram", "push test reads the mapped breakaway force",
                         "the force at slip onset", float(np.max(np.abs(rel_err))), "-",
                         "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05), kind="percent"))
-    _figure(ctx, measured, positions)
+    if ctx.draws_figures:
+        _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
         counts, edges = np.histogram(measured, bins=np.arange(5.0, 45.0, 2.5))
         rec.log_series("breakaway", 0.5 * (edges[1:] + edges[:-1]), counts, ("count",), x_label="F",

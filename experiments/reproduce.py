@@ -31,7 +31,6 @@ import signal
 import sys
 import time
 import traceback
-from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -41,7 +40,6 @@ from dsa_mj.interrupts import (
     interrupt_behind,
     interrupt_requested,
     interruption,
-    request_stop,
     requested_signal,
     signal_name,
 )
@@ -196,36 +194,21 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
     stop_signal: int | None = None
     local = [j for j in jobs if j.rerun == "spawn"]  # a live viewer is spawned from this process
     with bar:
-        queue = deque(j for j in jobs if j.rerun != "spawn")
+        queue = [j for j in jobs if j.rerun != "spawn"]
         bar.line(f"{len(jobs)} runs in {workers} processes")
         if queue:
-            from distributed import as_completed, wait
-
             n = max(1, min(workers, len(queue)))
+
+            def ended(job: Job, outcome: Outcome | None, error: str | None) -> None:
+                done(outcome if error is None else Outcome(job, error=error))  # error: it could not run
+
+            def stopping(signum: int, running: int, queued: int) -> None:
+                bar.line(f"interrupted by {signal_name(signum)}: stopping {running} run(s) handed to the "
+                         f"workers, {queued} not started")
+
             with cluster.open_client(workers=n) as client:
-                pending: dict = {}  # future -> job
-                try:
-                    while queue or pending:
-                        while queue and len(pending) < n and not interrupt_requested():
-                            job = queue.popleft()
-                            pending[client.submit(_execute, job, options, key=f"{job.name}-seed{job.seed}",
-                                                  pure=False)] = job
-                        if not pending:
-                            break
-                        finished, _ = wait(list(pending), return_when="FIRST_COMPLETED")
-                        for f in finished:
-                            done(_outcome(f, pending.pop(f)))
-                except KeyboardInterrupt as e:
-                    signum = stop_signal = interruption(e)
-                    bar.line(f"interrupted by {signal_name(signum)}: stopping {len(pending)} run(s) handed "
-                             f"to the workers, {len(queue)} not started")
-                    try:
-                        client.run(request_stop, signum)  # in each worker: its run stops, writes its result
-                        for f in as_completed(list(pending)):
-                            done(_outcome(f, pending.pop(f)))
-                    except KeyboardInterrupt:  # a second signal: stop now
-                        client.cancel(list(pending), force=True)
-                        raise
+                stop_signal = cluster.run_tasks(client, _execute, queue, lambda j: f"{j.name}-seed{j.seed}",
+                                                ended, options, slots=n, on_stop=stopping)
         for j in local:
             if interrupt_requested() or any(o.interrupted for o in outcomes):
                 break
@@ -238,14 +221,6 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
         if j not in ran:
             outcomes.append(Outcome(j, interrupted=signal_text, started=False))
     return outcomes
-
-
-def _outcome(future, job: Job) -> Outcome:
-    """The outcome a finished task returned, or the error that kept it from returning one."""
-    if future.status == "finished":
-        return future.result()
-    e = future.exception()  # the task could not run (its worker died, say)
-    return Outcome(job, error=f"{type(e).__name__}: {e}".splitlines()[0])
 
 
 # -- the report ------------------------------------------------------------------------------

@@ -104,8 +104,9 @@ def run(ctx: RunContext) -> Result:
         Check(None, "sliding response vs lead-lag T (Fig. 10): 0 dB frequency", ll_unity, smc.unity_gain_hz,
               "Hz", f"{SIMILAR_TO_LEADLAG:.0%}", within_rel(smc.unity_gain_hz, ll_unity, SIMILAR_TO_LEADLAG)),
     ]
-    _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll)
-    _fig11(ctx, sigma, u_relay, u_smooth, smc)
+    if ctx.draws_figures:
+        _fig10(ctx, f, H_s, H_ll, H_sg, smc, ll)
+        _fig11(ctx, sigma, u_relay, u_smooth, smc)
     with ctx.recorder() as rec:
         rec.log_series("sliding_response", f, np.column_stack((20 * np.log10(np.abs(H_s)),
                                                                20 * np.log10(np.abs(H_ll)),

@@ -73,6 +73,24 @@ def test_every_experiment_writes_the_result_contract(smoke, name):
 
 
 @pytest.mark.parametrize("name", SUITE.names())
+def test_without_figures_every_result_is_the_same_and_no_figure_is_drawn(smoke, tmp_path, name):
+    """``RunOptions(figures=False)`` (a sweep's tasks): no figures/ folder, and result.json the same
+    bit for bit as the run that drew them, but for its wall time (a study, fastest_move, times its
+    search and checks that time: there only the figures)."""
+    out, _ = smoke(name)
+    plain = execute_experiment(name, _options(tmp_path, figures=False)).result
+    assert (out / name / "figures").is_dir() and not (tmp_path / name / "figures").exists()
+    assert plain["status"] == "complete"
+    if SUITE[name].study:
+        return
+    drawn = json.loads((out / name / "result.json").read_text())
+    assert json.loads((tmp_path / name / "result.json").read_text()) == plain
+    for result in (plain, drawn):
+        assert result.pop("wall_time_s") > 0
+    assert json.dumps(plain, sort_keys=True) == json.dumps(drawn, sort_keys=True)
+
+
+@pytest.mark.parametrize("name", SUITE.names())
 def test_every_check_names_a_report_row_its_experiment_declares(smoke, name):
     _, run = smoke(name)
     declared = SUITE[name].row_ids

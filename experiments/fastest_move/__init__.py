@@ -161,8 +161,9 @@ def run(ctx: RunContext) -> Result:
         )
         sim["move_file"] = path.name
     sim["search"] = _search_summary(found, budget, horizon, search_s)  # after the what-if finished one
-    figures.fig14(ctx, first, trajs)
-    figures.pareto(ctx, found, fronts, best)
+    if ctx.draws_figures:
+        figures.fig14(ctx, first, trajs)
+        figures.pareto(ctx, found, fronts, best)
     lap("figures")
     sim["wall_time_s"] = time.perf_counter() - started
     sim["wall_time_parts_s"] = laps
