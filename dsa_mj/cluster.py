@@ -9,11 +9,12 @@ reaches a dask task, so a stop is passed to the workers as a request their runs 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
   are CPU-bound and hold numba/MuJoCo state per process), or a client of a running scheduler
   (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
-  imports the given modules when it starts (:class:`ImportModules`) and then serves many tasks, so
+  imports the given modules at the start (:func:`import_modules`) and then serves many tasks, so
   MuJoCo, numba's compiled kernels (loaded from numba's cache at the first run) and the controller
   design cache are loaded once per worker, not once per task. The local cluster's threads and worker
   processes block SIGINT (:data:`WORKER_BLOCKED`): a Ctrl-C on the terminal reaches the whole
-  process group, and only this process's main thread decides what it means.
+  process group, and only this process's main thread decides what it means; once it ends the
+  command, the workers are stopped at once (:func:`stop_workers`).
 * :func:`run_tasks` -- hand the items out one per free worker, call back as each ends; after SIGINT /
   SIGTERM no further task starts, the workers are asked to stop their runs
   (:func:`dsa_mj.interrupts.request_stop`) and the tasks in flight are waited for; a second signal
@@ -35,12 +36,13 @@ from typing import Any
 
 import dask
 from distributed import Client, LocalCluster, as_completed, wait
-from distributed.diagnostics.plugin import WorkerPlugin
 
 from dsa_mj.interrupts import interruption, request_stop, requested_signal, shielded
 
 #: seconds to wait for a scheduler and for its first worker
 CONNECT_TIMEOUT_S = 30.0
+#: seconds a local worker process gets to end by itself once the command is interrupted
+STOP_GRACE_S = 0.4
 #: the signals the local cluster's threads, and so its worker processes, block (a blocked signal
 #: stays blocked in the threads a thread starts and across fork and exec): a Ctrl-C on the terminal
 #: reaches the whole process group, and only this process's main thread acts on it, by asking the
@@ -58,15 +60,18 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-class ImportModules(WorkerPlugin):
-    """Imports modules in each worker process as it starts."""
+def import_modules(modules: tuple[str, ...]) -> None:
+    """Import the modules (in a worker process: ``client.run``)."""
+    for m in modules:
+        importlib.import_module(m)
 
-    def __init__(self, modules: tuple[str, ...]):
-        self.modules = tuple(modules)
 
-    def setup(self, worker) -> None:
-        for m in self.modules:
-            importlib.import_module(m)
+def stop_workers(cluster: LocalCluster, grace_s: float = STOP_GRACE_S) -> None:
+    """End the local cluster's worker processes now: each gets ``grace_s`` to end by itself, then it
+    is killed. For a command that is interrupted: a worker busy importing (seconds, at the start)
+    would otherwise be given 4 s by its nanny before that."""
+    for nanny in list(cluster.workers.values()):
+        cluster.sync(nanny.close, timeout=grace_s / 0.8)  # (the nanny waits 0.8 of it, then kills)
 
 
 @contextmanager
@@ -90,9 +95,13 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
                 raise EngineError(f"--workers must be >= 1, got {n}")
             cluster = _local_cluster(n)
             client = Client(cluster)
-        if preload:
-            client.register_plugin(ImportModules(preload), name="dsa-mj-preload")
+        if preload:  # (a plugin's broadcast logs a traceback if a worker is stopped meanwhile)
+            client.run(import_modules, tuple(preload))
         yield client
+    except KeyboardInterrupt:  # SIGINT / SIGTERM: the workers have nothing left to finish
+        if cluster is not None:
+            stop_workers(cluster)
+        raise
     finally:
         if client is not None:
             client.close()
@@ -139,6 +148,7 @@ def _local_cluster(n: int) -> LocalCluster:
     except KeyboardInterrupt:
         ready.wait()
         if "cluster" in built:
+            stop_workers(built["cluster"])
             built["cluster"].close()
         raise
     if "error" in built:

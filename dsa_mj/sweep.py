@@ -160,10 +160,10 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     tasks, todo = plan(spec, out, retry_failed)  # validates every task's rig before anything runs
     out.mkdir(parents=True, exist_ok=True)
     (out / "spec.toml").write_text(spec.text)
-    say(f"{len(tasks)} tasks: {len(tasks) - len(todo)} done earlier, {len(todo)} run now -> {out}")
     t0 = time.perf_counter()
     ran: list[dict[str, Any]] = []
     try:
+        say(f"{len(tasks)} tasks: {len(tasks) - len(todo)} done earlier, {len(todo)} run now -> {out}")
         if todo:
             preload = ("dsa_mj.sweep", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
             with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:

@@ -7,9 +7,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -17,10 +19,11 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from dsa_mj import cluster, sweep_store
+from dsa_mj import sweep_store
 from dsa_mj.cli import main
+from dsa_mj.interrupts import request_stop, requested_signal
 from dsa_mj.params import ConfigError, RigParams
-from dsa_mj.sweep import plan, run_sweep
+from dsa_mj.sweep import INTERRUPTED, execute_task, plan, run_sweep
 from dsa_mj.sweep_report import claims
 from dsa_mj.sweep_spec import load_spec, parse_spec
 from experiments.common import RunOptions, run_experiment
@@ -67,7 +70,7 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
 def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
     """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
     columns in the same order, the ok row then adds the run's figures, checks and report rows."""
-    from dsa_mj.sweep import execute_task, failed_row
+    from dsa_mj.sweep import failed_row
 
     # K_af = 1 V/N: a rig no fine loop can be designed for, so the run raises (an unrealisable
     # friction law, used here before, is refused when the spec is loaded)
@@ -79,6 +82,7 @@ def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_pat
     assert list(lost) == list(raised) == list(ok)[: len(lost)]
     assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
     result = json.loads((tmp_path / good.task_id / "sliding_mode" / "result.json").read_text())
+    assert not (tmp_path / good.task_id / "sliding_mode" / "figures").exists()  # a sweep draws none
     rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
             *sweep_store.row_columns(result["checks"])]
     assert list(ok)[len(lost):] == rest
@@ -158,14 +162,18 @@ def test_store_unites_parts_and_table(tmp_path):
     assert flat == {"tr1.w.0": 1.0, "tr1.w.1": 2.0, "tr1.nan": None}
 
 
-def test_sigterm_and_sigint_become_exit_codes():
-    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    for sig, code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
-        with pytest.raises(cluster.Interrupted) as e, cluster.interruptible():
-            os.kill(os.getpid(), sig)
-            time.sleep(5)
-        assert e.value.exit_code == code
-    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+def test_a_task_the_sweeps_stop_ends_is_interrupted_neither_ok_nor_failed():
+    """In a worker the stop is a request (dsa_mj.interrupts.request_stop: no signal reaches a dask
+    task); the task's row says "interrupted" (the sweep does not store it: the rerun runs it)."""
+    (task,) = parse_spec({**BASE, "seeds": [0]}, "s.toml").tasks()
+    request_stop(signal.SIGTERM)
+    try:
+        row = execute_task(task)
+    finally:
+        request_stop(None)
+    assert row["status"] == INTERRUPTED and row["error"] == "interrupted by SIGTERM"
+    assert not any(k.startswith(("check.", "row.")) for k in row)
+    assert execute_task(task)["status"] == "ok"  # the request withdrawn, the same task runs
 
 
 def _wait_for(predicate, what: str, timeout_s: float = TIMEOUT_S) -> None:
@@ -262,8 +270,6 @@ def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_
     """result.json's checks carry their row ids; the task's row has one ``row.<id>`` column per report
     row (all of its checks pass). With a lock limit of 0.1 m/s both moves stop on lock loss: the speed
     claim is not met, though the recorded peak speed of x_f stays below the limit."""
-    from dsa_mj.sweep import execute_task
-
     spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0],
                        "grid": {"sensor.v_max_m_per_s": [0.1]}}, "s.toml")
     (task,) = spec.tasks()
@@ -312,6 +318,56 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     assert "6 tasks: 6 done earlier, 0 run now" in capsys.readouterr().err
 
 
+def _stops(err: str, signame: str) -> tuple[int, int, set[str]]:
+    """(tasks in flight, not started) when the sweep stopped, and the labels of those it stopped."""
+    stop = re.search(rf"interrupted by {signame}: stopping (\d+) task\(s\) in flight, (\d+) not started", err)
+    assert stop, err[-3000:]
+    stopped = set(re.findall(r"\d+/\d+ (\w+ seed \d+): stopped \(.*\), not stored", err))
+    return int(stop[1]), int(stop[2]), stopped
+
+
+def _check_stopped_sweep(spec: Path, out: Path, err: str, signame: str) -> int:
+    """Every stored row ran to its end ("ok"), none of the stopped tasks is stored and no task started
+    after the signal; the rerun's plan holds the others. Returns how many are stored."""
+    tasks, todo = plan(load_spec(spec), out)
+    stored = sweep_store.read_rows(out)
+    in_flight, not_started, stopped = _stops(err, signame)
+    assert stored and all(r["status"] == "ok" for r in stored.values())
+    assert 1 <= len(stopped) <= in_flight
+    assert stopped <= {t.label() for t in todo}
+    assert not stopped & {t.label() for t in tasks if t.task_id in stored}
+    assert len(stored) + len(stopped) + not_started == len(tasks)  # finished, stopped, never started
+    assert len(todo) == len(tasks) - len(stored)
+    return len(stored)
+
+
+def test_sigterm_stops_a_sweep_on_a_scheduler_and_leaves_its_workers_serving(scheduler, tmp_path, capsys):
+    """`dsa-mj sweep` in this process, SIGTERM once a task is stored: no further task starts, the
+    tasks in flight on the two remote workers are asked to stop and are not stored (not as failed
+    either), exit 143; the request is withdrawn from the workers (they serve the next sweeps of this
+    module). Full fast_positioning runs (0.6 s and more each: still running when the signal comes)."""
+    spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nseeds = { start = 0, stop = 4 }\n')
+    out = tmp_path / "out"
+    main_thread = threading.main_thread().ident
+
+    def signal_once_a_task_is_stored() -> None:
+        _wait_for(lambda: any((out / "parts").glob("*.parquet")), "a stored task")
+        signal.pthread_kill(main_thread, signal.SIGTERM)
+
+    threading.Thread(target=signal_once_a_task_is_stored, daemon=True).start()
+    assert main(["sweep", str(spec), "--scheduler", scheduler, "--out", str(out)]) == 143
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-2:] == [
+        f"sweep: interrupted by SIGTERM: {len(sweep_store.read_rows(out))} of 4 tasks ran and are stored in "
+        f"{out}; rerun the same command to run the other {4 - len(sweep_store.read_rows(out))}",
+        "dsa-mj: interrupted by SIGTERM"]
+    _check_stopped_sweep(spec, out, err, "SIGTERM")
+    from distributed import Client
+
+    with Client(scheduler, timeout=TIMEOUT_S) as client:  # withdrawn: they run the next tasks to the end
+        assert client.run(requested_signal) and set(client.run(requested_signal).values()) == {None}
+
+
 def test_a_grid_value_the_rig_cannot_have_is_refused_when_the_spec_is_loaded(tmp_path):
     spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
                  '[grid]\n"friction.std_N" = [6.1, 500.0]\n')  # 500 N: no Beta law on [7.7, 40.2] N
@@ -320,31 +376,73 @@ def test_a_grid_value_the_rig_cannot_have_is_refused_when_the_spec_is_loaded(tmp
     assert "\n" not in str(e.value)
 
 
-def _start_sweep(tmp_path: Path, workers: int) -> tuple[subprocess.Popen, Path, Path]:
-    """`dsa-mj sweep` of 12 smoke tasks on a local cluster, in its own session; returns once the
-    first task is stored."""
-    spec = write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\n'
+def _sweep_process(tmp_path: Path, workers: int, experiment: str = "floor_disturbance",
+                   smoke: bool = True) -> tuple[subprocess.Popen, Path, Path]:
+    """`dsa-mj sweep` of 12 tasks on a local cluster, in a session of its own (a terminal's process
+    group: the workers are in it too)."""
+    spec = write(tmp_path / "s.toml", f'experiment = "{experiment}"\nsmoke = {str(smoke).lower()}\n'
                  "seeds = { start = 0, stop = 12 }\n")
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "sweep", str(spec), "--out", str(out),
                              "--workers", str(workers)], env=ENV, cwd=tmp_path, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return proc, spec, out
+
+
+def _start_sweep(tmp_path: Path, workers: int, **what) -> tuple[subprocess.Popen, Path, Path]:
+    """:func:`_sweep_process`, returned once the first task is stored."""
+    proc, spec, out = _sweep_process(tmp_path, workers, **what)
     _wait_for(lambda: any((out / "parts").glob("*.parquet")) or proc.poll() is not None, "a finished task")
     return proc, spec, out
 
 
 def test_ctrl_c_stops_a_local_sweep_cleanly(tmp_path):
-    """SIGINT to the whole process group (a Ctrl-C): exit 130, one line, no worker tracebacks,
-    the finished tasks kept."""
-    proc, spec, out = _start_sweep(tmp_path, workers=2)
+    """SIGINT to the whole process group (a Ctrl-C) once a task is stored: exit 130, no worker
+    tracebacks (the workers block SIGINT: the sweep asks their runs to stop), the finished tasks
+    kept, those in flight stopped and not stored. Full fast_positioning runs (0.6 s and more)."""
+    proc, spec, out = _start_sweep(tmp_path, workers=2, experiment="fast_positioning", smoke=False)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=TIMEOUT_S)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert err.strip().splitlines()[-1].startswith("sweep: interrupted by SIGINT: ")
+    last = err.strip().splitlines()[-2:]
+    assert last[0].startswith("sweep: interrupted by SIGINT: ") and last[1] == "dsa-mj: interrupted by SIGINT"
     assert "2 workers (local processes)" in err
-    tasks, todo = plan(load_spec(spec), out)
-    assert len(tasks) - len(todo) >= 1
+    _check_stopped_sweep(spec, out, err, "SIGINT")
+
+
+def _spawned(pid: int) -> int:
+    """How many processes ``pid`` has spawned with multiprocessing (dask's worker processes)."""
+    n = 0
+    for child in psutil.Process(pid).children():
+        try:
+            n += "spawn_main" in " ".join(child.cmdline())
+        except psutil.Error:  # gone meanwhile
+            pass
+    return n
+
+
+@pytest.mark.parametrize("when", ["after its first line", "once its workers are spawned"])
+def test_ctrl_c_while_the_local_cluster_starts_ends_the_sweep(tmp_path, when):
+    """A Ctrl-C in the first seconds, while the local cluster starts: exit 130 at once (the cluster
+    shut down as soon as it is up), nothing stored, no worker traceback. Before, SIGINT was ignored
+    in the whole process while the cluster started (for the workers to inherit SIG_IGN): the sweep
+    ran on as if nothing had happened."""
+    proc, spec, out = _sweep_process(tmp_path, workers=2)
+    first = proc.stderr.readline()
+    assert first.startswith("sweep: 12 tasks: 0 done earlier, 12 run now"), first
+    if when == "once its workers are spawned":  # worker processes that would take the Ctrl-C
+        _wait_for(lambda: _spawned(proc.pid) >= 2 or proc.poll() is not None, "the worker processes")
+    t0 = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-2:] == [
+        f"sweep: interrupted by SIGINT: 0 of 12 tasks ran and are stored in {out}; rerun the same command "
+        "to run the other 12", "dsa-mj: interrupted by SIGINT"]
+    assert not list(out.glob("parts/*.parquet")) and len(plan(load_spec(spec), out)[1]) == 12
+    print(f"exit {time.monotonic() - t0:.2f} s after the Ctrl-C ({when})")
 
 
 def test_sigkill_loses_only_the_tasks_in_flight(tmp_path):
