@@ -4,8 +4,8 @@
 
 For N fast_positioning tasks (the paper's controllers, seeds 0..N-1, nominal rig):
 
-* sequential: each task in this process, one after the other (the reference figures, and the
-  task time without any engine);
+* sequential: each task in this process, one after the other, without figures as a sweep's tasks
+  run (the reference figures, and the task time without any engine);
 * 1 and 2 local workers: the same tasks through ``execute_all`` (dask, parquet parts), after one
   warm-up run in every worker (kernels loaded). Tasks per minute; the engine's overhead per task,
   (wall time - the tasks' own time in the worker) / N with 1 worker; the speed-up 2 vs 1 workers;
@@ -30,7 +30,7 @@ import psutil
 from dsa_mj import cluster
 from dsa_mj.sweep import execute_all, execute_task
 from dsa_mj.sweep_spec import parse_spec
-from dsa_mj.sweep_store import flatten
+from dsa_mj.sweep_store import ROW_PREFIX, flatten
 from experiments.common import RunOptions, run_experiment
 
 META = ("task_id", "experiment", "seed", "smoke", "design", "status", "error", "wall_s", "worker")
@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> None:
         walls = []
         for t in tasks:
             t0 = time.perf_counter()
-            options = RunOptions(seed=t.seed, smoke=t.smoke, out=Path(tmp), rerun="off", quiet=True)
+            options = RunOptions(seed=t.seed, smoke=t.smoke, out=Path(tmp), rerun="off", quiet=True,
+                                 figures=False)
             r = run_experiment(t.experiment, options, params=t.rig, design_params=t.design_rig)
             walls.append(time.perf_counter() - t0)
             seq[t.task_id] = flatten(r["sim"])
@@ -159,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         rate[n] = len(tasks) / m.wall * 60
         overhead = (m.wall * n - in_tasks) / len(tasks)
         same = all(r["status"] == "ok" and {k: v for k, v in r.items() if k not in META and not k.startswith(
-            "check.")} == seq[r["task_id"]] for r in rows)
+            ("check.", ROW_PREFIX))} == seq[r["task_id"]] for r in rows)
         mem = ", ".join(f"{v['rss_mib']:.0f} MiB (peak {v['peak_mib']:.0f})" for v in memory.values())
         print(f"{n} worker{'s' * (n > 1)}: {rate[n]:.1f} tasks/min ({m.wall:.1f} s for {len(tasks)}); "
               f"task time in the workers {in_tasks / len(tasks):.2f} s; "

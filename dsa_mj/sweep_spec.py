@@ -4,7 +4,7 @@
     smoke = false                     # the experiment's short smoke run (tests)
     seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
     design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
-    record = false                    # true: keep each task's run folder (recording, figures, result.json)
+    record = false                    # true: keep each task's run folder (recording, result.json; no figures)
     config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
 
     [grid]                            # every combination of these values, for every seed
