@@ -163,7 +163,8 @@ def n_workers(client: Client) -> int:
 
 def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key: Callable[[Any], str],
               on_done: Callable[[Any, Any, str | None], None], *args: Any,
-              slots: int | None = None, on_stop: Callable[[int, int, int], None] | None = None) -> int | None:
+              slots: int | None = None, ahead: int = 0,
+              on_stop: Callable[[int, int, int], None] | None = None) -> int | None:
     """Run ``fn(item, *args)`` for every item on the cluster; return None, or the signal that stopped
     them. ``on_done(item, result, error)`` as each ends, in completion order (``error``: a one-line
     message if the task itself could not run, e.g. its worker died; then ``result`` is None), in a
@@ -171,11 +172,13 @@ def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key:
     task's unique dask key.
 
     Items are handed out one per free worker (``slots`` at a time; default: the worker threads the
-    scheduler has, asked again as tasks end), so after SIGINT / SIGTERM (an
-    :class:`dsa_mj.interrupts.Interrupted`, or any KeyboardInterrupt, in this thread) no further
-    task starts: ``on_stop(signum, in flight, not started)`` is called, every worker is asked to
-    stop its run (``client.run(request_stop, signum)``: no signal reaches a dask task; its run polls
-    the request), the tasks in flight are waited for (``on_done`` for each: what a stopped run
+    scheduler has, asked again as tasks end), and ``ahead`` more per slot to wait on the workers
+    (each saves the round trip to this process between two tasks: ~20 ms on a loaded machine). So
+    after SIGINT / SIGTERM (an :class:`dsa_mj.interrupts.Interrupted`, or any KeyboardInterrupt, in
+    this thread) no further task is handed out: ``on_stop(signum, handed out, not handed out)`` is
+    called, every worker is asked to stop its run (``client.run(request_stop, signum)``: no signal
+    reaches a dask task; its run polls the request, and a task waiting on it finds the request
+    before it starts), the tasks handed out are waited for (``on_done`` for each: what a stopped run
     returns is ``fn``'s business) and the request is withdrawn (a scheduler's workers serve later
     clients). A second signal meanwhile cancels them and raises."""
     queue = deque(items)
@@ -196,10 +199,11 @@ def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key:
     try:
         while (queue or pending) and requested_signal() is None:
             if queue:  # as many as there are free worker threads (a scheduler's may come and go)
-                free = (slots or max(1, sum(client.nthreads().values()))) - len(pending)
+                free = (slots or max(1, sum(client.nthreads().values()))) * (1 + ahead) - len(pending)
                 for _ in range(min(free, len(queue))):
-                    item = queue.popleft()
-                    pending[client.submit(fn, item, *args, key=key(item), pure=False)] = item
+                    with shielded():  # an item is in the queue or pending, never lost between them
+                        pending[client.submit(fn, queue[0], *args, key=key(queue[0]), pure=False)] = queue[0]
+                        queue.popleft()
             if not pending:
                 break
             finished, _ = wait(list(pending), return_when="FIRST_COMPLETED")

@@ -9,10 +9,11 @@ tasks, and a killed sweep loses at most the tasks in flight. At the end the part
 into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py). A task draws no
 figures (``RunOptions.figures``: a sweep never looks at them; every value is the same).
 
-SIGINT / SIGTERM (dsa_mj/interrupts.py, as for every ``dsa-mj`` command): no further task starts,
-the workers are asked to stop their runs (dsa_mj/cluster.py: :func:`~dsa_mj.cluster.run_tasks`), the
-tasks in flight come back stopped (status "interrupted": not stored, so the rerun runs them) or
-finished (stored), then the command ends with 130 / 143. The local workers block SIGINT, so a
+SIGINT / SIGTERM (dsa_mj/interrupts.py, as for every ``dsa-mj`` command): no further task is handed
+out (each worker has one running and one waiting), the workers are asked to stop their runs
+(dsa_mj/cluster.py: :func:`~dsa_mj.cluster.run_tasks`), the tasks handed out come back stopped or
+unstarted (status "interrupted": not stored, so the rerun runs them) or finished (stored), then the
+command ends with 130 / 143. The local workers block SIGINT, so a
 Ctrl-C on the terminal (the whole process group) reaches only the sweep, also while they start.
 
 A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
@@ -95,10 +96,11 @@ def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = Non
     (appended to ``rows`` as they arrive, if given). progress: a line per task (with the ETA) and
     the count (a bar on a terminal).
 
-    After SIGINT / SIGTERM no further task starts and the workers' runs are asked to stop
-    (:func:`dsa_mj.cluster.run_tasks`); the tasks in flight are stored if they finished, not if the
-    stop ended them (nor if they came back without a row meanwhile); then :class:`Interrupted` is
-    raised (the stored rows are in ``rows``). A second signal raises at once."""
+    The workers get one task each and one more waiting (:func:`dsa_mj.cluster.run_tasks`). After
+    SIGINT / SIGTERM no further task is handed out and the workers' runs are asked to stop; the
+    tasks handed out are stored if they finished, not if the stop ended them or kept them from
+    starting (nor if they came back without a row meanwhile); then :class:`Interrupted` is raised
+    (the stored rows are in ``rows``). A second signal raises at once."""
     rows = [] if rows is None else rows
     t0 = time.perf_counter()
     ended = 0
@@ -114,7 +116,7 @@ def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = Non
         row = row if row is not None else failed_row(task, error or "no result")
         wall = f" ({row['wall_s']:.1f} s)" if row.get("wall_s") is not None else ""
         if row["status"] == INTERRUPTED or lost:
-            line(f"{ended}/{len(tasks)} {task.label()}: stopped{wall}, not stored ({row['error'] or error})")
+            line(f"{ended}/{len(tasks)} {task.label()}: stopped, not stored{wall}: {row['error'] or error}")
         else:
             sweep_store.write_row(out, row)
             rows.append(row)
@@ -127,11 +129,11 @@ def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = Non
             progress.update(1)
 
     def stopping(signum: int, running: int, queued: int) -> None:
-        line(f"interrupted by {signal_name(signum)}: stopping {running} task(s) in flight, "
+        line(f"interrupted by {signal_name(signum)}: stopping {running} task(s) handed to the workers, "
              f"{queued} not started")
 
     signum = cluster.run_tasks(client, execute_task, tasks, lambda t: f"{t.experiment}-{t.task_id}", done,
-                               keep_dir, on_stop=stopping)
+                               keep_dir, ahead=1, on_stop=stopping)
     if signum is not None:
         raise Interrupted(signum)
     return rows

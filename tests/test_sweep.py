@@ -319,21 +319,22 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
 
 
 def _stops(err: str, signame: str) -> tuple[int, int, set[str]]:
-    """(tasks in flight, not started) when the sweep stopped, and the labels of those it stopped."""
-    stop = re.search(rf"interrupted by {signame}: stopping (\d+) task\(s\) in flight, (\d+) not started", err)
+    """(tasks handed to the workers, not) when the sweep stopped, and the labels of those it stopped."""
+    stop = re.search(rf"interrupted by {signame}: stopping (\d+) task\(s\) handed to the workers, (\d+) not "
+                     "started", err)
     assert stop, err[-3000:]
-    stopped = set(re.findall(r"\d+/\d+ (\w+ seed \d+): stopped \(.*\), not stored", err))
+    stopped = set(re.findall(r"\d+/\d+ (\w+ seed \d+): stopped, not stored", err))
     return int(stop[1]), int(stop[2]), stopped
 
 
 def _check_stopped_sweep(spec: Path, out: Path, err: str, signame: str) -> int:
-    """Every stored row ran to its end ("ok"), none of the stopped tasks is stored and no task started
-    after the signal; the rerun's plan holds the others. Returns how many are stored."""
+    """Every stored row ran to its end ("ok"), none of the stopped tasks is stored and no task was
+    handed out after the signal; the rerun's plan holds the others. Returns how many are stored."""
     tasks, todo = plan(load_spec(spec), out)
     stored = sweep_store.read_rows(out)
-    in_flight, not_started, stopped = _stops(err, signame)
+    handed, not_started, stopped = _stops(err, signame)
     assert stored and all(r["status"] == "ok" for r in stored.values())
-    assert 1 <= len(stopped) <= in_flight
+    assert 1 <= len(stopped) <= handed
     assert stopped <= {t.label() for t in todo}
     assert not stopped & {t.label() for t in tasks if t.task_id in stored}
     assert len(stored) + len(stopped) + not_started == len(tasks)  # finished, stopped, never started
@@ -342,9 +343,9 @@ def _check_stopped_sweep(spec: Path, out: Path, err: str, signame: str) -> int:
 
 
 def test_sigterm_stops_a_sweep_on_a_scheduler_and_leaves_its_workers_serving(scheduler, tmp_path, capsys):
-    """`dsa-mj sweep` in this process, SIGTERM once a task is stored: no further task starts, the
-    tasks in flight on the two remote workers are asked to stop and are not stored (not as failed
-    either), exit 143; the request is withdrawn from the workers (they serve the next sweeps of this
+    """`dsa-mj sweep` in this process, SIGTERM once a task is stored: no further task is handed out,
+    the tasks on the two remote workers are asked to stop and are not stored (not as failed either),
+    exit 143; the request is withdrawn from the workers (they serve the next sweeps of this
     module). Full fast_positioning runs (0.6 s and more each: still running when the signal comes)."""
     spec = write(tmp_path / "s.toml", 'experiment = "fast_positioning"\nseeds = { start = 0, stop = 4 }\n')
     out = tmp_path / "out"
@@ -399,7 +400,8 @@ def _start_sweep(tmp_path: Path, workers: int, **what) -> tuple[subprocess.Popen
 def test_ctrl_c_stops_a_local_sweep_cleanly(tmp_path):
     """SIGINT to the whole process group (a Ctrl-C) once a task is stored: exit 130, no worker
     tracebacks (the workers block SIGINT: the sweep asks their runs to stop), the finished tasks
-    kept, those in flight stopped and not stored. Full fast_positioning runs (0.6 s and more)."""
+    kept, those handed to the workers stopped and not stored. Full fast_positioning runs (0.6 s and
+    more)."""
     proc, spec, out = _start_sweep(tmp_path, workers=2, experiment="fast_positioning", smoke=False)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=TIMEOUT_S)
