@@ -9,20 +9,23 @@ reaches a dask task, so a stop is passed to the workers as a request their runs 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
   are CPU-bound and hold numba/MuJoCo state per process), or a client of a running scheduler
   (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
-  imports the given modules at the start (:func:`import_modules`) and then serves many tasks, so
+  there at the start imports the given modules (:func:`import_modules`; one that joins later, at
+  its first task) and then serves many tasks, so
   MuJoCo, numba's compiled kernels (loaded from numba's cache at the first run) and the controller
   design cache are loaded once per worker, not once per task. The local cluster's threads and worker
-  processes block SIGINT (:data:`WORKER_BLOCKED`): a Ctrl-C on the terminal reaches the whole
-  process group, and only this process's main thread decides what it means; once it ends the
-  command, the workers are stopped at once (:func:`stop_workers`).
-* :func:`run_tasks` -- hand the items out one per free worker, call back as each ends; after SIGINT /
-  SIGTERM no further task starts, the workers are asked to stop their runs
-  (:func:`dsa_mj.interrupts.request_stop`) and the tasks in flight are waited for; a second signal
-  cancels them.
+  processes block SIGINT and SIGTERM (:data:`WORKER_BLOCKED`): a Ctrl-C on the terminal reaches the
+  whole process group, and only this process's main thread decides what it means; once it ends
+  the command, the workers are stopped at once (:func:`stop_workers`).
+* :func:`run_tasks` -- hand the items out as workers free up, call back as each ends; after SIGINT /
+  SIGTERM no further task is handed out, the workers are asked to stop their runs
+  (:func:`dsa_mj.interrupts.request_stop`) and the tasks handed out are waited for; a second
+  signal cancels them.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import importlib
 import logging
 import os
@@ -36,19 +39,22 @@ from typing import Any
 
 import dask
 from distributed import Client, LocalCluster, as_completed, wait
+from distributed.utils import silence_logging_cmgr
 
-from dsa_mj.interrupts import interruption, request_stop, requested_signal, shielded
+from dsa_mj.interrupts import interrupt_requested, interruption, request_stop, requested_signal, shielded
 
 #: seconds to wait for a scheduler and for its first worker
 CONNECT_TIMEOUT_S = 30.0
 #: seconds a local worker process gets to end by itself once the command is interrupted
 STOP_GRACE_S = 0.4
 #: the signals the local cluster's threads, and so its worker processes, block (a blocked signal
-#: stays blocked in the threads a thread starts and across fork and exec): a Ctrl-C on the terminal
-#: reaches the whole process group, and only this process's main thread acts on it, by asking the
-#: workers' runs to stop (:func:`run_tasks`). SIGTERM stays open: multiprocessing ends a worker
-#: that outlives its cluster with it, and ``kill PID`` reaches this process alone anyway
-WORKER_BLOCKED = frozenset({signal.SIGINT})
+#: stays blocked in the threads a thread starts and across fork and exec): a Ctrl-C on the terminal,
+#: or a SIGTERM to the whole process group (``timeout``, a batch scheduler), reaches only this
+#: process's main thread, which stops the workers' runs by request (:func:`run_tasks`); killed
+#: instead, a worker's tasks would be handed to the worker its nanny starts in its place and run
+#: there to the end. The cluster is always closed (its nannies kill a worker that does not end by
+#: itself, SIGKILL); a worker whose parent dies ends too (dask: it watches a pipe from it)
+WORKER_BLOCKED = frozenset({signal.SIGINT, signal.SIGTERM})
 
 
 class EngineError(RuntimeError):
@@ -70,8 +76,12 @@ def stop_workers(cluster: LocalCluster, grace_s: float = STOP_GRACE_S) -> None:
     """End the local cluster's worker processes now: each gets ``grace_s`` to end by itself, then it
     is killed. For a command that is interrupted: a worker busy importing (seconds, at the start)
     would otherwise be given 4 s by its nanny before that."""
-    for nanny in list(cluster.workers.values()):
-        cluster.sync(nanny.close, timeout=grace_s / 0.8)  # (the nanny waits 0.8 of it, then kills)
+    nannies = list(cluster.workers.values())
+
+    async def close_all() -> None:  # (a nanny waits 0.8 of its timeout, then kills)
+        await asyncio.gather(*(nanny.close(timeout=grace_s / 0.8) for nanny in nannies))
+
+    cluster.sync(close_all)
 
 
 @contextmanager
@@ -79,41 +89,50 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
                 preload: tuple[str, ...] = ()) -> Iterator[Client]:
     """A dask client: of a new local cluster of ``workers`` single-threaded processes (default: one
     per core), or of the scheduler at ``scheduler``; ``preload`` modules are imported in every
-    worker. The local cluster is shut down when the block ends, however it ends."""
+    worker. The local cluster is shut down when the block ends, however it ends, in a
+    :func:`dsa_mj.interrupts.shielded` block (a signal then waits for it); after SIGINT / SIGTERM
+    its workers are stopped at once (:func:`stop_workers`). Its scheduler's and nannies' logs (in
+    this process) are shown only if critical, also while it shuts down: a task's error is in its
+    row, and connections that its stopped workers drop are not news."""
     cluster = None
     client = None
-    try:
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-                client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
-            except (OSError, TimeoutError, ValueError) as e:  # unreachable, no workers, bad address
-                raise EngineError(f"scheduler {scheduler}: {type(e).__name__}: {e}".rstrip(": ")) from e
-        else:
-            n = workers or default_workers()
-            if n < 1:
-                raise EngineError(f"--workers must be >= 1, got {n}")
-            cluster = _local_cluster(n)
-            client = Client(cluster)
-        if preload:  # (a plugin's broadcast logs a traceback if a worker is stopped meanwhile)
-            client.run(import_modules, tuple(preload))
-        yield client
-    except KeyboardInterrupt:  # SIGINT / SIGTERM: the workers have nothing left to finish
-        if cluster is not None:
-            stop_workers(cluster)
-        raise
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+    stopping = False
+    with contextlib.ExitStack() as quiet:
+        try:
+            if scheduler:
+                try:
+                    client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+                    client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+                except (OSError, TimeoutError, ValueError) as e:  # unreachable, no workers, bad address
+                    raise EngineError(f"scheduler {scheduler}: {type(e).__name__}: {e}".rstrip(": ")) from e
+            else:
+                n = workers or default_workers()
+                if n < 1:
+                    raise EngineError(f"--workers must be >= 1, got {n}")
+                quiet.enter_context(silence_logging_cmgr(logging.CRITICAL))
+                cluster = _local_cluster(n)
+                client = Client(cluster)
+            if preload:  # (a plugin's broadcast logs a traceback if a worker is stopped meanwhile)
+                client.run(import_modules, tuple(preload))
+            yield client
+        except KeyboardInterrupt:  # SIGINT / SIGTERM: the workers have nothing left to finish
+            stopping = True
+            raise
+        finally:
+            with shielded():
+                if cluster is not None and (stopping or interrupt_requested()):
+                    stop_workers(cluster)
+                if client is not None:
+                    client.close()
+                if cluster is not None:
+                    cluster.close()
 
 
 def _local_cluster(n: int) -> LocalCluster:
-    """n single-threaded worker processes that block SIGINT (:data:`WORKER_BLOCKED`).
+    """n single-threaded worker processes that block SIGINT and SIGTERM (:data:`WORKER_BLOCKED`).
 
-    The cluster is built in a thread of its own that blocks SIGINT: the threads dask starts from it
-    (the IO loop, those that spawn the worker processes) block it too, and so do the worker
+    The cluster is built in a thread of its own that blocks them: the threads dask starts from it
+    (the IO loop, those that spawn the worker processes) block them too, and so do the worker
     processes. The main thread meanwhile waits for it with every signal open, so SIGINT / SIGTERM
     during the start (seconds) raise at once: the cluster is then shut down as soon as it is up (a
     further signal leaves that to the end of this process; the workers end with it).

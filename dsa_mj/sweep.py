@@ -13,8 +13,8 @@ SIGINT / SIGTERM (dsa_mj/interrupts.py, as for every ``dsa-mj`` command): no fur
 out (each worker has one running and one waiting), the workers are asked to stop their runs
 (dsa_mj/cluster.py: :func:`~dsa_mj.cluster.run_tasks`), the tasks handed out come back stopped or
 unstarted (status "interrupted": not stored, so the rerun runs them) or finished (stored), then the
-command ends with 130 / 143. The local workers block SIGINT, so a
-Ctrl-C on the terminal (the whole process group) reaches only the sweep, also while they start.
+command ends with 130 / 143. The local workers block both signals, so a Ctrl-C on the terminal, or
+a SIGTERM to the whole process group, reaches only the sweep, also while they start.
 
 A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
 as in the spec), ``status`` ("ok" / "failed"), ``error``, ``wall_s`` (the task's time in its

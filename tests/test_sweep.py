@@ -413,15 +413,23 @@ def test_ctrl_c_stops_a_local_sweep_cleanly(tmp_path):
     _check_stopped_sweep(spec, out, err, "SIGINT")
 
 
-def _spawned(pid: int) -> int:
-    """How many processes ``pid`` has spawned with multiprocessing (dask's worker processes)."""
-    n = 0
+def _spawned(pid: int) -> list[int]:
+    """The processes ``pid`` has spawned with multiprocessing (dask's worker processes)."""
+    found = []
     for child in psutil.Process(pid).children():
         try:
-            n += "spawn_main" in " ".join(child.cmdline())
+            if "spawn_main" in " ".join(child.cmdline()):
+                found.append(child.pid)
         except psutil.Error:  # gone meanwhile
             pass
-    return n
+    return found
+
+
+def _blocked_signals(pid: int) -> set[int]:
+    """The signals process ``pid`` blocks (Linux: /proc/PID/status, SigBlk)."""
+    line = next(x for x in Path(f"/proc/{pid}/status").read_text().splitlines() if x.startswith("SigBlk:"))
+    mask = int(line.split()[1], 16)
+    return {n for n in range(1, 65) if mask >> (n - 1) & 1}
 
 
 @pytest.mark.parametrize("when", ["after its first line", "once its workers are spawned"])
@@ -434,7 +442,9 @@ def test_ctrl_c_while_the_local_cluster_starts_ends_the_sweep(tmp_path, when):
     first = proc.stderr.readline()
     assert first.startswith("sweep: 12 tasks: 0 done earlier, 12 run now"), first
     if when == "once its workers are spawned":  # worker processes that would take the Ctrl-C
-        _wait_for(lambda: _spawned(proc.pid) >= 2 or proc.poll() is not None, "the worker processes")
+        _wait_for(lambda: len(_spawned(proc.pid)) >= 2 or proc.poll() is not None, "the worker processes")
+        if Path("/proc/self/status").exists():  # they block both signals (a group's SIGTERM too)
+            assert all({signal.SIGINT, signal.SIGTERM} <= _blocked_signals(w) for w in _spawned(proc.pid))
     t0 = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=TIMEOUT_S)
