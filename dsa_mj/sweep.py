@@ -182,8 +182,10 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
 
             write_report(out, spec, rows)
     except KeyboardInterrupt as e:
+        rest = (f"run the other {len(todo) - len(ran)}" if len(ran) < len(todo) else
+                "write the results table and the report")
         say(f"interrupted by {signal_name(interruption(e))}: {len(ran)} of {len(todo)} tasks ran and are "
-            f"stored in {out}; rerun the same command to run the other {len(todo) - len(ran)}")
+            f"stored in {out}; rerun the same command to {rest}")
         raise
     except cluster.EngineError as e:
         say(str(e))

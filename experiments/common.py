@@ -93,7 +93,8 @@ class RunOptions:
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
-    #: (a sweep's tasks: a sweep never looks at them, and they take about half of a short run)
+    #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full
+    #: fast_positioning run, 94 % of its smoke run)
     figures: bool = True
 
 
