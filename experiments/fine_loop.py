@@ -215,8 +215,9 @@ def run(ctx: RunContext) -> Result:
             c.note = "on a lab rig: the rig's fine loop, measured; the design rows are the design's own"
 
     curves = _curves(design, S_impl)
-    _fig7(ctx, curves)
-    _fig8(ctx, curves, S_meas, meas["noise_S"])
+    if ctx.draws_figures:
+        _fig7(ctx, curves)
+        _fig8(ctx, curves, S_meas, meas["noise_S"])
     with ctx.recorder() as rec:
         f = curves["f"]
         rec.log_series("open_loop_magnitude", f, np.abs(np.column_stack((curves["L"], curves["Ld"]))),

@@ -99,7 +99,8 @@ def run_on_rig(ctx: RunContext) -> Result:
     gauge = Check("friction_histogram", "push test reads the mapped breakaway force",
                   "the force at slip onset", None, "-", "< 5 % at every position", False)
     checks.append(not_evaluated(gauge))
-    _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
+    if ctx.draws_figures:
+        _figure(ctx, fmap.friction_N, fmap.x_m, "sliding friction along the rail (motor force)")
     with ctx.recorder() as rec:
         log_histogram(rec, fmap.friction_N)
         rec.log_series("friction_map", fmap.x_m, np.column_stack((fmap.friction_N, fmap.g_N)),
@@ -163,7 +164,8 @@ def run(ctx: RunContext) -> Result:
     checks.append(Check("friction_histogram", "push test reads the mapped breakaway force",
                         "the force at slip onset", float(np.max(np.abs(rel_err))), "-",
                         "< 5 % at every position", bool(np.max(np.abs(rel_err)) < 0.05), kind="percent"))
-    _figure(ctx, measured, positions)
+    if ctx.draws_figures:
+        _figure(ctx, measured, positions)
     with ctx.recorder() as rec:
         log_histogram(rec, measured)
         rec.log_series("breakaway_map", positions, np.column_stack((measured, mapped)),
