@@ -53,6 +53,17 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def positive_kg(text: str) -> float:
+    """A mass in kg: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a mass in kg > 0, got {text!r}")
+    return value
+
+
 def config_file(text: str) -> Path:
     """An existing, readable UTF-8 TOML file (its keys and values are checked when it is loaded,
     dsa_mj.params.load_rig_config)."""
@@ -140,16 +151,31 @@ def web_port(text: str) -> int:
     return value
 
 
+DEFAULT_WEB_PORT = 9090  #: a web viewer's page port (rerun's default; its data on the next port)
+DEFAULT_WEB_HOST = "127.0.0.1"  #: a web viewer binds to this machine only unless told otherwise
+
+
 def add_web_arguments(p: argparse.ArgumentParser) -> None:
     """``--web-port P``, ``--web-host ADDR``, ``--keep-serving``: where a ``--rerun web`` viewer
-    serves (``run``, ``reproduce``, ``calibrate``)."""
-    p.add_argument("--web-port", type=web_port, default=9090, metavar="P",
-                   help="with --rerun web: the viewer page's port (default 9090; its data on P + 1)")
-    p.add_argument("--web-host", default="127.0.0.1", metavar="ADDR",
-                   help="with --rerun web: bind address (default 127.0.0.1, this machine: reach it over "
-                        "ssh -L; 0.0.0.0 for every interface)")
-    p.add_argument("--keep-serving", action="store_true",
+    serves (``run``, ``reproduce``, ``calibrate``); read them with :func:`web_settings`."""
+    p.add_argument("--web-port", type=web_port, default=None, metavar="P",
+                   help=f"with --rerun web: the viewer page's port (default {DEFAULT_WEB_PORT}; its data "
+                        "on P + 1)")
+    p.add_argument("--web-host", default=None, metavar="ADDR",
+                   help=f"with --rerun web: bind address (default {DEFAULT_WEB_HOST}, this machine: reach "
+                        "it over ssh -L; 0.0.0.0 for every interface)")
+    p.add_argument("--keep-serving", action="store_true", default=None,
                    help="with --rerun web: keep the viewer up after the run until Ctrl-C")
+
+
+def web_settings(a: argparse.Namespace) -> tuple[int, str, bool]:
+    """(port, host, keep_serving) of :func:`add_web_arguments`' options, defaults filled in; any of
+    them without ``--rerun web`` is refused in one line (SystemExit with the message: exit 2)."""
+    given = [name for name, v in (("--web-port", a.web_port), ("--web-host", a.web_host),
+                                  ("--keep-serving", a.keep_serving)) if v is not None]
+    if given and a.rerun != "web":
+        raise SystemExit(f"{', '.join(given)}: go with --rerun web")
+    return (a.web_port or DEFAULT_WEB_PORT, a.web_host or DEFAULT_WEB_HOST, bool(a.keep_serving))
 
 
 def fail(prog: str, message: str) -> NoReturn:

@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.argtypes import OneLineParser, config_file, seed, web_port
+    from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT, OneLineParser, config_file, seed, web_port
     from experiments.common import add_run_arguments, options_from_args
     from experiments.registry import SUITE
     from hw.emulator_options import add_emulator_arguments
@@ -61,13 +61,17 @@ def _main(argv: list[str] | None) -> int:
     v.add_argument("--web", action="store_true",
                    help="serve the web viewer and print the URL to open (for a machine without a display); "
                         "runs until Ctrl-C")
-    v.add_argument("--port", type=web_port, default=9090, metavar="P",
+    v.add_argument("--port", type=web_port, default=None, metavar="P",
                    help="with --web: the viewer page's port (default 9090; its data on P + 1)")
-    v.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+    v.add_argument("--host", default=None, metavar="ADDR",
                    help="with --web: bind address (default 127.0.0.1, this machine: reach it over ssh -L; "
                         "0.0.0.0 for every interface)")
 
-    e = sub.add_parser("export", help="read a run's recording back into arrays")
+    e = sub.add_parser("export", help="read a run's recording back into arrays",
+                       description="The arrays in SI units (m, V, s). The recording holds the viewer's "
+                                   "units (nm, um, mm, dB), so a value reads back within 2 ulp of what "
+                                   "the run logged, not always bit for bit (result.json keeps the exact "
+                                   "figures).")
     e.add_argument("run", type=Path)
     e.add_argument("--format", choices=("npz", "csv"), default="npz")
     e.add_argument("--output", type=Path, default=None)
@@ -110,10 +114,10 @@ def _main(argv: list[str] | None) -> int:
     if a.cmd == "view":
         from dsa_mj.record import view
 
-        if not a.web and (a.port != 9090 or a.host != "127.0.0.1"):
-            p.error("--port and --host go with --web")
+        if not a.web and (a.port is not None or a.host is not None):
+            v.error("--port and --host go with --web")
         try:
-            return view(a.run, web=a.web, port=a.port, host=a.host)
+            return view(a.run, web=a.web, port=a.port or DEFAULT_WEB_PORT, host=a.host or DEFAULT_WEB_HOST)
         except ValueError as e:  # a bad host or port
             print(f"dsa-mj view: {e}", file=sys.stderr)
             return 2

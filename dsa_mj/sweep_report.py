@@ -25,6 +25,8 @@ import numpy as np
 import pyarrow as pa
 
 from dsa_mj import sweep_store
+from dsa_mj.interrupts import shielded
+from dsa_mj.runfolder import atomic_write_text
 from dsa_mj.sweep_spec import SweepSpec
 from dsa_mj.units import axis_scale
 
@@ -237,18 +239,19 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
             lines.append(f"| {r['task_id']} | {r['seed']} | {_cell(r['error'] or '')} |")
         lines.append("")
     text = "\n".join(lines)
-    (out / "report.md").write_text(text)
+    if figs:  # the figures first: a report is never left pointing at figures not drawn yet
+        _plot_distributions(figures_dir / "distributions.png", ok_rows, figs)
+        if spec.axes:
+            _plot_sensitivity(figures_dir / "sensitivity.png", ok_rows, spec, figs, sens)
     report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed,
               "claims": claim_rows,
               "distributions": {name: {"unit": unit, **dists[name]} for name, _, _, unit in figs},
               "sensitivity": {f: {k: {"rho": v[0], "p": v[1], "n": v[2]} for k, v in d.items()}
                               for f, d in sens.items()},
               "checks": fractions}
-    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=True) + "\n")
-    if figs:
-        _plot_distributions(figures_dir / "distributions.png", ok_rows, figs)
-        if spec.axes:
-            _plot_sensitivity(figures_dir / "sensitivity.png", ok_rows, spec, figs, sens)
+    with shielded():  # each file the old one or the new one, never a part
+        atomic_write_text(out / "report.json", json.dumps(report, indent=2, allow_nan=True) + "\n")
+        atomic_write_text(out / "report.md", text)
     return text
 
 

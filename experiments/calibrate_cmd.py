@@ -26,7 +26,8 @@ Everything lands in ``DIR/calibrate/`` (see :data:`FILES`), ``result.json`` last
 the command. Exit codes: 0 done; 1 the rig stopped it (did not answer, did not arm, tripped, hit a
 limit): the reason in one line, every measurement so far kept; 2 the command line is wrong (no
 ``--arm`` with ``--rig``, a bad ``--config``/``--prior``, a plan beyond the envelope): one line,
-nothing sent; 130 interrupted (Ctrl-C), everything so far kept.
+nothing sent; 130 / 143 interrupted (Ctrl-C / SIGTERM), everything so far kept. Any other error:
+result.json says "status": "failed" with its "error" line, and the traceback follows.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -41,14 +43,20 @@ from pathlib import Path
 from typing import Any
 
 from dsa_mj.argtypes import (
+    DEFAULT_WEB_HOST,
+    DEFAULT_WEB_PORT,
     add_web_arguments,
     config_file,
     output_folder,
     parse_rig_address,
+    positive_kg,
     positive_seconds,
     rig_address,
     seed,
+    web_settings,
 )
+from dsa_mj.interrupts import exit_code_for, requested_signal
+from dsa_mj.usererrors import one_line
 
 #: what DIR/calibrate/ holds, by key of result.json's ``files``
 FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
@@ -57,7 +65,7 @@ FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "p
 TWIN_SEED_OFFSET = 100
 #: the twin check's record per plan: (start of the move t0, record after the move's end), s
 TWIN_HORIZON_S = {"full": (0.5, 1.0), "short": (0.05, 0.25)}
-EXIT_OK, EXIT_STOPPED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_STOPPED, EXIT_USAGE = 0, 1, 2  # and 130 / 143 after SIGINT / SIGTERM
 TWIN_SIDES = ("rig", "twin", "replay")  #: the runs of each twin-check move (dsa_mj.twin.twin_check)
 
 
@@ -77,8 +85,8 @@ class CalibrateOptions:
     rig_timeout_s: float = 0.05
     twin: bool = True
     rerun: str = "save"
-    web_port: int = 9090
-    web_host: str = "127.0.0.1"
+    web_port: int = DEFAULT_WEB_PORT
+    web_host: str = DEFAULT_WEB_HOST
     keep_serving: bool = False
     quiet: bool = False
 
@@ -97,10 +105,10 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     p.add_argument("--out", type=output_folder, default=Path("runs"), metavar="DIR",
                    help="output folder (default runs/): everything goes to DIR/calibrate/")
     p.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig and the twin (default 0)")
-    p.add_argument("--m-f-kg", type=float, default=None, metavar="M",
+    p.add_argument("--m-f-kg", type=positive_kg, default=None, metavar="M",
                    help="the fine moving mass m_f, kg (default the prior's, 0.7 g; the FRF shows only "
                         "k/m_f, K_af/m_f)")
-    p.add_argument("--m-c-kg", type=float, default=None, metavar="M",
+    p.add_argument("--m-c-kg", type=positive_kg, default=None, metavar="M",
                    help="the coarse moving mass m_c, kg (default the prior's, 8.5 kg)")
     p.add_argument("--plan", choices=("short", "full"), default="full",
                    help="full (default, ~25 s of rig time) or short (~13 s, fewer periods, for tests)")
@@ -116,10 +124,11 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
 
 
 def options_from_args(a: argparse.Namespace) -> CalibrateOptions:
+    port, host, keep = web_settings(a)
     return CalibrateOptions(rig=a.rig, arm=a.arm, config=a.config, prior=a.prior, out=a.out, seed=a.seed,
                             m_f_kg=a.m_f_kg, m_c_kg=a.m_c_kg, plan=a.plan, rig_timeout_s=a.rig_timeout,
-                            twin=not a.no_twin, rerun=a.rerun, web_port=a.web_port, web_host=a.web_host,
-                            keep_serving=a.keep_serving, quiet=a.quiet)
+                            twin=not a.no_twin, rerun=a.rerun, web_port=port, web_host=host,
+                            keep_serving=keep, quiet=a.quiet)
 
 
 class Target:
@@ -172,6 +181,7 @@ class CalibrationRun:
     files: dict[str, str] = field(default_factory=dict)
     bar: Any = None  #: a dsa_mj.progress.Progress over the rig time, while the moves run
     web_url: str | None = None  #: --rerun web: the live viewer the recording streams to
+    failed: str | None = None  #: the one line of an error that ended the command
 
     def progress(self, message: str) -> None:
         """A line on stderr, "[calibrate  12.3 s] message" (above the bar on a terminal)."""
@@ -224,11 +234,14 @@ def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int
                 _twin(run)
         except KeyboardInterrupt:
             run.interrupted, run.stopped = True, run.stopped or "interrupted"
+        except BaseException as e:  # a bug or a rig fault: result.json says so, then it propagates
+            run.failed = one_line(e) or type(e).__name__
+            raise
         finally:
             run.close_bar()
             _finish(run)
-    if run.interrupted:
-        return EXIT_INTERRUPTED
+    if run.interrupted:  # 130 / 143 after the signal that stopped it
+        return exit_code_for(requested_signal() or signal.SIGINT)
     if run.stopped:
         print(f"dsa-mj calibrate: stopped: {run.stopped} (every measurement so far is in {folder})",
               file=sys.stderr)
@@ -355,13 +368,14 @@ def _finish(run: CalibrationRun) -> None:
     from experiments import calibrate_report as report
 
     ident, cal, opts = run.ident, run.cal, run.opts
-    status = "interrupted" if run.interrupted else "stopped" if run.stopped else "completed"
+    status = ("interrupted" if run.interrupted else "failed" if run.failed else "stopped" if run.stopped
+              else "completed")
     out = {
         "command": "calibrate",
         "rig": run.target.description,
         "prior": str(opts.prior) if opts.prior else "models/dsa.xml",
         "plan": opts.plan, "seed": opts.seed, "twin_seed": opts.seed + TWIN_SEED_OFFSET,
-        "status": status, "stopped": run.stopped,
+        "status": status, "stopped": run.stopped, "error": run.failed,
         "versions": versions(),
         "wall_time_s": time.perf_counter() - run.t0,
         "rig_time_s": ident.rig_time_s if ident is not None else 0.0,

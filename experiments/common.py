@@ -30,6 +30,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dsa_mj.argtypes import (
+    DEFAULT_WEB_HOST,
+    DEFAULT_WEB_PORT,
     OneLineParser,
     add_web_arguments,
     config_file,
@@ -38,6 +40,7 @@ from dsa_mj.argtypes import (
     positive_seconds,
     rig_address,
     seed,
+    web_settings,
 )
 from dsa_mj.interrupts import (
     Interrupted,
@@ -88,8 +91,8 @@ class RunOptions:
     rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
     quiet: bool = False
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
-    web_port: int = 9090  # --rerun web: the viewer page's port (its data on the next one)
-    web_host: str = "127.0.0.1"  # --rerun web: bind address (0.0.0.0: every interface)
+    web_port: int = DEFAULT_WEB_PORT  # --rerun web: the viewer page's port (its data on the next one)
+    web_host: str = DEFAULT_WEB_HOST  # --rerun web: bind address (0.0.0.0: every interface)
     keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
     web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
@@ -571,10 +574,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
+    port, host, keep = web_settings(a)
     return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
                       rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
-                      design_config=a.design_config, web_port=a.web_port, web_host=a.web_host,
-                      keep_serving=a.keep_serving, trajectory=a.trajectory)
+                      design_config=a.design_config, web_port=port, web_host=host,
+                      keep_serving=keep, trajectory=a.trajectory)
 
 
 def main_for(name: str, argv: list[str] | None = None) -> None:

@@ -209,7 +209,8 @@ def test_calibrate_refuses_a_rig_without_arm_and_bad_arguments(tmp_path, capsys)
     with pytest.raises(SystemExit) as e:  # refused as the command line is read (dsa_mj/argtypes.py)
         cli.main(["calibrate", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path)])
     assert e.value.code == 2 and "not found" in capsys.readouterr().err
-    for bad in (["--seed", "-1"], ["--rig-timeout", "0"], ["--web-port", "65535"]):
+    for bad in (["--seed", "-1"], ["--rig-timeout", "0"], ["--web-port", "65535"], ["--m-f-kg", "-1"],
+                ["--m-c-kg", "nan"]):
         with pytest.raises(SystemExit) as e:
             cli.main(["calibrate", *bad, "--out", str(tmp_path)])
         err = capsys.readouterr().err.strip()
@@ -217,6 +218,34 @@ def test_calibrate_refuses_a_rig_without_arm_and_bad_arguments(tmp_path, capsys)
     with pytest.raises(SystemExit) as e:  # argparse: one or the other
         cli.main(["calibrate", "--rig", "127.0.0.1:9", "--config", str(tmp_path / "x.toml")])
     assert e.value.code == 2
+
+
+def test_web_options_without_rerun_web_are_refused_in_one_line(tmp_path, capsys):
+    for argv in (["calibrate", "--keep-serving"], ["run", "friction", "--web-port", "9000"],
+                 ["run", "friction", "--rerun", "save", "--web-host", "0.0.0.0"]):
+        assert cli.main([*argv, "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "go with --rerun web" in err, err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["view", "--port", "9090", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "dsa-mj view: error: --port and --host go with --web" in err
+    assert not (tmp_path / "calibrate").exists() and not (tmp_path / "friction").exists()
+
+
+def test_an_error_that_ends_calibrate_is_recorded_as_failed(tmp_path, monkeypatch):
+    """Not "completed": result.json says failed and why; the error propagates (a bug keeps its
+    traceback)."""
+    from dsa_mj.identification import sequence
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the fit diverged")
+
+    monkeypatch.setattr(sequence, "identify_rig", broken)
+    with pytest.raises(RuntimeError, match="the fit diverged"):
+        cli.main(["calibrate", "--out", str(tmp_path), "--quiet", "--plan", "short"])
+    result = json.loads((tmp_path / "calibrate" / "result.json").read_text())
+    assert result["status"] == "failed" and result["error"] == "the fit diverged"
 
 
 def _stopped(tmp_path, capsys, argv) -> tuple[dict, str]:

@@ -19,13 +19,7 @@ from experiments.registry import SUITE
 FS = 20000.0  # explicit so the expected times below do not come from the code under test
 
 
-@pytest.fixture(autouse=True)
-def strict_rerun():
-    """A wrong rerun call raises instead of dropping data with a warning."""
-    before = rr.strict_mode()
-    rr.set_strict_mode(True)
-    yield
-    rr.set_strict_mode(before)
+pytestmark = pytest.mark.usefixtures("strict_rerun")  # tests/conftest.py
 
 
 def rows(n: int, k: int = len(CHANNELS), seed: int = 0) -> list[tuple[float, ...]]:

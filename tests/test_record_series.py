@@ -25,12 +25,7 @@ from experiments import fast_positioning as fp
 FS = 20000.0
 
 
-@pytest.fixture(autouse=True)
-def strict_rerun():
-    before = rr.strict_mode()
-    rr.set_strict_mode(True)
-    yield
-    rr.set_strict_mode(before)
+pytestmark = pytest.mark.usefixtures("strict_rerun")  # tests/conftest.py
 
 
 def make(tmp_path, **kw) -> Recorder:

@@ -289,6 +289,35 @@ def test_calibrate_streams_its_twin_check_to_a_web_viewer_kept_up_until_ctrl_c(t
             proc.kill()
 
 
+def test_an_interrupted_run_is_not_served_on_and_keeps_its_exit_code(tmp_path):
+    """`--keep-serving` serves on only after a run that ended by itself: SIGTERM during calibrate's
+    identification ends the command with 143 (not 130, not 0) and the viewer stops with it."""
+    port = wv.free_port()
+    command = [*DSA_MJ, "calibrate", "--plan", "short", "--rerun", "web", "--web-port", str(port),
+               "--keep-serving", "--no-twin", "--out", str(tmp_path)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        lines = []
+        for line in proc.stderr:  # the first identification move is running
+            lines.append(line)
+            if "fine FRF" in line:
+                break
+        children = [p for p in _pids_with_parent(proc.pid) if _alive(p)]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 143
+        rest = proc.stderr.read()
+        assert "stays up" not in rest and "rerun web viewer stopped (the run was interrupted)" in rest, rest
+        assert all(_wait_gone(c, 5) for c in children), "the rerun child outlived the command"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_a_bind_address_that_is_not_this_machines_is_said_so(tmp_path):
+    with pytest.raises(wv.WebViewerError, match=r"cannot bind 192\.0\.2\.1: .*not an address of this"):
+        wv.port_in_use("192.0.2.1", wv.free_port())  # TEST-NET-1: never a local address
+
+
 # ---------------------------------------------------------------- serve_web, signals, orphans
 
 

@@ -70,7 +70,7 @@ STROKE_RANGE_M = paper.FINE_STROKE_M
 #: Fig. 14(e)(f): the convergence into Table 2's +-30 and +-10 nm bands (Sec. 5.3)
 FIG14_ERROR_RANGE_M = 40e-9
 #: Fig. 14(g)(h): the +-2.5 nm_pp static precision (Sec. 5.2)
-FIG14_STATIC_RANGE_M = 5e-9
+FIG14_STATIC_RANGE_M = paper.STATIC_PP_M  # +-5 nm: twice the +-2.5 nm band
 #: Fig. 15(e)(f): the "(sub) micrometer" estimation error at rest (Sec. 5.2)
 FIG15_ESTIMATE_RANGE_M = 2e-6
 #: the PSDs (Figs. 5, 16) are shown in nm^2/Hz

@@ -9,9 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from dsa_mj.record.reader import DamagedRecording, recording_path
 from dsa_mj.record.salvage import read_chunks
-from dsa_mj.record.web import DEFAULT_WEB_PORT, serve_web, viewer_executable
+from dsa_mj.record.web import serve_web, viewer_executable
 
 
 def has_display() -> bool:
@@ -21,7 +22,7 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def view(run: Path | str, *, web: bool = False, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1",
+def view(run: Path | str, *, web: bool = False, port: int = DEFAULT_WEB_PORT, host: str = DEFAULT_WEB_HOST,
          executable: Path | str | None = None) -> int:
     """Open RUN/recording.rrd (or the given .rrd) in the rerun viewer; return its exit code.
 

@@ -31,6 +31,7 @@ This module never imports mujoco; it imports rerun's SDK only in :func:`live_sin
 from __future__ import annotations
 
 import collections
+import errno
 import importlib.util
 import ipaddress
 import os
@@ -45,9 +46,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from dsa_mj.interrupts import Interrupts, accept_interrupt
+from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
+from dsa_mj.interrupts import Interrupts, accept_interrupt, interrupt_requested
 
-DEFAULT_WEB_PORT = 9090  # rerun's default --web-viewer-port
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 LOG_TAIL_LINES = 40
@@ -153,8 +154,11 @@ def port_in_use(address: str, port: int) -> bool:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as rerun's listeners: TIME_WAIT is free
         try:
             s.bind((address, port))
-        except OSError:
-            return True
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                return True
+            raise WebViewerError(f"cannot bind {address}: {e.strerror} (not an address of this "
+                                 "machine?)") from None
     return False
 
 
@@ -218,7 +222,8 @@ class WebViewer:
     """
 
     def __init__(self, rrd_path: Path | str | None = None, *, port: int = DEFAULT_WEB_PORT,
-                 grpc_port: int | None = None, host: str = "127.0.0.1", executable: Path | str | None = None,
+                 grpc_port: int | None = None, host: str = DEFAULT_WEB_HOST,
+                 executable: Path | str | None = None,
                  log: TextIO | None = None, startup_timeout_s: float = STARTUP_TIMEOUT_S,
                  server_memory_limit: str | None = None, extra_args: Sequence[str] = ()):
         self.rrd_path = None if rrd_path is None else Path(rrd_path)
@@ -394,7 +399,12 @@ class WebViewer:
 
     def serve_until_interrupted(self) -> int:
         """Block until Ctrl-C or SIGTERM (then stop the child: 0), or until the child ends by
-        itself (its exit code, with its last output on stderr)."""
+        itself (its exit code, with its last output on stderr). If the command was interrupted
+        already (a run stopped by Ctrl-C), it does not serve: the child is stopped and the interrupt
+        stands (only one arriving while serving is serving's normal end, :func:`accept_interrupt`)."""
+        if interrupt_requested():
+            self.stop()
+            return 0
         with Interrupts():
             try:
                 while True:
@@ -411,7 +421,7 @@ class WebViewer:
                 self.stop()
 
 
-def serve_web(rrd_path: Path | str, *, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1",
+def serve_web(rrd_path: Path | str, *, port: int = DEFAULT_WEB_PORT, host: str = DEFAULT_WEB_HOST,
               grpc_port: int | None = None, executable: Path | str | None = None,
               out: TextIO | None = None) -> int:
     """Serve ``rrd_path`` in rerun's web viewer until Ctrl-C / SIGTERM; print the URL to open.
@@ -458,7 +468,8 @@ class LiveViewer:
     either way.
     """
 
-    def __init__(self, *, port: int = DEFAULT_WEB_PORT, host: str = "127.0.0.1", keep_serving: bool = False,
+    def __init__(self, *, port: int = DEFAULT_WEB_PORT, host: str = DEFAULT_WEB_HOST,
+                 keep_serving: bool = False,
                  grpc_port: int | None = None, executable: Path | str | None = None,
                  out: TextIO | None = None, log: TextIO | None = None, saved: Path | str = "RUN"):
         try:
@@ -489,13 +500,23 @@ class LiveViewer:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        if self.keep_serving and not (exc_type is not None and issubclass(exc_type, KeyboardInterrupt)):
+        # a run that an interrupt stopped (raised through here, or caught inside and remembered):
+        # the command is ending, so no serving on, whatever keep_serving says
+        interrupted = interrupt_requested() or (exc_type is not None
+                                                and issubclass(exc_type, KeyboardInterrupt))
+        alive = self.viewer.running()
+        if self.keep_serving and not interrupted and alive:
             how = "failed" if exc_type else "ended"
             self._say(f"rerun web viewer: the run {how}; the viewer stays up at {self.viewer.url} "
                       "until Ctrl-C")
             self.exit_code = self.viewer.serve_until_interrupted()
+            return False
+        self.viewer.stop()
+        if not alive:
+            self._say("rerun web viewer: it had exited during the run (the recording is saved as usual)")
+        elif interrupted:
+            self._say("rerun web viewer stopped (the run was interrupted)")
         else:
-            self.viewer.stop()
             self._say(f"rerun web viewer stopped; `dsa-mj view --web {self.saved}` serves the saved "
                       "recording again")
         return False
