@@ -69,8 +69,9 @@ def _main(argv: list[str] | None) -> int:
 
     e = sub.add_parser("export", help="read a run's recording back into arrays",
                        description="The arrays in SI units (m, V, s). The recording holds the viewer's "
-                                   "units (nm, um, mm, dB), so a value reads back within 2 ulp of what "
-                                   "the run logged, not always bit for bit (result.json keeps the exact "
+                                   "units (nm, um, mm, dB), so a value reads back close to what the run "
+                                   "logged, not always bit for bit: within 2 ulp for the time signals, "
+                                   "1e-14 relative for a series shown in dB (result.json keeps the exact "
                                    "figures).")
     e.add_argument("run", type=Path)
     e.add_argument("--format", choices=("npz", "csv"), default="npz")
