@@ -42,26 +42,36 @@ def seed(text: str) -> int:
     return value
 
 
-def positive_seconds(text: str) -> float:
-    """A duration in seconds: a finite number > 0."""
+def _positive(text: str, what: str) -> float:
+    """``text`` as a finite number > 0, else ArgumentTypeError "must be WHAT > 0"."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not 0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be {what} > 0, got {text!r}")
     return value
+
+
+def _integer_in(text: str, lo: int, hi: int, what: str) -> int:
+    """``text`` as an integer in lo..hi, else ArgumentTypeError "WHAT must be an integer in lo..hi"."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = lo - 1
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"{what} must be an integer in {lo}..{hi}, got {text!r}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """A duration in seconds: a finite number > 0."""
+    return _positive(text, "a number of seconds")
 
 
 def positive_kg(text: str) -> float:
     """A mass in kg: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a mass in kg > 0, got {text!r}")
-    return value
+    return _positive(text, "a mass in kg")
 
 
 def config_file(text: str) -> Path:
@@ -130,25 +140,12 @@ def rig_address(text: str) -> str:
 
 def port(text: str) -> int:
     """A UDP port to listen on: 0 (any free port) .. 65535."""
-    try:
-        value = int(text, 10)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be an integer in 0..65535, got {text!r}")
-    return value
+    return _integer_in(text, 0, 65535, "port")
 
 
 def web_port(text: str) -> int:
     """The web viewer's page port P (its data on P + 1): 1 .. 65534."""
-    try:
-        value = int(text, 10)
-    except ValueError:
-        value = -1
-    if not 1 <= value <= 65534:
-        raise argparse.ArgumentTypeError(f"must be an integer in 1..65534 (the data port is P + 1), "
-                                         f"got {text!r}")
-    return value
+    return _integer_in(text, 1, 65534, "the page port P (its data on P + 1)")
 
 
 DEFAULT_WEB_PORT = 9090  #: a web viewer's page port (rerun's default; its data on the next port)

@@ -169,13 +169,6 @@ def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     return out
 
 
-def _get(params: RigParams, path: str) -> Any:
-    obj: Any = params
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
 def _set(params: RigParams, changes: dict[str, float]) -> RigParams:
     nested: dict[str, Any] = {}
     for path, v in changes.items():
@@ -230,7 +223,7 @@ def _get_prior(prior: RigParams, path: str) -> float:
         return prior.frame.mode_hz
     if path == "frame.zeta":
         return prior.frame.zeta
-    return float(_get(prior, path))
+    return float(prior.value_at(path))
 
 
 def _missing_reasons(ident: Identification) -> dict[str, str]:

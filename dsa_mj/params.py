@@ -262,6 +262,13 @@ class RigParams:
         except InconsistentConfig as e:
             raise InconsistentConfig(f"{source}: {e}") from None
 
+    def value_at(self, path: str) -> Any:
+        """The value at a TOML path ("fine.k_N_per_m", "substeps")."""
+        obj: Any = self
+        for part in path.split("."):
+            obj = getattr(obj, part)
+        return obj
+
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict of every field (what ``to_toml`` writes)."""
         return dataclasses.asdict(self)

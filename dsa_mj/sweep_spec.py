@@ -85,14 +85,6 @@ def rig_paths(rig: RigParams) -> dict[str, dataclasses.Field]:
     return out
 
 
-def rig_value(rig: RigParams, path: str) -> float:
-    """The value at a TOML path of ``rig``."""
-    obj: Any = rig
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
 def nested(flat: dict[str, float]) -> dict[str, Any]:
     """{"fine.k_N_per_m": v} -> {"fine": {"k_N_per_m": v}} (what ``RigParams.updated`` takes)."""
     out: dict[str, Any] = {}
@@ -137,7 +129,7 @@ class Axis:
 
     def overrides(self, number: float, nominal: RigParams) -> dict[str, float]:
         """The rig values this axis sets for one of its numbers."""
-        return {p: number * rig_value(nominal, p) if self.relative else number for p in self.paths}
+        return {p: number * nominal.value_at(p) if self.relative else number for p in self.paths}
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,6 @@
 """A command line under test in a child process: its stderr read line by line as it comes (to send
-a signal at a chosen moment), its exit code, and a free UDP port for an emulator."""
+a signal at a chosen moment), its exit code, and a free UDP port for an emulator; and waiting for a
+condition another thread (an emulator) makes true."""
 
 from __future__ import annotations
 
@@ -16,6 +17,16 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait_until(cond, timeout_s: float = 2.0) -> bool:
+    """Poll ``cond`` every millisecond until it is true or ``timeout_s`` passed; its last value."""
+    t_end = time.perf_counter() + timeout_s
+    while time.perf_counter() < t_end:
+        if cond():
+            return True
+        time.sleep(1e-3)
+    return cond()
 
 
 class Command:

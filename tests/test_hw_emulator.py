@@ -5,9 +5,10 @@ import math
 import random
 import socket
 from dataclasses import astuple
-from time import perf_counter, sleep
+from time import perf_counter
 
 import pytest
+from cli_process import wait_until
 
 from dsa_mj.linear_rig import LinearRig
 from dsa_mj.params import ConfigError, PlantModel, RigParams
@@ -22,15 +23,6 @@ LIM = SafetyLimits.from_rig(RIG)
 HOST = "127.0.0.1"
 TS = RIG.ts_s
 
-
-def _wait(cond, timeout_s: float = 2.0) -> bool:
-    """Poll ``cond`` until true or timeout (the emulator runs in another thread)."""
-    t_end = perf_counter() + timeout_s
-    while perf_counter() < t_end:
-        if cond():
-            return True
-        sleep(1e-3)
-    return cond()
 
 
 def _host(em: Emulator, **kw) -> UdpRig:
@@ -171,7 +163,7 @@ def test_injected_fault_trips_with_its_reason_and_zeroes_the_output(fault, reaso
         assert trip.reason is reason, str(trip)
         if trip_tick is not None:
             assert trip.tick == trip_tick, str(trip)
-        assert _wait(lambda: em.applied == (0.0, 0.0) and not em.armed), em.applied
+        assert wait_until(lambda: em.applied == (0.0, 0.0) and not em.armed), em.applied
         host.close()
 
 
@@ -262,7 +254,7 @@ def test_garbage_from_anyone_is_counted_and_never_stops_the_target():
             stranger.sendto(bytes(rnd.randrange(256) for _ in range(rnd.randrange(80))), em.address)
         enc = FrameEncoder()  # a well-formed command from a stranger: ignored
         stranger.sendto(enc.command(12345, host.tick, 9.0, 9.0, 1), em.address)
-        assert _wait(lambda: em.stats.foreign == 1)
+        assert wait_until(lambda: em.stats.foreign == 1)
         for _ in range(10):
             host.step(0.0, 0.0)
         assert host.tick == 10 and sum(em.stats.rejected.values()) == 50
@@ -301,7 +293,7 @@ def test_disarm_is_honoured_whatever_tick_it_carries():
         sock.recv(100)  # y[1]
         assert em.armed and em.applied == (1.0, 0.5)
         sock.sendto(enc.command(5, 0, 3.0, 3.0, int(CommandFlag.DISARM)), em.address)  # stale tick 0
-        assert _wait(lambda: em.applied == (0.0, 0.0) and not em.armed)
+        assert wait_until(lambda: em.applied == (0.0, 0.0) and not em.armed)
         assert em.tick == 1 and em.stats.stale == 1  # not applied as a command, time did not move
         sock.close()
 
@@ -372,6 +364,6 @@ def test_wallclock_paces_the_ticks_and_zeroes_the_outputs_of_a_silent_host():
         assert host.tick >= 200
         assert elapsed >= (host.tick - 1) * TS  # y[n] cannot arrive before n Ts of real time
         # the host stops answering: the target zeroes its outputs within miss_limit ticks
-        assert _wait(lambda: bool(em.status & Status.WATCHDOG) or not em.armed)
+        assert wait_until(lambda: bool(em.status & Status.WATCHDOG) or not em.armed)
         assert em.applied == (0.0, 0.0) and not em.armed
         host.close()

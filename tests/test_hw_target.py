@@ -11,6 +11,7 @@ import zlib
 from time import perf_counter, sleep
 
 import pytest
+from cli_process import wait_until
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -33,14 +34,6 @@ RIG = RigParams.default()
 HOST = "127.0.0.1"
 HOST_FRAMES = (FrameType.SENSOR, FrameType.INFO)
 
-
-def _wait(cond, timeout_s: float = 2.0) -> bool:
-    t_end = perf_counter() + timeout_s
-    while perf_counter() < t_end:
-        if cond():
-            return True
-        sleep(1e-3)
-    return cond()
 
 
 def _socket() -> socket.socket:
@@ -71,7 +64,7 @@ def test_a_reset_far_off_the_rail_is_rejected_and_the_target_lives():
     with Emulator(LinearRig(RIG)) as em:
         sock = _socket()
         sock.sendto(FrameEncoder().reset(7, 1e11), em.address)  # the unlimited encoder builds it
-        assert _wait(lambda: em.stats.rejected[Reject.VALUE] == 1)
+        assert wait_until(lambda: em.stats.rejected[Reject.VALUE] == 1)
         assert em.error is None and em.stats.sessions == 0
         _start(sock, em, 8)
         sock.close()
@@ -153,7 +146,7 @@ def test_a_session_whose_host_fell_silent_can_be_taken_over():
         _start(a, em, 1)
         b = _socket()
         b.sendto(FrameEncoder().reset(2, 0.0), em.address)
-        assert _wait(lambda: em.stats.reset_refused == 1)
+        assert wait_until(lambda: em.stats.reset_refused == 1)
         sleep(0.15)
         _start(b, em, 3)
         a.close()
