@@ -52,7 +52,6 @@ from dsa_mj.interrupts import Interrupts, accept_interrupt, interrupt_requested
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 LOG_TAIL_LINES = 40
-LOCAL_HOSTS = ("127.0.0.1", "::1")
 
 
 def viewer_executable() -> Path:
