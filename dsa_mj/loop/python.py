@@ -46,10 +46,11 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
     sup_filter = supervisor.filter if supervisor is not None else None
     ctrl_step = controller.step
     rig_step = rig.step
+    stop_asked = stop_requested  # local names in the per-tick loop
     try:
         with shielded():  # SIGINT / SIGTERM held, and asked for before each tick (stop_requested)
             for n in range(job.n_ticks):
-                if stop_requested():
+                if stop_asked():
                     reason, message = job.stop(StopReason.INTERRUPTED, n)
                     break
                 if not y.lock_f:
