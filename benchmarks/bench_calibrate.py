@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsa_mj import cli
+from dsa_mj.cli import main as cli
 from dsa_mj.params import RigParams
 
 PRIOR = RigParams.default()
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{path:34s} {e['estimate']:12.5g} {std:9.2g} {t:12.5g} {100 * err:+7.2f}%")
     fr = ident.get("friction")
     if fr is not None:
-        from dsa_mj.plant import Plant
+        from dsa_mj.sim.plant import Plant
 
         served = Plant(RIG, seed=a.seed).friction_map
         x = np.asarray(fr["map"]["x_m"])

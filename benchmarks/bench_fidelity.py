@@ -15,9 +15,9 @@ import control as ct
 import mujoco
 import numpy as np
 
-from dsa_mj.identify import steady_state_frf
+from dsa_mj.identification.simulated import steady_state_frf
 from dsa_mj.params import PlantModel, RigParams
-from dsa_mj.plant import Plant, PlantOptions
+from dsa_mj.sim.plant import Plant, PlantOptions
 
 
 def fidelity(substeps: int) -> tuple[float, float, float]:

@@ -34,14 +34,14 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from dsa_mj import mjc
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant, PlantBlockRow, PlantDof, PlantIntParam
 from dsa_mj.record import Recorder
-from dsa_mj.trajectory import tr2
+from dsa_mj.sim import mjc
+from dsa_mj.sim.plant import Plant, PlantBlockRow, PlantDof, PlantIntParam
+from dsa_mj.trajectory.moves import tr2
 
 
 @njit  # not cached: it inlines plant.py's slot layouts, which numba's cache would not track

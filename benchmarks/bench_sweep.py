@@ -1,4 +1,4 @@
-"""The sweep engine's throughput and overhead on this machine (dsa_mj/sweep.py on dask.distributed).
+"""The sweep engine's throughput and overhead on this machine (dsa_mj/sweep/run.py on dask.distributed).
 
     python -m benchmarks.bench_sweep [--tasks 6] [--smoke]
 
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import psutil
 
-from dsa_mj import cluster
-from dsa_mj.sweep import execute_all, execute_task
-from dsa_mj.sweep_spec import parse_spec
-from dsa_mj.sweep_store import ROW_PREFIX, flatten
+from dsa_mj.sweep import cluster
+from dsa_mj.sweep.run import execute_all, execute_task
+from dsa_mj.sweep.spec import parse_spec
+from dsa_mj.sweep.store import ROW_PREFIX, flatten
 from experiments.common import RunOptions, run_experiment
 
 META = ("task_id", "experiment", "seed", "smoke", "design", "status", "error", "wall_s", "worker")
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     rate, cpu = {}, {}
     capacity = [machine_parallelism()]
     for n in (1, 2):
-        with cluster.open_client(workers=n, preload=("dsa_mj.sweep", "dsa_mj.loop.compiled",
+        with cluster.open_client(workers=n, preload=("dsa_mj.sweep.run", "dsa_mj.loop.compiled",
                                                      "experiments.fast_positioning")) as client:
             t0 = time.perf_counter()
             warm = client.run(warm_up)

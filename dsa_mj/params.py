@@ -26,8 +26,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from dsa_mj.rig_modes import fastest_mode  # also imported from here by other modules
-from dsa_mj.toml_text import dict_to_toml  # also imported from here by other modules
+from dsa_mj.eigenmodes import fastest_mode  # also imported from here by other modules
+from dsa_mj.runtime.toml_text import dict_to_toml  # also imported from here by other modules
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
 
@@ -133,9 +133,9 @@ class FrictionParams:
                               "sliding friction / breakaway friction")
     stribeck_velocity_m_per_s: float = _p(("numeric", "friction_stribeck_velocity_m_per_s", "data"),
                                           1e-7, 1.0, "m/s")
-    map_file: str = field(default="", metadata={"doc": "a measured breakaway map (.npz, dsa_mj/friction.py) "
-                                                       "in place of the seeded random field; relative to "
-                                                       "the TOML file's folder"})
+    map_file: str = field(default="", metadata={"doc": "a measured breakaway map (.npz, "
+                                                       "dsa_mj/sim/friction.py) in place of the seeded "
+                                                       "random field; relative to the TOML file's folder"})
 
 
 @dataclass(frozen=True)
@@ -172,8 +172,8 @@ class DacParams:
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    """A recorded force on the lens that the plant replays tick by tick (dsa_mj/replay.py), e.g. the
-    part of a lab rig's r - x_f its calibrated twin does not explain (dsa_mj/twin.py). Not in the
+    """A recorded force on the lens that the plant replays tick by tick (dsa_mj/sim/replay.py), e.g. the
+    part of a lab rig's r - x_f its calibrated twin does not explain (dsa_mj/twin/check.py). Not in the
     MJCF: the nominal rig has none (file = "")."""
 
     file: str = field(default="", metadata={"doc": "replay file (.npz); relative to the TOML file's folder"})
@@ -395,7 +395,7 @@ BETA_MIN_RELATIVE_STD = 1e-6
 
 def beta_shape(fr: FrictionParams) -> tuple[float, float]:
     """Shape parameters (a, b) of the Beta law on [min_N, max_N] with mean mean_N and standard
-    deviation std_N, by the method of moments (dsa_mj/friction.py builds the map from it).
+    deviation std_N, by the method of moments (dsa_mj/sim/friction.py builds the map from it).
 
     With m = (mean - min)/w, v = (std/w)^2, w = max - min: a = m c, b = (1 - m) c, c = m(1 - m)/v - 1.
     Both are > 0 exactly when min < mean < max and 0 < std^2 < (mean - min)(max - mean) (no law on

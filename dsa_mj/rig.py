@@ -71,7 +71,7 @@ class RigStopped(RuntimeError):
 
 
 class Rig(Protocol):
-    """A 20 kHz rig: the MuJoCo plant (:mod:`dsa_mj.plant`) or the lab-rig driver (:mod:`hw`)."""
+    """A 20 kHz rig: the MuJoCo plant (:mod:`dsa_mj.sim.plant`) or the lab-rig driver (:mod:`hw`)."""
 
     fs: float  #: sampling frequency, Hz
     tick: int  #: current tick n
@@ -106,7 +106,7 @@ class EndStopRig(Rig, Protocol):
 
 @runtime_checkable
 class SimulatedRig(EndStopRig, Protocol):
-    """A simulated rig (:class:`dsa_mj.plant.Plant`): its ground truth, which the loop records as
+    """A simulated rig (:class:`dsa_mj.sim.plant.Plant`): its ground truth, which the loop records as
     x_f, x_c (a lab rig records what its interferometers measured)."""
 
     stroke_touch_m: float  #: |fine deflection| at which the lens touches the end stop, m

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dsa_mj.argtypes import (
+from dsa_mj.cli.options import (
     DEFAULT_WEB_HOST,
     DEFAULT_WEB_PORT,
     OneLineParser,
@@ -42,7 +42,8 @@ from dsa_mj.argtypes import (
     seed,
     web_settings,
 )
-from dsa_mj.interrupts import (
+from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
+from dsa_mj.runtime.interrupts import (
     Interrupted,
     check_interrupt,
     interrupt_behind,
@@ -52,10 +53,9 @@ from dsa_mj.interrupts import (
     shielded,
     signal_name,
 )
-from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
-from dsa_mj.provenance import to_jsonable, versions
-from dsa_mj.runfolder import RunFolder
-from dsa_mj.usererrors import is_user_error
+from dsa_mj.runtime.provenance import to_jsonable, versions
+from dsa_mj.runtime.runfolder import RunFolder
+from dsa_mj.runtime.usererrors import is_user_error
 from experiments.registry import SUITE, Experiment
 
 if TYPE_CHECKING:
@@ -63,10 +63,10 @@ if TYPE_CHECKING:
 
     from dsa_mj.design import Design
     from dsa_mj.loop import LoopResult
-    from dsa_mj.plant import Plant
-    from dsa_mj.progress import Progress
     from dsa_mj.record import Recorder, RunRecorder
-    from dsa_mj.trajectory import Trajectory
+    from dsa_mj.runtime.progress import Progress
+    from dsa_mj.sim.plant import Plant
+    from dsa_mj.trajectory.moves import Trajectory
 
 #: carriage position for the measurements at rest, m: the middle of the paper's 100 mm travel
 MID_TRAVEL_M = 0.05
@@ -95,7 +95,7 @@ class RunOptions:
     web_host: str = DEFAULT_WEB_HOST  # --rerun web: bind address (0.0.0.0: every interface)
     keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
     web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
-    trajectory: Path | None = None  # a move file (dsa_mj.trajectory_optimal): adds the trajectory_run
+    trajectory: Path | None = None  # a move file (dsa_mj.trajectory.optimal): adds the trajectory_run
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
     #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full
@@ -113,7 +113,7 @@ class RunContext:
     design_params: what the controllers are designed from (``--design-config``; by default the
         very same ``params``). design: where they came from, as result.json records it ("rig",
         the design config's path, or "custom").
-    folder: where the run writes (the staging folder of dsa_mj/runfolder.py: it becomes
+    folder: where the run writes (the staging folder of dsa_mj/runtime/runfolder.py: it becomes
         ``OUT/NAME`` once the run is complete). figures: where its figures go (FOLDER/figures, made
         only if :attr:`draws_figures`). provenance: what result.json and the recording
         record of the parameters (:func:`run_provenance`).
@@ -200,7 +200,7 @@ class RunContext:
 
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
-        from dsa_mj.plant import Plant
+        from dsa_mj.sim.plant import Plant
 
         return Plant(self.params, seed=self.seed)
 
@@ -255,7 +255,7 @@ class RunContext:
     def progress(self, message: str) -> None:
         """One line of progress on stderr, "[NAME] message" (long runs must show they are alive);
         above the bar of a loop that is running (:meth:`progress_bar`). Also where a run that no
-        signal reaches (a worker's, dsa_mj.interrupts.request_stop) stops: Interrupted."""
+        signal reaches (a worker's, dsa_mj.runtime.interrupts.request_stop) stops: Interrupted."""
         check_interrupt()
         if self.bar is not None:
             self.bar.line(message)
@@ -266,9 +266,9 @@ class RunContext:
     def progress_bar(self, total: float, unit: str = "s", **how: Any) -> Iterator[Progress]:
         """The progress of ``total`` ``unit`` (default: simulated seconds) on stderr: a bar with ETA
         on a terminal, the lines "[NAME] t = 0.50 / 2.50 s" on a pipe; :meth:`progress` lines go
-        above the bar meanwhile. ``how``: :class:`dsa_mj.progress.Progress`'s label, decimals,
+        above the bar meanwhile. ``how``: :class:`dsa_mj.runtime.progress.Progress`'s label, decimals,
         plain_counts (e.g. generations of a search: ``label="generation", decimals=0``)."""
-        from dsa_mj.progress import Progress
+        from dsa_mj.runtime.progress import Progress
 
         with Progress(total, unit, name=self.name, quiet=self.options.quiet, **how) as bar:
             self.bar = bar
@@ -420,7 +420,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                        design_params: RigParams | None = None) -> ExperimentRun:
     """:func:`run_experiment`, returning the report row of each check too.
 
-    The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runfolder.py: locked, so a
+    The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runtime/runfolder.py: locked, so a
     second run into the same folder is refused in one line) and replaces ``OUT/NAME`` only when
     it is complete: result.json written atomically after the recording is closed. A run that
     fails leaves the previous complete run in place. SIGINT / SIGTERM: the run in progress stops,
@@ -456,7 +456,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
         signum: int | None = None
         try:
             result = module.run(ctx)
-        except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/interrupts.py), or a bare Ctrl-C
+        except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/runtime/interrupts.py), or a bare Ctrl-C
             cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
             if cause is None:  # an error: the previous complete run stays, this one stays partial ...
                 if isinstance(e, SystemExit) or is_user_error(e):
@@ -583,9 +583,9 @@ def options_from_args(a: argparse.Namespace) -> RunOptions:
 
 def main_for(name: str, argv: list[str] | None = None) -> None:
     """Entry point of ``python -m experiments.NAME``: runs it and exits with the command's code, as
-    ``dsa-mj run NAME`` does (dsa_mj/command.py: 2 for a user error, in one line; 130 / 143 after
+    ``dsa-mj run NAME`` does (dsa_mj/cli/entry.py: 2 for a user error, in one line; 130 / 143 after
     SIGINT / SIGTERM; 0 quietly when the output pipe is closed)."""
-    from dsa_mj.command import run_as_command
+    from dsa_mj.cli.entry import run_as_command
 
     prog = f"python -m experiments.{name}"
 

@@ -20,11 +20,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from dsa_mj import metrics, paper
+from dsa_mj import paper
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
+from dsa_mj.measure import metrics
 from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
-from dsa_mj.trajectory import Trajectory, tr3
+from dsa_mj.trajectory.moves import Trajectory, tr3
 from dsa_mj.units import quantity
 from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_signal, set_time_axis

@@ -2,12 +2,12 @@
 
 Tr1 (linear acceleration, 400 ms) and Tr2 (minimum jerk, 550 ms) on 2.5 s records with the move
 starting at 0.5 s, as in Fig. 14. Per trajectory: the settling and positioning times of Table 2
-in +-30 nm and +-10 nm (``dsa_mj.metrics``, on the measured r - x_f), the static precision and the
+in +-30 nm and +-10 nm (``dsa_mj.measure.metrics``, on the measured r - x_f), the static precision and the
 coarse input at rest (last second of the record), the error in motion, x_f - x_c, the Kalman
 filter's error on x_c (Fig. 15), the peak speed and force, and the PSD of r - x_f between 1.1 s
 and 1.8 s (Fig. 16).
 
-``--trajectory FILE`` adds a third run: the move of a move file (``dsa_mj.trajectory_optimal``,
+``--trajectory FILE`` adds a third run: the move of a move file (``dsa_mj.trajectory.optimal``,
 e.g. fastest_move's best_move.toml), measured and checked like Tr1 and Tr2 (run ``move``).
 
 Windows (s, absolute record time): motion = [t0, t_arrival]; rest = the last ``REST_S`` of the
@@ -29,14 +29,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics, paper
+from dsa_mj import paper
 from dsa_mj.control.dsa import DSAController
-from dsa_mj.identify import record_open_loop
+from dsa_mj.identification.simulated import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
+from dsa_mj.measure import metrics
 from dsa_mj.params import ConfigError
 from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIMATE_RANGE_M, STROKE_RANGE_M
-from dsa_mj.trajectory import Trajectory, tr1, tr2
-from dsa_mj.trajectory_optimal import check_move_fits_rig, load_move
+from dsa_mj.trajectory.moves import Trajectory, tr1, tr2
+from dsa_mj.trajectory.optimal import check_move_fits_rig, load_move
 from dsa_mj.units import psd_scale, quantity
 from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
@@ -219,7 +220,7 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
     return 0.5 * metrics.peak_to_peak(x - x.mean())
 
 
-#: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/plant.py, sample)
+#: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/sim/plant.py, sample)
 LOCK_LOSS_NOTE = (
     "the run stopped on lock loss (StopReason.LOCK_LOSS): an interferometer head's instantaneous speed "
     "exceeded the lock limit on the tick that tripped, which is not recorded, so the recorded peak "

@@ -23,10 +23,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics, paper
+from dsa_mj import paper
 from dsa_mj.identification.floor import SETTLE_S, analyse_floor, record_at_rest
 from dsa_mj.identification.sequence import Identification
-from dsa_mj.identify import record_open_loop
+from dsa_mj.identification.simulated import record_open_loop
+from dsa_mj.measure import metrics
 from dsa_mj.units import psd_scale
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, on_rig, rig_note

@@ -43,14 +43,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dsa_mj import metrics, paper
+from dsa_mj import paper
 from dsa_mj.identification.coarse import CoarsePlan, identify_coarse
 from dsa_mj.identification.fine import FinePlan, identify_fine
-from dsa_mj.identification.spectra import line_response
-from dsa_mj.identify import schroeder_multisine
+from dsa_mj.identification.simulated import schroeder_multisine
+from dsa_mj.measure import metrics
+from dsa_mj.measure.spectra import line_response
 from dsa_mj.params import PlantModel
-from dsa_mj.plant import Plant
 from dsa_mj.record import DB_DISPLAY
+from dsa_mj.sim.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import find_record, identification_session, not_evaluated, on_rig, rig_note
 from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis

@@ -2,9 +2,9 @@
 
 The paper's procedure (Sec. 3.4): motor off, the carriage pushed through a force gauge, the force
 at the moment it starts sliding recorded, 200 times at different positions. Here the push is a
-force ramp on the simulated carriage (dsa_mj.identify.breakaway_force) at the 200 knots of the
+force ramp on the simulated carriage (dsa_mj.identification.simulated.breakaway_force) at the 200 knots of the
 seeded friction map, on the full rig (floor vibration on). The map's knot values are built to
-have the paper's statistics (dsa_mj/friction.py); what this experiment measures is that the
+have the paper's statistics (dsa_mj/sim/friction.py); what this experiment measures is that the
 simulated bearing breaks away at them: stick, elastic pre-sliding, then slip.
 
 On a lab rig (``--rig HOST:PORT --arm``, :func:`run_on_rig`) there is no force gauge: the friction
@@ -31,7 +31,7 @@ import numpy as np
 from dsa_mj import paper
 from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, friction_map
 from dsa_mj.identification.session import Envelope
-from dsa_mj.identify import breakaway_force
+from dsa_mj.identification.simulated import breakaway_force
 from dsa_mj.units import axis_scale
 from experiments.common import Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, not_evaluated, on_rig, rig_note

@@ -56,7 +56,7 @@ class Row:
 
 @dataclass(frozen=True)
 class Claim:
-    """One of the paper's claims a sweep counts the tasks meeting (dsa_mj/sweep_report.py).
+    """One of the paper's claims a sweep counts the tasks meeting (dsa_mj/sweep/report.py).
 
     label: the claim, as the sweep's report prints it. Met either when every check feeding the
     report rows ``rows`` passes (the checks' own row ids: ``Check(row=id, ...)``), or when the
@@ -89,7 +89,7 @@ class Experiment:
     study: a study beyond the paper's figures (e.g. fastest_move), run with ``dsa-mj run NAME``
         only: ``dsa-mj reproduce`` neither runs nor reports it, so it is not ``dynamic`` and feeds
         no report row (its checks are in its result.json only: ``Check(row=None, ...)``).
-    trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory_optimal),
+    trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory.optimal),
         after ``runs``; None: the experiment takes no move file.
     claims: the paper's claims a sweep of it counts (:class:`Claim`), by its own report rows.
     """

@@ -15,8 +15,8 @@ delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated,
 sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
-:class:`dsa_mj.linear_rig.LinearRig`. ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the
-same options (:mod:`hw.emulator_options`); ``--config FILE`` serves the rig a configuration
+:class:`dsa_mj.sim.linear_rig.LinearRig`. ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the
+same options (:mod:`dsa_mj.cli.emulate`); ``--config FILE`` serves the rig a configuration
 describes (a rig the host does not know, for calibration tests).
 """
 
@@ -36,18 +36,18 @@ from time import perf_counter, perf_counter_ns
 
 import numpy as np
 
-from dsa_mj.argtypes import OneLineParser
-from dsa_mj.linear_rig import LinearRig
-from dsa_mj.params import RigParams
-from dsa_mj.rig import Measurement, ParametrisedRig
-from hw.driver import check_specific_address, resolve
-from hw.emulator_options import (
+from dsa_mj.cli.emulate import (
     DEADLINE_FRACTION,
     DEFAULT_HOST,
     DEFAULT_PORT,
     PLANT_CHOICES,
     add_emulator_arguments,
 )
+from dsa_mj.cli.options import OneLineParser
+from dsa_mj.params import RigParams
+from dsa_mj.rig import Measurement, ParametrisedRig
+from dsa_mj.sim.linear_rig import LinearRig
+from hw.driver import check_specific_address, resolve
 from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
     DEFAULT_MISS_LIMIT,
@@ -61,7 +61,7 @@ from hw.protocol import (
     Status,
 )
 
-# Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.linear_rig) are importable from here too.
+# Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
 __all__ = ["DEADLINE_FRACTION", "Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig", "main",
            "serve_forever", "serve_from_args"]
 
@@ -129,7 +129,7 @@ class Emulator:
         self._injector = FaultInjector(faults, seed)
         self.faults: tuple[Fault, ...] = self._injector.faults
         if rig is None:
-            from dsa_mj.plant import Plant  # the only place hw/ touches MuJoCo
+            from dsa_mj.sim.plant import Plant  # the only place hw/ touches MuJoCo
 
             rig = Plant(RigParams.default(), seed=seed)
         self.rig = rig
@@ -536,7 +536,7 @@ def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str 
                   config: str | Path | None = None) -> int:
     """Serve the simulated rig until interrupted (SIGINT/SIGTERM) or ``duration_s``; exit code.
 
-    ``plant``: 'mujoco' (dsa_mj.plant.Plant, default) or 'linear' (:class:`LinearRig`), built from
+    ``plant``: 'mujoco' (dsa_mj.sim.plant.Plant, default) or 'linear' (:class:`LinearRig`), built from
     ``config`` (a TOML file read by ``RigParams.from_toml``; default models/dsa.xml). Prints the
     bound address on the first line of stdout; with ``stats_json`` a JSON summary at the end.
     """
@@ -547,7 +547,7 @@ def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str 
         if plant == "linear":
             rig = LinearRig(params, seed)
         else:
-            from dsa_mj.plant import Plant  # the only place hw/ touches MuJoCo
+            from dsa_mj.sim.plant import Plant  # the only place hw/ touches MuJoCo
 
             rig = Plant(params, seed=seed)
         em = Emulator(rig, host, port, mode, seed=seed, deadline_s=deadline_s, miss_limit=miss_limit)
@@ -583,7 +583,7 @@ def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str 
 
 
 def serve_from_args(args: argparse.Namespace) -> int:
-    """Serve with the options of :func:`hw.emulator_options.add_emulator_arguments`; exit code."""
+    """Serve with the options of :func:`dsa_mj.cli.emulate.add_emulator_arguments`; exit code."""
     return serve_forever(args.host, args.port, args.mode, args.seed, plant=args.plant,
                          duration_s=args.duration,
                          deadline_s=None if args.deadline_us is None else args.deadline_us * 1e-6,

@@ -22,14 +22,14 @@ import numpy as np
 import pytest
 from record_checks import assert_series_views_name_their_units
 
-from dsa_mj import cli
-from dsa_mj.calibrate import calibrate, effective_samples
+from dsa_mj.cli import main as cli
 from dsa_mj.design import make_design
 from dsa_mj.identification.friction import FrictionResult
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant
 from dsa_mj.record import read_blueprint_views, read_recording
+from dsa_mj.sim.plant import Plant
+from dsa_mj.twin.calibrate import calibrate, effective_samples
 from experiments.common import RunOptions, run_experiment
 
 PRIOR = RigParams.default()
@@ -206,7 +206,7 @@ def test_calibrate_refuses_a_rig_without_arm_and_bad_arguments(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--arm" in err and "nothing was sent" in err
     assert not (tmp_path / "calibrate").exists()
-    with pytest.raises(SystemExit) as e:  # refused as the command line is read (dsa_mj/argtypes.py)
+    with pytest.raises(SystemExit) as e:  # refused as the command line is read (dsa_mj/cli/options.py)
         cli.main(["calibrate", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path)])
     assert e.value.code == 2 and "not found" in capsys.readouterr().err
     for bad in (["--seed", "-1"], ["--rig-timeout", "0"], ["--web-port", "65535"], ["--m-f-kg", "-1"],

@@ -1,5 +1,5 @@
-"""Calibration (dsa_mj/calibrate.py), the plant's replay hook (dsa_mj/replay.py) and the twin check
-(dsa_mj/twin.py): a rig 10-20 % off the prior identified with the short plan, its calibrated TOML,
+"""Calibration (dsa_mj/twin/calibrate.py), the plant's replay hook (dsa_mj/sim/replay.py) and the twin check
+(dsa_mj/twin/check.py): a rig 10-20 % off the prior identified with the short plan, its calibrated TOML,
 and a hidden lens force the model lacks, turned into a replay file and replayed."""
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from dsa_mj.calibrate import calibrate
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.identification.fine import FinePlan
@@ -20,10 +19,11 @@ from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
 from dsa_mj.identification.session import Envelope
 from dsa_mj.loop import LoopLimits, run_loop
 from dsa_mj.params import ConfigError, DisturbanceParams, RigParams
-from dsa_mj.plant import Plant, PlantOptions
-from dsa_mj.replay import save_lens_force
-from dsa_mj.trajectory import minimum_jerk, tr2
-from dsa_mj.twin import twin_check, unexplained_force
+from dsa_mj.sim.plant import Plant, PlantOptions
+from dsa_mj.sim.replay import save_lens_force
+from dsa_mj.trajectory.moves import minimum_jerk, tr2
+from dsa_mj.twin.calibrate import calibrate
+from dsa_mj.twin.check import twin_check, unexplained_force
 
 PRIOR = RigParams.default()
 FS = PRIOR.fs_hz
@@ -199,6 +199,6 @@ def test_the_twin_rides_on_the_friction_measured_along_the_rail(cal_d, tmp_path)
     true = np.array([rig.breakaway_N(v) for v in x])
     assert np.sqrt(np.mean((F - true) ** 2)) < 0.05 * RIG_D.friction.mean_N
     with pytest.raises(ConfigError, match="uniformly"):
-        from dsa_mj.friction import save_friction_map
+        from dsa_mj.sim.friction import save_friction_map
 
         save_friction_map(tmp_path / "bad.npz", np.array([0.0, 1.0, 3.0]), np.ones(3))

@@ -1,5 +1,5 @@
 """User errors are one line on stderr and exit code 2, no traceback (issue 12, item 6): the
-argparse types of dsa_mj/argtypes.py, and each case driven through the real command line.
+argparse types of dsa_mj/cli/options.py, and each case driven through the real command line.
 
 Before (measured on the same commands): a negative seed, a binary or folder --config, an --out that
 is a file, --rig localhost:0, a negative --rig-timeout and an unreachable rig each ended in a
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from dsa_mj.argtypes import (
+from dsa_mj.cli.options import (
     OneLineParser,
     config_file,
     output_folder,
@@ -206,7 +206,7 @@ def test_content_design_folder_and_recording_errors_are_one_line_and_exit_2(tmp_
 
 def test_a_run_folder_in_use_is_refused_in_one_line(tmp_path):
     """Before: a second run into the same folder silently overwrote the first one's files."""
-    from dsa_mj.runfolder import FolderLock
+    from dsa_mj.runtime.runfolder import FolderLock
 
     out = tmp_path / "out"
     out.mkdir()
@@ -243,7 +243,7 @@ def test_design_failures_name_the_parameter_in_one_line(tmp_path):
     assert p.returncode == 0 and json.loads(p.stdout)["pid"]["tau_coil_s"] == 1e-7, p.stderr[-800:]
 
 
-# -- python -m experiments.NAME: the same guard as dsa-mj run (dsa_mj/command.py) ---------------------
+# -- python -m experiments.NAME: the same guard as dsa-mj run (dsa_mj/cli/entry.py) ---------------------
 #: runs experiments.friction as `python -m` does, with a Ctrl-C the moment its imports reach matplotlib
 INTERRUPT_AT_IMPORT = r"""
 import runpy, signal, sys
@@ -284,7 +284,7 @@ def test_python_m_experiment_user_error_is_one_line(tmp_path):
 def test_output_into_a_closed_pipe_ends_a_command_quietly():
     """`python -m experiments.NAME | head` raised BrokenPipeError with a traceback when the table was
     printed (exit 1); `dsa-mj` ended quietly with 0. Both run through run_as_command now."""
-    code = ("import sys\nfrom dsa_mj.command import run_as_command\n"
+    code = ("import sys\nfrom dsa_mj.cli.entry import run_as_command\n"
             "sys.exit(run_as_command('prog', lambda: print('x' * 100000, flush=True)))\n")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          env=os.environ.copy())

@@ -8,8 +8,8 @@ import pytest
 
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.loop import run_loop
-from dsa_mj.plant import Plant
-from dsa_mj.trajectory import minimum_jerk
+from dsa_mj.sim.plant import Plant
+from dsa_mj.trajectory.moves import minimum_jerk
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -13,9 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dsa_mj import cli
-from dsa_mj.disturbance import FloorVibration
-from dsa_mj.friction import beta_law
+from dsa_mj.cli import main as cli
 from dsa_mj.params import (
     EULER_STABILITY_LIMIT,
     MODEL_PATH,
@@ -25,6 +23,8 @@ from dsa_mj.params import (
     fastest_mode,
     load_rig_config,
 )
+from dsa_mj.sim.disturbance import FloorVibration
+from dsa_mj.sim.friction import beta_law
 
 RIG = RigParams.default()
 
@@ -137,7 +137,7 @@ def test_a_mode_the_physics_step_cannot_integrate_is_refused_and_the_suggestion_
     assert 2 * math.pi * fastest_mode(rig)[0] * rig.timestep_s < EULER_STABILITY_LIMIT
     with pytest.raises(InconsistentConfig):
         RIG.updated({"fine": {"k_flex_N_per_m": 3e6}, "substeps": need - 1})
-    from dsa_mj.plant import Plant
+    from dsa_mj.sim.plant import Plant
 
     p = Plant(rig, seed=0)
     for n in range(1000):

@@ -2,7 +2,7 @@
 ConfigError (issue 12, items 5 and 6): hypothesis over random bytes and over TOML built from the
 rig's own tables and keys with extreme values. What the CLI does with the file before an
 experiment runs: load it (``load_rig_config``) and design the controllers from it
-(``RunContext.make_design``); the user-error filter (dsa_mj/usererrors.py) turns a ConfigError
+(``RunContext.make_design``); the user-error filter (dsa_mj/runtime/usererrors.py) turns a ConfigError
 into one line and exit 2, anything else would be a traceback.
 
 Before: the design's ValueErrors (e.g. "the fine loop with decoupling is unstable" for
@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsa_mj.params import ConfigError, RigParams, dict_to_toml, load_rig_config
-from dsa_mj.usererrors import is_user_error, one_line
+from dsa_mj.runtime.usererrors import is_user_error, one_line
 from experiments.common import RunContext, RunOptions
 from experiments.registry import SUITE
 

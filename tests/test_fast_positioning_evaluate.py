@@ -9,7 +9,7 @@ import pytest
 
 from dsa_mj.loop import SIGNALS, LoopResult, StopReason
 from dsa_mj.params import RigParams
-from dsa_mj.trajectory import tr1
+from dsa_mj.trajectory.moves import tr1
 from experiments import fast_positioning as fp
 
 RIG = RigParams.default()
@@ -61,7 +61,7 @@ def test_evaluate_record_ending_before_arrival_gives_nan_settling():
 
 
 def test_a_run_that_lost_lock_fails_the_speed_check(tmp_path):
-    """The lock trips on the heads' instantaneous speed (dsa_mj/plant.py), on a tick the record does
+    """The lock trips on the heads' instantaneous speed (dsa_mj/sim/plant.py), on a tick the record does
     not hold: with a lock limit of 0.1 m/s both moves stop on lock loss with a recorded peak of x_f
     just below it, and the speed check must fail anyway, saying why."""
     from dataclasses import replace

@@ -18,7 +18,7 @@ import pytest
 from dsa_mj.loop import StopReason
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.record import read_recording
-from dsa_mj.trajectory_optimal import JerkLimits, load_move, save_move, time_optimal
+from dsa_mj.trajectory.optimal import JerkLimits, load_move, save_move, time_optimal
 from experiments import fastest_move as fm
 from experiments.common import RunOptions, run_experiment
 from experiments.fastest_move import search as fs
@@ -232,7 +232,7 @@ def test_fast_positioning_runs_the_move_file(smoke, tmp_path):
     ],
 )
 def test_fast_positioning_refuses_a_move_beyond_the_rig_before_any_run(tmp_path, capsys, move, key):
-    from dsa_mj import cli
+    from dsa_mj.cli import main as cli
 
     path = tmp_path / "move.toml"
     if move is None:  # a table that is not a table

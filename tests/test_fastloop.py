@@ -15,14 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-import dsa_mj.plant as plant_module
+import dsa_mj.sim.plant as plant_module
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.control.fused import CtrlCoef
 from dsa_mj.design import make_design
 from dsa_mj.loop import SIGNALS, LoopLimits, StopReason, compiled, run_loop, signals
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant
-from dsa_mj.trajectory import tr1, tr2
+from dsa_mj.sim.plant import Plant
+from dsa_mj.trajectory.moves import tr1, tr2
 
 RIG = RigParams.default()
 LIMITS = LoopLimits.from_rig(RIG)
@@ -269,7 +269,7 @@ def _bar_lines(make_controller, trajectory, duration_s, every_s, engine, tweak=N
     """The plain lines a Progress on a pipe prints when the loop drives it (dsa-mj run on a pipe)."""
     import io
 
-    from dsa_mj.progress import Progress
+    from dsa_mj.runtime.progress import Progress
 
     out = io.StringIO()
     ctrl = make_controller()

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 import hw.emulator
-from dsa_mj import cli
+from dsa_mj.cli import main as cli
 
 # every option with a value that is not its default (the config file, relative: run where it is)
 CONFIG_NAME = "served.toml"

@@ -10,8 +10,8 @@ from time import perf_counter
 import pytest
 from cli_process import wait_until
 
-from dsa_mj.linear_rig import LinearRig
 from dsa_mj.params import ConfigError, PlantModel, RigParams
+from dsa_mj.sim.linear_rig import LinearRig
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
@@ -116,7 +116,7 @@ def test_lockstep_trace_equals_direct_calls_linear_rig():
 
 
 def test_lockstep_trace_equals_direct_calls_mujoco_plant():
-    plant = pytest.importorskip("dsa_mj.plant")
+    plant = pytest.importorskip("dsa_mj.sim.plant")
     direct, served = plant.Plant(RIG, seed=5), plant.Plant(RIG, seed=5)
     a, b, truth = _closed_loop_traces(direct, served, ticks=150)
     assert a == b

@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dsa_mj.linear_rig import LinearRig
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
+from dsa_mj.sim.linear_rig import LinearRig
 from hw.protocol import Status
 from hw.safety import (
     RigFault,

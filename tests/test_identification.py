@@ -16,14 +16,14 @@ from scipy import signal
 
 from dsa_mj.identification.coarse import CoarsePlan
 from dsa_mj.identification.fine import TWIN_FIT, FinePlan, SecondMode, fine_model, fit_fine, measure_fine
-from dsa_mj.identification.fitting import fit_frf
 from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, friction_map
 from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
 from dsa_mj.identification.session import Envelope, Session
-from dsa_mj.identification.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
-from dsa_mj.identify import breakaway_force
+from dsa_mj.identification.simulated import breakaway_force
+from dsa_mj.measure.fitting import fit_frf
+from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant
+from dsa_mj.sim.plant import Plant
 
 PRIOR = RigParams.default()
 FS = PRIOR.fs_hz

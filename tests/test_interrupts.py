@@ -4,7 +4,7 @@ processes.
 Before: SIGTERM killed a command outright (no cleanup: exit status -15, an armed rig left holding
 its command); SIGINT ended only the run in progress, because the loop catches KeyboardInterrupt
 as an "interrupted" stop, and the next run started (control_comparison, fast_positioning --rig).
-dsa_mj.interrupts did not exist, so these tests fail there."""
+dsa_mj.runtime.interrupts did not exist, so these tests fail there."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import sys
 
 import pytest
 
-from dsa_mj.interrupts import (
+from dsa_mj.runtime.interrupts import (
     EXIT_CODES,
     Interrupted,
     Interrupts,
@@ -29,7 +29,7 @@ from dsa_mj.interrupts import (
 # interrupt_requested() before starting the next one.
 COMMAND = r"""
 import sys, time
-from dsa_mj.interrupts import interrupt_requested, run_command, shielded
+from dsa_mj.runtime.interrupts import interrupt_requested, run_command, shielded
 
 def one_run(k):
     try:
@@ -137,11 +137,11 @@ def test_a_stop_requested_without_a_signal_stops_a_loop_in_another_thread():
     loop polls the request before each tick and stops "interrupted"; nothing further starts."""
     import threading
 
-    from dsa_mj.interrupts import check_interrupt, request_stop
     from dsa_mj.loop import LoopLimits, StopReason, run_loop
     from dsa_mj.params import RigParams
-    from dsa_mj.plant import Plant
-    from dsa_mj.trajectory import tr2
+    from dsa_mj.runtime.interrupts import check_interrupt, request_stop
+    from dsa_mj.sim.plant import Plant
+    from dsa_mj.trajectory.moves import tr2
 
     rig = RigParams.default()
 

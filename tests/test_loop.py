@@ -11,9 +11,9 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import CHUNK, SIGNALS, LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant, PlantOptions
 from dsa_mj.rig import Measurement
-from dsa_mj.trajectory import minimum_jerk, tr1
+from dsa_mj.sim.plant import Plant, PlantOptions
+from dsa_mj.trajectory.moves import minimum_jerk, tr1
 
 RIG = RigParams.default()
 LIMITS = LoopLimits.from_rig(RIG)

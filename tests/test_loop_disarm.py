@@ -14,11 +14,11 @@ from time import perf_counter, sleep
 
 import pytest
 
-from dsa_mj.interrupts import Interrupted, Interrupts
-from dsa_mj.linear_rig import LinearRig
 from dsa_mj.loop import LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.trajectory import tr2
+from dsa_mj.runtime.interrupts import Interrupted, Interrupts
+from dsa_mj.sim.linear_rig import LinearRig
+from dsa_mj.trajectory.moves import tr2
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.safety import SupervisedRig

@@ -12,9 +12,9 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import SIGNALS, LoopLimits, run_loop
 from dsa_mj.params import RigParams
-from dsa_mj.plant import Plant
 from dsa_mj.record import Recorder, read_events, read_recording
-from dsa_mj.trajectory import tr2
+from dsa_mj.sim.plant import Plant
+from dsa_mj.trajectory.moves import tr2
 
 RIG = RigParams.default()
 

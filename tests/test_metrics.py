@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from dsa_mj.metrics import (
+from dsa_mj.measure.metrics import (
     band_power,
     fit_mass_line,
     fit_second_order_fine,

@@ -9,9 +9,9 @@ import control as ct
 import numpy as np
 import pytest
 
-from dsa_mj.identify import breakaway_force, steady_state_frf
+from dsa_mj.identification.simulated import breakaway_force, steady_state_frf
 from dsa_mj.params import ConfigError, PlantModel, RigParams
-from dsa_mj.plant import Plant, PlantDof, PlantOptions
+from dsa_mj.sim.plant import Plant, PlantDof, PlantOptions
 
 RIG = RigParams.default()
 IDEAL = PlantOptions(floor=False, sensor_noise=False, quantise=False)
@@ -281,7 +281,7 @@ def test_config_override_reaches_the_physics():
 
 
 def test_floor_vibration_is_seeded_and_low_frequency():
-    from dsa_mj.disturbance import FloorVibration
+    from dsa_mj.sim.disturbance import FloorVibration
 
     a = FloorVibration(RIG.floor, RIG.fs_hz, np.random.default_rng(1))
     b = FloorVibration(RIG.floor, RIG.fs_hz, np.random.default_rng(1))
@@ -340,7 +340,7 @@ def test_non_finite_command_is_refused(bad):
 
 
 def test_a_refill_cut_short_is_finished_before_the_next_step():
-    from dsa_mj.plant import PlantState
+    from dsa_mj.sim.plant import PlantState
 
     p = Plant(RIG, seed=5)
     for _ in range(3):

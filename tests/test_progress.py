@@ -1,4 +1,4 @@
-"""dsa_mj.progress: plain lines on a pipe (exactly today's), a tqdm bar with ETA on a terminal."""
+"""dsa_mj.runtime.progress: plain lines on a pipe (exactly today's), a tqdm bar with ETA on a terminal."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import io
 
 import pytest
 
-from dsa_mj.progress import Progress
+from dsa_mj.runtime.progress import Progress
 
 
 class FakeTerminal(io.StringIO):

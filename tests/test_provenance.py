@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsa_mj.provenance import LIBRARIES, to_jsonable, versions
+from dsa_mj.runtime.provenance import LIBRARIES, to_jsonable, versions
 
 
 class Stop(enum.Enum):

@@ -472,7 +472,7 @@ def test_view_without_a_display_says_in_one_line_to_use_web(tmp_path, monkeypatc
     monkeypatch.setattr(sys, "platform", "linux")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    from dsa_mj.cli import main
+    from dsa_mj.cli.main import main
 
     assert main(["view", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err

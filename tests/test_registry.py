@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import experiments
-from dsa_mj import cli
+from dsa_mj.cli import main as cli
 from experiments.registry import SUITE, Claim, Experiment, Row, Suite
 
 #: the modules of experiments/ that are not an experiment
@@ -80,7 +80,7 @@ def test_the_cli_offers_exactly_the_registered_experiments():
     (["design"], ("mujoco", "rerun", "numba")),  # the design needs python-control, not the rig
 ])
 def test_listing_the_experiments_loads_nothing_heavy(argv, forbidden):
-    code = ("import contextlib, io, sys\nfrom dsa_mj import cli\n"
+    code = ("import contextlib, io, sys\nfrom dsa_mj.cli import main as cli\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             f"    try: cli.main({argv!r})\n    except SystemExit: pass\n"
             f"print(sorted(m for m in {forbidden!r} if m in sys.modules))")

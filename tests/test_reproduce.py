@@ -9,8 +9,8 @@ import re
 
 import pytest
 
-from experiments import report as report_module
-from experiments import reproduce as rp
+from dsa_mj.cli import reproduce as rp
+from dsa_mj.cli import reproduce_report as report_module
 from experiments.common import ExperimentRun, RunOptions
 from experiments.registry import SUITE
 

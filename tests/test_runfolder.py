@@ -4,7 +4,7 @@ the new complete one, never a mix.
 
 Before (experiments/common.py): a run wrote straight into OUT/NAME, so a killed re-run left the old
 complete result.json beside a new partial recording (the old recording gone), and two runs into one
-folder overwrote each other silently. These tests fail there: dsa_mj.runfolder did not exist."""
+folder overwrote each other silently. These tests fail there: dsa_mj.runtime.runfolder did not exist."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from dsa_mj.runfolder import (
+from dsa_mj.runtime.runfolder import (
     PARTIAL_MARKER,
     RunFolder,
     RunFolderBusy,
@@ -35,7 +35,7 @@ FILES = {"part0.txt", "part1.txt", "part2.txt", "result.json"}
 CHILD = r"""
 import os, re, shutil, sys
 from pathlib import Path
-import dsa_mj.runfolder as rf
+import dsa_mj.runtime.runfolder as rf
 
 out, name, tag = sys.argv[1:4]
 

@@ -1,4 +1,4 @@
-"""The named slot layouts of the kernel arrays (dsa_mj/slots.py): one declaration each, sizes that
+"""The named slot layouts of the kernel arrays (dsa_mj/kernels/slots.py): one declaration each, sizes that
 match the arrays, a doc per slot, and ``describe`` printing an array slot by slot."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from dsa_mj.design import make_design
 from dsa_mj.loop import SIGNALS, Signal
 from dsa_mj.loop.compiled import LoopState, SegmentEnd
 from dsa_mj.params import RigParams
-from dsa_mj.plant import SLIDES, Plant, PlantBlockRow, PlantDof, PlantIntParam, PlantParam, PlantState
 from dsa_mj.record import CHANNELS
+from dsa_mj.sim.plant import SLIDES, Plant, PlantBlockRow, PlantDof, PlantIntParam, PlantParam, PlantState
 
 LAYOUTS = (PlantDof, PlantIntParam, PlantParam, PlantState, PlantBlockRow, CtrlCoef, CtrlState, CtrlStatus,
            SegmentEnd, LoopState, Signal)

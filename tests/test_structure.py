@@ -18,8 +18,8 @@ KNOWN_PRIVATE_IMPORTS: set[tuple[str, str]] = set()
 KNOWN_FOREIGN_ATTRIBUTES: set[tuple[str, str]] = set()
 # Private attributes of third-party objects the project reads on purpose (not project names).
 THIRD_PARTY_PRIVATE = {
-    ("dsa_mj/plant.py", "m._address"),  # MuJoCo: MjModel/MjData buffer address (zero-copy views)
-    ("dsa_mj/plant.py", "self.data._address"),
+    ("dsa_mj/sim/plant.py", "m._address"),  # MuJoCo: MjModel/MjData buffer address (zero-copy views)
+    ("dsa_mj/sim/plant.py", "self.data._address"),
     ("dsa_mj/record/web.py", "os._exit"),  # the standard library's exit without cleanup, in a forked child
 }
 

@@ -19,13 +19,13 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from dsa_mj import sweep_store
-from dsa_mj.cli import main
-from dsa_mj.interrupts import request_stop, requested_signal
+from dsa_mj.cli.main import main
 from dsa_mj.params import ConfigError, RigParams
-from dsa_mj.sweep import INTERRUPTED, execute_task, plan, run_sweep
-from dsa_mj.sweep_report import claims
-from dsa_mj.sweep_spec import load_spec, parse_spec
+from dsa_mj.runtime.interrupts import request_stop, requested_signal
+from dsa_mj.sweep import store as sweep_store
+from dsa_mj.sweep.report import claims
+from dsa_mj.sweep.run import INTERRUPTED, execute_task, plan, run_sweep
+from dsa_mj.sweep.spec import load_spec, parse_spec
 from experiments.common import RunOptions, run_experiment
 from experiments.registry import SUITE
 
@@ -70,7 +70,7 @@ def test_spec_refuses_bad_input_with_the_key_and_range(change, message):
 def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_path):
     """A task that could not run at all (failed_row), one whose run raised and one that ran: the same
     columns in the same order, the ok row then adds the run's figures, checks and report rows."""
-    from dsa_mj.sweep import failed_row
+    from dsa_mj.sweep.run import failed_row
 
     # K_af = 1 V/N: a rig no fine loop can be designed for, so the run raises (an unrealisable
     # friction law, used here before, is refused when the spec is loaded)
@@ -163,7 +163,7 @@ def test_store_unites_parts_and_table(tmp_path):
 
 
 def test_a_task_the_sweeps_stop_ends_is_interrupted_neither_ok_nor_failed():
-    """In a worker the stop is a request (dsa_mj.interrupts.request_stop: no signal reaches a dask
+    """In a worker the stop is a request (dsa_mj.runtime.interrupts.request_stop: no signal reaches a dask
     task); the task's row says "interrupted" (the sweep does not store it: the rerun runs it)."""
     (task,) = parse_spec({**BASE, "seeds": [0]}, "s.toml").tasks()
     request_stop(signal.SIGTERM)
@@ -289,7 +289,7 @@ def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_
 
 def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     # K_af = 1 V/N is in range and consistent with the rest, but no fine loop can be designed
-    # from it: the spec loads (dsa_mj/sweep_spec.py says why) and the task fails, its error the
+    # from it: the spec loads (dsa_mj/sweep/spec.py says why) and the task fails, its error the
     # one line naming the parameter (friction statistics no Beta law has, as used here before,
     # are refused when the spec is loaded since issue 12's config cross-checks)
     spec = write(tmp_path / "s.toml", 'experiment = "sliding_mode"\nsmoke = true\nseeds = [0, 1]\n'

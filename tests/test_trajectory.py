@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from dsa_mj.params import RigParams
-from dsa_mj.trajectory import (
+from dsa_mj.trajectory.moves import (
     LinearAccelerationTrajectory,
     MinimumJerkTrajectory,
     Trajectory,

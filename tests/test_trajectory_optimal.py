@@ -9,7 +9,7 @@ import ruckig
 from scipy.integrate import cumulative_trapezoid
 
 from dsa_mj.params import ConfigError, RigParams
-from dsa_mj.trajectory_optimal import (
+from dsa_mj.trajectory.optimal import (
     JerkLimitedTrajectory,
     JerkLimits,
     check_move_fits_rig,

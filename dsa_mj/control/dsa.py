@@ -67,7 +67,7 @@ def _check_x0(x_f0: float) -> float:
 
 def _slot(slot: CtrlState, doc: str) -> property:
     """A read-only float attribute: the state's slot after the last step (a plain-int index: see
-    dsa_mj.slots on IntEnum look-ups in per-tick code)."""
+    dsa_mj.kernels.slots on IntEnum look-ups in per-tick code)."""
     i = int(slot)
     return property(lambda self: self._state.item(i), doc=doc)
 

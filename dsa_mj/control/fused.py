@@ -8,7 +8,7 @@ and the jitted ``step(coef, state, x_f, r, r_d, r_dd) -> (status, u_f, u_c)`` ad
 dsa_mj/control/dsa.py (through numba's dispatcher, ~1 us a call) and the compiled closed loop of
 dsa_mj/loop/compiled.py (called inline); :mod:`dsa_mj.control.reference` composes the blocks
 readably and tests check that both agree tick by tick. ``CtrlCoef.describe(coef)`` prints an
-array slot by slot (:mod:`dsa_mj.slots`).
+array slot by slot (:mod:`dsa_mj.kernels.slots`).
 
 Units: the state holds m, m/s and V; the coefficients are the discrete-time gains of the design.
 """
@@ -21,8 +21,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from dsa_mj.kernel_cache import flush_if_stale
-from dsa_mj.slots import Slots
+from dsa_mj.kernels.cache import flush_if_stale
+from dsa_mj.kernels.slots import Slots
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
     from dsa_mj.design import Design
@@ -351,5 +351,5 @@ def step(c, s, x_f, r, r_d, r_dd):
     return CtrlStatus.OK, u_f, u_c
 
 
-# ``step`` compiles in slots.py's numbering (dsa_mj.kernel_cache)
-flush_if_stale([step], ("control/fused.py", "slots.py"), "fused.inlined.sha256")
+# ``step`` compiles in slots.py's numbering (dsa_mj.kernels.cache)
+flush_if_stale([step], ("control/fused.py", "kernels/slots.py"), "fused.inlined.sha256")

@@ -24,7 +24,7 @@ The package, by job: :mod:`~dsa_mj.design.lti` (frequency responses, margins, th
 :mod:`~dsa_mj.design.smc` (sliding mode, (13)-(26)), :mod:`~dsa_mj.design.shaping` (G_ffc),
 :mod:`~dsa_mj.design.leadlag` (the benchmark, Sec. 4.5), :mod:`~dsa_mj.design.full_design`
 (:func:`make_design`), :mod:`~dsa_mj.design.failure` (:class:`DesignError`: parameters no design
-can be made from, one line naming them) and :mod:`~dsa_mj.design.report` (:func:`print_design`).
+can be made from, one line naming them) and :mod:`~dsa_mj.design.summary` (:func:`print_design`).
 Every public name is importable from :mod:`dsa_mj.design`.
 """
 
@@ -69,9 +69,6 @@ from dsa_mj.design.pid import (
     pid_discrete_tf,
     tamed_pid_tf,
 )
-from dsa_mj.design.report import (
-    print_design,
-)
 from dsa_mj.design.shaping import (
     GFFC_CHECK_BAND_HZ,
     ShapingDesign,
@@ -86,6 +83,9 @@ from dsa_mj.design.smc import (
     sliding_dynamics,
     sliding_tf,
     switching_control,
+)
+from dsa_mj.design.summary import (
+    print_design,
 )
 
 __all__ = [

@@ -5,7 +5,7 @@ saying why (the fine loop is unstable, the Kalman filter has no steady state, ..
 :func:`dsa_mj.design.make_design` re-raises it naming the inputs of that part that differ from the
 nominal rig (models/dsa.xml) and from the paper's design constants (:func:`differing_inputs`).
 DesignError is a :class:`dsa_mj.params.ConfigError`: the command line prints it in one line and
-exits 2 (dsa_mj/usererrors.py). An exception of any other kind from the design is a bug.
+exits 2 (dsa_mj/runtime/usererrors.py). An exception of any other kind from the design is a bug.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from dsa_mj.design.pid import PIDDesign, design_pid
 from dsa_mj.design.shaping import ShapingDesign, design_shaping
 from dsa_mj.design.smc import SMCDesign, design_smc
 from dsa_mj.params import DesignParams, PlantModel, RigParams
-from dsa_mj.provenance import to_jsonable
+from dsa_mj.runtime.provenance import to_jsonable
 
 
 @dataclass(frozen=True)

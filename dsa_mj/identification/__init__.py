@@ -1,7 +1,7 @@
 """Identification of a rig (simulated or lab) through the Rig interface only (DESIGN section 9).
 
     from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
-    from dsa_mj.calibrate import calibrate
+    from dsa_mj.twin.calibrate import calibrate
 
     ident = identify_rig(rig, prior, IdentificationPlan.full(), arm=True, progress=print)
     cal = calibrate(ident)               # RigParams + estimates + what kept its prior

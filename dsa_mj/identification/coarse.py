@@ -44,11 +44,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsa_mj.identification.controllers import CarriageTracker
-from dsa_mj.identification.fitting import Estimate, FitResult, fit_frf
 from dsa_mj.identification.session import Session
-from dsa_mj.identification.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.measure.fitting import Estimate, FitResult, fit_frf
+from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
 from dsa_mj.params import RigParams
-from dsa_mj.trajectory import linear_acceleration, minimum_jerk
+from dsa_mj.trajectory.moves import linear_acceleration, minimum_jerk
 
 TWO_PI = 2 * math.pi
 

@@ -7,14 +7,14 @@ controller's fine part, designed from the prior: :class:`~dsa_mj.identification.
 holds it at the centre while a periodic multisine e is added at the plant input, u_f = C(-x_f) + e.
 The plain H1 = S_uy/S_uu would then be biased towards -1/C wherever the loop gain is large (the
 floor's x_f noise reaches u_f through C); the ratio of the cross spectra with the injected signal,
-H = S_ex / S_eu, is not (:func:`~dsa_mj.identification.spectra.line_response`). The same record
+H = S_ex / S_eu, is not (:func:`~dsa_mj.measure.spectra.line_response`). The same record
 gives the loop's input sensitivity u_f / e = S (the loop is SISO, so this is also its output
 sensitivity); :func:`measure_sensitivity` measures S the way Fig. 8 is defined, with the multisine
 added to the x_f the controller sees (y = x_f + d, S = S_dy / S_dd): two independent paths.
 
 **Fit** (as the paper's Table 1, with m_f given, Sec. 3.1): k, c and K_af of (2), (4) in
 H(s) = K_af / ((1 + s L/R)(m_f s^2 + c s + k)) behind the DAC's zero-order hold, sampled at the
-ticks (:func:`~dsa_mj.identification.spectra.zoh_response`). The coil lag L/R (Sec. 2's 71 uH and
+ticks (:func:`~dsa_mj.measure.spectra.zoh_response`). The coil lag L/R (Sec. 2's 71 uH and
 4.8 ohm, the prior's tau_coil_s) and the hold are *in the model*, not fitted (a free lag would trade
 against c in the phase); what the rig adds to them is fitted as a pure delay (``delay``: the
 simulated rig's 2-substep integration lags the exact sampled-data model by ~3.5 us, 2.5 deg at
@@ -40,11 +40,11 @@ import numpy as np
 
 from dsa_mj import design as D
 from dsa_mj.identification.controllers import FineHold
-from dsa_mj.identification.fitting import Estimate, FitResult, fit_frf
 from dsa_mj.identification.session import Session
-from dsa_mj.identification.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.measure.fitting import Estimate, FitResult, fit_frf
+from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
 from dsa_mj.params import PlantModel, RigParams
-from dsa_mj.trajectory import minimum_jerk
+from dsa_mj.trajectory.moves import minimum_jerk
 
 #: where the lens is held during the fine measurements: the middle of the travel, m
 HOLD_X_C_M = 0.05

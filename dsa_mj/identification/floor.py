@@ -28,13 +28,13 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import least_squares
 
-from dsa_mj import metrics
-from dsa_mj.disturbance import floor_filter
 from dsa_mj.identification.controllers import Idle
-from dsa_mj.identification.fitting import Estimate
 from dsa_mj.identification.session import Session
+from dsa_mj.measure import metrics
+from dsa_mj.measure.fitting import Estimate
 from dsa_mj.params import FloorParams
-from dsa_mj.trajectory import minimum_jerk
+from dsa_mj.sim.disturbance import floor_filter
+from dsa_mj.trajectory.moves import minimum_jerk
 
 TWO_PI = 2 * math.pi
 #: the transient of the lens released at rest into a floor already moving: skipped, s
@@ -64,7 +64,7 @@ class Chain:
     def transmissibility(self, f_hz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x_f / x_g, x_c / x_g) at f_hz: the heads' readings per metre of floor displacement.
 
-        The floor drives the frame through its support, F = k_fr x_g + c_fr x_g' (dsa_mj/plant.py)."""
+        The floor drives the frame through its support, F = k_fr x_g + c_fr x_g' (dsa_mj/sim/plant.py)."""
         s = 1j * TWO_PI * np.asarray(f_hz, dtype=float)
         z_l = self.c * s + self.k
         z_p = self.c_ps * s + self.k_ps
@@ -81,7 +81,7 @@ class Chain:
 
 
 def floor_psd(p: FloorParams, f_hz: np.ndarray, fs: float) -> np.ndarray:
-    """One-sided PSD (m^2/Hz) of the twin's floor displacement x_g (dsa_mj.disturbance)."""
+    """One-sided PSD (m^2/Hz) of the twin's floor displacement x_g (dsa_mj.sim.disturbance)."""
     b, a = floor_filter(p, fs)
     grid = np.geomspace(1e-3, fs / 2, 20000)
     _, h = signal.freqz(b, a, worN=grid, fs=fs)

@@ -48,7 +48,7 @@ from scipy import signal
 
 from dsa_mj.identification.controllers import CarriageTracker
 from dsa_mj.identification.session import MoveRecord, SequenceStopped, Session
-from dsa_mj.trajectory import linear_acceleration
+from dsa_mj.trajectory.moves import linear_acceleration
 
 #: zero-phase low-pass on the force balance along the rail, Hz: its spatial smoothing is v / LPF,
 #: 0.25 mm at 50 mm/s. The twin's error in motion at 0.33 m/s depends on the friction's detail at that

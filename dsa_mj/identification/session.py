@@ -30,7 +30,7 @@ import numpy as np
 from dsa_mj.loop import LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, RigStopped
-from dsa_mj.trajectory import Trajectory
+from dsa_mj.trajectory.moves import Trajectory
 
 #: ticks after arming by which a lab rig must report that it armed
 ARM_CHECK_TICK = 5

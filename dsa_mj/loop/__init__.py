@@ -19,9 +19,9 @@ stop, the interferometer loses lock, the coarse force stays saturated longer tha
 supervisor trips, the controller rejects a non-finite input, or the user interrupts (SIGINT or
 SIGTERM: "interrupted"). Every tick up to the stop is kept (arrays and recording). On every way
 out, an error included, a rig the loop armed (``arm=True``, :class:`dsa_mj.rig.ArmableRig`) is
-disarmed at 0 V at once, in a block no signal cuts short (:func:`dsa_mj.interrupts.shielded`).
+disarmed at 0 V at once, in a block no signal cuts short (:func:`dsa_mj.runtime.interrupts.shielded`).
 After an interrupt no further run starts: ``run_loop`` raises
-:class:`dsa_mj.interrupts.Interrupted` instead of resetting the rig.
+:class:`dsa_mj.runtime.interrupts.Interrupted` instead of resetting the rig.
 
 Layout
 ------
@@ -41,7 +41,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dsa_mj.interrupts import check_interrupt, shielded
 from dsa_mj.loop import python
 from dsa_mj.loop.signals import (
     COARSE_SATURATION_S,
@@ -59,11 +58,12 @@ from dsa_mj.loop.signals import (
     stop_message,
 )
 from dsa_mj.rig import ArmableRig, Rig
+from dsa_mj.runtime.interrupts import check_interrupt, shielded
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from dsa_mj.trajectory import Trajectory
+    from dsa_mj.trajectory.moves import Trajectory
 
 __all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller", "LoopLimits",
            "LoopResult", "ProgressBar", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop",
@@ -95,7 +95,7 @@ def run_loop(
     of :data:`SIGNALS`), or a :class:`BlockRecorder` (dsa_mj.record's run: whole blocks, and the
     stop as an event), or None. supervisor: a :class:`Supervisor` (hw.safety.Supervisor) or None.
     progress: callable(str) for a line every ``progress_every_s`` of simulated time ("t = 0.50 /
-    2.50 s"), or a :class:`ProgressBar` (``update_to(simulated s)``, e.g. dsa_mj.progress.Progress
+    2.50 s"), or a :class:`ProgressBar` (``update_to(simulated s)``, e.g. dsa_mj.runtime.progress.Progress
     with total ``duration_s``: a bar with ETA on a terminal, the same lines on a pipe).
     arm: after the reset, arm a rig that has the notion (:class:`dsa_mj.rig.ArmableRig`, e.g.
     hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
@@ -131,7 +131,7 @@ def run_loop(
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
                   chunk=CHUNK, block_recorder=block_rec)
-    check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/interrupts.py)
+    check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/runtime/interrupts.py)
     y = rig.reset(x_c0=start)
     armed = arm and isinstance(rig, ArmableRig)
     gc_was_enabled = gc.isenabled()

@@ -4,14 +4,14 @@ Per tick n, exactly as the Python engine (dsa_mj/loop/python.py) and the timing 
 :mod:`dsa_mj.loop`: stop if the lens touched its end stop in the last step or the interferometer
 lost lock; u[n] = controller(y[n], r[n]); the row of :class:`~dsa_mj.loop.signals.Signal` for
 tick n; stop on a coarse force held at its limit too long; apply u[n], y[n+1]. Both engines run
-the same kernels (the plant's :func:`~dsa_mj.plant.plant_step`, the controllers'
+the same kernels (the plant's :func:`~dsa_mj.sim.plant.plant_step`, the controllers'
 :func:`~dsa_mj.control.fused.step`) in the same order with the same stop rules and the same stop
 messages (:func:`~dsa_mj.loop.signals.stop_message`), so their results agree bit for bit
 (tests/test_fastloop.py); this module only moves the per-tick bookkeeping out of the interpreter.
 The compiled part returns to Python at the end of every segment (progress, recording) and when
 the plant's per-block noise and floor arrays are used up (the plant refills them in Python).
 
-When it runs (:func:`capability`): the rig is a :class:`~dsa_mj.plant.Plant` and the controller
+When it runs (:func:`capability`): the rig is a :class:`~dsa_mj.sim.plant.Plant` and the controller
 a :class:`~dsa_mj.control.dsa.FusedController` that both declare their kernel arrays
 (``kernel_arrays()`` not None; a subclass that changes what the kernel does returns None, see
 their docstrings), there is no supervisor, and the recorder, if any, takes whole blocks of
@@ -32,11 +32,11 @@ from dsa_mj.control import fused
 from dsa_mj.control.dsa import FusedController
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.fused import CtrlState, CtrlStatus
-from dsa_mj.interrupts import shielded, stop_requested
-from dsa_mj.kernel_cache import flush_if_stale
+from dsa_mj.kernels.cache import flush_if_stale
+from dsa_mj.kernels.slots import Slots
 from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
-from dsa_mj.plant import Plant, PlantState, plant_step
-from dsa_mj.slots import Slots
+from dsa_mj.runtime.interrupts import shielded, stop_requested
+from dsa_mj.sim.plant import Plant, PlantState, plant_step
 
 
 class SegmentEnd(Slots):
@@ -108,7 +108,7 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
 
 
 #: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one)
-INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "plant.py", "mjc.py", "slots.py",
+INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py", "kernels/slots.py",
                    "control/fused.py")
 flush_if_stale([run_segment], INLINED_SOURCES, "compiled.inlined.sha256")
 
@@ -127,7 +127,7 @@ class Kernels:
 def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
     """The kernels to run this loop compiled, or why it cannot run compiled (one clause)."""
     if not isinstance(rig, Plant):
-        return f"the rig ({type(rig).__name__}) is not a dsa_mj.plant.Plant"
+        return f"the rig ({type(rig).__name__}) is not a dsa_mj.sim.plant.Plant"
     plant_arrays = rig.kernel_arrays()
     if plant_arrays is None:
         return f"{type(rig).__name__}.kernel_arrays() is None: it changes what the plant's kernel does"
@@ -198,7 +198,7 @@ def run(job: LoopJob, k: Kernels) -> tuple[StopReason, str, int]:
     surface as a SystemError) and asked for before each segment: "interrupted" at the tick the
     next segment would have started with. One that arrives during the last segment leaves the
     run whole (its stop reason as it ended) and stays requested
-    (:func:`dsa_mj.interrupts.interrupt_requested`) for the caller.
+    (:func:`dsa_mj.runtime.interrupts.interrupt_requested`) for the caller.
     """
     progress = _Progress()
     handoff = RecorderHandoff(job.block_recorder, job.out, job.chunk)

@@ -7,7 +7,7 @@ a tripped supervisor's zero command is applied and the run stops; stop on a coar
 its limit for more than the allowed ticks; apply u[n] and receive y[n+1]; stop if the fine actuator
 is at its end stop (the rig's flag, :class:`dsa_mj.rig.EndStopRig`, else the measured
 |x_f - x_c| >= stroke); a progress line every ``progress_every`` ticks. SIGINT / SIGTERM are held
-while it runs and asked for before each tick (:func:`dsa_mj.interrupts.stop_requested`): the run
+while it runs and asked for before each tick (:func:`dsa_mj.runtime.interrupts.stop_requested`): the run
 stops "interrupted" between two ticks, never between a command and its record.
 
 What the rig offers is read from its protocols (:mod:`dsa_mj.rig`), once per run: a
@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from dsa_mj.interrupts import shielded, stop_requested
 from dsa_mj.loop.signals import Controller, LoopJob, StopReason, Supervisor, TickRecorder
 from dsa_mj.rig import EndStopRig, Measurement, Rig, RigStopped, SimulatedRig
+from dsa_mj.runtime.interrupts import shielded, stop_requested
 
 
 def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervisor: Supervisor | None,

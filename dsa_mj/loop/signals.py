@@ -29,7 +29,7 @@ class Signal(enum.IntEnum):
     """The row of tick n (the layout of the loop's output array, rows x ticks); members are numbered in
     declaration order and their names are the recorder's channel names."""
 
-    def __new__(cls, doc: str):  # as dsa_mj.slots.Slots, without the import
+    def __new__(cls, doc: str):  # as dsa_mj.kernels.slots.Slots, without the import
         value = len(cls.__members__)
         member = int.__new__(cls, value)
         member._value_ = value
@@ -195,7 +195,7 @@ class BlockRecorder(Protocol):
 
 @runtime_checkable
 class ProgressBar(Protocol):
-    """A progress report the loop moves to the simulated time done, s (dsa_mj.progress.Progress: a
+    """A progress report the loop moves to the simulated time done, s (dsa_mj.runtime.progress.Progress: a
     bar with ETA on a terminal, the loop's plain lines on a pipe)."""
 
     def update_to(self, done: float) -> None: ...

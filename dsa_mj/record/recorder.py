@@ -21,9 +21,6 @@ from typing import Any
 
 import rerun as rr
 
-from dsa_mj.interrupts import shielded
-from dsa_mj.provenance import to_jsonable
-from dsa_mj.provenance import versions as installed_versions
 from dsa_mj.record.blueprints import SINGLE_RUN_LAYOUTS, check_layout, unshown_series
 from dsa_mj.record.blueprints import blueprint as build_blueprint
 from dsa_mj.record.channels import (
@@ -39,9 +36,12 @@ from dsa_mj.record.channels import (
 from dsa_mj.record.viewer import has_display
 from dsa_mj.record.web import live_sinks
 from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
+from dsa_mj.runtime.interrupts import shielded
+from dsa_mj.runtime.provenance import to_jsonable
+from dsa_mj.runtime.provenance import versions as installed_versions
 
 
-# The two below move to dsa_mj/provenance.py at merge (issue 11, part B); private to this module.
+# The two below move to dsa_mj/runtime/provenance.py at merge (issue 11, part B); private to this module.
 def default_fs() -> float:
     """The rig's sampling frequency, Hz (models/dsa.xml)."""
     from dsa_mj.params import RigParams

@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
+from dsa_mj.cli.options import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from dsa_mj.record.reader import DamagedRecording, recording_path
 from dsa_mj.record.salvage import read_chunks
 from dsa_mj.record.web import serve_web, viewer_executable

@@ -46,8 +46,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
-from dsa_mj.interrupts import Interrupts, accept_interrupt, interrupt_requested
+from dsa_mj.cli.options import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
+from dsa_mj.runtime.interrupts import Interrupts, accept_interrupt, interrupt_requested
 
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0

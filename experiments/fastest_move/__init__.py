@@ -1,6 +1,6 @@
 """Beyond Table 2: the fastest 100 mm move-and-settle the rig allows, found by search (issue 14).
 
-ruckig's time-optimal jerk-limited moves (``dsa_mj.trajectory_optimal``) are searched over their
+ruckig's time-optimal jerk-limited moves (``dsa_mj.trajectory.optimal``) are searched over their
 limits (speed, acceleration speeding up and braking, jerk) to minimise the +-10 nm positioning time
 (then +-30 nm) on the simulated rig with the paper's controllers (tamed PID + SMC), on fixed tuning
 seeds (``experiments.fastest_move.search``: differential evolution, infeasible candidates rejected with the
@@ -25,8 +25,8 @@ from collections import Counter
 from dataclasses import replace
 
 from dsa_mj import paper
-from dsa_mj.trajectory import TRAVEL_DISTANCE_M, tr1, tr2
-from dsa_mj.trajectory_optimal import JerkLimitedTrajectory, save_move, time_optimal
+from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M, tr1, tr2
+from dsa_mj.trajectory.optimal import JerkLimitedTrajectory, save_move, time_optimal
 from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
 from experiments.fastest_move import figures

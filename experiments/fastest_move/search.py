@@ -1,6 +1,6 @@
 """The search behind ``fastest_move``: ruckig limits -> closed-loop runs -> feasible or rejected.
 
-A candidate is a set of :class:`~dsa_mj.trajectory_optimal.JerkLimits` (speed, acceleration while
+A candidate is a set of :class:`~dsa_mj.trajectory.optimal.JerkLimits` (speed, acceleration while
 speeding up and while braking, jerk). It runs 100 mm on the simulated rig with the paper's
 controllers (tamed PID + SMC, compiled loop) on each tuning seed, on a short record: the move,
 then :attr:`Horizon.rest_from_s` for settling, then :attr:`Horizon.rest_s` at rest, where the
@@ -38,14 +38,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import NonlinearConstraint, differential_evolution
 
-from dsa_mj import metrics, paper
+from dsa_mj import paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, LoopResult, StopReason, run_loop
+from dsa_mj.measure import metrics
 from dsa_mj.params import DesignParams, RigParams
-from dsa_mj.plant import Plant
-from dsa_mj.trajectory import TRAVEL_DISTANCE_M
-from dsa_mj.trajectory_optimal import JerkLimits, time_optimal
+from dsa_mj.sim.plant import Plant
+from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M
+from dsa_mj.trajectory.optimal import JerkLimits, time_optimal
 from experiments.fast_positioning import BANDS_M, lost_lock
 
 #: the search's own seeds: fixed, and never an evaluation seed

@@ -2,7 +2,7 @@
 
 :class:`LinearRig` implements :class:`dsa_mj.rig.Rig` without MuJoCo (~3 us per step): the rig
 the emulator serves for protocol tests and wallclock timing runs (``--plant linear``), and a
-quick stand-in for :class:`dsa_mj.plant.Plant` wherever the physics beyond the linear model
+quick stand-in for :class:`dsa_mj.sim.plant.Plant` wherever the physics beyond the linear model
 (friction, frame mode, floor vibration, DAC quantisation) does not matter.
 """
 

@@ -1,8 +1,8 @@
 """numba's on-disk kernel cache, kept honest about the files a kernel compiles in.
 
 numba keys a cached kernel to the source file that defines it (its modification time and size);
-the functions and constants it inlines from other files (the slot layouts of dsa_mj/slots.py,
-MuJoCo's ``mj_step`` wrapper in dsa_mj/mjc.py, the plant and controller kernels inside the
+the functions and constants it inlines from other files (the slot layouts of dsa_mj/kernels/slots.py,
+MuJoCo's ``mj_step`` wrapper in dsa_mj/sim/mjc.py, the plant and controller kernels inside the
 compiled loop) are frozen into the machine code without being tracked. :func:`flush_if_stale`
 keeps a digest of all those files beside the cache and discards the cached code when it differs.
 (A process still running old code while another recompiles can leave a stale entry: clear the
@@ -17,7 +17,7 @@ import hashlib
 from collections.abc import Iterable
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parent  #: dsa_mj/, where the sources are named from
+PACKAGE = Path(__file__).resolve().parents[1]  #: dsa_mj/, where the sources are named from
 
 
 def flush_if_stale(kernels: Iterable, sources: Iterable[str], stamp: str) -> None:

@@ -65,7 +65,7 @@ class Interrupts:
     inside :func:`shielded` blocks); the previous handlers come back at its end. Install it in
     the main thread only (Python runs signal handlers there). Nested blocks share one state.
     ``signals``: the signals it handles (default both; a worker process whose parent forwards
-    one signal to it handles that one only, see experiments/reproduce.py).
+    one signal to it handles that one only, see dsa_mj/cli/reproduce.py).
 
     ``signum``: the first signal received (None before), ``requested``: any received, ``count``:
     how many, ``exit_code``: 130 / 143 once requested, else None.

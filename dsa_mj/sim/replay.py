@@ -9,7 +9,7 @@ File format (``.npz``, read with ``allow_pickle=False``):
 Tick 0 is the rig's reset (the start of a run); after the last sample the force is 0. The plant
 applies it as a generalised force on the fine joint, i.e. between the lens and the carriage, where
 the coil's force acts: a force on the lens whose reaction on the 8.5 kg carriage is negligible
-(m_f / m_c ~ 1e-4). dsa_mj/twin.py writes such files; a configuration replays one with
+(m_f / m_c ~ 1e-4). dsa_mj/twin/check.py writes such files; a configuration replays one with
 
     [disturbance]
     file = "unexplained_tr1.npz"   # relative to the TOML file's folder

@@ -1,6 +1,6 @@
 """The rig emulator's command-line options and defaults, defined once.
 
-``dsa-mj rig emulate`` (dsa_mj/cli.py) and the emulator's own entry point
+``dsa-mj rig emulate`` (dsa_mj/cli/main.py) and the emulator's own entry point
 (``python -m hw.emulator``) both build their parser with :func:`add_emulator_arguments`, and
 both serve with :func:`hw.emulator.serve_from_args`, so every flag exists in both. This module
 imports nothing heavy (building the ``dsa-mj`` parser must stay fast).
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dsa_mj.argtypes import port, positive_seconds, seed
+from dsa_mj.cli.options import port, positive_seconds, seed
 from hw.protocol import DEFAULT_MISS_LIMIT
 
 DEFAULT_HOST = "127.0.0.1"
@@ -20,7 +20,7 @@ DEFAULT_PORT = 9870
 #: the tick is the emulator's own budget (plant step, encode, send)
 DEADLINE_FRACTION = 0.5
 MODE_CHOICES = ("lockstep", "wallclock")
-PLANT_CHOICES = ("mujoco", "linear")  #: dsa_mj.plant.Plant, dsa_mj.linear_rig.LinearRig
+PLANT_CHOICES = ("mujoco", "linear")  #: dsa_mj.sim.plant.Plant, dsa_mj.sim.linear_rig.LinearRig
 
 
 def add_emulator_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -1,8 +1,8 @@
 """How a command-line entry point runs, the same for ``dsa-mj`` and ``python -m experiments.NAME``.
 
 :func:`run_as_command` runs ``main`` with the user errors turned into one line and exit code 2
-(:func:`dsa_mj.usererrors.guarded`), SIGINT / SIGTERM ending the command with one line and 130 /
-143 (:func:`dsa_mj.interrupts.run_command`), and output into a pipe its reader closed (``| head``)
+(:func:`dsa_mj.runtime.usererrors.guarded`), SIGINT / SIGTERM ending the command with one line and 130 /
+143 (:func:`dsa_mj.runtime.interrupts.run_command`), and output into a pipe its reader closed (``| head``)
 ending quietly with 0. Light to import: nothing heavy is loaded before ``main`` runs under the guard.
 """
 
@@ -16,8 +16,8 @@ from typing import Any
 
 def run_as_command(prog: str, main: Callable[..., int | None], *args: Any) -> int:
     """``main(*args)`` as the command ``prog`` (named in its one-line messages); its exit code."""
-    from dsa_mj.interrupts import run_command
-    from dsa_mj.usererrors import guarded
+    from dsa_mj.runtime.interrupts import run_command
+    from dsa_mj.runtime.usererrors import guarded
 
     try:
         return run_command(guarded, prog, main, *args, prog=prog)

@@ -1,9 +1,9 @@
 """Many independent runs on dask.distributed: a local cluster of process workers, or a scheduler.
 
-Used by ``dsa-mj sweep`` (dsa_mj/sweep.py) and ``dsa-mj reproduce`` (experiments/reproduce.py).
+Used by ``dsa-mj sweep`` (dsa_mj/sweep/run.py) and ``dsa-mj reproduce`` (dsa_mj/cli/reproduce.py).
 This module knows nothing about experiments: it opens a client and runs a function over items with a
-callback as each one ends. SIGINT and SIGTERM are the project's one mechanism (dsa_mj/interrupts.py:
-inside ``dsa-mj`` they raise :class:`dsa_mj.interrupts.Interrupted` in the main thread); no signal
+callback as each one ends. SIGINT and SIGTERM are the project's one mechanism (dsa_mj/runtime/interrupts.py:
+inside ``dsa-mj`` they raise :class:`dsa_mj.runtime.interrupts.Interrupted` in the main thread); no signal
 reaches a dask task, so a stop is passed to the workers as a request their runs poll.
 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
@@ -18,7 +18,7 @@ reaches a dask task, so a stop is passed to the workers as a request their runs 
   the command, the workers are stopped at once (:func:`stop_workers`).
 * :func:`run_tasks` -- hand the items out as workers free up, call back as each ends; after SIGINT /
   SIGTERM no further task is handed out, the workers are asked to stop their runs
-  (:func:`dsa_mj.interrupts.request_stop`) and the tasks handed out are waited for; a second
+  (:func:`dsa_mj.runtime.interrupts.request_stop`) and the tasks handed out are waited for; a second
   signal cancels them.
 """
 
@@ -41,7 +41,13 @@ import dask
 from distributed import Client, LocalCluster, as_completed, wait
 from distributed.utils import silence_logging_cmgr
 
-from dsa_mj.interrupts import interrupt_requested, interruption, request_stop, requested_signal, shielded
+from dsa_mj.runtime.interrupts import (
+    interrupt_requested,
+    interruption,
+    request_stop,
+    requested_signal,
+    shielded,
+)
 
 #: seconds to wait for a scheduler and for its first worker
 CONNECT_TIMEOUT_S = 30.0
@@ -90,7 +96,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     """A dask client: of a new local cluster of ``workers`` single-threaded processes (default: one
     per core), or of the scheduler at ``scheduler``; ``preload`` modules are imported in every
     worker. The local cluster is shut down when the block ends, however it ends, in a
-    :func:`dsa_mj.interrupts.shielded` block (a signal then waits for it); after SIGINT / SIGTERM
+    :func:`dsa_mj.runtime.interrupts.shielded` block (a signal then waits for it); after SIGINT / SIGTERM
     its workers are stopped at once (:func:`stop_workers`). Its scheduler's and nannies' logs (in
     this process) are shown only if critical, also while it shuts down: a task's error is in its
     row, and connections that its stopped workers drop are not news."""
@@ -163,7 +169,7 @@ def _local_cluster(n: int) -> LocalCluster:
 
     threading.Thread(target=build, name="dsa-mj local cluster start", daemon=True).start()
     try:
-        ready.wait()  # SIGINT / SIGTERM raise here (dsa_mj/interrupts.py)
+        ready.wait()  # SIGINT / SIGTERM raise here (dsa_mj/runtime/interrupts.py)
     except KeyboardInterrupt:
         ready.wait()
         if "cluster" in built:
@@ -187,13 +193,13 @@ def run_tasks(client: Client, fn: Callable[..., Any], items: Iterable[Any], key:
     """Run ``fn(item, *args)`` for every item on the cluster; return None, or the signal that stopped
     them. ``on_done(item, result, error)`` as each ends, in completion order (``error``: a one-line
     message if the task itself could not run, e.g. its worker died; then ``result`` is None), in a
-    :func:`dsa_mj.interrupts.shielded` block (what it stores is not cut short). ``key(item)``: the
+    :func:`dsa_mj.runtime.interrupts.shielded` block (what it stores is not cut short). ``key(item)``: the
     task's unique dask key.
 
     Items are handed out one per free worker (``slots`` at a time; default: the worker threads the
     scheduler has, asked again as tasks end), and ``ahead`` more per slot to wait on the workers
     (each saves the round trip to this process between two tasks: ~20 ms on a loaded machine). So
-    after SIGINT / SIGTERM (an :class:`dsa_mj.interrupts.Interrupted`, or any KeyboardInterrupt, in
+    after SIGINT / SIGTERM (an :class:`dsa_mj.runtime.interrupts.Interrupted`, or any KeyboardInterrupt, in
     this thread) no further task is handed out: ``on_stop(signum, handed out, not handed out)`` is
     called, every worker is asked to stop its run (``client.run(request_stop, signum)``: no signal
     reaches a dask task; its run polls the request, and a task waiting on it finds the request

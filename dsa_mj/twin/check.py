@@ -4,7 +4,7 @@ same controller on both, and the part of r - x_f the twin does not explain as a 
 **Like with like.** The controller is the paper's DSA controller designed from the *calibrated*
 parameters (:func:`dsa_mj.design.make_design`), on the rig through the Rig interface only (a
 :class:`~dsa_mj.identification.session.Session`: measured x_f and x_c, the lab rig's supervisor) and
-on the twin (a seeded :class:`dsa_mj.plant.Plant` with the calibrated RigParams). Both records are
+on the twin (a seeded :class:`dsa_mj.sim.plant.Plant` with the calibrated RigParams). Both records are
 the interferometers' readings.
 
 **What the twin does not explain.** de = e_rig - e_twin, e = r - x_f. Part of it is only that the
@@ -26,7 +26,7 @@ PS is measured on the twin, not modelled: the move runs twice on a noise-free co
 through the plant's replay hook (``[disturbance]``), and PS = S_{p,dx} / S_{pp} (Welch) from the
 difference of the two x_f: exact where the loop is linear, and it includes the coarse loop's part.
 
-The force is saved per tick (dsa_mj/replay.py) and replayed by a configuration's ``[disturbance]``
+The force is saved per tick (dsa_mj/sim/replay.py) and replayed by a configuration's ``[disturbance]``
 table: :func:`replay_check` runs the twin with it and reports how much of de it explains.
 
 Units: m, N, s, Hz.
@@ -42,14 +42,14 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from dsa_mj import metrics
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session
 from dsa_mj.loop import LoopLimits, run_loop
+from dsa_mj.measure import metrics
 from dsa_mj.params import DisturbanceParams, RigParams
-from dsa_mj.replay import save_lens_force
-from dsa_mj.trajectory import Trajectory
+from dsa_mj.sim.replay import save_lens_force
+from dsa_mj.trajectory.moves import Trajectory
 
 #: what a validation move may do: the paper's moves (0.34 m/s) inside its travel and limits
 VALIDATION_ENVELOPE = Envelope(v_max_m_per_s=0.4, rel_max_m=0.9e-3, F_c_max_N=240.0, u_f_max_V=10.0,
@@ -114,7 +114,7 @@ def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: in
 
     ideal: no quantisation, sensor noise or floor (for the probe runs). design_params: the RigParams
     the controller is designed from (default ``params``)."""
-    from dsa_mj.plant import Plant, PlantOptions  # MuJoCo only here
+    from dsa_mj.sim.plant import Plant, PlantOptions  # MuJoCo only here
 
     opts = PlantOptions(floor=False, sensor_noise=False, quantise=False) if ideal else None
     plant = Plant(params, seed=seed, options=opts)

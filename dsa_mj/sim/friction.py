@@ -14,7 +14,7 @@ rail that has exactly those statistics at its knots:
 The plant writes ``breakaway_N(x_c)`` into MuJoCo's dry friction of the bearing every tick.
 
 A *measured* map (``[friction] map_file``, written by :func:`save_friction_map`, e.g. a calibrated
-twin's, dsa_mj/calibrate.py) replaces the random field: its values on its uniform grid are the
+twin's, dsa_mj/twin/calibrate.py) replaces the random field: its values on its uniform grid are the
 knots, and the seed no longer matters for friction.
 """
 

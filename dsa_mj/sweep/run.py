@@ -2,16 +2,16 @@
 
 A task is one experiment run (``experiments.common.run_experiment``) with a task's rig parameters,
 the rig its controllers are designed from and a seed, without a recording unless the spec asks
-(dsa_mj/sweep_spec.py). Tasks run on dask.distributed workers (dsa_mj/cluster.py): a local cluster
+(dsa_mj/sweep/spec.py). Tasks run on dask.distributed workers (dsa_mj/sweep/cluster.py): a local cluster
 of process workers by default, or a running scheduler. Each finished task's row goes to its own
-parquet part at once (dsa_mj/sweep_store.py), so rerunning the same command runs only the missing
+parquet part at once (dsa_mj/sweep/store.py), so rerunning the same command runs only the missing
 tasks, and a killed sweep loses at most the tasks in flight. At the end the parts are consolidated
-into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep_report.py). A task draws no
+into ``DIR/results.parquet`` and the report is written (dsa_mj/sweep/report.py). A task draws no
 figures (``RunOptions.figures``: a sweep never looks at them; every value is the same).
 
-SIGINT / SIGTERM (dsa_mj/interrupts.py, as for every ``dsa-mj`` command): no further task is handed
+SIGINT / SIGTERM (dsa_mj/runtime/interrupts.py, as for every ``dsa-mj`` command): no further task is handed
 out (each worker has one running and one waiting), the workers are asked to stop their runs
-(dsa_mj/cluster.py: :func:`~dsa_mj.cluster.run_tasks`), the tasks handed out come back stopped or
+(dsa_mj/sweep/cluster.py: :func:`~dsa_mj.sweep.cluster.run_tasks`), the tasks handed out come back stopped or
 unstarted (status "interrupted": not stored, so the rerun runs them) or finished (stored), then the
 command ends with 130 / 143. The local workers block both signals, so a Ctrl-C on the terminal, or
 a SIGTERM to the whole process group, reaches only the sweep, also while they start.
@@ -33,10 +33,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from dsa_mj import cluster, sweep_store
-from dsa_mj.interrupts import Interrupted, interrupt_behind, interrupt_requested, interruption, signal_name
-from dsa_mj.progress import Progress
-from dsa_mj.sweep_spec import SweepSpec, Task, load_spec
+from dsa_mj.runtime.interrupts import (
+    Interrupted,
+    interrupt_behind,
+    interrupt_requested,
+    interruption,
+    signal_name,
+)
+from dsa_mj.runtime.progress import Progress
+from dsa_mj.sweep import cluster
+from dsa_mj.sweep import store as sweep_store
+from dsa_mj.sweep.spec import SweepSpec, Task, load_spec
 
 #: where a sweep's results go without --out: runs/sweeps/<spec file's stem>
 DEFAULT_ROOT = Path("runs") / "sweeps"
@@ -47,10 +54,10 @@ INTERRUPTED = "interrupted"
 def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     """Run one task (in a worker) and return its row, without figures. A failing run is a row with
     status "failed" and its error; a run that the sweep's stop ended (SIGINT / SIGTERM here, or in a
-    worker the request of :func:`dsa_mj.interrupts.request_stop`) one with status
+    worker the request of :func:`dsa_mj.runtime.interrupts.request_stop`) one with status
     :data:`INTERRUPTED`; nothing raises. keep_dir: keep the run folder (with a recording) there,
     under the task's id; None: a temporary folder, deleted."""
-    from dsa_mj.sweep_store import flatten, row_columns
+    from dsa_mj.sweep.store import flatten, row_columns
     from experiments.common import RunOptions, run_experiment
 
     t0 = time.perf_counter()
@@ -96,7 +103,7 @@ def execute_all(client, tasks: list[Task], out: Path, keep_dir: str | None = Non
     (appended to ``rows`` as they arrive, if given). progress: a line per task (with the ETA) and
     the count (a bar on a terminal).
 
-    The workers get one task each and one more waiting (:func:`dsa_mj.cluster.run_tasks`). After
+    The workers get one task each and one more waiting (:func:`dsa_mj.sweep.cluster.run_tasks`). After
     SIGINT / SIGTERM no further task is handed out and the workers' runs are asked to stop; the
     tasks handed out are stored if they finished, not if the stop ended them or kept them from
     starting (nor if they came back without a row meanwhile); then :class:`Interrupted` is raised
@@ -167,7 +174,7 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     try:
         say(f"{len(tasks)} tasks: {len(tasks) - len(todo)} done earlier, {len(todo)} run now -> {out}")
         if todo:
-            preload = ("dsa_mj.sweep", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
+            preload = ("dsa_mj.sweep.run", "dsa_mj.loop.compiled", f"experiments.{spec.experiment}")
             with cluster.open_client(workers=workers, scheduler=scheduler, preload=preload) as client:
                 n = cluster.n_workers(client)
                 say(f"{n} worker{'s' * (n != 1)} ({scheduler or 'local processes'})")
@@ -178,7 +185,7 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
         table = sweep_store.consolidate(out)
         rows = sweep_store.read_table(out, [t.task_id for t in tasks])
         if report:
-            from dsa_mj.sweep_report import write_report
+            from dsa_mj.sweep.report import write_report
 
             write_report(out, spec, rows)
     except KeyboardInterrupt as e:

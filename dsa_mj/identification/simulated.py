@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dsa_mj.plant import Plant
+from dsa_mj.sim.plant import Plant
 
 INPUTS = ("u_f", "u_c")
 OUTPUTS = ("x_f", "x_c")

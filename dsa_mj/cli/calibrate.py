@@ -13,10 +13,10 @@ loop. In order, with progress lines on stderr:
    against the envelope before the first move; every move inside the envelope's travel (the paper's
    0-100 mm), speed (0.06 m/s), force (120 N) and |x_f - x_c| (0.5 mm), guarded while it runs, the
    rig supervised (hw.safety) and left disarmed at 0 V. Ctrl-C ends it keeping every measurement.
-2. **Fit** (:func:`dsa_mj.calibrate.calibrate`): ``calibrated.toml`` (every line "identified" or
+2. **Fit** (:func:`dsa_mj.twin.calibrate.calibrate`): ``calibrated.toml`` (every line "identified" or
    "prior: why"; ``--config`` reads it) and ``friction_map.npz`` (the friction measured along the
    rail, named by the TOML). A sequence that stopped writes ``partial.toml`` instead.
-3. **Twin check** (:func:`dsa_mj.twin.twin_check`): Tr1 and Tr2 on the rig and on the calibrated
+3. **Twin check** (:func:`dsa_mj.twin.check.twin_check`): Tr1 and Tr2 on the rig and on the calibrated
    twin with the same DSA controller designed from the calibrated parameters; one table (printed and
    in result.json), one recording with the runs side by side (layout "twin_check"), and the part of
    r - x_f the twin does not reproduce as a lens force ``unexplained_tr1.npz``, ``unexplained_tr2.npz``
@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dsa_mj.argtypes import (
+from dsa_mj.cli.options import (
     DEFAULT_WEB_HOST,
     DEFAULT_WEB_PORT,
     add_web_arguments,
@@ -55,8 +55,8 @@ from dsa_mj.argtypes import (
     seed,
     web_settings,
 )
-from dsa_mj.interrupts import exit_code_for, requested_signal
-from dsa_mj.usererrors import one_line
+from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
+from dsa_mj.runtime.usererrors import one_line
 
 #: what DIR/calibrate/ holds, by key of result.json's ``files``
 FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
@@ -66,7 +66,7 @@ TWIN_SEED_OFFSET = 100
 #: the twin check's record per plan: (start of the move t0, record after the move's end), s
 TWIN_HORIZON_S = {"full": (0.5, 1.0), "short": (0.05, 0.25)}
 EXIT_OK, EXIT_STOPPED, EXIT_USAGE = 0, 1, 2  # and 130 / 143 after SIGINT / SIGTERM
-TWIN_SIDES = ("rig", "twin", "replay")  #: the runs of each twin-check move (dsa_mj.twin.twin_check)
+TWIN_SIDES = ("rig", "twin", "replay")  #: the runs of each twin-check move (dsa_mj.twin.check.twin_check)
 
 
 @dataclass
@@ -155,7 +155,7 @@ class Target:
 
     def make(self):
         if self.address is None:
-            from dsa_mj.plant import Plant
+            from dsa_mj.sim.plant import Plant
 
             return Plant(self.params, seed=self.opts.seed)
         from hw.driver import UdpRig
@@ -179,7 +179,7 @@ class CalibrationRun:
     stopped: str | None = None
     interrupted: bool = False
     files: dict[str, str] = field(default_factory=dict)
-    bar: Any = None  #: a dsa_mj.progress.Progress over the rig time, while the moves run
+    bar: Any = None  #: a dsa_mj.runtime.progress.Progress over the rig time, while the moves run
     web_url: str | None = None  #: --rerun web: the live viewer the recording streams to
     failed: str | None = None  #: the one line of an error that ended the command
 
@@ -194,7 +194,7 @@ class CalibrationRun:
     def start_bar(self, total_s: float) -> None:
         """The bar over ``total_s`` of rig time (a terminal only: on a pipe the lines are as
         before); closed by :meth:`close_bar`."""
-        from dsa_mj.progress import Progress
+        from dsa_mj.runtime.progress import Progress
 
         self.bar = Progress(total_s, "s of rig time", label="rig time", quiet=self.opts.quiet,
                             plain_counts=False)
@@ -250,11 +250,11 @@ def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int
 
 
 def _identify(run: CalibrationRun, prior) -> None:
-    from dsa_mj.calibrate import calibrate
+    from dsa_mj.cli.calibrate_report import format_estimates
     from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
     from dsa_mj.identification.session import Envelope
     from dsa_mj.loop import StopReason
-    from experiments.calibrate_report import format_estimates
+    from dsa_mj.twin.calibrate import calibrate
 
     opts = run.opts
     plan = IdentificationPlan.short() if opts.plan == "short" else IdentificationPlan.full()
@@ -293,13 +293,13 @@ def _identify(run: CalibrationRun, prior) -> None:
 
 def _twin_trajectories(t0_s: float) -> tuple:
     """The twin check's moves: Tr1 and Tr2 starting at ``t0_s``."""
-    from dsa_mj.trajectory import tr1, tr2
+    from dsa_mj.trajectory.moves import tr1, tr2
 
     return tr1(t0_s), tr2(t0_s)
 
 
 def _twin(run: CalibrationRun) -> None:
-    from experiments.calibrate_report import format_twin_table
+    from dsa_mj.cli.calibrate_report import format_twin_table
 
     t0, rest = TWIN_HORIZON_S[run.opts.plan]
     try:
@@ -319,7 +319,7 @@ def _twin_moves(run: CalibrationRun, rec, t0: float, rest: float) -> None:
 
     from dsa_mj.identification.session import SequenceStopped
     from dsa_mj.loop import StopReason
-    from dsa_mj.twin import RUN_SIGNALS, twin_check
+    from dsa_mj.twin.check import RUN_SIGNALS, twin_check
 
     for traj in _twin_trajectories(t0):
         name = traj.name.lower()
@@ -348,9 +348,9 @@ def _twin_recorder(run: CalibrationRun):
     if run.opts.rerun == "off":
         yield None
         return
-    from dsa_mj.provenance import versions
     from dsa_mj.record import Recorder
-    from dsa_mj.twin import RUN_SIGNALS
+    from dsa_mj.runtime.provenance import versions
+    from dsa_mj.twin.check import RUN_SIGNALS
 
     runs = tuple(f"{traj.name.lower()}_{side}" for traj in _twin_trajectories(0.0) for side in TWIN_SIDES)
     meta = {"rig": run.target.description, "calibrated": run.cal.params.to_dict()}
@@ -364,8 +364,8 @@ def _twin_recorder(run: CalibrationRun):
 
 def _finish(run: CalibrationRun) -> None:
     """Write the recording and result.json (last), whatever ended the command."""
-    from dsa_mj.provenance import to_jsonable, versions
-    from experiments import calibrate_report as report
+    from dsa_mj.cli import calibrate_report as report
+    from dsa_mj.runtime.provenance import to_jsonable, versions
 
     ident, cal, opts = run.ident, run.cal, run.opts
     status = ("interrupted" if run.interrupted else "failed" if run.failed else "stopped" if run.stopped

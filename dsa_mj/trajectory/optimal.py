@@ -1,4 +1,4 @@
-"""Time-optimal, jerk-limited point-to-point moves from ruckig, as :class:`~dsa_mj.trajectory.Trajectory`.
+"""Time-optimal, jerk-limited moves from ruckig, as :class:`~dsa_mj.trajectory.moves.Trajectory`.
 
 Given the speed limit v_max (m/s), the acceleration limits while speeding up (a_max) and while
 braking (a_brake_max, m/s^2), and the jerk limit j_max (m/s^3), ruckig's offline API
@@ -38,7 +38,7 @@ from typing import Any
 import ruckig
 
 from dsa_mj.params import ConfigError, RigParams, dict_to_toml
-from dsa_mj.trajectory import Trajectory
+from dsa_mj.trajectory.moves import Trajectory
 
 #: the format tag of a move file (first key of the file)
 MOVE_FORMAT = "dsa-mj move 1"

@@ -27,7 +27,7 @@ What moves and why:
   profile itself goes to friction_map.npz (``Calibration.write``), which the TOML's
   ``[friction] map_file`` names: the twin rides on it, the end values holding beyond the measured
   stretch; without the file a twin builds a seeded random field with the statistics
-  (dsa_mj/friction.py). If the four do not make a bounded (Beta) law, min and max are widened a
+  (dsa_mj/sim/friction.py). If the four do not make a bounded (Beta) law, min and max are widened a
   little (say so) or, failing that, the prior's are kept. friction.coulomb_ratio: moved only if the
   breakaway starts exceed the sliding friction significantly (> 10 % and > 3 standard errors:
   ``STRIBECK_MIN_EXCESS``).
@@ -44,10 +44,10 @@ from typing import Any
 
 import numpy as np
 
-from dsa_mj.friction import beta_law, save_friction_map
-from dsa_mj.identification.fitting import Estimate
 from dsa_mj.identification.sequence import Identification
+from dsa_mj.measure.fitting import Estimate
 from dsa_mj.params import RigParams
+from dsa_mj.sim.friction import beta_law, save_friction_map
 
 #: above this relative standard error the frame's modal mass is not trusted (prior kept)
 FRAME_MASS_MAX_REL = 0.2
@@ -84,8 +84,8 @@ NOT_IDENTIFIED = {
     "sensor.v_max_m_per_s": "the interferometer's specification",
     "dac.bits": "the DAC's specification",
     "dac.range_V": "the DAC's specification",
-    "disturbance.file": "set by the twin check (dsa_mj/twin.py), not by calibration",
-    "disturbance.scale": "set by the twin check (dsa_mj/twin.py), not by calibration",
+    "disturbance.file": "set by the twin check (dsa_mj/twin/check.py), not by calibration",
+    "disturbance.scale": "set by the twin check (dsa_mj/twin/check.py), not by calibration",
 }
 
 

@@ -13,19 +13,26 @@ from pathlib import Path
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dsa-mj`` console script; returns the exit code.
 
-    User errors are one line on stderr and exit code 2 (dsa_mj/usererrors.py); SIGINT and
-    SIGTERM end the whole command with 130 / 143 (dsa_mj/interrupts.py); a closed output pipe
-    ends it quietly (dsa_mj/command.py, shared with ``python -m experiments.NAME``)."""
-    from dsa_mj.command import run_as_command
+    User errors are one line on stderr and exit code 2 (dsa_mj/runtime/usererrors.py); SIGINT and
+    SIGTERM end the whole command with 130 / 143 (dsa_mj/runtime/interrupts.py); a closed output pipe
+    ends it quietly (dsa_mj/cli/entry.py, shared with ``python -m experiments.NAME``)."""
+    from dsa_mj.cli.entry import run_as_command
 
     return run_as_command("dsa-mj", _main, argv)
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.argtypes import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT, OneLineParser, config_file, seed, web_port
+    from dsa_mj.cli.emulate import add_emulator_arguments
+    from dsa_mj.cli.options import (
+        DEFAULT_WEB_HOST,
+        DEFAULT_WEB_PORT,
+        OneLineParser,
+        config_file,
+        seed,
+        web_port,
+    )
     from experiments.common import add_run_arguments, options_from_args
     from experiments.registry import SUITE
-    from hw.emulator_options import add_emulator_arguments
 
     p = OneLineParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
                                 "actuator: run the paper's experiments, print the controller design, "
@@ -42,7 +49,7 @@ def _main(argv: list[str] | None) -> int:
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
     sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")
-    sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep_spec.py)")
+    sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep/spec.py)")
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
                        help="local worker processes (default: one per core)")
@@ -84,7 +91,7 @@ def _main(argv: list[str] | None) -> int:
 
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
                          "the twin on Tr1 and Tr2")
-    from experiments.calibrate_cmd import add_calibrate_arguments
+    from dsa_mj.cli.calibrate import add_calibrate_arguments
 
     add_calibrate_arguments(cal)
 
@@ -95,11 +102,11 @@ def _main(argv: list[str] | None) -> int:
         run_experiment(a.name, options_from_args(a))
         return 0
     if a.cmd == "reproduce":
-        from experiments.reproduce import reproduce
+        from dsa_mj.cli.reproduce import reproduce
 
         return reproduce(options_from_args(a), seeds=a.seeds)
     if a.cmd == "sweep":
-        from dsa_mj.sweep import run_sweep
+        from dsa_mj.sweep.run import run_sweep
 
         if a.workers is not None and a.workers < 1:
             p.error(f"--workers must be >= 1, got {a.workers}")
@@ -128,8 +135,8 @@ def _main(argv: list[str] | None) -> int:
         export(a.run, fmt=a.format, output=a.output)
         return 0
     if a.cmd == "calibrate":
-        from experiments.calibrate_cmd import options_from_args as calibrate_options
-        from experiments.calibrate_cmd import run_calibration
+        from dsa_mj.cli.calibrate import options_from_args as calibrate_options
+        from dsa_mj.cli.calibrate import run_calibration
 
         return run_calibration(calibrate_options(a))
     if a.cmd == "rig" and a.rig_cmd == "emulate":
@@ -139,6 +146,3 @@ def _main(argv: list[str] | None) -> int:
     p.error("unknown command")
     return 2
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,10 +5,10 @@ run once with ``options.seed``; those declared ``dynamic`` (control_comparison, 
 run once per seed; a ``study`` (fastest_move) is not part of the reproduction and is not run.
 The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; further seeds go to
 ``OUT/seeds/seed_N/NAME/`` without recordings (they only feed the spread). Jobs run on the sweep's
-engine (dsa_mj/cluster.py): a local dask cluster of at most two worker processes (the machine has
+engine (dsa_mj/sweep/cluster.py): a local dask cluster of at most two worker processes (the machine has
 two cores).
 
-``OUT/report.md`` (experiments/report.py) has one row per declared report row (DESIGN section 6's,
+``OUT/report.md`` (dsa_mj/cli/reproduce_report.py) has one row per declared report row (DESIGN section 6's,
 in its order; each check names the row it feeds): the paper's value, the simulated value (median
 and range over the seeds) in human units, and whether it agrees, with a summary line on top and
 each differing row's reasons once below; then Table 2 beside the paper's and the figures. A
@@ -16,7 +16,7 @@ physical mismatch is a result, not an error: the exit code is non-zero only if a
 raised. An experiment whose module is not written yet is reported as missing.
 
 Stopping: reproduce holds ``OUT/reproduce.lock`` (a second reproduce into OUT is refused in one
-line); every job writes its run folder atomically (dsa_mj/runfolder.py) and the report is written
+line); every job writes its run folder atomically (dsa_mj/runtime/runfolder.py) and the report is written
 atomically. After SIGINT / SIGTERM no further job starts (jobs are handed to the workers one per
 free worker); each worker is asked to stop (no signal reaches a dask task: the request is a flag
 its run polls) and its run stops as ``dsa-mj run``'s does (kept as ``OUT/NAME.interrupted``,
@@ -34,8 +34,8 @@ import traceback
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from dsa_mj import cluster
-from dsa_mj.interrupts import (
+from dsa_mj.cli.reproduce_report import build_rows, terminal_report, write_report
+from dsa_mj.runtime.interrupts import (
     Interrupted,
     interrupt_behind,
     interrupt_requested,
@@ -43,7 +43,8 @@ from dsa_mj.interrupts import (
     requested_signal,
     signal_name,
 )
-from dsa_mj.runfolder import FolderLock
+from dsa_mj.runtime.runfolder import FolderLock
+from dsa_mj.sweep import cluster
 from experiments.common import (
     ExperimentRun,
     RunInterrupted,
@@ -53,7 +54,6 @@ from experiments.common import (
     unevaluated_run,
 )
 from experiments.registry import SUITE, Experiment, Row
-from experiments.report import build_rows, terminal_report, write_report
 
 WORKERS = 2  # the machine's cores
 
@@ -170,15 +170,15 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
 
 
 def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> list[Outcome]:
-    """Run the jobs on a local cluster of at most ``workers`` processes (dsa_mj/cluster.py): a bar
+    """Run the jobs on a local cluster of at most ``workers`` processes (dsa_mj/sweep/cluster.py): a bar
     over the runs with ETA on a terminal, and a line as each one ends (on a pipe, only the lines).
 
     Jobs are handed out one per free worker, so after SIGINT / SIGTERM none starts: this process
-    asks each worker to stop (:func:`dsa_mj.interrupts.request_stop`; its run stops at the next
+    asks each worker to stop (:func:`dsa_mj.runtime.interrupts.request_stop`; its run stops at the next
     tick, or at the experiment's next progress line), their outcomes come back interrupted, and
     the jobs not started are outcomes too (``started=False``). A second signal while waiting for
     them cancels them (the cluster's shutdown ends their processes)."""
-    from dsa_mj.progress import Progress
+    from dsa_mj.runtime.progress import Progress
 
     t_start = time.perf_counter()
     outcomes: list[Outcome] = []
@@ -249,7 +249,7 @@ def observability_checks(params=None) -> ExperimentRun:
 
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised, else 0.
-    After SIGINT / SIGTERM the report is written and :class:`dsa_mj.interrupts.Interrupted` raised.
+    After SIGINT / SIGTERM the report is written and :class:`dsa_mj.runtime.interrupts.Interrupted` raised.
 
     options: the common run options (out, rerun, seed of the static experiments, ...); with
         ``rerun="web"`` the first seed's runs stream to one web viewer served here (URL printed).

@@ -5,7 +5,7 @@ Per tick n -> n+1 (the timing contract of dsa_mj/rig.py):
 1. the commands u_f, u_c (V) pass the 16-bit DACs (quantised, +-range) and the drivers' limits
    (fine amplifier +-u_max; coarse servo force +-F_max, in the MJCF);
 2. the floor displacement x_g[n] drives the frame through its support spring and damper (and a
-   configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/replay.py);
+   configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/sim/replay.py);
 3. the bearing's breakaway force is set from the friction map at the carriage position;
 4. MuJoCo advances ``substeps`` physics steps (one batched ``mj_step`` call);
 5. the interferometers sample x_f and x_c (noise, 1.25 nm quantisation, lock check).
@@ -17,7 +17,7 @@ x_c = bearing_slip + bearing_presliding, x_f = x_c + fine. Ground truth for eval
 Steps 1-5 are one compiled kernel, :func:`plant_step` (numba, MuJoCo's C ``mj_step`` called
 directly): ``Plant.step`` calls it for the per-tick loop, and the compiled loop
 (dsa_mj/loop/compiled.py) calls it inline. Its parameters and state live in float arrays whose
-slots are the layouts below (:mod:`dsa_mj.slots`); the Plant's attributes read them.
+slots are the layouts below (:mod:`dsa_mj.kernels.slots`); the Plant's attributes read them.
 
 Compiled-loop contract: :meth:`Plant.kernel_arrays` declares that the compiled loop may run this
 plant's kernel in place of the methods in :data:`Plant.COMPILED_LOOP_BYPASSES`. A subclass that
@@ -40,14 +40,14 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from dsa_mj import mjc
-from dsa_mj.disturbance import FloorVibration, GaussianNoise
-from dsa_mj.friction import FrictionMap
-from dsa_mj.kernel_cache import flush_if_stale
+from dsa_mj.kernels.cache import flush_if_stale
+from dsa_mj.kernels.slots import Slots
 from dsa_mj.params import MODEL_PATH, RigParams
-from dsa_mj.replay import load_lens_force
 from dsa_mj.rig import Measurement, Truth
-from dsa_mj.slots import Slots
+from dsa_mj.sim import mjc
+from dsa_mj.sim.disturbance import FloorVibration, GaussianNoise
+from dsa_mj.sim.friction import FrictionMap
+from dsa_mj.sim.replay import load_lens_force
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ class PlantIntParam(Slots):
     FRICTION_ON = "bearing friction on (1) or off (0)"
     ACT_FINE = "actuator index of the fine coil"
     ACT_COARSE = "actuator index of the coarse motor"
-    LENS_FORCE_ON = "a replayed force on the lens ([disturbance], dsa_mj/replay.py) on (1) or off (0)"
+    LENS_FORCE_ON = "a replayed force on the lens ([disturbance], dsa_mj/sim/replay.py) on (1) or off (0)"
 
 
 class PlantParam(Slots):
@@ -135,7 +135,7 @@ class PlantBlockRow(Slots):
     LENS_FORCE = "the replayed force on the lens, N (0 without a [disturbance])"
 
 
-# the slots interpreted code reads every tick, as plain ints (see dsa_mj.slots)
+# the slots interpreted code reads every tick, as plain ints (see dsa_mj.kernels.slots)
 _BLOCK_INDEX, _X_FLOOR, _X_C, _X_F, _Q_FINE, _LOCK_F, _LOCK_C, _Y_F, _Y_C = (int(s) for s in (
     PlantState.BLOCK_INDEX, PlantState.X_FLOOR, PlantState.X_C, PlantState.X_F, PlantState.Q_FINE,
     PlantState.LOCK_F, PlantState.LOCK_C, PlantState.Y_F, PlantState.Y_C))
@@ -219,8 +219,9 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
     return False
 
 
-# the kernels above compile in mjc.py's mj_step and slots.py's numbering (dsa_mj.kernel_cache)
-flush_if_stale([breakaway, sample, plant_step], ("plant.py", "mjc.py", "slots.py"), "plant.inlined.sha256")
+# the kernels above compile in mjc.py's mj_step and slots.py's numbering (dsa_mj.kernels.cache)
+flush_if_stale([breakaway, sample, plant_step], ("sim/plant.py", "sim/mjc.py", "kernels/slots.py"),
+               "plant.inlined.sha256")
 
 
 class PlantError(RuntimeError):

@@ -2,9 +2,9 @@
 
 A bad ``--config`` (:class:`dsa_mj.params.ConfigError`, also for parameters the controllers
 cannot be designed from), a rig nobody serves (:class:`hw.safety.RigFault` before a run starts),
-a run folder in use or one that cannot be made (:class:`dsa_mj.runfolder.RunFolderError`), a
+a run folder in use or one that cannot be made (:class:`dsa_mj.runtime.runfolder.RunFolderError`), a
 missing or damaged recording (``FileNotFoundError``, :class:`dsa_mj.record.reader.DamagedRecording`),
-a dask scheduler that cannot be reached (:class:`dsa_mj.cluster.EngineError`), a web viewer that
+a dask scheduler that cannot be reached (:class:`dsa_mj.sweep.cluster.EngineError`), a web viewer that
 cannot start (:class:`dsa_mj.record.web.WebViewerError`: a port in use, a bad ``--host``),
 and an experiment that refuses an option (``SystemExit`` with a message) are the user's; anything
 else is a bug and keeps its traceback.
@@ -21,10 +21,10 @@ import sys
 USER_ERRORS = (
     ("builtins", "FileNotFoundError"),
     ("dsa_mj.params", "ConfigError"),
-    ("dsa_mj.runfolder", "RunFolderError"),
+    ("dsa_mj.runtime.runfolder", "RunFolderError"),
     ("dsa_mj.record.reader", "DamagedRecording"),
     ("hw.safety", "RigFault"),
-    ("dsa_mj.cluster", "EngineError"),
+    ("dsa_mj.sweep.cluster", "EngineError"),
     ("dsa_mj.record.web", "WebViewerError"),
 )
 

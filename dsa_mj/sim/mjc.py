@@ -1,7 +1,7 @@
 """MuJoCo's C library for compiled (numba) code: ``mj_step`` callable from a jitted kernel.
 
 The Python bindings cost about 1 us per ``mujoco.mj_step`` call; the compiled plant kernel
-(``plant_step`` in dsa_mj/plant.py) calls the C function directly, on the addresses of the same
+(``plant_step`` in dsa_mj/sim/plant.py) calls the C function directly, on the addresses of the same
 ``MjModel`` / ``MjData`` the bindings own (``model._address``, ``data._address``), so the Python
 objects and the kernel always see one state.
 

@@ -1,4 +1,4 @@
-"""What ``dsa-mj calibrate`` (experiments/calibrate_cmd.py) writes and prints about its measurements,
+"""What ``dsa-mj calibrate`` (dsa_mj/cli/calibrate.py) writes and prints about its measurements,
 its fit and its twin check: pure functions of the identification, the calibration and the twin
 checks (no rig, no MuJoCo). SI units in the dicts (result.json); human units (nm, um, ms) only in
 the printed tables.
@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from dsa_mj.calibrate import Calibration
 from dsa_mj.identification.sequence import Identification
-from dsa_mj.identification.spectra import Frf
-from dsa_mj.twin import TwinCheck
+from dsa_mj.measure.spectra import Frf
+from dsa_mj.twin.calibrate import Calibration
+from dsa_mj.twin.check import TwinCheck
 
 #: the twin table's quantities: MoveSummary field, what it is, scale and unit for people
 TWIN_QUANTITIES = (

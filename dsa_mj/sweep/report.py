@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from dsa_mj import sweep_store
-from dsa_mj.interrupts import shielded
-from dsa_mj.runfolder import atomic_write_text
-from dsa_mj.sweep_spec import SweepSpec
+from dsa_mj.runtime.interrupts import shielded
+from dsa_mj.runtime.runfolder import atomic_write_text
+from dsa_mj.sweep import store as sweep_store
+from dsa_mj.sweep.spec import SweepSpec
 from dsa_mj.units import axis_scale
 
 #: rank correlations with p below this are marked in the report

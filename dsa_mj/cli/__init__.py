@@ -1,0 +1,1 @@
+"""Every command of ``dsa-mj`` and its options, declared once: the top floor."""

@@ -1,0 +1,1 @@
+"""The measurement toolkit: excitation, frequency responses, fits, spectra and time-domain metrics."""

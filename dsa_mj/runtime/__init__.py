@@ -1,0 +1,1 @@
+"""What every command runs inside: interrupts, run folders, provenance, progress, user errors, files."""

@@ -1,0 +1,1 @@
+"""The digital twin: parameters fitted to an identification, the twin check, the unexplained force."""
