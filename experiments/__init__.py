@@ -1,0 +1,1 @@
+"""The experiments: the registry, the run context, one module (or package) per paper figure and study."""

@@ -4,9 +4,12 @@ name (``_x``) of one project module imported or read in another. Parsed with ``a
 from __future__ import annotations
 
 import ast
+import importlib.util
 from pathlib import Path
 
 import pytest
+
+from dsa_mj import FLOORS
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES = 600
@@ -220,3 +223,77 @@ def test_no_import_cycle_among_the_projects_modules():
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _cycle({"a": {"b"}, "b": set()}) == []
+
+
+# -- the floors of the house ------------------------------------------------------------------------------
+#: the project's layers, bottom first (declared once, in the package's face: dsa_mj.FLOORS): a module
+#: imports only from its own layer or those below it. A new package or module must be placed there (test
+#: below) before it can be imported.
+LAYERS: tuple[tuple[str, ...], ...] = FLOORS
+#: imports that no floor order allows, whatever the floors
+NEVER: tuple[tuple[str, str, str], ...] = (
+    ("dsa_mj.control", "mujoco", "controllers never import mujoco"),
+    ("dsa_mj.control", "dsa_mj.sim", "controllers never know the simulated rig"),
+    ("dsa_mj.sim", "dsa_mj.control", "the simulated rig never knows a controller"),
+    ("dsa_mj.measure", "mujoco", "the measurement toolkit works on any record"),
+)
+#: entry points that hand a command to the top floor (``python -m experiments.NAME`` is ``dsa-mj run NAME``)
+ENTRY_POINTS: set[tuple[str, str]] = set()
+
+
+def _layer_of(module: str) -> int | None:
+    if module == "dsa_mj":  # the package's face: its docstring maps the floors, it imports nothing
+        return 0
+    for i, layer in enumerate(LAYERS):
+        if any(module == unit or module.startswith(unit + ".") for unit in layer):
+            return i
+    return None
+
+
+def _all_imports() -> dict[str, set[str]]:
+    """module -> every dotted name it imports anywhere in its body (third-party ones included)."""
+    out: dict[str, set[str]] = {}
+    for path in _modules(SIZED):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                module = _absolute(node, path)
+                names.update(f"{module}.{a.name}" for a in node.names)
+        out[_module_name(path)] = names
+    return out
+
+
+def test_every_module_stands_on_a_floor():
+    unplaced = sorted(m for m in _import_graph() if _layer_of(m) is None)
+    assert not unplaced, f"modules in no layer of LAYERS (place their package there): {unplaced}"
+
+
+def test_every_import_points_down_or_level():
+    """A module imports only from its own floor or below (lazy imports included): the arrows point one way."""
+    up = sorted(f"{m} (floor {_layer_of(m)}) -> {t} (floor {_layer_of(t)})"
+                for m, targets in _import_graph().items() for t in targets
+                if _layer_of(t) > _layer_of(m) and (m, t) not in ENTRY_POINTS)
+    assert not up, "imports that point up a floor:\n  " + "\n  ".join(up)
+
+
+def test_what_never_imports_what():
+    found = sorted(f"{m} imports {name}: {why}" for m, names in _all_imports().items()
+                   for unit, banned, why in NEVER if m == unit or m.startswith(unit + ".")
+                   for name in names if name == banned or name.startswith(banned + "."))
+    assert not found, "\n".join(found)
+
+
+def test_the_floor_rule_sees_an_upward_import(monkeypatch):
+    monkeypatch.setitem(globals(), "LAYERS", (("a",), ("b",)))
+    assert (_layer_of("a.x"), _layer_of("b"), _layer_of("c")) == (0, 1, None)
+
+
+def test_the_readmes_what_is_where_is_the_tree():
+    """README.md's "What is where" is what docs/what_is_where.py makes of the tree and its docstrings."""
+    spec = importlib.util.spec_from_file_location("what_is_where", ROOT / "docs" / "what_is_where.py")
+    generator = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(generator)
+    assert generator.in_readme((ROOT / "README.md").read_text()) == generator.table(), (
+        "README.md's What is where is stale: run python docs/what_is_where.py --write")
