@@ -10,11 +10,6 @@ the two interferometers (the simulation's true positions, both measured from the
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.control_comparison: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("control_comparison")  # imports this module under the guard, runs it and exits
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -29,10 +24,9 @@ from dsa_mj.trajectory.moves import Trajectory, tr3
 from dsa_mj.units import quantity
 from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_signal, set_time_axis
-from experiments.registry import SUITE, Claim, Experiment, Row
+from experiments.registry import Claim, Experiment, Row
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="control_comparison",
+EXPERIMENT = Experiment(
     paper="Fig. 13",
     description="Tr3 (100 mm, 5 s minimum jerk): SMC (proposed) vs lead-lag (benchmark) on the coarse "
                 "actuator",
@@ -44,7 +38,7 @@ EXPERIMENT = SUITE.add(Experiment(
     claims=(Claim("Tr3 error in motion < +-100 nm (both controllers)", rows=("tr3_error_in_motion",)),
             Claim("x_f - x_c ~80 % smaller with the SMC (>= 70 %), lead-lag near +-1 mm, both runs complete",
                   rows=("tr3_relative",))),
-))
+)
 
 REL_REDUCTION_MIN = 0.70  # DESIGN section 6
 LEADLAG_REL_MIN_M = 0.5e-3  # DESIGN section 6: the lead-lag's x_f - x_c "close to the stroke limit"

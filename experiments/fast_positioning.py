@@ -16,11 +16,6 @@ record (the paper's "after the repositioning (1.2-2.5 s)" once the +-10 nm band 
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.fast_positioning: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("fast_positioning")  # imports this module under the guard, runs it and exits
-
 import math
 
 import matplotlib
@@ -41,7 +36,7 @@ from dsa_mj.trajectory.optimal import check_move_fits_rig, load_move
 from dsa_mj.units import psd_scale, quantity
 from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
-from experiments.registry import SUITE, Claim, Experiment, Row
+from experiments.registry import Claim, Experiment, Row
 
 #: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
 TR1_POSITIONING_30NM_CLAIM_S = 0.420
@@ -54,8 +49,7 @@ QUIET_RIG_NOTE = (
     "destabilises every mode x_f sees; README, Reproduction); the real rig's disturbances in motion "
     "are unknown")
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="fast_positioning",
+EXPERIMENT = Experiment(
     paper="Figs. 14, 15, 16, Table 2",
     description="Tr1 (linear acceleration) and Tr2 (minimum jerk) over 100 mm with tamed PID + SMC",
     runs=("tr1", "tr2"),
@@ -75,7 +69,7 @@ EXPERIMENT = SUITE.add(Experiment(
                   column="tr1.positioning_30nm_s", at_most=TR1_POSITIONING_30NM_CLAIM_S),
             Claim("x_f - x_c < 0.5 mm, no end-stop contact", rows=("tr12_relative",)),
             Claim("speed < 0.40 m/s, the interferometer's limit, no lock loss", rows=("speed_limit",))),
-))
+)
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
 RECORD_S = 2.5  # Fig. 14's record length

@@ -22,11 +22,6 @@ On a lab rig (``--rig HOST:PORT --arm``): the design rows are the same (from ``c
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.fine_loop: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("fine_loop")  # imports this module under the guard, runs it and exits
-
 import math
 
 import matplotlib
@@ -45,16 +40,15 @@ from dsa_mj.record import DB_DISPLAY
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext
 from experiments.on_rig import find_record, identification_session, on_rig, rig_note
 from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import Experiment, Row
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="fine_loop",
+EXPERIMENT = Experiment(
     paper="Figs. 7, 8",
     description="Fine loop: tamed PID crossover, phase margin and sensitivity (designed and measured)",
     blueprint="fig7_8",
     rows=(Row("fine_loop_margins", "fine loop crossover, phase margin", "1 kHz, 48 deg"),
           Row("sensitivity", "sensitivity", "< -60 dB to 40 Hz, < -40 dB to 80 Hz")),
-))
+)
 
 # Injection: one period of the multisine (ticks), settling before the first analysed period, and
 # the lines. 4000 ticks = 0.2 s -> 5 Hz grid; 40 and 80 Hz are on it.

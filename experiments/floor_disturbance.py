@@ -12,11 +12,6 @@ plus the floor model and the interferometers' noise that dsa_mj.identification.f
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.floor_disturbance: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("floor_disturbance")  # imports this module under the guard, runs it and exits
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -32,15 +27,14 @@ from dsa_mj.units import psd_scale
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, on_rig, rig_note
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import Experiment, Row
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="floor_disturbance",
+EXPERIMENT = Experiment(
     paper="Fig. 5",
     description="Fine position x_f with both actuators off: floor vibration through the frame",
     blueprint="fig5",
     rows=(Row("open_loop_x_f", "open-loop x_f", "+-130 nm, < 80 Hz"),),
-))
+)
 
 RECORD_S = 4.0
 

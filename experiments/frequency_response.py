@@ -32,11 +32,6 @@ standard errors; u_c -> x_f and the ~6 kHz mode are not measured there (their en
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.frequency_response: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("frequency_response")  # imports this module under the guard, runs it and exits
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -55,15 +50,14 @@ from dsa_mj.sim.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import find_record, identification_session, not_evaluated, on_rig, rig_note
 from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import Experiment, Row
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="frequency_response",
+EXPERIMENT = Experiment(
     paper="Fig. 4, Table 1",
     description="Frequency responses u_f, u_c -> x_f, x_c measured on the simulated rig; model fit",
     blueprint="fig4",
     rows=(Row("frf_fit", "FRF fit", "Table 1; 240 Hz and ~6 kHz modes"),),
-))
+)
 
 #: the SI unit of each fitted parameter of Table 1 (the key names end in it)
 FIT_UNITS = {"k_N_per_m": "N/m", "c_N_s_per_m": "N s/m", "K_af_N_per_V": "N/V", "K_ac_N_per_V": "N/V"}

@@ -15,11 +15,6 @@ checked against each other on the simulated rig in tests/test_identification.py)
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.friction: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("friction")  # imports this module under the guard, runs it and exits
-
 import math
 
 import matplotlib
@@ -35,15 +30,14 @@ from dsa_mj.identification.simulated import breakaway_force
 from dsa_mj.units import axis_scale
 from experiments.common import Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, not_evaluated, on_rig, rig_note
-from experiments.registry import SUITE, Experiment, Row
+from experiments.registry import Experiment, Row
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="friction",
+EXPERIMENT = Experiment(
     paper="Fig. 6",
     description="Breakaway friction of the coarse roller bearings from 200 push tests",
     blueprint="fig6",
     rows=(Row("friction_histogram", "friction histogram", "7.7-40.2 N, 19.0, 6.1 N"),),
-))
+)
 
 #: the stretch of the travel a smoke run maps on a lab rig, m
 SMOKE_TRAVEL_M = (0.03, 0.07)

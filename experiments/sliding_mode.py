@@ -10,11 +10,6 @@ experiment needs no simulation.
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # python -m experiments.sliding_mode: before the imports below, so that
-    from experiments.common import main_for  # dsa-mj run's guard holds while they run too
-
-    main_for("sliding_mode")  # imports this module under the guard, runs it and exits
-
 import math
 
 import matplotlib
@@ -29,15 +24,14 @@ from dsa_mj import paper
 from dsa_mj.record import DB_DISPLAY
 from experiments.common import Check, Result, RunContext, within_rel
 from experiments.plotting import phase_deg, plot_magnitude_db, plot_phase, set_frequency_axis
-from experiments.registry import SUITE, Experiment
+from experiments.registry import Experiment
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="sliding_mode",
+EXPERIMENT = Experiment(
     paper="Figs. 10, 11",
     description="Sliding mode control: sliding dynamics vs the lead-lag benchmark, smoothed switching law",
     blueprint="fig10_11",
     rows=(),  # DESIGN section 6 holds no line for Figs. 10 and 11: the checks are in result.json only
-))
+)
 
 ATTENUATION_BAND_HZ = (10.0, 20.0)  # what "around 15 Hz" is taken to mean
 SIMILAR_TO_LEADLAG = 0.2  # Fig. 10: 0 dB frequencies of the two responses within 20 %

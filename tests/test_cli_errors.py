@@ -244,9 +244,10 @@ def test_design_failures_name_the_parameter_in_one_line(tmp_path):
 
 
 # -- python -m experiments.NAME: the same guard as dsa-mj run (dsa_mj/cli/entry.py) ---------------------
-#: runs experiments.friction as `python -m` does, with a Ctrl-C the moment its imports reach matplotlib
+#: a Ctrl-C the moment an import reaches matplotlib, installed at startup (site imports sitecustomize
+#: from PYTHONPATH) so that `python -m experiments.friction` itself is interrupted
 INTERRUPT_AT_IMPORT = r"""
-import runpy, signal, sys
+import signal, sys
 
 class InterruptAtImport:
     def find_spec(self, name, path=None, target=None):
@@ -256,8 +257,6 @@ class InterruptAtImport:
         return None
 
 sys.meta_path.insert(0, InterruptAtImport())
-sys.argv = ["experiments.friction", "--smoke", "--quiet", "--rerun", "off", "--out", sys.argv[1]]
-runpy.run_module("experiments.friction", run_name="__main__", alter_sys=True)
 """
 
 
@@ -265,8 +264,13 @@ def test_python_m_experiment_is_guarded_from_its_first_import(tmp_path):
     """Before: the module ran its own imports (matplotlib, MuJoCo, ...: seconds) before main_for
     installed the guard, so a Ctrl-C then printed a KeyboardInterrupt traceback (and SIGTERM
     killed it); `dsa-mj run` imports everything under the guard."""
-    p = subprocess.run([sys.executable, "-c", INTERRUPT_AT_IMPORT, str(tmp_path / "out")],
-                       capture_output=True, text=True, timeout=300, env=os.environ.copy(), cwd=tmp_path)
+    (tmp_path / "hook").mkdir()
+    _write(tmp_path / "hook" / "sitecustomize.py", INTERRUPT_AT_IMPORT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(tmp_path / "hook"),
+                                                                      os.environ.get("PYTHONPATH")]))}
+    p = subprocess.run([sys.executable, "-m", "experiments.friction", "--smoke", "--quiet", "--rerun", "off",
+                        "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert p.returncode == 130 and p.stderr == "python -m experiments.friction: interrupted by SIGINT\n", \
         (p.returncode, p.stderr[-800:])
 

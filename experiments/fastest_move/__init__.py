@@ -31,17 +31,16 @@ from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
 from experiments.fastest_move import figures
 from experiments.fastest_move import search as fs
-from experiments.registry import SUITE, Experiment
+from experiments.registry import Experiment
 
-EXPERIMENT = SUITE.add(Experiment(
-    name="fastest_move",
+EXPERIMENT = Experiment(
     paper="beyond Table 2",
     description="the fastest 100 mm move into +-10 nm within the rig's limits: ruckig limits searched on "
                 "tuning seeds, measured with Tr1 and Tr2 on evaluation seeds",
     runs=("best", "tr1", "tr2"),
     blueprint="fig14_16",
     study=True,  # not part of `dsa-mj reproduce`: its checks feed no report row (row=None)
-))
+)
 
 # Targets (issue 14), s
 TARGET_10NM_MEDIAN_S = 0.300
