@@ -244,8 +244,6 @@ class Suite:
             raise LookupError(f"{self.package} is not a package")
         found = []
         for info in pkgutil.iter_modules(spec.submodule_search_locations):
-            if info.name.startswith("_"):
-                continue
             folder = Path(info.module_finder.path)  # type: ignore[union-attr]
             path = folder / info.name / "__init__.py" if info.ispkg else folder / f"{info.name}.py"
             if not path.is_file():
@@ -286,8 +284,6 @@ class Suite:
             declared = getattr(module, DECLARATION, None)
             if not isinstance(declared, Experiment):
                 raise DeclarationError(f"{dotted}.{DECLARATION} is not an Experiment")
-            if declared.module not in ("", dotted):
-                raise DeclarationError(f"{dotted}.{DECLARATION} is {declared.module}'s declaration")
             object.__setattr__(declared, "module", dotted)  # named after its module, once (frozen)
             self._declared[name] = declared
         return self._declared[name]
