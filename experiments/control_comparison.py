@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 from dsa_mj import paper
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.loop import LoopResult
-from dsa_mj.measure import metrics
+from dsa_mj.measure import timedomain
 from dsa_mj.record import FIG13_ERROR_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory.moves import Trajectory, tr3
 from dsa_mj.units import quantity
@@ -53,7 +53,7 @@ LABELS = {"smc": "SMC (proposed)", "leadlag": "lead-lag (benchmark)"}
 
 def summarise(res: LoopResult) -> dict:
     """{max_abs_error_m, max_abs_rel_m} over the whole record (m), and how the run ended."""
-    return {"max_abs_error_m": metrics.max_abs(res["e"]), "max_abs_rel_m": metrics.max_abs(res["rel"]),
+    return {"max_abs_error_m": timedomain.max_abs(res["e"]), "max_abs_rel_m": timedomain.max_abs(res["rel"]),
             "stop": res.reason.value, "duration_s": res.ticks / res.fs}
 
 

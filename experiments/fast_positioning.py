@@ -2,7 +2,7 @@
 
 Tr1 (linear acceleration, 400 ms) and Tr2 (minimum jerk, 550 ms) on 2.5 s records with the move
 starting at 0.5 s, as in Fig. 14. Per trajectory: the settling and positioning times of Table 2
-in +-30 nm and +-10 nm (``dsa_mj.measure.metrics``, on the measured r - x_f), the static precision and the
+in +-30 nm and +-10 nm (``dsa_mj.measure.timedomain``, on the measured r - x_f), the static precision and the
 coarse input at rest (last second of the record), the error in motion, x_f - x_c, the Kalman
 filter's error on x_c (Fig. 15), the peak speed and force, and the PSD of r - x_f between 1.1 s
 and 1.8 s (Fig. 16).
@@ -28,7 +28,7 @@ from dsa_mj import paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.identification.simulated import record_open_loop
 from dsa_mj.loop import LoopResult, StopReason
-from dsa_mj.measure import metrics
+from dsa_mj.measure import spectra, timedomain
 from dsa_mj.params import ConfigError
 from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIMATE_RANGE_M, STROKE_RANGE_M
 from dsa_mj.trajectory.moves import Trajectory, tr1, tr2
@@ -101,7 +101,7 @@ def _window(t: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 def _max_abs(x: np.ndarray) -> float:
-    return metrics.max_abs(x) if x.size else math.nan
+    return timedomain.max_abs(x) if x.size else math.nan
 
 
 def _smoothed(x: np.ndarray, n: int) -> np.ndarray:
@@ -120,13 +120,13 @@ def evaluate(res: LoopResult, traj: Trajectory, K_ac_N_per_V: float) -> dict:
     arrived = res.completed and traj.t_end_s <= t_end
     out: dict = {}
     for band, width in BANDS_M.items():
-        s = metrics.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
+        s = timedomain.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
         out[f"settling_{band}_s"] = s
         out[f"positioning_{band}_s"] = (traj.t_end_s - traj.t0_s) + s
     motion = _window(t, traj.t0_s, traj.t_end_s)
     rest = t >= t_end - REST_S if arrived and t_end - traj.t_end_s >= REST_S else t < traj.t0_s
     kf_err = res["xhat_c"] - res["x_c"]
-    out["static_pp_m"] = metrics.peak_to_peak(e[rest]) if rest.any() else math.nan
+    out["static_pp_m"] = timedomain.peak_to_peak(e[rest]) if rest.any() else math.nan
     out["max_abs_error_motion_m"] = _max_abs(e[motion])
     out["max_abs_rel_m"] = _max_abs(res["rel"])
     out["kf_error_static_m"] = _max_abs(kf_err[rest])
@@ -135,7 +135,7 @@ def evaluate(res: LoopResult, traj: Trajectory, K_ac_N_per_V: float) -> dict:
     out["max_speed_m_per_s"] = _max_abs(v_f)
     out["max_force_N"] = _max_abs(res["u_c"]) * K_ac_N_per_V
     u_rest = res["u_c"][rest]
-    out["u_c_pp_rest_V"] = metrics.peak_to_peak(u_rest) if u_rest.size else math.nan
+    out["u_c_pp_rest_V"] = timedomain.peak_to_peak(u_rest) if u_rest.size else math.nan
     u_s = _smoothed(u_rest, round(SMOOTH_S * res.fs)) if u_rest.size else u_rest
     out["u_c_total_variation_rest_V"] = float(np.abs(np.diff(u_s)).sum()) if u_s.size > 1 else math.nan
     out["rest_window_s"] = [float(t[rest][0]), float(t[rest][-1])] if rest.any() else None
@@ -149,7 +149,7 @@ def error_psd(res: LoopResult) -> tuple[np.ndarray, np.ndarray] | None:
     sel = _window(res.t, *PSD_WINDOW_S)
     if not res.completed or res.t[-1] < PSD_WINDOW_S[1] or sel.sum() < PSD_NPERSEG:
         return None
-    return metrics.psd(res["e"][sel], res.fs, nperseg=PSD_NPERSEG)
+    return spectra.psd(res["e"][sel], res.fs, nperseg=PSD_NPERSEG)
 
 
 def log_error_psd(rec, f: np.ndarray, P: np.ndarray) -> None:
@@ -187,7 +187,7 @@ def run(ctx: RunContext) -> Result:
     sim: dict = {name: evaluate(runs[name], trajs[name], K_ac) for name in trajs}
     sim["open_loop_half_range_m"] = _open_loop_half_range(ctx, trajs["tr1"].end_m)
     for name, p in psds.items():
-        sim[name]["psd_power_above_100hz_m2"] = (metrics.band_power(*p, HIGH_BAND_HZ, math.inf)
+        sim[name]["psd_power_above_100hz_m2"] = (spectra.band_power(*p, HIGH_BAND_HZ, math.inf)
                                                  if p is not None else math.nan)
     sim["t0_s"], sim["record_s"] = t0, record
     sim["table2_paper"] = paper.TABLE2
@@ -211,7 +211,7 @@ def _open_loop_half_range(ctx: RunContext, x_c0: float) -> float:
         return paper.OPEN_LOOP_HALF_RANGE_M
     plant = ctx.make_plant()
     x = record_open_loop(plant, round((0.25 if ctx.smoke else 2.0) * plant.fs), x_c0)
-    return 0.5 * metrics.peak_to_peak(x - x.mean())
+    return 0.5 * timedomain.peak_to_peak(x - x.mean())
 
 
 #: why a run that lost lock fails the speed check whatever its recorded peak (dsa_mj/sim/plant.py, sample)
@@ -246,7 +246,7 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
         checks += [
             Check("static_precision", f"{label} static precision r - x_f (pp)", paper.STATIC_PP_M,
                   s["static_pp_m"], "m", f"<= {quantity(paper.STATIC_PP_M, 'error')}",
-                  bool(metrics.within(s["static_pp_m"], paper.STATIC_PP_M))),
+                  bool(timedomain.within(s["static_pp_m"], paper.STATIC_PP_M))),
             Check("static_precision", f"{label} u_c flat at rest (pp)", "flat", s["u_c_pp_rest_V"], "V",
                   f"<= {quantity(flat_V, 'voltage')}", s["u_c_pp_rest_V"] <= flat_V),
             Check("static_precision", f"{label} u_c at rest: no hunting (total variation / pp)", "no hunting",

@@ -8,8 +8,8 @@ Measurement (Fig. 8, "measured"): on the simulated rig (MuJoCo plant, floor vibr
 noise and quantisation on), the fine loop closed with the 20 kHz tamed PID and the decoupling
 on the Kalman estimates (coarse actuator off, held by its bearings), and a multisine d added to
 the measured x_f (an output disturbance). The controller sees y = x_f + d, so y = S d: S is
-estimated from the cross- and auto-spectra of d and y (scipy.signal.csd/welch, rectangular
-window one multisine period long, so every line falls on a bin and leakage is zero).
+estimated from the DFTs of whole multisine periods of d and y (dsa_mj.measure.frf.periodic_frf:
+every line falls on a bin, so leakage is zero).
 
 The loop the rig closes is not quite the paper's 1/(1 + C K_af P_f): the decoupling acts on
 Kalman estimates that respond to x_f, a second feedback path (dsa_mj.design.DecouplingDesign).
@@ -30,12 +30,13 @@ matplotlib.use("Agg")
 import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
-import scipy.signal as sps
 
 from dsa_mj import design as D
 from dsa_mj import paper
 from dsa_mj.control.reference import FineOnlyController
 from dsa_mj.identification.fine import measure_sensitivity as injection_on_rig
+from dsa_mj.measure.excitation import Lines, multisine, tiled
+from dsa_mj.measure.frf import noise_floor, periodic_frf
 from dsa_mj.record import DB_DISPLAY
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext
 from experiments.on_rig import find_record, identification_session, on_rig, rig_note
@@ -63,28 +64,32 @@ LINE_MAX_U_F_V = 0.2
 AGREEMENT_DB = 1.0  # measured vs the implemented loop's model, on lines 10x above the noise
 
 
-def multisine(design: D.Design, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """d[n] (m) for n ticks and the line amplitudes (m): random phases (seeded), amplitudes from the
-    PID loop model, faded in over the settling period (the analysed periods are exactly periodic)."""
+def injection_lines(fs: float) -> Lines:
+    """LINES_HZ on the FFT grid of one injection period."""
+    return Lines.nearest(fs, PERIOD_TICKS, LINES_HZ)
+
+
+def injection(design: D.Design, periods: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """d[n] (m) for the settling and the analysed periods, and the line amplitudes (m): the multisine
+    of dsa_mj/measure/excitation.py with random sine phases (seeded) and amplitudes from the PID loop
+    model, faded in over the settling period (a step in y would kick u_f into its limit)."""
     C, P = D.tamed_pid_tf(design.params), D.fine_plant_tf(design.model)
-    f = np.array(LINES_HZ)
+    grid = injection_lines(design.fs)
+    f = grid.f_hz
     L = D.freq_response(C * P, f)
     S, T = 1 / (1 + L), L / (1 + L)
     CS = D.freq_response(C, f) * S
     amp = np.minimum(LINE_MAX_X_F_M / np.abs(T), LINE_MAX_U_F_V / np.abs(CS))
     phase = np.random.default_rng(seed).uniform(0, 2 * np.pi, size=f.size)
-    t = np.arange(n) * design.ts
-    d = (amp[:, None] * np.sin(2 * np.pi * f[:, None] * t[None, :] + phase[:, None])).sum(axis=0)
-    # fade in over the settling period (a step in y would kick u_f into its limit)
-    ramp = np.minimum(np.arange(n) / (SETTLE_PERIODS * PERIOD_TICKS), 1.0)
-    return d * 0.5 * (1 - np.cos(np.pi * ramp)), amp
+    d = multisine(grid, amp, phase - np.pi / 2)  # a sin(w t + phase) = a cos(w t + phase - pi/2)
+    return tiled(d, SETTLE_PERIODS + periods), amp
 
 
 def measure_sensitivity(ctx: RunContext, design: D.Design, periods: int) -> dict[str, np.ndarray]:
     """Closed-loop injection on the MuJoCo plant; S at LINES_HZ (complex) and the time records."""
     plant = ctx.make_plant()  # MuJoCo only here: the design part runs without it
-    n = (SETTLE_PERIODS + periods) * PERIOD_TICKS
-    d, amp = multisine(design, n, ctx.seed)
+    d, amp = injection(design, periods, ctx.seed)
+    n = d.size
     ctrl = FineOnlyController(design)
     x0 = MID_TRAVEL_M
     meas = plant.reset(x_c0=x0)
@@ -123,23 +128,11 @@ def measure_sensitivity_on_rig(ctx: RunContext, periods: int) -> dict[str, np.nd
 
 
 def sensitivity_from_injection(d: np.ndarray, y: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """S = P_dy / P_dd at LINES_HZ from the injected d and the y = x_f + d the controller saw (m per
-    tick, the first SETTLE_PERIODS periods skipped), and the noise floor there (|S| a line would show
-    with no excitation: y's power on the bins between the lines)."""
-    skip = SETTLE_PERIODS * PERIOD_TICKS
-    dd, yy = d[skip:] - d[skip:].mean(), y[skip:] - y[skip:].mean()
-    kw = {"fs": fs, "window": "boxcar", "nperseg": PERIOD_TICKS, "noverlap": 0, "detrend": False}
-    freq, P_dy = sps.csd(dd, yy, **kw)
-    _, P_dd = sps.welch(dd, **kw)
-    _, P_yy = sps.welch(yy, **kw)
-    idx = np.array([int(np.argmin(np.abs(freq - f))) for f in LINES_HZ])
-    S = P_dy[idx] / P_dd[idx]
-    # noise floor: y's power on the bins between the lines (no excitation), as an amplitude
-    free = np.ones(freq.size, bool)
-    free[idx] = False
-    free[0] = False
-    noise = np.sqrt(np.interp(freq[idx], freq[free], P_yy[free]) / P_dd[idx])
-    return S, noise
+    """S = y / d at LINES_HZ from the injected d and the y = x_f + d the controller saw (m per tick,
+    the first SETTLE_PERIODS periods skipped; dsa_mj.measure.frf.periodic_frf), and the noise floor
+    there (|S| a line would show with no excitation: y's power on the bins between the lines)."""
+    grid = injection_lines(fs)
+    return periodic_frf(d, y, grid, SETTLE_PERIODS).H, noise_floor(d, y, grid, SETTLE_PERIODS)
 
 
 def run(ctx: RunContext) -> Result:

@@ -22,7 +22,7 @@ from dsa_mj import paper
 from dsa_mj.identification.floor import SETTLE_S, analyse_floor, record_at_rest
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.identification.simulated import record_open_loop
-from dsa_mj.measure import metrics
+from dsa_mj.measure import spectra, timedomain
 from dsa_mj.units import psd_scale
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
 from experiments.on_rig import identification_session, on_rig, rig_note
@@ -62,7 +62,7 @@ def run_on_rig(ctx: RunContext) -> Result:
     floor = analyse_floor(move["x_f"], move["x_c"], fs, ident.chain(), known.floor, known.sensor.resolution_m)
     skip = round(SETTLE_S * fs)
     x = move["x_f"][skip:] - move["x_f"][skip:].mean()
-    pp = metrics.peak_to_peak(x)
+    pp = timedomain.peak_to_peak(x)
     checks = _checks(0.5 * pp, floor.x_f_power_below_80hz)
     for c in checks:
         c.note = "on a lab rig: the rig's floor compared with the paper's Fig. 5"
@@ -104,12 +104,12 @@ def run(ctx: RunContext) -> Result:
     with ctx.recorder() as rec:
         x_f = record_open_loop(plant, round(duration * plant.fs), MID_TRAVEL_M, rec)
         x = x_f - x_f.mean()
-        f, P = metrics.psd(x, plant.fs, nperseg=min(len(x), 16384))
+        f, P = spectra.psd(x, plant.fs, nperseg=min(len(x), 16384))
         rec.log_series("psd", f[1:], P[1:], ("x_f",), x_label="f", x_unit="Hz", y_unit="m^2/Hz",
                        y_display=psd_scale("error"))
-    pp = metrics.peak_to_peak(x)
+    pp = timedomain.peak_to_peak(x)
     half_range = 0.5 * pp
-    fraction = metrics.power_fraction_below(x, plant.fs, paper.OPEN_LOOP_BAND_HZ, nperseg=min(len(x), 16384))
+    fraction = spectra.power_fraction_below(x, plant.fs, paper.OPEN_LOOP_BAND_HZ, nperseg=min(len(x), 16384))
     checks = _checks(half_range, fraction)
     if ctx.draws_figures:
         _figure(ctx, x, plant.fs, f, P)

@@ -41,9 +41,9 @@ import numpy as np
 from dsa_mj import paper
 from dsa_mj.identification.coarse import CoarsePlan, identify_coarse
 from dsa_mj.identification.fine import FinePlan, identify_fine
-from dsa_mj.identification.simulated import schroeder_multisine
-from dsa_mj.measure import metrics
-from dsa_mj.measure.spectra import line_response
+from dsa_mj.measure.excitation import Lines, multisine
+from dsa_mj.measure.fit import fit_mass_line, fit_second_order_fine, resonance_frequency
+from dsa_mj.measure.frf import periodic_frf
 from dsa_mj.params import PlantModel
 from dsa_mj.record import DB_DISPLAY
 from dsa_mj.sim.plant import Plant
@@ -66,7 +66,8 @@ FIT_UNITS = {"k_N_per_m": "N/m", "c_N_s_per_m": "N s/m", "K_af_N_per_V": "N/V", 
 def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, periods: int,
               lines_per_octave: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """u_f multisine with the carriage at rest; returns (f, H_xf, H_xc) from the measurements."""
-    u, f = metrics.multisine(plant.fs, n, f_lo, f_hi, peak_V, lines_per_octave=lines_per_octave)
+    lines = Lines.band(plant.fs, n, f_lo, f_hi, lines_per_octave)
+    u = multisine(lines, peak=peak_V)
     y = plant.reset(x_c0=MID_TRAVEL_M)
     skip = 2
     total = (skip + periods) * n
@@ -76,9 +77,7 @@ def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, per
     for i in range(total):
         x_f[i], x_c[i] = y.x_f, y.x_c  # y[i], sampled before u[i] is applied
         y = plant.step(uu[i], 0.0)
-    H_f, _ = metrics.frf_periodic(uu, x_f, plant.fs, n, f, skip_periods=skip)
-    H_c, _ = metrics.frf_periodic(uu, x_c, plant.fs, n, f, skip_periods=skip)
-    return f, H_f, H_c
+    return lines.f_hz, periodic_frf(uu, x_f, lines, skip).H, periodic_frf(uu, x_c, lines, skip).H
 
 
 def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_per_s: float,
@@ -90,14 +89,12 @@ def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_
     """
     fs = plant.fs
     m_c, K_ac = model.m_c, model.K_ac
-    f_all = np.fft.rfftfreq(n, 1 / fs)
     # log-spaced lines, plus every grid line around the ~240 Hz mode to resolve its peak
-    grid = np.concatenate((np.geomspace(8, 1000, 60), np.arange(150.0, 400.0, fs / n)))
-    lines = np.unique(np.round(grid * n / fs).astype(int))
+    lines = Lines.nearest(fs, n, np.concatenate((np.geomspace(8, 1000, 60), np.arange(150.0, 400.0, fs / n))))
     # a constant velocity amplitude per line, F = m_c (2 pi f) v_line, kept within
     # [f_min_N, f_max_N]: above the friction's fluctuation at low frequency, below the force limit
-    amps = np.clip(m_c * 2 * np.pi * f_all[lines] * v_line_m_per_s, f_min_N, f_max_N) / K_ac
-    e = schroeder_multisine(n, lines, amps)
+    amps = np.clip(m_c * 2 * np.pi * lines.f_hz * v_line_m_per_s, f_min_N, f_max_N) / K_ac
+    e = multisine(lines, amps)
     # identification loop: PD on the evaluation interferometer, ~8 Hz, tracking a ramp
     w = 2 * np.pi * 8.0
     kp, kd = m_c * w**2 / K_ac, 2 * 0.7 * w * m_c / K_ac
@@ -118,13 +115,10 @@ def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_
         u = kp * err - kd * (v - speed_m_per_s) + ex[i]
         x_c[i], x_f[i], u_c[i] = y.x_c, y.x_f, u
         y = plant.step(0.0, u)
-    sl = slice(skip * n, total)
     # remove the known ramp: what is left is stationary, and the excitation lines are periodic
-    f, H_c, coh = metrics.frf_from_excitation(ex[sl], u_c[sl], x_c[sl] - ramp[sl], fs, nperseg=n,
-                                              window="boxcar", noverlap=0)
-    _, H_f, _ = metrics.frf_from_excitation(ex[sl], u_c[sl], x_f[sl] - ramp[sl], fs, nperseg=n,
-                                            window="boxcar", noverlap=0)
-    return f[lines], H_c[lines], H_f[lines], coh[lines]
+    H_c = periodic_frf(u_c, x_c - ramp, lines, skip)
+    H_f = periodic_frf(u_c, x_f - ramp, lines, skip)
+    return lines.f_hz, H_c.H, H_f.H, H_c.coherence
 
 
 def run(ctx: RunContext) -> Result:
@@ -154,14 +148,12 @@ def run(ctx: RunContext) -> Result:
 
     # -- fits (Sec. 3.2) --------------------------------------------------------------------
     delay = 0.5 / fs + known.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
-    k, c, K_af = metrics.fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay,
-                                               f_range=(5.0, 2000.0))
-    K_ac = metrics.fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0),
-                                 weights=coh)
+    k, c, K_af = fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay, f_range=(5.0, 2000.0))
+    K_ac = fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0), weights=coh)
     w_c = 2 * np.pi * f_coarse
-    coarse_mode = metrics.resonance_frequency(f_coarse, np.abs(H_cc) * w_c**2, 150.0, 400.0)
+    coarse_mode = resonance_frequency(f_coarse, np.abs(H_cc) * w_c**2, 150.0, 400.0)
     w_f = 2 * np.pi * f_fine
-    fine_mode2 = metrics.resonance_frequency(f_fine, np.abs(H_ff) * w_f**2, 4000.0, 9500.0)
+    fine_mode2 = resonance_frequency(f_fine, np.abs(H_ff) * w_f**2, 4000.0, 9500.0)
     fit = {"k_N_per_m": k, "c_N_s_per_m": c, "K_af_N_per_V": K_af, "K_ac_N_per_V": K_ac}
 
     table1 = paper.TABLE1
@@ -223,8 +215,7 @@ def run_on_rig(ctx: RunContext) -> Result:
         coarse = identify_coarse(session, coarse_plan, m_c_kg=model.m_c)
         hold = find_record(session, "fine FRF")
     fs, n = session.fs, fine_plan.period
-    lines = np.rint(fine.f_hz * n / fs).astype(int)
-    H_fc, _ = line_response(hold["e_f"], hold["u_f"], hold["x_c"], n, lines)
+    H_fc = periodic_frf(hold["u_f"], hold["x_c"], Lines.nearest(fs, n, fine.f_hz)).H
     ests = {"k_N_per_m": fine.k, "c_N_s_per_m": fine.c, "K_af_N_per_V": fine.K_af,
             "K_ac_N_per_V": coarse.K_ac}
     fit = {name: e.value for name, e in ests.items()}

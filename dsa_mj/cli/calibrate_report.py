@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from dsa_mj.identification.sequence import Identification
-from dsa_mj.measure.spectra import Frf
+from dsa_mj.measure.frf import Frf
 from dsa_mj.twin.calibrate import Calibration
 from dsa_mj.twin.check import TwinCheck
 

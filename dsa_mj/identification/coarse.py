@@ -10,7 +10,8 @@ predicted peak ripple at most half the cruise speed: the velocity never reverses
 constant force in the direction of motion, the Coulomb level, not a nonlinearity), the high ones
 a peak-force budget. Slow, because the friction's variation along the rail is the noise: its
 spectrum above the rate at which the carriage crosses it grows as v^3. The indirect estimate
-H = S_ex / S_eu removes the loop; x_c less the (exactly known) ramp is detrended per period.
+H = S_ex / S_eu (dsa_mj.measure.frf.periodic_frf) removes the loop; x_c less the (exactly known)
+ramp is detrended per period.
 
 **At rest.** The same multisine idea with the carriage held by its bearings (no feedback), the peak
 force a third of the prior's smallest breakaway friction: the contact never slips.
@@ -45,8 +46,9 @@ import numpy as np
 
 from dsa_mj.identification.controllers import CarriageTracker
 from dsa_mj.identification.session import Session
-from dsa_mj.measure.fitting import Estimate, FitResult, fit_frf
-from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.measure.excitation import Lines, line_phasors, multisine, periodic_signal, random_phases, tiled
+from dsa_mj.measure.fit import Estimate, FitResult, fit_frf, zoh_response
+from dsa_mj.measure.frf import Frf, periodic_frf
 from dsa_mj.params import RigParams
 from dsa_mj.trajectory.moves import linear_acceleration, minimum_jerk
 
@@ -177,14 +179,14 @@ class CoarseResult:
                              v("k_ps"), v("c_ps"), v("delay"))
 
 
-def _lines(fs: float, plan: CoarsePlan) -> np.ndarray:
+def _lines(fs: float, plan: CoarsePlan) -> Lines:
     n = plan.period
-    log = log_lines(fs, n, *plan.band_hz, plan.per_octave)
+    log = Lines.band(fs, n, *plan.band_hz, plan.per_octave)
     k0, k1 = math.ceil(plan.dense_hz[0] * n / fs), math.floor(plan.dense_hz[1] * n / fs)
-    return np.unique(np.concatenate((log, np.arange(k0, k1 + 1, plan.dense_step))))
+    return Lines(fs, n, np.unique(np.concatenate((log.k, np.arange(k0, k1 + 1, plan.dense_step)))))
 
 
-def _sliding_excitation(prior: RigParams, plan: CoarsePlan, m_c: float, lines: np.ndarray) -> np.ndarray:
+def _sliding_excitation(prior: RigParams, plan: CoarsePlan, m_c: float, lines: Lines) -> np.ndarray:
     """One period of e_c (V): the low lines share the ripple budget, the high ones the peak force.
 
     The relative velocity the friction sees is the carriage's ripple plus the frame's ringing: at
@@ -192,8 +194,8 @@ def _sliding_excitation(prior: RigParams, plan: CoarsePlan, m_c: float, lines: n
     band where the mode may sit is held to ``frame_ripple_fraction`` x cruise speed x the prior's
     frame damping (a reversal there would add Coulomb damping to the very mode being measured).
     """
-    fs, n, K0 = prior.fs_hz, plan.period, prior.coarse.K_ac_N_per_V
-    f = lines * fs / n
+    K0 = prior.coarse.K_ac_N_per_V
+    f = lines.f_hz
     s = 1j * TWO_PI * f
     wb = TWO_PI * plan.bandwidth_hz
     L = (wb * wb + 1.4 * wb * s + wb**3 / 5 / s) / (s * s)  # PID (controllers.CarriageTracker) / (m_c s^2)
@@ -205,10 +207,8 @@ def _sliding_excitation(prior: RigParams, plan: CoarsePlan, m_c: float, lines: n
     for _ in range(12):
         F = np.clip(m_c * TWO_PI * f * v_line, min(plan.F_line_min_N, F_max), F_max)
         F = np.where(in_mode_band, np.minimum(F, F_mode), F)
-        e1 = multisine(n, lines, F / K0, plan.seed)
-        X = np.zeros(n // 2 + 1, dtype=complex)
-        X[lines] = np.fft.rfft(e1)[lines] * K0 * to_v
-        ripple = float(np.abs(np.fft.irfft(X, n)).max())
+        e1 = multisine(lines, F / K0, random_phases(lines.count, plan.seed), crest_iterations=30)
+        ripple = float(np.abs(periodic_signal(lines, line_phasors(e1, lines) * K0 * to_v)).max())
         peak = float(np.abs(e1).max() * K0)
         if ripple <= budget * 1.001 and peak <= plan.F_peak_N * 1.001:
             break
@@ -219,7 +219,7 @@ def _sliding_excitation(prior: RigParams, plan: CoarsePlan, m_c: float, lines: n
 
 def measure_sliding(session: Session, plan: CoarsePlan, m_c: float) -> Frf:
     """u_c -> x_c on a carriage sliding at plan.speed_m_per_s, centred in the travel."""
-    prior, fs, n = session.prior, session.fs, plan.period
+    prior, fs = session.prior, session.fs
     lines = _lines(fs, plan)
     e_cruise = tiled(_sliding_excitation(prior, plan, m_c, lines), plan.periods + 1)
     settle_s = 3.0 / plan.bandwidth_hz  # the tracking loop settles on the cruise before e starts
@@ -240,26 +240,23 @@ def measure_sliding(session: Session, plan: CoarsePlan, m_c: float) -> Frf:
     rec = session.move("coarse FRF (sliding)", ctrl, traj, e.size / fs)
     sl = slice(lead, lead + e_cruise.size + 1)
     # x_c less the reference (a ramp during the cruise, known exactly), detrended per period
-    H, H_std = line_response(rec["e_c"][sl], rec["u_c"][sl], (rec["x_c"] - rec["r"])[sl], n, lines,
-                             detrend=True)
-    return Frf(lines * fs / n, H, H_std)
+    return periodic_frf(rec["u_c"][sl], (rec["x_c"] - rec["r"])[sl], lines, detrend=True)
 
 
 def measure_rest(session: Session, plan: CoarsePlan, x_c0: float | None = None) -> Frf:
     """u_c -> x_c with the carriage held by its bearings (no feedback), at x_c0 (default mid-travel)."""
-    prior, fs, n = session.prior, session.fs, plan.rest_period
+    prior, fs = session.prior, session.fs
     lo, hi = session.envelope.travel_m
     x0 = 0.5 * (lo + hi) if x_c0 is None else x_c0
-    lines = log_lines(fs, n, *plan.rest_band_hz, 10.0)
-    e1 = multisine(n, lines, 1.0, plan.seed + 1)
+    lines = Lines.band(fs, plan.rest_period, *plan.rest_band_hz, 10.0)
+    e1 = multisine(lines, 1.0, random_phases(lines.count, plan.seed + 1), crest_iterations=30)
     e1 *= plan.rest_force_fraction * prior.friction.min_N / prior.coarse.K_ac_N_per_V / np.abs(e1).max()
     e = tiled(e1, plan.rest_periods + 1)
     duration = e.size / fs
     ctrl = CarriageTracker(prior.coarse.m_c_kg, prior.coarse.K_ac_N_per_V, fs, bandwidth_hz=0.0, e_c=e)
     rec = session.move("coarse FRF (at rest, pre-rolling contact)", ctrl,
                        minimum_jerk(distance_m=0.0, duration_s=duration, start_m=x0), duration)
-    H, H_std = line_response(rec["e_c"], rec["u_c"], rec["x_c"], n, lines)
-    return Frf(lines * fs / n, H, H_std)
+    return periodic_frf(rec["u_c"], rec["x_c"], lines)
 
 
 def fit_coarse(prior: RigParams, sliding: Frf, rest: Frf | None, m_c_kg: float | None = None,

@@ -7,14 +7,14 @@ controller's fine part, designed from the prior: :class:`~dsa_mj.identification.
 holds it at the centre while a periodic multisine e is added at the plant input, u_f = C(-x_f) + e.
 The plain H1 = S_uy/S_uu would then be biased towards -1/C wherever the loop gain is large (the
 floor's x_f noise reaches u_f through C); the ratio of the cross spectra with the injected signal,
-H = S_ex / S_eu, is not (:func:`~dsa_mj.measure.spectra.line_response`). The same record
+H = S_ex / S_eu, is not (:func:`~dsa_mj.measure.frf.periodic_frf`). The same record
 gives the loop's input sensitivity u_f / e = S (the loop is SISO, so this is also its output
 sensitivity); :func:`measure_sensitivity` measures S the way Fig. 8 is defined, with the multisine
 added to the x_f the controller sees (y = x_f + d, S = S_dy / S_dd): two independent paths.
 
 **Fit** (as the paper's Table 1, with m_f given, Sec. 3.1): k, c and K_af of (2), (4) in
 H(s) = K_af / ((1 + s L/R)(m_f s^2 + c s + k)) behind the DAC's zero-order hold, sampled at the
-ticks (:func:`~dsa_mj.measure.spectra.zoh_response`). The coil lag L/R (Sec. 2's 71 uH and
+ticks (:func:`~dsa_mj.measure.fit.zoh_response`). The coil lag L/R (Sec. 2's 71 uH and
 4.8 ohm, the prior's tau_coil_s) and the hold are *in the model*, not fitted (a free lag would trade
 against c in the phase); what the rig adds to them is fitted as a pure delay (``delay``: the
 simulated rig's 2-substep integration lags the exact sampled-data model by ~3.5 us, 2.5 deg at
@@ -41,8 +41,9 @@ import numpy as np
 from dsa_mj import design as D
 from dsa_mj.identification.controllers import FineHold
 from dsa_mj.identification.session import Session
-from dsa_mj.measure.fitting import Estimate, FitResult, fit_frf
-from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.measure.excitation import Lines, line_phasors, multisine, periodic_signal, random_phases, tiled
+from dsa_mj.measure.fit import Estimate, FitResult, fit_frf, zoh_response
+from dsa_mj.measure.frf import Frf, periodic_frf
 from dsa_mj.params import PlantModel, RigParams
 from dsa_mj.trajectory.moves import minimum_jerk
 
@@ -171,22 +172,18 @@ def _prior_loop(prior: RigParams, f_hz: np.ndarray) -> tuple[D.Design, np.ndarra
     return design, P, S
 
 
-def _peak(n: int, lines: np.ndarray, phasors: np.ndarray) -> float:
-    X = np.zeros(n // 2 + 1, dtype=complex)
-    X[lines] = phasors * n / 2
-    return float(np.abs(np.fft.irfft(X, n)).max())
+def _peak(lines: Lines, phasors: np.ndarray) -> float:
+    return float(np.abs(periodic_signal(lines, phasors)).max())
 
 
-def excitation(prior: RigParams, plan: FinePlan) -> tuple[np.ndarray, np.ndarray]:
-    """One period of e (V) and its lines (FFT indices), scaled to the plan's bounds on the prior."""
-    fs, n = prior.fs_hz, plan.period
-    lines = log_lines(fs, n, *plan.band_hz, plan.per_octave)
-    f = lines * fs / n
-    _, P, S = _prior_loop(prior, f)
-    e1 = multisine(n, lines, plan.line_V, plan.seed)
-    E = np.fft.rfft(e1)[lines] * 2 / n  # the line phasors of e
-    peaks = {"controller": _peak(n, lines, E * (1 - S)), "u_f": _peak(n, lines, E * S),
-             "x_f": _peak(n, lines, E * S * P)}
+def excitation(prior: RigParams, plan: FinePlan) -> tuple[np.ndarray, Lines]:
+    """One period of e (V) and its lines, scaled to the plan's bounds on the prior."""
+    lines = Lines.band(prior.fs_hz, plan.period, *plan.band_hz, plan.per_octave)
+    _, P, S = _prior_loop(prior, lines.f_hz)
+    e1 = multisine(lines, plan.line_V, random_phases(lines.count, plan.seed), crest_iterations=30)
+    E = line_phasors(e1, lines)
+    peaks = {"controller": _peak(lines, E * (1 - S)), "u_f": _peak(lines, E * S),
+             "x_f": _peak(lines, E * S * P)}
     scale = min(1.0, plan.u_peak_V / peaks["controller"], plan.u_peak_V / peaks["u_f"],
                 plan.x_peak_m / peaks["x_f"])
     return e1 * scale, lines
@@ -195,16 +192,15 @@ def excitation(prior: RigParams, plan: FinePlan) -> tuple[np.ndarray, np.ndarray
 def measure_fine(session: Session, plan: FinePlan | None = None) -> tuple[Frf, np.ndarray, np.ndarray]:
     """The closed-loop injection: (u_f -> x_f at the lines, S = u_f / e there, its std error)."""
     plan = plan or FinePlan()
-    prior, fs, n = session.prior, session.fs, plan.period
+    prior, fs = session.prior, session.fs
     e1, lines = excitation(prior, plan)
     e = tiled(e1, plan.periods + 1)
     duration = e.size / fs
     design = D.make_design(params=prior)
     rec = session.move("fine FRF (closed loop)", FineHold(design, e_f=e),
                        minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
-    H, H_std = line_response(rec["e_f"], rec["u_f"], rec["x_f"], n, lines)
-    S, S_std = line_response(rec["e_f"], rec["e_f"], rec["u_f"], n, lines)
-    return Frf(lines * fs / n, H, H_std), S, S_std
+    S = periodic_frf(rec["e_f"], rec["u_f"], lines)
+    return periodic_frf(rec["u_f"], rec["x_f"], lines), S.H, S.H_std
 
 
 def fit_fine(prior: RigParams, frf: Frf, S: np.ndarray, S_std: np.ndarray, m_f_kg: float | None = None,
@@ -259,16 +255,14 @@ def measure_sensitivity(session: Session, periods: int = 6, period: int = 4000,
     the measured x_f: y = x_f + d, S = S_dy / S_dd. Line amplitudes: at most ``line_x_m`` of lens
     motion and ``line_u_V`` of u_f each, on the prior's model (as experiments/fine_loop.py)."""
     prior, fs = session.prior, session.fs
-    lines = np.unique(np.rint(np.array(SENSITIVITY_LINES_HZ) * period / fs).astype(int))
-    f = lines * fs / period
-    design, P, S0 = _prior_loop(prior, f)
+    lines = Lines.nearest(fs, period, SENSITIVITY_LINES_HZ)
+    design, P, S0 = _prior_loop(prior, lines.f_hz)
     T = 1 - S0
     CS = -np.where(np.abs(P) > 0, T / P, 0.0)  # d -> u_f is -C S = -T / P
     amp = np.minimum(line_x_m / np.abs(T), line_u_V / np.abs(CS))
-    d = tiled(multisine(period, lines, amp, seed), periods + 1)
+    d = tiled(multisine(lines, amp, random_phases(lines.count, seed), crest_iterations=30), periods + 1)
     duration = d.size / fs
     rec = session.move("fine-loop sensitivity (output injection)", FineHold(design, d_f=d),
                        minimum_jerk(distance_m=0.0, duration_s=duration, start_m=HOLD_X_C_M), duration)
-    y = rec["x_f"] + rec["d_f"]
-    S, S_std = line_response(rec["d_f"], rec["d_f"], y, period, lines)
-    return SensitivityResult(f_hz=f, S=S, S_std=S_std)
+    S = periodic_frf(rec["d_f"], rec["x_f"] + rec["d_f"], lines)
+    return SensitivityResult(f_hz=S.f_hz, S=S.H, S_std=S.H_std)

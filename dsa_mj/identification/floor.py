@@ -30,8 +30,8 @@ from scipy.optimize import least_squares
 
 from dsa_mj.identification.controllers import Idle
 from dsa_mj.identification.session import Session
-from dsa_mj.measure import metrics
-from dsa_mj.measure.fitting import Estimate
+from dsa_mj.measure import spectra, timedomain
+from dsa_mj.measure.fit import Estimate
 from dsa_mj.params import FloorParams
 from dsa_mj.sim.disturbance import floor_filter
 from dsa_mj.trajectory.moves import minimum_jerk
@@ -129,7 +129,7 @@ def noise_std_from_level(x: np.ndarray, level: float, fs: float, resolution_m: f
     levels = []
     for sd in trial:
         y = np.rint((smooth + sd * white) / resolution_m) * resolution_m
-        f, P = metrics.psd(y - y.mean(), fs, nperseg=nperseg)
+        f, P = spectra.psd(y - y.mean(), fs, nperseg=nperseg)
         hf = (f >= NOISE_BAND_HZ[0]) & (f <= NOISE_BAND_HZ[1])
         levels.append(float(np.median(P[hf])))
     levels = np.maximum.accumulate(np.array(levels))
@@ -154,8 +154,8 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
     skip = round(SETTLE_S * fs)
     xf, xc = x_f[skip:] - np.mean(x_f[skip:]), x_c[skip:] - np.mean(x_c[skip:])
     nper = min(NPERSEG, xf.size)
-    f, Pf = metrics.psd(xf, fs, nperseg=nper)
-    _, Pc = metrics.psd(xc, fs, nperseg=nper)
+    f, Pf = spectra.psd(xf, fs, nperseg=nper)
+    _, Pc = spectra.psd(xc, fs, nperseg=nper)
     segments = max(1, 2 * xf.size // nper - 1)  # Welch, 50 % overlap
     hf = (f >= NOISE_BAND_HZ[0]) & (f <= NOISE_BAND_HZ[1])
     N_f, N_c = float(np.median(Pf[hf])), float(np.median(Pc[hf]))
@@ -191,8 +191,9 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
         sd = np.full(3, np.inf)
     rms, mode, zeta = np.exp(sol.x)
     return FloorResult(
-        record_s=xf.size / fs, x_f_rms_m=float(np.std(xf)), x_f_half_range_m=0.5 * metrics.peak_to_peak(xf),
-        x_f_power_below_80hz=metrics.power_fraction_below(xf, fs, 80.0, nperseg=nper),
+        record_s=xf.size / fs, x_f_rms_m=float(np.std(xf)),
+        x_f_half_range_m=0.5 * timedomain.peak_to_peak(xf),
+        x_f_power_below_80hz=spectra.power_fraction_below(xf, fs, 80.0, nperseg=nper),
         rms=Estimate(float(rms), float(rms * sd[0]), "m"),
         mode_hz=Estimate(float(mode), float(mode * sd[1]), "Hz"),
         zeta=Estimate(float(zeta), float(zeta * sd[2]), "-"), highpass_hz=prior.highpass_hz,

@@ -2,11 +2,12 @@
 
 Open loop (Fig. 5): :func:`record_open_loop` records x_f with both actuators off.
 
-Frequency responses, as a network analyser measures them (:func:`steady_state_frf`): a periodic
-multisine (lines on the FFT grid of one period, Schroeder phases) drives one input; after the
-transient has died, the DFT of whole periods gives the response at each line with no leakage.
-Inputs are held over each tick (the DAC's zero-order hold) and outputs sampled at the ticks, so
-the answer is the sampled-data response from u[n] to y[n].
+Frequency responses, as a network analyser measures them (:func:`steady_state_frf`): the multisine
+of dsa_mj/measure/excitation.py (lines on the FFT grid of one period, Schroeder phases) drives one
+input of the plant; after the transient has died, the DFT of whole periods gives the response at
+each line with no leakage (dsa_mj.measure.frf.periodic_frf). Inputs are held over each tick (the
+DAC's zero-order hold) and outputs sampled at the ticks, so the answer is the sampled-data response
+from u[n] to y[n].
 
 The push test (Sec. 3.4, Fig. 6): :func:`breakaway_force`.
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dsa_mj.measure.excitation import Lines, multisine
+from dsa_mj.measure.frf import periodic_frf
 from dsa_mj.sim.plant import Plant
 
 INPUTS = ("u_f", "u_c")
@@ -42,17 +45,6 @@ def record_open_loop(plant: Plant, n: int, x_c0: float, rec=None) -> np.ndarray:
     return x
 
 
-def schroeder_multisine(n: int, lines: np.ndarray, amplitude: float | np.ndarray) -> np.ndarray:
-    """One period (n samples) of sum_k a_k cos(2 pi l_k i / n + phi_k), Schroeder phases.
-
-    lines: FFT line indices (K,); amplitude: a_k, one value or one per line (units of the input).
-    """
-    k = np.arange(1, len(lines) + 1)
-    X = np.zeros(n // 2 + 1, dtype=complex)
-    X[lines] = np.broadcast_to(amplitude, (len(lines),)) * np.exp(-1j * np.pi * k * (k - 1) / len(lines))
-    return np.fft.irfft(X * n / 2, n)
-
-
 def steady_state_frf(
     plant: Plant,
     input_name: str,
@@ -76,8 +68,8 @@ def steady_state_frf(
     if input_name not in INPUTS or output_name not in OUTPUTS:
         raise ValueError(f"input in {INPUTS}, output in {OUTPUTS}")
     n = round(period_s * plant.fs)
-    lines = np.unique(np.clip(np.round(np.asarray(freqs_hz) * n / plant.fs).astype(int), 1, n // 2 - 1))
-    u = schroeder_multisine(n, lines, amplitude)
+    lines = Lines.nearest(plant.fs, n, freqs_hz)
+    u = multisine(lines, amplitude)
     total = (settle_periods + average_periods) * n + 1  # +1: the tick that closes the last period
     y = np.empty(total)
     fine = input_name == "u_f"
@@ -89,17 +81,10 @@ def steady_state_frf(
     # y[i] is the output at tick i+1 while u[i] acted over tick i: y at tick j is y[j-1]
     start = settle_periods * n
     y_ticks = y[start - 1: total - 1]  # ticks start .. start + average_periods*n
-    seg = y_ticks[:-1].reshape(average_periods, n)
-    if detrend:
-        # a free mass drifts at constant speed; the drift over a whole period is exactly
-        # y[j+n] - y[j] (the periodic part cancels), so remove it without touching the rest
-        idx = np.arange(n)
-        ends = y_ticks[n::n]
-        slope = (ends - seg[:, 0]) / n
-        seg = seg - slope[:, None] * idx[None, :]
-    Y = np.fft.rfft(seg, axis=1).mean(axis=0)[lines]
-    U = np.fft.rfft(u)[lines]
-    return lines * plant.fs / n, Y / U
+    # detrend: a free mass drifts at constant speed; the drift over a whole period is exactly
+    # y[j+n] - y[j] (the periodic part cancels), so it is removed without touching the rest
+    frf = periodic_frf(np.resize(u, y_ticks.size), y_ticks, lines, skip=0, detrend=detrend)
+    return frf.f_hz, frf.H
 
 
 def breakaway_force(

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from dsa_mj.identification.sequence import Identification
-from dsa_mj.measure.fitting import Estimate
+from dsa_mj.measure.fit import Estimate
 from dsa_mj.params import RigParams
 from dsa_mj.sim.friction import beta_law, save_friction_map
 

@@ -40,13 +40,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
 
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session
 from dsa_mj.loop import LoopLimits, run_loop
-from dsa_mj.measure import metrics
+from dsa_mj.measure import spectra, timedomain
+from dsa_mj.measure.frf import welch_frf
 from dsa_mj.params import DisturbanceParams, RigParams
 from dsa_mj.sim.replay import save_lens_force
 from dsa_mj.trajectory.moves import Trajectory
@@ -90,9 +90,9 @@ def summarise(e: np.ndarray, rel: np.ndarray, traj: Trajectory, fs: float,
     return MoveSummary(
         max_abs_error_motion_m=float(np.max(np.abs(e[motion]))) if motion.any() else math.nan,
         max_abs_rel_m=float(np.max(np.abs(rel))),
-        static_pp_m=metrics.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan,
-        settling_30nm_s=metrics.settling_time(t, e, 30e-9, traj.t_end_s) if arrived else math.nan,
-        settling_10nm_s=metrics.settling_time(t, e, 10e-9, traj.t_end_s) if arrived else math.nan)
+        static_pp_m=timedomain.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan,
+        settling_30nm_s=timedomain.settling_time(t, e, 30e-9, traj.t_end_s) if arrived else math.nan,
+        settling_10nm_s=timedomain.settling_time(t, e, 10e-9, traj.t_end_s) if arrived else math.nan)
 
 
 def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, arm: bool = False,
@@ -126,13 +126,6 @@ def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: in
             "r": res["r"], "x_c": res["x_c"]}
 
 
-def _welch(x: np.ndarray, y: np.ndarray | None, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    n = min(WELCH_NPERSEG, x.size)
-    if y is None:
-        return signal.welch(x, fs=fs, nperseg=n)
-    return signal.csd(x, y, fs=fs, nperseg=n)
-
-
 def process_sensitivity(params: RigParams, traj: Trajectory, duration_s: float, seed: int = 0,
                         probe_rms_N: float = PROBE_RMS_N) -> tuple[np.ndarray, np.ndarray]:
     """PS(f) = x_f / (lens force) of the twin's closed loop during the move (f in Hz, m/N complex)."""
@@ -145,9 +138,8 @@ def process_sensitivity(params: RigParams, traj: Trajectory, duration_s: float, 
         probed_params = replace(params, disturbance=DisturbanceParams(file=str(path), scale=1.0))
         probed = run_on_twin(probed_params, traj, duration_s, seed, ideal=True, design_params=params)
     dx = probed["x_f"] - base["x_f"]
-    f, s_px = _welch(probe, dx, fs)
-    _, s_pp = _welch(probe, None, fs)
-    return f, s_px / s_pp
+    ps = welch_frf(probe, dx, fs, nperseg=min(WELCH_NPERSEG, n))
+    return ps.f_hz, ps.H
 
 
 def _on_grid(f_src: np.ndarray, H: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -211,8 +203,8 @@ def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.nd
     n = min(e_rig.size, e_twin.size, e_twin_other.size)
     de = e_rig[:n] - e_twin[:n]
     dn = e_twin_other[:n] - e_twin[:n]
-    f_w, P_de = _welch(de, None, fs)
-    _, P_n = _welch(dn, None, fs)
+    f_w, P_de = spectra.psd(de, fs, nperseg=min(WELCH_NPERSEG, n))
+    _, P_n = spectra.psd(dn, fs, nperseg=min(WELCH_NPERSEG, n))
     P_de, P_n = _octave_smooth(f_w, P_de), _octave_smooth(f_w, P_n)
     with np.errstate(divide="ignore", invalid="ignore"):
         g_w = np.clip(1.0 - OVER_SUBTRACTION * P_n / P_de, 0.0, 1.0)

@@ -42,7 +42,7 @@ from dsa_mj import paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.loop import LoopLimits, LoopResult, StopReason, run_loop
-from dsa_mj.measure import metrics
+from dsa_mj.measure import timedomain
 from dsa_mj.params import DesignParams, RigParams
 from dsa_mj.sim.plant import Plant
 from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M
@@ -102,9 +102,9 @@ class Margins:
         return pp_m / self.static_pp_m if math.isfinite(pp_m) else math.inf
 
     def static_ok(self, pp_m: float) -> bool:
-        """Within the bound (``metrics.within``: a pp of exactly 4 counts is 5 nm, whichever way
+        """Within the bound (``timedomain.within``: a pp of exactly 4 counts is 5 nm, whichever way
         r - x_f rounds)."""
-        return bool(metrics.within(pp_m, self.static_pp_m))
+        return bool(timedomain.within(pp_m, self.static_pp_m))
 
     def to_dict(self) -> dict[str, float]:
         return {
@@ -186,14 +186,14 @@ def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> d
     arrived = res.completed and t.size > 0 and traj.t_end_s <= t[-1]
     out: dict = {}
     for band, width in BANDS_M.items():
-        s = metrics.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
+        s = timedomain.settling_time(t, e, width, traj.t_end_s) if arrived else math.nan
         out[f"settling_{band}_s"] = s
         out[f"positioning_{band}_s"] = traj.duration_s + s
     rest = t >= traj.t_end_s + rest_from_s
-    out["static_pp_m"] = metrics.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan
+    out["static_pp_m"] = timedomain.peak_to_peak(e[rest]) if arrived and rest.any() else math.nan
     out["max_speed_m_per_s"] = float(np.abs(np.diff(res["x_f"])).max() * res.fs) if res.ticks > 1 else 0.0
-    out["max_force_N"] = metrics.max_abs(res["u_c"]) * K_ac_N_per_V if res.ticks else 0.0
-    out["max_abs_rel_m"] = metrics.max_abs(res["rel"]) if res.ticks else 0.0
+    out["max_force_N"] = timedomain.max_abs(res["u_c"]) * K_ac_N_per_V if res.ticks else 0.0
+    out["max_abs_rel_m"] = timedomain.max_abs(res["rel"]) if res.ticks else 0.0
     out["stop"] = res.reason.value
     return out
 
