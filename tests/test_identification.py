@@ -20,8 +20,9 @@ from dsa_mj.identification.friction import FrictionPlan, breakaway_starts, frict
 from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
 from dsa_mj.identification.session import Envelope, Session
 from dsa_mj.identification.simulated import breakaway_force
-from dsa_mj.measure.fitting import fit_frf
-from dsa_mj.measure.spectra import Frf, line_response, log_lines, multisine, tiled, zoh_response
+from dsa_mj.measure.excitation import Lines, multisine, random_phases, tiled
+from dsa_mj.measure.fit import fit_frf, zoh_response
+from dsa_mj.measure.frf import Frf, periodic_frf
 from dsa_mj.params import RigParams
 from dsa_mj.sim.plant import Plant
 
@@ -90,12 +91,13 @@ def test_zoh_response_of_a_double_integrator_is_the_closed_form():
     np.testing.assert_allclose(H, (z + 1) / (2 * (z - 1) ** 2) / FS**2, rtol=1e-9)
 
 
-def test_line_response_is_the_cross_spectra_ratio_and_unbiased_in_closed_loop():
+def test_the_periodic_estimate_is_the_cross_spectra_ratio_and_unbiased_in_closed_loop():
     """A discrete plant in a loop with noise at its output (which the feedback carries into u):
-    H = S_ey / S_eu equals scipy's csd ratio and recovers the plant within its standard errors."""
+    mean Y / mean U equals scipy's csd ratio S_ey / S_eu with the injected e and recovers the plant
+    within its standard errors."""
     n, periods = 1000, 40
-    lines = log_lines(FS, n, 40.0, 4000.0, 6)
-    e = tiled(multisine(n, lines, 0.1, seed=3), periods + 1)
+    lines = Lines.band(FS, n, 40.0, 4000.0, 6)
+    e = tiled(multisine(lines, 0.1, random_phases(lines.count, 3), crest_iterations=30), periods + 1)
     pa, pb = 0.95, 0.05  # the plant y[i] = pa y[i-1] + pb u[i-1] (+ noise)
     rng = np.random.default_rng(0)
     noise = signal.lfilter(*signal.butter(1, 100.0, fs=FS), rng.standard_normal(e.size)) * 0.05
@@ -105,14 +107,15 @@ def test_line_response_is_the_cross_spectra_ratio_and_unbiased_in_closed_loop():
             x = pa * x + pb * u[i - 1]
         y[i] = x + noise[i]
         u[i] = -5.0 * y[i] + e[i]  # the controller C = 5
-    H, std = line_response(e, u, y, n, lines)
-    zi = np.exp(-2j * np.pi * lines / n)
+    frf = periodic_frf(u, y, lines)
+    H, std = frf.H, frf.H_std
+    zi = np.exp(-2j * np.pi * lines.k / n)
     true = pb * zi / (1 - pa * zi)
     assert np.all(np.abs(H - true) < 4 * std) and np.all(std < 0.05 * np.abs(true))
     sl = slice(n, (periods + 1) * n)
     _, s_ey = signal.csd(e[sl], y[sl], fs=FS, window="boxcar", nperseg=n, noverlap=0, detrend=False)
     _, s_eu = signal.csd(e[sl], u[sl], fs=FS, window="boxcar", nperseg=n, noverlap=0, detrend=False)
-    np.testing.assert_allclose(H, (s_ey / s_eu)[lines], rtol=1e-9)
+    np.testing.assert_allclose(H, s_ey[lines.k] / s_eu[lines.k], rtol=1e-9)
 
 
 def test_fit_frf_recovers_the_fine_model_within_its_standard_errors():
@@ -152,7 +155,7 @@ def test_the_calibrations_fine_fit_holds_the_second_mode():
     """A noise-free u_f -> x_f of the two-mass mover at the measurement's lines: the calibration's
     fit (TWIN_FIT: the mode held, lines to 500 Hz) returns k, c, K_af exactly."""
     plan = FinePlan()
-    f = log_lines(FS, plan.period, *plan.band_hz, plan.per_octave) * FS / plan.period
+    f = Lines.band(FS, plan.period, *plan.band_hz, plan.per_octave).f_hz
     fi = RIG_A.fine
     H = fine_model(fi.k_N_per_m, fi.c_N_s_per_m, fi.K_af_N_per_V, fi.m_f_kg, fi.tau_coil_s, f, FS,
                    mode=SecondMode.of(RIG_A))

@@ -1,4 +1,4 @@
-"""Metrics on synthetic signals whose answers are known in closed form."""
+"""The measurement toolkit (dsa_mj/measure) on synthetic signals whose answers are known in closed form."""
 
 import math
 
@@ -6,24 +6,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from dsa_mj.measure.metrics import (
-    band_power,
-    fit_mass_line,
-    fit_second_order_fine,
-    frf_estimate,
-    frf_from_excitation,
-    frf_periodic,
-    max_abs,
-    multisine,
-    peak_to_peak,
-    positioning_time,
-    power_fraction_below,
-    psd,
-    resonance_frequency,
-    settling_time,
-    sine_sweep,
-    within,
-)
+from dsa_mj.measure.excitation import Lines, line_phasors, multisine, periodic_signal, random_phases, tiled
+from dsa_mj.measure.fit import fit_mass_line, fit_second_order_fine, resonance_frequency
+from dsa_mj.measure.frf import noise_floor, periodic_frf, welch_frf
+from dsa_mj.measure.spectra import band_power, power_fraction_below, psd
+from dsa_mj.measure.timedomain import max_abs, peak_to_peak, positioning_time, settling_time, within
 
 FS = 20_000.0  # Hz, the rig's sample rate (any rate would do for these checks)
 TS = 1 / FS
@@ -207,39 +194,55 @@ def test_h1_estimate_recovers_an_lfilter_system():
     rng = np.random.default_rng(2)
     u = rng.standard_normal(2**17)
     y = signal.lfilter(B_RES, A_RES, u)
-    f, H, coh = frf_estimate(u, y, FS, nperseg=4096)
+    frf = welch_frf(u, y, FS, nperseg=4096)
+    f, H = frf.f_hz, frf.H
     _, H_true = signal.freqz(B_RES, A_RES, worN=f, fs=FS)
     band = (f > 10) & (f < 9000)
     # near the resonance, output of input from outside a segment leaks in: ~ decay time / nperseg
     decay = 1 / (1 - 0.98)  # samples
     assert np.max(np.abs(H / H_true - 1)[band]) < 2 * decay / 4096
     assert np.median(np.abs(H / H_true - 1)[band]) < 1e-3
-    assert coh[band].min() > 0.99  # noise-free: the output is all explained by the input
+    assert frf.coherence[band].min() > 0.99  # noise-free: the output is all explained by the input
 
 
-def test_indirect_estimate_is_unbiased_in_closed_loop_where_h1_is_not():
+def test_h1_standard_error_is_the_scatter_of_the_estimate():
+    """Output noise on a smooth system: |H - H_true| / H_std is the modulus of a unit complex
+    Gaussian, rms 1 over the bins (Bendat & Piersol's random error)."""
+    rng = np.random.default_rng(6)
+    b, a = [0.0, 0.5], [1.0, -0.5]  # one real pole: no leakage bias to speak of
+    u = rng.standard_normal(2**16)
+    y = signal.lfilter(b, a, u) + 0.5 * rng.standard_normal(u.size)
+    frf = welch_frf(u, y, FS, nperseg=1024)
+    _, H_true = signal.freqz(b, a, worN=frf.f_hz, fs=FS)
+    band = (frf.f_hz > 100) & (frf.f_hz < 9000)
+    ratio = np.abs(frf.H - H_true)[band] / frf.H_std[band]
+    assert 0.8 < math.sqrt(np.mean(ratio**2)) < 1.25
+
+
+def test_the_periodic_estimate_is_unbiased_in_closed_loop_where_h1_is_not():
     rng = np.random.default_rng(2)
     b_g, a_g, k_c = np.array([0.0, 0.1, 0.05]), np.array([1.0, -1.6, 0.7]), 2.0  # plant G, gain C
-    n = 2**17
-    e = rng.standard_normal(n)  # excitation added to u
-    v = 0.2 * rng.standard_normal(n)  # output noise, fed back through C
+    lines = Lines.band(FS, 512, 50.0, 2000.0)
+    e = tiled(multisine(lines, 0.1, random_phases(lines.count, 1)), 257)  # excitation added to u
+    v = 0.2 * rng.standard_normal(e.size)  # output noise, fed back through C
     den = a_g + k_c * b_g  # 1 + C G
     u = signal.lfilter(a_g, den, e - k_c * v)  # u = S (e - C v)
     y = signal.lfilter(b_g, den, e) + signal.lfilter(a_g, den, v)  # y = G S e + S v
     assert np.allclose(y, signal.lfilter(b_g, a_g, u) + v)  # the loop really is y = G u + v
-    f, H, coh = frf_from_excitation(e, u, y, FS, nperseg=512)
-    _, G = signal.freqz(b_g, a_g, worN=f, fs=FS)
-    band = (f > 50) & (f < 2000)
-    assert np.max(np.abs(H / G - 1)[band]) < 0.06  # ~4 standard errors at this coherence
-    assert coh[band].min() > 0.8
-    _, H1, _ = frf_estimate(u, y, FS, nperseg=512)
-    assert np.median(np.abs(H1 / G - 1)[band]) > 0.1  # the direct estimate is pulled towards -1/C
+    frf = periodic_frf(u, y, lines)
+    _, G = signal.freqz(b_g, a_g, worN=lines.f_hz, fs=FS)
+    assert np.all(np.abs(frf.H - G) < 4 * frf.H_std) and np.max(np.abs(frf.H / G - 1)) < 0.06
+    assert frf.coherence.min() > 0.8
+    h1 = welch_frf(u[512:], y[512:], FS, nperseg=512)
+    assert np.median(np.abs(h1.H[lines.k] / G - 1)) > 0.1  # the direct estimate is pulled towards -1/C
 
 
 def test_multisine_is_flat_on_its_lines_with_the_requested_peak():
     n = 4000  # 5 Hz grid
-    x, f_lines = multisine(FS, n, 20.0, 2000.0, amplitude=0.5)
+    lines = Lines.band(FS, n, 20.0, 2000.0)
+    x = multisine(lines, peak=0.5)
     assert x.shape == (n,) and np.max(np.abs(x)) == pytest.approx(0.5, rel=1e-12)
+    f_lines = lines.f_hz
     assert f_lines[0] == 20.0 and f_lines[-1] == 2000.0 and np.allclose(np.diff(f_lines), FS / n)
     X = np.abs(np.fft.rfft(x))
     k = np.rint(f_lines * n / FS).astype(int)
@@ -248,14 +251,18 @@ def test_multisine_is_flat_on_its_lines_with_the_requested_peak():
     off[k] = False
     assert X[off].max() <= 1e-9 * X[k].max()
     crest = np.max(np.abs(x)) / np.sqrt(np.mean(x**2))
-    xr, _ = multisine(FS, n, 20.0, 2000.0, amplitude=0.5, phases="random", seed=3)
+    xr = multisine(lines, peak=0.5, phases=random_phases(lines.count, 3))
     assert crest < 2.0 < np.max(np.abs(xr)) / np.sqrt(np.mean(xr**2))  # Schroeder beats random phases
-    assert np.array_equal(xr, multisine(FS, n, 20.0, 2000.0, amplitude=0.5, phases="random", seed=3)[0])
+    assert np.array_equal(xr, multisine(lines, peak=0.5, phases=random_phases(lines.count, 3)))
+    # clip-and-restore lowers the crest factor of random phases and keeps the amplitudes exact
+    xc = multisine(lines, 0.1, random_phases(lines.count, 3), crest_iterations=30)
+    assert np.max(np.abs(xc)) / np.sqrt(np.mean(xc**2)) < np.max(np.abs(xr)) / np.sqrt(np.mean(xr**2))
+    np.testing.assert_allclose(np.abs(line_phasors(xc, lines)), 0.1, rtol=1e-12)
 
 
 def test_multisine_log_spaced_lines():
     n = 200_000  # 0.1 Hz grid
-    _, f_lines = multisine(FS, n, 1.0, 1024.0, amplitude=1.0, lines_per_octave=8)
+    f_lines = Lines.band(FS, n, 1.0, 1024.0, per_octave=8).f_hz
     assert f_lines[0] == pytest.approx(1.0) and f_lines[-1] == pytest.approx(1024.0)
     ratios = f_lines[1:] / f_lines[:-1]
     assert ratios[-20:] == pytest.approx(2 ** (1 / 8), rel=1e-3)  # where the grid is fine enough
@@ -263,46 +270,78 @@ def test_multisine_log_spaced_lines():
     assert np.allclose(f_lines * n / FS, np.rint(f_lines * n / FS))
 
 
-def test_periodic_multisine_gives_the_exact_response_at_its_lines():
-    n = 4096
-    x, f_lines = multisine(FS, n, 10.0, 9000.0, amplitude=1.0, lines_per_octave=12)
-    u = np.tile(x, 4)
-    y = signal.lfilter(B_RES, A_RES, u)
-    _, H_true = signal.freqz(B_RES, A_RES, worN=f_lines, fs=FS)
-    H, se = frf_periodic(u, y, FS, n, f_lines, skip_periods=1)  # transient 0.98^4096 ~ 1e-36
-    assert np.max(np.abs(H / H_true - 1)) < 1e-9
-    assert np.max(np.abs(se / H_true)) < 1e-9  # steady state: every period agrees
-    # the Welch path with a rectangular window of one period agrees on the lines
-    _, H_w, _ = frf_estimate(u[n:], y[n:], FS, nperseg=n, window="boxcar", noverlap=0)
-    k = np.rint(f_lines * n / FS).astype(int)
-    assert np.max(np.abs(H_w[k] / H_true - 1)) < 1e-9
-    with pytest.raises(ValueError, match="grid"):
-        frf_periodic(u, y, FS, n, f_lines + 0.3)
+def test_every_line_of_the_multisine_is_on_the_fft_grid_and_the_estimate_is_the_dlti_response():
+    """One period's DFT holds exactly the requested lines (amplitude and phase) and nothing else; the
+    estimator then returns a discrete-time system's response (scipy.signal.dlti, closed form) to
+    rounding, and with output noise its standard error shrinks as 1 / sqrt(periods)."""
+    n = 2000  # 10 Hz grid
+    lines = Lines.band(FS, n, 10.0, 9000.0, per_octave=6)
+    amp = np.linspace(0.2, 1.0, lines.count)
+    phi = random_phases(lines.count, 5)
+    x = multisine(lines, amp, phi)
+    X = np.fft.rfft(x) * 2 / n
+    np.testing.assert_allclose(X[lines.k], amp * np.exp(1j * phi), rtol=0, atol=1e-12)
+    off = np.ones(X.size, bool)
+    off[lines.k] = False
+    assert np.max(np.abs(X[off])) < 1e-12
+    np.testing.assert_allclose(periodic_signal(lines, line_phasors(x, lines)), x, rtol=0, atol=1e-12)
+
+    system = signal.dlti(B_RES[1:], A_RES, dt=TS)  # the same z^-1 (0.02 + 0.01 z^-1) / A
+    _, H_true = system.freqresp(w=2 * np.pi * lines.f_hz * TS)  # w in rad/sample
+    u = np.tile(x, 5)  # from rest: the first period is the transient, 0.98^2000 ~ 3e-18 left at its end
+    y = signal.dlsim(system, u)[1][:, 0]
+    frf = periodic_frf(u, y, lines)
+    np.testing.assert_array_equal(frf.f_hz, lines.f_hz)
+    assert np.max(np.abs(frf.H / H_true - 1)) < 1e-9
+    assert np.max(frf.H_std / np.abs(H_true)) < 1e-9 and frf.coherence.min() > 1 - 1e-12
+
+    rng = np.random.default_rng(7)
+    rms_std = []
+    for periods in (4, 16, 64):
+        u = np.tile(x, periods + 1)
+        y = signal.dlsim(system, u)[1][:, 0] + 0.05 * rng.standard_normal(u.size)
+        frf = periodic_frf(u, y, lines)
+        assert np.all(np.abs(frf.H - H_true) < 5 * frf.H_std)
+        rms_std.append(math.sqrt(np.mean(frf.H_std**2)))
+    assert rms_std[0] / rms_std[1] == pytest.approx(2.0, rel=0.2)
+    assert rms_std[1] / rms_std[2] == pytest.approx(2.0, rel=0.1)
+
+
+def test_the_noise_floor_of_white_output_noise_is_its_line_amplitude():
+    """y white (sigma) with no response: its per-period DFT has E|Y_k|^2 = n sigma^2 on every bin, a
+    line of amplitude a has |U_k| = a n / 2, so the floor is 2 sigma / (a sqrt(n))."""
+    n, a, sigma = 1000, 0.3, 0.01
+    lines = Lines.band(FS, n, 100.0, 5000.0, per_octave=3)
+    u = tiled(multisine(lines, a), 201)
+    y = sigma * np.random.default_rng(8).standard_normal(u.size)
+    floor = noise_floor(u, y, lines)
+    np.testing.assert_allclose(floor, 2 * sigma / (a * math.sqrt(n)), rtol=0.12)
+
+
+def test_periodic_estimate_and_multisine_reject_bad_input():
+    lines = Lines.band(FS, 1000, 100.0, 2000.0)
+    u = tiled(multisine(lines, 1.0), 4)
     with pytest.raises(ValueError, match="periods"):
-        frf_periodic(u, y, FS, n, f_lines, skip_periods=4)
-
-
-def test_multisine_and_sweep_reject_bad_input():
+        periodic_frf(u, u, lines, skip=4)
+    with pytest.raises(ValueError, match="same length"):
+        periodic_frf(u, u[:-1], lines)
+    with pytest.raises(ValueError, match="no power"):
+        periodic_frf(np.zeros(u.size), u, lines)
+    assert np.isnan(periodic_frf(u[:2000], u[:2000], lines).H_std).all()  # one period: no spread
     with pytest.raises(ValueError, match="no FFT line"):
-        multisine(FS, 100, 10.0, 20.0, 1.0)  # 200 Hz grid
-    with pytest.raises(ValueError, match="amplitude"):
-        multisine(FS, 100, 10.0, 2000.0, 0.0)
+        Lines.band(FS, 100, 10.0, 20.0)  # 200 Hz grid
+    with pytest.raises(ValueError, match="DC and Nyquist"):
+        Lines(FS, 100, np.array([0, 3]))
+    with pytest.raises(ValueError, match="DC and Nyquist"):
+        Lines(FS, 100, np.array([3, 50]))
+    with pytest.raises(ValueError, match="peak"):
+        multisine(lines, 1.0, peak=1.0)
+    with pytest.raises(ValueError, match="peak"):
+        multisine(lines, peak=0.0)
     with pytest.raises(ValueError, match="phases"):
-        multisine(FS, 100, 10.0, 2000.0, 1.0, phases="zero")
-    with pytest.raises(ValueError, match="Nyquist"):
-        sine_sweep(FS, 1.0, 10.0, 20_000.0, 1.0)
-
-
-def test_sine_sweep_instantaneous_frequency():
-    x = sine_sweep(FS, 2.0, 10.0, 1000.0, amplitude=0.3)
-    assert x.size == 40_000 and x[0] == pytest.approx(0.0, abs=1e-12)
-    assert np.max(np.abs(x)) == pytest.approx(0.3, rel=1e-3)
-    # log sweep: f(t) = f0 (f1/f0)^(t/T), so the zero crossings in the first 0.1 s ~ 2 * cycles
-    t1 = 0.1
-    T = (x.size - 1) / FS
-    cycles = 10.0 * T / math.log(100.0) * ((100.0) ** (t1 / T) - 1)
-    crossings = np.count_nonzero(np.diff(np.signbit(x[: round(t1 * FS)])))
-    assert abs(crossings - 2 * cycles) <= 2
+        multisine(lines, 1.0, phases="zero")
+    with pytest.raises(ValueError, match="one value per line"):
+        multisine(lines, 1.0, phases=np.zeros(3))
 
 
 # -- fits -------------------------------------------------------------------------------------------
