@@ -1,8 +1,6 @@
 """The measurement toolkit (dsa_mj/measure) on synthetic signals whose answers are known in closed form."""
 
-import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,25 +11,6 @@ from dsa_mj.measure.fit import fit_mass_line, fit_second_order_fine, resonance_f
 from dsa_mj.measure.frf import noise_floor, periodic_frf, welch_frf
 from dsa_mj.measure.spectra import band_power, power_fraction_below, psd
 from dsa_mj.measure.timedomain import max_abs, peak_to_peak, positioning_time, settling_time, within
-
-MEASURE = Path(__file__).resolve().parents[1] / "dsa_mj" / "measure"
-
-
-def test_the_toolkit_imports_nothing_above_it():
-    """dsa_mj/measure sits on the bottom floor: no mujoco, no simulated rig, no loop, nothing of the
-    project outside itself."""
-    imported = set()
-    for path in MEASURE.glob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                imported.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                imported.add(node.module or "")
-    assert imported >= {"dsa_mj.measure.checks", "numpy"}  # the parse sees the imports
-    foreign = {m for m in imported if m.split(".")[0] in ("dsa_mj", "hw", "experiments", "mujoco")
-               and not m.startswith("dsa_mj.measure")}
-    assert not foreign
-
 
 FS = 20_000.0  # Hz, the rig's sample rate (any rate would do for these checks)
 TS = 1 / FS

@@ -1,9 +1,14 @@
-"""The measurement toolkit, one job per module (none imports mujoco, the simulated rig or the loop):
+"""The measurement toolkit, one job per module: the periodic multisine on the FFT grid of one period,
+frequency responses from records, every model fit, spectra, time-domain metrics.
 
-* :mod:`.excitation` -- the periodic multisine on the FFT grid of one period (``Lines``, ``multisine``)
-* :mod:`.frf`        -- frequency responses from records (``periodic_frf``, ``noise_floor``, ``welch_frf``)
-* :mod:`.fit`        -- models fitted to FRFs (``fit_frf``, ``fit_second_order_fine``, ``fit_mass_line``...)
+* :mod:`.excitation` -- ``Lines`` (the excited lines of one period), ``multisine``, ``tiled``
+* :mod:`.frf`        -- ``periodic_frf`` (H at the lines, standard error, coherence), ``noise_floor``,
+  ``welch_frf`` (H1 of a random excitation); ``Frf``
+* :mod:`.fit`        -- ``fit_frf`` (with standard errors), the paper's fits of (2) and (7),
+  ``resonance_frequency``, ``zoh_response``
 * :mod:`.spectra`    -- Welch PSD, band power, the fraction of the power below a frequency
 * :mod:`.timedomain` -- settling and positioning time, peak-to-peak, ``within`` a band
 * :mod:`.checks`     -- the input checks they share
+
+None of it imports mujoco, the simulated rig or the loop: it works on any record (dsa_mj.FLOORS).
 """
