@@ -52,6 +52,7 @@ class Lines:
 
     @property
     def count(self) -> int:
+        """The number of lines."""
         return int(self.k.size)
 
     @classmethod
@@ -109,7 +110,7 @@ def multisine(lines: Lines, amplitude=None, phases="schroeder", *, peak: float |
     on the FFT bins of every later period (dsa_mj.measure.frf.periodic_frf).
     """
     if (amplitude is None) == (peak is None):
-        raise ValueError("give either amplitude (per line) or peak (of the period), not both")
+        raise ValueError("give exactly one of amplitude (per line) and peak (of the period)")
     n, k = lines.n, lines.k
     if isinstance(phases, str):
         if phases != "schroeder":
