@@ -31,7 +31,8 @@ from dsa_mj.sweep import cluster
 from dsa_mj.sweep.run import execute_all, execute_task
 from dsa_mj.sweep.spec import parse_spec
 from dsa_mj.sweep.store import ROW_PREFIX, flatten
-from experiments.common import RunOptions, run_experiment
+from experiments.common import RunOptions
+from experiments.run import run_experiment
 
 META = ("task_id", "experiment", "seed", "smoke", "design", "status", "error", "wall_s", "worker")
 

@@ -1,14 +1,14 @@
-"""The run layer and the result-file contract shared by every experiment (DESIGN section 5).
+"""What an experiment works with (DESIGN section 5): its options, its run context, its checks and
+its result.
 
 An experiment module ``experiments/<name>.py`` declares itself once, at its top, with
 ``SUITE.add(Experiment(...))`` (experiments/registry.py: name, paper figure, runs, report rows, ...),
-defines
+and defines
 
     def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures if ctx.draws_figures
 
-and, before its imports, ``if __name__ == "__main__": main_for("<name>")`` (``python -m
-experiments.<name>`` then imports the module under dsa-mj run's guard). ``run_experiment`` makes
-the run folder ``OUT/NAME/``, calls ``run``, writes ``result.json`` and prints the checks.
+``experiments.run.run_experiment`` makes the run folder ``OUT/NAME/``, calls ``run``, writes
+``result.json`` and prints the checks (``dsa-mj run NAME``, dsa_mj/cli/main.py).
 
 The run context builds what an experiment needs: the plant from ``ctx.params`` (the rig), the
 controllers' design from ``ctx.design_params`` (the rig's own parameters unless
@@ -18,45 +18,19 @@ recording (``ctx.recorder``, with the experiment's runs and the rig's sampling r
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import importlib
 import math
 import signal
 import sys
-import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dsa_mj.cli.options import (
-    DEFAULT_WEB_HOST,
-    DEFAULT_WEB_PORT,
-    OneLineParser,
-    add_web_arguments,
-    config_file,
-    output_folder,
-    parse_rig_address,
-    positive_seconds,
-    rig_address,
-    seed,
-    web_settings,
-)
-from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
-from dsa_mj.runtime.interrupts import (
-    Interrupted,
-    check_interrupt,
-    interrupt_behind,
-    interrupt_requested,
-    interruption,
-    requested_signal,
-    shielded,
-    signal_name,
-)
-from dsa_mj.runtime.provenance import to_jsonable, versions
-from dsa_mj.runtime.runfolder import RunFolder
-from dsa_mj.runtime.usererrors import is_user_error
-from experiments.registry import SUITE, Experiment
+from dsa_mj.params import RigParams
+from dsa_mj.runtime.interrupts import Interrupted, check_interrupt, interrupt_requested, requested_signal
+from dsa_mj.runtime.provenance import versions
+from experiments.registry import Experiment
+from experiments.rigs import RigOptions
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterator
@@ -64,6 +38,7 @@ if TYPE_CHECKING:
     from dsa_mj.design import Design
     from dsa_mj.loop import LoopResult
     from dsa_mj.record import Recorder, RunRecorder
+    from dsa_mj.rig import Rig
     from dsa_mj.runtime.progress import Progress
     from dsa_mj.sim.plant import Plant
     from dsa_mj.trajectory.moves import Trajectory
@@ -76,25 +51,34 @@ DESIGN_FROM_RIG = "rig"
 #: ... and when ``run_experiment`` was given ``design_params`` in memory
 DESIGN_FROM_ARGUMENT = "custom"
 
+#: result.json's ``status``, and each check's
+COMPLETE, INTERRUPTED = "complete", "interrupted"
+PASS, FAIL, NOT_EVALUATED = "pass", "fail", "not evaluated"
+
 
 @dataclass
-class RunOptions:
-    """Command-line options common to every experiment."""
+class CommandOptions(RigOptions):
+    """What every command that drives a rig takes (``run``, ``reproduce``, ``calibrate``): the rig
+    (:class:`experiments.rigs.RigOptions`), the seed, the output folder, the recording and its live
+    viewer, and whether to print progress. Their command-line options: dsa_mj/cli/options.py."""
 
     seed: int = 0
-    smoke: bool = False
     out: Path = Path("runs")
-    rerun: str = "save"  # off | save | spawn | web
-    config: Path | None = None
-    rig: str | None = None  # HOST:PORT of a lab rig (hardware mode) or None for the simulation
-    arm: bool = False
-    rig_timeout_s: float = 0.05  # link-loss timeout of the lab-rig driver; a lock-step emulator needs more
-    quiet: bool = False
-    design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
-    web_port: int = DEFAULT_WEB_PORT  # --rerun web: the viewer page's port (its data on the next one)
-    web_host: str = DEFAULT_WEB_HOST  # --rerun web: bind address (0.0.0.0: every interface)
+    rerun: str = "save"  # off | save | spawn | web (calibrate: no spawn)
+    web_port: int | None = None  # --rerun web: the viewer page's port (its data on P + 1); None: the viewer's
+    web_host: str | None = None  # --rerun web: bind address (0.0.0.0: every interface); None: the viewer's
     keep_serving: bool = False  # --rerun web: keep the viewer up after the run until Ctrl-C
-    web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (set by run_experiment)
+    web_url: str | None = None  # --rerun web: the running viewer's gRPC proxy (experiments.run.live_viewer)
+    quiet: bool = False
+
+
+@dataclass
+class RunOptions(CommandOptions):
+    """The options of one experiment's run (``dsa-mj run``, ``reproduce``, a sweep's tasks)."""
+
+    smoke: bool = False
+    config: Path | None = None
+    design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory.optimal): adds the trajectory_run
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
@@ -204,20 +188,11 @@ class RunContext:
 
         return Plant(self.params, seed=self.seed)
 
-    def make_rig(self):
-        """The rig this run drives: the seeded MuJoCo plant, or with ``--rig HOST:PORT`` the lab
-        rig over UDP behind the safety supervisor (it moves only with ``--arm``)."""
-        if not self.options.rig:
-            return self.make_plant()
-        from hw.driver import UdpRig
-        from hw.safety import SupervisedRig
-
-        try:
-            host, port = parse_rig_address(self.options.rig)
-        except ValueError as e:
-            raise SystemExit(f"--rig: {e}") from None
-        return SupervisedRig(UdpRig(host, port, params=self.params, allow_arm=self.options.arm,
-                                    timeout_s=self.options.rig_timeout_s))
+    def make_rig(self) -> Rig:
+        """The rig this run drives: the seeded MuJoCo plant of ``params``, or with ``--rig HOST:PORT``
+        the lab rig over UDP behind the safety supervisor (it moves only with ``--arm``;
+        :meth:`experiments.rigs.RigOptions.make_rig`)."""
+        return self.options.make_rig(self.params, self.seed)
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,
                  recorder: RunRecorder | None = None, run: str | None = None) -> LoopResult:
@@ -326,273 +301,7 @@ class Result:
     notes: list[str] = field(default_factory=list)
 
 
-@dataclass(frozen=True)
-class ExperimentRun:
-    """One finished run: ``result`` is what result.json holds; ``rows`` the report row id of each
-    of its checks, in the order of ``result["checks"]``."""
-
-    result: dict[str, Any]
-    rows: tuple[str | None, ...]
-
-
 def within_rel(sim: float, paper: float, rel: float) -> bool:
     """|sim - paper| <= rel |paper|, and sim is finite."""
     return math.isfinite(sim) and abs(sim - paper) <= rel * abs(paper)
 
-
-class RunInterrupted(Interrupted):
-    """SIGINT / SIGTERM ended an experiment; its result (marked "interrupted") is written.
-
-    run: the :class:`ExperimentRun` (result.json's content); folder: where the unfinished run
-    was kept (``OUT/NAME.interrupted``; ``OUT/NAME`` still holds the previous complete run)."""
-
-    def __init__(self, signum: int, run: ExperimentRun, folder: Path):
-        super().__init__(signum)
-        self.run = run
-        self.folder = folder
-
-
-#: result.json's ``status``, and each check's
-COMPLETE, INTERRUPTED = "complete", "interrupted"
-PASS, FAIL, NOT_EVALUATED = "pass", "fail", "not evaluated"
-#: the name an unfinished, interrupted run is kept under: OUT/NAME.interrupted
-INTERRUPTED_SUFFIX = "interrupted"
-
-
-def unevaluated_checks(experiment: Experiment, note: str = "") -> list[dict[str, Any]]:
-    """One check per declared report row, not evaluated (``pass`` null): the checks of a run that
-    an interrupt ended before the experiment could evaluate its own."""
-    return [{"name": row.quantity, "paper": row.paper, "sim": None, "unit": "", "tolerance": "", "pass": None,
-             "status": NOT_EVALUATED, **({"note": note} if note else {})} for row in experiment.rows]
-
-
-def unevaluated_run(experiment: Experiment, why: str) -> ExperimentRun:
-    """A run that never gave a result (e.g. interrupted before it started: reproduce's report)."""
-    checks = unevaluated_checks(experiment, why)
-    result = {"experiment": experiment.name, "status": INTERRUPTED, "sim": {}, "checks": checks}
-    return ExperimentRun(result=result, rows=tuple(r.id for r in experiment.rows))
-
-
-def run_provenance(rig: RigConfig, design_rig: RigConfig) -> dict[str, Any]:
-    """What result.json (``provenance``) and the recording record of a run's parameters: the rig's
-    config file (path and sha256; None for the defaults of models/dsa.xml, whose path and hash
-    are there too), every rig parameter (``rig``), the paper's design constants (``design``),
-    and the config and every parameter the controllers were designed from (``design_config_path``,
-    ``design_config_sha256``, ``design_rig``)."""
-    out = rig.provenance(DesignParams())
-    out["design_config_path"] = None if design_rig.path is None else str(design_rig.path)
-    out["design_config_sha256"] = design_rig.sha256
-    out["design_rig"] = design_rig.params.to_dict()
-    return out
-
-
-def run_experiment(name: str, options: RunOptions, params: RigParams | None = None,
-                   design_params: RigParams | None = None) -> dict[str, Any]:
-    """Run one experiment and write ``OUT/NAME/result.json``; return the result dict.
-
-    params: the rig's parameters (default: ``options.config`` over models/dsa.xml).
-    design_params: what the controllers are designed from (default: ``options.design_config``
-    if given, else ``params`` itself).
-    With ``options.rerun == "web"`` (and no viewer given in ``options.web_url``) the run streams to
-    a web viewer served here while it goes on (:func:`live_viewer`).
-    """
-    with live_viewer(options, Path(options.out) / name) as options:
-        return execute_experiment(name, options, params, design_params).result
-
-
-@contextlib.contextmanager
-def live_viewer(options: RunOptions, saved: Path) -> Iterator[RunOptions]:
-    """``--rerun web``: serve a web viewer for the run(s) within (URL printed on stderr), and yield the
-    options naming it (``web_url``); stopped after them, or kept up until Ctrl-C with
-    ``keep_serving``. saved: where the recordings go (named in the last line). Other modes, or a
-    viewer already named: the options as they are."""
-    if options.rerun != "web" or options.web_url:
-        yield options
-        return
-    from dsa_mj.record import LiveViewer
-
-    with LiveViewer(port=options.web_port, host=options.web_host, keep_serving=options.keep_serving,
-                    saved=saved) as live:
-        yield replace(options, web_url=live.grpc_url)
-
-
-def execute_experiment(name: str, options: RunOptions, params: RigParams | None = None,
-                       design_params: RigParams | None = None) -> ExperimentRun:
-    """:func:`run_experiment`, returning the report row of each check too.
-
-    The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runtime/runfolder.py: locked, so a
-    second run into the same folder is refused in one line) and replaces ``OUT/NAME`` only when
-    it is complete: result.json written atomically after the recording is closed. A run that
-    fails leaves the previous complete run in place. SIGINT / SIGTERM: the run in progress stops,
-    no further run starts, result.json says which runs were interrupted and marks every check
-    "not evaluated"; the unfinished run is kept as ``OUT/NAME.interrupted`` (``OUT/NAME`` keeps
-    the previous complete run) and :class:`RunInterrupted` is raised.
-    """
-    if name not in SUITE:
-        raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
-    rig = RigConfig(params) if params is not None else load_rig_config(options.config)  # bad input first
-    if design_params is not None:
-        design_rig, design = RigConfig(design_params), DESIGN_FROM_ARGUMENT
-    elif options.design_config is not None:
-        design_rig, design = load_rig_config(options.design_config), str(options.design_config)
-    else:
-        design_rig, design = rig, DESIGN_FROM_RIG
-    provenance = run_provenance(rig, design_rig)
-    experiment = SUITE[name]
-    if options.trajectory is not None and experiment.trajectory_run is None:
-        takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
-        raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
-    module = importlib.import_module(experiment.module)
-    check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
-    with RunFolder(options.out, name) as folder:
-        figures = folder.path / "figures"
-        if options.figures:
-            figures.mkdir()
-        ctx = RunContext(experiment=experiment, options=options, params=rig.params,
-                         design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
-                         provenance=provenance)
-        t0 = time.perf_counter()
-        result: Result | None = None
-        signum: int | None = None
-        try:
-            result = module.run(ctx)
-        except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/runtime/interrupts.py), or a bare Ctrl-C
-            cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
-            if cause is None:  # an error: the previous complete run stays, this one stays partial ...
-                if isinstance(e, SystemExit) or is_user_error(e):
-                    folder.discard()  # ... unless the input was refused: then nothing is worth keeping
-                raise
-            signum = interruption(cause)
-        wall = time.perf_counter() - t0
-        with shielded():  # a signal from here on must not cut the result or the commit short
-            if signum is None:
-                signum = requested_signal()  # caught on the way (e.g. by the loop): not complete either
-            out = _result_json(ctx, result, signum, wall)
-            rows = (tuple(c.row for c in result.checks) if result is not None
-                    else tuple(r.id for r in experiment.rows))
-            run = ExperimentRun(result=out, rows=rows)
-            folder.write_json("result.json", out)
-            if signum is None:
-                folder.commit()
-            else:
-                note = (f"interrupted by {signal_name(signum)}: this run never replaced {folder.target}, "
-                        "which holds the previous complete run")
-                kept = folder.set_aside(INTERRUPTED_SUFFIX, note)
-    if signum is not None:
-        if not options.quiet:
-            during = ", ".join(r for r, st in out["runs"].items() if st == INTERRUPTED) or "the run"
-            print(f"[{name}] interrupted by {signal_name(signum)} during {during}: the unfinished run is in "
-                  f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
-        raise RunInterrupted(signum, run, kept)
-    if not options.quiet:
-        print(format_checks(name, out["checks"]))
-        print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
-    return run
-
-
-def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wall_s: float) -> dict[str, Any]:
-    """result.json's content (DESIGN section 5): a complete run's checks pass or fail; an
-    interrupted run's (its own if it got that far, else one per declared report row) are not
-    evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
-    experiment = ctx.experiment
-    runs = dict(ctx.run_status)
-    if signum is not None:
-        for r in ctx.runs:
-            runs.setdefault(r, "not started")
-        if not ctx.runs and not runs:
-            runs[experiment.name] = INTERRUPTED
-        for r, status in runs.items():
-            if status == "running":
-                runs[r] = INTERRUPTED
-    checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
-    for c in checks:
-        if signum is None:  # pass None: not measurable here (e.g. ground truth on a lab rig)
-            c["status"] = NOT_EVALUATED if c["pass"] is None else PASS if c["pass"] else FAIL
-        else:
-            c["pass"], c["status"] = None, NOT_EVALUATED
-    out: dict[str, Any] = {
-        "experiment": experiment.name,
-        "paper": experiment.paper,
-        "description": experiment.description,
-        "seed": ctx.seed,
-        "smoke": ctx.smoke,
-        "design": ctx.design,
-        "status": COMPLETE if signum is None else INTERRUPTED,
-        "versions": versions(),
-        "wall_time_s": wall_s,
-        "runs": runs,
-        "sim": result.sim if result is not None else {},
-        "checks": checks,
-        "notes": result.notes if result is not None else [],
-        "provenance": ctx.provenance,
-    }
-    if signum is not None:
-        out["interrupted"] = {"signal": signal_name(signum),
-                              "runs": [r for r, status in runs.items() if status == INTERRUPTED]}
-        out["notes"] = [*out["notes"], f"interrupted by {signal_name(signum)}: the checks were not evaluated"]
-    return to_jsonable(out)
-
-
-def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
-    """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
-    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI)."""
-    from dsa_mj.units import reading
-
-    rows = [("check", "paper", "simulated", "tolerance", "pass")]
-    for c in checks:
-        kind = c.get("kind")
-        verdict = "not evaluated" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"
-        rows.append((c["name"], reading(c["paper"], c["unit"], kind), reading(c["sim"], c["unit"], kind),
-                     c["tolerance"], verdict))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = [f"== {name} =="]
-    for r in rows:
-        lines.append("  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
-    return "\n".join(lines)
-
-
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``dsa-mj run`` (and of ``python -m experiments.NAME``)."""
-    p.add_argument("--seed", type=seed, default=0, help="seed of every random process (default 0)")
-    p.add_argument("--smoke", action="store_true", help="short horizon, for tests")
-    p.add_argument("--out", type=output_folder, default=Path("runs"), help="output folder (default runs/)")
-    p.add_argument("--rerun", choices=("off", "save", "spawn", "web"), default="save",
-                   help="rerun recording: save (default), spawn a live native viewer, web (serve a live "
-                        "web viewer to a browser; the URL is printed), or off")
-    add_web_arguments(p)
-    p.add_argument("--config", type=config_file, default=None, help="TOML file overriding rig parameters")
-    p.add_argument("--design-config", type=config_file, default=None, metavar="FILE",
-                   help="design the controllers from this configuration instead of the rig's own "
-                        "(model mismatch; read like --config)")
-    p.add_argument("--rig", type=rig_address, default=None, metavar="HOST:PORT", help="run against a lab rig")
-    p.add_argument("--arm", action="store_true", help="allow the lab rig to move (with --rig)")
-    p.add_argument("--rig-timeout", type=positive_seconds, default=0.05, metavar="S",
-                   help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
-    p.add_argument("--quiet", action="store_true", help="no progress or table output")
-    p.add_argument("--trajectory", type=Path, default=None, metavar="FILE",
-                   help="also run this move file, e.g. fastest_move's best_move.toml (fast_positioning)")
-
-
-def options_from_args(a: argparse.Namespace) -> RunOptions:
-    port, host, keep = web_settings(a)
-    return RunOptions(seed=a.seed, smoke=a.smoke, out=a.out, rerun=a.rerun, config=a.config,
-                      rig=a.rig, arm=a.arm, rig_timeout_s=a.rig_timeout, quiet=a.quiet,
-                      design_config=a.design_config, web_port=port, web_host=host,
-                      keep_serving=keep, trajectory=a.trajectory)
-
-
-def main_for(name: str, argv: list[str] | None = None) -> None:
-    """Entry point of ``python -m experiments.NAME``: runs it and exits with the command's code, as
-    ``dsa-mj run NAME`` does (dsa_mj/cli/entry.py: 2 for a user error, in one line; 130 / 143 after
-    SIGINT / SIGTERM; 0 quietly when the output pipe is closed)."""
-    from dsa_mj.cli.entry import run_as_command
-
-    prog = f"python -m experiments.{name}"
-
-    def command() -> int:
-        p = OneLineParser(prog=prog)
-        add_run_arguments(p)
-        run_experiment(name, options_from_args(p.parse_args(argv)))
-        return 0
-
-    sys.exit(run_as_command(prog, command))

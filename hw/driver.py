@@ -32,6 +32,7 @@ from time import perf_counter, perf_counter_ns
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.rig import Measurement
 from hw.protocol import (
+    HOST_LINK_TIMEOUT_S,
     CommandFlag,
     FrameDecoder,
     FrameEncoder,
@@ -46,8 +47,6 @@ from hw.protocol import (
 )
 from hw.safety import RigFault, TripReason
 
-#: no sensor frame for this long means the link is lost (1000 ticks at 20 kHz), s
-DEFAULT_TIMEOUT_S = 0.05
 #: total time a reset may take, over all its attempts, s
 DEFAULT_RESET_TIMEOUT_S = 1.0
 DEFAULT_RESET_ATTEMPTS = 3
@@ -111,7 +110,7 @@ class UdpRig:
 
     def __init__(self, host: str, port: int, *, params: RigParams | None = None,
                  local_host: str | None = None,
-                 timeout_s: float = DEFAULT_TIMEOUT_S, reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
+                 timeout_s: float = HOST_LINK_TIMEOUT_S, reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
                  reset_attempts: int = DEFAULT_RESET_ATTEMPTS, allow_arm: bool = False,
                  strict: bool = True, spin: bool = False):
         for name, v in (("timeout_s", timeout_s), ("reset_timeout_s", reset_timeout_s)):

@@ -15,41 +15,29 @@ delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated,
 sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
-:class:`dsa_mj.sim.linear_rig.LinearRig`. ``python -m hw.emulator`` and ``dsa-mj rig emulate`` take the
-same options (:mod:`dsa_mj.cli.emulate`); ``--config FILE`` serves the rig a configuration
-describes (a rig the host does not know, for calibration tests).
+:class:`dsa_mj.sim.linear_rig.LinearRig`. ``dsa-mj rig emulate`` (dsa_mj/cli/emulate.py) serves one
+from the command line; with ``--config FILE`` the rig a configuration describes (a rig the host does
+not know, for calibration tests).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import select
-import signal
 import socket
-import sys
 import threading
 from dataclasses import dataclass, field
-from pathlib import Path
 from time import perf_counter, perf_counter_ns
 
 import numpy as np
 
-from dsa_mj.cli.emulate import (
-    DEADLINE_FRACTION,
-    DEFAULT_HOST,
-    DEFAULT_PORT,
-    PLANT_CHOICES,
-    add_emulator_arguments,
-)
-from dsa_mj.cli.options import OneLineParser
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig
 from dsa_mj.sim.linear_rig import LinearRig
 from hw.driver import check_specific_address, resolve
 from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
+    DEADLINE_FRACTION,
     DEFAULT_MISS_LIMIT,
     CommandFlag,
     FrameDecoder,
@@ -62,8 +50,7 @@ from hw.protocol import (
 )
 
 # Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
-__all__ = ["DEADLINE_FRACTION", "Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig", "main",
-           "serve_forever", "serve_from_args"]
+__all__ = ["Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig"]
 
 DEFAULT_LINK_TIMEOUT_S = 1.0
 DEFAULT_SESSION_TIMEOUT_S = 1.0
@@ -525,76 +512,3 @@ class Emulator:
             self._sock.sendto(buf, peer)
         except OSError:  # the host went away; its silence is handled by the timeouts
             pass
-
-
-# --------------------------------------------------------------------------------------------
-# Command line: ``dsa-mj rig emulate`` and ``python -m hw.emulator``
-# --------------------------------------------------------------------------------------------
-def serve_forever(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, mode: str = "lockstep", seed: int = 0,
-                  *, plant: str = "mujoco", duration_s: float | None = None, deadline_s: float | None = None,
-                  miss_limit: int = DEFAULT_MISS_LIMIT, stats_json: bool = False,
-                  config: str | Path | None = None) -> int:
-    """Serve the simulated rig until interrupted (SIGINT/SIGTERM) or ``duration_s``; exit code.
-
-    ``plant``: 'mujoco' (dsa_mj.sim.plant.Plant, default) or 'linear' (:class:`LinearRig`), built from
-    ``config`` (a TOML file read by ``RigParams.from_toml``; default models/dsa.xml). Prints the
-    bound address on the first line of stdout; with ``stats_json`` a JSON summary at the end.
-    """
-    try:
-        if plant not in PLANT_CHOICES:
-            raise ValueError(f"unknown plant {plant!r}; choose {' or '.join(map(repr, PLANT_CHOICES))}")
-        params = RigParams.from_toml(config) if config is not None else RigParams.default()
-        if plant == "linear":
-            rig = LinearRig(params, seed)
-        else:
-            from dsa_mj.sim.plant import Plant  # the only place hw/ touches MuJoCo
-
-            rig = Plant(params, seed=seed)
-        em = Emulator(rig, host, port, mode, seed=seed, deadline_s=deadline_s, miss_limit=miss_limit)
-    except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
-        print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    h, p = em.address
-    source = f" from {config}" if config is not None else ""
-    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
-          f"listening on {h}:{p}", flush=True)
-    try:
-        em.serve(stop, duration_s)
-    finally:
-        em.close()
-    if stats_json:
-        lat = em.latencies_s()
-        st = em.stats
-        out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
-               "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
-               "reset_refused": st.reset_refused, "out_of_range": st.out_of_range,
-               "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
-               "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
-        if len(lat):
-            out.update({f"latency_{k}_s": float(np.quantile(lat, q))
-                        for k, q in (("median", 0.5), ("p99", 0.99), ("p999", 0.999))})
-            out["latency_max_s"] = float(lat.max())
-        print(json.dumps(out), flush=True)
-    return 0
-
-
-def serve_from_args(args: argparse.Namespace) -> int:
-    """Serve with the options of :func:`dsa_mj.cli.emulate.add_emulator_arguments`; exit code."""
-    return serve_forever(args.host, args.port, args.mode, args.seed, plant=args.plant,
-                         duration_s=args.duration,
-                         deadline_s=None if args.deadline_us is None else args.deadline_us * 1e-6,
-                         miss_limit=args.miss_limit, stats_json=args.stats_json, config=args.config)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hw.emulator``: the same options as ``dsa-mj rig emulate``."""
-    p = OneLineParser(prog="python -m hw.emulator", description=__doc__.split("\n\n")[0])
-    return serve_from_args(add_emulator_arguments(p).parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -43,6 +43,12 @@ VERSION = 1
 #: consecutive missed commands after which the target zeroes its outputs (the default of the
 #: emulator; a real target reports its own value in the INFO frame)
 DEFAULT_MISS_LIMIT = 20
+#: the target's wait for the command after y[n] in wallclock mode, as a fraction of Ts (the default
+#: of the emulator, reported in INFO): the rest of the tick is its own budget (plant step, encode, send)
+DEADLINE_FRACTION = 0.5
+#: no sensor frame for this long means the link is lost (1000 ticks at 20 kHz): the host's default
+#: (``hw.driver.UdpRig``'s ``timeout_s``, ``--rig-timeout``), s
+HOST_LINK_TIMEOUT_S = 0.05
 
 _INF = math.inf
 

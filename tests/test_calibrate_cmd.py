@@ -30,7 +30,8 @@ from dsa_mj.params import RigParams
 from dsa_mj.record import read_blueprint_views, read_recording
 from dsa_mj.sim.plant import Plant
 from dsa_mj.twin.calibrate import calibrate, effective_samples
-from experiments.common import RunOptions, run_experiment
+from experiments.common import RunOptions
+from experiments.run import run_experiment
 
 PRIOR = RigParams.default()
 F = PRIOR.friction

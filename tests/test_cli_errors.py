@@ -22,12 +22,12 @@ from dsa_mj.cli.options import (
     OneLineParser,
     config_file,
     output_folder,
-    parse_rig_address,
     port,
     positive_seconds,
     rig_address,
     seed,
 )
+from experiments.rigs import parse_rig_address
 
 
 def _unwritable_folder(tmp_path: Path) -> Path:

@@ -18,8 +18,9 @@ from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.record import read_recording
 from dsa_mj.units import KINDS
 from experiments import fast_positioning as fp
-from experiments.common import RunOptions, execute_experiment, run_experiment
+from experiments.common import RunOptions
 from experiments.registry import SUITE
+from experiments.run import execute_experiment, run_experiment
 
 RIG = RigParams.default()
 RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "versions", "wall_time_s",

@@ -66,7 +66,8 @@ def test_a_run_that_lost_lock_fails_the_speed_check(tmp_path):
     just below it, and the speed check must fail anyway, saying why."""
     from dataclasses import replace
 
-    from experiments.common import RunOptions, run_experiment
+    from experiments.common import RunOptions
+    from experiments.run import run_experiment
 
     slow_lock = replace(RIG, sensor=replace(RIG.sensor, v_max_m_per_s=0.1))
     out = run_experiment("fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True),

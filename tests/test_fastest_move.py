@@ -20,8 +20,9 @@ from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.record import read_recording
 from dsa_mj.trajectory.optimal import JerkLimits, load_move, save_move, time_optimal
 from experiments import fastest_move as fm
-from experiments.common import RunOptions, run_experiment
+from experiments.common import RunOptions
 from experiments.fastest_move import search as fs
+from experiments.run import run_experiment
 
 RIG = RigParams.default()
 BENCH = fs.Bench.of(RIG)

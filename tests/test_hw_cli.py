@@ -1,4 +1,5 @@
-"""`dsa-mj rig emulate` and `python -m hw.emulator`: one argument set, every flag in both, served alike."""
+"""`dsa-mj rig emulate` (dsa_mj/cli/emulate.py): every option parsed into EmulatorOptions, listed by
+--help, refused in one line when the emulator cannot take it, and served as given."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 import hw.emulator
+from dsa_mj.cli import emulate
 from dsa_mj.cli import main as cli
 
 # every option with a value that is not its default (the config file, relative: run where it is)
@@ -23,28 +26,23 @@ def _flags(help_text: str) -> set[str]:
     return set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", help_text)) - {"--help"}
 
 
-def _help(main, argv, capsys) -> str:
+def test_the_help_lists_every_option(capsys):
     with pytest.raises(SystemExit) as e:
-        main(argv)
+        cli.main(["rig", "emulate", "--help"])
     assert e.value.code == 0
-    return capsys.readouterr().out
+    assert _flags(capsys.readouterr().out) == _flags(" ".join(ARGV))  # ARGV exercises every one of them
 
 
-def test_both_entry_points_list_the_same_flags(capsys):
-    ours = _flags(_help(hw.emulator.main, ["--help"], capsys))
-    theirs = _flags(_help(cli.main, ["rig", "emulate", "--help"], capsys))
-    assert ours == theirs
-    assert ours == _flags(" ".join(ARGV))  # ARGV below exercises every one of them
-
-
-def test_both_entry_points_parse_the_same_options(monkeypatch):
-    seen = []
-    monkeypatch.setattr(hw.emulator, "serve_from_args", lambda args: seen.append(vars(args)) or 0)
-    assert hw.emulator.main(ARGV) == 0
+def test_every_option_reaches_the_emulator_options(monkeypatch):
+    seen: list[emulate.EmulatorOptions] = []
+    monkeypatch.setattr(emulate, "serve", lambda options: seen.append(options) or 0)
     assert cli.main(["rig", "emulate", *ARGV]) == 0
-    ours, theirs = seen
-    assert {k: theirs[k] for k in ours} == ours
-    assert ours["deadline_us"] == 20.0 and ours["miss_limit"] == 7 and ours["stats_json"] is True
+    assert cli.main(["rig", "emulate"]) == 0
+    given, defaults = seen
+    assert given == emulate.EmulatorOptions(
+        host="127.0.0.1", port=0, mode="wallclock", seed=3, plant="linear", config=Path(CONFIG_NAME),
+        duration_s=0.25, deadline_us=20.0, miss_limit=7, stats_json=True)
+    assert defaults == emulate.EmulatorOptions()
 
 
 def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
@@ -70,7 +68,7 @@ def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
                                         (["--host", "0.0.0.0"], "wildcard"),
                                         (["--config", "no-such-rig.toml"], "not found")])
 def test_bad_options_fail_in_one_line(bad, match, capsys):
-    assert hw.emulator.main(["--plant", "linear", "--port", "0", *bad]) == 2
+    assert cli.main(["rig", "emulate", "--plant", "linear", "--port", "0", *bad]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err and err.startswith("dsa-mj rig emulate:")
 
@@ -80,9 +78,9 @@ def test_the_emulator_serves_the_configured_rig(tmp_path, monkeypatch):
     (tmp_path / "rig.toml").write_text("[fine]\nk_N_per_m = 47.5\n[coarse]\nK_ac_N_per_V = 44.0\n")
     served = []
     monkeypatch.setattr(hw.emulator.Emulator, "serve", lambda self, stop, duration: served.append(self.rig))
-    monkeypatch.setattr(hw.emulator.signal, "signal", lambda *args: None)  # keep pytest's handlers
+    monkeypatch.setattr(emulate.signal, "signal", lambda *args: None)  # keep pytest's handlers
     config = str(tmp_path / "rig.toml")
     for plant in ("linear", "mujoco"):
-        assert hw.emulator.main(["--plant", plant, "--port", "0", "--config", config]) == 0
+        assert cli.main(["rig", "emulate", "--plant", plant, "--port", "0", "--config", config]) == 0
     for rig in served:
         assert rig.params.fine.k_N_per_m == 47.5 and rig.params.coarse.K_ac_N_per_V == 44.0

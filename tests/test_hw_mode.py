@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from dsa_mj.record import read_recording
-from experiments.common import RunOptions, run_experiment
+from experiments.common import RunOptions
+from experiments.run import run_experiment
 
 
 def _free_udp_port() -> int:

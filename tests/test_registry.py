@@ -16,7 +16,8 @@ from dsa_mj.cli import main as cli
 from experiments.registry import SUITE, Claim, Experiment, Row, Suite
 
 #: the modules of experiments/ that are not an experiment
-INFRASTRUCTURE = {"__init__", "common", "plotting", "registry", "report", "reproduce", "on_rig",  # run layer
+INFRASTRUCTURE = {"__init__", "common", "run", "rigs", "plotting", "registry", "report", "reproduce",
+                  "on_rig",  # the run layer
                   "calibrate_cmd", "calibrate_report"}  # dsa-mj calibrate: a command, not an experiment
 HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
 
@@ -96,7 +97,8 @@ def test_each_declared_blueprint_is_a_layout_of_the_recorder():
 
 
 def test_a_move_file_adds_the_declared_trajectory_run_and_only_there(tmp_path):
-    from experiments.common import RunContext, RunOptions, run_experiment
+    from experiments.common import RunContext, RunOptions
+    from experiments.run import run_experiment
 
     declared = SUITE["fast_positioning"]
     assert declared.trajectory_run is not None

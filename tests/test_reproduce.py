@@ -11,8 +11,9 @@ import pytest
 
 from dsa_mj.cli import reproduce as rp
 from dsa_mj.cli import reproduce_report as report_module
-from experiments.common import ExperimentRun, RunOptions
+from experiments.common import RunOptions
 from experiments.registry import SUITE
+from experiments.run import ExperimentRun
 
 # The report's rows before the checks carried row ids: (quantity, paper, experiment, substrings of
 # the names of the checks the row took, lower case; "" took every check). The end-to-end test holds
@@ -107,7 +108,7 @@ def test_a_reason_two_rows_share_is_stated_once_and_the_terminal_report_leads_wi
 
 
 def test_not_evaluated_checks_show_as_such_in_the_report_and_the_terminal_table():
-    from experiments.common import format_checks
+    from experiments.run import format_checks
 
     experiments, _ = rp.declarations()
     rows = rp.report_rows(experiments)
@@ -261,7 +262,7 @@ def value_cells(report: str) -> list[str]:
 
 
 def test_the_terminal_table_shows_human_units():
-    from experiments.common import format_checks
+    from experiments.run import format_checks
 
     checks = [{"name": "Tr1 error in motion", "paper": 5e-7, "sim": 2.583e-8, "unit": "m",
                "tolerance": "factor 3.16", "pass": False},

@@ -14,7 +14,8 @@ import json
 
 from dsa_mj.params import MODEL_PATH, DesignParams, RigParams
 from dsa_mj.record import read_metadata
-from experiments.common import RunOptions, execute_experiment
+from experiments.common import RunOptions
+from experiments.run import execute_experiment
 
 RIG = RigParams.default()
 

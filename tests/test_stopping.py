@@ -109,7 +109,8 @@ def test_sigkill_mid_recording_leaves_the_previous_run_and_a_marked_partial_one(
 
 def _emulator(tmp_path: Path) -> tuple[Command, str]:
     port = free_udp_port()
-    em = Command("hw.emulator", "--plant", "linear", "--port", port, "--mode", "lockstep", "--stats-json")
+    em = Command("dsa_mj.cli", "rig", "emulate", "--plant", "linear", "--port", port, "--mode", "lockstep",
+                 "--stats-json")
     em.wait_for("listening", stream="out")
     return em, f"127.0.0.1:{port}"
 

@@ -26,8 +26,9 @@ from dsa_mj.sweep import store as sweep_store
 from dsa_mj.sweep.report import claims
 from dsa_mj.sweep.run import INTERRUPTED, execute_task, plan, run_sweep
 from dsa_mj.sweep.spec import load_spec, parse_spec
-from experiments.common import RunOptions, run_experiment
+from experiments.common import RunOptions
 from experiments.registry import SUITE
+from experiments.run import run_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}

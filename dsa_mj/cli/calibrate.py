@@ -43,20 +43,22 @@ from pathlib import Path
 from typing import Any
 
 from dsa_mj.cli.options import (
-    DEFAULT_WEB_HOST,
-    DEFAULT_WEB_PORT,
-    add_web_arguments,
+    ARM,
+    OUT,
+    QUIET,
+    RIG,
+    RIG_TIMEOUT,
+    SEED,
+    WEB_OPTIONS,
+    Option,
+    add_options,
     config_file,
-    output_folder,
-    parse_rig_address,
+    options_from,
     positive_kg,
-    positive_seconds,
-    rig_address,
-    seed,
-    web_settings,
 )
 from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
 from dsa_mj.runtime.usererrors import one_line
+from experiments.common import CommandOptions
 
 #: what DIR/calibrate/ holds, by key of result.json's ``files``
 FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
@@ -70,99 +72,75 @@ TWIN_SIDES = ("rig", "twin", "replay")  #: the runs of each twin-check move (dsa
 
 
 @dataclass
-class CalibrateOptions:
-    """The command's options (SI units)."""
+class CalibrateOptions(CommandOptions):
+    """The command's options (SI units): the rig, seed, output folder, recording of every command that
+    drives a rig (:class:`experiments.common.CommandOptions`), and these."""
 
-    rig: str | None = None  #: HOST:PORT of a lab rig, or None: a simulated rig from ``config``
-    arm: bool = False
     config: Path | None = None  #: the simulated rig (no ``rig``); default models/dsa.xml
     prior: Path | None = None  #: what the host assumes of the rig; default models/dsa.xml
-    out: Path = Path("runs")
-    seed: int = 0
     m_f_kg: float | None = None
     m_c_kg: float | None = None
     plan: str = "full"
-    rig_timeout_s: float = 0.05
     twin: bool = True
-    rerun: str = "save"
-    web_port: int = DEFAULT_WEB_PORT
-    web_host: str = DEFAULT_WEB_HOST
-    keep_serving: bool = False
-    quiet: bool = False
 
 
-def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options of ``dsa-mj calibrate``."""
-    which = p.add_mutually_exclusive_group()
-    which.add_argument("--rig", type=rig_address, default=None, metavar="HOST:PORT",
-                       help="calibrate this lab rig (with --arm)")
-    which.add_argument("--config", type=config_file, default=None, metavar="FILE",
-                       help="no lab rig: calibrate a simulated rig built from this configuration")
-    p.add_argument("--arm", action="store_true", help="allow the lab rig to move (required with --rig)")
-    p.add_argument("--prior", type=config_file, default=None, metavar="FILE",
-                   help="what the host assumes of the rig: limits, masses, start values "
-                        "(default models/dsa.xml)")
-    p.add_argument("--out", type=output_folder, default=Path("runs"), metavar="DIR",
-                   help="output folder (default runs/): everything goes to DIR/calibrate/")
-    p.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig and the twin (default 0)")
-    p.add_argument("--m-f-kg", type=positive_kg, default=None, metavar="M",
-                   help="the fine moving mass m_f, kg (default the prior's, 0.7 g; the FRF shows only "
-                        "k/m_f, K_af/m_f)")
-    p.add_argument("--m-c-kg", type=positive_kg, default=None, metavar="M",
-                   help="the coarse moving mass m_c, kg (default the prior's, 8.5 kg)")
-    p.add_argument("--plan", choices=("short", "full"), default="full",
-                   help="full (default, ~25 s of rig time) or short (~13 s, fewer periods, for tests)")
-    p.add_argument("--rig-timeout", type=positive_seconds, default=0.05, metavar="S",
-                   help="link-loss timeout with --rig, s (default 0.05; more for a lock-step emulator)")
-    p.add_argument("--no-twin", action="store_true", help="skip the Tr1/Tr2 twin check")
-    p.add_argument("--rerun", choices=("off", "save", "web"), default="save",
-                   help="the twin check's recording: save (default), web (also streamed to a web viewer "
-                        "served while the command runs; the URL is printed), or off")
-    add_web_arguments(p)
-    p.add_argument("--quiet", action="store_true", help="no progress or tables")
+#: calibrate's own options; ``--config`` and ``--rerun`` mean here what they say, not what run's do
+SIMULATED_RIG = Option("--config", "config", "no lab rig: calibrate a simulated rig built from this "
+                       "configuration", type=config_file, metavar="FILE")
+PRIOR = Option("--prior", "prior", "what the host assumes of the rig: limits, masses, start values "
+               "(default models/dsa.xml)", type=config_file, metavar="FILE")
+M_F = Option("--m-f-kg", "m_f_kg", "the fine moving mass m_f, kg (default the prior's, 0.7 g; the FRF shows "
+             "only k/m_f, K_af/m_f)", type=positive_kg, metavar="M")
+M_C = Option("--m-c-kg", "m_c_kg", "the coarse moving mass m_c, kg (default the prior's, 8.5 kg)",
+             type=positive_kg, metavar="M")
+PLAN = Option("--plan", "plan", "full (default, ~25 s of rig time) or short (~13 s, fewer periods, for "
+              "tests)", choices=("short", "full"))
+NO_TWIN = Option("--no-twin", "twin", "skip the Tr1/Tr2 twin check", action="store_false")
+TWIN_RERUN = Option("--rerun", "rerun", "the twin check's recording: save (default), web (also streamed to a "
+                    "web viewer served while the command runs; the URL is printed), or off",
+                    choices=("off", "save", "web"))
+CALIBRATE_OPTIONS = (RIG, SIMULATED_RIG, ARM, PRIOR, OUT, SEED, M_F, M_C, PLAN, RIG_TIMEOUT, NO_TWIN,
+                     TWIN_RERUN, *WEB_OPTIONS, QUIET)
+#: ``dsa-mj calibrate --help``'s description: what the shared options' help leaves to the command
+DESCRIPTION = ("Identify a rig, fit its digital twin (calibrated.toml) and check the twin on Tr1 and Tr2: "
+               "a lab rig (--rig HOST:PORT, which needs --arm: identifying it moves it) or, without --rig, "
+               "a simulated rig built from --config (default models/dsa.xml). Everything goes to "
+               "OUT/calibrate/.")
+
+
+def add_calibrate_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of ``dsa-mj calibrate`` (--rig or --config, not both); read them with
+    :func:`calibrate_options`."""
+    add_options(p, CalibrateOptions, CALIBRATE_OPTIONS, exclusive=(RIG, SIMULATED_RIG))
     return p
 
 
-def options_from_args(a: argparse.Namespace) -> CalibrateOptions:
-    port, host, keep = web_settings(a)
-    return CalibrateOptions(rig=a.rig, arm=a.arm, config=a.config, prior=a.prior, out=a.out, seed=a.seed,
-                            m_f_kg=a.m_f_kg, m_c_kg=a.m_c_kg, plan=a.plan, rig_timeout_s=a.rig_timeout,
-                            twin=not a.no_twin, rerun=a.rerun, web_port=port, web_host=host,
-                            keep_serving=keep, quiet=a.quiet)
+def calibrate_options(a: argparse.Namespace) -> CalibrateOptions:
+    return options_from(CalibrateOptions, a, CALIBRATE_OPTIONS)
 
 
-class Target:
+class RigUnderCalibration:
     """The rig calibrated: a fresh connection per use (``make()``), and what it is (``description``).
 
     A lab rig is ``hw.driver.UdpRig`` behind ``hw.safety.SupervisedRig`` with the prior as the host's
     assumptions; the simulated one a seeded ``Plant`` of ``--config`` (the host reads only its
-    interface: dsa_mj.identification.session.RigView)."""
+    interface: dsa_mj.identification.session.RigView). Both from
+    :meth:`experiments.rigs.RigOptions.make_rig`."""
 
     def __init__(self, opts: CalibrateOptions, prior):
         from dsa_mj.params import RigParams
 
-        self.prior = prior
         self.opts = opts
         if opts.rig:
-            self.address = parse_rig_address(opts.rig)
+            self.params = prior
             self.description = f"lab rig at {opts.rig}"
-            self.params = None
         else:
-            self.address = None
             self.params = RigParams.from_toml(opts.config) if opts.config else RigParams.default()
             self.description = (f"simulated rig from {opts.config}" if opts.config else
                                 "simulated rig (models/dsa.xml)") + f", seed {opts.seed}"
 
     def make(self):
-        if self.address is None:
-            from dsa_mj.sim.plant import Plant
-
-            return Plant(self.params, seed=self.opts.seed)
-        from hw.driver import UdpRig
-        from hw.safety import SupervisedRig
-
-        return SupervisedRig(UdpRig(*self.address, params=self.prior, allow_arm=True,
-                                    timeout_s=self.opts.rig_timeout_s))
+        return self.opts.make_rig(self.params, self.opts.seed)
 
 
 @dataclass
@@ -171,7 +149,7 @@ class CalibrationRun:
 
     opts: CalibrateOptions
     folder: Path
-    target: Target
+    target: RigUnderCalibration
     t0: float = field(default_factory=time.perf_counter)
     ident: Any = None
     cal: Any = None
@@ -180,7 +158,6 @@ class CalibrationRun:
     interrupted: bool = False
     files: dict[str, str] = field(default_factory=dict)
     bar: Any = None  #: a dsa_mj.runtime.progress.Progress over the rig time, while the moves run
-    web_url: str | None = None  #: --rerun web: the live viewer the recording streams to
     failed: str | None = None  #: the one line of an error that ended the command
 
     def progress(self, message: str) -> None:
@@ -209,25 +186,21 @@ class CalibrationRun:
             print(text, flush=True)
 
 
-def run_calibration(opts: CalibrateOptions, target: Target | None = None) -> int:
+def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None = None) -> int:
     """The command (module docstring); returns its exit code. ``target``: the rig (default from opts)."""
     from dsa_mj.params import RigParams
+    from experiments.run import live_viewer
 
     if opts.rig and not opts.arm:
         raise SystemExit(f"calibrate: identifying a lab rig moves it; add --arm to allow that "
                          f"(nothing was sent to {opts.rig})")
     prior = RigParams.from_toml(opts.prior) if opts.prior else RigParams.default()
-    target = target or Target(opts, prior)
+    target = target or RigUnderCalibration(opts, prior)
     folder = Path(opts.out) / "calibrate"
     folder.mkdir(parents=True, exist_ok=True)
     run = CalibrationRun(opts, folder, target)
-    with contextlib.ExitStack() as stack:
-        if opts.rerun == "web":  # up from the start: the twin check's runs appear as each one ends
-            from dsa_mj.record import LiveViewer
-
-            run.web_url = stack.enter_context(LiveViewer(port=opts.web_port, host=opts.web_host,
-                                                         keep_serving=opts.keep_serving,
-                                                         saved=folder)).grpc_url
+    with live_viewer(opts, folder) as viewed:  # --rerun web: up from the start (the twin check's runs
+        run.opts = viewed  # appear as each one ends); its URL in run.opts.web_url
         try:
             _identify(run, prior)
             if run.stopped is None and opts.twin:
@@ -355,7 +328,7 @@ def _twin_recorder(run: CalibrationRun):
     runs = tuple(f"{traj.name.lower()}_{side}" for traj in _twin_trajectories(0.0) for side in TWIN_SIDES)
     meta = {"rig": run.target.description, "calibrated": run.cal.params.to_dict()}
     mode = "web" if run.opts.rerun == "web" else "save"
-    with Recorder(run.folder, mode, experiment="calibrate", paper_figure="-", web_url=run.web_url,
+    with Recorder(run.folder, mode, experiment="calibrate", paper_figure="-", web_url=run.opts.web_url,
                   description="twin check: Tr1 and Tr2 on the rig and on its calibrated twin", metadata=meta,
                   channels=RUN_SIGNALS, fs=run.cal.params.fs_hz, seed=run.opts.seed, runs=runs,
                   blueprint="twin_check", versions=versions()) as rec:

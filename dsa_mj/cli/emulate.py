@@ -1,48 +1,116 @@
-"""The rig emulator's command-line options and defaults, defined once.
+"""``dsa-mj rig emulate``: the simulated rig served behind the frame protocol (:class:`hw.emulator.Emulator`)
+until SIGINT / SIGTERM or ``--duration``.
 
-``dsa-mj rig emulate`` (dsa_mj/cli/main.py) and the emulator's own entry point
-(``python -m hw.emulator``) both build their parser with :func:`add_emulator_arguments`, and
-both serve with :func:`hw.emulator.serve_from_args`, so every flag exists in both. This module
-imports nothing heavy (building the ``dsa-mj`` parser must stay fast).
+Its options (:data:`EMULATOR_OPTIONS`) fill :class:`EmulatorOptions`, which holds their defaults;
+:func:`serve` builds the rig (the MuJoCo plant or the light linear one, from ``--config``), prints the
+bound address on the first line of stdout, serves, and with ``--stats-json`` prints a JSON summary of
+the target's counters at the end. This module imports nothing heavy (building the ``dsa-mj`` parser
+must stay fast): the emulator and the rigs load when it serves.
 """
 
 from __future__ import annotations
 
-import argparse
+import json
+import signal
+import sys
+import threading
+from dataclasses import dataclass
 from pathlib import Path
 
-from dsa_mj.cli.options import port, positive_seconds, seed
-from hw.protocol import DEFAULT_MISS_LIMIT
+from dsa_mj.cli.options import SEED, Option, port, positive_seconds
+from hw.protocol import DEADLINE_FRACTION, DEFAULT_MISS_LIMIT, Mode
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 9870
-#: default wait for the command after y[n] in wallclock mode, as a fraction of Ts: the rest of
-#: the tick is the emulator's own budget (plant step, encode, send)
-DEADLINE_FRACTION = 0.5
-MODE_CHOICES = ("lockstep", "wallclock")
+MODE_CHOICES = tuple(mode.name.lower() for mode in Mode)  #: "lockstep", "wallclock"
 PLANT_CHOICES = ("mujoco", "linear")  #: dsa_mj.sim.plant.Plant, dsa_mj.sim.linear_rig.LinearRig
 
 
-def add_emulator_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the emulator's options to ``parser`` (returned); :func:`hw.emulator.serve_from_args` serves."""
-    parser.add_argument("--host", default=DEFAULT_HOST,
-                        help=f"address to bind, a specific interface (default {DEFAULT_HOST})")
-    parser.add_argument("--port", type=port, default=DEFAULT_PORT,
-                        help=f"UDP port (default {DEFAULT_PORT}); 0: any free port (printed)")
-    parser.add_argument("--mode", choices=MODE_CHOICES, default="lockstep",
-                        help="lockstep: each tick waits for its command (deterministic); "
-                             "wallclock: the tick clock runs at fs in real time")
-    parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated rig")
-    parser.add_argument("--plant", choices=PLANT_CHOICES, default="mujoco",
-                        help="rig served: the MuJoCo plant or the light linear two-mass model")
-    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
-                        help="serve the rig this TOML configuration describes (read like dsa-mj run's "
-                             "--config; default: models/dsa.xml): a rig the host does not know")
-    parser.add_argument("--duration", type=positive_seconds, default=None,
-                        help="stop after this many seconds")
-    parser.add_argument("--deadline-us", type=float, default=None,
-                        help=f"command deadline after y[n], us (default {DEADLINE_FRACTION:g} Ts)")
-    parser.add_argument("--miss-limit", type=int, default=DEFAULT_MISS_LIMIT,
-                        help=f"consecutive misses that zero the outputs (default {DEFAULT_MISS_LIMIT})")
-    parser.add_argument("--stats-json", action="store_true", help="print a JSON summary at exit")
-    return parser
+@dataclass(frozen=True)
+class EmulatorOptions:
+    """What the emulator serves and how (SI units but ``deadline_us``, as given)."""
+
+    host: str = DEFAULT_HOST  #: the address to bind: a specific interface
+    port: int = DEFAULT_PORT  #: UDP port; 0: any free port (printed)
+    mode: str = "lockstep"  #: lockstep | wallclock (hw.protocol.Mode)
+    seed: int = 0
+    plant: str = "mujoco"  #: one of PLANT_CHOICES
+    config: Path | None = None  #: the served rig's configuration (TOML); None: models/dsa.xml
+    duration_s: float | None = None  #: stop after this much wall time; None: until a signal
+    deadline_us: float | None = None  #: the command deadline after y[n], us; None: DEADLINE_FRACTION Ts
+    miss_limit: int = DEFAULT_MISS_LIMIT  #: consecutive misses that zero the outputs
+    stats_json: bool = False  #: print a JSON summary at exit
+
+
+EMULATOR_OPTIONS = (
+    Option("--host", "host", "address to bind, a specific interface (default {default})"),
+    Option("--port", "port", "UDP port (default {default}); 0: any free port (printed)", type=port),
+    Option("--mode", "mode", "lockstep: each tick waits for its command (deterministic); wallclock: the tick "
+           "clock runs at fs in real time", choices=MODE_CHOICES),
+    SEED,
+    Option("--plant", "plant", "rig served: the MuJoCo plant or the light linear two-mass model",
+           choices=PLANT_CHOICES),
+    Option("--config", "config", "serve the rig this TOML configuration describes (read like dsa-mj run's "
+           "--config; default: models/dsa.xml): a rig the host does not know", type=Path, metavar="FILE"),
+    Option("--duration", "duration_s", "stop after this many seconds", type=positive_seconds,
+           metavar="DURATION"),
+    Option("--deadline-us", "deadline_us", "command deadline after y[n], us "
+           f"(default {DEADLINE_FRACTION:g} Ts)", type=float),
+    Option("--miss-limit", "miss_limit", "consecutive misses that zero the outputs (default {default})",
+           type=int),
+    Option("--stats-json", "stats_json", "print a JSON summary at exit", action="store_true"),
+)
+
+
+def serve(options: EmulatorOptions) -> int:
+    """Serve the simulated rig until interrupted (SIGINT / SIGTERM) or ``options.duration_s``; the exit
+    code (2 for options the emulator refuses, in one line)."""
+    import numpy as np
+
+    from dsa_mj.params import RigParams
+    from dsa_mj.sim.linear_rig import LinearRig
+    from hw.emulator import Emulator
+
+    config, plant, seed = options.config, options.plant, options.seed
+    deadline_s = None if options.deadline_us is None else options.deadline_us * 1e-6
+    try:
+        if plant not in PLANT_CHOICES:
+            raise ValueError(f"unknown plant {plant!r}; choose {' or '.join(map(repr, PLANT_CHOICES))}")
+        params = RigParams.from_toml(config) if config is not None else RigParams.default()
+        if plant == "linear":
+            rig = LinearRig(params, seed)
+        else:
+            from dsa_mj.sim.plant import Plant
+
+            rig = Plant(params, seed=seed)
+        em = Emulator(rig, options.host, options.port, options.mode, seed=seed, deadline_s=deadline_s,
+                      miss_limit=options.miss_limit)
+    except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
+        print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    h, p = em.address
+    source = f" from {config}" if config is not None else ""
+    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
+          f"listening on {h}:{p}", flush=True)
+    try:
+        em.serve(stop, options.duration_s)
+    finally:
+        em.close()
+    if options.stats_json:
+        lat = em.latencies_s()
+        st = em.stats
+        out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
+               "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
+               "reset_refused": st.reset_refused, "out_of_range": st.out_of_range,
+               "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
+               "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
+        if len(lat):
+            out.update({f"latency_{k}_s": float(np.quantile(lat, q))
+                        for k, q in (("median", 0.5), ("p99", 0.99), ("p999", 0.999))})
+            out["latency_max_s"] = float(lat.max())
+        print(json.dumps(out), flush=True)
+    return 0

@@ -6,6 +6,7 @@ experiments' names come from the registry (experiments/registry.py) without impo
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -15,23 +16,50 @@ def main(argv: list[str] | None = None) -> int:
 
     User errors are one line on stderr and exit code 2 (dsa_mj/runtime/usererrors.py); SIGINT and
     SIGTERM end the whole command with 130 / 143 (dsa_mj/runtime/interrupts.py); a closed output pipe
-    ends it quietly (dsa_mj/cli/entry.py, shared with ``python -m experiments.NAME``)."""
+    ends it quietly (dsa_mj/cli/entry.py, shared with :func:`run_module`)."""
     from dsa_mj.cli.entry import run_as_command
 
     return run_as_command("dsa-mj", _main, argv)
 
 
-def _main(argv: list[str] | None) -> int:
-    from dsa_mj.cli.emulate import add_emulator_arguments
+def run_module(name: str, argv: list[str] | None = None) -> int:
+    """``python -m experiments.NAME [OPTIONS]``: ``dsa-mj run NAME [OPTIONS]`` under the program name
+    "python -m experiments.NAME" (its usage and one-line messages), with the same options and exit
+    codes (2 for a user error, in one line; 130 / 143 after SIGINT / SIGTERM; 0 quietly when the
+    output pipe is closed); returns the exit code."""
+    from dsa_mj.cli.entry import run_as_command
+
+    prog = f"python -m experiments.{name}"
+    return run_as_command(prog, _run_module, prog, name, argv)
+
+
+def _run_module(prog: str, name: str, argv: list[str] | None) -> int:
+    from dsa_mj.cli.options import RUN_OPTIONS, OneLineParser, add_options, options_from
+    from experiments.common import RunOptions
+    from experiments.run import run_experiment
+
+    p = OneLineParser(prog=prog)
+    add_options(p, RunOptions, RUN_OPTIONS)
+    run_experiment(name, options_from(RunOptions, p.parse_args(argv), RUN_OPTIONS))
+    return 0
+
+
+def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The ``dsa-mj`` parser, every sub-command's options on it, and the sub-commands' parsers by
+    name ("run", ..., "rig emulate")."""
+    from dsa_mj.cli.calibrate import DESCRIPTION, add_calibrate_options
+    from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions
     from dsa_mj.cli.options import (
         DEFAULT_WEB_HOST,
         DEFAULT_WEB_PORT,
+        RUN_OPTIONS,
         OneLineParser,
+        add_options,
         config_file,
         seed,
         web_port,
     )
-    from experiments.common import add_run_arguments, options_from_args
+    from experiments.common import RunOptions
     from experiments.registry import SUITE
 
     p = OneLineParser(prog="dsa-mj", description="MuJoCo testbed of the low-stiffness dual stage "
@@ -41,10 +69,10 @@ def _main(argv: list[str] | None) -> int:
 
     r = sub.add_parser("run", help="run one experiment (a paper figure or table)")
     r.add_argument("name", choices=SUITE.names())
-    add_run_arguments(r)
+    add_options(r, RunOptions, RUN_OPTIONS)
 
     rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")
-    add_run_arguments(rp)
+    add_options(rp, RunOptions, RUN_OPTIONS)
     rp.add_argument("--seeds", type=seed, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
@@ -69,10 +97,10 @@ def _main(argv: list[str] | None) -> int:
                    help="serve the web viewer and print the URL to open (for a machine without a display); "
                         "runs until Ctrl-C")
     v.add_argument("--port", type=web_port, default=None, metavar="P",
-                   help="with --web: the viewer page's port (default 9090; its data on P + 1)")
+                   help=f"with --web: the viewer page's port (default {DEFAULT_WEB_PORT}; its data on P + 1)")
     v.add_argument("--host", default=None, metavar="ADDR",
-                   help="with --web: bind address (default 127.0.0.1, this machine: reach it over ssh -L; "
-                        "0.0.0.0 for every interface)")
+                   help=f"with --web: bind address (default {DEFAULT_WEB_HOST}, this machine: reach it over "
+                        "ssh -L; 0.0.0.0 for every interface)")
 
     e = sub.add_parser("export", help="read a run's recording back into arrays",
                        description="The arrays in SI units (m, V, s). The recording holds the viewer's "
@@ -87,24 +115,30 @@ def _main(argv: list[str] | None) -> int:
     rig = sub.add_parser("rig", help="lab-rig tools")
     rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
-    add_emulator_arguments(em)  # the same options as `python -m hw.emulator`
+    add_options(em, EmulatorOptions, EMULATOR_OPTIONS)
 
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
-                         "the twin on Tr1 and Tr2")
-    from dsa_mj.cli.calibrate import add_calibrate_arguments
+                         "the twin on Tr1 and Tr2", description=DESCRIPTION)
+    add_calibrate_options(cal)
+    return p, {"run": r, "reproduce": rp, "sweep": sw, "design": d, "view": v, "export": e, "rig emulate": em,
+               "calibrate": cal}
 
-    add_calibrate_arguments(cal)
 
+def _main(argv: list[str] | None) -> int:
+    from dsa_mj.cli.options import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT, RUN_OPTIONS, options_from
+    from experiments.common import RunOptions
+
+    p, commands = parser()
     a = p.parse_args(argv)
     if a.cmd == "run":
-        from experiments.common import run_experiment
+        from experiments.run import run_experiment
 
-        run_experiment(a.name, options_from_args(a))
+        run_experiment(a.name, options_from(RunOptions, a, RUN_OPTIONS))
         return 0
     if a.cmd == "reproduce":
         from dsa_mj.cli.reproduce import reproduce
 
-        return reproduce(options_from_args(a), seeds=a.seeds)
+        return reproduce(options_from(RunOptions, a, RUN_OPTIONS), seeds=a.seeds)
     if a.cmd == "sweep":
         from dsa_mj.sweep.run import run_sweep
 
@@ -123,7 +157,7 @@ def _main(argv: list[str] | None) -> int:
         from dsa_mj.record import view
 
         if not a.web and (a.port is not None or a.host is not None):
-            v.error("--port and --host go with --web")
+            commands["view"].error("--port and --host go with --web")
         try:
             return view(a.run, web=a.web, port=a.port or DEFAULT_WEB_PORT, host=a.host or DEFAULT_WEB_HOST)
         except ValueError as e:  # a bad host or port
@@ -135,14 +169,13 @@ def _main(argv: list[str] | None) -> int:
         export(a.run, fmt=a.format, output=a.output)
         return 0
     if a.cmd == "calibrate":
-        from dsa_mj.cli.calibrate import options_from_args as calibrate_options
-        from dsa_mj.cli.calibrate import run_calibration
+        from dsa_mj.cli.calibrate import calibrate_options, run_calibration
 
         return run_calibration(calibrate_options(a))
     if a.cmd == "rig" and a.rig_cmd == "emulate":
-        from hw.emulator import serve_from_args
+        from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions, serve
 
-        return serve_from_args(a)
+        return serve(options_from(EmulatorOptions, a, EMULATOR_OPTIONS))
     p.error("unknown command")
     return 2
 

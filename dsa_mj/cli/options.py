@@ -1,27 +1,39 @@
-"""Command-line values checked where they are parsed: argparse ``type=`` functions that turn bad
-input into one line and exit code 2, before any work starts.
+"""The command line's options, each declared once, and the types that check their values.
 
-    p.add_argument("--seed", type=seed)            # an integer >= 0
-    p.add_argument("--config", type=config_file)   # an existing UTF-8 TOML file
-    p.add_argument("--out", type=output_folder)    # a folder that is (or can be made) writable
-    p.add_argument("--rig", type=rig_address)      # HOST:PORT, port 1..65535
-    p.add_argument("--rig-timeout", type=positive_seconds)
-    p.add_argument("--port", type=web_port)        # a web viewer's page port, 1..65534
-    add_web_arguments(p)                           # --web-port, --web-host, --keep-serving
+An :class:`Option` is one flag with the field of the options object it fills, its type and its help;
+its default is that field's, in the options class the command fills (a dataclass:
+``experiments.common.RunOptions``, ``dsa_mj.cli.calibrate.CalibrateOptions``, ...), and a help that
+names it says "{default}". A command lists the options it takes (:data:`RUN_OPTIONS`, the groups
+:data:`RIG_OPTIONS` and :data:`WEB_OPTIONS` shared by ``run``, ``reproduce`` and ``calibrate``),
+:func:`add_options` puts them on its parser, :func:`options_from` builds its options object from
+what was parsed::
 
-Each raises ``argparse.ArgumentTypeError`` with the reason; :class:`OneLineParser` prints it as a
-single line ``PROG: error: argument --seed: ...`` (argparse's own ``error`` adds the usage line).
+    add_options(parser, RunOptions, RUN_OPTIONS)
+    options = options_from(RunOptions, parser.parse_args(argv), RUN_OPTIONS)
+
+The types (argparse ``type=``) turn bad input into one line and exit code 2, before any work starts:
+:func:`seed` (an integer >= 0), :func:`config_file` (an existing UTF-8 TOML file),
+:func:`output_folder` (a folder that is, or can be made, writable), :func:`rig_address` (HOST:PORT,
+port 1..65535), :func:`positive_seconds`, :func:`port`, :func:`web_port` (a web viewer's page port,
+1..65534). Each raises ``argparse.ArgumentTypeError`` with the reason; :class:`OneLineParser` prints
+it as a single line ``PROG: error: argument --seed: ...`` (argparse's own ``error`` adds the usage
+line). Light to import: building the ``dsa-mj`` parser loads nothing heavy.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
-import sys
 import tomllib
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn, TypeVar
+
+from experiments.rigs import parse_rig_address
+
+Options = TypeVar("Options")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -115,22 +127,8 @@ def output_folder(text: str) -> Path:
     return path
 
 
-def parse_rig_address(text: str) -> tuple[str, int]:
-    """(host, port) of ``HOST:PORT`` (IPv6 hosts in brackets, ``[::1]:9870``); ValueError with the
-    reason for anything else, a port outside 1..65535 included."""
-    host, sep, port = text.strip().rpartition(":")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
-    if not sep or not host or not port.isdigit():
-        raise ValueError(f"a rig address is HOST:PORT (e.g. 127.0.0.1:9870), got {text!r}")
-    number = int(port)
-    if not 1 <= number <= 65535:
-        raise ValueError(f"the rig's port must be in 1..65535, got {number} in {text!r}")
-    return host, number
-
-
 def rig_address(text: str) -> str:
-    """A ``HOST:PORT`` rig address (:func:`parse_rig_address`), returned as given."""
+    """A ``HOST:PORT`` rig address (:func:`experiments.rigs.parse_rig_address`), returned as given."""
     try:
         parse_rig_address(text)
     except ValueError as e:
@@ -152,30 +150,101 @@ DEFAULT_WEB_PORT = 9090  #: a web viewer's page port (rerun's default; its data 
 DEFAULT_WEB_HOST = "127.0.0.1"  #: a web viewer binds to this machine only unless told otherwise
 
 
-def add_web_arguments(p: argparse.ArgumentParser) -> None:
-    """``--web-port P``, ``--web-host ADDR``, ``--keep-serving``: where a ``--rerun web`` viewer
-    serves (``run``, ``reproduce``, ``calibrate``); read them with :func:`web_settings`."""
-    p.add_argument("--web-port", type=web_port, default=None, metavar="P",
-                   help=f"with --rerun web: the viewer page's port (default {DEFAULT_WEB_PORT}; its data "
-                        "on P + 1)")
-    p.add_argument("--web-host", default=None, metavar="ADDR",
-                   help=f"with --rerun web: bind address (default {DEFAULT_WEB_HOST}, this machine: reach "
-                        "it over ssh -L; 0.0.0.0 for every interface)")
-    p.add_argument("--keep-serving", action="store_true", default=None,
-                   help="with --rerun web: keep the viewer up after the run until Ctrl-C")
+# ---- options ----------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """One command-line option: its flag, the field of the options object it fills (argparse's
+    ``dest`` too), how its value is read (``type``, ``choices``; ``action`` "store_true" /
+    "store_false" for a switch without a value), its ``metavar`` and its help ("{default}" in it:
+    the field's default). ``goes_with`` (flag, value): it is refused unless that option has that
+    value (the web viewer's options without ``--rerun web``)."""
+
+    flag: str
+    field: str
+    help: str
+    type: Callable[[str], Any] | None = None
+    metavar: str | None = None
+    choices: tuple[str, ...] | None = None
+    action: str | None = None
+    goes_with: tuple[str, str] | None = None
+
+    def add_to(self, parser: Any, default: Any) -> argparse.Action:
+        """Add it to ``parser`` (a parser or a group of one); ``default``: its field's, for the help. An
+        option not given leaves no attribute in the parsed namespace (the options class's default
+        applies: :func:`options_from`)."""
+        how = {name: value for name, value in (("type", self.type), ("metavar", self.metavar),
+                                               ("choices", self.choices), ("action", self.action))
+               if value is not None}
+        return parser.add_argument(self.flag, dest=self.field, default=argparse.SUPPRESS,
+                                   help=self.help.format(default=default), **how)
 
 
-def web_settings(a: argparse.Namespace) -> tuple[int, str, bool]:
-    """(port, host, keep_serving) of :func:`add_web_arguments`' options, defaults filled in; any of
-    them without ``--rerun web`` is refused in one line (SystemExit with the message: exit 2)."""
-    given = [name for name, v in (("--web-port", a.web_port), ("--web-host", a.web_host),
-                                  ("--keep-serving", a.keep_serving)) if v is not None]
-    if given and a.rerun != "web":
-        raise SystemExit(f"{', '.join(given)}: go with --rerun web")
-    return (a.web_port or DEFAULT_WEB_PORT, a.web_host or DEFAULT_WEB_HOST, bool(a.keep_serving))
+def field_defaults(options_class: type) -> dict[str, Any]:
+    """{field: default} of a dataclass of options."""
+    return {f.name: f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+            for f in dataclasses.fields(options_class)}
 
 
-def fail(prog: str, message: str) -> NoReturn:
-    """Print ``PROG: MESSAGE`` as one line on stderr and exit with code 2 (a user error)."""
-    print(f"{prog}: {message.splitlines()[0] if message else 'error'}", file=sys.stderr, flush=True)
-    raise SystemExit(2)
+def add_options(parser: argparse.ArgumentParser, options_class: type, options: Sequence[Option],
+                exclusive: Collection[Option] = ()) -> None:
+    """Add ``options`` to ``parser`` in their order, each with the default of its field of
+    ``options_class``; those in ``exclusive`` exclude one another."""
+    defaults = field_defaults(options_class)
+    group = parser.add_mutually_exclusive_group() if exclusive else None
+    for option in options:
+        if option.field not in defaults:
+            raise TypeError(f"{options_class.__name__} has no field {option.field!r} for {option.flag}")
+        option.add_to(group if option in exclusive else parser, defaults[option.field])
+
+
+def options_from(options_class: Callable[..., Options], args: argparse.Namespace,
+                 options: Sequence[Option]) -> Options:
+    """The options object of a parsed command line: the field of each option given is its value,
+    the others keep their defaults. An option given without the option value it goes with is
+    refused in one line (SystemExit with the message: exit 2)."""
+    given = {o.field: getattr(args, o.field) for o in options if hasattr(args, o.field)}
+    defaults = field_defaults(options_class)
+    for flag, value in dict.fromkeys(o.goes_with for o in options if o.goes_with):
+        gate = next(o for o in options if o.flag == flag)
+        stray = [o.flag for o in options if o.goes_with == (flag, value) and o.field in given]
+        if stray and given.get(gate.field, defaults[gate.field]) != value:
+            raise SystemExit(f"{', '.join(stray)}: go with {flag} {value}")
+    return options_class(**given)
+
+
+#: the seed, the output folder and how much is printed: every command that runs a rig
+SEED = Option("--seed", "seed", "seed of every random process (default {default})", type=seed)
+OUT = Option("--out", "out", "output folder (default {default}/)", type=output_folder)
+QUIET = Option("--quiet", "quiet", "no progress or table output", action="store_true")
+
+#: which rig a command drives (experiments.rigs.RigOptions): ``run``, ``reproduce``, ``calibrate``
+RIG = Option("--rig", "rig", "run against a lab rig", type=rig_address, metavar="HOST:PORT")
+ARM = Option("--arm", "arm", "allow the lab rig to move (with --rig)", action="store_true")
+RIG_TIMEOUT = Option("--rig-timeout", "rig_timeout_s", "link-loss timeout with --rig, s "
+                     "(default {default:g}; more for a lock-step emulator)", type=positive_seconds,
+                     metavar="S")
+RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT)
+
+#: where a ``--rerun web`` viewer serves: ``run``, ``reproduce``, ``calibrate``
+WITH_WEB = ("--rerun", "web")
+WEB_PORT = Option("--web-port", "web_port", f"with --rerun web: the viewer page's port (default "
+                  f"{DEFAULT_WEB_PORT}; its data on P + 1)", type=web_port, metavar="P", goes_with=WITH_WEB)
+WEB_HOST = Option("--web-host", "web_host", f"with --rerun web: bind address (default {DEFAULT_WEB_HOST}, "
+                  "this machine: reach it over ssh -L; 0.0.0.0 for every interface)", metavar="ADDR",
+                  goes_with=WITH_WEB)
+KEEP_SERVING = Option("--keep-serving", "keep_serving", "with --rerun web: keep the viewer up after the run "
+                      "until Ctrl-C", action="store_true", goes_with=WITH_WEB)
+WEB_OPTIONS = (WEB_PORT, WEB_HOST, KEEP_SERVING)
+
+#: an experiment's run (experiments.common.RunOptions): ``run``, ``reproduce``, ``python -m experiments.NAME``
+RERUN = Option("--rerun", "rerun", "rerun recording: save (default), spawn a live native viewer, web (serve "
+               "a live web viewer to a browser; the URL is printed), or off",
+               choices=("off", "save", "spawn", "web"))
+SMOKE = Option("--smoke", "smoke", "short horizon, for tests", action="store_true")
+CONFIG = Option("--config", "config", "TOML file overriding rig parameters", type=config_file)
+DESIGN_CONFIG = Option("--design-config", "design_config", "design the controllers from this configuration "
+                       "instead of the rig's own (model mismatch; read like --config)", type=config_file,
+                       metavar="FILE")
+TRAJECTORY = Option("--trajectory", "trajectory", "also run this move file, e.g. fastest_move's "
+                    "best_move.toml (fast_positioning)", type=Path, metavar="FILE")
+RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RIG_OPTIONS, QUIET, TRAJECTORY)

@@ -45,15 +45,9 @@ from dsa_mj.runtime.interrupts import (
 )
 from dsa_mj.runtime.runfolder import FolderLock
 from dsa_mj.sweep import cluster
-from experiments.common import (
-    ExperimentRun,
-    RunInterrupted,
-    RunOptions,
-    execute_experiment,
-    live_viewer,
-    unevaluated_run,
-)
+from experiments.common import RunOptions
 from experiments.registry import SUITE, Experiment, Row
+from experiments.run import ExperimentRun, RunInterrupted, execute_experiment, live_viewer, unevaluated_run
 
 WORKERS = 2  # the machine's cores
 

@@ -20,8 +20,9 @@ from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
 from dsa_mj.runtime.runfolder import atomic_write_json, atomic_write_text
 from dsa_mj.units import quantity, spread
-from experiments.common import COMPLETE, NOT_EVALUATED, ExperimentRun
+from experiments.common import COMPLETE, NOT_EVALUATED
 from experiments.registry import SUITE, Row
+from experiments.run import ExperimentRun
 
 AGREES = "agrees"
 FIGURES_PER_ROW = 3

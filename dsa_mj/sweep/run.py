@@ -1,6 +1,6 @@
 """``dsa-mj sweep SPEC.toml``: many runs of one experiment over seeds and rig parameters, on dask.
 
-A task is one experiment run (``experiments.common.run_experiment``) with a task's rig parameters,
+A task is one experiment run (``experiments.run.run_experiment``) with a task's rig parameters,
 the rig its controllers are designed from and a seed, without a recording unless the spec asks
 (dsa_mj/sweep/spec.py). Tasks run on dask.distributed workers (dsa_mj/sweep/cluster.py): a local cluster
 of process workers by default, or a running scheduler. Each finished task's row goes to its own
@@ -58,7 +58,8 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     :data:`INTERRUPTED`; nothing raises. keep_dir: keep the run folder (with a recording) there,
     under the task's id; None: a temporary folder, deleted."""
     from dsa_mj.sweep.store import flatten, row_columns
-    from experiments.common import RunOptions, run_experiment
+    from experiments.common import RunOptions
+    from experiments.run import run_experiment
 
     t0 = time.perf_counter()
     row = task_row(task, worker=f"{socket.gethostname()}:{os.getpid()}")

@@ -1,0 +1,64 @@
+"""The rig a command drives, chosen by its rig options and built here only: the seeded MuJoCo plant,
+or with ``--rig HOST:PORT`` the lab rig over UDP (:class:`hw.driver.UdpRig`) behind the safety
+supervisor (:class:`hw.safety.SupervisedRig`), which moves only with ``--arm``.
+
+The run context (experiments/common.py: ``RunContext.make_rig``) and ``dsa-mj calibrate``
+(dsa_mj/cli/calibrate.py) both build their rig with :meth:`RigOptions.make_rig`. It lives in
+experiments/ because it joins the simulation (dsa_mj/sim) and the lab-rig path (hw/), and hw/ knows
+nothing of MuJoCo but its emulator: this is the lowest floor that sees both, and the commands
+(dsa_mj/cli) sit above it. Light to import (the command line's types use
+:func:`parse_rig_address`): the rigs' modules load when a rig is built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from hw.protocol import HOST_LINK_TIMEOUT_S
+
+if TYPE_CHECKING:
+    from dsa_mj.params import RigParams
+    from dsa_mj.rig import Rig
+
+
+def parse_rig_address(text: str) -> tuple[str, int]:
+    """(host, port) of ``HOST:PORT`` (IPv6 hosts in brackets, ``[::1]:9870``); ValueError with the
+    reason for anything else, a port outside 1..65535 included."""
+    host, sep, port = text.strip().rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"a rig address is HOST:PORT (e.g. 127.0.0.1:9870), got {text!r}")
+    number = int(port)
+    if not 1 <= number <= 65535:
+        raise ValueError(f"the rig's port must be in 1..65535, got {number} in {text!r}")
+    return host, number
+
+
+@dataclass
+class RigOptions:
+    """Which rig a command drives (``--rig``, ``--arm``, ``--rig-timeout``)."""
+
+    rig: str | None = None  #: HOST:PORT of a lab rig, or None: the simulation
+    arm: bool = False  #: allow the lab rig to move
+    #: the lab rig's link-loss timeout, s (a lock-step emulator needs more)
+    rig_timeout_s: float = HOST_LINK_TIMEOUT_S
+
+    def make_rig(self, params: RigParams, seed: int) -> Rig:
+        """A fresh rig: the MuJoCo plant of ``params`` seeded with ``seed``, or with :attr:`rig` the lab
+        rig at that address behind the supervisor, ``params`` being what the host assumes of it (fs,
+        count resolution, limits); it can arm only with :attr:`arm`."""
+        if not self.rig:
+            from dsa_mj.sim.plant import Plant
+
+            return Plant(params, seed=seed)
+        from hw.driver import UdpRig
+        from hw.safety import SupervisedRig
+
+        try:
+            host, port = parse_rig_address(self.rig)
+        except ValueError as e:
+            raise SystemExit(f"--rig: {e}") from None
+        return SupervisedRig(UdpRig(host, port, params=params, allow_arm=self.arm,
+                                    timeout_s=self.rig_timeout_s))

@@ -1,0 +1,270 @@
+"""Running one experiment and the result-file contract (DESIGN section 5): the run folder, result.json,
+the table of checks, interrupts.
+
+:func:`run_experiment` makes the run folder ``OUT/NAME/`` (atomically, dsa_mj/runtime/runfolder.py),
+builds the run context (experiments/common.py), calls the experiment's ``run``, writes
+``result.json`` and prints the checks. ``dsa-mj run`` and ``reproduce`` (dsa_mj/cli) and a sweep's
+tasks (dsa_mj/sweep/run.py) run experiments through it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
+from dsa_mj.runtime.interrupts import (
+    Interrupted,
+    check_interrupt,
+    interrupt_behind,
+    interruption,
+    requested_signal,
+    shielded,
+    signal_name,
+)
+from dsa_mj.runtime.provenance import to_jsonable, versions
+from dsa_mj.runtime.runfolder import RunFolder
+from dsa_mj.runtime.usererrors import is_user_error
+from experiments.common import (
+    COMPLETE,
+    DESIGN_FROM_ARGUMENT,
+    DESIGN_FROM_RIG,
+    FAIL,
+    INTERRUPTED,
+    NOT_EVALUATED,
+    PASS,
+    CommandOptions,
+    Result,
+    RunContext,
+    RunOptions,
+)
+from experiments.registry import SUITE, Experiment
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+Options = TypeVar("Options", bound=CommandOptions)
+
+#: the name an unfinished, interrupted run is kept under: OUT/NAME.interrupted
+INTERRUPTED_SUFFIX = "interrupted"
+
+
+@dataclass(frozen=True)
+class ExperimentRun:
+    """One finished run: ``result`` is what result.json holds; ``rows`` the report row id of each
+    of its checks, in the order of ``result["checks"]``."""
+
+    result: dict[str, Any]
+    rows: tuple[str | None, ...]
+
+
+class RunInterrupted(Interrupted):
+    """SIGINT / SIGTERM ended an experiment; its result (marked "interrupted") is written.
+
+    run: the :class:`ExperimentRun` (result.json's content); folder: where the unfinished run
+    was kept (``OUT/NAME.interrupted``; ``OUT/NAME`` still holds the previous complete run)."""
+
+    def __init__(self, signum: int, run: ExperimentRun, folder: Path):
+        super().__init__(signum)
+        self.run = run
+        self.folder = folder
+
+
+def unevaluated_checks(experiment: Experiment, note: str = "") -> list[dict[str, Any]]:
+    """One check per declared report row, not evaluated (``pass`` null): the checks of a run that
+    an interrupt ended before the experiment could evaluate its own."""
+    return [{"name": row.quantity, "paper": row.paper, "sim": None, "unit": "", "tolerance": "", "pass": None,
+             "status": NOT_EVALUATED, **({"note": note} if note else {})} for row in experiment.rows]
+
+
+def unevaluated_run(experiment: Experiment, why: str) -> ExperimentRun:
+    """A run that never gave a result (e.g. interrupted before it started: reproduce's report)."""
+    checks = unevaluated_checks(experiment, why)
+    result = {"experiment": experiment.name, "status": INTERRUPTED, "sim": {}, "checks": checks}
+    return ExperimentRun(result=result, rows=tuple(r.id for r in experiment.rows))
+
+
+def run_provenance(rig: RigConfig, design_rig: RigConfig) -> dict[str, Any]:
+    """What result.json (``provenance``) and the recording record of a run's parameters: the rig's
+    config file (path and sha256; None for the defaults of models/dsa.xml, whose path and hash
+    are there too), every rig parameter (``rig``), the paper's design constants (``design``),
+    and the config and every parameter the controllers were designed from (``design_config_path``,
+    ``design_config_sha256``, ``design_rig``)."""
+    out = rig.provenance(DesignParams())
+    out["design_config_path"] = None if design_rig.path is None else str(design_rig.path)
+    out["design_config_sha256"] = design_rig.sha256
+    out["design_rig"] = design_rig.params.to_dict()
+    return out
+
+
+def run_experiment(name: str, options: RunOptions, params: RigParams | None = None,
+                   design_params: RigParams | None = None) -> dict[str, Any]:
+    """Run one experiment and write ``OUT/NAME/result.json``; return the result dict.
+
+    params: the rig's parameters (default: ``options.config`` over models/dsa.xml).
+    design_params: what the controllers are designed from (default: ``options.design_config``
+    if given, else ``params`` itself).
+    With ``options.rerun == "web"`` (and no viewer given in ``options.web_url``) the run streams to
+    a web viewer served here while it goes on (:func:`live_viewer`).
+    """
+    with live_viewer(options, Path(options.out) / name) as options:
+        return execute_experiment(name, options, params, design_params).result
+
+
+@contextlib.contextmanager
+def live_viewer(options: Options, saved: Path) -> Iterator[Options]:
+    """``--rerun web``: serve a web viewer for the run(s) within (URL printed on stderr), and yield the
+    options naming it (``web_url``); stopped after them, or kept up until Ctrl-C with
+    ``keep_serving``. saved: where the recordings go (named in the last line). Other modes, or a
+    viewer already named: the options as they are. ``options``: a run's, or any command's
+    :class:`experiments.common.CommandOptions` (``dsa-mj calibrate``'s); port and host: the viewer's
+    defaults unless given."""
+    if options.rerun != "web" or options.web_url:
+        yield options
+        return
+    from dsa_mj.record import LiveViewer
+
+    where = {k: v for k, v in (("port", options.web_port), ("host", options.web_host)) if v is not None}
+    with LiveViewer(**where, keep_serving=options.keep_serving, saved=saved) as live:
+        yield replace(options, web_url=live.grpc_url)
+
+
+def execute_experiment(name: str, options: RunOptions, params: RigParams | None = None,
+                       design_params: RigParams | None = None) -> ExperimentRun:
+    """:func:`run_experiment`, returning the report row of each check too.
+
+    The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runtime/runfolder.py: locked, so a
+    second run into the same folder is refused in one line) and replaces ``OUT/NAME`` only when
+    it is complete: result.json written atomically after the recording is closed. A run that
+    fails leaves the previous complete run in place. SIGINT / SIGTERM: the run in progress stops,
+    no further run starts, result.json says which runs were interrupted and marks every check
+    "not evaluated"; the unfinished run is kept as ``OUT/NAME.interrupted`` (``OUT/NAME`` keeps
+    the previous complete run) and :class:`RunInterrupted` is raised.
+    """
+    if name not in SUITE:
+        raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
+    rig = RigConfig(params) if params is not None else load_rig_config(options.config)  # bad input first
+    if design_params is not None:
+        design_rig, design = RigConfig(design_params), DESIGN_FROM_ARGUMENT
+    elif options.design_config is not None:
+        design_rig, design = load_rig_config(options.design_config), str(options.design_config)
+    else:
+        design_rig, design = rig, DESIGN_FROM_RIG
+    provenance = run_provenance(rig, design_rig)
+    experiment = SUITE[name]
+    if options.trajectory is not None and experiment.trajectory_run is None:
+        takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
+        raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
+    module = importlib.import_module(experiment.module)
+    check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
+    with RunFolder(options.out, name) as folder:
+        figures = folder.path / "figures"
+        if options.figures:
+            figures.mkdir()
+        ctx = RunContext(experiment=experiment, options=options, params=rig.params,
+                         design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
+                         provenance=provenance)
+        t0 = time.perf_counter()
+        result: Result | None = None
+        signum: int | None = None
+        try:
+            result = module.run(ctx)
+        except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/runtime/interrupts.py), or a bare Ctrl-C
+            cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
+            if cause is None:  # an error: the previous complete run stays, this one stays partial ...
+                if isinstance(e, SystemExit) or is_user_error(e):
+                    folder.discard()  # ... unless the input was refused: then nothing is worth keeping
+                raise
+            signum = interruption(cause)
+        wall = time.perf_counter() - t0
+        with shielded():  # a signal from here on must not cut the result or the commit short
+            if signum is None:
+                signum = requested_signal()  # caught on the way (e.g. by the loop): not complete either
+            out = _result_json(ctx, result, signum, wall)
+            rows = (tuple(c.row for c in result.checks) if result is not None
+                    else tuple(r.id for r in experiment.rows))
+            run = ExperimentRun(result=out, rows=rows)
+            folder.write_json("result.json", out)
+            if signum is None:
+                folder.commit()
+            else:
+                note = (f"interrupted by {signal_name(signum)}: this run never replaced {folder.target}, "
+                        "which holds the previous complete run")
+                kept = folder.set_aside(INTERRUPTED_SUFFIX, note)
+    if signum is not None:
+        if not options.quiet:
+            during = ", ".join(r for r, st in out["runs"].items() if st == INTERRUPTED) or "the run"
+            print(f"[{name}] interrupted by {signal_name(signum)} during {during}: the unfinished run is in "
+                  f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
+        raise RunInterrupted(signum, run, kept)
+    if not options.quiet:
+        print(format_checks(name, out["checks"]))
+        print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
+    return run
+
+
+def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wall_s: float) -> dict[str, Any]:
+    """result.json's content (DESIGN section 5): a complete run's checks pass or fail; an
+    interrupted run's (its own if it got that far, else one per declared report row) are not
+    evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
+    experiment = ctx.experiment
+    runs = dict(ctx.run_status)
+    if signum is not None:
+        for r in ctx.runs:
+            runs.setdefault(r, "not started")
+        if not ctx.runs and not runs:
+            runs[experiment.name] = INTERRUPTED
+        for r, status in runs.items():
+            if status == "running":
+                runs[r] = INTERRUPTED
+    checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
+    for c in checks:
+        if signum is None:  # pass None: not measurable here (e.g. ground truth on a lab rig)
+            c["status"] = NOT_EVALUATED if c["pass"] is None else PASS if c["pass"] else FAIL
+        else:
+            c["pass"], c["status"] = None, NOT_EVALUATED
+    out: dict[str, Any] = {
+        "experiment": experiment.name,
+        "paper": experiment.paper,
+        "description": experiment.description,
+        "seed": ctx.seed,
+        "smoke": ctx.smoke,
+        "design": ctx.design,
+        "status": COMPLETE if signum is None else INTERRUPTED,
+        "versions": versions(),
+        "wall_time_s": wall_s,
+        "runs": runs,
+        "sim": result.sim if result is not None else {},
+        "checks": checks,
+        "notes": result.notes if result is not None else [],
+        "provenance": ctx.provenance,
+    }
+    if signum is not None:
+        out["interrupted"] = {"signal": signal_name(signum),
+                              "runs": [r for r, status in runs.items() if status == INTERRUPTED]}
+        out["notes"] = [*out["notes"], f"interrupted by {signal_name(signum)}: the checks were not evaluated"]
+    return to_jsonable(out)
+
+
+def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
+    """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
+    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI)."""
+    from dsa_mj.units import reading
+
+    rows = [("check", "paper", "simulated", "tolerance", "pass")]
+    for c in checks:
+        kind = c.get("kind")
+        verdict = "not evaluated" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"
+        rows.append((c["name"], reading(c["paper"], c["unit"], kind), reading(c["sim"], c["unit"], kind),
+                     c["tolerance"], verdict))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = [f"== {name} =="]
+    for r in rows:
+        lines.append("  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
+    return "\n".join(lines)
+
