@@ -77,8 +77,8 @@ def micro_costs(rig: RigParams) -> dict[str, float]:
 
 
 def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool):
-    cmd = [sys.executable, "-m", "hw.emulator", "--mode", "wallclock", "--plant", plant, "--port", "0",
-           "--duration", str(seconds + 10.0), "--stats-json"]
+    cmd = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", plant,
+           "--port", "0", "--duration", str(seconds + 10.0), "--stats-json"]
     if deadline_us is not None:
         cmd += ["--deadline-us", str(deadline_us)]
     proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parent.parent, stdout=subprocess.PIPE,

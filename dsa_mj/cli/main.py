@@ -1,7 +1,11 @@
-"""The ``dsa-mj`` command line: run, reproduce, sweep, design, view, export, calibrate, rig.
+"""The ``dsa-mj`` command line: run, reproduce, sweep, design, view, export, calibrate, rig; and
+``python -m experiments.NAME`` (:func:`run_module`), which is ``dsa-mj run NAME`` under that name.
 
-Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not load MuJoCo; the
-experiments' names come from the registry (experiments/registry.py) without importing them.
+The options a command fills an options object with are declared once, in dsa_mj/cli/options.py
+(run, reproduce), dsa_mj/cli/calibrate.py and dsa_mj/cli/emulate.py; the commands that drive a rig
+share its groups. Each sub-command imports its implementation lazily, so ``dsa-mj design`` does not
+load MuJoCo; the experiments' names come from the registry (experiments/registry.py) without
+importing them.
 """
 
 from __future__ import annotations
