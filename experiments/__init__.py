@@ -6,7 +6,7 @@ beside them the run layer (common.py), the figures' axes (plotting.py), the lab-
 codes and one-line errors. It is dispatched here, the one place for every experiment, because this
 is the one file Python runs first: ``-m`` imports a module's package before it locates the module,
 so this package's import sees every ``python -m experiments.NAME`` before any of the experiment's own
-imports (matplotlib, MuJoCo, the controllers: seconds). The command starts here (``main_for``), so
+imports (matplotlib, MuJoCo, the controllers: seconds). The command starts here (``dsa_mj.cli.main.run_module``), so
 dsa-mj run's guard (Ctrl-C, SIGTERM, one-line errors) holds from the experiment's first import on;
 it imports the experiment as ``experiments.NAME`` itself, and the interpreter exits with the
 command's code before runpy would run the module's body as ``__main__``. So no experiment module
@@ -43,9 +43,9 @@ def run_experiment_command() -> None:
     from experiments.registry import SUITE  # light: the experiments are listed from their sources
 
     if name in SUITE:
-        from experiments.common import main_for
+        from dsa_mj.cli.main import run_module  # the one arrow up a floor: an entry point, held in tests
 
-        main_for(name, sys.argv[1:])  # exits with the command's code
+        sys.exit(run_module(name, sys.argv[1:]))
 
 
 run_experiment_command()

@@ -22,12 +22,12 @@ from dsa_mj.cli.options import (
     OneLineParser,
     config_file,
     output_folder,
-    parse_rig_address,
     port,
     positive_seconds,
     rig_address,
     seed,
 )
+from experiments.rigs import parse_rig_address
 
 
 def _unwritable_folder(tmp_path: Path) -> Path:
@@ -261,7 +261,7 @@ sys.meta_path.insert(0, InterruptAtImport())
 
 
 def test_python_m_experiment_is_guarded_from_its_first_import(tmp_path):
-    """Before: the module ran its own imports (matplotlib, MuJoCo, ...: seconds) before main_for
+    """Before: the module ran its own imports (matplotlib, MuJoCo, ...: seconds) before its entry
     installed the guard, so a Ctrl-C then printed a KeyboardInterrupt traceback (and SIGTERM
     killed it); `dsa-mj run` imports everything under the guard."""
     (tmp_path / "hook").mkdir()

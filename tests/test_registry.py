@@ -166,7 +166,8 @@ def test_each_declared_blueprint_is_a_layout_of_the_recorder():
 
 
 def test_a_move_file_adds_the_declared_trajectory_run_and_only_there(tmp_path):
-    from experiments.common import RunContext, RunOptions, run_experiment
+    from experiments.common import RunContext, RunOptions
+    from experiments.run import run_experiment
 
     declared = SUITE["fast_positioning"]
     assert declared.trajectory_run is not None

@@ -238,7 +238,7 @@ NEVER: tuple[tuple[str, str, str], ...] = (
     ("dsa_mj.measure", "mujoco", "the measurement toolkit works on any record"),
 )
 #: entry points that hand a command to the top floor (``python -m experiments.NAME`` is ``dsa-mj run NAME``)
-ENTRY_POINTS: set[tuple[str, str]] = set()
+ENTRY_POINTS: set[tuple[str, str]] = {("experiments", "dsa_mj.cli.main")}
 
 
 def _layer_of(module: str) -> int | None:

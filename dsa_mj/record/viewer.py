@@ -9,10 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dsa_mj.cli.options import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from dsa_mj.record.reader import DamagedRecording, recording_path
 from dsa_mj.record.salvage import read_chunks
 from dsa_mj.record.web import serve_web, viewer_executable
+from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 
 
 def has_display() -> bool:
