@@ -2,17 +2,17 @@
 figure or study, each declaring ``EXPERIMENT = Experiment(...)`` and found by experiments/registry.py;
 beside them the run layer (common.py), the figures' axes (plotting.py), the lab-rig helpers (on_rig.py).
 
-``python -m experiments.NAME [OPTIONS]`` is ``dsa-mj run NAME [OPTIONS]``: the same options, exit
-codes and one-line errors. It is dispatched here, the one place for every experiment, because this
-is the one file Python runs first: ``-m`` imports a module's package before it locates the module,
-so this package's import sees every ``python -m experiments.NAME`` before any of the experiment's own
-imports (matplotlib, MuJoCo, the controllers: seconds). The command starts here (``dsa_mj.cli.main.run_module``), so
-dsa-mj run's guard (Ctrl-C, SIGTERM, one-line errors) holds from the experiment's first import on;
-it imports the experiment as ``experiments.NAME`` itself, and the interpreter exits with the
-command's code before runpy would run the module's body as ``__main__``. So no experiment module
-carries an entry preamble of its own, and no experiment package a ``__main__.py``. Any other module
-run with ``-m`` (one that declares no experiment: ``python -m experiments.on_rig``, a module of an
-experiment package) is left to Python.
+``python -m experiments.NAME [OPTIONS]`` is ``dsa-mj run NAME [OPTIONS]``: the same options, exit codes
+and one-line errors. It is dispatched here, the one place for every experiment, because this is the one
+file Python runs first: ``-m`` imports a module's package before it locates the module, so this
+package's import sees every ``python -m experiments.NAME`` before any of the experiment's own imports
+(matplotlib, MuJoCo, the controllers: seconds). The command starts here
+(``dsa_mj.cli.main.run_module``), so dsa-mj run's guard (Ctrl-C, SIGTERM, one-line errors) holds from
+the experiment's first import on; it imports the experiment as ``experiments.NAME`` itself, and the
+interpreter exits with the command's code before runpy would run the module's body as ``__main__``. So
+no experiment module carries an entry preamble of its own, and no experiment package a ``__main__.py``.
+Any other module run with ``-m`` (one that declares no experiment: ``python -m experiments.on_rig``, a
+module of an experiment package) is left to Python.
 """
 
 from __future__ import annotations
