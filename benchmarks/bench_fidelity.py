@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from dsa_mj.identification.simulated import steady_state_frf
-from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.params import NominalModel, RigParams
 from dsa_mj.sim.plant import Plant, PlantOptions
 
 
@@ -24,7 +24,7 @@ def fidelity(substeps: int) -> tuple[float, float, float]:
     """(max |dB|, max |deg| of u_f -> x_f against the exact sampled-data model to 2 kHz, the
     second mode's apparent peak in Hz) with ``substeps`` physics steps per tick."""
     rig0 = RigParams.default()
-    pm = PlantModel.from_rig(rig0)
+    pm = NominalModel.from_rig(rig0)
     s = ct.tf("s")
     sampled = ct.c2d(pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k) / (1 + rig0.fine.tau_coil_s * s),
                      rig0.ts_s, "zoh")

@@ -9,7 +9,7 @@ Two kinds of numbers live here:
   the key, the value and the range.
 * :class:`DesignParams` -- the paper's control design choices (Sec. 4): the tamed PID (12),
   the Kalman noise (11), the LPF (16), the sliding surface (22), alpha and the lead-lag target.
-  The controller's *model* of the plant (:class:`PlantModel`, Table 1) is taken from the rig's
+  The controller's *model* of the plant (:class:`NominalModel`, Table 1) is taken from the rig's
   nominal values, since Table 1 is what the paper identified on the rig.
 
 This module never imports mujoco: controllers and the hardware path use it as well.
@@ -499,7 +499,7 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
 
 
 @dataclass(frozen=True)
-class PlantModel:
+class NominalModel:
     """The controller's model of the plant, (2), (7), (9): the values of Table 1 and Sec. 3.1.
 
     Units: m_f, m_c in kg; k in N/m; c in N s/m; K_af, K_ac in N/V.
@@ -513,7 +513,7 @@ class PlantModel:
     K_ac: float
 
     @classmethod
-    def from_rig(cls, params: RigParams) -> PlantModel:
+    def from_rig(cls, params: RigParams) -> NominalModel:
         """The nominal rig's parameters: the rig was built to Table 1."""
         return cls(
             m_f=params.fine.m_f_kg,

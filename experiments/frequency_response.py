@@ -44,7 +44,7 @@ from dsa_mj.identification.fine import FinePlan, identify_fine
 from dsa_mj.measure.excitation import Lines, multisine
 from dsa_mj.measure.fit import fit_mass_line, fit_second_order_fine, resonance_frequency
 from dsa_mj.measure.frf import periodic_frf
-from dsa_mj.params import PlantModel
+from dsa_mj.params import NominalModel
 from dsa_mj.record import DB_DISPLAY
 from dsa_mj.sim.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel
@@ -80,7 +80,7 @@ def fine_band(plant: Plant, n: int, f_lo: float, f_hi: float, peak_V: float, per
     return lines.f_hz, periodic_frf(uu, x_f, lines, skip).H, periodic_frf(uu, x_c, lines, skip).H
 
 
-def coarse_sweep(plant: Plant, model: PlantModel, n: int, periods: int, speed_m_per_s: float,
+def coarse_sweep(plant: Plant, model: NominalModel, n: int, periods: int, speed_m_per_s: float,
                  v_line_m_per_s: float, f_min_N: float,
                  f_max_N: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """u_c multisine on a carriage driven at constant speed; returns (f, H_xc, H_xf, coherence).
@@ -125,7 +125,7 @@ def run(ctx: RunContext) -> Result:
     if on_rig(ctx):
         return run_on_rig(ctx)
     known = ctx.design_params  # what the experimenter takes as known
-    model = PlantModel.from_rig(known)
+    model = NominalModel.from_rig(known)
     plant = ctx.make_plant()
     fs = plant.fs
     smoke = ctx.smoke
@@ -206,7 +206,7 @@ def run_on_rig(ctx: RunContext) -> Result:
     x_c) with the lens held by the fine loop, u_c -> x_c while sliding and at rest; the fits of
     dsa_mj.identification (m_f, m_c given), each with its standard error."""
     known = ctx.design_params
-    model = PlantModel.from_rig(known)
+    model = NominalModel.from_rig(known)
     smoke = ctx.smoke
     fine_plan = FinePlan(periods=2) if smoke else FinePlan()
     coarse_plan = CoarsePlan(periods=2, rest_periods=2) if smoke else CoarsePlan()

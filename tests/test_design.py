@@ -13,7 +13,7 @@ import scipy.linalg as sla
 import scipy.signal
 
 from dsa_mj import design as D
-from dsa_mj.params import DesignParams, PlantModel, RigParams
+from dsa_mj.params import DesignParams, NominalModel, RigParams
 
 TWO_PI = 2 * math.pi
 
@@ -40,7 +40,7 @@ def _pid_by_hand(p: DesignParams, s: complex) -> complex:
     return p.pid_gain * (s + z1) * (s + z2) / (s * (s + TWO_PI * p.pid_pole_hz))
 
 
-def _fine_by_hand(m: PlantModel, s: complex) -> complex:
+def _fine_by_hand(m: NominalModel, s: complex) -> complex:
     return m.K_af / (m.m_f * s * s + m.c * s + m.k)
 
 
@@ -291,7 +291,7 @@ def test_make_design_is_cached_and_validates():
     with pytest.raises(ValueError, match="alpha"):
         D.make_design(design=DesignParams(alpha=1.5))
     with pytest.raises(ValueError, match="m_f"):
-        D.make_design(model=replace(PlantModel.from_rig(RigParams.default()), m_f=0.0))
+        D.make_design(model=replace(NominalModel.from_rig(RigParams.default()), m_f=0.0))
 
 
 def test_print_design_json_is_complete(capsys):

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from dsa_mj.control import fused
 from dsa_mj.design import Design, DesignError, fine_plant_tf, freq_response, make_design, pid_discrete_tf
 from dsa_mj.design.failure import PART_INPUTS, rig_field
-from dsa_mj.params import ConfigError, InconsistentConfig, PlantModel, RigParams
+from dsa_mj.params import ConfigError, InconsistentConfig, NominalModel, RigParams
 from dsa_mj.runtime.usererrors import is_user_error, one_line
 
 RIG = RigParams.default()
@@ -146,5 +146,5 @@ def test_non_parameters_stay_value_errors():
         make_design(fs=-1.0)
     assert not isinstance(e.value, ConfigError)
     with pytest.raises(ValueError, match="m_f") as e:
-        make_design(model=dataclasses.replace(PlantModel.from_rig(RIG), m_f=0.0))
+        make_design(model=dataclasses.replace(NominalModel.from_rig(RIG), m_f=0.0))
     assert not isinstance(e.value, ConfigError)

@@ -10,7 +10,7 @@ from time import perf_counter
 import pytest
 from cli_process import wait_until
 
-from dsa_mj.params import ConfigError, PlantModel, RigParams
+from dsa_mj.params import ConfigError, NominalModel, RigParams
 from dsa_mj.sim.linear_rig import LinearRig
 from hw.driver import UdpRig
 from hw.emulator import Emulator
@@ -36,7 +36,7 @@ def test_linear_rig_is_the_exact_zoh_of_two_free_masses():
     """k = c = 0: constant forces give x = F t^2 / (2 m) exactly at the ticks (ZOH is exact for a
     double integrator); the fine's coil reacts on the carriage, (3)."""
     rig = RIG.updated({"fine": {"k_N_per_m": 0.0, "c_N_s_per_m": 0.0}})
-    p = PlantModel.from_rig(rig)
+    p = NominalModel.from_rig(rig)
     lr = LinearRig(rig, noise=False)
     u_f, u_c = 0.02, 0.1
     for _ in range(200):
@@ -47,7 +47,7 @@ def test_linear_rig_is_the_exact_zoh_of_two_free_masses():
 
 
 def test_linear_rig_settles_to_the_static_deflection_and_keeps_its_centre_of_mass():
-    p = PlantModel.from_rig(RIG)
+    p = NominalModel.from_rig(RIG)
     lr = LinearRig(RIG, noise=False)
     u_f = 0.5
     n = int(0.6 / RIG.ts_s)  # 15 time constants 2 m_f / c

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dsa_mj.identification.simulated import breakaway_force, steady_state_frf
-from dsa_mj.params import ConfigError, PlantModel, RigParams
+from dsa_mj.params import ConfigError, NominalModel, RigParams
 from dsa_mj.sim.plant import Plant, PlantDof, PlantOptions
 
 RIG = RigParams.default()
@@ -71,7 +71,7 @@ def test_coil_lag_is_L_over_R():
 def _fine_frf_deviation(substeps: int) -> tuple[float, float, float]:
     """Largest deviation up to 2 kHz of the simulated u_f -> x_f from K_af P_f(s) (4) with the coil
     lag, sampled by the DAC's ZOH (the exact sampled-data model): (dB, deg, dB vs bare K_af P_f)."""
-    pm = PlantModel.from_rig(RIG)
+    pm = NominalModel.from_rig(RIG)
     s = ct.tf("s")
     kpf = pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k)
     sampled = ct.c2d(kpf / (1 + RIG.fine.tau_coil_s * s), RIG.ts_s, "zoh")

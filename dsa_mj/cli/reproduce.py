@@ -227,9 +227,9 @@ def observability_checks(params=None) -> ExperimentRun:
     params: the RigParams the model is taken from (default: the nominal rig).
     """
     from dsa_mj.design import observability_determinant
-    from dsa_mj.params import PlantModel, RigParams
+    from dsa_mj.params import NominalModel, RigParams
 
-    model = PlantModel.from_rig(params or RigParams.default())
+    model = NominalModel.from_rig(params or RigParams.default())
     det, closed = observability_determinant(model), model.k**2 / model.m_f**2
     det0 = observability_determinant(replace(model, k=0.0))
     checks = [

@@ -1,6 +1,6 @@
 """Continuous-time design of the paper's control system (Sec. 4.1-4.5) and its discretisation.
 
-Every number is derived from the controller's plant model (:class:`PlantModel`, Table 1), the
+Every number is derived from the controller's plant model (:class:`NominalModel`, Table 1), the
 paper's design constants (:class:`DesignParams`, Sec. 4) and the rig (:class:`RigParams`: fs, the
 coil lag, the friction bound, the actuator limits). Units are SI throughout: m, s, V, N; frequencies
 are stated in Hz where a name ends in ``_hz`` and in rad/s otherwise.

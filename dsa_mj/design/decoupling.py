@@ -17,7 +17,7 @@ from dsa_mj.design.failure import DesignError
 from dsa_mj.design.kalman import KalmanDesign
 from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response
 from dsa_mj.design.pid import SENSITIVITY_CHECK_HZ, PIDDesign, pid_discrete_tf
-from dsa_mj.params import DesignParams, PlantModel
+from dsa_mj.params import DesignParams, NominalModel
 
 
 def decoupling_pole(lpf_hz: float | None, ts: float) -> float:
@@ -25,7 +25,7 @@ def decoupling_pole(lpf_hz: float | None, ts: float) -> float:
     return 0.0 if not lpf_hz else math.exp(-TWO_PI * lpf_hz * ts)
 
 
-def implemented_fine_controller(model: PlantModel, pid: PIDDesign, kd: KalmanDesign, lpf_hz: float | None,
+def implemented_fine_controller(model: NominalModel, pid: PIDDesign, kd: KalmanDesign, lpf_hz: float | None,
                                 ts: float) -> ct.StateSpace:
     """y[n] -> u_f[n] of the runtime's fine part with r = 0 and u_c = 0, as a discrete state space.
 
@@ -85,7 +85,7 @@ class DecouplingDesign:
     sensitivity_unfiltered_db_80hz: float
 
 
-def implemented_fine_sensitivity(model: PlantModel, pid: PIDDesign, kd: KalmanDesign, lpf_hz: float | None,
+def implemented_fine_sensitivity(model: NominalModel, pid: PIDDesign, kd: KalmanDesign, lpf_hz: float | None,
                                  ts: float) -> ct.StateSpace:
     """S = y/d for an output disturbance d on x_f, fine loop as implemented (ZOH plant + coil lag)."""
     K = implemented_fine_controller(model, pid, kd, lpf_hz, ts)
@@ -93,7 +93,7 @@ def implemented_fine_sensitivity(model: PlantModel, pid: PIDDesign, kd: KalmanDe
     return ct.feedback(1, -K * P)
 
 
-def design_decoupling(model: PlantModel, params: DesignParams, pid: PIDDesign, kd: KalmanDesign,
+def design_decoupling(model: NominalModel, params: DesignParams, pid: PIDDesign, kd: KalmanDesign,
                       ts: float) -> DecouplingDesign:
     """Peak and low-frequency sensitivity of the implemented fine loop, with and without the low-pass."""
     f = np.logspace(0, math.log10(0.499 / ts), 1500)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from dsa_mj.params import ConfigError, DesignParams, PlantModel, RigParams
+from dsa_mj.params import ConfigError, DesignParams, NominalModel, RigParams
 
 
 class DesignError(ConfigError):
@@ -24,13 +24,13 @@ class DesignError(ConfigError):
 FINE_MODEL = ("fine.m_lens_kg", "fine.m_appendage_kg", "fine.k_N_per_m", "fine.c_N_s_per_m",
               "fine.K_af_N_per_V")
 COARSE_MODEL = ("coarse.m_carriage_kg", "coarse.m_bristle_kg", "coarse.K_ac_N_per_V")
-MODEL = ("m_f", "k", "c", "K_af", "m_c", "K_ac")  # PlantModel's fields
+MODEL = ("m_f", "k", "c", "K_af", "m_c", "K_ac")  # NominalModel's fields
 PID = ("pid_gain", "pid_zeros_hz", "pid_pole_hz")
 KALMAN = ("kalman_q1_V2", "kalman_q2_V2", "kalman_n_m2")
 SLIDING = ("lpf_A", "lpf_B", "lpf_C", "S")
 LEADLAG = ("leadlag_crossover_hz", "leadlag_lead_ratio", "leadlag_lag_zero_ratio", "leadlag_lag_boost")
 
-#: what each part of the design is made from: (rig paths, PlantModel fields, DesignParams fields)
+#: what each part of the design is made from: (rig paths, NominalModel fields, DesignParams fields)
 PART_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "sliding mode": ((*COARSE_MODEL, "friction.max_N", "fs_hz"), ("m_c", "K_ac"),
                      (*SLIDING, "smc_switch_margin", "smc_layer_bandwidth_hz", "smc_reaching_hz")),
@@ -58,7 +58,7 @@ def _value(v: Any, unit: str = "") -> str:
     return f"{text} {unit}" if unit else text
 
 
-def differing_inputs(part: str, rig: RigParams, model: PlantModel | None, design: DesignParams,
+def differing_inputs(part: str, rig: RigParams, model: NominalModel | None, design: DesignParams,
                      fs: float) -> list[str]:
     """The inputs of ``part`` (a key of PART_INPUTS) that differ from the nominal ones, as
     "fine.tau_coil_s = 1e-07 s (nominal 5e-05 s)": the rig's parameters (or, for a plant model
@@ -75,7 +75,7 @@ def differing_inputs(part: str, rig: RigParams, model: PlantModel | None, design
         if value != was:
             out.append(f"{path} = {_value(value, unit)} (nominal {_value(was, unit)})")
     if model is not None:
-        rig_model = PlantModel.from_rig(nominal)
+        rig_model = NominalModel.from_rig(nominal)
         out += [f"model.{name} = {_value(getattr(model, name))} (nominal {_value(getattr(rig_model, name))})"
                 for name in model_fields if getattr(model, name) != getattr(rig_model, name)]
     if fs != rig.fs_hz:
@@ -86,7 +86,7 @@ def differing_inputs(part: str, rig: RigParams, model: PlantModel | None, design
     return out
 
 
-def design_failure(part: str, why: DesignError, rig: RigParams, model: PlantModel | None,
+def design_failure(part: str, why: DesignError, rig: RigParams, model: NominalModel | None,
                    design: DesignParams, fs: float) -> DesignError:
     """The one-line DesignError of ``part`` failing: "the controllers cannot be designed from
     INPUTS: WHY" (INPUTS: :func:`differing_inputs`, or "the nominal parameters" if none differ)."""

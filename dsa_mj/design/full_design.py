@@ -17,7 +17,7 @@ from dsa_mj.design.lti import observability_determinant
 from dsa_mj.design.pid import PIDDesign, design_pid
 from dsa_mj.design.shaping import ShapingDesign, design_shaping
 from dsa_mj.design.smc import SMCDesign, design_smc
-from dsa_mj.params import DesignParams, PlantModel, RigParams
+from dsa_mj.params import DesignParams, NominalModel, RigParams
 from dsa_mj.runtime.provenance import to_jsonable
 
 
@@ -29,7 +29,7 @@ class Design:
     commands the rig can apply (fine amplifier range; coarse range and force limit F_max/K_ac).
     """
 
-    model: PlantModel
+    model: NominalModel
     params: DesignParams
     fs: float
     ts: float
@@ -49,11 +49,11 @@ class Design:
         return to_jsonable(dataclasses.asdict(self))
 
 
-def make_design(model: PlantModel | None = None, design: DesignParams | None = None,
+def make_design(model: NominalModel | None = None, design: DesignParams | None = None,
                 fs: float | None = None, params: RigParams | None = None) -> Design:
     """The full design. Defaults: the nominal rig (models/dsa.xml), Table 1, the paper's Sec. 4.
 
-    model: the controller's plant model (default ``PlantModel.from_rig(params)``); design: the paper's
+    model: the controller's plant model (default ``NominalModel.from_rig(params)``); design: the paper's
     design constants; fs: control rate in Hz (default params.fs_hz); params: the rig's parameters,
     which supply the coil lag, the friction bound d_c_max (= params.friction.max_N) and the actuator
     limits. Cached per argument set.
@@ -68,17 +68,17 @@ def make_design(model: PlantModel | None = None, design: DesignParams | None = N
 
 
 @lru_cache(maxsize=16)
-def _make_design_cached(model_arg: PlantModel | None, design: DesignParams | None, fs: float | None,
+def _make_design_cached(model_arg: NominalModel | None, design: DesignParams | None, fs: float | None,
                         rig_params: RigParams | None) -> Design:
     rig = rig_params or RigParams.default()
-    model = model_arg or PlantModel.from_rig(rig)
+    model = model_arg or NominalModel.from_rig(rig)
     params = design or DesignParams()
     fs = float(fs if fs is not None else rig.fs_hz)
     if not (math.isfinite(fs) and fs > 0):
         raise ValueError(f"fs must be a positive number of Hz, got {fs!r}")
     for name in ("m_f", "m_c", "K_af", "K_ac"):
         if not getattr(model, name) > 0:
-            raise ValueError(f"PlantModel.{name} must be > 0, got {getattr(model, name)!r}")
+            raise ValueError(f"NominalModel.{name} must be > 0, got {getattr(model, name)!r}")
     if not 0.0 <= params.alpha <= 1.0:
         raise ValueError(f"DesignParams.alpha must be in [0, 1], got {params.alpha!r}")
     ts = 1.0 / fs

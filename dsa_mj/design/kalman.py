@@ -10,7 +10,7 @@ import scipy.linalg as sla
 
 from dsa_mj.design.failure import DesignError
 from dsa_mj.design.lti import as_matrix, as_vector, dsa_state_space, observability_determinant, poles_in_hz
-from dsa_mj.params import DesignParams, PlantModel
+from dsa_mj.params import DesignParams, NominalModel
 
 
 def van_loan(A: np.ndarray, G: np.ndarray, Q: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +77,7 @@ def _polish_riccati(P: np.ndarray, Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray
     return P
 
 
-def _no_filter(model: PlantModel, why: str) -> str:
+def _no_filter(model: NominalModel, why: str) -> str:
     """Why no Kalman filter exists, in one line (the DARE failed: the model is not detectable)."""
     det = observability_determinant(model)
     return (f"the Kalman filter (11) has no steady state ({why.rstrip('.')}): x_c reaches the measured x_f "
@@ -85,7 +85,7 @@ def _no_filter(model: PlantModel, why: str) -> str:
             f"k^2/m_f^2 = {det:.3g} 1/s^4")
 
 
-def design_kalman(model: PlantModel, params: DesignParams, ts: float) -> KalmanDesign:
+def design_kalman(model: NominalModel, params: DesignParams, ts: float) -> KalmanDesign:
     """kalmd for (8)-(9), (11) at sampling period ts (s)."""
     A, B, C = dsa_state_space(model)
     Q = np.diag([params.kalman_q1_V2, params.kalman_q2_V2])

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import control as ct
 
 from dsa_mj.design.lti import TWO_PI, coarse_plant_tf, freq_response, margins, tf_coeffs
-from dsa_mj.params import DesignParams, PlantModel
+from dsa_mj.params import DesignParams, NominalModel
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ def leadlag_tf(ll: LeadLagDesign) -> ct.TransferFunction:
     return ct.tf(list(ll.num_s), list(ll.den_s))
 
 
-def design_leadlag(model: PlantModel, params: DesignParams, ts: float) -> LeadLagDesign:
+def design_leadlag(model: NominalModel, params: DesignParams, ts: float) -> LeadLagDesign:
     """The lead-lag benchmark (Sec. 4.5) on K_ac P_c(s) for a crossover of leadlag_crossover_hz."""
     fc = params.leadlag_crossover_hz
     wc = TWO_PI * fc
@@ -69,6 +69,6 @@ def design_leadlag(model: PlantModel, params: DesignParams, ts: float) -> LeadLa
     )
 
 
-def leadlag_complementary_sensitivity(model: PlantModel, ll: LeadLagDesign) -> ct.TransferFunction:
+def leadlag_complementary_sensitivity(model: NominalModel, ll: LeadLagDesign) -> ct.TransferFunction:
     """T_ll = L/(1 + L), L = C_ll K_ac P_c: the benchmark's r_c -> x_c (Fig. 10, red dashed)."""
     return ct.feedback(leadlag_tf(ll) * coarse_plant_tf(model), 1)

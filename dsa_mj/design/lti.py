@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from dsa_mj.design.failure import DesignError
-from dsa_mj.params import PlantModel
+from dsa_mj.params import NominalModel
 
 TWO_PI = 2.0 * math.pi
 
@@ -166,20 +166,20 @@ def poles_in_hz(p: np.ndarray) -> tuple[tuple[float, float], ...]:
 # --------------------------------------------------------------------------------------------
 
 
-def fine_plant_tf(model: PlantModel, tau_coil_s: float = 0.0) -> ct.TransferFunction:
+def fine_plant_tf(model: NominalModel, tau_coil_s: float = 0.0) -> ct.TransferFunction:
     """K_af P_f(s) = K_af / (m_f s^2 + c s + k) (4), u_f (V) -> x_f (m); optional coil lag 1/(tau s + 1)."""
     s = ct.tf("s")
     P = model.K_af / (model.m_f * s**2 + model.c * s + model.k)
     return P / (tau_coil_s * s + 1) if tau_coil_s > 0 else P
 
 
-def coarse_plant_tf(model: PlantModel) -> ct.TransferFunction:
+def coarse_plant_tf(model: NominalModel) -> ct.TransferFunction:
     """K_ac P_c(s) = K_ac / (m_c s^2) (5), u_c (V) -> x_c (m)."""
     s = ct.tf("s")
     return model.K_ac / (model.m_c * s**2)
 
 
-def dsa_state_space(model: PlantModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def dsa_state_space(model: NominalModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(A, B, C) of (8)-(9): x_ss = [x_f, xdot_f, x_c, xdot_c] (m, m/s), u_ss = [u_f, u_c] (V), y = x_f.
 
     Shapes (4, 4), (4, 2), (1, 4).
@@ -196,7 +196,7 @@ def dsa_state_space(model: PlantModel) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return A, B, C
 
 
-def observability_determinant(model: PlantModel) -> float:
+def observability_determinant(model: NominalModel) -> float:
     """|U_o| = det [C; CA; CA^2; CA^3] of (10) for model (9); equals k^2/m_f^2 (1/s^4)."""
     A, _, C = dsa_state_space(model)
     return float(np.linalg.det(ct.obsv(A, C)))

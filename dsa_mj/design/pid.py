@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import control as ct
 
 from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response, margins, tf_coeffs
-from dsa_mj.params import DesignParams, PlantModel
+from dsa_mj.params import DesignParams, NominalModel
 
 #: frequencies at which the paper states the fine-loop sensitivity (Sec. 4.2, Fig. 8), Hz.
 SENSITIVITY_CHECK_HZ = (40.0, 80.0)
@@ -58,7 +58,7 @@ class PIDDesign:
     sensitivity_sampled_db_80hz: float
 
 
-def design_pid(model: PlantModel, params: DesignParams, ts: float, tau_coil_s: float) -> PIDDesign:
+def design_pid(model: NominalModel, params: DesignParams, ts: float, tau_coil_s: float) -> PIDDesign:
     """The tamed PID (12), its Tustin discretisation and the margins (continuous and sampled-data)."""
     C = tamed_pid_tf(params)
     P = fine_plant_tf(model)

@@ -11,7 +11,7 @@ import numpy as np
 
 from dsa_mj.design.failure import DesignError
 from dsa_mj.design.lti import TWO_PI, as_matrix, as_vector, db, freq_response, poles_in_hz
-from dsa_mj.params import DesignParams, PlantModel
+from dsa_mj.params import DesignParams, NominalModel
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class AugmentedModel:
     C_lpf: np.ndarray
 
 
-def augmented_model(model: PlantModel, params: DesignParams) -> AugmentedModel:
+def augmented_model(model: NominalModel, params: DesignParams) -> AugmentedModel:
     """Coarse model (13)-(14) with the integrator of e_c = r_c - x_c and the LPF (15)-(16): (17)-(18)."""
     A_c = np.array([[0.0, 1.0], [0.0, 0.0]])
     B_cu = np.array([[0.0], [model.K_ac / model.m_c]])
@@ -124,7 +124,7 @@ def switching_control(sigma: np.ndarray | float, k_sw1: float, k_sw2: float, eps
     return -k_sw1 * relay - k_sw2 * sigma
 
 
-def design_smc(model: PlantModel, params: DesignParams, ts: float, d_c_max_N: float) -> SMCDesign:
+def design_smc(model: NominalModel, params: DesignParams, ts: float, d_c_max_N: float) -> SMCDesign:
     """The SMC of Sec. 4.3 with the paper's S (22) and switching gains chosen to satisfy (26)."""
     aug = augmented_model(model, params)
     S = np.array(params.S, dtype=float).reshape(1, 5)

@@ -44,7 +44,7 @@ from dsa_mj.identification.session import Session
 from dsa_mj.measure.excitation import Lines, line_phasors, multisine, periodic_signal, random_phases, tiled
 from dsa_mj.measure.fit import Estimate, FitResult, fit_frf, zoh_response
 from dsa_mj.measure.frf import Frf, periodic_frf
-from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.params import NominalModel, RigParams
 from dsa_mj.trajectory.moves import minimum_jerk
 
 #: where the lens is held during the fine measurements: the middle of the travel, m
@@ -165,7 +165,7 @@ def fine_model(k: float, c: float, K_af: float, m_f: float, tau: float, f_hz: np
 def _prior_loop(prior: RigParams, f_hz: np.ndarray) -> tuple[D.Design, np.ndarray, np.ndarray]:
     """The prior's design, its fine plant and its implemented-loop sensitivity at f_hz."""
     design = D.make_design(params=prior)
-    m = PlantModel.from_rig(prior)
+    m = NominalModel.from_rig(prior)
     P = fine_model(m.k, m.c, m.K_af, m.m_f, prior.fine.tau_coil_s, f_hz, prior.fs_hz)
     S = D.freq_response(D.implemented_fine_sensitivity(design.model, design.pid, design.kalman,
                                                        design.decoupling.lpf_hz, design.ts), f_hz)
@@ -214,7 +214,7 @@ def fit_fine(prior: RigParams, frf: Frf, S: np.ndarray, S_std: np.ndarray, m_f_k
     mode = SecondMode.of(prior) if second_mode else None
     f, H, H_std = frf.f_hz, frf.H, frf.H_std
     band = (f >= fit_band_hz[0]) & (f <= fit_band_hz[1])
-    m0 = PlantModel.from_rig(prior)
+    m0 = NominalModel.from_rig(prior)
 
     def model(p: dict[str, float], ff: np.ndarray) -> np.ndarray:
         return fine_model(p["k"], p["c"], p["K_af"], m_f, tau, ff, fs, p["delay"], mode)

@@ -14,7 +14,7 @@ import random
 import numpy as np
 from scipy.signal import cont2discrete
 
-from dsa_mj.params import PlantModel, RigParams
+from dsa_mj.params import NominalModel, RigParams
 from dsa_mj.rig import Measurement, Truth
 
 
@@ -34,7 +34,7 @@ class LinearRig:
         self.params = params or RigParams.default()
         self.seed = seed
         self.fs = self.params.fs_hz
-        p = PlantModel.from_rig(self.params)
+        p = NominalModel.from_rig(self.params)
         m_f, m_c, k, c = p.m_f, p.m_c, p.k, p.c
         A = [[0.0, 1.0, 0.0, 0.0],
              [-k / m_f, -c / m_f, k / m_f, c / m_f],
