@@ -15,8 +15,9 @@ import control as ct
 import mujoco
 import numpy as np
 
+from dsa_mj.design.params import NominalModel
 from dsa_mj.identification.simulated import steady_state_frf
-from dsa_mj.params import NominalModel, RigParams
+from dsa_mj.params import RigParams
 from dsa_mj.sim.plant import Plant, PlantOptions
 
 

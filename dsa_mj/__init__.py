@@ -9,7 +9,7 @@ docs/what_is_where.py). This package imports nothing.
 #: may import each other (never in a circle); nothing imports a higher floor.
 FLOORS: tuple[tuple[str, ...], ...] = (
     ("dsa_mj.runtime",),  # what every command runs inside: interrupts, run folders, provenance, files
-    ("dsa_mj.params", "dsa_mj.paper", "dsa_mj.units", "dsa_mj.rig", "dsa_mj.eigenmodes"),  # facts, interfaces
+    ("dsa_mj.params", "dsa_mj.paper", "dsa_mj.units", "dsa_mj.rig"),  # facts, interfaces
     ("dsa_mj.kernels",),  # the compiled kernels' array layouts and their cache
     ("dsa_mj.design", "dsa_mj.measure", "dsa_mj.trajectory"),
     ("dsa_mj.control", "dsa_mj.sim"),  # the 20 kHz blocks; the simulated rig

@@ -2,7 +2,7 @@
 
 Only what the paper *reports* lives here: its measurements, tables and stated results. What the
 simulated rig is made of lives in models/dsa.xml (read by :mod:`dsa_mj.params`), the controller
-design constants the paper gives in :class:`dsa_mj.params.DesignParams`, and the tolerances the
+design constants the paper gives in :class:`dsa_mj.design.params.DesignParams`, and the tolerances the
 simulation is held to (DESIGN section 6) beside the checks that apply them.
 """
 

@@ -1,16 +1,15 @@
-"""Rig parameters and controller design parameters, in SI units.
+"""The rig's parameters, in SI units: RigParams, the physics of the simulated rig, read from
+models/dsa.xml with TOML overrides.
 
-Two kinds of numbers live here:
+The defaults are *read* from ``models/dsa.xml`` (the single source of truth, with the paper section
+beside each value); nothing physical is typed in twice. A TOML file may override any field; it is
+validated against the allowed range of each field, and a bad file raises :class:`ConfigError`
+naming the key, the value and the range; values each in range that contradict each other raise
+:class:`InconsistentConfig` (:func:`check_consistency`). :class:`RigConfig` is what a run used and
+where it came from.
 
-* :class:`RigParams` -- the physics of the simulated rig. Their defaults are *read* from
-  ``models/dsa.xml`` (the single source of truth, with the paper section beside each value);
-  nothing physical is typed in twice. A TOML file may override any field; it is validated
-  against the allowed range of each field, and a bad file raises :class:`ConfigError` naming
-  the key, the value and the range.
-* :class:`DesignParams` -- the paper's control design choices (Sec. 4): the tamed PID (12),
-  the Kalman noise (11), the LPF (16), the sliding surface (22), alpha and the lead-lag target.
-  The controller's *model* of the plant (:class:`NominalModel`, Table 1) is taken from the rig's
-  nominal values, since Table 1 is what the paper identified on the rig.
+What the controller design is made from (its nominal model of the rig, Table 1, and the paper's
+design constants, Sec. 4) lives with the design: dsa_mj/design/params.py.
 
 This module never imports mujoco: controllers and the hardware path use it as well.
 """
@@ -26,7 +25,6 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from dsa_mj.eigenmodes import fastest_mode  # also imported from here by other modules
 from dsa_mj.runtime.toml_text import dict_to_toml  # also imported from here by other modules
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
@@ -388,6 +386,43 @@ def check_consistency(rig: RigParams) -> None:
             f"{2 * math.pi * f_max * dt:.3g} must be < {EULER_STABILITY_LIMIT:g}; substeps >= {need} would")
 
 
+def fastest_mode(rig: RigParams) -> tuple[float, str]:
+    """The highest undamped natural frequency of the rig's mechanics (Hz), and the keys of the
+    spring that carries most of its strain energy. Absolute coordinates along x: frame (on the
+    floor spring), rolling elements, carriage, lens, appendage; the rolling elements either stuck
+    to the frame or sliding freely (the higher of the two counts)."""
+    import numpy as np  # here, not at the top: `dsa-mj --help` loads this module and no numpy
+
+    f, c, fr = rig.fine, rig.coarse, rig.frame
+    springs = (("frame.k_N_per_m, frame.m_kg", fr.k_N_per_m),
+               ("coarse.k_presliding_N_per_m, coarse.m_bristle_kg", c.k_presliding_N_per_m),
+               ("fine.k_N_per_m", f.k_N_per_m),
+               ("fine.k_flex_N_per_m, fine.m_appendage_kg", f.k_flex_N_per_m))
+    best, best_keys = 0.0, ""
+    for stuck in (True, False):
+        # bodies, and for each spring the two bodies it joins (-1: the ground)
+        if stuck:
+            masses = [fr.m_kg + c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
+            ends = ((-1, 0), (0, 1), (1, 2), (2, 3))
+        else:
+            masses = [fr.m_kg, c.m_bristle_kg, c.m_carriage_kg, f.m_lens_kg, f.m_appendage_kg]
+            ends = ((-1, 0), (1, 2), (2, 3), (3, 4))
+        n = len(masses)
+        K = np.zeros((n, n))
+        for (_, k), (a, b) in zip(springs, ends, strict=True):
+            for i, j, s in ((a, a, 1.0), (b, b, 1.0), (a, b, -1.0), (b, a, -1.0)):
+                if i >= 0 and j >= 0:
+                    K[i, j] += s * k
+        m_isqrt = 1.0 / np.sqrt(masses)
+        w2, vec = np.linalg.eigh(K * np.outer(m_isqrt, m_isqrt))
+        if w2[-1] > best:
+            x = vec[:, -1] * m_isqrt  # the mode shape in displacements
+            energy = [k * ((x[b] if b >= 0 else 0.0) - (x[a] if a >= 0 else 0.0)) ** 2
+                      for (_, k), (a, b) in zip(springs, ends, strict=True)]
+            best, best_keys = float(w2[-1]), springs[int(np.argmax(energy))][0]
+    return math.sqrt(best) / (2 * math.pi), best_keys
+
+
 #: the smallest friction std_N, as a fraction of max_N - min_N: below it the Beta law's shape
 #: parameters pass ~1e11 and, by 1e16, scipy's quantile function returns NaN
 BETA_MIN_RELATIVE_STD = 1e-6
@@ -434,9 +469,10 @@ class RigConfig:
     path: Path | None = None
     sha256: str | None = None
 
-    def provenance(self, design: DesignParams | None = None) -> dict[str, Any]:
+    def provenance(self, design: Any = None) -> dict[str, Any]:
         """What ``result.json`` records: the config file's path and hash (None without one), the
-        MJCF the defaults came from and its hash, and the full parameters (rig, and design if given)."""
+        MJCF the defaults came from and its hash, and the full parameters (rig, and design if given:
+        a dataclass, the design constants of dsa_mj/design/params.py)."""
         out: dict[str, Any] = {
             "config_path": None if self.path is None else str(self.path),
             "config_sha256": self.sha256,
@@ -491,81 +527,3 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
         if name and not Path(name).is_absolute():  # relative to the TOML file's folder
             params = replace(params, **{group: replace(g, **{key: str((path.parent / name).resolve())})})
     return RigConfig(params, path.resolve(), hashlib.sha256(raw).hexdigest())
-
-
-# --------------------------------------------------------------------------------------------
-# Controller design (Sec. 4)
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class NominalModel:
-    """The controller's model of the plant, (2), (7), (9): the values of Table 1 and Sec. 3.1.
-
-    Units: m_f, m_c in kg; k in N/m; c in N s/m; K_af, K_ac in N/V.
-    """
-
-    m_f: float
-    k: float
-    c: float
-    K_af: float
-    m_c: float
-    K_ac: float
-
-    @classmethod
-    def from_rig(cls, params: RigParams) -> NominalModel:
-        """The nominal rig's parameters: the rig was built to Table 1."""
-        return cls(
-            m_f=params.fine.m_f_kg,
-            k=params.fine.k_N_per_m,
-            c=params.fine.c_N_s_per_m,
-            K_af=params.fine.K_af_N_per_V,
-            m_c=params.coarse.m_c_kg,
-            K_ac=params.coarse.K_ac_N_per_V,
-        )
-
-
-@dataclass(frozen=True)
-class DesignParams:
-    """The paper's control design choices (Sec. 4). Units in each comment."""
-
-    # (12) tamed PID: gain (V/m), zeros and pole in Hz
-    pid_gain: float = 3.2e6
-    pid_zeros_hz: tuple[float, float] = (100.0, 333.0)
-    pid_pole_hz: float = 3000.0
-    # (11) Kalman noise: q1, q2 in V^2 (injected at u_f, u_c), n in m^2
-    kalman_q1_V2: float = 1.53e-6
-    kalman_q2_V2: float = 0.465
-    kalman_n_m2: float = 1e-18
-    # (16) LPF of the SMC, in state-space form
-    lpf_A: tuple[tuple[float, float], tuple[float, float]] = ((-284.0, -370.0), (370.0, 0.0))
-    lpf_B: tuple[float, float] = (440.0, 0.0)
-    lpf_C: tuple[float, float] = (0.0, 0.596)
-    # (22) sliding surface S over [e_i, x_c, xdot_c, x_lpf1, x_lpf2]
-    S: tuple[float, float, float, float, float] = (-1.70e6, 2.28e4, 225.0, 1.91, 2.71)
-    # Sec. 4.4 reference blending
-    alpha: float = 0.5
-    # Sec. 4.5 lead-lag benchmark open-loop crossover, Hz
-    leadlag_crossover_hz: float = 15.0
-
-    # -- choices the paper leaves open (tuned on the simulated rig; see dsa_mj/design.py) --------
-    # (24) switching gain k_sw1 = margin x the bound (26): 50 % above the friction bound
-    smc_switch_margin: float = 1.5
-    # (24) slope of the sigmoid at sigma = 0: inside the boundary layer sigma decays at this rate,
-    # Hz; below the LPF's cutoff (16); 200 Hz chattered on the rig through the bearing's pre-sliding
-    smc_layer_bandwidth_hz: float = 50.0
-    # (24) the linear term k_sw2: far from the surface sigma decays at least at this rate, Hz
-    smc_reaching_hz: float = 5.0
-    # G_ffc: order m of the low-pass (1 + s/w_f)^m that makes the inverse of (21) proper, T G = 1 + O(s^(m+1))
-    gffc_order: int = 3
-    # G_ffc: its poles, Hz: 4x the fastest sliding-mode pole (~50 Hz), below the 240 Hz frame mode
-    gffc_pole_hz: float = 200.0
-    # lead-lag (Sec. 4.5): lead pole/zero ratio (10 -> 55 deg of lead at the crossover)
-    leadlag_lead_ratio: float = 10.0
-    # lead-lag: lag zero a decade below the crossover, its pole this factor lower (DC boost)
-    leadlag_lag_zero_ratio: float = 10.0
-    leadlag_lag_boost: float = 10.0
-    # Decoupling (Sec. 4.4): one-pole low-pass on the estimated coupling force P_d (r - xhat_c), Hz.
-    # On the raw Kalman estimates the decoupling is a second feedback path from x_f to u_f that
-    # raises the fine loop's peak |S| from 5.8 to 10.1 dB; 200 Hz brings it to 6.2 dB.
-    decoupling_lpf_hz: float = 200.0

@@ -39,12 +39,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dsa_mj import paper
+from dsa_mj.design.params import NominalModel
 from dsa_mj.identification.coarse import CoarsePlan, identify_coarse
 from dsa_mj.identification.fine import FinePlan, identify_fine
 from dsa_mj.measure.excitation import Lines, multisine
 from dsa_mj.measure.fit import fit_mass_line, fit_second_order_fine, resonance_frequency
 from dsa_mj.measure.frf import periodic_frf
-from dsa_mj.params import NominalModel
 from dsa_mj.record import DB_DISPLAY
 from dsa_mj.sim.plant import Plant
 from experiments.common import MID_TRAVEL_M, Check, Result, RunContext, within_rel

@@ -17,7 +17,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from dsa_mj.params import DesignParams, RigConfig, RigParams, load_rig_config
+from dsa_mj.design.params import DesignParams
+from dsa_mj.params import RigConfig, RigParams, load_rig_config
 from dsa_mj.runtime.interrupts import (
     Interrupted,
     check_interrupt,

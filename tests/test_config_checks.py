@@ -216,6 +216,6 @@ def test_provenance_records_path_hash_and_every_parameter(tmp_path):
     default = load_rig_config(None).provenance()
     assert default["config_path"] is None and default["config_sha256"] is None
     assert RIG.updated(default["rig"]) == RIG
-    from dsa_mj.params import DesignParams
+    from dsa_mj.design.params import DesignParams
 
     assert load_rig_config(None).provenance(DesignParams())["design"]["alpha"] == DesignParams().alpha

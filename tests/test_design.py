@@ -13,7 +13,8 @@ import scipy.linalg as sla
 import scipy.signal
 
 from dsa_mj import design as D
-from dsa_mj.params import DesignParams, NominalModel, RigParams
+from dsa_mj.design.params import DesignParams, NominalModel
+from dsa_mj.params import RigParams
 
 TWO_PI = 2 * math.pi
 

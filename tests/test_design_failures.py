@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 from dsa_mj.control import fused
 from dsa_mj.design import Design, DesignError, fine_plant_tf, freq_response, make_design, pid_discrete_tf
 from dsa_mj.design.failure import PART_INPUTS, rig_field
-from dsa_mj.params import ConfigError, InconsistentConfig, NominalModel, RigParams
+from dsa_mj.design.params import NominalModel
+from dsa_mj.params import ConfigError, InconsistentConfig, RigParams
 from dsa_mj.runtime.usererrors import is_user_error, one_line
 
 RIG = RigParams.default()

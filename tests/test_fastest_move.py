@@ -306,7 +306,7 @@ def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
 
 
 def test_a_shaping_variant_keeps_the_benchs_own_design_constants():
-    from dsa_mj.params import DesignParams
+    from dsa_mj.design.params import DesignParams
 
     ((label, change),) = list(fm.SHAPING_VARIANTS.items())[:1]
     own = replace(BENCH, design=replace(DesignParams(), pid_gain=0.5 * DesignParams().pid_gain))

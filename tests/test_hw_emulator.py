@@ -10,7 +10,8 @@ from time import perf_counter
 import pytest
 from cli_process import wait_until
 
-from dsa_mj.params import ConfigError, NominalModel, RigParams
+from dsa_mj.design.params import NominalModel
+from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.sim.linear_rig import LinearRig
 from hw.driver import UdpRig
 from hw.emulator import Emulator

@@ -9,8 +9,9 @@ import control as ct
 import numpy as np
 import pytest
 
+from dsa_mj.design.params import NominalModel
 from dsa_mj.identification.simulated import breakaway_force, steady_state_frf
-from dsa_mj.params import ConfigError, NominalModel, RigParams
+from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.sim.plant import Plant, PlantDof, PlantOptions
 
 RIG = RigParams.default()

@@ -12,7 +12,8 @@ import dataclasses
 import hashlib
 import json
 
-from dsa_mj.params import MODEL_PATH, DesignParams, RigParams
+from dsa_mj.design.params import DesignParams
+from dsa_mj.params import MODEL_PATH, RigParams
 from dsa_mj.record import read_metadata
 from experiments.common import RunOptions
 from experiments.run import execute_experiment

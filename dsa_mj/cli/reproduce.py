@@ -227,7 +227,8 @@ def observability_checks(params=None) -> ExperimentRun:
     params: the RigParams the model is taken from (default: the nominal rig).
     """
     from dsa_mj.design import observability_determinant
-    from dsa_mj.params import NominalModel, RigParams
+    from dsa_mj.design.params import NominalModel
+    from dsa_mj.params import RigParams
 
     model = NominalModel.from_rig(params or RigParams.default())
     det, closed = observability_determinant(model), model.k**2 / model.m_f**2

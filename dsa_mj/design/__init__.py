@@ -1,8 +1,9 @@
 """Continuous-time design of the paper's control system (Sec. 4.1-4.5) and its discretisation.
 
-Every number is derived from the controller's plant model (:class:`NominalModel`, Table 1), the
-paper's design constants (:class:`DesignParams`, Sec. 4) and the rig (:class:`RigParams`: fs, the
-coil lag, the friction bound, the actuator limits). Units are SI throughout: m, s, V, N; frequencies
+Every number is derived from the controller's nominal model of the rig (:class:`NominalModel`,
+Table 1), the paper's design constants (:class:`DesignParams`, Sec. 4; both in
+:mod:`~dsa_mj.design.params`) and the rig (:class:`RigParams`: fs, the coil lag, the friction
+bound, the actuator limits). Units are SI throughout: m, s, V, N; frequencies
 are stated in Hz where a name ends in ``_hz`` and in rad/s otherwise.
 
 What is designed here, with the paper's equation numbers:
@@ -18,7 +19,8 @@ What is designed here, with the paper's equation numbers:
 :func:`make_design` collects the discrete-time coefficients the 20 kHz blocks in
 :mod:`dsa_mj.control` need into one frozen :class:`Design`. :func:`print_design` is ``dsa-mj design``.
 
-The package, by job: :mod:`~dsa_mj.design.lti` (frequency responses, margins, the plant model
+The package, by job: :mod:`~dsa_mj.design.params` (what a design is made from),
+:mod:`~dsa_mj.design.lti` (frequency responses, margins, the plant model
 (2)-(10)), :mod:`~dsa_mj.design.pid` (tamed PID (12)), :mod:`~dsa_mj.design.kalman` (kalmd),
 :mod:`~dsa_mj.design.decoupling` (the fine loop as implemented, Sec. 4.4),
 :mod:`~dsa_mj.design.smc` (sliding mode, (13)-(26)), :mod:`~dsa_mj.design.shaping` (G_ffc),
@@ -62,6 +64,10 @@ from dsa_mj.design.lti import (
     freq_response,
     observability_determinant,
 )
+from dsa_mj.design.params import (
+    DesignParams,
+    NominalModel,
+)
 from dsa_mj.design.pid import (
     SENSITIVITY_CHECK_HZ,
     PIDDesign,
@@ -96,8 +102,10 @@ __all__ = [
     "DecouplingDesign",
     "Design",
     "DesignError",
+    "DesignParams",
     "KalmanDesign",
     "LeadLagDesign",
+    "NominalModel",
     "PIDDesign",
     "SMCDesign",
     "ShapingDesign",

@@ -16,8 +16,8 @@ import numpy as np
 from dsa_mj.design.failure import DesignError
 from dsa_mj.design.kalman import KalmanDesign
 from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response
+from dsa_mj.design.params import DesignParams, NominalModel
 from dsa_mj.design.pid import SENSITIVITY_CHECK_HZ, PIDDesign, pid_discrete_tf
-from dsa_mj.params import DesignParams, NominalModel
 
 
 def decoupling_pole(lpf_hz: float | None, ts: float) -> float:

@@ -13,7 +13,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from dsa_mj.params import ConfigError, DesignParams, NominalModel, RigParams
+from dsa_mj.design.params import DesignParams, NominalModel
+from dsa_mj.params import ConfigError, RigParams
 
 
 class DesignError(ConfigError):

@@ -14,10 +14,11 @@ from dsa_mj.design.failure import DesignError, design_failure
 from dsa_mj.design.kalman import KalmanDesign, design_kalman
 from dsa_mj.design.leadlag import LeadLagDesign, design_leadlag
 from dsa_mj.design.lti import observability_determinant
+from dsa_mj.design.params import DesignParams, NominalModel
 from dsa_mj.design.pid import PIDDesign, design_pid
 from dsa_mj.design.shaping import ShapingDesign, design_shaping
 from dsa_mj.design.smc import SMCDesign, design_smc
-from dsa_mj.params import DesignParams, NominalModel, RigParams
+from dsa_mj.params import RigParams
 from dsa_mj.runtime.provenance import to_jsonable
 
 

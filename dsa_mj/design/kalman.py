@@ -10,7 +10,7 @@ import scipy.linalg as sla
 
 from dsa_mj.design.failure import DesignError
 from dsa_mj.design.lti import as_matrix, as_vector, dsa_state_space, observability_determinant, poles_in_hz
-from dsa_mj.params import DesignParams, NominalModel
+from dsa_mj.design.params import DesignParams, NominalModel
 
 
 def van_loan(A: np.ndarray, G: np.ndarray, Q: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import control as ct
 
 from dsa_mj.design.lti import TWO_PI, coarse_plant_tf, freq_response, margins, tf_coeffs
-from dsa_mj.params import DesignParams, NominalModel
+from dsa_mj.design.params import DesignParams, NominalModel
 
 
 @dataclass(frozen=True)

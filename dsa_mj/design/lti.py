@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from dsa_mj.design.failure import DesignError
-from dsa_mj.params import NominalModel
+from dsa_mj.design.params import NominalModel
 
 TWO_PI = 2.0 * math.pi
 

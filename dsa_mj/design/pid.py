@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import control as ct
 
 from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response, margins, tf_coeffs
-from dsa_mj.params import DesignParams, NominalModel
+from dsa_mj.design.params import DesignParams, NominalModel
 
 #: frequencies at which the paper states the fine-loop sensitivity (Sec. 4.2, Fig. 8), Hz.
 SENSITIVITY_CHECK_HZ = (40.0, 80.0)

@@ -10,8 +10,8 @@ import numpy as np
 import scipy.signal as sps
 
 from dsa_mj.design.lti import TWO_PI, as_matrix, db, freq_response, tf_coeffs
+from dsa_mj.design.params import DesignParams
 from dsa_mj.design.smc import SMCDesign
-from dsa_mj.params import DesignParams
 
 #: upper end of the band where G_ffc must invert the sliding dynamics (Sec. 4.3: ~15 Hz), Hz.
 GFFC_CHECK_BAND_HZ = 15.0

@@ -11,7 +11,7 @@ import numpy as np
 
 from dsa_mj.design.failure import DesignError
 from dsa_mj.design.lti import TWO_PI, as_matrix, as_vector, db, freq_response, poles_in_hz
-from dsa_mj.params import DesignParams, NominalModel
+from dsa_mj.design.params import DesignParams, NominalModel
 
 
 @dataclass(frozen=True)

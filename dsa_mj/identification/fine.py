@@ -39,12 +39,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsa_mj import design as D
+from dsa_mj.design.params import NominalModel
 from dsa_mj.identification.controllers import FineHold
 from dsa_mj.identification.session import Session
 from dsa_mj.measure.excitation import Lines, line_phasors, multisine, periodic_signal, random_phases, tiled
 from dsa_mj.measure.fit import Estimate, FitResult, fit_frf, zoh_response
 from dsa_mj.measure.frf import Frf, periodic_frf
-from dsa_mj.params import NominalModel, RigParams
+from dsa_mj.params import RigParams
 from dsa_mj.trajectory.moves import minimum_jerk
 
 #: where the lens is held during the fine measurements: the middle of the travel, m

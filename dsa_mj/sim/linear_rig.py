@@ -14,7 +14,8 @@ import random
 import numpy as np
 from scipy.signal import cont2discrete
 
-from dsa_mj.params import NominalModel, RigParams
+from dsa_mj.design.params import NominalModel
+from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, Truth
 
 

@@ -41,9 +41,10 @@ from scipy.optimize import NonlinearConstraint, differential_evolution
 from dsa_mj import paper
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
+from dsa_mj.design.params import DesignParams
 from dsa_mj.loop import LoopLimits, LoopResult, StopReason, run_loop
 from dsa_mj.measure import timedomain
-from dsa_mj.params import DesignParams, RigParams
+from dsa_mj.params import RigParams
 from dsa_mj.sim.plant import Plant
 from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M
 from dsa_mj.trajectory.optimal import JerkLimits, time_optimal
