@@ -30,7 +30,7 @@ import psutil
 from dsa_mj.sweep import cluster
 from dsa_mj.sweep.run import execute_all, execute_task
 from dsa_mj.sweep.spec import parse_spec
-from dsa_mj.sweep.store import ROW_PREFIX, flatten
+from dsa_mj.sweep.store import ROW_PREFIX, sim_columns
 from experiments.common import RunOptions
 from experiments.run import run_experiment
 
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
                                  figures=False)
             r = run_experiment(t.experiment, options, params=t.rig, design_params=t.design_rig)
             walls.append(time.perf_counter() - t0)
-            seq[t.task_id] = flatten(r["sim"])
+            seq[t.task_id] = sim_columns(r["sim"])
     t_task = sum(walls) / len(walls)
     print(f"sequential, in this process: {t_task:.2f} s per task ({min(walls):.2f}-{max(walls):.2f}), "
           f"{60 / t_task:.1f} tasks/min; {m_seq.describe()}")

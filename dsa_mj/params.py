@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from dsa_mj.runtime.toml_text import dict_to_toml  # also imported from here by other modules
+from dsa_mj.runtime.toml_files import toml_text
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
 
@@ -273,7 +273,7 @@ class RigParams:
 
     def to_toml(self) -> str:
         """TOML text that ``from_toml`` reads back to an equal object."""
-        return dict_to_toml(self.to_dict())
+        return toml_text(self.to_dict())
 
 
 def _read_xml(root: ET.Element, where: tuple[str, str, str]) -> float:

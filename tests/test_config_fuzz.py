@@ -17,7 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dsa_mj.params import ConfigError, RigParams, dict_to_toml, load_rig_config
+from dsa_mj.params import ConfigError, RigParams, load_rig_config
+from dsa_mj.runtime.toml_files import toml_text
 from dsa_mj.runtime.usererrors import is_user_error, one_line
 from experiments.common import RunContext, RunOptions
 from experiments.registry import SUITE
@@ -69,7 +70,7 @@ def test_any_bytes_load_or_are_one_config_error(tmp_path, content):
 def test_any_rig_table_loads_and_designs_or_is_one_config_error(tmp_path, data):
     path = tmp_path / "rig.toml"
     try:
-        text = dict_to_toml(data)
+        text = toml_text(data)
     except (TypeError, ValueError):  # a value TOML cannot hold (e.g. an integer beyond int64)
         return
     path.write_text(text)

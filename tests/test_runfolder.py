@@ -22,7 +22,6 @@ from dsa_mj.runtime.runfolder import (
     RunFolder,
     RunFolderBusy,
     RunFolderError,
-    atomic_write_json,
     recover,
 )
 
@@ -202,18 +201,3 @@ def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
         with RunFolder(tmp_path / "out", NAME):
             pass
     assert "\n" not in str(e.value)
-
-
-def test_atomic_json_keeps_the_old_file_when_the_write_fails(tmp_path, monkeypatch):
-    path = tmp_path / "result.json"
-    atomic_write_json(path, {"v": 1})
-
-    def broken_fsync(fd):
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(os, "fsync", broken_fsync)
-    with pytest.raises(OSError, match="No space"):
-        atomic_write_json(path, {"v": 2})
-    monkeypatch.undo()
-    assert json.loads(path.read_text()) == {"v": 1} and sorted(p.name for p in tmp_path.iterdir()) == [
-        "result.json"]

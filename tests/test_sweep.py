@@ -84,7 +84,7 @@ def test_a_failed_rows_columns_are_an_ok_rows_but_the_figures_and_checks(tmp_pat
     assert lost["worker"] is None and raised["worker"] and lost["error"] == "died"
     result = json.loads((tmp_path / good.task_id / "sliding_mode" / "result.json").read_text())
     assert not (tmp_path / good.task_id / "sliding_mode" / "figures").exists()  # a sweep draws none
-    rest = [*sweep_store.flatten(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
+    rest = [*sweep_store.sim_columns(result["sim"]), *(f"check.{c['name']}" for c in result["checks"]),
             *sweep_store.row_columns(result["checks"])]
     assert list(ok)[len(lost):] == rest
 
@@ -159,7 +159,7 @@ def test_store_unites_parts_and_table(tmp_path):
     assert not list((tmp_path / "parts").glob("[ab].parquet"))
     sweep_store.write_row(tmp_path, {"task_id": "b", "status": "ok", "x.y": 2.0})  # a retried task wins
     assert sweep_store.read_table(tmp_path, ["b", "a", "zz"]).column("x.y").to_pylist() == [2.0, 1.5]
-    flat = sweep_store.flatten({"tr1": {"w": [1.0, 2.0], "nan": math.nan}})
+    flat = sweep_store.sim_columns({"tr1": {"w": [1.0, 2.0], "nan": math.nan}})
     assert flat == {"tr1.w.0": 1.0, "tr1.w.1": 2.0, "tr1.nan": None}
 
 
@@ -233,10 +233,10 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     task = load_spec(spec).tasks()[1]
     options = RunOptions(seed=task.seed, smoke=True, out=tmp_path / "seq", rerun="off", quiet=True)
     seq = run_experiment("fast_positioning", options, params=task.rig, design_params=task.design_rig)
-    figures = sweep_store.flatten(seq["sim"])
+    figures = sweep_store.sim_columns(seq["sim"])
     assert figures and all(rows[task.task_id][k] == v for k, v in figures.items())
     redesigned = run_experiment("fast_positioning", options, params=task.rig)  # designed from the rig
-    assert sweep_store.flatten(redesigned["sim"]) != figures  # so the design's model is the nominal one
+    assert sweep_store.sim_columns(redesigned["sim"]) != figures  # so the design's model is the nominal one
     report = json.loads((out / "report.json").read_text())
     # the static-precision claim is every check of its report row: +-2.5 nm and u_c flat, no hunting
     static = [c for c in table.column_names

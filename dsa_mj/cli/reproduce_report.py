@@ -16,9 +16,9 @@ import textwrap
 from pathlib import Path
 
 from dsa_mj import paper
+from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
-from dsa_mj.runtime.runfolder import atomic_write_json, atomic_write_text
 from dsa_mj.units import quantity, spread
 from experiments.common import COMPLETE, NOT_EVALUATED
 from experiments.registry import SUITE, Row

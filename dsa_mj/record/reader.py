@@ -37,6 +37,7 @@ from dsa_mj.record.channels import (
     run_key,
 )
 from dsa_mj.record.salvage import FileCheck, read_chunks
+from dsa_mj.runtime.files import atomic_write, atomic_write_text
 
 
 class DamagedRecording(ValueError):
@@ -360,8 +361,8 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
             arrays[run_key(run_name, "events/text")] = np.array([e.text for e in ev])
         arrays["metadata"] = np.array(json.dumps(meta))
         arrays["units"] = np.array(json.dumps(_units_note(data, series_units)))
-        np.savez(out, **arrays)
-        written = [out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")]
+        target = out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")  # as np.savez names it
+        written = [atomic_write(target, lambda f: np.savez(f, **arrays))]
     else:
         written = _export_csv(data, meta, events, out, series_units)
     for w in written:
@@ -431,12 +432,9 @@ def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[
         units.update(channel_units(channels))
         table = np.column_stack([data[run_key(run_name, c)].astype(np.float64) for c in cols])
         fmt = ["%d", "%d"] + ["%.17g"] * (len(cols) - 2)
-        with open(target, "w") as f:
-            f.write(",".join(cols) + "\n")
-            f.write("\n".join([*header, f"# run: {run_name or '/'}",
-                               "# units: " + "; ".join(f"{c} [{units[c]}]" for c in cols)]) + "\n")
-            np.savetxt(f, table, fmt=fmt, delimiter=",")
-        written.append(target)
+        head = ",".join(cols) + "\n" + "\n".join([*header, f"# run: {run_name or '/'}",
+                                                  "# units: " + "; ".join(f"{c} [{units[c]}]" for c in cols)])
+        written.append(_write_csv(target, head, table, fmt))
     series = sorted({key.rsplit("/", 1)[0] for key in data if "series/" in key})
     for s in series:
         cols = [k for k in data if k.startswith(s + "/")]
@@ -448,15 +446,19 @@ def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[
             lines.append("# units: " + "; ".join(f"{n} [{series_units[k].unit or '1'}]" for n, k in pairs))
             lines.append("# shown in the viewer: " + "; ".join(f"{n} [{series_units[k].shown or '1'}]"
                                                                 for n, k in pairs))
-        with open(target, "w") as f:
-            f.write(",".join(names) + "\n" + "\n".join(lines) + "\n")
-            np.savetxt(f, np.column_stack([data[k] for k in cols]), fmt="%.17g", delimiter=",")
-        written.append(target)
+        written.append(_write_csv(target, ",".join(names) + "\n" + "\n".join(lines),
+                                  np.column_stack([data[k] for k in cols]), "%.17g"))
     if events:
         target = Path(f"{stem}.events.csv")
-        with open(target, "w") as f:
-            f.write("run,tick,sim_time,level,text\n" + "\n".join(header) + "\n")
-            for e in events:
-                f.write(f"{e.run},{e.tick},{e.sim_time_s!r},{e.level},{json.dumps(e.text)}\n")
+        atomic_write_text(target, "run,tick,sim_time,level,text\n" + "\n".join(header) + "\n" + "".join(
+            f"{e.run},{e.tick},{e.sim_time_s!r},{e.level},{json.dumps(e.text)}\n" for e in events))
         written.append(target)
     return written
+
+
+def _write_csv(target: Path, head: str, table: np.ndarray, fmt: str | list[str]) -> Path:
+    """``head`` (its lines), then ``table``'s rows as comma-separated ``fmt``, written atomically."""
+    def write(f) -> None:
+        f.write(head + "\n")
+        np.savetxt(f, table, fmt=fmt, delimiter=",")
+    return atomic_write(target, write, text=True)

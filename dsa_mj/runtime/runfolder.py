@@ -2,7 +2,7 @@
 
     with RunFolder(out, name) as folder:      # locks OUT/NAME.lock, makes the staging folder
         ...write into folder.path...            # OUT/.NAME.partial-<pid>-<random>
-        folder.write_json("result.json", result)  # temporary file + os.replace
+        folder.write_json("result.json", result)  # atomically (dsa_mj/runtime/files.py)
         folder.commit()                         # OUT/NAME is now this run
 
 Without ``commit()`` (an exception, a kill) the previous complete run stays in ``OUT/NAME`` and
@@ -51,6 +51,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from dsa_mj.runtime.files import atomic_write_json, fsync_dir, umask
+
 PARTIAL_MARKER = "PARTIAL"
 _PARTIAL_INFIX = ".partial-"
 _COMPLETE_INFIX = ".complete-"
@@ -63,43 +65,6 @@ class RunFolderError(RuntimeError):
 
 class RunFolderBusy(RunFolderError):
     """Another run holds the folder's lock."""
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file beside it and ``os.replace``: a reader
-    (or a kill) sees the old content or the new one, never a part. The file is fsynced; its mode
-    is a plain file's (0666 less the umask), not the temporary file's 0600."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """``obj`` as indented JSON (one trailing newline), written atomically (:func:`atomic_write_text`)."""
-    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
 def _holder(lock_path: Path) -> str:
@@ -173,7 +138,7 @@ def _fsync_tree(root: Path) -> None:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-        _fsync_dir(Path(folder))
+        fsync_dir(Path(folder))
 
 
 def _replace(out: Path, target: Path, new: Path, aside: Path) -> None:
@@ -184,7 +149,7 @@ def _replace(out: Path, target: Path, new: Path, aside: Path) -> None:
         os.rename(target, aside)
         moved = True
     os.rename(new, target)
-    _fsync_dir(out)
+    fsync_dir(out)
     if moved:
         shutil.rmtree(aside, ignore_errors=True)
 
@@ -252,7 +217,7 @@ class RunFolder:
             recover(self.out, self.name)
             pid = os.getpid()
             self.staging = Path(tempfile.mkdtemp(prefix=f".{self.name}{_PARTIAL_INFIX}{pid}-", dir=self.out))
-            self.staging.chmod(0o777 & ~_umask())  # a plain folder's mode once it is OUT/NAME
+            self.staging.chmod(0o777 & ~umask())  # a plain folder's mode once it is OUT/NAME
             info = {"run": self.name, "pid": pid, "host": socket.gethostname(),
                     "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
                     "note": f"an incomplete run of {self.name}: it never replaced {self.target}; the next "
@@ -317,7 +282,7 @@ class RunFolder:
             # the same unique suffix, a name nothing has: no empty "complete" folder can ever exist
             complete = self.out / staging.name.replace(_PARTIAL_INFIX, _COMPLETE_INFIX, 1)
             os.rename(staging, complete)  # the run is complete from here on
-            _fsync_dir(self.out)
+            fsync_dir(self.out)
             _promote(self.out, self.name, complete)  # 2.-4.
         except OSError as e:
             raise RunFolderError(f"cannot replace {target} with the finished run: "

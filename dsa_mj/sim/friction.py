@@ -28,6 +28,7 @@ from scipy import stats
 from scipy.ndimage import gaussian_filter1d
 
 from dsa_mj.params import ConfigError, FrictionParams, beta_shape
+from dsa_mj.runtime.files import atomic_write
 
 
 def beta_law(p: FrictionParams) -> stats.rv_continuous:
@@ -53,9 +54,7 @@ def save_friction_map(path: str | Path, x_m: np.ndarray, F_N: np.ndarray, descri
     _check_map(x, F, str(path))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as fh:
-        np.savez(fh, x_m=x, F_N=F, description=np.str_(description))
-    return path
+    return atomic_write(path, lambda fh: np.savez(fh, x_m=x, F_N=F, description=np.str_(description)))
 
 
 def _check_map(x: np.ndarray, F: np.ndarray, where: str) -> None:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dsa_mj.params import ConfigError, DisturbanceParams
+from dsa_mj.runtime.files import atomic_write
 
 
 def save_lens_force(path: str | Path, force_N: np.ndarray, fs_hz: float, description: str = "") -> Path:
@@ -36,9 +37,9 @@ def save_lens_force(path: str | Path, force_N: np.ndarray, fs_hz: float, descrip
         raise ValueError(f"fs_hz must be a positive number, got {fs_hz!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as fh:  # np.savez would append .npz to a name without it
-        np.savez(fh, force_N=force, fs_hz=np.float64(fs_hz), description=np.str_(description))
-    return path
+    # into an open file: np.savez would append .npz to a name without it
+    return atomic_write(path, lambda fh: np.savez(fh, force_N=force, fs_hz=np.float64(fs_hz),
+                                                  description=np.str_(description)))
 
 
 def load_lens_force(p: DisturbanceParams, fs_hz: float) -> np.ndarray | None:

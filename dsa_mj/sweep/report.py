@@ -15,7 +15,6 @@ is left out of its distribution and counted.
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from pathlib import Path
@@ -24,8 +23,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
-from dsa_mj.runtime.runfolder import atomic_write_text
 from dsa_mj.sweep import store as sweep_store
 from dsa_mj.sweep.spec import SweepSpec
 from dsa_mj.units import axis_scale
@@ -250,7 +249,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
                               for f, d in sens.items()},
               "checks": fractions}
     with shielded():  # each file the old one or the new one, never a part
-        atomic_write_text(out / "report.json", json.dumps(report, indent=2, allow_nan=True) + "\n")
+        atomic_write_json(out / "report.json", report, allow_nan=True)
         atomic_write_text(out / "report.md", text)
     return text
 

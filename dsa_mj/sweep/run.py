@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dsa_mj.runtime.files import atomic_write_text
 from dsa_mj.runtime.interrupts import (
     Interrupted,
     interrupt_behind,
@@ -57,7 +58,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     worker the request of :func:`dsa_mj.runtime.interrupts.request_stop`) one with status
     :data:`INTERRUPTED`; nothing raises. keep_dir: keep the run folder (with a recording) there,
     under the task's id; None: a temporary folder, deleted."""
-    from dsa_mj.sweep.store import flatten, row_columns
+    from dsa_mj.sweep.store import row_columns, sim_columns
     from experiments.common import RunOptions
     from experiments.run import run_experiment
 
@@ -78,7 +79,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
                 row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [""])[0]
         else:
             row["status"] = "ok"
-            row.update(flatten(result["sim"]))
+            row.update(sim_columns(result["sim"]))
             row.update({f"check.{c['name']}": bool(c["pass"]) for c in result["checks"]})
             row.update(row_columns(result["checks"]))
     row["wall_s"] = time.perf_counter() - t0
@@ -169,7 +170,7 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     out = Path(out) if out else DEFAULT_ROOT / Path(spec_path).stem
     tasks, todo = plan(spec, out, retry_failed)  # validates every task's rig before anything runs
     out.mkdir(parents=True, exist_ok=True)
-    (out / "spec.toml").write_text(spec.text)
+    atomic_write_text(out / "spec.toml", spec.text)
     t0 = time.perf_counter()
     ran: list[dict[str, Any]] = []
     try:

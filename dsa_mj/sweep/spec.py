@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.runtime.dotted import flatten, unflatten
 
 TOP_LEVEL = ("experiment", "smoke", "seeds", "design", "record", "config", "grid", "random")
 DESIGNS = ("nominal", "rig")
@@ -82,18 +83,6 @@ def rig_paths(rig: RigParams) -> dict[str, dataclasses.Field]:
                 out[f"{f.name}.{g.name}"] = g
         else:
             out[f.name] = f
-    return out
-
-
-def nested(flat: dict[str, float]) -> dict[str, Any]:
-    """{"fine.k_N_per_m": v} -> {"fine": {"k_N_per_m": v}} (what ``RigParams.updated`` takes)."""
-    out: dict[str, Any] = {}
-    for path, v in flat.items():
-        *groups, name = path.split(".")
-        d = out
-        for g in groups:
-            d = d.setdefault(g, {})
-        d[name] = v
     return out
 
 
@@ -179,7 +168,7 @@ class SweepSpec:
                 flat: dict[str, float] = {}
                 for axis, number in chosen:
                     flat.update(axis.overrides(number, self.nominal))
-                rig = self.nominal.updated(nested(flat), source=f"{self.name}: seed {seed}")
+                rig = self.nominal.updated(unflatten(flat), source=f"{self.name}: seed {seed}")
                 design_rig = self.nominal if self.design == "nominal" else rig
                 values = tuple((a.key, float(v)) for a, v in chosen)
                 out.append(Task(task_identity(self.experiment, seed, self.smoke, self.design, values, rig,
@@ -245,7 +234,7 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
         nominal = RigParams.from_toml((base_dir or Path()) / data["config"])
     paths = rig_paths(nominal)
     grid, random = (tuple(_axis(name, section, k, v, nominal, paths)
-                          for k, v in _flat(data.get(section, {}), name, section))
+                          for k, v in _entries(data.get(section, {}), name, section).items())
                     for section in ("grid", "random"))
     seen: dict[str, str] = {}
     for axis in grid + random:
@@ -287,18 +276,15 @@ def _seeds(v: Any, name: str) -> tuple[int, ...]:
     return seeds
 
 
-def _flat(table: Any, name: str, section: str, prefix: str = "") -> list[tuple[str, Any]]:
-    """[grid] / [random] entries as (dotted key, value); unquoted dotted keys arrive nested."""
+def _entries(table: Any, name: str, section: str) -> dict[str, Any]:
+    """[grid] / [random] entries by dotted key: unquoted dotted keys (``fine.k_N_per_m = ...``)
+    arrive nested in a table of their group, a distribution ({ scale = ... }) is an entry's value."""
     if not isinstance(table, dict):
         raise ConfigError(f"{name}: [{section}] must be a table of keys")
-    out = []
-    for k, v in table.items():
-        key = f"{prefix}{k}"
-        if not prefix and k in GROUPS and isinstance(v, dict) and not set(v) & set(DISTRIBUTIONS):
-            out += _flat(v, name, section, prefix=f"{key}.")
-        else:
-            out.append((key, v))
-    return out
+    try:
+        return flatten(table, descend=lambda key, v: key in GROUPS and not set(v) & set(DISTRIBUTIONS))
+    except ValueError as e:  # "fine.k_N_per_m" quoted and fine.k_N_per_m unquoted
+        raise ConfigError(f"{name}: [{section}] {e}") from None
 
 
 def _numbers(v: Any) -> bool:
@@ -341,7 +327,7 @@ def _axis(name: str, section: str, key: str, v: Any, nominal: RigParams,
             raise ConfigError(f"{src}: '{ints[0]}' is an integer parameter; give absolute values")
     axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative)
     for number in numbers:  # every grid value, both ends of a range: RigParams' own range checks
-        nominal.updated(nested(axis.overrides(number, nominal)),
+        nominal.updated(unflatten(axis.overrides(number, nominal)),
                         source=f"{src} = {number:g}" + (" x nominal" if relative else ""))
     return axis
 

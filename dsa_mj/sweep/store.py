@@ -1,6 +1,6 @@
 """A sweep's results on disk: one parquet part per finished task, consolidated into one table.
 
-    DIR/parts/<task_id>.parquet   one row, written atomically (temporary file, then os.replace)
+    DIR/parts/<task_id>.parquet   one row, written atomically (dsa_mj/runtime/files.py)
     DIR/results.parquet           every row; rewritten atomically by :func:`consolidate`
 
 A task's row is in the store as soon as its part file exists, so a sweep that is killed (even with
@@ -12,12 +12,14 @@ lack (a failed task has no figures) are null there.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from dsa_mj.runtime.dotted import flatten
+from dsa_mj.runtime.files import atomic_write
 
 PARTS = "parts"
 TABLE = "results.parquet"
@@ -26,20 +28,12 @@ ID = "task_id"
 ROW_PREFIX = "row."
 
 
-def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested dicts and lists to one level, keys joined with dots ({"tr1": {"a": 1}} -> {"tr1.a": 1});
-    list items get their index (``rest_window_s.0``); non-finite floats become None."""
-    out: dict[str, Any] = {}
-    items = d.items() if isinstance(d, dict) else enumerate(d)
-    for k, v in items:
-        key = f"{prefix}{k}"
-        if isinstance(v, (dict, list, tuple)):
-            out.update(flatten(v, f"{key}."))
-        elif isinstance(v, float) and not math.isfinite(v):
-            out[key] = None
-        else:
-            out[key] = v
-    return out
+def sim_columns(sim: dict[str, Any]) -> dict[str, Any]:
+    """A result's ``sim`` figures as a row's columns: every leaf by its dotted key, list items by
+    their index ({"tr1": {"a": 1, "w": [2.0]}} -> {"tr1.a": 1, "tr1.w.0": 2.0}: dsa_mj.runtime.dotted);
+    non-finite floats become None (null)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v
+            for k, v in flatten(sim, lists=True).items()}
 
 
 def row_columns(checks: list[dict[str, Any]]) -> dict[str, bool]:
@@ -50,12 +44,6 @@ def row_columns(checks: list[dict[str, Any]]) -> dict[str, bool]:
             key = f"{ROW_PREFIX}{c['row']}"
             out[key] = out.get(key, True) and bool(c["pass"])
     return out
-
-
-def _atomic_write(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
 
 
 def table_of(rows: list[dict[str, Any]]) -> pa.Table:
@@ -71,8 +59,7 @@ def write_row(out: Path, row: dict[str, Any]) -> Path:
     parts = Path(out) / PARTS
     parts.mkdir(parents=True, exist_ok=True)
     path = parts / f"{row[ID]}.parquet"
-    _atomic_write(table_of([row]), path)
-    return path
+    return atomic_write(path, lambda f: pq.write_table(table_of([row]), f))
 
 
 def _part_files(out: Path) -> list[Path]:
@@ -107,7 +94,7 @@ def consolidate(out: Path) -> pa.Table:
     parts = _part_files(out)
     table = read_table(out)
     if parts or not (Path(out) / TABLE).exists():
-        _atomic_write(table, Path(out) / TABLE)
+        atomic_write(Path(out) / TABLE, lambda f: pq.write_table(table, f))
         for p in parts:
             p.unlink(missing_ok=True)
     return table

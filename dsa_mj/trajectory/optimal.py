@@ -37,7 +37,8 @@ from typing import Any
 
 import ruckig
 
-from dsa_mj.params import ConfigError, RigParams, dict_to_toml
+from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.runtime.toml_files import write_toml
 from dsa_mj.trajectory.moves import Trajectory
 
 #: the format tag of a move file (first key of the file)
@@ -262,11 +263,9 @@ def move_to_dict(traj: JerkLimitedTrajectory, extra: dict[str, Any] | None = Non
 def save_move(
     path: Path | str, traj: JerkLimitedTrajectory, extra: dict[str, Any] | None = None, comment: str = ""
 ) -> Path:
-    """Write ``traj`` as a TOML move file (floats written exactly); return the path."""
-    path = Path(path)
-    head = "".join(f"# {line}\n" for line in comment.splitlines()) if comment else ""
-    path.write_text(head + dict_to_toml(move_to_dict(traj, extra)))
-    return path
+    """Write ``traj`` as a TOML move file (floats written exactly, atomically), ``comment`` as its
+    first lines; return the path."""
+    return write_toml(Path(path), move_to_dict(traj, extra), header=comment)
 
 
 def load_move(path: Path | str, t0_s: float = 0.0, name: str = "") -> JerkLimitedTrajectory:

@@ -5,7 +5,7 @@ the measurements determine, the prior everywhere else, and a TOML that says whic
 :class:`Calibration`: the calibrated ``params`` (a RigParams), the ``estimates``
 {TOML path: {estimate, std, prior, unit}} of everything identified, and ``kept`` {TOML path:
 reason} for every parameter left at its prior. ``Calibration.to_toml()`` writes a file that
-``RigParams.from_toml`` (and every ``--config``) reads, each line marked "identified" or "prior".
+``RigParams.from_toml`` (and every ``--config``) reads, each key commented "identified" or "prior".
 
 What moves and why:
 
@@ -47,6 +47,9 @@ import numpy as np
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.measure.fit import Estimate
 from dsa_mj.params import RigParams
+from dsa_mj.runtime.dotted import flatten, unflatten
+from dsa_mj.runtime.files import atomic_write_text
+from dsa_mj.runtime.toml_files import toml_text
 from dsa_mj.sim.friction import beta_law, save_friction_map
 
 #: above this relative standard error the frame's modal mass is not trusted (prior kept)
@@ -112,36 +115,32 @@ class Calibration:
             friction = replace(self.params.friction, map_file=str(path.resolve()))
             self.params = replace(self.params, friction=friction)
             self.kept.pop("friction.map_file", None)
-        out = folder / name
-        out.write_text(self.to_toml(header, relative_to=folder))
-        return out
+        return atomic_write_text(folder / name, self.to_toml(header, relative_to=folder))
 
     def to_toml(self, header: str = "", relative_to: str | Path | None = None) -> str:
-        """TOML text ``RigParams.from_toml`` reads back to ``params``; every line says where it comes from.
+        """TOML text ``RigParams.from_toml`` reads back to ``params``; every key's comment says where its
+        value comes from ("identified: estimate +- std unit" or "prior: why").
 
         relative_to: the folder the file will sit in; file names under it are written relative."""
         base = Path(relative_to).resolve() if relative_to is not None else None
-        lines = [f"# {h}" for h in header.splitlines()] if header else []
-        lines += ["# dsa-mj calibration: 'identified' lines come from the identification (estimate +- std),",
-                  "# 'prior' lines keep the prior's value (the reason follows)."]
-        lines += [f"# note: {n}" for n in self.notes]
-        lines.append("")
-        for name, value in _flat(self.params.to_dict()):
-            if isinstance(value, dict):
-                lines += ["", f"[{name}]"]
-                continue
-            key = name.rsplit(".", 1)[-1]
+        lines = header.splitlines() if header else []
+        lines += ["dsa-mj calibration: 'identified' lines come from the identification (estimate +- std),",
+                  "'prior' lines keep the prior's value (the reason follows)."]
+        lines += [f"note: {n}" for n in self.notes]
+        values = flatten(self.params.to_dict())
+        comments = {}
+        for name, value in values.items():
             if isinstance(value, str) and value and base is not None and Path(value).is_relative_to(base):
-                value = str(Path(value).relative_to(base))
+                values[name] = str(Path(value).relative_to(base))
             if name == "friction.map_file" and value:
-                tag = "identified: the friction measured along the rail (breakaway = sliding / coulomb_ratio)"
+                comments[name] = ("identified: the friction measured along the rail "
+                                  "(breakaway = sliding / coulomb_ratio)")
             elif name in self.estimates:
                 e = self.estimates[name]
-                tag = f"identified: {e['estimate']:.6g} +- {e['std']:.2g} {e['unit']}"
+                comments[name] = f"identified: {e['estimate']:.6g} +- {e['std']:.2g} {e['unit']}"
             else:
-                tag = f"prior: {self.kept.get(name, 'not identified')}"
-            lines.append(f"{key} = {_fmt(value)}  # {tag}")
-        return "\n".join(lines).replace("\n\n\n", "\n\n") + "\n"
+                comments[name] = f"prior: {self.kept.get(name, 'not identified')}"
+        return toml_text(unflatten(values), comments, header="\n".join(lines))
 
     def summary_rows(self) -> list[tuple[str, str, str, str]]:
         """(path, estimate +- std, prior, unit) for a table."""
@@ -149,32 +148,8 @@ class Calibration:
                 for k, v in self.estimates.items()]
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    return str(v)
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
-    """(path, value) in to_toml's order: top-level scalars, then each table's header and keys."""
-    out: list[tuple[str, Any]] = [(f"{prefix}{k}", v) for k, v in d.items() if not isinstance(v, dict)]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.append((f"{prefix}{k}", v))
-            out += _flat(v, f"{prefix}{k}.")
-    return out
-
-
 def _set(params: RigParams, changes: dict[str, float]) -> RigParams:
-    nested: dict[str, Any] = {}
-    for path, v in changes.items():
-        group, _, key = path.rpartition(".")
-        (nested.setdefault(group, {}) if group else nested)[key] = v
-    return params.updated(nested, source="calibration")
+    return params.updated(unflatten(changes), source="calibration")
 
 
 def calibrate(ident: Identification) -> Calibration:
@@ -212,8 +187,8 @@ def calibrate(ident: Identification) -> Calibration:
         _friction(ident, put, changes, cal)
     cal.params = _set(prior, changes)
     reasons = _missing_reasons(ident)
-    for path, value in _flat(prior.to_dict()):
-        if not isinstance(value, dict) and path not in changes:
+    for path in flatten(prior.to_dict()):
+        if path not in changes:
             cal.kept[path] = reasons.get(path) or NOT_IDENTIFIED.get(path) or "not identified"
     return cal
 
