@@ -1,8 +1,17 @@
-"""The rig interface shared by the MuJoCo plant and the lab-rig driver.
+"""The rig interface shared by the MuJoCo plant and the lab-rig driver, and its timing contract.
 
-Timing contract (the same for every rig): the tick counter n is an integer; the measurement
-y[n] is sampled at t = n*Ts; ``step(u_f, u_c)`` applies the command u[n] (zero-order hold over
-[n*Ts, (n+1)*Ts)) and returns y[n+1]. Time is ``tick * Ts``, never an accumulated float.
+Timing contract
+---------------
+The same for every rig, loop, controller and recording; written here only, and referred to
+elsewhere as "the timing contract, dsa_mj/rig.py" (hw/PROTOCOL.md puts it on the wire):
+
+* time is the integer tick n, never an accumulated float: t = n Ts, with Ts = 1/fs and
+  fs = 20 kHz (``RigParams.fs_hz``, models/dsa.xml);
+* the measurement y[n] is sampled at t = n Ts (``reset`` returns y[0], ``step`` returns y[n+1]);
+* the command u[n] = (u_f, u_c) is computed from y[n] (and the reference at t = n Ts) and
+  applied by ``step(u_f, u_c)`` at n Ts + d, held until the next command is applied (zero-order
+  hold): over [n Ts + d, (n+1) Ts + d). The delay d is fixed; today d = 0, so u[n] is applied
+  over [n Ts, (n+1) Ts).
 
 :class:`Rig` is what every rig implements. What some rigs offer beyond it is a protocol of its
 own, which the loop and the supervisor check once (``isinstance``), never by probing attributes:

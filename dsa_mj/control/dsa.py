@@ -1,13 +1,13 @@
 """The two control systems of the paper as 20 kHz controllers: Fig. 12(a) and Fig. 12(b).
 
-Runtime interface (called by the loop once per tick n; timing contract of dsa_mj/rig.py):
+Runtime interface (called by the loop once per tick n; the timing contract, dsa_mj/rig.py):
 
     ctrl = DSAController(make_design())
     ctrl.reset(x_f0)                             # at rest, x_f = x_c = x_f0 (m)
     u_f, u_c = ctrl.step(x_f, r, r_d, r_dd)      # y[n] and the reference at tick n -> u[n] (V)
 
 x_f is the measured fine position at tick n (m); r, r_d, r_dd the reference and its exact first
-and second derivatives at tick n (m, m/s, m/s^2). u[n] is held over [n Ts, (n+1) Ts).
+and second derivatives at tick n (m, m/s, m/s^2).
 After ``step``, plain float attributes hold the signals for recording: r_c, sigma, xhat_f, xhat_c,
 xhatdot_c, u_ff (fine feedforward), u_pid, u_dec (decoupling), u_f, u_c; ``n`` counts the steps.
 

@@ -3,16 +3,16 @@
 :mod:`dsa_mj.control.dsa` runs the same difference equations fused into one function for speed;
 tests/test_control.py checks that the two agree tick by tick. Use the fused classes in the loop.
 
-Runtime interface (called by the loop once per tick n, DESIGN section 2 timing contract):
+Runtime interface (called by the loop once per tick n; the timing contract, dsa_mj/rig.py):
 
     ctrl = ReferenceDSAController(make_design())
     ctrl.reset(x_f0)                             # at rest, x_f = x_c = x_f0 (m)
     u_f, u_c = ctrl.step(x_f, r, r_d, r_dd)      # y[n] and the reference at tick n -> u[n] (V)
 
 x_f is the measured fine position at tick n (m); r, r_d, r_dd the reference and its exact first
-and second derivatives at tick n (m, m/s, m/s^2). u[n] is held over [n Ts, (n+1) Ts). The commands
-are limited to what the rig can apply (fine amplifier +-u_f_max; coarse +-u_c_max, the smaller of
-the servo input range and F_max/K_ac) and the Kalman filter is fed those limited commands.
+and second derivatives at tick n (m, m/s, m/s^2). The commands are limited to what the rig can
+apply (fine amplifier +-u_f_max; coarse +-u_c_max, the smaller of the servo input range and
+F_max/K_ac) and the Kalman filter is fed those limited commands.
 After ``step`` plain float attributes hold the signals for recording: r_c, sigma, xhat_f, xhat_c,
 xhatdot_c, u_ff (fine feedforward), u_pid, u_dec (decoupling), u_f, u_c.
 

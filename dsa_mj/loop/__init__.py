@@ -2,17 +2,16 @@
 
 It serves the MuJoCo plant and the lab-rig driver alike (both implement dsa_mj.rig.Rig).
 
-Timing contract
----------------
-Time is the integer tick n; t = n * Ts with Ts = 1/fs, never an accumulated float.
-At tick n the loop
+Per tick
+--------
+At tick n the loop (when y[n] is sampled and u[n] applied: the timing contract, dsa_mj/rig.py)
 
-1. takes the measurement y[n], sampled at t = n Ts (the rig returned it from the last step);
+1. takes the measurement y[n] (the rig returned it from the last step);
 2. evaluates the reference r(n Ts) and its derivatives;
 3. computes the command u[n] = controller.step(y[n], r[n], ...) (and lets the supervisor clamp
    or zero it);
 4. records tick n (y[n], u[n], the controller's internal signals, the rig's ground truth at n Ts);
-5. applies u[n], which the rig holds over [n Ts, (n+1) Ts), and receives y[n+1].
+5. applies u[n] (``rig.step``) and receives y[n+1].
 
 The loop stops cleanly, with the reason in the result, when the fine actuator reaches its end
 stop, the interferometer loses lock, the coarse force stays saturated longer than a bound, the

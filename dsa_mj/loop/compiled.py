@@ -1,7 +1,7 @@
 """The loop's compiled engine (numba): the simulated plant and the fused controllers, no interpreter per tick.
 
-Per tick n, exactly as the Python engine (dsa_mj/loop/python.py) and the timing contract of
-:mod:`dsa_mj.loop`: stop if the lens touched its end stop in the last step or the interferometer
+Per tick n, exactly as the Python engine (dsa_mj/loop/python.py; the timing contract,
+dsa_mj/rig.py): stop if the lens touched its end stop in the last step or the interferometer
 lost lock; u[n] = controller(y[n], r[n]); the row of :class:`~dsa_mj.loop.signals.Signal` for
 tick n; stop on a coarse force held at its limit too long; apply u[n], y[n+1]. Both engines run
 the same kernels (the plant's :func:`~dsa_mj.sim.plant.plant_step`, the controllers'

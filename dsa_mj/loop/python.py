@@ -1,14 +1,15 @@
 """The loop's Python engine: any rig, any controller, a supervisor, any recorder.
 
-Per tick n, as the timing contract of :mod:`dsa_mj.loop`: stop if the control interferometer lost
-lock; u[n] = controller.step(y[n], r[n], r'[n], r''[n]) (a ValueError stops the run: NON_FINITE);
-the supervisor may clamp or zero it; the row of :data:`~dsa_mj.loop.signals.SIGNALS` for tick n;
-a tripped supervisor's zero command is applied and the run stops; stop on a coarse force held at
-its limit for more than the allowed ticks; apply u[n] and receive y[n+1]; stop if the fine actuator
-is at its end stop (the rig's flag, :class:`dsa_mj.rig.EndStopRig`, else the measured
-|x_f - x_c| >= stroke); a progress line every ``progress_every`` ticks. SIGINT / SIGTERM are held
-while it runs and asked for before each tick (:func:`dsa_mj.runtime.interrupts.stop_requested`): the run
-stops "interrupted" between two ticks, never between a command and its record.
+Per tick n (the timing contract, dsa_mj/rig.py; the order of :mod:`dsa_mj.loop`): stop if the
+control interferometer lost lock; u[n] = controller.step(y[n], r[n], r'[n], r''[n]) (a ValueError
+stops the run: NON_FINITE); the supervisor may clamp or zero it; the row of
+:data:`~dsa_mj.loop.signals.SIGNALS` for tick n; a tripped supervisor's zero command is applied and
+the run stops; stop on a coarse force held at its limit for more than the allowed ticks; apply u[n]
+and receive y[n+1]; stop if the fine actuator is at its end stop (the rig's flag,
+:class:`dsa_mj.rig.EndStopRig`, else the measured |x_f - x_c| >= stroke); a progress line every
+``progress_every`` ticks. SIGINT / SIGTERM are held while it runs and asked for before each tick
+(:func:`dsa_mj.runtime.interrupts.stop_requested`): the run stops "interrupted" between two ticks,
+never between a command and its record.
 
 What the rig offers is read from its protocols (:mod:`dsa_mj.rig`), once per run: a
 :class:`~dsa_mj.rig.SimulatedRig` gives the true positions for the record, an

@@ -44,7 +44,7 @@ class Signal(enum.IntEnum):
     xhat_c = "the controller's Kalman estimate of x_c, m"
     e = "tracking error r - x_f_meas, m"
     rel = "fine stroke used x_f - x_c, m"
-    u_f = "fine command u_f[n], held over [n Ts, (n+1) Ts), V"
+    u_f = "fine command u_f[n], V"
     u_c = "coarse command u_c[n], V"
     sigma = "the controller's sliding variable (19)"
     lock_f = "control interferometer locked (1) or not (0)"

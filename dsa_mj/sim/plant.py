@@ -1,6 +1,6 @@
 """The simulated rig: models/dsa.xml stepped by MuJoCo at 20 kHz (implements :class:`dsa_mj.rig.Rig`).
 
-Per tick n -> n+1 (the timing contract of dsa_mj/rig.py):
+Per tick n -> n+1 (the timing contract, dsa_mj/rig.py):
 
 1. the commands u_f, u_c (V) pass the 16-bit DACs (quantised, +-range) and the drivers' limits
    (fine amplifier +-u_max; coarse servo force +-F_max, in the MJCF);

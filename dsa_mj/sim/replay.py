@@ -2,7 +2,8 @@
 
 File format (``.npz``, read with ``allow_pickle=False``):
 
-* ``force_N``: float64 (N,), the force on the lens over tick n (held over [n Ts, (n+1) Ts)), N;
+* ``force_N``: float64 (N,), the force on the lens over tick n (held as a command is: the timing
+  contract, dsa_mj/rig.py), N;
 * ``fs_hz``: the tick rate it was recorded at, Hz (must equal the rig's fs);
 * ``description``: one line saying where it came from (e.g. "unexplained part of Tr1 on ...").
 
