@@ -14,7 +14,6 @@ import random
 import numpy as np
 from scipy.signal import cont2discrete
 
-from dsa_mj.design.params import NominalModel
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, Truth
 
@@ -35,19 +34,18 @@ class LinearRig:
         self.params = params or RigParams.default()
         self.seed = seed
         self.fs = self.params.fs_hz
-        p = NominalModel.from_rig(self.params)
-        m_f, m_c, k, c = p.m_f, p.m_c, p.k, p.c
+        f, co, s = self.params.fine, self.params.coarse, self.params.sensor
+        m_f, m_c, k, c, K_af = f.m_f_kg, co.m_c_kg, f.k_N_per_m, f.c_N_s_per_m, f.K_af_N_per_V
         A = [[0.0, 1.0, 0.0, 0.0],
              [-k / m_f, -c / m_f, k / m_f, c / m_f],
              [0.0, 0.0, 0.0, 1.0],
              [k / m_c, c / m_c, -k / m_c, -c / m_c]]
-        B = [[0.0, 0.0], [p.K_af / m_f, 0.0], [0.0, 0.0], [-p.K_af / m_c, 1.0 / m_c]]  # u_f (V), F_c (N)
+        B = [[0.0, 0.0], [K_af / m_f, 0.0], [0.0, 0.0], [-K_af / m_c, 1.0 / m_c]]  # u_f (V), F_c (N)
         sys_c = (np.array(A), np.array(B), np.eye(4), np.zeros((4, 2)))
         Ad, Bd, *_ = cont2discrete(sys_c, self.params.ts_s, "zoh")
         self._Ad = tuple(tuple(float(v) for v in row) for row in Ad)
         self._Bd = tuple(tuple(float(v) for v in row) for row in Bd)
-        self._K_ac = p.K_ac
-        f, co, s = self.params.fine, self.params.coarse, self.params.sensor
+        self._K_ac = co.K_ac_N_per_V
         self._uf_max, self._uc_max, self._F_max = f.u_max_V, co.u_max_V, co.F_max_N
         self._stroke = f.stroke_m
         self._res, self._v_max = s.resolution_m, s.v_max_m_per_s
