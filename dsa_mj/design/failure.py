@@ -46,12 +46,10 @@ PART_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]]
 
 def rig_field(rig: RigParams, path: str) -> tuple[Any, str]:
     """The value at a TOML path of ``rig`` ("fine.k_N_per_m") and its unit."""
-    *groups, name = path.split(".")
-    obj: Any = rig
-    for g in groups:
-        obj = getattr(obj, g)
-    unit = next(f.metadata.get("unit", "") for f in dataclasses.fields(obj) if f.name == name)
-    return getattr(obj, name), "" if unit == "-" else unit
+    group, _, name = path.rpartition(".")
+    unit = next(f.metadata.get("unit", "") for f in dataclasses.fields(rig.value_at(group) if group else rig)
+                if f.name == name)
+    return rig.value_at(path), "" if unit == "-" else unit
 
 
 def _value(v: Any, unit: str = "") -> str:
