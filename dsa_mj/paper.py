@@ -3,7 +3,7 @@
 Only what the paper *reports* lives here: its measurements, tables and stated results. What the
 simulated rig is made of lives in models/dsa.xml (read by :mod:`dsa_mj.params`), the controller
 design constants the paper gives in :class:`dsa_mj.design.params.DesignParams`, and the tolerances the
-simulation is held to (DESIGN section 6) beside the checks that apply them.
+simulation is held to (docs/design.md §6) beside the checks that apply them.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ PHASE_MARGIN_DEG = 48.0
 SENSITIVITY_DB: dict[float, float] = {40.0: -60.0, 80.0: -40.0}
 
 # -- Sec. 4.3, Figs. 10 and 11: the sliding mode controller --------------------------------------
-SWITCHING_BOUND_V = 1.27  # (26) with d_c_max = 40.2 N for the paper's S (DESIGN section 3)
+SWITCHING_BOUND_V = 1.27  # (26) with d_c_max = 40.2 N for the paper's S (docs/design.md §3)
 SLIDING_POLE_REAL_HZ = -10.0  # "real parts smaller than -2 pi 10"
 SLIDING_ATTENUATION_HZ = 15.0  # "starts to attenuate at around 15 Hz"
 

@@ -1,4 +1,4 @@
-"""What an experiment works with (DESIGN section 5): its options, its run context, its checks and
+"""What an experiment works with (docs/design.md §5): its options, its run context, its checks and
 its result.
 
 An experiment module ``experiments/<name>.py`` declares itself once, at its top, with

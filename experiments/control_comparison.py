@@ -40,8 +40,8 @@ EXPERIMENT = Experiment(
                   rows=("tr3_relative",))),
 )
 
-REL_REDUCTION_MIN = 0.70  # DESIGN section 6
-LEADLAG_REL_MIN_M = 0.5e-3  # DESIGN section 6: the lead-lag's x_f - x_c "close to the stroke limit"
+REL_REDUCTION_MIN = 0.70  # docs/design.md §6
+LEADLAG_REL_MIN_M = 0.5e-3  # docs/design.md §6: the lead-lag's x_f - x_c "close to the stroke limit"
 
 T0_S = 0.5  # the move starts after 0.5 s at rest
 TAIL_S = 0.5  # and the record goes on 0.5 s after arrival

@@ -38,7 +38,7 @@ from experiments.common import Check, Result, RunContext
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import Claim, Experiment, Row
 
-#: issue 15 asks how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
+#: how often a rig holds "+-30 nm in 420 ms" (Table 2: Tr1 in 411 ms)
 TR1_POSITIONING_30NM_CLAIM_S = 0.420
 
 #: why the dynamic rows differ from the paper (README, "Reproduction"; models/dsa.xml, frame block)
@@ -84,7 +84,7 @@ TRAJECTORIES = {"tr1": tr1, "tr2": tr2}  # one per declared run
 
 #: "98 %" is stated to the percent: 1 - 2.5/130 = 98.1 %; a reduction that rounds to 98 % agrees
 DISTURBANCE_REDUCTION_MIN = 0.975
-REL_MAX_M = 0.5e-3  # DESIGN section 6: x_f - x_c well inside the +-1 mm stroke
+REL_MAX_M = 0.5e-3  # docs/design.md §6: x_f - x_c well inside the +-1 mm stroke
 MUCH_LONGER_S = 0.1  # "much longer": Tr1's +-10 nm settling exceeds Tr2's by >= 100 ms and 3 x
 MUCH_LONGER_FACTOR = 3.0
 ORDER_OF_MAGNITUDE = 10**0.5  # "same order": within a factor sqrt(10) either way
@@ -110,7 +110,7 @@ def _smoothed(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def evaluate(res: LoopResult, traj: Trajectory, K_ac_N_per_V: float) -> dict:
-    """The keys of DESIGN section 5 for one run (SI units), nan where the record does not reach.
+    """The keys of docs/design.md §5 for one run (SI units), nan where the record does not reach.
 
     res: the loop's result (measured e = r - x_f; true x_f, x_c; Kalman xhat_c). traj: its
     reference (t0_s, t_end_s). K_ac_N_per_V: to turn u_c into the coarse force.

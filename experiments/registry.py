@@ -58,11 +58,11 @@ def _require_identifier(kind: str, value: str) -> None:
 
 @dataclass(frozen=True)
 class Row:
-    """One line of reproduce's paper-vs-simulation table (DESIGN section 6).
+    """One line of reproduce's paper-vs-simulation table (docs/design.md §6).
 
     id: what the experiment's checks name (``Check(row=id, ...)``); quantity: the table's first
     column; paper: what the paper says, as the table prints it. reason: why the simulation is known
-    to differ here (DESIGN section 6: a reported difference), stated once in the report if it does;
+    to differ here (docs/design.md §6: a reported difference), stated once in the report if it does;
     what is particular to one check stays in its note.
     """
 

@@ -1,4 +1,4 @@
-"""Running one experiment and the result-file contract (DESIGN section 5): the run folder, result.json,
+"""Running one experiment and the result-file contract (docs/design.md §5): the run folder, result.json,
 the table of checks, interrupts.
 
 :func:`run_experiment` makes the run folder ``OUT/NAME/`` (atomically, dsa_mj/runtime/runfolder.py),
@@ -210,7 +210,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
 
 
 def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wall_s: float) -> dict[str, Any]:
-    """result.json's content (DESIGN section 5): a complete run's checks pass or fail; an
+    """result.json's content (docs/design.md §5): a complete run's checks pass or fail; an
     interrupted run's (its own if it got that far, else one per declared report row) are not
     evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
     experiment = ctx.experiment

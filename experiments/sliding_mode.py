@@ -30,7 +30,7 @@ EXPERIMENT = Experiment(
     paper="Figs. 10, 11",
     description="Sliding mode control: sliding dynamics vs the lead-lag benchmark, smoothed switching law",
     blueprint="fig10_11",
-    rows=(),  # DESIGN section 6 holds no line for Figs. 10 and 11: the checks are in result.json only
+    rows=(),  # docs/design.md §6 holds no line for Figs. 10 and 11: the checks are in result.json only
 )
 
 ATTENUATION_BAND_HZ = (10.0, 20.0)  # what "around 15 Hz" is taken to mean

@@ -3,7 +3,7 @@ rig emulator (``dsa-mj rig emulate --config HIDDEN``, a separate process, lock-s
 10-20 % off the defaults in k, c, K_af, K_ac, the frame, the floor and the friction; the host
 assumes the defaults and reads only the rig interface. The truth is read here, to check.
 
-Targets (issue 13): k, K_af, K_ac within 5 %, c within 15 %, the frame mode within 3 %, friction mean
+Targets: k, K_af, K_ac within 5 %, c within 15 %, the frame mode within 3 %, friction mean
 within 10 %, floor rms within 25 %; the twin's Tr1/Tr2 max error in motion and max x_f - x_c within
 25 % of the rig's. The full plan's time through the emulator: benchmarks/bench_calibrate.py.
 """

@@ -1,4 +1,4 @@
-"""User errors are one line on stderr and exit code 2, no traceback (issue 12, item 6): the
+"""User errors are one line on stderr and exit code 2, no traceback: the
 argparse types of dsa_mj/cli/options.py, and each case driven through the real command line.
 
 Before (measured on the same commands): a negative seed, a binary or folder --config, an --out that
@@ -154,7 +154,7 @@ def test_every_user_error_is_one_line_and_exit_2(tmp_path):
         assert needle in p.stderr, (argv, p.stderr)
 
 
-# -- phase 2: what only shows once a run starts (issue 12, items 3, 5, 6, 7) ---------------------------
+# -- phase 2: what only shows once a run starts ---------------------------
 def _write(path: Path, text: str | bytes) -> Path:
     if isinstance(text, bytes):
         path.write_bytes(text)

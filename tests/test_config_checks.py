@@ -1,4 +1,4 @@
-"""Config cross-checks at load (issue 12, item 5): values each in range that contradict each other
+"""Config cross-checks at load: values each in range that contradict each other
 are refused with one line naming the keys and values; the provenance a result records.
 
 Each test says what the same input did before the checks existed."""

@@ -1,5 +1,5 @@
 """A config file of any content is loaded and designed from, or refused with a one-line
-ConfigError (issue 12, items 5 and 6): hypothesis over random bytes and over TOML built from the
+ConfigError: hypothesis over random bytes and over TOML built from the
 rig's own tables and keys with extreme values. What the CLI does with the file before an
 experiment runs: load it (``load_rig_config``) and design the controllers from it
 (``RunContext.make_design``); the user-error filter (dsa_mj/runtime/usererrors.py) turns a ConfigError

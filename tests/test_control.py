@@ -298,7 +298,7 @@ def test_closed_loop_on_the_linear_model_tracks_and_holds(d, plant, cls, max_rel
     # inside the +-1 mm stroke; the lead-lag's finite static stiffness (Sec. 4.5) needs more of it
     assert rel.max() < max_rel
     # the Kalman filter sees the carriage from x_f alone; the unmodelled friction force biases it
-    # (DESIGN 6: < 1 um static)
+    # (docs/design.md §6: < 1 um static)
     c.step(float(x[0]), *_min_jerk(n_total * d.ts, 2e-3, n_move * d.ts))
     assert abs(c.xhat_c - x[2]) < 1e-6
 

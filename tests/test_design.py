@@ -49,7 +49,7 @@ def _fine_by_hand(m: NominalModel, s: complex) -> complex:
 
 
 def test_fine_loop_meets_the_paper(d):
-    # Sec. 4.2 / DESIGN 6: crossover 1 kHz +-2 %, PM 48 +-1 deg, |S| < -60 dB at 40 Hz, < -40 dB at 80 Hz
+    # Sec. 4.2 / docs/design.md §6: crossover 1 kHz +-2 %, PM 48 +-1 deg, |S| < -60 dB at 40, < -40 dB at 80 Hz
     p = d.pid
     assert abs(p.crossover_hz - 1000.0) <= 20.0
     assert abs(p.phase_margin_deg - 48.0) <= 1.0
@@ -180,7 +180,7 @@ def test_switching_bound_26(d, rig):
     # (26) by hand: S B_ad = S_2/m_c, S B_au = S_3 B_lpf1 + S_4 B_lpf2
     bound = (p.S[2] / m.m_c) / (p.S[3] * p.lpf_B[0] + p.S[4] * p.lpf_B[1]) * rig.friction.max_N
     assert d.smc.bound_V == pytest.approx(abs(bound), rel=1e-12)
-    assert d.smc.bound_V == pytest.approx(1.27, rel=0.01)  # DESIGN 3: "1.27 V for the paper's S"
+    assert d.smc.bound_V == pytest.approx(1.27, rel=0.01)  # docs/design.md §3: "1.27 V for the paper's S"
 
 
 def test_equivalent_control_keeps_sigma_constant(d):

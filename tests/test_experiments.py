@@ -103,13 +103,13 @@ def test_every_check_names_a_report_row_its_experiment_declares(smoke, name):
         unknown = {r for r in run.rows if r not in declared}
         assert not unknown, f"{name}: checks name undeclared rows {unknown}"
         assert set(run.rows) == set(declared), f"{name}: rows fed by no check {set(declared) - set(run.rows)}"
-    else:  # an experiment outside DESIGN section 6's table: its checks are in result.json only
+    else:  # an experiment outside docs/design.md §6's table: its checks are in result.json only
         assert all(r is None for r in run.rows)
 
 
 @pytest.mark.parametrize("name", SUITE.names())
 def test_every_series_panel_of_the_recording_names_its_unit_and_shows_one(smoke, name):
-    """Issue 16: each bar-chart view (FRFs, PSDs, histograms) names its unit in brackets, the series it
+    """Each bar-chart view (FRFs, PSDs, histograms) names its unit in brackets, the series it
     shows are in that unit and no other, and every series recorded has a view (the blueprint is read
     from the .rrd)."""
     out, _ = smoke(name)

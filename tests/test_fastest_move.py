@@ -98,7 +98,7 @@ def test_static_precision_is_judged_in_interferometer_counts():
 
 
 def test_infeasible_candidates_are_rejected_with_their_reason_and_no_objective():
-    # DESIGN section 9's fact: 24 m/s^2 on 8.5 kg saturates the 250 N motor (the margin is 225 N)
+    # docs/design.md §9's fact: 24 m/s^2 on 8.5 kg saturates the 250 N motor (the margin is 225 N)
     hard = JerkLimits(v_max_m_per_s=0.37, a_max_m_per_s2=24.0, j_max_m_per_s3=2000.0)
     c = fs.evaluate_candidate(BENCH, hard, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
     assert c.status == "rejected" and c.rejected == f"force (seed {fs.TUNING_SEEDS[0]})"

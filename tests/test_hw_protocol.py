@@ -272,7 +272,7 @@ def test_mode_parse():
         Mode.parse("fast")
 
 
-# -- every field checked for range (issue 12, item 4) ---------------------------------------------
+# -- every field checked for range ---------------------------------------------
 RIG_LIMITS = FrameLimits.from_rig(RigParams.default())
 _FMT = {FrameType.SENSOR: "QqqddIIII", FrameType.COMMAND: "QddI", FrameType.RESET: "d",
         FrameType.INFO: "dddII"}  # the body layouts of PROTOCOL.md section 3

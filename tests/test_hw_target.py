@@ -1,4 +1,4 @@
-"""The target side never dies on a datagram (issue 12, item 4): range-checked RESETs, positions no
+"""The target side never dies on a datagram: range-checked RESETs, positions no
 count can carry, a second host's RESET mid-session, and a live-socket fuzz with valid-CRC frames
 of extreme field values against a lock-step emulator. Each test says what happened before."""
 

@@ -1,6 +1,6 @@
 """Identification through the Rig interface only (dsa_mj/identification): against simulated rigs
 whose parameters differ from the defaults (the prior the host assumes) by 10-20 %, with the short
-plan, lock-step, fixed seeds. Targets (issue 13): k, K_af, K_ac within 5 %, c within 15 %, the
+plan, lock-step, fixed seeds. Targets: k, K_af, K_ac within 5 %, c within 15 %, the
 frame mode's frequency within 3 %, friction mean within 10 %, floor rms within 25 %.
 
 The simulated Plant serves as the rig (no truth is read by the identification: the session's

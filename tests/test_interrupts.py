@@ -1,4 +1,4 @@
-"""SIGINT and SIGTERM end the whole command (issue 12, item 1), with real signals sent to child
+"""SIGINT and SIGTERM end the whole command, with real signals sent to child
 processes.
 
 Before: SIGTERM killed a command outright (no cleanup: exit status -15, an armed rig left holding

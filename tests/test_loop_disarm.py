@@ -1,4 +1,4 @@
-"""``run_loop`` disarms what it armed, at 0 V, on every way out (issue 12, item 2), read on the
+"""``run_loop`` disarms what it armed, at 0 V, on every way out, read on the
 target's side: the rig emulator in lock-step (in this process, its own thread) behind the UDP
 driver and the safety supervisor.
 

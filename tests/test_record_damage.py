@@ -1,4 +1,4 @@
-"""Damaged recordings (issue 12, item 7): ``dsa-mj export`` keeps the chunks that decode and says
+"""Damaged recordings: ``dsa-mj export`` keeps the chunks that decode and says
 in one line what is missing; a recording without its footer (a killed run) exports with a
 one-line warning; the readers refuse a damaged file in one line unless asked to salvage.
 

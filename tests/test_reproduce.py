@@ -1,5 +1,5 @@
 """`dsa-mj reproduce`: its plan and report rows, and end to end in smoke mode: every experiment runs,
-the report has one row per line of DESIGN section 6 (in its order), and a physical mismatch is not
+the report has one row per line of docs/design.md §6 (in its order), and a physical mismatch is not
 an error (exit code 0)."""
 
 from __future__ import annotations

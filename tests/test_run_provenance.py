@@ -1,5 +1,5 @@
 """Every result.json (and the recording's metadata) records where its parameters came from and
-all of them (issue 12, item 5): the config file's path and sha256, every rig parameter, the
+all of them: the config file's path and sha256, every rig parameter, the
 design constants, and the config and parameters the controllers were designed from.
 
 Before: result.json held only ``design`` ("rig" or the design config's path); the config file

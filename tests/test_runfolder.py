@@ -1,4 +1,4 @@
-"""Atomic run folders (issue 12, item 3): a run replaces OUT/NAME only when complete; a lock
+"""Atomic run folders: a run replaces OUT/NAME only when complete; a lock
 refuses a second run; a SIGKILL at any step of a real child process leaves the old complete run or
 the new complete one, never a mix.
 

@@ -1,4 +1,4 @@
-"""Stopping a command (issue 12, items 1 and 3): real signals sent to the real command line.
+"""Stopping a command: real signals sent to the real command line.
 
 SIGINT / SIGTERM end the whole command: no further run starts, the recording keeps every tick up
 to the interrupt, result.json says which runs were interrupted and marks their checks "not

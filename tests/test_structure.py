@@ -215,7 +215,7 @@ def _cycle(graph: dict[str, set[str]]) -> list[str]:
 
 
 def test_no_import_cycle_among_the_projects_modules():
-    """Arrows point one way (DESIGN section 2): no module imports, even lazily, one that imports it back."""
+    """Arrows point one way (docs/design.md §2): no module imports, even lazily, one that imports it back."""
     cycle = _cycle(_import_graph())
     assert not cycle, "import cycle: " + " -> ".join(cycle)
 

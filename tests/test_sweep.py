@@ -292,7 +292,7 @@ def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):
     # K_af = 1 V/N is in range and consistent with the rest, but no fine loop can be designed
     # from it: the spec loads (dsa_mj/sweep/spec.py says why) and the task fails, its error the
     # one line naming the parameter (friction statistics no Beta law has, as used here before,
-    # are refused when the spec is loaded since issue 12's config cross-checks)
+    # are refused when the spec is loaded since the config cross-checks)
     spec = write(tmp_path / "s.toml", 'experiment = "sliding_mode"\nsmoke = true\nseeds = [0, 1]\n'
                  'design = "rig"\n[grid]\n"fine.K_af_N_per_V" = [0.0259, 1.0]\n')  # designed from each rig
     out = tmp_path / "out"

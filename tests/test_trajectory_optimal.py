@@ -69,7 +69,7 @@ def test_duration_matches_the_closed_form_when_every_limit_is_reached(v, a, brak
 
 
 def test_durations_of_design_section_9():
-    # DESIGN section 9: 100 mm at 0.38 m/s, 24 m/s^2 (ruckig 0.19 facts, to the millisecond)
+    # docs/design.md §9: 100 mm at 0.38 m/s, 24 m/s^2 (ruckig 0.19 facts, to the millisecond)
     got = [time_optimal(0.0, L, limits(j=j)).duration_s for j in (500.0, 2000.0, 5000.0, 20000.0)]
     assert [round(1e3 * t) for t in got] == [318, 291, 284, 280]
 

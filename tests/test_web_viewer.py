@@ -119,7 +119,7 @@ def _wait_gone(pid: int, timeout_s: float = 10.0) -> bool:
 
 
 def test_viewer_url_is_the_page_loading_from_the_proxy():
-    # DESIGN section 9: the URL the viewer needs, the proxy's address percent-encoded in ?url=
+    # docs/design.md §9: the URL the viewer needs, the proxy's address percent-encoded in ?url=
     assert (wv.viewer_url("127.0.0.1", 9090, 9876)
             == "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
     assert wv.grpc_url("::1", 9091) == "rerun+http://[::1]:9091/proxy"

@@ -24,7 +24,7 @@ TWIN_QUANTITIES = (
     ("settling_30nm_s", "settling to +-30 nm", 1e3, "ms"),
     ("settling_10nm_s", "settling to +-10 nm", 1e3, "ms"),
 )
-#: the quantities the twin must reproduce, and how closely (issue 13): |twin / rig - 1| <= this
+#: the quantities the twin must reproduce, and how closely: |twin / rig - 1| <= this
 AGREEMENT = {"max_abs_error_motion_m": 0.25, "max_abs_rel_m": 0.25}
 
 

@@ -1,4 +1,4 @@
-"""``dsa-mj reproduce``: every experiment, then the paper-vs-simulation table (DESIGN section 6).
+"""``dsa-mj reproduce``: every experiment, then the paper-vs-simulation table (docs/design.md §6).
 
 The experiments and their rows come from the registry (experiments/registry.py). The static ones
 run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
@@ -8,7 +8,7 @@ The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; furthe
 engine (dsa_mj/sweep/cluster.py): a local dask cluster of at most two worker processes (the machine has
 two cores).
 
-``OUT/report.md`` (dsa_mj/cli/reproduce_report.py) has one row per declared report row (DESIGN section 6's,
+``OUT/report.md`` (dsa_mj/cli/reproduce_report.py) has one row per declared report row (docs/design.md §6's,
 in its order; each check names the row it feeds): the paper's value, the simulated value (median
 and range over the seeds) in human units, and whether it agrees, with a summary line on top and
 each differing row's reasons once below; then Table 2 beside the paper's and the figures. A
@@ -54,7 +54,7 @@ WORKERS = 2  # the machine's cores
 #: the report's row computed here, not by an experiment: (10) is a property of the design
 DESIGN = "design"
 DESIGN_ROWS = (Row("observability", "observability (10)", "det = k^2/m_f^2"),)
-#: the order of DESIGN section 6's table; the rows of experiments added since follow, in registry order
+#: the order of docs/design.md §6's table; the rows of experiments added since follow, in registry order
 REPORT_ORDER = ("fine_loop_margins", "sensitivity", "observability", "frf_fit", "friction_histogram",
                 "open_loop_x_f", "static_precision", "disturbance_reduction", "tr3_error_in_motion",
                 "tr3_relative", "tr12_relative", "table2", "error_in_motion", "kalman_error", "speed_limit")

@@ -1,4 +1,4 @@
-"""Identification of a rig (simulated or lab) through the Rig interface only (DESIGN section 9).
+"""Identification of a rig (simulated or lab) through the Rig interface only (docs/design.md §9).
 
     from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
     from dsa_mj.twin.calibrate import calibrate

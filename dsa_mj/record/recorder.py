@@ -41,7 +41,7 @@ from dsa_mj.runtime.provenance import to_jsonable
 from dsa_mj.runtime.provenance import versions as installed_versions
 
 
-# The two below move to dsa_mj/runtime/provenance.py at merge (issue 11, part B); private to this module.
+# The rig's default rate, read where a recording is made without one.
 def default_fs() -> float:
     """The rig's sampling frequency, Hz (models/dsa.xml)."""
     from dsa_mj.params import RigParams

@@ -1,4 +1,4 @@
-"""The digital twin's parameters from an identification (DESIGN section 9): RigParams fitted to what
+"""The digital twin's parameters from an identification (docs/design.md §9): RigParams fitted to what
 the measurements determine, the prior everywhere else, and a TOML that says which is which.
 
 :func:`calibrate` maps an :class:`dsa_mj.identification.sequence.Identification` to a

@@ -1,4 +1,4 @@
-"""The twin check (DESIGN section 9): one validation move on the rig and on its calibrated twin, the
+"""The twin check (docs/design.md §9): one validation move on the rig and on its calibrated twin, the
 same controller on both, and the part of r - x_f the twin does not explain as a replayable force.
 
 **Like with like.** The controller is the paper's DSA controller designed from the *calibrated*

@@ -1,4 +1,4 @@
-"""Beyond Table 2: the fastest 100 mm move-and-settle the rig allows, found by search (issue 14).
+"""Beyond Table 2: the fastest 100 mm move-and-settle the rig allows, found by search.
 
 ruckig's time-optimal jerk-limited moves (``dsa_mj.trajectory.optimal``) are searched over their
 limits (speed, acceleration speeding up and braking, jerk) to minimise the +-10 nm positioning time
@@ -42,7 +42,7 @@ EXPERIMENT = Experiment(
     study=True,  # not part of `dsa-mj reproduce`: its checks feed no report row (row=None)
 )
 
-# Targets (issue 14), s
+# Targets of the study, s
 TARGET_10NM_MEDIAN_S = 0.300
 TARGET_10NM_EVERY_S = 0.320
 TARGET_30NM_MEDIAN_S = 0.290
@@ -337,7 +337,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
         Check(
             None,
             "best: +-10 nm positioning, median",
-            f"<= {TARGET_10NM_MEDIAN_S:g} (issue 14)",
+            f"<= {TARGET_10NM_MEDIAN_S:g}",
             med("positioning_10nm_s"),
             "s",
             f"<= {TARGET_10NM_MEDIAN_S:g}",

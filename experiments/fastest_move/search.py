@@ -58,7 +58,7 @@ TIE_BREAK_30NM = 0.01  # objective = worst p10 + this x worst p30 (s): p30 only 
 # Margins to the rig's limits (fractions of them), fixed before any search:
 SPEED_FRACTION = 0.95  # x_f below 95 % of the interferometer's lock limit (0.38 of 0.40 m/s)
 FORCE_FRACTION = 0.90  # peak coarse force below 90 % of the motor's cap (225 of 250 N)
-STROKE_FRACTION = 0.5  # |x_f - x_c| below half the fine stroke (DESIGN section 6: < 0.5 mm)
+STROKE_FRACTION = 0.5  # |x_f - x_c| below half the fine stroke (docs/design.md §6: < 0.5 mm)
 
 # Search bounds, relative to the rig: speed, accelerations (of the force cap on the coarse mass),
 # jerk (per unit of that acceleration, 1/s)
