@@ -49,7 +49,7 @@ def _fine_by_hand(m: NominalModel, s: complex) -> complex:
 
 
 def test_fine_loop_meets_the_paper(d):
-    # Sec. 4.2 / docs/design.md §6: crossover 1 kHz +-2 %, PM 48 +-1 deg, |S| < -60 dB at 40, < -40 dB at 80 Hz
+    # Sec. 4.2, docs/design.md §6: crossover 1 kHz +-2 %, PM 48 +-1 deg,|S| < -60 dB at 40, < -40 dB at 80 Hz
     p = d.pid
     assert abs(p.crossover_hz - 1000.0) <= 20.0
     assert abs(p.phase_margin_deg - 48.0) <= 1.0
