@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import signal
 import sys
 import time
@@ -56,6 +55,7 @@ from dsa_mj.cli.options import (
     options_from,
     positive_kg,
 )
+from dsa_mj.runtime.files import atomic_write_json
 from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
 from dsa_mj.runtime.usererrors import one_line
 from experiments.common import CommandOptions
@@ -364,5 +364,5 @@ def _finish(run: CalibrationRun) -> None:
                     "moves": report.records_summary(ident) if ident is not None else []},
         "files": run.files,
     }
-    (run.folder / FILES["result"]).write_text(json.dumps(to_jsonable(out), indent=2) + "\n")
+    atomic_write_json(run.folder / FILES["result"], to_jsonable(out))
     run.say(f"wrote {run.folder / FILES['result']} ({status}; {out['wall_time_s']:.1f} s)")

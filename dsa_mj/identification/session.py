@@ -30,6 +30,7 @@ import numpy as np
 from dsa_mj.loop import LoopLimits, StopReason, run_loop
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, RigStopped
+from dsa_mj.runtime.files import atomic_write
 from dsa_mj.trajectory.moves import Trajectory
 
 #: ticks after arming by which a lab rig must report that it armed
@@ -290,6 +291,4 @@ def save_records(records: list[MoveRecord], path: str | Path) -> Path:
             arrays[f"{i}/{k}"] = v
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    return path
+    return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
