@@ -1,4 +1,4 @@
-"""Speed of the full DSA closed loop against the physics it steps (issue: speed).
+"""Speed of the full DSA closed loop against the physics it steps.
 
 Run: ``python -m benchmarks.bench_loop [--reps 5] [--seconds 2.5] [--memory] [--substeps]``.
 

@@ -2,7 +2,7 @@
 
 Prints: append alone (us/tick), append + flushes amortised (us/tick), the stall of one flush,
 the time to log one simulated second of every channel, the "off" recorder's cost, and the
-overhead against a run costing RUN_COST_US per tick (issue target: at most 10 %).
+overhead against a run costing RUN_COST_US per tick (target: at most 10 %).
 
     python -m benchmarks.bench_record [--seconds 2] [--repeat 3]
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from dsa_mj.record import CHANNELS, Recorder
 
-RUN_COST_US = 40.0  # wall time of one simulated tick of a full run (issue figure), us
+RUN_COST_US = 40.0  # wall time of one simulated tick of a full run (a measured figure), us
 TARGET_FRACTION = 0.10  # recording may add at most this fraction
 
 

@@ -87,7 +87,7 @@ def _fine_frf_deviation(substeps: int) -> tuple[float, float, float]:
 
 
 def test_fine_frf_matches_model_to_2khz():
-    """The issue's bound is 0.5 dB / 5 deg; the default substeps reach 0.06 dB / 2.5 deg, so hold
+    """The fidelity bound is 0.5 dB / 5 deg; the default substeps reach 0.06 dB / 2.5 deg, so hold
     them to 0.15 dB / 3.5 deg, and the bare model's magnitude to 0.5 dB."""
     db, deg, db_bare = _fine_frf_deviation(RIG.substeps)
     assert db < 0.15 and deg < 3.5
