@@ -57,9 +57,36 @@ sys.exit(run_command(main))
 """
 
 
-def _command(cleanup_s: float = 0.0) -> subprocess.Popen:
+def _sigint_default() -> None:
+    """In a child before it runs: SIGINT's default disposition, also when the suite was started
+    with SIGINT ignored (``trap "" INT``), which the child would otherwise keep."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _sigint_ignored() -> None:
+    """In a child before it runs: SIGINT ignored, as in a background job of a script or ``nohup``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _command(cleanup_s: float = 0.0, started=_sigint_default) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", COMMAND, str(cleanup_s)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+                            stderr=subprocess.PIPE, text=True, env=os.environ.copy(), preexec_fn=started)
+
+
+@pytest.fixture
+def sigint_handled():
+    """Python's own SIGINT handler for the test (the suite may run with SIGINT ignored), restored after."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+@pytest.fixture
+def sigint_ignored():
+    """SIGINT ignored for the test, as if the suite were started with ``trap "" INT``; restored after."""
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    yield
+    signal.signal(signal.SIGINT, before)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -71,6 +98,34 @@ def test_a_signal_ends_the_whole_command_with_its_exit_code(sig):
     assert p.returncode == EXIT_CODES[sig] == 128 + sig  # 130 / 143, an exit status, not a kill
     assert out.splitlines() == ["run 0 cleanup", "run 0 cleanup done", "run 0: interrupted", "no further run"]
     assert err == f"dsa-mj: interrupted by {signal.Signals(sig).name}\n"  # one line, no traceback
+
+
+def test_a_command_started_with_sigint_ignored_keeps_it_ignored():
+    """A background job of a script, ``nohup``, ``trap "" INT``: SIGINT is ignored when the command
+    starts, and it stays so (POSIX); SIGTERM still ends it as always."""
+    p = _command(started=_sigint_ignored)
+    assert p.stdout.readline().strip() == "run 0 started"
+    p.send_signal(signal.SIGINT)
+    try:
+        p.wait(timeout=0.5)
+    except subprocess.TimeoutExpired:
+        pass
+    assert p.poll() is None  # goes on
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 143 and out.splitlines()[:2] == ["run 0 cleanup", "run 0 cleanup done"]
+    assert err == "dsa-mj: interrupted by SIGTERM\n"
+
+
+def test_an_inherited_sig_ign_is_kept_in_and_after_a_block(sigint_ignored):
+    with Interrupts() as interrupts:
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.raise_signal(signal.SIGINT)  # nothing happens
+        with shielded():
+            signal.raise_signal(signal.SIGINT)
+        assert not interrupts.requested
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # handled as always
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_a_second_signal_does_not_cut_the_cleanup_short():
@@ -98,7 +153,7 @@ def test_sigterm_without_the_handlers_kills_outright():
     assert p.returncode == -signal.SIGTERM and out == ""
 
 
-def test_handlers_are_restored_and_state_is_shared_by_nested_blocks():
+def test_handlers_are_restored_and_state_is_shared_by_nested_blocks(sigint_handled):
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with Interrupts() as outer:
         assert not outer.requested and outer.exit_code is None and not interrupt_requested()
@@ -115,7 +170,7 @@ def test_handlers_are_restored_and_state_is_shared_by_nested_blocks():
     assert exit_code_for(signal.SIGINT) == 130
 
 
-def test_shielded_holds_a_signal_outside_an_interrupts_block_too():
+def test_shielded_holds_a_signal_outside_an_interrupts_block_too(sigint_handled):
     ran = []
     with pytest.raises(Interrupted) as e:
         with shielded():

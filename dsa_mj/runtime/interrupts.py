@@ -22,6 +22,10 @@ Cleanup that must not be cut short (disarming a rig, closing a recording) runs i
 a further one (the command is stopping already, e.g. the cleanup of the first) is only counted.
 Outside shielded blocks every signal raises, so a second Ctrl-C still ends a stuck command. The
 exit code is always the first signal's.
+
+A signal the process was started with ignored (``SIG_IGN``: a background job of a script, ``nohup``,
+``trap "" INT``) stays ignored, as POSIX has it: :class:`Interrupts` handles only the signals
+that are not.
 """
 
 from __future__ import annotations
@@ -65,7 +69,8 @@ class Interrupts:
     inside :func:`shielded` blocks); the previous handlers come back at its end. Install it in
     the main thread only (Python runs signal handlers there). Nested blocks share one state.
     ``signals``: the signals it handles (default both; a worker process whose parent forwards
-    one signal to it handles that one only, see dsa_mj/cli/reproduce.py).
+    one signal to it handles that one only, see dsa_mj/cli/reproduce.py). A signal ignored when
+    the block starts (``SIG_IGN``, inherited) is left ignored.
 
     ``signum``: the first signal received (None before), ``requested``: any received, ``count``:
     how many, ``exit_code``: 130 / 143 once requested, else None.
@@ -101,7 +106,8 @@ class Interrupts:
         if _active is not None:  # nested: share the outer state
             self._outer = _active
             return _active
-        self._previous = {s: signal.signal(s, self._handle) for s in self.signals}
+        self._previous = {s: signal.signal(s, self._handle) for s in self.signals
+                          if signal.getsignal(s) is not signal.SIG_IGN}
         _active = self
         return self
 
