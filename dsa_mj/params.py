@@ -19,12 +19,14 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import os
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from dsa_mj.runtime.inputs import InputError, read_input
 from dsa_mj.runtime.toml_files import toml_text
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "dsa.xml"
@@ -493,21 +495,20 @@ def file_sha256(path: str | Path) -> str:
 def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> RigConfig:
     """The rig parameters of a TOML file (None: the defaults), with their provenance.
 
-    Every problem is a one-line :class:`ConfigError`: a missing file, a folder, unreadable or
-    binary content, invalid TOML, a ``[rig]`` table beside top-level keys or tables, unknown keys,
-    values out of range, values that contradict each other."""
+    The file is read once and bounded (:func:`dsa_mj.runtime.inputs.read_input`: at most 1 MiB; a
+    pipe, ``/dev/stdin`` or a FIFO within 10 s, its bytes kept for a second load): the bytes parsed are
+    the bytes hashed. Every problem is a one-line :class:`ConfigError`: a missing file, a folder, one
+    larger than the limit, a stream that does not end, unreadable or binary content, invalid TOML,
+    a ``[rig]`` table beside top-level keys or tables, unknown keys, values out of range,
+    values that contradict each other."""
     base = base or RigParams.default()
     if path is None:
         return RigConfig(base)
     path = Path(path)
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config {path} is a folder, not a TOML file") from None
-    except OSError as e:
-        raise ConfigError(f"cannot read config {path}: {e.strerror or e}") from None
+        raw = read_input(path, "config")  # once, at most 1 MiB; a stream's bytes kept (runtime/inputs.py)
+    except InputError as e:
+        raise ConfigError(str(e)) from None
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
@@ -526,4 +527,5 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
         name = getattr(g, key)
         if name and not Path(name).is_absolute():  # relative to the TOML file's folder
             params = replace(params, **{group: replace(g, **{key: str((path.parent / name).resolve())})})
-    return RigConfig(params, path.resolve(), hashlib.sha256(raw).hexdigest())
+    where = path.resolve() if path.is_file() else Path(os.path.abspath(path))  # a pipe: as named
+    return RigConfig(params, where, hashlib.sha256(raw).hexdigest())

@@ -31,6 +31,7 @@ from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
 
+from dsa_mj.runtime.inputs import InputError, read_input
 from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from experiments.rigs import parse_rig_address
 
@@ -88,17 +89,14 @@ def positive_kg(text: str) -> float:
 
 
 def config_file(text: str) -> Path:
-    """An existing, readable UTF-8 TOML file (its keys and values are checked when it is loaded,
-    dsa_mj.params.load_rig_config)."""
+    """An existing, readable UTF-8 TOML file of at most 1 MiB, or a pipe (``/dev/stdin``, ``<(...)``)
+    that delivers one within 10 s (dsa_mj/runtime/inputs.py; its keys and values are checked when it
+    is loaded, dsa_mj.params.load_rig_config, which gets the same bytes)."""
     path = Path(text)
-    if not path.exists():
-        raise argparse.ArgumentTypeError(f"config file not found: {path}")
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{path} is a folder, not a TOML file")
     try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise argparse.ArgumentTypeError(f"cannot read {path}: {e.strerror or e}") from None
+        raw = read_input(path, "config")  # a stream's bytes are kept for the load: read once
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     try:
         tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
