@@ -12,6 +12,7 @@ nothing of MuJoCo but its emulator: this is the lowest floor that sees both, and
 
 from __future__ import annotations
 
+import ipaddress
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -24,16 +25,30 @@ if TYPE_CHECKING:
 
 def parse_rig_address(text: str) -> tuple[str, int]:
     """(host, port) of ``HOST:PORT`` (IPv6 hosts in brackets, ``[::1]:9870``); ValueError with the
-    reason for anything else, a port outside 1..65535 included."""
+    reason for anything else, a port outside 1..65535 included, and an unspecified address
+    (``0.0.0.0``, ``::``: every interface of this host, where a server listens, not a rig's
+    address). The host's name is not resolved here (the command line's type does,
+    dsa_mj/cli/options.py)."""
     host, sep, port = text.strip().rpartition(":")
     if host.startswith("[") and host.endswith("]"):
         host = host[1:-1]
     if not sep or not host or not port.isdigit():
         raise ValueError(f"a rig address is HOST:PORT (e.g. 127.0.0.1:9870), got {text!r}")
+    if _unspecified(host):
+        raise ValueError(f"{host} is not a rig's address (it stands for every interface of this host); "
+                         "name the rig, e.g. 127.0.0.1:9870 for an emulator on this machine")
     number = int(port)
     if not 1 <= number <= 65535:
         raise ValueError(f"the rig's port must be in 1..65535, got {number} in {text!r}")
     return host, number
+
+
+def _unspecified(host: str) -> bool:
+    """Is ``host`` 0.0.0.0 or :: (an IP address that names no host)?"""
+    try:
+        return ipaddress.ip_address(host).is_unspecified
+    except ValueError:  # a name
+        return False
 
 
 @dataclass

@@ -295,3 +295,78 @@ def test_output_into_a_closed_pipe_ends_a_command_quietly():
     p.stdout.close()  # the reader is gone before the command writes
     err = p.stderr.read()
     assert p.wait(timeout=60) == 0 and err == b"", err
+
+
+# -- input that is read and checked before anything runs ----------------------------------------------
+def _main_one_line_exit_2(argv: list, capsys) -> str:
+    """``dsa-mj ARGV`` in this process: exit 2 (returned or argparse's SystemExit), one line on stderr,
+    no traceback; the line."""
+    from dsa_mj.cli.main import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2, (argv, code, err)
+    assert "Traceback" not in err and err.count("\n") == 1, (argv, err)
+    return err
+
+
+def test_sweep_spec_rig_and_output_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    """Before: a binary sweep spec (UnicodeDecodeError), a folder as spec (IsADirectoryError),
+    ``sweep --out`` naming a file (at the first write), ``--rig 0.0.0.0:9870`` and ``--rig`` with an
+    unresolvable name (socket errors when the run started), ``export --output`` naming a folder or
+    inside a file: tracebacks."""
+    binary = _write(tmp_path / "binary.toml", b"\xff\xfe\x00\x81binary")
+    spec = _write(tmp_path / "s.toml", 'experiment = "floor_disturbance"\nsmoke = true\nseeds = [0]\n')
+    a_file = _write(tmp_path / "a_file", "")
+    out = tmp_path / "out"
+    cases = [
+        (["sweep", binary, "--out", out], "binary.toml: not a text (UTF-8 TOML) file"),
+        (["sweep", tmp_path, "--out", out], "is a folder, not a file"),
+        (["sweep", spec, "--out", a_file], "argument --out: output folder"),
+        (["run", "fast_positioning", "--rig", "0.0.0.0:9870"], "0.0.0.0 is not a rig's address"),
+        (["run", "fast_positioning", "--rig", "[::]:9870"], ":: is not a rig's address"),
+        (["run", "fast_positioning", "--rig", "no-such-rig.invalid:9870"],
+         "the rig's host 'no-such-rig.invalid' cannot be resolved"),
+        (["export", tmp_path, "--output", tmp_path], "is a folder"),
+        (["export", tmp_path, "--output", a_file / "x.npz"], "a_file is a file"),
+    ]
+    for argv, needle in cases:
+        assert needle in _main_one_line_exit_2(argv, capsys), argv
+    assert not out.exists()
+
+
+def test_an_export_that_cannot_be_written_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    """Before: the OSError of the write (a read-only folder, a full disk) was a traceback."""
+    import errno
+
+    from dsa_mj.record import CHANNELS, Recorder, reader
+
+    with Recorder(tmp_path, experiment="friction", runs=("r",), fs=20000.0, flush_every=100) as rec:
+        writer = rec.run("r")
+        for t in range(200):
+            writer.append(t, tuple(0.0 for _ in CHANNELS))
+
+    def full(path, write, text=False):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    monkeypatch.setattr(reader, "atomic_write", full)
+    err = _main_one_line_exit_2(["export", tmp_path, "--output", tmp_path / "x.npz"], capsys)
+    assert err == f"dsa-mj: cannot write the export {tmp_path / 'x.npz'}: Read-only file system\n"
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("seeds = { start = 0, stop = 1000000000000 }", "1000000000000 seeds, more than the limit of 10000"),
+    ('seeds = { start = 0, stop = 101 }\n[grid]\n"frame.m_kg" = [' + ", ".join(["10.0"] * 100) + "]",
+     "10100 tasks (101 seeds x 100 grid points), more than the limit of 10000"),
+])
+def test_a_sweep_of_too_many_tasks_is_refused_before_planning(tmp_path, capsys, spec, needle):
+    """Before: 10^12 seeds exhausted memory, a grid of 10^6 points planned for minutes."""
+    import time
+
+    path = _write(tmp_path / "big.toml", 'experiment = "floor_disturbance"\nsmoke = true\n' + spec + "\n")
+    t0 = time.monotonic()
+    assert needle in _main_one_line_exit_2(["sweep", path, "--out", tmp_path / "out"], capsys)
+    assert time.monotonic() - t0 < 5 and not (tmp_path / "out").exists()

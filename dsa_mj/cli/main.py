@@ -60,6 +60,8 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
         OneLineParser,
         add_options,
         config_file,
+        output_file,
+        output_folder,
         seed,
         web_port,
     )
@@ -87,7 +89,8 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
                        help="local worker processes (default: one per core)")
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                        help="a running dask scheduler")
-    sw.add_argument("--out", type=Path, default=None, help="results folder (default runs/sweeps/SPEC_STEM)")
+    sw.add_argument("--out", type=output_folder, default=None,
+                    help="results folder (default runs/sweeps/SPEC_STEM)")
     sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
 
     d = sub.add_parser("design", help="print the controller design")
@@ -114,7 +117,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
                                    "figures).")
     e.add_argument("run", type=Path)
     e.add_argument("--format", choices=("npz", "csv"), default="npz")
-    e.add_argument("--output", type=Path, default=None)
+    e.add_argument("--output", type=output_file, default=None)
 
     rig = sub.add_parser("rig", help="lab-rig tools")
     rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)

@@ -14,10 +14,11 @@ what was parsed::
 The types (argparse ``type=``) turn bad input into one line and exit code 2, before any work starts:
 :func:`seed` (an integer >= 0), :func:`config_file` (an existing UTF-8 TOML file),
 :func:`output_folder` (a folder that is, or can be made, writable), :func:`rig_address` (HOST:PORT,
-port 1..65535), :func:`positive_seconds`, :func:`port`, :func:`web_port` (a web viewer's page port,
-1..65534). Each raises ``argparse.ArgumentTypeError`` with the reason; :class:`OneLineParser` prints
-it as a single line ``PROG: error: argument --seed: ...`` (argparse's own ``error`` adds the usage
-line). Light to import: building the ``dsa-mj`` parser loads nothing heavy.
+port 1..65535, a host that resolves), :func:`output_file`, :func:`positive_seconds`, :func:`port`,
+:func:`web_port` (a web viewer's page port, 1..65534). Each raises ``argparse.ArgumentTypeError`` with
+the reason; :class:`OneLineParser` prints it as a single line ``PROG: error: argument --seed: ...``
+(argparse's own ``error`` adds the usage line). Light to import: building the ``dsa-mj`` parser loads
+nothing heavy.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import argparse
 import dataclasses
 import math
 import os
+import socket
 import tomllib
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
@@ -126,12 +128,33 @@ def output_folder(text: str) -> Path:
     return path
 
 
-def rig_address(text: str) -> str:
-    """A ``HOST:PORT`` rig address (:func:`experiments.rigs.parse_rig_address`), returned as given."""
+def output_file(text: str) -> Path:
+    """A file a command writes (``export --output``): not a folder, in a folder that is, or can be
+    made, writable (:func:`output_folder`)."""
+    if not text:
+        raise argparse.ArgumentTypeError("the output file must not be empty")
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"output file {path} is a folder")
     try:
-        parse_rig_address(text)
+        output_folder(str(path.parent))
+    except argparse.ArgumentTypeError as e:
+        raise argparse.ArgumentTypeError(f"cannot write {path}: {e}") from None
+    return path
+
+
+def rig_address(text: str) -> str:
+    """A ``HOST:PORT`` rig address (:func:`experiments.rigs.parse_rig_address`: not 0.0.0.0) whose
+    host resolves, returned as given."""
+    try:
+        host, number = parse_rig_address(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+    try:
+        socket.getaddrinfo(host, number, type=socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as e:  # socket.gaierror: no such host
+        reason = getattr(e, "strerror", None) or e
+        raise argparse.ArgumentTypeError(f"the rig's host {host!r} cannot be resolved: {reason}") from None
     return text
 
 

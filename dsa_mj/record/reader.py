@@ -44,6 +44,10 @@ class DamagedRecording(ValueError):
     """A recording file that lost data (cut off, garbled, undecodable messages); one line."""
 
 
+class ExportError(ValueError):
+    """An export that cannot be written (a read-only folder, a full disk); one line naming the file."""
+
+
 def recording_path(run: Path | str) -> Path:
     """RUN/recording.rrd for a run folder, or the given .rrd file; raises if it does not exist."""
     run = Path(run)
@@ -332,6 +336,7 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     names=True)`` and ``pandas.read_csv(f, comment="#")`` both read it. Both hold SI units (m, V,
     s), not the viewer's nm / um / mm: the csv header and the npz key ``units`` say so.
     Default output: next to the recording (recording.npz / recording.csv). Returns the paths.
+    A file that cannot be written raises :class:`ExportError` (one line naming it).
     A damaged recording is salvaged (the chunks that decode; a channel's lost ticks are NaN) and
     one line on stderr says what is missing (:func:`loss_report`); so does a recording without its
     footer (a killed run), whose content is otherwise whole.
@@ -351,6 +356,19 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     if not sc.check.whole:  # damaged, or without its footer: one line of what survived
         print(f"export: warning: {loss_report(sc, data)}", file=sys.stderr)
     out = Path(output) if output is not None else src.with_suffix(f".{fmt}")
+    try:
+        written = _write_export(fmt, out, data, meta, events, series_units)
+    except OSError as e:  # each file is written atomically: a failed one leaves no part behind
+        where = e.filename or out
+        raise ExportError(f"cannot write the export {where}: {e.strerror or e}") from None
+    for w in written:
+        print(f"wrote {w}", file=sys.stderr)
+    return written
+
+
+def _write_export(fmt: str, out: Path, data: dict[str, np.ndarray], meta: dict[str, Any], events: list,
+                  series_units: dict[str, SeriesUnits]) -> list[Path]:
+    """Write the export's file(s) at ``out`` (see :func:`export`); the paths written."""
     out.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "npz":
         arrays = dict(data)
@@ -365,8 +383,6 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
         written = [atomic_write(target, lambda f: np.savez(f, **arrays))]
     else:
         written = _export_csv(data, meta, events, out, series_units)
-    for w in written:
-        print(f"wrote {w}", file=sys.stderr)
     return written
 
 

@@ -4,6 +4,7 @@ A bad ``--config`` (:class:`dsa_mj.params.ConfigError`, also for parameters the 
 cannot be designed from), a rig nobody serves (:class:`hw.safety.RigFault` before a run starts),
 a run folder in use or one that cannot be made (:class:`dsa_mj.runtime.runfolder.RunFolderError`), a
 missing or damaged recording (``FileNotFoundError``, :class:`dsa_mj.record.reader.DamagedRecording`),
+an export that cannot be written (:class:`dsa_mj.record.reader.ExportError`),
 a dask scheduler that cannot be reached (:class:`dsa_mj.sweep.cluster.EngineError`), a web viewer that
 cannot start (:class:`dsa_mj.record.web.WebViewerError`: a port in use, a bad ``--host``),
 and an experiment that refuses an option (``SystemExit`` with a message) are the user's; anything
@@ -23,6 +24,7 @@ USER_ERRORS = (
     ("dsa_mj.params", "ConfigError"),
     ("dsa_mj.runtime.runfolder", "RunFolderError"),
     ("dsa_mj.record.reader", "DamagedRecording"),
+    ("dsa_mj.record.reader", "ExportError"),
     ("hw.safety", "RigFault"),
     ("dsa_mj.sweep.cluster", "EngineError"),
     ("dsa_mj.record.web", "WebViewerError"),

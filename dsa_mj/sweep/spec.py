@@ -26,8 +26,9 @@ SeedSequence of both), not on the other keys, so adding a key leaves the others'
 
 Unknown keys, values outside a parameter's allowed range (checked at every grid value and at both
 ends of every random range, with RigParams' own validation), unknown experiments, studies
-(``Experiment.study``: fastest_move) and malformed entries raise :class:`dsa_mj.params.ConfigError`
-naming the key and the allowed range.
+(``Experiment.study``: fastest_move), more than :data:`MAX_TASKS` tasks (10 000; counted before any
+is planned), a spec file larger than 1 MiB, binary or a folder, and malformed entries raise
+:class:`dsa_mj.params.ConfigError` naming the key and the allowed range.
 
 A value the controllers cannot be designed from (``design = "rig"``) is not refused here: whether
 a design exists depends on the whole rig of a task (every swept key, the random draws), not on one
@@ -56,12 +57,16 @@ import numpy as np
 
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.runtime.dotted import flatten, unflatten
+from dsa_mj.runtime.inputs import InputError, read_input
 
 TOP_LEVEL = ("experiment", "smoke", "seeds", "design", "record", "config", "grid", "random")
 DESIGNS = ("nominal", "rig")
 ABSOLUTE = ("uniform", "loguniform")
 RELATIVE = ("scale", "logscale")
 DISTRIBUTIONS = ABSOLUTE + RELATIVE
+#: the most tasks (seeds x grid points) a spec may stand for: planning them takes ~1 ms each, running
+#: them seconds each; more is refused before any is planned
+MAX_TASKS = 10_000
 #: the tables of a --config file ([fine], [coarse], ...): unquoted dotted keys arrive nested in them
 GROUPS = tuple(f.name for f in dataclasses.fields(RigParams) if f.name not in ("fs_hz", "substeps"))
 
@@ -187,16 +192,20 @@ def task_identity(experiment: str, seed: int, smoke: bool, design: str, values: 
 
 
 def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep spec file (raises ConfigError with the key and the allowed range)."""
+    """Read and validate a sweep spec file (raises ConfigError with the key and the allowed range).
+    The file is read once and bounded, as a ``--config`` (dsa_mj/runtime/inputs.py: at most 1 MiB)."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except FileNotFoundError as e:
-        raise ConfigError(f"sweep spec not found: {path}") from e
+        raw = read_input(path, "sweep spec")
+        text = raw.decode("utf-8")
+    except InputError as e:
+        raise ConfigError(str(e)) from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (UTF-8 TOML) file") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
     return parse_spec(data, name=path.name, base_dir=path.parent, text=text)
 
 
@@ -236,6 +245,10 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
     grid, random = (tuple(_axis(name, section, k, v, nominal, paths)
                           for k, v in _entries(data.get(section, {}), name, section).items())
                     for section in ("grid", "random"))
+    points = math.prod(len(a.values) for a in grid)
+    if len(seeds) * points > MAX_TASKS:
+        raise ConfigError(f"{name}: {len(seeds) * points} tasks ({len(seeds)} seeds x {points} grid points), "
+                          f"more than the limit of {MAX_TASKS}; split the sweep")
     seen: dict[str, str] = {}
     for axis in grid + random:
         for p in axis.paths:
@@ -263,6 +276,9 @@ def _seeds(v: Any, name: str) -> tuple[int, ...]:
         if not ok:
             raise ConfigError(f"{name}: 'seeds' as a table must be {{ start = A, stop = B }} with integers "
                               f"A < B (seeds A .. B-1), got {v!r}")
+        if v["stop"] - v["start"] > MAX_TASKS:
+            raise ConfigError(f"{name}: {v['stop'] - v['start']} seeds, more than the limit of {MAX_TASKS} "
+                              "tasks; split the sweep")
         seeds = tuple(range(v["start"], v["stop"]))
     elif isinstance(v, list) and v and all(_int(s) for s in v):
         seeds = tuple(v)
