@@ -370,3 +370,17 @@ def test_a_sweep_of_too_many_tasks_is_refused_before_planning(tmp_path, capsys, 
     t0 = time.monotonic()
     assert needle in _main_one_line_exit_2(["sweep", path, "--out", tmp_path / "out"], capsys)
     assert time.monotonic() - t0 < 5 and not (tmp_path / "out").exists()
+
+
+def test_an_os_error_is_one_line_naming_the_file_not_a_raw_errno():
+    """Before: the out folder deleted mid-run ended in "dsa-mj: [Errno 2] No such file or directory:
+    '/tmp/dd/.fast_positioning.partial-.../figures/fig14.png'" (Python's raw form)."""
+    import errno
+
+    from dsa_mj.runtime.usererrors import one_line
+
+    gone = FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), "/tmp/dd/figures/fig14.png")
+    assert one_line(gone) == "/tmp/dd/figures/fig14.png: No such file or directory"
+    moved = OSError(errno.EXDEV, os.strerror(errno.EXDEV), "a", None, "b")
+    assert one_line(moved) == "a -> b: Invalid cross-device link"
+    assert one_line(OSError("no file")) == "no file"

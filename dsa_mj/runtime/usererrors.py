@@ -41,7 +41,14 @@ def is_user_error(error: BaseException) -> bool:
 
 
 def one_line(error: BaseException | str) -> str:
-    """The first line of the error's message (its type's name if it has none)."""
+    """The first line of the error's message (its type's name if it has none); an OSError with a
+    file as ``FILE: reason`` ("runs/x/result.json: No such file or directory"), not Python's raw
+    "[Errno 2] ..." form."""
+    if isinstance(error, OSError) and error.strerror and error.filename is not None:
+        text = f"{error.filename}: {error.strerror}"
+        if error.filename2 is not None:
+            text = f"{error.filename} -> {error.filename2}: {error.strerror}"
+        return text.splitlines()[0]
     text = str(error).strip()
     if not text and isinstance(error, BaseException):
         text = type(error).__name__
