@@ -149,3 +149,21 @@ def test_a_whole_recording_exports_without_a_warning(pristine, tmp_path):
     path, _ = pristine
     p = _export(path, tmp_path / "whole.npz")
     assert p.returncode == 0 and "warning" not in p.stderr, p.stderr
+
+
+def test_a_recording_missing_only_its_footer_says_so(pristine, tmp_path):
+    """Before: "cut off at byte N of N (0 bytes after it unreadable)", as if something were lost."""
+    from dsa_mj.record.salvage import FOOTER_BYTES
+
+    path, data = pristine
+    blob = path.read_bytes()
+    src = tmp_path / "no_footer.rrd"
+    src.write_bytes(blob[:-FOOTER_BYTES])  # the end message kept, the footer gone
+    p = _export(src, tmp_path / "no_footer.npz")
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr
+    (warning,) = [line for line in p.stderr.splitlines() if line.startswith("export: warning:")]
+    assert f"no footer after its end message (the {FOOTER_BYTES}-byte stream footer is missing" in warning
+    assert "cut off" not in warning, warning
+    got = np.load(tmp_path / "no_footer.npz")
+    for run, rows in data.items():
+        np.testing.assert_array_equal(got[f"{run}/tick"], np.arange(len(rows)))

@@ -58,7 +58,8 @@ class FileCheck:
     """The framing of a recording file.
 
     frames: the complete messages before the end message (or before the damage); footer: it ends
-    with the end message and the stream footer (a run that closed its recording); cut_at: the
+    with the end message and the stream footer (a run that closed its recording); ended: the end
+    message is there (a file missing only its footer loses nothing); cut_at: the
     byte where the framing stops making sense (a message cut off by the file's end, or a header
     that is not one), None if it does not; undecodable: messages that :func:`read_chunks` could
     not decode (filled in by it).
@@ -69,6 +70,7 @@ class FileCheck:
     rrd: bool = True
     frames: list[Frame] = field(default_factory=list)
     footer: bool = False
+    ended: bool = False
     cut_at: int | None = None
     undecodable: list[Frame] = field(default_factory=list)
 
@@ -100,7 +102,10 @@ class FileCheck:
             n, total = len(self.undecodable), len(self.frames)
             where = ", ".join(str(f.offset) for f in self.undecodable[:3]) + (", ..." if n > 3 else "")
             out.append(f"{n} of {total} messages do not decode (at byte {where})")
-        if not self.footer and self.cut_at is None:
+        if not self.footer and self.cut_at is None and self.ended:
+            out.append(f"no footer after its end message (the {FOOTER_BYTES}-byte stream footer is missing; "
+                       "nothing of the run is)")
+        elif not self.footer and self.cut_at is None:
             out.append("no footer: the run that wrote it did not close it (killed?)")
         elif not self.footer:
             out.append("no footer")
@@ -137,7 +142,8 @@ def check_file(path: str | Path) -> FileCheck:
                 f.seek(size - FOOTER_BYTES)
                 tail = f.read(FOOTER_BYTES)
                 check.footer = frame.end + FOOTER_BYTES == size and tail[-12:-4] == FOOTER_MAGIC
-                if not check.footer:
+                check.ended = True
+                if not check.footer and frame.end < size:  # bytes after the end message that are no footer
                     check.cut_at = frame.end
                 break
             check.frames.append(frame)
