@@ -1,8 +1,10 @@
 """Fixtures shared by the test files: the nominal rig's parameters, its controller design and loop
-limits (built once per session; all three are immutable), and a free UDP port on the loopback."""
+limits (built once per session; all three are immutable), a free UDP port on the loopback, and
+SIGINT handled as usual also when the suite was started with it ignored."""
 
 from __future__ import annotations
 
+import signal
 import socket
 
 import pytest
@@ -10,6 +12,19 @@ import pytest
 from dsa_mj.design import Design, make_design
 from dsa_mj.loop import LoopLimits
 from dsa_mj.params import RigParams
+
+
+@pytest.fixture(scope="session", autouse=True)
+def sigint_as_usual():
+    """A suite started with SIGINT ignored (``trap "" INT``, a background job) would pass SIG_IGN to
+    every command a test starts, and they keep it (dsa_mj/runtime/interrupts.py): the tests that
+    send them SIGINT expect Ctrl-C's usual effect. Python's own handler for the session (a handler,
+    unlike SIG_IGN, does not pass to a child); the tests of SIG_IGN itself set it."""
+    before = signal.getsignal(signal.SIGINT)
+    if before is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
 
 
 @pytest.fixture(scope="session")
