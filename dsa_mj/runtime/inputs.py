@@ -24,7 +24,7 @@ MAX_INPUT_BYTES = 1 << 20
 STREAM_TIMEOUT_S = 10.0
 _CHUNK = 1 << 16
 
-_streams: dict[str, bytes] = {}  # the bytes of each stream read so far, by its absolute path
+_streams: dict[tuple[str, int, int], bytes] = {}  # each stream's bytes, by (absolute path, device, inode)
 
 
 class InputError(ValueError):
@@ -36,7 +36,11 @@ def read_input(path: str | Path, what: str = "input", timeout_s: float = STREAM_
     spec"). InputError for a missing file, a folder, an unreadable one, more than
     :data:`MAX_INPUT_BYTES`, or a stream that does not end within ``timeout_s``."""
     path = Path(path)
-    key = os.path.abspath(path)
+    try:  # a stream is known by what it is (a pipe's inode), not only by its name (/dev/fd/N recurs)
+        st = os.stat(path)
+        key = (os.path.abspath(path), st.st_dev, st.st_ino)
+    except OSError:
+        key = None
     if key in _streams:
         return _streams[key]
     try:
@@ -58,7 +62,7 @@ def read_input(path: str | Path, what: str = "input", timeout_s: float = STREAM_
         raise InputError(f"cannot read {what} {path}: {e.strerror or e}") from None
     finally:
         os.close(fd)
-    if stream:
+    if stream and key is not None:
         _streams[key] = raw
     return raw
 
