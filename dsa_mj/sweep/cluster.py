@@ -7,7 +7,8 @@ inside ``dsa-mj`` they raise :class:`dsa_mj.runtime.interrupts.Interrupted` in t
 reaches a dask task, so a stop is passed to the workers as a request their runs poll.
 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
-  are CPU-bound and hold numba/MuJoCo state per process), or a client of a running scheduler
+  are CPU-bound and hold numba/MuJoCo state per process), listening on the loopback only
+  (:data:`LOCAL_CLUSTER_ON_LOOPBACK`), or a client of a running scheduler
   (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
   there at the start imports the given modules (:func:`import_modules`; one that joins later, at
   its first task) and then serves many tasks, so
@@ -48,6 +49,7 @@ from dsa_mj.runtime.interrupts import (
     requested_signal,
     shielded,
 )
+from dsa_mj.runtime.servers import LOOPBACK
 
 #: seconds to wait for a scheduler and for its first worker
 CONNECT_TIMEOUT_S = 30.0
@@ -61,6 +63,14 @@ STOP_GRACE_S = 0.4
 #: there to the end. The cluster is always closed (its nannies kill a worker that does not end by
 #: itself, SIGKILL); a worker whose parent dies ends too (dask: it watches a pipe from it)
 WORKER_BLOCKED = frozenset({signal.SIGINT, signal.SIGTERM})
+#: the local cluster listens on this machine only (every server does: dsa_mj/runtime/servers.py):
+#: anyone who reaches a dask scheduler or worker runs code in it (no credentials on tcp://).
+#: Scheduler, nannies and workers bind their comm ports to the loopback; no dashboard, for the
+#: scheduler nor the workers (nothing of the project reads one); the scheduler's HTTP server, which
+#: dask starts in any case (health and metrics routes), on a free loopback port
+LOCAL_CLUSTER_ON_LOOPBACK: dict[str, Any] = {
+    "host": LOOPBACK, "protocol": "tcp://", "dashboard_address": None, "worker_dashboard_address": None,
+    "scheduler_kwargs": {"dashboard_address": f"{LOOPBACK}:0"}}
 
 
 class EngineError(RuntimeError):
@@ -159,9 +169,8 @@ def _local_cluster(n: int) -> LocalCluster:
             # task's error is in its row; heartbeats racing the shutdown are not news)
             with dask.config.set({"distributed.worker.profile.enabled": False}):
                 built["cluster"] = LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                    scheduler_kwargs={"dashboard_address": ":0"},  # HTTP server: a free port
-                    silence_logs=logging.CRITICAL)
+                    n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.CRITICAL,
+                    **LOCAL_CLUSTER_ON_LOOPBACK)
         except BaseException as e:  # raised in the caller's thread
             built["error"] = e
         finally:

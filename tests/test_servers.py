@@ -1,0 +1,60 @@
+"""Every server binds to this machine only unless told otherwise, and says so when told otherwise
+(dsa_mj/runtime/servers.py): the local dask cluster of ``sweep`` / ``reproduce`` (always on the
+loopback), a remote scheduler (tls:// with the user's certificates, a warning on tcp://), the web
+viewer and the rig emulator (a one-line warning on another address)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import psutil
+import pytest
+
+from dsa_mj.runtime.servers import LOOPBACK, exposure_warning, is_loopback
+from dsa_mj.sweep import cluster
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+
+
+def _listening(processes: list[psutil.Process]) -> set[tuple[int, str, int]]:
+    found = set()
+    for p in processes:
+        for c in p.net_connections(kind="inet"):
+            if c.status == psutil.CONN_LISTEN:
+                found.add((p.pid, c.laddr.ip, c.laddr.port))
+    return found
+
+
+def test_the_local_cluster_listens_on_the_loopback_only():
+    me = psutil.Process()
+    before = _listening([me])
+    with cluster.open_client(workers=1) as client:
+        info = client.scheduler_info(n_workers=-1)
+        processes = [me, *me.children(recursive=True)]
+        sockets = _listening(processes) - before
+        addresses = [info["address"], *info["workers"], *(w["nanny"] for w in info["workers"].values())]
+    assert len(info["workers"]) == 1
+    # the scheduler's comm port and HTTP server, the nanny's, the worker's comm port and HTTP server
+    assert len(sockets) >= 5, sockets
+    assert {ip for _, ip, _ in sockets} == {LOOPBACK}, sockets  # before: the HTTP server on 0.0.0.0
+    assert all(a.startswith(f"tcp://{LOOPBACK}:") for a in addresses), addresses
+
+
+@pytest.mark.parametrize("host, loopback", [
+    ("127.0.0.1", True), ("127.0.0.2", True), ("::1", True), ("[::1]", True), ("::ffff:127.0.0.1", True),
+    ("localhost", True), ("0.0.0.0", False), ("::", False), ("", False), ("192.0.2.1", False),
+    ("fe80::1%lo", False), ("no-such-host.invalid", False)])
+def test_is_loopback(host, loopback):
+    assert is_loopback(host) is loopback
+
+
+def test_the_exposure_warning_is_one_line_naming_address_ports_and_what_is_exposed():
+    assert exposure_warning("127.0.0.1", (9090, 9091), "sees the run") is None
+    assert exposure_warning("0.0.0.0", (9090, 9091), "sees the run") == (
+        "warning: listening on 0.0.0.0 ports 9090 and 9091, beyond this machine: anyone who can reach "
+        "them sees the run")
+    assert exposure_warning("fe80::1", (9870,), "can reach the rig") == (
+        "warning: listening on [fe80::1]:9870, beyond this machine: anyone who can reach that port can "
+        "reach the rig")
