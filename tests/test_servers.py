@@ -6,6 +6,8 @@ viewer and the rig emulator (a one-line warning on another address)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import psutil
@@ -58,3 +60,39 @@ def test_the_exposure_warning_is_one_line_naming_address_ports_and_what_is_expos
     assert exposure_warning("fe80::1", (9870,), "can reach the rig") == (
         "warning: listening on [fe80::1]:9870, beyond this machine: anyone who can reach that port can "
         "reach the rig")
+
+
+FAKE_VIEWER = """
+import signal, socket, sys
+args = sys.argv
+ports = int(args[args.index("--web-viewer-port") + 1]), int(args[args.index("--port") + 1])
+servers = [socket.create_server(("127.0.0.1", p)) for p in ports]  # (whatever --bind says: a test)
+signal.pause()
+"""
+
+
+def test_view_web_on_every_interface_says_in_one_line_that_anyone_may_see_the_run(tmp_path):
+    import rerun as rr
+
+    from dsa_mj.record.web import free_port
+
+    rrd = tmp_path / "rec.rrd"
+    stream = rr.RecordingStream("dsa-mj-servers-test")
+    stream.save(rrd)
+    stream.log("x", rr.Scalars(1.0))
+    stream.flush()
+    stream.disconnect()
+    exe = tmp_path / "fake-rerun"
+    exe.write_text(f"#!{sys.executable}\n{FAKE_VIEWER}")
+    exe.chmod(0o755)
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "view", "--web", str(rrd), "--host",
+                             "0.0.0.0", "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**ENV, "RERUN_CLI_PATH": str(exe)})
+    try:  # the URL is printed once the viewer is up: the warning, if any, is on stderr by then
+        assert proc.stdout.readline().startswith("rerun web viewer: open http://127.0.0.1:")
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    warning = exposure_warning("0.0.0.0", (port, port + 1), "sees the run")
+    assert err.splitlines()[0] == f"rerun web viewer: {warning}", err

@@ -18,9 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dsa_mj.cli.options import SEED, Option, port, positive_seconds
+from dsa_mj.runtime.servers import LOOPBACK, exposure_warning
 from hw.protocol import DEADLINE_FRACTION, DEFAULT_MISS_LIMIT, Mode
 
-DEFAULT_HOST = "127.0.0.1"
+DEFAULT_HOST = LOOPBACK
 DEFAULT_PORT = 9870
 MODE_CHOICES = tuple(mode.name.lower() for mode in Mode)  #: "lockstep", "wallclock"
 PLANT_CHOICES = ("mujoco", "linear")  #: dsa_mj.sim.plant.Plant, dsa_mj.sim.linear_rig.LinearRig
@@ -96,6 +97,8 @@ def serve(options: EmulatorOptions) -> int:
     source = f" from {config}" if config is not None else ""
     print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
           f"listening on {h}:{p}", flush=True)
+    if warning := exposure_warning(h, (p,), "can reach the rig"):
+        print(f"dsa-mj rig emulate: {warning}", file=sys.stderr, flush=True)
     try:
         em.serve(stop, options.duration_s)
     finally:

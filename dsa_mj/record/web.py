@@ -17,9 +17,11 @@ buffers everything for browsers that connect later (``--server-memory-limit``, 1
 
 :class:`WebViewer` runs that child process: it refuses ports already in use, waits until both
 ports answer (bounded; the child's last output lines in the error if it fails), and stops the
-child on leaving (SIGTERM, then SIGKILL). The child runs in its own session, so a Ctrl-C in the
-terminal reaches only this process, which stops it in order; on Linux it also gets SIGTERM if
-this process dies without cleaning up (``PR_SET_PDEATHSIG``), so no viewer is left behind.
+child on leaving (SIGTERM, then SIGKILL); bound beyond the loopback, it says so in one line on stderr
+(:func:`dsa_mj.runtime.servers.exposure_warning`: anyone who can reach the ports sees the run). The
+child runs in its own session, so a Ctrl-C in the terminal reaches only this process, which stops it
+in order; on Linux it also gets SIGTERM if this process dies without cleaning up
+(``PR_SET_PDEATHSIG``), so no viewer is left behind.
 :func:`serve_web` is ``dsa-mj view --web``: serve one recording until Ctrl-C or SIGTERM.
 
 :class:`LiveViewer` is ``--rerun web`` of the long commands: a viewer the run streams to while it
@@ -47,7 +49,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from dsa_mj.runtime.interrupts import Interrupts, accept_interrupt, interrupt_requested
-from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
+from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT, exposure_warning, is_loopback
 
 STARTUP_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
@@ -299,6 +301,9 @@ class WebViewer:
         except BaseException:
             self.stop()
             raise
+        warning = exposure_warning(self.bind, (self.port, self.grpc_port), "sees the run")
+        if warning:
+            print(f"rerun web viewer: {warning}", file=sys.stderr, flush=True)
         return self
 
     def _read_output(self) -> None:
@@ -385,7 +390,7 @@ class WebViewer:
         """What to tell the user: the URL to open, and how to reach it from another machine
         (``host_option``: the command's option that binds every interface)."""
         lines = [f"rerun web viewer: open {self.url}"]
-        if ipaddress.ip_address(self.bind).is_loopback:
+        if is_loopback(self.bind):
             target = _url_host(self.local_host)
             lines.append(f"  from another machine: ssh -L {self.port}:{target}:{self.port} "
                          f"-L {self.grpc_port}:{target}:{self.grpc_port} {socket.gethostname()}, "
