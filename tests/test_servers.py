@@ -6,6 +6,7 @@ viewer and the rig emulator (a one-line warning on another address)."""
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -96,3 +97,39 @@ def test_view_web_on_every_interface_says_in_one_line_that_anyone_may_see_the_ru
         _, err = proc.communicate(timeout=30)
     warning = exposure_warning("0.0.0.0", (port, port + 1), "sees the run")
     assert err.splitlines()[0] == f"rerun web viewer: {warning}", err
+
+
+def test_a_tls_scheduler_is_reached_with_the_dask_configs_certificates_and_refused_without(tmp_path, capsys):
+    import dask
+    from distributed import LocalCluster, Security
+
+    credentials = Security.temporary()  # one self-signed certificate for every role
+    files = {}
+    for name, pem in (("ca", credentials.tls_ca_file), ("cert", credentials.tls_client_cert),
+                      ("key", credentials.tls_client_key)):
+        files[name] = tmp_path / f"{name}.pem"
+        files[name].write_text(pem)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tls://", host=LOOPBACK,
+                      security=credentials, dashboard_address=None) as tls_cluster:
+        address = tls_cluster.scheduler_address
+        assert address.startswith("tls://")
+        with pytest.raises(cluster.EngineError, match=r"tls:// needs certificates: set DASK_"):
+            with cluster.open_client(scheduler=address):
+                pass
+        config = {"distributed.comm.tls.ca-file": str(files["ca"]),
+                  "distributed.comm.tls.client.cert": str(files["cert"]),
+                  "distributed.comm.tls.client.key": str(files["key"])}
+        with dask.config.set(config), cluster.open_client(scheduler=address) as client:
+            assert client.submit(sum, [1, 2]).result() == 3
+    assert "unauthenticated" not in capsys.readouterr().err
+
+
+def test_a_tcp_scheduler_is_said_to_be_unauthenticated(monkeypatch, capsys):
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 0.2)
+    with socket.socket() as closed:  # a port nobody listens on
+        closed.bind((LOOPBACK, 0))
+        address = f"tcp://{LOOPBACK}:{closed.getsockname()[1]}"
+    with pytest.raises(cluster.EngineError, match=f"scheduler {address}"):
+        with cluster.open_client(scheduler=address):
+            pass
+    assert capsys.readouterr().err.splitlines() == [f"dsa-mj: warning: {cluster.UNAUTHENTICATED}"]

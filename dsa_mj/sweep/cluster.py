@@ -9,7 +9,9 @@ reaches a dask task, so a stop is passed to the workers as a request their runs 
 * :func:`open_client` -- a ``LocalCluster`` of ``workers`` processes with one thread each (the runs
   are CPU-bound and hold numba/MuJoCo state per process), listening on the loopback only
   (:data:`LOCAL_CLUSTER_ON_LOOPBACK`), or a client of a running scheduler
-  (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``). Each worker process
+  (``tcp://HOST:PORT``, started with ``dask scheduler`` / ``dask worker``: a one-line warning that
+  its traffic is unauthenticated; or ``tls://HOST:PORT`` with the certificates of the dask config,
+  :func:`scheduler_security`). Each worker process
   there at the start imports the given modules (:func:`import_modules`; one that joins later, at
   its first task) and then serves many tasks, so
   MuJoCo, numba's compiled kernels (loaded from numba's cache at the first run) and the controller
@@ -31,6 +33,7 @@ import importlib
 import logging
 import os
 import signal
+import sys
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -39,7 +42,7 @@ from multiprocessing import resource_tracker
 from typing import Any
 
 import dask
-from distributed import Client, LocalCluster, as_completed, wait
+from distributed import Client, LocalCluster, Security, as_completed, wait
 from distributed.utils import silence_logging_cmgr
 
 from dsa_mj.runtime.interrupts import (
@@ -73,8 +76,32 @@ LOCAL_CLUSTER_ON_LOOPBACK: dict[str, Any] = {
     "scheduler_kwargs": {"dashboard_address": f"{LOOPBACK}:0"}}
 
 
+#: the schemes of a scheduler address whose traffic dask encrypts and authenticates (TLS certificates)
+SECURE_SCHEMES = ("tls", "wss")
+#: said (one line, stderr) when the scheduler is reached over plain tcp://
+UNAUTHENTICATED = ("the scheduler's traffic is unauthenticated and unencrypted (tcp://): anyone who can "
+                   "reach the scheduler or its workers runs code in them; use tls:// (README.md)")
+
+
 class EngineError(RuntimeError):
     """The cluster could not be reached or has no workers (a one-line message for the user)."""
+
+
+def scheduler_security(address: str) -> Security | None:
+    """The credentials to reach the scheduler at ``address``: for tls:// (or wss://) the certificates
+    of the dask config (``distributed.comm.tls.ca-file``, ``.client.cert``, ``.client.key``: e.g.
+    DASK_DISTRIBUTED__COMM__TLS__CA_FILE, ..._CLIENT__CERT, ..._CLIENT__KEY); None for plain tcp://
+    (or no scheme). EngineError (one line) for tls:// without a CA file and a client certificate."""
+    scheme = address.split("://", 1)[0].lower() if "://" in address else "tcp"
+    if scheme not in SECURE_SCHEMES:
+        return None
+    security = Security()  # the dask config's distributed.comm.tls.*, environment variables included
+    if not (security.tls_ca_file and security.tls_client_cert):
+        raise EngineError(f"scheduler {address}: {scheme}:// needs certificates: set "
+                          "DASK_DISTRIBUTED__COMM__TLS__CA_FILE and "
+                          "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT (and __CLIENT__KEY unless the "
+                          "certificate file holds the key), or distributed.comm.tls in the dask config")
+    return security
 
 
 def default_workers() -> int:
@@ -116,8 +143,11 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     with contextlib.ExitStack() as quiet:
         try:
             if scheduler:
+                security = scheduler_security(scheduler)
+                if security is None:
+                    print(f"dsa-mj: warning: {UNAUTHENTICATED}", file=sys.stderr, flush=True)
                 try:
-                    client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+                    client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, security=security)
                     client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
                 except (OSError, TimeoutError, ValueError) as e:  # unreachable, no workers, bad address
                     raise EngineError(f"scheduler {scheduler}: {type(e).__name__}: {e}".rstrip(": ")) from e
