@@ -39,6 +39,7 @@ from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
     DEADLINE_FRACTION,
     DEFAULT_MISS_LIMIT,
+    MISS_LIMIT_MAX,
     CommandFlag,
     FrameDecoder,
     FrameEncoder,
@@ -108,8 +109,8 @@ class Emulator:
                  link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
                  session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S):
         self.mode = Mode.parse(mode)
-        if miss_limit < 1:
-            raise ValueError(f"miss_limit = {miss_limit} must be >= 1")
+        if not 1 <= miss_limit <= MISS_LIMIT_MAX:
+            raise ValueError(f"miss_limit = {miss_limit} must be in 1..{MISS_LIMIT_MAX}")
         for name, v in (("link_timeout_s", link_timeout_s), ("session_timeout_s", session_timeout_s)):
             if not 0 < v < math.inf:
                 raise ValueError(f"{name} = {v!r} s must be a positive number")

@@ -43,6 +43,8 @@ VERSION = 1
 #: consecutive missed commands after which the target zeroes its outputs (the default of the
 #: emulator; a real target reports its own value in the INFO frame)
 DEFAULT_MISS_LIMIT = 20
+#: the largest miss limit an INFO frame carries (u32)
+MISS_LIMIT_MAX = 2**32 - 1
 #: the target's wait for the command after y[n] in wallclock mode, as a fraction of Ts (the default
 #: of the emulator, reported in INFO): the rest of the tick is its own budget (plant step, encode, send)
 DEADLINE_FRACTION = 0.5

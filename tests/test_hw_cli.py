@@ -14,6 +14,7 @@ import pytest
 import hw.emulator
 from dsa_mj.cli import emulate
 from dsa_mj.cli import main as cli
+from dsa_mj.sim.linear_rig import LinearRig
 
 # every option with a value that is not its default (the config file, relative: run where it is)
 CONFIG_NAME = "served.toml"
@@ -63,14 +64,25 @@ def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
     assert stats["armed"] is False and stats["applied_V"] == [0.0, 0.0]
 
 
-@pytest.mark.parametrize("bad, match", [(["--miss-limit", "0"], "miss_limit"),
-                                        (["--deadline-us", "80"], "deadline_s"),
+@pytest.mark.parametrize("bad, match", [(["--deadline-us", "80"], "deadline_s"),
                                         (["--host", "0.0.0.0"], "wildcard"),
                                         (["--config", "no-such-rig.toml"], "not found")])
 def test_bad_options_fail_in_one_line(bad, match, capsys):
     assert cli.main(["rig", "emulate", "--plant", "linear", "--port", "0", *bad]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err and err.startswith("dsa-mj rig emulate:")
+
+
+@pytest.mark.parametrize("limit", ["5000000000", "0", "-3", "many"])
+def test_a_miss_limit_the_info_frame_cannot_carry_is_refused_at_parse_time(limit, capsys):
+    """Before: --miss-limit 5000000000 started the emulator, which died on the first RESET (the INFO
+    frame's u32 could not carry it)."""
+    with pytest.raises(SystemExit) as e:
+        cli.main(["rig", "emulate", "--plant", "linear", "--port", "0", "--miss-limit", limit])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "1..4294967295" in err, err
+    with pytest.raises(ValueError, match="miss_limit"):
+        hw.emulator.Emulator(LinearRig(), miss_limit=2**32)
 
 
 def test_the_emulator_serves_the_configured_rig(tmp_path, monkeypatch):

@@ -10,6 +10,7 @@ must stay fast): the emulator and the rigs load when it serves.
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dsa_mj.cli.options import SEED, Option, port, positive_seconds
-from hw.protocol import DEADLINE_FRACTION, DEFAULT_MISS_LIMIT, Mode
+from hw.protocol import DEADLINE_FRACTION, DEFAULT_MISS_LIMIT, MISS_LIMIT_MAX, Mode
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 9870
@@ -42,6 +43,18 @@ class EmulatorOptions:
     stats_json: bool = False  #: print a JSON summary at exit
 
 
+def miss_limit(text: str) -> int:
+    """The watchdog's miss limit: an integer in 1 .. MISS_LIMIT_MAX (what the INFO frame carries)."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= MISS_LIMIT_MAX:
+        raise argparse.ArgumentTypeError(f"the miss limit must be an integer in 1..{MISS_LIMIT_MAX}, "
+                                         f"got {text!r}")
+    return value
+
+
 EMULATOR_OPTIONS = (
     Option("--host", "host", "address to bind, a specific interface (default {default})"),
     Option("--port", "port", "UDP port (default {default}); 0: any free port (printed)", type=port),
@@ -57,7 +70,7 @@ EMULATOR_OPTIONS = (
     Option("--deadline-us", "deadline_us", "command deadline after y[n], us "
            f"(default {DEADLINE_FRACTION:g} Ts)", type=float),
     Option("--miss-limit", "miss_limit", "consecutive misses that zero the outputs (default {default})",
-           type=int),
+           type=miss_limit),
     Option("--stats-json", "stats_json", "print a JSON summary at exit", action="store_true"),
 )
 
