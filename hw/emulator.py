@@ -255,12 +255,16 @@ class Emulator:
                 self._wait_event()
 
     def _wait_event(self) -> None:
-        """Blocking wait (idle, lockstep, or wallclock before its first command)."""
-        if not self._poll.poll(_IDLE_POLL_MS):
-            if self._session is not None and perf_counter() - self._last_heard > (
-                    self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
-                self._host_gone()
-            return
+        """Blocking wait (idle, lockstep, or wallclock before its first command). The host's timeout
+        is checked after every datagram too: only the live session's valid frames feed it, so that
+        traffic from anyone else cannot keep a dead host's outputs applied."""
+        if self._poll.poll(_IDLE_POLL_MS):
+            self._handle_event()
+        if self._session is not None and perf_counter() - self._last_heard > (
+                self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
+            self._host_gone()
+
+    def _handle_event(self) -> None:
         r = self._receive()
         if r is None or self._session is None:
             return
@@ -330,8 +334,7 @@ class Emulator:
         f = self._dec.try_decode(self._rxv, n)
         if f is None:
             if addr == self._peer and not self._silent:
-                self._rejected_total += 1
-                self._last_heard = perf_counter()
+                self._rejected_total += 1  # a miss in lockstep, but no sign of a live host
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:

@@ -153,6 +153,43 @@ def test_a_session_whose_host_fell_silent_can_be_taken_over():
         b.close()
 
 
+# -- the link watchdog is about the host, not about traffic ----------------------------------------
+@pytest.mark.parametrize("junk", ["4 bytes", "another session's command", "garbage from the peer"])
+def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
+    """The armed host dies (no DISARM, as after SIGKILL) while datagrams keep arriving every 20 ms.
+    Before: the host timeout was checked only when nothing at all arrived for 50 ms, so the target
+    stayed armed at the last 2 V / 3 V for as long as the junk came (6.5 s and more)."""
+    timeout_s = 0.2
+    with Emulator(LinearRig(RIG), link_timeout_s=timeout_s) as em:
+        host = UdpRig(*em.address, allow_arm=True, timeout_s=2.0)
+        host.reset()
+        host.arm()
+        for _ in range(3):
+            host.step(2.0, 3.0)
+        assert em.armed and em.applied == (2.0, 3.0)
+        peer = socket.socket(fileno=host._sock.fileno()) if junk == "garbage from the peer" else None
+        sender = peer or _socket()
+        datagram = {"4 bytes": b"junk", "another session's command":
+                    bytes(FrameEncoder().command(host._session ^ 1, host.tick, 5.0, 5.0, 1)),
+                    "garbage from the peer": b"\x00" * 30}[junk]
+        t_dead = perf_counter()
+        disarmed_after = None
+        while perf_counter() - t_dead < 5 * timeout_s:
+            sender.sendto(datagram, em.address)
+            if not em.armed and em.applied == (0.0, 0.0):
+                disarmed_after = perf_counter() - t_dead
+                break
+            sleep(0.02)
+        assert disarmed_after is not None, (em.armed, em.applied, em.stats)
+        if junk != "garbage from the peer":  # (the peer's garbage is a miss: its watchdog may be first)
+            assert disarmed_after < timeout_s + 0.1 and em.stats.link_watchdog == 1
+        if peer is not None:
+            peer.detach()
+        else:
+            sender.close()
+        host.close()
+
+
 # -- live-socket fuzz: valid CRC, extreme field values ------------------------------------------------
 _BODY = {FrameType.SENSOR: "QqqddIIII", FrameType.COMMAND: "QddI", FrameType.RESET: "d",
          FrameType.INFO: "dddII"}  # PROTOCOL.md section 3
