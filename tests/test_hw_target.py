@@ -22,6 +22,7 @@ from hw.emulator import Emulator, LinearRig
 from hw.protocol import (
     MAGIC,
     VERSION,
+    CommandFlag,
     FrameDecoder,
     FrameEncoder,
     FrameType,
@@ -161,16 +162,14 @@ def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
     stayed armed at the last 2 V / 3 V for as long as the junk came (6.5 s and more)."""
     timeout_s = 0.2
     with Emulator(LinearRig(RIG), link_timeout_s=timeout_s) as em:
-        host = UdpRig(*em.address, allow_arm=True, timeout_s=2.0)
-        host.reset()
-        host.arm()
-        for _ in range(3):
-            host.step(2.0, 3.0)
+        host, enc = _socket(), FrameEncoder()
+        _start(host, em, 41)
+        for n in range(3):
+            host.sendto(enc.command(41, n, 2.0, 3.0, int(CommandFlag.ARM)), em.address)
+            host.recv(200)  # y[n + 1]
         assert em.armed and em.applied == (2.0, 3.0)
-        peer = socket.socket(fileno=host._sock.fileno()) if junk == "garbage from the peer" else None
-        sender = peer or _socket()
-        datagram = {"4 bytes": b"junk", "another session's command":
-                    bytes(FrameEncoder().command(host._session ^ 1, host.tick, 5.0, 5.0, 1)),
+        sender = host if junk == "garbage from the peer" else _socket()
+        datagram = {"4 bytes": b"junk", "another session's command": bytes(enc.command(42, 3, 5.0, 5.0, 1)),
                     "garbage from the peer": b"\x00" * 30}[junk]
         t_dead = perf_counter()
         disarmed_after = None
@@ -181,11 +180,8 @@ def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
                 break
             sleep(0.02)
         assert disarmed_after is not None, (em.armed, em.applied, em.stats)
-        if junk != "garbage from the peer":  # (the peer's garbage is a miss: its watchdog may be first)
+        if sender is not host:  # (the peer's garbage is a miss each: its miss watchdog may come first)
             assert disarmed_after < timeout_s + 0.1 and em.stats.link_watchdog == 1
-        if peer is not None:
-            peer.detach()
-        else:
             sender.close()
         host.close()
 
