@@ -228,11 +228,13 @@ class UdpRig:
     def reset(self, x_c0: float = 0.0) -> Measurement:
         """Start a new session: the target puts the carriage at x_c0 (m), tick 0, disarmed; y[0]."""
         self._check_open()
-        session = int.from_bytes(os.urandom(4), "little") or 1
-        buf = self._enc.reset(session, x_c0)  # ValueError for an x_c0 not finite or off the rail
         per_attempt = self.reset_timeout_s / self.reset_attempts
         refused = False
         for _ in range(self.reset_attempts):
+            # a fresh session id per attempt: a late answer to an earlier attempt is another
+            # session's, ignored, and the target's last session is the one this host drives
+            session = int.from_bytes(os.urandom(4), "little") or 1
+            buf = self._enc.reset(session, x_c0)  # ValueError for an x_c0 not finite or off the rail
             try:
                 self._send(buf)
                 if self._await_reset(session, perf_counter() + per_attempt):

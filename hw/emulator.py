@@ -26,6 +26,7 @@ import math
 import select
 import socket
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from time import perf_counter, perf_counter_ns
 
@@ -59,6 +60,8 @@ DEFAULT_SESSION_TIMEOUT_S = 1.0
 LATENCY_CAPACITY = 1 << 20
 _RING = 64  # sensor frames whose send time is kept, to time late answers too
 _IDLE_POLL_MS = 50
+#: session ids served that a RESET may not start again (a duplicated or replayed RESET)
+SESSION_MEMORY = 4096
 
 _ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
 _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.LOCK_C),
@@ -84,6 +87,7 @@ class EmulatorStats:
     overruns: int = 0  #: wallclock: ticks that started more than a whole tick late
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
     reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
+    reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
     out_of_range: int = 0  #: positions no count could report (off the frames' range): lock lost
 
 
@@ -160,6 +164,8 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._session: int | None = None
+        self._served: deque[int] = deque(maxlen=SESSION_MEMORY)  # and as a set, for the look-up:
+        self._served_set: set[int] = set()
         self._peer = None
         self._dec_cmd = None
         self._t0 = 0
@@ -338,6 +344,9 @@ class Emulator:
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:
+            if f.session in self._served_set:  # answered already: never restart a session for a copy
+                self.stats.reset_repeated += 1
+                return None
             if addr != self._peer and self._session_live():
                 self.stats.reset_refused += 1  # no takeover of another host's session
                 return None
@@ -378,6 +387,10 @@ class Emulator:
         return perf_counter() - self._last_heard <= timeout
 
     def _start_session(self, session: int, x_c0: float, addr) -> None:
+        if len(self._served) == self._served.maxlen:
+            self._served_set.discard(self._served[0])
+        self._served.append(session)
+        self._served_set.add(session)
         self._session, self._peer = session, addr
         self._new_session_state()
         self.stats.sessions += 1

@@ -57,7 +57,7 @@ def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
     stats = json.loads(last)
     assert stats["sessions"] == 0 and stats["ticks"] == 0  # nobody connected within --duration
     # the target's counters and its final state (before: neither was printed)
-    counters = ("foreign", "reset_refused", "out_of_range", "link_watchdog")
+    counters = ("foreign", "reset_refused", "reset_repeated", "out_of_range", "link_watchdog")
     assert {k: stats[k] for k in counters} == dict.fromkeys(counters, 0)
     reasons = ("length", "magic", "version", "type", "crc", "flags", "value")
     assert stats["rejected"] == dict.fromkeys(reasons, 0)

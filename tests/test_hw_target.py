@@ -4,6 +4,7 @@ of extreme field values against a lock-step emulator. Each test says what happen
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 import struct
@@ -154,6 +155,52 @@ def test_a_session_whose_host_fell_silent_can_be_taken_over():
         b.close()
 
 
+# -- retried RESETs -----------------------------------------------------------------------------------
+class _SlowHomingRig(LinearRig):
+    """A LinearRig whose first reset takes ``delay_s`` (a target homing its carriage)."""
+
+    def __init__(self, delay_s: float):
+        self.delay_s = 0.0  # (the construction resets too)
+        super().__init__(RIG, noise=False)
+        self.delay_s = delay_s
+
+    def reset(self, x_c0: float = 0.0) -> Measurement:
+        sleep(self.delay_s)
+        self.delay_s = 0.0
+        return super().reset(x_c0)
+
+
+def test_a_target_that_answers_a_reset_late_does_not_start_duplicate_sessions():
+    """The host retries its RESET while the target is still busy with the first one. Before: every
+    copy carried the same session id, the target restarted the session for each, and the host's
+    first step tripped at once ("duplicated sensor frame for tick 0")."""
+    with Emulator(_SlowHomingRig(0.3)) as em:
+        host = SupervisedRig(UdpRig(*em.address, allow_arm=True, timeout_s=2.0, reset_timeout_s=0.6,
+                                    reset_attempts=3))
+        host.reset()
+        host.arm()
+        for _ in range(20):
+            host.step(0.1, 0.0)  # no trip
+        assert host.tick == 20 and em.armed
+        assert em.stats.sessions + em.stats.reset_repeated >= 2  # the RESET was retried
+        host.close()
+
+
+def test_a_duplicated_reset_is_answered_once_and_never_restarts_the_session():
+    with Emulator(LinearRig(RIG)) as em:
+        sock, enc = _socket(), FrameEncoder()
+        _start(sock, em, 9)
+        sock.sendto(enc.command(9, 0, 0.0, 0.0), em.address)
+        sock.recv(200)  # y[1]
+        sock.sendto(enc.reset(9, 0.0), em.address)  # a copy of the RESET (the link, or a replay)
+        assert wait_until(lambda: em.stats.reset_repeated == 1)
+        assert em.stats.sessions == 1 and em.tick == 1
+        sock.settimeout(0.05)
+        with pytest.raises(TimeoutError):
+            sock.recv(200)  # not answered
+        sock.close()
+
+
 # -- the link watchdog is about the host, not about traffic ----------------------------------------
 @pytest.mark.parametrize("junk", ["4 bytes", "another session's command", "garbage from the peer"])
 def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
@@ -241,6 +288,9 @@ def fuzz_target():
     assert em.stats.commands > 0 and em.stats.sessions > 0
 
 
+_FRESH_SESSIONS = itertools.count(0xC0DE0000)  # ids the drawn frames hardly ever carry
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzz_valid_crc_frames_with_extreme_values_never_stop_the_target(fuzz_target, data):
@@ -248,7 +298,7 @@ def test_fuzz_valid_crc_frames_with_extreme_values_never_stop_the_target(fuzz_ta
     a valid RESET with INFO and y[0]. Before: a RESET with x_c0 = 1e11 (or any |x_c0| > 1.2e10 m)
     ended the serving thread."""
     em, sock = fuzz_target
-    session = data.draw(st.integers(1, 2**32 - 1), label="session")
+    session = next(_FRESH_SESSIONS)  # a target never restarts a session id it served
     _start(sock, em, session)
     raw = data.draw(extreme_frames(session), label="datagram")
     sock.sendto(raw, em.address)
@@ -262,5 +312,5 @@ def test_fuzz_valid_crc_frames_with_extreme_values_never_stop_the_target(fuzz_ta
     finally:
         sock.settimeout(2.0)
     assert em.error is None
-    _start(sock, em, session ^ 0x5A5A5A5A or 1)
+    _start(sock, em, next(_FRESH_SESSIONS))
     assert em.error is None

@@ -118,7 +118,8 @@ def serve(options: EmulatorOptions) -> int:
         st = em.stats
         out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
                "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
-               "reset_refused": st.reset_refused, "out_of_range": st.out_of_range,
+               "reset_refused": st.reset_refused, "reset_repeated": st.reset_repeated,
+               "out_of_range": st.out_of_range,
                "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
                "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
         if len(lat):
