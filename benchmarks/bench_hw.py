@@ -26,6 +26,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import timeit
 from pathlib import Path
 from time import perf_counter
@@ -36,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
+from hw.auth import new_key, write_key_file
 from hw.driver import UdpRig
 from hw.protocol import FrameDecoder, FrameEncoder, FrameType
 from hw.safety import SafetyLimits, SupervisedRig, Supervisor
@@ -71,14 +73,15 @@ def micro_costs(rig: RigParams) -> dict[str, float]:
     t_filter = min(timeit.repeat(lambda: flt(0, m, 0.1, 0.2), number=n, repeat=3)) / n
     enc, dec = FrameEncoder(), FrameDecoder(accept=(FrameType.SENSOR,))
     raw = bytes(enc.sensor(1, 5, 10, 20, 0.1, 0.2, 3, 0, 0, 0))
-    t_cmd = min(timeit.repeat(lambda: enc.command(1, 5, 0.1, 0.2, 0), number=n, repeat=3)) / n
+    key = new_key()  # the command's tag (HMAC-SHA256) is part of its cost
+    t_cmd = min(timeit.repeat(lambda: enc.command(1, 5, 0.1, 0.2, 0, key=key), number=n, repeat=3)) / n
     t_dec = min(timeit.repeat(lambda: dec.decode(raw), number=n, repeat=3)) / n
     return {"supervisor_filter_s": t_filter, "encode_command_s": t_cmd, "decode_sensor_s": t_dec}
 
 
-def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool):
+def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path):
     cmd = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", plant,
-           "--port", "0", "--duration", str(seconds + 10.0), "--stats-json"]
+           "--port", "0", "--duration", str(seconds + 10.0), "--key", str(key_file), "--stats-json"]
     if deadline_us is not None:
         cmd += ["--deadline-us", str(deadline_us)]
     proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parent.parent, stdout=subprocess.PIPE,
@@ -87,15 +90,15 @@ def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: b
     if "listening on" not in line:
         proc.kill()
         raise SystemExit(f"the emulator did not start: {line!r}")
-    host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
+    host, port = line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)
     if pin:
         os.sched_setaffinity(proc.pid, {0})
     return proc, host, int(port), try_realtime(proc.pid)
 
 
-def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool) -> dict:
+def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, key: bytes) -> dict:
     """The timed loop. Returns latencies (ns), counters and trips."""
-    udp = UdpRig(host, port, params=rig, allow_arm=True, strict=False, spin=spin, timeout_s=0.5)
+    udp = UdpRig(host, port, key=key, params=rig, allow_arm=True, strict=False, spin=spin, timeout_s=0.5)
     srig = SupervisedRig(udp, raise_on_trip=False)
     sup = srig.supervisor
     n_ticks = int(seconds * rig.fs_hz)
@@ -156,12 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in costs.items():
         print(f"  {k[:-2]:<22} {v * 1e6:7.2f} us")
 
-    proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, a.deadline_us, a.pin)
+    key_dir = tempfile.TemporaryDirectory()  # this run's own rig key, for the emulator and the host
+    key_file = Path(key_dir.name) / "rig.key"
+    key = write_key_file(key_file)
+    proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, a.deadline_us, a.pin, key_file)
     try:
         if a.pin:
             os.sched_setaffinity(0, {1})
         rt_host, mlock = try_realtime(), try_mlockall()
-        res = host_loop(host, port, rig, a.seconds, a.spin)
+        res = host_loop(host, port, rig, a.seconds, a.spin, key)
     finally:
         proc.terminate()  # our own child, by its handle
         try:
@@ -169,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
             out, _ = proc.communicate()
+        key_dir.cleanup()
     em = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
 
     lat = res["lat_ns"] * 1e-3

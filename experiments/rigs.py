@@ -13,6 +13,7 @@ nothing of MuJoCo but its emulator: this is the lowest floor that sees both, and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hw.protocol import HOST_LINK_TIMEOUT_S
@@ -38,12 +39,14 @@ def parse_rig_address(text: str) -> tuple[str, int]:
 
 @dataclass
 class RigOptions:
-    """Which rig a command drives (``--rig``, ``--arm``, ``--rig-timeout``)."""
+    """Which rig a command drives (``--rig``, ``--arm``, ``--rig-timeout``, ``--rig-key``)."""
 
     rig: str | None = None  #: HOST:PORT of a lab rig, or None: the simulation
     arm: bool = False  #: allow the lab rig to move
     #: the lab rig's link-loss timeout, s (a lock-step emulator needs more)
     rig_timeout_s: float = HOST_LINK_TIMEOUT_S
+    #: the lab rig's key file (hw/auth.py); None: hw.auth.default_key_path()
+    rig_key: Path | None = None
 
     def make_rig(self, params: RigParams, seed: int) -> Rig:
         """A fresh rig: the MuJoCo plant of ``params`` seeded with ``seed``, or with :attr:`rig` the lab
@@ -53,6 +56,7 @@ class RigOptions:
             from dsa_mj.sim.plant import Plant
 
             return Plant(params, seed=seed)
+        from hw.auth import default_key_path, read_key_file
         from hw.driver import UdpRig
         from hw.safety import SupervisedRig
 
@@ -60,5 +64,9 @@ class RigOptions:
             host, port = parse_rig_address(self.rig)
         except ValueError as e:
             raise SystemExit(f"--rig: {e}") from None
-        return SupervisedRig(UdpRig(host, port, params=params, allow_arm=self.arm,
+        try:
+            key = read_key_file(self.rig_key or default_key_path())
+        except ValueError as e:
+            raise SystemExit(f"--rig-key: {e}") from None
+        return SupervisedRig(UdpRig(host, port, key=key, params=params, allow_arm=self.arm,
                                     timeout_s=self.rig_timeout_s))

@@ -15,7 +15,9 @@ Faults are raised as :class:`hw.safety.RigFault` (reason, tick, message):
 With ``strict=False`` the last four are counted in ``stats`` and the newest frame is used
 (for timing studies); ``LINK_LOST`` is always raised. The socket binds to one specific local
 address (the one routing to the target unless ``local_host`` is given), never a wildcard, and is
-connected to the target so that the kernel drops datagrams from anyone else.
+connected to the target so that the kernel drops datagrams from anyone else. It holds the rig's
+key (``key``, hw/auth.py): its RESETs and COMMANDs are tagged with it, and it takes a session only
+from an INFO frame tagged with it (the target holds the key too).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from time import perf_counter, perf_counter_ns
 
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.rig import Measurement
+from hw.auth import check_key, session_key
 from hw.protocol import (
     HOST_LINK_TIMEOUT_S,
     CommandFlag,
@@ -44,6 +47,7 @@ from hw.protocol import (
     Reject,
     SensorFrame,
     Status,
+    tag_ok,
 )
 from hw.safety import RigFault, TripReason
 
@@ -70,6 +74,7 @@ class LinkStats:
     lost: int = 0  #: ticks whose sensor frame never arrived
     late: int = 0  #: ticks skipped because newer frames queued before the host answered
     target_rejected: int = 0  #: our frames the target reported as malformed
+    unauthenticated: int = 0  #: INFO frames not tagged with this host's key (ignored)
 
 
 def check_specific_address(addr: str, what: str) -> None:
@@ -98,7 +103,8 @@ def resolve(host: str, port: int) -> tuple[int, tuple]:
 class UdpRig:
     """The lab rig over UDP (implements :class:`dsa_mj.rig.Rig`). Units: m, V, s.
 
-    ``host``, ``port``: the target. ``rig``: the RigParams the host assumes (fs, count resolution);
+    ``host``, ``port``: the target. ``key``: the rig's key (hw/auth.py, the target's own).
+    ``rig``: the RigParams the host assumes (fs, count resolution);
     a target reporting other values is refused with ConfigError. ``allow_arm``: without it
     :meth:`arm` raises and the rig can never move. ``timeout_s``: link-loss timeout. ``spin``:
     busy-wait for frames (lower latency, burns a core). See the module docstring for ``strict``.
@@ -108,7 +114,7 @@ class UdpRig:
     tick, V), ``t_rx_ns`` / ``t_tx_ns`` (perf_counter_ns when y[n] arrived and u[n] left).
     """
 
-    def __init__(self, host: str, port: int, *, params: RigParams | None = None,
+    def __init__(self, host: str, port: int, *, key: bytes, params: RigParams | None = None,
                  local_host: str | None = None,
                  timeout_s: float = HOST_LINK_TIMEOUT_S, reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
                  reset_attempts: int = DEFAULT_RESET_ATTEMPTS, allow_arm: bool = False,
@@ -120,6 +126,8 @@ class UdpRig:
             raise ValueError(f"reset_attempts = {reset_attempts} must be >= 1")
         if port == 0:
             raise ValueError("the target's port must be given (not 0)")
+        self._key = check_key(key)
+        self._session_key = b""
         self.params = params or RigParams.default()
         self.fs = self.params.fs_hz
         self._res = self.params.sensor.resolution_m
@@ -218,7 +226,8 @@ class UdpRig:
         if self._session is None or self._closed:
             return False
         try:
-            self._sock.send(self._enc.command(self._session, self.tick, 0.0, 0.0, _DISARM))
+            self._sock.send(self._enc.command(self._session, self.tick, 0.0, 0.0, _DISARM,
+                                              key=self._session_key))
         except OSError:
             return False
         self.stats.sent += 1
@@ -234,7 +243,7 @@ class UdpRig:
             # a fresh session id per attempt: a late answer to an earlier attempt is another
             # session's, ignored, and the target's last session is the one this host drives
             session = int.from_bytes(os.urandom(4), "little") or 1
-            buf = self._enc.reset(session, x_c0)  # ValueError for an x_c0 not finite or off the rail
+            buf = self._enc.reset(session, x_c0, key=self._key)  # ValueError: x_c0 not finite, off the rail
             try:
                 self._send(buf)
                 if self._await_reset(session, perf_counter() + per_attempt):
@@ -244,8 +253,9 @@ class UdpRig:
                     raise
                 refused = refused or "refused" in str(e)
         hint = (" (the datagrams were refused: nothing listens there)" if refused else
-                " (nothing answers there, or the target serves another host's live session: it refuses a "
-                "RESET from a second address until that host disarms or falls silent)")
+                " (nothing answers there, the target holds another rig key than this host's, or it serves "
+                "another host's live session: it refuses a RESET from a second address until that host "
+                "disarms or falls silent)")
         raise RigFault(TripReason.LINK_LOST, 0,
                        f"no answer to RESET from the target at {self.address[0]}:{self.address[1]} after "
                        f"{self.reset_attempts} attempts in {self.reset_timeout_s:g} s{hint}")
@@ -269,11 +279,15 @@ class UdpRig:
                 self.stats.stale_session += 1
                 continue
             if f.TYPE is FrameType.INFO:
+                if not tag_ok(self._key, self._rxv, n):  # not from a holder of the rig's key
+                    self.stats.unauthenticated += 1
+                    continue
                 self._check_target(f)
                 info = copy.copy(f)
             elif info is not None and f.tick == 0:
                 self.target = info
                 self._session = session
+                self._session_key = session_key(self._key, session, info.nonce)
                 self._pending = 0
                 self._target_rejected = f.rejected_total
                 self._accept(f)
@@ -293,7 +307,8 @@ class UdpRig:
             self._check_open()
             raise RuntimeError("UdpRig.step() before reset()")
         flags = self._pending
-        buf = self._enc.command(self._session, self.tick, u_f, u_c, flags)  # ValueError if not finite
+        buf = self._enc.command(self._session, self.tick, u_f, u_c, flags,  # ValueError if not finite
+                                key=self._session_key)
         self._pending = 0
         self._send(buf)
         self.t_tx_ns = perf_counter_ns()

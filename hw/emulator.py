@@ -35,6 +35,7 @@ import numpy as np
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig
 from dsa_mj.sim.linear_rig import LinearRig
+from hw.auth import check_key, new_key, new_nonce, session_key
 from hw.driver import check_specific_address, resolve
 from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
@@ -49,6 +50,7 @@ from hw.protocol import (
     Mode,
     Reject,
     Status,
+    tag_ok,
 )
 
 # Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
@@ -88,6 +90,7 @@ class EmulatorStats:
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
     reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
     reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
+    unauthenticated: int = 0  #: RESETs and the session's COMMANDs not tagged with the key (refused)
     out_of_range: int = 0  #: positions no count could report (off the frames' range): lock lost
 
 
@@ -101,18 +104,22 @@ class Emulator:
     Threaded use (tests)::
 
         with Emulator(LinearRig(), host="127.0.0.1", port=0) as em:
-            rig = UdpRig(*em.address, allow_arm=True)
+            rig = UdpRig(*em.address, key=em.key, allow_arm=True)
 
-    Blocking use: ``em.serve(stop_event)``. The socket is bound at construction, to ``host`` only
-    (a wildcard address is refused). ``applied``/``armed``/``status`` show the target's state.
+    Blocking use: ``em.serve(stop_event)``. ``key``: the rig's key (hw/auth.py; default: a fresh one,
+    ``em.key``): only a host holding it starts a session, arms or commands. The socket is bound at
+    construction, to ``host`` only (a wildcard address is refused). ``applied``/``armed``/``status``
+    show the target's state.
     """
 
     def __init__(self, rig=None, host: str = "127.0.0.1", port: int = 0, mode: str | Mode = "lockstep",
                  faults: tuple[Fault, ...] | list[Fault] = (), *, seed: int = 0,
                  miss_limit: int = DEFAULT_MISS_LIMIT, deadline_s: float | None = None,
                  link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
-                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S):
+                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None):
         self.mode = Mode.parse(mode)
+        self.key = new_key() if key is None else check_key(key)
+        self._session_key = b""
         if not 1 <= miss_limit <= MISS_LIMIT_MAX:
             raise ValueError(f"miss_limit = {miss_limit} must be in 1..{MISS_LIMIT_MAX}")
         for name, v in (("link_timeout_s", link_timeout_s), ("session_timeout_s", session_timeout_s)):
@@ -344,6 +351,9 @@ class Emulator:
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:
+            if not tag_ok(self.key, self._rxv, n):  # not from a holder of the key: refused
+                self.stats.unauthenticated += 1
+                return None
             if f.session in self._served_set:  # answered already: never restart a session for a copy
                 self.stats.reset_repeated += 1
                 return None
@@ -356,6 +366,9 @@ class Emulator:
             return None
         if addr != self._peer or f.session != self._session:
             self.stats.foreign += 1
+            return None
+        if not tag_ok(self._session_key, self._rxv, n):  # not the session's host: refused
+            self.stats.unauthenticated += 1
             return None
         self._last_heard = perf_counter()
         if self._running and self._lat_tick < f.tick <= self._sent_tick < f.tick + _RING:
@@ -392,11 +405,13 @@ class Emulator:
         self._served.append(session)
         self._served_set.add(session)
         self._session, self._peer = session, addr
+        nonce = new_nonce()
+        self._session_key = session_key(self.key, session, nonce)
         self._new_session_state()
         self.stats.sessions += 1
         meas = self.rig.reset(x_c0)
         self._send(self._enc.info(session, self.fs, self._res, self.deadline_s, self.miss_limit,
-                                  int(self.mode)), addr)
+                                  int(self.mode), nonce, key=self.key), addr)
         self._apply_faults(0)
         self._build(meas)
         self._transmit()

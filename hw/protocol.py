@@ -1,18 +1,19 @@
 """The binary frame protocol between the host and the rig's real-time target (hw/PROTOCOL.md).
 
-Version 1, **little-endian**, one frame per UDP datagram:
+Version 2, **little-endian**, one frame per UDP datagram:
 
     header  magic b"DSAF" | version u8 | type u8 | length u16 | session u32      (12 bytes)
     body    per type (below)
+    tag     COMMAND, RESET, INFO: HMAC-SHA256 of header + body, 16 bytes (hw/auth.py)
     crc     u32 = zlib.crc32(every byte before it)                               (4 bytes)
 
     SENSOR  (target -> host, every tick, 72 B): tick u64, counts_f i64, counts_c i64,
             u_f f64, u_c f64 (V, the DAC outputs applied over the last tick), status u32,
             missed_run u32, missed_total u32, rejected_total u32
-    COMMAND (host -> target, answers one SENSOR frame, 44 B): tick u64, u_f f64, u_c f64, flags u32
-    RESET   (host -> target, starts a session, 24 B): x_c0 f64 (m)
-    INFO    (target -> host, answers RESET, 48 B): fs f64 (Hz), resolution f64 (m/count),
-            deadline f64 (s), miss_limit u32, mode u32
+    COMMAND (host -> target, answers one SENSOR frame, 60 B): tick u64, u_f f64, u_c f64, flags u32
+    RESET   (host -> target, starts a session, 40 B): x_c0 f64 (m)
+    INFO    (target -> host, answers RESET, 72 B): fs f64 (Hz), resolution f64 (m/count),
+            deadline f64 (s), miss_limit u32, mode u32, nonce u64
 
 Voltages are IEEE-754 float64: a 53-bit mantissa, i.e. < 2e-15 V of rounding at 10 V, nine
 orders below one 16-bit DAC step (0.3 mV), so the link never limits the command precision and a
@@ -24,7 +25,9 @@ rejects every malformed datagram with a :class:`FrameError` naming a :class:`Rej
 counts the rejects per reason; it never raises anything else for any input bytes. Both check every
 field against the same rules (:func:`check_sensor` ...): what its type carries, and with
 :class:`FrameLimits` the rig's physical ranges (the rail, the DAC range), so the encoder never
-builds a frame the decoder would reject.
+builds a frame the decoder would reject. The encoder tags the frames that carry a tag with the key
+it is given; the receiving end checks the tag of a decoded frame with :func:`tag_ok` (it knows
+which key: the rig's, or its session's).
 """
 
 from __future__ import annotations
@@ -37,8 +40,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import ClassVar
 
+from hw.auth import TAG_SIZE, tag, tag_matches
+
 MAGIC = b"DSAF"
-VERSION = 1
+VERSION = 2
 
 #: consecutive missed commands after which the target zeroes its outputs (the default of the
 #: emulator; a real target reports its own value in the INFO frame)
@@ -136,12 +141,14 @@ _BODY_FMT = {
     FrameType.SENSOR: "QqqddIIII",
     FrameType.COMMAND: "QddI",
     FrameType.RESET: "d",
-    FrameType.INFO: "dddII",
+    FrameType.INFO: "dddIIQ",
 }
+#: the frame types that carry a tag (hw/auth.py) between their body and the CRC
+TAGGED = frozenset((FrameType.COMMAND, FrameType.RESET, FrameType.INFO))
 _FULL = {t: struct.Struct(_HEADER_FMT + f) for t, f in _BODY_FMT.items()}  # header + body
 _BODY = {t: struct.Struct("<" + f) for t, f in _BODY_FMT.items()}
-#: total frame size in bytes per type (header + body + CRC)
-SIZE = {t: s.size + CRC.size for t, s in _FULL.items()}
+#: total frame size in bytes per type (header + body + tag + CRC)
+SIZE = {t: s.size + (TAG_SIZE if t in TAGGED else 0) + CRC.size for t, s in _FULL.items()}
 MIN_SIZE = min(SIZE.values())
 
 _STATUS_MASK = 0
@@ -208,6 +215,7 @@ class InfoFrame:
     deadline_s: float = 0.0
     miss_limit: int = 0
     mode: int = 0
+    nonce: int = 0  #: the target's fresh random number for this session (hw/auth.py, session_key)
 
 
 Frame = SensorFrame | CommandFrame | ResetFrame | InfoFrame
@@ -322,13 +330,15 @@ def check_info(fs: float, res: float, deadline: float, miss_limit: int, mode: in
 class _Packer:
     """One frame type's buffer, its header+body Struct and the view the CRC covers."""
 
-    __slots__ = ("buf", "crc_at", "head", "pack", "size", "type")
+    __slots__ = ("buf", "crc_at", "head", "pack", "signed", "size", "tag_at", "type")
 
     def __init__(self, t: FrameType):
         self.type, self.size = int(t), SIZE[t]
         self.buf = bytearray(self.size)
         self.crc_at = self.size - CRC.size
+        self.tag_at = self.crc_at - TAG_SIZE if t in TAGGED else None
         self.head = memoryview(self.buf)[: self.crc_at]
+        self.signed = None if self.tag_at is None else memoryview(self.buf)[: self.tag_at]
         self.pack = _FULL[t].pack_into
 
 
@@ -345,11 +355,15 @@ class FrameEncoder:
         self._p = {t: _Packer(t) for t in FrameType}
         self._sensor, self._command = self._p[FrameType.SENSOR], self._p[FrameType.COMMAND]
 
-    def _pack(self, p: _Packer, session: int, *body) -> bytearray:
+    def _pack(self, p: _Packer, session: int, *body, key: bytes | None = None) -> bytearray:
         try:
             p.pack(p.buf, 0, MAGIC, VERSION, p.type, p.size, session, *body)
         except struct.error as e:
             raise _which_field(FrameType(p.type), session, body, e) from e
+        if p.tag_at is not None:
+            if key is None:
+                raise ValueError(f"a {FrameType(p.type).name} frame is tagged: give the key")
+            p.buf[p.tag_at:p.crc_at] = tag(key, p.signed)
         _CRC_PACK(p.buf, p.crc_at, zlib.crc32(p.head))
         return p.buf
 
@@ -361,21 +375,25 @@ class FrameEncoder:
         return self._pack(self._sensor, session, tick, counts_f, counts_c, u_f, u_c, status,
                           missed_run, missed_total, min(rejected_total, _U32_MAX))
 
-    def command(self, session: int, tick: int, u_f: float, u_c: float, flags: int = 0) -> bytearray:
-        """A COMMAND frame answering ``tick``: u_f, u_c in V, :class:`CommandFlag` bits."""
+    def command(self, session: int, tick: int, u_f: float, u_c: float, flags: int = 0, *,
+                key: bytes) -> bytearray:
+        """A COMMAND frame answering ``tick``: u_f, u_c in V, :class:`CommandFlag` bits; tagged with
+        the session's ``key`` (hw/auth.py, session_key)."""
         check_command(self.limits, tick, u_f, u_c, flags)
-        return self._pack(self._command, session, tick, u_f, u_c, flags)
+        return self._pack(self._command, session, tick, u_f, u_c, flags, key=key)
 
-    def reset(self, session: int, x_c0_m: float) -> bytearray:
-        """A RESET frame: new session, carriage to x_c0 (m)."""
+    def reset(self, session: int, x_c0_m: float, *, key: bytes) -> bytearray:
+        """A RESET frame: new session, carriage to x_c0 (m); tagged with the rig's ``key``."""
         check_reset(self.limits, x_c0_m)
-        return self._pack(self._p[FrameType.RESET], session, x_c0_m)
+        return self._pack(self._p[FrameType.RESET], session, x_c0_m, key=key)
 
     def info(self, session: int, fs_hz: float, resolution_m: float, deadline_s: float,
-             miss_limit: int, mode: int) -> bytearray:
-        """An INFO frame describing the target."""
+             miss_limit: int, mode: int, nonce: int = 0, *, key: bytes) -> bytearray:
+        """An INFO frame describing the target, with its nonce for the session; tagged with the
+        rig's ``key``."""
         check_info(fs_hz, resolution_m, deadline_s, miss_limit, mode)
-        return self._pack(self._p[FrameType.INFO], session, fs_hz, resolution_m, deadline_s, miss_limit, mode)
+        return self._pack(self._p[FrameType.INFO], session, fs_hz, resolution_m, deadline_s, miss_limit, mode,
+                          nonce, key=key)
 
 
 def _which_field(t: FrameType, session: int, body: tuple, e: struct.error) -> ValueError:
@@ -393,23 +411,33 @@ _FIELDS = {
                        "missed_total", "rejected_total"),
     FrameType.COMMAND: ("tick", "u_f", "u_c", "flags"),
     FrameType.RESET: ("x_c0_m",),
-    FrameType.INFO: ("fs_hz", "resolution_m", "deadline_s", "miss_limit", "mode"),
+    FrameType.INFO: ("fs_hz", "resolution_m", "deadline_s", "miss_limit", "mode", "nonce"),
 }
 
 
-def encode(frame: Frame) -> bytes:
-    """Bytes of one frame object (convenience; hot paths use :class:`FrameEncoder`)."""
+def tag_ok(key: bytes, data: bytes | bytearray | memoryview, nbytes: int | None = None) -> bool:
+    """Does the frame in ``data[:nbytes]`` (decoded already: a tagged type of the right size) carry
+    the tag of its header and body under ``key``?"""
+    mv = data if isinstance(data, memoryview) else memoryview(data)
+    n = len(mv) if nbytes is None else nbytes
+    at = n - _CRC_N - TAG_SIZE
+    return at >= _HEADER_N and tag_matches(key, mv[:at], mv[at:n - _CRC_N])
+
+
+def encode(frame: Frame, key: bytes | None = None) -> bytes:
+    """Bytes of one frame object, a tagged one tagged with ``key`` (convenience; hot paths use
+    :class:`FrameEncoder`)."""
     enc = FrameEncoder()
     if isinstance(frame, SensorFrame):
         b = enc.sensor(frame.session, frame.tick, frame.counts_f, frame.counts_c, frame.u_f, frame.u_c,
                        frame.status, frame.missed_run, frame.missed_total, frame.rejected_total)
     elif isinstance(frame, CommandFrame):
-        b = enc.command(frame.session, frame.tick, frame.u_f, frame.u_c, frame.flags)
+        b = enc.command(frame.session, frame.tick, frame.u_f, frame.u_c, frame.flags, key=key)
     elif isinstance(frame, ResetFrame):
-        b = enc.reset(frame.session, frame.x_c0_m)
+        b = enc.reset(frame.session, frame.x_c0_m, key=key)
     elif isinstance(frame, InfoFrame):
         b = enc.info(frame.session, frame.fs_hz, frame.resolution_m, frame.deadline_s, frame.miss_limit,
-                     frame.mode)
+                     frame.mode, frame.nonce, key=key)
     else:
         raise TypeError(f"not a frame: {frame!r}")
     return bytes(b)
@@ -513,9 +541,10 @@ class FrameDecoder:
             check_reset(self.limits, x)
             f.x_c0_m = x
         else:
-            fs, res, deadline, miss_limit, mode = body
+            fs, res, deadline, miss_limit, mode, nonce = body
             check_info(fs, res, deadline, miss_limit, mode)
             f.fs_hz, f.resolution_m, f.deadline_s, f.miss_limit, f.mode = fs, res, deadline, miss_limit, mode
+            f.nonce = nonce
         return f
 
 

@@ -3,13 +3,34 @@ limits (built once per session; all three are immutable), and a free UDP port on
 
 from __future__ import annotations
 
+import os
 import socket
+from pathlib import Path
 
 import pytest
 
 from dsa_mj.design import Design, make_design
 from dsa_mj.loop import LoopLimits
 from dsa_mj.params import RigParams
+
+
+@pytest.fixture(autouse=True, scope="session")
+def own_config_home(tmp_path_factory) -> Path:
+    """The default rig key's folder (hw/auth.py, default_key_path) for every test and the processes
+    it starts: one of the test run's, never the user's ~/.config."""
+    home = tmp_path_factory.mktemp("config")
+    os.environ["XDG_CONFIG_HOME"] = str(home)
+    return home
+
+
+@pytest.fixture
+def rig_key_file(tmp_path) -> Path:
+    """A fresh rig key file (hw/auth.py) for an emulator (--key) and its host (--rig-key)."""
+    from hw.auth import write_key_file
+
+    path = tmp_path / "rig.key"
+    write_key_file(path)
+    return path
 
 
 @pytest.fixture(scope="session")

@@ -32,6 +32,7 @@ from dsa_mj.sim.plant import Plant
 from dsa_mj.twin.calibrate import calibrate, effective_samples
 from experiments.common import RunOptions
 from experiments.run import run_experiment
+from hw.auth import write_key_file
 
 PRIOR = RigParams.default()
 F = PRIOR.friction
@@ -66,13 +67,22 @@ def _wait_for(proc: subprocess.Popen, stream, text: str, timeout_s: float = 120.
 
 
 @pytest.fixture(scope="module")
-def hidden_rig(tmp_path_factory):
+def hidden_key(tmp_path_factory):
+    """The hidden rig's key file (hw/auth.py): its emulator's --key, its hosts' --rig-key."""
+    path = tmp_path_factory.mktemp("key") / "rig.key"
+    write_key_file(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def hidden_rig(tmp_path_factory, hidden_key):
     """HOST:PORT of the emulated hidden rig (its config file is the test's secret)."""
     path = tmp_path_factory.mktemp("hidden") / "hidden.toml"
     path.write_text(HIDDEN.to_toml())
     port = _free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--config", str(path),
-                             "--host", "127.0.0.1", "--port", str(port), "--seed", str(EMULATOR_SEED)],
+                             "--host", "127.0.0.1", "--port", str(port), "--seed", str(EMULATOR_SEED),
+                             "--key", str(hidden_key)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(proc, proc.stdout, "listening")
     yield f"127.0.0.1:{port}"
@@ -81,11 +91,11 @@ def hidden_rig(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def calibrated(hidden_rig, tmp_path_factory):
+def calibrated(hidden_rig, hidden_key, tmp_path_factory):
     """The whole command against the hidden rig: short plan, lock-step, armed."""
     out = tmp_path_factory.mktemp("cal")
     code = cli.main(["calibrate", "--rig", hidden_rig, "--arm", "--plan", "short", "--out", str(out),
-                     "--rig-timeout", "5", "--seed", "3", "--quiet"])
+                     "--rig-timeout", "5", "--rig-key", str(hidden_key), "--seed", "3", "--quiet"])
     folder = out / "calibrate"
     return code, folder, json.loads((folder / "result.json").read_text())
 
@@ -153,12 +163,14 @@ def test_the_twin_reproduces_the_rig_and_the_recording_holds_both(calibrated):
     assert "Tr1 r - x_f (rig, twin, replay) [nm]" in read_blueprint_views(folder)  # display units
 
 
-def test_a_run_on_the_rig_designs_its_controllers_from_the_config(calibrated, hidden_rig, tmp_path):
+def test_a_run_on_the_rig_designs_its_controllers_from_the_config(calibrated, hidden_rig, hidden_key,
+                                                                  tmp_path):
     """dsa-mj run NAME --rig ... --config calibrated.toml: the controllers come from the config."""
     _, folder, _ = calibrated
     toml = folder / "calibrated.toml"
     out = run_experiment("fine_loop", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True,
-                                                 rig=hidden_rig, arm=True, rig_timeout_s=5.0, config=toml))
+                                                 rig=hidden_rig, arm=True, rig_timeout_s=5.0, config=toml,
+                                                 rig_key=hidden_key))
     ours = make_design(params=RigParams.from_toml(toml)).pid
     assert out["design"] == "rig"  # designed from the rig's parameters as configured
     assert out["sim"]["crossover_hz"] == ours.crossover_hz != make_design(params=PRIOR).pid.crossover_hz
@@ -168,9 +180,10 @@ def test_a_run_on_the_rig_designs_its_controllers_from_the_config(calibrated, hi
 
 
 # -- the identification experiments on the rig ------------------------------------------------------
-def test_the_identification_experiments_measure_the_rig_through_its_interface(hidden_rig, tmp_path):
+def test_the_identification_experiments_measure_the_rig_through_its_interface(hidden_rig, hidden_key,
+                                                                              tmp_path):
     opts = RunOptions(smoke=True, out=tmp_path, rerun="save", quiet=True, rig=hidden_rig, arm=True,
-                      rig_timeout_s=5.0)
+                      rig_timeout_s=5.0, rig_key=hidden_key)
     runs = {name: run_experiment(name, opts) for name in ("frequency_response", "floor_disturbance",
                                                           "friction", "fine_loop")}
     fit = runs["frequency_response"]["sim"]["fit"]
@@ -258,8 +271,9 @@ def _stopped(tmp_path, capsys, argv) -> tuple[dict, str]:
     return result, err
 
 
-def test_a_rig_that_does_not_answer_stops_the_calibration_in_one_line(tmp_path, capsys):
-    result, err = _stopped(tmp_path, capsys, ["--rig", f"127.0.0.1:{_free_udp_port()}", "--arm"])
+def test_a_rig_that_does_not_answer_stops_the_calibration_in_one_line(tmp_path, capsys, rig_key_file):
+    result, err = _stopped(tmp_path, capsys, ["--rig", f"127.0.0.1:{_free_udp_port()}", "--arm",
+                                              "--rig-key", str(rig_key_file)])
     assert "RESET" in err and result["stopped"] in err and result["sim"]["estimates"] == {}
 
 
@@ -270,9 +284,11 @@ def test_a_rig_that_trips_or_refuses_to_arm_stops_it_keeping_the_measurements(tm
     from hw.emulator import Emulator
     from hw.faults import Fault, FaultKind
 
-    with Emulator(Plant(PRIOR, seed=1), faults=[Fault(FaultKind.AMP_FAULT, tick, 0)]) as em:
+    key_file = tmp_path / "rig.key"
+    with Emulator(Plant(PRIOR, seed=1), faults=[Fault(FaultKind.AMP_FAULT, tick, 0)],
+                  key=write_key_file(key_file)) as em:
         result, err = _stopped(tmp_path, capsys, ["--rig", f"127.0.0.1:{em.address[1]}", "--arm",
-                                                  "--rig-timeout", "5"])
+                                                  "--rig-timeout", "5", "--rig-key", str(key_file)])
         assert not em.armed and em.applied == (0.0, 0.0)  # left disarmed at 0 V
     assert where in err and why in err
     first = result["records"]["moves"][0]

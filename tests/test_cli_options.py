@@ -9,6 +9,7 @@ link timeout 0.05 s written five times), each mapped to its options object by ha
 from __future__ import annotations
 
 import inspect
+from pathlib import Path
 
 import pytest
 
@@ -35,8 +36,8 @@ DISTINCT = {
     ("--host", "rig emulate"): "the emulator's bind address",
 }
 #: the groups every command that drives a rig takes whole
-SHARED_BY_RIG_COMMANDS = ("--rig", "--arm", "--rig-timeout", "--web-port", "--web-host", "--keep-serving",
-                          "--seed", "--out", "--quiet")
+SHARED_BY_RIG_COMMANDS = ("--rig", "--arm", "--rig-timeout", "--rig-key", "--web-port", "--web-host",
+                          "--keep-serving", "--seed", "--out", "--quiet")
 RIG_COMMANDS = ("run", "reproduce", "calibrate")
 
 
@@ -91,16 +92,18 @@ def _parsed(monkeypatch, argv: list[str]) -> list[CommandOptions]:
     return seen
 
 
-SHARED_FIELDS = ("rig", "arm", "rig_timeout_s", "seed", "out", "rerun", "web_port", "web_host",
+SHARED_FIELDS = ("rig", "arm", "rig_timeout_s", "rig_key", "seed", "out", "rerun", "web_port", "web_host",
                  "keep_serving", "quiet")
 
 
 def test_the_shared_options_fill_the_same_fields_in_every_command(monkeypatch, tmp_path):
-    argv = ["--rig", "127.0.0.1:9870", "--arm", "--rig-timeout", "5", "--seed", "4", "--out", str(tmp_path),
+    argv = ["--rig", "127.0.0.1:9870", "--arm", "--rig-timeout", "5", "--rig-key", "lab.key", "--seed", "4",
+            "--out", str(tmp_path),
             "--rerun", "web", "--web-port", "9100", "--web-host", "::1", "--keep-serving", "--quiet"]
     given = _parsed(monkeypatch, argv)
     values = {tuple(getattr(o, f) for f in SHARED_FIELDS) for o in given}
-    assert values == {("127.0.0.1:9870", True, 5.0, 4, tmp_path, "web", 9100, "::1", True, True)}
+    assert values == {("127.0.0.1:9870", True, 5.0, Path("lab.key"), 4, tmp_path, "web", 9100, "::1", True,
+                       True)}
     defaults = _parsed(monkeypatch, [])
     assert {tuple(getattr(o, f) for f in SHARED_FIELDS) for o in defaults} == {
         tuple(getattr(CommandOptions(), f) for f in SHARED_FIELDS)}

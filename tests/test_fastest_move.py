@@ -254,7 +254,7 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
+def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path, rig_key_file):
     _, folder = smoke
     port = _free_udp_port()
     proc = subprocess.Popen(
@@ -272,6 +272,8 @@ def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
             "lockstep",
             "--seed",
             "0",
+            "--key",
+            str(rig_key_file),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -293,6 +295,7 @@ def test_the_move_file_runs_through_the_lab_rig_driver(smoke, tmp_path):
                 rig=f"127.0.0.1:{port}",
                 arm=True,
                 rig_timeout_s=5.0,
+                rig_key=rig_key_file,
                 trajectory=folder / fm.MOVE_FILE,
             ),
         )

@@ -15,12 +15,13 @@ import hw.emulator
 from dsa_mj.cli import emulate
 from dsa_mj.cli import main as cli
 from dsa_mj.sim.linear_rig import LinearRig
+from hw.auth import read_key_file, write_key_file
 
 # every option with a value that is not its default (the config file, relative: run where it is)
-CONFIG_NAME = "served.toml"
+CONFIG_NAME, KEY_NAME = "served.toml", "served.key"
 ARGV = ["--host", "127.0.0.1", "--port", "0", "--mode", "wallclock", "--seed", "3", "--plant", "linear",
         "--config", CONFIG_NAME, "--duration", "0.25", "--deadline-us", "20", "--miss-limit", "7",
-        "--stats-json"]
+        "--key", KEY_NAME, "--stats-json"]
 
 
 def _flags(help_text: str) -> set[str]:
@@ -42,22 +43,24 @@ def test_every_option_reaches_the_emulator_options(monkeypatch):
     given, defaults = seen
     assert given == emulate.EmulatorOptions(
         host="127.0.0.1", port=0, mode="wallclock", seed=3, plant="linear", config=Path(CONFIG_NAME),
-        duration_s=0.25, deadline_us=20.0, miss_limit=7, stats_json=True)
+        duration_s=0.25, deadline_us=20.0, miss_limit=7, key=Path(KEY_NAME), stats_json=True)
     assert defaults == emulate.EmulatorOptions()
 
 
 def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
     (tmp_path / CONFIG_NAME).write_text("[fine]\nk_N_per_m = 47.0\n")
+    write_key_file(tmp_path / KEY_NAME)
     out = subprocess.run([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", *ARGV],
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     first, last = out.stdout.strip().splitlines()
     assert re.fullmatch(r"dsa-mj rig emulator: wallclock mode, linear plant from served\.toml, fs = \S+ Hz, "
-                        r"listening on 127\.0\.0\.1:\d+", first), first
+                        r"listening on 127\.0\.0\.1:\d+, rig key served\.key", first), first
     stats = json.loads(last)
     assert stats["sessions"] == 0 and stats["ticks"] == 0  # nobody connected within --duration
     # the target's counters and its final state (before: neither was printed)
-    counters = ("foreign", "reset_refused", "reset_repeated", "out_of_range", "link_watchdog")
+    counters = ("foreign", "reset_refused", "reset_repeated", "unauthenticated", "out_of_range",
+                "link_watchdog")
     assert {k: stats[k] for k in counters} == dict.fromkeys(counters, 0)
     reasons = ("length", "magic", "version", "type", "crc", "flags", "value")
     assert stats["rejected"] == dict.fromkeys(reasons, 0)
@@ -83,6 +86,20 @@ def test_a_miss_limit_the_info_frame_cannot_carry_is_refused_at_parse_time(limit
     assert e.value.code == 2 and len(err.splitlines()) == 1 and "1..4294967295" in err, err
     with pytest.raises(ValueError, match="miss_limit"):
         hw.emulator.Emulator(LinearRig(), miss_limit=2**32)
+
+
+def test_without_key_the_emulator_makes_the_default_one_and_says_where(own_config_home):
+    """A lab's first start: no --key, no key yet: the default one is made (0600) and named; the next
+    start takes the same (hosts on this machine find it by default)."""
+    path = own_config_home / "dsa-mj" / "rig.key"
+    path.unlink(missing_ok=True)
+    argv = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--plant", "linear", "--port", "0",
+            "--duration", "0.1"]
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert first.returncode == 0 and first.stdout.rstrip().endswith(f"rig key {path} (made now)"), first
+    key = read_key_file(path)
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert again.stdout.rstrip().endswith(f"rig key {path}") and read_key_file(path) == key
 
 
 def test_the_emulator_serves_the_configured_rig(tmp_path, monkeypatch):

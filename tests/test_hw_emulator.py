@@ -13,6 +13,7 @@ from cli_process import wait_until
 from dsa_mj.design.params import NominalModel
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.sim.linear_rig import LinearRig
+from hw.auth import new_key, session_key
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
@@ -29,7 +30,7 @@ TS = RIG.ts_s
 def _host(em: Emulator, **kw) -> UdpRig:
     kw.setdefault("allow_arm", True)
     kw.setdefault("timeout_s", 2.0)
-    return UdpRig(*em.address, **kw)
+    return UdpRig(*em.address, key=em.key, **kw)
 
 
 # -- the light rig against closed forms ---------------------------------------------------------
@@ -254,7 +255,7 @@ def test_garbage_from_anyone_is_counted_and_never_stops_the_target():
         for _ in range(50):
             stranger.sendto(bytes(rnd.randrange(256) for _ in range(rnd.randrange(80))), em.address)
         enc = FrameEncoder()  # a well-formed command from a stranger: ignored
-        stranger.sendto(enc.command(12345, host.tick, 9.0, 9.0, 1), em.address)
+        stranger.sendto(enc.command(12345, host.tick, 9.0, 9.0, 1, key=new_key()), em.address)
         assert wait_until(lambda: em.stats.foreign == 1)
         for _ in range(10):
             host.step(0.0, 0.0)
@@ -270,10 +271,10 @@ def test_target_counts_malformed_commands_from_its_peer_and_misses_the_tick():
         sock.bind((HOST, 0))
         sock.settimeout(2.0)
         enc, dec = FrameEncoder(), FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO), reuse=False)
-        sock.sendto(enc.reset(77, 0.0), em.address)
+        sock.sendto(enc.reset(77, 0.0, key=em.key), em.address)
         info, y0 = dec.decode(sock.recv(100)), dec.decode(sock.recv(100))
         assert info.TYPE is FrameType.INFO and info.mode == Mode.LOCKSTEP and y0.tick == 0
-        bad = bytearray(enc.command(77, 0, 0.0, 0.0))
+        bad = bytearray(enc.command(77, 0, 0.0, 0.0, key=session_key(em.key, 77, info.nonce)))
         bad[-1] ^= 0xFF
         sock.sendto(bad, em.address)
         y1 = dec.decode(sock.recv(100))
@@ -287,13 +288,14 @@ def test_disarm_is_honoured_whatever_tick_it_carries():
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind((HOST, 0))
         sock.settimeout(2.0)
-        enc = FrameEncoder()
-        sock.sendto(enc.reset(5, 0.0), em.address)
-        sock.recv(100), sock.recv(100)  # INFO, y[0]
-        sock.sendto(enc.command(5, 0, 1.0, 0.5, int(CommandFlag.ARM)), em.address)
+        enc, dec = FrameEncoder(), FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO), reuse=False)
+        sock.sendto(enc.reset(5, 0.0, key=em.key), em.address)
+        key = session_key(em.key, 5, dec.decode(sock.recv(100)).nonce)
+        sock.recv(100)  # y[0]
+        sock.sendto(enc.command(5, 0, 1.0, 0.5, int(CommandFlag.ARM), key=key), em.address)
         sock.recv(100)  # y[1]
         assert em.armed and em.applied == (1.0, 0.5)
-        sock.sendto(enc.command(5, 0, 3.0, 3.0, int(CommandFlag.DISARM)), em.address)  # stale tick 0
+        sock.sendto(enc.command(5, 0, 3.0, 3.0, int(CommandFlag.DISARM), key=key), em.address)  # stale tick 0
         assert wait_until(lambda: em.applied == (0.0, 0.0) and not em.armed)
         assert em.tick == 1 and em.stats.stale == 1  # not applied as a command, time did not move
         sock.close()
@@ -305,9 +307,9 @@ def test_wildcard_addresses_are_refused():
         Emulator(LinearRig(RIG), host="0.0.0.0")
     with Emulator(LinearRig(RIG)) as em:
         with pytest.raises(ValueError, match="wildcard"):
-            UdpRig(*em.address, local_host="0.0.0.0")
+            UdpRig(*em.address, key=em.key, local_host="0.0.0.0")
         with pytest.raises(ValueError, match="wildcard"):
-            UdpRig("0.0.0.0", em.address[1])
+            UdpRig("0.0.0.0", em.address[1], key=em.key)
         host = _host(em)
         assert host.local_address[0] == HOST and host.address == em.address
         host.close()
@@ -325,7 +327,7 @@ def test_a_target_with_another_sample_rate_is_refused():
 def test_no_target_is_a_lost_link_with_a_clear_message():
     deaf = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     deaf.bind((HOST, 0))  # receives, never answers
-    host = UdpRig(*deaf.getsockname(), reset_timeout_s=0.15)
+    host = UdpRig(*deaf.getsockname(), key=new_key(), reset_timeout_s=0.15)
     t0 = perf_counter()
     with pytest.raises(RigFault) as e:
         host.reset()
@@ -334,12 +336,12 @@ def test_no_target_is_a_lost_link_with_a_clear_message():
     host.close()
     port = deaf.getsockname()[1]
     deaf.close()  # now nothing listens: the kernel refuses
-    host = UdpRig(HOST, port, reset_timeout_s=0.15)
+    host = UdpRig(HOST, port, key=new_key(), reset_timeout_s=0.15)
     with pytest.raises(RigFault, match="refused"):
         host.reset()
     host.close()
     with pytest.raises(RuntimeError, match="before reset"):
-        UdpRig(HOST, port).step(0.0, 0.0)
+        UdpRig(HOST, port, key=new_key()).step(0.0, 0.0)
 
 
 def test_step_refuses_a_non_finite_command():

@@ -24,24 +24,27 @@ def _free_udp_port() -> int:
 
 
 @pytest.fixture
-def emulator():
+def emulator(rig_key_file):
     port = _free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--host", "127.0.0.1",
-                             "--port", str(port), "--mode", "lockstep", "--seed", "0"],
+                             "--port", str(port), "--mode", "lockstep", "--seed", "0",
+                             "--key", str(rig_key_file)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120.0  # imports and the plant's construction, on a busy machine
     line = ""
     while "listening" not in line:
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
         line = proc.stdout.readline()
-    yield f"127.0.0.1:{port}"
+    yield f"127.0.0.1:{port}", rig_key_file
     proc.terminate()
     proc.wait(timeout=10)
 
 
-def _run(tmp_path, rig: str, arm: bool) -> dict:
+def _run(tmp_path, emulator, arm: bool) -> dict:
+    rig, key = emulator
     return run_experiment("fast_positioning", RunOptions(seed=0, smoke=True, out=tmp_path, rerun="save",
-                                                         quiet=True, rig=rig, arm=arm, rig_timeout_s=5.0))
+                                                         quiet=True, rig=rig, arm=arm, rig_timeout_s=5.0,
+                                                         rig_key=key))
 
 
 def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):

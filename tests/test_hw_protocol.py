@@ -1,17 +1,21 @@
 """The frame protocol (hw/PROTOCOL.md): layout, round trips, and rejection of malformed frames."""
 
+import hmac
 import math
 import struct
 import zlib
+from functools import partial
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dsa_mj.params import RigParams
+from hw import protocol
 from hw.protocol import (
     MAGIC,
     SIZE,
+    TAGGED,
     VERSION,
     CommandFlag,
     CommandFrame,
@@ -27,8 +31,11 @@ from hw.protocol import (
     SensorFrame,
     Status,
     decode,
-    encode,
+    tag_ok,
 )
+
+KEY = bytes(range(32))  #: the rig key the frames here are tagged with
+encode = partial(protocol.encode, key=KEY)
 
 u32 = st.integers(0, 2**32 - 1)
 u64 = st.integers(0, 2**64 - 1)
@@ -57,7 +64,8 @@ def info_frames(draw):
     if not deadline < 1.0 / fs:  # the division rounded up to 1/fs
         deadline = 0.0
     return InfoFrame(draw(u32), fs, draw(st.floats(min_value=1e-15, max_value=1.0)), deadline,
-                     draw(st.integers(1, 2**32 - 1)), draw(st.sampled_from([int(m) for m in Mode])))
+                     draw(st.integers(1, 2**32 - 1)), draw(st.sampled_from([int(m) for m in Mode])),
+                     draw(u64))
 
 
 any_frame = st.one_of(sensor_frames, command_frames, reset_frames, info_frames())
@@ -82,13 +90,14 @@ def _resealed(body: bytes) -> bytes:
 
 # -- layout: the documented offsets, built independently with struct + zlib ------------------
 def test_command_layout_matches_protocol_md():
-    body = (b"DSAF" + bytes([1, 2]) + (44).to_bytes(2, "little") + (0xA1B2C3D4).to_bytes(4, "little")
+    body = (b"DSAF" + bytes([2, 2]) + (60).to_bytes(2, "little") + (0xA1B2C3D4).to_bytes(4, "little")
             + (12345).to_bytes(8, "little") + struct.pack("<d", 1.5) + struct.pack("<d", -0.25)
             + (0b101).to_bytes(4, "little"))
+    body += hmac.new(KEY, body, "sha256").digest()[:16]  # the tag: HMAC-SHA256 of header and body
     expected = body + zlib.crc32(body).to_bytes(4, "little")
-    got = FrameEncoder().command(0xA1B2C3D4, 12345, 1.5, -0.25, CommandFlag.ARM | CommandFlag.REHOME)
-    assert bytes(got) == expected
-    assert len(expected) == SIZE[FrameType.COMMAND] == 44
+    got = FrameEncoder().command(0xA1B2C3D4, 12345, 1.5, -0.25, CommandFlag.ARM | CommandFlag.REHOME, key=KEY)
+    assert bytes(got) == expected and tag_ok(KEY, got) and not tag_ok(bytes(32), got)
+    assert len(expected) == SIZE[FrameType.COMMAND] == 60
 
 
 def test_sensor_layout_matches_protocol_md():
@@ -111,7 +120,7 @@ def test_sensor_layout_matches_protocol_md():
 
 
 def test_sizes():
-    assert SIZE == {FrameType.SENSOR: 72, FrameType.COMMAND: 44, FrameType.RESET: 24, FrameType.INFO: 48}
+    assert SIZE == {FrameType.SENSOR: 72, FrameType.COMMAND: 60, FrameType.RESET: 40, FrameType.INFO: 72}
 
 
 # -- round trips ------------------------------------------------------------------------------
@@ -165,7 +174,7 @@ def _case(name: str) -> bytes:
     if name == "crc":
         return good[:-4] + bytes([good[-4] ^ 1]) + good[-3:]
     if name == "flags":
-        return _resealed(good[:36] + (1 << 7).to_bytes(4, "little"))
+        return _resealed(good[:36] + (1 << 7).to_bytes(4, "little") + good[40:-4])
     if name == "nan":
         return _resealed(good[:20] + struct.pack("<d", math.nan) + good[28:-4])
     if name == "inf":
@@ -202,7 +211,7 @@ def test_reserved_status_bits_and_bad_info_are_rejected():
     with pytest.raises(FrameError) as e:
         decode(bad_status)
     assert e.value.reason is Reject.FLAGS
-    info = encode(InfoFrame(1, 20000.0, 1.25e-9, 2.5e-5, 20, 0))
+    info = encode(InfoFrame(1, 20000.0, 1.25e-9, 2.5e-5, 20, 0, 99))
     for offset, raw in ((12, struct.pack("<d", -1.0)), (20, struct.pack("<d", 0.0)),
                         (36, (0).to_bytes(4, "little")), (40, (7).to_bytes(4, "little"))):
         broken = _resealed(info[:offset] + raw + info[offset + len(raw):-4])
@@ -218,8 +227,9 @@ def test_fuzz_random_bytes_never_crash(data):
     dec = FrameDecoder()
     frame = dec.try_decode(data)
     assert (frame is None) == (dec.rejected == 1)
-    if frame is not None:  # only if it really is a frame: re-encoding gives the same bytes
-        assert encode(frame) == data
+    if frame is not None:  # only if it really is a frame: re-encoding gives the same bytes (but the tag)
+        tagged = frame.TYPE in TAGGED
+        assert encode(frame)[: -20 if tagged else None] == data[: -20 if tagged else None]
 
 
 @settings(max_examples=200, deadline=None)
@@ -251,19 +261,23 @@ def test_fuzz_truncation_and_extension_are_rejected(frame, n):
 def test_encoder_refuses_bad_values_with_the_field_name():
     enc = FrameEncoder()
     with pytest.raises(ValueError, match="u_f"):
-        enc.command(1, 0, math.nan, 0.0)
+        enc.command(1, 0, math.nan, 0.0, key=KEY)
     with pytest.raises(ValueError, match="u_c"):
-        enc.command(1, 0, 0.0, math.inf)
+        enc.command(1, 0, 0.0, math.inf, key=KEY)
     with pytest.raises(ValueError, match="tick"):
-        enc.command(1, -1, 0.0, 0.0)
+        enc.command(1, -1, 0.0, 0.0, key=KEY)
     with pytest.raises(ValueError, match="session"):
-        enc.command(2**32, 0, 0.0, 0.0)
+        enc.command(2**32, 0, 0.0, 0.0, key=KEY)
     with pytest.raises(ValueError, match="reserved"):
-        enc.command(1, 0, 0.0, 0.0, flags=1 << 5)
+        enc.command(1, 0, 0.0, 0.0, flags=1 << 5, key=KEY)
     with pytest.raises(ValueError, match="counts_f"):
         enc.sensor(1, 0, 2**63, 0, 0.0, 0.0, 0, 0, 0, 0)
     with pytest.raises(ValueError, match="fs"):
-        enc.info(1, 0.0, 1e-9, 1e-5, 20, 0)
+        enc.info(1, 0.0, 1e-9, 1e-5, 20, 0, key=KEY)
+    with pytest.raises(ValueError, match="nonce"):
+        enc.info(1, 2e4, 1e-9, 1e-5, 20, 0, 2**64, key=KEY)
+    with pytest.raises(ValueError, match="give the key"):
+        enc.reset(1, 0.0, key=None)
 
 
 def test_mode_parse():
@@ -275,19 +289,20 @@ def test_mode_parse():
 # -- every field checked for range ---------------------------------------------
 RIG_LIMITS = FrameLimits.from_rig(RigParams.default())
 _FMT = {FrameType.SENSOR: "QqqddIIII", FrameType.COMMAND: "QddI", FrameType.RESET: "d",
-        FrameType.INFO: "dddII"}  # the body layouts of PROTOCOL.md section 3
+        FrameType.INFO: "dddIIQ"}  # the body layouts of PROTOCOL.md section 3
 
 
 def _raw(ftype: FrameType, *fields, session: int = 1) -> bytes:
     """A frame with a valid CRC packed straight from PROTOCOL.md (no encoder checks)."""
-    size = 12 + struct.calcsize("<" + _FMT[ftype]) + 4
+    tag = bytes(16) if ftype in TAGGED else b""  # (the decoder does not check a tag: its receiver does)
+    size = 12 + struct.calcsize("<" + _FMT[ftype]) + len(tag) + 4
     return _resealed(struct.pack("<4sBBHI", MAGIC, VERSION, int(ftype), size, session)
-                     + struct.pack("<" + _FMT[ftype], *fields))
+                     + struct.pack("<" + _FMT[ftype], *fields) + tag)
 
 
 _GOOD = {FrameType.SENSOR: (5, 0, 0, 0.0, 0.0, int(Status.LOCK_F), 0, 0, 0),
          FrameType.COMMAND: (5, 0.0, 0.0, 0), FrameType.RESET: (0.05,),
-         FrameType.INFO: (20000.0, 1.25e-9, 2.5e-5, 20, 0)}
+         FrameType.INFO: (20000.0, 1.25e-9, 2.5e-5, 20, 0, 0)}
 
 
 def _with(ftype: FrameType, index: int, value):
@@ -332,8 +347,10 @@ def test_the_encoder_refuses_what_the_decoder_rejects(ftype, index, value, what)
     enc = FrameEncoder(RIG_LIMITS)
     fields = list(_GOOD[ftype])
     fields[index] = value
-    build = {FrameType.SENSOR: lambda f: enc.sensor(1, *f), FrameType.COMMAND: lambda f: enc.command(1, *f),
-             FrameType.RESET: lambda f: enc.reset(1, *f), FrameType.INFO: lambda f: enc.info(1, *f)}[ftype]
+    build = {FrameType.SENSOR: lambda f: enc.sensor(1, *f),
+             FrameType.COMMAND: lambda f: enc.command(1, *f, key=KEY),
+             FrameType.RESET: lambda f: enc.reset(1, *f, key=KEY),
+             FrameType.INFO: lambda f: enc.info(1, *f, key=KEY)}[ftype]
     build(_GOOD[ftype])
     with pytest.raises(ValueError):
         build(fields)

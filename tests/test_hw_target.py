@@ -18,10 +18,12 @@ from hypothesis import strategies as st
 
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
+from hw.auth import TAG_SIZE, session_key, tag
 from hw.driver import UdpRig
 from hw.emulator import Emulator, LinearRig
 from hw.protocol import (
     MAGIC,
+    TAGGED,
     VERSION,
     CommandFlag,
     FrameDecoder,
@@ -45,9 +47,9 @@ def _socket() -> socket.socket:
     return s
 
 
-def _start(sock: socket.socket, em: Emulator, session: int, x_c0: float = 0.0) -> None:
-    """RESET from ``sock``; assert INFO and y[0] of that session come back."""
-    sock.sendto(FrameEncoder().reset(session, x_c0), em.address)
+def _start(sock: socket.socket, em: Emulator, session: int, x_c0: float = 0.0) -> bytes:
+    """RESET from ``sock``; assert INFO and y[0] of that session come back; the session's key."""
+    sock.sendto(FrameEncoder().reset(session, x_c0, key=em.key), em.address)
     dec = FrameDecoder(accept=HOST_FRAMES, reuse=False)
     got = []
     t_end = perf_counter() + 2.0
@@ -57,6 +59,7 @@ def _start(sock: socket.socket, em: Emulator, session: int, x_c0: float = 0.0) -
         if f is not None and f.session == session:
             got.append(f)
     assert got[0].TYPE is FrameType.INFO and got[1].TYPE is FrameType.SENSOR and got[1].tick == 0
+    return session_key(em.key, session, got[0].nonce)
 
 
 # -- a RESET with a huge finite x_c0 ------------------------------------------------------------------
@@ -65,7 +68,7 @@ def test_a_reset_far_off_the_rail_is_rejected_and_the_target_lives():
     int64 and the ValueError ended the emulator's serving thread: no RESET was answered again."""
     with Emulator(LinearRig(RIG)) as em:
         sock = _socket()
-        sock.sendto(FrameEncoder().reset(7, 1e11), em.address)  # the unlimited encoder builds it
+        sock.sendto(FrameEncoder().reset(7, 1e11, key=em.key), em.address)  # the unlimited encoder builds it
         assert wait_until(lambda: em.stats.rejected[Reject.VALUE] == 1)
         assert em.error is None and em.stats.sessions == 0
         _start(sock, em, 8)
@@ -75,7 +78,7 @@ def test_a_reset_far_off_the_rail_is_rejected_and_the_target_lives():
 def test_the_host_refuses_to_send_a_reset_off_the_rail():
     """Before: UdpRig.reset(0.5) sent it, and the target put the carriage 0.4 m beyond the rail."""
     with Emulator(LinearRig(RIG)) as em:
-        host = UdpRig(*em.address, timeout_s=2.0)
+        host = UdpRig(*em.address, key=em.key, timeout_s=2.0)
         with pytest.raises(ValueError, match="off the rail"):
             host.reset(0.5)
         assert em.stats.sessions == 0
@@ -104,7 +107,7 @@ def test_a_position_no_count_can_carry_is_lock_lost_not_a_dead_target(x_jump):
     SENSOR encoder); inf kept reporting the last count as locked; 0.2 m (off the rail) was sent.
     Now the head loses lock (and keeps its last count): the host's supervisor trips lock_lost."""
     with Emulator(_RunawayRig(x_jump)) as em:
-        srig = SupervisedRig(UdpRig(*em.address, allow_arm=True, timeout_s=2.0))
+        srig = SupervisedRig(UdpRig(*em.address, key=em.key, allow_arm=True, timeout_s=2.0))
         srig.reset()
         srig.arm()
         with pytest.raises(TripError) as e:
@@ -122,12 +125,12 @@ def test_a_reset_from_another_address_mid_session_is_refused_and_counted():
     (no frame within its timeout), which hid what had happened. Now B is refused (counted), A runs
     on undisturbed, and B's error names the likely cause."""
     with Emulator(LinearRig(RIG)) as em:
-        a = SupervisedRig(UdpRig(*em.address, allow_arm=True, timeout_s=2.0))
+        a = SupervisedRig(UdpRig(*em.address, key=em.key, allow_arm=True, timeout_s=2.0))
         a.reset()
         a.arm()
         for _ in range(5):
             a.step(0.1, 0.0)
-        b = UdpRig(*em.address, reset_timeout_s=0.15, reset_attempts=2)
+        b = UdpRig(*em.address, key=em.key, reset_timeout_s=0.15, reset_attempts=2)
         with pytest.raises(RigFault) as e:
             b.reset()
         assert e.value.reason is TripReason.LINK_LOST and "another host's live session" in str(e.value)
@@ -147,7 +150,7 @@ def test_a_session_whose_host_fell_silent_can_be_taken_over():
         a = _socket()
         _start(a, em, 1)
         b = _socket()
-        b.sendto(FrameEncoder().reset(2, 0.0), em.address)
+        b.sendto(FrameEncoder().reset(2, 0.0, key=em.key), em.address)
         assert wait_until(lambda: em.stats.reset_refused == 1)
         sleep(0.15)
         _start(b, em, 3)
@@ -175,8 +178,8 @@ def test_a_target_that_answers_a_reset_late_does_not_start_duplicate_sessions():
     copy carried the same session id, the target restarted the session for each, and the host's
     first step tripped at once ("duplicated sensor frame for tick 0")."""
     with Emulator(_SlowHomingRig(0.3)) as em:
-        host = SupervisedRig(UdpRig(*em.address, allow_arm=True, timeout_s=2.0, reset_timeout_s=0.6,
-                                    reset_attempts=3))
+        host = SupervisedRig(UdpRig(*em.address, key=em.key, allow_arm=True, timeout_s=2.0,
+                                    reset_timeout_s=0.6, reset_attempts=3))
         host.reset()
         host.arm()
         for _ in range(20):
@@ -189,10 +192,10 @@ def test_a_target_that_answers_a_reset_late_does_not_start_duplicate_sessions():
 def test_a_duplicated_reset_is_answered_once_and_never_restarts_the_session():
     with Emulator(LinearRig(RIG)) as em:
         sock, enc = _socket(), FrameEncoder()
-        _start(sock, em, 9)
-        sock.sendto(enc.command(9, 0, 0.0, 0.0), em.address)
+        key = _start(sock, em, 9)
+        sock.sendto(enc.command(9, 0, 0.0, 0.0, key=key), em.address)
         sock.recv(200)  # y[1]
-        sock.sendto(enc.reset(9, 0.0), em.address)  # a copy of the RESET (the link, or a replay)
+        sock.sendto(enc.reset(9, 0.0, key=em.key), em.address)  # a copy of the RESET (the link, or a replay)
         assert wait_until(lambda: em.stats.reset_repeated == 1)
         assert em.stats.sessions == 1 and em.tick == 1
         sock.settimeout(0.05)
@@ -210,13 +213,14 @@ def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
     timeout_s = 0.2
     with Emulator(LinearRig(RIG), link_timeout_s=timeout_s) as em:
         host, enc = _socket(), FrameEncoder()
-        _start(host, em, 41)
+        key = _start(host, em, 41)
         for n in range(3):
-            host.sendto(enc.command(41, n, 2.0, 3.0, int(CommandFlag.ARM)), em.address)
+            host.sendto(enc.command(41, n, 2.0, 3.0, int(CommandFlag.ARM), key=key), em.address)
             host.recv(200)  # y[n + 1]
         assert em.armed and em.applied == (2.0, 3.0)
         sender = host if junk == "garbage from the peer" else _socket()
-        datagram = {"4 bytes": b"junk", "another session's command": bytes(enc.command(42, 3, 5.0, 5.0, 1)),
+        datagram = {"4 bytes": b"junk",
+                    "another session's command": bytes(enc.command(42, 3, 5.0, 5.0, 1, key=key)),
                     "garbage from the peer": b"\x00" * 30}[junk]
         t_dead = perf_counter()
         disarmed_after = None
@@ -235,7 +239,7 @@ def test_junk_traffic_does_not_keep_a_dead_hosts_outputs_applied(junk):
 
 # -- live-socket fuzz: valid CRC, extreme field values ------------------------------------------------
 _BODY = {FrameType.SENSOR: "QqqddIIII", FrameType.COMMAND: "QddI", FrameType.RESET: "d",
-         FrameType.INFO: "dddII"}  # PROTOCOL.md section 3
+         FrameType.INFO: "dddIIQ"}  # PROTOCOL.md section 3
 _U64 = st.one_of(st.sampled_from([0, 1, 2, 2**31, 2**32 - 1, 2**53 + 1, 2**63 - 1, 2**63, 2**64 - 1]),
                  st.integers(0, 2**64 - 1))
 _I64 = st.one_of(st.sampled_from([-(2**63), -1, 0, 1, 2**53 + 1, 2**63 - 1]),
@@ -248,14 +252,15 @@ _FIELD = {"Q": _U64, "q": _I64, "I": _U32, "d": _F64}
 
 
 _VALID = {FrameType.SENSOR: (0, 0, 0, 0.0, 0.0, 3, 0, 0, 0), FrameType.COMMAND: (0, 0.1, -0.1, 0),
-          FrameType.RESET: (0.05,), FrameType.INFO: (20000.0, 1.25e-9, 2.5e-5, 20, 0)}
+          FrameType.RESET: (0.05,), FrameType.INFO: (20000.0, 1.25e-9, 2.5e-5, 20, 0, 0)}
 
 
 @st.composite
-def extreme_frames(draw, live_session: int):
+def extreme_frames(draw, live_session: int, rig_key: bytes, live_key: bytes):
     """A datagram with a valid CRC: a valid frame of any type (both directions; mostly COMMAND
     and RESET, answering tick 0 of the live session) with some of its fields set to extreme values,
-    sometimes of another session, with a wrong length field or cut or padded."""
+    sometimes of another session, with a wrong length field or cut or padded; tagged mostly with the
+    key the target checks (a RESET the rig's, a COMMAND the live session's), else with another."""
     ftype = draw(st.sampled_from([FrameType.COMMAND] * 3 + [FrameType.RESET] * 2
                                  + [FrameType.SENSOR, FrameType.INFO]))
     fmt = _BODY[ftype]
@@ -265,10 +270,14 @@ def extreme_frames(draw, live_session: int):
     for i in draw(st.sets(st.integers(0, len(fmt) - 1))):
         fields[i] = draw(_FIELD[fmt[i]])
     body = struct.pack("<" + fmt, *fields)
-    size = 12 + len(body) + 4
+    tagged = ftype in TAGGED
+    size = 12 + len(body) + (TAG_SIZE if tagged else 0) + 4
     length = size if draw(st.integers(0, 9)) else draw(st.integers(0, 2**16 - 1))
     session = live_session if draw(st.integers(0, 4)) else draw(_U32)
     head = struct.pack("<4sBBHI", MAGIC, VERSION, int(ftype), length, session) + body
+    if tagged:
+        key = (rig_key if ftype is FrameType.RESET else live_key) if draw(st.integers(0, 4)) else bytes(32)
+        head += tag(key, head)
     raw = head + struct.pack("<I", zlib.crc32(head))
     cut = len(raw) if draw(st.integers(0, 9)) else draw(st.integers(0, len(raw) + 8))
     return raw[:cut] + bytes(max(0, cut - len(raw)))
@@ -285,7 +294,7 @@ def fuzz_target():
     em.stop()  # raises if the serving thread failed
     rej = em.stats.rejected
     assert rej[Reject.VALUE] > 0 and rej[Reject.TYPE] > 0 and rej[Reject.LENGTH] > 0, rej
-    assert em.stats.commands > 0 and em.stats.sessions > 0
+    assert em.stats.commands > 0 and em.stats.sessions > 0 and em.stats.unauthenticated > 0
 
 
 _FRESH_SESSIONS = itertools.count(0xC0DE0000)  # ids the drawn frames hardly ever carry
@@ -299,8 +308,8 @@ def test_fuzz_valid_crc_frames_with_extreme_values_never_stop_the_target(fuzz_ta
     ended the serving thread."""
     em, sock = fuzz_target
     session = next(_FRESH_SESSIONS)  # a target never restarts a session id it served
-    _start(sock, em, session)
-    raw = data.draw(extreme_frames(session), label="datagram")
+    key = _start(sock, em, session)
+    raw = data.draw(extreme_frames(session, em.key, key), label="datagram")
     sock.sendto(raw, em.address)
     sleep(0.001)
     sock.settimeout(0.0)

@@ -255,7 +255,7 @@ def test_identification_through_the_emulator_in_lockstep():
                               steps=("fine", "coarse", "rest"))
     served = Plant(RIG_C, seed=13)
     with Emulator(served) as em:
-        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, key=em.key, params=PRIOR, allow_arm=True, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, plan, arm=True)
         assert not em.armed and em.applied == (0.0, 0.0)  # left disarmed at 0 V
     assert ident.completed, ident.stopped
@@ -278,7 +278,7 @@ def test_a_rig_that_trips_mid_sequence_stops_it_and_keeps_the_records():
 
     served = Plant(PRIOR, seed=1)
     with Emulator(served, faults=[Fault(FaultKind.AMP_FAULT, 3000, 0)]) as em:
-        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=True, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, key=em.key, params=PRIOR, allow_arm=True, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, SHORT, arm=True)
         assert not em.armed and em.applied == (0.0, 0.0)
     assert ident.stopped is not None and "\n" not in ident.stopped
@@ -295,7 +295,8 @@ def test_a_rig_that_does_not_answer_stops_with_one_line():
     with __import__("socket").socket(__import__("socket").AF_INET, __import__("socket").SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rig = SupervisedRig(UdpRig("127.0.0.1", port, params=PRIOR, allow_arm=True, reset_timeout_s=0.3))
+    rig = SupervisedRig(UdpRig("127.0.0.1", port, key=bytes(32), params=PRIOR, allow_arm=True,
+                               reset_timeout_s=0.3))
     ident = identify_rig(rig, PRIOR, SHORT, arm=True)
     assert ident.stopped is not None and "\n" not in ident.stopped and "RESET" in ident.stopped
 
@@ -306,7 +307,7 @@ def test_a_rig_that_may_not_arm_stops_with_one_line():
     from hw.safety import SupervisedRig
 
     with Emulator(Plant(PRIOR, seed=1)) as em:
-        rig = SupervisedRig(UdpRig(*em.address, params=PRIOR, allow_arm=False, timeout_s=5.0))
+        rig = SupervisedRig(UdpRig(*em.address, key=em.key, params=PRIOR, allow_arm=False, timeout_s=5.0))
         ident = identify_rig(rig, PRIOR, SHORT, arm=True)
     assert ident.stopped is not None and "--arm" in ident.stopped and "\n" not in ident.stopped
 

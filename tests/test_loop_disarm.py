@@ -64,7 +64,7 @@ _OPEN: list[SupervisedRig] = []  # closed after each test: closing disarms, so o
 
 
 def _run(em: Emulator, controller: Scripted, duration_s: float = 0.05):
-    rig = SupervisedRig(UdpRig(*em.address, params=RIG, allow_arm=True, timeout_s=2.0))
+    rig = SupervisedRig(UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=2.0))
     _OPEN.append(rig)
     return run_loop(rig, controller, HOLD, duration_s, LoopLimits.from_rig(RIG), arm=True)
 

@@ -26,6 +26,7 @@ import pytest
 from cli_process import Command, free_udp_port
 
 from dsa_mj.record import read_events, read_recording
+from hw.auth import write_key_file
 
 OLD_RUN = {"tag": "the previous complete run"}
 
@@ -109,8 +110,9 @@ def test_sigkill_mid_recording_leaves_the_previous_run_and_a_marked_partial_one(
 
 def _emulator(tmp_path: Path) -> tuple[Command, str]:
     port = free_udp_port()
+    write_key_file(tmp_path / "rig.key")
     em = Command("dsa_mj.cli", "rig", "emulate", "--plant", "linear", "--port", port, "--mode", "lockstep",
-                 "--stats-json")
+                 "--key", tmp_path / "rig.key", "--stats-json")
     em.wait_for("listening", stream="out")
     return em, f"127.0.0.1:{port}"
 
@@ -119,7 +121,8 @@ def test_sigterm_during_tr1_on_an_armed_rig_disarms_it_and_tr2_never_starts(tmp_
     em, address = _emulator(tmp_path)
     try:
         cmd = Command("dsa_mj.cli", "run", "fast_positioning", "--rig", address, "--arm",
-                      "--rig-timeout", "2", "--rerun", "off", "--out", tmp_path / "runs")
+                      "--rig-timeout", "2", "--rig-key", tmp_path / "rig.key", "--rerun", "off",
+                      "--out", tmp_path / "runs")
         cmd.wait_for("Tr1:")
         cmd.wait_for("t = 0.50 / ")  # in Tr1, armed and moving
         cmd.signal(signal.SIGTERM)

@@ -46,6 +46,7 @@ from dsa_mj.cli.options import (
     OUT,
     QUIET,
     RIG,
+    RIG_KEY,
     RIG_TIMEOUT,
     SEED,
     WEB_OPTIONS,
@@ -99,8 +100,8 @@ NO_TWIN = Option("--no-twin", "twin", "skip the Tr1/Tr2 twin check", action="sto
 TWIN_RERUN = Option("--rerun", "rerun", "the twin check's recording: save (default), web (also streamed to a "
                     "web viewer served while the command runs; the URL is printed), or off",
                     choices=("off", "save", "web"))
-CALIBRATE_OPTIONS = (RIG, SIMULATED_RIG, ARM, PRIOR, OUT, SEED, M_F, M_C, PLAN, RIG_TIMEOUT, NO_TWIN,
-                     TWIN_RERUN, *WEB_OPTIONS, QUIET)
+CALIBRATE_OPTIONS = (RIG, SIMULATED_RIG, ARM, PRIOR, OUT, SEED, M_F, M_C, PLAN, RIG_TIMEOUT, RIG_KEY,
+                     NO_TWIN, TWIN_RERUN, *WEB_OPTIONS, QUIET)
 #: ``dsa-mj calibrate --help``'s description: what the shared options' help leaves to the command
 DESCRIPTION = ("Identify a rig, fit its digital twin (calibrated.toml) and check the twin on Tr1 and Tr2: "
                "a lab rig (--rig HOST:PORT, which needs --arm: identifying it moves it) or, without --rig, "

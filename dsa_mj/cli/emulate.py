@@ -3,9 +3,10 @@ until SIGINT / SIGTERM or ``--duration``.
 
 Its options (:data:`EMULATOR_OPTIONS`) fill :class:`EmulatorOptions`, which holds their defaults;
 :func:`serve` builds the rig (the MuJoCo plant or the light linear one, from ``--config``), prints the
-bound address on the first line of stdout, serves, and with ``--stats-json`` prints a JSON summary of
-the target's counters at the end. This module imports nothing heavy (building the ``dsa-mj`` parser
-must stay fast): the emulator and the rigs load when it serves.
+bound address and the rig key's file on the first line of stdout, serves, and with ``--stats-json``
+prints a JSON summary of the target's counters at the end; :func:`keygen` is ``dsa-mj rig keygen``.
+This module imports nothing heavy (building the ``dsa-mj`` parser must stay fast): the emulator and
+the rigs load when it serves.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ class EmulatorOptions:
     duration_s: float | None = None  #: stop after this much wall time; None: until a signal
     deadline_us: float | None = None  #: the command deadline after y[n], us; None: DEADLINE_FRACTION Ts
     miss_limit: int = DEFAULT_MISS_LIMIT  #: consecutive misses that zero the outputs
+    #: the rig's key file (hw/auth.py); None: the default one (hw.auth.default_key_path), made if missing
+    key: Path | None = None
     stats_json: bool = False  #: print a JSON summary at exit
 
 
@@ -71,8 +74,44 @@ EMULATOR_OPTIONS = (
            f"(default {DEADLINE_FRACTION:g} Ts)", type=float),
     Option("--miss-limit", "miss_limit", "consecutive misses that zero the outputs (default {default})",
            type=miss_limit),
+    Option("--key", "key", "the rig's key file, which its hosts are given too; default: "
+           "~/.config/dsa-mj/rig.key, made if missing", type=Path, metavar="FILE"),
     Option("--stats-json", "stats_json", "print a JSON summary at exit", action="store_true"),
 )
+
+
+def rig_key(path: Path | None) -> tuple[bytes, Path, bool]:
+    """(key, its file, made now) for ``--key``: the file given (which must hold a key), or the default
+    one, made if it is missing. ValueError (one line) for a file that is not a key."""
+    from hw.auth import default_key_path, read_key_file, write_key_file
+
+    if path is not None:
+        return read_key_file(path), path, False
+    path = default_key_path()
+    try:
+        return write_key_file(path), path, True
+    except FileExistsError:
+        return read_key_file(path), path, False
+
+
+def keygen(path: Path | None, force: bool) -> int:
+    """``dsa-mj rig keygen``: a fresh rig key in ``path`` (default: hw.auth.default_key_path), kept if
+    one is there unless ``force``; the exit code (2 and one line when it cannot be written)."""
+    from hw.auth import default_key_path, write_key_file
+
+    path = path or default_key_path()
+    try:
+        write_key_file(path, overwrite=force)
+    except FileExistsError:
+        print(f"dsa-mj rig keygen: {path} exists (kept; --force replaces it, and locks out every host and "
+              f"target holding the old key)", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"dsa-mj rig keygen: cannot write {path}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    print(f"dsa-mj rig keygen: a new rig key in {path}: give the target (rig emulate --key) and each host "
+          f"(--rig-key) this file")
+    return 0
 
 
 def serve(options: EmulatorOptions) -> int:
@@ -96,8 +135,9 @@ def serve(options: EmulatorOptions) -> int:
             from dsa_mj.sim.plant import Plant
 
             rig = Plant(params, seed=seed)
+        key, key_path, made = rig_key(options.key)
         em = Emulator(rig, options.host, options.port, options.mode, seed=seed, deadline_s=deadline_s,
-                      miss_limit=options.miss_limit)
+                      miss_limit=options.miss_limit, key=key)
     except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
         print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
         return 2
@@ -108,7 +148,7 @@ def serve(options: EmulatorOptions) -> int:
     h, p = em.address
     source = f" from {config}" if config is not None else ""
     print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
-          f"listening on {h}:{p}", flush=True)
+          f"listening on {h}:{p}, rig key {key_path}{' (made now)' if made else ''}", flush=True)
     try:
         em.serve(stop, options.duration_s)
     finally:
@@ -119,6 +159,7 @@ def serve(options: EmulatorOptions) -> int:
         out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
                "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
                "reset_refused": st.reset_refused, "reset_repeated": st.reset_repeated,
+               "unauthenticated": st.unauthenticated,
                "out_of_range": st.out_of_range,
                "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
                "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}

@@ -120,6 +120,10 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     rig_sub = rig.add_subparsers(dest="rig_cmd", required=True)
     em = rig_sub.add_parser("emulate", help="serve the simulated rig behind the frame protocol")
     add_options(em, EmulatorOptions, EMULATOR_OPTIONS)
+    kg = rig_sub.add_parser("keygen", help="make the rig link's key file (for the target and its hosts)")
+    kg.add_argument("--key", type=Path, default=None, metavar="FILE",
+                    help="where (default ~/.config/dsa-mj/rig.key)")
+    kg.add_argument("--force", action="store_true", help="replace an existing key")
 
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
                          "the twin on Tr1 and Tr2", description=DESCRIPTION)
@@ -180,6 +184,10 @@ def _main(argv: list[str] | None) -> int:
         from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions, serve
 
         return serve(options_from(EmulatorOptions, a, EMULATOR_OPTIONS))
+    if a.cmd == "rig" and a.rig_cmd == "keygen":
+        from dsa_mj.cli.emulate import keygen
+
+        return keygen(a.key, a.force)
     p.error("unknown command")
     return 2
 

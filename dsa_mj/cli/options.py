@@ -220,7 +220,9 @@ ARM = Option("--arm", "arm", "allow the lab rig to move (with --rig)", action="s
 RIG_TIMEOUT = Option("--rig-timeout", "rig_timeout_s", "link-loss timeout with --rig, s "
                      "(default {default:g}; more for a lock-step emulator)", type=positive_seconds,
                      metavar="S")
-RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT)
+RIG_KEY = Option("--rig-key", "rig_key", "the lab rig's key file, the target's own (default "
+                 "~/.config/dsa-mj/rig.key; dsa-mj rig keygen makes one)", type=Path, metavar="FILE")
+RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY)
 
 #: where a ``--rerun web`` viewer serves: ``run``, ``reproduce``, ``calibrate``
 WITH_WEB = ("--rerun", "web")
