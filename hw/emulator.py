@@ -10,9 +10,11 @@ real-time target would, so that every hardware path (driver, supervisor, loop) i
   clock starts with the host's first command after RESET. A session nobody answers for
   ``session_timeout_s`` ends.
 
-In both, u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no intra-tick
-delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated, reordered or corrupt
-sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
+In both, only a host holding the rig's key (hw/auth.py) starts a session, arms or commands; others
+are refused and counted (``stats.unauthenticated``), and only the live session's valid frames hold
+off the host timeouts. u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no
+intra-tick delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated, reordered
+or corrupt sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
 :class:`dsa_mj.sim.linear_rig.LinearRig`. ``dsa-mj rig emulate`` (dsa_mj/cli/emulate.py) serves one
