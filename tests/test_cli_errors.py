@@ -138,8 +138,18 @@ def _cases(tmp_path: Path) -> list[tuple[list[str], str]]:
         (["run", "fast_positioning", "--rig", ":99999"], "HOST:PORT"),
         (["run", "fast_positioning", "--rig", nobody, "--rig-timeout", "-1"], "seconds > 0"),
         (["rig", "emulate", "--port", "70000"], "0..65535"),
-        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off"], "no answer to RESET"),
+        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off", "--rig-key",
+          str(_key_file(tmp_path))], "no answer to RESET"),
+        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off", "--rig-key",
+          str(tmp_path / "no.key")], "no rig key at"),
     ]
+
+
+def _key_file(tmp_path: Path) -> Path:
+    from hw.auth import write_key_file
+
+    write_key_file(tmp_path / "rig.key")
+    return tmp_path / "rig.key"
 
 
 def test_every_user_error_is_one_line_and_exit_2(tmp_path):
