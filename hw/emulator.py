@@ -10,9 +10,11 @@ real-time target would, so that every hardware path (driver, supervisor, loop) i
   clock starts with the host's first command after RESET. A session nobody answers for
   ``session_timeout_s`` ends.
 
-In both, u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no intra-tick
-delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated, reordered or corrupt
-sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
+In both, only a host holding the rig's key (hw/auth.py) starts a session, arms or commands; others
+are refused and counted (``stats.unauthenticated``), and only the live session's valid frames hold
+off the host timeouts. u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no
+intra-tick delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated, reordered
+or corrupt sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
 :class:`dsa_mj.sim.linear_rig.LinearRig`. ``dsa-mj rig emulate`` (dsa_mj/cli/emulate.py) serves one
@@ -26,6 +28,7 @@ import math
 import select
 import socket
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from time import perf_counter, perf_counter_ns
 
@@ -34,11 +37,13 @@ import numpy as np
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig
 from dsa_mj.sim.linear_rig import LinearRig
+from hw.auth import check_key, new_key, new_nonce, session_key
 from hw.driver import check_specific_address, resolve
 from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
     DEADLINE_FRACTION,
     DEFAULT_MISS_LIMIT,
+    MISS_LIMIT_MAX,
     CommandFlag,
     FrameDecoder,
     FrameEncoder,
@@ -47,6 +52,7 @@ from hw.protocol import (
     Mode,
     Reject,
     Status,
+    tag_ok,
 )
 
 # Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
@@ -58,6 +64,8 @@ DEFAULT_SESSION_TIMEOUT_S = 1.0
 LATENCY_CAPACITY = 1 << 20
 _RING = 64  # sensor frames whose send time is kept, to time late answers too
 _IDLE_POLL_MS = 50
+#: session ids served that a RESET may not start again (a duplicated or replayed RESET)
+SESSION_MEMORY = 4096
 
 _ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
 _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.LOCK_C),
@@ -83,6 +91,8 @@ class EmulatorStats:
     overruns: int = 0  #: wallclock: ticks that started more than a whole tick late
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
     reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
+    reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
+    unauthenticated: int = 0  #: RESETs and the session's COMMANDs not tagged with the key (refused)
     out_of_range: int = 0  #: positions no count could report (off the frames' range): lock lost
 
 
@@ -96,20 +106,24 @@ class Emulator:
     Threaded use (tests)::
 
         with Emulator(LinearRig(), host="127.0.0.1", port=0) as em:
-            rig = UdpRig(*em.address, allow_arm=True)
+            rig = UdpRig(*em.address, key=em.key, allow_arm=True)
 
-    Blocking use: ``em.serve(stop_event)``. The socket is bound at construction, to ``host`` only
-    (a wildcard address is refused). ``applied``/``armed``/``status`` show the target's state.
+    Blocking use: ``em.serve(stop_event)``. ``key``: the rig's key (hw/auth.py; default: a fresh one,
+    ``em.key``): only a host holding it starts a session, arms or commands. The socket is bound at
+    construction, to ``host`` only (a wildcard address is refused). ``applied``/``armed``/``status``
+    show the target's state.
     """
 
     def __init__(self, rig=None, host: str = "127.0.0.1", port: int = 0, mode: str | Mode = "lockstep",
                  faults: tuple[Fault, ...] | list[Fault] = (), *, seed: int = 0,
                  miss_limit: int = DEFAULT_MISS_LIMIT, deadline_s: float | None = None,
                  link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
-                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S):
+                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None):
         self.mode = Mode.parse(mode)
-        if miss_limit < 1:
-            raise ValueError(f"miss_limit = {miss_limit} must be >= 1")
+        self.key = new_key() if key is None else check_key(key)
+        self._session_key = b""
+        if not 1 <= miss_limit <= MISS_LIMIT_MAX:
+            raise ValueError(f"miss_limit = {miss_limit} must be in 1..{MISS_LIMIT_MAX}")
         for name, v in (("link_timeout_s", link_timeout_s), ("session_timeout_s", session_timeout_s)):
             if not 0 < v < math.inf:
                 raise ValueError(f"{name} = {v!r} s must be a positive number")
@@ -159,6 +173,8 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._session: int | None = None
+        self._served: deque[int] = deque(maxlen=SESSION_MEMORY)  # and as a set, for the look-up:
+        self._served_set: set[int] = set()
         self._peer = None
         self._dec_cmd = None
         self._t0 = 0
@@ -254,12 +270,16 @@ class Emulator:
                 self._wait_event()
 
     def _wait_event(self) -> None:
-        """Blocking wait (idle, lockstep, or wallclock before its first command)."""
-        if not self._poll.poll(_IDLE_POLL_MS):
-            if self._session is not None and perf_counter() - self._last_heard > (
-                    self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
-                self._host_gone()
-            return
+        """Blocking wait (idle, lockstep, or wallclock before its first command). The host's timeout
+        is checked after every datagram too: only the live session's valid frames feed it, so that
+        traffic from anyone else cannot keep a dead host's outputs applied."""
+        if self._poll.poll(_IDLE_POLL_MS):
+            self._handle_event()
+        if self._session is not None and perf_counter() - self._last_heard > (
+                self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
+            self._host_gone()
+
+    def _handle_event(self) -> None:
         r = self._receive()
         if r is None or self._session is None:
             return
@@ -329,11 +349,16 @@ class Emulator:
         f = self._dec.try_decode(self._rxv, n)
         if f is None:
             if addr == self._peer and not self._silent:
-                self._rejected_total += 1
-                self._last_heard = perf_counter()
+                self._rejected_total += 1  # a miss in lockstep, but no sign of a live host
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:
+            if not tag_ok(self.key, self._rxv, n):  # not from a holder of the key: refused
+                self.stats.unauthenticated += 1
+                return None
+            if f.session in self._served_set:  # answered already: never restart a session for a copy
+                self.stats.reset_repeated += 1
+                return None
             if addr != self._peer and self._session_live():
                 self.stats.reset_refused += 1  # no takeover of another host's session
                 return None
@@ -343,6 +368,9 @@ class Emulator:
             return None
         if addr != self._peer or f.session != self._session:
             self.stats.foreign += 1
+            return None
+        if not tag_ok(self._session_key, self._rxv, n):  # not the session's host: refused
+            self.stats.unauthenticated += 1
             return None
         self._last_heard = perf_counter()
         if self._running and self._lat_tick < f.tick <= self._sent_tick < f.tick + _RING:
@@ -374,12 +402,18 @@ class Emulator:
         return perf_counter() - self._last_heard <= timeout
 
     def _start_session(self, session: int, x_c0: float, addr) -> None:
+        if len(self._served) == self._served.maxlen:
+            self._served_set.discard(self._served[0])
+        self._served.append(session)
+        self._served_set.add(session)
         self._session, self._peer = session, addr
+        nonce = new_nonce()
+        self._session_key = session_key(self.key, session, nonce)
         self._new_session_state()
         self.stats.sessions += 1
         meas = self.rig.reset(x_c0)
         self._send(self._enc.info(session, self.fs, self._res, self.deadline_s, self.miss_limit,
-                                  int(self.mode)), addr)
+                                  int(self.mode), nonce, key=self.key), addr)
         self._apply_faults(0)
         self._build(meas)
         self._transmit()

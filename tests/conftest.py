@@ -4,8 +4,10 @@ SIGINT handled as usual also when the suite was started with it ignored."""
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +27,25 @@ def sigint_as_usual():
         signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
     signal.signal(signal.SIGINT, before)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def own_config_home(tmp_path_factory) -> Path:
+    """The default rig key's folder (hw/auth.py, default_key_path) for every test and the processes
+    it starts: one of the test run's, never the user's ~/.config."""
+    home = tmp_path_factory.mktemp("config")
+    os.environ["XDG_CONFIG_HOME"] = str(home)
+    return home
+
+
+@pytest.fixture
+def rig_key_file(tmp_path) -> Path:
+    """A fresh rig key file (hw/auth.py) for an emulator (--key) and its host (--rig-key)."""
+    from hw.auth import write_key_file
+
+    path = tmp_path / "rig.key"
+    write_key_file(path)
+    return path
 
 
 @pytest.fixture(scope="session")
