@@ -221,6 +221,17 @@ def test_calibrate_refuses_a_rig_without_arm_and_bad_arguments(tmp_path, capsys)
     assert e.value.code == 2
 
 
+def test_a_calibration_in_progress_locks_its_folder(tmp_path, capsys):
+    from dsa_mj.runtime.runfolder import FolderLock
+
+    _previous_calibration(tmp_path)
+    with FolderLock(tmp_path / "calibrate.lock", str(tmp_path / "calibrate")):  # another calibrate's
+        code = cli.main(["calibrate", "--out", str(tmp_path), "--no-twin", "--quiet", "--plan", "short"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "is in use by another run (pid" in err, err
+    _assert_previous_calibration_intact(tmp_path)
+
+
 def test_web_options_without_rerun_web_are_refused_in_one_line(tmp_path, capsys):
     for argv in (["calibrate", "--keep-serving"], ["run", "friction", "--web-port", "9000"],
                  ["run", "friction", "--rerun", "save", "--web-host", "0.0.0.0"]):
@@ -245,16 +256,38 @@ def test_an_error_that_ends_calibrate_is_recorded_as_failed(tmp_path, monkeypatc
     monkeypatch.setattr(sequence, "identify_rig", broken)
     with pytest.raises(RuntimeError, match="the fit diverged"):
         cli.main(["calibrate", "--out", str(tmp_path), "--quiet", "--plan", "short"])
-    result = json.loads((tmp_path / "calibrate" / "result.json").read_text())
+    result = json.loads((tmp_path / "calibrate.failed" / "result.json").read_text())
     assert result["status"] == "failed" and result["error"] == "the fit diverged"
+    assert not (tmp_path / "calibrate").exists()
+
+
+PREVIOUS = "# the previous complete calibration\n"
+
+
+def _previous_calibration(out):
+    """A stand-in for the previous complete calibration in OUT/calibrate."""
+    (out / "calibrate").mkdir(parents=True)
+    (out / "calibrate" / "calibrated.toml").write_text(PREVIOUS)
+    (out / "calibrate" / "result.json").write_text('{"status": "completed"}\n')
+
+
+def _assert_previous_calibration_intact(out):
+    assert (out / "calibrate" / "calibrated.toml").read_text() == PREVIOUS
+    assert json.loads((out / "calibrate" / "result.json").read_text()) == {"status": "completed"}
+    assert sorted(p.name for p in (out / "calibrate").iterdir()) == ["calibrated.toml", "result.json"]
 
 
 def _stopped(tmp_path, capsys, argv) -> tuple[dict, str]:
+    """A calibration the rig stops, over a previous complete one: set aside as calibrate.stopped,
+    the previous one untouched."""
+    _previous_calibration(tmp_path)
     code = cli.main(["calibrate", *argv, "--out", str(tmp_path), "--no-twin", "--quiet", "--plan", "short"])
     err = capsys.readouterr().err.strip()
-    result = json.loads((tmp_path / "calibrate" / "result.json").read_text())
+    result = json.loads((tmp_path / "calibrate.stopped" / "result.json").read_text())
     assert code == 1 and result["status"] == "stopped" and len(err.splitlines()) == 1, err
-    assert (tmp_path / "calibrate" / "records.npz").exists()
+    assert (tmp_path / "calibrate.stopped" / "records.npz").exists()
+    assert (tmp_path / "calibrate.stopped" / "PARTIAL").exists() and "calibrate.stopped" in err
+    _assert_previous_calibration_intact(tmp_path)
     return result, err
 
 
@@ -279,14 +312,17 @@ def test_a_rig_that_trips_or_refuses_to_arm_stops_it_keeping_the_measurements(tm
     assert first["move"].startswith(where) and first["reason"] != "completed"
     if tick > 1:
         assert tick - 100 < first["ticks"] < tick + 100
-        with np.load(tmp_path / "calibrate" / "records.npz") as z:
+        with np.load(tmp_path / "calibrate.stopped" / "records.npz") as z:
             assert np.all(np.isfinite(z["0/x_f"])) and z["0/x_f"].size == first["ticks"]
-    assert (tmp_path / "calibrate" / "partial.toml").exists()
-    assert not (tmp_path / "calibrate" / "calibrated.toml").exists()
+    assert (tmp_path / "calibrate.stopped" / "partial.toml").exists()
+    assert not (tmp_path / "calibrate.stopped" / "calibrated.toml").exists()
 
 
 def test_ctrl_c_ends_the_calibration_keeping_every_measurement(tmp_path):
-    """A real SIGINT to ``dsa-mj calibrate`` during its third move (a simulated rig from a config)."""
+    """A real SIGINT to ``dsa-mj calibrate`` during its third move (a simulated rig from a config):
+    the measurements are kept as calibrate.interrupted and the previous complete calibration stays
+    whole in calibrate/ (before: the old calibrated.toml beside a new "interrupted" result.json)."""
+    _previous_calibration(tmp_path)
     cfg = tmp_path / "rig.toml"
     cfg.write_text(HIDDEN.to_toml())
     argv = ["calibrate", "--config", str(cfg), "--plan", "short", "--no-twin", "--out", str(tmp_path)]
@@ -296,7 +332,9 @@ def test_ctrl_c_ends_the_calibration_keeping_every_measurement(tmp_path):
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130
-    folder = tmp_path / "calibrate"
+    _assert_previous_calibration_intact(tmp_path)
+    folder = tmp_path / "calibrate.interrupted"
+    assert (folder / "PARTIAL").exists()
     result = json.loads((folder / "result.json").read_text())
     assert result["status"] == "interrupted" and "interrupted" in result["stopped"]
     moves = result["records"]["moves"]

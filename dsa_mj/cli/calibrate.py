@@ -22,12 +22,18 @@ loop. In order, with progress lines on stderr:
    r - x_f the twin does not reproduce as a lens force ``unexplained_tr1.npz``, ``unexplained_tr2.npz``
    that a configuration's ``[disturbance]`` table replays.
 
-Everything lands in ``DIR/calibrate/`` (see :data:`FILES`), ``result.json`` last, whatever ended
-the command. Exit codes: 0 done; 1 the rig stopped it (did not answer, did not arm, tripped, hit a
-limit): the reason in one line, every measurement so far kept; 2 the command line is wrong (no
-``--arm`` with ``--rig``, a bad ``--config``/``--prior``, a plan beyond the envelope): one line,
-nothing sent; 130 / 143 interrupted (Ctrl-C / SIGTERM), everything so far kept. Any other error:
-result.json says "status": "failed" with its "error" line, and the traceback follows.
+Everything is written into a staging folder (dsa_mj/runtime/runfolder.py, as for an experiment's
+run: ``DIR/calibrate.lock`` held meanwhile), ``result.json`` last, whatever ended the command; a
+completed calibration then replaces ``DIR/calibrate/`` (see :data:`FILES`), any other (stopped,
+interrupted, failed) is set aside as ``DIR/calibrate.stopped`` (``.interrupted``, ``.failed``),
+marked PARTIAL, and ``DIR/calibrate/`` keeps the previous complete calibration, so ``--config
+DIR/calibrate/calibrated.toml`` never reads a calibration that did not complete. A second
+calibrate into the same DIR is refused in one line. Exit codes: 0 done; 1 the rig stopped it (did
+not answer, did not arm, tripped, hit a limit): the reason in one line, every measurement so far
+kept; 2 the command line is wrong (no ``--arm`` with ``--rig``, a bad ``--config``/``--prior``, a
+plan beyond the envelope, a folder in use): one line, nothing sent, nothing kept; 130 / 143
+interrupted (Ctrl-C / SIGTERM), everything so far kept. Any other error: result.json says
+"status": "failed" with its "error" line, and the traceback follows.
 """
 
 from __future__ import annotations
@@ -57,9 +63,14 @@ from dsa_mj.cli.options import (
 )
 from dsa_mj.runtime.files import atomic_write_json
 from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
-from dsa_mj.runtime.usererrors import one_line
+from dsa_mj.runtime.runfolder import RunFolder
+from dsa_mj.runtime.usererrors import is_user_error, one_line
 from experiments.common import CommandOptions
 
+#: the calibration's folder in DIR (a RunFolder: DIR/calibrate, replaced only by a complete one)
+FOLDER = "calibrate"
+#: result.json's ``status`` of a calibration that ran to its end
+COMPLETED = "completed"
 #: what DIR/calibrate/ holds, by key of result.json's ``files``
 FILES = {"result": "result.json", "calibrated": "calibrated.toml", "partial": "partial.toml",
          "friction_map": "friction_map.npz", "records": "records.npz", "recording": "recording.rrd"}
@@ -189,37 +200,76 @@ class CalibrationRun:
 def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None = None) -> int:
     """The command (module docstring); returns its exit code. ``target``: the rig (default from opts)."""
     from dsa_mj.params import RigParams
-    from experiments.run import live_viewer
 
     if opts.rig and not opts.arm:
         raise SystemExit(f"calibrate: identifying a lab rig moves it; add --arm to allow that "
                          f"(nothing was sent to {opts.rig})")
     prior = RigParams.from_toml(opts.prior) if opts.prior else RigParams.default()
     target = target or RigUnderCalibration(opts, prior)
-    folder = Path(opts.out) / "calibrate"
-    folder.mkdir(parents=True, exist_ok=True)
-    run = CalibrationRun(opts, folder, target)
-    with live_viewer(opts, folder) as viewed:  # --rerun web: up from the start (the twin check's runs
+    with RunFolder(opts.out, FOLDER) as staging:  # locked; DIR/calibrate replaced only when complete
+        run = CalibrationRun(opts, staging.path, target)
+        try:
+            _calibrate(run, prior, staging.target)
+        except BaseException as e:
+            if isinstance(e, SystemExit) or is_user_error(e):  # refused before any move: nothing to keep
+                staging.discard()
+                raise
+            _keep(run, staging)  # a bug: set aside as DIR/calibrate.failed, the traceback follows
+            raise
+        kept = _keep(run, staging)
+    if run.interrupted:  # 130 / 143 after the signal that stopped it
+        return exit_code_for(requested_signal() or signal.SIGINT)
+    if run.stopped:
+        print(f"dsa-mj calibrate: stopped: {run.stopped} (every measurement so far is in {kept}; "
+              f"{staging.target} is unchanged)", file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK
+
+
+def _calibrate(run: CalibrationRun, prior, saved: Path) -> None:
+    """Identify, fit and check the twin into ``run.folder`` (the staging folder), result.json last
+    whatever ended it. saved: where the run goes once complete (the live viewer names it)."""
+    from experiments.run import live_viewer
+
+    with live_viewer(run.opts, saved) as viewed:  # --rerun web: up from the start (the twin check's runs
         run.opts = viewed  # appear as each one ends); its URL in run.opts.web_url
+        refused = False
         try:
             _identify(run, prior)
-            if run.stopped is None and opts.twin:
+            if run.stopped is None and run.opts.twin:
                 _twin(run)
         except KeyboardInterrupt:
             run.interrupted, run.stopped = True, run.stopped or "interrupted"
         except BaseException as e:  # a bug or a rig fault: result.json says so, then it propagates
-            run.failed = one_line(e) or type(e).__name__
+            refused = isinstance(e, SystemExit) or is_user_error(e)  # e.g. a plan beyond the envelope
+            if not refused:
+                run.failed = one_line(e) or type(e).__name__
             raise
         finally:
             run.close_bar()
-            _finish(run)
-    if run.interrupted:  # 130 / 143 after the signal that stopped it
-        return exit_code_for(requested_signal() or signal.SIGINT)
-    if run.stopped:
-        print(f"dsa-mj calibrate: stopped: {run.stopped} (every measurement so far is in {folder})",
-              file=sys.stderr)
-        return EXIT_STOPPED
-    return EXIT_OK
+            if not refused:
+                _finish(run)
+
+
+def _keep(run: CalibrationRun, staging: RunFolder) -> Path:
+    """A completed calibration replaces DIR/calibrate; any other is set aside as
+    DIR/calibrate.STATUS (interrupted, stopped, failed; marked PARTIAL), DIR/calibrate untouched.
+    Where it is now."""
+    status = _status(run)
+    if status == COMPLETED:
+        path = staging.commit()
+    else:
+        why = run.failed or run.stopped
+        path = staging.set_aside(status, f"calibrate {status}: {why}; it never replaced {staging.target}, "
+                                         "which holds the previous complete calibration")
+    run.say(f"wrote {path / FILES['result']} ({status}; {time.perf_counter() - run.t0:.1f} s)")
+    return path
+
+
+def _status(run: CalibrationRun) -> str:
+    """result.json's ``status``: interrupted, failed, stopped or completed."""
+    return ("interrupted" if run.interrupted else "failed" if run.failed else "stopped" if run.stopped
+            else COMPLETED)
 
 
 def _identify(run: CalibrationRun, prior) -> None:
@@ -341,8 +391,7 @@ def _finish(run: CalibrationRun) -> None:
     from dsa_mj.runtime.provenance import to_jsonable, versions
 
     ident, cal, opts = run.ident, run.cal, run.opts
-    status = ("interrupted" if run.interrupted else "failed" if run.failed else "stopped" if run.stopped
-              else "completed")
+    status = _status(run)
     out = {
         "command": "calibrate",
         "rig": run.target.description,
@@ -365,4 +414,3 @@ def _finish(run: CalibrationRun) -> None:
         "files": run.files,
     }
     atomic_write_json(run.folder / FILES["result"], to_jsonable(out))
-    run.say(f"wrote {run.folder / FILES['result']} ({status}; {out['wall_time_s']:.1f} s)")
