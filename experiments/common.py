@@ -52,8 +52,31 @@ DESIGN_FROM_RIG = "rig"
 DESIGN_FROM_ARGUMENT = "custom"
 
 #: result.json's ``status``, and each check's
-COMPLETE, INTERRUPTED = "complete", "interrupted"
+COMPLETE, INTERRUPTED, STOPPED = "complete", "interrupted", "stopped"
 PASS, FAIL, NOT_EVALUATED = "pass", "fail", "not evaluated"
+#: result.json's ``runs`` entry of a run that a rig fault ended before or between its ticks
+RIG_FAULT = "rig fault"
+
+
+class RunStopped(Exception):
+    """A loop run of the experiment ended before its end (any stop reason but completion: an end
+    stop, a lost lock, a saturated force, a supervisor trip, a rig fault): the experiment ends
+    there, no further run starts, and its result is "stopped" (experiments/run.py).
+
+    run: the run's name (result.json's ``runs``); message: why it stopped, as the loop words it
+    (:func:`dsa_mj.loop.signals.stop_message`)."""
+
+    def __init__(self, run: str, message: str):
+        super().__init__(f"{run} stopped: {message}")
+        self.run = run
+        self.message = message
+
+
+def is_rig_fault(error: BaseException) -> bool:
+    """Is ``error`` a :class:`hw.safety.RigFault` (looked up only if hw.safety is loaded: a rig fault
+    cannot have been raised otherwise)?"""
+    cls = getattr(sys.modules.get("hw.safety"), "RigFault", None)
+    return isinstance(cls, type) and isinstance(error, cls)
 
 
 @dataclass
@@ -102,7 +125,9 @@ class RunContext:
         only if :attr:`draws_figures`). provenance: what result.json and the recording
         record of the parameters (:func:`run_provenance`).
     run_status: how each loop run ended so far, {run: "completed" | a stop reason |
-        "interrupted"} (:meth:`simulate` fills it; result.json's ``runs``).
+        "interrupted" | "rig fault"} (:meth:`simulate` fills it; result.json's ``runs``).
+    stop_messages: why each run that stopped early stopped, {run: the loop's message}
+        (result.json's ``stopped``).
     """
 
     experiment: Experiment
@@ -115,6 +140,7 @@ class RunContext:
     bar: Progress | None = field(default=None, repr=False)  #: the progress bar of the loop running now
     provenance: dict[str, Any] = field(default_factory=dict)
     run_status: dict[str, str] = field(default_factory=dict)
+    stop_messages: dict[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -202,15 +228,20 @@ class RunContext:
         run: its name in result.json's ``runs`` (default: the recorder's run prefix, else the
         experiment's name). After SIGINT / SIGTERM no run starts (Interrupted), and a run the
         interrupt stopped raises Interrupted once its rig is closed: the experiment ends there
-        (its recording keeps every tick up to the interrupt; result.json marks it)."""
+        (its recording keeps every tick up to the interrupt; result.json marks it). A run that
+        stopped early for any other reason raises :class:`RunStopped` the same way, and so does a
+        rig fault (:class:`hw.safety.RigFault`) once a run of the experiment has started (before
+        that it is a rig nobody serves: the user's to fix)."""
         from dsa_mj.loop import LoopLimits, StopReason, run_loop
 
         name = run or (getattr(recorder, "prefix", "") or "").strip("/") or self.name
         check_interrupt()  # no further run starts after an interrupt
         design = self.make_design()
-        rig = self.make_rig()
+        earlier = bool(self.run_status)  # a run of this experiment has already driven the rig
+        rig = None
         try:
             self.run_status[name] = "running"
+            rig = self.make_rig()
             with self.progress_bar(duration_s) as bar:
                 res = run_loop(rig, controller_cls(design), trajectory, duration_s,
                                LoopLimits.from_rig(self.params), recorder=recorder, progress=bar,
@@ -218,13 +249,23 @@ class RunContext:
         except KeyboardInterrupt:
             self.run_status[name] = INTERRUPTED
             raise
+        except Exception as e:
+            if not (is_rig_fault(e) and (earlier or getattr(e, "tick", 0) > 0)):
+                raise
+            self.run_status[name] = RIG_FAULT  # the rig failed during the experiment: not the user's
+            self.stop_messages[name] = f"rig fault: {e.reason.value} at tick {e.tick}: {e}"
+            raise RunStopped(name, self.stop_messages[name]) from None
         finally:
             if self.run_status.get(name) == "running":  # an error: the run did not end by itself
                 self.run_status[name] = "failed"
-            rig.close()
+            if rig is not None:
+                rig.close()
         self.run_status[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
             raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here
+        if not res.completed:  # the experiment ends here too: its checks cannot be evaluated
+            self.stop_messages[name] = res.message or res.reason.value
+            raise RunStopped(name, self.stop_messages[name])
         return res
 
     def progress(self, message: str) -> None:

@@ -14,8 +14,10 @@ the model the controllers are designed from, ``ctx.design_params`` (``--config``
 
 Identification moves the rig, so without ``--arm`` it is refused before anything is sent (one line;
 ``dsa-mj run`` exits 2). The moves' raw records are written to ``RUN/records.npz`` however the run
-ends; a move the rig stops (a trip, a limit, no answer, no arming) ends the run in one line naming
-the move and the reason; Ctrl-C ends it as an interrupt. Checks that need the simulation's ground
+ends; a move the rig stops (a trip, a limit, no answer, no arming) ends the run as a stopped run
+(experiments/run.py: kept as ``OUT/NAME.stopped``, its line naming the move and the reason, exit
+1), or, if nothing was measured yet, as a refusal in one line (exit 2); Ctrl-C ends it as an
+interrupt. Checks that need the simulation's ground
 truth are kept in result.json, not evaluated (``pass`` null, :data:`NOT_EVALUATED` in the note).
 """
 
@@ -60,9 +62,11 @@ def identification_session(ctx: RunContext, envelope: Envelope | None = None) ->
     as the prior; closed (0 V, disarmed) and its records saved to RUN/records.npz on leaving.
 
     Refuses (SystemExit, one line) without ``--arm``. A move that does not complete ends the run:
-    SystemExit naming the move and the reason, or KeyboardInterrupt if it was interrupted."""
+    :class:`experiments.common.RunStopped` naming the move and the reason (SystemExit if no move
+    measured anything), or KeyboardInterrupt if it was interrupted."""
     from dsa_mj.identification.session import SequenceStopped, Session, save_records
     from dsa_mj.loop import StopReason
+    from experiments.common import RunStopped
 
     if not ctx.options.arm:
         raise SystemExit(f"{ctx.name}: identifying a lab rig moves it; add --arm to allow that "
@@ -74,8 +78,12 @@ def identification_session(ctx: RunContext, envelope: Envelope | None = None) ->
         last = session.records[-1] if session.records else None
         if last is not None and last.reason == StopReason.INTERRUPTED.value:
             raise KeyboardInterrupt(str(e)) from None
-        raise SystemExit(f"{ctx.name}: stopped on the rig: {e} (records kept in "
-                         f"{ctx.folder / RECORDS_FILE})") from None
+        if not any(r.ticks for r in session.records):  # nothing measured: e.g. a rig nobody serves
+            raise SystemExit(f"{ctx.name}: stopped on the rig: {e}") from None
+        move = last.name if last is not None else ctx.name
+        ctx.run_status[move] = last.reason if last is not None else "stopped"
+        ctx.stop_messages[move] = str(e)
+        raise RunStopped(move, str(e)) from None  # a stopped run: kept, not evaluated (experiments/run.py)
     finally:
         session.close()
         save_records(session.records, ctx.folder / RECORDS_FILE)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from dsa_mj.design.params import DesignParams
 from dsa_mj.params import RigConfig, RigParams, load_rig_config
+from dsa_mj.runtime.files import write_failure
 from dsa_mj.runtime.interrupts import (
     Interrupted,
     check_interrupt,
@@ -29,7 +30,7 @@ from dsa_mj.runtime.interrupts import (
     signal_name,
 )
 from dsa_mj.runtime.provenance import to_jsonable, versions
-from dsa_mj.runtime.runfolder import RunFolder
+from dsa_mj.runtime.runfolder import RunFolder, RunFolderError
 from dsa_mj.runtime.usererrors import is_user_error
 from experiments.common import (
     COMPLETE,
@@ -39,10 +40,12 @@ from experiments.common import (
     INTERRUPTED,
     NOT_EVALUATED,
     PASS,
+    STOPPED,
     CommandOptions,
     Result,
     RunContext,
     RunOptions,
+    RunStopped,
 )
 from experiments.registry import SUITE, Experiment
 
@@ -53,6 +56,10 @@ Options = TypeVar("Options", bound=CommandOptions)
 
 #: the name an unfinished, interrupted run is kept under: OUT/NAME.interrupted
 INTERRUPTED_SUFFIX = "interrupted"
+#: ... and a run whose loop stopped early (an end stop, a trip, a rig fault): OUT/NAME.stopped
+STOPPED_SUFFIX = "stopped"
+#: the exit code of a command whose run stopped early (0 done, 2 a user error, 130 / 143 interrupted)
+EXIT_STOPPED = 1
 
 
 @dataclass(frozen=True)
@@ -76,11 +83,25 @@ class RunInterrupted(Interrupted):
         self.folder = folder
 
 
+class ExperimentStopped(RuntimeError):
+    """A loop run of the experiment stopped early (experiments.common.RunStopped); its result,
+    marked "stopped", is written. The message is the one line the command prints (exit code 1).
+
+    run: the :class:`ExperimentRun` (result.json's content); folder: where the unfinished run was
+    kept (``OUT/NAME.stopped``; ``OUT/NAME`` still holds the previous complete run)."""
+
+    def __init__(self, message: str, run: ExperimentRun, folder: Path):
+        super().__init__(message)
+        self.run = run
+        self.folder = folder
+
+
 def unevaluated_checks(experiment: Experiment, note: str = "") -> list[dict[str, Any]]:
     """One check per declared report row, not evaluated (``pass`` null): the checks of a run that
-    an interrupt ended before the experiment could evaluate its own."""
-    return [{"name": row.quantity, "paper": row.paper, "sim": None, "unit": "", "tolerance": "", "pass": None,
-             "status": NOT_EVALUATED, **({"note": note} if note else {})} for row in experiment.rows]
+    an interrupt or a stopped loop run ended before the experiment could evaluate its own."""
+    return [{"row": row.id, "name": row.quantity, "paper": row.paper, "sim": None, "unit": "",
+             "tolerance": "", "pass": None, "status": NOT_EVALUATED, **({"note": note} if note else {})}
+            for row in experiment.rows]
 
 
 def unevaluated_run(experiment: Experiment, why: str) -> ExperimentRun:
@@ -117,6 +138,16 @@ def run_experiment(name: str, options: RunOptions, params: RigParams | None = No
         return execute_experiment(name, options, params, design_params).result
 
 
+def run_command(name: str, options: RunOptions) -> int:
+    """``dsa-mj run NAME`` (and ``python -m experiments.NAME``): :func:`run_experiment`; the exit
+    code, 0, or :data:`EXIT_STOPPED` for a run whose loop stopped early (its line printed)."""
+    try:
+        run_experiment(name, options)
+    except ExperimentStopped:
+        return EXIT_STOPPED
+    return 0
+
+
 @contextlib.contextmanager
 def live_viewer(options: Options, saved: Path) -> Iterator[Options]:
     """``--rerun web``: serve a web viewer for the run(s) within (URL printed on stderr), and yield the
@@ -142,7 +173,10 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runtime/runfolder.py: locked, so a
     second run into the same folder is refused in one line) and replaces ``OUT/NAME`` only when
     it is complete: result.json written atomically after the recording is closed. A run that
-    fails leaves the previous complete run in place. SIGINT / SIGTERM: the run in progress stops,
+    fails leaves the previous complete run in place. A loop run that stops early (RunStopped: an
+    end stop, a trip, a rig fault during the experiment) ends the experiment like an interrupt:
+    result.json "stopped" with each stop message, the checks not evaluated, the run kept as
+    ``OUT/NAME.stopped``, and :class:`ExperimentStopped` raised. SIGINT / SIGTERM: the run in progress stops,
     no further run starts, result.json says which runs were interrupted and marks every check
     "not evaluated"; the unfinished run is kept as ``OUT/NAME.interrupted`` (``OUT/NAME`` keeps
     the previous complete run) and :class:`RunInterrupted` is raised.
@@ -166,17 +200,23 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     with RunFolder(options.out, name) as folder:
         figures = folder.path / "figures"
         if options.figures:
-            figures.mkdir()
+            folder.mkdir("figures")
         ctx = RunContext(experiment=experiment, options=options, params=rig.params,
                          design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
                          provenance=provenance)
         t0 = time.perf_counter()
         result: Result | None = None
         signum: int | None = None
+        stopped: RunStopped | None = None
         try:
             result = module.run(ctx)
+        except RunStopped as e:  # a loop run stopped early: every tick up to the stop is kept
+            stopped = e
         except BaseException as e:  # SIGINT / SIGTERM (dsa_mj/runtime/interrupts.py), or a bare Ctrl-C
             cause = None if isinstance(e, SystemExit) else interrupt_behind(e)
+            if cause is None and write_failure(e) is not None:  # a full disk: one line, what is written stays
+                raise RunFolderError(f"cannot write the run {folder.target}: {write_failure(e)}; what was "
+                                     f"written is in {folder.path}; {folder.target} is unchanged") from None
             if cause is None:  # an error: the previous complete run stays, this one stays partial ...
                 if isinstance(e, SystemExit) or is_user_error(e):
                     folder.discard()  # ... unless the input was refused: then nothing is worth keeping
@@ -191,12 +231,19 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                     else tuple(r.id for r in experiment.rows))
             run = ExperimentRun(result=out, rows=rows)
             folder.write_json("result.json", out)
-            if signum is None:
-                folder.commit()
+            never = f"this run never replaced {folder.target}, which holds the previous complete run"
+            if signum is not None:
+                kept = folder.set_aside(INTERRUPTED_SUFFIX, f"interrupted by {signal_name(signum)}: {never}")
+            elif stopped is not None:
+                kept = folder.set_aside(STOPPED_SUFFIX, f"{stopped}: {never}")
             else:
-                note = (f"interrupted by {signal_name(signum)}: this run never replaced {folder.target}, "
-                        "which holds the previous complete run")
-                kept = folder.set_aside(INTERRUPTED_SUFFIX, note)
+                folder.commit()
+    if stopped is not None and signum is None:
+        line = (f"[{name}] {stopped} (checks not evaluated): the measurements made are in {kept}; "
+                f"{folder.target} is unchanged")
+        if not options.quiet:
+            print(line, file=sys.stderr, flush=True)
+        raise ExperimentStopped(line, run, kept)
     if signum is not None:
         if not options.quiet:
             during = ", ".join(r for r, st in out["runs"].items() if st == INTERRUPTED) or "the run"
@@ -211,11 +258,13 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
 
 def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wall_s: float) -> dict[str, Any]:
     """result.json's content (docs/design.md §5): a complete run's checks pass or fail; an
-    interrupted run's (its own if it got that far, else one per declared report row) are not
-    evaluated (``pass`` null), and ``interrupted`` names the signal and the runs it stopped."""
+    interrupted or stopped run's (its own if it got that far, else one per declared report row) are
+    not evaluated (``pass`` null); ``interrupted`` names the signal and the runs it stopped, and
+    ``stopped`` why each run that stopped early stopped (the loop's message)."""
     experiment = ctx.experiment
     runs = dict(ctx.run_status)
-    if signum is not None:
+    stopped = bool(ctx.stop_messages) and signum is None
+    if signum is not None or stopped:
         for r in ctx.runs:
             runs.setdefault(r, "not started")
         if not ctx.runs and not runs:
@@ -225,7 +274,7 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
                 runs[r] = INTERRUPTED
     checks = [c.to_dict() for c in result.checks] if result is not None else unevaluated_checks(experiment)
     for c in checks:
-        if signum is None:  # pass None: not measurable here (e.g. ground truth on a lab rig)
+        if signum is None and not stopped:  # pass None: not measurable here (e.g. ground truth on a lab rig)
             c["status"] = NOT_EVALUATED if c["pass"] is None else PASS if c["pass"] else FAIL
         else:
             c["pass"], c["status"] = None, NOT_EVALUATED
@@ -236,7 +285,7 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
         "seed": ctx.seed,
         "smoke": ctx.smoke,
         "design": ctx.design,
-        "status": COMPLETE if signum is None else INTERRUPTED,
+        "status": INTERRUPTED if signum is not None else STOPPED if stopped else COMPLETE,
         "versions": versions(),
         "wall_time_s": wall_s,
         "runs": runs,
@@ -249,6 +298,10 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
         out["interrupted"] = {"signal": signal_name(signum),
                               "runs": [r for r, status in runs.items() if status == INTERRUPTED]}
         out["notes"] = [*out["notes"], f"interrupted by {signal_name(signum)}: the checks were not evaluated"]
+    if ctx.stop_messages:  # why each run that stopped early stopped, in the loop's words
+        out["stopped"] = dict(ctx.stop_messages)
+    if stopped:
+        out["notes"] = [*out["notes"], "a run stopped before its end: the checks were not evaluated"]
     return to_jsonable(out)
 
 

@@ -276,3 +276,28 @@ def test_the_terminal_table_shows_human_units():
     assert " 98.0 % " in lines[3] and " 97.0 % " in lines[3] and lines[3].endswith("FAIL")
     assert " 571 ms " in lines[4] and lines[4].endswith("PASS")
     assert not re.search(r"\de-0", "\n".join(lines))
+
+
+def test_a_stopped_run_is_reported_as_stopped_not_as_a_pass(tmp_path, monkeypatch):
+    """A job whose loop run stopped early (experiments.run.ExperimentStopped) is an outcome with its
+    result ("stopped", checks not evaluated) and its line; its rows read "not evaluated (stopped)"
+    and reproduce's exit code is 1."""
+    from experiments.run import ExperimentStopped, unevaluated_checks
+
+    checks = unevaluated_checks(SUITE["fast_positioning"])
+    result = {"status": "stopped", "checks": checks, "sim": {}, "stopped": {"tr1": "fine actuator at its end "
+                                                                                   "stop at tick 1051"}}
+    run = ExperimentRun(result, tuple(r.id for r in SUITE["fast_positioning"].rows))
+
+    def stopped(name, options):
+        raise ExperimentStopped("[fast_positioning] tr1 stopped: fine actuator at its end stop", run,
+                                tmp_path)
+
+    monkeypatch.setattr(rp, "execute_experiment", stopped)
+    job = rp.Job("fast_positioning", 0, tmp_path, "off")
+    outcome = rp.execute_job(job, RunOptions(out=tmp_path, quiet=True))
+    assert outcome.run is run and outcome.error is None and outcome.status.startswith("STOPPED [fast_pos")
+    experiments, _ = rp.declarations()
+    rows = [r for r in rp.build_rows(rp.report_rows(experiments), {"fast_positioning": [run]}, {})
+            if r["experiment"] == "fast_positioning"]
+    assert rows and all(r["status"] == "not evaluated (stopped)" and r["passed"] is None for r in rows)

@@ -24,7 +24,7 @@ from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.runtime.interrupts import request_stop, requested_signal
 from dsa_mj.sweep import store as sweep_store
 from dsa_mj.sweep.report import claims
-from dsa_mj.sweep.run import INTERRUPTED, execute_task, plan, run_sweep
+from dsa_mj.sweep.run import INTERRUPTED, STOPPED, execute_task, plan, run_sweep
 from dsa_mj.sweep.spec import load_spec, parse_spec
 from experiments.common import RunOptions
 from experiments.registry import SUITE
@@ -269,23 +269,30 @@ def test_claims_select_the_checks_by_their_row_ids_and_refuse_a_claim_that_selec
 
 def test_a_tasks_row_carries_its_report_rows_and_the_speed_claim_follows_a_lock_loss(tmp_path):
     """result.json's checks carry their row ids; the task's row has one ``row.<id>`` column per report
-    row (all of its checks pass). With a lock limit of 0.1 m/s both moves stop on lock loss: the speed
-    claim is not met, though the recorded peak speed of x_f stays below the limit."""
+    row (all of its checks pass). With a lock limit of 0.1 m/s Tr1 stops on lock loss: the task is
+    "stopped" (its checks not evaluated, no ``row.`` column) and meets no claim."""
     spec = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0],
                        "grid": {"sensor.v_max_m_per_s": [0.1]}}, "s.toml")
     (task,) = spec.tasks()
     row = execute_task(task, keep_dir=str(tmp_path))
-    assert row["status"] == "ok", row["error"]
-    result = json.loads(next(tmp_path.glob("*/fast_positioning/result.json")).read_text())
+    assert row["status"] == STOPPED and "control interferometer lost lock at tick" in row["error"]
+    result = json.loads(next(tmp_path.glob("*/fast_positioning.stopped/result.json")).read_text())
+    assert result["status"] == "stopped" and result["runs"]["tr1"] == "interferometer lost lock"
+    assert {c["row"] for c in result["checks"]} == set(SUITE["fast_positioning"].row_ids)
+    assert all(c["pass"] is None for c in result["checks"])
+    assert not any(k.startswith(("row.", "check.")) for k in row)
+    claimed = claims(sweep_store.table_of([row]), spec)
+    assert claimed and all(c["met"] == 0 for c in claimed)
+    (ok_task,) = parse_spec({"experiment": "fast_positioning", "smoke": True, "seeds": [0]}, "s.toml").tasks()
+    ok = execute_task(ok_task, keep_dir=str(tmp_path / "ok"))
+    assert ok["status"] == "ok", ok["error"]
+    ok_result = json.loads(next((tmp_path / "ok").glob("*/fast_positioning/result.json")).read_text())
     by_row: dict = {}
-    for c in result["checks"]:
+    for c in ok_result["checks"]:
         by_row.setdefault(c["row"], []).append(c["pass"])
     assert set(by_row) - {None} == set(SUITE["fast_positioning"].row_ids)
     assert {f"row.{r}": all(v) for r, v in by_row.items() if r is not None} == {
-        k: v for k, v in row.items() if k.startswith("row.")}
-    assert row["tr1.max_speed_m_per_s"] < 0.1 and row["tr1.stop"] == "interferometer lost lock"
-    speed = [c for c in claims(sweep_store.table_of([row]), spec) if "speed" in c["claim"]]
-    assert row["row.speed_limit"] is False and speed[0]["met"] == 0
+        k: v for k, v in ok.items() if k.startswith("row.")}
 
 
 def test_sweep_records_failures_and_resumes(scheduler, tmp_path, capsys):

@@ -42,12 +42,11 @@ def run_module(name: str, argv: list[str] | None = None) -> int:
 def _run_module(prog: str, name: str, argv: list[str] | None) -> int:
     from dsa_mj.cli.options import RUN_OPTIONS, OneLineParser, add_options, options_from
     from experiments.common import RunOptions
-    from experiments.run import run_experiment
+    from experiments.run import run_command
 
     p = OneLineParser(prog=prog)
     add_options(p, RunOptions, RUN_OPTIONS)
-    run_experiment(name, options_from(RunOptions, p.parse_args(argv), RUN_OPTIONS))
-    return 0
+    return run_command(name, options_from(RunOptions, p.parse_args(argv), RUN_OPTIONS))
 
 
 def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
@@ -135,10 +134,9 @@ def _main(argv: list[str] | None) -> int:
     p, commands = parser()
     a = p.parse_args(argv)
     if a.cmd == "run":
-        from experiments.run import run_experiment
+        from experiments.run import run_command
 
-        run_experiment(a.name, options_from(RunOptions, a, RUN_OPTIONS))
-        return 0
+        return run_command(a.name, options_from(RunOptions, a, RUN_OPTIONS))
     if a.cmd == "reproduce":
         from dsa_mj.cli.reproduce import reproduce
 

@@ -13,7 +13,8 @@ in its order; each check names the row it feeds): the paper's value, the simulat
 and range over the seeds) in human units, and whether it agrees, with a summary line on top and
 each differing row's reasons once below; then Table 2 beside the paper's and the figures. A
 physical mismatch is a result, not an error: the exit code is non-zero only if an experiment
-raised. An experiment whose module is not written yet is reported as missing.
+raised or a run of one stopped early (an end stop, a trip: its result is "stopped", its rows
+"not evaluated (stopped)"). An experiment whose module is not written yet is reported as missing.
 
 Stopping: reproduce holds ``OUT/reproduce.lock`` (a second reproduce into OUT is refused in one
 line); every job writes its run folder atomically (dsa_mj/runtime/runfolder.py) and the report is written
@@ -47,7 +48,14 @@ from dsa_mj.runtime.runfolder import FolderLock
 from dsa_mj.sweep import cluster
 from experiments.common import RunOptions
 from experiments.registry import SUITE, Experiment, Row
-from experiments.run import ExperimentRun, RunInterrupted, execute_experiment, live_viewer, unevaluated_run
+from experiments.run import (
+    ExperimentRun,
+    ExperimentStopped,
+    RunInterrupted,
+    execute_experiment,
+    live_viewer,
+    unevaluated_run,
+)
 
 WORKERS = 2  # the machine's cores
 
@@ -110,9 +118,10 @@ class Job:
 
 @dataclass
 class Outcome:
-    """How a job ended: ``run`` (its result; an interrupted one's checks are not evaluated),
-    ``error`` (it raised), ``interrupted`` (the signal's name, if one stopped it or kept it from
-    starting: then ``started`` says which)."""
+    """How a job ended: ``run`` (its result; an interrupted or stopped one's checks are not
+    evaluated), ``error`` (it raised), ``stopped`` (a loop run of it stopped early: its line),
+    ``interrupted`` (the signal's name, if one stopped it or kept it from starting: then
+    ``started`` says which)."""
 
     job: Job
     run: ExperimentRun | None = None
@@ -120,11 +129,14 @@ class Outcome:
     wall_s: float = 0.0
     interrupted: str | None = None
     started: bool = True
+    stopped: str | None = None
 
     @property
     def status(self) -> str:
         if self.error is not None:
             return f"ERROR {self.error}"
+        if self.stopped is not None:
+            return f"STOPPED {self.stopped}"
         if self.interrupted is not None:
             return f"interrupted ({self.interrupted})" if self.started else "not started"
         return "ok"
@@ -142,7 +154,7 @@ def plan(options: RunOptions, seeds: list[int], experiments: list[Experiment]) -
     return jobs
 
 
-def _execute(job: Job, options: RunOptions) -> Outcome:
+def execute_job(job: Job, options: RunOptions) -> Outcome:
     """One job, on a worker of the cluster (or in this process for ``--rerun spawn``). An
     interrupt (a signal here; in a worker, the stop this process requests there: no signal
     reaches a dask task's thread) stops its run as it stops ``dsa-mj run``: an interrupted outcome."""
@@ -152,6 +164,8 @@ def _execute(job: Job, options: RunOptions) -> Outcome:
         return Outcome(job, run=execute_experiment(job.name, opts), wall_s=time.perf_counter() - t0)
     except RunInterrupted as e:  # its result.json is written, marked
         return Outcome(job, run=e.run, interrupted=signal_name(e.signum), wall_s=time.perf_counter() - t0)
+    except ExperimentStopped as e:  # a loop run stopped early: its result.json is written, "stopped"
+        return Outcome(job, run=e.run, stopped=str(e), wall_s=time.perf_counter() - t0)
     except KeyboardInterrupt as e:  # before it started (or before its result could be written)
         return Outcome(job, interrupted=signal_name(interruption(e)), started=False,
                        wall_s=time.perf_counter() - t0)
@@ -201,12 +215,13 @@ def run_jobs(jobs: list[Job], options: RunOptions, workers: int = WORKERS) -> li
                          f"workers, {queued} not started")
 
             with cluster.open_client(workers=n) as client:
-                stop_signal = cluster.run_tasks(client, _execute, queue, lambda j: f"{j.name}-seed{j.seed}",
+                stop_signal = cluster.run_tasks(client, execute_job, queue,
+                                                lambda j: f"{j.name}-seed{j.seed}",
                                                 ended, options, slots=n, on_stop=stopping)
         for j in local:
             if interrupt_requested() or any(o.interrupted for o in outcomes):
                 break
-            done(_execute(j, options))
+            done(execute_job(j, options))
     ran = {o.job for o in outcomes}  # (workers send back copies: compared by value)
     stop_signal = stop_signal or requested_signal()
     signal_text = (signal_name(stop_signal) if stop_signal else
@@ -243,7 +258,8 @@ def observability_checks(params=None) -> ExperimentRun:
 
 
 def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
-    """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised, else 0.
+    """Run every experiment, write OUT/report.md, print the table; 1 if an experiment raised or a run
+    of one stopped early (its rows "not evaluated (stopped)"), else 0.
     After SIGINT / SIGTERM the report is written and :class:`dsa_mj.runtime.interrupts.Interrupted` raised.
 
     options: the common run options (out, rerun, seed of the static experiments, ...); with
@@ -277,6 +293,8 @@ def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> i
             errors.append(f"{o.job.label}: {o.error}")
             problems.setdefault(o.job.name, f"error: {o.error}")
         elif o.run is not None:
+            if o.stopped is not None:  # reported as stopped (its checks not evaluated), and exit 1
+                errors.append(f"{o.job.label}: {o.stopped}")
             results.setdefault(o.job.name, []).append(o.run)
         else:  # interrupted before it started, or before its result was written
             results.setdefault(o.job.name, []).append(unevaluated_run(SUITE[o.job.name], o.status))

@@ -20,7 +20,7 @@ from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
 from dsa_mj.units import quantity, spread
-from experiments.common import COMPLETE, NOT_EVALUATED
+from experiments.common import COMPLETE, INTERRUPTED, NOT_EVALUATED, STOPPED
 from experiments.registry import SUITE, Row
 from experiments.run import ExperimentRun
 
@@ -70,18 +70,20 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
             out.append({**row, "sim": "-", "status": problems[exp], "passed": None, "why": ""})
             continue
         per_check: dict[str, list[dict]] = {}
-        unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted)
+        unevaluated = 0  # runs (seeds) whose checks of this row were not evaluated (interrupted or stopped)
+        why_not: dict[str, None] = {}  # why: "interrupted" and / or "stopped", in order
         for run in results.get(exp, []):
             mine = [c for c, row_id in zip(run.result["checks"], run.rows, strict=True) if row_id == r.id]
-            if any(c.get("status") == NOT_EVALUATED for c in mine):  # the run was interrupted
+            if any(c.get("status") == NOT_EVALUATED for c in mine):  # the run was interrupted or stopped
                 unevaluated += 1
+                why_not[STOPPED if run.result.get("status") == STOPPED else INTERRUPTED] = None
                 continue
             for c in mine:
                 per_check.setdefault(c["name"], []).append(c)
         n_runs = len(results.get(exp, []))
         if not per_check and unevaluated:
-            out.append({**row, "sim": "-", "status": f"{NOT_EVALUATED} (interrupted)", "passed": None,
-                        "why": ""})
+            out.append({**row, "sim": "-", "status": f"{NOT_EVALUATED} ({', '.join(why_not)})",
+                        "passed": None, "why": ""})
             continue
         if not per_check:
             out.append({**row, "sim": "-", "status": f"no matching check in {exp}'s result", "passed": None,
@@ -117,7 +119,7 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
         else:
             why, status = "", AGREES
         if unevaluated:
-            status += f"; {NOT_EVALUATED} on {unevaluated}/{n_runs} seeds (interrupted)"
+            status += f"; {NOT_EVALUATED} on {unevaluated}/{n_runs} seeds ({', '.join(why_not)})"
         out.append({**row, "sim": "<br>".join(cells), "status": status, "passed": not failing, "why": why})
     with_rows = {exp for exp, _ in rows}
     for exp, why in problems.items():

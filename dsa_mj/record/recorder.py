@@ -11,8 +11,10 @@ not show, the blueprint is sent again with a view of each (:func:`dsa_mj.record.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+import threading
 import traceback
 import uuid
 from collections.abc import Mapping, Sequence
@@ -35,7 +37,7 @@ from dsa_mj.record.channels import (
 )
 from dsa_mj.record.viewer import has_display
 from dsa_mj.record.web import live_sinks
-from dsa_mj.record.writer import RunRecorder, TickClock, strict_rerun
+from dsa_mj.record.writer import FLUSH_TIMEOUT_S, RecordingError, RunRecorder, TickClock, strict_rerun
 from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
 from dsa_mj.runtime.provenance import versions as installed_versions
@@ -69,7 +71,9 @@ class Recorder(RunRecorder):
 
     Use it as a context manager: on leaving, everything is flushed and an exception (including
     KeyboardInterrupt) is logged as the last event, so a run that fails half way still leaves a
-    valid recording holding every tick up to the fault.
+    valid recording holding every tick up to the fault. Closing takes bounded time: a recording
+    rerun cannot write (a full disk) raises :class:`dsa_mj.record.writer.RecordingError` within
+    ``SINK_TIMEOUT_S`` instead of hanging (and so does opening it).
     """
 
     def __init__(self, path: Path | str | None, mode: str = "save", *, experiment: str,
@@ -101,6 +105,7 @@ class Recorder(RunRecorder):
         self._groups = groups
         self._children: dict[str, RunRecorder] = {}
         self._closed_all = False
+        self._stuck = False  #: a rerun call on the sinks did not return (:meth:`_bounded`)
         stream = None
         if mode != "off":
             if mode == "spawn" and not has_display():
@@ -116,17 +121,18 @@ class Recorder(RunRecorder):
                 raise RuntimeError("rerun logging is disabled (RERUN environment variable); "
                                    "unset it or use mode 'off'")
             view = build_blueprint(layout_name, self.runs, layout.channels, groups)
-            with strict_rerun():
-                if mode == "save":
-                    stream.save(self.path, default_blueprint=view)
+            with strict_rerun(), self._write_errors():
+                if mode == "save":  # bounded: rerun's save never returns if the disk is full
+                    self._bounded(lambda: stream.save(self.path, default_blueprint=view), "opening it")
                 elif mode == "web":
-                    stream.set_sinks(*live_sinks(web_url, self.path), default_blueprint=view)
+                    sinks = live_sinks(web_url, self.path)
+                    self._bounded(lambda: stream.set_sinks(*sinks, default_blueprint=view), "opening it")
                 else:
                     rr.spawn(port=viewer_port, connect=False, recording=stream)
                     sinks = [rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy")]
                     if self.path is not None:
                         sinks.append(rr.FileSink(self.path))
-                    stream.set_sinks(*sinks, default_blueprint=view)
+                    self._bounded(lambda: stream.set_sinks(*sinks, default_blueprint=view), "opening it")
                 stream.send_recording_name(experiment)
         super().__init__(stream, "", layout, clock, flush_every, eager_static=not self.runs)
         if stream is not None:
@@ -193,16 +199,66 @@ class Recorder(RunRecorder):
                 for r in targets:
                     r.log_event(r.last_tick if r.last_tick is not None else 0, text, level)
             try:
-                with strict_rerun():
-                    self.stream.flush()
+                with strict_rerun():  # bounded: a full disk must not hang it
+                    self._bounded(lambda: self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S), "writing it")
             except RuntimeError as e:  # a live viewer that went away must not fail the run
                 if self.mode not in ("spawn", "web"):
-                    raise
+                    raise self._write_error(e) from None
                 print(f"rerun: live viewer unreachable ({e}); the saved file is unaffected", file=sys.stderr)
         finally:
-            self.stream.disconnect()
+            if not self._stuck:
+                try:
+                    self._bounded(self.stream.disconnect, "closing it")
+                except RecordingError as e:
+                    failure = failure or e
         if failure is not None and error is None:
-            raise failure
+            raise self._write_error(failure) if isinstance(failure, RuntimeError) else failure
+
+    def _write_error(self, error: BaseException) -> RecordingError:
+        """The one-line error of a recording rerun could not write (``error``: rerun's)."""
+        if isinstance(error, RecordingError):
+            return error
+        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        return RecordingError(f"{self._where}: {text} (is the disk full?)", error)
+
+    def _bounded(self, call, what: str) -> None:
+        """``call()`` (a rerun call that may wait on a sink: opening, flushing, closing the
+        recording) in bounded time: in a thread of its own, waited for at most
+        ``SINK_TIMEOUT_S``; past that, a :class:`RecordingError` (the thread is left behind, a
+        daemon, and rerun's exit handler no longer waits for the stream). Its exception, if any,
+        is raised here."""
+        if self._stuck:
+            raise RecordingError(f"{self._where}: rerun stopped answering (is the disk full?)")
+        raised: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                call()
+            except BaseException as e:
+                raised.append(e)
+
+        worker = threading.Thread(target=run, name="rerun-sink", daemon=True)
+        worker.start()
+        worker.join(SINK_TIMEOUT_S)
+        if worker.is_alive():
+            self._stuck = True
+            rr.unregister_shutdown()  # else the process would hang at its exit, flushing this stream
+            raise RecordingError(f"{self._where}: rerun did not finish {what} within {SINK_TIMEOUT_S:g} s "
+                                 "(is the disk full?)")
+        if raised:
+            raise raised[0]
+
+    @property
+    def _where(self) -> str:
+        return self.path.name if self.path is not None else "the recording"
+
+    @contextlib.contextmanager
+    def _write_errors(self):
+        """rerun's RuntimeError of a sink that cannot write, as a :class:`RecordingError`."""
+        try:
+            yield
+        except RuntimeError as e:
+            raise self._write_error(e) from None
 
     def _lay_out_unshown_series(self, runs: list[RunRecorder]) -> None:
         """Send the blueprint again, with a view per series (titled with its units) for the series
@@ -222,6 +278,11 @@ class Recorder(RunRecorder):
         with shielded():  # SIGINT / SIGTERM must not cut the flush short: every tick stays
             self.close(exc)
         return False
+
+
+#: how long a rerun call that waits on the recording's sinks (opening, flushing, closing it) may
+#: take, s: rerun's own save and close never return when the disk is full
+SINK_TIMEOUT_S = 10.0
 
 
 def describe_error(error: BaseException) -> str:

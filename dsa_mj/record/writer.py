@@ -16,9 +16,11 @@ records so that the reader converts back.
 
 from __future__ import annotations
 
+import errno
 import itertools
 import json
 import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -48,6 +50,24 @@ from dsa_mj.units import db_unit
 def _scales_or_none(scales: np.ndarray) -> np.ndarray | None:
     """The scales, or None when all are 1 (nothing to multiply)."""
     return None if bool(np.all(scales == 1.0)) else scales
+
+
+#: how long closing a recording may wait for rerun to write what it holds, s: a flush that takes
+#: longer (a full disk, a sink that stopped answering) fails in one line instead of hanging
+FLUSH_TIMEOUT_S = 8.0
+
+
+class RecordingError(OSError):
+    """The recording cannot be written (a full disk, a file too large, a sink that failed); the
+    message is one line. ``errno``: the OS error rerun reported ("os error 28": ENOSPC), else EIO."""
+
+    def __init__(self, message: str, cause: BaseException | str = ""):
+        found = re.search(r"os error (\d+)", str(cause))
+        code = int(found.group(1)) if found else errno.EIO
+        super().__init__(code, message)
+
+    def __str__(self) -> str:
+        return self.strerror
 
 
 def strict_rerun():

@@ -11,11 +11,15 @@ system), fsyncs it, gives it a plain file's mode (0666 less the umask, not the t
 disk too. On any error (an interrupt included) the temporary file is removed and ``path`` is as it
 was. A kill leaves at most a ``.NAME.*.tmp`` beside it, which no reader takes for ``NAME``.
 
+:func:`write_failure` tells a write the disk refused (full, over quota, a file too large, read-only,
+an I/O error) from other errors: the commands turn it into one line (dsa_mj/runtime/runfolder.py).
+
 No project imports.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
@@ -25,6 +29,20 @@ from typing import IO, Any
 
 #: what a temporary file's name ends with
 TEMPORARY_SUFFIX = ".tmp"
+#: the errno values of a write the disk refused: full, over quota, a file too large, read-only, I/O
+WRITE_FAILURES = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+
+
+def write_failure(error: BaseException) -> str | None:
+    """The one-line reason ("No space left on device") if ``error`` (or the error it was raised from)
+    is a write the disk refused (an OSError with an errno of :data:`WRITE_FAILURES`), else None."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, OSError) and error.errno in WRITE_FAILURES:
+            return error.strerror or os.strerror(error.errno)
+        error = error.__cause__ or error.__context__
+    return None
 
 
 def fsync_dir(path: str | Path) -> None:

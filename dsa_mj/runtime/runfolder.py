@@ -235,9 +235,23 @@ class RunFolder:
         self._lock.release()  # not committed: the previous run stays, this one stays marked partial
 
     def write_json(self, relative: str | Path, obj: Any) -> Path:
-        """``obj`` as JSON at ``path / relative``, atomically; the file's path."""
+        """``obj`` as JSON at ``path / relative``, atomically; the file's path. A write the disk
+        refuses (full, ...) is a :class:`RunFolderError` naming the file; the old file stays."""
         p = self.path / relative
-        atomic_write_json(p, obj)
+        try:
+            atomic_write_json(p, obj)
+        except OSError as e:
+            raise RunFolderError(f"cannot write {p}: {e.strerror or e} ({self.target} is "
+                                 "unchanged)") from None
+        return p
+
+    def mkdir(self, relative: str | Path) -> Path:
+        """The folder ``path / relative``, made; a :class:`RunFolderError` if it cannot be."""
+        p = self.path / relative
+        try:
+            p.mkdir()
+        except OSError as e:
+            raise RunFolderError(f"cannot make {p}: {e.strerror or e} ({self.target} is unchanged)") from None
         return p
 
     def discard(self) -> None:

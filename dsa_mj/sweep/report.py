@@ -186,6 +186,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     status = table.column("status").to_pylist() if table.num_rows else []
     ok_rows = table.filter(pa.array([s == "ok" for s in status], type=pa.bool_())) if status else table
     n_failed = table.num_rows - ok_rows.num_rows
+    n_stopped = sum(s == "stopped" for s in status)  # a loop run stopped early: failed, said so
     figs = headlines(ok_rows, spec) if ok_rows.num_rows else []
     dists = {name: distribution(column(ok_rows, name) * factor) for name, _, factor, _ in figs}
     sens = sensitivity(ok_rows, spec, figs) if spec.axes else {}
@@ -196,7 +197,8 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     design = ("controllers designed from the nominal rig (model mismatch)" if spec.design == "nominal"
               else "controllers designed from each task's rig")
     lines = [f"# Sweep {spec.name}: {spec.experiment}{' (smoke)' if spec.smoke else ''}", "",
-             f"{seeds}, {design}; {table.num_rows} tasks: {ok_rows.num_rows} ok, {n_failed} failed. "
+             f"{seeds}, {design}; {table.num_rows} tasks: {ok_rows.num_rows} ok, {n_failed} failed"
+             f"{f' ({n_stopped} stopped early)' if n_stopped else ''}. "
              f"Task time: median {_g(np.nanmedian(wall) if np.isfinite(wall).any() else math.nan)} s, "
              f"total {_g(np.nansum(wall))} s of worker time.", ""]
     if spec.axes:
@@ -207,7 +209,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines += ["## The paper's claims", "", "| claim | tasks meeting it | from |", "|---|---|---|"]
         lines += [f"| {_cell(c['claim'])} | {c['met']}/{c['of']} ({100 * c['met'] / max(c['of'], 1):.0f} %)"
                   f" | {c['source']} |" for c in claim_rows]
-        lines += ["", "Failed tasks count as not meeting a claim.", ""]
+        lines += ["", "Failed tasks (stopped ones too) count as not meeting a claim.", ""]
     if figs:
         lines += ["## Distributions", "", f"Over the {ok_rows.num_rows} tasks that ran; nan: the figure does "
                   "not exist for that task (e.g. a move that never settled).", "",
@@ -233,9 +235,9 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines.append("")
     if n_failed:
         failed = table.filter(pa.array([s != "ok" for s in status], type=pa.bool_()))
-        lines += ["## Failed tasks", "", "| task | seed | error |", "|---|---|---|"]
-        for r in failed.select(["task_id", "seed", "error"]).to_pylist()[:50]:
-            lines.append(f"| {r['task_id']} | {r['seed']} | {_cell(r['error'] or '')} |")
+        lines += ["## Failed tasks", "", "| task | seed | status | error |", "|---|---|---|---|"]
+        for r in failed.select(["task_id", "seed", "status", "error"]).to_pylist()[:50]:
+            lines.append(f"| {r['task_id']} | {r['seed']} | {r['status']} | {_cell(r['error'] or '')} |")
         lines.append("")
     text = "\n".join(lines)
     if figs:  # the figures first: a report is never left pointing at figures not drawn yet
@@ -243,7 +245,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         if spec.axes:
             _plot_sensitivity(figures_dir / "sensitivity.png", ok_rows, spec, figs, sens)
     report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed,
-              "claims": claim_rows,
+              "stopped": n_stopped, "claims": claim_rows,
               "distributions": {name: {"unit": unit, **dists[name]} for name, _, _, unit in figs},
               "sensitivity": {f: {k: {"rho": v[0], "p": v[1], "n": v[2]} for k, v in d.items()}
                               for f, d in sens.items()},

@@ -17,7 +17,8 @@ command ends with 130 / 143. The local workers block both signals, so a Ctrl-C o
 a SIGTERM to the whole process group, reaches only the sweep, also while they start.
 
 A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
-as in the spec), ``status`` ("ok" / "failed"), ``error``, ``wall_s`` (the task's time in its
+as in the spec), ``status`` ("ok" / "failed" / "stopped": a loop run stopped early, its checks not
+evaluated), ``error``, ``wall_s`` (the task's time in its
 worker), ``worker``, then the experiment's ``sim`` figures flattened with dots
 (``tr1.settling_10nm_s``, SI units), one ``check.<name>`` column (pass: true/false) per check and
 one ``row.<id>`` column per report row the checks feed (all of its checks pass: what a claim selects).
@@ -50,6 +51,9 @@ from dsa_mj.sweep.spec import SweepSpec, Task, load_spec
 DEFAULT_ROOT = Path("runs") / "sweeps"
 #: the status of a task whose run the sweep's stop ended: it is not done, never stored
 INTERRUPTED = "interrupted"
+#: the status of a task whose experiment stopped early (a loop run hit an end stop, tripped, ...):
+#: stored, counted with the failed tasks (it meets no claim), its error the stop's line
+STOPPED = "stopped"
 
 
 def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
@@ -60,7 +64,7 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     under the task's id; None: a temporary folder, deleted."""
     from dsa_mj.sweep.store import row_columns, sim_columns
     from experiments.common import RunOptions
-    from experiments.run import run_experiment
+    from experiments.run import ExperimentStopped, run_experiment
 
     t0 = time.perf_counter()
     row = task_row(task, worker=f"{socket.gethostname()}:{os.getpid()}")
@@ -70,6 +74,9 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
                              quiet=True, figures=False)
         try:
             result = run_experiment(task.experiment, options, params=task.rig, design_params=task.design_rig)
+        except ExperimentStopped as e:  # a loop run stopped early: stored as such, its checks not evaluated
+            row["status"] = STOPPED
+            row["error"] = str(e).splitlines()[0]
         except (Exception, KeyboardInterrupt, SystemExit) as e:  # recorded; the sweep goes on
             cause = None if isinstance(e, SystemExit) else interrupt_behind(e)  # (numba: a SystemError)
             if cause is not None:  # not done: the rerun runs it
