@@ -62,19 +62,21 @@ def test_evaluate_record_ending_before_arrival_gives_nan_settling():
 
 def test_a_run_that_lost_lock_fails_the_speed_check(tmp_path):
     """The lock trips on the heads' instantaneous speed (dsa_mj/sim/plant.py), on a tick the record does
-    not hold: with a lock limit of 0.1 m/s both moves stop on lock loss with a recorded peak of x_f
-    just below it, and the speed check must fail anyway, saying why."""
+    not hold: with a lock limit of 0.1 m/s Tr1 stops on lock loss, so the run is "stopped" (its
+    checks not evaluated, experiments/run.py); and the speed check of a run that lost lock fails
+    whatever its recorded peak, saying why."""
     from dataclasses import replace
 
     from experiments.common import RunOptions
-    from experiments.run import run_experiment
+    from experiments.run import ExperimentStopped, run_experiment
 
     slow_lock = replace(RIG, sensor=replace(RIG.sensor, v_max_m_per_s=0.1))
-    out = run_experiment("fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True),
-                         params=slow_lock)
-    speed = [c for c in out["checks"] if "max speed of x_f" in c["name"]]
-    assert len(speed) == 2
-    for name, check in zip(("tr1", "tr2"), speed, strict=True):
-        assert out["sim"][name]["stop"] == StopReason.LOCK_LOSS.value
-        assert check["pass"] is False and check["note"] == fp.LOCK_LOSS_NOTE
+    with pytest.raises(ExperimentStopped) as stopped:
+        run_experiment("fast_positioning", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True),
+                       params=slow_lock)
+    out = stopped.value.run.result
+    assert out["runs"]["tr1"] == StopReason.LOCK_LOSS.value
+    assert out["stopped"]["tr1"].startswith("control interferometer lost lock at tick")
+    assert all(c["pass"] is None for c in out["checks"])
+    assert not fp.speed_within_lock({"stop": StopReason.LOCK_LOSS.value, "max_speed_m_per_s": 0.09}, 0.1)
     assert fp.speed_within_lock({"stop": StopReason.COMPLETED.value, "max_speed_m_per_s": 0.09}, 0.1)

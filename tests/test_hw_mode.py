@@ -57,8 +57,17 @@ def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):
 
 
 def test_nothing_moves_without_arm(tmp_path, emulator):
-    _run(tmp_path, emulator, arm=False)
-    rec = read_recording(tmp_path / "fast_positioning" / "recording.rrd")
+    """Unarmed, the rig does not follow: the coarse force saturates, Tr1 stops and the run is
+    "stopped" (experiments/run.py), kept as OUT/NAME.stopped, and Tr2 never starts."""
+    from experiments.run import ExperimentStopped
+
+    with pytest.raises(ExperimentStopped) as stopped:
+        _run(tmp_path, emulator, arm=False)
+    result = stopped.value.run.result
+    assert result["status"] == "stopped" and result["runs"] == {"tr1": "coarse force saturated too long",
+                                                                "tr2": "not started"}
+    assert not (tmp_path / "fast_positioning").exists()
+    rec = read_recording(tmp_path / "fast_positioning.stopped" / "recording.rrd")
     x_c = rec["tr1/x_c"]
     assert np.ptp(x_c) < 1e-6  # the carriage stays where it is (floor vibration only)
     assert np.max(np.abs(rec["tr1/u_c"])) > 0.01  # the controller still commands the move ...
