@@ -20,8 +20,15 @@ TAG_SIZE = 16
 _KEY_FILE_MAX = 4096  # bytes read at most from a key file
 
 
+#: an environment variable naming the default key file (tests point it at a folder of their own)
+KEY_PATH_VARIABLE = "DSA_MJ_RIG_KEY"
+
+
 def default_key_path() -> Path:
-    """``$XDG_CONFIG_HOME/dsa-mj/rig.key`` (``~/.config/dsa-mj/rig.key`` without XDG_CONFIG_HOME)."""
+    """``$DSA_MJ_RIG_KEY`` if set, else ``$XDG_CONFIG_HOME/dsa-mj/rig.key`` (``~/.config/dsa-mj/rig.key``
+    without XDG_CONFIG_HOME)."""
+    if os.environ.get(KEY_PATH_VARIABLE):
+        return Path(os.environ[KEY_PATH_VARIABLE])
     base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
     return Path(base) / "dsa-mj" / "rig.key"
 

@@ -31,10 +31,11 @@ def sigint_as_usual():
 
 @pytest.fixture(autouse=True, scope="session")
 def own_config_home(tmp_path_factory) -> Path:
-    """The default rig key's folder (hw/auth.py, default_key_path) for every test and the processes
-    it starts: one of the test run's, never the user's ~/.config."""
+    """The default rig key's folder (hw/auth.py, default_key_path: $DSA_MJ_RIG_KEY) for every test and
+    the processes it starts: one of the test run's, never the user's ~/.config. (Not XDG_CONFIG_HOME:
+    rerun keeps its own configuration there and greets a fresh one with a banner on stderr.)"""
     home = tmp_path_factory.mktemp("config")
-    os.environ["XDG_CONFIG_HOME"] = str(home)
+    os.environ["DSA_MJ_RIG_KEY"] = str(home / "dsa-mj" / "rig.key")
     return home
 
 

@@ -207,17 +207,22 @@ def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None =
                          f"(nothing was sent to {opts.rig})")
     prior = RigParams.from_toml(opts.prior) if opts.prior else RigParams.default()
     target = target or RigUnderCalibration(opts, prior)
-    with RunFolder(opts.out, FOLDER) as staging:  # locked; DIR/calibrate replaced only when complete
-        run = CalibrationRun(opts, staging.path, target)
-        try:
-            _calibrate(run, prior, staging.target)
-        except BaseException as e:
-            if isinstance(e, SystemExit) or is_user_error(e):  # refused before any move: nothing to keep
-                staging.discard()
+    from experiments.run import live_viewer
+
+    # --rerun web: the viewer is up from the start (the twin check's runs appear as each one ends) and,
+    # with --keep-serving, serves on after the folder is committed (as a run's: experiments/run.py)
+    with live_viewer(opts, Path(opts.out) / FOLDER) as opts:
+        with RunFolder(opts.out, FOLDER) as staging:  # locked; DIR/calibrate replaced only when complete
+            run = CalibrationRun(opts, staging.path, target)
+            try:
+                _calibrate(run, prior)
+            except BaseException as e:
+                if isinstance(e, SystemExit) or is_user_error(e):  # refused before any move: nothing to keep
+                    staging.discard()
+                    raise
+                _keep(run, staging)  # a bug: set aside as DIR/calibrate.failed, the traceback follows
                 raise
-            _keep(run, staging)  # a bug: set aside as DIR/calibrate.failed, the traceback follows
-            raise
-        kept = _keep(run, staging)
+            kept = _keep(run, staging)
     if run.interrupted:  # 130 / 143 after the signal that stopped it
         return exit_code_for(requested_signal() or signal.SIGINT)
     if run.stopped:
@@ -227,29 +232,25 @@ def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None =
     return EXIT_OK
 
 
-def _calibrate(run: CalibrationRun, prior, saved: Path) -> None:
+def _calibrate(run: CalibrationRun, prior) -> None:
     """Identify, fit and check the twin into ``run.folder`` (the staging folder), result.json last
-    whatever ended it. saved: where the run goes once complete (the live viewer names it)."""
-    from experiments.run import live_viewer
-
-    with live_viewer(run.opts, saved) as viewed:  # --rerun web: up from the start (the twin check's runs
-        run.opts = viewed  # appear as each one ends); its URL in run.opts.web_url
-        refused = False
-        try:
-            _identify(run, prior)
-            if run.stopped is None and run.opts.twin:
-                _twin(run)
-        except KeyboardInterrupt:
-            run.interrupted, run.stopped = True, run.stopped or "interrupted"
-        except BaseException as e:  # a bug or a rig fault: result.json says so, then it propagates
-            refused = isinstance(e, SystemExit) or is_user_error(e)  # e.g. a plan beyond the envelope
-            if not refused:
-                run.failed = one_line(e) or type(e).__name__
-            raise
-        finally:
-            run.close_bar()
-            if not refused:
-                _finish(run)
+    whatever ended it."""
+    refused = False
+    try:
+        _identify(run, prior)
+        if run.stopped is None and run.opts.twin:
+            _twin(run)
+    except KeyboardInterrupt:
+        run.interrupted, run.stopped = True, run.stopped or "interrupted"
+    except BaseException as e:  # a bug or a rig fault: result.json says so, then it propagates
+        refused = isinstance(e, SystemExit) or is_user_error(e)  # e.g. a plan beyond the envelope
+        if not refused:
+            run.failed = one_line(e) or type(e).__name__
+        raise
+    finally:
+        run.close_bar()
+        if not refused:
+            _finish(run)
 
 
 def _keep(run: CalibrationRun, staging: RunFolder) -> Path:
