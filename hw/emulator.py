@@ -28,7 +28,6 @@ import math
 import select
 import socket
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 from time import perf_counter, perf_counter_ns
 
@@ -173,8 +172,7 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._session: int | None = None
-        self._served: deque[int] = deque(maxlen=SESSION_MEMORY)  # and as a set, for the look-up:
-        self._served_set: set[int] = set()
+        self._served: dict[int, None] = {}  # the last SESSION_MEMORY session ids, oldest first
         self._peer = None
         self._dec_cmd = None
         self._t0 = 0
@@ -356,7 +354,7 @@ class Emulator:
             if not tag_ok(self.key, self._rxv, n):  # not from a holder of the key: refused
                 self.stats.unauthenticated += 1
                 return None
-            if f.session in self._served_set:  # answered already: never restart a session for a copy
+            if f.session in self._served:  # answered already: never restart a session for a copy
                 self.stats.reset_repeated += 1
                 return None
             if addr != self._peer and self._session_live():
@@ -402,10 +400,9 @@ class Emulator:
         return perf_counter() - self._last_heard <= timeout
 
     def _start_session(self, session: int, x_c0: float, addr) -> None:
-        if len(self._served) == self._served.maxlen:
-            self._served_set.discard(self._served[0])
-        self._served.append(session)
-        self._served_set.add(session)
+        if len(self._served) >= SESSION_MEMORY:
+            del self._served[next(iter(self._served))]  # forget the oldest
+        self._served[session] = None
         self._session, self._peer = session, addr
         nonce = new_nonce()
         self._session_key = session_key(self.key, session, nonce)
