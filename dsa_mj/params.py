@@ -187,6 +187,9 @@ class RigParams:
 
     fs_hz: float = _p(("numeric", "sample_rate_hz", "data"), 100.0, 1e6, "Hz")
     substeps: int = _p(("option", "", "timestep"), 1, 64, "-", "physics steps per control tick")
+    delay_ticks: float = _p(("numeric", "command_delay_ticks", "data"), 0.0, 0.99, "Ts",
+                            "the command delay d / Ts: u[n] is applied at n Ts + d (the timing contract, "
+                            "dsa_mj/rig.py); a whole number of physics steps")
     fine: FineParams = field(default_factory=FineParams)
     coarse: CoarseParams = field(default_factory=CoarseParams)
     frame: FrameParams = field(default_factory=FrameParams)
@@ -203,6 +206,17 @@ class RigParams:
     def ts_s(self) -> float:
         """Control sampling period Ts = 1/fs, s."""
         return 1.0 / self.fs_hz
+
+    @property
+    def delay_substeps(self) -> int:
+        """The command delay d in physics steps (d = delay_ticks Ts, a whole number of steps)."""
+        return round(self.delay_ticks * self.substeps)
+
+    @property
+    def delay_s(self) -> float:
+        """The command delay d = delay_substeps Ts/substeps, s: u[n] is applied at n Ts + d (the
+        timing contract, dsa_mj/rig.py); a rig's command deadline after y[n] is sampled."""
+        return self.delay_substeps * self.timestep_s
 
     @property
     def timestep_s(self) -> float:
@@ -228,7 +242,8 @@ class RigParams:
         root = ET.parse(path).getroot()
         fs = _read_xml(root, ("numeric", "sample_rate_hz", "data"))
         timestep = _read_xml(root, ("option", "", "timestep"))
-        values: dict[str, Any] = {"fs_hz": fs, "substeps": round(1.0 / (fs * timestep))}
+        values: dict[str, Any] = {"fs_hz": fs, "substeps": round(1.0 / (fs * timestep)),
+                                  "delay_ticks": _read_xml(root, ("numeric", "command_delay_ticks", "data"))}
         for f in fields(cls):
             if f.name in values:
                 continue
@@ -352,9 +367,16 @@ def check_consistency(rig: RigParams) -> None:
     * the DAC can reach each amplifier's input limit: fine/coarse u_max_V <= dac.range_V (else
       the supervisor's clamp and the loop's saturation check watch a limit never reached);
     * floor: highpass_hz < mode_hz (the high-pass removes drift below the floor's mode);
+    * the command delay d = delay_ticks Ts is a whole number of physics steps;
     * the physics timestep 1 / (fs_hz substeps) resolves the rig's fastest mechanical mode:
       2 pi f_max dt < 2 (beyond, MuJoCo's Euler step diverges: BADQACC and a reset state).
     """
+    steps = rig.delay_ticks * rig.substeps
+    if abs(steps - round(steps)) > 1e-9:
+        raise InconsistentConfig(
+            f"delay_ticks = {rig.delay_ticks:g} with substeps = {rig.substeps} puts the command delay d = "
+            f"{steps:g} physics steps: d must be a whole number of them (delay_ticks = 0.5 needs an "
+            f"even substeps; delay_ticks = 0 fits any)")
     fr = rig.friction
     beta_shape(fr)
     if not fr.rail_min_m < fr.rail_max_m:
@@ -382,6 +404,8 @@ def check_consistency(rig: RigParams) -> None:
     dt = rig.timestep_s
     if 2 * math.pi * f_max * dt >= EULER_STABILITY_LIMIT:
         need = math.floor(2 * math.pi * f_max * rig.ts_s / EULER_STABILITY_LIMIT) + 1
+        while abs(rig.delay_ticks * need - round(rig.delay_ticks * need)) > 1e-9:  # d in whole steps
+            need += 1
         raise InconsistentConfig(
             f"fs_hz = {rig.fs_hz:g} Hz with substeps = {rig.substeps} (physics step {dt:.3g} s) cannot "
             f"integrate the rig's fastest mode, {f_max:.4g} Hz ({keys}): 2 pi f dt = "

@@ -40,6 +40,8 @@
   <custom>
     <!-- Sec. 2: rapid-prototyping target, fs = 20 kHz -->
     <numeric name="sample_rate_hz" data="20000"/>
+    <!-- command delay d / Ts: u[n] is applied Ts/2 (one physics step) after y[n] is sampled -->
+    <numeric name="command_delay_ticks" data="0.5"/>
     <!-- Sec. 2 (DS2102): 16-bit DACs over +-10 V drive the voltage amplifier and the servo driver -->
     <numeric name="dac_bits" data="16"/>
     <numeric name="dac_range_V" data="10"/>

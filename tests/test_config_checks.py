@@ -148,7 +148,7 @@ def test_a_mode_the_physics_step_cannot_integrate_is_refused_and_the_suggestion_
 def test_a_numerically_unstable_floor_filter_is_refused():
     """Before: at fs = 1 MHz the floor filter's transfer-function coefficients put a pole outside
     the unit circle: the floor moved by 1e103 m and MuJoCo reset the state from the first tick."""
-    rig = RIG.updated({"fs_hz": 1e6, "substeps": 1})
+    rig = RIG.updated({"fs_hz": 1e6, "substeps": 1, "delay_ticks": 0.0})
     with pytest.raises(ConfigError, match=r"floor\.mode_hz = 20 Hz.*fs_hz = 1e\+06 Hz"):
         FloorVibration(rig.floor, rig.fs_hz, np.random.default_rng(0), 20000)
     x, _ = FloorVibration(RIG.floor, RIG.fs_hz, np.random.default_rng(0), 20000).block()  # the default

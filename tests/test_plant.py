@@ -76,7 +76,7 @@ def _fine_frf_deviation(substeps: int) -> tuple[float, float, float]:
     s = ct.tf("s")
     kpf = pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k)
     sampled = ct.c2d(kpf / (1 + RIG.fine.tau_coil_s * s), RIG.ts_s, "zoh")
-    p = Plant(replace(RIG, substeps=substeps), options=IDEAL)
+    p = Plant(replace(RIG, substeps=substeps, delay_ticks=0.0), options=IDEAL)  # the model has no delay
     f, H = steady_state_frf(p, "u_f", "x_f", np.geomspace(20, 2000, 14), period_s=0.05,
                             amplitude=0.02, settle_periods=10)
     Hd = np.array([sampled(np.exp(2j * np.pi * fi * RIG.ts_s)) for fi in f])

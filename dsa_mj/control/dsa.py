@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING
 from dsa_mj.control import fused
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.fused import CtrlState
+from dsa_mj.control.kernel import ControllerKernel
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
     import numpy as np
@@ -130,6 +131,16 @@ class FusedController:
         """(coef, state): the controller's declaration that the compiled loop may run
         :func:`dsa_mj.control.fused.step` on them in place of :data:`COMPILED_LOOP_BYPASSES`."""
         return self._coef, self._state
+
+    def controller_kernel(self) -> ControllerKernel | None:
+        """The compiled interface (dsa_mj/control/kernel.py): :func:`dsa_mj.control.fused.step` on
+        (coef, state), r_c, xhat_c and sigma from the state; None when :meth:`kernel_arrays` is."""
+        arrays = self.kernel_arrays()
+        if arrays is None:
+            return None
+        coef, state = arrays
+        return ControllerKernel(fused.step, coef, state, slot_r_c=int(CtrlState.R_C),
+                                slot_xhat_c=int(CtrlState.KF_XC), slot_sigma=int(CtrlState.SIGMA))
 
     def reset(self, x_f0: float = 0.0) -> None:
         """At rest with x_f = x_c = r = x_f0 (m): every state consistent, commands zero."""

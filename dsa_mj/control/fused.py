@@ -4,7 +4,8 @@ The blocks of :mod:`dsa_mj.control` (kalman, pid, shaping, smc, leadlag) fused i
 ``coefficients(design, sliding_mode)`` folds a Design into a float array (layout
 :class:`CtrlCoef`), ``initial_state(coef, x_f0)`` is the rest state (layout :class:`CtrlState`),
 and the jitted ``step(coef, state, x_f, r, r_d, r_dd) -> (status, u_f, u_c)`` advances one tick
-(status :class:`CtrlStatus`). The same kernel serves the per-tick Python controllers of
+(status :class:`~dsa_mj.control.kernel.CtrlStatus`: the interface of every compiled controller,
+dsa_mj/control/kernel.py). The same kernel serves the per-tick Python controllers of
 dsa_mj/control/dsa.py (through numba's dispatcher, ~1 us a call) and the compiled closed loop of
 dsa_mj/loop/compiled.py (called inline); :mod:`dsa_mj.control.reference` composes the blocks
 readably and tests check that both agree tick by tick. ``CtrlCoef.describe(coef)`` prints an
@@ -21,19 +22,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from dsa_mj.control.kernel import STEP_SIGNATURE, CtrlStatus
 from dsa_mj.kernels.cache import flush_if_stale
 from dsa_mj.kernels.slots import Slots
 
 if TYPE_CHECKING:  # the design types only; importing dsa_mj.design would load python-control
     from dsa_mj.design import Design
-
-
-class CtrlStatus(Slots):
-    """What :func:`step` returns first."""
-
-    OK = "the command is valid"
-    BAD_INPUT = "a non-finite measurement or reference: nothing changed"
-    BAD_OUTPUT = "a non-finite command: the state is corrupt"
 
 
 class CtrlCoef(Slots):
@@ -254,8 +248,7 @@ def initial_state(c: np.ndarray, x_f0: float) -> np.ndarray:
     return s
 
 
-@njit("Tuple((int64, float64, float64))(float64[::1], float64[::1], float64, float64, float64, float64)",
-      cache=True)
+@njit(STEP_SIGNATURE, cache=True)  # the compiled controllers' one interface (dsa_mj/control/kernel.py)
 def step(c, s, x_f, r, r_d, r_dd):
     """One tick: y[n] = x_f (m) and r, r', r'' (m, m/s, m/s^2) -> (status, u_f, u_c) in V.
 
@@ -352,4 +345,4 @@ def step(c, s, x_f, r, r_d, r_dd):
 
 
 # ``step`` compiles in slots.py's numbering (dsa_mj.kernels.cache)
-flush_if_stale([step], ("control/fused.py", "kernels/slots.py"), "fused.inlined.sha256")
+flush_if_stale([step], ("control/fused.py", "control/kernel.py", "kernels/slots.py"), "fused.inlined.sha256")

@@ -109,7 +109,7 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
 
 #: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one)
 INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py", "kernels/slots.py",
-                   "control/fused.py")
+                   "control/fused.py", "control/kernel.py")
 flush_if_stale([run_segment], INLINED_SOURCES, "compiled.inlined.sha256")
 
 

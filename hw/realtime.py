@@ -1,0 +1,120 @@
+"""What a 20 kHz loop asks of the operating system: the C library's socket and clock calls for
+numba kernels, and real-time scheduling (SCHED_FIFO, mlockall, a CPU of its own) when permitted.
+
+Kernel calls (ctypes function objects; numba calls them in nopython mode with no interpreter in
+between, e.g. ``n = c_recv(fd, buf.ctypes, len(buf), MSG_DONTWAIT)``):
+
+* :data:`c_recv` / :data:`c_send`: ``recv(2)`` / ``send(2)`` on a connected socket; -1 on error
+  (``EAGAIN`` with :data:`MSG_DONTWAIT`: nothing queued, poll again);
+* :func:`monotonic_ns`: CLOCK_MONOTONIC in ns, from a jitted kernel (an int64[2] scratch array).
+
+A kernel that calls these cannot be cached by numba (ctypes pointers are "dynamic globals"): it
+compiles in each process, before anything is armed.
+
+:func:`request_realtime` asks for SCHED_FIFO, mlockall and (optionally) a CPU; what it got is a
+:class:`Scheduling` (``as_dict()`` for result.json, ``note()``: one line when something was refused).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numba import njit
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+
+c_recv = _libc.recv
+c_recv.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+c_recv.restype = ctypes.c_ssize_t
+c_send = _libc.send
+c_send.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+c_send.restype = ctypes.c_ssize_t
+_c_clock_gettime = _libc.clock_gettime
+_c_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+_c_clock_gettime.restype = ctypes.c_int
+
+MSG_DONTWAIT = 0x40  #: recv/send flag (Linux): do not block
+CLOCK_MONOTONIC = 1  #: clock_gettime clock id (Linux); the same clock as time.monotonic_ns / perf_counter_ns
+RT_PRIORITY = 50  #: SCHED_FIFO priority asked for (1..99): below the kernel's own IRQ threads
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+@njit(nogil=True)
+def monotonic_ns(ts):
+    """CLOCK_MONOTONIC now, ns. ``ts``: an int64[2] scratch array (timespec)."""
+    _c_clock_gettime(CLOCK_MONOTONIC, ts.ctypes)
+    return ts[0] * 1_000_000_000 + ts[1]
+
+
+def timespec() -> np.ndarray:
+    """A scratch array for :func:`monotonic_ns`."""
+    return np.zeros(2, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Scheduling:
+    """What the OS granted a real-time loop: each field "ok ..." or "not permitted (...)" / "not asked"."""
+
+    sched_fifo: str
+    mlockall: str
+    cpu: str
+
+    def as_dict(self) -> dict[str, str]:
+        return asdict(self)
+
+    def refused(self) -> list[str]:
+        """The requests that were refused."""
+        return [name for name, v in asdict(self).items() if v.startswith("not permitted")]
+
+    def note(self) -> str:
+        """One line for the terminal when a request was refused ("" when all were granted)."""
+        bad = self.refused()
+        if not bad:
+            return ""
+        details = "; ".join(f"{name}: {getattr(self, name)}" for name in bad)
+        return (f"note: real-time scheduling partly refused ({details}); the loop runs, with more "
+                f"latency jitter (`dsa-mj rig check-host` tells what this host offers)")
+
+
+def _fifo(pid: int) -> str:
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+        return f"ok (priority {RT_PRIORITY})"
+    except OSError as e:
+        return f"not permitted ({e.strerror or e})"
+
+
+def _mlockall() -> str:
+    if _libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+        return "ok"
+    return f"not permitted ({os.strerror(ctypes.get_errno())})"
+
+
+def _cpu(pid: int, cpu: int | None) -> str:
+    if cpu is None:
+        return "not asked"
+    try:
+        os.sched_setaffinity(pid, {cpu})
+        return f"ok (cpu {cpu})"
+    except OSError as e:
+        return f"not permitted ({e.strerror or e})"
+
+
+def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool = True) -> Scheduling:
+    """Ask for SCHED_FIFO (priority :data:`RT_PRIORITY`), mlockall (this process only, pid 0) and
+    the CPU ``cpu`` for process ``pid`` (0: this one); never raises for a refusal."""
+    return Scheduling(sched_fifo=_fifo(pid),
+                      mlockall=_mlockall() if (lock_memory and pid == 0) else "not asked",
+                      cpu=_cpu(pid, cpu))
+
+
+def release_realtime(pid: int = 0) -> None:
+    """Back to SCHED_OTHER (after the loop: the rest of the command must not starve the machine)."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
