@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 import struct
 import zlib
 from collections.abc import Iterable
@@ -50,9 +51,6 @@ VERSION = 2
 DEFAULT_MISS_LIMIT = 20
 #: the largest miss limit an INFO frame carries (u32)
 MISS_LIMIT_MAX = 2**32 - 1
-#: the target's wait for the command after y[n] in wallclock mode, as a fraction of Ts (the default
-#: of the emulator, reported in INFO): the rest of the tick is its own budget (plant step, encode, send)
-DEADLINE_FRACTION = 0.5
 #: no sensor frame for this long means the link is lost (1000 ticks at 20 kHz): the host's default
 #: (``hw.driver.UdpRig``'s ``timeout_s``, ``--rig-timeout``), s
 HOST_LINK_TIMEOUT_S = 0.05
@@ -150,6 +148,28 @@ _BODY = {t: struct.Struct("<" + f) for t, f in _BODY_FMT.items()}
 #: total frame size in bytes per type (header + body + tag + CRC)
 SIZE = {t: s.size + (TAG_SIZE if t in TAGGED else 0) + CRC.size for t, s in _FULL.items()}
 MIN_SIZE = min(SIZE.values())
+#: the header's field names, in the order of HEADER's format
+HEADER_FIELDS = ("magic", "version", "type", "length", "session")
+
+
+def field_offsets(t: FrameType) -> dict[str, int]:
+    """Byte offset of each field of a ``t`` frame, from the struct formats above: the header's
+    (HEADER_FIELDS), the body's (the frame class's names), then "tag" (tagged types) and "crc".
+    The one layout the compiled codecs (hw/frames_kernel.py) read."""
+    t = FrameType(t)
+    codes = re.findall(r"\d*[a-zA-Z?]", _HEADER_FMT[1:] + _BODY_FMT[t])
+    names = (*HEADER_FIELDS, *_FIELDS[t])
+    offsets, at = {}, 0
+    for name, code in zip(names, codes, strict=True):
+        offsets[name] = at
+        at += struct.calcsize("<" + code)
+    if t in TAGGED:
+        offsets["tag"] = at
+        at += TAG_SIZE
+    offsets["crc"] = at
+    if at + CRC.size != SIZE[t]:
+        raise AssertionError(f"{t.name}: offsets end at {at + CRC.size}, the frame has {SIZE[t]} bytes")
+    return offsets
 
 _STATUS_MASK = 0
 for _s in Status:
