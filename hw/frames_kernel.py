@@ -214,7 +214,7 @@ def seal(b, n, hk, ctx, dig, tagged):
     wr_u32(b, at, crc32(b, at))
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def _header(b, ftype, size, session):
     wr_u32(b, OFF_MAGIC, MAGIC_U32)
     b[OFF_VERSION] = VERSION

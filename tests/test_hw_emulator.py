@@ -35,15 +35,15 @@ def _host(em: Emulator, **kw) -> UdpRig:
 
 # -- the light rig against closed forms ---------------------------------------------------------
 def test_linear_rig_is_the_exact_zoh_of_two_free_masses():
-    """k = c = 0: constant forces give x = F t^2 / (2 m) exactly at the ticks (ZOH is exact for a
-    double integrator); the fine's coil reacts on the carriage, (3)."""
+    """k = c = 0: constant forces from tick 0 give x = F (t - d)^2 / (2 m) exactly at the ticks (ZOH
+    with the command delay d is exact for a double integrator); the fine's coil reacts on the carriage, (3)."""
     rig = RIG.updated({"fine": {"k_N_per_m": 0.0, "c_N_s_per_m": 0.0}})
     p = NominalModel.from_rig(rig)
     lr = LinearRig(rig, noise=False)
     u_f, u_c = 0.02, 0.1
     for _ in range(200):
         lr.step(u_f, u_c)
-    t = 200 * rig.ts_s
+    t = 200 * rig.ts_s - rig.delay_s
     assert lr.truth.x_f == pytest.approx(p.K_af * u_f * t**2 / (2 * p.m_f), rel=1e-9)
     assert lr.truth.x_c == pytest.approx((p.K_ac * u_c - p.K_af * u_f) * t**2 / (2 * p.m_c), rel=1e-9)
 
