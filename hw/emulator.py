@@ -5,16 +5,20 @@ real-time target would, so that every hardware path (driver, supervisor, loop) i
   for tests. A host that stays silent for ``link_timeout_s`` of wall time gets the outputs zeroed
   (simulated time does not advance meanwhile).
 * **wallclock** mode runs the tick clock at fs in real time (busy-waiting): y[n] leaves at
-  t0 + n Ts; a command arriving later than ``deadline_s`` after it is a miss (the previous
-  command is held); ``miss_limit`` consecutive misses zero the outputs (Status.WATCHDOG). The
-  clock starts with the host's first command after RESET. A session nobody answers for
-  ``session_timeout_s`` ends.
+  t0 + n Ts; a command arriving later than ``deadline_s`` after it (default: the command delay
+  d = ``RigParams.delay_s``) is a miss (the previous command is held); ``miss_limit`` consecutive
+  misses zero the outputs (Status.WATCHDOG). The clock starts with the host's first command after
+  RESET. A session nobody answers for ``session_timeout_s`` ends. Its engine: ``"compiled"``
+  (hw/target_loop.py: the whole session in one numba kernel in a worker thread, the target keeping
+  20 kHz itself; LinearRig and the faults it supports) or ``"python"`` (any rig, every fault, one
+  interpreted pass per tick); ``"auto"`` (the default) picks the compiled one where it can.
 
 In both, only a host holding the rig's key (hw/auth.py) starts a session, arms or commands; others
 are refused and counted (``stats.unauthenticated``), and only the live session's valid frames hold
-off the host timeouts. u[n] is applied over [n Ts, (n+1) Ts) (dsa_mj/rig.py's timing contract), no
-intra-tick delay. Fault injection (:class:`hw.faults.Fault`): dropped, delayed, duplicated, reordered
-or corrupt sensor frames, lock loss, a frozen x_f count, a silent link, an amplifier fault, at given ticks.
+off the host timeouts. The served rig applies u[n] at n Ts + d itself (dsa_mj/rig.py's timing
+contract: LinearRig's model carries the delay). Fault injection (:class:`hw.faults.Fault`):
+dropped, delayed, duplicated, reordered or corrupt sensor frames, lock loss, a frozen x_f count, a
+silent link, an amplifier fault, at given ticks.
 
 The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
 :class:`dsa_mj.sim.linear_rig.LinearRig`. ``dsa-mj rig emulate`` (dsa_mj/cli/emulate.py) serves one
@@ -40,7 +44,6 @@ from hw.auth import check_key, new_key, new_nonce, session_key
 from hw.driver import check_specific_address, resolve
 from hw.faults import Fault, FaultInjector, FaultKind
 from hw.protocol import (
-    DEADLINE_FRACTION,
     DEFAULT_MISS_LIMIT,
     MISS_LIMIT_MAX,
     CommandFlag,
@@ -53,6 +56,7 @@ from hw.protocol import (
     Status,
     tag_ok,
 )
+from hw.target_loop import EV_HOST_GONE, EV_RESET, EV_STOP, TargetLoop, TargetStats, unsupported
 
 # Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
 __all__ = ["Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig"]
@@ -65,6 +69,7 @@ _RING = 64  # sensor frames whose send time is kept, to time late answers too
 _IDLE_POLL_MS = 50
 #: session ids served that a RESET may not start again (a duplicated or replayed RESET)
 SESSION_MEMORY = 4096
+ENGINES = ("auto", "compiled", "python")  #: wallclock engines (module docstring)
 
 _ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
 _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.LOCK_C),
@@ -87,7 +92,8 @@ class EmulatorStats:
     stale: int = 0  #: commands for another tick, or late ones (discarded)
     foreign: int = 0  #: valid frames from another peer or session (ignored)
     rejected: dict[Reject, int] = field(default_factory=dict)  #: malformed datagrams per reason
-    overruns: int = 0  #: wallclock: ticks that started more than a whole tick late
+    overruns: int = 0  #: wallclock: ticks that started late (the previous tick's work ended after t_n)
+    reanchored: int = 0  #: wallclock: ticks more than a whole tick late (the clock re-anchored)
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
     reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
     reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
@@ -117,8 +123,11 @@ class Emulator:
                  faults: tuple[Fault, ...] | list[Fault] = (), *, seed: int = 0,
                  miss_limit: int = DEFAULT_MISS_LIMIT, deadline_s: float | None = None,
                  link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
-                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None):
+                 session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None,
+                 engine: str = "auto"):
         self.mode = Mode.parse(mode)
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r}; choose {', '.join(map(repr, ENGINES))}")
         self.key = new_key() if key is None else check_key(key)
         self._session_key = b""
         if not 1 <= miss_limit <= MISS_LIMIT_MAX:
@@ -137,9 +146,12 @@ class Emulator:
         self.params = params
         self.fs = float(rig.fs)
         self._ts_ns = round(1e9 / self.fs)
-        self.deadline_s = DEADLINE_FRACTION / self.fs if deadline_s is None else float(deadline_s)
-        if not 0 < self.deadline_s < 1 / self.fs:
-            raise ValueError(f"deadline_s = {self.deadline_s!r} s must be in (0, Ts = {1 / self.fs:g} s)")
+        self.deadline_s = params.delay_s if deadline_s is None else float(deadline_s)
+        if self.mode is Mode.WALLCLOCK and not 0 < self.deadline_s < 1 / self.fs:
+            raise ValueError(f"deadline_s = {self.deadline_s!r} s must be in (0, Ts = {1 / self.fs:g} s) in "
+                             f"wallclock mode (default: the rig's command delay d)")
+        if not 0 <= self.deadline_s < 1 / self.fs:
+            raise ValueError(f"deadline_s = {self.deadline_s!r} s must be in [0, Ts = {1 / self.fs:g} s)")
         self._deadline_ns = round(self.deadline_s * 1e9)
         self.miss_limit = miss_limit
         self.link_timeout_s, self.session_timeout_s = link_timeout_s, session_timeout_s
@@ -165,8 +177,21 @@ class Emulator:
         self._dec = FrameDecoder(accept=(FrameType.COMMAND, FrameType.RESET), limits=self._limits)
         self._rx = bytearray(2048)
         self._rxv = memoryview(self._rx)
-        self.stats = EmulatorStats(rejected=self._dec.rejects)
-        self._latency = np.zeros(LATENCY_CAPACITY if self.mode is Mode.WALLCLOCK else 0, dtype=np.int64)
+        self._stats = EmulatorStats(rejected=self._dec.rejects)
+        self.engine = self._pick_engine(engine, faults)
+        self._loop: TargetLoop | None = None
+        if self.engine == "compiled":
+            try:
+                self._loop = TargetLoop(self._sock, rig, key=self.key, ts_ns=self._ts_ns,
+                                        deadline_ns=self._deadline_ns, miss_limit=miss_limit,
+                                        session_timeout_s=session_timeout_s, limits=self._limits,
+                                        dac_max_V=self._dac_max, resolution_m=self._res, faults=self.faults,
+                                        latency_capacity=LATENCY_CAPACITY)
+            except BaseException:
+                self._sock.close()
+                raise
+        python_wallclock = self.mode is Mode.WALLCLOCK and self._loop is None
+        self._latency = np.zeros(LATENCY_CAPACITY if python_wallclock else 0, dtype=np.int64)
         self._n_latency = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -179,8 +204,21 @@ class Emulator:
         self._t_sent = [0] * _RING  # send time of the last _RING sensor frames, ns
         self._new_session_state()
 
+    def _pick_engine(self, engine: str, faults) -> str:
+        if self.mode is not Mode.WALLCLOCK:
+            if engine == "compiled":
+                self._sock.close()
+                raise ValueError("the compiled engine is the wallclock mode's: lockstep runs on the python "
+                                 "engine")
+            return "python"
+        why = unsupported(self.rig, self.faults)
+        if engine == "compiled" and why:
+            self._sock.close()
+            raise ValueError(why)
+        return "python" if engine == "python" or why else "compiled"
+
     def _new_session_state(self) -> None:
-        self.tick = 0
+        self._tick = 0
         self._armed = False
         self._watchdog = False
         self._u_f = self._u_c = 0.0  # the DAC outputs (held between commands)
@@ -205,19 +243,47 @@ class Emulator:
     @property
     def applied(self) -> tuple[float, float]:
         """(u_f, u_c) the target outputs now, V."""
+        if self._loop is not None:
+            return self._loop.applied
         return self._u_f, self._u_c
 
     @property
     def armed(self) -> bool:
+        if self._loop is not None:
+            return self._loop.armed
         return self._armed
 
     @property
     def status(self) -> Status:
         """Status bits of the last sensor frame built."""
-        return Status(self._status)
+        return Status(self._loop.status if self._loop is not None else self._status)
+
+    @property
+    def tick(self) -> int:
+        """The tick of the last sensor frame built."""
+        return self._loop.tick if self._loop is not None else self._tick
+
+    @property
+    def stats(self) -> EmulatorStats:
+        """The target's counters (python engine: live; compiled: a snapshot of both sides' counters)."""
+        if self._loop is None:
+            return self._stats
+        k, py = self._loop.stats, self._stats
+        rejected = {r: py.rejected[r] + int(k[TargetStats[f"REJ_{r.name}"]]) for r in Reject}
+        return EmulatorStats(
+            sessions=py.sessions, ticks=int(k[TargetStats.TICKS]), commands=int(k[TargetStats.COMMANDS]),
+            missed=int(k[TargetStats.MISSED]), stale=int(k[TargetStats.STALE]),
+            foreign=py.foreign + int(k[TargetStats.FOREIGN]), rejected=rejected,
+            overruns=int(k[TargetStats.OVERRUNS]), reanchored=int(k[TargetStats.REANCHORED]),
+            reset_refused=py.reset_refused, reset_repeated=py.reset_repeated,
+            unauthenticated=py.unauthenticated + int(k[TargetStats.UNAUTHENTICATED]),
+            out_of_range=int(k[TargetStats.OUT_OF_RANGE]))
 
     def latencies_s(self) -> np.ndarray:
-        """Wallclock: round trip y[n] sent -> its command u[n] received (on time or late), s."""
+        """Wallclock: round trip y[n] sent -> its command u[n] received (on time or late), s (the
+        target's own measurement)."""
+        if self._loop is not None:
+            return self._loop.latencies_ns() * 1e-9
         return self._latency[: self._n_latency] * 1e-9
 
     # -- threaded form ---------------------------------------------------------------------
@@ -261,11 +327,34 @@ class Emulator:
         """Serve until ``stop`` is set or ``duration_s`` of wall time has passed."""
         stop = stop or self._stop
         t_end = math.inf if duration_s is None else perf_counter() + duration_s
+        if self._loop is not None:
+            return self._serve_compiled(stop, t_end)
         while not stop.is_set() and perf_counter() < t_end:
             if self._running:
                 self._wallclock_tick(stop)
             else:
                 self._wait_event()
+
+    def _serve_compiled(self, stop: threading.Event, t_end: float) -> None:
+        """The compiled engine: Python waits for a RESET while no session is live; the kernel serves
+        each session and returns for an authentic RESET, the host gone, or the stop."""
+        loop = self._loop
+        try:
+            while not stop.is_set() and perf_counter() < t_end:
+                if self._session is None:
+                    self._wait_event()
+                    continue
+                event = loop.run(stop, t_end)
+                if event == EV_RESET:
+                    buf, n, addr = loop.reset_datagram()
+                    self._on_datagram(buf, n, addr)
+                elif event == EV_HOST_GONE:
+                    loop.disarm()
+                    self._session = None
+                elif event == EV_STOP:
+                    break
+        finally:
+            loop.disarm()  # whatever ends serving leaves the outputs at 0 V
 
     def _wait_event(self) -> None:
         """Blocking wait (idle, lockstep, or wallclock before its first command). The host's timeout
@@ -273,7 +362,7 @@ class Emulator:
         traffic from anyone else cannot keep a dead host's outputs applied."""
         if self._poll.poll(_IDLE_POLL_MS):
             self._handle_event()
-        if self._session is not None and perf_counter() - self._last_heard > (
+        if self._loop is None and self._session is not None and perf_counter() - self._last_heard > (
                 self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s):
             self._host_gone()
 
@@ -283,7 +372,7 @@ class Emulator:
             return
         if r is _CMD:
             if self.mode is Mode.WALLCLOCK:  # the clock starts with the first command
-                self._t0 = perf_counter_ns() - self.tick * self._ts_ns
+                self._t0 = perf_counter_ns() - self._tick * self._ts_ns
                 self._running = True
             self._advance(self._dec_cmd)
         elif self.mode is Mode.LOCKSTEP and (r is _LATE or (r is _BAD and self._awaiting)):
@@ -299,7 +388,7 @@ class Emulator:
             if self._armed or self._u_f or self._u_c:
                 self._disarm()
                 self._watchdog = True
-                self.stats.link_watchdog += 1
+                self._stats.link_watchdog += 1
             self._last_heard = perf_counter()
             self._released = True  # another host may take over (this one may still resume)
         else:
@@ -309,7 +398,7 @@ class Emulator:
 
     def _wallclock_tick(self, stop: threading.Event) -> None:
         """One tick: y[n] at t0 + n Ts, wait for u[n] until the deadline, advance."""
-        n = self.tick
+        n = self._tick
         t_sched = self._t0 + n * self._ts_ns
         t_send = t_sched + (self._deadline_ns if self._late else 0)
         while perf_counter_ns() < t_send:
@@ -319,7 +408,7 @@ class Emulator:
                     return
         now = perf_counter_ns()
         if now - t_send > self._ts_ns:  # a whole tick late: re-anchor the clock
-            self.stats.overruns += 1
+            self._stats.reanchored += 1
             self._t0 += now - t_send
             t_sched += now - t_send
         self._transmit()
@@ -334,6 +423,8 @@ class Emulator:
                     cmd = self._dec_cmd
                     break
         self._advance(cmd)
+        if perf_counter_ns() > self._t0 + self._tick * self._ts_ns:  # the next tick starts late
+            self._stats.overruns += 1
         if perf_counter() - self._last_heard > self.session_timeout_s or stop.is_set():
             self._host_gone()
 
@@ -344,31 +435,39 @@ class Emulator:
             n, addr = self._sock.recvfrom_into(self._rx)
         except (BlockingIOError, ConnectionRefusedError):
             return None
-        f = self._dec.try_decode(self._rxv, n)
+        return self._on_datagram(self._rxv, n, addr)
+
+    def _on_datagram(self, rxv: memoryview, n: int, addr) -> str | None:
+        """Handle the datagram rxv[:n] from ``addr`` (:meth:`_receive`; the compiled engine hands
+        over the authentic RESETs it received)."""
+        f = self._dec.try_decode(rxv, n)
         if f is None:
             if addr == self._peer and not self._silent:
                 self._rejected_total += 1  # a miss in lockstep, but no sign of a live host
                 return _BAD
             return None
         if f.TYPE is FrameType.RESET:
-            if not tag_ok(self.key, self._rxv, n):  # not from a holder of the key: refused
-                self.stats.unauthenticated += 1
+            if not tag_ok(self.key, rxv, n):  # not from a holder of the key: refused
+                self._stats.unauthenticated += 1
                 return None
             if f.session in self._served:  # answered already: never restart a session for a copy
-                self.stats.reset_repeated += 1
+                self._stats.reset_repeated += 1
                 return None
             if addr != self._peer and self._session_live():
-                self.stats.reset_refused += 1  # no takeover of another host's session
+                self._stats.reset_refused += 1  # no takeover of another host's session
                 return None
             self._start_session(f.session, f.x_c0_m, addr)
             return _RESET
         if self._silent:
             return None
         if addr != self._peer or f.session != self._session:
-            self.stats.foreign += 1
+            self._stats.foreign += 1
             return None
-        if not tag_ok(self._session_key, self._rxv, n):  # not the session's host: refused
-            self.stats.unauthenticated += 1
+        if self._loop is not None:  # no session live here: the kernel serves the live one
+            self._stats.foreign += 1
+            return None
+        if not tag_ok(self._session_key, rxv, n):  # not the session's host: refused
+            self._stats.unauthenticated += 1
             return None
         self._last_heard = perf_counter()
         if self._running and self._lat_tick < f.tick <= self._sent_tick < f.tick + _RING:
@@ -381,12 +480,12 @@ class Emulator:
         self._released = bool(f.flags & _DISARM)
         if self._released:  # honoured whatever tick it carries
             self._disarm()
-        if f.tick != self.tick or not self._awaiting:
-            self.stats.stale += 1
+        if f.tick != self._tick or not self._awaiting:
+            self._stats.stale += 1
             return None
         self._awaiting = False
         if self._late:
-            self.stats.stale += 1
+            self._stats.stale += 1
             return _LATE
         self._dec_cmd = f
         return _CMD
@@ -394,6 +493,8 @@ class Emulator:
     def _session_live(self) -> bool:
         """A session whose peer may still be driving the rig: not released by a DISARM as its last
         frame, and heard from within the link (lockstep) or session (wallclock) timeout."""
+        if self._session is not None and self._loop is not None:
+            return self._loop.live(self.session_timeout_s)
         if self._session is None or self._released:
             return False
         timeout = self.link_timeout_s if self.mode is Mode.LOCKSTEP else self.session_timeout_s
@@ -407,10 +508,13 @@ class Emulator:
         nonce = new_nonce()
         self._session_key = session_key(self.key, session, nonce)
         self._new_session_state()
-        self.stats.sessions += 1
+        self._stats.sessions += 1
         meas = self.rig.reset(x_c0)
         self._send(self._enc.info(session, self.fs, self._res, self.deadline_s, self.miss_limit,
                                   int(self.mode), nonce, key=self.key), addr)
+        if self._loop is not None:  # the kernel builds and sends y[0] when it runs
+            self._loop.new_session(session, self._session_key, addr)
+            return
         self._apply_faults(0)
         self._build(meas)
         self._transmit()
@@ -438,22 +542,22 @@ class Emulator:
                 self._u_c = min(max(cmd.u_c, -r), r)
             self._missed_run = 0
             self._cmd_missed = False
-            self.stats.commands += 1
+            self._stats.commands += 1
         else:
             self._missed_run += 1
             self._missed_total += 1
             self._cmd_missed = True
-            self.stats.missed += 1
+            self._stats.missed += 1
             if self._armed and self._missed_run >= self.miss_limit:
                 self._disarm()
                 self._watchdog = True
-        n = self.tick + 1
+        n = self._tick + 1
         self._apply_faults(n)
         if self._amp_fault or not self._armed:
             self._u_f = self._u_c = 0.0
         meas = self.rig.step(self._u_f, self._u_c)
-        self.tick = n
-        self.stats.ticks += 1
+        self._tick = n
+        self._stats.ticks += 1
         self._build(meas)
         if self.mode is Mode.LOCKSTEP:
             self._transmit()
@@ -485,7 +589,7 @@ class Emulator:
         except (ValueError, OverflowError):
             c = None
         if c is None or not self._limits.counts_in_range(c):
-            self.stats.out_of_range += 1
+            self._stats.out_of_range += 1
             return None
         return c
 
@@ -516,7 +620,7 @@ class Emulator:
         if self._watchdog:
             st |= _WATCHDOG
         self._status = st
-        self._frame = self._enc.sensor(self._session, self.tick,
+        self._frame = self._enc.sensor(self._session, self._tick,
                                        self._counts_f if self._stuck is None else self._stuck,
                                        self._counts_c, self._u_f, self._u_c, st, self._missed_run,
                                        self._missed_total, self._rejected_total)
@@ -526,9 +630,9 @@ class Emulator:
         self._awaiting = True
         if self._silent:
             return
-        self._sent_tick = self.tick
-        self._t_sent[self.tick % _RING] = perf_counter_ns()
-        buf, peer, n = self._frame, self._peer, self.tick
+        self._sent_tick = self._tick
+        self._t_sent[self._tick % _RING] = perf_counter_ns()
+        buf, peer, n = self._frame, self._peer, self._tick
         if self.faults:
             datagrams = self._injector.wire(n, buf)
             if not datagrams:

@@ -6,6 +6,8 @@ between, e.g. ``n = c_recv(fd, buf.ctypes, len(buf), MSG_DONTWAIT)``):
 
 * :data:`c_recv` / :data:`c_send`: ``recv(2)`` / ``send(2)`` on a connected socket; -1 on error
   (``EAGAIN`` with :data:`MSG_DONTWAIT`: nothing queued, poll again);
+* :data:`c_recvfrom` / :data:`c_sendto`: the same on an unconnected socket, with the peer's address;
+  :data:`c_poll`: ``poll(2)``, a blocking wait with a timeout;
 * :func:`monotonic_ns`: CLOCK_MONOTONIC in ns, from a jitted kernel (an int64[2] scratch array).
 
 A kernel that calls these cannot be cached by numba (ctypes pointers are "dynamic globals"): it
@@ -33,6 +35,22 @@ c_recv.restype = ctypes.c_ssize_t
 c_send = _libc.send
 c_send.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
 c_send.restype = ctypes.c_ssize_t
+#: recvfrom(2) / sendto(2) on an unconnected socket (a target serving whoever sends): the peer's address
+#: in a sockaddr buffer (uint8[SOCKADDR_BYTES]) and its length (a uint32[1] array for recvfrom)
+c_recvfrom = _libc.recvfrom
+c_recvfrom.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p,
+                       ctypes.c_void_p]
+c_recvfrom.restype = ctypes.c_ssize_t
+c_sendto = _libc.sendto
+c_sendto.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p,
+                     ctypes.c_uint32]
+c_sendto.restype = ctypes.c_ssize_t
+#: poll(2) on an int32[2] array (fd, events | revents << 16): a kernel's blocking wait, in ms
+c_poll = _libc.poll
+c_poll.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int]
+c_poll.restype = ctypes.c_int
+POLLIN = 0x1
+SOCKADDR_BYTES = 128  #: sizeof(struct sockaddr_storage)
 _c_clock_gettime = _libc.clock_gettime
 _c_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
 _c_clock_gettime.restype = ctypes.c_int
