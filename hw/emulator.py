@@ -214,7 +214,7 @@ class Emulator:
         why = unsupported(self.rig, self.faults)
         if engine == "compiled" and why:
             self._sock.close()
-            raise ValueError(why)
+            raise ValueError(f"{why}: the python engine (engine='python', --engine python) serves it")
         return "python" if engine == "python" or why else "compiled"
 
     def _new_session_state(self) -> None:

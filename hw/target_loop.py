@@ -467,11 +467,10 @@ def unsupported(rig, faults) -> str:
     """Why the compiled loop cannot serve ``rig`` with ``faults`` ("" when it can): one line."""
     if type(rig) is not LinearRig:
         return (f"the compiled wallclock engine serves the linear plant (LinearRig) only, not "
-                f"{type(rig).__name__}: use the python engine")
+                f"{type(rig).__name__}")
     bad = sorted({f.kind.value for f in faults if f.kind not in COMPILED_FAULTS})
     if bad:
-        return (f"the compiled wallclock engine does not inject {', '.join(bad)} faults: use the python "
-                f"engine")
+        return f"the compiled wallclock engine does not inject {', '.join(bad)} faults"
     return ""
 
 
@@ -487,7 +486,7 @@ class TargetLoop:
                  resolution_m: float, faults: tuple[Fault, ...] = (), latency_capacity: int = 1 << 20):
         why = unsupported(rig, faults)
         if why:
-            raise ValueError(why)
+            raise ValueError(f"{why}: the python engine serves it")
         self.rig = rig
         self._family = sock.family
         self.cfg = np.zeros(len(TargetCfg), dtype=np.int64)

@@ -21,7 +21,7 @@ from hw.auth import read_key_file, write_key_file
 CONFIG_NAME, KEY_NAME = "served.toml", "served.key"
 ARGV = ["--host", "127.0.0.1", "--port", "0", "--mode", "wallclock", "--seed", "3", "--plant", "linear",
         "--config", CONFIG_NAME, "--duration", "0.25", "--deadline-us", "20", "--miss-limit", "7",
-        "--key", KEY_NAME, "--stats-json"]
+        "--key", KEY_NAME, "--stats-json", "--engine", "compiled", "--cpu", "0"]
 
 
 def _flags(help_text: str) -> set[str]:
@@ -43,7 +43,8 @@ def test_every_option_reaches_the_emulator_options(monkeypatch):
     given, defaults = seen
     assert given == emulate.EmulatorOptions(
         host="127.0.0.1", port=0, mode="wallclock", seed=3, plant="linear", config=Path(CONFIG_NAME),
-        duration_s=0.25, deadline_us=20.0, miss_limit=7, key=Path(KEY_NAME), stats_json=True)
+        duration_s=0.25, deadline_us=20.0, miss_limit=7, key=Path(KEY_NAME), stats_json=True,
+        engine="compiled", cpu=0)
     assert defaults == emulate.EmulatorOptions()
 
 
@@ -51,12 +52,16 @@ def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
     (tmp_path / CONFIG_NAME).write_text("[fine]\nk_N_per_m = 47.0\n")
     write_key_file(tmp_path / KEY_NAME)
     out = subprocess.run([sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", *ARGV],
-                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)  # compiles the kernel
     assert out.returncode == 0, out.stderr
     first, last = out.stdout.strip().splitlines()
-    assert re.fullmatch(r"dsa-mj rig emulator: wallclock mode, linear plant from served\.toml, fs = \S+ Hz, "
-                        r"listening on 127\.0\.0\.1:\d+, rig key served\.key", first), first
+    assert re.fullmatch(r"dsa-mj rig emulator: wallclock mode \(compiled engine\), linear plant from "
+                        r"served\.toml, fs = \S+ Hz, listening on 127\.0\.0\.1:\d+, rig key served\.key; "
+                        r"real-time: sched_fifo .+, mlockall .+, cpu (ok \(cpu 0\)|not permitted .+)",
+                        first), first
     stats = json.loads(last)
+    assert stats["engine"] == "compiled" and stats["deadline_s"] == 20e-6 and stats["miss_limit"] == 7
+    assert set(stats["scheduling"]) == {"sched_fifo", "mlockall", "cpu"}
     assert stats["sessions"] == 0 and stats["ticks"] == 0  # nobody connected within --duration
     # the target's counters and its final state (before: neither was printed)
     counters = ("foreign", "reset_refused", "reset_repeated", "unauthenticated", "out_of_range",
@@ -69,6 +74,9 @@ def test_rig_emulate_serves_with_every_option_and_reports_them(tmp_path):
 
 @pytest.mark.parametrize("bad, match", [(["--deadline-us", "80"], "deadline_s"),
                                         (["--host", "0.0.0.0"], "wildcard"),
+                                        (["--mode", "lockstep", "--engine", "compiled"], "wallclock"),
+                                        (["--mode", "wallclock", "--engine", "compiled", "--plant", "mujoco"],
+                                         "linear plant"),
                                         (["--config", "no-such-rig.toml"], "not found")])
 def test_bad_options_fail_in_one_line(bad, match, capsys):
     assert cli.main(["rig", "emulate", "--plant", "linear", "--port", "0", *bad]) == 2

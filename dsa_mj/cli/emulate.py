@@ -21,12 +21,14 @@ from pathlib import Path
 
 from dsa_mj.cli.options import SEED, Option, port, positive_seconds
 from dsa_mj.runtime.servers import LOOPBACK, exposure_warning
-from hw.protocol import DEADLINE_FRACTION, DEFAULT_MISS_LIMIT, MISS_LIMIT_MAX, Mode
+from hw.protocol import DEFAULT_MISS_LIMIT, MISS_LIMIT_MAX, Mode
 
 DEFAULT_HOST = LOOPBACK
 DEFAULT_PORT = 9870
 MODE_CHOICES = tuple(mode.name.lower() for mode in Mode)  #: "lockstep", "wallclock"
 PLANT_CHOICES = ("mujoco", "linear")  #: dsa_mj.sim.plant.Plant, dsa_mj.sim.linear_rig.LinearRig
+#: wallclock engines (hw.emulator.ENGINES): auto = compiled where it can serve the rig, else python
+ENGINE_CHOICES = ("auto", "compiled", "python")
 
 
 @dataclass(frozen=True)
@@ -40,11 +42,28 @@ class EmulatorOptions:
     plant: str = "mujoco"  #: one of PLANT_CHOICES
     config: Path | None = None  #: the served rig's configuration (TOML); None: models/dsa.xml
     duration_s: float | None = None  #: stop after this much wall time; None: until a signal
-    deadline_us: float | None = None  #: the command deadline after y[n], us; None: DEADLINE_FRACTION Ts
+    deadline_us: float | None = None  #: the command deadline after y[n], us; None: the command delay d
     miss_limit: int = DEFAULT_MISS_LIMIT  #: consecutive misses that zero the outputs
     #: the rig's key file (hw/auth.py); None: the default one (hw.auth.default_key_path), made if missing
     key: Path | None = None
     stats_json: bool = False  #: print a JSON summary at exit
+    engine: str = "auto"  #: wallclock engine, one of ENGINE_CHOICES
+    cpu: int | None = None  #: the CPU to run on (with SCHED_FIFO and mlockall in wallclock mode)
+
+
+def cpu_index(text: str) -> int:
+    """A CPU number this process may run on."""
+    import os
+
+    allowed = sorted(os.sched_getaffinity(0))
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = -1
+    if value not in allowed:
+        raise argparse.ArgumentTypeError(f"the CPU must be one of {', '.join(map(str, allowed))} (this "
+                                         f"process's), got {text!r}")
+    return value
 
 
 def miss_limit(text: str) -> int:
@@ -71,13 +90,18 @@ EMULATOR_OPTIONS = (
            "--config; default: models/dsa.xml): a rig the host does not know", type=Path, metavar="FILE"),
     Option("--duration", "duration_s", "stop after this many seconds", type=positive_seconds,
            metavar="DURATION"),
-    Option("--deadline-us", "deadline_us", "command deadline after y[n], us "
-           f"(default {DEADLINE_FRACTION:g} Ts)", type=float),
+    Option("--deadline-us", "deadline_us", "command deadline after y[n], us (default: the rig's command "
+           "delay d, RigParams.delay_s)", type=float),
     Option("--miss-limit", "miss_limit", "consecutive misses that zero the outputs (default {default})",
            type=miss_limit),
     Option("--key", "key", "the rig's key file, which its hosts are given too; default: "
            "~/.config/dsa-mj/rig.key, made if missing", type=Path, metavar="FILE"),
     Option("--stats-json", "stats_json", "print a JSON summary at exit", action="store_true"),
+    Option("--engine", "engine", "wallclock engine: compiled (the target keeps 20 kHz in one compiled "
+           "kernel; linear plant), python (any plant, every fault), auto (compiled where it can; default)",
+           choices=ENGINE_CHOICES),
+    Option("--cpu", "cpu", "run on this CPU (wallclock: with SCHED_FIFO and mlockall, when permitted)",
+           type=cpu_index, metavar="N"),
 )
 
 
@@ -118,14 +142,18 @@ def keygen(path: Path | None, force: bool) -> int:
 def serve(options: EmulatorOptions) -> int:
     """Serve the simulated rig until interrupted (SIGINT / SIGTERM) or ``options.duration_s``; the exit
     code (2 for options the emulator refuses, in one line)."""
+    import os
+
     import numpy as np
 
     from dsa_mj.params import RigParams
     from dsa_mj.sim.linear_rig import LinearRig
     from hw.emulator import Emulator
+    from hw.realtime import release_realtime, request_realtime
+    from hw.target_loop import unsupported
 
     config, plant, seed = options.config, options.plant, options.seed
-    deadline_s = None if options.deadline_us is None else options.deadline_us * 1e-6
+    deadline_s = None if options.deadline_us is None else options.deadline_us / 1e6
     try:
         if plant not in PLANT_CHOICES:
             raise ValueError(f"unknown plant {plant!r}; choose {' or '.join(map(repr, PLANT_CHOICES))}")
@@ -136,36 +164,56 @@ def serve(options: EmulatorOptions) -> int:
             from dsa_mj.sim.plant import Plant
 
             rig = Plant(params, seed=seed)
+        if options.engine not in ENGINE_CHOICES:
+            raise ValueError(f"unknown engine {options.engine!r}; choose {', '.join(ENGINE_CHOICES)}")
         key, key_path, made = rig_key(options.key)
         em = Emulator(rig, options.host, options.port, options.mode, seed=seed, deadline_s=deadline_s,
-                      miss_limit=options.miss_limit, key=key)
+                      miss_limit=options.miss_limit, key=key, engine=options.engine)
     except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
         print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
         return 2
+    if em.mode is Mode.WALLCLOCK and em.engine == "python" and options.engine == "auto":
+        print(f"dsa-mj rig emulate: note: {unsupported(rig, em.faults)}; serving on the python engine",
+              file=sys.stderr, flush=True)
+    scheduling = None
+    if em.mode is Mode.WALLCLOCK:
+        scheduling = request_realtime(cpu=options.cpu)  # the kernel's worker thread inherits it
+    elif options.cpu is not None:
+        os.sched_setaffinity(0, {options.cpu})
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     h, p = em.address
     source = f" from {config}" if config is not None else ""
-    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode, {plant} plant{source}, fs = {em.fs:g} Hz, "
-          f"listening on {h}:{p}, rig key {key_path}{' (made now)' if made else ''}", flush=True)
+    engine = f" ({em.engine} engine)" if em.mode is Mode.WALLCLOCK else ""
+    realtime = "" if scheduling is None else "; real-time: " + ", ".join(
+        f"{k} {v}" for k, v in scheduling.as_dict().items())
+    print(f"dsa-mj rig emulator: {em.mode.name.lower()} mode{engine}, {plant} plant{source}, "
+          f"fs = {em.fs:g} Hz, listening on {h}:{p}, rig key {key_path}{' (made now)' if made else ''}"
+          f"{realtime}", flush=True)
+    if scheduling is not None and scheduling.note():
+        print(f"dsa-mj rig emulate: {scheduling.note()}", file=sys.stderr, flush=True)
     if warning := exposure_warning(h, (p,), "can reach the rig"):
         print(f"dsa-mj rig emulate: {warning}", file=sys.stderr, flush=True)
     try:
         em.serve(stop, options.duration_s)
     finally:
         em.close()
+        if scheduling is not None:
+            release_realtime()
     if options.stats_json:
         lat = em.latencies_s()
         st = em.stats
-        out = {"sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
-               "stale": st.stale, "overruns": st.overruns, "foreign": st.foreign,
+        out = {"engine": em.engine, "deadline_s": em.deadline_s, "miss_limit": em.miss_limit,
+               "sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
+               "stale": st.stale, "overruns": st.overruns, "reanchored": st.reanchored, "foreign": st.foreign,
                "reset_refused": st.reset_refused, "reset_repeated": st.reset_repeated,
                "unauthenticated": st.unauthenticated,
                "out_of_range": st.out_of_range,
                "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
-               "rejected": {r.value: v for r, v in st.rejected.items()}, "latency_n": len(lat)}
+               "rejected": {r.value: v for r, v in st.rejected.items()},
+               "scheduling": None if scheduling is None else scheduling.as_dict(), "latency_n": len(lat)}
         if len(lat):
             out.update({f"latency_{k}_s": float(np.quantile(lat, q))
                         for k, q in (("median", 0.5), ("p99", 0.99), ("p999", 0.999))})
