@@ -64,7 +64,7 @@ def test_linear_rig_settles_to_the_static_deflection_and_keeps_its_centre_of_mas
 def test_linear_rig_sensors_quantise_and_lose_lock_above_v_max():
     lr = LinearRig(RIG, seed=4)
     m = lr.step(0.3, 0.0)
-    assert m.x_f / RIG.sensor.resolution_m == round(m.x_f / RIG.sensor.resolution_m)
+    assert m.x_f == round(m.x_f / RIG.sensor.resolution_m) * RIG.sensor.resolution_m  # a whole count
     v_max = RIG.sensor.v_max_m_per_s
     for _ in range(100):  # 10 V: 370 m/s^2 on the mover, past 0.4 m/s in ~1 ms (20 ticks)
         v_before = lr.truth.v_f
