@@ -32,7 +32,6 @@ import math
 import select
 import socket
 import threading
-from dataclasses import dataclass, field
 from time import perf_counter, perf_counter_ns
 
 import numpy as np
@@ -52,14 +51,15 @@ from hw.protocol import (
     FrameLimits,
     FrameType,
     Mode,
-    Reject,
     Status,
     tag_ok,
 )
-from hw.target_loop import EV_HOST_GONE, EV_RESET, EV_STOP, TargetLoop, TargetStats, unsupported
+from hw.target_kernel import EV_HOST_GONE, EV_RESET, EV_STOP
+from hw.target_loop import ENGINES, EmulatorStats, TargetLoop, pick_engine
 
-# Fault, FaultKind (hw.faults) and LinearRig (dsa_mj.sim.linear_rig) are importable from here too.
-__all__ = ["Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig"]
+# Fault, FaultKind (hw.faults), LinearRig (dsa_mj.sim.linear_rig), EmulatorStats and ENGINES
+# (hw.target_loop) are importable from here too.
+__all__ = ["ENGINES", "Emulator", "EmulatorStats", "Fault", "FaultKind", "LinearRig"]
 
 DEFAULT_LINK_TIMEOUT_S = 1.0
 DEFAULT_SESSION_TIMEOUT_S = 1.0
@@ -69,7 +69,6 @@ _RING = 64  # sensor frames whose send time is kept, to time late answers too
 _IDLE_POLL_MS = 50
 #: session ids served that a RESET may not start again (a duplicated or replayed RESET)
 SESSION_MEMORY = 4096
-ENGINES = ("auto", "compiled", "python")  #: wallclock engines (module docstring)
 
 _ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
 _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.LOCK_C),
@@ -81,26 +80,6 @@ _ARMED, _ZEROED, _CMD_MISSED, _WATCHDOG = (int(Status.ARMED), int(Status.OUTPUTS
 # --------------------------------------------------------------------------------------------
 # The emulator
 # --------------------------------------------------------------------------------------------
-@dataclass
-class EmulatorStats:
-    """Counters of the target's side (over all sessions)."""
-
-    sessions: int = 0  #: RESETs served
-    ticks: int = 0  #: rig steps
-    commands: int = 0  #: commands applied on time
-    missed: int = 0  #: ticks whose command missed (held or zero)
-    stale: int = 0  #: commands for another tick, or late ones (discarded)
-    foreign: int = 0  #: valid frames from another peer or session (ignored)
-    rejected: dict[Reject, int] = field(default_factory=dict)  #: malformed datagrams per reason
-    overruns: int = 0  #: wallclock: ticks that started late (the previous tick's work ended after t_n)
-    reanchored: int = 0  #: wallclock: ticks more than a whole tick late (the clock re-anchored)
-    link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
-    reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
-    reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
-    unauthenticated: int = 0  #: RESETs and the session's COMMANDs not tagged with the key (refused)
-    out_of_range: int = 0  #: positions no count could report (off the frames' range): lock lost
-
-
 _CMD, _LATE, _BAD, _RESET = "cmd", "late", "bad", "reset"
 
 
@@ -126,8 +105,6 @@ class Emulator:
                  session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None,
                  engine: str = "auto"):
         self.mode = Mode.parse(mode)
-        if engine not in ENGINES:
-            raise ValueError(f"unknown engine {engine!r}; choose {', '.join(map(repr, ENGINES))}")
         self.key = new_key() if key is None else check_key(key)
         self._session_key = b""
         if not 1 <= miss_limit <= MISS_LIMIT_MAX:
@@ -178,18 +155,18 @@ class Emulator:
         self._rx = bytearray(2048)
         self._rxv = memoryview(self._rx)
         self._stats = EmulatorStats(rejected=self._dec.rejects)
-        self.engine = self._pick_engine(engine, faults)
         self._loop: TargetLoop | None = None
-        if self.engine == "compiled":
-            try:
+        try:
+            self.engine = pick_engine(self.mode, engine, rig, self.faults)
+            if self.engine == "compiled":
                 self._loop = TargetLoop(self._sock, rig, key=self.key, ts_ns=self._ts_ns,
                                         deadline_ns=self._deadline_ns, miss_limit=miss_limit,
                                         session_timeout_s=session_timeout_s, limits=self._limits,
                                         dac_max_V=self._dac_max, resolution_m=self._res, faults=self.faults,
                                         latency_capacity=LATENCY_CAPACITY)
-            except BaseException:
-                self._sock.close()
-                raise
+        except BaseException:
+            self._sock.close()
+            raise
         python_wallclock = self.mode is Mode.WALLCLOCK and self._loop is None
         self._latency = np.zeros(LATENCY_CAPACITY if python_wallclock else 0, dtype=np.int64)
         self._n_latency = 0
@@ -203,19 +180,6 @@ class Emulator:
         self._t0 = 0
         self._t_sent = [0] * _RING  # send time of the last _RING sensor frames, ns
         self._new_session_state()
-
-    def _pick_engine(self, engine: str, faults) -> str:
-        if self.mode is not Mode.WALLCLOCK:
-            if engine == "compiled":
-                self._sock.close()
-                raise ValueError("the compiled engine is the wallclock mode's: lockstep runs on the python "
-                                 "engine")
-            return "python"
-        why = unsupported(self.rig, self.faults)
-        if engine == "compiled" and why:
-            self._sock.close()
-            raise ValueError(f"{why}: the python engine (engine='python', --engine python) serves it")
-        return "python" if engine == "python" or why else "compiled"
 
     def _new_session_state(self) -> None:
         self._tick = 0
@@ -243,15 +207,11 @@ class Emulator:
     @property
     def applied(self) -> tuple[float, float]:
         """(u_f, u_c) the target outputs now, V."""
-        if self._loop is not None:
-            return self._loop.applied
-        return self._u_f, self._u_c
+        return self._loop.applied if self._loop is not None else (self._u_f, self._u_c)
 
     @property
     def armed(self) -> bool:
-        if self._loop is not None:
-            return self._loop.armed
-        return self._armed
+        return self._loop.armed if self._loop is not None else self._armed
 
     @property
     def status(self) -> Status:
@@ -268,23 +228,13 @@ class Emulator:
         """The target's counters (python engine: live; compiled: a snapshot of both sides' counters)."""
         if self._loop is None:
             return self._stats
-        k, py = self._loop.stats, self._stats
-        rejected = {r: py.rejected[r] + int(k[TargetStats[f"REJ_{r.name}"]]) for r in Reject}
-        return EmulatorStats(
-            sessions=py.sessions, ticks=int(k[TargetStats.TICKS]), commands=int(k[TargetStats.COMMANDS]),
-            missed=int(k[TargetStats.MISSED]), stale=int(k[TargetStats.STALE]),
-            foreign=py.foreign + int(k[TargetStats.FOREIGN]), rejected=rejected,
-            overruns=int(k[TargetStats.OVERRUNS]), reanchored=int(k[TargetStats.REANCHORED]),
-            reset_refused=py.reset_refused, reset_repeated=py.reset_repeated,
-            unauthenticated=py.unauthenticated + int(k[TargetStats.UNAUTHENTICATED]),
-            out_of_range=int(k[TargetStats.OUT_OF_RANGE]))
+        return self._loop.snapshot(self._stats)
 
     def latencies_s(self) -> np.ndarray:
         """Wallclock: round trip y[n] sent -> its command u[n] received (on time or late), s (the
         target's own measurement)."""
-        if self._loop is not None:
-            return self._loop.latencies_ns() * 1e-9
-        return self._latency[: self._n_latency] * 1e-9
+        lat = self._loop.latencies_ns() if self._loop is not None else self._latency[: self._n_latency]
+        return lat * 1e-9
 
     # -- threaded form ---------------------------------------------------------------------
     def start(self) -> Emulator:
