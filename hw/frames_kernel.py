@@ -35,6 +35,7 @@ from hw.protocol import (
     CommandFlag,
     FrameLimits,
     FrameType,
+    Mode,
     Reject,
     Status,
     field_offsets,
@@ -72,6 +73,10 @@ S_STATUS, S_MISSED_RUN, S_MISSED_TOTAL, S_REJECTED_TOTAL, S_CRC = (_S["status"],
 C_TICK, C_U_F, C_U_C, C_FLAGS = _C["tick"], _C["u_f"], _C["u_c"], _C["flags"]
 C_TAG, C_CRC = _C["tag"], _C["crc"]
 R_X_C0, R_TAG, R_CRC = _R["x_c0_m"], _R["tag"], _R["crc"]
+_I = field_offsets(FrameType.INFO)
+I_FS, I_RES, I_DEADLINE, I_MISS_LIMIT, I_MODE = (_I["fs_hz"], _I["resolution_m"], _I["deadline_s"],
+                                                 _I["miss_limit"], _I["mode"])
+MODES = np.array(sorted(int(m) for m in Mode), dtype=np.int64)
 SENSOR_SIZE, COMMAND_SIZE, RESET_SIZE = SIZE[FrameType.SENSOR], SIZE[FrameType.COMMAND], SIZE[FrameType.RESET]
 MIN_SIZE = min(SIZE.values())
 #: SIZE by type byte (0: no such type)
@@ -263,8 +268,9 @@ def _finite(v):
 def check_frame(b, n, accept, lim):
     """The verdict on the datagram b[:n]: its frame type if valid, else -1 - the index of the
     :class:`~hw.protocol.Reject` reason, in the checks' order of hw.protocol.FrameDecoder.
-    ``accept``: :func:`type_mask` of the types valid here; ``lim``: :func:`limits_array`. The tag
-    is not checked here (:func:`tag_ok`, with the key the receiver knows)."""
+    ``accept``: :func:`type_mask` of the types valid here (a Python call: give the kernel its result);
+    ``lim``: :func:`limits_array`. The tag is not checked here (:func:`tag_ok`, with the key the
+    receiver knows)."""
     if n < MIN_SIZE:
         return REJ_LENGTH
     if rd_u32(b, OFF_MAGIC) != MAGIC_U32:
@@ -297,7 +303,16 @@ def check_frame(b, n, accept, lim):
                 or not (-v <= u_f <= v and -v <= u_c <= v and _finite(u_f) and _finite(u_c))
                 or rd_u32(b, S_MISSED_RUN) > rd_u32(b, S_MISSED_TOTAL)):
             return REJ_VALUE
-    return t  # INFO's fields are the host's to check (hw.protocol.check_info)
+    elif t == T_INFO:  # hw.protocol.check_info
+        fs, res, dl = rd_f64(b, I_FS), rd_f64(b, I_RES), rd_f64(b, I_DEADLINE)
+        mode = rd_u32(b, I_MODE)
+        known = False
+        for k in MODES:
+            known |= mode == k
+        if not (0 < fs < math.inf and 0 < res < math.inf and 0 <= dl < 1.0 / fs
+                and rd_u32(b, I_MISS_LIMIT) >= 1 and known):
+            return REJ_VALUE
+    return t
 
 
 assert TICK_MAX == 2**63 - 1  # check_frame reads a tick as int64: beyond TICK_MAX is negative
