@@ -2,9 +2,10 @@
 compiled echo host.
 
     python3 benchmarks/bench_target.py [--seconds 2] [--deadline-us D] [--cpu N] [--engine compiled|python]
+                                       [--host-realtime [--host-cpu M]]
 
 Starts ``dsa-mj rig emulate --mode wallclock --plant linear`` in a child process (its own interpreter),
-then answers every SENSOR frame at once from a numba kernel here (check, COMMAND encoded and tagged,
+then answers the newest SENSOR frame at once from a numba kernel here (check, COMMAND encoded and tagged,
 sent: no controller, so the host adds as little as it can). Printed, from the target's --stats-json:
 
 * the target's latency y[n] sent -> u[n] received (median, p99, p99.9, max) and the on-time fraction;
@@ -34,7 +35,7 @@ from dsa_mj.sim.linear_rig import LinearRig, linear_step
 from hw import frames_kernel as fk
 from hw.auth import session_key, write_key_file
 from hw.protocol import CommandFlag, FrameDecoder, FrameEncoder, FrameLimits, FrameType
-from hw.realtime import MSG_DONTWAIT, c_recv, c_send, monotonic_ns
+from hw.realtime import MSG_DONTWAIT, c_recv, c_send, monotonic_ns, release_realtime, request_realtime
 
 _SENSOR, _COMMAND = fk.type_mask((FrameType.SENSOR,)), fk.type_mask((FrameType.COMMAND,))
 _ARM = int(CommandFlag.ARM)
@@ -42,21 +43,25 @@ _ARM = int(CommandFlag.ARM)
 
 @njit(nogil=True)
 def echo(fd, n_ticks, timeout_ns, session, hk, lim, rx, tx, ctx, dig, ts):
-    """Answer each SENSOR frame of ``session`` at once (ARM with the first); returns answers sent."""
+    """Answer the newest SENSOR frame of ``session`` at once, ``n_ticks`` times; returns the answers sent."""
     sent = 0
     t_last = monotonic_ns(ts)
     while sent < n_ticks:
-        n = c_recv(fd, rx.ctypes, rx.size, MSG_DONTWAIT)
+        tick = -1
+        while True:  # the newest frame queued (a host that fell behind skips the older ones)
+            n = c_recv(fd, rx.ctypes, rx.size, MSG_DONTWAIT)
+            if n < 0:
+                break
+            ok = fk.check_frame(rx, n, _SENSOR, lim) == fk.T_SENSOR
+            if ok and fk.rd_u32(rx, fk.OFF_SESSION) == session:
+                tick = max(tick, fk.rd_i64(rx, fk.S_TICK))
         now = monotonic_ns(ts)
-        if n < 0:
+        if tick < 0:
             if now - t_last > timeout_ns:
                 break
             continue
         t_last = now
-        if fk.check_frame(rx, n, _SENSOR, lim) != fk.T_SENSOR or fk.rd_u32(rx, fk.OFF_SESSION) != session:
-            continue
-        tick = fk.rd_i64(rx, fk.S_TICK)
-        fk.encode_command(tx, hk, ctx, dig, session, tick, 0.0, 0.0, _ARM if sent == 0 else 0)
+        fk.encode_command(tx, hk, ctx, dig, session, tick, 0.0, 0.0, 0)
         c_send(fd, tx.ctypes, fk.COMMAND_SIZE, 0)
         sent += 1
     return sent
@@ -87,6 +92,9 @@ def main() -> None:
     ap.add_argument("--deadline-us", type=float, default=None)
     ap.add_argument("--cpu", type=int, default=None, help="the emulator's CPU")
     ap.add_argument("--engine", choices=("compiled", "python"), default="compiled")
+    ap.add_argument("--host-realtime", action="store_true",
+                    help="the echo host asks for SCHED_FIFO and mlockall too (on --host-cpu)")
+    ap.add_argument("--host-cpu", type=int, default=None)
     a = ap.parse_args()
 
     rig = LinearRig()
@@ -100,6 +108,10 @@ def main() -> None:
     fk.encode_command(cmd, hk_rig, ctx, dig, session, 5, 0.1, 0.2, 0)
     costs = piece_costs(200_000, *rig.kernel_arrays(), hk_rig, lim, np.zeros(fk.SENSOR_SIZE, np.uint8), cmd,
                         ctx, dig, np.zeros(2, np.int64))
+
+    echo_buffers = (np.zeros(2048, np.uint8), np.zeros(fk.COMMAND_SIZE, np.uint8), ctx, dig,
+                    np.zeros(2, np.int64))
+    echo(-1, 0, 0, session, hk_rig, lim, *echo_buffers)  # compiles it before the emulator starts
 
     argv = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", "linear",
             "--engine", a.engine, "--port", "0", "--duration", str(a.seconds + 3.0), "--key", str(key_file),
@@ -125,8 +137,13 @@ def main() -> None:
     sock.recv(200)  # y[0]
     hk = fk.hmac_key(session_key(key, session, info.nonce))
     n_ticks = int(a.seconds * rig.fs)
-    sent = echo(sock.fileno(), n_ticks, 500_000_000, session, hk, lim, np.zeros(2048, np.uint8),
-                np.zeros(fk.COMMAND_SIZE, np.uint8), ctx, dig, np.zeros(2, np.int64))
+    if a.host_realtime:
+        granted = request_realtime(cpu=a.host_cpu)
+        print(f"host scheduling: {granted.as_dict()}")
+    sock.send(FrameEncoder().command(session, 0, 0.0, 0.0, _ARM, key=session_key(key, session, info.nonce)))
+    sent = echo(sock.fileno(), n_ticks, 500_000_000, session, hk, lim, *echo_buffers)
+    if a.host_realtime:
+        release_realtime()
     sock.send(FrameEncoder().command(session, 0, 0.0, 0.0, int(CommandFlag.DISARM),
                                      key=session_key(key, session, info.nonce)))
     out, _ = proc.communicate(timeout=a.seconds + 60.0)

@@ -36,7 +36,8 @@ def _host(em: Emulator, **kw) -> UdpRig:
 # -- the light rig against closed forms ---------------------------------------------------------
 def test_linear_rig_is_the_exact_zoh_of_two_free_masses():
     """k = c = 0: constant forces from tick 0 give x = F (t - d)^2 / (2 m) exactly at the ticks (ZOH
-    with the command delay d is exact for a double integrator); the fine's coil reacts on the carriage, (3)."""
+    with the command delay d is exact for a double integrator); the fine's coil reacts on the
+    carriage, (3)."""
     rig = RIG.updated({"fine": {"k_N_per_m": 0.0, "c_N_s_per_m": 0.0}})
     p = NominalModel.from_rig(rig)
     lr = LinearRig(rig, noise=False)

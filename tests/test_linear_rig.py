@@ -90,7 +90,8 @@ def test_the_kernel_on_the_rigs_arrays_is_step_bit_for_bit():
         ma = a.step(*u)
         linear_step(m, p, x, rng, *u)
         mb = b.measurement()
-        assert (ma.tick, ma.x_f, ma.x_c, ma.lock_f, ma.lock_c) == (mb.tick, mb.x_f, mb.x_c, mb.lock_f, mb.lock_c)
+        assert (ma.tick, ma.x_f, ma.x_c, ma.lock_f, ma.lock_c) == (mb.tick, mb.x_f, mb.x_c, mb.lock_f,
+                                                                   mb.lock_c)
     assert np.array_equal(a.kernel_arrays()[2], x) and np.array_equal(a.kernel_arrays()[3], rng)
     assert x[LinearState.TICK] == 300
 
