@@ -24,7 +24,8 @@ import ctypes.util
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from hw.auth import TAG_SIZE
 from hw.protocol import (
@@ -109,45 +110,77 @@ def limits_array(lim: FrameLimits) -> np.ndarray:
                      lim.voltage_max_V], dtype=np.float64)
 
 
-# -- fields ----------------------------------------------------------------------------------
+# -- fields (little-endian, byte by byte: a numba array view per field costs ~100 ns) -------------
+@intrinsic
+def _bits_of_f64(typingctx, v):
+    """The IEEE-754 bits of a float64 as an int64 (no conversion)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _f64_of_bits(typingctx, v):
+    """The float64 whose IEEE-754 bits are the int64 ``v``."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+    return types.float64(types.int64), codegen
+
+
+@njit(nogil=True, cache=True)
+def _rd(b, o, n):
+    v = np.uint64(0)
+    for k in range(n):
+        v |= np.uint64(b[o + k]) << np.uint64(8 * k)
+    return v
+
+
+@njit(nogil=True, cache=True)
+def _wr(b, o, n, v):
+    u = np.uint64(v)
+    for k in range(n):
+        b[o + k] = np.uint8((u >> np.uint64(8 * k)) & np.uint64(0xFF))
+
+
 @njit(nogil=True, cache=True)
 def rd_u16(b, o):
-    return np.int64(b[o:o + 2].view(np.uint16)[0])
+    return np.int64(_rd(b, o, 2))
 
 
 @njit(nogil=True, cache=True)
 def rd_u32(b, o):
-    return np.int64(b[o:o + 4].view(np.uint32)[0])
+    return np.int64(_rd(b, o, 4))
 
 
 @njit(nogil=True, cache=True)
 def rd_i64(b, o):
-    return b[o:o + 8].view(np.int64)[0]
+    """A u64 or i64 field as int64 (a u64 beyond 2^63 - 1 reads negative)."""
+    return np.int64(_rd(b, o, 8))
 
 
 @njit(nogil=True, cache=True)
 def rd_f64(b, o):
-    return b[o:o + 8].view(np.float64)[0]
+    return _f64_of_bits(np.int64(_rd(b, o, 8)))
 
 
 @njit(nogil=True, cache=True)
 def wr_u16(b, o, v):
-    b[o:o + 2].view(np.uint16)[0] = v
+    _wr(b, o, 2, np.int64(v))
 
 
 @njit(nogil=True, cache=True)
 def wr_u32(b, o, v):
-    b[o:o + 4].view(np.uint32)[0] = v
+    _wr(b, o, 4, np.int64(v))
 
 
 @njit(nogil=True, cache=True)
 def wr_i64(b, o, v):
-    b[o:o + 8].view(np.int64)[0] = v
+    _wr(b, o, 8, np.int64(v))
 
 
 @njit(nogil=True, cache=True)
 def wr_f64(b, o, v):
-    b[o:o + 8].view(np.float64)[0] = v
+    _wr(b, o, 8, _bits_of_f64(np.float64(v)))
 
 
 # -- CRC32 and HMAC-SHA256 ---------------------------------------------------------------------
