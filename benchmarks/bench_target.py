@@ -149,9 +149,10 @@ def main() -> None:
     out, _ = proc.communicate(timeout=a.seconds + 60.0)
     stats = json.loads(out.strip().splitlines()[-1])
     deadline = info.deadline_s
-    print(f"host answers sent: {sent} of {n_ticks} ticks")
+    print(f"host answers sent: {sent} of {n_ticks} ticks; on time at the target: "
+          f"{100 * stats['commands'] / max(sent, 1):.2f} % of them")
     print(f"target ({stats['engine']} engine): ticks {stats['ticks']}, commands on time {stats['commands']}, "
-          f"missed {stats['missed']} ({100 * stats['missed'] / max(stats['ticks'], 1):.2f} %), "
+          f"missed {stats['missed']} (the ticks after the host stopped included), "
           f"overruns {stats['overruns']}, re-anchored {stats['reanchored']}, "
           f"deadline {deadline * 1e6:.1f} us")
     if stats.get("latency_n"):

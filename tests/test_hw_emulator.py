@@ -355,8 +355,10 @@ def test_step_refuses_a_non_finite_command():
 
 
 # -- wall-clock mode ------------------------------------------------------------------------------
-def test_wallclock_paces_the_ticks_and_zeroes_the_outputs_of_a_silent_host():
-    with Emulator(LinearRig(RIG, noise=False), mode="wallclock") as em:
+@pytest.mark.parametrize("engine", ["compiled", "python"])
+def test_wallclock_paces_the_ticks_and_zeroes_the_outputs_of_a_silent_host(engine):
+    with Emulator(LinearRig(RIG, noise=False), mode="wallclock", engine=engine) as em:
+        assert em.engine == engine
         host = _host(em, strict=False)
         host.reset()
         assert host.mode is Mode.WALLCLOCK
