@@ -26,8 +26,9 @@ OTHERS = (
     ("tests/", "pytest: short horizons, fixed seeds, closed-form answers or an independent path"),
     ("benchmarks/", "speed, fidelity and hardware-timing figures (never part of the test run)"),
     ("sweeps/", "sweep specifications (`dsa-mj sweep SPEC`)"),
-    ("docs/", "the design notes (`design.md`), measured figures with date and machine (`measured.md`), "
-              "this table's generator"),
+    ("docs/", "the documentation site (`mkdocs.yml`): the manual, the reference (its generated pages: "
+              "`gen_reference.py`), measured figures with date and machine (`measured.md`), the design notes "
+              "(`design.md`), this table's generator"),
 )
 
 
