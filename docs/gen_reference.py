@@ -52,7 +52,8 @@ def option_rows(parser: argparse.ArgumentParser) -> list[tuple[str, str, str]]:
         elif a.nargs != 0:
             metavar = a.metavar or (a.dest.upper() if a.option_strings else "")
             name += f" {metavar}" if metavar else ""
-        default = "" if a.default in (None, False, argparse.SUPPRESS) or not a.option_strings else f"`{a.default}`"
+        shown = a.option_strings and a.default not in (None, False, argparse.SUPPRESS)
+        default = f"`{a.default}`" if shown else ""
         text = (a.help or "") % {**vars(a), "prog": parser.prog} if a.help else ""
         rows.append((name, default, _cell(text)))
     return rows
@@ -68,7 +69,8 @@ def commands_page() -> str:
         lines = ["# Commands", "",
                  "Generated from the argparse parsers of `dsa_mj/cli/main.py` when the site is built: every",
                  "command and option that `dsa-mj ... --help` lists. `python -m experiments.NAME [OPTIONS]`",
-                 "is `dsa-mj run NAME [OPTIONS]`. Exit codes: [Stopping and failures](../manual/stopping.md).",
+                 "is `dsa-mj run NAME [OPTIONS]`.",
+                 "Exit codes: [Stopping and failures](../manual/stopping.md).",
                  ""]
         for path, p in subcommands(top, "dsa-mj"):
             lines += [f"## `{path}`", ""]
@@ -125,10 +127,10 @@ def configuration_page() -> str:
 
     lines = ["# The configuration", "",
              "Every key a `--config FILE` (TOML) may set, generated from the field metadata of",
-             "`dsa_mj/params.py` when the site is built. Defaults are read from `models/dsa.xml` (each value's",
-             "source is the comment beside it there); SI units throughout. A value outside its range, an",
-             "unknown key or values that contradict each other are refused in one line naming the key",
-             "(exit code 2).", "",
+             "`dsa_mj/params.py` when the site is built. Defaults are read from `models/dsa.xml` (each",
+             "value's source is the comment beside it there); SI units throughout. A value outside its",
+             "range, an unknown key or values that contradict each other are refused in one line naming",
+             "the key (exit code 2).", "",
              "Top-level keys stand at the top of the file; the others in their table, e.g. `[frame]` then",
              "`m_kg = 50.0`, or all of them inside one `[rig]` table. Every parameter with its default:",
              "", "```sh",
@@ -142,7 +144,8 @@ def configuration_page() -> str:
         if here != group:
             group = here
             title = f"`[{here}]`" if here else "Top level"
-            lines += ["", f"## {title}", "", " ".join((docs.get(here) or params.RigParams.__doc__).split()), "",
+            doc = " ".join((docs.get(here) or params.RigParams.__doc__).split())
+            lines += ["", f"## {title}", "", doc, "",
                       "| key | default | range | unit | what |", "|---|---|---|---|---|"]
         lines.append(f"| `{key}` | {default} | {span} | {unit} | {_cell(doc)} |")
     return "\n".join([*lines, ""])
@@ -150,8 +153,8 @@ def configuration_page() -> str:
 
 def protocol_page() -> str:
     text = (ROOT / "hw" / "PROTOCOL.md").read_text()
-    note = ("*This page is `hw/PROTOCOL.md`, the specification the implementation (`hw/protocol.py`) follows, "
-            "copied in when the site is built.*\n\n")
+    note = ("*This page is `hw/PROTOCOL.md`, the specification the implementation (`hw/protocol.py`) "
+            "follows, copied in when the site is built.*\n\n")
     head, _, rest = text.partition("\n")
     return f"{head}\n\n{note}{rest.lstrip()}"
 

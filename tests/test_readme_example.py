@@ -1,18 +1,19 @@
-"""The README's Python example runs as written, and does what it says."""
+"""The manual's Python example of the loop (docs/manual/running.md, "The loop from Python", which the
+README points to) runs as written, and does what it says."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "manual" / "running.md"
 
 
 def test_readme_example_runs_and_tracks():
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    blocks = re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.S)
     assert len(blocks) == 1
     namespace: dict = {}
-    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    exec(compile(blocks[0], "docs/manual/running.md", "exec"), namespace)
     result = namespace["result"]
     assert result.completed
     # the PID alone tracks a 50 um move in 20 ms to well below a micrometre, and holds after it
