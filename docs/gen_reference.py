@@ -40,8 +40,9 @@ def _cell(text: object) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
-def option_rows(parser: argparse.ArgumentParser) -> list[tuple[str, str, str]]:
-    """(option, default, help) of each of ``parser``'s own arguments (not the sub-commands)."""
+def option_rows(parser: argparse.ArgumentParser) -> list[tuple[str, str]]:
+    """(argument, help) of each of ``parser``'s own arguments (not its sub-commands); the help says the
+    default where argparse holds one the help does not name."""
     rows = []
     for a in parser._actions:
         if "--help" in a.option_strings or a.nargs == argparse.PARSER:
@@ -52,10 +53,10 @@ def option_rows(parser: argparse.ArgumentParser) -> list[tuple[str, str, str]]:
         elif a.nargs != 0:
             metavar = a.metavar or (a.dest.upper() if a.option_strings else "")
             name += f" {metavar}" if metavar else ""
-        shown = a.option_strings and a.default not in (None, False, argparse.SUPPRESS)
-        default = f"`{a.default}`" if shown else ""
         text = (a.help or "") % {**vars(a), "prog": parser.prog} if a.help else ""
-        rows.append((name, default, _cell(text)))
+        if a.option_strings and a.default not in (None, False, argparse.SUPPRESS) and "default" not in text:
+            text += f" (default {a.default})"
+        rows.append((name, _cell(text)))
     return rows
 
 
@@ -79,8 +80,8 @@ def commands_page() -> str:
             lines += ["```text", p.format_usage().strip(), "```", ""]
             rows = option_rows(p)
             if rows:
-                lines += ["| argument | default | what |", "|---|---|---|"]
-                lines += [f"| {n} | {d} | {h} |" for n, d, h in rows]
+                lines += ["| argument | what |", "|---|---|"]
+                lines += [f"| {n} | {h} |" for n, h in rows]
                 lines.append("")
         return "\n".join(lines)
     finally:
@@ -144,9 +145,10 @@ def configuration_page() -> str:
         if here != group:
             group = here
             title = f"`[{here}]`" if here else "Top level"
-            doc = " ".join((docs.get(here) or params.RigParams.__doc__).split())
-            lines += ["", f"## {title}", "", doc, "",
-                      "| key | default | range | unit | what |", "|---|---|---|---|---|"]
+            about = " ".join((docs.get(here) or params.RigParams.__doc__).split())
+            lines += ["", f"## {title}", "", about, "",
+                      "| key | default | range | unit | what (or where models/dsa.xml holds it) |",
+                      "|---|---|---|---|---|"]
         lines.append(f"| `{key}` | {default} | {span} | {unit} | {_cell(doc)} |")
     return "\n".join([*lines, ""])
 

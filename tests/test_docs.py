@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import dataclasses
 import io
 import os
 import re
@@ -106,6 +107,16 @@ def test_site_builds_strict(tmp_path):
     assert [row[0] for row in gen_reference.configuration_rows()] == keys
     for key in keys:
         assert f"<code>{key}</code>" in configuration, key
+    page = gen_reference.configuration_page().splitlines()
+    for group in [None, *(f for f in dataclasses.fields(RigParams) if dataclasses.is_dataclass(f.type)
+                          or f.default_factory is not dataclasses.MISSING)]:
+        owner = RigParams if group is None else group.default_factory
+        for f in dataclasses.fields(owner):
+            if f.default_factory is not dataclasses.MISSING or not f.metadata.get("doc"):
+                continue
+            key = f.name if group is None else f"{group.name}.{f.name}"
+            (row,) = [line for line in page if line.startswith(f"| `{key}` |")]
+            assert row.endswith(f"| {' '.join(f.metadata['doc'].split())} |"), row
     protocol = (site / "reference" / "protocol" / "index.html").read_text()
     assert "DSAF" in protocol
     assert "RigParams" in (site / "reference" / "api" / "index.html").read_text()
