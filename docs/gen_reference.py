@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -175,6 +176,15 @@ def on_files(files, config):
     for uri, make in PAGES.items():
         files.append(File.generated(config, uri, content=make()))
     return files
+
+
+#: a Sphinx role in a docstring (":class:`RigConfig`"), which mkdocstrings leaves as text before the code
+SPHINX_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|attr|data|mod|exc|obj):(?=<code)")
+
+
+def on_page_content(html, page, config, files):
+    """mkdocs hook: drop the Sphinx roles of the docstrings the API page renders (their names stay code)."""
+    return SPHINX_ROLE.sub("", html)
 
 
 def main(argv: list[str]) -> int:

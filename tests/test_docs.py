@@ -119,7 +119,9 @@ def test_site_builds_strict(tmp_path):
             assert row.endswith(f"| {' '.join(f.metadata['doc'].split())} |"), row
     protocol = (site / "reference" / "protocol" / "index.html").read_text()
     assert "DSAF" in protocol
-    assert "RigParams" in (site / "reference" / "api" / "index.html").read_text()
+    api = (site / "reference" / "api" / "index.html").read_text()
+    assert "RigParams" in api and "run_loop" in api
+    assert not re.search(r":(class|func|meth|mod|data):<code", api)  # the docstrings' Sphinx roles dropped
 
 
 def _placeholders(argv: list[str], cwd: Path) -> None:
