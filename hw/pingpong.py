@@ -31,7 +31,6 @@ import multiprocessing
 import os
 import socket
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -56,7 +55,7 @@ DEFAULT_DEADLINES_S = (25e-6, 45e-6)  #: Ts / 2 at 20 kHz (the emulator's defaul
 WARMUP_S = 0.1  #: ticks sent before the measured ones (both loops running, caches warm), s
 DRAIN_S = 0.05  #: after the last tick, how long the target waits for the last answers, s
 STARTUP_TIMEOUT_S = 120.0  #: the host process's start (interpreter, numba, compile) at most, s
-HOST_GRACE_S = 5.0  #: the host's loop ends by itself this long after the run's end without a stop frame, s
+HOST_GRACE_S = 5.0  #: the host's loop ends by itself after this long without a frame (no stop frame came), s
 
 
 @njit(nogil=True)
@@ -109,11 +108,13 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, progress, ts):
 
 
 @njit(nogil=True)
-def _host_loop(fd, end_ns, rx, tx, ts):
+def _host_loop(fd, silence_ns, rx, tx, ts):
     """Answer every SENSOR-sized frame with a COMMAND-sized one carrying its tick, at once; return
-    (answers sent, 1 when the loop ended at ``end_ns`` instead of the target's stop datagram)."""
+    (answers sent, 1 when the loop ended after ``silence_ns`` without a datagram instead of at the
+    target's stop datagram)."""
     rx_cap = rx.shape[0]
     answers = 0
+    last = monotonic_ns(ts)
     while True:
         m = c_recv(fd, rx.ctypes, rx_cap, MSG_DONTWAIT)
         if m == SENSOR_SIZE:
@@ -121,9 +122,10 @@ def _host_loop(fd, end_ns, rx, tx, ts):
                 tx[TICK_AT + b] = rx[TICK_AT + b]
             c_send(fd, tx.ctypes, tx.shape[0], 0)
             answers += 1
+            last = monotonic_ns(ts)
         elif m > 0:
             return answers, 0
-        elif monotonic_ns(ts) > end_ns:
+        elif monotonic_ns(ts) - last > silence_ns:
             return answers, 1
 
 
@@ -134,9 +136,9 @@ def _udp_socket() -> socket.socket:
     return s
 
 
-def _host_process(conn, target_port: int, cpu: int | None, fifo: bool, max_s: float) -> None:
+def _host_process(conn, target_port: int, cpu: int | None, fifo: bool) -> None:
     """The host: compile, bind, get its scheduling, send the port, wait for "go", answer until the
-    stop datagram (or ``max_s`` after "go"), send back (answers, timed_out, scheduling)."""
+    stop datagram (or HOST_GRACE_S without a frame), send back (answers, timed_out, scheduling)."""
     rx, tx, ts = np.zeros(256, dtype=np.uint8), np.zeros(COMMAND_SIZE, dtype=np.uint8), timespec()
     with _udp_socket() as s:
         s.connect(("127.0.0.1", target_port))
@@ -145,9 +147,12 @@ def _host_process(conn, target_port: int, cpu: int | None, fifo: bool, max_s: fl
         sched = request_realtime(cpu=cpu).as_dict() if fifo else _not_asked(cpu)
         try:
             conn.send(s.getsockname()[1])
-            if conn.recv() != "go":
+            try:
+                if conn.recv() != "go":
+                    return
+            except EOFError:  # the target's process is gone
                 return
-            answers, timed_out = _host_loop(s.fileno(), time.monotonic_ns() + int(max_s * 1e9), rx, tx, ts)
+            answers, timed_out = _host_loop(s.fileno(), int(HOST_GRACE_S * 1e9), rx, tx, ts)
         finally:
             release_realtime()
     conn.send((int(answers), bool(timed_out), sched))
@@ -300,8 +305,7 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
     sock = _udp_socket()
     parent, child = ctx.Pipe()
     host = ctx.Process(target=_host_process, name="dsa-mj pingpong host",
-                       args=(child, sock.getsockname()[1], None if cpus is None else cpus[1], fifo,
-                             seconds + WARMUP_S + DRAIN_S + HOST_GRACE_S),
+                       args=(child, sock.getsockname()[1], None if cpus is None else cpus[1], fifo),
                        daemon=True)
     host.start()
     child.close()
