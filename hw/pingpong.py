@@ -59,9 +59,10 @@ HOST_GRACE_S = 5.0  #: the host's loop ends by itself after this long without a 
 
 
 @njit(nogil=True)
-def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, progress, ts):
+def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
     """Send ``len(sent)`` frames every ``period_ns`` (the tick at TICK_AT), poll for answers in
-    between and for DRAIN_S after the last; fill sent[k] (send time, ns), rtt[k] (answer k's receive
+    between and for DRAIN_S after the last (ctl[0]: frames sent so far; ctl[1] != 0 from another
+    thread: stop after this tick); fill sent[k] (send time, ns), rtt[k] (answer k's receive
     time - sent[k], ns; -1: no answer), start_late[k] (send time - due time, ns; more than a period:
     an overrun, and the clock re-anchors). Returns the number of failed sends."""
     n = sent.shape[0]
@@ -83,7 +84,9 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, progress, ts):
                 send_errors += 1
             sent[k] = t_send
             k += 1
-            progress[0] = k
+            ctl[0] = k
+            if ctl[1] != 0:
+                break
             if now - due > period_ns:  # more than a whole tick late: an overrun, re-anchor the clock
                 due = now + period_ns
             else:
@@ -155,7 +158,10 @@ def _host_process(conn, target_port: int, cpu: int | None, fifo: bool) -> None:
             answers, timed_out = _host_loop(s.fileno(), int(HOST_GRACE_S * 1e9), rx, tx, ts)
         finally:
             release_realtime()
-    conn.send((int(answers), bool(timed_out), sched))
+    try:
+        conn.send((int(answers), bool(timed_out), sched))
+    except OSError:  # the target's process stopped listening (an interrupt): nobody to tell
+        pass
 
 
 def _not_asked(cpu: int | None) -> dict[str, str]:
@@ -168,6 +174,14 @@ def _not_asked(cpu: int | None) -> dict[str, str]:
         except OSError as e:
             pinned = f"not permitted ({e.strerror or e})"
     return {"sched_fifo": "not asked", "mlockall": "not asked", "cpu": pinned}
+
+
+def _stop_host(sock: socket.socket) -> None:
+    """Send the host's loop its stop datagram (1 byte), if the socket is connected."""
+    try:
+        sock.send(b"\0")
+    except OSError:  # not connected yet, or the host is gone
+        pass
 
 
 def default_cpus() -> tuple[int, int] | None:
@@ -312,8 +326,8 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
     try:
         tx, rx = np.zeros(SENSOR_SIZE, dtype=np.uint8), np.zeros(256, dtype=np.uint8)
         sent, rtt = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
-        start_late, prog, ts = np.zeros(n, dtype=np.int64), np.zeros(1, dtype=np.int64), timespec()
-        _target_loop(sock.fileno(), period_ns, tx, rx, sent[:0], rtt[:0], start_late[:0], prog, ts)  # compile
+        start_late, ctl, ts = np.zeros(n, dtype=np.int64), np.zeros(2, dtype=np.int64), timespec()
+        _target_loop(sock.fileno(), period_ns, tx, rx, sent[:0], rtt[:0], start_late[:0], ctl, ts)  # compile
         if not parent.poll(STARTUP_TIMEOUT_S):
             raise RuntimeError(f"the ping-pong host process did not start within {STARTUP_TIMEOUT_S:g} s")
         try:
@@ -336,21 +350,26 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
                             else _not_asked(target_cpu))
             try:
                 out["result"] = _target_loop(sock.fileno(), period_ns, tx, rx, sent, rtt, start_late,
-                                             prog, ts)
+                                             ctl, ts)
             finally:
                 release_realtime()
 
         parent.send("go")
         th = threading.Thread(target=target, name="dsa-mj pingpong target", daemon=True)
         th.start()
-        while th.is_alive():
-            th.join(0.5)
-            if progress is not None and th.is_alive():
-                progress(min(1.0, max(0.0, (int(prog[0]) - n_warm) / (n - n_warm))))
+        try:
+            while th.is_alive():
+                th.join(0.5)
+                if progress is not None and th.is_alive():
+                    progress(min(1.0, max(0.0, (int(ctl[0]) - n_warm) / (n - n_warm))))
+        except BaseException:  # an interrupt (KeyboardInterrupt) or a failing progress callback
+            ctl[1] = 1  # the target stops after its current tick
+            th.join()
+            raise
         if "result" not in out:
             raise RuntimeError("the ping-pong target loop failed")
         send_errors = int(out["result"])
-        sock.send(b"\0")  # the stop datagram
+        _stop_host(sock)
         host_sched: dict[str, str] = {}
         if parent.poll(5.0):
             try:
@@ -360,6 +379,7 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
         if progress is not None:
             progress(1.0)
     finally:
+        _stop_host(sock)  # again (a datagram may be lost), and on every way out
         sock.close()
         parent.close()
         host.join(5.0)
