@@ -53,6 +53,8 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     """The ``dsa-mj`` parser, every sub-command's options on it, and the sub-commands' parsers by
     name ("run", ..., "rig emulate")."""
     from dsa_mj.cli.calibrate import DESCRIPTION, add_calibrate_options
+    from dsa_mj.cli.check_host import CHECK_HOST_OPTIONS, CheckHostOptions
+    from dsa_mj.cli.check_host import DESCRIPTION as CHECK_HOST_DESCRIPTION
     from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions
     from dsa_mj.cli.options import (
         RUN_OPTIONS,
@@ -126,12 +128,16 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     kg.add_argument("--key", type=Path, default=None, metavar="FILE",
                     help="where (default ~/.config/dsa-mj/rig.key)")
     kg.add_argument("--force", action="store_true", help="replace an existing key")
+    ch = rig_sub.add_parser("check-host", help="can this host keep a 20 kHz loop? its real-time facts, a "
+                            "loopback round-trip test, a one-line verdict",
+                            description=CHECK_HOST_DESCRIPTION)
+    add_options(ch, CheckHostOptions, CHECK_HOST_OPTIONS)
 
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
                          "the twin on Tr1 and Tr2", description=DESCRIPTION)
     add_calibrate_options(cal)
     return p, {"run": r, "reproduce": rp, "sweep": sw, "design": d, "view": v, "export": e, "rig emulate": em,
-               "calibrate": cal}
+               "rig check-host": ch, "calibrate": cal}
 
 
 def _main(argv: list[str] | None) -> int:
@@ -189,6 +195,10 @@ def _main(argv: list[str] | None) -> int:
         from dsa_mj.cli.emulate import keygen
 
         return keygen(a.key, a.force)
+    if a.cmd == "rig" and a.rig_cmd == "check-host":
+        from dsa_mj.cli.check_host import CHECK_HOST_OPTIONS, CheckHostOptions, check_host
+
+        return check_host(options_from(CheckHostOptions, a, CHECK_HOST_OPTIONS))
     p.error("unknown command")
     return 2
 
