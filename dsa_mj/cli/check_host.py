@@ -383,7 +383,7 @@ class CheckHostOptions:
 CHECK_HOST_OPTIONS = (
     Option("--seconds", "seconds", "length of the loopback round-trip test, s (default {default:g})",
            type=test_seconds, metavar="S"),
-    Option("--json", "json", "print a machine-readable report (JSON) on stdout", action="store_true"),
+    Option("--json", "json", "machine-readable JSON", action="store_true"),  # as design's --json
 )
 DESCRIPTION = ("Can this host keep a 20 kHz loop? Prints what the OS offers (real-time kernel, isolated "
                "cores, CPUs, scheduling permission, RT throttling, CPU governor, timer slack), each with "
