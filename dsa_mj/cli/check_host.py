@@ -414,8 +414,12 @@ def thresholds(fs_hz: float) -> dict[str, float]:
             "study_on_time": STUDY_ON_TIME}
 
 
-def check_host(options: CheckHostOptions, *, roots: HostRoots = HostRoots(), out=None, err=None) -> int:
-    """``dsa-mj rig check-host``: print the report (or its JSON), return the exit code."""
+def check_host(options: CheckHostOptions, *, roots: HostRoots = HostRoots(),
+               scheduling_probe: Callable[[], SchedulingProbe] | None = probe_scheduling,
+               out=None, err=None) -> int:
+    """``dsa-mj rig check-host``: print the report (or its JSON) on ``out`` (default stdout), the
+    progress on ``err`` (default stderr); return the exit code. ``roots``, ``scheduling_probe``: as
+    for :func:`read_host`."""
     from dsa_mj.params import RigParams
     from dsa_mj.runtime.progress import Progress
     from hw.pingpong import measure_round_trip
@@ -423,7 +427,7 @@ def check_host(options: CheckHostOptions, *, roots: HostRoots = HostRoots(), out
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     fs_hz = RigParams.default().fs_hz
-    host = read_host(roots)
+    host = read_host(roots, scheduling_probe=scheduling_probe)
     result = CheckHostResult(host=host, fs_hz=fs_hz, thresholds=thresholds(fs_hz))
     if not options.json:
         print(f"dsa-mj rig check-host: what this host offers a {fs_hz / 1e3:g} kHz loop", file=out)
