@@ -204,15 +204,19 @@ def _fake_round_trip(max_s: float = 3e-3, fifo: str = "ok (priority 50)") -> Rou
 def test_the_report_in_text_and_json(tmp_path, monkeypatch):
     roots = _tree(tmp_path, VM)
     asked = []
-    monkeypatch.setattr(hw.pingpong, "measure_round_trip",
-                        lambda seconds, deadlines, progress: asked.append((seconds, deadlines))
-                        or progress(1.0) or _fake_round_trip())
+
+    def measure(seconds, deadlines, realtime, progress):
+        asked.append((seconds, deadlines, realtime))
+        progress(1.0)
+        return _fake_round_trip()
+
+    monkeypatch.setattr(hw.pingpong, "measure_round_trip", measure)
     out, err = io.StringIO(), io.StringIO()
     assert ch.check_host(ch.CheckHostOptions(seconds=0.5), roots=roots, scheduling_probe=lambda: GRANTED,
                          out=out, err=err) == 0
-    assert asked == [(0.5, pytest.approx((DEADLINE, STUDY)))]
+    assert asked == [(0.5, pytest.approx((DEADLINE, STUDY)), True)]
     text = out.getvalue().splitlines()
-    assert text[0] == "dsa-mj rig check-host: what this host offers a 20 kHz loop"
+    assert text[0].startswith("dsa-mj rig check-host: what this host offers a 20 kHz loop")
     assert "  [?   ] CPU frequency governor unknown" in text
     # p99.9 of the fake: 0.001 of the way from the 9990th value (30 us) to the next (3 ms): 33 us
     assert text[-1] == ("verdict: not a real-time host: 1.4 % of round trips exceed 25 us (p99.9 33 us); "
@@ -220,9 +224,10 @@ def test_the_report_in_text_and_json(tmp_path, monkeypatch):
     assert "round-trip test = 0.5 / 0.5 s" in err.getvalue()
 
     out = io.StringIO()
-    assert ch.check_host(ch.CheckHostOptions(seconds=0.5, json=True), roots=roots,
+    assert ch.check_host(ch.CheckHostOptions(seconds=0.5, json=True, realtime=False), roots=roots,
                          scheduling_probe=lambda: GRANTED, out=out, err=io.StringIO()) == 0
     report = json.loads(out.getvalue())
+    assert asked[-1][2] is False
     assert report["verdict"]["level"] == "studies" and report["round_trip"]["ticks"] == 10_000
     assert report["host"]["RT throttling"]["ok"] is False and report["thresholds"] == ch.thresholds(FS)
 
@@ -251,9 +256,10 @@ def test_a_round_trip_that_cannot_run_says_so(tmp_path, monkeypatch):
 def test_every_option_reaches_check_host(monkeypatch):
     seen = []
     monkeypatch.setattr(ch, "check_host", lambda options: seen.append(options) or 0)
-    assert cli.main(["rig", "check-host", "--seconds", "2.5", "--json"]) == 0
+    assert cli.main(["rig", "check-host", "--seconds", "2.5", "--json", "--no-realtime"]) == 0
     assert cli.main(["rig", "check-host"]) == 0
-    assert seen == [ch.CheckHostOptions(seconds=2.5, json=True), ch.CheckHostOptions(seconds=10.0)]
+    assert seen == [ch.CheckHostOptions(seconds=2.5, json=True, realtime=False),
+                    ch.CheckHostOptions(seconds=10.0, json=False, realtime=True)]
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "abc", "nan", "inf", "601"])

@@ -378,12 +378,16 @@ test_seconds.__test__ = False  # not a pytest test, whatever its name
 class CheckHostOptions:
     seconds: float = DEFAULT_SECONDS  #: the round-trip test's length, s
     json: bool = False  #: print the report as JSON on stdout
+    realtime: bool = True  #: the round trip's two loops ask for SCHED_FIFO (as the project's loops do)
 
 
 CHECK_HOST_OPTIONS = (
     Option("--seconds", "seconds", "length of the loopback round-trip test, s (default {default:g})",
            type=test_seconds, metavar="S"),
     Option("--json", "json", "machine-readable JSON", action="store_true"),  # as design's --json
+    Option("--no-realtime", "realtime", "run the round trip's two loops as normal tasks (pinned, no "
+           "SCHED_FIFO): what a loop sees without real-time priority, or without RT throttling's pauses",
+           action="store_false"),
 )
 DESCRIPTION = ("Can this host keep a 20 kHz loop? Prints what the OS offers (real-time kernel, isolated "
                "cores, CPUs, scheduling permission, RT throttling, CPU governor, timer slack), each with "
@@ -430,7 +434,8 @@ def check_host(options: CheckHostOptions, *, roots: HostRoots = HostRoots(),
     host = read_host(roots, scheduling_probe=scheduling_probe)
     result = CheckHostResult(host=host, fs_hz=fs_hz, thresholds=thresholds(fs_hz))
     if not options.json:
-        print(f"dsa-mj rig check-host: what this host offers a {fs_hz / 1e3:g} kHz loop", file=out)
+        print(f"dsa-mj rig check-host: what this host offers a {fs_hz / 1e3:g} kHz loop ([ok] helps it, "
+              "[poor] holds it back, [?] cannot tell)", file=out)
         for f in host.findings:
             print(f.lines(), file=out)
         out.flush()
@@ -440,7 +445,7 @@ def check_host(options: CheckHostOptions, *, roots: HostRoots = HostRoots(),
         progress.line(f"round-trip test: {options.seconds:g} s on loopback (starting the two loops takes "
                       "a few seconds: each compiles its kernel)")
         try:
-            rt = measure_round_trip(options.seconds, (deadline, study),
+            rt = measure_round_trip(options.seconds, (deadline, study), realtime=options.realtime,
                                     progress=lambda f: progress.update_to(f * options.seconds))
         except (RuntimeError, OSError) as e:
             rt, result.error = None, str(e).splitlines()[0] if str(e) else type(e).__name__
@@ -474,10 +479,11 @@ def _round_trip_lines(result: CheckHostResult) -> str:
     if rt is None:
         return f"loopback round trip: could not run ({result.error})"
     sched = rt.target_scheduling.get("sched_fifo", "?"), rt.host_scheduling.get("sched_fifo", "?")
-    where = f"CPUs {rt.cpus[0]} and {rt.cpus[1]}" if rt.cpus else "unpinned (one CPU)"
-    return (f"loopback round trip ({rt.seconds:g} s, {rt.ticks} ticks at {rt.fs_hz / 1e3:g} kHz; target and "
-            f"host on {where}; SCHED_FIFO target {sched[0]}, host {sched[1]}):\n"
-            f"  {rt.summary()}\n"
-            f"  target's own send jitter p99.9 {_us(rt.start_late_p999_s)}\n"
-            "  (the floor: two compiled loops that do nothing but answer; a real host loop adds its "
-            "decode, controller and encode)")
+    where = (f"target on CPU {rt.cpus[0]}, host on CPU {rt.cpus[1]}" if rt.cpus
+             else "target and host unpinned (one CPU)")
+    head = (f"loopback round trip: {rt.seconds:g} s, {rt.ticks} ticks at {rt.fs_hz / 1e3:g} kHz, {where}; "
+            f"SCHED_FIFO: target {sched[0]}, host {sched[1]}")
+    body = (f"{rt.summary()}; the target's own send jitter p99.9 {_us(rt.start_late_p999_s)} (the floor: two "
+            "compiled loops that do nothing but answer; a host loop adds its decode, controller and encode)")
+    return (textwrap.fill(head, 100, subsequent_indent="  ") + "\n"
+            + textwrap.fill(body, 100, initial_indent="  ", subsequent_indent="  "))
