@@ -51,7 +51,9 @@ from hw.realtime import (
 SENSOR_SIZE = SIZE[FrameType.SENSOR]  #: target -> host frame, bytes (72)
 COMMAND_SIZE = SIZE[FrameType.COMMAND]  #: host -> target answer, bytes (60)
 TICK_AT = 12  #: byte offset of the tick (u64, little-endian) in both frames: right after the header
-DEFAULT_DEADLINES_S = (25e-6, 45e-6)  #: Ts / 2 at 20 kHz (the emulator's default deadline), and 45 us
+#: at 20 kHz: the command deadline (Ts / 2, the emulator's default) and the wallclock studies' (0.9 Ts);
+#: dsa_mj/cli/check_host.py derives both from the rig's fs
+DEFAULT_DEADLINES_S = (25e-6, 45e-6)
 WARMUP_S = 0.1  #: ticks sent before the measured ones (both loops running, caches warm), s
 DRAIN_S = 0.05  #: after the last tick, how long the target waits for the last answers, s
 STARTUP_TIMEOUT_S = 120.0  #: the host process's start (interpreter, numba, compile) at most, s
@@ -228,12 +230,16 @@ class RoundTrip:
         return 1.0 - self.on_time_fraction(deadline_s)
 
     def as_dict(self) -> dict:
-        """JSON-ready: every field, ``on_time`` as [{"deadline_s", "fraction"}], plus ``lost``."""
+        """JSON-ready: every field, ``on_time`` as [{"deadline_s", "fraction"}], plus ``lost``; a
+        percentile of no answers is None."""
+        def finite(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
         return {"seconds": self.seconds, "fs_hz": self.fs_hz, "ticks": self.ticks, "answered": self.answered,
-                "lost": self.lost, "median_s": self.median_s, "p99_s": self.p99_s, "p999_s": self.p999_s,
-                "max_s": self.max_s,
+                "lost": self.lost, "median_s": finite(self.median_s), "p99_s": finite(self.p99_s),
+                "p999_s": finite(self.p999_s), "max_s": finite(self.max_s),
                 "on_time": [{"deadline_s": d, "fraction": f} for d, f in self.on_time],
-                "overruns": self.overruns, "start_late_p999_s": self.start_late_p999_s,
+                "overruns": self.overruns, "start_late_p999_s": finite(self.start_late_p999_s),
                 "send_errors": self.send_errors,
                 "cpus": list(self.cpus) if self.cpus is not None else None,
                 "target_scheduling": dict(self.target_scheduling),

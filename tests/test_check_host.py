@@ -121,6 +121,7 @@ def test_kernel_command_line_isolation_without_sysfs_and_mixed_governors(tmp_pat
 # ---- the verdict ------------------------------------------------------------------------------------
 def test_the_thresholds_in_closed_form():
     assert ch.deadlines_s(FS) == pytest.approx((DEADLINE, STUDY), rel=1e-12)
+    assert ch.deadlines_s(FS) == pytest.approx(hw.pingpong.DEFAULT_DEADLINES_S, rel=1e-12)  # in step
     assert ch.ready_max_stall_s(FS) == pytest.approx(MAX_MISSED_RUN / FS, rel=1e-12)
     assert ch.thresholds(FS) == pytest.approx({
         "deadline_s": DEADLINE, "ready_on_time": 0.9999, "ready_max_round_trip_s": MAX_MISSED_RUN / FS,
@@ -167,6 +168,7 @@ def test_summarize_in_closed_form():
     none = summarize(np.full(3, -1), np.zeros(3), seconds=1, fs_hz=FS, deadlines_s=(DEADLINE,), overruns=0)
     assert none.answered == 0 and math.isnan(none.median_s) and none.on_time_fraction(DEADLINE) == 0.0
     assert "n/a" in none.summary()
+    assert json.loads(json.dumps(none.as_dict(), allow_nan=False))["median_s"] is None
 
 
 @pytest.mark.parametrize("kwargs", [{"seconds": 0}, {"seconds": math.inf}, {"seconds": 1, "deadlines_s": ()},
