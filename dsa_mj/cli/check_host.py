@@ -37,9 +37,9 @@ MAX_SECONDS = 600.0  #: the longest test, s (its arrays: 24 bytes per tick, 290 
 #: at the command deadline (hw.protocol.DEADLINE_FRACTION Ts = 25 us at 20 kHz, the emulator's
 #: default), at least this fraction of round trips on time for "ready": one late command in 10^4
 #: ticks (two a second at 20 kHz) is a miss the controller rides through (the target holds the last
-#: command), well below what the supervisor trips on
+#: command), well below what the supervisor trips on; and no round trip longer than
+#: :func:`ready_max_stall_s`
 READY_ON_TIME = 0.9999
-#: ... and no round trip longer than :func:`ready_max_stall_s`
 #: a wallclock study (``dsa-mj rig emulate --mode wallclock --deadline-us D``) measures what misses
 #: do; it needs most commands in time at a deadline just inside the tick: this fraction of the tick
 #: (45 us at 20 kHz, leaving the emulator 5 us of its 50 us tick for its own step)...
@@ -49,8 +49,9 @@ STUDY_ON_TIME = 0.999
 
 
 def ready_max_stall_s(fs_hz: float) -> float:
-    """The longest round trip "ready" allows, s: hw.safety.MAX_MISSED_RUN consecutive missed commands
-    trip the supervisor (250 us at 20 kHz), so one longer stall would stop a run."""
+    """The longest round trip "ready" allows, s: the supervisor tolerates hw.safety.MAX_MISSED_RUN
+    consecutive missed commands (250 us at 20 kHz) and trips at the next, so one longer stall would
+    stop a run."""
     from hw.safety import MAX_MISSED_RUN
 
     return MAX_MISSED_RUN / fs_hz
