@@ -148,6 +148,11 @@ def test_the_example_verdicts():
     assert v.level == "lockstep"
     assert v.text.endswith("fine for lock-step only (5 % exceed even 45 us)")
     assert "6 % of round trips exceed 25 us (p99.9 50 ms)" in v.text
+    v = ch.verdict(FS, 0.0, 0.0, math.nan, math.nan)  # no answer at all
+    assert v.text == ("verdict: not a real-time host: 100 % of round trips exceed 25 us (p99.9 n/a); "
+                      "fine for lock-step only (100 % exceed even 45 us)")
+    assert ch.verdict(FS, 0.99989, 1.0, 30e-6, 1e-4).text.startswith(
+        "verdict: not a real-time host: 0.011 % of round trips exceed 25 us")
 
 
 # ---- the floor's figures -------------------------------------------------------------------------------

@@ -337,13 +337,18 @@ def _us(seconds: float) -> str:
     return f"{seconds * 1e3:.3g} ms" if seconds >= 1e-3 else f"{seconds * 1e6:.3g} us"
 
 
+def _percent(fraction: float) -> str:
+    """A fraction as a percentage with two significant digits ("1.4", "0.011", "84", "100")."""
+    value = 100.0 * fraction
+    return f"{value:.0f}" if value >= 10 else f"{value:.2g}"
+
+
 def verdict(fs_hz: float, on_time_deadline: float, on_time_study: float, p999_s: float,
             max_s: float) -> Verdict:
     """The verdict from the round trip's figures: the on-time fractions at the command deadline and at
     the studies' deadline (:func:`deadlines_s`), its p99.9 and its longest, s."""
     deadline, study = deadlines_s(fs_hz)
     stall = ready_max_stall_s(fs_hz)
-    late = 100.0 * (1.0 - on_time_deadline)
     khz = f"{fs_hz / 1e3:g} kHz"
     if on_time_deadline >= READY_ON_TIME and max_s <= stall:
         return Verdict("ready", f"verdict: ready for {khz}: {100 * on_time_deadline:.3f} % of round trips "
@@ -352,12 +357,13 @@ def verdict(fs_hz: float, on_time_deadline: float, on_time_study: float, p999_s:
         why = (f"a {_us(max_s)} stall (longer than {_us(stall)}, the supervisor's limit of missed ticks) "
                f"would stop a run")
     else:
-        why = f"{late:.2g} % of round trips exceed {_us(deadline)} (p99.9 {_us(p999_s)})"
+        why = (f"{_percent(1.0 - on_time_deadline)} % of round trips exceed {_us(deadline)} "
+               f"(p99.9 {_us(p999_s)})")
     if on_time_study >= STUDY_ON_TIME:
         return Verdict("studies", f"verdict: not a real-time host: {why}; fine for lock-step and for "
                                   f"wallclock studies with --deadline-us {study * 1e6:.3g}")
     return Verdict("lockstep", f"verdict: not a real-time host: {why}; fine for lock-step only "
-                               f"({100 * (1 - on_time_study):.2g} % exceed even {_us(study)})")
+                               f"({_percent(1.0 - on_time_study)} % exceed even {_us(study)})")
 
 
 # ---- the command -------------------------------------------------------------------------------------
