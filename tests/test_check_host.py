@@ -200,6 +200,17 @@ def test_a_short_real_round_trip_gives_sane_figures():
     assert json.loads(json.dumps(rt.as_dict()))["ticks"] == rt.ticks
 
 
+def test_an_interrupt_propagates_and_leaves_no_host_process():
+    import multiprocessing
+
+    def interrupt(fraction):
+        raise KeyboardInterrupt  # as Ctrl-C in the calling thread (dsa_mj.runtime.interrupts)
+
+    with pytest.raises(KeyboardInterrupt):
+        measure_round_trip(2.0, progress=interrupt)
+    assert multiprocessing.active_children() == []
+
+
 # ---- the command ------------------------------------------------------------------------------------
 def _fake_round_trip(max_s: float = 3e-3, fifo: str = "ok (priority 50)") -> RoundTrip:
     rtt = np.array([10_000] * 9_860 + [30_000] * 130 + [int(max_s * 1e9)] * 10, dtype=np.int64)
