@@ -57,7 +57,8 @@ def timespec() -> np.ndarray:
 
 @dataclass(frozen=True)
 class Scheduling:
-    """What the OS granted a real-time loop: each field "ok ..." or "not permitted (...)" / "not asked"."""
+    """What the OS granted a real-time loop: each field "ok ...", "not permitted (...)", "withheld (...)"
+    (not asked for, because it would hurt: see :func:`rt_throttling`) or "not asked"."""
 
     sched_fifo: str
     mlockall: str
@@ -68,7 +69,7 @@ class Scheduling:
 
     def refused(self) -> list[str]:
         """The requests that were refused."""
-        return [name for name, v in asdict(self).items() if v.startswith("not permitted")]
+        return [name for name, v in asdict(self).items() if v.startswith(("not permitted", "withheld"))]
 
     def note(self) -> str:
         """One line for the terminal when a request was refused ("" when all were granted)."""
@@ -80,7 +81,35 @@ class Scheduling:
                 f"latency jitter (`dsa-mj rig check-host` tells what this host offers)")
 
 
-def _fifo(pid: int) -> str:
+#: where the kernel's RT throttling is set: a SCHED_FIFO task may run this many us of every period
+RT_RUNTIME_PATH = "/proc/sys/kernel/sched_rt_runtime_us"
+RT_PERIOD_PATH = "/proc/sys/kernel/sched_rt_period_us"
+
+
+def rt_throttling() -> tuple[int, int] | None:
+    """(runtime, period) in us of the kernel's RT throttling, None when it is off (runtime -1) or unknown.
+
+    With it on (the default: 950000 of 1000000), a SCHED_FIFO loop that never sleeps -- every
+    busy-polling 20 kHz loop -- is stopped for period - runtime (50 ms) once a period: a certain trip.
+    """
+    try:
+        with open(RT_RUNTIME_PATH) as f:
+            runtime = int(f.read())
+        with open(RT_PERIOD_PATH) as f:
+            period = int(f.read())
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 else (runtime, period)
+
+
+def _fifo(pid: int, busy_poll: bool) -> str:
+    throttling = rt_throttling() if busy_poll else None
+    if throttling is not None:
+        runtime, period = throttling
+        return (f"withheld (RT throttling: kernel.sched_rt_runtime_us = {runtime} of {period} would stop a "
+                f"busy-polling SCHED_FIFO loop for {(period - runtime) / 1e3:g} ms every "
+                f"{period / 1e3:g} ms; "
+                f"set it to -1 to allow SCHED_FIFO)")
     try:
         os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
         return f"ok (priority {RT_PRIORITY})"
@@ -104,10 +133,13 @@ def _cpu(pid: int, cpu: int | None) -> str:
         return f"not permitted ({e.strerror or e})"
 
 
-def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool = True) -> Scheduling:
-    """Ask for SCHED_FIFO (priority :data:`RT_PRIORITY`), mlockall (this process only, pid 0) and
-    the CPU ``cpu`` for process ``pid`` (0: this one); never raises for a refusal."""
-    return Scheduling(sched_fifo=_fifo(pid),
+def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool = True,
+                     busy_poll: bool = True) -> Scheduling:
+    """Ask for SCHED_FIFO (priority :data:`RT_PRIORITY`; withheld while RT throttling is on, which would
+    pause a busy-polling loop), mlockall (this process only, pid 0) and the CPU ``cpu`` for process
+    ``pid`` (0: this one); never raises for a refusal. ``busy_poll`` False: ask for SCHED_FIFO whatever
+    the throttling (a loop that sleeps, or a probe of the permission)."""
+    return Scheduling(sched_fifo=_fifo(pid, busy_poll),
                       mlockall=_mlockall() if (lock_memory and pid == 0) else "not asked",
                       cpu=_cpu(pid, cpu))
 

@@ -20,7 +20,8 @@ RIG = RigParams.default()
 def test_a_rig_reads_back_equal_its_tables_in_order():
     text = RIG.to_toml()
     assert tomllib.loads(text) == RIG.to_dict()
-    assert text.startswith("fs_hz = 20000.0\nsubsteps = 2\ndelay_ticks = 0.5\n\n[fine]\n")  # values before the tables
+    # the values before the tables
+    assert text.startswith("fs_hz = 20000.0\nsubsteps = 2\ndelay_ticks = 0.5\n\n[fine]\n")
     assert [ln for ln in text.splitlines() if ln.startswith("[")] == [
         "[fine]", "[coarse]", "[frame]", "[friction]", "[floor]", "[sensor]", "[dac]", "[disturbance]"]
 

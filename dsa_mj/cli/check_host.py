@@ -192,7 +192,7 @@ def probe_scheduling() -> SchedulingProbe:
     from hw.realtime import release_realtime, request_realtime
 
     try:
-        got = request_realtime()
+        got = request_realtime(busy_poll=False)  # the permission itself, whatever the throttling
     finally:
         release_realtime()
         libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
