@@ -183,7 +183,7 @@ def test_a_controller_that_declares_no_kernel_runs_on_the_python_engine(monkeypa
             return None
 
     assert not _runs_compiled(monkeypatch, Plant(RIG), Offset(DESIGN))
-    with pytest.raises(ValueError, match=re.escape("Offset.kernel_arrays() is None")):
+    with pytest.raises(ValueError, match=re.escape("Offset.controller_kernel() is None")):
         run_loop(Plant(RIG), Offset(DESIGN), tr1(), 0.005, LIMITS, engine="compiled")
 
 
@@ -296,3 +296,11 @@ def test_a_progress_bar_on_a_pipe_prints_the_loops_own_lines(engine):
     py, _ = _progress_lines(lambda: DSAController(DESIGN), ramp, 0.05, 0.001, tweak=coarse_off)
     got = _bar_lines(lambda: DSAController(DESIGN), ramp, 0.05, 0.001, engine, tweak=coarse_off)
     assert got == [f"[x] {line}" for line in py] and py
+
+
+def test_the_segment_signature_types_the_plants_arrays_as_they_are():
+    """run_segment is compiled for one signature: the plant's kernel arrays must be of its types."""
+    from numba import typeof
+
+    assert tuple(typeof(a) for a in Plant(RIG).kernel_arrays()) == compiled.PLANT_ARRAY_TYPES
+    assert len(compiled.run_segment.signatures) == 1  # one compilation serves every controller

@@ -38,7 +38,8 @@ no non-finite command is ever returned.
 
 Speed: the difference equations of the blocks in :mod:`dsa_mj.control` (kalman, pid, shaping,
 smc, leadlag) are fused into one compiled step, :mod:`dsa_mj.control.fused`, which the compiled
-closed loop (dsa_mj/loop/compiled.py) calls too; these classes wrap it for per-tick use.
+loops (dsa_mj/loop/compiled.py, the rig's) call too through ``controller_kernel()``
+(dsa_mj/control/kernel.py); these classes wrap it for per-tick use.
 :mod:`dsa_mj.control.reference` composes the same blocks readably; tests check that both agree tick
 by tick.
 """
@@ -80,12 +81,12 @@ class FusedController:
     (layout :class:`~dsa_mj.control.fused.CtrlState`) are what the compiled loop runs on
     (:meth:`kernel_arrays`); the attributes below read the state after the last step.
 
-    Compiled-loop contract: the compiled loop runs :func:`dsa_mj.control.fused.step` on
-    :meth:`kernel_arrays` in place of the members in :data:`COMPILED_LOOP_BYPASSES`. A subclass that
-    changes any of them must also define ``kernel_arrays`` (None: run on the Python engine);
-    defining one without it raises TypeError. ``step`` cannot be replaced on an instance (it is a
-    read-only attribute); wrap the controller instead, as any custom controller runs on the Python
-    engine.
+    Compiled-loop contract: the compiled loops run the kernel of :meth:`controller_kernel`
+    (:func:`dsa_mj.control.fused.step` on :meth:`kernel_arrays`) in place of the members in
+    :data:`COMPILED_LOOP_BYPASSES`. A subclass that changes any of them must also define
+    ``kernel_arrays`` or ``controller_kernel`` (None: run on the Python engine; or a kernel of its
+    own, docs/compiled-controller.md); defining one without either raises TypeError. ``step``
+    cannot be replaced on an instance (it is a read-only attribute); wrap the controller instead.
     """
 
     #: what the compiled loop does not call or read: it works on the coefficient and state arrays
@@ -97,10 +98,10 @@ class FusedController:
         """A subclass that changes a bypassed member must declare ``kernel_arrays`` itself."""
         super().__init_subclass__(**kwargs)
         changed = [name for name in FusedController.COMPILED_LOOP_BYPASSES if name in vars(cls)]
-        if changed and "kernel_arrays" not in vars(cls):
+        if changed and not {"kernel_arrays", "controller_kernel"} & set(vars(cls)):
             raise TypeError(f"{cls.__name__} overrides {', '.join(changed)}, "
-                            "which the compiled loop bypasses: "
-                            "define kernel_arrays() too (return None to run on the Python engine)")
+                            "which the compiled loop bypasses: define kernel_arrays() or "
+                            "controller_kernel() too (return None to run on the Python engine)")
 
     def __init__(self, design: Design):
         self.design = design

@@ -17,8 +17,10 @@ the loops take it as a first-class function of type :data:`STEP_TYPE`, so that t
 (and cached) once for every controller, and each controller's step once for every loop.
 
 A controller offers its kernel through ``controller_kernel()`` (:class:`CompiledController`),
-returning a :class:`ControllerKernel`: the step, the two arrays, and which state slots hold the
-recorded signals r_c, xhat_c, sigma (``NO_SLOT``: not recorded, NaN in the record). No project
+returning a :class:`ControllerKernel`: the step, the two arrays, which state slots hold the
+recorded signals r_c, xhat_c, sigma (``NO_SLOT``: not recorded, NaN in the record), and the
+controller's own extra signals (``extra_signals``: (name, unit, state slot) each, recorded in
+``LoopResult.controller_signals``). How to write one: docs/compiled-controller.md. No project
 imports beyond the slot layouts: control and loops build on it.
 """
 
@@ -29,6 +31,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numba import types
+from numba.core.dispatcher import Dispatcher
 
 from dsa_mj.kernels.slots import Slots
 
@@ -44,6 +47,9 @@ class CtrlStatus(Slots):
 #: the signature every compiled controller step has: (coef, state, x_f, r, r_d, r_dd) -> (status, u_f, u_c)
 STEP_SIGNATURE = types.Tuple((types.int64, types.float64, types.float64))(
     types.float64[::1], types.float64[::1], types.float64, types.float64, types.float64, types.float64)
+#: :data:`STEP_SIGNATURE` as people read it
+STEP_SIGNATURE_TEXT = ("(coef: float64[::1], state: float64[::1], x_f, r, r_d, r_dd: float64) "
+                       "-> (int64, float64, float64)")
 #: the first-class function type the compiled loops take a step as
 STEP_TYPE = types.FunctionType(STEP_SIGNATURE)
 #: a recorded signal the controller does not have
@@ -54,7 +60,14 @@ NO_SLOT = -1
 class ControllerKernel:
     """A compiled controller: ``step`` (compiled with :data:`STEP_SIGNATURE`), its ``coef`` and
     ``state`` arrays (float64, C-contiguous; ``state`` is the controller's own, updated in place),
-    and the state slots of the recorded signals r_c (m), xhat_c (m), sigma (``NO_SLOT``: none)."""
+    the state slots of the recorded signals r_c (m), xhat_c (m), sigma (``NO_SLOT``: none), and
+    ``extra_signals``: the controller's own signals, ``(name, unit, state slot)`` each, read from
+    the state after every step and recorded (``LoopResult.controller_signals[name]``, SI units).
+
+    A bad kernel is refused here in one line (TypeError or ValueError): a step that is not a numba
+    dispatcher compiled for STEP_SIGNATURE, arrays of another type or layout, slots out of range,
+    extra signals that are not (identifier, unit, slot) or that repeat a name.
+    """
 
     step: object
     coef: np.ndarray
@@ -62,23 +75,69 @@ class ControllerKernel:
     slot_r_c: int = NO_SLOT
     slot_xhat_c: int = NO_SLOT
     slot_sigma: int = NO_SLOT
+    extra_signals: tuple[tuple[str, str, int], ...] = ()
 
     def __post_init__(self) -> None:
+        check_step(self.step)
         for name in ("coef", "state"):
             a = getattr(self, name)
             if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
                     and a.flags.c_contiguous):
-                raise TypeError(f"ControllerKernel.{name} must be a 1-D C-contiguous float64 array")
+                got = (f"{a.dtype} {a.ndim}-D{'' if a.flags.c_contiguous else ' non-contiguous'}"
+                       if isinstance(a, np.ndarray) else type(a).__name__)
+                raise TypeError(f"ControllerKernel.{name} must be a 1-D C-contiguous float64 array, "
+                                f"got {got}")
         for name in ("slot_r_c", "slot_xhat_c", "slot_sigma"):
-            i = getattr(self, name)
-            if not (i == NO_SLOT or 0 <= i < len(self.state)):
-                raise ValueError(f"ControllerKernel.{name} = {i} is not a slot of the state "
-                                 f"(0..{len(self.state) - 1}) or NO_SLOT")
+            self._check_slot(name, getattr(self, name), allow_none=True)
+        extra = tuple(tuple(e) for e in self.extra_signals)
+        object.__setattr__(self, "extra_signals", extra)
+        for e in extra:
+            if not (len(e) == 3 and isinstance(e[0], str) and e[0].isidentifier() and isinstance(e[1], str)):
+                raise ValueError(f"ControllerKernel.extra_signals: {e!r} is not (name, unit, state slot) "
+                                 "with an identifier name and a unit string")
+            self._check_slot(f"extra_signals[{e[0]!r}]", e[2], allow_none=False)
+        names = [e[0] for e in extra]
+        if len(set(names)) != len(names):
+            raise ValueError(f"ControllerKernel.extra_signals repeats a name: {names}")
+
+    def _check_slot(self, what: str, i: object, allow_none: bool) -> None:
+        ok = isinstance(i, (int, np.integer)) and not isinstance(i, bool) and (
+            (allow_none and i == NO_SLOT) or 0 <= i < len(self.state))
+        if not ok:
+            raise ValueError(f"ControllerKernel.{what} = {i!r} is not a slot of the state "
+                             f"(0..{len(self.state) - 1}){' or NO_SLOT' if allow_none else ''}")
 
     @property
     def recorded_slots(self) -> np.ndarray:
         """[slot_r_c, slot_xhat_c, slot_sigma] as an int64 array (what the compiled loops take)."""
         return np.array([self.slot_r_c, self.slot_xhat_c, self.slot_sigma], dtype=np.int64)
+
+    @property
+    def extra_slots(self) -> np.ndarray:
+        """The state slots of :attr:`extra_signals`, in order, as an int64 array."""
+        return np.array([e[2] for e in self.extra_signals], dtype=np.int64)
+
+    @property
+    def extra_names(self) -> tuple[str, ...]:
+        return tuple(e[0] for e in self.extra_signals)
+
+    @property
+    def extra_units(self) -> tuple[str, ...]:
+        return tuple(e[1] for e in self.extra_signals)
+
+
+def check_step(step: object) -> None:
+    """Raise a one-line TypeError unless ``step`` is a numba dispatcher compiled for
+    :data:`STEP_SIGNATURE` (what the compiled loops can call as a :data:`STEP_TYPE`)."""
+    name = getattr(step, "__name__", type(step).__name__)
+    if not isinstance(step, Dispatcher):
+        raise TypeError(f"ControllerKernel.step ({name}) is not a numba function: compile it with "
+                        "@njit(STEP_SIGNATURE, cache=True) (dsa_mj.control.kernel)")
+    overload = step.overloads.get(tuple(STEP_SIGNATURE.args))
+    if overload is None or overload.signature.return_type != STEP_SIGNATURE.return_type:
+        have = ", ".join(str(s) for s in step.nopython_signatures) or "none"
+        raise TypeError(f"ControllerKernel.step ({name}) is not compiled for STEP_SIGNATURE "
+                        f"{STEP_SIGNATURE_TEXT} (it has: {have}): use @njit(STEP_SIGNATURE, cache=True)")
 
 
 @runtime_checkable

@@ -10,7 +10,8 @@ At tick n the loop (when y[n] is sampled and u[n] applied: the timing contract, 
 2. evaluates the reference r(n Ts) and its derivatives;
 3. computes the command u[n] = controller.step(y[n], r[n], ...) (and lets the supervisor clamp
    or zero it);
-4. records tick n (y[n], u[n], the controller's internal signals, the rig's ground truth at n Ts);
+4. records tick n (y[n], u[n], the controller's internal signals, those it declares of its own
+   (:class:`ControllerSignals`), the rig's ground truth at n Ts);
 5. applies u[n] (``rig.step``) and receives y[n+1].
 
 The loop stops cleanly, with the reason in the result, when the fine actuator reaches its end
@@ -27,8 +28,9 @@ Layout
 ``signals``: the per-tick row (:data:`SIGNALS`), stop reasons and their one message writer,
 results, limits, and the protocols of controller, supervisor and recorder (no project imports).
 ``python``: the engine for any rig and controller. ``compiled``: the same loop in numba for the
-simulated plant and the fused controllers, bit-identical, chosen by the capability they declare
-(``kernel_arrays()``; see :mod:`dsa_mj.loop.compiled`). :func:`run_loop` sets a run up and
+simulated plant and any compiled controller (dsa_mj/control/kernel.py: the paper's and a user's own),
+bit-identical, chosen by the capability they declare (the plant's ``kernel_arrays()``, the controller's
+``controller_kernel()``; see :mod:`dsa_mj.loop.compiled`). :func:`run_loop` sets a run up and
 picks the engine.
 """
 
@@ -46,6 +48,7 @@ from dsa_mj.loop.signals import (
     SIGNALS,
     BlockRecorder,
     Controller,
+    ControllerSignals,
     LoopJob,
     LoopLimits,
     LoopResult,
@@ -64,9 +67,9 @@ if TYPE_CHECKING:
 
     from dsa_mj.trajectory.moves import Trajectory
 
-__all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller", "LoopLimits",
-           "LoopResult", "ProgressBar", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop",
-           "stop_message"]
+__all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller",
+           "ControllerSignals", "LoopLimits", "LoopResult", "ProgressBar", "Signal", "StopReason",
+           "Supervisor", "TickRecorder", "run_loop", "stop_message"]
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays (and recorder blocks)
 ENGINES = ("auto", "python", "compiled")
@@ -100,9 +103,9 @@ def run_loop(
     hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
     engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for
     bit, ~10x less overhead) when the rig and the controller declare their kernels (a Plant and a
-    DSAController / BenchmarkController) and there is no supervisor or per-tick recorder, else the
-    Python engine; "python" always the Python engine; "compiled" the compiled one or a ValueError
-    saying why not.
+    controller whose ``controller_kernel()`` is not None, e.g. DSAController) and there is no
+    supervisor or per-tick recorder, else the Python engine; "python" always the Python engine;
+    "compiled" the compiled one or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
@@ -118,6 +121,7 @@ def run_loop(
     block_rec = (recorder if isinstance(recorder, BlockRecorder) and tuple(recorder.channels) == SIGNALS
                  else None)
     tick_rec = recorder if block_rec is None else None
+    declared = ControllerSignals.of(controller)
     kernels = None
     if engine != "python":
         from dsa_mj.loop import compiled  # numba kernels: loaded on first use
@@ -129,7 +133,7 @@ def run_loop(
             kernels = None
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
-                  chunk=CHUNK, block_recorder=block_rec)
+                  chunk=CHUNK, block_recorder=block_rec, controller_signals=declared)
     check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/runtime/interrupts.py)
     y = rig.reset(x_c0=start)
     armed = arm and isinstance(rig, ArmableRig)
@@ -138,6 +142,7 @@ def run_loop(
         if armed:
             rig.arm()
         controller.reset(x_f0=y.x_f)
+        declared.check_readable(type(controller).__name__)
         gc.disable()  # no collector pauses inside the 20 kHz loop
         if kernels is not None:
             reason, message, ticks = compiled.run(job, kernels)
@@ -152,4 +157,7 @@ def run_loop(
     if reason is not StopReason.COMPLETED and isinstance(recorder, BlockRecorder):
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: job.out[i, :ticks] for i, name in enumerate(SIGNALS)}
-    return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals)
+    own = {name: job.controller_out[i, :ticks] for i, name in enumerate(declared.names)}
+    units = dict(zip(declared.names, declared.units, strict=True))
+    return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals,
+                      controller_signals=own, controller_units=units)

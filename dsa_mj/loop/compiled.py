@@ -1,23 +1,31 @@
-"""The loop's compiled engine (numba): the simulated plant and the fused controllers, no interpreter per tick.
+"""The loop's compiled engine (numba): the simulated plant and any compiled controller, no interpreter
+per tick.
 
 Per tick n, exactly as the Python engine (dsa_mj/loop/python.py; the timing contract,
 dsa_mj/rig.py): stop if the lens touched its end stop in the last step or the interferometer
 lost lock; u[n] = controller(y[n], r[n]); the row of :class:`~dsa_mj.loop.signals.Signal` for
-tick n; stop on a coarse force held at its limit too long; apply u[n], y[n+1]. Both engines run
-the same kernels (the plant's :func:`~dsa_mj.sim.plant.plant_step`, the controllers'
-:func:`~dsa_mj.control.fused.step`) in the same order with the same stop rules and the same stop
-messages (:func:`~dsa_mj.loop.signals.stop_message`), so their results agree bit for bit
+tick n and the controller's declared signals; stop on a coarse force held at its limit too long;
+apply u[n], y[n+1]. Both engines run the same kernels (the plant's
+:func:`~dsa_mj.sim.plant.plant_step`, the controller's step of dsa_mj/control/kernel.py) in the
+same order with the same stop rules and the same stop messages
+(:func:`~dsa_mj.loop.signals.stop_message`), so their results agree bit for bit
 (tests/test_fastloop.py); this module only moves the per-tick bookkeeping out of the interpreter.
 The compiled part returns to Python at the end of every segment (progress, recording) and when
 the plant's per-block noise and floor arrays are used up (the plant refills them in Python).
 
-When it runs (:func:`capability`): the rig is a :class:`~dsa_mj.sim.plant.Plant` and the controller
-a :class:`~dsa_mj.control.dsa.FusedController` that both declare their kernel arrays
-(``kernel_arrays()`` not None; a subclass that changes what the kernel does returns None, see
-their docstrings), there is no supervisor, and the recorder, if any, takes whole blocks of
-:data:`~dsa_mj.loop.signals.SIGNALS`. The types are checked by name, not by shape: this engine
-runs those two kernels and no other, so a wrapper that forwards ``kernel_arrays`` (a
-hw.safety.SupervisedRig around a Plant, say) still runs on the Python engine.
+The controller is an argument: :func:`run_segment` takes its step as a first-class function
+(:data:`~dsa_mj.control.kernel.STEP_TYPE`, an indirect call of a few ns), so the loop is compiled
+and cached once for every controller, the paper's :func:`~dsa_mj.control.fused.step` and a user's
+own alike (docs/compiled-controller.md).
+
+When it runs (:func:`capability`): the rig is a :class:`~dsa_mj.sim.plant.Plant` that declares its
+kernel arrays (``kernel_arrays()`` not None; a subclass that changes what the kernel does returns
+None, see its docstring), the controller declares a kernel (``controller_kernel()`` not None,
+:class:`~dsa_mj.control.kernel.CompiledController`; the fused controllers' subclass contract is in
+:class:`~dsa_mj.control.dsa.FusedController`), there is no supervisor, and the recorder, if any,
+takes whole blocks of :data:`~dsa_mj.loop.signals.SIGNALS`. The rig's type is checked by class,
+not by shape: this engine runs the plant's kernel and no other, so a wrapper that forwards
+``kernel_arrays`` (a hw.safety.SupervisedRig around a Plant, say) still runs on the Python engine.
 """
 
 from __future__ import annotations
@@ -26,12 +34,10 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
-from dsa_mj.control import fused
-from dsa_mj.control.dsa import FusedController
 from dsa_mj.control.errors import non_finite_command, non_finite_input
-from dsa_mj.control.fused import CtrlState, CtrlStatus
+from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus
 from dsa_mj.kernels.cache import flush_if_stale
 from dsa_mj.kernels.slots import Slots
 from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
@@ -57,19 +63,31 @@ class LoopState(Slots):
     SAT_TICKS = "consecutive ticks with |u_c| at the coarse force limit"
 
 
-@njit(cache=True, nogil=True)  # nogil: the recorder's thread works meanwhile
-def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss,
-                r_arr, rd_arr, rdd_arr, out, ls, n0, n1, stroke_touch, sat_limit, sat_ticks_max):
+class Recorded(Slots):
+    """``slots``: the controller's state slots of the recorded signals (``NO_SLOT``: NaN)."""
+
+    R_C = "the slot of r_c, m"
+    XHAT_C = "the slot of xhat_c, m"
+    SIGMA = "the slot of sigma"
+
+
+def run_segment(step, coef, cst, slots, extra_slots, extra_out, ip, fp, st, blk, knots, qpos, qvel, ctrl,
+                qfrc_applied, frictionloss, r_arr, rd_arr, rdd_arr, out, ls, n0, n1, stroke_touch, sat_limit,
+                sat_ticks_max):
     """Ticks n0 <= n < n1 of the closed loop; returns (SegmentEnd, n, u_f, u_c).
 
-    coef, cst: the controller's kernel arrays (layouts CtrlCoef, CtrlState); ip ... frictionloss:
-    the plant's (Plant.kernel_arrays()); r_arr, rd_arr, rdd_arr: the reference per tick (m, m/s,
-    m/s^2); out: (len(Signal), ticks), a row written for every tick run; ls: layout LoopState.
+    step, coef, cst: the controller's kernel (dsa_mj/control/kernel.py: its step, coefficients and
+    state); slots: layout :class:`Recorded`; extra_slots: the state slots of its declared signals,
+    written to extra_out (len(extra_slots), ticks); ip ... frictionloss: the plant's
+    (Plant.kernel_arrays()); r_arr, rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); out:
+    (len(Signal), ticks), a row written for every tick run; ls: layout LoopState.
     DONE (n = n1) or REFILL (n = the next tick: the plant must refill, then sample): continue
     from n. Any other end stops the run at tick n; ticks < n are in ``out``, except for
     FORCE_SATURATION, where tick n is too (as in the Python engine). u_f, u_c: the command of the
     stopping tick, for the message of BAD_OUTPUT.
     """
+    s_r_c, s_xhat_c, s_sigma = slots[Recorded.R_C], slots[Recorded.XHAT_C], slots[Recorded.SIGMA]
+    n_extra = extra_slots.shape[0]
     for n in range(n0, n1):
         if n > 0 and abs(st[PlantState.Q_FINE]) >= stroke_touch:  # the last step touched the end stop
             return SegmentEnd.END_STOP, n, 0.0, 0.0
@@ -77,25 +95,27 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
             return SegmentEnd.LOCK_LOSS, n, 0.0, 0.0
         x_f_meas = st[PlantState.Y_F]
         r = r_arr[n]
-        status, u_f, u_c = fused.step(coef, cst, x_f_meas, r, rd_arr[n], rdd_arr[n])
+        status, u_f, u_c = step(coef, cst, x_f_meas, r, rd_arr[n], rdd_arr[n])
         if status == CtrlStatus.BAD_INPUT:
             return SegmentEnd.BAD_INPUT, n, 0.0, 0.0
-        if status == CtrlStatus.BAD_OUTPUT:
+        if status != CtrlStatus.OK:
             return SegmentEnd.BAD_OUTPUT, n, u_f, u_c
         x_f, x_c = st[PlantState.X_F], st[PlantState.X_C]
         out[Signal.r, n] = r
-        out[Signal.r_c, n] = cst[CtrlState.R_C]
+        out[Signal.r_c, n] = cst[s_r_c] if s_r_c != NO_SLOT else np.nan
         out[Signal.x_f_meas, n] = x_f_meas
         out[Signal.x_f, n] = x_f
         out[Signal.x_c, n] = x_c
-        out[Signal.xhat_c, n] = cst[CtrlState.KF_XC]
+        out[Signal.xhat_c, n] = cst[s_xhat_c] if s_xhat_c != NO_SLOT else np.nan
         out[Signal.e, n] = r - x_f_meas
         out[Signal.rel, n] = x_f - x_c
         out[Signal.u_f, n] = u_f
         out[Signal.u_c, n] = u_c
-        out[Signal.sigma, n] = cst[CtrlState.SIGMA]
+        out[Signal.sigma, n] = cst[s_sigma] if s_sigma != NO_SLOT else np.nan
         out[Signal.lock_f, n] = 1.0
         out[Signal.supervisor_ok, n] = 1.0
+        for i in range(n_extra):
+            extra_out[i, n] = cst[extra_slots[i]]
         if abs(u_c) >= sat_limit:
             ls[LoopState.SAT_TICKS] += 1.0
             if ls[LoopState.SAT_TICKS] > sat_ticks_max:
@@ -107,21 +127,39 @@ def run_segment(coef, cst, ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applie
     return SegmentEnd.DONE, n1, 0.0, 0.0
 
 
-#: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one)
+_F1 = types.float64[::1]
+_F2 = types.float64[:, ::1]
+_I1 = types.int64[::1]
+#: run_segment's one signature: the controller's step a first-class function (STEP_TYPE); the
+#: plant's arrays in the order of Plant.kernel_arrays() (tests/test_fastloop.py checks they match)
+SEGMENT_SIGNATURE = types.Tuple((types.int64, types.int64, types.float64, types.float64))(
+    STEP_TYPE, _F1, _F1, _I1, _I1, _F2,  # step, coef, state, slots, extra_slots, extra_out
+    _I1, _F1, _F1, _F2, _F1, _F1, _F1, _F1, _F1, _F1,  # ip, fp, st, blk, knots, qpos ... frictionloss
+    _F1, _F1, _F1, _F2, _F1,  # r_arr, rd_arr, rdd_arr, out, ls
+    types.int64, types.int64, types.float64, types.float64, types.int64)  # n0, n1, limits
+#: the plant's kernel arrays as SEGMENT_SIGNATURE types them
+PLANT_ARRAY_TYPES = SEGMENT_SIGNATURE.args[6:16]
+
+#: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one);
+#: the controller's step is called through a pointer, not compiled in (its own module keeps its cache)
 INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py", "kernels/slots.py",
-                   "control/fused.py", "control/kernel.py")
+                   "control/kernel.py")
+# compiled for its one signature after the stale cache is flushed (an explicit signature in the
+# decorator would load the cached code before the check); nogil: the recorder's thread works meanwhile
+run_segment = njit(cache=True, nogil=True)(run_segment)
 flush_if_stale([run_segment], INLINED_SOURCES, "compiled.inlined.sha256")
+run_segment.compile(SEGMENT_SIGNATURE)
+run_segment.disable_compile()  # any other argument types: a TypeError, never a second compilation
 
 
 @dataclass(frozen=True)
 class Kernels:
-    """What the compiled engine runs on: the plant, its kernel arrays and the controller's."""
+    """What the compiled engine runs on: the plant, its kernel arrays and the controller's kernel."""
 
     plant: Plant
     plant_arrays: tuple[np.ndarray, ...]
-    controller: FusedController
-    coef: np.ndarray
-    state: np.ndarray
+    controller: object
+    kernel: ControllerKernel
 
 
 def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
@@ -131,18 +169,21 @@ def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
     plant_arrays = rig.kernel_arrays()
     if plant_arrays is None:
         return f"{type(rig).__name__}.kernel_arrays() is None: it changes what the plant's kernel does"
-    if not isinstance(controller, FusedController):
-        return (f"the controller ({type(controller).__name__}) is not a fused controller "
-                "(dsa_mj.control.dsa.DSAController or BenchmarkController)")
-    ctrl_arrays = controller.kernel_arrays()
-    if ctrl_arrays is None:
-        return f"{type(controller).__name__}.kernel_arrays() is None: it changes what the fused kernel does"
+    name = type(controller).__name__
+    kernel_of = getattr(controller, "controller_kernel", None)
+    if not callable(kernel_of):
+        return (f"the controller ({name}) is not compiled: it has no controller_kernel() "
+                "(dsa_mj.control.kernel.CompiledController)")
+    kernel = kernel_of()
+    if kernel is None:
+        return f"{name}.controller_kernel() is None: it runs on the Python engine"
+    if not isinstance(kernel, ControllerKernel):
+        return f"{name}.controller_kernel() returned a {type(kernel).__name__}, not a ControllerKernel"
     if supervisor is not None:
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:
         return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
-    coef, state = ctrl_arrays
-    return Kernels(rig, plant_arrays, controller, coef, state)
+    return Kernels(rig, plant_arrays, controller, kernel)
 
 
 class RecorderHandoff:
@@ -227,11 +268,14 @@ def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
     """The segments of :func:`run`: how the last one ended (None: an interrupt stopped the run
     before the next one), its tick n and the last command (u_f, u_c)."""
     plant = k.plant
-    r_arr, rd_arr, rdd_arr = job.refs
+    # SEGMENT_SIGNATURE takes writable arrays (a broadcast reference is a read-only view)
+    r_arr, rd_arr, rdd_arr = (a if a.flags.writeable else a.copy() for a in job.refs)
     n_ticks, out = job.n_ticks, job.out
     every = job.progress_every if job.progress is not None else 0
     stroke_touch, sat_limit, sat_ticks_max = plant.stroke_touch_m, job.sat_limit_V, job.sat_ticks_max
     ls = np.zeros(len(LoopState))
+    kern = k.kernel
+    slots, extra_slots, extra_out = kern.recorded_slots, kern.extra_slots, job.controller_out
     end, n, u_f, u_c = SegmentEnd.DONE, 0, 0.0, 0.0
     while n < n_ticks:
         if stop_requested():
@@ -240,8 +284,9 @@ def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
         if every:
             n1 = min(n1, (n // every + 1) * every)
         plant.ensure_sampled()
-        end, n_next, u_f, u_c = run_segment(k.coef, k.state, *k.plant_arrays, r_arr, rd_arr, rdd_arr,
-                                            out, ls, n, n1, stroke_touch, sat_limit, sat_ticks_max)
+        end, n_next, u_f, u_c = run_segment(kern.step, kern.coef, kern.state, slots, extra_slots, extra_out,
+                                            *k.plant_arrays, r_arr, rd_arr, rdd_arr, out, ls, n, n1,
+                                            stroke_touch, sat_limit, sat_ticks_max)
         progress.done = n_next + 1 if end == SegmentEnd.FORCE_SATURATION else n_next
         if end == SegmentEnd.REFILL:
             plant.refill_and_sample()
@@ -271,10 +316,12 @@ def _stop(job: LoopJob, k: Kernels, end: SegmentEnd, n: int, u_f: float,
         return job.stop(StopReason.LOCK_LOSS, n)
     if end == SegmentEnd.FORCE_SATURATION:
         return job.stop(StopReason.FORCE_SATURATION, n)
+    # the step numbers of a controller reset before tick 0 (dsa_mj/control/kernel.py): the steps
+    # done before the bad input's step, and those done including the bad command's
     if end == SegmentEnd.BAD_INPUT:
         r, r_d, r_dd = (float(ref[n]) for ref in job.refs)
-        error = non_finite_input(k.controller.n, k.plant.measurement().x_f, r, r_d, r_dd)
+        error = non_finite_input(n, k.plant.measurement().x_f, r, r_d, r_dd)
         return job.stop(StopReason.NON_FINITE, n, str(error))
     if end == SegmentEnd.BAD_OUTPUT:
-        return job.stop(StopReason.NON_FINITE, n, str(non_finite_command(k.controller.n, u_f, u_c)))
+        return job.stop(StopReason.NON_FINITE, n, str(non_finite_command(n + 1, u_f, u_c)))
     raise AssertionError(f"unknown segment end {end!r}")

@@ -4,7 +4,9 @@ Per tick n (the timing contract, dsa_mj/rig.py; the order of :mod:`dsa_mj.loop`)
 control interferometer lost lock; u[n] = controller.step(y[n], r[n], r'[n], r''[n]) (a ValueError
 stops the run: NON_FINITE); the supervisor may clamp or zero it; the row of
 :data:`~dsa_mj.loop.signals.SIGNALS` for tick n; a tripped supervisor's zero command is applied and
-the run stops; stop on a coarse force held at its limit for more than the allowed ticks; apply u[n]
+the run stops; stop on a coarse force held at its limit for more than the allowed ticks (the
+signals the controller declares, :class:`~dsa_mj.loop.signals.ControllerSignals`, are read right
+after its step and kept with the row); apply u[n]
 and receive y[n+1]; stop if the fine actuator is at its end stop (the rig's flag,
 :class:`dsa_mj.rig.EndStopRig`, else the measured |x_f - x_c| >= stroke); a progress line every
 ``progress_every`` ticks. SIGINT / SIGTERM are held while it runs and asked for before each tick
@@ -35,6 +37,8 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
     r_list, rd_list, rdd_list = (a.tolist() for a in job.refs)  # Python floats: cheap per tick
     out, chunk, block_rec = job.out, job.chunk, job.block_recorder
     rows: list[tuple] = []  # moved into ``out`` every chunk ticks: bounded Python-object memory
+    own_out, own_read = job.controller_out, job.controller_signals.read
+    own_rows: list[tuple] = []  # the controller's declared signals, in step with ``rows``
     done = 0  # ticks already moved into ``out``
     append = tick_recorder.append if tick_recorder is not None else None
     true_positions = rig.true_positions if isinstance(rig, SimulatedRig) else None
@@ -77,6 +81,8 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
                 # the row in the order of signals.Signal
                 row = (r, controller.r_c, x_f_meas, x_f, x_c, controller.xhat_c, r - x_f_meas, rel, u_f, u_c,
                        controller.sigma, 1.0 if y.lock_f else 0.0, ok)
+                if own_read is not None:  # read after the step, kept with its row
+                    own_rows.append(own_read())
                 rows.append(row)
                 if append is not None:
                     append(n, row)
@@ -84,6 +90,9 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
                     block = np.array(rows)
                     rows.clear()
                     out[:, done:done + chunk] = block.T
+                    if own_rows:
+                        own_out[:, done:done + chunk] = np.array(own_rows, dtype=float).T
+                        own_rows.clear()
                     if block_rec is not None:
                         block_rec.append_block(done, block)
                     done += chunk
@@ -113,6 +122,9 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
         if rows:
             block = np.array(rows)
             out[:, done:done + len(rows)] = block.T
+            if own_rows:
+                own_out[:, done:done + len(rows)] = np.array(own_rows, dtype=float).T
+                own_rows.clear()
             if block_rec is not None:
                 block_rec.append_block(done, block)
             done += len(rows)

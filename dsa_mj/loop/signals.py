@@ -1,9 +1,11 @@
 """What a run of the 20 kHz loop produces and what it talks to: signals, stop reasons, results, limits.
 
 Per tick n the loop keeps the row :class:`Signal` (SI units), the recorder's default channels
-(:data:`SIGNALS`, in this order). A run ends with a :class:`StopReason` and a message worded by
-:func:`stop_message`, the one writer both engines use. :class:`LoopJob` is one run as the
-engines see it. The protocols say what the loop needs of the controller, the supervisor and the
+(:data:`SIGNALS`, in this order), and the signals the controller declares of its own
+(:class:`ControllerSignals`: ``recorded_signals`` of a Python controller, ``extra_signals`` of a
+compiled one's kernel), in ``LoopResult.controller_signals``. A run ends with a :class:`StopReason`
+and a message worded by :func:`stop_message`, the one writer both engines use. :class:`LoopJob` is
+one run as the engines see it. The protocols say what the loop needs of the controller, the supervisor and the
 recorder; the rig's side is in :mod:`dsa_mj.rig`.
 
 No project imports: the recorder, the hardware path and the experiments import this without
@@ -14,6 +16,8 @@ from __future__ import annotations
 
 import enum
 import math
+import numbers
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -86,13 +90,17 @@ def stop_message(reason: StopReason, tick: int, detail: str = "", *, F_max_N: fl
 
 @dataclass
 class LoopResult:
-    """Every tick of one run. ``signals[name]`` is an array of length ``ticks`` (SI units)."""
+    """Every tick of one run. ``signals[name]`` is an array of length ``ticks`` (SI units), for each
+    name of :data:`SIGNALS`; ``controller_signals[name]`` the same for each signal the controller
+    declared (:class:`ControllerSignals`, in its order), ``controller_units[name]`` its unit."""
 
     reason: StopReason
     message: str
     ticks: int
     fs: float
     signals: dict[str, np.ndarray] = field(default_factory=dict)
+    controller_signals: dict[str, np.ndarray] = field(default_factory=dict)
+    controller_units: dict[str, str] = field(default_factory=dict)
 
     @property
     def completed(self) -> bool:
@@ -145,6 +153,9 @@ class Controller(Protocol):
 
     r_c, sigma, xhat_c: signals of the last step, recorded (m, -, m). ``step`` raises ValueError
     for a non-finite input or command; the loop then stops with NON_FINITE and its message.
+    Optional: a class attribute ``recorded_signals = (("u_ilc", "V"), ...)`` names float attributes
+    that hold more signals of the last step, recorded too (:class:`ControllerSignals`); a compiled
+    controller (dsa_mj.control.kernel) declares them in its kernel's ``extra_signals`` instead.
     """
 
     r_c: float
@@ -201,6 +212,80 @@ class ProgressBar(Protocol):
     def update_to(self, done: float) -> None: ...
 
 
+@dataclass(frozen=True)
+class ControllerSignals:
+    """The signals a controller records beyond :data:`SIGNALS`: names, units, and how the Python
+    engine reads them after each step (``read() -> tuple`` of floats; None when there are none).
+
+    Declared by a Python controller as ``recorded_signals = ((name, unit), ...)`` (float attributes
+    read after each step), by a compiled one as its kernel's ``extra_signals`` (state slots read
+    after each step, by both engines: the same floats). Names are identifiers, unique, and none
+    of :data:`SIGNALS`; units are strings (SI: "m", "V", "m/s", "" for none).
+    """
+
+    names: tuple[str, ...] = ()
+    units: tuple[str, ...] = ()
+    read: Callable[[], tuple] | None = None
+
+    @classmethod
+    def check(cls, pairs: object, owner: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """(names, units) of ``pairs`` = ((name, unit), ...) declared by ``owner`` (for the
+        message), or a one-line ValueError saying what is wrong."""
+        try:
+            items = [tuple(p) for p in pairs]
+        except TypeError:
+            items = None
+        if items is None or not all(len(p) == 2 for p in items):
+            raise ValueError(f"{owner}: the recorded signals must be ((name, unit), ...), got {pairs!r}")
+        names, units = tuple(p[0] for p in items), tuple(p[1] for p in items)
+        for name, unit in items:
+            if not (isinstance(name, str) and name.isidentifier() and isinstance(unit, str)):
+                raise ValueError(f"{owner}: recorded signal {(name, unit)!r} is not (identifier, unit)")
+            if name in SIGNALS:
+                raise ValueError(f"{owner}: recorded signal {name!r} is one of the loop's own SIGNALS")
+        if len(set(names)) != len(names):
+            raise ValueError(f"{owner}: recorded signals repeat a name: {list(names)}")
+        return names, units
+
+    @classmethod
+    def of(cls, controller: object) -> ControllerSignals:
+        """What ``controller`` declares: its compiled kernel's ``extra_signals`` when
+        ``controller_kernel()`` gives one, else its ``recorded_signals`` (none: no signals).
+        Declaring both is refused (ValueError): the kernel's are what the compiled loops record."""
+        owner = type(controller).__name__
+        kernel_of = getattr(controller, "controller_kernel", None)
+        kernel = kernel_of() if callable(kernel_of) else None
+        declared = getattr(controller, "recorded_signals", ())
+        if kernel is None:
+            names, units = cls.check(declared, f"{owner}.recorded_signals")
+            if not names:
+                return cls()
+            get = operator.attrgetter(*names)
+            read = (lambda: (get(controller),)) if len(names) == 1 else (lambda: get(controller))
+            return cls(names, units, read)
+        if declared:
+            raise ValueError(f"{owner} declares recorded_signals and has a compiled kernel: declare its "
+                             "signals once, in the kernel's extra_signals")
+        names, units = cls.check([e[:2] for e in kernel.extra_signals], f"{owner}.controller_kernel()")
+        if not names:
+            return cls()
+        slots, item = tuple(int(e[2]) for e in kernel.extra_signals), kernel.state.item
+        return cls(names, units, lambda: tuple(map(item, slots)))
+
+    def check_readable(self, owner: str) -> None:
+        """Read the signals once (after the controller's reset): a one-line ValueError for a name
+        that is not a real-number attribute."""
+        if self.read is None:
+            return
+        try:
+            values = self.read()
+        except AttributeError as e:
+            raise ValueError(f"{owner}.recorded_signals: {e}") from None
+        for name, v in zip(self.names, values, strict=True):
+            if not isinstance(v, numbers.Real):
+                raise ValueError(f"{owner}.recorded_signals: {name} is {type(v).__name__}, not a float")
+
+
 # ---- one run as the engines see it ---------------------------------------------------------------
 @dataclass
 class LoopJob:
@@ -209,7 +294,8 @@ class LoopJob:
     refs: r, r', r'' per tick (m, m/s, m/s^2; contiguous float arrays). out: (len(SIGNALS), ticks),
     NaN until a tick is written. progress: callable(str) for a line every ``progress_every`` ticks,
     a :class:`ProgressBar` moved to the simulated time then, or None. chunk: ticks per block moved
-    into ``out`` / handed to ``block_recorder``.
+    into ``out`` / handed to ``block_recorder``. controller_signals: what the controller records of
+    its own; controller_out: (len(controller_signals.names), ticks), NaN until a tick is written.
     """
 
     fs: float
@@ -221,6 +307,12 @@ class LoopJob:
     progress_every: int
     chunk: int
     block_recorder: BlockRecorder | None
+    controller_signals: ControllerSignals = field(default_factory=ControllerSignals)
+    controller_out: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.controller_out is None:
+            self.controller_out = np.full((len(self.controller_signals.names), self.n_ticks), np.nan)
 
     @property
     def n_ticks(self) -> int:
