@@ -1,4 +1,5 @@
-"""Time one 20 kHz controller tick: DSAController.step and BenchmarkController.step.
+"""Time one 20 kHz controller tick from Python: DSAController.step, BenchmarkController.step and the
+user's compiled controller of examples/compiled_controller.py (its Python interface).
 
     python benchmarks/bench_controller.py [--steps N] [--seed S]
 
@@ -68,14 +69,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'controller':<22s} {'median us':>10s} {'p90 us':>8s} {'net median':>11s} "
           f"{'net p90':>8s}  budget")
     worst = 0.0
-    for cls in (DSAController, BenchmarkController):
-        ctrl = cls(design)
+    from examples.compiled_controller import make as make_example
+
+    for name, make in (("DSAController", DSAController), ("BenchmarkController", BenchmarkController),
+                       ("compiled_controller", make_example)):
+        ctrl = make(design)
         ctrl.reset(0.0)
         ns = time_steps(ctrl.step, data)
         med, p90 = np.median(ns) / 1e3, np.percentile(ns, 90) / 1e3
         worst = max(worst, med)
         ok = "ok" if med <= BUDGET_US else "OVER"
-        print(f"{cls.__name__:<22s} {med:>10.3f} {p90:>8.3f} {med - o_med:>11.3f} {p90 - o_med:>8.3f}  "
+        print(f"{name:<22s} {med:>10.3f} {p90:>8.3f} {med - o_med:>11.3f} {p90 - o_med:>8.3f}  "
               f"{ok} (<= {BUDGET_US:g} us)")
     return 0 if worst <= BUDGET_US else 1
 

@@ -14,6 +14,11 @@ ratios, not absolute numbers across runs):
   the simulated rig), without and with recording;
 * real-time factor (simulated s per wall s) and the overhead ratio full loop / bare physics
   (compiled engine with recording over compiled ``mj_step``);
+* the compiled loop's controller call: the paper's step called through the loop's first-class
+  function argument (dsa_mj/loop/compiled.py, what runs) against the same loop compiled with
+  ``fused.step`` inlined (specialised on it, not cached: compiled here), and a user's compiled
+  controller (examples/compiled_controller.py) in the compiled loop against the paper's two
+  (target: within 1.2x);
 * with ``--memory``: peak resident memory of a 60 s run with recording (in a child process);
 * with ``--substeps``: the trade-off for 1, 2, 4 substeps per tick: fidelity of u_f -> x_f
   (benchmarks/bench_fidelity.py) beside the speed of the physics and of the full loop.
@@ -32,11 +37,13 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from numba import njit
+from numba import njit, types
 
-from dsa_mj.control.dsa import DSAController
+from dsa_mj.control import fused
+from dsa_mj.control.dsa import BenchmarkController, DSAController
+from dsa_mj.control.kernel import STEP_TYPE
 from dsa_mj.design import make_design
-from dsa_mj.loop import LoopLimits, run_loop
+from dsa_mj.loop import LoopLimits, compiled, run_loop
 from dsa_mj.params import RigParams
 from dsa_mj.record import Recorder
 from dsa_mj.sim import mjc
@@ -88,14 +95,15 @@ def controller_us(ticks: int) -> float:
 
 
 def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str = "compiled",
-            fixed: list[float] | None = None) -> float:
+            fixed: list[float] | None = None, make_controller=DSAController) -> float:
     """Full closed loop on Tr2 per tick, us (``engine`` of run_loop; recording to ``record_dir``).
 
     Only ``run_loop`` is timed; with recording, the recorder's one-off cost of opening and closing
-    the file (ms) is appended to ``fixed``.
+    the file (ms) is appended to ``fixed``. make_controller(design): the controller (default the
+    paper's DSAController).
     """
     plant = Plant(rig, seed=0)
-    ctrl = DSAController(make_design())
+    ctrl = make_controller(make_design())
     traj = tr2(t0_s=0.2)
     limits = LoopLimits.from_rig(rig)
     ticks = round(seconds * rig.fs_hz)
@@ -114,6 +122,55 @@ def loop_us(rig: RigParams, seconds: float, record_dir: Path | None, engine: str
     if fixed is not None:
         fixed.append((t0 - t_open + time.perf_counter() - t1) * 1e3)
     return (t1 - t0) / ticks * 1e6
+
+
+def _steps(step, coef, state, x_f, r, r_d, r_dd):
+    """Every tick's controller step alone, in a compiled loop; returns the sum of the commands."""
+    acc = 0.0
+    for n in range(x_f.shape[0]):
+        status, u_f, u_c = step(coef, state, x_f[n], r[n], r_d[n], r_dd[n])
+        acc += u_f + u_c + status
+    return acc
+
+
+#: the loop above taking the step as the compiled engine does (a first-class function, compiled once)
+steps_first_class = njit(types.float64(STEP_TYPE, *([types.float64[::1]] * 6)), cache=True)(_steps)
+#: and specialised on the step it is given (numba compiles the dispatcher's call in)
+steps_inlined = njit(_steps)
+
+
+def controller_ns(controllers, ticks: int, reps: int) -> dict[str, list[float]]:
+    """ns per tick of each (name, step, controller, first_class) in ``controllers``: the step alone in a
+    compiled loop over Tr2-like inputs (benchmarks/bench_controller.py), repetitions interleaved."""
+    from benchmarks.bench_controller import inputs
+
+    data = [np.asarray(a) for a in inputs(ticks, RigParams.default().fs_hz, 0)]
+    out: dict[str, list[float]] = {name: [] for name, *_ in controllers}
+    for _ in range(reps + 1):  # the first round compiles (or loads) every variant
+        for name, step, ctrl, first_class in controllers:
+            loop = steps_first_class if first_class else steps_inlined
+            k = ctrl.controller_kernel()
+            ctrl.reset(0.0)
+            t0 = time.perf_counter()
+            loop(step, k.coef, k.state, *data)
+            out[name].append((time.perf_counter() - t0) / ticks * 1e9)
+    return {name: v[1:] for name, v in out.items()}
+
+
+def inlined_segment():
+    """The compiled loop's segment specialised on the step it is given (numba inlines a dispatcher
+    argument's call): the engine as it was before the controller became an argument. Not cached."""
+    return njit(nogil=True)(compiled.run_segment.py_func)
+
+
+def loop_inlined_us(rig: RigParams, seconds: float, segment) -> float:
+    """:func:`loop_us` of DSAController, compiled, with ``segment`` in place of run_segment."""
+    real = compiled.run_segment
+    compiled.run_segment = segment
+    try:
+        return loop_us(rig, seconds, None)
+    finally:
+        compiled.run_segment = real
 
 
 def peak_memory_mib(seconds: float) -> float:
@@ -160,10 +217,20 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--reps must be >= 1 and --seconds > 0")
     rig = RigParams.default()
     ticks = round(a.seconds * rig.fs_hz)
-    names = ("bare", "bare_py", "ctrl", "loop_py", "loop", "loop_rec", "rec_fixed_ms")
+    from examples.compiled_controller import make as make_example
+
+    names = ("bare", "bare_py", "ctrl", "loop_py", "loop", "loop_rec", "rec_fixed_ms", "inlined", "bench",
+             "example")
     rows: dict[str, list[float]] = {k: [] for k in names}
+    t0 = time.perf_counter()
+    segment = inlined_segment()
+    loop_inlined_us(rig, 0.01, segment)  # compiled here, before timing
+    compile_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(a.reps):
+            rows["inlined"].append(loop_inlined_us(rig, a.seconds, segment))
+            rows["bench"].append(loop_us(rig, a.seconds, None, make_controller=BenchmarkController))
+            rows["example"].append(loop_us(rig, a.seconds, None, make_controller=make_example))
             rows["bare"].append(bare_physics_us(rig, ticks))
             rows["bare_py"].append(bare_physics_python_us(rig, ticks))
             rows["ctrl"].append(controller_us(ticks))
@@ -190,6 +257,33 @@ def main(argv: list[str] | None = None) -> None:
     print(f"recording cost (fraction)              {_fmt(rec_cost)}   target <= 0.10")
     print(f"recording open + close, once, ms       {_fmt(rows['rec_fixed_ms'])}   (not in the above)")
     print(f"physics alone caps the RTF at          {ts_us / statistics.median(rows['bare']):8.2f}")
+    import examples.compiled_controller as example
+
+    design = make_design()
+    ns = controller_ns([("DSAController, fused.step inlined", fused.step, DSAController(design), False),
+                        ("DSAController, first-class step", fused.step, DSAController(design), True),
+                        ("BenchmarkController, first-class", fused.step, BenchmarkController(design), True),
+                        ("examples/compiled_controller", example.step, example.make(design), True)],
+                       ticks, a.reps)
+    print("\nthe controller step alone in a compiled loop, ns/tick")
+    for name, v in ns.items():
+        print(f"{name:<38s} {_fmt(v)}")
+    names = list(ns)
+    for name, num, den, target in (("first-class / inlined", names[1], names[0], ""),
+                                   ("example / DSAController", names[3], names[1], "   target <= 1.2"),
+                                   ("example / BenchmarkController", names[3], names[2], "   target <= 1.2")):
+        print(f"{name:<38s} {_fmt([x / y for x, y in zip(ns[num], ns[den], strict=True)])}{target}")
+    print("\nthe controller in the full compiled loop (no recording), us/tick")
+    print(f"DSAController, fused.step inlined      {_fmt(rows['inlined'])}   (before; compiled in "
+          f"{compile_s:.1f} s)")
+    print(f"DSAController, first-class step        {_fmt(rows['loop'])}   (what runs)")
+    print(f"BenchmarkController, first-class step  {_fmt(rows['bench'])}")
+    print(f"examples/compiled_controller           {_fmt(rows['example'])}")
+    for name, num, den, target in (("first-class / inlined", "loop", "inlined", ""),
+                                   ("example / DSAController", "example", "loop", "   target <= 1.2"),
+                                   ("example / BenchmarkController", "example", "bench", "   target <= 1.2")):
+        ratio = [x / y for x, y in zip(rows[num], rows[den], strict=True)]
+        print(f"{name:<38s} {_fmt(ratio)}{target}")
     if a.memory:
         print(f"peak memory, 60 s with recording       {peak_memory_mib(60.0):8.1f} MiB   target < 1024")
     if a.substeps:
