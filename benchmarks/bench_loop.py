@@ -264,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
                         ("DSAController, first-class step", fused.step, DSAController(design), True),
                         ("BenchmarkController, first-class", fused.step, BenchmarkController(design), True),
                         ("examples/compiled_controller", example.step, example.make(design), True)],
-                       ticks, a.reps)
+                       max(10 * ticks, 200_000), a.reps)
     print("\nthe controller step alone in a compiled loop, ns/tick")
     for name, v in ns.items():
         print(f"{name:<38s} {_fmt(v)}")

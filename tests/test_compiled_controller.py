@@ -168,3 +168,32 @@ def test_the_loop_and_the_example_load_from_the_cache_in_a_new_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          timeout=300)
     assert out.stdout.split() == ["0", "0", "1", "1"]
+
+
+def test_a_changed_step_or_a_forwarding_wrapper_runs_on_the_python_engine():
+    class Offset(example.MasterSlavePID):  # a changed step, its kernel not declared again
+        def step(self, x_f, r, r_d, r_dd):
+            return super().step(x_f, r + 1e-9, r_d, r_dd)
+
+    class Wrapper:  # forwards everything, controller_kernel included, to the real controller
+        def __init__(self, inner):
+            self.inner, self.steps = inner, 0
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def step(self, *a):
+            self.steps += 1
+            return self.inner.step(*a)
+
+    why = "Offset overrides step below MasterSlavePID, which declares the kernel: define controller_kernel()"
+    with pytest.raises(ValueError, match=re.escape(why)):
+        run_loop(Plant(RIG), Offset(DESIGN), MOVE, 0.002, LIMITS, engine="compiled")
+    res = run_loop(Plant(RIG), Offset(DESIGN), MOVE, 0.002, LIMITS)  # auto: the Python engine, its step
+    assert res.completed and res["e"][0] == 0.0
+    assert res.controller_signals == {}  # a kernel the loops refuse declares nothing: recorded_signals only
+    wrapper = Wrapper(example.make(DESIGN))
+    with pytest.raises(ValueError, match=re.escape("the controller (Wrapper) is not compiled")):
+        run_loop(Plant(RIG), wrapper, MOVE, 0.002, LIMITS, engine="compiled")
+    res = run_loop(Plant(RIG), wrapper, MOVE, 0.002, LIMITS)
+    assert wrapper.steps == res.ticks == 40 and res.controller_signals == {}

@@ -140,6 +140,44 @@ def check_step(step: object) -> None:
                         f"{STEP_SIGNATURE_TEXT} (it has: {have}): use @njit(STEP_SIGNATURE, cache=True)")
 
 
+#: the members by which a controller's class declares what its kernel does (FusedController's
+#: ``kernel_arrays`` included): one defined below them overrides what the compiled loops run
+DECLARATIONS = ("controller_kernel", "kernel_arrays")
+
+
+def kernel_of(controller: object) -> ControllerKernel | str:
+    """The kernel the compiled loops run for ``controller``, or why there is none (one clause).
+
+    The declaration is read from the controller's class, so a wrapper that forwards attributes
+    (``__getattr__``) runs on the Python engine, its own ``step`` included. A class that defines
+    ``step`` below the class that declares its kernel (:data:`DECLARATIONS`) would have the loop
+    bypass that ``step``: refused too (define ``controller_kernel`` beside it; None: the Python
+    engine). A bad kernel raises (:class:`ControllerKernel`'s one-line errors).
+    """
+    cls = type(controller)
+    name = cls.__name__
+    if not callable(getattr(cls, "controller_kernel", None)):
+        return (f"the controller ({name}) is not compiled: its class has no controller_kernel() "
+                "(dsa_mj.control.kernel.CompiledController)")
+    kernel = controller.controller_kernel()
+    if kernel is None:
+        return f"{name}.controller_kernel() is None: it runs on the Python engine"
+    if not isinstance(kernel, ControllerKernel):
+        return f"{name}.controller_kernel() returned a {type(kernel).__name__}, not a ControllerKernel"
+    step_owner = _definer(cls, "step")
+    owners = [k for k in (_definer(cls, d) for d in DECLARATIONS) if k is not None]
+    declarer = min(owners, key=cls.__mro__.index)  # the most derived declaration
+    if step_owner is not None and step_owner is not declarer and issubclass(step_owner, declarer):
+        return (f"{step_owner.__name__} overrides step below {declarer.__name__}, which declares the kernel: "
+                f"define controller_kernel() in {step_owner.__name__} too (None: run on the Python engine)")
+    return kernel
+
+
+def _definer(cls: type, member: str) -> type | None:
+    """The class of ``cls.__mro__`` that defines ``member`` (None: none does)."""
+    return next((k for k in cls.__mro__ if member in vars(k)), None)
+
+
 @runtime_checkable
 class CompiledController(Protocol):
     """A controller the compiled loops can run: ``controller_kernel()`` returns its kernel (or None:

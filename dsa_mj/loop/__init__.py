@@ -121,7 +121,10 @@ def run_loop(
     block_rec = (recorder if isinstance(recorder, BlockRecorder) and tuple(recorder.channels) == SIGNALS
                  else None)
     tick_rec = recorder if block_rec is None else None
-    declared = ControllerSignals.of(controller)
+    from dsa_mj.control.kernel import kernel_of  # numba's types: loaded on first use
+
+    kernel = kernel_of(controller)
+    declared = ControllerSignals.of(controller, None if isinstance(kernel, str) else kernel)
     kernels = None
     if engine != "python":
         from dsa_mj.loop import compiled  # numba kernels: loaded on first use

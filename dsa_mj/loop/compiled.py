@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit, types
 
 from dsa_mj.control.errors import non_finite_command, non_finite_input
-from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus
+from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus, kernel_of
 from dsa_mj.kernels.cache import flush_if_stale
 from dsa_mj.kernels.slots import Slots
 from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
@@ -169,16 +169,9 @@ def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
     plant_arrays = rig.kernel_arrays()
     if plant_arrays is None:
         return f"{type(rig).__name__}.kernel_arrays() is None: it changes what the plant's kernel does"
-    name = type(controller).__name__
-    kernel_of = getattr(controller, "controller_kernel", None)
-    if not callable(kernel_of):
-        return (f"the controller ({name}) is not compiled: it has no controller_kernel() "
-                "(dsa_mj.control.kernel.CompiledController)")
-    kernel = kernel_of()
-    if kernel is None:
-        return f"{name}.controller_kernel() is None: it runs on the Python engine"
-    if not isinstance(kernel, ControllerKernel):
-        return f"{name}.controller_kernel() returned a {type(kernel).__name__}, not a ControllerKernel"
+    kernel = kernel_of(controller)
+    if isinstance(kernel, str):
+        return kernel
     if supervisor is not None:
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:

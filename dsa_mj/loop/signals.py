@@ -248,13 +248,12 @@ class ControllerSignals:
         return names, units
 
     @classmethod
-    def of(cls, controller: object) -> ControllerSignals:
-        """What ``controller`` declares: its compiled kernel's ``extra_signals`` when
-        ``controller_kernel()`` gives one, else its ``recorded_signals`` (none: no signals).
-        Declaring both is refused (ValueError): the kernel's are what the compiled loops record."""
+    def of(cls, controller: object, kernel: Any = None) -> ControllerSignals:
+        """What ``controller`` declares: the ``extra_signals`` of ``kernel``, its compiled kernel
+        (dsa_mj.control.kernel.kernel_of) if it has one, else its ``recorded_signals`` (none: no
+        signals). Declaring both is refused (ValueError): the kernel's are what the compiled loops
+        record."""
         owner = type(controller).__name__
-        kernel_of = getattr(controller, "controller_kernel", None)
-        kernel = kernel_of() if callable(kernel_of) else None
         declared = getattr(controller, "recorded_signals", ())
         if kernel is None:
             names, units = cls.check(declared, f"{owner}.recorded_signals")
