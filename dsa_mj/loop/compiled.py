@@ -158,7 +158,6 @@ class Kernels:
 
     plant: Plant
     plant_arrays: tuple[np.ndarray, ...]
-    controller: object
     kernel: ControllerKernel
 
 
@@ -176,7 +175,7 @@ def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:
         return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
-    return Kernels(rig, plant_arrays, controller, kernel)
+    return Kernels(rig, plant_arrays, kernel)
 
 
 class RecorderHandoff:
