@@ -151,7 +151,7 @@ def step(c, s, x_f, r, r_d, r_dd):
     return CtrlStatus.OK, u_f, u_c
 
 
-class MasterSlavePID:
+class MasterSlave:
     """The controller for the loop: ``reset(x_f0)``, ``step(x_f, r, r_d, r_dd) -> (u_f, u_c)``,
     the recorded r_c, xhat_c, sigma, and ``controller_kernel()`` for the compiled loops."""
 
@@ -187,9 +187,9 @@ class MasterSlavePID:
                                 extra_signals=(("u_pid", "V", State.U_PID), ("u_ff", "V", State.U_FF)))
 
 
-def make(design, **params) -> MasterSlavePID:
+def make(design, **params) -> MasterSlave:
     """The controller for ``design`` (a dsa_mj.design.Design); params: ``coarse_gain`` (default 1)."""
-    return MasterSlavePID(design, **params)
+    return MasterSlave(design, **params)
 
 
 def main() -> None:

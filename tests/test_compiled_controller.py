@@ -150,7 +150,7 @@ def test_a_bad_kernel_is_refused_in_one_line(kwargs, error, why):
 
 
 def test_a_bad_kernel_stops_run_loop_before_the_run():
-    class Bad(example.MasterSlavePID):
+    class Bad(example.MasterSlave):
         def controller_kernel(self):
             return ControllerKernel(_lazy, self.coef, self.state)
 
@@ -171,7 +171,7 @@ def test_the_loop_and_the_example_load_from_the_cache_in_a_new_process():
 
 
 def test_a_changed_step_or_a_forwarding_wrapper_runs_on_the_python_engine():
-    class Offset(example.MasterSlavePID):  # a changed step, its kernel not declared again
+    class Offset(example.MasterSlave):  # a changed step, its kernel not declared again
         def step(self, x_f, r, r_d, r_dd):
             return super().step(x_f, r + 1e-9, r_d, r_dd)
 
@@ -186,7 +186,7 @@ def test_a_changed_step_or_a_forwarding_wrapper_runs_on_the_python_engine():
             self.steps += 1
             return self.inner.step(*a)
 
-    why = "Offset overrides step below MasterSlavePID, which declares the kernel: define controller_kernel()"
+    why = "Offset overrides step below MasterSlave, which declares the kernel: define controller_kernel()"
     with pytest.raises(ValueError, match=re.escape(why)):
         run_loop(Plant(RIG), Offset(DESIGN), MOVE, 0.002, LIMITS, engine="compiled")
     res = run_loop(Plant(RIG), Offset(DESIGN), MOVE, 0.002, LIMITS)  # auto: the Python engine, its step
