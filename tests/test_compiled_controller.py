@@ -163,6 +163,8 @@ def test_the_loop_and_the_example_load_from_the_cache_in_a_new_process():
     the compiled loop (one signature for every controller) and the example's step."""
     _run(lambda: example.make(DESIGN), "compiled", duration_s=0.001)
     code = ("import dsa_mj.loop.compiled as c, examples.compiled_controller as e\n"
+            "from dsa_mj.params import RigParams\nfrom dsa_mj.sim.plant import Plant\n"
+            "c.compile_for(Plant(RigParams.default()).kernel_arrays())\n"
             "print(sum(c.run_segment.stats.cache_misses.values()), sum(e.step.stats.cache_misses.values()),"
             " sum(c.run_segment.stats.cache_hits.values()), sum(e.step.stats.cache_hits.values()))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,

@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 import dsa_mj.sim.plant as plant_module
+from dsa_mj.control import fused
 from dsa_mj.control.dsa import BenchmarkController, DSAController
 from dsa_mj.control.fused import CtrlCoef
+from dsa_mj.control.kernel import STEP_TYPE
 from dsa_mj.design import make_design
 from dsa_mj.loop import SIGNALS, LoopLimits, StopReason, compiled, run_loop, signals
 from dsa_mj.params import RigParams
@@ -298,9 +300,12 @@ def test_a_progress_bar_on_a_pipe_prints_the_loops_own_lines(engine):
     assert got == [f"[x] {line}" for line in py] and py
 
 
-def test_the_segment_signature_types_the_plants_arrays_as_they_are():
-    """run_segment is compiled for one signature: the plant's kernel arrays must be of its types."""
-    from numba import typeof
-
-    assert tuple(typeof(a) for a in Plant(RIG).kernel_arrays()) == compiled.PLANT_ARRAY_TYPES
-    assert len(compiled.run_segment.signatures) == 1  # one compilation serves every controller
+def test_one_compilation_of_the_loop_serves_every_controller():
+    """run_segment is compiled for explicit signatures only: the controller's step a first-class
+    function, so the paper's two controllers (and any other) share one compilation."""
+    for controller in (DSAController, BenchmarkController):
+        run_loop(Plant(RIG), controller(DESIGN), tr1(), 0.001, LIMITS, engine="compiled")
+    assert len(compiled.run_segment.signatures) == 1
+    assert compiled.run_segment.signatures[0][0] == STEP_TYPE
+    with pytest.raises(TypeError, match="No matching definition"):  # never a specialisation on one step
+        compiled.run_segment(fused.step, *([None] * 17))

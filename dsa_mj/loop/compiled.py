@@ -30,11 +30,12 @@ not by shape: this engine runs the plant's kernel and no other, so a wrapper tha
 
 from __future__ import annotations
 
+import inspect
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, types
+from numba import njit, typeof, types
 
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus, kernel_of
@@ -71,16 +72,16 @@ class Recorded(Slots):
     SIGMA = "the slot of sigma"
 
 
-def run_segment(step, coef, cst, slots, extra_slots, extra_out, ip, fp, st, blk, knots, qpos, qvel, ctrl,
-                qfrc_applied, frictionloss, r_arr, rd_arr, rdd_arr, out, ls, n0, n1, stroke_touch, sat_limit,
-                sat_ticks_max):
+def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr, rd_arr, rdd_arr, out, ls,
+                n0, n1, stroke_touch, sat_limit, sat_ticks_max):
     """Ticks n0 <= n < n1 of the closed loop; returns (SegmentEnd, n, u_f, u_c).
 
     step, coef, cst: the controller's kernel (dsa_mj/control/kernel.py: its step, coefficients and
     state); slots: layout :class:`Recorded`; extra_slots: the state slots of its declared signals,
-    written to extra_out (len(extra_slots), ticks); ip ... frictionloss: the plant's
-    (Plant.kernel_arrays()); r_arr, rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); out:
-    (len(Signal), ticks), a row written for every tick run; ls: layout LoopState.
+    written to extra_out (len(extra_slots), ticks); plant: the plant's arrays (Plant.kernel_arrays(),
+    plant_step's arguments before u_f, u_c), st: its state array among them (PLANT_STATE_ARG); r_arr,
+    rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); out: (len(Signal), ticks), a row written
+    for every tick run; ls: layout LoopState.
     DONE (n = n1) or REFILL (n = the next tick: the plant must refill, then sample): continue
     from n. Any other end stops the run at tick n; ticks < n are in ``out``, except for
     FORCE_SATURATION, where tick n is too (as in the Python engine). u_f, u_c: the command of the
@@ -122,7 +123,7 @@ def run_segment(step, coef, cst, slots, extra_slots, extra_out, ip, fp, st, blk,
                 return SegmentEnd.FORCE_SATURATION, n, u_f, u_c
         else:
             ls[LoopState.SAT_TICKS] = 0.0
-        if plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
+        if plant_step(*plant, u_f, u_c):
             return SegmentEnd.REFILL, n + 1, u_f, u_c
     return SegmentEnd.DONE, n1, 0.0, 0.0
 
@@ -130,26 +131,42 @@ def run_segment(step, coef, cst, slots, extra_slots, extra_out, ip, fp, st, blk,
 _F1 = types.float64[::1]
 _F2 = types.float64[:, ::1]
 _I1 = types.int64[::1]
-#: run_segment's one signature: the controller's step a first-class function (STEP_TYPE); the
-#: plant's arrays in the order of Plant.kernel_arrays() (tests/test_fastloop.py checks they match)
-SEGMENT_SIGNATURE = types.Tuple((types.int64, types.int64, types.float64, types.float64))(
-    STEP_TYPE, _F1, _F1, _I1, _I1, _F2,  # step, coef, state, slots, extra_slots, extra_out
-    _I1, _F1, _F1, _F2, _F1, _F1, _F1, _F1, _F1, _F1,  # ip, fp, st, blk, knots, qpos ... frictionloss
-    _F1, _F1, _F1, _F2, _F1,  # r_arr, rd_arr, rdd_arr, out, ls
-    types.int64, types.int64, types.float64, types.float64, types.int64)  # n0, n1, limits
-#: the plant's kernel arrays as SEGMENT_SIGNATURE types them
-PLANT_ARRAY_TYPES = SEGMENT_SIGNATURE.args[6:16]
+
+
+def segment_signature(plant_arrays: tuple[np.ndarray, ...]):
+    """run_segment's signature for a plant's kernel arrays: the controller's step a first-class
+    function (STEP_TYPE), so that one compilation (and its cache) serves every controller."""
+    return types.Tuple((types.int64, types.int64, types.float64, types.float64))(
+        STEP_TYPE, _F1, _F1, _I1, _I1, _F2,  # step, coef, state, slots, extra_slots, extra_out
+        _F1, typeof(tuple(plant_arrays)),  # st, plant
+        _F1, _F1, _F1, _F2, _F1,  # r_arr, rd_arr, rdd_arr, out, ls
+        types.int64, types.int64, types.float64, types.float64, types.int64)  # n0, n1, limits
+
 
 #: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one);
 #: the controller's step is called through a pointer, not compiled in (its own module keeps its cache)
 INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py", "kernels/slots.py",
                    "control/kernel.py")
-# compiled for its one signature after the stale cache is flushed (an explicit signature in the
-# decorator would load the cached code before the check); nogil: the recorder's thread works meanwhile
+# nogil: the recorder's thread works meanwhile. Compiled only for explicit signatures
+# (:func:`compile_for`, which capability() calls), after the stale cache is flushed; after that, any
+# other argument types are a TypeError, never a compilation specialised on one controller's step.
 run_segment = njit(cache=True, nogil=True)(run_segment)
 flush_if_stale([run_segment], INLINED_SOURCES, "compiled.inlined.sha256")
-run_segment.compile(SEGMENT_SIGNATURE)
-run_segment.disable_compile()  # any other argument types: a TypeError, never a second compilation
+
+
+#: where plant_step's state array ``st`` (layout PlantState) is among its arguments, Plant.kernel_arrays()
+PLANT_STATE_ARG = list(inspect.signature(plant_step.py_func).parameters).index("st")
+
+
+def compile_for(plant_arrays: tuple[np.ndarray, ...]) -> None:
+    """Compile (or load from the cache) run_segment for these plant arrays, once."""
+    sig = segment_signature(plant_arrays)
+    if sig.args not in run_segment.overloads:
+        run_segment.disable_compile(False)
+        try:
+            run_segment.compile(sig)
+        finally:
+            run_segment.disable_compile()
 
 
 @dataclass(frozen=True)
@@ -175,7 +192,8 @@ def capability(rig, controller, supervisor, tick_recorder) -> Kernels | str:
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:
         return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
-    return Kernels(rig, plant_arrays, kernel)
+    compile_for(plant_arrays)
+    return Kernels(rig, tuple(plant_arrays), kernel)
 
 
 class RecorderHandoff:
@@ -268,6 +286,7 @@ def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
     ls = np.zeros(len(LoopState))
     kern = k.kernel
     slots, extra_slots, extra_out = kern.recorded_slots, kern.extra_slots, job.controller_out
+    plant_state = k.plant_arrays[PLANT_STATE_ARG]
     end, n, u_f, u_c = SegmentEnd.DONE, 0, 0.0, 0.0
     while n < n_ticks:
         if stop_requested():
@@ -277,8 +296,8 @@ def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
             n1 = min(n1, (n // every + 1) * every)
         plant.ensure_sampled()
         end, n_next, u_f, u_c = run_segment(kern.step, kern.coef, kern.state, slots, extra_slots, extra_out,
-                                            *k.plant_arrays, r_arr, rd_arr, rdd_arr, out, ls, n, n1,
-                                            stroke_touch, sat_limit, sat_ticks_max)
+                                            plant_state, k.plant_arrays, r_arr, rd_arr, rdd_arr, out, ls, n,
+                                            n1, stroke_touch, sat_limit, sat_ticks_max)
         progress.done = n_next + 1 if end == SegmentEnd.FORCE_SATURATION else n_next
         if end == SegmentEnd.REFILL:
             plant.refill_and_sample()
