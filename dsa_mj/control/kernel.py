@@ -117,14 +117,6 @@ class ControllerKernel:
         """The state slots of :attr:`extra_signals`, in order, as an int64 array."""
         return np.array([e[2] for e in self.extra_signals], dtype=np.int64)
 
-    @property
-    def extra_names(self) -> tuple[str, ...]:
-        return tuple(e[0] for e in self.extra_signals)
-
-    @property
-    def extra_units(self) -> tuple[str, ...]:
-        return tuple(e[1] for e in self.extra_signals)
-
 
 def check_step(step: object) -> None:
     """Raise a one-line TypeError unless ``step`` is a numba dispatcher compiled for
