@@ -26,6 +26,7 @@ OTHERS = (
     ("tests/", "pytest: short horizons, fixed seeds, closed-form answers or an independent path"),
     ("benchmarks/", "speed, fidelity and hardware-timing figures (never part of the test run)"),
     ("sweeps/", "sweep specifications (`dsa-mj sweep SPEC`)"),
+    ("examples/", "what users copy: controllers of their own (Python and compiled), an example rig file"),
     ("docs/", "the documentation site (`mkdocs.yml`): the manual, the reference (its generated pages: "
               "`gen_reference.py`), measured figures with date and machine (`measured.md`), the design notes "
               "(`design.md`), this table's generator"),

@@ -28,7 +28,7 @@ DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 #: pages of the site's nav that other workstreams write (merged separately); until they are in the tree
 #: the build gets a stub for each, and the README's links to them are allowed. Empty once they are.
-PENDING_PAGES = ("your-controller.md", "compiled-controller.md")
+PENDING_PAGES = ("your-controller.md",)
 #: command-line words other workstreams add; a line using one is checked once the parser knows it
 PENDING_WORDS = ("--controller",)
 #: the marker of a code block's lines (from the marker on) that drive a lab rig: parsed, never run
