@@ -32,7 +32,7 @@ from numba import njit
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dsa_mj.sim.linear_rig import LinearRig, linear_step
-from hw import frames_kernel as fk
+from hw import frames_target as fk
 from hw.auth import session_key, write_key_file
 from hw.protocol import CommandFlag, FrameDecoder, FrameEncoder, FrameLimits, FrameType
 from hw.realtime import MSG_DONTWAIT, c_recv, c_send, monotonic_ns, release_realtime, request_realtime

@@ -148,28 +148,6 @@ _BODY = {t: struct.Struct("<" + f) for t, f in _BODY_FMT.items()}
 #: total frame size in bytes per type (header + body + tag + CRC)
 SIZE = {t: s.size + (TAG_SIZE if t in TAGGED else 0) + CRC.size for t, s in _FULL.items()}
 MIN_SIZE = min(SIZE.values())
-#: the header's field names, in the order of HEADER's format
-HEADER_FIELDS = ("magic", "version", "type", "length", "session")
-
-
-def field_offsets(t: FrameType) -> dict[str, int]:
-    """Byte offset of each field of a ``t`` frame, from the struct formats above: the header's
-    (HEADER_FIELDS), the body's (the frame class's names), then "tag" (tagged types) and "crc".
-    The one layout the compiled codecs (hw/frames_kernel.py) read."""
-    t = FrameType(t)
-    codes = re.findall(r"\d*[a-zA-Z?]", _HEADER_FMT[1:] + _BODY_FMT[t])
-    names = (*HEADER_FIELDS, *_FIELDS[t])
-    offsets, at = {}, 0
-    for name, code in zip(names, codes, strict=True):
-        offsets[name] = at
-        at += struct.calcsize("<" + code)
-    if t in TAGGED:
-        offsets["tag"] = at
-        at += TAG_SIZE
-    offsets["crc"] = at
-    if at + CRC.size != SIZE[t]:
-        raise AssertionError(f"{t.name}: offsets end at {at + CRC.size}, the frame has {SIZE[t]} bytes")
-    return offsets
 
 _STATUS_MASK = 0
 for _s in Status:
@@ -284,6 +262,29 @@ class FrameLimits:
 
 
 UNLIMITED = FrameLimits()
+
+
+#: reserved-bit masks: the bits a SENSOR status / a COMMAND's flags may carry
+STATUS_MASK, FLAGS_MASK = _STATUS_MASK, _FLAGS_MASK
+#: header fields, in the order of HEADER's format
+HEADER_FIELDS = ("magic", "version", "type", "length", "session")
+#: bytes of the header (every frame starts with it) and of the CRC (every frame ends with it)
+HEADER_SIZE, CRC_SIZE = HEADER.size, CRC.size
+
+
+def field_offsets(t: FrameType) -> dict[str, int]:
+    """Byte offset of every field of a ``t`` frame (header, body, ``tag`` if tagged, ``crc``),
+    computed from the struct formats above: the one declaration of the layout (the compiled
+    codec, hw/frames_kernel.py, takes its offsets from here)."""
+    t = FrameType(t)
+    names = (*HEADER_FIELDS, *_FIELDS[t])
+    codes = re.findall(r"\d*[a-zA-Z?]", _HEADER_FMT[1:] + _BODY_FMT[t])  # one item per field ("4s" one)
+    offsets = {name: struct.calcsize("<" + "".join(codes[:i])) for i, name in enumerate(names)}
+    crc_at = SIZE[t] - CRC.size
+    if t in TAGGED:
+        offsets["tag"] = crc_at - TAG_SIZE
+    offsets["crc"] = crc_at
+    return offsets
 
 
 def _value(msg: str) -> FrameError:

@@ -13,7 +13,7 @@ from numba import njit
 
 from dsa_mj.kernels.slots import Slots
 from dsa_mj.sim.linear_rig import LinearState, linear_at_end_stop, linear_rehome, linear_step
-from hw import frames_kernel as fk
+from hw import frames_target as fk
 from hw.faults import FaultKind
 from hw.protocol import CommandFlag, FrameType, Status
 from hw.realtime import MSG_DONTWAIT, SOCKADDR_BYTES, c_poll, c_recvfrom, c_sendto, monotonic_ns

@@ -7,7 +7,7 @@ Per tick n (the timing contract, dsa_mj/rig.py; hw/PROTOCOL.md):
    plant kernel's state, encoded (SENSOR, CRC32) and sent;
 2. until t_n + d (the deadline, default ``RigParams.delay_s``) the socket is busy-polled
    (``MSG_DONTWAIT``) for the COMMAND answering tick n; each datagram gets the decoder's checks
-   (hw/frames_kernel.py: length, magic, version, type, CRC, ranges), then the session, the peer's
+   (hw/frames_target.py: length, magic, version, type, CRC, ranges), then the session, the peer's
    address and the HMAC tag under the session's key: a malformed or stranger's frame is counted
    (rejected / foreign / unauthenticated) and never holds off the host timeout;
 3. the command (flags ARM / DISARM / REHOME, the values clipped to the DAC range) or, past the
@@ -46,7 +46,7 @@ from time import perf_counter
 import numpy as np
 
 from dsa_mj.sim.linear_rig import LinearRig
-from hw import frames_kernel as fk
+from hw import frames_target as fk
 from hw.faults import Fault
 from hw.protocol import FrameLimits, Mode, Reject
 from hw.realtime import POLLIN, SOCKADDR_BYTES

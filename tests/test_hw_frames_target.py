@@ -1,4 +1,4 @@
-"""The compiled frame codec (hw/frames_kernel.py) against hw/protocol.py's Python one and hashlib:
+"""The compiled frame codec (hw/frames_target.py) against hw/protocol.py's Python one and hashlib:
 the same bytes encoded, the same verdict on every datagram, the same tags."""
 
 import hmac
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dsa_mj.params import RigParams
-from hw import frames_kernel as fk
+from hw import frames_target as fk
 from hw.protocol import SIZE, FrameDecoder, FrameEncoder, FrameError, FrameLimits, FrameType, field_offsets
 
 KEY = bytes(range(32))

@@ -1,7 +1,9 @@
-"""The frame codec of hw/protocol.py for numba kernels (the compiled target, hw/target_loop.py; the
-compiled host loop may use the same): CRC32 and the HMAC-SHA256 tags from the libraries, field access
-at offsets derived from hw/protocol.py's struct formats (:func:`hw.protocol.field_offsets`), the
-decoder's checks in its order (:class:`hw.protocol.Reject`).
+"""The target's side of the frame codec of hw/protocol.py for numba kernels (the compiled emulated
+target, hw/target_loop.py: COMMAND and RESET checked, SENSOR encoded; a COMMAND encoder for tests and
+benchmarks; the host's side, for the compiled rig loop, is hw/frames_kernel.py): CRC32 and the
+HMAC-SHA256 tags from the libraries, field access at offsets derived from hw/protocol.py's struct
+formats (:func:`hw.protocol.field_offsets`), the decoder's checks in its order
+(:class:`hw.protocol.Reject`).
 
 * CRC32: zlib's ``crc32`` (ctypes), the same function as Python's ``zlib.crc32``;
 * HMAC-SHA256: OpenSSL libcrypto's ``SHA256_Update``/``SHA256_Final`` (ctypes) from precomputed inner
@@ -9,7 +11,7 @@ decoder's checks in its order (:class:`hw.protocol.Reject`).
   four SHA-256 compressions and no allocation (~0.6 us with the CRC on this machine);
 * :func:`check_frame`: a datagram's verdict as :class:`hw.protocol.FrameDecoder` gives it (the frame
   type, or minus one plus the index of its :class:`~hw.protocol.Reject` reason), checked against it on
-  random and mutated datagrams in tests/test_hw_frames_kernel.py.
+  random and mutated datagrams in tests/test_hw_frames_target.py.
 
 Buffers are uint8 arrays; an HMAC key is the uint8 array :func:`hmac_key` returns (inner midstate,
 then outer); ``ctx`` (uint8[CTX_BYTES]) and ``dig`` (uint8[32]) are the caller's scratch. The kernels
@@ -29,16 +31,17 @@ from numba.extending import intrinsic
 
 from hw.auth import TAG_SIZE
 from hw.protocol import (
+    FLAGS_MASK,
     MAGIC,
+    MIN_SIZE,
     SIZE,
+    STATUS_MASK,
     TICK_MAX,
     VERSION,
-    CommandFlag,
     FrameLimits,
     FrameType,
     Mode,
     Reject,
-    Status,
     field_offsets,
 )
 
@@ -79,7 +82,6 @@ I_FS, I_RES, I_DEADLINE, I_MISS_LIMIT, I_MODE = (_I["fs_hz"], _I["resolution_m"]
                                                  _I["miss_limit"], _I["mode"])
 MODES = np.array(sorted(int(m) for m in Mode), dtype=np.int64)
 SENSOR_SIZE, COMMAND_SIZE, RESET_SIZE = SIZE[FrameType.SENSOR], SIZE[FrameType.COMMAND], SIZE[FrameType.RESET]
-MIN_SIZE = min(SIZE.values())
 #: SIZE by type byte (0: no such type)
 SIZE_BY_TYPE = np.zeros(max(int(t) for t in FrameType) + 1, dtype=np.int64)
 for _t, _n in SIZE.items():
@@ -87,8 +89,6 @@ for _t, _n in SIZE.items():
 MAGIC_U32 = int.from_bytes(MAGIC, "little")
 T_SENSOR, T_COMMAND, T_RESET, T_INFO = (int(FrameType.SENSOR), int(FrameType.COMMAND), int(FrameType.RESET),
                                         int(FrameType.INFO))
-FLAGS_MASK = sum(int(f) for f in CommandFlag)
-STATUS_MASK = sum(int(s) for s in Status)
 #: check_frame's verdicts for a reject: -1 - its index here
 REJECTS = tuple(Reject)
 REJ_LENGTH, REJ_MAGIC, REJ_VERSION, REJ_TYPE, REJ_CRC, REJ_FLAGS, REJ_VALUE = (
