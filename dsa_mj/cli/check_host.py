@@ -34,7 +34,7 @@ DEFAULT_SECONDS = 10.0  #: the round-trip test's length, s (200 000 ticks at 20 
 MAX_SECONDS = 600.0  #: the longest test, s (its arrays: 24 bytes per tick, 290 MB at 20 kHz)
 
 # ---- the verdict's thresholds (each once, with its reason) -------------------------------------------
-#: at the command deadline (hw.protocol.DEADLINE_FRACTION Ts = 25 us at 20 kHz, the emulator's
+#: at the command deadline (the command delay d = RigParams.delay_s = 25 us at 20 kHz, the emulator's
 #: default), at least this fraction of round trips on time for "ready": one late command in 10^4
 #: ticks (two a second at 20 kHz) is a miss the controller rides through (the target holds the last
 #: command), well below what the supervisor trips on; and no round trip longer than
@@ -58,10 +58,13 @@ def ready_max_stall_s(fs_hz: float) -> float:
 
 
 def deadlines_s(fs_hz: float) -> tuple[float, float]:
-    """(the command deadline, the wallclock studies' deadline) at ``fs_hz``, s: 25 us and 45 us at 20 kHz."""
-    from hw.protocol import DEADLINE_FRACTION
+    """(the command deadline, the wallclock studies' deadline) at ``fs_hz``, s: 25 us and 45 us at 20 kHz.
+    The command deadline is the rig's command delay d (``RigParams.delay_s``, the emulator's default
+    deadline) as the same share of the tick."""
+    from dsa_mj.params import RigParams
 
-    return DEADLINE_FRACTION / fs_hz, STUDY_DEADLINE_FRACTION / fs_hz
+    rig = RigParams.default()
+    return rig.delay_s * rig.fs_hz / fs_hz, STUDY_DEADLINE_FRACTION / fs_hz
 
 
 # ---- the host's facts ------------------------------------------------------------------------------
