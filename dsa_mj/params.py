@@ -489,11 +489,14 @@ def beta_shape(fr: FrictionParams) -> tuple[float, float]:
 @dataclass(frozen=True)
 class RigConfig:
     """The parameters a run uses and where they came from: ``path`` (absolute; None for the
-    defaults) and the sha256 of the bytes that were parsed."""
+    defaults) and the sha256 of the bytes that were parsed. ``controller``: the file's
+    ``[controller]`` table, the parameters of a user's controller (``--controller``: passed to its
+    factory as they are; not rig parameters)."""
 
     params: RigParams
     path: Path | None = None
     sha256: str | None = None
+    controller: dict[str, Any] = field(default_factory=dict)
 
     def provenance(self, design: Any = None) -> dict[str, Any]:
         """What ``result.json`` records: the config file's path and hash (None without one), the
@@ -516,6 +519,10 @@ def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+#: the table of a config file that holds a user controller's parameters, not the rig's
+CONTROLLER_TABLE = "controller"
+
+
 def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> RigConfig:
     """The rig parameters of a TOML file (None: the defaults), with their provenance.
 
@@ -524,7 +531,8 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
     the bytes hashed. Every problem is a one-line :class:`ConfigError`: a missing file, a folder, one
     larger than the limit, a stream that does not end, unreadable or binary content, invalid TOML,
     a ``[rig]`` table beside top-level keys or tables, unknown keys, values out of range,
-    values that contradict each other."""
+    values that contradict each other. A ``[controller]`` table (beside the rig's tables or a
+    ``[rig]`` table) is kept as it is, in ``RigConfig.controller``."""
     base = base or RigParams.default()
     if path is None:
         return RigConfig(base)
@@ -539,6 +547,10 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
         raise ConfigError(f"{path}: not a text (UTF-8 TOML) file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    controller = data.pop(CONTROLLER_TABLE, {})
+    if not isinstance(controller, dict):
+        raise ConfigError(f"{path}: '{CONTROLLER_TABLE}' must be a table ([{CONTROLLER_TABLE}]: the parameters of "
+                          f"your controller, --controller), got {controller!r}")
     if "rig" in data:
         others = sorted(k for k in data if k != "rig")
         if others:
@@ -552,4 +564,4 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
         if name and not Path(name).is_absolute():  # relative to the TOML file's folder
             params = replace(params, **{group: replace(g, **{key: str((path.parent / name).resolve())})})
     where = path.resolve() if path.is_file() else Path(os.path.abspath(path))  # a pipe: as named
-    return RigConfig(params, where, hashlib.sha256(raw).hexdigest())
+    return RigConfig(params, where, hashlib.sha256(raw).hexdigest(), controller)

@@ -42,6 +42,7 @@ if TYPE_CHECKING:
     from dsa_mj.runtime.progress import Progress
     from dsa_mj.sim.plant import Plant
     from dsa_mj.trajectory.moves import Trajectory
+    from experiments.user_controller import UserController
 
 #: carriage position for the measurements at rest, m: the middle of the paper's 100 mm travel
 MID_TRAVEL_M = 0.05
@@ -103,6 +104,9 @@ class RunOptions(CommandOptions):
     config: Path | None = None
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory.optimal): adds the trajectory_run
+    #: your controller, MODULE:NAME or FILE.py:NAME (experiments/user_controller.py), in place of the
+    #: paper's in the experiments that take one (``Experiment.takes_controller``); None: the paper's
+    controller: str | None = None
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
     #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full
@@ -141,6 +145,7 @@ class RunContext:
     provenance: dict[str, Any] = field(default_factory=dict)
     run_status: dict[str, str] = field(default_factory=dict)
     stop_messages: dict[str, str] = field(default_factory=dict)
+    user_controller: UserController | None = None  #: ``--controller``, loaded and probed
 
     @property
     def name(self) -> str:
@@ -208,6 +213,12 @@ class RunContext:
                       DESIGN_FROM_ARGUMENT: None}.get(self.design, self.design)
             raise DesignError(f"{source}: {e}" if source else str(e)) from None
 
+    def controller(self, paper: Callable[[Design], Any]) -> Callable[[Design], Any]:
+        """What builds a run's controller from the design: ``paper`` (the paper's controller class,
+        e.g. DSAController), or with ``--controller`` yours (``NAME(design, **params)``,
+        experiments/user_controller.py) in an experiment that takes one."""
+        return self.user_controller.build if self.user_controller is not None else paper
+
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
         from dsa_mj.sim.plant import Plant
@@ -216,8 +227,9 @@ class RunContext:
 
     def make_rig(self) -> Rig:
         """The rig this run drives: the seeded MuJoCo plant of ``params``, or with ``--rig HOST:PORT``
-        the lab rig over UDP behind the safety supervisor (it moves only with ``--arm``;
-        :meth:`experiments.rigs.RigOptions.make_rig`)."""
+        the lab rig over UDP behind the safety supervisor (refused without ``--arm``:
+        :meth:`experiments.rigs.RigOptions.require_arm`; :meth:`experiments.rigs.RigOptions.make_rig`)."""
+        self.options.require_arm(self.name)
         return self.options.make_rig(self.params, self.seed)
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,

@@ -69,6 +69,7 @@ EXPERIMENT = Experiment(
                   column="tr1.positioning_30nm_s", at_most=TR1_POSITIONING_30NM_CLAIM_S),
             Claim("x_f - x_c < 0.5 mm, no end-stop contact", rows=("tr12_relative",)),
             Claim("speed < 0.40 m/s, the interferometer's limit, no lock loss", rows=("speed_limit",))),
+    takes_controller=True,
 )
 
 T0_S = 0.5  # Fig. 14: at rest for 0.5 s, then the move
@@ -179,7 +180,7 @@ def run(ctx: RunContext) -> Result:
         for name, traj in trajs.items():
             ctx.progress(f"{traj.name}: {record:.2f} s record, move from {t0:g} s")
             run_rec = rec.run(name)
-            runs[name] = ctx.simulate(DSAController, traj, record, recorder=run_rec)
+            runs[name] = ctx.simulate(ctx.controller(DSAController), traj, record, recorder=run_rec)
             psds[name] = error_psd(runs[name])
             if psds[name] is not None:
                 log_error_psd(run_rec, *psds[name])

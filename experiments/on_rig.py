@@ -68,9 +68,7 @@ def identification_session(ctx: RunContext, envelope: Envelope | None = None) ->
     from dsa_mj.loop import StopReason
     from experiments.common import RunStopped
 
-    if not ctx.options.arm:
-        raise SystemExit(f"{ctx.name}: identifying a lab rig moves it; add --arm to allow that "
-                         f"(nothing was sent to {ctx.options.rig})")
+    ctx.options.require_arm(ctx.name, "identifying a lab rig moves it")
     session = Session(ctx.make_rig(), ctx.design_params, envelope, arm=True, progress=ctx.progress)
     try:
         yield session

@@ -114,6 +114,11 @@ class Experiment:
     trajectory_run: the run a move file adds (``--trajectory FILE``, dsa_mj.trajectory.optimal),
         after ``runs``; None: the experiment takes no move file.
     claims: the paper's claims a sweep of it counts (:class:`Claim`), by its own report rows.
+    takes_controller: its runs take your controller (``--controller``, experiments/user_controller.py)
+        in place of the paper's, and its checks still mean something for it (fast_positioning:
+        Table 2's times, the precision at rest, the stroke used). False: its checks are about the rig
+        (identification) or about the paper's own controllers (control_comparison, sliding_mode,
+        fine_loop): ``--controller`` is refused in one line.
     module: the module that declares it and defines ``run`` ("experiments.fast_positioning"); not
         written in the declaration: :data:`SUITE` sets it when it loads the module (``SUITE[NAME]``).
     """
@@ -127,6 +132,7 @@ class Experiment:
     study: bool = False
     trajectory_run: str | None = None
     claims: tuple[Claim, ...] = ()
+    takes_controller: bool = False
     module: str = field(default="", init=False)
 
     def __post_init__(self) -> None:

@@ -1,6 +1,8 @@
 """The rig a command drives, chosen by its rig options and built here only: the seeded MuJoCo plant,
 or with ``--rig HOST:PORT`` the lab rig over UDP (:class:`hw.driver.UdpRig`) behind the safety
-supervisor (:class:`hw.safety.SupervisedRig`), which moves only with ``--arm``.
+supervisor (:class:`hw.safety.SupervisedRig`), which moves only with ``--arm``: without it, a
+command that would drive a lab rig is refused in one line before anything is sent
+(:meth:`RigOptions.require_arm`, the one place that rule is written).
 
 The run context (experiments/common.py: ``RunContext.make_rig``) and ``dsa-mj calibrate``
 (dsa_mj/cli/calibrate.py) both build their rig with :meth:`RigOptions.make_rig`. It lives in
@@ -63,14 +65,24 @@ class RigOptions:
     #: the lab rig's key file (hw/auth.py); None: hw.auth.default_key_path()
     rig_key: Path | None = None
 
+    def require_arm(self, who: str, doing: str = "running on a lab rig moves it") -> None:
+        """The one rule for a lab rig that is not armed: with ``--rig`` and without ``--arm``, whatever
+        would move it is refused before anything is sent (SystemExit with one line: exit 2). ``who``
+        names the command or experiment, ``doing`` says why it moves the rig. Without ``--rig``
+        (the simulated rig) or with ``--arm``: nothing."""
+        if self.rig and not self.arm:
+            raise SystemExit(f"{who}: {doing}; add --arm to allow that (nothing was sent to {self.rig})")
+
     def make_rig(self, params: RigParams, seed: int) -> Rig:
         """A fresh rig: the MuJoCo plant of ``params`` seeded with ``seed``, or with :attr:`rig` the lab
         rig at that address behind the supervisor, ``params`` being what the host assumes of it (fs,
-        count resolution, limits); it can arm only with :attr:`arm`."""
+        count resolution, limits); without :attr:`arm` a lab rig is refused (:meth:`require_arm`:
+        nothing would move, and a run of 0 V outputs ends as if the controller had failed)."""
         if not self.rig:
             from dsa_mj.sim.plant import Plant
 
             return Plant(params, seed=seed)
+        self.require_arm("this run")
         from hw.auth import default_key_path, read_key_file
         from hw.driver import UdpRig
         from hw.safety import SupervisedRig

@@ -48,9 +48,11 @@ from experiments.common import (
     RunStopped,
 )
 from experiments.registry import SUITE, Experiment
+from experiments.user_controller import UserController, probe, refuse_unless_taken
+from experiments.user_controller import load as load_controller
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Iterator, Mapping
 
 Options = TypeVar("Options", bound=CommandOptions)
 
@@ -125,17 +127,20 @@ def run_provenance(rig: RigConfig, design_rig: RigConfig) -> dict[str, Any]:
 
 
 def run_experiment(name: str, options: RunOptions, params: RigParams | None = None,
-                   design_params: RigParams | None = None) -> dict[str, Any]:
+                   design_params: RigParams | None = None,
+                   controller_params: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Run one experiment and write ``OUT/NAME/result.json``; return the result dict.
 
     params: the rig's parameters (default: ``options.config`` over models/dsa.xml).
     design_params: what the controllers are designed from (default: ``options.design_config``
     if given, else ``params`` itself).
+    controller_params: with ``options.controller``, the parameters its factory gets (default: the
+    ``[controller]`` table of ``options.config``).
     With ``options.rerun == "web"`` (and no viewer given in ``options.web_url``) the run streams to
     a web viewer served here while it goes on (:func:`live_viewer`).
     """
     with live_viewer(options, Path(options.out) / name) as options:
-        return execute_experiment(name, options, params, design_params).result
+        return execute_experiment(name, options, params, design_params, controller_params).result
 
 
 def run_command(name: str, options: RunOptions) -> int:
@@ -167,7 +172,8 @@ def live_viewer(options: Options, saved: Path) -> Iterator[Options]:
 
 
 def execute_experiment(name: str, options: RunOptions, params: RigParams | None = None,
-                       design_params: RigParams | None = None) -> ExperimentRun:
+                       design_params: RigParams | None = None,
+                       controller_params: Mapping[str, Any] | None = None) -> ExperimentRun:
     """:func:`run_experiment`, returning the report row of each check too.
 
     The run writes into a staging folder beside ``OUT/NAME`` (dsa_mj/runtime/runfolder.py: locked, so a
@@ -180,6 +186,12 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     no further run starts, result.json says which runs were interrupted and marks every check
     "not evaluated"; the unfinished run is kept as ``OUT/NAME.interrupted`` (``OUT/NAME`` keeps
     the previous complete run) and :class:`RunInterrupted` is raised.
+
+    Refused in one line before anything is sent: a lab rig without ``--arm``
+    (:meth:`experiments.rigs.RigOptions.require_arm`), and with ``--controller`` an experiment that
+    takes none, or a controller that cannot be loaded, lacks a member the loop needs or fails its
+    probe (experiments/user_controller.py; the probe runs once the design is made, before the
+    experiment starts).
     """
     if name not in SUITE:
         raise SystemExit(f"unknown experiment '{name}'; choose one of: {', '.join(SUITE.names())}")
@@ -192,6 +204,13 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
         design_rig, design = rig, DESIGN_FROM_RIG
     provenance = run_provenance(rig, design_rig)
     experiment = SUITE[name]
+    options.require_arm(name)
+    user: UserController | None = None
+    if options.controller is not None:
+        refuse_unless_taken(experiment, options.controller)
+        user = load_controller(options.controller, rig.controller if controller_params is None
+                               else controller_params)
+        provenance["controller"] = user.provenance()
     if options.trajectory is not None and experiment.trajectory_run is None:
         takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
         raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
@@ -203,12 +222,14 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
             folder.mkdir("figures")
         ctx = RunContext(experiment=experiment, options=options, params=rig.params,
                          design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
-                         provenance=provenance)
+                         provenance=provenance, user_controller=user)
         t0 = time.perf_counter()
         result: Result | None = None
         signum: int | None = None
         stopped: RunStopped | None = None
         try:
+            if user is not None:  # before anything moves: a controller that cannot run is refused
+                probe(user, ctx.make_design())
             result = module.run(ctx)
         except RunStopped as e:  # a loop run stopped early: every tick up to the stop is kept
             stopped = e
@@ -251,7 +272,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                   f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
         raise RunInterrupted(signum, run, kept)
     if not options.quiet:
-        print(format_checks(name, out["checks"]))
+        print(format_checks(name, out["checks"], out["controller"]))
         print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
     return run
 
@@ -285,6 +306,7 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
         "seed": ctx.seed,
         "smoke": ctx.smoke,
         "design": ctx.design,
+        "controller": None if ctx.user_controller is None else ctx.user_controller.label,
         "status": INTERRUPTED if signum is not None else STOPPED if stopped else COMPLETE,
         "versions": versions(),
         "wall_time_s": wall_s,
@@ -305,9 +327,10 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
     return to_jsonable(out)
 
 
-def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
+def format_checks(name: str, checks: list[dict[str, Any]], controller: str | None = None) -> str:
     """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
-    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI)."""
+    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI); ``controller``: the ``--controller`` the
+    run used, named in the title (None: the paper's)."""
     from dsa_mj.units import reading
 
     rows = [("check", "paper", "simulated", "tolerance", "pass")]
@@ -317,7 +340,7 @@ def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
         rows.append((c["name"], reading(c["paper"], c["unit"], kind), reading(c["sim"], c["unit"], kind),
                      c["tolerance"], verdict))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = [f"== {name} =="]
+    lines = [f"== {name} ==" if controller is None else f"== {name}, controller {controller} =="]
     for r in rows:
         lines.append("  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
     return "\n".join(lines)

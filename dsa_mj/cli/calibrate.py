@@ -202,9 +202,7 @@ def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None =
     """The command (module docstring); returns its exit code. ``target``: the rig (default from opts)."""
     from dsa_mj.params import RigParams
 
-    if opts.rig and not opts.arm:
-        raise SystemExit(f"calibrate: identifying a lab rig moves it; add --arm to allow that "
-                         f"(nothing was sent to {opts.rig})")
+    opts.require_arm("calibrate", "identifying a lab rig moves it")
     prior = RigParams.from_toml(opts.prior) if opts.prior else RigParams.default()
     target = target or RigUnderCalibration(opts, prior)
     from experiments.run import live_viewer

@@ -36,6 +36,7 @@ from typing import Any, NoReturn, TypeVar
 from dsa_mj.runtime.inputs import InputError, read_input
 from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from experiments.rigs import parse_rig_address
+from experiments.user_controller import FORMS, ControllerError, parse_spec
 
 Options = TypeVar("Options")
 
@@ -158,6 +159,17 @@ def rig_address(text: str) -> str:
     return text
 
 
+def controller_spec(text: str) -> str:
+    """``--controller``: MODULE:NAME or FILE.py:NAME, the file there
+    (:func:`experiments.user_controller.parse_spec`); returned as given (imported and probed when the
+    run starts, before anything moves)."""
+    try:
+        parse_spec(text)
+    except ControllerError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--controller ")) from None
+    return text
+
+
 def port(text: str) -> int:
     """A UDP port to listen on: 0 (any free port) .. 65535."""
     return _integer_in(text, 0, 65535, "port")
@@ -267,4 +279,8 @@ DESIGN_CONFIG = Option("--design-config", "design_config", "design the controlle
                        metavar="FILE")
 TRAJECTORY = Option("--trajectory", "trajectory", "also run this move file, e.g. fastest_move's "
                     "best_move.toml (fast_positioning)", type=Path, metavar="FILE")
-RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RIG_OPTIONS, QUIET, TRAJECTORY)
+CONTROLLER = Option("--controller", "controller", "your controller in place of the paper's: NAME(design, "
+                    "**[controller] of --config) returns it (docs/your-controller.md)", type=controller_spec,
+                    metavar=FORMS.replace(" or ", "|"))
+RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RIG_OPTIONS, QUIET, TRAJECTORY,
+               CONTROLLER)

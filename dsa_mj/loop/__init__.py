@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dsa_mj.loop import python
+from dsa_mj.loop.interface import check_controller
 from dsa_mj.loop.signals import (
     COARSE_SATURATION_S,
     SIGNALS,
@@ -88,7 +89,8 @@ def run_loop(
 ) -> LoopResult:
     """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
 
-    rig: a Rig (the plant or the lab-rig driver). controller: see :class:`Controller`.
+    rig: a Rig (the plant or the lab-rig driver). controller: see :class:`Controller` (one lacking a
+    member is refused before the rig is touched: dsa_mj.loop.interface.ControllerInterfaceError).
     trajectory: the reference r(t) with exact derivatives. x_c0: the carriage's start (default:
     the trajectory's start). recorder: a :class:`TickRecorder` (``append(tick, row)`` in the order
     of :data:`SIGNALS`), or a :class:`BlockRecorder` (dsa_mj.record's run: whole blocks, and the
@@ -106,6 +108,7 @@ def run_loop(
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    check_controller(controller)  # a missing member in one line, before the rig is touched
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     fs = rig.fs

@@ -7,6 +7,7 @@ missing or damaged recording (``FileNotFoundError``, :class:`dsa_mj.record.reade
 an export that cannot be written (:class:`dsa_mj.record.reader.ExportError`),
 a dask scheduler that cannot be reached (:class:`dsa_mj.sweep.cluster.EngineError`), a web viewer that
 cannot start (:class:`dsa_mj.record.web.WebViewerError`: a port in use, a bad ``--host``),
+a ``--controller`` that cannot run (:class:`experiments.user_controller.ControllerError`),
 and an experiment that refuses an option (``SystemExit`` with a message) are the user's; anything
 else is a bug and keeps its traceback.
 
@@ -28,6 +29,7 @@ USER_ERRORS = (
     ("hw.safety", "RigFault"),
     ("dsa_mj.sweep.cluster", "EngineError"),
     ("dsa_mj.record.web", "WebViewerError"),
+    ("experiments.user_controller", "ControllerError"),
 )
 
 
