@@ -549,8 +549,8 @@ def load_rig_config(path: str | Path | None, base: RigParams | None = None) -> R
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     controller = data.pop(CONTROLLER_TABLE, {})
     if not isinstance(controller, dict):
-        raise ConfigError(f"{path}: '{CONTROLLER_TABLE}' must be a table ([{CONTROLLER_TABLE}]: the parameters of "
-                          f"your controller, --controller), got {controller!r}")
+        raise ConfigError(f"{path}: '{CONTROLLER_TABLE}' must be a table ([{CONTROLLER_TABLE}]: the "
+                          f"parameters of your controller, --controller), got {controller!r}")
     if "rig" in data:
         others = sorted(k for k in data if k != "rig")
         if others:

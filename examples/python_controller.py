@@ -39,7 +39,7 @@ class BlendedDualStage:
             raise ValueError(f"alpha must be in 0..1, got {alpha!r}")
         self.m = design.model  # the controller's model: m_f, m_c (kg), k (N/m), c (N s/m), K_af, K_ac (N/V)
         self.alpha = alpha
-        self.lpf = design.decoupling.pole if decoupling_lpf else 0.0  # pole of the one-pole low-pass, per tick
+        self.lpf = design.decoupling.pole if decoupling_lpf else 0.0  # the one-pole low-pass, per tick
         self.kalman = SteadyStateKalman(design.kalman)
         self.pid = TamedPID(design.pid)
         self.gffc = ShapingFilter(design.gffc)

@@ -143,6 +143,26 @@ def run_experiment(name: str, options: RunOptions, params: RigParams | None = No
         return execute_experiment(name, options, params, design_params, controller_params).result
 
 
+def prepare_controller(options: RunOptions, params: Mapping[str, Any] | None = None) -> UserController | None:
+    """``options.controller`` loaded and probed on the design of ``options``' rig (what a run does
+    before it starts), for a command that hands runs to other processes (``reproduce``, ``sweep``)
+    to refuse it in one line first; None without one. params: its factory's (default: the
+    ``[controller]`` table of ``options.config``)."""
+    if options.controller is None:
+        return None
+    from dsa_mj.design import DesignError, make_design
+
+    rig = load_rig_config(options.config)
+    user = load_controller(options.controller, rig.controller if params is None else params)
+    design_rig = rig if options.design_config is None else load_rig_config(options.design_config)
+    try:
+        design = make_design(params=design_rig.params)
+    except DesignError as e:
+        raise DesignError(f"{design_rig.path or 'models/dsa.xml'}: {e}") from None
+    probe(user, design)
+    return user
+
+
 def run_command(name: str, options: RunOptions) -> int:
     """``dsa-mj run NAME`` (and ``python -m experiments.NAME``): :func:`run_experiment`; the exit
     code, 0, or :data:`EXIT_STOPPED` for a run whose loop stopped early (its line printed)."""

@@ -65,7 +65,8 @@ def parse_spec(text: str) -> ControllerSpec:
     there); a file is made absolute (a sweep's workers load it from elsewhere)."""
     where, sep, name = str(text).strip().rpartition(":")
     if not sep or not where or not _NAME.match(name):
-        raise ControllerError(f"--controller {text!r}: expected {FORMS} (e.g. examples/python_controller.py:make)")
+        raise ControllerError(f"--controller {text!r}: expected {FORMS} "
+                              "(e.g. examples/python_controller.py:make)")
     if where.endswith(".py"):
         path = Path(where).expanduser()
         if not path.is_file():
@@ -82,7 +83,11 @@ def _module_of(spec: ControllerSpec) -> Any:
     """The module the spec names, imported (a file under a name of its own, once per content)."""
     try:
         if spec.file is None:
-            if importlib.util.find_spec(spec.module) is None:
+            try:
+                found = importlib.util.find_spec(spec.module)
+            except ModuleNotFoundError:  # a parent package is not there
+                found = None
+            if found is None:
                 raise ControllerError(f"--controller {spec.text!r}: no module {spec.module!r} on the path")
             return importlib.import_module(spec.module)
         digest = hashlib.sha256(spec.file.read_bytes()).hexdigest()[:16]
@@ -170,12 +175,18 @@ def probe(user: UserController, design: Design) -> None:
     off any rig: the interface it must have (:func:`dsa_mj.loop.interface.check_controller`), and
     ``reset`` / ``step`` that neither raise nor return junk (step: two finite numbers, volts).
     ControllerError (one line) otherwise."""
-    from dsa_mj.loop.interface import ControllerInterfaceError, check_controller, is_finite_command, missing_members
+    from dsa_mj.loop.interface import (
+        ControllerInterfaceError,
+        check_controller,
+        is_finite_command,
+        missing_members,
+    )
 
     who = f"--controller {user.spec.text!r}: the controller {user.spec.name}() returned"
     ctrl = user.build(design)
     try:
-        check_controller(ctrl, f"{who} ({type(ctrl).__name__})")
+        check_controller(ctrl, f"--controller {user.spec.text!r}: the {type(ctrl).__name__} that "
+                               f"{user.spec.name}() returned")
     except ControllerInterfaceError as e:
         raise ControllerError(str(e)) from None
     try:

@@ -55,6 +55,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     from dsa_mj.cli.calibrate import DESCRIPTION, add_calibrate_options
     from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions
     from dsa_mj.cli.options import (
+        CONTROLLER,
         RUN_OPTIONS,
         OneLineParser,
         add_options,
@@ -91,6 +92,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     sw.add_argument("--out", type=output_folder, default=None,
                     help="results folder (default runs/sweeps/SPEC_STEM)")
     sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
+    CONTROLLER.add_to(sw, None)
 
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
@@ -154,7 +156,7 @@ def _main(argv: list[str] | None) -> int:
         if a.workers is not None and a.workers < 1:
             p.error(f"--workers must be >= 1, got {a.workers}")
         return run_sweep(a.spec, out=a.out, workers=a.workers, scheduler=a.scheduler,
-                         retry_failed=a.retry_failed)
+                         retry_failed=a.retry_failed, controller=getattr(a, "controller", None))
     if a.cmd == "design":
         from dsa_mj.design import print_design
         from dsa_mj.params import load_rig_config

@@ -54,6 +54,7 @@ from experiments.run import (
     RunInterrupted,
     execute_experiment,
     live_viewer,
+    prepare_controller,
     unevaluated_run,
 )
 
@@ -265,10 +266,17 @@ def reproduce(options: RunOptions, seeds: list[int] | None) -> int:
     options: the common run options (out, rerun, seed of the static experiments, ...); with
         ``rerun="web"`` the first seed's runs stream to one web viewer served here (URL printed).
     seeds: seeds of the dynamic experiments (default ``[options.seed]``); duplicates are dropped.
+    With ``options.controller`` (checked first, in one line) only the experiments that take a
+    controller run, with it; the others' rows say they were not run.
     """
     if options.trajectory is not None:
         raise SystemExit("reproduce runs the paper's trajectories; run a move file with "
                          "`dsa-mj run fast_positioning --trajectory FILE`")
+    options.require_arm("reproduce")  # before any job: every one would refuse
+    user = prepare_controller(options)  # one line now, not one per job from the workers
+    if user is not None and not options.quiet:
+        print(f"reproduce: controller {user.label} in the experiments that take one; the others are not run "
+              "(their checks are about the rig or the paper's own controllers)", file=sys.stderr, flush=True)
     with live_viewer(options, Path(options.out) / "NAME") as options:  # --rerun web: one viewer for all
         return reproduce_all(options, list(dict.fromkeys(seeds if seeds else [options.seed])))
 
@@ -284,6 +292,12 @@ def reproduce_all(options: RunOptions, seeds: list[int]) -> int:
 
 def _reproduce(options: RunOptions, seeds: list[int], out: Path, t0: float) -> int:
     experiments, problems = declarations()
+    if options.controller is not None:  # your controller: only the experiments whose checks apply to it
+        for e in experiments:
+            if not e.takes_controller:
+                problems[e.name] = (f"not run with --controller {options.controller} (its checks are about "
+                                    "the rig or the paper's own controllers)")
+        experiments = [e for e in experiments if e.takes_controller]
     errors = [f"{name}: {why}" for name, why in problems.items() if why.startswith("error")]
     outcomes = run_jobs(plan(options, seeds, experiments), options)
     results: dict[str, list[ExperimentRun]] = {}

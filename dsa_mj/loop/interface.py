@@ -15,7 +15,8 @@ from typing import Any
 from dsa_mj.loop.signals import Controller
 
 #: the methods the loop calls, and the float attributes it records after each step
-METHODS: tuple[str, ...] = tuple(n for n, v in vars(Controller).items() if callable(v) and not n.startswith("_"))
+METHODS: tuple[str, ...] = tuple(n for n, v in vars(Controller).items()
+                                 if callable(v) and not n.startswith("_"))
 SIGNALS: tuple[str, ...] = tuple(Controller.__annotations__)
 #: how the interface reads in a message
 INTERFACE = (f"reset(x_f0), step(x_f, r, r_d, r_dd) -> (u_f, u_c) (metres in, volts out) and the float "

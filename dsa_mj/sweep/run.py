@@ -16,7 +16,8 @@ unstarted (status "interrupted": not stored, so the rerun runs them) or finished
 command ends with 130 / 143. The local workers block both signals, so a Ctrl-C on the terminal, or
 a SIGTERM to the whole process group, reaches only the sweep, also while they start.
 
-A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, one column per swept key (named
+A row: ``task_id``, ``experiment``, ``seed``, ``smoke``, ``design``, ``controller`` (``--controller``'s
+module or file and NAME; None: the paper's), one column per swept key (named
 as in the spec), ``status`` ("ok" / "failed" / "stopped": a loop run stopped early, its checks not
 evaluated), ``error``, ``wall_s`` (the task's time in its
 worker), ``worker``, then the experiment's ``sim`` figures flattened with dots
@@ -45,7 +46,7 @@ from dsa_mj.runtime.interrupts import (
 from dsa_mj.runtime.progress import Progress
 from dsa_mj.sweep import cluster
 from dsa_mj.sweep import store as sweep_store
-from dsa_mj.sweep.spec import SweepSpec, Task, load_spec
+from dsa_mj.sweep.spec import SweepSpec, Task, load_spec, with_controller
 
 #: where a sweep's results go without --out: runs/sweeps/<spec file's stem>
 DEFAULT_ROOT = Path("runs") / "sweeps"
@@ -71,9 +72,10 @@ def execute_task(task: Task, keep_dir: str | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="dsa-mj-task-") as tmp:
         out = Path(keep_dir) / task.task_id if keep_dir else Path(tmp)
         options = RunOptions(seed=task.seed, smoke=task.smoke, out=out, rerun="save" if keep_dir else "off",
-                             quiet=True, figures=False)
+                             quiet=True, figures=False, controller=task.controller)
         try:
-            result = run_experiment(task.experiment, options, params=task.rig, design_params=task.design_rig)
+            result = run_experiment(task.experiment, options, params=task.rig, design_params=task.design_rig,
+                                    controller_params=dict(task.controller_params))
         except ExperimentStopped as e:  # a loop run stopped early: stored as such, its checks not evaluated
             row["status"] = STOPPED
             row["error"] = str(e).splitlines()[0]
@@ -97,7 +99,8 @@ def task_row(task: Task, error: str | None = None, worker: str | None = None) ->
     """The columns every row of a task has, before its figures and checks: a failed row's (status
     "failed"; ``execute_task`` sets "ok", ``wall_s`` and the rest once the run is done)."""
     return {"task_id": task.task_id, "experiment": task.experiment, "seed": task.seed, "smoke": task.smoke,
-            "design": task.design, **dict(task.values), "status": "failed", "error": error, "wall_s": None,
+            "design": task.design, "controller": task.controller, **dict(task.values), "status": "failed",
+            "error": error, "wall_s": None,
             "worker": worker}
 
 
@@ -166,14 +169,18 @@ def plan(spec: SweepSpec, out: Path, retry_failed: bool = False) -> tuple[list[T
 
 
 def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = None,
-              scheduler: str | None = None, retry_failed: bool = False, report: bool = True) -> int:
+              scheduler: str | None = None, retry_failed: bool = False, report: bool = True,
+              controller: str | None = None) -> int:
     """The ``dsa-mj sweep`` command; returns the exit code: 0, or 1 if a task failed. A bad spec
-    raises ConfigError before anything runs. After SIGINT / SIGTERM (also while the cluster starts)
-    it says what is stored and raises the interrupt (``dsa-mj`` exits 130 / 143)."""
+    raises ConfigError before anything runs, a ``controller`` (``--controller``: yours in every
+    task, dsa_mj/sweep/spec.py ``with_controller``) that cannot run a ControllerError. After SIGINT /
+    SIGTERM (also while the cluster starts) it says what is stored and raises the interrupt (``dsa-mj`` exits 130 / 143)."""
     def say(s: str) -> None:
         print(f"sweep: {s}", file=sys.stderr, flush=True)
 
     spec = load_spec(spec_path)
+    if controller is not None:
+        spec = with_controller(spec, controller)
     out = Path(out) if out else DEFAULT_ROOT / Path(spec_path).stem
     tasks, todo = plan(spec, out, retry_failed)  # validates every task's rig before anything runs
     out.mkdir(parents=True, exist_ok=True)

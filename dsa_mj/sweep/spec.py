@@ -30,6 +30,12 @@ ends of every random range, with RigParams' own validation), unknown experiments
 is planned), a spec file larger than 1 MiB, binary or a folder, and malformed entries raise
 :class:`dsa_mj.params.ConfigError` naming the key and the allowed range.
 
+``dsa-mj sweep SPEC --controller MODULE:NAME|FILE.py:NAME`` runs your controller in every task
+(:func:`with_controller`; experiments/user_controller.py), with the ``[controller]`` table of the
+spec's ``config`` as its parameters, the same in every task (they are not swept: sweep a parameter
+of yours by running one sweep per value, each with its own config). The task ids then include the
+controller, its parameters and its source's hash: results of another controller are never reused.
+
 A value the controllers cannot be designed from (``design = "rig"``) is not refused here: whether
 a design exists depends on the whole rig of a task (every swept key, the random draws), not on one
 value set alone on the nominal rig, and finding out costs a full design per rig. Such a task
@@ -55,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.params import ConfigError, RigParams, load_rig_config
 from dsa_mj.runtime.dotted import flatten, unflatten
 from dsa_mj.runtime.inputs import InputError, read_input
 
@@ -138,6 +144,12 @@ class Task:
     values: tuple[tuple[str, float], ...]
     rig: RigParams
     design_rig: RigParams
+    #: ``dsa-mj sweep --controller``: yours in every task (the module or absolute file, :NAME), its
+    #: factory's parameters (the ``[controller]`` table of the spec's ``config``, not swept) and the
+    #: sha256 of its source; None: the paper's
+    controller: str | None = None
+    controller_params: tuple[tuple[str, Any], ...] = ()
+    controller_sha256: str | None = None
 
     def label(self) -> str:
         return f"{self.task_id[:8]} seed {self.seed}"
@@ -157,6 +169,11 @@ class SweepSpec:
     grid: tuple[Axis, ...]
     random: tuple[Axis, ...]
     text: str = ""
+    #: ``--controller`` (see :class:`Task`); set by :func:`with_controller`, not by the spec file
+    controller: str | None = None
+    #: the ``[controller]`` table of the spec's ``config``: its parameters, the same in every task
+    controller_params: tuple[tuple[str, Any], ...] = ()
+    controller_sha256: str | None = None
 
     @property
     def axes(self) -> tuple[Axis, ...]:
@@ -176,19 +193,43 @@ class SweepSpec:
                 rig = self.nominal.updated(unflatten(flat), source=f"{self.name}: seed {seed}")
                 design_rig = self.nominal if self.design == "nominal" else rig
                 values = tuple((a.key, float(v)) for a, v in chosen)
+                mine = {"controller": self.controller, "controller_params": self.controller_params,
+                        "controller_sha256": self.controller_sha256} if self.controller else {}
                 out.append(Task(task_identity(self.experiment, seed, self.smoke, self.design, values, rig,
-                                              design_rig),
-                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig))
+                                              design_rig, mine),
+                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig,
+                                **mine))
         return out
 
 
 def task_identity(experiment: str, seed: int, smoke: bool, design: str, values: tuple[tuple[str, float], ...],
-                  rig: RigParams, design_rig: RigParams) -> str:
-    """A task's id: a digest of everything that decides its result (stable across reruns)."""
-    blob = json.dumps({"experiment": experiment, "seed": seed, "smoke": smoke, "design": design,
-                       "values": [[k, repr(v)] for k, v in values], "rig": rig.to_dict(),
-                       "design_rig": design_rig.to_dict()}, sort_keys=True)
+                  rig: RigParams, design_rig: RigParams, controller: dict[str, Any] | None = None) -> str:
+    """A task's id: a digest of everything that decides its result (stable across reruns).
+    controller: a user controller's spec, parameters and source hash (``--controller``; without
+    one, the ids are those of the paper's controllers, as before)."""
+    fields = {"experiment": experiment, "seed": seed, "smoke": smoke, "design": design,
+              "values": [[k, repr(v)] for k, v in values], "rig": rig.to_dict(),
+              "design_rig": design_rig.to_dict()}
+    if controller:
+        fields["controller"] = {k: repr(v) for k, v in controller.items()}
+    blob = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def with_controller(spec: SweepSpec, text: str) -> SweepSpec:
+    """``spec`` with ``--controller`` ``text`` in every task: loaded and probed here, on the nominal
+    rig's design, and refused in one line if the experiment takes none
+    (:class:`experiments.user_controller.ControllerError`); named by its module or absolute file,
+    so every worker loads the same."""
+    from dsa_mj.design import make_design
+    from experiments.registry import SUITE
+    from experiments.user_controller import load, probe, refuse_unless_taken
+
+    refuse_unless_taken(SUITE[spec.experiment], text)
+    user = load(text, dict(spec.controller_params))
+    probe(user, make_design(params=spec.nominal))
+    where = user.spec.file if user.spec.file is not None else user.spec.module
+    return dataclasses.replace(spec, controller=f"{where}:{user.spec.name}", controller_sha256=user.sha256)
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -236,11 +277,12 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
     if design not in DESIGNS:
         raise ConfigError(f"{name}: 'design' = {design!r}; choose one of: {', '.join(DESIGNS)}")
     seeds = _seeds(data.get("seeds", [0]), name)
-    nominal = RigParams.default()
+    nominal, controller_params = RigParams.default(), {}
     if "config" in data:
         if not isinstance(data["config"], str):
             raise ConfigError(f"{name}: 'config' must be the path of a --config TOML file")
-        nominal = RigParams.from_toml((base_dir or Path()) / data["config"])
+        config = load_rig_config((base_dir or Path()) / data["config"])
+        nominal, controller_params = config.params, config.controller
     paths = rig_paths(nominal)
     grid, random = (tuple(_axis(name, section, k, v, nominal, paths)
                           for k, v in _entries(data.get(section, {}), name, section).items())
@@ -256,7 +298,8 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
                 raise ConfigError(f"{name}: '{p}' is swept twice (by '{seen[p]}' and '{axis.key}')")
             seen[p] = axis.key
     return SweepSpec(name=name, experiment=experiment, smoke=smoke, seeds=seeds, design=design, record=record,
-                     nominal=nominal, grid=grid, random=random, text=text)
+                     nominal=nominal, grid=grid, random=random, text=text,
+                     controller_params=tuple(controller_params.items()))
 
 
 def _bool(data: dict[str, Any], key: str, name: str) -> bool:
