@@ -174,7 +174,8 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     """The ``dsa-mj sweep`` command; returns the exit code: 0, or 1 if a task failed. A bad spec
     raises ConfigError before anything runs, a ``controller`` (``--controller``: yours in every
     task, dsa_mj/sweep/spec.py ``with_controller``) that cannot run a ControllerError. After SIGINT /
-    SIGTERM (also while the cluster starts) it says what is stored and raises the interrupt (``dsa-mj`` exits 130 / 143)."""
+    SIGTERM (also while the cluster starts) it says what is stored and raises the interrupt
+    (``dsa-mj`` exits 130 / 143)."""
     def say(s: str) -> None:
         print(f"sweep: {s}", file=sys.stderr, flush=True)
 
