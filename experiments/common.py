@@ -272,6 +272,8 @@ class RunContext:
                 self.run_status[name] = "failed"
             if rig is not None:
                 rig.close()
+        if recorder is not None and res.controller_signals:  # the controller's own, once the run ended
+            recorder.log_controller_signals(0, res.controller_signals, res.controller_units)
         self.run_status[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
             raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here

@@ -181,6 +181,8 @@ def probe(user: UserController, design: Design) -> None:
         is_finite_command,
         missing_members,
     )
+    from dsa_mj.loop.signals import ControllerSignals
+    from dsa_mj.record.channels import RESERVED_NAMES
 
     who = f"--controller {user.spec.text!r}: the controller {user.spec.name}() returned"
     ctrl = user.build(design)
@@ -194,6 +196,16 @@ def probe(user: UserController, design: Design) -> None:
     except Exception as e:
         raise ControllerError(f"{who} a {type(ctrl).__name__} whose reset(x_f0={PROBE_X_M}) raised "
                               f"{type(e).__name__}: {_line(e)}") from None
+    try:  # the signals it declares of its own (recorded_signals), readable after its reset
+        declared = ControllerSignals.of(ctrl)
+        declared.check_readable(type(ctrl).__name__)
+    except ValueError as e:
+        raise ControllerError(f"--controller {user.spec.text!r}: {e}") from None
+    reserved = [n for n in declared.names if n in RESERVED_NAMES]
+    if reserved:
+        raise ControllerError(f"--controller {user.spec.text!r}: {type(ctrl).__name__}.recorded_signals "
+                              f"names {', '.join(reserved)}, which a recording keeps for its time axis; "
+                              "rename it")
     for n in range(PROBE_TICKS):
         call = f"step(x_f={PROBE_X_M}, r={PROBE_X_M}, r_d=0.0, r_dd=0.0) at probe tick {n}"
         try:

@@ -52,6 +52,7 @@ import rerun.blueprint as rrb
 from dsa_mj import paper
 from dsa_mj.record.channels import (
     CHANNELS,
+    CONTROLLER_ENTITY,
     RUN_LABELS,
     ChannelInfo,
     Layout,
@@ -152,6 +153,11 @@ class Panels:
         return [self.bars(name, name, info.get("y_display_unit", info.get("y_unit", "")),
                           info.get("x_label", "x"), info.get("x_display_unit", info.get("x_unit", "")))
                 for name, info in series.items() if name not in self.shown_series]
+
+    def controller_view(self, name: str, unit: str) -> rrb.TimeSeriesView:
+        """The time series of a controller's own signal ``name`` (recorded in ``unit``, SI)."""
+        return rrb.TimeSeriesView(origin=f"{self.p}/{CONTROLLER_ENTITY}/{name}",
+                                  name=self.title(with_unit(name, unit)))
 
     def signals(self) -> rrb.Vertical:
         """Every time signal of the run, one panel per entity, auto-ranged."""
@@ -374,7 +380,8 @@ def unshown_series(layout: str | None, runs: Sequence[str], series: Mapping[str,
 
 def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[str] = CHANNELS,
               groups: Mapping[str, Sequence[str]] | None = None,
-              series: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None) -> rrb.Blueprint:
+              series: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
+              controller: Mapping[str, Mapping[str, str]] | None = None) -> rrb.Blueprint:
     """The viewer blueprint of the layout named ``layout`` for the runs ``runs``.
 
     layout: a name of :data:`LAYOUTS`, or None / :data:`GENERIC` for the generic layout (every
@@ -384,6 +391,9 @@ def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[s
     channels, groups: the channels recorded and their grouping (see :class:`Layout`).
     series: {run prefix: {name: layout document entry}} of series logged (``RunRecorder.series``):
         those the layout does not show get a view each, with their units, in a "series" tab.
+    controller: {run prefix: {name: SI unit}} of a controller's own signals recorded
+        (``RunRecorder.controller_signals``): a time series view each, "NAME [unit]", in a
+        "controller" tab.
     Every layout ends with a "signals" tab and an "info" tab (run info and events).
     """
     tabs, panels = _tabs(layout, runs, channels, groups)
@@ -391,5 +401,9 @@ def blueprint(layout: str | None, runs: Sequence[str] = (), channels: Sequence[s
     extra = [view for p in panels for view in p.series_views(logged.get(p.p, {}))]
     if extra:
         tabs.append(rrb.Grid(*extra, name="series"))
+    own = {normalise_prefix(k): v for k, v in (controller or {}).items() if v}
+    if own:
+        tabs.append(rrb.Grid(*[p.controller_view(n, u) for p in panels for n, u in own.get(p.p, {}).items()],
+                             name=CONTROLLER_ENTITY))
     tabs.append(_info([p.p for p in panels]))
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="sim_time"), collapse_panels=False)

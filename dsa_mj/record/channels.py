@@ -103,6 +103,12 @@ DERIVED_INFO: dict[str, ChannelInfo] = {
     "signals/estimate_error": ChannelInfo("m", "xhat_c - x_c", "Kalman estimation error on x_c, "
                                           "Fig. 15(c)-(f)", "relative"),
 }
+#: the entity (relative to the run prefix) under which a controller's own signals are recorded, one
+#: entity each (``RunRecorder.log_controller_signals``: the names and units it declares, SI, scale 1)
+CONTROLLER_ENTITY = "controller"
+#: names a controller signal cannot have: the reader's time keys
+RESERVED_NAMES = ("tick", "sim_time", "sim_time_ns")
+
 # Held (zero-order hold) or boolean signals are drawn as steps.
 STEP_ENTITIES = ("signals/inputs", "status")
 

@@ -235,6 +235,18 @@ def _series_units(static: dict[str, pa.RecordBatch]) -> dict[str, SeriesUnits]:
     return units
 
 
+def _channel_units(static: dict[str, pa.RecordBatch]) -> dict[str, str]:
+    """{read_recording key: SI unit} of every time channel, as each run's layout document states it
+    (the loop's channels and a controller's own signals alike; a format-1 document lacking one:
+    the unit :data:`dsa_mj.record.CHANNEL_INFO` gives)."""
+    units: dict[str, str] = {}
+    for doc in _layouts(static):
+        stated = doc.get("units", {})
+        for c in doc["channels"]:
+            units[run_key(doc["prefix"], c)] = stated.get(c, channel_units([c])[c])
+    return units
+
+
 def _union(entities) -> tuple[np.ndarray, np.ndarray]:
     """The sorted union of the entities' ticks, with their sim_time (ns)."""
     ticks = np.concatenate([t for t, _, _ in entities])
@@ -348,6 +360,7 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
     try:
         data, events = _arrays(sc), _events(sc)
         meta, series_units = _metadata(sc), _series_units(sc.static)
+        units = _channel_units(sc.static)
     except DamagedRecording:
         if not sc.check.damaged:
             raise
@@ -357,7 +370,7 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
         print(f"export: warning: {loss_report(sc, data)}", file=sys.stderr)
     out = Path(output) if output is not None else src.with_suffix(f".{fmt}")
     try:
-        written = _write_export(fmt, out, data, meta, events, series_units)
+        written = _write_export(fmt, out, data, meta, events, series_units, units)
     except OSError as e:  # each file is written atomically: a failed one leaves no part behind
         where = e.filename or out
         raise ExportError(f"cannot write the export {where}: {e.strerror or e}") from None
@@ -367,8 +380,9 @@ def export(run: Path | str, fmt: str = "npz", output: Path | str | None = None) 
 
 
 def _write_export(fmt: str, out: Path, data: dict[str, np.ndarray], meta: dict[str, Any], events: list,
-                  series_units: dict[str, SeriesUnits]) -> list[Path]:
-    """Write the export's file(s) at ``out`` (see :func:`export`); the paths written."""
+                  series_units: dict[str, SeriesUnits], units: dict[str, str]) -> list[Path]:
+    """Write the export's file(s) at ``out`` (see :func:`export`); the paths written. units: each
+    time channel's SI unit by key (:func:`_channel_units`)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "npz":
         arrays = dict(data)
@@ -378,11 +392,11 @@ def _write_export(fmt: str, out: Path, data: dict[str, np.ndarray], meta: dict[s
             arrays[run_key(run_name, "events/level")] = np.array([e.level for e in ev])
             arrays[run_key(run_name, "events/text")] = np.array([e.text for e in ev])
         arrays["metadata"] = np.array(json.dumps(meta))
-        arrays["units"] = np.array(json.dumps(_units_note(data, series_units)))
+        arrays["units"] = np.array(json.dumps(_units_note(data, series_units, units)))
         target = out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")  # as np.savez names it
         written = [atomic_write(target, lambda f: np.savez(f, **arrays))]
     else:
-        written = _export_csv(data, meta, events, out, series_units)
+        written = _export_csv(data, meta, events, out, series_units, units)
     return written
 
 
@@ -391,7 +405,8 @@ SI_NOTE = ("values in SI units (m, V, s; the viewer shows nm, um, mm, magnitudes
            "converts back")
 
 
-def _units_note(data: dict[str, np.ndarray], series_units: dict[str, SeriesUnits]) -> dict[str, str]:
+def _units_note(data: dict[str, np.ndarray], series_units: dict[str, SeriesUnits],
+                channel_si: dict[str, str]) -> dict[str, str]:
     """{key: SI unit} of the exported arrays, with the note that every array is SI."""
     units = {"note": SI_NOTE}
     for key in data:
@@ -400,7 +415,7 @@ def _units_note(data: dict[str, np.ndarray], series_units: dict[str, SeriesUnits
                 units[key] = series_units[key].unit
             continue
         name = key.rpartition("/")[2]
-        units[key] = TIME_UNITS.get(name) or channel_units([name])[name]
+        units[key] = TIME_UNITS.get(name) or channel_si.get(key, channel_units([name])[name])
     return units
 
 
@@ -429,7 +444,7 @@ def loss_report(sc: Scan, data: dict[str, np.ndarray]) -> str:
 
 
 def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[Event],
-                out: Path, series_units: dict[str, SeriesUnits]) -> list[Path]:
+                out: Path, series_units: dict[str, SeriesUnits], channel_si: dict[str, str]) -> list[Path]:
     header = [f"# experiment: {meta['experiment']}", f"# paper_figure: {meta['paper_figure']}",
               f"# seed: {meta['seed']}", f"# fs_hz: {meta['fs_hz']}", f"# {SI_NOTE}"]
     stem = out.with_suffix("")
@@ -445,7 +460,7 @@ def _export_csv(data: dict[str, np.ndarray], meta: dict[str, Any], events: list[
         channels = [n for n in names if n not in ("tick", "sim_time_ns", "sim_time")]
         cols = ["tick", "sim_time_ns", "sim_time", *channels]
         units = dict(TIME_UNITS)
-        units.update(channel_units(channels))
+        units.update({c: channel_si.get(run_key(run_name, c), channel_units([c])[c]) for c in channels})
         table = np.column_stack([data[run_key(run_name, c)].astype(np.float64) for c in cols])
         fmt = ["%d", "%d"] + ["%.17g"] * (len(cols) - 2)
         head = ",".join(cols) + "\n" + "\n".join([*header, f"# run: {run_name or '/'}",

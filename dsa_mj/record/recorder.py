@@ -262,12 +262,16 @@ class Recorder(RunRecorder):
 
     def _lay_out_unshown_series(self, runs: list[RunRecorder]) -> None:
         """Send the blueprint again, with a view per series (titled with its units) for the series
-        logged that no view of the layout shows (every series of the generic layout)."""
+        logged that no view of the layout shows (every series of the generic layout), and one per
+        signal a controller recorded of its own (a "controller" tab)."""
         logged = {r.prefix: r.series for r in runs if r.series}
+        own = {r.prefix: r.controller_signals for r in runs if r.controller_signals}
         channels = self.layout.channels
-        if not logged or not unshown_series(self.blueprint, self.runs, logged, channels, self._groups):
+        if not own and (not logged or not unshown_series(self.blueprint, self.runs, logged, channels,
+                                                         self._groups)):
             return
-        view = build_blueprint(self.blueprint, self.runs, channels, self._groups, series=logged)
+        view = build_blueprint(self.blueprint, self.runs, channels, self._groups, series=logged,
+                               controller=own)
         with strict_rerun():
             self.stream.send_blueprint(view, make_active=True, make_default=True)
 

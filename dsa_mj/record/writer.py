@@ -21,7 +21,7 @@ import itertools
 import json
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -29,10 +29,12 @@ import rerun as rr
 from rerun.error_utils import catch_and_log_exceptions
 
 from dsa_mj.record.channels import (
+    CONTROLLER_ENTITY,
     DB_DISPLAY,
     DB_MAP,
     LAYOUT_FORMAT,
     LEVELS,
+    RESERVED_NAMES,
     SCALE_MAP,
     STEP_ENTITIES,
     Layout,
@@ -148,6 +150,7 @@ class RunRecorder:
         self._derived = [(f"{prefix}/{e}", ch.index(a), ch.index(b), derived_info(e).scale)
                          for e, (a, b) in layout.derived.items()]
         self._series: dict[str, dict[str, Any]] = {}
+        self._controller: dict[str, str] = {}  # the controller's own signals: {name: SI unit}
         self.last_tick: int | None = None  #: last tick sent to the recording
         self.ticks_recorded = 0  #: ticks sent to the recording so far
         self.closed = False
@@ -321,14 +324,18 @@ class RunRecorder:
         self._stream.flush(timeout_sec=0.0)
 
     def _log_layout(self) -> None:
+        own = self._controller  # recorded as they are (SI, scale 1), one entity each
         doc = {
             "format": LAYOUT_FORMAT,
             "prefix": self.prefix,
             "fs_hz": self.clock.fs,
-            "channels": list(self.channels),
-            "units": channel_units(self.channels),  # SI
-            "display": display_units(self.channels),  # recorded value = SI x scale
-            "entities": {e: list(m) for e, m in self.layout.entities.items()},
+            "channels": [*self.channels, *own],
+            "units": {**channel_units(self.channels), **own},  # SI
+            "display": {**display_units(self.channels),  # recorded value = SI x scale
+                        **{c: {"unit": u, "scale": 1.0} for c, u in own.items()}},
+            "entities": {**{e: list(m) for e, m in self.layout.entities.items()},
+                         **{f"{CONTROLLER_ENTITY}/{c}": [c] for c in own}},
+            "controller": dict(own),
             "derived": {e: list(ab) for e, ab in self.layout.derived.items()},
             "derived_display": {e: {"unit": derived_info(e).display_unit, "scale": derived_info(e).scale}
                                 for e in self.layout.derived},
@@ -412,6 +419,47 @@ class RunRecorder:
                               "x_scale": float(x_scale), "y_scale": float(y_scale), "y_map": y_map,
                               "x_display_unit": x_shown, "y_display_unit": y_shown}
         self._log_layout()
+
+    def log_controller_signals(self, tick0: int, signals: Mapping[str, Any],
+                               units: Mapping[str, str]) -> None:
+        """The signals a controller declared of its own (``LoopResult.controller_signals``, SI, one
+        value per tick from ``tick0``; ``units``: {name: SI unit}), once its run has ended: each
+        becomes the time channel ``{prefix}/controller/NAME``, titled "NAME [unit]", in the layout
+        document with its unit (so :func:`dsa_mj.record.read_recording` and ``dsa-mj export`` give
+        it back, in SI, beside the loop's channels). The values are recorded as they are (scale 1:
+        the unit a controller declares is the one shown)."""
+        if self._stream is None or not signals:
+            return
+        names = list(signals)
+        for name in names:
+            check_name("controller signal", name)
+            if name in self.channels or name in RESERVED_NAMES or name in self._controller:
+                raise ValueError(f"controller signal {name!r} is already a channel of run "
+                                 f"'{self.prefix or '/'}'")
+        values = [np.asarray(signals[n], dtype=np.float64).reshape(-1, 1) for n in names]
+        if len({v.shape[0] for v in values}) != 1:
+            raise ValueError(f"controller signals of different lengths: {[v.shape[0] for v in values]}")
+        if not values[0].shape[0]:
+            return
+        self.flush()
+        ticks = np.arange(tick0, tick0 + values[0].shape[0], dtype=np.int64)
+        indexes = time_columns(ticks, self.clock.ns(ticks))
+        run = run_label(self.prefix)
+        self._log_static()
+        paths = [f"{self.prefix}/{CONTROLLER_ENTITY}/{n}" for n in names]
+        with strict_rerun():
+            for name, path in zip(names, paths, strict=True):
+                label = f"{name} [{units.get(name) or '1'}]"
+                name_shown = f"{run}: {label}" if run else label
+                self._stream.log(path, rr.SeriesLines(names=[name_shown]), static=True)
+        self._send_all(list(zip(paths, values, strict=True)), indexes)
+        self._controller.update({n: str(units.get(n, "")) for n in names})
+        self._log_layout()
+
+    @property
+    def controller_signals(self) -> dict[str, str]:
+        """The controller's own signals recorded so far: {name: SI unit}."""
+        return dict(self._controller)
 
     @property
     def series(self) -> dict[str, dict[str, Any]]:
