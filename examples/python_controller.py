@@ -16,7 +16,8 @@ r - x_f, the feedforward (4) and the decoupling (6), its relative force through 
 low-pass (or not: ``decoupling_lpf = false``). Coarse actuator: the sliding mode controller
 (Sec. 4.3) on r_c = G_ffc((1 - alpha) r + alpha x_f), alpha the blend of reference and lens
 position (the paper's by default). Metres in, volts out; the loop calls ``reset`` once and ``step``
-every 50 us tick, and records ``r_c``, ``sigma`` and ``xhat_c`` after each step.
+every 50 us tick, and records ``r_c``, ``sigma`` and ``xhat_c`` after each step, and the signals
+``recorded_signals`` names (here the PID's share of u_f and the decoupling force).
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from dsa_mj.control.smc import SlidingModeController
 class BlendedDualStage:
     """Fig. 12(a) from its blocks, with the blend ``alpha`` (0: r_c follows the reference, 1: the
     lens) and the decoupling's low-pass (``decoupling_lpf``) as parameters."""
+
+    #: signals of its own the loop records after each step, beside r_c, sigma and xhat_c: float
+    #: attributes, (name, SI unit); in the recording as controller/NAME, in `dsa-mj export` too
+    recorded_signals = (("u_pid", "V"), ("f_dec", "N"))
 
     def __init__(self, design, alpha: float | None = None, decoupling_lpf: bool = True):
         alpha = design.alpha if alpha is None else float(alpha)
@@ -55,6 +60,7 @@ class BlendedDualStage:
         self.gffc.reset(x_f0)
         self.smc.reset(x_f0)
         self.f_dec = 0.0  # the low-passed relative coupling force, N
+        self.u_pid = 0.0  # the tamed PID's share of u_f, V
         self.u_f = self.u_c = 0.0
         self.r_c = self.xhat_c = x_f0
         self.sigma = 0.0
@@ -68,7 +74,8 @@ class BlendedDualStage:
         # fine: tamed PID on r - x_f, plus (m_f r'' + LPF[k (r - xhat_c) + c (r' - xhatdot_c)]) / K_af
         f_rel = m.k * (r - kal.xc) + m.c * (r_d - kal.vc)
         self.f_dec = self.lpf * self.f_dec + (1.0 - self.lpf) * f_rel
-        u_f = self.pid.step(r - x_f) + (m.m_f * r_dd + self.f_dec) / m.K_af
+        self.u_pid = self.pid.step(r - x_f)
+        u_f = self.u_pid + (m.m_f * r_dd + self.f_dec) / m.K_af
         # coarse: blend, shape, slide
         self.r_c = self.gffc.step((1.0 - self.alpha) * r + self.alpha * x_f)
         u_c = self.smc.step(self.r_c, kal.xc, kal.vc)
