@@ -138,10 +138,11 @@ def _cases(tmp_path: Path) -> list[tuple[list[str], str]]:
         (["run", "fast_positioning", "--rig", ":99999"], "HOST:PORT"),
         (["run", "fast_positioning", "--rig", nobody, "--rig-timeout", "-1"], "seconds > 0"),
         (["rig", "emulate", "--port", "70000"], "0..65535"),
-        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off", "--rig-key",
+        (["run", "fast_positioning", "--rig", nobody, "--arm", "--smoke", "--rerun", "off", "--rig-key",
           str(_key_file(tmp_path))], "no answer to RESET"),
-        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off", "--rig-key",
+        (["run", "fast_positioning", "--rig", nobody, "--arm", "--smoke", "--rerun", "off", "--rig-key",
           str(tmp_path / "no.key")], "no rig key at"),
+        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off"], "add --arm to allow that"),
     ]
 
 

@@ -60,19 +60,12 @@ def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):
 
 
 def test_nothing_moves_without_arm(tmp_path, emulator):
-    """Unarmed, the rig does not follow: the coarse force saturates, Tr1 stops and the run is
-    "stopped" (experiments/run.py), kept as OUT/NAME.stopped, and Tr2 never starts."""
-    from experiments.run import ExperimentStopped
-
-    with pytest.raises(ExperimentStopped) as stopped:
+    """Unarmed, the run is refused before anything is sent (RigOptions.require_arm: one line, exit 2).
+    Before: it ran with 0 V outputs, the coarse force saturated and Tr1 stopped 4.59 mm off, the
+    "stopped" result not saying that nothing was armed."""
+    rig, _ = emulator
+    with pytest.raises(SystemExit) as refused:
         _run(tmp_path, emulator, arm=False)
-    result = stopped.value.run.result
-    assert result["status"] == "stopped" and result["runs"] == {"tr1": "coarse force saturated too long",
-                                                                "tr2": "not started"}
-    assert not (tmp_path / "fast_positioning").exists()
-    rec = read_recording(tmp_path / "fast_positioning.stopped" / "recording.rrd")
-    x_c = rec["tr1/x_c"]
-    assert np.ptp(x_c) < 1e-6  # the carriage stays where it is (floor vibration only)
-    assert np.max(np.abs(rec["tr1/u_c"])) > 0.01  # the controller still commands the move ...
-    assert np.max(np.abs(rec["tr1/r"] - rec["tr1/x_f_meas"])) > 1e-4  # ... but the rig does not follow
-
+    assert refused.value.code == (f"fast_positioning: running on a lab rig moves it; add --arm to allow that "
+                                  f"(nothing was sent to {rig})")
+    assert not list(tmp_path.glob("*fast_positioning*"))  # no run folder, no partial one
