@@ -142,7 +142,8 @@ def _cases(tmp_path: Path) -> list[tuple[list[str], str]]:
           str(_key_file(tmp_path))], "no answer to RESET"),
         (["run", "fast_positioning", "--rig", nobody, "--arm", "--smoke", "--rerun", "off", "--rig-key",
           str(tmp_path / "no.key")], "no rig key at"),
-        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off"], "add --arm to allow that"),
+        (["run", "fast_positioning", "--rig", nobody, "--smoke", "--rerun", "off"],
+         "add --arm to allow that"),
     ]
 
 

@@ -237,3 +237,18 @@ def test_the_same_controller_file_unchanged_on_the_emulated_rig(tmp_path, capsys
     assert err.endswith(f"add --arm to allow that (nothing was sent to {rig})")
     assert cli.main([str(a) for a in [*common, "--arm", "--out", tmp_path / "out", "--quiet"]]) == 0
     _check_run(tmp_path / "out", rig=True)
+
+
+def test_the_script_of_docs_your_controller_runs(capsys, monkeypatch):
+    """docs/your-controller.md, section 5: the script's block, as written (from the repository root)."""
+    import re
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    text = (ROOT / "docs" / "your-controller.md").read_text()
+    script = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "run_loop(Plant(" in b)
+    scope: dict = {}
+    exec(compile(script, "docs/your-controller.md", "exec"), scope)
+    result = scope["result"]
+    assert result.completed and result.controller_units == {"u_pid": "V", "f_dec": "N"}
+    assert result.controller_signals["u_pid"].shape == (result.ticks,)
+    assert abs(result["e"][-2000:]).max() < 50e-9  # at rest after Tr2, within tens of nm
