@@ -23,8 +23,8 @@ from experiments.registry import SUITE
 from experiments.run import execute_experiment, run_experiment
 
 RIG = RigParams.default()
-RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "versions", "wall_time_s",
-               "sim", "checks", "notes", "status", "runs", "provenance"}
+RESULT_KEYS = {"experiment", "paper", "description", "seed", "smoke", "design", "controller", "versions",
+               "wall_time_s", "sim", "checks", "notes", "status", "runs", "provenance"}
 CHECK_KEYS = {"row", "name", "paper", "sim", "unit", "tolerance", "pass", "status"}
 TABLE2_KEYS = ("settling_30nm_s", "settling_10nm_s", "positioning_30nm_s", "positioning_10nm_s",
                "static_pp_m", "max_abs_error_motion_m", "max_abs_rel_m", "kf_error_static_m",

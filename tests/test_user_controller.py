@@ -252,3 +252,44 @@ def test_the_script_of_docs_your_controller_runs(capsys, monkeypatch):
     assert result.completed and result.controller_units == {"u_pid": "V", "f_dec": "N"}
     assert result.controller_signals["u_pid"].shape == (result.ticks,)
     assert abs(result["e"][-2000:]).max() < 50e-9  # at rest after Tr2, within tens of nm
+
+
+def test_a_sweep_runs_your_controller_in_every_task_and_its_ids_say_so(tmp_path, monkeypatch):
+    """dsa-mj sweep --controller: the spec's config's [controller] table as the params, the task ids
+    (and so the stored results) distinct from the paper's controller's, the row naming it."""
+    from dsa_mj.sweep.run import execute_task
+    from dsa_mj.sweep.spec import load_spec, with_controller
+
+    (tmp_path / "mine.toml").write_text("[controller]\nalpha = 0.5\n")
+    path = tmp_path / "s.toml"
+    path.write_text('experiment = "fast_positioning"\nsmoke = true\nseeds = [0, 1]\nconfig = "mine.toml"\n')
+    spec = load_spec(path)
+    paper = spec.tasks()
+    mine = with_controller(spec, MAKE).tasks()
+    assert {t.task_id for t in paper}.isdisjoint(t.task_id for t in mine)
+    monkeypatch.chdir(ROOT)  # named relative to where the sweep runs: the workers get the absolute file
+    again = with_controller(spec, "examples/python_controller.py:make").tasks()
+    assert [t.task_id for t in again] == [t.task_id for t in mine]
+    assert all(t.controller == MAKE and dict(t.controller_params) == {"alpha": 0.5} for t in mine)
+    row = execute_task(mine[0])
+    assert row["status"] == "ok" and row["controller"] == MAKE, row["error"]
+    assert row["tr1.max_abs_rel_m"] < 1e-3
+    assert execute_task(paper[0])["controller"] is None
+
+
+def test_reproduce_with_your_controller_runs_only_those_that_take_one(tmp_path, monkeypatch, capsys):
+    """The jobs handed to the workers: fast_positioning only; the other experiments' rows say why
+    they were not run (the workers themselves are those of tests/test_reproduce.py)."""
+    from dsa_mj.cli import reproduce as rp
+
+    handed: list = []
+    monkeypatch.setattr(rp, "run_jobs", lambda jobs, options, workers=rp.WORKERS: handed.extend(jobs) or [])
+    from experiments.common import RunOptions
+
+    code = rp.reproduce(RunOptions(out=tmp_path, smoke=True, rerun="off", controller=MAKE), seeds=[0, 1])
+    assert {j.name for j in handed} == {"fast_positioning"} and len(handed) == 2
+    report = (tmp_path / "report.md").read_text()
+    for name in ("control_comparison", "sliding_mode", "fine_loop", "friction"):
+        line = next(line for line in report.splitlines() if line.startswith(f"| {name} "))
+        assert f"not run with --controller {MAKE}" in line
+    assert code == 0 and f"reproduce: controller {MAKE}" in capsys.readouterr().err
