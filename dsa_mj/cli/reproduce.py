@@ -3,6 +3,9 @@
 The experiments and their rows come from the registry (experiments/registry.py). The static ones
 run once with ``options.seed``; those declared ``dynamic`` (control_comparison, fast_positioning)
 run once per seed; a ``study`` (fastest_move) is not part of the reproduction and is not run.
+With ``--controller`` (your controller, experiments/user_controller.py: checked once, first) only
+the experiments that take one run (``Experiment.takes_controller``), with it; the others' rows say
+they were not run.
 The first seed's runs go to ``OUT/NAME/`` with the chosen recording mode; further seeds go to
 ``OUT/seeds/seed_N/NAME/`` without recordings (they only feed the spread). Jobs run on the sweep's
 engine (dsa_mj/sweep/cluster.py): a local dask cluster of at most two worker processes (the machine has
