@@ -1,7 +1,8 @@
 """The experiments: a module ``experiments/NAME.py`` (or a package ``experiments/NAME/``) per paper
 figure or study, each declaring ``EXPERIMENT = Experiment(...)`` and found by experiments/registry.py;
 beside them the run layer (common.py: options, context, checks; run.py: run folder and result.json; rigs.py:
-the rig a run drives), the figures' axes (plotting.py), the lab-rig helpers (on_rig.py).
+the rig a run drives; user_controller.py: your controller, ``--controller``), the figures' axes
+(plotting.py), the lab-rig helpers (on_rig.py).
 
 ``python -m experiments.NAME [OPTIONS]`` is ``dsa-mj run NAME [OPTIONS]``: the same options, exit codes
 and one-line errors. It is dispatched here, the one place for every experiment, because this is the one

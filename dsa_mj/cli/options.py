@@ -280,7 +280,8 @@ DESIGN_CONFIG = Option("--design-config", "design_config", "design the controlle
 TRAJECTORY = Option("--trajectory", "trajectory", "also run this move file, e.g. fastest_move's "
                     "best_move.toml (fast_positioning)", type=Path, metavar="FILE")
 CONTROLLER = Option("--controller", "controller", "your controller in place of the paper's: NAME(design, "
-                    "**[controller] of --config) returns it (docs/your-controller.md)", type=controller_spec,
+                    "**params) returns it, params the [controller] table of the config; checked before "
+                    "anything moves (docs/your-controller.md)", type=controller_spec,
                     metavar=FORMS.replace(" or ", "|"))
 RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RIG_OPTIONS, QUIET, TRAJECTORY,
                CONTROLLER)
