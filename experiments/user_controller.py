@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import os
 import re
 import sys
 from collections.abc import Callable, Mapping
@@ -90,8 +91,10 @@ def _module_of(spec: ControllerSpec) -> Any:
             if found is None:
                 raise ControllerError(f"--controller {spec.text!r}: no module {spec.module!r} on the path")
             return importlib.import_module(spec.module)
-        digest = hashlib.sha256(spec.file.read_bytes()).hexdigest()[:16]
-        dotted = f"dsa_mj_user_controller_{digest}"
+        dotted = importable_name(spec.file)
+        if dotted is not None:  # the same module as an ordinary import of it
+            return importlib.import_module(dotted)
+        dotted = file_module_name(spec.file)
         if dotted in sys.modules:
             return sys.modules[dotted]
         loader = importlib.util.spec_from_file_location(dotted, spec.file)
@@ -110,6 +113,50 @@ def _module_of(spec: ControllerSpec) -> Any:
     except Exception as e:
         raise ControllerError(f"--controller {spec.text!r}: importing {spec.where} raised "
                               f"{type(e).__name__}: {_line(e)}") from None
+
+
+def importable_name(path: Path) -> str | None:
+    """The dotted name under which ``path`` is imported from ``sys.path`` (``examples.python_controller``
+    with the repository on the path), or None if no ordinary import reaches that very file."""
+    for entry in sys.path:
+        try:
+            parts = path.relative_to(Path(entry or os.getcwd()).resolve()).with_suffix("").parts
+        except (ValueError, OSError):
+            continue
+        if not parts or not all(p.isidentifier() for p in parts):
+            continue
+        name = ".".join(parts)
+        try:
+            found = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            continue
+        if found is not None and found.origin and Path(found.origin).resolve() == path:
+            return name
+    return None
+
+
+def file_module_name(path: Path) -> str:
+    """The module name a file outside ``sys.path`` is loaded under: its dotted path from the working
+    folder if it is inside it and that name is free (``mine.py``: ``mine``), else one of its own
+    (``dsa_mj_user_controller_<digest of the path>``). Stable for the file: numba's cache
+    (``cache=True``) refers to a compiled function's module by name, so a file must always be
+    loaded under the same one."""
+    try:
+        parts = path.relative_to(Path.cwd().resolve()).with_suffix("").parts
+    except ValueError:
+        parts = ()
+    name = ".".join(parts)
+    if parts and all(p.isidentifier() for p in parts):
+        held = sys.modules.get(name)
+        if held is not None and Path(getattr(held, "__file__", "") or "").resolve() == path:
+            return name
+        try:
+            free = held is None and importlib.util.find_spec(name) is None
+        except (ImportError, ValueError):  # its package is not importable: nothing else has the name
+            free = held is None
+        if free:
+            return name
+    return "dsa_mj_user_controller_" + hashlib.sha256(str(path).encode()).hexdigest()[:16]
 
 
 def _line(e: BaseException) -> str:

@@ -293,3 +293,22 @@ def test_reproduce_with_your_controller_runs_only_those_that_take_one(tmp_path, 
         line = next(line for line in report.splitlines() if line.startswith(f"| {name} "))
         assert f"not run with --controller {MAKE}" in line
     assert code == 0 and f"reproduce: controller {MAKE}" in capsys.readouterr().err
+
+
+def test_a_file_on_the_path_is_the_module_an_ordinary_import_gives(monkeypatch, tmp_path):
+    """numba's cache (cache=True) names a compiled function's module: a controller file loaded under
+    another name than its ordinary import poisoned the cache for that import (examples/
+    compiled_controller.py: "No module named dsa_mj_user_controller_..." at the next test's import)."""
+    from experiments.user_controller import file_module_name, load
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    import examples.python_controller as ordinary
+
+    assert load(MAKE).factory is ordinary.make
+    outside = tmp_path / "mine.py"
+    outside.write_text("def make(design, **params):\n    return None\n")
+    monkeypatch.chdir(tmp_path)
+    assert file_module_name(outside.resolve()) == "mine"  # from the working folder: its own name, stable
+    monkeypatch.chdir(ROOT)
+    name = file_module_name(outside.resolve())
+    assert name.startswith("dsa_mj_user_controller_") and name == file_module_name(outside.resolve())
