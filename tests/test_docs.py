@@ -28,9 +28,9 @@ DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 #: pages of the site's nav that other workstreams write (merged separately); until they are in the tree
 #: the build gets a stub for each, and the README's links to them are allowed. Empty once they are.
-PENDING_PAGES = ("your-controller.md",)
+PENDING_PAGES: tuple[str, ...] = ()
 #: command-line words other workstreams add; a line using one is checked once the parser knows it
-PENDING_WORDS = ("--controller",)
+PENDING_WORDS: tuple[str, ...] = ()
 #: the marker of a code block's lines (from the marker on) that drive a lab rig: parsed, never run
 LAB_RIG = "# needs: lab rig"
 #: commands cheap enough to run here, in-process (they must exit 0)
@@ -49,13 +49,13 @@ def code_blocks(text: str) -> list[tuple[str, str]]:
 
 def command_lines(text: str) -> list[tuple[str, bool]]:
     """(command, needs a lab rig) of each shell command in the fenced sh/console/bash/plain blocks, split
-    at ``&&``, prompts (``host$ ``) and a trailing ``&`` removed."""
+    at ``&&``, prompts (``host$ ``) and a trailing ``&`` removed, continued lines (``\\``) joined."""
     out = []
     for lang, body in code_blocks(text):
         if lang not in ("", "sh", "bash", "console", "shell"):
             continue
         lab = False
-        for line in body.splitlines():
+        for line in re.sub(r"\\\n\s*", " ", body).splitlines():
             lab = lab or line.strip() == LAB_RIG
             line = re.sub(r"^\S*\$ ", "", line.strip())
             for part in line.split("&&"):
