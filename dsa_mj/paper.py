@@ -52,3 +52,4 @@ STATIC_PP_M = 5e-9  # "+-2.5 nm_pp" at rest: within +-2.5 nm
 ERROR_MOTION_M = 500e-9  # "up to about +-500 nm even during motion"
 DISTURBANCE_REDUCTION = 0.98  # the loop at rest against the open-loop +-130 nm
 KF_STATIC_M = 1e-6  # the Kalman estimate of x_c: "(sub) micrometer accuracy" at rest
+KF_MOTION_M = 30e-6  # "during motion of the DSA, the error increases to several tens of micrometers"

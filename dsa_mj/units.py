@@ -11,6 +11,8 @@
     db_unit("m/V")                        -> "dB re 1 m/V" (a Bode magnitude in dB: 20 log10(|H| / 1 m/V))
     reading(2.583e-08, "m")               -> "25.8 nm"     (a value with its SI unit, as reports show it)
     spread([2.25e-8, 2.92e-8, 2.6e-8], "m") -> "26.0 nm (22.5-29.2 nm)"  (median, range over seeds)
+    factor(18.27)                         -> "18.3x"       (a ratio between two values, >= 1 or not)
+    factor_spread([15.2, 18.3, 21.0])     -> "18.3x (15.2-21.0x)"  (the same over seeds)
 
 :func:`reading` and :func:`spread` write a value given only its SI unit (as result.json holds
 checks): metres take n, u or m, a known unit its kind's prefixes (s: ms ..., V, N, Hz, dB),
@@ -280,3 +282,25 @@ def spread(values: Sequence, unit: str, kind: str | Kind | None = None) -> str:
     else:
         span = value_range(finite, k, digits=3)
     return f"{median} ({span}{', ' + nan if nan else ''})"
+
+
+def factor(value: float | None, *, digits: int = 3) -> str:
+    """A ratio between two values as people say it: "18.3x", "3.16x", "153x" (``digits``
+    significant digits); None "-", nan "nan"."""
+    special = _non_finite(value)
+    if special is not None:
+        return special
+    value = float(value)
+    return f"{value:.{_decimals(value, digits)}f}x"
+
+
+def factor_spread(values: Sequence[float]) -> str:
+    """Ratios over seeds: one as :func:`factor` writes it, several as "median (range)" with the range
+    to the median's decimals ("18.3x (15.2-21.0x)"); the non-finite ones left out ("-" if none is left)."""
+    finite = [float(v) for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return "-"
+    median = statistics.median(finite)
+    d = _decimals(median, 3)
+    lo, hi = f"{min(finite):.{d}f}", f"{max(finite):.{d}f}"
+    return factor(median) if lo == hi else f"{factor(median)} ({lo}-{hi}x)"

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import re
 import signal
 import sys
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 from dsa_mj.params import RigParams
 from dsa_mj.runtime.interrupts import Interrupted, check_interrupt, interrupt_requested, requested_signal
 from dsa_mj.runtime.provenance import versions
+from dsa_mj.units import factor
 from experiments.registry import Experiment
 from experiments.rigs import RigOptions
 
@@ -345,4 +347,34 @@ class Result:
 def within_rel(sim: float, paper: float, rel: float) -> bool:
     """|sim - paper| <= rel |paper|, and sim is finite."""
     return math.isfinite(sim) and abs(sim - paper) <= rel * abs(paper)
+
+
+#: a check's tolerance "within a factor f of the paper's value, either way" (:func:`factor_tolerance`)
+FACTOR_TOLERANCE = re.compile(r"^within (\d+(?:\.\d+)?)x either way$")
+
+
+def factor_tolerance(f: float) -> str:
+    """The tolerance text of a check held within a factor ``f`` of the paper's value either way
+    ("within 3.16x either way"); reports read ``f`` back with :func:`tolerance_factor` and print
+    the ratio beside it."""
+    return f"within {factor(f)} either way"
+
+
+def tolerance_factor(tolerance: str) -> float | None:
+    """``f`` of a :func:`factor_tolerance` text, None for any other tolerance."""
+    m = FACTOR_TOLERANCE.match(str(tolerance))
+    return float(m.group(1)) if m else None
+
+
+def within_factor(sim: float, paper: float, f: float) -> bool:
+    """paper / f <= sim <= paper f (paper > 0), and sim is finite."""
+    return math.isfinite(sim) and paper / f <= sim <= paper * f
+
+
+def off_by(sim: float, paper: float) -> float:
+    """How far apart two positive values are as a factor >= 1: max(sim / paper, paper / sim); nan
+    unless both are finite and > 0."""
+    if not (math.isfinite(sim) and math.isfinite(paper) and sim > 0 and paper > 0):
+        return math.nan
+    return max(sim / paper, paper / sim)
 

@@ -34,7 +34,7 @@ from dsa_mj.record import FIG14_ERROR_RANGE_M, FIG14_STATIC_RANGE_M, FIG15_ESTIM
 from dsa_mj.trajectory.moves import Trajectory, tr1, tr2
 from dsa_mj.trajectory.optimal import check_move_fits_rig, load_move
 from dsa_mj.units import psd_scale, quantity
-from experiments.common import Check, Result, RunContext
+from experiments.common import Check, Result, RunContext, factor_tolerance, within_factor
 from experiments.plotting import plot_psd, plot_signal, set_time_axis
 from experiments.registry import Claim, Experiment, Row
 
@@ -61,7 +61,8 @@ EXPERIMENT = Experiment(
           Row("tr12_relative", "Tr1/Tr2 x_f - x_c", "well inside +-1 mm, no end-stop contact"),
           Row("table2", "Table 2", "Tr1 11 / 571 ms, Tr2 0 / 45 ms", reason=QUIET_RIG_NOTE),
           Row("error_in_motion", "error in motion", "~+-500 nm", reason=QUIET_RIG_NOTE),
-          Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion"),
+          Row("kalman_error", "Kalman error on x_c", "sub-um static, tens of um in motion",
+              reason=QUIET_RIG_NOTE),
           Row("speed_limit", "speed limit", "0.33 / 0.34 m/s < 0.40 m/s")),
     claims=(Claim("static precision within +-2.5 nm, u_c flat at rest", rows=("static_precision",)),
             Claim(f"Tr1 in +-30 nm within {TR1_POSITIONING_30NM_CLAIM_S * 1e3:.0f} ms of its start (Table 2: "
@@ -261,14 +262,16 @@ def _checks(ctx: RunContext, sim: dict, trajs: dict[str, Trajectory]) -> list[Ch
             Check("kalman_error", f"{label} Kalman error on x_c at rest", f"< {kf_max}",
                   s["kf_error_static_m"], "m", f"< {kf_max}",
                   s["kf_error_static_m"] < paper.KF_STATIC_M),
-            Check("speed_limit", f"{label} max speed of x_f (lock limit {v_lock:g})",
+            Check("kalman_error", f"{label} Kalman error on x_c in motion", paper.KF_MOTION_M,
+                  s["kf_error_motion_m"], "m", factor_tolerance(ORDER_OF_MAGNITUDE),
+                  within_factor(s["kf_error_motion_m"], paper.KF_MOTION_M, ORDER_OF_MAGNITUDE)),
+            Check("speed_limit", f"{label} max speed of x_f (lock limit {quantity(v_lock, 'velocity')})",
                   table2.get(name, {}).get("max_speed_m_per_s", f"< {v_lock:g} m/s"), s["max_speed_m_per_s"],
                   "m/s", f"< {v_lock:g} m/s", speed_within_lock(s, v_lock),
                   note=LOCK_LOSS_NOTE if lost_lock(s["stop"]) else ""),
             Check("error_in_motion", f"{label} error in motion", paper.ERROR_MOTION_M,
-                  s["max_abs_error_motion_m"], "m", f"factor {ORDER_OF_MAGNITUDE:.3g}",
-                  paper.ERROR_MOTION_M / ORDER_OF_MAGNITUDE <= s["max_abs_error_motion_m"]
-                  <= paper.ERROR_MOTION_M * ORDER_OF_MAGNITUDE),
+                  s["max_abs_error_motion_m"], "m", factor_tolerance(ORDER_OF_MAGNITUDE),
+                  within_factor(s["max_abs_error_motion_m"], paper.ERROR_MOTION_M, ORDER_OF_MAGNITUDE)),
         ]
     worst_pp = max(tr_1["static_pp_m"], tr_2["static_pp_m"])
     reduction = 1.0 - 0.5 * worst_pp / sim["open_loop_half_range_m"]

@@ -66,8 +66,9 @@ def test_rows_take_the_checks_that_name_them_and_mark_missing_and_failing():
     # the checks that differ, with their tolerance; the row's declared reason, then the checks' shared
     # note, each stated once
     [reason] = [r.reason for r in SUITE["fast_positioning"].rows if r.id == "error_in_motion"]
-    assert motion["why"] == ("Tr1 error in motion (x, fails on 2/2 seeds); "
-                             f"Tr2 error in motion (x, fails on 2/2 seeds). Why: {reason}; quiet rig")
+    assert motion["why"] == ("Tr1 error in motion: 15.0 nm (10.0-20.0 nm) (paper 1000 mm; tolerance x), "
+                             "fails on 2/2 seeds; Tr2 error in motion: 45.0 nm (30.0-60.0 nm) (paper "
+                             f"1000 mm; tolerance x), fails on 2/2 seeds. Why: {reason}; quiet rig")
     speed = by_quantity["speed limit"]
     assert speed["passed"] is True and speed["status"] == "agrees" and speed["why"] == ""
     assert speed["sim"] == "Tr1 max speed: 495 mm (330-660 mm) [2/2 pass]"  # metres: n, u or m
@@ -94,7 +95,11 @@ def test_a_reason_two_rows_share_is_stated_once_and_the_terminal_report_leads_wi
     [reason] = {r.reason for r in SUITE["fast_positioning"].rows if r.id in ("table2", "error_in_motion")}
     assert table2["status"] == "differs (1)" and motion["status"] == "differs (2)"
     assert table2["why"].endswith(f"Why: {reason}; quiet rig")
-    assert motion["why"] == "Tr1 error in motion (x); Tr2 error in motion (x). Why: as in (1)"
+    assert motion["why"] == ("Tr1 error in motion: 30.0 nm (paper 1000 mm; tolerance x); "
+                             "Tr2 error in motion: 20.0 nm (paper 1000 mm; tolerance x). Why: as in (1)")
+    # one label per line: the row's own label is not repeated in front of its checks' names
+    assert table2["sim"] == "Tr1 +-10 nm settling: 7.00 mm"  # (the helper's checks are in metres)
+    assert table2["why"].startswith("Tr1 +-10 nm settling: 7.00 mm (paper 1000 mm")
     built = [table2, motion, by_quantity["speed limit"]]
     text = report_module.terminal_report(tmp_path, built, {}, [0], 1.0).splitlines()
     assert text[0] == "dsa-mj: paper vs simulation: 1 row agrees, 2 differ: Table 2, error in motion."
@@ -103,8 +108,35 @@ def test_a_reason_two_rows_share_is_stated_once_and_the_terminal_report_leads_wi
     assert text[header + 3][column:] == "Tr1 error in motion: 30.0 nm"  # its row's first value
     assert text[header + 4] == " " * column + "Tr2 error in motion: 20.0 nm"  # the next, in the column
     why = text.index("Why rows differ:")
-    assert text[why + 1].startswith("1. Table 2: ") and "2. error in motion: " in "\n".join(text[why:])
-    assert sum(reason[:40] in line for line in text) == 1  # the long reason once
+    assert text[why + 1].startswith("1. Table 2: Tr1 +-10 nm")
+    assert "2. error in motion: " in "\n".join(text[why:])
+    assert "Table 2: Table 2" not in "\n".join(text)
+    assert " ".join(text).count(reason[:40]) == 1  # the long reason once (wrapped anywhere)
+
+
+def test_a_factor_tolerance_is_printed_as_the_ratio_beside_it():
+    """A check held within a factor of the paper's value says how far off it is, as a ratio, with the
+    tolerance beside it (not the tolerance alone)."""
+    from experiments.common import factor_tolerance, tolerance_factor
+
+    experiments, _ = rp.declarations()
+    rows = rp.report_rows(experiments)
+    tol = factor_tolerance(10**0.5)
+    assert tol == "within 3.16x either way"
+    assert tolerance_factor(tol) == 3.16 and tolerance_factor("x") is None
+    runs = [ExperimentRun({"checks": [{**_check("Tr1 error in motion", False, sim), "paper": 500e-9,
+                                       "tolerance": tol}], "sim": {}}, ("error_in_motion",))
+            for sim in (25e-9, 27.5e-9, 30e-9)]
+    built = {r["quantity"]: r for r in rp.build_rows(rows, {"fast_positioning": runs}, {})}
+    # 500 / 27.5 = 18.18 (median), 500 / 30 = 16.7, 500 / 25 = 20.0
+    assert built["error in motion"]["why"].startswith(
+        "Tr1 error in motion: 27.5 nm (25.0-30.0 nm), 18.2x (16.7-20.0x) below the paper's 500 nm (tolerance "
+        "3.16x), fails on 3/3 seeds. Why: ")
+    above = ExperimentRun({"checks": [{**_check("Tr1 error in motion", False, 5e-6), "paper": 500e-9,
+                                       "tolerance": tol}], "sim": {}}, ("error_in_motion",))
+    built = {r["quantity"]: r for r in rp.build_rows(rows, {"fast_positioning": [above]}, {})}
+    assert built["error in motion"]["why"].startswith(
+        "Tr1 error in motion: 5.00 um, 10.0x above the paper's 500 nm (tolerance 3.16x). Why: ")
 
 
 def test_not_evaluated_checks_show_as_such_in_the_report_and_the_terminal_table():
@@ -222,6 +254,13 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert table == [report_module.table_line(r) for r in expected]
     assert "## Table 2" in report and "## Figures" in report
     check_report_format(report, expected)
+    # a row agrees only if every check feeding it agrees: the Kalman row takes the in-motion estimate too
+    kalman = next(r for r in expected if r["quantity"] == "Kalman error on x_c")
+    assert "Tr1 Kalman error on x_c in motion: " in kalman["sim"]
+    assert "Tr2 Kalman error on x_c at rest: " in kalman["sim"]
+    for r in expected:
+        counts = [tuple(map(int, m)) for m in re.findall(r"\[(\d+)/(\d+) pass\]", r["sim"])]
+        assert counts and r["passed"] is all(k == n for k, n in counts), r
 
 
 def check_report_format(report: str, rows: list[dict]) -> None:

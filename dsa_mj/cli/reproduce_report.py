@@ -19,8 +19,8 @@ from dsa_mj import paper
 from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
-from dsa_mj.units import quantity, spread
-from experiments.common import COMPLETE, INTERRUPTED, NOT_EVALUATED, STOPPED
+from dsa_mj.units import factor, factor_spread, quantity, reading, spread
+from experiments.common import COMPLETE, INTERRUPTED, NOT_EVALUATED, STOPPED, off_by, tolerance_factor
 from experiments.registry import SUITE, Row
 from experiments.run import ExperimentRun
 
@@ -35,17 +35,47 @@ TABLE2_TIMES = (("settling time, +-30 nm", "settling_30nm_s"),
 #: key, kind, the paper's words; None: its Table 2 value)
 TABLE2_OTHERS = (("error in motion", "max_abs_error_motion_m", "error",
                   f"~{quantity(paper.ERROR_MOTION_M, 'error')}"),
-                 ("Kalman error in motion", "kf_error_motion_m", "error", "tens of um"),
+                 ("Kalman error in motion", "kf_error_motion_m", "error", "several tens of um"),
                  ("x_f - x_c", "max_abs_rel_m", "relative", f"< {quantity(paper.FINE_STROKE_M, 'relative')}"),
                  ("max speed", "max_speed_m_per_s", "velocity", None),
                  ("max coarse force", "max_force_N", "force", "-"))
 
 
-def _check_cells(cs: list[dict], n_seeds: int) -> tuple[str, int]:
+def shown_name(name: str, quantity: str) -> str:
+    """A check's name as its row shows it: without the row's own label in front ("Table 2: Tr2 in
+    +-30 nm" under the row "Table 2" is "Tr2 in +-30 nm"), so every line carries one label."""
+    prefix = f"{quantity}: "
+    return name[len(prefix):] if name.startswith(prefix) and len(name) > len(prefix) else name
+
+
+def _check_cells(cs: list[dict], n_seeds: int, name: str) -> tuple[str, int]:
     """"name: value(s)" of one check over the seeds, and how many seeds it passed on."""
     n_pass = sum(bool(c["pass"]) for c in cs)
     value = spread([c["sim"] for c in cs], cs[0]["unit"], cs[0].get("kind"))
-    return f"{cs[0]['name']}: {value}" + (f" [{n_pass}/{len(cs)} pass]" if n_seeds > 1 else ""), n_pass
+    return f"{name}: {value}" + (f" [{n_pass}/{len(cs)} pass]" if n_seeds > 1 else ""), n_pass
+
+
+def failing_text(name: str, cs: list[dict], n_seeds: int) -> str:
+    """What a differing check says under "Why rows differ": its value(s) beside the paper's and the
+    tolerance, for a factor tolerance the ratio too ("Tr1 error in motion: 25.8 nm, 19.4x below the
+    paper's 500 nm (tolerance 3.16x), fails on 5/5 seeds"), and on how many seeds it fails."""
+    n_fail = sum(not c["pass"] for c in cs)
+    seeds = f", fails on {n_fail}/{len(cs)} seeds" if n_seeds > 1 else ""
+    unit, kind = cs[0]["unit"], cs[0].get("kind")
+    value = spread([c["sim"] for c in cs], unit, kind)
+    paper_value = reading(cs[0]["paper"], unit, kind)
+    f = tolerance_factor(cs[0]["tolerance"])
+    numbers = [c for c in cs if _number(c["sim"]) and _number(c["paper"])]
+    if f is not None and numbers:
+        ratios = [off_by(float(c["sim"]), float(c["paper"])) for c in numbers]
+        below = 2 * sum(float(c["sim"]) < float(c["paper"]) for c in numbers) > len(numbers)
+        return (f"{name}: {value}, {factor_spread(ratios)} {'below' if below else 'above'} the paper's "
+                f"{paper_value} (tolerance {factor(f)}){seeds}")
+    return f"{name}: {value} (paper {paper_value}; tolerance {cs[0]['tolerance']}){seeds}"
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRun]],
@@ -95,14 +125,13 @@ def build_rows(rows: list[tuple[str, Row]], results: dict[str, list[ExperimentRu
         for name, checks in per_check.items():
             cs = [c for c in checks if c["pass"] is not None]  # None: not evaluated (a lab rig's)
             if not cs:
-                cells.append(f"{name}: {NOT_EVALUATED}")
+                cells.append(f"{shown_name(name, r.quantity)}: {NOT_EVALUATED}")
                 continue
             evaluated += 1
-            cell, n_pass = _check_cells(cs, n_seeds)
+            cell, n_pass = _check_cells(cs, n_seeds, shown_name(name, r.quantity))
             cells.append(cell)
             if n_pass < len(cs):
-                seeds = f", fails on {len(cs) - n_pass}/{len(cs)} seeds" if n_seeds > 1 else ""
-                failing.append(f"{name} ({cs[0]['tolerance']}{seeds})")
+                failing.append(failing_text(shown_name(name, r.quantity), cs, n_seeds))
                 for c in cs:
                     if not c["pass"] and c.get("note") and c["note"] not in notes:
                         notes.append(c["note"])
