@@ -111,7 +111,7 @@ def test_a_reason_two_rows_share_is_stated_once_and_the_terminal_report_leads_wi
     assert text[why + 1].startswith("1. Table 2: Tr1 +-10 nm")
     assert "2. error in motion: " in "\n".join(text[why:])
     assert "Table 2: Table 2" not in "\n".join(text)
-    assert " ".join(text).count(reason[:40]) == 1  # the long reason once (wrapped anywhere)
+    assert re.sub(r"\s+", " ", " ".join(text)).count(reason[:40]) == 1  # the long reason once (wrapped)
 
 
 def test_a_factor_tolerance_is_printed_as_the_ratio_beside_it():
