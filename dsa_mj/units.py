@@ -74,6 +74,7 @@ KINDS: dict[str, Kind] = {
     "frequency": Kind("Hz", ("",)),  # 240 Hz, 1005 Hz, 6000 Hz: the way the paper writes them
     "velocity": Kind("m/s", ("",)),
     "acceleration": Kind("m/s^2", ("",)),
+    "jerk": Kind("m/s^3", ("",)),
     "gain": Kind("dB", decimals=1),
     "phase": Kind("deg", decimals=1),
     "percent": Kind("%", decimals=1),  # the value is a ratio: 0.98 -> "98.0 %"

@@ -251,7 +251,10 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                   f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
         raise RunInterrupted(signum, run, kept)
     if not options.quiet:
-        print(format_checks(name, out["checks"]))
+        print(format_checks(name, out["checks"], "target" if experiment.study else "paper"))
+        summary = getattr(module, "summary", None)  # an experiment's own closing lines (fastest_move's)
+        if summary is not None:
+            print("\n".join(summary(out, folder.target)))
         print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
     return run
 
@@ -305,12 +308,13 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
     return to_jsonable(out)
 
 
-def format_checks(name: str, checks: list[dict[str, Any]]) -> str:
+def format_checks(name: str, checks: list[dict[str, Any]], reference: str = "paper") -> str:
     """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
-    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI)."""
+    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI). reference: the title of the column the
+    checks compare with: "paper", or "target" for a study's own targets (``Experiment.study``)."""
     from dsa_mj.units import reading
 
-    rows = [("check", "paper", "simulated", "tolerance", "pass")]
+    rows = [("check", reference, "simulated", "tolerance", "pass")]
     for c in checks:
         kind = c.get("kind")
         verdict = "not evaluated" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"

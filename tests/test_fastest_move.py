@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -188,6 +189,27 @@ def test_smoke_run_writes_the_contract(smoke):
     }
     names = [c["name"] for c in out["checks"]]
     assert any("every evaluation seed" in n for n in names) and any("static" in n for n in names)
+
+
+def test_the_run_ends_with_the_best_limits_its_times_and_the_move_file(smoke):
+    """The closing lines: the limits in their units, the times and the static error in ms and nm, the
+    targets met, where best_move.toml is; the check table calls the study's targets "target", with
+    human units (no exponents)."""
+    from experiments.run import format_checks
+
+    out, folder = smoke
+    text = "\n".join(fm.summary(out, folder))
+    lim = out["sim"]["best"]["limits"]
+    assert f"v {lim['v_max_m_per_s']:.3f} m/s, a " in text and " m/s^2 speeding up / " in text
+    assert f"j {lim['j_max_m_per_s3']:.0f} m/s^3" in text or f"j {lim['j_max_m_per_s3']:.1f} m/s^3" in text
+    assert re.search(r"into \+-10 nm \d[\d.]* ms", text) and re.search(r"r - x_f \d[\d.]* nm", text)
+    targets = [c for c in out["checks"] if c["name"].startswith("best:")]
+    assert f"targets: {sum(c['pass'] for c in targets)} of {len(targets)} met" in text
+    assert f"move file: {folder / fm.MOVE_FILE} (run it: dsa-mj run fast_positioning --trajectory" in text
+    table = format_checks("fastest_move", out["checks"], "target")
+    assert table.splitlines()[1].split()[:2] == ["check", "target"]
+    assert not re.search(r"\de[-+]?\d", table + text), table
+    assert "300 ms" in table  # the +-10 nm median target
 
 
 def test_the_move_file_reproduces_the_recorded_reference(smoke):

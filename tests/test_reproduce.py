@@ -260,7 +260,8 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert "Tr2 Kalman error on x_c at rest: " in kalman["sim"]
     for r in expected:
         counts = [tuple(map(int, m)) for m in re.findall(r"\[(\d+)/(\d+) pass\]", r["sim"])]
-        assert counts and r["passed"] is all(k == n for k, n in counts), r
+        if r["experiment"] in ("fast_positioning", "control_comparison"):  # the dynamic ones: per seed
+            assert counts and r["passed"] is all(k == n for k, n in counts), r
 
 
 def check_report_format(report: str, rows: list[dict]) -> None:

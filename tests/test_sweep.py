@@ -334,7 +334,8 @@ def _stops(err: str, signame: str) -> tuple[int, int, set[str]]:
     stop = re.search(rf"interrupted by {signame}: stopping (\d+) task\(s\) handed to the workers, (\d+) not "
                      "started", err)
     assert stop, err[-3000:]
-    stopped = set(re.findall(r"\d+/\d+ (\w+ seed \d+): stopped, not stored", err))
+    label = r"(?:cell \d+/\d+: .*?, )?seed \d+(?: \([^)]*\))?"  # dsa_mj.sweep.spec.Task.label
+    stopped = set(re.findall(rf"\d+/\d+ ({label}): stopped, not stored", err))
     return int(stop[1]), int(stop[2]), stopped
 
 

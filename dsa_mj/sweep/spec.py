@@ -1,21 +1,6 @@
 """A sweep's specification (TOML) and the tasks it stands for; everything validated before a run.
 
-    experiment = "fast_positioning"   # a registered experiment
-    smoke = false                     # the experiment's short smoke run (tests)
-    seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
-    design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
-    record = false                    # true: keep each task's run folder (recording, result.json; no figures)
-    config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
-
-    [grid]                            # every combination of these values, for every seed
-    "fine.k_N_per_m" = [36.0, 48.0]                  # absolute values
-    "coarse.K_ac_N_per_V" = { scale = [0.9, 1.1] }   # factors on the nominal value
-
-    [random]                          # one draw per seed (the same for every grid point of that seed)
-    "frame.m_kg" = { uniform = [5.0, 50.0] }         # absolute, uniform
-    "fine.c_N_s_per_m" = { loguniform = [0.01, 0.1] }
-    "fine.K_af_N_per_V" = { scale = [0.9, 1.1] }     # factor on the nominal value, uniform
-    "friction.*_N" = { logscale = [0.5, 2.0] }       # one factor, log-uniform, on every matching key
+The file's keys, with an example (also what ``dsa-mj sweep --help`` prints): :data:`SPEC_HELP`.
 
 Keys are the TOML paths of ``--config`` (``RigParams.default().to_toml()`` lists them). A key with
 ``*``, ``?`` or ``[`` is a pattern over those paths (``friction.*_N``: min, max, mean and std of the
@@ -58,6 +43,35 @@ import numpy as np
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.runtime.dotted import flatten, unflatten
 from dsa_mj.runtime.inputs import InputError, read_input
+from dsa_mj.units import reading
+
+#: the spec file's keys, with an example: ``dsa-mj sweep --help`` prints it (the module docstring says more)
+SPEC_HELP = """\
+SPEC is a TOML file; its keys (every one but experiment optional):
+
+    experiment = "fast_positioning"   # a registered experiment
+    smoke = false                     # the experiment's short smoke run (tests)
+    seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
+    design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
+    record = false                    # true: keep each task's run folder (recording, result.json; no figures)
+    config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
+
+    [grid]                            # every combination of these values, for every seed
+    "fine.k_N_per_m" = [36.0, 48.0]                  # absolute values
+    "coarse.K_ac_N_per_V" = { scale = [0.9, 1.1] }   # factors on the nominal value
+
+    [random]                          # one draw per seed (the same for every grid point of that seed)
+    "frame.m_kg" = { uniform = [5.0, 50.0] }         # absolute, uniform
+    "fine.c_N_s_per_m" = { loguniform = [0.01, 0.1] }
+    "fine.K_af_N_per_V" = { scale = [0.9, 1.1] }     # factor on the nominal value, uniform
+    "friction.*_N" = { logscale = [0.5, 2.0] }       # one factor, log-uniform, on every matching key
+
+Keys of [grid] and [random] are the rig's parameters as a --config file names them (GROUP.NAME:
+fine.k_N_per_m, coarse.K_ac_N_per_V, frame.m_kg, ...; a pattern such as friction.*_N sets every
+matching key by one factor). Every value is checked against the parameter's allowed range before
+anything runs. Results go to --out (default runs/sweeps/SPEC_STEM): results.parquet (one row per
+task), report.md / report.json (per grid cell: the figures' median and range, the claims met),
+figures/*.png; a rerun of the same command runs only the tasks not stored yet."""
 
 TOP_LEVEL = ("experiment", "smoke", "seeds", "design", "record", "config", "grid", "random")
 DESIGNS = ("nominal", "rig")
@@ -104,6 +118,14 @@ class Axis:
     kind: str
     values: tuple[float, ...]
     relative: bool
+    unit: str = ""  #: the SI unit of its paths' values (RigParams' field metadata)
+
+    def show(self, number: float) -> str:
+        """One of its numbers as people read it: "fine.k_N_per_m=46.0 N/m", "frame.m_kg=x1.10"
+        (a factor on the nominal value)."""
+        if self.relative:
+            return f"{self.key}=x{number:.3g}"
+        return f"{self.key}={reading(float(number), '' if self.unit == '-' else self.unit)}"
 
     def describe(self) -> str:
         """The spec entry in words, e.g. 'x[0.8, 1.2] uniform' or '[36, 48]'."""
@@ -138,9 +160,17 @@ class Task:
     values: tuple[tuple[str, float], ...]
     rig: RigParams
     design_rig: RigParams
+    cell: tuple[int, int] = (1, 1)  #: (its grid cell, of how many), from 1
+    shown_grid: tuple[str, ...] = ()  #: its grid values as people read them (:meth:`Axis.show`)
+    shown_random: tuple[str, ...] = ()  #: its random draws, likewise
 
     def label(self) -> str:
-        return f"{self.task_id[:8]} seed {self.seed}"
+        """What the progress lines call it: "cell 3/12: fine.k_N_per_m=46.0 N/m, seed 2" (and its
+        random draws in brackets); "seed 2" without a grid."""
+        n, of = self.cell
+        where = f"cell {n}/{of}: {', '.join(self.shown_grid)}, " if self.shown_grid else ""
+        drawn = f" ({', '.join(self.shown_random)})" if self.shown_random else ""
+        return f"{where}seed {self.seed}{drawn}"
 
 
 @dataclass(frozen=True)
@@ -168,7 +198,7 @@ class SweepSpec:
         combos = list(itertools.product(*(a.values for a in self.grid)))
         for seed in self.seeds:
             draws = [(a, a.draw(seed)) for a in self.random]
-            for combo in combos:
+            for cell, combo in enumerate(combos, start=1):
                 chosen = [*zip(self.grid, combo, strict=True), *draws]
                 flat: dict[str, float] = {}
                 for axis, number in chosen:
@@ -178,7 +208,10 @@ class SweepSpec:
                 values = tuple((a.key, float(v)) for a, v in chosen)
                 out.append(Task(task_identity(self.experiment, seed, self.smoke, self.design, values, rig,
                                               design_rig),
-                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig))
+                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig,
+                                cell=(cell, len(combos)),
+                                shown_grid=tuple(a.show(v) for a, v in zip(self.grid, combo, strict=True)),
+                                shown_random=tuple(a.show(v) for a, v in draws)))
         return out
 
 
@@ -341,7 +374,8 @@ def _axis(name: str, section: str, key: str, v: Any, nominal: RigParams,
         ints = [p for p in matched if paths[p].type in ("int", int)]
         if ints:
             raise ConfigError(f"{src}: '{ints[0]}' is an integer parameter; give absolute values")
-    axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative)
+    axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative,
+                unit=paths[matched[0]].metadata.get("unit", ""))
     for number in numbers:  # every grid value, both ends of a range: RigParams' own range checks
         nominal.updated(unflatten(axis.overrides(number, nominal)),
                         source=f"{src} = {number:g}" + (" x nominal" if relative else ""))

@@ -27,6 +27,7 @@ from dataclasses import replace
 from dsa_mj import paper
 from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M, tr1, tr2
 from dsa_mj.trajectory.optimal import JerkLimitedTrajectory, save_move, time_optimal
+from dsa_mj.units import quantity, spread
 from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
 from experiments.fastest_move import figures
@@ -333,32 +334,33 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
     lock_lost = any(fp.lost_lock(s) for s in stops)
+    v_lock = quantity(ctx.params.sensor.v_max_m_per_s, "velocity")
     checks = [
         Check(
             None,
             "best: +-10 nm positioning, median",
-            f"<= {TARGET_10NM_MEDIAN_S:g}",
+            TARGET_10NM_MEDIAN_S,
             med("positioning_10nm_s"),
             "s",
-            f"<= {TARGET_10NM_MEDIAN_S:g}",
+            f"<= {quantity(TARGET_10NM_MEDIAN_S, 'time')}",
             med("positioning_10nm_s") <= TARGET_10NM_MEDIAN_S,
         ),
         Check(
             None,
             f"best: +-10 nm positioning, every evaluation seed ({n})",
-            f"<= {TARGET_10NM_EVERY_S:g}",
+            TARGET_10NM_EVERY_S,
             _worst(b, "positioning_10nm_s"),
             "s",
-            f"max <= {TARGET_10NM_EVERY_S:g}",
+            f"max <= {quantity(TARGET_10NM_EVERY_S, 'time')}",
             _worst(b, "positioning_10nm_s") <= TARGET_10NM_EVERY_S,
         ),
         Check(
             None,
             "best: +-30 nm positioning, median",
-            f"<= {TARGET_30NM_MEDIAN_S:g}",
+            TARGET_30NM_MEDIAN_S,
             med("positioning_30nm_s"),
             "s",
-            f"<= {TARGET_30NM_MEDIAN_S:g}",
+            f"<= {quantity(TARGET_30NM_MEDIAN_S, 'time')}",
             med("positioning_30nm_s") <= TARGET_30NM_MEDIAN_S,
         ),
         Check(
@@ -367,35 +369,35 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             paper.STATIC_PP_M,
             max(pp) if pp else math.nan,
             "m",
-            f"<= {margins.static_pp_m:g}",
+            f"<= {quantity(margins.static_pp_m, 'error')}",
             bool(pp) and all(margins.static_ok(p) for p in pp),
         ),
         Check(
             None,
-            "best: speed of x_f, every seed (lock at 0.40)",
-            f"< {ctx.params.sensor.v_max_m_per_s:g}",
+            f"best: speed of x_f, every seed (lock at {v_lock})",
+            f"< {v_lock}",
             _worst(b, "max_speed_m_per_s"),
             "m/s",
-            f"<= {margins.speed_m_per_s:g} (margin)",
+            f"<= {quantity(margins.speed_m_per_s, 'velocity')} (margin)",
             _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s and not lock_lost,
             note=fp.LOCK_LOSS_NOTE if lock_lost else "",
         ),
         Check(
             None,
             "best: peak coarse force, every seed",
-            f"<= {ctx.params.coarse.F_max_N:g}",
+            f"<= {quantity(ctx.params.coarse.F_max_N, 'force')}",
             _worst(b, "max_force_N"),
             "N",
-            f"<= {margins.force_N:g} (margin)",
+            f"<= {quantity(margins.force_N, 'force')} (margin)",
             _worst(b, "max_force_N") <= margins.force_N,
         ),
         Check(
             None,
             "best: x_f - x_c, every seed",
-            f"within +-{ctx.params.fine.stroke_m:g}",
+            f"within +-{quantity(ctx.params.fine.stroke_m, 'relative')}",
             _worst(b, "max_abs_rel_m"),
             "m",
-            f"<= {margins.rel_m:g} (margin)",
+            f"<= {quantity(margins.rel_m, 'relative')} (margin)",
             _worst(b, "max_abs_rel_m") <= margins.rel_m,
         ),
         Check(
@@ -410,10 +412,10 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
         Check(
             None,
             f"{ctx.name} wall time on this machine",
-            f"< {WALL_TIME_MAX_S:g}",
+            WALL_TIME_MAX_S,
             sim["wall_time_s"],
             "s",
-            f"< {WALL_TIME_MAX_S:g}",
+            f"< {quantity(WALL_TIME_MAX_S, 'time')}",
             sim["wall_time_s"] < WALL_TIME_MAX_S,
             note=f"1-min load average {sim['load_average_1min'][0]:.1f} -> {sim['load_average_1min'][1]:.1f} "
             f"on {os.cpu_count()} cores",
@@ -432,6 +434,48 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
             )
         )
     return checks
+
+
+def summary(result: dict, folder) -> list[str]:
+    """The lines ``dsa-mj run fastest_move`` ends with (after the checks): the best limits with their
+    units, its move, positioning and settling times and its static error (medians over the evaluation
+    seeds, their range beside), how many of the study's targets it meets, and where best_move.toml is
+    with the command that runs it. result: result.json's content; folder: the run folder."""
+    from pathlib import Path
+
+    sim = result["sim"]
+    seeds = sim["evaluation_seeds"]
+    b = sim.get("best")
+    targets = [c for c in result["checks"] if c["name"].startswith("best:") and c["pass"] is not None]
+    met = sum(bool(c["pass"]) for c in targets)
+    if not b:
+        return ["fastest_move: no feasible move found (every candidate broke a limit: result.json's "
+                "sim.search.rejected_by); no move file written"]
+
+    def median(key: str, kind: str) -> str:
+        vals = b["per_seed"][key]
+        return spread(vals, "", kind)
+
+    lim = b["limits"]
+    move = Path(folder) / sim["move_file"] if sim.get("move_file") else None
+    lines = [
+        f"fastest_move: best limits v {quantity(lim['v_max_m_per_s'], 'velocity')}, a "
+        f"{quantity(lim['a_max_m_per_s2'], 'acceleration')} speeding up / "
+        f"{quantity(lim['a_brake_max_m_per_s2'], 'acceleration')} braking, j "
+        f"{quantity(lim['j_max_m_per_s3'], 'jerk')}: a {quantity(b['move_s'], 'time')} move over "
+        f"{quantity(TRAVEL_DISTANCE_M, 'position')}",
+        f"  over evaluation seeds {seeds[0]}..{seeds[-1]}, median (range): into +-10 nm "
+        f"{median('positioning_10nm_s', 'time')}, into +-30 nm {median('positioning_30nm_s', 'time')} "
+        f"from the move's start; settles into +-10 nm {median('settling_10nm_s', 'time')} after the "
+        f"move's end; static error r - x_f {median('static_pp_m', 'error')} pp; peak coarse force "
+        f"{median('max_force_N', 'force')}",
+        f"  the study's targets: {met} of {len(targets)} met (the checks above)"
+        + ("" if sim.get("tuning_seeds") is None else f"; tuning seeds {sim['tuning_seeds']}"),
+    ]
+    if move is not None:
+        lines.append(f"  move file: {move} (run it: dsa-mj run fast_positioning --trajectory {move} "
+                     "[--rig HOST:PORT --arm])")
+    return lines
 
 
 def _ms(x: float) -> str:
