@@ -202,7 +202,10 @@ def test_the_run_ends_with_the_best_limits_its_times_and_the_move_file(smoke):
     lim = out["sim"]["best"]["limits"]
     assert f"v {lim['v_max_m_per_s']:.3f} m/s, a " in text and " m/s^2 speeding up / " in text
     assert f"j {lim['j_max_m_per_s3']:.0f} m/s^3" in text or f"j {lim['j_max_m_per_s3']:.1f} m/s^3" in text
-    assert re.search(r"into \+-10 nm \d[\d.]* ms", text) and re.search(r"r - x_f \d[\d.]* nm", text)
+    time = r"(\d[\d.]* ms( \(.*?\))?|not within the record)"  # a smoke run's moves do not arrive
+    assert re.search(rf"into \+-10 nm {time}, into \+-30 nm {time} from the move's start", text), text
+    assert re.search(rf"settles into \+-10 nm {time} after", text)
+    assert re.search(r"static error r - x_f \d[\d.]* nm", text), text
     targets = [c for c in out["checks"] if c["name"].startswith("best:")]
     assert f"targets: {sum(c['pass'] for c in targets)} of {len(targets)} met" in text
     assert f"move file: {folder / fm.MOVE_FILE} (run it: dsa-mj run fast_positioning --trajectory" in text

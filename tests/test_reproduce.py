@@ -260,7 +260,7 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert "Tr2 Kalman error on x_c at rest: " in kalman["sim"]
     for r in expected:
         counts = [tuple(map(int, m)) for m in re.findall(r"\[(\d+)/(\d+) pass\]", r["sim"])]
-        if r["experiment"] in ("fast_positioning", "control_comparison"):  # the dynamic ones: per seed
+        if r["experiment"] in {e.name for e in experiments if e.dynamic}:  # run per seed: [k/n pass]
             assert counts and r["passed"] is all(k == n for k, n in counts), r
 
 

@@ -135,6 +135,40 @@ def test_tasks_are_seeded_stable_and_set_the_rig():
     assert {t.task_id for t in rig_design}.isdisjoint(t.task_id for t in tasks)
 
 
+def test_a_tasks_label_names_its_grid_cell_and_swept_values_in_their_units():
+    data = {"experiment": "fast_positioning", "seeds": [3, 4], "grid": {"fine.k_N_per_m": [36.0, 48.0]},
+            "random": {"friction.*_N": {"logscale": [0.5, 2.0]}, "frame.m_kg": {"uniform": [5.0, 50.0]}}}
+    tasks = parse_spec(data).tasks()
+    f, m = (dict(tasks[3].values)[k] for k in ("friction.*_N", "frame.m_kg"))
+    assert tasks[3].label() == (f"cell 2/2: fine.k_N_per_m=48.0 N/m, seed 4 (friction.*_N=x{f:.3g}, "
+                                f"frame.m_kg={m:.3g} kg)")
+    assert len({t.label() for t in tasks}) == len(tasks)  # a label names one task
+    floor = parse_spec({**BASE, "grid": {"floor.rms_m": [2e-8, 3e-8]}}).tasks()
+    assert [t.label() for t in floor] == ["cell 1/2: floor.rms_m=20.0 nm, seed 0",
+                                          "cell 2/2: floor.rms_m=30.0 nm, seed 0"]
+    assert parse_spec(BASE).tasks()[0].label() == "seed 0"  # no swept key
+
+
+def test_sweep_help_explains_the_spec_files_keys(capsys):
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    text = capsys.readouterr().out
+    for key in ("experiment =", "seeds =", "design =", "record =", "config =", "[grid]", "[random]", "scale",
+                "loguniform", "results.parquet"):
+        assert key in text, key
+    assert not re.search(r"see \S+\.py", text)  # no pointer to a file instead of an explanation
+
+
+def test_figure_pages_stay_readable():
+    from dsa_mj.sweep.report import DPI, PAGE_ROWS, PANEL_IN, SENSITIVITY_COLUMNS, page_names
+
+    assert page_names("sensitivity", 19, SENSITIVITY_COLUMNS) == ["sensitivity.png"]
+    per_page = SENSITIVITY_COLUMNS * PAGE_ROWS
+    assert page_names("sensitivity", per_page + 1, SENSITIVITY_COLUMNS) == ["sensitivity.png",
+                                                                           "sensitivity_2.png"]
+    assert SENSITIVITY_COLUMNS * PANEL_IN[0] * DPI <= 2000 and (PAGE_ROWS * PANEL_IN[1] + 0.4) * DPI <= 2000
+
+
 def test_logscale_is_log_uniform_and_scale_uniform():
     """P(factor < 1) over [0.5, 2]: 1/2 log-uniform, 1/3 uniform; 400 seeds, within 4 sigma."""
     n = 400
@@ -246,6 +280,23 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
     assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
     assert (out / "report.md").exists() and (out / "figures" / "sensitivity.png").exists()
+    # figures readable: a grid of panels, no side beyond 2000 px, no strip
+    import matplotlib.image
+
+    for png in (out / "figures").glob("*.png"):
+        h, w = matplotlib.image.imread(png).shape[:2]
+        assert max(h, w) <= 2000 and max(h, w) / min(h, w) <= 4, (png.name, w, h)
+    # the summary on stdout: the cell's figures in human units, the claims met, where the files are
+    summary = capsys.readouterr().out
+    assert "sweep s.toml: fast_positioning (smoke), 2 tasks, 2 ok, 0 failed" in summary
+    cell = next(line for line in summary.splitlines() if line.startswith("1 "))
+    assert "all tasks" in cell and " ms" in cell and "/2 (" in cell
+    assert report["cells"][0]["label"] == "all tasks" and report["cells"][0]["ok"] == 2
+    for c in report["claims"]:
+        assert f"  {c['claim']}: {c['met']}/{c['of']} (" in summary
+    assert f"files in {out}: report.md, report.json, results.parquet, figures/" in summary
+    md = (out / "report.md").read_text()
+    assert "## Per grid cell" in md and "| 1 | all tasks | 2/2 |" in md
 
 
 def test_claims_select_the_checks_by_their_row_ids_and_refuse_a_claim_that_selects_nothing():

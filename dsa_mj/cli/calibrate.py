@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import signal
 import sys
 import time
@@ -223,6 +224,10 @@ def run_calibration(opts: CalibrateOptions, target: RigUnderCalibration | None =
                 _keep(run, staging)  # a bug: set aside as DIR/calibrate.failed, the traceback follows
                 raise
             kept = _keep(run, staging)
+    if not opts.quiet:  # the summary and the verdict, from what result.json holds
+        from dsa_mj.cli.calibrate_report import summary
+
+        print(summary(json.loads((kept / FILES["result"]).read_text())), flush=True)
     if run.interrupted:  # 130 / 143 after the signal that stopped it
         return exit_code_for(requested_signal() or signal.SIGINT)
     if run.stopped:
@@ -275,7 +280,6 @@ def _status(run: CalibrationRun) -> str:
 
 
 def _identify(run: CalibrationRun, prior) -> None:
-    from dsa_mj.cli.calibrate_report import format_estimates
     from dsa_mj.identification.sequence import IdentificationPlan, identify_rig
     from dsa_mj.identification.session import Envelope
     from dsa_mj.loop import StopReason
@@ -313,7 +317,6 @@ def _identify(run: CalibrationRun, prior) -> None:
         run.files["calibrated"] = cal.write(run.folder, header, FILES["calibrated"]).name
     if cal.friction_map is not None:
         run.files["friction_map"] = FILES["friction_map"]
-    run.say(format_estimates(cal))
 
 
 def _twin_trajectories(t0_s: float) -> tuple:
@@ -410,6 +413,7 @@ def _finish(run: CalibrationRun) -> None:
             "identification": report.identification_summary(ident) if ident is not None else None,
             "twin": {"table": report.twin_rows(run.checks), "agreement": report.twin_agreement(run.checks),
                      **{m: report.twin_summary(c) for m, c in run.checks.items()}},
+            "design": report.design_changes(cal.prior, cal.params) if cal is not None else [],
         },
         "records": {"file": run.files.get("records"),
                     "moves": report.records_summary(ident) if ident is not None else []},

@@ -13,19 +13,27 @@ import numpy as np
 
 from dsa_mj.identification.sequence import Identification
 from dsa_mj.measure.frf import Frf
-from dsa_mj.twin.calibrate import Calibration
+from dsa_mj.params import RigParams
+from dsa_mj.runtime.text_table import plain_table
 from dsa_mj.twin.check import TwinCheck
+from dsa_mj.units import axis_scale, reading
 
-#: the twin table's quantities: MoveSummary field, what it is, scale and unit for people
+#: the twin table's quantities: MoveSummary field, what it is, its kind (dsa_mj/units.py: how it is shown)
 TWIN_QUANTITIES = (
-    ("max_abs_error_motion_m", "max |r - x_f| in motion", 1e9, "nm"),
-    ("max_abs_rel_m", "max |x_f - x_c|", 1e6, "um"),
-    ("static_pp_m", "r - x_f pp at rest", 1e9, "nm"),
-    ("settling_30nm_s", "settling to +-30 nm", 1e3, "ms"),
-    ("settling_10nm_s", "settling to +-10 nm", 1e3, "ms"),
+    ("max_abs_error_motion_m", "max |r - x_f| in motion", "error"),
+    ("max_abs_rel_m", "max |x_f - x_c|", "relative"),
+    ("static_pp_m", "r - x_f pp at rest", "error"),
+    ("settling_30nm_s", "settling to +-30 nm", "time"),
+    ("settling_10nm_s", "settling to +-10 nm", "time"),
 )
 #: the quantities the twin must reproduce, and how closely: |twin / rig - 1| <= this
 AGREEMENT = {"max_abs_error_motion_m": 0.25, "max_abs_rel_m": 0.25}
+#: what friction.g_rms_N is (printed beside it; it is measured, not a parameter of the twin)
+G_RMS_MEANING = ("the rms of the direction-independent force along the rail (half the sum of the forces "
+                 "out and back: cogging, the rail's tilt, cable drag), which the friction statistics "
+                 "leave out; measured, not a twin parameter")
+#: a design bound that moves by more than this (relative) is reported in the summary
+BOUND_CHANGE_REPORTED = 0.01
 
 
 def frf_dict(frf: Frf | None) -> dict[str, Any] | None:
@@ -81,7 +89,7 @@ def twin_rows(checks: dict[str, TwinCheck]) -> list[dict[str, Any]]:
     (SI) and the twin / rig ratio."""
     rows = []
     for move, chk in checks.items():
-        for key, what, _, _ in TWIN_QUANTITIES:
+        for key, what, _ in TWIN_QUANTITIES:
             r, t = getattr(chk.rig, key), getattr(chk.twin, key)
             rp = getattr(chk.replay, key) if chk.replay is not None else math.nan
             ratio = t / r if math.isfinite(r) and math.isfinite(t) and r != 0 else math.nan
@@ -114,33 +122,113 @@ def twin_summary(chk: TwinCheck) -> dict[str, Any]:
                             "file": chk.file.name if chk.file is not None else None}}
 
 
-def _human(v: float, scale: float) -> str:
-    return "-" if v is None or not math.isfinite(v) else f"{v * scale:.4g}"
+def _human(v: float | None, kind: str) -> str:
+    """A twin-table value in its kind's display unit (the unit is the table's column)."""
+    factor, _ = axis_scale(kind)
+    return "-" if v is None or not math.isfinite(v) else f"{v * factor:.4g}"
 
 
 def format_twin_table(checks: dict[str, TwinCheck]) -> str:
-    """The twin table as people read it (nm, um, ms)."""
-    head = ("move", "quantity", "unit", "rig", "twin", "twin+replay", "twin/rig")
+    """The twin table as people read it (nm, um, ms), the twin / rig ratio with its tolerance beside
+    it where the twin is judged on it (:data:`AGREEMENT`)."""
+    head = ("move", "quantity", "unit", "rig", "twin", "twin+replay", "twin/rig", "tolerance")
     lines = [head]
     for row in twin_rows(checks):
-        scale, unit = next((s, u) for k, _, s, u in TWIN_QUANTITIES if k == row["quantity"])
+        kind = next(k for q, _, k in TWIN_QUANTITIES if q == row["quantity"])
         ratio = row["twin_over_rig"]
-        lines.append((row["move"], row["what"], unit, _human(row["rig"], scale), _human(row["twin"], scale),
-                      _human(row["twin_replay"], scale), "-" if not math.isfinite(ratio) else f"{ratio:.3f}"))
+        tol = AGREEMENT.get(row["quantity"])
+        lines.append((row["move"], row["what"], axis_scale(kind)[1], _human(row["rig"], kind),
+                      _human(row["twin"], kind), _human(row["twin_replay"], kind),
+                      "-" if not math.isfinite(ratio) else f"{ratio:.3f}",
+                      "not judged" if tol is None else f"{1 - tol:.2f}-{1 + tol:.2f}"))
     for move, chk in checks.items():
         u = chk.unexplained
-        lines.append((move, "rms of r - x_f, rig less twin", "nm", _human(u.de_rms_m, 1e9),
-                      f"{u.noise_rms_m * 1e9:.3g} (seed to seed)", _human(chk.replay_rms_m, 1e9), ""))
+        seed_to_seed = f"{_human(u.noise_rms_m, 'error')} (seed to seed)"
+        lines.append((move, "rms of r - x_f, rig less twin", "nm", _human(u.de_rms_m, "error"), seed_to_seed,
+                      _human(chk.replay_rms_m, "error"), "", ""))
     return _table("twin check: the rig and its calibrated twin, the controller designed from calibrated.toml",
                   lines)
 
 
-def format_estimates(cal: Calibration) -> str:
-    """The identified parameters: TOML path, estimate +- std, prior, unit."""
-    lines = [("parameter", "estimate", "std", "prior", "unit")]
-    for path, e in cal.estimates.items():
-        lines.append((path, f"{e['estimate']:.5g}", f"{e['std']:.2g}", f"{e['prior']:.5g}", e["unit"]))
-    return _table("identified (the rest keeps its prior: calibrated.toml says why)", lines)
+def estimate_row(path: str, e: dict[str, Any]) -> tuple[str, str, str, str, str]:
+    """(path, prior, calibrated, +- std, relative change) of one estimate, in its unit's prefixes."""
+    unit = "" if e["unit"] == "-" else e["unit"]
+    prior, est, std = e["prior"], e["estimate"], e["std"]
+    change = f"{100 * (est / prior - 1):+.1f} %" if prior and math.isfinite(prior) else "-"
+    return (path, reading(prior, unit), reading(est, unit),
+            "-" if not math.isfinite(std) else reading(std, unit), change)
+
+
+def design_changes(prior: RigParams, calibrated: RigParams) -> list[dict[str, Any]]:
+    """The controller design bounds a calibrated value moves: the sliding mode's switching gain k_sw1
+    (set by (26) from friction.max_N, the model's K_ac and m_c) from the prior and from the calibrated
+    parameters, if it moves by more than :data:`BOUND_CHANGE_REPORTED`; [] if either cannot be
+    designed (the twin check then says why)."""
+    from dsa_mj.design import DesignError, make_design
+
+    try:
+        a, b = make_design(params=prior).smc, make_design(params=calibrated).smc
+    except (DesignError, ValueError):
+        return []
+    if abs(b.k_sw1_V / a.k_sw1_V - 1) <= BOUND_CHANGE_REPORTED:
+        return []
+    return [{"bound": "smc.k_sw1_V", "what": "the sliding mode's switching gain k_sw1 (26)", "unit": "V",
+             "prior": a.k_sw1_V, "calibrated": b.k_sw1_V, "because": "friction.max_N",
+             "because_prior": prior.friction.max_N, "because_calibrated": calibrated.friction.max_N,
+             "because_unit": "N"}]
+
+
+def summary(result: dict[str, Any]) -> str:
+    """What ``dsa-mj calibrate`` ends with, from its result.json: each identified parameter prior ->
+    calibrated with its uncertainty, the twin check per move and quantity beside its tolerance, the
+    design bounds that moved, and a one-line verdict."""
+    sim = result["sim"]
+    lines = [f"== calibrate: {result['rig']}, {result['plan']} plan: {result['status']} =="]
+    rows = [("parameter", "prior", "calibrated", "+- std", "change")]
+    rows += [estimate_row(path, e) for path, e in sim["estimates"].items()]
+    lines += ["identified (prior -> calibrated):", *("  " + ln for ln in plain_table(rows[0], rows[1:]))]
+    if "friction.g_rms_N" in sim["estimates"]:
+        lines.append(f"  friction.g_rms_N: {G_RMS_MEANING}")
+    for d in sim.get("design", []):
+        lines.append(f"design: {d['because']} {reading(d['because_prior'], d['because_unit'])} -> "
+                     f"{reading(d['because_calibrated'], d['because_unit'])} moves {d['what']} from "
+                     f"{reading(d['prior'], d['unit'])} to {reading(d['calibrated'], d['unit'])} (the twin "
+                     "check's controller is designed from the calibrated values)")
+    agreement = sim["twin"]["agreement"]
+    if agreement:
+        lines.append("twin check (|twin / rig - 1| within the tolerance):")
+        kinds = {q: k for q, _, k in TWIN_QUANTITIES}
+        whats = {q: w for q, w, _ in TWIN_QUANTITIES}
+        for a in agreement:
+            rel, kind = a["rel_error"], kinds[a["quantity"]]
+            lines.append(f"  {a['move'].capitalize()} {whats[a['quantity']]}: rig "
+                         f"{reading(a['rig'], '', kind)}, twin {reading(a['twin'], '', kind)}: "
+                         f"{'-' if not math.isfinite(rel) else f'{100 * rel:+.1f} %'} "
+                         f"(tolerance +-{100 * a['tolerance']:.0f} %) {'PASS' if a['pass'] else 'FAIL'}")
+    lines.append(f"verdict: {verdict(result)}")
+    return "\n".join(lines)
+
+
+def verdict(result: dict[str, Any]) -> str:
+    """One line: "twin agrees with the rig within ..." / "twin differs: ..." / why it was not checked."""
+    agreement = result["sim"]["twin"]["agreement"]
+    if result["status"] != "completed":
+        why = result.get("stopped") or result.get("error") or result["status"]
+        return f"not complete ({result['status']}: {why}); no verdict on the twin"
+    if not agreement:
+        return "twin not checked (--no-twin)"
+    whats = {q: w for q, w, _ in TWIN_QUANTITIES}
+    bad = [a for a in agreement if not a["pass"]]
+    tol = max(a["tolerance"] for a in agreement)
+    moves = sorted({a["move"] for a in agreement})
+    if not bad:
+        quantities = ", ".join(dict.fromkeys(whats[a["quantity"]] for a in agreement))
+        names = ", ".join(m.capitalize() for m in moves)
+        return f"twin agrees with the rig within +-{100 * tol:.0f} % on {names} ({quantities})"
+    return "twin differs: " + "; ".join(
+        f"{a['move'].capitalize()} {whats[a['quantity']]} "
+        + (f"{100 * a['rel_error']:+.1f} %" if math.isfinite(a["rel_error"]) else "not measured")
+        + f" (tolerance +-{100 * a['tolerance']:.0f} %)" for a in bad)
 
 
 def _table(title: str, rows: list[tuple[str, ...]]) -> str:

@@ -81,8 +81,11 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     rp.add_argument("--seeds", type=seed, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
-    sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)")
-    sw.add_argument("spec", type=Path, help="sweep specification (TOML; see dsa_mj/sweep/spec.py)")
+    from dsa_mj.sweep.spec import SPEC_HELP
+
+    sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)",
+                        description=SPEC_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("spec", type=Path, help="the sweep's specification, a TOML file (its keys above)")
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
                        help="local worker processes (default: one per core)")

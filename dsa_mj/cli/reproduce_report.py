@@ -19,6 +19,7 @@ from dsa_mj import paper
 from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
 from dsa_mj.runtime.provenance import to_jsonable
+from dsa_mj.runtime.text_table import plain_table
 from dsa_mj.units import factor, factor_spread, quantity, reading, spread
 from experiments.common import COMPLETE, INTERRUPTED, NOT_EVALUATED, STOPPED, off_by, tolerance_factor
 from experiments.registry import SUITE, Row
@@ -277,20 +278,6 @@ def write_report(out: Path, rows: list[dict], results: dict[str, list[Experiment
 
 # ---- the same on a terminal ----------------------------------------------------------------------
 TERMINAL_WIDTH = 100  #: the reasons are wrapped to this width
-
-
-def plain_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
-    """Aligned text columns; a cell holding "<br>" continues on the lines below, in its column."""
-    split = [[c.split("<br>") for c in r] for r in [header, *rows]]
-    widths = [max(len(part) for r in split for part in r[i]) for i in range(len(header))]
-    lines = []
-    for k, r in enumerate(split):
-        for j in range(max(len(c) for c in r)):
-            parts = [c[j] if j < len(c) else "" for c in r]
-            lines.append("  ".join(p.ljust(w) for p, w in zip(parts, widths, strict=True)).rstrip())
-        if k == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return lines
 
 
 def terminal_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],

@@ -15,7 +15,9 @@ is left out of its distribution and counted.
 
 from __future__ import annotations
 
+import itertools
 import math
+import statistics
 import warnings
 from pathlib import Path
 from typing import Any
@@ -25,9 +27,10 @@ import pyarrow as pa
 
 from dsa_mj.runtime.files import atomic_write_json, atomic_write_text
 from dsa_mj.runtime.interrupts import shielded
+from dsa_mj.runtime.text_table import plain_table
 from dsa_mj.sweep import store as sweep_store
 from dsa_mj.sweep.spec import SweepSpec
-from dsa_mj.units import axis_scale
+from dsa_mj.units import axis_scale, spread
 
 #: rank correlations with p below this are marked in the report
 P_MARK = 0.01
@@ -103,24 +106,18 @@ def claims(table: pa.Table, spec: SweepSpec) -> list[dict[str, Any]]:
     its label, how many tasks meet it, of how many. A claim by report rows reads the ``row.<id>``
     columns (all the checks of that row pass; a failed task's is null: not met); ValueError if a
     claim selects no column of a table that has a task that ran."""
-    from experiments.registry import SUITE
-
     ran = "status" in table.column_names and "ok" in table.column("status").to_pylist()
     out = []
     met_all = np.ones(table.num_rows, dtype=bool)
-    for claim in SUITE[spec.experiment].claims:
+    for claim, met in _claim_met(table, spec):
         if claim.rows:
             names = [f"{sweep_store.ROW_PREFIX}{r}" for r in claim.rows]
             missing = [n for n in names if n not in table.column_names]
             if missing and ran:
                 raise ValueError(f"{spec.experiment}: claim {claim.label!r} selects no check column "
                                  f"{missing}: no check of the tasks that ran feeds those report rows")
-            met = np.logical_and.reduce([_bool_column(table, n) if n in table.column_names
-                                         else np.zeros(table.num_rows, dtype=bool) for n in names])
             source = "checks of row " + ", ".join(f"`{r}`" for r in claim.rows)
         else:
-            with np.errstate(invalid="ignore"):
-                met = column(table, claim.column) <= claim.at_most
             source = f"{claim.column} <= {claim.at_most:g}"
         met_all &= met
         out.append({"claim": claim.label, "met": int(met.sum()), "of": table.num_rows, "source": source})
@@ -128,6 +125,91 @@ def claims(table: pa.Table, spec: SweepSpec) -> list[dict[str, Any]]:
         out.append({"claim": "all of the above", "met": int(met_all.sum()), "of": table.num_rows,
                     "source": ""})
     return out
+
+
+#: the figures a cell's line shows on the terminal (report.md shows them all)
+CELL_FIGURES = 3
+
+
+def _claim_met(table: pa.Table, spec: SweepSpec) -> list[tuple[Any, np.ndarray]]:
+    """(claim, met per task) of each claim of the experiment's declaration: by report rows, all of
+    their ``row.<id>`` columns true (a missing column: not met); by a figure, its column within the bound."""
+    from experiments.registry import SUITE
+
+    out = []
+    for claim in SUITE[spec.experiment].claims:
+        if claim.rows:
+            names = [f"{sweep_store.ROW_PREFIX}{r}" for r in claim.rows]
+            met = np.logical_and.reduce([_bool_column(table, n) if n in table.column_names
+                                         else np.zeros(table.num_rows, dtype=bool) for n in names])
+        else:
+            with np.errstate(invalid="ignore"):
+                met = column(table, claim.column) <= claim.at_most
+        out.append((claim, np.asarray(met, dtype=bool)))
+    return out
+
+
+def cells(table: pa.Table, spec: SweepSpec) -> list[dict[str, Any]]:
+    """One entry per grid cell (every combination of the [grid] values, in spec order; one cell "all
+    tasks" without a grid): its swept values as people read them, how many tasks ran ok of how many,
+    per headline figure its median and range over the cell's ok tasks in human units (SI beside),
+    and per claim how many of its tasks meet it (a failed task meets none)."""
+    grid = spec.grid
+    status = np.array(table.column("status").to_pylist() if table.num_rows else [], dtype=object)
+    ok = status == "ok"
+    kinds = _headline_kinds(table.filter(pa.array(ok, type=pa.bool_())), spec) if ok.any() else []
+    met = _claim_met(table, spec) if table.num_rows else []
+    combos = [dict(zip((a.key for a in grid), c, strict=True))
+              for c in itertools.product(*(a.values for a in grid))] or [{}]
+    out = []
+    for values in combos:
+        mine = np.ones(table.num_rows, dtype=bool)
+        for key, v in values.items():
+            mine &= np.isclose(column(table, key), v, rtol=1e-12, atol=0.0)
+        figures = {}
+        for name, label, kind in kinds:
+            x = column(table, name)[mine & ok]
+            finite = [float(v) for v in x if math.isfinite(v)]
+            figures[name] = {"label": label, "median": statistics.median(finite) if finite else math.nan,
+                             "min": min(finite) if finite else math.nan,
+                             "max": max(finite) if finite else math.nan, "nan": int(x.size - len(finite)),
+                             "text": spread(finite, "", kind) if finite else "-"}
+        shown = [a.show(values[a.key]) for a in grid]
+        out.append({"values": values, "label": ", ".join(shown) if shown else "all tasks",
+                    "tasks": int(mine.sum()), "ok": int((mine & ok).sum()), "figures": figures,
+                    "claims": [{"claim": c.label, "met": int((m & mine).sum()), "of": int(mine.sum())}
+                               for c, m in met],
+                    "all_claims": int(np.logical_and.reduce([m for _, m in met])[mine].sum()) if met
+                    else None})
+    return out
+
+
+def _fraction(met: int, of: int) -> str:
+    return f"{met}/{of} ({100 * met / of:.0f} %)" if of else "0/0"
+
+
+def terminal_summary(out: Path, spec: SweepSpec, report: dict[str, Any]) -> str:
+    """What ``dsa-mj sweep`` prints at its end: per grid cell its swept values, the tasks that ran,
+    the first :data:`CELL_FIGURES` headline figures (median (range)) and the fraction meeting every
+    claim; then one verdict line per claim over all tasks, and where the files are."""
+    lines = [f"sweep {spec.name}: {spec.experiment}{' (smoke)' if spec.smoke else ''}, {report['tasks']} "
+             f"tasks, {report['tasks'] - report['failed']} ok, {report['failed']} failed", ""]
+    cell_rows = report["cells"]
+    first = list(cell_rows[0]["figures"])[:CELL_FIGURES] if cell_rows else []
+    labels = [cell_rows[0]["figures"][f]["label"] for f in first]
+    judged = bool(cell_rows) and cell_rows[0]["all_claims"] is not None
+    header = ("cell", "swept values", "ok", *labels, *(["all claims met"] if judged else []))
+    rows = [(str(k), c["label"], f"{c['ok']}/{c['tasks']}", *(c["figures"][f]["text"] for f in first),
+             *([_fraction(c["all_claims"], c["tasks"])] if judged else []))
+            for k, c in enumerate(cell_rows, start=1)]
+    lines += plain_table(header, rows) if cell_rows else []
+    if report["claims"]:
+        lines += ["", "claims (over every task; a failed task meets none):"]
+        lines += [f"  {c['claim']}: {_fraction(c['met'], c['of'])}" for c in report["claims"]]
+    files = [out / "report.md", out / "report.json", out / sweep_store.TABLE,
+             *sorted((out / "figures").glob("*.png"))]
+    lines += ["", f"files in {out}: " + ", ".join(f.relative_to(out).as_posix() for f in files if f.exists())]
+    return "\n".join(lines)
 
 
 def check_fractions(table: pa.Table) -> list[dict[str, Any]]:
@@ -177,6 +259,26 @@ def _g(v: float) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.3g}"
 
 
+def cells_section(cell_rows: list[dict[str, Any]]) -> list[str]:
+    """report.md's "Per grid cell" table: a row per cell, its swept values, the tasks that ran, each
+    claim's and all claims' pass fraction, each headline figure's median (range) in human units."""
+    claim_names = [c["claim"] for c in cell_rows[0]["claims"]]
+    figure_names = list(cell_rows[0]["figures"])
+    every = ["all claims"] if len(claim_names) > 1 else []
+    head = ["cell", "swept values", "tasks ok", *claim_names, *every,
+            *(cell_rows[0]["figures"][f]["label"] for f in figure_names)]
+    lines = ["## Per grid cell", "", "Claims: the fraction of the cell's tasks that meet each (a failed task "
+             "meets none); figures: median (range) over the cell's tasks that ran.", "",
+             "| " + " | ".join(_cell(h) for h in head) + " |", "|---" * len(head) + "|"]
+    for k, c in enumerate(cell_rows, start=1):
+        row = [str(k), c["label"], f"{c['ok']}/{c['tasks']}",
+               *(_fraction(m["met"], m["of"]) for m in c["claims"]),
+               *([_fraction(c["all_claims"], c["tasks"])] if len(claim_names) > 1 else []),
+               *(c["figures"][f]["text"] for f in figure_names)]
+        lines.append("| " + " | ".join(_cell(x) for x in row) + " |")
+    return [*lines, ""]
+
+
 def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     """Write DIR/report.md, DIR/report.json and DIR/figures/{distributions,sensitivity}.png; return
     the markdown."""
@@ -210,6 +312,9 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         lines += [f"| {_cell(c['claim'])} | {c['met']}/{c['of']} ({100 * c['met'] / max(c['of'], 1):.0f} %)"
                   f" | {c['source']} |" for c in claim_rows]
         lines += ["", "Failed tasks (stopped ones too) count as not meeting a claim.", ""]
+    cell_rows = cells(table, spec) if table.num_rows else []
+    if cell_rows:
+        lines += cells_section(cell_rows)
     if figs:
         lines += ["## Distributions", "", f"Over the {ok_rows.num_rows} tasks that ran; nan: the figure does "
                   "not exist for that task (e.g. a move that never settled).", "",
@@ -218,16 +323,16 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
             d = dists[name]
             lines.append(f"| {_cell(label)} (`{name}`) | {unit} | " + " | ".join(
                 _g(d.get(k, math.nan)) for k in ("median", "p5", "p95", "min", "max")) + f" | {d['nan']} |")
-        lines += ["", "![distributions](figures/distributions.png)", ""]
+        lines += ["", *_images("distributions", len(figs), DISTRIBUTION_COLUMNS), ""]
     if sens:
         keys = [a.key for a in spec.axes]
         lines += ["## Sensitivity", "", f"Spearman's rank correlation of each figure with each swept key "
                   f"(* p < {P_MARK:g}).", "", "| figure | " + " | ".join(f"`{k}`" for k in keys) + " |",
                   "|---|" + "---|" * len(keys)]
         for name, label, *_ in figs:
-            cells = [_g(rho) + ("*" if p < P_MARK else "") for rho, p, _ in (sens[name][k] for k in keys)]
-            lines.append(f"| {_cell(label)} | " + " | ".join(cells) + " |")
-        lines += ["", "![sensitivity](figures/sensitivity.png)", ""]
+            rhos = [_g(rho) + ("*" if p < P_MARK else "") for rho, p, _ in (sens[name][k] for k in keys)]
+            lines.append(f"| {_cell(label)} | " + " | ".join(rhos) + " |")
+        lines += ["", *_images("sensitivity", len(figs) * len(keys), SENSITIVITY_COLUMNS), ""]
     fractions = check_fractions(table) if table.num_rows else []
     if fractions:
         lines += [f"## Every check of {spec.experiment}", "", "| check | tasks passing |", "|---|---|"]
@@ -245,7 +350,7 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
         if spec.axes:
             _plot_sensitivity(figures_dir / "sensitivity.png", ok_rows, spec, figs, sens)
     report = {"experiment": spec.experiment, "tasks": table.num_rows, "failed": n_failed,
-              "stopped": n_stopped, "claims": claim_rows,
+              "stopped": n_stopped, "claims": claim_rows, "cells": cell_rows,
               "distributions": {name: {"unit": unit, **dists[name]} for name, _, _, unit in figs},
               "sensitivity": {f: {k: {"rho": v[0], "p": v[1], "n": v[2]} for k, v in d.items()}
                               for f, d in sens.items()},
@@ -256,56 +361,76 @@ def write_report(out: Path, spec: SweepSpec, table: pa.Table) -> str:
     return text
 
 
-def _plot_distributions(path: Path, table: pa.Table, figs: list[Figure]) -> None:
+#: panels of a figure page: columns, and rows at most (more panels go on further pages, NAME_2.png ...)
+DISTRIBUTION_COLUMNS, SENSITIVITY_COLUMNS, PAGE_ROWS = 4, 5, 8
+PANEL_IN = (3.0, 2.3)  #: a panel's size, inches
+DPI = 80  #: so a page is at most 5 x 3.0 x 80 = 1200 px wide and 8 x 2.3 x 80 = 1472 px high
+
+
+def page_names(stem: str, panels: int, columns: int) -> list[str]:
+    """The files a figure of ``panels`` panels is drawn in: stem.png, stem_2.png, ... (figures/)."""
+    pages = max(1, math.ceil(panels / (columns * PAGE_ROWS)))
+    return [f"{stem}.png" if k == 0 else f"{stem}_{k + 1}.png" for k in range(pages)]
+
+
+def _images(stem: str, panels: int, columns: int) -> list[str]:
+    return [f"![{stem}](figures/{name})" for name in page_names(stem, panels, columns)]
+
+
+def _pages(folder: Path, stem: str, panels: list, columns: int, draw, title: str) -> None:
+    """Draw ``panels`` (each drawn by ``draw(ax, panel)``) on pages of ``columns`` x at most
+    :data:`PAGE_ROWS` panels of :data:`PANEL_IN`, at :data:`DPI`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ncols = 4
-    nrows = math.ceil(len(figs) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.4 * nrows), squeeze=False)
-    for ax, (name, label, factor, unit) in zip(axes.flat, figs, strict=False):
+    per_page = columns * PAGE_ROWS
+    names = page_names(stem, len(panels), columns)
+    for k, name in enumerate(names):
+        chunk = panels[k * per_page:(k + 1) * per_page]
+        ncols = min(columns, len(chunk))
+        nrows = math.ceil(len(chunk) / ncols)
+        fig, axes = plt.subplots(nrows, ncols, figsize=(PANEL_IN[0] * ncols, PANEL_IN[1] * nrows + 0.4),
+                                 squeeze=False)
+        for ax, panel in zip(axes.flat, chunk, strict=False):
+            draw(ax, panel)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        for ax in list(axes.flat)[len(chunk):]:
+            ax.set_visible(False)
+        fig.suptitle(title + (f" ({k + 1}/{len(names)})" if len(names) > 1 else ""), fontsize=10)
+        fig.tight_layout()
+        fig.savefig(folder / name, dpi=DPI)
+        plt.close(fig)
+
+
+def _plot_distributions(path: Path, table: pa.Table, figs: list[Figure]) -> None:
+    def draw(ax, fig_entry) -> None:
+        name, label, factor, unit = fig_entry
         x = column(table, name) * factor
         finite = x[np.isfinite(x)]
         if finite.size:
             ax.hist(finite, bins=min(30, max(5, finite.size // 3)), color="tab:blue", alpha=0.8)
         nan = x.size - finite.size
         ax.set_title(label + (f" ({nan} nan)" if nan else ""), fontsize=8)
-        ax.set_xlabel(unit, fontsize=7)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(figs):]:
-        ax.set_visible(False)
-    fig.suptitle(f"Distributions over {table.num_rows} tasks", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+        ax.set_xlabel(unit, fontsize=8)
+
+    _pages(path.parent, path.stem, list(figs), DISTRIBUTION_COLUMNS, draw,
+           f"Distributions over {table.num_rows} tasks")
 
 
 def _plot_sensitivity(path: Path, table: pa.Table, spec: SweepSpec, figs: list[Figure],
                       sens: dict[str, dict]) -> None:
-    import matplotlib
+    def draw(ax, panel) -> None:
+        (name, label, factor, unit), axis = panel
+        ax.plot(column(table, axis.key), column(table, name) * factor, ".", ms=4, color="tab:blue")
+        rho, p, _ = sens[name][axis.key]
+        ax.set_title(f"{label}\nrho {_g(rho)}" + ("*" if p < P_MARK else ""), fontsize=8)
+        ax.set_ylabel(unit, fontsize=8)
+        unit_x = " (x nominal)" if axis.relative else f" ({axis.unit})" if axis.unit else ""
+        ax.set_xlabel(axis.key + unit_x, fontsize=8)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    axes_spec = spec.axes
-    fig, axes = plt.subplots(len(figs), len(axes_spec), figsize=(2.2 * len(axes_spec), 1.7 * len(figs)),
-                             squeeze=False, sharex="col")
-    for i, (name, label, factor, unit) in enumerate(figs):
-        y = column(table, name) * factor
-        for j, axis in enumerate(axes_spec):
-            ax = axes[i, j]
-            ax.plot(column(table, axis.key), y, ".", ms=3, color="tab:blue")
-            rho, p, _ = sens[name][axis.key]
-            ax.set_title(f"rho {_g(rho)}" + ("*" if p < P_MARK else ""), fontsize=7)
-            ax.tick_params(labelsize=6)
-            ax.grid(alpha=0.3)
-            if j == 0:
-                ax.set_ylabel(f"{label}\n({unit})", fontsize=6)
-            if i == len(figs) - 1:
-                ax.set_xlabel(axis.key + (" (x nominal)" if axis.relative else ""), fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    panels = [(f, axis) for f in figs for axis in spec.axes]
+    _pages(path.parent, path.stem, panels, SENSITIVITY_COLUMNS, draw,
+           f"Sensitivity: each figure against each swept key (* p < {P_MARK:g})")

@@ -197,6 +197,7 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
             from dsa_mj.sweep.report import write_report
 
             write_report(out, spec, rows)
+            summary = _summary(out, spec)
     except KeyboardInterrupt as e:
         rest = (f"run the other {len(todo) - len(ran)}" if len(ran) < len(todo) else
                 "write the results table and the report")
@@ -212,4 +213,15 @@ def run_sweep(spec_path: Path, out: Path | None = None, workers: int | None = No
     say(f"{len(tasks)} tasks, {len(ran)} run now in {wall:.1f} s: {len(status) - n_failed} ok, "
         f"{n_failed} failed; {out / sweep_store.TABLE} ({table.num_rows} rows)"
         + (f", {out / 'report.md'}" if report else ""))
+    if report:  # the summary on stdout, the progress above it on stderr
+        print(summary, flush=True)
     return 1 if n_failed else 0
+
+
+def _summary(out: Path, spec: SweepSpec) -> str:
+    """The terminal summary of the report just written (dsa_mj/sweep/report.py)."""
+    import json
+
+    from dsa_mj.sweep.report import terminal_summary
+
+    return terminal_summary(out, spec, json.loads((out / "report.json").read_text()))

@@ -454,6 +454,8 @@ def summary(result: dict, folder) -> list[str]:
 
     def median(key: str, kind: str) -> str:
         vals = b["per_seed"][key]
+        if not any(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return "not within the record"  # (a smoke run's records end before the move arrives)
         return spread(vals, "", kind)
 
     lim = b["limits"]
