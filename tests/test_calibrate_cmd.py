@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,6 +163,60 @@ def test_the_twin_reproduces_the_rig_and_the_recording_holds_both(calibrated):
         assert rec[f"{run}/e"].size > 1000 and np.all(np.isfinite(rec[f"{run}/rel"]))
     np.testing.assert_allclose(np.max(np.abs(rec["tr1_rig/rel"])), agreement["tr1", "max_abs_rel_m"]["rig"])
     assert "Tr1 r - x_f (rig, twin, replay) [nm]" in read_blueprint_views(folder)  # display units
+
+
+def test_calibrate_ends_with_a_summary_and_a_verdict(calibrated):
+    """The closing summary, from result.json: every identified parameter prior -> calibrated in its
+    units, friction.g_rms_N explained, the twin's figures beside their tolerance, the switching gain
+    the calibrated friction.max_N moves (as a design from calibrated.toml gives it), one verdict."""
+    from dsa_mj.cli.calibrate_report import summary
+    from dsa_mj.units import reading
+
+    _, folder, result = calibrated
+    lines = summary(result).splitlines()
+    text = "\n".join(lines)
+    assert lines[-1] == ("verdict: twin agrees with the rig within +-25 % on Tr1, Tr2 (max |r - x_f| in "
+                         "motion, max |x_f - x_c|)")
+    for path, e in result["sim"]["estimates"].items():
+        unit = "" if e["unit"] == "-" else e["unit"]
+        row = next(line for line in lines if line.startswith(f"  {path} "))
+        assert f" {reading(e['prior'], unit)} " in row and f" {reading(e['estimate'], unit)} " in row, row
+    assert "friction.g_rms_N: the rms of the direction-independent force along the rail" in text
+    for a in result["sim"]["twin"]["agreement"]:
+        assert a["pass"]
+    assert len(re.findall(r"\(tolerance \+-25 %\) PASS$", text, flags=re.M)) == 4
+    # the hidden rig's friction is 15 % below the prior's: the switching gain of (26) moves with it
+    [d] = result["sim"]["design"]
+    p = RigParams.from_toml(folder / "calibrated.toml")
+    assert d["calibrated"] == pytest.approx(make_design(params=p).smc.k_sw1_V, rel=1e-4)
+    assert d["prior"] == pytest.approx(make_design(params=PRIOR).smc.k_sw1_V)
+    moved = f"{reading(PRIOR.friction.max_N, 'N')} -> {reading(p.friction.max_N, 'N')}"
+    assert f"design: friction.max_N {moved} moves the sliding mode's switching gain k_sw1 (26) from " in text
+    assert not re.search(r"\de[-+]?\d", text), text
+
+
+def test_the_verdict_names_what_differs_and_a_partial_run_gets_none():
+    from dsa_mj.cli.calibrate_report import verdict
+
+    agreement = [{"move": "tr1", "quantity": "max_abs_rel_m", "rig": 1e-4, "twin": 1.31e-4, "rel_error": 0.31,
+                  "tolerance": 0.25, "pass": False},
+                 {"move": "tr2", "quantity": "max_abs_rel_m", "rig": 1e-4, "twin": 1.1e-4, "rel_error": 0.1,
+                  "tolerance": 0.25, "pass": True}]
+    result = {"status": "completed", "sim": {"twin": {"agreement": agreement}}}
+    assert verdict(result) == "twin differs: Tr1 max |x_f - x_c| +31.0 % (tolerance +-25 %)"
+    assert verdict({**result, "sim": {"twin": {"agreement": []}}}) == "twin not checked (--no-twin)"
+    stopped = {**result, "status": "stopped", "stopped": "twin check: tr2: tripped"}
+    assert verdict(stopped) == "not complete (stopped: twin check: tr2: tripped); no verdict on the twin"
+
+
+def test_the_example_lab_rig_file_reads_and_comments_every_key():
+    """examples/lab_rig.toml, the README's calibration recipe's --prior: a valid rig file whose every
+    key says what it is."""
+    path = Path(__file__).resolve().parent.parent / "examples" / "lab_rig.toml"
+    p = RigParams.from_toml(path)
+    assert p.fine.m_f_kg == pytest.approx(0.7e-3, rel=1e-5) and p.coarse.m_c_kg == pytest.approx(8.5)
+    keys = [line for line in path.read_text().splitlines() if "=" in line.split("#")[0]]
+    assert len(keys) >= 25 and all("#" in line for line in keys)
 
 
 def test_a_run_on_the_rig_designs_its_controllers_from_the_config(calibrated, hidden_rig, hidden_key,
