@@ -254,6 +254,9 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
     assert table == [report_module.table_line(r) for r in expected]
     assert "## Table 2" in report and "## Figures" in report
     check_report_format(report, expected)
+    # the README's example output (docs/example_output.py) is the report's own lines, from report.json
+    example = _example_output_module().example(tmp_path).splitlines()
+    assert example[2] == report.splitlines()[2] and "\n".join(example[4:]) in report
     # a row agrees only if every check feeding it agrees: the Kalman row takes the in-motion estimate too
     kalman = next(r for r in expected if r["quantity"] == "Kalman error on x_c")
     assert "Tr1 Kalman error on x_c in motion: " in kalman["sim"]
@@ -262,6 +265,17 @@ def test_reproduce_smoke_writes_the_report_row_for_row(tmp_path):
         counts = [tuple(map(int, m)) for m in re.findall(r"\[(\d+)/(\d+) pass\]", r["sim"])]
         if r["experiment"] in {e.name for e in experiments if e.dynamic}:  # run per seed: [k/n pass]
             assert counts and r["passed"] is all(k == n for k, n in counts), r
+
+
+def _example_output_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "docs" / "example_output.py"
+    spec = importlib.util.spec_from_file_location("example_output", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def check_report_format(report: str, rows: list[dict]) -> None:

@@ -261,7 +261,8 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
                  '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
     out = tmp_path / "out"
     assert main(["sweep", str(spec), "--scheduler", scheduler, "--out", str(out)]) == 0
-    assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "2 workers (tcp://127.0.0.1:" in captured.err
     table = pq.read_table(out / "results.parquet")
     rows = {r["task_id"]: r for r in table.to_pylist()}
     task = load_spec(spec).tasks()[1]
@@ -287,7 +288,7 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
         h, w = matplotlib.image.imread(png).shape[:2]
         assert max(h, w) <= 2000 and max(h, w) / min(h, w) <= 4, (png.name, w, h)
     # the summary on stdout: the cell's figures in human units, the claims met, where the files are
-    summary = capsys.readouterr().out
+    summary = captured.out
     assert "sweep s.toml: fast_positioning (smoke), 2 tasks, 2 ok, 0 failed" in summary
     cell = next(line for line in summary.splitlines() if line.startswith("1 "))
     assert "all tasks" in cell and " ms" in cell and "/2 (" in cell

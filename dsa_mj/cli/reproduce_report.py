@@ -253,20 +253,24 @@ def _context(results: dict[str, list[ExperimentRun]], seeds: list[int], wall_s: 
             + (" Smoke run: short records, the numbers are indicative only." if smoke else ""))
 
 
-def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
-                 wall_s: float) -> str:
-    """Write OUT/report.md (and report.json, the rows as data); return the markdown."""
-    lines = ["# dsa-mj: paper vs simulation", "", f"**{summary(rows)}.**", "",
-             _context(results, seeds, wall_s), "",
-             "| quantity | paper | simulated | status |", "|---|---|---|---|"]
-    for r in rows:
-        lines.append(table_line(r))
-    lines.append("")
+def rows_section(rows: list[dict]) -> tuple[str, list[str]]:
+    """report.md's summary line, and its table with the reasons of the differing rows below (markdown
+    lines): what the README shows as the example of a reproduction (docs/example_output.py prints it
+    from a report.json)."""
+    lines = ["| quantity | paper | simulated | status |", "|---|---|---|---|", *map(table_line, rows), ""]
     why = [r for r in rows if r["why"]]
     if why:
         lines += ["## Why rows differ", ""]
         lines += [f"{k}. **{r['quantity']}**: {r['why']}" for k, r in enumerate(why, start=1)]
         lines.append("")
+    return f"**{summary(rows)}.**", lines
+
+
+def write_report(out: Path, rows: list[dict], results: dict[str, list[ExperimentRun]], seeds: list[int],
+                 wall_s: float) -> str:
+    """Write OUT/report.md (and report.json, the rows as data); return the markdown."""
+    head, body = rows_section(rows)
+    lines = ["# dsa-mj: paper vs simulation", "", head, "", _context(results, seeds, wall_s), "", *body]
     lines += table2(results.get("fast_positioning", []))
     lines += figures(out)
     text = "\n".join(lines)
