@@ -7,6 +7,9 @@ and defines
 
     def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures if ctx.draws_figures
 
+and, if it has more to say at the end than its checks, ``terminal_summary(result, folder) -> list[str]``
+(result: result.json's content; folder: the run folder): lines ``dsa-mj run`` prints after the checks.
+
 ``experiments.run.run_experiment`` makes the run folder ``OUT/NAME/``, calls ``run``, writes
 ``result.json`` and prints the checks (``dsa-mj run NAME``, dsa_mj/cli/main.py).
 

@@ -252,7 +252,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
         raise RunInterrupted(signum, run, kept)
     if not options.quiet:
         print(format_checks(name, out["checks"], "target" if experiment.study else "paper"))
-        summary = getattr(module, "summary", None)  # an experiment's own closing lines (fastest_move's)
+        summary = getattr(module, "terminal_summary", None)  # its own closing lines (fastest_move)
         if summary is not None:
             print("\n".join(summary(out, folder.target)))
         print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")

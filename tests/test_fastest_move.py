@@ -198,7 +198,7 @@ def test_the_run_ends_with_the_best_limits_its_times_and_the_move_file(smoke):
     from experiments.run import format_checks
 
     out, folder = smoke
-    text = "\n".join(fm.summary(out, folder))
+    text = "\n".join(fm.terminal_summary(out, folder))
     lim = out["sim"]["best"]["limits"]
     assert f"v {lim['v_max_m_per_s']:.3f} m/s, a " in text and " m/s^2 speeding up / " in text
     assert f"j {lim['j_max_m_per_s3']:.0f} m/s^3" in text or f"j {lim['j_max_m_per_s3']:.1f} m/s^3" in text

@@ -436,7 +436,7 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     return checks
 
 
-def summary(result: dict, folder) -> list[str]:
+def terminal_summary(result: dict, folder) -> list[str]:
     """The lines ``dsa-mj run fastest_move`` ends with (after the checks): the best limits with their
     units, its move, positioning and settling times and its static error (medians over the evaluation
     seeds, their range beside), how many of the study's targets it meets, and where best_move.toml is
