@@ -31,6 +31,11 @@ What moves and why:
   little (say so) or, failing that, the prior's are kept. friction.coulomb_ratio: moved only if the
   breakaway starts exceed the sliding friction significantly (> 10 % and > 3 standard errors:
   ``STRIBECK_MIN_EXCESS``).
+* friction.g_rms_N (result.json and the summary only, not a parameter): the rms of g(x), the force
+  along the rail that does not change sign with the direction (half the sum of the forces out and
+  back: cogging, the rail's tilt, a cable; dsa_mj/identification/friction.py), which the friction
+  statistics leave out. friction.max_N is d_c_max of (26): the sliding mode's switching gain follows
+  it (``dsa-mj calibrate``'s summary says by how much).
 
 This module never imports mujoco.
 """
