@@ -190,12 +190,15 @@ def _fraction(met: int, of: int) -> str:
 
 def terminal_summary(out: Path, spec: SweepSpec, report: dict[str, Any]) -> str:
     """What ``dsa-mj sweep`` prints at its end: per grid cell its swept values, the tasks that ran,
-    the first :data:`CELL_FIGURES` headline figures (median (range)) and the fraction meeting every
-    claim; then one verdict line per claim over all tasks, and where the files are."""
+    the first :data:`CELL_FIGURES` headline figures measured in some cell (median (range)) and the
+    fraction meeting every claim; then one verdict line per claim over all tasks, and where the
+    files are (report.md has every figure per cell)."""
     lines = [f"sweep {spec.name}: {spec.experiment}{' (smoke)' if spec.smoke else ''}, {report['tasks']} "
              f"tasks, {report['tasks'] - report['failed']} ok, {report['failed']} failed", ""]
     cell_rows = report["cells"]
-    first = list(cell_rows[0]["figures"])[:CELL_FIGURES] if cell_rows else []
+    measured = [f for f in (cell_rows[0]["figures"] if cell_rows else {})  # nan in every cell: left out
+                if any(c["figures"][f]["text"] != "-" for c in cell_rows)]
+    first = measured[:CELL_FIGURES]
     labels = [cell_rows[0]["figures"][f]["label"] for f in first]
     judged = bool(cell_rows) and cell_rows[0]["all_claims"] is not None
     header = ("cell", "swept values", "ok", *labels, *(["all claims met"] if judged else []))
