@@ -218,6 +218,7 @@ UNIT_KINDS: dict[str, Kind] = {
     "m": Kind("m", ("n", "u", "m"), axis="n", zero="n"),
     "s": KINDS["time"], "Hz": KINDS["frequency"], "dB": KINDS["gain"], "deg": KINDS["phase"],
     "V": KINDS["voltage"], "N": KINDS["force"], "m/s": KINDS["velocity"], "%": KINDS["percent"],
+    "N/m": Kind("N/m", ("", "k", "M")),  # a suspension's 42 N/m, a frame's 56.8 MN/m
 }
 PLAIN_MAX = 1e6  #: beyond this, a value in a unit without prefixes is written 3.60e9
 

@@ -291,7 +291,7 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     summary = captured.out
     assert "sweep s.toml: fast_positioning (smoke), 2 tasks, 2 ok, 0 failed" in summary
     cell = next(line for line in summary.splitlines() if line.startswith("1 "))
-    assert "all tasks" in cell and " ms" in cell and "/2 (" in cell
+    assert "all tasks" in cell and re.search(r"\d nm \(\d", cell) and "/2 (" in cell
     assert report["cells"][0]["label"] == "all tasks" and report["cells"][0]["ok"] == 2
     for c in report["claims"]:
         assert f"  {c['claim']}: {c['met']}/{c['of']} (" in summary

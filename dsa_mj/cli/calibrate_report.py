@@ -32,6 +32,8 @@ AGREEMENT = {"max_abs_error_motion_m": 0.25, "max_abs_rel_m": 0.25}
 G_RMS_MEANING = ("the rms of the direction-independent force along the rail (half the sum of the forces "
                  "out and back: cogging, the rail's tilt, cable drag), which the friction statistics "
                  "leave out; measured, not a twin parameter")
+#: estimates that are measurements, not parameters of the twin (no prior to compare with)
+MEASURED_ONLY = frozenset({"friction.g_rms_N"})
 #: a design bound that moves by more than this (relative) is reported in the summary
 BOUND_CHANGE_REPORTED = 0.01
 
@@ -151,12 +153,19 @@ def format_twin_table(checks: dict[str, TwinCheck]) -> str:
 
 
 def estimate_row(path: str, e: dict[str, Any]) -> tuple[str, str, str, str, str]:
-    """(path, prior, calibrated, +- std, relative change) of one estimate, in its unit's prefixes."""
+    """(path, prior, calibrated, its standard error relative to it, the change) of one estimate, values
+    in their unit's prefixes."""
     unit = "" if e["unit"] == "-" else e["unit"]
-    prior, est, std = e["prior"], e["estimate"], e["std"]
-    change = f"{100 * (est / prior - 1):+.1f} %" if prior and math.isfinite(prior) else "-"
-    return (path, reading(prior, unit), reading(est, unit),
-            "-" if not math.isfinite(std) else reading(std, unit), change)
+    prior, est, std = (_finite(e[k]) for k in ("prior", "estimate", "std"))  # result.json: nan is null
+    if path in MEASURED_ONLY:
+        prior = None
+    change = f"{100 * (est / prior - 1):+.1f} %" if prior and est is not None else "-"
+    rel = f"+-{100 * std / abs(est):.2g} %" if std is not None and est else reading(std, unit)
+    return path, reading(prior, unit), reading(est, unit), rel, change
+
+
+def _finite(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
 
 
 def design_changes(prior: RigParams, calibrated: RigParams) -> list[dict[str, Any]]:
