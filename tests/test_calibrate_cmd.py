@@ -169,7 +169,7 @@ def test_calibrate_ends_with_a_summary_and_a_verdict(calibrated):
     """The closing summary, from result.json: every identified parameter prior -> calibrated in its
     units, friction.g_rms_N explained, the twin's figures beside their tolerance, the switching gain
     the calibrated friction.max_N moves (as a design from calibrated.toml gives it), one verdict."""
-    from dsa_mj.cli.calibrate_report import summary
+    from dsa_mj.cli.calibrate_report import MEASURED_ONLY, summary
     from dsa_mj.units import reading
 
     _, folder, result = calibrated
@@ -180,7 +180,8 @@ def test_calibrate_ends_with_a_summary_and_a_verdict(calibrated):
     for path, e in result["sim"]["estimates"].items():
         unit = "" if e["unit"] == "-" else e["unit"]
         row = next(line for line in lines if line.startswith(f"  {path} "))
-        assert f" {reading(e['prior'], unit)} " in row and f" {reading(e['estimate'], unit)} " in row, row
+        prior = "-" if path in MEASURED_ONLY else reading(e["prior"], unit)  # a measurement: no prior
+        assert f" {prior} " in row and f" {reading(e['estimate'], unit)} " in row, row
     assert "friction.g_rms_N: the rms of the direction-independent force along the rail" in text
     for a in result["sim"]["twin"]["agreement"]:
         assert a["pass"]
