@@ -169,6 +169,42 @@ def test_figure_pages_stay_readable():
     assert SENSITIVITY_COLUMNS * PANEL_IN[0] * DPI <= 2000 and (PAGE_ROWS * PANEL_IN[1] + 0.4) * DPI <= 2000
 
 
+def test_the_report_has_a_row_per_grid_cell_and_the_summary_says_where_the_files_are(tmp_path):
+    """Per grid cell: its values in their units, the tasks that ran, each figure's median (range) over
+    the cell's ok tasks (a failed task left out), as numpy gives them; the terminal summary the same."""
+    import numpy as np
+    import pyarrow as pa
+
+    from dsa_mj.sweep.report import cells, terminal_summary, write_report
+
+    spec = parse_spec({**BASE, "seeds": [0, 1, 2], "grid": {"fine.k_N_per_m": [36.0, 46.0]}})
+    tasks = spec.tasks()
+    rms = {t.task_id: 1e-8 * (i + 1) for i, t in enumerate(tasks)}
+    failed = tasks[-1].task_id  # seed 2, k 46: no figures
+    rows = [{"task_id": t.task_id, "seed": t.seed, "fine.k_N_per_m": dict(t.values)["fine.k_N_per_m"],
+             "status": "ok", "error": None, "wall_s": 1.0, "x_f_rms_m": rms[t.task_id],
+             "x_f_pp_m": 4 * rms[t.task_id]} for t in tasks]
+    rows[-1].update(status="failed", error="boom", x_f_rms_m=None, x_f_pp_m=None)
+    table = pa.Table.from_pylist(rows)
+    got = cells(table, spec)
+    assert [c["label"] for c in got] == ["fine.k_N_per_m=36.0 N/m", "fine.k_N_per_m=46.0 N/m"]
+    assert [(c["ok"], c["tasks"]) for c in got] == [(3, 3), (2, 3)]
+    for c in got:
+        k = c["values"]["fine.k_N_per_m"]
+        mine = [rms[t.task_id] for t in tasks
+                if dict(t.values)["fine.k_N_per_m"] == k and t.task_id != failed]
+        assert c["figures"]["x_f_rms_m"]["median"] == pytest.approx(float(np.median(mine)))
+        assert c["figures"]["x_f_rms_m"]["min"] == min(mine) and c["figures"]["x_f_rms_m"]["max"] == max(mine)
+    assert got[0]["figures"]["x_f_rms_m"]["text"] == "30.0 nm (10.0-50.0 nm)"  # tasks 1, 3, 5 of k = 36
+    md = write_report(tmp_path, spec, table)
+    assert "| 1 | fine.k_N_per_m=36.0 N/m | 3/3 | " in md and "| 2 | fine.k_N_per_m=46.0 N/m | 2/3 | " in md
+    text = terminal_summary(tmp_path, spec, json.loads((tmp_path / "report.json").read_text()))
+    assert "6 tasks, 5 ok, 1 failed" in text
+    cell = r"^1 +fine\.k_N_per_m=36\.0 N/m +3/3 +.*30\.0 nm \(10\.0-50\.0 nm\)"
+    assert re.search(cell, text, flags=re.M), text
+    assert f"files in {tmp_path}: report.md, report.json, figures/distributions.png" in text
+
+
 def test_logscale_is_log_uniform_and_scale_uniform():
     """P(factor < 1) over [0.5, 2]: 1/2 log-uniform, 1/3 uniform; 400 seeds, within 4 sigma."""
     n = 400
