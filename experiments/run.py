@@ -292,7 +292,11 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
                   f"{kept} (checks not evaluated); {folder.target} is unchanged", file=sys.stderr, flush=True)
         raise RunInterrupted(signum, run, kept)
     if not options.quiet:
-        print(format_checks(name, out["checks"], out["controller"]))
+        reference = "target" if experiment.study else "paper"
+        print(format_checks(name, out["checks"], out["controller"], reference))
+        summary = getattr(module, "terminal_summary", None)  # its own closing lines (fastest_move)
+        if summary is not None:
+            print("\n".join(summary(out, folder.target)))
         print(f"wrote {folder.target / 'result.json'} ({wall:.1f} s)")
     return run
 
@@ -347,13 +351,15 @@ def _result_json(ctx: RunContext, result: Result | None, signum: int | None, wal
     return to_jsonable(out)
 
 
-def format_checks(name: str, checks: list[dict[str, Any]], controller: str | None = None) -> str:
+def format_checks(name: str, checks: list[dict[str, Any]], controller: str | None = None,
+                  reference: str = "paper") -> str:
     """A plain-text table of checks, values in the units people read (:func:`dsa_mj.units.reading`:
-    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI); ``controller``: the ``--controller`` the
-    run used, named in the title (None: the paper's)."""
+    "25.8 nm", "571 ms", "97.0 %"; result.json keeps SI). ``controller``: the ``--controller`` the
+    run used, named in the title (None: the paper's). reference: the title of the column the checks
+    compare with: "paper", or "target" for a study's own targets (``Experiment.study``)."""
     from dsa_mj.units import reading
 
-    rows = [("check", "paper", "simulated", "tolerance", "pass")]
+    rows = [("check", reference, "simulated", "tolerance", "pass")]
     for c in checks:
         kind = c.get("kind")
         verdict = "not evaluated" if c["pass"] is None else "PASS" if c["pass"] else "FAIL"

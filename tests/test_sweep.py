@@ -135,6 +135,76 @@ def test_tasks_are_seeded_stable_and_set_the_rig():
     assert {t.task_id for t in rig_design}.isdisjoint(t.task_id for t in tasks)
 
 
+def test_a_tasks_label_names_its_grid_cell_and_swept_values_in_their_units():
+    data = {"experiment": "fast_positioning", "seeds": [3, 4], "grid": {"fine.k_N_per_m": [36.0, 48.0]},
+            "random": {"friction.*_N": {"logscale": [0.5, 2.0]}, "frame.m_kg": {"uniform": [5.0, 50.0]}}}
+    tasks = parse_spec(data).tasks()
+    f, m = (dict(tasks[3].values)[k] for k in ("friction.*_N", "frame.m_kg"))
+    assert tasks[3].label() == (f"cell 2/2: fine.k_N_per_m=48.0 N/m, seed 4 (friction.*_N=x{f:.3g}, "
+                                f"frame.m_kg={m:.3g} kg)")
+    assert len({t.label() for t in tasks}) == len(tasks)  # a label names one task
+    floor = parse_spec({**BASE, "grid": {"floor.rms_m": [2e-8, 3e-8]}}).tasks()
+    assert [t.label() for t in floor] == ["cell 1/2: floor.rms_m=20.0 nm, seed 0",
+                                          "cell 2/2: floor.rms_m=30.0 nm, seed 0"]
+    assert parse_spec(BASE).tasks()[0].label() == "seed 0"  # no swept key
+
+
+def test_sweep_help_explains_the_spec_files_keys(capsys):
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    text = capsys.readouterr().out
+    for key in ("experiment =", "seeds =", "design =", "record =", "config =", "[grid]", "[random]", "scale",
+                "loguniform", "results.parquet"):
+        assert key in text, key
+    assert not re.search(r"see \S+\.py", text)  # no pointer to a file instead of an explanation
+
+
+def test_figure_pages_stay_readable():
+    from dsa_mj.sweep.report import DPI, PAGE_ROWS, PANEL_IN, SENSITIVITY_COLUMNS, page_names
+
+    assert page_names("sensitivity", 19, SENSITIVITY_COLUMNS) == ["sensitivity.png"]
+    per_page = SENSITIVITY_COLUMNS * PAGE_ROWS
+    assert page_names("sensitivity", per_page + 1, SENSITIVITY_COLUMNS) == ["sensitivity.png",
+                                                                           "sensitivity_2.png"]
+    assert SENSITIVITY_COLUMNS * PANEL_IN[0] * DPI <= 2000 and (PAGE_ROWS * PANEL_IN[1] + 0.4) * DPI <= 2000
+
+
+def test_the_report_has_a_row_per_grid_cell_and_the_summary_says_where_the_files_are(tmp_path):
+    """Per grid cell: its values in their units, the tasks that ran, each figure's median (range) over
+    the cell's ok tasks (a failed task left out), as numpy gives them; the terminal summary the same."""
+    import numpy as np
+    import pyarrow as pa
+
+    from dsa_mj.sweep.report import cells, terminal_summary, write_report
+
+    spec = parse_spec({**BASE, "seeds": [0, 1, 2], "grid": {"fine.k_N_per_m": [36.0, 46.0]}})
+    tasks = spec.tasks()
+    rms = {t.task_id: 1e-8 * (i + 1) for i, t in enumerate(tasks)}
+    failed = tasks[-1].task_id  # seed 2, k 46: no figures
+    rows = [{"task_id": t.task_id, "seed": t.seed, "fine.k_N_per_m": dict(t.values)["fine.k_N_per_m"],
+             "status": "ok", "error": None, "wall_s": 1.0, "x_f_rms_m": rms[t.task_id],
+             "x_f_pp_m": 4 * rms[t.task_id]} for t in tasks]
+    rows[-1].update(status="failed", error="boom", x_f_rms_m=None, x_f_pp_m=None)
+    table = pa.Table.from_pylist(rows)
+    got = cells(table, spec)
+    assert [c["label"] for c in got] == ["fine.k_N_per_m=36.0 N/m", "fine.k_N_per_m=46.0 N/m"]
+    assert [(c["ok"], c["tasks"]) for c in got] == [(3, 3), (2, 3)]
+    for c in got:
+        k = c["values"]["fine.k_N_per_m"]
+        mine = [rms[t.task_id] for t in tasks
+                if dict(t.values)["fine.k_N_per_m"] == k and t.task_id != failed]
+        assert c["figures"]["x_f_rms_m"]["median"] == pytest.approx(float(np.median(mine)))
+        assert c["figures"]["x_f_rms_m"]["min"] == min(mine) and c["figures"]["x_f_rms_m"]["max"] == max(mine)
+    assert got[0]["figures"]["x_f_rms_m"]["text"] == "30.0 nm (10.0-50.0 nm)"  # tasks 1, 3, 5 of k = 36
+    md = write_report(tmp_path, spec, table)
+    assert "| 1 | fine.k_N_per_m=36.0 N/m | 3/3 | " in md and "| 2 | fine.k_N_per_m=46.0 N/m | 2/3 | " in md
+    text = terminal_summary(tmp_path, spec, json.loads((tmp_path / "report.json").read_text()))
+    assert "6 tasks, 5 ok, 1 failed" in text
+    cell = r"^1 +fine\.k_N_per_m=36\.0 N/m +3/3 +.*30\.0 nm \(10\.0-50\.0 nm\)"
+    assert re.search(cell, text, flags=re.M), text
+    assert f"files in {tmp_path}: report.md, report.json, figures/distributions.png" in text
+
+
 def test_logscale_is_log_uniform_and_scale_uniform():
     """P(factor < 1) over [0.5, 2]: 1/2 log-uniform, 1/3 uniform; 400 seeds, within 4 sigma."""
     n = 400
@@ -227,7 +297,8 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
                  '[random]\n"fine.k_N_per_m" = { scale = [0.8, 1.2] }\n')
     out = tmp_path / "out"
     assert main(["sweep", str(spec), "--scheduler", scheduler, "--out", str(out)]) == 0
-    assert "2 workers (tcp://127.0.0.1:" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "2 workers (tcp://127.0.0.1:" in captured.err
     table = pq.read_table(out / "results.parquet")
     rows = {r["task_id"]: r for r in table.to_pylist()}
     task = load_spec(spec).tasks()[1]
@@ -246,6 +317,23 @@ def test_sweep_on_a_scheduler_and_two_worker_processes_matches_sequential_runs(s
     assert report["claims"][0]["met"] == expected == claims(table, load_spec(spec))[0]["met"]
     assert set(report["sensitivity"]["tr1.max_abs_rel_m"]) == {"fine.k_N_per_m"}
     assert (out / "report.md").exists() and (out / "figures" / "sensitivity.png").exists()
+    # figures readable: a grid of panels, no side beyond 2000 px, no strip
+    import matplotlib.image
+
+    for png in (out / "figures").glob("*.png"):
+        h, w = matplotlib.image.imread(png).shape[:2]
+        assert max(h, w) <= 2000 and max(h, w) / min(h, w) <= 4, (png.name, w, h)
+    # the summary on stdout: the cell's figures in human units, the claims met, where the files are
+    summary = captured.out
+    assert "sweep s.toml: fast_positioning (smoke), 2 tasks, 2 ok, 0 failed" in summary
+    cell = next(line for line in summary.splitlines() if line.startswith("1 "))
+    assert "all tasks" in cell and re.search(r"\d nm \(\d", cell) and "/2 (" in cell
+    assert report["cells"][0]["label"] == "all tasks" and report["cells"][0]["ok"] == 2
+    for c in report["claims"]:
+        assert f"  {c['claim']}: {c['met']}/{c['of']} (" in summary
+    assert f"files in {out}: report.md, report.json, results.parquet, figures/" in summary
+    md = (out / "report.md").read_text()
+    assert "## Per grid cell" in md and "| 1 | all tasks | 2/2 |" in md
 
 
 def test_claims_select_the_checks_by_their_row_ids_and_refuse_a_claim_that_selects_nothing():
@@ -334,7 +422,8 @@ def _stops(err: str, signame: str) -> tuple[int, int, set[str]]:
     stop = re.search(rf"interrupted by {signame}: stopping (\d+) task\(s\) handed to the workers, (\d+) not "
                      "started", err)
     assert stop, err[-3000:]
-    stopped = set(re.findall(r"\d+/\d+ (\w+ seed \d+): stopped, not stored", err))
+    label = r"(?:cell \d+/\d+: .*?, )?seed \d+(?: \([^)]*\))?"  # dsa_mj.sweep.spec.Task.label
+    stopped = set(re.findall(rf"\d+/\d+ ({label}): stopped, not stored", err))
     return int(stop[1]), int(stop[2]), stopped
 
 
