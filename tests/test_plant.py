@@ -55,7 +55,8 @@ def test_default_substeps_and_mjcf_match_the_paper():
 
 
 def test_coil_lag_is_L_over_R():
-    """Voltage amplifier into the coil: F_f(t) = K_af u (1 - exp(-t/tau)), tau = 71 uH / 4.8 ohm."""
+    """Voltage amplifier into the coil: F_f(t) = K_af u (1 - exp(-(t - d)/tau)), tau = 71 uH / 4.8 ohm,
+    for a step of u commanded at t = 0 and applied at the command delay d (the timing contract)."""
     tau_paper = 71e-6 / 4.8
     assert RIG.fine.tau_coil_s == pytest.approx(tau_paper, rel=1e-3)
     p = Plant(options=IDEAL)
@@ -64,9 +65,60 @@ def test_coil_lag_is_L_over_R():
     for _ in range(3):
         p.step(u, 0.0)
         forces.append(p.truth.F_f)
-    t = np.arange(1, 4) * p.ts
+    t = np.arange(1, 4) * p.ts - RIG.delay_s
+    assert RIG.delay_s == pytest.approx(p.ts / 2)
     expected = RIG.fine.K_af_N_per_V * u * (1 - np.exp(-t / tau_paper))
     np.testing.assert_allclose(forces, expected, rtol=2e-3)
+
+
+def _direct_mujoco_trace(rig: RigParams, commands: np.ndarray) -> np.ndarray:
+    """qpos after each tick of the timing contract written out with MuJoCo's Python bindings: the first
+    delay_substeps physics steps with the DAC holding u[n-1], the rest with u[n] (ideal options, no
+    DAC quantisation or range: commands within +-1 V)."""
+    import mujoco
+
+    from dsa_mj.sim.plant import build_model
+
+    m = build_model(rig)
+    d = mujoco.MjData(m)
+    m.dof_frictionloss[PlantDof.BEARING_SLIP] = 0.0  # friction off, as Plant with IDEAL options
+    mujoco.mj_forward(m, d)
+    fine, coarse = m.actuator("fine_coil").id, m.actuator("coarse_motor").id
+    out = []
+    for u_f, u_c in commands:
+        for _ in range(rig.delay_substeps):
+            mujoco.mj_step(m, d)
+        d.ctrl[fine], d.ctrl[coarse] = u_f, u_c
+        for _ in range(rig.substeps - rig.delay_substeps):
+            mujoco.mj_step(m, d)
+        out.append(d.qpos.copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("delay_ticks", [0.0, 0.5])
+def test_plant_applies_the_command_at_the_delay_bit_for_bit(delay_ticks):
+    """The compiled plant against the timing contract stepped through the bindings: identical qpos
+    (delay_ticks = 0: u[n] applied at n Ts, the d = 0 plant; 0.5: the first of the 2 substeps holds
+    u[n-1]). The two delays differ from the first changed command on."""
+    rig = replace(RIG, delay_ticks=delay_ticks)
+    ideal = replace(IDEAL, friction=False)
+    commands = np.random.default_rng(5).uniform(-1.0, 1.0, (60, 2))
+    expected = _direct_mujoco_trace(rig, commands)
+    p = Plant(rig, options=ideal)
+    got = []
+    for u_f, u_c in commands:
+        p.step(u_f, u_c)
+        got.append(p.data.qpos.copy())
+        assert (p.truth.u_f, p.truth.u_c) == (u_f, u_c)  # the DAC at the end of the tick: u[n]
+    np.testing.assert_array_equal(np.array(got), expected)
+    other = _direct_mujoco_trace(replace(RIG, delay_ticks=0.5 - delay_ticks), commands)
+    assert not np.array_equal(other[0], expected[0])
+
+
+def test_command_delay_must_be_below_one_tick():
+    assert RIG.delay_substeps == 1 and RIG.substeps == 2
+    with pytest.raises(ConfigError):  # 0.5 Ts on one physics step per tick is not whole
+        replace(RIG, substeps=1)
 
 
 def _fine_frf_deviation(substeps: int) -> tuple[float, float, float]:

@@ -7,8 +7,16 @@ Per tick n -> n+1 (the timing contract, dsa_mj/rig.py):
 2. the floor displacement x_g[n] drives the frame through its support spring and damper (and a
    configured ``[disturbance]`` replays its recorded force on the lens, dsa_mj/sim/replay.py);
 3. the bearing's breakaway force is set from the friction map at the carriage position;
-4. MuJoCo advances ``substeps`` physics steps (one batched ``mj_step`` call);
+4. MuJoCo advances ``substeps`` physics steps: the first ``delay_substeps`` of them (the command
+   delay d = ``RigParams.delay_s``) with the DAC still holding u[n-1], the rest with u[n] (the DAC
+   code of step 1 is written to ``mjData.ctrl`` at n Ts + d);
 5. the interferometers sample x_f and x_c (noise, 1.25 nm quantisation, lock check).
+
+"Over tick n" therefore means [n Ts, (n+1) Ts) with the DAC switching from u[n-1] to u[n] at
+n Ts + d. Everything the plant reports about a tick is still one value: ``Truth.u_f, u_c`` are the
+DAC outputs at the end of the tick, i.e. u[n] as quantised and limited (applied over
+[n Ts + d, (n+1) Ts + d)); the coil lag (the actuator's activation) integrates whatever the DAC
+holds, substep by substep. With ``delay_ticks = 0`` the plant is exactly the d = 0 plant.
 
 Measured positions are relative to the frame, where the interferometer heads sit (Sec. 2):
 x_c = bearing_slip + bearing_presliding, x_f = x_c + fine. Ground truth for evaluation is in
@@ -91,6 +99,7 @@ class PlantIntParam(Slots):
     ACT_FINE = "actuator index of the fine coil"
     ACT_COARSE = "actuator index of the coarse motor"
     LENS_FORCE_ON = "a replayed force on the lens ([disturbance], dsa_mj/sim/replay.py) on (1) or off (0)"
+    DELAY_SUBSTEPS = "physics steps of each tick that still apply u[n-1] (the command delay d)"
 
 
 class PlantParam(Slots):
@@ -182,7 +191,8 @@ def sample(fp, st, blk, qpos, qvel):
 def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionloss, u_f, u_c):
     """Steps 1-4 of one tick (u_f, u_c in V), then 5 unless the block is used up.
 
-    Returns True when the per-block arrays are used up: the caller refills them (next BLOCK
+    ``ctrl`` holds u[n-1] on entry (the DAC's code since (n-1) Ts + d; zero after a reset) and u[n]
+    on return. Returns True when the per-block arrays are used up: the caller refills them (next BLOCK
     ticks, slot 0) and then calls :func:`sample`.
     """
     lsb, vmax = fp[PlantParam.DAC_LSB], fp[PlantParam.DAC_MAX]
@@ -190,8 +200,8 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
         u_f = np.rint(u_f / lsb) * lsb + 0.0
         u_c = np.rint(u_c / lsb) * lsb + 0.0
     # the DAC range; the MJCF ctrlrange adds the drivers' own limits
-    ctrl[ip[PlantIntParam.ACT_FINE]] = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
-    ctrl[ip[PlantIntParam.ACT_COARSE]] = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
+    dac_f = vmax if u_f > vmax else (-vmax if u_f < -vmax else u_f)
+    dac_c = vmax if u_c > vmax else (-vmax if u_c < -vmax else u_c)
     i = int(st[PlantState.BLOCK_INDEX])  # tick n's slot in the current block
     if ip[PlantIntParam.FLOOR_ON]:  # 2. the floor drives the frame through its support
         st[PlantState.X_FLOOR] = blk[PlantBlockRow.FLOOR_X, i]
@@ -209,7 +219,13 @@ def plant_step(ip, fp, st, blk, knots, qpos, qvel, ctrl, qfrc_applied, frictionl
             fp[PlantParam.COGGING_WAVENUMBER] * st[PlantState.X_C])
         qfrc_applied[PlantDof.BEARING_SLIP] = f
         qfrc_applied[PlantDof.BEARING_PRESLIDING] = f
-    for _ in range(ip[PlantIntParam.SUBSTEPS]):  # 4. MuJoCo
+    # 4. MuJoCo: for d = delay_substeps physics steps the DAC still holds u[n-1], then u[n]
+    n_delay = ip[PlantIntParam.DELAY_SUBSTEPS]
+    for _ in range(n_delay):
+        mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
+    ctrl[ip[PlantIntParam.ACT_FINE]] = dac_f
+    ctrl[ip[PlantIntParam.ACT_COARSE]] = dac_c
+    for _ in range(ip[PlantIntParam.SUBSTEPS] - n_delay):
         mjc.mj_step(ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA])
     i += 1
     st[PlantState.BLOCK_INDEX] = i
@@ -305,6 +321,10 @@ class Plant:
         ip = np.zeros(len(PlantIntParam), dtype=np.int64)
         ip[PlantIntParam.MODEL], ip[PlantIntParam.DATA] = m._address, self.data._address
         ip[PlantIntParam.SUBSTEPS] = self.params.substeps
+        if not 0 <= self.params.delay_substeps < self.params.substeps:
+            raise ValueError(f"the command delay must be 0 <= d < Ts, got {self.params.delay_substeps} of "
+                             f"{self.params.substeps} physics steps")
+        ip[PlantIntParam.DELAY_SUBSTEPS] = self.params.delay_substeps
         ip[PlantIntParam.FLOOR_ON] = self.options.floor
         ip[PlantIntParam.FRICTION_ON] = self.options.friction
         ip[PlantIntParam.ACT_FINE], ip[PlantIntParam.ACT_COARSE] = self._a_fine, self._a_coarse
@@ -378,7 +398,9 @@ class Plant:
         self._st[PlantState.BLOCK_INDEX] = 0.0
 
     def step(self, u_f: float, u_c: float) -> Measurement:
-        """Apply u[n] = (u_f, u_c) V over one tick, return y[n+1] (the object is reused).
+        """Apply u[n] = (u_f, u_c) V from n Ts + d on, return y[n+1] (the object is reused).
+
+        The first d of the tick (``RigParams.delay_s``) the DAC still holds u[n-1].
 
         Raises ValueError for a non-finite command (a DAC has no code for it).
         """
@@ -449,7 +471,7 @@ class Plant:
         t.d_c = float(d.qfrc_constraint[self._i_slip])
         t.x_frame = float(qpos[self._i_frame])
         t.x_floor = st.item(_X_FLOOR)
-        t.u_f = float(self._ctrl[self._a_fine])
+        t.u_f = float(self._ctrl[self._a_fine])  # the DAC now: the last step's command, since d into that tick
         t.u_c = float(self._ctrl[self._a_coarse])
         return t
 
