@@ -30,11 +30,15 @@ def d(design) -> D.Design:
 
 @pytest.fixture(scope="module")
 def plant(d):
-    """(Ad, Bd) of (8) with inputs [u_f, u_c, d_c] under a ZOH (d_c: force on the carriage, N)."""
+    """(Ad, B0, B1) of (8) with inputs [u_f, u_c, d_c] under the ZOH switching at the command delay
+    d (x[n+1] = Ad x[n] + B0 u[n] + B1 u[n-1]; d_c: force on the carriage, N), from python-control's
+    ZOH of the two parts of the tick, [0, Ts - d) and [Ts - d, Ts): independent of the design's."""
     A, B, C = D.dsa_state_space(d.model)
     Bx = np.hstack([B, [[0.0], [0.0], [0.0], [1.0 / d.model.m_c]]])
-    sysd = ct.sample_system(ct.ss(A, Bx, C, 0), d.ts, "zoh")
-    return np.asarray(sysd.A), np.asarray(sysd.B)
+    first = ct.sample_system(ct.ss(A, Bx, C, 0), d.delay_s, "zoh")  # u[n-1] over [0, d)
+    rest = ct.sample_system(ct.ss(A, Bx, C, 0), d.ts - d.delay_s, "zoh")  # u[n] over [d, Ts)
+    Ad = np.asarray(rest.A) @ np.asarray(first.A)
+    return Ad, np.asarray(rest.B), np.asarray(rest.A) @ np.asarray(first.B)
 
 
 def _min_jerk(t: float, L: float, T: float) -> tuple[float, float, float]:
@@ -111,16 +115,19 @@ def test_leadlag_and_shaping_blocks_match_python_control(d):
 
 def test_kalman_block_matches_the_matrix_form(d):
     kd = d.kalman
-    Ad, Bd, M = np.array(kd.Ad), np.array(kd.Bd), np.array(kd.M)
+    Ad, B0, B1, M = np.array(kd.Ad), np.array(kd.B0), np.array(kd.B1), np.array(kd.M)
+    assert np.any(B1 != 0.0)  # the nominal rig has the command delay
     kf = SteadyStateKalman(kd)
     kf.reset(1e-3)
     x = np.array([1e-3, 0.0, 1e-3, 0.0])
     rng = np.random.default_rng(3)
+    u_prev = np.zeros(2)
     for _ in range(200):
         u = rng.normal(size=2) * 0.1
         y = 1e-3 + rng.normal() * 1e-6
         kf.step(y, u[0], u[1])
-        xp = Ad @ x + Bd @ u
+        xp = Ad @ x + B0 @ u + B1 @ u_prev
+        u_prev = u
         x = xp + M * (y - xp[0])
         # the innovation y - x_f[n|n-1] is known to eps |y|; the gains M carry that into each state
         atol = 8 * np.finfo(float).eps * abs(y) * (1 + np.abs(M))
@@ -128,16 +135,17 @@ def test_kalman_block_matches_the_matrix_form(d):
 
 
 def test_kalman_estimates_converge_on_the_model(d, plant):
-    # noise-free linear plant, estimator started 50 um wrong on x_c: error decays (stable, unbiased)
-    Ad, Bd = plant
+    # noise-free linear plant with the command delay, estimator started 50 um wrong on x_c: error
+    # decays (stable, unbiased: the filter's model of the delayed hold is the plant's)
+    Ad, B0, B1 = plant
     kf = SteadyStateKalman(d.kalman)
     kf.reset(0.0, x_c0=50e-6)
     x = np.zeros(4)
-    u = np.zeros(2)
+    u = u_prev = np.zeros(2)
     for n in range(1000):
         kf.step(x[0], u[0], u[1])
-        u = np.array([0.05 * math.sin(n * 0.01), 0.2 * math.cos(n * 0.003)])
-        x = Ad @ x + Bd @ np.array([u[0], u[1], 0.0])
+        u_prev, u = u, np.array([0.05 * math.sin(n * 0.01), 0.2 * math.cos(n * 0.003)])
+        x = Ad @ x + B0 @ np.array([u[0], u[1], 0.0]) + B1 @ np.array([u_prev[0], u_prev[1], 0.0])
     kf.step(x[0], u[0], u[1])  # x[n|n] for the last state
     assert abs(kf.xc - x[2]) < 1e-15 and abs(kf.vc - x[3]) < 1e-12
     assert abs(kf.xf - x[0]) < 1e-15
@@ -202,9 +210,18 @@ def _sequence(n: int, seed: int):
         yield r + rng.normal() * 2e-9, r, r_d, r_dd
 
 
+@pytest.fixture(scope="module")
+def d0(d, params) -> D.Design:
+    """The nominal design for a rig without the command delay (delay_ticks = 0)."""
+    from dataclasses import replace
+    return D.make_design(params=replace(params, delay_ticks=0.0))
+
+
+@pytest.mark.parametrize("delayed", [True, False])
 @pytest.mark.parametrize(("fast", "ref"), [(DSAController, ReferenceDSAController),
                                           (BenchmarkController, ReferenceBenchmarkController)])
-def test_fused_controller_agrees_with_the_block_reference(d, fast, ref):
+def test_fused_controller_agrees_with_the_block_reference(d, d0, fast, ref, delayed):
+    d = d if delayed else d0
     # same difference equations, different rounding (the fused Kalman filter runs in x_f - x_c):
     # eps-level differences, amplified by the Kalman gains (M_3 Ts ~ 7) and the coarse double
     # integrator, stay below 1e-10 of the largest term each signal is computed from (measured: 2e-12);
@@ -277,12 +294,13 @@ def test_control_package_does_not_import_mujoco():
 
 @pytest.mark.parametrize(("cls", "max_rel"), [(DSAController, 0.5e-3), (BenchmarkController, 1e-3)])
 def test_closed_loop_on_the_linear_model_tracks_and_holds(d, plant, cls, max_rel):
-    # (8) under a ZOH with a constant friction step on the carriage; a 2 mm minimum-jerk move
-    # in 40 ms (0.094 m/s peak, 7 m/s^2), then 110 ms at rest. x_f must follow r and hold there.
-    Ad, Bd = plant
+    # (8) under the delayed ZOH with a constant friction step on the carriage; a 2 mm minimum-jerk
+    # move in 40 ms (0.094 m/s peak, 7 m/s^2), then 110 ms at rest. x_f must follow r and hold there.
+    Ad, B0, B1 = plant
     c = cls(d)
     c.reset(0.0)
     x = np.zeros(4)
+    u_prev = np.zeros(3)
     n_move, n_total = 800, 3000
     err, rel = [], []
     for n in range(n_total):
@@ -291,7 +309,9 @@ def test_closed_loop_on_the_linear_model_tracks_and_holds(d, plant, cls, max_rel
         rel.append(x[0] - x[2])
         u_f, u_c = c.step(float(x[0]), r, r_d, r_dd)
         d_c = -19.0 if n >= 10 else 0.0  # friction against the motion, from 0.5 ms on
-        x = Ad @ x + Bd @ np.array([u_f, u_c, d_c])
+        u = np.array([u_f, u_c, d_c])
+        x = Ad @ x + B0 @ u + B1 @ u_prev
+        u_prev = u
     err, rel = np.abs(err), np.abs(rel)
     assert err.max() < 100e-9  # tracking in motion: the paper's < +-100 nm (Fig. 13), here at 7 m/s^2
     assert err[-200:].max() < 0.25e-9  # holds at rest: a fifth of the 1.25 nm interferometer step

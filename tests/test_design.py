@@ -83,14 +83,77 @@ def test_tustin_pid_equals_the_warped_continuous_pid(d):
     assert np.polyval(d.pid.a, 1.0) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_sampled_margin_is_the_continuous_one_less_hold_and_coil_lag(d, rig):
-    # ZOH ~ a Ts/2 delay; coil lag atan(w tau); Tustin is exact at the crossover -> closed-form estimate
+def test_sampled_margin_is_the_continuous_one_less_hold_delay_and_coil_lag(d, rig):
+    # ZOH ~ a Ts/2 delay, the command delay d; coil lag atan(w tau); Tustin is exact at the
+    # crossover -> closed-form estimate
     fc = d.pid.crossover_hz
-    lost = 360.0 * fc * d.ts / 2 + math.degrees(math.atan(TWO_PI * fc * rig.fine.tau_coil_s))
+    assert d.delay_s == rig.delay_s > 0.0
+    hold_and_delay = 360.0 * fc * (d.ts / 2 + d.delay_s)
+    lost = hold_and_delay + math.degrees(math.atan(TWO_PI * fc * rig.fine.tau_coil_s))
     assert d.pid.phase_margin_sampled_deg == pytest.approx(d.pid.phase_margin_deg - lost, abs=0.5)
-    pm_hold_only = d.pid.phase_margin_deg - 360.0 * fc * d.ts / 2
-    assert d.pid.phase_margin_sampled_no_coil_deg == pytest.approx(pm_hold_only, abs=0.5)
+    assert d.pid.phase_margin_sampled_no_coil_deg == pytest.approx(d.pid.phase_margin_deg - hold_and_delay,
+                                                                   abs=0.5)
     assert d.pid.gain_margin_sampled_db > 6.0
+
+
+def test_the_delay_costs_360_fc_d_degrees_of_phase_margin(d):
+    """The exact fractional-delay hold against its closed form: at the crossover f_c the delayed hold
+    is e^{-j 2 pi f d} times the hold without it, up to what the hold's slower sampling of u changes:
+    |P_d/P| - 1 = 1.2e-4 there (the crossover moves by 6 mHz) and its phase differs from the pure
+    delay's by 0.013 deg; so the phase margin falls by 360 f_c d to within 0.05 deg."""
+    p, ll = d.pid, d.leadlag
+    assert p.delay_s == ll.delay_s == d.delay_s
+    fc = p.crossover_sampled_no_delay_hz
+    assert p.crossover_sampled_hz == pytest.approx(fc, rel=1e-4)
+    assert p.phase_margin_sampled_no_delay_deg - p.phase_margin_sampled_deg == pytest.approx(
+        360.0 * fc * d.delay_s, abs=0.05)
+    assert p.gain_margin_sampled_db < p.gain_margin_sampled_no_delay_db  # the phase crosses -180 sooner
+    assert p.gain_margin_sampled_hz < p.gain_margin_sampled_no_delay_hz
+    f_ll = ll.crossover_sampled_no_delay_hz
+    assert ll.phase_margin_sampled_no_delay_deg - ll.phase_margin_sampled_deg == pytest.approx(
+        360.0 * f_ll * d.delay_s, abs=0.05)
+    # the plant model itself: e^{-j w d} times the hold, to the size above, at 100 Hz .. 1 kHz
+    f = np.array([100.0, 300.0, 1000.0])
+    P = D.fine_plant_tf(d.model, p.tau_coil_s)
+    ratio = D.freq_response(D.sample_with_delay(P, d.ts, d.delay_s), f) / D.freq_response(
+        D.sample_with_delay(P, d.ts, 0.0), f)
+    np.testing.assert_allclose(np.abs(ratio), 1.0, atol=2e-4)
+    np.testing.assert_allclose(np.angle(ratio), -TWO_PI * f * d.delay_s, atol=math.radians(0.02))
+
+
+def test_without_the_delay_the_design_is_the_d0_design(d, rig):
+    """delay_ticks = 0: the sampled figures are the no-delay ones, bit for bit, and they are the
+    delayed design's no-delay figures; the Kalman model has B1 = 0, B0 = python-control's ZOH."""
+    d0 = D.make_design(params=replace(rig, delay_ticks=0.0))
+    p, p0 = d.pid, d0.pid
+    assert d0.delay_s == 0.0 and p0.delay_s == 0.0
+    assert (p0.crossover_sampled_hz, p0.phase_margin_sampled_deg, p0.gain_margin_sampled_db,
+            p0.gain_margin_sampled_hz, p0.peak_sensitivity_sampled_db) == (
+        p0.crossover_sampled_no_delay_hz, p0.phase_margin_sampled_no_delay_deg,
+        p0.gain_margin_sampled_no_delay_db, p0.gain_margin_sampled_no_delay_hz,
+        p0.peak_sensitivity_sampled_no_delay_db)
+    assert (p0.crossover_sampled_no_delay_hz, p0.phase_margin_sampled_no_delay_deg,
+            p0.gain_margin_sampled_no_delay_db) == (p.crossover_sampled_no_delay_hz,
+                                                    p.phase_margin_sampled_no_delay_deg,
+                                                    p.gain_margin_sampled_no_delay_db)
+    assert d0.leadlag.phase_margin_sampled_deg == d.leadlag.phase_margin_sampled_no_delay_deg
+    A, B, C = D.dsa_state_space(d.model)
+    Bd = np.asarray(ct.sample_system(ct.ss(A, B, C, 0), d.ts, "zoh").B)
+    k0 = d0.kalman
+    np.testing.assert_array_equal(np.array(k0.B0), Bd)
+    np.testing.assert_array_equal(np.array(k0.B1), 0.0)
+    np.testing.assert_array_equal(np.array(k0.Bd), np.array(d.kalman.Bd))
+
+
+def test_kalman_gain_with_the_delay_is_the_gain_without(d, rig):
+    """u[n-1] is known exactly: the augmented model's Riccati solution has a zero u-block and the same
+    x-block, so M does not depend on d (the augmented DARE, solved, agrees to 1e-10)."""
+    k, k0 = d.kalman, D.make_design(params=replace(rig, delay_ticks=0.0)).kalman
+    np.testing.assert_allclose(k.M, k0.M, rtol=1e-10)
+    np.testing.assert_allclose(k.P, k0.P, rtol=1e-8)
+    # the delayed hold's two parts add up to the hold (B0 + B1 = Bd), u_f does not reach x_c
+    np.testing.assert_allclose(np.array(k.B0) + np.array(k.B1), k.Bd, rtol=1e-12, atol=1e-20)
+    assert np.array(k.B1)[2, 0] == np.array(k.B1)[3, 0] == 0.0
 
 
 # ---------------------------------------------------------------- observer (8)-(11) ----------

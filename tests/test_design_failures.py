@@ -45,8 +45,10 @@ def _one_line_design_error(table: dict, *needles: str) -> str:
 @pytest.mark.parametrize(("table", "needles"), [
     ({"fine": {"k_N_per_m": 0.0}},
      ("fine.k_N_per_m = 0 N/m (nominal 42 N/m)", "Kalman filter (11) has no steady state", "k^2/m_f^2 = 0")),
-    ({"fine": {"K_af_N_per_V": 1.0}},
-     ("fine.K_af_N_per_V = 1 N/V (nominal 0.0259 N/V)", "decoupling", "is unstable", "|z| = ")),
+    # 4x the actuator gain: with the command delay's phase loss the decoupled loop is unstable (at 1 N/V
+    # the sampled loop without the coil lag already has no crossover: the third case's error)
+    ({"fine": {"K_af_N_per_V": 0.1}},
+     ("fine.K_af_N_per_V = 0.1 N/V (nominal 0.0259 N/V)", "decoupling", "is unstable", "|z| = ")),
     ({"fine": {"m_lens_kg": 2.35e-5, "K_af_N_per_V": 1.0}},  # a loop gain far too high: |L| > 1 to fs/2
      ("fine.m_lens_kg = 2.35e-05 kg", "fine.K_af_N_per_V = 1 N/V", "stays above 1 up to the Nyquist "
       "frequency, 1e+04 Hz: no crossover")),
@@ -65,9 +67,16 @@ def test_the_inputs_named_are_those_of_the_failing_part():
 
 
 def _sampled_loop_gain_at(design: Design, tau_coil_s: float, f_hz: float) -> complex:
-    """|C_PID(z) K_af P_f(z)| of the design's own coefficients, the plant with the coil lag (ZOH):
-    rebuilt here, independently of the margins' computation."""
-    Pd = ct.sample_system(fine_plant_tf(design.model, tau_coil_s), design.ts, "zoh")
+    """|C_PID(z) K_af P_f(z)| of the design's own coefficients, the plant with the coil lag behind the
+    hold that switches at the command delay d: rebuilt here, independently of the margins'
+    computation, as python-control's ZOH over [0, d) (u[n-1]) then over [d, Ts) (u[n])."""
+    ss = ct.ss(fine_plant_tf(design.model, tau_coil_s))
+    d, ts = design.delay_s, design.ts
+    first, rest = ct.sample_system(ss, d, "zoh"), ct.sample_system(ss, ts - d, "zoh")
+    A1, B1, A2, B2 = (np.asarray(m) for m in (first.A, first.B, rest.A, rest.B))
+    n = A1.shape[0]
+    A = np.block([[A2 @ A1, A2 @ B1], [np.zeros((1, n)), np.zeros((1, 1))]])
+    Pd = ct.ss(A, np.vstack([B2, [[1.0]]]), np.hstack([np.asarray(ss.C), [[0.0]]]), 0.0, ts)
     return complex(freq_response(pid_discrete_tf(design.pid, design.ts) * Pd, f_hz)[0])
 
 

@@ -52,12 +52,18 @@ class CtrlCoef(Slots):
     KF_A22 = "Kalman Az x_c <- x_c"
     KF_A23 = "Kalman Az x_c <- v_c"
     KF_A33 = "Kalman Az v_c <- v_c"
-    KF_B00 = "Kalman Bz d <- u_f"
-    KF_B01 = "Kalman Bz d <- u_c"
-    KF_B10 = "Kalman Bz dv <- u_f"
-    KF_B11 = "Kalman Bz dv <- u_c"
-    KF_B21 = "Kalman Bz x_c <- u_c"
-    KF_B31 = "Kalman Bz v_c <- u_c"
+    KF_B00 = "Kalman B0z (u[n-1]'s share of the last tick) d <- u_f"
+    KF_B01 = "Kalman B0z d <- u_c"
+    KF_B10 = "Kalman B0z dv <- u_f"
+    KF_B11 = "Kalman B0z dv <- u_c"
+    KF_B21 = "Kalman B0z x_c <- u_c"
+    KF_B31 = "Kalman B0z v_c <- u_c"
+    KF_D00 = "Kalman B1z (the command delay: u[n-2]'s share of the last tick) d <- u_f"
+    KF_D01 = "Kalman B1z d <- u_c"
+    KF_D10 = "Kalman B1z dv <- u_f"
+    KF_D11 = "Kalman B1z dv <- u_c"
+    KF_D21 = "Kalman B1z x_c <- u_c"
+    KF_D31 = "Kalman B1z v_c <- u_c"
     KF_M0 = "Kalman gain Mz, d"
     KF_M1 = "Kalman gain Mz, dv"
     KF_M2 = "Kalman gain Mz, x_c"
@@ -108,7 +114,8 @@ class CtrlCoef(Slots):
 
 class CtrlState(Slots):
     """``state``: Kalman z[n|n] = [d, dv, x_c, v_c] with d = x_f - x_c, dv = xdot_f - xdot_c;
-    u[n-1]; the filters' states (transposed direct form II); then the signals kept for recording."""
+    u[n-1], u[n-2] (the command delay: both act on the tick the prediction spans); the filters'
+    states (transposed direct form II); then the signals kept for recording."""
 
     N_STEPS = "steps since reset"
     KF_D = "Kalman d = x_f - x_c, m"
@@ -117,6 +124,8 @@ class CtrlState(Slots):
     KF_VC = "Kalman xhatdot_c, m/s"
     U_F_PREV = "u_f[n-1] applied, V"
     U_C_PREV = "u_c[n-1] applied, V"
+    U_F_PREV2 = "u_f[n-2], V (the DAC holds it for the first d of tick n-1)"
+    U_C_PREV2 = "u_c[n-2], V"
     PID_S1 = "tamed PID state 1"
     PID_S2 = "tamed PID state 2"
     DEC_F = "decoupling low-pass output, V"
@@ -136,13 +145,16 @@ class CtrlState(Slots):
     U_DEC = "decoupling, V (recorded)"
 
 
-def relative_kalman(design: Design) -> tuple[list[list[float]], list[list[float]], list[float]]:
-    """(Az, Bz, Mz) = (T Ad T^-1, T Bd, T M) for z = T x = [x_f - x_c, xdot_f - xdot_c, x_c, xdot_c].
+def relative_kalman(design: Design) -> tuple[list[list[float]], list[list[float]], list[list[float]],
+                                             list[float]]:
+    """(Az, B0z, B1z, Mz) = (T Ad T^-1, T B0, T B1, T M) for z = T x = [x_f - x_c, xdot_f - xdot_c, x_c,
+    xdot_c]: z[n|n-1] = Az z[n-1|n-1] + B0z u[n-1] + B1z u[n-2] (B1 = 0 without the command delay).
 
     (8) splits into the fine oscillator (d, dv) driven by u_f and u_c and the coarse double
     integrator (x_c, xdot_c) driven by u_c, so T Ad T^-1 is block diagonal (11 products instead of
     24). Checks that the entries which that structure makes zero are zero to rounding, and zeroes
-    them: Az is block diagonal, u_f does not reach (x_c, xdot_c), and xdot_c does not depend on x_c.
+    them: Az is block diagonal, u_f does not reach (x_c, xdot_c) (in B0z nor B1z), and xdot_c does
+    not depend on x_c.
     """
     kd = design.kalman
     if tuple(kd.C) != (1.0, 0.0, 0.0, 0.0):
@@ -155,16 +167,17 @@ def relative_kalman(design: Design) -> tuple[list[list[float]], list[list[float]
                 for i in range(len(X))]
 
     Az = mul(mul(T, [list(r) for r in kd.Ad]), Ti)
-    Bz = mul(T, [list(r) for r in kd.Bd])
+    B0z = mul(T, [list(r) for r in kd.B0])
+    B1z = mul(T, [list(r) for r in kd.B1])
     Mz = [row[0] for row in mul(T, [[v] for v in kd.M])]
     zeros = [(Az, i, j) for i in range(4) for j in range(4) if (i < 2) != (j < 2)]
-    zeros += [(Az, 3, 2), (Bz, 2, 0), (Bz, 3, 0)]
+    zeros += [(Az, 3, 2), (B0z, 2, 0), (B0z, 3, 0), (B1z, 2, 0), (B1z, 3, 0)]
     for X, i, j in zeros:
         scale = max(abs(v) for row in X for v in row)
         if abs(X[i][j]) > 1e-12 * scale:
             raise ValueError(f"Kalman model is not of the form (8): entry ({i},{j}) = {X[i][j]!r}")
         X[i][j] = 0.0
-    return Az, Bz, Mz
+    return Az, B0z, B1z, Mz
 
 
 def coefficients(design: Design, sliding_mode: bool) -> np.ndarray:
@@ -179,7 +192,7 @@ def coefficients(design: Design, sliding_mode: bool) -> np.ndarray:
     c[CtrlCoef.FF_COARSE] = m.m_c / m.K_ac
     c[CtrlCoef.U_F_MAX], c[CtrlCoef.U_C_MAX] = design.u_f_max, design.u_c_max
     c[CtrlCoef.ALPHA], c[CtrlCoef.BETA] = design.alpha, 1.0 - design.alpha
-    Az, Bz, Mz = relative_kalman(design)
+    Az, Bz, B1z, Mz = relative_kalman(design)
     for slot, (i, j) in ((CtrlCoef.KF_A00, (0, 0)), (CtrlCoef.KF_A01, (0, 1)), (CtrlCoef.KF_A10, (1, 0)),
                          (CtrlCoef.KF_A11, (1, 1)), (CtrlCoef.KF_A22, (2, 2)), (CtrlCoef.KF_A23, (2, 3)),
                          (CtrlCoef.KF_A33, (3, 3))):
@@ -187,6 +200,9 @@ def coefficients(design: Design, sliding_mode: bool) -> np.ndarray:
     for slot, (i, j) in ((CtrlCoef.KF_B00, (0, 0)), (CtrlCoef.KF_B01, (0, 1)), (CtrlCoef.KF_B10, (1, 0)),
                          (CtrlCoef.KF_B11, (1, 1)), (CtrlCoef.KF_B21, (2, 1)), (CtrlCoef.KF_B31, (3, 1))):
         c[slot] = Bz[i][j]
+    for slot, (i, j) in ((CtrlCoef.KF_D00, (0, 0)), (CtrlCoef.KF_D01, (0, 1)), (CtrlCoef.KF_D10, (1, 0)),
+                         (CtrlCoef.KF_D11, (1, 1)), (CtrlCoef.KF_D21, (2, 1)), (CtrlCoef.KF_D31, (3, 1))):
+        c[slot] = B1z[i][j]
     c[CtrlCoef.KF_M0:CtrlCoef.KF_M3 + 1] = Mz
     # tamed PID (12), Tustin, transposed direct form II
     a0 = design.pid.a[0]
@@ -260,14 +276,17 @@ def step(c, s, x_f, r, r_d, r_dd):
         return CtrlStatus.BAD_INPUT, 0.0, 0.0
     d, dv, xc, vc = s[CtrlState.KF_D], s[CtrlState.KF_DV], s[CtrlState.KF_XC], s[CtrlState.KF_VC]
     u_f_prev, u_c_prev = s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV]
+    u_f_prev2, u_c_prev2 = s[CtrlState.U_F_PREV2], s[CtrlState.U_C_PREV2]
     s[CtrlState.N_STEPS] += 1.0
-    # -- Kalman (Sec. 4.1), relative coordinates: z[n|n-1] = Az z[n-1|n-1] + Bz u[n-1]
+    # -- Kalman (Sec. 4.1), relative coordinates, with the command delay (docs/design.md §12):
+    # z[n|n-1] = Az z[n-1|n-1] + B0z u[n-1] + B1z u[n-2] (B1z = 0 without it: the same sums)
     pd = (c[CtrlCoef.KF_A00] * d + c[CtrlCoef.KF_A01] * dv + c[CtrlCoef.KF_B00] * u_f_prev
-          + c[CtrlCoef.KF_B01] * u_c_prev)
+          + c[CtrlCoef.KF_B01] * u_c_prev + c[CtrlCoef.KF_D00] * u_f_prev2 + c[CtrlCoef.KF_D01] * u_c_prev2)
     pdv = (c[CtrlCoef.KF_A10] * d + c[CtrlCoef.KF_A11] * dv + c[CtrlCoef.KF_B10] * u_f_prev
-           + c[CtrlCoef.KF_B11] * u_c_prev)
-    pc = c[CtrlCoef.KF_A22] * xc + c[CtrlCoef.KF_A23] * vc + c[CtrlCoef.KF_B21] * u_c_prev
-    pw = c[CtrlCoef.KF_A33] * vc + c[CtrlCoef.KF_B31] * u_c_prev
+           + c[CtrlCoef.KF_B11] * u_c_prev + c[CtrlCoef.KF_D10] * u_f_prev2 + c[CtrlCoef.KF_D11] * u_c_prev2)
+    pc = (c[CtrlCoef.KF_A22] * xc + c[CtrlCoef.KF_A23] * vc + c[CtrlCoef.KF_B21] * u_c_prev
+          + c[CtrlCoef.KF_D21] * u_c_prev2)
+    pw = c[CtrlCoef.KF_A33] * vc + c[CtrlCoef.KF_B31] * u_c_prev + c[CtrlCoef.KF_D31] * u_c_prev2
     # (9) z[n|n] = z[n|n-1] + Mz (y[n] - x_f[n|n-1]), x_f = d + x_c: the control uses x[n|n]
     inn = x_f - pd - pc
     d = pd + c[CtrlCoef.KF_M0] * inn
@@ -340,6 +359,7 @@ def step(c, s, x_f, r, r_d, r_dd):
     s[CtrlState.R_C], s[CtrlState.SIGMA] = r_c, sigma
     if u_f != u_f or u_c != u_c:  # NaN passes the comparisons above (inf does not)
         return CtrlStatus.BAD_OUTPUT, u_f, u_c
+    s[CtrlState.U_F_PREV2], s[CtrlState.U_C_PREV2] = u_f_prev, u_c_prev
     s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV] = u_f, u_c
     return CtrlStatus.OK, u_f, u_c
 

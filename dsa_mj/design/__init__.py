@@ -9,8 +9,10 @@ are stated in Hz where a name ends in ``_hz`` and in rad/s otherwise.
 What is designed here, with the paper's equation numbers:
 
 * fine loop: the tamed PID (12) on K_af P_f (4), discretised by Tustin prewarped at the crossover;
-  margins and sensitivities of the continuous design and of the sampled-data loop (ZOH + coil lag);
-* observer: model (8)-(9), observability (10), the Kalman filter of MATLAB ``kalmd`` for noise (11);
+  margins and sensitivities of the continuous design and of the sampled-data loop (ZOH + coil lag
+  + the command delay d of the timing contract, dsa_mj/rig.py; and without d, for comparison);
+* observer: model (8)-(9), observability (10), the Kalman filter of MATLAB ``kalmd`` for noise (11),
+  on the plant behind the delayed hold;
 * coarse loop: augmented model (17)-(18) with the LPF (15)-(16), sliding surface (22), equivalent
   control (20), sliding dynamics (21), the switching-gain bound (26) and the smoothed switching
   law (24); the shaping filter G_ffc (Sec. 4.4);
@@ -60,9 +62,12 @@ from dsa_mj.design.lti import (
     TWO_PI,
     coarse_plant_tf,
     dsa_state_space,
+    fine_plant_sampled,
     fine_plant_tf,
     freq_response,
     observability_determinant,
+    sample_with_delay,
+    zoh_with_delay,
 )
 from dsa_mj.design.params import (
     DesignParams,
@@ -119,6 +124,7 @@ __all__ = [
     "design_shaping",
     "design_smc",
     "dsa_state_space",
+    "fine_plant_sampled",
     "fine_plant_tf",
     "freq_response",
     "implemented_fine_controller",
@@ -130,10 +136,12 @@ __all__ = [
     "observability_determinant",
     "pid_discrete_tf",
     "print_design",
+    "sample_with_delay",
     "shaping_tf",
     "sliding_dynamics",
     "sliding_tf",
     "switching_control",
     "tamed_pid_tf",
     "van_loan",
+    "zoh_with_delay",
 ]

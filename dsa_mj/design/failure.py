@@ -35,12 +35,12 @@ LEADLAG = ("leadlag_crossover_hz", "leadlag_lead_ratio", "leadlag_lag_zero_ratio
 PART_INPUTS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "sliding mode": ((*COARSE_MODEL, "friction.max_N", "fs_hz"), ("m_c", "K_ac"),
                      (*SLIDING, "smc_switch_margin", "smc_layer_bandwidth_hz", "smc_reaching_hz")),
-    "fine loop": ((*FINE_MODEL, "fine.tau_coil_s", "fs_hz"), ("m_f", "k", "c", "K_af"), PID),
-    "Kalman filter": ((*FINE_MODEL, *COARSE_MODEL, "fs_hz"), MODEL, KALMAN),
-    "decoupling": ((*FINE_MODEL, *COARSE_MODEL, "fine.tau_coil_s", "fs_hz"), MODEL,
+    "fine loop": ((*FINE_MODEL, "fine.tau_coil_s", "fs_hz", "delay_ticks"), ("m_f", "k", "c", "K_af"), PID),
+    "Kalman filter": ((*FINE_MODEL, *COARSE_MODEL, "fs_hz", "delay_ticks"), MODEL, KALMAN),
+    "decoupling": ((*FINE_MODEL, *COARSE_MODEL, "fine.tau_coil_s", "fs_hz", "delay_ticks"), MODEL,
                    (*PID, *KALMAN, "decoupling_lpf_hz")),
     "shaping filter": ((*COARSE_MODEL, "fs_hz"), ("m_c", "K_ac"), (*SLIDING, "gffc_order", "gffc_pole_hz")),
-    "lead-lag": ((*COARSE_MODEL, "fs_hz"), ("m_c", "K_ac"), LEADLAG),
+    "lead-lag": ((*COARSE_MODEL, "fs_hz", "delay_ticks"), ("m_c", "K_ac"), LEADLAG),
 }
 
 

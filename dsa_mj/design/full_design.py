@@ -26,7 +26,9 @@ from dsa_mj.runtime.provenance import to_jsonable
 class Design:
     """Everything the 20 kHz blocks need, plus the design's figures of merit (SI units).
 
-    fs (Hz), ts = 1/fs (s); alpha: coarse reference blend (Sec. 4.4); u_f_max, u_c_max (V): the
+    fs (Hz), ts = 1/fs (s); delay_s: the command delay d the design models (u[n] applied at
+    n Ts + d, the timing contract; d = RigParams.delay_ticks Ts); alpha: coarse reference blend
+    (Sec. 4.4); u_f_max, u_c_max (V): the
     commands the rig can apply (fine amplifier range; coarse range and force limit F_max/K_ac).
     """
 
@@ -34,6 +36,7 @@ class Design:
     params: DesignParams
     fs: float
     ts: float
+    delay_s: float
     alpha: float
     u_f_max: float
     u_c_max: float
@@ -56,7 +59,8 @@ def make_design(model: NominalModel | None = None, design: DesignParams | None =
 
     model: the controller's plant model (default ``NominalModel.from_rig(params)``); design: the paper's
     design constants; fs: control rate in Hz (default params.fs_hz); params: the rig's parameters,
-    which supply the coil lag, the friction bound d_c_max (= params.friction.max_N) and the actuator
+    which supply the coil lag, the command delay d = delay_ticks Ts, the friction bound d_c_max
+    (= params.friction.max_N) and the actuator
     limits. Cached per argument set.
 
     Parameters no design can be made from (e.g. a fine loop the decoupling makes unstable, a
@@ -90,11 +94,12 @@ def _make_design_cached(model_arg: NominalModel | None, design: DesignParams | N
         except DesignError as e:
             raise design_failure(name, e, rig, model_arg, params, fs) from None
 
+    delay_s = rig.delay_ticks * ts  # the command delay d (the timing contract, dsa_mj/rig.py)
     smc = part("sliding mode", design_smc, model, params, ts, rig.friction.max_N)
-    pid = part("fine loop", design_pid, model, params, ts, rig.fine.tau_coil_s)
-    kalman = part("Kalman filter", design_kalman, model, params, ts)
+    pid = part("fine loop", design_pid, model, params, ts, rig.fine.tau_coil_s, delay_s)
+    kalman = part("Kalman filter", design_kalman, model, params, ts, delay_s)
     return Design(
-        model=model, params=params, fs=fs, ts=ts, alpha=params.alpha,
+        model=model, params=params, fs=fs, ts=ts, delay_s=delay_s, alpha=params.alpha,
         u_f_max=rig.fine.u_max_V,
         u_c_max=min(rig.coarse.u_max_V, rig.coarse.F_max_N / rig.coarse.K_ac_N_per_V),
         observability_det=observability_determinant(model),
@@ -103,5 +108,5 @@ def _make_design_cached(model_arg: NominalModel | None, design: DesignParams | N
         decoupling=part("decoupling", design_decoupling, model, params, pid, kalman, ts),
         smc=smc,
         gffc=part("shaping filter", design_shaping, smc, params, ts),
-        leadlag=part("lead-lag", design_leadlag, model, params, ts),
+        leadlag=part("lead-lag", design_leadlag, model, params, ts, delay_s),
     )

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import control as ct
 
-from dsa_mj.design.lti import TWO_PI, coarse_plant_tf, freq_response, margins, tf_coeffs
+from dsa_mj.design.lti import TWO_PI, coarse_plant_tf, freq_response, margins, sample_with_delay, tf_coeffs
 from dsa_mj.design.params import DesignParams, NominalModel
 
 
@@ -19,7 +19,9 @@ class LeadLagDesign:
     the lead's zero and pole sit at f_c/sqrt(r) and f_c sqrt(r) (maximum lead at f_c), the lag's zero
     a decade below f_c and its pole leadlag_lag_boost lower (static stiffness against friction);
     K makes |L(j 2 pi f_c)| = 1. Second order, as the paper states. Discretised by Tustin
-    prewarped at f_c. zeros_hz/poles_hz are the (positive) corner frequencies.
+    prewarped at f_c. zeros_hz/poles_hz are the (positive) corner frequencies. The sampled-data
+    figures are on the plant behind the DAC's hold with the command delay d (``delay_s``);
+    ``*_no_delay_*`` with d = 0.
     """
 
     gain: float
@@ -33,8 +35,12 @@ class LeadLagDesign:
     phase_margin_deg: float
     gain_margin_db: float  #: downward gain margin (the double integrator is conditionally stable)
     peak_sensitivity_db: float
+    delay_s: float  #: the command delay d in the sampled-data figures, s
     crossover_sampled_hz: float
     phase_margin_sampled_deg: float
+    gain_margin_sampled_db: float  #: downward gain margin of the sampled loop
+    crossover_sampled_no_delay_hz: float
+    phase_margin_sampled_no_delay_deg: float
 
 
 def leadlag_tf(ll: LeadLagDesign) -> ct.TransferFunction:
@@ -42,7 +48,8 @@ def leadlag_tf(ll: LeadLagDesign) -> ct.TransferFunction:
     return ct.tf(list(ll.num_s), list(ll.den_s))
 
 
-def design_leadlag(model: NominalModel, params: DesignParams, ts: float) -> LeadLagDesign:
+def design_leadlag(model: NominalModel, params: DesignParams, ts: float,
+                   delay_s: float = 0.0) -> LeadLagDesign:
     """The lead-lag benchmark (Sec. 4.5) on K_ac P_c(s) for a crossover of leadlag_crossover_hz."""
     fc = params.leadlag_crossover_hz
     wc = TWO_PI * fc
@@ -59,13 +66,18 @@ def design_leadlag(model: NominalModel, params: DesignParams, ts: float) -> Lead
     num_s, den_s = tf_coeffs(C)
     Cd = ct.sample_system(C, ts, "tustin", prewarp_frequency=wc)
     num_z, den_z = tf_coeffs(Cd)
-    md = margins(Cd * ct.sample_system(P, ts, "zoh"), "the lead-lag loop (sampled)")
+    md = margins(Cd * sample_with_delay(P, ts, delay_s), "the lead-lag loop (sampled)")
+    nd = md if delay_s == 0.0 else margins(Cd * sample_with_delay(P, ts, 0.0), "the lead-lag loop (sampled)")
     return LeadLagDesign(
         gain=K, zeros_hz=(z_lead / TWO_PI, z_lag / TWO_PI), poles_hz=(p_lead / TWO_PI, p_lag / TWO_PI),
         num_s=num_s, den_s=den_s, num_z=num_z, den_z=den_z,
         crossover_hz=m["crossover_hz"], phase_margin_deg=m["phase_margin_deg"],
         gain_margin_db=m["gain_margin_down_db"], peak_sensitivity_db=m["peak_sensitivity_db"],
+        delay_s=delay_s,
         crossover_sampled_hz=md["crossover_hz"], phase_margin_sampled_deg=md["phase_margin_deg"],
+        gain_margin_sampled_db=md["gain_margin_down_db"],
+        crossover_sampled_no_delay_hz=nd["crossover_hz"],
+        phase_margin_sampled_no_delay_deg=nd["phase_margin_deg"],
     )
 
 

@@ -1,7 +1,8 @@
 """LTI helpers of the design and the controller's plant model (2)-(10).
 
 Frequency responses, loop margins and coefficient conversion (SISO python-control systems,
-continuous or discrete), then the plant model the controllers are designed on: K_af P_f (4),
+continuous or discrete), the zero-order hold with the command delay d (the timing contract,
+dsa_mj/rig.py; docs/design.md §12), then the plant model the controllers are designed on: K_af P_f (4),
 K_ac P_c (5), the state space (8)-(9) and the observability determinant (10). SI units.
 """
 
@@ -12,6 +13,7 @@ import warnings
 
 import control as ct
 import numpy as np
+import scipy.linalg as sla
 from scipy.optimize import brentq
 
 from dsa_mj.design.failure import DesignError
@@ -105,7 +107,8 @@ def _trusted(L: ct.LTI, wgc: np.ndarray) -> bool:
 def margins(L: ct.LTI, name: str = "the loop") -> dict[str, float]:
     """Crossover (Hz), phase margin (deg), gain margins (dB) and peak |S| (dB) of a loop gain L.
 
-    gain_margin_up_db: how much the gain may rise before instability (inf if never);
+    gain_margin_up_db: how much the gain may rise before instability (inf if never), at the phase
+    crossover gain_margin_up_hz (nan if none);
     gain_margin_down_db: how much it may fall (these loops are conditionally stable: the fine
     plant's resonance takes the phase through -180 deg below the crossover), inf if never.
     The crossings are python-control's (``stability_margins``) if it finds a gain crossover and
@@ -132,7 +135,9 @@ def margins(L: ct.LTI, name: str = "the loop") -> dict[str, float]:
         pm = np.remainder(np.angle(freq_response(L, wgc / TWO_PI), deg=True), 360.0) - 180.0
         gm = 1.0 / np.abs(freq_response(L, wpc / TWO_PI)) if wpc.size else np.zeros(0)
     i = int(np.argmax(wgc))  # the (last) crossover, where |L| falls through 1 for good
+    wpc = np.asarray(wpc, dtype=float)
     up, down = gm[gm > 1.0], gm[gm < 1.0]
+    w_up = wpc[gm > 1.0]
     nyquist_hz = 0.5 / L.dt if L.isdtime() else 1e6
     f = np.logspace(-1, math.log10(nyquist_hz * 0.999), 4000)
     ms = float(np.max(db(1.0 / (1.0 + freq_response(L, f)))))
@@ -140,9 +145,59 @@ def margins(L: ct.LTI, name: str = "the loop") -> dict[str, float]:
         "crossover_hz": float(wgc[i]) / TWO_PI,
         "phase_margin_deg": float(pm[i]),
         "gain_margin_up_db": float(20 * np.log10(up.min())) if up.size else math.inf,
+        "gain_margin_up_hz": float(w_up[np.argmin(up)]) / TWO_PI if up.size else math.nan,
         "gain_margin_down_db": float(-20 * np.log10(down.max())) if down.size else math.inf,
         "peak_sensitivity_db": ms,
     }
+
+
+def zoh_with_delay(A: np.ndarray, B: np.ndarray, ts: float, delay_s: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, B0, B1) of x' = A x + B u behind a zero-order hold whose input switches d = delay_s after
+    each sample (0 <= d < ts): x[n+1] = Ad x[n] + B0 u[n] + B1 u[n-1], exactly, with
+
+        Ad = e^{A Ts},  B0 = int_0^{Ts-d} e^{A s} ds B,  B1 = e^{A (Ts-d)} int_0^d e^{A s} ds B
+
+    (u[n-1] is held over [n Ts, n Ts + d), u[n] over the rest). B0 + B1 is the hold without delay.
+    d = 0: B0 = Bd, B1 = 0. Each integral is a block of one matrix exponential (Van Loan).
+    """
+    if not (0.0 <= delay_s < ts):
+        raise ValueError(f"the command delay must be 0 <= d < Ts = {ts:g} s, got {delay_s!r} s")
+    A, B = np.atleast_2d(np.asarray(A, dtype=float)), np.asarray(B, dtype=float).reshape(A.shape[0], -1)
+    n, m = B.shape
+
+    def phi_gamma(t: float) -> tuple[np.ndarray, np.ndarray]:  # (e^{A t}, int_0^t e^{A s} ds B)
+        M = np.zeros((n + m, n + m))
+        M[:n, :n], M[:n, n:] = A * t, B * t
+        E = sla.expm(M)
+        return E[:n, :n], E[:n, n:]
+
+    Ad, Bd = phi_gamma(ts)
+    if delay_s == 0.0:
+        return Ad, Bd, np.zeros_like(Bd)
+    phi_0, B0 = phi_gamma(ts - delay_s)
+    _, gamma_d = phi_gamma(delay_s)
+    return Ad, B0, phi_0 @ gamma_d
+
+
+def sample_with_delay(sys: ct.LTI, ts: float, delay_s: float) -> ct.LTI:
+    """A continuous SISO plant behind the DAC's zero-order hold with the command delay d (s), discrete.
+
+    d = 0: python-control's ``sample_system(sys, ts, "zoh")``, unchanged. d > 0: the exact model
+    of :func:`zoh_with_delay` with u[n-1] as an extra state, [x; u[n-1]] (y[n] = C x[n] + D u[n-1]:
+    at n Ts the DAC still holds u[n-1]), as a transfer function of order n + 1.
+    """
+    if delay_s == 0.0:
+        return ct.sample_system(sys, ts, "zoh")
+    ss = ct.ss(sys)
+    A, B, C, D = (np.atleast_2d(np.asarray(v, dtype=float)) for v in (ss.A, ss.B, ss.C, ss.D))
+    Ad, B0, B1 = zoh_with_delay(A, B, ts, delay_s)
+    n = A.shape[0]
+    A_aug = np.zeros((n + 1, n + 1))
+    A_aug[:n, :n], A_aug[:n, n:] = Ad, B1
+    B_aug = np.vstack([B0, [[1.0]]])
+    C_aug = np.hstack([C, D])
+    return ct.tf(ct.ss(A_aug, B_aug, C_aug, 0.0, ts))
 
 
 def as_matrix(a: np.ndarray) -> tuple[tuple[float, ...], ...]:
@@ -171,6 +226,13 @@ def fine_plant_tf(model: NominalModel, tau_coil_s: float = 0.0) -> ct.TransferFu
     s = ct.tf("s")
     P = model.K_af / (model.m_f * s**2 + model.c * s + model.k)
     return P / (tau_coil_s * s + 1) if tau_coil_s > 0 else P
+
+
+def fine_plant_sampled(model: NominalModel, ts: float, tau_coil_s: float = 0.0,
+                       delay_s: float = 0.0) -> ct.LTI:
+    """K_af P_f (4) with the coil lag behind the DAC's hold with the command delay d, discrete
+    (:func:`sample_with_delay`): the sampled-data plant the fine loop's margins are read on."""
+    return sample_with_delay(fine_plant_tf(model, tau_coil_s), ts, delay_s)
 
 
 def coarse_plant_tf(model: NominalModel) -> ct.TransferFunction:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import control as ct
 
-from dsa_mj.design.lti import TWO_PI, db, fine_plant_tf, freq_response, margins, tf_coeffs
+from dsa_mj.design.lti import TWO_PI, db, fine_plant_sampled, fine_plant_tf, freq_response, margins, tf_coeffs
 from dsa_mj.design.params import DesignParams, NominalModel
 
 #: frequencies at which the paper states the fine-loop sensitivity (Sec. 4.2, Fig. 8), Hz.
@@ -30,8 +30,12 @@ class PIDDesign:
     decided; the controller is biproper, so Tustin adds no delay (ZOH of a controller would add Ts/2).
     The DAC hold is a property of the plant and is in the sampled-data check: the discrete PID with
     the ZOH-discretised K_af P_f(s)/(tau s + 1), tau = L/R of the coil (a known, modelled lag of the
-    rig, 5 deg at 1 kHz, so it belongs in the check; the margin without it is reported as well).
-    The ~6 kHz second mode is left out of the controller model, as in the paper.
+    rig, 5 deg at 1 kHz, so it belongs in the check; the margin without it is reported as well),
+    with the command delay d (``delay_s``: u[n] applied at n Ts + d, the timing contract; exact
+    fractional-delay ZOH, :func:`~dsa_mj.design.lti.sample_with_delay`). The ``*_sampled_*``
+    figures are the loop the rig has (with d); ``*_no_delay_*`` the same loop with d = 0, for
+    comparison (docs/design.md §12). The ~6 kHz second mode is left out of the controller model,
+    as in the paper.
 
     b, a: u_pid[n] = (b0 + b1 z^-1 + b2 z^-2)/(1 + a1 z^-1 + a2 z^-2) e[n], e = r - x_f (m -> V).
     """
@@ -42,6 +46,7 @@ class PIDDesign:
     method: str
     prewarp_hz: float
     tau_coil_s: float  #: the coil lag in the sampled-data check, s
+    delay_s: float  #: the command delay d in the sampled-data check, s
     b: tuple[float, float, float]
     a: tuple[float, float, float]
     crossover_hz: float
@@ -52,14 +57,22 @@ class PIDDesign:
     crossover_sampled_hz: float
     phase_margin_sampled_deg: float
     gain_margin_sampled_db: float  #: upward gain margin of the sampled loop
-    phase_margin_sampled_no_coil_deg: float
+    gain_margin_sampled_hz: float  #: where: its phase crossover, Hz
+    phase_margin_sampled_no_coil_deg: float  #: with the delay, without the coil lag
     peak_sensitivity_sampled_db: float
     sensitivity_sampled_db_40hz: float
     sensitivity_sampled_db_80hz: float
+    crossover_sampled_no_delay_hz: float
+    phase_margin_sampled_no_delay_deg: float
+    gain_margin_sampled_no_delay_db: float
+    gain_margin_sampled_no_delay_hz: float
+    peak_sensitivity_sampled_no_delay_db: float
 
 
-def design_pid(model: NominalModel, params: DesignParams, ts: float, tau_coil_s: float) -> PIDDesign:
-    """The tamed PID (12), its Tustin discretisation and the margins (continuous and sampled-data)."""
+def design_pid(model: NominalModel, params: DesignParams, ts: float, tau_coil_s: float,
+               delay_s: float = 0.0) -> PIDDesign:
+    """The tamed PID (12), its Tustin discretisation and the margins (continuous and sampled-data,
+    with the command delay ``delay_s`` and without)."""
     C = tamed_pid_tf(params)
     P = fine_plant_tf(model)
     cont = margins(C * P, "the fine loop (continuous)")
@@ -68,24 +81,31 @@ def design_pid(model: NominalModel, params: DesignParams, ts: float, tau_coil_s:
     w_pre = TWO_PI * cont["crossover_hz"]
     Cd = ct.sample_system(C, ts, "tustin", prewarp_frequency=w_pre)
     b, a = tf_coeffs(Cd)
-    Pd = ct.sample_system(fine_plant_tf(model, tau_coil_s), ts, "zoh")
-    Pd0 = ct.sample_system(P, ts, "zoh")
-    sd = margins(Cd * Pd, "the fine loop (sampled, with the coil lag)")
-    sd0 = margins(Cd * Pd0, "the fine loop (sampled, without the coil lag)")
+    Pd = fine_plant_sampled(model, ts, tau_coil_s, delay_s)
+    sd = margins(Cd * Pd, "the fine loop (sampled, with the coil lag and the command delay)")
+    sd0 = margins(Cd * fine_plant_sampled(model, ts, 0.0, delay_s),
+                  "the fine loop (sampled, without the coil lag)")
+    nd = sd if delay_s == 0.0 else margins(Cd * fine_plant_sampled(model, ts, tau_coil_s),
+                                           "the fine loop (sampled, with the coil lag, no delay)")
     Sd = ct.feedback(1, Cd * Pd)
     sd40, sd80 = (float(db(freq_response(Sd, f))[0]) for f in SENSITIVITY_CHECK_HZ)
     return PIDDesign(
         gain=params.pid_gain, zeros_hz=tuple(params.pid_zeros_hz), pole_hz=params.pid_pole_hz,
-        method="tustin", prewarp_hz=cont["crossover_hz"], tau_coil_s=tau_coil_s,
+        method="tustin", prewarp_hz=cont["crossover_hz"], tau_coil_s=tau_coil_s, delay_s=delay_s,
         b=b, a=a,  # type: ignore[arg-type]
         crossover_hz=cont["crossover_hz"], phase_margin_deg=cont["phase_margin_deg"],
         peak_sensitivity_db=cont["peak_sensitivity_db"],
         sensitivity_db_40hz=s40, sensitivity_db_80hz=s80,
         crossover_sampled_hz=sd["crossover_hz"], phase_margin_sampled_deg=sd["phase_margin_deg"],
-        gain_margin_sampled_db=sd["gain_margin_up_db"],
+        gain_margin_sampled_db=sd["gain_margin_up_db"], gain_margin_sampled_hz=sd["gain_margin_up_hz"],
         phase_margin_sampled_no_coil_deg=sd0["phase_margin_deg"],
         peak_sensitivity_sampled_db=sd["peak_sensitivity_db"],
         sensitivity_sampled_db_40hz=sd40, sensitivity_sampled_db_80hz=sd80,
+        crossover_sampled_no_delay_hz=nd["crossover_hz"],
+        phase_margin_sampled_no_delay_deg=nd["phase_margin_deg"],
+        gain_margin_sampled_no_delay_db=nd["gain_margin_up_db"],
+        gain_margin_sampled_no_delay_hz=nd["gain_margin_up_hz"],
+        peak_sensitivity_sampled_no_delay_db=nd["peak_sensitivity_db"],
     )
 
 

@@ -31,7 +31,8 @@ def print_design(as_json: bool = False, params: RigParams | None = None, source:
     def nums(v: Any) -> str:
         return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
 
-    print(f"dsa-mj controller design (fs = {d.fs:g} Hz, Ts = {d.ts:.3g} s)")
+    print(f"dsa-mj controller design (fs = {d.fs:g} Hz, Ts = {d.ts:.3g} s, command delay d = "
+          f"{d.delay_s * 1e6:.3g} us)")
     print(f"plant model (Table 1): m_f = {m.m_f:.4g} kg, k = {m.k:g} N/m, c = {m.c:g} N s/m, "
           f"K_af = {m.K_af:g} N/V, m_c = {m.m_c:g} kg, K_ac = {m.K_ac:g} N/V")
     print("fine loop: tamed PID (12)")
@@ -41,11 +42,18 @@ def print_design(as_json: bool = False, params: RigParams | None = None, source:
     row("crossover, phase margin (continuous)", f"{p.crossover_hz:.1f} Hz, {p.phase_margin_deg:.2f} deg")
     row("|S| at 40, 80 Hz (continuous)", f"{p.sensitivity_db_40hz:.1f} dB, {p.sensitivity_db_80hz:.1f} dB")
     row("peak |S| (continuous)", f"{p.peak_sensitivity_db:.2f} dB")
-    row("sampled-data (ZOH + coil lag) crossover, PM",
-        f"{p.crossover_sampled_hz:.1f} Hz, {p.phase_margin_sampled_deg:.2f} deg, "
-        f"GM {p.gain_margin_sampled_db:.1f} dB")
+    row(f"sampled (ZOH + coil lag + d = {p.delay_s * 1e6:.3g} us) PM",
+        f"{p.phase_margin_sampled_deg:.2f} deg at {p.crossover_sampled_hz:.1f} Hz, "
+        f"GM {p.gain_margin_sampled_db:.2f} dB at {p.gain_margin_sampled_hz:.0f} Hz")
+    row("  without the delay (d = 0) PM",
+        f"{p.phase_margin_sampled_no_delay_deg:.2f} deg at {p.crossover_sampled_no_delay_hz:.1f} Hz, "
+        f"GM {p.gain_margin_sampled_no_delay_db:.2f} dB at {p.gain_margin_sampled_no_delay_hz:.0f} Hz")
+    row("  the delay costs", f"{p.phase_margin_sampled_no_delay_deg - p.phase_margin_sampled_deg:.2f} deg, "
+        f"{p.gain_margin_sampled_no_delay_db - p.gain_margin_sampled_db:.2f} dB "
+        f"(360 f_c d = {360 * p.crossover_sampled_hz * p.delay_s:.2f} deg)")
     row("sampled-data PM without coil lag", f"{p.phase_margin_sampled_no_coil_deg:.2f} deg")
-    row("sampled-data peak |S|", f"{p.peak_sensitivity_sampled_db:.2f} dB")
+    row("sampled-data peak |S| (with d, without)",
+        f"{p.peak_sensitivity_sampled_db:.2f} dB, {p.peak_sensitivity_sampled_no_delay_db:.2f} dB")
     print("observer: kalmd (8)-(11), current estimate x[n|n]")
     row("det U_o (10), k^2/m_f^2", f"{d.observability_det:.6g}, {(m.k / m.m_f) ** 2:.6g} 1/s^4")
     row("M (innovation gain)", nums(k.M))
@@ -83,6 +91,9 @@ def print_design(as_json: bool = False, params: RigParams | None = None, source:
     row("gain, zeros, poles", f"{ll.gain:.4g} V/m, {nums(ll.zeros_hz)} Hz, {nums(ll.poles_hz)} Hz")
     row("discrete num, den (Tustin)", f"{nums(ll.num_z)}, {nums(ll.den_z)}")
     row("crossover, phase margin", f"{ll.crossover_hz:.2f} Hz, {ll.phase_margin_deg:.2f} deg")
-    row("sampled-data crossover, PM",
-        f"{ll.crossover_sampled_hz:.2f} Hz, {ll.phase_margin_sampled_deg:.2f} deg")
+    row(f"sampled (d = {ll.delay_s * 1e6:.3g} us) PM, GM down",
+        f"{ll.phase_margin_sampled_deg:.2f} deg at {ll.crossover_sampled_hz:.2f} Hz, "
+        f"{ll.gain_margin_sampled_db:.2f} dB")
+    row("  without the delay (d = 0) PM",
+        f"{ll.phase_margin_sampled_no_delay_deg:.2f} deg at {ll.crossover_sampled_no_delay_hz:.2f} Hz")
     print(f"reference blend alpha = {d.alpha:g}; limits u_f <= {d.u_f_max:g} V, u_c <= {d.u_c_max:.4g} V")

@@ -471,7 +471,7 @@ class Plant:
         t.d_c = float(d.qfrc_constraint[self._i_slip])
         t.x_frame = float(qpos[self._i_frame])
         t.x_floor = st.item(_X_FLOOR)
-        t.u_f = float(self._ctrl[self._a_fine])  # the DAC now: the last step's command, since d into that tick
+        t.u_f = float(self._ctrl[self._a_fine])  # the DAC now: the last command (since d into the tick)
         t.u_c = float(self._ctrl[self._a_coarse])
         return t
 
