@@ -10,8 +10,17 @@ elsewhere as "the timing contract, dsa_mj/rig.py" (hw/PROTOCOL.md puts it on the
 * the measurement y[n] is sampled at t = n Ts (``reset`` returns y[0], ``step`` returns y[n+1]);
 * the command u[n] = (u_f, u_c) is computed from y[n] (and the reference at t = n Ts) and
   applied by ``step(u_f, u_c)`` at n Ts + d, held until the next command is applied (zero-order
-  hold): over [n Ts + d, (n+1) Ts + d). The delay d is fixed; today d = 0, so u[n] is applied
-  over [n Ts, (n+1) Ts).
+  hold): over [n Ts + d, (n+1) Ts + d). So over the tick [n Ts, (n+1) Ts) the DACs output
+  u[n-1] for the first d and u[n] for the rest;
+* the command delay d is fixed and known: ``RigParams.delay_s`` = ``delay_ticks`` Ts, in
+  [0, Ts), a whole number of physics steps (models/dsa.xml ``command_delay_ticks`` = 0.5: d =
+  Ts/2 = 25 us). It is the time a rig has to compute u[n] and bring it to the DACs: a lab target
+  applies u[n] exactly d after sampling y[n] and counts a later command as a miss (hw/PROTOCOL.md,
+  the INFO deadline is d); the simulated rig applies it d into the tick (dsa_mj/sim/plant.py);
+  the design models the delayed hold exactly (the Kalman filter and the loops' margins,
+  docs/design.md §12). delay_ticks = 0 is the idealised rig with u[n] applied at n Ts;
+* what a rig reports about a tick is its state at the tick's end: ``Truth.u_f, u_c`` after
+  ``step`` are u[n] as the DACs output it (quantised, limited), applied from n Ts + d.
 
 :class:`Rig` is what every rig implements. What some rigs offer beyond it is a protocol of its
 own, which the loop and the supervisor check once (``isinstance``), never by probing attributes:
@@ -55,7 +64,8 @@ class Truth:
     v_f, v_c: their velocities, m/s.  F_f: coil force after the electrical lag, N.
     F_c: motor force after the force limit, N.  d_c: bearing friction force on the carriage, N.
     x_frame: frame displacement w.r.t. the floor datum, m.  x_floor: floor displacement, m.
-    u_f, u_c: the DAC outputs actually applied over the last tick, V.
+    u_f, u_c: the DAC outputs now, V: the last command as applied (quantised, limited), held since
+    d into the last tick (the timing contract above).
     """
 
     tick: int = 0
@@ -90,7 +100,7 @@ class Rig(Protocol):
         ...
 
     def step(self, u_f: float, u_c: float) -> Measurement:
-        """Apply u[n] = (u_f, u_c) in volts over one tick; return y[n+1]."""
+        """Apply u[n] = (u_f, u_c) in volts at n Ts + d (the timing contract); return y[n+1]."""
         ...
 
     def rehome(self) -> None:
