@@ -3,7 +3,9 @@
 Run: ``python -m benchmarks.bench_fidelity``. For 1, 2, 4, 8 substeps per 50 us tick it prints
 the largest deviation of the simulated u_f -> x_f response from the exact sampled-data model
 K_af P_f(s) / (1 + s L/R) with the DAC's zero-order hold, up to 2 kHz (magnitude dB, phase deg),
-where the ~6 kHz second mode appears, and the cost of one tick of physics (us).
+where the ~6 kHz second mode appears, and the cost of one tick of physics (us). The rigs have no
+command delay (delay_ticks = 0: d = Ts/2 is not a whole number of steps at 1 substep), so the
+figures are the integration's alone.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ def fidelity(substeps: int) -> tuple[float, float, float]:
     sampled = ct.c2d(pm.K_af / (pm.m_f * s**2 + pm.c * s + pm.k) / (1 + rig0.fine.tau_coil_s * s),
                      rig0.ts_s, "zoh")
     ideal = PlantOptions(floor=False, sensor_noise=False, quantise=False)
-    rig = replace(rig0, substeps=substeps)
+    rig = replace(rig0, substeps=substeps, delay_ticks=0.0)  # the integration alone: d = Ts/2 needs 2k steps
     p = Plant(rig, options=ideal)
     f, H = steady_state_frf(p, "u_f", "x_f", np.geomspace(20, 2000, 30), period_s=0.05,
                             amplitude=0.02, settle_periods=10)
@@ -49,7 +51,7 @@ def main() -> None:
     print("substeps  max|dB|<=2kHz  max|deg|<=2kHz  mode2 peak (Hz)  physics us/tick (mj_step from Python)")
     for sub in (1, 2, 4, 8):
         dm, dp, peak = fidelity(sub)
-        p = Plant(replace(rig0, substeps=sub))
+        p = Plant(replace(rig0, substeps=sub, delay_ticks=0.0))
         m, d = p.model, p.data
         n = 20000
         t0 = time.perf_counter()

@@ -141,7 +141,7 @@ def substep_tradeoff(seconds: float) -> None:
     print("substeps  max|dB|  max|deg|  physics us/tick  loop+rec us/tick  RTF   ratio")
     with tempfile.TemporaryDirectory() as tmp:
         for sub in (1, 2, 4):
-            rig = replace(rig0, substeps=sub)
+            rig = replace(rig0, substeps=sub, delay_ticks=0.0)  # d = Ts/2 is not whole at 1 substep
             dm, dp, _ = fidelity(sub)
             bare = bare_physics_us(rig, round(seconds * rig.fs_hz))
             loop = loop_us(rig, seconds, Path(tmp) / f"s{sub}")

@@ -18,7 +18,7 @@ elsewhere as "the timing contract, dsa_mj/rig.py" (hw/PROTOCOL.md puts it on the
   applies u[n] exactly d after sampling y[n] and counts a later command as a miss (hw/PROTOCOL.md,
   the INFO deadline is d); the simulated rig applies it d into the tick (dsa_mj/sim/plant.py);
   the design models the delayed hold exactly (the Kalman filter and the loops' margins,
-  docs/design.md §12). delay_ticks = 0 is the idealised rig with u[n] applied at n Ts;
+  docs/design.md §11). delay_ticks = 0 is the idealised rig with u[n] applied at n Ts;
 * what a rig reports about a tick is its state at the tick's end: ``Truth.u_f, u_c`` after
   ``step`` are u[n] as the DACs output it (quantised, limited), applied from n Ts + d.
 

@@ -146,6 +146,23 @@ def test_fine_frf_matches_model_to_2khz():
     assert db_bare < 0.5
 
 
+def test_delayed_plant_frf_is_the_designs_delayed_hold_model():
+    """u_f -> x_f of the default rig (d = Ts/2) against the design's exact fractional-delay ZOH model
+    (dsa_mj/design/lti.py): within the same bounds as the d = 0 plant against the plain hold; against
+    the plain hold it is off by the delay's phase, 360 f d = 18 deg at 2 kHz."""
+    from dsa_mj.design import fine_plant_sampled, freq_response
+
+    pm = NominalModel.from_rig(RIG)
+    model = fine_plant_sampled(pm, RIG.ts_s, RIG.fine.tau_coil_s, RIG.delay_s)
+    plain = fine_plant_sampled(pm, RIG.ts_s, RIG.fine.tau_coil_s)
+    f, H = steady_state_frf(Plant(RIG, options=IDEAL), "u_f", "x_f", np.geomspace(20, 2000, 8),
+                            period_s=0.05, amplitude=0.02, settle_periods=10)
+    r = H / freq_response(model, f)
+    assert np.max(np.abs(20 * np.log10(np.abs(r)))) < 0.15 and np.max(np.abs(np.degrees(np.angle(r)))) < 3.5
+    lag = -np.degrees(np.angle(H / freq_response(plain, f)))
+    assert lag[-1] == pytest.approx(360 * f[-1] * RIG.delay_s, abs=3.5)
+
+
 def test_one_substep_is_not_enough():
     """Why the MJCF uses 2 substeps: at 1 the response is 8.6 deg off by 2 kHz."""
     assert RIG.substeps >= 2

@@ -278,7 +278,7 @@ def step(c, s, x_f, r, r_d, r_dd):
     u_f_prev, u_c_prev = s[CtrlState.U_F_PREV], s[CtrlState.U_C_PREV]
     u_f_prev2, u_c_prev2 = s[CtrlState.U_F_PREV2], s[CtrlState.U_C_PREV2]
     s[CtrlState.N_STEPS] += 1.0
-    # -- Kalman (Sec. 4.1), relative coordinates, with the command delay (docs/design.md §12):
+    # -- Kalman (Sec. 4.1), relative coordinates, with the command delay (docs/design.md §11):
     # z[n|n-1] = Az z[n-1|n-1] + B0z u[n-1] + B1z u[n-2] (B1z = 0 without it: the same sums)
     pd = (c[CtrlCoef.KF_A00] * d + c[CtrlCoef.KF_A01] * dv + c[CtrlCoef.KF_B00] * u_f_prev
           + c[CtrlCoef.KF_B01] * u_c_prev + c[CtrlCoef.KF_D00] * u_f_prev2 + c[CtrlCoef.KF_D01] * u_c_prev2)

@@ -2,7 +2,7 @@
 
 Frequency responses, loop margins and coefficient conversion (SISO python-control systems,
 continuous or discrete), the zero-order hold with the command delay d (the timing contract,
-dsa_mj/rig.py; docs/design.md §12), then the plant model the controllers are designed on: K_af P_f (4),
+dsa_mj/rig.py; docs/design.md §11), then the plant model the controllers are designed on: K_af P_f (4),
 K_ac P_c (5), the state space (8)-(9) and the observability determinant (10). SI units.
 """
 

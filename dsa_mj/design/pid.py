@@ -34,7 +34,7 @@ class PIDDesign:
     with the command delay d (``delay_s``: u[n] applied at n Ts + d, the timing contract; exact
     fractional-delay ZOH, :func:`~dsa_mj.design.lti.sample_with_delay`). The ``*_sampled_*``
     figures are the loop the rig has (with d); ``*_no_delay_*`` the same loop with d = 0, for
-    comparison (docs/design.md §12). The ~6 kHz second mode is left out of the controller model,
+    comparison (docs/design.md §11). The ~6 kHz second mode is left out of the controller model,
     as in the paper.
 
     b, a: u_pid[n] = (b0 + b1 z^-1 + b2 z^-2)/(1 + a1 z^-1 + a2 z^-2) e[n], e = r - x_f (m -> V).
