@@ -2,7 +2,8 @@
 
 Design (Sec. 4.2): open-loop crossover and phase margin of C_PID K_af P_f (Fig. 7) and the
 sensitivity S = 1/(1 + C_PID K_af P_f) at 40 and 80 Hz (Fig. 8, "simulated"), continuous and
-sampled-data (Tustin PID, ZOH plant with the coil lag; dsa_mj.design.PIDDesign says why).
+sampled-data (Tustin PID, ZOH plant with the coil lag and the command delay d;
+dsa_mj.design.PIDDesign says why).
 
 Measurement (Fig. 8, "measured"): on the simulated rig (MuJoCo plant, floor vibration, sensor
 noise and quantisation on), the fine loop closed with the 20 kHz tamed PID and the decoupling
@@ -220,9 +221,11 @@ def run(ctx: RunContext) -> Result:
     notes = [
         f"PID discretised by {p.method} prewarped at {p.prewarp_hz:.1f} Hz; the sampled-data margin "
         f"({p.phase_margin_sampled_deg:.1f} deg) is the continuous {p.phase_margin_deg:.1f} deg less the "
-        f"DAC hold (Ts/2 delay: {360 * p.crossover_hz * design.ts / 2:.1f} deg) and the coil lag "
-        f"({p.phase_margin_sampled_no_coil_deg - p.phase_margin_sampled_deg:.1f} deg); the paper gives "
-        "only the continuous design.",
+        f"DAC hold (Ts/2 delay: {360 * p.crossover_hz * design.ts / 2:.1f} deg), the command delay d = "
+        f"{p.delay_s * 1e6:.3g} us "
+        f"({p.phase_margin_sampled_no_delay_deg - p.phase_margin_sampled_deg:.1f} deg) "
+        f"and the coil lag ({p.phase_margin_sampled_no_coil_deg - p.phase_margin_sampled_deg:.1f} deg); "
+        "the paper gives only the continuous design.",
         "Measured S: output multisine injection (y = x_f + d) with the Kalman filter and the decoupling "
         "in the loop, coarse actuator off. The decoupling acts on estimates that respond to x_f, so the "
         f"loop differs from 1/(1 + C K_af P_f): more rejection at low frequency (|S| "
@@ -247,7 +250,7 @@ def _curves(design: D.Design, S_impl: ct.StateSpace) -> dict[str, np.ndarray]:
     C, P = D.tamed_pid_tf(design.params), D.fine_plant_tf(design.model)
     L = D.freq_response(C * P, f)
     Cd = D.pid_discrete_tf(design.pid, design.ts)
-    Pd = ct.sample_system(D.fine_plant_tf(design.model, design.pid.tau_coil_s), design.ts, "zoh")
+    Pd = D.fine_plant_sampled(design.model, design.ts, design.pid.tau_coil_s, design.delay_s)
     Ld = D.freq_response(Cd * Pd, f)
     return {"f": f, "L": L, "Ld": Ld, "S": 1 / (1 + L), "Sd": 1 / (1 + Ld), "Si": D.freq_response(S_impl, f)}
 
@@ -255,7 +258,8 @@ def _curves(design: D.Design, S_impl: ct.StateSpace) -> dict[str, np.ndarray]:
 def _fig7(ctx: RunContext, c: dict[str, np.ndarray]) -> None:
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     plot_magnitude_db(a, c["f"], c["L"], "1", "|L|", "b-", label="C_PID K_af P_f (continuous)")
-    plot_magnitude_db(a, c["f"], c["Ld"], "1", "|L|", "r--", label="sampled-data (Tustin PID, ZOH, coil lag)")
+    plot_magnitude_db(a, c["f"], c["Ld"], "1", "|L|", "r--",
+                      label="sampled-data (Tustin PID, ZOH, delay d, coil lag)")
     a.axhline(0, color="k", lw=0.5)
     a.legend(fontsize=8)
     a.set_title("Fig. 7: open loop of the fine actuation")

@@ -15,9 +15,9 @@ interferometers, 16-bit DACs), from the quantised measurements only:
   with the indirect estimate H = S_ey / S_eu.
 
 Fits, like the paper's (Sec. 3.2): K_af, k, c of (2)/(4) to u_f -> x_f up to 2 kHz with m_f known
-(the DAC hold Ts/2 and the coil lag L/R of Sec. 2 removed as a known delay first), and K_ac of (7)
-to the mass line 8-60 Hz with m_c known. The ~240 Hz and ~6 kHz modes are located as peaks of
-|H| (2 pi f)^2.
+(the DAC hold Ts/2, the command delay d and the coil lag L/R of Sec. 2 removed as a known delay
+first), and K_ac of (7) to the mass line 8-60 Hz with m_c known. The ~240 Hz and ~6 kHz modes
+are located as peaks of |H| (2 pi f)^2.
 
 What is taken as known (m_f, m_c, K_ac for the identification loop and its excitation, the coil
 lag) is the model the controllers are designed from (``ctx.design_params``; the rig's own values
@@ -147,9 +147,11 @@ def run(ctx: RunContext) -> Result:
                                              f_min_N=4.0, f_max_N=10.0)
 
     # -- fits (Sec. 3.2) --------------------------------------------------------------------
-    delay = 0.5 / fs + known.fine.tau_coil_s  # DAC hold + coil lag L/R: known, removed first
+    # DAC hold + the command delay d (the timing contract) + coil lag L/R: known, removed first
+    hold = 0.5 / fs + known.delay_s
+    delay = hold + known.fine.tau_coil_s
     k, c, K_af = fit_second_order_fine(f_fine, H_ff, model.m_f, delay_s=delay, f_range=(5.0, 2000.0))
-    K_ac = fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=0.5 / fs, f_range=(8.0, 60.0), weights=coh)
+    K_ac = fit_mass_line(f_coarse, H_cc, model.m_c, delay_s=hold, f_range=(8.0, 60.0), weights=coh)
     w_c = 2 * np.pi * f_coarse
     coarse_mode = resonance_frequency(f_coarse, np.abs(H_cc) * w_c**2, 150.0, 400.0)
     w_f = 2 * np.pi * f_fine
