@@ -11,7 +11,8 @@ Two evaluation paths that agree bit for bit (tested):
 * ``at(t)``: plain floats, for one tick of a 20 kHz loop without numpy's per-call overhead.
 
 Where the acceleration of Tr1 jumps, the value is the right-hand limit (intervals are half-open,
-[t_a, t_b)), matching a command held over [n Ts, (n+1) Ts) (the timing contract, dsa_mj/rig.py);
+[t_a, t_b)), matching a command computed at n Ts and held for a tick (the timing contract,
+dsa_mj/rig.py: over [n Ts + d, (n+1) Ts + d));
 a time within ``BREAKPOINT_SNAP_S`` of a jump counts as on it, so rounding in n Ts or in
 t0 + 0.1 + 0.2 cannot pick the wrong side.
 
