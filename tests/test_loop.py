@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -139,7 +140,12 @@ def test_timing_contract_fake_rig_command_from_same_tick_sample_held_one_tick():
     _assert_kept(res, rec)
 
 
-def test_timing_contract_plant_a_step_at_tick_k_first_shows_in_y_k_plus_1():
+@pytest.mark.parametrize("delay_ticks", [0.0, 0.5])
+def test_timing_contract_plant_a_step_at_tick_k_first_shows_in_y_k_plus_1(delay_ticks):
+    """u[k] is applied at k Ts + d. MuJoCo's Euler step computes the coil force from the activation
+    (the coil lag's state) before integrating it, so a control change becomes force one physics step
+    (Ts/2) later: at k Ts + Ts/2 for d = 0 (the lens has moved by y[k+1]), at (k+1) Ts for the
+    default d = Ts/2 (it moves from y[k+2] on; y[k+1] is not yet affected)."""
     k = 40
 
     class StepAtK(EchoController):
@@ -147,13 +153,16 @@ def test_timing_contract_plant_a_step_at_tick_k_first_shows_in_y_k_plus_1():
             self.seen.append((x_f, r))
             return (1.0 if len(self.seen) > k else 0.0), 0.0
 
-    plant = Plant(RIG, seed=0, options=IDEAL)
+    rig = replace(RIG, delay_ticks=delay_ticks)
+    assert rig.substeps == 2
+    plant = Plant(rig, seed=0, options=IDEAL)
     res = run_loop(plant, StepAtK(), minimum_jerk(distance_m=0.0 + 1e-12, duration_s=1.0, t0_s=1.0),
                    0.005, LIMITS, x_c0=0.0)
     x = res["x_f_meas"]
     assert res["u_f"][k] == 1.0 and res["u_f"][k - 1] == 0.0
-    np.testing.assert_array_equal(x[: k + 1], np.full(k + 1, x[0]))  # y[0..k]: not yet affected
-    assert x[k + 1] > x[0]  # the held u[k] moved the lens by y[k+1]
+    first = k + 1 if delay_ticks == 0.0 else k + 2  # the first y the held u[k] has moved
+    np.testing.assert_array_equal(x[:first], np.full(first, x[0]))  # not yet affected
+    assert x[first] > x[0]
 
 
 def test_end_stop_stops_the_loop_on_the_plant_and_keeps_every_tick():
