@@ -12,16 +12,17 @@ After ``step``, plain float attributes hold the signals for recording: r_c, sigm
 xhatdot_c, u_ff (fine feedforward), u_pid, u_dec (decoupling), u_f, u_c; ``n`` counts the steps.
 
 Composition of Fig. 12(a) (Sec. 4.4; Fig. 12 itself is not in the text):
-* observer: the steady-state Kalman filter (Sec. 4.1) on y = x_f and the applied u_f, u_c;
+* observer: the steady-state Kalman filter (Sec. 4.1) on y = x_f and the applied u_f, u_c (its
+  model holds the command delay: u[n-1] and u[n-2] both act on the last tick);
 * decoupling ("prefilter" K_af^-1 P_d^-1): u_f += -(k xhat_c + c xhatdot_c)/K_af, cancelling the
   coupling force of (2) (without it the fine coil would need ~160 V to hold 100 mm);
 * fine feedforward K_af^-1 P_f^-1: u_f += (m_f r'' + c r' + k r)/K_af;
   the two together are (m_f r'' + P_d (r - xhat_c))/K_af, and the estimated relative coupling
   force P_d (r - xhat_c) passes a one-pole low-pass (DecouplingDesign.lpf_hz, 200 Hz): with the raw
   estimates the decoupling is a second, high-gain feedback path from x_f to u_f (the Kalman filter
-  reads unexplained x_f motion as carriage motion) that raises the fine loop's peak |S| from 5.8 to
-  10.1 dB (6.2 dB with the low-pass). Filtering the relative force (small, slow) rather than
-  k xhat_c keeps the lag off k r;
+  reads unexplained x_f motion as carriage motion) that raises the fine loop's peak |S| from 8.5 to
+  13.6 dB (9.0 dB with the low-pass; with the command delay d = Ts/2, docs/design.md §11).
+  Filtering the relative force (small, slow) rather than k xhat_c keeps the lag off k r;
 * fine feedback: the tamed PID (12) on e = r - x_f;
 * coarse reference, blend first and shape after: r_c = G_ffc((1 - alpha) r + alpha x_f).
   Read literally, r_c = (1 - alpha) G_ffc(r) + alpha x_f passes alpha x_f around G_ffc and leaves

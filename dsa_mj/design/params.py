@@ -82,5 +82,6 @@ class DesignParams:
     leadlag_lag_boost: float = 10.0
     # Decoupling (Sec. 4.4): one-pole low-pass on the estimated coupling force P_d (r - xhat_c), Hz.
     # On the raw Kalman estimates the decoupling is a second feedback path from x_f to u_f that
-    # raises the fine loop's peak |S| from 5.8 to 10.1 dB; 200 Hz brings it to 6.2 dB.
+    # raises the fine loop's peak |S| from 8.5 to 13.6 dB; 200 Hz brings it to 9.0 dB (with the command
+    # delay d = Ts/2; without it 5.8, 10.1 and 6.2 dB: docs/design.md §11).
     decoupling_lpf_hz: float = 200.0
