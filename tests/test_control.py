@@ -217,6 +217,24 @@ def d0(d, params) -> D.Design:
     return D.make_design(params=replace(params, delay_ticks=0.0))
 
 
+def test_fused_kalman_holds_the_delayed_hold_and_is_todays_filter_without_it(d, d0):
+    """The fused coefficients: B1z = T B1 (the u[n-2] slots), nonzero with the delay; without it
+    exactly zero and B0z = T Bd, so every prediction sum is the d = 0 filter's plus exact zeros."""
+    from dsa_mj.control.fused import CtrlCoef, coefficients
+
+    T = np.array([[1.0, 0, -1, 0], [0, 1, 0, -1], [0, 0, 1, 0], [0, 0, 0, 1]])
+    slots = {"D00": (0, 0), "D01": (0, 1), "D10": (1, 0), "D11": (1, 1), "D21": (2, 1), "D31": (3, 1)}
+    for design, delayed in ((d, True), (d0, False)):
+        c = coefficients(design, sliding_mode=True)
+        B0z, B1z = T @ np.array(design.kalman.B0), T @ np.array(design.kalman.B1)
+        for name, (i, j) in slots.items():
+            assert c[CtrlCoef[f"KF_{name}"]] == pytest.approx(B1z[i, j], rel=1e-12, abs=1e-300)
+            assert c[CtrlCoef[f"KF_B{name[1:]}"]] == pytest.approx(B0z[i, j], rel=1e-12, abs=1e-300)
+        d_slots = np.array([c[CtrlCoef[f"KF_{name}"]] for name in slots])
+        assert np.all(d_slots != 0.0) if delayed else np.all(d_slots == 0.0)
+    np.testing.assert_array_equal(np.array(d0.kalman.B0), np.array(d.kalman.Bd))
+
+
 @pytest.mark.parametrize("delayed", [True, False])
 @pytest.mark.parametrize(("fast", "ref"), [(DSAController, ReferenceDSAController),
                                           (BenchmarkController, ReferenceBenchmarkController)])
