@@ -4,7 +4,8 @@ Fine actuator: the paper's tamed PID (12) on e = r - x_f, plus the fine feedforw
 decoupling of Sec. 4.4, u_ff = (m_f r'' + LPF[k (r - xhat_c) + c (r' - xhatdot_c)]) / K_af.
 Coarse actuator: master-slave, the design's lead-lag (Sec. 4.5) times ``coarse_gain`` on
 e_c = x_f - xhat_c, plus the feedforward m_c r''/K_ac. Both on a Kalman estimate of its own
-(the design's filter (8)-(9) in plain coordinates x = [x_f, xdot_f, x_c, xdot_c]); every gain from
+(the design's filter (8)-(9) in plain coordinates x = [x_f, xdot_f, x_c, xdot_c], with the rig's
+command delay d: u[n-1] and u[n-2] both act on the last tick, dsa_mj/rig.py); every gain from
 dsa_mj.design. (Fig. 12(b) fuses the same blocks: dsa_mj.control.dsa.BenchmarkController.)
 
     from examples.compiled_controller import make
@@ -29,7 +30,7 @@ from dsa_mj.kernels.slots import Slots
 
 
 class Coef(Slots):
-    """``coef``: the gains; the Kalman filter's matrices follow at KF_A, KF_B, KF_M."""
+    """``coef``: the gains; the Kalman filter's matrices follow at KF_A, KF_B, KF_B1, KF_M."""
 
     PID_B0 = "tamed PID (12) b0, V/m"
     PID_B1 = "tamed PID b1"
@@ -51,13 +52,14 @@ class Coef(Slots):
 
 
 KF_A = len(Coef)  #: Kalman Ad (4 x 4, row by row) of x = [x_f, xdot_f, x_c, xdot_c]
-KF_B = KF_A + 16  #: Kalman Bd (4 x 2) of u = [u_f, u_c]
-KF_M = KF_B + 8  #: Kalman gain M (4) on y = x_f
+KF_B = KF_A + 16  #: Kalman B0 (4 x 2) of u[n-1] = [u_f, u_c] (the hold after the command delay d)
+KF_B1 = KF_B + 8  #: Kalman B1 (4 x 2) of u[n-2] (the first d of the tick; 0 if d = 0)
+KF_M = KF_B1 + 8  #: Kalman gain M (4) on y = x_f
 N_COEF = KF_M + 4
 
 
 class State(Slots):
-    """``state``: the Kalman estimate x[n|n], u[n-1], the filters' states, the recorded signals."""
+    """``state``: the Kalman estimate x[n|n], u[n-1], u[n-2], the filters' states, the recorded signals."""
 
     N_STEPS = "steps since reset"
     XF = "Kalman xhat_f, m"
@@ -66,6 +68,8 @@ class State(Slots):
     VC = "Kalman xhatdot_c, m/s"
     U_F_PREV = "u_f[n-1] applied, V"
     U_C_PREV = "u_c[n-1] applied, V"
+    U_F_PREV2 = "u_f[n-2], V"
+    U_C_PREV2 = "u_c[n-2], V"
     PID_S1 = "tamed PID state 1"
     PID_S2 = "tamed PID state 2"
     DEC_Q = "decoupling low-pass output, V"
@@ -92,7 +96,8 @@ def coefficients(design, coarse_gain: float) -> np.ndarray:
     c[Coef.FF_COARSE] = m.m_c / m.K_ac
     c[Coef.U_F_MAX], c[Coef.U_C_MAX] = design.u_f_max, design.u_c_max
     kd = design.kalman
-    c[KF_A:KF_B], c[KF_B:KF_M], c[KF_M:N_COEF] = np.ravel(kd.Ad), np.ravel(kd.Bd), kd.M
+    c[KF_A:KF_B], c[KF_B:KF_B1], c[KF_B1:KF_M] = np.ravel(kd.Ad), np.ravel(kd.B0), np.ravel(kd.B1)
+    c[KF_M:N_COEF] = kd.M
     return c
 
 
@@ -104,11 +109,11 @@ def initial_state(x_f0: float) -> np.ndarray:
 
 
 @njit(cache=True)
-def _predict(c, i, s, u_f, u_c):
-    """Row i of x[n|n-1] = Ad x[n-1|n-1] + Bd u[n-1] (8)."""
-    a, b = KF_A + 4 * i, KF_B + 2 * i
+def _predict(c, i, s, u_f, u_c, u_f2, u_c2):
+    """Row i of x[n|n-1] = Ad x[n-1|n-1] + B0 u[n-1] + B1 u[n-2] (8) behind the delayed hold."""
+    a, b, b1 = KF_A + 4 * i, KF_B + 2 * i, KF_B1 + 2 * i
     return (c[a] * s[State.XF] + c[a + 1] * s[State.VF] + c[a + 2] * s[State.XC] + c[a + 3] * s[State.VC]
-            + c[b] * u_f + c[b + 1] * u_c)
+            + c[b] * u_f + c[b + 1] * u_c + c[b1] * u_f2 + c[b1 + 1] * u_c2)
 
 
 @njit(STEP_SIGNATURE, cache=True)  # the one signature of compiled controllers (dsa_mj/control/kernel.py)
@@ -118,10 +123,10 @@ def step(c, s, x_f, r, r_d, r_dd):
     if t - t != 0.0:  # NaN or inf in an input: change nothing
         return CtrlStatus.BAD_INPUT, 0.0, 0.0
     s[State.N_STEPS] += 1.0
-    # Kalman (8)-(9): predict with u[n-1], correct with y[n]; the control uses x[n|n]
-    u_f_prev, u_c_prev = s[State.U_F_PREV], s[State.U_C_PREV]
-    pf, pv = _predict(c, 0, s, u_f_prev, u_c_prev), _predict(c, 1, s, u_f_prev, u_c_prev)
-    pc, pw = _predict(c, 2, s, u_f_prev, u_c_prev), _predict(c, 3, s, u_f_prev, u_c_prev)
+    # Kalman (8)-(9): predict with u[n-1], u[n-2], correct with y[n]; the control uses x[n|n]
+    u = (s[State.U_F_PREV], s[State.U_C_PREV], s[State.U_F_PREV2], s[State.U_C_PREV2])
+    pf, pv = _predict(c, 0, s, *u), _predict(c, 1, s, *u)
+    pc, pw = _predict(c, 2, s, *u), _predict(c, 3, s, *u)
     inn = x_f - pf
     xf, vf = pf + c[KF_M] * inn, pv + c[KF_M + 1] * inn
     xc, vc = pc + c[KF_M + 2] * inn, pw + c[KF_M + 3] * inn
@@ -147,6 +152,7 @@ def step(c, s, x_f, r, r_d, r_dd):
     s[State.R_C], s[State.U_PID], s[State.U_FF] = x_f, u_pid, u_ff
     if u_f != u_f or u_c != u_c:  # a NaN command: the state is corrupt
         return CtrlStatus.BAD_OUTPUT, u_f, u_c
+    s[State.U_F_PREV2], s[State.U_C_PREV2] = u[0], u[1]
     s[State.U_F_PREV], s[State.U_C_PREV] = u_f, u_c
     return CtrlStatus.OK, u_f, u_c
 
