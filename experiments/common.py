@@ -7,6 +7,9 @@ and defines
 
     def run(ctx: RunContext) -> Result   # the work; figures go to ctx.figures if ctx.draws_figures
 
+and, if it has more to say at the end than its checks, ``terminal_summary(result, folder) -> list[str]``
+(result: result.json's content; folder: the run folder): lines ``dsa-mj run`` prints after the checks.
+
 ``experiments.run.run_experiment`` makes the run folder ``OUT/NAME/``, calls ``run``, writes
 ``result.json`` and prints the checks (``dsa-mj run NAME``, dsa_mj/cli/main.py).
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import re
 import signal
 import sys
 from dataclasses import dataclass, field
@@ -29,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 from dsa_mj.params import RigParams
 from dsa_mj.runtime.interrupts import Interrupted, check_interrupt, interrupt_requested, requested_signal
 from dsa_mj.runtime.provenance import versions
+from dsa_mj.units import factor
 from experiments.registry import Experiment
 from experiments.rigs import RigOptions
 
@@ -42,6 +47,7 @@ if TYPE_CHECKING:
     from dsa_mj.runtime.progress import Progress
     from dsa_mj.sim.plant import Plant
     from dsa_mj.trajectory.moves import Trajectory
+    from experiments.user_controller import UserController
 
 #: carriage position for the measurements at rest, m: the middle of the paper's 100 mm travel
 MID_TRAVEL_M = 0.05
@@ -103,6 +109,9 @@ class RunOptions(CommandOptions):
     config: Path | None = None
     design_config: Path | None = None  # design the controllers from this rig file instead of the rig's own
     trajectory: Path | None = None  # a move file (dsa_mj.trajectory.optimal): adds the trajectory_run
+    #: your controller, MODULE:NAME or FILE.py:NAME (experiments/user_controller.py), in place of the
+    #: paper's in the experiments that take one (``Experiment.takes_controller``); None: the paper's
+    controller: str | None = None
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
     #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full
@@ -141,6 +150,7 @@ class RunContext:
     provenance: dict[str, Any] = field(default_factory=dict)
     run_status: dict[str, str] = field(default_factory=dict)
     stop_messages: dict[str, str] = field(default_factory=dict)
+    user_controller: UserController | None = None  #: ``--controller``, loaded and probed
 
     @property
     def name(self) -> str:
@@ -208,6 +218,12 @@ class RunContext:
                       DESIGN_FROM_ARGUMENT: None}.get(self.design, self.design)
             raise DesignError(f"{source}: {e}" if source else str(e)) from None
 
+    def controller(self, paper: Callable[[Design], Any]) -> Callable[[Design], Any]:
+        """What builds a run's controller from the design: ``paper`` (the paper's controller class,
+        e.g. DSAController), or with ``--controller`` yours (``NAME(design, **params)``,
+        experiments/user_controller.py) in an experiment that takes one."""
+        return self.user_controller.build if self.user_controller is not None else paper
+
     def make_plant(self) -> Plant:
         """The seeded MuJoCo plant of ``params`` (the simulation, whatever ``--rig`` says)."""
         from dsa_mj.sim.plant import Plant
@@ -216,8 +232,9 @@ class RunContext:
 
     def make_rig(self) -> Rig:
         """The rig this run drives: the seeded MuJoCo plant of ``params``, or with ``--rig HOST:PORT``
-        the lab rig over UDP behind the safety supervisor (it moves only with ``--arm``;
-        :meth:`experiments.rigs.RigOptions.make_rig`)."""
+        the lab rig over UDP behind the safety supervisor (refused without ``--arm``:
+        :meth:`experiments.rigs.RigOptions.require_arm`; :meth:`experiments.rigs.RigOptions.make_rig`)."""
+        self.options.require_arm(self.name)
         return self.options.make_rig(self.params, self.seed)
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,
@@ -260,6 +277,8 @@ class RunContext:
                 self.run_status[name] = "failed"
             if rig is not None:
                 rig.close()
+        if recorder is not None and res.controller_signals:  # the controller's own, once the run ended
+            recorder.log_controller_signals(0, res.controller_signals, res.controller_units)
         self.run_status[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
             raise Interrupted(requested_signal() or signal.SIGINT)  # the experiment ends here
@@ -345,4 +364,34 @@ class Result:
 def within_rel(sim: float, paper: float, rel: float) -> bool:
     """|sim - paper| <= rel |paper|, and sim is finite."""
     return math.isfinite(sim) and abs(sim - paper) <= rel * abs(paper)
+
+
+#: a check's tolerance "within a factor f of the paper's value, either way" (:func:`factor_tolerance`)
+FACTOR_TOLERANCE = re.compile(r"^within (\d+(?:\.\d+)?)x either way$")
+
+
+def factor_tolerance(f: float) -> str:
+    """The tolerance text of a check held within a factor ``f`` of the paper's value either way
+    ("within 3.16x either way"); reports read ``f`` back with :func:`tolerance_factor` and print
+    the ratio beside it."""
+    return f"within {factor(f)} either way"
+
+
+def tolerance_factor(tolerance: str) -> float | None:
+    """``f`` of a :func:`factor_tolerance` text, None for any other tolerance."""
+    m = FACTOR_TOLERANCE.match(str(tolerance))
+    return float(m.group(1)) if m else None
+
+
+def within_factor(sim: float, paper: float, f: float) -> bool:
+    """paper / f <= sim <= paper f (paper > 0), and sim is finite."""
+    return math.isfinite(sim) and paper / f <= sim <= paper * f
+
+
+def off_by(sim: float, paper: float) -> float:
+    """How far apart two positive values are as a factor >= 1: max(sim / paper, paper / sim); nan
+    unless both are finite and > 0."""
+    if not (math.isfinite(sim) and math.isfinite(paper) and sim > 0 and paper > 0):
+        return math.nan
+    return max(sim / paper, paper / sim)
 

@@ -1,21 +1,6 @@
 """A sweep's specification (TOML) and the tasks it stands for; everything validated before a run.
 
-    experiment = "fast_positioning"   # a registered experiment
-    smoke = false                     # the experiment's short smoke run (tests)
-    seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
-    design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
-    record = false                    # true: keep each task's run folder (recording, result.json; no figures)
-    config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
-
-    [grid]                            # every combination of these values, for every seed
-    "fine.k_N_per_m" = [36.0, 48.0]                  # absolute values
-    "coarse.K_ac_N_per_V" = { scale = [0.9, 1.1] }   # factors on the nominal value
-
-    [random]                          # one draw per seed (the same for every grid point of that seed)
-    "frame.m_kg" = { uniform = [5.0, 50.0] }         # absolute, uniform
-    "fine.c_N_s_per_m" = { loguniform = [0.01, 0.1] }
-    "fine.K_af_N_per_V" = { scale = [0.9, 1.1] }     # factor on the nominal value, uniform
-    "friction.*_N" = { logscale = [0.5, 2.0] }       # one factor, log-uniform, on every matching key
+The file's keys, with an example (also what ``dsa-mj sweep --help`` prints): :data:`SPEC_HELP`.
 
 Keys are the TOML paths of ``--config`` (``RigParams.default().to_toml()`` lists them). A key with
 ``*``, ``?`` or ``[`` is a pattern over those paths (``friction.*_N``: min, max, mean and std of the
@@ -29,6 +14,12 @@ ends of every random range, with RigParams' own validation), unknown experiments
 (``Experiment.study``: fastest_move), more than :data:`MAX_TASKS` tasks (10 000; counted before any
 is planned), a spec file larger than 1 MiB, binary or a folder, and malformed entries raise
 :class:`dsa_mj.params.ConfigError` naming the key and the allowed range.
+
+``dsa-mj sweep SPEC --controller MODULE:NAME|FILE.py:NAME`` runs your controller in every task
+(:func:`with_controller`; experiments/user_controller.py), with the ``[controller]`` table of the
+spec's ``config`` as its parameters, the same in every task (they are not swept: sweep a parameter
+of yours by running one sweep per value, each with its own config). The task ids then include the
+controller, its parameters and its source's hash: results of another controller are never reused.
 
 A value the controllers cannot be designed from (``design = "rig"``) is not refused here: whether
 a design exists depends on the whole rig of a task (every swept key, the random draws), not on one
@@ -55,9 +46,38 @@ from typing import Any
 
 import numpy as np
 
-from dsa_mj.params import ConfigError, RigParams
+from dsa_mj.params import ConfigError, RigParams, load_rig_config
 from dsa_mj.runtime.dotted import flatten, unflatten
 from dsa_mj.runtime.inputs import InputError, read_input
+from dsa_mj.units import reading
+
+#: the spec file's keys, with an example: ``dsa-mj sweep --help`` prints it (the module docstring says more)
+SPEC_HELP = """\
+SPEC is a TOML file; its keys (every one but experiment optional):
+
+    experiment = "fast_positioning"   # a registered experiment
+    smoke = false                     # the experiment's short smoke run (tests)
+    seeds = [0, 1, 2]                 # or { start = 0, stop = 100 }: 0, 1, ..., 99
+    design = "nominal"                # controllers designed from the nominal rig (model mismatch), or "rig"
+    record = false                    # true: keep each task's run folder (recording, result.json; no figures)
+    config = "base.toml"              # optional: the nominal rig (a --config file, relative to the spec)
+
+    [grid]                            # every combination of these values, for every seed
+    "fine.k_N_per_m" = [36.0, 48.0]                  # absolute values
+    "coarse.K_ac_N_per_V" = { scale = [0.9, 1.1] }   # factors on the nominal value
+
+    [random]                          # one draw per seed (the same for every grid point of that seed)
+    "frame.m_kg" = { uniform = [5.0, 50.0] }         # absolute, uniform
+    "fine.c_N_s_per_m" = { loguniform = [0.01, 0.1] }
+    "fine.K_af_N_per_V" = { scale = [0.9, 1.1] }     # factor on the nominal value, uniform
+    "friction.*_N" = { logscale = [0.5, 2.0] }       # one factor, log-uniform, on every matching key
+
+Keys of [grid] and [random] are the rig's parameters as a --config file names them (GROUP.NAME:
+fine.k_N_per_m, coarse.K_ac_N_per_V, frame.m_kg, ...; a pattern such as friction.*_N sets every
+matching key by one factor). Every value is checked against the parameter's allowed range before
+anything runs. Results go to --out (default runs/sweeps/SPEC_STEM): results.parquet (one row per
+task), report.md / report.json (per grid cell: the figures' median and range, the claims met),
+figures/*.png; a rerun of the same command runs only the tasks not stored yet."""
 
 TOP_LEVEL = ("experiment", "smoke", "seeds", "design", "record", "config", "grid", "random")
 DESIGNS = ("nominal", "rig")
@@ -104,6 +124,14 @@ class Axis:
     kind: str
     values: tuple[float, ...]
     relative: bool
+    unit: str = ""  #: the SI unit of its paths' values (RigParams' field metadata)
+
+    def show(self, number: float) -> str:
+        """One of its numbers as people read it: "fine.k_N_per_m=46.0 N/m", "frame.m_kg=x1.10"
+        (a factor on the nominal value)."""
+        if self.relative:
+            return f"{self.key}=x{number:.3g}"
+        return f"{self.key}={reading(float(number), '' if self.unit == '-' else self.unit)}"
 
     def describe(self) -> str:
         """The spec entry in words, e.g. 'x[0.8, 1.2] uniform' or '[36, 48]'."""
@@ -138,9 +166,23 @@ class Task:
     values: tuple[tuple[str, float], ...]
     rig: RigParams
     design_rig: RigParams
+    #: ``dsa-mj sweep --controller``: yours in every task (the module or absolute file, :NAME), its
+    #: factory's parameters (the ``[controller]`` table of the spec's ``config``, not swept) and the
+    #: sha256 of its source; None: the paper's
+    controller: str | None = None
+    controller_params: tuple[tuple[str, Any], ...] = ()
+    controller_sha256: str | None = None
+    cell: tuple[int, int] = (1, 1)  #: (its grid cell, of how many), from 1
+    shown_grid: tuple[str, ...] = ()  #: its grid values as people read them (:meth:`Axis.show`)
+    shown_random: tuple[str, ...] = ()  #: its random draws, likewise
 
     def label(self) -> str:
-        return f"{self.task_id[:8]} seed {self.seed}"
+        """What the progress lines call it: "cell 3/12: fine.k_N_per_m=46.0 N/m, seed 2" (and its
+        random draws in brackets); "seed 2" without a grid."""
+        n, of = self.cell
+        where = f"cell {n}/{of}: {', '.join(self.shown_grid)}, " if self.shown_grid else ""
+        drawn = f" ({', '.join(self.shown_random)})" if self.shown_random else ""
+        return f"{where}seed {self.seed}{drawn}"
 
 
 @dataclass(frozen=True)
@@ -157,6 +199,11 @@ class SweepSpec:
     grid: tuple[Axis, ...]
     random: tuple[Axis, ...]
     text: str = ""
+    #: ``--controller`` (see :class:`Task`); set by :func:`with_controller`, not by the spec file
+    controller: str | None = None
+    #: the ``[controller]`` table of the spec's ``config``: its parameters, the same in every task
+    controller_params: tuple[tuple[str, Any], ...] = ()
+    controller_sha256: str | None = None
 
     @property
     def axes(self) -> tuple[Axis, ...]:
@@ -168,7 +215,7 @@ class SweepSpec:
         combos = list(itertools.product(*(a.values for a in self.grid)))
         for seed in self.seeds:
             draws = [(a, a.draw(seed)) for a in self.random]
-            for combo in combos:
+            for cell, combo in enumerate(combos, start=1):
                 chosen = [*zip(self.grid, combo, strict=True), *draws]
                 flat: dict[str, float] = {}
                 for axis, number in chosen:
@@ -176,19 +223,45 @@ class SweepSpec:
                 rig = self.nominal.updated(unflatten(flat), source=f"{self.name}: seed {seed}")
                 design_rig = self.nominal if self.design == "nominal" else rig
                 values = tuple((a.key, float(v)) for a, v in chosen)
+                mine = {"controller": self.controller, "controller_params": self.controller_params,
+                        "controller_sha256": self.controller_sha256} if self.controller else {}
                 out.append(Task(task_identity(self.experiment, seed, self.smoke, self.design, values, rig,
-                                              design_rig),
-                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig))
+                                              design_rig, mine),
+                                self.experiment, seed, self.smoke, self.design, values, rig, design_rig,
+                                **mine, cell=(cell, len(combos)),
+                                shown_grid=tuple(a.show(v) for a, v in zip(self.grid, combo, strict=True)),
+                                shown_random=tuple(a.show(v) for a, v in draws)))
         return out
 
 
 def task_identity(experiment: str, seed: int, smoke: bool, design: str, values: tuple[tuple[str, float], ...],
-                  rig: RigParams, design_rig: RigParams) -> str:
-    """A task's id: a digest of everything that decides its result (stable across reruns)."""
-    blob = json.dumps({"experiment": experiment, "seed": seed, "smoke": smoke, "design": design,
-                       "values": [[k, repr(v)] for k, v in values], "rig": rig.to_dict(),
-                       "design_rig": design_rig.to_dict()}, sort_keys=True)
+                  rig: RigParams, design_rig: RigParams, controller: dict[str, Any] | None = None) -> str:
+    """A task's id: a digest of everything that decides its result (stable across reruns).
+    controller: a user controller's spec, parameters and source hash (``--controller``; without
+    one, the ids are those of the paper's controllers, as before)."""
+    fields = {"experiment": experiment, "seed": seed, "smoke": smoke, "design": design,
+              "values": [[k, repr(v)] for k, v in values], "rig": rig.to_dict(),
+              "design_rig": design_rig.to_dict()}
+    if controller:
+        fields["controller"] = {k: repr(v) for k, v in controller.items()}
+    blob = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def with_controller(spec: SweepSpec, text: str) -> SweepSpec:
+    """``spec`` with ``--controller`` ``text`` in every task: loaded and probed here, on the nominal
+    rig's design, and refused in one line if the experiment takes none
+    (:class:`experiments.user_controller.ControllerError`); named by its module or absolute file,
+    so every worker loads the same."""
+    from dsa_mj.design import make_design
+    from experiments.registry import SUITE
+    from experiments.user_controller import load, probe, refuse_unless_taken
+
+    refuse_unless_taken(SUITE[spec.experiment], text)
+    user = load(text, dict(spec.controller_params))
+    probe(user, make_design(params=spec.nominal))
+    where = user.spec.file if user.spec.file is not None else user.spec.module
+    return dataclasses.replace(spec, controller=f"{where}:{user.spec.name}", controller_sha256=user.sha256)
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -236,11 +309,12 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
     if design not in DESIGNS:
         raise ConfigError(f"{name}: 'design' = {design!r}; choose one of: {', '.join(DESIGNS)}")
     seeds = _seeds(data.get("seeds", [0]), name)
-    nominal = RigParams.default()
+    nominal, controller_params = RigParams.default(), {}
     if "config" in data:
         if not isinstance(data["config"], str):
             raise ConfigError(f"{name}: 'config' must be the path of a --config TOML file")
-        nominal = RigParams.from_toml((base_dir or Path()) / data["config"])
+        config = load_rig_config((base_dir or Path()) / data["config"])
+        nominal, controller_params = config.params, config.controller
     paths = rig_paths(nominal)
     grid, random = (tuple(_axis(name, section, k, v, nominal, paths)
                           for k, v in _entries(data.get(section, {}), name, section).items())
@@ -256,7 +330,8 @@ def parse_spec(data: dict[str, Any], name: str = "spec", base_dir: Path | None =
                 raise ConfigError(f"{name}: '{p}' is swept twice (by '{seen[p]}' and '{axis.key}')")
             seen[p] = axis.key
     return SweepSpec(name=name, experiment=experiment, smoke=smoke, seeds=seeds, design=design, record=record,
-                     nominal=nominal, grid=grid, random=random, text=text)
+                     nominal=nominal, grid=grid, random=random, text=text,
+                     controller_params=tuple(controller_params.items()))
 
 
 def _bool(data: dict[str, Any], key: str, name: str) -> bool:
@@ -341,7 +416,8 @@ def _axis(name: str, section: str, key: str, v: Any, nominal: RigParams,
         ints = [p for p in matched if paths[p].type in ("int", int)]
         if ints:
             raise ConfigError(f"{src}: '{ints[0]}' is an integer parameter; give absolute values")
-    axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative)
+    axis = Axis(key=key, paths=matched, kind=kind, values=numbers, relative=relative,
+                unit=paths[matched[0]].metadata.get("unit", ""))
     for number in numbers:  # every grid value, both ends of a range: RigParams' own range checks
         nominal.updated(unflatten(axis.overrides(number, nominal)),
                         source=f"{src} = {number:g}" + (" x nominal" if relative else ""))
