@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 import struct
 import zlib
 from collections.abc import Iterable
@@ -264,6 +265,29 @@ class FrameLimits:
 
 
 UNLIMITED = FrameLimits()
+
+
+#: reserved-bit masks: the bits a SENSOR status / a COMMAND's flags may carry
+STATUS_MASK, FLAGS_MASK = _STATUS_MASK, _FLAGS_MASK
+#: header fields, in the order of HEADER's format
+HEADER_FIELDS = ("magic", "version", "type", "length", "session")
+#: bytes of the header (every frame starts with it) and of the CRC (every frame ends with it)
+HEADER_SIZE, CRC_SIZE = HEADER.size, CRC.size
+
+
+def field_offsets(t: FrameType) -> dict[str, int]:
+    """Byte offset of every field of a ``t`` frame (header, body, ``tag`` if tagged, ``crc``),
+    computed from the struct formats above: the one declaration of the layout (the compiled
+    codec, hw/frames_kernel.py, takes its offsets from here)."""
+    t = FrameType(t)
+    names = (*HEADER_FIELDS, *_FIELDS[t])
+    codes = re.findall(r"\d*[a-zA-Z?]", _HEADER_FMT[1:] + _BODY_FMT[t])  # one item per field ("4s" one)
+    offsets = {name: struct.calcsize("<" + "".join(codes[:i])) for i, name in enumerate(names)}
+    crc_at = SIZE[t] - CRC.size
+    if t in TAGGED:
+        offsets["tag"] = crc_at - TAG_SIZE
+    offsets["crc"] = crc_at
+    return offsets
 
 
 def _value(msg: str) -> FrameError:
