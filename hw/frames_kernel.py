@@ -25,6 +25,7 @@ import ctypes.util
 import numpy as np
 from numba import njit
 
+from dsa_mj.kernels.slots import Slots
 from hw.auth import TAG_SIZE
 from hw.protocol import (
     CRC_SIZE,
@@ -40,7 +41,6 @@ from hw.protocol import (
     Reject,
     field_offsets,
 )
-from dsa_mj.kernels.slots import Slots
 
 _libz = ctypes.CDLL(ctypes.util.find_library("z"))
 c_crc32 = _libz.crc32  #: zlib's crc32(crc, buf, len): zlib.crc32's own code
@@ -60,7 +60,8 @@ MIN_SIZE = min(SIZE.values())
 S_TICK, S_CF, S_CC, S_UF, S_UC = _S["tick"], _S["counts_f"], _S["counts_c"], _S["u_f"], _S["u_c"]
 S_STATUS, S_RUN, S_TOTAL, S_REJ, S_CRC = (_S["status"], _S["missed_run"], _S["missed_total"],
                                           _S["rejected_total"], _S["crc"])
-C_TICK, C_UF, C_UC, C_FLAGS, C_TAG, C_CRC = _C["tick"], _C["u_f"], _C["u_c"], _C["flags"], _C["tag"], _C["crc"]
+C_TICK, C_UF, C_UC, C_FLAGS = _C["tick"], _C["u_f"], _C["u_c"], _C["flags"]
+C_TAG, C_CRC = _C["tag"], _C["crc"]
 I_FS, I_RES, I_DEADLINE, I_MISS, I_MODE, I_CRC = (_I["fs_hz"], _I["resolution_m"], _I["deadline_s"],
                                                   _I["miss_limit"], _I["mode"], _I["crc"])
 STATUS_RESERVED = ~STATUS_MASK & 0xFFFFFFFF
@@ -72,11 +73,9 @@ del _S, _C, _I, _H
 #: what :func:`decode_host` returns: a SENSOR frame (in ``rx_i`` / ``rx_f``), another accepted
 #: frame (an INFO: valid, not used in a run), or REJECT_BASE + list(Reject).index(reason)
 RX_SENSOR, RX_OTHER, REJECT_BASE = 0, 1, 2
-_R = {r: REJECT_BASE + i for i, r in enumerate(Reject)}
-RJ_LENGTH, RJ_MAGIC, RJ_VERSION, RJ_TYPE, RJ_CRC, RJ_FLAGS, RJ_VALUE = (
-    _R[Reject.LENGTH], _R[Reject.MAGIC], _R[Reject.VERSION], _R[Reject.TYPE], _R[Reject.CRC], _R[Reject.FLAGS],
-    _R[Reject.VALUE])
-del _R
+RJ_LENGTH, RJ_MAGIC, RJ_VERSION, RJ_TYPE, RJ_CRC, RJ_FLAGS, RJ_VALUE = (REJECT_BASE + i
+                                                                       for i, _ in enumerate(Reject))
+assert [r.name for r in Reject] == ["LENGTH", "MAGIC", "VERSION", "TYPE", "CRC", "FLAGS", "VALUE"]
 
 
 class RxFrame(Slots):

@@ -25,7 +25,8 @@ from typing import Protocol, runtime_checkable
 from dsa_mj.loop.signals import COARSE_SATURATION_S
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig, Rig, RigStopped
-from hw.protocol import DEFAULT_MISS_LIMIT, Status
+from hw import supervise
+from hw.protocol import DEFAULT_MISS_LIMIT
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
 #: trip when |x_f - x_c| exceeds this fraction of the fine stroke below the end stop: 0.1 mm
@@ -44,10 +45,6 @@ STUCK_TIME_S = 2e-3
 STUCK_DU_V = 0.5
 
 _INF = math.inf
-_ST_AMP = int(Status.AMP_FAULT)
-_ST_STROKE = int(Status.STROKE_SWITCH)
-_ST_WATCHDOG = int(Status.WATCHDOG)
-_ST_ARMED = int(Status.ARMED)
 
 
 class TripReason(enum.Enum):
@@ -163,37 +160,27 @@ class Supervisor:
 
     ``sup.armed``: outputs may be non-zero. ``sup.tripped``/``sup.trip``: the latest trip since the
     last :meth:`arm` (None if none). ``sup.trips``: every trip so far.
+
+    The checks are the numba kernels of :mod:`hw.supervise` on two arrays, ``lim`` and ``state``
+    (layouts SupLimits, SupState): the compiled rig loop (hw/rigloop.py) runs the same kernels on
+    the same arrays, and :meth:`absorb_trip` turns a trip it recorded into a :class:`Trip`.
     """
 
-    __slots__ = ("_armed", "_lim_c", "_lim_f", "_max_missed", "_same", "_sat", "_sat_ticks", "_stroke",
-                 "_stuck_du", "_stuck_ticks", "_target_armed", "_umax", "_umin", "_x_last",
-                 "disarm_reason", "limits", "trip", "trips")
+    __slots__ = ("disarm_reason", "lim", "limits", "state", "trip", "trips")
 
     def __init__(self, limits: SafetyLimits | None = None):
         self.limits = limits or SafetyLimits.from_rig()
-        lim = self.limits
-        self._lim_f, self._lim_c = lim.u_f_max_V, lim.u_c_max_V
-        self._stroke = lim.stroke_limit_m
-        self._sat_ticks, self._max_missed = lim.saturation_ticks, lim.max_missed_run
-        self._stuck_ticks, self._stuck_du = lim.stuck_ticks, lim.stuck_du_V
-        self._armed = False
+        self.lim = supervise.limits_array(self.limits)
+        self.state = supervise.new_state()
         self.trip: Trip | None = None
         self.trips: list[Trip] = []
         self.disarm_reason: str | None = "not armed yet"
-        self._clear_counters()
-
-    def _clear_counters(self) -> None:
-        self._sat = 0
-        self._same = 0
-        self._x_last = math.nan
-        self._umin = self._umax = 0.0
-        self._target_armed = False
 
     # -- state -----------------------------------------------------------------------------
     @property
     def armed(self) -> bool:
         """True while commands pass (clamped)."""
-        return self._armed
+        return self.state.item(_ARMED) != 0.0
 
     @property
     def tripped(self) -> bool:
@@ -204,102 +191,62 @@ class Supervisor:
         """Let commands through from the next :meth:`filter` on; clears a trip (kept in ``trips``)."""
         self.trip = None
         self.disarm_reason = None
-        self._clear_counters()
-        self._armed = True
+        supervise.clear_counters(self.state)
+        self.state[_ARMED] = 1.0
 
     def disarm(self, reason: str = "operator") -> None:
         """Zero the outputs from now on, without a fault; ``reason`` is kept in ``disarm_reason``."""
-        self._armed = False
+        self.state[_ARMED] = 0.0
         self.disarm_reason = reason
 
     def fault(self, reason: TripReason, tick: int, message: str) -> None:
         """Trip from outside (the driver's :class:`RigFault`, a loop's own deadline check)."""
-        self._trip(reason, tick, message)
+        self._record(Trip(reason, tick, message))
 
-    def _trip(self, reason: TripReason, tick: int, message: str) -> None:
-        t = Trip(reason, tick, message)
+    def _record(self, t: Trip) -> None:
         self.trips.append(t)
         if self.trip is None:  # the first cause is what the operator needs
             self.trip = t
-        self._armed = False
+        self.state[_ARMED] = 0.0
         self.disarm_reason = f"trip: {t}"
+
+    def absorb_trip(self) -> Trip:
+        """Record the trip the kernels wrote into ``state`` (the last one) as a :class:`Trip`."""
+        st = self.state
+        t = Trip(TripReason[supervise.TripCode(int(st[_TRIP])).name], int(st[_TRIP_TICK]),
+                 supervise.trip_message(st))
+        self._record(t)
+        return t
 
     # -- per tick --------------------------------------------------------------------------
     def filter(self, tick: int, meas: Measurement, u_f: float, u_c: float) -> tuple[float, float]:
         """The command (V) that may be applied for tick n, given y[n] = ``meas``.
 
         Disarmed or tripped: exactly (0.0, 0.0). Otherwise every check runs, a failing one trips
-        (and returns zeros), and the command comes back clamped to the limits.
+        (and returns zeros), and the command comes back clamped to the limits
+        (:func:`hw.supervise.filter_command`).
         """
-        if not self._armed:
+        if self.state.item(_ARMED) == 0.0:
             return 0.0, 0.0
-        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-            self._trip(TripReason.NOT_FINITE, tick, f"command u_f = {u_f!r} V, u_c = {u_c!r} V")
-            return 0.0, 0.0
-        if meas.tick != tick:
-            self._trip(TripReason.SEQUENCE, tick, f"measurement is for tick {meas.tick}, command for {tick}")
-            return 0.0, 0.0
-        if not (meas.lock_f and meas.lock_c):
-            self._trip(TripReason.LOCK_LOST, tick,
-                       f"interferometer lock lost (x_f lock {meas.lock_f}, x_c lock {meas.lock_c})")
-            return 0.0, 0.0
-        x_f = meas.x_f
-        d = x_f - meas.x_c
-        lim = self._stroke
-        if not -lim <= d <= lim:  # also catches NaN
-            self._trip(TripReason.STROKE, tick, f"|x_f - x_c| = {abs(d):.6g} m beyond {lim:.6g} m")
-            return 0.0, 0.0
-        # stuck x_f: the reading has not changed while the fine command kept swinging
-        if x_f == self._x_last:
-            self._same += 1
-            if u_f < self._umin:
-                self._umin = u_f
-            elif u_f > self._umax:
-                self._umax = u_f
-            if self._same > self._stuck_ticks and self._umax - self._umin > self._stuck_du:
-                self._trip(TripReason.STUCK_SENSOR, tick,
-                           f"x_f = {x_f:.6g} m unchanged for {self._same} ticks while u_f spanned "
-                           f"{self._umax - self._umin:.3g} V")
-                return 0.0, 0.0
-        else:
-            self._x_last = x_f
-            self._same = 0
-            self._umin = self._umax = u_f
-        lim = self._lim_f
-        if u_f > lim:
-            u_f = lim
-        elif u_f < -lim:
-            u_f = -lim
-        lim = self._lim_c
-        if u_c >= lim or u_c <= -lim:  # at the limit counts: controllers clamp to it themselves
-            self._sat += 1
-            if self._sat > self._sat_ticks:
-                self._trip(TripReason.SATURATION, tick,
-                           f"coarse command at +-{lim:.4g} V (force limit) for {self._sat} ticks")
-                return 0.0, 0.0
-            u_c = lim if u_c > 0 else -lim
-        else:
-            self._sat = 0
+        code, u_f, u_c = _filter(self.lim, self.state, tick, meas.tick, meas.x_f, meas.x_c, meas.lock_f,
+                                 meas.lock_c, float(u_f), float(u_c))
+        if code:
+            self.absorb_trip()
         return u_f, u_c
 
     def observe_target(self, tick: int, status: int, missed_run: int) -> None:
         """Check what a hardware target reports with y[n]: :class:`hw.protocol.Status` bits and its
-        count of consecutive missed commands. Only while armed (disarmed, nothing can move)."""
-        if not self._armed:
+        count of consecutive missed commands. Only while armed (disarmed, nothing can move)
+        (:func:`hw.supervise.observe_target`)."""
+        if self.state.item(_ARMED) == 0.0:
             return
-        if status & _ST_AMP:
-            self._trip(TripReason.TARGET_FAULT, tick, "the target reports an amplifier fault")
-        elif status & _ST_STROKE:
-            self._trip(TripReason.STROKE, tick, "the target's end-stop switch is closed")
-        elif status & _ST_WATCHDOG:
-            self._trip(TripReason.DEADLINE, tick, "the target zeroed its outputs after missed commands")
-        elif missed_run > self._max_missed:
-            self._trip(TripReason.DEADLINE, tick,
-                       f"{missed_run} consecutive commands missed their deadline (limit {self._max_missed})")
-        elif status & _ST_ARMED:
-            self._target_armed = True
-        elif self._target_armed:
-            self._trip(TripReason.TARGET_FAULT, tick, "the target disarmed itself")
+        if _observe(self.lim, self.state, tick, status, missed_run):
+            self.absorb_trip()
+
+
+_filter, _observe = supervise.filter_command, supervise.observe_target
+_ARMED, _TRIP, _TRIP_TICK = (int(s) for s in (supervise.SupState.ARMED, supervise.SupState.TRIP,
+                                              supervise.SupState.TRIP_TICK))
 
 
 @runtime_checkable
