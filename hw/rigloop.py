@@ -1,0 +1,563 @@
+"""The compiled host rig loop: a whole armed run over the UDP link in one numba kernel (nogil).
+
+Per tick n, the Python engine's order (dsa_mj/loop/python.py with hw.safety.SupervisedRig around
+hw.driver.UdpRig; the timing contract, dsa_mj/rig.py), with no interpreter work:
+
+1. stop if the main thread set the stop flag (SIGINT / SIGTERM) or y[n] lost x_f lock;
+2. u[n] = the controller's step (any compiled controller: a first-class function of type
+   dsa_mj.control.kernel.STEP_TYPE); a non-finite input or command stops the run;
+3. the row of dsa_mj.loop.signals.Signal for tick n; stop on a coarse force held at its limit;
+4. the supervisor's checks on y[n] and u[n] (hw/supervise.py: the kernels hw.safety.Supervisor
+   runs), a trip zeroes the command and DISARMs the target with it;
+5. encode the COMMAND (HMAC tag, CRC32: hw/frames_kernel.py), send it, busy-poll (recv with
+   MSG_DONTWAIT, up to UdpRig.timeout_s) for y[n+1]: decoded and checked as hw.protocol's
+   decoder does, frames of another session ignored, lost / duplicated / late frames as UdpRig
+   (``strict``); a trip or a link fault ends the run;
+6. stop if |x_f - x_c| >= stroke.
+
+Every way out of the kernel (the end, a stop, a trip, a link fault, an interrupt) sends a DISARM
+at 0 V first (UdpRig.zero_outputs' frame), within the tick. The caller
+(hw.safety.SupervisedRig.run_compiled) words the reason from the arrays: the same Trip, RigFault
+and StopReason as the Python path.
+
+Threads (:func:`run`): the kernel runs in a worker thread, which asks for real-time scheduling
+(hw/realtime.py) for itself and gives SCHED_FIFO back afterwards; the main thread polls the shared
+``ctl`` array every few ms: it hands finished blocks of rows to the block recorder, reports
+progress, and turns SIGINT / SIGTERM (held: dsa_mj.runtime.interrupts.shielded) into the stop
+flag, which the kernel reads every tick.
+
+The kernel calls ctypes functions (recv, send, clock_gettime, zlib's crc32), so numba cannot cache
+it: it compiles once per process, when :func:`compile_kernel` is first called (run_loop calls it,
+through SupervisedRig.prepare_compiled_loop, before the rig is reset or armed); ``compile_s`` says
+how long that took.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, types
+
+from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus
+from dsa_mj.kernels.slots import Slots
+from dsa_mj.loop.signals import LoopJob, Signal
+from dsa_mj.runtime.interrupts import shielded, stop_requested
+from hw import frames_kernel as fk
+from hw import supervise as sv
+from hw.protocol import CommandFlag, Reject, Status
+from hw.realtime import (
+    MSG_DONTWAIT,
+    Scheduling,
+    c_recv,
+    c_send,
+    monotonic_ns,
+    release_realtime,
+    request_realtime,
+)
+
+_libc = ctypes.CDLL(None)
+c_sched_yield = _libc.sched_yield  #: give the CPU to another thread of the same priority
+c_sched_yield.argtypes = []
+c_sched_yield.restype = ctypes.c_int
+
+POLL_S = 0.002  #: the main thread's wait between looks at the shared array, s
+SPINS_PER_YIELD = 64  #: empty polls of the socket between two sched_yield calls
+RX_BYTES = 2048  #: the receive buffer (as UdpRig's)
+
+
+class RunEnd(Slots):
+    """Why the kernel returned (``ctl[END]``; the tick in ``ctl[END_TICK]``)."""
+
+    COMPLETED = "every tick ran"
+    INTERRUPTED = "the stop flag was set (SIGINT / SIGTERM): stopped before tick n"
+    LOCK_LOSS = "y[n] reports the control interferometer without lock"
+    BAD_INPUT = "the controller got a non-finite input at tick n"
+    BAD_OUTPUT = "the controller's command at tick n is not finite"
+    FORCE_SATURATION = "the coarse force sat at its limit too long (tick n recorded)"
+    END_STOP = "|x_f - x_c| >= stroke in y[n]"
+    TRIP = "the supervisor tripped at tick n: the zero command went out, y[n+1] came back"
+    FAULT = "a link fault at tick n (link[FAULT]): the supervisor is tripped"
+
+
+class Ctl(Slots):
+    """``ctl``: shared between the kernel and the main thread (int64)."""
+
+    STOP = "set by the main thread: stop before the next tick"
+    ROWS = "rows final in job.out (ticks 0 .. ROWS-1)"
+    PASSED = "ticks whose step and checks are done (progress)"
+    END = "RunEnd, when the kernel returned"
+    END_TICK = "the tick n of the end"
+    SUP_TRIPS = "supervisor trips the kernel recorded (each absorbed into a Trip)"
+
+
+class Link(Slots):
+    """``link``: UdpRig's state and counters (int64), read and written by the kernel."""
+
+    FD = "the connected socket's file descriptor"
+    SESSION = "the session id"
+    TICK = "tick of the last accepted sensor frame"
+    PENDING = "hw.protocol.CommandFlag bits for the next command"
+    INNER_ARMED = "SupervisedRig armed the target (a DISARM goes out when the supervisor disarms)"
+    STRICT = "UdpRig.strict: lost, duplicated, late frames fault"
+    TIMEOUT_NS = "no frame for this long: link lost, ns"
+    STATUS = "Status bits of y[n]"
+    MISSED_RUN = "the target's consecutive missed commands"
+    MISSED_TOTAL = "the target's missed commands in all"
+    TARGET_REJECTED_SEEN = "the target's rejected_total last seen"
+    T_RX = "CLOCK_MONOTONIC when y[n] arrived, ns"
+    T_TX = "CLOCK_MONOTONIC when u[n] left, ns"
+    SENT = "LinkStats.sent"
+    RECEIVED = "LinkStats.received"
+    BAD_FRAMES = "LinkStats.bad_frames"
+    STALE_SESSION = "LinkStats.stale_session"
+    DUPLICATES = "LinkStats.duplicates"
+    OUT_OF_ORDER = "LinkStats.out_of_order"
+    LOST = "LinkStats.lost"
+    LATE = "LinkStats.late"
+    TARGET_REJECTED = "LinkStats.target_rejected"
+    ACCEPTED = "frames the decoder accepted (FrameDecoder.accepted)"
+    FAULT = "LinkFault of the fault that ended the run"
+    FAULT_TICK = "the RigFault's tick"
+    FAULT_A = "first value for its message"
+    FAULT_B = "second value for its message"
+    RX_LEN = "bytes of the datagram in rx (a malformed one stays there for the message)"
+
+
+class LinkFault(Slots):
+    """What went wrong on the link (``link[FAULT]``); hw.driver.UdpRig words it as its RigFault."""
+
+    NONE = "no fault"
+    TIMEOUT = "no frame within the timeout after tick A"
+    MALFORMED = "a malformed datagram (in rx, RX_LEN bytes)"
+    LOST = "sensor frames A .. B-1 lost (received tick B)"
+    DUPLICATE = "a duplicated sensor frame for tick A"
+    OUT_OF_ORDER = "an out-of-order sensor frame for tick A after tick B"
+    HOST_LATE = "y[A] arrived before the host answered y[B]"
+    TARGET_REJECTED = "the target rejected A of our frames"
+    SEND_REFUSED = "the command could not be sent (refused)"
+    SKIPPED = "a non-strict link went from tick A to tick B while armed (the supervisor's SEQUENCE)"
+
+
+class LinkFloat(Slots):
+    """``flt``: the float side of the link and the loop's constants."""
+
+    X_F = "y[n]: x_f, m"
+    X_C = "y[n]: x_c, m"
+    APPLIED_U_F = "the fine DAC output over the last tick, V"
+    APPLIED_U_C = "the coarse DAC output over the last tick, V"
+    RESOLUTION = "metres per interferometer count"
+    V_MAX = "|u| a SENSOR frame may report, V (FrameLimits.voltage_max_V)"
+    STROKE = "the loop's end stop: |x_f - x_c| >= this stops, m"
+    SAT_LIMIT = "|u_c| at the coarse force limit, V"
+    SAT_TICKS_MAX = "ticks the coarse force may sit at its limit"
+    STOP_U_F = "u_f of the stopping tick, V"
+    STOP_U_C = "u_c of the stopping tick, V"
+
+
+# plain ints in the kernels (an IntEnum member does not store into an array)
+(E_COMPLETED, E_INTERRUPTED, E_LOCK_LOSS, E_BAD_INPUT, E_BAD_OUTPUT, E_FORCE_SATURATION, E_END_STOP, E_TRIP,
+ E_FAULT) = (int(e) for e in RunEnd)
+(F_NONE, F_TIMEOUT, F_MALFORMED, F_LOST, F_DUPLICATE, F_OUT_OF_ORDER, F_HOST_LATE, F_TARGET_REJECTED,
+ F_SEND_REFUSED, F_SKIPPED) = (int(f) for f in LinkFault)
+
+
+@dataclass
+class LinkArrays:
+    """What the kernel needs of a UdpRig (``UdpRig.compiled_link()`` fills it; ``absorb_compiled``
+    reads it back): the arrays above, the decoder's limits, the session key's HMAC midstates and
+    the buffers."""
+
+    link: np.ndarray
+    flt: np.ndarray
+    rejects: np.ndarray  #: per hw.protocol.Reject, in its order
+    lim_i: np.ndarray
+    mid: np.ndarray
+    rx: np.ndarray = field(default_factory=lambda: np.zeros(RX_BYTES, dtype=np.uint8))
+    tx: np.ndarray = field(default_factory=lambda: np.zeros(fk.COMMAND_SIZE, dtype=np.uint8))
+
+    @classmethod
+    def new(cls, *, fd: int, session: int, session_key: bytes, limits) -> LinkArrays:
+        """Fresh arrays for the socket ``fd`` and ``session``; limits: hw.protocol.FrameLimits."""
+        lim_i, v_max = fk.decode_limits(limits)
+        a = cls(link=np.zeros(len(Link), dtype=np.int64), flt=np.zeros(len(LinkFloat)),
+                rejects=np.zeros(len(Reject), dtype=np.int64), lim_i=lim_i,
+                mid=fk.hmac_midstates(session_key))
+        a.link[Link.FD], a.link[Link.SESSION] = fd, session
+        a.flt[LinkFloat.V_MAX] = v_max
+        return a
+
+    def fault(self) -> LinkFault:
+        return LinkFault(int(self.link[Link.FAULT]))
+
+    def datagram(self) -> bytes:
+        """The datagram last received (the malformed one of a MALFORMED fault)."""
+        return self.rx[: int(self.link[Link.RX_LEN])].tobytes()
+
+
+# -- the kernel's pieces ------------------------------------------------------------------------
+_OK, _BAD_INPUT, _BAD_OUTPUT = int(CtrlStatus.OK), int(CtrlStatus.BAD_INPUT), int(CtrlStatus.BAD_OUTPUT)
+_LOCK_F, _LOCK_C = int(Status.LOCK_F), int(Status.LOCK_C)
+_ARM, _DISARM = int(CommandFlag.ARM), int(CommandFlag.DISARM)
+_SIG = tuple(int(s) for s in Signal)
+_N_RX_I, _N_RX_F = len(fk.RxFrame), len(fk.RxFloat)
+assert _SIG == tuple(range(len(Signal)))
+
+
+@njit(nogil=True)
+def _set_fault(link, code, tick, a, b):
+    link[Link.FAULT] = code
+    link[Link.FAULT_TICK] = tick
+    link[Link.FAULT_A] = a
+    link[Link.FAULT_B] = b
+    return False
+
+
+@njit(nogil=True)
+def _send(link, tx):
+    if c_send(link[Link.FD], tx.ctypes, fk.COMMAND_SIZE, 0) < 0:
+        return False
+    link[Link.SENT] += 1
+    return True
+
+
+@njit(nogil=True)
+def _command(link, la_tx, la_mid, u_f, u_c, flags, sc_bits, sc_h, sc_blk, sc_w, sc_d):
+    fk.encode_command(la_tx, link[Link.SESSION], link[Link.TICK], u_f, u_c, flags, la_mid, sc_bits,
+                      sc_h, sc_blk, sc_w, sc_d)
+    return _send(link, la_tx)
+
+
+@njit(nogil=True)
+def _recv(link, rx, deadline_ns, ts):
+    """Bytes of the next datagram in rx, or -1 after ``deadline_ns`` (busy-polled)."""
+    spins = 0
+    while True:
+        n = c_recv(link[Link.FD], rx.ctypes, rx.size, MSG_DONTWAIT)
+        if n >= 0:
+            link[Link.RX_LEN] = n
+            return n
+        if monotonic_ns(ts) > deadline_ns:
+            return -1
+        spins += 1
+        if spins == SPINS_PER_YIELD:
+            spins = 0
+            c_sched_yield()
+
+
+@njit(nogil=True)
+def _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits):
+    """1: a sensor frame of this session (in rx_i / rx_f); 0: ignored (another session, an INFO);
+    -1: malformed (counted)."""
+    code = fk.decode_host(rx, n, lim_i, flt[LinkFloat.V_MAX], rx_i, rx_f, bits)
+    if code >= fk.REJECT_BASE:
+        link[Link.BAD_FRAMES] += 1
+        rejects[code - fk.REJECT_BASE] += 1
+        return -1
+    link[Link.ACCEPTED] += 1
+    link[Link.RECEIVED] += 1
+    if rx_i[fk.RxFrame.SESSION] != link[Link.SESSION]:
+        link[Link.STALE_SESSION] += 1
+        return 0
+    return 1 if code == fk.RX_SENSOR else 0
+
+
+@njit(nogil=True)
+def _accept(link, flt, rx_i, rx_f):
+    """y[n] from the decoded sensor frame; False (a TARGET_REJECTED fault, strict) after updating."""
+    link[Link.TICK] = rx_i[fk.RxFrame.TICK]
+    res = flt[LinkFloat.RESOLUTION]
+    flt[LinkFloat.X_F] = rx_i[fk.RxFrame.COUNTS_F] * res
+    flt[LinkFloat.X_C] = rx_i[fk.RxFrame.COUNTS_C] * res
+    link[Link.STATUS] = rx_i[fk.RxFrame.STATUS]
+    link[Link.MISSED_RUN] = rx_i[fk.RxFrame.MISSED_RUN]
+    link[Link.MISSED_TOTAL] = rx_i[fk.RxFrame.MISSED_TOTAL]
+    flt[LinkFloat.APPLIED_U_F] = rx_f[fk.RxFloat.U_F]
+    flt[LinkFloat.APPLIED_U_C] = rx_f[fk.RxFloat.U_C]
+    rej = rx_i[fk.RxFrame.REJECTED_TOTAL]
+    if rej != link[Link.TARGET_REJECTED_SEEN]:
+        delta = rej - link[Link.TARGET_REJECTED_SEEN]
+        link[Link.TARGET_REJECTED_SEEN] = rej
+        link[Link.TARGET_REJECTED] += delta
+        if link[Link.STRICT]:
+            return _set_fault(link, F_TARGET_REJECTED, link[Link.TICK], delta, 0)
+    return True
+
+
+@njit(nogil=True)
+def _out_of_sequence(link, t):
+    if t == link[Link.TICK]:
+        link[Link.DUPLICATES] += 1
+        if link[Link.STRICT]:
+            return _set_fault(link, F_DUPLICATE, link[Link.TICK], t, 0)
+    else:
+        link[Link.OUT_OF_ORDER] += 1
+        if link[Link.STRICT]:
+            return _set_fault(link, F_OUT_OF_ORDER, link[Link.TICK], t, link[Link.TICK])
+    return True
+
+
+@njit(nogil=True)
+def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected):
+    """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault."""
+    deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
+    while True:
+        n = _recv(link, rx, deadline, ts)
+        if n < 0:
+            return _set_fault(link, F_TIMEOUT, link[Link.TICK], link[Link.TICK], 0)
+        got = _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        if got < 0:
+            if link[Link.STRICT]:
+                return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
+            continue
+        if got == 0:
+            continue
+        link[Link.T_RX] = monotonic_ns(ts)
+        t = rx_i[fk.RxFrame.TICK]
+        if t == expected:
+            break
+        if t < expected:
+            if not _out_of_sequence(link, t):
+                return False
+            continue
+        link[Link.LOST] += t - expected
+        if link[Link.STRICT]:
+            return _set_fault(link, F_LOST, t, expected, t)
+        break
+    if not _accept(link, flt, rx_i, rx_f):
+        return False
+    while True:  # frames queued behind it: the host is late, or the link duplicates / reorders
+        n = c_recv(link[Link.FD], rx.ctypes, rx.size, MSG_DONTWAIT)
+        if n < 0:
+            return True
+        link[Link.RX_LEN] = n
+        got = _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        if got < 0:
+            if link[Link.STRICT]:
+                return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
+            continue
+        if got == 0:
+            continue
+        t, cur = rx_i[fk.RxFrame.TICK], link[Link.TICK]
+        if t <= cur:
+            if not _out_of_sequence(link, t):
+                return False
+            continue
+        link[Link.LATE] += t - cur
+        link[Link.T_RX] = monotonic_ns(ts)
+        if not _accept(link, flt, rx_i, rx_f):
+            return False
+        if link[Link.STRICT]:
+            return _set_fault(link, F_HOST_LATE, t, t, cur)
+
+
+def _run_rig(step, coef, cst, slots, r_arr, rd_arr, rdd_arr, out, ctl, link, rejects, flt, sup_lim, sup_st,
+             lim_i, mid, rx, tx, times):
+    """The run (see the module docstring); returns the RunEnd (also in ctl[END])."""
+    ts = np.zeros(2, dtype=np.int64)
+    bits = np.zeros(1, dtype=np.int64)
+    sc_h = np.zeros(8, dtype=np.int64)
+    sc_blk = np.zeros(64, dtype=np.uint8)
+    sc_w = np.zeros(64, dtype=np.int64)
+    sc_d = np.zeros(32, dtype=np.uint8)
+    rx_i = np.zeros(_N_RX_I, dtype=np.int64)
+    rx_f = np.zeros(_N_RX_F)
+    n_ticks = out.shape[1]
+    keep_times = times.shape[1] >= n_ticks
+    s_rc, s_xc, s_sig = slots[0], slots[1], slots[2]
+    stroke, sat_limit = flt[LinkFloat.STROKE], flt[LinkFloat.SAT_LIMIT]
+    sat_max = flt[LinkFloat.SAT_TICKS_MAX]
+    sat = 0.0
+    end, end_tick = E_COMPLETED, n_ticks
+    for n in range(n_ticks):
+        if ctl[Ctl.STOP] != 0:
+            end, end_tick = E_INTERRUPTED, n
+            break
+        status_n = link[Link.STATUS]
+        if not status_n & _LOCK_F:
+            end, end_tick = E_LOCK_LOSS, n
+            break
+        r = r_arr[n]
+        x_f_meas = flt[LinkFloat.X_F]
+        status, u_f, u_c = step(coef, cst, x_f_meas, r, rd_arr[n], rdd_arr[n])
+        if status != _OK:
+            flt[LinkFloat.STOP_U_F], flt[LinkFloat.STOP_U_C] = u_f, u_c
+            end, end_tick = (E_BAD_INPUT if status == _BAD_INPUT else E_BAD_OUTPUT), n
+            break
+        x_c = flt[LinkFloat.X_C]
+        out[Signal.r, n] = r
+        out[Signal.r_c, n] = cst[s_rc] if s_rc != NO_SLOT else np.nan
+        out[Signal.x_f_meas, n] = x_f_meas
+        out[Signal.x_f, n] = x_f_meas  # a lab rig: the two interferometers are the truth there is
+        out[Signal.x_c, n] = x_c
+        out[Signal.xhat_c, n] = cst[s_xc] if s_xc != NO_SLOT else np.nan
+        out[Signal.e, n] = r - x_f_meas
+        out[Signal.rel, n] = x_f_meas - x_c
+        out[Signal.u_f, n] = u_f
+        out[Signal.u_c, n] = u_c
+        out[Signal.sigma, n] = cst[s_sig] if s_sig != NO_SLOT else np.nan
+        out[Signal.lock_f, n] = 1.0
+        out[Signal.supervisor_ok, n] = 1.0
+        ctl[Ctl.ROWS] = n + 1
+        if abs(u_c) >= sat_limit:
+            sat += 1.0
+            if sat > sat_max:
+                end, end_tick = E_FORCE_SATURATION, n
+                break
+        else:
+            sat = 0.0
+        # SupervisedRig.step: the target's reports, the supervisor's checks, a DISARM with a trip
+        tick = link[Link.TICK]
+        tripped = sv.observe_target(sup_lim, sup_st, tick, status_n, link[Link.MISSED_RUN]) != sv.C_NONE
+        code, u_f, u_c = sv.filter_command(sup_lim, sup_st, tick, tick, x_f_meas, x_c, True,
+                                           (status_n & _LOCK_C) != 0, u_f, u_c)
+        if tripped or code != sv.C_NONE:
+            ctl[Ctl.SUP_TRIPS] += 1
+            tripped = True
+        if link[Link.INNER_ARMED] != 0 and sup_st[sv.SupState.ARMED] == 0.0:
+            link[Link.PENDING] = (link[Link.PENDING] | _DISARM) & ~_ARM
+            link[Link.INNER_ARMED] = 0
+        # UdpRig.step: u[n] out, y[n+1] in
+        flags = link[Link.PENDING]
+        link[Link.PENDING] = 0
+        if keep_times:
+            times[0, n] = link[Link.T_RX]
+        if not _command(link, tx, mid, u_f, u_c, flags, bits, sc_h, sc_blk, sc_w, sc_d):
+            _set_fault(link, F_SEND_REFUSED, tick, 0, 0)
+            end, end_tick = E_FAULT, n
+            break
+        link[Link.T_TX] = monotonic_ns(ts)
+        if keep_times:
+            times[1, n] = link[Link.T_TX]
+        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, tick + 1):
+            end, end_tick = E_FAULT, n
+            break
+        if link[Link.TICK] != tick + 1 and sup_st[sv.SupState.ARMED] != 0.0:  # a non-strict link skipped
+            _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
+            end, end_tick = E_FAULT, n
+            break
+        if tripped:
+            end, end_tick = E_TRIP, n
+            break
+        if abs(flt[LinkFloat.X_F] - flt[LinkFloat.X_C]) >= stroke:
+            end, end_tick = E_END_STOP, n + 1
+            break
+        ctl[Ctl.PASSED] = n + 1
+    # every way out: the target's outputs to 0 V now (UdpRig.zero_outputs)
+    if end == E_FAULT:
+        sup_st[sv.SupState.ARMED] = 0.0  # the supervisor's fault(): disarmed
+    link[Link.PENDING] &= ~_ARM
+    link[Link.INNER_ARMED] = 0
+    _command(link, tx, mid, 0.0, 0.0, _DISARM, bits, sc_h, sc_blk, sc_w, sc_d)
+    ctl[Ctl.END] = end
+    ctl[Ctl.END_TICK] = end_tick
+    return end
+
+
+_F8, _I8, _U8 = types.float64[::1], types.int64[::1], types.uint8[::1]
+#: the kernel's one signature: any controller step (STEP_TYPE) runs in the same machine code
+KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _F8, _F8, _F8, types.float64[:, ::1], _I8, _I8, _I8,
+                               _F8, _F8, _F8, _I8, _I8, _U8, _U8, types.int64[:, ::1])
+_kernel = None
+compile_s: float | None = None  #: how long the kernel took to compile in this process, s
+
+
+def compile_kernel():
+    """The compiled kernel (compiled on the first call in a process: see the module docstring)."""
+    global _kernel, compile_s
+    if _kernel is None:
+        t0 = time.perf_counter()
+        _kernel = njit(KERNEL_SIGNATURE, nogil=True)(_run_rig)
+        compile_s = time.perf_counter() - t0
+    return _kernel
+
+
+# -- one run: the worker thread and the main thread's side ----------------------------------------
+@dataclass
+class RigRun:
+    """What :func:`run` returns: how the kernel ended, the arrays it ran on, the scheduling granted."""
+
+    end: RunEnd
+    end_tick: int
+    ticks: int  #: rows in job.out
+    sup_trips: int
+    scheduling: Scheduling | None
+    ctl: np.ndarray
+
+
+class _Worker(threading.Thread):
+    def __init__(self, args: tuple, realtime: bool, cpu: int | None):
+        super().__init__(name="dsa-mj-rigloop", daemon=True)
+        self.args, self.realtime, self.cpu = args, realtime, cpu
+        self.scheduling: Scheduling | None = None
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            if self.realtime:  # for this thread (SCHED_FIFO, the CPU) and the process (mlockall)
+                self.scheduling = request_realtime(0, cpu=self.cpu)
+            try:
+                compile_kernel()(*self.args)
+            finally:
+                if self.realtime:
+                    release_realtime(0)
+        except BaseException as e:  # handed to the main thread
+            self.error = e
+
+
+def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndarray, sup_st: np.ndarray, *,
+        times: np.ndarray | None = None, realtime: bool = True, cpu: int | None = None) -> RigRun:
+    """Run ``job`` in the kernel on the link ``la`` with the supervisor's arrays; the rows go into
+    ``job.out`` (and blocks of ``job.chunk`` to ``job.block_recorder``, progress to
+    ``job.progress``). times: int64 (2, ticks) for the CLOCK_MONOTONIC ns at which y[n] arrived and
+    u[n] left (benchmarks), or None. realtime: ask for SCHED_FIFO / mlockall / ``cpu``."""
+    if times is None:
+        times = np.zeros((2, 0), dtype=np.int64)
+    compile_kernel()
+    ctl = np.zeros(len(Ctl), dtype=np.int64)
+    r_arr, rd_arr, rdd_arr = job.refs
+    args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, r_arr, rd_arr, rdd_arr, job.out,
+            ctl, la.link, la.rejects, la.flt, sup_lim, sup_st, la.lim_i, la.mid, la.rx, la.tx, times)
+    worker = _Worker(args, realtime, cpu)
+    rec, chunk = job.block_recorder, job.chunk
+    every = job.progress_every if job.progress is not None else 0
+    handed = reported = 0
+
+    def hand_over(final: bool) -> int:
+        nonlocal handed, reported
+        rows = int(ctl[Ctl.ROWS])
+        if rec is not None:
+            while rows - handed >= chunk:
+                rec.append_block(handed, job.out[:, handed:handed + chunk].T)
+                handed += chunk
+            if final and rows > handed:
+                rec.append_block(handed, job.out[:, handed:rows].T)
+                handed = rows
+        if every:
+            passed = int(ctl[Ctl.PASSED])
+            while reported + every <= passed:
+                reported += every
+                job.report_progress(reported)
+        return rows
+
+    try:
+        with shielded():  # SIGINT / SIGTERM held; each one becomes the kernel's stop flag
+            worker.start()
+            while worker.is_alive():
+                worker.join(POLL_S)
+                if stop_requested():
+                    ctl[Ctl.STOP] = 1
+                hand_over(False)
+            stop_requested()  # one held during the last tick: the run is whole; the caller sees it
+    finally:
+        if worker.is_alive():  # an error of the recorder or the progress: stop the kernel first
+            ctl[Ctl.STOP] = 1
+            worker.join()
+    rows = hand_over(True)
+    if worker.error is not None:
+        raise worker.error
+    return RigRun(end=RunEnd(int(ctl[Ctl.END])), end_tick=int(ctl[Ctl.END_TICK]), ticks=rows,
+                  sup_trips=int(ctl[Ctl.SUP_TRIPS]), scheduling=worker.scheduling, ctl=ctl)
