@@ -16,7 +16,8 @@ elsewhere as "the timing contract, dsa_mj/rig.py" (hw/PROTOCOL.md puts it on the
 :class:`Rig` is what every rig implements. What some rigs offer beyond it is a protocol of its
 own, which the loop and the supervisor check once (``isinstance``), never by probing attributes:
 :class:`EndStopRig` (a flag for the fine end stop), :class:`SimulatedRig` (also the ground truth),
-:class:`ArmableRig` (nothing moves unless armed), :class:`ParametrisedRig` (its RigParams).
+:class:`ArmableRig` (nothing moves unless armed), :class:`ParametrisedRig` (its RigParams),
+:class:`CompiledLoopRig` (it runs a whole run of the loop in compiled code itself).
 
 Units: metres, volts, seconds, newtons.
 """
@@ -146,3 +147,24 @@ class ParametrisedRig(Protocol):
     LinearRig): limits and resolutions derive from it."""
 
     params: RigParams
+
+
+@runtime_checkable
+class CompiledLoopRig(Protocol):
+    """A rig that runs a whole run of the 20 kHz loop itself, in compiled code, with a compiled
+    controller (hw.safety.SupervisedRig around hw.driver.UdpRig: hw/rigloop.py). ``run_loop``
+    hands it the run (engine "auto" / "compiled") when the controller has a kernel
+    (dsa_mj.control.kernel.CompiledController) and no per-tick recorder or outside supervisor
+    is given; the rows it writes are the Python engine's (dsa_mj.loop.signals.SIGNALS)."""
+
+    def compiled_loop_refusal(self) -> str | None:
+        """Why this rig cannot run the loop compiled now (one clause), or None; compiles what it
+        needs (called before ``reset``: nothing is armed yet)."""
+        ...
+
+    def run_compiled(self, job, kernel) -> tuple:
+        """Run ``job`` (a dsa_mj.loop.signals.LoopJob; after reset, arm and the controller's reset)
+        with the controller ``kernel`` (a dsa_mj.control.kernel.ControllerKernel); returns
+        (reason, message, ticks) as dsa_mj.loop.python.run does, every tick up to the stop in
+        ``job.out``, and the rig disarmed at 0 V on every way out."""
+        ...

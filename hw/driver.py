@@ -33,6 +33,7 @@ from time import perf_counter, perf_counter_ns
 
 from dsa_mj.params import ConfigError, RigParams
 from dsa_mj.rig import Measurement
+from hw import rigloop
 from hw.auth import check_key, session_key
 from hw.protocol import (
     HOST_LINK_TIMEOUT_S,
@@ -456,6 +457,90 @@ class UdpRig:
             if self.strict:
                 raise RigFault(TripReason.BAD_FRAME, f.tick,
                                f"the target rejected {delta} of our frames as malformed")
+
+    # -- the compiled rig loop (hw/rigloop.py) --------------------------------------------------
+    def compiled_link(self) -> rigloop.LinkArrays:
+        """This link's state as the compiled rig loop's arrays (after reset: a session)."""
+        if self._session is None:
+            self._check_open()
+            raise RuntimeError("UdpRig.compiled_link() before reset()")
+        la = rigloop.LinkArrays.new(fd=self._sock.fileno(), session=self._session,
+                                    session_key=self._session_key, limits=self._dec.limits)
+        L, F, m = rigloop.Link, rigloop.LinkFloat, self._meas
+        link, flt = la.link, la.flt
+        link[L.TICK], link[L.PENDING], link[L.STATUS] = self.tick, self._pending, self.status
+        link[L.MISSED_RUN], link[L.MISSED_TOTAL] = self.missed_run, self.missed_total
+        link[L.TARGET_REJECTED_SEEN] = self._target_rejected
+        link[L.STRICT], link[L.TIMEOUT_NS] = int(self.strict), round(self.timeout_s * 1e9)
+        link[L.T_RX], link[L.T_TX] = self.t_rx_ns, self.t_tx_ns
+        flt[F.X_F], flt[F.X_C] = m.x_f, m.x_c
+        flt[F.APPLIED_U_F], flt[F.APPLIED_U_C] = self.applied_u_f, self.applied_u_c
+        flt[F.RESOLUTION] = self._res
+        return la
+
+    def absorb_compiled(self, la: rigloop.LinkArrays) -> None:
+        """Take back the state the compiled rig loop left in ``la``: tick, y[n], the target's
+        counters, the stats and rejects (added), as if every tick had gone through :meth:`step`."""
+        L, F, link, flt = rigloop.Link, rigloop.LinkFloat, la.link, la.flt
+        m = self._meas
+        self.tick = m.tick = int(link[L.TICK])
+        st = self.status = int(link[L.STATUS])
+        m.x_f, m.x_c = float(flt[F.X_F]), float(flt[F.X_C])
+        m.lock_f, m.lock_c = bool(st & _LOCK_F), bool(st & _LOCK_C)
+        self.missed_run, self.missed_total = int(link[L.MISSED_RUN]), int(link[L.MISSED_TOTAL])
+        self.applied_u_f, self.applied_u_c = float(flt[F.APPLIED_U_F]), float(flt[F.APPLIED_U_C])
+        self._pending, self._target_rejected = int(link[L.PENDING]), int(link[L.TARGET_REJECTED_SEEN])
+        self.t_rx_ns, self.t_tx_ns = int(link[L.T_RX]), int(link[L.T_TX])
+        s = self.stats
+        s.sent += int(link[L.SENT])
+        s.received += int(link[L.RECEIVED])
+        s.bad_frames += int(link[L.BAD_FRAMES])
+        s.stale_session += int(link[L.STALE_SESSION])
+        s.duplicates += int(link[L.DUPLICATES])
+        s.out_of_order += int(link[L.OUT_OF_ORDER])
+        s.lost += int(link[L.LOST])
+        s.late += int(link[L.LATE])
+        s.target_rejected += int(link[L.TARGET_REJECTED])
+        self._dec.accepted += int(link[L.ACCEPTED])
+        for reason, n in zip(Reject, la.rejects.tolist(), strict=True):
+            self._dec.rejects[reason] += n
+
+    def compiled_fault(self, la: rigloop.LinkArrays) -> RigFault:
+        """The RigFault this driver raises for the link fault the compiled rig loop recorded in ``la``
+        (the same reasons and words as :meth:`step`)."""
+        L, F = rigloop.Link, rigloop.LinkFault
+        code, tick = la.fault(), int(la.link[L.FAULT_TICK])
+        a, b = int(la.link[L.FAULT_A]), int(la.link[L.FAULT_B])
+        host, port = self.address[0], self.address[1]
+        if code is F.TIMEOUT:
+            return RigFault(TripReason.LINK_LOST, tick, f"no frame from the target at {host}:{port} for "
+                                                        f"{self.timeout_s:g} s after tick {a}")
+        if code is F.SEND_REFUSED:
+            return RigFault(TripReason.LINK_LOST, tick, f"the target at {host}:{port} refused the datagram")
+        if code is F.MALFORMED:
+            try:
+                FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO), limits=self._dec.limits).decode(
+                    la.datagram())
+                why = "malformed"
+            except FrameError as e:
+                why = str(e)
+            return RigFault(TripReason.BAD_FRAME, tick, f"malformed frame from the target: {why}")
+        if code is F.LOST:
+            return RigFault(TripReason.SEQUENCE, tick,
+                            f"sensor frame(s) for tick {a}..{b - 1} lost (received tick {b})")
+        if code is F.DUPLICATE:
+            return RigFault(TripReason.SEQUENCE, tick, f"duplicated sensor frame for tick {a}")
+        if code is F.OUT_OF_ORDER:
+            return RigFault(TripReason.SEQUENCE, tick,
+                            f"out-of-order sensor frame for tick {a} after tick {b}")
+        if code is F.HOST_LATE:
+            return RigFault(TripReason.DEADLINE, tick, f"the host fell behind: y[{a}] arrived before it "
+                                                       f"answered y[{b}]")
+        if code is F.TARGET_REJECTED:
+            return RigFault(TripReason.BAD_FRAME, tick, f"the target rejected {a} of our frames as malformed")
+        if code is F.SKIPPED:
+            return RigFault(TripReason.SEQUENCE, tick, f"the rig went from tick {a} to tick {b}")
+        raise ValueError(f"no link fault recorded (link[FAULT] = {code.name})")
 
     @property
     def mode(self) -> Mode | None:

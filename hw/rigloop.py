@@ -35,6 +35,7 @@ how long that took.
 from __future__ import annotations
 
 import ctypes
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -561,3 +562,14 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
         raise worker.error
     return RigRun(end=RunEnd(int(ctl[Ctl.END])), end_tick=int(ctl[Ctl.END_TICK]), ticks=rows,
                   sup_trips=int(ctl[Ctl.SUP_TRIPS]), scheduling=worker.scheduling, ctl=ctl)
+
+
+_noted: set[str] = set()
+
+
+def note_once(scheduling: Scheduling) -> None:
+    """Print the scheduling's one-line note (something was refused) to stderr, once per process."""
+    note = scheduling.note()
+    if note and note not in _noted:
+        _noted.add(note)
+        print(note, file=sys.stderr)

@@ -20,13 +20,18 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from dsa_mj.loop.signals import COARSE_SATURATION_S
+from dsa_mj.control.errors import non_finite_command, non_finite_input
+from dsa_mj.loop.signals import COARSE_SATURATION_S, LoopJob, StopReason
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig, Rig, RigStopped
-from hw import supervise
+from hw import rigloop, supervise
 from hw.protocol import DEFAULT_MISS_LIMIT
+
+if TYPE_CHECKING:
+    from dsa_mj.control.kernel import ControllerKernel
+    from hw.realtime import Scheduling
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
 #: trip when |x_f - x_c| exceeds this fraction of the fine stroke below the end stop: 0.1 mm
@@ -268,6 +273,18 @@ class TargetRig(Rig, Protocol):
     def zero_outputs(self) -> bool: ...
 
 
+@runtime_checkable
+class CompiledTarget(TargetRig, Protocol):
+    """A target whose link the compiled rig loop drives (:class:`hw.driver.UdpRig`): its state as
+    the loop's arrays, taken back afterwards, and its words for a link fault (hw/rigloop.py)."""
+
+    def compiled_link(self) -> rigloop.LinkArrays: ...
+
+    def absorb_compiled(self, la: rigloop.LinkArrays) -> None: ...
+
+    def compiled_fault(self, la: rigloop.LinkArrays) -> RigFault: ...
+
+
 class SupervisedRig:
     """``inner`` behind a :class:`Supervisor`: a Rig the loop uses unchanged (hardware mode).
 
@@ -284,8 +301,13 @@ class SupervisedRig:
     never run by the compiled loop (dsa_mj.loop.compiled), which drives only a Plant itself.
     """
 
-    def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True):
+    def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True,
+                 realtime: bool = True, cpu: int | None = None):
         self.inner = inner
+        #: the compiled loop asks for SCHED_FIFO and mlockall (and the CPU ``cpu``) when permitted
+        self.realtime, self.cpu = realtime, cpu
+        #: what the OS granted the last compiled run (hw.realtime.Scheduling), None before one
+        self.scheduling: Scheduling | None = None
         params = inner.params if isinstance(inner, ParametrisedRig) else None
         self.params: RigParams = params or RigParams.default()
         self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.params))
@@ -374,6 +396,62 @@ class SupervisedRig:
     def rehome(self) -> None:
         """Re-establish interferometer lock (does not re-arm)."""
         self.inner.rehome()
+
+    # -- the compiled rig loop (dsa_mj.rig.CompiledLoopRig; hw/rigloop.py) ---------------------
+    def compiled_loop_refusal(self) -> str | None:
+        """None when the compiled rig loop can run this rig (compiling it, once per process), else why not."""
+        if not isinstance(self._target, CompiledTarget):
+            return f"the rig ({type(self.inner).__name__}) has no compiled link (hw.driver.UdpRig has)"
+        if not self.raise_on_trip:
+            return "raise_on_trip=False goes on after a trip, which only the Python engine does"
+        rigloop.compile_kernel()
+        return None
+
+    def run_compiled(self, job: LoopJob, kernel: ControllerKernel) -> tuple[StopReason, str, int]:
+        """Run ``job`` in the compiled rig loop (after reset and arm); (reason, message, ticks) as the
+        Python engine returns them with this rig; the supervisor's trips and the link's state as
+        if every tick had gone through :meth:`step`."""
+        target, sup = self._target, self.supervisor
+        if not isinstance(target, CompiledTarget) or self._meas is None:
+            raise RuntimeError("SupervisedRig.run_compiled() needs a compiled link (UdpRig), after reset()")
+        la = target.compiled_link()
+        L, F = rigloop.Link, rigloop.LinkFloat
+        la.link[L.INNER_ARMED] = int(self._inner_armed)
+        la.flt[F.STROKE], la.flt[F.SAT_LIMIT] = job.limits.stroke_m, job.sat_limit_V
+        la.flt[F.SAT_TICKS_MAX] = job.sat_ticks_max
+        try:
+            rr = rigloop.run(job, kernel, la, sup.lim, sup.state, realtime=self.realtime, cpu=self.cpu)
+        finally:  # the link's state back into the driver, whatever happened
+            target.absorb_compiled(la)
+            self.tick = target.tick
+            self._inner_armed = bool(la.link[L.INNER_ARMED])
+        self.scheduling = rr.scheduling
+        if rr.scheduling is not None:
+            rigloop.note_once(rr.scheduling)
+        return self._compiled_stop(job, la, rr)
+
+    def _compiled_stop(self, job: LoopJob, la: rigloop.LinkArrays,
+                       rr: rigloop.RigRun) -> tuple[StopReason, str, int]:
+        E, n, sup = rigloop.RunEnd, rr.end_tick, self.supervisor
+        if rr.end is E.COMPLETED:
+            return StopReason.COMPLETED, "", rr.ticks
+        simple = {E.INTERRUPTED: StopReason.INTERRUPTED, E.LOCK_LOSS: StopReason.LOCK_LOSS,
+                  E.FORCE_SATURATION: StopReason.FORCE_SATURATION, E.END_STOP: StopReason.END_STOP}
+        if rr.end in simple:
+            return (*job.stop(simple[rr.end], n), rr.ticks)
+        if rr.end is E.BAD_INPUT:
+            r, r_d, r_dd = (float(a[n]) for a in job.refs)
+            error = non_finite_input(n, float(la.flt[rigloop.LinkFloat.X_F]), r, r_d, r_dd)
+            return (*job.stop(StopReason.NON_FINITE, n, str(error)), rr.ticks)
+        if rr.end is E.BAD_OUTPUT:
+            u_f, u_c = (float(la.flt[s]) for s in (rigloop.LinkFloat.STOP_U_F, rigloop.LinkFloat.STOP_U_C))
+            return (*job.stop(StopReason.NON_FINITE, n, str(non_finite_command(n, u_f, u_c))), rr.ticks)
+        if rr.sup_trips:  # the supervisor's own trip (the first cause)
+            sup.absorb_trip()
+        if rr.end is E.FAULT:
+            fault = self._target.compiled_fault(la)
+            sup.fault(fault.reason, fault.tick, str(fault))
+        return (*job.stop(StopReason.SUPERVISOR_TRIP, rr.ticks, str(TripError(sup.trip))), rr.ticks)
 
     def close(self) -> None:
         """Disarm and release the rig."""

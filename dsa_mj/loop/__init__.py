@@ -28,7 +28,8 @@ Layout
 results, limits, and the protocols of controller, supervisor and recorder (no project imports).
 ``python``: the engine for any rig and controller. ``compiled``: the same loop in numba for the
 simulated plant and the fused controllers, bit-identical, chosen by the capability they declare
-(``kernel_arrays()``; see :mod:`dsa_mj.loop.compiled`). :func:`run_loop` sets a run up and
+(``kernel_arrays()``; see :mod:`dsa_mj.loop.compiled`); a lab rig's own compiled loop
+(:class:`dsa_mj.rig.CompiledLoopRig`, hw/rigloop.py) likewise. :func:`run_loop` sets a run up and
 picks the engine.
 """
 
@@ -40,6 +41,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dsa_mj.control.kernel import CompiledController
 from dsa_mj.loop import python
 from dsa_mj.loop.signals import (
     COARSE_SATURATION_S,
@@ -56,7 +58,7 @@ from dsa_mj.loop.signals import (
     TickRecorder,
     stop_message,
 )
-from dsa_mj.rig import ArmableRig, Rig
+from dsa_mj.rig import ArmableRig, CompiledLoopRig, Rig
 from dsa_mj.runtime.interrupts import check_interrupt, shielded
 
 if TYPE_CHECKING:
@@ -100,9 +102,12 @@ def run_loop(
     hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
     engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for
     bit, ~10x less overhead) when the rig and the controller declare their kernels (a Plant and a
-    DSAController / BenchmarkController) and there is no supervisor or per-tick recorder, else the
-    Python engine; "python" always the Python engine; "compiled" the compiled one or a ValueError
-    saying why not.
+    DSAController / BenchmarkController) and there is no supervisor or per-tick recorder; on a rig
+    that runs the loop itself (:class:`dsa_mj.rig.CompiledLoopRig`: hw.safety.SupervisedRig around
+    hw.driver.UdpRig, hw/rigloop.py) with a controller that has a kernel
+    (:class:`dsa_mj.control.kernel.CompiledController`), the same conditions, that rig's compiled
+    loop (the same rows as the Python engine); else the Python engine. "python" always the
+    Python engine; "compiled" a compiled one or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
@@ -119,13 +124,19 @@ def run_loop(
                  else None)
     tick_rec = recorder if block_rec is None else None
     kernels = None
+    rig_loop = False  # the rig runs the loop itself, compiled (dsa_mj.rig.CompiledLoopRig)
     if engine != "python":
-        from dsa_mj.loop import compiled  # numba kernels: loaded on first use
+        if isinstance(rig, CompiledLoopRig):
+            why = _rig_loop_refusal(rig, controller, supervisor, tick_rec)
+            rig_loop = why is None
+        else:
+            from dsa_mj.loop import compiled  # numba kernels: loaded on first use
 
-        kernels = compiled.capability(rig, controller, supervisor, tick_rec)
-        if isinstance(kernels, str):
+            kernels = compiled.capability(rig, controller, supervisor, tick_rec)
+            why = kernels if isinstance(kernels, str) else None
+        if why is not None:
             if engine == "compiled":
-                raise ValueError(f"engine='compiled' cannot run this loop: {kernels}")
+                raise ValueError(f"engine='compiled' cannot run this loop: {why}")
             kernels = None
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
@@ -139,7 +150,9 @@ def run_loop(
             rig.arm()
         controller.reset(x_f0=y.x_f)
         gc.disable()  # no collector pauses inside the 20 kHz loop
-        if kernels is not None:
+        if rig_loop:
+            reason, message, ticks = rig.run_compiled(job, controller.controller_kernel())
+        elif kernels is not None:
             reason, message, ticks = compiled.run(job, kernels)
         else:
             reason, message, ticks = python.run(job, rig, controller, y, supervisor, tick_rec)
@@ -153,3 +166,16 @@ def run_loop(
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: job.out[i, :ticks] for i, name in enumerate(SIGNALS)}
     return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals)
+
+
+def _rig_loop_refusal(rig: CompiledLoopRig, controller: Controller, supervisor: Supervisor | None,
+                      tick_recorder: TickRecorder | None) -> str | None:
+    """Why the rig cannot run this loop compiled itself (one clause), or None (its kernel compiled)."""
+    if not isinstance(controller, CompiledController) or controller.controller_kernel() is None:
+        return (f"the controller ({type(controller).__name__}) has no compiled kernel "
+                "(dsa_mj.control.kernel.CompiledController)")
+    if supervisor is not None:
+        return "a supervisor filters every command in Python"
+    if tick_recorder is not None:
+        return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
+    return rig.compiled_loop_refusal()
