@@ -250,7 +250,7 @@ def _recv(link, rx, deadline_ns, ts):
 
 
 @njit(nogil=True)
-def _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits):
+def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits):
     """1: a sensor frame of this session (in rx_i / rx_f); 0: ignored (another session, an INFO);
     -1: malformed (counted)."""
     code = fk.decode_host(rx, n, lim_i, flt[LinkFloat.V_MAX], rx_i, rx_f, bits)
@@ -309,7 +309,7 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected)
         n = _recv(link, rx, deadline, ts)
         if n < 0:
             return _set_fault(link, F_TIMEOUT, link[Link.TICK], link[Link.TICK], 0)
-        got = _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
         if got < 0:
             if link[Link.STRICT]:
                 return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
@@ -335,7 +335,7 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected)
         if n < 0:
             return True
         link[Link.RX_LEN] = n
-        got = _take(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
         if got < 0:
             if link[Link.STRICT]:
                 return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)

@@ -1,0 +1,270 @@
+"""The compiled host rig loop (hw/rigloop.py) against the lock-step emulator on loopback: the same
+rows, stops and messages as the Python engine with SupervisedRig(UdpRig); every fault ends at 0 V
+within the tick; the frame codec (hw/frames_kernel.py) bit for bit as zlib, hashlib, hmac and
+hw.protocol."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import math
+import struct
+import threading
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numba import njit
+
+from dsa_mj.control.dsa import DSAController
+from dsa_mj.control.errors import non_finite_command
+from dsa_mj.control.kernel import STEP_SIGNATURE, ControllerKernel, CtrlStatus
+from dsa_mj.loop import LoopLimits, StopReason, run_loop
+from dsa_mj.params import RigParams
+from dsa_mj.runtime.interrupts import request_stop
+from dsa_mj.sim.linear_rig import LinearRig
+from dsa_mj.trajectory.moves import tr1
+from hw import frames_kernel as fk
+from hw import rigloop
+from hw.driver import UdpRig
+from hw.emulator import Emulator
+from hw.faults import Fault, FaultKind
+from hw.protocol import (
+    MAGIC,
+    UNLIMITED,
+    VERSION,
+    FrameDecoder,
+    FrameEncoder,
+    FrameError,
+    FrameLimits,
+    FrameType,
+    Reject,
+)
+from hw.safety import SafetyLimits, SupervisedRig, Supervisor
+
+RIG = RigParams.default()
+LIMITS = LoopLimits.from_rig(RIG)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compiled():
+    rigloop.compile_kernel()  # once for the module (ctypes calls: not cacheable)
+
+
+# -- a controller the tests define: any compiled step runs in the rig loop ------------------------
+@njit(STEP_SIGNATURE, cache=True)
+def pd_step(coef, state, x_f, r, r_d, r_dd):
+    """u_f = kp (r - x_f), u_c = kc (r - x_f); coef[2] > 0: at that step the command is NaN with
+    status coef[3] (OK or BAD_OUTPUT)."""
+    if not (math.isfinite(x_f) and math.isfinite(r)):
+        return CtrlStatus.BAD_INPUT, 0.0, 0.0
+    n = state[0]
+    state[0] = n + 1.0
+    e = r - x_f
+    u_f, u_c = coef[0] * e + coef[4], coef[1] * e
+    if coef[2] > 0 and n == coef[2]:
+        return int(coef[3]), np.nan, u_c
+    return CtrlStatus.OK, u_f, u_c
+
+
+class PdController:
+    """The test's controller on both engines: Python calls the same kernel."""
+
+    r_c = sigma = xhat_c = math.nan  # not recorded (NO_SLOT)
+
+    def __init__(self, kp=20.0, kc=2.0, nan_at=-1, nan_status=CtrlStatus.OK, u_f0=0.0):
+        self.coef = np.array([kp, kc, float(nan_at), float(nan_status), u_f0])
+        self.state = np.zeros(1)
+
+    def controller_kernel(self):
+        return ControllerKernel(pd_step, self.coef, self.state)
+
+    def reset(self, x_f0=0.0):
+        self.state[:] = 0.0
+
+    def step(self, x_f, r, r_d, r_dd):
+        status, u_f, u_c = pd_step(self.coef, self.state, x_f, r, r_d, r_dd)
+        if status == CtrlStatus.BAD_OUTPUT:
+            raise non_finite_command(int(self.state[0]) - 1, u_f, u_c)
+        return u_f, u_c
+
+
+def _run(engine, controller, duration_s=0.1, faults=(), supervisor=None, timeout_s=2.0, **kw):
+    """One run on a fresh lock-step emulator; (result, the supervised rig, the emulator's state
+    after the run: armed, applied)."""
+    with Emulator(LinearRig(RIG, seed=3), faults=list(faults), seed=1) as em:
+        udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=timeout_s)
+        srig = SupervisedRig(udp, supervisor, realtime=False)
+        try:
+            res = run_loop(srig, controller, tr1(t0_s=0.005), duration_s, LIMITS, arm=True, engine=engine,
+                           **kw)
+            _wait_for(lambda: not em.armed)
+            after = (em.armed, em.applied)
+        finally:
+            srig.close()
+    return res, srig, after
+
+
+def _wait_for(cond, timeout_s=2.0):
+    ev = threading.Event()
+    for _ in range(int(timeout_s / 0.01)):
+        if cond():
+            return
+        ev.wait(0.01)
+
+
+def _same_rows(a, b):
+    assert a.ticks == b.ticks
+    for name in a.signals:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)  # NaN == NaN here, bit for bit
+
+
+def test_the_compiled_rig_loop_is_the_python_engine_bit_for_bit(design):
+    """fast_positioning's controller (the paper's DSAController) over the start of Tr1."""
+    py, srig_py, _ = _run("python", DSAController(design))
+    co, srig_co, after = _run("compiled", DSAController(design))
+    assert py.reason is co.reason is StopReason.COMPLETED and co.ticks == 2000
+    _same_rows(py, co)
+    assert np.ptp(co["u_c"]) > 0 and np.ptp(co["x_c"]) > 0  # the carriage was driven and moved
+    assert after == (False, (0.0, 0.0))  # disarmed at 0 V at the end
+    a, b = srig_py.inner, srig_co.inner
+    assert (a.tick, a.status, a.missed_total, a.applied) == (b.tick, b.status, b.missed_total, b.applied)
+    assert (a.stats.received, a.stats.bad_frames, a.stats.lost) == (b.stats.received, b.stats.bad_frames,
+                                                                    b.stats.lost)
+    assert srig_co.tick == b.tick == 2000 and srig_co.supervisor.trip is None
+
+
+def test_an_unknown_controller_kernel_runs_and_a_nan_command_trips_to_zero_within_the_tick():
+    py, _, _ = _run("python", PdController(nan_at=300))
+    co, srig, after = _run("compiled", PdController(nan_at=300))
+    _same_rows(py, co)
+    assert (py.reason, py.message) == (co.reason, co.message)
+    assert co.reason is StopReason.SUPERVISOR_TRIP and co.ticks == 301
+    trip = srig.supervisor.trip
+    assert trip.reason.value == "not_finite" and trip.tick == 300  # the tick of the NaN
+    assert after == (False, (0.0, 0.0))
+
+
+def test_a_command_the_controller_calls_non_finite_stops_the_run():
+    py, _, _ = _run("python", PdController(nan_at=200, nan_status=CtrlStatus.BAD_OUTPUT))
+    co, _, after = _run("compiled", PdController(nan_at=200, nan_status=CtrlStatus.BAD_OUTPUT))
+    _same_rows(py, co)
+    assert (co.reason, co.ticks) == (StopReason.NON_FINITE, 200) and co.message == py.message
+    assert after == (False, (0.0, 0.0))
+
+
+@pytest.mark.parametrize("fault", [Fault(FaultKind.LOCK_LOSS, 400), Fault(FaultKind.CORRUPT, 400),
+                                   Fault(FaultKind.DUPLICATE, 400), Fault(FaultKind.DROP, 400)],
+                         ids=lambda f: f.kind.value)
+def test_faults_stop_the_compiled_loop_as_the_python_engine(fault):
+    py, _, _ = _run("python", PdController(), faults=[fault])
+    co, _, after = _run("compiled", PdController(), faults=[fault])
+    _same_rows(py, co)
+    assert (co.reason, co.message) == (py.reason, py.message)
+    assert co.reason in (StopReason.LOCK_LOSS, StopReason.SUPERVISOR_TRIP) and co.ticks <= 402
+    assert after == (False, (0.0, 0.0))
+
+
+def test_stroke_trips_at_zero_volts():
+    """A 1 um stroke limit: a 1 V fine command deflects the lens past it within a few ms."""
+    def sup():
+        return Supervisor(SafetyLimits.from_rig(RIG, stroke_margin_m=RIG.fine.stroke_m - 1e-6))
+
+    py, _, _ = _run("python", PdController(u_f0=1.0), duration_s=0.05, supervisor=sup())
+    co, srig, after = _run("compiled", PdController(u_f0=1.0), duration_s=0.05, supervisor=sup())
+    _same_rows(py, co)
+    assert co.reason is StopReason.SUPERVISOR_TRIP and co.message == py.message
+    assert srig.supervisor.trip.reason.value == "stroke" and co.ticks < 1000
+    assert after == (False, (0.0, 0.0))
+
+
+def test_link_lost_trips_and_says_so():
+    py, _, _ = _run("python", PdController(), faults=[Fault(FaultKind.SILENT, 300)], timeout_s=0.2)
+    co, srig, _ = _run("compiled", PdController(), faults=[Fault(FaultKind.SILENT, 300)], timeout_s=0.2)
+    _same_rows(py, co)
+    assert co.reason is StopReason.SUPERVISOR_TRIP and co.message == py.message
+    assert srig.supervisor.trip.reason.value == "link_lost"
+
+
+def test_a_stop_request_ends_the_compiled_run_disarmed():
+    timer = threading.Timer(0.5, request_stop, args=(2,))  # SIGINT's number: as a signal would
+    timer.start()
+    try:
+        co, _, after = _run("compiled", PdController(), duration_s=30.0)
+    finally:
+        timer.cancel()
+        request_stop(None)
+    assert co.reason is StopReason.INTERRUPTED and 0 < co.ticks < 600000
+    assert co.message == f"interrupted at tick {co.ticks}"
+    assert np.all(np.isfinite(co["u_f"]))
+    assert after == (False, (0.0, 0.0))
+
+
+# -- the codec, bit for bit --------------------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+@given(st.binary(min_size=0, max_size=200))
+def test_sha256_and_crc32_are_the_libraries(data):
+    a = np.frombuffer(data, dtype=np.uint8).copy() if data else np.zeros(0, dtype=np.uint8)
+    out = np.zeros(32, dtype=np.uint8)
+    fk.sha256(a, len(data), out)
+    assert bytes(out) == hashlib.sha256(data).digest()
+    assert fk.crc32(a, len(data)) == zlib.crc32(data)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.binary(min_size=1, max_size=64), st.integers(1, 2**32 - 1), st.integers(0, 2**63 - 1),
+       st.floats(allow_nan=False, allow_infinity=False), st.floats(allow_nan=False, allow_infinity=False),
+       st.integers(0, 7))
+def test_the_command_frame_is_the_encoders(key, session, tick, u_f, u_c, flags):
+    tx = np.zeros(fk.COMMAND_SIZE, dtype=np.uint8)
+    fk.encode_command(tx, session, tick, u_f, u_c, flags, fk.hmac_midstates(key), np.zeros(1, dtype=np.int64),
+                      *fk.TagScratch().arrays())
+    assert bytes(tx) == bytes(FrameEncoder().command(session, tick, u_f, u_c, flags, key=key))
+    assert bytes(tx[fk.C_TAG:fk.C_CRC]) == hmac.digest(key, bytes(tx[:fk.C_TAG]), "sha256")[:16]
+
+
+_LIMITS = FrameLimits.from_rig(RIG)
+_ENC = FrameEncoder()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1), st.integers(-2**40, 2**40),
+       st.integers(-2**40, 2**40),
+       st.floats(-20, 20) | st.just(math.nan), st.integers(0, 2**9), st.integers(0, 30), st.integers(0, 30),
+       st.integers(0, 71), st.integers(0, 7), st.booleans())
+def test_the_sensor_decoder_is_the_protocols(session, tick, cf, cc, u_f, status, run, total, byte, bit, flip):
+    """The same accept / reject (and reason) and fields as hw.protocol.FrameDecoder, also for frames
+    with a flipped bit (wrong session, CRC, magic, ...)."""
+    frame = bytearray(72)
+    struct.pack_into("<4sBBHIQqqddIIII", frame, 0, MAGIC, VERSION, 1, 72, session, tick, cf, cc, u_f, 0.5,
+                     status, run, total, 3)
+    struct.pack_into("<I", frame, 68, zlib.crc32(frame[:68]))
+    if flip:
+        frame[byte] ^= 1 << bit
+    dec = FrameDecoder(accept=(FrameType.SENSOR, FrameType.INFO), limits=_LIMITS)
+    try:
+        f = dec.decode(bytes(frame))
+        want = fk.RX_SENSOR
+    except FrameError as e:
+        f, want = None, fk.REJECT_BASE + list(Reject).index(e.reason)
+    rx = np.frombuffer(bytes(frame), dtype=np.uint8).copy()
+    rx_i, rx_f = np.zeros(len(fk.RxFrame), dtype=np.int64), np.zeros(len(fk.RxFloat))
+    lim_i, v_max = fk.decode_limits(_LIMITS)
+    assert fk.decode_host(rx, 72, lim_i, v_max, rx_i, rx_f, np.zeros(1, dtype=np.int64)) == want
+    if f is not None:
+        assert list(rx_i) == [f.session, f.tick, f.counts_f, f.counts_c, f.status, f.missed_run,
+                              f.missed_total, f.rejected_total]
+        assert (rx_f[0], rx_f[1]) == (f.u_f, f.u_c)
+
+
+def test_a_frame_of_another_session_is_ignored_and_counted():
+    la = rigloop.LinkArrays.new(fd=-1, session=7, session_key=bytes(32), limits=UNLIMITED)
+    rx_i, rx_f = np.zeros(len(fk.RxFrame), dtype=np.int64), np.zeros(len(fk.RxFloat))
+    for session, want in ((8, 0), (7, 1)):
+        raw = bytes(_ENC.sensor(session, 5, 1, 2, 0.0, 0.0, 3, 0, 0, 0))
+        la.rx[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+        assert rigloop.take_frame(la.link, la.rejects, la.rx, len(raw), la.lim_i, la.flt, rx_i, rx_f,
+                             np.zeros(1, dtype=np.int64)) == want
+    assert la.link[rigloop.Link.STALE_SESSION] == 1 and la.link[rigloop.Link.RECEIVED] == 2
