@@ -8,6 +8,8 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import re
+import signal
 import struct
 import threading
 import zlib
@@ -184,19 +186,27 @@ def test_link_lost_trips_and_says_so():
     py, _, _ = _run("python", PdController(), faults=[Fault(FaultKind.SILENT, 300)], timeout_s=0.2)
     co, srig, _ = _run("compiled", PdController(), faults=[Fault(FaultKind.SILENT, 300)], timeout_s=0.2)
     _same_rows(py, co)
-    assert co.reason is StopReason.SUPERVISOR_TRIP and co.message == py.message
-    assert srig.supervisor.trip.reason.value == "link_lost"
+    assert co.reason is py.reason is StopReason.SUPERVISOR_TRIP
+    assert re.sub(r":\d+ ", ":PORT ", co.message) == re.sub(r":\d+ ", ":PORT ", py.message)  # two emulators
+    assert srig.supervisor.trip.reason.value == "link_lost" and "for 0.2 s after tick 299" in co.message
 
 
 def test_a_stop_request_ends_the_compiled_run_disarmed():
-    timer = threading.Timer(0.5, request_stop, args=(2,))  # SIGINT's number: as a signal would
-    timer.start()
+    """As SIGINT would (dsa_mj.runtime.interrupts.request_stop), asked for at the first progress line
+    (the main thread's, while the kernel runs): the kernel stops at its next tick, at 0 V."""
+    lines = []
+
+    def progress(line):
+        lines.append(line)
+        request_stop(signal.SIGINT)
+
     try:
-        co, _, after = _run("compiled", PdController(), duration_s=30.0)
+        co, _, after = _run("compiled", PdController(), duration_s=2.0, progress=progress,
+                            progress_every_s=0.01)
     finally:
-        timer.cancel()
         request_stop(None)
-    assert co.reason is StopReason.INTERRUPTED and 0 < co.ticks < 600000
+    assert lines[0] == "t = 0.01 / 2.00 s"
+    assert co.reason is StopReason.INTERRUPTED and 200 <= co.ticks < 40000
     assert co.message == f"interrupted at tick {co.ticks}"
     assert np.all(np.isfinite(co["u_f"]))
     assert after == (False, (0.0, 0.0))
