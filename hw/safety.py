@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+import numpy as np
+
 from dsa_mj.control.errors import non_finite_command, non_finite_input
 from dsa_mj.loop.signals import COARSE_SATURATION_S, LoopJob, StopReason
 from dsa_mj.params import RigParams
@@ -308,6 +310,9 @@ class SupervisedRig:
         self.realtime, self.cpu = realtime, cpu
         #: what the OS granted the last compiled run (hw.realtime.Scheduling), None before one
         self.scheduling: Scheduling | None = None
+        #: None, or int64 (2, ticks) that the compiled loop fills with the CLOCK_MONOTONIC ns at which
+        #: y[n] arrived and u[n] left, per tick (benchmarks/bench_hw.py)
+        self.tick_times: np.ndarray | None = None
         params = inner.params if isinstance(inner, ParametrisedRig) else None
         self.params: RigParams = params or RigParams.default()
         self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.params))
@@ -420,7 +425,8 @@ class SupervisedRig:
         la.flt[F.STROKE], la.flt[F.SAT_LIMIT] = job.limits.stroke_m, job.sat_limit_V
         la.flt[F.SAT_TICKS_MAX] = job.sat_ticks_max
         try:
-            rr = rigloop.run(job, kernel, la, sup.lim, sup.state, realtime=self.realtime, cpu=self.cpu)
+            rr = rigloop.run(job, kernel, la, sup.lim, sup.state, times=self.tick_times,
+                             realtime=self.realtime, cpu=self.cpu)
         finally:  # the link's state back into the driver, whatever happened
             target.absorb_compiled(la)
             self.tick = target.tick
