@@ -1,19 +1,35 @@
-"""Hardware-mode timing at 20 kHz on loopback: the host's tick latency and the deadline misses.
+"""Hardware-mode timing at 20 kHz on loopback: the host's tick latency, the round trip and the
+deadline misses of the Python host path and of the compiled rig loop, beside the floor.
 
-    python3 benchmarks/bench_hw.py [--seconds 2] [--plant linear|mujoco] [--spin] [--pin]
+    python3 benchmarks/bench_hw.py [--seconds 3] [--plant linear|mujoco] [--spin] [--pin]
+                                   [--miss-limit N] [--no-floor] [--no-python]
 
-Starts the rig emulator in wallclock mode in a child process (its own interpreter: no shared
-GIL), then runs the host loop: UdpRig -> a scalar PD controller -> Supervisor -> UdpRig. The
-loop pauses the garbage collector, reuses every buffer (no per-tick allocation beyond Python's
-small ints and floats), and asks for SCHED_FIFO and mlockall when permitted. Printed:
+For each path and each deadline (25 us = Ts/2, the emulator's default, and 45 us) it starts the
+rig emulator in wallclock mode in a child process (its own interpreter: no shared GIL) with that
+command deadline, then runs the host:
+
+* **python**: UdpRig -> a scalar PD controller -> Supervisor -> UdpRig, per tick in CPython
+  (the garbage collector paused, every buffer reused);
+* **compiled**: hw/rigloop.py through run_loop (engine "compiled") with the paper's
+  DSAController (fused.step), SupervisedRig(UdpRig): the whole run in one numba kernel in a
+  worker thread that busy-polls the socket.
+
+Both ask for SCHED_FIFO and mlockall when permitted. The **floor** (hw/pingpong.py, the measure of
+``dsa-mj rig check-host``): two compiled loops ping-ponging frames of the same sizes with nothing
+in between, what no host loop on this machine can beat. Printed per path:
 
 * host latency: y[n] received -> u[n] sent (decode, controller, supervisor, encode, send);
-* target latency: y[n] sent -> u[n] received, measured by the emulator;
-* deadline misses (the target's count: commands later than the deadline after y[n]), per second;
-* per-call costs of Supervisor.filter and of the frame encode/decode.
+* round trip: y[n] sent -> u[n] received, measured by the emulator (the floor: by its target);
+* on-time fraction at 25 us and 45 us: the share of ticks whose command met the deadline
+  (the emulator's misses; the floor's answers within it), and the misses per second;
+* the compiled path's ratios to the floor (targets: median and p99 round trip within 1.5x of the
+  floor's, on-time within 0.5 points of the floor's);
+* per-call costs of Supervisor.filter, the frame encode/decode (Python and compiled) and the
+  compiled loop's compile time.
 
-The controller is a stand-in (a few multiplications): the paper's PID + Kalman + SMC add their
-own cost on top of the host latency shown here.
+The miss limits of the target's watchdog and of the host's supervisor (``--miss-limit``, default
+2^32 - 1 for this study; the defaults of a run stay strict) let a slow host keep going. Timings
+depend on the machine and its load: on a shared machine they are noise; measure on a quiet one.
 """
 
 from __future__ import annotations
@@ -23,6 +39,7 @@ import ctypes
 import ctypes.util
 import gc
 import json
+import math
 import os
 import subprocess
 import sys
@@ -32,15 +49,20 @@ from pathlib import Path
 from time import perf_counter
 
 import numpy as np
+from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
+from hw import frames_kernel as fk
+from hw import rigloop
 from hw.auth import new_key, write_key_file
 from hw.driver import UdpRig
-from hw.protocol import FrameDecoder, FrameEncoder, FrameType
+from hw.protocol import MISS_LIMIT_MAX, UNLIMITED, FrameDecoder, FrameEncoder, FrameType
 from hw.safety import SafetyLimits, SupervisedRig, Supervisor
+
+DEADLINES_US = (25.0, 45.0)  #: the command deadlines after y[n] the on-time fractions are for
 
 RT_PRIORITY = 50  # SCHED_FIFO priority asked for (1..99); below the kernel's own IRQ threads
 
@@ -79,9 +101,52 @@ def micro_costs(rig: RigParams) -> dict[str, float]:
     return {"supervisor_filter_s": t_filter, "encode_command_s": t_cmd, "decode_sensor_s": t_dec}
 
 
-def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path):
+@njit(nogil=True)
+def _encode_n(k, tx, mid, bits, h, blk, w, d):
+    for i in range(k):
+        fk.encode_command(tx, 7, i, 0.1, 0.2, 0, mid, bits, h, blk, w, d)
+
+
+@njit(nogil=True)
+def _decode_n(k, rx, n, lim_i, v_max, rx_i, rx_f, bits):
+    s = 0
+    for _ in range(k):
+        s += fk.decode_host(rx, n, lim_i, v_max, rx_i, rx_f, bits)
+    return s
+
+
+@njit(nogil=True)
+def _crc_n(k, rx, n):
+    s = 0
+    for _ in range(k):
+        s += fk.crc32(rx, n)
+    return s
+
+
+def compiled_micro_costs() -> dict[str, float]:
+    """Per-frame cost of the compiled codec (inside a numba loop), s."""
+    tx = np.zeros(fk.COMMAND_SIZE, dtype=np.uint8)
+    mid, bits, scratch = fk.hmac_midstates(new_key()), np.zeros(1, dtype=np.int64), fk.TagScratch().arrays()
+    raw = bytes(FrameEncoder().sensor(1, 5, 10, 20, 0.1, 0.2, 3, 0, 0, 0))
+    rx = np.frombuffer(raw, dtype=np.uint8).copy()
+    lim_i, v_max = fk.decode_limits(UNLIMITED)
+    rx_i, rx_f = np.zeros(len(fk.RxFrame), dtype=np.int64), np.zeros(len(fk.RxFloat))
+    n = 200_000
+    runs = {"encode_command_compiled_s": lambda k: _encode_n(k, tx, mid, bits, *scratch),
+            "decode_sensor_compiled_s": lambda k: _decode_n(k, rx, len(raw), lim_i, v_max, rx_i, rx_f, bits),
+            "crc32_zlib_compiled_s": lambda k: _crc_n(k, rx, len(raw) - 4)}
+    out = {}
+    for name, f in runs.items():
+        f(1)  # compile
+        out[name] = min(timeit.repeat(lambda f=f: f(n), number=1, repeat=3)) / n
+    return out
+
+
+def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path,
+                   miss_limit: int):
     cmd = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", plant,
-           "--port", "0", "--duration", str(seconds + 10.0), "--key", str(key_file), "--stats-json"]
+           "--port", "0", "--duration", str(seconds + 10.0), "--key", str(key_file), "--stats-json",
+           "--miss-limit", str(miss_limit)]
     if deadline_us is not None:
         cmd += ["--deadline-us", str(deadline_us)]
     proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parent.parent, stdout=subprocess.PIPE,
@@ -96,10 +161,12 @@ def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: b
     return proc, host, int(port), try_realtime(proc.pid)
 
 
-def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, key: bytes) -> dict:
-    """The timed loop. Returns latencies (ns), counters and trips."""
+def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, key: bytes,
+              miss_limit: int) -> dict:
+    """The timed Python loop. Returns latencies (ns), counters and trips."""
     udp = UdpRig(host, port, key=key, params=rig, allow_arm=True, strict=False, spin=spin, timeout_s=0.5)
-    srig = SupervisedRig(udp, raise_on_trip=False)
+    srig = SupervisedRig(udp, Supervisor(SafetyLimits.from_rig(rig, max_missed_run=miss_limit)),
+                         raise_on_trip=False)
     sup = srig.supervisor
     n_ticks = int(seconds * rig.fs_hz)
     lat = np.zeros(n_ticks, dtype=np.int64)
@@ -134,8 +201,34 @@ def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, 
     return out
 
 
+def compiled_loop(host: str, port: int, rig: RigParams, seconds: float, key: bytes, miss_limit: int,
+                  design, cpu: int | None) -> dict:
+    """The compiled rig loop (hw/rigloop.py) through run_loop: the paper's controller holding the
+    carriage at rest (Tr1 starts after the run). Returns latencies (ns), counters and the stop."""
+    from dsa_mj.control.dsa import DSAController
+    from dsa_mj.loop import LoopLimits, run_loop
+    from dsa_mj.trajectory.moves import tr1
+
+    udp = UdpRig(host, port, key=key, params=rig, allow_arm=True, strict=False, timeout_s=0.5)
+    srig = SupervisedRig(udp, Supervisor(SafetyLimits.from_rig(rig, max_missed_run=miss_limit)), cpu=cpu)
+    n_ticks = round(seconds * rig.fs_hz)
+    srig.tick_times = np.zeros((2, n_ticks), dtype=np.int64)
+    try:
+        res = run_loop(srig, DSAController(design), tr1(t0_s=seconds + 1.0), seconds,
+                       LoopLimits.from_rig(rig), arm=True, engine="compiled")
+    finally:
+        srig.close()
+    ticks = res.ticks
+    t = srig.tick_times[:, :ticks]
+    lat = t[1] - t[0]
+    return {"elapsed_s": ticks / rig.fs_hz, "ticks": udp.tick, "missed_total": udp.missed_total,
+            "skipped": udp.stats.late + udp.stats.lost, "lat_ns": lat[lat > 0],
+            "stop": f"{res.reason.value}{': ' + res.message if res.message else ''}",
+            "scheduling": srig.scheduling.as_dict() if srig.scheduling else {}}
+
+
 def _q(a: np.ndarray, q: float) -> float:
-    return float(np.quantile(a, q))
+    return float(np.quantile(a, q)) if len(a) else math.nan
 
 
 def _row(name: str, median: float, p99: float, p999: float, peak: float) -> str:
@@ -143,31 +236,18 @@ def _row(name: str, median: float, p99: float, p999: float, peak: float) -> str:
             f"max {peak:8.1f} us")
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=2.0, help="length of the timed run (default 2 s)")
-    p.add_argument("--plant", choices=("linear", "mujoco"), default="linear",
-                   help="rig served by the emulator (default linear: ~3 us per tick)")
-    p.add_argument("--spin", action="store_true", help="host busy-waits for frames instead of poll()")
-    p.add_argument("--pin", action="store_true", help="pin emulator to CPU 0 and host to CPU 1")
-    p.add_argument("--deadline-us", type=float, default=None, help="target's command deadline (default Ts/2)")
-    a = p.parse_args(argv)
-    rig = RigParams.default()
-
-    costs = micro_costs(rig)
-    print("per-call costs (this machine):")
-    for k, v in costs.items():
-        print(f"  {k[:-2]:<22} {v * 1e6:7.2f} us")
-
-    key_dir = tempfile.TemporaryDirectory()  # this run's own rig key, for the emulator and the host
-    key_file = Path(key_dir.name) / "rig.key"
-    key = write_key_file(key_file)
-    proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, a.deadline_us, a.pin, key_file)
+def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: float, design) -> dict:
+    """One timed run of ``path`` against a fresh emulator with that deadline: the host's numbers
+    and the emulator's (round trip, misses)."""
+    proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, deadline_us, a.pin, key_file,
+                                                   a.miss_limit)
     try:
         if a.pin:
             os.sched_setaffinity(0, {1})
-        rt_host, mlock = try_realtime(), try_mlockall()
-        res = host_loop(host, port, rig, a.seconds, a.spin, key)
+        if path == "python":
+            res = host_loop(host, port, rig, a.seconds, a.spin, key, a.miss_limit)
+        else:
+            res = compiled_loop(host, port, rig, a.seconds, key, a.miss_limit, design, 1 if a.pin else None)
     finally:
         proc.terminate()  # our own child, by its handle
         try:
@@ -175,27 +255,98 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
             out, _ = proc.communicate()
-        key_dir.cleanup()
-    em = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+    res["emulator"] = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
+    res["rt_emulator"] = rt_emulator
+    return res
 
-    lat = res["lat_ns"] * 1e-3
-    ts_us = 1e6 / rig.fs_hz
-    deadline_us = a.deadline_us if a.deadline_us is not None else 0.5 * ts_us
-    rate = res["missed_total"] / res["elapsed_s"]
-    print(f"\nwallclock run: {res['elapsed_s']:.2f} s, {res['ticks']} target ticks at {rig.fs_hz:g} Hz "
-          f"(plant {a.plant}, host {'spin' if a.spin else 'poll'}, pin {a.pin})")
-    print(f"  scheduling: host {rt_host}, {mlock}; emulator {rt_emulator}")
-    print("  " + _row("host latency y[n] in -> u[n] out", np.median(lat), _q(lat, .99), _q(lat, .999),
-                      lat.max()))
-    if em.get("latency_n"):
-        t = [em[f"latency_{k}_s"] * 1e6 for k in ("median", "p99", "p999", "max")]
-        print("  " + _row("target: y[n] out -> u[n] read", *t) + "  (includes the emulator's backlog)")
-    print(f"  deadline {deadline_us:.1f} us after y[n]: {res['missed_total']} missed commands "
-          f"({rate:.0f} per second, {100 * res['missed_total'] / max(res['ticks'], 1):.2f} % of ticks)")
-    print(f"  host skipped frames (fell a tick behind): {res['skipped']}; emulator overruns: "
-          f"{em.get('overruns', '?')}")
-    print(f"  supervisor trips (re-armed to keep measuring): {res['trips'] or 'none'}"
-          + (f"; first: {res['first_trip']}" if res["first_trip"] else ""))
+
+def _on_time(res: dict) -> float:
+    """The share of the host's commands that met the emulator's deadline (1 - misses / commands)."""
+    em = res["emulator"]
+    commands = em.get("commands") or res["ticks"]
+    return 1.0 - res["missed_total"] / max(commands, 1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=3.0, help="length of each timed run (default 3 s)")
+    p.add_argument("--plant", choices=("linear", "mujoco"), default="linear",
+                   help="rig served by the emulator (default linear: ~3 us per tick)")
+    p.add_argument("--spin", action="store_true",
+                   help="the Python host busy-waits for frames instead of poll()")
+    p.add_argument("--pin", action="store_true", help="pin emulator to CPU 0 and host to CPU 1")
+    p.add_argument("--miss-limit", type=int, default=MISS_LIMIT_MAX,
+                   help="consecutive misses the target's watchdog and the host's supervisor tolerate "
+                        "(default 2^32 - 1: a timing study; runs keep the strict defaults)")
+    p.add_argument("--no-floor", action="store_true", help="skip the floor (hw/pingpong.py)")
+    p.add_argument("--no-python", action="store_true", help="skip the Python path")
+    a = p.parse_args(argv)
+    if not 1 <= a.miss_limit <= MISS_LIMIT_MAX:
+        p.error(f"--miss-limit must be in 1..{MISS_LIMIT_MAX}")
+    rig = RigParams.default()
+
+    rigloop.compile_kernel()
+    print(f"compiled rig loop: compiled in {rigloop.compile_s:.1f} s (this process; not cacheable)")
+    costs = micro_costs(rig) | compiled_micro_costs()
+    print("per-call costs (this machine):")
+    for k, v in costs.items():
+        print(f"  {k[:-2]:<28} {v * 1e6:7.3f} us")
+    from dsa_mj.design import make_design
+
+    design = make_design(params=rig)
+
+    key_dir = tempfile.TemporaryDirectory()  # this run's own rig key, for the emulator and the host
+    key_file = Path(key_dir.name) / "rig.key"
+    key = write_key_file(key_file)
+    paths = ("compiled",) if a.no_python else ("python", "compiled")
+    results: dict[str, dict[float, dict]] = {}
+    try:
+        for path in paths:
+            results[path] = {d: _one(path, a, rig, key, key_file, d, design) for d in DEADLINES_US}
+    finally:
+        key_dir.cleanup()
+    floor = None
+    if not a.no_floor:
+        from hw.pingpong import measure_round_trip
+
+        floor = measure_round_trip(a.seconds, tuple(d * 1e-6 for d in DEADLINES_US), fs_hz=rig.fs_hz)
+
+    print(f"\nwallclock runs of {a.seconds:g} s at {rig.fs_hz:g} Hz (plant {a.plant}, python host "
+          f"{'spin' if a.spin else 'poll'}, pin {a.pin}, miss limit {a.miss_limit}), one emulator per "
+          f"deadline:")
+    summary: dict[str, dict] = {}
+    for path, per in results.items():
+        first = per[DEADLINES_US[0]]
+        lat = first["lat_ns"] * 1e-3
+        em = first["emulator"]
+        rt = [em.get(f"latency_{k}_s", math.nan) * 1e6 for k in ("median", "p99", "p999", "max")]
+        on = {d: _on_time(r) for d, r in per.items()}
+        summary[path] = {"rt_median_us": rt[0], "rt_p99_us": rt[1], "on_time": on}
+        print(f"\n  {path}: {first['ticks']} target ticks; scheduling: host "
+              f"{first.get('scheduling') or 'see below'}, emulator {first['rt_emulator']}")
+        print("    " + _row("host latency y[n] in -> u[n] out", np.median(lat) if len(lat) else math.nan,
+                            _q(lat, .99), _q(lat, .999), lat.max() if len(lat) else math.nan))
+        print("    " + _row("round trip y[n] out -> u[n] in", *rt)
+              + "  (the emulator's; includes its backlog)")
+        for d, r in per.items():
+            print(f"    deadline {d:4.1f} us: on time {100 * on[d]:7.3f} %, {r['missed_total']} missed "
+                  f"({r['missed_total'] / max(r['elapsed_s'], 1e-9):.0f} per second); host skipped "
+                  f"{r['skipped']}; emulator overruns {r['emulator'].get('overruns', '?')}"
+                  + (f"; stop: {r['stop']}" if "stop" in r else "")
+                  + (f"; trips (re-armed): {r['trips']}" if r.get("trips") else ""))
+    if floor is not None:
+        f_on = dict(floor.on_time)
+        print(f"\n  floor (hw/pingpong.py): {floor.answered}/{floor.ticks} answered, cpus {floor.cpus}")
+        print("    " + _row("round trip", floor.median_s * 1e6, floor.p99_s * 1e6, floor.p999_s * 1e6,
+                            floor.max_s * 1e6))
+        for d in DEADLINES_US:
+            print(f"    deadline {d:4.1f} us: on time {100 * f_on[d * 1e-6]:7.3f} %")
+        c = summary["compiled"]
+        print("\n  compiled vs floor (targets: <= 1.5x median and p99, on time within 0.5 points):")
+        print(f"    round trip median {c['rt_median_us'] / (floor.median_s * 1e6):.2f}x, "
+              f"p99 {c['rt_p99_us'] / (floor.p99_s * 1e6):.2f}x; on time "
+              + ", ".join(f"{d:g} us {100 * (c['on_time'][d] - f_on[d * 1e-6]):+.2f} points"
+                          for d in DEADLINES_US))
     return 0
 
 
