@@ -2,7 +2,7 @@
 deadline misses of the Python host path and of the compiled rig loop, beside the floor.
 
     python3 benchmarks/bench_hw.py [--seconds 3] [--plant linear|mujoco] [--spin] [--pin]
-                                   [--miss-limit N] [--no-floor] [--no-python]
+                                   [--miss-limit N] [--unarmed] [--no-floor] [--no-python]
 
 For each path and each deadline (25 us = Ts/2, the emulator's default, and 45 us) it starts the
 rig emulator in wallclock mode in a child process (its own interpreter: no shared GIL) with that
@@ -145,7 +145,7 @@ def compiled_micro_costs() -> dict[str, float]:
 def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path,
                    miss_limit: int):
     cmd = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", plant,
-           "--port", "0", "--duration", str(seconds + 10.0), "--key", str(key_file), "--stats-json",
+           "--port", "0", "--duration", str(20 * seconds + 60.0), "--key", str(key_file), "--stats-json",
            "--miss-limit", str(miss_limit)]
     if deadline_us is not None:
         cmd += ["--deadline-us", str(deadline_us)]
@@ -179,7 +179,11 @@ def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, 
         srig.arm()
         x_prev = m.x_f
         t0 = perf_counter()
+        done = 0
         for i in range(n_ticks):
+            if udp.tick >= n_ticks:  # the target's clock: a host slower than a tick skips frames
+                break
+            done = i + 1
             x_f = m.x_f
             u_f = -kp * x_f - kd_fs * (x_f - x_prev)
             u_c = kc * (x_f - m.x_c)
@@ -195,16 +199,19 @@ def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, 
     finally:
         gc.enable()
     out = {"elapsed_s": elapsed, "ticks": udp.tick, "missed_total": udp.missed_total,
-           "skipped": udp.stats.late + udp.stats.lost, "lat_ns": lat, "trips": trips,
+           "skipped": udp.stats.late + udp.stats.lost, "lat_ns": lat[:done], "trips": trips,
            "first_trip": str(sup.trips[0]) if sup.trips else None}
     srig.close()
     return out
 
 
 def compiled_loop(host: str, port: int, rig: RigParams, seconds: float, key: bytes, miss_limit: int,
-                  design, cpu: int | None) -> dict:
+                  design, cpu: int | None, arm: bool) -> dict:
     """The compiled rig loop (hw/rigloop.py) through run_loop: the paper's controller holding the
-    carriage at rest (Tr1 starts after the run). Returns latencies (ns), counters and the stop."""
+    carriage at rest (Tr1 starts after the run). Returns latencies (ns), counters and the stop.
+    Armed, a tick the host skipped (it fell behind) trips the supervisor and ends the run;
+    unarmed the run goes on (the target applies nothing; the supervisor's checks, tens of ns,
+    are skipped)."""
     from dsa_mj.control.dsa import DSAController
     from dsa_mj.loop import LoopLimits, run_loop
     from dsa_mj.trajectory.moves import tr1
@@ -215,7 +222,7 @@ def compiled_loop(host: str, port: int, rig: RigParams, seconds: float, key: byt
     srig.tick_times = np.zeros((2, n_ticks), dtype=np.int64)
     try:
         res = run_loop(srig, DSAController(design), tr1(t0_s=seconds + 1.0), seconds,
-                       LoopLimits.from_rig(rig), arm=True, engine="compiled")
+                       LoopLimits.from_rig(rig), arm=arm, engine="compiled")
     finally:
         srig.close()
     ticks = res.ticks
@@ -247,7 +254,8 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
         if path == "python":
             res = host_loop(host, port, rig, a.seconds, a.spin, key, a.miss_limit)
         else:
-            res = compiled_loop(host, port, rig, a.seconds, key, a.miss_limit, design, 1 if a.pin else None)
+            res = compiled_loop(host, port, rig, a.seconds, key, a.miss_limit, design, 1 if a.pin else None,
+                                not a.unarmed)
     finally:
         proc.terminate()  # our own child, by its handle
         try:
@@ -261,10 +269,8 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
 
 
 def _on_time(res: dict) -> float:
-    """The share of the host's commands that met the emulator's deadline (1 - misses / commands)."""
-    em = res["emulator"]
-    commands = em.get("commands") or res["ticks"]
-    return 1.0 - res["missed_total"] / max(commands, 1)
+    """The share of the target's ticks whose command met its deadline (1 - misses / ticks)."""
+    return 1.0 - res["missed_total"] / max(res["ticks"], 1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -278,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--miss-limit", type=int, default=MISS_LIMIT_MAX,
                    help="consecutive misses the target's watchdog and the host's supervisor tolerate "
                         "(default 2^32 - 1: a timing study; runs keep the strict defaults)")
+    p.add_argument("--unarmed", action="store_true",
+                   help="run the compiled path unarmed: a skipped tick does not end it (a loaded machine)")
     p.add_argument("--no-floor", action="store_true", help="skip the floor (hw/pingpong.py)")
     p.add_argument("--no-python", action="store_true", help="skip the Python path")
     a = p.parse_args(argv)
