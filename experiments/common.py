@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dsa_mj.params import RigParams
+from dsa_mj.rig import CompiledLoopRig
 from dsa_mj.runtime.interrupts import Interrupted, check_interrupt, interrupt_requested, requested_signal
 from dsa_mj.runtime.provenance import versions
 from experiments.registry import Experiment
@@ -259,6 +260,8 @@ class RunContext:
             if self.run_status.get(name) == "running":  # an error: the run did not end by itself
                 self.run_status[name] = "failed"
             if rig is not None:
+                if isinstance(rig, CompiledLoopRig) and rig.scheduling is not None:  # the compiled rig loop's
+                    self.provenance.setdefault("hardware", {})["scheduling"] = rig.scheduling.as_dict()
                 rig.close()
         self.run_status[name] = INTERRUPTED if res.reason is StopReason.INTERRUPTED else res.reason.value
         if res.reason is StopReason.INTERRUPTED or interrupt_requested():
