@@ -485,7 +485,7 @@ class RigRun:
     end_tick: int
     ticks: int  #: rows in job.out
     sup_trips: int
-    scheduling: Scheduling | None
+    scheduling: Scheduling
     ctl: np.ndarray
 
 
@@ -510,11 +510,13 @@ class _Worker(threading.Thread):
 
 
 def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndarray, sup_st: np.ndarray, *,
-        times: np.ndarray | None = None, realtime: bool = True, cpu: int | None = None) -> RigRun:
+        times: np.ndarray | None = None, realtime: bool = True, cpu: int | None = None,
+        why_not_realtime: str = "not asked") -> RigRun:
     """Run ``job`` in the kernel on the link ``la`` with the supervisor's arrays; the rows go into
     ``job.out`` (and blocks of ``job.chunk`` to ``job.block_recorder``, progress to
     ``job.progress``). times: int64 (2, ticks) for the CLOCK_MONOTONIC ns at which y[n] arrived and
-    u[n] left (benchmarks), or None. realtime: ask for SCHED_FIFO / mlockall / ``cpu``."""
+    u[n] left (benchmarks), or None. realtime: ask for SCHED_FIFO / mlockall / ``cpu``; if not,
+    the result's scheduling says ``why_not_realtime`` for each."""
     if times is None:
         times = np.zeros((2, 0), dtype=np.int64)
     compile_kernel()
@@ -560,8 +562,9 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     rows = hand_over(True)
     if worker.error is not None:
         raise worker.error
+    scheduling = worker.scheduling or Scheduling(why_not_realtime, why_not_realtime, why_not_realtime)
     return RigRun(end=RunEnd(int(ctl[Ctl.END])), end_tick=int(ctl[Ctl.END_TICK]), ticks=rows,
-                  sup_trips=int(ctl[Ctl.SUP_TRIPS]), scheduling=worker.scheduling, ctl=ctl)
+                  sup_trips=int(ctl[Ctl.SUP_TRIPS]), scheduling=scheduling, ctl=ctl)
 
 
 _noted: set[str] = set()

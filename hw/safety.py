@@ -29,7 +29,7 @@ from dsa_mj.loop.signals import COARSE_SATURATION_S, LoopJob, StopReason
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig, Rig, RigStopped
 from hw import rigloop, supervise
-from hw.protocol import DEFAULT_MISS_LIMIT
+from hw.protocol import DEFAULT_MISS_LIMIT, Mode
 
 if TYPE_CHECKING:
     from dsa_mj.control.kernel import ControllerKernel
@@ -286,6 +286,9 @@ class CompiledTarget(TargetRig, Protocol):
 
     def compiled_fault(self, la: rigloop.LinkArrays) -> RigFault: ...
 
+    @property
+    def mode(self) -> Mode | None: ...
+
 
 class SupervisedRig:
     """``inner`` behind a :class:`Supervisor`: a Rig the loop uses unchanged (hardware mode).
@@ -424,16 +427,19 @@ class SupervisedRig:
         la.link[L.INNER_ARMED] = int(self._inner_armed)
         la.flt[F.STROKE], la.flt[F.SAT_LIMIT] = job.limits.stroke_m, job.sat_limit_V
         la.flt[F.SAT_TICKS_MAX] = job.sat_ticks_max
+        # a lock-step target waits for every command: nothing to gain, and a busy-polling SCHED_FIFO
+        # thread could starve an emulator on the same CPUs
+        lockstep = target.mode is Mode.LOCKSTEP
         try:
             rr = rigloop.run(job, kernel, la, sup.lim, sup.state, times=self.tick_times,
-                             realtime=self.realtime, cpu=self.cpu)
+                             realtime=self.realtime and not lockstep, cpu=self.cpu,
+                             why_not_realtime="not asked (lock-step target)" if lockstep else "not asked")
         finally:  # the link's state back into the driver, whatever happened
             target.absorb_compiled(la)
             self.tick = target.tick
             self._inner_armed = bool(la.link[L.INNER_ARMED])
         self.scheduling = rr.scheduling
-        if rr.scheduling is not None:
-            rigloop.note_once(rr.scheduling)
+        rigloop.note_once(rr.scheduling)
         return self._compiled_stop(job, la, rr)
 
     def _compiled_stop(self, job: LoopJob, la: rigloop.LinkArrays,

@@ -57,6 +57,8 @@ def test_positioning_runs_on_the_emulated_rig_when_armed(tmp_path, emulator):
         assert np.ptp(rec[f"{run}/x_c"]) > 1e-4  # and the carriage moved
         assert np.all(rec[f"{run}/supervisor_ok"] == 1.0)
     assert out["sim"]["tr2"]["max_abs_rel_m"] < 1e-3
+    # it ran in the compiled rig loop (hw/rigloop.py), which records what the OS granted it
+    assert out["provenance"]["hardware"]["scheduling"]["sched_fifo"] == "not asked (lock-step target)"
 
 
 def test_nothing_moves_without_arm(tmp_path, emulator):
