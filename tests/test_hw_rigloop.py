@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import os
 import re
 import signal
 import struct
@@ -191,14 +192,19 @@ def test_link_lost_trips_and_says_so():
     assert srig.supervisor.trip.reason.value == "link_lost" and "for 0.2 s after tick 299" in co.message
 
 
-def test_a_stop_request_ends_the_compiled_run_disarmed():
-    """As SIGINT would (dsa_mj.runtime.interrupts.request_stop), asked for at the first progress line
-    (the main thread's, while the kernel runs): the kernel stops at its next tick, at 0 V."""
+@pytest.mark.parametrize("how", ["sigint", "request"])
+def test_ctrl_c_ends_the_compiled_run_disarmed(how):
+    """SIGINT (held by the loop's shield) or a stop request (dsa_mj.runtime.interrupts.request_stop),
+    at the first progress line (the main thread's, while the kernel runs): the main thread sets the
+    stop flag, the kernel stops at its next tick and leaves the target at 0 V."""
     lines = []
 
     def progress(line):
         lines.append(line)
-        request_stop(signal.SIGINT)
+        if how == "sigint":
+            os.kill(os.getpid(), signal.SIGINT)
+        else:
+            request_stop(signal.SIGINT)
 
     try:
         co, _, after = _run("compiled", PdController(), duration_s=2.0, progress=progress,
