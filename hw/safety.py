@@ -11,8 +11,11 @@
   :meth:`Supervisor.fault`). A trip holds until :meth:`Supervisor.arm` is called explicitly.
 
 :class:`SupervisedRig` wraps a rig (the MuJoCo plant, :class:`hw.driver.UdpRig`, ...) so that the
-loop and the controllers run unchanged. ``filter`` is scalar Python with no allocation beyond
-its result tuple (~1 us; see benchmarks/bench_hw.py).
+loop and the controllers run unchanged. The checks themselves are numba kernels on two arrays
+(hw/supervise.py), the one declaration that both :meth:`Supervisor.filter` (a few us a call from
+Python: the dispatcher's cost, see benchmarks/bench_hw.py) and the compiled rig loop
+(hw/rigloop.py, inlined: tens of ns) run. Around :class:`hw.driver.UdpRig`, a SupervisedRig runs a
+whole run of the loop compiled itself (:meth:`SupervisedRig.run_compiled`, dsa_mj.rig.CompiledLoopRig).
 """
 
 from __future__ import annotations
@@ -302,8 +305,13 @@ class SupervisedRig:
     (the UDP driver) has its target's reports checked every tick and is armed, disarmed and zeroed
     with the supervisor; a :class:`dsa_mj.rig.ParametrisedRig` gives the limits (else
     RigParams.default()). Other attributes (``truth``, ``stats``, ...) are those of ``inner``, so
-    a supervised rig offers what ``inner`` offers (the ground truth of a simulated rig, say); it is
-    never run by the compiled loop (dsa_mj.loop.compiled), which drives only a Plant itself.
+    a supervised rig offers what ``inner`` offers (the ground truth of a simulated rig, say); the
+    simulation's compiled loop (dsa_mj.loop.compiled) never runs it (it drives only a Plant itself).
+
+    Around a :class:`CompiledTarget` (the UDP driver), run_loop hands it whole runs
+    (:meth:`run_compiled`: hw/rigloop.py, the same rows, trips and words as :meth:`step` tick by
+    tick), asking for real-time scheduling (``realtime``, ``cpu``; never against a lock-step
+    target) and recording what was granted in ``scheduling``.
     """
 
     def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True,
