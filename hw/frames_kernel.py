@@ -8,10 +8,12 @@ struct formats) as a module constant, which numba folds into the kernels. The ch
 :data:`REJECT_BASE` + the index of its :class:`hw.protocol.Reject`.
 
 CRC32 is zlib's own ``crc32`` (ctypes). The tag (HMAC-SHA256 truncated to 16 bytes, hw/auth.py)
-is a SHA-256 compression written here: OpenSSL's one-shot ``HMAC()`` costs ~8 us a call through
-ctypes (it sets up its EVP context every time), the two compressions from precomputed ipad /
-opad midstates (:func:`hmac_midstates`) well below 1 us. tests/test_hw_rigloop.py checks both
-bit-exactly against zlib, hashlib and hmac (hypothesis).
+is two SHA-256 compressions from precomputed ipad / opad midstates (:func:`hmac_midstates`), each
+OpenSSL's ``SHA256_Transform`` (ctypes; ~85 ns with the CPU's SHA instructions, measured on the
+project's loaded VM), or where libcrypto lacks it the compression written here (~750 ns there).
+OpenSSL's one-shot ``HMAC()`` costs ~8 us a call through ctypes (it sets up its EVP context every
+time). tests/test_hw_rigloop.py checks all of it bit-exactly against zlib, hashlib and hmac
+(hypothesis).
 
 Kernels calling ctypes functions cannot be cached by numba: they compile once per process, on
 first use (hw/rigloop.py compiles before anything is armed).
@@ -215,6 +217,30 @@ def sha256_compress(h, block, w):
     h[7] = (h[7] + hh) & _M32
 
 
+try:
+    _libcrypto = ctypes.CDLL(ctypes.util.find_library("crypto") or "libcrypto.so.3")
+    c_sha256_transform = _libcrypto.SHA256_Transform  #: one compression into SHA256_CTX.h (OpenSSL)
+    c_sha256_transform.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    c_sha256_transform.restype = None
+except (OSError, AttributeError):  # no libcrypto, or one built without the deprecated low-level API
+    c_sha256_transform = None
+
+
+@njit(nogil=True)
+def _lib_compress(h, block, w):
+    """:func:`sha256_compress` by OpenSSL: ``w``'s memory serves as its SHA256_CTX (28 uint32)."""
+    ctx = w.view(np.uint32)
+    for i in range(8):
+        ctx[i] = h[i]
+    c_sha256_transform(w.ctypes, block.ctypes)
+    for i in range(8):
+        h[i] = ctx[i]
+
+
+#: the compression the tag uses: OpenSSL's when it has one
+compress = _lib_compress if c_sha256_transform is not None else sha256_compress
+
+
 @njit(nogil=True)
 def _finish(h, data, n, prefix_bytes, blk, w):
     """Hash ``data[:n]`` into ``h`` (which has absorbed ``prefix_bytes`` already), with SHA-256's
@@ -222,19 +248,19 @@ def _finish(h, data, n, prefix_bytes, blk, w):
     i = 0
     while n - i >= _BLOCK:
         blk[:] = data[i:i + _BLOCK]
-        sha256_compress(h, blk, w)
+        compress(h, blk, w)
         i += _BLOCK
     rest = n - i
     blk[:] = 0
     blk[:rest] = data[i:n]
     blk[rest] = 0x80
     if rest + 9 > _BLOCK:
-        sha256_compress(h, blk, w)
+        compress(h, blk, w)
         blk[:] = 0
     bits = (prefix_bytes + n) * 8
     for k in range(8):
         blk[_BLOCK - 1 - k] = (bits >> (8 * k)) & 0xFF
-    sha256_compress(h, blk, w)
+    compress(h, blk, w)
 
 
 @njit(nogil=True)
@@ -256,7 +282,7 @@ def _midstate(key, pad, out):
     for i in range(_BLOCK):
         blk[i] ^= pad
     out[:] = _IV
-    sha256_compress(out, blk, np.zeros(64, dtype=np.int64))
+    compress(out, blk, np.zeros(64, dtype=np.int64))
 
 
 def hmac_midstates(key: bytes) -> np.ndarray:

@@ -238,6 +238,18 @@ def test_sha256_and_crc32_are_the_libraries(data):
     assert fk.crc32(a, len(data)) == zlib.crc32(data)
 
 
+@pytest.mark.skipif(fk.c_sha256_transform is None, reason="libcrypto without SHA256_Transform")
+@settings(max_examples=40, deadline=None)
+@given(st.binary(min_size=64, max_size=64), st.lists(st.integers(0, 2**32 - 1), min_size=8, max_size=8))
+def test_the_written_compression_is_openssls(block, state):
+    """The fallback compression (libcrypto without SHA256_Transform) against OpenSSL's."""
+    b = np.frombuffer(block, dtype=np.uint8).copy()
+    h1, h2 = np.array(state, dtype=np.int64), np.array(state, dtype=np.int64)
+    fk.sha256_compress(h1, b, np.zeros(64, dtype=np.int64))
+    fk.compress(h2, b, np.zeros(64, dtype=np.int64))
+    assert list(h1) == list(h2)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.binary(min_size=1, max_size=64), st.integers(1, 2**32 - 1), st.integers(0, 2**63 - 1),
        st.floats(allow_nan=False, allow_infinity=False), st.floats(allow_nan=False, allow_infinity=False),
