@@ -12,7 +12,9 @@ hw.driver.UdpRig; the timing contract, dsa_mj/rig.py), with no interpreter work:
 5. encode the COMMAND (HMAC tag, CRC32: hw/frames_kernel.py), send it, busy-poll (recv with
    MSG_DONTWAIT, up to UdpRig.timeout_s) for y[n+1]: decoded and checked as hw.protocol's
    decoder does, frames of another session ignored, lost / duplicated / late frames as UdpRig
-   (``strict``); a trip or a link fault ends the run;
+   (``strict``); a trip or a link fault ends the run (every trip: a SupervisedRig with
+   ``raise_on_trip=False`` runs on the Python engine). Unlike UdpRig, an ICMP refusal of our
+   datagrams (nothing listens) is not told apart from silence: LINK_LOST after the timeout;
 6. stop if |x_f - x_c| >= stroke.
 
 Every way out of the kernel (the end, a stop, a trip, a link fault, an interrupt) sends a DISARM
