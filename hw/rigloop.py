@@ -357,9 +357,11 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected)
             return _set_fault(link, F_HOST_LATE, t, t, cur)
 
 
-def _run_rig(step, coef, cst, slots, r_arr, rd_arr, rdd_arr, out, ctl, link, rejects, flt, sup_lim, sup_st,
-             lim_i, mid, rx, tx, times):
-    """The run (see the module docstring); returns the RunEnd (also in ctl[END])."""
+def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, out, ctl, link, rejects,
+             flt, sup_lim, sup_st, lim_i, mid, rx, tx, times):
+    """The run (see the module docstring); returns the RunEnd (also in ctl[END]). extra_slots: the
+    state slots of the controller's declared signals, written to extra_out (len(extra_slots), ticks)
+    after each step, with the row."""
     ts = np.zeros(2, dtype=np.int64)
     bits = np.zeros(1, dtype=np.int64)
     sc_h = np.zeros(8, dtype=np.int64)
@@ -371,6 +373,7 @@ def _run_rig(step, coef, cst, slots, r_arr, rd_arr, rdd_arr, out, ctl, link, rej
     n_ticks = out.shape[1]
     keep_times = times.shape[1] >= n_ticks
     s_rc, s_xc, s_sig = slots[0], slots[1], slots[2]
+    n_extra = extra_slots.shape[0]
     stroke, sat_limit = flt[LinkFloat.STROKE], flt[LinkFloat.SAT_LIMIT]
     sat_max = flt[LinkFloat.SAT_TICKS_MAX]
     sat = 0.0
@@ -404,6 +407,8 @@ def _run_rig(step, coef, cst, slots, r_arr, rd_arr, rdd_arr, out, ctl, link, rej
         out[Signal.sigma, n] = cst[s_sig] if s_sig != NO_SLOT else np.nan
         out[Signal.lock_f, n] = 1.0
         out[Signal.supervisor_ok, n] = 1.0
+        for i in range(n_extra):
+            extra_out[i, n] = cst[extra_slots[i]]
         ctl[Ctl.ROWS] = n + 1
         if abs(u_c) >= sat_limit:
             sat += 1.0
@@ -462,8 +467,9 @@ def _run_rig(step, coef, cst, slots, r_arr, rd_arr, rdd_arr, out, ctl, link, rej
 
 _F8, _I8, _U8 = types.float64[::1], types.int64[::1], types.uint8[::1]
 #: the kernel's one signature: any controller step (STEP_TYPE) runs in the same machine code
-KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _F8, _F8, _F8, types.float64[:, ::1], _I8, _I8, _I8,
-                               _F8, _F8, _F8, _I8, _I8, _U8, _U8, types.int64[:, ::1])
+KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _I8, types.float64[:, ::1], _F8, _F8, _F8,
+                               types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8, _I8, _I8, _U8, _U8,
+                               types.int64[:, ::1])
 _kernel = None
 compile_s: float | None = None  #: how long the kernel took to compile in this process, s
 
@@ -524,8 +530,9 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     compile_kernel()
     ctl = np.zeros(len(Ctl), dtype=np.int64)
     r_arr, rd_arr, rdd_arr = job.refs
-    args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, r_arr, rd_arr, rdd_arr, job.out,
-            ctl, la.link, la.rejects, la.flt, sup_lim, sup_st, la.lim_i, la.mid, la.rx, la.tx, times)
+    args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, kernel.extra_slots,
+            job.controller_out, r_arr, rd_arr, rdd_arr, job.out, ctl, la.link, la.rejects, la.flt, sup_lim,
+            sup_st, la.lim_i, la.mid, la.rx, la.tx, times)
     worker = _Worker(args, realtime, cpu)
     rec, chunk = job.block_recorder, job.chunk
     every = job.progress_every if job.progress is not None else 0

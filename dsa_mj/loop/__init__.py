@@ -10,7 +10,8 @@ At tick n the loop (when y[n] is sampled and u[n] applied: the timing contract, 
 2. evaluates the reference r(n Ts) and its derivatives;
 3. computes the command u[n] = controller.step(y[n], r[n], ...) (and lets the supervisor clamp
    or zero it);
-4. records tick n (y[n], u[n], the controller's internal signals, the rig's ground truth at n Ts);
+4. records tick n (y[n], u[n], the controller's internal signals, those it declares of its own
+   (:class:`ControllerSignals`), the rig's ground truth at n Ts);
 5. applies u[n] (``rig.step``) and receives y[n+1].
 
 The loop stops cleanly, with the reason in the result, when the fine actuator reaches its end
@@ -27,8 +28,9 @@ Layout
 ``signals``: the per-tick row (:data:`SIGNALS`), stop reasons and their one message writer,
 results, limits, and the protocols of controller, supervisor and recorder (no project imports).
 ``python``: the engine for any rig and controller. ``compiled``: the same loop in numba for the
-simulated plant and the fused controllers, bit-identical, chosen by the capability they declare
-(``kernel_arrays()``; see :mod:`dsa_mj.loop.compiled`); a lab rig's own compiled loop
+simulated plant and any compiled controller (dsa_mj/control/kernel.py: the paper's and a user's own),
+bit-identical, chosen by the capability they declare (the plant's ``kernel_arrays()``, the controller's
+``controller_kernel()``; see :mod:`dsa_mj.loop.compiled`); a lab rig's own compiled loop
 (:class:`dsa_mj.rig.CompiledLoopRig`, hw/rigloop.py) likewise. :func:`run_loop` sets a run up and
 picks the engine.
 """
@@ -41,13 +43,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dsa_mj.control.kernel import CompiledController
 from dsa_mj.loop import python
+from dsa_mj.loop.interface import check_controller
 from dsa_mj.loop.signals import (
     COARSE_SATURATION_S,
     SIGNALS,
     BlockRecorder,
     Controller,
+    ControllerSignals,
     LoopJob,
     LoopLimits,
     LoopResult,
@@ -66,9 +69,9 @@ if TYPE_CHECKING:
 
     from dsa_mj.trajectory.moves import Trajectory
 
-__all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller", "LoopLimits",
-           "LoopResult", "ProgressBar", "Signal", "StopReason", "Supervisor", "TickRecorder", "run_loop",
-           "stop_message"]
+__all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller",
+           "ControllerSignals", "LoopLimits", "LoopResult", "ProgressBar", "Signal", "StopReason",
+           "Supervisor", "TickRecorder", "run_loop", "stop_message"]
 
 CHUNK = 20000  #: ticks between moves of the per-tick rows into the result arrays (and recorder blocks)
 ENGINES = ("auto", "python", "compiled")
@@ -90,7 +93,8 @@ def run_loop(
 ) -> LoopResult:
     """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
 
-    rig: a Rig (the plant or the lab-rig driver). controller: see :class:`Controller`.
+    rig: a Rig (the plant or the lab-rig driver). controller: see :class:`Controller` (one lacking a
+    member is refused before the rig is touched: dsa_mj.loop.interface.ControllerInterfaceError).
     trajectory: the reference r(t) with exact derivatives. x_c0: the carriage's start (default:
     the trajectory's start). recorder: a :class:`TickRecorder` (``append(tick, row)`` in the order
     of :data:`SIGNALS`), or a :class:`BlockRecorder` (dsa_mj.record's run: whole blocks, and the
@@ -102,15 +106,16 @@ def run_loop(
     hw.safety.SupervisedRig: nothing moves unless armed); a simulated plant needs no arming.
     engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for
     bit, ~10x less overhead) when the rig and the controller declare their kernels (a Plant and a
-    DSAController / BenchmarkController) and there is no supervisor or per-tick recorder; on a rig
-    that runs the loop itself (:class:`dsa_mj.rig.CompiledLoopRig`: hw.safety.SupervisedRig around
-    hw.driver.UdpRig, hw/rigloop.py) with a controller that has a kernel
-    (:class:`dsa_mj.control.kernel.CompiledController`), the same conditions, that rig's compiled
-    loop (the same rows as the Python engine); else the Python engine. "python" always the
-    Python engine; "compiled" a compiled one or a ValueError saying why not.
+    controller whose ``controller_kernel()`` is not None, e.g. DSAController) and there is no
+    supervisor or per-tick recorder; on a rig that runs the loop itself
+    (:class:`dsa_mj.rig.CompiledLoopRig`: hw.safety.SupervisedRig around hw.driver.UdpRig,
+    hw/rigloop.py) with such a controller, the same conditions, that rig's compiled loop (the same
+    rows as the Python engine); else the Python engine. "python" always the Python engine;
+    "compiled" a compiled one or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    check_controller(controller)  # a missing member in one line, before the rig is touched
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     fs = rig.fs
@@ -123,11 +128,15 @@ def run_loop(
     block_rec = (recorder if isinstance(recorder, BlockRecorder) and tuple(recorder.channels) == SIGNALS
                  else None)
     tick_rec = recorder if block_rec is None else None
+    from dsa_mj.control.kernel import kernel_of  # numba's types: loaded on first use
+
+    kernel = kernel_of(controller)
+    declared = ControllerSignals.of(controller, None if isinstance(kernel, str) else kernel)
     kernels = None
     rig_loop = False  # the rig runs the loop itself, compiled (dsa_mj.rig.CompiledLoopRig)
     if engine != "python":
         if isinstance(rig, CompiledLoopRig):
-            why = _rig_loop_refusal(rig, controller, supervisor, tick_rec)
+            why = _rig_loop_refusal(rig, kernel, supervisor, tick_rec)
             rig_loop = why is None
         else:
             from dsa_mj.loop import compiled  # numba kernels: loaded on first use
@@ -140,7 +149,7 @@ def run_loop(
             kernels = None
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
-                  chunk=CHUNK, block_recorder=block_rec)
+                  chunk=CHUNK, block_recorder=block_rec, controller_signals=declared)
     check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/runtime/interrupts.py)
     y = rig.reset(x_c0=start)
     armed = arm and isinstance(rig, ArmableRig)
@@ -149,9 +158,10 @@ def run_loop(
         if armed:
             rig.arm()
         controller.reset(x_f0=y.x_f)
+        declared.check_readable(type(controller).__name__)
         gc.disable()  # no collector pauses inside the 20 kHz loop
         if rig_loop:
-            reason, message, ticks = rig.run_compiled(job, controller.controller_kernel())
+            reason, message, ticks = rig.run_compiled(job, kernel)
         elif kernels is not None:
             reason, message, ticks = compiled.run(job, kernels)
         else:
@@ -165,15 +175,18 @@ def run_loop(
     if reason is not StopReason.COMPLETED and isinstance(recorder, BlockRecorder):
         recorder.log_event(max(ticks - 1, 0), f"{reason.value}: {message}", "ERROR")
     signals = {name: job.out[i, :ticks] for i, name in enumerate(SIGNALS)}
-    return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals)
+    own = {name: job.controller_out[i, :ticks] for i, name in enumerate(declared.names)}
+    units = dict(zip(declared.names, declared.units, strict=True))
+    return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals,
+                      controller_signals=own, controller_units=units)
 
 
-def _rig_loop_refusal(rig: CompiledLoopRig, controller: Controller, supervisor: Supervisor | None,
+def _rig_loop_refusal(rig: CompiledLoopRig, kernel: object, supervisor: Supervisor | None,
                       tick_recorder: TickRecorder | None) -> str | None:
-    """Why the rig cannot run this loop compiled itself (one clause), or None (its kernel compiled)."""
-    if not isinstance(controller, CompiledController) or controller.controller_kernel() is None:
-        return (f"the controller ({type(controller).__name__}) has no compiled kernel "
-                "(dsa_mj.control.kernel.CompiledController)")
+    """Why the rig cannot run this loop compiled itself (one clause), or None (its kernel compiled).
+    kernel: dsa_mj.control.kernel.kernel_of(controller) (a ControllerKernel, or why there is none)."""
+    if isinstance(kernel, str):
+        return kernel
     if supervisor is not None:
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:
