@@ -81,8 +81,8 @@ class PdController:
         self.coef = np.array([kp, kc, float(nan_at), float(nan_status), u_f0])
         self.state = np.zeros(1)
 
-    def controller_kernel(self):
-        return ControllerKernel(pd_step, self.coef, self.state)
+    def controller_kernel(self):  # its step count recorded as a signal of its own
+        return ControllerKernel(pd_step, self.coef, self.state, extra_signals=(("steps", "", 0),))
 
     def reset(self, x_f0=0.0):
         self.state[:] = 0.0
@@ -145,6 +145,8 @@ def test_an_unknown_controller_kernel_runs_and_a_nan_command_trips_to_zero_withi
     _same_rows(py, co)
     assert (py.reason, py.message) == (co.reason, co.message)
     assert co.reason is StopReason.SUPERVISOR_TRIP and co.ticks == 301
+    np.testing.assert_array_equal(co.controller_signals["steps"], np.arange(1, 302))  # after each step
+    np.testing.assert_array_equal(co.controller_signals["steps"], py.controller_signals["steps"])
     trip = srig.supervisor.trip
     assert trip.reason.value == "not_finite" and trip.tick == 300  # the tick of the NaN
     assert after == (False, (0.0, 0.0))
