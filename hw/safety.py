@@ -417,7 +417,8 @@ class SupervisedRig:
     def compiled_loop_refusal(self) -> str | None:
         """None when the compiled rig loop can run this rig (compiling it, once per process), else why not."""
         if not isinstance(self._target, CompiledTarget):
-            return f"the rig ({type(self.inner).__name__}) has no compiled link (hw.driver.UdpRig has)"
+            return (f"the rig ({type(self).__name__}) is not a dsa_mj.sim.plant.Plant, and the rig it "
+                    f"supervises ({type(self.inner).__name__}) has no compiled link (hw.driver.UdpRig has)")
         if not self.raise_on_trip:
             return "raise_on_trip=False goes on after a trip, which only the Python engine does"
         rigloop.compile_kernel()
