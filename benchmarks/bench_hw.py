@@ -2,7 +2,7 @@
 deadline misses of the Python host path and of the compiled rig loop, beside the floor.
 
     python3 benchmarks/bench_hw.py [--seconds 3] [--plant linear|mujoco] [--spin] [--pin]
-                                   [--miss-limit N] [--unarmed] [--no-floor] [--no-python]
+                                   [--miss-limit N] [--armed] [--no-floor] [--no-python]
 
 For each path and each deadline (25 us = Ts/2, the emulator's default, and 45 us) it starts the
 rig emulator in wallclock mode in a child process (its own interpreter: no shared GIL) with that
@@ -12,7 +12,8 @@ command deadline, then runs the host:
   (the garbage collector paused, every buffer reused);
 * **compiled**: hw/rigloop.py through run_loop (engine "compiled") with the paper's
   DSAController (fused.step), SupervisedRig(UdpRig): the whole run in one numba kernel in a
-  worker thread that busy-polls the socket.
+  worker thread that busy-polls the socket; unarmed unless ``--armed`` (armed, the first tick
+  the host skips trips the supervisor and ends the run: on a loaded machine, early).
 
 Both ask for SCHED_FIFO and mlockall when permitted. The **floor** (hw/pingpong.py, the measure of
 ``dsa-mj rig check-host``): two compiled loops ping-ponging frames of the same sizes with nothing
@@ -255,7 +256,7 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
             res = host_loop(host, port, rig, a.seconds, a.spin, key, a.miss_limit)
         else:
             res = compiled_loop(host, port, rig, a.seconds, key, a.miss_limit, design, 1 if a.pin else None,
-                                not a.unarmed)
+                                a.armed)
     finally:
         proc.terminate()  # our own child, by its handle
         try:
@@ -284,8 +285,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--miss-limit", type=int, default=MISS_LIMIT_MAX,
                    help="consecutive misses the target's watchdog and the host's supervisor tolerate "
                         "(default 2^32 - 1: a timing study; runs keep the strict defaults)")
-    p.add_argument("--unarmed", action="store_true",
-                   help="run the compiled path unarmed: a skipped tick does not end it (a loaded machine)")
+    p.add_argument("--armed", action="store_true",
+                   help="run the compiled path armed: a tick the host skips (it fell behind) trips the "
+                        "supervisor and ends the run (default unarmed: the same per-tick work, the "
+                        "supervisor's checks of tens of ns aside, over the whole run)")
     p.add_argument("--no-floor", action="store_true", help="skip the floor (hw/pingpong.py)")
     p.add_argument("--no-python", action="store_true", help="skip the Python path")
     a = p.parse_args(argv)

@@ -480,6 +480,7 @@ def compile_kernel():
     if _kernel is None:
         t0 = time.perf_counter()
         _kernel = njit(KERNEL_SIGNATURE, nogil=True)(_run_rig)
+        fk.hmac_midstates(bytes(32))  # its kernel too: a session's midstates are made after the reset
         compile_s = time.perf_counter() - t0
     return _kernel
 
