@@ -144,6 +144,13 @@ def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool 
                       cpu=_cpu(pid, cpu))
 
 
+def lock_memory() -> str:
+    """mlockall for this process now: "ok" or "not permitted (...)". It faults every page in (0.1 to
+    0.4 s in an interpreter with numba and the design loaded), so a loop asks for it before its
+    rig is reset (hw/rigloop.py), not between y[0] and u[0]."""
+    return _mlockall()
+
+
 def release_realtime(pid: int = 0) -> None:
     """Back to SCHED_OTHER (after the loop: the rest of the command must not starve the machine)."""
     try:

@@ -40,7 +40,7 @@ import ctypes
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit, types
@@ -57,6 +57,7 @@ from hw.realtime import (
     Scheduling,
     c_recv,
     c_send,
+    lock_memory,
     monotonic_ns,
     release_realtime,
     request_realtime,
@@ -485,6 +486,18 @@ def compile_kernel():
     return _kernel
 
 
+_memory_lock: str | None = None
+
+
+def lock_memory_once() -> str:
+    """hw.realtime.lock_memory, once per process (SupervisedRig.compiled_loop_refusal asks before
+    the rig is reset: it takes 0.1 to 0.4 s); what it said."""
+    global _memory_lock
+    if _memory_lock is None:
+        _memory_lock = lock_memory()
+    return _memory_lock
+
+
 # -- one run: the worker thread and the main thread's side ----------------------------------------
 @dataclass
 class RigRun:
@@ -507,8 +520,9 @@ class _Worker(threading.Thread):
 
     def run(self) -> None:
         try:
-            if self.realtime:  # for this thread (SCHED_FIFO, the CPU) and the process (mlockall)
-                self.scheduling = request_realtime(0, cpu=self.cpu)
+            if self.realtime:  # for this thread (SCHED_FIFO, the CPU) and the process (mlockall, once)
+                self.scheduling = replace(request_realtime(0, cpu=self.cpu, lock_memory=False),
+                                          mlockall=lock_memory_once())
             try:
                 compile_kernel()(*self.args)
             finally:

@@ -422,6 +422,8 @@ class SupervisedRig:
         if not self.raise_on_trip:
             return "raise_on_trip=False goes on after a trip, which only the Python engine does"
         rigloop.compile_kernel()
+        if self.realtime:
+            rigloop.lock_memory_once()  # faults every page in: before the reset, not after y[0]
         return None
 
     def run_compiled(self, job: LoopJob, kernel: ControllerKernel) -> tuple[StopReason, str, int]:
