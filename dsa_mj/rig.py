@@ -157,9 +157,10 @@ class CompiledLoopRig(Protocol):
     (dsa_mj.control.kernel.CompiledController) and no per-tick recorder or outside supervisor
     is given; the rows it writes are the Python engine's (dsa_mj.loop.signals.SIGNALS)."""
 
-    def compiled_loop_refusal(self) -> str | None:
-        """Why this rig cannot run the loop compiled now (one clause), or None; compiles what it
-        needs (called before ``reset``: nothing is armed yet)."""
+    def compiled_loop_refusal(self, kernel) -> str | None:
+        """Why this rig cannot run the loop compiled with the controller ``kernel`` (a
+        dsa_mj.control.kernel.ControllerKernel) now (one clause), or None; compiles and warms what
+        it needs (called before ``reset``: nothing is armed yet)."""
         ...
 
     def run_compiled(self, job, kernel) -> tuple:

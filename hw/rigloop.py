@@ -40,7 +40,7 @@ import ctypes
 import sys
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, types
@@ -51,7 +51,7 @@ from dsa_mj.loop.signals import LoopJob, Signal
 from dsa_mj.runtime.interrupts import shielded, stop_requested
 from hw import frames_kernel as fk
 from hw import supervise as sv
-from hw.protocol import CommandFlag, Reject, Status
+from hw.protocol import UNLIMITED, CommandFlag, Status
 from hw.realtime import (
     MSG_DONTWAIT,
     Scheduling,
@@ -62,6 +62,21 @@ from hw.realtime import (
     release_realtime,
     request_realtime,
 )
+from hw.riglink import (  # noqa: F401  (re-exported: hw.driver and hw.safety read them here too)
+    F_DUPLICATE,
+    F_HOST_LATE,
+    F_LOST,
+    F_MALFORMED,
+    F_OUT_OF_ORDER,
+    F_SEND_REFUSED,
+    F_SKIPPED,
+    F_TARGET_REJECTED,
+    F_TIMEOUT,
+    Link,
+    LinkArrays,
+    LinkFault,
+    LinkFloat,
+)
 
 _libc = ctypes.CDLL(None)
 c_sched_yield = _libc.sched_yield  #: give the CPU to another thread of the same priority
@@ -70,7 +85,6 @@ c_sched_yield.restype = ctypes.c_int
 
 POLL_S = 0.002  #: the main thread's wait between looks at the shared array, s
 SPINS_PER_YIELD = 64  #: empty polls of the socket between two sched_yield calls
-RX_BYTES = 2048  #: the receive buffer (as UdpRig's)
 
 
 class RunEnd(Slots):
@@ -98,108 +112,9 @@ class Ctl(Slots):
     SUP_TRIPS = "supervisor trips the kernel recorded (each absorbed into a Trip)"
 
 
-class Link(Slots):
-    """``link``: UdpRig's state and counters (int64), read and written by the kernel."""
-
-    FD = "the connected socket's file descriptor"
-    SESSION = "the session id"
-    TICK = "tick of the last accepted sensor frame"
-    PENDING = "hw.protocol.CommandFlag bits for the next command"
-    INNER_ARMED = "SupervisedRig armed the target (a DISARM goes out when the supervisor disarms)"
-    STRICT = "UdpRig.strict: lost, duplicated, late frames fault"
-    TIMEOUT_NS = "no frame for this long: link lost, ns"
-    STATUS = "Status bits of y[n]"
-    MISSED_RUN = "the target's consecutive missed commands"
-    MISSED_TOTAL = "the target's missed commands in all"
-    TARGET_REJECTED_SEEN = "the target's rejected_total last seen"
-    T_RX = "CLOCK_MONOTONIC when y[n] arrived, ns"
-    T_TX = "CLOCK_MONOTONIC when u[n] left, ns"
-    SENT = "LinkStats.sent"
-    RECEIVED = "LinkStats.received"
-    BAD_FRAMES = "LinkStats.bad_frames"
-    STALE_SESSION = "LinkStats.stale_session"
-    DUPLICATES = "LinkStats.duplicates"
-    OUT_OF_ORDER = "LinkStats.out_of_order"
-    LOST = "LinkStats.lost"
-    LATE = "LinkStats.late"
-    TARGET_REJECTED = "LinkStats.target_rejected"
-    ACCEPTED = "frames the decoder accepted (FrameDecoder.accepted)"
-    FAULT = "LinkFault of the fault that ended the run"
-    FAULT_TICK = "the RigFault's tick"
-    FAULT_A = "first value for its message"
-    FAULT_B = "second value for its message"
-    RX_LEN = "bytes of the datagram in rx (a malformed one stays there for the message)"
-
-
-class LinkFault(Slots):
-    """What went wrong on the link (``link[FAULT]``); hw.driver.UdpRig words it as its RigFault."""
-
-    NONE = "no fault"
-    TIMEOUT = "no frame within the timeout after tick A"
-    MALFORMED = "a malformed datagram (in rx, RX_LEN bytes)"
-    LOST = "sensor frames A .. B-1 lost (received tick B)"
-    DUPLICATE = "a duplicated sensor frame for tick A"
-    OUT_OF_ORDER = "an out-of-order sensor frame for tick A after tick B"
-    HOST_LATE = "y[A] arrived before the host answered y[B]"
-    TARGET_REJECTED = "the target rejected A of our frames"
-    SEND_REFUSED = "the command could not be sent (refused)"
-    SKIPPED = "a non-strict link went from tick A to tick B while armed (the supervisor's SEQUENCE)"
-
-
-class LinkFloat(Slots):
-    """``flt``: the float side of the link and the loop's constants."""
-
-    X_F = "y[n]: x_f, m"
-    X_C = "y[n]: x_c, m"
-    APPLIED_U_F = "the fine DAC output over the last tick, V"
-    APPLIED_U_C = "the coarse DAC output over the last tick, V"
-    RESOLUTION = "metres per interferometer count"
-    V_MAX = "|u| a SENSOR frame may report, V (FrameLimits.voltage_max_V)"
-    STROKE = "the loop's end stop: |x_f - x_c| >= this stops, m"
-    SAT_LIMIT = "|u_c| at the coarse force limit, V"
-    SAT_TICKS_MAX = "ticks the coarse force may sit at its limit"
-    STOP_U_F = "u_f of the stopping tick, V"
-    STOP_U_C = "u_c of the stopping tick, V"
-
-
 # plain ints in the kernels (an IntEnum member does not store into an array)
 (E_COMPLETED, E_INTERRUPTED, E_LOCK_LOSS, E_BAD_INPUT, E_BAD_OUTPUT, E_FORCE_SATURATION, E_END_STOP, E_TRIP,
  E_FAULT) = (int(e) for e in RunEnd)
-(F_NONE, F_TIMEOUT, F_MALFORMED, F_LOST, F_DUPLICATE, F_OUT_OF_ORDER, F_HOST_LATE, F_TARGET_REJECTED,
- F_SEND_REFUSED, F_SKIPPED) = (int(f) for f in LinkFault)
-
-
-@dataclass
-class LinkArrays:
-    """What the kernel needs of a UdpRig (``UdpRig.compiled_link()`` fills it; ``absorb_compiled``
-    reads it back): the arrays above, the decoder's limits, the session key's HMAC midstates and
-    the buffers."""
-
-    link: np.ndarray
-    flt: np.ndarray
-    rejects: np.ndarray  #: per hw.protocol.Reject, in its order
-    lim_i: np.ndarray
-    mid: np.ndarray
-    rx: np.ndarray = field(default_factory=lambda: np.zeros(RX_BYTES, dtype=np.uint8))
-    tx: np.ndarray = field(default_factory=lambda: np.zeros(fk.COMMAND_SIZE, dtype=np.uint8))
-
-    @classmethod
-    def new(cls, *, fd: int, session: int, session_key: bytes, limits) -> LinkArrays:
-        """Fresh arrays for the socket ``fd`` and ``session``; limits: hw.protocol.FrameLimits."""
-        lim_i, v_max = fk.decode_limits(limits)
-        a = cls(link=np.zeros(len(Link), dtype=np.int64), flt=np.zeros(len(LinkFloat)),
-                rejects=np.zeros(len(Reject), dtype=np.int64), lim_i=lim_i,
-                mid=fk.hmac_midstates(session_key))
-        a.link[Link.FD], a.link[Link.SESSION] = fd, session
-        a.flt[LinkFloat.V_MAX] = v_max
-        return a
-
-    def fault(self) -> LinkFault:
-        return LinkFault(int(self.link[Link.FAULT]))
-
-    def datagram(self) -> bytes:
-        """The datagram last received (the malformed one of a MALFORMED fault)."""
-        return self.rx[: int(self.link[Link.RX_LEN])].tobytes()
 
 
 # -- the kernel's pieces ------------------------------------------------------------------------
@@ -484,6 +399,19 @@ def compile_kernel():
         fk.hmac_midstates(bytes(32))  # its kernel too: a session's midstates are made after the reset
         compile_s = time.perf_counter() - t0
     return _kernel
+
+
+def warm_up(kernel: ControllerKernel) -> None:
+    """Run the kernel once on nothing (no ticks, no socket) with ``kernel``'s step: the first call
+    of a step through the loop converts it to a first-class function (numba compiles a wrapper,
+    up to ~0.1 s), which must not happen between y[0] and u[0]. Its exit DISARM goes to fd -1."""
+    la = LinkArrays.new(fd=-1, session=0, session_key=bytes(32), limits=UNLIMITED)
+    none = np.zeros(0)
+    compile_kernel()(kernel.step, kernel.coef.copy(), kernel.state.copy(), kernel.recorded_slots,
+                     kernel.extra_slots, np.zeros((len(kernel.extra_signals), 0)), none, none, none,
+                     np.zeros((len(Signal), 0)), np.zeros(len(Ctl), dtype=np.int64), la.link, la.rejects,
+                     la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.mid, la.rx, la.tx,
+                     np.zeros((2, 0), dtype=np.int64))
 
 
 _memory_lock: str | None = None

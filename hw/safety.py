@@ -414,14 +414,16 @@ class SupervisedRig:
         self.inner.rehome()
 
     # -- the compiled rig loop (dsa_mj.rig.CompiledLoopRig; hw/rigloop.py) ---------------------
-    def compiled_loop_refusal(self) -> str | None:
-        """None when the compiled rig loop can run this rig (compiling it, once per process), else why not."""
+    def compiled_loop_refusal(self, kernel: ControllerKernel) -> str | None:
+        """None when the compiled rig loop can run this rig with the controller ``kernel`` (compiling
+        the loop, once per process, and running it dry with that step), else why not."""
         if not isinstance(self._target, CompiledTarget):
             return (f"the rig ({type(self).__name__}) is not a dsa_mj.sim.plant.Plant, and the rig it "
                     f"supervises ({type(self.inner).__name__}) has no compiled link (hw.driver.UdpRig has)")
         if not self.raise_on_trip:
             return "raise_on_trip=False goes on after a trip, which only the Python engine does"
         rigloop.compile_kernel()
+        rigloop.warm_up(kernel)
         if self.realtime:
             rigloop.lock_memory_once()  # faults every page in: before the reset, not after y[0]
         return None

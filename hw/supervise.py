@@ -80,6 +80,11 @@ def limits_array(limits) -> np.ndarray:
     return lim
 
 
+def limits_array_zero() -> np.ndarray:
+    """A ``lim`` of zeros (for a dry run of a kernel)."""
+    return np.zeros(len(SupLimits))
+
+
 def new_state() -> np.ndarray:
     """A disarmed supervisor's ``st``."""
     st = np.zeros(len(SupState))

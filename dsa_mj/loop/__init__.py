@@ -191,4 +191,4 @@ def _rig_loop_refusal(rig: CompiledLoopRig, kernel: object, supervisor: Supervis
         return "a supervisor filters every command in Python"
     if tick_recorder is not None:
         return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
-    return rig.compiled_loop_refusal()
+    return rig.compiled_loop_refusal(kernel)
