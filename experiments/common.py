@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dsa_mj.params import RigParams
+from dsa_mj.rig import CompiledLoopRig
 from dsa_mj.runtime.interrupts import Interrupted, check_interrupt, interrupt_requested, requested_signal
 from dsa_mj.runtime.provenance import versions
 from dsa_mj.units import factor
@@ -276,6 +277,8 @@ class RunContext:
             if self.run_status.get(name) == "running":  # an error: the run did not end by itself
                 self.run_status[name] = "failed"
             if rig is not None:
+                if isinstance(rig, CompiledLoopRig) and rig.scheduling is not None:  # the compiled rig loop's
+                    self.provenance.setdefault("hardware", {})["scheduling"] = rig.scheduling.as_dict()
                 rig.close()
         if recorder is not None and res.controller_signals:  # the controller's own, once the run ended
             recorder.log_controller_signals(0, res.controller_signals, res.controller_units)

@@ -11,8 +11,11 @@
   :meth:`Supervisor.fault`). A trip holds until :meth:`Supervisor.arm` is called explicitly.
 
 :class:`SupervisedRig` wraps a rig (the MuJoCo plant, :class:`hw.driver.UdpRig`, ...) so that the
-loop and the controllers run unchanged. ``filter`` is scalar Python with no allocation beyond
-its result tuple (~1 us; see benchmarks/bench_hw.py).
+loop and the controllers run unchanged. The checks themselves are numba kernels on two arrays
+(hw/supervise.py), the one declaration that both :meth:`Supervisor.filter` (a few us a call from
+Python: the dispatcher's cost, see benchmarks/bench_hw.py) and the compiled rig loop
+(hw/rigloop.py, inlined: tens of ns) run. Around :class:`hw.driver.UdpRig`, a SupervisedRig runs a
+whole run of the loop compiled itself (:meth:`SupervisedRig.run_compiled`, dsa_mj.rig.CompiledLoopRig).
 """
 
 from __future__ import annotations
@@ -20,12 +23,20 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from dsa_mj.loop.signals import COARSE_SATURATION_S
+import numpy as np
+
+from dsa_mj.control.errors import non_finite_command, non_finite_input
+from dsa_mj.loop.signals import COARSE_SATURATION_S, LoopJob, StopReason
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement, ParametrisedRig, Rig, RigStopped
-from hw.protocol import DEFAULT_MISS_LIMIT, Status
+from hw import rigloop, supervise
+from hw.protocol import DEFAULT_MISS_LIMIT, Mode
+
+if TYPE_CHECKING:
+    from dsa_mj.control.kernel import ControllerKernel
+    from hw.realtime import Scheduling
 
 # ---- supervisor defaults: design choices of this module (not paper values), in one place ------
 #: trip when |x_f - x_c| exceeds this fraction of the fine stroke below the end stop: 0.1 mm
@@ -44,10 +55,6 @@ STUCK_TIME_S = 2e-3
 STUCK_DU_V = 0.5
 
 _INF = math.inf
-_ST_AMP = int(Status.AMP_FAULT)
-_ST_STROKE = int(Status.STROKE_SWITCH)
-_ST_WATCHDOG = int(Status.WATCHDOG)
-_ST_ARMED = int(Status.ARMED)
 
 
 class TripReason(enum.Enum):
@@ -163,37 +170,27 @@ class Supervisor:
 
     ``sup.armed``: outputs may be non-zero. ``sup.tripped``/``sup.trip``: the latest trip since the
     last :meth:`arm` (None if none). ``sup.trips``: every trip so far.
+
+    The checks are the numba kernels of :mod:`hw.supervise` on two arrays, ``lim`` and ``state``
+    (layouts SupLimits, SupState): the compiled rig loop (hw/rigloop.py) runs the same kernels on
+    the same arrays, and :meth:`absorb_trip` turns a trip it recorded into a :class:`Trip`.
     """
 
-    __slots__ = ("_armed", "_lim_c", "_lim_f", "_max_missed", "_same", "_sat", "_sat_ticks", "_stroke",
-                 "_stuck_du", "_stuck_ticks", "_target_armed", "_umax", "_umin", "_x_last",
-                 "disarm_reason", "limits", "trip", "trips")
+    __slots__ = ("disarm_reason", "lim", "limits", "state", "trip", "trips")
 
     def __init__(self, limits: SafetyLimits | None = None):
         self.limits = limits or SafetyLimits.from_rig()
-        lim = self.limits
-        self._lim_f, self._lim_c = lim.u_f_max_V, lim.u_c_max_V
-        self._stroke = lim.stroke_limit_m
-        self._sat_ticks, self._max_missed = lim.saturation_ticks, lim.max_missed_run
-        self._stuck_ticks, self._stuck_du = lim.stuck_ticks, lim.stuck_du_V
-        self._armed = False
+        self.lim = supervise.limits_array(self.limits)
+        self.state = supervise.new_state()
         self.trip: Trip | None = None
         self.trips: list[Trip] = []
         self.disarm_reason: str | None = "not armed yet"
-        self._clear_counters()
-
-    def _clear_counters(self) -> None:
-        self._sat = 0
-        self._same = 0
-        self._x_last = math.nan
-        self._umin = self._umax = 0.0
-        self._target_armed = False
 
     # -- state -----------------------------------------------------------------------------
     @property
     def armed(self) -> bool:
         """True while commands pass (clamped)."""
-        return self._armed
+        return self.state.item(_ARMED) != 0.0
 
     @property
     def tripped(self) -> bool:
@@ -204,102 +201,62 @@ class Supervisor:
         """Let commands through from the next :meth:`filter` on; clears a trip (kept in ``trips``)."""
         self.trip = None
         self.disarm_reason = None
-        self._clear_counters()
-        self._armed = True
+        supervise.clear_counters(self.state)
+        self.state[_ARMED] = 1.0
 
     def disarm(self, reason: str = "operator") -> None:
         """Zero the outputs from now on, without a fault; ``reason`` is kept in ``disarm_reason``."""
-        self._armed = False
+        self.state[_ARMED] = 0.0
         self.disarm_reason = reason
 
     def fault(self, reason: TripReason, tick: int, message: str) -> None:
         """Trip from outside (the driver's :class:`RigFault`, a loop's own deadline check)."""
-        self._trip(reason, tick, message)
+        self._record(Trip(reason, tick, message))
 
-    def _trip(self, reason: TripReason, tick: int, message: str) -> None:
-        t = Trip(reason, tick, message)
+    def _record(self, t: Trip) -> None:
         self.trips.append(t)
         if self.trip is None:  # the first cause is what the operator needs
             self.trip = t
-        self._armed = False
+        self.state[_ARMED] = 0.0
         self.disarm_reason = f"trip: {t}"
+
+    def absorb_trip(self) -> Trip:
+        """Record the trip the kernels wrote into ``state`` (the last one) as a :class:`Trip`."""
+        st = self.state
+        t = Trip(TripReason[supervise.TripCode(int(st[_TRIP])).name], int(st[_TRIP_TICK]),
+                 supervise.trip_message(st))
+        self._record(t)
+        return t
 
     # -- per tick --------------------------------------------------------------------------
     def filter(self, tick: int, meas: Measurement, u_f: float, u_c: float) -> tuple[float, float]:
         """The command (V) that may be applied for tick n, given y[n] = ``meas``.
 
         Disarmed or tripped: exactly (0.0, 0.0). Otherwise every check runs, a failing one trips
-        (and returns zeros), and the command comes back clamped to the limits.
+        (and returns zeros), and the command comes back clamped to the limits
+        (:func:`hw.supervise.filter_command`).
         """
-        if not self._armed:
+        if self.state.item(_ARMED) == 0.0:
             return 0.0, 0.0
-        if not (-_INF < u_f < _INF and -_INF < u_c < _INF):
-            self._trip(TripReason.NOT_FINITE, tick, f"command u_f = {u_f!r} V, u_c = {u_c!r} V")
-            return 0.0, 0.0
-        if meas.tick != tick:
-            self._trip(TripReason.SEQUENCE, tick, f"measurement is for tick {meas.tick}, command for {tick}")
-            return 0.0, 0.0
-        if not (meas.lock_f and meas.lock_c):
-            self._trip(TripReason.LOCK_LOST, tick,
-                       f"interferometer lock lost (x_f lock {meas.lock_f}, x_c lock {meas.lock_c})")
-            return 0.0, 0.0
-        x_f = meas.x_f
-        d = x_f - meas.x_c
-        lim = self._stroke
-        if not -lim <= d <= lim:  # also catches NaN
-            self._trip(TripReason.STROKE, tick, f"|x_f - x_c| = {abs(d):.6g} m beyond {lim:.6g} m")
-            return 0.0, 0.0
-        # stuck x_f: the reading has not changed while the fine command kept swinging
-        if x_f == self._x_last:
-            self._same += 1
-            if u_f < self._umin:
-                self._umin = u_f
-            elif u_f > self._umax:
-                self._umax = u_f
-            if self._same > self._stuck_ticks and self._umax - self._umin > self._stuck_du:
-                self._trip(TripReason.STUCK_SENSOR, tick,
-                           f"x_f = {x_f:.6g} m unchanged for {self._same} ticks while u_f spanned "
-                           f"{self._umax - self._umin:.3g} V")
-                return 0.0, 0.0
-        else:
-            self._x_last = x_f
-            self._same = 0
-            self._umin = self._umax = u_f
-        lim = self._lim_f
-        if u_f > lim:
-            u_f = lim
-        elif u_f < -lim:
-            u_f = -lim
-        lim = self._lim_c
-        if u_c >= lim or u_c <= -lim:  # at the limit counts: controllers clamp to it themselves
-            self._sat += 1
-            if self._sat > self._sat_ticks:
-                self._trip(TripReason.SATURATION, tick,
-                           f"coarse command at +-{lim:.4g} V (force limit) for {self._sat} ticks")
-                return 0.0, 0.0
-            u_c = lim if u_c > 0 else -lim
-        else:
-            self._sat = 0
+        code, u_f, u_c = _filter(self.lim, self.state, tick, meas.tick, meas.x_f, meas.x_c, meas.lock_f,
+                                 meas.lock_c, float(u_f), float(u_c))
+        if code:
+            self.absorb_trip()
         return u_f, u_c
 
     def observe_target(self, tick: int, status: int, missed_run: int) -> None:
         """Check what a hardware target reports with y[n]: :class:`hw.protocol.Status` bits and its
-        count of consecutive missed commands. Only while armed (disarmed, nothing can move)."""
-        if not self._armed:
+        count of consecutive missed commands. Only while armed (disarmed, nothing can move)
+        (:func:`hw.supervise.observe_target`)."""
+        if self.state.item(_ARMED) == 0.0:
             return
-        if status & _ST_AMP:
-            self._trip(TripReason.TARGET_FAULT, tick, "the target reports an amplifier fault")
-        elif status & _ST_STROKE:
-            self._trip(TripReason.STROKE, tick, "the target's end-stop switch is closed")
-        elif status & _ST_WATCHDOG:
-            self._trip(TripReason.DEADLINE, tick, "the target zeroed its outputs after missed commands")
-        elif missed_run > self._max_missed:
-            self._trip(TripReason.DEADLINE, tick,
-                       f"{missed_run} consecutive commands missed their deadline (limit {self._max_missed})")
-        elif status & _ST_ARMED:
-            self._target_armed = True
-        elif self._target_armed:
-            self._trip(TripReason.TARGET_FAULT, tick, "the target disarmed itself")
+        if _observe(self.lim, self.state, tick, status, missed_run):
+            self.absorb_trip()
+
+
+_filter, _observe = supervise.filter_command, supervise.observe_target
+_ARMED, _TRIP, _TRIP_TICK = (int(s) for s in (supervise.SupState.ARMED, supervise.SupState.TRIP,
+                                              supervise.SupState.TRIP_TICK))
 
 
 @runtime_checkable
@@ -321,6 +278,21 @@ class TargetRig(Rig, Protocol):
     def zero_outputs(self) -> bool: ...
 
 
+@runtime_checkable
+class CompiledTarget(TargetRig, Protocol):
+    """A target whose link the compiled rig loop drives (:class:`hw.driver.UdpRig`): its state as
+    the loop's arrays, taken back afterwards, and its words for a link fault (hw/rigloop.py)."""
+
+    def compiled_link(self) -> rigloop.LinkArrays: ...
+
+    def absorb_compiled(self, la: rigloop.LinkArrays) -> None: ...
+
+    def compiled_fault(self, la: rigloop.LinkArrays) -> RigFault: ...
+
+    @property
+    def mode(self) -> Mode | None: ...
+
+
 class SupervisedRig:
     """``inner`` behind a :class:`Supervisor`: a Rig the loop uses unchanged (hardware mode).
 
@@ -333,12 +305,25 @@ class SupervisedRig:
     (the UDP driver) has its target's reports checked every tick and is armed, disarmed and zeroed
     with the supervisor; a :class:`dsa_mj.rig.ParametrisedRig` gives the limits (else
     RigParams.default()). Other attributes (``truth``, ``stats``, ...) are those of ``inner``, so
-    a supervised rig offers what ``inner`` offers (the ground truth of a simulated rig, say); it is
-    never run by the compiled loop (dsa_mj.loop.compiled), which drives only a Plant itself.
+    a supervised rig offers what ``inner`` offers (the ground truth of a simulated rig, say); the
+    simulation's compiled loop (dsa_mj.loop.compiled) never runs it (it drives only a Plant itself).
+
+    Around a :class:`CompiledTarget` (the UDP driver), run_loop hands it whole runs
+    (:meth:`run_compiled`: hw/rigloop.py, the same rows, trips and words as :meth:`step` tick by
+    tick), asking for real-time scheduling (``realtime``, ``cpu``; never against a lock-step
+    target) and recording what was granted in ``scheduling``.
     """
 
-    def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True):
+    def __init__(self, inner: Rig, supervisor: Supervisor | None = None, *, raise_on_trip: bool = True,
+                 realtime: bool = True, cpu: int | None = None):
         self.inner = inner
+        #: the compiled loop asks for SCHED_FIFO and mlockall (and the CPU ``cpu``) when permitted
+        self.realtime, self.cpu = realtime, cpu
+        #: what the OS granted the last compiled run (hw.realtime.Scheduling), None before one
+        self.scheduling: Scheduling | None = None
+        #: None, or int64 (2, ticks) that the compiled loop fills with the CLOCK_MONOTONIC ns at which
+        #: y[n] arrived and u[n] left, per tick (benchmarks/bench_hw.py)
+        self.tick_times: np.ndarray | None = None
         params = inner.params if isinstance(inner, ParametrisedRig) else None
         self.params: RigParams = params or RigParams.default()
         self.supervisor = supervisor or Supervisor(SafetyLimits.from_rig(self.params))
@@ -427,6 +412,71 @@ class SupervisedRig:
     def rehome(self) -> None:
         """Re-establish interferometer lock (does not re-arm)."""
         self.inner.rehome()
+
+    # -- the compiled rig loop (dsa_mj.rig.CompiledLoopRig; hw/rigloop.py) ---------------------
+    def compiled_loop_refusal(self, kernel: ControllerKernel) -> str | None:
+        """None when the compiled rig loop can run this rig with the controller ``kernel`` (compiling
+        the loop, once per process, and running it dry with that step), else why not."""
+        if not isinstance(self._target, CompiledTarget):
+            return (f"the rig ({type(self).__name__}) is not a dsa_mj.sim.plant.Plant, and the rig it "
+                    f"supervises ({type(self.inner).__name__}) has no compiled link (hw.driver.UdpRig has)")
+        if not self.raise_on_trip:
+            return "raise_on_trip=False goes on after a trip, which only the Python engine does"
+        rigloop.compile_kernel()
+        rigloop.warm_up(kernel)
+        if self.realtime:
+            rigloop.lock_memory_once()  # faults every page in: before the reset, not after y[0]
+        return None
+
+    def run_compiled(self, job: LoopJob, kernel: ControllerKernel) -> tuple[StopReason, str, int]:
+        """Run ``job`` in the compiled rig loop (after reset and arm); (reason, message, ticks) as the
+        Python engine returns them with this rig; the supervisor's trips and the link's state as
+        if every tick had gone through :meth:`step`."""
+        target, sup = self._target, self.supervisor
+        if not isinstance(target, CompiledTarget) or self._meas is None:
+            raise RuntimeError("SupervisedRig.run_compiled() needs a compiled link (UdpRig), after reset()")
+        la = target.compiled_link()
+        L, F = rigloop.Link, rigloop.LinkFloat
+        la.link[L.INNER_ARMED] = int(self._inner_armed)
+        la.flt[F.STROKE], la.flt[F.SAT_LIMIT] = job.limits.stroke_m, job.sat_limit_V
+        la.flt[F.SAT_TICKS_MAX] = job.sat_ticks_max
+        # a lock-step target waits for every command: nothing to gain, and a busy-polling SCHED_FIFO
+        # thread could starve an emulator on the same CPUs
+        lockstep = target.mode is Mode.LOCKSTEP
+        try:
+            rr = rigloop.run(job, kernel, la, sup.lim, sup.state, times=self.tick_times,
+                             realtime=self.realtime and not lockstep, cpu=self.cpu,
+                             why_not_realtime="not asked (lock-step target)" if lockstep else "not asked")
+        finally:  # the link's state back into the driver, whatever happened
+            target.absorb_compiled(la)
+            self.tick = target.tick
+            self._inner_armed = bool(la.link[L.INNER_ARMED])
+        self.scheduling = rr.scheduling
+        rigloop.note_once(rr.scheduling)
+        return self._compiled_stop(job, la, rr)
+
+    def _compiled_stop(self, job: LoopJob, la: rigloop.LinkArrays,
+                       rr: rigloop.RigRun) -> tuple[StopReason, str, int]:
+        E, n, sup = rigloop.RunEnd, rr.end_tick, self.supervisor
+        if rr.end is E.COMPLETED:
+            return StopReason.COMPLETED, "", rr.ticks
+        simple = {E.INTERRUPTED: StopReason.INTERRUPTED, E.LOCK_LOSS: StopReason.LOCK_LOSS,
+                  E.FORCE_SATURATION: StopReason.FORCE_SATURATION, E.END_STOP: StopReason.END_STOP}
+        if rr.end in simple:
+            return (*job.stop(simple[rr.end], n), rr.ticks)
+        if rr.end is E.BAD_INPUT:
+            r, r_d, r_dd = (float(a[n]) for a in job.refs)
+            error = non_finite_input(n, float(la.flt[rigloop.LinkFloat.X_F]), r, r_d, r_dd)
+            return (*job.stop(StopReason.NON_FINITE, n, str(error)), rr.ticks)
+        if rr.end is E.BAD_OUTPUT:
+            u_f, u_c = (float(la.flt[s]) for s in (rigloop.LinkFloat.STOP_U_F, rigloop.LinkFloat.STOP_U_C))
+            return (*job.stop(StopReason.NON_FINITE, n, str(non_finite_command(n, u_f, u_c))), rr.ticks)
+        if rr.sup_trips:  # the supervisor's own trip (the first cause)
+            sup.absorb_trip()
+        if rr.end is E.FAULT:
+            fault = self._target.compiled_fault(la)
+            sup.fault(fault.reason, fault.tick, str(fault))
+        return (*job.stop(StopReason.SUPERVISOR_TRIP, rr.ticks, str(TripError(sup.trip))), rr.ticks)
 
     def close(self) -> None:
         """Disarm and release the rig."""

@@ -30,7 +30,8 @@ results, limits, and the protocols of controller, supervisor and recorder (no pr
 ``python``: the engine for any rig and controller. ``compiled``: the same loop in numba for the
 simulated plant and any compiled controller (dsa_mj/control/kernel.py: the paper's and a user's own),
 bit-identical, chosen by the capability they declare (the plant's ``kernel_arrays()``, the controller's
-``controller_kernel()``; see :mod:`dsa_mj.loop.compiled`). :func:`run_loop` sets a run up and
+``controller_kernel()``; see :mod:`dsa_mj.loop.compiled`); a lab rig's own compiled loop
+(:class:`dsa_mj.rig.CompiledLoopRig`, hw/rigloop.py) likewise. :func:`run_loop` sets a run up and
 picks the engine.
 """
 
@@ -60,7 +61,7 @@ from dsa_mj.loop.signals import (
     TickRecorder,
     stop_message,
 )
-from dsa_mj.rig import ArmableRig, Rig
+from dsa_mj.rig import ArmableRig, CompiledLoopRig, Rig
 from dsa_mj.runtime.interrupts import check_interrupt, shielded
 
 if TYPE_CHECKING:
@@ -106,8 +107,11 @@ def run_loop(
     engine: "auto" runs the compiled engine (dsa_mj/loop/compiled.py, the same results bit for
     bit, ~10x less overhead) when the rig and the controller declare their kernels (a Plant and a
     controller whose ``controller_kernel()`` is not None, e.g. DSAController) and there is no
-    supervisor or per-tick recorder, else the Python engine; "python" always the Python engine;
-    "compiled" the compiled one or a ValueError saying why not.
+    supervisor or per-tick recorder; on a rig that runs the loop itself
+    (:class:`dsa_mj.rig.CompiledLoopRig`: hw.safety.SupervisedRig around hw.driver.UdpRig,
+    hw/rigloop.py) with such a controller, the same conditions, that rig's compiled loop (the same
+    rows as the Python engine); else the Python engine. "python" always the Python engine;
+    "compiled" a compiled one or a ValueError saying why not.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
@@ -129,13 +133,19 @@ def run_loop(
     kernel = kernel_of(controller)
     declared = ControllerSignals.of(controller, None if isinstance(kernel, str) else kernel)
     kernels = None
+    rig_loop = False  # the rig runs the loop itself, compiled (dsa_mj.rig.CompiledLoopRig)
     if engine != "python":
-        from dsa_mj.loop import compiled  # numba kernels: loaded on first use
+        if isinstance(rig, CompiledLoopRig):
+            why = _rig_loop_refusal(rig, kernel, supervisor, tick_rec)
+            rig_loop = why is None
+        else:
+            from dsa_mj.loop import compiled  # numba kernels: loaded on first use
 
-        kernels = compiled.capability(rig, controller, supervisor, tick_rec)
-        if isinstance(kernels, str):
+            kernels = compiled.capability(rig, controller, supervisor, tick_rec)
+            why = kernels if isinstance(kernels, str) else None
+        if why is not None:
             if engine == "compiled":
-                raise ValueError(f"engine='compiled' cannot run this loop: {kernels}")
+                raise ValueError(f"engine='compiled' cannot run this loop: {why}")
             kernels = None
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
@@ -150,7 +160,9 @@ def run_loop(
         controller.reset(x_f0=y.x_f)
         declared.check_readable(type(controller).__name__)
         gc.disable()  # no collector pauses inside the 20 kHz loop
-        if kernels is not None:
+        if rig_loop:
+            reason, message, ticks = rig.run_compiled(job, kernel)
+        elif kernels is not None:
             reason, message, ticks = compiled.run(job, kernels)
         else:
             reason, message, ticks = python.run(job, rig, controller, y, supervisor, tick_rec)
@@ -167,3 +179,16 @@ def run_loop(
     units = dict(zip(declared.names, declared.units, strict=True))
     return LoopResult(reason=reason, message=message, ticks=ticks, fs=fs, signals=signals,
                       controller_signals=own, controller_units=units)
+
+
+def _rig_loop_refusal(rig: CompiledLoopRig, kernel: object, supervisor: Supervisor | None,
+                      tick_recorder: TickRecorder | None) -> str | None:
+    """Why the rig cannot run this loop compiled itself (one clause), or None (its kernel compiled).
+    kernel: dsa_mj.control.kernel.kernel_of(controller) (a ControllerKernel, or why there is none)."""
+    if isinstance(kernel, str):
+        return kernel
+    if supervisor is not None:
+        return "a supervisor filters every command in Python"
+    if tick_recorder is not None:
+        return "the recorder takes rows one tick at a time (no append_block with the channels of SIGNALS)"
+    return rig.compiled_loop_refusal(kernel)
