@@ -78,7 +78,7 @@ def test_any_rig_table_loads_and_designs_or_is_one_config_error(tmp_path, data):
 
 
 @pytest.mark.parametrize(("table", "why"), [
-    ({"fine": {"K_af_N_per_V": 1.0}}, "unstable"),
+    ({"fine": {"K_af_N_per_V": 0.1}}, "unstable"),  # at 1 N/V the delayed loop has no crossover at all
     ({"fine": {"m_lens_kg": 2.35e-5, "K_af_N_per_V": 1.0}}, "no crossover"),
     ({"fine": {"k_N_per_m": 0.0}}, "no steady state"),
 ])

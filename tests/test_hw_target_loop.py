@@ -235,6 +235,7 @@ def test_the_compiled_target_serves_a_udp_host():
         assert host.tick >= 4000 and host.stats.bad_frames == 0 and host.stats.target_rejected == 0
         host.close()  # DISARM
         assert wait_until(lambda: not em.armed and em.applied == (0.0, 0.0))
+        em.stop()  # the counters final (read while it serves, a tick may be half counted)
         st = em.stats
         assert st.sessions == 1 and st.commands >= 1 and st.commands + st.missed == st.ticks >= 4000
         lat = em.latencies_s()

@@ -84,7 +84,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     rp.add_argument("--seeds", type=seed, nargs="+", default=None,
                     help="seeds for the dynamic experiments' spread (default: --seed only)")
 
-    from dsa_mj.sweep.spec import SPEC_HELP
+    from dsa_mj.sweep import SPEC_HELP  # light: the spec module loads numpy
 
     sw = sub.add_parser("sweep", help="many runs of one experiment over seeds and rig parameters (dask)",
                         description=SPEC_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
