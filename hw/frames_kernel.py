@@ -1,22 +1,31 @@
-"""The frame codec of the compiled rig loop (numba, nopython, nogil): decode and check a SENSOR
-frame, encode and tag a COMMAND frame, bit for bit as :mod:`hw.protocol` (hw/PROTOCOL.md).
+"""The frame codec of hw/protocol.py for numba kernels (nopython, nogil): the primitives both ends
+use (field access, CRC32, the HMAC-SHA256 tag, the header), and the host's end for the compiled rig
+loop (hw/rigloop.py): decode and check a SENSOR frame, encode and tag a COMMAND frame, bit for bit
+as :mod:`hw.protocol` (hw/PROTOCOL.md). The target's end (COMMAND / RESET checked, SENSOR encoded,
+for hw/target_loop.py) is hw/frames_target.py, on these primitives.
 
 Layouts are not declared here: every offset comes from :func:`hw.protocol.field_offsets` (the
-struct formats) as a module constant, which numba folds into the kernels. The checks are
-:func:`hw.protocol.check_sensor` / :func:`~hw.protocol.check_info` in the decoder's order
-(length, magic, version, type, length field, CRC, flags, values); a reject returns
+struct formats) as a module constant, which numba folds into the kernels. :func:`decode_host`'s
+checks are :func:`hw.protocol.check_sensor` / :func:`~hw.protocol.check_info` in the decoder's
+order (length, magic, version, type, length field, CRC, flags, values); a reject returns
 :data:`REJECT_BASE` + the index of its :class:`hw.protocol.Reject`.
 
-CRC32 is zlib's own ``crc32`` (ctypes). The tag (HMAC-SHA256 truncated to 16 bytes, hw/auth.py)
-is two SHA-256 compressions from precomputed ipad / opad midstates (:func:`hmac_midstates`), each
-OpenSSL's ``SHA256_Transform`` (ctypes; ~85 ns with the CPU's SHA instructions, measured on the
-project's loaded VM), or where libcrypto lacks it the compression written here (~750 ns there).
-OpenSSL's one-shot ``HMAC()`` costs ~8 us a call through ctypes (it sets up its EVP context every
-time). tests/test_hw_rigloop.py checks all of it bit-exactly against zlib, hashlib and hmac
-(hypothesis).
+* CRC32: zlib's ``crc32`` (ctypes), the same function as Python's ``zlib.crc32``;
+* HMAC-SHA256 (hw/auth.py): OpenSSL libcrypto's ``SHA256_Update``/``SHA256_Final`` (ctypes) from
+  precomputed inner and outer midstates (:func:`hmac_key`: the key's ipad and opad blocks hashed
+  once into two SHA256_CTX), so a COMMAND's tag costs two SHA-256 compressions and no allocation:
+  ~220 ns a tag inside a kernel on the project's loaded VM, against ~300 ns for two
+  ``SHA256_Transform`` calls on midstate words (measured in the same run). OpenSSL's one-shot
+  ``HMAC()`` costs ~8 us a call through ctypes (it sets up its EVP context every time);
+* fields: little-endian, byte by byte (a numba array view per field costs ~100 ns).
+
+Buffers are uint8 arrays; an HMAC key is the uint8 array :func:`hmac_key` returns (inner midstate,
+then outer); ``ctx`` (uint8[CTX_BYTES]) and ``dig`` (uint8[DIGEST_BYTES]) are the caller's scratch
+(:func:`scratch`). tests/test_hw_frames_target.py and tests/test_hw_rigloop.py check it all
+bit-exactly against zlib, hmac and hw/protocol.py's Python codec (hypothesis).
 
 Kernels calling ctypes functions cannot be cached by numba: they compile once per process, on
-first use (hw/rigloop.py compiles before anything is armed).
+first use (hw/rigloop.py and hw/target_loop.py compile before anything is armed).
 """
 
 from __future__ import annotations
@@ -25,7 +34,8 @@ import ctypes
 import ctypes.util
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from dsa_mj.kernels.slots import Slots
 from hw.auth import TAG_SIZE
@@ -34,6 +44,7 @@ from hw.protocol import (
     FLAGS_MASK,
     HEADER_SIZE,
     MAGIC,
+    MIN_SIZE,
     SIZE,
     STATUS_MASK,
     TAGGED,
@@ -44,34 +55,209 @@ from hw.protocol import (
     field_offsets,
 )
 
-_libz = ctypes.CDLL(ctypes.util.find_library("z"))
-c_crc32 = _libz.crc32  #: zlib's crc32(crc, buf, len): zlib.crc32's own code
+_z = ctypes.CDLL(ctypes.util.find_library("z"))
+c_crc32 = _z.crc32  #: zlib's crc32(crc, buf, len): zlib.crc32's own code
 c_crc32.argtypes = [ctypes.c_ulong, ctypes.c_void_p, ctypes.c_uint]
 c_crc32.restype = ctypes.c_ulong
+_crypto = ctypes.CDLL(ctypes.util.find_library("crypto") or "libcrypto.so.3")
+c_sha256_init = _crypto.SHA256_Init
+c_sha256_init.argtypes = [ctypes.c_void_p]
+c_sha256_init.restype = ctypes.c_int
+c_sha256_update = _crypto.SHA256_Update
+c_sha256_update.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t]
+c_sha256_update.restype = ctypes.c_int
+c_sha256_final = _crypto.SHA256_Final
+c_sha256_final.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+c_sha256_final.restype = ctypes.c_int
 
-# -- the layout, from hw/protocol.py ------------------------------------------------------------
-_S = field_offsets(FrameType.SENSOR)
-_C = field_offsets(FrameType.COMMAND)
+CTX_BYTES = 128  #: room for OpenSSL's SHA256_CTX (112 bytes)
+DIGEST_BYTES = 32
+_BLOCK = 64  # SHA-256 block
+
+# -- the layout, from hw/protocol.py ---------------------------------------------------------
+_H = field_offsets(FrameType.SENSOR)  # the header's offsets are every type's
+_S, _C, _R = field_offsets(FrameType.SENSOR), field_offsets(FrameType.COMMAND), field_offsets(FrameType.RESET)
 _I = field_offsets(FrameType.INFO)
-_H = field_offsets(FrameType.SENSOR)  # the header is every type's
-H_VERSION, H_TYPE, H_LENGTH, H_SESSION = _H["version"], _H["type"], _H["length"], _H["session"]
-MAGIC_U32 = int.from_bytes(MAGIC, "little")
-T_SENSOR, T_COMMAND, T_INFO = int(FrameType.SENSOR), int(FrameType.COMMAND), int(FrameType.INFO)
-SENSOR_SIZE, COMMAND_SIZE, INFO_SIZE = SIZE[FrameType.SENSOR], SIZE[FrameType.COMMAND], SIZE[FrameType.INFO]
-MIN_SIZE = min(SIZE.values())
-S_TICK, S_CF, S_CC, S_UF, S_UC = _S["tick"], _S["counts_f"], _S["counts_c"], _S["u_f"], _S["u_c"]
-S_STATUS, S_RUN, S_TOTAL, S_REJ, S_CRC = (_S["status"], _S["missed_run"], _S["missed_total"],
-                                          _S["rejected_total"], _S["crc"])
-C_TICK, C_UF, C_UC, C_FLAGS = _C["tick"], _C["u_f"], _C["u_c"], _C["flags"]
+OFF_MAGIC, OFF_VERSION, OFF_TYPE, OFF_LENGTH, OFF_SESSION = (_H["magic"], _H["version"], _H["type"],
+                                                              _H["length"], _H["session"])
+S_TICK, S_COUNTS_F, S_COUNTS_C = _S["tick"], _S["counts_f"], _S["counts_c"]
+S_U_F, S_U_C = _S["u_f"], _S["u_c"]
+S_STATUS, S_MISSED_RUN, S_MISSED_TOTAL, S_REJECTED_TOTAL, S_CRC = (_S["status"], _S["missed_run"],
+                                                                   _S["missed_total"], _S["rejected_total"],
+                                                                   _S["crc"])
+C_TICK, C_U_F, C_U_C, C_FLAGS = _C["tick"], _C["u_f"], _C["u_c"], _C["flags"]
 C_TAG, C_CRC = _C["tag"], _C["crc"]
-I_FS, I_RES, I_DEADLINE, I_MISS, I_MODE, I_CRC = (_I["fs_hz"], _I["resolution_m"], _I["deadline_s"],
-                                                  _I["miss_limit"], _I["mode"], _I["crc"])
+R_X_C0, R_TAG, R_CRC = _R["x_c0_m"], _R["tag"], _R["crc"]
+I_FS, I_RES, I_DEADLINE, I_MISS_LIMIT, I_MODE = (_I["fs_hz"], _I["resolution_m"], _I["deadline_s"],
+                                                 _I["miss_limit"], _I["mode"])
+MAGIC_U32 = int.from_bytes(MAGIC, "little")
+T_SENSOR, T_COMMAND, T_RESET, T_INFO = (int(FrameType.SENSOR), int(FrameType.COMMAND), int(FrameType.RESET),
+                                        int(FrameType.INFO))
+SENSOR_SIZE, COMMAND_SIZE, RESET_SIZE, INFO_SIZE = (SIZE[FrameType.SENSOR], SIZE[FrameType.COMMAND],
+                                                    SIZE[FrameType.RESET], SIZE[FrameType.INFO])
 STATUS_RESERVED = ~STATUS_MASK & 0xFFFFFFFF
 MODE_MAX = max(int(m) for m in Mode)
-assert min(int(m) for m in Mode) == 0 and HEADER_SIZE == _S["tick"] and CRC_SIZE == 4
+assert min(int(m) for m in Mode) == 0 and HEADER_SIZE == S_TICK and CRC_SIZE == 4
 assert FrameType.COMMAND in TAGGED and C_CRC - C_TAG == TAG_SIZE and FLAGS_MASK < 2**32
-del _S, _C, _I, _H
+del _H, _S, _C, _R, _I
 
+
+# -- fields (little-endian, byte by byte) ---------------------------------------------------------
+@intrinsic
+def _bits_of_f64(typingctx, v):
+    """The IEEE-754 bits of a float64 as an int64 (no conversion)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _f64_of_bits(typingctx, v):
+    """The float64 whose IEEE-754 bits are the int64 ``v``."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+    return types.float64(types.int64), codegen
+
+
+@njit(nogil=True, cache=True)
+def _rd(b, o, n):
+    v = np.uint64(0)
+    for k in range(n):
+        v |= np.uint64(b[o + k]) << np.uint64(8 * k)
+    return v
+
+
+@njit(nogil=True, cache=True)
+def _wr(b, o, n, v):
+    u = np.uint64(v)
+    for k in range(n):
+        b[o + k] = np.uint8((u >> np.uint64(8 * k)) & np.uint64(0xFF))
+
+
+@njit(nogil=True, cache=True)
+def rd_u16(b, o):
+    return np.int64(_rd(b, o, 2))
+
+
+@njit(nogil=True, cache=True)
+def rd_u32(b, o):
+    return np.int64(_rd(b, o, 4))
+
+
+@njit(nogil=True, cache=True)
+def rd_i64(b, o):
+    """A u64 or i64 field as int64 (a u64 beyond 2^63 - 1 reads negative)."""
+    return np.int64(_rd(b, o, 8))
+
+
+@njit(nogil=True, cache=True)
+def rd_f64(b, o):
+    return _f64_of_bits(np.int64(_rd(b, o, 8)))
+
+
+@njit(nogil=True, cache=True)
+def wr_u16(b, o, v):
+    _wr(b, o, 2, np.int64(v))
+
+
+@njit(nogil=True, cache=True)
+def wr_u32(b, o, v):
+    _wr(b, o, 4, np.int64(v))
+
+
+@njit(nogil=True, cache=True)
+def wr_i64(b, o, v):
+    _wr(b, o, 8, np.int64(v))
+
+
+@njit(nogil=True, cache=True)
+def wr_f64(b, o, v):
+    _wr(b, o, 8, _bits_of_f64(np.float64(v)))
+
+
+@njit(nogil=True, cache=True)
+def wr_header(b, ftype, size, session):
+    """The header of a ``ftype`` frame of ``size`` bytes into b[:HEADER_SIZE]."""
+    wr_u32(b, OFF_MAGIC, MAGIC_U32)
+    b[OFF_VERSION] = VERSION
+    b[OFF_TYPE] = ftype
+    wr_u16(b, OFF_LENGTH, size)
+    wr_u32(b, OFF_SESSION, session)
+
+
+# -- CRC32 and HMAC-SHA256 ---------------------------------------------------------------------
+@njit(nogil=True)
+def crc32(b, n):
+    """zlib.crc32(b[:n])."""
+    return np.int64(c_crc32(0, b.ctypes, n))
+
+
+@njit(nogil=True)
+def _midstates(key, hk, blk):
+    for half, pad in ((0, 0x36), (1, 0x5C)):
+        for i in range(_BLOCK):
+            blk[i] = pad
+        for i in range(key.size):
+            blk[i] ^= key[i]
+        ctx = hk[half * CTX_BYTES:(half + 1) * CTX_BYTES]
+        c_sha256_init(ctx.ctypes)
+        c_sha256_update(ctx.ctypes, blk.ctypes, _BLOCK)
+
+
+def hmac_key(key: bytes) -> np.ndarray:
+    """The HMAC-SHA256 key ``key`` (at most one block, 64 bytes: the rig's session keys are 32) as
+    :func:`hmac_digest` takes it: uint8[2 * CTX_BYTES], the SHA256_CTX after the ipad block, then
+    after the opad block."""
+    if len(key) > _BLOCK:
+        raise ValueError(f"an HMAC key for the compiled tag has at most {_BLOCK} bytes, got {len(key)}")
+    hk = np.zeros(2 * CTX_BYTES, dtype=np.uint8)
+    _midstates(np.frombuffer(bytes(key), dtype=np.uint8).copy(), hk, np.zeros(_BLOCK, dtype=np.uint8))
+    return hk
+
+
+def scratch() -> tuple[np.ndarray, np.ndarray]:
+    """(ctx, dig): the scratch arrays of :func:`hmac_digest` and what calls it."""
+    return np.zeros(CTX_BYTES, dtype=np.uint8), np.zeros(DIGEST_BYTES, dtype=np.uint8)
+
+
+@njit(nogil=True)
+def hmac_digest(hk, ctx, dig, b, n):
+    """HMAC-SHA256(key, b[:n]) into ``dig``; ``hk`` from :func:`hmac_key`."""
+    ctx[:] = hk[:CTX_BYTES]
+    c_sha256_update(ctx.ctypes, b.ctypes, n)
+    c_sha256_final(dig.ctypes, ctx.ctypes)
+    ctx[:] = hk[CTX_BYTES:]
+    c_sha256_update(ctx.ctypes, dig.ctypes, DIGEST_BYTES)
+    c_sha256_final(dig.ctypes, ctx.ctypes)
+
+
+@njit(nogil=True)
+def tag_ok(hk, ctx, dig, b, n):
+    """Does the frame b[:n] (a tagged type of the right size) carry the tag of its header and body
+    under the key ``hk``? (hw.protocol.tag_ok; the comparison does not stop at the first difference)"""
+    at = n - CRC_SIZE - TAG_SIZE
+    hmac_digest(hk, ctx, dig, b, at)
+    diff = 0
+    for i in range(TAG_SIZE):
+        diff |= dig[i] ^ b[at + i]
+    return diff == 0
+
+
+@njit(nogil=True)
+def seal(b, n, hk, ctx, dig, tagged):
+    """Write the tag (when ``tagged``: the first TAG_SIZE bytes of the HMAC) and the CRC of the
+    frame b[:n] into its last bytes."""
+    at = n - CRC_SIZE
+    if tagged:
+        at -= TAG_SIZE
+        hmac_digest(hk, ctx, dig, b, at)
+        for i in range(TAG_SIZE):
+            b[at + i] = dig[i]
+        at += TAG_SIZE
+    wr_u32(b, at, crc32(b, at))
+
+
+# -- the host's end: decode SENSOR / INFO, encode COMMAND -----------------------------------------
 #: what :func:`decode_host` returns: a SENSOR frame (in ``rx_i`` / ``rx_f``), another accepted
 #: frame (an INFO: valid, not used in a run), or REJECT_BASE + list(Reject).index(reason)
 RX_SENSOR, RX_OTHER, REJECT_BASE = 0, 1, 2
@@ -114,247 +300,34 @@ def decode_limits(limits) -> tuple[np.ndarray, float]:
     return lim_i, float(limits.voltage_max_V)
 
 
-# -- little-endian fields -----------------------------------------------------------------------
-@njit(nogil=True, inline="always")
-def _u8(b, o):
-    return np.int64(b[o])
-
-
 @njit(nogil=True)
-def rd_u16(b, o):
-    return _u8(b, o) | (_u8(b, o + 1) << 8)
-
-
-@njit(nogil=True)
-def rd_u32(b, o):
-    return _u8(b, o) | (_u8(b, o + 1) << 8) | (_u8(b, o + 2) << 16) | (_u8(b, o + 3) << 24)
-
-
-@njit(nogil=True)
-def rd_i64(b, o):
-    """An int64 (also a u64 below 2^63; a larger one reads negative)."""
-    v = np.int64(0)
-    for i in range(8):
-        v |= _u8(b, o + i) << (8 * i)
-    return v
-
-
-@njit(nogil=True)
-def rd_f64(b, o, bits):
-    """A float64; ``bits``: an int64[1] scratch array."""
-    bits[0] = rd_i64(b, o)
-    return bits.view(np.float64)[0]
-
-
-@njit(nogil=True)
-def wr_uint(b, o, v, nbytes):
-    for i in range(nbytes):
-        b[o + i] = (v >> (8 * i)) & 0xFF
-
-
-@njit(nogil=True)
-def wr_f64(b, o, x, bits):
-    bits.view(np.float64)[0] = x
-    wr_uint(b, o, bits[0], 8)
-
-
-@njit(nogil=True)
-def crc32(b, n):
-    """zlib.crc32(b[:n])."""
-    return np.int64(c_crc32(0, b.ctypes, n))
-
-
-# -- SHA-256 (FIPS 180-4) and the HMAC tag -------------------------------------------------------
-_K = np.array([
-    0x428a2f98, 0x71374491, 0xb5c0fbcf, 0xe9b5dba5, 0x3956c25b, 0x59f111f1, 0x923f82a4, 0xab1c5ed5,
-    0xd807aa98, 0x12835b01, 0x243185be, 0x550c7dc3, 0x72be5d74, 0x80deb1fe, 0x9bdc06a7, 0xc19bf174,
-    0xe49b69c1, 0xefbe4786, 0x0fc19dc6, 0x240ca1cc, 0x2de92c6f, 0x4a7484aa, 0x5cb0a9dc, 0x76f988da,
-    0x983e5152, 0xa831c66d, 0xb00327c8, 0xbf597fc7, 0xc6e00bf3, 0xd5a79147, 0x06ca6351, 0x14292967,
-    0x27b70a85, 0x2e1b2138, 0x4d2c6dfc, 0x53380d13, 0x650a7354, 0x766a0abb, 0x81c2c92e, 0x92722c85,
-    0xa2bfe8a1, 0xa81a664b, 0xc24b8b70, 0xc76c51a3, 0xd192e819, 0xd6990624, 0xf40e3585, 0x106aa070,
-    0x19a4c116, 0x1e376c08, 0x2748774c, 0x34b0bcb5, 0x391c0cb3, 0x4ed8aa4a, 0x5b9cca4f, 0x682e6ff3,
-    0x748f82ee, 0x78a5636f, 0x84c87814, 0x8cc70208, 0x90befffa, 0xa4506ceb, 0xbef9a3f7, 0xc67178f2,
-], dtype=np.int64)
-_IV = np.array([0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c, 0x1f83d9ab,
-                0x5be0cd19], dtype=np.int64)
-_M32 = 0xFFFFFFFF
-_BLOCK = 64
-
-
-@njit(nogil=True, inline="always")
-def _rotr(x, n):
-    return ((x >> n) | (x << (32 - n))) & _M32
-
-
-@njit(nogil=True)
-def sha256_compress(h, block, w):
-    """One SHA-256 compression of the 64 bytes ``block`` into the state ``h`` (int64[8], 32-bit
-    words) in place; ``w``: int64[64] scratch."""
-    for t in range(16):
-        w[t] = ((np.int64(block[4 * t]) << 24) | (np.int64(block[4 * t + 1]) << 16)
-                | (np.int64(block[4 * t + 2]) << 8) | np.int64(block[4 * t + 3]))
-    for t in range(16, 64):
-        x, y = w[t - 15], w[t - 2]
-        s0 = _rotr(x, 7) ^ _rotr(x, 18) ^ (x >> 3)
-        s1 = _rotr(y, 17) ^ _rotr(y, 19) ^ (y >> 10)
-        w[t] = (w[t - 16] + s0 + w[t - 7] + s1) & _M32
-    a, b, c, d, e, f, g, hh = h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7]
-    for t in range(64):
-        S1 = _rotr(e, 6) ^ _rotr(e, 11) ^ _rotr(e, 25)
-        ch = (e & f) ^ ((~e & _M32) & g)
-        t1 = (hh + S1 + ch + _K[t] + w[t]) & _M32
-        S0 = _rotr(a, 2) ^ _rotr(a, 13) ^ _rotr(a, 22)
-        maj = (a & b) ^ (a & c) ^ (b & c)
-        t2 = (S0 + maj) & _M32
-        hh, g, f, e, d, c, b, a = g, f, e, (d + t1) & _M32, c, b, a, (t1 + t2) & _M32
-    h[0] = (h[0] + a) & _M32
-    h[1] = (h[1] + b) & _M32
-    h[2] = (h[2] + c) & _M32
-    h[3] = (h[3] + d) & _M32
-    h[4] = (h[4] + e) & _M32
-    h[5] = (h[5] + f) & _M32
-    h[6] = (h[6] + g) & _M32
-    h[7] = (h[7] + hh) & _M32
-
-
-try:
-    _libcrypto = ctypes.CDLL(ctypes.util.find_library("crypto") or "libcrypto.so.3")
-    c_sha256_transform = _libcrypto.SHA256_Transform  #: one compression into SHA256_CTX.h (OpenSSL)
-    c_sha256_transform.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    c_sha256_transform.restype = None
-except (OSError, AttributeError):  # no libcrypto, or one built without the deprecated low-level API
-    c_sha256_transform = None
-
-
-@njit(nogil=True)
-def _lib_compress(h, block, w):
-    """:func:`sha256_compress` by OpenSSL: ``w``'s memory serves as its SHA256_CTX (28 uint32)."""
-    ctx = w.view(np.uint32)
-    for i in range(8):
-        ctx[i] = h[i]
-    c_sha256_transform(w.ctypes, block.ctypes)
-    for i in range(8):
-        h[i] = ctx[i]
-
-
-#: the compression the tag uses: OpenSSL's when it has one
-compress = _lib_compress if c_sha256_transform is not None else sha256_compress
-
-
-@njit(nogil=True)
-def _finish(h, data, n, prefix_bytes, blk, w):
-    """Hash ``data[:n]`` into ``h`` (which has absorbed ``prefix_bytes`` already), with SHA-256's
-    padding; ``blk``: uint8[64] scratch."""
-    i = 0
-    while n - i >= _BLOCK:
-        blk[:] = data[i:i + _BLOCK]
-        compress(h, blk, w)
-        i += _BLOCK
-    rest = n - i
-    blk[:] = 0
-    blk[:rest] = data[i:n]
-    blk[rest] = 0x80
-    if rest + 9 > _BLOCK:
-        compress(h, blk, w)
-        blk[:] = 0
-    bits = (prefix_bytes + n) * 8
-    for k in range(8):
-        blk[_BLOCK - 1 - k] = (bits >> (8 * k)) & 0xFF
-    compress(h, blk, w)
-
-
-@njit(nogil=True)
-def sha256(data, n, out):
-    """SHA-256 of ``data[:n]`` into ``out`` (uint8[32]) (for the tests)."""
-    h = _IV.copy()
-    w = np.zeros(64, dtype=np.int64)
-    blk = np.zeros(_BLOCK, dtype=np.uint8)
-    _finish(h, data, n, 0, blk, w)
-    for j in range(8):
-        for k in range(4):
-            out[4 * j + k] = (h[j] >> (24 - 8 * k)) & 0xFF
-
-
-@njit(nogil=True)
-def _midstate(key, pad, out):
-    blk = np.zeros(_BLOCK, dtype=np.uint8)
-    blk[:len(key)] = key
-    for i in range(_BLOCK):
-        blk[i] ^= pad
-    out[:] = _IV
-    compress(out, blk, np.zeros(64, dtype=np.int64))
-
-
-def hmac_midstates(key: bytes) -> np.ndarray:
-    """int64[16]: the SHA-256 states after the ipad and the opad block of HMAC with ``key``
-    (at most 64 bytes: the rig's session keys are 32), what :func:`hmac_tag` starts from."""
-    if len(key) > _BLOCK:
-        raise ValueError(f"an HMAC key for the compiled tag has at most {_BLOCK} bytes, got {len(key)}")
-    k = np.frombuffer(bytes(key), dtype=np.uint8)
-    mid = np.zeros(16, dtype=np.int64)
-    _midstate(k, 0x36, mid[:8])
-    _midstate(k, 0x5C, mid[8:])
-    return mid
-
-
-@njit(nogil=True)
-def hmac_tag(mid, data, n, out, at, sc_h, sc_blk, sc_w, sc_d):
-    """The first TAG_SIZE bytes of HMAC-SHA256(key, data[:n]) into ``out[at:]``; ``mid`` from
-    :func:`hmac_midstates`. Scratch: sc_h int64[8], sc_blk uint8[64], sc_w int64[64], sc_d uint8[32]."""
-    sc_h[:] = mid[:8]
-    _finish(sc_h, data, n, _BLOCK, sc_blk, sc_w)
-    for j in range(8):
-        for k in range(4):
-            sc_d[4 * j + k] = (sc_h[j] >> (24 - 8 * k)) & 0xFF
-    sc_h[:] = mid[8:]
-    _finish(sc_h, sc_d, 32, _BLOCK, sc_blk, sc_w)
-    for j in range(TAG_SIZE // 4):
-        for k in range(4):
-            out[at + 4 * j + k] = (sc_h[j] >> (24 - 8 * k)) & 0xFF
-
-
-class TagScratch:
-    """The scratch arrays of :func:`hmac_tag` (allocated once per run)."""
-
-    def __init__(self) -> None:
-        self.h = np.zeros(8, dtype=np.int64)
-        self.blk = np.zeros(_BLOCK, dtype=np.uint8)
-        self.w = np.zeros(64, dtype=np.int64)
-        self.d = np.zeros(32, dtype=np.uint8)
-
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        return self.h, self.blk, self.w, self.d
-
-
-# -- the host's end: decode SENSOR / INFO, encode COMMAND -----------------------------------------
-@njit(nogil=True)
-def decode_host(b, n, lim_i, v_max, rx_i, rx_f, bits):
+def decode_host(b, n, lim_i, v_max, rx_i, rx_f):
     """Check the datagram ``b[:n]`` as hw.protocol.FrameDecoder(accept=(SENSOR, INFO), limits)
     does: RX_SENSOR (its fields in rx_i / rx_f, layouts RxFrame / RxFloat), RX_OTHER (a valid
     INFO frame; rx_i[SESSION] set) or REJECT_BASE + the index of the Reject."""
     if n < MIN_SIZE:
         return RJ_LENGTH
-    if rd_u32(b, 0) != MAGIC_U32:
+    if rd_u32(b, OFF_MAGIC) != MAGIC_U32:
         return RJ_MAGIC
-    if _u8(b, H_VERSION) != VERSION:
+    if b[OFF_VERSION] != VERSION:
         return RJ_VERSION
-    ftype = _u8(b, H_TYPE)
+    ftype = np.int64(b[OFF_TYPE])
     if ftype == T_SENSOR:
         size = SENSOR_SIZE
     elif ftype == T_INFO:
         size = INFO_SIZE
     else:
         return RJ_TYPE
-    if rd_u16(b, H_LENGTH) != size or n != size:
+    if rd_u16(b, OFF_LENGTH) != size or n != size:
         return RJ_LENGTH
-    if crc32(b, size - 4) != rd_u32(b, size - 4):
+    if crc32(b, size - CRC_SIZE) != rd_u32(b, size - CRC_SIZE):
         return RJ_CRC
-    session = rd_u32(b, H_SESSION)
+    session = rd_u32(b, OFF_SESSION)
     if ftype == T_INFO:
-        fs, res, dl = rd_f64(b, I_FS, bits), rd_f64(b, I_RES, bits), rd_f64(b, I_DEADLINE, bits)
+        fs, res, dl = rd_f64(b, I_FS), rd_f64(b, I_RES), rd_f64(b, I_DEADLINE)
         if not (0 < fs < np.inf) or not (0 < res < np.inf) or not (0 <= dl < 1.0 / fs):
             return RJ_VALUE
-        if rd_u32(b, I_MISS) < 1 or rd_u32(b, I_MODE) > MODE_MAX:
+        if rd_u32(b, I_MISS_LIMIT) < 1 or rd_u32(b, I_MODE) > MODE_MAX:
             return RJ_VALUE
         rx_i[RxFrame.SESSION] = session
         return RX_OTHER
@@ -364,15 +337,15 @@ def decode_host(b, n, lim_i, v_max, rx_i, rx_f, bits):
     tick = rd_i64(b, S_TICK)
     if tick < 0:  # a u64 beyond TICK_MAX
         return RJ_VALUE
-    cf, cc = rd_i64(b, S_CF), rd_i64(b, S_CC)
+    cf, cc = rd_i64(b, S_COUNTS_F), rd_i64(b, S_COUNTS_C)
     lo, hi = lim_i[DecodeLimits.COUNTS_MIN], lim_i[DecodeLimits.COUNTS_MAX]
     if not (lo <= cf <= hi and lo <= cc <= hi):
         return RJ_VALUE
-    u_f, u_c = rd_f64(b, S_UF, bits), rd_f64(b, S_UC, bits)
+    u_f, u_c = rd_f64(b, S_U_F), rd_f64(b, S_U_C)
     if not (-v_max <= u_f <= v_max and -v_max <= u_c <= v_max and -np.inf < u_f < np.inf
             and -np.inf < u_c < np.inf):
         return RJ_VALUE
-    run, total = rd_u32(b, S_RUN), rd_u32(b, S_TOTAL)
+    run, total = rd_u32(b, S_MISSED_RUN), rd_u32(b, S_MISSED_TOTAL)
     if run > total:
         return RJ_VALUE
     rx_i[RxFrame.SESSION] = session
@@ -382,24 +355,19 @@ def decode_host(b, n, lim_i, v_max, rx_i, rx_f, bits):
     rx_i[RxFrame.STATUS] = status
     rx_i[RxFrame.MISSED_RUN] = run
     rx_i[RxFrame.MISSED_TOTAL] = total
-    rx_i[RxFrame.REJECTED_TOTAL] = rd_u32(b, S_REJ)
+    rx_i[RxFrame.REJECTED_TOTAL] = rd_u32(b, S_REJECTED_TOTAL)
     rx_f[RxFloat.U_F] = u_f
     rx_f[RxFloat.U_C] = u_c
     return RX_SENSOR
 
 
 @njit(nogil=True)
-def encode_command(tx, session, tick, u_f, u_c, flags, mid, bits, sc_h, sc_blk, sc_w, sc_d):
-    """The COMMAND frame (tick, u_f, u_c V, flags) of ``session`` into ``tx[:COMMAND_SIZE]``,
-    tagged with the session key's midstates ``mid`` and CRC'd; as FrameEncoder.command."""
-    wr_uint(tx, 0, MAGIC_U32, 4)
-    tx[H_VERSION] = VERSION
-    tx[H_TYPE] = T_COMMAND
-    wr_uint(tx, H_LENGTH, COMMAND_SIZE, 2)
-    wr_uint(tx, H_SESSION, session, 4)
-    wr_uint(tx, C_TICK, tick, 8)
-    wr_f64(tx, C_UF, u_f, bits)
-    wr_f64(tx, C_UC, u_c, bits)
-    wr_uint(tx, C_FLAGS, flags, 4)
-    hmac_tag(mid, tx, C_TAG, tx, C_TAG, sc_h, sc_blk, sc_w, sc_d)
-    wr_uint(tx, C_CRC, crc32(tx, C_CRC), 4)
+def encode_command(b, hk, ctx, dig, session, tick, u_f, u_c, flags):
+    """The COMMAND frame (tick, u_f, u_c V, flags) of ``session`` into b[:COMMAND_SIZE], tagged
+    with the session key ``hk`` (:func:`hmac_key`) and CRC'd; as FrameEncoder.command."""
+    wr_header(b, T_COMMAND, COMMAND_SIZE, session)
+    wr_i64(b, C_TICK, tick)
+    wr_f64(b, C_U_F, u_f)
+    wr_f64(b, C_U_C, u_c)
+    wr_u32(b, C_FLAGS, flags)
+    seal(b, COMMAND_SIZE, hk, ctx, dig, True)
