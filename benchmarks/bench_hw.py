@@ -103,16 +103,16 @@ def micro_costs(rig: RigParams) -> dict[str, float]:
 
 
 @njit(nogil=True)
-def _encode_n(k, tx, mid, bits, h, blk, w, d):
+def _encode_n(k, tx, hk, ctx, dig):
     for i in range(k):
-        fk.encode_command(tx, 7, i, 0.1, 0.2, 0, mid, bits, h, blk, w, d)
+        fk.encode_command(tx, hk, ctx, dig, 7, i, 0.1, 0.2, 0)
 
 
 @njit(nogil=True)
-def _decode_n(k, rx, n, lim_i, v_max, rx_i, rx_f, bits):
+def _decode_n(k, rx, n, lim_i, v_max, rx_i, rx_f):
     s = 0
     for _ in range(k):
-        s += fk.decode_host(rx, n, lim_i, v_max, rx_i, rx_f, bits)
+        s += fk.decode_host(rx, n, lim_i, v_max, rx_i, rx_f)
     return s
 
 
@@ -127,14 +127,14 @@ def _crc_n(k, rx, n):
 def compiled_micro_costs() -> dict[str, float]:
     """Per-frame cost of the compiled codec (inside a numba loop), s."""
     tx = np.zeros(fk.COMMAND_SIZE, dtype=np.uint8)
-    mid, bits, scratch = fk.hmac_midstates(new_key()), np.zeros(1, dtype=np.int64), fk.TagScratch().arrays()
+    hk, (ctx, dig) = fk.hmac_key(new_key()), fk.scratch()
     raw = bytes(FrameEncoder().sensor(1, 5, 10, 20, 0.1, 0.2, 3, 0, 0, 0))
     rx = np.frombuffer(raw, dtype=np.uint8).copy()
     lim_i, v_max = fk.decode_limits(UNLIMITED)
     rx_i, rx_f = np.zeros(len(fk.RxFrame), dtype=np.int64), np.zeros(len(fk.RxFloat))
     n = 200_000
-    runs = {"encode_command_compiled_s": lambda k: _encode_n(k, tx, mid, bits, *scratch),
-            "decode_sensor_compiled_s": lambda k: _decode_n(k, rx, len(raw), lim_i, v_max, rx_i, rx_f, bits),
+    runs = {"encode_command_compiled_s": lambda k: _encode_n(k, tx, hk, ctx, dig),
+            "decode_sensor_compiled_s": lambda k: _decode_n(k, rx, len(raw), lim_i, v_max, rx_i, rx_f),
             "crc32_zlib_compiled_s": lambda k: _crc_n(k, rx, len(raw) - 4)}
     out = {}
     for name, f in runs.items():

@@ -32,12 +32,13 @@ from numba import njit
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from dsa_mj.sim.linear_rig import LinearRig, linear_step
-from hw import frames_target as fk
+from hw import frames_kernel as fk
+from hw import frames_target as ft
 from hw.auth import session_key, write_key_file
 from hw.protocol import CommandFlag, FrameDecoder, FrameEncoder, FrameLimits, FrameType
 from hw.realtime import MSG_DONTWAIT, c_recv, c_send, monotonic_ns, release_realtime, request_realtime
 
-_SENSOR, _COMMAND = fk.type_mask((FrameType.SENSOR,)), fk.type_mask((FrameType.COMMAND,))
+_SENSOR, _COMMAND = ft.type_mask((FrameType.SENSOR,)), ft.type_mask((FrameType.COMMAND,))
 _ARM = int(CommandFlag.ARM)
 
 
@@ -52,7 +53,7 @@ def echo(fd, n_ticks, timeout_ns, session, hk, lim, rx, tx, ctx, dig, ts):
             n = c_recv(fd, rx.ctypes, rx.size, MSG_DONTWAIT)
             if n < 0:
                 break
-            ok = fk.check_frame(rx, n, _SENSOR, lim) == fk.T_SENSOR
+            ok = ft.check_frame(rx, n, _SENSOR, lim) == fk.T_SENSOR
             if ok and fk.rd_u32(rx, fk.OFF_SESSION) == session:
                 tick = max(tick, fk.rd_i64(rx, fk.S_TICK))
         now = monotonic_ns(ts)
@@ -75,11 +76,11 @@ def piece_costs(reps, m, p, x, rng, hk, lim, tx, cmd, ctx, dig, ts):
         linear_step(m, p, x, rng, 0.0, 0.0)
     t1 = monotonic_ns(ts)
     for i in range(reps):
-        fk.encode_sensor(tx, 1, i, 10, 20, 0.1, 0.2, 3, 0, 0, 0)
+        ft.encode_sensor(tx, 1, i, 10, 20, 0.1, 0.2, 3, 0, 0, 0)
     t2 = monotonic_ns(ts)
     ok = 0
     for _ in range(reps):
-        ok += fk.check_frame(cmd, fk.COMMAND_SIZE, _COMMAND, lim) > 0
+        ok += ft.check_frame(cmd, fk.COMMAND_SIZE, _COMMAND, lim) > 0
         ok += fk.tag_ok(hk, ctx, dig, cmd, fk.COMMAND_SIZE)
     t3 = monotonic_ns(ts)
     assert ok == 2 * reps
@@ -102,7 +103,7 @@ def main() -> None:
     key_file = Path(key_dir.name) / "rig.key"
     key = write_key_file(key_file)
     ctx, dig = fk.scratch()
-    lim = fk.limits_array(FrameLimits.from_rig(rig.params))
+    lim = ft.limits_array(FrameLimits.from_rig(rig.params))
     session, hk_rig = 7, fk.hmac_key(key)
     cmd = np.zeros(fk.COMMAND_SIZE, dtype=np.uint8)
     fk.encode_command(cmd, hk_rig, ctx, dig, session, 5, 0.1, 0.2, 0)

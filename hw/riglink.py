@@ -89,14 +89,14 @@ class LinkFloat(Slots):
 @dataclass
 class LinkArrays:
     """What the kernel needs of a UdpRig (``UdpRig.compiled_link()`` fills it; ``absorb_compiled``
-    reads it back): the arrays above, the decoder's limits, the session key's HMAC midstates and
-    the buffers."""
+    reads it back): the arrays above, the decoder's limits, the session key's HMAC midstates
+    (hw.frames_kernel.hmac_key) and the buffers."""
 
     link: np.ndarray
     flt: np.ndarray
     rejects: np.ndarray  #: per hw.protocol.Reject, in its order
     lim_i: np.ndarray
-    mid: np.ndarray
+    hk: np.ndarray
     rx: np.ndarray = field(default_factory=lambda: np.zeros(RX_BYTES, dtype=np.uint8))
     tx: np.ndarray = field(default_factory=lambda: np.zeros(fk.COMMAND_SIZE, dtype=np.uint8))
 
@@ -106,7 +106,7 @@ class LinkArrays:
         lim_i, v_max = fk.decode_limits(limits)
         a = cls(link=np.zeros(len(Link), dtype=np.int64), flt=np.zeros(len(LinkFloat)),
                 rejects=np.zeros(len(Reject), dtype=np.int64), lim_i=lim_i,
-                mid=fk.hmac_midstates(session_key))
+                hk=fk.hmac_key(session_key))
         a.link[Link.FD], a.link[Link.SESSION] = fd, session
         a.flt[LinkFloat.V_MAX] = v_max
         return a

@@ -144,9 +144,8 @@ def _send(link, tx):
 
 
 @njit(nogil=True)
-def _command(link, la_tx, la_mid, u_f, u_c, flags, sc_bits, sc_h, sc_blk, sc_w, sc_d):
-    fk.encode_command(la_tx, link[Link.SESSION], link[Link.TICK], u_f, u_c, flags, la_mid, sc_bits,
-                      sc_h, sc_blk, sc_w, sc_d)
+def _command(link, la_tx, la_hk, u_f, u_c, flags, ctx, dig):
+    fk.encode_command(la_tx, la_hk, ctx, dig, link[Link.SESSION], link[Link.TICK], u_f, u_c, flags)
     return _send(link, la_tx)
 
 
@@ -168,10 +167,10 @@ def _recv(link, rx, deadline_ns, ts):
 
 
 @njit(nogil=True)
-def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits):
+def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
     """1: a sensor frame of this session (in rx_i / rx_f); 0: ignored (another session, an INFO);
     -1: malformed (counted)."""
-    code = fk.decode_host(rx, n, lim_i, flt[LinkFloat.V_MAX], rx_i, rx_f, bits)
+    code = fk.decode_host(rx, n, lim_i, flt[LinkFloat.V_MAX], rx_i, rx_f)
     if code >= fk.REJECT_BASE:
         link[Link.BAD_FRAMES] += 1
         rejects[code - fk.REJECT_BASE] += 1
@@ -220,14 +219,14 @@ def _out_of_sequence(link, t):
 
 
 @njit(nogil=True)
-def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected):
+def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
     """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault."""
     deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
     while True:
         n = _recv(link, rx, deadline, ts)
         if n < 0:
             return _set_fault(link, F_TIMEOUT, link[Link.TICK], link[Link.TICK], 0)
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
         if got < 0:
             if link[Link.STRICT]:
                 return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
@@ -253,7 +252,7 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected)
         if n < 0:
             return True
         link[Link.RX_LEN] = n
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f, bits)
+        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
         if got < 0:
             if link[Link.STRICT]:
                 return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
@@ -274,16 +273,13 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, expected)
 
 
 def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, out, ctl, link, rejects,
-             flt, sup_lim, sup_st, lim_i, mid, rx, tx, times):
+             flt, sup_lim, sup_st, lim_i, hk, rx, tx, times):
     """The run (see the module docstring); returns the RunEnd (also in ctl[END]). extra_slots: the
     state slots of the controller's declared signals, written to extra_out (len(extra_slots), ticks)
     after each step, with the row."""
     ts = np.zeros(2, dtype=np.int64)
-    bits = np.zeros(1, dtype=np.int64)
-    sc_h = np.zeros(8, dtype=np.int64)
-    sc_blk = np.zeros(64, dtype=np.uint8)
-    sc_w = np.zeros(64, dtype=np.int64)
-    sc_d = np.zeros(32, dtype=np.uint8)
+    ctx = np.zeros(fk.CTX_BYTES, dtype=np.uint8)
+    dig = np.zeros(fk.DIGEST_BYTES, dtype=np.uint8)
     rx_i = np.zeros(_N_RX_I, dtype=np.int64)
     rx_f = np.zeros(_N_RX_F)
     n_ticks = out.shape[1]
@@ -349,14 +345,14 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         link[Link.PENDING] = 0
         if keep_times:
             times[0, n] = link[Link.T_RX]
-        if not _command(link, tx, mid, u_f, u_c, flags, bits, sc_h, sc_blk, sc_w, sc_d):
+        if not _command(link, tx, hk, u_f, u_c, flags, ctx, dig):
             _set_fault(link, F_SEND_REFUSED, tick, 0, 0)
             end, end_tick = E_FAULT, n
             break
         link[Link.T_TX] = monotonic_ns(ts)
         if keep_times:
             times[1, n] = link[Link.T_TX]
-        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, bits, ts, tick + 1):
+        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1):
             end, end_tick = E_FAULT, n
             break
         if link[Link.TICK] != tick + 1 and sup_st[sv.SupState.ARMED] != 0.0:  # a non-strict link skipped
@@ -375,7 +371,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         sup_st[sv.SupState.ARMED] = 0.0  # the supervisor's fault(): disarmed
     link[Link.PENDING] &= ~_ARM
     link[Link.INNER_ARMED] = 0
-    _command(link, tx, mid, 0.0, 0.0, _DISARM, bits, sc_h, sc_blk, sc_w, sc_d)
+    _command(link, tx, hk, 0.0, 0.0, _DISARM, ctx, dig)
     ctl[Ctl.END] = end
     ctl[Ctl.END_TICK] = end_tick
     return end
@@ -384,7 +380,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
 _F8, _I8, _U8 = types.float64[::1], types.int64[::1], types.uint8[::1]
 #: the kernel's one signature: any controller step (STEP_TYPE) runs in the same machine code
 KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _I8, types.float64[:, ::1], _F8, _F8, _F8,
-                               types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8, _I8, _I8, _U8, _U8,
+                               types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8, _I8, _U8, _U8, _U8,
                                types.int64[:, ::1])
 _kernel = None
 compile_s: float | None = None  #: how long the kernel took to compile in this process, s
@@ -396,7 +392,7 @@ def compile_kernel():
     if _kernel is None:
         t0 = time.perf_counter()
         _kernel = njit(KERNEL_SIGNATURE, nogil=True)(_run_rig)
-        fk.hmac_midstates(bytes(32))  # its kernel too: a session's midstates are made after the reset
+        fk.hmac_key(bytes(32))  # its kernel too: a session's midstates are made after the reset
         compile_s = time.perf_counter() - t0
     return _kernel
 
@@ -410,7 +406,7 @@ def warm_up(kernel: ControllerKernel) -> None:
     compile_kernel()(kernel.step, kernel.coef.copy(), kernel.state.copy(), kernel.recorded_slots,
                      kernel.extra_slots, np.zeros((len(kernel.extra_signals), 0)), none, none, none,
                      np.zeros((len(Signal), 0)), np.zeros(len(Ctl), dtype=np.int64), la.link, la.rejects,
-                     la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.mid, la.rx, la.tx,
+                     la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.hk, la.rx, la.tx,
                      np.zeros((2, 0), dtype=np.int64))
 
 
@@ -475,7 +471,7 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     r_arr, rd_arr, rdd_arr = job.refs
     args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, kernel.extra_slots,
             job.controller_out, r_arr, rd_arr, rdd_arr, job.out, ctl, la.link, la.rejects, la.flt, sup_lim,
-            sup_st, la.lim_i, la.mid, la.rx, la.tx, times)
+            sup_st, la.lim_i, la.hk, la.rx, la.tx, times)
     worker = _Worker(args, realtime, cpu)
     rec, chunk = job.block_recorder, job.chunk
     every = job.progress_every if job.progress is not None else 0

@@ -13,7 +13,8 @@ from numba import njit
 
 from dsa_mj.kernels.slots import Slots
 from dsa_mj.sim.linear_rig import LinearState, linear_at_end_stop, linear_rehome, linear_step
-from hw import frames_target as fk
+from hw import frames_kernel as fk
+from hw import frames_target as ft
 from hw.faults import FaultKind
 from hw.protocol import CommandFlag, FrameType, Status
 from hw.realtime import MSG_DONTWAIT, SOCKADDR_BYTES, c_poll, c_recvfrom, c_sendto, monotonic_ns
@@ -34,7 +35,7 @@ _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.L
                                                  int(Status.STROKE_SWITCH), int(Status.AMP_FAULT))
 _ARMED, _ZEROED, _CMD_MISSED, _WATCHDOG = (int(Status.ARMED), int(Status.OUTPUTS_ZEROED),
                                            int(Status.CMD_MISSED), int(Status.WATCHDOG))
-_ACCEPT = fk.type_mask((FrameType.COMMAND, FrameType.RESET))
+_ACCEPT = ft.type_mask((FrameType.COMMAND, FrameType.RESET))
 
 
 class TargetCfg(Slots):
@@ -119,7 +120,7 @@ class TargetStats(Slots):
     REJ_VALUE = "malformed datagrams: value"
 
 
-assert [m.name for m in TargetStats][-len(fk.REJECTS):] == [f"REJ_{r.name}" for r in fk.REJECTS]
+assert [m.name for m in TargetStats][-len(ft.REJECTS):] == [f"REJ_{r.name}" for r in ft.REJECTS]
 _REJ0 = int(TargetStats.REJ_LENGTH)
 
 
@@ -212,7 +213,7 @@ def _build(st, out, stats, lim, tx, p, x):
         s |= _WATCHDOG
     st[TargetState.STATUS] = s
     cf = st[TargetState.STUCK_COUNT] if st[TargetState.STUCK_ON] else st[TargetState.COUNTS_F]
-    fk.encode_sensor(tx, st[TargetState.SESSION], st[TargetState.TICK], cf, st[TargetState.COUNTS_C],
+    ft.encode_sensor(tx, st[TargetState.SESSION], st[TargetState.TICK], cf, st[TargetState.COUNTS_C],
                      out[TargetOut.U_F], out[TargetOut.U_C], s, st[TargetState.MISSED_RUN],
                      st[TargetState.MISSED_TOTAL], st[TargetState.REJECTED_TOTAL])
 
@@ -298,7 +299,7 @@ def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys,
     n = c_recvfrom(cfg[TargetCfg.FD], rx.ctypes, rx.size, MSG_DONTWAIT, src.ctypes, srclen.ctypes)
     if n < 0:
         return _R_NONE
-    t = fk.check_frame(rx, n, _ACCEPT, lim)
+    t = ft.check_frame(rx, n, _ACCEPT, lim)
     from_peer = _same_peer(src, srclen[0], peer, cfg[TargetCfg.PEER_LEN])
     if t < 0:
         stats[_REJ0 - 1 - t] += 1
@@ -351,8 +352,8 @@ def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys,
 def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, srclen, peer, pfd, keys,
                   ctx, dig, ts, m, p, x, rng):
     """Serve the live session until an event (EV_STOP, EV_RESET, EV_HOST_GONE; module docstring).
-    ``keys``: uint8[2, 256], the rig's HMAC key then the session's (fk.hmac_key); m, p, x, rng: the
-    LinearRig's kernel arrays."""
+    ``keys``: uint8[2, 256], the rig's HMAC key then the session's (hw.frames_kernel.hmac_key);
+    m, p, x, rng: the LinearRig's kernel arrays."""
     ts_ns, dl = cfg[TargetCfg.TS_NS], cfg[TargetCfg.DEADLINE_NS]
     if st[TargetState.SEND_NOW]:
         st[TargetState.SEND_NOW] = 0

@@ -46,7 +46,8 @@ from time import perf_counter
 import numpy as np
 
 from dsa_mj.sim.linear_rig import LinearRig
-from hw import frames_target as fk
+from hw import frames_kernel as fk
+from hw import frames_target as ft
 from hw.faults import Fault
 from hw.protocol import FrameLimits, Mode, Reject
 from hw.realtime import POLLIN, SOCKADDR_BYTES
@@ -161,7 +162,7 @@ class TargetLoop:
         self.t_sent = np.zeros(RING, dtype=np.int64)
         table = [(COMPILED_FAULTS.index(f.kind), f.tick, f.ticks) for f in faults]
         self.faults = np.array(table, dtype=np.int64).reshape(len(table), 3)
-        self.lim = fk.limits_array(limits)
+        self.lim = ft.limits_array(limits)
         self.rx = np.zeros(2048, dtype=np.uint8)
         self.tx = np.zeros(fk.SENSOR_SIZE, dtype=np.uint8)
         self.src = np.zeros(SOCKADDR_BYTES, dtype=np.uint8)

@@ -1,15 +1,18 @@
-"""The compiled frame codec (hw/frames_target.py) against hw/protocol.py's Python one and hashlib:
-the same bytes encoded, the same verdict on every datagram, the same tags."""
+"""The compiled frame codec (hw/frames_kernel.py's primitives, hw/frames_target.py's target end)
+against hw/protocol.py's Python one, zlib and hmac: the same bytes encoded, the same verdict on every
+datagram, the same tags."""
 
 import hmac
 import struct
+import zlib
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dsa_mj.params import RigParams
-from hw import frames_target as fk
+from hw import frames_kernel as fk
+from hw import frames_target as ft
 from hw.protocol import SIZE, FrameDecoder, FrameEncoder, FrameError, FrameLimits, FrameType, field_offsets
 
 KEY = bytes(range(32))
@@ -24,13 +27,13 @@ def _verdict_python(data: bytes, accept) -> int:
     try:
         return int(dec.decode(data).TYPE)
     except FrameError as e:
-        return -1 - fk.REJECTS.index(e.reason)
+        return -1 - ft.REJECTS.index(e.reason)
 
 
 def _verdict_kernel(data: bytes, accept) -> int:
     b = np.zeros(2048, dtype=np.uint8)
     b[:len(data)] = np.frombuffer(data, dtype=np.uint8)
-    return int(fk.check_frame(b, len(data), fk.type_mask(accept), fk.limits_array(LIM)))
+    return int(ft.check_frame(b, len(data), ft.type_mask(accept), ft.limits_array(LIM)))
 
 
 def _valid_frames() -> list[bytes]:
@@ -53,7 +56,6 @@ def test_crc_and_hmac_are_the_libraries():
     data = bytes(range(200))
     b = np.frombuffer(data, dtype=np.uint8).copy()
     ctx, dig = fk.scratch()
-    import zlib
     for n in (0, 1, 40, 56, 64, 65, 200):
         assert fk.crc32(b, n) == zlib.crc32(data[:n])
         fk.hmac_digest(fk.hmac_key(KEY), ctx, dig, b, n)
@@ -70,10 +72,17 @@ def test_hmac_matches_hashlib_for_any_key_and_data(key, data):
     assert bytes(dig) == hmac.digest(key, data, "sha256")
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.binary(max_size=200))
+def test_crc32_is_zlibs(data):
+    b = np.frombuffer(data, dtype=np.uint8).copy() if data else np.zeros(0, dtype=np.uint8)
+    assert fk.crc32(b, len(data)) == zlib.crc32(data)
+
+
 def test_encoders_give_the_python_encoders_bytes():
     enc = FrameEncoder()
     b = np.zeros(128, dtype=np.uint8)
-    fk.encode_sensor(b, 7, 99, 1000, -2000, 0.5, -0.25, 0x13, 1, 4, 2)
+    ft.encode_sensor(b, 7, 99, 1000, -2000, 0.5, -0.25, 0x13, 1, 4, 2)
     assert bytes(b[:fk.SENSOR_SIZE]) == bytes(enc.sensor(7, 99, 1000, -2000, 0.5, -0.25, 0x13, 1, 4, 2))
     ctx, dig = fk.scratch()
     fk.encode_command(b, fk.hmac_key(SESSION_KEY), ctx, dig, 7, 12, 0.25, -1.5, 5)
@@ -97,7 +106,6 @@ def test_valid_frames_and_wrong_types_get_the_decoders_verdict():
 
 
 def _with_crc(data: bytearray) -> bytes:
-    import zlib
     struct.pack_into("<I", data, len(data) - 4, zlib.crc32(bytes(data[:-4])))
     return bytes(data)
 

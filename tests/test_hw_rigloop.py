@@ -1,11 +1,10 @@
 """The compiled host rig loop (hw/rigloop.py) against the lock-step emulator on loopback: the same
 rows, stops and messages as the Python engine with SupervisedRig(UdpRig); every fault ends at 0 V
-within the tick; the frame codec (hw/frames_kernel.py) bit for bit as zlib, hashlib, hmac and
+within the tick; the frame codec (hw/frames_kernel.py) bit for bit as zlib, hmac and
 hw.protocol."""
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import math
 import os
@@ -231,35 +230,12 @@ def test_ctrl_c_ends_the_compiled_run_disarmed(how):
 
 # -- the codec, bit for bit --------------------------------------------------------------------------
 @settings(max_examples=60, deadline=None)
-@given(st.binary(min_size=0, max_size=200))
-def test_sha256_and_crc32_are_the_libraries(data):
-    a = np.frombuffer(data, dtype=np.uint8).copy() if data else np.zeros(0, dtype=np.uint8)
-    out = np.zeros(32, dtype=np.uint8)
-    fk.sha256(a, len(data), out)
-    assert bytes(out) == hashlib.sha256(data).digest()
-    assert fk.crc32(a, len(data)) == zlib.crc32(data)
-
-
-@pytest.mark.skipif(fk.c_sha256_transform is None, reason="libcrypto without SHA256_Transform")
-@settings(max_examples=40, deadline=None)
-@given(st.binary(min_size=64, max_size=64), st.lists(st.integers(0, 2**32 - 1), min_size=8, max_size=8))
-def test_the_written_compression_is_openssls(block, state):
-    """The fallback compression (libcrypto without SHA256_Transform) against OpenSSL's."""
-    b = np.frombuffer(block, dtype=np.uint8).copy()
-    h1, h2 = np.array(state, dtype=np.int64), np.array(state, dtype=np.int64)
-    fk.sha256_compress(h1, b, np.zeros(64, dtype=np.int64))
-    fk.compress(h2, b, np.zeros(64, dtype=np.int64))
-    assert list(h1) == list(h2)
-
-
-@settings(max_examples=60, deadline=None)
 @given(st.binary(min_size=1, max_size=64), st.integers(1, 2**32 - 1), st.integers(0, 2**63 - 1),
        st.floats(allow_nan=False, allow_infinity=False), st.floats(allow_nan=False, allow_infinity=False),
        st.integers(0, 7))
 def test_the_command_frame_is_the_encoders(key, session, tick, u_f, u_c, flags):
     tx = np.zeros(fk.COMMAND_SIZE, dtype=np.uint8)
-    fk.encode_command(tx, session, tick, u_f, u_c, flags, fk.hmac_midstates(key), np.zeros(1, dtype=np.int64),
-                      *fk.TagScratch().arrays())
+    fk.encode_command(tx, fk.hmac_key(key), *fk.scratch(), session, tick, u_f, u_c, flags)
     assert bytes(tx) == bytes(FrameEncoder().command(session, tick, u_f, u_c, flags, key=key))
     assert bytes(tx[fk.C_TAG:fk.C_CRC]) == hmac.digest(key, bytes(tx[:fk.C_TAG]), "sha256")[:16]
 
@@ -291,7 +267,7 @@ def test_the_sensor_decoder_is_the_protocols(session, tick, cf, cc, u_f, status,
     rx = np.frombuffer(bytes(frame), dtype=np.uint8).copy()
     rx_i, rx_f = np.zeros(len(fk.RxFrame), dtype=np.int64), np.zeros(len(fk.RxFloat))
     lim_i, v_max = fk.decode_limits(_LIMITS)
-    assert fk.decode_host(rx, 72, lim_i, v_max, rx_i, rx_f, np.zeros(1, dtype=np.int64)) == want
+    assert fk.decode_host(rx, 72, lim_i, v_max, rx_i, rx_f) == want
     if f is not None:
         assert list(rx_i) == [f.session, f.tick, f.counts_f, f.counts_c, f.status, f.missed_run,
                               f.missed_total, f.rejected_total]
@@ -304,6 +280,5 @@ def test_a_frame_of_another_session_is_ignored_and_counted():
     for session, want in ((8, 0), (7, 1)):
         raw = bytes(_ENC.sensor(session, 5, 1, 2, 0.0, 0.0, 3, 0, 0, 0))
         la.rx[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
-        assert rigloop.take_frame(la.link, la.rejects, la.rx, len(raw), la.lim_i, la.flt, rx_i, rx_f,
-                             np.zeros(1, dtype=np.int64)) == want
+        assert rigloop.take_frame(la.link, la.rejects, la.rx, len(raw), la.lim_i, la.flt, rx_i, rx_f) == want
     assert la.link[rigloop.Link.STALE_SESSION] == 1 and la.link[rigloop.Link.RECEIVED] == 2
