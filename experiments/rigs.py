@@ -56,7 +56,8 @@ def _unspecified(host: str) -> bool:
 
 @dataclass
 class RigOptions:
-    """Which rig a command drives (``--rig``, ``--arm``, ``--rig-timeout``, ``--rig-key``)."""
+    """Which rig a command drives (``--rig``, ``--arm``, ``--rig-timeout``, ``--rig-key``,
+    ``--rig-miss-limit``)."""
 
     rig: str | None = None  #: HOST:PORT of a lab rig, or None: the simulation
     arm: bool = False  #: allow the lab rig to move
@@ -64,6 +65,9 @@ class RigOptions:
     rig_timeout_s: float = HOST_LINK_TIMEOUT_S
     #: the lab rig's key file (hw/auth.py); None: hw.auth.default_key_path()
     rig_key: Path | None = None
+    #: consecutive missed commands the host's supervisor tolerates before it trips (None: its strict
+    #: default, hw.safety.MAX_MISSED_RUN); more for timing studies on a host that stalls
+    rig_miss_limit: int | None = None
 
     def require_arm(self, who: str, doing: str = "running on a lab rig moves it") -> None:
         """The one rule for a lab rig that is not armed: with ``--rig`` and without ``--arm``, whatever
@@ -85,7 +89,7 @@ class RigOptions:
         self.require_arm("this run")
         from hw.auth import default_key_path, read_key_file
         from hw.driver import UdpRig
-        from hw.safety import SupervisedRig
+        from hw.safety import SafetyLimits, SupervisedRig, Supervisor
 
         try:
             host, port = parse_rig_address(self.rig)
@@ -95,5 +99,8 @@ class RigOptions:
             key = read_key_file(self.rig_key or default_key_path())
         except ValueError as e:
             raise SystemExit(f"--rig-key: {e}") from None
+        supervisor = None
+        if self.rig_miss_limit is not None:
+            supervisor = Supervisor(SafetyLimits.from_rig(params, max_missed_run=self.rig_miss_limit))
         return SupervisedRig(UdpRig(host, port, key=key, params=params, allow_arm=self.arm,
-                                    timeout_s=self.rig_timeout_s))
+                                    timeout_s=self.rig_timeout_s), supervisor)

@@ -19,9 +19,9 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from dsa_mj.cli.options import SEED, Option, port, positive_seconds
+from dsa_mj.cli.options import SEED, Option, miss_count, port, positive_seconds
 from dsa_mj.runtime.servers import LOOPBACK, exposure_warning
-from hw.protocol import DEFAULT_MISS_LIMIT, MISS_LIMIT_MAX, Mode
+from hw.protocol import DEFAULT_MISS_LIMIT, Mode
 
 DEFAULT_HOST = LOOPBACK
 DEFAULT_PORT = 9870
@@ -66,18 +66,6 @@ def cpu_index(text: str) -> int:
     return value
 
 
-def miss_limit(text: str) -> int:
-    """The watchdog's miss limit: an integer in 1 .. MISS_LIMIT_MAX (what the INFO frame carries)."""
-    try:
-        value = int(text, 10)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= MISS_LIMIT_MAX:
-        raise argparse.ArgumentTypeError(f"the miss limit must be an integer in 1..{MISS_LIMIT_MAX}, "
-                                         f"got {text!r}")
-    return value
-
-
 EMULATOR_OPTIONS = (
     Option("--host", "host", "address to bind, a specific interface (default {default})"),
     Option("--port", "port", "UDP port (default {default}); 0: any free port (printed)", type=port),
@@ -93,7 +81,7 @@ EMULATOR_OPTIONS = (
     Option("--deadline-us", "deadline_us", "command deadline after y[n], us (default: the rig's command "
            "delay d, RigParams.delay_s)", type=float),
     Option("--miss-limit", "miss_limit", "consecutive misses that zero the outputs (default {default})",
-           type=miss_limit),
+           type=miss_count),
     Option("--key", "key", "the rig's key file, which its hosts are given too; default: "
            "~/.config/dsa-mj/rig.key, made if missing", type=Path, metavar="FILE"),
     Option("--stats-json", "stats_json", "print a JSON summary at exit", action="store_true"),

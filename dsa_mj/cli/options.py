@@ -37,6 +37,7 @@ from dsa_mj.runtime.inputs import InputError, read_input
 from dsa_mj.runtime.servers import DEFAULT_WEB_HOST, DEFAULT_WEB_PORT
 from experiments.rigs import parse_rig_address
 from experiments.user_controller import FORMS, ControllerError, parse_spec
+from hw.protocol import MISS_LIMIT_MAX
 
 Options = TypeVar("Options")
 
@@ -84,6 +85,19 @@ def _integer_in(text: str, lo: int, hi: int, what: str) -> int:
 def positive_seconds(text: str) -> float:
     """A duration in seconds: a finite number > 0."""
     return _positive(text, "a number of seconds")
+
+
+def miss_count(text: str) -> int:
+    """A consecutive-miss limit (the target's watchdog, the host's supervisor): an integer in
+    1 .. MISS_LIMIT_MAX (what the INFO frame carries)."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= MISS_LIMIT_MAX:
+        raise argparse.ArgumentTypeError(f"the miss limit must be an integer in 1..{MISS_LIMIT_MAX}, "
+                                         f"got {text!r}")
+    return value
 
 
 def positive_kg(text: str) -> float:
@@ -255,7 +269,11 @@ RIG_TIMEOUT = Option("--rig-timeout", "rig_timeout_s", "link-loss timeout with -
                      metavar="S")
 RIG_KEY = Option("--rig-key", "rig_key", "the lab rig's key file, the target's own (default "
                  "~/.config/dsa-mj/rig.key; dsa-mj rig keygen makes one)", type=Path, metavar="FILE")
-RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY)
+RIG_MISS_LIMIT = Option("--rig-miss-limit", "rig_miss_limit", "consecutive missed commands the host's "
+                        "supervisor tolerates before it trips (default 5: strict; more for timing studies on "
+                        "a host that stalls, with the target's own `rig emulate --miss-limit`)",
+                        type=miss_count, metavar="N")
+RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY, RIG_MISS_LIMIT)
 
 #: where a ``--rerun web`` viewer serves: ``run``, ``reproduce``, ``calibrate``
 WITH_WEB = ("--rerun", "web")
