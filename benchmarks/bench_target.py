@@ -42,7 +42,7 @@ _SENSOR, _COMMAND = ft.type_mask((FrameType.SENSOR,)), ft.type_mask((FrameType.C
 _ARM = int(CommandFlag.ARM)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def echo(fd, n_ticks, timeout_ns, session, hk, lim, rx, tx, ctx, dig, ts):
     """Answer the newest SENSOR frame of ``session`` at once, ``n_ticks`` times; returns the answers sent."""
     sent = 0
@@ -50,7 +50,7 @@ def echo(fd, n_ticks, timeout_ns, session, hk, lim, rx, tx, ctx, dig, ts):
     while sent < n_ticks:
         tick = -1
         while True:  # the newest frame queued (a host that fell behind skips the older ones)
-            n = c_recv(fd, rx.ctypes, rx.size, MSG_DONTWAIT)
+            n = c_recv(fd, rx, rx.size, MSG_DONTWAIT)
             if n < 0:
                 break
             ok = ft.check_frame(rx, n, _SENSOR, lim) == fk.T_SENSOR
@@ -63,12 +63,12 @@ def echo(fd, n_ticks, timeout_ns, session, hk, lim, rx, tx, ctx, dig, ts):
             continue
         t_last = now
         fk.encode_command(tx, hk, ctx, dig, session, tick, 0.0, 0.0, 0)
-        c_send(fd, tx.ctypes, fk.COMMAND_SIZE, 0)
+        c_send(fd, tx, fk.COMMAND_SIZE, 0)
         sent += 1
     return sent
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def piece_costs(reps, m, p, x, rng, hk, lim, tx, cmd, ctx, dig, ts):
     """ns per call of: the plant step, the SENSOR encode, the COMMAND check + tag."""
     t0 = monotonic_ns(ts)

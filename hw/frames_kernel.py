@@ -10,8 +10,8 @@ checks are :func:`hw.protocol.check_sensor` / :func:`~hw.protocol.check_info` in
 order (length, magic, version, type, length field, CRC, flags, values); a reject returns
 :data:`REJECT_BASE` + the index of its :class:`hw.protocol.Reject`.
 
-* CRC32: zlib's ``crc32`` (ctypes), the same function as Python's ``zlib.crc32``;
-* HMAC-SHA256 (hw/auth.py): OpenSSL libcrypto's ``SHA256_Update``/``SHA256_Final`` (ctypes) from
+* CRC32: zlib's ``crc32`` (by symbol, hw/ccall.py), the same function as Python's ``zlib.crc32``;
+* HMAC-SHA256 (hw/auth.py): OpenSSL libcrypto's ``SHA256_Update``/``SHA256_Final`` (by symbol) from
   precomputed inner and outer midstates (:func:`hmac_key`: the key's ipad and opad blocks hashed
   once into two SHA256_CTX), so a COMMAND's tag costs two SHA-256 compressions and no allocation:
   ~220 ns a tag inside a kernel on the project's loaded VM, against ~300 ns for two
@@ -24,14 +24,11 @@ then outer); ``ctx`` (uint8[CTX_BYTES]) and ``dig`` (uint8[DIGEST_BYTES]) are th
 (:func:`scratch`). tests/test_hw_frames_target.py and tests/test_hw_rigloop.py check it all
 bit-exactly against zlib, hmac and hw/protocol.py's Python codec (hypothesis).
 
-Kernels calling ctypes functions cannot be cached by numba: they compile once per process, on
-first use (hw/rigloop.py and hw/target_loop.py compile before anything is armed).
+The C functions are called by symbol name (hw/ccall.py), so the kernels are cached: compiled once per
+install, loaded after (hw/rigloop.py and hw/target_loop.py load them before anything is armed).
 """
 
 from __future__ import annotations
-
-import ctypes
-import ctypes.util
 
 import numpy as np
 from numba import njit, types
@@ -39,6 +36,7 @@ from numba.extending import intrinsic
 
 from dsa_mj.kernels.slots import Slots
 from hw.auth import TAG_SIZE
+from hw.ccall import PTR, c_function, flush_stale, load_library
 from hw.protocol import (
     CRC_SIZE,
     FLAGS_MASK,
@@ -55,20 +53,12 @@ from hw.protocol import (
     field_offsets,
 )
 
-_z = ctypes.CDLL(ctypes.util.find_library("z"))
-c_crc32 = _z.crc32  #: zlib's crc32(crc, buf, len): zlib.crc32's own code
-c_crc32.argtypes = [ctypes.c_ulong, ctypes.c_void_p, ctypes.c_uint]
-c_crc32.restype = ctypes.c_ulong
-_crypto = ctypes.CDLL(ctypes.util.find_library("crypto") or "libcrypto.so.3")
-c_sha256_init = _crypto.SHA256_Init
-c_sha256_init.argtypes = [ctypes.c_void_p]
-c_sha256_init.restype = ctypes.c_int
-c_sha256_update = _crypto.SHA256_Update
-c_sha256_update.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t]
-c_sha256_update.restype = ctypes.c_int
-c_sha256_final = _crypto.SHA256_Final
-c_sha256_final.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-c_sha256_final.restype = ctypes.c_int
+load_library("z")
+load_library("crypto", "libcrypto.so.3")
+c_crc32 = c_function("crc32", types.uint64, types.uint64, PTR, types.uint32)  #: zlib's crc32(crc, buf, len)
+c_sha256_init = c_function("SHA256_Init", types.int32, PTR)  #: OpenSSL's SHA256_Init(ctx)
+c_sha256_update = c_function("SHA256_Update", types.int32, PTR, PTR, types.uintp)  #: (ctx, data, len)
+c_sha256_final = c_function("SHA256_Final", types.int32, PTR, PTR)  #: (digest, ctx)
 
 CTX_BYTES = 128  #: room for OpenSSL's SHA256_CTX (112 bytes)
 DIGEST_BYTES = 32
@@ -186,13 +176,13 @@ def wr_header(b, ftype, size, session):
 
 
 # -- CRC32 and HMAC-SHA256 ---------------------------------------------------------------------
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def crc32(b, n):
     """zlib.crc32(b[:n])."""
-    return np.int64(c_crc32(0, b.ctypes, n))
+    return np.int64(c_crc32(0, b, n))
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _midstates(key, hk, blk):
     for half, pad in ((0, 0x36), (1, 0x5C)):
         for i in range(_BLOCK):
@@ -200,8 +190,8 @@ def _midstates(key, hk, blk):
         for i in range(key.size):
             blk[i] ^= key[i]
         ctx = hk[half * CTX_BYTES:(half + 1) * CTX_BYTES]
-        c_sha256_init(ctx.ctypes)
-        c_sha256_update(ctx.ctypes, blk.ctypes, _BLOCK)
+        c_sha256_init(ctx)
+        c_sha256_update(ctx, blk, _BLOCK)
 
 
 def hmac_key(key: bytes) -> np.ndarray:
@@ -220,18 +210,18 @@ def scratch() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(CTX_BYTES, dtype=np.uint8), np.zeros(DIGEST_BYTES, dtype=np.uint8)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def hmac_digest(hk, ctx, dig, b, n):
     """HMAC-SHA256(key, b[:n]) into ``dig``; ``hk`` from :func:`hmac_key`."""
     ctx[:] = hk[:CTX_BYTES]
-    c_sha256_update(ctx.ctypes, b.ctypes, n)
-    c_sha256_final(dig.ctypes, ctx.ctypes)
+    c_sha256_update(ctx, b, n)
+    c_sha256_final(dig, ctx)
     ctx[:] = hk[CTX_BYTES:]
-    c_sha256_update(ctx.ctypes, dig.ctypes, DIGEST_BYTES)
-    c_sha256_final(dig.ctypes, ctx.ctypes)
+    c_sha256_update(ctx, dig, DIGEST_BYTES)
+    c_sha256_final(dig, ctx)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def tag_ok(hk, ctx, dig, b, n):
     """Does the frame b[:n] (a tagged type of the right size) carry the tag of its header and body
     under the key ``hk``? (hw.protocol.tag_ok; the comparison does not stop at the first difference)"""
@@ -243,7 +233,7 @@ def tag_ok(hk, ctx, dig, b, n):
     return diff == 0
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def seal(b, n, hk, ctx, dig, tagged):
     """Write the tag (when ``tagged``: the first TAG_SIZE bytes of the HMAC) and the CRC of the
     frame b[:n] into its last bytes."""
@@ -300,7 +290,7 @@ def decode_limits(limits) -> tuple[np.ndarray, float]:
     return lim_i, float(limits.voltage_max_V)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def decode_host(b, n, lim_i, v_max, rx_i, rx_f):
     """Check the datagram ``b[:n]`` as hw.protocol.FrameDecoder(accept=(SENSOR, INFO), limits)
     does: RX_SENSOR (its fields in rx_i / rx_f, layouts RxFrame / RxFloat), RX_OTHER (a valid
@@ -361,7 +351,7 @@ def decode_host(b, n, lim_i, v_max, rx_i, rx_f):
     return RX_SENSOR
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def encode_command(b, hk, ctx, dig, session, tick, u_f, u_c, flags):
     """The COMMAND frame (tick, u_f, u_c V, flags) of ``session`` into b[:COMMAND_SIZE], tagged
     with the session key ``hk`` (:func:`hmac_key`) and CRC'd; as FrameEncoder.command."""
@@ -371,3 +361,6 @@ def encode_command(b, hk, ctx, dig, session, tick, u_f, u_c, flags):
     wr_f64(b, C_U_C, u_c)
     wr_u32(b, C_FLAGS, flags)
     seal(b, COMMAND_SIZE, hk, ctx, dig, True)
+
+
+flush_stale(vars(), "frames_kernel.inlined.sha256")  # the cached kernels match the sources they compile in

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from hw import frames_kernel as fk
+from hw.ccall import flush_stale
 from hw.protocol import (
     FLAGS_MASK,
     MIN_SIZE,
@@ -129,3 +130,6 @@ def check_frame(b, n, accept, lim):
                 and fk.rd_u32(b, fk.I_MISS_LIMIT) >= 1 and known):
             return REJ_VALUE
     return t
+
+
+flush_stale(vars(), "frames_target.inlined.sha256")  # the cached kernels match the sources they compile in

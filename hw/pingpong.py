@@ -20,8 +20,8 @@ target's receive time of answer k minus its send time of frame k.
     rt = measure_round_trip(10.0)            # -> RoundTrip; rt.as_dict() for JSON
     rt.on_time_fraction(25e-6), rt.p999_s
 
-No compiler is needed at install time: the kernels compile when first called, in each process
-(they call ctypes functions, which numba cannot cache).
+No compiler is needed at install time: the kernels compile when first called and are cached (the C
+library is called by symbol name, hw/ccall.py).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from hw.ccall import flush_stale
 from hw.protocol import SIZE, FrameType
 from hw.realtime import (
     MSG_DONTWAIT,
@@ -60,7 +61,7 @@ STARTUP_TIMEOUT_S = 120.0  #: the host process's start (interpreter, numba, comp
 HOST_GRACE_S = 5.0  #: the host's loop ends by itself after this long without a frame (no stop frame came), s
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
     """Send ``len(sent)`` frames every ``period_ns`` (the tick at TICK_AT), poll for answers in
     between and for DRAIN_S after the last (ctl[0]: frames sent so far; ctl[1] != 0 from another
@@ -82,7 +83,7 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
             for b in range(8):
                 tx[TICK_AT + b] = np.uint8((t >> np.uint64(8 * b)) & np.uint64(0xFF))
             t_send = monotonic_ns(ts)
-            if c_send(fd, tx.ctypes, tx.shape[0], 0) != tx.shape[0]:
+            if c_send(fd, tx, tx.shape[0], 0) != tx.shape[0]:
                 send_errors += 1
             sent[k] = t_send
             k += 1
@@ -98,7 +99,7 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
             continue
         if k == n and (answered == n or now > drain_end):
             break
-        m = c_recv(fd, rx.ctypes, rx_cap, MSG_DONTWAIT)
+        m = c_recv(fd, rx, rx_cap, MSG_DONTWAIT)
         if m == COMMAND_SIZE:
             t_rx = monotonic_ns(ts)
             tick = np.uint64(0)
@@ -112,7 +113,7 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
     return send_errors
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _host_loop(fd, silence_ns, rx, tx, ts):
     """Answer every SENSOR-sized frame with a COMMAND-sized one carrying its tick, at once; return
     (answers sent, 1 when the loop ended after ``silence_ns`` without a datagram instead of at the
@@ -121,11 +122,11 @@ def _host_loop(fd, silence_ns, rx, tx, ts):
     answers = 0
     last = monotonic_ns(ts)
     while True:
-        m = c_recv(fd, rx.ctypes, rx_cap, MSG_DONTWAIT)
+        m = c_recv(fd, rx, rx_cap, MSG_DONTWAIT)
         if m == SENSOR_SIZE:
             for b in range(8):
                 tx[TICK_AT + b] = rx[TICK_AT + b]
-            c_send(fd, tx.ctypes, tx.shape[0], 0)
+            c_send(fd, tx, tx.shape[0], 0)
             answers += 1
             last = monotonic_ns(ts)
         elif m > 0:
@@ -396,3 +397,6 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
                      overruns=int(np.count_nonzero(start_late[n_warm:] > period_ns)), send_errors=send_errors,
                      cpus=cpus,
                      target_scheduling=out["sched"], host_scheduling=host_sched)
+
+
+flush_stale(vars(), "pingpong.inlined.sha256")  # the cached kernels match the sources they compile in

@@ -1,8 +1,8 @@
 """What a 20 kHz loop asks of the operating system: the C library's socket and clock calls for
 numba kernels, and real-time scheduling (SCHED_FIFO, mlockall, a CPU of its own) when permitted.
 
-Kernel calls (ctypes function objects; numba calls them in nopython mode with no interpreter in
-between, e.g. ``n = c_recv(fd, buf.ctypes, len(buf), MSG_DONTWAIT)``):
+Kernel calls (numba intrinsics calling the C symbols, hw/ccall.py; no interpreter in between; a
+pointer argument is a numpy array, e.g. ``n = c_recv(fd, buf, len(buf), MSG_DONTWAIT)``):
 
 * :data:`c_recv` / :data:`c_send`: ``recv(2)`` / ``send(2)`` on a connected socket; -1 on error
   (``EAGAIN`` with :data:`MSG_DONTWAIT`: nothing queued, poll again);
@@ -10,8 +10,7 @@ between, e.g. ``n = c_recv(fd, buf.ctypes, len(buf), MSG_DONTWAIT)``):
   :data:`c_poll`: ``poll(2)``, a blocking wait with a timeout;
 * :func:`monotonic_ns`: CLOCK_MONOTONIC in ns, from a jitted kernel (an int64[2] scratch array).
 
-A kernel that calls these cannot be cached by numba (ctypes pointers are "dynamic globals"): it
-compiles in each process, before anything is armed.
+They are called by symbol name (hw/ccall.py), so a kernel that calls them is cached like any other.
 
 :func:`request_realtime` asks for SCHED_FIFO, mlockall and (optionally) a CPU; what it got is a
 :class:`Scheduling` (``as_dict()`` for result.json, ``note()``: one line when something was refused).
@@ -25,35 +24,24 @@ import os
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+
+from hw.ccall import PTR, c_function
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
 
-c_recv = _libc.recv
-c_recv.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-c_recv.restype = ctypes.c_ssize_t
-c_send = _libc.send
-c_send.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-c_send.restype = ctypes.c_ssize_t
+#: recv(2) / send(2) on a connected socket: fd, buf, len, flags
+c_recv = c_function("recv", types.intp, types.int32, PTR, types.uintp, types.int32)
+c_send = c_function("send", types.intp, types.int32, PTR, types.uintp, types.int32)
 #: recvfrom(2) / sendto(2) on an unconnected socket (a target serving whoever sends): the peer's address
 #: in a sockaddr buffer (uint8[SOCKADDR_BYTES]) and its length (a uint32[1] array for recvfrom)
-c_recvfrom = _libc.recvfrom
-c_recvfrom.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p,
-                       ctypes.c_void_p]
-c_recvfrom.restype = ctypes.c_ssize_t
-c_sendto = _libc.sendto
-c_sendto.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p,
-                     ctypes.c_uint32]
-c_sendto.restype = ctypes.c_ssize_t
+c_recvfrom = c_function("recvfrom", types.intp, types.int32, PTR, types.uintp, types.int32, PTR, PTR)
+c_sendto = c_function("sendto", types.intp, types.int32, PTR, types.uintp, types.int32, PTR, types.uint32)
 #: poll(2) on an int32[2] array (fd, events | revents << 16): a kernel's blocking wait, in ms
-c_poll = _libc.poll
-c_poll.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_int]
-c_poll.restype = ctypes.c_int
+c_poll = c_function("poll", types.int32, PTR, types.uint64, types.int32)
 POLLIN = 0x1
 SOCKADDR_BYTES = 128  #: sizeof(struct sockaddr_storage)
-_c_clock_gettime = _libc.clock_gettime
-_c_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
-_c_clock_gettime.restype = ctypes.c_int
+_c_clock_gettime = c_function("clock_gettime", types.int32, types.int32, PTR)
 
 MSG_DONTWAIT = 0x40  #: recv/send flag (Linux): do not block
 CLOCK_MONOTONIC = 1  #: clock_gettime clock id (Linux); the same clock as time.monotonic_ns / perf_counter_ns
@@ -61,10 +49,10 @@ RT_PRIORITY = 50  #: SCHED_FIFO priority asked for (1..99): below the kernel's o
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def monotonic_ns(ts):
     """CLOCK_MONOTONIC now, ns. ``ts``: an int64[2] scratch array (timespec)."""
-    _c_clock_gettime(CLOCK_MONOTONIC, ts.ctypes)
+    _c_clock_gettime(CLOCK_MONOTONIC, ts)
     return ts[0] * 1_000_000_000 + ts[1]
 
 

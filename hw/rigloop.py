@@ -28,15 +28,14 @@ Threads (:func:`run`): the kernel runs in a worker thread, which asks for real-t
 progress, and turns SIGINT / SIGTERM (held: dsa_mj.runtime.interrupts.shielded) into the stop
 flag, which the kernel reads every tick.
 
-The kernel calls ctypes functions (recv, send, clock_gettime, zlib's crc32), so numba cannot cache
-it: it compiles once per process, when :func:`compile_kernel` is first called (run_loop calls it,
-through SupervisedRig.prepare_compiled_loop, before the rig is reset or armed); ``compile_s`` says
-how long that took.
+The kernel calls the C library by symbol name (hw/ccall.py), so numba caches it: it compiles once per
+install (~20 s on the project's 2-core VM) and loads in ~1 s after, when :func:`compile_kernel` is
+first called in a process (run_loop calls it, through SupervisedRig.prepare_compiled_loop, before the
+rig is reset or armed); ``compile_s`` says how long that took.
 """
 
 from __future__ import annotations
 
-import ctypes
 import sys
 import threading
 import time
@@ -51,6 +50,7 @@ from dsa_mj.loop.signals import LoopJob, Signal
 from dsa_mj.runtime.interrupts import shielded, stop_requested
 from hw import frames_kernel as fk
 from hw import supervise as sv
+from hw.ccall import c_function, flush_stale
 from hw.protocol import UNLIMITED, CommandFlag, Status
 from hw.realtime import (
     MSG_DONTWAIT,
@@ -78,10 +78,7 @@ from hw.riglink import (  # noqa: F401  (re-exported: hw.driver and hw.safety re
     LinkFloat,
 )
 
-_libc = ctypes.CDLL(None)
-c_sched_yield = _libc.sched_yield  #: give the CPU to another thread of the same priority
-c_sched_yield.argtypes = []
-c_sched_yield.restype = ctypes.c_int
+c_sched_yield = c_function("sched_yield", types.int32)  #: give the CPU to another thread of the same priority
 
 POLL_S = 0.002  #: the main thread's wait between looks at the shared array, s
 SPINS_PER_YIELD = 64  #: empty polls of the socket between two sched_yield calls
@@ -126,7 +123,7 @@ _N_RX_I, _N_RX_F = len(fk.RxFrame), len(fk.RxFloat)
 assert _SIG == tuple(range(len(Signal)))
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _set_fault(link, code, tick, a, b):
     link[Link.FAULT] = code
     link[Link.FAULT_TICK] = tick
@@ -135,26 +132,26 @@ def _set_fault(link, code, tick, a, b):
     return False
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _send(link, tx):
-    if c_send(link[Link.FD], tx.ctypes, fk.COMMAND_SIZE, 0) < 0:
+    if c_send(link[Link.FD], tx, fk.COMMAND_SIZE, 0) < 0:
         return False
     link[Link.SENT] += 1
     return True
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _command(link, la_tx, la_hk, u_f, u_c, flags, ctx, dig):
     fk.encode_command(la_tx, la_hk, ctx, dig, link[Link.SESSION], link[Link.TICK], u_f, u_c, flags)
     return _send(link, la_tx)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _recv(link, rx, deadline_ns, ts):
     """Bytes of the next datagram in rx, or -1 after ``deadline_ns`` (busy-polled)."""
     spins = 0
     while True:
-        n = c_recv(link[Link.FD], rx.ctypes, rx.size, MSG_DONTWAIT)
+        n = c_recv(link[Link.FD], rx, rx.size, MSG_DONTWAIT)
         if n >= 0:
             link[Link.RX_LEN] = n
             return n
@@ -166,7 +163,7 @@ def _recv(link, rx, deadline_ns, ts):
             c_sched_yield()
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
     """1: a sensor frame of this session (in rx_i / rx_f); 0: ignored (another session, an INFO);
     -1: malformed (counted)."""
@@ -183,7 +180,7 @@ def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
     return 1 if code == fk.RX_SENSOR else 0
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _accept(link, flt, rx_i, rx_f):
     """y[n] from the decoded sensor frame; False (a TARGET_REJECTED fault, strict) after updating."""
     link[Link.TICK] = rx_i[fk.RxFrame.TICK]
@@ -205,7 +202,7 @@ def _accept(link, flt, rx_i, rx_f):
     return True
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _out_of_sequence(link, t):
     if t == link[Link.TICK]:
         link[Link.DUPLICATES] += 1
@@ -218,7 +215,7 @@ def _out_of_sequence(link, t):
     return True
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
     """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault."""
     deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
@@ -248,7 +245,7 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
     if not _accept(link, flt, rx_i, rx_f):
         return False
     while True:  # frames queued behind it: the host is late, or the link duplicates / reorders
-        n = c_recv(link[Link.FD], rx.ctypes, rx.size, MSG_DONTWAIT)
+        n = c_recv(link[Link.FD], rx, rx.size, MSG_DONTWAIT)
         if n < 0:
             return True
         link[Link.RX_LEN] = n
@@ -391,7 +388,10 @@ def compile_kernel():
     global _kernel, compile_s
     if _kernel is None:
         t0 = time.perf_counter()
-        _kernel = njit(KERNEL_SIGNATURE, nogil=True)(_run_rig)
+        kernel = njit(nogil=True, cache=True)(_run_rig)
+        flush_stale({"kernel": kernel}, "rigloop.kernel.inlined.sha256")  # cached: compiled once per install
+        kernel.compile(KERNEL_SIGNATURE)
+        _kernel = kernel
         fk.hmac_key(bytes(32))  # its kernel too: a session's midstates are made after the reset
         compile_s = time.perf_counter() - t0
     return _kernel
@@ -524,3 +524,6 @@ def note_once(scheduling: Scheduling) -> None:
     if note and note not in _noted:
         _noted.add(note)
         print(note, file=sys.stderr)
+
+
+flush_stale(vars(), "rigloop.inlined.sha256")  # the cached kernels match the sources they compile in

@@ -16,6 +16,7 @@ from numba import njit
 
 from dsa_mj.kernels.cache import flush_if_stale
 from dsa_mj.kernels.slots import Slots
+from hw.ccall import flush_stale
 from hw.protocol import Status
 
 
@@ -224,3 +225,6 @@ def trip_message(st: np.ndarray) -> str:
         return f"{int(b)} consecutive commands missed their deadline (limit {int(c)})"
     raise ValueError(f"no message for a trip coded {code.name} (made outside the kernels)")
 
+
+
+flush_stale(vars(), "supervise.inlined.sha256")  # the cached kernels match the sources they compile in

@@ -2,8 +2,8 @@
 hw/target_loop.py runs in a worker thread for the emulator's compiled wallclock engine (its docstring
 tells the tick). Each part mirrors the Python engine's method of the same name in hw/emulator.py.
 
-The kernels call ctypes functions (libc, zlib, libcrypto), so numba cannot cache them: they compile
-in each process, when the first :class:`hw.target_loop.TargetLoop` is built (seconds).
+The kernels call libc, zlib and libcrypto by symbol name (hw/ccall.py), so numba caches them: they
+compile once per install, when the first :class:`hw.target_loop.TargetLoop` is built.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dsa_mj.kernels.slots import Slots
 from dsa_mj.sim.linear_rig import LinearState, linear_at_end_stop, linear_rehome, linear_step
 from hw import frames_kernel as fk
 from hw import frames_target as ft
+from hw.ccall import flush_stale
 from hw.faults import FaultKind
 from hw.protocol import CommandFlag, FrameType, Status
 from hw.realtime import MSG_DONTWAIT, SOCKADDR_BYTES, c_poll, c_recvfrom, c_sendto, monotonic_ns
@@ -125,13 +126,13 @@ _REJ0 = int(TargetStats.REJ_LENGTH)
 
 
 # -- the kernel's parts --------------------------------------------------------------------------
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _disarm(st, out):
     st[TargetState.ARMED] = 0
     out[TargetOut.U_F] = out[TargetOut.U_C] = 0.0
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _active(faults, i, n):
     kind, t0, nt = faults[i, 0], faults[i, 1], faults[i, 2]
     if kind == K_LOCK_LOSS or kind == K_SILENT or nt == 0:
@@ -139,7 +140,7 @@ def _active(faults, i, n):
     return t0 <= n < t0 + nt
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _faults_at(st, out, faults, n):
     """The fault state at tick n (hw.faults.FaultInjector.at, as Emulator._apply_faults applies it)."""
     st[TargetState.LATE] = st[TargetState.DROPPED] = 0
@@ -171,7 +172,7 @@ def _faults_at(st, out, faults, n):
         st[TargetState.STUCK_ON] = 0
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _counts(y, res, lim, stats):
     """(ok, counts) of a position y (m): not ok when no count can report it (Emulator._counts)."""
     c = np.rint(y / res)
@@ -181,7 +182,7 @@ def _counts(y, res, lim, stats):
     return True, np.int64(c)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _build(st, out, stats, lim, tx, p, x):
     """Encode y[tick] from the plant kernel's state and the target's (Emulator._build)."""
     res = out[TargetOut.RES]
@@ -218,7 +219,7 @@ def _build(st, out, stats, lim, tx, p, x):
                      st[TargetState.MISSED_TOTAL], st[TargetState.REJECTED_TOTAL])
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _transmit(cfg, st, faults, t_sent, tx, peer, now):
     """Send y[tick] as the faults allow; from now on its command is awaited (Emulator._transmit)."""
     st[TargetState.AWAITING] = 1
@@ -239,10 +240,10 @@ def _transmit(cfg, st, faults, t_sent, tx, peer, now):
         st[TargetState.DROPPED] = 1
     plen = np.uint32(cfg[TargetCfg.PEER_SOCKLEN])
     for _ in range(copies):  # a failed send: the host went away, its silence is handled by the timeout
-        c_sendto(cfg[TargetCfg.FD], tx.ctypes, fk.SENSOR_SIZE, 0, peer.ctypes, plen)
+        c_sendto(cfg[TargetCfg.FD], tx, fk.SENSOR_SIZE, 0, peer, plen)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _advance(cfg, st, out, stats, faults, lim, tx, cmd, m, p, x, rng):
     """Apply u[n] (``cmd``) or a miss, step the plant to n+1, build y[n+1] (Emulator._advance)."""
     st[TargetState.AWAITING] = 0
@@ -281,7 +282,7 @@ def _advance(cfg, st, out, stats, faults, lim, tx, cmd, m, p, x, rng):
     _build(st, out, stats, lim, tx, p, x)
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _same_peer(src, srclen, peer, n):
     if srclen < n:
         return False
@@ -291,12 +292,12 @@ def _same_peer(src, srclen, peer, n):
     return True
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts):
     """Read and judge one datagram (Emulator._receive): _R_CMD (the command for this tick is in
     CMD_*), _R_LATE, _R_BAD (malformed, from the peer), _R_RESET (an authentic RESET in rx), _R_NONE."""
     srclen[0] = SOCKADDR_BYTES
-    n = c_recvfrom(cfg[TargetCfg.FD], rx.ctypes, rx.size, MSG_DONTWAIT, src.ctypes, srclen.ctypes)
+    n = c_recvfrom(cfg[TargetCfg.FD], rx, rx.size, MSG_DONTWAIT, src, srclen)
     if n < 0:
         return _R_NONE
     t = ft.check_frame(rx, n, _ACCEPT, lim)
@@ -348,7 +349,7 @@ def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys,
     return _R_CMD
 
 
-@njit(nogil=True)
+@njit(nogil=True, cache=True)
 def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, srclen, peer, pfd, keys,
                   ctx, dig, ts, m, p, x, rng):
     """Serve the live session until an event (EV_STOP, EV_RESET, EV_HOST_GONE; module docstring).
@@ -367,7 +368,7 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
         if now - st[TargetState.LAST_HEARD] > cfg[TargetCfg.SESSION_TIMEOUT_NS]:
             return EV_HOST_GONE
         if not st[TargetState.RUNNING]:  # before the session's first command: block in poll(2)
-            if c_poll(pfd.ctypes, 1, IDLE_POLL_MS) <= 0:
+            if c_poll(pfd, 1, IDLE_POLL_MS) <= 0:
                 continue
             r = _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts)
             if r == _R_RESET:
@@ -404,3 +405,6 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
         st[TargetState.PHASE] = _PH_WAIT_TICK
         if monotonic_ns(ts) > st[TargetState.T0] + st[TargetState.TICK] * ts_ns:
             stats[TargetStats.OVERRUNS] += 1  # this tick's work ended after the next one's start
+
+
+flush_stale(vars(), "target_kernel.inlined.sha256")  # the cached kernels match the sources they compile in

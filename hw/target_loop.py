@@ -29,9 +29,9 @@ amp_fault; corrupt and reorder need per-frame copies and a random stream: they s
 engine (``engine="python"``; lock-step keeps every fault). The plant: :class:`LinearRig` only; the
 MuJoCo plant is served by the Python engine.
 
-The kernels call ctypes functions (libc, zlib, libcrypto), so numba cannot cache them: they compile
-when a :class:`TargetLoop` is built (seconds), before anything is served. The kernel and its array
-layouts: hw/target_kernel.py.
+The kernels call libc, zlib and libcrypto by symbol name (hw/ccall.py), so numba caches them: they
+compile once per install, when a :class:`TargetLoop` is first built, before anything is served.
+The kernel and its array layouts: hw/target_kernel.py.
 """
 
 from __future__ import annotations
