@@ -61,20 +61,11 @@ from hw import rigloop
 from hw.auth import new_key, write_key_file
 from hw.driver import UdpRig
 from hw.protocol import MISS_LIMIT_MAX, UNLIMITED, FrameDecoder, FrameEncoder, FrameType
+from hw.realtime import request_realtime
 from hw.safety import SafetyLimits, SupervisedRig, Supervisor
 
 DEADLINES_US = (25.0, 45.0)  #: the command deadlines after y[n] the on-time fractions are for
 
-RT_PRIORITY = 50  # SCHED_FIFO priority asked for (1..99); below the kernel's own IRQ threads
-
-
-def try_realtime(pid: int = 0) -> str:
-    """SCHED_FIFO for ``pid`` (0: this process) if permitted; returns what happened."""
-    try:
-        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
-        return f"SCHED_FIFO {RT_PRIORITY}"
-    except (PermissionError, OSError) as e:
-        return f"not permitted ({e.strerror or e})"
 
 
 def try_mlockall() -> str:
@@ -159,7 +150,7 @@ def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: b
     host, port = line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)
     if pin:
         os.sched_setaffinity(proc.pid, {0})
-    return proc, host, int(port), try_realtime(proc.pid)
+    return proc, host, int(port), request_realtime(proc.pid).sched_fifo  # withheld while RT throttling is on
 
 
 def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, key: bytes,
@@ -249,6 +240,7 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
     and the emulator's (round trip, misses)."""
     proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, deadline_us, a.pin, key_file,
                                                    a.miss_limit)
+    allowed = os.sched_getaffinity(0)
     try:
         if a.pin:
             os.sched_setaffinity(0, {1})
@@ -258,6 +250,7 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
             res = compiled_loop(host, port, rig, a.seconds, key, a.miss_limit, design, 1 if a.pin else None,
                                 a.armed)
     finally:
+        os.sched_setaffinity(0, allowed)  # the floor (later) picks its own two CPUs
         proc.terminate()  # our own child, by its handle
         try:
             out, _ = proc.communicate(timeout=10)
@@ -297,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     rig = RigParams.default()
 
     rigloop.compile_kernel()
-    print(f"compiled rig loop: compiled in {rigloop.compile_s:.1f} s (this process; not cacheable)")
+    print(f"compiled rig loop: ready in {rigloop.compile_s:.1f} s (numba caches it: the first run compiles)")
     costs = micro_costs(rig) | compiled_micro_costs()
     print("per-call costs (this machine):")
     for k, v in costs.items():
