@@ -141,7 +141,8 @@ class CoarsePlan:
 @dataclass(frozen=True)
 class CoarseResult:
     """The two FRFs (``rest`` None if it was not measured: k_ps, c_ps then stay at the prior) and the
-    joint fit (K_ac, M, mode_hz, zeta, k_ps, c_ps, delay) with m_c, m_b as given."""
+    joint fit (K_ac, M, mode_hz, zeta, k_ps, c_ps, delay) with m_c, m_b as given, to the sliding
+    lines in ``fit_band_hz`` and every line at rest."""
 
     sliding: Frf
     rest: Frf | None
@@ -149,6 +150,7 @@ class CoarseResult:
     m_c_kg: float
     m_b_kg: float
     fixed: dict[str, float]
+    fit_band_hz: tuple[float, float] = (15.0, 800.0)
 
     def estimate(self, name: str, unit: str) -> Estimate | None:
         """A fitted parameter, or None if it was held (``fixed``)."""
@@ -173,10 +175,24 @@ class CoarseResult:
     def value(self, name: str) -> float:
         return self.fixed.get(name, self.fit.values.get(name, math.nan))
 
+    @property
+    def fitted(self) -> np.ndarray:
+        """The sliding lines the fit used (a mask over sliding.f_hz)."""
+        f = self.sliding.f_hz
+        return (f >= self.fit_band_hz[0]) & (f <= self.fit_band_hz[1])
+
     def sliding_model(self, f_hz: np.ndarray, fs: float) -> np.ndarray:
+        """The fitted u_c -> x_c while sliding at f_hz (m/V)."""
+        return sliding_model(f_hz, fs, *self._model_args())
+
+    def rest_model(self, f_hz: np.ndarray, fs: float) -> np.ndarray:
+        """The fitted u_c -> x_c at rest at f_hz (m/V)."""
+        return rest_model(f_hz, fs, *self._model_args())
+
+    def _model_args(self) -> tuple[float, ...]:
         v = self.value
-        return sliding_model(f_hz, fs, v("K_ac"), self.m_c_kg, self.m_b_kg, v("M"), v("mode_hz"), v("zeta"),
-                             v("k_ps"), v("c_ps"), v("delay"))
+        return (v("K_ac"), self.m_c_kg, self.m_b_kg, v("M"), v("mode_hz"), v("zeta"), v("k_ps"), v("c_ps"),
+                v("delay"))
 
 
 def _lines(fs: float, plan: CoarsePlan) -> Lines:
@@ -288,7 +304,8 @@ def fit_coarse(prior: RigParams, sliding: Frf, rest: Frf | None, m_c_kg: float |
         x0.pop(name)
     positive = [n for n in x0 if n != "delay"]
     fit = fit_frf(model, x0, f_all, H_all, s_all, positive=positive, scales={"delay": 1e-6})
-    return CoarseResult(sliding=sliding, rest=rest, fit=fit, m_c_kg=m_c, m_b_kg=m_b, fixed=fixed)
+    return CoarseResult(sliding=sliding, rest=rest, fit=fit, m_c_kg=m_c, m_b_kg=m_b, fixed=fixed,
+                        fit_band_hz=tuple(fit_band_hz))
 
 
 def _mode_start(frf: Frf, m_c: float, K0: float, fs: float, band_hz: tuple[float, float]) -> dict[str, float]:

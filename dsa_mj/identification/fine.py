@@ -93,8 +93,9 @@ TWIN_FIT = {"fit_band_hz": (10.0, 500.0), "second_mode": True}
 
 @dataclass(frozen=True)
 class FineResult:
-    """u_f -> x_f at the lines (complex H, m/V, and its std error), the loop's S there (u_f / e),
-    the fit (k, c, K_af with m_f and tau_coil_s as given)."""
+    """u_f -> x_f at the lines (complex H, m/V, and its std error, from ``averages`` periods), the
+    loop's S there (u_f / e), the fit (k, c, K_af with m_f and tau_coil_s as given) to the lines in
+    ``fit_band_hz``."""
 
     f_hz: np.ndarray
     H: np.ndarray
@@ -105,6 +106,13 @@ class FineResult:
     m_f_kg: float
     tau_coil_s: float
     mode: SecondMode | None = None  #: the second mode held in the fitted model
+    averages: int | None = None
+    fit_band_hz: tuple[float, float] = FinePlan.fit_band_hz
+
+    @property
+    def fitted(self) -> np.ndarray:
+        """The lines the fit used (a mask over f_hz)."""
+        return (self.f_hz >= self.fit_band_hz[0]) & (self.f_hz <= self.fit_band_hz[1])
 
     @property
     def k(self) -> Estimate:
@@ -223,7 +231,7 @@ def fit_fine(prior: RigParams, frf: Frf, S: np.ndarray, S_std: np.ndarray, m_f_k
     fit = fit_frf(model, {"k": m0.k, "c": m0.c, "K_af": m0.K_af, "delay": 0.0}, f[band], H[band],
                   H_std[band], positive=("k", "c", "K_af"), scales={"delay": 1e-6})
     return FineResult(f_hz=f, H=H, H_std=H_std, S=S, S_std=S_std, fit=fit, m_f_kg=m_f, tau_coil_s=tau,
-                      mode=mode)
+                      mode=mode, averages=frf.averages, fit_band_hz=tuple(fit_band_hz))
 
 
 def identify_fine(session: Session, plan: FinePlan | None = None, m_f_kg: float | None = None) -> FineResult:

@@ -90,9 +90,19 @@ def floor_psd(p: FloorParams, f_hz: np.ndarray, fs: float) -> np.ndarray:
     return (p.rms_m**2 / gain2) * np.abs(hf) ** 2 * 2.0 / fs if gain2 > 0 else np.zeros(len(f_hz))
 
 
+def heads_psd(chain: Chain, p: FloorParams, f_hz: np.ndarray, fs: float, noise_f: float,
+              noise_c: float) -> tuple[np.ndarray, np.ndarray]:
+    """The model's one-sided PSDs (m^2/Hz) of x_f and x_c at rest: the floor ``p`` through ``chain``
+    plus each head's white noise level (noise_f, noise_c, m^2/Hz)."""
+    Tf, Tc = chain.transmissibility(f_hz)
+    Pg = floor_psd(p, f_hz, fs)
+    return np.abs(Tf) ** 2 * Pg + noise_f, np.abs(Tc) ** 2 * Pg + noise_c
+
+
 @dataclass(frozen=True)
 class FloorResult:
-    """The record's statistics, the fitted floor model, the heads' noise."""
+    """The record's statistics, the fitted floor model, the heads' noise; the Welch PSDs (f_hz,
+    psd_f, psd_c, from ``segments`` segments) and the heads' white levels in them (m^2/Hz)."""
 
     record_s: float
     x_f_rms_m: float
@@ -109,6 +119,14 @@ class FloorResult:
     psd_f: np.ndarray
     psd_c: np.ndarray
     fit_chi2_red: float
+    segments: int
+    noise_psd_f: float
+    noise_psd_c: float
+
+    def floor_params(self) -> FloorParams:
+        """The fitted floor model."""
+        return FloorParams(mode_hz=self.mode_hz.value, zeta=self.zeta.value, highpass_hz=self.highpass_hz,
+                           rms_m=self.rms.value)
 
 
 def noise_std_from_level(x: np.ndarray, level: float, fs: float, resolution_m: float, nperseg: int,
@@ -165,14 +183,12 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
 
     band = (f >= FIT_BAND_HZ[0]) & (f <= FIT_BAND_HZ[1])
     fb = f[band]
-    Tf, Tc = chain.transmissibility(fb)
     yf, yc = np.log(Pf[band]), np.log(Pc[band])
 
     def model(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = FloorParams(mode_hz=math.exp(z[1]), zeta=math.exp(z[2]), highpass_hz=prior.highpass_hz,
                         rms_m=math.exp(z[0]))
-        Pg = floor_psd(p, fb, fs)
-        return np.log(np.abs(Tf) ** 2 * Pg + N_f), np.log(np.abs(Tc) ** 2 * Pg + N_c)
+        return tuple(np.log(P) for P in heads_psd(chain, p, fb, fs, N_f, N_c))
 
     def residual(z: np.ndarray) -> np.ndarray:
         mf, mc = model(z)
@@ -198,4 +214,4 @@ def analyse_floor(x_f: np.ndarray, x_c: np.ndarray, fs: float, chain: Chain, pri
         mode_hz=Estimate(float(mode), float(mode * sd[1]), "Hz"),
         zeta=Estimate(float(zeta), float(zeta * sd[2]), "-"), highpass_hz=prior.highpass_hz,
         noise_std=Estimate(sigma, sigma_std, "m"), noise_std_f_m=sig[0], noise_std_c_m=sig[1],
-        f_hz=f, psd_f=Pf, psd_c=Pc, fit_chi2_red=chi2)
+        f_hz=f, psd_f=Pf, psd_c=Pc, fit_chi2_red=chi2, segments=segments, noise_psd_f=N_f, noise_psd_c=N_c)

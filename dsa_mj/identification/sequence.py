@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dsa_mj.identification.adequacy import coarse_checks, fine_checks, floor_checks, friction_checks
 from dsa_mj.identification.coarse import CoarsePlan, CoarseResult, fit_coarse, measure_rest, measure_sliding
 from dsa_mj.identification.fine import (
     TWIN_FIT,
@@ -41,6 +42,7 @@ from dsa_mj.identification.fine import (
 from dsa_mj.identification.floor import Chain, FloorResult, analyse_floor, record_at_rest
 from dsa_mj.identification.friction import FrictionPlan, FrictionResult, breakaway_starts, friction_map
 from dsa_mj.identification.session import Envelope, MoveRecord, SequenceStopped, Session, save_records
+from dsa_mj.measure.adequacy import Check
 from dsa_mj.params import RigParams
 
 
@@ -90,7 +92,8 @@ class IdentificationPlan:
 
 @dataclass
 class Identification:
-    """Everything one sequence measured. A field is None when its step did not run or complete."""
+    """Everything one sequence measured. A field is None when its step did not run or complete;
+    ``checks``: each completed fit's adequacy checks (dsa_mj/identification/adequacy.py)."""
 
     prior: RigParams
     m_f_kg: float
@@ -102,6 +105,7 @@ class Identification:
     friction: FrictionResult | None = None
     stopped: str | None = None
     records: list[MoveRecord] = field(default_factory=list)
+    checks: list[Check] = field(default_factory=list)
     rig_time_s: float = 0.0
     wall_time_s: float = 0.0
 
@@ -126,6 +130,11 @@ class Identification:
             k_fr, c_fr = M * w * w, 2 * v("zeta") * M * w
         return Chain(m_f=self.m_f_kg, k=k, c=c, m_cb=self.m_c_kg - m_b, k_ps=k_ps, c_ps=c_ps, M=M + m_b,
                      k_fr=k_fr, c_fr=c_fr)
+
+    @property
+    def failed_checks(self) -> list[Check]:
+        """The adequacy checks that failed: where the model does not explain the measurement."""
+        return [c for c in self.checks if not c.passed]
 
     def save_records(self, path: str | Path) -> Path:
         """Every move's raw record in one ``.npz`` (:func:`~dsa_mj.identification.session.save_records`)."""
@@ -153,7 +162,7 @@ def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, 
     out = Identification(prior=prior, m_f_kg=prior.fine.m_f_kg if m_f_kg is None else m_f_kg,
                          m_c_kg=prior.coarse.m_c_kg if m_c_kg is None else m_c_kg, records=session.records)
     steps = plan.steps
-    sliding = None
+    sliding = floor_record = None
     try:
         if "fine" in steps:
             frf, S, S_std = measure_fine(session, plan.fine)
@@ -172,6 +181,7 @@ def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, 
             rec = record_at_rest(session, plan.floor_s)
             out.floor = analyse_floor(rec["x_f"], rec["x_c"], session.fs, out.chain(), prior.floor,
                                       prior.sensor.resolution_m)
+            floor_record = rec
         if "friction" in steps:
             K_ac = out.coarse.K_ac.value if out.coarse is not None else prior.coarse.K_ac_N_per_V
             out.friction = friction_map(session, K_ac, out.m_c_kg, plan.friction)
@@ -185,6 +195,23 @@ def identify_rig(rig, prior: RigParams, plan: IdentificationPlan | None = None, 
         session.close()
         out.rig_time_s = session.rig_time_s
         out.wall_time_s = time.perf_counter() - t_wall
+    out.checks = adequacy_checks(out, floor_record)
     if out.stopped and progress is not None:
         progress(f"identification stopped: {out.stopped}")
+    return out
+
+
+def adequacy_checks(ident: Identification, floor_record: MoveRecord | None) -> list[Check]:
+    """The adequacy checks of every fit ``ident`` holds (dsa_mj/identification/adequacy.py); the
+    floor's need its 0 V record."""
+    fs = ident.prior.fs_hz
+    out: list[Check] = []
+    if ident.fine is not None:
+        out += fine_checks(ident.fine, fs)
+    if ident.coarse is not None:
+        out += coarse_checks(ident.coarse, fs)
+    if ident.floor is not None and floor_record is not None:
+        out += floor_checks(floor_record["x_f"], floor_record["x_c"], fs, ident.floor, ident.chain())
+    if ident.friction is not None:
+        out += friction_checks(ident.friction)
     return out

@@ -30,6 +30,10 @@ from scipy.optimize import least_squares
 
 from dsa_mj.measure.checks import as_number, as_signal, same_length
 
+#: the relative accuracy claimed of a fitted FRF model: each line's standard error is floored at this
+#: times |H| in a fit (and in the test of its residual, dsa_mj.measure.adequacy)
+MODEL_REL_FLOOR = 1e-3
+
 
 @dataclass(frozen=True)
 class Estimate:
@@ -59,7 +63,7 @@ class FitResult:
 
 
 def fit_frf(model: Callable[[dict[str, float], np.ndarray], np.ndarray], x0: dict[str, float],
-            f_hz: np.ndarray, H: np.ndarray, sigma: np.ndarray, *, rel_floor: float = 1e-3,
+            f_hz: np.ndarray, H: np.ndarray, sigma: np.ndarray, *, rel_floor: float = MODEL_REL_FLOOR,
             positive: Sequence[str] | None = None, scales: dict[str, float] | None = None) -> FitResult:
     """Fit ``model(params, f) -> H(f)`` to (f_hz, H, sigma); x0: start values by name.
 

@@ -34,12 +34,15 @@ from dsa_mj.measure.excitation import Lines
 @dataclass(frozen=True, eq=False)
 class Frf:
     """A measured frequency response: f_hz (Hz), H (complex, units(y)/units(u)), H_std (its standard
-    error: the rms error of the complex estimate), coherence (0..1; None when not estimated)."""
+    error: the rms error of the complex estimate), coherence (0..1; None when not estimated),
+    averages (the periods or segments H_std was estimated from: its degrees of freedom, for a test
+    of a fit's residual against it; None when not estimated)."""
 
     f_hz: np.ndarray
     H: np.ndarray
     H_std: np.ndarray
     coherence: np.ndarray | None = None
+    averages: int | None = None
 
 
 def _periods(x: np.ndarray, lines: Lines, skip: int, periods: int, detrend: bool) -> np.ndarray:
@@ -87,10 +90,10 @@ def periodic_frf(u, y, lines: Lines, skip: int = 1, detrend: bool = False) -> Fr
         coherence = np.minimum(np.abs(U_mean) ** 2 / np.mean(np.abs(U) ** 2, axis=0),
                                np.abs(Y_mean) ** 2 / np.mean(np.abs(Y) ** 2, axis=0))
     if periods == 1:
-        return Frf(lines.f_hz, H, np.full(lines.count, np.nan), coherence)
+        return Frf(lines.f_hz, H, np.full(lines.count, np.nan), coherence, None)
     # standard error of the complex mean: the rms of the per-period deviations / sqrt(periods)
     std = np.sqrt((np.abs(Y / U - H) ** 2).sum(axis=0) / (periods - 1) / periods)
-    return Frf(lines.f_hz, H, std, coherence)
+    return Frf(lines.f_hz, H, std, coherence, periods)
 
 
 def noise_floor(u, y, lines: Lines, skip: int = 1) -> np.ndarray:
@@ -134,5 +137,5 @@ def welch_frf(u, y, fs: float, nperseg: int) -> Frf:
         H = s_uy / s_uu
         coherence = np.abs(s_uy) ** 2 / (s_uu * s_yy)
         std = np.abs(H) * np.sqrt((1 - coherence) / (coherence * segments))
-    return Frf(f, H, std, coherence)
+    return Frf(f, H, std, coherence, segments)
 
