@@ -408,6 +408,8 @@ def _finish(run: CalibrationRun) -> None:
             "estimates": cal.estimates if cal is not None else {},
             "kept": cal.kept if cal is not None else {},
             "notes": cal.notes if cal is not None else [],
+            "adequacy": report.adequacy_summary(ident) if ident is not None else [],
+            "inadequate": cal.inadequate if cal is not None else {},
             "identification": report.identification_summary(ident) if ident is not None else None,
             "twin": {"table": report.twin_rows(run.checks), "agreement": report.twin_agreement(run.checks),
                      **{m: report.twin_summary(c) for m, c in run.checks.items()}},

@@ -79,6 +79,24 @@ def identification_summary(ident: Identification) -> dict[str, Any]:
     return out
 
 
+def adequacy_summary(ident: Identification) -> list[dict[str, Any]]:
+    """result.json's ``sim.adequacy``: one entry per check of each fit (name, test, statistic,
+    threshold, p_value, passed, figure, meaning, the parameters it covers)."""
+    return [c.to_dict() for c in ident.checks]
+
+
+def adequacy_lines(adequacy: list[dict[str, Any]]) -> list[str]:
+    """The summary's adequacy part: how many checks passed, then a line per failed check."""
+    if not adequacy:
+        return []
+    bad = [a for a in adequacy if not a["passed"]]
+    lines = [f"adequacy (each fit's residual against its noise, false alarm {adequacy[0]['false_alarm']:g} "
+             f"per check): {len(adequacy) - len(bad)} of {len(adequacy)} checks passed"]
+    for a in bad:
+        lines.append(f"  FAIL {a['why']}: {a['meaning']}; marks " + ", ".join(a["parameters"]))
+    return lines
+
+
 def records_summary(ident: Identification) -> list[dict[str, Any]]:
     """One entry per move of the sequence: its name, how it ended, its ticks."""
     return [{"index": i, "move": r.name, "reason": r.reason, "message": r.message, "ticks": r.ticks,
@@ -203,6 +221,7 @@ def summary(result: dict[str, Any]) -> str:
                      f"{reading(d['because_calibrated'], d['because_unit'])} moves {d['what']} from "
                      f"{reading(d['prior'], d['unit'])} to {reading(d['calibrated'], d['unit'])} (the twin "
                      "check's controller is designed from the calibrated values)")
+    lines += adequacy_lines(sim.get("adequacy", []))
     agreement = sim["twin"]["agreement"]
     if agreement:
         lines.append("twin check (|twin / rig - 1| within the tolerance):")
@@ -219,7 +238,15 @@ def summary(result: dict[str, Any]) -> str:
 
 
 def verdict(result: dict[str, Any]) -> str:
-    """One line: "twin agrees with the rig within ..." / "twin differs: ..." / why it was not checked."""
+    """One line: "twin agrees with the rig within ..." / "twin differs: ..." / why it was not checked,
+    after "model inadequate (the failed checks): " when a fit's adequacy check failed."""
+    bad = [a["name"] for a in result["sim"].get("adequacy", []) if not a["passed"]]
+    twin = twin_verdict(result)
+    return f"model inadequate ({'; '.join(bad)}): {twin}" if bad else twin
+
+
+def twin_verdict(result: dict[str, Any]) -> str:
+    """The twin check's part of the verdict (:func:`verdict`)."""
     agreement = result["sim"]["twin"]["agreement"]
     if result["status"] != "completed":
         why = result.get("stopped") or result.get("error") or result["status"]

@@ -36,7 +36,8 @@ SLIDING_PARAMETERS = ("coarse.K_ac_N_per_V", "frame.m_kg", "frame.k_N_per_m", "f
                       "frame.mode_hz", "frame.zeta")
 REST_PARAMETERS = ("coarse.k_presliding_N_per_m", "coarse.c_presliding_N_s_per_m")
 FLOOR_PARAMETERS = ("floor.rms_m", "floor.mode_hz", "floor.zeta", "sensor.noise_std_m")
-FRICTION_PARAMETERS = ("friction.mean_N", "friction.std_N", "friction.min_N", "friction.max_N")
+FRICTION_PARAMETERS = ("friction.mean_N", "friction.std_N", "friction.min_N", "friction.max_N",
+                       "friction.map_file")
 #: where the 0 V spectra are searched for lines, Hz: the floor model's band and the chain's up to
 #: 1 kHz; above, the heads' quantisation noise is coloured and the model holds only its 2-9 kHz median
 LINES_BAND_HZ = (3.0, 1000.0)
@@ -54,11 +55,12 @@ def frf_check(name: str, H: np.ndarray, H_model: np.ndarray, H_std: np.ndarray, 
     """The chi-square test of one fitted FRF (:func:`dsa_mj.measure.adequacy.frf_residual`)."""
     stat, threshold, p = A.frf_residual(H, H_model, H_std, averages, MODEL_REL_FLOOR)
     law = "chi2(2)/2" if averages is None else f"F(2, {2 * (averages - 1)})"
+    sign = "<=" if stat <= threshold else ">"
     return A.Check(name=name, test=f"chi-square per degree of freedom of the residual over its standard "
                                    f"error ({H.size} lines, each {law} if the model is right)",
                    statistic=stat, threshold=threshold, p_value=p,
-                   figure=f"residual {math.sqrt(stat):.3g}x its noise in rms (chi-square per line "
-                          f"{stat:.3g}, threshold {threshold:.3g})",
+                   figure=f"residual {math.sqrt(stat):.3g}x its noise in rms (chi-square per line {stat:.3g} "
+                          f"{sign} {threshold:.3g})",
                    meaning="the model does not explain the response", parameters=parameters)
 
 
@@ -106,13 +108,15 @@ def floor_lines(floor: FloorResult, chain: Chain, fs: float) -> A.Check:
     i, p = _two_heads(res)
     ratio, threshold, _, j = res[i]
     head = ("x_f", "x_c")[i]
+    sign = "<=" if ratio <= threshold else ">"
     return A.Check(name="floor: lines", test=f"largest Welch PSD bin over the fitted floor model's, "
                                              f"{LINES_BAND_HZ[0]:g}-{LINES_BAND_HZ[1]:g} Hz, x_f and x_c "
                                              f"(each bin chi2({dof:.3g})/{dof:.3g} if the model is right)",
                    statistic=ratio, threshold=threshold, p_value=p,
-                   figure=f"largest line {ratio:.3g}x the floor model's PSD at {f[band][j]:.4g} Hz in {head} "
-                          f"(threshold {threshold:.3g}x)",
-                   meaning="a periodic disturbance the floor model lacks", parameters=FLOOR_PARAMETERS)
+                   figure=f"a line at {f[band][j]:.4g} Hz in {head}, {ratio:.3g}x the floor model's PSD "
+                          f"({sign} {threshold:.3g}x)",
+                   meaning="a narrow-band disturbance the floor model lacks (periodic, or a transient's)",
+                   parameters=FLOOR_PARAMETERS)
 
 
 def floor_stationarity(x_f: np.ndarray, x_c: np.ndarray, fs: float, floor: FloorResult) -> A.Check:
@@ -129,12 +133,13 @@ def floor_stationarity(x_f: np.ndarray, x_c: np.ndarray, fs: float, floor: Floor
     i, p = _two_heads(res)
     B, threshold, _, spread, dof = res[i]
     head = ("x_f", "x_c")[i]
+    sign = "<=" if B <= threshold else ">"
     return A.Check(name="floor: stationarity", test=f"Bartlett's statistic of the variances of {k} segments, "
                                                     f"x_f and x_c (chi2({k - 1}) if stationary)",
                    statistic=B, threshold=threshold, p_value=p,
-                   figure=f"the variance of {head} changes {spread:.3g}x between {(x.size // k) / fs:.2g} s "
-                          f"segments (Bartlett {B:.3g}, threshold {threshold:.3g}, {dof:.3g} degrees of "
-                          "freedom each)",
+                   figure=f"{head}'s variance changes {spread:.3g}x across {(x.size // k) / fs:.2g} s "
+                          f"segments (Bartlett {B:.3g} {sign} {threshold:.3g}, {dof:.3g} degrees of freedom "
+                          "each)",
                    meaning="a disturbance that comes and goes: the floor is not stationary",
                    parameters=FLOOR_PARAMETERS)
 
@@ -146,12 +151,13 @@ def friction_checks(fr: FrictionResult) -> list[A.Check]:
     ratio = g_rms / fr.std_N if fr.std_N > 0 else math.inf
     k = _largest_line(fr.g_N)
     pitch = (fr.x_m[-1] - fr.x_m[0]) / k if k else math.nan
+    sign = "<=" if ratio <= G_MAX_FRACTION else ">"
     return [A.Check(name="friction: direction-independent force",
                     test="rms of g(x) (half the sum of the forces out and back) over the friction's std "
                          "along the rail (a tolerance on the model: the twin has no g)",
                     statistic=ratio, threshold=G_MAX_FRACTION, p_value=math.nan,
-                    figure=f"g(x) rms {g_rms:.3g} N is {100 * ratio:.3g} % of the friction's std "
-                           f"{fr.std_N:.3g} N (at most {100 * G_MAX_FRACTION:g} %), its largest line at a "
+                    figure=f"g(x) rms {g_rms:.3g} N, {100 * ratio:.3g} % of the friction's std "
+                           f"{fr.std_N:.3g} N ({sign} {100 * G_MAX_FRACTION:g} %), largest at a "
                            f"{pitch * 1e3:.3g} mm pitch",
                     meaning="a force along the rail the twin lacks (cogging, a cable, a tilt)",
                     parameters=FRICTION_PARAMETERS)]

@@ -56,17 +56,20 @@ class Check:
     def passed(self) -> bool:
         return bool(self.statistic <= self.threshold)
 
+    def p_text(self) -> str:
+        """", p = 1.5e-04" (p below 1e-300: "p < 1e-300"; "" for a tolerance without one)."""
+        if math.isnan(self.p_value):
+            return ""
+        return ", p < 1e-300" if self.p_value < 1e-300 else f", p = {self.p_value:.2g}"
+
     def why(self) -> str:
         """One clause: what failed and by how much ("" when it passed)."""
-        if self.passed:
-            return ""
-        p = "" if math.isnan(self.p_value) else f", p = {self.p_value:.2g}"
-        return f"{self.name}: {self.figure}{p}: {self.meaning}"
+        return "" if self.passed else f"{self.name}: {self.figure}{self.p_text()}"
 
     def to_dict(self) -> dict:
         return {"name": self.name, "test": self.test, "statistic": self.statistic,
                 "threshold": self.threshold, "p_value": self.p_value, "false_alarm": FALSE_ALARM,
-                "passed": self.passed, "figure": self.figure, "meaning": self.meaning,
+                "passed": self.passed, "figure": self.figure, "why": self.why(), "meaning": self.meaning,
                 "parameters": list(self.parameters)}
 
 

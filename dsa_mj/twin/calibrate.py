@@ -5,7 +5,9 @@ the measurements determine, the prior everywhere else, and a TOML that says whic
 :class:`Calibration`: the calibrated ``params`` (a RigParams), the ``estimates``
 {TOML path: {estimate, std, prior, unit}} of everything identified, and ``kept`` {TOML path:
 reason} for every parameter left at its prior. ``Calibration.to_toml()`` writes a file that
-``RigParams.from_toml`` (and every ``--config``) reads, each key commented "identified" or "prior".
+``RigParams.from_toml`` (and every ``--config``) reads, each key commented "identified" or "prior";
+an identified key whose fit failed an adequacy check (dsa_mj/identification/adequacy.py) is
+commented "identified; model inadequate: why" (``inadequate`` {TOML path: why}).
 
 What moves and why:
 
@@ -99,12 +101,14 @@ NOT_IDENTIFIED = {
 
 @dataclass
 class Calibration:
-    """The calibrated RigParams, what was identified (``estimates``) and what kept its prior (``kept``)."""
+    """The calibrated RigParams, what was identified (``estimates``), what kept its prior (``kept``) and
+    which estimates come from a fit the model does not explain (``inadequate``: path -> why)."""
 
     params: RigParams
     prior: RigParams
     estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
     kept: dict[str, str] = field(default_factory=dict)
+    inadequate: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     friction_map: tuple[np.ndarray, np.ndarray] | None = None  #: measured (x_m, breakaway N), for map_file
 
@@ -124,13 +128,15 @@ class Calibration:
 
     def to_toml(self, header: str = "", relative_to: str | Path | None = None) -> str:
         """TOML text ``RigParams.from_toml`` reads back to ``params``; every key's comment says where its
-        value comes from ("identified: estimate +- std unit" or "prior: why").
+        value comes from ("identified: estimate +- std unit", "identified; model inadequate: why;
+        estimate +- std unit" or "prior: why").
 
         relative_to: the folder the file will sit in; file names under it are written relative."""
         base = Path(relative_to).resolve() if relative_to is not None else None
         lines = header.splitlines() if header else []
         lines += ["dsa-mj calibration: 'identified' lines come from the identification (estimate +- std),",
-                  "'prior' lines keep the prior's value (the reason follows)."]
+                  "'prior' lines keep the prior's value (the reason follows); 'model inadequate': the fit",
+                  "that gave the value failed its adequacy check (the model does not explain the data)."]
         lines += [f"note: {n}" for n in self.notes]
         values = flatten(self.params.to_dict())
         comments = {}
@@ -138,14 +144,19 @@ class Calibration:
             if isinstance(value, str) and value and base is not None and Path(value).is_relative_to(base):
                 values[name] = str(Path(value).relative_to(base))
             if name == "friction.map_file" and value:
-                comments[name] = ("identified: the friction measured along the rail "
-                                  "(breakaway = sliding / coulomb_ratio)")
+                comments[name] = self._identified(name, "the friction measured along the rail "
+                                                        "(breakaway = sliding / coulomb_ratio)")
             elif name in self.estimates:
                 e = self.estimates[name]
-                comments[name] = f"identified: {e['estimate']:.6g} +- {e['std']:.2g} {e['unit']}"
+                comments[name] = self._identified(name, f"{e['estimate']:.6g} +- {e['std']:.2g} {e['unit']}")
             else:
                 comments[name] = f"prior: {self.kept.get(name, 'not identified')}"
         return toml_text(unflatten(values), comments, header="\n".join(lines))
+
+    def _identified(self, path: str, what: str) -> str:
+        """An identified key's comment: "identified: what", or with the failed check's clause."""
+        why = self.inadequate.get(path)
+        return f"identified; model inadequate: {why}; {what}" if why else f"identified: {what}"
 
     def summary_rows(self) -> list[tuple[str, str, str, str]]:
         """(path, estimate +- std, prior, unit) for a table."""
@@ -191,11 +202,22 @@ def calibrate(ident: Identification) -> Calibration:
     if ident.friction is not None:
         _friction(ident, put, changes, cal)
     cal.params = _set(prior, changes)
+    cal.inadequate = inadequate_parameters(ident)
     reasons = _missing_reasons(ident)
     for path in flatten(prior.to_dict()):
         if path not in changes:
             cal.kept[path] = reasons.get(path) or NOT_IDENTIFIED.get(path) or "not identified"
     return cal
+
+
+def inadequate_parameters(ident: Identification) -> dict[str, str]:
+    """{TOML path: why} for each parameter a fit determined that failed an adequacy check (the
+    checks' clauses joined by "; " when several failed)."""
+    out: dict[str, list[str]] = {}
+    for check in ident.failed_checks:
+        for path in check.parameters:
+            out.setdefault(path, []).append(check.why())
+    return {path: "; ".join(why) for path, why in out.items()}
 
 
 def _get_prior(prior: RigParams, path: str) -> float:
