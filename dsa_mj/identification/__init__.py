@@ -15,6 +15,7 @@ Modules, one job each (the multisines, the FRF estimator and the fits they use a
 * :mod:`.coarse`      -- u_c -> x_c sliding and at rest; K_ac, the frame mode, the contact
 * :mod:`.floor`       -- both actuators at 0 V: floor model, the heads' noise
 * :mod:`.friction`    -- friction along the rail from the motor force; breakaway starts
+* :mod:`.adequacy`    -- does each fit explain its data: its residual against the measurement's noise
 * :mod:`.sequence`    -- all of it in order, stopping cleanly on the first failed move
 * :mod:`.simulated`   -- on the simulated plant itself, not through the Rig interface: the open-loop
   record, network-analyser FRFs (ground truth), the push test
