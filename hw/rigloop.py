@@ -269,11 +269,12 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
             return _set_fault(link, F_HOST_LATE, t, t, cur)
 
 
-def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, out, ctl, link, rejects,
-             flt, sup_lim, sup_st, lim_i, hk, rx, tx, times):
+def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, ff, out, ctl, link,
+             rejects, flt, sup_lim, sup_st, lim_i, hk, rx, tx, times):
     """The run (see the module docstring); returns the RunEnd (also in ctl[END]). extra_slots: the
     state slots of the controller's declared signals, written to extra_out (len(extra_slots), ticks)
-    after each step, with the row."""
+    after each step, with the row. ff: (2, ticks) the learned feedforward added to the controller's
+    u_f (row 0) and u_c (row 1), V (dsa_mj/loop/feedforward.py), before the supervisor's checks."""
     ts = np.zeros(2, dtype=np.int64)
     ctx = np.zeros(fk.CTX_BYTES, dtype=np.uint8)
     dig = np.zeros(fk.DIGEST_BYTES, dtype=np.uint8)
@@ -302,6 +303,8 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
             flt[LinkFloat.STOP_U_F], flt[LinkFloat.STOP_U_C] = u_f, u_c
             end, end_tick = (E_BAD_INPUT if status == _BAD_INPUT else E_BAD_OUTPUT), n
             break
+        u_f += ff[0, n]
+        u_c += ff[1, n]
         x_c = flt[LinkFloat.X_C]
         out[Signal.r, n] = r
         out[Signal.r_c, n] = cst[s_rc] if s_rc != NO_SLOT else np.nan
@@ -377,8 +380,8 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
 _F8, _I8, _U8 = types.float64[::1], types.int64[::1], types.uint8[::1]
 #: the kernel's one signature: any controller step (STEP_TYPE) runs in the same machine code
 KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _I8, types.float64[:, ::1], _F8, _F8, _F8,
-                               types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8, _I8, _U8, _U8, _U8,
-                               types.int64[:, ::1])
+                               types.float64[:, ::1], types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8,
+                               _I8, _U8, _U8, _U8, types.int64[:, ::1])
 _kernel = None
 compile_s: float | None = None  #: how long the kernel took to compile in this process, s
 
@@ -405,9 +408,9 @@ def warm_up(kernel: ControllerKernel) -> None:
     none = np.zeros(0)
     compile_kernel()(kernel.step, kernel.coef.copy(), kernel.state.copy(), kernel.recorded_slots,
                      kernel.extra_slots, np.zeros((len(kernel.extra_signals), 0)), none, none, none,
-                     np.zeros((len(Signal), 0)), np.zeros(len(Ctl), dtype=np.int64), la.link, la.rejects,
-                     la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.hk, la.rx, la.tx,
-                     np.zeros((2, 0), dtype=np.int64))
+                     np.zeros((2, 0)), np.zeros((len(Signal), 0)), np.zeros(len(Ctl), dtype=np.int64),
+                     la.link, la.rejects, la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.hk,
+                     la.rx, la.tx, np.zeros((2, 0), dtype=np.int64))
 
 
 _memory_lock: str | None = None
@@ -470,8 +473,8 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     ctl = np.zeros(len(Ctl), dtype=np.int64)
     r_arr, rd_arr, rdd_arr = job.refs
     args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, kernel.extra_slots,
-            job.controller_out, r_arr, rd_arr, rdd_arr, job.out, ctl, la.link, la.rejects, la.flt, sup_lim,
-            sup_st, la.lim_i, la.hk, la.rx, la.tx, times)
+            job.controller_out, r_arr, rd_arr, rdd_arr, job.feedforward, job.out, ctl, la.link, la.rejects,
+            la.flt, sup_lim, sup_st, la.lim_i, la.hk, la.rx, la.tx, times)
     worker = _Worker(args, realtime, cpu)
     rec, chunk = job.block_recorder, job.chunk
     every = job.progress_every if job.progress is not None else 0

@@ -308,4 +308,4 @@ def test_one_compilation_of_the_loop_serves_every_controller():
     assert len(compiled.run_segment.signatures) == 1
     assert compiled.run_segment.signatures[0][0] == STEP_TYPE
     with pytest.raises(TypeError, match="No matching definition"):  # never a specialisation on one step
-        compiled.run_segment(fused.step, *([None] * 17))
+        compiled.run_segment(fused.step, *([None] * 18))

@@ -10,6 +10,7 @@ At tick n the loop (when y[n] is sampled and u[n] applied: the timing contract, 
 2. evaluates the reference r(n Ts) and its derivatives;
 3. computes the command u[n] = controller.step(y[n], r[n], ...) (and lets the supervisor clamp
    or zero it);
+   and adds the learned feedforward's row n, if any (dsa_mj/loop/feedforward.py);
 4. records tick n (y[n], u[n], the controller's internal signals, those it declares of its own
    (:class:`ControllerSignals`), the rig's ground truth at n Ts);
 5. applies u[n] (``rig.step``) and receives y[n+1].
@@ -67,6 +68,7 @@ from dsa_mj.runtime.interrupts import check_interrupt, shielded
 if TYPE_CHECKING:
     from collections.abc import Callable
 
+    from dsa_mj.loop.feedforward import Feedforward
     from dsa_mj.trajectory.moves import Trajectory
 
 __all__ = ["CHUNK", "COARSE_SATURATION_S", "ENGINES", "SIGNALS", "BlockRecorder", "Controller",
@@ -90,6 +92,7 @@ def run_loop(
     progress_every_s: float = 0.5,
     arm: bool = False,
     engine: str = "auto",
+    feedforward: Feedforward | None = None,
 ) -> LoopResult:
     """Run the closed loop for ``duration_s`` (s) from rest at the trajectory's start.
 
@@ -112,6 +115,8 @@ def run_loop(
     hw/rigloop.py) with such a controller, the same conditions, that rig's compiled loop (the same
     rows as the Python engine); else the Python engine. "python" always the Python engine;
     "compiled" a compiled one or a ValueError saying why not.
+    feedforward: a learned table (:class:`dsa_mj.loop.feedforward.Feedforward`) added to the
+    controller's commands at every tick by every engine (tick 0 = the record's start); None: none.
     """
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
@@ -149,7 +154,8 @@ def run_loop(
             kernels = None
     job = LoopJob(fs=fs, duration_s=duration_s, refs=refs, out=np.full((len(SIGNALS), n_ticks), np.nan),
                   limits=limits, progress=progress, progress_every=max(1, round(progress_every_s * fs)),
-                  chunk=CHUNK, block_recorder=block_rec, controller_signals=declared)
+                  chunk=CHUNK, block_recorder=block_rec, controller_signals=declared,
+                  feedforward=None if feedforward is None else feedforward.table(fs, n_ticks))
     check_interrupt()  # after SIGINT / SIGTERM no run starts (dsa_mj/runtime/interrupts.py)
     y = rig.reset(x_c0=start)
     armed = arm and isinstance(rig, ArmableRig)

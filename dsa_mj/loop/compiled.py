@@ -3,8 +3,9 @@ per tick.
 
 Per tick n, exactly as the Python engine (dsa_mj/loop/python.py; the timing contract,
 dsa_mj/rig.py): stop if the lens touched its end stop in the last step or the interferometer
-lost lock; u[n] = controller(y[n], r[n]); the row of :class:`~dsa_mj.loop.signals.Signal` for
-tick n and the controller's declared signals; stop on a coarse force held at its limit too long;
+lost lock; u[n] = controller(y[n], r[n]) + the feedforward's row n; the row of
+:class:`~dsa_mj.loop.signals.Signal` for tick n and the controller's declared signals; stop on a
+coarse force held at its limit too long;
 apply u[n], y[n+1]. Both engines run the same kernels (the plant's
 :func:`~dsa_mj.sim.plant.plant_step`, the controller's step of dsa_mj/control/kernel.py) in the
 same order with the same stop rules and the same stop messages
@@ -72,15 +73,16 @@ class Recorded(Slots):
     SIGMA = "the slot of sigma"
 
 
-def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr, rd_arr, rdd_arr, out, ls,
-                n0, n1, stroke_touch, sat_limit, sat_ticks_max):
+def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr, rd_arr, rdd_arr, ff, out,
+                ls, n0, n1, stroke_touch, sat_limit, sat_ticks_max):
     """Ticks n0 <= n < n1 of the closed loop; returns (SegmentEnd, n, u_f, u_c).
 
     step, coef, cst: the controller's kernel (dsa_mj/control/kernel.py: its step, coefficients and
     state); slots: layout :class:`Recorded`; extra_slots: the state slots of its declared signals,
     written to extra_out (len(extra_slots), ticks); plant: the plant's arrays (Plant.kernel_arrays(),
     plant_step's arguments before u_f, u_c), st: its state array among them (PLANT_STATE_ARG); r_arr,
-    rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); out: (len(Signal), ticks), a row written
+    rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); ff: (2, ticks) the feedforward added to
+    u_f (row 0) and u_c (row 1), V (dsa_mj/loop/feedforward.py); out: (len(Signal), ticks), a row written
     for every tick run; ls: layout LoopState.
     DONE (n = n1) or REFILL (n = the next tick: the plant must refill, then sample): continue
     from n. Any other end stops the run at tick n; ticks < n are in ``out``, except for
@@ -101,6 +103,8 @@ def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr
             return SegmentEnd.BAD_INPUT, n, 0.0, 0.0
         if status != CtrlStatus.OK:
             return SegmentEnd.BAD_OUTPUT, n, u_f, u_c
+        u_f += ff[0, n]
+        u_c += ff[1, n]
         x_f, x_c = st[PlantState.X_F], st[PlantState.X_C]
         out[Signal.r, n] = r
         out[Signal.r_c, n] = cst[s_r_c] if s_r_c != NO_SLOT else np.nan
@@ -139,7 +143,7 @@ def segment_signature(plant_arrays: tuple[np.ndarray, ...]):
     return types.Tuple((types.int64, types.int64, types.float64, types.float64))(
         STEP_TYPE, _F1, _F1, _I1, _I1, _F2,  # step, coef, state, slots, extra_slots, extra_out
         _F1, typeof(tuple(plant_arrays)),  # st, plant
-        _F1, _F1, _F1, _F2, _F1,  # r_arr, rd_arr, rdd_arr, out, ls
+        _F1, _F1, _F1, _F2, _F2, _F1,  # r_arr, rd_arr, rdd_arr, ff, out, ls
         types.int64, types.int64, types.float64, types.float64, types.int64)  # n0, n1, limits
 
 
@@ -296,8 +300,9 @@ def _segments(job: LoopJob, k: Kernels, handoff: RecorderHandoff,
             n1 = min(n1, (n // every + 1) * every)
         plant.ensure_sampled()
         end, n_next, u_f, u_c = run_segment(kern.step, kern.coef, kern.state, slots, extra_slots, extra_out,
-                                            plant_state, k.plant_arrays, r_arr, rd_arr, rdd_arr, out, ls, n,
-                                            n1, stroke_touch, sat_limit, sat_ticks_max)
+                                            plant_state, k.plant_arrays, r_arr, rd_arr, rdd_arr,
+                                            job.feedforward, out, ls, n, n1, stroke_touch, sat_limit,
+                                            sat_ticks_max)
         progress.done = n_next + 1 if end == SegmentEnd.FORCE_SATURATION else n_next
         if end == SegmentEnd.REFILL:
             plant.refill_and_sample()

@@ -2,7 +2,8 @@
 
 Per tick n (the timing contract, dsa_mj/rig.py; the order of :mod:`dsa_mj.loop`): stop if the
 control interferometer lost lock; u[n] = controller.step(y[n], r[n], r'[n], r''[n]) (a ValueError
-stops the run: NON_FINITE); the supervisor may clamp or zero it; the row of
+stops the run: NON_FINITE), plus the feedforward's row n (dsa_mj/loop/feedforward.py); the
+supervisor may clamp or zero it; the row of
 :data:`~dsa_mj.loop.signals.SIGNALS` for tick n; a tripped supervisor's zero command is applied and
 the run stops; stop on a coarse force held at its limit for more than the allowed ticks (the
 signals the controller declares, :class:`~dsa_mj.loop.signals.ControllerSignals`, are read right
@@ -50,6 +51,7 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
     reason, message = StopReason.COMPLETED, ""
     sup_filter = supervisor.filter if supervisor is not None else None
     ctrl_step = controller.step
+    ff_f, ff_c = job.feedforward.tolist() if job.has_feedforward else (None, None)
     rig_step = rig.step
     stop_asked = stop_requested  # local names in the per-tick loop
     try:
@@ -68,6 +70,9 @@ def run(job: LoopJob, rig: Rig, controller: Controller, y: Measurement, supervis
                 except ValueError as e:
                     reason, message = job.stop(StopReason.NON_FINITE, n, str(e))
                     break
+                if ff_f is not None:  # the learned feedforward, beside the controller's command
+                    u_f += ff_f[n]
+                    u_c += ff_c[n]
                 ok = 1.0
                 if sup_filter is not None:
                     u_f, u_c = sup_filter(n, y, u_f, u_c)

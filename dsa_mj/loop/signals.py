@@ -295,6 +295,8 @@ class LoopJob:
     a :class:`ProgressBar` moved to the simulated time then, or None. chunk: ticks per block moved
     into ``out`` / handed to ``block_recorder``. controller_signals: what the controller records of
     its own; controller_out: (len(controller_signals.names), ticks), NaN until a tick is written.
+    feedforward: (2, ticks) V added to the controller's u_f (row 0) and u_c (row 1) at every tick
+    (dsa_mj/loop/feedforward.py; zeros: none); ``has_feedforward`` says whether any is non-zero.
     """
 
     fs: float
@@ -308,10 +310,20 @@ class LoopJob:
     block_recorder: BlockRecorder | None
     controller_signals: ControllerSignals = field(default_factory=ControllerSignals)
     controller_out: np.ndarray | None = None
+    feedforward: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.controller_out is None:
             self.controller_out = np.full((len(self.controller_signals.names), self.n_ticks), np.nan)
+        if self.feedforward is None:
+            self.feedforward = np.zeros((2, self.n_ticks))
+        if self.feedforward.shape != (2, self.n_ticks) or not self.feedforward.flags.c_contiguous:
+            raise ValueError(f"the feedforward must be a contiguous (2, {self.n_ticks}) array, "
+                             f"got {self.feedforward.shape}")
+
+    @property
+    def has_feedforward(self) -> bool:
+        return bool(np.any(self.feedforward))
 
     @property
     def n_ticks(self) -> int:
