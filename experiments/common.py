@@ -43,6 +43,7 @@ if TYPE_CHECKING:
 
     from dsa_mj.design import Design
     from dsa_mj.loop import LoopResult
+    from dsa_mj.loop.feedforward import Feedforward
     from dsa_mj.record import Recorder, RunRecorder
     from dsa_mj.rig import Rig
     from dsa_mj.runtime.progress import Progress
@@ -113,6 +114,9 @@ class RunOptions(CommandOptions):
     #: your controller, MODULE:NAME or FILE.py:NAME (experiments/user_controller.py), in place of the
     #: paper's in the experiments that take one (``Experiment.takes_controller``); None: the paper's
     controller: str | None = None
+    #: a learned feedforward (``dsa-mj learn``'s feedforward.npz) applied to the run it was learned for
+    #: (dsa_mj/loop/feedforward.py); None: none
+    feedforward: Path | None = None
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
     #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full
@@ -152,6 +156,7 @@ class RunContext:
     run_status: dict[str, str] = field(default_factory=dict)
     stop_messages: dict[str, str] = field(default_factory=dict)
     user_controller: UserController | None = None  #: ``--controller``, loaded and probed
+    feedforward: Feedforward | None = None  #: ``--feedforward``, loaded and checked against the runs
 
     @property
     def name(self) -> str:
@@ -231,20 +236,24 @@ class RunContext:
 
         return Plant(self.params, seed=self.seed)
 
-    def make_rig(self) -> Rig:
+    def make_rig(self, trial: int = 0) -> Rig:
         """The rig this run drives: the seeded MuJoCo plant of ``params``, or with ``--rig HOST:PORT``
         the lab rig over UDP behind the safety supervisor (refused without ``--arm``:
         :meth:`experiments.rigs.RigOptions.require_arm`; :meth:`experiments.rigs.RigOptions.make_rig`)."""
         self.options.require_arm(self.name)
-        return self.options.make_rig(self.params, self.seed)
+        return self.options.make_rig(self.params, self.seed, trial)
 
     def simulate(self, controller_cls: Callable[[Design], Any], trajectory: Trajectory, duration_s: float,
-                 recorder: RunRecorder | None = None, run: str | None = None) -> LoopResult:
+                 recorder: RunRecorder | None = None, run: str | None = None, trial: int = 0,
+                 feedforward: Feedforward | None = None) -> LoopResult:
         """One closed-loop run from rest at the trajectory's start: ``controller_cls(design)`` on a
         fresh rig (:meth:`make_rig`), the design from :meth:`make_design`; the rig is closed after.
 
         run: its name in result.json's ``runs`` (default: the recorder's run prefix, else the
-        experiment's name). After SIGINT / SIGTERM no run starts (Interrupted), and a run the
+        experiment's name). trial: the simulated rig's trial (:meth:`make_rig`). feedforward: a
+        learned table added to the controller's commands (dsa_mj/loop/feedforward.py); None: the one
+        ``--feedforward`` gives this run (:meth:`feedforward_for`), if any.
+        After SIGINT / SIGTERM no run starts (Interrupted), and a run the
         interrupt stopped raises Interrupted once its rig is closed: the experiment ends there
         (its recording keeps every tick up to the interrupt; result.json marks it). A run that
         stopped early for any other reason raises :class:`RunStopped` the same way, and so does a
@@ -259,11 +268,13 @@ class RunContext:
         rig = None
         try:
             self.run_status[name] = "running"
-            rig = self.make_rig()
+            if feedforward is None:
+                feedforward = self.feedforward_for(name, trajectory)
+            rig = self.make_rig(trial)
             with self.progress_bar(duration_s) as bar:
                 res = run_loop(rig, controller_cls(design), trajectory, duration_s,
                                LoopLimits.from_rig(self.params), recorder=recorder, progress=bar,
-                               arm=self.options.arm)
+                               arm=self.options.arm, feedforward=feedforward)
         except KeyboardInterrupt:
             self.run_status[name] = INTERRUPTED
             raise
@@ -289,6 +300,22 @@ class RunContext:
             self.stop_messages[name] = res.message or res.reason.value
             raise RunStopped(name, self.stop_messages[name])
         return res
+
+    def feedforward_for(self, run: str, trajectory: Trajectory) -> Feedforward | None:
+        """The ``--feedforward`` table if it was learned for ``run`` with this record's timing (its
+        move starting at the trajectory's t0), else None. A table of the run learned with another
+        start is refused (ConfigError, one line): its ticks would fall at the wrong places."""
+        ff = self.feedforward
+        if ff is None or ff.about.get("run") != run:
+            return None
+        t0 = ff.about.get("t0_s")
+        if t0 is None or not math.isclose(float(t0), trajectory.t0_s, abs_tol=1e-12):
+            from dsa_mj.params import ConfigError
+
+            raise ConfigError(f"--feedforward: {self.options.feedforward}: learned with the move starting at "
+                              f"{t0} s, this run's starts at {trajectory.t0_s:g} s (learn and run both with "
+                              "--smoke, or both without)")
+        return ff
 
     def progress(self, message: str) -> None:
         """One line of progress on stderr, "[NAME] message" (long runs must show they are alive);

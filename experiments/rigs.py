@@ -77,15 +77,17 @@ class RigOptions:
         if self.rig and not self.arm:
             raise SystemExit(f"{who}: {doing}; add --arm to allow that (nothing was sent to {self.rig})")
 
-    def make_rig(self, params: RigParams, seed: int) -> Rig:
-        """A fresh rig: the MuJoCo plant of ``params`` seeded with ``seed``, or with :attr:`rig` the lab
-        rig at that address behind the supervisor, ``params`` being what the host assumes of it (fs,
-        count resolution, limits); without :attr:`arm` a lab rig is refused (:meth:`require_arm`:
-        nothing would move, and a run of 0 V outputs ends as if the controller had failed)."""
+    def make_rig(self, params: RigParams, seed: int, trial: int = 0) -> Rig:
+        """A fresh rig: the MuJoCo plant of ``params`` seeded with ``seed`` (its identity) at ``trial``
+        (its randomness: dsa_mj.sim.plant.Plant; a lab rig's every move is a trial of its own), or
+        with :attr:`rig` the lab rig at that address behind the supervisor, ``params`` being what the
+        host assumes of it (fs, count resolution, limits); without :attr:`arm` a lab rig is refused
+        (:meth:`require_arm`: nothing would move, and a run of 0 V outputs ends as if the controller
+        had failed)."""
         if not self.rig:
             from dsa_mj.sim.plant import Plant
 
-            return Plant(params, seed=seed)
+            return Plant(params, seed=seed, trial=trial)
         self.require_arm("this run")
         from hw.auth import default_key_path, read_key_file
         from hw.driver import UdpRig

@@ -54,6 +54,8 @@ from experiments.user_controller import load as load_controller
 if TYPE_CHECKING:
     from collections.abc import Iterator, Mapping
 
+    from dsa_mj.loop.feedforward import Feedforward
+
 Options = TypeVar("Options", bound=CommandOptions)
 
 #: the name an unfinished, interrupted run is kept under: OUT/NAME.interrupted
@@ -163,6 +165,25 @@ def prepare_controller(options: RunOptions, params: Mapping[str, Any] | None = N
     return user
 
 
+def checked_feedforward(options: RunOptions, experiment: Experiment) -> Feedforward:
+    """``--feedforward FILE`` loaded, refused in one line (ConfigError) when it cannot apply: a bad
+    file, another sampling rate than the rig's, or no run of ``experiment`` it was learned for."""
+    from dsa_mj.loop.feedforward import FeedforwardError, load_feedforward
+    from dsa_mj.params import ConfigError
+
+    rig = load_rig_config(options.config)
+    try:
+        ff = load_feedforward(options.feedforward)
+        ff.table(rig.params.fs_hz, 0)  # the sampling rate
+    except FeedforwardError as e:
+        raise ConfigError(f"--feedforward: {e}") from None
+    runs = (*experiment.runs, *((experiment.trajectory_run,) if options.trajectory is not None else ()))
+    if ff.about.get("run") not in runs:
+        raise ConfigError(f"--feedforward: {options.feedforward} was learned for the run "
+                          f"{ff.about.get('run')!r}; {experiment.name} runs {', '.join(runs) or 'no move'}")
+    return ff
+
+
 def run_command(name: str, options: RunOptions) -> int:
     """``dsa-mj run NAME`` (and ``python -m experiments.NAME``): :func:`run_experiment`; the exit
     code, 0, or :data:`EXIT_STOPPED` for a run whose loop stopped early (its line printed)."""
@@ -234,6 +255,10 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     if options.trajectory is not None and experiment.trajectory_run is None:
         takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
         raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
+    feedforward = None
+    if options.feedforward is not None:
+        feedforward = checked_feedforward(options, experiment)
+        provenance["feedforward"] = {"file": str(options.feedforward), **feedforward.about}
     module = importlib.import_module(experiment.module)
     check_interrupt()  # nothing starts after an interrupt (reproduce's next job)
     with RunFolder(options.out, name) as folder:
@@ -242,7 +267,7 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
             folder.mkdir("figures")
         ctx = RunContext(experiment=experiment, options=options, params=rig.params,
                          design_params=design_rig.params, folder=folder.path, figures=figures, design=design,
-                         provenance=provenance, user_controller=user)
+                         provenance=provenance, user_controller=user, feedforward=feedforward)
         t0 = time.perf_counter()
         result: Result | None = None
         signum: int | None = None

@@ -40,13 +40,13 @@ def run_module(name: str, argv: list[str] | None = None) -> int:
 
 
 def _run_module(prog: str, name: str, argv: list[str] | None) -> int:
-    from dsa_mj.cli.options import RUN_OPTIONS, OneLineParser, add_options, options_from
+    from dsa_mj.cli.options import ONE_RUN_OPTIONS, OneLineParser, add_options, options_from
     from experiments.common import RunOptions
     from experiments.run import run_command
 
     p = OneLineParser(prog=prog)
-    add_options(p, RunOptions, RUN_OPTIONS)
-    return run_command(name, options_from(RunOptions, p.parse_args(argv), RUN_OPTIONS))
+    add_options(p, RunOptions, ONE_RUN_OPTIONS)
+    return run_command(name, options_from(RunOptions, p.parse_args(argv), ONE_RUN_OPTIONS))
 
 
 def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
@@ -58,6 +58,8 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     from dsa_mj.cli.emulate import EMULATOR_OPTIONS, EmulatorOptions
     from dsa_mj.cli.options import (
         CONTROLLER,
+        LEARN_OPTIONS,
+        ONE_RUN_OPTIONS,
         RUN_OPTIONS,
         OneLineParser,
         add_options,
@@ -77,7 +79,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
 
     r = sub.add_parser("run", help="run one experiment (a paper figure or table)")
     r.add_argument("name", choices=SUITE.names())
-    add_options(r, RunOptions, RUN_OPTIONS)
+    add_options(r, RunOptions, ONE_RUN_OPTIONS)
 
     rp = sub.add_parser("reproduce", help="run every experiment and print the paper-vs-simulation table")
     add_options(rp, RunOptions, RUN_OPTIONS)
@@ -98,6 +100,14 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
                     help="results folder (default runs/sweeps/SPEC_STEM)")
     sw.add_argument("--retry-failed", action="store_true", help="run the tasks that failed earlier again")
     CONTROLLER.add_to(sw, None)
+
+    from experiments.learn_options import DESCRIPTION as LEARN_DESCRIPTION
+    from experiments.learn_options import LearnOptions
+
+    ln = sub.add_parser("learn", help="learn a feedforward for one move by iterative learning control "
+                        "(feedforward.npz for run --feedforward)", description=LEARN_DESCRIPTION)
+    ln.add_argument("move", metavar="MOVE", help="tr1, tr2, or a move file (fastest_move's best_move.toml)")
+    add_options(ln, LearnOptions, LEARN_OPTIONS)
 
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
@@ -141,12 +151,12 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
                          "the twin on Tr1 and Tr2", description=DESCRIPTION)
     add_calibrate_options(cal)
-    return p, {"run": r, "reproduce": rp, "sweep": sw, "design": d, "view": v, "export": e, "rig emulate": em,
-               "rig check-host": ch, "calibrate": cal}
+    return p, {"run": r, "reproduce": rp, "learn": ln, "sweep": sw, "design": d, "view": v, "export": e,
+               "rig emulate": em, "rig check-host": ch, "calibrate": cal}
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.cli.options import RUN_OPTIONS, options_from
+    from dsa_mj.cli.options import LEARN_OPTIONS, ONE_RUN_OPTIONS, RUN_OPTIONS, options_from
     from experiments.common import RunOptions
 
     p, commands = parser()
@@ -154,7 +164,14 @@ def _main(argv: list[str] | None) -> int:
     if a.cmd == "run":
         from experiments.run import run_command
 
-        return run_command(a.name, options_from(RunOptions, a, RUN_OPTIONS))
+        return run_command(a.name, options_from(RunOptions, a, ONE_RUN_OPTIONS))
+    if a.cmd == "learn":
+        from dataclasses import replace
+
+        from experiments.learn_options import LearnOptions
+        from experiments.run import run_command
+
+        return run_command("learn", replace(options_from(LearnOptions, a, LEARN_OPTIONS), move=a.move))
     if a.cmd == "reproduce":
         from dsa_mj.cli.reproduce import reproduce
 

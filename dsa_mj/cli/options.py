@@ -303,3 +303,35 @@ CONTROLLER = Option("--controller", "controller", "your controller in place of t
                     metavar=FORMS.replace(" or ", "|"))
 RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RIG_OPTIONS, QUIET, TRAJECTORY,
                CONTROLLER)
+FEEDFORWARD = Option("--feedforward", "feedforward", "apply a learned feedforward (dsa-mj learn's "
+                     "feedforward.npz) to the run it was learned for", type=Path, metavar="FILE")
+#: ``dsa-mj run`` (one experiment): RUN_OPTIONS and a learned feedforward
+ONE_RUN_OPTIONS = (*RUN_OPTIONS, FEEDFORWARD)
+
+
+def trial_count(text: str) -> int:
+    """A number of trials: an integer in 1..1000."""
+    return _integer_in(text, 1, 1000, "the number of trials")
+
+
+def learning_gain(text: str) -> float:
+    """An ILC learning gain: a number in (0, 1]."""
+    value = _positive(text, "a learning gain")
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"the learning gain must be in (0, 1], got {text!r}")
+    return value
+
+
+def frequency_hz(text: str) -> float:
+    """A frequency in Hz: a finite number > 0."""
+    return _positive(text, "a frequency in Hz")
+
+
+TRIALS = Option("--trials", "trials", "trials of the move (default {default})", type=trial_count, metavar="N")
+GAIN = Option("--gain", "gain", "the learning gain gamma, in (0, 1] (default {default:g})",
+              type=learning_gain)
+Q_CUTOFF = Option("--q-cutoff", "q_cutoff_hz", "the Q filter's cutoff to start from, Hz (lowered until the "
+                  "learning converges on the model; default {default:g})", type=frequency_hz, metavar="HZ")
+#: ``dsa-mj learn MOVE``
+LEARN_OPTIONS = (TRIALS, GAIN, Q_CUTOFF, SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG,
+                 *RIG_OPTIONS, QUIET, CONTROLLER)

@@ -67,6 +67,10 @@ class LinearState(Slots):
 _M64 = (1 << 64) - 1
 
 
+#: the seed of trial k is seed + k * TRIAL_STRIDE (splitmix64's increment: trial 0 is the seed's stream)
+TRIAL_STRIDE = 0x9E3779B97F4A7C15
+
+
 def rng_state(seed: int) -> np.ndarray:
     """The noise stream's state (uint64[4]) for ``seed``: splitmix64 of it, four times."""
     out, z = np.zeros(4, dtype=np.uint64), seed & _M64
@@ -204,13 +208,14 @@ class LinearRig:
     F_c = clip(K_ac u_c, +-F_max)                                                (1)
 
     No friction, frame mode, floor vibration or DAC quantisation; the fine end stop is inelastic.
-    Sensors as on the rig: noise (the kernel's xoshiro256** stream of ``seed``), 1.25 nm
+    Sensors as on the rig: noise (the kernel's xoshiro256** stream of ``seed`` and ``trial``), 1.25 nm
     quantisation, lock lost above v_max. Units: m, V, s. Implements :class:`dsa_mj.rig.Rig`.
     """
 
-    def __init__(self, params: RigParams | None = None, seed: int = 0, *, noise: bool = True):
+    def __init__(self, params: RigParams | None = None, seed: int = 0, *, noise: bool = True, trial: int = 0):
         self.params = params or RigParams.default()
         self.seed = seed
+        self.trial = trial  #: the noise stream's trial (as dsa_mj.sim.plant.Plant: may be set between runs)
         self.fs = self.params.fs_hz
         f, co, s = self.params.fine, self.params.coarse, self.params.sensor
         m_f, m_c, k, c, K_af = f.m_f_kg, co.m_c_kg, f.k_N_per_m, f.c_N_s_per_m, f.K_af_N_per_V
@@ -253,7 +258,7 @@ class LinearRig:
         x[:] = 0.0
         x[LinearState.X_F] = x[LinearState.X_C] = x_c0
         x[LinearState.LOCK_F] = x[LinearState.LOCK_C] = 1.0
-        self._rng[:] = rng_state(self.seed)  # in place: a kernel may hold the array
+        self._rng[:] = rng_state(self.seed + self.trial * TRIAL_STRIDE)  # in place: a kernel may hold it
         linear_sample(self._p, x, self._rng)
         return self.measurement()
 

@@ -270,11 +270,25 @@ def build_model(params: RigParams, path: Path = MODEL_PATH) -> mujoco.MjModel:
     return m
 
 
+def trial_streams(seed: int, trial: int) -> tuple[np.random.SeedSequence, ...]:
+    """The seed sequences of the friction map (the rig's: ``seed`` only), the floor and the sensor
+    noise (the trial's: ``seed`` and ``trial``; trial 0 keeps the streams ``seed`` always had)."""
+    if trial < 0:
+        raise ValueError(f"trial must be >= 0, got {trial}")
+    friction, floor, noise = np.random.SeedSequence(seed).spawn(3)
+    if trial:  # spawn keys (3, trial) are none of the children 0..2 of SeedSequence(seed)
+        floor, noise = np.random.SeedSequence(seed, spawn_key=(3, trial)).spawn(2)
+    return friction, floor, noise
+
+
 class Plant:
     """The MuJoCo DSA rig at fs = 20 kHz. Units: m, m/s, V, N, s.
 
     ``Plant(rig, seed)``: ``rig`` defaults to models/dsa.xml; ``seed`` fixes the friction map, the
-    floor vibration and the sensor noise (three independent streams).
+    floor vibration and the sensor noise (three independent streams). ``trial`` (default 0, may be
+    set between runs) draws the floor and the noise afresh while the friction map stays: ``seed`` is
+    the rig's identity, ``trial`` one move's randomness ("the same rig, another trial"); trial 0 is
+    the streams of ``seed`` alone.
 
     Implements :class:`dsa_mj.rig.SimulatedRig` (ground truth, the end-stop flag) and the
     compiled loop's kernel (:meth:`kernel_arrays`; see the module docstring for the contract).
@@ -295,9 +309,11 @@ class Plant:
                             "define kernel_arrays() too (return None to run on the Python engine, or "
                             "super().kernel_arrays() if the compiled loop may ignore the change)")
 
-    def __init__(self, params: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None):
+    def __init__(self, params: RigParams | None = None, seed: int = 0, options: PlantOptions | None = None,
+                 trial: int = 0):
         self.params = params or RigParams.default()
         self.seed = seed
+        self.trial = trial
         self.options = options or PlantOptions()
         self.fs = self.params.fs_hz
         self.ts = self.params.ts_s
@@ -356,9 +372,10 @@ class Plant:
 
     # -- Rig interface ---------------------------------------------------------------------
     def reset(self, x_c0: float = 0.0) -> Measurement:
-        """At rest, carriage at x_c0 (m), lens centred, tick 0; new seeded processes; y[0]."""
-        ss = np.random.SeedSequence(self.seed)
-        rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in ss.spawn(3))
+        """At rest, carriage at x_c0 (m), lens centred, tick 0; new seeded processes (those of
+        :attr:`trial`); y[0]."""
+        streams = trial_streams(self.seed, self.trial)
+        rng_friction, rng_floor, rng_noise = (np.random.default_rng(s) for s in streams)
         self.friction_map = FrictionMap(self.params.friction, rng_friction)
         self._knots = np.ascontiguousarray(self.friction_map.F_knots, dtype=float)
         self._fp[PlantParam.MAP_X0] = self.friction_map.x_knots[0]

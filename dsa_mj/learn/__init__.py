@@ -1,0 +1,2 @@
+"""Learning from repetition: iterative learning control of a repeated move (ilc: the law, its
+filter and convergence check; model: the responses it is designed from)."""
