@@ -9,7 +9,12 @@ through the driver (each move reset and re-homed by the loop, under the supervis
 parameters: the rig's own, or ``--design-config`` for a calibrated twin; dsa_mj/learn/model.py) and
 its convergence condition checked (dsa_mj/learn/ilc.py); a filter that cannot converge is refused in
 one line and nothing moves. After trial j the table becomes f_{j+1} = Q (f_j - L e_j), clipped to
-the amplifiers' ranges.
+the amplifiers' ranges, learned from the error from the move's start on (the table may act before
+it: the non-causal L anticipates). Before the move the carriage is held by static friction and does
+not answer the table as the frictionless model says; learned from there too, the table's part
+before the move grew trial after trial (the rms error at rest before Tr1 from 0.7 to 13 nm over 20
+trials through the driver, 5 N of cogging and a lens force on the rig); cut to zero there instead,
+the step at the move's start made the error in motion grow to 157 nm.
 
 Written: ``feedforward.npz`` (the table of the best trial measured, by its error in motion;
 ``dsa-mj run fast_positioning --feedforward FILE`` applies it to the run it was learned for) and
@@ -52,6 +57,8 @@ MOVES = ("tr1", "tr2")
 #: the target: the error in motion after at most TARGET_TRIALS trials at most this share of trial 0's
 TARGET_REDUCTION = 0.2
 TARGET_TRIALS = 5
+#: how long before the move the table may act (anticipating the move's first errors), s
+LEAD_S = 0.01
 #: a trial whose rms error exceeds this many times trial 0's ends the learning
 DIVERGED_FACTOR = 2.0
 #: no growth: the last trial's rms error at most this many times the smallest of all trials
@@ -98,6 +105,8 @@ def run(ctx: RunContext) -> Result:
     ctx.progress(f"learning filter: gain {filt.gain:g}, Q at {filt.q_cutoff_hz:.0f} Hz, |T| <= "
                  f"{filt.rho_max:.4f} (converges)")
     f = np.zeros((2, n_ticks))
+    start = round(traj.t0_s * fs)  # learned from the move's start on (see the module docstring)
+    lead = round(LEAD_S * fs)
     limits = np.array([ctx.params.fine.u_max_V, ctx.params.coarse.u_max_V])[:, None]
     K_ac = ctx.params.coarse.K_ac_N_per_V
     trials: list[dict] = []
@@ -119,7 +128,7 @@ def run(ctx: RunContext) -> Result:
                 ended = (f"stopped after trial {j}: its rms error is more than {DIVERGED_FACTOR:g} x "
                          "trial 0's (the learning diverges on this rig: the model is too far from it)")
                 break
-            f = np.clip(filt.update(f, res["e"]), -limits, limits)
+            f = np.clip(filt.update(f, res["e"], start, lead), -limits, limits)
     best = min(range(len(trials)), key=lambda j: trials[j]["max_abs_error_motion_m"])
     about = {"run": run_name, "move": traj.name, "t0_s": t0, "record_s": record, "trials": len(trials),
              "best_trial": best, "seed": ctx.seed, "rig": ctx.options.rig or "simulated"}

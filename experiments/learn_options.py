@@ -1,5 +1,6 @@
-"""The options of ``dsa-mj learn MOVE`` (experiments/learn.py), light to import: the command line's
-parser reads them without loading the learning."""
+"""The options of ``dsa-mj learn MOVE`` and ``dsa-mj repeat MOVE`` (experiments/learn.py,
+experiments/repeat.py), light to import: the command line's parser reads them without loading the
+learning."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from dataclasses import dataclass
 from experiments.common import RunOptions
 
 #: the learning gain and the Q filter's cutoff the learning starts from (dsa_mj/learn/ilc.py)
-DEFAULT_GAIN = 0.9
+DEFAULT_GAIN = 0.5
 DEFAULT_Q_CUTOFF_HZ = 3000.0
 
 DESCRIPTION = """\
@@ -23,12 +24,27 @@ OUT/learn/feedforward.npz (the best trial's table) and OUT/learn/result.json (si
 the error in motion and its rms); dsa-mj run fast_positioning --feedforward FILE applies the table."""
 
 
+REPEAT_DESCRIPTION = """\
+Run one move --trials times on the same rig and split what it does into the part that repeats (the
+mean over the trials, tick by tick) and the part that does not (their spread): of r - x_f, u_f, u_c
+and x_f - x_c. MOVE: tr1, tr2 or a move file, on fast_positioning's record. The simulated rig keeps
+its identity (friction map, cogging, disturbances) and draws new floor and sensor noise each trial;
+a lab rig (--rig HOST:PORT --arm) is reset and re-homed between trials. --feedforward FILE runs
+every trial with a learned table. Writes OUT/repeat/result.json (the rms of each part, over the
+record and in motion) and OUT/repeat/repeat.npz (the mean and the spread per tick, SI units)."""
+
+
 @dataclass
-class LearnOptions(RunOptions):
-    """``dsa-mj learn MOVE``: the move (tr1, tr2, or a move file), the trials, the learning gain and
-    the Q filter's cutoff."""
+class MoveOptions(RunOptions):
+    """A move run ``trials`` times: tr1, tr2, or a move file (``dsa-mj repeat MOVE``)."""
 
     move: str = "tr1"
     trials: int = 10
+
+
+@dataclass
+class LearnOptions(MoveOptions):
+    """``dsa-mj learn MOVE``: the move and its trials, the learning gain and the Q filter's cutoff."""
+
     gain: float = DEFAULT_GAIN
     q_cutoff_hz: float = DEFAULT_Q_CUTOFF_HZ

@@ -92,6 +92,9 @@ class Emulator:
         with Emulator(LinearRig(), host="127.0.0.1", port=0) as em:
             rig = UdpRig(*em.address, key=em.key, allow_arm=True)
 
+    ``vary_trials``: the k-th session runs the rig's trial k (a rig with a ``trial``, as
+    dsa_mj.sim.plant.Plant: new floor and sensor noise, the same friction map and disturbances), as a
+    lab rig's every move is a draw of its own; False: every session the same (trial 0).
     Blocking use: ``em.serve(stop_event)``. ``key``: the rig's key (hw/auth.py; default: a fresh one,
     ``em.key``): only a host holding it starts a session, arms or commands. The socket is bound at
     construction, to ``host`` only (a wildcard address is refused). ``applied``/``armed``/``status``
@@ -103,8 +106,9 @@ class Emulator:
                  miss_limit: int = DEFAULT_MISS_LIMIT, deadline_s: float | None = None,
                  link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S,
                  session_timeout_s: float = DEFAULT_SESSION_TIMEOUT_S, key: bytes | None = None,
-                 engine: str = "auto"):
+                 engine: str = "auto", vary_trials: bool = False):
         self.mode = Mode.parse(mode)
+        self.vary_trials = vary_trials
         self.key = new_key() if key is None else check_key(key)
         self._session_key = b""
         if not 1 <= miss_limit <= MISS_LIMIT_MAX:
@@ -458,6 +462,8 @@ class Emulator:
         nonce = new_nonce()
         self._session_key = session_key(self.key, session, nonce)
         self._new_session_state()
+        if self.vary_trials and hasattr(self.rig, "trial"):  # a lab rig's move-to-move randomness
+            self.rig.trial = self._stats.sessions
         self._stats.sessions += 1
         meas = self.rig.reset(x_c0)
         self._send(self._enc.info(session, self.fs, self._res, self.deadline_s, self.miss_limit,

@@ -49,6 +49,7 @@ class EmulatorOptions:
     stats_json: bool = False  #: print a JSON summary at exit
     engine: str = "auto"  #: wallclock engine, one of ENGINE_CHOICES
     cpu: int | None = None  #: the CPU to run on (with SCHED_FIFO and mlockall in wallclock mode)
+    vary_trials: bool = False  #: each session a new trial of the rig (hw.emulator.Emulator)
 
 
 def cpu_index(text: str) -> int:
@@ -90,6 +91,9 @@ EMULATOR_OPTIONS = (
            choices=ENGINE_CHOICES),
     Option("--cpu", "cpu", "run on this CPU (wallclock: with SCHED_FIFO and mlockall, when permitted)",
            type=cpu_index, metavar="N"),
+    Option("--vary-trials", "vary_trials", "each session (each move) draws the floor and the sensor noise "
+           "afresh, the friction map and the disturbances staying: a lab rig's move-to-move randomness, for "
+           "repeated moves and learning (default: every session the same)", action="store_true"),
 )
 
 
@@ -156,7 +160,8 @@ def serve(options: EmulatorOptions) -> int:
             raise ValueError(f"unknown engine {options.engine!r}; choose {', '.join(ENGINE_CHOICES)}")
         key, key_path, made = rig_key(options.key)
         em = Emulator(rig, options.host, options.port, options.mode, seed=seed, deadline_s=deadline_s,
-                      miss_limit=options.miss_limit, key=key, engine=options.engine)
+                      miss_limit=options.miss_limit, key=key, engine=options.engine,
+                      vary_trials=options.vary_trials)
     except (OSError, ValueError) as e:  # a bad --config (ConfigError) included
         print(f"dsa-mj rig emulate: {e}", file=sys.stderr)
         return 2

@@ -60,6 +60,7 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
         CONTROLLER,
         LEARN_OPTIONS,
         ONE_RUN_OPTIONS,
+        REPEAT_OPTIONS,
         RUN_OPTIONS,
         OneLineParser,
         add_options,
@@ -102,12 +103,16 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     CONTROLLER.add_to(sw, None)
 
     from experiments.learn_options import DESCRIPTION as LEARN_DESCRIPTION
-    from experiments.learn_options import LearnOptions
+    from experiments.learn_options import REPEAT_DESCRIPTION, LearnOptions, MoveOptions
 
     ln = sub.add_parser("learn", help="learn a feedforward for one move by iterative learning control "
                         "(feedforward.npz for run --feedforward)", description=LEARN_DESCRIPTION)
     ln.add_argument("move", metavar="MOVE", help="tr1, tr2, or a move file (fastest_move's best_move.toml)")
     add_options(ln, LearnOptions, LEARN_OPTIONS)
+    rpt = sub.add_parser("repeat", help="one move N times on the same rig: its repeatable and random parts",
+                         description=REPEAT_DESCRIPTION)
+    rpt.add_argument("move", metavar="MOVE", help="tr1, tr2, or a move file (fastest_move's best_move.toml)")
+    add_options(rpt, MoveOptions, REPEAT_OPTIONS)
 
     d = sub.add_parser("design", help="print the controller design")
     d.add_argument("--json", action="store_true", help="machine-readable JSON")
@@ -151,12 +156,18 @@ def parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser
     cal = sub.add_parser("calibrate", help="identify a rig, fit its digital twin (calibrated.toml), check "
                          "the twin on Tr1 and Tr2", description=DESCRIPTION)
     add_calibrate_options(cal)
-    return p, {"run": r, "reproduce": rp, "learn": ln, "sweep": sw, "design": d, "view": v, "export": e,
-               "rig emulate": em, "rig check-host": ch, "calibrate": cal}
+    return p, {"run": r, "reproduce": rp, "learn": ln, "repeat": rpt, "sweep": sw, "design": d, "view": v,
+               "export": e, "rig emulate": em, "rig check-host": ch, "calibrate": cal}
 
 
 def _main(argv: list[str] | None) -> int:
-    from dsa_mj.cli.options import LEARN_OPTIONS, ONE_RUN_OPTIONS, RUN_OPTIONS, options_from
+    from dsa_mj.cli.options import (
+        LEARN_OPTIONS,
+        ONE_RUN_OPTIONS,
+        REPEAT_OPTIONS,
+        RUN_OPTIONS,
+        options_from,
+    )
     from experiments.common import RunOptions
 
     p, commands = parser()
@@ -172,6 +183,13 @@ def _main(argv: list[str] | None) -> int:
         from experiments.run import run_command
 
         return run_command("learn", replace(options_from(LearnOptions, a, LEARN_OPTIONS), move=a.move))
+    if a.cmd == "repeat":
+        from dataclasses import replace
+
+        from experiments.learn_options import MoveOptions
+        from experiments.run import run_command
+
+        return run_command("repeat", replace(options_from(MoveOptions, a, REPEAT_OPTIONS), move=a.move))
     if a.cmd == "reproduce":
         from dsa_mj.cli.reproduce import reproduce
 

@@ -335,3 +335,6 @@ Q_CUTOFF = Option("--q-cutoff", "q_cutoff_hz", "the Q filter's cutoff to start f
 #: ``dsa-mj learn MOVE``
 LEARN_OPTIONS = (TRIALS, GAIN, Q_CUTOFF, SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG,
                  *RIG_OPTIONS, QUIET, CONTROLLER)
+#: ``dsa-mj repeat MOVE``
+REPEAT_OPTIONS = (TRIALS, SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, *RIG_OPTIONS, QUIET, CONTROLLER,
+                  FEEDFORWARD)

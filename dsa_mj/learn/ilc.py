@@ -13,7 +13,7 @@ error as measured, over one trial of N ticks. In the frequency domain, on an FFT
 whole recorded trial allows), per frequency w
 
     L(w) = gamma R^-1 J^H / (J R^-1 J^H + 1)                              (norm-optimal step)
-    Q(w) = 1 / (1 + (f / f_Q)^(2 q))                                       (zero-phase low-pass)
+    Q(w) = (1 - leak) / (1 + (f / f_Q)^(2 q))                              (zero-phase low-pass)
 
 J(w) = (J_f, J_c) the response of e to the feedforward on u_f and u_c (m/V), measured on the model
 (dsa_mj/learn/model.py: impulses along the move); gamma the learning gain. L is the minimiser of
@@ -24,20 +24,27 @@ Proc. Control Theory Appl. 143(2), 1996, per frequency) with R = diag(r_f, r_c),
 its work where it is effective (u_c below ~20 Hz, where the carriage's cogging and friction act;
 u_f above) and stays bounded where J vanishes (at 0 Hz both loops integrate, so the integrators,
 not the table, hold the error there). Q, a Butterworth magnitude squared (filtfilt's), bounds what
-is learned to where the model is trusted. On the model itself the error shrinks per trial and
+is learned to where the model is trusted; its gain 1 - leak below 1 (``LEAKAGE``, a forgetting
+factor) makes the table forget, trial by trial, what the error does not ask for: where the model
+says a table moves e and the rig does not (the carriage held by static friction at rest: the
+frictionless model's J_c is not the stuck carriage's 0), errors the table cannot remove would
+otherwise pile up in it without end (measured: u_c's table growing over 20 trials and the rms error
+with it, 1.6 -> 6.6 nm, on the emulated rig). It costs a residual of leak / (leak + gamma) of the
+repeatable error where the law acts. On the model itself the error shrinks per trial and
 frequency by 1 - gamma s / (s + 1), s = J R^-1 J^H: by about 1 - gamma where s >> 1.
 
 Convergence (checked before the first trial, :func:`design`): the trial-to-trial map of the error
 is T(w) = Q(w) (1 - J(w) L(w)) (the table moves only along L, so the map of e is scalar); the
-iteration converges monotonically if |T| < 1 at every frequency above 0 Hz (Bristow et al.'s (13);
-at 0 Hz J = 0, nothing is learned and T = 1). It is checked on the mean response at every
+iteration converges monotonically if |T| < 1 at every frequency (Bristow et al.'s (13); at 0 Hz
+J = 0, nothing is learned and |T| = 1 - leak). It is checked on the mean response at every
 frequency, and against every single impulse response too above the frequency a single response
 resolves (1 / its window: 10 Hz; the loop is not time-invariant along a move, the sliding mode
 changes with the speed, and their spread is the margin); where it fails, f_Q is lowered until it
 holds. Below that frequency a single 0.1 s response is no estimate of the response: reported
 (``rho_each_slow``), not checked. Trial-varying noise w_j in e_j passes to the table as Q L w_j each
-trial and decays with T: bounded, it cannot make a converging iteration diverge; it adds to each
-trial's error about sqrt(gamma / (2 - gamma)) of itself where the law acts.
+trial and decays with T: bounded, it cannot make a converging iteration diverge; where the law acts
+(J L = a) it adds to each trial's mean square error q^2 a^2 / (1 - q^2 (1 - a)^2) of the noise's
+(q = 1 - leak; gamma / (2 - gamma) without leakage).
 """
 
 from __future__ import annotations
@@ -53,9 +60,11 @@ CHANNELS = ("u_f", "u_c")
 #: sqrt(r_k) as a fraction of the peak gain max|J_k| of feedforward k: the law acts where |J_k| is
 #: above about this fraction of its peak (60 dB)
 REGULARISATION = 1e-3
-#: the |T| the convergence check allows at any frequency above 0 Hz (at 0 Hz J = 0: L = 0, T = Q = 1,
-#: the table does not move there and the loops' integrators hold the error)
+#: the |T| the convergence check allows at any frequency (at 0 Hz J = 0: L = 0, T = Q = 1 - leak, the
+#: table forgets there and the loops' integrators hold the error)
 RHO_MAX = 1.0
+#: the Q filter's loss per trial (its gain 1 - LEAKAGE at 0 Hz): the table forgets what no error asks for
+LEAKAGE = 0.02
 #: the Q filter's order q (a Butterworth of order q, applied forward and backward)
 Q_ORDER = 2
 #: each step down of f_Q when the convergence check fails, and the lowest f_Q tried, Hz
@@ -111,18 +120,26 @@ class LearningFilter:
     q_tried_hz: tuple[float, ...] = ()
     rho_each_slow: float = 0.0
 
-    def update(self, f: np.ndarray, e: np.ndarray) -> np.ndarray:
+    def update(self, f: np.ndarray, e: np.ndarray, start: int = 0, lead: int = 0) -> np.ndarray:
         """f_{j+1} = Q (f_j - L e_j): f (2, n_ticks) V, the table trial j ran with (rows u_f, u_c);
-        e (n_ticks,) m, its error r - x_f; returns (2, n_ticks) V."""
+        e (n_ticks,) m, its error r - x_f, learned from ``lead`` ticks before tick ``start`` on (the
+        learning's window: from just before the move's start); the step on u_f acts from ``lead``
+        ticks before that on, the step on u_c from ``lead`` ticks before ``start``, each rising as a
+        raised cosine over those ticks (the non-causal L anticipates, within that lead; before the
+        move the carriage is held by static friction: u_c's table starts with it); returns
+        (2, n_ticks) V."""
         f, e = np.asarray(f, dtype=float), np.asarray(e, dtype=float)
         if f.shape != (2, self.n_ticks) or e.shape != (self.n_ticks,):
             raise ValueError(f"f must be (2, {self.n_ticks}) and e ({self.n_ticks},), "
                              f"got {f.shape} and {e.shape}")
         if not np.isfinite(e).all():
             raise ValueError("the trial's errors hold a non-finite value: nothing can be learned from it")
-        F = fft.rfft(f, self.n_fft, axis=1)
-        E = fft.rfft(e, self.n_fft)
-        out = fft.irfft(self.Q * (F - self.L * E), self.n_fft, axis=1)[:, :self.n_ticks]
+        e = e.copy()
+        e[:max(0, start - lead)] = 0.0
+        step = fft.irfft(-self.L * fft.rfft(e, self.n_fft), self.n_fft, axis=1)[:, :self.n_ticks]
+        step[0] *= window(self.n_ticks, max(0, start - lead), lead)
+        step[1] *= window(self.n_ticks, start, lead)
+        out = fft.irfft(self.Q * fft.rfft(f + step, self.n_fft, axis=1), self.n_fft, axis=1)[:, :self.n_ticks]
         return np.ascontiguousarray(out)
 
     def as_dict(self) -> dict:
@@ -131,6 +148,7 @@ class LearningFilter:
                        "Amann, Owens, Rogers 1996; Q-filtered, Bristow, Tharayil, Alleyne 2006)",
                 "gain": self.gain, "q_cutoff_hz": self.q_cutoff_hz, "q_order": Q_ORDER,
                 "q_cutoff_tried_hz": list(self.q_tried_hz), "regularisation": REGULARISATION,
+                "leakage": LEAKAGE,
                 "convergence": {"condition": f"|Q (1 - J L)| < {RHO_MAX:g} above 0 Hz: "
                                              "for the model's mean response everywhere, for each of its "
                                              "impulse responses above the frequency one resolves",
@@ -139,9 +157,20 @@ class LearningFilter:
                 "fft_length": self.n_fft}
 
 
+def window(n_ticks: int, start: int, lead: int) -> np.ndarray:
+    """(n_ticks,): 0 before ``start - lead``, a raised cosine up to 1 at ``start``, 1 after."""
+    w = np.ones(n_ticks)
+    a = max(0, start - lead)
+    w[:a] = 0.0
+    if start > a:
+        w[a:start] = 0.5 - 0.5 * np.cos(np.pi * (np.arange(start - a) + 0.5) / (start - a))
+    return w
+
+
 def q_filter(freqs_hz: np.ndarray, cutoff_hz: float) -> np.ndarray:
-    """Q(f) = 1 / (1 + (f / f_Q)^(2 q)): a Butterworth of order q forward and backward (zero phase)."""
-    return 1.0 / (1.0 + (np.asarray(freqs_hz) / cutoff_hz) ** (2 * Q_ORDER))
+    """Q(f) = (1 - LEAKAGE) / (1 + (f / f_Q)^(2 q)): a Butterworth of order q forward and backward (zero
+    phase), with the forgetting factor."""
+    return (1.0 - LEAKAGE) / (1.0 + (np.asarray(freqs_hz) / cutoff_hz) ** (2 * Q_ORDER))
 
 
 def learning_gains(J: np.ndarray, gain: float) -> np.ndarray:
