@@ -48,6 +48,7 @@ nav:
       - Sweeps: manual/sweeps.md
       - The fastest move: manual/fastest-move.md
       - Calibration and the digital twin: manual/calibration.md
+      - Learning from repetition: manual/learning.md
       - Stopping and failures: manual/stopping.md
       - Your controller: your-controller.md
       - Compiled controllers: compiled-controller.md

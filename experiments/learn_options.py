@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from experiments.common import RunOptions
 
 #: the learning gain and the Q filter's cutoff the learning starts from (dsa_mj/learn/ilc.py)
-DEFAULT_GAIN = 0.5
+DEFAULT_GAIN = 0.7
 DEFAULT_Q_CUTOFF_HZ = 3000.0
 
 DESCRIPTION = """\

@@ -64,7 +64,7 @@ REGULARISATION = 1e-3
 #: table forgets there and the loops' integrators hold the error)
 RHO_MAX = 1.0
 #: the Q filter's loss per trial (its gain 1 - LEAKAGE at 0 Hz): the table forgets what no error asks for
-LEAKAGE = 0.02
+LEAKAGE = 0.05
 #: the Q filter's order q (a Butterworth of order q, applied forward and backward)
 Q_ORDER = 2
 #: each step down of f_Q when the convergence check fails, and the lowest f_Q tried, Hz
