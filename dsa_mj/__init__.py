@@ -14,7 +14,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("dsa_mj.design", "dsa_mj.measure", "dsa_mj.trajectory"),
     ("dsa_mj.control", "dsa_mj.sim"),  # the 20 kHz blocks; the simulated rig
     ("dsa_mj.loop",),
-    ("hw", "dsa_mj.record"),  # the lab rig's path (a Rig for the loop); recordings
+    ("hw", "dsa_mj.record", "dsa_mj.learn"),  # the lab rig's path (a Rig for the loop); recordings; ILC
     ("dsa_mj.identification",),
     ("dsa_mj.twin",),
     ("experiments",),

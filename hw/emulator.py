@@ -20,10 +20,7 @@ contract: LinearRig's model carries the delay). Fault injection (:class:`hw.faul
 dropped, delayed, duplicated, reordered or corrupt sensor frames, lock loss, a frozen x_f count, a
 silent link, an amplifier fault, at given ticks.
 
-The rig served is the MuJoCo plant (the default) or any Rig, e.g. the light two-mass
-:class:`dsa_mj.sim.linear_rig.LinearRig`. ``dsa-mj rig emulate`` (dsa_mj/cli/emulate.py) serves one
-from the command line; with ``--config FILE`` the rig a configuration describes (a rig the host does
-not know, for calibration tests).
+The rig: the MuJoCo plant (default) or any Rig (LinearRig); ``dsa-mj rig emulate`` serves one.
 """
 
 from __future__ import annotations
@@ -92,9 +89,7 @@ class Emulator:
         with Emulator(LinearRig(), host="127.0.0.1", port=0) as em:
             rig = UdpRig(*em.address, key=em.key, allow_arm=True)
 
-    ``vary_trials``: the k-th session runs the rig's trial k (a rig with a ``trial``, as
-    dsa_mj.sim.plant.Plant: new floor and sensor noise, the same friction map and disturbances), as a
-    lab rig's every move is a draw of its own; False: every session the same (trial 0).
+    ``vary_trials``: session k runs the rig's ``trial`` k (Plant: new noise, as a lab rig's moves).
     Blocking use: ``em.serve(stop_event)``. ``key``: the rig's key (hw/auth.py; default: a fresh one,
     ``em.key``): only a host holding it starts a session, arms or commands. The socket is bound at
     construction, to ``host`` only (a wildcard address is refused). ``applied``/``armed``/``status``

@@ -18,7 +18,7 @@ from experiments.registry import SUITE, Claim, DeclarationError, Experiment, Row
 
 #: the paper's order (Fig. 4 to Fig. 16), then the study: reproduce's report and run order are public
 PAPER_ORDER = ("frequency_response", "floor_disturbance", "friction", "fine_loop", "sliding_mode",
-               "control_comparison", "fast_positioning", "fastest_move")
+               "control_comparison", "fast_positioning", "fastest_move", "learn", "repeat")
 HEAVY = ("mujoco", "numpy", "scipy", "matplotlib", "control", "rerun", "numba")
 #: a declaration at the start of a line, read as text (not as the registry reads it)
 DECLARES = re.compile(r"^EXPERIMENT\s*=", re.MULTILINE)
