@@ -76,11 +76,14 @@ def the_move(ctx: RunContext, move: str, t0_s: float):
     if move in MOVES:
         return move, fp.TRAJECTORIES[move](t0_s=t0_s)
     path = Path(move)
+    if not path.is_file():
+        raise ConfigError(f"{ctx.name}: MOVE is {', '.join(MOVES)} or a move file; there is no file {move}")
     try:
         traj = load_move(path, t0_s=t0_s, name="move file")
         check_move_fits_rig(traj, ctx.params)
     except (OSError, ValueError) as e:
-        raise ConfigError(f"learn: {move}: {e}" if str(path) not in str(e) else f"learn: {e}") from None
+        where = f"{ctx.name}: {move}: " if str(path) not in str(e) else f"{ctx.name}: "
+        raise ConfigError(f"{where}{e}") from None
     return fp.EXPERIMENT.trajectory_run, traj
 
 

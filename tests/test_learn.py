@@ -178,3 +178,35 @@ def test_learning_through_the_driver_on_the_emulated_rig(tmp_path, rig_key_file,
     assert all(_targets_met(out).values()), json.dumps(out["checks"], indent=1)
     rms = [t["rms_error_m"] for t in out["sim"]["trials"]]
     assert len(set(rms)) == 20  # every trial its own noise
+
+
+def test_the_learning_commands_refuse_bad_input_in_one_line(tmp_path, capsys):
+    """Exit 2 and one line on stderr: an unknown move, too few trials, a gain outside (0, 1], a table
+    for a run the experiment does not have, a table learned with another record's timing, a file that
+    is not a table."""
+    from dsa_mj.cli.main import main
+    from dsa_mj.loop.feedforward import Feedforward
+
+    smoke = ["--smoke", "--quiet", "--rerun", "off", "--out", str(tmp_path)]
+    smoke_table = Feedforward(FS, np.zeros(10), np.zeros(10), {"run": "tr1", "t0_s": fp.SMOKE_T0_S}).save(
+        tmp_path / "smoke.npz")
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    cases = [
+        (["learn", "tr9", *smoke], "MOVE is tr1, tr2 or a move file; there is no file tr9"),
+        (["repeat", "tr1", "--trials", "1", *smoke], "--trials must be >= 2"),
+        (["learn", "tr1", "--trials", "0", *smoke], "the number of trials must be an integer in 1..1000"),
+        (["learn", "tr1", "--gain", "1.5", *smoke], "the learning gain must be in (0, 1]"),
+        (["run", "fine_loop", "--feedforward", str(smoke_table), *smoke], "was learned for the run 'tr1'"),
+        (["run", "fast_positioning", "--feedforward", str(smoke_table), "--quiet", "--rerun", "off", "--out",
+          str(tmp_path)], "learned with the move starting at 0.05 s, this run's starts at 0.5 s"),
+        (["run", "fast_positioning", "--feedforward", str(tmp_path / "junk.npz"), *smoke],
+         "not a readable feedforward file"),
+    ]
+    for argv, needle in cases:
+        try:
+            code = main(argv)
+        except SystemExit as e:  # the parser's own refusals
+            code = e.code
+        err = capsys.readouterr().err
+        assert code == 2, (argv, code, err)
+        assert needle in err and err.strip().count("\n") == 0, (argv, err)
