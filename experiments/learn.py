@@ -40,7 +40,7 @@ from dsa_mj.trajectory.optimal import check_move_fits_rig, load_move
 from dsa_mj.units import quantity
 from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
-from experiments.learn_options import LearnOptions
+from experiments.learn_options import MOVE_FILE_RUN, MOVE_NAMES, LearnOptions
 from experiments.registry import Experiment
 
 EXPERIMENT = Experiment(
@@ -52,8 +52,6 @@ EXPERIMENT = Experiment(
     takes_controller=True,
 )
 
-#: the moves by name (fast_positioning's runs); a move file's run is fast_positioning's "move"
-MOVES = ("tr1", "tr2")
 #: the target: the error in motion after at most TARGET_TRIALS trials at most this share of trial 0's
 TARGET_REDUCTION = 0.2
 TARGET_TRIALS = 5
@@ -73,18 +71,19 @@ def learn_options(ctx: RunContext) -> LearnOptions:
 
 def the_move(ctx: RunContext, move: str, t0_s: float):
     """(run name, trajectory): tr1 / tr2, or the move of a move file (fast_positioning's "move")."""
-    if move in MOVES:
+    if move in MOVE_NAMES:
         return move, fp.TRAJECTORIES[move](t0_s=t0_s)
     path = Path(move)
     if not path.is_file():
-        raise ConfigError(f"{ctx.name}: MOVE is {', '.join(MOVES)} or a move file; there is no file {move}")
+        raise ConfigError(f"{ctx.name}: MOVE is {', '.join(MOVE_NAMES)} or a move file; "
+                          f"there is no file {move}")
     try:
         traj = load_move(path, t0_s=t0_s, name="move file")
         check_move_fits_rig(traj, ctx.params)
     except (OSError, ValueError) as e:
         where = f"{ctx.name}: {move}: " if str(path) not in str(e) else f"{ctx.name}: "
         raise ConfigError(f"{where}{e}") from None
-    return fp.EXPERIMENT.trajectory_run, traj
+    return MOVE_FILE_RUN, traj
 
 
 def run(ctx: RunContext) -> Result:

@@ -8,6 +8,9 @@ from dataclasses import dataclass
 
 from experiments.common import RunOptions
 
+#: the moves by name (fast_positioning's runs), and the run a move file's move is (its trajectory_run)
+MOVE_NAMES = ("tr1", "tr2")
+MOVE_FILE_RUN = "move"
 #: the learning gain and the Q filter's cutoff the learning starts from (dsa_mj/learn/ilc.py)
 DEFAULT_GAIN = 0.7
 DEFAULT_Q_CUTOFF_HZ = 3000.0
@@ -40,6 +43,12 @@ class MoveOptions(RunOptions):
 
     move: str = "tr1"
     trials: int = 10
+
+    @property
+    def run_name(self) -> str:
+        """The run the move is in fast_positioning (tr1, tr2; a move file's: "move"): what a learned
+        table names (dsa_mj/loop/feedforward.py)."""
+        return self.move if self.move in MOVE_NAMES else MOVE_FILE_RUN
 
 
 @dataclass

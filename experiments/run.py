@@ -47,6 +47,7 @@ from experiments.common import (
     RunOptions,
     RunStopped,
 )
+from experiments.learn_options import MoveOptions
 from experiments.registry import SUITE, Experiment
 from experiments.user_controller import UserController, probe, refuse_unless_taken
 from experiments.user_controller import load as load_controller
@@ -178,6 +179,8 @@ def checked_feedforward(options: RunOptions, experiment: Experiment) -> Feedforw
     except FeedforwardError as e:
         raise ConfigError(f"--feedforward: {e}") from None
     runs = (*experiment.runs, *((experiment.trajectory_run,) if options.trajectory is not None else ()))
+    if isinstance(options, MoveOptions):  # learn, repeat: their trials run the move's run
+        runs = (options.run_name,)
     if ff.about.get("run") not in runs:
         raise ConfigError(f"--feedforward: {options.feedforward} was learned for the run "
                           f"{ff.about.get('run')!r}; {experiment.name} runs {', '.join(runs) or 'no move'}")

@@ -210,3 +210,11 @@ def test_the_learning_commands_refuse_bad_input_in_one_line(tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2, (argv, code, err)
         assert needle in err and err.strip().count("\n") == 0, (argv, err)
+
+
+def test_the_moves_are_fast_positionings_runs():
+    """A table names the run it was learned for as fast_positioning names it (the light options
+    module cannot import the experiment to read it)."""
+    from experiments.learn_options import MOVE_FILE_RUN, MOVE_NAMES
+
+    assert fp.EXPERIMENT.trajectory_run == MOVE_FILE_RUN and MOVE_NAMES == fp.EXPERIMENT.runs
