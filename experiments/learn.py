@@ -42,6 +42,7 @@ from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
 from experiments.learn_options import MOVE_FILE_RUN, MOVE_NAMES, LearnOptions
 from experiments.registry import Experiment
+from experiments.repetition_figures import learn_figure
 
 EXPERIMENT = Experiment(
     paper="learning from repetition",
@@ -113,6 +114,7 @@ def run(ctx: RunContext) -> Result:
     K_ac = ctx.params.coarse.K_ac_N_per_V
     trials: list[dict] = []
     tables: list[np.ndarray] = []
+    errors: list[np.ndarray] = []  # r - x_f of each trial, for the figure
     ended = "completed every trial"
     with ctx.recorder(t0_s=t0, record_s=record, move=traj.name, trials=opts.trials) as rec:
         for j in range(opts.trials):
@@ -122,6 +124,7 @@ def run(ctx: RunContext) -> Result:
                                run=f"trial_{j}", trial=j, feedforward=Feedforward(fs, f[ROW_F], f[ROW_C]))
             tables.append(f)
             trials.append(trial_entry(j, res, traj, K_ac, f))
+            errors.append(res["e"])
             last = trials[-1]
             ctx.progress(f"trial {j + 1}: error in motion "
                          f"{quantity(last['max_abs_error_motion_m'], 'error')}, "
@@ -141,6 +144,8 @@ def run(ctx: RunContext) -> Result:
            "filter": filt.as_dict(),
            "model": {"impulses": int(responses.h.shape[0]), "window_s": WINDOW_S,
                      "impulse_V": list(IMPULSE_V), "tail_energy_share": tail_fraction(responses)}}
+    if ctx.draws_figures:
+        learn_figure(ctx.figures / "learn.png", trials, res.t, traj, errors[0], errors[best], best)
     return Result(sim=sim, checks=checks(sim), notes=[summary_line(sim)])
 
 

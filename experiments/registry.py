@@ -102,6 +102,7 @@ class Experiment:
     paper: the figures / tables it reproduces ("Fig. 13"), a literal (the listing orders the
         experiments by it); description: one line.
     runs: the runs one recording holds, side by side (e.g. ("smc", "leadlag")); () for one run.
+        The trials of a repeated move (learn, repeat) are result.json runs "trial_0", "trial_1", ...
     dynamic: run once per seed of ``reproduce --seeds`` (its checks depend on the random
         processes); otherwise once, with ``--seed``.
     blueprint: the name of its recording's layout, a function of dsa_mj/record/blueprints.py

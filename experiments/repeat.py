@@ -31,6 +31,7 @@ from experiments.common import Check, Result, RunContext
 from experiments.learn import the_move
 from experiments.learn_options import MoveOptions
 from experiments.registry import Experiment
+from experiments.repetition_figures import repeat_figure
 
 EXPERIMENT = Experiment(
     paper="learning from repetition",
@@ -44,6 +45,8 @@ EXPERIMENT = Experiment(
 #: the signals split, as the loop records them, and their kinds for people
 SIGNALS = {"e": "error", "u_f": "voltage", "u_c": "voltage", "rel": "relative"}
 ARRAYS_FILE = "repeat.npz"
+#: the error "repeats" if its repeatable part's rms exceeds this many times the chance level
+REPEATS_FACTOR = 3.0
 
 
 def repeat_options(ctx: RunContext) -> MoveOptions:
@@ -88,9 +91,17 @@ def run(ctx: RunContext) -> Result:
            "parts": parts, "arrays_file": ARRAYS_FILE,
            "repeatable_share_motion": e["rms_repeatable_motion"] ** 2 / (
                e["rms_repeatable_motion"] ** 2 + e["rms_random_motion"] ** 2)}
-    checks = [Check(None, "r - x_f in motion: the repeatable part's rms / the random part's", "-",
-                    e["rms_repeatable_motion"] / e["rms_random_motion"], "-", "reported", None,
-                    note="how much of the error in motion a learned feedforward can take away")]
+    # The mean of N trials of pure randomness has an rms of about random / sqrt(N): a repeatable part
+    # well above that is something the rig does every move (what a learned feedforward can take away).
+    chance = e["rms_random_motion"] / math.sqrt(opts.trials)
+    checks = [Check(None, "r - x_f in motion repeats: the repeatable part's rms / the chance level of "
+                    "a mean of random trials (random rms / sqrt(trials))", "-",
+                    e["rms_repeatable_motion"] / chance, "-", f"> {REPEATS_FACTOR:g}",
+                    e["rms_repeatable_motion"] > REPEATS_FACTOR * chance,
+                    note="how much of the error in motion a learned feedforward can take away: "
+                         f"{sim['repeatable_share_motion']:.0%} of its power repeats")]
+    if ctx.draws_figures:
+        repeat_figure(ctx.figures / "repeat.png", t, traj, arrays, SIGNALS, opts.trials)
     return Result(sim=sim, checks=checks, notes=[summary(sim)[0]])
 
 

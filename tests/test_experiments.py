@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -64,7 +65,8 @@ def test_every_experiment_writes_the_result_contract(smoke, name):
     assert result["description"] == declared.description
     assert result["smoke"] is True and result["seed"] == 0 and result["design"] == "rig"
     assert result["status"] == "complete" and not (out / f"{name}.interrupted").exists()
-    assert set(result["runs"]) <= set(declared.runs)  # how each loop run (ctx.simulate) ended
+    # how each loop run (ctx.simulate) ended: the recording's runs, or the trials of a repeated move
+    assert all(r in declared.runs or re.fullmatch(r"trial_\d+", r) for r in result["runs"]), result["runs"]
     if name in ("control_comparison", "fast_positioning"):  # theirs all go through ctx.simulate
         assert set(result["runs"]) == set(declared.runs)
     assert result["checks"]

@@ -21,7 +21,7 @@ from hw.auth import read_key_file, write_key_file
 CONFIG_NAME, KEY_NAME = "served.toml", "served.key"
 ARGV = ["--host", "127.0.0.1", "--port", "0", "--mode", "wallclock", "--seed", "3", "--plant", "linear",
         "--config", CONFIG_NAME, "--duration", "0.25", "--deadline-us", "20", "--miss-limit", "7",
-        "--key", KEY_NAME, "--stats-json", "--engine", "compiled", "--cpu", "0"]
+        "--key", KEY_NAME, "--stats-json", "--engine", "compiled", "--cpu", "0", "--vary-trials"]
 
 
 def _flags(help_text: str) -> set[str]:
@@ -44,7 +44,7 @@ def test_every_option_reaches_the_emulator_options(monkeypatch):
     assert given == emulate.EmulatorOptions(
         host="127.0.0.1", port=0, mode="wallclock", seed=3, plant="linear", config=Path(CONFIG_NAME),
         duration_s=0.25, deadline_us=20.0, miss_limit=7, key=Path(KEY_NAME), stats_json=True,
-        engine="compiled", cpu=0)
+        engine="compiled", cpu=0, vary_trials=True)
     assert defaults == emulate.EmulatorOptions()
 
 

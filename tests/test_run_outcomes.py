@@ -80,7 +80,7 @@ class FaultyRigOptions(RunOptions):
     at_reset: int | None = None
     made: int = 0
 
-    def make_rig(self, params: RigParams, seed: int):
+    def make_rig(self, params: RigParams, seed: int, trial: int = 0):
         self.made += 1
         if self.at_reset is not None and self.made >= self.at_reset:
             fault = RigFault(TripReason.LINK_LOST, 0, "the target does not answer RESET")
@@ -91,10 +91,10 @@ class FaultyRigOptions(RunOptions):
 
                 def reset(self, x_c0=0.0):
                     raise fault
-            return Dead(params, seed=seed)
+            return Dead(params, seed=seed, trial=trial)
         if self.at_step is None:
-            return Plant(params, seed=seed)
-        plant = FaultyPlant(params, seed=seed)
+            return Plant(params, seed=seed, trial=trial)
+        plant = FaultyPlant(params, seed=seed, trial=trial)
         plant.at_step = self.at_step
         return SupervisedRig(plant)
 
