@@ -1,24 +1,29 @@
-"""The twin check (docs/design.md §9): one validation move on the rig and on its calibrated twin, the
-same controller on both, and the part of r - x_f the twin does not explain as a replayable force.
+"""The twin check (docs/design.md §9): a validation move N times on the rig and N trials on its
+calibrated twin, the same controller on both, and the repeatable part of r - x_f the twin does not
+explain as a replayable force, kept only if replaying it brings the twin closer to the rig.
 
 **Like with like.** The controller is the paper's DSA controller designed from the *calibrated*
 parameters (:func:`dsa_mj.design.make_design`), on the rig through the Rig interface only (a
-:class:`~dsa_mj.identification.session.Session`: measured x_f and x_c, the lab rig's supervisor) and
-on the twin (a seeded :class:`dsa_mj.sim.plant.Plant` with the calibrated RigParams). Both records are
-the interferometers' readings.
+:class:`~dsa_mj.identification.session.Session` per move: measured x_f and x_c, the lab rig's
+supervisor) and on the twin (a seeded :class:`dsa_mj.sim.plant.Plant` with the calibrated RigParams,
+trial j: the same friction map, the floor and the noise drawn afresh). Both records are the
+interferometers' readings.
 
-**What the twin does not explain.** de = e_rig - e_twin, e = r - x_f. Part of it is only that the
-two floors, noises and friction maps are different random draws of the same statistics: that part
-has the spectrum of e_twin(seed a) - e_twin(seed b), P_n. The rest is what the model lacks. A force
-d on the lens moves x_f through the loop's process sensitivity x_f = PS d (lens force -> x_f, closed
-loop, in motion), so the equivalent force is
+**What repeats.** One move's r - x_f carries its floor and noise, which no replay can reproduce (a
+force estimated from one move put them into the twin: Tr1's error in motion 2.7x the rig's). So the
+rig runs the move ``trials`` = N times (a lab rig's every move is a trial of its own; a simulated
+rig's factory gives trial j), the twin N trials (trials 0..N-1), and what is compared is the means:
+de = mean_j e_rig - mean_j e_twin, e = r - x_f. What is left of the randomness in de has the spectrum
+P_n = S_rig / N + S_twin / N, S the between-trial spread of one side (sum_j |E_j - mean|^2 / (N - 1),
+Welch): the rig's own repeatability, measured, and the twin's. The rest is what the model lacks and
+repeats. A force d on the lens moves x_f through the loop's process sensitivity x_f = PS d (lens
+force -> x_f, closed loop, in motion), so the equivalent force is
 
     D(f) = -G(f) dE(f) / PS(f),  G = max(0, 1 - a P_n / P_de)   (a Wiener gain, over-subtracting)
 
 with both spectra smoothed over a sixth of an octave and a = ``OVER_SUBTRACTION``: only what rises
-clearly above the twin's own randomness is kept (a Welch ratio of two noisy spectra exceeds 1 by
-chance, and 1/PS at low frequency turns a nanometre of chance into tens of millinewtons),
-
+clearly above the randomness left is kept (a Welch ratio of two noisy spectra exceeds 1 by chance,
+and 1/PS at low frequency turns a nanometre of chance into tens of millinewtons),
 in the band ``band_hz`` (cosine tapers at its edges; outside it the force is 0: see DEFAULT_BAND_HZ
 for why it starts at 30 Hz).
 PS is measured on the twin, not modelled: the move runs twice on a noise-free copy of the twin
@@ -26,8 +31,12 @@ PS is measured on the twin, not modelled: the move runs twice on a noise-free co
 through the plant's replay hook (``[disturbance]``), and PS = S_{p,dx} / S_{pp} (Welch) from the
 difference of the two x_f: exact where the loop is linear, and it includes the coarse loop's part.
 
-The force is saved per tick (dsa_mj/sim/replay.py) and replayed by a configuration's ``[disturbance]``
-table: :func:`replay_check` runs the twin with it and reports how much of de it explains.
+**Kept only if it helps.** The twin then runs N fresh trials (N..2N-1, used for nothing else) with
+and without the force. The replay is kept if the twin with it is closer to the rig in the mean
+max |r - x_f| in motion than the twin without it (:func:`judge_replay`); only then is the force
+saved per tick (dsa_mj/sim/replay.py, ``unexplained_<move>.npz``), for a configuration's
+``[disturbance]`` table to replay. Either way :attr:`TwinCheck.replay_verdict` says which and by how
+much.
 
 Units: m, N, s, Hz.
 """
@@ -36,7 +45,8 @@ from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +73,8 @@ WELCH_NPERSEG = 4096  #: Welch segment for PS, P_de, P_n (0.2 s: a 4.9 Hz grid)
 #: What lies below the band stays unexplained and is reported (``Unexplained.below_band_rms_m``).
 DEFAULT_BAND_HZ = (30.0, 2000.0)
 OVER_SUBTRACTION = 2.0  #: a in the gain: P_de must exceed a P_n before any of it is kept
+#: the moves on the rig and the trials on the twin a check averages by default (a spread needs two)
+DEFAULT_TRIALS = 4
 
 
 @dataclass(frozen=True)
@@ -95,6 +107,12 @@ def summarise(e: np.ndarray, rel: np.ndarray, traj: Trajectory, fs: float,
         settling_10nm_s=timedomain.settling_time(t, e, 10e-9, traj.t_end_s) if arrived else math.nan)
 
 
+def mean_summary(summaries: list[MoveSummary]) -> MoveSummary:
+    """The mean over trials of each figure (a settling time: nan if any trial did not settle)."""
+    return MoveSummary(**{f.name: float(np.mean([getattr(s, f.name) for s in summaries]))
+                          for f in fields(MoveSummary)})
+
+
 def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, arm: bool = False,
                progress=None) -> MoveRecord:
     """The validation move on a rig through its interface (measured signals; its supervisor), the
@@ -108,16 +126,16 @@ def run_on_rig(rig, params: RigParams, traj: Trajectory, duration_s: float, *, a
 
 
 def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: int, *, ideal: bool = False,
-                design_params: RigParams | None = None) -> dict[str, np.ndarray]:
-    """The move on the twin (compiled loop): measured e = r - x_f, x_f, x_f - x_c, the reference r and
-    x_c (m per tick), the commands u_f, u_c (V).
+                design_params: RigParams | None = None, trial: int = 0) -> dict[str, np.ndarray]:
+    """The move on the twin (compiled loop), trial ``trial`` of its seed: measured e = r - x_f, x_f,
+    x_f - x_c, the reference r and x_c (m per tick), the commands u_f, u_c (V).
 
     ideal: no quantisation, sensor noise or floor (for the probe runs). design_params: the RigParams
     the controller is designed from (default ``params``)."""
     from dsa_mj.sim.plant import Plant, PlantOptions  # MuJoCo only here
 
     opts = PlantOptions(floor=False, sensor_noise=False, quantise=False) if ideal else None
-    plant = Plant(params, seed=seed, options=opts)
+    plant = Plant(params, seed=seed, options=opts, trial=trial)
     design = make_design(params=design_params or params)
     res = run_loop(plant, DSAController(design), traj, duration_s, LoopLimits.from_rig(params))
     if not res.completed:
@@ -175,13 +193,14 @@ def _band_taper(f: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Unexplained:
-    """The unexplained part of one validation move.
+    """The unexplained repeatable part of one validation move.
 
-    de: e_rig - e_twin (m per tick); force_N: the equivalent lens force (N per tick); f_hz, PS: the
-    process sensitivity used; gain: the Wiener gain on the FFT grid of the force (0..1);
-    de_rms_m, noise_rms_m: rms of de and of the twin's own seed-to-seed difference (what a perfect
-    twin would still leave); below_band_rms_m, in_band_rms_m: rms of de below the band and in it;
-    band_hz."""
+    de: mean e_rig - mean e_twin (m per tick); force_N: the equivalent lens force (N per tick); f_hz,
+    PS: the process sensitivity used; gain: the Wiener gain on the FFT grid of the force (0..1);
+    de_rms_m: rms of de; noise_rms_m: rms of the randomness left in it (the two sides' between-trial
+    spreads over their trials: what a perfect twin would still leave); below_band_rms_m,
+    in_band_rms_m: rms of de below the band and in it; band_hz; trials_rig, trials_twin: how many
+    moves each mean is over."""
 
     de: np.ndarray
     force_N: np.ndarray
@@ -193,18 +212,37 @@ class Unexplained:
     below_band_rms_m: float
     in_band_rms_m: float
     band_hz: tuple[float, float]
+    trials_rig: int
+    trials_twin: int
 
 
-def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.ndarray, f_ps: np.ndarray,
-                      PS: np.ndarray, fs: float,
+def _spread_psd(trials: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """(f, S, var): the between-trial spread of ``trials`` (trials x ticks) as one trial's random part,
+    its PSD sum_j PSD(e_j - mean) / (N - 1) and its variance per tick (m^2)."""
+    dev = trials - trials.mean(axis=0)
+    f, S = spectra.psd(dev[0], fs, nperseg=nperseg)
+    for d in dev[1:]:
+        S = S + spectra.psd(d, fs, nperseg=nperseg)[1]
+    n_tr = trials.shape[0]
+    return f, S / (n_tr - 1), float(np.sum(dev**2) / ((n_tr - 1) * dev.shape[1]))
+
+
+def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, f_ps: np.ndarray, PS: np.ndarray, fs: float,
                       band_hz: tuple[float, float] = DEFAULT_BAND_HZ) -> Unexplained:
-    """The equivalent lens force of e_rig - e_twin (see the module docstring); all arrays per tick,
-    e_twin_other: the twin's same move with another seed."""
-    n = min(e_rig.size, e_twin.size, e_twin_other.size)
-    de = e_rig[:n] - e_twin[:n]
-    dn = e_twin_other[:n] - e_twin[:n]
-    f_w, P_de = spectra.psd(de, fs, nperseg=min(WELCH_NPERSEG, n))
-    _, P_n = spectra.psd(dn, fs, nperseg=min(WELCH_NPERSEG, n))
+    """The equivalent lens force of mean e_rig - mean e_twin (see the module docstring). e_rig, e_twin:
+    the rig's moves and the twin's trials, each (trials x ticks, at least 2 trials), m."""
+    e_rig, e_twin = np.atleast_2d(e_rig), np.atleast_2d(e_twin)
+    if e_rig.shape[0] < 2 or e_twin.shape[0] < 2:
+        raise ValueError(f"unexplained_force: needs at least 2 trials on each side (a spread needs two), got "
+                         f"{e_rig.shape[0]} on the rig and {e_twin.shape[0]} on the twin")
+    n = min(e_rig.shape[1], e_twin.shape[1])
+    e_rig, e_twin = e_rig[:, :n], e_twin[:, :n]
+    de = e_rig.mean(axis=0) - e_twin.mean(axis=0)
+    nperseg = min(WELCH_NPERSEG, n)
+    f_w, P_de = spectra.psd(de, fs, nperseg=nperseg)
+    _, S_rig, var_rig = _spread_psd(e_rig, fs, nperseg)
+    _, S_twin, var_twin = _spread_psd(e_twin, fs, nperseg)
+    P_n = S_rig / e_rig.shape[0] + S_twin / e_twin.shape[0]
     P_de, P_n = _octave_smooth(f_w, P_de), _octave_smooth(f_w, P_n)
     with np.errstate(divide="ignore", invalid="ignore"):
         g_w = np.clip(1.0 - OVER_SUBTRACTION * P_n / P_de, 0.0, 1.0)
@@ -222,9 +260,22 @@ def unexplained_force(e_rig: np.ndarray, e_twin: np.ndarray, e_twin_other: np.nd
     def rms(mask: np.ndarray) -> float:
         return float(np.std(np.fft.irfft(np.where(mask, E, 0.0), n)))
 
+    noise_rms = math.sqrt(var_rig / e_rig.shape[0] + var_twin / e_twin.shape[0])
     return Unexplained(de=de, force_N=force, f_hz=f_ps, PS=PS, gain=gain, de_rms_m=float(np.std(de)),
-                       noise_rms_m=float(np.std(dn)), below_band_rms_m=rms(fe < band_hz[0]),
-                       in_band_rms_m=rms((fe >= band_hz[0]) & (fe <= band_hz[1])), band_hz=band_hz)
+                       noise_rms_m=noise_rms, below_band_rms_m=rms(fe < band_hz[0]),
+                       in_band_rms_m=rms((fe >= band_hz[0]) & (fe <= band_hz[1])), band_hz=band_hz,
+                       trials_rig=e_rig.shape[0], trials_twin=e_twin.shape[0])
+
+
+def judge_replay(rig: MoveSummary, twin: MoveSummary, replay: MoveSummary) -> tuple[bool, str]:
+    """(kept, why): the replay is kept if the twin with it is closer to the rig in max |r - x_f| in
+    motion than the twin without it (each a mean over trials); ``why`` says so in nm either way."""
+    key = "max_abs_error_motion_m"
+    r, t, p = (getattr(s, key) for s in (rig, twin, replay))
+    kept = bool(abs(p - r) < abs(t - r))
+    word = "kept" if kept else "rejected"
+    return kept, (f"replay {word}: twin {p * 1e9:.1f} nm vs rig {r * 1e9:.1f} nm "
+                  f"(without replay {t * 1e9:.1f} nm), max |r - x_f| in motion")
 
 
 #: the per-tick signals :attr:`TwinCheck.signals` keeps of each run (a subset of dsa_mj.loop.SIGNALS)
@@ -242,19 +293,26 @@ def _run_signals(r: np.ndarray, x_f: np.ndarray, x_c: np.ndarray, u_f: np.ndarra
 
 @dataclass(frozen=True)
 class TwinCheck:
-    """One trajectory on the rig and on the twin: summaries, the unexplained part, its replay file
-    and what the replay leaves (``replay_rms_m``: rms of e_rig - e_twin with the force replayed).
+    """One trajectory N times on the rig and on the twin: summaries (means over the trials), the
+    unexplained repeatable part, whether its replay is kept and its file (None if rejected or no
+    out_dir), and what the replay leaves (``replay_rms_m``: rms of mean e_rig - mean e_twin with the
+    force replayed, on the fresh trials).
 
-    signals: each run's measured signals per tick (:data:`RUN_SIGNALS`), by run: "rig", "twin" and,
-    with the replay, "replay" (for a recording of the runs side by side)."""
+    rig: the rig's N moves; twin, replay: the twin's N fresh trials without and with the force;
+    replay_kept, replay_verdict: :func:`judge_replay`'s. signals: the first run of each side's
+    measured signals per tick (:data:`RUN_SIGNALS`), by side: "rig", "twin", "replay" (for a
+    recording of the runs side by side)."""
 
     name: str
     rig: MoveSummary
     twin: MoveSummary
     unexplained: Unexplained
     file: Path | None
-    replay: MoveSummary | None
+    replay: MoveSummary
     replay_rms_m: float
+    replay_kept: bool
+    replay_verdict: str
+    trials: int
     signals: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def table_rows(self) -> list[tuple[str, float, float, float]]:
@@ -262,43 +320,67 @@ class TwinCheck:
         rows = []
         for key in ("max_abs_error_motion_m", "max_abs_rel_m", "static_pp_m", "settling_30nm_s",
                     "settling_10nm_s"):
-            rows.append((key, getattr(self.rig, key), getattr(self.twin, key),
-                         getattr(self.replay, key) if self.replay else math.nan))
+            rows.append((key, getattr(self.rig, key), getattr(self.twin, key), getattr(self.replay, key)))
         u = self.unexplained
         rows.append(("unexplained_rms_m", u.de_rms_m, u.noise_rms_m, self.replay_rms_m))
         return rows
 
 
-def twin_check(rig, params: RigParams, traj: Trajectory, duration_s: float, out_dir: str | Path | None = None,
-               *, seed: int = 0, arm: bool = False, band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
-               replay: bool = True, progress=None) -> TwinCheck:
-    """Run ``traj`` on ``rig`` and on the twin ``params``; the equivalent force of what the twin misses,
-    saved as ``out_dir/unexplained_<name>.npz`` (if out_dir), and (``replay``) the twin rerun with it."""
+def _twin_runs(params: RigParams, traj: Trajectory, duration_s: float, seed: int, trials: range,
+               design_params: RigParams | None = None) -> list[dict[str, np.ndarray]]:
+    return [run_on_twin(params, traj, duration_s, seed, design_params=design_params, trial=j) for j in trials]
+
+
+def _stack(runs: list[dict[str, np.ndarray]], key: str) -> np.ndarray:
+    n = min(r[key].size for r in runs)
+    return np.stack([r[key][:n] for r in runs])
+
+
+def twin_check(rig: Callable[[int], object], params: RigParams, traj: Trajectory, duration_s: float,
+               out_dir: str | Path | None = None, *, seed: int = 0, arm: bool = False,
+               band_hz: tuple[float, float] = DEFAULT_BAND_HZ, trials: int = DEFAULT_TRIALS,
+               progress=None) -> TwinCheck:
+    """Run ``traj`` ``trials`` times on the rig (``rig(j)``: a fresh rig for move j, a lab rig's
+    connection or a simulated rig's trial j) and on the twin ``params``; the equivalent force of the
+    repeatable part the twin misses, judged on fresh twin trials and, if kept, saved as
+    ``out_dir/unexplained_<name>.npz`` (module docstring)."""
+    if not callable(rig):
+        raise TypeError(f"twin_check: rig must be a callable trial -> rig (a fresh rig per move), got "
+                        f"{type(rig).__name__}")
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 2:
+        raise ValueError(f"twin_check: trials must be an integer >= 2 (a spread needs two), got {trials!r}")
     fs = params.fs_hz
-    rec = run_on_rig(rig, params, traj, duration_s, arm=arm, progress=progress)
-    e_rig, rel_rig = rec["r"] - rec["x_f"], rec["x_f"] - rec["x_c"]
-    tw = run_on_twin(params, traj, duration_s, seed)
-    tw2 = run_on_twin(params, traj, duration_s, seed + 1)
+    recs = []
+    for j in range(trials):
+        if progress is not None:
+            progress(f"{traj.name}: move {j + 1} / {trials} on the rig")
+        recs.append(run_on_rig(rig(j), params, traj, duration_s, arm=arm, progress=progress))
+    rig_runs = [{"e": r["r"] - r["x_f"], "rel": r["x_f"] - r["x_c"]} for r in recs]
+    est = _twin_runs(params, traj, duration_s, seed, range(trials))
     f_ps, PS = process_sensitivity(params, traj, duration_s, seed)
-    un = unexplained_force(e_rig, tw["e"], tw2["e"], f_ps, PS, fs, band_hz)
+    un = unexplained_force(_stack(rig_runs, "e"), _stack(est, "e"), f_ps, PS, fs, band_hz)
+    fresh = range(trials, 2 * trials)  # judged on trials the estimate did not see
+    twin = _twin_runs(params, traj, duration_s, seed, fresh)
+    with tempfile.TemporaryDirectory() as tmp:
+        p = save_lens_force(Path(tmp) / "f.npz", un.force_N, fs, "")
+        replayed = _twin_runs(replace(params, disturbance=DisturbanceParams(file=str(p))), traj, duration_s,
+                              seed, fresh, design_params=params)
+    rig_s = mean_summary([summarise(r["e"], r["rel"], traj, fs) for r in rig_runs])
+    twin_s = mean_summary([summarise(r["e"], r["rel"], traj, fs) for r in twin])
+    rep_s = mean_summary([summarise(r["e"], r["rel"], traj, fs) for r in replayed])
+    kept, verdict = judge_replay(rig_s, twin_s, rep_s)
+    e_rig, e_rep = _stack(rig_runs, "e").mean(axis=0), _stack(replayed, "e").mean(axis=0)
+    n = min(e_rig.size, e_rep.size)
     name = (traj.name or "move").lower()
     path = None
-    if out_dir is not None:
+    if kept and out_dir is not None:
         path = save_lens_force(Path(out_dir) / f"unexplained_{name}.npz", un.force_N, fs,
-                               f"unexplained lens force of {traj.name} (twin check, band {band_hz} Hz)")
+                               f"unexplained lens force of {traj.name} (twin check, mean of {trials} moves, "
+                               f"band {band_hz} Hz; {verdict})")
+    rec, tw, rp = recs[0], twin[0], replayed[0]
     signals = {"rig": _run_signals(rec["r"], rec["x_f"], rec["x_c"], rec["u_f"], rec["u_c"]),
-               "twin": _run_signals(tw["r"], tw["x_f"], tw["x_c"], tw["u_f"], tw["u_c"])}
-    rep_summary, rep_rms = None, math.nan
-    if replay:
-        with tempfile.TemporaryDirectory() as tmp:
-            p = path or save_lens_force(Path(tmp) / "f.npz", un.force_N, fs, "")
-            replayed = run_on_twin(replace(params, disturbance=DisturbanceParams(file=str(p))), traj,
-                                   duration_s, seed, design_params=params)
-        n = min(e_rig.size, replayed["e"].size)
-        rep_summary = summarise(replayed["e"], replayed["rel"], traj, fs)
-        rep_rms = float(np.std(e_rig[:n] - replayed["e"][:n]))
-        signals["replay"] = _run_signals(replayed["r"], replayed["x_f"], replayed["x_c"], replayed["u_f"],
-                                         replayed["u_c"])
-    return TwinCheck(name=name, rig=summarise(e_rig, rel_rig, traj, fs),
-                     twin=summarise(tw["e"], tw["rel"], traj, fs), unexplained=un, file=path,
-                     replay=rep_summary, replay_rms_m=rep_rms, signals=signals)
+               "twin": _run_signals(tw["r"], tw["x_f"], tw["x_c"], tw["u_f"], tw["u_c"]),
+               "replay": _run_signals(rp["r"], rp["x_f"], rp["x_c"], rp["u_f"], rp["u_c"])}
+    return TwinCheck(name=name, rig=rig_s, twin=twin_s, unexplained=un, file=path, replay=rep_s,
+                     replay_rms_m=float(np.std(e_rig[:n] - e_rep[:n])), replay_kept=kept,
+                     replay_verdict=verdict, trials=trials, signals=signals)
