@@ -137,19 +137,19 @@ def test_a_stopped_sequence_calibrates_what_it_measured_and_says_why_the_rest_is
 
 # -- the unexplained part ------------------------------------------------------------------------
 def test_unexplained_force_inverts_a_known_process_sensitivity():
-    """e_rig = e_twin + PS * d with a known PS (a discrete resonance): the force comes back in band."""
+    """e_rig = e_twin + PS * d with a known PS (a discrete resonance), two trials a side with their own
+    noise: the force comes back in band."""
     n = round(1.5 * FS)
     rng = np.random.default_rng(9)
     band = signal.butter(2, [30.0, 800.0], btype="band", fs=FS)
     d = signal.filtfilt(*band, rng.standard_normal(n)) * 1e-3
     b, a = signal.iirpeak(300.0, 2.0, fs=FS)
     b = b * 1e-4  # m/N
-    e_twin = rng.standard_normal(n) * 1e-10
-    e_other = rng.standard_normal(n) * 1e-10
-    e_rig = e_twin + signal.lfilter(b, a, d)
+    e_twin = rng.standard_normal((2, n)) * 1e-10
+    e_rig = rng.standard_normal((2, n)) * 1e-10 + signal.lfilter(b, a, d)
     f = np.fft.rfftfreq(4096, 1 / FS)
     _, PS = signal.freqz(b, a, worN=f, fs=FS)
-    un = unexplained_force(e_rig, e_twin, e_other, f, -PS, FS, band_hz=(20.0, 1500.0))  # e = r - x_f: -x_f
+    un = unexplained_force(e_rig, e_twin, f, -PS, FS, band_hz=(20.0, 1500.0))  # e = r - x_f: -x_f
     inner = slice(round(0.1 * FS), n - round(0.1 * FS))
     assert np.corrcoef(un.force_N[inner], d[inner])[0, 1] > 0.98
     assert abs(np.std(un.force_N[inner]) / np.std(d[inner]) - 1) < 0.05
@@ -168,17 +168,21 @@ def _hidden_force(seconds: float) -> np.ndarray:
 
 def test_replay_carries_a_disturbance_the_model_lacks_into_the_twin(cal_d, tmp_path):
     """The rig is rig D plus a hidden lens force (in every run, as a real rig's unexplained
-    disturbance would be); the twin is calibrated on rig D. Tr2 on both: the twin's error in motion
-    is far below the rig's; the equivalent force, replayed by the twin's [disturbance], explains
-    most of the difference, and it is the hidden force within the band."""
+    disturbance would be); the twin is calibrated on rig D (riding on the friction measured). Tr2 twice
+    on both: the twin's error in motion is far below the rig's; the equivalent force, replayed by the
+    twin's [disturbance], explains most of the difference (kept), and it is the hidden force within
+    the band."""
     hidden = _hidden_force(1.5)
     path = save_lens_force(tmp_path / "hidden.npz", hidden, FS, "hidden")
-    rig = Plant(replace(RIG_D, disturbance=DisturbanceParams(file=str(path))), seed=21)
+    rig_params = replace(RIG_D, disturbance=DisturbanceParams(file=str(path)))
+    twin = RigParams.from_toml(cal_d.write(tmp_path / "twin", "test"))  # the friction measured
     traj = tr2(0.45)
-    chk = twin_check(rig, cal_d.params, traj, traj.t_end_s + 0.2, tmp_path / "out", seed=0)
+    chk = twin_check(lambda j: Plant(rig_params, seed=21, trial=j), twin, traj, traj.t_end_s + 0.2,
+                     tmp_path / "out", seed=0, trials=2)
     assert chk.rig.max_abs_error_motion_m > 3 * chk.twin.max_abs_error_motion_m
     assert chk.replay_rms_m < 0.3 * chk.unexplained.de_rms_m
     assert abs(chk.replay.max_abs_error_motion_m / chk.rig.max_abs_error_motion_m - 1) < 0.25
+    assert chk.replay_kept and chk.replay_verdict.startswith("replay kept: ")
     assert chk.file is not None and chk.file.exists()
     band = signal.butter(2, [30.0, 1000.0], btype="band", fs=FS)
     m = chk.unexplained.force_N.size

@@ -1,6 +1,7 @@
 """``dsa-mj calibrate``: identify a rig through its interface, fit its digital twin, check the twin.
 
     dsa-mj calibrate --rig HOST:PORT --arm [--out DIR] [--plan short|full] [--m-f-kg M] [--seed N]
+                     [--twin-trials N]
                      [--rerun off|save|web [--web-port P] [--web-host ADDR] [--keep-serving]]
     dsa-mj calibrate --config FILE [...]     # no rig: a simulated rig built from FILE (the "unknown rig")
 
@@ -16,11 +17,14 @@ loop. In order, with progress lines on stderr:
 2. **Fit** (:func:`dsa_mj.twin.calibrate.calibrate`): ``calibrated.toml`` (every line "identified" or
    "prior: why"; ``--config`` reads it) and ``friction_map.npz`` (the friction measured along the
    rail, named by the TOML). A sequence that stopped writes ``partial.toml`` instead.
-3. **Twin check** (:func:`dsa_mj.twin.check.twin_check`): Tr1 and Tr2 on the rig and on the calibrated
-   twin with the same DSA controller designed from the calibrated parameters; one table (printed and
-   in result.json), one recording with the runs side by side (layout "twin_check"), and the part of
-   r - x_f the twin does not reproduce as a lens force ``unexplained_tr1.npz``, ``unexplained_tr2.npz``
-   that a configuration's ``[disturbance]`` table replays.
+3. **Twin check** (:func:`dsa_mj.twin.check.twin_check`): Tr1 and Tr2 ``--twin-trials`` times each
+   on the rig (the simulated rig: trial j of its seed) and on the calibrated twin, with the same DSA
+   controller designed from the calibrated parameters; one table of the means (printed and in
+   result.json), one recording with the runs side by side (layout "twin_check"), and the repeatable
+   part of r - x_f the twin does not reproduce as a lens force ``unexplained_tr1.npz``,
+   ``unexplained_tr2.npz`` that a configuration's ``[disturbance]`` table replays, written only where
+   replaying it brings the twin closer to the rig (the summary says "replay kept" or "replay
+   rejected" with the figures).
 
 Everything is written into a staging folder (dsa_mj/runtime/runfolder.py, as for an experiment's
 run: ``DIR/calibrate.lock`` held meanwhile), ``result.json`` last, whatever ended the command; a
@@ -62,11 +66,13 @@ from dsa_mj.cli.options import (
     config_file,
     options_from,
     positive_kg,
+    twin_trial_count,
 )
 from dsa_mj.runtime.files import atomic_write_json
 from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
 from dsa_mj.runtime.runfolder import RunFolder
 from dsa_mj.runtime.usererrors import is_user_error, one_line
+from dsa_mj.twin.check import DEFAULT_TRIALS as DEFAULT_TWIN_TRIALS
 from experiments.common import CommandOptions
 
 #: the calibration's folder in DIR (a RunFolder: DIR/calibrate, replaced only by a complete one)
@@ -95,6 +101,7 @@ class CalibrateOptions(CommandOptions):
     m_c_kg: float | None = None
     plan: str = "full"
     twin: bool = True
+    twin_trials: int = DEFAULT_TWIN_TRIALS  #: the twin check's moves per trajectory on the rig and the twin
 
 
 #: calibrate's own options; ``--config`` and ``--rerun`` mean here what they say, not what run's do
@@ -109,11 +116,14 @@ M_C = Option("--m-c-kg", "m_c_kg", "the coarse moving mass m_c, kg (default the 
 PLAN = Option("--plan", "plan", "full (default, ~25 s of rig time) or short (~13 s, fewer periods, for "
               "tests)", choices=("short", "full"))
 NO_TWIN = Option("--no-twin", "twin", "skip the Tr1/Tr2 twin check", action="store_false")
+TWIN_TRIALS = Option("--twin-trials", "twin_trials", "the twin check's moves of Tr1 and of Tr2 on the rig, "
+                     "averaged against as many trials of the twin (at least 2; default {default})",
+                     type=twin_trial_count, metavar="N")
 TWIN_RERUN = Option("--rerun", "rerun", "the twin check's recording: save (default), web (also streamed to a "
                     "web viewer served while the command runs; the URL is printed), or off",
                     choices=("off", "save", "web"))
 CALIBRATE_OPTIONS = (RIG, SIMULATED_RIG, ARM, PRIOR, OUT, SEED, M_F, M_C, PLAN, RIG_TIMEOUT, RIG_KEY,
-                     NO_TWIN, TWIN_RERUN, *WEB_OPTIONS, QUIET)
+                     NO_TWIN, TWIN_TRIALS, TWIN_RERUN, *WEB_OPTIONS, QUIET)
 #: ``dsa-mj calibrate --help``'s description: what the shared options' help leaves to the command
 DESCRIPTION = ("Identify a rig, fit its digital twin (calibrated.toml) and check the twin on Tr1 and Tr2: "
                "a lab rig (--rig HOST:PORT, which needs --arm: identifying it moves it) or, without --rig, "
@@ -152,8 +162,9 @@ class RigUnderCalibration:
             self.description = (f"simulated rig from {opts.config}" if opts.config else
                                 "simulated rig (models/dsa.xml)") + f", seed {opts.seed}"
 
-    def make(self):
-        return self.opts.make_rig(self.params, self.opts.seed)
+    def make(self, trial: int = 0):
+        """A fresh rig; the simulated one at ``trial`` (a lab rig's every move is a trial of its own)."""
+        return self.opts.make_rig(self.params, self.opts.seed, trial)
 
 
 @dataclass
@@ -290,7 +301,7 @@ def _identify(run: CalibrationRun, prior) -> None:
     ident_s = plan.rig_time_s(Envelope(), rig.fs)  # an upper bound: the bar may end a little short
     if opts.twin:
         t0, rest = TWIN_HORIZON_S[opts.plan]
-        twin_s = sum(traj.t_end_s + rest for traj in _twin_trajectories(t0))
+        twin_s = opts.twin_trials * sum(traj.t_end_s + rest for traj in _twin_trajectories(t0))
     else:
         twin_s = 0.0
     run.start_bar(ident_s + twin_s)
@@ -349,22 +360,25 @@ def _twin_moves(run: CalibrationRun, rec, t0: float, rest: float) -> None:
 
     for traj in _twin_trajectories(t0):
         name = traj.name.lower()
-        run.progress(f"twin check {traj.name}: on the rig, then on the twin (measured process sensitivity, "
-                     "replay)")
+        trials = run.opts.twin_trials
+        run.progress(f"twin check {traj.name}: {trials} moves on the rig, then {trials} trials on the twin "
+                     "(measured process sensitivity), the replay judged on fresh trials")
         try:
-            run.checks[name] = twin_check(run.target.make(), run.cal.params, traj, traj.t_end_s + rest,
+            run.checks[name] = twin_check(run.target.make, run.cal.params, traj, traj.t_end_s + rest,
                                           run.folder, seed=run.opts.seed + TWIN_SEED_OFFSET, arm=True,
-                                          progress=run.progress)
+                                          trials=trials, progress=run.progress)
         except SequenceStopped as e:  # the rig stopped the move, or Ctrl-C ("<move>: interrupted")
             run.stopped = f"twin check: {e}"
             run.interrupted = f": {StopReason.INTERRUPTED.value}" in str(e)
             return
-        run.files[f"unexplained_{name}"] = f"unexplained_{name}.npz"
+        run.progress(f"twin check {traj.name}: {run.checks[name].replay_verdict}")
+        if run.checks[name].file is not None:
+            run.files[f"unexplained_{name}"] = run.checks[name].file.name
         if rec is not None:
             for side, sig in run.checks[name].signals.items():
                 rec.run(f"{name}_{side}").append_block(0, np.column_stack([sig[c] for c in RUN_SIGNALS]))
         if run.bar is not None:
-            run.bar.update(traj.t_end_s + rest)
+            run.bar.update(run.opts.twin_trials * (traj.t_end_s + rest))
 
 
 @contextlib.contextmanager
@@ -400,6 +414,7 @@ def _finish(run: CalibrationRun) -> None:
         "rig": run.target.description,
         "prior": str(opts.prior) if opts.prior else "models/dsa.xml",
         "plan": opts.plan, "seed": opts.seed, "twin_seed": opts.seed + TWIN_SEED_OFFSET,
+        "twin_trials": opts.twin_trials,
         "status": status, "stopped": run.stopped, "error": run.failed,
         "versions": versions(),
         "wall_time_s": time.perf_counter() - run.t0,

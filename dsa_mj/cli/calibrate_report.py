@@ -111,7 +111,7 @@ def twin_rows(checks: dict[str, TwinCheck]) -> list[dict[str, Any]]:
     for move, chk in checks.items():
         for key, what, _ in TWIN_QUANTITIES:
             r, t = getattr(chk.rig, key), getattr(chk.twin, key)
-            rp = getattr(chk.replay, key) if chk.replay is not None else math.nan
+            rp = getattr(chk.replay, key)
             ratio = t / r if math.isfinite(r) and math.isfinite(t) and r != 0 else math.nan
             rows.append({"move": move, "quantity": key, "what": what, "rig": r, "twin": t, "twin_replay": rp,
                          "twin_over_rig": ratio})
@@ -131,11 +131,18 @@ def twin_agreement(checks: dict[str, TwinCheck]) -> list[dict[str, Any]]:
 
 
 def twin_summary(chk: TwinCheck) -> dict[str, Any]:
-    """One move's twin check: the three runs' summaries and the unexplained part (SI)."""
+    """One move's twin check: the three sides' summaries (means over ``trials``), the unexplained
+    repeatable part and whether its replay is kept (SI)."""
     u = chk.unexplained
-    return {"rig": chk.rig.to_dict(), "twin": chk.twin.to_dict(),
-            "twin_replay": chk.replay.to_dict() if chk.replay is not None else None,
-            "unexplained": {"rms_m": u.de_rms_m, "twin_seed_to_seed_rms_m": u.noise_rms_m,
+    key = "max_abs_error_motion_m"
+    rig = getattr(chk.rig, key)
+    return {"trials": chk.trials, "rig": chk.rig.to_dict(), "twin": chk.twin.to_dict(),
+            "twin_replay": chk.replay.to_dict(),
+            "replay": {"kept": chk.replay_kept, "verdict": chk.replay_verdict,
+                       "rel_error": getattr(chk.replay, key) / rig - 1 if rig else math.nan,
+                       "rel_error_without": getattr(chk.twin, key) / rig - 1 if rig else math.nan},
+            "unexplained": {"rms_m": u.de_rms_m, "random_rms_m": u.noise_rms_m,
+                            "trials_rig": u.trials_rig, "trials_twin": u.trials_twin,
                             "below_band_rms_m": u.below_band_rms_m, "in_band_rms_m": u.in_band_rms_m,
                             "band_hz": u.band_hz, "rms_left_with_replay_m": chk.replay_rms_m,
                             "force_rms_N": float(np.std(u.force_N)),
@@ -163,11 +170,14 @@ def format_twin_table(checks: dict[str, TwinCheck]) -> str:
                       "not judged" if tol is None else f"{1 - tol:.2f}-{1 + tol:.2f}"))
     for move, chk in checks.items():
         u = chk.unexplained
-        seed_to_seed = f"{_human(u.noise_rms_m, 'error')} (seed to seed)"
-        lines.append((move, "rms of r - x_f, rig less twin", "nm", _human(u.de_rms_m, "error"), seed_to_seed,
+        random = f"{_human(u.noise_rms_m, 'error')} (random)"
+        lines.append((move, "rms of r - x_f, rig less twin", "nm", _human(u.de_rms_m, "error"), random,
                       _human(chk.replay_rms_m, "error"), "", ""))
-    return _table("twin check: the rig and its calibrated twin, the controller designed from calibrated.toml",
-                  lines)
+    trials = sorted({chk.trials for chk in checks.values()})
+    title = ("twin check: the rig and its calibrated twin, the controller designed from calibrated.toml; "
+             f"means over {', '.join(map(str, trials))} moves")
+    table = _table(title, lines)
+    return "\n".join([table, *(f"{move}: {chk.replay_verdict}" for move, chk in checks.items())])
 
 
 def estimate_row(path: str, e: dict[str, Any]) -> tuple[str, str, str, str, str]:
@@ -233,6 +243,9 @@ def summary(result: dict[str, Any]) -> str:
                          f"{reading(a['rig'], '', kind)}, twin {reading(a['twin'], '', kind)}: "
                          f"{'-' if not math.isfinite(rel) else f'{100 * rel:+.1f} %'} "
                          f"(tolerance +-{100 * a['tolerance']:.0f} %) {'PASS' if a['pass'] else 'FAIL'}")
+    for move, t in sim["twin"].items():
+        if move not in ("table", "agreement") and t.get("replay"):
+            lines.append(f"  {move.capitalize()} {t['replay']['verdict']} (means over {t['trials']} moves)")
     lines.append(f"verdict: {verdict(result)}")
     return "\n".join(lines)
 

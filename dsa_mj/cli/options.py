@@ -314,6 +314,11 @@ def trial_count(text: str) -> int:
     return _integer_in(text, 1, 1000, "the number of trials")
 
 
+def twin_trial_count(text: str) -> int:
+    """The twin check's moves per trajectory: an integer in 2..1000 (a spread needs two)."""
+    return _integer_in(text, 2, 1000, "the number of twin-check trials")
+
+
 def learning_gain(text: str) -> float:
     """An ILC learning gain: a number in (0, 1]."""
     value = _positive(text, "a learning gain")
