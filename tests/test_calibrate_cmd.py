@@ -155,9 +155,13 @@ def test_the_twin_reproduces_the_rig_and_the_recording_holds_both(calibrated):
         assert abs(a["twin"] / a["rig"] - 1) <= 0.25, a
     rows = {(r["move"], r["quantity"]) for r in twin["table"]}
     assert ("tr2", "settling_10nm_s") in rows
-    for move in ("tr1", "tr2"):
-        assert (folder / f"unexplained_{move}.npz").exists()
-        assert twin[move]["unexplained"]["file"] == f"unexplained_{move}.npz"
+    assert result["twin_trials"] == 4
+    for move in ("tr1", "tr2"):  # each replay written only if kept, and said either way
+        kept, verdict = twin[move]["replay"]["kept"], twin[move]["replay"]["verdict"]
+        assert twin[move]["trials"] == 4
+        assert verdict.startswith("replay kept: " if kept else "replay rejected: ")
+        assert (folder / f"unexplained_{move}.npz").exists() == kept
+        assert twin[move]["unexplained"]["file"] == (f"unexplained_{move}.npz" if kept else None)
     rec = read_recording(folder)
     for run in ("tr1_rig", "tr1_twin", "tr1_replay", "tr2_rig", "tr2_twin", "tr2_replay"):
         assert rec[f"{run}/e"].size > 1000 and np.all(np.isfinite(rec[f"{run}/rel"]))

@@ -28,8 +28,10 @@ in the band ``band_hz`` (cosine tapers at its edges; outside it the force is 0: 
 for why it starts at 30 Hz).
 PS is measured on the twin, not modelled: the move runs twice on a noise-free copy of the twin
 (no quantisation, no sensor noise, no floor; same seed), once with a white probe force on the lens
-through the plant's replay hook (``[disturbance]``), and PS = S_{p,dx} / S_{pp} (Welch) from the
-difference of the two x_f: exact where the loop is linear, and it includes the coarse loop's part.
+through the plant's replay hook (``[disturbance]``) while the carriage moves (held at rest by static
+friction the loop is another one: a PS measured over the whole record, mostly at rest, made the
+replay double the error in motion), and PS = S_{p,dx} / S_{pp} (Welch) from the difference of the
+two x_f: exact where the loop is linear, and it includes the coarse loop's part.
 
 **Kept only if it helps.** The twin then runs N fresh trials (N..2N-1, used for nothing else) with
 and without the force. The replay is kept if the twin with it is closer to the rig in the mean
@@ -146,10 +148,13 @@ def run_on_twin(params: RigParams, traj: Trajectory, duration_s: float, seed: in
 
 def process_sensitivity(params: RigParams, traj: Trajectory, duration_s: float, seed: int = 0,
                         probe_rms_N: float = PROBE_RMS_N) -> tuple[np.ndarray, np.ndarray]:
-    """PS(f) = x_f / (lens force) of the twin's closed loop during the move (f in Hz, m/N complex)."""
+    """PS(f) = x_f / (lens force) of the twin's closed loop in motion (f in Hz, m/N complex): the probe
+    acts while the carriage moves only (at rest, held by static friction, the loop is another one)."""
     fs = params.fs_hz
     n = round(duration_s * fs)
-    probe = np.random.default_rng(seed + 7919).standard_normal(n) * probe_rms_N
+    t = np.arange(n) / fs
+    moving = (t >= traj.t0_s) & (t <= traj.t_end_s)  # the loop in motion, not held at rest by friction
+    probe = np.random.default_rng(seed + 7919).standard_normal(n) * probe_rms_N * moving
     base = run_on_twin(params, traj, duration_s, seed, ideal=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = save_lens_force(Path(tmp) / "probe.npz", probe, fs, "white probe force for PS")
