@@ -2,7 +2,8 @@
 --config RIG --twin-trials N`` (the simulated rig: each move a new trial of its seed, the full plan,
 the full-length Tr1 and Tr2) on each rig below, and per move the rig's, the twin's and the
 twin-with-replay's max |r - x_f| in motion (means over the N moves), whether the replay was kept, and
-the figure the twin is judged on: the twin as used (with the replay where kept) against the rig.
+the figure the twin is judged on: the twin as used (with the replay where kept) against the rig,
+on the fresh trials the judgement used and on held-out trials (2N..3N-1) nobody used.
 
     python -m benchmarks.bench_twin_replay [--seeds 11 12 13] [--trials 4] [--plan full|short] [--out DIR]
 
@@ -16,14 +17,18 @@ import argparse
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from scipy import signal
 
 from dsa_mj.cli import main as cli
-from dsa_mj.params import RigParams
+from dsa_mj.cli.calibrate import TWIN_HORIZON_S, TWIN_SEED_OFFSET
+from dsa_mj.params import DisturbanceParams, RigParams
 from dsa_mj.sim.replay import save_lens_force
+from dsa_mj.trajectory.moves import tr1, tr2
+from dsa_mj.twin.check import mean_summary, run_on_twin, summarise
 
 PRIOR = RigParams.default()
 FS = PRIOR.fs_hz
@@ -59,6 +64,22 @@ def _rig_file(folder: Path, cogging_N: float, force: str) -> Path:
     return folder / "rig.toml"
 
 
+def _held_out(folder: Path, move: str, twin_seed: int, trials: int, plan: str) -> tuple[float, float]:
+    """(as used, without replay): the calibrated twin's mean max |r - x_f| in motion over trials
+    2N..3N-1, with the kept replay file and without it, m."""
+    t0, rest = TWIN_HORIZON_S[plan]
+    traj = {"tr1": tr1, "tr2": tr2}[move](t0)
+    cal = RigParams.from_toml(folder / "calibrated.toml")
+    with_file = replace(cal, disturbance=DisturbanceParams(file=str(folder / f"unexplained_{move}.npz")))
+    out = []
+    for params in (with_file, cal):
+        runs = [run_on_twin(params, traj, traj.t_end_s + rest, twin_seed, design_params=cal, trial=j)
+                for j in range(2 * trials, 3 * trials)]
+        summary = mean_summary([summarise(r["e"], r["rel"], traj, cal.fs_hz) for r in runs])
+        out.append(summary.max_abs_error_motion_m)
+    return out[0], out[1]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13])
@@ -89,6 +110,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {move.capitalize()}: {m['replay']['verdict']}; as used {100 * (used / rig - 1):+.1f} % "
                   f"of the rig's (target +-{100 * TARGET:.0f} %: {met}), without replay "
                   f"{100 * (twin / rig - 1):+.1f} %")
+            if m["replay"]["kept"]:
+                used_h, twin_h = _held_out(folder / "calibrate", move, seed + TWIN_SEED_OFFSET, a.trials,
+                                           a.plan)
+                print(f"    held-out trials: as used {100 * (used_h / rig - 1):+.1f} %, without replay "
+                      f"{100 * (twin_h / rig - 1):+.1f} %")
     return 0
 
 
