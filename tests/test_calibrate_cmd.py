@@ -451,3 +451,23 @@ def test_the_starts_bias_is_not_read_as_a_stribeck_drop_but_a_real_drop_is():
     assert calibrate(_friction_only(1.054, 0.01)).params.friction.coulomb_ratio == 1.0
     moved = calibrate(_friction_only(1.25, 0.01)).params.friction.coulomb_ratio
     assert math.isclose(moved, 1 / 1.25, rel_tol=0.01)
+
+
+def test_the_verdict_judges_the_twin_as_used_and_says_when_the_replay_made_the_difference():
+    """A kept replay that brings the twin within the tolerance the model alone misses: the verdict
+    agrees and names the move whose replay made the difference; a replay that was not needed is not
+    named."""
+    from dsa_mj.cli.calibrate_report import verdict
+
+    def entry(move, rel, alone, replay):
+        return {"move": move, "quantity": "max_abs_error_motion_m", "rig": 1e-8, "twin": (1 + rel) * 1e-8,
+                "rel_error": rel, "tolerance": 0.25, "pass": abs(rel) <= 0.25, "replay": replay,
+                "twin_without_replay": (1 + alone) * 1e-8, "pass_without_replay": abs(alone) <= 0.25}
+
+    result = {"status": "completed", "sim": {"twin": {"agreement": [entry("tr1", 0.04, -0.28, True),
+                                                                    entry("tr2", 0.02, -0.10, True)]}}}
+    assert verdict(result) == ("twin agrees with the rig within +-25 % on Tr1, Tr2 (max |r - x_f| in motion) "
+                               "with the replayed unexplained force on Tr1 (the calibrated model alone does "
+                               "not explain the rig there)")
+    result["sim"]["twin"]["agreement"][0] = entry("tr1", 0.30, -0.28, True)
+    assert verdict(result) == "twin differs: Tr1 max |r - x_f| in motion +30.0 % (tolerance +-25 %)"

@@ -119,14 +119,20 @@ def twin_rows(checks: dict[str, TwinCheck]) -> list[dict[str, Any]]:
 
 
 def twin_agreement(checks: dict[str, TwinCheck]) -> list[dict[str, Any]]:
-    """The twin's targets: |twin / rig - 1| within :data:`AGREEMENT` for each move."""
+    """The twin's targets: |twin / rig - 1| within :data:`AGREEMENT` for each move, judged on the
+    twin as it is used: with the move's replayed unexplained force where the replay was kept
+    (``replay``: True), else the calibrated model alone; ``twin_without_replay`` and
+    ``pass_without_replay`` say what the model alone gives."""
     out = []
     for move, chk in checks.items():
         for key, tol in AGREEMENT.items():
-            r, t = getattr(chk.rig, key), getattr(chk.twin, key)
-            rel = t / r - 1 if r else math.nan
+            r, alone = getattr(chk.rig, key), getattr(chk.twin, key)
+            t = getattr(chk.replay, key) if chk.replay_kept else alone
+            rel, rel_alone = (v / r - 1 if r else math.nan for v in (t, alone))
             out.append({"move": move, "quantity": key, "rig": r, "twin": t, "rel_error": rel,
-                        "tolerance": tol, "pass": bool(math.isfinite(rel) and abs(rel) <= tol)})
+                        "tolerance": tol, "pass": bool(math.isfinite(rel) and abs(rel) <= tol),
+                        "replay": bool(chk.replay_kept), "twin_without_replay": alone,
+                        "pass_without_replay": bool(math.isfinite(rel_alone) and abs(rel_alone) <= tol)})
     return out
 
 
@@ -239,8 +245,9 @@ def summary(result: dict[str, Any]) -> str:
         whats = {q: w for q, w, _ in TWIN_QUANTITIES}
         for a in agreement:
             rel, kind = a["rel_error"], kinds[a["quantity"]]
+            twin = "twin + replay" if a.get("replay") else "twin"
             lines.append(f"  {a['move'].capitalize()} {whats[a['quantity']]}: rig "
-                         f"{reading(a['rig'], '', kind)}, twin {reading(a['twin'], '', kind)}: "
+                         f"{reading(a['rig'], '', kind)}, {twin} {reading(a['twin'], '', kind)}: "
                          f"{'-' if not math.isfinite(rel) else f'{100 * rel:+.1f} %'} "
                          f"(tolerance +-{100 * a['tolerance']:.0f} %) {'PASS' if a['pass'] else 'FAIL'}")
     for move, t in sim["twin"].items():
@@ -270,10 +277,15 @@ def twin_verdict(result: dict[str, Any]) -> str:
     bad = [a for a in agreement if not a["pass"]]
     tol = max(a["tolerance"] for a in agreement)
     moves = sorted({a["move"] for a in agreement})
+    # where the model alone fails and the kept replay makes up the difference, the verdict says so
+    helped = sorted({a["move"] for a in agreement
+                     if a.get("replay") and not a.get("pass_without_replay", True)})
+    with_replay = (f" with the replayed unexplained force on {', '.join(m.capitalize() for m in helped)} "
+                   "(the calibrated model alone does not explain the rig there)") if helped else ""
     if not bad:
         quantities = ", ".join(dict.fromkeys(whats[a["quantity"]] for a in agreement))
         names = ", ".join(m.capitalize() for m in moves)
-        return f"twin agrees with the rig within +-{100 * tol:.0f} % on {names} ({quantities})"
+        return f"twin agrees with the rig within +-{100 * tol:.0f} % on {names} ({quantities}){with_replay}"
     return "twin differs: " + "; ".join(
         f"{a['move'].capitalize()} {whats[a['quantity']]} "
         + (f"{100 * a['rel_error']:+.1f} %" if math.isfinite(a["rel_error"]) else "not measured")
