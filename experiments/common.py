@@ -117,6 +117,9 @@ class RunOptions(CommandOptions):
     #: a learned feedforward (``dsa-mj learn``'s feedforward.npz) applied to the run it was learned for
     #: (dsa_mj/loop/feedforward.py); None: none
     feedforward: Path | None = None
+    #: learn a feedforward for the experiment's moves by iterative learning control before judging them
+    #: (``Experiment.takes_learn``: fastest_move); False: no learning
+    learn: bool = False
     #: draw the experiment's matplotlib figures into OUT/NAME/figures (``run``, ``reproduce``). False:
     #: none is drawn and there is no figures/ folder; result.json and the recording are the same
     #: (a sweep's tasks: a sweep never looks at them, and they take three quarters of a full

@@ -33,7 +33,8 @@ import numpy as np
 
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.learn import ilc
-from dsa_mj.learn.model import IMPULSE_V, WINDOW_S, measure_responses, tail_fraction
+from dsa_mj.learn import trials as learning
+from dsa_mj.learn.model import IMPULSE_V, WINDOW_S, tail_fraction
 from dsa_mj.loop.feedforward import ROW_C, ROW_F, Feedforward
 from dsa_mj.params import ConfigError
 from dsa_mj.trajectory.optimal import check_move_fits_rig, load_move
@@ -55,8 +56,6 @@ EXPERIMENT = Experiment(
 #: the target: the error in motion after at most TARGET_TRIALS trials at most this share of trial 0's
 TARGET_REDUCTION = 0.2
 TARGET_TRIALS = 5
-#: how long before the move the table may act (anticipating the move's first errors), s
-LEAD_S = 0.01
 #: a trial whose rms error exceeds this many times trial 0's ends the learning
 DIVERGED_FACTOR = 2.0
 #: no growth: the last trial's rms error at most this many times the smallest of all trials
@@ -92,34 +91,32 @@ def run(ctx: RunContext) -> Result:
         raise ConfigError(f"learn: --trials must be >= 1, got {opts.trials}")
     t0, record = (fp.SMOKE_T0_S, fp.SMOKE_RECORD_S) if ctx.smoke else (fp.T0_S, fp.RECORD_S)
     run_name, traj = the_move(ctx, opts.move, t0)
-    fs = ctx.params.fs_hz
-    n_ticks = round(record * fs)
     design = ctx.make_design()
     build = ctx.controller(DSAController)
     ctx.progress(f"{traj.name}: the model's response to the feedforward ({WINDOW_S * 1e3:.0f} ms after each "
                  "impulse)")
-    responses = measure_responses(ctx.design_params, lambda: build(design), traj, record, seed=ctx.seed,
-                                  progress=ctx.progress)
     try:
-        filt = ilc.design(responses, n_ticks, gain=opts.gain, q_cutoff_hz=opts.q_cutoff_hz)
+        filt, responses = learning.learning_filter(ctx.design_params, lambda: build(design), traj, record,
+                                                   opts.gain, opts.q_cutoff_hz, seed=ctx.seed,
+                                                   progress=ctx.progress)
     except ilc.LearningDesignError as e:
         raise ConfigError(f"learn: {e}") from None
     ctx.progress(f"learning filter: gain {filt.gain:g}, Q at {filt.q_cutoff_hz:.0f} Hz, |T| <= "
                  f"{filt.rho_max:.4f} (converges)")
-    f = np.zeros((2, n_ticks))
-    start = round(traj.t0_s * fs)  # learned from the move's start on (see the module docstring)
-    lead = round(LEAD_S * fs)
-    limits = np.array([ctx.params.fine.u_max_V, ctx.params.coarse.u_max_V])[:, None]
     K_ac = ctx.params.coarse.K_ac_N_per_V
     trials: list[dict] = []
     tables: list[np.ndarray] = []
     ended = "completed every trial"
     with ctx.recorder(t0_s=t0, record_s=record, move=traj.name, trials=opts.trials) as rec:
-        for j in range(opts.trials):
+
+        def trial(j: int, ff: Feedforward):
             ctx.progress(f"trial {j + 1} / {opts.trials}: {traj.name}")
             which = "first" if j == 0 else "last" if j == opts.trials - 1 else None
-            res = ctx.simulate(build, traj, record, recorder=rec.run(which) if which else None,
-                               run=f"trial_{j}", trial=j, feedforward=Feedforward(fs, f[ROW_F], f[ROW_C]))
+            return ctx.simulate(build, traj, record, recorder=rec.run(which) if which else None,
+                                run=f"trial_{j}", trial=j, feedforward=ff)
+
+        limits = learning.amplifier_limits(ctx.params)
+        for j, f, res in learning.trials(trial, filt, opts.trials, traj, limits):
             tables.append(f)
             trials.append(trial_entry(j, res, traj, K_ac, f))
             last = trials[-1]
@@ -130,7 +127,7 @@ def run(ctx: RunContext) -> Result:
                 ended = (f"stopped after trial {j}: its rms error is more than {DIVERGED_FACTOR:g} x "
                          "trial 0's (the learning diverges on this rig: the model is too far from it)")
                 break
-            f = np.clip(filt.update(f, res["e"], start, lead), -limits, limits)
+    fs = ctx.params.fs_hz
     best = min(range(len(trials)), key=lambda j: trials[j]["max_abs_error_motion_m"])
     about = {"run": run_name, "move": traj.name, "t0_s": t0, "record_s": record, "trials": len(trials),
              "best_trial": best, "seed": ctx.seed, "rig": ctx.options.rig or "simulated"}

@@ -119,6 +119,8 @@ class Experiment:
         Table 2's times, the precision at rest, the stroke used). False: its checks are about the rig
         (identification) or about the paper's own controllers (control_comparison, sliding_mode,
         fine_loop): ``--controller`` is refused in one line.
+    takes_learn: ``--learn`` makes it learn a feedforward for its moves before judging them
+        (fastest_move); False: ``--learn`` is refused in one line.
     module: the module that declares it and defines ``run`` ("experiments.fast_positioning"); not
         written in the declaration: :data:`SUITE` sets it when it loads the module (``SUITE[NAME]``).
     """
@@ -133,6 +135,7 @@ class Experiment:
     trajectory_run: str | None = None
     claims: tuple[Claim, ...] = ()
     takes_controller: bool = False
+    takes_learn: bool = False
     module: str = field(default="", init=False)
 
     def __post_init__(self) -> None:

@@ -258,6 +258,9 @@ def execute_experiment(name: str, options: RunOptions, params: RigParams | None 
     if options.trajectory is not None and experiment.trajectory_run is None:
         takers = ", ".join(e.name for e in SUITE if e.trajectory_run is not None)
         raise SystemExit(f"{name} takes no move file (--trajectory); these do: {takers}")
+    if options.learn and not experiment.takes_learn:
+        takers = ", ".join(e.name for e in SUITE if e.takes_learn)
+        raise SystemExit(f"{name} takes no --learn; these do: {takers} (dsa-mj learn MOVE learns one move)")
     feedforward = None
     if options.feedforward is not None:
         feedforward = checked_feedforward(options, experiment)

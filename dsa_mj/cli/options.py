@@ -305,8 +305,11 @@ RUN_OPTIONS = (SEED, SMOKE, OUT, RERUN, *WEB_OPTIONS, CONFIG, DESIGN_CONFIG, *RI
                CONTROLLER)
 FEEDFORWARD = Option("--feedforward", "feedforward", "apply a learned feedforward (dsa-mj learn's "
                      "feedforward.npz) to the run it was learned for", type=Path, metavar="FILE")
-#: ``dsa-mj run`` (one experiment): RUN_OPTIONS and a learned feedforward
-ONE_RUN_OPTIONS = (*RUN_OPTIONS, FEEDFORWARD)
+LEARN = Option("--learn", "learn", "fastest_move: learn a feedforward for the shortest candidate moves on "
+               "each evaluation seed's rig (tuning trials), judge it on fresh trials of that rig; minutes",
+               action="store_true")
+#: ``dsa-mj run`` (one experiment): RUN_OPTIONS, a learned feedforward, learning (the studies that take it)
+ONE_RUN_OPTIONS = (*RUN_OPTIONS, FEEDFORWARD, LEARN)
 
 
 def trial_count(text: str) -> int:

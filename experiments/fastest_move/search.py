@@ -43,6 +43,7 @@ from dsa_mj.control.dsa import DSAController
 from dsa_mj.design import make_design
 from dsa_mj.design.params import DesignParams
 from dsa_mj.loop import LoopLimits, LoopResult, StopReason, run_loop
+from dsa_mj.loop.feedforward import Feedforward
 from dsa_mj.measure import timedomain
 from dsa_mj.params import RigParams
 from dsa_mj.sim.plant import Plant
@@ -171,12 +172,17 @@ class Bench:
         kept: this bench's own, or the paper's if it has none."""
         return replace(self, design=replace(self.design or DesignParams(), **change))
 
-    def run(self, traj, seed: int, duration_s: float, recorder=None) -> LoopResult:
-        """One closed-loop run of ``traj`` on a fresh plant seeded ``seed`` with the paper's
-        controllers (the compiled loop, unless a per-tick recorder forces otherwise)."""
-        ctrl = DSAController(make_design(params=self.design_params, design=self.design))
-        return run_loop(Plant(self.params, seed=seed), ctrl, traj, duration_s,
-                        LoopLimits.from_rig(self.params), recorder=recorder)
+    def controller(self) -> DSAController:
+        """A fresh controller of the paper's (tamed PID + SMC), designed from ``design_params``."""
+        return DSAController(make_design(params=self.design_params, design=self.design))
+
+    def run(self, traj, seed: int, duration_s: float, recorder=None, trial: int = 0,
+            feedforward: Feedforward | None = None) -> LoopResult:
+        """One closed-loop run of ``traj`` on a fresh plant seeded ``seed`` (its ``trial``: the same
+        rig, new floor and sensor noise) with the paper's controllers and ``feedforward`` (a learned
+        table, or none); the compiled loop, unless a per-tick recorder forces otherwise."""
+        return run_loop(Plant(self.params, seed=seed, trial=trial), self.controller(), traj, duration_s,
+                        LoopLimits.from_rig(self.params), recorder=recorder, feedforward=feedforward)
 
 
 def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> dict:
