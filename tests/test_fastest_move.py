@@ -342,3 +342,51 @@ def test_a_shaping_variant_keeps_the_benchs_own_design_constants():
     assert shaped.design == replace(own.design, **change) and shaped.design.pid_gain == own.design.pid_gain
     assert shaped.params == own.params and shaped.design_params == own.design_params
     assert BENCH.with_design_changes(**change).design == replace(DesignParams(), **change), label
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    """``fastest_move --learn --smoke``: the search's shortest learnable move and its best, learned on two
+    rigs (evaluation seeds 0, 1) over three tuning trials, judged on a fresh trial (1.5 s records)."""
+    out_dir = tmp_path_factory.mktemp("fastest_learn")
+    out = run_experiment("fastest_move", RunOptions(seed=0, smoke=True, out=out_dir, rerun="off", quiet=True,
+                                                    learn=True, figures=False))
+    return out, out_dir / "fastest_move"
+
+
+def test_learning_the_fastest_move_settles_no_later_on_fresh_trials(learned):
+    from experiments.fastest_move import learned as fl
+
+    out, folder = learned
+    sim = out["sim"]
+    lr = sim["learn"]
+    plan = lr["plan"]
+    assert plan["seeds"] == [0, 1] and plan["judging_trials"] == list(fl.SMOKE_JUDGING_TRIALS)
+    assert lr["best"] is not None and sim["best"]["learned"]
+    assert sim["best_unlearned"]["per_seed"]["seed"] == [0, 1, 2, 3, 4]  # the search's best, unlearned
+    entry = lr["candidates"][lr["best"]]
+    assert [r["seed"] for r in entry["rigs"]] == [0, 1]
+    for rig in entry["rigs"]:
+        assert [t["trial"] for t in rig["tuning"]] == list(range(fl.SMOKE_TUNING_TRIALS))
+        assert rig["tuning"][0]["u_c_ff_peak_V"] == 0.0  # trial 0 runs without a table
+        fresh = rig["judging"]
+        assert [t["trial"] for t in fresh] == list(fl.SMOKE_JUDGING_TRIALS)
+        # the learned table on a fresh trial of the rig: settles into +-10 nm no later than without it
+        assert all(t["settling_10nm_s"] <= rig["tuning"][0]["settling_10nm_s"] for t in fresh), rig
+        assert all(not t["violates"] for t in fresh), fresh
+    # sim.best: the judging trials of the learned best, one entry per rig and trial
+    assert sim["best"]["per_seed"]["seed"] == [0] * len(fl.SMOKE_JUDGING_TRIALS) + [1] * len(
+        fl.SMOKE_JUDGING_TRIALS)
+    assert sim["best"]["per_seed"]["positioning_10nm_s"] == [t["positioning_10nm_s"] for r in entry["rigs"]
+                                                              for t in r["judging"]]
+    check = next(c for c in out["checks"] if c["name"].startswith("learned best:"))
+    assert check["pass"] is True
+    # the move file holds the learned best's move; each rig's table applies to it in fast_positioning
+    assert load_move(folder / fm.MOVE_FILE, t0_s=plan["t0_s"]).duration_s == pytest.approx(entry["move_s"])
+    assert lr["feedforward_files"] == [fl.FEEDFORWARD_FILE.format(seed=s) for s in (0, 1)]
+    assert all((folder / f).is_file() for f in lr["feedforward_files"])
+
+
+def test_learn_is_refused_where_it_means_nothing(tmp_path):
+    with pytest.raises(SystemExit, match="fine_loop takes no --learn; these do: fastest_move"):
+        run_experiment("fine_loop", RunOptions(smoke=True, out=tmp_path, rerun="off", quiet=True, learn=True))

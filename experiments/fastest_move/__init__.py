@@ -31,6 +31,7 @@ from dsa_mj.units import quantity, spread
 from experiments import fast_positioning as fp
 from experiments.common import Check, Result, RunContext
 from experiments.fastest_move import figures
+from experiments.fastest_move import learned as fl
 from experiments.fastest_move import search as fs
 from experiments.registry import Experiment
 
@@ -41,6 +42,7 @@ EXPERIMENT = Experiment(
     runs=("best", "tr1", "tr2"),
     blueprint="fig14_16",
     study=True,  # not part of `dsa-mj reproduce`: its checks feed no report row (row=None)
+    takes_learn=True,
 )
 
 # Targets of the study, s
@@ -48,6 +50,7 @@ TARGET_10NM_MEDIAN_S = 0.300
 TARGET_10NM_EVERY_S = 0.320
 TARGET_30NM_MEDIAN_S = 0.290
 WALL_TIME_MAX_S = 180.0
+LEARN_WALL_TIME_MAX_S = 900.0  # with --learn: 5 moves x 5 rigs x 8 trials of 2.5 s more
 MOVE_FILE = "best_move.toml"
 # Coarse reference shaping tried with the best limits (DesignParams: alpha 0.5, G_ffc poles 200 Hz)
 SHAPING_VARIANTS = {
@@ -101,6 +104,7 @@ def run(ctx: RunContext) -> Result:
     trajs = {"tr1": tr1(t0_s=t0), "tr2": tr2(t0_s=t0)}
     if best is not None:
         trajs = {"best": time_optimal(0.0, TRAVEL_DISTANCE_M, best.limits, t0_s=t0, name="best"), **trajs}
+    unlearned_move = best_move = trajs.get("best")
     per_seed: dict[str, list[dict]] = {name: [] for name in trajs}
     first: dict = {}
     K_ac = ctx.params.coarse.K_ac_N_per_V
@@ -126,6 +130,29 @@ def run(ctx: RunContext) -> Result:
     lap("evaluation")
     sim: dict = {name: _summary(per_seed[name], eval_seeds, trajs[name]) for name in trajs}
     sim["best"] = sim.get("best")
+    unlearned = sim["best"]
+    if ctx.options.learn:
+        plan = fl.Plan.of(eval_seeds, ctx.smoke)
+        n_learn = len(fl.learnable(found, plan.candidates)) * len(plan.seeds) * (
+            plan.tuning_trials + len(plan.judging_trials))
+        ctx.progress(f"learn: {len(fl.learnable(found, plan.candidates))} moves x {len(plan.seeds)} rigs "
+                     f"(seeds {list(plan.seeds)}) x {plan.tuning_trials} tuning + {len(plan.judging_trials)} "
+                     f"judging trials of {plan.record_s:g} s")
+        with ctx.progress_bar(n_learn, "runs", label="", decimals=0, plain_counts=False) as bar:
+            learned = fl.learn(bench, found, plan, margins, ctx.seed, ctx.progress, lambda: bar.update(1))
+        lap("learn")
+        sim["best_unlearned"] = unlearned
+        sim["best"] = None
+        if learned["best"] is not None:
+            entry = learned["candidates"][learned["best"]]
+            move = fl.move_of(entry, plan.t0_s)
+            runs, seeds, trials = fl.judged_runs(entry)
+            sim["best"] = _summary(runs, seeds, move)
+            sim["best"]["per_seed"]["trial"] = trials
+            sim["best"]["learned"] = True
+            best_move = move
+        learned["feedforward_files"] = fl.save_tables(learned, ctx.folder, plan, ctx.seed)
+        sim["learn"] = learned
     sim["evaluation_seeds"], sim["tuning_seeds"] = list(eval_seeds), list(fs.TUNING_SEEDS)
     sim["t0_s"], sim["record_s"] = t0, record
     sim["margins"] = margins.to_dict()
@@ -134,18 +161,21 @@ def run(ctx: RunContext) -> Result:
         "jerk": [_front_point(c) for c in fronts[1]],
     }
     sim["shaping"] = shaping
-    if best is not None:
+    if best is not None:  # the search's best (unlearned): its tuning seeds' figures and where its time goes
         sim["best_tuning"] = best.to_dict()
         sim["where_the_time_goes"] = _where_the_time_goes(
-            ctx, bench, sim["best"], best, found, trajs["best"], margins, horizon, eval_seeds
+            ctx, bench, unlearned, best, found, unlearned_move, margins, horizon, eval_seeds
         )
         lap("what_if")
+    if sim["best"] is not None:  # the best move: the search's, or with --learn the learned best
         path = save_move(
             ctx.folder / MOVE_FILE,
-            trajs["best"],
+            best_move,
             extra={"found": _provenance(ctx, sim)},
             comment=f"dsa-mj fastest_move (seed {ctx.seed}): the fastest 100 mm move into +-10 nm "
-            "found on the simulated rig.\nRun it: dsa-mj run fast_positioning --trajectory "
+            "found on the simulated rig" + (" with a feedforward learned per rig (feedforward_seedN.npz)"
+                                            if sim["best"].get("learned") else "")
+            + ".\nRun it: dsa-mj run fast_positioning --trajectory "
             f"{MOVE_FILE} [--rig HOST:PORT --arm]",
         )
         sim["move_file"] = path.name
@@ -319,6 +349,8 @@ def _provenance(ctx: RunContext, sim: dict) -> dict:
         "positioning_10nm_s_median": b["positioning_10nm_s"],
         "positioning_30nm_s_median": b["positioning_30nm_s"],
         "max_force_N_median": b["max_force_N"],
+        "learned": bool(b.get("learned")),
+        **({"feedforward_files": sim["learn"]["feedforward_files"]} if b.get("learned") else {}),
     }
 
 
@@ -330,7 +362,9 @@ def _worst(s: dict | None, key: str) -> float:
 def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     b = sim.get("best")
     med = (lambda k: b[k]) if b else (lambda k: math.nan)
-    n = len(sim["evaluation_seeds"])
+    n = len(set(b["per_seed"]["seed"])) if b else len(sim["evaluation_seeds"])
+    learned = "learn" in sim
+    wall_max = LEARN_WALL_TIME_MAX_S if learned else WALL_TIME_MAX_S
     pp = b["per_seed"]["static_pp_m"] if b else []
     stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
     lock_lost = any(fp.lost_lock(s) for s in stops)
@@ -412,15 +446,17 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
         Check(
             None,
             f"{ctx.name} wall time on this machine",
-            WALL_TIME_MAX_S,
+            wall_max,
             sim["wall_time_s"],
             "s",
-            f"< {quantity(WALL_TIME_MAX_S, 'time')}",
-            sim["wall_time_s"] < WALL_TIME_MAX_S,
+            f"< {quantity(wall_max, 'time')}" + (" (with --learn)" if learned else ""),
+            sim["wall_time_s"] < wall_max,
             note=f"1-min load average {sim['load_average_1min'][0]:.1f} -> {sim['load_average_1min'][1]:.1f} "
             f"on {os.cpu_count()} cores",
         ),
     ]
+    if learned:
+        checks.append(_learning_check(sim))
     for name in ("tr1", "tr2"):
         checks.append(
             Check(
@@ -436,6 +472,26 @@ def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
     return checks
 
 
+def _learning_check(sim: dict) -> Check:
+    """The learned best on fresh trials against the same move without a table (each rig's trial 0):
+    its +-10 nm settling no longer on any rig."""
+    lr = sim["learn"]
+    entry = lr["candidates"][lr["best"]] if lr["best"] is not None else None
+    pairs = [(max(t["settling_10nm_s"] for t in r["judging"]), r["tuning"][0]["settling_10nm_s"])
+             for r in entry["rigs"]] if entry else []
+    ok = bool(pairs) and all(a <= u for a, u in pairs)  # nan (not settled) compares False
+    return Check(
+        None,
+        "learned best: +-10 nm settling on fresh trials <= without the table (trial 0), every rig",
+        "no longer",
+        [[a, u] for a, u in pairs],
+        "s",
+        "learned <= unlearned",
+        ok,
+        note="" if entry else "no learned move kept the margins on every rig's tuning trials",
+    )
+
+
 def terminal_summary(result: dict, folder) -> list[str]:
     """The lines ``dsa-mj run fastest_move`` ends with (after the checks): the best limits with their
     units, its move, positioning and settling times and its static error (medians over the evaluation
@@ -449,6 +505,9 @@ def terminal_summary(result: dict, folder) -> list[str]:
     targets = [c for c in result["checks"] if c["name"].startswith("best:") and c["pass"] is not None]
     met = sum(bool(c["pass"]) for c in targets)
     if not b:
+        if "learn" in sim:
+            return ["fastest_move --learn: no learned move kept the margins on every rig (result.json's "
+                    "sim.learn); no move file written"]
         return ["fastest_move: no feasible move found (every candidate broke a limit: result.json's "
                 "sim.search.rejected_by); no move file written"]
 
@@ -466,7 +525,10 @@ def terminal_summary(result: dict, folder) -> list[str]:
         f"{quantity(lim['a_brake_max_m_per_s2'], 'acceleration')} braking, j "
         f"{quantity(lim['j_max_m_per_s3'], 'jerk')}: a {quantity(b['move_s'], 'time')} move over "
         f"{quantity(TRAVEL_DISTANCE_M, 'position')}",
-        f"  over evaluation seeds {seeds[0]}..{seeds[-1]}, median (range): into +-10 nm "
+        f"  over evaluation seeds {seeds[0]}..{seeds[-1]}"
+        + (f" (learned per rig, judged on fresh trials {sim['learn']['plan']['judging_trials']})"
+           if b.get("learned") else "")
+        + ", median (range): into +-10 nm "
         f"{median('positioning_10nm_s', 'time')}, into +-30 nm {median('positioning_30nm_s', 'time')} "
         f"from the move's start; settles into +-10 nm {median('settling_10nm_s', 'time')} after the "
         f"move's end; static error r - x_f {median('static_pp_m', 'error')} pp; peak coarse force "
@@ -543,9 +605,20 @@ def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:
         f"search: {s['candidates']} candidates ({s['feasible']} feasible, {s['rejected']} rejected: "
         f"{s['rejected_by']}, {s['pruned']} pruned behind the best) in {s['wall_time_s']:.0f} s"
     )
+    if "learn" in sim:
+        lr = sim["learn"]
+        plan = lr["plan"]
+        notes.append(
+            f"--learn: each move learned on rigs (seeds) {plan['seeds']} over tuning trials "
+            f"{plan['tuning_trials'][0]}..{plan['tuning_trials'][-1]} (gain {lr['gain']:g}, Q from "
+            f"{lr['q_cutoff_hz']:g} Hz), the best tuning trial's table judged on fresh trials "
+            f"{plan['judging_trials']} of the same rig ({plan['record_s']:g} s records); ms, median "
+            "(range):\n" + "\n".join(fl.table(lr))
+        )
     b, w = sim.get("best"), sim.get("where_the_time_goes")
     if b is None:
-        notes.append("no feasible candidate: every one broke a limit (see search.rejected_by)")
+        notes.append("no feasible candidate: every one broke a limit (see search.rejected_by)"
+                     if "learn" not in sim else "no learned move kept the margins on every rig (sim.learn)")
         return notes
     lim = b["limits"]
     notes.append(
