@@ -133,14 +133,29 @@ def run(ctx: RunContext) -> Result:
     unlearned = sim["best"]
     if ctx.options.learn:
         plan = fl.Plan.of(eval_seeds, ctx.smoke)
-        n_learn = len(fl.learnable(found, plan.candidates)) * len(plan.seeds) * (
-            plan.tuning_trials + len(plan.judging_trials))
-        ctx.progress(f"learn: {len(fl.learnable(found, plan.candidates))} moves x {len(plan.seeds)} rigs "
-                     f"(seeds {list(plan.seeds)}) x {plan.tuning_trials} tuning + {len(plan.judging_trials)} "
-                     f"judging trials of {plan.record_s:g} s")
+        ctx.progress("shortest moves: differential evolution for the shortest move within the kinematic "
+                     f"margins on the tuning seeds {list(fs.TUNING_SEEDS)}, settling left to learning")
+        short_budget = fs.SMOKE_BUDGET if ctx.smoke else fs.SHORTEST_BUDGET
+        short = fs.shortest_moves(bench, margins, horizon, short_budget, progress=ctx.progress)
+        lap("shortest_moves")
+        moves = fl.learnable(found, short, plan)
+        n_learn = len(moves) * len(plan.seeds) * (plan.tuning_trials + len(plan.judging_trials))
+        ctx.progress(f"learn: {len(moves)} moves ({', '.join(_ms(c.move_s) for _, c in moves)} ms) x "
+                     f"{len(plan.seeds)} rigs (seeds {list(plan.seeds)}) x {plan.tuning_trials} tuning + "
+                     f"{len(plan.judging_trials)} judging trials of {plan.record_s:g} s")
         with ctx.progress_bar(n_learn, "runs", label="", decimals=0, plain_counts=False) as bar:
-            learned = fl.learn(bench, found, plan, margins, ctx.seed, ctx.progress, lambda: bar.update(1))
+            learned = fl.learn(bench, moves, found, plan, margins, ctx.seed, ctx.progress,
+                               lambda: bar.update(1))
         lap("learn")
+        sim["shortest_moves"] = {
+            "objective": "the move's duration, within the kinematic margins (speed, force, stroke) and "
+                         "completed on every tuning seed; settling and static precision not judged",
+            "candidates": len(short.candidates),
+            "run": sum(not c.pruned for c in short.candidates),
+            "kept": sum(c.feasible for c in short.candidates),
+            "shortest_s": short.best.move_s if short.best is not None else math.nan,
+            "message": short.message,
+        }
         sim["best_unlearned"] = unlearned
         sim["best"] = None
         if learned["best"] is not None:

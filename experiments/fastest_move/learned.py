@@ -41,15 +41,18 @@ from experiments import fast_positioning as fp
 from experiments.fastest_move import search as fs
 from experiments.learn_options import DEFAULT_GAIN, DEFAULT_Q_CUTOFF_HZ, MOVE_FILE_RUN
 
-#: the shortest learnable candidates of the search learned (beside the unlearned best)
-CANDIDATES = 4
-TUNING_TRIALS = 6
+#: the moves learned: the shortest of the kinematic search (search.shortest_moves), the shortest
+#: learnable candidates of the search (beside its unlearned best)
+SHORTEST = 3
+CANDIDATES = 2
+TUNING_TRIALS = 10
 JUDGING_TRIALS = (100, 101)
 #: what a search rejection may be for a move to be learned: limits learning may change (the others,
 #: speed, force, stroke and a stopped run, exclude it)
 LEARNABLE_REJECTIONS = ("static", "not settled")
 #: the smoke run: fewer moves, rigs and trials, on records the 100 mm moves arrive in with
 #: fast_positioning's second at rest after them (s)
+SMOKE_SHORTEST = 1
 SMOKE_CANDIDATES = 1
 SMOKE_SEEDS = 2
 SMOKE_TUNING_TRIALS = 3
@@ -70,32 +73,43 @@ class Plan:
     seeds: tuple[int, ...]
     tuning_trials: int
     judging_trials: tuple[int, ...]
+    shortest: int
     candidates: int
 
     @classmethod
     def of(cls, eval_seeds: tuple[int, ...], smoke: bool) -> Plan:
         if smoke:
             return cls(fp.SMOKE_T0_S, SMOKE_RECORD_S, eval_seeds[:SMOKE_SEEDS], SMOKE_TUNING_TRIALS,
-                       SMOKE_JUDGING_TRIALS, SMOKE_CANDIDATES)
-        return cls(fp.T0_S, fp.RECORD_S, eval_seeds, TUNING_TRIALS, JUDGING_TRIALS, CANDIDATES)
+                       SMOKE_JUDGING_TRIALS, SMOKE_SHORTEST, SMOKE_CANDIDATES)
+        return cls(fp.T0_S, fp.RECORD_S, eval_seeds, TUNING_TRIALS, JUDGING_TRIALS, SHORTEST, CANDIDATES)
 
     def to_dict(self) -> dict:
         return {"t0_s": self.t0_s, "record_s": self.record_s, "seeds": list(self.seeds),
                 "tuning_trials": list(range(self.tuning_trials)), "judging_trials": list(self.judging_trials),
-                "candidates": self.candidates}
+                "shortest": self.shortest, "candidates": self.candidates}
 
 
-def learnable(found: fs.SearchResult, n: int) -> list[fs.Candidate]:
-    """The ``n`` shortest moves of the search no kinematic limit rejected (:data:`LEARNABLE_REJECTIONS`),
-    no longer than the unlearned best, then the best itself (if not among them); shortest first."""
+def learnable(found: fs.SearchResult, short: fs.SearchResult | None,
+              plan: Plan) -> list[tuple[str, fs.Candidate]]:
+    """The moves learned, shortest first, each with where it comes from: the ``plan.shortest``
+    shortest of :func:`~experiments.fastest_move.search.shortest_moves` (``short``: the kinematic
+    margins kept on every tuning seed, the settling left to the learning), the ``plan.candidates``
+    shortest moves of the search no kinematic limit rejected (:data:`LEARNABLE_REJECTIONS`) no longer
+    than its best, and the search's best (unlearned)."""
     best = found.best
     ok = [c for c in found.candidates if not c.rejected or c.rejected.startswith(LEARNABLE_REJECTIONS)]
     if best is not None:
         ok = [c for c in ok if c.move_s <= best.move_s]
-    out = sorted(ok, key=lambda c: c.move_s)[:n]
-    if best is not None and all(c is not best for c in out):
-        out.append(best)
-    return out
+    kept = [c for c in short.candidates if c.feasible] if short is not None else []
+    picks = [("shortest moves", c) for c in sorted(kept, key=lambda c: c.move_s)[:plan.shortest]]
+    picks += [("search", c) for c in sorted(ok, key=lambda c: c.move_s)[:plan.candidates]]
+    if best is not None:
+        picks.append(("search's best", best))
+    out: dict[tuple, tuple[str, fs.Candidate]] = {}
+    for source, c in picks:
+        key = tuple(c.limits.to_dict().values())
+        out[key] = (source, c) if key not in out or source == "search's best" else out[key]
+    return sorted(out.values(), key=lambda sc: sc[1].move_s)
 
 
 def objective(run: dict) -> float:
@@ -155,21 +169,21 @@ def learn_on_rig(bench: fs.Bench, traj, filt: ilc.LearningFilter, seed: int, pla
     return {"seed": seed, "chosen_trial": chosen, "tuning": tuning, "judging": judging}, table
 
 
-def learn(bench: fs.Bench, found: fs.SearchResult, plan: Plan, margins: fs.Margins, seed: int,
-          progress: Callable[[str], None], tick: Callable[[], None]) -> dict:
-    """Every learnable move (:func:`learnable`) on every rig of ``plan``; ``seed`` draws the model's
+def learn(bench: fs.Bench, moves: list[tuple[str, fs.Candidate]], found: fs.SearchResult, plan: Plan,
+          margins: fs.Margins, seed: int, progress: Callable[[str], None], tick: Callable[[], None]) -> dict:
+    """Every move of ``moves`` (:func:`learnable`) on every rig of ``plan``; ``seed`` draws the model's
     impulses. Returns sim.learn (SI units): per move its filter and per rig its trials; ``best``: the
     index of the learned best (None if no move kept the margins on every rig's tuning trials)."""
-    moves = learnable(found, plan.candidates)
     out: dict = {"plan": plan.to_dict(), "fs_hz": bench.params.fs_hz, "gain": DEFAULT_GAIN,
                  "q_cutoff_hz": DEFAULT_Q_CUTOFF_HZ, "lead_s": learning.LEAD_S,
                  "candidates": [], "best": None}
     tables: dict[int, dict[int, np.ndarray]] = {}
-    for i, c in enumerate(moves):
+    for i, (source, c) in enumerate(moves):
         traj = time_optimal(0.0, TRAVEL_DISTANCE_M, c.limits, t0_s=plan.t0_s, name="best")
         head = f"learn: move {i + 1}/{len(moves)} ({_ms(traj.duration_s)} ms)"
         progress(f"{head}: the model's response to the feedforward")
-        entry = {"limits": c.limits.to_dict(), "move_s": traj.duration_s, "search_status": c.status,
+        entry = {"limits": c.limits.to_dict(), "move_s": traj.duration_s, "from": source,
+                 "search_status": c.status,
                  "search_rejected": c.rejected, "unlearned_best": c is found.best, "rigs": []}
         out["candidates"].append(entry)
         try:
@@ -251,7 +265,7 @@ def table(learned: dict) -> list[str]:
         fresh = [t for r in e["rigs"] for t in r["judging"]]
         force = max((t["max_force_N"] for t in fresh), default=math.nan)
         verdict = ("learned best" if i == learned["best"] else e.get("rejected") or "slower")
-        status = e["search_status"] + (" (unlearned best)" if e["unlearned_best"] else "")
+        status = e["from"] if e["from"] != "search" else f"search ({e['search_status']})"
         rows.append(
             f"| {_ms(e['move_s'])} | {status} | "
             f"{_range(zero)} | {_range([t['positioning_10nm_s'] for t in fresh])} | "

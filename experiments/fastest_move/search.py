@@ -205,8 +205,10 @@ def measure(res: LoopResult, traj, K_ac_N_per_V: float, rest_from_s: float) -> d
     return out
 
 
-def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
-    """(the violated limits or "", the ratios measured / margin) of one run's figures."""
+def judge(run: dict, margins: Margins, settle: bool = True) -> tuple[str, dict[str, float]]:
+    """(the violated limits or "", the ratios measured / margin) of one run's figures. settle: False
+    judges the kinematic limits (speed, force, stroke) and the run's stop only, not the static
+    precision nor the settling (what a learned feedforward may change: :func:`shortest_moves`)."""
     ratios = {
         "speed": run["max_speed_m_per_s"] / margins.speed_m_per_s,
         "force": run["max_force_N"] / margins.force_N,
@@ -220,6 +222,8 @@ def judge(run: dict, margins: Margins) -> tuple[str, dict[str, float]]:
     broken = sorted((k for k in KINEMATIC if not ratios[k] <= 1.0), key=lambda k: -ratios[k])
     if broken:  # every limit broken, the worst first
         return " + ".join(broken), ratios
+    if not settle:
+        return "", ratios
     if not margins.static_ok(run["static_pp_m"]):
         return "static", ratios
     if not math.isfinite(run["positioning_10nm_s"]):
@@ -288,10 +292,12 @@ def evaluate_candidate(
     margins: Margins,
     beat_s: float = math.inf,
     resume: Candidate | None = None,
+    settle: bool = True,
 ) -> Candidate:
     """Run ``limits`` on each seed in turn and judge it; stop at the first seed that rejects it, or
     whose objective alone reaches ``beat_s`` (the best so far, s: then it is pruned).
-    resume: a pruned candidate of the same limits to finish (the seeds it ran are not run again)."""
+    resume: a pruned candidate of the same limits to finish (the seeds it ran are not run again).
+    settle: False judges the kinematic limits only (:func:`judge`)."""
     traj = time_optimal(0.0, TRAVEL_DISTANCE_M, limits, t0_s=horizon.t0_s, name="candidate")
     cand = resume if resume is not None else Candidate(limits=limits, move_s=traj.duration_s)
     cand.pruned = ""
@@ -302,7 +308,7 @@ def evaluate_candidate(
         run = measure(res, traj, bench.params.coarse.K_ac_N_per_V, horizon.rest_from_s)
         cand.seeds.append(seed)
         cand.runs.append(run)
-        why, ratios = judge(run, margins)
+        why, ratios = judge(run, margins, settle)
         worst = {k: max(v, worst.get(k, -math.inf)) for k, v in ratios.items()}
         if why:
             cand.rejected = f"{why} (seed {seed})"
@@ -346,6 +352,8 @@ class Budget:
 
 SEARCH_BUDGET = Budget(popsize=4, maxiter=10)
 SMOKE_BUDGET = Budget(popsize=1, maxiter=0)
+#: :func:`shortest_moves`' budget: larger, as a candidate no shorter than the shortest kept is not run
+SHORTEST_BUDGET = Budget(popsize=8, maxiter=60)
 
 
 @dataclass
@@ -444,6 +452,76 @@ def search(
         callback=report,
     )
     return SearchResult(candidates=order, best=best_so_far(), message=str(res.message), bounds=bounds)
+
+
+def shortest_moves(
+    bench: Bench,
+    margins: Margins,
+    horizon: Horizon,
+    budget: Budget,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    progress: Callable[[str], None] | None = None,
+) -> SearchResult:
+    """Differential evolution over the same limits for the shortest move that keeps the kinematic
+    margins (speed, force, stroke) and completes on every tuning seed, however long it then takes to
+    settle (``settle=False``: what a learned feedforward may take away, experiments/fastest_move/
+    learned.py). The objective is the move's duration, known before any run: a candidate no shorter
+    than the shortest kept so far is not run (pruned: exact). ``best``: the shortest kept."""
+    bounds = bounds_for(bench.params, margins)
+    cache: dict[tuple[float, ...], Candidate] = {}
+    order: list[Candidate] = []
+
+    def shortest() -> Candidate | None:
+        kept = [c for c in order if c.feasible]
+        return min(kept, key=lambda c: c.move_s) if kept else None
+
+    def candidate(x) -> Candidate:
+        key = tuple(float(xi) for xi in x)
+        if key not in cache:
+            limits = limits_of(key)
+            best = shortest()
+            move_s = time_optimal(0.0, TRAVEL_DISTANCE_M, limits).duration_s
+            if best is not None and move_s >= best.move_s:
+                c = Candidate(limits=limits, move_s=move_s, pruned="no shorter than the shortest kept")
+                c.ratios = dict(best.ratios)  # not run: the shortest's (feasible) ratios stand in
+            else:
+                c = evaluate_candidate(bench, limits, seeds, horizon, margins, settle=False)
+            cache[key] = c
+            order.append(c)
+        return cache[key]
+
+    def objective(x) -> float:
+        c = candidate(x)
+        return math.inf if c.rejected else c.move_s
+
+    def violation(x) -> np.ndarray:
+        c = candidate(x)
+        r = c.ratios
+        stopped = 1.0 if c.rejected.startswith("run stopped") else 0.0
+        return np.array([r["speed"] - 1.0, r["force"] - 1.0, r["stroke"] - 1.0, stopped - 0.5])
+
+    generation = [0]
+
+    def report(intermediate_result) -> None:
+        generation[0] += 1
+        if progress is not None:
+            best = shortest()
+            ran = sum(not c.pruned for c in order)
+            progress(f"shortest moves, generation {generation[0]}: {len(order)} candidates ({ran} run), "
+                     + (f"shortest kept {best.move_s * 1e3:.1f} ms" if best else "none kept yet"))
+
+    res = differential_evolution(
+        objective,
+        bounds,
+        popsize=budget.popsize,
+        maxiter=budget.maxiter,
+        rng=np.random.default_rng(budget.rng_seed),
+        polish=False,
+        init="latinhypercube",
+        constraints=NonlinearConstraint(violation, -np.inf, 0.0),
+        callback=report,
+    )
+    return SearchResult(candidates=order, best=shortest(), message=str(res.message), bounds=bounds)
 
 
 def pareto_front(cands: Sequence[Candidate], cost: Callable[[Candidate], float]) -> list[Candidate]:
