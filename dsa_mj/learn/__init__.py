@@ -1,2 +1,3 @@
 """Learning from repetition: iterative learning control of a repeated move (ilc: the law, its
-filter and convergence check; model: the responses it is designed from)."""
+filter and convergence check; model: the responses it is designed from; trials: the loop over
+trials that learn and fastest_move --learn share)."""

@@ -11,8 +11,14 @@ precision over the last second) and saved as a move file (``best_move.toml``) th
 the lab rig. Whether the coarse reference shaping (alpha, G_ffc's poles) pays is measured on the
 tuning seeds with the best limits; the move file keeps the paper's controller.
 
-Figures: Fig. 14's layout for best / Tr1 / Tr2 (first evaluation seed) and the Pareto fronts of
-positioning time against peak coarse force and against jerk.
+With ``--learn`` (experiments/fastest_move/learned.py) the shortest moves within the kinematic
+margins and the search's shortest candidates get a feedforward learned on each evaluation seed's rig
+(tuning trials) and are judged on fresh trials of the same rig; ``sim.best`` is then the learned
+best on those fresh trials (the search's best without a table: ``sim.best_unlearned``), the move
+file holds its move and ``feedforward_seedN.npz`` each rig's table.
+
+Figures: Fig. 14's layout for best / Tr1 / Tr2 (first evaluation seed; the search's best, unlearned)
+and the Pareto fronts of positioning time against peak coarse force and against jerk.
 """
 
 from __future__ import annotations
@@ -582,8 +588,9 @@ def table(sim: dict) -> list[str]:
     return rows
 
 
-def _time_note(w: dict) -> str:
-    """Where the time goes, in words, from sim.where_the_time_goes."""
+def _time_note(w: dict, learned: bool = False) -> str:
+    """Where the time goes, in words, from sim.where_the_time_goes (learned: said of the unlearned
+    search's best beside a learned one)."""
     sm = w["shortest_move"]
     complete = sm["status"] == "feasible"
 
@@ -594,7 +601,8 @@ def _time_note(w: dict) -> str:
     stiff = "/".join(_ms(x) for x in sm["stiff_frame"]["settling_10nm_s"])
     w_ms = {k: _ms(v) for k, v in w.items() if isinstance(v, float)}
     parts = [
-        f"where the time goes: the best is a move of {w_ms['move_s']} ms + {w_ms['settling_10nm_s']} ms",
+        f"where the time goes{' without learning' if learned else ''}: the search's best is a move of "
+        f"{w_ms['move_s']} ms + {w_ms['settling_10nm_s']} ms",
         f"settling into +-10 nm (median); the limits alone allow {w_ms['bound_speed_only_s']} ms (speed",
         f"margin) or {w_ms['bound_speed_and_force_s']} ms (speed and force margins, infinite jerk).",
         f"Faster moves pay in settling: the shortest feasible one of the search ({_ms(sm['move_s'])} ms,",
@@ -636,13 +644,15 @@ def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:
                      if "learn" not in sim else "no learned move kept the margins on every rig (sim.learn)")
         return notes
     lim = b["limits"]
+    nearest = (f"nearest its margin: {w['nearest_limit']}" if not b.get("learned") else
+               "learned per rig (feedforward_seedN.npz), judged on fresh trials")
     notes.append(
         f"best limits: v {lim['v_max_m_per_s']:.4f} m/s, a {lim['a_max_m_per_s2']:.2f} m/s^2 up / "
         f"{lim['a_brake_max_m_per_s2']:.2f} braking, j {lim['j_max_m_per_s3']:.0f} m/s^3; "
-        f"move {b['move_s'] * 1e3:.1f} ms; nearest its margin: {w['nearest_limit']}"
+        f"move {b['move_s'] * 1e3:.1f} ms; {nearest}"
     )
     if not ctx.smoke:
-        notes.append(_time_note(w))
+        notes.append(_time_note(w, bool(b.get("learned"))))
         sh = sim["shaping"]
         notes.append(
             f"coarse reference shaping with the best limits (tuning seeds): best gain "

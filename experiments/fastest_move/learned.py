@@ -6,18 +6,21 @@ fast stop r - x_f rings at the 240 Hz frame mode and follows the Kalman filter's
 same every move, so the shortest feasible moves of the search lose 20-30 ms settling into +-10 nm
 that a table on u_f and u_c can take away. Here:
 
-* the moves: the search's candidates that no kinematic limit rejected (speed, force, stroke) and
-  whose runs did not stop (feasible, pruned behind the best, or rejected on the static precision or
-  the settling of the search's short records only: what learning may change), the
-  :data:`CANDIDATES` shortest, and the unlearned best;
+* the moves: the :data:`SHORTEST` shortest moves that keep the kinematic margins (speed, force,
+  stroke) and complete on every tuning seed, however long they then take to settle
+  (search.shortest_moves: the search's own optimum trades move time for settling, which learning
+  takes away); the :data:`CANDIDATES` shortest candidates of the search that no kinematic limit
+  rejected and whose runs did not stop (feasible, pruned behind the best, or rejected on the static
+  precision or the settling of the search's short records only: what learning may change); and the
+  search's best;
 * the rigs: the evaluation seeds (``--seed N``: N..N+4), which the search never saw;
 * per move: the learning filter designed from the model (dsa_mj/learn/trials.py, the defaults of
   ``dsa-mj learn``); per move and rig: :data:`TUNING_TRIALS` tuning trials (trial 0 without a table,
   the table learned from the move's start on, the stop and the settling included); of them the best
-  trial within the margins (by the search's objective) gives the rig's table; that table is judged
-  on the fresh trials :data:`JUDGING_TRIALS` of the same rig (new floor and sensor noise) with
-  fast_positioning's figures on its full records and the search's margins (speed, force, stroke,
-  static precision);
+  trial within the margins (by the search's objective; of equals the latest) gives the rig's table;
+  that table is judged on the fresh trials :data:`JUDGING_TRIALS` of the same rig (new floor and
+  sensor noise) with fast_positioning's figures on its full records and the search's margins
+  (speed, force, stroke, static precision);
 * the learned best: the move whose tuning trials give the lowest objective (the worst rig's),
   within the margins on every rig; ``sim.best`` holds its judging trials, one entry per rig and
   trial. The judging trials choose nothing.
@@ -154,7 +157,8 @@ def learn_on_rig(bench: fs.Bench, traj, filt: ilc.LearningFilter, seed: int, pla
         if not res.completed:
             break  # nothing to learn from a run that stopped
     within = [t for t in tuning if not t["violates"]]
-    chosen = min(within, key=lambda t: (t["objective_s"], t["trial"]))["trial"] if within else 0
+    # the lowest objective; of equals the latest trial (its table learned from the most trials)
+    chosen = min(within, key=lambda t: (t["objective_s"], -t["trial"]))["trial"] if within else 0
     table = tables[chosen]
     ff = Feedforward(filt.fs_hz, table[ROW_F], table[ROW_C])
     judging = []
