@@ -92,6 +92,14 @@ def test_judge_names_the_binding_limit(change, why):
     assert fs.judge(_run(**change), MARGINS)[0].startswith(why)
 
 
+def test_the_kinematic_verdict_leaves_settling_and_static_precision_to_the_learning():
+    for change in ({"static_pp_m": 5 * COUNT}, {"positioning_10nm_s": math.nan}):
+        assert fs.judge(_run(**change), MARGINS, settle=False)[0] == ""
+    stopped = {"stop": StopReason.END_STOP.value}
+    for change, why in (({"max_force_N": 226.0}, "force"), (stopped, "run stopped")):
+        assert fs.judge(_run(**change), MARGINS, settle=False)[0].startswith(why)
+
+
 def test_static_precision_is_judged_in_interferometer_counts():
     # 4 counts of 1.25 nm is 5 nm whichever way r - x_f rounds; 5 counts is not
     assert MARGINS.static_ok(4 * COUNT * (1 + 1e-9)) and MARGINS.static_ok(4 * COUNT * (1 - 1e-9))
@@ -379,6 +387,11 @@ def test_learning_the_fastest_move_settles_no_later_on_fresh_trials(learned):
         fl.SMOKE_JUDGING_TRIALS)
     assert sim["best"]["per_seed"]["positioning_10nm_s"] == [t["positioning_10nm_s"] for r in entry["rigs"]
                                                               for t in r["judging"]]
+    # the moves learned: the kinematic search's shortest, the search's shortest learnable, its best
+    assert sim["shortest_moves"]["kept"] >= 1
+    sources = [e["from"] for e in lr["candidates"]]
+    assert "search's best" in sources and "shortest moves" in sources
+    assert [e["move_s"] for e in lr["candidates"]] == sorted(e["move_s"] for e in lr["candidates"])
     check = next(c for c in out["checks"] if c["name"].startswith("learned best:"))
     assert check["pass"] is True
     # the move file holds the learned best's move; each rig's table applies to it in fast_positioning

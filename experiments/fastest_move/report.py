@@ -197,9 +197,9 @@ def terminal_summary(result: dict, folder) -> list[str]:
         f"{quantity(lim['a_brake_max_m_per_s2'], 'acceleration')} braking, j "
         f"{quantity(lim['j_max_m_per_s3'], 'jerk')}: a {quantity(b['move_s'], 'time')} move over "
         f"{quantity(TRAVEL_DISTANCE_M, 'position')}",
-        f"  over evaluation seeds {seeds[0]}..{seeds[-1]}"
-        + (f" (learned per rig, judged on fresh trials {sim['learn']['plan']['judging_trials']})"
-           if b.get("learned") else "")
+        (f"  over evaluation seeds {seeds[0]}..{seeds[-1]}" if not b.get("learned") else
+         f"  learned on the rigs of seeds {sorted(set(b['per_seed']['seed']))}, judged on their fresh trials "
+         f"{sim['learn']['plan']['judging_trials']}")
         + ", median (range): into +-10 nm "
         f"{median('positioning_10nm_s', 'time')}, into +-30 nm {median('positioning_30nm_s', 'time')} "
         f"from the move's start; settles into +-10 nm {median('settling_10nm_s', 'time')} after the "
@@ -211,6 +211,10 @@ def terminal_summary(result: dict, folder) -> list[str]:
     if move is not None:
         lines.append(f"  move file: {move} (run it: dsa-mj run fast_positioning --trajectory {move} "
                      "[--rig HOST:PORT --arm])")
+    if move is not None and b.get("learned"):
+        lines.append(f"  each rig's table: {Path(folder) / fl.FEEDFORWARD_FILE.format(seed='N')} (apply it: "
+                     "dsa-mj run fast_positioning --seed N --trajectory MOVE_FILE --feedforward FILE"
+                     f"{' --smoke' if sim['learn']['plan']['t0_s'] == fp.SMOKE_T0_S else ''})")
     return lines
 
 
