@@ -11,8 +11,14 @@ precision over the last second) and saved as a move file (``best_move.toml``) th
 the lab rig. Whether the coarse reference shaping (alpha, G_ffc's poles) pays is measured on the
 tuning seeds with the best limits; the move file keeps the paper's controller.
 
-Figures: Fig. 14's layout for best / Tr1 / Tr2 (first evaluation seed) and the Pareto fronts of
-positioning time against peak coarse force and against jerk.
+With ``--learn`` (experiments/fastest_move/learned.py) the shortest moves within the kinematic
+margins and the search's shortest candidates get a feedforward learned on each evaluation seed's rig
+(tuning trials) and are judged on fresh trials of the same rig; ``sim.best`` is then the learned
+best on those fresh trials (the search's best without a table: ``sim.best_unlearned``), the move
+file holds its move and ``feedforward_seedN.npz`` each rig's table.
+
+Figures: Fig. 14's layout for best / Tr1 / Tr2 (first evaluation seed; the search's best, unlearned)
+and the Pareto fronts of positioning time against peak coarse force and against jerk.
 """
 
 from __future__ import annotations
@@ -24,13 +30,12 @@ import time
 from collections import Counter
 from dataclasses import replace
 
-from dsa_mj import paper
 from dsa_mj.trajectory.moves import TRAVEL_DISTANCE_M, tr1, tr2
 from dsa_mj.trajectory.optimal import JerkLimitedTrajectory, save_move, time_optimal
-from dsa_mj.units import quantity, spread
 from experiments import fast_positioning as fp
-from experiments.common import Check, Result, RunContext
-from experiments.fastest_move import figures
+from experiments.common import Result, RunContext
+from experiments.fastest_move import figures, report
+from experiments.fastest_move import learned as fl
 from experiments.fastest_move import search as fs
 from experiments.registry import Experiment
 
@@ -41,13 +46,9 @@ EXPERIMENT = Experiment(
     runs=("best", "tr1", "tr2"),
     blueprint="fig14_16",
     study=True,  # not part of `dsa-mj reproduce`: its checks feed no report row (row=None)
+    takes_learn=True,
 )
 
-# Targets of the study, s
-TARGET_10NM_MEDIAN_S = 0.300
-TARGET_10NM_EVERY_S = 0.320
-TARGET_30NM_MEDIAN_S = 0.290
-WALL_TIME_MAX_S = 180.0
 MOVE_FILE = "best_move.toml"
 # Coarse reference shaping tried with the best limits (DesignParams: alpha 0.5, G_ffc poles 200 Hz)
 SHAPING_VARIANTS = {
@@ -56,9 +57,6 @@ SHAPING_VARIANTS = {
     "G_ffc poles 150 Hz": {"gffc_pole_hz": 150.0},
     "G_ffc poles 300 Hz": {"gffc_pole_hz": 300.0},
 }
-#: shaping "pays" if it lowers the objective by more than this, s: half a period of the 240 Hz
-#: frame ring, by which a settling time jumps when one excursion more or less leaves the band
-SHAPING_PAYS_S = 2e-3
 FRAME_STIFFNESS_FACTOR = 100.0  # the what-if rig: frame mode 10x higher (240 Hz -> 2.4 kHz)
 
 
@@ -101,6 +99,7 @@ def run(ctx: RunContext) -> Result:
     trajs = {"tr1": tr1(t0_s=t0), "tr2": tr2(t0_s=t0)}
     if best is not None:
         trajs = {"best": time_optimal(0.0, TRAVEL_DISTANCE_M, best.limits, t0_s=t0, name="best"), **trajs}
+    unlearned_move = best_move = trajs.get("best")
     per_seed: dict[str, list[dict]] = {name: [] for name in trajs}
     first: dict = {}
     K_ac = ctx.params.coarse.K_ac_N_per_V
@@ -126,6 +125,45 @@ def run(ctx: RunContext) -> Result:
     lap("evaluation")
     sim: dict = {name: _summary(per_seed[name], eval_seeds, trajs[name]) for name in trajs}
     sim["best"] = sim.get("best")
+    unlearned = sim["best"]
+    if ctx.options.learn:
+        plan = fl.Plan.of(eval_seeds, ctx.smoke)
+        ctx.progress("shortest moves: differential evolution for the shortest move within the kinematic "
+                     f"margins on the tuning seeds {list(fs.TUNING_SEEDS)}, settling left to learning")
+        short_budget = fs.SMOKE_BUDGET if ctx.smoke else fs.SHORTEST_BUDGET
+        short = fs.shortest_moves(bench, margins, horizon, short_budget, progress=ctx.progress)
+        lap("shortest_moves")
+        moves = fl.learnable(found, short, plan)
+        n_learn = len(moves) * len(plan.seeds) * (plan.tuning_trials + len(plan.judging_trials))
+        durations = ", ".join(f"{c.move_s * 1e3:.1f}" for _, c in moves)
+        ctx.progress(f"learn: {len(moves)} moves ({durations} ms) x "
+                     f"{len(plan.seeds)} rigs (seeds {list(plan.seeds)}) x {plan.tuning_trials} tuning + "
+                     f"{len(plan.judging_trials)} judging trials of {plan.record_s:g} s")
+        with ctx.progress_bar(n_learn, "runs", label="", decimals=0, plain_counts=False) as bar:
+            learned = fl.learn(bench, moves, found, plan, margins, ctx.seed, ctx.progress,
+                               lambda: bar.update(1))
+        lap("learn")
+        sim["shortest_moves"] = {
+            "objective": "the move's duration, within the kinematic margins (speed, force, stroke) and "
+                         "completed on every tuning seed; settling and static precision not judged",
+            "candidates": len(short.candidates),
+            "run": sum(not c.pruned for c in short.candidates),
+            "kept": sum(c.feasible for c in short.candidates),
+            "shortest_s": short.best.move_s if short.best is not None else math.nan,
+            "message": short.message,
+        }
+        sim["best_unlearned"] = unlearned
+        sim["best"] = None
+        if learned["best"] is not None:
+            entry = learned["candidates"][learned["best"]]
+            move = fl.move_of(entry, plan.t0_s)
+            runs, seeds, trials = fl.judged_runs(entry)
+            sim["best"] = _summary(runs, seeds, move)
+            sim["best"]["per_seed"]["trial"] = trials
+            sim["best"]["learned"] = True
+            best_move = move
+        learned["feedforward_files"] = fl.save_tables(learned, ctx.folder, plan, ctx.seed)
+        sim["learn"] = learned
     sim["evaluation_seeds"], sim["tuning_seeds"] = list(eval_seeds), list(fs.TUNING_SEEDS)
     sim["t0_s"], sim["record_s"] = t0, record
     sim["margins"] = margins.to_dict()
@@ -134,18 +172,21 @@ def run(ctx: RunContext) -> Result:
         "jerk": [_front_point(c) for c in fronts[1]],
     }
     sim["shaping"] = shaping
-    if best is not None:
+    if best is not None:  # the search's best (unlearned): its tuning seeds' figures and where its time goes
         sim["best_tuning"] = best.to_dict()
         sim["where_the_time_goes"] = _where_the_time_goes(
-            ctx, bench, sim["best"], best, found, trajs["best"], margins, horizon, eval_seeds
+            ctx, bench, unlearned, best, found, unlearned_move, margins, horizon, eval_seeds
         )
         lap("what_if")
+    if sim["best"] is not None:  # the best move: the search's, or with --learn the learned best
         path = save_move(
             ctx.folder / MOVE_FILE,
-            trajs["best"],
+            best_move,
             extra={"found": _provenance(ctx, sim)},
             comment=f"dsa-mj fastest_move (seed {ctx.seed}): the fastest 100 mm move into +-10 nm "
-            "found on the simulated rig.\nRun it: dsa-mj run fast_positioning --trajectory "
+            "found on the simulated rig" + (" with a feedforward learned per rig (feedforward_seedN.npz)"
+                                            if sim["best"].get("learned") else "")
+            + ".\nRun it: dsa-mj run fast_positioning --trajectory "
             f"{MOVE_FILE} [--rig HOST:PORT --arm]",
         )
         sim["move_file"] = path.name
@@ -157,8 +198,8 @@ def run(ctx: RunContext) -> Result:
     sim["wall_time_s"] = time.perf_counter() - started
     sim["wall_time_parts_s"] = laps
     sim["load_average_1min"] = [load_before, os.getloadavg()[0]]
-    checks = _checks(ctx, sim, margins)
-    notes = _notes(ctx, sim, found)
+    checks = report.checks(ctx, sim, margins)
+    notes = report.notes(ctx, sim, found)
     return Result(sim=sim, checks=checks, notes=notes)
 
 
@@ -241,8 +282,8 @@ def _shaping(ctx: RunContext, bench: fs.Bench, best: fs.Candidate, margins: fs.M
         "paper_objective_s": best.objective_s,
         "variants": variants,
         "best_gain_s": gain,
-        "pays": bool(math.isfinite(gain) and gain > SHAPING_PAYS_S),
-        "threshold_s": SHAPING_PAYS_S,
+        "pays": bool(math.isfinite(gain) and gain > report.SHAPING_PAYS_S),
+        "threshold_s": report.SHAPING_PAYS_S,
     }
 
 
@@ -319,264 +360,10 @@ def _provenance(ctx: RunContext, sim: dict) -> dict:
         "positioning_10nm_s_median": b["positioning_10nm_s"],
         "positioning_30nm_s_median": b["positioning_30nm_s"],
         "max_force_N_median": b["max_force_N"],
+        "learned": bool(b.get("learned")),
+        **({"feedforward_files": sim["learn"]["feedforward_files"]} if b.get("learned") else {}),
     }
 
 
-def _worst(s: dict | None, key: str) -> float:
-    vals = s["per_seed"][key] if s else []
-    return max(vals) if vals and all(math.isfinite(v) for v in vals) else math.nan
-
-
-def _checks(ctx: RunContext, sim: dict, margins: fs.Margins) -> list[Check]:
-    b = sim.get("best")
-    med = (lambda k: b[k]) if b else (lambda k: math.nan)
-    n = len(sim["evaluation_seeds"])
-    pp = b["per_seed"]["static_pp_m"] if b else []
-    stops = b["per_seed"]["stop"] if b else ["no feasible candidate"]
-    lock_lost = any(fp.lost_lock(s) for s in stops)
-    v_lock = quantity(ctx.params.sensor.v_max_m_per_s, "velocity")
-    checks = [
-        Check(
-            None,
-            "best: +-10 nm positioning, median",
-            TARGET_10NM_MEDIAN_S,
-            med("positioning_10nm_s"),
-            "s",
-            f"<= {quantity(TARGET_10NM_MEDIAN_S, 'time')}",
-            med("positioning_10nm_s") <= TARGET_10NM_MEDIAN_S,
-        ),
-        Check(
-            None,
-            f"best: +-10 nm positioning, every evaluation seed ({n})",
-            TARGET_10NM_EVERY_S,
-            _worst(b, "positioning_10nm_s"),
-            "s",
-            f"max <= {quantity(TARGET_10NM_EVERY_S, 'time')}",
-            _worst(b, "positioning_10nm_s") <= TARGET_10NM_EVERY_S,
-        ),
-        Check(
-            None,
-            "best: +-30 nm positioning, median",
-            TARGET_30NM_MEDIAN_S,
-            med("positioning_30nm_s"),
-            "s",
-            f"<= {quantity(TARGET_30NM_MEDIAN_S, 'time')}",
-            med("positioning_30nm_s") <= TARGET_30NM_MEDIAN_S,
-        ),
-        Check(
-            None,
-            "best: static r - x_f (pp), every seed",
-            paper.STATIC_PP_M,
-            max(pp) if pp else math.nan,
-            "m",
-            f"<= {quantity(margins.static_pp_m, 'error')}",
-            bool(pp) and all(margins.static_ok(p) for p in pp),
-        ),
-        Check(
-            None,
-            f"best: speed of x_f, every seed (lock at {v_lock})",
-            f"< {v_lock}",
-            _worst(b, "max_speed_m_per_s"),
-            "m/s",
-            f"<= {quantity(margins.speed_m_per_s, 'velocity')} (margin)",
-            _worst(b, "max_speed_m_per_s") <= margins.speed_m_per_s and not lock_lost,
-            note=fp.LOCK_LOSS_NOTE if lock_lost else "",
-        ),
-        Check(
-            None,
-            "best: peak coarse force, every seed",
-            f"<= {quantity(ctx.params.coarse.F_max_N, 'force')}",
-            _worst(b, "max_force_N"),
-            "N",
-            f"<= {quantity(margins.force_N, 'force')} (margin)",
-            _worst(b, "max_force_N") <= margins.force_N,
-        ),
-        Check(
-            None,
-            "best: x_f - x_c, every seed",
-            f"within +-{quantity(ctx.params.fine.stroke_m, 'relative')}",
-            _worst(b, "max_abs_rel_m"),
-            "m",
-            f"<= {quantity(margins.rel_m, 'relative')} (margin)",
-            _worst(b, "max_abs_rel_m") <= margins.rel_m,
-        ),
-        Check(
-            None,
-            "best: no end-stop contact, every run completes",
-            "completed",
-            stops,
-            "-",
-            "all completed",
-            all(s == "completed" for s in stops),
-        ),
-        Check(
-            None,
-            f"{ctx.name} wall time on this machine",
-            WALL_TIME_MAX_S,
-            sim["wall_time_s"],
-            "s",
-            f"< {quantity(WALL_TIME_MAX_S, 'time')}",
-            sim["wall_time_s"] < WALL_TIME_MAX_S,
-            note=f"1-min load average {sim['load_average_1min'][0]:.1f} -> {sim['load_average_1min'][1]:.1f} "
-            f"on {os.cpu_count()} cores",
-        ),
-    ]
-    for name in ("tr1", "tr2"):
-        checks.append(
-            Check(
-                None,
-                f"best faster into +-10 nm than {name.capitalize()} (medians)",
-                "faster",
-                [med("positioning_10nm_s"), sim[name]["positioning_10nm_s"]],
-                "s",
-                "best < Tr",
-                med("positioning_10nm_s") < sim[name]["positioning_10nm_s"],
-            )
-        )
-    return checks
-
-
-def terminal_summary(result: dict, folder) -> list[str]:
-    """The lines ``dsa-mj run fastest_move`` ends with (after the checks): the best limits with their
-    units, its move, positioning and settling times and its static error (medians over the evaluation
-    seeds, their range beside), how many of the study's targets it meets, and where best_move.toml is
-    with the command that runs it. result: result.json's content; folder: the run folder."""
-    from pathlib import Path
-
-    sim = result["sim"]
-    seeds = sim["evaluation_seeds"]
-    b = sim.get("best")
-    targets = [c for c in result["checks"] if c["name"].startswith("best:") and c["pass"] is not None]
-    met = sum(bool(c["pass"]) for c in targets)
-    if not b:
-        return ["fastest_move: no feasible move found (every candidate broke a limit: result.json's "
-                "sim.search.rejected_by); no move file written"]
-
-    def median(key: str, kind: str) -> str:
-        vals = b["per_seed"][key]
-        if not any(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
-            return "not within the record"  # (a smoke run's records end before the move arrives)
-        return spread(vals, "", kind)
-
-    lim = b["limits"]
-    move = Path(folder) / sim["move_file"] if sim.get("move_file") else None
-    lines = [
-        f"fastest_move: best limits v {quantity(lim['v_max_m_per_s'], 'velocity')}, a "
-        f"{quantity(lim['a_max_m_per_s2'], 'acceleration')} speeding up / "
-        f"{quantity(lim['a_brake_max_m_per_s2'], 'acceleration')} braking, j "
-        f"{quantity(lim['j_max_m_per_s3'], 'jerk')}: a {quantity(b['move_s'], 'time')} move over "
-        f"{quantity(TRAVEL_DISTANCE_M, 'position')}",
-        f"  over evaluation seeds {seeds[0]}..{seeds[-1]}, median (range): into +-10 nm "
-        f"{median('positioning_10nm_s', 'time')}, into +-30 nm {median('positioning_30nm_s', 'time')} "
-        f"from the move's start; settles into +-10 nm {median('settling_10nm_s', 'time')} after the "
-        f"move's end; static error r - x_f {median('static_pp_m', 'error')} pp; peak coarse force "
-        f"{median('max_force_N', 'force')}",
-        f"  the study's targets: {met} of {len(targets)} met (the checks above)"
-        + ("" if sim.get("tuning_seeds") is None else f"; tuning seeds {sim['tuning_seeds']}"),
-    ]
-    if move is not None:
-        lines.append(f"  move file: {move} (run it: dsa-mj run fast_positioning --trajectory {move} "
-                     "[--rig HOST:PORT --arm])")
-    return lines
-
-
-def _ms(x: float) -> str:
-    return f"{x * 1e3:.1f}" if isinstance(x, float) and math.isfinite(x) else "-"
-
-
-def table(sim: dict) -> list[str]:
-    """The table of the README: paper, Tr1, Tr2, best (ms), medians with the evaluation seeds' range."""
-    rows = [
-        "| | +-30 nm positioning | +-10 nm positioning | +-30 nm settling | +-10 nm settling |",
-        "|---|---|---|---|---|",
-    ]
-    keys = ("positioning_30nm_s", "positioning_10nm_s", "settling_30nm_s", "settling_10nm_s")
-    for name in ("tr1", "tr2"):
-        rows.append(
-            f"| paper {name.capitalize()} | " + " | ".join(_ms(paper.TABLE2[name][k]) for k in keys) + " |"
-        )
-    for name in ("tr1", "tr2", "best"):
-        s = sim.get(name)
-        if s:
-            cells = [f"{_ms(s[k])} ({_ms(min(s['per_seed'][k]))}-{_ms(max(s['per_seed'][k]))})" for k in keys]
-            rows.append(
-                f"| sim {name if name == 'best' else name.capitalize()} | " + " | ".join(cells) + " |"
-            )
-    return rows
-
-
-def _time_note(w: dict) -> str:
-    """Where the time goes, in words, from sim.where_the_time_goes."""
-    sm = w["shortest_move"]
-    complete = sm["status"] == "feasible"
-
-    def worst(key: str) -> float:
-        return max(sm[key]) if complete else math.nan
-
-    here = "/".join(_ms(x) for x in sm["this_rig"]["settling_10nm_s"])
-    stiff = "/".join(_ms(x) for x in sm["stiff_frame"]["settling_10nm_s"])
-    w_ms = {k: _ms(v) for k, v in w.items() if isinstance(v, float)}
-    parts = [
-        f"where the time goes: the best is a move of {w_ms['move_s']} ms + {w_ms['settling_10nm_s']} ms",
-        f"settling into +-10 nm (median); the limits alone allow {w_ms['bound_speed_only_s']} ms (speed",
-        f"margin) or {w_ms['bound_speed_and_force_s']} ms (speed and force margins, infinite jerk).",
-        f"Faster moves pay in settling: the shortest feasible one of the search ({_ms(sm['move_s'])} ms,",
-        f"j {sm['limits']['j_max_m_per_s3']:.0f} m/s^3, {worst('max_force_N'):.0f} N peak force) needs",
-        f"{_ms(worst('settling_10nm_s'))} ms more into +-10 nm and {_ms(worst('settling_30nm_s'))} ms",
-        f"into +-30 nm (worst tuning seed): r - x_f rings at the {w['frame_mode_hz']:.0f} Hz frame mode",
-        "that the motor's reaction excites, then a slower transient of the coarse loop at the stop. On",
-        f"the evaluation seeds it settles into +-10 nm in {here} ms, with the frame mode moved to",
-        f"{sm['stiff_frame']['frame_mode_hz']:.0f} Hz (what-if rig) in {stiff} ms. Each 0.01 m/s of",
-        f"speed margin is worth ~{w_ms['move_s_per_0p01_m_per_s']} ms of move.",
-    ]
-    return " ".join(parts)
-
-
-def _notes(ctx: RunContext, sim: dict, found: fs.SearchResult) -> list[str]:
-    seeds = sim["evaluation_seeds"]
-    notes = [
-        f"ms, medians over evaluation seeds {seeds[0]}..{seeds[-1]} (range); tuning seeds "
-        f"{sim['tuning_seeds']}:\n" + "\n".join(table(sim))
-    ]
-    s = sim["search"]
-    notes.append(
-        f"search: {s['candidates']} candidates ({s['feasible']} feasible, {s['rejected']} rejected: "
-        f"{s['rejected_by']}, {s['pruned']} pruned behind the best) in {s['wall_time_s']:.0f} s"
-    )
-    b, w = sim.get("best"), sim.get("where_the_time_goes")
-    if b is None:
-        notes.append("no feasible candidate: every one broke a limit (see search.rejected_by)")
-        return notes
-    lim = b["limits"]
-    notes.append(
-        f"best limits: v {lim['v_max_m_per_s']:.4f} m/s, a {lim['a_max_m_per_s2']:.2f} m/s^2 up / "
-        f"{lim['a_brake_max_m_per_s2']:.2f} braking, j {lim['j_max_m_per_s3']:.0f} m/s^3; "
-        f"move {b['move_s'] * 1e3:.1f} ms; nearest its margin: {w['nearest_limit']}"
-    )
-    if not ctx.smoke:
-        notes.append(_time_note(w))
-        sh = sim["shaping"]
-        notes.append(
-            f"coarse reference shaping with the best limits (tuning seeds): best gain "
-            f"{_ms(sh['best_gain_s'])} ms over the paper's alpha 0.5 / G_ffc 200 Hz: "
-            + (
-                "PAYS: consider DesignParams "
-                + str(
-                    min(
-                        sh["variants"].items(),
-                        key=lambda kv: (
-                            kv[1]["objective_s"] if math.isfinite(kv[1]["objective_s"]) else math.inf
-                        ),
-                    )[0]
-                )
-                if sh["pays"]
-                else f"does not pay (< {SHAPING_PAYS_S * 1e3:g} ms); the paper's controller is kept"
-            )
-        )
-    else:
-        notes.append(
-            f"smoke mode: a {len(found.candidates)}-candidate search on records of "
-            f"{fs.SMOKE_HORIZON.rest_from_s + fs.SMOKE_HORIZON.rest_s:g} s after arrival and "
-            f"{sim['record_s']:g} s evaluation records (the moves do not arrive): not a result"
-        )
-    return notes
+#: the closing lines of ``dsa-mj run fastest_move`` (experiments/run.py looks for them here)
+terminal_summary = report.terminal_summary
