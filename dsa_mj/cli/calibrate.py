@@ -72,7 +72,7 @@ from dsa_mj.runtime.files import atomic_write_json
 from dsa_mj.runtime.interrupts import exit_code_for, requested_signal
 from dsa_mj.runtime.runfolder import RunFolder
 from dsa_mj.runtime.usererrors import is_user_error, one_line
-from dsa_mj.twin.check import DEFAULT_TRIALS as DEFAULT_TWIN_TRIALS
+from dsa_mj.twin import DEFAULT_TWIN_TRIALS
 from experiments.common import CommandOptions
 
 #: the calibration's folder in DIR (a RunFolder: DIR/calibrate, replaced only by a complete one)

@@ -62,6 +62,7 @@ from dsa_mj.measure.frf import welch_frf
 from dsa_mj.params import DisturbanceParams, RigParams
 from dsa_mj.sim.replay import save_lens_force
 from dsa_mj.trajectory.moves import Trajectory
+from dsa_mj.twin import DEFAULT_TWIN_TRIALS
 
 #: what a validation move may do: the paper's moves (0.34 m/s) inside its travel and limits
 VALIDATION_ENVELOPE = Envelope(v_max_m_per_s=0.4, rel_max_m=0.9e-3, F_c_max_N=240.0, u_f_max_V=10.0,
@@ -75,8 +76,7 @@ WELCH_NPERSEG = 4096  #: Welch segment for PS, P_de, P_n (0.2 s: a 4.9 Hz grid)
 #: What lies below the band stays unexplained and is reported (``Unexplained.below_band_rms_m``).
 DEFAULT_BAND_HZ = (30.0, 2000.0)
 OVER_SUBTRACTION = 2.0  #: a in the gain: P_de must exceed a P_n before any of it is kept
-#: the moves on the rig and the trials on the twin a check averages by default (a spread needs two)
-DEFAULT_TRIALS = 4
+DEFAULT_TRIALS = DEFAULT_TWIN_TRIALS  #: the moves on the rig and the trials on the twin (dsa_mj.twin)
 
 
 @dataclass(frozen=True)
