@@ -14,6 +14,7 @@ import re
 import socket
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -155,15 +156,9 @@ def _key_file(tmp_path: Path) -> Path:
 
 
 def test_every_user_error_is_one_line_and_exit_2(tmp_path):
-    out = tmp_path / "out"
-    for argv, needle in _cases(tmp_path):
-        if argv[0] != "rig":
-            argv = [*argv, "--quiet"] + ([] if "--out" in argv else ["--out", str(out)])
-        p = subprocess.run([sys.executable, "-m", "dsa_mj.cli", *argv], capture_output=True, text=True,
-                           timeout=300, env=os.environ.copy(), cwd=tmp_path)
-        assert p.returncode == 2, (argv, p.returncode, p.stderr[-500:])
-        assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, (argv, p.stderr)
-        assert needle in p.stderr, (argv, p.stderr)
+    cases = [([*argv, "--quiet"] + ([] if "--out" in argv else ["--out", str(tmp_path / f"out{i}")])
+              if argv[0] != "rig" else argv, needle) for i, (argv, needle) in enumerate(_cases(tmp_path))]
+    _all_one_line_exit_2(cases, tmp_path)
 
 
 # -- phase 2: what only shows once a run starts ---------------------------
@@ -183,13 +178,24 @@ def _one_line_exit_2(argv: list[str], needle: str, cwd: Path) -> None:
     assert needle in p.stderr, (argv, p.stderr)
 
 
+def _all_one_line_exit_2(cases: list[tuple[list, str]], cwd: Path) -> None:
+    """:func:`_one_line_exit_2` for each (argv, needle), three commands at a time (each is a process
+    of its own that is refused before it writes anything; most of their time is Python's start)."""
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        for done in [pool.submit(_one_line_exit_2, argv, needle, cwd) for argv, needle in cases]:
+            done.result()
+
+
 def test_content_design_folder_and_recording_errors_are_one_line_and_exit_2(tmp_path):
     """Before: a design the parameters cannot give (`[fine] K_af_N_per_V = 1.0`) raised
     ValueError("the fine loop with decoupling is unstable") as a traceback, also through
     --design-config; `export` / `view` of a file that is not a recording, or a damaged one,
     raised RuntimeError tracebacks from rerun's reader (view started the viewer on it)."""
-    out = tmp_path / "out"
-    run = ["run", "sliding_mode", "--smoke", "--quiet", "--rerun", "off", "--out", out]
+    outs = [tmp_path / f"out{i}" for i in range(7)]  # one per run: the cases run side by side
+
+    def run(i: int) -> list:
+        return ["run", "sliding_mode", "--smoke", "--quiet", "--rerun", "off", "--out", outs[i]]
+
     unstable = _write(tmp_path / "unstable.toml", "[fine]\nK_af_N_per_V = 1.0\n")
     not_a_recording = _write(tmp_path / "junk.rrd", b"a text file named .rrd")
     empty = _write(tmp_path / "empty.rrd", b"RRF2 and nothing after it")
@@ -197,23 +203,24 @@ def test_content_design_folder_and_recording_errors_are_one_line_and_exit_2(tmp_
     damaged.mkdir()
     _write(damaged / "recording.rrd", b"RRF2\x00)\x00\x00\x01\x02\x00\x00" + bytes(16) + b"\x02" + bytes(40))
     cases = [
-        ([*run, "--config", _write(tmp_path / "bad.toml", "[fine\nk = 1\n")], "not valid TOML"),
-        ([*run, "--config", _write(tmp_path / "unknown.toml", "[fine]\nstiffness = 1.0\n")], "stiffness"),
-        ([*run, "--config", _write(tmp_path / "range.toml", "[fine]\nk_N_per_m = -5.0\n")], "k_N_per_m"),
-        ([*run, "--config", _write(tmp_path / "min.toml", "[friction]\nmin_N = 41.0\n")], "min_N"),
-        ([*run, "--config", _write(tmp_path / "mix.toml", "[rig.fine]\nk_N_per_m = 4.0\n[frame]")], "[rig]"),
-        ([*run, "--config", unstable], "cannot be designed"),
-        ([*run, "--design-config", unstable], "cannot be designed"),
+        ([*run(0), "--config", _write(tmp_path / "bad.toml", "[fine\nk = 1\n")], "not valid TOML"),
+        ([*run(1), "--config", _write(tmp_path / "unknown.toml", "[fine]\nstiffness = 1.0\n")], "stiffness"),
+        ([*run(2), "--config", _write(tmp_path / "range.toml", "[fine]\nk_N_per_m = -5.0\n")], "k_N_per_m"),
+        ([*run(3), "--config", _write(tmp_path / "min.toml", "[friction]\nmin_N = 41.0\n")], "min_N"),
+        ([*run(4), "--config", _write(tmp_path / "mix.toml", "[rig.fine]\nk_N_per_m = 4.0\n[frame]")],
+         "[rig]"),
+        ([*run(5), "--config", unstable], "cannot be designed"),
+        ([*run(6), "--design-config", unstable], "cannot be designed"),
         (["export", tmp_path / "nowhere"], "no recording"),
         (["export", not_a_recording], "not a rerun recording"),
         (["export", empty], "nothing of the run survived"),
         (["view", damaged], "damaged recording"),
         (["view", tmp_path / "nowhere"], "no recording"),
     ]
-    for argv, needle in cases:
-        _one_line_exit_2(argv, needle, tmp_path)
-    assert not (out / "sliding_mode").exists() and not (out / "sliding_mode.lock").exists()
-    assert not (list(out.iterdir()) if out.exists() else [])  # a refused run leaves no staging folder either
+    _all_one_line_exit_2(cases, tmp_path)
+    for out in outs:
+        assert not (out / "sliding_mode").exists() and not (out / "sliding_mode.lock").exists()
+        assert not (list(out.iterdir()) if out.exists() else [])  # a refused run leaves no staging folder
 
 
 def test_a_run_folder_in_use_is_refused_in_one_line(tmp_path):
@@ -247,8 +254,7 @@ def test_design_failures_name_the_parameter_in_one_line(tmp_path):
         (["run", "fine_loop", *run, "--design-config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
         (["run", "fastest_move", *run, "--config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
     ]
-    for argv, needle in cases:
-        _one_line_exit_2(argv, needle, tmp_path)
+    _all_one_line_exit_2(cases, tmp_path)
     tau = _write(tmp_path / "tau.toml", "[fine]\ntau_coil_s = 1e-7\n")  # was "no crossover": designs now
     p = subprocess.run([sys.executable, "-m", "dsa_mj.cli", "design", "--config", str(tau), "--json"],
                        capture_output=True, text=True, timeout=300, env=os.environ.copy(), cwd=tmp_path)
