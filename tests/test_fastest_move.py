@@ -100,6 +100,46 @@ def test_the_kinematic_verdict_leaves_settling_and_static_precision_to_the_learn
         assert fs.judge(_run(**change), MARGINS, settle=False)[0].startswith(why)
 
 
+#: a 289.7 ms move whose SMC asks 228-237 N without a table on the tuning seeds: over the 225 N margin,
+#: under the 250 N cap
+OVER_THE_MARGIN = JerkLimits(v_max_m_per_s=0.3776, a_max_m_per_s2=15.0, a_brake_max_m_per_s2=17.0,
+                             j_max_m_per_s3=13082.0)
+#: docs/design.md §9's fact: 24 m/s^2 on 8.5 kg saturates the 250 N motor
+SATURATING = JerkLimits(v_max_m_per_s=0.37, a_max_m_per_s2=24.0, j_max_m_per_s3=2000.0)
+
+
+def test_a_move_is_learned_over_the_force_margin_but_never_at_the_motors_cap():
+    admission = MARGINS.before_learning(RIG)
+    assert MARGINS.force_N < admission.force_N < RIG.coarse.F_max_N
+    assert fs.judge(_run(max_force_N=240.0), admission, settle=False)[0] == ""
+    assert fs.judge(_run(max_force_N=RIG.coarse.F_max_N), admission, settle=False)[0] == "force"
+    # the table's runs are judged on the margins themselves
+    assert fs.judge(_run(max_force_N=240.0), MARGINS, settle=False)[0] == "force"
+    for limits, kept in ((OVER_THE_MARGIN, True), (SATURATING, False)):
+        c = fs.evaluate_candidate(BENCH, limits, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, admission, settle=False)
+        assert c.feasible is kept, c.rejected
+        assert c.ratios["force"] * admission.force_N > MARGINS.force_N  # over the margin on a seed
+    over = fs.evaluate_candidate(BENCH, OVER_THE_MARGIN, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS,
+                                 settle=False)
+    assert over.rejected.startswith("force")
+
+
+def test_the_moves_learned_include_the_shortest_that_kept_the_force_margin_without_a_table():
+    from experiments.fastest_move import learned as fl
+
+    kept = [_cand(0.2881, 247.0), _cand(0.2885, 240.0), _cand(0.2890, 235.0), _cand(0.2895, 230.0),
+            _cand(0.2921, 211.0), _cand(0.2926, 212.0)]
+    for i, c in enumerate(kept):  # distinct moves
+        c.limits = replace(SOFT, a_max_m_per_s2=SOFT.a_max_m_per_s2 + i)
+    short = fs.SearchResult(candidates=[_cand(0.287, 250.0, "rejected"), *kept], best=kept[0], message="",
+                            bounds=[])
+    found = fs.SearchResult(candidates=[], best=None, message="", bounds=[])
+    plan = replace(fl.Plan.of((20,), smoke=False), candidates=0)
+    moves = fl.learnable(found, short, plan, MARGINS.force_N)
+    assert [c.move_s for _, c in moves] == [0.2881, 0.2885, 0.2890, 0.2921]
+    assert moves[-1][0] == "shortest moves, force margin kept"
+
+
 def test_static_precision_is_judged_in_interferometer_counts():
     # 4 counts of 1.25 nm is 5 nm whichever way r - x_f rounds; 5 counts is not
     assert MARGINS.static_ok(4 * COUNT * (1 + 1e-9)) and MARGINS.static_ok(4 * COUNT * (1 - 1e-9))
@@ -107,9 +147,7 @@ def test_static_precision_is_judged_in_interferometer_counts():
 
 
 def test_infeasible_candidates_are_rejected_with_their_reason_and_no_objective():
-    # docs/design.md §9's fact: 24 m/s^2 on 8.5 kg saturates the 250 N motor (the margin is 225 N)
-    hard = JerkLimits(v_max_m_per_s=0.37, a_max_m_per_s2=24.0, j_max_m_per_s3=2000.0)
-    c = fs.evaluate_candidate(BENCH, hard, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
+    c = fs.evaluate_candidate(BENCH, SATURATING, fs.TUNING_SEEDS, fs.SMOKE_HORIZON, MARGINS)
     assert c.status == "rejected" and c.rejected == f"force (seed {fs.TUNING_SEEDS[0]})"
     assert c.seeds == [fs.TUNING_SEEDS[0]]  # the other seeds are not run
     assert c.ratios["force"] > 1.0 and c.objective_s == math.inf

@@ -133,7 +133,7 @@ def run(ctx: RunContext) -> Result:
         short_budget = fs.SMOKE_BUDGET if ctx.smoke else fs.SHORTEST_BUDGET
         short = fs.shortest_moves(bench, margins, horizon, short_budget, progress=ctx.progress)
         lap("shortest_moves")
-        moves = fl.learnable(found, short, plan)
+        moves = fl.learnable(found, short, plan, margins.force_N)
         n_learn = len(moves) * len(plan.seeds) * (plan.tuning_trials + len(plan.judging_trials))
         durations = ", ".join(f"{c.move_s * 1e3:.1f}" for _, c in moves)
         ctx.progress(f"learn: {len(moves)} moves ({durations} ms) x "

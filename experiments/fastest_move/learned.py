@@ -6,11 +6,14 @@ fast stop r - x_f rings at the 240 Hz frame mode and follows the Kalman filter's
 same every move, so the shortest feasible moves of the search lose 20-30 ms settling into +-10 nm
 that a table on u_f and u_c can take away. Here:
 
-* the moves: the :data:`SHORTEST` shortest moves that keep the kinematic margins (speed, force,
-  stroke) and complete on every tuning seed, however long they then take to settle
-  (search.shortest_moves: the search's own optimum trades move time for settling, which learning
-  takes away); the :data:`CANDIDATES` shortest candidates of the search that no kinematic limit
-  rejected and whose runs did not stop (feasible, pruned behind the best, or rejected on the static
+* the moves: the :data:`SHORTEST` shortest moves that keep the kinematic margins (speed, stroke;
+  the force below the motor's cap, search.Margins.before_learning) and complete on every tuning
+  seed without a table, however long they then take to settle (search.shortest_moves: the search's
+  own optimum trades move time for settling, which learning takes away, and the table lowers the
+  peak force too); the :data:`SHORTEST_WITHIN_FORCE_MARGIN` shortest of them that kept the force
+  margin without a table as well (in case the table cannot bring the others within it); the
+  :data:`CANDIDATES` shortest candidates of the search that no kinematic limit rejected and whose
+  runs did not stop (feasible, pruned behind the best, or rejected on the static
   precision or the settling of the search's short records only: what learning may change); and the
   search's best;
 * the rigs: the evaluation seeds (``--seed N``: N..N+4), which the search never saw;
@@ -47,6 +50,7 @@ from experiments.learn_options import DEFAULT_GAIN, DEFAULT_Q_CUTOFF_HZ, MOVE_FI
 #: the moves learned: the shortest of the kinematic search (search.shortest_moves), the shortest
 #: learnable candidates of the search (beside its unlearned best)
 SHORTEST = 3
+SHORTEST_WITHIN_FORCE_MARGIN = 1
 CANDIDATES = 2
 TUNING_TRIALS = 10
 JUDGING_TRIALS = (100, 101)
@@ -56,6 +60,7 @@ LEARNABLE_REJECTIONS = ("static", "not settled")
 #: the smoke run: fewer moves, rigs and trials, on records the 100 mm moves arrive in with
 #: fast_positioning's second at rest after them (s)
 SMOKE_SHORTEST = 1
+SMOKE_SHORTEST_WITHIN_FORCE_MARGIN = 0
 SMOKE_CANDIDATES = 1
 SMOKE_SEEDS = 2
 SMOKE_TUNING_TRIALS = 3
@@ -69,7 +74,8 @@ TRIAL_FIGURES = (*fs.RUN_FIGURES, "max_abs_error_motion_m", "stop", "end_stop")
 
 @dataclass(frozen=True)
 class Plan:
-    """How much is learned: the record (s), the rigs (seeds), the trials, how many moves."""
+    """How much is learned: the record (s), the rigs (seeds), the trials, how many moves of each
+    source (:func:`learnable`)."""
 
     t0_s: float
     record_s: float
@@ -77,34 +83,43 @@ class Plan:
     tuning_trials: int
     judging_trials: tuple[int, ...]
     shortest: int
+    shortest_within_force_margin: int
     candidates: int
 
     @classmethod
     def of(cls, eval_seeds: tuple[int, ...], smoke: bool) -> Plan:
         if smoke:
             return cls(fp.SMOKE_T0_S, SMOKE_RECORD_S, eval_seeds[:SMOKE_SEEDS], SMOKE_TUNING_TRIALS,
-                       SMOKE_JUDGING_TRIALS, SMOKE_SHORTEST, SMOKE_CANDIDATES)
-        return cls(fp.T0_S, fp.RECORD_S, eval_seeds, TUNING_TRIALS, JUDGING_TRIALS, SHORTEST, CANDIDATES)
+                       SMOKE_JUDGING_TRIALS, SMOKE_SHORTEST, SMOKE_SHORTEST_WITHIN_FORCE_MARGIN,
+                       SMOKE_CANDIDATES)
+        return cls(fp.T0_S, fp.RECORD_S, eval_seeds, TUNING_TRIALS, JUDGING_TRIALS, SHORTEST,
+                   SHORTEST_WITHIN_FORCE_MARGIN, CANDIDATES)
 
     def to_dict(self) -> dict:
         return {"t0_s": self.t0_s, "record_s": self.record_s, "seeds": list(self.seeds),
                 "tuning_trials": list(range(self.tuning_trials)), "judging_trials": list(self.judging_trials),
-                "shortest": self.shortest, "candidates": self.candidates}
+                "shortest": self.shortest, "shortest_within_force_margin": self.shortest_within_force_margin,
+                "candidates": self.candidates}
 
 
-def learnable(found: fs.SearchResult, short: fs.SearchResult | None,
-              plan: Plan) -> list[tuple[str, fs.Candidate]]:
+def learnable(found: fs.SearchResult, short: fs.SearchResult | None, plan: Plan,
+              force_margin_N: float) -> list[tuple[str, fs.Candidate]]:
     """The moves learned, shortest first, each with where it comes from: the ``plan.shortest``
     shortest of :func:`~experiments.fastest_move.search.shortest_moves` (``short``: the kinematic
-    margins kept on every tuning seed, the settling left to the learning), the ``plan.candidates``
-    shortest moves of the search no kinematic limit rejected (:data:`LEARNABLE_REJECTIONS`) no longer
-    than its best, and the search's best (unlearned)."""
+    margins kept on every tuning seed without a table, the force below the motor's cap, the settling
+    left to the learning), the ``plan.shortest_within_force_margin`` shortest of them whose peak force
+    kept ``force_margin_N`` (N) too, the ``plan.candidates`` shortest moves of the search no kinematic
+    limit rejected (:data:`LEARNABLE_REJECTIONS`) no longer than its best, and the search's best
+    (unlearned)."""
     best = found.best
     ok = [c for c in found.candidates if not c.rejected or c.rejected.startswith(LEARNABLE_REJECTIONS)]
     if best is not None:
         ok = [c for c in ok if c.move_s <= best.move_s]
     kept = [c for c in short.candidates if c.feasible] if short is not None else []
-    picks = [("shortest moves", c) for c in sorted(kept, key=lambda c: c.move_s)[:plan.shortest]]
+    kept.sort(key=lambda c: c.move_s)
+    within = [c for c in kept if c.worst("max_force_N") <= force_margin_N]
+    picks = [("shortest moves", c) for c in kept[:plan.shortest]]
+    picks += [("shortest moves, force margin kept", c) for c in within[:plan.shortest_within_force_margin]]
     picks += [("search", c) for c in sorted(ok, key=lambda c: c.move_s)[:plan.candidates]]
     if best is not None:
         picks.append(("search's best", best))

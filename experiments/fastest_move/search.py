@@ -60,6 +60,10 @@ TIE_BREAK_30NM = 0.01  # objective = worst p10 + this x worst p30 (s): p30 only 
 SPEED_FRACTION = 0.95  # x_f below 95 % of the interferometer's lock limit (0.38 of 0.40 m/s)
 FORCE_FRACTION = 0.90  # peak coarse force below 90 % of the motor's cap (225 of 250 N)
 STROKE_FRACTION = 0.5  # |x_f - x_c| below half the fine stroke (docs/design.md §6: < 0.5 mm)
+#: a move admitted for learning (shortest_moves) may ask, without a table, up to this fraction of the
+#: motor's cap (247.5 of 250 N): never saturated, so the run is the move's own; a learned table lowers
+#: the peak (the SMC asks less at the stop), and the table is kept only within FORCE_FRACTION
+LEARNING_FORCE_FRACTION = 0.99
 
 # Search bounds, relative to the rig: speed, accelerations (of the force cap on the coarse mass),
 # jerk (per unit of that acceleration, 1/s)
@@ -98,6 +102,11 @@ class Margins:
             rel_m=STROKE_FRACTION * params.fine.stroke_m,
             static_pp_m=paper.STATIC_PP_M,  # static r - x_f within +-2.5 nm (Sec. 5.2), peak to peak
         )
+
+    def before_learning(self, params: RigParams) -> Margins:
+        """The margins a move's run without a table must keep to be learned (:func:`shortest_moves`):
+        these, the force margin widened to LEARNING_FORCE_FRACTION of the motor's cap (N)."""
+        return replace(self, force_N=LEARNING_FORCE_FRACTION * params.coarse.F_max_N)
 
     def static_ratio(self, pp_m: float) -> float:
         """Static pp / its bound; inf if nan."""
@@ -463,11 +472,15 @@ def shortest_moves(
     progress: Callable[[str], None] | None = None,
 ) -> SearchResult:
     """Differential evolution over the same limits for the shortest move that keeps the kinematic
-    margins (speed, force, stroke) and completes on every tuning seed, however long it then takes to
-    settle (``settle=False``: what a learned feedforward may take away, experiments/fastest_move/
-    learned.py). The objective is the move's duration, known before any run: a candidate no shorter
-    than the shortest kept so far is not run (pruned: exact). ``best``: the shortest kept."""
+    margins (speed, stroke; the force below the motor's cap, :meth:`Margins.before_learning`) and
+    completes on every tuning seed, however long it then takes to settle (``settle=False``): what a
+    learned feedforward may take away (experiments/fastest_move/learned.py), the peak force over the
+    margin included, as the table takes over part of what the SMC asks; the margins are judged again on
+    the runs with the table. The objective is the move's duration, known before any run: a candidate no
+    shorter than the shortest kept so far is not run (pruned: exact). ``best``: the shortest kept; the
+    candidates' ``ratios`` are to the admission's margins (the force's to the widened one)."""
     bounds = bounds_for(bench.params, margins)
+    admission = margins.before_learning(bench.params)
     cache: dict[tuple[float, ...], Candidate] = {}
     order: list[Candidate] = []
 
@@ -485,7 +498,7 @@ def shortest_moves(
                 c = Candidate(limits=limits, move_s=move_s, pruned="no shorter than the shortest kept")
                 c.ratios = dict(best.ratios)  # not run: the shortest's (feasible) ratios stand in
             else:
-                c = evaluate_candidate(bench, limits, seeds, horizon, margins, settle=False)
+                c = evaluate_candidate(bench, limits, seeds, horizon, admission, settle=False)
             cache[key] = c
             order.append(c)
         return cache[key]
