@@ -352,17 +352,21 @@ def limits_of(x: Sequence[float]) -> JerkLimits:
 
 @dataclass(frozen=True)
 class Budget:
-    """Differential evolution's size: popsize x 4 members, maxiter generations after the first."""
+    """Differential evolution's size: popsize x 4 members, maxiter generations after the first;
+    tol: its relative tolerance (scipy's, on the spread of the population's objective values)."""
 
     popsize: int
     maxiter: int
     rng_seed: int = 0
+    tol: float = 0.01
 
 
 SEARCH_BUDGET = Budget(popsize=4, maxiter=10)
 SMOKE_BUDGET = Budget(popsize=1, maxiter=0)
-#: :func:`shortest_moves`' budget: larger, as a candidate no shorter than the shortest kept is not run
-SHORTEST_BUDGET = Budget(popsize=8, maxiter=60)
+#: :func:`shortest_moves`' budget: larger, as a candidate no shorter than the shortest kept is not run;
+#: every generation run (tol 0): the moves differ by milliseconds, where the default 1 % of ~300 ms
+#: stopped DE at generation 14, short of the shortest (2026-12-22: 290.1 ms kept, 289.7 ms kept the margins)
+SHORTEST_BUDGET = Budget(popsize=8, maxiter=60, tol=0.0)
 
 
 @dataclass
@@ -455,6 +459,7 @@ def search(
         popsize=budget.popsize,
         maxiter=budget.maxiter,
         rng=np.random.default_rng(budget.rng_seed),
+        tol=budget.tol,
         polish=False,
         init="latinhypercube",
         constraints=NonlinearConstraint(violation, -np.inf, 0.0),
@@ -529,6 +534,7 @@ def shortest_moves(
         popsize=budget.popsize,
         maxiter=budget.maxiter,
         rng=np.random.default_rng(budget.rng_seed),
+        tol=budget.tol,
         polish=False,
         init="latinhypercube",
         constraints=NonlinearConstraint(violation, -np.inf, 0.0),
