@@ -129,7 +129,8 @@ def run(ctx: RunContext) -> Result:
     if ctx.options.learn:
         plan = fl.Plan.of(eval_seeds, ctx.smoke)
         ctx.progress("shortest moves: differential evolution for the shortest move within the kinematic "
-                     f"margins on the tuning seeds {list(fs.TUNING_SEEDS)}, settling left to learning")
+                     "margins (the force under the motor's cap) on the tuning seeds "
+                     f"{list(fs.TUNING_SEEDS)}, settling and the force margin left to learning")
         short_budget = fs.SMOKE_BUDGET if ctx.smoke else fs.SHORTEST_BUDGET
         short = fs.shortest_moves(bench, margins, horizon, short_budget, progress=ctx.progress)
         lap("shortest_moves")
@@ -144,8 +145,11 @@ def run(ctx: RunContext) -> Result:
                                lambda: bar.update(1))
         lap("learn")
         sim["shortest_moves"] = {
-            "objective": "the move's duration, within the kinematic margins (speed, force, stroke) and "
-                         "completed on every tuning seed; settling and static precision not judged",
+            "objective": "the move's duration, within the kinematic margins (speed, stroke; the force "
+                         f"<= {fs.LEARNING_FORCE_FRACTION:g} x the motor's cap) and completed on every "
+                         "tuning seed; settling, static precision and the force margin judged on the "
+                         "learned runs",
+            "force_admitted_N": margins.before_learning(ctx.params).force_N,
             "candidates": len(short.candidates),
             "run": sum(not c.pruned for c in short.candidates),
             "kept": sum(c.feasible for c in short.candidates),

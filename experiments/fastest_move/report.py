@@ -20,7 +20,7 @@ TARGET_10NM_MEDIAN_S = 0.300
 TARGET_10NM_EVERY_S = 0.320
 TARGET_30NM_MEDIAN_S = 0.290
 WALL_TIME_MAX_S = 180.0
-LEARN_WALL_TIME_MAX_S = 900.0  # with --learn: 6 moves x 5 rigs x 12 trials of 2.5 s more
+LEARN_WALL_TIME_MAX_S = 900.0  # with --learn: 7 moves x 5 rigs x 12 trials of 2.5 s more
 #: shaping "pays" if it lowers the objective by more than this, s: half a period of the 240 Hz
 #: frame ring, by which a settling time jumps when one excursion more or less leaves the band
 SHAPING_PAYS_S = 2e-3
