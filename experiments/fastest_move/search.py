@@ -105,7 +105,8 @@ class Margins:
 
     def before_learning(self, params: RigParams) -> Margins:
         """The margins a move's run without a table must keep to be learned (:func:`shortest_moves`):
-        these, the force margin widened to LEARNING_FORCE_FRACTION of the motor's cap (N)."""
+        these, the force margin widened to LEARNING_FORCE_FRACTION of the motor's cap
+        (``params.coarse.F_max_N``, N)."""
         return replace(self, force_N=LEARNING_FORCE_FRACTION * params.coarse.F_max_N)
 
     def static_ratio(self, pp_m: float) -> float:
@@ -365,7 +366,7 @@ SEARCH_BUDGET = Budget(popsize=4, maxiter=10)
 SMOKE_BUDGET = Budget(popsize=1, maxiter=0)
 #: :func:`shortest_moves`' budget: larger, as a candidate no shorter than the shortest kept is not run;
 #: every generation run (tol 0): the moves differ by milliseconds, where the default 1 % of ~300 ms
-#: stopped DE at generation 14, short of the shortest (2026-12-22: 290.1 ms kept, 289.7 ms kept the margins)
+#: stopped DE at generation 14 (2026-12-22: at 290.1 ms; all 61 generations: 286.8 ms)
 SHORTEST_BUDGET = Budget(popsize=8, maxiter=60, tol=0.0)
 
 
