@@ -66,7 +66,8 @@ class RigOptions:
     #: the lab rig's key file (hw/auth.py); None: hw.auth.default_key_path()
     rig_key: Path | None = None
     #: consecutive missed commands the host's supervisor tolerates before it trips (None: its strict
-    #: default, hw.safety.MAX_MISSED_RUN); more for timing studies on a host that stalls
+    #: default, hw.safety.MAX_MISSED_RUN, and a host a tick behind trips); more for timing studies on
+    #: a host that stalls: the compiled rig loop may then fall as many ticks behind (UdpRig.behind_max)
     rig_miss_limit: int | None = None
 
     def require_arm(self, who: str, doing: str = "running on a lab rig moves it") -> None:
@@ -101,8 +102,9 @@ class RigOptions:
             key = read_key_file(self.rig_key or default_key_path())
         except ValueError as e:
             raise SystemExit(f"--rig-key: {e}") from None
-        supervisor = None
-        if self.rig_miss_limit is not None:
+        supervisor, behind_max = None, 0
+        if self.rig_miss_limit is not None:  # a timing study: the host may also fall as many ticks behind
             supervisor = Supervisor(SafetyLimits.from_rig(params, max_missed_run=self.rig_miss_limit))
+            behind_max = self.rig_miss_limit
         return SupervisedRig(UdpRig(host, port, key=key, params=params, allow_arm=self.arm,
-                                    timeout_s=self.rig_timeout_s), supervisor)
+                                    timeout_s=self.rig_timeout_s, behind_max=behind_max), supervisor)

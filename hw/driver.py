@@ -109,6 +109,11 @@ class UdpRig:
     a target reporting other values is refused with ConfigError. ``allow_arm``: without it
     :meth:`arm` raises and the rig can never move. ``timeout_s``: link-loss timeout. ``spin``:
     busy-wait for frames (lower latency, burns a core). See the module docstring for ``strict``.
+    ``behind_max``: ticks the compiled rig loop (hw/rigloop.py) may fall behind while armed, for
+    timing studies on a host that stalls: it answers the newest frame, the target held its outputs
+    over the ticks never answered (misses, bounded by the supervisor's and the target's miss
+    limits), their rows repeat the last one; 0 (the default): strict, a host a tick behind trips.
+    The Python engine is always strict there.
 
     After each ``step``: ``status`` (:class:`hw.protocol.Status` bits of y[n]), ``missed_run`` /
     ``missed_total`` (the target's missed commands), ``applied`` (the DAC outputs over the last
@@ -119,12 +124,14 @@ class UdpRig:
                  local_host: str | None = None,
                  timeout_s: float = HOST_LINK_TIMEOUT_S, reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
                  reset_attempts: int = DEFAULT_RESET_ATTEMPTS, allow_arm: bool = False,
-                 strict: bool = True, spin: bool = False):
+                 strict: bool = True, spin: bool = False, behind_max: int = 0):
         for name, v in (("timeout_s", timeout_s), ("reset_timeout_s", reset_timeout_s)):
             if not 0 < v < _INF:
                 raise ValueError(f"{name} = {v!r} s must be a positive number")
         if reset_attempts < 1:
             raise ValueError(f"reset_attempts = {reset_attempts} must be >= 1")
+        if behind_max < 0:
+            raise ValueError(f"behind_max = {behind_max} must be >= 0 ticks")
         if port == 0:
             raise ValueError("the target's port must be given (not 0)")
         self._key = check_key(key)
@@ -133,7 +140,7 @@ class UdpRig:
         self.fs = self.params.fs_hz
         self._res = self.params.sensor.resolution_m
         self.timeout_s, self.reset_timeout_s, self.reset_attempts = timeout_s, reset_timeout_s, reset_attempts
-        self.allow_arm, self.strict, self.spin = allow_arm, strict, spin
+        self.allow_arm, self.strict, self.spin, self.behind_max = allow_arm, strict, spin, behind_max
 
         family, target = resolve(host, port)
         check_specific_address(target[0], "target address")
@@ -473,6 +480,7 @@ class UdpRig:
         link[L.TARGET_REJECTED_SEEN] = self._target_rejected
         link[L.STRICT], link[L.TIMEOUT_NS] = int(self.strict), round(self.timeout_s * 1e9)
         link[L.T_RX], link[L.T_TX] = self.t_rx_ns, self.t_tx_ns
+        link[L.BEHIND_MAX] = self.behind_max
         flt[F.X_F], flt[F.X_C] = m.x_f, m.x_c
         flt[F.APPLIED_U_F], flt[F.APPLIED_U_C] = self.applied_u_f, self.applied_u_c
         flt[F.RESOLUTION] = self._res

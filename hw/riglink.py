@@ -48,6 +48,7 @@ class Link(Slots):
     FAULT_A = "first value for its message"
     FAULT_B = "second value for its message"
     RX_LEN = "bytes of the datagram in rx (a malformed one stays there for the message)"
+    BEHIND_MAX = "UdpRig.behind_max: ticks the compiled loop may fall behind while armed (0: strict)"
 
 
 class LinkFault(Slots):

@@ -265,7 +265,7 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
         link[Link.T_RX] = monotonic_ns(ts)
         if not _accept(link, flt, rx_i, rx_f):
             return False
-        if link[Link.STRICT]:
+        if link[Link.STRICT] and t - expected > link[Link.BEHIND_MAX]:
             return _set_fault(link, F_HOST_LATE, t, t, cur)
 
 
@@ -288,7 +288,8 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
     sat_max = flt[LinkFloat.SAT_TICKS_MAX]
     sat = 0.0
     end, end_tick = E_COMPLETED, n_ticks
-    for n in range(n_ticks):
+    n = 0
+    while n < n_ticks:
         if ctl[Ctl.STOP] != 0:
             end, end_tick = E_INTERRUPTED, n
             break
@@ -355,17 +356,32 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1):
             end, end_tick = E_FAULT, n
             break
-        if link[Link.TICK] != tick + 1 and sup_st[sv.SupState.ARMED] != 0.0:  # a non-strict link skipped
-            _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
-            end, end_tick = E_FAULT, n
-            break
+        skipped = link[Link.TICK] - tick - 1  # the ticks the host fell behind (never answered)
+        if skipped != 0 and sup_st[sv.SupState.ARMED] != 0.0:
+            if skipped < 0 or skipped > link[Link.BEHIND_MAX]:  # a non-strict link skipped
+                _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
+                end, end_tick = E_FAULT, n
+                break
+            # within UdpRig.behind_max: the target held u (each a miss, its watchdog and the
+            # supervisor's miss limit bound them); their rows repeat this one, r and e along r
+            last = min(n + skipped, n_ticks - 1)
+            for m in range(n + 1, last + 1):
+                out[:, m] = out[:, n]
+                out[Signal.r, m] = r_arr[m]
+                out[Signal.e, m] = r_arr[m] - x_f_meas
+                for i in range(n_extra):
+                    extra_out[i, m] = extra_out[i, n]
+            ctl[Ctl.ROWS] = last + 1
+        else:
+            skipped = 0
         if tripped:
             end, end_tick = E_TRIP, n
             break
+        n += 1 + skipped
         if abs(flt[LinkFloat.X_F] - flt[LinkFloat.X_C]) >= stroke:
-            end, end_tick = E_END_STOP, n + 1
+            end, end_tick = E_END_STOP, min(n, n_ticks)
             break
-        ctl[Ctl.PASSED] = n + 1
+        ctl[Ctl.PASSED] = min(n, n_ticks)
     # every way out: the target's outputs to 0 V now (UdpRig.zero_outputs)
     if end == E_FAULT:
         sup_st[sv.SupState.ARMED] = 0.0  # the supervisor's fault(): disarmed

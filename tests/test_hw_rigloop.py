@@ -44,6 +44,7 @@ from hw.protocol import (
     FrameType,
     Reject,
 )
+from hw.realtime import monotonic_ns
 from hw.safety import SafetyLimits, SupervisedRig, Supervisor
 
 RIG = RigParams.default()
@@ -93,11 +94,12 @@ class PdController:
         return u_f, u_c
 
 
-def _run(engine, controller, duration_s=0.1, faults=(), supervisor=None, timeout_s=2.0, **kw):
+def _run(engine, controller, duration_s=0.1, faults=(), supervisor=None, timeout_s=2.0, behind_max=0, **kw):
     """One run on a fresh lock-step emulator; (result, the supervised rig, the emulator's state
     after the run: armed, applied)."""
     with Emulator(LinearRig(RIG, seed=3), faults=list(faults), seed=1) as em:
-        udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=timeout_s)
+        udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=timeout_s,
+                     behind_max=behind_max)
         srig = SupervisedRig(udp, supervisor, realtime=False)
         try:
             res = run_loop(srig, controller, tr1(t0_s=0.005), duration_s, LIMITS, arm=True, engine=engine,
@@ -178,6 +180,71 @@ def test_faults_stop_the_compiled_loop_as_the_python_engine(fault):
         _same_rows(py, co)
         assert co.ticks in (400, 401)
     assert after == (False, (0.0, 0.0))
+
+
+@njit(STEP_SIGNATURE, cache=True)
+def stalling_step(coef, state, x_f, r, r_d, r_dd):
+    """pd_step's law; at step coef[2] the host stalls: it busy-waits coef[3] ns before answering."""
+    n = state[0]
+    state[0] = n + 1.0
+    if n == coef[2]:
+        ts = np.zeros(2, dtype=np.int64)
+        t_end = monotonic_ns(ts) + coef[3]
+        while monotonic_ns(ts) < t_end:
+            pass
+    e = r - x_f
+    return CtrlStatus.OK, coef[0] * e, coef[1] * e
+
+
+class StallingController(PdController):
+    """The host stalls for ``stall_s`` at step ``at`` (a VM's stall, a page fault, another task)."""
+
+    def __init__(self, at: int, stall_s: float):
+        self.coef = np.array([20.0, 2.0, float(at), stall_s * 1e9])
+        self.state = np.zeros(1)
+
+    def controller_kernel(self):
+        return ControllerKernel(stalling_step, self.coef, self.state, extra_signals=(("steps", "", 0),))
+
+
+def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
+    """A wallclock target and a host that stalls 2 ms (up to 40 ticks) at step 400. Strict (the default):
+    the host finds frames queued behind y[n], it fell behind, and trips. With behind_max and the miss
+    limits above the stall the compiled loop answers the newest frame and runs to the end: the rows
+    of the ticks it never answered repeat the last one it computed (the controller not stepped), r
+    along the move, and the link counted them late. (Generous limits: this machine's own stalls
+    come on top.)"""
+    limit = 4000  # 200 ms of misses: far above the test's stall and this VM's (1-6 ms)
+
+    def run(behind_max, miss_limit, sup):
+        with Emulator(LinearRig(RIG, seed=3), mode="wallclock", miss_limit=miss_limit, seed=1) as em:
+            udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, behind_max=behind_max)
+            srig = SupervisedRig(udp, sup, realtime=False)
+            try:
+                res = run_loop(srig, StallingController(400, 2e-3), tr1(t0_s=0.005), 0.1, LIMITS, arm=True,
+                               engine="compiled")
+                _wait_for(lambda: not em.armed)
+                return res, srig, (em.armed, em.applied)
+            finally:
+                srig.close()
+
+    strict, _, after = run(0, limit, None)
+    assert strict.reason is StopReason.SUPERVISOR_TRIP and "the host fell behind" in strict.message
+    assert strict.ticks <= 401 and after == (False, (0.0, 0.0))
+
+    sup = Supervisor(SafetyLimits.from_rig(RIG, max_missed_run=limit))
+    caught, srig, after = run(limit, limit, sup)
+    assert caught.reason is StopReason.COMPLETED and caught.ticks == 2000, caught.message
+    steps = caught.controller_signals["steps"]
+    held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows whose tick the host never answered
+    assert np.any((held >= 401) & (held <= 440)), held  # the stall's (this VM may add its own)
+    starts = held[np.r_[True, np.diff(held) != 1]]  # each run of held rows repeats the row before it
+    before = starts[np.searchsorted(starts, held, side="right") - 1] - 1  # the row each one repeats
+    for name in ("x_f_meas", "u_f", "u_c"):
+        np.testing.assert_array_equal(caught[name][held], caught[name][before], err_msg=name)
+    r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]
+    np.testing.assert_allclose(caught["r"], r, rtol=0, atol=1e-12)  # held rows too: r along the move
+    assert srig.inner.stats.late >= held.size and after == (False, (0.0, 0.0))
 
 
 def test_stroke_trips_at_zero_volts():
