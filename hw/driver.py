@@ -112,7 +112,8 @@ class UdpRig:
     ``behind_max``: ticks the compiled rig loop (hw/rigloop.py) may fall behind while armed, for
     timing studies on a host that stalls: it answers the newest frame, the target held its outputs
     over the ticks never answered (misses, bounded by the supervisor's and the target's miss
-    limits), their rows repeat the last one; 0 (the default): strict, a host a tick behind trips.
+    limits), their rows keep the x_f and x_c the rig measured, the commands and the controller's
+    signals of the last tick computed; 0 (the default): strict, a host a tick behind trips.
     The Python engine is always strict there.
 
     After each ``step``: ``status`` (:class:`hw.protocol.Status` bits of y[n]), ``missed_run`` /

@@ -216,8 +216,11 @@ def _out_of_sequence(link, t):
 
 
 @njit(nogil=True, cache=True)
-def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
-    """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault."""
+def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, row0):
+    """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault.
+    A frame a newer one supersedes (the host fell behind, within UdpRig.behind_max) leaves its x_f
+    and x_c in ``out``'s row ``row0 + its tick`` (if the record has it): the rows of the ticks the
+    host never answered keep what the rig measured there."""
     deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
     while True:
         n = _recv(link, rx, deadline, ts)
@@ -263,6 +266,10 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected):
             continue
         link[Link.LATE] += t - cur
         link[Link.T_RX] = monotonic_ns(ts)
+        row = row0 + cur  # the superseded frame's row
+        if 0 <= row < out.shape[1]:
+            out[Signal.x_f_meas, row] = flt[LinkFloat.X_F]
+            out[Signal.x_c, row] = flt[LinkFloat.X_C]
         if not _accept(link, flt, rx_i, rx_f):
             return False
         if link[Link.STRICT] and t - expected > link[Link.BEHIND_MAX]:
@@ -353,7 +360,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         link[Link.T_TX] = monotonic_ns(ts)
         if keep_times:
             times[1, n] = link[Link.T_TX]
-        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1):
+        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1, out, n - tick):
             end, end_tick = E_FAULT, n
             break
         skipped = link[Link.TICK] - tick - 1  # the ticks the host fell behind (never answered)
@@ -363,12 +370,18 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
                 end, end_tick = E_FAULT, n
                 break
             # within UdpRig.behind_max: the target held u (each a miss, its watchdog and the
-            # supervisor's miss limit bound them); their rows repeat this one, r and e along r
+            # supervisor's miss limit bound them). Their rows: x_f and x_c as the rig measured them
+            # (_await_sensor kept them), r along the move, the rest as this row (not computed)
             last = min(n + skipped, n_ticks - 1)
             for m in range(n + 1, last + 1):
+                x_f_m, x_c_m = out[Signal.x_f_meas, m], out[Signal.x_c, m]
                 out[:, m] = out[:, n]
                 out[Signal.r, m] = r_arr[m]
-                out[Signal.e, m] = r_arr[m] - x_f_meas
+                out[Signal.x_f_meas, m] = x_f_m
+                out[Signal.x_f, m] = x_f_m
+                out[Signal.x_c, m] = x_c_m
+                out[Signal.e, m] = r_arr[m] - x_f_m
+                out[Signal.rel, m] = x_f_m - x_c_m
                 for i in range(n_extra):
                     extra_out[i, m] = extra_out[i, n]
             ctl[Ctl.ROWS] = last + 1

@@ -184,7 +184,8 @@ def test_faults_stop_the_compiled_loop_as_the_python_engine(fault):
 
 @njit(STEP_SIGNATURE, cache=True)
 def stalling_step(coef, state, x_f, r, r_d, r_dd):
-    """pd_step's law; at step coef[2] the host stalls: it busy-waits coef[3] ns before answering."""
+    """pd_step's law plus u_f0 = coef[4] (the lens swings: x_f moves); at step coef[2] the host stalls:
+    it busy-waits coef[3] ns before answering."""
     n = state[0]
     state[0] = n + 1.0
     if n == coef[2]:
@@ -193,14 +194,14 @@ def stalling_step(coef, state, x_f, r, r_d, r_dd):
         while monotonic_ns(ts) < t_end:
             pass
     e = r - x_f
-    return CtrlStatus.OK, coef[0] * e, coef[1] * e
+    return CtrlStatus.OK, coef[0] * e + coef[4], coef[1] * e
 
 
 class StallingController(PdController):
     """The host stalls for ``stall_s`` at step ``at`` (a VM's stall, a page fault, another task)."""
 
     def __init__(self, at: int, stall_s: float):
-        self.coef = np.array([20.0, 2.0, float(at), stall_s * 1e9])
+        self.coef = np.array([20.0, 2.0, float(at), stall_s * 1e9, 0.5])
         self.state = np.zeros(1)
 
     def controller_kernel(self):
@@ -211,8 +212,9 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     """A wallclock target and a host that stalls 2 ms (up to 40 ticks) at step 400. Strict (the default):
     the host finds frames queued behind y[n], it fell behind, and trips. With behind_max and the miss
     limits above the stall the compiled loop answers the newest frame and runs to the end: the rows
-    of the ticks it never answered repeat the last one it computed (the controller not stepped), r
-    along the move, and the link counted them late. (Generous limits: this machine's own stalls
+    of the ticks it never answered hold the commands of the last one it computed (the controller not
+    stepped) with the x_f and x_c the rig measured there, r along the move, and the link counted
+    them late. (Generous limits: this machine's own stalls
     come on top.)"""
     limit = 4000  # 200 ms of misses: far above the test's stall and this VM's (1-6 ms)
 
@@ -239,9 +241,14 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows whose tick the host never answered
     assert np.any((held >= 401) & (held <= 440)), held  # the stall's (this VM may add its own)
     starts = held[np.r_[True, np.diff(held) != 1]]  # each run of held rows repeats the row before it
-    before = starts[np.searchsorted(starts, held, side="right") - 1] - 1  # the row each one repeats
-    for name in ("x_f_meas", "u_f", "u_c"):
+    before = starts[np.searchsorted(starts, held, side="right") - 1] - 1  # the last row computed
+    for name in ("u_f", "u_c"):  # the commands held, as the target held them
         np.testing.assert_array_equal(caught[name][held], caught[name][before], err_msg=name)
+    x_f = caught["x_f_meas"]  # but x_f as the rig measured it (the frames the host drained): no jump
+    stall = held[(held >= 401) & (held <= 440)]
+    assert np.unique(x_f[stall]).size > 1 and np.unique(caught["x_c"][stall]).size > 1
+    assert np.max(np.abs(np.diff(x_f))) * RIG.fs_hz <= RIG.sensor.v_max_m_per_s
+    np.testing.assert_array_equal(caught["e"], caught["r"] - x_f)
     r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]
     np.testing.assert_allclose(caught["r"], r, rtol=0, atol=1e-12)  # held rows too: r along the move
     assert srig.inner.stats.late >= held.size and after == (False, (0.0, 0.0))
