@@ -209,7 +209,7 @@ class StallingController(PdController):
 
 
 def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
-    """A wallclock target and a host that stalls 2 ms (up to 40 ticks) at step 400. Strict (the default):
+    """A wallclock target and a host that stalls 5 ms (up to 100 ticks) at step 400. Strict (the default):
     the host finds frames queued behind y[n], it fell behind, and trips. With behind_max and the miss
     limits above the stall the compiled loop answers the newest frame and runs to the end: the rows
     of the ticks it never answered hold the commands of the last one it computed (the controller not
@@ -223,7 +223,7 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
             udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, behind_max=behind_max)
             srig = SupervisedRig(udp, sup, realtime=False)
             try:
-                res = run_loop(srig, StallingController(400, 2e-3), tr1(t0_s=0.005), 0.1, LIMITS, arm=True,
+                res = run_loop(srig, StallingController(400, 5e-3), tr1(t0_s=0.005), 0.1, LIMITS, arm=True,
                                engine="compiled")
                 _wait_for(lambda: not em.armed)
                 return res, srig, (em.armed, em.applied)
@@ -239,13 +239,13 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     assert caught.reason is StopReason.COMPLETED and caught.ticks == 2000, caught.message
     steps = caught.controller_signals["steps"]
     held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows whose tick the host never answered
-    assert np.any((held >= 401) & (held <= 440)), held  # the stall's (this VM may add its own)
+    assert np.any((held >= 401) & (held <= 500)), held  # the stall's (this VM may add its own)
     starts = held[np.r_[True, np.diff(held) != 1]]  # each run of held rows repeats the row before it
     before = starts[np.searchsorted(starts, held, side="right") - 1] - 1  # the last row computed
     for name in ("u_f", "u_c"):  # the commands held, as the target held them
         np.testing.assert_array_equal(caught[name][held], caught[name][before], err_msg=name)
     x_f = caught["x_f_meas"]  # but x_f as the rig measured it (the frames the host drained): no jump
-    stall = held[(held >= 401) & (held <= 440)]
+    stall = held[(held >= 401) & (held <= 500)]
     assert np.unique(x_f[stall]).size > 1 and np.unique(caught["x_c"][stall]).size > 1
     assert np.max(np.abs(np.diff(x_f))) * RIG.fs_hz <= RIG.sensor.v_max_m_per_s
     np.testing.assert_array_equal(caught["e"], caught["r"] - x_f)
