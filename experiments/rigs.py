@@ -69,6 +69,8 @@ class RigOptions:
     #: default, hw.safety.MAX_MISSED_RUN, and a host a tick behind trips); more for timing studies on
     #: a host that stalls: the compiled rig loop may then fall as many ticks behind (UdpRig.behind_max)
     rig_miss_limit: int | None = None
+    #: the CPU the compiled rig loop's thread is pinned to (None: the OS decides)
+    rig_cpu: int | None = None
 
     def require_arm(self, who: str, doing: str = "running on a lab rig moves it") -> None:
         """The one rule for a lab rig that is not armed: with ``--rig`` and without ``--arm``, whatever
@@ -107,4 +109,5 @@ class RigOptions:
             supervisor = Supervisor(SafetyLimits.from_rig(params, max_missed_run=self.rig_miss_limit))
             behind_max = self.rig_miss_limit
         return SupervisedRig(UdpRig(host, port, key=key, params=params, allow_arm=self.arm,
-                                    timeout_s=self.rig_timeout_s, behind_max=behind_max), supervisor)
+                                    timeout_s=self.rig_timeout_s, behind_max=behind_max), supervisor,
+                             cpu=self.rig_cpu)

@@ -11,7 +11,6 @@ the rigs load when it serves.
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys
@@ -19,7 +18,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from dsa_mj.cli.options import SEED, Option, miss_count, port, positive_seconds
+from dsa_mj.cli.options import SEED, Option, cpu_index, miss_count, port, positive_seconds
 from dsa_mj.runtime.servers import LOOPBACK, exposure_warning
 from hw.protocol import DEFAULT_MISS_LIMIT, Mode
 
@@ -50,21 +49,6 @@ class EmulatorOptions:
     engine: str = "auto"  #: wallclock engine, one of ENGINE_CHOICES
     cpu: int | None = None  #: the CPU to run on (with SCHED_FIFO and mlockall in wallclock mode)
     vary_trials: bool = False  #: each session a new trial of the rig (hw.emulator.Emulator)
-
-
-def cpu_index(text: str) -> int:
-    """A CPU number this process may run on."""
-    import os
-
-    allowed = sorted(os.sched_getaffinity(0))
-    try:
-        value = int(text, 10)
-    except ValueError:
-        value = -1
-    if value not in allowed:
-        raise argparse.ArgumentTypeError(f"the CPU must be one of {', '.join(map(str, allowed))} (this "
-                                         f"process's), got {text!r}")
-    return value
 
 
 EMULATOR_OPTIONS = (

@@ -87,6 +87,21 @@ def positive_seconds(text: str) -> float:
     return _positive(text, "a number of seconds")
 
 
+def cpu_index(text: str) -> int:
+    """A CPU number this process may run on."""
+    import os
+
+    allowed = sorted(os.sched_getaffinity(0))
+    try:
+        value = int(text, 10)
+    except ValueError:
+        value = -1
+    if value not in allowed:
+        raise argparse.ArgumentTypeError(f"the CPU must be one of {', '.join(map(str, allowed))} (this "
+                                         f"process's), got {text!r}")
+    return value
+
+
 def miss_count(text: str) -> int:
     """A consecutive-miss limit (the target's watchdog, the host's supervisor): an integer in
     1 .. MISS_LIMIT_MAX (what the INFO frame carries)."""
@@ -274,7 +289,10 @@ RIG_MISS_LIMIT = Option("--rig-miss-limit", "rig_miss_limit", "consecutive misse
                         "(default 5, and none behind: strict; more for timing studies on a host that "
                         "stalls, with the target's own `rig emulate --miss-limit`)",
                         type=miss_count, metavar="N")
-RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY, RIG_MISS_LIMIT)
+RIG_CPU = Option("--rig-cpu", "rig_cpu", "the CPU the compiled rig loop's thread runs on (pinned, when "
+                 "permitted; default: wherever the OS puts it; away from an emulator's --cpu on the same "
+                 "host)", type=cpu_index, metavar="N")
+RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY, RIG_MISS_LIMIT, RIG_CPU)
 
 #: where a ``--rerun web`` viewer serves: ``run``, ``reproduce``, ``calibrate``
 WITH_WEB = ("--rerun", "web")
