@@ -92,12 +92,17 @@ def hidden_rig(tmp_path_factory, hidden_key):
     proc.wait(timeout=10)
 
 
+TWIN_TRIALS = 2
+
+
 @pytest.fixture(scope="module")
 def calibrated(hidden_rig, hidden_key, tmp_path_factory):
-    """The whole command against the hidden rig: short plan, lock-step, armed."""
+    """The whole command against the hidden rig: short plan, lock-step, armed; the twin check on
+    TWIN_TRIALS moves a side (the fewest that give a spread; the default's figures are the benchmark's)."""
     out = tmp_path_factory.mktemp("cal")
     code = cli.main(["calibrate", "--rig", hidden_rig, "--arm", "--plan", "short", "--out", str(out),
-                     "--rig-timeout", "5", "--rig-key", str(hidden_key), "--seed", "3", "--quiet"])
+                     "--rig-timeout", "5", "--rig-key", str(hidden_key), "--seed", "3", "--quiet",
+                     "--twin-trials", str(TWIN_TRIALS)])
     folder = out / "calibrate"
     return code, folder, json.loads((folder / "result.json").read_text())
 
@@ -155,10 +160,10 @@ def test_the_twin_reproduces_the_rig_and_the_recording_holds_both(calibrated):
         assert abs(a["twin"] / a["rig"] - 1) <= 0.25, a
     rows = {(r["move"], r["quantity"]) for r in twin["table"]}
     assert ("tr2", "settling_10nm_s") in rows
-    assert result["twin_trials"] == 4
+    assert result["twin_trials"] == TWIN_TRIALS
     for move in ("tr1", "tr2"):  # each replay written only if kept, and said either way
         kept, verdict = twin[move]["replay"]["kept"], twin[move]["replay"]["verdict"]
-        assert twin[move]["trials"] == 4
+        assert twin[move]["trials"] == TWIN_TRIALS
         assert verdict.startswith("replay kept: " if kept else "replay rejected: ")
         assert (folder / f"unexplained_{move}.npz").exists() == kept
         assert twin[move]["unexplained"]["file"] == (f"unexplained_{move}.npz" if kept else None)
