@@ -67,7 +67,7 @@ class RigOptions:
     rig_key: Path | None = None
     #: consecutive missed commands the host's supervisor tolerates before it trips (None: its strict
     #: default, hw.safety.MAX_MISSED_RUN, and a host a tick behind trips); more for timing studies on
-    #: a host that stalls: the compiled rig loop may then fall as many ticks behind (UdpRig.behind_max)
+    #: a host that stalls: the compiled rig loop may then fall behind by fewer ticks (UdpRig.behind_max)
     rig_miss_limit: int | None = None
     #: the CPU the compiled rig loop's thread is pinned to (None: the OS decides)
     rig_cpu: int | None = None
@@ -105,9 +105,10 @@ class RigOptions:
         except ValueError as e:
             raise SystemExit(f"--rig-key: {e}") from None
         supervisor, behind_max = None, 0
-        if self.rig_miss_limit is not None:  # a timing study: the host may also fall as many ticks behind
+        if self.rig_miss_limit is not None:  # a timing study: the host may also fall behind, by fewer
+            # ticks than the limit (the stalled tick's own late command is a miss too)
             supervisor = Supervisor(SafetyLimits.from_rig(params, max_missed_run=self.rig_miss_limit))
-            behind_max = self.rig_miss_limit
+            behind_max = self.rig_miss_limit - 1
         return SupervisedRig(UdpRig(host, port, key=key, params=params, allow_arm=self.arm,
                                     timeout_s=self.rig_timeout_s, behind_max=behind_max), supervisor,
                              cpu=self.rig_cpu)

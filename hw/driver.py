@@ -10,7 +10,8 @@ Faults are raised as :class:`hw.safety.RigFault` (reason, tick, message):
 * no frame within ``timeout_s`` (or an ICMP refusal)           -> ``LINK_LOST``
 * a malformed frame, or the target rejecting our commands       -> ``BAD_FRAME``  (strict)
 * a duplicated, out-of-order or lost sensor frame               -> ``SEQUENCE``   (strict)
-* newer frames queued before the host answered (host too slow)  -> ``DEADLINE``   (strict)
+* newer frames queued before the host answered (host too slow)  -> ``DEADLINE``   (strict; the
+  compiled rig loop tolerates ``behind_max`` ticks of it while armed: see UdpRig)
 
 With ``strict=False`` the last four are counted in ``stats`` and the newest frame is used
 (for timing studies); ``LINK_LOST`` is always raised. The socket binds to one specific local
@@ -110,11 +111,13 @@ class UdpRig:
     :meth:`arm` raises and the rig can never move. ``timeout_s``: link-loss timeout. ``spin``:
     busy-wait for frames (lower latency, burns a core). See the module docstring for ``strict``.
     ``behind_max``: ticks the compiled rig loop (hw/rigloop.py) may fall behind while armed, for
-    timing studies on a host that stalls: it answers the newest frame, the target held its outputs
-    over the ticks never answered (misses, bounded by the supervisor's and the target's miss
-    limits), their rows keep the x_f and x_c the rig measured, the commands and the controller's
-    signals of the last tick computed; 0 (the default): strict, a host a tick behind trips.
-    The Python engine is always strict there.
+    timing studies on a host that stalls: it answers the newest frame; the target held its outputs
+    over the ticks never answered (misses: its watchdog bounds the stall as it happens, the host's
+    supervisor after it); each of those ticks is checked when the host catches up, as every tick is
+    (lock, the target's reports, stroke, the supervisor's checks on the outputs held, saturation), and
+    its row keeps the x_f, x_c and DAC outputs the rig reported, the controller's signals of the last
+    tick computed; a frame missing among them is lost (strict: a fault). 0 (the default): strict, a
+    host a tick behind trips. The Python engine is always strict there.
 
     After each ``step``: ``status`` (:class:`hw.protocol.Status` bits of y[n]), ``missed_run`` /
     ``missed_total`` (the target's missed commands), ``applied`` (the DAC outputs over the last

@@ -139,6 +139,11 @@ def _cpu(pid: int, cpu: int | None) -> str:
         return f"not permitted ({e.strerror or e})"
 
 
+def pin_cpu(cpu: int) -> str:
+    """The calling thread on CPU ``cpu`` only (no real-time scheduling): "ok (cpu N)" or why not."""
+    return _cpu(0, cpu)
+
+
 def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool = True,
                      busy_poll: bool = True) -> Scheduling:
     """Ask for SCHED_FIFO (priority :data:`RT_PRIORITY`; withheld while RT throttling is on, which would

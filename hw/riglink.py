@@ -63,7 +63,7 @@ class LinkFault(Slots):
     HOST_LATE = "y[A] arrived before the host answered y[B]"
     TARGET_REJECTED = "the target rejected A of our frames"
     SEND_REFUSED = "the command could not be sent (refused)"
-    SKIPPED = "a non-strict link went from tick A to tick B while armed (the supervisor's SEQUENCE)"
+    SKIPPED = "a non-strict link went from tick A to tick B while armed (beyond BEHIND_MAX: SEQUENCE)"
 
 
 class LinkFloat(Slots):

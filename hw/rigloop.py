@@ -14,7 +14,10 @@ hw.driver.UdpRig; the timing contract, dsa_mj/rig.py), with no interpreter work:
    decoder does, frames of another session ignored, lost / duplicated / late frames as UdpRig
    (``strict``); a trip or a link fault ends the run (every trip: a SupervisedRig with
    ``raise_on_trip=False`` runs on the Python engine). Unlike UdpRig, an ICMP refusal of our
-   datagrams (nothing listens) is not told apart from silence: LINK_LOST after the timeout;
+   datagrams (nothing listens) is not told apart from silence: LINK_LOST after the timeout. A
+   host that fell behind while armed (y[n+1] and newer queued) trips, or, within
+   UdpRig.behind_max (timing studies), answers the newest frame and checks and records each tick
+   it never answered as every tick is (:func:`_held_rows`);
 6. stop if |x_f - x_c| >= stroke.
 
 Every way out of the kernel (the end, a stop, a trip, a link fault, an interrupt) sends a DISARM
@@ -59,6 +62,7 @@ from hw.realtime import (
     c_send,
     lock_memory,
     monotonic_ns,
+    pin_cpu,
     release_realtime,
     request_realtime,
 )
@@ -216,11 +220,13 @@ def _out_of_sequence(link, t):
 
 
 @njit(nogil=True, cache=True)
-def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, row0):
+def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, row0, behind, held_i, held_u):
     """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault.
-    A frame a newer one supersedes (the host fell behind, within UdpRig.behind_max) leaves its x_f
-    and x_c in ``out``'s row ``row0 + its tick`` (if the record has it): the rows of the ticks the
-    host never answered keep what the rig measured there."""
+    ``behind``: ticks the host may have fallen behind (UdpRig.behind_max while armed, else 0). A frame
+    a newer one supersedes then leaves what the host must still check and record of its tick k
+    (k - expected = i): x_f and x_c in ``out``'s row ``row0 + k`` (if the record has it), its status
+    and missed_run in ``held_i[:, i]``, and the DAC outputs over tick k (what y[k+1] reports) in
+    ``held_u[:, i]``. Frames missing between queued ones are lost (strict: a fault)."""
     deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
     while True:
         n = _recv(link, rx, deadline, ts)
@@ -266,14 +272,73 @@ def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, 
             continue
         link[Link.LATE] += t - cur
         link[Link.T_RX] = monotonic_ns(ts)
-        row = row0 + cur  # the superseded frame's row
-        if 0 <= row < out.shape[1]:
-            out[Signal.x_f_meas, row] = flt[LinkFloat.X_F]
-            out[Signal.x_c, row] = flt[LinkFloat.X_C]
+        i = cur - expected  # the superseded frame's place among the ticks never answered
+        within = t - expected <= behind
+        if within:
+            row = row0 + cur
+            if row < out.shape[1]:
+                out[Signal.x_f_meas, row] = flt[LinkFloat.X_F]
+                out[Signal.x_c, row] = flt[LinkFloat.X_C]
+            held_i[0, i] = link[Link.STATUS]
+            held_i[1, i] = link[Link.MISSED_RUN]
         if not _accept(link, flt, rx_i, rx_f):
             return False
-        if link[Link.STRICT] and t - expected > link[Link.BEHIND_MAX]:
+        if link[Link.STRICT] and not within:
             return _set_fault(link, F_HOST_LATE, t, t, cur)
+        if t != cur + 1:  # a frame missing between queued ones
+            link[Link.LOST] += t - cur - 1
+            if link[Link.STRICT]:
+                return _set_fault(link, F_LOST, t, cur + 1, t)
+        if within:
+            held_u[0, i] = flt[LinkFloat.APPLIED_U_F]
+            held_u[1, i] = flt[LinkFloat.APPLIED_U_C]
+
+
+@njit(nogil=True, cache=True)
+def _held_rows(out, extra_out, n, skipped, tick, r_arr, held_i, held_u, sup_lim, sup_st, ctl, stroke,
+               sat_limit, sat_max, sat):
+    """The rows n+1 .. n+skipped of the ticks the host fell behind on (never answered: the target held
+    its outputs), checked as every tick is: x_f lock, the target's reports, the supervisor's checks on
+    the outputs the target held (stroke, stuck sensor, saturation), the coarse force's saturation,
+    the stroke. Their rows: x_f and x_c as the rig measured them, the DAC outputs the target reports,
+    r along the move, the rest (the controller's signals) as row n. Returns (end, end_tick, sat):
+    end -1 when every one passed."""
+    n_ticks = out.shape[1]
+    for m in range(n + 1, min(n + skipped, n_ticks - 1) + 1):
+        i = m - n - 1
+        status, missed = held_i[0, i], held_i[1, i]
+        x_f_m, x_c_m = out[Signal.x_f_meas, m], out[Signal.x_c, m]
+        u_f_m, u_c_m = held_u[0, i], held_u[1, i]
+        tick_m = tick + (m - n)
+        if not status & _LOCK_F:
+            return E_LOCK_LOSS, m, sat
+        if abs(x_f_m - x_c_m) >= stroke:
+            return E_END_STOP, m, sat
+        out[:, m] = out[:, n]
+        out[Signal.r, m] = r_arr[m]
+        out[Signal.x_f_meas, m] = x_f_m
+        out[Signal.x_f, m] = x_f_m
+        out[Signal.x_c, m] = x_c_m
+        out[Signal.e, m] = r_arr[m] - x_f_m
+        out[Signal.rel, m] = x_f_m - x_c_m
+        out[Signal.u_f, m] = u_f_m
+        out[Signal.u_c, m] = u_c_m
+        for k in range(extra_out.shape[0]):
+            extra_out[k, m] = extra_out[k, n]
+        ctl[Ctl.ROWS] = m + 1
+        tripped = sv.observe_target(sup_lim, sup_st, tick_m, status, missed) != sv.C_NONE
+        code, _, _ = sv.filter_command(sup_lim, sup_st, tick_m, tick_m, x_f_m, x_c_m, True,
+                                       (status & _LOCK_C) != 0, u_f_m, u_c_m)
+        if tripped or code != sv.C_NONE:
+            ctl[Ctl.SUP_TRIPS] += 1
+            return E_TRIP, m, sat
+        if abs(u_c_m) >= sat_limit:
+            sat += 1.0
+            if sat > sat_max:
+                return E_FORCE_SATURATION, m, sat
+        else:
+            sat = 0.0
+    return -1, 0, sat
 
 
 def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, ff, out, ctl, link,
@@ -295,6 +360,9 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
     sat_max = flt[LinkFloat.SAT_TICKS_MAX]
     sat = 0.0
     end, end_tick = E_COMPLETED, n_ticks
+    behind_max = link[Link.BEHIND_MAX]
+    held_i = np.zeros((2, behind_max + 1), dtype=np.int64)  # _await_sensor: the frames superseded
+    held_u = np.zeros((2, behind_max + 1))
     n = 0
     while n < n_ticks:
         if ctl[Ctl.STOP] != 0:
@@ -360,36 +428,30 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         link[Link.T_TX] = monotonic_ns(ts)
         if keep_times:
             times[1, n] = link[Link.T_TX]
-        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1, out, n - tick):
+        armed = sup_st[sv.SupState.ARMED] != 0.0
+        behind = behind_max if armed else 0
+        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1, out, n - tick, behind,
+                             held_i, held_u):
             end, end_tick = E_FAULT, n
             break
-        skipped = link[Link.TICK] - tick - 1  # the ticks the host fell behind (never answered)
-        if skipped != 0 and sup_st[sv.SupState.ARMED] != 0.0:
-            if skipped < 0 or skipped > link[Link.BEHIND_MAX]:  # a non-strict link skipped
-                _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
-                end, end_tick = E_FAULT, n
-                break
-            # within UdpRig.behind_max: the target held u (each a miss, its watchdog and the
-            # supervisor's miss limit bound them). Their rows: x_f and x_c as the rig measured them
-            # (_await_sensor kept them), r along the move, the rest as this row (not computed)
-            last = min(n + skipped, n_ticks - 1)
-            for m in range(n + 1, last + 1):
-                x_f_m, x_c_m = out[Signal.x_f_meas, m], out[Signal.x_c, m]
-                out[:, m] = out[:, n]
-                out[Signal.r, m] = r_arr[m]
-                out[Signal.x_f_meas, m] = x_f_m
-                out[Signal.x_f, m] = x_f_m
-                out[Signal.x_c, m] = x_c_m
-                out[Signal.e, m] = r_arr[m] - x_f_m
-                out[Signal.rel, m] = x_f_m - x_c_m
-                for i in range(n_extra):
-                    extra_out[i, m] = extra_out[i, n]
-            ctl[Ctl.ROWS] = last + 1
-        else:
-            skipped = 0
         if tripped:
             end, end_tick = E_TRIP, n
             break
+        skipped = link[Link.TICK] - tick - 1  # the ticks the host fell behind (never answered)
+        if skipped != 0 and armed:
+            if skipped < 0 or skipped > behind_max:  # a non-strict link skipped
+                _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
+                end, end_tick = E_FAULT, n
+                break
+            # within UdpRig.behind_max: the target held its outputs (each tick a miss, bounded by its
+            # watchdog and the supervisor's miss limit); each tick checked and recorded as it was
+            held_end, held_tick, sat = _held_rows(out, extra_out, n, skipped, tick, r_arr, held_i, held_u,
+                                                  sup_lim, sup_st, ctl, stroke, sat_limit, sat_max, sat)
+            if held_end >= 0:
+                end, end_tick = held_end, held_tick
+                break
+        else:
+            skipped = 0
         n += 1 + skipped
         if abs(flt[LinkFloat.X_F] - flt[LinkFloat.X_C]) >= stroke:
             end, end_tick = E_END_STOP, min(n, n_ticks)
@@ -479,6 +541,8 @@ class _Worker(threading.Thread):
             if self.realtime:  # for this thread (SCHED_FIFO, the CPU) and the process (mlockall, once)
                 self.scheduling = replace(request_realtime(0, cpu=self.cpu, lock_memory=False),
                                           mlockall=lock_memory_once())
+            elif self.cpu is not None:  # the CPU alone (a lock-step target, a test)
+                self.scheduling = Scheduling("not asked", "not asked", pin_cpu(self.cpu))
             try:
                 compile_kernel()(*self.args)
             finally:
@@ -494,7 +558,8 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     """Run ``job`` in the kernel on the link ``la`` with the supervisor's arrays; the rows go into
     ``job.out`` (and blocks of ``job.chunk`` to ``job.block_recorder``, progress to
     ``job.progress``). times: int64 (2, ticks) for the CLOCK_MONOTONIC ns at which y[n] arrived and
-    u[n] left (benchmarks), or None. realtime: ask for SCHED_FIFO / mlockall / ``cpu``; if not,
+    u[n] left (benchmarks), or None. realtime: ask for SCHED_FIFO / mlockall / ``cpu`` (without it
+    ``cpu`` alone: the thread pinned); if not,
     the result's scheduling says ``why_not_realtime`` for each."""
     if times is None:
         times = np.zeros((2, 0), dtype=np.int64)

@@ -94,12 +94,11 @@ class PdController:
         return u_f, u_c
 
 
-def _run(engine, controller, duration_s=0.1, faults=(), supervisor=None, timeout_s=2.0, behind_max=0, **kw):
+def _run(engine, controller, duration_s=0.1, faults=(), supervisor=None, timeout_s=2.0, **kw):
     """One run on a fresh lock-step emulator; (result, the supervised rig, the emulator's state
     after the run: armed, applied)."""
     with Emulator(LinearRig(RIG, seed=3), faults=list(faults), seed=1) as em:
-        udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=timeout_s,
-                     behind_max=behind_max)
+        udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, timeout_s=timeout_s)
         srig = SupervisedRig(udp, supervisor, realtime=False)
         try:
             res = run_loop(srig, controller, tr1(t0_s=0.005), duration_s, LIMITS, arm=True, engine=engine,
@@ -209,19 +208,21 @@ class StallingController(PdController):
 
 
 def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
-    """A wallclock target and a host that stalls 5 ms (up to 100 ticks) at step 400. Strict (the default):
-    the host finds frames queued behind y[n], it fell behind, and trips. With behind_max and the miss
-    limits above the stall the compiled loop answers the newest frame and runs to the end: the rows
-    of the ticks it never answered hold the commands of the last one it computed (the controller not
-    stepped) with the x_f and x_c the rig measured there, r along the move, and the link counted
-    them late. (Generous limits: this machine's own stalls
-    come on top.)"""
+    """A wallclock target and a host that stalls 5 ms (up to 100 ticks) at step 400. Strict (the
+    default): the host finds frames queued behind y[n], it fell behind, and trips; so it does with
+    behind_max below the stall. With behind_max and the miss limits above it the compiled loop
+    answers the newest frame and runs to the end; the rows of the ticks it never answered hold the
+    controller's signals of the last one computed (the controller not stepped), the x_f, x_c and
+    DAC outputs the rig reported there, r along the move; the link counted them late. (Generous
+    limits: this machine's own stalls come on top.)"""
     limit = 4000  # 200 ms of misses: far above the test's stall and this VM's (1-6 ms)
 
-    def run(behind_max, miss_limit, sup):
-        with Emulator(LinearRig(RIG, seed=3), mode="wallclock", miss_limit=miss_limit, seed=1) as em:
+    def run(behind_max, sup):
+        with Emulator(LinearRig(RIG, seed=3), mode="wallclock", miss_limit=limit, seed=1) as em:
             udp = UdpRig(*em.address, key=em.key, params=RIG, allow_arm=True, behind_max=behind_max)
-            srig = SupervisedRig(udp, sup, realtime=False)
+            # the rig loop's thread on a CPU of its own (the emulator's thread on another, mostly):
+            # two busy-polling threads sharing one CPU take turns of milliseconds
+            srig = SupervisedRig(udp, sup, realtime=False, cpu=max(os.sched_getaffinity(0)))
             try:
                 res = run_loop(srig, StallingController(400, 5e-3), tr1(t0_s=0.005), 0.1, LIMITS, arm=True,
                                engine="compiled")
@@ -230,23 +231,22 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
             finally:
                 srig.close()
 
-    strict, _, after = run(0, limit, None)
-    assert strict.reason is StopReason.SUPERVISOR_TRIP and "the host fell behind" in strict.message
-    assert strict.ticks <= 401 and after == (False, (0.0, 0.0))
+    for behind_max in (0, 10):  # strict; and a stall of ~100 ticks beyond 10
+        short, _, after = run(behind_max, Supervisor(SafetyLimits.from_rig(RIG, max_missed_run=limit)))
+        assert short.reason is StopReason.SUPERVISOR_TRIP and "the host fell behind" in short.message
+        assert short.ticks <= 412 and after == (False, (0.0, 0.0))
 
-    sup = Supervisor(SafetyLimits.from_rig(RIG, max_missed_run=limit))
-    caught, srig, after = run(limit, limit, sup)
+    caught, srig, after = run(limit - 1, Supervisor(SafetyLimits.from_rig(RIG, max_missed_run=limit)))
     assert caught.reason is StopReason.COMPLETED and caught.ticks == 2000, caught.message
     steps = caught.controller_signals["steps"]
-    held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows whose tick the host never answered
-    assert np.any((held >= 401) & (held <= 500)), held  # the stall's (this VM may add its own)
-    starts = held[np.r_[True, np.diff(held) != 1]]  # each run of held rows repeats the row before it
-    before = starts[np.searchsorted(starts, held, side="right") - 1] - 1  # the last row computed
-    for name in ("u_f", "u_c"):  # the commands held, as the target held them
-        np.testing.assert_array_equal(caught[name][held], caught[name][before], err_msg=name)
-    x_f = caught["x_f_meas"]  # but x_f as the rig measured it (the frames the host drained): no jump
-    stall = held[(held >= 401) & (held <= 500)]
-    assert np.unique(x_f[stall]).size > 1 and np.unique(caught["x_c"][stall]).size > 1
+    held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows of ticks never answered (the stall's, and
+    assert held.size >= 2, held                    # any of this VM's own)
+    stalled = np.flatnonzero(steps == 401)  # the stalled step's row and those it held up
+    assert stalled.size >= 2 or held.size > 100, (stalled, held.size)  # unless the VM lagged throughout
+    for name in ("u_f", "u_c"):  # the DAC outputs the target reported: inside the DAC's range
+        assert np.all(np.abs(caught[name][held]) <= RIG.dac.range_V), name
+    x_f = caught["x_f_meas"]  # x_f as the rig measured it (the frames the host drained): no jump
+    assert np.unique(x_f[held]).size > 1 and np.unique(caught["x_c"][held]).size > 1
     assert np.max(np.abs(np.diff(x_f))) * RIG.fs_hz <= RIG.sensor.v_max_m_per_s
     np.testing.assert_array_equal(caught["e"], caught["r"] - x_f)
     r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]

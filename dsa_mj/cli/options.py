@@ -285,13 +285,13 @@ RIG_TIMEOUT = Option("--rig-timeout", "rig_timeout_s", "link-loss timeout with -
 RIG_KEY = Option("--rig-key", "rig_key", "the lab rig's key file, the target's own (default "
                  "~/.config/dsa-mj/rig.key; dsa-mj rig keygen makes one)", type=Path, metavar="FILE")
 RIG_MISS_LIMIT = Option("--rig-miss-limit", "rig_miss_limit", "consecutive missed commands the host's "
-                        "supervisor tolerates before it trips, and ticks the host may fall behind "
-                        "(default 5, and none behind: strict; more for timing studies on a host that "
-                        "stalls, with the target's own `rig emulate --miss-limit`)",
+                        "supervisor tolerates before it trips; the compiled rig loop may then fall fewer "
+                        "ticks behind (default 5, and none behind: strict; more for timing studies on a "
+                        "host that stalls, with the target's own `rig emulate --miss-limit`)",
                         type=miss_count, metavar="N")
-RIG_CPU = Option("--rig-cpu", "rig_cpu", "the CPU the compiled rig loop's thread runs on (pinned, when "
-                 "permitted; default: wherever the OS puts it; away from an emulator's --cpu on the same "
-                 "host)", type=cpu_index, metavar="N")
+RIG_CPU = Option("--rig-cpu", "rig_cpu", "the CPU the compiled rig loop's thread runs on against a "
+                 "wall-clock target (pinned, when permitted; default: wherever the OS puts it; away from "
+                 "an emulator's --cpu on the same host)", type=cpu_index, metavar="N")
 RIG_OPTIONS = (RIG, ARM, RIG_TIMEOUT, RIG_KEY, RIG_MISS_LIMIT, RIG_CPU)
 
 #: where a ``--rerun web`` viewer serves: ``run``, ``reproduce``, ``calibrate``
