@@ -53,13 +53,10 @@ from dsa_mj.loop.signals import LoopJob, Signal
 from dsa_mj.runtime.interrupts import shielded, stop_requested
 from hw import frames_kernel as fk
 from hw import supervise as sv
-from hw.ccall import c_function, flush_stale
+from hw.ccall import flush_stale
 from hw.protocol import UNLIMITED, CommandFlag, Status
 from hw.realtime import (
-    MSG_DONTWAIT,
     Scheduling,
-    c_recv,
-    c_send,
     lock_memory,
     monotonic_ns,
     pin_cpu,
@@ -80,12 +77,12 @@ from hw.riglink import (  # noqa: F401  (re-exported: hw.driver and hw.safety re
     LinkArrays,
     LinkFault,
     LinkFloat,
+    await_sensor,
+    send_command,
+    set_fault,
 )
 
-c_sched_yield = c_function("sched_yield", types.int32)  #: give the CPU to another thread of the same priority
-
 POLL_S = 0.002  #: the main thread's wait between looks at the shared array, s
-SPINS_PER_YIELD = 64  #: empty polls of the socket between two sched_yield calls
 
 
 class RunEnd(Slots):
@@ -125,173 +122,6 @@ _ARM, _DISARM = int(CommandFlag.ARM), int(CommandFlag.DISARM)
 _SIG = tuple(int(s) for s in Signal)
 _N_RX_I, _N_RX_F = len(fk.RxFrame), len(fk.RxFloat)
 assert _SIG == tuple(range(len(Signal)))
-
-
-@njit(nogil=True, cache=True)
-def _set_fault(link, code, tick, a, b):
-    link[Link.FAULT] = code
-    link[Link.FAULT_TICK] = tick
-    link[Link.FAULT_A] = a
-    link[Link.FAULT_B] = b
-    return False
-
-
-@njit(nogil=True, cache=True)
-def _send(link, tx):
-    if c_send(link[Link.FD], tx, fk.COMMAND_SIZE, 0) < 0:
-        return False
-    link[Link.SENT] += 1
-    return True
-
-
-@njit(nogil=True, cache=True)
-def _command(link, la_tx, la_hk, u_f, u_c, flags, ctx, dig):
-    fk.encode_command(la_tx, la_hk, ctx, dig, link[Link.SESSION], link[Link.TICK], u_f, u_c, flags)
-    return _send(link, la_tx)
-
-
-@njit(nogil=True, cache=True)
-def _recv(link, rx, deadline_ns, ts):
-    """Bytes of the next datagram in rx, or -1 after ``deadline_ns`` (busy-polled)."""
-    spins = 0
-    while True:
-        n = c_recv(link[Link.FD], rx, rx.size, MSG_DONTWAIT)
-        if n >= 0:
-            link[Link.RX_LEN] = n
-            return n
-        if monotonic_ns(ts) > deadline_ns:
-            return -1
-        spins += 1
-        if spins == SPINS_PER_YIELD:
-            spins = 0
-            c_sched_yield()
-
-
-@njit(nogil=True, cache=True)
-def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
-    """1: a sensor frame of this session (in rx_i / rx_f); 0: ignored (another session, an INFO);
-    -1: malformed (counted)."""
-    code = fk.decode_host(rx, n, lim_i, flt[LinkFloat.V_MAX], rx_i, rx_f)
-    if code >= fk.REJECT_BASE:
-        link[Link.BAD_FRAMES] += 1
-        rejects[code - fk.REJECT_BASE] += 1
-        return -1
-    link[Link.ACCEPTED] += 1
-    link[Link.RECEIVED] += 1
-    if rx_i[fk.RxFrame.SESSION] != link[Link.SESSION]:
-        link[Link.STALE_SESSION] += 1
-        return 0
-    return 1 if code == fk.RX_SENSOR else 0
-
-
-@njit(nogil=True, cache=True)
-def _accept(link, flt, rx_i, rx_f):
-    """y[n] from the decoded sensor frame; False (a TARGET_REJECTED fault, strict) after updating."""
-    link[Link.TICK] = rx_i[fk.RxFrame.TICK]
-    res = flt[LinkFloat.RESOLUTION]
-    flt[LinkFloat.X_F] = rx_i[fk.RxFrame.COUNTS_F] * res
-    flt[LinkFloat.X_C] = rx_i[fk.RxFrame.COUNTS_C] * res
-    link[Link.STATUS] = rx_i[fk.RxFrame.STATUS]
-    link[Link.MISSED_RUN] = rx_i[fk.RxFrame.MISSED_RUN]
-    link[Link.MISSED_TOTAL] = rx_i[fk.RxFrame.MISSED_TOTAL]
-    flt[LinkFloat.APPLIED_U_F] = rx_f[fk.RxFloat.U_F]
-    flt[LinkFloat.APPLIED_U_C] = rx_f[fk.RxFloat.U_C]
-    rej = rx_i[fk.RxFrame.REJECTED_TOTAL]
-    if rej != link[Link.TARGET_REJECTED_SEEN]:
-        delta = rej - link[Link.TARGET_REJECTED_SEEN]
-        link[Link.TARGET_REJECTED_SEEN] = rej
-        link[Link.TARGET_REJECTED] += delta
-        if link[Link.STRICT]:
-            return _set_fault(link, F_TARGET_REJECTED, link[Link.TICK], delta, 0)
-    return True
-
-
-@njit(nogil=True, cache=True)
-def _out_of_sequence(link, t):
-    if t == link[Link.TICK]:
-        link[Link.DUPLICATES] += 1
-        if link[Link.STRICT]:
-            return _set_fault(link, F_DUPLICATE, link[Link.TICK], t, 0)
-    else:
-        link[Link.OUT_OF_ORDER] += 1
-        if link[Link.STRICT]:
-            return _set_fault(link, F_OUT_OF_ORDER, link[Link.TICK], t, link[Link.TICK])
-    return True
-
-
-@njit(nogil=True, cache=True)
-def _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, row0, behind, held_i, held_u):
-    """UdpRig._await_sensor and _drain: y[expected] (or a newer one, not strict); False: a fault.
-    ``behind``: ticks the host may have fallen behind (UdpRig.behind_max while armed, else 0). A frame
-    a newer one supersedes then leaves what the host must still check and record of its tick k
-    (k - expected = i): x_f and x_c in ``out``'s row ``row0 + k`` (if the record has it), its status
-    and missed_run in ``held_i[:, i]``, and the DAC outputs over tick k (what y[k+1] reports) in
-    ``held_u[:, i]``. Frames missing between queued ones are lost (strict: a fault)."""
-    deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
-    while True:
-        n = _recv(link, rx, deadline, ts)
-        if n < 0:
-            return _set_fault(link, F_TIMEOUT, link[Link.TICK], link[Link.TICK], 0)
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
-        if got < 0:
-            if link[Link.STRICT]:
-                return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
-            continue
-        if got == 0:
-            continue
-        link[Link.T_RX] = monotonic_ns(ts)
-        t = rx_i[fk.RxFrame.TICK]
-        if t == expected:
-            break
-        if t < expected:
-            if not _out_of_sequence(link, t):
-                return False
-            continue
-        link[Link.LOST] += t - expected
-        if link[Link.STRICT]:
-            return _set_fault(link, F_LOST, t, expected, t)
-        break
-    if not _accept(link, flt, rx_i, rx_f):
-        return False
-    while True:  # frames queued behind it: the host is late, or the link duplicates / reorders
-        n = c_recv(link[Link.FD], rx, rx.size, MSG_DONTWAIT)
-        if n < 0:
-            return True
-        link[Link.RX_LEN] = n
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
-        if got < 0:
-            if link[Link.STRICT]:
-                return _set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
-            continue
-        if got == 0:
-            continue
-        t, cur = rx_i[fk.RxFrame.TICK], link[Link.TICK]
-        if t <= cur:
-            if not _out_of_sequence(link, t):
-                return False
-            continue
-        link[Link.LATE] += t - cur
-        link[Link.T_RX] = monotonic_ns(ts)
-        i = cur - expected  # the superseded frame's place among the ticks never answered
-        within = t - expected <= behind
-        if within:
-            row = row0 + cur
-            if row < out.shape[1]:
-                out[Signal.x_f_meas, row] = flt[LinkFloat.X_F]
-                out[Signal.x_c, row] = flt[LinkFloat.X_C]
-            held_i[0, i] = link[Link.STATUS]
-            held_i[1, i] = link[Link.MISSED_RUN]
-        if not _accept(link, flt, rx_i, rx_f):
-            return False
-        if link[Link.STRICT] and not within:
-            return _set_fault(link, F_HOST_LATE, t, t, cur)
-        if t != cur + 1:  # a frame missing between queued ones
-            link[Link.LOST] += t - cur - 1
-            if link[Link.STRICT]:
-                return _set_fault(link, F_LOST, t, cur + 1, t)
-        if within:
-            held_u[0, i] = flt[LinkFloat.APPLIED_U_F]
-            held_u[1, i] = flt[LinkFloat.APPLIED_U_C]
 
 
 @njit(nogil=True, cache=True)
@@ -361,7 +191,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
     sat = 0.0
     end, end_tick = E_COMPLETED, n_ticks
     behind_max = link[Link.BEHIND_MAX]
-    held_i = np.zeros((2, behind_max + 1), dtype=np.int64)  # _await_sensor: the frames superseded
+    held_i = np.zeros((2, behind_max + 1), dtype=np.int64)  # await_sensor: the frames superseded
     held_u = np.zeros((2, behind_max + 1))
     n = 0
     while n < n_ticks:
@@ -421,8 +251,8 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         link[Link.PENDING] = 0
         if keep_times:
             times[0, n] = link[Link.T_RX]
-        if not _command(link, tx, hk, u_f, u_c, flags, ctx, dig):
-            _set_fault(link, F_SEND_REFUSED, tick, 0, 0)
+        if not send_command(link, tx, hk, u_f, u_c, flags, ctx, dig):
+            set_fault(link, F_SEND_REFUSED, tick, 0, 0)
             end, end_tick = E_FAULT, n
             break
         link[Link.T_TX] = monotonic_ns(ts)
@@ -430,7 +260,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
             times[1, n] = link[Link.T_TX]
         armed = sup_st[sv.SupState.ARMED] != 0.0
         behind = behind_max if armed else 0
-        if not _await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1, out, n - tick, behind,
+        if not await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, tick + 1, out, n - tick, behind,
                              held_i, held_u):
             end, end_tick = E_FAULT, n
             break
@@ -440,7 +270,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         skipped = link[Link.TICK] - tick - 1  # the ticks the host fell behind (never answered)
         if skipped != 0 and armed:
             if skipped < 0 or skipped > behind_max:  # a non-strict link skipped
-                _set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
+                set_fault(link, F_SKIPPED, link[Link.TICK], tick, link[Link.TICK])
                 end, end_tick = E_FAULT, n
                 break
             # within UdpRig.behind_max: the target held its outputs (each tick a miss, bounded by its
@@ -462,7 +292,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         sup_st[sv.SupState.ARMED] = 0.0  # the supervisor's fault(): disarmed
     link[Link.PENDING] &= ~_ARM
     link[Link.INNER_ARMED] = 0
-    _command(link, tx, hk, 0.0, 0.0, _DISARM, ctx, dig)
+    send_command(link, tx, hk, 0.0, 0.0, _DISARM, ctx, dig)
     ctl[Ctl.END] = end
     ctl[Ctl.END_TICK] = end_tick
     return end

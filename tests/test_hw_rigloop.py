@@ -29,7 +29,7 @@ from dsa_mj.runtime.interrupts import request_stop
 from dsa_mj.sim.linear_rig import LinearRig
 from dsa_mj.trajectory.moves import tr1
 from hw import frames_kernel as fk
-from hw import rigloop
+from hw import riglink, rigloop
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
@@ -354,5 +354,5 @@ def test_a_frame_of_another_session_is_ignored_and_counted():
     for session, want in ((8, 0), (7, 1)):
         raw = bytes(_ENC.sensor(session, 5, 1, 2, 0.0, 0.0, 3, 0, 0, 0))
         la.rx[:len(raw)] = np.frombuffer(raw, dtype=np.uint8)
-        assert rigloop.take_frame(la.link, la.rejects, la.rx, len(raw), la.lim_i, la.flt, rx_i, rx_f) == want
+        assert riglink.take_frame(la.link, la.rejects, la.rx, len(raw), la.lim_i, la.flt, rx_i, rx_f) == want
     assert la.link[rigloop.Link.STALE_SESSION] == 1 and la.link[rigloop.Link.RECEIVED] == 2
