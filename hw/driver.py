@@ -102,6 +102,12 @@ def resolve(host: str, port: int) -> tuple[int, tuple]:
     return family, addr
 
 
+#: what a queued sensor datagram costs the receive buffer on Linux (its buffer, not its 100-odd bytes),
+#: and frames of room beyond a stall of UdpRig.behind_max ticks
+RCVBUF_BYTES_PER_FRAME = 2048
+RCVBUF_SPARE_FRAMES = 64
+
+
 class UdpRig:
     """The lab rig over UDP (implements :class:`dsa_mj.rig.Rig`). Units: m, V, s.
 
@@ -116,8 +122,9 @@ class UdpRig:
     supervisor after it); each of those ticks is checked when the host catches up, as every tick is
     (lock, the target's reports, stroke, the supervisor's checks on the outputs held, saturation), and
     its row keeps the x_f, x_c and DAC outputs the rig reported, the controller's signals of the last
-    tick computed; a frame missing among them is lost (strict: a fault). 0 (the default): strict, a
-    host a tick behind trips. The Python engine is always strict there.
+    tick computed; a frame missing among them is lost (strict: a fault), so the socket's receive
+    buffer is sized for behind_max frames (``rcvbuf_bytes``: what the kernel granted). 0 (the
+    default): strict, a host a tick behind trips. The Python engine is always strict there.
 
     After each ``step``: ``status`` (:class:`hw.protocol.Status` bits of y[n]), ``missed_run`` /
     ``missed_total`` (the target's missed commands), ``applied`` (the DAC outputs over the last
@@ -163,6 +170,11 @@ class UdpRig:
         except OSError:
             self._sock.close()
             raise
+        if behind_max:  # room for the frames of a stall the compiled loop may ride over (timing studies)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF,
+                                  (behind_max + RCVBUF_SPARE_FRAMES) * RCVBUF_BYTES_PER_FRAME)
+        #: the socket's receive buffer, bytes (the kernel caps a request at net.core.rmem_max, doubled)
+        self.rcvbuf_bytes = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self._sock.setblocking(False)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)

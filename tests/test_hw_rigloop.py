@@ -28,8 +28,8 @@ from dsa_mj.params import RigParams
 from dsa_mj.runtime.interrupts import request_stop
 from dsa_mj.sim.linear_rig import LinearRig
 from dsa_mj.trajectory.moves import tr1
+from hw import driver, riglink, rigloop
 from hw import frames_kernel as fk
-from hw import riglink, rigloop
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
@@ -252,6 +252,26 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]
     np.testing.assert_allclose(caught["r"], r, rtol=0, atol=1e-12)  # held rows too: r along the move
     assert srig.inner.stats.late >= held.size and after == (False, (0.0, 0.0))
+
+
+def test_a_timing_study_sizes_the_receive_buffer_for_the_frames_of_a_stall():
+    """Frames a stall leaves queued must fit the socket's buffer, else they are lost (and trip as
+    lost): behind_max frames get room, as far as net.core.rmem_max allows; strict keeps the default."""
+    key = bytes(32)
+    strict = UdpRig("127.0.0.1", 9, key=key, params=RIG)
+    try:
+        with open("/proc/sys/net/core/rmem_max") as f:
+            rmem_max = int(f.read())
+    except OSError:
+        pytest.skip("no /proc/sys/net/core/rmem_max")
+    study = UdpRig("127.0.0.1", 9, key=key, params=RIG, behind_max=1000)
+    try:
+        want = (1000 + driver.RCVBUF_SPARE_FRAMES) * driver.RCVBUF_BYTES_PER_FRAME  # 2.2 MB
+        assert study.rcvbuf_bytes >= min(want, rmem_max), (study.rcvbuf_bytes, rmem_max)
+        assert study.rcvbuf_bytes >= strict.rcvbuf_bytes
+    finally:
+        study.close()
+        strict.close()
 
 
 def test_stroke_trips_at_zero_volts():
