@@ -245,14 +245,16 @@ def test_design_failures_name_the_parameter_in_one_line(tmp_path):
     through make_design, not the run context) raised a traceback."""
     k0 = _write(tmp_path / "k0.toml", "[fine]\nk_N_per_m = 0.0\n")
     fast = _write(tmp_path / "fast.toml", "[fine]\nm_lens_kg = 2.35e-5\nK_af_N_per_V = 1.0\n")
-    run = ["--smoke", "--quiet", "--rerun", "off", "--out", tmp_path / "out"]
+    def run(i: int) -> list:  # each case into a folder of its own: they run side by side
+        return ["--smoke", "--quiet", "--rerun", "off", "--out", tmp_path / f"out{i}"]
+
     cannot = "the controllers cannot be designed from"
     cases = [
         (["design", "--config", k0],
          f"dsa-mj: {k0}: {cannot} fine.k_N_per_m = 0 N/m (nominal 42 N/m): the Kalman filter (11)"),
-        (["run", "fine_loop", *run, "--config", fast], f"dsa-mj: {fast}: {cannot} fine.m_lens_kg"),
-        (["run", "fine_loop", *run, "--design-config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
-        (["run", "fastest_move", *run, "--config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
+        (["run", "fine_loop", *run(0), "--config", fast], f"dsa-mj: {fast}: {cannot} fine.m_lens_kg"),
+        (["run", "fine_loop", *run(1), "--design-config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
+        (["run", "fastest_move", *run(2), "--config", k0], f"dsa-mj: {k0}: {cannot} fine.k_N_per_m"),
     ]
     _all_one_line_exit_2(cases, tmp_path)
     tau = _write(tmp_path / "tau.toml", "[fine]\ntau_coil_s = 1e-7\n")  # was "no crossover": designs now
