@@ -454,18 +454,7 @@ def search(
                 else f"{head}, none feasible yet"
             )
 
-    res = differential_evolution(
-        lambda x: candidate(x).objective_s,
-        bounds,
-        popsize=budget.popsize,
-        maxiter=budget.maxiter,
-        rng=np.random.default_rng(budget.rng_seed),
-        tol=budget.tol,
-        polish=False,
-        init="latinhypercube",
-        constraints=NonlinearConstraint(violation, -np.inf, 0.0),
-        callback=report,
-    )
+    res = _evolve(lambda x: candidate(x).objective_s, bounds, budget, violation, report)
     return SearchResult(candidates=order, best=best_so_far(), message=str(res.message), bounds=bounds)
 
 
@@ -529,19 +518,18 @@ def shortest_moves(
             progress(f"shortest moves, generation {generation[0]}: {len(order)} candidates ({ran} run), "
                      + (f"shortest kept {best.move_s * 1e3:.1f} ms" if best else "none kept yet"))
 
-    res = differential_evolution(
-        objective,
-        bounds,
-        popsize=budget.popsize,
-        maxiter=budget.maxiter,
-        rng=np.random.default_rng(budget.rng_seed),
-        tol=budget.tol,
-        polish=False,
-        init="latinhypercube",
-        constraints=NonlinearConstraint(violation, -np.inf, 0.0),
-        callback=report,
-    )
+    res = _evolve(objective, bounds, budget, violation, report)
     return SearchResult(candidates=order, best=shortest(), message=str(res.message), bounds=bounds)
+
+
+def _evolve(objective: Callable, bounds, budget: Budget, violation: Callable, report: Callable):
+    """scipy's differential evolution as both searches run it: the budget's population, generations,
+    seed and tolerance, no polishing, a Latin-hypercube start, the margins' violation <= 0 as the
+    constraint, ``report`` after each generation."""
+    return differential_evolution(objective, bounds, popsize=budget.popsize, maxiter=budget.maxiter,
+                                  rng=np.random.default_rng(budget.rng_seed), tol=budget.tol, polish=False,
+                                  init="latinhypercube",
+                                  constraints=NonlinearConstraint(violation, -np.inf, 0.0), callback=report)
 
 
 def pareto_front(cands: Sequence[Candidate], cost: Callable[[Candidate], float]) -> list[Candidate]:
