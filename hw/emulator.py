@@ -73,10 +73,7 @@ _LOCK_F, _LOCK_C, _STROKE_SWITCH, _AMP_FAULT = (int(Status.LOCK_F), int(Status.L
 _ARMED, _ZEROED, _CMD_MISSED, _WATCHDOG = (int(Status.ARMED), int(Status.OUTPUTS_ZEROED),
                                            int(Status.CMD_MISSED), int(Status.WATCHDOG))
 
-
-# --------------------------------------------------------------------------------------------
-# The emulator
-# --------------------------------------------------------------------------------------------
+# -- the emulator --------------------------------------------------------------------------------
 _CMD, _LATE, _BAD, _RESET = "cmd", "late", "bad", "reset"
 
 
@@ -258,6 +255,8 @@ class Emulator:
     def stop(self) -> None:
         """Stop the thread, close the socket; re-raise an error of the serving thread."""
         self._stop.set()
+        if self._loop is not None:  # the compiled engine's kernel hears it within its tick
+            self._loop.request_stop()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None

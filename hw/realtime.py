@@ -18,9 +18,11 @@ They are called by symbol name (hw/ccall.py), so a kernel that calls them is cac
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -142,6 +144,41 @@ def _cpu(pid: int, cpu: int | None) -> str:
 def pin_cpu(cpu: int) -> str:
     """The calling thread on CPU ``cpu`` only (no real-time scheduling): "ok (cpu N)" or why not."""
     return _cpu(0, cpu)
+
+
+@contextlib.contextmanager
+def cpu_kept_free(cpu: int | None) -> Iterator[None]:
+    """Within the block, every thread of this process off CPU ``cpu`` (where it has another CPU it
+    may run on), and threads started in the block too (they inherit the starter's CPUs): the CPU a
+    busy-polling loop is then pinned to (:func:`pin_cpu`) is its own, as an isolated core is on a
+    rig host, and the interpreter's other threads (the main thread's polling, a recorder's) run
+    beside the other busy loop, not in its way. The threads' CPUs come back at the end (those
+    started in the block keep theirs). ``cpu`` None: nothing changes."""
+    saved: dict[int, set[int]] = {}
+    if cpu is not None:
+        for tid in _thread_ids():
+            try:
+                allowed = os.sched_getaffinity(tid)
+                if cpu in allowed and len(allowed) > 1:
+                    os.sched_setaffinity(tid, allowed - {cpu})
+                    saved[tid] = allowed
+            except OSError:  # the thread ended, or not permitted: it stays where it is
+                continue
+    try:
+        yield
+    finally:
+        for tid, allowed in saved.items():
+            try:
+                os.sched_setaffinity(tid, allowed)
+            except OSError:
+                continue
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the calling thread alone
+        return [0]
 
 
 def request_realtime(pid: int = 0, *, cpu: int | None = None, lock_memory: bool = True,

@@ -16,8 +16,9 @@ hw.driver.UdpRig; the timing contract, dsa_mj/rig.py), with no interpreter work:
    ``raise_on_trip=False`` runs on the Python engine). Unlike UdpRig, an ICMP refusal of our
    datagrams (nothing listens) is not told apart from silence: LINK_LOST after the timeout. A
    host that fell behind while armed (y[n+1] and newer queued) trips, or, within
-   UdpRig.behind_max (timing studies), answers the newest frame and checks and records each tick
-   it never answered as every tick is (:func:`_held_rows`);
+   UdpRig.behind_max (timing studies), catches up: the controller steps through each tick it
+   never answered, on the frames queued (its estimator and integrators keep the rig's time), each
+   is checked and recorded as every tick is (:func:`_held_rows`), and the newest is answered;
 6. stop if |x_f - x_c| >= stroke.
 
 Every way out of the kernel (the end, a stop, a trip, a link fault, an interrupt) sends a DISARM
@@ -26,10 +27,12 @@ at 0 V first (UdpRig.zero_outputs' frame), within the tick. The caller
 and StopReason as the Python path.
 
 Threads (:func:`run`): the kernel runs in a worker thread, which asks for real-time scheduling
-(hw/realtime.py) for itself and gives SCHED_FIFO back afterwards; the main thread polls the shared
-``ctl`` array every few ms: it hands finished blocks of rows to the block recorder, reports
-progress, and turns SIGINT / SIGTERM (held: dsa_mj.runtime.interrupts.shielded) into the stop
-flag, which the kernel reads every tick.
+(hw/realtime.py) for itself and gives SCHED_FIFO back afterwards; SIGINT / SIGTERM (held:
+dsa_mj.runtime.interrupts.shielded) set the stop flag the moment they arrive (on_interrupt), and the
+kernel reads it every tick; the main thread looks at the shared ``ctl`` array every POLL_S (it
+blocks in between: on a machine of few cores its wake-ups would be the loop's stalls): it hands
+finished blocks of rows to the block recorder, reports progress and passes on a stop another thread
+requested. With a CPU for the loop, the process's other threads are kept off it for the run.
 
 The kernel calls the C library by symbol name (hw/ccall.py), so numba caches it: it compiles once per
 install (~20 s on the project's 2-core VM) and loads in ~1 s after, when :func:`compile_kernel` is
@@ -50,13 +53,14 @@ from numba import njit, types
 from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus
 from dsa_mj.kernels.slots import Slots
 from dsa_mj.loop.signals import LoopJob, Signal
-from dsa_mj.runtime.interrupts import shielded, stop_requested
+from dsa_mj.runtime.interrupts import on_interrupt, shielded, stop_requested
 from hw import frames_kernel as fk
 from hw import supervise as sv
 from hw.ccall import flush_stale
 from hw.protocol import UNLIMITED, CommandFlag, Status
 from hw.realtime import (
     Scheduling,
+    cpu_kept_free,
     lock_memory,
     monotonic_ns,
     pin_cpu,
@@ -82,7 +86,9 @@ from hw.riglink import (  # noqa: F401  (re-exported: hw.driver and hw.safety re
     set_fault,
 )
 
-POLL_S = 0.002  #: the main thread's wait between looks at the shared array, s
+#: the main thread's wait between looks at the shared array (rows to the recorder, progress, a stop
+#: requested by another thread), s; a signal sets the kernel's stop flag at once (on_interrupt)
+POLL_S = 0.05
 
 
 class RunEnd(Slots):
@@ -125,15 +131,40 @@ assert _SIG == tuple(range(len(Signal)))
 
 
 @njit(nogil=True, cache=True)
-def _held_rows(out, extra_out, n, skipped, tick, r_arr, held_i, held_u, sup_lim, sup_st, ctl, stroke,
-               sat_limit, sat_max, sat):
-    """The rows n+1 .. n+skipped of the ticks the host fell behind on (never answered: the target held
-    its outputs), checked as every tick is: x_f lock, the target's reports, the supervisor's checks on
-    the outputs the target held (stroke, stuck sensor, saturation), the coarse force's saturation,
-    the stroke. Their rows: x_f and x_c as the rig measured them, the DAC outputs the target reports,
-    r along the move, the rest (the controller's signals) as row n. Returns (end, end_tick, sat):
-    end -1 when every one passed."""
+def _write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_c, u_f, u_c):
+    """Row n of the record: y[n], r[n], the controller's recorded signals (its state after the
+    step) and the command u[n] the target applied over tick n."""
+    s_rc, s_xc, s_sig = slots[0], slots[1], slots[2]
+    out[Signal.r, n] = r
+    out[Signal.r_c, n] = cst[s_rc] if s_rc != NO_SLOT else np.nan
+    out[Signal.x_f_meas, n] = x_f_meas
+    out[Signal.x_f, n] = x_f_meas  # a lab rig: the two interferometers are the truth there is
+    out[Signal.x_c, n] = x_c
+    out[Signal.xhat_c, n] = cst[s_xc] if s_xc != NO_SLOT else np.nan
+    out[Signal.e, n] = r - x_f_meas
+    out[Signal.rel, n] = x_f_meas - x_c
+    out[Signal.u_f, n] = u_f
+    out[Signal.u_c, n] = u_c
+    out[Signal.sigma, n] = cst[s_sig] if s_sig != NO_SLOT else np.nan
+    out[Signal.lock_f, n] = 1.0
+    out[Signal.supervisor_ok, n] = 1.0
+    for i in range(extra_slots.shape[0]):
+        extra_out[i, n] = cst[extra_slots[i]]
+
+
+@njit(nogil=True, cache=True)
+def _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n, skipped, tick, r_arr, rd_arr, rdd_arr,
+               held_i, held_u, sup_lim, sup_st, ctl, flt, sat):
+    """The ticks n+1 .. n+skipped the host fell behind on (never answered: the target held its
+    outputs). Each is caught up on and checked as every tick is: x_f lock, the stroke, the
+    controller's step on y[m] and r[m] (its estimator and integrators keep the rig's time; the
+    command it computes is never sent), the target's reports, the supervisor's checks on the outputs
+    the target held (stuck sensor, saturation), the coarse force's saturation. Their rows: y[m] as
+    the rig measured it, the controller's signals of its step, and the DAC outputs the target reports
+    for u. Returns (end, end_tick, sat): end -1 when every one passed."""
     n_ticks = out.shape[1]
+    stroke, sat_limit = flt[LinkFloat.STROKE], flt[LinkFloat.SAT_LIMIT]
+    sat_max = flt[LinkFloat.SAT_TICKS_MAX]
     for m in range(n + 1, min(n + skipped, n_ticks - 1) + 1):
         i = m - n - 1
         status, missed = held_i[0, i], held_i[1, i]
@@ -144,17 +175,11 @@ def _held_rows(out, extra_out, n, skipped, tick, r_arr, held_i, held_u, sup_lim,
             return E_LOCK_LOSS, m, sat
         if abs(x_f_m - x_c_m) >= stroke:
             return E_END_STOP, m, sat
-        out[:, m] = out[:, n]
-        out[Signal.r, m] = r_arr[m]
-        out[Signal.x_f_meas, m] = x_f_m
-        out[Signal.x_f, m] = x_f_m
-        out[Signal.x_c, m] = x_c_m
-        out[Signal.e, m] = r_arr[m] - x_f_m
-        out[Signal.rel, m] = x_f_m - x_c_m
-        out[Signal.u_f, m] = u_f_m
-        out[Signal.u_c, m] = u_c_m
-        for k in range(extra_out.shape[0]):
-            extra_out[k, m] = extra_out[k, n]
+        code, u_f_c, u_c_c = step(coef, cst, x_f_m, r_arr[m], rd_arr[m], rdd_arr[m])
+        if code != _OK:
+            flt[LinkFloat.STOP_U_F], flt[LinkFloat.STOP_U_C] = u_f_c, u_c_c
+            return (E_BAD_INPUT if code == _BAD_INPUT else E_BAD_OUTPUT), m, sat
+        _write_row(out, extra_out, m, cst, slots, extra_slots, r_arr[m], x_f_m, x_c_m, u_f_m, u_c_m)
         ctl[Ctl.ROWS] = m + 1
         tripped = sv.observe_target(sup_lim, sup_st, tick_m, status, missed) != sv.C_NONE
         code, _, _ = sv.filter_command(sup_lim, sup_st, tick_m, tick_m, x_f_m, x_c_m, True,
@@ -184,8 +209,6 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
     rx_f = np.zeros(_N_RX_F)
     n_ticks = out.shape[1]
     keep_times = times.shape[1] >= n_ticks
-    s_rc, s_xc, s_sig = slots[0], slots[1], slots[2]
-    n_extra = extra_slots.shape[0]
     stroke, sat_limit = flt[LinkFloat.STROKE], flt[LinkFloat.SAT_LIMIT]
     sat_max = flt[LinkFloat.SAT_TICKS_MAX]
     sat = 0.0
@@ -212,21 +235,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
         u_f += ff[0, n]
         u_c += ff[1, n]
         x_c = flt[LinkFloat.X_C]
-        out[Signal.r, n] = r
-        out[Signal.r_c, n] = cst[s_rc] if s_rc != NO_SLOT else np.nan
-        out[Signal.x_f_meas, n] = x_f_meas
-        out[Signal.x_f, n] = x_f_meas  # a lab rig: the two interferometers are the truth there is
-        out[Signal.x_c, n] = x_c
-        out[Signal.xhat_c, n] = cst[s_xc] if s_xc != NO_SLOT else np.nan
-        out[Signal.e, n] = r - x_f_meas
-        out[Signal.rel, n] = x_f_meas - x_c
-        out[Signal.u_f, n] = u_f
-        out[Signal.u_c, n] = u_c
-        out[Signal.sigma, n] = cst[s_sig] if s_sig != NO_SLOT else np.nan
-        out[Signal.lock_f, n] = 1.0
-        out[Signal.supervisor_ok, n] = 1.0
-        for i in range(n_extra):
-            extra_out[i, n] = cst[extra_slots[i]]
+        _write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_c, u_f, u_c)
         ctl[Ctl.ROWS] = n + 1
         if abs(u_c) >= sat_limit:
             sat += 1.0
@@ -275,8 +284,9 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
                 break
             # within UdpRig.behind_max: the target held its outputs (each tick a miss, bounded by its
             # watchdog and the supervisor's miss limit); each tick checked and recorded as it was
-            held_end, held_tick, sat = _held_rows(out, extra_out, n, skipped, tick, r_arr, held_i, held_u,
-                                                  sup_lim, sup_st, ctl, stroke, sat_limit, sat_max, sat)
+            held_end, held_tick, sat = _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n,
+                                                  skipped, tick, r_arr, rd_arr, rdd_arr, held_i, held_u,
+                                                  sup_lim, sup_st, ctl, flt, sat)
             if held_end >= 0:
                 end, end_tick = held_end, held_tick
                 break
@@ -421,8 +431,13 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
                 job.report_progress(reported)
         return rows
 
+    def stop_kernel(_signum: int) -> None:
+        ctl[Ctl.STOP] = 1
+
     try:
-        with shielded():  # SIGINT / SIGTERM held; each one becomes the kernel's stop flag
+        # SIGINT / SIGTERM held; each one sets the kernel's stop flag as it arrives; the loop's CPU
+        # (``cpu``) kept free of this process's other threads
+        with shielded(), on_interrupt(stop_kernel), cpu_kept_free(cpu):
             worker.start()
             while worker.is_alive():
                 worker.join(POLL_S)

@@ -62,6 +62,9 @@ from hw.target_kernel import (
 )
 
 ENGINES = ("auto", "compiled", "python")  #: the emulator's wallclock engines
+#: the calling thread's wait between looks at the stop event and the end time while the kernel runs, s
+#: (the kernel's own events end the wait at once)
+LOOK_S = 0.05
 
 
 @dataclass
@@ -224,13 +227,23 @@ class TargetLoop:
         self.st[TargetState.STOP] = 0
         th = threading.Thread(target=work, name="dsa-mj-target", daemon=True)
         th.start()
-        while th.is_alive():
-            th.join(0.005)
-            if stop.is_set() or perf_counter() > t_end:
+        try:
+            while th.is_alive():
+                th.join(LOOK_S)  # blocks: its wake-ups would be stalls of the target's clock
+                if stop.is_set() or perf_counter() > t_end:
+                    self.st[TargetState.STOP] = 1
+        finally:  # an interrupt (or any error) here: the kernel stops before the caller disarms
+            if th.is_alive():
                 self.st[TargetState.STOP] = 1
+                th.join()
         if isinstance(result[0], BaseException):
             raise result[0]
         return int(result[0])
+
+    def request_stop(self) -> None:
+        """From any thread: the running kernel returns EV_STOP within its tick (as ``stop`` being set
+        in :meth:`run`, without waiting for its next look)."""
+        self.st[TargetState.STOP] = 1
 
     # -- what the Python side reads ------------------------------------------------------------
     def reset_datagram(self) -> tuple[memoryview, int, tuple]:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from numba import njit
+from numba import njit, types
 
 from dsa_mj.control.dsa import DSAController
 from dsa_mj.control.errors import non_finite_command
@@ -30,6 +30,7 @@ from dsa_mj.sim.linear_rig import LinearRig
 from dsa_mj.trajectory.moves import tr1
 from hw import driver, riglink, rigloop
 from hw import frames_kernel as fk
+from hw.ccall import c_function
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
@@ -184,9 +185,10 @@ def test_faults_stop_the_compiled_loop_as_the_python_engine(fault):
 @njit(STEP_SIGNATURE, cache=True)
 def stalling_step(coef, state, x_f, r, r_d, r_dd):
     """pd_step's law plus u_f0 = coef[4] (the lens swings: x_f moves); at step coef[2] the host stalls:
-    it busy-waits coef[3] ns before answering."""
+    it busy-waits coef[3] ns before answering. state: the steps taken, the x_f of the last."""
     n = state[0]
     state[0] = n + 1.0
+    state[1] = x_f
     if n == coef[2]:
         ts = np.zeros(2, dtype=np.int64)
         t_end = monotonic_ns(ts) + coef[3]
@@ -201,20 +203,21 @@ class StallingController(PdController):
 
     def __init__(self, at: int, stall_s: float):
         self.coef = np.array([20.0, 2.0, float(at), stall_s * 1e9, 0.5])
-        self.state = np.zeros(1)
+        self.state = np.zeros(2)
 
     def controller_kernel(self):
-        return ControllerKernel(stalling_step, self.coef, self.state, extra_signals=(("steps", "", 0),))
+        return ControllerKernel(stalling_step, self.coef, self.state,
+                                extra_signals=(("steps", "", 0), ("x_f_seen", "m", 1)))
 
 
 def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     """A wallclock target and a host that stalls 5 ms (up to 100 ticks) at step 400. Strict (the
     default): the host finds frames queued behind y[n], it fell behind, and trips; so it does with
     behind_max below the stall. With behind_max and the miss limits above it the compiled loop
-    answers the newest frame and runs to the end; the rows of the ticks it never answered hold the
-    controller's signals of the last one computed (the controller not stepped), the x_f, x_c and
-    DAC outputs the rig reported there, r along the move; the link counted them late. (Generous
-    limits: this machine's own stalls come on top.)"""
+    catches up and runs to the end: the controller steps on every tick, on the y[m] the rig
+    measured, those it never answered too (it keeps the rig's time); their rows hold the x_f, x_c
+    and the DAC outputs the rig reported there (the command held), r along the move; the link
+    counted them late. (Generous limits: this machine's own stalls come on top.)"""
     limit = 4000  # 200 ms of misses: far above the test's stall and this VM's (1-6 ms)
 
     def run(behind_max, sup):
@@ -239,13 +242,14 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     caught, srig, after = run(limit - 1, Supervisor(SafetyLimits.from_rig(RIG, max_missed_run=limit)))
     assert caught.reason is StopReason.COMPLETED and caught.ticks == 2000, caught.message
     steps = caught.controller_signals["steps"]
-    held = np.flatnonzero(np.diff(steps) == 0) + 1  # rows of ticks never answered (the stall's, and
-    assert held.size >= 2, held                    # any of this VM's own)
-    stalled = np.flatnonzero(steps == 401)  # the stalled step's row and those it held up
-    assert stalled.size >= 2 or held.size > 100, (stalled, held.size)  # unless the VM lagged throughout
+    np.testing.assert_array_equal(steps, np.arange(1, 2001))  # one step per tick: none skipped
+    x_f = caught["x_f_meas"]  # x_f as the rig measured it (the frames the host drained): no jump
+    np.testing.assert_array_equal(caught.controller_signals["x_f_seen"], x_f)  # each step on its y[m]
+    # rows of ticks never answered (the stall's, and any of this VM's own): the command held
+    held = np.flatnonzero((np.diff(caught["u_f"]) == 0) & (np.diff(caught["u_c"]) == 0)) + 1
+    assert np.any((held > 400) & (held <= 402)), held[:20]  # the ticks the stall at step 400 held up
     for name in ("u_f", "u_c"):  # the DAC outputs the target reported: inside the DAC's range
         assert np.all(np.abs(caught[name][held]) <= RIG.dac.range_V), name
-    x_f = caught["x_f_meas"]  # x_f as the rig measured it (the frames the host drained): no jump
     assert np.unique(x_f[held]).size > 1 and np.unique(caught["x_c"][held]).size > 1
     assert np.max(np.abs(np.diff(x_f))) * RIG.fs_hz <= RIG.sensor.v_max_m_per_s
     np.testing.assert_array_equal(caught["e"], caught["r"] - x_f)
@@ -320,6 +324,45 @@ def test_ctrl_c_ends_the_compiled_run_disarmed(how):
     assert co.message == f"interrupted at tick {co.ticks}"
     assert np.all(np.isfinite(co["u_f"]))
     assert after == (False, (0.0, 0.0))
+
+
+_c_kill = c_function("kill", types.int32, types.int32, types.int32)
+_c_getpid = c_function("getpid", types.int32)
+
+
+@njit(STEP_SIGNATURE, cache=True)
+def signalling_step(coef, state, x_f, r, r_d, r_dd):
+    """pd_step's law; at step coef[2] it sends this process SIGINT (as Ctrl-C would)."""
+    n = state[0]
+    state[0] = n + 1.0
+    if n == coef[2]:
+        _c_kill(_c_getpid(), 2)
+    e = r - x_f
+    return CtrlStatus.OK, coef[0] * e, coef[1] * e
+
+
+class SignallingController(PdController):
+    def __init__(self, at: int):
+        self.coef = np.array([20.0, 2.0, float(at)])
+        self.state = np.zeros(1)
+
+    def controller_kernel(self):
+        return ControllerKernel(signalling_step, self.coef, self.state)
+
+
+def test_a_signal_stops_the_kernel_at_once_not_at_the_main_threads_next_look(monkeypatch):
+    """The main thread blocks between its looks at the kernel (here a minute: far beyond the run);
+    SIGINT arriving while the kernel runs sets its stop flag from the signal handler itself, so the
+    kernel stops within a few ticks of it, disarmed. Were the flag set only at the main thread's next
+    look, the run would have completed."""
+    monkeypatch.setattr(rigloop, "POLL_S", 60.0)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # the suite may run with it ignored
+    try:
+        co, _, after = _run("compiled", SignallingController(at=1000), duration_s=1.0)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert co.reason is StopReason.INTERRUPTED, co.message
+    assert 1000 < co.ticks <= 3000 and after == (False, (0.0, 0.0))
 
 
 # -- the codec, bit for bit --------------------------------------------------------------------------

@@ -232,3 +232,21 @@ def test_a_stop_requested_without_a_signal_stops_a_loop_in_another_thread():
     finally:
         request_stop(None)
     assert not interrupt_requested()
+
+
+def test_an_interrupt_listener_hears_a_signal_the_moment_it_arrives_and_a_stop_request(sigint_handled):
+    """on_interrupt: the callback runs in the signal handler (before the shield holds the signal),
+    and for a stop another thread requests; not after its block."""
+    from dsa_mj.runtime.interrupts import on_interrupt, request_stop
+
+    heard = []
+    with pytest.raises(Interrupted), shielded(), on_interrupt(heard.append):
+        signal.raise_signal(signal.SIGINT)
+        assert heard == [signal.SIGINT]  # held by the shield, heard already
+    try:
+        with on_interrupt(heard.append):
+            request_stop(signal.SIGTERM)
+        request_stop(signal.SIGTERM)  # outside the block: not heard
+    finally:
+        request_stop(None)
+    assert heard == [signal.SIGINT, signal.SIGTERM]

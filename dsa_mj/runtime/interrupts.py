@@ -62,6 +62,7 @@ def exit_code_for(signum: int) -> int:
 
 _active: Interrupts | None = None
 _requested: int | None = None  # a stop requested without a signal (request_stop)
+_listeners: list[Callable[[int], None]] = []  # on_interrupt's callbacks
 
 
 class Interrupts:
@@ -123,6 +124,7 @@ class Interrupts:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.count += 1
+        _tell_listeners(signum)
         first = self.signum is None
         if first:
             self.signum = signum
@@ -184,6 +186,27 @@ def request_stop(signum: int | None) -> None:
     the request."""
     global _requested
     _requested = None if signum is None else int(signum)
+    if signum is not None:
+        _tell_listeners(int(signum))
+
+
+def _tell_listeners(signum: int) -> None:
+    for callback in tuple(_listeners):
+        callback(signum)
+
+
+@contextlib.contextmanager
+def on_interrupt(callback: Callable[[int], None]) -> Iterator[None]:
+    """Within the block, ``callback(signum)`` is called the moment SIGINT or SIGTERM arrives (from
+    the signal handler, in the main thread, before the signal is held or raised) or a stop is
+    requested (:func:`request_stop`, from the thread that asks): for a loop that runs outside the
+    interpreter and must hear of it within its tick, not at the next look of a polling thread
+    (hw/rigloop.py sets its kernel's stop flag). The callback must be short and must not raise."""
+    _listeners.append(callback)
+    try:
+        yield
+    finally:
+        _listeners.remove(callback)
 
 
 def interrupt_requested() -> bool:

@@ -1,0 +1,142 @@
+"""Whole armed runs against a rig that does not wait: ``dsa-mj run fast_positioning --rig --arm``
+(Tr1 and Tr2, the compiled rig loop) against ``dsa-mj rig emulate --mode wallclock``, a number of
+times, and which of the experiment's checks pass beside a lock-step run against the same emulator.
+
+    python3 benchmarks/bench_wallclock_runs.py [--runs 3] [--placement split|taskset|none]
+                                               [--miss-limit N] [--deadline-us 45] [--no-lockstep]
+
+Placements (this is a 2-core machine; on a rig host the loop has an isolated core of its own):
+
+* ``split``: the emulator's target thread on CPU 0 (``rig emulate --cpu 0``), the host's rig loop
+  thread on CPU 1 (``run --rig-cpu 1``); each process keeps its other threads off the other's
+  real-time CPU;
+* ``taskset``: the emulator process on CPU 0, the host process on CPU 1 (``taskset -c``);
+* ``none``: nothing pinned.
+
+``--miss-limit N`` raises both sides' consecutive-miss limits (the host's ``--rig-miss-limit``, the
+target's ``--miss-limit``) for a timing study; without it the run's defaults (strict) hold. Each run
+prints its outcome (completed, or what stopped it), the checks failing, the checks whose verdict
+differs from lock-step's, and the emulator's own counters (overruns, re-anchors, missed commands).
+The run folders are kept in ``--out`` (default a temporary folder, removed). Timings depend on the
+machine and its load: measure on a quiet one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "dsa_mj.cli"]
+
+
+def start_emulator(mode: str, key: Path, deadline_us: float, miss_limit: int | None, placement: str):
+    cmd = [*CLI, "rig", "emulate", "--mode", mode, "--plant", "linear", "--port", "0", "--key", str(key),
+           "--stats-json"]
+    if mode == "wallclock":
+        cmd += ["--deadline-us", str(deadline_us)]
+        if placement == "split":
+            cmd += ["--cpu", "0"]
+        if placement == "taskset":
+            cmd = ["taskset", "-c", "0", *cmd]
+    if miss_limit is not None:
+        cmd += ["--miss-limit", str(miss_limit)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = proc.stdout.readline()
+    if "listening on" not in line:
+        proc.kill()
+        raise SystemExit(f"the emulator did not start: {line!r}")
+    port = int(line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)[1])
+    return proc, port
+
+
+def stop_emulator(proc) -> dict:
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    return json.loads(lines[-1]) if lines else {}
+
+
+def one_run(mode: str, placement: str, miss_limit: int | None, deadline_us: float, folder: Path) -> dict:
+    folder.mkdir(parents=True)
+    key = folder / "rig.key"
+    subprocess.run([*CLI, "rig", "keygen", "--key", str(key)], cwd=ROOT, check=True, capture_output=True)
+    proc, port = start_emulator(mode, key, deadline_us, miss_limit, placement)
+    cmd = [*CLI, "run", "fast_positioning", "--rig", f"127.0.0.1:{port}", "--arm", "--rerun", "off",
+           "--quiet", "--rig-key", str(key), "--out", str(folder / "runs")]
+    if mode == "lockstep":
+        cmd += ["--rig-timeout", "2"]
+    else:
+        if miss_limit is not None:
+            cmd += ["--rig-miss-limit", str(miss_limit)]
+        if placement == "split":
+            cmd += ["--rig-cpu", "1"]
+        if placement == "taskset":
+            cmd = ["taskset", "-c", "1", *cmd]
+    try:
+        done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    finally:
+        emu = stop_emulator(proc)
+    result = folder / "runs" / "fast_positioning" / "result.json"
+    if not result.exists():
+        last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"outcome": f"no result (exit {done.returncode}): {last}", "checks": {}, "emulator": emu}
+    d = json.loads(result.read_text())
+    stops = {name: str(stop) for name, stop in d["runs"].items()}
+    outcome = "completed" if all(s == "completed" for s in stops.values()) else \
+        "; ".join(f"{name}: {s}" for name, s in stops.items() if s != "completed")
+    return {"outcome": outcome, "checks": {c["name"]: c["status"] for c in d["checks"]}, "emulator": emu}
+
+
+def summary(run: dict, reference: dict | None) -> str:
+    failing = sorted(n for n, s in run["checks"].items() if s == "fail")
+    emu = run["emulator"]
+    text = (f"{run['outcome'][:160]}\n    {len(failing)} of {len(run['checks'])} checks fail; emulator: "
+            f"{emu.get('overruns', '?')} overruns, {emu.get('reanchored', '?')} re-anchors, "
+            f"{emu.get('missed', '?')} ticks without a command on time (armed or not)")
+    if reference is not None and run["checks"]:
+        ref = reference["checks"]
+        worse = sorted(n for n in failing if ref.get(n) == "pass")
+        better = sorted(n for n, s in run["checks"].items() if s == "pass" and ref.get(n) == "fail")
+        text += f"\n    fail here, pass in lock-step: {worse or 'none'}"
+        text += f"\n    pass here, fail in lock-step: {better or 'none'}"
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=3, help="wall-clock runs (default 3)")
+    p.add_argument("--placement", choices=("split", "taskset", "none"), default="split")
+    p.add_argument("--miss-limit", type=int, default=None,
+                   help="both sides' consecutive-miss limits (default: the runs' strict defaults)")
+    p.add_argument("--deadline-us", type=float, default=45.0, help="the emulator's command deadline (45 us)")
+    p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step reference run")
+    p.add_argument("--out", type=Path, default=None, help="keep the run folders here")
+    a = p.parse_args(argv)
+    base = a.out or Path(tempfile.mkdtemp(prefix="dsa-mj-wallclock-"))
+    try:
+        reference = None
+        if not a.no_lockstep:
+            reference = one_run("lockstep", a.placement, None, a.deadline_us, base / "lockstep")
+            print(f"lock-step: {summary(reference, None)}", flush=True)
+        completed = 0
+        for i in range(a.runs):
+            run = one_run("wallclock", a.placement, a.miss_limit, a.deadline_us, base / f"wallclock-{i}")
+            completed += run["outcome"] == "completed"
+            print(f"wall-clock {i + 1}/{a.runs} ({a.placement}, miss limit "
+                  f"{a.miss_limit or 'default'}): {summary(run, reference)}", flush=True)
+        print(f"{completed} of {a.runs} wall-clock runs completed")
+    finally:
+        if a.out is None:
+            shutil.rmtree(base, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
