@@ -83,23 +83,30 @@ def one_run(mode: str, placement: str, miss_limit: int | None, deadline_us: floa
         done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     finally:
         emu = stop_emulator(proc)
-    result = folder / "runs" / "fast_positioning" / "result.json"
-    if not result.exists():
-        last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+    runs = folder / "runs"
+    result = next((f / "result.json" for f in (runs / "fast_positioning", runs / "fast_positioning.stopped")
+                   if (f / "result.json").exists()), None)
+    if result is None:
+        lines = [ln for ln in done.stderr.strip().splitlines() if not ln.startswith("note:")]
+        last = (lines or ["no output"])[-1]
         return {"outcome": f"no result (exit {done.returncode}): {last}", "checks": {}, "emulator": emu}
     d = json.loads(result.read_text())
-    stops = {name: str(stop) for name, stop in d["runs"].items()}
-    outcome = "completed" if all(s == "completed" for s in stops.values()) else \
-        "; ".join(f"{name}: {s}" for name, s in stops.items() if s != "completed")
+    if d["status"] == "complete":
+        outcome = "completed"
+    else:  # the move that stopped and why; the checks of a stopped run are not judged here
+        outcome = "; ".join(f"{name}: {why}" for name, why in d.get("stopped", {}).items()) or d["status"]
+        return {"outcome": outcome, "checks": {}, "emulator": emu}
     return {"outcome": outcome, "checks": {c["name"]: c["status"] for c in d["checks"]}, "emulator": emu}
 
 
 def summary(run: dict, reference: dict | None) -> str:
     failing = sorted(n for n, s in run["checks"].items() if s == "fail")
     emu = run["emulator"]
-    text = (f"{run['outcome'][:160]}\n    {len(failing)} of {len(run['checks'])} checks fail; emulator: "
-            f"{emu.get('overruns', '?')} overruns, {emu.get('reanchored', '?')} re-anchors, "
-            f"{emu.get('missed', '?')} ticks without a command on time (armed or not)")
+    text = run["outcome"][:200]
+    if run["checks"]:
+        text += f"\n    {len(failing)} of {len(run['checks'])} checks fail"
+    text += (f"\n    emulator: {emu.get('overruns', '?')} overruns, {emu.get('reanchored', '?')} re-anchors, "
+             f"{emu.get('missed', '?')} ticks without a command on time (armed or not)")
     if reference is not None and run["checks"]:
         ref = reference["checks"]
         worse = sorted(n for n in failing if ref.get(n) == "pass")

@@ -292,7 +292,9 @@ class RunContext:
                 self.run_status[name] = "failed"
             if rig is not None:
                 if isinstance(rig, CompiledLoopRig) and rig.scheduling is not None:  # the compiled rig loop's
-                    self.provenance.setdefault("hardware", {})["scheduling"] = rig.scheduling.as_dict()
+                    hardware = self.provenance.setdefault("hardware", {})
+                    hardware["scheduling"] = rig.scheduling.as_dict()
+                    hardware.setdefault("timing", {})[name] = rig.timing  # each run's: misses, catch-ups
                 rig.close()
         if recorder is not None and res.controller_signals:  # the controller's own, once the run ended
             recorder.log_controller_signals(0, res.controller_signals, res.controller_units)

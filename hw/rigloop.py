@@ -114,6 +114,9 @@ class Ctl(Slots):
     END = "RunEnd, when the kernel returned"
     END_TICK = "the tick n of the end"
     SUP_TRIPS = "supervisor trips the kernel recorded (each absorbed into a Trip)"
+    CATCH_UPS = "times the host fell behind while armed and caught up (within UdpRig.behind_max)"
+    HELD = "ticks the host never answered (the target held its outputs), over every catch-up"
+    MOST_BEHIND = "the longest catch-up, ticks"
 
 
 # plain ints in the kernels (an IntEnum member does not store into an array)
@@ -284,6 +287,9 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
                 break
             # within UdpRig.behind_max: the target held its outputs (each tick a miss, bounded by its
             # watchdog and the supervisor's miss limit); each tick checked and recorded as it was
+            ctl[Ctl.CATCH_UPS] += 1
+            ctl[Ctl.HELD] += skipped
+            ctl[Ctl.MOST_BEHIND] = max(ctl[Ctl.MOST_BEHIND], skipped)
             held_end, held_tick, sat = _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n,
                                                   skipped, tick, r_arr, rd_arr, rdd_arr, held_i, held_u,
                                                   sup_lim, sup_st, ctl, flt, sat)

@@ -321,6 +321,8 @@ class SupervisedRig:
         self.realtime, self.cpu = realtime, cpu
         #: what the OS granted the last compiled run (hw.realtime.Scheduling), None before one
         self.scheduling: Scheduling | None = None
+        #: the last compiled run's timing (:meth:`run_compiled`), None before one
+        self.timing: dict[str, int] | None = None
         #: None, or int64 (2, ticks) that the compiled loop fills with the CLOCK_MONOTONIC ns at which
         #: y[n] arrived and u[n] left, per tick (benchmarks/bench_hw.py)
         self.tick_times: np.ndarray | None = None
@@ -443,6 +445,7 @@ class SupervisedRig:
         # a lock-step target waits for every command: nothing to gain, and a busy-polling SCHED_FIFO
         # thread could starve an emulator on the same CPUs
         lockstep = target.mode is Mode.LOCKSTEP
+        missed_before = int(la.link[L.MISSED_TOTAL])
         try:
             rr = rigloop.run(job, kernel, la, sup.lim, sup.state, times=self.tick_times,
                              realtime=self.realtime and not lockstep, cpu=self.cpu,
@@ -452,6 +455,10 @@ class SupervisedRig:
             self.tick = target.tick
             self._inner_armed = bool(la.link[L.INNER_ARMED])
         self.scheduling = rr.scheduling
+        C = rigloop.Ctl
+        self.timing = {"target_missed": int(la.link[L.MISSED_TOTAL]) - missed_before,
+                       "catch_ups": int(rr.ctl[C.CATCH_UPS]), "ticks_never_answered": int(rr.ctl[C.HELD]),
+                       "longest_catch_up_ticks": int(rr.ctl[C.MOST_BEHIND])}
         rigloop.note_once(rr.scheduling)
         return self._compiled_stop(job, la, rr)
 

@@ -256,6 +256,11 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]
     np.testing.assert_allclose(caught["r"], r, rtol=0, atol=1e-12)  # held rows too: r along the move
     assert srig.inner.stats.late >= held.size and after == (False, (0.0, 0.0))
+    timing = srig.timing  # what result.json reports of the run: the stall counted (in one catch-up or
+    # a few catch-ups: the VM's own stalls split it)
+    assert 1 <= timing["catch_ups"] <= timing["ticks_never_answered"]
+    assert 1 <= timing["longest_catch_up_ticks"] <= timing["ticks_never_answered"]
+    assert timing["target_missed"] >= timing["ticks_never_answered"] >= held.size
 
 
 def test_a_timing_study_sizes_the_receive_buffer_for_the_frames_of_a_stall():
