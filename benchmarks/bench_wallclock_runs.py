@@ -13,6 +13,11 @@ Placements (this is a 2-core machine; on a rig host the loop has an isolated cor
 * ``taskset``: the emulator process on CPU 0, the host process on CPU 1 (``taskset -c``);
 * ``none``: nothing pinned.
 
+``--isolate`` (``split`` only; root) does for the runs what ``isolcpus=1`` does at boot on a rig host:
+every other task of the machine that may move (not the kernel's per-CPU threads) is moved off CPU 1
+for the runs and back after, so that the host's rig loop has CPU 1 to itself but for the kernel's
+own per-CPU work.
+
 ``--miss-limit N`` raises both sides' consecutive-miss limits (the host's ``--rig-miss-limit``, the
 target's ``--miss-limit``) for a timing study; without it the run's defaults (strict) hold. Each run
 prints its outcome (completed, or what stopped it), the checks failing, the checks whose verdict
@@ -24,7 +29,9 @@ machine and its load: measure on a quiet one.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -76,7 +83,7 @@ def one_run(mode: str, placement: str, miss_limit: int | None, deadline_us: floa
         if miss_limit is not None:
             cmd += ["--rig-miss-limit", str(miss_limit)]
         if placement == "split":
-            cmd += ["--rig-cpu", "1"]
+            cmd += ["--rig-cpu", str(LOOP_CPU)]
         if placement == "taskset":
             cmd = ["taskset", "-c", "1", *cmd]
     try:
@@ -116,6 +123,39 @@ def summary(run: dict, reference: dict | None) -> str:
     return text
 
 
+LOOP_CPU = 1  #: the host's rig loop's CPU in the ``split`` placement
+
+
+@contextlib.contextmanager
+def isolated(cpu: int):
+    """Every task of the machine that may run elsewhere moved off ``cpu`` (and back at the end);
+    this process and its children keep every CPU (they place their own threads)."""
+    everything = os.sched_getaffinity(0) | {cpu}
+    os.sched_setaffinity(0, everything)
+    moved: dict[int, set[int]] = {}
+    own = {os.getpid()}
+    for task in Path("/proc").glob("[0-9]*/task/[0-9]*"):
+        tid = int(task.name)
+        if int(task.parent.parent.name) in own:
+            continue
+        try:
+            allowed = os.sched_getaffinity(tid)
+            if cpu in allowed and len(allowed) > 1:
+                os.sched_setaffinity(tid, allowed - {cpu})
+                moved[tid] = allowed
+        except OSError:  # ended, or a per-CPU kernel thread: stays
+            continue
+    print(f"isolated CPU {cpu}: {len(moved)} tasks moved off it for the runs", flush=True)
+    try:
+        yield
+    finally:
+        for tid, allowed in moved.items():
+            try:
+                os.sched_setaffinity(tid, allowed)
+            except OSError:
+                continue
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=3, help="wall-clock runs (default 3)")
@@ -125,8 +165,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deadline-us", type=float, default=45.0, help="the emulator's command deadline (45 us)")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step reference run")
     p.add_argument("--out", type=Path, default=None, help="keep the run folders here")
+    p.add_argument("--isolate", action="store_true",
+                   help=f"move every other movable task off CPU {LOOP_CPU} for the runs (split; root)")
     a = p.parse_args(argv)
+    if a.isolate and a.placement != "split":
+        p.error("--isolate goes with --placement split")
     base = a.out or Path(tempfile.mkdtemp(prefix="dsa-mj-wallclock-"))
+    with contextlib.ExitStack() as stack:
+        if a.isolate:
+            stack.enter_context(isolated(LOOP_CPU))
+        return _runs(a, base)
+
+
+def _runs(a, base: Path) -> int:
     try:
         reference = None
         if not a.no_lockstep:
