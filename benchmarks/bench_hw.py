@@ -1,7 +1,7 @@
 """Hardware-mode timing at 20 kHz on loopback: the host's tick latency, the round trip and the
 deadline misses of the Python host path and of the compiled rig loop, beside the floor.
 
-    python3 benchmarks/bench_hw.py [--seconds 3] [--plant linear|mujoco] [--spin] [--pin]
+    python3 benchmarks/bench_hw.py [--seconds 3] [--plant linear|mujoco] [--spin] [--pin [--isolate]]
                                    [--miss-limit N] [--armed] [--no-floor] [--no-python]
 
 For each path and each deadline (25 us = Ts/2, the emulator's default, and 45 us) it starts the
@@ -36,6 +36,7 @@ depend on the machine and its load: on a shared machine they are noise; measure 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -54,6 +55,7 @@ from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks.isolation import isolated
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
 from hw import frames_kernel as fk
@@ -242,7 +244,7 @@ def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: 
                                                    a.miss_limit)
     allowed = os.sched_getaffinity(0)
     try:
-        if a.pin:
+        if a.pin and path == "python":  # the compiled loop pins its own thread (its others kept off CPU 1)
             os.sched_setaffinity(0, {1})
         if path == "python":
             res = host_loop(host, port, rig, a.seconds, a.spin, key, a.miss_limit)
@@ -274,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="rig served by the emulator (default linear: ~3 us per tick)")
     p.add_argument("--spin", action="store_true",
                    help="the Python host busy-waits for frames instead of poll()")
-    p.add_argument("--pin", action="store_true", help="pin emulator to CPU 0 and host to CPU 1")
+    p.add_argument("--pin", action="store_true",
+                   help="pin the emulator to CPU 0 and the host to CPU 1 (the compiled loop: its thread)")
     p.add_argument("--miss-limit", type=int, default=MISS_LIMIT_MAX,
                    help="consecutive misses the target's watchdog and the host's supervisor tolerate "
                         "(default 2^32 - 1: a timing study; runs keep the strict defaults)")
@@ -284,9 +287,20 @@ def main(argv: list[str] | None = None) -> int:
                         "supervisor's checks of tens of ns aside, over the whole run)")
     p.add_argument("--no-floor", action="store_true", help="skip the floor (hw/pingpong.py)")
     p.add_argument("--no-python", action="store_true", help="skip the Python path")
+    p.add_argument("--isolate", action="store_true",
+                   help="with --pin: every other movable task of the machine off CPU 1 for the runs (root)")
     a = p.parse_args(argv)
     if not 1 <= a.miss_limit <= MISS_LIMIT_MAX:
         p.error(f"--miss-limit must be in 1..{MISS_LIMIT_MAX}")
+    if a.isolate and not a.pin:
+        p.error("--isolate goes with --pin")
+    with contextlib.ExitStack() as stack:
+        if a.isolate:
+            stack.enter_context(isolated(1))
+        return _measure(a)
+
+
+def _measure(a) -> int:
     rig = RigParams.default()
 
     rigloop.compile_kernel()
