@@ -21,6 +21,8 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import errno
+import fcntl
 import os
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
@@ -45,6 +47,13 @@ POLLIN = 0x1
 SOCKADDR_BYTES = 128  #: sizeof(struct sockaddr_storage)
 _c_clock_gettime = c_function("clock_gettime", types.int32, types.int32, PTR)
 
+#: ioctl(2) with one pointer argument (fd, request, buf)
+c_ioctl = c_function("ioctl", types.int32, types.int32, types.uint64, PTR)
+#: ioctl request (Linux, 64-bit): the kernel's receive time of the datagram last read, a CLOCK_REALTIME
+#: timespec; the first call on a socket turns the stamping on (and fails: no datagram stamped yet)
+SIOCGSTAMPNS = 0x8907
+CLOCK_REALTIME = 0  #: clock_gettime clock id (Linux)
+
 MSG_DONTWAIT = 0x40  #: recv/send flag (Linux): do not block
 CLOCK_MONOTONIC = 1  #: clock_gettime clock id (Linux); the same clock as time.monotonic_ns / perf_counter_ns
 RT_PRIORITY = 50  #: SCHED_FIFO priority asked for (1..99): below the kernel's own IRQ threads
@@ -56,6 +65,29 @@ def monotonic_ns(ts):
     """CLOCK_MONOTONIC now, ns. ``ts``: an int64[2] scratch array (timespec)."""
     _c_clock_gettime(CLOCK_MONOTONIC, ts)
     return ts[0] * 1_000_000_000 + ts[1]
+
+
+@njit(nogil=True, cache=True)
+def arrival_ns(fd, ts, now):
+    """When the datagram last read on ``fd`` arrived (CLOCK_MONOTONIC, ns), from the receive time the
+    kernel stamped it with (SIOCGSTAMPNS, CLOCK_REALTIME, moved onto the monotonic clock), at most
+    ``now``; ``now`` if the socket does not stamp (:func:`enable_rx_stamps`). ``ts``: int64[2] scratch."""
+    if c_ioctl(fd, SIOCGSTAMPNS, ts) != 0:
+        return now
+    stamp = ts[0] * 1_000_000_000 + ts[1]
+    _c_clock_gettime(CLOCK_REALTIME, ts)
+    real = ts[0] * 1_000_000_000 + ts[1]
+    return min(stamp - real + monotonic_ns(ts), now)
+
+
+def enable_rx_stamps(sock) -> bool:
+    """Have the kernel stamp each datagram ``sock`` receives with its arrival time (read back with
+    :func:`arrival_ns`); False where it cannot."""
+    try:
+        fcntl.ioctl(sock.fileno(), SIOCGSTAMPNS, bytes(16))
+    except OSError as e:
+        return e.errno == errno.ENOENT  # on, nothing received yet
+    return True
 
 
 def timespec() -> np.ndarray:

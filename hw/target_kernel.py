@@ -18,7 +18,7 @@ from hw import frames_target as ft
 from hw.ccall import flush_stale
 from hw.faults import FaultKind
 from hw.protocol import CommandFlag, FrameType, Status
-from hw.realtime import MSG_DONTWAIT, SOCKADDR_BYTES, c_poll, c_recvfrom, c_sendto, monotonic_ns
+from hw.realtime import MSG_DONTWAIT, SOCKADDR_BYTES, arrival_ns, c_poll, c_recvfrom, c_sendto, monotonic_ns
 
 #: the fault kinds the compiled loop applies, by their code in the kernel's fault table
 COMPILED_FAULTS = (FaultKind.DROP, FaultKind.LATE, FaultKind.DUPLICATE, FaultKind.LOCK_LOSS,
@@ -28,7 +28,7 @@ RING = 64  #: sensor frames whose send time is kept, to time late answers too
 IDLE_POLL_MS = 10  #: poll(2) timeout before the clock runs (the stop flag is checked between)
 
 EV_STOP, EV_RESET, EV_HOST_GONE = 1, 2, 3  #: why serve_session returned
-_R_NONE, _R_CMD, _R_LATE, _R_BAD, _R_RESET = 0, 1, 2, 3, 4
+_R_NONE, _R_CMD, _R_LATE, _R_BAD, _R_RESET, _R_EMPTY = 0, 1, 2, 3, 4, 5
 _PH_WAIT_TICK, _PH_WAIT_CMD = 0, 1
 
 _ARM, _DISARM, _REHOME = int(CommandFlag.ARM), int(CommandFlag.DISARM), int(CommandFlag.REHOME)
@@ -49,6 +49,7 @@ class TargetCfg(Slots):
     SESSION_TIMEOUT_NS = "no valid frame of the session for this long: the host is gone, ns"
     PEER_LEN = "bytes of the peer's sockaddr compared (8: IPv4 family, port, address; 28: IPv6)"
     PEER_SOCKLEN = "the peer's sockaddr length for sendto (16: IPv4; 28: IPv6)"
+    STAMPED = "1: the socket stamps each datagram's arrival: a command is judged by when it arrived"
 
 
 class TargetState(Slots):
@@ -87,6 +88,7 @@ class TargetState(Slots):
     RX_N = "bytes of the RESET left in the receive buffer (EV_RESET)"
     SRC_LEN = "its source's sockaddr length"
     CMD_FLAGS = "flags of the command being applied"
+    ARRIVED = "when the command last read arrived, ns (CLOCK_MONOTONIC; when it was read, unstamped)"
 
 
 class TargetOut(Slots):
@@ -112,6 +114,7 @@ class TargetStats(Slots):
     OUT_OF_RANGE = "positions no count could report: lock lost"
     OVERRUNS = "ticks that started late: the previous tick's work ended after t_n"
     REANCHORED = "ticks more than Ts late: the clock re-anchored"
+    LATE_READ = "commands the target read after the deadline that had arrived before it: applied"
     REJ_LENGTH = "malformed datagrams: length"
     REJ_MAGIC = "malformed datagrams: magic"
     REJ_VERSION = "malformed datagrams: version"
@@ -295,11 +298,12 @@ def _same_peer(src, srclen, peer, n):
 @njit(nogil=True, cache=True)
 def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts):
     """Read and judge one datagram (Emulator._receive): _R_CMD (the command for this tick is in
-    CMD_*), _R_LATE, _R_BAD (malformed, from the peer), _R_RESET (an authentic RESET in rx), _R_NONE."""
+    CMD_*; when it arrived in ARRIVED), _R_LATE, _R_BAD (malformed, from the peer), _R_RESET (an
+    authentic RESET in rx), _R_NONE (ignored), _R_EMPTY (nothing queued)."""
     srclen[0] = SOCKADDR_BYTES
     n = c_recvfrom(cfg[TargetCfg.FD], rx, rx.size, MSG_DONTWAIT, src, srclen)
     if n < 0:
-        return _R_NONE
+        return _R_EMPTY
     t = ft.check_frame(rx, n, _ACCEPT, lim)
     from_peer = _same_peer(src, srclen[0], peer, cfg[TargetCfg.PEER_LEN])
     if t < 0:
@@ -325,12 +329,14 @@ def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys,
         return _R_NONE
     now = monotonic_ns(ts)
     st[TargetState.LAST_HEARD] = now
+    arrived = arrival_ns(cfg[TargetCfg.FD], ts, now) if cfg[TargetCfg.STAMPED] else now
+    st[TargetState.ARRIVED] = arrived
     tick = fk.rd_i64(rx, fk.C_TICK)
     if st[TargetState.RUNNING] and st[TargetState.LAT_TICK] < tick <= st[TargetState.SENT_TICK] < tick + RING:
         st[TargetState.LAT_TICK] = tick  # the round trip of the frame it answers, once per tick
         k = st[TargetState.N_LAT]
         if k < lat.size:
-            lat[k] = now - t_sent[tick % RING]
+            lat[k] = arrived - t_sent[tick % RING]
             st[TargetState.N_LAT] = k + 1
     flags = fk.rd_u32(rx, fk.C_FLAGS)
     st[TargetState.RELEASED] = 1 if flags & _DISARM else 0
@@ -401,6 +407,20 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
             if r != _R_CMD:
                 continue
             cmd = True
+        elif cfg[TargetCfg.STAMPED] and st[TargetState.AWAITING]:
+            # past the deadline, and the target was not looking (its thread stalled): what is queued
+            # is judged by when it arrived, as a rig's hardware stamps it
+            r = _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts)
+            if r == _R_RESET:
+                return EV_RESET
+            if r == _R_CMD:
+                if st[TargetState.ARRIVED] <= t_n + dl:
+                    cmd = True
+                    stats[TargetStats.LATE_READ] += 1
+                else:
+                    stats[TargetStats.STALE] += 1  # it came late: a miss
+            elif r != _R_EMPTY:
+                continue  # something else was queued before it: read on
         _advance(cfg, st, out, stats, faults, lim, tx, cmd, m, p, x, rng)
         st[TargetState.PHASE] = _PH_WAIT_TICK
         if monotonic_ns(ts) > st[TargetState.T0] + st[TargetState.TICK] * ts_ns:

@@ -9,12 +9,15 @@ Per tick n (the timing contract, dsa_mj/rig.py; hw/PROTOCOL.md):
    (``MSG_DONTWAIT``) for the COMMAND answering tick n; each datagram gets the decoder's checks
    (hw/frames_target.py: length, magic, version, type, CRC, ranges), then the session, the peer's
    address and the HMAC tag under the session's key: a malformed or stranger's frame is counted
-   (rejected / foreign / unauthenticated) and never holds off the host timeout;
+   (rejected / foreign / unauthenticated) and never holds off the host timeout. A command is judged
+   by when it arrived (the kernel's receive stamp, hw.realtime.arrival_ns): one the target read
+   after the deadline because its own thread stalled, but that arrived in time, is applied
+   (``late_read``), as a hardware target that stamps arrivals would;
 3. the command (flags ARM / DISARM / REHOME, the values clipped to the DAC range) or, past the
    deadline, a miss (the previous output held; ``miss_limit`` misses in a row zero it: WATCHDOG) is
    applied and the plant kernel advances one tick (:func:`dsa_mj.sim.linear_rig.linear_step`, which
    models the command delay d itself);
-4. the target's own latency (y[n] sent -> its command received, on time or late) goes into an
+4. the target's own latency (y[n] sent -> its command arrived, on time or late) goes into an
    array; a tick whose previous work ended after t_n is an overrun; a tick more than Ts late re-anchors
    the clock (``reanchored``).
 
@@ -50,7 +53,7 @@ from hw import frames_kernel as fk
 from hw import frames_target as ft
 from hw.faults import Fault
 from hw.protocol import FrameLimits, Mode, Reject
-from hw.realtime import POLLIN, SOCKADDR_BYTES
+from hw.realtime import POLLIN, SOCKADDR_BYTES, enable_rx_stamps
 from hw.target_kernel import (
     COMPILED_FAULTS,
     RING,
@@ -80,6 +83,9 @@ class EmulatorStats:
     rejected: dict[Reject, int] = field(default_factory=dict)  #: malformed datagrams per reason
     overruns: int = 0  #: wallclock: ticks that started late (the previous tick's work ended after t_n)
     reanchored: int = 0  #: wallclock: ticks more than a whole tick late (the clock re-anchored)
+    #: wallclock, compiled: commands read after the deadline (the target's thread stalled) that had
+    #: arrived before it (the socket's arrival stamp): applied, as a rig's hardware would
+    late_read: int = 0
     link_watchdog: int = 0  #: lockstep: outputs zeroed because the host went silent
     reset_refused: int = 0  #: RESETs from another address while a session was live (ignored)
     reset_repeated: int = 0  #: RESETs of a session id already served (a copy or a replay: ignored)
@@ -157,6 +163,7 @@ class TargetLoop:
         self.cfg[TargetCfg.TS_NS], self.cfg[TargetCfg.DEADLINE_NS] = ts_ns, deadline_ns
         self.cfg[TargetCfg.MISS_LIMIT] = miss_limit
         self.cfg[TargetCfg.SESSION_TIMEOUT_NS] = round(session_timeout_s * 1e9)
+        self.cfg[TargetCfg.STAMPED] = int(enable_rx_stamps(sock))  # commands judged by their arrival
         self.st = np.zeros(len(TargetState), dtype=np.int64)
         self.out = np.zeros(len(TargetOut), dtype=np.float64)
         self.out[TargetOut.DAC_MAX], self.out[TargetOut.RES] = dac_max_V, resolution_m
@@ -259,6 +266,7 @@ class TargetLoop:
             missed=int(k[TargetStats.MISSED]), stale=int(k[TargetStats.STALE]),
             foreign=py.foreign + int(k[TargetStats.FOREIGN]), rejected=rejected,
             overruns=int(k[TargetStats.OVERRUNS]), reanchored=int(k[TargetStats.REANCHORED]),
+            late_read=int(k[TargetStats.LATE_READ]),
             reset_refused=py.reset_refused, reset_repeated=py.reset_repeated,
             unauthenticated=py.unauthenticated + int(k[TargetStats.UNAUTHENTICATED]),
             out_of_range=int(k[TargetStats.OUT_OF_RANGE]))

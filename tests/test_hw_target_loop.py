@@ -17,7 +17,7 @@ from hw.auth import new_key, session_key
 from hw.driver import UdpRig
 from hw.emulator import Emulator
 from hw.faults import Fault, FaultKind
-from hw.protocol import CommandFlag, FrameDecoder, FrameEncoder, FrameType, Mode, Status
+from hw.protocol import CommandFlag, FrameDecoder, FrameEncoder, FrameLimits, FrameType, Mode, Status
 
 RIG = RigParams.default()
 HOST = "127.0.0.1"
@@ -242,3 +242,63 @@ def test_the_compiled_target_serves_a_udp_host():
         assert 1 <= len(lat) <= st.ticks and np.all(lat > 0)
     finally:
         em.stop()
+
+
+def _stalled_target(command_first: bool):
+    """A compiled target at tick 5 of a session, y[5] sent, whose thread looks at the socket only after
+    the deadline of u[5] passed (a stall, set up by its clock), with the host's command for tick 5
+    queued: sent 2 ms before the deadline (``command_first``) or 2 ms after it. Served until the
+    host is gone (50 ms); (the target's stats, the frames the host got)."""
+    from hw.target_kernel import TargetState, serve_session
+    from hw.target_loop import TargetLoop
+
+    key, skey = new_key(), new_key()
+    target = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target.bind((HOST, 0))
+    target.setblocking(False)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind((HOST, 0))
+    host.settimeout(2.0)
+    ts_ns, dl_ns = round(1e9 / RIG.fs_hz), round(RIG.delay_s * 1e9)
+    try:
+        loop = TargetLoop(target, LinearRig(RIG, noise=False), key=key, ts_ns=ts_ns, deadline_ns=dl_ns,
+                          miss_limit=1000, session_timeout_s=0.05, limits=FrameLimits.from_rig(RIG),
+                          dac_max_V=RIG.dac.range_V, resolution_m=RIG.sensor.resolution_m)
+        loop.new_session(7, skey, host.getsockname())
+        st = loop.st
+        st[TargetState.SEND_NOW] = 0
+        st[TargetState.RUNNING] = st[TargetState.AWAITING] = 1
+        st[TargetState.PHASE] = 1  # y[n] sent, waiting for u[n]
+        st[TargetState.TICK] = st[TargetState.SENT_TICK] = 5
+        command = bytes(FrameEncoder().command(7, 5, 0.5, 0.25, ARM, key=skey))
+        if command_first:
+            host.sendto(command, target.getsockname())
+            time.sleep(0.002)
+        deadline = time.monotonic_ns()
+        if not command_first:
+            time.sleep(0.002)
+            host.sendto(command, target.getsockname())
+        st[TargetState.T0] = deadline - 5 * ts_ns - dl_ns  # t_5 + d: the moment chosen above
+        st[TargetState.LAST_HEARD] = time.monotonic_ns()
+        serve_session(*loop._args())  # returns when the silent host is gone
+        dec = FrameDecoder(accept=(FrameType.SENSOR,), reuse=False)
+        y6 = dec.decode(host.recv(200))
+        return loop.stats, y6
+    finally:
+        target.close()
+        host.close()
+
+
+def test_a_command_is_judged_by_when_it_arrived_not_by_when_a_stalled_target_read_it():
+    """The socket stamps each datagram's arrival: a command that came before the deadline is applied
+    though the target's thread read it after (counted late_read), as a rig's hardware would; one
+    that came after the deadline is a miss. y[6] reports what was applied over tick 5."""
+    from hw.target_kernel import TargetStats
+
+    stats, y6 = _stalled_target(command_first=True)
+    assert (y6.tick, y6.u_f, y6.u_c) == (6, 0.5, 0.25) and y6.status & Status.ARMED
+    assert stats[TargetStats.LATE_READ] == 1 and stats[TargetStats.COMMANDS] == 1
+    stats, y6 = _stalled_target(command_first=False)
+    assert (y6.tick, y6.u_f, y6.u_c) == (6, 0.0, 0.0) and not y6.status & Status.ARMED
+    assert stats[TargetStats.LATE_READ] == 0 and stats[TargetStats.COMMANDS] == 0
+    assert stats[TargetStats.MISSED] >= 1 and stats[TargetStats.STALE] == 1

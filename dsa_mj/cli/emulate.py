@@ -186,7 +186,7 @@ def serve(options: EmulatorOptions) -> int:
                "sessions": st.sessions, "ticks": st.ticks, "commands": st.commands, "missed": st.missed,
                "stale": st.stale, "overruns": st.overruns, "reanchored": st.reanchored, "foreign": st.foreign,
                "reset_refused": st.reset_refused, "reset_repeated": st.reset_repeated,
-               "unauthenticated": st.unauthenticated,
+               "unauthenticated": st.unauthenticated, "late_read": st.late_read,
                "out_of_range": st.out_of_range,
                "link_watchdog": st.link_watchdog, "armed": em.armed, "applied_V": list(em.applied),
                "rejected": {r.value: v for r, v in st.rejected.items()},
