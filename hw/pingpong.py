@@ -41,8 +41,10 @@ from hw.ccall import flush_stale
 from hw.protocol import SIZE, FrameType
 from hw.realtime import (
     MSG_DONTWAIT,
+    arrival_ns,
     c_recv,
     c_send,
+    enable_rx_stamps,
     monotonic_ns,
     release_realtime,
     request_realtime,
@@ -65,9 +67,9 @@ HOST_GRACE_S = 5.0  #: the host's loop ends by itself after this long without a 
 def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
     """Send ``len(sent)`` frames every ``period_ns`` (the tick at TICK_AT), poll for answers in
     between and for DRAIN_S after the last (ctl[0]: frames sent so far; ctl[1] != 0 from another
-    thread: stop after this tick); fill sent[k] (send time, ns), rtt[k] (answer k's receive
-    time - sent[k], ns; -1: no answer), start_late[k] (send time - due time, ns; more than a period:
-    an overrun, and the clock re-anchors). Returns the number of failed sends."""
+    thread: stop after this tick); fill sent[k] (send time, ns), rtt[k] (answer k's arrival, the
+    socket's receive stamp, - sent[k], ns; -1: no answer), start_late[k] (send time - due time, ns;
+    more than a period: an overrun, and the clock re-anchors). Returns the number of failed sends."""
     n = sent.shape[0]
     rx_cap = rx.shape[0]
     answered = 0
@@ -101,7 +103,7 @@ def _target_loop(fd, period_ns, tx, rx, sent, rtt, start_late, ctl, ts):
             break
         m = c_recv(fd, rx, rx_cap, MSG_DONTWAIT)
         if m == COMMAND_SIZE:
-            t_rx = monotonic_ns(ts)
+            t_rx = arrival_ns(fd, ts, monotonic_ns(ts))  # when it arrived (as the emulator judges it)
             tick = np.uint64(0)
             for b in range(8):
                 tick |= np.uint64(rx[TICK_AT + b]) << np.uint64(8 * b)
@@ -324,6 +326,7 @@ def measure_round_trip(seconds: float, deadlines_s: Sequence[float] = DEFAULT_DE
 
     ctx = multiprocessing.get_context("spawn")
     sock = _udp_socket()
+    enable_rx_stamps(sock)
     parent, child = ctx.Pipe()
     host = ctx.Process(target=_host_process, name="dsa-mj pingpong host",
                        args=(child, sock.getsockname()[1], None if cpus is None else cpus[1], fifo),
