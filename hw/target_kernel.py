@@ -400,7 +400,12 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
             st[TargetState.PHASE] = _PH_WAIT_CMD
             continue
         cmd = False
-        if now < t_n + dl:
+        # the deadline: d after y[n] was due, or after it left if the target's own stall sent it late
+        # (a rig's hardware sends on time: the host is not charged with the target's lateness)
+        t_dl = t_n + dl
+        if not st[TargetState.LATE] and st[TargetState.SENT_TICK] == st[TargetState.TICK]:
+            t_dl = max(t_dl, t_sent[st[TargetState.TICK] % RING] + dl)
+        if now < t_dl:
             r = _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts)
             if r == _R_RESET:
                 return EV_RESET
@@ -414,7 +419,7 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
             if r == _R_RESET:
                 return EV_RESET
             if r == _R_CMD:
-                if st[TargetState.ARRIVED] <= t_n + dl:
+                if st[TargetState.ARRIVED] <= t_dl:
                     cmd = True
                     stats[TargetStats.LATE_READ] += 1
                 else:

@@ -5,7 +5,8 @@ Per tick n (the timing contract, dsa_mj/rig.py; hw/PROTOCOL.md):
 
 1. at t_n = t_0 + n Ts (CLOCK_MONOTONIC, busy-polling the socket until then) y[n] is sampled from the
    plant kernel's state, encoded (SENSOR, CRC32) and sent;
-2. until t_n + d (the deadline, default ``RigParams.delay_s``) the socket is busy-polled
+2. until t_n + d (the deadline, default ``RigParams.delay_s``; d after y[n] actually left if the
+   target's own stall sent it late: the host is not charged with it) the socket is busy-polled
    (``MSG_DONTWAIT``) for the COMMAND answering tick n; each datagram gets the decoder's checks
    (hw/frames_target.py: length, magic, version, type, CRC, ranges), then the session, the peer's
    address and the HMAC tag under the session's key: a malformed or stranger's frame is counted

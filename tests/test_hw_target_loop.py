@@ -244,12 +244,12 @@ def test_the_compiled_target_serves_a_udp_host():
         em.stop()
 
 
-def _stalled_target(command_first: bool):
+def _at_tick_5(ts_ns: int, dl_ns: int, arrange):
     """A compiled target at tick 5 of a session, y[5] sent, whose thread looks at the socket only after
-    the deadline of u[5] passed (a stall, set up by its clock), with the host's command for tick 5
-    queued: sent 2 ms before the deadline (``command_first``) or 2 ms after it. Served until the
-    host is gone (50 ms); (the target's stats, the frames the host got)."""
-    from hw.target_kernel import TargetState, serve_session
+    what ``arrange(send_command, st, t_sent)`` set up (its clock, the host's command for tick 5
+    queued); served until the silent host is gone (50 ms). (The target's stats, y[6] as the host got
+    it: what was applied over tick 5.)"""
+    from hw.target_kernel import RING, TargetState, serve_session
     from hw.target_loop import TargetLoop
 
     key, skey = new_key(), new_key()
@@ -259,7 +259,7 @@ def _stalled_target(command_first: bool):
     host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     host.bind((HOST, 0))
     host.settimeout(2.0)
-    ts_ns, dl_ns = round(1e9 / RIG.fs_hz), round(RIG.delay_s * 1e9)
+    command = bytes(FrameEncoder().command(7, 5, 0.5, 0.25, ARM, key=skey))
     try:
         loop = TargetLoop(target, LinearRig(RIG, noise=False), key=key, ts_ns=ts_ns, deadline_ns=dl_ns,
                           miss_limit=1000, session_timeout_s=0.05, limits=FrameLimits.from_rig(RIG),
@@ -270,23 +270,35 @@ def _stalled_target(command_first: bool):
         st[TargetState.RUNNING] = st[TargetState.AWAITING] = 1
         st[TargetState.PHASE] = 1  # y[n] sent, waiting for u[n]
         st[TargetState.TICK] = st[TargetState.SENT_TICK] = 5
-        command = bytes(FrameEncoder().command(7, 5, 0.5, 0.25, ARM, key=skey))
-        if command_first:
-            host.sendto(command, target.getsockname())
-            time.sleep(0.002)
-        deadline = time.monotonic_ns()
-        if not command_first:
-            time.sleep(0.002)
-            host.sendto(command, target.getsockname())
-        st[TargetState.T0] = deadline - 5 * ts_ns - dl_ns  # t_5 + d: the moment chosen above
+        loop.t_sent[5 % RING] = -(1 << 62)  # y[5] left on time unless arranged otherwise
+        arrange(lambda: host.sendto(command, target.getsockname()), st, loop.t_sent)
         st[TargetState.LAST_HEARD] = time.monotonic_ns()
         serve_session(*loop._args())  # returns when the silent host is gone
-        dec = FrameDecoder(accept=(FrameType.SENSOR,), reuse=False)
-        y6 = dec.decode(host.recv(200))
+        y6 = FrameDecoder(accept=(FrameType.SENSOR,), reuse=False).decode(host.recv(200))
         return loop.stats, y6
     finally:
         target.close()
         host.close()
+
+
+def _stalled_target(command_first: bool):
+    """The deadline of u[5] passed before the target's thread looks (a stall, set by its clock); the
+    host's command was sent 2 ms before that deadline (``command_first``) or 2 ms after it."""
+    from hw.target_kernel import TargetState
+
+    ts_ns, dl_ns = round(1e9 / RIG.fs_hz), round(RIG.delay_s * 1e9)
+
+    def arrange(send, st, t_sent):
+        if command_first:
+            send()
+            time.sleep(0.002)
+        deadline = time.monotonic_ns()
+        if not command_first:
+            time.sleep(0.002)
+            send()
+        st[TargetState.T0] = deadline - 5 * ts_ns - dl_ns  # t_5 + d: the moment chosen above
+
+    return _at_tick_5(ts_ns, dl_ns, arrange)
 
 
 def test_a_command_is_judged_by_when_it_arrived_not_by_when_a_stalled_target_read_it():
@@ -302,3 +314,22 @@ def test_a_command_is_judged_by_when_it_arrived_not_by_when_a_stalled_target_rea
     assert (y6.tick, y6.u_f, y6.u_c) == (6, 0.0, 0.0) and not y6.status & Status.ARMED
     assert stats[TargetStats.LATE_READ] == 0 and stats[TargetStats.COMMANDS] == 0
     assert stats[TargetStats.MISSED] >= 1 and stats[TargetStats.STALE] == 1
+
+
+def test_a_sensor_frame_the_target_sent_late_leaves_the_host_its_whole_deadline():
+    """A slow rig (Ts 10 ms, d 4 ms) whose y[5] left 3 ms after it was due (the target's own stall):
+    the host's answer, 1 ms after y[5] left, is past t_5 + d but within d of y[5]'s departure: on
+    time (a rig's hardware sends on time; the target's lateness is not the host's)."""
+    from hw.target_kernel import TargetState, TargetStats
+
+    ts_ns, dl_ns = 10_000_000, 4_000_000
+
+    def arrange(send, st, t_sent):
+        base = time.monotonic_ns()
+        send()  # arrives at ~base
+        st[TargetState.T0] = base - 6_000_000 - 5 * ts_ns  # t_5 = base - 6 ms: t_5 + d = base - 2 ms
+        t_sent[5] = base - 3_000_000  # y[5] left at base - 3 ms: its deadline base + 1 ms
+
+    stats, y6 = _at_tick_5(ts_ns, dl_ns, arrange)
+    assert (y6.tick, y6.u_f, y6.u_c) == (6, 0.5, 0.25) and y6.status & Status.ARMED
+    assert stats[TargetStats.COMMANDS] >= 1 and stats[TargetStats.STALE] == 0
