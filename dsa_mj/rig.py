@@ -167,6 +167,11 @@ class CompiledLoopRig(Protocol):
     (dsa_mj.control.kernel.CompiledController) and no per-tick recorder or outside supervisor
     is given; the rows it writes are the Python engine's (dsa_mj.loop.signals.SIGNALS)."""
 
+    #: what the OS granted the last compiled run (hw.realtime.Scheduling), None before one
+    scheduling: object | None
+    #: the last compiled run's timing against the rig (misses, catch-ups: result.json), None before one
+    timing: dict[str, int] | None
+
     def compiled_loop_refusal(self, kernel) -> str | None:
         """Why this rig cannot run the loop compiled with the controller ``kernel`` (a
         dsa_mj.control.kernel.ControllerKernel) now (one clause), or None; compiles and warms what

@@ -185,25 +185,40 @@ def cpu_kept_free(cpu: int | None) -> Iterator[None]:
     busy-polling loop is then pinned to (:func:`pin_cpu`) is its own, as an isolated core is on a
     rig host, and the interpreter's other threads (the main thread's polling, a recorder's) run
     beside the other busy loop, not in its way. The threads' CPUs come back at the end (those
-    started in the block keep theirs). ``cpu`` None: nothing changes."""
-    saved: dict[int, set[int]] = {}
+    started in the block, with the narrowed set, get the starter's; a thread that set its own CPUs
+    meanwhile keeps them). ``cpu`` None: nothing changes."""
+    saved: dict[int, tuple[set[int], set[int]]] = {}  # tid: (its CPUs before, what it was given)
+    original = os.sched_getaffinity(0)
     if cpu is not None:
         for tid in _thread_ids():
             try:
                 allowed = os.sched_getaffinity(tid)
                 if cpu in allowed and len(allowed) > 1:
                     os.sched_setaffinity(tid, allowed - {cpu})
-                    saved[tid] = allowed
+                    saved[tid] = (allowed, allowed - {cpu})
             except OSError:  # the thread ended, or not permitted: it stays where it is
                 continue
     try:
         yield
     finally:
-        for tid, allowed in saved.items():
-            try:
-                os.sched_setaffinity(tid, allowed)
-            except OSError:
-                continue
+        if cpu is not None:
+            _give_back(saved, original, original - {cpu})
+
+
+def _give_back(saved: dict[int, tuple[set[int], set[int]]], original: set[int], narrowed: set[int]) -> None:
+    """The threads cpu_kept_free moved get their CPUs back unless they chose others meanwhile; those
+    started in its block with the narrowed set get the starter's original set."""
+    for tid in _thread_ids():
+        try:
+            now = os.sched_getaffinity(tid)
+            if tid in saved:
+                before, given = saved[tid]
+                if now == given:
+                    os.sched_setaffinity(tid, before)
+            elif now == narrowed and len(original) > len(narrowed):
+                os.sched_setaffinity(tid, original)
+        except OSError:
+            continue
 
 
 def _thread_ids() -> list[int]:

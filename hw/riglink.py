@@ -85,6 +85,8 @@ class LinkFloat(Slots):
     SAT_TICKS_MAX = "ticks the coarse force may sit at its limit"
     STOP_U_F = "u_f of the stopping tick, V"
     STOP_U_C = "u_c of the stopping tick, V"
+    BEHIND_U_F = "the fine DAC output over tick n that y[n+1] reported, when the host fell behind after n, V"
+    BEHIND_U_C = "the coarse DAC output over tick n that y[n+1] reported, when the host fell behind, V"
 
 
 # plain ints in the kernels (an IntEnum member does not store into an array)
@@ -229,7 +231,8 @@ def await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, r
     a newer one supersedes then leaves what the host must still check and record of its tick k
     (k - expected = i): x_f and x_c in ``out``'s row ``row0 + k`` (if the record has it), its status
     and missed_run in ``held_i[:, i]``, and the DAC outputs over tick k (what y[k+1] reports) in
-    ``held_u[:, i]``. Frames missing between queued ones are lost (strict: a fault)."""
+    ``held_u[:, i]``; the outputs over tick expected - 1 (what y[expected] reported) in flt
+    BEHIND_U_F / BEHIND_U_C. Frames missing between queued ones are lost (strict: a fault)."""
     deadline = monotonic_ns(ts) + link[Link.TIMEOUT_NS]
     while True:
         n = recv_frame(link, rx, deadline, ts)
@@ -278,6 +281,9 @@ def await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, r
         i = cur - expected  # the superseded frame's place among the ticks never answered
         within = t - expected <= behind
         if within:
+            if i == 0:  # y[expected] superseded: what it reported was output over the tick answered last
+                flt[LinkFloat.BEHIND_U_F] = flt[LinkFloat.APPLIED_U_F]
+                flt[LinkFloat.BEHIND_U_C] = flt[LinkFloat.APPLIED_U_C]
             row = row0 + cur
             if row < out.shape[1]:
                 out[Signal.x_f_meas, row] = flt[LinkFloat.X_F]

@@ -17,8 +17,9 @@ hw.driver.UdpRig; the timing contract, dsa_mj/rig.py), with no interpreter work:
    datagrams (nothing listens) is not told apart from silence: LINK_LOST after the timeout. A
    host that fell behind while armed (y[n+1] and newer queued) trips, or, within
    UdpRig.behind_max (timing studies), catches up: the controller steps through each tick it
-   never answered, on the frames queued (its estimator and integrators keep the rig's time), each
-   is checked and recorded as every tick is (:func:`_held_rows`), and the newest is answered;
+   never answered, on the frames queued (its estimator and integrators keep the rig's time, and its
+   applied-command slots get the outputs the target held), each is checked and recorded as every
+   tick is (:func:`_held_rows`), and the newest is answered;
 6. stop if |x_f - x_c| >= stroke.
 
 Every way out of the kernel (the end, a stop, a trip, a link fault, an interrupt) sends a DISARM
@@ -156,18 +157,30 @@ def _write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_c, u_f
 
 
 @njit(nogil=True, cache=True)
-def _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n, skipped, tick, r_arr, rd_arr, rdd_arr,
-               held_i, held_u, sup_lim, sup_st, ctl, flt, sat):
+def _set_applied(cst, applied, u_f, u_c):
+    if applied[0] != NO_SLOT:
+        cst[applied[0]] = u_f
+    if applied[1] != NO_SLOT:
+        cst[applied[1]] = u_c
+
+
+@njit(nogil=True, cache=True)
+def _held_rows(step, coef, cst, slots, applied, extra_slots, out, extra_out, n, skipped, tick, r_arr, rd_arr,
+               rdd_arr, held_i, held_u, sup_lim, sup_st, ctl, flt, sat):
     """The ticks n+1 .. n+skipped the host fell behind on (never answered: the target held its
     outputs). Each is caught up on and checked as every tick is: x_f lock, the stroke, the
     controller's step on y[m] and r[m] (its estimator and integrators keep the rig's time; the
-    command it computes is never sent), the target's reports, the supervisor's checks on the outputs
-    the target held (stuck sensor, saturation), the coarse force's saturation. Their rows: y[m] as
-    the rig measured it, the controller's signals of its step, and the DAC outputs the target reports
-    for u. Returns (end, end_tick, sat): end -1 when every one passed."""
+    command it computes is never sent; the controller's applied-command slots, ``applied``, get what
+    the target did apply, so that its estimator is fed the rig's input), the target's reports, the
+    supervisor's checks on the outputs the target held (stuck sensor, saturation), the coarse force's
+    saturation. Their rows: y[m] as the rig measured it, the controller's signals of its step, and
+    the DAC outputs the target reports for u; row n's u too (the command of tick n came late).
+    Returns (end, end_tick, sat): end -1 when every one passed."""
     n_ticks = out.shape[1]
     stroke, sat_limit = flt[LinkFloat.STROKE], flt[LinkFloat.SAT_LIMIT]
     sat_max = flt[LinkFloat.SAT_TICKS_MAX]
+    out[Signal.u_f, n], out[Signal.u_c, n] = flt[LinkFloat.BEHIND_U_F], flt[LinkFloat.BEHIND_U_C]
+    _set_applied(cst, applied, flt[LinkFloat.BEHIND_U_F], flt[LinkFloat.BEHIND_U_C])
     for m in range(n + 1, min(n + skipped, n_ticks - 1) + 1):
         i = m - n - 1
         status, missed = held_i[0, i], held_i[1, i]
@@ -181,7 +194,9 @@ def _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n, skipped, 
         code, u_f_c, u_c_c = step(coef, cst, x_f_m, r_arr[m], rd_arr[m], rdd_arr[m])
         if code != _OK:
             flt[LinkFloat.STOP_U_F], flt[LinkFloat.STOP_U_C] = u_f_c, u_c_c
+            flt[LinkFloat.X_F] = x_f_m  # the input of the stopping step, for its message
             return (E_BAD_INPUT if code == _BAD_INPUT else E_BAD_OUTPUT), m, sat
+        _set_applied(cst, applied, u_f_m, u_c_m)
         _write_row(out, extra_out, m, cst, slots, extra_slots, r_arr[m], x_f_m, x_c_m, u_f_m, u_c_m)
         ctl[Ctl.ROWS] = m + 1
         tripped = sv.observe_target(sup_lim, sup_st, tick_m, status, missed) != sv.C_NONE
@@ -199,8 +214,8 @@ def _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n, skipped, 
     return -1, 0, sat
 
 
-def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, ff, out, ctl, link,
-             rejects, flt, sup_lim, sup_st, lim_i, hk, rx, tx, times):
+def _run_rig(step, coef, cst, slots, applied, extra_slots, extra_out, r_arr, rd_arr, rdd_arr, ff, out, ctl,
+             link, rejects, flt, sup_lim, sup_st, lim_i, hk, rx, tx, times):
     """The run (see the module docstring); returns the RunEnd (also in ctl[END]). extra_slots: the
     state slots of the controller's declared signals, written to extra_out (len(extra_slots), ticks)
     after each step, with the row. ff: (2, ticks) the learned feedforward added to the controller's
@@ -290,9 +305,9 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
             ctl[Ctl.CATCH_UPS] += 1
             ctl[Ctl.HELD] += skipped
             ctl[Ctl.MOST_BEHIND] = max(ctl[Ctl.MOST_BEHIND], skipped)
-            held_end, held_tick, sat = _held_rows(step, coef, cst, slots, extra_slots, out, extra_out, n,
-                                                  skipped, tick, r_arr, rd_arr, rdd_arr, held_i, held_u,
-                                                  sup_lim, sup_st, ctl, flt, sat)
+            held_end, held_tick, sat = _held_rows(step, coef, cst, slots, applied, extra_slots, out,
+                                                  extra_out, n, skipped, tick, r_arr, rd_arr, rdd_arr,
+                                                  held_i, held_u, sup_lim, sup_st, ctl, flt, sat)
             if held_end >= 0:
                 end, end_tick = held_end, held_tick
                 break
@@ -316,7 +331,7 @@ def _run_rig(step, coef, cst, slots, extra_slots, extra_out, r_arr, rd_arr, rdd_
 
 _F8, _I8, _U8 = types.float64[::1], types.int64[::1], types.uint8[::1]
 #: the kernel's one signature: any controller step (STEP_TYPE) runs in the same machine code
-KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _I8, types.float64[:, ::1], _F8, _F8, _F8,
+KERNEL_SIGNATURE = types.int64(STEP_TYPE, _F8, _F8, _I8, _I8, _I8, types.float64[:, ::1], _F8, _F8, _F8,
                                types.float64[:, ::1], types.float64[:, ::1], _I8, _I8, _I8, _F8, _F8, _F8,
                                _I8, _U8, _U8, _U8, types.int64[:, ::1])
 _kernel = None
@@ -344,7 +359,8 @@ def warm_up(kernel: ControllerKernel) -> None:
     la = LinkArrays.new(fd=-1, session=0, session_key=bytes(32), limits=UNLIMITED)
     none = np.zeros(0)
     compile_kernel()(kernel.step, kernel.coef.copy(), kernel.state.copy(), kernel.recorded_slots,
-                     kernel.extra_slots, np.zeros((len(kernel.extra_signals), 0)), none, none, none,
+                     kernel.applied_slots, kernel.extra_slots, np.zeros((len(kernel.extra_signals), 0)),
+                     none, none, none,
                      np.zeros((2, 0)), np.zeros((len(Signal), 0)), np.zeros(len(Ctl), dtype=np.int64),
                      la.link, la.rejects, la.flt, sv.limits_array_zero(), sv.new_state(), la.lim_i, la.hk,
                      la.rx, la.tx, np.zeros((2, 0), dtype=np.int64))
@@ -412,9 +428,9 @@ def run(job: LoopJob, kernel: ControllerKernel, la: LinkArrays, sup_lim: np.ndar
     compile_kernel()
     ctl = np.zeros(len(Ctl), dtype=np.int64)
     r_arr, rd_arr, rdd_arr = job.refs
-    args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, kernel.extra_slots,
-            job.controller_out, r_arr, rd_arr, rdd_arr, job.feedforward, job.out, ctl, la.link, la.rejects,
-            la.flt, sup_lim, sup_st, la.lim_i, la.hk, la.rx, la.tx, times)
+    args = (kernel.step, kernel.coef, kernel.state, kernel.recorded_slots, kernel.applied_slots,
+            kernel.extra_slots, job.controller_out, r_arr, rd_arr, rdd_arr, job.feedforward, job.out, ctl,
+            la.link, la.rejects, la.flt, sup_lim, sup_st, la.lim_i, la.hk, la.rx, la.tx, times)
     worker = _Worker(args, realtime, cpu)
     rec, chunk = job.block_recorder, job.chunk
     every = job.progress_every if job.progress is not None else 0

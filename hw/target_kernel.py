@@ -329,7 +329,11 @@ def _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys,
         return _R_NONE
     now = monotonic_ns(ts)
     st[TargetState.LAST_HEARD] = now
-    arrived = arrival_ns(cfg[TargetCfg.FD], ts, now) if cfg[TargetCfg.STAMPED] else now
+    arrived = now
+    if cfg[TargetCfg.STAMPED]:  # a stamp before y[n] left (a step of the real-time clock): not trusted
+        stamp = arrival_ns(cfg[TargetCfg.FD], ts, now)
+        if stamp >= t_sent[st[TargetState.SENT_TICK] % RING]:
+            arrived = stamp
     st[TargetState.ARRIVED] = arrived
     tick = fk.rd_i64(rx, fk.C_TICK)
     if st[TargetState.RUNNING] and st[TargetState.LAT_TICK] < tick <= st[TargetState.SENT_TICK] < tick + RING:
@@ -412,9 +416,10 @@ def serve_session(cfg, st, out, stats, lat, t_sent, faults, lim, rx, tx, src, sr
             if r != _R_CMD:
                 continue
             cmd = True
-        elif cfg[TargetCfg.STAMPED] and st[TargetState.AWAITING]:
+        elif cfg[TargetCfg.STAMPED] and st[TargetState.AWAITING] and now < t_n + ts_ns:
             # past the deadline, and the target was not looking (its thread stalled): what is queued
-            # is judged by when it arrived, as a rig's hardware stamps it
+            # is judged by when it arrived, as a rig's hardware stamps it (read until the next tick
+            # is due at most: a stream of other datagrams does not hold the clock)
             r = _receive(cfg, st, out, stats, lat, t_sent, lim, rx, src, srclen, peer, keys, ctx, dig, ts)
             if r == _R_RESET:
                 return EV_RESET

@@ -186,7 +186,8 @@ class TargetLoop:
         self.ts = np.zeros(2, dtype=np.int64)
         self.compile_s = self._compile()
 
-    def _args(self) -> tuple:
+    def kernel_args(self) -> tuple:
+        """The arguments of :func:`serve_session` for this target, in its order."""
         return (self.cfg, self.st, self.out, self.stats, self.lat, self.t_sent, self.faults, self.lim,
                 self.rx, self.tx, self.src, self.srclen, self.peer, self.pfd, self.keys, self.ctx, self.dig,
                 self.ts, *self.rig.kernel_arrays())
@@ -194,7 +195,7 @@ class TargetLoop:
     def _compile(self) -> float:
         t0 = perf_counter()
         self.st[TargetState.STOP] = 1  # returns at once: this call only compiles
-        serve_session(*self._args())
+        serve_session(*self.kernel_args())
         self.st[:] = 0
         return perf_counter() - t0
 
@@ -228,7 +229,7 @@ class TargetLoop:
 
         def work() -> None:
             try:
-                result.append(serve_session(*self._args()))
+                result.append(serve_session(*self.kernel_args()))
             except BaseException as e:  # handed to the caller
                 result.append(e)
 

@@ -185,17 +185,20 @@ def test_faults_stop_the_compiled_loop_as_the_python_engine(fault):
 @njit(STEP_SIGNATURE, cache=True)
 def stalling_step(coef, state, x_f, r, r_d, r_dd):
     """pd_step's law plus u_f0 = coef[4] (the lens swings: x_f moves); at step coef[2] the host stalls:
-    it busy-waits coef[3] ns before answering. state: the steps taken, the x_f of the last."""
+    it busy-waits coef[3] ns before answering. state: the steps taken, the x_f of the last, u_f as
+    applied (the slot the loop corrects when the rig held its outputs), its value as this step found it."""
     n = state[0]
     state[0] = n + 1.0
     state[1] = x_f
+    state[3] = state[2]
     if n == coef[2]:
         ts = np.zeros(2, dtype=np.int64)
         t_end = monotonic_ns(ts) + coef[3]
         while monotonic_ns(ts) < t_end:
             pass
     e = r - x_f
-    return CtrlStatus.OK, coef[0] * e + coef[4], coef[1] * e
+    state[2] = coef[0] * e + coef[4]
+    return CtrlStatus.OK, state[2], coef[1] * e
 
 
 class StallingController(PdController):
@@ -203,11 +206,12 @@ class StallingController(PdController):
 
     def __init__(self, at: int, stall_s: float):
         self.coef = np.array([20.0, 2.0, float(at), stall_s * 1e9, 0.5])
-        self.state = np.zeros(2)
+        self.state = np.zeros(4)
 
     def controller_kernel(self):
-        return ControllerKernel(stalling_step, self.coef, self.state,
-                                extra_signals=(("steps", "", 0), ("x_f_seen", "m", 1)))
+        return ControllerKernel(stalling_step, self.coef, self.state, slot_u_f_applied=2,
+                                extra_signals=(("steps", "", 0), ("x_f_seen", "m", 1),
+                                               ("u_f_applied_seen", "V", 3)))
 
 
 def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
@@ -245,6 +249,10 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     np.testing.assert_array_equal(steps, np.arange(1, 2001))  # one step per tick: none skipped
     x_f = caught["x_f_meas"]  # x_f as the rig measured it (the frames the host drained): no jump
     np.testing.assert_array_equal(caught.controller_signals["x_f_seen"], x_f)  # each step on its y[m]
+    # and each step took as applied over the tick before what the record says the rig applied
+    # there: the command it sent, or over the ticks never answered (and the one answered late) the
+    # outputs the target held
+    np.testing.assert_array_equal(caught.controller_signals["u_f_applied_seen"][1:], caught["u_f"][:-1])
     # rows of ticks never answered (the stall's, and any of this VM's own): the command held
     held = np.flatnonzero((np.diff(caught["u_f"]) == 0) & (np.diff(caught["u_c"]) == 0)) + 1
     assert np.any((held > 400) & (held <= 402)), held[:20]  # the ticks the stall at step 400 held up
@@ -255,12 +263,15 @@ def test_a_host_that_fell_behind_trips_unless_a_timing_study_lets_it_catch_up():
     np.testing.assert_array_equal(caught["e"], caught["r"] - x_f)
     r = tr1(t0_s=0.005).evaluate(np.arange(2000) / RIG.fs_hz)[0]
     np.testing.assert_allclose(caught["r"], r, rtol=0, atol=1e-12)  # held rows too: r along the move
-    assert srig.inner.stats.late >= held.size and after == (False, (0.0, 0.0))
+    assert after == (False, (0.0, 0.0))
     timing = srig.timing  # what result.json reports of the run: the stall counted (in one catch-up or
     # a few catch-ups: the VM's own stalls split it)
     assert 1 <= timing["catch_ups"] <= timing["ticks_never_answered"]
     assert 1 <= timing["longest_catch_up_ticks"] <= timing["ticks_never_answered"]
-    assert timing["target_missed"] >= timing["ticks_never_answered"] >= held.size
+    # the rows held: the ticks never answered and, of each catch-up, the tick answered too late
+    assert srig.inner.stats.late == timing["ticks_never_answered"]
+    assert timing["ticks_never_answered"] + timing["catch_ups"] >= held.size
+    assert timing["target_missed"] >= timing["ticks_never_answered"]
 
 
 def test_a_timing_study_sizes_the_receive_buffer_for_the_frames_of_a_stall():

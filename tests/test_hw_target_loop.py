@@ -273,7 +273,7 @@ def _at_tick_5(ts_ns: int, dl_ns: int, arrange):
         loop.t_sent[5 % RING] = -(1 << 62)  # y[5] left on time unless arranged otherwise
         arrange(lambda: host.sendto(command, target.getsockname()), st, loop.t_sent)
         st[TargetState.LAST_HEARD] = time.monotonic_ns()
-        serve_session(*loop._args())  # returns when the silent host is gone
+        serve_session(*loop.kernel_args())  # returns when the silent host is gone
         y6 = FrameDecoder(accept=(FrameType.SENSOR,), reuse=False).decode(host.recv(200))
         return loop.stats, y6
     finally:

@@ -142,7 +142,9 @@ class FusedController:
             return None
         coef, state = arrays
         return ControllerKernel(fused.step, coef, state, slot_r_c=int(CtrlState.R_C),
-                                slot_xhat_c=int(CtrlState.KF_XC), slot_sigma=int(CtrlState.SIGMA))
+                                slot_xhat_c=int(CtrlState.KF_XC), slot_sigma=int(CtrlState.SIGMA),
+                                slot_u_f_applied=int(CtrlState.U_F_PREV),
+                                slot_u_c_applied=int(CtrlState.U_C_PREV))
 
     def reset(self, x_f0: float = 0.0) -> None:
         """At rest with x_f = x_c = r = x_f0 (m): every state consistent, commands zero."""

@@ -18,10 +18,11 @@ the loops take it as a first-class function of type :data:`STEP_TYPE`, so that t
 
 A controller offers its kernel through ``controller_kernel()`` (:class:`CompiledController`),
 returning a :class:`ControllerKernel`: the step, the two arrays, which state slots hold the
-recorded signals r_c, xhat_c, sigma (``NO_SLOT``: not recorded, NaN in the record), and the
-controller's own extra signals (``extra_signals``: (name, unit, state slot) each, recorded in
-``LoopResult.controller_signals``). How to write one: docs/compiled-controller.md. No project
-imports beyond the slot layouts: control and loops build on it.
+recorded signals r_c, xhat_c, sigma (``NO_SLOT``: not recorded, NaN in the record), which hold
+the command as applied (its estimator's input; the rig loop corrects them when the rig held its
+outputs), and the controller's own extra signals (``extra_signals``: (name, unit, state slot)
+each, recorded in ``LoopResult.controller_signals``). How to write one: docs/compiled-controller.md.
+No project imports beyond the slot layouts: control and loops build on it.
 """
 
 from __future__ import annotations
@@ -76,6 +77,11 @@ class ControllerKernel:
     slot_xhat_c: int = NO_SLOT
     slot_sigma: int = NO_SLOT
     extra_signals: tuple[tuple[str, str, int], ...] = ()
+    #: the state slots of u_f[n] and u_c[n] as the next step takes them to have been applied (its
+    #: estimator's input); a loop that knows the rig applied something else (the rig loop catching
+    #: up after a stall: the target held its outputs) writes what the rig applied there. NO_SLOT: none
+    slot_u_f_applied: int = NO_SLOT
+    slot_u_c_applied: int = NO_SLOT
 
     def __post_init__(self) -> None:
         check_step(self.step)
@@ -87,7 +93,7 @@ class ControllerKernel:
                        if isinstance(a, np.ndarray) else type(a).__name__)
                 raise TypeError(f"ControllerKernel.{name} must be a 1-D C-contiguous float64 array, "
                                 f"got {got}")
-        for name in ("slot_r_c", "slot_xhat_c", "slot_sigma"):
+        for name in ("slot_r_c", "slot_xhat_c", "slot_sigma", "slot_u_f_applied", "slot_u_c_applied"):
             self._check_slot(name, getattr(self, name), allow_none=True)
         extra = tuple(tuple(e) for e in self.extra_signals)
         object.__setattr__(self, "extra_signals", extra)
@@ -111,6 +117,11 @@ class ControllerKernel:
     def recorded_slots(self) -> np.ndarray:
         """[slot_r_c, slot_xhat_c, slot_sigma] as an int64 array (what the compiled loops take)."""
         return np.array([self.slot_r_c, self.slot_xhat_c, self.slot_sigma], dtype=np.int64)
+
+    @property
+    def applied_slots(self) -> np.ndarray:
+        """[slot_u_f_applied, slot_u_c_applied] as an int64 array (what the compiled rig loop takes)."""
+        return np.array([self.slot_u_f_applied, self.slot_u_c_applied], dtype=np.int64)
 
     @property
     def extra_slots(self) -> np.ndarray:

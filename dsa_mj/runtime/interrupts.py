@@ -124,10 +124,10 @@ class Interrupts:
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.count += 1
-        _tell_listeners(signum)
         first = self.signum is None
         if first:
             self.signum = signum
+        _tell_listeners(signum)
         if self._shield:  # held; raised at the block's end if it is the command's first interrupt
             if first:
                 self._pending = signum
@@ -192,7 +192,10 @@ def request_stop(signum: int | None) -> None:
 
 def _tell_listeners(signum: int) -> None:
     for callback in tuple(_listeners):
-        callback(signum)
+        try:
+            callback(signum)
+        except Exception:  # a listener must not raise; if one does, the signal still stands
+            continue
 
 
 @contextlib.contextmanager
