@@ -69,7 +69,8 @@ def c_function(symbol: str, restype, *argtypes):
 KERNEL_SOURCES = ("../hw/ccall.py", "../hw/realtime.py", "../hw/protocol.py", "../hw/auth.py",
                   "../hw/frames_kernel.py", "../hw/frames_target.py", "../hw/supervise.py",
                   "../hw/riglink.py", "../hw/rigloop.py", "../hw/target_kernel.py", "../hw/pingpong.py",
-                  "kernels/slots.py", "control/kernel.py", "sim/linear_rig.py")
+                  "kernels/slots.py", "control/kernel.py", "sim/linear_rig.py", "loop/signals.py",
+                  "loop/rows.py")
 
 
 def flush_stale(namespace: dict, stamp: str) -> None:

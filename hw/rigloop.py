@@ -53,6 +53,7 @@ from numba import njit, types
 
 from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus
 from dsa_mj.kernels.slots import Slots
+from dsa_mj.loop.rows import write_row
 from dsa_mj.loop.signals import LoopJob, Signal
 from dsa_mj.runtime.interrupts import on_interrupt, shielded, stop_requested
 from hw import frames_kernel as fk
@@ -135,28 +136,6 @@ assert _SIG == tuple(range(len(Signal)))
 
 
 @njit(nogil=True, cache=True)
-def _write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_c, u_f, u_c):
-    """Row n of the record: y[n], r[n], the controller's recorded signals (its state after the
-    step) and the command u[n] the target applied over tick n."""
-    s_rc, s_xc, s_sig = slots[0], slots[1], slots[2]
-    out[Signal.r, n] = r
-    out[Signal.r_c, n] = cst[s_rc] if s_rc != NO_SLOT else np.nan
-    out[Signal.x_f_meas, n] = x_f_meas
-    out[Signal.x_f, n] = x_f_meas  # a lab rig: the two interferometers are the truth there is
-    out[Signal.x_c, n] = x_c
-    out[Signal.xhat_c, n] = cst[s_xc] if s_xc != NO_SLOT else np.nan
-    out[Signal.e, n] = r - x_f_meas
-    out[Signal.rel, n] = x_f_meas - x_c
-    out[Signal.u_f, n] = u_f
-    out[Signal.u_c, n] = u_c
-    out[Signal.sigma, n] = cst[s_sig] if s_sig != NO_SLOT else np.nan
-    out[Signal.lock_f, n] = 1.0
-    out[Signal.supervisor_ok, n] = 1.0
-    for i in range(extra_slots.shape[0]):
-        extra_out[i, n] = cst[extra_slots[i]]
-
-
-@njit(nogil=True, cache=True)
 def _set_applied(cst, applied, u_f, u_c):
     if applied[0] != NO_SLOT:
         cst[applied[0]] = u_f
@@ -197,7 +176,7 @@ def _held_rows(step, coef, cst, slots, applied, extra_slots, out, extra_out, n, 
             flt[LinkFloat.X_F] = x_f_m  # the input of the stopping step, for its message
             return (E_BAD_INPUT if code == _BAD_INPUT else E_BAD_OUTPUT), m, sat
         _set_applied(cst, applied, u_f_m, u_c_m)
-        _write_row(out, extra_out, m, cst, slots, extra_slots, r_arr[m], x_f_m, x_c_m, u_f_m, u_c_m)
+        write_row(out, extra_out, m, cst, slots, extra_slots, r_arr[m], x_f_m, x_f_m, x_c_m, u_f_m, u_c_m)
         ctl[Ctl.ROWS] = m + 1
         tripped = sv.observe_target(sup_lim, sup_st, tick_m, status, missed) != sv.C_NONE
         code, _, _ = sv.filter_command(sup_lim, sup_st, tick_m, tick_m, x_f_m, x_c_m, True,
@@ -253,7 +232,8 @@ def _run_rig(step, coef, cst, slots, applied, extra_slots, extra_out, r_arr, rd_
         u_f += ff[0, n]
         u_c += ff[1, n]
         x_c = flt[LinkFloat.X_C]
-        _write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_c, u_f, u_c)
+        # a lab rig: the two interferometers are the truth there is (x_f = x_f_meas)
+        write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, x_f_meas, x_c, u_f, u_c)
         ctl[Ctl.ROWS] = n + 1
         if abs(u_c) >= sat_limit:
             sat += 1.0

@@ -39,10 +39,11 @@ import numpy as np
 from numba import njit, typeof, types
 
 from dsa_mj.control.errors import non_finite_command, non_finite_input
-from dsa_mj.control.kernel import NO_SLOT, STEP_TYPE, ControllerKernel, CtrlStatus, kernel_of
+from dsa_mj.control.kernel import STEP_TYPE, ControllerKernel, CtrlStatus, kernel_of
 from dsa_mj.kernels.cache import flush_if_stale
 from dsa_mj.kernels.slots import Slots
-from dsa_mj.loop.signals import BlockRecorder, LoopJob, Signal, StopReason
+from dsa_mj.loop.rows import write_row
+from dsa_mj.loop.signals import BlockRecorder, LoopJob, StopReason
 from dsa_mj.runtime.interrupts import shielded, stop_requested
 from dsa_mj.sim.plant import Plant, PlantState, plant_step
 
@@ -65,32 +66,22 @@ class LoopState(Slots):
     SAT_TICKS = "consecutive ticks with |u_c| at the coarse force limit"
 
 
-class Recorded(Slots):
-    """``slots``: the controller's state slots of the recorded signals (``NO_SLOT``: NaN)."""
-
-    R_C = "the slot of r_c, m"
-    XHAT_C = "the slot of xhat_c, m"
-    SIGMA = "the slot of sigma"
-
-
 def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr, rd_arr, rdd_arr, ff, out,
                 ls, n0, n1, stroke_touch, sat_limit, sat_ticks_max):
     """Ticks n0 <= n < n1 of the closed loop; returns (SegmentEnd, n, u_f, u_c).
 
     step, coef, cst: the controller's kernel (dsa_mj/control/kernel.py: its step, coefficients and
-    state); slots: layout :class:`Recorded`; extra_slots: the state slots of its declared signals,
-    written to extra_out (len(extra_slots), ticks); plant: the plant's arrays (Plant.kernel_arrays(),
-    plant_step's arguments before u_f, u_c), st: its state array among them (PLANT_STATE_ARG); r_arr,
-    rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); ff: (2, ticks) the feedforward added to
-    u_f (row 0) and u_c (row 1), V (dsa_mj/loop/feedforward.py); out: (len(Signal), ticks), a row written
-    for every tick run; ls: layout LoopState.
+    state); slots: layout :class:`dsa_mj.loop.rows.Recorded`; extra_slots: the state slots of its
+    declared signals, written to extra_out (len(extra_slots), ticks); plant: the plant's arrays
+    (Plant.kernel_arrays(), plant_step's arguments before u_f, u_c), st: its state array among them
+    (PLANT_STATE_ARG); r_arr, rd_arr, rdd_arr: the reference per tick (m, m/s, m/s^2); ff: (2, ticks)
+    the feedforward added to u_f (row 0) and u_c (row 1), V (dsa_mj/loop/feedforward.py); out:
+    (len(Signal), ticks), a row written for every tick run; ls: layout LoopState.
     DONE (n = n1) or REFILL (n = the next tick: the plant must refill, then sample): continue
     from n. Any other end stops the run at tick n; ticks < n are in ``out``, except for
     FORCE_SATURATION, where tick n is too (as in the Python engine). u_f, u_c: the command of the
     stopping tick, for the message of BAD_OUTPUT.
     """
-    s_r_c, s_xhat_c, s_sigma = slots[Recorded.R_C], slots[Recorded.XHAT_C], slots[Recorded.SIGMA]
-    n_extra = extra_slots.shape[0]
     for n in range(n0, n1):
         if n > 0 and abs(st[PlantState.Q_FINE]) >= stroke_touch:  # the last step touched the end stop
             return SegmentEnd.END_STOP, n, 0.0, 0.0
@@ -105,22 +96,8 @@ def run_segment(step, coef, cst, slots, extra_slots, extra_out, st, plant, r_arr
             return SegmentEnd.BAD_OUTPUT, n, u_f, u_c
         u_f += ff[0, n]
         u_c += ff[1, n]
-        x_f, x_c = st[PlantState.X_F], st[PlantState.X_C]
-        out[Signal.r, n] = r
-        out[Signal.r_c, n] = cst[s_r_c] if s_r_c != NO_SLOT else np.nan
-        out[Signal.x_f_meas, n] = x_f_meas
-        out[Signal.x_f, n] = x_f
-        out[Signal.x_c, n] = x_c
-        out[Signal.xhat_c, n] = cst[s_xhat_c] if s_xhat_c != NO_SLOT else np.nan
-        out[Signal.e, n] = r - x_f_meas
-        out[Signal.rel, n] = x_f - x_c
-        out[Signal.u_f, n] = u_f
-        out[Signal.u_c, n] = u_c
-        out[Signal.sigma, n] = cst[s_sigma] if s_sigma != NO_SLOT else np.nan
-        out[Signal.lock_f, n] = 1.0
-        out[Signal.supervisor_ok, n] = 1.0
-        for i in range(n_extra):
-            extra_out[i, n] = cst[extra_slots[i]]
+        write_row(out, extra_out, n, cst, slots, extra_slots, r, x_f_meas, st[PlantState.X_F],
+                  st[PlantState.X_C], u_f, u_c)
         if abs(u_c) >= sat_limit:
             ls[LoopState.SAT_TICKS] += 1.0
             if ls[LoopState.SAT_TICKS] > sat_ticks_max:
@@ -149,8 +126,8 @@ def segment_signature(plant_arrays: tuple[np.ndarray, ...]):
 
 #: the files whose code or constants ``run_segment`` compiles in (numba's cache watches only this one);
 #: the controller's step is called through a pointer, not compiled in (its own module keeps its cache)
-INLINED_SOURCES = ("loop/compiled.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py", "kernels/slots.py",
-                   "control/kernel.py")
+INLINED_SOURCES = ("loop/compiled.py", "loop/rows.py", "loop/signals.py", "sim/plant.py", "sim/mjc.py",
+                   "kernels/slots.py", "control/kernel.py")
 # nogil: the recorder's thread works meanwhile. Compiled only for explicit signatures
 # (:func:`compile_for`, which capability() calls), after the stale cache is flushed; after that, any
 # other argument types are a TypeError, never a compilation specialised on one controller's step.
