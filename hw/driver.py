@@ -119,10 +119,11 @@ class UdpRig:
     ``behind_max``: ticks the compiled rig loop (hw/rigloop.py) may fall behind while armed, for
     timing studies on a host that stalls: it answers the newest frame; the target held its outputs
     over the ticks never answered (misses: its watchdog bounds the stall as it happens, the host's
-    supervisor after it); each of those ticks is checked when the host catches up, as every tick is
-    (lock, the target's reports, stroke, the supervisor's checks on the outputs held, saturation), and
-    its row keeps the x_f, x_c and DAC outputs the rig reported, the controller's signals of the last
-    tick computed; a frame missing among them is lost (strict: a fault), so the socket's receive
+    supervisor after it); when the host catches up the controller steps through each of those ticks
+    (told the outputs the target held), each is checked as every tick is (lock, the target's
+    reports, stroke, the supervisor's checks on the outputs held, saturation), and its row keeps
+    the x_f, x_c and DAC outputs the rig reported (hw/rigloop.py); a frame missing among them is
+    lost (strict: a fault), so the socket's receive
     buffer is sized for behind_max frames (``rcvbuf_bytes``: what the kernel granted). 0 (the
     default): strict, a host a tick behind trips. The Python engine is always strict there.
 

@@ -190,6 +190,19 @@ def take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
 
 
 @njit(nogil=True, cache=True)
+def sensor_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f):
+    """:func:`take_frame` under the link's rule for a malformed datagram: 1 a sensor frame of this
+    session, 0 none (read on; malformed, not strict), -1 a MALFORMED fault (strict)."""
+    got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
+    if got < 0:
+        if link[Link.STRICT]:
+            set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
+            return -1
+        return 0
+    return got
+
+
+@njit(nogil=True, cache=True)
 def accept_frame(link, flt, rx_i, rx_f):
     """y[n] from the decoded sensor frame; False (a TARGET_REJECTED fault, strict) after updating."""
     link[Link.TICK] = rx_i[fk.RxFrame.TICK]
@@ -238,11 +251,9 @@ def await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, r
         n = recv_frame(link, rx, deadline, ts)
         if n < 0:
             return set_fault(link, F_TIMEOUT, link[Link.TICK], link[Link.TICK], 0)
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
+        got = sensor_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
         if got < 0:
-            if link[Link.STRICT]:
-                return set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
-            continue
+            return False
         if got == 0:
             continue
         link[Link.T_RX] = monotonic_ns(ts)
@@ -264,11 +275,9 @@ def await_sensor(link, rejects, flt, rx, lim_i, rx_i, rx_f, ts, expected, out, r
         if n < 0:
             return True
         link[Link.RX_LEN] = n
-        got = take_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
+        got = sensor_frame(link, rejects, rx, n, lim_i, flt, rx_i, rx_f)
         if got < 0:
-            if link[Link.STRICT]:
-                return set_fault(link, F_MALFORMED, link[Link.TICK], 0, 0)
-            continue
+            return False
         if got == 0:
             continue
         t, cur = rx_i[fk.RxFrame.TICK], link[Link.TICK]
