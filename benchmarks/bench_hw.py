@@ -55,6 +55,7 @@ from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks.emulator_process import start_emulator
 from benchmarks.isolation import isolated
 from dsa_mj.params import RigParams
 from dsa_mj.rig import Measurement
@@ -136,23 +137,16 @@ def compiled_micro_costs() -> dict[str, float]:
     return out
 
 
-def start_emulator(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path,
+def start_target(plant: str, seconds: float, deadline_us: float | None, pin: bool, key_file: Path,
                    miss_limit: int):
-    cmd = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", plant,
-           "--port", "0", "--duration", str(20 * seconds + 60.0), "--key", str(key_file), "--stats-json",
-           "--miss-limit", str(miss_limit)]
+    args = ["--mode", "wallclock", "--plant", plant, "--port", "0", "--duration", str(20 * seconds + 60.0),
+            "--key", str(key_file), "--stats-json", "--miss-limit", str(miss_limit)]
     if deadline_us is not None:
-        cmd += ["--deadline-us", str(deadline_us)]
-    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parent.parent, stdout=subprocess.PIPE,
-                            text=True)
-    line = proc.stdout.readline()
-    if "listening on" not in line:
-        proc.kill()
-        raise SystemExit(f"the emulator did not start: {line!r}")
-    host, port = line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)
+        args += ["--deadline-us", str(deadline_us)]
+    proc, host, port, _ = start_emulator(args)
     if pin:
         os.sched_setaffinity(proc.pid, {0})
-    return proc, host, int(port), request_realtime(proc.pid).sched_fifo  # withheld while RT throttling is on
+    return proc, host, port, request_realtime(proc.pid).sched_fifo  # withheld while RT throttling is on
 
 
 def host_loop(host: str, port: int, rig: RigParams, seconds: float, spin: bool, key: bytes,
@@ -240,7 +234,7 @@ def _row(name: str, median: float, p99: float, p999: float, peak: float) -> str:
 def _one(path: str, a, rig: RigParams, key: bytes, key_file: Path, deadline_us: float, design) -> dict:
     """One timed run of ``path`` against a fresh emulator with that deadline: the host's numbers
     and the emulator's (round trip, misses)."""
-    proc, host, port, rt_emulator = start_emulator(a.plant, a.seconds, deadline_us, a.pin, key_file,
+    proc, host, port, rt_emulator = start_target(a.plant, a.seconds, deadline_us, a.pin, key_file,
                                                    a.miss_limit)
     allowed = os.sched_getaffinity(0)
     try:

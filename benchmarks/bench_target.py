@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import socket
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -31,6 +30,7 @@ from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks.emulator_process import start_emulator
 from dsa_mj.sim.linear_rig import LinearRig, linear_step
 from hw import frames_kernel as fk
 from hw import frames_target as ft
@@ -114,24 +114,17 @@ def main() -> None:
                     np.zeros(2, np.int64))
     echo(-1, 0, 0, session, hk_rig, lim, *echo_buffers)  # compiles it before the emulator starts
 
-    argv = [sys.executable, "-m", "dsa_mj.cli", "rig", "emulate", "--mode", "wallclock", "--plant", "linear",
-            "--engine", a.engine, "--port", "0", "--duration", str(a.seconds + 3.0), "--key", str(key_file),
-            "--stats-json"]
+    args = ["--mode", "wallclock", "--plant", "linear", "--engine", a.engine, "--port", "0", "--duration",
+            str(a.seconds + 3.0), "--key", str(key_file), "--stats-json"]
     if a.deadline_us is not None:
-        argv += ["--deadline-us", str(a.deadline_us)]
+        args += ["--deadline-us", str(a.deadline_us)]
     if a.cpu is not None:
-        argv += ["--cpu", str(a.cpu)]
-    root = Path(__file__).resolve().parent.parent
-    proc = subprocess.Popen(argv, cwd=root, stdout=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    if "listening on" not in line:
-        proc.kill()
-        raise SystemExit(f"the emulator did not start: {line!r}")
+        args += ["--cpu", str(a.cpu)]
+    proc, host, port, line = start_emulator(args)
     print(line.strip())
-    host, port = line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((host, 0))
-    sock.connect((host, int(port)))
+    sock.connect((host, port))
     sock.settimeout(5.0)
     sock.send(FrameEncoder().reset(session, 0.0, key=key))
     info = FrameDecoder(accept=(FrameType.INFO,)).decode(sock.recv(200))

@@ -41,28 +41,25 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.emulator_process import start_emulator  # noqa: E402
 from benchmarks.isolation import isolated  # noqa: E402
 
 CLI = [sys.executable, "-m", "dsa_mj.cli"]
 
 
-def start_emulator(mode: str, key: Path, deadline_us: float, miss_limit: int | None, placement: str):
-    cmd = [*CLI, "rig", "emulate", "--mode", mode, "--plant", "linear", "--port", "0", "--key", str(key),
-           "--stats-json"]
+def start_wallclock_or_lockstep(mode: str, key: Path, deadline_us: float, miss_limit: int | None,
+                                placement: str):
+    args = ["--mode", mode, "--plant", "linear", "--port", "0", "--key", str(key), "--stats-json"]
+    under: list[str] = []
     if mode == "wallclock":
-        cmd += ["--deadline-us", str(deadline_us)]
+        args += ["--deadline-us", str(deadline_us)]
         if placement == "split":
-            cmd += ["--cpu", "0"]
+            args += ["--cpu", "0"]
         if placement == "taskset":
-            cmd = ["taskset", "-c", "0", *cmd]
+            under = ["taskset", "-c", "0"]
     if miss_limit is not None:
-        cmd += ["--miss-limit", str(miss_limit)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    line = proc.stdout.readline()
-    if "listening on" not in line:
-        proc.kill()
-        raise SystemExit(f"the emulator did not start: {line!r}")
-    port = int(line.split("listening on ", 1)[1].split(",", 1)[0].rsplit(":", 1)[1])
+        args += ["--miss-limit", str(miss_limit)]
+    proc, _, port, _ = start_emulator(args, under=under, stderr=subprocess.DEVNULL)
     return proc, port
 
 
@@ -77,7 +74,7 @@ def one_run(mode: str, placement: str, miss_limit: int | None, deadline_us: floa
     folder.mkdir(parents=True)
     key = folder / "rig.key"
     subprocess.run([*CLI, "rig", "keygen", "--key", str(key)], cwd=ROOT, check=True, capture_output=True)
-    proc, port = start_emulator(mode, key, deadline_us, miss_limit, placement)
+    proc, port = start_wallclock_or_lockstep(mode, key, deadline_us, miss_limit, placement)
     cmd = [*CLI, "run", "fast_positioning", "--rig", f"127.0.0.1:{port}", "--arm", "--rerun", "off",
            "--quiet", "--rig-key", str(key), "--out", str(folder / "runs")]
     if mode == "lockstep":
